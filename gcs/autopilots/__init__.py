@@ -1,0 +1,5 @@
+"""Autopilot adapters (PX4, ArduPilot) behind one interface; see :mod:`gcs.autopilots.base`."""
+
+from gcs.autopilots.base import AdapterTimeouts, AutopilotAdapter, AutopilotKind, EngageError, adapter_for
+
+__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "adapter_for"]

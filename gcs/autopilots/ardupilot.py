@@ -1,0 +1,79 @@
+"""ArduPilot (Copter) adapter: GUIDED, arm, MAV_CMD_NAV_TAKEOFF, then position targets (SPEC §7).
+
+ArduCopter will not leave the ground on position targets alone: it must be
+armed in GUIDED and told to take off (NAV_TAKEOFF is accepted only armed,
+landed and in GUIDED). :meth:`engage` takes off to ``takeoff_alt_m`` and
+returns once the vehicle is near it; the flight then streams position
+targets, which take over. Mode numbers are Copter's. Landing: mode LAND.
+
+Setpoint mask: 3072 (position + velocity + acceleration; ignore yaw and yaw
+rate) as ArduPilot's GUIDED documentation lists it; the vehicle holds the
+heading it took off with, which the mission sets at spawn.
+"""
+
+from __future__ import annotations
+
+import enum
+
+from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, EngageError, ProgressFn, wait_until
+from gcs.link.constants import MavCmd, MavModeFlag
+from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
+
+
+class CopterMode(enum.IntEnum):
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    BRAKE = 17
+
+
+class ArduPilotAdapter(AutopilotAdapter):
+    kind = AutopilotKind.ARDUPILOT
+    setpoint_type_mask = 3072
+    streams_before_engage = False
+    takeoff_alt_m = 1.0
+    """NAV_TAKEOFF altitude above the take-off point, m; the formation's climb continues from there."""
+    takeoff_reached_fraction = 0.8
+    """Engage returns once this fraction of ``takeoff_alt_m`` is reached."""
+
+    def in_control_mode(self, heartbeat: HeartbeatInfo) -> bool:
+        return heartbeat.custom_mode == CopterMode.GUIDED
+
+    def mode_name(self, heartbeat: HeartbeatInfo) -> str:
+        mode = heartbeat.custom_mode
+        return CopterMode(mode).name if mode in CopterMode._value2member_map_ else f"mode{mode}"
+
+    def _mode_params(self, mode: CopterMode) -> tuple[float, ...]:
+        return (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(mode), 0.0)
+
+    async def engage(self, session: VehicleSession, progress: ProgressFn) -> None:
+        progress(f"vehicle {session.sysid}: GUIDED")
+        await self.set_mode(session, self._mode_params(CopterMode.GUIDED), "GUIDED", progress)
+        progress(f"vehicle {session.sysid}: arming")
+        await self.arm(session, progress)
+        start = session.latest("LOCAL_POSITION_NED")
+        start_alt_m = -start["z"] if start is not None else 0.0
+        progress(f"vehicle {session.sysid}: takeoff to {self.takeoff_alt_m:.1f} m")
+        result = await session.command_long(MavCmd.NAV_TAKEOFF, (0.0, 0.0, 0.0, float("nan"), float("nan"),
+                                                                 float("nan"), self.takeoff_alt_m))
+        if not result.accepted:
+            raise EngageError(f"vehicle {session.sysid}: takeoff refused ({result.describe()})")
+
+        def climbed() -> bool:
+            pos = session.latest("LOCAL_POSITION_NED")
+            return pos is not None and -pos["z"] - start_alt_m >= self.takeoff_reached_fraction * self.takeoff_alt_m
+
+        if not await wait_until(climbed, session, self.timeouts.takeoff_timeout_s):
+            raise EngageError(f"vehicle {session.sysid}: takeoff did not reach {self.takeoff_alt_m:.1f} m "
+                              f"in {self.timeouts.takeoff_timeout_s:.0f} s")
+
+    async def land(self, session: VehicleSession) -> CommandResult:
+        result = await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND))
+        if result.accepted:
+            return result
+        return await session.command_long(MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), 0.0, 0.0, 0.0))

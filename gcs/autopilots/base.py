@@ -1,0 +1,201 @@
+"""Autopilot adapter interface: how to take control of one personality.
+
+Each real autopilot wants a different sequence to accept external position
+setpoints (SPEC §7). An :class:`AutopilotAdapter` hides that sequence behind
+one interface; :func:`adapter_for` picks the adapter from HEARTBEAT.autopilot.
+All quirks live in the subclasses (``px4.py``, ``ardupilot.py``), never as
+``if autopilot == ...`` elsewhere.
+
+Waiting for the estimator: a fresh vehicle refuses to arm until its
+estimator has converged (MAV_RESULT_TEMPORARILY_REJECTED or FAILED, with a
+"PreArm: ..." STATUSTEXT giving the reason). :meth:`AutopilotAdapter.arm`
+retries until ``arm_timeout_s`` and reports each refusal through the
+progress callback.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.link import Message, MessageSpec
+from gcs.link.constants import MavAutopilot, MavCmd, MavFrame, MavResult
+from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
+
+# Called with a one-line human-readable status while an adapter waits.
+ProgressFn = Callable[[str], None]
+
+# Refusals that mean "not yet, try again" while the estimator warms up.
+_RETRYABLE = (MavResult.TEMPORARILY_REJECTED, MavResult.FAILED, MavResult.DENIED, None)
+
+
+class AutopilotKind(enum.Enum):
+    """Autopilot personality, as ``gcs run --autopilot`` and mission files name it."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+    @classmethod
+    def from_heartbeat_autopilot(cls, autopilot: int) -> AutopilotKind:
+        """``ValueError`` for autopilots without an adapter."""
+        if autopilot == MavAutopilot.PX4:
+            return cls.PX4
+        if autopilot == MavAutopilot.ARDUPILOTMEGA:
+            return cls.ARDUPILOT
+        raise ValueError(f"no adapter for MAV_AUTOPILOT {autopilot}")
+
+
+@dataclass(frozen=True)
+class AdapterTimeouts:
+    """Mission-time limits of the engage sequence."""
+
+    arm_timeout_s: float = 90.0
+    """Keep retrying arming this long (ArduCopter SITL needs ~42 s of estimator warm-up)."""
+    retry_period_s: float = 1.0
+    """Wait between refused attempts."""
+    mode_timeout_s: float = 10.0
+    """Keep retrying a refused mode change this long."""
+    takeoff_timeout_s: float = 30.0
+    """Wait for a commanded takeoff to reach its altitude this long."""
+
+
+class EngageError(RuntimeError):
+    """The vehicle did not accept control (mode, arming or takeoff); the message says why."""
+
+
+class AutopilotAdapter(ABC):
+    """Take control of one vehicle and speak its setpoint dialect."""
+
+    kind: AutopilotKind
+    setpoint_type_mask: int
+    """SET_POSITION_TARGET_LOCAL_NED ignore-bits (SPEC §7)."""
+    streams_before_engage: bool
+    """True: setpoints must already be flowing when :meth:`engage` is called."""
+
+    def __init__(self, timeouts: AdapterTimeouts = AdapterTimeouts()) -> None:
+        self.timeouts = timeouts
+
+    # -- setpoints ---------------------------------------------------------------
+
+    def setpoint_spec(
+        self,
+        sysid: int,
+        time_boot_ms: int,
+        pos_ned_m: np.ndarray,
+        vel_ned_mps: np.ndarray,
+        acc_ned_mps2: np.ndarray,
+        yaw_ned_rad: float,
+        compid: int = 1,
+    ) -> MessageSpec:
+        """SET_POSITION_TARGET_LOCAL_NED in the vehicle's own local NED frame (m, m/s, m/s^2, rad)."""
+        return MessageSpec("SET_POSITION_TARGET_LOCAL_NED", {
+            "time_boot_ms": int(time_boot_ms) & 0xFFFFFFFF,
+            "target_system": sysid, "target_component": compid,
+            "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": self.setpoint_type_mask,
+            "x": float(pos_ned_m[0]), "y": float(pos_ned_m[1]), "z": float(pos_ned_m[2]),
+            "vx": float(vel_ned_mps[0]), "vy": float(vel_ned_mps[1]), "vz": float(vel_ned_mps[2]),
+            "afx": float(acc_ned_mps2[0]), "afy": float(acc_ned_mps2[1]), "afz": float(acc_ned_mps2[2]),
+            "yaw": float(yaw_ned_rad), "yaw_rate": 0.0,
+        })
+
+    # -- control sequence --------------------------------------------------------
+
+    @abstractmethod
+    def in_control_mode(self, heartbeat: HeartbeatInfo) -> bool:
+        """True when the vehicle is in the mode that follows our setpoints."""
+
+    @abstractmethod
+    def mode_name(self, heartbeat: HeartbeatInfo) -> str:
+        """Human-readable flight mode."""
+
+    @abstractmethod
+    async def engage(self, session: VehicleSession, progress: ProgressFn) -> None:
+        """Put the vehicle under setpoint control, armed (and airborne where the
+        autopilot requires a takeoff first). Raises :class:`EngageError`."""
+
+    @abstractmethod
+    async def land(self, session: VehicleSession) -> CommandResult:
+        """Command a landing at the current position."""
+
+    async def disarm(self, session: VehicleSession) -> CommandResult:
+        """MAV_CMD_COMPONENT_ARM_DISARM(0)."""
+        return await session.command_long(MavCmd.COMPONENT_ARM_DISARM, (0.0,))
+
+    # -- shared steps ------------------------------------------------------------
+
+    async def set_mode(self, session: VehicleSession, params: tuple[float, ...], wanted: str,
+                       progress: ProgressFn) -> None:
+        """MAV_CMD_DO_SET_MODE with ``params``, retried while refused, until ``mode_timeout_s``."""
+        await self._retry_command(session, MavCmd.DO_SET_MODE, params, self.timeouts.mode_timeout_s,
+                                  f"mode {wanted}", progress)
+
+    async def arm(self, session: VehicleSession, progress: ProgressFn) -> None:
+        """Arm, retrying while the vehicle refuses (estimator warm-up), until ``arm_timeout_s``."""
+        await self._retry_command(session, MavCmd.COMPONENT_ARM_DISARM, (1.0,), self.timeouts.arm_timeout_s,
+                                  "arming", progress)
+
+    async def _retry_command(self, session: VehicleSession, command: MavCmd, params: tuple[float, ...],
+                             timeout_s: float, what: str, progress: ProgressFn) -> None:
+        reason = _PreArmReason(session)
+        clock = session.clock
+        start_s = clock.now_s()
+        try:
+            while True:
+                result = await session.command_long(command, params)
+                if result.accepted:
+                    return
+                waited_s = clock.now_s() - start_s
+                if result.result not in _RETRYABLE or waited_s >= timeout_s:
+                    raise EngageError(f"vehicle {session.sysid}: {what} refused ({result.describe()})"
+                                      + (f": {reason.text}" if reason.text else ""))
+                progress(f"vehicle {session.sysid}: waiting for {what} ({waited_s:.0f}/{timeout_s:.0f} s)"
+                         + (f": {reason.text}" if reason.text else f": {result.describe()}"))
+                await clock.sleep(self.timeouts.retry_period_s)
+        finally:
+            reason.close()
+
+
+class _PreArmReason:
+    """Remembers the latest "PreArm:"/"Arm:" STATUSTEXT of a vehicle while alive."""
+
+    def __init__(self, session: VehicleSession) -> None:
+        self.text = ""
+        self.close = session.add_listener(self._on)
+
+    def _on(self, msg: Message) -> None:
+        if msg.name == "STATUSTEXT":
+            text = str(msg["text"])
+            if "arm" in text.lower() or "offboard" in text.lower():
+                self.text = text
+
+
+def adapter_for(autopilot: int, timeouts: AdapterTimeouts = AdapterTimeouts()) -> AutopilotAdapter:
+    """The adapter for HEARTBEAT.autopilot ``autopilot`` (``ValueError`` if none)."""
+    from gcs.autopilots.ardupilot import ArduPilotAdapter
+    from gcs.autopilots.px4 import Px4Adapter
+
+    kind = AutopilotKind.from_heartbeat_autopilot(autopilot)
+    return {AutopilotKind.PX4: Px4Adapter, AutopilotKind.ARDUPILOT: ArduPilotAdapter}[kind](timeouts)
+
+
+async def wait_until(predicate: Callable[[], bool], session: VehicleSession, timeout_s: float,
+                     poll_s: float = 0.1) -> bool:
+    """Poll ``predicate`` on the session's clock until true or ``timeout_s`` passes; returns the last value.
+
+    For state that telemetry updates continuously (altitude, landed state),
+    where no single message marks the event.
+    """
+    deadline_s = session.clock.now_s() + timeout_s
+    while not predicate():
+        if session.clock.now_s() >= deadline_s:
+            return False
+        await session.clock.sleep(poll_s)
+    return True
+
+
+__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "ProgressFn",
+           "adapter_for", "wait_until"]

@@ -1,0 +1,70 @@
+"""PX4 adapter: stream setpoints first, then OFFBOARD, then arm (SPEC §7).
+
+PX4 refuses OFFBOARD unless setpoints have been arriving (>= 2 Hz), so the
+flight starts streaming hold-position setpoints before :meth:`engage`.
+``custom_mode = main << 16 | sub << 24``; MAV_CMD_DO_SET_MODE takes base mode
+(CUSTOM_MODE_ENABLED), main mode, sub mode. Landing: MAV_CMD_NAV_LAND (AUTO.LAND).
+"""
+
+from __future__ import annotations
+
+import enum
+
+from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, ProgressFn
+from gcs.link.constants import MavCmd, MavModeFlag
+from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
+
+
+class Px4MainMode(enum.IntEnum):
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class Px4AutoSubMode(enum.IntEnum):
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+def px4_custom_mode(main: Px4MainMode, sub: int = 0) -> int:
+    """HEARTBEAT.custom_mode for a PX4 main/sub mode."""
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+class Px4Adapter(AutopilotAdapter):
+    kind = AutopilotKind.PX4
+    setpoint_type_mask = 2048  # position + velocity + acceleration + yaw; ignore yaw rate (SPEC §7)
+    streams_before_engage = True
+    offboard_lead_s = 1.0
+    """Setpoints must have been flowing this long (mission s) before OFFBOARD is requested."""
+
+    def in_control_mode(self, heartbeat: HeartbeatInfo) -> bool:
+        return (heartbeat.custom_mode >> 16) & 0xFF == Px4MainMode.OFFBOARD
+
+    def mode_name(self, heartbeat: HeartbeatInfo) -> str:
+        main = (heartbeat.custom_mode >> 16) & 0xFF
+        sub = (heartbeat.custom_mode >> 24) & 0xFF
+        name = Px4MainMode(main).name if main in Px4MainMode._value2member_map_ else f"main{main}"
+        if main == Px4MainMode.AUTO and sub in Px4AutoSubMode._value2member_map_:
+            name += "." + Px4AutoSubMode(sub).name
+        return name
+
+    async def engage(self, session: VehicleSession, progress: ProgressFn) -> None:
+        await session.clock.sleep(self.offboard_lead_s)
+        progress(f"vehicle {session.sysid}: OFFBOARD")
+        await self.set_mode(session, (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.OFFBOARD), 0.0),
+                            "OFFBOARD", progress)
+        progress(f"vehicle {session.sysid}: arming")
+        await self.arm(session, progress)
+
+    async def land(self, session: VehicleSession) -> CommandResult:
+        return await session.command_long(MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), float("nan"),
+                                                            float("nan"), float("nan")))

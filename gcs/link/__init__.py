@@ -1,0 +1,11 @@
+"""Ground-station MAVLink link layer: transport -> codec -> link.
+
+Domain code uses :class:`Link`, :class:`MessageSpec`, :class:`Message` and the
+enums in :mod:`gcs.link.constants`; it never imports pymavlink.
+"""
+
+from gcs.link.link import Link, MavlinkRecorder, NullRecorder
+from gcs.link.messages import Direction, Message, MessageSpec
+from gcs.link.transport import LinkScheme, LinkUrl
+
+__all__ = ["Direction", "Link", "LinkScheme", "LinkUrl", "MavlinkRecorder", "Message", "MessageSpec", "NullRecorder"]

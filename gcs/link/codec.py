@@ -1,0 +1,133 @@
+"""MAVLink 2 codec for one peer: the only place that builds or reads pymavlink messages.
+
+A :class:`MavCodec` owns one pymavlink ``MAVLink`` state machine, so sequence
+numbers and partially received packets are per peer address (a shared link
+keeps one codec per address it hears from). Encoding turns a
+:class:`~gcs.link.messages.MessageSpec` into bytes; decoding turns bytes into
+pymavlink objects (handed to the recorder) and :class:`~gcs.link.messages.Message`
+values (handed to the domain).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link.messages import Message, MessageSpec
+
+# MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
+_SIGNING_EPOCH_UNIX_S = 1420070400
+
+
+class _ByteSink:
+    """File-like sink pymavlink's ``MAVLink.send`` writes one packet into."""
+
+    def __init__(self) -> None:
+        self.data = b""
+
+    def write(self, buf: bytes) -> None:
+        self.data = bytes(buf)
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """One received packet: the pymavlink object (for the recorder) and the domain view."""
+
+    raw: Any  # pymavlink MAVLink_message
+    message: Message
+
+
+def message_id(name: str) -> int:
+    """MAVLink message id of ``name`` (``ValueError`` if unknown)."""
+    try:
+        return int(getattr(mavlink, f"MAVLINK_MSG_ID_{name.upper()}"))
+    except AttributeError:
+        raise ValueError(f"unknown MAVLink message {name!r}") from None
+
+
+def _message_class(name: str) -> type:
+    try:
+        return mavlink.mavlink_map[message_id(name)]
+    except KeyError:
+        raise ValueError(f"unknown MAVLink message {name!r}") from None
+
+
+def _default_value(fieldtype: str, array_length: int) -> Any:
+    if fieldtype == "char":
+        return b""
+    zero = 0.0 if fieldtype in ("float", "double") else 0
+    return [zero] * array_length if array_length else zero
+
+
+def to_message(raw: Any) -> Message:
+    """Domain view of a pymavlink message (``char`` arrays as ``str``)."""
+    fields = {}
+    for name in raw.get_fieldnames():
+        value = getattr(raw, name)
+        if isinstance(value, bytes):
+            value = value.decode("utf-8", errors="replace").rstrip("\x00")
+        fields[name] = value
+    return Message(name=raw.get_type(), src_sysid=raw.get_srcSystem(), src_compid=raw.get_srcComponent(), fields=fields)
+
+
+class MavCodec:
+    """Encoder/decoder with per-peer MAVLink 2 state.
+
+    ``signing_key`` (32 bytes) signs every outgoing packet (MAVLink 2 signing).
+    Bad packets (CRC errors, garbage) are counted in ``bad_packets`` and dropped.
+    """
+
+    def __init__(self, src_sysid: int, src_compid: int, *, signing_key: bytes | None = None) -> None:
+        self._sink = _ByteSink()
+        self._mav = mavlink.MAVLink(self._sink, srcSystem=src_sysid, srcComponent=src_compid)
+        self._mav.robust_parsing = True
+        self.bad_packets = 0
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError("MAVLink signing key must be 32 bytes")
+            self._mav.signing.secret_key = signing_key
+            self._mav.signing.sign_outgoing = True
+            self._mav.signing.link_id = 0
+            self._mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_UNIX_S) * 1e5)
+
+    def build(self, spec: MessageSpec) -> Any:
+        """The pymavlink message for ``spec``; missing fields are zero."""
+        cls = _message_class(spec.name)
+        unknown = set(spec.fields) - set(cls.fieldnames)
+        if unknown:
+            raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
+        lengths = dict(zip(cls.fieldnames, cls.array_lengths or [0] * len(cls.fieldnames)))
+        types = dict(zip(cls.fieldnames, cls.fieldtypes))
+        kwargs = {}
+        for name in cls.fieldnames:
+            if name in spec.fields:
+                value = spec.fields[name]
+                if types[name] == "char" and isinstance(value, str):
+                    value = value.encode("utf-8")
+                kwargs[name] = value
+            else:
+                kwargs[name] = _default_value(types[name], lengths[name])
+        return cls(**kwargs)
+
+    def encode(self, spec: MessageSpec) -> tuple[Any, bytes]:
+        """Build and pack ``spec``; returns (pymavlink message, packet bytes). Advances the sequence."""
+        raw = self.build(spec)
+        self._mav.send(raw)
+        return raw, self._sink.data
+
+    def decode(self, data: bytes) -> Iterator[Decoded]:
+        """Feed received bytes; yields every complete, valid packet in them."""
+        try:
+            packets = self._mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            self.bad_packets += 1
+            return
+        for raw in packets:
+            if raw.get_type() == "BAD_DATA":
+                self.bad_packets += 1
+                continue
+            yield Decoded(raw=raw, message=to_message(raw))

@@ -1,0 +1,154 @@
+"""A MAVLink link: one transport, one codec per peer address, routing by system id.
+
+A :class:`Link` carries one vehicle or several (a shared link). It learns on
+which peer address each system id speaks and sends messages for that system
+there. Every message in and out is handed to the recorder (when one is
+given) and counted per vehicle system id, so recorder and link counters
+agree.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from gcs.link.codec import MavCodec, message_id
+from gcs.link.constants import GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT
+from gcs.link.messages import Direction, Message, MessageSpec
+from gcs.link.transport import LinkUrl, Peer, Transport, make_transport
+
+log = logging.getLogger(__name__)
+
+MessageHandler = Callable[[Message], None]
+
+
+class MavlinkRecorder(Protocol):
+    """What the link needs from a flight recorder (``gcs.recording.FlightRecorder``)."""
+
+    def record_mavlink(self, direction: Any, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
+        """Record one decoded pymavlink message (``direction``: ``"rx"`` or ``"tx"``)."""
+
+
+class NullRecorder:
+    """Recorder that records nothing."""
+
+    def record_mavlink(self, direction: Any, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
+        return None
+
+
+class Link:
+    """MAVLink over one transport URL.
+
+    ``subscribe(handler)`` receives every decoded message (on the event loop).
+    ``send(spec, target_sysid)`` sends to the peer address ``target_sysid`` was
+    last heard on, else to the transport's default peer (udpout, tcp,
+    serial), else to every known peer; a message that has nowhere to go is
+    counted in ``unroutable`` and dropped.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        own_sysid: int = GCS_SYSID_DEFAULT,
+        own_compid: int = GCS_COMPID_DEFAULT,
+        recorder: MavlinkRecorder | None = None,
+        signing_key: bytes | None = None,
+        time_ns: Callable[[], int] = time.time_ns,
+        direction_rx: Any = None,
+        direction_tx: Any = None,
+    ) -> None:
+        self.url = LinkUrl.parse(url)
+        self.own_sysid = own_sysid
+        self.own_compid = own_compid
+        self._recorder = recorder or NullRecorder()
+        self._signing_key = signing_key
+        self._time_ns = time_ns
+        self._dir_rx = Direction.RX.value if direction_rx is None else direction_rx
+        self._dir_tx = Direction.TX.value if direction_tx is None else direction_tx
+        self._transport: Transport = make_transport(self.url)
+        self._transport.on_data = self._on_data
+        self._codecs: dict[Peer, MavCodec] = {}
+        self._peer_of_sysid: dict[int, Peer] = {}
+        self._handlers: list[MessageHandler] = []
+        self.rx_count: Counter[int] = Counter()  # per source system id
+        self.tx_count: Counter[int] = Counter()  # per target system id
+        self.unroutable = 0
+
+    def __repr__(self) -> str:
+        return f"Link({self.url.text!r})"
+
+    async def open(self) -> None:
+        """Open the transport (bind, connect). ``OSError`` if that fails."""
+        await self._transport.open()
+
+    async def close(self) -> None:
+        await self._transport.close()
+
+    async def __aenter__(self) -> Link:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    @property
+    def local_port(self) -> int | None:
+        """Bound local UDP port (for ``udpin:HOST:0``)."""
+        return self._transport.local_port
+
+    @property
+    def bad_packets(self) -> int:
+        return sum(codec.bad_packets for codec in self._codecs.values())
+
+    @property
+    def known_sysids(self) -> set[int]:
+        return set(self._peer_of_sysid)
+
+    def subscribe(self, handler: MessageHandler) -> Callable[[], None]:
+        """Call ``handler`` for every received message; returns an unsubscribe function."""
+        self._handlers.append(handler)
+        return lambda: self._handlers.remove(handler) if handler in self._handlers else None
+
+    @staticmethod
+    def message_id(name: str) -> int:
+        """MAVLink id of message ``name`` (for SET_MESSAGE_INTERVAL)."""
+        return message_id(name)
+
+    def _codec(self, peer: Peer) -> MavCodec:
+        codec = self._codecs.get(peer)
+        if codec is None:
+            codec = MavCodec(self.own_sysid, self.own_compid, signing_key=self._signing_key)
+            self._codecs[peer] = codec
+        return codec
+
+    def _on_data(self, data: bytes, peer: Peer) -> None:
+        for decoded in self._codec(peer).decode(data):
+            msg = decoded.message
+            if msg.src_sysid == self.own_sysid:
+                continue  # our own echo on a shared bus
+            self._peer_of_sysid[msg.src_sysid] = peer
+            self.rx_count[msg.src_sysid] += 1
+            self._recorder.record_mavlink(self._dir_rx, msg.src_sysid, decoded.raw, self._time_ns())
+            for handler in list(self._handlers):
+                try:
+                    handler(msg)
+                except Exception:  # one bad handler must not kill the receive path
+                    log.exception("message handler failed on %s", msg.name)
+
+    def send(self, spec: MessageSpec, target_sysid: int) -> bool:
+        """Encode and send ``spec`` for vehicle ``target_sysid``; returns False if unroutable."""
+        peer = self._peer_of_sysid.get(target_sysid) or self._transport.default_peer
+        peers = [peer] if peer is not None else list(self._codecs)
+        if not peers:
+            self.unroutable += 1
+            return False
+        for p in peers:
+            raw, data = self._codec(p).encode(spec)
+            self._transport.send(data, p)
+            self.tx_count[target_sysid] += 1
+            self._recorder.record_mavlink(self._dir_tx, target_sysid, raw, self._time_ns())
+        return True

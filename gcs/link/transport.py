@@ -1,0 +1,254 @@
+"""Byte transports from pymavlink-style connection strings.
+
+Supported URLs (as MAVProxy/mavutil take them):
+
+* ``udpin:HOST:PORT`` (also ``udp:``) — listen; peers are whoever sends to us,
+  replies go back to each peer's address.
+* ``udpout:HOST:PORT`` — send to HOST:PORT from an ephemeral port; replies
+  come back to that port.
+* ``tcp:HOST:PORT`` — connect to a TCP server (e.g. ArduPilot SITL on 5760).
+* ``tcpin:HOST:PORT`` — accept TCP clients.
+* ``DEVICE[:BAUD]`` or ``DEVICE,BAUD`` — a serial port (pyserial), e.g.
+  ``/dev/ttyACM0:57600``.
+
+A transport moves bytes plus a peer address; it knows nothing about MAVLink.
+Received bytes go to the ``on_data(data, peer)`` callback, called on the
+event loop. ``send`` never blocks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import threading
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+
+Peer = tuple  # transport-specific peer address (host, port) or ("serial", device)
+DataCallback = Callable[[bytes, Peer], None]
+
+
+class LinkScheme(Enum):
+    UDP_IN = "udpin"
+    UDP_OUT = "udpout"
+    TCP_OUT = "tcp"
+    TCP_IN = "tcpin"
+    SERIAL = "serial"
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed connection string."""
+
+    scheme: LinkScheme
+    host: str  # host, or the serial device path
+    port: int  # UDP/TCP port, or the serial baud rate
+    text: str
+
+    @classmethod
+    def parse(cls, url: str) -> LinkUrl:
+        """Parse ``url``; ``ValueError`` naming the problem if malformed."""
+        text = url.strip()
+        scheme_text, sep, rest = text.partition(":")
+        schemes = {"udp": LinkScheme.UDP_IN, "udpin": LinkScheme.UDP_IN, "udpout": LinkScheme.UDP_OUT,
+                   "tcp": LinkScheme.TCP_OUT, "tcpin": LinkScheme.TCP_IN}
+        if sep and scheme_text.lower() in schemes:
+            host, sep2, port_text = rest.rpartition(":")
+            if not sep2 or not port_text.isdigit() or not host:
+                raise ValueError(f"link URL {url!r}: expected {scheme_text}:HOST:PORT")
+            port = int(port_text)
+            if not 0 <= port <= 65535:
+                raise ValueError(f"link URL {url!r}: port {port} out of range 0..65535")
+            return cls(schemes[scheme_text.lower()], host.strip("[]"), port, text)
+        if text.startswith("/") or text.upper().startswith("COM"):
+            for separator in (",", ":"):
+                device, sep3, baud = text.rpartition(separator)
+                if sep3 and baud.isdigit() and device:
+                    return cls(LinkScheme.SERIAL, device, int(baud), text)
+            return cls(LinkScheme.SERIAL, text, 57600, text)
+        raise ValueError(
+            f"link URL {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+            "tcpin:HOST:PORT or a serial device such as /dev/ttyACM0:57600"
+        )
+
+
+class Transport(ABC):
+    """Bytes to and from peers. ``open`` before use, ``close`` when done."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        self.url = url
+        self.on_data: DataCallback = lambda data, peer: None
+
+    @property
+    def default_peer(self) -> Peer | None:
+        """The peer sends go to when no peer has been heard yet (udpout, tcp, serial)."""
+        return None
+
+    @abstractmethod
+    async def open(self) -> None: ...
+
+    @abstractmethod
+    def send(self, data: bytes, peer: Peer) -> None: ...
+
+    @abstractmethod
+    async def close(self) -> None: ...
+
+    @property
+    def local_port(self) -> int | None:
+        """The bound local port for UDP transports (useful with port 0)."""
+        return None
+
+
+class _Datagrams(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self._owner = owner
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self._owner.on_data(data, (addr[0], addr[1]))
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable before a peer is up: not an error for a link.
+        self._owner.send_errors += 1
+
+
+class UdpTransport(Transport):
+    """``udpin`` (bind HOST:PORT) or ``udpout`` (send to HOST:PORT)."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        super().__init__(url)
+        self._transport: asyncio.DatagramTransport | None = None
+        self.send_errors = 0
+
+    @property
+    def default_peer(self) -> Peer | None:
+        return (self.url.host, self.url.port) if self.url.scheme is LinkScheme.UDP_OUT else None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        if self.url.scheme is LinkScheme.UDP_IN:
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagrams(self), local_addr=(self.url.host, self.url.port))
+        else:
+            local_host = "::" if ":" in self.url.host else "0.0.0.0"
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagrams(self), local_addr=(local_host, 0))
+
+    @property
+    def local_port(self) -> int | None:
+        return None if self._transport is None else self._transport.get_extra_info("sockname")[1]
+
+    def send(self, data: bytes, peer: Peer) -> None:
+        if self._transport is not None and not self._transport.is_closing():
+            self._transport.sendto(data, peer)
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+class TcpTransport(Transport):
+    """``tcp`` (connect) or ``tcpin`` (accept clients); each connection is a peer."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        super().__init__(url)
+        self._writers: dict[Peer, asyncio.StreamWriter] = {}
+        self._tasks: set[asyncio.Task] = set()
+        self._server: asyncio.Server | None = None
+
+    @property
+    def default_peer(self) -> Peer | None:
+        return (self.url.host, self.url.port) if self.url.scheme is LinkScheme.TCP_OUT else None
+
+    async def open(self) -> None:
+        if self.url.scheme is LinkScheme.TCP_OUT:
+            reader, writer = await asyncio.open_connection(self.url.host, self.url.port)
+            self._adopt((self.url.host, self.url.port), reader, writer)
+        else:
+            async def accept(reader, writer):
+                addr = writer.get_extra_info("peername")
+                self._adopt((addr[0], addr[1]), reader, writer)
+            self._server = await asyncio.start_server(accept, self.url.host, self.url.port)
+
+    def _adopt(self, peer: Peer, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writers[peer] = writer
+
+        async def pump() -> None:
+            try:
+                while data := await reader.read(4096):
+                    self.on_data(data, peer)
+            finally:
+                self._writers.pop(peer, None)
+                writer.close()
+
+        task = asyncio.get_running_loop().create_task(pump())
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    def send(self, data: bytes, peer: Peer) -> None:
+        writer = self._writers.get(peer)
+        if writer is not None and not writer.is_closing():
+            writer.write(data)
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for task in list(self._tasks):
+            task.cancel()
+        for task in list(self._tasks):
+            with contextlib.suppress(BaseException):
+                await task
+        for writer in list(self._writers.values()):
+            writer.close()
+        self._writers.clear()
+
+
+class SerialTransport(Transport):
+    """A serial device read by a background thread (pyserial)."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        super().__init__(url)
+        self._port = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def default_peer(self) -> Peer | None:
+        return ("serial", self.url.host)
+
+    async def open(self) -> None:
+        import serial  # pyserial, a pymavlink dependency
+
+        loop = asyncio.get_running_loop()
+        self._port = serial.Serial(self.url.host, self.url.port, timeout=0.1)
+        peer = self.default_peer
+
+        def reader() -> None:
+            while not self._stop.is_set():
+                data = self._port.read(4096)
+                if data:
+                    loop.call_soon_threadsafe(self.on_data, data, peer)
+
+        self._thread = threading.Thread(target=reader, name=f"serial {self.url.host}", daemon=True)
+        self._thread.start()
+
+    def send(self, data: bytes, peer: Peer) -> None:
+        if self._port is not None:
+            self._port.write(data)
+
+    async def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self._thread.join, 1.0)
+        if self._port is not None:
+            self._port.close()
+
+
+def make_transport(url: LinkUrl) -> Transport:
+    if url.scheme in (LinkScheme.UDP_IN, LinkScheme.UDP_OUT):
+        return UdpTransport(url)
+    if url.scheme in (LinkScheme.TCP_IN, LinkScheme.TCP_OUT):
+        return TcpTransport(url)
+    return SerialTransport(url)

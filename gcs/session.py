@@ -1,0 +1,360 @@
+"""One MAVLink session per vehicle: heartbeats, commands with acks, streams, link health.
+
+A :class:`VehicleSession` sits between a :class:`~gcs.link.Link` and the
+domain. It filters the link's traffic for one system id, keeps the latest
+message of each type, sends the ground station's heartbeat, runs
+COMMAND_LONG with retries where each wait for COMMAND_ACK is an asyncio
+future with a timeout on the injected (mission-time) clock, requests stream
+rates with MAV_CMD_SET_MESSAGE_INTERVAL, and declares the vehicle lost when
+no HEARTBEAT has arrived for ``heartbeat_timeout_s``.
+
+:func:`discover` waits for autopilots to announce themselves on a set of links.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+from gcs.clock import Clock
+from gcs.link import Link, Message, MessageSpec
+from gcs.link.constants import MavAutopilot, MavCmd, MavComponent, MavModeFlag, MavResult, MavType
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SessionParams:
+    """Timing of a session, in mission seconds (see :mod:`gcs.clock`)."""
+
+    heartbeat_period_s: float = 1.0
+    """Ground-station HEARTBEAT period."""
+    heartbeat_timeout_s: float = 3.0
+    """No vehicle HEARTBEAT for this long: the vehicle is lost."""
+    command_timeout_s: float = 1.0
+    """Wait for a COMMAND_ACK this long per attempt."""
+    command_retries: int = 3
+    """Extra attempts after the first when no ack comes (confirmation field counts them)."""
+    target_compid: int = int(MavComponent.AUTOPILOT1)
+    """Component commands go to (SPEC §7: the autopilot, 1, not 0)."""
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Outcome of one command. ``result`` is None when no ack arrived in any attempt."""
+
+    command: int
+    result: MavResult | None
+    attempts: int
+    result_param2: int = 0
+
+    @property
+    def accepted(self) -> bool:
+        return self.result is MavResult.ACCEPTED
+
+    def describe(self) -> str:
+        name = MavCmd(self.command).name if self.command in MavCmd._value2member_map_ else str(self.command)
+        what = "no ack" if self.result is None else self.result.name
+        return f"{name}: {what} after {self.attempts} attempt(s)"
+
+
+@dataclass(frozen=True)
+class HeartbeatInfo:
+    """What the vehicle's latest HEARTBEAT says."""
+
+    autopilot: int
+    vehicle_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MavModeFlag.SAFETY_ARMED)
+
+    @classmethod
+    def from_message(cls, msg: Message) -> HeartbeatInfo:
+        return cls(msg["autopilot"], msg["type"], msg["base_mode"], msg["custom_mode"], msg["system_status"])
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """Link health of one vehicle at one instant."""
+
+    heartbeat_age_s: float
+    """Mission seconds since the last HEARTBEAT (inf if none)."""
+    rx_messages: int
+    tx_messages: int
+    lost: bool
+
+
+def is_autopilot_heartbeat(msg: Message) -> bool:
+    """True for a HEARTBEAT from a vehicle's autopilot (not a GCS, not a peripheral)."""
+    return (
+        msg.name == "HEARTBEAT"
+        and msg["type"] != MavType.GCS
+        and msg["autopilot"] != MavAutopilot.INVALID
+    )
+
+
+class VehicleSession:
+    """MAVLink session with vehicle ``sysid`` over ``link``.
+
+    Create it, then run :meth:`run` as a task (it sends heartbeats and watches
+    for loss until cancelled). :meth:`close` unsubscribes from the link.
+    """
+
+    def __init__(self, link: Link, sysid: int, clock: Clock, params: SessionParams = SessionParams()) -> None:
+        self.link = link
+        self.sysid = sysid
+        self.clock = clock
+        self.params = params
+        self._latest: dict[str, Message] = {}
+        self._latest_t_s: dict[str, float] = {}
+        self._waiters: list[tuple[str, Callable[[Message], bool], asyncio.Future]] = []
+        self._pending_acks: dict[int, asyncio.Future] = {}
+        self._listeners: list[Callable[[Message], None]] = []
+        self._command_locks: dict[int, asyncio.Lock] = {}
+        self._last_heartbeat_s: float | None = None
+        self.heartbeat: HeartbeatInfo | None = None
+        self.lost = asyncio.Event()
+        self.found = asyncio.Event()
+        self._unsubscribe = link.subscribe(self._on_message)
+
+    def __repr__(self) -> str:
+        return f"VehicleSession(sysid={self.sysid}, {self.link!r})"
+
+    def close(self) -> None:
+        self._unsubscribe()
+        for fut in self._pending_acks.values():
+            fut.cancel()
+        for _, _, fut in self._waiters:
+            fut.cancel()
+
+    # -- receive ----------------------------------------------------------------
+
+    def add_listener(self, listener: Callable[[Message], None]) -> Callable[[], None]:
+        """Call ``listener`` for every message from this vehicle; returns a remover."""
+        self._listeners.append(listener)
+        return lambda: self._listeners.remove(listener) if listener in self._listeners else None
+
+    def _on_message(self, msg: Message) -> None:
+        if msg.src_sysid != self.sysid:
+            return
+        now_s = self.clock.now_s()
+        if msg.name == "HEARTBEAT":
+            if not is_autopilot_heartbeat(msg) or msg.src_compid != self.params.target_compid:
+                return
+            self._last_heartbeat_s = now_s
+            self.heartbeat = HeartbeatInfo.from_message(msg)
+            self.found.set()
+            if self.lost.is_set():
+                log.info("vehicle %d: heartbeat back", self.sysid)
+                self.lost.clear()
+        elif msg.name == "COMMAND_ACK":
+            fut = self._pending_acks.get(msg["command"])
+            if fut is not None and not fut.done():
+                fut.set_result(msg)
+        self._latest[msg.name] = msg
+        self._latest_t_s[msg.name] = now_s
+        if self._waiters:
+            for entry in list(self._waiters):
+                name, predicate, fut = entry
+                if name == msg.name and not fut.done() and predicate(msg):
+                    fut.set_result(msg)
+        for listener in list(self._listeners):
+            listener(msg)
+
+    def latest(self, name: str) -> Message | None:
+        """The most recent message ``name`` from this vehicle, or None."""
+        return self._latest.get(name)
+
+    def age_s(self, name: str) -> float:
+        """Mission seconds since ``name`` last arrived (inf if never)."""
+        t = self._latest_t_s.get(name)
+        return float("inf") if t is None else self.clock.now_s() - t
+
+    async def wait_message(
+        self, name: str, predicate: Callable[[Message], bool] | None = None, *, timeout_s: float
+    ) -> Message:
+        """Wait for the next ``name`` message satisfying ``predicate``.
+
+        Raises ``TimeoutError`` after ``timeout_s`` mission seconds.
+        """
+        fut: asyncio.Future = asyncio.get_running_loop().create_future()
+        entry = (name, predicate or (lambda m: True), fut)
+        self._waiters.append(entry)
+        try:
+            return await asyncio.wait_for(fut, self.clock.wall_s(timeout_s))
+        finally:
+            self._waiters.remove(entry)
+
+    # -- send -------------------------------------------------------------------
+
+    def send(self, spec: MessageSpec) -> bool:
+        """Fire-and-forget: send ``spec`` to this vehicle. False if the link cannot route it yet."""
+        return self.link.send(spec, self.sysid)
+
+    def send_heartbeat(self) -> None:
+        self.send(MessageSpec("HEARTBEAT", {
+            "type": int(MavType.GCS), "autopilot": int(MavAutopilot.INVALID),
+            "base_mode": 0, "custom_mode": 0, "system_status": 4, "mavlink_version": 3,
+        }))
+
+    async def command_long(
+        self,
+        command: MavCmd | int,
+        params: Iterable[float] = (),
+        *,
+        timeout_s: float | None = None,
+        retries: int | None = None,
+    ) -> CommandResult:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK.
+
+        Each attempt waits ``timeout_s`` mission seconds (IN_PROGRESS acks
+        restart the wait); without an ack it is resent, up to ``retries``
+        more times, with ``confirmation`` counting the resends. Never raises on
+        refusal or silence: the outcome is the returned value. One command id
+        is in flight at a time per vehicle (MAVLink command protocol).
+        """
+        command = int(command)
+        timeout_s = self.params.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.params.command_retries if retries is None else retries
+        p = [float(x) for x in params] + [0.0] * 7
+        lock = self._command_locks.setdefault(command, asyncio.Lock())
+        async with lock:
+            attempts = 0
+            for confirmation in range(retries + 1):
+                attempts += 1
+                fut: asyncio.Future = asyncio.get_running_loop().create_future()
+                self._pending_acks[command] = fut
+                self.send(MessageSpec("COMMAND_LONG", {
+                    "target_system": self.sysid, "target_component": self.params.target_compid,
+                    "command": command, "confirmation": min(confirmation, 255),
+                    "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3],
+                    "param5": p[4], "param6": p[5], "param7": p[6],
+                }))
+                try:
+                    ack = await self._await_final_ack(command, fut, timeout_s)
+                except TimeoutError:
+                    continue
+                finally:
+                    self._pending_acks.pop(command, None)
+                return CommandResult(command, _result(ack["result"]), attempts, ack.get("result_param2", 0))
+            return CommandResult(command, None, attempts)
+
+    async def _await_final_ack(self, command: int, fut: asyncio.Future, timeout_s: float) -> Message:
+        while True:
+            ack = await asyncio.wait_for(fut, self.clock.wall_s(timeout_s))
+            if ack["result"] != MavResult.IN_PROGRESS:
+                return ack
+            fut = asyncio.get_running_loop().create_future()
+            self._pending_acks[command] = fut
+
+    async def set_message_interval(self, message_name: str, rate_hz: float) -> CommandResult:
+        """Ask for ``message_name`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL; 0 Hz stops it).
+
+        The interval is in microseconds of the vehicle's (simulated) time.
+        """
+        interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+        return await self.command_long(MavCmd.SET_MESSAGE_INTERVAL, (self.link.message_id(message_name), interval_us))
+
+    async def request_message(self, message_name: str) -> CommandResult:
+        """Ask for one ``message_name`` now (MAV_CMD_REQUEST_MESSAGE)."""
+        return await self.command_long(MavCmd.REQUEST_MESSAGE, (self.link.message_id(message_name),))
+
+    # -- health -----------------------------------------------------------------
+
+    def health(self) -> LinkHealth:
+        age = float("inf") if self._last_heartbeat_s is None else self.clock.now_s() - self._last_heartbeat_s
+        return LinkHealth(age, self.link.rx_count[self.sysid], self.link.tx_count[self.sysid], self.lost.is_set())
+
+    @property
+    def alive(self) -> bool:
+        return self.found.is_set() and not self.lost.is_set()
+
+    async def run(self) -> None:
+        """Send heartbeats and watch for heartbeat loss until cancelled.
+
+        Loss: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` after the
+        first one — sets :attr:`lost` (cleared if heartbeats resume).
+        """
+        period = self.params.heartbeat_period_s
+        watch_s = min(period, self.params.heartbeat_timeout_s / 4.0)
+        next_heartbeat_s = self.clock.now_s()
+        while True:
+            now_s = self.clock.now_s()
+            if now_s >= next_heartbeat_s:
+                self.send_heartbeat()
+                next_heartbeat_s += period * max(1, int((now_s - next_heartbeat_s) // period) + 1)
+            if (
+                self._last_heartbeat_s is not None
+                and not self.lost.is_set()
+                and now_s - self._last_heartbeat_s > self.params.heartbeat_timeout_s
+            ):
+                log.warning("vehicle %d: no heartbeat for %.1f s, lost", self.sysid, now_s - self._last_heartbeat_s)
+                self.lost.set()
+            await self.clock.sleep(watch_s)
+
+
+def _result(value: int) -> MavResult | None:
+    try:
+        return MavResult(value)
+    except ValueError:
+        return MavResult.FAILED
+
+
+async def discover(
+    links: Iterable[Link],
+    clock: Clock,
+    *,
+    expected_sysids: Iterable[int] | None = None,
+    timeout_s: float,
+    on_found: Callable[[int, Link, Message], None] | None = None,
+    hello_period_s: float = 1.0,
+) -> dict[int, tuple[Link, Message]]:
+    """Find autopilots by their HEARTBEATs.
+
+    Returns ``{sysid: (link, heartbeat)}`` once every expected system id has
+    been heard (or, with ``expected_sysids`` None, after ``timeout_s`` with all
+    heard). Never raises on timeout: missing vehicles are simply absent. Sends
+    a GCS heartbeat on links with a default peer every ``hello_period_s`` so
+    autopilots that speak only after hearing us (ArduPilot) start streaming.
+    """
+    links = list(links)
+    expected = None if expected_sysids is None else set(expected_sysids)
+    found: dict[int, tuple[Link, Message]] = {}
+    done = asyncio.get_running_loop().create_future()
+
+    def handler_for(link: Link) -> Callable[[Message], None]:
+        def handle(msg: Message) -> None:
+            if not is_autopilot_heartbeat(msg) or msg.src_compid != MavComponent.AUTOPILOT1:
+                return
+            if msg.src_sysid in found or (expected is not None and msg.src_sysid not in expected):
+                return
+            found[msg.src_sysid] = (link, msg)
+            if on_found is not None:
+                on_found(msg.src_sysid, link, msg)
+            if expected is not None and expected <= set(found) and not done.done():
+                done.set_result(None)
+        return handle
+
+    unsubscribes = [link.subscribe(handler_for(link)) for link in links]
+    hello = MessageSpec("HEARTBEAT", {"type": int(MavType.GCS), "autopilot": int(MavAutopilot.INVALID),
+                                      "system_status": 4, "mavlink_version": 3})
+    try:
+        deadline_s = clock.now_s() + timeout_s
+        while not done.done() and clock.now_s() < deadline_s:
+            for link in links:
+                link.send(hello, 0)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(done), clock.wall_s(min(hello_period_s, deadline_s - clock.now_s())))
+    finally:
+        for unsubscribe in unsubscribes:
+            unsubscribe()
+        if not done.done():
+            done.cancel()
+    return found
