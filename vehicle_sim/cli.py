@@ -13,7 +13,7 @@ import sys
 
 from vehicle_sim.errors import UserError
 
-COMMAND_MODULES: tuple[str, ...] = ("vehicle_sim.commands.demo",)
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def build_parser() -> argparse.ArgumentParser:
