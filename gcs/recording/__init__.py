@@ -1,0 +1,6 @@
+"""Flight recording (SPEC §8): MCAP logs for Foxglove, recovery, reports, tlog export and replay.
+
+Edge package of the ground station: it writes and reads files and handles
+pymavlink message objects; the report's numerical core
+(:mod:`gcs.recording.report`) works on plain numpy arrays.
+"""

@@ -1,0 +1,468 @@
+"""The flight recorder: one MCAP file per ground-station run (SPEC §8).
+
+This is an edge module: it owns a file and accepts pymavlink message
+objects. Everything is written as JSON (message encoding ``json``, schema
+encoding ``jsonschema``) into zstd-compressed, indexed chunks, and the file
+ends with a summary (schemas, channels, statistics, chunk indexes).
+
+Time: every record carries ``log_time`` (= ``publish_time``) in
+nanoseconds since the Unix epoch. Callers pass it explicitly, or the
+injected ``time_ns`` clock (default :func:`time.time_ns`) supplies it.
+
+Crash safety: the chunk in progress lives in memory. It is closed, written
+and handed to the operating system (``flush``, no ``fsync``) whenever
+``flush_interval_s`` has passed on the injected monotonic clock — checked on
+every write and, with ``background_flush=True``, by a daemon thread that
+polls every ``flush_interval_s / 2``. A process killed with SIGKILL
+therefore loses at most ``1.5 * flush_interval_s`` of messages (0.75 s with
+the default 0.5 s); ``gcs recover`` turns such a file into a complete one.
+The chunks are written by :class:`gcs.recording.mcap_writer.McapWriter`
+(explicit chunk boundaries, about twice as fast as ``mcap.writer.Writer``).
+
+Thread safety: all public methods may be called from any thread; writes
+are serialised by one lock.
+"""
+
+from __future__ import annotations
+
+import binascii
+import json
+import logging
+import math
+import operator
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:  # optional: ~5x faster JSON, and it writes NaN/inf as null (what MAVLink channels want)
+    import orjson
+except ImportError:  # pragma: no cover - exercised only without orjson
+    orjson = None
+
+from gcs.recording import foxglove as fx
+from gcs.recording.mcap_writer import McapWriter
+from gcs.recording.schemas import (
+    COORDINATOR_STATE_SCHEMA,
+    COORDINATOR_STATE_SCHEMA_NAME,
+    JSON_MESSAGE_ENCODING,
+    JSON_SCHEMA_ENCODING,
+    MAVLINK_RAW_SCHEMA,
+    MAVLINK_RAW_SCHEMA_NAME,
+    FoxgloveSchema,
+    foxglove_json_schema,
+    mavlink_json_schema_bytes,
+    mavlink_schema_name,
+)
+
+_log = logging.getLogger(__name__)
+
+RAW_TOPIC = "/mavlink/raw"
+TF_TOPIC = "/tf"
+SCENE_TOPIC = "/scene"
+LOG_TOPIC = "/log"
+COORDINATOR_TOPIC = "/coordinator/state"
+# Metadata record written at close with the counters (strings, as MCAP requires).
+COUNTERS_METADATA_NAME = "formation_sitl.counters"
+RUN_METADATA_NAME = "formation_sitl.run"
+PROFILE = ""  # no ROS profile: plain JSON channels
+
+
+class Direction(Enum):
+    """Direction of a MAVLink message as seen by the ground station."""
+
+    RX = "rx"  # received from a vehicle
+    TX = "tx"  # sent to a vehicle
+
+
+_DIRECTION_VALUE = {d: d.value for d in Direction}
+
+
+def mavlink_topic(vehicle_sysid: int, direction: Direction, msg_name: str) -> str:
+    """``/mavlink/<sysid>/<rx|tx>/<MSGNAME>`` (SPEC §8)."""
+    return f"/mavlink/{int(vehicle_sysid)}/{direction.value}/{msg_name}"
+
+
+@dataclass(frozen=True)
+class LinkCounts:
+    """Messages the links themselves saw (counted by the transport, not the recorder)."""
+
+    rx: int
+    """MAVLink messages received by the ground station on all links."""
+    tx: int
+    """MAVLink messages sent by the ground station on all links."""
+
+
+@dataclass(frozen=True)
+class RecorderCounts:
+    """What the recorder has written so far."""
+
+    rx: int
+    """MAVLink messages received (decoded channel written)."""
+    tx: int
+    """MAVLink messages sent (decoded channel written)."""
+    raw: int
+    """Frames written to ``/mavlink/raw`` (rx + tx minus messages without bytes)."""
+    raw_missing: int
+    """MAVLink messages recorded without their bytes (never packed)."""
+    undecoded: int
+    """Frames pymavlink could not decode (BAD_DATA / unknown id): raw only."""
+    other: int
+    """Messages on the non-MAVLink channels (Foxglove, coordinator, custom)."""
+    rejected: int
+    """Non-MAVLink messages refused because they held NaN/inf where JSON has none."""
+    per_vehicle: Mapping[tuple[int, str], int] = field(default_factory=dict)
+    """Recorded MAVLink messages per (vehicle sysid, ``"rx"|"tx"``)."""
+
+    @property
+    def logged(self) -> int:
+        """All MAVLink messages in the log (rx + tx + undecoded)."""
+        return self.rx + self.tx + self.undecoded
+
+
+class _NonFinite(ValueError):
+    pass
+
+
+def _sanitize(value: Any, nan_to_null: bool) -> Any:
+    """JSON-safe copy: NaN/inf -> None (or raise), bytes -> text, numpy -> Python."""
+    if isinstance(value, float):
+        if math.isfinite(value):
+            return value
+        if nan_to_null:
+            return None
+        raise _NonFinite(value)
+    if isinstance(value, str):
+        return value.encode("utf-8", errors="replace").decode("utf-8")  # lone surrogates -> '?'
+    if isinstance(value, (bool, int)) or value is None:
+        return value
+    if isinstance(value, (bytes, bytearray)):
+        return value.split(b"\x00", 1)[0].decode("utf-8", errors="replace")
+    if isinstance(value, np.generic):
+        return _sanitize(value.item(), nan_to_null)
+    if isinstance(value, np.ndarray):
+        return [_sanitize(v, nan_to_null) for v in value.tolist()]
+    if isinstance(value, Mapping):
+        return {str(k): _sanitize(v, nan_to_null) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_sanitize(v, nan_to_null) for v in value]
+    raise TypeError(f"cannot encode {type(value).__name__} as JSON")
+
+
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
+
+
+def _encode_json(obj: Any, nan_to_null: bool) -> bytes:
+    """Compact JSON; NaN/inf become null (``nan_to_null``) or raise :class:`_NonFinite`."""
+    try:
+        text = _JSON.encode(obj)
+    except TypeError:
+        return _JSON.encode(_sanitize(obj, nan_to_null)).encode()
+    # Fast path: a NaN/inf literal can only appear as these tokens (a string
+    # containing them merely sends us down the exact path).
+    if "NaN" in text or "Infinity" in text:
+        text = _JSON.encode(_sanitize(obj, nan_to_null))
+    return text.encode()
+
+
+def _raw_json(frame: bytes, direction: str, vehicle_sysid: int) -> bytes:
+    """The ``/mavlink/raw`` record of one frame; header fields read from the frame itself."""
+    if frame[0] == 0xFD and len(frame) >= 10:  # MAVLink 2
+        seq, sysid, compid = frame[4], frame[5], frame[6]
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    elif len(frame) >= 6:  # MAVLink 1 (0xFE)
+        seq, sysid, compid, msgid = frame[2], frame[3], frame[4], frame[5]
+    else:
+        seq = sysid = compid = msgid = 0
+    return (
+        f'{{"sysid":{sysid},"compid":{compid},"msgid":{msgid},"seq":{seq},'
+        f'"direction":"{direction}","vehicle":{vehicle_sysid},'
+        f'"data_base64":"{binascii.b2a_base64(frame, newline=False).decode("ascii")}"}}'
+    ).encode()
+
+
+class _MavlinkEncoder:
+    """Per message class: the decoded fields as compact JSON, NaN/inf -> null."""
+
+    __slots__ = ("names", "getter")
+
+    def __init__(self, cls: type):
+        self.names = tuple(cls.fieldnames)
+        getter = operator.attrgetter(*self.names)
+        self.getter = getter if len(self.names) > 1 else (lambda m: (getter(m),))
+
+    def __call__(self, msg) -> bytes:
+        fields = dict(zip(self.names, self.getter(msg)))
+        if orjson is None:
+            return _encode_json(fields, True)
+        try:
+            return orjson.dumps(fields)
+        except TypeError:  # bytes, numpy scalars, bad text: take the exact path
+            return orjson.dumps(_sanitize(fields, True))
+
+
+class FlightRecorder:
+    """Writes one MCAP flight log. Use as a context manager or call :meth:`close`.
+
+    ``path``: the file to create (overwritten). ``time_ns``: wall clock for
+    ``log_time`` when a call passes none (ns since the Unix epoch).
+    ``monotonic_s``: clock for the flush timer. ``flush_interval_s``: the
+    longest a written message stays in memory (see the module docstring).
+    ``metadata``: strings stored in a ``formation_sitl.run`` metadata record.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        time_ns: Callable[[], int] = time.time_ns,
+        monotonic_s: Callable[[], float] = time.monotonic,
+        flush_interval_s: float = 0.5,
+        chunk_size_bytes: int = 1 << 20,
+        background_flush: bool = True,
+        metadata: Mapping[str, str] | None = None,
+    ):
+        if not flush_interval_s > 0.0:
+            raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
+        self.path = Path(path)
+        self._time_ns = time_ns
+        self._monotonic_s = monotonic_s
+        self._flush_interval_s = float(flush_interval_s)
+        self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = McapWriter(self._stream, chunk_size=chunk_size_bytes)
+        self._writer.start(profile=PROFILE, library="formation-sitl gcs.recording")
+        self._lock = threading.Lock()
+        self._closed = False
+        self._schemas: dict[str, int] = {}
+        self._topics: dict[str, int] = {}
+        self._mav_channels: dict[tuple[int, Direction, str], int] = {}
+        self._encoders: dict[type, _MavlinkEncoder] = {}
+        self._seq = 0
+        self._n = Counter()
+        self._per_vehicle: Counter = Counter()
+        self._last_flush_s = monotonic_s()
+        self._raw_channel = self._channel(RAW_TOPIC, MAVLINK_RAW_SCHEMA_NAME, MAVLINK_RAW_SCHEMA)
+        if metadata:
+            self._writer.add_metadata(RUN_METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
+        self._stop = threading.Event()
+        self._thread = None
+        if background_flush:
+            self._thread = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+            self._thread.start()
+
+    # ----------------------------------------------------------------- registry
+    def _schema(self, name: str, schema: Mapping[str, Any] | bytes) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            data = schema if isinstance(schema, bytes) else json.dumps(schema, separators=(",", ":")).encode()
+            sid = self._writer.register_schema(name=name, encoding=JSON_SCHEMA_ENCODING, data=data)
+            self._schemas[name] = sid
+        return sid
+
+    def _channel(self, topic: str, schema_name: str, schema: Mapping[str, Any] | bytes,
+                 metadata: Mapping[str, str] | None = None) -> int:
+        cid = self._topics.get(topic)
+        if cid is None:
+            cid = self._writer.register_channel(
+                topic=topic, message_encoding=JSON_MESSAGE_ENCODING,
+                schema_id=self._schema(schema_name, schema), metadata=dict(metadata or {}),
+            )
+            self._topics[topic] = cid
+        return cid
+
+    def _mav_channel(self, vehicle_sysid: int, direction: Direction, msg_name: str) -> int:
+        key = (vehicle_sysid, direction, msg_name)
+        cid = self._mav_channels.get(key)
+        if cid is None:
+            cid = self._channel(
+                mavlink_topic(vehicle_sysid, direction, msg_name), mavlink_schema_name(msg_name),
+                mavlink_json_schema_bytes(msg_name),
+                {"sysid": str(vehicle_sysid), "direction": direction.value, "msgname": msg_name},
+            )
+            self._mav_channels[key] = cid
+        return cid
+
+    # ------------------------------------------------------------------- writes
+    def _add(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
+        # Caller holds the lock.
+        if self._closed:
+            raise RuntimeError(f"flight recorder {self.path} is closed")
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        self._writer.add_message(channel_id, log_time_ns, data, log_time_ns, self._seq)
+
+    def _maybe_flush(self) -> None:
+        # Caller holds the lock.
+        now = self._monotonic_s()
+        if now - self._last_flush_s >= self._flush_interval_s:
+            self._writer.flush()
+            self._last_flush_s = now
+
+    def record_mavlink(self, direction: Direction, vehicle_sysid: int, msg, log_time_ns: int | None = None) -> None:
+        """Record one MAVLink message (a pymavlink ``MAVLink_message``) in or out.
+
+        ``vehicle_sysid``: the vehicle it came from (rx) or went to (tx).
+        Writes the decoded fields on ``/mavlink/<sysid>/<rx|tx>/<MSGNAME>``
+        and the exact frame on ``/mavlink/raw`` (when the message has bytes:
+        received, or sent after packing). Frames pymavlink could not decode
+        go to ``/mavlink/raw`` only. Non-blocking apart from the file write.
+        """
+        t = self._time_ns() if log_time_ns is None else int(log_time_ns)
+        sysid = int(vehicle_sysid)
+        dv = _DIRECTION_VALUE[direction]
+        name = msg._type
+        decodable = name != "BAD_DATA" and not name.startswith("UNKNOWN_")
+        if decodable:
+            enc = self._encoders.get(type(msg))
+            if enc is None:
+                enc = self._encoders[type(msg)] = _MavlinkEncoder(type(msg))
+            data = enc(msg)
+        buf = msg.get_msgbuf()
+        raw = _raw_json(bytes(buf), dv, sysid) if buf else None
+        with self._lock:
+            if decodable:
+                self._add(self._mav_channel(sysid, direction, name), t, data)
+                self._n[dv] += 1
+                self._per_vehicle[(sysid, dv)] += 1
+            else:
+                self._n["undecoded"] += 1
+            if raw is not None:
+                self._add(self._raw_channel, t, raw)
+                self._n["raw"] += 1
+            elif decodable:
+                self._n["raw_missing"] += 1
+            self._maybe_flush()
+
+    def record_json(self, topic: str, schema_name: str, schema: Mapping[str, Any], payload: Mapping[str, Any],
+                    log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:
+        """Record ``payload`` on a JSON channel ``topic`` with a JSON ``schema`` named ``schema_name``.
+
+        The channel and schema are created on first use (later schemas for
+        the same name/topic are ignored). Returns False, and writes nothing,
+        if the payload holds NaN/inf (JSON has no such numbers).
+        """
+        t = self._time_ns() if log_time_ns is None else int(log_time_ns)
+        try:
+            data = _encode_json(payload, False)
+        except _NonFinite:
+            with self._lock:
+                self._n["rejected"] += 1
+            _log.warning("not recording a message on %s: it holds NaN or inf", topic)
+            return False
+        with self._lock:
+            self._add(self._channel(topic, schema_name, schema, metadata), t, data)
+            self._n["other"] += 1
+            self._maybe_flush()
+        return True
+
+    def record_foxglove(self, schema: FoxgloveSchema, topic: str, payload: Mapping[str, Any],
+                        log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:
+        """Record a message laid out per the official Foxglove ``schema`` on ``topic``."""
+        return self.record_json(topic, schema.value, foxglove_json_schema(schema), payload, log_time_ns, metadata)
+
+    # -------------------------------------------------------- Foxglove helpers
+    def record_vehicle_poses(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
+                             quat_wxyz: np.ndarray) -> None:
+        """``/tf`` (world -> vehicle<sysid>) and ``/vehicle<sysid>/pose``; (n, 3) world ENU m, (n, 4) wxyz."""
+        pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
+        quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
+        self.record_foxglove(FoxgloveSchema.FRAME_TRANSFORMS, TF_TOPIC,
+                             fx.frame_transforms(log_time_ns, sysids, pos, quat), log_time_ns)
+        for i, s in enumerate(sysids):
+            self.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, fx.vehicle_topic(s, "pose"),
+                                 fx.pose_in_frame(log_time_ns, pos[i], quat[i]), log_time_ns, {"sysid": str(int(s))})
+
+    def record_references(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
+                          quat_wxyz: np.ndarray) -> None:
+        """``/vehicle<sysid>/reference``: what each vehicle is commanded to track (world ENU)."""
+        pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
+        quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
+        for i, s in enumerate(sysids):
+            self.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, fx.vehicle_topic(s, "reference"),
+                                 fx.pose_in_frame(log_time_ns, pos[i], quat[i]), log_time_ns, {"sysid": str(int(s))})
+
+    def record_location(self, log_time_ns: int, sysid: int, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """``/vehicle<sysid>/location`` (foxglove.LocationFix for the Map panel)."""
+        self.record_foxglove(FoxgloveSchema.LOCATION_FIX, fx.vehicle_topic(sysid, "location"),
+                             fx.location_fix(log_time_ns, lat_deg, lon_deg, alt_m, sysid), log_time_ns,
+                             {"sysid": str(int(sysid))})
+
+    def record_scene(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray,
+                     **scene: Any) -> None:
+        """``/scene``; keyword arguments as :func:`gcs.recording.foxglove.scene_update`."""
+        self.record_foxglove(FoxgloveSchema.SCENE_UPDATE, SCENE_TOPIC,
+                             fx.scene_update(log_time_ns, sysids, pos_enu_m, quat_wxyz, **scene), log_time_ns)
+
+    def record_log(self, log_time_ns: int, level: fx.LogLevel, message: str, name: str = "gcs") -> None:
+        """``/log``: a ground-station event or a vehicle's STATUSTEXT (``name="vehicle<sysid>"``)."""
+        self.record_foxglove(FoxgloveSchema.LOG, LOG_TOPIC, fx.log_entry(log_time_ns, level, message, name),
+                             log_time_ns)
+
+    def record_coordinator_state(self, log_time_ns: int, stage: str, k_coord: float | None,
+                                 sysids: Sequence[int], d_c_m: np.ndarray) -> None:
+        """``/coordinator/state`` (formation_sitl.CoordinatorState)."""
+        self.record_json(COORDINATOR_TOPIC, COORDINATOR_STATE_SCHEMA_NAME, COORDINATOR_STATE_SCHEMA,
+                         fx.coordinator_state(log_time_ns, stage, k_coord, sysids, d_c_m), log_time_ns)
+
+    # -------------------------------------------------------------- lifecycle
+    def counts(self) -> RecorderCounts:
+        """A snapshot of the counters."""
+        with self._lock:
+            n = dict(self._n)
+            per = dict(self._per_vehicle)
+        return RecorderCounts(
+            rx=n.get("rx", 0), tx=n.get("tx", 0), raw=n.get("raw", 0), raw_missing=n.get("raw_missing", 0),
+            undecoded=n.get("undecoded", 0), other=n.get("other", 0), rejected=n.get("rejected", 0),
+            per_vehicle=per,
+        )
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS now."""
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
+                self._last_flush_s = self._monotonic_s()
+
+    def _flush_loop(self) -> None:
+        period = self._flush_interval_s / 2.0
+        while not self._stop.wait(period):
+            with self._lock:
+                if self._closed:
+                    return
+                self._maybe_flush()
+
+    def close(self, link_counts: LinkCounts | None = None) -> RecorderCounts:
+        """Write the counters (and the links' own counts), the summary and the footer; close the file.
+
+        Idempotent. Returns the final counters.
+        """
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        counts = self.counts()
+        with self._lock:
+            if self._closed:
+                return counts
+            meta = {
+                "recorded_rx": str(counts.rx), "recorded_tx": str(counts.tx), "raw": str(counts.raw),
+                "raw_missing": str(counts.raw_missing), "undecoded": str(counts.undecoded),
+                "other": str(counts.other), "rejected": str(counts.rejected),
+            }
+            if link_counts is not None:
+                meta.update(link_rx=str(int(link_counts.rx)), link_tx=str(int(link_counts.tx)))
+            self._writer.add_metadata(COUNTERS_METADATA_NAME, meta)
+            self._writer.finish()
+            self._stream.close()
+            self._closed = True
+        return counts
+
+    def __enter__(self) -> FlightRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

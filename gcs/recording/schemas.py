@@ -1,0 +1,203 @@
+"""JSON Schemas for the recording (SPEC §8).
+
+Three families:
+
+* ``mavlink.<MSGNAME>``: generated from pymavlink's message definitions
+  (field names, C types, array lengths, units, enums) of the
+  ``ardupilotmega`` dialect, which includes ``common``. One schema per
+  message type; generated once per process and cached.
+* ``foxglove.*``: the official Foxglove JSON schemas, vendored verbatim in
+  ``foxglove_schemas/`` (see the README there).
+* ``formation_sitl.*``: this project's own channels (raw MAVLink frames,
+  coordinator state).
+
+This module is at the recording edge and may import pymavlink.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from enum import Enum
+from importlib import resources
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink_dialect
+
+JSON_SCHEMA_ENCODING = "jsonschema"
+JSON_MESSAGE_ENCODING = "json"
+
+# Inclusive value ranges of MAVLink's integer C types.
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    "uint8_t": (0, 2**8 - 1),
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint64_t": (0, 2**64 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    # MAVLink's uint8_t_mavlink_version (HEARTBEAT.mavlink_version) is a uint8.
+    "uint8_t_mavlink_version": (0, 2**8 - 1),
+}
+_FLOAT_TYPES = frozenset({"float", "double"})
+
+
+class FoxgloveSchema(Enum):
+    """Official Foxglove schema names used by the recorder (value = schema name)."""
+
+    FRAME_TRANSFORMS = "foxglove.FrameTransforms"
+    POSE_IN_FRAME = "foxglove.PoseInFrame"
+    LOCATION_FIX = "foxglove.LocationFix"
+    SCENE_UPDATE = "foxglove.SceneUpdate"
+    LOG = "foxglove.Log"
+
+
+MAVLINK_RAW_SCHEMA_NAME = "formation_sitl.MavlinkRaw"
+COORDINATOR_STATE_SCHEMA_NAME = "formation_sitl.CoordinatorState"
+
+
+def mavlink_schema_name(msg_name: str) -> str:
+    """``mavlink.<MSGNAME>`` (SPEC §8)."""
+    return f"mavlink.{msg_name}"
+
+
+def mavlink_message_class(msg_name: str) -> type:
+    """The pymavlink class of message ``msg_name`` (e.g. ``"ATTITUDE"``).
+
+    Raises ``KeyError`` naming the message if the dialect does not define it.
+    """
+    cls = _classes_by_name().get(msg_name)
+    if cls is None:
+        raise KeyError(f"MAVLink message {msg_name!r} is not defined in the ardupilotmega/common dialect")
+    return cls
+
+
+@functools.cache
+def _classes_by_name() -> dict[str, type]:
+    return {cls.msgname: cls for cls in mavlink_dialect.mavlink_map.values()}
+
+
+def _field_schema(ctype: str, array_length: int, unit: str, enum: str) -> dict[str, Any]:
+    notes = []
+    if unit:
+        notes.append(f"unit: {unit}")
+    if enum:
+        notes.append(f"enum: {enum}")
+    notes.append(f"MAVLink type: {ctype}" + (f"[{array_length}]" if array_length else ""))
+    description = "; ".join(notes)
+    if ctype == "char":
+        # pymavlink decodes char arrays as (NUL-stripped) text.
+        return {"type": "string", "maxLength": max(array_length, 1), "description": description}
+    if ctype in _FLOAT_TYPES:
+        element: dict[str, Any] = {"type": ["number", "null"]}  # NaN / inf are logged as null
+    elif ctype in _INT_RANGES:
+        lo, hi = _INT_RANGES[ctype]
+        element = {"type": "integer", "minimum": lo, "maximum": hi}
+    else:  # pragma: no cover - guards against a future pymavlink type
+        raise ValueError(f"unknown MAVLink field type {ctype!r}")
+    if array_length:
+        return {
+            "type": "array",
+            "items": element,
+            "minItems": array_length,
+            "maxItems": array_length,
+            "description": description,
+        }
+    return {**element, "description": description}
+
+
+@functools.cache
+def mavlink_json_schema(msg_name: str) -> dict[str, Any]:
+    """JSON Schema (draft 2020-12) for the decoded JSON of MAVLink message ``msg_name``.
+
+    Properties are the message's fields in wire-definition order (including
+    MAVLink 2 extension fields); all are required and no others are allowed.
+    Cached: callers must not mutate the returned dict.
+    """
+    cls = mavlink_message_class(msg_name)
+    units = getattr(cls, "fieldunits_by_name", {}) or {}
+    enums = getattr(cls, "fieldenums_by_name", {}) or {}
+    properties = {
+        name: _field_schema(ctype, length, units.get(name, ""), enums.get(name, ""))
+        for name, ctype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths)
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": mavlink_schema_name(msg_name),
+        "description": f"MAVLink message {msg_name} (id {cls.id}) decoded by pymavlink",
+        "type": "object",
+        "properties": properties,
+        "required": list(cls.fieldnames),
+        "additionalProperties": False,
+    }
+
+
+@functools.cache
+def mavlink_json_schema_bytes(msg_name: str) -> bytes:
+    """:func:`mavlink_json_schema` serialised (the MCAP schema record's data)."""
+    return json.dumps(mavlink_json_schema(msg_name), separators=(",", ":")).encode()
+
+
+@functools.cache
+def foxglove_json_schema(schema: FoxgloveSchema) -> dict[str, Any]:
+    """The vendored official Foxglove JSON schema (cached; do not mutate)."""
+    file_name = schema.value.split(".", 1)[1] + ".json"
+    text = resources.files("gcs.recording").joinpath("foxglove_schemas", file_name).read_text("utf-8")
+    return json.loads(text)
+
+
+_TIME = {
+    "type": "object",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+    "required": ["sec", "nsec"],
+}
+
+MAVLINK_RAW_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": MAVLINK_RAW_SCHEMA_NAME,
+    "description": "One MAVLink frame exactly as it crossed the link (SPEC §8)",
+    "type": "object",
+    "properties": {
+        "sysid": {"type": "integer", "minimum": 0, "maximum": 255, "description": "sender system id"},
+        "compid": {"type": "integer", "minimum": 0, "maximum": 255, "description": "sender component id"},
+        "msgid": {"type": "integer", "minimum": 0, "maximum": 2**24 - 1},
+        "seq": {"type": "integer", "minimum": 0, "maximum": 255},
+        "direction": {"enum": ["rx", "tx"], "description": "rx: received by the ground station; tx: sent"},
+        "vehicle": {"type": "integer", "minimum": 0, "maximum": 255,
+                    "description": "system id of the vehicle this frame came from (rx) or went to (tx)"},
+        "data_base64": {"type": "string", "contentEncoding": "base64", "description": "the whole frame"},
+    },
+    "required": ["sysid", "compid", "msgid", "seq", "direction", "vehicle", "data_base64"],
+    "additionalProperties": False,
+}
+
+COORDINATOR_STATE_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": COORDINATOR_STATE_SCHEMA_NAME,
+    "description": "Virtual-structure coordinator state (SPEC §8)",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "stage": {"type": "string", "description": "mission/coordinator stage name"},
+        "k_coord": {"type": ["number", "null"], "description": "coordination gain k_coord"},
+        "vehicles": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "sysid": {"type": "integer", "minimum": 0, "maximum": 255},
+                    "d_c_m": {"type": ["number", "null"], "description": "coordination error d_c, m"},
+                },
+                "required": ["sysid", "d_c_m"],
+                "additionalProperties": False,
+            },
+        },
+        "max_d_c_m": {"type": ["number", "null"], "description": "max over vehicles of d_c, m"},
+    },
+    "required": ["timestamp", "stage", "k_coord", "vehicles", "max_d_c_m"],
+    "additionalProperties": False,
+}
