@@ -115,7 +115,7 @@ class VehicleSession:
         self._latest: dict[str, Message] = {}
         self._latest_t_s: dict[str, float] = {}
         self._waiters: list[tuple[str, Callable[[Message], bool], asyncio.Future]] = []
-        self._pending_acks: dict[int, asyncio.Future] = {}
+        self._pending_acks: dict[int, asyncio.Queue[Message]] = {}
         self._listeners: list[Callable[[Message], None]] = []
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._last_heartbeat_s: float | None = None
@@ -129,8 +129,6 @@ class VehicleSession:
 
     def close(self) -> None:
         self._unsubscribe()
-        for fut in self._pending_acks.values():
-            fut.cancel()
         for _, _, fut in self._waiters:
             fut.cancel()
 
@@ -155,9 +153,9 @@ class VehicleSession:
                 log.info("vehicle %d: heartbeat back", self.sysid)
                 self.lost.clear()
         elif msg.name == "COMMAND_ACK":
-            fut = self._pending_acks.get(msg["command"])
-            if fut is not None and not fut.done():
-                fut.set_result(msg)
+            acks = self._pending_acks.get(msg["command"])
+            if acks is not None:
+                acks.put_nowait(msg)
         self._latest[msg.name] = msg
         self._latest_t_s[msg.name] = now_s
         if self._waiters:
@@ -226,33 +224,30 @@ class VehicleSession:
         p = [float(x) for x in params] + [0.0] * 7
         lock = self._command_locks.setdefault(command, asyncio.Lock())
         async with lock:
-            attempts = 0
-            for confirmation in range(retries + 1):
-                attempts += 1
-                fut: asyncio.Future = asyncio.get_running_loop().create_future()
-                self._pending_acks[command] = fut
-                self.send(MessageSpec("COMMAND_LONG", {
-                    "target_system": self.sysid, "target_component": self.params.target_compid,
-                    "command": command, "confirmation": min(confirmation, 255),
-                    "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3],
-                    "param5": p[4], "param6": p[5], "param7": p[6],
-                }))
-                try:
-                    ack = await self._await_final_ack(command, fut, timeout_s)
-                except TimeoutError:
-                    continue
-                finally:
-                    self._pending_acks.pop(command, None)
-                return CommandResult(command, _result(ack["result"]), attempts, ack.get("result_param2", 0))
-            return CommandResult(command, None, attempts)
+            acks: asyncio.Queue[Message] = asyncio.Queue()  # a late ack to an earlier attempt still counts
+            self._pending_acks[command] = acks
+            try:
+                for attempt in range(1, retries + 2):
+                    self.send(MessageSpec("COMMAND_LONG", {
+                        "target_system": self.sysid, "target_component": self.params.target_compid,
+                        "command": command, "confirmation": min(attempt - 1, 255),
+                        "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3],
+                        "param5": p[4], "param6": p[5], "param7": p[6],
+                    }))
+                    try:
+                        ack = await self._await_final_ack(acks, timeout_s)
+                    except TimeoutError:
+                        continue
+                    return CommandResult(command, _result(ack["result"]), attempt, ack.get("result_param2", 0))
+                return CommandResult(command, None, retries + 1)
+            finally:
+                self._pending_acks.pop(command, None)
 
-    async def _await_final_ack(self, command: int, fut: asyncio.Future, timeout_s: float) -> Message:
+    async def _await_final_ack(self, acks: asyncio.Queue[Message], timeout_s: float) -> Message:
         while True:
-            ack = await asyncio.wait_for(fut, self.clock.wall_s(timeout_s))
+            ack = await asyncio.wait_for(acks.get(), self.clock.wall_s(timeout_s))
             if ack["result"] != MavResult.IN_PROGRESS:
                 return ack
-            fut = asyncio.get_running_loop().create_future()
-            self._pending_acks[command] = fut
 
     async def set_message_interval(self, message_name: str, rate_hz: float) -> CommandResult:
         """Ask for ``message_name`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL; 0 Hz stops it).

@@ -26,7 +26,9 @@ class MavResult(IntEnum):
     UNSUPPORTED = 3
     FAILED = 4
     IN_PROGRESS = 5
-    CANCELLED = 6
+    CANCELLED = 6  # common.xml; pymavlink's bundled XML may predate it
+    COMMAND_LONG_ONLY = 7
+    COMMAND_INT_ONLY = 8
 
 
 class MavAutopilot(IntEnum):

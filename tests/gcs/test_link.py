@@ -1,0 +1,155 @@
+"""Link layer: URLs, per-peer codec, routing by system id, recorder counts."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.link import Link, LinkScheme, LinkUrl, MessageSpec
+from gcs.link import constants as c
+from gcs.link.codec import MavCodec, message_id
+
+
+def test_url_schemes_parse_like_mavutil():
+    assert LinkUrl.parse("udpin:0.0.0.0:14540") == LinkUrl(LinkScheme.UDP_IN, "0.0.0.0", 14540, "udpin:0.0.0.0:14540")
+    assert LinkUrl.parse("udp:127.0.0.1:14550").scheme is LinkScheme.UDP_IN
+    assert LinkUrl.parse("udpout:127.0.0.1:14541").scheme is LinkScheme.UDP_OUT
+    assert LinkUrl.parse("tcp:127.0.0.1:5760").port == 5760
+    serial = LinkUrl.parse("/dev/ttyACM0:57600")
+    assert (serial.scheme, serial.host, serial.port) == (LinkScheme.SERIAL, "/dev/ttyACM0", 57600)
+    assert LinkUrl.parse("/dev/ttyUSB0,921600").port == 921600
+
+
+@pytest.mark.parametrize("bad", ["udpin:14540", "udpout:host:notaport", "udpin:h:70000", "bogus"])
+def test_bad_urls_say_what_is_expected(bad):
+    with pytest.raises(ValueError, match="link URL"):
+        LinkUrl.parse(bad)
+
+
+def test_constants_match_pymavlink():
+    assert c.MavCmd.COMPONENT_ARM_DISARM == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    assert c.MavCmd.DO_SET_MODE == mavlink.MAV_CMD_DO_SET_MODE
+    assert c.MavCmd.NAV_TAKEOFF == mavlink.MAV_CMD_NAV_TAKEOFF
+    assert c.MavCmd.NAV_LAND == mavlink.MAV_CMD_NAV_LAND
+    assert c.MavCmd.SET_MESSAGE_INTERVAL == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert c.MavCmd.REQUEST_MESSAGE == mavlink.MAV_CMD_REQUEST_MESSAGE
+    for r in set(c.MavResult) - {c.MavResult.CANCELLED}:
+        assert r == getattr(mavlink, f"MAV_RESULT_{r.name}")
+    assert c.MavAutopilot.PX4 == mavlink.MAV_AUTOPILOT_PX4
+    assert c.MavAutopilot.ARDUPILOTMEGA == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert c.MavType.GCS == mavlink.MAV_TYPE_GCS
+    assert c.MavModeFlag.SAFETY_ARMED == mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert c.MavFrame.LOCAL_NED == mavlink.MAV_FRAME_LOCAL_NED
+    for s in c.MavLandedState:
+        assert s == getattr(mavlink, f"MAV_LANDED_STATE_{s.name}")
+
+
+f32 = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, width=32)
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=f32, y=f32, z=f32, yaw=f32, mask=st.integers(0, 0xFFFF), split=st.integers(1, 60))
+def test_codec_round_trip_survives_any_packet_split(x, y, z, yaw, mask, split):
+    tx, rx = MavCodec(255, 190), MavCodec(1, 1)
+    spec = MessageSpec("SET_POSITION_TARGET_LOCAL_NED",
+                       {"target_system": 1, "target_component": 1, "coordinate_frame": 1, "type_mask": mask,
+                        "x": x, "y": y, "z": z, "yaw": yaw})
+    _, data = tx.encode(spec)
+    got = list(rx.decode(data[:split])) + list(rx.decode(data[split:]))
+    assert len(got) == 1
+    msg = got[0].message
+    assert (msg.name, msg.src_sysid, msg.src_compid) == ("SET_POSITION_TARGET_LOCAL_NED", 255, 190)
+    assert (msg["x"], msg["y"], msg["z"], msg["yaw"], msg["type_mask"]) == (x, y, z, yaw, mask)
+    assert msg["vx"] == 0.0  # omitted fields are zero
+
+
+def test_codec_counts_garbage_and_rejects_unknown_fields():
+    tx, rx = MavCodec(255, 190), MavCodec(1, 1)
+    _, data = tx.encode(MessageSpec("STATUSTEXT", {"severity": 2, "text": "PreArm: Need Position Estimate"}))
+    corrupted = bytearray(data)
+    corrupted[12] ^= 0xFF
+    assert list(rx.decode(bytes(corrupted))) == []
+    assert rx.bad_packets == 1
+    (ok,) = rx.decode(data)
+    assert ok.message["text"] == "PreArm: Need Position Estimate"
+    with pytest.raises(ValueError, match="no field"):
+        tx.encode(MessageSpec("HEARTBEAT", {"altitude": 3}))
+    with pytest.raises(ValueError, match="unknown MAVLink message"):
+        message_id("NOT_A_MESSAGE")
+
+
+def test_sequence_numbers_are_per_peer():
+    a, b = MavCodec(255, 190), MavCodec(255, 190)
+    seqs_a = [a.encode(MessageSpec("HEARTBEAT"))[1][4] for _ in range(3)]
+    seq_b = b.encode(MessageSpec("HEARTBEAT"))[1][4]
+    assert seqs_a == [0, 1, 2]
+    assert seq_b == 0
+
+
+class CountingRecorder:
+    def __init__(self) -> None:
+        self.rows = []
+
+    def record_mavlink(self, direction, vehicle_sysid, msg, log_time_ns):
+        self.rows.append((direction, vehicle_sysid, msg.get_type(), log_time_ns))
+
+
+async def _wait(predicate, timeout_s=2.0):
+    for _ in range(int(timeout_s / 0.01)):
+        if predicate():
+            return True
+        await asyncio.sleep(0.01)
+    return predicate()
+
+
+def test_shared_link_routes_each_sysid_to_its_own_peer_and_records_every_message():
+    async def scenario():
+        recorder = CountingRecorder()
+        gcs = Link("udpin:127.0.0.1:0", recorder=recorder)
+        await gcs.open()
+        port = gcs.local_port
+        vehicles = [Link(f"udpout:127.0.0.1:{port}", own_sysid=s, own_compid=1) for s in (3, 7)]
+        got = {3: [], 7: []}
+        try:
+            for v in vehicles:
+                await v.open()
+                v.subscribe(lambda m, v=v: got[v.own_sysid].append(m))
+                v.send(MessageSpec("HEARTBEAT", {"type": 2, "autopilot": 12, "mavlink_version": 3}), 255)
+            assert await _wait(lambda: gcs.known_sysids == {3, 7})
+            for _ in range(4):
+                gcs.send(MessageSpec("COMMAND_LONG", {"target_system": 7, "command": 400}), 7)
+            gcs.send(MessageSpec("COMMAND_LONG", {"target_system": 3, "command": 176}), 3)
+            assert await _wait(lambda: len(got[7]) == 4 and len(got[3]) == 1)
+            await asyncio.sleep(0.05)
+            return recorder, gcs, got
+        finally:
+            for v in vehicles:
+                await v.close()
+            await gcs.close()
+
+    recorder, gcs, got = asyncio.run(scenario())
+    assert [m["target_system"] for m in got[7]] == [7] * 4
+    assert got[3][0]["command"] == 176
+    assert gcs.rx_count == {3: 1, 7: 1}
+    assert gcs.tx_count == {7: 4, 3: 1}
+    rx_rows = [r for r in recorder.rows if r[0] == "rx"]
+    tx_rows = [r for r in recorder.rows if r[0] == "tx"]
+    assert sorted(r[1] for r in rx_rows) == [3, 7]
+    assert sorted(r[1] for r in tx_rows) == [3, 7, 7, 7, 7]
+    assert all(r[3] > 0 for r in recorder.rows)
+
+
+def test_send_without_any_peer_is_counted_not_raised():
+    async def scenario():
+        gcs = Link("udpin:127.0.0.1:0")
+        async with gcs:
+            return gcs.send(MessageSpec("HEARTBEAT"), 1), gcs.unroutable
+
+    sent, unroutable = asyncio.run(scenario())
+    assert sent is False and unroutable == 1
+    assert math.isfinite(float(unroutable))

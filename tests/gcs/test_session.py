@@ -1,0 +1,130 @@
+"""Vehicle sessions against scripted pymavlink peers: acks, retries, timeouts, discovery, loss."""
+
+from __future__ import annotations
+
+import asyncio
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.clock import ScaledClock
+from gcs.link import Link
+from gcs.link.constants import MavCmd, MavResult
+from gcs.session import SessionParams, VehicleSession, discover
+from tests.gcs.fake_autopilot import FakeAutopilot, FakeConfig
+
+# Mission time runs 10x wall time: 1 mission-second timeouts take 0.1 s.
+SPEEDUP = 10.0
+
+
+async def _with_fake(config: FakeConfig, body, params: SessionParams = SessionParams()):
+    clock = ScaledClock(SPEEDUP)
+    link = Link("udpin:127.0.0.1:0")
+    await link.open()
+    fake = await FakeAutopilot(config, link.local_port).start()
+    session = VehicleSession(link, config.sysid, clock, params)
+    try:
+        async with asyncio.TaskGroup() as tg:
+            runner = tg.create_task(session.run())
+            await asyncio.wait_for(session.found.wait(), 2.0)
+            try:
+                return await body(session, fake, clock)
+            finally:
+                runner.cancel()
+    finally:
+        session.close()
+        await fake.stop()
+        await link.close()
+
+
+def test_command_is_retried_with_confirmation_until_acked():
+    async def body(session, fake, clock):
+        return await session.command_long(MavCmd.COMPONENT_ARM_DISARM, (1.0,), timeout_s=0.5, retries=3), fake
+
+    result, fake = asyncio.run(_with_fake(FakeConfig(ignore_first_commands=2), body))
+    assert result.result is MavResult.ACCEPTED and result.accepted
+    assert result.attempts == 3
+    arm = [cmd for cmd in fake.log.commands if cmd[0] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert [cmd[1] for cmd in arm] == [0, 1, 2]
+    assert fake.armed
+
+
+def test_silence_gives_a_no_ack_result_after_all_attempts():
+    async def body(session, fake, clock):
+        start = clock.now_s()
+        result = await session.command_long(MavCmd.DO_SET_MODE, (1.0, 6.0), timeout_s=0.5, retries=2)
+        return result, clock.now_s() - start, len(fake.log.commands)
+
+    result, elapsed_s, sent = asyncio.run(_with_fake(FakeConfig(never_ack=True), body))
+    assert result.result is None and not result.accepted
+    assert result.attempts == 3 and sent == 3
+    assert elapsed_s >= 1.5  # three 0.5 s waits on the mission clock
+    assert "no ack" in result.describe()
+
+
+def test_in_progress_ack_keeps_waiting_for_the_final_one():
+    async def body(session, fake, clock):
+        return await session.command_long(MavCmd.SET_MESSAGE_INTERVAL, (33.0, 1e5), timeout_s=0.5, retries=0)
+
+    result = asyncio.run(_with_fake(FakeConfig(in_progress_first=True), body))
+    assert result.result is MavResult.ACCEPTED and result.attempts == 1
+
+
+def test_set_message_interval_sends_id_and_microseconds():
+    async def body(session, fake, clock):
+        await session.set_message_interval("LOCAL_POSITION_NED", 50.0)
+        return fake.log.commands[-1]
+
+    command, _, params = asyncio.run(_with_fake(FakeConfig(), body))
+    assert command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert params[0] == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    assert params[1] == 20000.0
+
+
+def test_heartbeat_loss_is_detected_and_cleared_when_heartbeats_resume():
+    params = SessionParams(heartbeat_timeout_s=2.0)
+
+    async def body(session, fake, clock):
+        assert session.alive
+        fake.heartbeats_on = False
+        await asyncio.wait_for(session.lost.wait(), 2.0)
+        lost_health = session.health()
+        fake.heartbeats_on = True
+        for _ in range(100):
+            if not session.lost.is_set():
+                break
+            await asyncio.sleep(0.01)
+        return lost_health, session.alive, fake.log.gcs_heartbeats
+
+    lost_health, alive_again, gcs_heartbeats = asyncio.run(_with_fake(FakeConfig(), body, params))
+    assert lost_health.lost and lost_health.heartbeat_age_s > 2.0
+    assert alive_again
+    assert gcs_heartbeats >= 2  # the session kept sending its own heartbeat (1 Hz mission time)
+
+
+def test_discovery_finds_expected_autopilots_on_a_shared_link_and_ignores_other_gcs():
+    async def scenario():
+        clock = ScaledClock(SPEEDUP)
+        link = Link("udpin:127.0.0.1:0")
+        await link.open()
+        fakes = [await FakeAutopilot(FakeConfig(sysid=s, autopilot=a), link.local_port).start()
+                 for s, a in ((3, mavlink.MAV_AUTOPILOT_PX4), (7, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))]
+        other_gcs = Link(f"udpout:127.0.0.1:{link.local_port}", own_sysid=254, own_compid=190)
+        await other_gcs.open()
+        try:
+            from gcs.link import MessageSpec
+            for _ in range(3):
+                other_gcs.send(MessageSpec("HEARTBEAT", {"type": 6, "autopilot": 8}), 0)
+            found = await discover([link], clock, expected_sysids={3, 7}, timeout_s=10.0)
+            partial = await discover([link], clock, expected_sysids={3, 9}, timeout_s=1.0)
+            return found, partial
+        finally:
+            for f in fakes:
+                await f.stop()
+            await other_gcs.close()
+            await link.close()
+
+    found, partial = asyncio.run(scenario())
+    assert set(found) == {3, 7}
+    assert found[3][1]["autopilot"] == mavlink.MAV_AUTOPILOT_PX4
+    assert found[7][1]["autopilot"] == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert set(partial) == {3}  # 9 never answers: absent, not an exception
