@@ -1,0 +1,373 @@
+"""Multi-rate simulation of n quadrotors with their onboard controllers (SPEC §2-§4).
+
+:class:`VehicleBatch` is a pure stepping core: no clock, no I/O. Each call to
+:meth:`VehicleBatch.step` advances simulated time by whole physics steps:
+
+* physics (``dynamics.step_rk4``) and wind (``DrydenWind.step``) every step,
+  at ``Rates.physics_hz``;
+* the attitude controller and the mixer every ``physics_hz / attitude_hz``
+  steps, the position controller every ``physics_hz / position_hz`` steps;
+  their outputs are held between runs (zero-order hold). On a step where both
+  run, the position controller runs first and the attitude controller uses
+  its new setpoint.
+
+Everything is vectorised over the vehicle axis; the only Python loop in
+:meth:`step` is over time.
+
+Arming: a disarmed vehicle's rotors are commanded to 0 (the plant clips to the
+airframe's idle speed), its integrators and command filter are reset, and on
+the ground it stays there. Integrators also hold while a vehicle rests on the
+ground or its mixer saturates (anti-windup).
+
+The reference (:attr:`VehicleBatch.reference`), the attitude setpoint and the
+thrust setpoint being tracked are exposed for telemetry
+(POSITION_TARGET_LOCAL_NED / ATTITUDE_TARGET) and for the tracking errors of
+SPEC §6.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vehicle_sim import dynamics
+from vehicle_sim.airframe import Airframe
+from vehicle_sim.control.common import euler_from_quat
+from vehicle_sim.control.gains import IBGains, PIDGains, gains_to_params
+from vehicle_sim.control.gains import set_param as _set_param
+from vehicle_sim.control.ib import IBAttitudeController, IBPositionController
+from vehicle_sim.control.pid import PIDAttitudeController, PIDPositionController
+from vehicle_sim.control.reference import Reference
+
+if TYPE_CHECKING:
+    from vehicle_sim.wind import WindConfig
+
+
+class ControllerKind(Enum):
+    """Onboard controller of a vehicle (SPEC §3)."""
+
+    IB = "ib"
+    PID = "pid"
+
+
+@dataclass(frozen=True)
+class Rates:
+    """Loop rates, Hz (SPEC §2: physics >= 500, attitude >= 250, position >= 50).
+
+    ``attitude_hz`` and ``position_hz`` must divide ``physics_hz``.
+    """
+
+    physics_hz: float = 500.0
+    attitude_hz: float = 250.0
+    position_hz: float = 100.0
+
+    def divisors(self) -> tuple[int, int]:
+        """Physics steps per attitude step and per position step; ValueError if not whole."""
+        out = []
+        for name in ("attitude_hz", "position_hz"):
+            rate = getattr(self, name)
+            if not (np.isfinite(rate) and rate > 0.0 and rate <= self.physics_hz):
+                raise ValueError(f"Rates.{name} = {rate}: must be in (0, physics_hz = {self.physics_hz}]")
+            ratio = self.physics_hz / rate
+            if abs(ratio - round(ratio)) > 1e-9:
+                raise ValueError(f"Rates.{name} = {rate} does not divide physics_hz = {self.physics_hz}")
+            out.append(int(round(ratio)))
+        return out[0], out[1]
+
+
+class VehicleBatch:
+    """n simulated quadrotors with their onboard controllers, stepped together.
+
+    ``airframe``: one :class:`Airframe` for all vehicles or one per vehicle.
+    ``controller``: one kind for all, or one per vehicle (a mixed batch runs
+    both controllers and selects per vehicle). ``wind``: None for calm air.
+    ``start_pos_enu_m`` (n, 3) defaults to the origin for every vehicle;
+    each vehicle's ground plane is at its start height. Vehicles start at
+    rest on the ground, disarmed, with a hold reference at the start point.
+    ``rng`` is the only source of randomness (the wind's).
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe | Sequence[Airframe],
+        n: int,
+        *,
+        rng: np.random.Generator,
+        controller: ControllerKind | Sequence[ControllerKind] = ControllerKind.IB,
+        wind: WindConfig | None = None,
+        rates: Rates = Rates(),
+        start_pos_enu_m: np.ndarray | None = None,
+        start_yaw_enu_rad: np.ndarray | float | None = None,
+        ib_gains: IBGains | Sequence[IBGains] | None = None,
+        pid_gains: PIDGains | Sequence[PIDGains] | None = None,
+    ) -> None:
+        if int(n) != n or n < 1:
+            raise ValueError(f"VehicleBatch: n must be a positive integer, got {n!r}")
+        n = int(n)
+        self.n = n
+        airframes = [airframe] * n if isinstance(airframe, Airframe) else list(airframe)
+        if len(airframes) != n:
+            raise ValueError(f"VehicleBatch: {len(airframes)} airframes for n = {n} vehicles")
+        self.airframes: tuple[Airframe, ...] = tuple(airframes)
+        self.rates = rates
+        self._att_div, self._pos_div = rates.divisors()
+        self.dt_s = 1.0 / rates.physics_hz
+        self._step_count = 0
+
+        kinds = [controller] * n if isinstance(controller, ControllerKind) else list(controller)
+        if len(kinds) != n or not all(isinstance(k, ControllerKind) for k in kinds):
+            raise ValueError("VehicleBatch: controller must be a ControllerKind or one per vehicle")
+        self.controller_kinds: tuple[ControllerKind, ...] = tuple(kinds)
+        self._use_pid = np.array([k is ControllerKind.PID for k in kinds])
+        self._run_ib = not bool(self._use_pid.all())
+        self._run_pid = bool(self._use_pid.any())
+
+        pos0 = np.zeros((n, 3)) if start_pos_enu_m is None else np.array(start_pos_enu_m, dtype=float).reshape(n, 3)
+        yaw0 = np.zeros(n) if start_yaw_enu_rad is None else np.broadcast_to(
+            np.asarray(start_yaw_enu_rad, dtype=float), (n,)
+        ).copy()
+        _require_finite("start_pos_enu_m", pos0)
+        _require_finite("start_yaw_enu_rad", yaw0)
+        self.params = dynamics.PlantParams.from_airframes(airframes, ground_z_m=pos0[:, 2])
+        self.state = dynamics.PlantState.at_rest(pos0, yaw0)
+        self.armed = np.zeros(n, dtype=bool)
+        self.reference = Reference.hold(pos0, yaw0)
+        self.attitude_setpoint_rad = np.zeros((n, 3))
+        self.attitude_setpoint_rad[:, 2] = yaw0
+        self.thrust_setpoint_n = np.zeros(n)
+        self.torque_setpoint_nm = np.zeros((n, 3))
+        self.wind_enu_mps = np.zeros((n, 3))
+        self.omega_gust_flu_radps = np.zeros((n, 3))
+        self.rotor_cmd_radps = np.zeros((n, 4))
+        self.saturated = np.zeros(n, dtype=bool)
+
+        self._ib_gains = _per_vehicle(ib_gains, IBGains, n, "ib_gains")
+        self._pid_gains = _per_vehicle(pid_gains, PIDGains, n, "pid_gains")
+        p = self.params
+        att_dt = self._att_div * self.dt_s
+        pos_dt = self._pos_div * self.dt_s
+        w_max_sq = p.rotor_speed_max_radps**2
+        w_min_sq = p.rotor_speed_min_radps**2
+        # Torque authority per axis around the middle of the rotor range (anti-windup budget).
+        torque_max = np.stack(
+            [
+                p.thrust_coeff * p.arm_length_m * (w_max_sq - w_min_sq),
+                p.thrust_coeff * p.arm_length_m * (w_max_sq - w_min_sq),
+                p.drag_coeff * (w_max_sq - w_min_sq),
+            ],
+            axis=1,
+        )
+        rotor_thrust_max = 4.0 * p.thrust_coeff * w_max_sq
+        self._ib_att = IBAttitudeController(
+            list(self._ib_gains), att_dt, p.inertia_kgm2, p.rotor_inertia_kgm2, torque_max
+        )
+        self._ib_pos = IBPositionController(list(self._ib_gains), pos_dt, p.mass_kg, rotor_thrust_max, p.gravity_mps2)
+        self._pid_att = PIDAttitudeController(list(self._pid_gains), att_dt, p.inertia_kgm2, torque_max)
+        self._pid_pos = PIDPositionController(
+            list(self._pid_gains), pos_dt, p.mass_kg, rotor_thrust_max, p.gravity_mps2
+        )
+        self._weight_n = p.mass_kg * p.gravity_mps2
+
+        self._wind = None
+        if wind is not None:
+            from vehicle_sim.wind import DrydenWind, TurbulenceIntensity
+
+            if wind.intensity is not TurbulenceIntensity.NONE or wind.mean_speed_mps > 0.0:
+                self._wind = DrydenWind(
+                    wind, n, self.dt_s, rng, np.array([a.rotor_span_m for a in airframes])
+                )
+        self._rng = rng
+
+    # ------------------------------------------------------------------ time
+    @property
+    def t_s(self) -> float:
+        """Simulated time since the start, s (a whole number of physics steps)."""
+        return self._step_count * self.dt_s
+
+    @property
+    def step_count(self) -> int:
+        return self._step_count
+
+    # ------------------------------------------------------------------ views
+    @property
+    def attitude_rad(self) -> np.ndarray:
+        """(n, 3) measured ZYX roll, pitch, yaw of the FLU body in ENU, rad."""
+        return euler_from_quat(self.state.quat_wxyz)
+
+    @property
+    def landed(self) -> np.ndarray:
+        """(n,) bool: resting on the ground and not commanding enough thrust to climb."""
+        climbing = self.armed & (self.thrust_setpoint_n > self._weight_n)
+        return self.state.on_ground & ~climbing
+
+    @property
+    def ib_gains(self) -> tuple[IBGains, ...]:
+        """Per-vehicle IB gains in use."""
+        return tuple(self._ib_gains)
+
+    @property
+    def pid_gains(self) -> tuple[PIDGains, ...]:
+        """Per-vehicle PID gains in use."""
+        return tuple(self._pid_gains)
+
+    # ------------------------------------------------------------------ commands
+    def set_armed(self, index, armed: bool) -> None:
+        """Arm or disarm vehicles ``index`` (int or int array).
+
+        Either way their integrators and command filters restart from the
+        current attitude. Disarmed rotors are commanded 0.
+        """
+        idx = np.atleast_1d(np.asarray(index, dtype=int))
+        self.armed[idx] = bool(armed)
+        euler = euler_from_quat(self.state.quat_wxyz[idx])
+        self._ib_att.reset(idx, euler)
+        self._ib_pos.reset(idx)
+        self._pid_att.reset(idx)
+        self._pid_pos.reset(idx)
+        self.saturated[idx] = False
+        if not armed:
+            self.rotor_cmd_radps[idx] = 0.0
+            self.thrust_setpoint_n[idx] = 0.0
+            self.torque_setpoint_nm[idx] = 0.0
+
+    def set_reference(
+        self,
+        index,
+        pos_enu_m,
+        vel_enu_mps,
+        acc_enu_mps2,
+        yaw_enu_rad,
+        yaw_rate_enu_radps=0.0,
+    ) -> None:
+        """Set what vehicles ``index`` track (world ENU; acceleration without gravity).
+
+        ``index``: int or int array; each value broadcasts to the selected
+        vehicles ((3,) or (k, 3) vectors, scalar or (k,) yaw). Raises
+        ValueError (and changes nothing) if any value is not finite.
+        """
+        idx = np.atleast_1d(np.asarray(index, dtype=int))
+        k = idx.shape[0]
+        pos = np.broadcast_to(np.asarray(pos_enu_m, dtype=float), (k, 3))
+        vel = np.broadcast_to(np.asarray(vel_enu_mps, dtype=float), (k, 3))
+        acc = np.broadcast_to(np.asarray(acc_enu_mps2, dtype=float), (k, 3))
+        yaw = np.broadcast_to(np.asarray(yaw_enu_rad, dtype=float), (k,))
+        yaw_rate = np.broadcast_to(np.asarray(yaw_rate_enu_radps, dtype=float), (k,))
+        for name, value in (("pos_enu_m", pos), ("vel_enu_mps", vel), ("acc_enu_mps2", acc),
+                            ("yaw_enu_rad", yaw), ("yaw_rate_enu_radps", yaw_rate)):
+            _require_finite(name, value)
+        ref = self.reference
+        ref.pos_enu_m[idx] = pos
+        ref.vel_enu_mps[idx] = vel
+        ref.acc_enu_mps2[idx] = acc
+        ref.yaw_enu_rad[idx] = yaw
+        ref.yaw_rate_enu_radps[idx] = yaw_rate
+
+    def set_gains(self, index: int, ib: IBGains | None = None, pid: PIDGains | None = None) -> None:
+        """Replace vehicle ``index``'s IB and/or PID gains; effective from the next control step."""
+        i = int(index)
+        if ib is not None:
+            self._ib_gains[i] = ib
+            self._ib_att.set_gains(i, ib)
+            self._ib_pos.set_gains(i, ib)
+        if pid is not None:
+            self._pid_gains[i] = pid
+            self._pid_att.set_gains(i, pid)
+            self._pid_pos.set_gains(i, pid)
+
+    def params_of(self, index: int) -> dict[str, float]:
+        """Flat ``{name: value}`` view of vehicle ``index``'s gains and limits (names in gains.py)."""
+        return gains_to_params(self._ib_gains[int(index)], self._pid_gains[int(index)])
+
+    def set_param(self, index: int, name: str, value: float) -> float:
+        """Set one gain/limit of vehicle ``index`` by parameter name; returns the value now in force.
+
+        Raises KeyError for an unknown name, ValueError for a bad value
+        (nothing changes then).
+        """
+        i = int(index)
+        ib, pid = _set_param(self._ib_gains[i], self._pid_gains[i], name, value)
+        self.set_gains(i, ib=ib, pid=pid)
+        return self.params_of(i)[name]
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` physics steps, running each controller at its own rate."""
+        for _ in range(int(n_steps)):
+            k = self._step_count
+            if k % self._pos_div == 0:
+                self._position_step()
+            if k % self._att_div == 0:
+                self._attitude_step()
+            wind = gust = None
+            if self._wind is not None:
+                st = self.state
+                alt = st.pos_enu_m[:, 2] - self.params.ground_z_m
+                sample = self._wind.step(
+                    np.maximum(alt, 0.0),
+                    self._wind.airspeed_mps(st.vel_enu_mps),
+                    euler_from_quat(st.quat_wxyz)[:, 2],
+                )
+                self.wind_enu_mps = wind = sample.vel_enu_mps
+                self.omega_gust_flu_radps = gust = sample.omega_gust_flu_radps
+            self.state = dynamics.step_rk4(self.state, self.rotor_cmd_radps, self.params, self.dt_s, wind, gust)
+            self._step_count = k + 1
+
+    def _integrate_mask(self) -> np.ndarray:
+        return self.armed & ~self.state.on_ground & ~self.saturated
+
+    def _position_step(self) -> None:
+        st = self.state
+        ref = self.reference
+        integrate = self._integrate_mask()
+        args = (st.pos_enu_m, st.vel_enu_mps, ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
+                integrate)
+        if self._run_ib:
+            thrust, att = self._ib_pos.update(*args)
+        if self._run_pid:
+            thrust_p, att_p = self._pid_pos.update(*args)
+            if self._run_ib:
+                thrust = np.where(self._use_pid, thrust_p, thrust)
+                att = np.where(self._use_pid[:, None], att_p, att)
+            else:
+                thrust, att = thrust_p, att_p
+        self.thrust_setpoint_n = thrust * self.armed
+        self.attitude_setpoint_rad = att
+
+    def _attitude_step(self) -> None:
+        st = self.state
+        euler = euler_from_quat(st.quat_wxyz)
+        integrate = self._integrate_mask()
+        args = (self.attitude_setpoint_rad, euler, st.omega_flu_radps, st.rotor_radps, integrate)
+        if self._run_ib:
+            torque = self._ib_att.update(*args)
+        if self._run_pid:
+            torque_p = self._pid_att.update(*args)
+            torque = np.where(self._use_pid[:, None], torque_p, torque) if self._run_ib else torque_p
+        u = np.empty((self.n, 4))
+        u[:, 0] = self.thrust_setpoint_n
+        u[:, 1:] = torque
+        mixed = dynamics.mix(u, self.params)
+        armed = self.armed
+        self.torque_setpoint_nm = torque
+        self.rotor_cmd_radps = mixed.rotor_cmd_radps * armed[:, None]
+        self.saturated = mixed.saturated & armed
+
+
+def _per_vehicle(value, cls, n: int, name: str) -> list:
+    if value is None:
+        return [cls()] * n
+    if isinstance(value, cls):
+        return [value] * n
+    out = list(value)
+    if len(out) != n or not all(isinstance(v, cls) for v in out):
+        raise ValueError(f"VehicleBatch: {name} must be one {cls.__name__} or one per vehicle")
+    return out
+
+
+def _require_finite(name: str, value: np.ndarray) -> None:
+    if not np.all(np.isfinite(value)):
+        raise ValueError(f"{name}: NaN or infinite values are not accepted ({np.asarray(value).tolist()})")
