@@ -134,14 +134,16 @@ def _sanitize(value: Any, nan_to_null: bool) -> Any:
     """JSON-safe copy: NaN/inf -> None (or raise), bytes -> text, numpy -> Python."""
     if isinstance(value, float):
         if math.isfinite(value):
-            return value
+            return float(value)  # float subclasses (numpy.float64) -> float
         if nan_to_null:
             return None
         raise _NonFinite(value)
     if isinstance(value, str):
         return value.encode("utf-8", errors="replace").decode("utf-8")  # lone surrogates -> '?'
-    if isinstance(value, (bool, int)) or value is None:
+    if isinstance(value, bool) or value is None:
         return value
+    if isinstance(value, int):
+        return int(value)
     if isinstance(value, (bytes, bytearray)):
         return value.split(b"\x00", 1)[0].decode("utf-8", errors="replace")
     if isinstance(value, np.generic):

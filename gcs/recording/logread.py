@@ -1,0 +1,73 @@
+"""Reading flight logs back (the other half of :mod:`gcs.recording.recorder`)."""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from gcs.errors import UserError
+from gcs.recording.recorder import COUNTERS_METADATA_NAME, RAW_TOPIC, Direction
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """One MAVLink frame from ``/mavlink/raw``."""
+
+    log_time_ns: int
+    direction: Direction
+    vehicle_sysid: int
+    frame: bytes
+
+
+def open_reader(path: str | Path):
+    """An indexed MCAP reader with CRC validation; UserError if the file is unusable."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such file")
+    stream = open(path, "rb")  # noqa: SIM115 - owned by the caller via reader.stream
+    try:
+        reader = make_reader(stream, validate_crcs=True)
+        if reader.get_summary() is None:
+            raise UserError(f"{path}: MCAP file has no summary (unfinished?); run `gcs recover {path}` first")
+    except (McapError, ValueError) as exc:
+        stream.close()
+        raise UserError(f"{path}: not a readable MCAP file ({exc}); if the recording was interrupted, "
+                        f"run `gcs recover {path}`") from exc
+    except UserError:
+        stream.close()
+        raise
+    return stream, reader
+
+
+def iter_json(path: str | Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, dict]]:
+    """``(topic, log_time_ns, decoded JSON)`` for JSON channels, in log-time order."""
+    stream, reader = open_reader(path)
+    with stream:
+        for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            if channel.message_encoding == "json":
+                yield channel.topic, message.log_time, json.loads(message.data)
+
+
+def iter_raw_frames(path: str | Path, direction: Direction | None = None) -> Iterator[RawFrame]:
+    """The ``/mavlink/raw`` frames in log-time order (optionally one direction only)."""
+    for _topic, t, rec in iter_json(path, [RAW_TOPIC]):
+        d = Direction(rec["direction"])
+        if direction is None or d is direction:
+            yield RawFrame(t, d, int(rec["vehicle"]), base64.b64decode(rec["data_base64"]))
+
+
+def read_counters(path: str | Path) -> dict[str, int]:
+    """The recorder's ``formation_sitl.counters`` metadata (empty for a recovered crash log)."""
+    stream, reader = open_reader(path)
+    with stream:
+        out: dict[str, int] = {}
+        for meta in reader.iter_metadata():
+            if meta.name == COUNTERS_METADATA_NAME:
+                out.update({k: int(v) for k, v in meta.metadata.items()})
+        return out

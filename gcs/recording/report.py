@@ -1,0 +1,420 @@
+"""Flight reports from the log alone (SPEC §6, §8).
+
+Tracking errors, per vehicle, are **reference minus actual**, where the
+reference is what the vehicle's own controller was tracking, as the vehicle
+reported it (SPEC §6):
+
+* attitude: ``ATTITUDE_TARGET.q`` (received) against ``ATTITUDE``;
+* position: ``POSITION_TARGET_LOCAL_NED`` (received; samples whose
+  ``type_mask`` ignores any position axis are skipped) against
+  ``LOCAL_POSITION_NED``.
+
+Both are converted to the thesis's frames before differencing: Euler
+angles of the FLU body in world ENU (``phi, theta, psi``; roll unchanged,
+pitch and yaw change sign/offset, SPEC §1) and positions in ENU
+(``X`` east, ``Y`` north, ``Z`` up). The RMS values do not depend on the
+frame (the conversion only flips signs and adds a constant to yaw).
+
+Alignment: the actual signal is linearly interpolated at each reference
+sample's ``time_boot_ms`` (angles unwrapped before interpolating, errors
+wrapped to (-pi, pi]); reference samples outside the actual signal's time
+span are dropped. If a vehicle's ``time_boot_ms`` runs backwards (a reboot)
+the log time is used instead.
+
+Window (the formation phase), per vehicle, on log time: from the first
+valid position setpoint the vehicle echoed to the **landing start** — the
+first of: its ``EXTENDED_SYS_STATE.landed_state`` turning LANDING (4), or a
+coordinator-state stage whose name contains ``LAND`` or ``RTL`` — or the end
+of the log. Within the window, samples while the vehicle reported ON_GROUND
+(1) are excluded. Take-off is therefore included, as in the thesis's runs,
+which start on the ground.
+
+The numerical core (:func:`interp_at`, :func:`tracking_errors`,
+:func:`rms`) is pure numpy; :func:`build_report` reads the file and writes
+``report.md``, ``report.json`` and PNG figures.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu, wrap_pi
+from gcs.recording.logread import open_reader, read_counters
+from gcs.recording.recorder import COORDINATOR_TOPIC, RAW_TOPIC
+
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_LANDING = 4
+ATTITUDE_TARGET_IGNORE_ATTITUDE = 128
+POSITION_TARGET_IGNORE_POSITION = 0b111
+_LANDING_STAGE = re.compile(r"LAND|RTL", re.IGNORECASE)
+
+RMS_KEYS = ("phi", "theta", "psi", "x", "y", "z")
+
+
+# ---------------------------------------------------------------- pure core
+def interp_at(t_query: np.ndarray, t: np.ndarray, values: np.ndarray, angular: bool = False) -> np.ndarray:
+    """Linear interpolation of ``values`` (k, d) sampled at ``t`` (k,) onto ``t_query`` (m,).
+
+    ``angular``: values are angles in rad; they are unwrapped along time
+    first and the result wrapped to (-pi, pi]. Queries outside ``[t[0],
+    t[-1]]`` give NaN. ``t`` must be non-decreasing.
+    """
+    t = np.asarray(t, dtype=float)
+    v = np.asarray(values, dtype=float).reshape(len(t), -1)
+    q = np.asarray(t_query, dtype=float)
+    out = np.full((len(q), v.shape[1]), np.nan)
+    if len(t) == 0:
+        return out
+    if angular:
+        v = np.unwrap(v, axis=0)
+    inside = (q >= t[0]) & (q <= t[-1])
+    for j in range(v.shape[1]):
+        out[inside, j] = np.interp(q[inside], t, v[:, j])
+    return wrap_pi(out) if angular else out
+
+
+def tracking_errors(reference: np.ndarray, actual: np.ndarray, angular: bool = False) -> np.ndarray:
+    """Reference minus actual (SPEC §6), (m, d); angular errors wrapped to (-pi, pi]."""
+    e = np.asarray(reference, dtype=float) - np.asarray(actual, dtype=float)
+    return wrap_pi(e) if angular else e
+
+
+def rms(errors: np.ndarray) -> np.ndarray:
+    """Root mean square over the sample axis (0), ignoring NaN rows; NaN if no samples."""
+    e = np.asarray(errors, dtype=float)
+    if e.ndim == 1:
+        e = e[:, None]
+    ok = ~np.isnan(e).any(axis=1)
+    if not ok.any():
+        return np.full(e.shape[1], np.nan)
+    return np.sqrt(np.mean(e[ok] ** 2, axis=0))
+
+
+def in_window(log_t_ns: np.ndarray, start_ns: int, end_ns: int) -> np.ndarray:
+    """Boolean mask of samples with ``start_ns <= t < end_ns``."""
+    t = np.asarray(log_t_ns)
+    return (t >= start_ns) & (t < end_ns)
+
+
+def state_at(query_ns: np.ndarray, state_t_ns: np.ndarray, state: np.ndarray, default: int = 0) -> np.ndarray:
+    """Zero-order hold: the latest ``state`` at or before each query time (``default`` before the first)."""
+    q = np.asarray(query_ns)
+    s = np.asarray(state)
+    idx = np.searchsorted(np.asarray(state_t_ns), q, side="right") - 1
+    out = np.full(q.shape, default, dtype=s.dtype if s.size else int)
+    valid = idx >= 0
+    out[valid] = s[idx[valid]]
+    return out
+
+
+# ------------------------------------------------------------ log extraction
+@dataclass
+class _Series:
+    log_t: list = field(default_factory=list)
+    boot_ms: list = field(default_factory=list)
+    rows: list = field(default_factory=list)
+
+    def arrays(self, width: int):
+        rows = np.asarray(self.rows, dtype=float).reshape(-1, width)
+        return np.asarray(self.log_t, dtype=np.int64), np.asarray(self.boot_ms, dtype=float), rows
+
+
+@dataclass
+class VehicleLog:
+    """Everything the report needs about one vehicle (lists filled while reading)."""
+
+    sysid: int
+    attitude: _Series = field(default_factory=_Series)          # actual phi, theta, psi (FLU/ENU)
+    attitude_target: _Series = field(default_factory=_Series)   # reference phi, theta, psi
+    position: _Series = field(default_factory=_Series)          # actual X, Y, Z (ENU, local origin)
+    position_target: _Series = field(default_factory=_Series)   # reference X, Y, Z
+    landed: _Series = field(default_factory=_Series)            # landed_state
+    world_pose: _Series = field(default_factory=_Series)        # /vehicle<i>/pose position (world ENU)
+    world_reference: _Series = field(default_factory=_Series)   # /vehicle<i>/reference position
+
+
+_MAV_TOPIC = re.compile(r"^/mavlink/(\d+)/rx/(ATTITUDE|ATTITUDE_TARGET|LOCAL_POSITION_NED|"
+                        r"POSITION_TARGET_LOCAL_NED|EXTENDED_SYS_STATE)$")
+_VEHICLE_TOPIC = re.compile(r"^/vehicle(\d+)/(pose|reference)$")
+
+
+def _nan(v) -> float:
+    return np.nan if v is None else float(v)
+
+
+def _add_mavlink(vl: VehicleLog, name: str, t: int, m: dict) -> None:
+    boot = m.get("time_boot_ms", np.nan)
+    if name == "ATTITUDE":
+        r, p, y = euler_ned_to_enu(_nan(m["roll"]), _nan(m["pitch"]), _nan(m["yaw"]))
+        vl.attitude.log_t.append(t), vl.attitude.boot_ms.append(boot), vl.attitude.rows.append((r, p, y))
+    elif name == "ATTITUDE_TARGET":
+        if int(m["type_mask"]) & ATTITUDE_TARGET_IGNORE_ATTITUDE:
+            return
+        q = np.array([_nan(c) for c in m["q"]])
+        if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
+            return
+        r, p, y = euler_ned_to_enu(*euler_from_quat_wxyz(q / np.linalg.norm(q)))
+        s = vl.attitude_target
+        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append((float(r), float(p), float(y)))
+    elif name == "LOCAL_POSITION_NED":
+        s = vl.position
+        s.log_t.append(t), s.boot_ms.append(boot)
+        s.rows.append(tuple(ned_to_enu([_nan(m["x"]), _nan(m["y"]), _nan(m["z"])])))
+    elif name == "POSITION_TARGET_LOCAL_NED":
+        if int(m["type_mask"]) & POSITION_TARGET_IGNORE_POSITION:
+            return
+        s = vl.position_target
+        s.log_t.append(t), s.boot_ms.append(boot)
+        s.rows.append(tuple(ned_to_enu([_nan(m["x"]), _nan(m["y"]), _nan(m["z"])])))
+    elif name == "EXTENDED_SYS_STATE":
+        vl.landed.log_t.append(t), vl.landed.boot_ms.append(np.nan), vl.landed.rows.append(int(m["landed_state"]))
+
+
+def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tuple[int, str]], dict[str, Any]]:
+    """Per-vehicle series, coordinator stages ``[(log_time_ns, stage)]`` and message counts."""
+    stream, reader = open_reader(path)
+    vehicles: dict[int, VehicleLog] = {}
+    stages: list[tuple[int, str]] = []
+    with stream:
+        summary = reader.get_summary()
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        logged = defaultdict(int)
+        topics = []
+        kinds: dict[int, tuple] = {}
+        for cid, ch in summary.channels.items():
+            d = ch.metadata.get("direction")
+            if ch.topic.startswith("/mavlink/") and ch.topic != RAW_TOPIC and d in ("rx", "tx"):
+                logged[d] += counts.get(cid, 0)
+            if (mm := _MAV_TOPIC.match(ch.topic)) is not None:
+                kinds[cid] = ("mav", int(ch.metadata.get("sysid", mm.group(1))), mm.group(2))
+                topics.append(ch.topic)
+            elif (mv := _VEHICLE_TOPIC.match(ch.topic)) is not None:
+                kinds[cid] = ("vehicle", int(ch.metadata.get("sysid", mv.group(1))), mv.group(2))
+                topics.append(ch.topic)
+            elif ch.topic == COORDINATOR_TOPIC:
+                kinds[cid] = ("coord", 0, "")
+                topics.append(ch.topic)
+        raw = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if ch.topic == RAW_TOPIC)
+        if topics:
+            for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+                kind, sysid, what = kinds[channel.id]
+                m = json.loads(message.data)
+                if kind == "coord":
+                    stages.append((message.log_time, str(m.get("stage", ""))))
+                    continue
+                vl = vehicles.get(sysid) or vehicles.setdefault(sysid, VehicleLog(sysid))
+                if kind == "mav":
+                    _add_mavlink(vl, what, message.log_time, m)
+                else:
+                    p = m["pose"]["position"]
+                    s = vl.world_pose if what == "pose" else vl.world_reference
+                    s.log_t.append(message.log_time), s.boot_ms.append(np.nan)
+                    s.rows.append((p["x"], p["y"], p["z"]))
+    start = summary.statistics.message_start_time if summary.statistics else 0
+    msg_counts = {"logged_rx": logged["rx"], "logged_tx": logged["tx"], "raw": raw, "log_start_ns": start}
+    return vehicles, stages, msg_counts
+
+
+@dataclass(frozen=True)
+class VehicleTracking:
+    """Aligned reference/actual series of one vehicle within its window (times in s since log start)."""
+
+    sysid: int
+    window_ns: tuple[int, int]
+    att_t_s: np.ndarray        # (m,)
+    att_ref_rad: np.ndarray    # (m, 3) phi, theta, psi
+    att_act_rad: np.ndarray    # (m, 3)
+    pos_t_s: np.ndarray        # (k,)
+    pos_ref_m: np.ndarray      # (k, 3) X east, Y north, Z up
+    pos_act_m: np.ndarray      # (k, 3)
+
+    def rms(self) -> dict[str, float]:
+        """SPEC §6 RMS of reference minus actual: phi, theta, psi (rad), x, y, z (m)."""
+        e_att = rms(tracking_errors(self.att_ref_rad, self.att_act_rad, angular=True))
+        e_pos = rms(tracking_errors(self.pos_ref_m, self.pos_act_m))
+        return dict(zip(RMS_KEYS, [float(v) for v in (*e_att, *e_pos)]))
+
+
+def _window(vl: VehicleLog, stages: list[tuple[int, str]], end_of_log_ns: int) -> tuple[int, int] | None:
+    t_sp, _, _ = vl.position_target.arrays(3)
+    if len(t_sp) == 0:
+        return None
+    start = int(t_sp[0])
+    end = end_of_log_ns + 1
+    lt, _, ls = vl.landed.arrays(1)
+    landing = lt[(ls[:, 0] == MAV_LANDED_STATE_LANDING) & (lt > start)]
+    if len(landing):
+        end = min(end, int(landing[0]))
+    for t, stage in stages:
+        if t > start and _LANDING_STAGE.search(stage):
+            end = min(end, t)
+            break
+    return start, end
+
+
+def _align(ref: _Series, act: _Series, window, landed: _Series, angular: bool, t0_ns: int):
+    r_lt, r_boot, r_rows = ref.arrays(3)
+    a_lt, a_boot, a_rows = act.arrays(3)
+    keep = in_window(r_lt, *window)
+    lt, ls = landed.arrays(1)[0], landed.arrays(1)[2][:, 0]
+    if len(lt):
+        keep &= state_at(r_lt, lt, ls, default=0) != MAV_LANDED_STATE_ON_GROUND
+    r_lt, r_boot, r_rows = r_lt[keep], r_boot[keep], r_rows[keep]
+    use_boot = (len(a_boot) > 1 and np.all(np.isfinite(a_boot)) and np.all(np.diff(a_boot) >= 0)
+                and np.all(np.isfinite(r_boot)) and (len(r_boot) < 2 or np.all(np.diff(r_boot) >= 0)))
+    if use_boot:
+        act_at = interp_at(r_boot, a_boot, a_rows, angular)
+    else:
+        act_at = interp_at(r_lt.astype(float), a_lt.astype(float), a_rows, angular)
+    ok = ~np.isnan(act_at).any(axis=1)
+    return (r_lt[ok] - t0_ns) * 1e-9, r_rows[ok], act_at[ok]
+
+
+def vehicle_tracking(vl: VehicleLog, stages, end_of_log_ns: int, t0_ns: int) -> VehicleTracking | None:
+    """Aligned series of one vehicle, or None without any valid position setpoint."""
+    window = _window(vl, stages, end_of_log_ns)
+    if window is None:
+        return None
+    at, aref, aact = _align(vl.attitude_target, vl.attitude, window, vl.landed, True, t0_ns)
+    pt, pref, pact = _align(vl.position_target, vl.position, window, vl.landed, False, t0_ns)
+    return VehicleTracking(vl.sysid, window, at, aref, aact, pt, pref, pact)
+
+
+# ----------------------------------------------------------------- outputs
+def _fmt(v: float) -> str:
+    return "n/a" if not np.isfinite(v) else f"{v:.4f}"
+
+
+def _markdown(log_path: Path, rows: dict[int, dict[str, float]], messages: dict, figures: list[str],
+              samples: dict[int, tuple[int, int]]) -> str:
+    lines = [
+        f"# Flight report: `{log_path.name}`",
+        "",
+        "RMS tracking errors, reference minus actual (SPEC §6; thesis Table 5.2 layout).",
+        "Attitude in rad (FLU body in world ENU), position in m (X east, Y north, Z up).",
+        "",
+        "| Vehicle | e_phi | e_theta | e_psi | e_X | e_Y | e_Z |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for sysid in sorted(rows):
+        r = rows[sysid]
+        lines.append(f"| {sysid} | " + " | ".join(_fmt(r[k]) for k in RMS_KEYS) + " |")
+    lines += [
+        "",
+        "Window: from each vehicle's first echoed position setpoint to its landing start "
+        "(EXTENDED_SYS_STATE LANDING or a LAND/RTL coordinator stage), excluding time on the ground.",
+        "",
+        "Samples (attitude, position): " + ", ".join(
+            f"{s}: {a}, {p}" for s, (a, p) in sorted(samples.items())) if samples else "Samples: none",
+        "",
+        "## Messages",
+        "",
+        f"- received by the links: {messages['rx']}, sent: {messages['tx']} "
+        f"({'link counters' if messages['source'] == 'link' else 'link counters unavailable: counted from the log'})",
+        f"- logged: {messages['logged']} (rx {messages['logged_rx']}, tx {messages['logged_tx']}), "
+        f"raw frames: {messages['raw']}",
+        "",
+    ]
+    if figures:
+        lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    return "\n".join(lines)
+
+
+def _merge_json(path: Path, update: dict[str, Any]) -> dict[str, Any]:
+    data: dict[str, Any] = {}
+    if path.is_file():
+        try:
+            data = json.loads(path.read_text("utf-8"))
+        except json.JSONDecodeError:
+            data = {}
+        if not isinstance(data, dict):
+            data = {}
+    vehicles = data.get("vehicles") if isinstance(data.get("vehicles"), dict) else {}
+    for sysid, v in update.pop("vehicles").items():
+        entry = vehicles.get(sysid) if isinstance(vehicles.get(sysid), dict) else {}
+        entry.update(v)
+        vehicles[sysid] = entry
+    data["vehicles"] = vehicles
+    data.update(update)
+    return data
+
+
+@dataclass(frozen=True)
+class Report:
+    """Result of :func:`build_report`."""
+
+    rms: dict[int, dict[str, float]]
+    messages: dict[str, Any]
+    markdown_path: Path
+    json_path: Path
+    figures: list[Path]
+
+
+def build_report(log_path: str | Path, out_dir: str | Path, figures: bool = True) -> Report:
+    """Compute the tracking errors of every vehicle in the log and write the report into ``out_dir``.
+
+    Writes ``report.md``, ``report.json`` (merged into an existing one:
+    ``vehicles.<sysid>.rms`` and ``messages`` are replaced, other fields kept)
+    and, with ``figures``, PNGs. Raises UserError for unreadable logs.
+    """
+    log_path, out_dir = Path(log_path), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    vehicles, stages, msg = read_vehicle_logs(log_path)
+    counters = read_counters(log_path)
+    stream, reader = open_reader(log_path)
+    with stream:
+        stats = reader.get_summary().statistics
+        t0, t_end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+    tracks: dict[int, VehicleTracking] = {}
+    for sysid, vl in vehicles.items():
+        tr = vehicle_tracking(vl, stages, t_end, t0)
+        if tr is not None:
+            tracks[sysid] = tr
+    rows = {s: tr.rms() for s, tr in tracks.items()}
+    link_known = "link_rx" in counters and "link_tx" in counters
+    messages = {
+        "rx": counters["link_rx"] if link_known else msg["logged_rx"],
+        "tx": counters["link_tx"] if link_known else msg["logged_tx"],
+        "logged": msg["logged_rx"] + msg["logged_tx"],
+        "logged_rx": msg["logged_rx"],
+        "logged_tx": msg["logged_tx"],
+        "raw": msg["raw"],
+        "source": "link" if link_known else "log",
+    }
+    fig_paths: list[Path] = []
+    if figures:
+        from gcs.recording import figures as fig  # matplotlib only when asked
+
+        fig_paths = fig.write_figures(out_dir, vehicles, tracks, t0)
+    rel = [p.name for p in fig_paths]
+    samples = {s: (len(tr.att_t_s), len(tr.pos_t_s)) for s, tr in tracks.items()}
+    md_path = out_dir / "report.md"
+    md_path.write_text(_markdown(log_path, rows, messages, rel, samples), "utf-8")
+    json_path = out_dir / "report.json"
+    update = {
+        "vehicles": {
+            str(s): {
+                "rms": {k: (v if np.isfinite(v) else None) for k, v in rows[s].items()},
+                "window_s": [(tracks[s].window_ns[0] - t0) * 1e-9, (min(tracks[s].window_ns[1], t_end) - t0) * 1e-9],
+                "samples": {"attitude": samples[s][0], "position": samples[s][1]},
+            }
+            for s in sorted(rows)
+        },
+        "messages": messages,
+        "log": str(log_path),
+        "figures": rel,
+    }
+    data = _merge_json(json_path, update)
+    json_path.write_text(json.dumps(data, indent=2, allow_nan=False, default=_json_default) + "\n", "utf-8")
+    return Report(rows, messages, md_path, json_path, fig_paths)
+
+
+def _json_default(v):
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
