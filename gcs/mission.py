@@ -444,27 +444,27 @@ def check_link_url(url: str) -> str | None:
     ``/dev/NAME[:BAUD]`` or ``COMn[:BAUD]`` (``,`` also separates the baud rate).
     """
     if not url or url != url.strip():
-        return f"link {url!r} is empty or has surrounding spaces"
+        return f"{url!r} is empty or has surrounding spaces"
     if "://" in url:
-        return (f"link {url!r} is a MAVSDK-style URL; pymavlink wants SCHEME:HOST:PORT, "
+        return (f"{url!r} is a MAVSDK-style URL; pymavlink wants SCHEME:HOST:PORT, "
                 f"e.g. udpin:0.0.0.0:14540")
     serial = _SERIAL_RE.match(url)
     if serial:
         baud = serial.group("baud")
         if baud is not None and not (baud.isdigit() and int(baud) > 0):
-            return f"link {url!r}: baud rate {baud!r} is not a positive integer"
+            return f"{url!r}: baud rate {baud!r} is not a positive integer"
         return None
     scheme, sep, rest = url.partition(":")
     if not sep or scheme not in _LINK_SCHEMES:
-        return (f"link {url!r}: unknown scheme {scheme!r} (expected one of "
+        return (f"{url!r}: unknown scheme {scheme!r} (expected one of "
                 f"{', '.join(_LINK_SCHEMES)}, or a serial device like /dev/ttyACM0:57600)")
     host, sep, port = rest.rpartition(":")
     if not sep or not host:
-        return f"link {url!r}: expected {scheme}:HOST:PORT"
+        return f"{url!r}: expected {scheme}:HOST:PORT"
     if not _HOST_RE.match(host):
-        return f"link {url!r}: {host!r} is not a host name or address"
+        return f"{url!r}: {host!r} is not a host name or address"
     if not port.isdigit() or not 1 <= int(port) <= 65535:
-        return f"link {url!r}: port {port!r} is not an integer in 1..65535"
+        return f"{url!r}: port {port!r} is not an integer in 1..65535"
     return None
 
 
@@ -726,6 +726,15 @@ def _check_mission(m: Mission, labels: list[str], ctx: _Context) -> None:
             ctx.fail(where, f"start height {_fmt(v.z_m)} m is not below altitude.target_m = {_fmt(alt.target_m)} m")
 
 
+def _quote_line(text: str, message: str) -> str:
+    """``: <the offending line>`` for a tomllib message ending in ``(at line N, column M)``."""
+    found = re.search(r"at line (\d+)", message)
+    lines = text.splitlines()
+    if not found or not 1 <= int(found.group(1)) <= len(lines):
+        return ""
+    return f": {lines[int(found.group(1)) - 1].strip()!r}"
+
+
 def parse_mission(text: str, source: str | Path = "<string>", *, base_dir: Path | None = None) -> Mission:
     """Parse and validate mission TOML text. Raises :class:`UserError` naming ``source``.
 
@@ -739,7 +748,7 @@ def parse_mission(text: str, source: str | Path = "<string>", *, base_dir: Path 
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        ctx.fail("", f"TOML syntax error: {exc}")
+        ctx.fail("", f"TOML syntax error: {exc}{_quote_line(text, str(exc))}")
 
     for key in raw:
         if key not in _TOP_LEVEL_KEYS:
