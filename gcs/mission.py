@@ -59,6 +59,7 @@ __all__ = [
     "generated_starts_enu_m",
     "load_mission",
     "parse_mission",
+    "section_keys",
 ]
 
 #: Airframe names the simulator ships (``vehicle_sim.airframe.AIRFRAME_NAMES``; the

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.coordinator import CoordinatorParams, TargetDamper
 from gcs.errors import UserError
@@ -20,6 +22,7 @@ from gcs.mission import (
     Formation,
     GeneratorPattern,
     Mavlink,
+    Mission,
     Origin,
     Setpoints,
     Simulation,
@@ -397,7 +400,7 @@ def test_bad_link_urls(url, problem):
 def test_every_field_has_a_docstring_in_the_source():
     """STYLE: a docstring per field (attribute docstrings right after each field)."""
     source = (ROOT / "gcs" / "mission.py").read_text()
-    for cls in (*SECTIONS.values(),):
+    for cls in (*SECTIONS.values(), Simulation, Mission):
         block = source.split(f"class {cls.__name__}:", 1)[1].split("\n\n\n", 1)[0]
         for f in fields(cls):
             assert re.search(rf"^    {f.name}: .*\n    \"\"\"", block, re.MULTILINE), f"{cls.__name__}.{f.name}"
@@ -409,3 +412,30 @@ def test_toml_of_the_reference_doc_examples_parse():
     assert blocks
     for block in blocks:
         tomllib.loads(block)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    lat=st.floats(-90.0, 90.0),
+    lon=st.floats(-180.0, 180.0),
+    rate=st.floats(2.0, 500.0),
+    sysids=st.lists(st.integers(1, 250), min_size=1, max_size=8, unique=True),
+    spacing=st.floats(0.6, 50.0),
+    damper=st.sampled_from(["full", "radial"]),
+    overlap=st.booleans(),
+)
+def test_valid_values_round_trip_through_toml(lat, lon, rate, sysids, spacing, damper, overlap):
+    lines = [
+        f"[origin]\nlat_deg = {lat!r}\nlon_deg = {lon!r}",
+        f"[setpoints]\nrate_hz = {rate!r}",
+        f'[coordinator]\ntarget_damper = "{damper}"\nd_targ = 10.0',
+        f"[altitude]\noverlap = {str(overlap).lower()}",
+    ]
+    for k, sysid in enumerate(sysids):
+        lines.append(f"[[vehicles]]\nsysid = {sysid}\nx_m = {k * spacing!r}\ny_m = -1.0")
+    m = parse_mission("\n\n".join(lines))
+    assert (m.origin.lat_deg, m.origin.lon_deg, m.setpoints.rate_hz) == (lat, lon, rate)
+    assert m.coordinator.damper is TargetDamper(damper)
+    assert m.altitude.overlap is overlap
+    assert m.sysids == tuple(sysids)
+    np.testing.assert_array_equal(m.start_pos_enu_m()[:, 0], [k * spacing for k in range(len(sysids))])
