@@ -39,8 +39,7 @@ from vehicle_sim.airframe import Airframe
 from vehicle_sim.control.common import euler_from_quat
 from vehicle_sim.control.gains import IBGains, PIDGains, gains_to_params
 from vehicle_sim.control.gains import set_param as _set_param
-from vehicle_sim.control.ib import IBAttitudeController, IBPositionController
-from vehicle_sim.control.pid import PIDAttitudeController, PIDPositionController
+from vehicle_sim.control.kernels import ControllerBank, attitude_kernel, position_kernel
 from vehicle_sim.control.reference import Reference
 
 if TYPE_CHECKING:
@@ -123,8 +122,6 @@ class VehicleBatch:
             raise ValueError("VehicleBatch: controller must be a ControllerKind or one per vehicle")
         self.controller_kinds: tuple[ControllerKind, ...] = tuple(kinds)
         self._use_pid = np.array([k is ControllerKind.PID for k in kinds])
-        self._run_ib = not bool(self._use_pid.all())
-        self._run_pid = bool(self._use_pid.any())
 
         pos0 = np.zeros((n, 3)) if start_pos_enu_m is None else np.array(start_pos_enu_m, dtype=float).reshape(n, 3)
         yaw0 = np.zeros(n) if start_yaw_enu_rad is None else np.broadcast_to(
@@ -147,30 +144,13 @@ class VehicleBatch:
 
         self._ib_gains = _per_vehicle(ib_gains, IBGains, n, "ib_gains")
         self._pid_gains = _per_vehicle(pid_gains, PIDGains, n, "pid_gains")
-        p = self.params
-        att_dt = self._att_div * self.dt_s
-        pos_dt = self._pos_div * self.dt_s
-        w_max_sq = p.rotor_speed_max_radps**2
-        w_min_sq = p.rotor_speed_min_radps**2
-        # Torque authority per axis around the middle of the rotor range (anti-windup budget).
-        torque_max = np.stack(
-            [
-                p.thrust_coeff * p.arm_length_m * (w_max_sq - w_min_sq),
-                p.thrust_coeff * p.arm_length_m * (w_max_sq - w_min_sq),
-                p.drag_coeff * (w_max_sq - w_min_sq),
-            ],
-            axis=1,
+        self._bank = ControllerBank.create(
+            self.params, self._use_pid, self._ib_gains, self._pid_gains,
+            attitude_dt_s=self._att_div * self.dt_s, position_dt_s=self._pos_div * self.dt_s,
         )
-        rotor_thrust_max = 4.0 * p.thrust_coeff * w_max_sq
-        self._ib_att = IBAttitudeController(
-            list(self._ib_gains), att_dt, p.inertia_kgm2, p.rotor_inertia_kgm2, torque_max
-        )
-        self._ib_pos = IBPositionController(list(self._ib_gains), pos_dt, p.mass_kg, rotor_thrust_max, p.gravity_mps2)
-        self._pid_att = PIDAttitudeController(list(self._pid_gains), att_dt, p.inertia_kgm2, torque_max)
-        self._pid_pos = PIDPositionController(
-            list(self._pid_gains), pos_dt, p.mass_kg, rotor_thrust_max, p.gravity_mps2
-        )
-        self._weight_n = p.mass_kg * p.gravity_mps2
+        self._bank.reset(np.arange(n), self.attitude_rad)
+        self._weight_n = self.params.mass_kg * self.params.gravity_mps2
+        self._next_state = self.state.copy()
 
         self._wind = None
         if wind is not None:
@@ -180,7 +160,6 @@ class VehicleBatch:
                 self._wind = DrydenWind(
                     wind, n, self.dt_s, rng, np.array([a.rotor_span_m for a in airframes])
                 )
-        self._rng = rng
 
     # ------------------------------------------------------------------ time
     @property
@@ -223,11 +202,7 @@ class VehicleBatch:
         """
         idx = np.atleast_1d(np.asarray(index, dtype=int))
         self.armed[idx] = bool(armed)
-        euler = euler_from_quat(self.state.quat_wxyz[idx])
-        self._ib_att.reset(idx, euler)
-        self._ib_pos.reset(idx)
-        self._pid_att.reset(idx)
-        self._pid_pos.reset(idx)
+        self._bank.reset(idx, euler_from_quat(np.ascontiguousarray(self.state.quat_wxyz[idx])))
         self.saturated[idx] = False
         if not armed:
             self.rotor_cmd_radps[idx] = 0.0
@@ -271,12 +246,10 @@ class VehicleBatch:
         i = int(index)
         if ib is not None:
             self._ib_gains[i] = ib
-            self._ib_att.set_gains(i, ib)
-            self._ib_pos.set_gains(i, ib)
+            self._bank.set_ib_gains(i, ib)
         if pid is not None:
             self._pid_gains[i] = pid
-            self._pid_att.set_gains(i, pid)
-            self._pid_pos.set_gains(i, pid)
+            self._bank.set_pid_gains(i, pid)
 
     def params_of(self, index: int) -> dict[str, float]:
         """Flat ``{name: value}`` view of vehicle ``index``'s gains and limits (names in gains.py)."""
@@ -305,56 +278,35 @@ class VehicleBatch:
             wind = gust = None
             if self._wind is not None:
                 st = self.state
-                alt = st.pos_enu_m[:, 2] - self.params.ground_z_m
-                sample = self._wind.step(
-                    np.maximum(alt, 0.0),
-                    self._wind.airspeed_mps(st.vel_enu_mps),
-                    euler_from_quat(st.quat_wxyz)[:, 2],
-                )
+                alt = np.maximum(st.pos_enu_m[:, 2] - self.params.ground_z_m, 0.0)
+                sample = self._wind.step(alt, self._wind.airspeed_mps(st.vel_enu_mps), self.attitude_rad[:, 2])
                 self.wind_enu_mps = wind = sample.vel_enu_mps
                 self.omega_gust_flu_radps = gust = sample.omega_gust_flu_radps
-            self.state = dynamics.step_rk4(self.state, self.rotor_cmd_radps, self.params, self.dt_s, wind, gust)
+            # Double-buffered: the new state is written into the spare buffers.
+            new = dynamics.step_rk4(self.state, self.rotor_cmd_radps, self.params, self.dt_s, wind, gust,
+                                    out=self._next_state)
+            self._next_state = self.state
+            self.state = new
             self._step_count = k + 1
 
-    def _integrate_mask(self) -> np.ndarray:
-        return self.armed & ~self.state.on_ground & ~self.saturated
-
     def _position_step(self) -> None:
-        st = self.state
+        b = self._bank
         ref = self.reference
-        integrate = self._integrate_mask()
-        args = (st.pos_enu_m, st.vel_enu_mps, ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
-                integrate)
-        if self._run_ib:
-            thrust, att = self._ib_pos.update(*args)
-        if self._run_pid:
-            thrust_p, att_p = self._pid_pos.update(*args)
-            if self._run_ib:
-                thrust = np.where(self._use_pid, thrust_p, thrust)
-                att = np.where(self._use_pid[:, None], att_p, att)
-            else:
-                thrust, att = thrust_p, att_p
-        self.thrust_setpoint_n = thrust * self.armed
-        self.attitude_setpoint_rad = att
+        position_kernel(
+            b.use_pid, self.armed, self.state.on_ground, self.saturated, self.state.packed,
+            ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
+            b.ib_pos, b.ib_pos_chi, b.pid_pos, b.pid_pos_chi, b.mass_kg, b.limits, b.gravity_mps2,
+            b.position_dt_s, self.thrust_setpoint_n, self.attitude_setpoint_rad,
+        )
 
     def _attitude_step(self) -> None:
-        st = self.state
-        euler = euler_from_quat(st.quat_wxyz)
-        integrate = self._integrate_mask()
-        args = (self.attitude_setpoint_rad, euler, st.omega_flu_radps, st.rotor_radps, integrate)
-        if self._run_ib:
-            torque = self._ib_att.update(*args)
-        if self._run_pid:
-            torque_p = self._pid_att.update(*args)
-            torque = np.where(self._use_pid[:, None], torque_p, torque) if self._run_ib else torque_p
-        u = np.empty((self.n, 4))
-        u[:, 0] = self.thrust_setpoint_n
-        u[:, 1:] = torque
-        mixed = dynamics.mix(u, self.params)
-        armed = self.armed
-        self.torque_setpoint_nm = torque
-        self.rotor_cmd_radps = mixed.rotor_cmd_radps * armed[:, None]
-        self.saturated = mixed.saturated & armed
+        b = self._bank
+        attitude_kernel(
+            b.use_pid, self.armed, self.state.on_ground, self.saturated, self.state.packed,
+            self.attitude_setpoint_rad, self.thrust_setpoint_n,
+            b.ib_att, b.fcoef, b.filt, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
+            b.attitude_dt_s, self.torque_setpoint_nm, self.rotor_cmd_radps,
+        )
 
 
 def _per_vehicle(value, cls, n: int, name: str) -> list:

@@ -1,28 +1,28 @@
 """Cascaded PID baseline (SPEC §3.3): the thesis's comparison controller.
 
 Position PID -> desired acceleration -> the same exact inversion as IB
-(:func:`~vehicle_sim.control.common.invert_thrust`, same tilt and thrust
-limits) -> attitude PID -> torques. Batch-first over n vehicles with
-per-vehicle gains, like :mod:`vehicle_sim.control.ib`.
+(:func:`~vehicle_sim.control.common.invert_thrust_one`, same tilt and thrust
+limits) -> attitude PID -> torques. Scalar numba kernels per vehicle, called
+by :mod:`vehicle_sim.control.kernels`, with per-vehicle gains.
 
-What makes it a PID and not IB (and why IB beats it, SPEC §3.1: "dropping
-them degrades IB to PID"):
+What makes it a PID and not IB (SPEC §3.1: "dropping them degrades IB to
+PID"):
 
-* the attitude loop acts on the raw desired angles, with the derivative on
-  the measured Euler rates (no ``eta_d_dot``, no ``eta_d_ddot`` feed-forward),
-  and does not cancel the rigid-body and gyroscopic coupling;
+* the attitude loop acts on the raw desired angles with the derivative on
+  the measured Euler rates: no ``eta_d_dot`` / ``eta_d_ddot`` feed-forward,
+  no cancellation of the rigid-body and gyroscopic coupling;
 * its gains are tuned the classical way (PD for a damping ratio, slow
-  integral), see :func:`~vehicle_sim.control.gains.pid_gains_from_bandwidth`.
+  integral, :func:`~vehicle_sim.control.gains.pid_gains_from_bandwidth`).
 
-The position PID does use the reference velocity (derivative of the error)
-and acceleration feed-forward, as any reasonable autopilot does; it is a fair
-baseline, not a handicapped one.
+The position PID uses the reference velocity (derivative of the error) and
+acceleration feed-forward, as any reasonable autopilot does: a fair baseline,
+not a handicapped one.
 
-Attitude::
+Attitude, per axis::
 
-    U = I (kp e + ki integral(e) - kd eta_dot),   e = eta_d - eta
+    U = I (kp e + ki integral(e) - kd eta_dot),   e = eta_d - eta (yaw wrapped)
 
-Position::
+Position, per axis::
 
     mu = x_d_ddot + kp e + ki integral(e) + kd (x_d_dot - x_dot),   e = x_d - x
 
@@ -34,122 +34,94 @@ thrust limit is active; both are clamped.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from vehicle_sim.control.common import euler_rates, invert_thrust, wrap_pi
+from vehicle_sim.control.common import wrap_pi_one
 from vehicle_sim.control.gains import PIDGains
 from vehicle_sim.control.ib import INTEGRAL_ACC_MPS2, INTEGRAL_TORQUE_SHARE
 
-
-class PIDAttitudeController:
-    """Attitude PID for n vehicles: (n, 3) setpoint -> (n, 3) torques, N m."""
-
-    def __init__(self, gains: list[PIDGains], dt_s: float, inertia_kgm2: np.ndarray, torque_max_nm: np.ndarray) -> None:
-        n = len(gains)
-        self.n = n
-        self.dt_s = float(dt_s)
-        self.inertia = np.asarray(inertia_kgm2, dtype=float).reshape(n, 3)
-        self.torque_max = np.asarray(torque_max_nm, dtype=float).reshape(n, 3)
-        self.chi = np.zeros((n, 3))
-        self.e1 = np.zeros((n, 3))
-        self._kp = np.zeros((n, 3))
-        self._ki = np.zeros((n, 3))
-        self._kd = np.zeros((n, 3))
-        self._chi_max = np.full((n, 3), np.inf)
-        for i, g in enumerate(gains):
-            self.set_gains(i, g)
-
-    def set_gains(self, index: int, gains: PIDGains) -> None:
-        kp, ki, kd = gains.attitude_array()
-        self._kp[index] = kp
-        self._ki[index] = ki
-        self._kd[index] = kd
-        with np.errstate(divide="ignore"):
-            self._chi_max[index] = INTEGRAL_TORQUE_SHARE * self.torque_max[index] / (self.inertia[index] * ki)
-
-    def reset(self, index: np.ndarray, euler_rad: np.ndarray | None = None) -> None:
-        self.chi[index] = 0.0
-
-    def update(
-        self,
-        setpoint_rad: np.ndarray,
-        euler_rad: np.ndarray,
-        omega_flu_radps: np.ndarray,
-        rotor_radps: np.ndarray,
-        integrate: np.ndarray,
-    ) -> np.ndarray:
-        """Same signature as :meth:`IBAttitudeController.update` (rotor speeds unused)."""
-        e = setpoint_rad - euler_rad
-        e[:, 2] = wrap_pi(e[:, 2])
-        eta_dot = euler_rates(euler_rad, omega_flu_radps)
-        chi = self.chi
-        torque = self.inertia * (self._kp * e + self._ki * chi - self._kd * eta_dot)
-        self.e1 = e
-        self.chi = np.clip(chi + (self.dt_s * integrate)[:, None] * e, -self._chi_max, self._chi_max)
-        return torque
+# Columns of a packed PID gain row (one row per axis).
+P_KP, P_KI, P_KD, P_CHI_MAX = range(4)
+GAIN_COLUMNS = 4
 
 
-class PIDPositionController:
-    """Position PID with exact inversion for n vehicles (SPEC §3.3); same interface as IB's."""
+def _rows(loops, budget: np.ndarray) -> np.ndarray:
+    out = np.empty((3, GAIN_COLUMNS))
+    for a, loop in enumerate(loops):
+        out[a, P_KP] = loop.kp
+        out[a, P_KI] = loop.ki
+        out[a, P_KD] = loop.kd
+        out[a, P_CHI_MAX] = budget[a] / loop.ki if loop.ki > 0.0 else 0.0
+    return out
 
-    def __init__(
-        self,
-        gains: list[PIDGains],
-        dt_s: float,
-        mass_kg: np.ndarray,
-        rotor_thrust_max_n: np.ndarray,
-        gravity_mps2: float,
-    ) -> None:
-        n = len(gains)
-        self.n = n
-        self.dt_s = float(dt_s)
-        self.mass = np.asarray(mass_kg, dtype=float).reshape(n)
-        self.rotor_thrust_max = np.asarray(rotor_thrust_max_n, dtype=float).reshape(n)
-        self.g = float(gravity_mps2)
-        self.chi = np.zeros((n, 3))
-        self._kp = np.zeros((n, 3))
-        self._ki = np.zeros((n, 3))
-        self._kd = np.zeros((n, 3))
-        self._chi_max = np.full((n, 3), np.inf)
-        self.tilt_max = np.zeros(n)
-        self.thrust_min = np.zeros(n)
-        self.thrust_max = np.zeros(n)
-        for i, g in enumerate(gains):
-            self.set_gains(i, g)
 
-    def set_gains(self, index: int, gains: PIDGains) -> None:
-        kp, ki, kd = gains.position_array()
-        self._kp[index] = kp
-        self._ki[index] = ki
-        self._kd[index] = kd
-        with np.errstate(divide="ignore"):
-            self._chi_max[index] = INTEGRAL_ACC_MPS2 / ki
-        lim = gains.limits
-        self.tilt_max[index] = lim.tilt_max_rad
-        self.thrust_min[index] = lim.thrust_min_frac * self.mass[index] * self.g
-        self.thrust_max[index] = lim.thrust_max_frac * self.rotor_thrust_max[index]
+def attitude_gain_rows(gains: PIDGains, inertia_kgm2: np.ndarray, torque_max_nm: np.ndarray) -> np.ndarray:
+    """(3, 4) packed attitude gains (roll, pitch, yaw) of one vehicle."""
+    budget = INTEGRAL_TORQUE_SHARE * np.asarray(torque_max_nm) / np.asarray(inertia_kgm2)
+    return _rows((gains.roll, gains.pitch, gains.yaw), budget)
 
-    def reset(self, index: np.ndarray) -> None:
-        self.chi[index] = 0.0
 
-    def update(
-        self,
-        pos_enu_m: np.ndarray,
-        vel_enu_mps: np.ndarray,
-        ref_pos_enu_m: np.ndarray,
-        ref_vel_enu_mps: np.ndarray,
-        ref_acc_enu_mps2: np.ndarray,
-        ref_yaw_rad: np.ndarray,
-        integrate: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """``(thrust_n (n,), attitude_setpoint_rad (n, 3))``, as :meth:`IBPositionController.update`."""
-        e = ref_pos_enu_m - pos_enu_m
-        chi = self.chi
-        mu = ref_acc_enu_mps2 + self._kp * e + self._ki * chi + self._kd * (ref_vel_enu_mps - vel_enu_mps)
-        inv = invert_thrust(mu, ref_yaw_rad, self.mass, self.g, self.tilt_max, self.thrust_min, self.thrust_max)
-        ok = integrate & ~inv.limited
-        self.chi = np.clip(chi + (self.dt_s * ok)[:, None] * e, -self._chi_max, self._chi_max)
-        att = np.empty((self.n, 3))
-        att[:, 0] = inv.roll_rad
-        att[:, 1] = inv.pitch_rad
-        att[:, 2] = ref_yaw_rad
-        return inv.thrust_n, att
+def position_gain_rows(gains: PIDGains) -> np.ndarray:
+    """(3, 4) packed position gains (x, y, z) of one vehicle."""
+    return _rows((gains.x, gains.y, gains.z), np.full(3, INTEGRAL_ACC_MPS2))
+
+
+@njit(cache=True)
+def pid_attitude_one(
+    setpoint: np.ndarray,
+    euler: tuple[float, float, float],
+    eta_dot: tuple[float, float, float],
+    gains: np.ndarray,
+    chi: np.ndarray,
+    integrate: bool,
+    dt: float,
+    inertia_jr: np.ndarray,
+) -> tuple[float, float, float]:
+    """Attitude PID for one vehicle; returns torques (U2, U3, U4), N m (``chi`` updated in place)."""
+    t0 = 0.0
+    t1 = 0.0
+    t2 = 0.0
+    for a in range(3):
+        e = setpoint[a] - euler[a]
+        if a == 2:
+            e = wrap_pi_one(e)
+        g = gains[a]
+        c = chi[a]
+        t = inertia_jr[a] * (g[P_KP] * e + g[P_KI] * c - g[P_KD] * eta_dot[a])
+        if a == 0:
+            t0 = t
+        elif a == 1:
+            t1 = t
+        else:
+            t2 = t
+        if integrate:
+            c += dt * e
+            lim = g[P_CHI_MAX]
+            chi[a] = min(lim, max(-lim, c))
+    return t0, t1, t2
+
+
+@njit(cache=True)
+def pid_position_one(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    ref_pos: np.ndarray,
+    ref_vel: np.ndarray,
+    ref_acc: np.ndarray,
+    gains: np.ndarray,
+    chi: np.ndarray,
+) -> tuple[float, float, float]:
+    """Position PID for one vehicle: ``mu`` (desired acceleration without gravity), m/s^2."""
+    mu0 = 0.0
+    mu1 = 0.0
+    mu2 = 0.0
+    for a in range(3):
+        g = gains[a]
+        mu = ref_acc[a] + g[P_KP] * (ref_pos[a] - pos[a]) + g[P_KI] * chi[a] + g[P_KD] * (ref_vel[a] - vel[a])
+        if a == 0:
+            mu0 = mu
+        elif a == 1:
+            mu1 = mu
+        else:
+            mu2 = mu
+    return mu0, mu1, mu2
