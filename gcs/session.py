@@ -25,6 +25,12 @@ from gcs.link.constants import MavAutopilot, MavCmd, MavComponent, MavModeFlag, 
 
 log = logging.getLogger(__name__)
 
+#: Floor of an ack wait in wall seconds. At high speedups a mission-time timeout
+#: shrinks below the operating system's scheduling jitter on a loaded machine;
+#: a round trip on loopback needs a few milliseconds of wall time whatever the
+#: speedup. Command timeouts are therefore max(timeout in mission time, this).
+MIN_ACK_WAIT_WALL_S = 0.2
+
 
 @dataclass(frozen=True)
 class SessionParams:
@@ -245,7 +251,7 @@ class VehicleSession:
 
     async def _await_final_ack(self, acks: asyncio.Queue[Message], timeout_s: float) -> Message:
         while True:
-            ack = await asyncio.wait_for(acks.get(), self.clock.wall_s(timeout_s))
+            ack = await asyncio.wait_for(acks.get(), max(self.clock.wall_s(timeout_s), MIN_ACK_WAIT_WALL_S))
             if ack["result"] != MavResult.IN_PROGRESS:
                 return ack
 

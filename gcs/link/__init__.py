@@ -5,7 +5,8 @@ enums in :mod:`gcs.link.constants`; it never imports pymavlink.
 """
 
 from gcs.link.link import Link, MavlinkRecorder, NullRecorder
-from gcs.link.messages import Direction, Message, MessageSpec
+from gcs.link.messages import Message, MessageSpec
+from gcs.recording.recorder import Direction
 from gcs.link.transport import LinkScheme, LinkUrl
 
 __all__ = ["Direction", "Link", "LinkScheme", "LinkUrl", "MavlinkRecorder", "Message", "MessageSpec", "NullRecorder"]

@@ -4,7 +4,7 @@ A :class:`Link` carries one vehicle or several (a shared link). It learns on
 which peer address each system id speaks and sends messages for that system
 there. Every message in and out is handed to the recorder (when one is
 given) and counted per vehicle system id, so recorder and link counters
-agree.
+agree. ``time_ns`` stamps the records (ns since the Unix epoch).
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ from typing import Any, Protocol
 
 from gcs.link.codec import MavCodec, message_id
 from gcs.link.constants import GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT
-from gcs.link.messages import Direction, Message, MessageSpec
+from gcs.link.messages import Message, MessageSpec
 from gcs.link.transport import LinkUrl, Peer, Transport, make_transport
+from gcs.recording.recorder import Direction
 
 log = logging.getLogger(__name__)
 
@@ -28,14 +29,14 @@ MessageHandler = Callable[[Message], None]
 class MavlinkRecorder(Protocol):
     """What the link needs from a flight recorder (``gcs.recording.FlightRecorder``)."""
 
-    def record_mavlink(self, direction: Any, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
-        """Record one decoded pymavlink message (``direction``: ``"rx"`` or ``"tx"``)."""
+    def record_mavlink(self, direction: Direction, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
+        """Record one pymavlink message in (``Direction.RX``) or out (``Direction.TX``)."""
 
 
 class NullRecorder:
     """Recorder that records nothing."""
 
-    def record_mavlink(self, direction: Any, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
+    def record_mavlink(self, direction: Direction, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
         return None
 
 
@@ -58,8 +59,6 @@ class Link:
         recorder: MavlinkRecorder | None = None,
         signing_key: bytes | None = None,
         time_ns: Callable[[], int] = time.time_ns,
-        direction_rx: Any = None,
-        direction_tx: Any = None,
     ) -> None:
         self.url = LinkUrl.parse(url)
         self.own_sysid = own_sysid
@@ -67,8 +66,6 @@ class Link:
         self._recorder = recorder or NullRecorder()
         self._signing_key = signing_key
         self._time_ns = time_ns
-        self._dir_rx = Direction.RX.value if direction_rx is None else direction_rx
-        self._dir_tx = Direction.TX.value if direction_tx is None else direction_tx
         self._transport: Transport = make_transport(self.url)
         self._transport.on_data = self._on_data
         self._codecs: dict[Peer, MavCodec] = {}
@@ -132,7 +129,7 @@ class Link:
                 continue  # our own echo on a shared bus
             self._peer_of_sysid[msg.src_sysid] = peer
             self.rx_count[msg.src_sysid] += 1
-            self._recorder.record_mavlink(self._dir_rx, msg.src_sysid, decoded.raw, self._time_ns())
+            self._recorder.record_mavlink(Direction.RX, msg.src_sysid, decoded.raw, self._time_ns())
             for handler in list(self._handlers):
                 try:
                     handler(msg)
@@ -150,5 +147,5 @@ class Link:
             raw, data = self._codec(p).encode(spec)
             self._transport.send(data, p)
             self.tx_count[target_sysid] += 1
-            self._recorder.record_mavlink(self._dir_tx, target_sysid, raw, self._time_ns())
+            self._recorder.record_mavlink(Direction.TX, target_sysid, raw, self._time_ns())
         return True

@@ -11,15 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import Any
-
-
-class Direction(Enum):
-    """Direction of a message as seen by the ground station."""
-
-    RX = "rx"
-    TX = "tx"
 
 
 @dataclass(frozen=True)

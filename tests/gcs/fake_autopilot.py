@@ -103,6 +103,10 @@ class FakeAutopilot(asyncio.DatagramProtocol):
             t_ms += int(self.cfg.telemetry_period_s * 1000)
             await asyncio.sleep(self.cfg.telemetry_period_s)
 
+    def _land(self) -> None:
+        self.pos_ned_m[2] = 0.0
+        self.armed = False
+
     def _ack(self, command: int, result: int) -> None:
         self.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 255, 190))
 
@@ -146,12 +150,17 @@ class FakeAutopilot(asyncio.DatagramProtocol):
                 self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
             else:
                 self.custom_mode = int(msg.param2)
+                if self.custom_mode == 9:  # Copter LAND
+                    self._land()
             self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
         elif c == mavlink.MAV_CMD_NAV_TAKEOFF:
             if not self.armed or self.custom_mode != 4:
                 self._ack(c, mavlink.MAV_RESULT_DENIED)
                 return
             self.pos_ned_m[2] = -msg.param7
+            self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
+        elif c == mavlink.MAV_CMD_NAV_LAND:
+            self._land()
             self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if int(msg.param1) == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:

@@ -96,7 +96,7 @@ class CountingRecorder:
         self.rows = []
 
     def record_mavlink(self, direction, vehicle_sysid, msg, log_time_ns):
-        self.rows.append((direction, vehicle_sysid, msg.get_type(), log_time_ns))
+        self.rows.append((direction.value, vehicle_sysid, msg.get_type(), log_time_ns))
 
 
 async def _wait(predicate, timeout_s=2.0):

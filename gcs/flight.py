@@ -1,0 +1,548 @@
+"""The mission runner: fly one formation mission over already-open links.
+
+Phases (:class:`Phase`): connect (discover the mission's system ids),
+pre-flight checks (origin, local position, stream rates), arm and climb
+(each vehicle's adapter takes control; PX4 needs setpoints flowing first),
+formation (the virtual-structure coordinator of :mod:`gcs.coordinator`
+drives every vehicle; the altitude follows the quintic climb), hold (the
+converged formation is held for ``formation.hold_time_s``), land, disarm.
+
+Setpoints go out at ``setpoints.rate_hz`` (mission time, see
+:mod:`gcs.clock`) with position, velocity, acceleration and yaw, through
+each vehicle's adapter and in its own local NED (:class:`gcs.vehicle.Vehicle`).
+A vehicle whose heartbeat stops is dropped from the coordinator: the rest
+re-space to the new ``d_near``. One vehicle's failure (refused arming, lost
+link) is recorded in its :class:`VehicleOutcome`, never an exception that
+aborts the others.
+
+Convergence is judged on *measured* world-ENU positions: every active
+vehicle within ``formation.radius_tolerance_m`` of the circle, neighbour
+spacings within ``formation.spacing_tolerance_m`` of ``d_near``, at the
+target altitude within the radius tolerance and slower than 0.1 m/s — held
+continuously for ``formation.hold_time_s`` (a lapse restarts the hold).
+``time_to_converge_s`` is the start of the hold that succeeded.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.autopilots import AdapterTimeouts, AutopilotAdapter, EngageError, adapter_for
+from gcs.autopilots.base import wait_until
+from gcs.clock import Clock
+from gcs.coordinator import Coordinator, FormationMetrics, Stage, formation_metrics, is_converged, quintic_profile
+from gcs.link import Link, Message
+from gcs.link.constants import MavLandedState
+from gcs.mission import Autopilot, Mission
+from gcs.session import SessionParams, VehicleSession, discover
+from gcs.vehicle import Vehicle
+from geoframes.frames import quat_from_euler_wxyz
+from geoframes.geodesy import geodetic_from_enu
+
+log = logging.getLogger(__name__)
+
+
+# At most this many coordinator steps per setpoint tick when catching up after a stall.
+_MAX_CATCH_UP_STEPS = 25
+# Converged also means settled: no measured horizontal speed above this, m/s.
+_SPEED_TOL_MPS = 0.1
+
+
+class Phase(enum.Enum):
+    CONNECT = "connect"
+    PREFLIGHT = "pre-flight checks"
+    ARM_CLIMB = "arm and climb"
+    FORMATION = "formation"
+    HOLD = "hold"
+    LAND = "land"
+    DISARM = "disarm"
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the CLI shows while a mission runs."""
+
+    phase: Phase
+    mission_time_s: float
+    vehicles_connected: int
+    vehicles_expected: int
+    distance_to_formation_m: float | None
+    """Largest of the radius and spacing errors of the measured formation, m (None before it starts)."""
+    message: str = ""
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+@dataclass(frozen=True)
+class FlightTimeouts:
+    """Mission-time limits of the phases that wait on vehicles, s."""
+
+    connect_s: float = 60.0
+    preflight_s: float = 120.0
+    """Origin and local position (ArduPilot SITL sets its origin after ~20 s)."""
+    arm_s: float = 120.0
+    """Estimator warm-up: arming is retried this long (ArduPilot SITL ~42 s)."""
+    land_s: float = 60.0
+    disarm_s: float = 15.0
+
+
+@dataclass
+class VehicleOutcome:
+    """How one vehicle fared."""
+
+    sysid: int
+    autopilot: str = ""
+    connected: bool = False
+    engaged: bool = False
+    lost: bool = False
+    landed: bool = False
+    disarmed: bool = False
+    error: str | None = None
+    final_position_enu_m: list[float] | None = None
+
+
+@dataclass
+class FlightResult:
+    """Outcome of a mission (see :meth:`completed`)."""
+
+    vehicles: dict[int, VehicleOutcome]
+    converged: bool = False
+    final_metrics: FormationMetrics | None = None
+    time_to_converge_s: float | None = None
+    """Mission seconds from the start of the formation phase to first convergence."""
+    min_separation_m: float = math.inf
+    """Smallest 3-D distance between two flying vehicles, measured, over the whole flight, m."""
+    mission_time_s: float = 0.0
+    """Mission (simulated) seconds from connect to the end."""
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def completed(self) -> bool:
+        """Every vehicle flew and every vehicle still linked landed and disarmed."""
+        return not self.errors and all(
+            v.engaged and (v.lost or (v.landed and v.disarmed)) for v in self.vehicles.values())
+
+
+class _Member:
+    """Runner-side bookkeeping of one mission vehicle (index into the coordinator)."""
+
+    def __init__(self, index: int, sysid: int) -> None:
+        self.index = index
+        self.sysid = sysid
+        self.vehicle: Vehicle | None = None
+        self.streaming = False
+        self.hold_pos_enu_m: np.ndarray | None = None
+        self.outcome = VehicleOutcome(sysid)
+
+    @property
+    def flying(self) -> bool:
+        return self.vehicle is not None and self.outcome.engaged and not self.outcome.lost
+
+
+class FlightRunner:
+    """Runs ``mission`` with the vehicles reachable over ``links`` (already open).
+
+    ``recorder``: a :class:`gcs.recording.FlightRecorder` (or None) for poses,
+    references, scene, coordinator state and events; the links record MAVLink
+    themselves. ``progress`` is called on phase changes and about once a
+    mission second. :meth:`run` never raises for vehicle failures; it returns
+    a :class:`FlightResult`.
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        links: Sequence[Link],
+        clock: Clock,
+        *,
+        recorder=None,
+        progress: ProgressFn | None = None,
+        timeouts: FlightTimeouts = FlightTimeouts(),
+        session_params: SessionParams = SessionParams(),
+        adapter_timeouts: AdapterTimeouts | None = None,
+        record_rate_hz: float = 10.0,
+        time_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self.mission = mission
+        self.links = list(links)
+        self.clock = clock
+        self.recorder = recorder
+        self._progress_fn = progress or (lambda p: None)
+        self.timeouts = timeouts
+        self.session_params = session_params
+        self.adapter_timeouts = adapter_timeouts or AdapterTimeouts(arm_timeout_s=timeouts.arm_s)
+        self.record_period_s = 1.0 / record_rate_hz
+        self._time_ns = time_ns
+        self.members = [_Member(i, v.sysid) for i, v in enumerate(mission.vehicles)]
+        self.phase = Phase.CONNECT
+        self.coordinator: Coordinator | None = None
+        self._distance_m: float | None = None
+        self._t0_s = clock.now_s()
+        self._formation_t0_s: float | None = None
+        self._last_progress_s = -math.inf
+        self._last_record_s = -math.inf
+        self.result = FlightResult({m.sysid: m.outcome for m in self.members})
+        self._background: list[asyncio.Task] = []
+        self._formation_members: list[_Member] = []
+        self._start_alt_m = np.zeros(0)
+        self._coordinator_t_s = 0.0
+
+    # -- reporting -------------------------------------------------------------------
+
+    def _report(self, message: str = "", *, force: bool = False) -> None:
+        now_s = self.clock.now_s()
+        if not force and not message and now_s - self._last_progress_s < 1.0:
+            return
+        self._last_progress_s = now_s
+        connected = sum(1 for m in self.members if m.vehicle is not None and m.vehicle.session.alive)
+        self._progress_fn(Progress(self.phase, now_s - self._t0_s, connected, len(self.members),
+                                   self._distance_m, message))
+
+    def _event(self, message: str, *, warning: bool = False) -> None:
+        (log.warning if warning else log.info)("%s", message)
+        if self.recorder is not None:
+            from gcs.recording.foxglove import LogLevel
+
+            self.recorder.record_log(self._time_ns(), LogLevel.WARNING if warning else LogLevel.INFO, message)
+        self._report(message)
+
+    def _set_phase(self, phase: Phase) -> None:
+        self.phase = phase
+        self._event(f"phase: {phase.value}")
+
+    def _fail(self, member: _Member, error: str) -> None:
+        member.outcome.error = error
+        member.streaming = False
+        self._event(error, warning=True)
+
+    # -- main ------------------------------------------------------------------------
+
+    async def run(self) -> FlightResult:
+        """Fly the mission; returns the result (also on failure of some or all vehicles)."""
+        try:
+            async with asyncio.TaskGroup() as tg:
+                try:
+                    await self._connect(tg)
+                    if any(m.vehicle for m in self.members):
+                        await self._fly(tg)
+                finally:
+                    for task in self._background:  # sessions' heartbeat tasks and the setpoint loop
+                        task.cancel()
+        finally:
+            for m in self.members:
+                if m.vehicle is not None:
+                    m.vehicle.session.close()
+            self.result.mission_time_s = self.clock.now_s() - self._t0_s
+            self.phase = Phase.DONE
+            self._report(force=True)
+        return self.result
+
+    async def _fly(self, tg: asyncio.TaskGroup) -> None:
+        self._set_phase(Phase.PREFLIGHT)
+        await self._each(self._preflight, [m for m in self.members if m.vehicle is not None])
+        ready = [m for m in self.members if m.vehicle is not None and m.outcome.error is None]
+        if not ready:
+            self.result.errors.append("no vehicle passed pre-flight checks")
+            return
+        self._set_phase(Phase.ARM_CLIMB)
+        self._background.append(tg.create_task(self._setpoint_loop()))
+        await self._each(self._engage, ready)
+        flying = [m for m in self.members if m.flying]
+        if not flying:
+            self.result.errors.append("no vehicle could be armed")
+            return
+        await self._formation(flying)
+        self._set_phase(Phase.LAND)
+        await self._each(self._land, [m for m in self.members if m.flying])
+        self._set_phase(Phase.DISARM)
+        await self._each(self._disarm, [m for m in self.members if m.flying])
+
+    async def _each(self, step, members: Sequence[_Member]) -> None:
+        """Run ``step(member)`` for every member concurrently; failures become outcomes."""
+        async def guarded(member: _Member) -> None:
+            try:
+                await step(member)
+            except (EngageError, TimeoutError) as exc:
+                self._fail(member, str(exc))
+
+        await asyncio.gather(*(guarded(m) for m in members))
+
+    # -- connect and pre-flight ----------------------------------------------------------
+
+    async def _connect(self, tg: asyncio.TaskGroup) -> None:
+        self._set_phase(Phase.CONNECT)
+        by_sysid = {m.sysid: m for m in self.members}
+
+        def found(sysid: int, link: Link, heartbeat: Message) -> None:
+            self._event(f"vehicle {sysid} found on {link.url.text} (autopilot {heartbeat['autopilot']})")
+
+        found_map = await discover(self.links, self.clock, expected_sysids=by_sysid,
+                                   timeout_s=self.timeouts.connect_s, on_found=found)
+        for sysid, member in by_sysid.items():
+            if sysid not in found_map:
+                self._fail(member, f"vehicle {sysid}: no heartbeat in {self.timeouts.connect_s:.0f} s")
+                continue
+            link, heartbeat = found_map[sysid]
+            expected = self.mission.expected_autopilot(member.index)
+            try:
+                adapter = adapter_for(heartbeat["autopilot"], self.adapter_timeouts)
+            except ValueError as exc:
+                self._fail(member, f"vehicle {sysid}: {exc}")
+                continue
+            if expected is not Autopilot.AUTO and expected.value != adapter.kind.value:
+                self._fail(member, f"vehicle {sysid}: mission expects {expected.value}, "
+                                   f"HEARTBEAT says {adapter.kind.value}")
+                continue
+            session = VehicleSession(link, sysid, self.clock, self.session_params)
+            member.vehicle = Vehicle(session, adapter, self.mission.origin.point())
+            member.outcome.connected = True
+            member.outcome.autopilot = adapter.kind.value
+            session.add_listener(self._statustext_listener(sysid))
+            self._background.append(tg.create_task(session.run()))
+
+    def _statustext_listener(self, sysid: int):
+        def on_message(msg: Message) -> None:
+            if msg.name == "STATUSTEXT" and self.recorder is not None:
+                from gcs.recording.foxglove import mav_severity_to_log_level
+
+                self.recorder.record_log(self._time_ns(), mav_severity_to_log_level(msg["severity"]),
+                                         str(msg["text"]), name=f"vehicle{sysid}")
+        return on_message
+
+    async def _preflight(self, member: _Member) -> None:
+        vehicle = member.vehicle
+        session = vehicle.session
+        rate_hz = self.mission.setpoints.rate_hz
+        for name, hz in (("LOCAL_POSITION_NED", rate_hz), ("ATTITUDE", 10.0), ("EXTENDED_SYS_STATE", 2.0),
+                         ("GLOBAL_POSITION_INT", 2.0), ("HOME_POSITION", 0.5), ("GPS_GLOBAL_ORIGIN", 0.5)):
+            result = await session.set_message_interval(name, hz)
+            if not result.accepted:
+                self._event(f"vehicle {member.sysid}: stream {name} at {hz:g} Hz: {result.describe()}", warning=True)
+        origin = await vehicle.wait_origin(self.timeouts.preflight_s)
+        self._event(f"vehicle {member.sysid}: origin {origin.lat_deg:.7f}, {origin.lon_deg:.7f}, {origin.alt_m:.2f} m")
+        if not await wait_until(lambda: vehicle.state() is not None, session, self.timeouts.preflight_s):
+            raise TimeoutError(f"vehicle {member.sysid}: no LOCAL_POSITION_NED in {self.timeouts.preflight_s:.0f} s")
+
+    # -- arming -----------------------------------------------------------------------
+
+    async def _engage(self, member: _Member) -> None:
+        vehicle = member.vehicle
+        adapter: AutopilotAdapter = vehicle.adapter
+        if adapter.streams_before_engage:
+            self._start_streaming(member)
+        await adapter.engage(vehicle.session, lambda text: self._report(text))
+        if not adapter.streams_before_engage:
+            self._start_streaming(member)
+        member.outcome.engaged = True
+        self._event(f"vehicle {member.sysid}: armed, {adapter.mode_name(vehicle.session.heartbeat)}")
+
+    def _start_streaming(self, member: _Member) -> None:
+        member.hold_pos_enu_m = member.vehicle.state().pos_enu_m.copy()
+        member.streaming = True
+
+    # -- formation ----------------------------------------------------------------------
+
+    def _measured(self, members: Sequence[_Member]) -> np.ndarray:
+        """(k, 3) measured world-ENU positions of ``members``."""
+        return np.array([m.vehicle.state().pos_enu_m for m in members]).reshape(-1, 3)
+
+    async def _formation(self, flying: list[_Member]) -> None:
+        mission = self.mission
+        start = self._measured(self.members_with_vehicle())
+        active = np.array([m.flying for m in self.members_with_vehicle()])
+        self._formation_members = self.members_with_vehicle()
+        self.coordinator = Coordinator(mission.coordinator, start[:, :2], active=active)
+        start_alt_m = start[:, 2] if mission.altitude.start_m is None else np.full(len(start), mission.altitude.start_m)
+        self._start_alt_m = start_alt_m
+        self._formation_t0_s = self.clock.now_s()
+        self._set_phase(Phase.FORMATION)
+        fm = mission.formation
+        climb_s = mission.altitude.climb_time_s
+        converged_at_s: float | None = None
+        poll_s = min(0.1, 1.0 / mission.setpoints.rate_hz * 5)
+        while True:
+            await self.clock.sleep(poll_s)
+            t_s = self.clock.now_s() - self._formation_t0_s
+            self._check_losses()
+            metrics, alt_err_m = self._measure()
+            if metrics is None:
+                self.result.errors.append("every vehicle was lost during the formation")
+                return
+            ok = (t_s >= climb_s and alt_err_m <= fm.radius_tolerance_m
+                  and is_converged(metrics, radius_tol_m=fm.radius_tolerance_m,
+                                   spacing_tol_m=fm.spacing_tolerance_m, speed_tol_mps=_SPEED_TOL_MPS))
+            if ok and converged_at_s is None:
+                converged_at_s = t_s
+                self._set_phase(Phase.HOLD)
+                self._event(f"formation converged after {t_s:.1f} s (radius error {metrics.radius_error_m:.3f} m, "
+                            f"spacing error {metrics.spacing_error_m:.3f} m); holding {fm.hold_time_s:g} s")
+            elif not ok and converged_at_s is not None:
+                converged_at_s = None  # the hold must be continuous: start again
+                self._set_phase(Phase.FORMATION)
+                self._event("formation left its tolerances during the hold", warning=True)
+            if converged_at_s is not None and t_s - converged_at_s >= fm.hold_time_s:
+                self.result.final_metrics = metrics
+                self.result.converged = True
+                self.result.time_to_converge_s = converged_at_s
+                break
+            if converged_at_s is None and t_s >= fm.timeout_s:
+                self.result.final_metrics = metrics
+                self._event(f"formation did not converge in {fm.timeout_s:.0f} s", warning=True)
+                break
+            self._report()
+        for m in self.members:
+            if m.flying:
+                m.outcome.final_position_enu_m = [float(x) for x in m.vehicle.state().pos_enu_m]
+
+    def members_with_vehicle(self) -> list[_Member]:
+        return [m for m in self.members if m.vehicle is not None]
+
+    def _check_losses(self) -> None:
+        for k, m in enumerate(self._formation_members):
+            if m.flying and m.vehicle.session.lost.is_set():
+                m.outcome.lost = True
+                m.streaming = False
+                self.coordinator.drop(k)
+                self._event(f"vehicle {m.sysid} lost (no heartbeat for "
+                            f"{self.session_params.heartbeat_timeout_s:.1f} s): {self.coordinator.n_active} "
+                            f"vehicles re-space to {self.coordinator.d_near_m:.2f} m", warning=True)
+
+    def _measure(self) -> tuple[FormationMetrics | None, float]:
+        """Formation metrics of the measured positions of the flying vehicles, and the worst altitude error."""
+        flying = [m for m in self._formation_members if m.flying]
+        if not flying:
+            return None, math.inf
+        pos = self._measured(flying)
+        vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
+        metrics = formation_metrics(pos[:, :2], self.mission.target_enu_m()[:2], self.mission.coordinator.d_targ,
+                                    vel_xy_mps=vel[:, :2])
+        alt_err_m = float(np.max(np.abs(pos[:, 2] - self.mission.altitude.target_m)))
+        self._distance_m = max(metrics.radius_error_m, metrics.spacing_error_m, alt_err_m)
+        return metrics, alt_err_m
+
+    # -- the setpoint stream ----------------------------------------------------------------
+
+    async def _setpoint_loop(self) -> None:
+        """Send every streaming vehicle its setpoint at the mission rate; step the coordinator."""
+        mission = self.mission
+        period_s = 1.0 / mission.setpoints.rate_hz
+        yaw = mission.setpoints.yaw_enu_rad
+        zero = np.zeros(3)
+        next_s = self.clock.now_s()
+        while True:
+            next_s += period_s
+            await self.clock.sleep(next_s - self.clock.now_s())
+            now_s = self.clock.now_s()
+            if now_s - next_s > 10 * period_s:  # fell far behind (loaded machine): resynchronise
+                next_s = now_s
+            ref = None
+            if self.coordinator is not None and self._formation_t0_s is not None:
+                t_s = now_s - self._formation_t0_s
+                # Horizontal motion starts with the climb (overlap) or after it; the coordinator
+                # advances in fixed steps of the setpoint period and catches up if this loop lagged.
+                horizontal_t_s = t_s - (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
+                for _ in range(_MAX_CATCH_UP_STEPS):
+                    if self._coordinator_t_s + period_s > horizontal_t_s:
+                        break
+                    self.coordinator.step(period_s, mission.target_enu_m()[:2])
+                    self._coordinator_t_s += period_s
+                alt = quintic_profile(t_s, self._start_alt_m, mission.altitude.target_m,
+                                      mission.altitude.climb_time_s)  # SPEC §5 quintic climb
+                ref = self.coordinator.reference(alt, yaw)
+            for k, m in enumerate(self._formation_members if ref is not None else self.members):
+                if not m.streaming:
+                    continue
+                if ref is not None and ref.active[k]:
+                    m.vehicle.send_setpoint(ref.pos_enu_m[k], ref.vel_enu_mps[k], ref.acc_enu_mps2[k], yaw)
+                else:
+                    m.vehicle.send_setpoint(m.hold_pos_enu_m, zero, zero, yaw)
+            self._track_separation()
+            if self.recorder is not None and now_s - self._last_record_s >= self.record_period_s:
+                self._last_record_s = now_s
+                self._record(ref)
+
+    def _track_separation(self) -> None:
+        flying = [m for m in self.members if m.flying and m.vehicle.state() is not None]
+        if len(flying) < 2:
+            return
+        pos = self._measured(flying)
+        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+        d[np.diag_indices(len(flying))] = np.inf
+        self.result.min_separation_m = min(self.result.min_separation_m, float(d.min()))
+
+    def _record(self, ref) -> None:
+        members = [m for m in self.members if m.vehicle is not None and m.vehicle.state() is not None]
+        if not members:
+            return
+        t_ns = self._time_ns()
+        sysids = [m.sysid for m in members]
+        pos = self._measured(members)
+        quat = np.array([q if (q := m.vehicle.attitude_quat_enu_wxyz()) is not None else [1.0, 0, 0, 0]
+                         for m in members])
+        self.recorder.record_vehicle_poses(t_ns, sysids, pos, quat)
+        for m, p in zip(members, pos):
+            lat, lon, alt = geodetic_from_enu(p, self.mission.origin.point())
+            self.recorder.record_location(t_ns, m.sysid, float(lat), float(lon), float(alt))
+        scene: dict = {"target_enu_m": self.mission.target_enu_m()}
+        if ref is not None:
+            index = {m.sysid: k for k, m in enumerate(self._formation_members)}
+            ks = [index[m.sysid] for m in members]
+            yaw_q = quat_from_euler_wxyz(0.0, 0.0, self.mission.setpoints.yaw_enu_rad)
+            self.recorder.record_references(t_ns, sysids, ref.pos_enu_m[ks], np.tile(yaw_q, (len(ks), 1)))
+            scene.update(virtual_mass_enu_m=ref.pos_enu_m[ks],
+                         circle_center_enu_m=self.mission.target_enu_m() + [0.0, 0.0, self.mission.altitude.target_m],
+                         circle_radius_m=self.mission.coordinator.d_targ)
+            pos_of = {k: j for j, k in enumerate(ks)}
+            springs = sorted({tuple(sorted((pos_of[k], pos_of[int(nb)])))
+                              for k in ks for nb in ref.neighbours[k] if nb >= 0 and int(nb) in pos_of})
+            scene["springs"] = springs
+            stages = [Stage(int(s)).name.lower() if int(s) in Stage._value2member_map_ else str(int(s))
+                      for s in ref.stage[ks]]
+            k_active = ref.k_coord[ks][np.isfinite(ref.k_coord[ks])]
+            self.recorder.record_coordinator_state(
+                t_ns, ",".join(stages), float(k_active.max()) if k_active.size else None,
+                sysids, ref.d_c_m[ks])
+        self.recorder.record_scene(t_ns, sysids, pos, quat, **scene)
+
+    # -- landing ---------------------------------------------------------------------------
+
+    async def _land(self, member: _Member) -> None:
+        vehicle = member.vehicle
+        result = await vehicle.adapter.land(vehicle.session)
+        if not result.accepted:
+            raise EngageError(f"vehicle {member.sysid}: land refused ({result.describe()})")
+        member.streaming = False
+
+        def down() -> bool:
+            return vehicle.landed_state is MavLandedState.ON_GROUND or not vehicle.armed
+
+        if not await wait_until(down, vehicle.session, self.timeouts.land_s):
+            raise TimeoutError(f"vehicle {member.sysid}: not landed after {self.timeouts.land_s:.0f} s")
+        member.outcome.landed = True
+        self._event(f"vehicle {member.sysid}: landed")
+
+    async def _disarm(self, member: _Member) -> None:
+        vehicle = member.vehicle
+        if vehicle.armed:
+            result = await vehicle.adapter.disarm(vehicle.session)
+            if not result.accepted and vehicle.armed:
+                self._event(f"vehicle {member.sysid}: disarm: {result.describe()}", warning=True)
+        if not await wait_until(lambda: not vehicle.armed, vehicle.session, self.timeouts.disarm_s):
+            raise TimeoutError(f"vehicle {member.sysid}: still armed after {self.timeouts.disarm_s:.0f} s")
+        member.outcome.disarmed = True
+        pos = vehicle.state()
+        if pos is not None and member.outcome.final_position_enu_m is None:
+            member.outcome.final_position_enu_m = [float(x) for x in pos.pos_enu_m]
+
+
+__all__ = ["FlightResult", "FlightRunner", "FlightTimeouts", "Phase", "Progress", "VehicleOutcome"]

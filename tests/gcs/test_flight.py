@@ -1,0 +1,105 @@
+"""The mission runner against scripted autopilots that teleport to their setpoints.
+
+Each fake has its own origin (its spawn point, as real autopilots and
+vehicle-sim do), so convergence here also checks the world <-> local maps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gcs.autopilots import AdapterTimeouts
+from gcs.clock import ScaledClock
+from gcs.flight import FlightRunner, FlightTimeouts, Phase
+from gcs.link import Link
+from gcs.mission import load_mission
+from gcs.session import SessionParams
+from tests.gcs.fake_autopilot import FakeAutopilot, FakeConfig
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+SPEEDUP = 10.0
+RATE_HZ = 20.0  # setpoints: 200 Hz of wall time at this speedup, easy on a loaded CI machine
+
+
+async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None):
+    mission = replace(mission, setpoints=replace(mission.setpoints, rate_hz=RATE_HZ))
+    clock = ScaledClock(SPEEDUP)
+    links = [Link("udpin:127.0.0.1:0") for _ in mission.vehicles]
+    for link in links:
+        await link.open()
+    origins = mission.start_geodetic()
+    fakes = []
+    for i, (v, link) in enumerate(zip(mission.vehicles, links)):
+        cfg = FakeConfig(sysid=v.sysid, autopilot=autopilots[i], origin_lat_deg=origins[i, 0],
+                         origin_lon_deg=origins[i, 1], origin_alt_m=origins[i, 2], arm_refusals=2)
+        fakes.append(await FakeAutopilot(cfg, link.local_port).start())
+    phases = []
+    runner = FlightRunner(mission, links, clock, progress=lambda p: phases.append(p.phase),
+                          timeouts=FlightTimeouts(connect_s=20, preflight_s=20, arm_s=20, land_s=20),
+                          session_params=SessionParams(heartbeat_timeout_s=2.0),
+                          adapter_timeouts=AdapterTimeouts(arm_timeout_s=20, retry_period_s=0.5))
+
+    async def dropper():
+        while runner.phase is not Phase.FORMATION:
+            await asyncio.sleep(0.01)
+        await clock.sleep(drop_after_s)
+        fake = next(f for f in fakes if f.cfg.sysid == drop_sysid)
+        await fake.stop()
+
+    try:
+        task = asyncio.create_task(dropper()) if drop_sysid is not None else None
+        result = await asyncio.wait_for(runner.run(), 60)
+        if task is not None:
+            await task
+        return result, phases, fakes, runner
+    finally:
+        for f in fakes:
+            if f.cfg.sysid != drop_sysid:
+                await f.stop()
+        for link in links:
+            await link.close()
+
+
+@pytest.mark.slow
+def test_mixed_fleet_converges_lands_and_disarms():
+    mission = load_mission(MISSIONS / "thesis_3quad.toml")
+    autopilots = [mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_AUTOPILOT_PX4]
+    result, phases, fakes, runner = asyncio.run(_fly(mission, autopilots))
+    assert result.completed and result.converged, result
+    assert [p for p in dict.fromkeys(phases)] == [Phase.CONNECT, Phase.PREFLIGHT, Phase.ARM_CLIMB, Phase.FORMATION,
+                                                  Phase.HOLD, Phase.LAND, Phase.DISARM, Phase.DONE]
+    assert result.final_metrics.radius_error_m < mission.formation.radius_tolerance_m
+    assert result.min_separation_m > mission.formation.safety_distance_m
+    final = np.array([result.vehicles[s].final_position_enu_m for s in mission.sysids])
+    radii = np.hypot(final[:, 0], final[:, 1])
+    assert np.allclose(radii, mission.coordinator.d_targ, atol=mission.formation.radius_tolerance_m)
+    assert np.allclose(final[:, 2], mission.altitude.target_m, atol=0.05)
+    assert {v.autopilot for v in result.vehicles.values()} == {"px4", "ardupilot"}
+    # Setpoints reach each fake in its own local frame: the last one is near its own spawn offset
+    for fake, pos in zip(fakes, final):
+        sp = fake.log.setpoints[-1]
+        assert np.hypot(sp.x, sp.y) < 10.0
+        assert sp.z < -4.0  # NED: 5 m up
+    assert fakes[1].log.setpoints[0].type_mask == 3072 and fakes[0].log.setpoints[0].type_mask == 2048
+    assert not any(f.armed for f in fakes)
+
+
+@pytest.mark.slow
+def test_lost_vehicle_is_dropped_and_the_rest_respace():
+    mission = load_mission(MISSIONS / "thesis_5quad.toml")
+    autopilots = [mavlink.MAV_AUTOPILOT_PX4] * 5
+    result, phases, fakes, runner = asyncio.run(_fly(mission, autopilots, drop_sysid=3, drop_after_s=2.0))
+    assert result.vehicles[3].lost
+    assert result.converged and result.completed
+    assert runner.coordinator.n_active == 4
+    final = np.array([result.vehicles[s].final_position_enu_m for s in mission.sysids if s != 3])
+    d = np.linalg.norm(final[:, None, :2] - final[None, :, :2], axis=2)
+    d[np.diag_indices(4)] = np.inf
+    # Four on the circle of radius 2: neighbours a chord 2*sqrt(2) apart
+    assert np.allclose(np.sort(d.min(axis=1)), 2.0 * np.sqrt(2.0), atol=2 * mission.formation.spacing_tolerance_m)
