@@ -1,0 +1,625 @@
+"""Mean wind plus Dryden turbulence, MIL-F-8785C low-altitude model (SPEC §4).
+
+Pure numerical core: no clock, no I/O. One :class:`DrydenWind` steps the gusts
+of ``n`` vehicles at once (batch-first, leading vehicle axis); each vehicle has
+its own independent turbulence realisation, its own altitude and airspeed.
+
+Model (SPEC §4, thesis §5 / ref. [79])
+-------------------------------------
+Altitude ``h`` in feet, clipped to ``10 <= h <= 1000``::
+
+    L_w = h,   L_u = L_v = h / (0.177 + 0.000823 h)^1.2
+    sigma_w = 0.1 W20,   sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4
+    W20 = 15 / 30 / 45 kt  (light / moderate / severe)
+
+Shaping filters (``V`` airspeed, ``b`` rotor tip-to-tip span)::
+
+    H_u = sigma_u sqrt(2 L_u/(pi V)) / (1 + (L_u/V) s)
+    H_v = sigma_v sqrt(L_v/(pi V)) (1 + sqrt(3) (L_v/V) s) / (1 + (L_v/V) s)^2
+    H_w = same form as H_v with sigma_w, L_w
+    H_p = sigma_w sqrt(0.8/V) (pi/(4b))^(1/6) / (L_w^(1/3) (1 + (4b/(pi V)) s))
+    H_q = +(s/V) / (1 + (4b/(pi V)) s) H_w
+    H_r = -(s/V) / (1 + (3b/(pi V)) s) H_v
+
+Every formula is dimensionally consistent, so everything here is evaluated in
+SI (lengths in m, speeds in m/s); only the altitude clip and the L/sigma laws
+use feet. ``|H(j w)|^2`` is the one-sided Dryden PSD in rad/s
+(``integral_0^inf |H|^2 dw = sigma^2``), so the filters are driven by unit white
+noise of two-sided PSD ``pi``: independent discrete samples of variance
+``pi / dt`` held over each step (zero-order hold). ``u``, ``v``, ``w`` and
+``p`` have their own noise; ``q`` is driven by the ``w`` filter's output and
+``r`` by the ``v`` filter's output, as the model prescribes.
+
+Axes and signs
+--------------
+Gust axes (subscript g): ``x_g`` horizontal along the mean wind, pointing
+downwind (east when there is no mean wind); ``z_g`` up (ENU up; so ``w > 0``
+is an updraft, unlike the FRD "w positive down" of MIL-F-8785C); ``y_g =
+z_g x x_g`` horizontal, to the left of downwind. ``u, v, w`` are the gust
+velocity components on these axes; ``vel_enu_mps`` is the mean wind plus the
+gust rotated to ENU.
+
+``p, q, r`` are the angular velocity of the air (the rigid rotation whose
+velocity field matches the gust gradients along the axes), in the sense used
+by ``M_aero = -C_M (omega - omega_gust)`` (SPEC §4): ``p = dw/dy_g``,
+``q = -dw/dx_g``, ``r = +dv/dx_g`` (FLU-like axes, ``w`` up, ``v`` left).
+With Taylor's frozen turbulence blown past a hovering vehicle by the mean
+wind, ``d/dx_g = -(1/V) d/dt``; hence ``q = +(s/V)(...) w`` and
+``r = -(s/V)(...) v``, which are the upper signs of SPEC §4's ``±`` / ``∓``.
+The rates are returned in the vehicle's body FLU frame under a near-level
+approximation: rotated about the vertical by ``heading(x_g) - yaw`` when the
+caller passes ``yaw_enu_rad``, otherwise in the gust axes as they are (i.e.
+as if the vehicle faced downwind).
+
+Airspeed and its hover floor
+----------------------------
+``V`` is the vehicle's speed relative to the *mean* air mass,
+``|vel_enu - mean_wind_enu|`` (see :meth:`DrydenWind.airspeed_mps`), not
+including the gusts (they would make ``V`` chatter and the filters retune
+constantly). A vehicle hovering in a mean wind therefore sees ``V`` = the
+mean wind speed: the frozen field is blown past it. With no mean wind and no
+motion ``V -> 0`` and the time constants ``L/V`` would grow without bound
+(the frozen field would stand still), so ``V`` is floored at
+``WindConfig.airspeed_floor_mps`` (default 1 m/s). At the floor the slowest
+time constant is ``L_u / 1 m/s`` (23 s at 5 m altitude, ~300 s at 1000 ft):
+gusts still evolve, on the time scale real low-altitude eddies take to pass
+or decay, and the variances (which do not depend on ``V`` for u, v, w, p) are
+unchanged.
+
+Discretisation and retuning
+---------------------------
+Each vehicle's continuous filter (8 states: 1 for u, 2+1 for v and r, 2+1 for
+w and q, 1 for p) is discretised exactly for zero-order-held noise
+(``expm`` of the augmented ``[[A, B], [0, 0]] dt``, batched over vehicles).
+``L`` and ``V`` change with altitude and airspeed, so each vehicle's
+discretisation is cached together with the (clipped) altitude and (floored)
+airspeed it was made for, and redone only for the vehicles whose altitude or
+airspeed moved by more than ``retune_tolerance`` (default 2 %) relative to
+the cached value. Time scales are then at most 2 % off and the variances of
+u, v, w, p by much less (they depend on h only weakly and not at all on V).
+The state realisation is a cascade of first-order lags whose states are in
+gust units, so retuning leaves the gusts continuous. The per-step cost is a
+handful of numpy calls over all vehicles (noise draw, one batched
+``(n, 1, 12) @ (n, 12, 14)`` product, a 3x3 rotation), independent of ``n`` in
+Python overhead; there is no Python loop over vehicles.
+
+The filter states start from their stationary distribution (discrete
+Lyapunov equation) for the altitude and airspeed of the first step, so the
+gusts are statistically stationary from the start; no warm-up is needed. All randomness comes from the ``Generator``
+passed in: the same seed gives the same sequence.
+
+Not implemented: the mission-wide frozen field advected by the mean wind
+(SPEC §4 calls it more faithful for close formations); vehicles get
+independent gusts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+FT_TO_M = 0.3048
+KT_TO_MPS = 1852.0 / 3600.0
+ALT_MIN_FT = 10.0  # SPEC §4: low-altitude model valid for 10 <= h <= 1000 ft
+ALT_MAX_FT = 1000.0
+DEFAULT_RETUNE_TOLERANCE = 0.03
+DEFAULT_RETUNE_PERIOD_S = 0.05
+
+_SQRT3 = float(np.sqrt(3.0))
+_N_STATES = 8
+_N_NOISE = 4
+_N_OUT = 6  # u, v, w, p, q, r (gust axes)
+
+
+class TurbulenceIntensity(Enum):
+    """Turbulence severity; selects W20, the wind speed at 20 ft (SPEC §4)."""
+
+    NONE = "none"
+    LIGHT = "light"
+    MODERATE = "moderate"
+    SEVERE = "severe"
+
+
+_W20_KT = {
+    TurbulenceIntensity.NONE: 0.0,
+    TurbulenceIntensity.LIGHT: 15.0,
+    TurbulenceIntensity.MODERATE: 30.0,
+    TurbulenceIntensity.SEVERE: 45.0,
+}
+
+
+def w20_mps(intensity: TurbulenceIntensity) -> float:
+    """Wind speed at 20 ft for this intensity, m/s (SPEC §4: 15 / 30 / 45 kt)."""
+    return _W20_KT[intensity] * KT_TO_MPS
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Wind for a whole simulation (all vehicles)."""
+
+    intensity: TurbulenceIntensity = TurbulenceIntensity.NONE
+    """Dryden turbulence intensity; NONE leaves only the mean wind."""
+    mean_speed_mps: float = 0.0
+    """Mean (steady, horizontal) wind speed, m/s, >= 0."""
+    mean_from_deg: float = 0.0
+    """Direction the mean wind blows FROM, degrees clockwise from true north
+    (meteorological convention: 0 = northerly wind, blowing towards south)."""
+    airspeed_floor_mps: float = 1.0
+    """Lower bound on the airspeed V used in the Dryden filters, m/s, > 0
+    (keeps the time constants L/V finite for a vehicle hovering in still air)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.intensity, TurbulenceIntensity):
+            raise ValueError(
+                f"WindConfig.intensity: expected a TurbulenceIntensity, got {self.intensity!r}"
+            )
+        if not np.isfinite(self.mean_speed_mps) or self.mean_speed_mps < 0.0:
+            raise ValueError(
+                f"WindConfig.mean_speed_mps: must be finite and >= 0, got {self.mean_speed_mps!r}"
+            )
+        if not np.isfinite(self.mean_from_deg):
+            raise ValueError(f"WindConfig.mean_from_deg: must be finite, got {self.mean_from_deg!r}")
+        if not np.isfinite(self.airspeed_floor_mps) or self.airspeed_floor_mps <= 0.0:
+            raise ValueError(
+                "WindConfig.airspeed_floor_mps: must be finite and > 0, "
+                f"got {self.airspeed_floor_mps!r}"
+            )
+
+    @property
+    def mean_wind_enu_mps(self) -> np.ndarray:
+        """(3,) mean wind velocity in world ENU, m/s (where the air goes)."""
+        return mean_wind_enu_mps(self.mean_speed_mps, self.mean_from_deg)
+
+
+def mean_wind_enu_mps(speed_mps: float, from_deg: float) -> np.ndarray:
+    """(3,) ENU wind velocity for a wind of ``speed_mps`` blowing FROM ``from_deg``.
+
+    ``from_deg`` is clockwise from north; the air moves towards ``from_deg + 180``,
+    whose ENU unit vector is ``(sin, cos, 0)`` of that bearing.
+    """
+    from_rad = np.deg2rad(from_deg)
+    return np.array([-speed_mps * np.sin(from_rad), -speed_mps * np.cos(from_rad), 0.0])
+
+
+@dataclass(frozen=True)
+class DrydenScales:
+    """MIL-F-8785C low-altitude scale lengths and intensities, arrays (n,)."""
+
+    alt_ft: np.ndarray
+    """Altitude used by the model, ft, clipped to [10, 1000]."""
+    length_u_m: np.ndarray
+    length_v_m: np.ndarray
+    length_w_m: np.ndarray
+    sigma_u_mps: np.ndarray
+    sigma_v_mps: np.ndarray
+    sigma_w_mps: np.ndarray
+
+
+def dryden_scales(alt_m: np.ndarray | float, intensity: TurbulenceIntensity) -> DrydenScales:
+    """Scale lengths and RMS intensities at altitudes ``alt_m`` (m above ground), SPEC §4."""
+    h_ft = np.clip(np.asarray(alt_m, dtype=float) / FT_TO_M, ALT_MIN_FT, ALT_MAX_FT)
+    return _scales_from_ft(h_ft, intensity)
+
+
+def _scales_from_ft(h_ft: np.ndarray, intensity: TurbulenceIntensity) -> DrydenScales:
+    base = 0.177 + 0.000823 * h_ft
+    length_uv_m = h_ft / base**1.2 * FT_TO_M  # SPEC §4: L_u = L_v = h / (0.177 + 0.000823 h)^1.2
+    sigma_w = np.full_like(h_ft, 0.1 * w20_mps(intensity))  # SPEC §4: sigma_w = 0.1 W20
+    sigma_uv = sigma_w / base**0.4  # SPEC §4: sigma_u = sigma_v = sigma_w / (...)^0.4
+    return DrydenScales(
+        alt_ft=h_ft,
+        length_u_m=length_uv_m,
+        length_v_m=length_uv_m.copy(),
+        length_w_m=h_ft * FT_TO_M,  # SPEC §4: L_w = h
+        sigma_u_mps=sigma_uv,
+        sigma_v_mps=sigma_uv.copy(),
+        sigma_w_mps=sigma_w,
+    )
+
+
+def dryden_state_space(
+    alt_m: np.ndarray,
+    airspeed_mps: np.ndarray,
+    intensity: TurbulenceIntensity,
+    rotor_span_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous state-space ``x' = A x + B n``, ``y = C x`` of the SPEC §4 filters.
+
+    ``alt_m`` (n,) m (clipped to 10..1000 ft inside), ``airspeed_mps`` (n,) m/s,
+    used as given (no floor here, must be > 0). Returns ``A`` (n, 8, 8), ``B``
+    (n, 8, 4) for noise inputs ``(n_u, n_v, n_w, n_p)``, ``C`` (n, 6, 8) for
+    outputs ``(u, v, w, p, q, r)`` in gust axes (m/s, rad/s). No feedthrough.
+    """
+    h_ft = np.clip(np.asarray(alt_m, dtype=float) / FT_TO_M, ALT_MIN_FT, ALT_MAX_FT)
+    return _state_space_ft(h_ft, np.asarray(airspeed_mps, dtype=float), intensity, rotor_span_m)
+
+
+def _state_space_ft(
+    h_ft: np.ndarray, v_mps: np.ndarray, intensity: TurbulenceIntensity, span_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    sc = _scales_from_ft(h_ft, intensity)
+    n = h_ft.shape[0]
+    # Time constants, s, and gains (SPEC §4 filters).
+    tau_u = sc.length_u_m / v_mps
+    tau_v = sc.length_v_m / v_mps
+    tau_w = sc.length_w_m / v_mps
+    tau_pq = 4.0 * span_m / (np.pi * v_mps)
+    tau_r = 3.0 * span_m / (np.pi * v_mps)
+    k_u = sc.sigma_u_mps * np.sqrt(2.0 * sc.length_u_m / (np.pi * v_mps))
+    k_v = sc.sigma_v_mps * np.sqrt(sc.length_v_m / (np.pi * v_mps))
+    k_w = sc.sigma_w_mps * np.sqrt(sc.length_w_m / (np.pi * v_mps))
+    k_p = (
+        sc.sigma_w_mps
+        * np.sqrt(0.8 / v_mps)
+        * (np.pi / (4.0 * span_m)) ** (1.0 / 6.0)
+        / sc.length_w_m ** (1.0 / 3.0)
+    )
+
+    a = np.zeros((n, _N_STATES, _N_STATES))
+    b = np.zeros((n, _N_STATES, _N_NOISE))
+    c = np.zeros((n, _N_OUT, _N_STATES))
+
+    # State 0, u: tau_u x0' = -x0 + k_u n_u;  u = x0.
+    a[:, 0, 0] = -1.0 / tau_u
+    b[:, 0, 0] = k_u / tau_u
+    c[:, 0, 0] = 1.0
+
+    # H_v = k (1 + sqrt3 tau s)/(1 + tau s)^2 = k [sqrt3/(1+tau s) + (1-sqrt3)/(1+tau s)^2]:
+    # tau x1' = -x1 + k n,  tau x2' = -x2 + x1,  v = sqrt3 x1 + (1 - sqrt3) x2.
+    # r = -(s/V)/(1 + tau_r s) v:  tau_r x3' = -x3 + v,  r = -(v - x3)/(V tau_r).
+    # Same for w (states 4, 5) and q (state 6) with the + sign.
+    for i0, tau, k, tau_d, sign, i_noise, i_vel, i_rate in (
+        (1, tau_v, k_v, tau_r, -1.0, 1, 1, 5),
+        (4, tau_w, k_w, tau_pq, +1.0, 2, 2, 4),
+    ):
+        i1, i2 = i0 + 1, i0 + 2
+        a[:, i0, i0] = -1.0 / tau
+        b[:, i0, i_noise] = k / tau
+        a[:, i1, i0] = 1.0 / tau
+        a[:, i1, i1] = -1.0 / tau
+        a[:, i2, i0] = _SQRT3 / tau_d
+        a[:, i2, i1] = (1.0 - _SQRT3) / tau_d
+        a[:, i2, i2] = -1.0 / tau_d
+        c[:, i_vel, i0] = _SQRT3
+        c[:, i_vel, i1] = 1.0 - _SQRT3
+        gain = sign / (v_mps * tau_d)
+        c[:, i_rate, i0] = gain * _SQRT3
+        c[:, i_rate, i1] = gain * (1.0 - _SQRT3)
+        c[:, i_rate, i2] = -gain
+
+    # State 7, p: tau_pq x7' = -x7 + k_p n_p;  p = x7.
+    a[:, 7, 7] = -1.0 / tau_pq
+    b[:, 7, 3] = k_p / tau_pq
+    c[:, 3, 7] = 1.0
+    return a, b, c
+
+
+def expm_batched(m: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a stack (k, d, d): scaling and squaring with a Taylor series.
+
+    The matrices are scaled to a 1-norm <= 0.5 and the series is cut where the
+    truncation bound ``norm^(q+1)/(q+1)!`` falls below 1e-17; accurate to
+    rounding for the well-conditioned matrices of this module.
+    """
+    k, d, _ = m.shape
+    if k == 0:
+        return m.copy()
+    norm = float(np.max(np.sum(np.abs(m), axis=-2)))
+    squarings = int(np.ceil(np.log2(norm / 0.5))) if norm > 0.5 else 0
+    x = m / 2.0**squarings
+    scaled_norm = norm / 2.0**squarings
+    order, bound = 1, scaled_norm
+    while bound > 1e-17 and order < 30:
+        order += 1
+        bound *= scaled_norm / order
+    eye = np.broadcast_to(np.eye(d), m.shape)
+    t = eye + x / order
+    for j in range(order - 1, 0, -1):
+        t = eye + (x @ t) / j
+    for _ in range(squarings):
+        t = t @ t
+    return t
+
+
+# Block layout of the filter: (states, noise input) of each independent sub-filter.
+_LAG_BLOCKS = ((0, 0), (7, 3))  # u and p: one first-order lag each
+_CHAIN_BLOCKS = (((1, 2, 3), 1), ((4, 5, 6), 2))  # v -> r and w -> q: three states each
+
+
+def zoh_discretise(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of stacks ``A`` (k, d, d), ``B`` (k, d, m).
+
+    ``Ad = e^(A dt)``, ``Bd = integral_0^dt e^(A t) dt B``, from the exponential
+    of the augmented matrix ``[[A, B], [0, 0]] dt``.
+    """
+    k, d, _ = a.shape
+    m_in = b.shape[2]
+    aug = np.zeros((k, d + m_in, d + m_in))
+    aug[:, :d, :d] = a * dt_s
+    aug[:, :d, d:] = b * dt_s
+    e = expm_batched(aug)
+    return e[:, :d, :d], e[:, :d, d:]
+
+
+def _zoh_dryden(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`zoh_discretise` for the block-diagonal Dryden filter, block by block (cheaper)."""
+    k = a.shape[0]
+    ad = np.zeros_like(a)
+    bd = np.zeros_like(b)
+    for i, j in _LAG_BLOCKS:  # exact: x' = a x + b n -> e^(a dt), (e^(a dt) - 1) b / a
+        decay = a[:, i, i] * dt_s
+        ad[:, i, i] = np.exp(decay)
+        bd[:, i, j] = np.expm1(decay) / a[:, i, i] * b[:, i, j]
+    aug = np.zeros((len(_CHAIN_BLOCKS), k, 4, 4))
+    for blk, (states, j) in enumerate(_CHAIN_BLOCKS):
+        sl = slice(states[0], states[-1] + 1)
+        aug[blk, :, :3, :3] = a[:, sl, sl] * dt_s
+        aug[blk, :, :3, 3] = b[:, sl, j] * dt_s
+    e = expm_batched(aug.reshape(-1, 4, 4)).reshape(aug.shape)
+    for blk, (states, j) in enumerate(_CHAIN_BLOCKS):
+        sl = slice(states[0], states[-1] + 1)
+        ad[:, sl, sl] = e[blk, :, :3, :3]
+        bd[:, sl, j] = e[blk, :, :3, 3]
+    return ad, bd
+
+
+def stationary_covariance(ad: np.ndarray, qd: np.ndarray, max_iter: int = 64) -> np.ndarray:
+    """Solve ``P = Ad P Ad^T + Qd`` for stacks (k, d, d) by Smith's doubling."""
+    p = qd.copy()
+    a = ad.copy()
+    for _ in range(max_iter):
+        p = p + a @ p @ np.swapaxes(a, -1, -2)
+        a = a @ a
+        if float(np.max(np.abs(a), initial=0.0)) < 1e-14:
+            break
+    return 0.5 * (p + np.swapaxes(p, -1, -2))
+
+
+@dataclass
+class WindSample:
+    """Wind at each vehicle for one physics step."""
+
+    vel_enu_mps: np.ndarray
+    """(n, 3) mean wind + gust velocity, world ENU, m/s."""
+    omega_gust_flu_radps: np.ndarray
+    """(n, 3) air angular velocity (p, q, r), body FLU under the near-level
+    approximation (see module docstring), rad/s."""
+    gust_uvw_mps: np.ndarray
+    """(n, 3) gust velocity on the gust axes (downwind, left, up), m/s."""
+
+
+class DrydenWind:
+    """Mean wind plus per-vehicle Dryden gusts for ``n`` vehicles (SPEC §4).
+
+    ``dt_s`` is the step the gusts advance by on every :meth:`step` call (the
+    physics step). ``rng`` is the only source of randomness (drawn from on
+    every step; the first step also draws the stationary initial state).
+    ``rotor_span_m`` is the rotor tip-to-tip span ``b`` (scalar, or (n,) per
+    vehicle). ``retune_tolerance`` is the relative change of (clipped)
+    altitude or (floored) airspeed that triggers a new discretisation of a
+    vehicle's filter; ``retune_period_s`` is how often that is checked (the
+    altitude and airspeed passed to :meth:`step` are only read on those steps).
+    """
+
+    def __init__(
+        self,
+        config: WindConfig,
+        n: int,
+        dt_s: float,
+        rng: np.random.Generator,
+        rotor_span_m: float | np.ndarray,
+        *,
+        retune_tolerance: float = DEFAULT_RETUNE_TOLERANCE,
+        retune_period_s: float = DEFAULT_RETUNE_PERIOD_S,
+    ) -> None:
+        if int(n) != n or n < 1:
+            raise ValueError(f"DrydenWind: n must be a positive integer, got {n!r}")
+        if not np.isfinite(dt_s) or dt_s <= 0.0:
+            raise ValueError(f"DrydenWind: dt_s must be finite and > 0, got {dt_s!r}")
+        span = np.broadcast_to(np.asarray(rotor_span_m, dtype=float), (int(n),)).copy()
+        if not np.all(np.isfinite(span)) or np.any(span <= 0.0):
+            raise ValueError(f"DrydenWind: rotor_span_m must be finite and > 0, got {rotor_span_m!r}")
+        if not np.isfinite(retune_tolerance) or not 0.0 < retune_tolerance < 1.0:
+            raise ValueError(
+                f"DrydenWind: retune_tolerance must be in (0, 1), got {retune_tolerance!r}"
+            )
+        if not np.isfinite(retune_period_s) or retune_period_s < 0.0:
+            raise ValueError(
+                f"DrydenWind: retune_period_s must be finite and >= 0, got {retune_period_s!r}"
+            )
+        self._n = int(n)
+        self._dt_s = float(dt_s)
+        self._rng = rng
+        self._span_m = span
+        self._tol_hi = 1.0 + retune_tolerance
+        self._tol_lo = 1.0 / (1.0 + retune_tolerance)
+        self._check_every = max(1, int(round(retune_period_s / dt_s)))
+        self._steps_to_check = 0
+        self._noise_scale = float(np.sqrt(np.pi / dt_s))  # SPEC §4: samples of variance pi/dt
+        self._state = np.zeros((self._n, _N_STATES))
+        # Per vehicle, one (12, 17) matrix G^T so that [x; noise]^T G^T =
+        # [x_next; gust_enu; pqr; uvw]^T at the end of the step, with
+        # G = [[Ad, Bd s], [R C_uvw [Ad, Bd s]], [C_pqr [Ad, Bd s]], [C_uvw [Ad, Bd s]]],
+        # s = sqrt(pi/dt): one batched row-vector product per step for all vehicles.
+        self._g_t = np.zeros((self._n, _N_STATES + _N_NOISE, _N_STATES + 9))
+        self._tuned_hv = np.full((self._n, 2), np.nan)  # (h_ft, V) each vehicle is tuned for
+        self._bound_hi = np.full((self._n, 2), -np.inf)
+        self._bound_lo = np.full((self._n, 2), np.inf)
+        self._retunes = 0
+        self._needs_stationary_start = False
+        self._config = config
+        self._apply_config(config, initialise=True)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n(self) -> int:
+        return self._n
+
+    @property
+    def dt_s(self) -> float:
+        return self._dt_s
+
+    @property
+    def config(self) -> WindConfig:
+        return self._config
+
+    @property
+    def mean_wind_enu_mps(self) -> np.ndarray:
+        """(3,) mean wind, world ENU, m/s (a copy)."""
+        return self._mean_enu.copy()
+
+    @property
+    def gust_heading_enu_rad(self) -> float:
+        """ENU heading (from east, counter-clockwise) of the gust ``x_g`` axis (downwind)."""
+        return self._gust_heading_rad
+
+    @property
+    def tuned_alt_ft(self) -> np.ndarray:
+        """(n,) clipped altitude, ft, each vehicle's filter is currently discretised for."""
+        return self._tuned_hv[:, 0].copy()
+
+    @property
+    def tuned_airspeed_mps(self) -> np.ndarray:
+        """(n,) floored airspeed, m/s, each vehicle's filter is currently discretised for."""
+        return self._tuned_hv[:, 1].copy()
+
+    @property
+    def retune_count(self) -> int:
+        """Number of vehicle discretisations done so far (diagnostics, benches)."""
+        return self._retunes
+
+    # ------------------------------------------------------------------ API
+    def airspeed_mps(self, vel_enu_mps: np.ndarray) -> np.ndarray:
+        """(n,) speed relative to the mean air mass, ``|vel - mean wind|``, m/s.
+
+        This is the ``V`` the Dryden filters expect (gusts excluded).
+        """
+        return np.linalg.norm(np.asarray(vel_enu_mps, dtype=float) - self._mean_enu, axis=-1)
+
+    def reconfigure(self, config: WindConfig) -> None:
+        """Change mean wind and/or intensity live (e.g. from a parameter write).
+
+        Takes effect on the next :meth:`step`. Gust states are kept (they relax
+        to the new intensity within a time constant); turning turbulence on
+        from NONE starts from the stationary distribution.
+        """
+        was_off = self._config.intensity is TurbulenceIntensity.NONE
+        self._config = config
+        self._apply_config(config, initialise=was_off)
+
+    def step(
+        self,
+        alt_m: np.ndarray,
+        airspeed_mps: np.ndarray,
+        yaw_enu_rad: np.ndarray | None = None,
+    ) -> WindSample:
+        """Advance the gusts by ``dt_s`` and return the wind at the end of the step.
+
+        ``alt_m`` (n,) height above ground, m; ``airspeed_mps`` (n,) speed
+        relative to the mean wind, m/s (floored internally); both are read
+        only every ``retune_period_s`` (and on the first step) to decide on
+        retuning; raises ValueError if they are not finite then.
+        ``yaw_enu_rad`` (n,) optional body yaw (ENU, from east,
+        counter-clockwise) to turn the rotational gusts into the (near-level)
+        body frame; without it they are returned on the gust axes.
+        The returned arrays are fresh (not shared with the next step).
+        """
+        if self._off:
+            return WindSample(
+                vel_enu_mps=np.broadcast_to(self._mean_enu, (self._n, 3)).copy(),
+                omega_gust_flu_radps=np.zeros((self._n, 3)),
+                gust_uvw_mps=np.zeros((self._n, 3)),
+            )
+        self._steps_to_check -= 1
+        if self._steps_to_check <= 0:
+            self._steps_to_check = self._check_every
+            self._check_retune(alt_m, airspeed_mps)
+
+        xn = np.empty((self._n, 1, _N_STATES + _N_NOISE))
+        xn[:, 0, :_N_STATES] = self._state
+        xn[:, 0, _N_STATES:] = self._rng.standard_normal((self._n, _N_NOISE))
+        out = np.matmul(xn, self._g_t)[:, 0, :]
+        self._state = out[:, :_N_STATES]
+        vel = out[:, _N_STATES : _N_STATES + 3] + self._mean_enu
+        pqr = out[:, _N_STATES + 3 : _N_STATES + 6]
+        if yaw_enu_rad is not None:
+            # Near-level body frame: rotate about the vertical by heading(x_g) - yaw.
+            delta = self._gust_heading_rad - np.asarray(yaw_enu_rad, dtype=float)
+            cd, sd = np.cos(delta), np.sin(delta)
+            pqr = np.stack(
+                (cd * pqr[:, 0] - sd * pqr[:, 1], sd * pqr[:, 0] + cd * pqr[:, 1], pqr[:, 2]),
+                axis=1,
+            )
+        return WindSample(
+            vel_enu_mps=vel, omega_gust_flu_radps=pqr, gust_uvw_mps=out[:, _N_STATES + 6 :]
+        )
+
+    # ------------------------------------------------------------------ internals
+    def _check_retune(self, alt_m: np.ndarray, airspeed_mps: np.ndarray) -> None:
+        hv = np.empty((self._n, 2))
+        hv[:, 0] = alt_m
+        hv[:, 1] = airspeed_mps
+        if not np.isfinite(hv).all():
+            raise ValueError("DrydenWind.step: alt_m and airspeed_mps must be finite")
+        hv[:, 0] *= 1.0 / FT_TO_M
+        np.clip(hv[:, 0], ALT_MIN_FT, ALT_MAX_FT, out=hv[:, 0])  # SPEC §4: 10 <= h <= 1000 ft
+        np.maximum(hv[:, 1], self._config.airspeed_floor_mps, out=hv[:, 1])
+        moved = (hv > self._bound_hi) | (hv < self._bound_lo)
+        if moved.any():
+            self._retune(np.flatnonzero(moved.any(axis=1)), hv)
+        if self._needs_stationary_start:
+            self._stationary_start()
+
+    def _apply_config(self, config: WindConfig, *, initialise: bool) -> None:
+        self._mean_enu = config.mean_wind_enu_mps
+        speed = float(np.hypot(self._mean_enu[0], self._mean_enu[1]))
+        if speed > 0.0:
+            self._gust_heading_rad = float(np.arctan2(self._mean_enu[1], self._mean_enu[0]))
+        else:
+            self._gust_heading_rad = 0.0  # east when there is no mean wind
+        ch, sh = np.cos(self._gust_heading_rad), np.sin(self._gust_heading_rad)
+        # Columns: x_g (downwind), y_g = z x x_g (left), z_g (up), in ENU.
+        self._rot_gust_to_enu = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
+        self._off = config.intensity is TurbulenceIntensity.NONE
+        # Retune every vehicle on the next step (sigma depends on the intensity,
+        # the folded rotation on the direction).
+        self._bound_hi[:] = -np.inf
+        self._bound_lo[:] = np.inf
+        self._steps_to_check = 0
+        if self._off:
+            self._state[:] = 0.0
+        elif initialise:
+            self._needs_stationary_start = True
+
+    def _stationary_start(self) -> None:
+        """Draw every vehicle's state from the stationary distribution of its current filter."""
+        g = np.swapaxes(self._g_t, -1, -2)
+        ad = g[:, :_N_STATES, :_N_STATES]
+        bd = g[:, :_N_STATES, _N_STATES:]
+        cov = stationary_covariance(ad, bd @ np.swapaxes(bd, -1, -2))
+        evals, evecs = np.linalg.eigh(cov)
+        root = evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :]
+        z = self._rng.standard_normal((self._n, _N_STATES))
+        self._state = np.matmul(root, z[:, :, None])[:, :, 0]
+        self._needs_stationary_start = False
+
+    def _retune(self, idx: np.ndarray, hv: np.ndarray) -> None:
+        """Re-discretise the filters of vehicles ``idx`` for (h_ft, V) rows of ``hv``."""
+        h_ft = hv[idx, 0]
+        v_mps = hv[idx, 1]
+        a, b, c = _state_space_ft(h_ft, v_mps, self._config.intensity, self._span_m[idx])
+        ad, bd = _zoh_dryden(a, b, self._dt_s)
+        step_map = np.concatenate((ad, bd * self._noise_scale), axis=2)  # (k, 8, 12)
+        out_map = c @ step_map  # (k, 6, 12): (u, v, w, p, q, r) at the end of the step
+        g = np.empty((idx.size, _N_STATES + 9, _N_STATES + _N_NOISE))
+        g[:, :_N_STATES] = step_map
+        g[:, _N_STATES : _N_STATES + 3] = self._rot_gust_to_enu @ out_map[:, :3]
+        g[:, _N_STATES + 3 : _N_STATES + 6] = out_map[:, 3:]
+        g[:, _N_STATES + 6 :] = out_map[:, :3]
+        self._g_t[idx] = np.swapaxes(g, -1, -2)
+        self._tuned_hv[idx] = hv[idx]
+        self._bound_hi[idx] = hv[idx] * self._tol_hi
+        self._bound_lo[idx] = hv[idx] * self._tol_lo
+        self._retunes += idx.size
