@@ -152,15 +152,15 @@ class McapWriter:
             self._finalize_chunk()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        """Write a metadata record (closes the chunk in progress first, keeping file order)."""
-        self._finalize_chunk()
+        """Write a metadata record (outside chunks; the chunk in progress stays open)."""
         offset = self._offset
         rec = _record(OP_METADATA, _str(name) + _map_str_str(data))
         self._write(rec)
         self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _str(name)))
 
-    def _finalize_chunk(self) -> None:
-        if not self._buf:
+    def _finalize_chunk(self, even_without_messages: bool = False) -> None:
+        # A chunk holding only schema/channel records waits for its first message.
+        if not self._buf or (not self._index and not even_without_messages):
             return
         raw = bytes(self._buf)
         compressed = self._zstd.compress(raw)
@@ -211,7 +211,7 @@ class McapWriter:
         """Close the last chunk and write data end, summary and footer. Idempotent."""
         if self._finished:
             return
-        self._finalize_chunk()
+        self._finalize_chunk(even_without_messages=True)
         self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
         summary_start = self._offset
         self._crc = 0  # from here on: the summary CRC

@@ -118,9 +118,12 @@ def mavlink_json_schema(msg_name: str) -> dict[str, Any]:
     cls = mavlink_message_class(msg_name)
     units = getattr(cls, "fieldunits_by_name", {}) or {}
     enums = getattr(cls, "fieldenums_by_name", {}) or {}
+    # pymavlink: fieldtypes follow fieldnames (definition order), array_lengths
+    # follow ordered_fieldnames (wire order).
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
     properties = {
-        name: _field_schema(ctype, length, units.get(name, ""), enums.get(name, ""))
-        for name, ctype, length in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths)
+        name: _field_schema(ctype, lengths[name], units.get(name, ""), enums.get(name, ""))
+        for name, ctype in zip(cls.fieldnames, cls.fieldtypes)
     }
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",

@@ -1,0 +1,169 @@
+import base64
+import json
+import math
+from collections import Counter
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from gcs.recording import foxglove as fx
+from gcs.recording.recorder import Direction, FlightRecorder, mavlink_topic
+from gcs.recording.schemas import FoxgloveSchema, foxglove_json_schema
+
+FOXGLOVE_TOPICS = {
+    "/tf": "foxglove.FrameTransforms",
+    "/vehicle1/pose": "foxglove.PoseInFrame",
+    "/vehicle2/reference": "foxglove.PoseInFrame",
+    "/vehicle1/location": "foxglove.LocationFix",
+    "/scene": "foxglove.SceneUpdate",
+    "/log": "foxglove.Log",
+}
+
+
+def _read_all(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        msgs = [(s, c, m) for s, c, m in reader.iter_messages(log_time_order=False)]
+    return summary, msgs
+
+
+def _strict(schema):
+    """The schema with additionalProperties: false on every object (catches misspelt fields)."""
+    if isinstance(schema, dict):
+        out = {k: _strict(v) for k, v in schema.items()}
+        if schema.get("type") == "object" and "properties" in schema:
+            out["additionalProperties"] = False
+        return out
+    if isinstance(schema, list):
+        return [_strict(v) for v in schema]
+    return schema
+
+
+def test_every_json_message_validates_against_its_channel_schema(synth_log):
+    summary, msgs = _read_all(synth_log.path)
+    validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data)) for sid, s in summary.schemas.items()}
+    assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+    per_topic = Counter()
+    for schema, channel, message in msgs:
+        assert channel.message_encoding == "json"
+        doc = json.loads(message.data)  # strict JSON: no NaN literals
+        validators[schema.id].validate(doc)
+        per_topic[channel.topic] += 1
+    assert per_topic["/mavlink/1/rx/ATTITUDE"] == 900
+    assert per_topic["/mavlink/2/tx/SET_POSITION_TARGET_LOCAL_NED"] == 180
+    assert summary.schemas[summary.channels[1].schema_id].name == "formation_sitl.MavlinkRaw"
+
+
+def test_foxglove_channels_use_official_names_and_field_layouts(synth_log):
+    summary, msgs = _read_all(synth_log.path)
+    by_topic = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    for topic, name in FOXGLOVE_TOPICS.items():
+        assert by_topic[topic].name == name
+        official = foxglove_json_schema(FoxgloveSchema(name))
+        assert json.loads(by_topic[topic].data) == official
+    strict = {name: jsonschema.Draft7Validator(_strict(foxglove_json_schema(FoxgloveSchema(name))))
+              for name in set(FOXGLOVE_TOPICS.values())}
+    seen = Counter()
+    for schema, channel, message in msgs:
+        if schema.name.startswith("foxglove."):
+            strict[schema.name].validate(json.loads(message.data))
+            seen[schema.name] += 1
+    assert set(seen) == set(FOXGLOVE_TOPICS.values())
+
+
+def test_scene_holds_vehicles_masses_springs_target_and_circle(synth_log):
+    _, msgs = _read_all(synth_log.path)
+    scene = next(json.loads(m.data) for _, c, m in msgs if c.topic == "/scene")
+    ids = {e["id"] for e in scene["entities"]}
+    assert ids == {"vehicle1", "vehicle2", "virtual_masses", "springs", "target", "formation_circle"}
+    springs = next(e for e in scene["entities"] if e["id"] == "springs")["lines"][0]
+    assert springs["type"] == fx.LineType.LINE_LIST and len(springs["points"]) == 2
+    circle = next(e for e in scene["entities"] if e["id"] == "formation_circle")["lines"][0]
+    radii = [math.hypot(p["x"], p["y"]) for p in circle["points"]]
+    assert np.allclose(radii, 5.0)
+
+
+def test_counts_match_what_was_recorded(synth_log):
+    summary, msgs = _read_all(synth_log.path)
+    logged = Counter()
+    for c in summary.channels.values():
+        if c.metadata.get("direction") in ("rx", "tx") and c.topic != "/mavlink/raw":
+            logged[c.metadata["direction"]] += summary.statistics.channel_message_counts.get(c.id, 0)
+    assert logged["rx"] == synth_log.recorded_rx
+    assert logged["tx"] == synth_log.recorded_tx
+    assert summary.statistics.message_count == len(msgs)
+    meta = {}
+    with open(synth_log.path, "rb") as f:
+        for m in make_reader(f).iter_metadata():
+            meta[m.name] = m.metadata
+    assert meta["formation_sitl.counters"]["recorded_rx"] == str(synth_log.recorded_rx)
+    assert meta["formation_sitl.counters"]["link_tx"] == str(synth_log.recorded_tx)
+    assert meta["formation_sitl.run"] == {"mission": "synthetic"}
+
+
+def test_raw_channel_holds_the_exact_frames_in_order(synth_log):
+    _, msgs = _read_all(synth_log.path)
+    raw = [json.loads(m.data) for _, c, m in sorted(msgs, key=lambda x: x[2].sequence) if c.topic == "/mavlink/raw"]
+    assert [(r["direction"], base64.b64decode(r["data_base64"])) for r in raw] == synth_log.frames
+    first_tx = next(r for r in raw if r["direction"] == "tx")
+    assert (first_tx["sysid"], first_tx["compid"], first_tx["msgid"]) == (255, 190, 84)
+
+
+def test_nan_is_null_and_log_times_are_unix_ns(synth_log):
+    _, msgs = _read_all(synth_log.path)
+    att = [m for _, c, m in msgs if c.topic == mavlink_topic(1, Direction.RX, "ATTITUDE")]
+    assert json.loads(att[0].data)["yawspeed"] is None
+    assert att[0].log_time == att[0].publish_time and att[0].log_time > 1.6e18
+
+
+def test_chunks_are_zstd_and_indexed(synth_log):
+    with open(synth_log.path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.chunk_indexes and all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+    assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
+
+
+def test_flush_timer_closes_chunks_with_injected_clock(tmp_path):
+    now = [0.0]
+    path = tmp_path / "t.mcap"
+    rec = FlightRecorder(path, monotonic_s=lambda: now[0], flush_interval_s=0.5, background_flush=False)
+    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    size0 = path.stat().st_size
+    for i in range(10):
+        msg = link.decode(bytearray(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(link)))
+        rec.record_mavlink(Direction.RX, 1, msg, 10**18 + i)
+    assert path.stat().st_size == size0  # still in the chunk buffer
+    now[0] = 0.6
+    rec.record_mavlink(Direction.RX, 1, msg, 10**18 + 99)
+    assert path.stat().st_size > size0 + 100  # the timer closed and wrote the chunk
+    rec.close()
+
+
+def test_undecodable_and_unpacked_messages_are_counted(tmp_path):
+    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    with FlightRecorder(tmp_path / "u.mcap", background_flush=False) as rec:
+        bad = mav.MAVLink_bad_data(bytearray(b"\xfd\x01\x02"), "bad")
+        rec.record_mavlink(Direction.RX, 1, bad, 10**18)
+        unpacked = mav.MAVLink_statustext_message(4, b"no bytes \xff", 0, 0)
+        rec.record_mavlink(Direction.TX, 1, unpacked, 10**18 + 1)
+        counts = rec.counts()
+    assert (counts.undecoded, counts.tx, counts.raw, counts.raw_missing) == (1, 1, 1, 1)
+    assert counts.logged == 2
+
+
+def test_non_finite_foxglove_payload_is_refused(tmp_path):
+    with FlightRecorder(tmp_path / "n.mcap", background_flush=False) as rec:
+        ok = rec.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, "/vehicle1/pose",
+                                 fx.pose_in_frame(10**18, [np.nan, 0, 0], [1, 0, 0, 0]), 10**18)
+        assert not ok and rec.counts().rejected == 1
+
+
+def test_writing_after_close_is_an_error(tmp_path):
+    rec = FlightRecorder(tmp_path / "c.mcap", background_flush=False)
+    rec.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        rec.record_log(10**18, fx.LogLevel.INFO, "late")
