@@ -219,6 +219,11 @@ class FlightRunner:
     def _set_phase(self, phase: Phase) -> None:
         self.phase = phase
         self._event(f"phase: {phase.value}")
+        if phase is Phase.LAND and self.recorder is not None:
+            # Marks the landing start for the tracking report's window.
+            sysids = [m.sysid for m in self._formation_members]
+            self.recorder.record_coordinator_state(self._time_ns(), "LAND", None, sysids,
+                                                   np.full(len(sysids), np.nan))
 
     def _fail(self, member: _Member, error: str) -> None:
         member.outcome.error = error

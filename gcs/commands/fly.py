@@ -1,0 +1,106 @@
+"""``gcs fly MISSION --vehicle URL ...``: fly vehicles that are already running (real or simulated)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "fly",
+        help="fly the mission with vehicles that are already running",
+        description=(
+            "Connect to running vehicles (PX4, ArduPilot or vehicle-sim), fly the mission's formation, "
+            "land and disarm. One --vehicle URL per vehicle (in mission order), or one shared URL carrying "
+            "every system id; without --vehicle the mission's links are used. Exit status 0 only if the "
+            "mission completed and the formation converged."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("mission", type=Path, help="mission file (TOML)")
+    p.add_argument("--vehicle", action="append", default=[], metavar="URL",
+                   help="pymavlink connection URL (udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:57600)")
+    p.add_argument("--log", type=Path, default=None, help="write an MCAP flight log here")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="the vehicles' simulated seconds per wall second (1 for real vehicles)")
+    p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
+    p.set_defaults(func=run)
+
+
+def _vehicle_urls(mission, urls: list[str]) -> list[str]:
+    from gcs.errors import UserError
+    from gcs.link import LinkUrl
+
+    if not urls:
+        urls = [mission.link_url(i) for i in range(mission.n_vehicles)]
+    elif len(urls) not in (1, mission.n_vehicles):
+        raise UserError(f"--vehicle given {len(urls)} times: give one shared URL or one per mission vehicle "
+                        f"({mission.n_vehicles})")
+    for url in urls:
+        try:
+            LinkUrl.parse(url)
+        except ValueError as exc:
+            raise UserError(f"--vehicle: {exc}") from None
+    return list(dict.fromkeys(urls))  # one link per distinct URL
+
+
+async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer) -> object:
+    from gcs.clock import ScaledClock
+    from gcs.errors import UserError
+    from gcs.flight import FlightRunner
+    from gcs.link import Link
+
+    recorder = None
+    if log_path is not None:
+        from gcs.recording.recorder import FlightRecorder
+
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        recorder = FlightRecorder(log_path, metadata={"mission": mission.name, "mission_file": mission.source})
+    links = []
+    try:
+        for url in urls:
+            link = Link(url, own_sysid=mission.mavlink.gcs_sysid, own_compid=mission.mavlink.gcs_compid,
+                        recorder=recorder)
+            try:
+                await link.open()
+            except OSError as exc:
+                raise UserError(f"cannot open link {url}: {exc.strerror or exc}") from None
+            links.append(link)
+        return await FlightRunner(mission, links, ScaledClock(speedup), recorder=recorder, progress=printer).run()
+    finally:
+        for link in links:
+            await link.close()
+        if recorder is not None:
+            from gcs.recording.recorder import LinkCounts
+
+            recorder.close(LinkCounts(rx=sum(sum(link.rx_count.values()) for link in links),
+                                      tx=sum(sum(link.tx_count.values()) for link in links)))
+
+
+def run(args) -> int:
+    from gcs.commands._progress import ProgressPrinter
+    from gcs.errors import UserError
+    from gcs.mission import load_mission
+    from gcs.orchestrator import run_blocking
+
+    mission = load_mission(args.mission)
+    if not args.speedup > 0:
+        raise UserError(f"--speedup must be > 0, got {args.speedup}")
+    urls = _vehicle_urls(mission, args.vehicle)
+    printer = ProgressPrinter(quiet=args.quiet)
+    try:
+        result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer))
+    except asyncio.CancelledError:
+        printer.notice("gcs fly: terminated")
+        return 143
+    m = result.final_metrics
+    printer.notice(
+        f"mission {'completed' if result.completed else 'NOT completed'}, formation "
+        f"{'converged' if result.converged else 'NOT converged'}"
+        + (f": radius error {m.radius_error_m:.3f} m, spacing error {m.spacing_error_m:.3f} m" if m else "")
+        + f", min separation {result.min_separation_m:.2f} m")
+    for error in result.errors + [o.error for o in result.vehicles.values() if o.error]:
+        printer.notice(f"  {error}")
+    return 0 if result.completed and result.converged else 1

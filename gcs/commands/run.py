@@ -1,0 +1,82 @@
+"""``gcs run MISSION``: simulate every vehicle as a ``vehicle-sim`` process and fly the mission."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    from gcs.mission import Controller, WindIntensity
+    from gcs.orchestrator import FleetAutopilot
+
+    p = subparsers.add_parser(
+        "run",
+        help="start one simulated vehicle per mission vehicle and fly the mission",
+        description=(
+            "Start one `vehicle-sim run` process per mission vehicle (as a user would), fly the "
+            "formation, land, stop the simulators and write DIR/flight.mcap, DIR/report.json and the "
+            "tracking report. Exit status 0 only if the mission completed and the formation converged."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("mission", type=Path, help="mission file (TOML)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<mission name>)")
+    p.add_argument("--speedup", type=float, default=None,
+                   help="simulated seconds per wall second, for vehicles and ground station (default: mission's)")
+    p.add_argument("--controller", choices=[c.value for c in Controller], default=None,
+                   help="onboard controller (default: mission's)")
+    p.add_argument("--wind", choices=[w.value for w in WindIntensity], default=None,
+                   help="Dryden turbulence intensity (default: mission's)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: mission's)")
+    p.add_argument("--autopilot", choices=[a.value for a in FleetAutopilot], default=None,
+                   help="personality of every simulated vehicle; mixed alternates px4/ardupilot (default: mission's)")
+    p.add_argument("--base-port", type=int, default=None,
+                   help="first UDP port, vehicle i on base+i (default: mission's, 14540); 0 picks free ports")
+    p.add_argument("--estimator-warmup", type=float, default=None, metavar="S",
+                   help="simulated estimator warm-up before arming is allowed, s (default: mission's, else realistic)")
+    p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
+    p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from gcs.commands._progress import ProgressPrinter
+    from gcs.errors import UserError
+    from gcs.mission import Controller, WindIntensity, load_mission
+    from gcs.orchestrator import FleetAutopilot, RunOptions, run_blocking, run_simulated_mission
+
+    mission = load_mission(args.mission)
+    if args.speedup is not None and not args.speedup > 0:
+        raise UserError(f"--speedup must be > 0, got {args.speedup}")
+    if args.base_port is not None and not (args.base_port == 0 or 1024 <= args.base_port <= 65535 - mission.n_vehicles):
+        raise UserError(f"--base-port must be 0 or in 1024..{65535 - mission.n_vehicles}, got {args.base_port}")
+    options = RunOptions(
+        out_dir=args.out if args.out is not None else Path("runs") / mission.name,
+        speedup=args.speedup,
+        controller=None if args.controller is None else Controller(args.controller),
+        wind=None if args.wind is None else WindIntensity(args.wind),
+        seed=args.seed,
+        autopilot=None if args.autopilot is None else FleetAutopilot(args.autopilot),
+        base_port=args.base_port,
+        estimator_warmup_s=args.estimator_warmup,
+        figures=not args.no_figures,
+    )
+    printer = ProgressPrinter(quiet=args.quiet)
+    try:
+        outcome = run_blocking(lambda: run_simulated_mission(mission, options, progress=printer,
+                                                             notice=printer.notice))
+    except asyncio.CancelledError:
+        printer.notice("gcs run: terminated; vehicles stopped, log closed")
+        return 143
+    f = outcome.report["formation"]
+    printer.notice(
+        f"mission {'completed' if outcome.result.completed else 'NOT completed'}, formation "
+        f"{'converged' if f['converged'] else 'NOT converged'}: radius error {f['radius_error_m']} m, "
+        f"spacing error {f['spacing_error_m']} m, min separation {f['min_separation_m']} m, "
+        f"time to converge {f['time_to_converge_s']} s")
+    for error in outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]:
+        printer.notice(f"  {error}")
+    printer.notice(f"wrote {outcome.report_path} and {outcome.log_path}")
+    return 0 if outcome.success else 1

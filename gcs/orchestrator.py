@@ -1,0 +1,364 @@
+"""``gcs run``: simulated vehicles as processes, a flight, a log and a report.
+
+The orchestrator starts one ``vehicle-sim run ...`` process per mission
+vehicle, exactly as a user would type it (it never imports the simulator),
+flies the mission over loopback UDP with :class:`gcs.flight.FlightRunner`,
+stops the processes and writes ``DIR/flight.mcap``, ``DIR/report.json`` and
+the tracking report (:func:`gcs.recording.report.build_report`).
+
+Ports: the ground station binds ``udpin:127.0.0.1:<port>`` per vehicle
+first (``base_port + i``, PX4 SITL convention, or an OS-chosen free port
+with ``base_port = 0``), then tells each vehicle to ``udpout`` there — no
+race for ports.
+
+Processes: each vehicle runs in its own process group with its output in
+``DIR/vehicle<sysid>.log``. They are stopped (SIGTERM to the group, then
+SIGKILL) in a ``finally`` on every exit path — normal end, failure, Ctrl-C,
+SIGTERM (turned into cancellation) — and on Linux each child also receives
+SIGTERM if the ground station dies outright (``PR_SET_PDEATHSIG``).
+
+Time: with ``speedup = S`` the vehicles run S simulated seconds per wall
+second and so does the ground station's :class:`gcs.clock.ScaledClock`;
+both pace on the same monotonic wall clock, so setpoint rates and timeouts
+agree in simulated time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ctypes
+import enum
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from gcs.clock import ScaledClock
+from gcs.errors import UserError
+from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
+from gcs.link import Link
+from gcs.mission import Autopilot, Controller, Mission, WindIntensity
+
+log = logging.getLogger(__name__)
+
+#: Wall seconds a vehicle process gets to exit after SIGTERM before SIGKILL.
+STOP_GRACE_S = 3.0
+
+
+class FleetAutopilot(enum.Enum):
+    """``gcs run --autopilot``: one personality for all, or alternating (even index PX4, odd ArduPilot)."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+    MIXED = "mixed"
+
+    def for_index(self, index: int) -> Autopilot:
+        if self is FleetAutopilot.MIXED:
+            return Autopilot.PX4 if index % 2 == 0 else Autopilot.ARDUPILOT
+        return Autopilot(self.value)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """``gcs run`` options; None means "as the mission says"."""
+
+    out_dir: Path
+    speedup: float | None = None
+    controller: Controller | None = None
+    wind: WindIntensity | None = None
+    seed: int | None = None
+    autopilot: FleetAutopilot | None = None
+    base_port: int | None = None
+    """First UDP port (vehicle i on base_port + i); 0: free ports chosen by the OS."""
+    estimator_warmup_s: float | None = None
+    """Simulated estimator warm-up passed to the vehicles (None: the mission's, else theirs)."""
+    vehicle_sim: Sequence[str] | None = None
+    """Command that starts a simulator (default: ``vehicle-sim`` next to this Python, or on PATH)."""
+    figures: bool = True
+    """Let the report draw its PNG figures."""
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What ``gcs run`` did."""
+
+    result: FlightResult
+    report: dict
+    report_path: Path
+    log_path: Path
+
+    @property
+    def success(self) -> bool:
+        """Exit status 0: mission completed and formation converged."""
+        return self.result.completed and self.result.converged
+
+
+def apply_overrides(mission: Mission, options: RunOptions) -> Mission:
+    """The mission with the command line's simulation overrides applied."""
+    sim = mission.simulation
+    sim = replace(
+        sim,
+        speedup=sim.speedup if options.speedup is None else options.speedup,
+        controller=sim.controller if options.controller is None else options.controller,
+        wind=sim.wind if options.wind is None else options.wind,
+        seed=sim.seed if options.seed is None else options.seed,
+        estimator_warmup_s=sim.estimator_warmup_s if options.estimator_warmup_s is None else options.estimator_warmup_s,
+    )
+    vehicles = mission.vehicles
+    if options.autopilot is not None:
+        vehicles = tuple(replace(v, autopilot=options.autopilot.for_index(i)) for i, v in enumerate(vehicles))
+    if options.controller is not None:
+        vehicles = tuple(replace(v, controller=None) for v in vehicles)
+    return replace(mission, simulation=sim, vehicles=vehicles)
+
+
+def vehicle_sim_command(options: RunOptions) -> list[str]:
+    """The simulator's command (as a user would type it)."""
+    if options.vehicle_sim:
+        return list(options.vehicle_sim)
+    beside = Path(sys.executable).with_name("vehicle-sim")
+    if beside.exists():
+        return [str(beside)]
+    found = shutil.which("vehicle-sim")
+    if found is None:
+        raise UserError("vehicle-sim not found next to this Python or on PATH (is the project installed?)")
+    return [found]
+
+
+def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | None = None) -> list[str]:
+    """``vehicle-sim run`` arguments for mission vehicle ``index`` talking to ``127.0.0.1:gcs_port``.
+
+    Home: the vehicle's start position (mission origin + start ENU, WGS-84),
+    heading the mission yaw (compass degrees). Seed: the mission seed plus
+    the index, so each vehicle's turbulence differs but the run is repeatable.
+    """
+    vehicle = mission.vehicles[index]
+    sim = mission.simulation
+    lat, lon, alt = mission.start_geodetic()[index]
+    heading_deg = (90.0 - mission.setpoints.yaw_deg) % 360.0
+    args = [
+        "run",
+        "--sysid", str(vehicle.sysid),
+        "--mavlink", f"udpout:127.0.0.1:{gcs_port}",
+        "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},{heading_deg:.3f}",
+        "--profile", mission.simulated_autopilot(index).value,
+        "--airframe", mission.airframe_for(index),
+        "--controller", mission.controller_for(index).value,
+        "--wind", sim.wind.value,
+        "--seed", str(sim.seed + index),
+        "--speedup", f"{sim.speedup:g}",
+    ]
+    if sim.wind_mean_mps > 0.0:
+        args += ["--wind-mean", f"{sim.wind_mean_mps:g},{sim.wind_from_deg:g}"]
+    if sim.estimator_warmup_s is not None:
+        args += ["--estimator-delay", f"{sim.estimator_warmup_s:g}"]
+    if log_path is not None:
+        args += ["--log", str(log_path)]
+    return args
+
+
+def _set_parent_death_signal() -> None:
+    """Child-side (preexec): get SIGTERM if the ground station dies (Linux)."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class SimulatedFleet:
+    """Vehicle processes, one process group each. Use as a context manager."""
+
+    def __init__(self, commands: Sequence[Sequence[str]], log_paths: Sequence[Path]) -> None:
+        self.commands = [list(c) for c in commands]
+        self.log_paths = list(log_paths)
+        self.processes: list[subprocess.Popen] = []
+
+    def start(self) -> None:
+        for command, log_path in zip(self.commands, self.log_paths):
+            with open(log_path, "wb") as out:
+                log.info("starting %s", " ".join(command))
+                self.processes.append(subprocess.Popen(
+                    command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    preexec_fn=_set_parent_death_signal if sys.platform.startswith("linux") else None,
+                ))
+
+    def exited(self) -> list[tuple[int, int]]:
+        """(index, return code) of processes that have already exited."""
+        return [(i, rc) for i, p in enumerate(self.processes) if (rc := p.poll()) is not None]
+
+    def stop(self) -> None:
+        """Stop every process: SIGTERM to its group, then SIGKILL after ``STOP_GRACE_S``. Idempotent."""
+        for p in self.processes:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for p in self.processes:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.0, deadline - time.monotonic()))
+        for p in self.processes:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(p.pid, signal.SIGKILL)  # anything the vehicle itself started
+
+    def __enter__(self) -> SimulatedFleet:
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+async def _watch_fleet(fleet: SimulatedFleet, mission: Mission, on_exit: Callable[[str], None]) -> None:
+    """Report vehicle processes that exit early (their log says why)."""
+    reported: set[int] = set()
+    while True:
+        for i, rc in fleet.exited():
+            if i not in reported:
+                reported.add(i)
+                on_exit(f"vehicle {mission.vehicles[i].sysid}: vehicle-sim exited with status {rc} "
+                        f"(see {fleet.log_paths[i]})")
+        await asyncio.sleep(0.5)
+
+
+def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float) -> dict:
+    """report.json content (the flight part; the recorder's report merges its tracking errors in)."""
+    metrics = result.final_metrics
+
+    def finite(x: float | None):
+        return None if x is None or not math.isfinite(x) else float(x)
+
+    return {
+        "mission": mission.name,
+        "mission_file": mission.source,
+        "controller": mission.simulation.controller.value,
+        "wind": mission.simulation.wind.value,
+        "seed": mission.simulation.seed,
+        "speedup": mission.simulation.speedup,
+        "sim_time_s": result.mission_time_s,
+        "wall_time_s": wall_time_s,
+        "completed": result.completed,
+        "errors": list(result.errors),
+        "vehicles": {
+            str(sysid): {
+                "autopilot": o.autopilot or mission.simulated_autopilot(mission.sysids.index(sysid)).value,
+                "final_position_enu_m": o.final_position_enu_m,
+                "engaged": o.engaged, "lost": o.lost, "landed": o.landed, "disarmed": o.disarmed,
+                "error": o.error,
+            }
+            for sysid, o in result.vehicles.items()
+        },
+        "formation": {
+            "converged": result.converged,
+            "radius_error_m": finite(metrics.radius_error_m) if metrics else None,
+            "spacing_error_m": finite(metrics.spacing_error_m) if metrics else None,
+            "min_separation_m": finite(result.min_separation_m),
+            "time_to_converge_s": finite(result.time_to_converge_s),
+            "d_targ_m": mission.coordinator.d_targ,
+            "d_near_m": finite(metrics.d_near_m) if metrics else None,
+            "altitude_m": mission.altitude.target_m,
+            "safety_distance_m": mission.formation.safety_distance_m,
+        },
+    }
+
+
+async def run_simulated_mission(
+    mission: Mission,
+    options: RunOptions,
+    *,
+    progress: Callable[[Progress], None] | None = None,
+    notice: Callable[[str], None] | None = None,
+    timeouts: FlightTimeouts = FlightTimeouts(),
+) -> RunOutcome:
+    """Start the vehicles, fly, stop them, write the log and the report. See the module docstring."""
+    from gcs.recording.recorder import FlightRecorder, LinkCounts
+    from gcs.recording.report import build_report
+
+    notice = notice or (lambda text: None)
+    mission = apply_overrides(mission, options)
+    out_dir = Path(options.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / "flight.mcap"
+    base_port = mission.mavlink.base_port if options.base_port is None else options.base_port
+    simulator = vehicle_sim_command(options)
+    started_wall_s = time.monotonic()
+    recorder = FlightRecorder(log_path, metadata={
+        "mission": mission.name, "mission_file": mission.source, "controller": mission.simulation.controller.value,
+        "wind": mission.simulation.wind.value, "seed": str(mission.simulation.seed),
+        "speedup": f"{mission.simulation.speedup:g}",
+    })
+    links: list[Link] = []
+    result: FlightResult | None = None
+    try:
+        for i in range(mission.n_vehicles):
+            port = 0 if base_port == 0 else base_port + i
+            link = Link(f"udpin:127.0.0.1:{port}", own_sysid=mission.mavlink.gcs_sysid,
+                        own_compid=mission.mavlink.gcs_compid, recorder=recorder)
+            try:
+                await link.open()
+            except OSError as exc:
+                raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
+                                f"{mission.vehicles[i].sysid}: {exc.strerror} (try --base-port 0)") from None
+            links.append(link)
+        commands = [simulator + vehicle_args(mission, i, links[i].local_port) for i in range(mission.n_vehicles)]
+        log_paths = [out_dir / f"vehicle{v.sysid}.log" for v in mission.vehicles]
+        clock = ScaledClock(mission.simulation.speedup)
+        with SimulatedFleet(commands, log_paths) as fleet:
+            runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
+            watcher = asyncio.create_task(_watch_fleet(fleet, mission, notice))
+            try:
+                result = await runner.run()
+            finally:
+                watcher.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await watcher
+    finally:
+        for link in links:
+            await link.close()
+        recorder.close(LinkCounts(rx=sum(sum(link.rx_count.values()) for link in links),
+                                  tx=sum(sum(link.tx_count.values()) for link in links)))
+    wall_time_s = time.monotonic() - started_wall_s
+    report = build_report_json(mission, result, wall_time_s)
+    report_path = out_dir / "report.json"
+    report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")
+    try:
+        build_report(log_path, out_dir, figures=options.figures)
+    except UserError as exc:
+        notice(f"report: {exc}")
+    report = json.loads(report_path.read_text("utf-8"))
+    return RunOutcome(result, report, report_path, log_path)
+
+
+def run_blocking(coro_factory: Callable[[], object]):
+    """Run a coroutine with SIGTERM turned into cancellation (so every ``finally`` runs).
+
+    Ctrl-C (SIGINT) already cancels ``asyncio.run``'s main task and then
+    raises KeyboardInterrupt.
+    """
+    async def main():
+        task = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(signal.SIGTERM, task.cancel)
+        try:
+            return await coro_factory()
+        finally:
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.remove_signal_handler(signal.SIGTERM)
+
+    return asyncio.run(main())
