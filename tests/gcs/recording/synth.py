@@ -30,7 +30,7 @@ class SynthLog:
     path: object
     recorded_rx: int
     recorded_tx: int
-    frames: list          # (direction value, bytes) in recording order
+    frames: list          # (direction value, bytes, log_time_ns) in recording order
     sysids: tuple
 
 
@@ -85,14 +85,14 @@ def write_synthetic_log(path, sysids=(1, 2), link_counts: bool = True, nan_field
                 for m in msgs:
                     d = _rx(link, m)
                     rec.record_mavlink(Direction.RX, s, d, log_ns)
-                    frames.append(("rx", bytes(d.get_msgbuf())))
+                    frames.append(("rx", bytes(d.get_msgbuf()), log_ns))
                     rx += 1
                 if k % 5 == 0:
                     sp = mav.MAVLink_set_position_target_local_ned_message(
                         boot_ms, s, 1, 1, 2048, *ref_ned, 0, 0.1, 0, 0, 0, 0, 0, 0)
                     sp.pack(gcs_link)
                     rec.record_mavlink(Direction.TX, s, sp, log_ns + 1000)
-                    frames.append(("tx", bytes(sp.get_msgbuf())))
+                    frames.append(("tx", bytes(sp.get_msgbuf()), log_ns + 1000))
                     tx += 1
                 enu = np.array([ref_ned[1], ref_ned[0], -ref_ned[2]])
                 refs.append(enu)

@@ -108,7 +108,7 @@ def test_counts_match_what_was_recorded(synth_log):
 def test_raw_channel_holds_the_exact_frames_in_order(synth_log):
     _, msgs = _read_all(synth_log.path)
     raw = [json.loads(m.data) for _, c, m in sorted(msgs, key=lambda x: x[2].sequence) if c.topic == "/mavlink/raw"]
-    assert [(r["direction"], base64.b64decode(r["data_base64"])) for r in raw] == synth_log.frames
+    assert [(r["direction"], base64.b64decode(r["data_base64"])) for r in raw] == [f[:2] for f in synth_log.frames]
     first_tx = next(r for r in raw if r["direction"] == "tx")
     assert (first_tx["sysid"], first_tx["compid"], first_tx["msgid"]) == (255, 190, 84)
 
