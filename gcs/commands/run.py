@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import shlex
 from pathlib import Path
 
 
@@ -36,6 +37,8 @@ def register(subparsers) -> None:
                    help="first UDP port, vehicle i on base+i (default: mission's, 14540); 0 picks free ports")
     p.add_argument("--estimator-warmup", type=float, default=None, metavar="S",
                    help="simulated estimator warm-up before arming is allowed, s (default: mission's, else realistic)")
+    p.add_argument("--vehicle-sim", default=None, metavar="COMMAND",
+                   help="command that starts a simulator, e.g. 'python -m vehicle_sim' (default: vehicle-sim)")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -62,6 +65,7 @@ def run(args) -> int:
         base_port=args.base_port,
         estimator_warmup_s=args.estimator_warmup,
         figures=not args.no_figures,
+        vehicle_sim=None if args.vehicle_sim is None else shlex.split(args.vehicle_sim),
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:
