@@ -1,0 +1,277 @@
+"""ArduPilot personality (ArduCopter 4.5 as seen on MAVLink).
+
+Modes: HEARTBEAT ``custom_mode`` is the copter mode number (SPEC §7):
+STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17
+(others are refused: MAV_RESULT_FAILED, "Mode change failed"). Without RC
+input the simulated pilot holds the sticks centred, so STABILIZE and
+ALT_HOLD hold position like LOITER. Boots in STABILIZE.
+
+Rules reproduced:
+
+* Estimator start-up as ArduCopter SITL: EKF origin after ~20 s, pre-arm
+  checks passing after ~42 s (tests shorten both). Until then arming fails
+  with MAV_RESULT_FAILED and "PreArm: Need Position Estimate", and
+  GUIDED/LOITER/RTL/AUTO/BRAKE are refused ("requires position").
+* MAV_CMD_NAV_TAKEOFF only when armed, landed and in GUIDED
+  (else MAV_RESULT_FAILED); param7 is the altitude above home. A GUIDED
+  vehicle on the ground ignores position targets until it has taken off.
+* Telemetry streams start on a link only after a MAVLink packet has been
+  received on it (HEARTBEAT is always sent). Legacy REQUEST_DATA_STREAM is
+  honoured with the SRx stream groups.
+* SET_POSITION_TARGET_LOCAL_NED is acted on in GUIDED only and understood as
+  ArduCopter does: position, velocity and acceleration are used or ignored
+  as *groups* (a group counts as ignored only if all three of its bits are
+  set); pos+vel(+acc), pos, vel(+acc) and acc are valid combinations, any
+  other stops the vehicle where it is. Frames LOCAL_NED, LOCAL_OFFSET_NED
+  (position offset), BODY_NED and BODY_OFFSET_NED (rotated by the heading,
+  position offset from the vehicle; yaw relative in BODY_OFFSET_NED); other
+  frames are ignored. The force bit is not supported (ignored message).
+  Position targets persist; velocity and acceleration targets time out
+  after ``GUID_TIMEOUT`` s (default 3) and the vehicle stops and holds.
+  With yaw and yaw rate ignored the heading is held.
+* SET_POSITION_TARGET_GLOBAL_INT: GLOBAL(_INT) AMSL and
+  GLOBAL_RELATIVE_ALT(_INT); terrain frames fail (no terrain data).
+* Integer parameters are sent as float casts (PARAM_ENCODE_C_CAST). The
+  system id is ``SYSID_THISMAV`` (4.5); ``MAV_SYSID`` (its 4.7 name) is kept
+  in step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vehicle_sim.autopilots.base import (
+    Autopilot,
+    Behaviour,
+    FirmwareIdentity,
+    LocalSetpointFields,
+    Mode,
+    MotionLimits,
+    Refusal,
+    SetpointLossAction,
+    SetpointTarget,
+    VehicleView,
+    validate_used_fields,
+)
+from vehicle_sim.mavlink.codec import Dialect
+from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
+from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
+from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
+
+_FLAGS = int(MavModeFlag.STABILIZE_ENABLED | MavModeFlag.MANUAL_INPUT_ENABLED)
+_GUIDED_FLAGS = _FLAGS | int(MavModeFlag.GUIDED_ENABLED)
+
+STABILIZE = Mode("STABILIZE", 0, Behaviour.HOLD, False, _FLAGS)
+ALT_HOLD = Mode("ALT_HOLD", 2, Behaviour.HOLD, False, _FLAGS)
+AUTO = Mode("AUTO", 3, Behaviour.HOLD, True, _GUIDED_FLAGS | int(MavModeFlag.AUTO_ENABLED))
+GUIDED = Mode("GUIDED", 4, Behaviour.EXTERNAL, True, _GUIDED_FLAGS)
+LOITER = Mode("LOITER", 5, Behaviour.HOLD, True, _FLAGS)
+RTL = Mode("RTL", 6, Behaviour.RTL, True, _GUIDED_FLAGS | int(MavModeFlag.AUTO_ENABLED))
+LAND = Mode("LAND", 9, Behaviour.LAND, False, _GUIDED_FLAGS | int(MavModeFlag.AUTO_ENABLED))
+BRAKE = Mode("BRAKE", 17, Behaviour.HOLD, True, _FLAGS)
+
+_MODES = (STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE)
+_BY_NUMBER = {m.custom_mode: m for m in _MODES}
+
+_POS = TM.X_IGNORE | TM.Y_IGNORE | TM.Z_IGNORE
+_VEL = TM.VX_IGNORE | TM.VY_IGNORE | TM.VZ_IGNORE
+_ACC = TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE
+
+# MAV_DATA_STREAM ids (legacy REQUEST_DATA_STREAM) -> the messages of that SRx group we send.
+_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
+    2: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED"),  # EXTENDED_STATUS
+    6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),  # POSITION
+    10: ("ATTITUDE",),  # EXTRA1
+    11: (),  # EXTRA2 (VFR_HUD: not sent)
+    12: (),  # EXTRA3
+}
+
+
+class ArduPilot(Autopilot):
+    """ArduCopter personality."""
+
+    name = "ardupilot"
+    mav_autopilot = MavAutopilot.ARDUPILOTMEGA
+    dialect = Dialect.ARDUPILOTMEGA
+    param_encoding = ParamEncoding.C_CAST
+    streams_need_inbound = True
+
+    def identity(self) -> FirmwareIdentity:
+        caps = (MavProtocolCapability.MISSION_FLOAT | MavProtocolCapability.PARAM_FLOAT
+                | MavProtocolCapability.MISSION_INT | MavProtocolCapability.COMMAND_INT
+                | MavProtocolCapability.PARAM_ENCODE_C_CAST
+                | MavProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
+                | MavProtocolCapability.SET_POSITION_TARGET_GLOBAL_INT | MavProtocolCapability.MAVLINK2)
+        # Copter 4.5.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255)
+        return FirmwareIdentity((4 << 24) | (5 << 16) | (0 << 8) | 255, 0, 0, int(caps))
+
+    def param_defs(self) -> list[ParamDef]:
+        R, I = ParamKind.REAL32, ParamKind.INT32
+
+        def keep_alias(other: str):
+            def hook(value: float) -> None:
+                if self.params.get(other) != value:
+                    self.params.set(other, value)
+            return hook
+
+        return [
+            ParamDef("SYSID_THISMAV", I, self.sysid, 1, 255, "MAVLink system id (after restart)",
+                     on_set=keep_alias("MAV_SYSID")),
+            ParamDef("MAV_SYSID", I, self.sysid, 1, 255, "MAVLink system id (4.7 name of SYSID_THISMAV)",
+                     on_set=keep_alias("SYSID_THISMAV")),
+            ParamDef("GUID_TIMEOUT", R, 3.0, 0.1, 5.0, "Guided velocity/acceleration target timeout, s"),
+            ParamDef("DISARM_DELAY", I, 10, 0, 127, "Auto-disarm delay when landed, s (0 off)"),
+            ParamDef("ARMING_CHECK", I, 1, 0, 0x7FFFFFFF, "Pre-arm checks (bitmask, 1 = all)"),
+            ParamDef("WPNAV_SPEED", R, 1000.0, 20.0, 2000.0, "Horizontal speed of autonomous motion, cm/s"),
+            ParamDef("WPNAV_SPEED_UP", R, 250.0, 10.0, 1000.0, "Climb speed, cm/s"),
+            ParamDef("WPNAV_SPEED_DN", R, 150.0, 10.0, 500.0, "Descent speed, cm/s"),
+            ParamDef("PILOT_SPEED_UP", R, 250.0, 50.0, 500.0, "Take-off climb speed, cm/s"),
+            ParamDef("LAND_SPEED", R, 50.0, 30.0, 200.0, "Final landing descent speed, cm/s"),
+            ParamDef("RTL_ALT", R, 1500.0, 200.0, 8000.0, "Return altitude above home, cm"),
+            ParamDef("ATC_RATE_Y_MAX", R, 60.0, 5.0, 1080.0, "Maximum yaw rate of autonomous yaw, deg/s"),
+        ]
+
+    def default_stream_rates_hz(self) -> dict[str, float]:
+        # SRx defaults of a copter telemetry port, trimmed to what we send.
+        return {
+            "HEARTBEAT": 1.0,
+            "SYS_STATUS": 2.0,
+            "EXTENDED_SYS_STATE": 2.0,
+            "POSITION_TARGET_LOCAL_NED": 2.0,
+            "ATTITUDE": 4.0,
+            "GLOBAL_POSITION_INT": 3.0,
+            "LOCAL_POSITION_NED": 3.0,
+        }
+
+    def request_data_stream_groups(self) -> dict[int, tuple[str, ...]]:
+        return dict(_STREAM_GROUPS)
+
+    def estimator_delays_s(self) -> tuple[float, float]:
+        return (20.0, 42.0)
+
+    def modes(self) -> tuple[Mode, ...]:
+        return _MODES
+
+    def boot_mode(self) -> Mode:
+        return STABILIZE
+
+    def mode_for(self, behaviour: Behaviour) -> Mode:
+        return {Behaviour.HOLD: LOITER, Behaviour.TAKEOFF: GUIDED, Behaviour.LAND: LAND,
+                Behaviour.RTL: RTL, Behaviour.EXTERNAL: GUIDED}[behaviour]
+
+    def mode_after_takeoff(self) -> Mode:
+        return GUIDED
+
+    def decode_mode(self, base_mode: int, custom_mode: int, custom_sub_mode: int) -> Mode | None:
+        if not base_mode & MavModeFlag.CUSTOM_MODE_ENABLED:
+            return None
+        return _BY_NUMBER.get(int(custom_mode))
+
+    def decode_heartbeat_custom(self, custom_mode: int) -> Mode | None:
+        return _BY_NUMBER.get(int(custom_mode))
+
+    def unknown_mode_refusal(self) -> Refusal:
+        return Refusal(MavResult.FAILED, "Mode change failed: unknown mode")
+
+    def mode_refusal(self, mode: Mode, view: VehicleView) -> Refusal | None:
+        if mode.needs_position and not view.origin_set:
+            return Refusal(MavResult.FAILED, f"Mode change to {mode.name} failed: requires position")
+        if mode is AUTO:
+            return Refusal(MavResult.FAILED, "Mode change to AUTO failed: no mission")
+        return None
+
+    def arm_refusal(self, view: VehicleView) -> Refusal | None:
+        if not view.estimator_ready and self.params.get("ARMING_CHECK") != 0:
+            return Refusal(MavResult.FAILED, self.prearm_text())
+        if view.mode in (RTL, LAND, AUTO):
+            return Refusal(MavResult.FAILED, f"Arm: Mode not armable")
+        return None
+
+    def disarm_refusal(self, view: VehicleView, forced: bool) -> Refusal | None:
+        if not view.landed and not forced:
+            return Refusal(MavResult.FAILED, "Disarm: not landed")
+        return None
+
+    def takeoff(self, view: VehicleView, param7_alt: float) -> tuple[Refusal | None, float, Mode | None]:
+        if view.mode is not GUIDED or not view.armed or not view.landed:
+            return Refusal(MavResult.FAILED, ""), 0.0, None
+        if not math.isfinite(param7_alt) or param7_alt <= 0.0:
+            return Refusal(MavResult.FAILED, "Takeoff: altitude must be positive"), 0.0, None
+        return None, float(param7_alt), None
+
+    def auto_disarm_delays_s(self) -> tuple[float, float]:
+        delay = self.params.get("DISARM_DELAY")
+        return 1.0, delay
+
+    def accepts_setpoints_in(self, mode: Mode) -> bool:
+        return mode is GUIDED
+
+    def setpoints_lift_off(self) -> bool:
+        return False
+
+    def estimator_texts(self) -> tuple[str, str]:
+        return "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS"
+
+    def interpret_local(self, sp: LocalSetpointFields, view: VehicleView) -> SetpointTarget | Refusal | None:
+        if sp.frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED,
+                            MavFrame.BODY_OFFSET_NED):
+            return None  # ArduCopter ignores other frames silently
+        tm = sp.type_mask
+        if tm & TM.FORCE_SET:
+            return None
+        problem = validate_used_fields(sp, per_axis=False)
+        if problem:
+            return Refusal(MavResult.DENIED, f"Guided: setpoint rejected: {problem}")
+        pos_ignore = (tm & _POS) == _POS
+        vel_ignore = (tm & _VEL) == _VEL
+        acc_ignore = (tm & _ACC) == _ACC
+        resolved = self.resolve_frame(
+            sp, view, body_ned_is_offset=True,
+            offset_frames=frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED}),
+            body_frames=frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED}))
+        nan3 = np.full(3, math.nan)
+        zero3 = np.zeros(3)
+        yaw = math.nan if tm & TM.YAW_IGNORE else resolved.yaw
+        yaw_rate = math.nan if tm & TM.YAW_RATE_IGNORE else resolved.yaw_rate
+        if not pos_ignore and not vel_ignore:
+            pos, vel, acc = resolved.pos, resolved.vel, (zero3 if acc_ignore else resolved.acc)
+        elif not pos_ignore and vel_ignore and acc_ignore:
+            pos, vel, acc = resolved.pos, zero3, zero3
+        elif pos_ignore and not vel_ignore:
+            pos, vel, acc = nan3, resolved.vel, (zero3 if acc_ignore else resolved.acc)
+        elif pos_ignore and vel_ignore and not acc_ignore:
+            pos, vel, acc = nan3, nan3, resolved.acc
+        else:  # invalid combination: stop where we are
+            return SetpointTarget.hold_at(view.pos_ned_m, view.yaw_ned_rad, view.t_s)
+        return SetpointTarget(np.array(pos, dtype=float), np.array(vel, dtype=float), np.array(acc, dtype=float),
+                              yaw, yaw_rate, view.t_s, tm, sp.frame)
+
+    def global_alt_frames(self) -> dict[int, str]:
+        return {MavFrame.GLOBAL: "amsl", MavFrame.GLOBAL_INT: "amsl",
+                MavFrame.GLOBAL_RELATIVE_ALT: "relative", MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative"}
+
+    def setpoint_loss(self, target: SetpointTarget, view: VehicleView) -> SetpointLossAction:
+        if target.has_position or not target.has_velocity_or_acceleration:
+            return SetpointLossAction.NONE  # position targets persist
+        if view.t_s - target.received_t_s > self.params.get("GUID_TIMEOUT"):
+            return SetpointLossAction.STOP_MOTION
+        return SetpointLossAction.NONE
+
+    def motion_limits(self) -> MotionLimits:
+        p = self.params
+        cm = 0.01
+        return MotionLimits(
+            horizontal_mps=p.get("WPNAV_SPEED") * cm, cruise_mps=p.get("WPNAV_SPEED") * cm,
+            up_mps=p.get("WPNAV_SPEED_UP") * cm, down_mps=p.get("WPNAV_SPEED_DN") * cm,
+            takeoff_up_mps=p.get("PILOT_SPEED_UP") * cm, land_down_mps=p.get("LAND_SPEED") * cm,
+            yaw_rate_radps=math.radians(p.get("ATC_RATE_Y_MAX")), rtl_alt_m=p.get("RTL_ALT") * cm,
+            takeoff_acceptance_m=0.1,
+        )
+
+    def prearm_text(self) -> str:
+        return "PreArm: Need Position Estimate"
+
+    def sysid_param(self) -> str:
+        return "SYSID_THISMAV"

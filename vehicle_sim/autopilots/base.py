@@ -1,0 +1,391 @@
+"""The interface every autopilot personality implements, and the domain types it speaks in.
+
+A personality (:mod:`vehicle_sim.autopilots.px4`,
+:mod:`vehicle_sim.autopilots.ardupilot`) holds *every* behaviour in which PX4
+and ArduPilot differ on the wire: mode numbers and their HEARTBEAT encoding,
+which modes need a position estimate, arming and take-off rules and the
+result codes of refusals, how a ``type_mask`` combination is understood,
+which frames are honoured, what happens when setpoints stop, parameter names
+and encodings, default stream rates, estimator start-up times. The vehicle
+node (:mod:`vehicle_sim.node`) is written once against this interface and
+never asks which autopilot it is.
+
+All positions here are in the vehicle's **local NED frame** (metres from its
+EKF origin = spawn point), headings NED (from north, clockwise), as the
+MAVLink messages carry them; the node converts to the simulator's ENU once.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Mapping
+
+import numpy as np
+
+from vehicle_sim.mavlink.codec import Dialect
+from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamStore
+from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavResult
+from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
+
+
+class Behaviour(Enum):
+    """What the vehicle does in a mode (the node implements each once)."""
+
+    HOLD = "hold"
+    """Hold the position where the mode was entered (on the ground: stay there)."""
+    TAKEOFF = "takeoff"
+    """Climb vertically to the take-off altitude."""
+    LAND = "land"
+    """Descend at the landing speed, hold horizontal position, disarm when down."""
+    RTL = "rtl"
+    """Climb to the return altitude, fly home, land."""
+    EXTERNAL = "external"
+    """Follow the setpoints of SET_POSITION_TARGET_* (PX4 OFFBOARD, ArduPilot GUIDED)."""
+
+
+@dataclass(frozen=True)
+class Mode:
+    """A personality's flight mode."""
+
+    name: str
+    """Human name as the autopilot's ground stations print it ("OFFBOARD", "GUIDED")."""
+    custom_mode: int
+    """HEARTBEAT custom_mode value."""
+    behaviour: Behaviour
+    needs_position: bool
+    """Refused until the estimator has an origin (local position valid)."""
+    flags: int = 0
+    """Extra MAV_MODE_FLAG bits of HEARTBEAT base_mode in this mode (AUTO, GUIDED, MANUAL_INPUT...)."""
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Why a request was refused: the COMMAND_ACK result and a STATUSTEXT line (may be empty)."""
+
+    result: MavResult
+    text: str = ""
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """What a personality may look at to decide (a snapshot taken by the node)."""
+
+    t_s: float
+    armed: bool
+    landed: bool
+    origin_set: bool
+    estimator_ready: bool
+    mode: Mode
+    pos_ned_m: np.ndarray
+    """(3,) current local NED position, m."""
+    vel_ned_mps: np.ndarray
+    yaw_ned_rad: float
+    home_alt_amsl_m: float
+    """Home altitude AMSL (for AMSL altitudes in commands), m."""
+    setpoint_stream_alive: bool
+    """Setpoints have been arriving at >= 2 Hz up to now (SPEC §7, PX4 offboard entry rule)."""
+
+
+@dataclass(frozen=True)
+class SetpointTarget:
+    """An external setpoint in absolute local NED; NaN = that component is not commanded.
+
+    Built by a personality from SET_POSITION_TARGET_* (offsets and body
+    frames already resolved against the state when it arrived). Per axis the
+    node tracks position (with velocity/acceleration feed-forward) if given,
+    else velocity (integrating a position reference), else acceleration,
+    else holds.
+    """
+
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray
+    acc_ned_mps2: np.ndarray
+    yaw_ned_rad: float = math.nan
+    yaw_rate_ned_radps: float = math.nan
+    received_t_s: float = 0.0
+    type_mask: int = 0
+    frame: int = MavFrame.LOCAL_NED
+
+    @property
+    def has_velocity_or_acceleration(self) -> bool:
+        return bool(np.isfinite(self.vel_ned_mps).any() or np.isfinite(self.acc_ned_mps2).any())
+
+    @property
+    def has_position(self) -> bool:
+        return bool(np.isfinite(self.pos_ned_m).any())
+
+    @classmethod
+    def hold_at(cls, pos_ned_m: np.ndarray, yaw_ned_rad: float, t_s: float) -> SetpointTarget:
+        """Stop and hold ``pos_ned_m`` (zero velocity, heading kept)."""
+        return cls(np.array(pos_ned_m, dtype=float), np.zeros(3), np.full(3, math.nan),
+                   yaw_ned_rad, math.nan, t_s, int(TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE | TM.YAW_RATE_IGNORE))
+
+
+class SetpointLossAction(Enum):
+    """What the vehicle does when its external setpoints stop."""
+
+    NONE = "none"
+    HOLD = "hold"
+    LAND = "land"
+    RTL = "rtl"
+    STOP_MOTION = "stop"  # ArduPilot: velocity/acceleration target expired -> hold position, stay in mode
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Speed limits of autonomous motion and of the setpoint smoother, SI units."""
+
+    horizontal_mps: float
+    """Limit of the setpoint smoother (external position steps), m/s."""
+    cruise_mps: float
+    """Horizontal speed of autonomous motion (RTL, reposition), m/s."""
+    up_mps: float
+    down_mps: float
+    takeoff_up_mps: float
+    land_down_mps: float
+    yaw_rate_radps: float
+    rtl_alt_m: float
+    """Return altitude above home, m."""
+    takeoff_acceptance_m: float
+    """Take-off is complete within this height of the target."""
+
+
+@dataclass(frozen=True)
+class FirmwareIdentity:
+    flight_sw_version: int
+    vendor_id: int
+    product_id: int
+    capabilities: int
+    git_hash: bytes = b"\x00" * 8
+
+
+_TYPEMASK_POS = TM.X_IGNORE | TM.Y_IGNORE | TM.Z_IGNORE
+_TYPEMASK_VEL = TM.VX_IGNORE | TM.VY_IGNORE | TM.VZ_IGNORE
+_TYPEMASK_ACC = TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE
+
+
+def rotate_body_to_local(vec_body_ned: np.ndarray, yaw_ned_rad: float) -> np.ndarray:
+    """Rotate a vector given in the yaw-only "body" NED frame (x forward, y right) into local NED."""
+    c, s = math.cos(yaw_ned_rad), math.sin(yaw_ned_rad)
+    x, y, z = vec_body_ned
+    return np.array([c * x - s * y, s * x + c * y, z])
+
+
+@dataclass(frozen=True)
+class LocalSetpointFields:
+    """The fields of SET_POSITION_TARGET_LOCAL_NED (or a GLOBAL_INT one already mapped to local NED)."""
+
+    frame: int
+    type_mask: int
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    yaw: float
+    yaw_rate: float
+
+    @classmethod
+    def from_message(cls, f: Mapping[str, float]) -> LocalSetpointFields:
+        return cls(int(f["coordinate_frame"]), int(f["type_mask"]),
+                   np.array([f["x"], f["y"], f["z"]], dtype=float),
+                   np.array([f["vx"], f["vy"], f["vz"]], dtype=float),
+                   np.array([f["afx"], f["afy"], f["afz"]], dtype=float),
+                   float(f["yaw"]), float(f["yaw_rate"]))
+
+
+# Range checks on commanded values (beyond them the setpoint is refused as corrupt).
+MAX_POSITION_M = 100_000.0
+MAX_SPEED_MPS = 50.0
+MAX_ACCEL_MPS2 = 50.0
+MAX_YAW_RATE_RADPS = 20.0
+
+
+def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | None:
+    """Check that every component the type_mask uses is finite and in range; text of the problem or None.
+
+    NaN in an *ignored* field is fine (MAVSDK fills ignored fields with NaN).
+    """
+    tm = sp.type_mask
+    groups = (("position", sp.pos, (TM.X_IGNORE, TM.Y_IGNORE, TM.Z_IGNORE), MAX_POSITION_M),
+              ("velocity", sp.vel, (TM.VX_IGNORE, TM.VY_IGNORE, TM.VZ_IGNORE), MAX_SPEED_MPS),
+              ("acceleration", sp.acc, (TM.AX_IGNORE, TM.AY_IGNORE, TM.AZ_IGNORE), MAX_ACCEL_MPS2))
+    for label, vec, bits, limit in groups:
+        all_ignored = all(tm & b for b in bits)
+        for axis, bit in zip("xyz", bits):
+            used = not (tm & bit) if per_axis else not all_ignored
+            if not used:
+                continue
+            v = vec["xyz".index(axis)]
+            if not math.isfinite(v):
+                return f"{label} {axis} is not finite"
+            if abs(v) > limit:
+                return f"{label} {axis} {v:g} out of range"
+    if not tm & TM.YAW_IGNORE and not (math.isfinite(sp.yaw) and abs(sp.yaw) <= 4 * math.pi):
+        return "yaw not finite or out of range"
+    if not tm & TM.YAW_RATE_IGNORE and not (math.isfinite(sp.yaw_rate) and abs(sp.yaw_rate) <= MAX_YAW_RATE_RADPS):
+        return "yaw rate not finite or out of range"
+    return None
+
+
+class Autopilot(ABC):
+    """An autopilot personality (one instance per vehicle; it owns that vehicle's parameter store)."""
+
+    name: str
+    mav_autopilot: MavAutopilot
+    dialect: Dialect
+    param_encoding: ParamEncoding
+    streams_need_inbound: bool
+    """True: stream telemetry (other than HEARTBEAT) on a link only after a packet arrived on it."""
+
+    def __init__(self, sysid: int) -> None:
+        self.sysid = sysid
+        self.params = ParamStore(self.param_defs(), self.param_encoding)
+
+    def add_params(self, extra: list[ParamDef]) -> None:
+        """Append simulator parameters (gains, wind) after the personality's own (rebuilds the store at boot)."""
+        self.params = ParamStore(self.param_defs() + list(extra), self.param_encoding)
+
+    # ---------------------------------------------------------------- identity
+    @abstractmethod
+    def identity(self) -> FirmwareIdentity: ...
+
+    @abstractmethod
+    def param_defs(self) -> list[ParamDef]:
+        """Personality parameters (failsafe, limits, sysid, ...); the node appends gains and wind."""
+
+    @abstractmethod
+    def default_stream_rates_hz(self) -> dict[str, float]:
+        """MAVLink name -> default rate (simulated Hz) on a link."""
+
+    def request_data_stream_groups(self) -> dict[int, tuple[str, ...]]:
+        """MAV_DATA_STREAM id -> messages (legacy REQUEST_DATA_STREAM); empty if unsupported."""
+        return {}
+
+    @abstractmethod
+    def estimator_delays_s(self) -> tuple[float, float]:
+        """Default ``(origin_set_s, ready_to_arm_s)`` after boot, simulated seconds."""
+
+    # ---------------------------------------------------------------- modes
+    @abstractmethod
+    def modes(self) -> tuple[Mode, ...]: ...
+
+    @abstractmethod
+    def boot_mode(self) -> Mode: ...
+
+    @abstractmethod
+    def mode_for(self, behaviour: Behaviour) -> Mode:
+        """The mode commands like NAV_LAND / NAV_RETURN_TO_LAUNCH / NAV_LOITER_UNLIM switch to."""
+
+    def mode_after_disarm(self, mode: Mode) -> Mode:
+        """Mode after a disarm in ``mode`` (default: unchanged)."""
+        return mode
+
+    @abstractmethod
+    def estimator_texts(self) -> tuple[str, str]:
+        """STATUSTEXT lines announcing ``(origin set, ready to arm)``."""
+
+    def mode_after_takeoff(self) -> Mode:
+        """Mode entered once a take-off completes (PX4: AUTO.LOITER; ArduPilot: stays GUIDED)."""
+        return self.mode_for(Behaviour.HOLD)
+
+    @abstractmethod
+    def decode_mode(self, base_mode: int, custom_mode: int, custom_sub_mode: int) -> Mode | None:
+        """Mode named by DO_SET_MODE params 1-3 or SET_MODE; None if no such mode."""
+
+    @abstractmethod
+    def decode_heartbeat_custom(self, custom_mode: int) -> Mode | None:
+        """Mode named by a HEARTBEAT-style custom_mode (the SET_MODE message)."""
+
+    @abstractmethod
+    def mode_refusal(self, mode: Mode, view: VehicleView) -> Refusal | None:
+        """Why switching to ``mode`` is refused now, or None."""
+
+    def unknown_mode_refusal(self) -> Refusal:
+        return Refusal(MavResult.UNSUPPORTED, "")
+
+    def heartbeat_base_flags(self, mode: Mode, armed: bool) -> int:
+        from vehicle_sim.mavlink.protocol import MavModeFlag
+
+        flags = int(MavModeFlag.CUSTOM_MODE_ENABLED) | mode.flags
+        if armed:
+            flags |= int(MavModeFlag.SAFETY_ARMED)
+        return flags
+
+    # ---------------------------------------------------------------- arming / take-off
+    @abstractmethod
+    def arm_refusal(self, view: VehicleView) -> Refusal | None: ...
+
+    def force_disarm(self, param2: float) -> bool:
+        """COMPONENT_ARM_DISARM param2 magic that forces a disarm in the air (both autopilots: 21196)."""
+        return int(param2) == 21196
+
+    @abstractmethod
+    def disarm_refusal(self, view: VehicleView, forced: bool) -> Refusal | None: ...
+
+    @abstractmethod
+    def takeoff(self, view: VehicleView, param7_alt: float) -> tuple[Refusal | None, float, Mode | None]:
+        """NAV_TAKEOFF: ``(refusal, target altitude above home in m, mode to enter or None to stay)``."""
+
+    @abstractmethod
+    def auto_disarm_delays_s(self) -> tuple[float, float]:
+        """``(after landing, after arming without take-off)``, s; <= 0 disables."""
+
+    # ---------------------------------------------------------------- setpoints
+    @abstractmethod
+    def accepts_setpoints_in(self, mode: Mode) -> bool:
+        """Whether SET_POSITION_TARGET_* is acted on in ``mode`` (it is still counted for the stream rule)."""
+
+    def remembers_setpoints_outside_mode(self) -> bool:
+        """True if setpoints received outside the external mode are kept and used on entry (PX4)."""
+        return False
+
+    @abstractmethod
+    def setpoints_lift_off(self) -> bool:
+        """True if an external setpoint above the ground takes an armed, landed vehicle off (PX4 OFFBOARD)."""
+
+    @abstractmethod
+    def interpret_local(self, sp: LocalSetpointFields, view: VehicleView) -> SetpointTarget | Refusal | None:
+        """Turn SET_POSITION_TARGET_LOCAL_NED into an absolute target, a refusal, or None (silently ignored)."""
+
+    @abstractmethod
+    def global_alt_frames(self) -> dict[int, str]:
+        """SET_POSITION_TARGET_GLOBAL_INT frames honoured -> altitude reference ("amsl" | "relative")."""
+
+    @abstractmethod
+    def setpoint_loss(self, target: SetpointTarget, view: VehicleView) -> SetpointLossAction:
+        """What to do now given the last target (called every tick while external setpoints are in use)."""
+
+    # ---------------------------------------------------------------- tunables
+    @abstractmethod
+    def motion_limits(self) -> MotionLimits: ...
+
+    @abstractmethod
+    def prearm_text(self) -> str: ...
+
+    @abstractmethod
+    def sysid_param(self) -> str: ...
+
+    # ---------------------------------------------------------------- shared helpers
+    @staticmethod
+    def resolve_frame(sp: LocalSetpointFields, view: VehicleView, *, body_ned_is_offset: bool,
+                      offset_frames: frozenset[int], body_frames: frozenset[int]) -> LocalSetpointFields:
+        """Resolve offset and body frames into absolute local NED.
+
+        ``body_frames``: vectors are in the yaw-aligned body frame (rotated by
+        the current heading); ``offset_frames``: positions are offsets from
+        the current position. Yaw in BODY_OFFSET_NED is relative to the
+        current heading.
+        """
+        frame = sp.frame
+        pos, vel, acc, yaw = sp.pos, sp.vel, sp.acc, sp.yaw
+        if frame in body_frames:
+            pos = rotate_body_to_local(pos, view.yaw_ned_rad)
+            vel = rotate_body_to_local(vel, view.yaw_ned_rad)
+            acc = rotate_body_to_local(acc, view.yaw_ned_rad)
+        if frame in offset_frames or (body_ned_is_offset and frame == MavFrame.BODY_NED):
+            pos = pos + view.pos_ned_m
+        if frame == MavFrame.BODY_OFFSET_NED and math.isfinite(yaw):
+            yaw = view.yaw_ned_rad + yaw
+        return LocalSetpointFields(MavFrame.LOCAL_NED, sp.type_mask, pos, vel, acc, yaw, sp.yaw_rate)

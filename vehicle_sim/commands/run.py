@@ -1,0 +1,208 @@
+"""``vehicle-sim run``: one simulated vehicle speaking MAVLink as PX4 or ArduPilot until interrupted."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vehicle_sim.errors import UserError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOMES = {
+    # PX4 SITL's default home (Zurich) and ArduPilot SITL's (CMAC, Canberra): lat, lon, alt AMSL, yaw deg.
+    "px4": (47.397742, 8.545594, 488.0, 0.0),
+    "ardupilot": (-35.363261, 149.165230, 584.0, 353.0),
+}
+PX4_SITL_BASE_PORT = 14540
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="run one simulated quadrotor speaking MAVLink (PX4 or ArduPilot personality)",
+        description=(
+            "Simulate one quadrotor (6-DOF dynamics, motors, Dryden wind, onboard IB or PID control) "
+            "that speaks MAVLink 2 on the wire exactly like PX4 or ArduPilot SITL, until SIGINT/SIGTERM. "
+            "Time stamps in messages are simulated time."
+        ),
+    )
+    p.add_argument("--sysid", type=int, default=1, metavar="N", help="MAVLink system id, 1-250 (default 1)")
+    p.add_argument("--mavlink", metavar="URL", default=None,
+                   help="link as a connection URL: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, "
+                        "tcp:HOST:PORT (default udpout:127.0.0.1:14540+sysid-1, as PX4 SITL)")
+    p.add_argument("--home", metavar="LAT,LON,ALT[,YAW_DEG]", default=None,
+                   help="geodetic spawn point = home and EKF origin (deg, deg, m AMSL) and initial heading "
+                        "(deg from north); default: the profile's SITL home")
+    p.add_argument("--profile", choices=("px4", "ardupilot"), default="px4",
+                   help="autopilot personality (default px4)")
+    p.add_argument("--controller", choices=("ib", "pid"), default="ib",
+                   help="onboard controller: integral backstepping or PID (default ib)")
+    p.add_argument("--airframe", metavar="NAME|PATH", default=None,
+                   help="shipped airframe name (os4, x500, crazyflie) or a TOML file (default os4)")
+    p.add_argument("--wind", choices=("none", "light", "moderate", "severe"), default="none",
+                   help="Dryden turbulence intensity (default none)")
+    p.add_argument("--wind-mean", metavar="SPEED_MPS,FROM_DEG", default=None,
+                   help="mean wind: speed in m/s and the direction it blows FROM, deg clockwise from north")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the wind (default 0)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="S",
+                   help="simulated seconds per wall second (default 1); the CPU may cap it")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing key file: 32 raw bytes or 64 hex characters, not accessible by "
+                        "other users; unsigned or wrongly signed messages are then dropped and counted")
+    p.add_argument("--log", metavar="PATH", default=None,
+                   help="write a ground-truth MCAP (true state, reference in use, wind) to PATH")
+    p.add_argument("--start-enu", metavar="X,Y,Z", default=None,
+                   help="spawn offset in the simulation's world ENU frame, m (the local origin is the spawn "
+                        "point anyway; default 0,0,0)")
+    p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
+                   help="simulated seconds until the estimator is ready to arm (the origin is set at the "
+                        "profile's share of it); default as real SITL: px4 8 s, ardupilot 42 s")
+    p.set_defaults(func=run)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Validated command-line options."""
+
+    sysid: int
+    url: str
+    home: tuple[float, float, float, float]
+    profile: str
+    controller: str
+    airframe: str
+    wind: str
+    wind_mean: tuple[float, float]
+    seed: int
+    speedup: float
+    signing_key: str | None
+    log_path: str | None
+    start_enu: tuple[float, float, float]
+    estimator_delay_s: float | None
+
+
+def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
+    parts = [t.strip() for t in text.split(",")]
+    if len(parts) not in counts:
+        raise UserError(f"{option} {text!r}: expected {' or '.join(str(c) for c in counts)} comma-separated numbers")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise UserError(f"{option} {text!r}: not a number") from None
+    if not all(math.isfinite(v) for v in values):
+        raise UserError(f"{option} {text!r}: values must be finite")
+    return values
+
+
+def parse_options(args: argparse.Namespace) -> RunOptions:
+    """Validate the parsed arguments; raise :class:`UserError` with a one-line reason."""
+    if not 1 <= args.sysid <= 250:
+        raise UserError(f"--sysid {args.sysid}: must be 1-250")
+    url = args.mavlink or f"udpout:127.0.0.1:{PX4_SITL_BASE_PORT + args.sysid - 1}"
+    if args.home is None:
+        home = DEFAULT_HOMES[args.profile]
+    else:
+        vals = _floats(args.home, "--home", (3, 4))
+        home = (vals[0], vals[1], vals[2], vals[3] if len(vals) == 4 else 0.0)
+        if not -90.0 <= home[0] <= 90.0:
+            raise UserError(f"--home: latitude {home[0]} outside [-90, 90]")
+        if not -180.0 <= home[1] <= 180.0:
+            raise UserError(f"--home: longitude {home[1]} outside [-180, 180]")
+        if not -500.0 <= home[2] <= 10000.0:
+            raise UserError(f"--home: altitude {home[2]} m outside [-500, 10000]")
+    wind_mean = (0.0, 0.0)
+    if args.wind_mean is not None:
+        wind_mean = tuple(_floats(args.wind_mean, "--wind-mean", (2,)))  # type: ignore[assignment]
+        if wind_mean[0] < 0.0 or wind_mean[0] > 50.0:
+            raise UserError(f"--wind-mean: speed {wind_mean[0]} m/s outside [0, 50]")
+    if not (math.isfinite(args.speedup) and 0.0 < args.speedup <= 1000.0):
+        raise UserError(f"--speedup {args.speedup}: must be in (0, 1000]")
+    start = (0.0, 0.0, 0.0) if args.start_enu is None else _floats(args.start_enu, "--start-enu", (3,))
+    delay = args.estimator_delay
+    if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= 600.0):
+        raise UserError(f"--estimator-delay {delay}: must be in [0, 600] s")
+    from vehicle_sim.airframe import DEFAULT_AIRFRAME
+
+    return RunOptions(
+        sysid=args.sysid, url=url, home=home, profile=args.profile, controller=args.controller,
+        airframe=args.airframe or DEFAULT_AIRFRAME, wind=args.wind, wind_mean=wind_mean, seed=args.seed,
+        speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
+        estimator_delay_s=delay,
+    )
+
+
+def build(opts: RunOptions):
+    """Build batch, personality, link and node; returns ``(runner, ground_truth_or_None)``."""
+    import time
+
+    from geoframes.geodesy import GeodeticPoint
+    from vehicle_sim.airframe import load_airframe
+    from vehicle_sim.autopilots import make_autopilot
+    from vehicle_sim.mavlink.codec import Codec
+    from vehicle_sim.mavlink.session import LinkSession
+    from vehicle_sim.mavlink.signing import load_key_file
+    from vehicle_sim.mavlink.transport import open_transport, parse_link_url
+    from vehicle_sim.node import NodeConfig, VehicleNode
+    from vehicle_sim.runtime import PacedClock, Runner
+    from vehicle_sim.sim import ControllerKind, VehicleBatch
+    from vehicle_sim.wind import TurbulenceIntensity, WindConfig
+
+    url = parse_link_url(opts.url)
+    key = load_key_file(opts.signing_key) if opts.signing_key else None
+    airframe = load_airframe(opts.airframe)
+    wind = WindConfig(TurbulenceIntensity(opts.wind), opts.wind_mean[0], opts.wind_mean[1])
+    rng = np.random.default_rng(opts.seed)
+    yaw_ned = math.radians(opts.home[3])
+    batch = VehicleBatch(airframe, 1, rng=rng, controller=ControllerKind(opts.controller), wind=wind,
+                         start_pos_enu_m=np.array([opts.start_enu]),
+                         start_yaw_enu_rad=np.array([math.pi / 2.0 - yaw_ned]))
+    autopilot = make_autopilot(opts.profile, opts.sysid)
+    origin_default, ready_default = autopilot.estimator_delays_s()
+    ready = ready_default if opts.estimator_delay_s is None else opts.estimator_delay_s
+    origin = ready * (origin_default / ready_default)
+    transport = open_transport(url, monotonic=time.monotonic)
+    codec = Codec(autopilot.dialect, sysid=opts.sysid, compid=1, signing_key=key)
+    session = LinkSession(transport, codec)
+    config = NodeConfig(sysid=opts.sysid, home=GeodeticPoint(*opts.home[:3]), origin_delay_s=origin,
+                        ready_delay_s=ready, wind=wind)
+    node = VehicleNode(batch, 0, autopilot, [session], config)
+    observers = []
+    truth = None
+    if opts.log_path:
+        from vehicle_sim.groundtruth import GroundTruthLog
+
+        truth = GroundTruthLog(Path(opts.log_path), batch, sysids=[opts.sysid],
+                               spawn_enu_m=np.array([opts.start_enu]), homes=[config.home])
+        observers.append(truth)
+    runner = Runner(batch, [node], PacedClock(opts.speedup), observers=observers)
+    return runner, truth
+
+
+def run(args: argparse.Namespace) -> int:
+    opts = parse_options(args)
+    runner, truth = build(opts)
+
+    def on_signal(_signum, _frame) -> None:
+        runner.request_stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"vehicle-sim run: sysid {opts.sysid} ({opts.profile}) on {opts.url}, speed-up {opts.speedup:g}x",
+          file=sys.stderr, flush=True)
+    try:
+        stats = runner.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        runner.close()
+        if truth is not None:
+            truth.close()
+    link = runner.nodes[0].link_stats()[0]
+    log.info("stopped after %.1f s simulated (%.1f s wall); link: %s", stats.sim_s, stats.wall_s, link)
+    return 0

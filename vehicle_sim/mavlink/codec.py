@@ -1,0 +1,233 @@
+"""MAVLink codec: the only module on the simulator side that builds or reads pymavlink messages.
+
+Outgoing, the domain hands a :class:`MessageSpec` (MAVLink message name and
+field values, strings as ``str``) to :meth:`Codec.encode`, which returns the
+wire bytes (MAVLink 2, signed when a key is configured). Incoming, each peer
+gets its own :class:`PeerDecoder` (sequence numbers, partial frames and
+signing streams are per peer) whose :meth:`PeerDecoder.feed` returns
+:class:`Inbound` records: name, fields as a plain dict, source ids.
+
+Bad input never raises: garbage bytes, truncated frames, bad CRCs, unknown
+message ids and rejected signatures are counted in :class:`DecodeStats` and
+dropped. On datagram links (``framed=True``) a partial frame left at the end
+of a datagram is discarded, so a truncated frame cannot swallow the start of
+the next datagram.
+
+Signing (MAVLink 2, SHA-256 truncated to 48 bits): with a key, frames that
+are unsigned (except :data:`~vehicle_sim.mavlink.protocol.UNSIGNED_ALLOWED`),
+wrongly signed, or whose timestamp is not newer than the last one of the same
+``(link id, system, component)`` stream -- or, for a new stream, more than a
+minute older than ours -- are rejected (pymavlink's stream check). Our
+timestamp follows the wall clock (10 us units since 2015-01-01 UTC).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from types import ModuleType
+from typing import Any, Callable, Mapping
+
+from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
+
+_SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
+
+
+class Dialect(Enum):
+    """Message set spoken: PX4 speaks ``common``, ArduPilot its ``ardupilotmega`` superset."""
+
+    COMMON = "common"
+    ARDUPILOTMEGA = "ardupilotmega"
+
+
+def _load_dialect(dialect: Dialect) -> ModuleType:
+    if dialect is Dialect.COMMON:
+        from pymavlink.dialects.v20 import common as module
+    else:
+        from pymavlink.dialects.v20 import ardupilotmega as module
+    return module
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """An outgoing message: MAVLink name and its fields (omitted extension fields default to 0)."""
+
+    name: str
+    fields: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class Inbound:
+    """A decoded incoming message. ``fields`` holds every field by its MAVLink name."""
+
+    name: str
+    msg_id: int
+    fields: dict[str, Any]
+    src_system: int
+    src_component: int
+    signed: bool
+
+
+@dataclass
+class DecodeStats:
+    """Counters of what a link received and dropped."""
+
+    frames_ok: int = 0
+    bad_crc: int = 0
+    malformed: int = 0
+    unknown_id: int = 0
+    signature_rejected: int = 0
+    """Unsigned, wrongly signed or stale-timestamp frames dropped because a key is set."""
+    truncated: int = 0
+
+
+def signing_timestamp_now(wall_time_s: float) -> int:
+    """MAVLink signing timestamp (10 us ticks since 2015-01-01 UTC) for a Unix time."""
+    return max(0, int((wall_time_s - _SIGNING_EPOCH_UNIX_S) * 1e5))
+
+
+class Codec:
+    """Encoder of one link plus the factory of its per-peer decoders.
+
+    ``signing_key`` is the 32-byte secret (or None: no signing).
+    ``wall_time`` supplies Unix time for signing timestamps only.
+    """
+
+    def __init__(self, dialect: Dialect, *, sysid: int, compid: int, signing_key: bytes | None = None,
+                 link_id: int = 0, wall_time: Callable[[], float] = time.time) -> None:
+        self._module = _load_dialect(dialect)
+        self._classes: dict[str, type] = {cls.msgname: cls for cls in self._module.mavlink_map.values()}
+        self._char_fields: dict[str, tuple[str, ...]] = {
+            name: tuple(f for f, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char")
+            for name, cls in self._classes.items()
+        }
+        self._ids: dict[str, int] = {name: cls.id for name, cls in self._classes.items()}
+        self._wall_time = wall_time
+        self._key = signing_key
+        self._link_id = link_id
+        self._encoder = self._new_mav(sysid, compid)
+        if signing_key is not None:
+            self._encoder.signing.sign_outgoing = True
+
+    @property
+    def signing(self) -> bool:
+        return self._key is not None
+
+    def has_message(self, name: str) -> bool:
+        return name in self._classes
+
+    def message_id(self, name: str) -> int | None:
+        return self._ids.get(name)
+
+    def _new_mav(self, sysid: int, compid: int) -> Any:
+        mav = self._module.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        mav.robust_parsing = True
+        if self._key is not None:
+            allowed = {self._ids[n] for n in UNSIGNED_ALLOWED if n in self._ids}
+            mav.signing.secret_key = self._key
+            mav.signing.link_id = self._link_id
+            mav.signing.timestamp = signing_timestamp_now(self._wall_time())
+            mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+        return mav
+
+    def encode(self, spec: MessageSpec) -> bytes:
+        """Wire bytes of one message; raises KeyError for an unknown name, TypeError/struct.error for bad fields."""
+        cls = self._classes[spec.name]
+        values = dict(spec.fields)
+        for name in self._char_fields[spec.name]:
+            value = values.get(name)
+            if isinstance(value, str):
+                values[name] = value.encode("ascii", errors="replace")
+        msg = cls(**values)
+        mav = self._encoder
+        if self._key is not None:
+            mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now(self._wall_time()))
+        data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return bytes(data)
+
+    def decoder(self) -> PeerDecoder:
+        """A fresh decoder for one peer."""
+        return PeerDecoder(self, self._new_mav(0, 0))
+
+    def _now_timestamp(self) -> int:
+        return signing_timestamp_now(self._wall_time())
+
+
+class PeerDecoder:
+    """Decoder state of one peer: its partial frame and signing streams."""
+
+    def __init__(self, codec: Codec, mav: Any) -> None:
+        self._codec = codec
+        self._mav = mav
+        self.stats = DecodeStats()
+
+    def feed(self, data: bytes, *, framed: bool) -> list[Inbound]:
+        """Decode what ``data`` completes. Never raises on bad input (it is counted in :attr:`stats`)."""
+        mav = self._mav
+        if self._codec.signing:
+            mav.signing.timestamp = max(mav.signing.timestamp, self._codec._now_timestamp())
+        out: list[Inbound] = []
+        try:
+            msg = mav.parse_char(data)
+            while msg is not None:
+                self._account(msg, out)
+                msg = mav.parse_char(b"")
+        except Exception:  # noqa: BLE001 - a parser bug on hostile input must not kill the vehicle
+            self.stats.malformed += 1
+            self._reset()
+            return out
+        if framed and mav.buf_len() > 0:
+            self.stats.truncated += 1
+            self._reset()
+        return out
+
+    def _reset(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = 8  # HEADER_LEN_V1 + 2, the parser's idle state
+        mav.have_prefix_error = False
+
+    def _account(self, msg: Any, out: list[Inbound]) -> None:
+        name = msg.get_type()
+        if name == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason:
+                self.stats.signature_rejected += 1
+            elif "CRC" in reason:
+                self.stats.bad_crc += 1
+            else:
+                self.stats.malformed += 1
+            return
+        if name == "UNKNOWN" or name.startswith("UNKNOWN_"):
+            self.stats.unknown_id += 1
+            return
+        header = msg.get_header()
+        self.stats.frames_ok += 1
+        out.append(Inbound(
+            name=name,
+            msg_id=msg.get_msgId(),
+            fields={f: getattr(msg, f) for f in msg.get_fieldnames()},
+            src_system=header.srcSystem,
+            src_component=header.srcComponent,
+            signed=bool(getattr(msg, "_signed", False)),
+        ))
+
+
+def finite(*values: float) -> bool:
+    """True if every value is a finite number (helper for field validation)."""
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def float_bits_as_int32(value: float) -> int:
+    """Reinterpret a float32's bits as int32 (PX4's bytewise PARAM_VALUE encoding)."""
+    return struct.unpack("<i", struct.pack("<f", value))[0]
+
+
+def int32_bits_as_float(value: int) -> float:
+    """Reinterpret an int32's bits as float32 (inverse of :func:`float_bits_as_int32`)."""
+    return struct.unpack("<f", struct.pack("<i", int(value)))[0]

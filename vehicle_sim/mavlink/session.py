@@ -1,0 +1,94 @@
+"""One MAVLink link of the vehicle: transport + codec + per-peer decoders.
+
+The session knows nothing of flight: it turns received bytes into
+:class:`~vehicle_sim.mavlink.codec.Inbound` messages (dropping and counting
+bad ones) and sends :class:`~vehicle_sim.mavlink.codec.MessageSpec` to every
+peer of the link, or to one. Whether it has heard anyone yet is exposed for
+the ArduPilot quirk "stream only after a packet arrived on the link".
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from vehicle_sim.mavlink.codec import Codec, DecodeStats, Inbound, MessageSpec, PeerDecoder
+from vehicle_sim.mavlink.transport import Peer, Transport
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LinkStats:
+    """Totals over all peers of the link."""
+
+    frames_ok: int = 0
+    bad_crc: int = 0
+    malformed: int = 0
+    unknown_id: int = 0
+    signature_rejected: int = 0
+    truncated: int = 0
+    sent: int = 0
+    encode_errors: int = 0
+
+
+class LinkSession:
+    """Decode from / encode to every peer of one transport."""
+
+    def __init__(self, transport: Transport, codec: Codec) -> None:
+        self.transport = transport
+        self.codec = codec
+        self._decoders: dict[Peer, PeerDecoder] = {}
+        self._sent = 0
+        self._encode_errors = 0
+        self.heard_from_peer = False
+        """True once a valid (accepted) MAVLink frame arrived on this link."""
+
+    def receive(self) -> list[tuple[Inbound, Peer]]:
+        """Drain the transport and decode (never blocks, never raises on bad input)."""
+        out: list[tuple[Inbound, Peer]] = []
+        framed = self.transport.framed
+        for data, peer in self.transport.receive():
+            dec = self._decoders.get(peer)
+            if dec is None:
+                dec = self._decoders[peer] = self.codec.decoder()
+            for msg in dec.feed(data, framed=framed):
+                out.append((msg, peer))
+        if out:
+            self.heard_from_peer = True
+        return out
+
+    def encode(self, spec: MessageSpec) -> bytes | None:
+        try:
+            return self.codec.encode(spec)
+        except Exception:  # noqa: BLE001 - a bad field value must not take the vehicle down
+            self._encode_errors += 1
+            log.exception("cannot encode %s", spec.name)
+            return None
+
+    def send(self, spec: MessageSpec, peer: Peer | None = None) -> None:
+        """Send to ``peer``, or to every peer of the link if None."""
+        data = self.encode(spec)
+        if data is not None:
+            self.send_bytes(data, peer)
+
+    def send_bytes(self, data: bytes, peer: Peer | None = None) -> None:
+        peers = self.transport.peers() if peer is None else (peer,)
+        for p in peers:
+            self.transport.send(data, p)
+        self._sent += 1
+
+    def stats(self) -> LinkStats:
+        total = LinkStats(sent=self._sent, encode_errors=self._encode_errors)
+        for dec in self._decoders.values():
+            s: DecodeStats = dec.stats
+            total.frames_ok += s.frames_ok
+            total.bad_crc += s.bad_crc
+            total.malformed += s.malformed
+            total.unknown_id += s.unknown_id
+            total.signature_rejected += s.signature_rejected
+            total.truncated += s.truncated
+        return total
+
+    def close(self) -> None:
+        self.transport.close()

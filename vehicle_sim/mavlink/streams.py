@@ -1,0 +1,60 @@
+"""Telemetry stream schedule: which message is due when, in simulated time.
+
+Intervals are simulated seconds (the vehicle's time_boot_ms advances at the
+simulated rate), so a ground station measuring rates from message time
+stamps sees the requested rate at any speed-up. MAV_CMD_SET_MESSAGE_INTERVAL
+semantics: ``interval_us > 0`` sets the interval, ``0`` restores the
+personality's default, ``-1`` disables the stream.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass
+class _Stream:
+    interval_s: float | None
+    next_due_s: float = 0.0
+
+
+@dataclass
+class StreamSchedule:
+    """Per-message intervals and next due times (simulated seconds)."""
+
+    defaults_hz: dict[str, float]
+    _streams: dict[str, _Stream] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, hz in self.defaults_hz.items():
+            self._streams[name] = _Stream(1.0 / hz if hz > 0 else None)
+
+    def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
+        """``interval_s`` None disables; the first message follows at once."""
+        self._streams[name] = _Stream(interval_s, now_s)
+
+    def reset_default(self, name: str, now_s: float) -> None:
+        hz = self.defaults_hz.get(name, 0.0)
+        self.set_interval(name, 1.0 / hz if hz > 0 else None, now_s)
+
+    def interval_s(self, name: str) -> float | None:
+        s = self._streams.get(name)
+        return None if s is None else s.interval_s
+
+    def due(self, now_s: float) -> list[str]:
+        """Names due at ``now_s``; advances their next due time by whole intervals (no burst catch-up)."""
+        out: list[str] = []
+        for name, s in self._streams.items():
+            if s.interval_s is None or now_s + 1e-9 < s.next_due_s:
+                continue
+            out.append(name)
+            nxt = s.next_due_s + s.interval_s
+            if nxt <= now_s:  # fell behind by more than one interval: re-phase instead of bursting
+                nxt = now_s + s.interval_s
+            s.next_due_s = nxt
+        return out
+
+    def next_due_s(self) -> float:
+        """Earliest due time of any enabled stream (inf if none)."""
+        return min((s.next_due_s for s in self._streams.values() if s.interval_s is not None), default=math.inf)

@@ -1,0 +1,1109 @@
+"""The vehicle node: one simulated autopilot driving one vehicle of a :class:`VehicleBatch`.
+
+A :class:`VehicleNode` owns the autopilot-side state of vehicle ``index``
+(mode, arming, estimator start-up, home, the external setpoint, failsafes,
+parameters, telemetry schedules) and talks MAVLink through one or more
+:class:`~vehicle_sim.mavlink.session.LinkSession`. It never steps the
+physics: the runtime (:mod:`vehicle_sim.runtime`) steps the shared batch and
+calls, for every node, :meth:`VehicleNode.handle_inbound` (drain links),
+:meth:`VehicleNode.before_step` (write the reference the controllers track)
+and :meth:`VehicleNode.after_step` (state machine, telemetry) -- so N nodes
+can share one process and one batch, each with its own links.
+
+Every autopilot difference is asked of the personality
+(:class:`~vehicle_sim.autopilots.base.Autopilot`); this module has no
+``if autopilot == ...``.
+
+Frames: the batch is world ENU; the vehicle's local NED frame has its origin
+at the spawn point (= home at boot, the EKF origin), converted once here
+(SPEC §1). Time: ``t_s`` is simulated seconds since boot; ``time_boot_ms``
+and ``time_usec`` in messages are simulated.
+
+Reference generation (what the controllers are given each position step):
+the commanded target is passed through a smoother -- per axis, position
+axes approach the target with ``v = v_ff + K (p_cmd - p_ref)`` saturated at
+the personality's speed limits (PX4 ``MPC_XY_VEL_MAX`` ... / ArduPilot
+``WPNAV_SPEED`` ...), velocity-only axes integrate a position reference kept
+within a leash of the true position, acceleration-only axes track the true
+state with the acceleration as feed-forward, uncommanded axes hold. A smooth
+trajectory with consistent feed-forward (the formation coordinator's) passes
+through unchanged apart from a sub-centimetre lag.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Callable
+
+import numpy as np
+
+from geoframes.frames import (
+    enu_to_ned,
+    euler_from_quat_wxyz,
+    flu_to_frd,
+    ned_to_enu,
+    quat_enu_flu_to_ned_frd,
+    quat_from_euler_wxyz,
+    wrap_pi,
+    yaw_enu_to_ned,
+)
+from geoframes.geodesy import GeodeticPoint, enu_from_geodetic, geodetic_from_enu
+from vehicle_sim.autopilots.base import (
+    Autopilot,
+    Behaviour,
+    LocalSetpointFields,
+    Mode,
+    Refusal,
+    SetpointLossAction,
+    SetpointTarget,
+    VehicleView,
+    validate_used_fields,
+)
+from vehicle_sim.mavlink.codec import Inbound, MessageSpec
+from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
+from vehicle_sim.mavlink.protocol import (
+    MESSAGE_IDS,
+    MESSAGE_NAMES,
+    AttitudeTargetTypemask,
+    MavCmd,
+    MavComponent,
+    MavFrame,
+    MavLandedState,
+    MavMissionResult,
+    MavResult,
+    MavSeverity,
+    MavState,
+    MavSysStatusSensor,
+    MavType,
+)
+from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
+from vehicle_sim.mavlink.session import LinkSession
+from vehicle_sim.mavlink.streams import StreamSchedule
+from vehicle_sim.mavlink.transport import Peer
+from vehicle_sim.sim import VehicleBatch
+from vehicle_sim.wind import TurbulenceIntensity, WindConfig
+
+_TURBULENCE_LEVEL = {TurbulenceIntensity.NONE: 0, TurbulenceIntensity.LIGHT: 1, TurbulenceIntensity.MODERATE: 2,
+                     TurbulenceIntensity.SEVERE: 3}
+
+log = logging.getLogger(__name__)
+
+SMOOTHER_GAIN_PER_S = 1.5
+"""K of the position smoother, 1/s."""
+YAW_GAIN_PER_S = 2.0
+VELOCITY_LEASH_M = 2.0
+"""Velocity-only axes: the integrated position reference stays within this of the true position."""
+SETPOINT_STREAM_MAX_GAP_S = 0.5
+"""External setpoints count as a stream while the last one is at most this old (the >= 2 Hz rule)."""
+PARAM_VALUES_PER_TICK = 8
+STATUSTEXT_REPEAT_S = 1.0
+"""The same refusal text is sent at most once per this many simulated seconds."""
+LANDED_CONFIRM_S = 0.5
+TAKEOFF_MIN_ALT_M = 0.5
+RTL_HOME_RADIUS_M = 1.0
+MAX_STREAM_RATE_HZ = 200.0
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """Static configuration of one vehicle node."""
+
+    sysid: int
+    home: GeodeticPoint
+    """Geodetic position of the spawn point (home and EKF origin), alt AMSL."""
+    origin_delay_s: float
+    """Simulated seconds after boot until the estimator has an origin (position valid)."""
+    ready_delay_s: float
+    """Simulated seconds after boot until pre-arm checks pass."""
+    compid: int = int(MavComponent.AUTOPILOT1)
+    wind: WindConfig | None = None
+    """Wind the batch was built with (reported as read-only SIM_WIND_* parameters)."""
+
+
+class RtlPhase(Enum):
+    CLIMB = "climb"
+    RETURN = "return"
+    LAND = "land"
+
+
+@dataclass
+class _RefState:
+    """Smoother state in local NED."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    yaw: float
+    yaw_rate: float
+
+
+@dataclass
+class _LinkState:
+    session: LinkSession
+    param_queue: list[int] = field(default_factory=list)
+    streams: StreamSchedule | None = None
+
+
+class VehicleNode:
+    """One simulated autopilot (see module docstring). Not thread-safe; driven by the runtime loop."""
+
+    def __init__(self, batch: VehicleBatch, index: int, autopilot: Autopilot, sessions: list[LinkSession],
+                 config: NodeConfig) -> None:
+        self.batch = batch
+        self.index = int(index)
+        self.ap = autopilot
+        self.config = config
+        self.sysid = config.sysid
+        self.compid = config.compid
+        self._boot_t_s = batch.t_s
+        self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
+        self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
+                       for s in sessions]
+        self._add_sim_params()
+
+        self.mode: Mode = autopilot.boot_mode()
+        self.armed = False
+        self.origin_set = config.origin_delay_s <= 0.0
+        self.estimator_ready = config.ready_delay_s <= 0.0 and self.origin_set
+        self.home_geo = config.home
+        self.home_ned = np.zeros(3)
+        self.home_set = self.origin_set
+        self.target: SetpointTarget | None = None
+        self._last_setpoint_t_s = -math.inf
+        self._hold_ned = self.pos_ned().copy()
+        self._takeoff_target_ned: np.ndarray | None = None
+        self._guided_takeoff = False
+        self._rtl_phase = RtlPhase.CLIMB
+        self._landed_since_t_s: float | None = None
+        self._armed_t_s = 0.0
+        self._flown_since_arm = False
+        self._last_text: dict[str, float] = {}
+        self._failsafe = False
+        self.events: list[str] = []
+        """STATUSTEXT lines sent (newest last, bounded) -- for logs and tests."""
+        yaw = self.yaw_ned()
+        p = self.pos_ned()
+        self._ref = _RefState(p.copy(), np.zeros(3), np.zeros(3), yaw, 0.0)
+        self._ref_yaw_cmd = yaw
+        self._msg_builders: dict[str, Callable[[], MessageSpec | None]] = {
+            "HEARTBEAT": self._msg_heartbeat,
+            "SYS_STATUS": self._msg_sys_status,
+            "ATTITUDE": self._msg_attitude,
+            "ATTITUDE_TARGET": self._msg_attitude_target,
+            "LOCAL_POSITION_NED": self._msg_local_position,
+            "GLOBAL_POSITION_INT": self._msg_global_position,
+            "POSITION_TARGET_LOCAL_NED": self._msg_position_target,
+            "EXTENDED_SYS_STATE": self._msg_extended_sys_state,
+            "HOME_POSITION": self._msg_home_position,
+            "GPS_GLOBAL_ORIGIN": self._msg_gps_global_origin,
+            "AUTOPILOT_VERSION": self._msg_autopilot_version,
+            "PROTOCOL_VERSION": self._msg_protocol_version,
+        }
+        self._handlers: dict[str, Callable[[Inbound, _LinkState, Peer], None]] = {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_COUNT": self._on_mission_count,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "MISSION_REQUEST_INT": self._on_mission_request_item,
+            "MISSION_REQUEST": self._on_mission_request_item,
+            "TIMESYNC": self._on_timesync,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+        }
+
+    # ================================================================== state views
+    @property
+    def t_s(self) -> float:
+        """Simulated seconds since this node booted."""
+        return self.batch.t_s - self._boot_t_s
+
+    def pos_ned(self) -> np.ndarray:
+        """(3,) true local NED position, m (relative to the spawn point)."""
+        return enu_to_ned(self.batch.state.pos_enu_m[self.index] - self._spawn_enu)
+
+    def vel_ned(self) -> np.ndarray:
+        return enu_to_ned(self.batch.state.vel_enu_mps[self.index])
+
+    def yaw_ned(self) -> float:
+        _, _, yaw = euler_from_quat_wxyz(quat_enu_flu_to_ned_frd(self.batch.state.quat_wxyz[self.index]))
+        return float(yaw)
+
+    @property
+    def landed(self) -> bool:
+        return bool(self.batch.landed[self.index])
+
+    def view(self) -> VehicleView:
+        return VehicleView(
+            t_s=self.t_s, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
+            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=self.pos_ned(),
+            vel_ned_mps=self.vel_ned(), yaw_ned_rad=self.yaw_ned(), home_alt_amsl_m=float(self.home_geo.alt_m),
+            setpoint_stream_alive=self.t_s - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
+        )
+
+    @property
+    def sessions(self) -> list[LinkSession]:
+        """The node's links."""
+        return [ls.session for ls in self._links]
+
+    def link_stats(self):
+        """Per-link receive/drop counters (signature rejections, bad CRC, ...)."""
+        return [ls.session.stats() for ls in self._links]
+
+    # ================================================================== parameters
+    def _add_sim_params(self) -> None:
+        """Append controller gains (from the batch) and wind (read-only) to the personality's parameters."""
+        defs = [ParamDef(name, ParamKind.REAL32, float(value), description="controller gain/limit",
+                         on_set=lambda v, n=name: self._set_gain(n, v))
+                for name, value in self.batch.params_of(self.index).items()]
+        defs.extend(self._wind_param_defs(self.config.wind))
+        self.ap.add_params(defs)
+
+    def _set_gain(self, name: str, value: float) -> None:
+        try:
+            self.batch.set_param(self.index, name, value)
+        except KeyError as exc:
+            raise ValueError(f"unknown gain {name}") from exc
+
+    def _wind_param_defs(self, wind) -> list[ParamDef]:
+        def read_only(label: str):
+            def hook(_v: float) -> None:
+                raise ValueError(f"read-only ({label} is set at start)")
+            return hook
+
+        speed = wind.mean_speed_mps if wind is not None else 0.0
+        direction = wind.mean_from_deg if wind is not None else 0.0
+        level = _TURBULENCE_LEVEL[wind.intensity] if wind is not None else 0
+        return [
+            ParamDef("SIM_WIND_SPD", ParamKind.REAL32, speed, 0.0, 100.0, "Mean wind speed, m/s",
+                     on_set=read_only("--wind-mean")),
+            ParamDef("SIM_WIND_DIR", ParamKind.REAL32, direction, -360.0, 360.0,
+                     "Mean wind direction it blows FROM, deg from north", on_set=read_only("--wind-mean")),
+            ParamDef("SIM_WIND_TURB", ParamKind.INT32, level, 0, 3,
+                     "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe", on_set=read_only("--wind")),
+        ]
+
+    # ================================================================== loop hooks
+    def handle_inbound(self) -> None:
+        """Drain every link and act on what arrived (never raises on bad input)."""
+        for ls in self._links:
+            for msg, peer in ls.session.receive():
+                handler = self._handlers.get(msg.name)
+                if handler is None:
+                    continue
+                if not self._addressed_to_us(msg):
+                    continue
+                try:
+                    handler(msg, ls, peer)
+                except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
+                    log.exception("vehicle %d: error handling %s", self.sysid, msg.name)
+
+    def _addressed_to_us(self, msg: Inbound) -> bool:
+        f = msg.fields
+        ts = f.get("target_system")
+        if ts is not None and ts not in (0, self.sysid):
+            return False
+        tc = f.get("target_component")
+        if tc is not None and tc not in (0, self.compid):
+            return False
+        return True
+
+    def before_step(self) -> None:
+        """Compute the command of the current behaviour and write the smoothed reference into the batch."""
+        dt = self.batch.dt_s * self._steps_per_position_update()
+        if not self.armed:
+            p = self.pos_ned()
+            self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+            self._hold_ned = p.copy()
+        else:
+            cmd, limits = self._behaviour_command()
+            self._smooth(cmd, limits, dt)
+        ref = self._ref
+        self.batch.set_reference(
+            self.index,
+            ned_to_enu(ref.pos) + self._spawn_enu,
+            ned_to_enu(ref.vel),
+            ned_to_enu(ref.acc),
+            float(yaw_enu_to_ned(ref.yaw)),
+            -ref.yaw_rate,
+        )
+
+    def _steps_per_position_update(self) -> int:
+        rates = self.batch.rates
+        return max(1, int(round(rates.physics_hz / rates.position_hz)))
+
+    def after_step(self) -> None:
+        """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry."""
+        self._update_estimator()
+        self._update_flight_state()
+        self._send_due_telemetry()
+
+    # ================================================================== estimator
+    def _update_estimator(self) -> None:
+        t = self.t_s
+        if not self.origin_set and t >= self.config.origin_delay_s:
+            self.origin_set = True
+            self.home_set = True
+            self.home_ned = self.pos_ned()
+            self.home_geo = self._geodetic_of_ned(self.home_ned)
+            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
+            self._send_all(self._msg_gps_global_origin())
+            self._send_all(self._msg_home_position())
+        if not self.estimator_ready and self.origin_set and t >= self.config.ready_delay_s:
+            self.estimator_ready = True
+            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
+
+    def _geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
+        lat, lon, alt = geodetic_from_enu(ned_to_enu(pos_ned), self.config.home)
+        return GeodeticPoint(float(lat), float(lon), float(alt))
+
+    def _ned_of_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        return enu_to_ned(enu_from_geodetic(lat_deg, lon_deg, alt_amsl_m, self.config.home))
+
+    # ================================================================== modes and arming
+    def _set_mode(self, mode: Mode, *, announce: bool = True) -> None:
+        if mode is self.mode:
+            return
+        self.mode = mode
+        self._hold_ned = self.pos_ned().copy()
+        self._guided_takeoff = False
+        self._failsafe = False
+        self._takeoff_target_ned = None
+        if not self.ap.remembers_setpoints_outside_mode():
+            self.target = None  # ArduPilot: entering GUIDED starts from "hold here"
+        if mode.behaviour is Behaviour.RTL:
+            self._rtl_phase = RtlPhase.CLIMB
+        if mode.behaviour is Behaviour.TAKEOFF:
+            _, alt, _ = self.ap.takeoff(self.view(), math.nan)
+            self._takeoff_target_ned = self._takeoff_point(alt)
+        if announce:
+            log.info("vehicle %d: mode %s", self.sysid, mode.name)
+
+    def _takeoff_point(self, alt_above_home_m: float) -> np.ndarray:
+        p = self.pos_ned()
+        return np.array([p[0], p[1], self.home_ned[2] - max(alt_above_home_m, TAKEOFF_MIN_ALT_M)])
+
+    def request_mode(self, mode: Mode) -> Refusal | None:
+        refusal = self.ap.mode_refusal(mode, self.view())
+        if refusal is None:
+            self._set_mode(mode)
+        return refusal
+
+    def _arm(self) -> Refusal | None:
+        if self.armed:
+            return None
+        refusal = self.ap.arm_refusal(self.view())
+        if refusal is not None:
+            return refusal
+        self.armed = True
+        self.batch.set_armed(self.index, True)
+        self._armed_t_s = self.t_s
+        self._flown_since_arm = False
+        self._landed_since_t_s = None
+        self._hold_ned = self.pos_ned().copy()
+        p = self.pos_ned()
+        self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+        # Home moves to where the vehicle arms (both autopilots do this).
+        self.home_ned = p.copy()
+        self.home_geo = self._geodetic_of_ned(p)
+        self._send_all(self._msg_home_position())
+        self._statustext(MavSeverity.INFO, "Armed")
+        return None
+
+    def _disarm(self, reason: str) -> None:
+        if not self.armed:
+            return
+        self.armed = False
+        self.batch.set_armed(self.index, False)
+        self._takeoff_target_ned = None
+        self._guided_takeoff = False
+        self._statustext(MavSeverity.INFO, f"Disarmed ({reason})")
+        self._set_mode(self.ap.mode_after_disarm(self.mode))
+
+    # ================================================================== flight state machine
+    def _update_flight_state(self) -> None:
+        if not self.armed:
+            self._landed_since_t_s = None
+            return
+        t = self.t_s
+        landed = self.landed
+        if not landed:
+            self._flown_since_arm = True
+            self._landed_since_t_s = None
+        elif self._landed_since_t_s is None:
+            self._landed_since_t_s = t
+        landed_for = 0.0 if self._landed_since_t_s is None else t - self._landed_since_t_s
+
+        behaviour = self._effective_behaviour()
+        limits = self.ap.motion_limits()
+        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
+            err = abs(self.pos_ned()[2] - self._takeoff_target_ned[2])
+            ref_done = abs(self._ref.pos[2] - self._takeoff_target_ned[2]) < 1e-3
+            if ref_done and err < limits.takeoff_acceptance_m:
+                target = self._takeoff_target_ned.copy()
+                self._takeoff_target_ned = None
+                if self._guided_takeoff:
+                    self._guided_takeoff = False
+                    self.target = SetpointTarget.hold_at(target, self._ref.yaw, t)
+                else:
+                    self._set_mode(self.ap.mode_after_takeoff())
+                self._hold_ned = target
+                self._statustext(MavSeverity.INFO, "Takeoff complete")
+
+        if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
+            action = self.ap.setpoint_loss(self.target, self.view())
+            if action is SetpointLossAction.STOP_MOTION:
+                self.target = SetpointTarget.hold_at(self.pos_ned(), self.yaw_ned(), t)
+            elif action is not SetpointLossAction.NONE:
+                behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
+                                  SetpointLossAction.RTL: Behaviour.RTL}[action]
+                self._set_mode(self.ap.mode_for(behaviour_next))
+                self._failsafe = True
+                self._statustext(MavSeverity.CRITICAL,
+                                 f"Failsafe: setpoints lost, {behaviour_next.value} activated")
+
+        after_landing_s, preflight_s = self.ap.auto_disarm_delays_s()
+        if landed and landed_for >= LANDED_CONFIRM_S:
+            landing = behaviour in (Behaviour.LAND, Behaviour.RTL) or self._flown_since_arm
+            if landing and after_landing_s > 0 and landed_for >= LANDED_CONFIRM_S + after_landing_s:
+                self._disarm("landed")
+            elif not self._flown_since_arm and preflight_s > 0 and landed_for >= preflight_s \
+                    and behaviour is not Behaviour.TAKEOFF:
+                self._disarm("auto preflight disarming")
+
+    def _effective_behaviour(self) -> Behaviour:
+        if self._guided_takeoff:
+            return Behaviour.TAKEOFF
+        return self.mode.behaviour
+
+    def _behaviour_command(self):
+        """(target in local NED with NaN = free, speed limits) for the current behaviour."""
+        limits = self.ap.motion_limits()
+        behaviour = self._effective_behaviour()
+        nan3 = np.full(3, math.nan)
+        zero3 = np.zeros(3)
+        h, up, down = limits.horizontal_mps, limits.up_mps, limits.down_mps
+        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
+            tgt = self._takeoff_target_ned
+            return SetpointTarget(tgt.copy(), zero3, zero3, math.nan, math.nan), (h, limits.takeoff_up_mps, down)
+        if behaviour is Behaviour.LAND:
+            return self._land_command(self._hold_ned, limits)
+        if behaviour is Behaviour.RTL:
+            return self._rtl_command(limits)
+        if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
+            on_ground_hold = self.landed and not self.ap.setpoints_lift_off()
+            if not on_ground_hold:
+                return self.target, (h, up, down)
+        if self.landed:
+            p = self.pos_ned()
+            return SetpointTarget(p, zero3, zero3, math.nan, math.nan), (h, up, down)
+        return SetpointTarget(self._hold_ned.copy(), zero3, zero3, math.nan, math.nan), (limits.cruise_mps, up, down)
+
+    def _land_command(self, xy_ned: np.ndarray, limits):
+        alt = self.home_ned[2] - self.pos_ned()[2]
+        speed = limits.down_mps if alt > 10.0 else limits.land_down_mps
+        if self.landed:
+            p = self.pos_ned()
+            return SetpointTarget(p, np.zeros(3), np.zeros(3), math.nan, math.nan), (limits.cruise_mps, 0.0, speed)
+        pos = np.array([xy_ned[0], xy_ned[1], math.nan])
+        vel = np.array([0.0, 0.0, speed])
+        return SetpointTarget(pos, vel, np.zeros(3), math.nan, math.nan), (limits.cruise_mps, limits.up_mps, speed)
+
+    def _rtl_command(self, limits):
+        p = self.pos_ned()
+        home = self.home_ned
+        rtl_z = min(p[2], home[2] - limits.rtl_alt_m)
+        horiz_dist = float(np.hypot(*(p[:2] - home[:2])))
+        zero3 = np.zeros(3)
+        if self._rtl_phase is RtlPhase.CLIMB:
+            if horiz_dist < RTL_HOME_RADIUS_M or self.landed:
+                self._rtl_phase = RtlPhase.LAND
+            elif p[2] <= self._rtl_climb_z(limits) + 0.3:
+                self._rtl_phase = RtlPhase.RETURN
+            else:
+                tgt = np.array([self._hold_ned[0], self._hold_ned[1], self._rtl_climb_z(limits)])
+                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
+                                                                            limits.down_mps)
+        if self._rtl_phase is RtlPhase.RETURN:
+            if horiz_dist < RTL_HOME_RADIUS_M * 0.3:
+                self._rtl_phase = RtlPhase.LAND
+            else:
+                tgt = np.array([home[0], home[1], self._rtl_climb_z(limits)])
+                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
+                                                                            limits.down_mps)
+        del rtl_z
+        return self._land_command(home, limits)
+
+    def _rtl_climb_z(self, limits) -> float:
+        return min(self._hold_ned[2], self.home_ned[2] - limits.rtl_alt_m)
+
+    # ================================================================== reference smoother
+    def _smooth(self, cmd: SetpointTarget, limits: tuple[float, float, float], dt: float) -> None:
+        h_max, up_max, down_max = limits
+        ref = self._ref
+        actual_p = self.pos_ned()
+        actual_v = self.vel_ned()
+        pos_given = np.isfinite(cmd.pos_ned_m)
+        vel_given = np.isfinite(cmd.vel_ned_mps)
+        acc_given = np.isfinite(cmd.acc_ned_mps2)
+        ff_vel = np.where(vel_given, np.nan_to_num(cmd.vel_ned_mps), 0.0)
+        ff_acc = np.where(acc_given, np.nan_to_num(cmd.acc_ned_mps2), 0.0)
+        v_des = np.zeros(3)
+        err = np.where(pos_given, np.nan_to_num(cmd.pos_ned_m) - ref.pos, 0.0)
+        v_des = np.where(pos_given, ff_vel + SMOOTHER_GAIN_PER_S * err, v_des)
+        vel_only = ~pos_given & vel_given
+        v_des = np.where(vel_only, ff_vel, v_des)
+        acc_only = ~pos_given & ~vel_given & acc_given
+        # Saturate: horizontal norm, vertical (NED z down) in [-up, +down].
+        hn = float(np.hypot(v_des[0], v_des[1]))
+        if hn > h_max > 0.0:
+            v_des[:2] *= h_max / hn
+        v_des[2] = min(max(v_des[2], -up_max), down_max)
+        new_pos = ref.pos + v_des * dt
+        # Position axes must not overshoot their target within one step.
+        for i in range(3):
+            if pos_given[i]:
+                target = cmd.pos_ned_m[i]
+                if (target - ref.pos[i]) * (target - new_pos[i]) < 0.0:
+                    new_pos[i] = target
+        # Velocity-only axes: keep the integrated reference on a leash around the true position.
+        for i in range(3):
+            if vel_only[i]:
+                new_pos[i] = min(max(new_pos[i], actual_p[i] - VELOCITY_LEASH_M), actual_p[i] + VELOCITY_LEASH_M)
+            if acc_only[i]:
+                new_pos[i] = actual_p[i]
+                v_des[i] = actual_v[i]
+        ref.pos = new_pos
+        ref.vel = v_des
+        ref.acc = ff_acc
+        # Yaw.
+        yaw_max = self.ap.motion_limits().yaw_rate_radps
+        if math.isfinite(cmd.yaw_ned_rad):
+            e = float(wrap_pi(cmd.yaw_ned_rad - ref.yaw))
+            rate = min(max(YAW_GAIN_PER_S * e, -yaw_max), yaw_max)
+            if abs(rate * dt) > abs(e):
+                rate = e / dt
+        elif math.isfinite(cmd.yaw_rate_ned_radps):
+            rate = min(max(cmd.yaw_rate_ned_radps, -yaw_max), yaw_max)
+        else:
+            rate = 0.0
+        ref.yaw = float(wrap_pi(ref.yaw + rate * dt))
+        ref.yaw_rate = rate
+
+    # ================================================================== commands
+    def _on_command_long(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        f = msg.fields
+        params = [float(f[f"param{i}"]) for i in range(1, 8)]
+        self._handle_command(int(f["command"]), params, None, msg, ls, peer)
+
+    def _on_command_int(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        f = msg.fields
+        params = [float(f[f"param{i}"]) for i in range(1, 5)]
+        # x, y: lat/lon * 1e7 (global frames) or local x/y * 1e4.
+        params += [float(f["x"]), float(f["y"]), float(f["z"])]
+        self._handle_command(int(f["command"]), params, int(f["frame"]), msg, ls, peer)
+
+    def _ack(self, ls: _LinkState, msg: Inbound, command: int, result: MavResult, text: str = "") -> None:
+        if text:
+            self._statustext(MavSeverity.WARNING if result is not MavResult.ACCEPTED else MavSeverity.INFO, text)
+        ls.session.send(MessageSpec("COMMAND_ACK", {
+            "command": command, "result": int(result), "progress": 0, "result_param2": 0,
+            "target_system": msg.src_system, "target_component": msg.src_component,
+        }))
+
+    def _handle_command(self, command: int, p: list[float], int_frame: int | None, msg: Inbound,
+                        ls: _LinkState, peer: Peer) -> None:
+        try:
+            cmd = MavCmd(command)
+        except ValueError:
+            self._ack(ls, msg, command, MavResult.UNSUPPORTED)
+            return
+        handler = {
+            MavCmd.COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            MavCmd.DO_SET_MODE: self._cmd_set_mode,
+            MavCmd.NAV_TAKEOFF: self._cmd_takeoff,
+            MavCmd.NAV_LAND: self._cmd_land,
+            MavCmd.NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
+            MavCmd.NAV_LOITER_UNLIM: self._cmd_loiter,
+            MavCmd.DO_REPOSITION: self._cmd_reposition,
+            MavCmd.DO_SET_HOME: self._cmd_set_home,
+            MavCmd.SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            MavCmd.GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            MavCmd.REQUEST_MESSAGE: self._cmd_request_message,
+            MavCmd.REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            MavCmd.REQUEST_PROTOCOL_VERSION: self._cmd_request_protocol_version,
+        }.get(cmd)
+        if handler is None:
+            self._ack(ls, msg, command, MavResult.UNSUPPORTED)
+            return
+        result, text, after = handler(p, int_frame, ls)
+        self._ack(ls, msg, command, result, text)
+        if after is not None:
+            ls.session.send(after)
+
+    def _cmd_arm_disarm(self, p, _frame, _ls):
+        if p[0] == 1.0:
+            refusal = self._arm()
+        elif p[0] == 0.0:
+            forced = self.ap.force_disarm(p[1])
+            refusal = self.ap.disarm_refusal(self.view(), forced)
+            if refusal is None:
+                self._disarm("forced" if forced else "commanded")
+        else:
+            refusal = Refusal(MavResult.DENIED, "")
+        return (MavResult.ACCEPTED, "", None) if refusal is None else (refusal.result, refusal.text, None)
+
+    def _cmd_set_mode(self, p, _frame, _ls):
+        if not all(math.isfinite(v) for v in p[:3]):
+            return MavResult.DENIED, "", None
+        mode = self.ap.decode_mode(int(p[0]), int(p[1]), int(p[2]))
+        if mode is None:
+            r = self.ap.unknown_mode_refusal()
+            return r.result, r.text, None
+        r = self.request_mode(mode)
+        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
+
+    def _on_set_mode(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        mode = self.ap.decode_heartbeat_custom(int(msg.fields["custom_mode"]))
+        if mode is None:
+            r = self.ap.unknown_mode_refusal()
+            if r.text:
+                self._statustext(MavSeverity.WARNING, r.text)
+            return
+        r = self.request_mode(mode)
+        if r is not None and r.text:
+            self._statustext(MavSeverity.WARNING, r.text)
+
+    def _cmd_takeoff(self, p, _frame, _ls):
+        refusal, alt, mode = self.ap.takeoff(self.view(), p[6])
+        if refusal is not None:
+            return refusal.result, refusal.text, None
+        target = self._takeoff_point(alt)
+        if mode is None:
+            self._guided_takeoff = True  # ArduPilot: a take-off inside GUIDED
+            self.target = None
+        else:
+            self._set_mode(mode)
+        self._takeoff_target_ned = target
+        return MavResult.ACCEPTED, "", None
+
+    def _cmd_land(self, p, _frame, _ls):
+        r = self.request_mode(self.ap.mode_for(Behaviour.LAND))
+        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
+
+    def _cmd_rtl(self, p, _frame, _ls):
+        r = self.request_mode(self.ap.mode_for(Behaviour.RTL))
+        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
+
+    def _cmd_loiter(self, p, _frame, _ls):
+        r = self.request_mode(self.ap.mode_for(Behaviour.HOLD))
+        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
+
+    def _cmd_reposition(self, p, frame, _ls):
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None:
+            lat, lon = lat / 1e7, lon / 1e7
+        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+            return MavResult.DENIED, "Reposition: invalid position", None
+        hold = self.ap.mode_for(Behaviour.HOLD)
+        r = self.ap.mode_refusal(hold, self.view())
+        if r is not None:
+            return r.result, r.text, None
+        if not self.armed or self.landed:
+            return MavResult.TEMPORARILY_REJECTED, "Reposition: not flying", None
+        relative = frame in (MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT)
+        if not math.isfinite(alt):
+            alt_amsl = float(self.home_geo.alt_m) - float(self.pos_ned()[2] - self.home_ned[2])
+        else:
+            alt_amsl = alt + float(self.home_geo.alt_m) if relative else alt
+        self._set_mode(hold)
+        self._hold_ned = self._ned_of_geodetic(lat, lon, alt_amsl)
+        return MavResult.ACCEPTED, "", None
+
+    def _cmd_set_home(self, p, frame, _ls):
+        if p[0] == 1.0:
+            pos = self.pos_ned()
+            self.home_ned = pos.copy()
+            self.home_geo = self._geodetic_of_ned(pos)
+        else:
+            lat, lon, alt = p[4], p[5], p[6]
+            if frame is not None:
+                lat, lon = lat / 1e7, lon / 1e7
+            if not all(math.isfinite(v) for v in (lat, lon, alt)) or abs(lat) > 90 or abs(lon) > 180:
+                return MavResult.DENIED, "", None
+            self.home_geo = GeodeticPoint(lat, lon, alt)
+            self.home_ned = self._ned_of_geodetic(lat, lon, alt)
+        self.home_set = True
+        return MavResult.ACCEPTED, "", self._msg_home_position()
+
+    def _cmd_set_message_interval(self, p, _frame, ls: _LinkState):
+        name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+        if name is None or name not in self._msg_builders:
+            return MavResult.UNSUPPORTED, "", None
+        interval_us = p[1]
+        if not math.isfinite(interval_us):
+            return MavResult.DENIED, "", None
+        assert ls.streams is not None
+        if interval_us == 0:
+            ls.streams.reset_default(name, self.t_s)
+        elif interval_us < 0:
+            ls.streams.set_interval(name, None, self.t_s)
+        else:
+            ls.streams.set_interval(name, max(interval_us * 1e-6, 1.0 / MAX_STREAM_RATE_HZ), self.t_s)
+        return MavResult.ACCEPTED, "", None
+
+    def _cmd_get_message_interval(self, p, _frame, ls: _LinkState):
+        name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+        if name is None or name not in self._msg_builders:
+            return MavResult.UNSUPPORTED, "", None
+        interval = ls.streams.interval_s(name) if ls.streams else None
+        interval_us = -1 if interval is None else int(round(interval * 1e6))
+        return MavResult.ACCEPTED, "", MessageSpec("MESSAGE_INTERVAL", {"message_id": int(p[0]),
+                                                                        "interval_us": interval_us})
+
+    def _cmd_request_message(self, p, _frame, _ls):
+        name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
+        builder = self._msg_builders.get(name) if name else None
+        if builder is None:
+            return MavResult.UNSUPPORTED, "", None
+        spec = builder()
+        if spec is None:
+            return MavResult.TEMPORARILY_REJECTED, "", None
+        return MavResult.ACCEPTED, "", spec
+
+    def _cmd_request_capabilities(self, p, _frame, _ls):
+        return MavResult.ACCEPTED, "", self._msg_autopilot_version()
+
+    def _cmd_request_protocol_version(self, p, _frame, _ls):
+        return MavResult.ACCEPTED, "", self._msg_protocol_version()
+
+    # ================================================================== setpoints
+    def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        sp = LocalSetpointFields.from_message(msg.fields)
+        self._accept_setpoint(self.ap.interpret_local(sp, self.view()))
+
+    def _on_set_position_target_global(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        f = msg.fields
+        frame = int(f["coordinate_frame"])
+        alt_ref = self.ap.global_alt_frames().get(frame)
+        if alt_ref is None:
+            self._refuse_setpoint(f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} unsupported")
+            return
+        if not self.origin_set:
+            self._refuse_setpoint("Setpoint rejected: no position estimate")
+            return
+        tm = int(f["type_mask"])
+        pos = np.full(3, math.nan)
+        uses_pos = (tm & 0x7) != 0x7
+        if uses_pos:
+            lat, lon, alt = f["lat_int"] / 1e7, f["lon_int"] / 1e7, float(f["alt"])
+            if not (abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(alt) and abs(alt) < 20_000):
+                self._refuse_setpoint("Setpoint rejected: position out of range")
+                return
+            # Relative altitudes are above home (which may differ from the origin after arming).
+            alt_amsl = alt + float(self.home_geo.alt_m) if alt_ref == "relative" else alt
+            pos = self._ned_of_geodetic(lat, lon, alt_amsl)
+        local = {
+            "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": tm,
+            "x": pos[0], "y": pos[1], "z": pos[2],
+            "vx": f["vx"], "vy": f["vy"], "vz": f["vz"], "afx": f["afx"], "afy": f["afy"], "afz": f["afz"],
+            "yaw": f["yaw"], "yaw_rate": f["yaw_rate"],
+        }
+        self._accept_setpoint(self.ap.interpret_local(LocalSetpointFields.from_message(local), self.view()))
+
+    def _accept_setpoint(self, result: SetpointTarget | Refusal | None) -> None:
+        if result is None:
+            return
+        if isinstance(result, Refusal):
+            self._refuse_setpoint(result.text)
+            return
+        self._last_setpoint_t_s = self.t_s
+        if not self.ap.accepts_setpoints_in(self.mode) and not self.ap.remembers_setpoints_outside_mode():
+            return
+        if self._guided_takeoff:
+            if self.landed:
+                return  # ArduPilot: the take-off owns the vehicle until it is airborne
+            self._guided_takeoff = False  # a target in the air replaces the take-off
+            self._takeoff_target_ned = None
+        self.target = result
+
+    def _refuse_setpoint(self, text: str) -> None:
+        self._statustext(MavSeverity.WARNING, text)
+
+    # ================================================================== parameters protocol
+    def _param_value(self, name: str) -> MessageSpec:
+        store = self.ap.params
+        value, ptype = store.wire_value(name)
+        return MessageSpec("PARAM_VALUE", {"param_id": name, "param_value": value, "param_type": int(ptype),
+                                           "param_count": len(store), "param_index": store.index_of(name)})
+
+    def _on_param_request_list(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        ls.param_queue = list(range(len(self.ap.params)))
+
+    def _on_param_request_read(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        f = msg.fields
+        idx = int(f["param_index"])
+        store = self.ap.params
+        name = store.name_at(idx) if idx >= 0 else str(f["param_id"])
+        if name is None or name not in store:
+            return  # unknown parameter: no answer (as both autopilots)
+        ls.session.send(self._param_value(name))
+
+    def _on_param_set(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        f = msg.fields
+        name = str(f["param_id"])
+        store = self.ap.params
+        if name not in store:
+            return
+        try:
+            store.set(name, store.from_wire(name, float(f["param_value"]), int(f["param_type"])))
+        except ParamSetError as exc:
+            self._statustext(MavSeverity.WARNING, str(exc))
+        ls.session.send(self._param_value(name))
+
+    def _drain_param_queues(self) -> None:
+        store = self.ap.params
+        for ls in self._links:
+            if not ls.param_queue:
+                continue
+            chunk, ls.param_queue = ls.param_queue[:PARAM_VALUES_PER_TICK], ls.param_queue[PARAM_VALUES_PER_TICK:]
+            for i in chunk:
+                name = store.name_at(i)
+                if name is not None:
+                    ls.session.send(self._param_value(name))
+
+    # ================================================================== missions (none), time sync, streams
+    def _on_mission_request_list(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        ls.session.send(MessageSpec("MISSION_COUNT", {
+            "target_system": msg.src_system, "target_component": msg.src_component, "count": 0,
+            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
+
+    def _on_mission_count(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        result = MavMissionResult.ACCEPTED if int(msg.fields["count"]) == 0 else MavMissionResult.UNSUPPORTED
+        self._mission_ack(msg, ls, result)
+
+    def _on_mission_clear_all(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        self._mission_ack(msg, ls, MavMissionResult.ACCEPTED)
+
+    def _on_mission_request_item(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        self._mission_ack(msg, ls, MavMissionResult.ERROR)
+
+    def _mission_ack(self, msg: Inbound, ls: _LinkState, result: MavMissionResult) -> None:
+        ls.session.send(MessageSpec("MISSION_ACK", {
+            "target_system": msg.src_system, "target_component": msg.src_component, "type": int(result),
+            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
+
+    def _on_timesync(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        if int(msg.fields["tc1"]) != 0:
+            return  # a reply to someone else's request
+        ls.session.send(MessageSpec("TIMESYNC", {"tc1": int(self.t_s * 1e9), "ts1": int(msg.fields["ts1"]),
+                                                 "target_system": msg.src_system,
+                                                 "target_component": msg.src_component}))
+
+    def _on_request_data_stream(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        groups = self.ap.request_data_stream_groups()
+        if not groups or ls.streams is None:
+            return
+        f = msg.fields
+        stream_id = int(f["req_stream_id"])
+        rate_hz = float(f["req_message_rate"])
+        start = int(f["start_stop"]) != 0
+        names: tuple[str, ...] = ()
+        if stream_id == 0:
+            names = tuple(n for g in groups.values() for n in g)
+        else:
+            names = groups.get(stream_id, ())
+        for name in names:
+            if start and rate_hz > 0:
+                ls.streams.set_interval(name, 1.0 / min(rate_hz, MAX_STREAM_RATE_HZ), self.t_s)
+            else:
+                ls.streams.set_interval(name, None, self.t_s)
+
+    # ================================================================== telemetry
+    def _send_due_telemetry(self) -> None:
+        self._drain_param_queues()
+        t = self.t_s
+        for ls in self._links:
+            if ls.streams is None:
+                continue
+            due = ls.streams.due(t)
+            if not due:
+                continue
+            heard = ls.session.heard_from_peer or not self.ap.streams_need_inbound
+            for name in due:
+                if name != "HEARTBEAT" and not heard:
+                    continue
+                spec = self._msg_builders[name]()
+                if spec is not None:
+                    ls.session.send(spec)
+
+    def _send_all(self, spec: MessageSpec | None) -> None:
+        if spec is None:
+            return
+        for ls in self._links:
+            if ls.session.heard_from_peer or not self.ap.streams_need_inbound:
+                ls.session.send(spec)
+
+    def _statustext(self, severity: MavSeverity, text: str) -> None:
+        last = self._last_text.get(text)
+        if last is not None and self.t_s - last < STATUSTEXT_REPEAT_S:
+            return
+        self._last_text[text] = self.t_s
+        if len(self._last_text) > 256:
+            self._last_text.clear()
+        self.events.append(text)
+        del self.events[:-100]
+        log.info("vehicle %d: %s", self.sysid, text)
+        for ls in self._links:
+            ls.session.send(MessageSpec("STATUSTEXT", {"severity": int(severity), "text": text[:50],
+                                                       "id": 0, "chunk_seq": 0}))
+
+    def _time_boot_ms(self) -> int:
+        return int(self.t_s * 1000.0) & 0xFFFFFFFF
+
+    def _time_usec(self) -> int:
+        return int(self.t_s * 1e6)
+
+    def _msg_heartbeat(self) -> MessageSpec:
+        if self._failsafe:
+            status = MavState.CRITICAL
+        elif self.armed:
+            status = MavState.ACTIVE
+        else:
+            status = MavState.STANDBY
+        return MessageSpec("HEARTBEAT", {
+            "type": int(MavType.QUADROTOR), "autopilot": int(self.ap.mav_autopilot),
+            "base_mode": self.ap.heartbeat_base_flags(self.mode, self.armed),
+            "custom_mode": self.mode.custom_mode, "system_status": int(status), "mavlink_version": 3})
+
+    def _msg_sys_status(self) -> MessageSpec:
+        S = MavSysStatusSensor
+        present = int(S.GYRO_3D | S.ACCEL_3D | S.MAG_3D | S.ABSOLUTE_PRESSURE | S.GPS | S.ANGULAR_RATE_CONTROL
+                      | S.ATTITUDE_STABILIZATION | S.YAW_POSITION | S.Z_ALTITUDE_CONTROL | S.XY_POSITION_CONTROL
+                      | S.MOTOR_OUTPUTS | S.AHRS | S.PREARM_CHECK)
+        health = present
+        if not self.origin_set:
+            health &= ~int(S.GPS | S.XY_POSITION_CONTROL)
+        if not self.estimator_ready:
+            health &= ~int(S.PREARM_CHECK)
+        return MessageSpec("SYS_STATUS", {
+            "onboard_control_sensors_present": present, "onboard_control_sensors_enabled": present,
+            "onboard_control_sensors_health": health, "load": 250, "voltage_battery": 16200,
+            "current_battery": -1, "battery_remaining": 100, "drop_rate_comm": 0, "errors_comm": 0,
+            "errors_count1": 0, "errors_count2": 0, "errors_count3": 0, "errors_count4": 0})
+
+    def _msg_attitude(self) -> MessageSpec:
+        q_ned = quat_enu_flu_to_ned_frd(self.batch.state.quat_wxyz[self.index])
+        roll, pitch, yaw = euler_from_quat_wxyz(q_ned)
+        rates = flu_to_frd(self.batch.state.omega_flu_radps[self.index])
+        return MessageSpec("ATTITUDE", {
+            "time_boot_ms": self._time_boot_ms(), "roll": float(roll), "pitch": float(pitch), "yaw": float(yaw),
+            "rollspeed": float(rates[0]), "pitchspeed": float(rates[1]), "yawspeed": float(rates[2])})
+
+    def _msg_attitude_target(self) -> MessageSpec:
+        r, p, y = self.batch.attitude_setpoint_rad[self.index]
+        q_ned = quat_enu_flu_to_ned_frd(quat_from_euler_wxyz(r, p, y))
+        af = self.batch.airframes[self.index]
+        thrust_max = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
+        thrust = float(np.clip(self.batch.thrust_setpoint_n[self.index] / thrust_max, 0.0, 1.0))
+        mask = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
+                   | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
+        return MessageSpec("ATTITUDE_TARGET", {
+            "time_boot_ms": self._time_boot_ms(), "type_mask": mask, "q": [float(v) for v in q_ned],
+            "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
+
+    def _msg_local_position(self) -> MessageSpec | None:
+        if not self.origin_set:
+            return None
+        p = self.pos_ned()
+        v = self.vel_ned()
+        return MessageSpec("LOCAL_POSITION_NED", {
+            "time_boot_ms": self._time_boot_ms(), "x": float(p[0]), "y": float(p[1]), "z": float(p[2]),
+            "vx": float(v[0]), "vy": float(v[1]), "vz": float(v[2])})
+
+    def _msg_global_position(self) -> MessageSpec:
+        fields = {"time_boot_ms": self._time_boot_ms(), "lat": 0, "lon": 0, "alt": 0, "relative_alt": 0,
+                  "vx": 0, "vy": 0, "vz": 0, "hdg": 65535}
+        if self.origin_set:
+            p = self.pos_ned()
+            v = self.vel_ned()
+            geo = self._geodetic_of_ned(p)
+            hdg_deg = math.degrees(self.yaw_ned()) % 360.0
+            fields.update({
+                "lat": int(round(geo.lat_deg * 1e7)), "lon": int(round(geo.lon_deg * 1e7)),
+                "alt": int(round(geo.alt_m * 1000.0)),
+                "relative_alt": int(round((self.home_ned[2] - p[2]) * 1000.0)),
+                "vx": _clip_i16(v[0] * 100.0), "vy": _clip_i16(v[1] * 100.0), "vz": _clip_i16(v[2] * 100.0),
+                "hdg": int(round(hdg_deg * 100.0)) % 36000})
+        return MessageSpec("GLOBAL_POSITION_INT", fields)
+
+    def _msg_position_target(self) -> MessageSpec | None:
+        if not self.origin_set:
+            return None
+        ref = self.batch.reference
+        i = self.index
+        p = enu_to_ned(ref.pos_enu_m[i] - self._spawn_enu)
+        v = enu_to_ned(ref.vel_enu_mps[i])
+        a = enu_to_ned(ref.acc_enu_mps2[i])
+        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
+            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": 0,
+            "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "vx": float(v[0]), "vy": float(v[1]),
+            "vz": float(v[2]), "afx": float(a[0]), "afy": float(a[1]), "afz": float(a[2]),
+            "yaw": float(yaw_enu_to_ned(ref.yaw_enu_rad[i])), "yaw_rate": float(-ref.yaw_rate_enu_radps[i])})
+
+    def _msg_extended_sys_state(self) -> MessageSpec:
+        behaviour = self._effective_behaviour()
+        if self.landed:
+            state = MavLandedState.ON_GROUND
+        elif self.armed and behaviour is Behaviour.TAKEOFF:
+            state = MavLandedState.TAKEOFF
+        elif self.armed and (behaviour is Behaviour.LAND
+                             or (behaviour is Behaviour.RTL and self._rtl_phase is RtlPhase.LAND)):
+            state = MavLandedState.LANDING
+        else:
+            state = MavLandedState.IN_AIR
+        return MessageSpec("EXTENDED_SYS_STATE", {"vtol_state": 0, "landed_state": int(state)})
+
+    def _msg_home_position(self) -> MessageSpec | None:
+        if not self.home_set:
+            return None
+        g = self.home_geo
+        h = self.home_ned
+        return MessageSpec("HOME_POSITION", {
+            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
+            "altitude": int(round(g.alt_m * 1000.0)), "x": float(h[0]), "y": float(h[1]), "z": float(h[2]),
+            "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0, "approach_z": 0.0,
+            "time_usec": self._time_usec()})
+
+    def _msg_gps_global_origin(self) -> MessageSpec | None:
+        if not self.origin_set:
+            return None
+        g = self.config.home
+        return MessageSpec("GPS_GLOBAL_ORIGIN", {
+            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
+            "altitude": int(round(g.alt_m * 1000.0)), "time_usec": self._time_usec()})
+
+    def _msg_autopilot_version(self) -> MessageSpec:
+        ident = self.ap.identity()
+        return MessageSpec("AUTOPILOT_VERSION", {
+            "capabilities": ident.capabilities, "flight_sw_version": ident.flight_sw_version,
+            "middleware_sw_version": 0, "os_sw_version": 0, "board_version": 0,
+            "flight_custom_version": list(ident.git_hash), "middleware_custom_version": [0] * 8,
+            "os_custom_version": [0] * 8, "vendor_id": ident.vendor_id, "product_id": ident.product_id,
+            "uid": 0x5349_4D00_0000_0000 | self.sysid, "uid2": [0] * 18})
+
+    def _msg_protocol_version(self) -> MessageSpec:
+        return MessageSpec("PROTOCOL_VERSION", {"version": 200, "min_version": 100, "max_version": 200,
+                                                "spec_version_hash": [0] * 8, "library_version_hash": [0] * 8})
+
+
+def _clip_i16(value: float) -> int:
+    return int(max(-32768, min(32767, round(value))))

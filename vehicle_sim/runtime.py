@@ -1,0 +1,170 @@
+"""The simulator's run loop: a paced simulated clock, one shared batch, N vehicle nodes.
+
+:class:`PacedClock` maps the monotonic wall clock to simulated time with a
+speed-up ``S`` (simulated seconds per wall second). If the process cannot
+keep up, simulated time is allowed to fall behind by at most
+``max_lag_s`` and the clock is re-based instead of bursting -- the
+achieved speed-up is then what the CPU allows, and message time stamps
+(simulated) stay consistent.
+
+:class:`Runner` owns the loop: ``select`` on every link's sockets and a
+wake-up pipe until the next position-controller tick is due, then for each
+due tick: every node drains its links, writes its reference, the batch
+steps once for all vehicles, every node runs its state machine and
+telemetry. :meth:`Runner.request_stop` is safe to call from a signal
+handler; the loop then returns within one tick.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+from vehicle_sim.node import VehicleNode
+from vehicle_sim.sim import VehicleBatch
+
+
+class PacedClock:
+    """Simulated time paced against a monotonic clock (injected)."""
+
+    def __init__(self, speedup: float, *, monotonic: Callable[[], float] = time.monotonic,
+                 max_lag_s: float = 0.25) -> None:
+        if not speedup > 0.0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.speedup = float(speedup)
+        self.monotonic = monotonic
+        self.max_lag_s = max_lag_s
+        self._wall0 = monotonic()
+        self._sim0 = 0.0
+        self.rebases = 0
+
+    def sim_target_s(self) -> float:
+        """Simulated time that should have been reached by now."""
+        return self._sim0 + (self.monotonic() - self._wall0) * self.speedup
+
+    def wall_delay_s(self, sim_s: float) -> float:
+        """Wall seconds until ``sim_s`` is due (0 if already due)."""
+        return max(0.0, (sim_s - self.sim_target_s()) / self.speedup)
+
+    def keep_up(self, sim_now_s: float) -> None:
+        """Re-base if the simulation lags more than ``max_lag_s`` behind the target."""
+        if self.sim_target_s() - sim_now_s > self.max_lag_s * max(1.0, self.speedup / 10.0):
+            self._wall0 = self.monotonic()
+            self._sim0 = sim_now_s
+            self.rebases += 1
+
+
+class TickObserver(Protocol):
+    """Something that samples the batch after each tick (the ground-truth logger)."""
+
+    def after_tick(self, batch: VehicleBatch) -> None: ...
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+
+class Runner:
+    """Drives one batch and its nodes in (scaled) real time."""
+
+    def __init__(self, batch: VehicleBatch, nodes: list[VehicleNode], clock: PacedClock, *,
+                 observers: list[TickObserver] | None = None, max_ticks_per_wake: int = 20) -> None:
+        self.batch = batch
+        self.nodes = nodes
+        self.clock = clock
+        self.observers = list(observers or [])
+        rates = batch.rates
+        self.steps_per_tick = max(1, int(round(rates.physics_hz / rates.position_hz)))
+        self.tick_s = self.steps_per_tick * batch.dt_s
+        self._max_ticks = max_ticks_per_wake
+        self._stop = False
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self.stats = RunStats()
+
+    def request_stop(self) -> None:
+        """Ask the loop to return (async-signal-safe)."""
+        self._stop = True
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+
+    def tick(self) -> None:
+        """One position-controller period for every vehicle (usable without the clock, e.g. in tests)."""
+        for node in self.nodes:
+            node.handle_inbound()
+            node.before_step()
+        self.batch.step(self.steps_per_tick)
+        for node in self.nodes:
+            node.after_step()
+        for obs in self.observers:
+            obs.after_tick(self.batch)
+        self.stats.ticks += 1
+
+    def _filenos(self) -> list[int]:
+        fds = [self._wake_r]
+        for node in self.nodes:
+            for session in node.sessions:
+                session.transport.poll()
+                fds.extend(session.transport.filenos())
+        return fds
+
+    def run(self, *, until_sim_s: float | None = None) -> RunStats:
+        """Run until :meth:`request_stop` (or ``until_sim_s`` simulated seconds). Returns the run's stats."""
+        wall0 = time.monotonic()
+        sim0 = self.batch.t_s
+        try:
+            while not self._stop:
+                if until_sim_s is not None and self.batch.t_s >= until_sim_s:
+                    break
+                next_sim = self.batch.t_s + self.tick_s
+                delay = self.clock.wall_delay_s(next_sim)
+                if delay > 0.0:
+                    try:
+                        readable, _, _ = select.select(self._filenos(), [], [], delay)
+                    except InterruptedError:
+                        readable = []
+                    if self._wake_r in readable:
+                        try:
+                            os.read(self._wake_r, 64)
+                        except OSError:
+                            pass
+                    if self.clock.wall_delay_s(next_sim) > 0.0:
+                        # Woken by input before the tick: handle it now, tick later.
+                        for node in self.nodes:
+                            node.handle_inbound()
+                        continue
+                else:
+                    for node in self.nodes:
+                        for session in node.sessions:
+                            session.transport.poll()
+                n = 0
+                while (n < self._max_ticks and not self._stop
+                       and self.batch.t_s + self.tick_s <= self.clock.sim_target_s() + 1e-9):
+                    self.tick()
+                    n += 1
+                    if until_sim_s is not None and self.batch.t_s >= until_sim_s:
+                        break
+                self.clock.keep_up(self.batch.t_s)
+        finally:
+            self.stats.wall_s += time.monotonic() - wall0
+            self.stats.sim_s += self.batch.t_s - sim0
+        return self.stats
+
+    def close(self) -> None:
+        for node in self.nodes:
+            for session in node.sessions:
+                session.close()
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
