@@ -69,24 +69,34 @@ unchanged.
 Discretisation and retuning
 ---------------------------
 Each vehicle's continuous filter (8 states: 1 for u, 2+1 for v and r, 2+1 for
-w and q, 1 for p) is discretised exactly for zero-order-held noise
-(``expm`` of the augmented ``[[A, B], [0, 0]] dt``, batched over vehicles).
-``L`` and ``V`` change with altitude and airspeed, so each vehicle's
-discretisation is cached together with the (clipped) altitude and (floored)
-airspeed it was made for, and redone only for the vehicles whose altitude or
-airspeed moved by more than ``retune_tolerance`` (default 2 %) relative to
-the cached value. Time scales are then at most 2 % off and the variances of
-u, v, w, p by much less (they depend on h only weakly and not at all on V).
-The state realisation is a cascade of first-order lags whose states are in
-gust units, so retuning leaves the gusts continuous. The per-step cost is a
-handful of numpy calls over all vehicles (noise draw, one batched
-``(n, 1, 12) @ (n, 12, 14)`` product, a 3x3 rotation), independent of ``n`` in
-Python overhead; there is no Python loop over vehicles.
+w and q, 1 for p) is discretised exactly for zero-order-held noise (``expm``
+of the augmented ``[[A, B], [0, 0]] dt``, block by block, batched over
+vehicles). ``L`` and ``V`` change with altitude and airspeed, so each
+vehicle's discretisation is cached with the (clipped) altitude and (floored)
+airspeed it was made for. Every ``retune_period_s`` (default 0.05 s, and on
+the first step) the current values are compared with the cached ones, and
+only the vehicles whose altitude or airspeed moved by more than
+``retune_tolerance`` (default 3 %) are re-discretised. Time scales are then
+at most 3 % off and the variances of u, v, w, p much less (they depend on h
+only weakly and on V not at all); a parameter change takes effect at most
+0.05 s late, short against every filter time constant that matters. The
+check period also bounds the cost when an airspeed chatters around a
+threshold. The state realisation is a cascade of first-order lags whose
+states are in gust units, so retuning leaves the gusts continuous.
+
+Per step the cost is a fixed handful of numpy calls over all vehicles: one
+noise draw and one batched ``(n, 1, 12) @ (n, 12, 17)`` product that yields
+the next state, the ENU gust (the gust-axes rotation is folded into the
+matrix), ``p, q, r`` and ``u, v, w``. No Python loop over vehicles; see
+``bench/wind.py`` for figures.
 
 The filter states start from their stationary distribution (discrete
 Lyapunov equation) for the altitude and airspeed of the first step, so the
-gusts are statistically stationary from the start; no warm-up is needed. All randomness comes from the ``Generator``
-passed in: the same seed gives the same sequence.
+gusts are statistically stationary from the start; no warm-up is needed.
+All randomness comes from the ``Generator`` passed in: the same seed gives
+the same sequence. ZOH-held noise makes the sampled variance differ from
+the continuous one; at 500 Hz the difference is below 0.01 % for u, v, w and
+below 1 % for p, q, r even for a 0.1 m span at 20 m/s (tested).
 
 Not implemented: the mission-wide frozen field advected by the mean wind
 (SPEC §4 calls it more faithful for close formations); vehicles get
@@ -545,13 +555,15 @@ class DrydenWind:
         vel = out[:, _N_STATES : _N_STATES + 3] + self._mean_enu
         pqr = out[:, _N_STATES + 3 : _N_STATES + 6]
         if yaw_enu_rad is not None:
-            # Near-level body frame: rotate about the vertical by heading(x_g) - yaw.
-            delta = self._gust_heading_rad - np.asarray(yaw_enu_rad, dtype=float)
-            cd, sd = np.cos(delta), np.sin(delta)
-            pqr = np.stack(
-                (cd * pqr[:, 0] - sd * pqr[:, 1], sd * pqr[:, 0] + cd * pqr[:, 1], pqr[:, 2]),
-                axis=1,
-            )
+            # Near-level body frame: rotate (p, q) about the vertical by heading(x_g) - yaw,
+            # as the complex product (p + i q) e^(i delta).
+            turn = np.exp(1j * (self._gust_heading_rad - np.asarray(yaw_enu_rad, dtype=float)))
+            turned = pqr[:, :2].copy().view(complex)[:, 0] * turn
+            body = np.empty((self._n, 3))
+            body[:, 0] = turned.real
+            body[:, 1] = turned.imag
+            body[:, 2] = pqr[:, 2]
+            pqr = body
         return WindSample(
             vel_enu_mps=vel, omega_gust_flu_radps=pqr, gust_uvw_mps=out[:, _N_STATES + 6 :]
         )

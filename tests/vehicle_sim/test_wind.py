@@ -251,6 +251,17 @@ def test_gusts_are_stationary_from_the_first_step():
     assert std[3] == pytest.approx(np.sqrt(ref_variance("p", 50.0, 30.0, 8.0, 0.6)), rel=0.06)
 
 
+def test_per_vehicle_rotor_span_sets_rotational_gusts():
+    n = 4000
+    span = np.repeat([0.1, 0.6], n // 2)
+    wind = DrydenWind(WindConfig(LIGHT, 6.0), n, 0.002, np.random.default_rng(12), span)
+    first = run(wind, np.full(n, 20.0), np.full(n, 6.0), 1)[0]
+    for g, b in enumerate((0.1, 0.6)):
+        std = first[g * n // 2 : (g + 1) * n // 2].std(axis=0)
+        for i, name in ((3, "p"), (4, "q"), (5, "r")):
+            assert std[i] == pytest.approx(np.sqrt(ref_variance(name, 20.0, 15.0, 6.0, b)), rel=0.08), (b, name)
+
+
 def _half_power_hz(freq: np.ndarray, psd: np.ndarray, plateau: float) -> float:
     """First frequency where psd falls to plateau/2 (log-log interpolation)."""
     below = np.flatnonzero(psd < 0.5 * plateau)
@@ -265,7 +276,9 @@ def test_spectra_half_power_frequency_and_level_match_transfer_functions():
     n, dt, v, alt = 64, 0.02, 30.0, 5.0
     wind = DrydenWind(WindConfig(MODERATE, mean_speed_mps=v), n, dt, np.random.default_rng(8), 0.6)
     series = run(wind, np.full(n, alt), np.full(n, v), 16384)[:, :, :3]  # 328 s
-    freq, psd = signal.welch(series, fs=1.0 / dt, nperseg=4096, axis=0)
+    # No detrending: the gusts have zero mean, and removing each segment's mean
+    # would depress the lowest bins through the Hann window's main lobe.
+    freq, psd = signal.welch(series, fs=1.0 / dt, nperseg=4096, axis=0, detrend=False)
     psd = psd.mean(axis=1)  # average over vehicles -> (f, 3)
     ref = ref_scales(alt, 30.0)
     # |H_u|^2 halves at w = V/L_u; |H_v|^2 ~ (1+3x^2)/(1+x^2)^2 halves at x^2 = 2 + sqrt(5).
@@ -276,7 +289,7 @@ def test_spectra_half_power_frequency_and_level_match_transfer_functions():
         x_half * v / ref["L_w"] / (2 * np.pi),
     ]
     for i, name in enumerate(("u", "v", "w")):
-        low = (freq > 0) & (freq < 0.2 * expected_hz[i])
+        low = (freq > 0) & (freq < 0.2 * expected_hz[i])  # bin 0 is not doubled by welch: skip it
         plateau = psd[low, i][:4].mean()
         # one-sided PSD in Hz of the continuous model: 2 pi |H(0)|^2 for noise of PSD pi.
         assert plateau == pytest.approx(2 * np.pi * abs(ref_tf(name, 0.0, alt, 30.0, v, 0.6)) ** 2, rel=0.15)
