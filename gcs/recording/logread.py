@@ -71,3 +71,45 @@ def read_counters(path: str | Path) -> dict[str, int]:
             if meta.name == COUNTERS_METADATA_NAME:
                 out.update({k: int(v) for k, v in meta.metadata.items()})
         return out
+
+
+def scan_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    """``(channel_id, log_time_ns, data)`` of the given channels, in file order (fast path).
+
+    Reads the chunks listed in the summary's chunk indexes directly, checks
+    each chunk's CRC and skips the reference reader's per-message objects
+    and time ordering (about ten times faster). Callers that need log-time
+    order sort what they collect. Raises UserError on a corrupt chunk.
+    """
+    import struct
+
+    import zstandard
+
+    from gcs.recording.mcap_writer import OP_CHUNK, OP_MESSAGE
+    from gcs.recording.recover import _chunk_records
+
+    stream, reader = open_reader(path)
+    with stream:
+        summary = reader.get_summary()
+        decompressor = zstandard.ZstdDecompressor()
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if channel_ids.isdisjoint(ci.message_index_offsets):
+                continue
+            stream.seek(ci.chunk_start_offset)
+            record = stream.read(ci.chunk_length)
+            if len(record) != ci.chunk_length or record[0] != OP_CHUNK:
+                raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset} is missing or damaged")
+            try:
+                raw = memoryview(_chunk_records(memoryview(record)[9:], decompressor))
+            except (ValueError, zstandard.ZstdError) as exc:
+                raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset}: {exc}") from exc
+            pos, end = 0, len(raw)
+            unpack_head = struct.Struct("<BQ").unpack_from
+            unpack_msg = struct.Struct("<HIQ").unpack_from
+            while pos + 9 <= end:
+                op, n = unpack_head(raw, pos)
+                if op == OP_MESSAGE:
+                    cid, _seq, log_time = unpack_msg(raw, pos + 9)
+                    if cid in channel_ids:
+                        yield cid, log_time, bytes(raw[pos + 9 + 22:pos + 9 + n])
+                pos += 9 + n

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu, wrap_pi
-from gcs.recording.logread import open_reader, read_counters
+from gcs.recording.logread import open_reader, read_counters, scan_messages
 from gcs.recording.recorder import COORDINATOR_TOPIC, RAW_TOPIC
 
 MAV_LANDED_STATE_ON_GROUND = 1
@@ -56,6 +56,11 @@ POSITION_TARGET_IGNORE_POSITION = 0b111
 _LANDING_STAGE = re.compile(r"LAND|RTL", re.IGNORECASE)
 
 RMS_KEYS = ("phi", "theta", "psi", "x", "y", "z")
+
+try:
+    from orjson import loads as _loads
+except ImportError:  # pragma: no cover
+    _loads = json.loads
 
 
 # ---------------------------------------------------------------- pure core
@@ -122,8 +127,11 @@ class _Series:
     rows: list = field(default_factory=list)
 
     def arrays(self, width: int):
+        """``(log_t (k,) int ns, boot_ms (k,), rows (k, width))`` sorted by log time (stable)."""
+        log_t = np.asarray(self.log_t, dtype=np.int64)
+        order = np.argsort(log_t, kind="stable")
         rows = np.asarray(self.rows, dtype=float).reshape(-1, width)
-        return np.asarray(self.log_t, dtype=np.int64), np.asarray(self.boot_ms, dtype=float), rows
+        return log_t[order], np.asarray(self.boot_ms, dtype=float)[order], rows[order]
 
 
 @dataclass
@@ -150,31 +158,39 @@ def _nan(v) -> float:
 
 
 def _add_mavlink(vl: VehicleLog, name: str, t: int, m: dict) -> None:
+    """Append one decoded message, raw (MAVLink frames); :func:`_to_thesis_frames` converts in batch."""
     boot = m.get("time_boot_ms", np.nan)
     if name == "ATTITUDE":
-        r, p, y = euler_ned_to_enu(_nan(m["roll"]), _nan(m["pitch"]), _nan(m["yaw"]))
-        vl.attitude.log_t.append(t), vl.attitude.boot_ms.append(boot), vl.attitude.rows.append((r, p, y))
+        s = vl.attitude
+        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append((_nan(m["roll"]), _nan(m["pitch"]), _nan(m["yaw"])))
     elif name == "ATTITUDE_TARGET":
         if int(m["type_mask"]) & ATTITUDE_TARGET_IGNORE_ATTITUDE:
             return
-        q = np.array([_nan(c) for c in m["q"]])
-        if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
-            return
-        r, p, y = euler_ned_to_enu(*euler_from_quat_wxyz(q / np.linalg.norm(q)))
         s = vl.attitude_target
-        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append((float(r), float(p), float(y)))
-    elif name == "LOCAL_POSITION_NED":
-        s = vl.position
-        s.log_t.append(t), s.boot_ms.append(boot)
-        s.rows.append(tuple(ned_to_enu([_nan(m["x"]), _nan(m["y"]), _nan(m["z"])])))
-    elif name == "POSITION_TARGET_LOCAL_NED":
-        if int(m["type_mask"]) & POSITION_TARGET_IGNORE_POSITION:
+        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append(tuple(_nan(c) for c in m["q"]))
+    elif name in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"):
+        if name == "POSITION_TARGET_LOCAL_NED" and int(m["type_mask"]) & POSITION_TARGET_IGNORE_POSITION:
             return
-        s = vl.position_target
-        s.log_t.append(t), s.boot_ms.append(boot)
-        s.rows.append(tuple(ned_to_enu([_nan(m["x"]), _nan(m["y"]), _nan(m["z"])])))
+        s = vl.position if name == "LOCAL_POSITION_NED" else vl.position_target
+        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append((_nan(m["x"]), _nan(m["y"]), _nan(m["z"])))
     elif name == "EXTENDED_SYS_STATE":
         vl.landed.log_t.append(t), vl.landed.boot_ms.append(np.nan), vl.landed.rows.append(int(m["landed_state"]))
+
+
+def _to_thesis_frames(vl: VehicleLog) -> None:
+    """Convert the raw NED/FRD rows to ENU/FLU in place (SPEC §1), dropping unusable quaternions."""
+    att = np.asarray(vl.attitude.rows, dtype=float).reshape(-1, 3)
+    vl.attitude.rows = np.stack(euler_ned_to_enu(att[:, 0], att[:, 1], att[:, 2]), axis=-1).tolist()
+    q = np.asarray(vl.attitude_target.rows, dtype=float).reshape(-1, 4)
+    norm = np.linalg.norm(q, axis=-1)
+    ok = np.isfinite(norm) & (norm > 1e-6)
+    s = vl.attitude_target
+    s.log_t = [t for t, k in zip(s.log_t, ok) if k]
+    s.boot_ms = [b for b, k in zip(s.boot_ms, ok) if k]
+    qn = q[ok] / norm[ok, None]
+    s.rows = np.stack(euler_ned_to_enu(*euler_from_quat_wxyz(qn)), axis=-1).reshape(-1, 3).tolist()
+    for series in (vl.position, vl.position_target):
+        series.rows = ned_to_enu(np.asarray(series.rows, dtype=float).reshape(-1, 3)).tolist()
 
 
 def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tuple[int, str]], dict[str, Any]]:
@@ -186,7 +202,6 @@ def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tup
         summary = reader.get_summary()
         counts = summary.statistics.channel_message_counts if summary.statistics else {}
         logged = defaultdict(int)
-        topics = []
         kinds: dict[int, tuple] = {}
         for cid, ch in summary.channels.items():
             d = ch.metadata.get("direction")
@@ -194,29 +209,28 @@ def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tup
                 logged[d] += counts.get(cid, 0)
             if (mm := _MAV_TOPIC.match(ch.topic)) is not None:
                 kinds[cid] = ("mav", int(ch.metadata.get("sysid", mm.group(1))), mm.group(2))
-                topics.append(ch.topic)
             elif (mv := _VEHICLE_TOPIC.match(ch.topic)) is not None:
                 kinds[cid] = ("vehicle", int(ch.metadata.get("sysid", mv.group(1))), mv.group(2))
-                topics.append(ch.topic)
             elif ch.topic == COORDINATOR_TOPIC:
                 kinds[cid] = ("coord", 0, "")
-                topics.append(ch.topic)
         raw = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if ch.topic == RAW_TOPIC)
-        if topics:
-            for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-                kind, sysid, what = kinds[channel.id]
-                m = json.loads(message.data)
-                if kind == "coord":
-                    stages.append((message.log_time, str(m.get("stage", ""))))
-                    continue
-                vl = vehicles.get(sysid) or vehicles.setdefault(sysid, VehicleLog(sysid))
-                if kind == "mav":
-                    _add_mavlink(vl, what, message.log_time, m)
-                else:
-                    p = m["pose"]["position"]
-                    s = vl.world_pose if what == "pose" else vl.world_reference
-                    s.log_t.append(message.log_time), s.boot_ms.append(np.nan)
-                    s.rows.append((p["x"], p["y"], p["z"]))
+    for cid, log_time, data in scan_messages(path, set(kinds)):
+        kind, sysid, what = kinds[cid]
+        m = _loads(data)
+        if kind == "coord":
+            stages.append((log_time, str(m.get("stage", ""))))
+            continue
+        vl = vehicles.get(sysid) or vehicles.setdefault(sysid, VehicleLog(sysid))
+        if kind == "mav":
+            _add_mavlink(vl, what, log_time, m)
+        else:
+            p = m["pose"]["position"]
+            s = vl.world_pose if what == "pose" else vl.world_reference
+            s.log_t.append(log_time), s.boot_ms.append(np.nan)
+            s.rows.append((p["x"], p["y"], p["z"]))
+    stages.sort(key=lambda st: st[0])
+    for vl in vehicles.values():
+        _to_thesis_frames(vl)
     start = summary.statistics.message_start_time if summary.statistics else 0
     msg_counts = {"logged_rx": logged["rx"], "logged_tx": logged["tx"], "raw": raw, "log_start_ns": start}
     return vehicles, stages, msg_counts

@@ -12,7 +12,7 @@ from gcs.recording.foxglove import LogLevel
 from gcs.recording.recorder import Direction, FlightRecorder, LinkCounts
 
 T0_NS = 1_760_000_000_000_000_000
-RATE_HZ = 50
+RATE_HZ = 25
 DT_MS = 1000 // RATE_HZ
 SETPOINT_START_S = 1.0
 LANDING_START_S = 16.0

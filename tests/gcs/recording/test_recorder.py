@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from gcs.recording import foxglove as fx
 from gcs.recording.recorder import Direction, FlightRecorder, mavlink_topic
 from gcs.recording.schemas import FoxgloveSchema, foxglove_json_schema
+from tests.gcs.recording.synth import DURATION_S, RATE_HZ
 
 FOXGLOVE_TOPICS = {
     "/tf": "foxglove.FrameTransforms",
@@ -53,8 +54,9 @@ def test_every_json_message_validates_against_its_channel_schema(synth_log):
         doc = json.loads(message.data)  # strict JSON: no NaN literals
         validators[schema.id].validate(doc)
         per_topic[channel.topic] += 1
-    assert per_topic["/mavlink/1/rx/ATTITUDE"] == 900
-    assert per_topic["/mavlink/2/tx/SET_POSITION_TARGET_LOCAL_NED"] == 180
+    n = int(DURATION_S * RATE_HZ)
+    assert per_topic["/mavlink/1/rx/ATTITUDE"] == n
+    assert per_topic["/mavlink/2/tx/SET_POSITION_TARGET_LOCAL_NED"] == n // 5
     assert summary.schemas[summary.channels[1].schema_id].name == "formation_sitl.MavlinkRaw"
 
 
