@@ -70,19 +70,22 @@ Discretisation and retuning
 ---------------------------
 Each vehicle's continuous filter (8 states: 1 for u, 2+1 for v and r, 2+1 for
 w and q, 1 for p) is discretised exactly for zero-order-held noise (``expm``
-of the augmented ``[[A, B], [0, 0]] dt``, block by block, batched over
-vehicles). ``L`` and ``V`` change with altitude and airspeed, so each
-vehicle's discretisation is cached with the (clipped) altitude and (floored)
-airspeed it was made for. Every ``retune_period_s`` (default 0.05 s, and on
-the first step) the current values are compared with the cached ones, and
-only the vehicles whose altitude or airspeed moved by more than
-``retune_tolerance`` (default 3 %) are re-discretised. Time scales are then
-at most 3 % off and the variances of u, v, w, p much less (they depend on h
-only weakly and on V not at all); a parameter change takes effect at most
-0.05 s late, short against every filter time constant that matters. The
-check period also bounds the cost when an airspeed chatters around a
-threshold. The state realisation is a cascade of first-order lags whose
-states are in gust units, so retuning leaves the gusts continuous.
+of the augmented ``[[A, B], [0, 0]] dt``, block by block, batched). ``L`` and
+``V`` change with altitude and airspeed, so the discretisations are cached on
+a logarithmic grid: altitude 10..1000 ft and airspeed floor..200 m/s, in
+relative steps of ``grid_step`` (default 3 %), per rotor span. Every
+``retune_period_s`` (default 0.05 s, and on the first step) each vehicle's
+(clipped) altitude and (floored) airspeed are snapped to the nearest grid
+point, and vehicles whose grid cell changed pick up that cell's matrices from
+the cache (discretising the cell once if it is new). The filters are thus
+tuned to within 1.5 % of the true altitude and airspeed: time scales at most
+1.5 % off, variances of u, v, w, p much less (they depend on h weakly and on
+V not at all); a change takes effect at most 0.05 s late, short against
+every filter time constant that matters. A vehicle whose airspeed chatters
+across a cell boundary costs a gather, not a discretisation, and the result
+does not depend on the order in which cells were visited. The realisation is
+a cascade of first-order lags whose states are in gust units, so a switch of
+cell leaves the gusts continuous.
 
 Per step the cost is a fixed handful of numpy calls over all vehicles: one
 noise draw and one batched ``(n, 1, 12) @ (n, 12, 17)`` product that yields
@@ -114,8 +117,10 @@ FT_TO_M = 0.3048
 KT_TO_MPS = 1852.0 / 3600.0
 ALT_MIN_FT = 10.0  # SPEC §4: low-altitude model valid for 10 <= h <= 1000 ft
 ALT_MAX_FT = 1000.0
-DEFAULT_RETUNE_TOLERANCE = 0.03
+DEFAULT_GRID_STEP = 0.03
 DEFAULT_RETUNE_PERIOD_S = 0.05
+AIRSPEED_GRID_MAX_MPS = 200.0  # airspeeds above are treated as this (quadrotors never get there)
+_CACHE_MAX_CELLS = 4096
 
 _SQRT3 = float(np.sqrt(3.0))
 _N_STATES = 8
@@ -407,10 +412,11 @@ class DrydenWind:
     physics step). ``rng`` is the only source of randomness (drawn from on
     every step; the first step also draws the stationary initial state).
     ``rotor_span_m`` is the rotor tip-to-tip span ``b`` (scalar, or (n,) per
-    vehicle). ``retune_tolerance`` is the relative change of (clipped)
-    altitude or (floored) airspeed that triggers a new discretisation of a
-    vehicle's filter; ``retune_period_s`` is how often that is checked (the
-    altitude and airspeed passed to :meth:`step` are only read on those steps).
+    vehicle). ``grid_step`` is the relative spacing of the altitude and
+    airspeed grids the filter discretisations are cached on (values are
+    snapped to the nearest grid point: at most half a step off);
+    ``retune_period_s`` is how often the altitude and airspeed passed to
+    :meth:`step` are read to pick each vehicle's grid point (also on the first step).
     """
 
     def __init__(
@@ -421,7 +427,7 @@ class DrydenWind:
         rng: np.random.Generator,
         rotor_span_m: float | np.ndarray,
         *,
-        retune_tolerance: float = DEFAULT_RETUNE_TOLERANCE,
+        grid_step: float = DEFAULT_GRID_STEP,
         retune_period_s: float = DEFAULT_RETUNE_PERIOD_S,
     ) -> None:
         if int(n) != n or n < 1:
@@ -431,10 +437,8 @@ class DrydenWind:
         span = np.broadcast_to(np.asarray(rotor_span_m, dtype=float), (int(n),)).copy()
         if not np.all(np.isfinite(span)) or np.any(span <= 0.0):
             raise ValueError(f"DrydenWind: rotor_span_m must be finite and > 0, got {rotor_span_m!r}")
-        if not np.isfinite(retune_tolerance) or not 0.0 < retune_tolerance < 1.0:
-            raise ValueError(
-                f"DrydenWind: retune_tolerance must be in (0, 1), got {retune_tolerance!r}"
-            )
+        if not np.isfinite(grid_step) or not 0.001 <= grid_step <= 0.5:
+            raise ValueError(f"DrydenWind: grid_step must be in [0.001, 0.5], got {grid_step!r}")
         if not np.isfinite(retune_period_s) or retune_period_s < 0.0:
             raise ValueError(
                 f"DrydenWind: retune_period_s must be finite and >= 0, got {retune_period_s!r}"
@@ -442,9 +446,10 @@ class DrydenWind:
         self._n = int(n)
         self._dt_s = float(dt_s)
         self._rng = rng
-        self._span_m = span
-        self._tol_hi = 1.0 + retune_tolerance
-        self._tol_lo = 1.0 / (1.0 + retune_tolerance)
+        self._spans_m, self._span_id = np.unique(span, return_inverse=True)
+        self._span_id = self._span_id.astype(np.int64)
+        self._log_step = float(np.log1p(grid_step))
+        self._n_alt = int(np.ceil(np.log(ALT_MAX_FT / ALT_MIN_FT) / self._log_step)) + 1
         self._check_every = max(1, int(round(retune_period_s / dt_s)))
         self._steps_to_check = 0
         self._noise_scale = float(np.sqrt(np.pi / dt_s))  # SPEC §4: samples of variance pi/dt
@@ -454,10 +459,11 @@ class DrydenWind:
         # G = [[Ad, Bd s], [R C_uvw [Ad, Bd s]], [C_pqr [Ad, Bd s]], [C_uvw [Ad, Bd s]]],
         # s = sqrt(pi/dt): one batched row-vector product per step for all vehicles.
         self._g_t = np.zeros((self._n, _N_STATES + _N_NOISE, _N_STATES + 9))
-        self._tuned_hv = np.full((self._n, 2), np.nan)  # (h_ft, V) each vehicle is tuned for
-        self._bound_hi = np.full((self._n, 2), -np.inf)
-        self._bound_lo = np.full((self._n, 2), np.inf)
+        self._keys = np.full(self._n, -1, dtype=np.int64)  # grid cell each vehicle is tuned for
+        self._cache_keys = np.empty(0, dtype=np.int64)  # sorted
+        self._cache_g_t = np.empty((0, _N_STATES + _N_NOISE, _N_STATES + 9))
         self._retunes = 0
+        self._cells_computed = 0
         self._needs_stationary_start = False
         self._config = config
         self._apply_config(config, initialise=True)
@@ -487,18 +493,23 @@ class DrydenWind:
 
     @property
     def tuned_alt_ft(self) -> np.ndarray:
-        """(n,) clipped altitude, ft, each vehicle's filter is currently discretised for."""
-        return self._tuned_hv[:, 0].copy()
+        """(n,) altitude grid point, ft, each vehicle's filter is currently discretised for."""
+        return self._cell_values(self._keys)[0]
 
     @property
     def tuned_airspeed_mps(self) -> np.ndarray:
-        """(n,) floored airspeed, m/s, each vehicle's filter is currently discretised for."""
-        return self._tuned_hv[:, 1].copy()
+        """(n,) airspeed grid point, m/s, each vehicle's filter is currently discretised for."""
+        return self._cell_values(self._keys)[1]
 
     @property
     def retune_count(self) -> int:
-        """Number of vehicle discretisations done so far (diagnostics, benches)."""
+        """Number of times a vehicle switched to another grid cell (diagnostics, benches)."""
         return self._retunes
+
+    @property
+    def cells_computed(self) -> int:
+        """Number of grid cells discretised so far (the rest came from the cache)."""
+        return self._cells_computed
 
     # ------------------------------------------------------------------ API
     def airspeed_mps(self, vel_enu_mps: np.ndarray) -> np.ndarray:
@@ -506,7 +517,8 @@ class DrydenWind:
 
         This is the ``V`` the Dryden filters expect (gusts excluded).
         """
-        return np.linalg.norm(np.asarray(vel_enu_mps, dtype=float) - self._mean_enu, axis=-1)
+        rel = np.asarray(vel_enu_mps, dtype=float) - self._mean_enu
+        return np.sqrt(np.einsum("...i,...i->...", rel, rel))
 
     def reconfigure(self, config: WindConfig) -> None:
         """Change mean wind and/or intensity live (e.g. from a parameter write).
@@ -575,14 +587,69 @@ class DrydenWind:
         hv[:, 1] = airspeed_mps
         if not np.isfinite(hv).all():
             raise ValueError("DrydenWind.step: alt_m and airspeed_mps must be finite")
-        hv[:, 0] *= 1.0 / FT_TO_M
-        np.clip(hv[:, 0], ALT_MIN_FT, ALT_MAX_FT, out=hv[:, 0])  # SPEC §4: 10 <= h <= 1000 ft
-        np.maximum(hv[:, 1], self._config.airspeed_floor_mps, out=hv[:, 1])
-        moved = (hv > self._bound_hi) | (hv < self._bound_lo)
-        if moved.any():
-            self._retune(np.flatnonzero(moved.any(axis=1)), hv)
+        # Grid index: round(log(x / x_min) / log(1 + grid_step)), x_min = 10 ft and the
+        # airspeed floor; SPEC §4 clip 10 <= h <= 1000 ft, V >= floor.
+        hv[:, 0] *= 1.0 / (FT_TO_M * ALT_MIN_FT)
+        hv[:, 1] *= 1.0 / self._config.airspeed_floor_mps
+        np.maximum(hv, 1.0, out=hv)
+        cells = np.rint(np.log(hv) / self._log_step).astype(np.int64)
+        np.minimum(cells[:, 0], self._n_alt - 1, out=cells[:, 0])
+        np.minimum(cells[:, 1], self._n_speed - 1, out=cells[:, 1])
+        keys = (self._span_id * self._n_alt + cells[:, 0]) * self._n_speed + cells[:, 1]
+        changed = keys != self._keys
+        if changed.any():
+            idx = np.flatnonzero(changed)
+            self._g_t[idx] = self._lookup(keys[idx])
+            self._keys[idx] = keys[idx]
+            self._retunes += idx.size
         if self._needs_stationary_start:
             self._stationary_start()
+
+    def _cell_values(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(h_ft, V_mps, span_m) of grid cells ``keys`` (NaN for vehicles not tuned yet)."""
+        valid = keys >= 0
+        k = np.where(valid, keys, 0)
+        speed_cell = k % self._n_speed
+        alt_cell = (k // self._n_speed) % self._n_alt
+        span_id = k // (self._n_speed * self._n_alt)
+        h_ft = np.minimum(ALT_MIN_FT * np.exp(alt_cell * self._log_step), ALT_MAX_FT)
+        v_mps = self._config.airspeed_floor_mps * np.exp(speed_cell * self._log_step)
+        nan = np.nan
+        return np.where(valid, h_ft, nan), np.where(valid, v_mps, nan), self._spans_m[span_id]
+
+    def _lookup(self, keys: np.ndarray) -> np.ndarray:
+        """(k, 12, 17) step matrices of grid cells ``keys``, discretising the missing ones."""
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        pos = np.searchsorted(self._cache_keys, uniq)
+        hit = pos < self._cache_keys.size
+        hit[hit] = self._cache_keys[pos[hit]] == uniq[hit]
+        if not hit.all():
+            missing = uniq[~hit]
+            g_new = self._discretise_cells(missing)
+            self._cells_computed += missing.size
+            if self._cache_keys.size + missing.size > _CACHE_MAX_CELLS:
+                self._cache_keys = np.empty(0, dtype=np.int64)
+                self._cache_g_t = self._cache_g_t[:0]
+            all_keys = np.concatenate((self._cache_keys, missing))
+            order = np.argsort(all_keys)
+            self._cache_keys = all_keys[order]
+            self._cache_g_t = np.concatenate((self._cache_g_t, g_new))[order]
+            pos = np.searchsorted(self._cache_keys, uniq)
+        return self._cache_g_t[pos][inverse.reshape(-1)]
+
+    def _discretise_cells(self, keys: np.ndarray) -> np.ndarray:
+        """Exact ZOH step matrices G^T (k, 12, 17) for grid cells ``keys``."""
+        h_ft, v_mps, span_m = self._cell_values(keys)
+        a, b, c = _state_space_ft(h_ft, v_mps, self._config.intensity, span_m)
+        ad, bd = _zoh_dryden(a, b, self._dt_s)
+        step_map = np.concatenate((ad, bd * self._noise_scale), axis=2)  # (k, 8, 12)
+        out_map = c @ step_map  # (k, 6, 12): (u, v, w, p, q, r) at the end of the step
+        g = np.empty((keys.size, _N_STATES + 9, _N_STATES + _N_NOISE))
+        g[:, :_N_STATES] = step_map
+        g[:, _N_STATES : _N_STATES + 3] = self._rot_gust_to_enu @ out_map[:, :3]
+        g[:, _N_STATES + 3 : _N_STATES + 6] = out_map[:, 3:]
+        g[:, _N_STATES + 6 :] = out_map[:, :3]
+        return np.swapaxes(g, -1, -2)
 
     def _apply_config(self, config: WindConfig, *, initialise: bool) -> None:
         self._mean_enu = config.mean_wind_enu_mps
@@ -595,10 +662,14 @@ class DrydenWind:
         # Columns: x_g (downwind), y_g = z x x_g (left), z_g (up), in ENU.
         self._rot_gust_to_enu = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
         self._off = config.intensity is TurbulenceIntensity.NONE
-        # Retune every vehicle on the next step (sigma depends on the intensity,
-        # the folded rotation on the direction).
-        self._bound_hi[:] = -np.inf
-        self._bound_lo[:] = np.inf
+        self._n_speed = (
+            int(np.ceil(np.log(AIRSPEED_GRID_MAX_MPS / config.airspeed_floor_mps) / self._log_step)) + 1
+        )
+        # The cached matrices depend on intensity, direction and floor: start afresh,
+        # every vehicle picks its cell on the next step.
+        self._cache_keys = np.empty(0, dtype=np.int64)
+        self._cache_g_t = self._cache_g_t[:0]
+        self._keys[:] = -1
         self._steps_to_check = 0
         if self._off:
             self._state[:] = 0.0
@@ -616,22 +687,3 @@ class DrydenWind:
         z = self._rng.standard_normal((self._n, _N_STATES))
         self._state = np.matmul(root, z[:, :, None])[:, :, 0]
         self._needs_stationary_start = False
-
-    def _retune(self, idx: np.ndarray, hv: np.ndarray) -> None:
-        """Re-discretise the filters of vehicles ``idx`` for (h_ft, V) rows of ``hv``."""
-        h_ft = hv[idx, 0]
-        v_mps = hv[idx, 1]
-        a, b, c = _state_space_ft(h_ft, v_mps, self._config.intensity, self._span_m[idx])
-        ad, bd = _zoh_dryden(a, b, self._dt_s)
-        step_map = np.concatenate((ad, bd * self._noise_scale), axis=2)  # (k, 8, 12)
-        out_map = c @ step_map  # (k, 6, 12): (u, v, w, p, q, r) at the end of the step
-        g = np.empty((idx.size, _N_STATES + 9, _N_STATES + _N_NOISE))
-        g[:, :_N_STATES] = step_map
-        g[:, _N_STATES : _N_STATES + 3] = self._rot_gust_to_enu @ out_map[:, :3]
-        g[:, _N_STATES + 3 : _N_STATES + 6] = out_map[:, 3:]
-        g[:, _N_STATES + 6 :] = out_map[:, :3]
-        self._g_t[idx] = np.swapaxes(g, -1, -2)
-        self._tuned_hv[idx] = hv[idx]
-        self._bound_hi[idx] = hv[idx] * self._tol_hi
-        self._bound_lo[idx] = hv[idx] * self._tol_lo
-        self._retunes += idx.size

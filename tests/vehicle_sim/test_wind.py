@@ -382,32 +382,47 @@ def test_airspeed_helper_is_speed_relative_to_mean_air():
 
 
 # ---------------------------------------------------------------- retuning
-def test_retune_only_beyond_tolerance_with_clip_and_floor():
+def test_parameters_snap_to_cached_grid_with_clip_and_floor():
     cfg = WindConfig(LIGHT, 3.0, airspeed_floor_mps=1.5)
-    wind = DrydenWind(cfg, 3, 0.01, np.random.default_rng(0), 0.5, retune_tolerance=0.03, retune_period_s=0.0)
+    wind = DrydenWind(cfg, 3, 0.01, np.random.default_rng(0), 0.5, grid_step=0.03, retune_period_s=0.0)
     wind.step(np.array([1.0, 50.0, 2000.0]), np.array([0.0, 10.0, 10.0]))
-    assert np.allclose(wind.tuned_alt_ft, [10.0, 50.0 / FT, 1000.0])
-    assert np.allclose(wind.tuned_airspeed_mps, [1.5, 10.0, 10.0])
-    count = wind.retune_count
-    wind.step(np.array([2.0, 50.0 * 1.02, 3000.0]), np.array([1.0, 10.0 * 0.98, 30.0]))
-    assert wind.retune_count == count + 1  # only the third vehicle (its airspeed tripled)
-    assert np.allclose(wind.tuned_alt_ft, [10.0, 50.0 / FT, 1000.0])
-    assert np.allclose(wind.tuned_airspeed_mps, [1.5, 10.0, 30.0])
-    wind.step(np.array([2.0, 50.0 * 1.05, 3000.0]), np.array([1.0, 10.0, 30.0]))
-    assert wind.tuned_alt_ft[1] == pytest.approx(50.0 * 1.05 / FT)
+    alt_ft, speed = wind.tuned_alt_ft, wind.tuned_airspeed_mps
+    assert alt_ft[0] == pytest.approx(10.0) and alt_ft[2] == pytest.approx(1000.0)  # clipped
+    assert alt_ft[1] == pytest.approx(50.0 / FT, rel=0.015)  # within half a grid step
+    assert speed[0] == pytest.approx(1.5)  # floored
+    assert speed[1] == pytest.approx(10.0, rel=0.015) and speed[2] == pytest.approx(10.0, rel=0.015)
+    assert wind.cells_computed == 3
+    count, cells = wind.retune_count, wind.cells_computed
+    # Small moves stay in the cell; vehicle 3's airspeed triples: one switch, one new cell.
+    wind.step(np.array([2.0, alt_ft[1] * FT * 1.01, 3000.0]), np.array([1.0, speed[1] * 0.99, 30.0]))
+    assert wind.retune_count == count + 1 and wind.cells_computed == cells + 1
+    assert np.array_equal(wind.tuned_alt_ft, alt_ft)
+    assert wind.tuned_airspeed_mps[2] == pytest.approx(30.0, rel=0.015)
+    # Going back is a cache hit.
+    wind.step(np.array([2.0, 50.0, 3000.0]), np.array([1.0, 10.0, 10.0]))
+    assert wind.retune_count == count + 2 and wind.cells_computed == cells + 1
+    wind.step(np.array([2.0, 50.0 * 1.05, 3000.0]), np.array([1.0, 10.0, 10.0]))
+    assert wind.tuned_alt_ft[1] == pytest.approx(50.0 * 1.05 / FT, rel=0.015)
+    # Vehicles in the same cell share one discretisation.
+    shared = DrydenWind(cfg, 6, 0.01, np.random.default_rng(0), 0.5)
+    shared.step(np.full(6, 7.0), np.full(6, 4.0))
+    assert shared.cells_computed == 1
 
 
-def test_altitude_change_within_tolerance_keeps_the_sequence_beyond_changes_it():
+def test_altitude_change_within_grid_cell_keeps_the_sequence_beyond_changes_it():
     cfg = WindConfig(MODERATE, 5.0, 10.0)
+    probe = DrydenWind(cfg, 1, 0.002, np.random.default_rng(0), 0.5)
+    probe.step(np.array([40.0]), np.array([5.0]))
+    centre_m = float(probe.tuned_alt_ft[0]) * FT  # the grid point 40 m snaps to
 
     def series(alt_after: float) -> np.ndarray:
         wind = DrydenWind(cfg, 2, 0.002, np.random.default_rng(3), 0.5, retune_period_s=0.01)
-        out = [wind.step(np.full(2, 40.0), np.full(2, 5.0)).vel_enu_mps]
+        out = [wind.step(np.full(2, centre_m), np.full(2, 5.0)).vel_enu_mps]
         out += [wind.step(np.full(2, alt_after), np.full(2, 5.0)).vel_enu_mps for _ in range(50)]
         return np.stack(out)
 
-    base = series(40.0)
-    assert np.array_equal(series(40.4), base)  # 1 %: no retune
+    base = series(centre_m)
+    assert np.array_equal(series(centre_m * 1.01), base)  # 1 % < half a 3 % step: same cell
     moved = series(60.0)
     # Checks run on steps 0, 5, 10, ... (every 0.01 s / 0.002 s): the new altitude,
     # passed from step 1 on, is first read on step 5.
