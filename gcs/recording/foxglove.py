@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 WORLD_FRAME = "world"
+FORMATION_FRAME = "formation"  # at the vehicles' centroid, axes of world: the 3-D panel follows it
 
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 _ZERO_DURATION = {"sec": 0, "nsec": 0}
@@ -89,16 +90,22 @@ def _pose(pos_m, quat_wxyz=None) -> dict[str, Any]:
 
 
 def frame_transforms(time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
-                     quat_wxyz: np.ndarray) -> dict[str, Any]:
+                     quat_wxyz: np.ndarray, formation_frame: bool = True) -> dict[str, Any]:
     """foxglove.FrameTransforms ``world -> vehicle<sysid>`` for every vehicle.
 
     ``pos_enu_m`` (n, 3) world ENU, m; ``quat_wxyz`` (n, 4) body FLU -> world ENU.
+    With ``formation_frame``, also ``world -> formation`` at the centroid of
+    the vehicles (identity rotation), which the shipped layout follows.
     """
     stamp = time_dict(time_ns)
     pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
     quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
+    extra = []
+    if formation_frame and len(pos):
+        extra.append({"timestamp": stamp, "parent_frame_id": WORLD_FRAME, "child_frame_id": FORMATION_FRAME,
+                      "translation": _vec3(pos.mean(axis=0)), "rotation": _IDENTITY})
     return {
-        "transforms": [
+        "transforms": extra + [
             {
                 "timestamp": stamp,
                 "parent_frame_id": WORLD_FRAME,

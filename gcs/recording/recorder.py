@@ -49,6 +49,10 @@ except ImportError:  # pragma: no cover - exercised only without orjson
 from gcs.recording import foxglove as fx
 from gcs.recording.mcap_writer import McapWriter
 from gcs.recording.schemas import (
+    ATTITUDE_ERROR_SCHEMA,
+    ATTITUDE_ERROR_SCHEMA_NAME,
+    POSITION_ERROR_SCHEMA,
+    POSITION_ERROR_SCHEMA_NAME,
     COORDINATOR_STATE_SCHEMA,
     COORDINATOR_STATE_SCHEMA_NAME,
     JSON_MESSAGE_ENCODING,
@@ -72,6 +76,26 @@ COORDINATOR_TOPIC = "/coordinator/state"
 COUNTERS_METADATA_NAME = "formation_sitl.counters"
 RUN_METADATA_NAME = "formation_sitl.run"
 PROFILE = ""  # no ROS profile: plain JSON channels
+
+
+_TRACKED = frozenset({"ATTITUDE", "ATTITUDE_TARGET", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"})
+
+
+def _wrap(a: float) -> float:
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def _euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """ZYX Euler angles of a unit quaternion (scalar math twin of geoframes.frames.euler_from_quat_wxyz)."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def tracking_error_topic(sysid: int, kind: str) -> str:
+    """``/vehicle<sysid>/tracking_error/<attitude|position>``."""
+    return f"/vehicle{int(sysid)}/tracking_error/{kind}"
 
 
 class Direction(Enum):
@@ -217,6 +241,10 @@ class FlightRecorder:
     ``monotonic_s``: clock for the flush timer. ``flush_interval_s``: the
     longest a written message stays in memory (see the module docstring).
     ``metadata``: strings stored in a ``formation_sitl.run`` metadata record.
+    ``tracking_error_channels``: also derive, from each vehicle's received
+    ATTITUDE / LOCAL_POSITION_NED and the latest ATTITUDE_TARGET /
+    POSITION_TARGET_LOCAL_NED, the live tracking errors on
+    ``/vehicle<sysid>/tracking_error/{attitude,position}`` (for Foxglove plots).
     """
 
     def __init__(
@@ -229,6 +257,7 @@ class FlightRecorder:
         chunk_size_bytes: int = 1 << 20,
         background_flush: bool = True,
         metadata: Mapping[str, str] | None = None,
+        tracking_error_channels: bool = True,
     ):
         if not flush_interval_s > 0.0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
@@ -249,6 +278,9 @@ class FlightRecorder:
         self._n = Counter()
         self._per_vehicle: Counter = Counter()
         self._last_flush_s = monotonic_s()
+        self._track_errors = bool(tracking_error_channels)
+        self._att_ref: dict[int, tuple[float, float, float]] = {}
+        self._pos_ref: dict[int, tuple[float, float, float]] = {}
         self._raw_channel = self._channel(RAW_TOPIC, MAVLINK_RAW_SCHEMA_NAME, MAVLINK_RAW_SCHEMA)
         if metadata:
             self._writer.add_metadata(RUN_METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
@@ -339,6 +371,53 @@ class FlightRecorder:
             elif decodable:
                 self._n["raw_missing"] += 1
             self._maybe_flush()
+        if self._track_errors and name in _TRACKED and dv == "rx":
+            self._track(sysid, name, msg, t)
+
+    def _track(self, sysid: int, name: str, msg, t: int) -> None:
+        """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1)."""
+        if name == "ATTITUDE_TARGET":
+            if not msg.type_mask & 128:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+                w, x, y, z = msg.q
+                n = math.sqrt(w * w + x * x + y * y + z * z)
+                if n > 1e-6 and math.isfinite(n):
+                    self._att_ref[sysid] = _euler_from_quat_wxyz(w / n, x / n, y / n, z / n)
+        elif name == "POSITION_TARGET_LOCAL_NED":
+            if not msg.type_mask & 0b111:  # position not ignored
+                self._pos_ref[sysid] = (msg.x, msg.y, msg.z)
+        elif name == "ATTITUDE":
+            ref = self._att_ref.get(sysid)
+            if ref is not None:
+                self._record_derived(tracking_error_topic(sysid, "attitude"), ATTITUDE_ERROR_SCHEMA_NAME,
+                                     ATTITUDE_ERROR_SCHEMA, sysid, t, msg.time_boot_ms, (
+                                         _wrap(ref[0] - msg.roll),      # roll_flu = roll_frd
+                                         -(ref[1] - msg.pitch),         # pitch_flu = -pitch_frd
+                                         _wrap(-(ref[2] - msg.yaw)),    # yaw_enu = pi/2 - yaw_ned
+                                     ), ("phi", "theta", "psi"))
+        else:  # LOCAL_POSITION_NED
+            ref = self._pos_ref.get(sysid)
+            if ref is not None:
+                self._record_derived(tracking_error_topic(sysid, "position"), POSITION_ERROR_SCHEMA_NAME,
+                                     POSITION_ERROR_SCHEMA, sysid, t, msg.time_boot_ms, (
+                                         ref[1] - msg.y,       # east = y_ned
+                                         ref[0] - msg.x,       # north = x_ned
+                                         -(ref[2] - msg.z),    # up = -z_ned
+                                     ), ("x", "y", "z"))
+
+    def _record_derived(self, topic: str, schema_name: str, schema: Mapping[str, Any], sysid: int, t: int,
+                        time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]) -> None:
+        sec, nsec = divmod(t, 1_000_000_000)
+        payload = {"timestamp": {"sec": sec, "nsec": nsec}, "time_boot_ms": int(time_boot_ms)}
+        for k, v in zip(keys, values):
+            v = float(v)
+            payload[k] = v if math.isfinite(v) else None
+        data = orjson.dumps(payload) if orjson is not None else _encode_json(payload, True)
+        with self._lock:
+            cid = self._topics.get(topic)
+            if cid is None:
+                cid = self._channel(topic, schema_name, schema, {"sysid": str(sysid)})
+            self._add(cid, t, data)
+            self._n["other"] += 1
 
     def record_json(self, topic: str, schema_name: str, schema: Mapping[str, Any], payload: Mapping[str, Any],
                     log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:

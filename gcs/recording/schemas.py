@@ -55,6 +55,8 @@ class FoxgloveSchema(Enum):
 
 MAVLINK_RAW_SCHEMA_NAME = "formation_sitl.MavlinkRaw"
 COORDINATOR_STATE_SCHEMA_NAME = "formation_sitl.CoordinatorState"
+ATTITUDE_ERROR_SCHEMA_NAME = "formation_sitl.AttitudeTrackingError"
+POSITION_ERROR_SCHEMA_NAME = "formation_sitl.PositionTrackingError"
 
 
 def mavlink_schema_name(msg_name: str) -> str:
@@ -204,3 +206,25 @@ COORDINATOR_STATE_SCHEMA: dict[str, Any] = {
     "required": ["timestamp", "stage", "k_coord", "vehicles", "max_d_c_m"],
     "additionalProperties": False,
 }
+
+
+def _error_schema(title: str, axes: tuple[str, str, str], unit: str, what: str) -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": (f"Live {what} tracking error of one vehicle, reference minus actual (SPEC §6), "
+                        "thesis frames (FLU body / world ENU), latest reference held; for display. "
+                        "The report recomputes RMS values with time alignment."),
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "time_boot_ms": {"type": "integer", "minimum": 0, "description": "of the actual sample"},
+            **{a: {"type": ["number", "null"], "description": f"e_{a}, {unit}"} for a in axes},
+        },
+        "required": ["timestamp", "time_boot_ms", *axes],
+        "additionalProperties": False,
+    }
+
+
+ATTITUDE_ERROR_SCHEMA = _error_schema(ATTITUDE_ERROR_SCHEMA_NAME, ("phi", "theta", "psi"), "rad", "attitude")
+POSITION_ERROR_SCHEMA = _error_schema(POSITION_ERROR_SCHEMA_NAME, ("x", "y", "z"), "m", "position")

@@ -169,3 +169,27 @@ def test_writing_after_close_is_an_error(tmp_path):
     rec.close()
     with pytest.raises(RuntimeError, match="closed"):
         rec.record_log(10**18, fx.LogLevel.INFO, "late")
+
+
+def test_live_tracking_error_channels(synth_log):
+    from tests.gcs.recording.synth import E_Z_M, LANDING_START_S, SETPOINT_START_S, T0_NS
+    _, msgs = _read_all(synth_log.path)
+    pos = [(m.log_time, json.loads(m.data)) for _, c, m in msgs if c.topic == "/vehicle2/tracking_error/position"]
+    att = [(m.log_time, json.loads(m.data)) for _, c, m in msgs if c.topic == "/vehicle2/tracking_error/attitude"]
+    def window(series):
+        return [d for t, d in series if SETPOINT_START_S + 0.1 < (t - T0_NS) * 1e-9 < LANDING_START_S]
+
+    inside = window(pos)
+    assert len(inside) > 100
+    assert all(abs(d["z"] - E_Z_M) < 1e-6 and abs(d["y"]) < 1e-6 for d in inside)
+    assert len(window(att)) > 100 and all(abs(d["theta"]) < 1e-6 for d in window(att))
+    assert max(abs(d["theta"]) for _, d in att) > 0.4  # the junk outside the window shows
+
+
+def test_tf_has_the_formation_frame_at_the_centroid(synth_log):
+    _, msgs = _read_all(synth_log.path)
+    tf = next(json.loads(m.data) for _, c, m in msgs if c.topic == "/tf")
+    frames = {t["child_frame_id"]: t["translation"] for t in tf["transforms"]}
+    assert set(frames) == {"formation", "vehicle1", "vehicle2"}
+    for axis in "xyz":
+        assert frames["formation"][axis] == pytest.approx((frames["vehicle1"][axis] + frames["vehicle2"][axis]) / 2)
