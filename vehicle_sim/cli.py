@@ -13,7 +13,7 @@ import sys
 
 from vehicle_sim.errors import UserError
 
-COMMAND_MODULES: tuple[str, ...] = ("vehicle_sim.commands.run",)
+COMMAND_MODULES: tuple[str, ...] = ("vehicle_sim.commands.run", "vehicle_sim.commands.demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
