@@ -5,9 +5,16 @@ timeouts, heartbeat-loss detection — is expressed in *mission seconds* and
 read from a :class:`Clock`. With ``speedup = S`` one wall second is ``S``
 mission seconds, so a ground station and ``vehicle-sim --speedup S``
 processes started together agree on elapsed time: both pace on the same
-monotonic wall clock scaled by ``S``. The vehicles timestamp their messages in
-their own simulated time; the ground station never compares its clock with
-those stamps, only intervals on its own clock.
+monotonic wall clock scaled by ``S``. A simulator may not reach the speedup
+it was asked for (CPU); :class:`SimulationClock` then slows down with the
+slowest vehicle, using the simulated timestamps (``time_boot_ms``) the
+vehicles put in their messages, so mission-time timeouts still mean
+simulated seconds.
+
+Waits with a timeout (``asyncio.wait_for``) convert mission seconds to wall
+seconds at the nominal speedup (:meth:`Clock.wall_s`); when the simulation
+runs slower than nominal such a wait ends early in simulated time, which
+callers handle by retrying (commands) or re-checking the clock (phases).
 """
 
 from __future__ import annotations
@@ -30,6 +37,9 @@ class Clock(Protocol):
 
     async def sleep(self, mission_s: float) -> None:
         """Sleep ``mission_s`` mission seconds (cancellable)."""
+
+    def observe(self, source: object, source_time_s: float) -> None:
+        """A vehicle reports its own (simulated) time; clocks that follow the simulation use it."""
 
 
 class ScaledClock:
@@ -56,3 +66,59 @@ class ScaledClock:
     async def sleep_until(self, mission_t_s: float) -> None:
         """Sleep until ``now_s() >= mission_t_s`` (returns at once if already past)."""
         await asyncio.sleep(self.wall_s(mission_t_s - self.now_s()))
+
+    def observe(self, source: object, source_time_s: float) -> None:
+        """Ignored: this clock follows the wall clock only."""
+
+
+class SimulationClock(ScaledClock):
+    """Mission time that follows the simulated vehicles' own time.
+
+    A simulator asked for ``--speedup S`` runs *at most* S times faster
+    than real time: on a loaded machine it runs slower, and a ground station
+    pacing on ``wall * S`` alone would then time out on vehicles that are
+    merely slow. This clock advances like :class:`ScaledClock` but never
+    more than ``lead_s`` ahead of the slowest vehicle that is still
+    reporting: sessions feed it each vehicle's message timestamps
+    (``time_boot_ms``, simulated time) through :meth:`observe`. A vehicle
+    silent for ``stale_wall_s`` wall seconds stops holding the clock back,
+    so a dead vehicle is still declared lost on time. ``now_s`` is
+    monotonic. With real vehicles (speedup 1) it is the wall clock.
+    """
+
+    def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_wall_s: float = 2.0,
+                 poll_wall_s: float = 0.002) -> None:
+        super().__init__(speedup)
+        self.lead_s = lead_s
+        self.stale_wall_s = stale_wall_s
+        self.poll_wall_s = poll_wall_s
+        # source -> (offset to mission time s, latest source time s, wall time of that sample s)
+        self._sources: dict[object, tuple[float, float, float]] = {}
+        self._last_s = 0.0
+
+    def observe(self, source: object, source_time_s: float) -> None:
+        """Source ``source`` (a vehicle) reports that its simulated time is ``source_time_s``."""
+        wall = time.monotonic()
+        entry = self._sources.get(source)
+        if entry is None or source_time_s < entry[1]:  # new source, or it rebooted: align it to now
+            offset = self.now_s() - source_time_s
+        else:
+            offset = entry[0]
+        self._sources[source] = (offset, source_time_s, wall)
+
+    def now_s(self) -> float:
+        wall = time.monotonic()
+        t = (wall - self._wall_zero_s) * self.speedup
+        for offset, source_s, seen_wall in self._sources.values():
+            age_wall = wall - seen_wall
+            if age_wall < self.stale_wall_s:
+                t = min(t, offset + source_s + min(age_wall * self.speedup, self.lead_s))
+        self._last_s = max(self._last_s, t)
+        return self._last_s
+
+    async def sleep(self, mission_s: float) -> None:
+        await self.sleep_until(self.now_s() + mission_s)
+
+    async def sleep_until(self, mission_t_s: float) -> None:
+        while (remaining := mission_t_s - self.now_s()) > 0.0:
+            await asyncio.sleep(max(self.poll_wall_s, remaining / self.speedup))

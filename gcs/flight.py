@@ -349,7 +349,8 @@ class FlightRunner:
         if not adapter.streams_before_engage:
             self._start_streaming(member)
         member.outcome.engaged = True
-        self._event(f"vehicle {member.sysid}: armed, {adapter.mode_name(vehicle.session.heartbeat)}")
+        heartbeat = vehicle.session.heartbeat
+        self._event(f"vehicle {member.sysid}: armed" + (f", {adapter.mode_name(heartbeat)}" if heartbeat else ""))
 
     def _start_streaming(self, member: _Member) -> None:
         member.hold_pos_enu_m = member.vehicle.state().pos_enu_m.copy()

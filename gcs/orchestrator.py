@@ -42,7 +42,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from gcs.clock import ScaledClock
+from gcs.clock import SimulationClock
 from gcs.errors import UserError
 from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
 from gcs.link import Link
@@ -317,7 +317,7 @@ async def run_simulated_mission(
             links.append(link)
         commands = [simulator + vehicle_args(mission, i, links[i].local_port) for i in range(mission.n_vehicles)]
         log_paths = [out_dir / f"vehicle{v.sysid}.log" for v in mission.vehicles]
-        clock = ScaledClock(mission.simulation.speedup)
+        clock = SimulationClock(mission.simulation.speedup)
         with SimulatedFleet(commands, log_paths) as fleet:
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
             watcher = asyncio.create_task(_watch_fleet(fleet, mission, notice))

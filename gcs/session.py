@@ -148,6 +148,9 @@ class VehicleSession:
     def _on_message(self, msg: Message) -> None:
         if msg.src_sysid != self.sysid:
             return
+        boot_ms = msg.fields.get("time_boot_ms")
+        if boot_ms is not None:
+            self.clock.observe(self.sysid, boot_ms * 1e-3)
         now_s = self.clock.now_s()
         if msg.name == "HEARTBEAT":
             if not is_autopilot_heartbeat(msg) or msg.src_compid != self.params.target_compid:

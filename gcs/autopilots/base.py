@@ -29,6 +29,8 @@ from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 # Called with a one-line human-readable status while an adapter waits.
 ProgressFn = Callable[[str], None]
 
+_MAV_SEVERITY_WARNING = 4
+
 # Refusals that mean "not yet, try again" while the estimator warms up.
 _RETRYABLE = (MavResult.TEMPORARILY_REJECTED, MavResult.FAILED, MavResult.DENIED, None)
 
@@ -160,17 +162,16 @@ class AutopilotAdapter(ABC):
 
 
 class _PreArmReason:
-    """Remembers the latest "PreArm:"/"Arm:" STATUSTEXT of a vehicle while alive."""
+    """Remembers the latest warning-or-worse STATUSTEXT of a vehicle (the refusal reason:
+    "PreArm: ...", "Preflight Fail: ...") while alive."""
 
     def __init__(self, session: VehicleSession) -> None:
         self.text = ""
         self.close = session.add_listener(self._on)
 
     def _on(self, msg: Message) -> None:
-        if msg.name == "STATUSTEXT":
-            text = str(msg["text"])
-            if "arm" in text.lower() or "offboard" in text.lower():
-                self.text = text
+        if msg.name == "STATUSTEXT" and msg["severity"] <= _MAV_SEVERITY_WARNING:
+            self.text = str(msg["text"])
 
 
 def adapter_for(autopilot: int, timeouts: AdapterTimeouts = AdapterTimeouts()) -> AutopilotAdapter:
