@@ -179,6 +179,10 @@ class McapWriter:
         pos = index_start
         for cid in sorted(self._index):
             pairs = self._index[cid]
+            times = pairs[0::2]
+            if any(b < a for a, b in zip(times, times[1:])):  # out-of-order log times: index sorted
+                order = sorted(zip(times, pairs[1::2]), key=lambda p: p[0])
+                pairs = [v for pair in order for v in pair]
             n = len(pairs)
             rec = _record(OP_MESSAGE_INDEX, struct.pack(f"<HI{n}Q", cid, 8 * n, *pairs))
             index_offsets.append(struct.pack("<HQ", cid, pos))

@@ -193,3 +193,31 @@ def test_tf_has_the_formation_frame_at_the_centroid(synth_log):
     assert set(frames) == {"formation", "vehicle1", "vehicle2"}
     for axis in "xyz":
         assert frames["formation"][axis] == pytest.approx((frames["vehicle1"][axis] + frames["vehicle2"][axis]) / 2)
+
+
+def test_data_section_and_summary_crcs(synth_log):
+    import struct
+    import zlib
+
+    from mcap.records import DataEnd, Footer
+    from mcap.stream_reader import StreamReader
+
+    with open(synth_log.path, "rb") as f:
+        records = list(StreamReader(f, validate_crcs=True).records)  # checks chunk and data-section CRCs
+    data_end = next(r for r in records if isinstance(r, DataEnd))
+    footer = next(r for r in records if isinstance(r, Footer))
+    assert data_end.data_section_crc != 0
+    blob = open(synth_log.path, "rb").read()
+    footer_at = len(blob) - 8 - 29
+    assert blob[footer_at] == 0x02
+    assert zlib.crc32(blob[footer.summary_start:footer_at + 1 + 8 + 16]) == footer.summary_crc
+    assert struct.unpack_from("<I", blob, footer_at + 25)[0] == footer.summary_crc
+
+
+def test_message_indexes_are_sorted_even_for_out_of_order_log_times(tmp_path):
+    with FlightRecorder(tmp_path / "o.mcap", background_flush=False) as rec:
+        for t in (5, 3, 9, 1):
+            rec.record_log(10**18 + t, fx.LogLevel.INFO, str(t))
+    with open(tmp_path / "o.mcap", "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert [json.loads(m.data)["message"] for _, _, m in reader.iter_messages()] == ["1", "3", "5", "9"]
