@@ -141,18 +141,33 @@ def test_inversion_respects_tilt_and_thrust_limits():
     assert inv.limited.tolist() == [True, True, True, False]
 
 
-def test_mixer_kernel_matches_the_plant_mixer():
+def test_mixer_kernel_matches_the_plant_mixer_and_keeps_torque_priority_when_saturated():
     params = dynamics.PlantParams.from_airframes([OS4])
     rng = np.random.default_rng(11)
     hover = OS4.mass_kg * G
-    for _ in range(200):
-        u = np.array([rng.uniform(0.0, 2.5 * hover), *rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.05, 0.05)])
+    w_min, w_max = OS4.rotor_speed_min_radps, OS4.rotor_speed_max_radps
+    kl = OS4.thrust_coeff_n_s2 * OS4.arm_length_m
+    n_sat = n_rp_kept = 0
+    for _ in range(400):
+        u = np.array([rng.uniform(0.0, 2.2 * hover), *rng.uniform(-0.6, 0.6, 2), rng.uniform(-0.06, 0.06)])
         ref = dynamics.mix(u[None], params)
         cmd = np.empty(4)
-        sat = mix_one(*u, OS4.thrust_coeff_n_s2, OS4.arm_length_m, OS4.drag_coeff_nm_s2,
-                      OS4.rotor_speed_min_radps, OS4.rotor_speed_max_radps, cmd)
-        np.testing.assert_allclose(cmd, ref.rotor_cmd_radps[0], rtol=1e-12)
-        assert sat == bool(ref.saturated[0])
+        sat = mix_one(*u, OS4.thrust_coeff_n_s2, OS4.arm_length_m, OS4.drag_coeff_nm_s2, w_min, w_max, cmd)
+        assert np.all(cmd >= w_min - 1e-9) and np.all(cmd <= w_max + 1e-9)
+        if not ref.saturated[0]:
+            assert not sat
+            np.testing.assert_allclose(cmd, ref.rotor_cmd_radps[0], rtol=1e-12)
+            continue
+        assert sat
+        n_sat += 1
+        achieved = dynamics.inputs_from_rotor_sq((cmd**2)[None], params)[0]
+        # Roll/pitch demand that fits the rotor range is met exactly (thrust is given up instead).
+        b, c = u[1] / (2 * kl), u[2] / (2 * kl)
+        spread_rp = max(-c, b, c, -b) - min(-c, b, c, -b)
+        if spread_rp <= w_max**2 - w_min**2:
+            n_rp_kept += 1
+            np.testing.assert_allclose(achieved[1:3], u[1:3], rtol=1e-9, atol=1e-12)
+    assert n_sat > 50 and n_rp_kept > 20
 
 
 def test_command_filter_tracks_a_ramp_with_the_designed_lag():

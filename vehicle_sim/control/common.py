@@ -226,8 +226,15 @@ def mix_one(
     """SPEC §2 mixer for one vehicle: writes the 4 rotor speed commands, returns ``saturated``.
 
     Inverts ``U1 = k sum w^2``, ``U2 = k l (w2^2 - w4^2)``, ``U3 = k l (w3^2 -
-    w1^2)``, ``U4 = d (w1^2 - w2^2 + w3^2 - w4^2)`` and clips ``w_i^2`` to
-    ``[w_min^2, w_max^2]`` — the law of :func:`vehicle_sim.dynamics.mix`.
+    w1^2)``, ``U4 = d (w1^2 - w2^2 + w3^2 - w4^2)`` as
+    :func:`vehicle_sim.dynamics.mix` does. When a rotor would leave
+    ``[w_min^2, w_max^2]``, the torques keep priority over the collective
+    thrust, as flight controllers' mixers do: first the yaw torque is scaled
+    down until the roll/pitch/yaw spread fits the rotor range, then roll and
+    pitch (same factor for both), then all four ``w^2`` are shifted together
+    (collective thrust given up) into the range, and finally clipped. Without
+    saturation the result equals :func:`vehicle_sim.dynamics.mix`.
+    ``saturated`` is True whenever the demand was not met exactly.
     """
     a = u1 / (4.0 * kf)
     b = u2 / (2.0 * kf * arm)
@@ -235,24 +242,53 @@ def mix_one(
     e = u4 / (4.0 * kd)
     lo = w_min * w_min
     hi = w_max * w_max
-    sat = False
-    for j in range(4):
-        if j == 0:
-            w_sq = a - c + e
-        elif j == 1:
-            w_sq = a + b - e
-        elif j == 2:
-            w_sq = a + c + e
+    span = hi - lo
+    scaled = False
+    if _spread(b, c, e) > span:
+        scaled = True
+        if _spread(b, c, 0.0) > span:
+            # Not even roll/pitch fit: no yaw, roll and pitch scaled together (spread is 1-homogeneous).
+            scale = span / _spread(b, c, 0.0)
+            b *= scale
+            c *= scale
+            e = 0.0
         else:
-            w_sq = a - b - e
-        if w_sq < lo:
-            w_sq = lo
-            sat = True
-        elif w_sq > hi:
-            w_sq = hi
-            sat = True
-        cmd_out[j] = math.sqrt(w_sq)
-    return sat
+            # Largest share of the yaw torque that fits (spread is convex in it): bisection.
+            s_lo, s_hi = 0.0, 1.0
+            for _ in range(40):
+                s_mid = 0.5 * (s_lo + s_hi)
+                if _spread(b, c, s_mid * e) > span:
+                    s_hi = s_mid
+                else:
+                    s_lo = s_mid
+            e *= s_lo
+    w0 = a - c + e  # rotor 1, +x, clockwise
+    w1 = a + b - e  # rotor 2, +y, counter-clockwise
+    w2 = a + c + e  # rotor 3, -x, clockwise
+    w3 = a - b - e  # rotor 4, -y, counter-clockwise
+    top = max(max(w0, w1), max(w2, w3))
+    bottom = min(min(w0, w1), min(w2, w3))
+    shift = 0.0
+    if top > hi:
+        shift = hi - top  # give up collective thrust, keep the torques
+    elif bottom < lo:
+        shift = lo - bottom
+    saturated = scaled or shift != 0.0
+    cmd_out[0] = math.sqrt(min(hi, max(lo, w0 + shift)))
+    cmd_out[1] = math.sqrt(min(hi, max(lo, w1 + shift)))
+    cmd_out[2] = math.sqrt(min(hi, max(lo, w2 + shift)))
+    cmd_out[3] = math.sqrt(min(hi, max(lo, w3 + shift)))
+    return saturated
+
+
+@njit(cache=True)
+def _spread(b: float, c: float, e: float) -> float:
+    """max - min of the rotors' differential w^2 terms (-c + e, b - e, c + e, -b - e)."""
+    d0 = -c + e
+    d1 = b - e
+    d2 = c + e
+    d3 = -b - e
+    return max(max(d0, d1), max(d2, d3)) - min(min(d0, d1), min(d2, d3))
 
 
 def command_filter_coeffs(omega_radps: float, zeta: float, dt_s: float) -> np.ndarray:
