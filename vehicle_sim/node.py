@@ -94,6 +94,9 @@ log = logging.getLogger(__name__)
 SMOOTHER_GAIN_PER_S = 1.5
 """K of the position smoother, 1/s."""
 YAW_GAIN_PER_S = 2.0
+ACCEL_LIMIT_XY_MPS2 = 3.0
+"""Largest horizontal acceleration of the reference, m/s^2 (keeps it flyable for every airframe)."""
+ACCEL_LIMIT_Z_MPS2 = 2.0
 VELOCITY_LEASH_M = 2.0
 """Velocity-only axes: the integrated position reference stays within this of the true position."""
 SETPOINT_STREAM_MAX_GAP_S = 0.5
@@ -547,6 +550,14 @@ class VehicleNode:
 
     # ================================================================== reference smoother
     def _smooth(self, cmd: SetpointTarget, limits: tuple[float, float, float], dt: float) -> None:
+        """Advance the reference one position step toward ``cmd`` (module docstring, "Reference generation").
+
+        Position axes: desired velocity ``v_ff + min(K |e|, sqrt(a |e|)) sign(e)`` (stops without
+        overshoot under the acceleration limit); velocity axes: the commanded velocity; both
+        saturated at the speed limits, and the reference velocity changes at most
+        ``ACCEL_LIMIT`` per second, so the reference is always flyable. While the vehicle is on
+        the ground the horizontal reference stays where it is (vertical lift-off first).
+        """
         h_max, up_max, down_max = limits
         ref = self._ref
         actual_p = self.pos_ned()
@@ -556,34 +567,44 @@ class VehicleNode:
         acc_given = np.isfinite(cmd.acc_ned_mps2)
         ff_vel = np.where(vel_given, np.nan_to_num(cmd.vel_ned_mps), 0.0)
         ff_acc = np.where(acc_given, np.nan_to_num(cmd.acc_ned_mps2), 0.0)
-        v_des = np.zeros(3)
         err = np.where(pos_given, np.nan_to_num(cmd.pos_ned_m) - ref.pos, 0.0)
-        v_des = np.where(pos_given, ff_vel + SMOOTHER_GAIN_PER_S * err, v_des)
+        acc_lim = np.array([ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2])
+        approach = np.sign(err) * np.minimum(SMOOTHER_GAIN_PER_S * np.abs(err), np.sqrt(acc_lim * np.abs(err)))
         vel_only = ~pos_given & vel_given
-        v_des = np.where(vel_only, ff_vel, v_des)
         acc_only = ~pos_given & ~vel_given & acc_given
-        # Saturate: horizontal norm, vertical (NED z down) in [-up, +down].
+        v_des = np.where(pos_given, ff_vel + approach, np.where(vel_only, ff_vel, 0.0))
+        if self.landed or bool(self.batch.state.on_ground[self.index]):
+            v_des[:2] = 0.0
+            ref.pos[:2] = actual_p[:2]
+            ref.vel[:2] = 0.0
+        # Speed limits: horizontal norm, vertical (NED z down) in [-up, +down].
         hn = float(np.hypot(v_des[0], v_des[1]))
         if hn > h_max > 0.0:
             v_des[:2] *= h_max / hn
         v_des[2] = min(max(v_des[2], -up_max), down_max)
-        new_pos = ref.pos + v_des * dt
-        # Position axes must not overshoot their target within one step.
+        # Acceleration limit on the reference velocity.
+        dv = v_des - ref.vel
+        dvn = float(np.hypot(dv[0], dv[1]))
+        if dvn > ACCEL_LIMIT_XY_MPS2 * dt:
+            dv[:2] *= ACCEL_LIMIT_XY_MPS2 * dt / dvn
+        dv[2] = min(max(dv[2], -ACCEL_LIMIT_Z_MPS2 * dt), ACCEL_LIMIT_Z_MPS2 * dt)
+        vel = ref.vel + dv
+        new_pos = ref.pos + vel * dt
+        acc = np.where(acc_given, ff_acc, dv / dt)
         for i in range(3):
-            if pos_given[i]:
+            if pos_given[i] and not vel_given[i]:
                 target = cmd.pos_ned_m[i]
-                if (target - ref.pos[i]) * (target - new_pos[i]) < 0.0:
+                if (target - ref.pos[i]) * (target - new_pos[i]) < 0.0:  # never step past the target
                     new_pos[i] = target
-        # Velocity-only axes: keep the integrated reference on a leash around the true position.
-        for i in range(3):
-            if vel_only[i]:
+                    vel[i] = 0.0
+            if vel_only[i]:  # keep the integrated reference on a leash around the true position
                 new_pos[i] = min(max(new_pos[i], actual_p[i] - VELOCITY_LEASH_M), actual_p[i] + VELOCITY_LEASH_M)
             if acc_only[i]:
                 new_pos[i] = actual_p[i]
-                v_des[i] = actual_v[i]
+                vel[i] = actual_v[i]
         ref.pos = new_pos
-        ref.vel = v_des
-        ref.acc = ff_acc
+        ref.vel = vel
+        ref.acc = acc
         # Yaw.
         yaw_max = self.ap.motion_limits().yaw_rate_radps
         if math.isfinite(cmd.yaw_ned_rad):
@@ -795,7 +816,7 @@ class VehicleNode:
         frame = int(f["coordinate_frame"])
         alt_ref = self.ap.global_alt_frames().get(frame)
         if alt_ref is None:
-            self._refuse_setpoint(f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} unsupported")
+            self._refuse_setpoint(f"Setpoint: global frame {frame} unsupported")
             return
         if not self.origin_set:
             self._refuse_setpoint("Setpoint rejected: no position estimate")
@@ -904,7 +925,7 @@ class VehicleNode:
     def _on_timesync(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         if int(msg.fields["tc1"]) != 0:
             return  # a reply to someone else's request
-        ls.session.send(MessageSpec("TIMESYNC", {"tc1": int(self.t_s * 1e9), "ts1": int(msg.fields["ts1"]),
+        ls.session.send(MessageSpec("TIMESYNC", {"tc1": max(1, int(self.t_s * 1e9)), "ts1": int(msg.fields["ts1"]),
                                                  "target_system": msg.src_system,
                                                  "target_component": msg.src_component}))
 

@@ -223,11 +223,11 @@ class Px4(Autopilot):
     def interpret_local(self, sp: LocalSetpointFields, view: VehicleView) -> SetpointTarget | Refusal | None:
         frame = sp.frame
         if frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
-            return Refusal(MavResult.UNSUPPORTED, f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported")
+            return Refusal(MavResult.UNSUPPORTED, f"Offboard: frame {frame} unsupported")
         tm = sp.type_mask
         uses_acc = not (tm & TM.AX_IGNORE and tm & TM.AY_IGNORE and tm & TM.AZ_IGNORE)
         if uses_acc and tm & TM.FORCE_SET:
-            return Refusal(MavResult.UNSUPPORTED, "SET_POSITION_TARGET_LOCAL_NED force not supported")
+            return Refusal(MavResult.UNSUPPORTED, "Offboard: force setpoint unsupported")
         if (tm & 0x1FF) == 0x1FF and tm & TM.YAW_IGNORE and tm & TM.YAW_RATE_IGNORE:
             return None  # nothing commanded: PX4 publishes no offboard setpoint
         problem = validate_used_fields(sp, per_axis=True)

@@ -104,6 +104,7 @@ class Codec:
             name: tuple(f for f, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char")
             for name, cls in self._classes.items()
         }
+        self._fieldnames: dict[str, frozenset[str]] = {n: frozenset(c.fieldnames) for n, c in self._classes.items()}
         self._ids: dict[str, int] = {name: cls.id for name, cls in self._classes.items()}
         self._wall_time = wall_time
         self._key = signing_key
@@ -136,7 +137,9 @@ class Codec:
     def encode(self, spec: MessageSpec) -> bytes:
         """Wire bytes of one message; raises KeyError for an unknown name, TypeError/struct.error for bad fields."""
         cls = self._classes[spec.name]
-        values = dict(spec.fields)
+        known = self._fieldnames[spec.name]
+        # Extension fields this pymavlink version does not know are dropped (older dialect XML).
+        values = {k: v for k, v in spec.fields.items() if k in known}
         for name in self._char_fields[spec.name]:
             value = values.get(name)
             if isinstance(value, str):
