@@ -245,6 +245,9 @@ class FlightRecorder:
     ATTITUDE / LOCAL_POSITION_NED and the latest ATTITUDE_TARGET /
     POSITION_TARGET_LOCAL_NED, the live tracking errors on
     ``/vehicle<sysid>/tracking_error/{attitude,position}`` (for Foxglove plots).
+    ``live``: a :class:`gcs.recording.live.LiveView` (owned by the caller)
+    that also receives every non-MAVLink message, and the decoded MAVLink
+    ones if it was created with ``mavlink=True``.
     """
 
     def __init__(
@@ -258,6 +261,7 @@ class FlightRecorder:
         background_flush: bool = True,
         metadata: Mapping[str, str] | None = None,
         tracking_error_channels: bool = True,
+        live=None,
     ):
         if not flush_interval_s > 0.0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
@@ -271,6 +275,8 @@ class FlightRecorder:
         self._lock = threading.Lock()
         self._closed = False
         self._schemas: dict[str, int] = {}
+        self._schema_data: dict[str, bytes] = {}
+        self._live = live
         self._topics: dict[str, int] = {}
         self._mav_channels: dict[tuple[int, Direction, str], int] = {}
         self._encoders: dict[type, _MavlinkEncoder] = {}
@@ -297,6 +303,7 @@ class FlightRecorder:
             data = schema if isinstance(schema, bytes) else json.dumps(schema, separators=(",", ":")).encode()
             sid = self._writer.register_schema(name=name, encoding=JSON_SCHEMA_ENCODING, data=data)
             self._schemas[name] = sid
+            self._schema_data[name] = data
         return sid
 
     def _channel(self, topic: str, schema_name: str, schema: Mapping[str, Any] | bytes,
@@ -373,6 +380,9 @@ class FlightRecorder:
             self._maybe_flush()
         if self._track_errors and name in _TRACKED and dv == "rx":
             self._track(sysid, name, msg, t)
+        if decodable and self._live is not None and self._live.mavlink:
+            self._live.publish(mavlink_topic(sysid, direction, name), mavlink_schema_name(name),
+                               mavlink_json_schema_bytes(name), data, t)
 
     def _track(self, sysid: int, name: str, msg, t: int) -> None:
         """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1)."""
@@ -418,6 +428,8 @@ class FlightRecorder:
                 cid = self._channel(topic, schema_name, schema, {"sysid": str(sysid)})
             self._add(cid, t, data)
             self._n["other"] += 1
+        if self._live is not None:
+            self._live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
 
     def record_json(self, topic: str, schema_name: str, schema: Mapping[str, Any], payload: Mapping[str, Any],
                     log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:
@@ -439,6 +451,8 @@ class FlightRecorder:
             self._add(self._channel(topic, schema_name, schema, metadata), t, data)
             self._n["other"] += 1
             self._maybe_flush()
+        if self._live is not None:
+            self._live.publish(topic, schema_name, self._schema_data[schema_name], data, t, metadata)
         return True
 
     def record_foxglove(self, schema: FoxgloveSchema, topic: str, payload: Mapping[str, Any],
