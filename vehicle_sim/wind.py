@@ -87,10 +87,10 @@ does not depend on the order in which cells were visited. The realisation is
 a cascade of first-order lags whose states are in gust units, so a switch of
 cell leaves the gusts continuous.
 
-Per step the cost is a fixed handful of numpy calls over all vehicles: one
-noise draw and one batched ``(n, 1, 12) @ (n, 12, 17)`` product that yields
-the next state, the ENU gust (the gust-axes rotation is folded into the
-matrix), ``p, q, r`` and ``u, v, w``. No Python loop over vehicles; see
+Per step the cost is fixed and small: one noise draw for all vehicles and
+one compiled (numba) loop that applies each vehicle's exact ZOH step,
+packed to the ~40 non-zero coefficients of its block structure, and forms
+the ENU gust, ``p, q, r`` and ``u, v, w``. No Python loop over vehicles; see
 ``bench/wind.py`` for figures.
 
 The filter states start from their stationary distribution (discrete
@@ -112,6 +112,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
+from numba import njit
 
 FT_TO_M = 0.3048
 KT_TO_MPS = 1852.0 / 3600.0
@@ -238,12 +239,13 @@ def dryden_state_space(
     alt_m: np.ndarray,
     airspeed_mps: np.ndarray,
     intensity: TurbulenceIntensity,
-    rotor_span_m: float,
+    rotor_span_m: float | np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous state-space ``x' = A x + B n``, ``y = C x`` of the SPEC §4 filters.
 
     ``alt_m`` (n,) m (clipped to 10..1000 ft inside), ``airspeed_mps`` (n,) m/s,
-    used as given (no floor here, must be > 0). Returns ``A`` (n, 8, 8), ``B``
+    used as given (no floor here, must be > 0), ``rotor_span_m`` scalar or (n,)
+    m. Returns ``A`` (n, 8, 8), ``B``
     (n, 8, 4) for noise inputs ``(n_u, n_v, n_w, n_p)``, ``C`` (n, 6, 8) for
     outputs ``(u, v, w, p, q, r)`` in gust axes (m/s, rad/s). No feedthrough.
     """
@@ -252,7 +254,7 @@ def dryden_state_space(
 
 
 def _state_space_ft(
-    h_ft: np.ndarray, v_mps: np.ndarray, intensity: TurbulenceIntensity, span_m: float
+    h_ft: np.ndarray, v_mps: np.ndarray, intensity: TurbulenceIntensity, span_m: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sc = _scales_from_ft(h_ft, intensity)
     n = h_ft.shape[0]
@@ -392,6 +394,108 @@ def stationary_covariance(ad: np.ndarray, qd: np.ndarray, max_iter: int = 64) ->
     return 0.5 * (p + np.swapaxes(p, -1, -2))
 
 
+# Packed per-vehicle step coefficients (exact ZOH of the realisation in
+# _state_space_ft, exploiting its block structure): columns of the (n, 24) array.
+_P_U = 0  # ad_u, bd_u
+_P_V = 2  # Ad of the v -> r chain (a11, a21, a22, a31, a32, a33), then Bd (b1, b2, b3)
+_P_W = 11  # same for the w -> q chain
+_P_P = 20  # ad_p, bd_p
+_P_GAIN_R = 22  # r = gain_r (v - x3)
+_P_GAIN_Q = 23  # q = gain_q (w - x6)
+_N_PACKED = 24
+
+
+@njit(cache=True)
+def _step_kernel(state, noise, coef, mean_enu, cos_h, sin_h, rotate, heading_rad, yaw_rad, vel, pqr, uvw):
+    """One exact filter step for every vehicle, in place on ``state`` (n, 8).
+
+    Outputs at the end of the step: ``uvw`` on the gust axes, ``vel`` = mean +
+    gust in ENU (gust axes turned by the downwind heading, cos_h/sin_h),
+    ``pqr`` on the gust axes or, with ``rotate``, turned about the vertical by
+    ``heading - yaw`` into the near-level body frame.
+    """
+    sqrt3 = np.sqrt(3.0)
+    for i in range(state.shape[0]):
+        c = coef[i]
+        x0 = c[_P_U] * state[i, 0] + c[_P_U + 1] * noise[i, 0]
+        x7 = c[_P_P] * state[i, 7] + c[_P_P + 1] * noise[i, 3]
+        # v -> r chain (states 1..3, noise 1) and w -> q chain (states 4..6, noise 2).
+        a = state[i, 1]
+        b = state[i, 2]
+        d = state[i, 3]
+        nv = noise[i, 1]
+        x1 = c[_P_V] * a + c[_P_V + 6] * nv
+        x2 = c[_P_V + 1] * a + c[_P_V + 2] * b + c[_P_V + 7] * nv
+        x3 = c[_P_V + 3] * a + c[_P_V + 4] * b + c[_P_V + 5] * d + c[_P_V + 8] * nv
+        a = state[i, 4]
+        b = state[i, 5]
+        d = state[i, 6]
+        nw = noise[i, 2]
+        x4 = c[_P_W] * a + c[_P_W + 6] * nw
+        x5 = c[_P_W + 1] * a + c[_P_W + 2] * b + c[_P_W + 7] * nw
+        x6 = c[_P_W + 3] * a + c[_P_W + 4] * b + c[_P_W + 5] * d + c[_P_W + 8] * nw
+        state[i, 0] = x0
+        state[i, 1] = x1
+        state[i, 2] = x2
+        state[i, 3] = x3
+        state[i, 4] = x4
+        state[i, 5] = x5
+        state[i, 6] = x6
+        state[i, 7] = x7
+        u = x0
+        v = sqrt3 * x1 + (1.0 - sqrt3) * x2
+        w = sqrt3 * x4 + (1.0 - sqrt3) * x5
+        p = x7
+        q = c[_P_GAIN_Q] * (w - x6)
+        r = c[_P_GAIN_R] * (v - x3)
+        uvw[i, 0] = u
+        uvw[i, 1] = v
+        uvw[i, 2] = w
+        vel[i, 0] = mean_enu[0] + cos_h * u - sin_h * v
+        vel[i, 1] = mean_enu[1] + sin_h * u + cos_h * v
+        vel[i, 2] = mean_enu[2] + w
+        if rotate:
+            delta = heading_rad - yaw_rad[i]
+            cd = np.cos(delta)
+            sd = np.sin(delta)
+            pqr[i, 0] = cd * p - sd * q
+            pqr[i, 1] = sd * p + cd * q
+        else:
+            pqr[i, 0] = p
+            pqr[i, 1] = q
+        pqr[i, 2] = r
+
+
+def _pack(ad: np.ndarray, bd: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(k, 24) packed coefficients from dense ``Ad`` (k, 8, 8), ``Bd`` (k, 8, 4), ``C`` (k, 6, 8)."""
+    out = np.empty((ad.shape[0], _N_PACKED))
+    out[:, _P_U] = ad[:, 0, 0]
+    out[:, _P_U + 1] = bd[:, 0, 0]
+    for base, s0, j in ((_P_V, 1, 1), (_P_W, 4, 2)):
+        out[:, base] = ad[:, s0, s0]
+        out[:, base + 1] = ad[:, s0 + 1, s0]
+        out[:, base + 2] = ad[:, s0 + 1, s0 + 1]
+        out[:, base + 3] = ad[:, s0 + 2, s0]
+        out[:, base + 4] = ad[:, s0 + 2, s0 + 1]
+        out[:, base + 5] = ad[:, s0 + 2, s0 + 2]
+        out[:, base + 6 : base + 9] = bd[:, s0 : s0 + 3, j]
+    out[:, _P_P] = ad[:, 7, 7]
+    out[:, _P_P + 1] = bd[:, 7, 3]
+    out[:, _P_GAIN_R] = -c[:, 5, 3]
+    out[:, _P_GAIN_Q] = -c[:, 4, 6]
+    return out
+
+
+@njit(cache=True)
+def _airspeed_kernel(vel, mean_enu, out):
+    """out[i] = |vel[i] - mean_enu| (speed relative to the mean air mass)."""
+    for i in range(vel.shape[0]):
+        dx = vel[i, 0] - mean_enu[0]
+        dy = vel[i, 1] - mean_enu[1]
+        dz = vel[i, 2] - mean_enu[2]
+        out[i] = np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 @dataclass
 class WindSample:
     """Wind at each vehicle for one physics step."""
@@ -454,14 +558,13 @@ class DrydenWind:
         self._steps_to_check = 0
         self._noise_scale = float(np.sqrt(np.pi / dt_s))  # SPEC §4: samples of variance pi/dt
         self._state = np.zeros((self._n, _N_STATES))
-        # Per vehicle, one (12, 17) matrix G^T so that [x; noise]^T G^T =
-        # [x_next; gust_enu; pqr; uvw]^T at the end of the step, with
-        # G = [[Ad, Bd s], [R C_uvw [Ad, Bd s]], [C_pqr [Ad, Bd s]], [C_uvw [Ad, Bd s]]],
-        # s = sqrt(pi/dt): one batched row-vector product per step for all vehicles.
-        self._g_t = np.zeros((self._n, _N_STATES + _N_NOISE, _N_STATES + 9))
+        self._no_yaw = np.zeros(self._n)
+        # Per vehicle, the packed exact-ZOH step coefficients (noise scale included).
+        self._coef = np.zeros((self._n, _N_PACKED))
         self._keys = np.full(self._n, -1, dtype=np.int64)  # grid cell each vehicle is tuned for
-        self._cache_keys = np.empty(0, dtype=np.int64)  # sorted
-        self._cache_g_t = np.empty((0, _N_STATES + _N_NOISE, _N_STATES + 9))
+        self._cache_keys = np.empty(0, dtype=np.int64)  # sorted grid-cell keys
+        self._cache_slots = np.empty(0, dtype=np.int64)  # their rows in the store
+        self._cache_store = np.empty((64, _N_PACKED))
         self._retunes = 0
         self._cells_computed = 0
         self._needs_stationary_start = False
@@ -517,8 +620,12 @@ class DrydenWind:
 
         This is the ``V`` the Dryden filters expect (gusts excluded).
         """
-        rel = np.asarray(vel_enu_mps, dtype=float) - self._mean_enu
-        return np.sqrt(np.einsum("...i,...i->...", rel, rel))
+        vel = np.asarray(vel_enu_mps, dtype=float)
+        if vel.ndim != 2 or vel.shape[1] != 3:
+            raise ValueError(f"DrydenWind.airspeed_mps: expected (n, 3) velocities, got shape {vel.shape}")
+        out = np.empty(vel.shape[0])
+        _airspeed_kernel(vel, self._mean_enu, out)
+        return out
 
     def reconfigure(self, config: WindConfig) -> None:
         """Change mean wind and/or intensity live (e.g. from a parameter write).
@@ -559,26 +666,25 @@ class DrydenWind:
             self._steps_to_check = self._check_every
             self._check_retune(alt_m, airspeed_mps)
 
-        xn = np.empty((self._n, 1, _N_STATES + _N_NOISE))
-        xn[:, 0, :_N_STATES] = self._state
-        xn[:, 0, _N_STATES:] = self._rng.standard_normal((self._n, _N_NOISE))
-        out = np.matmul(xn, self._g_t)[:, 0, :]
-        self._state = out[:, :_N_STATES]
-        vel = out[:, _N_STATES : _N_STATES + 3] + self._mean_enu
-        pqr = out[:, _N_STATES + 3 : _N_STATES + 6]
-        if yaw_enu_rad is not None:
-            # Near-level body frame: rotate (p, q) about the vertical by heading(x_g) - yaw,
-            # as the complex product (p + i q) e^(i delta).
-            turn = np.exp(1j * (self._gust_heading_rad - np.asarray(yaw_enu_rad, dtype=float)))
-            turned = pqr[:, :2].copy().view(complex)[:, 0] * turn
-            body = np.empty((self._n, 3))
-            body[:, 0] = turned.real
-            body[:, 1] = turned.imag
-            body[:, 2] = pqr[:, 2]
-            pqr = body
-        return WindSample(
-            vel_enu_mps=vel, omega_gust_flu_radps=pqr, gust_uvw_mps=out[:, _N_STATES + 6 :]
+        noise = self._rng.standard_normal((self._n, _N_NOISE))
+        vel = np.empty((self._n, 3))
+        pqr = np.empty((self._n, 3))
+        uvw = np.empty((self._n, 3))
+        if yaw_enu_rad is None:
+            yaw = self._no_yaw
+        elif (
+            isinstance(yaw_enu_rad, np.ndarray)
+            and yaw_enu_rad.shape == (self._n,)
+            and yaw_enu_rad.dtype == np.float64
+        ):
+            yaw = yaw_enu_rad
+        else:
+            yaw = np.broadcast_to(np.asarray(yaw_enu_rad, dtype=float), (self._n,))
+        _step_kernel(
+            self._state, noise, self._coef, self._mean_enu, self._cos_h, self._sin_h,
+            yaw_enu_rad is not None, self._gust_heading_rad, yaw, vel, pqr, uvw,
         )
+        return WindSample(vel_enu_mps=vel, omega_gust_flu_radps=pqr, gust_uvw_mps=uvw)
 
     # ------------------------------------------------------------------ internals
     def _check_retune(self, alt_m: np.ndarray, airspeed_mps: np.ndarray) -> None:
@@ -599,7 +705,7 @@ class DrydenWind:
         changed = keys != self._keys
         if changed.any():
             idx = np.flatnonzero(changed)
-            self._g_t[idx] = self._lookup(keys[idx])
+            self._coef[idx] = self._lookup(keys[idx])
             self._keys[idx] = keys[idx]
             self._retunes += idx.size
         if self._needs_stationary_start:
@@ -618,7 +724,10 @@ class DrydenWind:
         return np.where(valid, h_ft, nan), np.where(valid, v_mps, nan), self._spans_m[span_id]
 
     def _lookup(self, keys: np.ndarray) -> np.ndarray:
-        """(k, 12, 17) step matrices of grid cells ``keys``, discretising the missing ones."""
+        """(k, 24) packed step coefficients of grid cells ``keys``, discretising the missing ones.
+
+        The cache is an append-only store of matrices plus a sorted key -> slot index.
+        """
         uniq, inverse = np.unique(keys, return_inverse=True)
         pos = np.searchsorted(self._cache_keys, uniq)
         hit = pos < self._cache_keys.size
@@ -627,29 +736,35 @@ class DrydenWind:
             missing = uniq[~hit]
             g_new = self._discretise_cells(missing)
             self._cells_computed += missing.size
-            if self._cache_keys.size + missing.size > _CACHE_MAX_CELLS:
-                self._cache_keys = np.empty(0, dtype=np.int64)
-                self._cache_g_t = self._cache_g_t[:0]
+            used = self._cache_keys.size
+            if used + missing.size > _CACHE_MAX_CELLS:  # forget everything, keep it bounded
+                self._cache_keys = self._cache_keys[:0]
+                self._cache_slots = self._cache_slots[:0]
+                used = 0
+            if used + missing.size > self._cache_store.shape[0]:
+                grown = np.empty((max(2 * self._cache_store.shape[0], used + missing.size),
+                                  *self._cache_store.shape[1:]))
+                grown[:used] = self._cache_store[:used]
+                self._cache_store = grown
+            self._cache_store[used : used + missing.size] = g_new
             all_keys = np.concatenate((self._cache_keys, missing))
+            all_slots = np.concatenate((self._cache_slots, np.arange(used, used + missing.size)))
             order = np.argsort(all_keys)
             self._cache_keys = all_keys[order]
-            self._cache_g_t = np.concatenate((self._cache_g_t, g_new))[order]
+            self._cache_slots = all_slots[order]
             pos = np.searchsorted(self._cache_keys, uniq)
-        return self._cache_g_t[pos][inverse.reshape(-1)]
+        return self._cache_store[self._cache_slots[pos][inverse.reshape(-1)]]
 
-    def _discretise_cells(self, keys: np.ndarray) -> np.ndarray:
-        """Exact ZOH step matrices G^T (k, 12, 17) for grid cells ``keys``."""
+    def _dense_cells(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact ZOH ``Ad`` (k, 8, 8), ``Bd`` (k, 8, 4) (noise scale included), ``C`` (k, 6, 8)."""
         h_ft, v_mps, span_m = self._cell_values(keys)
         a, b, c = _state_space_ft(h_ft, v_mps, self._config.intensity, span_m)
         ad, bd = _zoh_dryden(a, b, self._dt_s)
-        step_map = np.concatenate((ad, bd * self._noise_scale), axis=2)  # (k, 8, 12)
-        out_map = c @ step_map  # (k, 6, 12): (u, v, w, p, q, r) at the end of the step
-        g = np.empty((keys.size, _N_STATES + 9, _N_STATES + _N_NOISE))
-        g[:, :_N_STATES] = step_map
-        g[:, _N_STATES : _N_STATES + 3] = self._rot_gust_to_enu @ out_map[:, :3]
-        g[:, _N_STATES + 3 : _N_STATES + 6] = out_map[:, 3:]
-        g[:, _N_STATES + 6 :] = out_map[:, :3]
-        return np.swapaxes(g, -1, -2)
+        return ad, bd * self._noise_scale, c
+
+    def _discretise_cells(self, keys: np.ndarray) -> np.ndarray:
+        """(k, 24) packed step coefficients for grid cells ``keys``."""
+        return _pack(*self._dense_cells(keys))
 
     def _apply_config(self, config: WindConfig, *, initialise: bool) -> None:
         self._mean_enu = config.mean_wind_enu_mps
@@ -659,16 +774,16 @@ class DrydenWind:
         else:
             self._gust_heading_rad = 0.0  # east when there is no mean wind
         ch, sh = np.cos(self._gust_heading_rad), np.sin(self._gust_heading_rad)
-        # Columns: x_g (downwind), y_g = z x x_g (left), z_g (up), in ENU.
-        self._rot_gust_to_enu = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])
+        # Gust axes in ENU: x_g = (ch, sh, 0) downwind, y_g = z x x_g = (-sh, ch, 0) left, z up.
+        self._cos_h, self._sin_h = float(ch), float(sh)
         self._off = config.intensity is TurbulenceIntensity.NONE
         self._n_speed = (
             int(np.ceil(np.log(AIRSPEED_GRID_MAX_MPS / config.airspeed_floor_mps) / self._log_step)) + 1
         )
         # The cached matrices depend on intensity, direction and floor: start afresh,
         # every vehicle picks its cell on the next step.
-        self._cache_keys = np.empty(0, dtype=np.int64)
-        self._cache_g_t = self._cache_g_t[:0]
+        self._cache_keys = self._cache_keys[:0]
+        self._cache_slots = self._cache_slots[:0]
         self._keys[:] = -1
         self._steps_to_check = 0
         if self._off:
@@ -678,12 +793,10 @@ class DrydenWind:
 
     def _stationary_start(self) -> None:
         """Draw every vehicle's state from the stationary distribution of its current filter."""
-        g = np.swapaxes(self._g_t, -1, -2)
-        ad = g[:, :_N_STATES, :_N_STATES]
-        bd = g[:, :_N_STATES, _N_STATES:]
+        ad, bd, _ = self._dense_cells(self._keys)
         cov = stationary_covariance(ad, bd @ np.swapaxes(bd, -1, -2))
         evals, evecs = np.linalg.eigh(cov)
         root = evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :]
         z = self._rng.standard_normal((self._n, _N_STATES))
-        self._state = np.matmul(root, z[:, :, None])[:, :, 0]
+        self._state = np.ascontiguousarray(np.matmul(root, z[:, :, None])[:, :, 0])
         self._needs_stationary_start = False

@@ -7,6 +7,8 @@ from the module), so a wrong constant or an unscaled noise in
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from scipy import integrate, signal
@@ -209,6 +211,32 @@ def test_expm_and_zoh_match_scipy():
         ad_ref, bd_ref, *_ = signal.cont2discrete((a[i], b[i], c[i], np.zeros((6, 4))), 0.004, "zoh")
         assert np.allclose(ad[i], ad_ref, rtol=1e-10, atol=1e-13)
         assert np.allclose(bd[i], bd_ref, rtol=1e-10, atol=1e-13)
+
+
+def test_step_is_the_exact_zoh_update_of_the_spec_filter():
+    """White box: one DrydenWind.step equals x+ = Ad x + Bd sqrt(pi/dt) n, y = C x+ (dense)."""
+    n, dt = 3, 0.004
+    cfg = WindConfig(MODERATE, 4.0, 120.0)
+    rng = np.random.default_rng(21)
+    wind = DrydenWind(cfg, n, dt, rng, np.array([0.3, 0.6, 0.6]))
+    alt, spd = np.array([3.0, 25.0, 400.0]), np.array([0.2, 4.0, 9.0])
+    wind.step(alt, spd)  # tunes and draws the stationary start
+    x0 = wind._state.copy()
+    noise = copy.deepcopy(rng).standard_normal((n, 4))
+    sample = wind.step(alt, spd, np.array([0.1, -2.0, 3.0]))
+    a, b, c = dryden_state_space(wind.tuned_alt_ft * FT, wind.tuned_airspeed_mps, MODERATE, np.array([0.3, 0.6, 0.6]))
+    ad, bd = zoh_discretise(a, b, dt)
+    x1 = np.einsum("nij,nj->ni", ad, x0) + np.einsum("nij,nj->ni", bd, noise) * np.sqrt(np.pi / dt)
+    y = np.einsum("nij,nj->ni", c, x1)
+    assert np.allclose(wind._state, x1, rtol=1e-10, atol=1e-12)
+    assert np.allclose(sample.gust_uvw_mps, y[:, :3], rtol=1e-10, atol=1e-12)
+    heading = np.arctan2(*cfg.mean_wind_enu_mps[1::-1])
+    rot = np.array([[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]])
+    assert np.allclose(sample.vel_enu_mps[:, :2] - cfg.mean_wind_enu_mps[:2], y[:, :2] @ rot.T, atol=1e-12)
+    delta = heading - np.array([0.1, -2.0, 3.0])
+    p_body = np.cos(delta) * y[:, 3] - np.sin(delta) * y[:, 4]
+    q_body = np.sin(delta) * y[:, 3] + np.cos(delta) * y[:, 4]
+    assert np.allclose(sample.omega_gust_flu_radps, np.column_stack([p_body, q_body, y[:, 5]]), atol=1e-12)
 
 
 # ---------------------------------------------------------------- Monte Carlo statistics
