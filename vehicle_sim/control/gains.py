@@ -109,15 +109,17 @@ class PIDLoopGains:
     kd: float
 
 
-def pid_gains_from_bandwidth(omega_n: float, zeta: float, omega_i: float) -> PIDLoopGains:
-    """Classical PID tuning of a double integrator.
+def pid_gains_from_ib(loop: IBLoopGains) -> PIDLoopGains:
+    """PID gains with the same nominal closed-loop poles as an IB loop.
 
-    The PD part gives a second-order loop with natural frequency ``omega_n``
-    (rad/s) and damping ``zeta``; the integral acts slowly, ``ki = kp
-    omega_i`` with ``omega_i`` well below ``omega_n``.
+    Expanding the IB law with ``e2 = c1 e1 + e1_dot + lam chi`` gives
+    ``v = (1 + lam + c1 c2) e1 + (c1 + c2) e1_dot + lam c2 chi + eta_d_ddot``:
+    a PID with ``kp = 1 + lam + c1 c2``, ``kd = c1 + c2``, ``ki = lam c2`` plus
+    feed-forward. On a double integrator both have the characteristic
+    polynomial of SPEC §3.1; what the PID lacks is the feed-forward of the
+    desired angles' derivatives and the cancellation of the coupling terms.
     """
-    kp = omega_n * omega_n
-    return PIDLoopGains(kp=kp, ki=kp * omega_i, kd=2.0 * zeta * omega_n)
+    return PIDLoopGains(kp=1.0 + loop.lam + loop.c1 * loop.c2, ki=loop.lam * loop.c2, kd=loop.c1 + loop.c2)
 
 
 @dataclass(frozen=True)
@@ -163,11 +165,11 @@ class IBGains:
         return _loops_array((self.x, self.y, self.z))
 
 
-# PID baseline defaults: same bandwidth class as the IB loops, classical
-# damping and a slow integrator (docs/gains.md).
-_PID_ATT = pid_gains_from_bandwidth(omega_n=12.0, zeta=0.8, omega_i=1.0)
-_PID_YAW = pid_gains_from_bandwidth(omega_n=6.0, zeta=0.8, omega_i=0.5)
-_PID_POS = pid_gains_from_bandwidth(omega_n=2.5, zeta=0.9, omega_i=0.3)
+# PID baseline defaults: the PID with IB's nominal poles (docs/gains.md), so the
+# comparison isolates what IB adds (feed-forward and exact cancellation).
+_PID_ATT = pid_gains_from_ib(ib_gains_from_poles(ATTITUDE_POLES_RADPS))
+_PID_YAW = pid_gains_from_ib(ib_gains_from_poles(YAW_POLES_RADPS))
+_PID_POS = pid_gains_from_ib(ib_gains_from_poles(POSITION_POLES_RADPS))
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,15 @@ PID"):
 * the attitude loop acts on the raw desired angles with the derivative on
   the measured Euler rates: no ``eta_d_dot`` / ``eta_d_ddot`` feed-forward,
   no cancellation of the rigid-body and gyroscopic coupling;
-* its gains are tuned the classical way (PD for a damping ratio, slow
-  integral, :func:`~vehicle_sim.control.gains.pid_gains_from_bandwidth`).
+* its default gains are not detuned: they give the same nominal closed-loop
+  poles as IB's pole placement
+  (:func:`~vehicle_sim.control.gains.pid_gains_from_ib`), so a comparison
+  isolates what IB's structure adds.
 
 The position PID uses the reference velocity (derivative of the error) and
-acceleration feed-forward, as any reasonable autopilot does: a fair baseline,
-not a handicapped one.
+acceleration feed-forward, as any reasonable autopilot does: with the default
+gains it is algebraically the IB position law, so the two controllers differ
+only in the attitude loop. A fair baseline, not a handicapped one.
 
 Attitude, per axis::
 
