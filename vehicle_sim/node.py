@@ -132,6 +132,31 @@ class RtlPhase(Enum):
     LAND = "land"
 
 
+@dataclass(frozen=True)
+class _Snapshot:
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
+    roll_frd: float
+    pitch_frd: float
+    yaw_ned: float
+    rates_frd: tuple[float, float, float]
+
+
+def _wrap(angle_rad: float) -> float:
+    """Wrap to (-pi, pi]."""
+    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
+
+
+def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
+    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), scalar maths."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = [cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
+         sy * cp * cr - cy * sp * sr]
+    return q if q[0] >= 0.0 else [-v for v in q]
+
+
 @dataclass
 class _RefState:
     """Smoother state in local NED."""
@@ -163,6 +188,8 @@ class VehicleNode:
         self.compid = config.compid
         self._boot_t_s = batch.t_s
         self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
+        self._snapshot: _Snapshot | None = None
+        self._snapshot_step = -1
         self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
                        for s in sessions]
         self._add_sim_params()
@@ -229,16 +256,43 @@ class VehicleNode:
         """Simulated seconds since this node booted."""
         return self.batch.t_s - self._boot_t_s
 
+    def _snap(self) -> _Snapshot:
+        """True state of this vehicle in MAVLink frames, computed once per physics step (scalar maths)."""
+        step = self.batch.step_count
+        if self._snapshot is not None and self._snapshot_step == step:
+            return self._snapshot
+        st = self.batch.state
+        i = self.index
+        pe = st.pos_enu_m[i]
+        ve = st.vel_enu_mps[i]
+        sp = self._spawn_enu
+        w, x, y, z = (float(v) for v in st.quat_wxyz[i])
+        # ZYX Euler of the FLU body in ENU, then SPEC §1: roll kept, pitch negated, yaw_ned = pi/2 - yaw_enu.
+        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+        yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        om = st.omega_flu_radps[i]
+        snap = _Snapshot(
+            pos_ned=np.array([pe[1] - sp[1], pe[0] - sp[0], sp[2] - pe[2]]),
+            vel_ned=np.array([ve[1], ve[0], -ve[2]]),
+            roll_frd=roll, pitch_frd=-pitch, yaw_ned=_wrap(math.pi / 2.0 - yaw_enu),
+            rates_frd=(float(om[0]), -float(om[1]), -float(om[2])),
+        )
+        self._snapshot = snap
+        self._snapshot_step = step
+        return snap
+
     def pos_ned(self) -> np.ndarray:
-        """(3,) true local NED position, m (relative to the spawn point)."""
-        return enu_to_ned(self.batch.state.pos_enu_m[self.index] - self._spawn_enu)
+        """(3,) true local NED position, m (relative to the spawn point). A fresh copy."""
+        return self._snap().pos_ned.copy()
 
     def vel_ned(self) -> np.ndarray:
-        return enu_to_ned(self.batch.state.vel_enu_mps[self.index])
+        """(3,) true NED velocity, m/s."""
+        return self._snap().vel_ned.copy()
 
     def yaw_ned(self) -> float:
-        _, _, yaw = euler_from_quat_wxyz(quat_enu_flu_to_ned_frd(self.batch.state.quat_wxyz[self.index]))
-        return float(yaw)
+        """True heading, rad from north, clockwise, (-pi, pi]."""
+        return self._snap().yaw_ned
 
     @property
     def landed(self) -> bool:
@@ -330,14 +384,22 @@ class VehicleNode:
             cmd, limits = self._behaviour_command()
             self._smooth(cmd, limits, dt)
         ref = self._ref
-        self.batch.set_reference(
-            self.index,
-            ned_to_enu(ref.pos) + self._spawn_enu,
-            ned_to_enu(ref.vel),
-            ned_to_enu(ref.acc),
-            float(yaw_enu_to_ned(ref.yaw)),
-            -ref.yaw_rate,
-        )
+        values = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, ref.yaw_rate)
+        if not all(math.isfinite(v) for v in values):  # cannot happen from validated inputs; never feed NaN
+            log.error("vehicle %d: non-finite reference %s; holding", self.sysid, values)
+            p = self.pos_ned()
+            self._ref = ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+        # Written in place (the Reference rows are the batch's documented mutable state; the checks
+        # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
+        out = self.batch.reference
+        i = self.index
+        sp = self._spawn_enu
+        p, v, a = ref.pos, ref.vel, ref.acc
+        out.pos_enu_m[i] = (p[1] + sp[0], p[0] + sp[1], sp[2] - p[2])
+        out.vel_enu_mps[i] = (v[1], v[0], -v[2])
+        out.acc_enu_mps2[i] = (a[1], a[0], -a[2])
+        out.yaw_enu_rad[i] = _wrap(math.pi / 2.0 - ref.yaw)
+        out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
     def _steps_per_position_update(self) -> int:
         rates = self.batch.rates
@@ -565,9 +627,9 @@ class VehicleNode:
         pos_given = np.isfinite(cmd.pos_ned_m)
         vel_given = np.isfinite(cmd.vel_ned_mps)
         acc_given = np.isfinite(cmd.acc_ned_mps2)
-        ff_vel = np.where(vel_given, np.nan_to_num(cmd.vel_ned_mps), 0.0)
-        ff_acc = np.where(acc_given, np.nan_to_num(cmd.acc_ned_mps2), 0.0)
-        err = np.where(pos_given, np.nan_to_num(cmd.pos_ned_m) - ref.pos, 0.0)
+        ff_vel = np.where(vel_given, cmd.vel_ned_mps, 0.0)
+        ff_acc = np.where(acc_given, cmd.acc_ned_mps2, 0.0)
+        err = np.where(pos_given, cmd.pos_ned_m - ref.pos, 0.0)
         acc_lim = np.array([ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2])
         approach = np.sign(err) * np.minimum(SMOOTHER_GAIN_PER_S * np.abs(err), np.sqrt(acc_lim * np.abs(err)))
         vel_only = ~pos_given & vel_given
@@ -1022,23 +1084,21 @@ class VehicleNode:
             "errors_count1": 0, "errors_count2": 0, "errors_count3": 0, "errors_count4": 0})
 
     def _msg_attitude(self) -> MessageSpec:
-        q_ned = quat_enu_flu_to_ned_frd(self.batch.state.quat_wxyz[self.index])
-        roll, pitch, yaw = euler_from_quat_wxyz(q_ned)
-        rates = flu_to_frd(self.batch.state.omega_flu_radps[self.index])
+        s = self._snap()
         return MessageSpec("ATTITUDE", {
-            "time_boot_ms": self._time_boot_ms(), "roll": float(roll), "pitch": float(pitch), "yaw": float(yaw),
-            "rollspeed": float(rates[0]), "pitchspeed": float(rates[1]), "yawspeed": float(rates[2])})
+            "time_boot_ms": self._time_boot_ms(), "roll": s.roll_frd, "pitch": s.pitch_frd, "yaw": s.yaw_ned,
+            "rollspeed": s.rates_frd[0], "pitchspeed": s.rates_frd[1], "yawspeed": s.rates_frd[2]})
 
     def _msg_attitude_target(self) -> MessageSpec:
-        r, p, y = self.batch.attitude_setpoint_rad[self.index]
-        q_ned = quat_enu_flu_to_ned_frd(quat_from_euler_wxyz(r, p, y))
+        r, p, y = (float(v) for v in self.batch.attitude_setpoint_rad[self.index])
+        q_ned = _quat_from_euler(r, -p, _wrap(math.pi / 2.0 - y))  # SPEC §1 FLU/ENU -> FRD/NED
         af = self.batch.airframes[self.index]
         thrust_max = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
         thrust = float(np.clip(self.batch.thrust_setpoint_n[self.index] / thrust_max, 0.0, 1.0))
         mask = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
                    | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
         return MessageSpec("ATTITUDE_TARGET", {
-            "time_boot_ms": self._time_boot_ms(), "type_mask": mask, "q": [float(v) for v in q_ned],
+            "time_boot_ms": self._time_boot_ms(), "type_mask": mask, "q": q_ned,
             "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
 
     def _msg_local_position(self) -> MessageSpec | None:

@@ -259,7 +259,7 @@ class ArduPilot(Autopilot):
             return SetpointLossAction.STOP_MOTION
         return SetpointLossAction.NONE
 
-    def motion_limits(self) -> MotionLimits:
+    def _motion_limits(self) -> MotionLimits:
         p = self.params
         cm = 0.01
         return MotionLimits(

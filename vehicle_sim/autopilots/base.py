@@ -358,8 +358,16 @@ class Autopilot(ABC):
         """What to do now given the last target (called every tick while external setpoints are in use)."""
 
     # ---------------------------------------------------------------- tunables
+    def motion_limits(self) -> MotionLimits:
+        """Speed limits from the current parameters (cached until a parameter changes)."""
+        cached = getattr(self, "_limits_cache", None)
+        if cached is None or cached[0] != self.params.version or cached[1] is not self.params:
+            cached = (self.params.version, self.params, self._motion_limits())
+            self._limits_cache = cached
+        return cached[2]
+
     @abstractmethod
-    def motion_limits(self) -> MotionLimits: ...
+    def _motion_limits(self) -> MotionLimits: ...
 
     @abstractmethod
     def prearm_text(self) -> str: ...

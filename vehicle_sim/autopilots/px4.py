@@ -269,7 +269,7 @@ class Px4(Autopilot):
         action = int(self.params.get("COM_OBL_RC_ACT"))
         return {3: SetpointLossAction.RTL, 4: SetpointLossAction.LAND}.get(action, SetpointLossAction.HOLD)
 
-    def motion_limits(self) -> MotionLimits:
+    def _motion_limits(self) -> MotionLimits:
         p = self.params
         return MotionLimits(
             horizontal_mps=p.get("MPC_XY_VEL_MAX"), cruise_mps=p.get("MPC_XY_CRUISE"),

@@ -23,6 +23,7 @@ timestamp follows the wall clock (10 us units since 2015-01-01 UTC).
 
 from __future__ import annotations
 
+import hashlib
 import math
 import struct
 import time
@@ -49,6 +50,31 @@ def _load_dialect(dialect: Dialect) -> ModuleType:
     else:
         from pymavlink.dialects.v20 import ardupilotmega as module
     return module
+
+
+_VERIFIED_CLASSES: dict[str, type] = {}
+
+
+def _verified_mavlink_class(module: ModuleType) -> type:
+    """The dialect's MAVLink parser, checking a signature *before* it updates the stream's timestamp.
+
+    pymavlink records a frame's timestamp for its stream before comparing the
+    signature, so one forged frame with a far-future timestamp would make every
+    later genuine frame of that stream look stale. Verifying first closes that.
+    """
+    cls = _VERIFIED_CLASSES.get(module.__name__)
+    if cls is None:
+        base = module.MAVLink
+
+        class VerifiedMAVLink(base):  # type: ignore[misc, valid-type]
+            def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 - pymavlink's names
+                digest = hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+                if digest != bytes(msgbuf[-6:]):
+                    return False
+                return super().check_signature(msgbuf, srcSystem, srcComponent)
+
+        cls = _VERIFIED_CLASSES[module.__name__] = VerifiedMAVLink
+    return cls
 
 
 @dataclass(frozen=True)
@@ -124,7 +150,7 @@ class Codec:
         return self._ids.get(name)
 
     def _new_mav(self, sysid: int, compid: int) -> Any:
-        mav = self._module.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        mav = _verified_mavlink_class(self._module)(None, srcSystem=sysid, srcComponent=compid)
         mav.robust_parsing = True
         if self._key is not None:
             allowed = {self._ids[n] for n in UNSIGNED_ALLOWED if n in self._ids}
@@ -174,6 +200,8 @@ class PeerDecoder:
         if self._codec.signing:
             mav.signing.timestamp = max(mav.signing.timestamp, self._codec._now_timestamp())
         out: list[Inbound] = []
+        if framed and mav.buf_len() > 0:
+            self._reset()
         try:
             msg = mav.parse_char(data)
             while msg is not None:

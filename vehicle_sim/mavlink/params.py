@@ -70,6 +70,8 @@ class ParamStore:
         self._index = {n: i for i, n in enumerate(self._names)}
         self._values: dict[str, float] = {d.name: self._coerce(d, d.default) for d in defs}
         self.encoding = encoding
+        self.version = 0
+        """Incremented on every change (lets readers cache derived values)."""
 
     def __len__(self) -> int:
         return len(self._names)
@@ -109,6 +111,7 @@ class ParamStore:
             raise ParamSetError(f"{name}: {v:g} outside [{d.min_value:g}, {d.max_value:g}]")
         old = self._values[name]
         self._values[name] = v
+        self.version += 1
         if d.on_set is not None:
             try:
                 d.on_set(v)

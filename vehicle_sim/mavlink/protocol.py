@@ -171,7 +171,7 @@ class MavProtocolCapability(IntFlag):
     SET_POSITION_TARGET_GLOBAL_INT = 256
     TERRAIN = 512
     MAVLINK2 = 8192
-    PARAM_ENCODE_C_CAST = 4096
+    PARAM_ENCODE_C_CAST = 131072
 
 
 class MavSysStatusSensor(IntFlag):
