@@ -30,8 +30,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from vehicle_sim import dynamics
@@ -41,9 +39,7 @@ from vehicle_sim.control.gains import IBGains, PIDGains, gains_to_params
 from vehicle_sim.control.gains import set_param as _set_param
 from vehicle_sim.control.kernels import ControllerBank, attitude_kernel, position_kernel
 from vehicle_sim.control.reference import Reference
-
-if TYPE_CHECKING:
-    from vehicle_sim.wind import WindConfig
+from vehicle_sim.wind import DrydenWind, TurbulenceIntensity, WindConfig
 
 
 class ControllerKind(Enum):
@@ -82,12 +78,21 @@ class VehicleBatch:
     """n simulated quadrotors with their onboard controllers, stepped together.
 
     ``airframe``: one :class:`Airframe` for all vehicles or one per vehicle.
-    ``controller``: one kind for all, or one per vehicle (a mixed batch runs
-    both controllers and selects per vehicle). ``wind``: None for calm air.
+    ``controller``: one kind for all, or one per vehicle (each vehicle runs
+    only its own). ``wind``: None for calm air (see :meth:`set_wind`).
     ``start_pos_enu_m`` (n, 3) defaults to the origin for every vehicle;
     each vehicle's ground plane is at its start height. Vehicles start at
     rest on the ground, disarmed, with a hold reference at the start point.
     ``rng`` is the only source of randomness (the wind's).
+
+    Read-only by convention, updated in place by :meth:`step` (one row per
+    vehicle): ``state`` (true :class:`~vehicle_sim.dynamics.PlantState`; the
+    object is reused every other step, ``state.copy()`` to keep one),
+    ``armed``, ``landed``, ``reference`` (what the position loop tracks),
+    ``attitude_setpoint_rad`` (n, 3) and ``thrust_setpoint_n`` (n,) (what the
+    position loop asks of the attitude loop, held between its runs),
+    ``torque_setpoint_nm`` (n, 3), ``rotor_cmd_radps`` (n, 4), ``saturated``
+    (n,) (mixer), ``wind_enu_mps`` (n, 3), ``omega_gust_flu_radps`` (n, 3).
     """
 
     def __init__(
@@ -152,14 +157,11 @@ class VehicleBatch:
         self._weight_n = self.params.mass_kg * self.params.gravity_mps2
         self._next_state = self.state.copy()
 
-        self._wind = None
+        self._rng = rng
+        self._wind: DrydenWind | None = None
+        self.wind_config = WindConfig()
         if wind is not None:
-            from vehicle_sim.wind import DrydenWind, TurbulenceIntensity
-
-            if wind.intensity is not TurbulenceIntensity.NONE or wind.mean_speed_mps > 0.0:
-                self._wind = DrydenWind(
-                    wind, n, self.dt_s, rng, np.array([a.rotor_span_m for a in airframes])
-                )
+            self.set_wind(wind)
 
     # ------------------------------------------------------------------ time
     @property
@@ -265,6 +267,25 @@ class VehicleBatch:
         ib, pid = _set_param(self._ib_gains[i], self._pid_gains[i], name, value)
         self.set_gains(i, ib=ib, pid=pid)
         return self.params_of(i)[name]
+
+    def set_wind(self, config: WindConfig) -> None:
+        """Change the wind for the whole batch, live (e.g. from a parameter write).
+
+        Calm air (no turbulence, no mean wind) before the first windy config
+        costs nothing; afterwards the gust states carry on (see
+        :meth:`DrydenWind.reconfigure`). Randomness comes from the batch's ``rng``.
+        """
+        calm = config.intensity is TurbulenceIntensity.NONE and config.mean_speed_mps == 0.0
+        if self._wind is None:
+            if not calm:
+                spans = np.array([a.rotor_span_m for a in self.airframes])
+                self._wind = DrydenWind(config, self.n, self.dt_s, self._rng, spans)
+        else:
+            self._wind.reconfigure(config)
+        if calm and self._wind is None:
+            self.wind_enu_mps[:] = 0.0
+            self.omega_gust_flu_radps[:] = 0.0
+        self.wind_config = config
 
     # ------------------------------------------------------------------ stepping
     def step(self, n_steps: int = 1) -> None:

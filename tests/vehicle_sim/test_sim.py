@@ -119,6 +119,19 @@ def test_same_seed_same_flight_other_seed_other_flight():
     assert np.abs(a[-1, :, :3] - c[-1, :, :3]).max() > 1e-4
 
 
+def test_wind_can_be_switched_on_live_and_gusts_move_a_hovering_vehicle():
+    vb = hovering_batch()
+    vb.step(500)
+    assert np.all(vb.wind_enu_mps == 0.0)
+    calm_pos = vb.state.pos_enu_m.copy()
+    vb.set_wind(MODERATE)
+    vb.step(1000)
+    mean = MODERATE.mean_wind_enu_mps
+    assert np.linalg.norm(vb.wind_enu_mps[0] - mean) > 1e-3  # gusts on top of the mean
+    assert np.linalg.norm(vb.state.pos_enu_m - calm_pos) > 1e-3  # and they push the vehicle
+    assert np.linalg.norm(vb.state.pos_enu_m - calm_pos) < 0.5  # which the controller holds
+
+
 # ---------------------------------------------------------------- arming, ground, landed
 
 
