@@ -4,3 +4,7 @@ Edge package of the ground station: it writes and reads files and handles
 pymavlink message objects; the report's numerical core
 (:mod:`gcs.recording.report`) works on plain numpy arrays.
 """
+
+from gcs.recording.recorder import Direction, FlightRecorder, LinkCounts, RecorderCounts
+
+__all__ = ["Direction", "FlightRecorder", "LinkCounts", "RecorderCounts"]

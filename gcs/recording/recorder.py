@@ -37,7 +37,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -64,6 +64,9 @@ from gcs.recording.schemas import (
     mavlink_json_schema_bytes,
     mavlink_schema_name,
 )
+
+if TYPE_CHECKING:
+    from gcs.recording.live import LiveView
 
 _log = logging.getLogger(__name__)
 
@@ -261,7 +264,7 @@ class FlightRecorder:
         background_flush: bool = True,
         metadata: Mapping[str, str] | None = None,
         tracking_error_channels: bool = True,
-        live=None,
+        live: LiveView | None = None,
     ):
         if not flush_interval_s > 0.0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")

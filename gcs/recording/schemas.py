@@ -188,20 +188,21 @@ COORDINATOR_STATE_SCHEMA: dict[str, Any] = {
     "properties": {
         "timestamp": _TIME,
         "stage": {"type": "string", "description": "mission/coordinator stage name"},
-        "k_coord": {"type": ["number", "null"], "description": "coordination gain k_coord"},
+        "k_coord": {"type": ["number", "null"], "description": "coordination spring coefficient k_coord, N/m"},
         "vehicles": {
             "type": "array",
             "items": {
                 "type": "object",
                 "properties": {
                     "sysid": {"type": "integer", "minimum": 0, "maximum": 255},
-                    "d_c_m": {"type": ["number", "null"], "description": "coordination error d_c, m"},
+                    "d_c_m": {"type": ["number", "null"],
+                              "description": "coordination spring rest length d_c in use (SPEC §5), m"},
                 },
                 "required": ["sysid", "d_c_m"],
                 "additionalProperties": False,
             },
         },
-        "max_d_c_m": {"type": ["number", "null"], "description": "max over vehicles of d_c, m"},
+        "max_d_c_m": {"type": ["number", "null"], "description": "largest d_c over the vehicles, m"},
     },
     "required": ["timestamp", "stage", "k_coord", "vehicles", "max_d_c_m"],
     "additionalProperties": False,

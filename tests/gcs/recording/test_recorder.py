@@ -146,7 +146,6 @@ def test_flush_timer_closes_chunks_with_injected_clock(tmp_path):
 
 
 def test_undecodable_and_unpacked_messages_are_counted(tmp_path):
-    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     with FlightRecorder(tmp_path / "u.mcap", background_flush=False) as rec:
         bad = mav.MAVLink_bad_data(bytearray(b"\xfd\x01\x02"), "bad")
         rec.record_mavlink(Direction.RX, 1, bad, 10**18)
