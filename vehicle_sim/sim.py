@@ -196,13 +196,22 @@ class VehicleBatch:
         return tuple(self._pid_gains)
 
     # ------------------------------------------------------------------ commands
+    def _indices(self, index) -> np.ndarray:
+        """Vehicle index (int or int sequence) -> int array; IndexError if out of range."""
+        idx = np.atleast_1d(np.asarray(index))
+        if idx.dtype == bool or not np.issubdtype(idx.dtype, np.integer):
+            raise TypeError(f"vehicle index must be an int or int array, got {index!r}")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise IndexError(f"vehicle index {index!r} out of range for n = {self.n}")
+        return idx.astype(np.intp)
+
     def set_armed(self, index, armed: bool) -> None:
         """Arm or disarm vehicles ``index`` (int or int array).
 
         Either way their integrators and command filters restart from the
         current attitude. Disarmed rotors are commanded 0.
         """
-        idx = np.atleast_1d(np.asarray(index, dtype=int))
+        idx = self._indices(index)
         self.armed[idx] = bool(armed)
         self._bank.reset(idx, euler_from_quat(np.ascontiguousarray(self.state.quat_wxyz[idx])))
         self.saturated[idx] = False
@@ -226,7 +235,7 @@ class VehicleBatch:
         vehicles ((3,) or (k, 3) vectors, scalar or (k,) yaw). Raises
         ValueError (and changes nothing) if any value is not finite.
         """
-        idx = np.atleast_1d(np.asarray(index, dtype=int))
+        idx = self._indices(index)
         k = idx.shape[0]
         pos = np.broadcast_to(np.asarray(pos_enu_m, dtype=float), (k, 3))
         vel = np.broadcast_to(np.asarray(vel_enu_mps, dtype=float), (k, 3))
