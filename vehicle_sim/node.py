@@ -230,7 +230,6 @@ class VehicleNode:
             "HOME_POSITION": self._msg_home_position,
             "GPS_GLOBAL_ORIGIN": self._msg_gps_global_origin,
             "AUTOPILOT_VERSION": self._msg_autopilot_version,
-            "PROTOCOL_VERSION": self._msg_protocol_version,
         }
         self._handlers: dict[str, Callable[[Inbound, _LinkState, Peer], None]] = {
             "COMMAND_LONG": self._on_command_long,
@@ -722,7 +721,6 @@ class VehicleNode:
             MavCmd.GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             MavCmd.REQUEST_MESSAGE: self._cmd_request_message,
             MavCmd.REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
-            MavCmd.REQUEST_PROTOCOL_VERSION: self._cmd_request_protocol_version,
         }.get(cmd)
         if handler is None:
             self._ack(ls, msg, command, MavResult.UNSUPPORTED)
@@ -864,9 +862,6 @@ class VehicleNode:
 
     def _cmd_request_capabilities(self, p, _frame, _ls):
         return MavResult.ACCEPTED, "", self._msg_autopilot_version()
-
-    def _cmd_request_protocol_version(self, p, _frame, _ls):
-        return MavResult.ACCEPTED, "", self._msg_protocol_version()
 
     # ================================================================== setpoints
     def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
@@ -1180,10 +1175,6 @@ class VehicleNode:
             "flight_custom_version": list(ident.git_hash), "middleware_custom_version": [0] * 8,
             "os_custom_version": [0] * 8, "vendor_id": ident.vendor_id, "product_id": ident.product_id,
             "uid": 0x5349_4D00_0000_0000 | self.sysid, "uid2": [0] * 18})
-
-    def _msg_protocol_version(self) -> MessageSpec:
-        return MessageSpec("PROTOCOL_VERSION", {"version": 200, "min_version": 100, "max_version": 200,
-                                                "spec_version_hash": [0] * 8, "library_version_hash": [0] * 8})
 
 
 def _clip_i16(value: float) -> int:

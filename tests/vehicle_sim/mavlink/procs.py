@@ -1,0 +1,86 @@
+"""Helpers for end-to-end tests: start ``vehicle-sim run`` processes and talk to them over loopback UDP."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+from pymavlink import mavutil
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def vehicle_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "vehicle_sim", "run", *args]
+
+
+@contextlib.contextmanager
+def vehicle(*args: str, stderr=subprocess.DEVNULL) -> Iterator[subprocess.Popen]:
+    """Run ``vehicle-sim run ARGS`` for the duration of the block; always stopped (SIGTERM, then SIGKILL)."""
+    proc = subprocess.Popen(vehicle_cmd(*args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr,
+                            start_new_session=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+
+
+class Gcs:
+    """A pymavlink ground station listening on a free loopback port (the vehicle sends to it)."""
+
+    def __init__(self, dialect: str = "common", **kw) -> None:
+        self.port = free_udp_port()
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=255,
+                                               source_component=190, dialect=dialect, **kw)
+
+    @property
+    def mav(self):
+        return self.conn.mav
+
+    def url(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def wait(self, type_: str | list[str], timeout_s: float = 10.0, cond=None):
+        """First message of ``type_`` (satisfying ``cond``) within ``timeout_s`` wall seconds, else None."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.conn.recv_match(type=type_, blocking=True, timeout=min(left, 0.5))
+            if msg is not None and (cond is None or cond(msg)):
+                return msg
+        return None
+
+    def command(self, sysid: int, cmd: int, *params: float, timeout_s: float = 5.0):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(sysid, 1, cmd, 0, *p)
+        return self.wait("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd and m.get_srcSystem() == sysid)
+
+    def command_until_accepted(self, sysid: int, cmd: int, *params: float, attempts: int = 30,
+                               pause_s: float = 0.3) -> bool:
+        for _ in range(attempts):
+            ack = self.command(sysid, cmd, *params)
+            if ack is not None and ack.result == 0:
+                return True
+            time.sleep(pause_s)
+        return False
+
+    def close(self) -> None:
+        self.conn.close()
