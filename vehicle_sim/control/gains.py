@@ -19,7 +19,8 @@ polynomial ``s^3 + a2 s^2 + a1 s + a0``, ``c1 = a2 - c2`` and
 
 whose real roots in ``(0, a2)`` all give the same poles; we take the one
 with ``c1`` closest to ``c2`` (for a triple pole there is only one). The
-thesis publishes no gains; ours are in ``docs/gains.md``.
+thesis publishes no gains; ours, and why, are in ``docs/gains.md``. The PID
+baseline's defaults have the same nominal poles (:func:`pid_gains_from_ib`).
 
 Parameter names
 ---------------
@@ -38,7 +39,7 @@ weight and of the maximum rotor thrust).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -156,14 +157,6 @@ class IBGains:
     """Damping of that filter (1: critically damped, no overshoot)."""
     limits: ControlLimits = ControlLimits()
 
-    def attitude_array(self) -> np.ndarray:
-        """(3, 3): rows c1, c2, lam; columns roll, pitch, yaw."""
-        return _loops_array((self.roll, self.pitch, self.yaw))
-
-    def position_array(self) -> np.ndarray:
-        """(3, 3): rows c1, c2, lam; columns x, y, z."""
-        return _loops_array((self.x, self.y, self.z))
-
 
 # PID baseline defaults: the PID with IB's nominal poles (docs/gains.md), so the
 # comparison isolates what IB adds (feed-forward and exact cancellation).
@@ -183,18 +176,6 @@ class PIDGains:
     y: PIDLoopGains = _PID_POS
     z: PIDLoopGains = _PID_POS
     limits: ControlLimits = ControlLimits()
-
-    def attitude_array(self) -> np.ndarray:
-        """(3, 3): rows kp, ki, kd; columns roll, pitch, yaw."""
-        return _loops_array((self.roll, self.pitch, self.yaw))
-
-    def position_array(self) -> np.ndarray:
-        """(3, 3): rows kp, ki, kd; columns x, y, z."""
-        return _loops_array((self.x, self.y, self.z))
-
-
-def _loops_array(loops) -> np.ndarray:
-    return np.array([[getattr(loop, f.name) for loop in loops] for f in fields(loops[0])], dtype=float)
 
 
 # ---------------------------------------------------------------- parameter names
@@ -230,8 +211,6 @@ IB_PARAMS: dict[str, tuple[str, str]] = _ib_param_map()
 """IB parameter name -> (loop attribute or "" for the gain set itself, field)."""
 PID_PARAMS: dict[str, tuple[str, str]] = _pid_param_map()
 LIMIT_PARAMS: tuple[str, ...] = tuple(_LIMIT_PARAMS)
-
-assert all(len(name) <= 16 for name in (*IB_PARAMS, *PID_PARAMS, *_LIMIT_PARAMS))
 
 
 def gains_to_params(ib: IBGains, pid: PIDGains) -> dict[str, float]:
