@@ -11,12 +11,14 @@
   run, the position controller runs first and the attitude controller uses
   its new setpoint.
 
-Everything is vectorised over the vehicle axis; the only Python loop in
-:meth:`step` is over time.
+Everything is batched over the vehicle axis: the controllers are compiled
+per-vehicle kernels looped over all vehicles in one call
+(:mod:`vehicle_sim.control.kernels`), the plant likewise; the only Python
+loop in :meth:`step` is over time.
 
-Arming: a disarmed vehicle's rotors are commanded to 0 (the plant clips to the
-airframe's idle speed), its integrators and command filter are reset, and on
-the ground it stays there. Integrators also hold while a vehicle rests on the
+Arming: a disarmed vehicle's rotors are commanded to 0 (``dynamics.step_rk4``
+clips commands to the airframe's idle speed), its integrators and command
+filter are reset, and on the ground it stays there. Integrators also hold while a vehicle rests on the
 ground or its mixer saturates (anti-windup).
 
 The reference (:attr:`VehicleBatch.reference`), the attitude setpoint and the
@@ -30,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+
 import numpy as np
 
 from vehicle_sim import dynamics
