@@ -28,7 +28,9 @@ class Reference:
     yaw_enu_rad: np.ndarray
     """(n,) desired yaw, ENU (from east, counter-clockwise), rad."""
     yaw_rate_enu_radps: np.ndarray
-    """(n,) desired yaw rate, rad/s."""
+    """(n,) desired yaw rate, rad/s. Kept for telemetry (the target echo); the
+    controllers take the yaw rate from their command filter on ``yaw_enu_rad``,
+    so a yaw-rate setpoint must be integrated into ``yaw_enu_rad`` by the caller."""
 
     @classmethod
     def hold(cls, pos_enu_m: np.ndarray, yaw_enu_rad: np.ndarray | float = 0.0) -> Reference:
