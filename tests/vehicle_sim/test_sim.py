@@ -82,6 +82,16 @@ def test_ib_tracks_quintic_climb_and_circle_to_millimetres_without_wind():
     assert not vb.landed[0]
 
 
+@pytest.mark.parametrize("airframe", ["x500", "crazyflie"])
+def test_default_gains_fly_the_other_shipped_airframes_too(airframe):
+    """Gains act on accelerations (torques scale with the inertia), so they carry across airframes."""
+    traj = ClimbThenCircle(circle_s=8.0)
+    vb = VehicleBatch(load_airframe(airframe), 1, rng=np.random.default_rng(1), start_pos_enu_m=traj.start_enu_m[None])
+    vb.set_armed(0, True)
+    pos_err, att_err = fly(vb, traj)
+    assert np.all(rms(pos_err)[0] < 5e-3) and np.all(rms(att_err)[0] < 2e-3)
+
+
 def test_ib_has_lower_attitude_error_than_pid_in_moderate_wind():
     traj = ClimbThenCircle(circle_s=10.0)
     results = {}
