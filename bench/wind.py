@@ -26,7 +26,7 @@ def _bench(label: str, n: int, steps: int, alt_fn, speed_fn, yaw: bool = False) 
     us = elapsed / steps * 1e6
     print(
         f"{label:<42s} n={n:4d}: {us:7.1f} us/step, {n * steps / elapsed / 1e6:6.2f} M vehicle-steps/s, "
-        f"retunes/step {(wind.retune_count - retunes0) / steps:.3f}"
+        f"cell switches/step {(wind.retune_count - retunes0) / steps:.3f}, cells discretised {wind.cells_computed}"
     )
 
 
@@ -47,6 +47,9 @@ def main() -> None:
         lambda k: np.full(n, 1.0 * k * 0.002),
         lambda k: np.full(n, 5.0),
     )
+    walk_alt = 5.0 + np.cumsum(0.01 * rng.standard_normal((20001, n)), axis=0)
+    walk_spd = np.abs(5.0 + np.cumsum(0.01 * rng.standard_normal((20001, n)), axis=0))
+    _bench("random walk in altitude and airspeed", n, 20000, lambda k: walk_alt[k], lambda k: walk_spd[k])
     _bench("hover with yaw rotation of p,q,r", n, 20000, lambda k: np.full(n, 5.0), lambda k: np.full(n, 5.0), yaw=True)
 
 
