@@ -102,8 +102,6 @@ class McapWriter:
     def _reset_chunk(self) -> None:
         self._buf = bytearray()
         self._index: dict[int, list[int]] = {}  # channel -> [log_time, offset, log_time, offset, ...]
-        self._chunk_start = None
-        self._chunk_end = 0
 
     # ------------------------------------------------------------------ API
     def start(self, profile: str = "", library: str = "formation-sitl") -> None:
@@ -139,15 +137,10 @@ class McapWriter:
             if channel_id not in self._channels:
                 raise KeyError(f"MCAP channel {channel_id} is not registered")
             idx = self._index[channel_id] = []
-        idx.append(log_time)
-        idx.append(len(buf))
+        idx += (log_time, len(buf))
         buf += _MESSAGE_HEAD.pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence,
                                   log_time, publish_time)
         buf += data
-        if self._chunk_start is None or log_time < self._chunk_start:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
         if len(buf) >= self._chunk_size:
             self._finalize_chunk()
 
@@ -164,8 +157,9 @@ class McapWriter:
             return
         raw = bytes(self._buf)
         compressed = self._zstd.compress(raw)
-        start = self._chunk_start if self._chunk_start is not None else 0
-        end = self._chunk_end if self._chunk_start is not None else 0
+        # Chunk time range from the message indexes (times at even positions).
+        start = min((min(p[0::2]) for p in self._index.values()), default=0)
+        end = max((max(p[0::2]) for p in self._index.values()), default=0)
         body = (struct.pack("<QQQI", start, end, len(raw), zlib.crc32(raw)) + _str("zstd")
                 + struct.pack("<Q", len(compressed)))
         chunk_offset = self._offset
@@ -200,7 +194,7 @@ class McapWriter:
             + struct.pack("<Q", self._offset - index_start) + _str("zstd")
             + struct.pack("<QQ", len(compressed), len(raw)),
         ))
-        if self._chunk_start is not None:
+        if self._index:
             self._start_time = start if self._start_time is None else min(self._start_time, start)
             self._end_time = max(self._end_time, end)
         self._chunk_count += 1

@@ -108,9 +108,6 @@ class Direction(Enum):
     TX = "tx"  # sent to a vehicle
 
 
-_DIRECTION_VALUE = {d: d.value for d in Direction}
-
-
 def mavlink_topic(vehicle_sysid: int, direction: Direction, msg_name: str) -> str:
     """``/mavlink/<sysid>/<rx|tx>/<MSGNAME>`` (SPEC §8)."""
     return f"/mavlink/{int(vehicle_sysid)}/{direction.value}/{msg_name}"
@@ -281,7 +278,7 @@ class FlightRecorder:
         self._schema_data: dict[str, bytes] = {}
         self._live = live
         self._topics: dict[str, int] = {}
-        self._mav_channels: dict[tuple[int, Direction, str], int] = {}
+        self._mav_channels: dict[tuple[int, str, str], int] = {}  # (sysid, "rx"|"tx", MSGNAME)
         self._encoders: dict[type, _MavlinkEncoder] = {}
         self._seq = 0
         self._n = Counter()
@@ -321,7 +318,7 @@ class FlightRecorder:
         return cid
 
     def _mav_channel(self, vehicle_sysid: int, direction: Direction, msg_name: str) -> int:
-        key = (vehicle_sysid, direction, msg_name)
+        key = (vehicle_sysid, direction.value, msg_name)
         cid = self._mav_channels.get(key)
         if cid is None:
             cid = self._channel(
@@ -358,7 +355,7 @@ class FlightRecorder:
         """
         t = self._time_ns() if log_time_ns is None else int(log_time_ns)
         sysid = int(vehicle_sysid)
-        dv = _DIRECTION_VALUE[direction]
+        dv = direction._value_  # hot path: avoids Enum.__hash__
         name = msg._type
         decodable = name != "BAD_DATA" and not name.startswith("UNKNOWN_")
         if decodable:
@@ -368,18 +365,27 @@ class FlightRecorder:
             data = enc(msg)
         buf = msg.get_msgbuf()
         raw = _raw_json(bytes(buf), dv, sysid) if buf else None
+        n = self._n
         with self._lock:
+            if self._closed:
+                raise RuntimeError(f"flight recorder {self.path} is closed")
+            add = self._writer.add_message
             if decodable:
-                self._add(self._mav_channel(sysid, direction, name), t, data)
-                self._n[dv] += 1
+                cid = self._mav_channels.get((sysid, dv, name))
+                if cid is None:
+                    cid = self._mav_channel(sysid, direction, name)
+                self._seq = seq = (self._seq + 1) & 0xFFFFFFFF
+                add(cid, t, data, t, seq)
+                n[dv] += 1
                 self._per_vehicle[(sysid, dv)] += 1
             else:
-                self._n["undecoded"] += 1
+                n["undecoded"] += 1
             if raw is not None:
-                self._add(self._raw_channel, t, raw)
-                self._n["raw"] += 1
+                self._seq = seq = (self._seq + 1) & 0xFFFFFFFF
+                add(self._raw_channel, t, raw, t, seq)
+                n["raw"] += 1
             elif decodable:
-                self._n["raw_missing"] += 1
+                n["raw_missing"] += 1
             self._maybe_flush()
         if self._track_errors and name in _TRACKED and dv == "rx":
             self._track(sysid, name, msg, t)
