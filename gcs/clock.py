@@ -71,6 +71,11 @@ class ScaledClock:
         """Ignored: this clock follows the wall clock only."""
 
 
+#: A source whose time steps back by more than this has rebooted (smaller steps are
+#: message types stamped at slightly different instants).
+_REBOOT_BACKSTEP_S = 5.0
+
+
 class SimulationClock(ScaledClock):
     """Mission time that follows the simulated vehicles' own time.
 
@@ -80,39 +85,53 @@ class SimulationClock(ScaledClock):
     merely slow. This clock advances like :class:`ScaledClock` but never
     more than ``lead_s`` ahead of the slowest vehicle that is still
     reporting: sessions feed it each vehicle's message timestamps
-    (``time_boot_ms``, simulated time) through :meth:`observe`. A vehicle
-    silent for ``stale_wall_s`` wall seconds stops holding the clock back,
-    so a dead vehicle is still declared lost on time. ``now_s`` is
+    (``time_boot_ms``, simulated time) through :meth:`observe`.
+
+    A source stops holding the clock back when it is both silent for
+    ``stale_wall_s`` wall seconds and more than ``stale_s`` mission seconds
+    behind the newest source: a dead vehicle is then still declared lost on
+    time, while a ground station that was itself starved of CPU (every
+    source silent, none behind the others) does not see its vehicles jump
+    into the past. If every source is silent for ``fallback_wall_s``, the
+    clock runs on the wall clock again (all vehicles gone). ``now_s`` is
     monotonic. With real vehicles (speedup 1) it is the wall clock.
     """
 
-    def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_wall_s: float = 2.0,
-                 poll_wall_s: float = 0.002) -> None:
+    def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 2.0,
+                 stale_wall_s: float = 1.0, fallback_wall_s: float = 5.0, poll_wall_s: float = 0.002) -> None:
         super().__init__(speedup)
         self.lead_s = lead_s
+        self.stale_s = stale_s
         self.stale_wall_s = stale_wall_s
+        self.fallback_wall_s = fallback_wall_s
         self.poll_wall_s = poll_wall_s
-        # source -> (offset to mission time s, latest source time s, wall time of that sample s)
-        self._sources: dict[object, tuple[float, float, float]] = {}
+        # source -> [offset to mission time s, latest source time s, wall time of that sample s]
+        self._sources: dict[object, list[float]] = {}
         self._last_s = 0.0
 
     def observe(self, source: object, source_time_s: float) -> None:
         """Source ``source`` (a vehicle) reports that its simulated time is ``source_time_s``."""
-        wall = time.monotonic()
         entry = self._sources.get(source)
-        if entry is None or source_time_s < entry[1]:  # new source, or it rebooted: align it to now
-            offset = self.now_s() - source_time_s
-        else:
-            offset = entry[0]
-        self._sources[source] = (offset, source_time_s, wall)
+        if entry is None or source_time_s < entry[1] - _REBOOT_BACKSTEP_S:  # new, or rebooted: align to now
+            self._sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
+        else:  # stamps of different message types may be slightly out of order: keep the newest
+            entry[1] = max(entry[1], source_time_s)
+            entry[2] = time.monotonic()
 
     def now_s(self) -> float:
         wall = time.monotonic()
         t = (wall - self._wall_zero_s) * self.speedup
-        for offset, source_s, seen_wall in self._sources.values():
-            age_wall = wall - seen_wall
-            if age_wall < self.stale_wall_s:
-                t = min(t, offset + source_s + min(age_wall * self.speedup, self.lead_s))
+        if self._sources:
+            newest_s = max(offset + source_s for offset, source_s, _ in self._sources.values())
+            newest_wall = max(seen_wall for _, _, seen_wall in self._sources.values())
+            if wall - newest_wall > self.fallback_wall_s:
+                t = min(t, newest_s + (wall - newest_wall - self.fallback_wall_s) * self.speedup)
+            else:
+                for offset, source_s, seen_wall in self._sources.values():
+                    age_wall = wall - seen_wall
+                    if age_wall > self.stale_wall_s and newest_s - (offset + source_s) > self.stale_s:
+                        continue  # silent and left behind: a dead vehicle
+                    t = min(t, offset + source_s + min(age_wall * self.speedup, self.lead_s))
         self._last_s = max(self._last_s, t)
         return self._last_s
 

@@ -54,6 +54,25 @@ log = logging.getLogger(__name__)
 _MAX_CATCH_UP_STEPS = 25
 # Converged also means settled: no measured horizontal speed above this, m/s.
 _SPEED_TOL_MPS = 0.1
+# Ask a vehicle that left setpoint control back at most this often, mission s.
+_RESUME_PERIOD_S = 2.0
+
+
+#: Telemetry the ground station asks each vehicle for (simulated Hz). Enough for the
+#: formation (positions), the tracking report (targets against actuals) and the log;
+#: every message costs ground-station CPU, and a CPU-starved ground station stalls its
+#: setpoint stream (PX4 then leaves OFFBOARD).
+TELEMETRY_RATES_HZ: tuple[tuple[str, float], ...] = (
+    ("LOCAL_POSITION_NED", 25.0),
+    ("POSITION_TARGET_LOCAL_NED", 10.0),
+    ("ATTITUDE", 10.0),
+    ("ATTITUDE_TARGET", 10.0),
+    ("EXTENDED_SYS_STATE", 2.0),
+    ("SYS_STATUS", 1.0),
+    ("GLOBAL_POSITION_INT", 2.0),
+    ("HOME_POSITION", 0.5),
+    ("GPS_GLOBAL_ORIGIN", 0.5),
+)
 
 
 class Phase(enum.Enum):
@@ -142,6 +161,7 @@ class _Member:
         self.vehicle: Vehicle | None = None
         self.streaming = False
         self.hold_pos_enu_m: np.ndarray | None = None
+        self.last_resume_s = -math.inf
         self.outcome = VehicleOutcome(sysid)
 
     @property
@@ -327,9 +347,7 @@ class FlightRunner:
     async def _preflight(self, member: _Member) -> None:
         vehicle = member.vehicle
         session = vehicle.session
-        rate_hz = self.mission.setpoints.rate_hz
-        for name, hz in (("LOCAL_POSITION_NED", rate_hz), ("ATTITUDE", 10.0), ("EXTENDED_SYS_STATE", 2.0),
-                         ("GLOBAL_POSITION_INT", 2.0), ("HOME_POSITION", 0.5), ("GPS_GLOBAL_ORIGIN", 0.5)):
+        for name, hz in TELEMETRY_RATES_HZ:
             result = await session.set_message_interval(name, hz)
             if not result.accepted:
                 self._event(f"vehicle {member.sysid}: stream {name} at {hz:g} Hz: {result.describe()}", warning=True)
@@ -380,6 +398,7 @@ class FlightRunner:
             await self.clock.sleep(poll_s)
             t_s = self.clock.now_s() - self._formation_t0_s
             self._check_losses()
+            self._check_control()
             metrics, alt_err_m = self._measure()
             if metrics is None:
                 self.result.errors.append("every vehicle was lost during the formation")
@@ -422,6 +441,21 @@ class FlightRunner:
                 self._event(f"vehicle {m.sysid} lost (no heartbeat for "
                             f"{self.session_params.heartbeat_timeout_s:.1f} s): {self.coordinator.n_active} "
                             f"vehicles re-space to {self.coordinator.d_near_m:.2f} m", warning=True)
+
+    def _check_control(self) -> None:
+        """A flying vehicle that left the setpoint-following mode (a failsafe, a pilot) is
+        asked back once per ``_RESUME_PERIOD_S`` while it is still armed."""
+        now_s = self.clock.now_s()
+        for m in self._formation_members:
+            hb = m.vehicle.session.heartbeat if m.flying else None
+            if hb is None or not hb.armed or m.vehicle.adapter.in_control_mode(hb):
+                continue
+            if now_s - m.last_resume_s < _RESUME_PERIOD_S:
+                continue
+            m.last_resume_s = now_s
+            self._event(f"vehicle {m.sysid} left setpoint control ({m.vehicle.adapter.mode_name(hb)}); "
+                        "asking it back", warning=True)
+            self._background.append(asyncio.ensure_future(m.vehicle.adapter.resume(m.vehicle.session)))
 
     def _measure(self) -> tuple[FormationMetrics | None, float]:
         """Formation metrics of the measured positions of the flying vehicles, and the worst altitude error."""

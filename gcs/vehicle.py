@@ -63,6 +63,7 @@ class Vehicle:
         self.origin: GeodeticPoint | None = None
         self.frame: LocalToWorld | None = None
         self._yaw_offset_rad = 0.0
+        self._state_cache: tuple[Message, VehicleState] | None = None
 
     @property
     def sysid(self) -> int:
@@ -77,6 +78,7 @@ class Vehicle:
         """Use ``origin`` as the vehicle's local-frame origin from now on."""
         self.origin = origin
         self.frame = local_to_world(origin, self.world_origin)
+        self._state_cache = None
         self._yaw_offset_rad = float(self.frame.yaw_rotation_rad())
 
     def _origin_from_telemetry(self) -> GeodeticPoint | None:
@@ -112,10 +114,14 @@ class Vehicle:
         msg = self.session.latest("LOCAL_POSITION_NED")
         if msg is None or self.frame is None:
             return None
+        if self._state_cache is not None and self._state_cache[0] is msg:
+            return self._state_cache[1]
         pos_ned = np.array([msg["x"], msg["y"], msg["z"]], dtype=float)
         vel_ned = np.array([msg["vx"], msg["vy"], msg["vz"]], dtype=float)
-        return VehicleState(self.frame.pos_world_enu_from_local_ned(pos_ned),
-                            self.frame.vec_world_enu_from_local_ned(vel_ned))
+        state = VehicleState(self.frame.pos_world_enu_from_local_ned(pos_ned),
+                             self.frame.vec_world_enu_from_local_ned(vel_ned))
+        self._state_cache = (msg, state)  # converted once per received message
+        return state
 
     def attitude_quat_enu_wxyz(self) -> np.ndarray | None:
         """(4,) body FLU -> world ENU attitude quaternion, scalar first (None before ATTITUDE)."""

@@ -72,6 +72,9 @@ class ArduPilotAdapter(AutopilotAdapter):
             raise EngageError(f"vehicle {session.sysid}: takeoff did not reach {self.takeoff_alt_m:.1f} m "
                               f"in {self.timeouts.takeoff_timeout_s:.0f} s")
 
+    async def resume(self, session: VehicleSession) -> CommandResult:
+        return await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.GUIDED))
+
     async def land(self, session: VehicleSession) -> CommandResult:
         result = await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND))
         if result.accepted:

@@ -120,6 +120,10 @@ class AutopilotAdapter(ABC):
         autopilot requires a takeoff first). Raises :class:`EngageError`."""
 
     @abstractmethod
+    async def resume(self, session: VehicleSession) -> CommandResult:
+        """Ask an armed, flying vehicle back into the setpoint-following mode (one attempt)."""
+
+    @abstractmethod
     async def land(self, session: VehicleSession) -> CommandResult:
         """Command a landing at the current position."""
 

@@ -65,6 +65,10 @@ class Px4Adapter(AutopilotAdapter):
         progress(f"vehicle {session.sysid}: arming")
         await self.arm(session, progress)
 
+    async def resume(self, session: VehicleSession) -> CommandResult:
+        return await session.command_long(MavCmd.DO_SET_MODE, (float(MavModeFlag.CUSTOM_MODE_ENABLED),
+                                                               float(Px4MainMode.OFFBOARD), 0.0))
+
     async def land(self, session: VehicleSession) -> CommandResult:
         return await session.command_long(MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), float("nan"),
                                                             float("nan"), float("nan")))

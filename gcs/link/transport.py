@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -101,24 +102,27 @@ class Transport(ABC):
         return None
 
 
-class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpTransport) -> None:
-        self._owner = owner
-
-    def datagram_received(self, data: bytes, addr) -> None:
-        self._owner.on_data(data, (addr[0], addr[1]))
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable before a peer is up: not an error for a link.
-        self._owner.send_errors += 1
+#: Socket receive buffer asked for (the kernel caps it at net.core.rmem_max). Small
+#: datagrams cost ~1 kB of buffer each; the default ~200 kB holds well under a second
+#: of a busy formation's telemetry if the ground station is briefly starved of CPU.
+UDP_RCVBUF_BYTES = 4 << 20
+#: Datagrams read per wake-up before yielding to the event loop.
+UDP_READ_BATCH = 256
 
 
 class UdpTransport(Transport):
-    """``udpin`` (bind HOST:PORT) or ``udpout`` (send to HOST:PORT)."""
+    """``udpin`` (bind HOST:PORT) or ``udpout`` (send to HOST:PORT).
+
+    Reads with ``loop.add_reader`` and drains up to ``UDP_READ_BATCH``
+    datagrams per wake-up (asyncio's datagram transport reads one per loop
+    iteration, which falls behind a busy link). Sends never block: a full
+    send buffer drops the datagram and counts it in ``send_errors``.
+    """
 
     def __init__(self, url: LinkUrl) -> None:
         super().__init__(url)
-        self._transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.send_errors = 0
 
     @property
@@ -126,27 +130,58 @@ class UdpTransport(Transport):
         return (self.url.host, self.url.port) if self.url.scheme is LinkScheme.UDP_OUT else None
 
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
-        if self.url.scheme is LinkScheme.UDP_IN:
-            self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Datagrams(self), local_addr=(self.url.host, self.url.port))
-        else:
-            local_host = "::" if ":" in self.url.host else "0.0.0.0"
-            self._transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Datagrams(self), local_addr=(local_host, 0))
+        self._loop = asyncio.get_running_loop()
+        host = self.url.host
+        infos = await self._loop.getaddrinfo(host, self.url.port, type=socket.SOCK_DGRAM)
+        family, _, _, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
+            if self.url.scheme is LinkScheme.UDP_IN:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.bind(addr)
+            else:
+                sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+        self._loop.add_reader(sock.fileno(), self._read_ready)
+
+    def _read_ready(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        for _ in range(UDP_READ_BATCH):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port unreachable before a peer is up: not an error for a link
+                self.send_errors += 1
+                return
+            self.on_data(data, (addr[0], addr[1]))
 
     @property
     def local_port(self) -> int | None:
-        return None if self._transport is None else self._transport.get_extra_info("sockname")[1]
+        return None if self._sock is None else self._sock.getsockname()[1]
 
     def send(self, data: bytes, peer: Peer) -> None:
-        if self._transport is not None and not self._transport.is_closing():
-            self._transport.sendto(data, peer)
+        if self._sock is None:
+            return
+        try:
+            self._sock.sendto(data, peer)
+        except (BlockingIOError, InterruptedError, OSError):
+            self.send_errors += 1
 
     async def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        if self._sock is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
 
 
 class TcpTransport(Transport):
