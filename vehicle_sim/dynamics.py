@@ -15,8 +15,9 @@ The model, term by term (SPEC §2):
   ``M_gyro = -omega x (J_r W_r e3) = (-J_r q W_r, J_r p W_r, 0)``,
   ``M_aero = -C_M (omega - omega_gust)``;
 * ``q_dot = q ⊗ (0, omega) / 2``;
-* motors: ``w_dot = (w_cmd - w) / tau_m``, commands saturated to
-  ``[w_min, w_max]`` (by :func:`mix`);
+* motors: ``w_dot = (w_cmd - w) / tau_m``; armed commands are saturated to
+  ``[w_min, w_max]`` by :func:`mix`, the plant clips to ``[0, w_max]``
+  (a disarmed motor stops);
 * ground: a plane at ``ground_z_m`` per vehicle. A vehicle at or below it
   whose net vertical force does not lift it rests there: position on the
   plane, zero velocity and body rates, roll and pitch levelled, yaw kept.
@@ -288,7 +289,7 @@ def _derivative_one(x, cmd, mass, ix, iy, iz, kf, arm, kd, jr, tau, cdx, cdy, cd
 
 
 @njit(cache=True, fastmath=False)
-def _rk4_kernel(x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmin, wmax, tau, cd, cm, ground_z, g,
+def _rk4_kernel(x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
                 wind, gust, dt, was_on_ground, x1, on_ground):
     """RK4 step plus ground contact for every vehicle; writes ``x1`` and ``on_ground``."""
     n = x0.shape[0]
@@ -301,8 +302,8 @@ def _rk4_kernel(x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmin, wmax, tau, cd,
     for i in range(n):
         for j in range(4):
             c = cmd_in[i, j]
-            if c < wmin[i]:
-                c = wmin[i]
+            if c < 0.0:
+                c = 0.0
             elif c > wmax[i]:
                 c = wmax[i]
             cmd[j] = c
@@ -396,8 +397,9 @@ def step_rk4(
 ) -> PlantState:
     """One fixed RK4 step of length ``dt_s`` plus ground contact (SPEC §2).
 
-    ``rotor_cmd_radps`` (n, 4) is held over the step and clipped to the
-    airframe's rotor limits; ``wind_enu_mps`` (n, 3) total wind in world ENU
+    ``rotor_cmd_radps`` (n, 4) is held over the step and clipped to
+    ``[0, w_max]`` (0 is a disarmed, stopped rotor; :func:`mix` applies the
+    armed idle ``w_min``); ``wind_enu_mps`` (n, 3) total wind in world ENU
     and ``omega_gust_flu_radps`` (n, 3) rotational gusts (FLU) default to
     calm air. Returns the new state; the input state is not modified. Pass
     ``out`` (a state of the same n, not ``state`` itself) to reuse its
@@ -411,7 +413,7 @@ def step_rk4(
     _rk4_kernel(
         state.packed, np.ascontiguousarray(rotor_cmd_radps, dtype=float), params.mass_kg, params.inertia_kgm2,
         params.thrust_coeff, params.arm_length_m, params.drag_coeff, params.rotor_inertia_kgm2,
-        params.rotor_speed_min_radps, params.rotor_speed_max_radps, params.motor_time_constant_s,
+        params.rotor_speed_max_radps, params.motor_time_constant_s,
         params.drag_coeff_body, params.rot_damping_nms, params.ground_z_m, params.gravity_mps2,
         np.ascontiguousarray(wind, dtype=float), np.ascontiguousarray(gust, dtype=float), float(dt_s),
         state.on_ground, out.packed, out.on_ground,

@@ -89,7 +89,7 @@ def test_free_fall_matches_half_g_t_squared():
 def test_vehicle_on_ground_with_idle_motors_stays_on_ground():
     params = params_for()
     state = PlantState.at_rest(np.array([[3.0, 4.0, 0.0]]), yaw_enu_rad=0.5)
-    idle = np.full((1, 4), params.rotor_speed_min_radps[0])
+    idle = np.full((1, 4), params.rotor_speed_min_radps[0])  # armed idle
     end = run(state.copy(), idle, params, 5.0)
     assert end.on_ground[0]
     assert np.array_equal(end.pos_enu_m, state.pos_enu_m)
@@ -169,3 +169,28 @@ def test_wind_drag_pushes_vehicle_downwind():
     end = run(state, cmd, params, 1.0, wind_enu_mps=np.array([[5.0, 0.0, 0.0]]))
     assert end.vel_enu_mps[0, 0] > 0.1
     assert abs(end.vel_enu_mps[0, 1]) < 1e-9
+
+
+def test_stopped_motors_spin_down_to_zero():
+    """A zero command (disarmed) stops the rotors: the plant does not impose the armed idle."""
+    params = params_for()
+    state = PlantState.at_rest(np.zeros((1, 3)))
+    state.packed[:, 13:17] = 100.0
+    end = run(state, np.zeros((1, 4)), params, 1.0)
+    assert np.all(end.rotor_radps < 1e-6)
+    assert end.on_ground[0]
+
+
+def test_gyroscopic_moment_sign():
+    """SPEC §2: M_gyro = (-J_r q W_r, +J_r p W_r, 0); with W_r > 0 and p > 0 pitch rate grows positive."""
+    params = params_for(rot_damping_nms=0.0)
+    state = PlantState.hovering(np.array([[0.0, 0.0, 50.0]]), params)
+    hover = hover_rotor_speed_radps(params)[0]
+    state.packed[:, 13:17] = [hover * 0.9, hover * 1.1, hover * 0.9, hover * 1.1]  # W_r > 0, no roll/pitch torque
+    cmd = state.rotor_radps.copy()
+    state.packed[:, 10] = 1.0  # p
+    end = step_rk4(state, cmd, params, 1e-3)
+    w_r = 0.4 * hover
+    expected_q_dot = params.rotor_inertia_kgm2[0] * 1.0 * w_r / params.inertia_kgm2[0, 1]
+    q_dot = end.omega_flu_radps[0, 1] / 1e-3
+    assert q_dot == pytest.approx(expected_q_dot, rel=0.05)
