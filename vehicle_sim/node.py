@@ -50,7 +50,13 @@ from geoframes.frames import (
     wrap_pi,
     yaw_enu_to_ned,
 )
-from geoframes.geodesy import GeodeticPoint, enu_from_geodetic, geodetic_from_enu
+from geoframes.geodesy import (
+    GeodeticPoint,
+    ecef_from_geodetic,
+    enu_from_geodetic,
+    enu_rotation_from_ecef,
+    geodetic_from_ecef,
+)
 from vehicle_sim.autopilots.base import (
     Autopilot,
     Behaviour,
@@ -189,6 +195,9 @@ class VehicleNode:
         self._boot_t_s = batch.t_s
         self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
         self._snapshot: _Snapshot | None = None
+        home = config.home
+        self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
+        self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
         self._snapshot_step = -1
         self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
                        for s in sessions]
@@ -426,7 +435,11 @@ class VehicleNode:
             self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
 
     def _geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
-        lat, lon, alt = geodetic_from_enu(ned_to_enu(pos_ned), self.config.home)
+        """Local NED (about the origin) -> geodetic, through ECEF (WGS-84, geoframes.geodesy)."""
+        enu = (float(pos_ned[1]), float(pos_ned[0]), -float(pos_ned[2]))
+        r = self._rot_enu_from_ecef  # ecef = origin + R^T enu
+        ecef = self._origin_ecef + r[0] * enu[0] + r[1] * enu[1] + r[2] * enu[2]
+        lat, lon, alt = geodetic_from_ecef(ecef)
         return GeodeticPoint(float(lat), float(lon), float(alt))
 
     def _ned_of_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:

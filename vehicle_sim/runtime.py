@@ -27,6 +27,12 @@ from vehicle_sim.node import VehicleNode
 from vehicle_sim.sim import VehicleBatch
 
 
+_WAKE_PERIOD_S = 0.02
+"""The loop sleeps at most this long (wall) between batches of ticks: 50 wake-ups a second."""
+_EARLY_S = 0.0005
+"""A tick may run this many wall seconds early (select() wakes with coarse timers)."""
+
+
 class PacedClock:
     """Simulated time paced against a monotonic clock (injected)."""
 
@@ -74,7 +80,7 @@ class Runner:
     """Drives one batch and its nodes in (scaled) real time."""
 
     def __init__(self, batch: VehicleBatch, nodes: list[VehicleNode], clock: PacedClock, *,
-                 observers: list[TickObserver] | None = None, max_ticks_per_wake: int = 20) -> None:
+                 observers: list[TickObserver] | None = None, max_ticks_per_wake: int = 200) -> None:
         self.batch = batch
         self.nodes = nodes
         self.clock = clock
@@ -88,6 +94,8 @@ class Runner:
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         self.stats = RunStats()
+        self._fds: list[int] | None = None
+        self._fds_refresh_s = 0.0
 
     def request_stop(self) -> None:
         """Ask the loop to return (async-signal-safe)."""
@@ -110,24 +118,35 @@ class Runner:
         self.stats.ticks += 1
 
     def _filenos(self) -> list[int]:
-        fds = [self._wake_r]
-        for node in self.nodes:
-            for session in node.sessions:
-                session.transport.poll()
-                fds.extend(session.transport.filenos())
-        return fds
+        """Descriptors to wait on; transports' housekeeping (reconnects) at most every 0.1 s wall."""
+        now = time.monotonic()
+        if self._fds is None or now >= self._fds_refresh_s:
+            fds = [self._wake_r]
+            for node in self.nodes:
+                for session in node.sessions:
+                    session.transport.poll()
+                    fds.extend(session.transport.filenos())
+            self._fds = fds
+            self._fds_refresh_s = now + 0.1
+        return self._fds
 
-    def run(self, *, until_sim_s: float | None = None) -> RunStats:
-        """Run until :meth:`request_stop` (or ``until_sim_s`` simulated seconds). Returns the run's stats."""
+    def run(self, *, until_sim_s: float | None = None, max_wall_s: float | None = None) -> RunStats:
+        """Run until :meth:`request_stop`, ``until_sim_s`` simulated seconds or ``max_wall_s`` wall seconds.
+
+        Blocks; returns the stats accumulated over all runs.
+        """
         wall0 = time.monotonic()
         sim0 = self.batch.t_s
         try:
             while not self._stop:
                 if until_sim_s is not None and self.batch.t_s >= until_sim_s:
                     break
-                next_sim = self.batch.t_s + self.tick_s
+                if max_wall_s is not None and time.monotonic() - wall0 >= max_wall_s:
+                    break
+                # Sleep until a whole wake period of ticks is due (input still wakes us at once).
+                next_sim = self.batch.t_s + max(self.tick_s, _WAKE_PERIOD_S * self.clock.speedup)
                 delay = self.clock.wall_delay_s(next_sim)
-                if delay > 0.0:
+                if delay > _EARLY_S:
                     try:
                         readable, _, _ = select.select(self._filenos(), [], [], delay)
                     except InterruptedError:
@@ -137,18 +156,16 @@ class Runner:
                             os.read(self._wake_r, 64)
                         except OSError:
                             pass
-                    if self.clock.wall_delay_s(next_sim) > 0.0:
-                        # Woken by input before the tick: handle it now, tick later.
-                        for node in self.nodes:
-                            node.handle_inbound()
+                    if self.clock.wall_delay_s(next_sim) > _EARLY_S:
+                        if readable:  # input before the tick is due: act on it now, tick later
+                            for node in self.nodes:
+                                node.handle_inbound()
                         continue
                 else:
-                    for node in self.nodes:
-                        for session in node.sessions:
-                            session.transport.poll()
+                    self._filenos()
                 n = 0
                 while (n < self._max_ticks and not self._stop
-                       and self.batch.t_s + self.tick_s <= self.clock.sim_target_s() + 1e-9):
+                       and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= _EARLY_S):
                     self.tick()
                     n += 1
                     if until_sim_s is not None and self.batch.t_s >= until_sim_s:
