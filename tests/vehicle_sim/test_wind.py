@@ -495,3 +495,107 @@ def test_bad_constructor_and_step_input_rejected():
     wind = DrydenWind(WindConfig(LIGHT), 2, 0.002, rng, 0.5)
     with pytest.raises(ValueError, match="finite"):
         wind.step(np.array([1.0, np.nan]), np.ones(2))
+
+
+# ---------------------------------------------------------------- mission-wide frozen field
+from vehicle_sim.wind import FrozenDrydenField, plane_spectra  # noqa: E402
+
+
+@pytest.mark.parametrize("length", [5.0, 36.6])
+def test_plane_spectra_have_dryden_marginals_and_unit_variance(length):
+    for k1 in (0.0, 0.3 / length, 1.0 / length, 4.0 / length):
+        x = length * k1
+        marg = [integrate.quad(lambda k2: plane_spectra(k1, k2, length, 1.0)[c], -np.inf, np.inf)[0] for c in range(3)]
+        # two-sided 1-D Dryden spectra: longitudinal L/pi/(1+x^2), transverse L/(2pi)(1+3x^2)/(1+x^2)^2
+        assert marg[0] == pytest.approx(length / np.pi / (1 + x * x), rel=1e-6)
+        for c in (1, 2):
+            assert marg[c] == pytest.approx(length / (2 * np.pi) * (1 + 3 * x * x) / (1 + x * x) ** 2, rel=1e-6)
+    # (the 1-D Dryden spectra integrate to sigma^2 = 1, hence so does each plane spectrum)
+
+
+@pytest.fixture(scope="module")
+def hover_line_series():
+    """32 vehicles hovering 8 m apart across a 20 m/s easterly, one full field period."""
+    u_mps, dt, n = 20.0, 0.05, 32
+    field = FrozenDrydenField(WindConfig(MODERATE, u_mps, 90.0), n, dt, np.random.default_rng(17), 0.6)
+    pos = np.column_stack([np.zeros(n), np.arange(n) * 8.0, np.full(n, 5.0)])  # wind from east: y is across
+    steps = int(round(field.grid_shape[0] * field.cell_m[0] / (u_mps * dt)))  # one period along the wind
+    series = run_frozen(field, pos, steps)
+    return field, series, u_mps, dt
+
+
+def run_frozen(field: FrozenDrydenField, pos: np.ndarray, steps: int) -> np.ndarray:
+    out = np.empty((steps, field.n, 3))
+    alt = pos[:, 2].copy()
+    for k in range(steps):
+        out[k] = field.step(alt, pos_enu_m=pos).gust_uvw_mps
+    return out
+
+
+def test_frozen_field_hovering_vehicles_see_dryden_sigma_and_w_spectrum(hover_line_series):
+    field, series, u_mps, dt = hover_line_series
+    ref = ref_scales(5.0, 30.0)
+    rms = np.sqrt((series**2).mean(axis=(0, 1)))
+    assert rms[0] == pytest.approx(ref["sigma_u"], rel=0.10)
+    assert rms[1] == pytest.approx(ref["sigma_v"], rel=0.10)
+    assert rms[2] == pytest.approx(ref["sigma_w"], rel=0.10)
+    # Temporal spectrum of w for a hovering vehicle = Dryden H_w at V = U (Taylor).
+    freq, psd = signal.welch(series[:, :, 2], fs=1.0 / dt, nperseg=512, axis=0, detrend=False)
+    psd = psd.mean(axis=1)
+    expected_hz = np.sqrt(2.0 + np.sqrt(5.0)) * u_mps / ref["L_w"] / (2 * np.pi)
+    plateau = psd[(freq > 0) & (freq < 0.2 * expected_hz)][:4].mean()
+    assert plateau == pytest.approx(2 * np.pi * abs(ref_tf("w", 0.0, 5.0, 30.0, u_mps, 0.6)) ** 2, rel=0.15)
+    assert _half_power_hz(freq, psd, plateau) == pytest.approx(expected_hz, rel=0.20)
+
+
+def test_frozen_field_cross_wind_correlation_follows_isotropic_dryden(hover_line_series):
+    """w at horizontal separation r (transverse): cov = sigma_w^2 g(r), g(r) = (1 - r/2L) exp(-r/L).
+
+    (Covariance, not correlation: the sub-cell variance the grid lacks is
+    uncorrelated over a few cells, so it lowers the variance, not the covariance.)
+    """
+    field, *_ = hover_line_series
+    assert field.cell_m == (1.0, 1.0)  # auto grid at 5 m: L_w / 5
+    w = field.field_uvw_mps[:, :, 2].astype(float)
+    ref = ref_scales(5.0, 30.0)
+    length = ref["L_w"]
+    for r in (2, 5, 10):
+        cov = np.mean(w * np.roll(w, -r, axis=1)) / ref["sigma_w"] ** 2
+        assert cov == pytest.approx((1 - r / (2 * length)) * np.exp(-r / length), abs=0.05), r
+    assert 0.85 < field.resolved_variance_fraction[2] < 1.0
+
+
+def test_frozen_field_is_advected_downwind_and_shared_by_vehicles():
+    u_mps, dt = 10.0, 0.01
+    field = FrozenDrydenField(WindConfig(LIGHT, u_mps, 0.0), 3, dt, np.random.default_rng(2), 0.6, grid_shape=(1024, 32))
+    # Wind from north: vehicle 1 is 20 m downwind (south) of vehicle 0, vehicle 2 at the same point.
+    pos = np.array([[0.0, 0.0, 5.0], [0.0, -20.0, 5.0], [0.0, 0.0, 5.0]])
+    series = run_frozen(field, pos, 600)
+    delay = int(round(20.0 / u_mps / dt))
+    assert np.allclose(series[delay:, 1], series[:-delay, 0], atol=1e-5)  # same air, 2 s later
+    assert np.array_equal(series[:, 2], series[:, 0])
+    assert np.std(series[:, 0, 0]) > 0.1
+    # Independent per-vehicle gusts (DrydenWind) are uncorrelated at the same point.
+    wind = DrydenWind(WindConfig(LIGHT, u_mps, 0.0), 2, dt, np.random.default_rng(2), 0.6)
+    indep = run(wind, np.full(2, 5.0), np.full(2, u_mps), 600)
+    assert not np.allclose(indep[:, 0, :3], indep[:, 1, :3], atol=0.1)
+
+
+def test_frozen_field_seeding_none_and_mean_wind():
+    cfg = WindConfig(MODERATE, 3.0, 270.0)
+    pos = np.array([[1.0, 2.0, 4.0], [-3.0, 0.5, 6.0]])
+
+    def series(seed: int) -> np.ndarray:
+        field = FrozenDrydenField(cfg, 2, 0.01, np.random.default_rng(seed), 0.5, grid_shape=(256, 16))
+        return np.stack([np.hstack([(s := field.step(pos[:, 2], pos_enu_m=pos)).vel_enu_mps, s.omega_gust_flu_radps])
+                         for _ in range(50)])
+
+    assert np.array_equal(series(4), series(4))
+    assert not np.allclose(series(4), series(5))
+    calm = FrozenDrydenField(WindConfig(TurbulenceIntensity.NONE, 3.0, 270.0), 2, 0.01, np.random.default_rng(0), 0.5)
+    s = calm.step(pos[:, 2], pos_enu_m=pos)
+    assert np.allclose(s.vel_enu_mps, [[3.0, 0.0, 0.0]] * 2) and np.all(s.omega_gust_flu_radps == 0.0)
+    with pytest.raises(ValueError, match="pos_enu_m"):
+        FrozenDrydenField(cfg, 2, 0.01, np.random.default_rng(0), 0.5, grid_shape=(64, 8)).step(
+            pos[:, 2], pos_enu_m=np.full((2, 3), np.nan)
+        )
