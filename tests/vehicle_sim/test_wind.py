@@ -599,3 +599,13 @@ def test_frozen_field_seeding_none_and_mean_wind():
         FrozenDrydenField(cfg, 2, 0.01, np.random.default_rng(0), 0.5, grid_shape=(64, 8)).step(
             pos[:, 2], pos_enu_m=np.full((2, 3), np.nan)
         )
+
+
+def test_frozen_field_scales_sigma_with_vehicle_altitude():
+    field = FrozenDrydenField(WindConfig(MODERATE, 6.0, 45.0), 2, 0.01, np.random.default_rng(6), 0.5,
+                              field_alt_m=5.0, grid_shape=(256, 32), cell_m=(1.0, 1.0))
+    pos = np.array([[3.0, 4.0, 5.0], [3.0, 4.0, 2.0]])  # same point; 5 m and 2 m (clipped to 10 ft)
+    s = field.step(np.array([5.0, 2.0]), pos_enu_m=pos)
+    uv_ratio = ref_scales(2.0, 30.0)["sigma_u"] / ref_scales(5.0, 30.0)["sigma_u"]  # 1.9630 / 1.9411
+    assert np.allclose(s.gust_uvw_mps[1], s.gust_uvw_mps[0] * [uv_ratio, uv_ratio, 1.0], rtol=1e-12)
+    assert uv_ratio == pytest.approx(1.0113, abs=1e-4)
