@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from vehicle_sim.wind import DrydenWind, TurbulenceIntensity, WindConfig
+from vehicle_sim.wind import DrydenWind, FrozenDrydenField, TurbulenceIntensity, WindConfig
 
 
 def _bench(label: str, n: int, steps: int, alt_fn, speed_fn, yaw: bool = False) -> None:
@@ -51,6 +51,26 @@ def main() -> None:
     walk_spd = np.abs(5.0 + np.cumsum(0.01 * rng.standard_normal((20001, n)), axis=0))
     _bench("random walk in altitude and airspeed", n, 20000, lambda k: walk_alt[k], lambda k: walk_spd[k])
     _bench("hover with yaw rotation of p,q,r", n, 20000, lambda k: np.full(n, 5.0), lambda k: np.full(n, 5.0), yaw=True)
+    _bench_frozen(100, 20000)
+
+
+def _bench_frozen(n: int, steps: int) -> None:
+    cfg = WindConfig(TurbulenceIntensity.MODERATE, mean_speed_mps=5.0, mean_from_deg=30.0)
+    t0 = time.perf_counter()
+    field = FrozenDrydenField(cfg, n, 0.002, np.random.default_rng(1), rotor_span_m=0.6)
+    init_s = time.perf_counter() - t0
+    rng = np.random.default_rng(2)
+    pos = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), np.full(n, 5.0)])
+    alt, spd = pos[:, 2].copy(), np.full(n, 5.0)
+    field.step(alt, spd, pos_enu_m=pos)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        field.step(alt, spd, pos_enu_m=pos)
+    us = (time.perf_counter() - t0) / steps * 1e6
+    print(
+        f"{'frozen field (grid ' + str(field.grid_shape) + ')':<42s} n={n:4d}: {us:7.1f} us/step, "
+        f"{n * steps / (us * steps / 1e6) / 1e6:6.2f} M vehicle-steps/s, synthesis {init_s:.2f} s"
+    )
 
 
 if __name__ == "__main__":
