@@ -919,6 +919,12 @@ class FrozenDrydenField:
     ``v``, ``w`` (on a 0.5 m grid the field's own gradients would lose a
     quarter to a third of the q, r variance).
     Axes and signs as in :class:`DrydenWind`.
+
+    Limits: positions must all be in one shared world ENU frame (not each
+    vehicle's local origin); there is one plane, so vehicles stacked
+    vertically at the same horizontal point see the same (sigma-scaled)
+    gust; the configuration is fixed at construction (no ``reconfigure``:
+    a new field needs a new synthesis).
     """
 
     def __init__(
