@@ -1,0 +1,848 @@
+"""Virtual-structure formation coordinator (SPEC §5, thesis §4).
+
+Pure numerical core: no I/O, no clocks, no logging. The caller passes the
+step length ``dt_s`` and, for the altitude profile, the time ``t_s``.
+
+Each vehicle ``i`` owns a virtual point mass in the horizontal plane of the
+world ENU frame. The masses are pulled towards a circle of radius ``d_targ``
+around the target ``T`` and held apart by springs and dampers to their two
+nearest neighbours (re-chosen every step). The spring law gives an
+acceleration; the virtual masses do not follow it instantly but through a
+jerk-limited triple integrator whose speed and acceleration are bounded
+(SPEC §5 "References must be flyable"), so what is sent to a vehicle is
+smooth and self-consistent:
+
+* position, velocity and acceleration of one mass are the exact cubic,
+  quadratic and linear pieces of one constant-jerk segment per step, so the
+  velocity sent is the derivative of the position sent and the acceleration
+  the derivative of the velocity;
+* ``|v| <= v_max_mps``, ``|a| <= a_max_mps2``, ``|jerk| <= j_max_mps3``
+  (Euclidean norms of the horizontal vectors);
+* the equilibria of the printed law are unchanged (at an equilibrium the law
+  asks for zero acceleration, and zero velocity/acceleration/jerk is a fixed
+  point of the limiter).
+
+Arrays are batch-first with a leading vehicle axis: positions ``(n, 2)``
+world ENU metres (x east, y north), velocities ``(n, 2)`` m/s, accelerations
+``(n, 2)`` m/s^2. The altitude profile (:func:`quintic_profile`) is separate
+from the horizontal law; whether climb and formation overlap is the
+mission's choice (step the coordinator during the climb, or hold it).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import expit
+
+__all__ = [
+    "CoordinatorParams",
+    "CoordinatorState",
+    "Coordinator",
+    "FormationMetrics",
+    "FormationReference",
+    "NeighbourRule",
+    "Stage",
+    "StageInfo",
+    "StepResult",
+    "TargetDamper",
+    "angular_neighbours",
+    "coordinator_step",
+    "d_near_m",
+    "formation_metrics",
+    "formation_reference",
+    "is_converged",
+    "nearest_neighbours",
+    "quintic_profile",
+    "spring_law",
+    "uniform_circle_xy_m",
+]
+
+#: Above this many active masses the neighbour search uses a k-d tree
+#: (scipy.spatial.cKDTree); at or below it a vectorised brute force over the
+#: (n, n) distance matrix is faster.
+KDTREE_MIN_N = 48
+
+#: Distances below this are treated as coincident points (unit vector undefined).
+_EPS_DIST_M = 1e-9
+
+
+class TargetDamper(enum.Enum):
+    """Form of the target damper in F_targ (SPEC §5)."""
+
+    FULL = "full"
+    """``-c_targ (Xdot_i - Xdot_T)``: opposes the whole relative velocity,
+    including rigid rotation about T. SPEC default; converges."""
+
+    RADIAL = "radial"
+    """``c_targ ((Xdot_T - Xdot_i) . n_iT) n_iT``: the thesis eq. 4.2 form with its
+    sign fixed; acts along ``n_iT`` only, so a rigid rotation of the formation
+    about T is undamped (kept to demonstrate SPEC's claim)."""
+
+
+class NeighbourRule(enum.Enum):
+    """Which two masses each mass is bonded to (SPEC §5)."""
+
+    NEAREST = "nearest"
+    """The two nearest other active masses, re-chosen every step (SPEC §5, thesis §4.1). Default."""
+    ANGULAR = "angular"
+    """The previous and next active masses in bearing about T (a ring). Not in
+    the thesis; offered because NEAREST has stable non-uniform equilibria for
+    n >= 5 (an arc with a gap, where the two end masses bond to the same side)."""
+
+
+class Stage(enum.IntEnum):
+    """Coordinated-motion stage of one vehicle (thesis §4.1), from the sigmoid ``s_i``."""
+
+    FAR = 1
+    """Stage i, approaching T: ``s_i >= 0.5`` (coordination springs dominate)."""
+    NEAR = 2
+    """Stage ii, forming the circle: ``s_i < 0.5`` (target spring dominates)."""
+
+
+@dataclass(frozen=True)
+class CoordinatorParams:
+    """Coordinator parameters. Defaults are thesis Table 5.1 plus SPEC §5 limits.
+
+    Construction validates every field (see :meth:`validate`).
+    """
+
+    m_v: float = 1.0
+    """Virtual point mass ``m_v``, kg (> 0)."""
+    c_coord: float = 5.0
+    """Coordination damper coefficient ``c_coord``, N s/m (>= 0), thesis eq. 4.1."""
+    d_coord: float = 1.0
+    """Coordination spring rest length in stage i (far), ``d_coord``, m (> 0)."""
+    k_targ: float = 10.0
+    """Target spring coefficient ``k_targ``, N/m (> 0), thesis eq. 4.2."""
+    c_targ: float = 3.5
+    """Target damper coefficient ``c_targ``, N s/m (>= 0), SPEC §5."""
+    d_targ: float = 2.0
+    """Formation circle radius about T, ``d_targ``, m (> 0)."""
+    k_far: float = 10.0
+    """Coordination spring coefficient in stage i (far from T), N/m (>= 0), eq. 4.5."""
+    k_near: float = 2.0
+    """Coordination spring coefficient in stage ii (near T), N/m (>= 0), eq. 4.5."""
+    alpha: float = 10.0
+    """Sigmoid steepness ``alpha``, 1/m (> 0), thesis eq. 4.5."""
+    gamma: float = 0.5
+    """Sigmoid offset ``gamma``, m (>= 0), thesis eq. 4.5: the switch is centred at
+    ``d_iT = d_break + gamma``."""
+    d_break: float | None = None
+    """Stage-break distance from T, m (> 0). ``None`` means ``1.5 * d_targ``
+    (Table 5.1); read the resolved value from :attr:`d_break_m`."""
+    damper: TargetDamper = TargetDamper.FULL
+    """Target-damper form; FULL (SPEC default) or RADIAL (thesis form, sign fixed)."""
+    neighbour_rule: NeighbourRule = NeighbourRule.NEAREST
+    """How the two bonded neighbours are chosen; NEAREST (SPEC default) or ANGULAR."""
+    """Target-damper form; FULL (SPEC default) or RADIAL (thesis form, sign fixed)."""
+    v_max_mps: float = 2.0
+    """Speed limit of each virtual mass (horizontal norm), m/s (> 0). SPEC §5."""
+    a_max_mps2: float = 3.0
+    """Acceleration limit of each virtual mass (horizontal norm), m/s^2 (> 0). SPEC §5."""
+    j_max_mps3: float = 5.0
+    """Jerk limit of each virtual mass (horizontal norm), m/s^3 (> 0). Our choice:
+    for a quadrotor ``a ~ g tan(tilt)``, so 5 m/s^3 bounds the attitude-reference
+    rate derived from the acceleration near 5/9.81 ~ 0.5 rad/s (29 deg/s), and a
+    full swing 0 -> a_max takes 0.6 s."""
+    accel_time_constant_s: float = 0.0
+    """Time constant with which the mass acceleration tracks the (limited) law
+    acceleration, s (>= 0). The tracking jerk is ``(a_cmd - a) / max(tau, dt)``
+    clipped to ``j_max_mps3``; 0 means reach it in one step when the jerk limit
+    allows (deadbeat)."""
+    speed_limit_jerk_fraction: float = 0.5
+    """Fraction ``f`` of ``j_max_mps3`` reserved for braking at the speed limit, in
+    (0, 1]. Two mechanisms use the braking jerk ``j_b = f j_max``:
+
+    * a smooth governor limits the commanded acceleration along the velocity to
+      ``min(sqrt(2 j_b (v_max - |v|)), (v_max - |v|) / tau_v)``,
+      ``tau_v = max(0.25 s, 5 dt)``, so the speed levels off before ``v_max``;
+    * a hard safety filter keeps ``|v + a (|a| / (2 j_b) + dt / 2)| <= v_max``
+      (the velocity reached if ``a`` is ramped to zero at ``j_b``) by blending the
+      tracking jerk with that braking jerk, which guarantees ``|v| <= v_max`` at
+      every step (as long as ``dt`` does not grow between steps)."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def d_break_m(self) -> float:
+        """Resolved stage-break distance, m (``1.5 d_targ`` when ``d_break`` is None)."""
+        return 1.5 * self.d_targ if self.d_break is None else float(self.d_break)
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first field whose value is out of range."""
+        positive = ("m_v", "d_coord", "k_targ", "d_targ", "alpha", "v_max_mps", "a_max_mps2", "j_max_mps3")
+        non_negative = ("c_coord", "c_targ", "k_far", "k_near", "gamma", "accel_time_constant_s")
+        for f in fields(self):
+            name = f.name
+            value = getattr(self, name)
+            if name == "damper":
+                if not isinstance(value, TargetDamper):
+                    raise ValueError(f"damper: must be a TargetDamper (FULL or RADIAL), got {value!r}")
+                continue
+            if name == "neighbour_rule":
+                if not isinstance(value, NeighbourRule):
+                    raise ValueError(f"neighbour_rule: must be a NeighbourRule (NEAREST or ANGULAR), got {value!r}")
+                continue
+            if name == "d_break" and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{name}: must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{name}: must be finite, got {value!r}")
+            if name in positive and not value > 0:
+                raise ValueError(f"{name}: must be > 0, got {value!r}")
+            if name in non_negative and not value >= 0:
+                raise ValueError(f"{name}: must be >= 0, got {value!r}")
+            if name == "d_break" and not value > 0:
+                raise ValueError(f"d_break: must be > 0 (or None for 1.5 d_targ), got {value!r}")
+            if name == "speed_limit_jerk_fraction" and not 0 < value <= 1:
+                raise ValueError(f"speed_limit_jerk_fraction: must be in (0, 1], got {value!r}")
+
+    def with_changes(self, **changes) -> CoordinatorParams:
+        """A validated copy with some fields replaced."""
+        return replace(self, **changes)
+
+
+def d_near_m(d_targ_m: float, n_active: int) -> float:
+    """Chord between neighbours of ``n_active`` masses uniform on a circle of radius
+    ``d_targ_m``, m. SPEC §5, thesis eq. 4.4. 0 for n <= 1, ``2 d_targ`` for n = 2."""
+    if n_active <= 1:
+        return 0.0
+    return d_targ_m * math.sqrt(2.0 * (1.0 - math.cos(2.0 * math.pi / n_active)))
+
+
+def uniform_circle_xy_m(n: int, d_targ_m: float, target_xy_m=(0.0, 0.0), phase_rad: float = 0.0) -> np.ndarray:
+    """(n, 2) world ENU positions uniform on the circle of radius ``d_targ_m`` about the target, m."""
+    angles = phase_rad + 2.0 * np.pi * np.arange(n) / max(n, 1)
+    return np.asarray(target_xy_m, float) + d_targ_m * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+# ---------------------------------------------------------------------------
+# Neighbours
+
+
+def nearest_neighbours(pos_xy_m: np.ndarray, active: np.ndarray, k: int = 2) -> np.ndarray:
+    """Indices of the ``k`` nearest other active masses of every mass, (n, k) int.
+
+    Slots without a neighbour (fewer than ``k + 1`` active masses, or an inactive
+    mass's row) hold -1. Ordered nearest first. Brute force up to
+    :data:`KDTREE_MIN_N` active masses, ``scipy.spatial.cKDTree`` above.
+    """
+    pos = np.asarray(pos_xy_m, float)
+    active = np.asarray(active, bool)
+    n = pos.shape[0]
+    out = np.full((n, k), -1, dtype=np.intp)
+    idx_active = np.flatnonzero(active)
+    m = idx_active.size
+    kk = min(k, m - 1)
+    if kk <= 0:
+        return out
+    p = pos[idx_active]
+    if m <= KDTREE_MIN_N:
+        diff = p[None, :, :] - p[:, None, :]
+        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+        np.fill_diagonal(d2, np.inf)
+        if kk < m - 1:
+            part = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
+        else:
+            part = np.argsort(d2, axis=1)[:, :kk]
+        order = np.argsort(np.take_along_axis(d2, part, axis=1), axis=1, kind="stable")
+        local = np.take_along_axis(part, order, axis=1)
+    else:
+        tree = cKDTree(p)
+        _, q = tree.query(p, k=kk + 1)
+        q = np.asarray(q).reshape(m, kk + 1)
+        not_self = q != np.arange(m)[:, None]
+        # Keep the first kk entries that are not the point itself (self is usually
+        # first, but coincident points can tie with it).
+        pick = np.argsort(~not_self, axis=1, kind="stable")[:, :kk]
+        local = np.take_along_axis(q, pick, axis=1)
+    out[idx_active, :kk] = idx_active[local]
+    return out
+
+
+def angular_neighbours(pos_xy_m: np.ndarray, active: np.ndarray, target_xy_m) -> np.ndarray:
+    """Previous and next active masses in bearing about the target, (n, 2) int, -1 for none.
+
+    One neighbour with two active masses, none with one. Ordered: the one
+    clockwise first (lower bearing), then counter-clockwise.
+    """
+    pos = np.asarray(pos_xy_m, float)
+    active = np.asarray(active, bool)
+    n = pos.shape[0]
+    out = np.full((n, 2), -1, dtype=np.intp)
+    idx_active = np.flatnonzero(active)
+    m = idx_active.size
+    if m <= 1:
+        return out
+    rel = pos[idx_active] - np.asarray(target_xy_m, float).reshape(1, 2)
+    order = idx_active[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]), kind="stable")]
+    if m == 2:
+        out[order[0], 0] = order[1]
+        out[order[1], 0] = order[0]
+        return out
+    out[order, 0] = np.roll(order, 1)
+    out[order, 1] = np.roll(order, -1)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Spring law
+
+
+@dataclass(frozen=True)
+class StageInfo:
+    """Per-vehicle stage quantities of one step (for logging), all shape (n,).
+
+    Inactive vehicles hold NaN in the float arrays and 0 in ``stage``.
+    """
+
+    s: np.ndarray
+    """Sigmoid of eq. 4.5, 1 far from T, 0 near."""
+    k_coord: np.ndarray
+    """Coordination spring coefficient in use, N/m."""
+    d_c_m: np.ndarray
+    """Coordination spring rest length in use, m."""
+    stage: np.ndarray
+    """:class:`Stage` values as int8 (FAR 1, NEAR 2; 0 inactive)."""
+    d_target_m: np.ndarray
+    """Distance from T, m."""
+    neighbours: np.ndarray
+    """(n, 2) indices of the nearest two active neighbours, -1 for none."""
+    d_near_m: float
+    """Circle chord for the current number of active vehicles, m (eq. 4.4)."""
+
+
+def _unit(vec: np.ndarray, dist: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """vec / dist row-wise, ``fallback`` rows where dist is ~0."""
+    safe = dist > _EPS_DIST_M
+    out = np.where(safe[:, None], vec / np.where(safe, dist, 1.0)[:, None], fallback)
+    return out
+
+
+def spring_law(
+    pos_xy_m: np.ndarray,
+    vel_xy_mps: np.ndarray,
+    active: np.ndarray,
+    params: CoordinatorParams,
+    target_xy_m,
+    target_vel_xy_mps=(0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray, StageInfo]:
+    """Unlimited acceleration asked by the spring/damper law and stage info.
+
+    SPEC §5 (thesis eqs. 4.1-4.5 with SPEC's corrections):
+    ``m_v Xddot_i = F_coord_i + F_targ_i``. Returns ``(F_coord / m_v,
+    F_targ / m_v, info)``, each acceleration (n, 2) m/s^2; the law's
+    acceleration is their sum. Inactive masses get zero.
+    Coincident points (distance < 1e-9 m) use a fixed unit vector: towards
+    +x for a higher-index neighbour and -x for a lower one (so they separate),
+    and +x towards the target.
+    """
+    p = params
+    pos = np.asarray(pos_xy_m, float)
+    vel = np.asarray(vel_xy_mps, float)
+    active = np.asarray(active, bool)
+    target = np.asarray(target_xy_m, float).reshape(2)
+    target_vel = np.asarray(target_vel_xy_mps, float).reshape(2)
+    n = pos.shape[0]
+    n_active = int(active.sum())
+    d_near = d_near_m(p.d_targ, n_active)
+
+    # Target geometry, n_iT from i to T.
+    to_t = target[None, :] - pos
+    d_t = np.hypot(to_t[:, 0], to_t[:, 1])
+    ex = np.zeros((n, 2))
+    ex[:, 0] = 1.0
+    n_t = _unit(to_t, d_t, ex)
+
+    # Stage switching on each vehicle's own target distance. SPEC §5, thesis eq. 4.5:
+    # s_i = 1 / (1 + exp(alpha (d_break - d_iT + gamma))), 1 far, 0 near.
+    s = expit(-p.alpha * (p.d_break_m - d_t + p.gamma))
+    k_coord = p.k_near + (p.k_far - p.k_near) * s
+    d_c = d_near + (p.d_coord - d_near) * s
+
+    # F_targ: SPEC §5. Spring k_targ (d_iT - d_targ) n_iT plus damper.
+    f_t = (p.k_targ * (d_t - p.d_targ))[:, None] * n_t
+    rel_vel_t = vel - target_vel[None, :]  # Xdot_i - Xdot_T
+    if p.damper is TargetDamper.FULL:
+        f_t -= p.c_targ * rel_vel_t
+    else:  # RADIAL, thesis eq. 4.2 with the sign fixed (opposes radial relative speed)
+        f_t -= (p.c_targ * np.einsum("ij,ij->i", rel_vel_t, n_t))[:, None] * n_t
+
+    # F_coord: SPEC §5, thesis eq. 4.1 with n_ij from i to j, summed over two nearest.
+    if p.neighbour_rule is NeighbourRule.NEAREST:
+        nbrs = nearest_neighbours(pos, active, k=2)
+    else:
+        nbrs = angular_neighbours(pos, active, target)
+    f_c = np.zeros((n, 2))
+    idx = np.arange(n)
+    for slot in range(2):
+        j = nbrs[:, slot]
+        has = j >= 0
+        jj = np.where(has, j, idx)
+        d_vec = pos[jj] - pos
+        dist = np.hypot(d_vec[:, 0], d_vec[:, 1])
+        fallback = np.where((jj > idx)[:, None], ex, -ex)
+        n_ij = _unit(d_vec, dist, fallback)
+        rel_v = np.einsum("ij,ij->i", vel[jj] - vel, n_ij)  # (Xdot_j - Xdot_i) . n_ij
+        mag = k_coord * (dist - d_c) + p.c_coord * rel_v
+        f_c += np.where(has, mag, 0.0)[:, None] * n_ij
+
+    acc_coord = f_c / p.m_v
+    acc_targ = f_t / p.m_v
+    acc_coord[~active] = 0.0
+    acc_targ[~active] = 0.0
+
+    nan = np.where(active, 0.0, np.nan)
+    stage = np.where(active, np.where(s >= 0.5, int(Stage.FAR), int(Stage.NEAR)), 0).astype(np.int8)
+    info = StageInfo(
+        s=s + nan,
+        k_coord=k_coord + nan,
+        d_c_m=d_c + nan,
+        stage=stage,
+        d_target_m=d_t + nan,
+        neighbours=nbrs,
+        d_near_m=d_near,
+    )
+    return acc_coord, acc_targ, info
+
+
+# ---------------------------------------------------------------------------
+# Flyable references: jerk-limited triple integrator
+
+
+def _clip_norm(vec: np.ndarray, limit: float) -> np.ndarray:
+    """Scale rows of (n, 2) ``vec`` down to Euclidean norm <= limit."""
+    norm = np.hypot(vec[:, 0], vec[:, 1])
+    scale = np.where(norm > limit, limit / np.where(norm > 0, norm, 1.0), 1.0)
+    return vec * scale[:, None]
+
+
+def _prioritised_clip(acc_coord: np.ndarray, acc_targ: np.ndarray, a_max: float) -> np.ndarray:
+    """``acc_coord + acc_targ`` limited to norm ``a_max`` with the coordination part first.
+
+    Unchanged when the sum is within ``a_max``. Otherwise the coordination part
+    (neighbour springs/dampers, which keep masses apart) is clipped to ``a_max``
+    and the target part is scaled by the largest ``mu`` in [0, 1] that keeps the
+    sum within ``a_max``. Scaling the plain sum instead lets a target spring
+    stretched by metres swamp the separation springs (measured: masses touch).
+    Continuous, and equal to the law wherever the law is within ``a_max``.
+    """
+    total = acc_coord + acc_targ
+    over = np.hypot(total[:, 0], total[:, 1]) > a_max
+    if not np.any(over):
+        return total
+    c = _clip_norm(acc_coord[over], a_max)
+    t = acc_targ[over]
+    # Largest mu with |c + mu t| <= a_max: t.t mu^2 + 2 c.t mu + (c.c - a_max^2) <= 0.
+    qa = np.einsum("ij,ij->i", t, t)
+    qb = np.einsum("ij,ij->i", c, t)
+    qc = np.einsum("ij,ij->i", c, c) - a_max**2  # <= 0 (c within the disc)
+    disc = np.sqrt(np.maximum(qb * qb - qa * qc, 0.0))
+    mu = np.where(qa > 0, (-qb + disc) / np.where(qa > 0, qa, 1.0), 1.0)
+    out = total.copy()
+    out[over] = _clip_norm(c + np.clip(mu, 0.0, 1.0)[:, None] * t, a_max)
+    return out
+
+
+def _limit_acceleration(
+    acc_coord: np.ndarray, acc_targ: np.ndarray, vel: np.ndarray, params: CoordinatorParams, dt_s: float
+) -> np.ndarray:
+    """Acceleration command within ``a_max`` (coordination part first, see
+    :func:`_prioritised_clip`) whose component along the velocity lets the
+    speed level off before ``v_max`` (speed governor, see
+    ``CoordinatorParams.speed_limit_jerk_fraction``)."""
+    p = params
+    a_cmd = _clip_norm(acc_coord + acc_targ, p.a_max_mps2)
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    moving = speed > 1e-9
+    v_hat = np.where(moving[:, None], vel / np.where(moving, speed, 1.0)[:, None], 0.0)
+    margin = p.v_max_mps - speed
+    j_gov = p.speed_limit_jerk_fraction * p.j_max_mps3
+    tau_v = max(0.25, 5.0 * dt_s)
+    a_par_max = np.sign(margin) * np.minimum(np.sqrt(2.0 * j_gov * np.abs(margin)), np.abs(margin) / tau_v)
+    a_par_max = np.maximum(a_par_max, -p.a_max_mps2)
+    a_par = np.einsum("ij,ij->i", a_cmd, v_hat)
+    a_perp = a_cmd - a_par[:, None] * v_hat
+    a_par = np.where(moving, np.minimum(a_par, a_par_max), a_par)
+    # Keep the (possibly braking) parallel part; shrink the perpendicular part to fit a_max.
+    perp_norm = np.hypot(a_perp[:, 0], a_perp[:, 1])
+    perp_room = np.sqrt(np.maximum(p.a_max_mps2**2 - a_par**2, 0.0))
+    scale = np.where(perp_norm > perp_room, perp_room / np.where(perp_norm > 0, perp_norm, 1.0), 1.0)
+    return a_par[:, None] * v_hat + a_perp * scale[:, None]
+
+
+def _speed_safe(vel: np.ndarray, acc: np.ndarray, v_max: float, j_brake: float, dt_s: float) -> np.ndarray:
+    """(n,) bool: ``|v| <= v_max`` and the stop velocity ``v + a (|a| / (2 j_b) + dt/2)``
+    (reached by ramping ``a`` to zero along itself at ``j_b``) is within ``v_max``."""
+    a_norm = np.hypot(acc[:, 0], acc[:, 1])
+    v_stop = vel + acc * (a_norm / (2.0 * j_brake) + 0.5 * dt_s)[:, None]
+    lim = v_max * (1.0 + 1e-12)
+    return (np.hypot(vel[:, 0], vel[:, 1]) <= lim) & (np.hypot(v_stop[:, 0], v_stop[:, 1]) <= lim)
+
+
+def _speed_safety_filter(
+    vel: np.ndarray, acc: np.ndarray, jerk: np.ndarray, params: CoordinatorParams, dt_s: float
+) -> np.ndarray:
+    """Jerk closest (along a line) to ``jerk`` whose step ends in the speed-safe set.
+
+    From a safe state the braking jerk ``-j_b a/|a|`` (or ``-a/dt`` for a last,
+    short ramp) keeps both the velocity and the stop velocity on the segment
+    from ``v`` to the old stop velocity, inside the disc, so it is always safe;
+    rows where the tracking jerk is not safe get ``J_b + lam (J - J_b)`` with
+    the largest verified-safe ``lam`` found by bisection. ``|J| <= j_max`` and
+    ``|a| <= a_max`` are preserved (convex combinations)."""
+    p = params
+    j_b = p.speed_limit_jerk_fraction * p.j_max_mps3
+
+    def end_state(j):
+        return vel + acc * dt_s + j * (dt_s**2 / 2.0), acc + j * dt_s
+
+    ok = _speed_safe(*end_state(jerk), p.v_max_mps, j_b, dt_s)
+    if np.all(ok):
+        return jerk
+    bad = ~ok
+    v_b, a_b, j_d = vel[bad], acc[bad], jerk[bad]
+    a_norm = np.hypot(a_b[:, 0], a_b[:, 1])
+    gain = np.minimum(j_b / np.where(a_norm > 0, a_norm, 1.0), 1.0 / dt_s)
+    j_brake = -a_b * gain[:, None]
+    lo = np.zeros(v_b.shape[0])
+    hi = np.ones(v_b.shape[0])
+    for _ in range(24):
+        mid = 0.5 * (lo + hi)
+        j_mid = j_brake + mid[:, None] * (j_d - j_brake)
+        safe = _speed_safe(v_b + a_b * dt_s + j_mid * (dt_s**2 / 2.0), a_b + j_mid * dt_s, p.v_max_mps, j_b, dt_s)
+        lo = np.where(safe, mid, lo)
+        hi = np.where(safe, hi, mid)
+    out = jerk.copy()
+    out[bad] = j_brake + lo[:, None] * (j_d - j_brake)
+    return out
+
+
+@dataclass
+class CoordinatorState:
+    """State of the virtual masses, world ENU horizontal. Shapes (n, 2) and (n,)."""
+
+    pos_xy_m: np.ndarray
+    """(n, 2) virtual-mass positions, m."""
+    vel_xy_mps: np.ndarray
+    """(n, 2) virtual-mass velocities, m/s."""
+    acc_xy_mps2: np.ndarray
+    """(n, 2) virtual-mass accelerations, m/s^2."""
+    active: np.ndarray
+    """(n,) bool: mass takes part in the formation (False: dropped; frozen, zero velocity)."""
+
+    @classmethod
+    def at_rest(cls, pos_enu_m, active=None) -> CoordinatorState:
+        """Masses at rest at measured positions ((n, 2) or (n, 3) ENU; z ignored)."""
+        pos = np.array(pos_enu_m, dtype=float, ndmin=2)
+        if pos.ndim != 2 or pos.shape[1] not in (2, 3):
+            raise ValueError(f"pos_enu_m: expected shape (n, 2) or (n, 3), got {pos.shape}")
+        if not np.all(np.isfinite(pos)):
+            raise ValueError("pos_enu_m: must be finite")
+        n = pos.shape[0]
+        act = np.ones(n, bool) if active is None else np.array(active, dtype=bool).reshape(n)
+        return cls(pos[:, :2].copy(), np.zeros((n, 2)), np.zeros((n, 2)), act)
+
+    @property
+    def n(self) -> int:
+        return self.pos_xy_m.shape[0]
+
+    def copy(self) -> CoordinatorState:
+        return CoordinatorState(self.pos_xy_m.copy(), self.vel_xy_mps.copy(), self.acc_xy_mps2.copy(), self.active.copy())
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Result of one coordinator step."""
+
+    state: CoordinatorState
+    """New state at t + dt."""
+    jerk_xy_mps3: np.ndarray
+    """(n, 2) constant jerk applied over the step, m/s^3."""
+    acc_law_xy_mps2: np.ndarray
+    """(n, 2) acceleration the unlimited spring law asked for at t, m/s^2."""
+    info: StageInfo
+    """Stage quantities evaluated at t (the state the law was evaluated on)."""
+
+
+def coordinator_step(
+    state: CoordinatorState,
+    params: CoordinatorParams,
+    dt_s: float,
+    target_xy_m,
+    target_vel_xy_mps=(0.0, 0.0),
+) -> StepResult:
+    """Advance the virtual masses by ``dt_s`` seconds. Pure: returns a new state.
+
+    1. Spring law at the current state (SPEC §5): ``a_law``.
+    2. Limit it: norm ``<= a_max`` with the coordination part first, speed
+       governor towards ``v_max``.
+    3. Jerk ``J = clip((a_cmd - a) / max(tau, dt), j_max)``, then the speed
+       safety filter (``CoordinatorParams.speed_limit_jerk_fraction``).
+    4. Integrate exactly with constant J over the step:
+       ``x += v dt + a dt^2/2 + J dt^3/6; v += a dt + J dt^2/2; a += J dt``.
+    Because ``a_cmd`` and ``a`` lie in the disc of radius ``a_max`` and the jerk
+    only scales the step between them, ``|a| <= a_max`` holds after the step.
+    """
+    if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+        raise ValueError(f"dt_s: must be a finite number > 0, got {dt_s!r}")
+    p = params
+    acc_coord, acc_targ, info = spring_law(
+        state.pos_xy_m, state.vel_xy_mps, state.active, p, target_xy_m, target_vel_xy_mps
+    )
+    acc_law = acc_coord + acc_targ
+    a_cmd = _limit_acceleration(acc_coord, acc_targ, state.vel_xy_mps, p, dt_s)
+    tau = max(p.accel_time_constant_s, dt_s)
+    jerk = _clip_norm((a_cmd - state.acc_xy_mps2) / tau, p.j_max_mps3)
+    jerk = _speed_safety_filter(state.vel_xy_mps, state.acc_xy_mps2, jerk, p, dt_s)
+    jerk[~state.active] = 0.0
+    x, v, a = state.pos_xy_m, state.vel_xy_mps, state.acc_xy_mps2
+    new = CoordinatorState(
+        pos_xy_m=x + v * dt_s + a * (dt_s**2 / 2.0) + jerk * (dt_s**3 / 6.0),
+        vel_xy_mps=v + a * dt_s + jerk * (dt_s**2 / 2.0),
+        acc_xy_mps2=a + jerk * dt_s,
+        active=state.active.copy(),
+    )
+    return StepResult(state=new, jerk_xy_mps3=jerk, acc_law_xy_mps2=acc_law, info=info)
+
+
+# ---------------------------------------------------------------------------
+# Altitude and the full reference
+
+
+def quintic_profile(t_s, start_m, end_m, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic rest-to-rest profile from ``start_m`` to ``end_m`` over ``duration_s``.
+
+    Thesis §4.1 / SPEC §5: zero velocity and acceleration at both ends.
+    ``z = z0 + (z1 - z0)(10 u^3 - 15 u^4 + 6 u^5)``, ``u = clip(t / T, 0, 1)``;
+    before 0 it holds ``start_m``, after ``duration_s`` it holds ``end_m``.
+    ``t_s`` is time since the start of the profile, s. Arrays broadcast (e.g.
+    start (n,) altitudes, scalar end). Returns (z m, zdot m/s, zddot m/s^2).
+    """
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s: must be a finite number > 0, got {duration_s!r}")
+    t = np.asarray(t_s, float)
+    z0 = np.asarray(start_m, float)
+    dz = np.asarray(end_m, float) - z0
+    u = np.clip(t / duration_s, 0.0, 1.0)
+    u2 = u * u
+    u3 = u2 * u
+    z = z0 + dz * (10.0 * u3 - 15.0 * u3 * u + 6.0 * u3 * u2)
+    zd = dz / duration_s * (30.0 * u2 - 60.0 * u3 + 30.0 * u2 * u2)
+    zdd = dz / duration_s**2 * (60.0 * u - 180.0 * u2 + 120.0 * u3)
+    return z, zd, zdd
+
+
+@dataclass(frozen=True)
+class FormationReference:
+    """Reference for every vehicle at one instant, world ENU. Shapes (n, 3) / (n,)."""
+
+    pos_enu_m: np.ndarray
+    """(n, 3) position, m: virtual mass x, y and the altitude profile z."""
+    vel_enu_mps: np.ndarray
+    """(n, 3) velocity, m/s."""
+    acc_enu_mps2: np.ndarray
+    """(n, 3) acceleration, m/s^2."""
+    yaw_enu_rad: np.ndarray
+    """(n,) yaw, rad (ENU: from east, counter-clockwise)."""
+    yaw_rate_enu_radps: np.ndarray
+    """(n,) yaw rate, rad/s (0: yaw is held constant, SPEC §5)."""
+    active: np.ndarray
+    """(n,) bool: vehicle is in the formation."""
+    s: np.ndarray
+    """(n,) sigmoid s_i (1 far, 0 near; NaN if inactive), for logging."""
+    k_coord: np.ndarray
+    """(n,) coordination spring coefficient, N/m, for logging."""
+    d_c_m: np.ndarray
+    """(n,) coordination rest length, m, for logging."""
+    stage: np.ndarray
+    """(n,) int8 :class:`Stage` values (0 inactive), for logging."""
+    neighbours: np.ndarray
+    """(n, 2) neighbour indices (-1 none), for drawing springs."""
+
+
+def formation_reference(
+    state: CoordinatorState,
+    info: StageInfo,
+    altitude: tuple,
+    yaw_enu_rad,
+) -> FormationReference:
+    """Combine the horizontal state with an altitude triple ``(z, zdot, zddot)``
+    (each broadcastable to (n,), e.g. from :func:`quintic_profile`) and a yaw
+    (scalar or (n,), held constant)."""
+    n = state.n
+    z, zd, zdd = (np.broadcast_to(np.asarray(c, float), (n,)) for c in altitude)
+    pos = np.column_stack([state.pos_xy_m, z])
+    vel = np.column_stack([state.vel_xy_mps, zd])
+    acc = np.column_stack([state.acc_xy_mps2, zdd])
+    yaw = np.broadcast_to(np.asarray(yaw_enu_rad, float), (n,)).copy()
+    return FormationReference(
+        pos_enu_m=pos,
+        vel_enu_mps=vel,
+        acc_enu_mps2=acc,
+        yaw_enu_rad=yaw,
+        yaw_rate_enu_radps=np.zeros(n),
+        active=state.active.copy(),
+        s=info.s,
+        k_coord=info.k_coord,
+        d_c_m=info.d_c_m,
+        stage=info.stage,
+        neighbours=info.neighbours,
+    )
+
+
+# ---------------------------------------------------------------------------
+# Stateful convenience wrapper
+
+
+class Coordinator:
+    """Holds a :class:`CoordinatorState` and advances it. No clock, no I/O.
+
+    ``Coordinator(params, start_pos_enu_m)`` puts the masses at rest at the
+    vehicles' measured positions ((n, 2) or (n, 3) ENU, z ignored).
+    """
+
+    def __init__(self, params: CoordinatorParams, start_pos_enu_m, *, active=None) -> None:
+        if not isinstance(params, CoordinatorParams):
+            raise TypeError("params: must be a CoordinatorParams")
+        self.params = params
+        self.state = CoordinatorState.at_rest(start_pos_enu_m, active)
+        self._info = spring_law(self.state.pos_xy_m, self.state.vel_xy_mps, self.state.active, params, (0.0, 0.0))[2]
+        self._last_jerk = np.zeros((self.state.n, 2))
+
+    @property
+    def n(self) -> int:
+        return self.state.n
+
+    @property
+    def n_active(self) -> int:
+        return int(self.state.active.sum())
+
+    @property
+    def d_near_m(self) -> float:
+        """Current neighbour chord for the active vehicles, m (eq. 4.4)."""
+        return d_near_m(self.params.d_targ, self.n_active)
+
+    @property
+    def info(self) -> StageInfo:
+        """Stage info of the most recent step (evaluated at its start)."""
+        return self._info
+
+    @property
+    def last_jerk_xy_mps3(self) -> np.ndarray:
+        return self._last_jerk
+
+    def step(self, dt_s: float, target_xy_m, target_vel_xy_mps=(0.0, 0.0)) -> CoordinatorState:
+        """Advance by ``dt_s`` s towards the target (ENU x, y in m; velocity m/s). Returns the new state."""
+        r = coordinator_step(self.state, self.params, dt_s, target_xy_m, target_vel_xy_mps)
+        self.state, self._info, self._last_jerk = r.state, r.info, r.jerk_xy_mps3
+        return self.state
+
+    def _check_index(self, index: int) -> int:
+        i = int(index)
+        if not 0 <= i < self.n:
+            raise ValueError(f"index: {index} out of range 0..{self.n - 1}")
+        return i
+
+    def drop(self, index: int) -> None:
+        """Remove vehicle ``index`` (lost): its mass freezes with zero velocity and
+        acceleration; the others re-space to the new ``d_near``."""
+        i = self._check_index(index)
+        self.state.active[i] = False
+        self.state.vel_xy_mps[i] = 0.0
+        self.state.acc_xy_mps2[i] = 0.0
+
+    def add(self, index: int, pos_enu_m, vel_enu_mps=None) -> None:
+        """(Re-)add vehicle ``index`` with its mass at its measured position (ENU, m;
+        z ignored) and velocity (m/s, default 0; clipped to ``v_max_mps``), zero acceleration."""
+        i = self._check_index(index)
+        pos = np.asarray(pos_enu_m, float).reshape(-1)[:2]
+        vel = np.zeros(2) if vel_enu_mps is None else np.asarray(vel_enu_mps, float).reshape(-1)[:2]
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            raise ValueError("pos_enu_m / vel_enu_mps: must be finite")
+        self.state.pos_xy_m[i] = pos
+        self.state.vel_xy_mps[i] = _clip_norm(vel[None, :], self.params.v_max_mps)[0]
+        self.state.acc_xy_mps2[i] = 0.0
+        self.state.active[i] = True
+
+    def reference(self, altitude: tuple, yaw_enu_rad) -> FormationReference:
+        """Reference at the current state with the given altitude triple and yaw."""
+        return formation_reference(self.state, self._info, altitude, yaw_enu_rad)
+
+
+# ---------------------------------------------------------------------------
+# Metrics
+
+
+@dataclass(frozen=True)
+class FormationMetrics:
+    """How far active masses are from the uniform circle. Metres (and m/s)."""
+
+    radius_error_m: float
+    """max_i |d_iT - d_targ|."""
+    spacing_error_m: float
+    """max over i and its (up to) two nearest neighbours of |d_ij - d_near|."""
+    min_separation_m: float
+    """Minimum pairwise distance (inf with fewer than two active)."""
+    max_speed_mps: float
+    """Maximum speed (NaN if no velocities were given)."""
+    d_near_m: float
+    """d_near used for the spacing error (eq. 4.4 with the active count)."""
+    n_active: int
+
+
+def formation_metrics(
+    pos_xy_m,
+    target_xy_m,
+    d_targ_m: float,
+    *,
+    active=None,
+    vel_xy_mps=None,
+) -> FormationMetrics:
+    """Formation errors of (n, 2) ENU positions (only the active ones count)."""
+    pos = np.asarray(pos_xy_m, float)[:, :2]
+    n = pos.shape[0]
+    act = np.ones(n, bool) if active is None else np.asarray(active, bool)
+    p = pos[act]
+    m = p.shape[0]
+    dn = d_near_m(d_targ_m, m)
+    if m == 0:
+        return FormationMetrics(0.0, 0.0, math.inf, math.nan, dn, 0)
+    d_t = np.hypot(*(p - np.asarray(target_xy_m, float)[None, :2]).T)
+    radius_err = float(np.max(np.abs(d_t - d_targ_m)))
+    if m >= 2:
+        nb = nearest_neighbours(p, np.ones(m, bool), k=2)
+        valid = nb >= 0
+        d_nb = np.linalg.norm(p[np.where(valid, nb, 0)] - p[:, None, :], axis=2)
+        spacing_err = float(np.max(np.abs(d_nb[valid] - dn)))
+        min_sep = float(np.min(d_nb[:, 0]))
+    else:
+        spacing_err, min_sep = 0.0, math.inf
+    if vel_xy_mps is None:
+        max_speed = math.nan
+    else:
+        v = np.asarray(vel_xy_mps, float)[act][:, :2]
+        max_speed = float(np.max(np.hypot(v[:, 0], v[:, 1])))
+    return FormationMetrics(radius_err, spacing_err, min_sep, max_speed, dn, m)
+
+
+def is_converged(
+    metrics: FormationMetrics,
+    *,
+    radius_tol_m: float = 0.01,
+    spacing_tol_m: float = 0.01,
+    speed_tol_mps: float | None = 0.01,
+) -> bool:
+    """True when radius and spacing errors are within tolerance and (if velocities
+    were measured and ``speed_tol_mps`` is not None) every speed is below it."""
+    ok = metrics.radius_error_m <= radius_tol_m and metrics.spacing_error_m <= spacing_tol_m
+    if speed_tol_mps is not None and not math.isnan(metrics.max_speed_mps):
+        ok = ok and metrics.max_speed_mps <= speed_tol_mps
+    return bool(ok)
