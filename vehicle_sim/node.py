@@ -40,16 +40,7 @@ from typing import Callable
 
 import numpy as np
 
-from geoframes.frames import (
-    enu_to_ned,
-    euler_from_quat_wxyz,
-    flu_to_frd,
-    ned_to_enu,
-    quat_enu_flu_to_ned_frd,
-    quat_from_euler_wxyz,
-    wrap_pi,
-    yaw_enu_to_ned,
-)
+from geoframes.frames import enu_to_ned, wrap_pi, yaw_enu_to_ned
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
@@ -66,12 +57,10 @@ from vehicle_sim.autopilots.base import (
     SetpointLossAction,
     SetpointTarget,
     VehicleView,
-    validate_used_fields,
 )
 from vehicle_sim.mavlink.codec import Inbound, MessageSpec
 from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
 from vehicle_sim.mavlink.protocol import (
-    MESSAGE_IDS,
     MESSAGE_NAMES,
     AttitudeTargetTypemask,
     MavCmd,
@@ -85,7 +74,6 @@ from vehicle_sim.mavlink.protocol import (
     MavSysStatusSensor,
     MavType,
 )
-from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer

@@ -65,6 +65,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
                    help="simulated seconds until the estimator is ready to arm (the origin is set at the "
                         "profile's share of it); default as real SITL: px4 8 s, ardupilot 42 s")
+    p.add_argument("--count", type=int, default=1, metavar="N",
+                   help="simulate N vehicles in this process (one batch): sysids SYSID..SYSID+N-1, each on "
+                        "its own link (the --mavlink port + i), spawned --spacing m apart along east")
+    p.add_argument("--spacing", type=float, default=3.0, metavar="M",
+                   help="distance between spawn points with --count, m (default 3)")
     p.set_defaults(func=run)
 
 
@@ -86,6 +91,8 @@ class RunOptions:
     log_path: str | None
     start_enu: tuple[float, float, float]
     estimator_delay_s: float | None
+    count: int = 1
+    spacing_m: float = 3.0
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -105,6 +112,10 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
     """Validate the parsed arguments; raise :class:`UserError` with a one-line reason."""
     if not 1 <= args.sysid <= 250:
         raise UserError(f"--sysid {args.sysid}: must be 1-250")
+    if not 1 <= args.count <= 250 or args.sysid + args.count - 1 > 250:
+        raise UserError(f"--count {args.count}: sysids {args.sysid}..{args.sysid + args.count - 1} must be within 1-250")
+    if not (math.isfinite(args.spacing) and 0.5 <= args.spacing <= 1000.0):
+        raise UserError(f"--spacing {args.spacing}: must be in [0.5, 1000] m")
     url = args.mavlink or f"udpout:127.0.0.1:{PX4_SITL_BASE_PORT + args.sysid - 1}"
     if args.home is None:
         home = DEFAULT_HOMES[args.profile]
@@ -134,15 +145,25 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         sysid=args.sysid, url=url, home=home, profile=args.profile, controller=args.controller,
         airframe=args.airframe or DEFAULT_AIRFRAME, wind=args.wind, wind_mean=wind_mean, seed=args.seed,
         speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
-        estimator_delay_s=delay,
+        estimator_delay_s=delay, count=args.count, spacing_m=args.spacing,
     )
 
 
+def link_urls(opts: RunOptions) -> list[str]:
+    """One URL per vehicle: the given one for the first, its port + i for vehicle i (PX4 multi-instance SITL)."""
+    from vehicle_sim.mavlink.transport import parse_link_url
+
+    base = parse_link_url(opts.url)
+    if base.port == 0 and opts.count > 1:
+        return [str(base)] * opts.count
+    return [f"{base.scheme.value}:{base.host}:{base.port + i}" for i in range(opts.count)]
+
+
 def build(opts: RunOptions):
-    """Build batch, personality, link and node; returns ``(runner, ground_truth_or_None)``."""
+    """Build the batch, one personality + link + node per vehicle; returns ``(runner, ground_truth_or_None)``."""
     import time
 
-    from geoframes.geodesy import GeodeticPoint
+    from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
     from vehicle_sim.airframe import load_airframe
     from vehicle_sim.autopilots import make_autopilot
     from vehicle_sim.mavlink.codec import Codec
@@ -154,34 +175,49 @@ def build(opts: RunOptions):
     from vehicle_sim.sim import ControllerKind, VehicleBatch
     from vehicle_sim.wind import TurbulenceIntensity, WindConfig
 
-    url = parse_link_url(opts.url)
+    urls = [parse_link_url(u) for u in link_urls(opts)]
     key = load_key_file(opts.signing_key) if opts.signing_key else None
     airframe = load_airframe(opts.airframe)
     wind = WindConfig(TurbulenceIntensity(opts.wind), opts.wind_mean[0], opts.wind_mean[1])
     rng = np.random.default_rng(opts.seed)
+    n = opts.count
     yaw_ned = math.radians(opts.home[3])
-    batch = VehicleBatch(airframe, 1, rng=rng, controller=ControllerKind(opts.controller), wind=wind,
-                         start_pos_enu_m=np.array([opts.start_enu]),
-                         start_yaw_enu_rad=np.array([math.pi / 2.0 - yaw_ned]))
-    autopilot = make_autopilot(opts.profile, opts.sysid)
-    origin_default, ready_default = autopilot.estimator_delays_s()
-    ready = ready_default if opts.estimator_delay_s is None else opts.estimator_delay_s
-    origin = ready * (origin_default / ready_default)
-    transport = open_transport(url, monotonic=time.monotonic)
-    codec = Codec(autopilot.dialect, sysid=opts.sysid, compid=1, signing_key=key)
-    session = LinkSession(transport, codec)
-    config = NodeConfig(sysid=opts.sysid, home=GeodeticPoint(*opts.home[:3]), origin_delay_s=origin,
-                        ready_delay_s=ready, wind=wind)
-    node = VehicleNode(batch, 0, autopilot, [session], config)
+    start = np.array(opts.start_enu, dtype=float)
+    spawns = np.array([start + [i * opts.spacing_m, 0.0, 0.0] for i in range(n)])
+    batch = VehicleBatch(airframe, n, rng=rng, controller=ControllerKind(opts.controller), wind=wind,
+                         start_pos_enu_m=spawns, start_yaw_enu_rad=np.full(n, math.pi / 2.0 - yaw_ned))
+    home0 = GeodeticPoint(*opts.home[:3])
+    nodes = []
+    homes = []
+    transports = []
+    try:
+        for i in range(n):
+            sysid = opts.sysid + i
+            lat, lon, alt = geodetic_from_enu(spawns[i] - spawns[0], home0)
+            home = GeodeticPoint(float(lat), float(lon), float(alt)) if i else home0
+            autopilot = make_autopilot(opts.profile, sysid)
+            origin_default, ready_default = autopilot.estimator_delays_s()
+            ready = ready_default if opts.estimator_delay_s is None else opts.estimator_delay_s
+            origin = ready * (origin_default / ready_default)
+            transport = open_transport(urls[i], monotonic=time.monotonic)
+            transports.append(transport)
+            codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
+            config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind)
+            nodes.append(VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config))
+            homes.append(home)
+    except BaseException:
+        for t in transports:
+            t.close()
+        raise
     observers = []
     truth = None
     if opts.log_path:
         from vehicle_sim.groundtruth import GroundTruthLog
 
-        truth = GroundTruthLog(Path(opts.log_path), batch, sysids=[opts.sysid],
-                               spawn_enu_m=np.array([opts.start_enu]), homes=[config.home])
+        truth = GroundTruthLog(Path(opts.log_path), batch, sysids=[nd.sysid for nd in nodes], spawn_enu_m=spawns,
+                               homes=homes)
         observers.append(truth)
-    runner = Runner(batch, [node], PacedClock(opts.speedup), observers=observers)
+    runner = Runner(batch, nodes, PacedClock(opts.speedup), observers=observers)
     return runner, truth
 
 
@@ -193,8 +229,9 @@ def run(args: argparse.Namespace) -> int:
         runner.request_stop()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(f"vehicle-sim run: sysid {opts.sysid} ({opts.profile}) on {opts.url}, speed-up {opts.speedup:g}x",
-          file=sys.stderr, flush=True)
+    for node, url in zip(runner.nodes, link_urls(opts)):
+        print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x",
+              file=sys.stderr, flush=True)
     try:
         stats = runner.run()
     finally:
@@ -203,6 +240,7 @@ def run(args: argparse.Namespace) -> int:
         runner.close()
         if truth is not None:
             truth.close()
-    link = runner.nodes[0].link_stats()[0]
-    log.info("stopped after %.1f s simulated (%.1f s wall); link: %s", stats.sim_s, stats.wall_s, link)
+    for node in runner.nodes:
+        log.info("vehicle %d stopped after %.1f s simulated (%.1f s wall); link: %s", node.sysid, stats.sim_s,
+                 stats.wall_s, node.link_stats()[0])
     return 0

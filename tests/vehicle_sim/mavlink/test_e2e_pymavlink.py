@@ -7,9 +7,8 @@ import subprocess
 import time
 
 import pytest
-from pymavlink.dialects.v20 import common
 
-from tests.vehicle_sim.mavlink.procs import REPO, Gcs, free_udp_port, vehicle, vehicle_cmd
+from tests.vehicle_sim.mavlink.procs import REPO, Gcs, vehicle, vehicle_cmd
 from vehicle_sim.mavlink.codec import signing_timestamp_now
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
@@ -173,3 +172,39 @@ def test_ground_truth_log(tmp_path):
     assert min(topics.values()) > 10
     # Wind FROM 270 deg (west) blows towards east: positive ENU x on average.
     assert sum(w[0] for w in winds) / len(winds) > 1.0
+
+
+def test_count_runs_several_vehicles_in_one_process():
+    import socket
+
+    from pymavlink import mavutil
+
+    from geoframes.geodesy import GeodeticPoint, enu_from_geodetic
+
+    # Two consecutive free ports for --mavlink PORT and PORT + 1.
+    for _ in range(20):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
+            a.bind(("127.0.0.1", 0))
+            port = a.getsockname()[1]
+        try:
+            conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{port + i}", source_system=255) for i in range(2)]
+            break
+        except OSError:
+            continue
+    try:
+        with vehicle("--sysid", "5", "--count", "2", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "4",
+                     "--estimator-delay", "0", "--spacing", "4"):
+            origins = []
+            for i, c in enumerate(conns):
+                hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=20)
+                assert hb is not None and hb.get_srcSystem() == 5 + i
+                o = c.recv_match(type="GPS_GLOBAL_ORIGIN", blocking=True, timeout=10)
+                origins.append(o)
+            # The second vehicle's origin (its spawn point) is 4 m east of the first's.
+            first = GeodeticPoint(origins[0].latitude * 1e-7, origins[0].longitude * 1e-7, origins[0].altitude * 1e-3)
+            east, north, _up = enu_from_geodetic(origins[1].latitude * 1e-7, origins[1].longitude * 1e-7,
+                                                 origins[1].altitude * 1e-3, first)
+            assert east == pytest.approx(4.0, abs=0.02) and abs(north) < 0.02
+    finally:
+        for c in conns:
+            c.close()

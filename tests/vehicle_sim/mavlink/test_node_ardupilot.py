@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.vehicle_sim.mavlink.harness import NAN, Harness
+from tests.vehicle_sim.mavlink.harness import Harness
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9

@@ -71,8 +71,8 @@ def test_takeoff_to_mis_takeoff_alt_then_loiter_then_land_and_auto_disarm():
     assert h.command(400, 1) == ACCEPTED
     assert h.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
     h.run(0.5)
-    assert h.last("HEARTBEAT") is None or True
     assert h.node.mode.name == "AUTO.TAKEOFF"
+    assert h.last("EXTENDED_SYS_STATE").landed_state == 3  # TAKEOFF
     assert h.run_until(lambda: h.node.mode.name == "AUTO.LOITER", 15.0)
     h.run(2.0)
     assert h.pos_ned()[2] == pytest.approx(-2.5, abs=0.1)
@@ -104,7 +104,7 @@ def test_offboard_refused_without_setpoint_stream():
     assert h.set_mode_px4(6) == TEMP_REJECTED
     assert h.node.mode.name == "AUTO.LOITER"
     offboard(h, pos=(0, 0, -2))
-    assert h.last("HEARTBEAT") is None or h.node.mode.name == "OFFBOARD"
+    assert h.node.mode.name == "OFFBOARD"
     h.run(1.0)
     assert h.last("HEARTBEAT").custom_mode == 6 << 16
 
@@ -385,7 +385,7 @@ def test_parameter_protocol():
     for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MAV_SYS_ID", "IB_X_C7", "PID_Z_P", "SIM_WIND_SPD"):
         assert name in names
     sysid = next(v for v in values if v.param_id == "MAV_SYS_ID")
-    assert sysid.param_type == 6 and h.dialect.MAVLink_param_value_message  # INT32, bytewise
+    assert sysid.param_type == 6  # INT32, sent bytewise
     assert int32_bits_as_float(1) == sysid.param_value
     h.clear()
     h.send(h.dialect.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 2.5, 9))
