@@ -65,7 +65,8 @@ class GroundTruthLog:
             self._fh = open(path, "wb")
         except OSError as exc:
             raise UserError(f"--log {path}: cannot open for writing: {exc.strerror}") from None
-        self._writer = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        # ~1 s of data per chunk (one vehicle at 50 Hz): a killed run loses little.
+        self._writer = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=32 * 1024)
         self._writer.start(profile="", library="vehicle_sim.groundtruth")
         self._spawn = np.asarray(spawn_enu_m, dtype=float).reshape(-1, 3)
         self._sysids = list(sysids)

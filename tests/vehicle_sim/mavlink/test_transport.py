@@ -1,0 +1,76 @@
+"""Transports on loopback: UDP in/out and TCP server/client move bytes and learn peers."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+from vehicle_sim.mavlink.transport import open_transport, parse_link_url
+
+
+def _drain(transport, timeout_s: float = 2.0):
+    deadline = time.monotonic() + timeout_s
+    got = []
+    while time.monotonic() < deadline and not got:
+        transport.poll()
+        got = transport.receive()
+        time.sleep(0.01)
+    return got
+
+
+def test_udp_in_learns_the_peer_and_replies():
+    t = open_transport(parse_link_url("udpin:127.0.0.1:0"), monotonic=time.monotonic)
+    try:
+        assert t.peers() == ()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+            gcs.settimeout(2.0)
+            gcs.sendto(b"hello", t.local_address)
+            [(data, peer)] = _drain(t)
+            assert data == b"hello" and peer[1] == gcs.getsockname()[1]
+            assert t.peers() == (peer,)
+            t.send(b"world", peer)
+            assert gcs.recv(100) == b"world"
+    finally:
+        t.close()
+
+
+def test_udp_out_sends_to_its_fixed_peer_and_hears_replies():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(2.0)
+        t = open_transport(parse_link_url(f"udpout:127.0.0.1:{gcs.getsockname()[1]}"), monotonic=time.monotonic)
+        try:
+            [peer] = t.peers()
+            t.send(b"ping", peer)
+            data, addr = gcs.recvfrom(100)
+            assert data == b"ping"
+            gcs.sendto(b"pong", addr)
+            assert _drain(t)[0][0] == b"pong"
+        finally:
+            t.close()
+
+
+def test_tcp_server_and_client():
+    server = open_transport(parse_link_url("tcpin:127.0.0.1:0"), monotonic=time.monotonic)
+    host, port = server.local_address
+    client = open_transport(parse_link_url(f"tcp:{host}:{port}"), monotonic=time.monotonic)
+    try:
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and not (client.peers() and server.peers()):
+            client.poll()
+            server.receive()
+            time.sleep(0.01)
+        assert client.peers() and server.peers()
+        client.send(b"abc", client.peers()[0])
+        assert _drain(server)[0][0] == b"abc"
+        server.send(b"xyz", server.peers()[0])
+        assert _drain(client)[0][0] == b"xyz"
+        client.close()
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and server.peers():
+            server.receive()
+            time.sleep(0.01)
+        assert server.peers() == ()  # the closed connection is dropped
+    finally:
+        client.close()
+        server.close()
