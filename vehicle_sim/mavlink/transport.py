@@ -135,7 +135,7 @@ class UdpTransport(Transport):
         self._fixed: Peer | None = None
         try:
             if url.scheme is LinkScheme.UDP_IN:
-                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                # No SO_REUSEADDR: two vehicles on one port must be an error, not a silent share.
                 self._sock.bind((url.host, url.port))
             else:
                 self._fixed = (url.host, url.port)

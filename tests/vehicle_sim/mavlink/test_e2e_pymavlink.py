@@ -142,6 +142,13 @@ def test_bad_command_line_is_one_line():
         out = subprocess.run(vehicle_cmd(*args), cwd=REPO, capture_output=True, text=True, timeout=60)
         assert out.returncode == 2, args
         assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        out = subprocess.run(vehicle_cmd("--mavlink", f"udpin:127.0.0.1:{taken.getsockname()[1]}"), cwd=REPO,
+                             capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "cannot bind" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_ground_truth_log(tmp_path):
