@@ -54,6 +54,8 @@ log = logging.getLogger(__name__)
 _MAX_CATCH_UP_STEPS = 25
 # Converged also means settled: no measured horizontal speed above this, m/s.
 _SPEED_TOL_MPS = 0.1
+# Rounds of re-arming vehicles that disarmed themselves before the formation started.
+_REARM_ROUNDS = 3
 # Ask a vehicle that left setpoint control back at most this often, mission s.
 _RESUME_PERIOD_S = 2.0
 
@@ -162,6 +164,7 @@ class _Member:
         self.streaming = False
         self.hold_pos_enu_m: np.ndarray | None = None
         self.last_resume_s = -math.inf
+        self.recovering = False
         self.outcome = VehicleOutcome(sysid)
 
     @property
@@ -282,6 +285,7 @@ class FlightRunner:
         self._set_phase(Phase.ARM_CLIMB)
         self._background.append(tg.create_task(self._setpoint_loop()))
         await self._each(self._engage, ready)
+        await self._rearm_idle_disarmed()
         flying = [m for m in self.members if m.flying]
         if not flying:
             self.result.errors.append("no vehicle could be armed")
@@ -370,6 +374,25 @@ class FlightRunner:
         heartbeat = vehicle.session.heartbeat
         self._event(f"vehicle {member.sysid}: armed" + (f", {adapter.mode_name(heartbeat)}" if heartbeat else ""))
 
+    async def _rearm_idle_disarmed(self) -> None:
+        """Re-engage vehicles that disarmed themselves while waiting for the others.
+
+        Autopilots disarm an armed vehicle that does not take off within a few
+        seconds (PX4 COM_DISARM_PRFLT, ArduPilot DISARM_DELAY); in a mixed
+        fleet the fast PX4s wait for the ArduPilots' estimator warm-up and
+        take-off. Up to ``_REARM_ROUNDS`` rounds, until every engaged vehicle
+        is armed at the same time.
+        """
+        for _ in range(_REARM_ROUNDS):
+            await self.clock.sleep(self.session_params.heartbeat_period_s * 1.5)  # fresh heartbeats
+            idle = [m for m in self.members if m.flying and not m.vehicle.armed]
+            if not idle:
+                return
+            for m in idle:
+                m.outcome.engaged = False
+                self._event(f"vehicle {m.sysid} disarmed itself while waiting; arming it again", warning=True)
+            await self._each(self._engage, idle)
+
     def _start_streaming(self, member: _Member) -> None:
         member.hold_pos_enu_m = member.vehicle.state().pos_enu_m.copy()
         member.streaming = True
@@ -443,19 +466,33 @@ class FlightRunner:
                             f"vehicles re-space to {self.coordinator.d_near_m:.2f} m", warning=True)
 
     def _check_control(self) -> None:
-        """A flying vehicle that left the setpoint-following mode (a failsafe, a pilot) is
-        asked back once per ``_RESUME_PERIOD_S`` while it is still armed."""
+        """Take back vehicles that slipped out of control, at most once per ``_RESUME_PERIOD_S``:
+        one that left the setpoint-following mode while armed (a failsafe, a pilot) is asked
+        back into it; one that disarmed itself (idle on the ground too long) is engaged again."""
         now_s = self.clock.now_s()
         for m in self._formation_members:
             hb = m.vehicle.session.heartbeat if m.flying else None
-            if hb is None or not hb.armed or m.vehicle.adapter.in_control_mode(hb):
+            if hb is None or (hb.armed and m.vehicle.adapter.in_control_mode(hb)):
                 continue
-            if now_s - m.last_resume_s < _RESUME_PERIOD_S:
+            if now_s - m.last_resume_s < _RESUME_PERIOD_S or m.recovering:
                 continue
             m.last_resume_s = now_s
-            self._event(f"vehicle {m.sysid} left setpoint control ({m.vehicle.adapter.mode_name(hb)}); "
-                        "asking it back", warning=True)
-            self._background.append(asyncio.ensure_future(m.vehicle.adapter.resume(m.vehicle.session)))
+            if hb.armed:
+                self._event(f"vehicle {m.sysid} left setpoint control ({m.vehicle.adapter.mode_name(hb)}); "
+                            "asking it back", warning=True)
+                self._background.append(asyncio.ensure_future(m.vehicle.adapter.resume(m.vehicle.session)))
+            else:
+                self._event(f"vehicle {m.sysid} disarmed itself; engaging it again", warning=True)
+                self._background.append(asyncio.ensure_future(self._reengage(m)))
+
+    async def _reengage(self, member: _Member) -> None:
+        member.recovering = True
+        try:
+            await member.vehicle.adapter.engage(member.vehicle.session, lambda text: self._report(text))
+        except (EngageError, TimeoutError) as exc:
+            self._event(str(exc), warning=True)
+        finally:
+            member.recovering = False
 
     def _measure(self) -> tuple[FormationMetrics | None, float]:
         """Formation metrics of the measured positions of the flying vehicles, and the worst altitude error."""

@@ -10,6 +10,7 @@ values (handed to the domain).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -56,6 +57,15 @@ def _message_class(name: str) -> type:
         raise ValueError(f"unknown MAVLink message {name!r}") from None
 
 
+@functools.lru_cache(maxsize=None)
+def _layout(name: str) -> tuple[type, dict[str, Any], tuple[str, ...]]:
+    """(pymavlink class, default value per field, ``char`` fields) of message ``name``."""
+    cls = _message_class(name)
+    lengths = cls.array_lengths or [0] * len(cls.fieldnames)
+    defaults = {f: _default_value(t, n) for f, t, n in zip(cls.fieldnames, cls.fieldtypes, lengths)}
+    return cls, defaults, tuple(f for f, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char")
+
+
 def _default_value(fieldtype: str, array_length: int) -> Any:
     if fieldtype == "char":
         return b""
@@ -96,21 +106,15 @@ class MavCodec:
 
     def build(self, spec: MessageSpec) -> Any:
         """The pymavlink message for ``spec``; missing fields are zero."""
-        cls = _message_class(spec.name)
-        unknown = set(spec.fields) - set(cls.fieldnames)
+        cls, defaults, char_fields = _layout(spec.name)
+        unknown = spec.fields.keys() - defaults.keys()
         if unknown:
             raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
-        lengths = dict(zip(cls.fieldnames, cls.array_lengths or [0] * len(cls.fieldnames)))
-        types = dict(zip(cls.fieldnames, cls.fieldtypes))
-        kwargs = {}
-        for name in cls.fieldnames:
-            if name in spec.fields:
-                value = spec.fields[name]
-                if types[name] == "char" and isinstance(value, str):
-                    value = value.encode("utf-8")
-                kwargs[name] = value
-            else:
-                kwargs[name] = _default_value(types[name], lengths[name])
+        kwargs = dict(defaults)
+        kwargs.update(spec.fields)
+        for name in char_fields:
+            if isinstance(kwargs[name], str):
+                kwargs[name] = kwargs[name].encode("utf-8")
         return cls(**kwargs)
 
     def encode(self, spec: MessageSpec) -> tuple[Any, bytes]:

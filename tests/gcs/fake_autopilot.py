@@ -41,6 +41,8 @@ class FakeConfig:
     origin_lon_deg: float = 29.0
     origin_alt_m: float = 100.0
     start_pos_ned_m: tuple = (0.0, 0.0, 0.0)
+    time_scale: float = 1.0
+    """Simulated seconds per wall second in ``time_boot_ms`` (a simulator's --speedup)."""
 
 
 @dataclass
@@ -100,7 +102,7 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         while True:
             x, y, z = self.pos_ned_m
             self.send(mavlink.MAVLink_local_position_ned_message(t_ms, x, y, z, 0.0, 0.0, 0.0))
-            t_ms += int(self.cfg.telemetry_period_s * 1000)
+            t_ms += int(self.cfg.telemetry_period_s * self.cfg.time_scale * 1000)
             await asyncio.sleep(self.cfg.telemetry_period_s)
 
     def _land(self) -> None:

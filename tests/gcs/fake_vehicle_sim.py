@@ -27,6 +27,7 @@ async def main() -> None:
     p.add_argument("--mavlink", required=True)
     p.add_argument("--home", required=True)
     p.add_argument("--profile", default="px4")
+    p.add_argument("--speedup", type=float, default=1.0)
     args, _ = p.parse_known_args()
     port = int(args.mavlink.rsplit(":", 1)[1])
     lat, lon, alt = (float(x) for x in args.home.split(",")[:3])
@@ -35,7 +36,7 @@ async def main() -> None:
     if pid_dir:
         Path(pid_dir, f"{args.sysid}.pid").write_text(str(os.getpid()))
     fake = await FakeAutopilot(FakeConfig(sysid=args.sysid, autopilot=autopilot, origin_lat_deg=lat,
-                                          origin_lon_deg=lon, origin_alt_m=alt), port).start()
+                                          origin_lon_deg=lon, origin_alt_m=alt, time_scale=args.speedup), port).start()
     stop = asyncio.Event()
     asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
     await stop.wait()

@@ -89,3 +89,144 @@ def test_run_writes_the_report_with_the_fields_the_issue_lists(tmp_path):
     assert (proc.returncode == 0) == (report["completed"] and formation["converged"])
     assert report["messages"]["rx"] == report["messages"]["logged_rx"]
     assert report["messages"]["tx"] == report["messages"]["logged_tx"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Real vehicle-sim processes. Speed-ups are chosen for 2 CPU cores: the ground station paces on
+# the vehicles' simulated time (gcs.clock.SimulationClock), so a slower machine only takes longer.
+
+TOLERANCE_M = 0.05  # issue 4: radius and neighbour-spacing error per vehicle
+SAFETY_M = 0.5  # issue 4: minimum separation throughout
+
+
+def _mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02) -> Path:
+    """The shipped mission with a convergence tolerance tighter than the acceptance bound.
+
+    The mission's own tolerance decides when the hold starts; asking for 2 cm makes the
+    errors at the end of the hold comfortably below the 5 cm the issue demands.
+    """
+    text = (MISSIONS / name).read_text()
+    assert "\n[formation]\n" in text
+    text = text.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tolerance_m}\n"
+                                            f"spacing_tolerance_m = {tolerance_m}\n", 1)
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _gcs_run(tmp_path: Path, mission: Path, *extra: str, timeout_s: float = 240.0):
+    out = tmp_path / "out"
+    proc = subprocess.run(GCS + ["run", str(mission), "--out", str(out), "--base-port", "0", "--no-figures", "-q",
+                                 *extra], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+    report_path = out / "report.json"
+    assert report_path.exists(), proc.stdout + proc.stderr
+    return proc, json.loads(report_path.read_text()), out
+
+
+def _assert_converged_circle(proc, report, n_vehicles: int, d_targ_m: float = 2.0, altitude_m: float = 5.0):
+    import numpy as np
+
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    f = report["formation"]
+    assert f["converged"] and report["completed"]
+    assert f["radius_error_m"] < TOLERANCE_M and f["spacing_error_m"] < TOLERANCE_M
+    assert f["min_separation_m"] >= SAFETY_M
+    final = np.array([v["final_position_enu_m"] for v in report["vehicles"].values()])
+    assert final.shape == (n_vehicles, 3)
+    assert np.all(np.abs(np.hypot(final[:, 0], final[:, 1]) - d_targ_m) < TOLERANCE_M)
+    assert np.all(np.abs(final[:, 2] - altitude_m) < TOLERANCE_M)
+    d = np.linalg.norm(final[:, None, :2] - final[None, :, :2], axis=2)
+    d[np.diag_indices(n_vehicles)] = np.inf
+    chord_m = d_targ_m * np.sqrt(2.0 * (1.0 - np.cos(2.0 * np.pi / n_vehicles)))
+    assert np.all(np.abs(d.min(axis=1) - chord_m) < TOLERANCE_M)  # every neighbour at d_near
+    assert all(v["landed"] and v["disarmed"] for v in report["vehicles"].values())
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_thesis_3quad_px4_converges_to_the_circle(tmp_path):
+    proc, report, out = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"), "--speedup", "4")
+    _assert_converged_circle(proc, report, 3)
+    assert {v["autopilot"] for v in report["vehicles"].values()} == {"px4"}
+    assert report["sim_time_s"] > 0 and report["wall_time_s"] > 0
+    # every message in and out is in the log (the recorder's counts equal the links')
+    assert report["messages"]["rx"] == report["messages"]["logged_rx"] > 0
+    assert report["messages"]["tx"] == report["messages"]["logged_tx"] > 0
+    assert (out / "flight.mcap").stat().st_size > 0
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_thesis_5quad_converges_to_the_circle(tmp_path):
+    proc, report, _ = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_5quad.toml"), "--speedup", "2.5")
+    _assert_converged_circle(proc, report, 5)
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_ardupilot_fleet_waits_out_estimator_warm_up_and_converges(tmp_path):
+    # Realistic ArduCopter SITL warm-up (~42 s simulated): arming is refused until then.
+    proc, report, out = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"),
+                                 "--speedup", "4", "--autopilot", "ardupilot")
+    _assert_converged_circle(proc, report, 3)
+    assert {v["autopilot"] for v in report["vehicles"].values()} == {"ardupilot"}
+    from gcs.recording.logread import iter_json
+
+    texts = [m["message"] for _, _, m in iter_json(out / "flight.mcap", ["/log"])]
+    assert any(t.startswith("PreArm:") for t in texts)  # it was refused first, then waited
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_mixed_fleet_flies_one_formation(tmp_path):
+    proc, report, _ = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"),
+                               "--speedup", "4", "--autopilot", "mixed", "--estimator-warmup", "15")
+    _assert_converged_circle(proc, report, 3)
+    assert [report["vehicles"][s]["autopilot"] for s in ("1", "2", "3")] == ["px4", "ardupilot", "px4"]
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_gcs_fly_with_vehicles_started_by_hand_on_one_shared_link(tmp_path):
+    from gcs.mission import load_mission
+
+    mission_path = _mission_copy(tmp_path, "thesis_3quad.toml")
+    mission = load_mission(mission_path)
+    port = _free_udp_port()
+    speedup = "4"
+    vehicles = []
+    try:
+        for i, (lat, lon, alt) in enumerate(mission.start_geodetic()):
+            cmd = ["vehicle-sim", "run", "--sysid", str(mission.vehicles[i].sysid),
+                   "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+                   "--speedup", speedup]
+            exe = Path(sys.executable).with_name("vehicle-sim")
+            cmd[0] = str(exe) if exe.exists() else cmd[0]
+            vehicles.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                             start_new_session=True))
+        proc = subprocess.run(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}",
+                                     "--speedup", speedup, "--log", str(tmp_path / "fly.mcap"), "-q"],
+                              cwd=ROOT, capture_output=True, text=True, timeout=240)
+    finally:
+        for v in vehicles:
+            v.terminate()
+        for v in vehicles:
+            try:
+                v.wait(5)
+            except subprocess.TimeoutExpired:
+                v.kill()
+                v.wait()
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "formation converged" in proc.stderr
+    from gcs.recording.logread import read_counters
+
+    counters = read_counters(tmp_path / "fly.mcap")
+    assert int(counters["link_rx"]) > 0
