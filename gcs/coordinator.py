@@ -144,28 +144,18 @@ class CoordinatorParams:
     """Speed limit of each virtual mass (horizontal norm), m/s (> 0). SPEC §5."""
     a_max_mps2: float = 3.0
     """Acceleration limit of each virtual mass (horizontal norm), m/s^2 (> 0). SPEC §5."""
-    j_max_mps3: float = 5.0
+    j_max_mps3: float = 10.0
     """Jerk limit of each virtual mass (horizontal norm), m/s^3 (> 0). Our choice:
-    for a quadrotor ``a ~ g tan(tilt)``, so 5 m/s^3 bounds the attitude-reference
-    rate derived from the acceleration near 5/9.81 ~ 0.5 rad/s (29 deg/s), and a
-    full swing 0 -> a_max takes 0.6 s."""
+    for a quadrotor ``a ~ g tan(tilt)``, so 10 m/s^3 bounds the tilt-reference
+    rate derived from the acceleration near 10/9.81 ~ 1 rad/s (58 deg/s), and a
+    swing 0 -> a_max takes 0.3 s. Measured: with 5 m/s^3 the thesis 5-vehicle
+    start does not settle (the jerk-limited loop lags the stiff springs and
+    keeps a saturated oscillation); 7 and above converge."""
     accel_time_constant_s: float = 0.0
     """Time constant with which the mass acceleration tracks the (limited) law
     acceleration, s (>= 0). The tracking jerk is ``(a_cmd - a) / max(tau, dt)``
     clipped to ``j_max_mps3``; 0 means reach it in one step when the jerk limit
     allows (deadbeat)."""
-    speed_limit_jerk_fraction: float = 0.5
-    """Fraction ``f`` of ``j_max_mps3`` reserved for braking at the speed limit, in
-    (0, 1]. Two mechanisms use the braking jerk ``j_b = f j_max``:
-
-    * a smooth governor limits the commanded acceleration along the velocity to
-      ``min(sqrt(2 j_b (v_max - |v|)), (v_max - |v|) / tau_v)``,
-      ``tau_v = max(0.25 s, 5 dt)``, so the speed levels off before ``v_max``;
-    * a hard safety filter keeps ``|v + a (|a| / (2 j_b) + dt / 2)| <= v_max``
-      (the velocity reached if ``a`` is ramped to zero at ``j_b``) by blending the
-      tracking jerk with that braking jerk, which guarantees ``|v| <= v_max`` at
-      every step (as long as ``dt`` does not grow between steps)."""
-
     def __post_init__(self) -> None:
         self.validate()
 
@@ -201,8 +191,6 @@ class CoordinatorParams:
                 raise ValueError(f"{name}: must be >= 0, got {value!r}")
             if name == "d_break" and not value > 0:
                 raise ValueError(f"d_break: must be > 0 (or None for 1.5 d_targ), got {value!r}")
-            if name == "speed_limit_jerk_fraction" and not 0 < value <= 1:
-                raise ValueError(f"speed_limit_jerk_fraction: must be in (0, 1], got {value!r}")
 
     def with_changes(self, **changes) -> CoordinatorParams:
         """A validated copy with some fields replaced."""
@@ -424,47 +412,30 @@ def _clip_norm(vec: np.ndarray, limit: float) -> np.ndarray:
     return vec * scale[:, None]
 
 
-def _prioritised_clip(acc_coord: np.ndarray, acc_targ: np.ndarray, a_max: float) -> np.ndarray:
-    """``acc_coord + acc_targ`` limited to norm ``a_max`` with the coordination part first.
-
-    Unchanged when the sum is within ``a_max``. Otherwise the coordination part
-    (neighbour springs/dampers, which keep masses apart) is clipped to ``a_max``
-    and the target part is scaled by the largest ``mu`` in [0, 1] that keeps the
-    sum within ``a_max``. Scaling the plain sum instead lets a target spring
-    stretched by metres swamp the separation springs (measured: masses touch).
-    Continuous, and equal to the law wherever the law is within ``a_max``.
-    """
-    total = acc_coord + acc_targ
-    over = np.hypot(total[:, 0], total[:, 1]) > a_max
-    if not np.any(over):
-        return total
-    c = _clip_norm(acc_coord[over], a_max)
-    t = acc_targ[over]
-    # Largest mu with |c + mu t| <= a_max: t.t mu^2 + 2 c.t mu + (c.c - a_max^2) <= 0.
-    qa = np.einsum("ij,ij->i", t, t)
-    qb = np.einsum("ij,ij->i", c, t)
-    qc = np.einsum("ij,ij->i", c, c) - a_max**2  # <= 0 (c within the disc)
-    disc = np.sqrt(np.maximum(qb * qb - qa * qc, 0.0))
-    mu = np.where(qa > 0, (-qb + disc) / np.where(qa > 0, qa, 1.0), 1.0)
-    out = total.copy()
-    out[over] = _clip_norm(c + np.clip(mu, 0.0, 1.0)[:, None] * t, a_max)
-    return out
-
-
 def _limit_acceleration(
     acc_coord: np.ndarray, acc_targ: np.ndarray, vel: np.ndarray, params: CoordinatorParams, dt_s: float
 ) -> np.ndarray:
-    """Acceleration command within ``a_max`` (coordination part first, see
-    :func:`_prioritised_clip`) whose component along the velocity lets the
-    speed level off before ``v_max`` (speed governor, see
-    ``CoordinatorParams.speed_limit_jerk_fraction``)."""
+    """Acceleration command: the law's acceleration scaled to norm ``<= a_max``,
+    then a smooth speed governor.
+
+    The governor limits the component along the velocity to
+    ``min(sqrt(2 j_g m), m / tau_v)`` with ``m = v_cruise - |v|``,
+    ``j_g = j_max / 2``, ``tau_v = max(0.25 s, 5 dt)`` (ramping it to zero then
+    needs at most ``j_max`` of jerk), so the speed levels off at the cruise speed
+    ``v_cruise = sqrt(v_max^2 - (a_max^2 / (2 j_max) + a_max dt / 2)^2)``, below
+    ``v_max`` by just enough that a mass cruising there may still turn with the
+    full ``a_max`` inside the hard speed-safe set of :func:`_speed_safe`
+    (otherwise it would fly straight at ``v_max``, unable to swerve).
+    """
     p = params
     a_cmd = _clip_norm(acc_coord + acc_targ, p.a_max_mps2)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     moving = speed > 1e-9
     v_hat = np.where(moving[:, None], vel / np.where(moving, speed, 1.0)[:, None], 0.0)
-    margin = p.v_max_mps - speed
-    j_gov = p.speed_limit_jerk_fraction * p.j_max_mps3
+    turn_reserve = p.a_max_mps2**2 / (2.0 * p.j_max_mps3) + 0.5 * p.a_max_mps2 * dt_s
+    v_cruise = math.sqrt(max(p.v_max_mps**2 - turn_reserve**2, (0.5 * p.v_max_mps) ** 2))
+    margin = v_cruise - speed
+    j_gov = 0.5 * p.j_max_mps3
     tau_v = max(0.25, 5.0 * dt_s)
     a_par_max = np.sign(margin) * np.minimum(np.sqrt(2.0 * j_gov * np.abs(margin)), np.abs(margin) / tau_v)
     a_par_max = np.maximum(a_par_max, -p.a_max_mps2)
@@ -499,7 +470,7 @@ def _speed_safety_filter(
     the largest verified-safe ``lam`` found by bisection. ``|J| <= j_max`` and
     ``|a| <= a_max`` are preserved (convex combinations)."""
     p = params
-    j_b = p.speed_limit_jerk_fraction * p.j_max_mps3
+    j_b = p.j_max_mps3
 
     def end_state(j):
         return vel + acc * dt_s + j * (dt_s**2 / 2.0), acc + j * dt_s
@@ -585,7 +556,7 @@ def coordinator_step(
     2. Limit it: norm ``<= a_max`` with the coordination part first, speed
        governor towards ``v_max``.
     3. Jerk ``J = clip((a_cmd - a) / max(tau, dt), j_max)``, then the speed
-       safety filter (``CoordinatorParams.speed_limit_jerk_fraction``).
+       safety filter (:func:`_speed_safety_filter`, braking jerk ``j_max``).
     4. Integrate exactly with constant J over the step:
        ``x += v dt + a dt^2/2 + J dt^3/6; v += a dt + J dt^2/2; a += J dt``.
     Because ``a_cmd`` and ``a`` lie in the disc of radius ``a_max`` and the jerk
