@@ -11,7 +11,8 @@ Rules reproduced:
 * Arming is refused with MAV_RESULT_TEMPORARILY_REJECTED and a
   "Preflight Fail" STATUSTEXT until the estimator is ready; disarming in the
   air needs the force magic (param2 = 21196).
-* NAV_TAKEOFF (armed or not) switches to AUTO.TAKEOFF; param7 is an AMSL
+* NAV_TAKEOFF (armed or not) switches to AUTO.TAKEOFF (MAV_RESULT_FAILED
+  without a position estimate); param7 is an AMSL
   altitude, NaN means ``MIS_TAKEOFF_ALT`` above home. Take-off completes
   within ``NAV_MC_ALT_RAD`` of the target, then AUTO.LOITER holds there.
 * OFFBOARD is refused (TEMPORARILY_REJECTED) unless setpoints have been
@@ -192,8 +193,8 @@ class Px4(Autopilot):
         return None
 
     def takeoff(self, view: VehicleView, param7_alt: float) -> tuple[Refusal | None, float, Mode | None]:
-        if not view.estimator_ready:
-            return Refusal(MavResult.TEMPORARILY_REJECTED, "Takeoff denied: no position estimate"), 0.0, None
+        if not view.origin_set:  # the switch to AUTO.TAKEOFF fails without a position estimate
+            return Refusal(MavResult.FAILED, "Takeoff denied! Please disarm and retry"), 0.0, None
         if math.isfinite(param7_alt):
             alt = param7_alt - view.home_alt_amsl_m
         else:

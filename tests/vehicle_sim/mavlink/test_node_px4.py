@@ -58,6 +58,7 @@ def test_arming_refused_until_estimator_ready_and_no_position_before_origin():
     assert h.command(400, 1) == TEMP_REJECTED
     assert any("Preflight Fail" in t for t in h.texts())
     assert h.set_mode_px4(4, 2) == TEMP_REJECTED  # AUTO.TAKEOFF needs a position estimate
+    assert h.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == FAILED
     h.run(1.0)
     assert h.of_type("LOCAL_POSITION_NED")
     assert h.of_type("GPS_GLOBAL_ORIGIN")[-1].latitude == round(HOME.lat_deg * 1e7)
