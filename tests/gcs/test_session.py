@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 
+import pytest
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import ScaledClock
@@ -128,3 +130,62 @@ def test_discovery_finds_expected_autopilots_on_a_shared_link_and_ignores_other_
     assert found[3][1]["autopilot"] == mavlink.MAV_AUTOPILOT_PX4
     assert found[7][1]["autopilot"] == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert set(partial) == {3}  # 9 never answers: absent, not an exception
+
+
+class _FakeMonotonic:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_simulation_clock_waits_for_the_slowest_vehicle_but_not_for_a_dead_one(monkeypatch):
+    import gcs.clock as clock_module
+    from gcs.clock import SimulationClock
+
+    wall = _FakeMonotonic()
+    monkeypatch.setattr(clock_module.time, "monotonic", wall)
+    clock = SimulationClock(10.0, lead_s=0.1, stale_s=2.0, stale_wall_s=1.0, fallback_wall_s=5.0)
+    clock.observe(1, 0.0)
+    clock.observe(2, 0.0)
+    # wall runs 1 s (10 mission s nominal) but both simulators only managed 2 simulated seconds
+    for step in range(10):
+        wall.t += 0.1
+        clock.observe(1, 0.2 * (step + 1))
+        clock.observe(2, 0.2 * (step + 1))
+    assert clock.now_s() == pytest.approx(2.0, abs=1e-6)  # the vehicles' time, not 10 s
+    wall.t += 0.005
+    assert clock.now_s() == pytest.approx(2.05, abs=1e-6)  # extrapolated between samples...
+    wall.t += 0.5
+    assert clock.now_s() == pytest.approx(2.1, abs=1e-6)  # ...by at most lead_s
+    # vehicle 2 dies; vehicle 1 goes on at 2x
+    for step in range(30):
+        wall.t += 0.1
+        clock.observe(1, 2.0 + 0.2 * (step + 1))
+    assert clock.now_s() == pytest.approx(8.0, abs=1e-6)  # follows the live one
+    # ground station starved: nobody heard for 0.8 s wall -> the clock does not run away
+    before = clock.now_s()
+    wall.t += 0.8
+    assert clock.now_s() - before <= 0.1 + 1e-9
+    # everyone silent for longer than the fallback: the wall clock takes over again
+    wall.t += 10.0
+    assert clock.now_s() > before + 10.0
+    # never backwards, and a rebooted source is re-aligned instead of dragging the clock back
+    t = clock.now_s()
+    clock.observe(1, 0.0)
+    assert clock.now_s() >= t
+
+
+def test_scaled_clock_scales_wall_time(monkeypatch):
+    import gcs.clock as clock_module
+    from gcs.clock import ScaledClock
+
+    wall = _FakeMonotonic()
+    monkeypatch.setattr(clock_module.time, "monotonic", wall)
+    clock = ScaledClock(5.0)
+    wall.t += 2.0
+    assert clock.now_s() == pytest.approx(10.0)
+    assert clock.wall_s(10.0) == pytest.approx(2.0)
+    with pytest.raises(ValueError):
+        ScaledClock(0.0)
