@@ -98,7 +98,7 @@ class SimulationClock(ScaledClock):
     """
 
     def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 2.0,
-                 stale_wall_s: float = 1.0, fallback_wall_s: float = 5.0, poll_wall_s: float = 0.002) -> None:
+                 stale_wall_s: float = 1.0, fallback_wall_s: float = 20.0, poll_wall_s: float = 0.002) -> None:
         super().__init__(speedup)
         self.lead_s = lead_s
         self.stale_s = stale_s

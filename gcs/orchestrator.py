@@ -52,6 +52,8 @@ log = logging.getLogger(__name__)
 
 #: Wall seconds a vehicle process gets to exit after SIGTERM before SIGKILL.
 STOP_GRACE_S = 3.0
+#: Wall seconds the vehicle processes get to start and send their first HEARTBEAT.
+CONNECT_WALL_S = 120.0
 
 
 class FleetAutopilot(enum.Enum):
@@ -318,6 +320,9 @@ async def run_simulated_mission(
         commands = [simulator + vehicle_args(mission, i, links[i].local_port) for i in range(mission.n_vehicles)]
         log_paths = [out_dir / f"vehicle{v.sysid}.log" for v in mission.vehicles]
         clock = SimulationClock(mission.simulation.speedup)
+        # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
+        # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
+        timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
         with SimulatedFleet(commands, log_paths) as fleet:
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
             watcher = asyncio.create_task(_watch_fleet(fleet, mission, notice))

@@ -201,32 +201,77 @@ def test_gcs_fly_with_vehicles_started_by_hand_on_one_shared_link(tmp_path):
     mission_path = _mission_copy(tmp_path, "thesis_3quad.toml")
     mission = load_mission(mission_path)
     port = _free_udp_port()
-    speedup = "4"
-    vehicles = []
+    vehicles = _start_vehicles(mission, port, "4")
     try:
-        for i, (lat, lon, alt) in enumerate(mission.start_geodetic()):
-            cmd = ["vehicle-sim", "run", "--sysid", str(mission.vehicles[i].sysid),
-                   "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
-                   "--speedup", speedup]
-            exe = Path(sys.executable).with_name("vehicle-sim")
-            cmd[0] = str(exe) if exe.exists() else cmd[0]
-            vehicles.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                             start_new_session=True))
         proc = subprocess.run(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}",
-                                     "--speedup", speedup, "--log", str(tmp_path / "fly.mcap"), "-q"],
+                                     "--speedup", "4", "--log", str(tmp_path / "fly.mcap"), "-q"],
                               cwd=ROOT, capture_output=True, text=True, timeout=240)
     finally:
-        for v in vehicles:
-            v.terminate()
-        for v in vehicles:
-            try:
-                v.wait(5)
-            except subprocess.TimeoutExpired:
-                v.kill()
-                v.wait()
+        _stop(vehicles)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "formation converged" in proc.stderr
     from gcs.recording.logread import read_counters
 
     counters = read_counters(tmp_path / "fly.mcap")
     assert int(counters["link_rx"]) > 0
+
+
+def _start_vehicles(mission, port: int, speedup: str) -> list[subprocess.Popen]:
+    exe = Path(sys.executable).with_name("vehicle-sim")
+    procs = []
+    for i, (lat, lon, alt) in enumerate(mission.start_geodetic()):
+        procs.append(subprocess.Popen(
+            [str(exe) if exe.exists() else "vehicle-sim", "run", "--sysid", str(mission.vehicles[i].sysid),
+             "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+             "--speedup", speedup],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+    return procs
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_a_vehicle_lost_mid_formation_is_dropped_and_the_rest_respace(tmp_path):
+    import re
+
+    from gcs.mission import load_mission
+
+    mission_path = _mission_copy(tmp_path, "thesis_3quad.toml")
+    mission = load_mission(mission_path)
+    port = _free_udp_port()
+    vehicles = _start_vehicles(mission, port, "4")
+    lines: list[str] = []
+    gcs = subprocess.Popen(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}", "--speedup", "4"],
+                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        for line in gcs.stderr:  # progress lines; bounded by the deadline and the process's end
+            lines.append(line)
+            if "phase: formation" in line:
+                time.sleep(2.0)
+                vehicles[2].kill()  # vehicle 3 stops dead: no more heartbeats
+                break
+            assert time.monotonic() < deadline, "".join(lines[-20:])
+        lines.extend(gcs.stderr)
+        gcs.wait(180)
+    finally:
+        if gcs.poll() is None:
+            gcs.kill()
+        _stop(vehicles)
+    text = "".join(lines)
+    assert "vehicle 3 lost" in text and "2 vehicles re-space to 4.00 m" in text, text[-3000:]
+    assert gcs.returncode == 0, text[-3000:]
+    summary = re.search(r"radius error ([0-9.]+) m, spacing error ([0-9.]+) m", text)
+    assert summary is not None, text[-2000:]
+    assert float(summary.group(1)) < TOLERANCE_M and float(summary.group(2)) < TOLERANCE_M
