@@ -286,11 +286,10 @@ class FlightRunner:
         self._background.append(tg.create_task(self._setpoint_loop()))
         await self._each(self._engage, ready)
         await self._rearm_idle_disarmed()
-        flying = [m for m in self.members if m.flying]
-        if not flying:
+        if not any(m.flying for m in self.members):
             self.result.errors.append("no vehicle could be armed")
             return
-        await self._formation(flying)
+        await self._formation()
         self._set_phase(Phase.LAND)
         await self._each(self._land, [m for m in self.members if m.flying])
         self._set_phase(Phase.DISARM)
@@ -403,11 +402,12 @@ class FlightRunner:
         """(k, 3) measured world-ENU positions of ``members``."""
         return np.array([m.vehicle.state().pos_enu_m for m in members]).reshape(-1, 3)
 
-    async def _formation(self, flying: list[_Member]) -> None:
+    async def _formation(self) -> None:
         mission = self.mission
-        start = self._measured(self.members_with_vehicle())
-        active = np.array([m.flying for m in self.members_with_vehicle()])
-        self._formation_members = self.members_with_vehicle()
+        # Coordinator index k <-> every vehicle that connected; those not flying start inactive.
+        self._formation_members = [m for m in self.members if m.vehicle is not None]
+        start = self._measured(self._formation_members)
+        active = np.array([m.flying for m in self._formation_members])
         self.coordinator = Coordinator(mission.coordinator, start[:, :2], active=active)
         start_alt_m = start[:, 2] if mission.altitude.start_m is None else np.full(len(start), mission.altitude.start_m)
         self._start_alt_m = start_alt_m
@@ -451,9 +451,6 @@ class FlightRunner:
         for m in self.members:
             if m.flying:
                 m.outcome.final_position_enu_m = [float(x) for x in m.vehicle.state().pos_enu_m]
-
-    def members_with_vehicle(self) -> list[_Member]:
-        return [m for m in self.members if m.vehicle is not None]
 
     def _check_losses(self) -> None:
         for k, m in enumerate(self._formation_members):
