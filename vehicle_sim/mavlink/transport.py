@@ -132,6 +132,10 @@ class UdpTransport(Transport):
     def __init__(self, url: LinkUrl, *, max_peers: int = 8) -> None:
         self._sock = socket.socket(_family(url.host), socket.SOCK_DGRAM)
         self._sock.setblocking(False)
+        try:  # room for bursts (a GCS's parameter writes, a flood) between two loop wake-ups
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
         self._fixed: Peer | None = None
         try:
             if url.scheme is LinkScheme.UDP_IN:

@@ -51,6 +51,7 @@ class Gcs:
         self.port = free_udp_port()
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=255,
                                                source_component=190, dialect=dialect, **kw)
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
 
     @property
     def mav(self):
@@ -68,7 +69,14 @@ class Gcs:
                 return msg
         return None
 
+    def drain(self, max_messages: int = 100_000) -> None:
+        """Discard what is queued: a socket buffer full of old telemetry would drop the answer we wait for."""
+        for _ in range(max_messages):
+            if self.conn.recv_match(blocking=False) is None:
+                break
+
     def command(self, sysid: int, cmd: int, *params: float, timeout_s: float = 5.0):
+        self.drain()
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(sysid, 1, cmd, 0, *p)
         return self.wait("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd and m.get_srcSystem() == sysid)

@@ -100,7 +100,7 @@ def test_garbage_datagrams_then_a_command():
 
     gcs = Gcs()
     try:
-        with vehicle("--mavlink", gcs.url(), "--speedup", "5", "--estimator-delay", "0"):
+        with vehicle("--mavlink", gcs.url(), "--speedup", "5", "--estimator-delay", "0") as proc:
             hb = gcs.wait("HEARTBEAT", 20)
             assert hb is not None
             rng = random.Random(3)
@@ -109,6 +109,8 @@ def test_garbage_datagrams_then_a_command():
                 for _ in range(300):
                     raw.sendto(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 400))), target)
                     raw.sendto(b"\xfd\x09\x00\x00\x00\xff\xbe\x4c\x00", target)  # truncated COMMAND_LONG
+            time.sleep(0.5)  # a flood may overflow the kernel's socket buffer (UDP drops); let it drain
+            assert proc.poll() is None
             ack = gcs.command(1, 512, 148)
             assert ack is not None and ack.result == 0
     finally:
