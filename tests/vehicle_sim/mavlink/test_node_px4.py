@@ -429,3 +429,21 @@ def test_messages_for_other_systems_are_ignored():
     h.send(h.dialect.MAVLink_command_long_message(1, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0))  # MAV_COMP_ID_ALL
     h.run(0.05)
     assert h.node.armed
+
+
+def test_attitude_message_matches_the_shared_frame_conventions():
+    from geoframes.frames import euler_from_quat_wxyz, quat_enu_flu_to_ned_frd
+
+    h = Harness()
+    h.takeoff_px4()
+    mask_yaw = POS_ONLY & ~1024
+    offboard(h, mask=mask_yaw, pos=(3.0, -2.0, -2.5), yaw=2.0)
+    for _ in range(10):  # while manoeuvring: tilted and turning
+        h.setpoint_local(mask_yaw, pos=(3.0, -2.0, -2.5), yaw=2.0)
+        h.run(0.1)
+        q = h.batch.state.quat_wxyz[0]
+        roll, pitch, yaw = euler_from_quat_wxyz(quat_enu_flu_to_ned_frd(q))
+        snap = h.node._snap()
+        assert (snap.roll_frd, snap.pitch_frd, snap.yaw_ned) == pytest.approx((roll, pitch, yaw), abs=1e-9)
+    att = h.last("ATTITUDE")
+    assert abs(att.roll) + abs(att.pitch) > 0.05  # the comparison above was made while tilted
