@@ -236,12 +236,7 @@ def nearest_neighbours(pos_xy_m: np.ndarray, active: np.ndarray, k: int = 2) -> 
         diff = p[None, :, :] - p[:, None, :]
         d2 = np.einsum("ijk,ijk->ij", diff, diff)
         np.fill_diagonal(d2, np.inf)
-        if kk < m - 1:
-            part = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
-        else:
-            part = np.argsort(d2, axis=1)[:, :kk]
-        order = np.argsort(np.take_along_axis(d2, part, axis=1), axis=1, kind="stable")
-        local = np.take_along_axis(part, order, axis=1)
+        local = np.argsort(d2, axis=1, kind="stable")[:, :kk]
     else:
         tree = cKDTree(p)
         _, q = tree.query(p, k=kk + 1)
@@ -368,19 +363,16 @@ def spring_law(
         nbrs = nearest_neighbours(pos, active, k=2)
     else:
         nbrs = angular_neighbours(pos, active, target)
-    f_c = np.zeros((n, 2))
-    idx = np.arange(n)
-    for slot in range(2):
-        j = nbrs[:, slot]
-        has = j >= 0
-        jj = np.where(has, j, idx)
-        d_vec = pos[jj] - pos
-        dist = np.hypot(d_vec[:, 0], d_vec[:, 1])
-        fallback = np.where((jj > idx)[:, None], ex, -ex)
-        n_ij = _unit(d_vec, dist, fallback)
-        rel_v = np.einsum("ij,ij->i", vel[jj] - vel, n_ij)  # (Xdot_j - Xdot_i) . n_ij
-        mag = k_coord * (dist - d_c) + p.c_coord * rel_v
-        f_c += np.where(has, mag, 0.0)[:, None] * n_ij
+    j = np.where(nbrs >= 0, nbrs, np.arange(n)[:, None])  # (n, 2); self where none
+    has = nbrs >= 0
+    d_vec = pos[j] - pos[:, None, :]  # (n, 2 slots, 2 xy)
+    dist = np.hypot(d_vec[..., 0], d_vec[..., 1])
+    coincident_dir = np.where((j > np.arange(n)[:, None])[..., None], 1.0, -1.0) * np.array([1.0, 0.0])
+    safe = dist > _EPS_DIST_M
+    n_ij = np.where(safe[..., None], d_vec / np.where(safe, dist, 1.0)[..., None], coincident_dir)
+    rel_v = np.einsum("isk,isk->is", vel[j] - vel[:, None, :], n_ij)  # (Xdot_j - Xdot_i) . n_ij
+    mag = k_coord[:, None] * (dist - d_c[:, None]) + p.c_coord * rel_v
+    f_c = np.einsum("is,isk->ik", np.where(has, mag, 0.0), n_ij)
 
     acc_coord = f_c / p.m_v
     acc_targ = f_t / p.m_v

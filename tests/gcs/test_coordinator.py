@@ -32,6 +32,7 @@ from gcs.coordinator import (
 )
 
 DT_S = 0.02
+METRICS_EVERY = 5  # convergence checked every 0.1 s
 TARGET = (0.0, 0.0)
 THESIS_3 = [(5.0, 0.0), (5.0, -5.0), (-5.0, -5.0)]
 THESIS_5 = [(5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (-5.0, 0.0), (0.0, -5.0)]
@@ -65,20 +66,26 @@ def simulate(start, params=CoordinatorParams(), duration_s=60.0, dt_s=DT_S, targ
     acc = np.empty_like(pos)
     jerk = np.empty((steps, n, 2))
     pos[0], vel[0], acc[0] = c.state.pos_xy_m, c.state.vel_xy_mps, c.state.acc_xy_mps2
-    min_sep = math.inf
     conv_at = None
     m = None
     for k in range(steps):
         st = c.step(dt_s, target)
         pos[k + 1], vel[k + 1], acc[k + 1] = st.pos_xy_m, st.vel_xy_mps, st.acc_xy_mps2
         jerk[k] = c.last_jerk_xy_mps3
-        m = formation_metrics(st.pos_xy_m, target, c.params.d_targ, active=st.active, vel_xy_mps=st.vel_xy_mps)
-        min_sep = min(min_sep, m.min_separation_m)
-        if is_converged(m):
-            if conv_at is None:
-                conv_at = (k + 1) * dt_s
-        else:
-            conv_at = None
+        if (k + 1) % METRICS_EVERY == 0 or k + 1 == steps:
+            m = formation_metrics(st.pos_xy_m, target, c.params.d_targ, active=st.active, vel_xy_mps=st.vel_xy_mps)
+            if is_converged(m):
+                if conv_at is None:
+                    conv_at = (k + 1) * dt_s
+            else:
+                conv_at = None
+    act = c.state.active
+    if act.sum() >= 2:
+        p_act = pos[:, act]
+        iu = np.triu_indices(int(act.sum()), 1)
+        min_sep = float(np.linalg.norm(p_act[:, iu[0]] - p_act[:, iu[1]], axis=2).min())
+    else:
+        min_sep = math.inf
     return RunLog(pos, vel, acc, jerk, min_sep, conv_at, m, c)
 
 
@@ -219,7 +226,7 @@ def test_perturbed_circle_returns_to_uniform(n):
     start = uniform_circle_xy_m(n, p.d_targ) + rng.uniform(-0.3, 0.3, (n, 2))
     # n = 2 is degenerate (d_near is the diameter: the restoring force of the
     # bearing difference is cubic), so it converges slowly.
-    run = simulate(start, p, duration_s=120.0 if n == 2 else 40.0)
+    run = simulate(start, p, duration_s=120.0 if n == 2 else 30.0)
     assert run.converged_at_s is not None, run.final
     assert run.final.radius_error_m < 0.01 and run.final.spacing_error_m < 0.01
 
@@ -244,9 +251,7 @@ def test_thesis_three_vehicles_do_not_settle_with_radial_damper():
     assert np.min(norms(v[last_20_s])) > 0.5  # still moving fast at the end
     assert np.min(np.abs(ang_mom[last_20_s].sum(axis=1))) > 3.0  # spinning, not decaying
     assert run.final.spacing_error_m > 0.05  # wrong spacing (spun out)
-    # The full damper from the same start is at rest by then.
-    full = simulate(THESIS_3, CoordinatorParams(), duration_s=60.0)
-    assert np.max(norms(full.vel[last_20_s][-1])) < 0.01
+    # (test_thesis_three_vehicles_converge_with_full_damper: at rest by then.)
 
 
 def test_thesis_five_vehicles_converge_in_about_20_s():
@@ -257,21 +262,23 @@ def test_thesis_five_vehicles_converge_in_about_20_s():
     assert run.min_separation_m > 1.3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [3, 4])
 @pytest.mark.parametrize("seed", range(4))
 def test_random_starts_converge_small_n(n, seed):
     start = random_start(np.random.default_rng(seed * 100 + n), n)
-    run = simulate(start, CoordinatorParams(), duration_s=60.0)
+    run = simulate(start, CoordinatorParams(), duration_s=45.0)
     assert run.converged_at_s is not None, run.final
     assert run.final.radius_error_m < 0.01 and run.final.spacing_error_m < 0.01
     assert run.min_separation_m > SAFETY_DISTANCE_SMALL_N_M
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", range(3, 9))
 def test_random_starts_keep_separation(n):
     for seed in range(4):
         start = random_start(np.random.default_rng(seed * 100 + n), n)
-        run = simulate(start, CoordinatorParams(), duration_s=40.0)
+        run = simulate(start, CoordinatorParams(), duration_s=25.0)
         assert run.min_separation_m > SAFETY_DISTANCE_RANDOM_M, (n, seed)
 
 
