@@ -136,6 +136,7 @@ class Runner:
         Blocks; returns the stats accumulated over all runs.
         """
         wall0 = time.monotonic()
+        last_wake = wall0
         sim0 = self.batch.t_s
         try:
             while not self._stop:
@@ -143,10 +144,13 @@ class Runner:
                     break
                 if max_wall_s is not None and time.monotonic() - wall0 >= max_wall_s:
                     break
-                # Sleep until a whole wake period of ticks is due (input still wakes us at once).
-                next_sim = self.batch.t_s + max(self.tick_s, _WAKE_PERIOD_S * self.clock.speedup)
-                delay = self.clock.wall_delay_s(next_sim)
+                # Sleep until the next tick is due, but wake at most every _WAKE_PERIOD_S (ticks then
+                # run in a batch); never sleep while ticks are overdue. Input still wakes us at once.
+                next_sim = self.batch.t_s + self.tick_s
+                due_s = self.clock.wall_delay_s(next_sim)
+                delay = max(due_s, _WAKE_PERIOD_S - (time.monotonic() - last_wake)) if due_s > 0.0 else 0.0
                 if delay > _EARLY_S:
+                    slept_from = time.monotonic()
                     try:
                         readable, _, _ = select.select(self._filenos(), [], [], delay)
                     except InterruptedError:
@@ -156,13 +160,14 @@ class Runner:
                             os.read(self._wake_r, 64)
                         except OSError:
                             pass
-                    if self.clock.wall_delay_s(next_sim) > _EARLY_S:
+                    if time.monotonic() - slept_from < delay - _EARLY_S:  # woke early: by input or a stop
                         if readable:  # input before the tick is due: act on it now, tick later
                             for node in self.nodes:
                                 node.handle_inbound()
                         continue
                 else:
                     self._filenos()
+                last_wake = time.monotonic()
                 n = 0
                 while (n < self._max_ticks and not self._stop
                        and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= _EARLY_S):
