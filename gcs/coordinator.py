@@ -17,7 +17,11 @@ smooth and self-consistent:
   velocity sent is the derivative of the position sent and the acceleration
   the derivative of the velocity;
 * ``|v| <= v_max_mps``, ``|a| <= a_max_mps2``, ``|jerk| <= j_max_mps3``
-  (Euclidean norms of the horizontal vectors);
+  (Euclidean norms of the horizontal vectors) at every step: the law's
+  acceleration is scaled into the ``a_max`` disc, a smooth governor levels
+  the speed off at a cruise speed a little below ``v_max`` (so a mass can
+  still turn), and a hard filter on the jerk keeps the speed within
+  ``v_max`` (see :func:`coordinator_step`);
 * the equilibria of the printed law are unchanged (at an equilibrium the law
   asks for zero acceleration, and zero velocity/acceleration/jerk is a fixed
   point of the limiter).
@@ -27,6 +31,16 @@ world ENU metres (x east, y north), velocities ``(n, 2)`` m/s, accelerations
 ``(n, 2)`` m/s^2. The altitude profile (:func:`quintic_profile`) is separate
 from the horizontal law; whether climb and formation overlap is the
 mission's choice (step the coordinator during the climb, or hold it).
+
+Known properties of the SPEC §5 law, measured here (see the tests):
+
+* with the default two-nearest-neighbour bonds, n >= 5 masses from random
+  starts often settle in a stable *arc with a gap* (the end masses bond to
+  the same side) instead of the uniform circle; ``NeighbourRule.ANGULAR``
+  (a ring about T, not in the thesis) avoids that in most cases;
+* the law has no separation guarantee: far from T it pulls neighbours to
+  ``d_coord`` = 1 m, and with the acceleration limit the masses overshoot;
+  from random starts >= 2 m apart the closest approach measured was ~0.4 m.
 """
 
 from __future__ import annotations
@@ -672,12 +686,13 @@ class Coordinator:
     vehicles' measured positions ((n, 2) or (n, 3) ENU, z ignored).
     """
 
-    def __init__(self, params: CoordinatorParams, start_pos_enu_m, *, active=None) -> None:
+    def __init__(self, params: CoordinatorParams, start_pos_enu_m, *, active=None, target_xy_m=(0.0, 0.0)) -> None:
+        """``target_xy_m`` only sets the stage info reported before the first step."""
         if not isinstance(params, CoordinatorParams):
             raise TypeError("params: must be a CoordinatorParams")
         self.params = params
         self.state = CoordinatorState.at_rest(start_pos_enu_m, active)
-        self._info = spring_law(self.state.pos_xy_m, self.state.vel_xy_mps, self.state.active, params, (0.0, 0.0))[2]
+        self._info = spring_law(self.state.pos_xy_m, self.state.vel_xy_mps, self.state.active, params, target_xy_m)[2]
         self._last_jerk = np.zeros((self.state.n, 2))
 
     @property
