@@ -162,9 +162,10 @@ class CoordinatorParams:
     """Jerk limit of each virtual mass (horizontal norm), m/s^3 (> 0). Our choice:
     for a quadrotor ``a ~ g tan(tilt)``, so 10 m/s^3 bounds the tilt-reference
     rate derived from the acceleration near 10/9.81 ~ 1 rad/s (58 deg/s), and a
-    swing 0 -> a_max takes 0.3 s. Measured: with 5 m/s^3 the thesis 5-vehicle
-    start does not settle (the jerk-limited loop lags the stiff springs and
-    keeps a saturated oscillation); 7 and above converge."""
+    swing 0 -> a_max takes 0.3 s. Measured on the thesis 5-vehicle start (dt
+    0.02 s, v_max 2, a_max 3): 5 m/s^3 settles (1 cm) after 32 s with a closest
+    approach of 0.25 m, the jerk-limited response lagging the stiff springs;
+    7 m/s^3: 26 s, 1.00 m; 10 m/s^3: 25 s, 1.38 m (SPEC: above 1.3 m)."""
     accel_time_constant_s: float = 0.0
     """Time constant with which the mass acceleration tracks the (limited) law
     acceleration, s (>= 0). The tracking jerk is ``(a_cmd - a) / max(tau, dt)``
