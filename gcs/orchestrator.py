@@ -87,6 +87,8 @@ class RunOptions:
     """Command that starts a simulator (default: ``vehicle-sim`` next to this Python, or on PATH)."""
     figures: bool = True
     """Let the report draw its PNG figures."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing key file shared by the vehicles (``--signing-key``) and the ground station."""
 
 
 @dataclass(frozen=True)
@@ -136,7 +138,8 @@ def vehicle_sim_command(options: RunOptions) -> list[str]:
     return [found]
 
 
-def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | None = None) -> list[str]:
+def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | None = None,
+                 signing_key_file: Path | None = None) -> list[str]:
     """``vehicle-sim run`` arguments for mission vehicle ``index`` talking to ``127.0.0.1:gcs_port``.
 
     Home: the vehicle's start position (mission origin + start ENU, WGS-84),
@@ -165,6 +168,8 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
         args += ["--estimator-delay", f"{sim.estimator_warmup_s:g}"]
     if log_path is not None:
         args += ["--log", str(log_path)]
+    if signing_key_file is not None:
+        args += ["--signing-key", str(signing_key_file)]
     return args
 
 
@@ -298,6 +303,11 @@ async def run_simulated_mission(
     log_path = out_dir / "flight.mcap"
     base_port = mission.mavlink.base_port if options.base_port is None else options.base_port
     simulator = vehicle_sim_command(options)
+    signing_key = None
+    if options.signing_key_file is not None:
+        from gcs.link.keys import load_signing_key
+
+        signing_key = load_signing_key(options.signing_key_file)
     started_wall_s = time.monotonic()
     recorder = FlightRecorder(log_path, metadata={
         "mission": mission.name, "mission_file": mission.source, "controller": mission.simulation.controller.value,
@@ -310,14 +320,15 @@ async def run_simulated_mission(
         for i in range(mission.n_vehicles):
             port = 0 if base_port == 0 else base_port + i
             link = Link(f"udpin:127.0.0.1:{port}", own_sysid=mission.mavlink.gcs_sysid,
-                        own_compid=mission.mavlink.gcs_compid, recorder=recorder)
+                        own_compid=mission.mavlink.gcs_compid, recorder=recorder, signing_key=signing_key)
             try:
                 await link.open()
             except OSError as exc:
                 raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
                                 f"{mission.vehicles[i].sysid}: {exc.strerror} (try --base-port 0)") from None
             links.append(link)
-        commands = [simulator + vehicle_args(mission, i, links[i].local_port) for i in range(mission.n_vehicles)]
+        commands = [simulator + vehicle_args(mission, i, links[i].local_port, signing_key_file=options.signing_key_file)
+                    for i in range(mission.n_vehicles)]
         log_paths = [out_dir / f"vehicle{v.sysid}.log" for v in mission.vehicles]
         clock = SimulationClock(mission.simulation.speedup)
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts

@@ -23,6 +23,8 @@ def register(subparsers) -> None:
     p.add_argument("--vehicle", action="append", default=[], metavar="URL",
                    help="pymavlink connection URL (udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:57600)")
     p.add_argument("--log", type=Path, default=None, help="write an MCAP flight log here")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="sign every message with this MAVLink 2 key (32 raw bytes or 64 hex characters)")
     p.add_argument("--speedup", type=float, default=1.0,
                    help="the vehicles' simulated seconds per wall second (1 for real vehicles)")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
@@ -46,7 +48,8 @@ def _vehicle_urls(mission, urls: list[str]) -> list[str]:
     return list(dict.fromkeys(urls))  # one link per distinct URL
 
 
-async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer) -> object:
+async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
+              signing_key: bytes | None = None) -> object:
     from gcs.clock import ScaledClock
     from gcs.errors import UserError
     from gcs.flight import FlightRunner
@@ -62,7 +65,7 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
     try:
         for url in urls:
             link = Link(url, own_sysid=mission.mavlink.gcs_sysid, own_compid=mission.mavlink.gcs_compid,
-                        recorder=recorder)
+                        recorder=recorder, signing_key=signing_key)
             try:
                 await link.open()
             except OSError as exc:
@@ -89,9 +92,14 @@ def run(args) -> int:
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     urls = _vehicle_urls(mission, args.vehicle)
+    key = None
+    if args.signing_key is not None:
+        from gcs.link.keys import load_signing_key
+
+        key = load_signing_key(args.signing_key)
     printer = ProgressPrinter(quiet=args.quiet)
     try:
-        result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer))
+        result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer, key))
     except asyncio.CancelledError:
         printer.notice("gcs fly: terminated")
         return 143

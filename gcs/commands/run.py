@@ -39,6 +39,8 @@ def register(subparsers) -> None:
                    help="simulated estimator warm-up before arming is allowed, s (default: mission's, else realistic)")
     p.add_argument("--vehicle-sim", default=None, metavar="COMMAND",
                    help="command that starts a simulator, e.g. 'python -m vehicle_sim' (default: vehicle-sim)")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing key for the vehicles and the ground station")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -66,6 +68,7 @@ def run(args) -> int:
         estimator_warmup_s=args.estimator_warmup,
         figures=not args.no_figures,
         vehicle_sim=None if args.vehicle_sim is None else shlex.split(args.vehicle_sim),
+        signing_key_file=args.signing_key,
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:

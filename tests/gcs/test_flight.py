@@ -103,3 +103,29 @@ def test_lost_vehicle_is_dropped_and_the_rest_respace():
     d[np.diag_indices(4)] = np.inf
     # Four on the circle of radius 2: neighbours a chord 2*sqrt(2) apart
     assert np.allclose(np.sort(d.min(axis=1)), 2.0 * np.sqrt(2.0), atol=2 * mission.formation.spacing_tolerance_m)
+
+
+
+def test_vehicle_processes_are_started_as_a_user_would_type_them(tmp_path):
+    from gcs.mission import Controller, WindIntensity
+    from gcs.orchestrator import FleetAutopilot, RunOptions, apply_overrides, vehicle_args
+    from geoframes.geodesy import enu_from_geodetic
+
+    mission = load_mission(MISSIONS / "thesis_5quad.toml")
+    options = RunOptions(out_dir=tmp_path, speedup=3.0, controller=Controller.PID, wind=WindIntensity.LIGHT,
+                         seed=11, autopilot=FleetAutopilot.MIXED, estimator_warmup_s=4.0)
+    mission = apply_overrides(mission, options)
+    args = [vehicle_args(mission, i, 15000 + i) for i in range(mission.n_vehicles)]
+    flags = [dict(zip(a[1::2], a[2::2])) for a in args]
+    assert all(a[0] == "run" for a in args)
+    assert [f["--profile"] for f in flags] == ["px4", "ardupilot", "px4", "ardupilot", "px4"]
+    assert [f["--seed"] for f in flags] == ["11", "12", "13", "14", "15"]
+    assert {f["--controller"] for f in flags} == {"pid"} and {f["--wind"] for f in flags} == {"light"}
+    assert {f["--speedup"] for f in flags} == {"3"} and {f["--estimator-delay"] for f in flags} == {"4"}
+    assert [f["--mavlink"] for f in flags] == [f"udpout:127.0.0.1:{15000 + i}" for i in range(5)]
+    for f, v in zip(flags, mission.vehicles):
+        lat, lon, alt, heading = (float(x) for x in f["--home"].split(","))
+        # home = mission origin + the vehicle's start ENU, through WGS-84
+        assert enu_from_geodetic(lat, lon, alt, mission.origin.point()) == pytest.approx(v.start_enu_m, abs=1e-3)
+        assert heading == pytest.approx(90.0)  # yaw 0 (east, ENU) is compass heading 90
+        assert f["--sysid"] == str(v.sysid)

@@ -153,3 +153,28 @@ def test_send_without_any_peer_is_counted_not_raised():
     sent, unroutable = asyncio.run(scenario())
     assert sent is False and unroutable == 1
     assert math.isfinite(float(unroutable))
+
+
+def test_signing_keys_load_from_raw_or_hex_files_and_sign_every_packet(tmp_path):
+    import os
+
+    from gcs.errors import UserError
+    from gcs.link.keys import load_signing_key
+
+    secret = bytes(range(32))
+    raw, hexed, loose, short = (tmp_path / n for n in ("raw", "hex", "loose", "short"))
+    raw.write_bytes(secret)
+    hexed.write_text(secret.hex() + "\n")
+    loose.write_bytes(secret)
+    short.write_text("abcd")
+    for p in (raw, hexed, short):
+        os.chmod(p, 0o600)
+    os.chmod(loose, 0o644)
+    assert load_signing_key(raw) == secret == load_signing_key(hexed)
+    with pytest.raises(UserError, match="other users"):
+        load_signing_key(loose)
+    with pytest.raises(UserError, match="32 raw bytes or 64 hex"):
+        load_signing_key(short)
+    _, packet = MavCodec(255, 190, signing_key=secret).encode(MessageSpec("HEARTBEAT"))
+    assert packet[2] & 0x01  # MAVLINK_IFLAG_SIGNED
+    assert len(packet) == 10 + packet[1] + 2 + 13  # header, (truncated) payload, CRC, 13-byte signature
