@@ -232,15 +232,23 @@ class SimulatedFleet:
 
 
 async def _watch_fleet(fleet: SimulatedFleet, mission: Mission, on_exit: Callable[[str], None]) -> None:
-    """Report vehicle processes that exit early (their log says why)."""
+    """Report vehicle processes that exit early (their log says why); return once all have exited."""
     reported: set[int] = set()
-    while True:
+    while len(reported) < len(fleet.processes):
         for i, rc in fleet.exited():
             if i not in reported:
                 reported.add(i)
                 on_exit(f"vehicle {mission.vehicles[i].sysid}: vehicle-sim exited with status {rc} "
                         f"(see {fleet.log_paths[i]})")
         await asyncio.sleep(0.5)
+
+
+def _last_line(path: Path) -> str:
+    with contextlib.suppress(OSError):
+        lines = path.read_text("utf-8", errors="replace").strip().splitlines()
+        if lines:
+            return lines[-1]
+    return "(no output)"
 
 
 def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float) -> dict:
@@ -336,13 +344,23 @@ async def run_simulated_mission(
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
         with SimulatedFleet(commands, log_paths) as fleet:
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
+            flight = asyncio.create_task(runner.run())
             watcher = asyncio.create_task(_watch_fleet(fleet, mission, notice))
             try:
-                result = await runner.run()
+                await asyncio.wait({flight, watcher}, return_when=asyncio.FIRST_COMPLETED)
+                if not flight.done():  # every simulator died: nothing left to fly
+                    flight.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await flight
+                    raise UserError(f"every vehicle-sim process exited; {fleet.log_paths[0]}: "
+                                    f"{_last_line(fleet.log_paths[0])}")
+                result = flight.result()
             finally:
-                watcher.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await watcher
+                for task in (flight, watcher):
+                    task.cancel()
+                for task in (flight, watcher):
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await task
     finally:
         for link in links:
             await link.close()
