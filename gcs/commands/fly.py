@@ -50,7 +50,7 @@ def _vehicle_urls(mission, urls: list[str]) -> list[str]:
 
 async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
               signing_key: bytes | None = None) -> object:
-    from gcs.clock import ScaledClock
+    from gcs.clock import ScaledClock, SimulationClock
     from gcs.errors import UserError
     from gcs.flight import FlightRunner
     from gcs.link import Link
@@ -71,7 +71,10 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
             except OSError as exc:
                 raise UserError(f"cannot open link {url}: {exc.strerror or exc}") from None
             links.append(link)
-        return await FlightRunner(mission, links, ScaledClock(speedup), recorder=recorder, progress=printer).run()
+        # Faster than real time means simulators, which may fall behind their nominal speed-up:
+        # follow their clocks. Real vehicles (speed-up 1) run on the wall clock.
+        clock = SimulationClock(speedup) if speedup != 1.0 else ScaledClock(1.0)
+        return await FlightRunner(mission, links, clock, recorder=recorder, progress=printer).run()
     finally:
         for link in links:
             await link.close()
