@@ -312,7 +312,7 @@ class StageInfo:
     d_target_m: np.ndarray
     """Distance from T, m."""
     neighbours: np.ndarray
-    """(n, 2) indices of the nearest two active neighbours, -1 for none."""
+    """(n, 2) indices of the two bonded active neighbours (per ``neighbour_rule``), -1 for none."""
     d_near_m: float
     """Circle chord for the current number of active vehicles, m (eq. 4.4)."""
 

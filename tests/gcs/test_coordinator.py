@@ -470,6 +470,18 @@ def test_stage_switches_by_sigmoid_at_d_break_plus_gamma():
     assert info.stage.tolist() == [Stage.NEAR, Stage.NEAR, Stage.FAR, Stage.FAR, Stage.FAR]
 
 
+def test_coincident_masses_separate():
+    p = CoordinatorParams()
+    start = np.array([[4.0, 1.0], [4.0, 1.0], [-3.0, -3.0]])
+    acc_c, _, info = spring_law(start, np.zeros((3, 2)), np.ones(3, bool), p, TARGET)
+    assert np.all(np.isfinite(acc_c))
+    # Both feel the same pull towards mass 2; their mutual spring (compressed to 0)
+    # pushes 0 towards -x and 1 towards +x by k_coord d_c each.
+    assert acc_c[1, 0] - acc_c[0, 0] == pytest.approx(2 * info.k_coord[0] * info.d_c_m[0])
+    run = simulate(start, p, duration_s=45.0)
+    assert run.converged_at_s is not None and run.final.spacing_error_m < 0.01
+
+
 def test_dampers_oppose_relative_velocity():
     p = CoordinatorParams(k_targ=0.0 + 1e-9, k_far=0.0, k_near=0.0)
     pos = np.array([[3.0, 0.0], [3.0, 2.0]])
