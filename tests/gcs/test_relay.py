@@ -356,3 +356,27 @@ def test_cli_relays_and_prints_statistics_on_exit():
     assert proc.returncode == 0
     final = json.loads(rest.strip().splitlines()[-1])["relay_stats"]
     assert final["listen_to_target"]["in"] == final["listen_to_target"]["out"] == 5
+
+
+# ---------------------------------------------------------------------------------------------
+# End to end: the thesis mission through lossy, delayed links (issue 7)
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_thesis_3quad_converges_through_10_percent_loss_and_50_ms_delay_both_ways(tmp_path):
+    # The bench's runner (three vehicle-sim px4 processes, one `gcs relay` each, `gcs fly` with one
+    # udpin link per vehicle); it stops every process it started, also on failure.
+    from bench.faults import fly_through_relays
+
+    cell = fly_through_relays(ROOT / "missions" / "thesis_3quad.toml", loss=0.1, delay_ms=50.0, speedup=5.0,
+                              estimator_delay_s=2.0, seed=11, timeout_s=300.0)
+    assert cell["exit_status"] == 0 and cell["completed"] and cell["converged"], cell["output"][-3000:]
+    assert cell["radius_error_m"] < 0.05 and cell["spacing_error_m"] < 0.05
+    assert cell["min_separation_m"] >= 0.5  # the mission's safety distance
+    assert cell["lost_vehicles"] == []
+    assert len(cell["relay"]) == 3
+    for stats in cell["relay"]:  # every link really was lossy, both ways
+        for direction in ("listen_to_target", "target_to_listen"):
+            s = stats[direction]
+            assert s["in"] > 500 and 0.06 < s["dropped"] / s["in"] < 0.14, stats
