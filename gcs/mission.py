@@ -218,9 +218,9 @@ class Formation:
 
     hold_time_s: float = _spec(5.0, _range(0.0, 3600.0))
     """Time the formation is held after it has converged before the mission ends, s."""
-    radius_tolerance_m: float = _spec(0.1, _range(0.0, 10.0, lo_open=True))
+    radius_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
     """Converged when every vehicle's distance to T is within this of ``coordinator.d_targ``, m."""
-    spacing_tolerance_m: float = _spec(0.1, _range(0.0, 10.0, lo_open=True))
+    spacing_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
     """... and every neighbour spacing within this of the circle's chord ``d_near``, m."""
     timeout_s: float = _spec(120.0, _range(0.0, 86400.0, lo_open=True))
     """Give up (and hold position) if not converged this long after the formation started, s."""
