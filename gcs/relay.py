@@ -36,7 +36,7 @@ import asyncio
 import heapq
 import math
 import socket
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Protocol
 

@@ -24,7 +24,10 @@ front of vehicle i like this (P_v: the port the vehicle sends to, P_g: the groun
 Faults apply to both directions, each with its own random stream from --seed. Delays are
 in the vehicles' simulated time: with --speedup S a delay D takes D/S wall seconds.
 Statistics (in, out, dropped, duplicated, reordered per direction) are printed to stderr
-as one JSON line every --stats-interval wall seconds and on exit. Runs until SIGINT/SIGTERM.
+as one JSON line every --stats-interval wall seconds and on exit. SIGUSR1 toggles a
+blackout (100 % loss, both directions), e.g. to trigger a vehicle's link-loss failsafe:
+  kill -USR1 <relay pid>
+Runs until SIGINT/SIGTERM.
 """
 
 
@@ -102,6 +105,13 @@ async def _serve(args, config) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+
+    def toggle_blackout() -> None:
+        on = not any(ch.blackout for ch in relay.channels.values())
+        relay.set_blackout(None, on)
+        print(f"gcs relay: blackout {'ON (100 % loss both ways)' if on else 'OFF'}", file=sys.stderr, flush=True)
+
+    loop.add_signal_handler(signal.SIGUSR1, toggle_blackout)
     host, port = relay.listen_address
     print(f"gcs relay: listening on {host}:{port}, to side on {relay.to_address[0]}:{relay.to_address[1]}",
           file=sys.stderr, flush=True)

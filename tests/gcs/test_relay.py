@@ -7,6 +7,7 @@ import asyncio
 import json
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -345,6 +346,17 @@ def test_cli_relays_and_prints_statistics_on_exit():
         assert [gcs.recvfrom(100)[0] for _ in range(5)] == [b"0", b"1", b"2", b"3", b"4"]
         periodic = json.loads(proc.stderr.readline())  # a periodic line within --stats-interval
         assert set(periodic["relay_stats"]) == {"listen_to_target", "target_to_listen"}
+        proc.send_signal(signal.SIGUSR1)  # blackout on
+        for _ in range(50):  # skip periodic stats lines (one per 0.2 s) up to the notice
+            line = proc.stderr.readline()
+            if not line.startswith("{"):
+                break
+        assert "blackout ON" in line
+        for _ in range(3):
+            vehicle.sendto(b"dark", ("127.0.0.1", int(m.group(1))))
+        gcs.settimeout(0.3)
+        with pytest.raises(socket.timeout):
+            gcs.recvfrom(100)
         time.sleep(0.1)
         proc.terminate()
         _, rest = proc.communicate(timeout=10)
@@ -355,7 +367,8 @@ def test_cli_relays_and_prints_statistics_on_exit():
         vehicle.close()
     assert proc.returncode == 0
     final = json.loads(rest.strip().splitlines()[-1])["relay_stats"]
-    assert final["listen_to_target"]["in"] == final["listen_to_target"]["out"] == 5
+    assert final["listen_to_target"]["in"] == 8 and final["listen_to_target"]["out"] == 5
+    assert final["listen_to_target"]["dropped_blackout"] == 3
 
 
 # ---------------------------------------------------------------------------------------------
