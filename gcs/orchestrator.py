@@ -89,6 +89,8 @@ class RunOptions:
     """Let the report draw its PNG figures."""
     signing_key_file: Path | None = None
     """MAVLink 2 signing key file shared by the vehicles (``--signing-key``) and the ground station."""
+    live_port: int | None = None
+    """Serve the Foxglove channels live on ``ws://127.0.0.1:<live_port>`` (``--live``); None: no live view."""
 
 
 @dataclass(frozen=True)
@@ -317,13 +319,21 @@ async def run_simulated_mission(
 
         signing_key = load_signing_key(options.signing_key_file)
     started_wall_s = time.monotonic()
-    recorder = FlightRecorder(log_path, metadata={
+    live = None
+    if options.live_port is not None:
+        from gcs.recording.live import LiveView
+
+        live = LiveView(port=options.live_port)
+        notice(f"live view: ws://127.0.0.1:{live.port} (Foxglove: Open connection, Foxglove WebSocket)")
+    recorder = FlightRecorder(log_path, live=live, metadata={
         "mission": mission.name, "mission_file": mission.source, "controller": mission.simulation.controller.value,
         "wind": mission.simulation.wind.value, "seed": str(mission.simulation.seed),
         "speedup": f"{mission.simulation.speedup:g}",
     })
     links: list[Link] = []
     result: FlightResult | None = None
+    runner: FlightRunner | None = None
+    interrupted: asyncio.CancelledError | None = None
     try:
         for i in range(mission.n_vehicles):
             port = 0 if base_port == 0 else base_port + i
@@ -361,19 +371,28 @@ async def run_simulated_mission(
                 for task in (flight, watcher):
                     with contextlib.suppress(asyncio.CancelledError):
                         await task
+    except asyncio.CancelledError as exc:  # Ctrl-C / SIGTERM: still leave a report, marked not completed
+        interrupted = exc
+        result = runner.result if runner is not None else FlightResult(vehicles={})
+        result.errors.append("interrupted: the ground station was stopped before the mission ended")
     finally:
         for link in links:
             await link.close()
         recorder.close(LinkCounts(rx=sum(sum(link.rx_count.values()) for link in links),
                                   tx=sum(sum(link.tx_count.values()) for link in links)))
+        if live is not None:
+            live.close()
     wall_time_s = time.monotonic() - started_wall_s
     report = build_report_json(mission, result, wall_time_s)
+    report["interrupted"] = interrupted is not None
     report_path = out_dir / "report.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")
     try:
         build_report(log_path, out_dir, figures=options.figures)
     except UserError as exc:
         notice(f"report: {exc}")
+    if interrupted is not None:
+        raise interrupted
     report = json.loads(report_path.read_text("utf-8"))
     return RunOutcome(result, report, report_path, log_path)
 

@@ -25,6 +25,10 @@ def register(subparsers) -> None:
     p.add_argument("--log", type=Path, default=None, help="write an MCAP flight log here")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="sign every message with this MAVLink 2 key (32 raw bytes or 64 hex characters)")
+    p.add_argument("--live", action="store_true",
+                   help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying")
+    p.add_argument("--live-port", type=int, default=8765, metavar="N",
+                   help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
     p.add_argument("--speedup", type=float, default=1.0,
                    help="the vehicles' simulated seconds per wall second (1 for real vehicles)")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
@@ -49,18 +53,29 @@ def _vehicle_urls(mission, urls: list[str]) -> list[str]:
 
 
 async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
-              signing_key: bytes | None = None) -> object:
+              signing_key: bytes | None = None, live_port: int | None = None) -> object:
     from gcs.clock import ScaledClock, SimulationClock
     from gcs.errors import UserError
     from gcs.flight import FlightRunner
     from gcs.link import Link
 
     recorder = None
-    if log_path is not None:
+    live = None
+    if live_port is not None:
+        from gcs.recording.live import LiveView
+
+        live = LiveView(port=live_port)
+        printer.notice(f"live view: ws://127.0.0.1:{live.port} (Foxglove: Open connection, Foxglove WebSocket)")
+    if log_path is not None or live is not None:
+        import tempfile
+
         from gcs.recording.recorder import FlightRecorder
 
+        if log_path is None:  # live view only: the recorder still needs a file; keep it out of the way
+            log_path = Path(tempfile.mkdtemp(prefix="gcs-fly-live-")) / "flight.mcap"
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        recorder = FlightRecorder(log_path, metadata={"mission": mission.name, "mission_file": mission.source})
+        recorder = FlightRecorder(log_path, live=live,
+                                  metadata={"mission": mission.name, "mission_file": mission.source})
     links = []
     try:
         for url in urls:
@@ -83,6 +98,8 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
 
             recorder.close(LinkCounts(rx=sum(sum(link.rx_count.values()) for link in links),
                                       tx=sum(sum(link.tx_count.values()) for link in links)))
+        if live is not None:
+            live.close()
 
 
 def run(args) -> int:
@@ -100,9 +117,12 @@ def run(args) -> int:
         from gcs.link.keys import load_signing_key
 
         key = load_signing_key(args.signing_key)
+    if args.live and not 0 <= args.live_port <= 65535:
+        raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
     printer = ProgressPrinter(quiet=args.quiet)
     try:
-        result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer, key))
+        result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer, key,
+                                          args.live_port if args.live else None))
     except asyncio.CancelledError:
         printer.notice("gcs fly: terminated")
         return 143

@@ -41,6 +41,10 @@ def register(subparsers) -> None:
                    help="command that starts a simulator, e.g. 'python -m vehicle_sim' (default: vehicle-sim)")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing key for the vehicles and the ground station")
+    p.add_argument("--live", action="store_true",
+                   help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying")
+    p.add_argument("--live-port", type=int, default=8765, metavar="N",
+                   help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -57,6 +61,8 @@ def run(args) -> int:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     if args.base_port is not None and not (args.base_port == 0 or 1024 <= args.base_port <= 65535 - mission.n_vehicles):
         raise UserError(f"--base-port must be 0 or in 1024..{65535 - mission.n_vehicles}, got {args.base_port}")
+    if args.live and not 0 <= args.live_port <= 65535:
+        raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
     options = RunOptions(
         out_dir=args.out if args.out is not None else Path("runs") / mission.name,
         speedup=args.speedup,
@@ -69,13 +75,14 @@ def run(args) -> int:
         figures=not args.no_figures,
         vehicle_sim=None if args.vehicle_sim is None else shlex.split(args.vehicle_sim),
         signing_key_file=args.signing_key,
+        live_port=args.live_port if args.live else None,
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:
         outcome = run_blocking(lambda: run_simulated_mission(mission, options, progress=printer,
                                                              notice=printer.notice))
     except asyncio.CancelledError:
-        printer.notice("gcs run: terminated; vehicles stopped, log closed")
+        printer.notice("gcs run: terminated; vehicles stopped, log closed, report marked not completed")
         return 143
     f = outcome.report["formation"]
     printer.notice(
