@@ -70,6 +70,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "its own link (the --mavlink port + i), spawned --spacing m apart along east")
     p.add_argument("--spacing", type=float, default=3.0, metavar="M",
                    help="distance between spawn points with --count, m (default 3)")
+    p.add_argument("--start-enu-list", metavar="X,Y,Z;X,Y,Z;...", default=None,
+                   help="with --count N: the N spawn points in the world ENU frame, m, semicolon-separated "
+                        "(instead of --spacing); vehicle i's home is --home moved by its offset from the first")
     p.set_defaults(func=run)
 
 
@@ -93,6 +96,8 @@ class RunOptions:
     estimator_delay_s: float | None
     count: int = 1
     spacing_m: float = 3.0
+    start_enu_list: tuple[tuple[float, float, float], ...] | None = None
+    """Per-vehicle spawn points (``--start-enu-list``), world ENU, m; None: along east, ``spacing_m`` apart."""
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -139,13 +144,21 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
     delay = args.estimator_delay
     if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= 600.0):
         raise UserError(f"--estimator-delay {delay}: must be in [0, 600] s")
+    start_list = None
+    if args.start_enu_list is not None:
+        rows = [r for r in args.start_enu_list.split(";") if r.strip()]
+        if len(rows) != args.count:
+            raise UserError(f"--start-enu-list: {len(rows)} points for --count {args.count}; give one X,Y,Z per vehicle")
+        start_list = tuple(_floats(r, "--start-enu-list", (3,)) for r in rows)
+        if args.start_enu is not None:
+            raise UserError("--start-enu and --start-enu-list: give one of them")
     from vehicle_sim.airframe import DEFAULT_AIRFRAME
 
     return RunOptions(
         sysid=args.sysid, url=url, home=home, profile=args.profile, controller=args.controller,
         airframe=args.airframe or DEFAULT_AIRFRAME, wind=args.wind, wind_mean=wind_mean, seed=args.seed,
         speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
-        estimator_delay_s=delay, count=args.count, spacing_m=args.spacing,
+        estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
     )
 
 
@@ -183,7 +196,10 @@ def build(opts: RunOptions):
     n = opts.count
     yaw_ned = math.radians(opts.home[3])
     start = np.array(opts.start_enu, dtype=float)
-    spawns = np.array([start + [i * opts.spacing_m, 0.0, 0.0] for i in range(n)])
+    if opts.start_enu_list is not None:
+        spawns = np.array(opts.start_enu_list, dtype=float).reshape(n, 3)
+    else:
+        spawns = np.array([start + [i * opts.spacing_m, 0.0, 0.0] for i in range(n)])
     batch = VehicleBatch(airframe, n, rng=rng, controller=ControllerKind(opts.controller), wind=wind,
                          start_pos_enu_m=spawns, start_yaw_enu_rad=np.full(n, math.pi / 2.0 - yaw_ned))
     home0 = GeodeticPoint(*opts.home[:3])
