@@ -3,8 +3,9 @@
 For each cell (loss in 0/10/30 %, delay in 0/50/200 ms, both directions of every vehicle's
 link) this starts three ``vehicle-sim run`` processes (px4 personality), one ``gcs relay``
 in front of each, and ``gcs fly MISSION --vehicle udpin:127.0.0.1:P_g ...`` (one link per
-vehicle), then prints one JSON document with, per cell: the outcome (``converged``, or
-``not converged`` with the ground station's reasons and vehicles declared lost), the final
+vehicle), then prints one JSON document with, per cell: the outcome (``converged``,
+``converged with k of n`` when the ground station declared vehicles lost and re-spaced the
+rest, or ``not converged``), the vehicles declared lost, the ground station's notes, the final
 radius and spacing errors and minimum separation from the ground station's summary, the
 mission time, and per direction the relay's counts (messages in, lost, delivered).
 
@@ -121,13 +122,17 @@ def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, spee
     match = SUMMARY.search(proc.stderr)
     result["completed"] = bool(match and match.group(1) == "completed")
     result["converged"] = bool(match and match.group(2) == "converged")
-    result["outcome"] = "converged" if proc.returncode == 0 else "not converged"
     if match and match.group(3):
         result["radius_error_m"] = float(match.group(3))
         result["spacing_error_m"] = float(match.group(4))
     if match:
         result["min_separation_m"] = float(match.group(5))
     result["lost_vehicles"] = sorted({int(s) for s in re.findall(r"vehicle (\d+) lost", proc.stderr)})
+    lost = result["lost_vehicles"]
+    if proc.returncode != 0:
+        result["outcome"] = "not converged"
+    else:  # the ground station drops lost vehicles and converges with the rest (exit 0)
+        result["outcome"] = "converged" if not lost else f"converged with {mission.n_vehicles - len(lost)} of {mission.n_vehicles}"
     result["relay"] = stats
     result["messages_lost"] = sum(s.get(d, {}).get("dropped", 0) for s in stats for d in s)
     result["messages_in"] = sum(s.get(d, {}).get("in", 0) for s in stats for d in s)
