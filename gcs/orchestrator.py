@@ -89,6 +89,8 @@ class RunOptions:
     """Let the report draw its PNG figures."""
     signing_key_file: Path | None = None
     """MAVLink 2 signing key file shared by the vehicles (``--signing-key``) and the ground station."""
+    vehicles_per_process: int = 1
+    """Up to this many vehicles per simulator process (``vehicle-sim run --count``), see :func:`process_groups`."""
     live_port: int | None = None
     """Serve the Foxglove channels live on ``ws://127.0.0.1:<live_port>`` (``--live``); None: no live view."""
 
@@ -175,6 +177,51 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
     return args
 
 
+def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
+    """Vehicle indices per simulator process: runs of at most ``per_process`` mission vehicles.
+
+    ``vehicle-sim run --count`` simulates consecutive system ids with one
+    personality, airframe and controller, so a group also ends where a
+    vehicle differs from the previous one in any of those.
+    """
+    if per_process < 1:
+        raise UserError(f"--vehicles-per-process {per_process}: must be at least 1")
+
+    def key(i: int):
+        return (mission.simulated_autopilot(i), mission.airframe_for(i), mission.controller_for(i))
+
+    groups: list[list[int]] = []
+    for i, vehicle in enumerate(mission.vehicles):
+        g = groups[-1] if groups else None
+        if (g is not None and len(g) < per_process and key(g[-1]) == key(i)
+                and mission.vehicles[g[-1]].sysid + 1 == vehicle.sysid):
+            g.append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
+def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int],
+               signing_key_file: Path | None = None) -> list[str]:
+    """``vehicle-sim run`` arguments for the mission vehicles ``indices`` (one :func:`process_groups` group).
+
+    One vehicle: :func:`vehicle_args`. Several: ``--count`` with one
+    ``--mavlink`` per vehicle (``gcs_ports[k]`` for ``indices[k]``) and the
+    start positions as ``--start-enu-list`` (the first vehicle's home is the
+    ``--home``; the others' follow from their offsets). Their turbulence comes
+    from one generator seeded with the first vehicle's seed.
+    """
+    args = vehicle_args(mission, indices[0], gcs_ports[0], signing_key_file=signing_key_file)
+    if len(indices) == 1:
+        return args
+    start = mission.start_pos_enu_m()[list(indices)]
+    offsets = start - start[0]
+    args += [arg for port in gcs_ports[1:] for arg in ("--mavlink", f"udpout:127.0.0.1:{port}")]
+    args += ["--count", str(len(indices)),
+             "--start-enu-list=" + ";".join(",".join(f"{c:.6f}" for c in row) for row in offsets)]
+    return args
+
+
 def _set_parent_death_signal() -> None:
     """Child-side (preexec): get SIGTERM if the ground station dies (Linux)."""
     with contextlib.suppress(Exception):
@@ -233,14 +280,14 @@ class SimulatedFleet:
         self.stop()
 
 
-async def _watch_fleet(fleet: SimulatedFleet, mission: Mission, on_exit: Callable[[str], None]) -> None:
+async def _watch_fleet(fleet: SimulatedFleet, labels: Sequence[str], on_exit: Callable[[str], None]) -> None:
     """Report vehicle processes that exit early (their log says why); return once all have exited."""
     reported: set[int] = set()
     while len(reported) < len(fleet.processes):
         for i, rc in fleet.exited():
             if i not in reported:
                 reported.add(i)
-                on_exit(f"vehicle {mission.vehicles[i].sysid}: vehicle-sim exited with status {rc} "
+                on_exit(f"{labels[i]}: vehicle-sim exited with status {rc} "
                         f"(see {fleet.log_paths[i]})")
         await asyncio.sleep(0.5)
 
@@ -345,9 +392,12 @@ async def run_simulated_mission(
                 raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
                                 f"{mission.vehicles[i].sysid}: {exc.strerror} (try --base-port 0)") from None
             links.append(link)
-        commands = [simulator + vehicle_args(mission, i, links[i].local_port, signing_key_file=options.signing_key_file)
-                    for i in range(mission.n_vehicles)]
-        log_paths = [out_dir / f"vehicle{v.sysid}.log" for v in mission.vehicles]
+        groups = process_groups(mission, options.vehicles_per_process)
+        commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
+                                           signing_key_file=options.signing_key_file) for g in groups]
+        log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
+                                f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
+                     for g in groups]
         clock = SimulationClock(mission.simulation.speedup)
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
@@ -355,7 +405,9 @@ async def run_simulated_mission(
         with SimulatedFleet(commands, log_paths) as fleet:
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
             flight = asyncio.create_task(runner.run())
-            watcher = asyncio.create_task(_watch_fleet(fleet, mission, notice))
+            labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else
+                      f"vehicles {mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}" for g in groups]
+            watcher = asyncio.create_task(_watch_fleet(fleet, labels, notice))
             try:
                 await asyncio.wait({flight, watcher}, return_when=asyncio.FIRST_COMPLETED)
                 if not flight.done():  # every simulator died: nothing left to fly

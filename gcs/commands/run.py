@@ -45,6 +45,9 @@ def register(subparsers) -> None:
                    help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying")
     p.add_argument("--live-port", type=int, default=8765, metavar="N",
                    help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
+    p.add_argument("--vehicles-per-process", type=int, default=1, metavar="K",
+                   help="simulate up to K vehicles per vehicle-sim process (vehicle-sim run --count), for big "
+                        "missions; consecutive sysids with the same autopilot, airframe and controller share one")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -61,6 +64,8 @@ def run(args) -> int:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     if args.base_port is not None and not (args.base_port == 0 or 1024 <= args.base_port <= 65535 - mission.n_vehicles):
         raise UserError(f"--base-port must be 0 or in 1024..{65535 - mission.n_vehicles}, got {args.base_port}")
+    if not 1 <= args.vehicles_per_process <= 250:
+        raise UserError(f"--vehicles-per-process must be in 1..250, got {args.vehicles_per_process}")
     if args.live and not 0 <= args.live_port <= 65535:
         raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
     options = RunOptions(
@@ -76,6 +81,7 @@ def run(args) -> int:
         vehicle_sim=None if args.vehicle_sim is None else shlex.split(args.vehicle_sim),
         signing_key_file=args.signing_key,
         live_port=args.live_port if args.live else None,
+        vehicles_per_process=args.vehicles_per_process,
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:

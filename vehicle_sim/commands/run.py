@@ -35,9 +35,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--sysid", type=int, default=1, metavar="N", help="MAVLink system id, 1-250 (default 1)")
-    p.add_argument("--mavlink", metavar="URL", default=None,
+    p.add_argument("--mavlink", metavar="URL", default=None, action="append",
                    help="link as a connection URL: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, "
-                        "tcp:HOST:PORT (default udpout:127.0.0.1:14540+sysid-1, as PX4 SITL)")
+                        "tcp:HOST:PORT (default udpout:127.0.0.1:14540+sysid-1, as PX4 SITL); with --count N "
+                        "give it once (vehicle i on PORT+i) or N times (one URL per vehicle, in sysid order)")
     p.add_argument("--home", metavar="LAT,LON,ALT[,YAW_DEG]", default=None,
                    help="geodetic spawn point = home and EKF origin (deg, deg, m AMSL) and initial heading "
                         "(deg from north); default: the profile's SITL home")
@@ -82,6 +83,7 @@ class RunOptions:
 
     sysid: int
     url: str
+    """The first vehicle's link URL (``--mavlink``)."""
     home: tuple[float, float, float, float]
     profile: str
     controller: str
@@ -98,6 +100,8 @@ class RunOptions:
     spacing_m: float = 3.0
     start_enu_list: tuple[tuple[float, float, float], ...] | None = None
     """Per-vehicle spawn points (``--start-enu-list``), world ENU, m; None: along east, ``spacing_m`` apart."""
+    urls: tuple[str, ...] | None = None
+    """One link URL per vehicle (``--mavlink`` given ``count`` times); None: ``url`` with port + i."""
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -121,7 +125,11 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         raise UserError(f"--count {args.count}: sysids {args.sysid}..{args.sysid + args.count - 1} must be within 1-250")
     if not (math.isfinite(args.spacing) and 0.5 <= args.spacing <= 1000.0):
         raise UserError(f"--spacing {args.spacing}: must be in [0.5, 1000] m")
-    url = args.mavlink or f"udpout:127.0.0.1:{PX4_SITL_BASE_PORT + args.sysid - 1}"
+    given = list(args.mavlink or [])
+    if len(given) not in (0, 1, args.count):
+        raise UserError(f"--mavlink given {len(given)} times for --count {args.count}: give it once or once per vehicle")
+    url = given[0] if given else f"udpout:127.0.0.1:{PX4_SITL_BASE_PORT + args.sysid - 1}"
+    urls = tuple(given) if len(given) > 1 else None
     if args.home is None:
         home = DEFAULT_HOMES[args.profile]
     else:
@@ -159,6 +167,7 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         airframe=args.airframe or DEFAULT_AIRFRAME, wind=args.wind, wind_mean=wind_mean, seed=args.seed,
         speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
         estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
+        urls=urls,
     )
 
 
@@ -166,6 +175,8 @@ def link_urls(opts: RunOptions) -> list[str]:
     """One URL per vehicle: the given one for the first, its port + i for vehicle i (PX4 multi-instance SITL)."""
     from vehicle_sim.mavlink.transport import parse_link_url
 
+    if opts.urls is not None:
+        return list(opts.urls)
     base = parse_link_url(opts.url)
     if base.port == 0 and opts.count > 1:
         return [str(base)] * opts.count
