@@ -7,7 +7,7 @@ vehicle), then prints one JSON document with, per cell: the outcome (``converged
 ``converged with k of n`` when the ground station declared vehicles lost and re-spaced the
 rest, or ``not converged``), the vehicles declared lost, the ground station's notes, the final
 radius and spacing errors and minimum separation from the ground station's summary, the
-mission time, and per direction the relay's counts (messages in, lost, delivered).
+wall time, and per direction the relay's counts (messages in, lost, delivered).
 
 Delays are in the vehicles' simulated time (the relay gets the same ``--speedup``).
 It is a benchmark, not a test: nothing is asserted, a cell may take minutes. Usage::
