@@ -60,3 +60,13 @@ def test_garbage_truncated_bad_crc_and_unknown_messages_do_not_stop_the_vehicle(
     h.run(0.05)
     assert h.node.armed
     assert h.of_type("COMMAND_ACK")[-1].result == 0
+
+
+def test_take_off_to_an_infinite_or_absurd_altitude_is_refused():
+    h = Harness()
+    h.run(1.0)
+    assert h.command(400, 1) == 0
+    for alt in (float("inf"), -float("inf"), 1e30, 488.0 + 20_000):
+        assert h.command(22, 0, 0, 0, float("nan"), float("nan"), float("nan"), alt) == 2  # MAV_RESULT_DENIED
+        assert h.node.mode.name != "AUTO.TAKEOFF"
+    assert h.command(22, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan")) == 0  # NaN: default
