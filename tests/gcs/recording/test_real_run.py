@@ -201,7 +201,7 @@ def test_every_json_message_validates_against_its_channel_schema(real_run):
             schema = real_run.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema", ch.topic
             doc = json.loads(schema.data)
-            cls = jsonschema.validators.validator_for(doc, default=jsonschema.Draft202012Validator)
+            cls = jsonschema.validators.validator_for(doc, default=jsonschema.Draft7Validator)  # Foxglove: draft-07
             cls.check_schema(doc)
             v = validators[cid] = cls(doc)
         v.validate(json.loads(data))
@@ -371,3 +371,44 @@ def test_the_shipped_layout_names_topics_and_fields_this_run_recorded(real_run):
     fix = by_topic["/vehicle1/location"][0]
     assert -90 <= fix["latitude"] <= 90 and -180 <= fix["longitude"] <= 180
     assert config["RosOut!log"]["topicToRender"] == "/log" and "/log" in present
+
+
+def test_interrupted_real_run_leaves_a_readable_log_and_a_report_marked_not_completed(tmp_path):
+    import signal
+
+    from gcs.recording.logread import read_counters
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen(GCS + ["run", str(ROOT / "missions" / "thesis_3quad.toml"), "--out", str(out),
+                                   "--speedup", "4", "--base-port", "0", "--no-figures", "-q"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 180
+        for line in proc.stdout:  # phase lines; bounded by the deadline and the process's end
+            lines.append(line)
+            if "phase: formation" in line:
+                time.sleep(2.0)
+                proc.send_signal(signal.SIGINT)
+                break
+            assert time.monotonic() < deadline, "".join(lines[-20:])
+        rest, _ = proc.communicate(timeout=60)
+        lines.append(rest)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    output = "".join(lines)
+    assert proc.returncode == 130, output[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["completed"] is False and report["interrupted"] is True
+    assert any("interrupted" in e for e in report["errors"])
+    assert set(report["vehicles"]) == {"1", "2", "3"}
+    assert all(v["engaged"] and not v["landed"] for v in report["vehicles"].values())  # stopped mid-flight
+    messages = report["messages"]
+    assert messages["source"] == "link" and messages["rx"] == messages["logged_rx"] > 0
+    assert messages["tx"] == messages["logged_tx"] > 0
+    assert all(set(report["vehicles"][s]["rms"]) == {"phi", "theta", "psi", "x", "y", "z"} for s in "123")
+    counters = read_counters(out / "flight.mcap")  # complete and indexed without `gcs recover`
+    assert int(counters["link_rx"]) == messages["rx"]
+    assert (out / "report.md").exists()
