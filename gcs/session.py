@@ -6,7 +6,10 @@ message of each type, sends the ground station's heartbeat, runs
 COMMAND_LONG with retries where each wait for COMMAND_ACK is an asyncio
 future with a timeout on the injected (mission-time) clock, requests stream
 rates with MAV_CMD_SET_MESSAGE_INTERVAL, and declares the vehicle lost when
-no HEARTBEAT has arrived for ``heartbeat_timeout_s``.
+nothing from its autopilot component has arrived for ``heartbeat_timeout_s``
+(any message is a sign of life: at 30 % loss three 1 Hz heartbeats in a row
+go missing often, while the 25 Hz telemetry still gets through), and found
+again as soon as its autopilot speaks again.
 
 :func:`discover` waits for autopilots to announce themselves on a set of links.
 """
@@ -38,8 +41,11 @@ class SessionParams:
 
     heartbeat_period_s: float = 1.0
     """Ground-station HEARTBEAT period."""
-    heartbeat_timeout_s: float = 3.0
-    """No vehicle HEARTBEAT for this long: the vehicle is lost."""
+    heartbeat_timeout_s: float = 2.5
+    """Nothing from the vehicle's autopilot (any message, not only HEARTBEAT) for this long:
+    the vehicle is lost. Issue 7 asks for "lost within 3 s of 100 % loss": 2.5 s of silence
+    plus the watch period (``heartbeat_timeout_s / 25``) and the last message's age stays
+    under 3 s. At 25 Hz telemetry and 30 % loss a 2.5 s gap has probability ~0.3**60."""
     command_timeout_s: float = 1.0
     """Wait for a COMMAND_ACK this long per attempt."""
     command_retries: int = 3
@@ -95,6 +101,8 @@ class LinkHealth:
     rx_messages: int
     tx_messages: int
     lost: bool
+    silence_s: float = float("inf")
+    """Mission seconds since the last message of any kind from the autopilot (inf if none)."""
 
 
 def is_autopilot_heartbeat(msg: Message) -> bool:
@@ -125,6 +133,9 @@ class VehicleSession:
         self._listeners: list[Callable[[Message], None]] = []
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._last_heartbeat_s: float | None = None
+        self._last_alive_s: float | None = None
+        self.lost_count = 0
+        """How many times the vehicle was declared lost."""
         self.heartbeat: HeartbeatInfo | None = None
         self.lost = asyncio.Event()
         self.found = asyncio.Event()
@@ -158,10 +169,12 @@ class VehicleSession:
             self._last_heartbeat_s = now_s
             self.heartbeat = HeartbeatInfo.from_message(msg)
             self.found.set()
+        if msg.src_compid == self.params.target_compid and self.found.is_set():
+            self._last_alive_s = now_s  # any autopilot message is a sign of life
             if self.lost.is_set():
-                log.info("vehicle %d: heartbeat back", self.sysid)
+                log.info("vehicle %d: link back (%s)", self.sysid, msg.name)
                 self.lost.clear()
-        elif msg.name == "COMMAND_ACK":
+        if msg.name == "COMMAND_ACK":
             acks = self._pending_acks.get(msg["command"])
             if acks is not None:
                 acks.put_nowait(msg)
@@ -273,21 +286,25 @@ class VehicleSession:
     # -- health -----------------------------------------------------------------
 
     def health(self) -> LinkHealth:
-        age = float("inf") if self._last_heartbeat_s is None else self.clock.now_s() - self._last_heartbeat_s
-        return LinkHealth(age, self.link.rx_count[self.sysid], self.link.tx_count[self.sysid], self.lost.is_set())
+        now_s = self.clock.now_s()
+        age = float("inf") if self._last_heartbeat_s is None else now_s - self._last_heartbeat_s
+        silence = float("inf") if self._last_alive_s is None else now_s - self._last_alive_s
+        return LinkHealth(age, self.link.rx_count[self.sysid], self.link.tx_count[self.sysid], self.lost.is_set(),
+                          silence)
 
     @property
     def alive(self) -> bool:
         return self.found.is_set() and not self.lost.is_set()
 
     async def run(self) -> None:
-        """Send heartbeats and watch for heartbeat loss until cancelled.
+        """Send heartbeats and watch for link loss until cancelled.
 
-        Loss: no autopilot HEARTBEAT for ``heartbeat_timeout_s`` after the
-        first one — sets :attr:`lost` (cleared if heartbeats resume).
+        Loss: no message at all from the autopilot component for
+        ``heartbeat_timeout_s`` after its first HEARTBEAT — sets :attr:`lost`
+        (cleared by the next message from the autopilot).
         """
         period = self.params.heartbeat_period_s
-        watch_s = min(period, self.params.heartbeat_timeout_s / 4.0)
+        watch_s = min(period, self.params.heartbeat_timeout_s / 25.0)
         next_heartbeat_s = self.clock.now_s()
         while True:
             now_s = self.clock.now_s()
@@ -295,11 +312,12 @@ class VehicleSession:
                 self.send_heartbeat()
                 next_heartbeat_s += period * max(1, int((now_s - next_heartbeat_s) // period) + 1)
             if (
-                self._last_heartbeat_s is not None
+                self._last_alive_s is not None
                 and not self.lost.is_set()
-                and now_s - self._last_heartbeat_s > self.params.heartbeat_timeout_s
+                and now_s - self._last_alive_s > self.params.heartbeat_timeout_s
             ):
-                log.warning("vehicle %d: no heartbeat for %.1f s, lost", self.sysid, now_s - self._last_heartbeat_s)
+                log.warning("vehicle %d: nothing heard for %.1f s, lost", self.sysid, now_s - self._last_alive_s)
+                self.lost_count += 1
                 self.lost.set()
             await self.clock.sleep(watch_s)
 

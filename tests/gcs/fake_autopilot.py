@@ -61,6 +61,8 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         self._rx = mavlink.MAVLink(None, srcSystem=config.sysid, srcComponent=1)
         self.log = FakeLog()
         self.heartbeats_on = True
+        self.link_down = False
+        """100 % loss both ways: nothing sent, everything received dropped (a blacked-out radio)."""
         self.armed = False
         self.custom_mode = 0
         self.pos_ned_m = list(config.start_pos_ned_m)
@@ -87,6 +89,8 @@ class FakeAutopilot(asyncio.DatagramProtocol):
 
     def send(self, msg) -> None:
         self._mav.send(msg)
+        if self.link_down:
+            return
         self._transport.sendto(self._sink.data, self.gcs_addr)
 
     async def _heartbeats(self) -> None:
@@ -113,6 +117,8 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         self.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, 255, 190))
 
     def datagram_received(self, data: bytes, addr) -> None:
+        if self.link_down:
+            return
         for msg in self._rx.parse_buffer(data) or []:
             kind = msg.get_type()
             if kind == "HEARTBEAT":

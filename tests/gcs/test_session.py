@@ -82,24 +82,44 @@ def test_set_message_interval_sends_id_and_microseconds():
     assert params[1] == 20000.0
 
 
-def test_heartbeat_loss_is_detected_and_cleared_when_heartbeats_resume():
+def test_telemetry_without_heartbeats_keeps_the_vehicle_alive():
+    """Any autopilot message is a sign of life (at 30 % loss 1 Hz heartbeats go missing in a row)."""
+    params = SessionParams(heartbeat_timeout_s=1.0)
+
+    async def body(session, fake, clock):
+        fake.heartbeats_on = False
+        await clock.sleep(3.0)  # three timeouts without a heartbeat, telemetry still flowing
+        return session.lost.is_set(), session.health()
+
+    lost, health = asyncio.run(_with_fake(FakeConfig(), body, params))
+    assert not lost
+    assert health.heartbeat_age_s > 2.0 and health.silence_s < 1.0
+
+
+def test_link_loss_is_detected_within_the_timeout_and_cleared_when_the_link_returns():
     params = SessionParams(heartbeat_timeout_s=2.0)
 
     async def body(session, fake, clock):
         assert session.alive
-        fake.heartbeats_on = False
+        fake.link_down = True
+        start_s = clock.now_s()
         await asyncio.wait_for(session.lost.wait(), 2.0)
+        detected_after_s = clock.now_s() - start_s
         lost_health = session.health()
-        fake.heartbeats_on = True
+        fake.link_down = False
         for _ in range(100):
             if not session.lost.is_set():
                 break
             await asyncio.sleep(0.01)
-        return lost_health, session.alive, fake.log.gcs_heartbeats
+        alive_again = session.alive
+        await clock.sleep(2.5)
+        return detected_after_s, lost_health, alive_again, session.lost_count, fake.log.gcs_heartbeats
 
-    lost_health, alive_again, gcs_heartbeats = asyncio.run(_with_fake(FakeConfig(), body, params))
-    assert lost_health.lost and lost_health.heartbeat_age_s > 2.0
-    assert alive_again
+    detected_after_s, lost_health, alive_again, lost_count, gcs_heartbeats = asyncio.run(
+        _with_fake(FakeConfig(), body, params))
+    assert lost_health.lost and lost_health.silence_s > 2.0
+    assert 2.0 <= detected_after_s < 4.0  # not before the timeout; mission time, generous slack
+    assert alive_again and lost_count == 1
     assert gcs_heartbeats >= 2  # the session kept sending its own heartbeat (1 Hz mission time)
 
 
