@@ -17,7 +17,9 @@ Signing (MAVLink 2, SHA-256 truncated to 48 bits): with a key, frames that
 are unsigned (except :data:`~vehicle_sim.mavlink.protocol.UNSIGNED_ALLOWED`),
 wrongly signed, or whose timestamp is not newer than the last one of the same
 ``(link id, system, component)`` stream -- or, for a new stream, more than a
-minute older than ours -- are rejected (pymavlink's stream check). Our
+minute older than ours -- are rejected (pymavlink's stream check). Stream
+timestamps are shared by all peers of a link, so a captured frame replayed
+from another address is rejected too. Our
 timestamp follows the wall clock (10 us units since 2015-01-01 UTC).
 """
 
@@ -135,6 +137,9 @@ class Codec:
         self._wall_time = wall_time
         self._key = signing_key
         self._link_id = link_id
+        # One table of signing-stream timestamps for the whole link (not per peer address): a signed
+        # frame captured and replayed from another address is as stale as one replayed from the same.
+        self._stream_timestamps: dict[tuple[int, int, int], int] = {}
         self._encoder = self._new_mav(sysid, compid)
         if signing_key is not None:
             self._encoder.signing.sign_outgoing = True
@@ -158,6 +163,7 @@ class Codec:
             mav.signing.link_id = self._link_id
             mav.signing.timestamp = signing_timestamp_now(self._wall_time())
             mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+            mav.signing.stream_timestamps = self._stream_timestamps
         return mav
 
     def encode(self, spec: MessageSpec) -> bytes:

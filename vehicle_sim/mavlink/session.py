@@ -41,6 +41,7 @@ class LinkSession:
         self._decoders: dict[Peer, PeerDecoder] = {}
         self._sent = 0
         self._encode_errors = 0
+        self._next_rejected_report = 1
         self.heard_from_peer = False
         """True once a valid (accepted) MAVLink frame arrived on this link."""
 
@@ -56,7 +57,18 @@ class LinkSession:
                 out.append((msg, peer))
         if out:
             self.heard_from_peer = True
+        self._log_rejected_signatures()
         return out
+
+    def _log_rejected_signatures(self) -> None:
+        """Warn when the count of unsigned/forged/replayed frames reaches 1, 2, 4, 8, ... (bounded log volume)."""
+        if not self.codec.signing:
+            return
+        rejected = sum(dec.stats.signature_rejected for dec in self._decoders.values())
+        if rejected >= self._next_rejected_report:
+            log.warning("signing: %d unsigned, wrongly signed or replayed frame(s) dropped on this link", rejected)
+            while self._next_rejected_report <= rejected:
+                self._next_rejected_report *= 2
 
     def encode(self, spec: MessageSpec) -> bytes | None:
         try:
