@@ -2,7 +2,7 @@
 
 A key file holds the 32-byte secret either raw or as 64 hexadecimal
 characters (surrounding whitespace ignored), the same format ``vehicle-sim
-run --signing-key`` reads. Files readable by other users are refused.
+run --signing-key`` reads. Files accessible by the group or other users are refused (mode 600 or 400).
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ def load_signing_key(path: str | Path) -> bytes:
         data = p.read_bytes()[: 4 * KEY_BYTES + 1]
     except OSError as exc:
         raise UserError(f"--signing-key {p}: {exc.strerror}") from None
-    if mode & (stat.S_IROTH | stat.S_IWOTH):
-        raise UserError(f"--signing-key {p}: readable by other users (mode {stat.S_IMODE(mode):o}); "
-                        f"run chmod o-rwx {p}")
+    if mode & (stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH):
+        raise UserError(f"--signing-key {p}: accessible by group or other users (mode {stat.S_IMODE(mode):o}); "
+                        f"run chmod 600 {p}")
     if len(data) == KEY_BYTES:
         return data
     text = data.strip()

@@ -9,8 +9,8 @@ derives it as SHA-256 of a passphrase) is accepted. Create one with::
     python -c "import os; print(os.urandom(32).hex())" > vehicle.key
     chmod 600 vehicle.key
 
-The file must not be readable or writable by "other" users (mode ``o-rwx``),
-as ssh insists for private keys; a world-readable key is refused.
+The file must not be readable or writable by its group or other users
+(mode 600 or 400), as ssh insists for private keys; anything looser is refused.
 """
 
 from __future__ import annotations
@@ -50,9 +50,9 @@ def load_key_file(path: str | Path) -> bytes:
         raise UserError(f"--signing-key {p}: {exc.strerror}") from None
     if not stat.S_ISREG(st.st_mode):
         raise UserError(f"--signing-key {p}: not a regular file")
-    if st.st_mode & (stat.S_IROTH | stat.S_IWOTH):
-        raise UserError(f"--signing-key {p}: file is accessible by other users (mode {stat.S_IMODE(st.st_mode):o}); "
-                        f"run chmod o-rwx {p}")
+    if st.st_mode & (stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH):
+        raise UserError(f"--signing-key {p}: file is accessible by group or other users "
+                        f"(mode {stat.S_IMODE(st.st_mode):o}); run chmod 600 {p}")
     try:
         with open(p, "rb") as fh:
             data = fh.read(4 * KEY_LEN + 1)

@@ -142,11 +142,12 @@ def test_key_files(tmp_path):
     assert load_key_file(raw) == KEY
     hexf = tmp_path / "hex.key"
     hexf.write_text(KEY.hex() + "\n")
-    os.chmod(hexf, 0o640)
+    os.chmod(hexf, 0o400)
     assert load_key_file(hexf) == KEY
-    os.chmod(hexf, 0o644)
-    with pytest.raises(UserError, match="other users"):
-        load_key_file(hexf)
+    for loose in (0o640, 0o604, 0o644, 0o620):  # group or world may read or write: refused
+        os.chmod(hexf, loose)
+        with pytest.raises(UserError, match="group or other users"):
+            load_key_file(hexf)
     with pytest.raises(UserError, match="32 raw bytes or 64 hex"):
         parse_key(b"short")
     with pytest.raises(UserError, match="No such file"):
