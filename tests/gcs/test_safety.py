@@ -1,0 +1,83 @@
+"""Separation guard: prediction (closed form vs sampling) and the FLY/HOLD/LAND rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.safety import GuardAction, GuardConfig, SeparationGuard, predicted_min_separation
+
+
+def test_head_on_pair_meets_within_the_horizon_but_not_now():
+    pos = np.array([[0.0, 0.0, 5.0], [4.0, 0.0, 5.0]])
+    vel = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    assert predicted_min_separation(pos, vel, 0.0)[0] == pytest.approx(4.0)
+    assert predicted_min_separation(pos, vel, 1.0)[0] == pytest.approx(2.0)
+    sep, i, j = predicted_min_separation(pos, vel, 5.0)
+    assert sep == pytest.approx(0.0, abs=1e-12) and (i, j) == (0, 1)
+
+
+def test_diverging_pair_is_judged_by_its_current_distance_and_altitude_is_ignored():
+    pos = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 30.0]])
+    vel = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, -5.0]])
+    assert predicted_min_separation(pos, vel, 10.0)[0] == pytest.approx(1.0)
+
+
+def test_closed_form_matches_dense_sampling_for_random_fleets():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        n = int(rng.integers(2, 7))
+        pos = rng.uniform(-5, 5, (n, 3))
+        vel = rng.uniform(-2, 2, (n, 3))
+        h = float(rng.uniform(0, 3))
+        sep, i, j = predicted_min_separation(pos, vel, h)
+        ts = np.linspace(0, h, 2001)
+        sampled = min(np.linalg.norm((pos[a, :2] - pos[b, :2])[None] + (vel[a, :2] - vel[b, :2])[None] * ts[:, None],
+                                     axis=1).min() for a in range(n) for b in range(a + 1, n))
+        assert sep <= sampled + 1e-12 and sep == pytest.approx(sampled, abs=1e-3)
+        assert 0 <= i < j < n
+
+
+def test_fewer_than_two_vehicles_and_nan_estimates():
+    assert predicted_min_separation(np.zeros((1, 3)), np.zeros((1, 3)), 1.0) == (math.inf, -1, -1)
+    pos = np.array([[0.0, 0, 0], [np.nan, 0, 0], [3.0, 0, 0]])
+    sep, i, j = predicted_min_separation(pos, np.zeros((3, 3)), 1.0)
+    assert sep == pytest.approx(3.0) and (i, j) == (0, 2)
+
+
+def _near(distance_m: float):
+    return np.array([[0.0, 0.0], [distance_m, 0.0]]), np.zeros((2, 2))
+
+
+def test_guard_holds_below_the_safety_distance_then_resumes_after_a_clear_second():
+    g = SeparationGuard(GuardConfig(safety_distance_m=0.5, horizon_s=1.0, resume_after_s=1.0, max_holds=3))
+    d = g.update(0.0, *_near(2.0), labels=[1, 2])
+    assert d.action is GuardAction.FLY and not d.changed
+    d = g.update(0.1, *_near(0.4), labels=[7, 9])
+    assert d.action is GuardAction.HOLD and d.changed and d.pair == (7, 9)
+    assert "7 and 9" in d.reason and "0.40 m" in d.reason and "holding" in d.reason
+    assert g.update(0.2, *_near(0.52), labels=[7, 9]).action is GuardAction.HOLD  # inside the 10 % margin
+    assert g.update(0.3, *_near(0.6)).action is GuardAction.HOLD  # clear, but not for a second yet
+    assert g.update(0.8, *_near(0.6)).action is GuardAction.HOLD
+    assert g.update(1.0, *_near(0.45)).action is GuardAction.HOLD  # not clear: the second starts again
+    assert g.update(1.5, *_near(0.6)).action is GuardAction.HOLD
+    d = g.update(2.5, *_near(0.6))
+    assert d.action is GuardAction.FLY and d.changed and "resuming" in d.reason
+
+
+def test_guard_lands_on_the_last_allowed_hold_and_stays_landed():
+    g = SeparationGuard(GuardConfig(safety_distance_m=1.0, horizon_s=0.5, resume_after_s=0.0, max_holds=2))
+    assert g.update(0.0, *_near(0.5)).action is GuardAction.HOLD
+    assert g.update(0.1, *_near(2.0)).action is GuardAction.FLY
+    d = g.update(0.2, *_near(0.5))
+    assert d.action is GuardAction.LAND and d.changed and "landing" in d.reason
+    assert g.update(0.3, *_near(5.0)).action is GuardAction.LAND
+
+
+def test_guard_sees_a_near_miss_coming_from_the_velocities():
+    g = SeparationGuard(GuardConfig(safety_distance_m=0.5, horizon_s=1.0))
+    pos = np.array([[0.0, 0.0], [2.0, 0.0]])
+    assert g.update(0.0, pos, np.array([[0.5, 0.0], [-0.5, 0.0]])).action is GuardAction.FLY  # 1 m in 1 s
+    assert g.update(0.1, pos, np.array([[1.0, 0.0], [-1.0, 0.0]])).action is GuardAction.HOLD  # 0 m in 1 s
