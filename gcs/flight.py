@@ -42,6 +42,7 @@ from gcs.coordinator import Coordinator, FormationMetrics, Stage, formation_metr
 from gcs.link import Link, Message
 from gcs.link.constants import MavLandedState
 from gcs.mission import Autopilot, Mission
+from gcs.safety import GuardAction, GuardConfig, SeparationGuard
 from gcs.session import SessionParams, VehicleSession, discover
 from gcs.vehicle import Vehicle
 from geoframes.frames import quat_from_euler_wxyz
@@ -66,9 +67,11 @@ _RESUME_PERIOD_S = 2.0
 #: setpoint stream (PX4 then leaves OFFBOARD).
 TELEMETRY_RATES_HZ: tuple[tuple[str, float], ...] = (
     ("LOCAL_POSITION_NED", 25.0),
-    ("POSITION_TARGET_LOCAL_NED", 10.0),
-    ("ATTITUDE", 10.0),
-    ("ATTITUDE_TARGET", 10.0),
+    # Targets at the rate of their actuals: the vehicle sends same-rate streams on the same
+    # tick, so the report compares reference and actual at one time_boot_ms (SPEC §6).
+    ("POSITION_TARGET_LOCAL_NED", 25.0),
+    ("ATTITUDE", 25.0),
+    ("ATTITUDE_TARGET", 25.0),
     ("EXTENDED_SYS_STATE", 2.0),
     ("SYS_STATUS", 1.0),
     ("GLOBAL_POSITION_INT", 2.0),
@@ -219,6 +222,9 @@ class FlightRunner:
         self._formation_members: list[_Member] = []
         self._start_alt_m = np.zeros(0)
         self._coordinator_t_s = 0.0
+        # Separation guard (gcs.safety): HOLD freezes the coordinator and holds every vehicle in place.
+        self._guard = SeparationGuard(GuardConfig(safety_distance_m=mission.formation.safety_distance_m,
+                                                  horizon_s=mission.formation.separation_horizon_s))
 
     # -- reporting -------------------------------------------------------------------
 
@@ -422,6 +428,9 @@ class FlightRunner:
             t_s = self.clock.now_s() - self._formation_t0_s
             self._check_losses()
             self._check_control()
+            if self._separation_guard() is GuardAction.LAND:
+                self.result.errors.append("separation guard: formation abandoned, landing")
+                break
             metrics, alt_err_m = self._measure()
             if metrics is None:
                 self.result.errors.append("every vehicle was lost during the formation")
@@ -451,6 +460,21 @@ class FlightRunner:
         for m in self.members:
             if m.flying:
                 m.outcome.final_position_enu_m = [float(x) for x in m.vehicle.state().pos_enu_m]
+
+    def _separation_guard(self) -> GuardAction:
+        """Feed the guard the flying vehicles' measured states; on HOLD pin every vehicle where it is."""
+        flying = [m for m in self._formation_members if m.flying and m.vehicle.state() is not None]
+        if len(flying) < 2 or self.mission.formation.safety_distance_m <= 0.0:
+            return self._guard.action
+        vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
+        d = self._guard.update(self.clock.now_s(), self._measured(flying), vel, labels=[m.sysid for m in flying])
+        if d.changed:
+            if d.action is not GuardAction.FLY:
+                for m in self._formation_members:
+                    if m.flying and m.vehicle.state() is not None:
+                        m.hold_pos_enu_m = m.vehicle.state().pos_enu_m.copy()
+            self._event(d.reason, warning=d.action is not GuardAction.FLY)
+        return d.action
 
     def _check_losses(self) -> None:
         for k, m in enumerate(self._formation_members):
@@ -520,7 +544,8 @@ class FlightRunner:
             if now_s - next_s > 10 * period_s:  # fell far behind (loaded machine): resynchronise
                 next_s = now_s
             ref = None
-            if self.coordinator is not None and self._formation_t0_s is not None:
+            if (self.coordinator is not None and self._formation_t0_s is not None
+                    and self._guard.action is GuardAction.FLY):
                 t_s = now_s - self._formation_t0_s
                 # Horizontal motion starts with the climb (overlap) or after it; the coordinator
                 # advances in fixed steps of the setpoint period and catches up if this loop lagged.
@@ -533,6 +558,8 @@ class FlightRunner:
                 alt = quintic_profile(t_s, self._start_alt_m, mission.altitude.target_m,
                                       mission.altitude.climb_time_s)  # SPEC §5 quintic climb
                 ref = self.coordinator.reference(alt, yaw)
+            elif self._guard.action is not GuardAction.FLY:
+                self._coordinator_t_s += period_s  # frozen while held: no catch-up burst on resume
             for k, m in enumerate(self._formation_members if ref is not None else self.members):
                 if not m.streaming:
                     continue

@@ -227,6 +227,10 @@ class Formation:
     safety_distance_m: float = _spec(0.5, _range(0.0, 100.0))
     """Minimum horizontal separation guard, m: start positions, the final circle's spacing and
     the coordinator's far-stage spacing must respect it; flight below it is reported."""
+    separation_horizon_s: float = _spec(1.0, _range(0.0, 10.0))
+    """Separation guard look-ahead, s: hold the formation if two vehicles, flying on at their
+    measured velocities, would come closer than ``safety_distance_m`` within this time
+    (:mod:`gcs.safety`)."""
 
 
 @dataclass(frozen=True)
