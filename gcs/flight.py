@@ -10,10 +10,21 @@ converged formation is held for ``formation.hold_time_s``), land, disarm.
 Setpoints go out at ``setpoints.rate_hz`` (mission time, see
 :mod:`gcs.clock`) with position, velocity, acceleration and yaw, through
 each vehicle's adapter and in its own local NED (:class:`gcs.vehicle.Vehicle`).
-A vehicle whose heartbeat stops is dropped from the coordinator: the rest
-re-space to the new ``d_near``. One vehicle's failure (refused arming, lost
-link) is recorded in its :class:`VehicleOutcome`, never an exception that
-aborts the others.
+A vehicle whose link falls silent (see :class:`gcs.session.SessionParams`)
+is dropped from the coordinator: the rest re-space to the new ``d_near``.
+When its link comes back during the formation it rejoins: if it is still
+armed and airborne (its setpoint-loss failsafe held it in the air, PX4
+``COM_OBL_RC_ACT`` hold / ArduPilot ``FS_GCS``-style brake) the ground station
+streams a hold setpoint at its measured position, asks it back into
+setpoint control (PX4 OFFBOARD, ArduPilot GUIDED) and re-adds its mass to
+the coordinator at its measured position and velocity, and the formation
+re-spaces for the larger count. A vehicle that landed or disarmed during its
+failsafe stays out (taking off again amid a flying formation is a decision
+for an operator, not for an automatic rejoin); it stays counted as lost.
+Lost vehicles' last known positions count in the minimum separation (they
+hover in their failsafe hold where the link dropped). One vehicle's failure
+(refused arming, lost link) is recorded in its :class:`VehicleOutcome`,
+never an exception that aborts the others.
 
 Convergence is judged on *measured* world-ENU positions: every active
 vehicle within ``formation.radius_tolerance_m`` of the circle, neighbour
@@ -59,6 +70,10 @@ _SPEED_TOL_MPS = 0.1
 _REARM_ROUNDS = 3
 # Ask a vehicle that left setpoint control back at most this often, mission s.
 _RESUME_PERIOD_S = 2.0
+# A rejoining vehicle's position and heartbeat must be at most this old, mission s.
+_REJOIN_FRESH_S = 1.0
+# Wait this long for a rejoining vehicle to enter setpoint control, mission s (then try again later).
+_REJOIN_TIMEOUT_S = 5.0
 
 
 #: Telemetry the ground station asks each vehicle for (simulated Hz). Enough for the
@@ -129,6 +144,13 @@ class VehicleOutcome:
     connected: bool = False
     engaged: bool = False
     lost: bool = False
+    """Out of the formation at the end (link lost, or back but landed during its failsafe)."""
+    times_lost: int = 0
+    """How often the ground station declared the vehicle lost."""
+    rejoined: int = 0
+    """How often it rejoined the formation after its link came back."""
+    landed_in_failsafe: bool = False
+    """Its link came back with it on the ground or disarmed: it stayed out."""
     landed: bool = False
     disarmed: bool = False
     error: str | None = None
@@ -156,6 +178,29 @@ class FlightResult:
         return not self.errors and all(
             v.engaged and (v.lost or (v.landed and v.disarmed)) for v in self.vehicles.values())
 
+    @property
+    def lost_sysids(self) -> list[int]:
+        """Vehicles out of the formation at the end (lost and not rejoined)."""
+        return sorted(s for s, v in self.vehicles.items() if v.lost)
+
+    @property
+    def in_formation_sysids(self) -> list[int]:
+        """Vehicles that flew and were in the formation at the end."""
+        return sorted(s for s, v in self.vehicles.items() if v.engaged and not v.lost)
+
+    @property
+    def success(self) -> bool:
+        """Exit status 0: completed, converged, and no vehicle lost at the end (issue 7: a
+        formation that converged with k < n vehicles is reported, but is not success)."""
+        return self.completed and self.converged and not self.lost_sysids
+
+    def convergence_text(self) -> str:
+        """``converged``, ``converged with k of n`` (vehicles lost) or ``NOT converged``."""
+        if not self.converged:
+            return "NOT converged"
+        n, k = len(self.vehicles), len(self.in_formation_sysids)
+        return "converged" if k == n else f"converged with {k} of {n}"
+
 
 class _Member:
     """Runner-side bookkeeping of one mission vehicle (index into the coordinator)."""
@@ -168,6 +213,7 @@ class _Member:
         self.hold_pos_enu_m: np.ndarray | None = None
         self.last_resume_s = -math.inf
         self.recovering = False
+        self.rejoining = False
         self.outcome = VehicleOutcome(sysid)
 
     @property
@@ -297,9 +343,14 @@ class FlightRunner:
             return
         await self._formation()
         self._set_phase(Phase.LAND)
-        await self._each(self._land, [m for m in self.members if m.flying])
+        # Lost vehicles whose link is back (not rejoined in time, or down in their failsafe) land too.
+        await self._each(self._land, [m for m in self.members if m.flying or self._back_and_armed(m)])
         self._set_phase(Phase.DISARM)
-        await self._each(self._disarm, [m for m in self.members if m.flying])
+        await self._each(self._disarm, [m for m in self.members if m.flying or self._back_and_armed(m)])
+
+    @staticmethod
+    def _back_and_armed(m: _Member) -> bool:
+        return m.outcome.lost and m.outcome.engaged and m.vehicle.session.alive and m.vehicle.armed
 
     async def _each(self, step, members: Sequence[_Member]) -> None:
         """Run ``step(member)`` for every member concurrently; failures become outcomes."""
@@ -477,14 +528,73 @@ class FlightRunner:
         return d.action
 
     def _check_losses(self) -> None:
+        """Drop vehicles whose link fell silent; start a rejoin for lost ones whose link is back."""
+        now_s = self.clock.now_s()
         for k, m in enumerate(self._formation_members):
             if m.flying and m.vehicle.session.lost.is_set():
                 m.outcome.lost = True
+                m.outcome.times_lost += 1
                 m.streaming = False
                 self.coordinator.drop(k)
-                self._event(f"vehicle {m.sysid} lost (no heartbeat for "
+                self._event(f"vehicle {m.sysid} lost (nothing heard for "
                             f"{self.session_params.heartbeat_timeout_s:.1f} s): {self.coordinator.n_active} "
                             f"vehicles re-space to {self.coordinator.d_near_m:.2f} m", warning=True)
+            elif (m.outcome.lost and m.outcome.engaged and not m.outcome.landed_in_failsafe
+                  and not m.rejoining and m.vehicle.session.alive and now_s - m.last_resume_s >= _RESUME_PERIOD_S):
+                m.last_resume_s = now_s
+                self._background.append(asyncio.ensure_future(self._rejoin(k, m)))
+
+    async def _rejoin(self, k: int, member: _Member) -> None:
+        """Bring a lost vehicle whose link is back into the formation (see the module docstring)."""
+        vehicle, session = member.vehicle, member.vehicle.session
+        member.rejoining = True
+        try:
+            self._event(f"vehicle {member.sysid}: link back; rejoining")
+            try:  # fresh state and heartbeat: the cached ones are from before the loss
+                if session.age_s("LOCAL_POSITION_NED") > _REJOIN_FRESH_S:
+                    await session.wait_message("LOCAL_POSITION_NED", timeout_s=_REJOIN_TIMEOUT_S)
+                if session.age_s("HEARTBEAT") > _REJOIN_FRESH_S:
+                    await session.wait_message("HEARTBEAT", timeout_s=_REJOIN_TIMEOUT_S)
+            except TimeoutError:
+                self._event(f"vehicle {member.sysid}: no fresh telemetry after its link came back; "
+                            "trying again later", warning=True)
+                return
+            hb = session.heartbeat
+            if not hb.armed or vehicle.landed_state is MavLandedState.ON_GROUND:
+                member.outcome.landed_in_failsafe = True
+                self._event(f"vehicle {member.sysid}: back on the ground after its failsafe "
+                            f"({vehicle.adapter.mode_name(hb)}, {'armed' if hb.armed else 'disarmed'}); "
+                            "it stays out of the formation", warning=True)
+                return
+            member.hold_pos_enu_m = vehicle.state().pos_enu_m.copy()
+            member.streaming = True  # hold where it hovers; PX4 needs the stream before OFFBOARD
+            if not vehicle.adapter.in_control_mode(hb):
+                await self.clock.sleep(0.5)
+                result = await vehicle.adapter.resume(session)
+                in_control = await wait_until(
+                    lambda: session.heartbeat is not None and vehicle.adapter.in_control_mode(session.heartbeat),
+                    session, _REJOIN_TIMEOUT_S)
+                if not in_control or session.lost.is_set():
+                    member.streaming = False
+                    self._event(f"vehicle {member.sysid}: would not return to setpoint control "
+                                f"({result.describe()}); trying again later", warning=True)
+                    return
+            state = vehicle.state()
+            self.coordinator.add(k, state.pos_enu_m, state.vel_enu_mps)
+            member.outcome.lost = False
+            member.outcome.rejoined += 1
+            self._event(f"vehicle {member.sysid} rejoined at its measured position: {self.coordinator.n_active} "
+                        f"vehicles re-space to {self.coordinator.d_near_m:.2f} m")
+        finally:
+            member.rejoining = False
+
+    def obstacles_enu_m(self) -> np.ndarray:
+        """(k, 3) last known world-ENU positions of lost vehicles that may still be in the air
+        (hovering in their failsafe hold): obstacles for separation checks."""
+        lost = [m for m in self._formation_members or self.members
+                if m.outcome.lost and m.outcome.engaged and not m.outcome.landed_in_failsafe
+                and m.vehicle is not None and m.vehicle.state() is not None]
+        return self._measured(lost)
 
     def _check_control(self) -> None:
         """Take back vehicles that slipped out of control, at most once per ``_RESUME_PERIOD_S``:
@@ -574,11 +684,12 @@ class FlightRunner:
 
     def _track_separation(self) -> None:
         flying = [m for m in self.members if m.flying and m.vehicle.state() is not None]
-        if len(flying) < 2:
+        # Lost vehicles at their last known positions count too: they hover in their failsafe hold.
+        pos = np.concatenate([self._measured(flying), self.obstacles_enu_m()])
+        if len(pos) < 2:
             return
-        pos = self._measured(flying)
         d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-        d[np.diag_indices(len(flying))] = np.inf
+        d[np.diag_indices(len(pos))] = np.inf
         self.result.min_separation_m = min(self.result.min_separation_m, float(d.min()))
 
     def _record(self, ref) -> None:

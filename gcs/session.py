@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
@@ -301,20 +302,29 @@ class VehicleSession:
 
         Loss: no message at all from the autopilot component for
         ``heartbeat_timeout_s`` after its first HEARTBEAT — sets :attr:`lost`
-        (cleared by the next message from the autopilot).
+        (cleared by the next message from the autopilot). A ground-station
+        stall is not a link loss: when this loop wakes up late, datagrams that
+        arrived meanwhile may still wait in the socket, so the check waits one
+        more watch period (unless the silence is already twice the timeout).
         """
         period = self.params.heartbeat_period_s
-        watch_s = min(period, self.params.heartbeat_timeout_s / 25.0)
+        timeout_s = self.params.heartbeat_timeout_s
+        watch_s = min(period, timeout_s / 25.0)
         next_heartbeat_s = self.clock.now_s()
+        prev_s = next_heartbeat_s
         while True:
             now_s = self.clock.now_s()
+            woke_late = now_s - prev_s > 3.0 * watch_s
+            prev_s = now_s
             if now_s >= next_heartbeat_s:
                 self.send_heartbeat()
                 next_heartbeat_s += period * max(1, int((now_s - next_heartbeat_s) // period) + 1)
+            silence_s = math.inf if self._last_alive_s is None else now_s - self._last_alive_s
             if (
                 self._last_alive_s is not None
                 and not self.lost.is_set()
-                and now_s - self._last_alive_s > self.params.heartbeat_timeout_s
+                and silence_s > timeout_s
+                and not (woke_late and silence_s < 2.0 * timeout_s)
             ):
                 log.warning("vehicle %d: nothing heard for %.1f s, lost", self.sysid, now_s - self._last_alive_s)
                 self.lost_count += 1

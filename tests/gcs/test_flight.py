@@ -27,7 +27,7 @@ SPEEDUP = 10.0
 RATE_HZ = 20.0  # setpoints: 200 Hz of wall time at this speedup, easy on a loaded CI machine
 
 
-async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None):
+async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scenario=None, messages=None):
     mission = replace(mission, setpoints=replace(mission.setpoints, rate_hz=RATE_HZ))
     clock = ScaledClock(SPEEDUP)
     links = [Link("udpin:127.0.0.1:0") for _ in mission.vehicles]
@@ -40,7 +40,12 @@ async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None):
                          origin_lon_deg=origins[i, 1], origin_alt_m=origins[i, 2], arm_refusals=2)
         fakes.append(await FakeAutopilot(cfg, link.local_port).start())
     phases = []
-    runner = FlightRunner(mission, links, clock, progress=lambda p: phases.append(p.phase),
+    def progress(p):
+        phases.append(p.phase)
+        if messages is not None and p.message:
+            messages.append((p.message, runner.coordinator.n_active if runner.coordinator else None))
+
+    runner = FlightRunner(mission, links, clock, progress=progress,
                           timeouts=FlightTimeouts(connect_s=20, preflight_s=20, arm_s=20, land_s=20),
                           session_params=SessionParams(heartbeat_timeout_s=2.0),
                           adapter_timeouts=AdapterTimeouts(arm_timeout_s=20, retry_period_s=0.5))
@@ -54,6 +59,8 @@ async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None):
 
     try:
         task = asyncio.create_task(dropper()) if drop_sysid is not None else None
+        if scenario is not None:
+            task = asyncio.create_task(scenario(runner, fakes, clock))
         result = await asyncio.wait_for(runner.run(), 60)
         if task is not None:
             await task
@@ -129,3 +136,72 @@ def test_vehicle_processes_are_started_as_a_user_would_type_them(tmp_path):
         assert enu_from_geodetic(lat, lon, alt, mission.origin.point()) == pytest.approx(v.start_enu_m, abs=1e-3)
         assert heading == pytest.approx(90.0)  # yaw 0 (east, ENU) is compass heading 90
         assert f["--sysid"] == str(v.sysid)
+
+
+PX4_LOITER = (4 << 16) | (3 << 24)  # AUTO.LOITER: what a setpoint-loss failsafe hold looks like
+
+
+def _blackout_scenario(sysid, *, land_in_failsafe, record):
+    """Black out ``sysid``'s link 100 % after 2 s of formation; its failsafe holds (or lands) it;
+    restore the link once the other two hold a converged n-1 formation."""
+    async def scenario(runner, fakes, clock):
+        while runner.phase is not Phase.FORMATION:
+            await asyncio.sleep(0.01)
+        await clock.sleep(2.0)
+        fake = next(f for f in fakes if f.cfg.sysid == sysid)
+        fake.link_down = True
+        fake.custom_mode = PX4_LOITER
+        if land_in_failsafe:
+            fake._land()
+        for _ in range(3000):  # until the other two converged for n - 1 (bounded: 30 s wall)
+            if runner.phase is Phase.HOLD and runner.coordinator.n_active == 2:
+                break
+            await asyncio.sleep(0.01)
+        others = [runner.members[i].vehicle.state().pos_enu_m for i in range(3) if runner.members[i].sysid != sysid]
+        record["n_minus_1_spacing_m"] = float(np.linalg.norm(others[0][:2] - others[1][:2]))
+        record["lost_before_return"] = runner.result.vehicles[sysid].lost
+        fake.link_down = False
+    return scenario
+
+
+@pytest.mark.slow
+def test_blacked_out_vehicle_is_lost_then_rejoins_and_the_three_converge():
+    mission = load_mission(MISSIONS / "thesis_3quad.toml")
+    mission = replace(mission, formation=replace(mission.formation, hold_time_s=10.0))
+    record, messages = {}, []
+    result, phases, fakes, runner = asyncio.run(_fly(
+        mission, [mavlink.MAV_AUTOPILOT_PX4] * 3, messages=messages,
+        scenario=_blackout_scenario(2, land_in_failsafe=False, record=record)))
+    outcome = result.vehicles[2]
+    assert record["lost_before_return"]
+    # n - 1 = 2 on a circle of radius 2: diametrically opposite, d_near = 4 m
+    assert record["n_minus_1_spacing_m"] == pytest.approx(4.0, abs=2 * mission.formation.spacing_tolerance_m)
+    assert any("vehicle 2 lost" in text and n == 2 for text, n in messages)
+    assert any("vehicle 2 rejoined" in text and n == 3 for text, n in messages)
+    assert outcome.times_lost == 1 and outcome.rejoined == 1 and not outcome.lost
+    assert result.converged and result.completed and result.success
+    assert result.convergence_text() == "converged" and result.in_formation_sysids == [1, 2, 3]
+    assert runner.coordinator.n_active == 3
+    final = np.array([result.vehicles[s].final_position_enu_m for s in mission.sysids])
+    assert np.allclose(np.hypot(final[:, 0], final[:, 1]), 2.0, atol=mission.formation.radius_tolerance_m)
+    # it was asked back into OFFBOARD after the link returned
+    modes = [c for c in fakes[1].log.commands if c[0] == mavlink.MAV_CMD_DO_SET_MODE and int(c[2][1]) == 6]
+    assert len(modes) >= 2
+    assert result.min_separation_m > mission.formation.safety_distance_m
+
+
+@pytest.mark.slow
+def test_vehicle_that_landed_in_its_failsafe_stays_out_and_the_run_is_not_a_full_success():
+    mission = load_mission(MISSIONS / "thesis_3quad.toml")
+    mission = replace(mission, formation=replace(mission.formation, hold_time_s=10.0))
+    record, messages = {}, []
+    result, phases, fakes, runner = asyncio.run(_fly(
+        mission, [mavlink.MAV_AUTOPILOT_PX4] * 3, messages=messages,
+        scenario=_blackout_scenario(2, land_in_failsafe=True, record=record)))
+    outcome = result.vehicles[2]
+    assert outcome.lost and outcome.landed_in_failsafe and outcome.rejoined == 0
+    assert any("stays out" in text for text, _ in messages)
+    assert runner.coordinator.n_active == 2
+    assert result.converged and result.completed and not result.success
+    assert result.lost_sysids == [2] and result.in_formation_sysids == [1, 3]
+    assert result.convergence_text() == "converged with 2 of 3"
