@@ -32,7 +32,6 @@ through unchanged apart from a sub-centimetre lag.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -105,11 +104,6 @@ MAX_TAKEOFF_ALT_M = 10_000.0
 """Take-off altitudes further than this from home are refused (corrupt or hostile COMMAND_LONG)."""
 RTL_HOME_RADIUS_M = 1.0
 MAX_STREAM_RATE_HZ = 200.0
-SETPOINT_EXTRAPOLATION_MAX_S = 0.1
-"""An external setpoint is carried forward with its derivatives for at most this long, s."""
-SETPOINT_JERK_INTERVAL_S = (0.004, 0.2)
-"""Successive setpoints this far apart (s) give the stream's jerk; outside, it is taken as zero."""
-SETPOINT_JERK_MAX_MPS3 = 50.0
 
 
 @dataclass(frozen=True)
@@ -208,13 +202,6 @@ class VehicleNode:
         self.home_set = self.origin_set
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
-        self._target_jerk_ned = np.zeros(3)
-        """Jerk of the external setpoint stream (m/s^3, local NED), from its last two accelerations."""
-        self._jerk_of: SetpointTarget | None = None
-        """The setpoint ``_target_jerk_ned`` belongs to (other targets, e.g. a hold, have none)."""
-        self._target_sender_s = math.nan
-        """The sender's ``time_boot_ms`` of the latest external setpoint, s (NaN if not given)."""
-        self._sender_s_in = math.nan
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
         self._guided_takeoff = False
@@ -581,7 +568,7 @@ class VehicleNode:
         if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
             on_ground_hold = self.landed and not self.ap.setpoints_lift_off()
             if not on_ground_hold:
-                return self._extrapolated_target(self.target), (h, up, down)
+                return self.target, (h, up, down)
         if self.landed:
             p = self.pos_ned()
             return SetpointTarget(p, zero3, zero3, math.nan, math.nan), (h, up, down)
@@ -885,8 +872,6 @@ class VehicleNode:
 
     # ================================================================== setpoints
     def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        boot_ms = msg.fields.get("time_boot_ms")
-        self._sender_s_in = float(boot_ms) * 1e-3 if boot_ms else math.nan
         sp = LocalSetpointFields.from_message(msg.fields)
         self._accept_setpoint(self.ap.interpret_local(sp, self.view()))
 
@@ -933,34 +918,7 @@ class VehicleNode:
                 return  # ArduPilot: the take-off owns the vehicle until it is airborne
             self._guided_takeoff = False  # a target in the air replaces the take-off
             self._takeoff_target_ned = None
-        previous = self.target if self._jerk_of is self.target else None
-        self._target_jerk_ned = _setpoint_jerk(previous, self._target_sender_s, result, self._sender_s_in)
-        self._target_sender_s, self._sender_s_in = self._sender_s_in, math.nan
-        self._jerk_of = result
         self.target = result
-
-    def _extrapolated_target(self, target: SetpointTarget) -> SetpointTarget:
-        """The external setpoint carried forward from its arrival to now with its own derivatives.
-
-        A stream of setpoints (the formation's, 50 Hz) held between arrivals would be a staircase
-        into the 100 Hz position loop: every arrival would step the acceleration feed-forward by
-        jerk x period (0.2 m/s^2 at 10 m/s^3, 50 Hz: a 0.02 rad step of the attitude setpoint).
-        Per axis, position ``p + v t + a t^2/2 + j t^3/6``, velocity ``v + a t + j t^2/2``,
-        acceleration ``a + j t`` where given (``j`` from the last two setpoints' accelerations),
-        ``t`` the setpoint's age capped at ``SETPOINT_EXTRAPOLATION_MAX_S``. A single setpoint
-        (no velocity/acceleration) is returned unchanged.
-        """
-        age = min(max(self.t_s - target.received_t_s, 0.0), SETPOINT_EXTRAPOLATION_MAX_S)
-        if age == 0.0 or not target.has_velocity_or_acceleration:
-            return target
-        v = np.where(np.isfinite(target.vel_ned_mps), target.vel_ned_mps, 0.0)
-        a_given = np.isfinite(target.acc_ned_mps2)
-        a = np.where(a_given, target.acc_ned_mps2, 0.0)
-        j = np.where(a_given & (self._jerk_of is target), self._target_jerk_ned, 0.0)
-        pos = target.pos_ned_m + v * age + a * age ** 2 / 2.0 + j * age ** 3 / 6.0
-        vel = target.vel_ned_mps + a * age + j * age ** 2 / 2.0
-        acc = target.acc_ned_mps2 + j * age
-        return dataclasses.replace(target, pos_ned_m=pos, vel_ned_mps=vel, acc_ned_mps2=acc)
 
     def _refuse_setpoint(self, text: str) -> None:
         self._statustext(MavSeverity.WARNING, text)
@@ -1224,27 +1182,6 @@ class VehicleNode:
             "flight_custom_version": list(ident.git_hash), "middleware_custom_version": [0] * 8,
             "os_custom_version": [0] * 8, "vendor_id": ident.vendor_id, "product_id": ident.product_id,
             "uid": 0x5349_4D00_0000_0000 | self.sysid, "uid2": [0] * 18})
-
-
-def _setpoint_jerk(previous: SetpointTarget | None, previous_sender_s: float, new: SetpointTarget,
-                   new_sender_s: float) -> np.ndarray:
-    """(3,) jerk between two successive external setpoints, m/s^3 (zero where it cannot be told).
-
-    The interval is the sender's (its ``time_boot_ms``: immune to network jitter) when both
-    carry one, else the arrival times'; outside ``SETPOINT_JERK_INTERVAL_S`` (a burst, or a
-    stream that paused) the jerk is taken as zero. Clipped to ``SETPOINT_JERK_MAX_MPS3``.
-    """
-    if previous is None:
-        return np.zeros(3)
-    dt = new_sender_s - previous_sender_s
-    if not math.isfinite(dt):
-        dt = new.received_t_s - previous.received_t_s
-    lo, hi = SETPOINT_JERK_INTERVAL_S
-    if not lo <= dt <= hi:
-        return np.zeros(3)
-    j = (new.acc_ned_mps2 - previous.acc_ned_mps2) / dt
-    j = np.where(np.isfinite(j), j, 0.0)
-    return np.clip(j, -SETPOINT_JERK_MAX_MPS3, SETPOINT_JERK_MAX_MPS3)
 
 
 def _phase_aligned_s(now_s: float, interval_s: float) -> float:
