@@ -515,10 +515,12 @@ class FlightRunner:
     def _separation_guard(self) -> GuardAction:
         """Feed the guard the flying vehicles' measured states; on HOLD pin every vehicle where it is."""
         flying = [m for m in self._formation_members if m.flying and m.vehicle.state() is not None]
-        if len(flying) < 2 or self.mission.formation.safety_distance_m <= 0.0:
+        lost = self._lost_airborne()  # obstacles at their last known positions, standing still
+        if len(flying) + len(lost) < 2 or not flying or self.mission.formation.safety_distance_m <= 0.0:
             return self._guard.action
-        vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
-        d = self._guard.update(self.clock.now_s(), self._measured(flying), vel, labels=[m.sysid for m in flying])
+        vel = np.array([m.vehicle.state().vel_enu_mps for m in flying] + [np.zeros(3)] * len(lost)).reshape(-1, 3)
+        d = self._guard.update(self.clock.now_s(), self._measured(flying + lost), vel,
+                               labels=[m.sysid for m in flying + lost])
         if d.changed:
             if d.action is not GuardAction.FLY:
                 for m in self._formation_members:
@@ -588,13 +590,16 @@ class FlightRunner:
         finally:
             member.rejoining = False
 
-    def obstacles_enu_m(self) -> np.ndarray:
-        """(k, 3) last known world-ENU positions of lost vehicles that may still be in the air
-        (hovering in their failsafe hold): obstacles for separation checks."""
-        lost = [m for m in self._formation_members or self.members
+    def _lost_airborne(self) -> list[_Member]:
+        """Lost vehicles that may still be in the air (hovering in their failsafe hold)."""
+        return [m for m in self._formation_members or self.members
                 if m.outcome.lost and m.outcome.engaged and not m.outcome.landed_in_failsafe
                 and m.vehicle is not None and m.vehicle.state() is not None]
-        return self._measured(lost)
+
+    def obstacles_enu_m(self) -> np.ndarray:
+        """(k, 3) last known world-ENU positions of lost vehicles that may still be in the air:
+        obstacles for separation checks (the guard and the minimum-separation metric)."""
+        return self._measured(self._lost_airborne())
 
     def _check_control(self) -> None:
         """Take back vehicles that slipped out of control, at most once per ``_RESUME_PERIOD_S``:
