@@ -21,14 +21,16 @@ Figures, per n:
 * ``setpoint_latency_ms`` p50/p99: ground station send -> vehicle applies. The
   ground station's ``send_setpoint`` is stamped with ``time.time_ns()`` just
   before the message is built; the vehicle stamps ``time.time_ns()`` when its
-  node accepts the setpoint as its target (``VehicleNode._accept_setpoint``;
-  the next physics tick uses it). The two are paired by (sysid, the message's
+  node has handled the message and made it its target (the node's
+  SET_POSITION_TARGET_LOCAL_NED handler; the next physics tick uses it). The two are paired by (sysid, the message's
   ``time_boot_ms``), which is unique per vehicle at 50 Hz. Same host, same
   clock: no clock offset. ``matched`` is the share of sent setpoints that were
   applied (the rest were lost, or sent before the vehicle had an origin).
 * ``gcs_loop_ms`` p50/p99/max: wall time of one iteration of the setpoint loop
   (coordinator step, n setpoints, separation check, scene recording), i.e.
-  from its wake-up to its next sleep.
+  from its wake-up to its next sleep; ``period_p50/p99``: wall time between
+  wake-ups (20 ms when the loop keeps its 50 Hz; more when received traffic
+  starves the event loop).
 * ``messages``: vehicle -> ground station sent vs received (``dropped`` the
   difference: UDP socket overflow), ground station -> vehicles likewise.
 
@@ -72,16 +74,16 @@ def vehicle_child(argv: list[str]) -> int:
     runner, truth = build(opts)
     applied: dict[int, list[tuple[int, int]]] = {node.sysid: [] for node in runner.nodes}
     for node in runner.nodes:
-        original = node._accept_setpoint
+        original = node._handlers["SET_POSITION_TARGET_LOCAL_NED"]
         stamps = applied[node.sysid]
 
-        def accept(result, node=node, original=original, stamps=stamps):
-            sender_s = node._sender_s_in
-            original(result)
-            if node.target is result and result is not None and math.isfinite(sender_s):
-                stamps.append((int(round(sender_s * 1000.0)), time.time_ns()))
+        def on_setpoint(msg, ls, peer, node=node, original=original, stamps=stamps):
+            before = node.target
+            original(msg, ls, peer)
+            if node.target is not None and node.target is not before:  # accepted: the target from now on
+                stamps.append((int(msg.fields["time_boot_ms"]), time.time_ns()))
 
-        node._accept_setpoint = accept
+        node._handlers["SET_POSITION_TARGET_LOCAL_NED"] = on_setpoint
     signal.signal(signal.SIGTERM, lambda *_: runner.request_stop())
     signal.signal(signal.SIGINT, lambda *_: runner.request_stop())
     profiler = None
@@ -152,7 +154,8 @@ def _pct(values, q) -> float | None:
     return None if len(values) == 0 else round(float(np.percentile(values, q)), 3)
 
 
-def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bool, telemetry_hz: float) -> dict:
+def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bool, telemetry_hz: float,
+            max_wall_s: float) -> dict:
     import gcs.flight
     import gcs.orchestrator as orch
     import gcs.vehicle
@@ -165,6 +168,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     mission = parse_mission(ring_mission(n, seconds))
     sent: dict[tuple[int, int], int] = {}
     loop_s: list[float] = []
+    wakes: list[float] = []
 
     vehicle_cls = gcs.vehicle.Vehicle
     original_send = vehicle_cls.send_setpoint
@@ -190,6 +194,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
             await super().sleep(mission_s)
             if is_loop:
                 self._woke = time.perf_counter()
+                wakes.append(self._woke)
 
     command = [sys.executable, str(Path(__file__).resolve()), "vehicle-child"]
     options = orch.RunOptions(out_dir=out_dir, speedup=1.0, base_port=0, vehicle_sim=command, figures=False,
@@ -210,7 +215,13 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
 
             profiler = cProfile.Profile()
             profiler.enable()
-        outcome = orch.run_blocking(lambda: orch.run_simulated_mission(mission, options))
+        async def bounded():
+            try:
+                return await asyncio.wait_for(orch.run_simulated_mission(mission, options), max_wall_s)
+            except TimeoutError:
+                return None  # cancelled: vehicles stopped, log closed
+
+        outcome = orch.run_blocking(bounded)
     finally:
         if profiler is not None:
             profiler.disable()
@@ -234,7 +245,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
                 if t_send is not None:
                     latencies_ms.append((t_ns - t_send) * 1e-6)
                     applied_n += 1
-    counters = read_counters(outcome.log_path)
+    counters = read_counters(out_dir / "flight.mcap")
     gcs_rx, gcs_tx = int(counters["link_rx"]), int(counters["link_tx"])
     rtf = [c["sim_s"] / c["wall_s"] for c in children if c["wall_s"] > 0]
     loop_ms = np.array(loop_s) * 1e3
@@ -250,13 +261,15 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
                                 "samples": applied_n},
         "gcs_loop_ms": {"p50": _pct(loop_ms, 50), "p99": _pct(loop_ms, 99), "max": _pct(loop_ms, 100),
                         "iterations": len(loop_s),
+                        "period_p50": _pct(np.diff(wakes) * 1e3, 50), "period_p99": _pct(np.diff(wakes) * 1e3, 99),
                         "budget_ms": round(1e3 / mission.setpoints.rate_hz, 1)},
         "messages": {
             "vehicle_to_gcs": {"sent": v_sent, "received": gcs_rx, "dropped": v_sent - gcs_rx},
             "gcs_to_vehicle": {"sent": gcs_tx, "received": v_recv, "dropped": gcs_tx - v_recv},
         },
-        "converged": outcome.result.converged,
-        "completed": outcome.result.completed,
+        "converged": outcome is not None and outcome.result.converged,
+        "completed": outcome is not None and outcome.result.completed,
+        "stopped_at_max_wall": outcome is None,
     }
 
 
@@ -271,6 +284,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="keep logs here (default: a temporary directory)")
     ap.add_argument("--telemetry-hz", type=float, default=50.0,
                     help="rate of the fast SPEC §7 streams (the ground station asks for 25 Hz in flight)")
+    ap.add_argument("--max-wall", type=float, default=300.0,
+                    help="stop a flight after this many wall seconds (an overloaded machine may never finish)")
     ap.add_argument("--profile", action="store_true", help="cProfile the ground station and vehicle process 1")
     opts = ap.parse_args()
     results = []
@@ -278,7 +293,7 @@ def main() -> None:
         base = opts.out or Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="scale-")))
         for n in opts.n:
             results.append(measure(n, opts.seconds, opts.vehicles_per_process, base / f"n{n}", opts.profile,
-                                   opts.telemetry_hz))
+                                   opts.telemetry_hz, opts.max_wall))
             print(json.dumps(results[-1]), file=sys.stderr, flush=True)
     print(json.dumps({
         "physics_hz": 500, "setpoint_hz": 50, "telemetry_requested_hz": dict(telemetry_rates(opts.telemetry_hz)),
