@@ -15,7 +15,10 @@ def register(subparsers) -> None:
             "Connect to running vehicles (PX4, ArduPilot or vehicle-sim), fly the mission's formation, "
             "land and disarm. One --vehicle URL per vehicle (in mission order), or one shared URL carrying "
             "every system id; without --vehicle the mission's links are used. Exit status 0 only if the "
-            "mission completed and the formation converged."
+            "mission completed, the formation converged and no vehicle is lost at the end; a formation "
+            "that converged without its lost vehicles is reported as 'converged with k of n' and exits 1 "
+            "(a lost vehicle rejoins if its link returns while it is still airborne; one that landed "
+            "in its failsafe stays out)."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -61,6 +64,7 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
 
     recorder = None
     live = None
+    scratch_dir = None
     if live_port is not None:
         from gcs.recording.live import LiveView
 
@@ -71,8 +75,9 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
 
         from gcs.recording.recorder import FlightRecorder
 
-        if log_path is None:  # live view only: the recorder still needs a file; keep it out of the way
-            log_path = Path(tempfile.mkdtemp(prefix="gcs-fly-live-")) / "flight.mcap"
+        if log_path is None:  # live view only: the recorder still needs a file; removed at the end
+            scratch_dir = Path(tempfile.mkdtemp(prefix="gcs-fly-live-"))
+            log_path = scratch_dir / "flight.mcap"
         log_path.parent.mkdir(parents=True, exist_ok=True)
         recorder = FlightRecorder(log_path, live=live,
                                   metadata={"mission": mission.name, "mission_file": mission.source})
@@ -100,6 +105,10 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
                                       tx=sum(sum(link.tx_count.values()) for link in links)))
         if live is not None:
             live.close()
+        if scratch_dir is not None:
+            import shutil
+
+            shutil.rmtree(scratch_dir, ignore_errors=True)
 
 
 def run(args) -> int:
@@ -129,9 +138,11 @@ def run(args) -> int:
     m = result.final_metrics
     printer.notice(
         f"mission {'completed' if result.completed else 'NOT completed'}, formation "
-        f"{'converged' if result.converged else 'NOT converged'}"
+        f"{result.convergence_text()}"
         + (f": radius error {m.radius_error_m:.3f} m, spacing error {m.spacing_error_m:.3f} m" if m else "")
         + f", min separation {result.min_separation_m:.2f} m")
     for error in result.errors + [o.error for o in result.vehicles.values() if o.error]:
         printer.notice(f"  {error}")
-    return 0 if result.completed and result.converged else 1
+    if result.lost_sysids:
+        printer.notice(f"  lost at the end: vehicle(s) {', '.join(map(str, result.lost_sysids))}")
+    return 0 if result.success else 1

@@ -41,6 +41,9 @@ class LiveCapture:
     messages: dict[str, list[tuple[float, int, dict]]] = field(default_factory=lambda: defaultdict(list))
     """topic -> [(wall time received, log_time_ns, JSON)]"""
     error: str | None = None
+    resubscribed: int = 0
+    """Subscriptions refused with "Unknown channel ID" and sent again (foxglove-sdk 0.30 advertises a
+    channel a moment before it accepts subscriptions to it)."""
 
 
 def _watch_live(port: int, capture: LiveCapture, stop: threading.Event) -> None:
@@ -53,6 +56,7 @@ def _watch_live(port: int, capture: LiveCapture, stop: threading.Event) -> None:
     try:
         client.sock.settimeout(0.5)
         sub_topic: dict[int, str] = {}
+        sub_of_channel: dict[int, int] = {}
         deadline = time.monotonic() + RUN_TIMEOUT_S
         while not stop.is_set() and time.monotonic() < deadline:
             if all(len(capture.messages[t]) >= LIVE_WANTED for t in LIVE_TOPICS):
@@ -65,13 +69,22 @@ def _watch_live(port: int, capture: LiveCapture, stop: threading.Event) -> None:
                 return
             if op == 0x1:
                 msg = json.loads(payload)
-                if msg.get("op") == "advertise":
+                unknown = re.fullmatch(r"Unknown channel ID: (\d+)", str(msg.get("message", "")))
+                if msg.get("op") == "status" and unknown and int(unknown.group(1)) in sub_of_channel \
+                        and capture.resubscribed < 20:
+                    channel_id = int(unknown.group(1))
+                    capture.resubscribed += 1
+                    time.sleep(0.05)
+                    client.send_json({"op": "subscribe",
+                                      "subscriptions": [{"id": sub_of_channel[channel_id], "channelId": channel_id}]})
+                elif msg.get("op") == "advertise":
                     subs = []
                     for ch in msg["channels"]:
                         capture.advertised[ch["topic"]] = ch
                         if ch["topic"] in LIVE_TOPICS:
                             sub_id = len(sub_topic) + 1
                             sub_topic[sub_id] = ch["topic"]
+                            sub_of_channel[ch["id"]] = sub_id
                             subs.append({"id": sub_id, "channelId": ch["id"]})
                     if subs:
                         client.send_json({"op": "subscribe", "subscriptions": subs})
@@ -412,3 +425,56 @@ def test_interrupted_real_run_leaves_a_readable_log_and_a_report_marked_not_comp
     counters = read_counters(out / "flight.mcap")  # complete and indexed without `gcs recover`
     assert int(counters["link_rx"]) == messages["rx"]
     assert (out / "report.md").exists()
+
+
+@pytest.mark.timeout(180)
+def test_gcs_fly_live_serves_the_flight_without_a_log_file(tmp_path):
+    """``gcs fly --live`` (no --log) with stand-in simulators started by hand on one shared link."""
+    import os
+    import socket
+
+    from gcs.mission import load_mission
+
+    mission = load_mission(ROOT / "missions" / "thesis_3quad.toml")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp_path))
+    vehicles = [subprocess.Popen([sys.executable, "-m", "tests.gcs.fake_vehicle_sim", "run", "--sysid", str(v.sysid),
+                                  "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f}",
+                                  "--speedup", "10"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL, start_new_session=True)
+                for v, (lat, lon, alt) in zip(mission.vehicles, mission.start_geodetic())]
+    gcs = subprocess.Popen(GCS + ["fly", str(ROOT / "missions" / "thesis_3quad.toml"), "--vehicle",
+                                  f"udpin:127.0.0.1:{port}", "--speedup", "10", "--live", "--live-port", "0", "-q"],
+                           cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    capture, stop = LiveCapture(), threading.Event()
+    watcher = None
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 60
+        for line in gcs.stderr:
+            lines.append(line)
+            m = re.search(r"live view: ws://127\.0\.0\.1:(\d+)", line)
+            if m:
+                watcher = threading.Thread(target=_watch_live, args=(int(m.group(1)), capture, stop), daemon=True)
+                watcher.start()
+                break
+            assert time.monotonic() < deadline, "".join(lines)
+        assert watcher is not None, "".join(lines)
+        lines.extend(gcs.stderr)  # until gcs fly exits
+        gcs.wait(120)
+    finally:
+        stop.set()
+        for p in [gcs, *vehicles]:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if watcher is not None:
+            watcher.join(10.0)
+    output = "".join(lines)
+    assert capture.error is None, capture.error
+    for topic in LIVE_TOPICS:
+        assert len(capture.messages[topic]) == LIVE_WANTED, (topic, sorted(capture.advertised), output[-2000:])
+    assert "formation converged" in output, output[-2000:]
+    assert not list(tmp_path.glob("gcs-fly-live-*"))  # the scratch recording is removed
