@@ -19,8 +19,15 @@ from gcs.errors import UserError
 COMMAND_MODULES: tuple[str, ...] = ("gcs.commands.run", "gcs.commands.fly", "gcs.commands.report", "gcs.commands.recover", "gcs.commands.export_tlog", "gcs.commands.replay", "gcs.commands.relay")
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (no usage block), exit status 2; subcommands inherit it."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="gcs",
         description=(
             "Formation SITL ground station: flies a formation of MAVLink vehicles "

@@ -16,8 +16,15 @@ from vehicle_sim.errors import UserError
 COMMAND_MODULES: tuple[str, ...] = ("vehicle_sim.commands.run", "vehicle_sim.commands.demo")
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (no usage block), exit status 2; subcommands inherit it."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="vehicle-sim",
         description=(
             "Simulated quadrotor(s) for Formation SITL: 6-DOF dynamics, motors, Dryden wind "
