@@ -356,7 +356,10 @@ async def run_simulated_mission(
     notice = notice or (lambda text: None)
     mission = apply_overrides(mission, options)
     out_dir = Path(options.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out_dir}: cannot create the output directory: {exc.strerror}") from None
     log_path = out_dir / "flight.mcap"
     base_port = mission.mavlink.base_port if options.base_port is None else options.base_port
     simulator = vehicle_sim_command(options)

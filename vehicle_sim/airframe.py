@@ -120,6 +120,8 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise UserError(f"{path}: cannot read airframe file: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: not a UTF-8 text (TOML) file: byte {exc.start} is invalid") from None
     return parse_airframe(text, str(path))
 
 
