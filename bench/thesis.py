@@ -121,8 +121,11 @@ def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int
     wall = time.monotonic() - t0
     report_path = out / name / "report.json"
     report = json.loads(report_path.read_text("utf-8")) if report_path.is_file() else None
+    # A vehicle leaving setpoint control means the ground station's setpoint stream stalled
+    # (a CPU-starved machine): the scenario's tracking figures are then not representative.
+    left = proc.stderr.count("left setpoint control")
     return {"command": cmd, "exit_code": proc.returncode, "wall_s": round(wall, 1), "report": report,
-            "stderr_tail": proc.stderr[-2000:] if proc.returncode else ""}
+            "setpoint_control_losses": left, "stderr_tail": proc.stderr[-2000:] if proc.returncode else ""}
 
 
 def _rms(results: dict, n: int, controller: str, wind: str, sysid: int) -> dict | None:
@@ -183,13 +186,36 @@ def targets_md(results: dict) -> list[str]:
             lines.append(f"| {n}, {wind}: IB roll/pitch RMS below PID's for every vehicle | - | "
                          f"{sum(ok)}/{len(ok)} vehicles | {'yes' if ok and all(ok) else 'NO'} |")
     lines += ["", "| Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
-              "t converge s | wall s |", "|---|---|---|---|---|---|---|---|---|"]
+              "t converge s | wall s | left setpoint control |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, rec in results.items():
         f = (rec["report"] or {}).get("formation", {})
         lines.append(f"| {name} | {rec['exit_code']} | {f.get('converged')} | {f.get('radius_error_m')} | "
                      f"{f.get('spacing_error_m')} | {f.get('d_near_m')} | {f.get('min_separation_m')} | "
-                     f"{f.get('time_to_converge_s')} | {rec['wall_s']} |")
+                     f"{f.get('time_to_converge_s')} | {rec['wall_s']} | {rec.get('setpoint_control_losses', '?')} |")
     return lines
+
+
+DIAGNOSIS = """\
+## Why the IB attitude (and 5-vehicle e_X/e_Y) targets are missed
+
+Measured, hypothesis by hypothesis (5 vehicles, IB, calm, speed-up 1 unless stated):
+
+| hypothesis | experiment | worst attitude RMS, rad | worst e_X/e_Y, m | verdict |
+|---|---|---|---|---|
+| baseline | telemetry 10 Hz, streams not phase-aligned, 317 samples/vehicle | 0.0131 | 0.0050 | - |
+| measurement (rate, alignment) | targets and actuals at 25 Hz, same-rate streams phase-aligned on the vehicle's boot clock: every ATTITUDE_TARGET has its ATTITUDE at the same `time_boot_ms` (790 samples/vehicle) | 0.0120 | 0.0051 | small part; kept |
+| setpoint ZOH (50 Hz into the 100 Hz loop) | vehicle extrapolates each setpoint with its v, a and the stream's jerk | 0.0125 | 0.0056 | no effect; reverted |
+| where the error is | per-interval RMS of vehicle 1 | 0.019-0.023 in the first 7 s of the formation (attitude setpoints up to 0.33 rad), 0.009 at 10-15 s, < 0.001 after 15 s | 0.011 at 6-10 s, < 0.001 after 15 s | transient |
+| controller lag vs the reference's tilt rate | in-process, no MAVLink (VehicleBatch, os4): x = A(1 - cos wt) with peak accel a, jerk j; pitch RMS against the raw setpoint | IB: j 10 / a 3: 0.034; j 5 / a 3: 0.014; j 3 / a 1.5: 0.009; j 2 / a 1: 0.006; j 1 / a 1: 0.003 (PID: 0.036 ... 0.0014) | - | **the cause**: a ~40-50 ms lag behind the setpoint (IB command filter 2 zeta/omega = 50 ms, 20 ms motor lag) times the tilt rate ~ j/g |
+| controller gains | IB_CMDF_OMEGA 40 / 60 / 80 / 120 rad/s at j 10, a 3 | 0.034 / 0.025 / 0.024 / 0.032 | - | 60-80 rad/s helps ~30 %, not 3x (docs/gains.md owner) |
+| the reference's smoothness | coordinator a_max 1.5 m/s^2, jerk 2 m/s^3 (mission) | 0.016 | 0.009 | formation does NOT converge in 120 s, min separation 0.012 m: the jerk-limited virtual masses limit-cycle; not viable |
+
+So the attitude RMS against ATTITUDE_TARGET (the position controller's raw attitude setpoint,
+SPEC §6) is set by how fast that setpoint moves during the first seconds of the formation,
+which the coordinator's jerk limit (10 m/s^3, needed for convergence) allows, against an
+attitude loop whose bandwidth the motor lag bounds (docs/gains.md). The thesis's sub-3.5 mrad
+figures imply a much gentler reference than a formation that converges in ~20 s from 5 m away.
+"""
 
 
 def markdown(results: dict, speedup: float, seed: int) -> str:
@@ -219,6 +245,7 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
             lines += [f"## Beyond the thesis: moderate turbulence (W20 = 30 kt), {n} quadrotors", ""]
             lines += table_md(results, n, "moderate", columns) + [""]
     lines += ["## Targets (issue 6) and convergence", ""] + targets_md(results) + [""]
+    lines += [DIAGNOSIS]
     lines += ["## Figures", "",
               "Thesis Fig. 5.8 (disturbance forces and moments) has no counterpart: the wind is not "
               "logged as forces.", ""]
@@ -248,10 +275,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="only the 3-vehicle scenarios, calm and light")
+    ap.add_argument("--render", action="store_true", help="only rewrite DIR/thesis.md from DIR/thesis.json")
+    ap.add_argument("--only", nargs="+", metavar="SCENARIO",
+                    help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into DIR/thesis.json")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.render:
+        doc = json.loads((args.out / "thesis.json").read_text("utf-8"))
+        (args.out / "thesis.md").write_text(markdown(doc["scenarios"], doc["speedup"], doc["seed"]), "utf-8")
+        print(f"wrote {args.out / 'thesis.md'}")
+        return 0
     todo = scenarios(args.quick)
     results: dict = {}
+    if args.only:
+        known = {scenario_name(*sc): sc for sc in scenarios(False)}
+        bad = [o for o in args.only if o not in known]
+        if bad:
+            ap.error(f"--only: unknown scenario(s) {', '.join(bad)}; known: {', '.join(known)}")
+        todo = [known[o] for o in args.only]
+        prior = args.out / "thesis.json"
+        if prior.is_file():
+            results = json.loads(prior.read_text("utf-8"))["scenarios"]
     t_start = time.monotonic()
     for k, (n, controller, wind) in enumerate(todo, 1):
         name = scenario_name(n, controller, wind)
@@ -264,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
         conv = rep.get("formation", {}).get("converged")
         print(f"exit {rec['exit_code']}, converged {conv}, worst attitude RMS {_f(att)} rad, "
               f"{rec['wall_s']:.0f} s (total {time.monotonic() - t_start:.0f} s)", flush=True)
+        rec["speedup"] = args.speedup
         doc = {"speedup": args.speedup, "seed": args.seed,
                "wind_note": "thesis 'wind' = light Dryden (W20 15 kt), no mean wind; thesis gives no intensity",
                "thesis": {t: {c: {str(s): dict(zip(AXES, v)) for s, v in cols.items()} for c, cols in d.items()}
