@@ -32,7 +32,7 @@ LOSSES = (0.0, 0.1, 0.3)
 DELAYS_MS = (0.0, 50.0, 200.0)
 QUICK = ((0.0, 0.0), (0.1, 50.0), (0.3, 200.0))
 
-SUMMARY = re.compile(r"mission (completed|NOT completed), formation (converged|NOT converged)"
+SUMMARY = re.compile(r"mission (completed|NOT completed), formation (converged|NOT converged)(?: with \d+ of \d+)?"
                      r"(?:: radius error ([0-9.]+) m, spacing error ([0-9.]+) m)?, min separation ([0-9.inf]+) m")
 
 
@@ -129,10 +129,11 @@ def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, spee
         result["min_separation_m"] = float(match.group(5))
     result["lost_vehicles"] = sorted({int(s) for s in re.findall(r"vehicle (\d+) lost", proc.stderr)})
     lost = result["lost_vehicles"]
-    if proc.returncode != 0:
+    with_k = re.search(r"formation converged with (\d+) of (\d+)", proc.stderr)
+    if not result["converged"]:
         result["outcome"] = "not converged"
-    else:  # the ground station drops lost vehicles and converges with the rest (exit 0)
-        result["outcome"] = "converged" if not lost else f"converged with {mission.n_vehicles - len(lost)} of {mission.n_vehicles}"
+    else:  # lost vehicles are dropped, the rest converge (exit 1 unless every lost vehicle rejoined)
+        result["outcome"] = f"converged with {with_k.group(1)} of {with_k.group(2)}" if with_k else "converged"
     result["relay"] = stats
     result["messages_lost"] = sum(s.get(d, {}).get("dropped", 0) for s in stats for d in s)
     result["messages_in"] = sum(s.get(d, {}).get("in", 0) for s in stats for d in s)

@@ -106,8 +106,8 @@ class RunOutcome:
 
     @property
     def success(self) -> bool:
-        """Exit status 0: mission completed and formation converged."""
-        return self.result.completed and self.result.converged
+        """Exit status 0: mission completed, formation converged, no vehicle lost at the end."""
+        return self.result.success
 
 
 def apply_overrides(mission: Mission, options: RunOptions) -> Mission:
@@ -323,14 +323,19 @@ def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float
                 "autopilot": o.autopilot or mission.simulated_autopilot(mission.sysids.index(sysid)).value,
                 "final_position_enu_m": o.final_position_enu_m,
                 "engaged": o.engaged, "lost": o.lost, "landed": o.landed, "disarmed": o.disarmed,
+                "times_lost": o.times_lost, "rejoined": o.rejoined, "landed_in_failsafe": o.landed_in_failsafe,
                 "error": o.error,
             }
             for sysid, o in result.vehicles.items()
         },
         "formation": {
             "converged": result.converged,
-            "radius_error_m": finite(metrics.radius_error_m) if metrics else None,
-            "spacing_error_m": finite(metrics.spacing_error_m) if metrics else None,
+            "convergence": result.convergence_text(),
+            "vehicles_in_formation": result.in_formation_sysids,
+            "lost": result.lost_sysids,
+            # Radius error of the measured formation (of one vehicle too); spacing is undefined below two.
+            "radius_error_m": finite(metrics.radius_error_m) if metrics and metrics.n_active else None,
+            "spacing_error_m": finite(metrics.spacing_error_m) if metrics and metrics.n_active >= 2 else None,
             "min_separation_m": finite(result.min_separation_m),
             "time_to_converge_s": finite(result.time_to_converge_s),
             "d_targ_m": mission.coordinator.d_targ,

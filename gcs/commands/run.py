@@ -18,7 +18,11 @@ def register(subparsers) -> None:
         description=(
             "Start one `vehicle-sim run` process per mission vehicle (as a user would), fly the "
             "formation, land, stop the simulators and write DIR/flight.mcap, DIR/report.json and the "
-            "tracking report. Exit status 0 only if the mission completed and the formation converged."
+            "tracking report. Exit status 0 only if the mission completed, the formation converged and "
+            "no vehicle is lost at the end; a formation "
+            "that converged without its lost vehicles is reported as 'converged with k of n' and exits 1 "
+            "(a lost vehicle rejoins if its link returns while it is still airborne; one that landed "
+            "in its failsafe stays out)."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -93,9 +97,11 @@ def run(args) -> int:
     f = outcome.report["formation"]
     printer.notice(
         f"mission {'completed' if outcome.result.completed else 'NOT completed'}, formation "
-        f"{'converged' if f['converged'] else 'NOT converged'}: radius error {f['radius_error_m']} m, "
+        f"{outcome.result.convergence_text()}: radius error {f['radius_error_m']} m, "
         f"spacing error {f['spacing_error_m']} m, min separation {f['min_separation_m']} m, "
         f"time to converge {f['time_to_converge_s']} s")
+    if f["lost"]:
+        printer.notice(f"  lost at the end: vehicle(s) {', '.join(map(str, f['lost']))}")
     for error in outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]:
         printer.notice(f"  {error}")
     printer.notice(f"wrote {outcome.report_path} and {outcome.log_path}")

@@ -84,9 +84,10 @@ def test_run_writes_the_report_with_the_fields_the_issue_lists(tmp_path):
     assert [report["vehicles"][s]["autopilot"] for s in ("1", "2", "3")] == ["px4", "ardupilot", "px4"]
     assert all(len(v["final_position_enu_m"]) == 3 for v in report["vehicles"].values())
     formation = report["formation"]
-    assert {"converged", "radius_error_m", "spacing_error_m", "min_separation_m", "time_to_converge_s"} <= set(formation)
+    assert {"converged", "radius_error_m", "spacing_error_m", "min_separation_m", "time_to_converge_s",
+            "vehicles_in_formation", "lost"} <= set(formation)
     assert report["sim_time_s"] > report["wall_time_s"] * 5  # the ground station ran 10x too
-    assert (proc.returncode == 0) == (report["completed"] and formation["converged"])
+    assert (proc.returncode == 0) == (report["completed"] and formation["converged"] and not formation["lost"])
     assert report["messages"]["rx"] == report["messages"]["logged_rx"]
     assert report["messages"]["tx"] == report["messages"]["logged_tx"]
 
