@@ -23,7 +23,8 @@ Figures, per n:
   before the message is built; the vehicle stamps ``time.time_ns()`` when its
   node has handled the message and made it its target (the node's
   SET_POSITION_TARGET_LOCAL_NED handler; the next physics tick uses it). The two are paired by (sysid, the message's
-  ``time_boot_ms``), which is unique per vehicle at 50 Hz. Same host, same
+  ``time_boot_ms``) and, where several carry one ``time_boot_ms`` (the ground
+  station's clock waits for lagging simulators), their order. Same host, same
   clock: no clock offset. ``matched`` is the share of sent setpoints that were
   applied (the rest were lost, or sent before the vehicle had an origin).
 * ``gcs_loop_ms`` p50/p99/max: wall time of one iteration of the setpoint loop
@@ -33,6 +34,21 @@ Figures, per n:
   starves the event loop).
 * ``messages``: vehicle -> ground station sent vs received (``dropped`` the
   difference: UDP socket overflow), ground station -> vehicles likewise.
+
+Where the time goes (cProfile, n = 10, 50 Hz fast streams, this 2-core machine): the
+limit is per-message Python work on both sides of the MAVLink link, not physics.
+
+* Ground station (one process, one core): ~90 % of its CPU is spent per
+  received message — pymavlink parsing (~42 %), ``FlightRecorder.record_mavlink``
+  (base64/JSON + MCAP, ~24 %), ``VehicleSession._on_message`` (~21 %, of which
+  ``SimulationClock.now_s`` ~16 %: it scans every vehicle on every message, so
+  it grows as n^2) and ``codec.to_message`` (~8 %). It saturates at roughly
+  1.5-2.5 k received messages/s, i.e. ~10 vehicles at 4 x 50 Hz streams; beyond
+  that the event loop starves the setpoint loop (its period p99 grows to
+  hundreds of ms and PX4 leaves OFFBOARD) and the socket buffers overflow.
+* Vehicle process: ~73 % in telemetry (``_send_due_telemetry``: pymavlink
+  packing ~25 %, message builders and frame conversions), ~14 % in the
+  per-tick reference (``before_step``), ~3 % in the batch physics (RK4).
 
 Usage::
 
@@ -166,7 +182,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     for old in out_dir.glob("child-*.json"):
         old.unlink()
     mission = parse_mission(ring_mission(n, seconds))
-    sent: dict[tuple[int, int], int] = {}
+    sent: dict[tuple[int, int], list[int]] = {}  # (sysid, time_boot_ms) -> send times, in order
     loop_s: list[float] = []
     wakes: list[float] = []
 
@@ -178,7 +194,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         boot_ms = int(self.session.clock.now_s() * 1000.0)
         ok = original_send(self, *args, **kwargs)
         if ok:
-            sent.setdefault((self.sysid, boot_ms), t_ns)
+            sent.setdefault((self.sysid, boot_ms), []).append(t_ns)
         return ok
 
     class TimedClock(orch.SimulationClock):
@@ -240,10 +256,15 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         for sysid, v in child["vehicles"].items():
             v_sent += v["sent"]
             v_recv += v["received"]
+            seen: dict[int, int] = {}
             for boot_ms, t_ns in v["applied"]:
-                t_send = sent.get((int(sysid), boot_ms))
-                if t_send is not None:
-                    latencies_ms.append((t_ns - t_send) * 1e-6)
+                # A lagging simulator holds the ground station's clock, so several setpoints may
+                # carry one time_boot_ms: the k-th applied of them is the k-th sent (loopback UDP
+                # keeps the order).
+                k = seen[boot_ms] = seen.get(boot_ms, -1) + 1
+                sends = sent.get((int(sysid), boot_ms), [])
+                if k < len(sends):
+                    latencies_ms.append((t_ns - sends[k]) * 1e-6)
                     applied_n += 1
     counters = read_counters(out_dir / "flight.mcap")
     gcs_rx, gcs_tx = int(counters["link_rx"]), int(counters["link_tx"])
@@ -257,7 +278,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         "real_time_factor": round(min(rtf), 4) if rtf else None,
         "clock_rebases": sum(c["rebases"] for c in children),
         "setpoint_latency_ms": {"p50": _pct(latencies_ms, 50), "p99": _pct(latencies_ms, 99),
-                                "max": _pct(latencies_ms, 100), "matched": round(applied_n / max(1, len(sent)), 4),
+                                "max": _pct(latencies_ms, 100), "matched": round(applied_n / max(1, sum(map(len, sent.values()))), 4),
                                 "samples": applied_n},
         "gcs_loop_ms": {"p50": _pct(loop_ms, 50), "p99": _pct(loop_ms, 99), "max": _pct(loop_ms, 100),
                         "iterations": len(loop_s),
