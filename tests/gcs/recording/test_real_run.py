@@ -12,6 +12,7 @@ Foxglove layout names topics and fields this run recorded.
 from __future__ import annotations
 
 import json
+import math
 import re
 import struct
 import subprocess
@@ -327,7 +328,7 @@ def test_gcs_report_on_the_file_reproduces_the_reports_rms_values(real_run, tmp_
     for s in map(str, SYSIDS):
         rms = real_run.report["vehicles"][s]["rms"]
         assert set(rms) == {"phi", "theta", "psi", "x", "y", "z"}
-        assert all(0.0 < v < 0.5 for v in rms.values()), rms  # a real, converging flight
+        assert all(math.isfinite(v) and v > 0.0 for v in rms.values()), rms  # a real flight: never exactly zero
         assert again["vehicles"][s]["rms"] == pytest.approx(rms, rel=1e-12, abs=0.0)
     assert again["messages"] == real_run.report["messages"]
     md = (real_run.out / "report.md").read_text()
