@@ -95,14 +95,22 @@ class SimulationClock(ScaledClock):
     into the past. If every source is silent for ``fallback_wall_s``, the
     clock runs on the wall clock again (all vehicles gone). ``now_s`` is
     monotonic. With real vehicles (speedup 1) it is the wall clock.
+
+    While the clock waits for a vehicle that just fell silent (a blacked-out
+    link) no setpoint goes to the others, so the wait must stay well below the
+    autopilots' setpoint-loss timeouts (PX4 ``COM_OF_LOSS_T`` 1 s): ``stale_s``
+    defaults to 0.4 mission s and ``stale_wall_s`` to the same in wall time
+    (``stale_s / speedup``). With 2 s / 1 s wall the other vehicles of a
+    formation went into their failsafe whenever one link dropped.
     """
 
-    def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 2.0,
-                 stale_wall_s: float = 1.0, fallback_wall_s: float = 20.0, poll_wall_s: float = 0.002) -> None:
+    def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 0.4,
+                 stale_wall_s: float | None = None, fallback_wall_s: float = 20.0,
+                 poll_wall_s: float = 0.002) -> None:
         super().__init__(speedup)
         self.lead_s = lead_s
         self.stale_s = stale_s
-        self.stale_wall_s = stale_wall_s
+        self.stale_wall_s = stale_s / self.speedup if stale_wall_s is None else stale_wall_s
         self.fallback_wall_s = fallback_wall_s
         self.poll_wall_s = poll_wall_s
         # source -> [offset to mission time s, latest source time s, wall time of that sample s]
@@ -114,6 +122,11 @@ class SimulationClock(ScaledClock):
         entry = self._sources.get(source)
         if entry is None or source_time_s < entry[1] - _REBOOT_BACKSTEP_S:  # new, or rebooted: align to now
             self._sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
+        elif (time.monotonic() - entry[2] > self.stale_wall_s
+              and entry[0] + source_time_s < self._last_s - self.stale_s):
+            # Back after a silence during which the clock went on without it (a link that came
+            # back): align it to now, or it would hold the clock still until it caught up (never).
+            self._sources[source] = [self._last_s - source_time_s, source_time_s, time.monotonic()]
         else:  # stamps of different message types may be slightly out of order: keep the newest
             entry[1] = max(entry[1], source_time_s)
             entry[2] = time.monotonic()

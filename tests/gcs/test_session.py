@@ -209,3 +209,40 @@ def test_scaled_clock_scales_wall_time(monkeypatch):
     assert clock.wall_s(10.0) == pytest.approx(2.0)
     with pytest.raises(ValueError):
         ScaledClock(0.0)
+
+
+def test_simulation_clock_neither_stalls_for_a_silent_vehicle_nor_after_it_comes_back(monkeypatch):
+    """A blacked-out link: the clock waits at most ~stale_s for it (the other vehicles' setpoints
+    must keep flowing, PX4 COM_OF_LOSS_T 1 s), and when it speaks again behind the clock it is
+    re-aligned instead of holding the clock still until it catches up."""
+    import gcs.clock as clock_module
+    from gcs.clock import SimulationClock
+
+    wall = _FakeMonotonic()
+    monkeypatch.setattr(clock_module.time, "monotonic", wall)
+    clock = SimulationClock(5.0)
+    clock.observe(1, 0.0)
+    clock.observe(2, 0.0)
+    for step in range(50):  # both report at 25 Hz of simulated time, nominal speed
+        wall.t += 0.008
+        clock.observe(1, 0.04 * (step + 1))
+        clock.observe(2, 0.04 * (step + 1))
+    # vehicle 2 falls silent at 2.0 s; vehicle 1 goes on
+    frozen_for = 0.0
+    before = clock.now_s()
+    for step in range(125):  # 5 simulated seconds
+        wall.t += 0.008
+        clock.observe(1, 2.0 + 0.04 * (step + 1))
+        now = clock.now_s()
+        if now == before:
+            frozen_for += 0.04
+        before = now
+    assert frozen_for < 0.5  # mission seconds without progress: well below COM_OF_LOSS_T
+    assert clock.now_s() == pytest.approx(7.0, abs=0.2)
+    # vehicle 2 comes back; it ran slower meanwhile (its clock says 5.5 s, not 7 s)
+    t_back = clock.now_s()
+    for step in range(50):
+        wall.t += 0.008
+        clock.observe(1, 7.0 + 0.04 * (step + 1))
+        clock.observe(2, 5.5 + 0.04 * (step + 1))
+    assert clock.now_s() > t_back + 1.5  # not stuck waiting for vehicle 2 to catch up 1.5 s
