@@ -8,8 +8,8 @@ the triangle of side ``d_near`` at 5 m and the issue's IB position targets (Tabl
 
 Attitude: the issue's targets (<= 0.0035 rad calm, <= 0.006 rad in wind) are NOT met and
 are not asserted. Measured (bench/thesis.py, 3 vehicles, IB): the worst roll/pitch RMS is
-about 0.01-0.02 rad against ATTITUDE_TARGET (the position controller's raw attitude
-setpoint). Reason, measured in-process (no MAVLink): the error is a lag of the attitude
+0.011-0.013 rad against ATTITUDE_TARGET (the position controller's raw attitude setpoint),
+0.024-0.028 rad when the 2-core machine is loaded (load average ~10). Reason, measured in-process (no MAVLink): the error is a lag of the attitude
 loop behind its setpoint (~40-50 ms: the IB command filter's 2 zeta/omega = 50 ms, the
 20 ms motor lag the design ignores) times the setpoint's tilt rate, which the coordinator's
 jerk limit (10 m/s^3, about 1 rad/s of tilt rate) allows; gentler references (a_max 1.5 m/s^2,
@@ -34,7 +34,7 @@ from gcs.recording.report import read_vehicle_logs
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
 SPEEDUP = 4
-RUN_TIMEOUT_S = 150
+RUN_TIMEOUT_S = 240
 # Issue 6 targets, IB, 3 vehicles: (e_X/e_Y m, e_Z m).
 POSITION_TARGETS = {"none": (0.013, 0.02), "light": (0.013, 0.03)}
 # Not the issue's targets (see the module docstring): the measured figure with margin.
