@@ -29,7 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="sign every message with this MAVLink 2 key (32 raw bytes or 64 hex characters)")
     p.add_argument("--live", action="store_true",
-                   help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying")
+                   help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying "
+                        "(without --log the recording behind it is temporary)")
     p.add_argument("--live-port", type=int, default=8765, metavar="N",
                    help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
     p.add_argument("--speedup", type=float, default=1.0,
