@@ -29,7 +29,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
 TARGET_NED = (2.0, -1.0, -3.0)
 FRAMES = 100_000
-CHUNK = 500
+CHUNK = 100
 PX4_OFFBOARD = 6
 
 
