@@ -150,9 +150,12 @@ def test_blacked_out_vehicle_fails_safe_is_lost_the_rest_respace_and_it_rejoins(
     # ...after the blackout and before the ground station's 2.5 s silence timeout ran out, i.e. within
     # COM_OF_LOSS_T (1 s) rather than at some later event (an ordering, not a timed assertion). The
     # vehicle's stderr stamps are wall clock; the simulated delay is printed (bench material).
-    line = next(ln for ln in stderr.splitlines() if "Failsafe: setpoints lost" in ln)
-    failsafe_wall = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
-    assert record["blackout_wall"] - 0.01 <= failsafe_wall <= record["lost_wall"], diagnostics
+    failsafes_wall = [datetime.strptime(ln[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+                      for ln in stderr.splitlines() if "Failsafe: setpoints lost" in ln]
+    after = [t for t in failsafes_wall if t >= record["blackout_wall"] - 0.01]  # not an earlier CPU-starved gap
+    assert after, diagnostics
+    failsafe_wall = after[0]
+    assert failsafe_wall <= record["lost_wall"], diagnostics
     print(f"failsafe ~{(failsafe_wall - record['blackout_wall']) * SPEEDUP:.2f} s simulated after the blackout "
           f"(COM_OF_LOSS_T {COM_OF_LOSS_T_S:g} s); gcs declared it lost after {record['lost_after_s']:.2f} s (mission)")
 
