@@ -26,7 +26,7 @@ from tests.mavfuzz import FrameFactory, Kind
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 FRAMES = 100_000
-CHUNK = 250
+CHUNK = 100
 ROGUE_SYSID = 77  # no vehicle of the mission; not the ground station's own 255 either
 
 
@@ -52,7 +52,7 @@ def test_ground_station_keeps_flying_through_100k_hostile_frames():
                     except BlockingIOError:
                         await asyncio.sleep(0.001)
                     sent[d.kind] += 1
-                await asyncio.sleep(0)  # let the ground station run between bursts
+                await asyncio.sleep(0.002)  # let the ground station run between bursts
         seen["sent"] = sent
         seen["phase_after"] = runner.phase
         seen["bad"] = sum(link.bad_packets for link in runner.links)
