@@ -571,11 +571,15 @@ class FlightRunner:
             member.hold_pos_enu_m = vehicle.state().pos_enu_m.copy()
             member.streaming = True  # hold where it hovers; PX4 needs the stream before OFFBOARD
             if not vehicle.adapter.in_control_mode(hb):
-                await self.clock.sleep(0.5)
-                result = await vehicle.adapter.resume(session)
-                in_control = await wait_until(
-                    lambda: session.heartbeat is not None and vehicle.adapter.in_control_mode(session.heartbeat),
-                    session, _REJOIN_TIMEOUT_S)
+                in_control = False
+                for _ in range(3):  # PX4 refuses OFFBOARD until the setpoint stream has run a while
+                    await self.clock.sleep(1.0)
+                    result = await vehicle.adapter.resume(session)
+                    in_control = await wait_until(
+                        lambda: session.heartbeat is not None and vehicle.adapter.in_control_mode(session.heartbeat),
+                        session, _REJOIN_TIMEOUT_S if result.accepted else 1.0)
+                    if in_control or session.lost.is_set():
+                        break
                 if not in_control or session.lost.is_set():
                     member.streaming = False
                     self._event(f"vehicle {member.sysid}: would not return to setpoint control "
