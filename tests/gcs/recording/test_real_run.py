@@ -494,22 +494,25 @@ def test_replay_of_the_real_log_delivers_the_vehicles_frames_in_order(real_run):
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
     sock.bind(("127.0.0.1", 0))
-    sock.settimeout(5.0)
+    sock.settimeout(60.0)  # the replay process first reads the whole log (slow on a loaded machine)
     received: list[bytes] = []
+    span_s = (raw[-1][0] - raw[0][0]) / 1e9
+    rate = max(10.0, span_s * 5000.0 / len(expected))  # at most about 5000 frames/s: no kernel drops
 
     def listen():
         try:
             for _ in range(len(expected)):
                 received.append(sock.recv(4096))
+                sock.settimeout(5.0)
         except (TimeoutError, OSError):
             pass
 
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
-    try:  # the log spans about 20 wall seconds: about 2 s at 10x
+    try:
         proc = subprocess.run(GCS + ["replay", str(real_run.log), "--to", f"udpout:127.0.0.1:{sock.getsockname()[1]}",
-                                     "--rate", "10"], cwd=ROOT, capture_output=True, text=True, timeout=120)
-        listener.join(timeout=30)
+                                     "--rate", f"{rate:g}"], cwd=ROOT, capture_output=True, text=True, timeout=180)
+        listener.join(timeout=70)
     finally:
         sock.close()
     assert proc.returncode == 0, proc.stderr
