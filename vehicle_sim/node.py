@@ -32,6 +32,7 @@ through unchanged apart from a sub-centimetre lag.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -82,6 +83,7 @@ from vehicle_sim.wind import TurbulenceIntensity, WindConfig
 
 _TURBULENCE_LEVEL = {TurbulenceIntensity.NONE: 0, TurbulenceIntensity.LIGHT: 1, TurbulenceIntensity.MODERATE: 2,
                      TurbulenceIntensity.SEVERE: 3}
+_TURBULENCE_BY_LEVEL = {level: intensity for intensity, level in _TURBULENCE_LEVEL.items()}
 
 log = logging.getLogger(__name__)
 
@@ -329,22 +331,29 @@ class VehicleNode:
             raise ValueError(f"unknown gain {name}") from exc
 
     def _wind_param_defs(self, wind) -> list[ParamDef]:
-        def read_only(label: str):
-            def hook(_v: float) -> None:
-                raise ValueError(f"read-only ({label} is set at start)")
-            return hook
+        """SIM_WIND_SPD / SIM_WIND_DIR / SIM_WIND_TURB: the wind, settable live.
 
+        The wind belongs to the whole batch (every vehicle of a ``--count``
+        process shares it), so setting it on one vehicle changes it for all.
+        """
         speed = wind.mean_speed_mps if wind is not None else 0.0
         direction = wind.mean_from_deg if wind is not None else 0.0
         level = _TURBULENCE_LEVEL[wind.intensity] if wind is not None else 0
         return [
             ParamDef("SIM_WIND_SPD", ParamKind.REAL32, speed, 0.0, 100.0, "Mean wind speed, m/s",
-                     on_set=read_only("--wind-mean")),
+                     on_set=lambda v: self._set_wind(mean_speed_mps=float(v))),
             ParamDef("SIM_WIND_DIR", ParamKind.REAL32, direction, -360.0, 360.0,
-                     "Mean wind direction it blows FROM, deg from north", on_set=read_only("--wind-mean")),
+                     "Mean wind direction it blows FROM, deg from north",
+                     on_set=lambda v: self._set_wind(mean_from_deg=float(v))),
             ParamDef("SIM_WIND_TURB", ParamKind.INT32, level, 0, 3,
-                     "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe", on_set=read_only("--wind")),
+                     "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe",
+                     on_set=lambda v: self._set_wind(intensity=_TURBULENCE_BY_LEVEL[int(v)])),
         ]
+
+    def _set_wind(self, **change) -> None:
+        """Replace fields of the batch's wind (SPEC §4) and apply it at once."""
+        current = self.batch.wind_config
+        self.batch.set_wind(dataclasses.replace(current, **change))
 
     # ================================================================== loop hooks
     def handle_inbound(self) -> None:

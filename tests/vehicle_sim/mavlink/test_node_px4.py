@@ -392,15 +392,18 @@ def test_parameter_protocol():
     h.send(h.dialect.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 2.5, 9))
     h.send(h.dialect.MAVLink_param_set_message(1, 1, b"IB_X_C7", 3.0, 9))
     h.send(h.dialect.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 1e9, 9))  # out of range
-    h.send(h.dialect.MAVLink_param_set_message(1, 1, b"SIM_WIND_SPD", 5.0, 9))  # read-only
+    h.send(h.dialect.MAVLink_param_set_message(1, 1, b"SIM_WIND_SPD", 5.0, 9))  # live wind
+    h.send(h.dialect.MAVLink_param_set_message(1, 1, b"SIM_WIND_TURB", int32_bits_as_float(2), 6))
     h.send(h.dialect.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 5.0, 9))
     h.run(0.05)
     echoes = {(v.param_id, round(v.param_value, 4)) for v in h.of_type("PARAM_VALUE")}
-    assert ("COM_OF_LOSS_T", 2.5) in echoes and ("IB_X_C7", 3.0) in echoes and ("SIM_WIND_SPD", 0.0) in echoes
+    assert ("COM_OF_LOSS_T", 2.5) in echoes and ("IB_X_C7", 3.0) in echoes and ("SIM_WIND_SPD", 5.0) in echoes
     assert not any(v.param_id == "NO_SUCH_PARAM" for v in h.of_type("PARAM_VALUE"))
     assert h.batch.params_of(0)["IB_X_C7"] == pytest.approx(3.0)
     assert h.autopilot.params.get("COM_OF_LOSS_T") == 2.5
-    assert any("outside" in t for t in h.texts()) and any("read-only" in t for t in h.texts())
+    assert h.batch.wind_config.mean_speed_mps == 5.0
+    assert h.batch.wind_config.intensity.value == "moderate"
+    assert any("outside" in t for t in h.texts())
     h.clear()
     h.send(h.dialect.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1))
     h.send(h.dialect.MAVLink_param_request_read_message(1, 1, b"", 0))
