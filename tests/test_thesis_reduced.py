@@ -33,7 +33,7 @@ from gcs.recording.report import read_vehicle_logs
 
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
-SPEEDUP = 4
+SPEEDUP = 3
 RUN_TIMEOUT_S = 240
 # Issue 6 targets, IB, 3 vehicles: (e_X/e_Y m, e_Z m).
 POSITION_TARGETS = {"none": (0.013, 0.02), "light": (0.013, 0.03)}
