@@ -272,7 +272,9 @@ def test_a_vehicle_lost_mid_formation_is_dropped_and_the_rest_respace(tmp_path):
         _stop(vehicles)
     text = "".join(lines)
     assert "vehicle 3 lost" in text and "2 vehicles re-space to 4.00 m" in text, text[-3000:]
-    assert gcs.returncode == 0, text[-3000:]
+    # The two survivors converge, but a vehicle lost at the end is not a full success (exit 1).
+    assert "formation converged with 2 of 3" in text and "lost at the end: vehicle(s) 3" in text, text[-3000:]
+    assert gcs.returncode == 1, text[-3000:]
     summary = re.search(r"radius error ([0-9.]+) m, spacing error ([0-9.]+) m", text)
     assert summary is not None, text[-2000:]
     assert float(summary.group(1)) < TOLERANCE_M and float(summary.group(2)) < TOLERANCE_M
