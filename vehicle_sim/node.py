@@ -213,6 +213,9 @@ class VehicleNode:
         self._flown_since_arm = False
         self._last_text: dict[str, float] = {}
         self._failsafe = False
+        self._gcs_heard_t_s: float | None = None
+        """Simulated time of the last ground-station heartbeat (None: never heard one)."""
+        self._gcs_lost = False
         self.events: list[str] = []
         """STATUSTEXT lines sent (newest last, bounded) -- for logs and tests."""
         yaw = self.yaw_ned()
@@ -248,6 +251,7 @@ class VehicleNode:
             "MISSION_REQUEST": self._on_mission_request_item,
             "TIMESYNC": self._on_timesync,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "HEARTBEAT": self._on_heartbeat,
         }
 
     # ================================================================== state views
@@ -546,6 +550,8 @@ class VehicleNode:
                 self._statustext(MavSeverity.CRITICAL,
                                  f"Failsafe: setpoints lost, {behaviour_next.value} activated")
 
+        self._check_gcs_loss(t)
+
         after_landing_s, preflight_s = self.ap.auto_disarm_delays_s()
         if landed and landed_for >= LANDED_CONFIRM_S:
             landing = behaviour in (Behaviour.LAND, Behaviour.RTL) or self._flown_since_arm
@@ -554,6 +560,20 @@ class VehicleNode:
             elif not self._flown_since_arm and preflight_s > 0 and landed_for >= preflight_s \
                     and behaviour is not Behaviour.TAKEOFF:
                 self._disarm("auto preflight disarming")
+
+    def _check_gcs_loss(self, t: float) -> None:
+        """Data-link loss failsafe (PX4 NAV_DLL_ACT, ArduPilot FS_GCS_ENABLE): armed, once per loss."""
+        if self._gcs_heard_t_s is None or self._gcs_lost:
+            return
+        action = self.ap.gcs_loss(t - self._gcs_heard_t_s, self.view())
+        if action in (SetpointLossAction.NONE, SetpointLossAction.STOP_MOTION):
+            return
+        self._gcs_lost = True
+        behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
+                          SetpointLossAction.RTL: Behaviour.RTL}[action]
+        self._set_mode(self.ap.mode_for(behaviour_next))
+        self._failsafe = True
+        self._statustext(MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
 
     def _effective_behaviour(self) -> Behaviour:
         if self._guided_takeoff:
@@ -763,6 +783,14 @@ class VehicleNode:
             return r.result, r.text, None
         r = self.request_mode(mode)
         return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
+
+    def _on_heartbeat(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        if not self.ap.is_gcs_heartbeat(msg.src_system, int(msg.fields.get("type", -1))):
+            return
+        self._gcs_heard_t_s = self.t_s
+        if self._gcs_lost:
+            self._gcs_lost = False  # the failsafe's mode stays; the ground station takes over again
+            self._statustext(MavSeverity.INFO, "GCS connection regained")
 
     def _on_set_mode(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         mode = self.ap.decode_heartbeat_custom(int(msg.fields["custom_mode"]))

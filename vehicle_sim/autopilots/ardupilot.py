@@ -29,6 +29,11 @@ Rules reproduced:
   Position targets persist; velocity and acceleration targets time out
   after ``GUID_TIMEOUT`` s (default 3) and the vehicle stops and holds.
   With yaw and yaw rate ignored the heading is held.
+* GCS failsafe: once a heartbeat from ``SYSID_MYGCS`` (255) has been
+  heard, an armed vehicle that hears none for ``FS_GCS_TIMEOUT`` s (5)
+  acts per ``FS_GCS_ENABLE`` (0 disabled, the default; 1, 2, 3, 6 RTL;
+  4, 5, 7 land -- no SmartRTL path or mission here). Until then a GUIDED
+  vehicle keeps its last position target, i.e. holds there.
 * SET_POSITION_TARGET_GLOBAL_INT: GLOBAL(_INT) AMSL and
   GLOBAL_RELATIVE_ALT(_INT); terrain frames fail (no terrain data).
 * Integer parameters are sent as float casts (PARAM_ENCODE_C_CAST). The
@@ -122,6 +127,11 @@ class ArduPilot(Autopilot):
             ParamDef("MAV_SYSID", I, self.sysid, 1, 255, "MAVLink system id (4.7 name of SYSID_THISMAV)",
                      on_set=keep_alias("SYSID_THISMAV")),
             ParamDef("GUID_TIMEOUT", R, 3.0, 0.1, 5.0, "Guided velocity/acceleration target timeout, s"),
+            ParamDef("SYSID_MYGCS", I, 255, 1, 255, "System id of the ground station whose heartbeat is watched"),
+            ParamDef("FS_GCS_ENABLE", I, 0, 0, 7,
+                     "GCS failsafe: 0 disabled, 1 RTL, 2 RTL (no mission to continue), 3 SmartRTL->RTL, "
+                     "4 SmartRTL->land, 5 land, 6 RTL, 7 brake->land"),
+            ParamDef("FS_GCS_TIMEOUT", R, 5.0, 2.0, 120.0, "GCS failsafe timeout, s"),
             ParamDef("DISARM_DELAY", I, 10, 0, 127, "Auto-disarm delay when landed, s (0 off)"),
             ParamDef("ARMING_CHECK", I, 1, 0, 0x7FFFFFFF, "Pre-arm checks (bitmask, 1 = all)"),
             ParamDef("WPNAV_SPEED", R, 1000.0, 20.0, 2000.0, "Horizontal speed of autonomous motion, cm/s"),
@@ -258,6 +268,15 @@ class ArduPilot(Autopilot):
         if view.t_s - target.received_t_s > self.params.get("GUID_TIMEOUT"):
             return SetpointLossAction.STOP_MOTION
         return SetpointLossAction.NONE
+
+    def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
+        return src_system == int(self.params.get("SYSID_MYGCS"))  # any heartbeat from SYSID_MYGCS
+
+    def gcs_loss(self, silence_s: float, view: VehicleView) -> SetpointLossAction:
+        action = int(self.params.get("FS_GCS_ENABLE"))
+        if action == 0 or silence_s <= self.params.get("FS_GCS_TIMEOUT"):
+            return SetpointLossAction.NONE
+        return SetpointLossAction.LAND if action in (4, 5, 7) else SetpointLossAction.RTL
 
     def _motion_limits(self) -> MotionLimits:
         p = self.params

@@ -357,6 +357,16 @@ class Autopilot(ABC):
     def setpoint_loss(self, target: SetpointTarget, view: VehicleView) -> SetpointLossAction:
         """What to do now given the last target (called every tick while external setpoints are in use)."""
 
+    def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
+        """True if this HEARTBEAT keeps the ground-station link alive (data-link loss failsafe)."""
+        return False
+
+    def gcs_loss(self, silence_s: float, view: VehicleView) -> SetpointLossAction:
+        """What to do after ``silence_s`` without a ground-station heartbeat (armed, once per loss).
+
+        HOLD, LAND or RTL engage the failsafe; NONE waits (or the failsafe is disabled)."""
+        return SetpointLossAction.NONE
+
     # ---------------------------------------------------------------- tunables
     def motion_limits(self) -> MotionLimits:
         """Speed limits from the current parameters (cached until a parameter changes)."""

@@ -19,6 +19,11 @@ Rules reproduced:
   arriving at >= 2 Hz. In OFFBOARD, no setpoint for ``COM_OF_LOSS_T`` s
   triggers ``COM_OBL_RC_ACT`` (0 position, 1 altitude, 2 manual -- all hold
   without RC --, 3 return, 4 land, 5 hold).
+* Data link loss: once a MAV_TYPE_GCS heartbeat has been heard, an armed
+  vehicle that hears none for ``COM_DL_LOSS_T`` s (default 10) triggers
+  ``NAV_DLL_ACT`` (0 disabled -- the default, as PX4 --, 1 hold, 2 return,
+  3 land), in any mode; so a killed ground station leaves an OFFBOARD
+  vehicle holding after ``COM_OF_LOSS_T``, then landing if ``NAV_DLL_ACT`` = 3.
 * SET_POSITION_TARGET_LOCAL_NED: every ignore bit is honoured per axis (an
   axis with position tracks it with the given velocity/acceleration as
   feed-forward; without position, velocity; without both, acceleration).
@@ -51,7 +56,8 @@ from vehicle_sim.autopilots.base import (
 )
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
-from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
+from vehicle_sim.mavlink.protocol import (MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult,
+                                          MavType)
 from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
 
 FORCE_DISARM_MAGIC = 21196
@@ -111,6 +117,9 @@ class Px4(Autopilot):
             ParamDef("COM_OBL_RC_ACT", I, 0, 0, 5,
                      "Offboard loss action: 0 position, 1 altitude, 2 manual (0-2 hold without RC), "
                      "3 return, 4 land, 5 hold"),
+            ParamDef("COM_DL_LOSS_T", R, 10.0, 5.0, 300.0, "Data link (GCS heartbeat) loss timeout, s"),
+            ParamDef("NAV_DLL_ACT", I, 0, 0, 3,
+                     "Data link loss action: 0 disabled, 1 hold, 2 return, 3 land"),
             ParamDef("COM_DISARM_LAND", R, 2.0, -1.0, 20.0, "Auto-disarm after landing, s (<= 0 off)"),
             ParamDef("COM_DISARM_PRFLT", R, 10.0, -1.0, 20.0, "Auto-disarm if no take-off after arming, s"),
             ParamDef("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 80.0, "Default take-off altitude above home, m"),
@@ -269,6 +278,15 @@ class Px4(Autopilot):
             return SetpointLossAction.NONE
         action = int(self.params.get("COM_OBL_RC_ACT"))
         return {3: SetpointLossAction.RTL, 4: SetpointLossAction.LAND}.get(action, SetpointLossAction.HOLD)
+
+    def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
+        return mav_type == MavType.GCS  # PX4 watches heartbeats of type MAV_TYPE_GCS
+
+    def gcs_loss(self, silence_s: float, view: VehicleView) -> SetpointLossAction:
+        action = int(self.params.get("NAV_DLL_ACT"))
+        if action == 0 or silence_s <= self.params.get("COM_DL_LOSS_T"):
+            return SetpointLossAction.NONE
+        return {1: SetpointLossAction.HOLD, 2: SetpointLossAction.RTL}.get(action, SetpointLossAction.LAND)
 
     def _motion_limits(self) -> MotionLimits:
         p = self.params
