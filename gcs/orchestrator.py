@@ -346,6 +346,55 @@ def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float
     }
 
 
+def _first_existing(path: Path) -> Path:
+    """``path`` or its nearest ancestor that exists (the one a mkdir would create beneath)."""
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            return candidate
+    return Path(".")
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def check_output_dir(out_dir: Path, option: str = "--out") -> None:
+    """Create ``out_dir`` if needed and prove a file can be written in it; else a one-line UserError.
+
+    A real create-and-delete probe, not permission bits (which do not stop root)."""
+    import tempfile
+
+    base = _first_existing(out_dir)
+    if not base.is_dir():
+        raise UserError(f"{option} {out_dir}: cannot create the output directory: {base} is not a directory")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out_dir, prefix=".gcs-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UserError(f"{option} {out_dir}: cannot create or write in the output directory: {_reason(exc)}") from None
+
+
+def check_output_file(path: Path, option: str = "--log") -> None:
+    """Prove ``path`` can be created (its directory made if needed) without touching an existing file;
+    else a one-line UserError naming the option and the path."""
+    if path.is_dir():
+        raise UserError(f"{option} {path}: is a directory, give a file path")
+    base = _first_existing(path.parent)
+    if not base.is_dir():
+        raise UserError(f"{option} {path}: cannot create the file: {base} is not a directory")
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab"):  # appending truncates nothing; a new empty file is removed again
+            pass
+        if not existed:
+            path.unlink()
+    except OSError as exc:
+        raise UserError(f"{option} {path}: cannot write the file: {_reason(exc)}") from None
+
+
 async def run_simulated_mission(
     mission: Mission,
     options: RunOptions,
@@ -361,10 +410,7 @@ async def run_simulated_mission(
     notice = notice or (lambda text: None)
     mission = apply_overrides(mission, options)
     out_dir = Path(options.out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out_dir}: cannot create the output directory: {exc.strerror}") from None
+    check_output_dir(out_dir)  # before anything starts
     log_path = out_dir / "flight.mcap"
     base_port = mission.mavlink.base_port if options.base_port is None else options.base_port
     simulator = vehicle_sim_command(options)

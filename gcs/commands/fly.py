@@ -119,6 +119,10 @@ def run(args) -> int:
     from gcs.orchestrator import run_blocking
 
     mission = load_mission(args.mission)
+    if args.log is not None:
+        from gcs.orchestrator import check_output_file
+
+        check_output_file(args.log)  # refused before anything connects
     if not args.speedup > 0:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     urls = _vehicle_urls(mission, args.vehicle)
