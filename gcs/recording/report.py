@@ -30,7 +30,7 @@ of the log. Within the window, samples while the vehicle reported ON_GROUND
 which start on the ground.
 
 The numerical core (:func:`interp_at`, :func:`tracking_errors`,
-:func:`rms`) is pure numpy; :func:`build_report` reads the file and writes
+:func:`rms`, :func:`tracking_json`, :func:`merge_report`) is pure; :func:`build_report` reads the file and writes
 ``report.md``, ``report.json`` and PNG figures.
 """
 
@@ -341,6 +341,19 @@ def _markdown(log_path: Path, rows: dict[int, dict[str, float]], messages: dict,
     return "\n".join(lines)
 
 
+def merge_report(data: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """``data`` (a report.json dict, changed in place and returned) with ``update`` merged in:
+    ``vehicles.<sysid>`` entries are updated key by key, other top-level keys replaced."""
+    vehicles = data.get("vehicles") if isinstance(data.get("vehicles"), dict) else {}
+    for sysid, v in update["vehicles"].items():
+        entry = vehicles.get(sysid) if isinstance(vehicles.get(sysid), dict) else {}
+        entry.update(v)
+        vehicles[sysid] = entry
+    data["vehicles"] = vehicles
+    data.update({k: v for k, v in update.items() if k != "vehicles"})
+    return data
+
+
 def _merge_json(path: Path, update: dict[str, Any]) -> dict[str, Any]:
     data: dict[str, Any] = {}
     if path.is_file():
@@ -350,14 +363,22 @@ def _merge_json(path: Path, update: dict[str, Any]) -> dict[str, Any]:
             data = {}
         if not isinstance(data, dict):
             data = {}
-    vehicles = data.get("vehicles") if isinstance(data.get("vehicles"), dict) else {}
-    for sysid, v in update.pop("vehicles").items():
-        entry = vehicles.get(sysid) if isinstance(vehicles.get(sysid), dict) else {}
-        entry.update(v)
-        vehicles[sysid] = entry
-    data["vehicles"] = vehicles
-    data.update(update)
-    return data
+    return merge_report(data, update)
+
+
+def tracking_json(tracks: dict[int, VehicleTracking], t0_ns: int, t_end_ns: int) -> dict[str, dict[str, Any]]:
+    """report.json ``vehicles.<sysid>`` tracking fields of aligned series (pure):
+    ``rms`` (SPEC §6, None where not finite), ``window_s`` (s since ``t0_ns``, the end
+    capped at ``t_end_ns``) and ``samples`` (attitude, position counts)."""
+    out: dict[str, dict[str, Any]] = {}
+    for s in sorted(tracks):
+        tr = tracks[s]
+        out[str(s)] = {
+            "rms": {k: (v if np.isfinite(v) else None) for k, v in tr.rms().items()},
+            "window_s": [(tr.window_ns[0] - t0_ns) * 1e-9, (min(tr.window_ns[1], t_end_ns) - t0_ns) * 1e-9],
+            "samples": {"attitude": len(tr.att_t_s), "position": len(tr.pos_t_s)},
+        }
+    return out
 
 
 @dataclass(frozen=True)
@@ -413,14 +434,7 @@ def build_report(log_path: str | Path, out_dir: str | Path, figures: bool = True
     md_path.write_text(_markdown(log_path, rows, messages, rel, samples), "utf-8")
     json_path = out_dir / "report.json"
     update = {
-        "vehicles": {
-            str(s): {
-                "rms": {k: (v if np.isfinite(v) else None) for k, v in rows[s].items()},
-                "window_s": [(tracks[s].window_ns[0] - t0) * 1e-9, (min(tracks[s].window_ns[1], t_end) - t0) * 1e-9],
-                "samples": {"attitude": samples[s][0], "position": samples[s][1]},
-            }
-            for s in sorted(rows)
-        },
+        "vehicles": tracking_json(tracks, t0, t_end),
         "messages": messages,
         "log": str(log_path),
         "figures": rel,
