@@ -16,7 +16,7 @@ import sys
 from gcs.errors import UserError
 
 # Modules that register subcommands, in the order `gcs --help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("gcs.commands.run", "gcs.commands.fly", "gcs.commands.report", "gcs.commands.recover", "gcs.commands.export_tlog", "gcs.commands.replay", "gcs.commands.relay")
+COMMAND_MODULES: tuple[str, ...] = ("gcs.commands.run", "gcs.commands.fly", "gcs.commands.report", "gcs.commands.recover", "gcs.commands.export_tlog", "gcs.commands.replay", "gcs.commands.relay", "gcs.commands.simulate")
 
 
 class OneLineErrorParser(argparse.ArgumentParser):

@@ -1,0 +1,200 @@
+"""``python -m formation_mc MISSION`` (``gcs simulate``): Monte-Carlo runs of a mission, the edge.
+
+Parses the options, flies the seeds in batches (optionally in ``--jobs``
+worker processes), writes ``DIR/seed_<n>/report.json`` per seed and
+``DIR/summary.json`` / ``DIR/summary.md``, and shows progress on stderr.
+Exit status: 0 only if every seed converged (and completed, no vehicle lost),
+1 otherwise, 2 for bad input (one line on stderr), 130 on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import TextIO
+
+PROG = "gcs simulate"
+
+DESCRIPTION = (
+    "Fly MISSION once per seed in one process, without MAVLink or sockets: the ground station's "
+    "cores (mission file, virtual-structure coordinator, phases, separation guard, convergence rule, "
+    "report) drive the simulator's cores (dynamics, IB/PID controllers at their own rates, Dryden "
+    "wind), the vehicles of many seeds stepped together as one batch. Writes DIR/seed_<n>/report.json "
+    "per seed (the fields of `gcs run`'s report.json; times from arming, no MAVLink counts) and "
+    "DIR/summary.json + DIR/summary.md (per-metric mean, std, min, p5, p50, p95, max across seeds and "
+    "how many converged). Models PX4 vehicles without link losses; the setpoint between two ticks is "
+    "carried forward along its velocity and acceleration. Progress on stderr. Exit status 0 only if "
+    "every seed converged, completed and lost no vehicle; 1 otherwise; 2 for bad input."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options (shared by ``python -m formation_mc`` and ``gcs simulate``)."""
+    p.add_argument("mission", type=Path, help="mission file (TOML)")
+    p.add_argument("--seeds", default=None, metavar="SPEC",
+                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20 (default: the mission's seed)")
+    p.add_argument("--controller", choices=["ib", "pid"], default=None,
+                   help="onboard controller of every vehicle (default: mission's)")
+    p.add_argument("--wind", choices=["none", "light", "moderate", "severe"], default=None,
+                   help="Dryden turbulence intensity (default: mission's)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default: runs/<mission name>_mc)")
+    p.add_argument("--jobs", type=int, default=1, metavar="J",
+                   help="worker processes, each flying its own batches (default 1)")
+    p.add_argument("--batch", type=int, default=100, metavar="B",
+                   help="seeds per batch: their vehicles are stepped together (default 100)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _OneLineParser(prog=PROG, description=DESCRIPTION, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_arguments(p)
+    return p
+
+
+def _fly_chunk(mission, seeds):
+    """Worker: fly one batch, return its flights and wall time (top level: picklable)."""
+    from formation_mc.engine import fly_batch
+
+    t0 = time.monotonic()
+    flights = fly_batch(mission, seeds)
+    return flights, time.monotonic() - t0
+
+
+class _Progress:
+    """Progress lines on stderr, at most about one per wall second (plus one per finished batch)."""
+
+    def __init__(self, total: int, stream: TextIO, quiet: bool) -> None:
+        self.total, self.stream, self.quiet = total, stream, quiet
+        self.done = 0
+        self.t0 = time.monotonic()
+        self._last = -1.0
+
+    def line(self, text: str, force: bool = False) -> None:
+        now = time.monotonic()
+        if self.quiet or (not force and now - self._last < 1.0):
+            return
+        self._last = now
+        print(text, file=self.stream, flush=True)
+
+    def seeds_done(self, k: int) -> None:
+        self.done += k
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        self.line(f"[{elapsed:7.1f} s] seeds {self.done}/{self.total} done, ETA {eta:.0f} s", force=True)
+
+    def in_batch(self, label: str, p) -> None:
+        elapsed = time.monotonic() - self.t0
+        self.line(f"[{elapsed:7.1f} s] {label}: mission time {p.mission_time_s:5.1f} s, "
+                  f"{p.seeds_done}/{p.seeds_total} of its seeds done; seeds {self.done}/{self.total} done")
+
+
+def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
+    from formation_mc.engine import check_supported, fly_batch
+    from formation_mc.reports import mission_for, seed_report, summarise, summary_markdown
+    from formation_mc.seeds import parse_seeds
+    from gcs.errors import UserError
+    from gcs.mission import Controller, WindIntensity, load_mission
+
+    mission = load_mission(args.mission)
+    try:
+        seeds = parse_seeds(args.seeds) if args.seeds is not None else (mission.simulation.seed,)
+    except ValueError as exc:
+        raise UserError(f"--seeds {args.seeds!r}: {exc}") from None
+    if not 1 <= args.jobs <= 64:
+        raise UserError(f"--jobs must be in 1..64, got {args.jobs}")
+    if not 1 <= args.batch <= 10_000:
+        raise UserError(f"--batch must be in 1..10000, got {args.batch}")
+    controller = None if args.controller is None else Controller(args.controller)
+    wind = None if args.wind is None else WindIntensity(args.wind)
+    base = mission_for(mission, mission.simulation.seed, controller, wind)
+    check_supported(base)
+    out = args.out if args.out is not None else Path("runs") / f"{mission.name}_mc"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the output directory: {exc.strerror}") from None
+
+    chunk = max(1, min(args.batch, -(-len(seeds) // args.jobs)))
+    chunks = [list(seeds[i:i + chunk]) for i in range(0, len(seeds), chunk)]
+    progress = _Progress(len(seeds), stream, args.quiet)
+    reports: dict[int, dict] = {}
+    started = time.monotonic()
+
+    def write(flights, wall_s: float, batch_size: int) -> None:
+        share = wall_s / max(len(flights), 1)
+        for f in flights:
+            sim = {"kind": "formation_mc", "batch_seeds": batch_size, "batch_wall_time_s": wall_s,
+                   "realtime_factor_batch": (sum(x.sim_time_s for x in flights) / wall_s) if wall_s > 0 else None}
+            rep = seed_report(mission_for(mission, f.seed, controller, wind), f, share, sim)
+            d = out / f"seed_{f.seed:04d}"
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "report.json").write_text(json.dumps(rep, indent=2, allow_nan=False) + "\n", "utf-8")
+            reports[f.seed] = rep
+        progress.seeds_done(len(flights))
+
+    if args.jobs == 1:
+        for k, c in enumerate(chunks):
+            t0 = time.monotonic()
+            label = f"batch {k + 1}/{len(chunks)}"
+            flights = fly_batch(base, c, progress=lambda p, label=label: progress.in_batch(label, p))
+            write(flights, time.monotonic() - t0, len(c))
+    else:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            pending = {pool.submit(_fly_chunk, base, c): len(c) for c in chunks}
+            try:
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        size = pending.pop(fut)
+                        flights, wall_s = fut.result()
+                        write(flights, wall_s, size)
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    wall_s = time.monotonic() - started
+    ordered = [reports[s] for s in seeds]
+    summary = summarise(ordered, wall_s)
+    summary["jobs"] = args.jobs
+    summary["batch"] = chunk
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", "utf-8")
+    (out / "summary.md").write_text(summary_markdown(summary), "utf-8")
+    rtf = summary["realtime_factor"]
+    print(f"{PROG}: {summary['converged']} of {summary['n_seeds']} seeds converged "
+          f"({summary['success']} fully successful); {summary['sim_time_s_total']:.0f} mission s in "
+          f"{wall_s:.1f} wall s ({rtf:.0f}x real time); wrote {out / 'summary.md'}", file=stream, flush=True)
+    return 0 if summary["success"] == summary["n_seeds"] else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    from gcs.errors import UserError as GcsUserError
+    from vehicle_sim.errors import UserError as SimUserError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except (GcsUserError, SimUserError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["add_arguments", "build_parser", "main", "run"]

@@ -1,0 +1,463 @@
+"""Fly one mission for many seeds at once, in one process, without MAVLink (pure core).
+
+The phases mirror :class:`gcs.flight.FlightRunner` (``gcs run``) for PX4
+vehicles, in mission time measured from arming:
+
+* **arm**: every vehicle is armed at ``t = 0`` and holds its start position
+  (PX4 needs the setpoint stream first; the ground station then waits 1.5
+  heartbeat periods for fresh heartbeats, ``_rearm_idle_disarmed``);
+* **formation** from ``t0 = 1.5 * SessionParams.heartbeat_period_s``: the
+  coordinator starts at rest at the measured positions; every
+  ``1 / setpoints.rate_hz`` the setpoint loop steps it in fixed steps of the
+  setpoint period (horizontal motion after the climb unless
+  ``altitude.overlap``) and sends position, velocity, acceleration and yaw,
+  the altitude on the quintic climb from the measured start heights (SPEC §5);
+* every ``min(0.1, 5 / rate)`` s the runner's poll: the separation guard
+  (:class:`gcs.safety.SeparationGuard`; HOLD pins every vehicle and freezes
+  the coordinator, LAND abandons the formation), the measured formation
+  metrics and the convergence rule (radius, spacing, altitude within the
+  tolerances and every speed below 0.1 m/s, held ``formation.hold_time_s``;
+  timeout ``formation.timeout_s``);
+* **land**: the vehicle's LAND mode as vehicle-sim's PX4 personality flies it
+  (horizontal hold where it was, descent at ``MPC_LAND_SPEED``, the reference
+  velocity ramped at the smoother's vertical acceleration limit and leashed to
+  the true height); the ground station disarms each vehicle when its landed
+  state (2 Hz) reads ON_GROUND; a seed ends when all its vehicles are disarmed.
+
+What the vehicles receive: between setpoint ticks the vehicle's position
+loop (``Rates.position_hz``) tracks the last setpoint carried forward along
+its own velocity and acceleration, ``p + v tau + a tau^2 / 2`` (vehicle-sim's
+smoother passes a consistent coordinator trajectory through "unchanged apart
+from a sub-centimetre lag"; the smoother itself is per-vehicle scalar code,
+too slow to run here). The controllers and physics are
+:class:`vehicle_sim.sim.VehicleBatch`, at their own rates.
+
+Telemetry for the tracking report is sampled as the ground station asks
+vehicle-sim for it (:data:`gcs.flight.TELEMETRY_RATES_HZ`): targets and
+actuals at 25 Hz on the same tick, the landed state at 2 Hz (samples while it
+reads ON_GROUND are excluded), from arming to the landing start (SPEC §6).
+
+Not modelled: MAVLink, link losses and rejoins, the estimator warm-up and
+pre-flight checks (the mission clock starts at arming), ArduPilot's take-off
+(missions with ArduPilot vehicles are refused).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from formation_mc.coordination import (
+    GroupedState,
+    grouped_metrics,
+    grouped_min_distance,
+    grouped_predicted_separation,
+    grouped_step,
+)
+from formation_mc.noise import PerVehicleNormals, vehicle_generator
+from gcs.coordinator import FormationMetrics, d_near_m, quintic_profile
+from gcs.errors import UserError
+from gcs.flight import TELEMETRY_RATES_HZ, FlightResult, FlightTimeouts, VehicleOutcome
+from gcs.mission import Autopilot, Mission
+from gcs.recording.report import VehicleTracking
+from gcs.safety import GuardAction, GuardConfig, SeparationGuard
+from gcs.session import SessionParams
+
+# Mirrors of gcs.flight's private constants (values, not imports of private names).
+_SPEED_TOL_MPS = 0.1
+_MAX_CATCH_UP_STEPS = 25
+# Mirrors of vehicle_sim.node's smoother limits used by the LAND model.
+_LAND_ACCEL_LIMIT_Z_MPS2 = 2.0
+_LAND_LEASH_M = 2.0
+_LAND_FAST_ABOVE_M = 10.0
+_EPS_S = 1e-9
+
+
+class Stage:
+    """Per-seed stage (ints in a numpy array)."""
+
+    FORMATION = 0
+    """Arming, climbing, forming, holding: streaming setpoints."""
+    LAND = 1
+    DONE = 2
+
+
+@dataclass
+class SeedFlight:
+    """What one seed's flight produced (the inputs of its report.json)."""
+
+    seed: int
+    result: FlightResult
+    tracks: dict[int, VehicleTracking]
+    """Per sysid: aligned reference/actual series within the window (times s from arming)."""
+    sim_time_s: float
+    """Mission seconds from arming to the last disarm (or the end of the run)."""
+    land_start_s: float | None
+    """Mission time the landing started (end of the tracking window), s."""
+
+
+@dataclass(frozen=True)
+class BatchProgress:
+    """Reported about once per simulated second of a batch."""
+
+    mission_time_s: float
+    seeds_done: int
+    seeds_total: int
+
+
+@dataclass
+class _Telemetry:
+    """Samples of one batch, lists of arrays over the vehicle axis (appended at 25 Hz)."""
+
+    t_s: list = field(default_factory=list)
+    pos_ref: list = field(default_factory=list)
+    pos_act: list = field(default_factory=list)
+    att_ref: list = field(default_factory=list)
+    att_act: list = field(default_factory=list)
+    on_ground: list = field(default_factory=list)
+
+
+def _rate_of(name: str) -> float:
+    return dict(TELEMETRY_RATES_HZ)[name]
+
+
+def check_supported(mission: Mission) -> None:
+    """Raise UserError if the mission needs something this simulator does not model."""
+    for i, v in enumerate(mission.vehicles):
+        ap = mission.simulated_autopilot(i)
+        if ap is not Autopilot.PX4:
+            raise UserError(f"{mission.source}: vehicle {v.sysid} is simulated as {ap.value}; gcs simulate "
+                            "models PX4 vehicles only (ArduPilot's take-off is not modelled)")
+
+
+def build_batch(mission: Mission, seeds: Sequence[int]):
+    """One :class:`vehicle_sim.sim.VehicleBatch` with the mission's vehicles for every seed.
+
+    Row ``k * m + i`` is mission vehicle ``i`` of ``seeds[k]``; its wind
+    noise comes from :func:`formation_mc.noise.vehicle_generator` ``(seed, i)``.
+    """
+    from vehicle_sim.airframe import load_airframe
+    from vehicle_sim.sim import ControllerKind, VehicleBatch
+    from vehicle_sim.wind import TurbulenceIntensity, WindConfig
+
+    m = mission.n_vehicles
+    sim = mission.simulation
+    cache: dict[str, object] = {}
+    airframes = []
+    for i in range(m):
+        name = mission.airframe_for(i)
+        if name not in cache:
+            cache[name] = load_airframe(name)
+        airframes.append(cache[name])
+    kinds = [ControllerKind(mission.controller_for(i).value) for i in range(m)]
+    wind = WindConfig(TurbulenceIntensity(sim.wind.value), sim.wind_mean_mps, sim.wind_from_deg)
+    rng = PerVehicleNormals([vehicle_generator(s, i) for s in seeds for i in range(m)])
+    start = np.tile(mission.start_pos_enu_m(), (len(seeds), 1))
+    n = m * len(seeds)
+    return VehicleBatch(airframes * len(seeds), n, rng=rng, controller=kinds * len(seeds), wind=wind,
+                        start_pos_enu_m=start, start_yaw_enu_rad=np.full(n, mission.setpoints.yaw_enu_rad))
+
+
+def _land_speeds_mps(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
+    """(m,) landing and fast-descent speeds of the mission's vehicles (vehicle-sim's PX4 personality)."""
+    from vehicle_sim.autopilots import make_autopilot
+
+    land, fast = [], []
+    for v in mission.vehicles:
+        limits = make_autopilot("px4", v.sysid).motion_limits()
+        land.append(limits.land_down_mps)
+        fast.append(limits.down_mps)
+    return np.array(land), np.array(fast)
+
+
+def fly_batch(
+    mission: Mission,
+    seeds: Sequence[int],
+    *,
+    progress: Callable[[BatchProgress], None] | None = None,
+    timeouts: FlightTimeouts = FlightTimeouts(),
+    session_params: SessionParams = SessionParams(),
+) -> list[SeedFlight]:
+    """Fly ``mission`` once per seed in ``seeds``, all in one batch. See the module docstring.
+
+    Pure apart from the progress callback: no files, no clock (the caller
+    times it). Deterministic: a seed's flight does not depend on which other
+    seeds share the batch.
+    """
+    check_supported(mission)
+    seeds = [int(s) for s in seeds]
+    S, m = len(seeds), mission.n_vehicles
+    n = S * m
+    batch = build_batch(mission, seeds)
+    st = batch.state
+    dt_pos = batch.dt_s * batch._pos_div  # one position-controller period, s
+    steps_per_tick = batch._pos_div
+
+    alt, fm, sp = mission.altitude, mission.formation, mission.setpoints
+    period_s = 1.0 / sp.rate_hz
+    yaw = sp.yaw_enu_rad
+    target_xy = mission.target_enu_m()[:2]
+    t0_formation = 1.5 * session_params.heartbeat_period_s
+    poll_s = min(0.1, 1.0 / sp.rate_hz * 5)
+    telemetry_every = max(1, int(round(1.0 / _rate_of("POSITION_TARGET_LOCAL_NED") / dt_pos)))
+    landed_every = max(1, int(round(1.0 / _rate_of("EXTENDED_SYS_STATE") / dt_pos)))
+    land_speed, fast_speed = (np.tile(a, S) for a in _land_speeds_mps(mission))
+    guards = [SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m,
+                                          horizon_s=fm.separation_horizon_s)) for _ in range(S)]
+    use_guard = fm.safety_distance_m > 0.0 and m >= 2
+
+    # Per seed.
+    stage = np.full(S, Stage.FORMATION)
+    converged_at = np.full(S, np.nan)
+    converged = np.zeros(S, bool)
+    time_to_converge = np.full(S, np.nan)
+    final_metrics: list[FormationMetrics | None] = [None] * S
+    land_start = np.full(S, np.nan)
+    done_t = np.full(S, np.nan)
+    min_sep = np.full(S, np.inf)
+    coord_t = np.zeros(S)
+    errors: list[list[str]] = [[] for _ in range(S)]
+    # Per vehicle.
+    outcomes = [[VehicleOutcome(v.sysid, autopilot=Autopilot.PX4.value, connected=True, engaged=True)
+                 for v in mission.vehicles] for _ in range(S)]
+    cmd_pos = st.pos_enu_m.copy()  # setpoint last sent (hold at the start position), world ENU
+    cmd_vel = np.zeros((n, 3))
+    cmd_acc = np.zeros((n, 3))
+    cmd_t = np.zeros(n)
+    hold_pos = st.pos_enu_m.copy()
+    land_xy = np.zeros((n, 2))
+    land_z = np.zeros(n)
+    land_vz = np.zeros(n)
+    land_t0 = np.full(n, np.nan)
+    disarmed = np.zeros(n, bool)
+    landed_zoh = np.ones(n, bool)
+    home_z = st.pos_enu_m[:, 2].copy()
+    coord: GroupedState | None = None
+    start_alt = np.zeros((S, m))
+
+    batch.set_armed(np.arange(n), True)
+    tel = _Telemetry()
+    ref = batch.reference
+
+    def seed_rows(mask_s: np.ndarray) -> np.ndarray:
+        return np.repeat(mask_s, m)
+
+    def start_landing(s: int, t: float) -> None:
+        stage[s] = Stage.LAND
+        land_start[s] = t
+        rows = slice(s * m, (s + 1) * m)
+        for i, o in enumerate(outcomes[s]):
+            if o.final_position_enu_m is None:
+                o.final_position_enu_m = [float(x) for x in st.pos_enu_m[s * m + i]]
+        land_xy[rows] = st.pos_enu_m[rows, :2]
+        land_z[rows] = ref.pos_enu_m[rows, 2]
+        land_vz[rows] = ref.vel_enu_mps[rows, 2]
+        land_t0[rows] = t
+
+    def poll(t: float) -> None:
+        t_s = t - t0_formation
+        active = stage == Stage.FORMATION
+        if not active.any():
+            return
+        pos = st.pos_enu_m.reshape(S, m, 3)
+        vel = st.vel_enu_mps.reshape(S, m, 3)
+        if use_guard:
+            sep = grouped_predicted_separation(pos, vel, fm.separation_horizon_s)
+            for s in np.flatnonzero(active):
+                g = guards[s]
+                if g.action is GuardAction.FLY and not sep[s] < fm.safety_distance_m:
+                    continue  # update() would change nothing (FLY and clear)
+                d = g.update(t, pos[s], vel[s], labels=list(mission.sysids))
+                if d.changed and d.action is not GuardAction.FLY:
+                    hold_pos[s * m:(s + 1) * m] = pos[s]
+                if d.action is GuardAction.LAND:
+                    errors[s].append("separation guard: formation abandoned, landing")
+                    start_landing(s, t)
+            active = stage == Stage.FORMATION
+        radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy, mission.coordinator.d_targ)
+        alt_err = np.max(np.abs(pos[..., 2] - alt.target_m), axis=1)
+        ok = ((t_s >= alt.climb_time_s) & (alt_err <= fm.radius_tolerance_m) & (radius <= fm.radius_tolerance_m)
+              & (spacing <= fm.spacing_tolerance_m) & (speed <= _SPEED_TOL_MPS))
+        for s in np.flatnonzero(active):
+            def metrics_now() -> FormationMetrics:
+                p = pos[s]
+                i, j = np.triu_indices(m, 1)
+                sep3 = float(np.min(np.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]))) if m >= 2 else math.inf
+                return FormationMetrics(float(radius[s]), float(spacing[s]), sep3, float(speed[s]),
+                                        d_near_m(mission.coordinator.d_targ, m), m)
+            if ok[s] and math.isnan(converged_at[s]):
+                converged_at[s] = t_s
+            elif not ok[s] and not math.isnan(converged_at[s]):
+                converged_at[s] = np.nan
+            if not math.isnan(converged_at[s]) and t_s - converged_at[s] >= fm.hold_time_s:
+                final_metrics[s] = metrics_now()
+                converged[s] = True
+                time_to_converge[s] = converged_at[s]
+                start_landing(s, t)
+            elif math.isnan(converged_at[s]) and t_s >= fm.timeout_s:
+                final_metrics[s] = metrics_now()
+                start_landing(s, t)
+
+    def setpoint_tick(t: float) -> None:
+        nonlocal coord
+        streaming = stage == Stage.FORMATION
+        pos = st.pos_enu_m.reshape(S, m, 3)
+        if t >= t0_formation - _EPS_S and coord is None:
+            coord = GroupedState.at_rest(pos[..., :2])
+            start_alt[:] = pos[..., 2] if alt.start_m is None else alt.start_m
+        fly = np.zeros(S, bool)
+        if coord is not None:
+            fly = streaming & np.array([g.action is GuardAction.FLY for g in guards])
+            coord_t[streaming & ~fly] += period_s  # frozen while held: no catch-up burst on resume
+            t_s = t - t0_formation
+            horizontal_t = t_s - (0.0 if alt.overlap else alt.climb_time_s)
+            for _ in range(_MAX_CATCH_UP_STEPS):
+                due = fly & (coord_t + period_s <= horizontal_t + _EPS_S)
+                if not due.any():
+                    break
+                coord, _info = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due)
+                coord_t[due] += period_s
+            z, zd, zdd = quintic_profile(t_s, start_alt, alt.target_m, alt.climb_time_s)  # SPEC §5 quintic climb
+            rows = seed_rows(fly)
+            cmd_pos[rows] = np.concatenate([coord.pos_xy_m, z[..., None]], axis=2).reshape(n, 3)[rows]
+            cmd_vel[rows] = np.concatenate([coord.vel_xy_mps, zd[..., None]], axis=2).reshape(n, 3)[rows]
+            cmd_acc[rows] = np.concatenate([coord.acc_xy_mps2, zdd[..., None]], axis=2).reshape(n, 3)[rows]
+        hold = seed_rows(streaming & ~fly)
+        cmd_pos[hold] = hold_pos[hold]
+        cmd_vel[hold] = 0.0
+        cmd_acc[hold] = 0.0
+        cmd_t[seed_rows(streaming)] = t
+        running = stage != Stage.DONE
+        if m >= 2 and running.any():
+            d = grouped_min_distance(pos)
+            min_sep[running] = np.minimum(min_sep[running], d[running])
+
+    def write_references(t: float, tick: int) -> None:
+        streaming = seed_rows(stage == Stage.FORMATION)
+        tau = (t - cmd_t)[:, None]
+        p = cmd_pos + cmd_vel * tau + 0.5 * cmd_acc * tau**2
+        v = cmd_vel + cmd_acc * tau
+        ref.pos_enu_m[streaming] = p[streaming]
+        ref.vel_enu_mps[streaming] = v[streaming]
+        ref.acc_enu_mps2[streaming] = cmd_acc[streaming]
+        ref.yaw_enu_rad[streaming] = yaw
+        ref.yaw_rate_enu_radps[streaming] = 0.0
+        landing = seed_rows(stage == Stage.LAND) & ~disarmed
+        if landing.any():
+            # vehicle-sim LAND: xy held where the mode started, z velocity-only at the land speed.
+            true_z = st.pos_enu_m[:, 2]
+            speed = np.where(true_z - home_z > _LAND_FAST_ABOVE_M, fast_speed, land_speed)
+            vz_new = np.maximum(land_vz - _LAND_ACCEL_LIMIT_Z_MPS2 * dt_pos, -speed)
+            vz_new = np.minimum(vz_new, land_vz + _LAND_ACCEL_LIMIT_Z_MPS2 * dt_pos)
+            az = (vz_new - land_vz) / dt_pos
+            z_new = np.clip(land_z + vz_new * dt_pos, true_z - _LAND_LEASH_M, true_z + _LAND_LEASH_M)
+            on_ground = batch.landed
+            lz = landing & ~on_ground
+            land_vz[lz], land_z[lz] = vz_new[lz], z_new[lz]
+            ref.pos_enu_m[lz, :2] = land_xy[lz]
+            ref.pos_enu_m[lz, 2] = land_z[lz]
+            ref.vel_enu_mps[lz] = 0.0
+            ref.vel_enu_mps[lz, 2] = land_vz[lz]
+            ref.acc_enu_mps2[lz] = 0.0
+            ref.acc_enu_mps2[lz, 2] = az[lz]
+            lg = landing & on_ground  # landed: hold where it is
+            ref.pos_enu_m[lg] = st.pos_enu_m[lg]
+            ref.vel_enu_mps[lg] = 0.0
+            ref.acc_enu_mps2[lg] = 0.0
+
+    def landing_checks(t: float) -> None:
+        """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""
+        for s in np.flatnonzero(stage == Stage.LAND):
+            rows = np.arange(s * m, (s + 1) * m)
+            for k, r in enumerate(rows):
+                o = outcomes[s][k]
+                if disarmed[r]:
+                    continue
+                if landed_zoh[r]:
+                    o.landed = True
+                    batch.set_armed(int(r), False)
+                    disarmed[r] = True
+                    o.disarmed = True
+                elif t - land_t0[r] > timeouts.land_s:
+                    o.error = f"vehicle {o.sysid}: not landed after {timeouts.land_s:.0f} s"
+                    disarmed[r] = True  # given up on: out of the loop
+            if disarmed[rows].all():
+                stage[s] = Stage.DONE
+                done_t[s] = t
+
+    t_limit = t0_formation + fm.timeout_s + fm.hold_time_s + timeouts.land_s + 10.0
+    tick = 0
+    t = 0.0
+    next_sp = 0.0
+    next_poll = t0_formation + poll_s
+    next_progress = 1.0
+    while (stage != Stage.DONE).any() and t < t_limit:
+        if t >= next_sp - _EPS_S:
+            setpoint_tick(t)
+            next_sp += period_s
+        if t >= next_poll - _EPS_S:
+            poll(t)
+            next_poll += poll_s
+        write_references(t, tick)
+        batch.step(steps_per_tick)
+        tick += 1
+        t = tick * dt_pos
+        if tick % landed_every == 0:
+            landed_zoh[:] = batch.landed
+            landing_checks(t)
+        if tick % telemetry_every == 0:
+            tel.t_s.append(t)
+            tel.pos_ref.append(ref.pos_enu_m.copy())
+            tel.pos_act.append(st.pos_enu_m.copy())
+            tel.att_ref.append(batch.attitude_setpoint_rad.copy())
+            tel.att_act.append(batch.attitude_rad)
+            tel.on_ground.append(landed_zoh.copy())
+        if progress is not None and t >= next_progress:
+            next_progress += 1.0
+            progress(BatchProgress(t, int((stage == Stage.DONE).sum()), S))
+    for s in np.flatnonzero(stage != Stage.DONE):
+        errors[s].append(f"simulation stopped at {t:.1f} s before the mission ended")
+        done_t[s] = t
+    return _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep,
+                    errors, land_start, done_t)
+
+
+def _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep, errors,
+             land_start, done_t) -> list[SeedFlight]:
+    """Per seed: the FlightResult and the tracking series of its vehicles."""
+    m = mission.n_vehicles
+    t = np.asarray(tel.t_s)
+    pos_ref, pos_act = np.stack(tel.pos_ref, axis=1), np.stack(tel.pos_act, axis=1)  # (n, k, 3)
+    att_ref, att_act = np.stack(tel.att_ref, axis=1), np.stack(tel.att_act, axis=1)
+    on_ground = np.stack(tel.on_ground, axis=1)  # (n, k)
+    flights = []
+    for s, seed in enumerate(seeds):
+        end_s = land_start[s] if np.isfinite(land_start[s]) else done_t[s]
+        in_window = t < end_s - _EPS_S
+        tracks = {}
+        for i, v in enumerate(mission.vehicles):
+            r = s * m + i
+            keep = in_window & ~on_ground[r]
+            tracks[v.sysid] = VehicleTracking(
+                v.sysid, (0, int(round(end_s * 1e9))), t[keep], att_ref[r, keep], att_act[r, keep],
+                t[keep], pos_ref[r, keep], pos_act[r, keep])
+        vehicles = {o.sysid: o for o in outcomes[s]}
+        result = FlightResult(vehicles, converged=bool(converged[s]), final_metrics=final_metrics[s],
+                              time_to_converge_s=None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
+                              min_separation_m=float(min_sep[s]), mission_time_s=float(done_t[s]),
+                              errors=list(errors[s]))
+        flights.append(SeedFlight(seed, result, tracks, float(done_t[s]),
+                                  None if np.isnan(land_start[s]) else float(land_start[s])))
+    return flights
+
+
+def wall_clock() -> float:
+    """Monotonic wall seconds (the edge times batches with it)."""
+    return time.monotonic()
+
+
+__all__ = ["BatchProgress", "SeedFlight", "build_batch", "check_supported", "fly_batch"]
