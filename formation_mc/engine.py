@@ -59,6 +59,7 @@ from formation_mc.coordination import (
     grouped_step,
 )
 from formation_mc.noise import PerVehicleNormals, vehicle_generator
+from formation_mc.smoother import BatchSmoother
 from gcs.coordinator import FormationMetrics, d_near_m, quintic_profile
 from gcs.errors import UserError
 from gcs.flight import TELEMETRY_RATES_HZ, FlightResult, FlightTimeouts, VehicleOutcome
@@ -70,9 +71,7 @@ from gcs.session import SessionParams
 # Mirrors of gcs.flight's private constants (values, not imports of private names).
 _SPEED_TOL_MPS = 0.1
 _MAX_CATCH_UP_STEPS = 25
-# Mirrors of vehicle_sim.node's smoother limits used by the LAND model.
-_LAND_ACCEL_LIMIT_Z_MPS2 = 2.0
-_LAND_LEASH_M = 2.0
+# vehicle_sim.node: LAND descends at the fast speed above this height over home, m.
 _LAND_FAST_ABOVE_M = 10.0
 _EPS_S = 1e-9
 
@@ -162,16 +161,11 @@ def build_batch(mission: Mission, seeds: Sequence[int]):
                         start_pos_enu_m=start, start_yaw_enu_rad=np.full(n, mission.setpoints.yaw_enu_rad))
 
 
-def _land_speeds_mps(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
-    """(m,) landing and fast-descent speeds of the mission's vehicles (vehicle-sim's PX4 personality)."""
+def _motion_limits(mission: Mission):
+    """vehicle-sim's PX4 personality's motion limits of each mission vehicle (defaults of its parameters)."""
     from vehicle_sim.autopilots import make_autopilot
 
-    land, fast = [], []
-    for v in mission.vehicles:
-        limits = make_autopilot("px4", v.sysid).motion_limits()
-        land.append(limits.land_down_mps)
-        fast.append(limits.down_mps)
-    return np.array(land), np.array(fast)
+    return [make_autopilot("px4", v.sysid).motion_limits() for v in mission.vehicles]
 
 
 def fly_batch(
@@ -205,7 +199,13 @@ def fly_batch(
     poll_s = min(0.1, 1.0 / sp.rate_hz * 5)
     telemetry_every = max(1, int(round(1.0 / _rate_of("POSITION_TARGET_LOCAL_NED") / dt_pos)))
     landed_every = max(1, int(round(1.0 / _rate_of("EXTENDED_SYS_STATE") / dt_pos)))
-    land_speed, fast_speed = (np.tile(a, S) for a in _land_speeds_mps(mission))
+    lim = _motion_limits(mission) * S
+    land_speed = np.array([x.land_down_mps for x in lim])
+    fast_speed = np.array([x.down_mps for x in lim])
+    cruise = np.array([x.cruise_mps for x in lim])
+    external_limits = np.array([[x.horizontal_mps, x.up_mps, x.down_mps] for x in lim])
+    up_speed = external_limits[:, 1].copy()
+    yaw_rate_max = np.array([x.yaw_rate_radps for x in lim])
     guards = [SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m,
                                           horizon_s=fm.separation_horizon_s)) for _ in range(S)]
     use_guard = fm.safety_distance_m > 0.0 and m >= 2
@@ -224,15 +224,16 @@ def fly_batch(
     # Per vehicle.
     outcomes = [[VehicleOutcome(v.sysid, autopilot=Autopilot.PX4.value, connected=True, engaged=True)
                  for v in mission.vehicles] for _ in range(S)]
-    cmd_pos = st.pos_enu_m.copy()  # setpoint last sent (hold at the start position), world ENU
+    # What each vehicle's autopilot is commanded (world ENU, NaN = axis free): the last setpoint
+    # received (hold at the start position), or its LAND mode's command.
+    cmd_pos = st.pos_enu_m.copy()
     cmd_vel = np.zeros((n, 3))
     cmd_acc = np.zeros((n, 3))
-    cmd_t = np.zeros(n)
+    cmd_yaw = np.full(n, yaw)
+    cmd_limits = external_limits.copy()
     hold_pos = st.pos_enu_m.copy()
-    land_xy = np.zeros((n, 2))
-    land_z = np.zeros(n)
-    land_vz = np.zeros(n)
     land_t0 = np.full(n, np.nan)
+    smoother = BatchSmoother(st.pos_enu_m, batch.attitude_rad[:, 2])
     disarmed = np.zeros(n, bool)
     landed_zoh = np.ones(n, bool)
     home_z = st.pos_enu_m[:, 2].copy()
@@ -253,9 +254,12 @@ def fly_batch(
         for i, o in enumerate(outcomes[s]):
             if o.final_position_enu_m is None:
                 o.final_position_enu_m = [float(x) for x in st.pos_enu_m[s * m + i]]
-        land_xy[rows] = st.pos_enu_m[rows, :2]
-        land_z[rows] = ref.pos_enu_m[rows, 2]
-        land_vz[rows] = ref.vel_enu_mps[rows, 2]
+        # vehicle-sim LAND: hold the horizontal position where the mode started, descend.
+        cmd_pos[rows, :2] = st.pos_enu_m[rows, :2]
+        cmd_pos[rows, 2] = np.nan
+        cmd_vel[rows] = 0.0
+        cmd_acc[rows] = 0.0
+        cmd_yaw[rows] = np.nan
         land_t0[rows] = t
 
     def poll(t: float) -> None:
@@ -330,44 +334,46 @@ def fly_batch(
         cmd_pos[hold] = hold_pos[hold]
         cmd_vel[hold] = 0.0
         cmd_acc[hold] = 0.0
-        cmd_t[seed_rows(streaming)] = t
         running = stage != Stage.DONE
         if m >= 2 and running.any():
             d = grouped_min_distance(pos)
             min_sep[running] = np.minimum(min_sep[running], d[running])
 
-    def write_references(t: float, tick: int) -> None:
-        streaming = seed_rows(stage == Stage.FORMATION)
-        tau = (t - cmd_t)[:, None]
-        p = cmd_pos + cmd_vel * tau + 0.5 * cmd_acc * tau**2
-        v = cmd_vel + cmd_acc * tau
-        ref.pos_enu_m[streaming] = p[streaming]
-        ref.vel_enu_mps[streaming] = v[streaming]
-        ref.acc_enu_mps2[streaming] = cmd_acc[streaming]
-        ref.yaw_enu_rad[streaming] = yaw
-        ref.yaw_rate_enu_radps[streaming] = 0.0
+    def write_references() -> None:
+        """One position step of every vehicle's autopilot: command of its mode through the smoother."""
         landing = seed_rows(stage == Stage.LAND) & ~disarmed
+        on_ground = batch.landed | st.on_ground
         if landing.any():
-            # vehicle-sim LAND: xy held where the mode started, z velocity-only at the land speed.
-            true_z = st.pos_enu_m[:, 2]
-            speed = np.where(true_z - home_z > _LAND_FAST_ABOVE_M, fast_speed, land_speed)
-            vz_new = np.maximum(land_vz - _LAND_ACCEL_LIMIT_Z_MPS2 * dt_pos, -speed)
-            vz_new = np.minimum(vz_new, land_vz + _LAND_ACCEL_LIMIT_Z_MPS2 * dt_pos)
-            az = (vz_new - land_vz) / dt_pos
-            z_new = np.clip(land_z + vz_new * dt_pos, true_z - _LAND_LEASH_M, true_z + _LAND_LEASH_M)
-            on_ground = batch.landed
-            lz = landing & ~on_ground
-            land_vz[lz], land_z[lz] = vz_new[lz], z_new[lz]
-            ref.pos_enu_m[lz, :2] = land_xy[lz]
-            ref.pos_enu_m[lz, 2] = land_z[lz]
-            ref.vel_enu_mps[lz] = 0.0
-            ref.vel_enu_mps[lz, 2] = land_vz[lz]
-            ref.acc_enu_mps2[lz] = 0.0
-            ref.acc_enu_mps2[lz, 2] = az[lz]
-            lg = landing & on_ground  # landed: hold where it is
-            ref.pos_enu_m[lg] = st.pos_enu_m[lg]
-            ref.vel_enu_mps[lg] = 0.0
-            ref.acc_enu_mps2[lg] = 0.0
+            true_pos = st.pos_enu_m
+            speed = np.where(true_pos[:, 2] - home_z > _LAND_FAST_ABOVE_M, fast_speed, land_speed)
+            air = landing & ~batch.landed
+            cmd_vel[air, 2] = -speed[air]
+            cmd_limits[air, 0] = cruise[air]
+            cmd_limits[air, 1] = up_speed[air]
+            cmd_limits[air, 2] = speed[air]
+            down = landing & batch.landed  # landed in LAND: hold where it is, no climbing
+            cmd_pos[down] = true_pos[down]
+            cmd_vel[down] = 0.0
+            cmd_limits[down, 0] = cruise[down]
+            cmd_limits[down, 1] = 0.0
+            cmd_limits[down, 2] = speed[down]
+        armed = batch.armed
+        if armed.all():
+            rows = slice(None)
+            smoother.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, cmd_limits, yaw_rate_max,
+                          st.pos_enu_m, st.vel_enu_mps, on_ground, dt_pos)
+        else:
+            rows = np.flatnonzero(armed)
+            off = np.flatnonzero(~armed)
+            smoother.reset(off, st.pos_enu_m[off], batch.attitude_rad[off, 2])
+            if rows.size:
+                smoother.step(rows, cmd_pos[rows], cmd_vel[rows], cmd_acc[rows], cmd_yaw[rows], cmd_limits[rows],
+                              yaw_rate_max[rows], st.pos_enu_m[rows], st.vel_enu_mps[rows], on_ground[rows], dt_pos)
+        ref.pos_enu_m[:] = smoother.pos_enu_m
+        ref.vel_enu_mps[:] = smoother.vel_enu_mps
+        ref.acc_enu_mps2[:] = smoother.acc_enu_mps2
+        ref.yaw_enu_rad[:] = smoother.yaw_enu_rad
+        ref.yaw_rate_enu_radps[:] = smoother.yaw_rate_enu_radps
 
     def landing_checks(t: float) -> None:
         """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""
@@ -402,7 +408,7 @@ def fly_batch(
         if t >= next_poll - _EPS_S:
             poll(t)
             next_poll += poll_s
-        write_references(t, tick)
+        write_references()
         batch.step(steps_per_tick)
         tick += 1
         t = tick * dt_pos

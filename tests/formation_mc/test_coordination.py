@@ -1,0 +1,100 @@
+"""The grouped coordinator equals gcs's coordinator on every formation alone."""
+
+import numpy as np
+import pytest
+
+from formation_mc.coordination import (
+    GroupedState,
+    grouped_metrics,
+    grouped_min_distance,
+    grouped_predicted_separation,
+    grouped_step,
+)
+from gcs.coordinator import (
+    CoordinatorParams,
+    CoordinatorState,
+    NeighbourRule,
+    TargetDamper,
+    coordinator_step,
+    formation_metrics,
+)
+from gcs.safety import predicted_min_separation
+
+PARAMS = [
+    CoordinatorParams(),
+    CoordinatorParams(neighbour_rule=NeighbourRule.ANGULAR, damper=TargetDamper.RADIAL, v_max_mps=1.5),
+    CoordinatorParams(k_far=4.0, d_coord=1.5, accel_time_constant_s=0.1),
+]
+
+
+def _random_states(rng, s, m):
+    pos = rng.uniform(-6.0, 6.0, (s, m, 2))
+    vel = rng.uniform(-1.0, 1.0, (s, m, 2))
+    acc = rng.uniform(-1.0, 1.0, (s, m, 2))
+    return pos, vel, acc
+
+
+@pytest.mark.parametrize("params", PARAMS)
+@pytest.mark.parametrize("m", [2, 3, 5, 8])
+def test_grouped_step_equals_gcs_step_per_formation(params, m):
+    rng = np.random.default_rng(m)
+    pos, vel, acc = _random_states(rng, 6, m)
+    target = (0.4, -0.3)
+    new, info = grouped_step(GroupedState(pos, vel, acc), params, 0.02, target)
+    for k in range(6):
+        r = coordinator_step(CoordinatorState(pos[k], vel[k], acc[k], np.ones(m, bool)), params, 0.02, target)
+        np.testing.assert_allclose(new.pos_xy_m[k], r.state.pos_xy_m, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(new.vel_xy_mps[k], r.state.vel_xy_mps, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(new.acc_xy_mps2[k], r.state.acc_xy_mps2, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(info.neighbours[k], r.info.neighbours)
+        np.testing.assert_array_equal(info.stage[k], r.info.stage)
+
+
+def test_grouped_trajectory_follows_gcs_for_many_steps():
+    params = CoordinatorParams()
+    start = np.array([[5.0, 0.0], [5.0, -5.0], [-5.0, -5.0]])
+    grouped = GroupedState.at_rest(np.stack([start, start + 0.5]))
+    singles = [CoordinatorState.at_rest(start), CoordinatorState.at_rest(start + 0.5)]
+    for _ in range(300):
+        grouped, _ = grouped_step(grouped, params, 0.02, (0.0, 0.0))
+        singles = [coordinator_step(s, params, 0.02, (0.0, 0.0)).state for s in singles]
+    for k in range(2):
+        np.testing.assert_allclose(grouped.pos_xy_m[k], singles[k].pos_xy_m, atol=1e-9)
+    assert not np.allclose(grouped.pos_xy_m[0], start)  # it moved
+
+
+def test_frozen_formations_keep_their_state():
+    rng = np.random.default_rng(3)
+    pos, vel, acc = _random_states(rng, 3, 4)
+    new, _ = grouped_step(GroupedState(pos, vel, acc), CoordinatorParams(), 0.02, (0, 0),
+                          frozen=np.array([False, True, False]))
+    np.testing.assert_array_equal(new.pos_xy_m[1], pos[1])
+    np.testing.assert_array_equal(new.vel_xy_mps[1], vel[1])
+    assert not np.array_equal(new.pos_xy_m[0], pos[0])
+
+
+def test_repulsion_missions_use_gcs_step_exactly():
+    params = CoordinatorParams(d_repel_m=1.0)
+    rng = np.random.default_rng(4)
+    pos, vel, acc = _random_states(rng, 3, 5)
+    new, _ = grouped_step(GroupedState(pos, vel, acc), params, 0.02, (0, 0))
+    for k in range(3):
+        r = coordinator_step(CoordinatorState(pos[k], vel[k], acc[k], np.ones(5, bool)), params, 0.02, (0, 0))
+        np.testing.assert_array_equal(new.pos_xy_m[k], r.state.pos_xy_m)
+
+
+def test_grouped_metrics_and_separations_equal_gcs():
+    rng = np.random.default_rng(5)
+    pos = rng.uniform(-4, 4, (5, 4, 3))
+    vel = rng.uniform(-1, 1, (5, 4, 3))
+    radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], (0.2, 0.1), 2.0)
+    sep = grouped_predicted_separation(pos, vel, 1.0)
+    dmin = grouped_min_distance(pos)
+    for k in range(5):
+        fm = formation_metrics(pos[k, :, :2], (0.2, 0.1), 2.0, vel_xy_mps=vel[k, :, :2])
+        assert radius[k] == pytest.approx(fm.radius_error_m, abs=1e-12)
+        assert spacing[k] == pytest.approx(fm.spacing_error_m, abs=1e-12)
+        assert speed[k] == pytest.approx(fm.max_speed_mps, abs=1e-12)
+        assert sep[k] == pytest.approx(predicted_min_separation(pos[k], vel[k], 1.0)[0], abs=1e-12)
+        d = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=2)
+        assert dmin[k] == pytest.approx(d[np.triu_indices(4, 1)].min(), abs=1e-12)
