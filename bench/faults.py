@@ -9,10 +9,18 @@ rest, or ``not converged``), the vehicles declared lost, the ground station's no
 radius and spacing errors and minimum separation from the ground station's summary, the
 wall time, and per direction the relay's counts (messages in, lost, delivered).
 
+Before the matrix (unless ``--no-blackout``), the timed 100 % loss of one vehicle
+(``one_vehicle_blackout``): vehicle 2's relay blacks out both ways 8 s into the formation and
+comes back once the other two hold; recorded are the time from the cut to the vehicle's
+setpoint-loss failsafe (its own STATUSTEXT, in its own ``time_boot_ms``, read by a pymavlink
+observer on its port) and to its hold mode in HEARTBEAT, to the ground station declaring it lost
+and dropping it, for the other two to re-space and converge (HOLD with n - 1), and after the
+link returns, to the rejoin and to all three converged again (mission seconds).
+
 Delays are in the vehicles' simulated time (the relay gets the same ``--speedup``).
 It is a benchmark, not a test: nothing is asserted, a cell may take minutes. Usage::
 
-    python bench/faults.py [--quick] [--speedup 5] [--mission missions/thesis_3quad.toml]
+    python bench/faults.py [--quick] [--speedup 5] [--mission missions/thesis_3quad.toml] [--no-blackout]
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -60,9 +69,11 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 
 
 def start_relay(gcs_port: int, loss: float, delay_ms: float, speedup: float, seed: int,
-                jitter_ms: float = 0.0) -> tuple[subprocess.Popen, int]:
-    """A ``gcs relay`` listening on a free port towards ``udpin:127.0.0.1:gcs_port``; (process, its port)."""
-    proc = subprocess.Popen(GCS + ["relay", "--listen", "udpin:127.0.0.1:0", "--to", f"udpout:127.0.0.1:{gcs_port}",
+                jitter_ms: float = 0.0, to_url: str | None = None) -> tuple[subprocess.Popen, int]:
+    """A ``gcs relay`` listening on a free port towards ``udpin:127.0.0.1:gcs_port`` (or ``to_url``);
+    (process, its listen port)."""
+    to_url = to_url or f"udpout:127.0.0.1:{gcs_port}"
+    proc = subprocess.Popen(GCS + ["relay", "--listen", "udpin:127.0.0.1:0", "--to", to_url,
                                    "--loss", str(loss), "--delay-ms", str(delay_ms), "--jitter-ms", str(jitter_ms),
                                    "--seed", str(seed), "--speedup", str(speedup), "--stats-interval", "0"],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -140,6 +151,225 @@ def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, spee
     return result
 
 
+class TelemetryObserver:
+    """A pymavlink peer on a vehicle's own ``udpin`` port: the vehicle's telemetry stamped with its clock.
+
+    It says hello with a heartbeat of type ONBOARD_CONTROLLER (system id 250), so the vehicle streams to it
+    but does not take it for a ground station. A thread reads; :meth:`sim_at_wall` maps a wall instant
+    to the newest vehicle time (``time_boot_ms``) read by then."""
+
+    def __init__(self, port: int, sysid: int) -> None:
+        import threading
+
+        from pymavlink import mavutil
+
+        self.sysid = sysid
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, source_component=191)
+        self.messages: list[tuple[float, float | None, object]] = []
+        self.sim_s: float | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def hello(self) -> None:
+        self.conn.mav.heartbeat_send(18, 8, 0, 0, 0)
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != self.sysid:
+                continue
+            boot_ms = getattr(msg, "time_boot_ms", None)
+            with self._lock:
+                if boot_ms is not None:
+                    self.sim_s = boot_ms * 1e-3
+                self.messages.append((time.monotonic(), self.sim_s, msg))
+
+    def sim_at_wall(self, wall_s: float) -> float | None:
+        with self._lock:
+            stamps = [s for w, s, _ in self.messages if w <= wall_s and s is not None]
+        return max(stamps) if stamps else None
+
+    def first(self, name: str, after_sim_s: float, cond=lambda m: True) -> float | None:
+        """Vehicle time of the first ``name`` message satisfying ``cond`` at or after ``after_sim_s``."""
+        with self._lock:
+            for _, s, m in self.messages:
+                if s is not None and s >= after_sim_s and m.get_type() == name and cond(m):
+                    return s
+        return None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.conn.close()
+
+
+PX4_LOITER_MODE = (4 << 16) | (3 << 24)
+
+
+def one_vehicle_blackout(mission_path: Path, *, speedup: float = 4.0, lost_sysid: int = 2, seed: int = 0,
+                         hold_time_s: float = 12.0) -> dict:
+    """100 % loss to one vehicle mid-formation, timed (see :func:`_blackout_scenario`)."""
+    import asyncio
+    from dataclasses import replace
+
+    from gcs.mission import load_mission
+
+    mission = load_mission(mission_path)
+    mission = replace(mission, formation=replace(mission.formation, hold_time_s=hold_time_s))
+    return asyncio.run(_blackout_scenario(mission, speedup, lost_sysid, seed))
+
+
+async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int) -> dict:
+    """Three px4 vehicle-sim processes, each behind a relay; the lost one's relay blacks out both ways
+    8 s into the formation and comes back once the other two hold a converged n - 1 formation.
+
+    The lost vehicle listens (``udpin``) on its own port, the relay forwards there and a
+    :class:`TelemetryObserver` on the same port sees its failsafe in its own telemetry (STATUSTEXT,
+    HEARTBEAT) and time (``time_boot_ms``). Ground-station times are mission (simulated) seconds."""
+    import asyncio
+
+    import numpy as np
+
+    from gcs.clock import SimulationClock
+    from gcs.flight import FlightRunner, FlightTimeouts, Phase
+    from gcs.link import Link
+
+    index = mission.sysids.index(lost_sysid)
+    lost_port = free_udp_port()
+    links, relays, procs = [], [], []
+    observer: TelemetryObserver | None = None
+    out: dict = {"lost_sysid": lost_sysid, "speedup": speedup, "com_of_loss_t_s": 1.0,
+                 "gcs_silence_timeout_s": None}
+    events: list[tuple[float, str, str]] = []  # (mission s, phase, message)
+    try:
+        for i, ((lat, lon, alt), v) in enumerate(zip(mission.start_geodetic(), mission.vehicles)):
+            if i == index:
+                relay, relay_port = start_relay(0, 0.0, 0.0, speedup, seed + i, to_url=f"udpout:127.0.0.1:{lost_port}")
+                link = Link(f"udpout:127.0.0.1:{relay_port}")
+                vehicle_url = f"udpin:127.0.0.1:{lost_port}"
+            else:
+                link = Link("udpin:127.0.0.1:0")
+                await link.open()
+                relay, relay_port = start_relay(link.local_port, 0.0, 0.0, speedup, seed + i)
+                vehicle_url = f"udpout:127.0.0.1:{relay_port}"
+            relays.append(relay)
+            links.append(link)
+            procs.append(subprocess.Popen(
+                [_vehicle_sim(), "run", "--sysid", str(v.sysid), "--profile", "px4", "--mavlink", vehicle_url,
+                 "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90", "--speedup", str(speedup), "--estimator-delay", "2"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        await links[index].open()
+        observer = TelemetryObserver(lost_port, lost_sysid)
+        for _ in range(600):  # bounded: 60 s wall for the simulators to start
+            observer.hello()
+            if observer.sim_s is not None:
+                break
+            await asyncio.sleep(0.1)
+        clock = SimulationClock(speedup)
+        runner: FlightRunner | None = None
+
+        def progress(p):
+            if p.message:
+                events.append((p.mission_time_s, p.phase.value, p.message))
+
+        runner = FlightRunner(mission, links, clock, progress=progress,
+                              timeouts=FlightTimeouts(connect_s=60, preflight_s=60, arm_s=60, land_s=60))
+        out["gcs_silence_timeout_s"] = runner.session_params.heartbeat_timeout_s
+        member = runner.members[index]
+        t: dict = {}
+
+        async def blackout():
+            for _ in range(30000):  # bounded: 10 min wall
+                if runner.phase is Phase.FORMATION:
+                    break
+                await asyncio.sleep(0.02)
+            await clock.sleep(8.0)  # mid-formation
+            relays[index].send_signal(signal.SIGUSR1)  # blackout ON, both ways
+            t["cut"], t["cut_wall"] = clock.now_s(), time.monotonic()
+            await asyncio.wait_for(member.vehicle.session.lost.wait(), 60.0)
+            t["gcs_lost"] = clock.now_s()
+            for _ in range(500):  # bounded: 10 s wall
+                if member.outcome.lost:
+                    break
+                await asyncio.sleep(0.02)
+            t["dropped"] = clock.now_s()
+            for _ in range(6000):  # bounded: 2 min wall; the other two hold a converged n - 1 formation
+                if runner.phase is Phase.HOLD and runner.coordinator.n_active == mission.n_vehicles - 1:
+                    break
+                await asyncio.sleep(0.02)
+            t["n_minus_1_converged"] = clock.now_s() if runner.phase is Phase.HOLD else None
+            others = [m.vehicle.state().pos_enu_m for m in runner.members if m.sysid != lost_sysid]
+            out["n_minus_1_spacing_m"] = round(float(np.linalg.norm(others[0][:2] - others[1][:2])), 3)
+            t["restored"], t["restored_wall"] = clock.now_s(), time.monotonic()
+            relays[index].send_signal(signal.SIGUSR1)  # blackout OFF
+            left_hold = False  # the n - 1 hold ends when it rejoins (back to FORMATION); then all n converge
+            for _ in range(6000):  # bounded: 2 min wall
+                if member.outcome.rejoined and runner.phase is Phase.FORMATION:
+                    left_hold = True
+                if left_hold and runner.phase is Phase.HOLD and runner.coordinator.n_active == mission.n_vehicles:
+                    t["n_converged_again"] = clock.now_s()
+                    break
+                if runner.phase in (Phase.LAND, Phase.DISARM, Phase.DONE):
+                    break
+                await asyncio.sleep(0.02)
+
+        task = asyncio.create_task(blackout())
+        result = await asyncio.wait_for(runner.run(), 600.0)
+        await asyncio.wait_for(task, 10.0)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        stats = relay_stats(relays[index]) if relays else {}
+        _stop(relays)
+        for link in links:
+            await link.close()
+        if observer is not None:
+            observer.close()
+
+    def since(a: str, b: str) -> float | None:
+        return None if t.get(a) is None or t.get(b) is None else round(t[b] - t[a], 2)
+
+    # vehicle side, in the vehicle's own time: the cut is the newest vehicle time read when it was made
+    cut_v = observer.sim_at_wall(t["cut_wall"])
+    failsafe_v = observer.first("STATUSTEXT", cut_v - 0.5, lambda m: "Failsafe: setpoints lost" in m.text)
+    hold_v = observer.first("HEARTBEAT", cut_v, lambda m: m.custom_mode == PX4_LOITER_MODE)
+    restored_v = observer.sim_at_wall(t["restored_wall"])
+    rejoin_s = next((s for s, _, msg in events if f"vehicle {lost_sysid} rejoined" in msg and s >= t["restored"]),
+                    None)
+    out.update({
+        "vehicle_failsafe_after_cut_s": None if failsafe_v is None else round(failsafe_v - cut_v, 2),
+        "vehicle_failsafe_text": "Failsafe: setpoints lost, hold activated" if failsafe_v is not None else None,
+        "vehicle_hold_mode_seen_after_cut_s": None if hold_v is None else round(hold_v - cut_v, 2),
+        "vehicle_time_cut_to_restore_s": None if restored_v is None else round(restored_v - cut_v, 2),
+        "gcs_declared_lost_after_cut_s": since("cut", "gcs_lost"),
+        "dropped_from_formation_after_cut_s": since("cut", "dropped"),
+        "rest_respaced_and_converged_after_lost_s": since("gcs_lost", "n_minus_1_converged"),
+        "rest_respaced_and_converged_after_cut_s": since("cut", "n_minus_1_converged"),
+        "rejoined_after_restore_s": None if rejoin_s is None else round(rejoin_s - t["restored"], 2),
+        "all_converged_again_after_restore_s": since("restored", "n_converged_again"),
+        "outcome": result.convergence_text(),
+        "completed": result.completed,
+        "success": result.success,
+        "times_lost": result.vehicles[lost_sysid].times_lost,
+        "rejoined": result.vehicles[lost_sysid].rejoined,
+        "min_separation_m": round(result.min_separation_m, 3),
+        "relay": stats,
+        "gcs_events": [f"{s:.2f} s {msg}" for s, _, msg in events if "lost" in msg or "rejoin" in msg
+                       or "setpoint control" in msg or msg.startswith("phase")][-20:],
+        "gcs_errors": list(result.errors),
+    })
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="only the cells " + ", ".join(
@@ -149,23 +379,45 @@ def main() -> None:
     parser.add_argument("--speedup", type=float, default=5.0)
     parser.add_argument("--mission", type=Path, default=ROOT / "missions" / "thesis_3quad.toml")
     parser.add_argument("--timeout", type=float, default=600.0, help="per cell, wall s")
+    parser.add_argument("--no-blackout", action="store_true",
+                        help="skip the timed 100 %% loss of one vehicle (failsafe timings)")
+    parser.add_argument("--blackout-only", action="store_true", help="only the timed 100 %% loss of one vehicle")
     args = parser.parse_args()
+    import os
+
+    load_start = [round(x, 2) for x in os.getloadavg()]
     if args.cells:
         cells = [tuple(float(x) for x in c.split("/")) for c in args.cells.split(",")]
     else:
         cells = QUICK if args.quick else [(loss, d) for loss in LOSSES for d in DELAYS_MS]
+    if args.blackout_only:
+        cells = []
     out = []
+    blackout = None
+    if not args.no_blackout:
+        try:
+            blackout = one_vehicle_blackout(args.mission, speedup=min(args.speedup, 4.0))
+        except Exception as exc:  # noqa: BLE001 - a benchmark reports what went wrong and goes on
+            blackout = {"error": f"{type(exc).__name__}: {exc}"}
+        print(json.dumps(blackout), file=sys.stderr, flush=True)
     for loss, delay_ms in cells:
         try:
             cell = fly_through_relays(args.mission, loss, delay_ms, speedup=args.speedup, timeout_s=args.timeout)
         except subprocess.TimeoutExpired:
             cell = {"loss": loss, "delay_ms": delay_ms, "outcome": f"timeout after {args.timeout:.0f} s"}
         output = cell.pop("output", "")
-        cell["gcs_notes"] = [ln.strip() for ln in output.splitlines()
+        lines = output.splitlines()
+        cell["gcs_notes"] = [ln.strip() for ln in lines
                              if "lost" in ln or "error" in ln.lower() or "hold" in ln.lower()][-10:]
+        # the summary's follow-up lines: why a mission did not complete, who was lost at the end
+        summary_at = next((i for i, ln in enumerate(lines) if ln.startswith("mission ")), len(lines))
+        cell["gcs_errors"] = [ln.strip() for ln in lines[summary_at + 1:] if ln.startswith("  ")][:10]
         out.append(cell)
         print(json.dumps(cell), file=sys.stderr, flush=True)  # progress: one line per cell
-    print(json.dumps({"mission": str(args.mission.name), "speedup": args.speedup, "cells": out}, indent=2))
+    print(json.dumps({"mission": str(args.mission.name), "speedup": args.speedup,
+                      "load_average_1_5_15_start": load_start,
+                      "load_average_1_5_15_end": [round(x, 2) for x in os.getloadavg()],
+                      "cpus": os.cpu_count(), "one_vehicle_blackout": blackout, "cells": out}, indent=2))
 
 
 if __name__ == "__main__":

@@ -29,7 +29,10 @@ from gcs.mission import load_mission
 from bench.faults import relay_stats, start_relay
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEEDUP = 4.0  # the ground station, three relays and three simulators on a loaded 2-core machine
+SPEEDUP = 3.0  # the ground station, three relays and three simulators on a loaded 2-core machine
+# Waits are bounded in mission (simulated) time, with wall caps far above what a starved machine
+# needs: a CPU-starved run is slower, not wrong (the mission clock follows the vehicles).
+WALL_CAP_S = 300.0
 LOST_SYSID = 2
 COM_OF_LOSS_T_S = 1.0  # vehicle-sim's PX4 default (vehicle_sim/autopilots/px4.py)
 PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_LOITER = 4, 3
@@ -56,7 +59,7 @@ async def _scenario(mission, tmp_path: Path, record: dict):
                  "--estimator-delay", "2"],
                 stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"vehicle{v.sysid}.err", "w"),
                 start_new_session=True))
-        for _ in range(600):  # bounded: 60 s wall for the simulators to start (slow on a loaded machine)
+        for _ in range(1200):  # bounded: 120 s wall for the simulators to start (slow on a loaded machine)
             if all(sum(link.rx_count.values()) > 0 for link in links):
                 break
             await asyncio.sleep(0.1)
@@ -81,9 +84,17 @@ async def _scenario(mission, tmp_path: Path, record: dict):
             if msg.name == "HEARTBEAT" and record.get("restored_at_s") is not None and len(heartbeats_after) < 3:
                 heartbeats_after.append(msg["custom_mode"])
 
-        async def blackout():
-            while runner.phase is not Phase.FORMATION:
+        async def until(predicate, mission_s: float) -> bool:
+            """Poll until ``predicate()``, at most ``mission_s`` mission seconds (and WALL_CAP_S wall)."""
+            end_s, end_wall = clock.now_s() + mission_s, time.monotonic() + WALL_CAP_S
+            while not predicate():
+                if clock.now_s() > end_s or time.monotonic() > end_wall:
+                    return False
                 await asyncio.sleep(0.02)
+            return True
+
+        async def blackout():
+            await until(lambda: runner.phase is Phase.FORMATION, 300.0)
             member.vehicle.session.add_listener(on_message)
             await clock.sleep(8.0)  # mid-formation
             relays[index].send_signal(signal.SIGUSR1)  # blackout ON, both ways
@@ -91,18 +102,13 @@ async def _scenario(mission, tmp_path: Path, record: dict):
             record["blackout_wall"] = time.time()
             record["blackout_vehicle_boot_s"] = boot_s["last"]  # its clock at its last message to us
             # the session declares the vehicle lost; the runner drops it from the formation at its next poll
-            await asyncio.wait_for(member.vehicle.session.lost.wait(), 60.0)
+            await until(member.vehicle.session.lost.is_set, 60.0)
             record["lost_after_s"] = clock.now_s() - t_black_s
-            for _ in range(500):  # bounded: 10 s wall
-                if member.outcome.lost:
-                    break
-                await asyncio.sleep(0.02)
+            await until(lambda: member.outcome.lost, 30.0)
             record["lost_wall"] = time.time()
             record["n_active_after_loss"] = runner.coordinator.n_active
-            for _ in range(3000):  # the other two hold a converged n - 1 formation
-                if runner.phase is Phase.HOLD and runner.coordinator.n_active == 2:
-                    break
-                await asyncio.sleep(0.02)
+            # the other two hold a converged n - 1 formation (about 45 mission s on an idle machine)
+            await until(lambda: runner.phase is Phase.HOLD and runner.coordinator.n_active == 2, 240.0)
             others = [m.vehicle.state().pos_enu_m for m in runner.members if m.sysid != LOST_SYSID]
             record["n_minus_1_spacing_m"] = float(np.linalg.norm(others[0][:2] - others[1][:2]))
             record["n_minus_1_converged"] = runner.phase is Phase.HOLD
@@ -111,8 +117,8 @@ async def _scenario(mission, tmp_path: Path, record: dict):
 
         task = asyncio.create_task(blackout())
 
-        result = await asyncio.wait_for(runner.run(), 120.0)
-        await asyncio.wait_for(task, 5.0)
+        result = await asyncio.wait_for(runner.run(), 2 * WALL_CAP_S)
+        await asyncio.wait_for(task, 30.0)
         record["heartbeats_after"] = heartbeats_after
         record["messages"] = messages
         record["relay_stats"] = relay_stats(relays[index])
@@ -133,10 +139,12 @@ async def _scenario(mission, tmp_path: Path, record: dict):
 
 @pytest.mark.e2e
 @pytest.mark.slow
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(900)
 def test_blacked_out_vehicle_fails_safe_is_lost_the_rest_respace_and_it_rejoins(tmp_path):
     mission = load_mission(ROOT / "missions" / "thesis_3quad.toml")
-    mission = replace(mission, formation=replace(mission.formation, hold_time_s=8.0))
+    # the link returns when the n - 1 hold begins; 12 s of hold leave room for a second rejoin cycle
+    # when a starved ground station's stream was too thin for PX4 to accept OFFBOARD the first time
+    mission = replace(mission, formation=replace(mission.formation, hold_time_s=12.0))
     record: dict = {}
     result, runner = asyncio.run(_scenario(mission, tmp_path, record))
     texts = [t for t, _ in record["messages"]]
