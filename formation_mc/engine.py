@@ -209,6 +209,7 @@ def fly_batch(
     guards = [SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m,
                                           horizon_s=fm.separation_horizon_s)) for _ in range(S)]
     use_guard = fm.safety_distance_m > 0.0 and m >= 2
+    guard_fly = np.ones(S, bool)  # guards[s].action is FLY
 
     # Per seed.
     stage = np.full(S, Stage.FORMATION)
@@ -233,7 +234,8 @@ def fly_batch(
     cmd_limits = external_limits.copy()
     hold_pos = st.pos_enu_m.copy()
     land_t0 = np.full(n, np.nan)
-    smoother = BatchSmoother(st.pos_enu_m, batch.attitude_rad[:, 2])
+    smoother = BatchSmoother(st.pos_enu_m, batch.attitude_rad[:, 2], reference=batch.reference)
+    all_rows = np.arange(n)
     disarmed = np.zeros(n, bool)
     landed_zoh = np.ones(n, bool)
     home_z = st.pos_enu_m[:, 2].copy()
@@ -276,6 +278,7 @@ def fly_batch(
                 if g.action is GuardAction.FLY and not sep[s] < fm.safety_distance_m:
                     continue  # update() would change nothing (FLY and clear)
                 d = g.update(t, pos[s], vel[s], labels=list(mission.sysids))
+                guard_fly[s] = d.action is GuardAction.FLY
                 if d.changed and d.action is not GuardAction.FLY:
                     hold_pos[s * m:(s + 1) * m] = pos[s]
                 if d.action is GuardAction.LAND:
@@ -315,7 +318,7 @@ def fly_batch(
             start_alt[:] = pos[..., 2] if alt.start_m is None else alt.start_m
         fly = np.zeros(S, bool)
         if coord is not None:
-            fly = streaming & np.array([g.action is GuardAction.FLY for g in guards])
+            fly = streaming & guard_fly
             coord_t[streaming & ~fly] += period_s  # frozen while held: no catch-up burst on resume
             t_s = t - t0_formation
             horizontal_t = t_s - (0.0 if alt.overlap else alt.climb_time_s)
@@ -326,14 +329,20 @@ def fly_batch(
                 coord, _info = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due)
                 coord_t[due] += period_s
             z, zd, zdd = quintic_profile(t_s, start_alt, alt.target_m, alt.climb_time_s)  # SPEC §5 quintic climb
-            rows = seed_rows(fly)
-            cmd_pos[rows] = np.concatenate([coord.pos_xy_m, z[..., None]], axis=2).reshape(n, 3)[rows]
-            cmd_vel[rows] = np.concatenate([coord.vel_xy_mps, zd[..., None]], axis=2).reshape(n, 3)[rows]
-            cmd_acc[rows] = np.concatenate([coord.acc_xy_mps2, zdd[..., None]], axis=2).reshape(n, 3)[rows]
-        hold = seed_rows(streaming & ~fly)
-        cmd_pos[hold] = hold_pos[hold]
-        cmd_vel[hold] = 0.0
-        cmd_acc[hold] = 0.0
+            if fly.all():
+                fly_s = slice(None)
+            else:
+                fly_s = np.flatnonzero(fly)
+            for cmd, xy, zz in ((cmd_pos, coord.pos_xy_m, z), (cmd_vel, coord.vel_xy_mps, zd),
+                                (cmd_acc, coord.acc_xy_mps2, zdd)):
+                grid = cmd.reshape(S, m, 3)
+                grid[fly_s, :, :2] = xy[fly_s]
+                grid[fly_s, :, 2] = zz[fly_s]
+        if not (fly.all() or not streaming.any()):
+            hold = seed_rows(streaming & ~fly)
+            cmd_pos[hold] = hold_pos[hold]
+            cmd_vel[hold] = 0.0
+            cmd_acc[hold] = 0.0
         running = stage != Stage.DONE
         if m >= 2 and running.any():
             d = grouped_min_distance(pos)
@@ -359,21 +368,14 @@ def fly_batch(
             cmd_limits[down, 2] = speed[down]
         armed = batch.armed
         if armed.all():
-            rows = slice(None)
-            smoother.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, cmd_limits, yaw_rate_max,
-                          st.pos_enu_m, st.vel_enu_mps, on_ground, dt_pos)
+            rows = all_rows
         else:
             rows = np.flatnonzero(armed)
             off = np.flatnonzero(~armed)
             smoother.reset(off, st.pos_enu_m[off], batch.attitude_rad[off, 2])
-            if rows.size:
-                smoother.step(rows, cmd_pos[rows], cmd_vel[rows], cmd_acc[rows], cmd_yaw[rows], cmd_limits[rows],
-                              yaw_rate_max[rows], st.pos_enu_m[rows], st.vel_enu_mps[rows], on_ground[rows], dt_pos)
-        ref.pos_enu_m[:] = smoother.pos_enu_m
-        ref.vel_enu_mps[:] = smoother.vel_enu_mps
-        ref.acc_enu_mps2[:] = smoother.acc_enu_mps2
-        ref.yaw_enu_rad[:] = smoother.yaw_enu_rad
-        ref.yaw_rate_enu_radps[:] = smoother.yaw_rate_enu_radps
+        # Writes the batch's reference in place (the smoother's state is the batch's Reference arrays).
+        smoother.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, cmd_limits, yaw_rate_max,
+                      st.pos_enu_m, st.vel_enu_mps, on_ground, dt_pos)
 
     def landing_checks(t: float) -> None:
         """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""

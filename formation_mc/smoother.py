@@ -24,7 +24,10 @@ scalar method.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from vehicle_sim.node import (
     ACCEL_LIMIT_XY_MPS2,
@@ -37,24 +40,108 @@ from vehicle_sim.node import (
 _ACC_LIM = np.array([ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2])
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+@njit(cache=True)
+def _wrap1(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def _smooth_kernel(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits, yaw_rate_max, actual_pos, actual_vel,
+                   on_ground, dt, acc_lim, gain, yaw_gain, leash, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate):
+    """Per-vehicle loop of :meth:`BatchSmoother.step` (arrays indexed by the row numbers in ``rows``)."""
+    v_des = np.empty(3)
+    for r in rows:
+        for ax in range(3):
+            pg = math.isfinite(cmd_pos[r, ax])
+            vg = math.isfinite(cmd_vel[r, ax])
+            ff_vel = cmd_vel[r, ax] if vg else 0.0
+            if pg:
+                e = cmd_pos[r, ax] - ref_pos[r, ax]
+                ae = abs(e)
+                approach = math.copysign(min(gain * ae, math.sqrt(acc_lim[ax] * ae)), e) if ae > 0.0 else 0.0
+                v_des[ax] = ff_vel + approach
+            elif vg:
+                v_des[ax] = ff_vel
+            else:
+                v_des[ax] = 0.0
+        if on_ground[r]:
+            v_des[0] = 0.0
+            v_des[1] = 0.0
+            ref_pos[r, 0] = actual_pos[r, 0]
+            ref_pos[r, 1] = actual_pos[r, 1]
+            ref_vel[r, 0] = 0.0
+            ref_vel[r, 1] = 0.0
+        # Speed limits: horizontal norm; vertical (ENU up) in [-down, +up].
+        hn = math.hypot(v_des[0], v_des[1])
+        h_max = limits[r, 0]
+        if hn > h_max and h_max > 0.0:
+            v_des[0] *= h_max / hn
+            v_des[1] *= h_max / hn
+        v_des[2] = min(max(v_des[2], -limits[r, 2]), limits[r, 1])
+        # Acceleration limit on the reference velocity.
+        dv0 = v_des[0] - ref_vel[r, 0]
+        dv1 = v_des[1] - ref_vel[r, 1]
+        dv2 = v_des[2] - ref_vel[r, 2]
+        dvn = math.hypot(dv0, dv1)
+        cap = acc_lim[0] * dt
+        if dvn > cap:
+            dv0 *= cap / dvn
+            dv1 *= cap / dvn
+        capz = acc_lim[2] * dt
+        dv2 = min(max(dv2, -capz), capz)
+        dvs = (dv0, dv1, dv2)
+        for ax in range(3):
+            pg = math.isfinite(cmd_pos[r, ax])
+            vg = math.isfinite(cmd_vel[r, ax])
+            ag = math.isfinite(cmd_acc[r, ax])
+            p_old = ref_pos[r, ax]
+            vel = ref_vel[r, ax] + dvs[ax]
+            new_pos = p_old + vel * dt
+            if pg and not vg:  # never step past a position target given without a velocity
+                target = cmd_pos[r, ax]
+                if (target - p_old) * (target - new_pos) < 0.0:
+                    new_pos = target
+                    vel = 0.0
+            if not pg and vg:  # keep the integrated reference on a leash around the true position
+                new_pos = min(max(new_pos, actual_pos[r, ax] - leash), actual_pos[r, ax] + leash)
+            if not pg and not vg and ag:
+                new_pos = actual_pos[r, ax]
+                vel = actual_vel[r, ax]
+            ref_pos[r, ax] = new_pos
+            ref_vel[r, ax] = vel
+            ref_acc[r, ax] = cmd_acc[r, ax] if ag else dvs[ax] / dt
+        # Yaw (ENU; the node works in NED, the same law with the signs flipped).
+        yaw = ref_yaw[r]
+        e = _wrap1(cmd_yaw[r] - yaw) if math.isfinite(cmd_yaw[r]) else 0.0
+        rate = min(max(yaw_gain * e, -yaw_rate_max[r]), yaw_rate_max[r])
+        if abs(rate * dt) > abs(e):
+            rate = e / dt
+        ref_yaw[r] = _wrap1(yaw + rate * dt)
+        ref_yaw_rate[r] = rate
 
 
 class BatchSmoother:
     """Reference state of ``n`` vehicles (world ENU), advanced by :meth:`step`.
 
+    ``reference``: optional :class:`vehicle_sim.control.reference.Reference`
+    whose arrays to use as the state (then the controllers read it directly).
     Attributes (n, 3) ``pos_enu_m``, ``vel_enu_mps``, ``acc_enu_mps2`` and (n,)
     ``yaw_enu_rad``, ``yaw_rate_enu_radps``: the reference the controllers track.
     """
 
-    def __init__(self, pos_enu_m: np.ndarray, yaw_enu_rad: np.ndarray) -> None:
+    def __init__(self, pos_enu_m: np.ndarray, yaw_enu_rad: np.ndarray, reference=None) -> None:
         n = len(pos_enu_m)
-        self.pos_enu_m = np.array(pos_enu_m, dtype=float).reshape(n, 3)
-        self.vel_enu_mps = np.zeros((n, 3))
-        self.acc_enu_mps2 = np.zeros((n, 3))
-        self.yaw_enu_rad = np.broadcast_to(np.asarray(yaw_enu_rad, float), (n,)).copy()
-        self.yaw_rate_enu_radps = np.zeros(n)
+        if reference is None:
+            self.pos_enu_m = np.zeros((n, 3))
+            self.vel_enu_mps = np.zeros((n, 3))
+            self.acc_enu_mps2 = np.zeros((n, 3))
+            self.yaw_enu_rad = np.zeros(n)
+            self.yaw_rate_enu_radps = np.zeros(n)
+        else:
+            self.pos_enu_m, self.vel_enu_mps, self.acc_enu_mps2 = (
+                reference.pos_enu_m, reference.vel_enu_mps, reference.acc_enu_mps2)
+            self.yaw_enu_rad, self.yaw_rate_enu_radps = reference.yaw_enu_rad, reference.yaw_rate_enu_radps
+        self.reset(np.arange(n), np.asarray(pos_enu_m, float).reshape(n, 3), yaw_enu_rad)
 
     def reset(self, rows: np.ndarray, pos_enu_m: np.ndarray, yaw_enu_rad: np.ndarray) -> None:
         """Reference of ``rows`` at rest at ``pos_enu_m`` (what a disarmed vehicle-sim vehicle holds)."""
@@ -67,69 +154,17 @@ class BatchSmoother:
     def step(self, rows: np.ndarray, cmd_pos: np.ndarray, cmd_vel: np.ndarray, cmd_acc: np.ndarray,
              cmd_yaw: np.ndarray, limits: np.ndarray, yaw_rate_max_radps: np.ndarray,
              actual_pos: np.ndarray, actual_vel: np.ndarray, on_ground: np.ndarray, dt_s: float) -> None:
-        """Advance the reference of ``rows`` (bool (n,) or index array) by one position step.
+        """Advance the reference of vehicles ``rows`` (int array) by one position step.
 
-        ``cmd_*`` (k, 3) for those rows, NaN = axis not commanded; ``cmd_yaw`` (k,), NaN = hold.
-        ``limits`` (k, 3): horizontal speed, up speed, down speed (m/s, >= 0).
-        ``yaw_rate_max_radps`` (k,). ``actual_*`` (k, 3) true state; ``on_ground`` (k,) bool.
+        Every other argument is indexed by vehicle (n rows): ``cmd_*`` (n, 3),
+        NaN = axis not commanded; ``cmd_yaw`` (n,), NaN = hold; ``limits`` (n, 3):
+        horizontal speed, up speed, down speed (m/s, >= 0); ``yaw_rate_max_radps``
+        (n,); ``actual_*`` (n, 3) true state; ``on_ground`` (n,) bool.
         """
-        p_ref = self.pos_enu_m[rows]
-        v_ref = self.vel_enu_mps[rows]
-        pos_given = np.isfinite(cmd_pos)
-        vel_given = np.isfinite(cmd_vel)
-        acc_given = np.isfinite(cmd_acc)
-        ff_vel = np.where(vel_given, cmd_vel, 0.0)
-        ff_acc = np.where(acc_given, cmd_acc, 0.0)
-        err = np.where(pos_given, cmd_pos - p_ref, 0.0)
-        abs_err = np.abs(err)
-        approach = np.sign(err) * np.minimum(SMOOTHER_GAIN_PER_S * abs_err, np.sqrt(_ACC_LIM * abs_err))
-        vel_only = ~pos_given & vel_given
-        acc_only = ~pos_given & ~vel_given & acc_given
-        v_des = np.where(pos_given, ff_vel + approach, np.where(vel_only, ff_vel, 0.0))
-        if on_ground.any():
-            g = on_ground
-            v_des[g, :2] = 0.0
-            p_ref[g, :2] = actual_pos[g, :2]
-            v_ref[g, :2] = 0.0
-        # Speed limits: horizontal norm; vertical (ENU up) in [-down, +up].
-        hn = np.hypot(v_des[:, 0], v_des[:, 1])
-        h_max = limits[:, 0]
-        over = (hn > h_max) & (h_max > 0.0)
-        v_des[over, :2] *= (h_max[over] / hn[over])[:, None]
-        v_des[:, 2] = np.clip(v_des[:, 2], -limits[:, 2], limits[:, 1])
-        # Acceleration limit on the reference velocity.
-        dv = v_des - v_ref
-        dvn = np.hypot(dv[:, 0], dv[:, 1])
-        cap = ACCEL_LIMIT_XY_MPS2 * dt_s
-        big = dvn > cap
-        dv[big, :2] *= (cap / dvn[big])[:, None]
-        dv[:, 2] = np.clip(dv[:, 2], -ACCEL_LIMIT_Z_MPS2 * dt_s, ACCEL_LIMIT_Z_MPS2 * dt_s)
-        vel = v_ref + dv
-        new_pos = p_ref + vel * dt_s
-        acc = np.where(acc_given, ff_acc, dv / dt_s)
-        # Never step past a position target given without a velocity.
-        pos_only = pos_given & ~vel_given
-        if pos_only.any():
-            target = np.where(pos_only, cmd_pos, 0.0)
-            past = pos_only & ((target - p_ref) * (target - new_pos) < 0.0)
-            new_pos = np.where(past, target, new_pos)
-            vel = np.where(past, 0.0, vel)
-        if vel_only.any():  # keep the integrated reference on a leash around the true position
-            leashed = np.clip(new_pos, actual_pos - VELOCITY_LEASH_M, actual_pos + VELOCITY_LEASH_M)
-            new_pos = np.where(vel_only, leashed, new_pos)
-        if acc_only.any():
-            new_pos = np.where(acc_only, actual_pos, new_pos)
-            vel = np.where(acc_only, actual_vel, vel)
-        self.pos_enu_m[rows] = new_pos
-        self.vel_enu_mps[rows] = vel
-        self.acc_enu_mps2[rows] = acc
-        # Yaw (ENU; the node works in NED, the same law with the signs flipped).
-        yaw = self.yaw_enu_rad[rows]
-        e = _wrap(np.where(np.isfinite(cmd_yaw), cmd_yaw, yaw) - yaw)
-        rate = np.clip(YAW_GAIN_PER_S * e, -yaw_rate_max_radps, yaw_rate_max_radps)
-        rate = np.where(np.abs(rate * dt_s) > np.abs(e), e / dt_s, rate)
-        self.yaw_enu_rad[rows] = _wrap(yaw + rate * dt_s)
-        self.yaw_rate_enu_radps[rows] = rate
+        _smooth_kernel(np.asarray(rows, dtype=np.int64), cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits,
+                       yaw_rate_max_radps, actual_pos, actual_vel, on_ground, float(dt_s), _ACC_LIM,
+                       SMOOTHER_GAIN_PER_S, YAW_GAIN_PER_S, VELOCITY_LEASH_M, self.pos_enu_m, self.vel_enu_mps,
+                       self.acc_enu_mps2, self.yaw_enu_rad, self.yaw_rate_enu_radps)
 
 
 __all__ = ["BatchSmoother"]

@@ -51,7 +51,7 @@ def test_batch_smoother_matches_vehicle_node(case):
         else:
             pos, vel, acc, yaw = np.array([2.0, 1.0, -3.0]), np.full(3, np.nan), np.full(3, np.nan), -0.4
         node._smooth(SetpointTarget(pos, vel, acc, yaw), lim, dt)
-        sm.step(slice(None), _enu_of_ned(pos)[None], _enu_of_ned(vel)[None], _enu_of_ned(acc)[None],
+        sm.step(np.array([0]), _enu_of_ned(pos)[None], _enu_of_ned(vel)[None], _enu_of_ned(acc)[None],
                 np.array([math.pi / 2 - yaw if np.isfinite(yaw) else np.nan]),
                 np.array([[lim[0], lim[1], lim[2]]]), np.array([limits.yaw_rate_radps]),
                 batch.state.pos_enu_m.copy(), batch.state.vel_enu_mps.copy(), np.array([False]), dt)
