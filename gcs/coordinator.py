@@ -32,15 +32,23 @@ world ENU metres (x east, y north), velocities ``(n, 2)`` m/s, accelerations
 from the horizontal law; whether climb and formation overlap is the
 mission's choice (step the coordinator during the climb, or hold it).
 
-Known properties of the SPEC §5 law, measured here (see the tests):
+Known properties of the SPEC §5 law, measured here (see the tests and
+docs/coordinator.md):
 
 * with the default two-nearest-neighbour bonds, n >= 5 masses from random
   starts often settle in a stable *arc with a gap* (the end masses bond to
-  the same side) instead of the uniform circle; ``NeighbourRule.ANGULAR``
-  (a ring about T, not in the thesis) avoids that in most cases;
+  the same side) instead of the uniform circle;
 * the law has no separation guarantee: far from T it pulls neighbours to
   ``d_coord`` = 1 m, and with the acceleration limit the masses overshoot;
   from random starts >= 2 m apart the closest approach measured was ~0.4 m.
+
+For arbitrary starts the coordinator offers (neither is in the thesis):
+``NeighbourRule.ANGULAR`` (bonds to the previous and next mass in bearing
+about T, a ring whatever the positions) and a short-range repulsion with a
+closing-speed brake (``d_repel_m > 0``, :func:`repulsion_force`). Together
+the uniform circle is the only zero-energy state and is locally asymptotically
+stable (docs/coordinator.md gives the argument); global convergence and the
+0.5 m safety distance are measured (bench/coordinator_random_starts.py).
 """
 
 from __future__ import annotations
@@ -65,6 +73,7 @@ __all__ = [
     "StepResult",
     "TargetDamper",
     "angular_neighbours",
+    "close_pairs",
     "coordinator_step",
     "d_near_m",
     "formation_metrics",
@@ -72,6 +81,7 @@ __all__ = [
     "is_converged",
     "nearest_neighbours",
     "quintic_profile",
+    "repulsion_force",
     "spring_law",
     "uniform_circle_xy_m",
 ]
@@ -80,6 +90,17 @@ __all__ = [
 #: (scipy.spatial.cKDTree); at or below it a vectorised brute force over the
 #: (n, n) distance matrix is faster.
 KDTREE_MIN_N = 48
+
+#: Relative deceleration a closing pair is assumed to have for braking, as a
+#: fraction of ``a_max_mps2`` (each mass can brake at a_max, 2 a_max together;
+#: the rest is margin for the jerk limit and for the springs' own demands).
+#: 1/3 and REPEL_STOP_FRACTION 0.75 were chosen on the random-start sweep of
+#: bench/coordinator_random_starts.py (1/2 and 0.5 came as close as 0.47 m).
+REPEL_BRAKE_DECEL_FRACTION = 1.0 / 3.0
+
+#: Where a closing pair's braking curve ends (its closing speed must be zero
+#: there), as a fraction of ``d_repel_m``.
+REPEL_STOP_FRACTION = 0.75
 
 #: Distances below this are treated as coincident points (unit vector undefined).
 _EPS_DIST_M = 1e-9
@@ -153,7 +174,17 @@ class CoordinatorParams:
     """Target-damper form; FULL (SPEC default) or RADIAL (thesis form, sign fixed)."""
     neighbour_rule: NeighbourRule = NeighbourRule.NEAREST
     """How the two bonded neighbours are chosen; NEAREST (SPEC default) or ANGULAR."""
-    """Target-damper form; FULL (SPEC default) or RADIAL (thesis form, sign fixed)."""
+    d_repel_m: float = 0.0
+    """Radius of the repulsion zone between any two active masses, m (>= 0; 0 turns
+    it off, the SPEC §5 law). Not in the thesis: inside the zone each pair is pushed
+    apart by ``k_repel (d_repel - d_ij)`` plus ``c_repel`` times its closing speed
+    (see :func:`spring_law`). Keep it ``<= d_near`` for the largest formation flown,
+    so the uniform circle stays an equilibrium (the mission file checks this)."""
+    k_repel: float = 40.0
+    """Repulsion spring coefficient, N/m (>= 0); only acts inside ``d_repel_m``."""
+    c_repel: float = 20.0
+    """Repulsion damper on the closing speed of a pair inside ``d_repel_m``, N s/m (>= 0);
+    a separating pair is not held back."""
     v_max_mps: float = 2.0
     """Speed limit of each virtual mass (horizontal norm), m/s (> 0). SPEC §5."""
     a_max_mps2: float = 3.0
@@ -182,7 +213,8 @@ class CoordinatorParams:
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first field whose value is out of range."""
         positive = ("m_v", "d_coord", "k_targ", "d_targ", "alpha", "v_max_mps", "a_max_mps2", "j_max_mps3")
-        non_negative = ("c_coord", "c_targ", "k_far", "k_near", "gamma", "accel_time_constant_s")
+        non_negative = ("c_coord", "c_targ", "k_far", "k_near", "gamma", "accel_time_constant_s",
+                        "d_repel_m", "k_repel", "c_repel")
         for f in fields(self):
             name = f.name
             value = getattr(self, name)
@@ -290,6 +322,95 @@ def angular_neighbours(pos_xy_m: np.ndarray, active: np.ndarray, target_xy_m) ->
     return out
 
 
+def close_pairs(pos_xy_m: np.ndarray, active: np.ndarray, radius_m: float) -> np.ndarray:
+    """(m, 2) index pairs ``(i, j)``, ``i < j``, of active masses closer than ``radius_m``.
+
+    Brute force up to :data:`KDTREE_MIN_N` active masses, ``cKDTree.query_pairs`` above.
+    """
+    pos = np.asarray(pos_xy_m, float)
+    idx_active = np.flatnonzero(np.asarray(active, bool))
+    if idx_active.size < 2 or not radius_m > 0:
+        return np.empty((0, 2), dtype=np.intp)
+    p = pos[idx_active]
+    if idx_active.size <= KDTREE_MIN_N:
+        iu = np.triu_indices(idx_active.size, 1)
+        d = np.hypot(p[iu[1], 0] - p[iu[0], 0], p[iu[1], 1] - p[iu[0], 1])
+        keep = d < radius_m
+        local = np.column_stack([iu[0][keep], iu[1][keep]])
+    else:
+        local = cKDTree(p).query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
+        local = np.sort(local, axis=1)
+        d = np.hypot(*(p[local[:, 1]] - p[local[:, 0]]).T)
+        local = local[d < radius_m]
+    return idx_active[local].astype(np.intp).reshape(-1, 2)
+
+
+def repulsion_watch_radius_m(params: CoordinatorParams) -> float:
+    """Distance within which a pair's closing speed is governed, m: the zone plus the
+    distance two masses closing at ``2 v_max`` need to stop at ``2 a_max``."""
+    p = params
+    a_brake = REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2
+    return p.d_repel_m + (2.0 * p.v_max_mps) ** 2 / (2.0 * a_brake) if p.d_repel_m > 0 else 0.0
+
+
+def repulsion_force(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, active: np.ndarray,
+                    params: CoordinatorParams, acc_xy_mps2: np.ndarray | None = None) -> np.ndarray:
+    """Short-range repulsion between every pair of active masses, (n, 2) N (not in the thesis).
+
+    For a pair with ``n_ij`` from i to j, distance ``d_ij`` and closing speed
+    ``w = -(Xdot_j - Xdot_i) . n_ij``:
+    ``F_i = -[k_repel max(d_repel - d_ij, 0) + c_repel max(w_eff - v_allow(d_ij), 0)] n_ij``
+    and ``F_j = -F_i``:
+
+    * a spring that only pushes, inside ``d_repel_m``: the gradient of
+      ``k_repel/2 max(d_repel - d_ij, 0)^2``;
+    * a brake on pairs closing faster than the braking curve
+      ``v_allow = sqrt(2 a_b max(d_ij - REPEL_STOP_FRACTION d_repel, 0))``,
+      ``a_b = REPEL_BRAKE_DECEL_FRACTION a_max``, within
+      :func:`repulsion_watch_radius_m`. ``w_eff`` is ``w`` plus, given the
+      accelerations ``acc_xy_mps2``, the closing acceleration times
+      ``a_max / j_max`` (what the jerk limit lets happen before braking bites);
+      it is 0 unless the pair is closing (``w > 0``), so the brake only ever
+      opposes closing and does negative work.
+
+    Both vanish on the uniform circle at rest when ``d_repel_m <= d_near``.
+    Coincident masses separate along +x (the higher index) / -x.
+    """
+    p = params
+    pos = np.asarray(pos_xy_m, float)
+    vel = np.asarray(vel_xy_mps, float)
+    force = np.zeros_like(pos)
+    if not (p.d_repel_m > 0.0 and (p.k_repel > 0.0 or p.c_repel > 0.0)):
+        return force
+    d_watch = repulsion_watch_radius_m(p)
+    pairs = close_pairs(pos, active, d_watch)
+    if pairs.size == 0:
+        return force
+    i, j = pairs[:, 0], pairs[:, 1]
+    d_vec = pos[j] - pos[i]
+    dist = np.hypot(d_vec[:, 0], d_vec[:, 1])
+    safe = dist > _EPS_DIST_M
+    n_ij = np.where(safe[:, None], d_vec / np.where(safe, dist, 1.0)[:, None], np.array([1.0, 0.0]))
+    closing_mps = np.maximum(0.0, -np.einsum("ij,ij->i", vel[j] - vel[i], n_ij))
+    if acc_xy_mps2 is not None:
+        # The jerk limit needs a_max / j_max to swing an acceleration round:
+        # govern the closing speed the pair will have by then (only while it is
+        # closing, so the brake never pushes a separating pair: it stays dissipative).
+        acc = np.asarray(acc_xy_mps2, float)
+        closing_acc = -np.einsum("ij,ij->i", acc[j] - acc[i], n_ij)
+        closing_mps = np.where(closing_mps > 0.0,
+                               closing_mps + np.maximum(closing_acc, 0.0) * (p.a_max_mps2 / p.j_max_mps3), 0.0)
+    # Braking curve: the closing speed from which the pair can still stop, with a
+    # relative deceleration a_b, before REPEL_STOP_FRACTION of the zone.
+    a_brake = REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2
+    v_allow_mps = np.sqrt(2.0 * a_brake * np.maximum(dist - REPEL_STOP_FRACTION * p.d_repel_m, 0.0))
+    mag = p.k_repel * np.maximum(p.d_repel_m - dist, 0.0) + p.c_repel * np.maximum(closing_mps - v_allow_mps, 0.0)
+    f_i = -mag[:, None] * n_ij
+    np.add.at(force, i, f_i)
+    np.add.at(force, j, -f_i)
+    return force
+
+
 # ---------------------------------------------------------------------------
 # Spring law
 
@@ -315,6 +436,9 @@ class StageInfo:
     """(n, 2) indices of the two bonded active neighbours (per ``neighbour_rule``), -1 for none."""
     d_near_m: float
     """Circle chord for the current number of active vehicles, m (eq. 4.4)."""
+    acc_repel_xy_mps2: np.ndarray | None = None
+    """(n, 2) part of the coordination acceleration that is repulsion, m/s^2
+    (:func:`repulsion_force` / m_v; zeros when it is off)."""
 
 
 def _unit(vec: np.ndarray, dist: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -331,13 +455,15 @@ def spring_law(
     params: CoordinatorParams,
     target_xy_m,
     target_vel_xy_mps=(0.0, 0.0),
+    acc_xy_mps2: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, StageInfo]:
     """Unlimited acceleration asked by the spring/damper law and stage info.
 
     SPEC §5 (thesis eqs. 4.1-4.5 with SPEC's corrections):
     ``m_v Xddot_i = F_coord_i + F_targ_i``. Returns ``(F_coord / m_v,
     F_targ / m_v, info)``, each acceleration (n, 2) m/s^2; the law's
-    acceleration is their sum. Inactive masses get zero.
+    acceleration is their sum. Inactive masses get zero. ``F_coord`` includes
+    the optional short-range repulsion (:func:`repulsion_force`, off by default).
     Coincident points (distance < 1e-9 m) use a fixed unit vector: towards
     +x for a higher-index neighbour and -x for a lower one (so they separate),
     and +x towards the target.
@@ -388,6 +514,8 @@ def spring_law(
     rel_v = np.einsum("isk,isk->is", vel[j] - vel[:, None, :], n_ij)  # (Xdot_j - Xdot_i) . n_ij
     mag = k_coord[:, None] * (dist - d_c[:, None]) + p.c_coord * rel_v
     f_c = np.einsum("is,isk->ik", np.where(has, mag, 0.0), n_ij)
+    f_rep = repulsion_force(pos, vel, active, p, acc_xy_mps2)
+    f_c += f_rep
 
     acc_coord = f_c / p.m_v
     acc_targ = f_t / p.m_v
@@ -404,6 +532,7 @@ def spring_law(
         d_target_m=d_t + nan,
         neighbours=nbrs,
         d_near_m=d_near,
+        acc_repel_xy_mps2=np.where(active[:, None], f_rep / p.m_v, 0.0),
     )
     return acc_coord, acc_targ, info
 
@@ -419,11 +548,37 @@ def _clip_norm(vec: np.ndarray, limit: float) -> np.ndarray:
     return vec * scale[:, None]
 
 
+def _prioritised_sum(first: np.ndarray, second: np.ndarray, limit: float) -> np.ndarray:
+    """``first + lam second`` with the largest ``lam`` in [0, 1] keeping the norm
+    ``<= limit`` (rows; ``|first| <= limit`` assumed): ``second`` only gets the
+    room ``first`` leaves."""
+    total = first + second
+    over = np.hypot(total[:, 0], total[:, 1]) > limit
+    if not np.any(over):
+        return total
+    f, g = first[over], second[over]
+    # |f + lam g|^2 = limit^2: lam = (-f.g + sqrt((f.g)^2 - |g|^2 (|f|^2 - limit^2))) / |g|^2
+    fg = np.einsum("ij,ij->i", f, g)
+    gg = np.einsum("ij,ij->i", g, g)
+    ff = np.einsum("ij,ij->i", f, f)
+    disc = np.maximum(fg * fg - gg * (ff - limit * limit), 0.0)
+    lam = np.clip((-fg + np.sqrt(disc)) / np.where(gg > 0, gg, 1.0), 0.0, 1.0)
+    out = total.copy()
+    out[over] = f + lam[:, None] * g
+    return out
+
+
 def _limit_acceleration(
-    acc_coord: np.ndarray, acc_targ: np.ndarray, vel: np.ndarray, params: CoordinatorParams, dt_s: float
+    acc_coord: np.ndarray, acc_targ: np.ndarray, vel: np.ndarray, params: CoordinatorParams, dt_s: float,
+    acc_repel: np.ndarray | None = None,
 ) -> np.ndarray:
     """Acceleration command: the law's acceleration scaled to norm ``<= a_max``,
     then a smooth speed governor.
+
+    With ``acc_repel`` (the repulsion part of ``acc_coord``) the repulsion has
+    priority: it is clipped to ``a_max`` on its own and the rest of the law gets
+    only the room it leaves (:func:`_prioritised_sum`), so a pair about to
+    collide is never out-voted by the springs pulling it together.
 
     The governor limits the component along the velocity to
     ``min(sqrt(2 j_g m), m / tau_v)`` with ``m = v_cruise - |v|``,
@@ -435,7 +590,10 @@ def _limit_acceleration(
     (otherwise it would fly straight at ``v_max``, unable to swerve).
     """
     p = params
-    a_cmd = _clip_norm(acc_coord + acc_targ, p.a_max_mps2)
+    if acc_repel is None:
+        a_cmd = _clip_norm(acc_coord + acc_targ, p.a_max_mps2)
+    else:
+        a_cmd = _prioritised_sum(_clip_norm(acc_repel, p.a_max_mps2), acc_coord - acc_repel + acc_targ, p.a_max_mps2)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     moving = speed > 1e-9
     v_hat = np.where(moving[:, None], vel / np.where(moving, speed, 1.0)[:, None], 0.0)
@@ -573,10 +731,11 @@ def coordinator_step(
         raise ValueError(f"dt_s: must be a finite number > 0, got {dt_s!r}")
     p = params
     acc_coord, acc_targ, info = spring_law(
-        state.pos_xy_m, state.vel_xy_mps, state.active, p, target_xy_m, target_vel_xy_mps
+        state.pos_xy_m, state.vel_xy_mps, state.active, p, target_xy_m, target_vel_xy_mps, state.acc_xy_mps2
     )
     acc_law = acc_coord + acc_targ
-    a_cmd = _limit_acceleration(acc_coord, acc_targ, state.vel_xy_mps, p, dt_s)
+    a_cmd = _limit_acceleration(acc_coord, acc_targ, state.vel_xy_mps, p, dt_s,
+                                acc_repel=info.acc_repel_xy_mps2 if p.d_repel_m > 0 else None)
     tau = max(p.accel_time_constant_s, dt_s)
     jerk = _clip_norm((a_cmd - state.acc_xy_mps2) / tau, p.j_max_mps3)
     jerk = _speed_safety_filter(state.vel_xy_mps, state.acc_xy_mps2, jerk, p, dt_s)

@@ -717,6 +717,11 @@ def _check_mission(m: Mission, labels: list[str], ctx: _Context) -> None:
                  f"{m.d_near_m():.3g} m apart, closer than formation.safety_distance_m = {_fmt(safety)} m "
                  f"(too many vehicles for this circle: increase d_targ, remove vehicles or lower the "
                  f"safety distance)")
+    if n > 1 and c.d_repel_m > m.d_near_m():
+        ctx.fail("coordinator.d_repel_m",
+                 f"{_fmt(c.d_repel_m)} m is wider than the {m.d_near_m():.3g} m that {n} vehicles end up apart on "
+                 f"the circle of radius d_targ = {_fmt(c.d_targ)} m, so the repulsion would keep them off the "
+                 f"uniform circle (lower d_repel_m or increase d_targ)")
     if n > 1 and c.d_coord < safety:
         ctx.fail("coordinator.d_coord", f"{_fmt(c.d_coord)} m is closer than formation.safety_distance_m "
                                         f"= {_fmt(safety)} m")

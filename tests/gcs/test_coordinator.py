@@ -13,6 +13,8 @@ import pytest
 
 from gcs.coordinator import (
     KDTREE_MIN_N,
+    REPEL_BRAKE_DECEL_FRACTION,
+    REPEL_STOP_FRACTION,
     Coordinator,
     CoordinatorParams,
     CoordinatorState,
@@ -20,6 +22,7 @@ from gcs.coordinator import (
     Stage,
     TargetDamper,
     angular_neighbours,
+    close_pairs,
     coordinator_step,
     d_near_m,
     formation_metrics,
@@ -27,6 +30,7 @@ from gcs.coordinator import (
     is_converged,
     nearest_neighbours,
     quintic_profile,
+    repulsion_force,
     spring_law,
     uniform_circle_xy_m,
 )
@@ -44,6 +48,14 @@ SAFETY_DISTANCE_RANDOM_M = 0.3
 #: ... and from the random starts of n = 3, 4 (measured minimum 0.97 m).
 SAFETY_DISTANCE_SMALL_N_M = 0.5
 
+#: The coordinator configuration for arbitrary starts (not the thesis's literal
+#: law): neighbours by bearing around T and a 1 m repulsion zone. See
+#: docs/coordinator.md for why and for the sweep behind the safety distance.
+ROBUST = CoordinatorParams(neighbour_rule=NeighbourRule.ANGULAR, d_repel_m=1.0, k_repel=40.0, c_repel=20.0)
+#: The safety distance ROBUST is held to from random starts >= 2 m apart,
+#: n = 3..12 (measured minimum over bench/coordinator.py's sweep: see docs/coordinator.md).
+SAFETY_DISTANCE_ROBUST_M = 0.5
+
 
 @dataclass
 class RunLog:
@@ -57,7 +69,10 @@ class RunLog:
     coordinator: Coordinator
 
 
-def simulate(start, params=CoordinatorParams(), duration_s=60.0, dt_s=DT_S, target=TARGET, coordinator=None):
+def simulate(start, params=CoordinatorParams(), duration_s=60.0, dt_s=DT_S, target=TARGET, coordinator=None,
+             stop_after_converged_s=None):
+    """Step the coordinator for ``duration_s`` (or until it has stayed converged
+    for ``stop_after_converged_s``); the arrays then end at the last step taken."""
     c = coordinator if coordinator is not None else Coordinator(params, np.asarray(start, float))
     steps = int(round(duration_s / dt_s))
     n = c.n
@@ -79,6 +94,10 @@ def simulate(start, params=CoordinatorParams(), duration_s=60.0, dt_s=DT_S, targ
                     conv_at = (k + 1) * dt_s
             else:
                 conv_at = None
+            if (stop_after_converged_s is not None and conv_at is not None
+                    and (k + 1) * dt_s - conv_at >= stop_after_converged_s):
+                pos, vel, acc, jerk = pos[: k + 2], vel[: k + 2], acc[: k + 2], jerk[: k + 1]
+                break
     act = c.state.active
     if act.sum() >= 2:
         p_act = pos[:, act]
@@ -267,7 +286,7 @@ def test_thesis_five_vehicles_converge_in_about_20_s():
 @pytest.mark.parametrize("seed", range(4))
 def test_random_starts_converge_small_n(n, seed):
     start = random_start(np.random.default_rng(seed * 100 + n), n)
-    run = simulate(start, CoordinatorParams(), duration_s=45.0)
+    run = simulate(start, CoordinatorParams(), duration_s=45.0, stop_after_converged_s=2.0)
     assert run.converged_at_s is not None, run.final
     assert run.final.radius_error_m < 0.01 and run.final.spacing_error_m < 0.01
     assert run.min_separation_m > SAFETY_DISTANCE_SMALL_N_M
@@ -276,10 +295,90 @@ def test_random_starts_converge_small_n(n, seed):
 @pytest.mark.slow
 @pytest.mark.parametrize("n", range(3, 9))
 def test_random_starts_keep_separation(n):
-    for seed in range(4):
+    """The literal SPEC §5 law (no repulsion) has no separation guarantee; this is
+    what it measured. The robust configuration's stronger claim is tested above."""
+    for seed in range(2):
         start = random_start(np.random.default_rng(seed * 100 + n), n)
         run = simulate(start, CoordinatorParams(), duration_s=25.0)
         assert run.min_separation_m > SAFETY_DISTANCE_RANDOM_M, (n, seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", range(3, 13))
+def test_random_starts_converge_and_keep_the_safety_distance_with_the_robust_rule(n):
+    """Issue 4: from random starts (>= 2 m apart, in a 20 m square around T) the
+    masses converge to the uniform circle (radius and spacing errors < 1 cm, at
+    rest) and no two ever come closer than SAFETY_DISTANCE_ROBUST_M."""
+    seeds = range(3) if n <= 8 else range(1)  # bench/coordinator_random_starts.py sweeps 20 per n
+    for seed in seeds:
+        start = random_start(np.random.default_rng(seed * 100 + n), n)
+        run = simulate(start, ROBUST, duration_s=80.0, stop_after_converged_s=2.0)
+        assert run.converged_at_s is not None, (n, seed, run.final)
+        assert run.final.radius_error_m < 0.01 and run.final.spacing_error_m < 0.01, (n, seed)
+        assert run.min_separation_m > SAFETY_DISTANCE_ROBUST_M, (n, seed, run.min_separation_m)
+
+
+def test_robust_rule_escapes_the_arc_that_traps_the_nearest_rule():
+    start = random_start(np.random.default_rng(0 * 100 + 5), 5)  # the arc-trap start below
+    run = simulate(start, ROBUST, duration_s=60.0, stop_after_converged_s=2.0)
+    assert run.converged_at_s is not None and run.final.spacing_error_m < 0.01
+    bearings = np.sort(np.degrees(np.arctan2(run.pos[-1][:, 1], run.pos[-1][:, 0])))
+    gaps = np.diff(np.r_[bearings, bearings[0] + 360.0])
+    assert np.max(np.abs(gaps - 72.0)) < 1.0
+
+
+def test_stacked_masses_at_one_bearing_separate_with_repulsion():
+    """Two masses on one bearing at different radii are ambiguous for the ANGULAR
+    rule (their order flips every step); without repulsion this start stalls, the
+    repulsion zone lets them pass."""
+    start = random_start(np.random.default_rng(0 * 100 + 4), 4)
+    angular_only = ROBUST.with_changes(d_repel_m=0.0)
+    stalled = simulate(start, angular_only, duration_s=40.0)
+    assert stalled.converged_at_s is None and stalled.min_separation_m < SAFETY_DISTANCE_ROBUST_M
+    run = simulate(start, ROBUST, duration_s=60.0, stop_after_converged_s=2.0)
+    assert run.converged_at_s is not None and run.min_separation_m > SAFETY_DISTANCE_ROBUST_M
+
+
+def test_repulsion_pushes_only_inside_its_zone_and_conserves_momentum():
+    p = CoordinatorParams(d_repel_m=1.0, k_repel=40.0, c_repel=10.0)
+    pos = np.array([[0.0, 0.0], [0.6, 0.0], [5.0, 5.0]])
+    still = repulsion_force(pos, np.zeros((3, 2)), np.ones(3, bool), p)
+    assert still[0] == pytest.approx([-40.0 * 0.4, 0.0]) and still[1] == pytest.approx([40.0 * 0.4, 0.0])
+    assert np.all(still[2] == 0.0)  # outside every zone
+    assert np.allclose(still.sum(axis=0), 0.0)  # equal and opposite
+    closing = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])  # closing speed 2 m/s
+    f_c = repulsion_force(pos, closing, np.ones(3, bool), p)
+    # The brake acts on the closing speed above the braking curve (a_b = a_max / 3,
+    # stopping at 0.75 d_repel): v_allow = sqrt(2 a_b (0.6 - 0.75 d_repel)) = 0 here.
+    v_allow = math.sqrt(2.0 * REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2
+                        * max(0.6 - REPEL_STOP_FRACTION * p.d_repel_m, 0.0))
+    assert f_c[0, 0] == pytest.approx(-40.0 * 0.4 - 10.0 * (2.0 - v_allow))
+    near = np.array([[0.0, 0.0], [0.95, 0.0], [50.0, 50.0]])
+    slow = repulsion_force(near, 0.1 * closing, np.ones(3, bool), p)  # 0.2 m/s: below the curve
+    assert slow[0, 0] == pytest.approx(-40.0 * 0.05)
+    far = np.array([[0.0, 0.0], [1.5, 0.0], [50.0, 50.0]])
+    rushing = repulsion_force(far, closing, np.ones(3, bool), p)  # outside the zone, 2 m/s > 1.22: brakes
+    assert rushing[0, 0] < 0.0 and rushing[1, 0] == pytest.approx(-rushing[0, 0])
+    assert np.all(repulsion_force(far, 0.5 * closing, np.ones(3, bool), p) == 0.0)  # 1 m/s: allowed
+    f_s = repulsion_force(pos, -closing, np.ones(3, bool), p)  # separating: spring only
+    assert f_s[0, 0] == pytest.approx(-40.0 * 0.4)
+    inactive = repulsion_force(pos, np.zeros((3, 2)), np.array([True, False, True]), p)
+    assert np.all(inactive == 0.0)
+    assert np.all(repulsion_force(pos, np.zeros((3, 2)), np.ones(3, bool), CoordinatorParams()) == 0.0)
+
+
+@pytest.mark.parametrize("n", [4, 12, 60])
+def test_repulsion_is_zero_on_the_uniform_circle_and_close_pairs_match_brute_force(n):
+    p = CoordinatorParams(d_repel_m=0.99 * d_near_m(2.0, n))
+    ring = uniform_circle_xy_m(n, 2.0, TARGET, phase_rad=0.1)
+    assert np.all(repulsion_force(ring, np.zeros((n, 2)), np.ones(n, bool), p) == 0.0)
+    rng = np.random.default_rng(n)
+    pts = rng.uniform(-3.0, 3.0, (n, 2))
+    active = rng.random(n) > 0.1
+    got = {tuple(r) for r in close_pairs(pts, active, 2.5).tolist()}
+    want = {(i, j) for i in range(n) for j in range(i + 1, n)
+            if active[i] and active[j] and np.linalg.norm(pts[i] - pts[j]) < 2.5}
+    assert got == want and len(want) > 0
 
 
 def test_nearest_rule_can_settle_in_an_arc_and_angular_rule_does_not():

@@ -59,6 +59,7 @@ y_m = 0.0
 COORDINATOR_KEYS = (
     "m_v", "c_coord", "d_coord", "k_targ", "c_targ", "d_targ", "k_far", "k_near", "alpha", "gamma",
     "d_break", "v_max_mps", "a_max_mps2", "jerk_max_mps3", "target_damper",
+    "neighbour_rule", "d_repel_m", "k_repel", "c_repel",
 )
 SECTIONS = {
     "origin": Origin,
@@ -168,6 +169,7 @@ BROKEN = [
     ("starts_too_close", "vehicles[1]", "0.3 m from vehicles[0], closer than formation.safety_distance_m"),
     ("too_many_vehicles_for_circle", "coordinator.d_targ", "30 vehicles on a circle of radius"),
     ("spring_shorter_than_safety", "coordinator.d_coord", "closer than formation.safety_distance_m"),
+    ("repulsion_wider_than_circle", "coordinator.d_repel_m", "wider than the 3.46 m"),
     ("bad_link_scheme", "vehicles[0].link", "unknown scheme 'udpp'"),
     ("bad_link_mavsdk_style", "vehicles[1].link", "MAVSDK-style URL"),
     ("bad_link_port", "vehicles[0].link", "port '99999'"),
