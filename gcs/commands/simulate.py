@@ -70,11 +70,13 @@ def simulator_argv(args) -> list[str]:
 
 
 def run(args) -> int:
+    """Run the simulator to the end; its exit status (130 after Ctrl-C, which it reports itself)."""
     proc = subprocess.Popen(simulator_argv(args))
     try:
         return proc.wait()
     except KeyboardInterrupt:
-        # The terminal sent SIGINT to the whole process group; make sure the simulator got it.
+        # A terminal's Ctrl-C reaches the whole process group; a SIGINT sent to this process alone
+        # must still stop the simulator: forward it, then escalate if it does not stop.
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
         try:
@@ -86,4 +88,4 @@ def run(args) -> int:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        raise
+        return proc.returncode if proc.returncode and proc.returncode > 0 else 130

@@ -6,8 +6,11 @@ speed-up 1, seed 1) rather than a fresh run, to keep this module under ~90 s.
 """
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -157,3 +160,45 @@ def test_gcs_does_not_import_formation_mc_or_vehicle_sim():
             "print([m for m in sys.modules if m.split('.')[0] in ('formation_mc', 'vehicle_sim')])")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+def _pids_with(marker: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if marker in (entry / "cmdline").read_bytes().decode(errors="replace"):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+@pytest.mark.e2e
+def test_ctrl_c_to_gcs_simulate_stops_the_simulator(tmp_path):
+    out = tmp_path / "interrupted_run"
+    proc = subprocess.Popen(GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--seeds", "1-50",
+                                   "--out", str(out)], stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 120.0
+        started = False
+        while time.monotonic() < deadline:  # the simulator is flying once it reports mission time
+            line = proc.stderr.readline()
+            if not line:
+                break
+            if "mission time" in line:
+                started = True
+                break
+        assert started, "no progress line from the simulator"
+        proc.send_signal(signal.SIGINT)  # to gcs alone, not its process group
+        rest = proc.communicate(timeout=60)[1]
+        assert proc.returncode == 130
+        assert "interrupted" in rest
+        assert not (out / "summary.json").exists()
+        assert _pids_with(str(out)) == []  # the formation_mc child is gone
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in _pids_with(str(out)):  # only processes this test started (their command names its dir)
+            os.kill(pid, signal.SIGKILL)
