@@ -94,8 +94,8 @@ class _Progress:
 
     def in_batch(self, label: str, p) -> None:
         elapsed = time.monotonic() - self.t0
-        self.line(f"[{elapsed:7.1f} s] {label}: mission time {p.mission_time_s:5.1f} s, "
-                  f"{p.seeds_done}/{p.seeds_total} of its seeds done; seeds {self.done}/{self.total} done")
+        self.line(f"[{elapsed:7.1f} s] {label}: mission time {p.mission_time_s:5.1f} s, of its {p.seeds_total} "
+                  f"seeds {p.seeds_converged} converged, {p.seeds_done} landed; seeds {self.done}/{self.total} done")
 
 
 def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:

@@ -105,7 +105,10 @@ class BatchProgress:
 
     mission_time_s: float
     seeds_done: int
+    """Seeds whose flight ended (landed and disarmed, or given up)."""
     seeds_total: int
+    seeds_converged: int = 0
+    """Seeds whose formation converged and held (so far)."""
 
 
 @dataclass
@@ -426,7 +429,7 @@ def fly_batch(
             tel.on_ground.append(landed_zoh.copy())
         if progress is not None and t >= next_progress:
             next_progress += 1.0
-            progress(BatchProgress(t, int((stage == Stage.DONE).sum()), S))
+            progress(BatchProgress(t, int((stage == Stage.DONE).sum()), S, int(converged.sum())))
     for s in np.flatnonzero(stage != Stage.DONE):
         errors[s].append(f"simulation stopped at {t:.1f} s before the mission ended")
         done_t[s] = t
