@@ -58,7 +58,9 @@ ARMED_FLAG = 128
 # vehicle time stamp it had read when the kill was sent (a loaded machine reads late), plus the
 # telemetry period that stamps a STATUSTEXT.
 SLACK_S = 1.0
-GCS_HEARTBEAT_PERIOD_S = 1.0  # gcs.session.SessionParams default
+# Resolution of a STATUSTEXT's vehicle time (the telemetry period of the newest time-stamped message
+# before it; ArduPilot streams ATTITUDE at 4 Hz).
+STAMP_S = 0.4
 
 
 @dataclass
@@ -71,6 +73,8 @@ class Observed:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def sim_at_wall(self, wall_s: float) -> float:
+        """Newest vehicle time read by wall time ``wall_s`` (Unix s): never later than the vehicle's
+        true time then (what arrived was sent earlier)."""
         with self.lock:
             stamps = [s for w, s, _ in self.messages if w <= wall_s and s is not None]
         return max(stamps)
@@ -111,7 +115,7 @@ class Observer:
                 with obs.lock:
                     if boot_ms is not None:
                         obs.sim_s = boot_ms * 1e-3
-                    obs.messages.append((time.monotonic(), obs.sim_s, msg))
+                    obs.messages.append((time.time(), obs.sim_s, msg))
             if not got:
                 time.sleep(0.002)
 
@@ -207,7 +211,7 @@ def _run(tmp_path: Path) -> dict:
         formation_wall = None
         for _ in range(1500):  # bounded: 150 s wall to reach the formation phase
             if "phase: formation" in (tmp_path / "gcs.err").read_text():
-                formation_wall = time.monotonic()
+                formation_wall = time.time()
                 break
             if gcs.poll() is not None:
                 break
@@ -221,7 +225,7 @@ def _run(tmp_path: Path) -> dict:
             time.sleep(0.05)
         flying = {s: _armed(observer.seen[s]) for s in ports}
         os.killpg(gcs.pid, signal.SIGKILL)
-        kill_wall = time.monotonic()
+        kill_wall = time.time()
         gcs.wait(10)
         out["flying_at_kill"] = flying
         out["kill_sim_s"] = {s: observer.seen[s].sim_at_wall(kill_wall) for s in ports}
@@ -245,17 +249,49 @@ def _run(tmp_path: Path) -> dict:
 def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverable(tmp_path):
     run = _run(tmp_path)
     assert run["flying_at_kill"] == {1: True, 2: True, 3: True}, run["gcs_err"][-3000:]
+
+    # the killed ground station's log: recover it, open it with the mcap reader, the flight is in it
+    recovered = tmp_path / "recovered.mcap"
+    proc = subprocess.run([sys.executable, "-m", "gcs", "recover", str(run["log_path"]), "--out", str(recovered)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "was unfinished" in proc.stdout, proc.stdout
+    last_tx_wall: dict[str, float] = {}
+    with open(recovered, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {ch.topic: summary.statistics.channel_message_counts.get(ch_id, 0)
+                  for ch_id, ch in summary.channels.items()}
+        n_read = 0
+        for _, channel, message in reader.iter_messages():
+            n_read += 1
+            if "/tx/" in channel.topic:
+                last_tx_wall[channel.topic] = max(last_tx_wall.get(channel.topic, 0.0), message.log_time * 1e-9)
+    assert n_read == summary.statistics.message_count > 0
+    for sysid in PROFILES:
+        assert topics.get(f"/mavlink/{sysid}/tx/SET_POSITION_TARGET_LOCAL_NED", 0) > 50, sorted(topics)
+        assert topics.get(f"/mavlink/{sysid}/rx/HEARTBEAT", 0) > 3, sorted(topics)
+
     report = []
     for sysid, profile in PROFILES.items():
         obs: Observed = run["seen"][sysid]
         kill_s = run["kill_sim_s"][sysid]
-        diag = f"vehicle {sysid}: " + "; ".join(f"{s:.2f} {m.text}" for s, m in obs.of("STATUSTEXT", kill_s - 5))
-        land_text = _first_text(obs, "Failsafe: GCS connection lost, land activated", kill_s)
+        # Lower-bound references: the vehicle's time when the gcs logged its last heartbeat and setpoint
+        # to it (the log may miss its last second, so these are never later than the real last ones; a
+        # starved gcs may have gone quiet well before the kill).
+        last_hb_s = obs.sim_at_wall(last_tx_wall[f"/mavlink/{sysid}/tx/HEARTBEAT"])
+        last_sp_s = obs.sim_at_wall(last_tx_wall[f"/mavlink/{sysid}/tx/SET_POSITION_TARGET_LOCAL_NED"])
+        diag = (f"vehicle {sysid}: kill {kill_s:.2f}, last logged heartbeat {last_hb_s:.2f}, setpoint "
+                f"{last_sp_s:.2f}; " + "; ".join(f"{s:.2f} {m.text}" for s, m in obs.of("STATUSTEXT", kill_s - 5)))
+        land_text = _first_text(obs, "Failsafe: GCS connection lost, land activated", last_hb_s)
         assert land_text is not None, diag
         if profile == "px4":
-            hold_s = _first_text(obs, "Failsafe: setpoints lost, hold activated", kill_s - COM_OF_LOSS_T_S)
+            hold_s = _first_text(obs, "Failsafe: setpoints lost, hold activated", last_sp_s)
             assert hold_s is not None, diag
-            assert hold_s - kill_s <= COM_OF_LOSS_T_S + SLACK_S, diag  # within COM_OF_LOSS_T
+            # within COM_OF_LOSS_T of the kill, and not before COM_OF_LOSS_T without setpoints
+            assert hold_s - kill_s <= COM_OF_LOSS_T_S + SLACK_S, diag
+            assert hold_s - last_sp_s >= COM_OF_LOSS_T_S - STAMP_S, diag
             modes_held = [m.custom_mode for s, m in obs.of("HEARTBEAT", hold_s) if s < land_text]
             assert modes_held and all(mode == PX4_LOITER for mode in modes_held), diag
             timeout_s, land_mode = COM_DL_LOSS_T_S, PX4_LAND
@@ -264,10 +300,10 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
             modes_held = [m.custom_mode for s, m in obs.of("HEARTBEAT", kill_s) if s < land_text]
             assert modes_held and all(mode == APM_GUIDED for mode in modes_held), diag
             timeout_s, land_mode = FS_GCS_TIMEOUT_S, APM_LAND
-        # the data-link / GCS failsafe fires after its timeout counted from the last ground-station
-        # heartbeat (sent at 1 Hz, so up to 1 s before the kill), not before
-        assert timeout_s - GCS_HEARTBEAT_PERIOD_S - SLACK_S <= land_text - kill_s <= timeout_s + SLACK_S, diag
-        assert land_text - hold_s > 0.5 * timeout_s, diag  # the hold came first and lasted
+        # the data-link / GCS failsafe: within its timeout of the kill, not before its timeout of silence
+        assert land_text - kill_s <= timeout_s + SLACK_S, diag
+        assert land_text - last_hb_s >= timeout_s - STAMP_S, diag
+        assert land_text > hold_s, diag  # the hold came first
         assert any(m.custom_mode == land_mode for s, m in obs.of("HEARTBEAT", land_text)), diag
         # it held its position (NED, m) from 1 s after the hold began until the land failsafe
         held = _positions(obs, hold_s + 1.0, land_text)
@@ -283,23 +319,6 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         states = [m.landed_state for s, m in obs.of("EXTENDED_SYS_STATE", disarmed - 2.0)]
         assert states and states[-1] == 1, diag  # MAV_LANDED_STATE_ON_GROUND
         report.append(f"vehicle {sysid} ({profile}): hold {hold_s - kill_s:+.2f} s, land failsafe "
-                      f"{land_text - kill_s:+.2f} s, disarmed {disarmed - kill_s:+.2f} s after the kill (simulated)")
+                      f"{land_text - kill_s:+.2f} s ({land_text - last_hb_s:.2f} s after the last logged heartbeat), "
+                      f"disarmed {disarmed - kill_s:+.2f} s after the kill (simulated)")
     print("\n".join(report))
-
-    # the killed ground station's log: recover it, open it with the mcap reader, the flight is in it
-    recovered = tmp_path / "recovered.mcap"
-    proc = subprocess.run([sys.executable, "-m", "gcs", "recover", str(run["log_path"]), "--out", str(recovered)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    assert "was unfinished" in proc.stdout, proc.stdout
-    with open(recovered, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        topics = {ch.topic: summary.statistics.channel_message_counts.get(ch_id, 0)
-                  for ch_id, ch in summary.channels.items()}
-        n_read = sum(1 for _ in reader.iter_messages())
-    assert n_read == summary.statistics.message_count > 0
-    for sysid in PROFILES:
-        assert topics.get(f"/mavlink/{sysid}/tx/SET_POSITION_TARGET_LOCAL_NED", 0) > 50, sorted(topics)
-        assert topics.get(f"/mavlink/{sysid}/rx/HEARTBEAT", 0) > 3, sorted(topics)
