@@ -3,26 +3,27 @@
 A Monte-Carlo batch flies ``S`` independent copies of one mission (one per
 seed), each with its own ``m`` virtual masses. :func:`gcs.coordinator.coordinator_step`
 couples every mass it is given (neighbours, ``d_near`` from the active
-count, one target), so stepping ``S`` formations means ``S`` calls of ~0.7 ms
-each. :func:`grouped_step` computes the same step for arrays with a leading
-formation axis ``(S, m, ...)`` in one vectorised pass:
+count, one target) and costs ~1 ms of numpy calls per step even for five
+masses, so stepping ``S`` formations with it means ``S`` such calls per
+setpoint tick. :func:`grouped_step` advances arrays with a leading formation
+axis ``(S, m, ...)`` in one compiled call (:func:`_step_kernel`, ~40 us for
+one 5-vehicle formation): the same SPEC §5 spring law (thesis eqs. 4.1-4.5),
+limiter and speed governor, jerk clip, speed safety filter and constant-jerk
+integration, restated operation by operation so the results are the same
+to the last bit. ``tests/formation_mc/test_coordination.py`` checks every
+formation's step against :func:`gcs.coordinator.coordinator_step` on it
+alone (neighbour rules, damper forms, sizes), so a change of the law in gcs
+that is not mirrored here fails a test.
 
-* the spring law (SPEC §5, thesis eqs. 4.1-4.5) is restated here group-wise
-  (target geometry, stage sigmoid, two bonded neighbours per mass within its
-  own formation), because its neighbour search and ``d_near`` must not mix
-  formations;
-* the limiter, the jerk clip and the speed safety filter are row-wise, so
-  gcs's own functions are called on the flattened ``(S * m, 2)`` rows.
-
-``tests/formation_mc/test_coordination.py`` checks that every formation's
-step equals :func:`gcs.coordinator.coordinator_step` on it alone (to 1e-12),
-so a change of the law in gcs that is not mirrored here fails a test.
 Missions with the optional short-range repulsion (``d_repel_m > 0``, not in
 the thesis) are stepped formation by formation with gcs's own
-:func:`~gcs.coordinator.coordinator_step` (exact, slower).
-Every formation has all its masses active (``gcs simulate`` has no link
-losses); the brute-force neighbour search is used at any size (gcs switches
-to a k-d tree above 48 masses; only exact distance ties could differ).
+:func:`~gcs.coordinator.coordinator_step` (exact, slower). Every formation
+has all its masses active (``gcs simulate`` has no link losses).
+
+The grouped metrics below (:func:`grouped_metrics`,
+:func:`grouped_predicted_separation`, :func:`grouped_min_distance`) are the
+ground station's convergence and separation measures, vectorised over
+formations.
 """
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import expit
+from numba import njit
 
 from gcs import coordinator as gc
-from gcs.coordinator import CoordinatorParams, NeighbourRule, TargetDamper, Stage
+from gcs.coordinator import CoordinatorParams, NeighbourRule, TargetDamper
 
 _EPS_DIST_M = 1e-9  # as gcs.coordinator: coincident points
 
@@ -54,17 +55,6 @@ class GroupedState:
         return cls(pos.copy(), np.zeros_like(pos), np.zeros_like(pos))
 
 
-@dataclass(frozen=True)
-class GroupedInfo:
-    """Stage quantities of one step, ``(S, m)`` (neighbours ``(S, m, 2)``, -1 none)."""
-
-    s: np.ndarray
-    k_coord: np.ndarray
-    d_c_m: np.ndarray
-    stage: np.ndarray
-    neighbours: np.ndarray
-
-
 def _nearest_two(pos: np.ndarray) -> np.ndarray:
     """(S, m, 2) indices (within each formation) of every mass's two nearest others, -1 for none."""
     S, m, _ = pos.shape
@@ -79,125 +69,35 @@ def _nearest_two(pos: np.ndarray) -> np.ndarray:
     return out
 
 
-def _angular_two(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(S, m, 2) previous/next mass in bearing about the target (gcs.coordinator.angular_neighbours)."""
-    S, m, _ = pos.shape
-    out = np.full((S, m, 2), -1, dtype=np.intp)
-    if m <= 1:
-        return out
-    rel = pos - target[None, None, :]
-    order = np.argsort(np.arctan2(rel[..., 1], rel[..., 0]), axis=1, kind="stable")  # (S, m)
-    rows = np.arange(S)[:, None]
-    if m == 2:
-        out[rows, order[:, :1], 0] = order[:, 1:2]
-        out[rows, order[:, 1:2], 0] = order[:, :1]
-        return out
-    out[rows, order, 0] = np.roll(order, 1, axis=1)
-    out[rows, order, 1] = np.roll(order, -1, axis=1)
-    return out
-
-
-def grouped_spring_law(pos: np.ndarray, vel: np.ndarray, p: CoordinatorParams,
-                       target_xy_m) -> tuple[np.ndarray, np.ndarray, GroupedInfo]:
-    """``(F_coord / m_v, F_targ / m_v, info)`` for every formation, (S, m, 2) m/s^2 each.
-
-    Group-wise restatement of :func:`gcs.coordinator.spring_law` (all masses active,
-    no repulsion: see :func:`grouped_step`).
-    """
-    S, m, _ = pos.shape
-    target = np.asarray(target_xy_m, float).reshape(2)
-    d_near = gc.d_near_m(p.d_targ, m)  # SPEC §5, thesis eq. 4.4
-
-    to_t = target[None, None, :] - pos
-    d_t = np.hypot(to_t[..., 0], to_t[..., 1])
-    safe_t = d_t > _EPS_DIST_M
-    n_t = np.where(safe_t[..., None], to_t / np.where(safe_t, d_t, 1.0)[..., None], np.array([1.0, 0.0]))
-
-    # SPEC §5, thesis eq. 4.5: s_i = 1 / (1 + exp(alpha (d_break - d_iT + gamma))).
-    s = expit(-p.alpha * (p.d_break_m - d_t + p.gamma))
-    k_coord = p.k_near + (p.k_far - p.k_near) * s
-    d_c = d_near + (p.d_coord - d_near) * s
-
-    # F_targ: SPEC §5, spring k_targ (d_iT - d_targ) n_iT plus damper (target at rest).
-    f_t = (p.k_targ * (d_t - p.d_targ))[..., None] * n_t
-    if p.damper is TargetDamper.FULL:
-        f_t -= p.c_targ * vel
-    else:
-        f_t -= (p.c_targ * np.einsum("sij,sij->si", vel, n_t))[..., None] * n_t
-
-    # F_coord: SPEC §5, thesis eq. 4.1 over the two bonded neighbours, n_ij from i to j.
-    nbrs = _nearest_two(pos) if p.neighbour_rule is NeighbourRule.NEAREST else _angular_two(pos, target)
-    self_idx = np.arange(m)[None, :, None]
-    jdx = np.where(nbrs >= 0, nbrs, self_idx)
-    has = nbrs >= 0
-    rows = np.arange(S)[:, None, None]
-    pos_j = pos[rows, jdx]  # (S, m, 2 slots, 2)
-    d_vec = pos_j - pos[:, :, None, :]
-    dist = np.hypot(d_vec[..., 0], d_vec[..., 1])
-    coincident = np.where((jdx > self_idx)[..., None], 1.0, -1.0) * np.array([1.0, 0.0])
-    safe = dist > _EPS_DIST_M
-    n_ij = np.where(safe[..., None], d_vec / np.where(safe, dist, 1.0)[..., None], coincident)
-    rel_v = np.einsum("smtk,smtk->smt", vel[rows, jdx] - vel[:, :, None, :], n_ij)
-    mag = k_coord[..., None] * (dist - d_c[..., None]) + p.c_coord * rel_v
-    f_c = np.einsum("smt,smtk->smk", np.where(has, mag, 0.0), n_ij)
-
-    stage = np.where(s >= 0.5, int(Stage.FAR), int(Stage.NEAR)).astype(np.int8)
-    info = GroupedInfo(s=s, k_coord=k_coord, d_c_m=d_c, stage=stage, neighbours=nbrs)
-    return f_c / p.m_v, f_t / p.m_v, info
-
-
 def grouped_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
-                 frozen: np.ndarray | None = None) -> tuple[GroupedState, GroupedInfo]:
-    """Advance every formation by ``dt_s`` (as :func:`gcs.coordinator.coordinator_step`).
+                 frozen: np.ndarray | None = None) -> tuple[GroupedState, np.ndarray]:
+    """Advance every formation by ``dt_s`` as :func:`gcs.coordinator.coordinator_step` would alone.
 
     ``frozen`` (S,) bool: formations that keep their state (separation guard
-    holding, or no longer flying). Returns the new state and the stage info
-    evaluated at the old one.
+    holding, or no longer flying). Returns the new state and the (S, m, 2)
+    bonded neighbours (indices within each formation, -1 none) the law used.
     """
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s: must be a finite number > 0, got {dt_s!r}")
     if float(getattr(p, "d_repel_m", 0.0)) > 0.0:
         return _step_each(state, p, dt_s, target_xy_m, frozen)
-    S, m, _ = state.pos_xy_m.shape
-    acc_coord, acc_targ, info = grouped_spring_law(state.pos_xy_m, state.vel_xy_mps, p, target_xy_m)
-    flat = (S * m, 2)
-    v = state.vel_xy_mps.reshape(flat)
-    a = state.acc_xy_mps2.reshape(flat)
-    a_cmd = gc._limit_acceleration(acc_coord.reshape(flat), acc_targ.reshape(flat), v, p, dt_s)
-    tau = max(p.accel_time_constant_s, dt_s)
-    jerk = gc._clip_norm((a_cmd - a) / tau, p.j_max_mps3)
-    jerk = gc._speed_safety_filter(v, a, jerk, p, dt_s).reshape(S, m, 2)
-    if frozen is not None:
-        jerk[np.asarray(frozen, bool)] = 0.0
-    x, v, a = state.pos_xy_m, state.vel_xy_mps, state.acc_xy_mps2
-    new = GroupedState(
-        pos_xy_m=x + v * dt_s + a * (dt_s**2 / 2.0) + jerk * (dt_s**3 / 6.0),
-        vel_xy_mps=v + a * dt_s + jerk * (dt_s**2 / 2.0),
-        acc_xy_mps2=a + jerk * dt_s,
-    )
-    if frozen is not None and np.any(frozen):
-        f = np.asarray(frozen, bool)
-        for name in ("pos_xy_m", "vel_xy_mps", "acc_xy_mps2"):
-            getattr(new, name)[f] = getattr(state, name)[f]
-    return new, info
+    return compiled_step(state, p, dt_s, target_xy_m, frozen)
 
 
 def _step_each(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
-               frozen: np.ndarray | None) -> tuple[GroupedState, GroupedInfo]:
+               frozen: np.ndarray | None) -> tuple[GroupedState, np.ndarray]:
     """One :func:`gcs.coordinator.coordinator_step` per formation (the exact fallback)."""
     S, m, _ = state.pos_xy_m.shape
     new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
-    infos = []
+    nbrs = np.full((S, m, 2), -1, np.int64)
     for k in range(S):
+        if frozen is not None and frozen[k]:
+            continue
         one = gc.CoordinatorState(state.pos_xy_m[k], state.vel_xy_mps[k], state.acc_xy_mps2[k], np.ones(m, bool))
         r = gc.coordinator_step(one, p, dt_s, target_xy_m)
-        infos.append(r.info)
-        if frozen is None or not frozen[k]:
-            new.pos_xy_m[k], new.vel_xy_mps[k], new.acc_xy_mps2[k] = r.state.pos_xy_m, r.state.vel_xy_mps, r.state.acc_xy_mps2
-    info = GroupedInfo(s=np.stack([i.s for i in infos]), k_coord=np.stack([i.k_coord for i in infos]),
-                       d_c_m=np.stack([i.d_c_m for i in infos]), stage=np.stack([i.stage for i in infos]),
-                       neighbours=np.stack([i.neighbours for i in infos]))
-    return new, info
+        new.pos_xy_m[k], new.vel_xy_mps[k], new.acc_xy_mps2[k] = r.state.pos_xy_m, r.state.vel_xy_mps, r.state.acc_xy_mps2
+        nbrs[k] = r.info.neighbours
+    return new, nbrs
 
 
 def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
@@ -248,13 +148,199 @@ def grouped_predicted_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
 
 def grouped_min_distance(pos_enu_m: np.ndarray) -> np.ndarray:
     """(S,) smallest 3-D distance between two vehicles of each formation (inf below two)."""
-    p = np.asarray(pos_enu_m, float)
-    S, m, _ = p.shape
-    if m < 2:
-        return np.full(S, np.inf)
-    i, j = np.triu_indices(m, 1)
-    return np.linalg.norm(p[:, i] - p[:, j], axis=2).min(axis=1)
+    p = np.ascontiguousarray(pos_enu_m, dtype=float)
+    out = np.empty(p.shape[0])
+    _min_distance_kernel(p, out)
+    return out
 
 
-__all__ = ["GroupedInfo", "GroupedState", "grouped_metrics", "grouped_min_distance",
-           "grouped_predicted_separation", "grouped_spring_law", "grouped_step"]
+@njit(cache=True)
+def _min_distance_kernel(p, out):
+    S, m = p.shape[0], p.shape[1]
+    for s in range(S):
+        best = np.inf
+        for i in range(m):
+            for j in range(i + 1, m):
+                d = math.sqrt((p[s, i, 0] - p[s, j, 0]) ** 2 + (p[s, i, 1] - p[s, j, 1]) ** 2
+                              + (p[s, i, 2] - p[s, j, 2]) ** 2)
+                if d < best:
+                    best = d
+        out[s] = best
+
+
+# ---------------------------------------------------------------------------
+# Compiled path: the same step formation by formation in one numba call.
+
+@njit(cache=True)
+def _clip2(x, y, limit):
+    norm = math.hypot(x, y)
+    if norm > limit:
+        scale = limit / (norm if norm > 0 else 1.0)
+        return x * scale, y * scale
+    return x, y
+
+
+@njit(cache=True)
+def _speed_safe1(vx, vy, ax, ay, v_max, j_brake, dt):
+    a_norm = math.hypot(ax, ay)
+    f = a_norm / (2.0 * j_brake) + 0.5 * dt
+    sx, sy = vx + ax * f, vy + ay * f
+    lim = v_max * (1.0 + 1e-12)
+    return math.hypot(vx, vy) <= lim and math.hypot(sx, sy) <= lim
+
+
+@njit(cache=True)
+def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c):
+    """Every formation's coordinator step in place (see :func:`grouped_step`); ``c`` the packed constants.
+
+    Mirrors gcs.coordinator.coordinator_step operation by operation (so the results agree to the
+    last bit in practice): spring law, limiter and governor, jerk clip, speed safety filter, exact
+    constant-jerk integration. Returns the (S, m, 2) neighbour indices.
+    """
+    (m_v, c_coord, d_coord, k_targ, c_targ, d_targ, k_far, k_near, alpha, gamma, d_break, a_max, j_max,
+     v_max, dt, tau, d_near, v_cruise, j_gov, tau_v, dt2_2, dt3_6, eps) = (
+        c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], c[14],
+        c[15], c[16], c[17], c[18], c[19], c[20], c[21], c[22])
+    S, m = pos.shape[0], pos.shape[1]
+    nbrs = np.full((S, m, 2), -1, np.int64)
+    d2 = np.empty(m)
+    ang = np.empty(m)
+    jerk = np.empty((m, 2))
+    for s in range(S):
+        if frozen[s]:
+            continue
+        # Neighbours (gcs.coordinator.nearest_neighbours / angular_neighbours, all active).
+        if m >= 2:
+            if nearest:
+                for i in range(m):
+                    for j in range(m):
+                        dx = pos[s, j, 0] - pos[s, i, 0]
+                        dy = pos[s, j, 1] - pos[s, i, 1]
+                        d2[j] = dx * dx + dy * dy if j != i else np.inf
+                    order = np.argsort(d2, kind="mergesort")
+                    nbrs[s, i, 0] = order[0]
+                    if m >= 3:
+                        nbrs[s, i, 1] = order[1]
+            else:
+                for i in range(m):
+                    ang[i] = math.atan2(pos[s, i, 1] - ty, pos[s, i, 0] - tx)
+                order = np.argsort(ang, kind="mergesort")
+                if m == 2:
+                    nbrs[s, order[0], 0] = order[1]
+                    nbrs[s, order[1], 0] = order[0]
+                else:
+                    for k in range(m):
+                        nbrs[s, order[k], 0] = order[(k - 1) % m]
+                        nbrs[s, order[k], 1] = order[(k + 1) % m]
+        for i in range(m):
+            px, py = pos[s, i, 0], pos[s, i, 1]
+            vx, vy = vel[s, i, 0], vel[s, i, 1]
+            # Target geometry; SPEC §5, thesis eq. 4.5 stage sigmoid (scipy's expit).
+            to_x, to_y = tx - px, ty - py
+            d_t = math.hypot(to_x, to_y)
+            if d_t > eps:
+                ntx, nty = to_x / d_t, to_y / d_t
+            else:
+                ntx, nty = 1.0, 0.0
+            sg = 1.0 / (1.0 + math.exp(-(-alpha * (d_break - d_t + gamma))))
+            k_c = k_near + (k_far - k_near) * sg
+            d_c = d_near + (d_coord - d_near) * sg
+            # F_targ (SPEC §5).
+            ftm = k_targ * (d_t - d_targ)
+            ftx, fty = ftm * ntx, ftm * nty
+            if full_damper:
+                ftx -= c_targ * vx
+                fty -= c_targ * vy
+            else:
+                rv = c_targ * (vx * ntx + vy * nty)
+                ftx -= rv * ntx
+                fty -= rv * nty
+            # F_coord (SPEC §5, thesis eq. 4.1), two bonded neighbours.
+            fcx, fcy = 0.0, 0.0
+            for slot in range(2):
+                j = nbrs[s, i, slot]
+                has = j >= 0
+                jj = j if has else i
+                dvx = pos[s, jj, 0] - px
+                dvy = pos[s, jj, 1] - py
+                dist = math.hypot(dvx, dvy)
+                if dist > eps:
+                    nx, ny = dvx / dist, dvy / dist
+                else:
+                    nx, ny = (1.0 if jj > i else -1.0), 0.0
+                rel_v = (vel[s, jj, 0] - vx) * nx + (vel[s, jj, 1] - vy) * ny
+                mag = k_c * (dist - d_c) + c_coord * rel_v if has else 0.0
+                fcx += mag * nx
+                fcy += mag * ny
+            # Limiter and governor (gcs.coordinator._limit_acceleration, no repulsion).
+            acx, acy = _clip2(fcx / m_v + ftx / m_v, fcy / m_v + fty / m_v, a_max)
+            speed = math.hypot(vx, vy)
+            moving = speed > 1e-9
+            if moving:
+                hx, hy = vx / speed, vy / speed
+            else:
+                hx, hy = 0.0, 0.0
+            margin = v_cruise - speed
+            sgn = 1.0 if margin > 0 else (-1.0 if margin < 0 else 0.0)
+            a_par_max = sgn * min(math.sqrt(2.0 * j_gov * abs(margin)), abs(margin) / tau_v)
+            a_par_max = max(a_par_max, -a_max)
+            a_par = acx * hx + acy * hy
+            pex, pey = acx - a_par * hx, acy - a_par * hy
+            if moving:
+                a_par = min(a_par, a_par_max)
+            perp_norm = math.hypot(pex, pey)
+            perp_room = math.sqrt(max(a_max * a_max - a_par * a_par, 0.0))
+            sc = perp_room / (perp_norm if perp_norm > 0 else 1.0) if perp_norm > perp_room else 1.0
+            cmx, cmy = a_par * hx + pex * sc, a_par * hy + pey * sc
+            # Tracking jerk, clipped, then the speed safety filter (gcs.coordinator._speed_safety_filter).
+            ax, ay = acc[s, i, 0], acc[s, i, 1]
+            jx, jy = _clip2((cmx - ax) / tau, (cmy - ay) / tau, j_max)
+            ex_v = vx + ax * dt + jx * dt2_2
+            ey_v = vy + ay * dt + jy * dt2_2
+            if not _speed_safe1(ex_v, ey_v, ax + jx * dt, ay + jy * dt, v_max, j_max, dt):
+                a_norm = math.hypot(ax, ay)
+                gain = min(j_max / (a_norm if a_norm > 0 else 1.0), 1.0 / dt)
+                jbx, jby = -ax * gain, -ay * gain
+                lo, hi = 0.0, 1.0
+                for _ in range(24):
+                    mid = 0.5 * (lo + hi)
+                    jmx = jbx + mid * (jx - jbx)
+                    jmy = jby + mid * (jy - jby)
+                    if _speed_safe1(vx + ax * dt + jmx * dt2_2, vy + ay * dt + jmy * dt2_2,
+                                    ax + jmx * dt, ay + jmy * dt, v_max, j_max, dt):
+                        lo = mid
+                    else:
+                        hi = mid
+                jx, jy = jbx + lo * (jx - jbx), jby + lo * (jy - jby)
+            jerk[i, 0], jerk[i, 1] = jx, jy
+        for i in range(m):  # exact constant-jerk integration over the step
+            for k in range(2):
+                x, v, a, j = pos[s, i, k], vel[s, i, k], acc[s, i, k], jerk[i, k]
+                pos[s, i, k] = x + v * dt + a * dt2_2 + j * dt3_6
+                vel[s, i, k] = v + a * dt + j * dt2_2
+                acc[s, i, k] = a + j * dt
+    return nbrs
+
+
+def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
+                  frozen: np.ndarray | None = None) -> tuple[GroupedState, np.ndarray]:
+    """:func:`grouped_step` in one compiled call (no repulsion); returns the new state and the
+    (S, m, 2) neighbours. Same results as gcs's step per formation (tests)."""
+    S, m, _ = state.pos_xy_m.shape
+    turn_reserve = p.a_max_mps2**2 / (2.0 * p.j_max_mps3) + 0.5 * p.a_max_mps2 * dt_s
+    v_cruise = math.sqrt(max(p.v_max_mps**2 - turn_reserve**2, (0.5 * p.v_max_mps) ** 2))
+    consts = np.array([
+        p.m_v, p.c_coord, p.d_coord, p.k_targ, p.c_targ, p.d_targ, p.k_far, p.k_near, p.alpha, p.gamma,
+        p.d_break_m, p.a_max_mps2, p.j_max_mps3, p.v_max_mps, dt_s, max(p.accel_time_constant_s, dt_s),
+        gc.d_near_m(p.d_targ, m), v_cruise, 0.5 * p.j_max_mps3, max(0.25, 5.0 * dt_s), dt_s**2 / 2.0,
+        dt_s**3 / 6.0, _EPS_DIST_M])
+    new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
+    target = np.asarray(target_xy_m, float).reshape(2)
+    fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
+    nbrs = _step_kernel(new.pos_xy_m, new.vel_xy_mps, new.acc_xy_mps2, fz, float(target[0]), float(target[1]),
+                        p.neighbour_rule is NeighbourRule.NEAREST, p.damper is TargetDamper.FULL, consts)
+    return new, nbrs
+
+
+__all__ = ["GroupedState", "compiled_step", "grouped_metrics", "grouped_min_distance",
+           "grouped_predicted_separation", "grouped_step"]

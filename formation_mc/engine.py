@@ -329,7 +329,7 @@ def fly_batch(
                 due = fly & (coord_t + period_s <= horizontal_t + _EPS_S)
                 if not due.any():
                     break
-                coord, _info = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due)
+                coord, _nbrs = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due)
                 coord_t[due] += period_s
             z, zd, zdd = quintic_profile(t_s, start_alt, alt.target_m, alt.climb_time_s)  # SPEC §5 quintic climb
             if fly.all():

@@ -39,15 +39,15 @@ def _random_states(rng, s, m):
 def test_grouped_step_equals_gcs_step_per_formation(params, m):
     rng = np.random.default_rng(m)
     pos, vel, acc = _random_states(rng, 6, m)
+    vel *= 2.0  # some masses at and beyond v_max: the speed safety filter's bisection runs
     target = (0.4, -0.3)
-    new, info = grouped_step(GroupedState(pos, vel, acc), params, 0.02, target)
+    new, nbrs = grouped_step(GroupedState(pos, vel, acc), params, 0.02, target)
     for k in range(6):
         r = coordinator_step(CoordinatorState(pos[k], vel[k], acc[k], np.ones(m, bool)), params, 0.02, target)
         np.testing.assert_allclose(new.pos_xy_m[k], r.state.pos_xy_m, rtol=0, atol=1e-12)
         np.testing.assert_allclose(new.vel_xy_mps[k], r.state.vel_xy_mps, rtol=0, atol=1e-12)
         np.testing.assert_allclose(new.acc_xy_mps2[k], r.state.acc_xy_mps2, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(info.neighbours[k], r.info.neighbours)
-        np.testing.assert_array_equal(info.stage[k], r.info.stage)
+        np.testing.assert_array_equal(nbrs[k], r.info.neighbours)
 
 
 def test_grouped_trajectory_follows_gcs_for_many_steps():
