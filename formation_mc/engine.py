@@ -19,18 +19,20 @@ vehicles, in mission time measured from arming:
   tolerances and every speed below 0.1 m/s, held ``formation.hold_time_s``;
   timeout ``formation.timeout_s``);
 * **land**: the vehicle's LAND mode as vehicle-sim's PX4 personality flies it
-  (horizontal hold where it was, descent at ``MPC_LAND_SPEED``, the reference
-  velocity ramped at the smoother's vertical acceleration limit and leashed to
-  the true height); the ground station disarms each vehicle when its landed
-  state (2 Hz) reads ON_GROUND; a seed ends when all its vehicles are disarmed.
+  (horizontal hold where the mode started, descent at ``MPC_LAND_SPEED``,
+  ``MPC_Z_VEL_MAX_DN`` above 10 m; landed: hold where it is); the ground
+  station disarms each vehicle when its landed state (2 Hz) reads ON_GROUND;
+  a seed ends when all its vehicles are disarmed.
 
-What the vehicles receive: between setpoint ticks the vehicle's position
-loop (``Rates.position_hz``) tracks the last setpoint carried forward along
-its own velocity and acceleration, ``p + v tau + a tau^2 / 2`` (vehicle-sim's
-smoother passes a consistent coordinator trajectory through "unchanged apart
-from a sub-centimetre lag"; the smoother itself is per-vehicle scalar code,
-too slow to run here). The controllers and physics are
-:class:`vehicle_sim.sim.VehicleBatch`, at their own rates.
+What the vehicles receive: as in vehicle-sim, every position step
+(``Rates.position_hz``) the autopilot's command — the last setpoint received
+(position, velocity, acceleration, yaw) or its LAND mode's — goes through
+vehicle-sim's reference smoother (:class:`formation_mc.smoother.BatchSmoother`,
+the node's ``_smooth`` batched, with the PX4 personality's speed limits) into
+the batch's reference; the controllers and physics are
+:class:`vehicle_sim.sim.VehicleBatch`, at their own rates. The setpoint of a
+tick is applied at the position step at or after it, without MAVLink's
+latency and jitter.
 
 Telemetry for the tracking report is sampled as the ground station asks
 vehicle-sim for it (:data:`gcs.flight.TELEMETRY_RATES_HZ`): targets and

@@ -33,15 +33,15 @@ def register(subparsers) -> None:
             "together as one batch. Writes DIR/seed_<n>/report.json per seed (the fields of `gcs run`'s "
             "report.json; times from arming, no MAVLink counts) and DIR/summary.json + DIR/summary.md "
             "(per-metric mean, std, min, p5, p50, p95, max across seeds and how many converged). Models "
-            "PX4 vehicles without link losses; the setpoint between two ticks is carried forward along "
-            "its velocity and acceleration. Progress on stderr. Exit status 0 only if every seed "
+            "PX4 vehicles (vehicle-sim's setpoint smoother and LAND mode) without link losses or MAVLink "
+            "latency. Progress on stderr. Exit status 0 only if every seed "
             "converged, completed and lost no vehicle; 1 otherwise; 2 for bad input."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--seeds", default=None, metavar="SPEC",
-                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20 (default: the mission's seed)")
+                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets turbulence from its own stream (s, i) (default: the mission's seed)")
     p.add_argument("--controller", choices=["ib", "pid"], default=None,
                    help="onboard controller of every vehicle (default: mission's)")
     p.add_argument("--wind", choices=["none", "light", "moderate", "severe"], default=None,
@@ -49,9 +49,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory (default: runs/<mission name>_mc)")
     p.add_argument("--jobs", type=int, default=1, metavar="J",
-                   help="worker processes, each flying its own batches (default 1)")
+                   help="worker processes, each flying its own batches")
     p.add_argument("--batch", type=int, default=100, metavar="B",
-                   help="seeds per batch: their vehicles are stepped together (default 100)")
+                   help="seeds per batch: their vehicles are stepped together")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
     p.set_defaults(func=run)
 
