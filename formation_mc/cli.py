@@ -36,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options (shared by ``python -m formation_mc`` and ``gcs simulate``)."""
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--seeds", default=None, metavar="SPEC",
-                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets turbulence from its own stream (s, i) (default: the mission's seed)")
+                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets "
+                        "turbulence from its own random stream (s, i) (default: the mission's seed)")
     p.add_argument("--controller", choices=["ib", "pid"], default=None,
                    help="onboard controller of every vehicle (default: mission's)")
     p.add_argument("--wind", choices=["none", "light", "moderate", "severe"], default=None,
