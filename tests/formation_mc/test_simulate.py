@@ -202,3 +202,16 @@ def test_ctrl_c_to_gcs_simulate_stops_the_simulator(tmp_path):
             proc.wait()
         for pid in _pids_with(str(out)):  # only processes this test started (their command names its dir)
             os.kill(pid, signal.SIGKILL)
+
+
+def test_ardupilot_missions_are_refused_with_the_reason():
+    from formation_mc.engine import check_supported
+    from gcs.errors import UserError
+    from gcs.mission import parse_mission
+
+    text = (MISSIONS / "thesis_3quad.toml").read_text().replace('airframe = "os4"',
+                                                                 'airframe = "os4"\nautopilot = "ardupilot"')
+    mission = parse_mission(text, "ap.toml", base_dir=MISSIONS)
+    with pytest.raises(UserError, match="vehicle 1 is simulated as ardupilot.*PX4 vehicles only"):
+        check_supported(mission)
+    check_supported(load_mission(MISSIONS / "thesis_3quad.toml"))  # PX4: accepted
