@@ -7,18 +7,20 @@ count, one target) and costs ~1 ms of numpy calls per step even for five
 masses, so stepping ``S`` formations with it means ``S`` such calls per
 setpoint tick. :func:`grouped_step` advances arrays with a leading formation
 axis ``(S, m, ...)`` in one compiled call (:func:`_step_kernel`, ~40 us for
-one 5-vehicle formation): the same SPEC §5 spring law (thesis eqs. 4.1-4.5),
-limiter and speed governor, jerk clip, speed safety filter and constant-jerk
-integration, restated operation by operation so the results are the same
-to the last bit. ``tests/formation_mc/test_coordination.py`` checks every
+one 5-vehicle formation): the same SPEC §5 spring law (thesis eqs. 4.1-4.5)
+with the optional short-range repulsion and its closing-speed brake (not in
+the thesis), limiter with the repulsion's priority and speed governor, jerk
+clip, speed safety filter and constant-jerk integration, restated operation
+by operation (sums in gcs's order) so the results are the same to the last
+bit. ``tests/formation_mc/test_coordination.py`` checks every
 formation's step against :func:`gcs.coordinator.coordinator_step` on it
 alone (neighbour rules, damper forms, sizes), so a change of the law in gcs
 that is not mirrored here fails a test.
 
-Missions with the optional short-range repulsion (``d_repel_m > 0``, not in
-the thesis) are stepped formation by formation with gcs's own
-:func:`~gcs.coordinator.coordinator_step` (exact, slower). Every formation
-has all its masses active (``gcs simulate`` has no link losses).
+Every formation has all its masses active (``gcs simulate`` has no link
+losses); neighbours and close pairs are found by brute force at any size
+(gcs switches to a k-d tree above 48 masses; only exact distance ties could
+differ).
 
 The grouped metrics below (:func:`grouped_metrics`,
 :func:`grouped_predicted_separation`, :func:`grouped_min_distance`) are the
@@ -79,25 +81,7 @@ def grouped_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_
     """
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s: must be a finite number > 0, got {dt_s!r}")
-    if float(getattr(p, "d_repel_m", 0.0)) > 0.0:
-        return _step_each(state, p, dt_s, target_xy_m, frozen)
     return compiled_step(state, p, dt_s, target_xy_m, frozen)
-
-
-def _step_each(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
-               frozen: np.ndarray | None) -> tuple[GroupedState, np.ndarray]:
-    """One :func:`gcs.coordinator.coordinator_step` per formation (the exact fallback)."""
-    S, m, _ = state.pos_xy_m.shape
-    new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
-    nbrs = np.full((S, m, 2), -1, np.int64)
-    for k in range(S):
-        if frozen is not None and frozen[k]:
-            continue
-        one = gc.CoordinatorState(state.pos_xy_m[k], state.vel_xy_mps[k], state.acc_xy_mps2[k], np.ones(m, bool))
-        r = gc.coordinator_step(one, p, dt_s, target_xy_m)
-        new.pos_xy_m[k], new.vel_xy_mps[k], new.acc_xy_mps2[k] = r.state.pos_xy_m, r.state.vel_xy_mps, r.state.acc_xy_mps2
-        nbrs[k] = r.info.neighbours
-    return new, nbrs
 
 
 def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
@@ -190,7 +174,7 @@ def _speed_safe1(vx, vy, ax, ay, v_max, j_brake, dt):
 
 
 @njit(cache=True)
-def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c):
+def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
     """Every formation's coordinator step in place (see :func:`grouped_step`); ``c`` the packed constants.
 
     Mirrors gcs.coordinator.coordinator_step operation by operation (so the results agree to the
@@ -201,7 +185,13 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c):
      v_max, dt, tau, d_near, v_cruise, j_gov, tau_v, dt2_2, dt3_6, eps) = (
         c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], c[14],
         c[15], c[16], c[17], c[18], c[19], c[20], c[21], c[22])
+    # Repulsion (gcs.coordinator.repulsion_force): on, forces on, d_repel, k, c, watch radius,
+    # a_max / j_max, braking deceleration, stop distance.
+    use_repel, repel_force_on = rc[0] > 0.0, rc[1] > 0.0
+    d_repel, k_repel, c_repel, d_watch, a_over_j, a_brake, stop_d = rc[2], rc[3], rc[4], rc[5], rc[6], rc[7], rc[8]
     S, m = pos.shape[0], pos.shape[1]
+    frep = np.zeros((m, 2))
+    fpair = np.empty(2)
     nbrs = np.full((S, m, 2), -1, np.int64)
     d2 = np.empty(m)
     ang = np.empty(m)
@@ -232,6 +222,34 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c):
                     for k in range(m):
                         nbrs[s, order[k], 0] = order[(k - 1) % m]
                         nbrs[s, order[k], 1] = order[(k + 1) % m]
+        frep[:, :] = 0.0
+        if use_repel and repel_force_on:
+            # Pairs (i < j) within the watch radius, in gcs's order; summed as its np.add.at does:
+            # every pair's i first, then every pair's j.
+            for pass_j in range(2):
+                for i in range(m):
+                    for j in range(i + 1, m):
+                        dvx = pos[s, j, 0] - pos[s, i, 0]
+                        dvy = pos[s, j, 1] - pos[s, i, 1]
+                        dist = math.hypot(dvx, dvy)
+                        if not dist < d_watch:
+                            continue
+                        if dist > eps:
+                            nx, ny = dvx / dist, dvy / dist
+                        else:
+                            nx, ny = 1.0, 0.0
+                        closing = max(0.0, -((vel[s, j, 0] - vel[s, i, 0]) * nx + (vel[s, j, 1] - vel[s, i, 1]) * ny))
+                        closing_acc = -((acc[s, j, 0] - acc[s, i, 0]) * nx + (acc[s, j, 1] - acc[s, i, 1]) * ny)
+                        closing = closing + max(closing_acc, 0.0) * a_over_j if closing > 0.0 else 0.0
+                        v_allow = math.sqrt(2.0 * a_brake * max(dist - stop_d, 0.0))
+                        mag = k_repel * max(d_repel - dist, 0.0) + c_repel * max(closing - v_allow, 0.0)
+                        fpair[0], fpair[1] = -mag * nx, -mag * ny
+                        if pass_j == 0:
+                            frep[i, 0] += fpair[0]
+                            frep[i, 1] += fpair[1]
+                        else:
+                            frep[j, 0] += -fpair[0]
+                            frep[j, 1] += -fpair[1]
         for i in range(m):
             px, py = pos[s, i, 0], pos[s, i, 1]
             vx, vy = vel[s, i, 0], vel[s, i, 1]
@@ -272,8 +290,23 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c):
                 mag = k_c * (dist - d_c) + c_coord * rel_v if has else 0.0
                 fcx += mag * nx
                 fcy += mag * ny
-            # Limiter and governor (gcs.coordinator._limit_acceleration, no repulsion).
-            acx, acy = _clip2(fcx / m_v + ftx / m_v, fcy / m_v + fty / m_v, a_max)
+            # Limiter and governor (gcs.coordinator._limit_acceleration).
+            fcx += frep[i, 0]
+            fcy += frep[i, 1]
+            if use_repel:  # repulsion first, the rest of the law in the room it leaves (_prioritised_sum)
+                f0, f1 = _clip2(frep[i, 0] / m_v, frep[i, 1] / m_v, a_max)
+                g0 = fcx / m_v - frep[i, 0] / m_v + ftx / m_v
+                g1 = fcy / m_v - frep[i, 1] / m_v + fty / m_v
+                acx, acy = f0 + g0, f1 + g1
+                if math.hypot(acx, acy) > a_max:
+                    fg = f0 * g0 + f1 * g1
+                    gg = g0 * g0 + g1 * g1
+                    ff = f0 * f0 + f1 * f1
+                    disc = max(fg * fg - gg * (ff - a_max * a_max), 0.0)
+                    lam = min(max((-fg + math.sqrt(disc)) / (gg if gg > 0 else 1.0), 0.0), 1.0)
+                    acx, acy = f0 + lam * g0, f1 + lam * g1
+            else:
+                acx, acy = _clip2(fcx / m_v + ftx / m_v, fcy / m_v + fty / m_v, a_max)
             speed = math.hypot(vx, vy)
             moving = speed > 1e-9
             if moving:
@@ -324,8 +357,8 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c):
 
 def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
                   frozen: np.ndarray | None = None) -> tuple[GroupedState, np.ndarray]:
-    """:func:`grouped_step` in one compiled call (no repulsion); returns the new state and the
-    (S, m, 2) neighbours. Same results as gcs's step per formation (tests)."""
+    """:func:`grouped_step` in one compiled call; returns the new state and the (S, m, 2)
+    neighbours. Same results as gcs's step per formation (tests)."""
     S, m, _ = state.pos_xy_m.shape
     turn_reserve = p.a_max_mps2**2 / (2.0 * p.j_max_mps3) + 0.5 * p.a_max_mps2 * dt_s
     v_cruise = math.sqrt(max(p.v_max_mps**2 - turn_reserve**2, (0.5 * p.v_max_mps) ** 2))
@@ -337,8 +370,13 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
     new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
     target = np.asarray(target_xy_m, float).reshape(2)
     fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
+    d_repel = float(p.d_repel_m)
+    repel = np.array([
+        1.0 if d_repel > 0.0 else 0.0, 1.0 if d_repel > 0.0 and (p.k_repel > 0.0 or p.c_repel > 0.0) else 0.0,
+        d_repel, p.k_repel, p.c_repel, gc.repulsion_watch_radius_m(p), p.a_max_mps2 / p.j_max_mps3,
+        gc.REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2, gc.REPEL_STOP_FRACTION * d_repel])
     nbrs = _step_kernel(new.pos_xy_m, new.vel_xy_mps, new.acc_xy_mps2, fz, float(target[0]), float(target[1]),
-                        p.neighbour_rule is NeighbourRule.NEAREST, p.damper is TargetDamper.FULL, consts)
+                        p.neighbour_rule is NeighbourRule.NEAREST, p.damper is TargetDamper.FULL, consts, repel)
     return new, nbrs
 
 

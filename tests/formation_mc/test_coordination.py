@@ -1,5 +1,7 @@
 """The grouped coordinator equals gcs's coordinator on every formation alone."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -18,6 +20,7 @@ from gcs.coordinator import (
     coordinator_step,
     formation_metrics,
 )
+from gcs.mission import load_mission
 from gcs.safety import predicted_min_separation
 
 PARAMS = [
@@ -73,14 +76,36 @@ def test_frozen_formations_keep_their_state():
     assert not np.array_equal(new.pos_xy_m[0], pos[0])
 
 
-def test_repulsion_missions_use_gcs_step_exactly():
-    params = CoordinatorParams(d_repel_m=1.0)
+@pytest.mark.parametrize("params", [
+    CoordinatorParams(d_repel_m=1.0),
+    CoordinatorParams(d_repel_m=1.0, neighbour_rule=NeighbourRule.ANGULAR, k_repel=40.0, c_repel=20.0),
+    CoordinatorParams(d_repel_m=1.5, k_repel=0.0),
+])
+def test_repulsion_and_its_brake_equal_gcs_exactly(params):
     rng = np.random.default_rng(4)
-    pos, vel, acc = _random_states(rng, 3, 5)
+    pos, vel, acc = _random_states(rng, 8, 6)
+    pos *= 0.4  # crowded: many pairs inside the zone and the watch radius
+    vel *= 2.0
     new, _ = grouped_step(GroupedState(pos, vel, acc), params, 0.02, (0, 0))
-    for k in range(3):
-        r = coordinator_step(CoordinatorState(pos[k], vel[k], acc[k], np.ones(5, bool)), params, 0.02, (0, 0))
+    moved_by_repulsion = 0
+    for k in range(8):
+        r = coordinator_step(CoordinatorState(pos[k], vel[k], acc[k], np.ones(6, bool)), params, 0.02, (0, 0))
         np.testing.assert_array_equal(new.pos_xy_m[k], r.state.pos_xy_m)
+        np.testing.assert_array_equal(new.acc_xy_mps2[k], r.state.acc_xy_mps2)
+        moved_by_repulsion += bool(np.any(r.info.acc_repel_xy_mps2 != 0.0))
+    assert moved_by_repulsion >= 4
+
+
+def test_scatter_mission_trajectory_follows_gcs():
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "scatter_8quad.toml")
+    start = mission.start_pos_enu_m()[:, :2]
+    grouped = GroupedState.at_rest(start[None])
+    single = CoordinatorState.at_rest(start)
+    for _ in range(400):
+        grouped, _ = grouped_step(grouped, mission.coordinator, 0.02, mission.target_enu_m()[:2])
+        single = coordinator_step(single, mission.coordinator, 0.02, mission.target_enu_m()[:2]).state
+    np.testing.assert_allclose(grouped.pos_xy_m[0], single.pos_xy_m, atol=1e-9)
+    assert np.abs(grouped.pos_xy_m[0] - start).max() > 0.5
 
 
 def test_grouped_metrics_and_separations_equal_gcs():
