@@ -62,13 +62,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fly_chunk(mission, seeds):
-    """Worker: fly one batch, return its flights and wall time (top level: picklable)."""
+def _fly_reports(mission, base, seeds, controller, wind, progress=None) -> list[dict]:
+    """Fly one batch of ``base`` (the mission with the overrides) and return each seed's report.json
+    content, in seed order. Top level and returning small dicts: it also runs in ``--jobs`` workers."""
     from formation_mc.engine import fly_batch
+    from formation_mc.reports import mission_for, seed_report
 
     t0 = time.monotonic()
-    flights = fly_batch(mission, seeds)
-    return flights, time.monotonic() - t0
+    flights = fly_batch(base, seeds, progress=progress)
+    wall_s = time.monotonic() - t0
+    sim = {"kind": "formation_mc", "batch_seeds": len(seeds), "batch_wall_time_s": wall_s,
+           "realtime_factor_batch": sum(f.sim_time_s for f in flights) / wall_s if wall_s > 0 else None}
+    share = wall_s / max(len(flights), 1)
+    return [seed_report(mission_for(mission, f.seed, controller, wind), f, share, sim) for f in flights]
 
 
 class _Progress:
@@ -100,8 +106,8 @@ class _Progress:
 
 
 def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
-    from formation_mc.engine import check_supported, fly_batch
-    from formation_mc.reports import mission_for, seed_report, summarise, summary_markdown
+    from formation_mc.engine import check_supported
+    from formation_mc.reports import mission_for, summarise, summary_markdown
     from formation_mc.seeds import parse_seeds
     from gcs.errors import UserError
     from gcs.mission import Controller, WindIntensity, load_mission
@@ -131,34 +137,27 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     reports: dict[int, dict] = {}
     started = time.monotonic()
 
-    def write(flights, wall_s: float, batch_size: int) -> None:
-        share = wall_s / max(len(flights), 1)
-        for f in flights:
-            sim = {"kind": "formation_mc", "batch_seeds": batch_size, "batch_wall_time_s": wall_s,
-                   "realtime_factor_batch": (sum(x.sim_time_s for x in flights) / wall_s) if wall_s > 0 else None}
-            rep = seed_report(mission_for(mission, f.seed, controller, wind), f, share, sim)
-            d = out / f"seed_{f.seed:04d}"
+    def write(batch_reports: list[dict]) -> None:
+        for rep in batch_reports:
+            d = out / f"seed_{rep['seed']:04d}"
             d.mkdir(parents=True, exist_ok=True)
             (d / "report.json").write_text(json.dumps(rep, indent=2, allow_nan=False) + "\n", "utf-8")
-            reports[f.seed] = rep
-        progress.seeds_done(len(flights))
+            reports[rep["seed"]] = rep
+        progress.seeds_done(len(batch_reports))
 
     if args.jobs == 1:
         for k, c in enumerate(chunks):
-            t0 = time.monotonic()
             label = f"batch {k + 1}/{len(chunks)}"
-            flights = fly_batch(base, c, progress=lambda p, label=label: progress.in_batch(label, p))
-            write(flights, time.monotonic() - t0, len(c))
+            write(_fly_reports(mission, base, c, controller, wind,
+                               progress=lambda p, label=label: progress.in_batch(label, p)))
     else:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            pending = {pool.submit(_fly_chunk, base, c): len(c) for c in chunks}
+            pending = {pool.submit(_fly_reports, mission, base, c, controller, wind) for c in chunks}
             try:
                 while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in finished:
-                        size = pending.pop(fut)
-                        flights, wall_s = fut.result()
-                        write(flights, wall_s, size)
+                        write(fut.result())
             except BaseException:
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
