@@ -93,6 +93,9 @@ class RunOptions:
     """Up to this many vehicles per simulator process (``vehicle-sim run --count``), see :func:`process_groups`."""
     live_port: int | None = None
     """Serve the Foxglove channels live on ``ws://127.0.0.1:<live_port>`` (``--live``); None: no live view."""
+    vehicle_params: tuple[str, ...] = ()
+    """``NAME=VALUE`` parameters every simulator sets at boot (``gcs run --vehicle-param``, passed
+    on as ``vehicle-sim run --param``; the simulator validates names and ranges)."""
 
 
 @dataclass(frozen=True)
@@ -448,7 +451,8 @@ async def run_simulated_mission(
             links.append(link)
         groups = process_groups(mission, options.vehicles_per_process)
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
-                                           signing_key_file=options.signing_key_file) for g in groups]
+                                           signing_key_file=options.signing_key_file)
+                    + [arg for item in options.vehicle_params for arg in ("--param", item)] for g in groups]
         log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
                                 f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
                      for g in groups]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import shlex
 from pathlib import Path
 
@@ -52,6 +53,9 @@ def register(subparsers) -> None:
     p.add_argument("--vehicles-per-process", type=int, default=1, metavar="K",
                    help="simulate up to K vehicles per vehicle-sim process (vehicle-sim run --count), for big "
                         "missions; consecutive sysids with the same autopilot, airframe and controller share one")
+    p.add_argument("--vehicle-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
+                        "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -72,6 +76,14 @@ def run(args) -> int:
         raise UserError(f"--vehicles-per-process must be in 1..250, got {args.vehicles_per_process}")
     if args.live and not 0 <= args.live_port <= 65535:
         raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
+    for item in args.vehicle_param:
+        name, sep, value = item.partition("=")
+        try:
+            ok = bool(sep and name.strip()) and math.isfinite(float(value))
+        except ValueError:
+            ok = False
+        if not ok:
+            raise UserError(f"--vehicle-param {item!r}: expected NAME=VALUE with a finite number, e.g. NAV_DLL_ACT=3")
     options = RunOptions(
         out_dir=args.out if args.out is not None else Path("runs") / mission.name,
         speedup=args.speedup,
@@ -86,6 +98,7 @@ def run(args) -> int:
         signing_key_file=args.signing_key,
         live_port=args.live_port if args.live else None,
         vehicles_per_process=args.vehicles_per_process,
+        vehicle_params=tuple(args.vehicle_param),
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:

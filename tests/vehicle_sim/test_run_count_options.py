@@ -57,3 +57,47 @@ def test_homes_follow_the_spawn_offsets(tmp_path):
         assert homes[0] == GeodeticPoint(40.89, 29.37, 127.0)
     finally:
         runner.close()
+
+
+def test_param_options_are_set_at_boot_on_every_vehicle():
+    from vehicle_sim.commands.run import build
+
+    opts = _opts("--count", "2", "--mavlink", "udpin:127.0.0.1:0", "--estimator-delay", "0",
+                 "--param", "NAV_DLL_ACT=3", "--param", "COM_DL_LOSS_T=6.5")
+    assert opts.params == (("NAV_DLL_ACT", 3.0), ("COM_DL_LOSS_T", 6.5))
+    runner, _ = build(opts)
+    try:
+        for node in runner.nodes:
+            assert node.ap.params.get("NAV_DLL_ACT") == 3
+            assert node.ap.params.get("COM_DL_LOSS_T") == pytest.approx(6.5)
+    finally:
+        runner.close()
+    ardu = _opts("--profile", "ardupilot", "--mavlink", "udpin:127.0.0.1:0", "--param", "FS_GCS_ENABLE=5")
+    runner, _ = build(ardu)
+    try:
+        assert runner.nodes[0].ap.params.get("FS_GCS_ENABLE") == 5
+    finally:
+        runner.close()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (("--param", "NAV_DLL_ACT"), "expected NAME=VALUE"),
+    (("--param", "=3"), "expected NAME=VALUE"),
+    (("--param", "NAV_DLL_ACT=three"), "'three' is not a number"),
+    (("--param", "NAV_DLL_ACT=nan"), "must be finite"),
+])
+def test_bad_param_options_are_rejected_with_the_reason(argv, message):
+    with pytest.raises(UserError, match=message):
+        _opts(*argv)
+
+
+@pytest.mark.parametrize("param, message", [
+    ("NO_SUCH_PARAM=1", "no such parameter on a px4 vehicle"),
+    ("NAV_DLL_ACT=99", "outside"),
+    ("FS_GCS_ENABLE=1", "no such parameter on a px4 vehicle"),  # an ArduPilot name on PX4
+])
+def test_unknown_or_out_of_range_params_are_refused_before_the_vehicle_runs(param, message):
+    from vehicle_sim.commands.run import build
+
+    with pytest.raises(UserError, match=message):
+        build(_opts("--mavlink", "udpin:127.0.0.1:0", "--param", param))

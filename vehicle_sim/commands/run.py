@@ -74,6 +74,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--start-enu-list", metavar="X,Y,Z;X,Y,Z;...", default=None,
                    help="with --count N: the N spawn points in the world ENU frame, m, semicolon-separated "
                         "(instead of --spacing); vehicle i's home is --home moved by its offset from the first")
+    p.add_argument("--param", metavar="NAME=VALUE", action="append", default=[],
+                   help="set a parameter at boot on every vehicle of this process, as a ground station's "
+                        "PARAM_SET would (repeatable), e.g. --param NAV_DLL_ACT=3 (PX4: land on ground-station "
+                        "loss) or --param FS_GCS_ENABLE=5 (ArduPilot); unknown names and out-of-range values "
+                        "are refused")
     p.set_defaults(func=run)
 
 
@@ -102,6 +107,8 @@ class RunOptions:
     """Per-vehicle spawn points (``--start-enu-list``), world ENU, m; None: along east, ``spacing_m`` apart."""
     urls: tuple[str, ...] | None = None
     """One link URL per vehicle (``--mavlink`` given ``count`` times); None: ``url`` with port + i."""
+    params: tuple[tuple[str, float], ...] = ()
+    """Parameters set at boot (``--param NAME=VALUE``), in the order given."""
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -160,6 +167,19 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         start_list = tuple(_floats(r, "--start-enu-list", (3,)) for r in rows)
         if args.start_enu is not None:
             raise UserError("--start-enu and --start-enu-list: give one of them")
+    params = []
+    for item in args.param or []:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise UserError(f"--param {item!r}: expected NAME=VALUE, e.g. NAV_DLL_ACT=3")
+        try:
+            number = float(value)
+        except ValueError:
+            raise UserError(f"--param {item!r}: {value.strip()!r} is not a number") from None
+        if not math.isfinite(number):
+            raise UserError(f"--param {item!r}: value must be finite")
+        params.append((name, number))
     from vehicle_sim.airframe import DEFAULT_AIRFRAME
 
     return RunOptions(
@@ -167,7 +187,7 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         airframe=args.airframe or DEFAULT_AIRFRAME, wind=args.wind, wind_mean=wind_mean, seed=args.seed,
         speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
         estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
-        urls=urls,
+        urls=urls, params=tuple(params),
     )
 
 
@@ -230,7 +250,9 @@ def build(opts: RunOptions):
             transports.append(transport)
             codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
             config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind)
-            nodes.append(VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config))
+            node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config)
+            _apply_params(node, opts)
+            nodes.append(node)
             homes.append(home)
     except BaseException:
         for t in transports:
@@ -246,6 +268,21 @@ def build(opts: RunOptions):
         observers.append(truth)
     runner = Runner(batch, nodes, PacedClock(opts.speedup), observers=observers)
     return runner, truth
+
+
+def _apply_params(node, opts: RunOptions) -> None:
+    """Set ``--param`` values in the vehicle's parameter store (validated as PARAM_SET is)."""
+    from vehicle_sim.mavlink.params import ParamSetError
+
+    store = node.ap.params
+    for name, value in opts.params:
+        if name not in store:
+            raise UserError(f"--param {name}: no such parameter on a {opts.profile} vehicle "
+                            f"(list them with a ground station's PARAM_REQUEST_LIST)")
+        try:
+            store.set(name, value)
+        except ParamSetError as exc:
+            raise UserError(f"--param {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
