@@ -14,10 +14,10 @@ Each also gives ``rtf_cpu`` (mission seconds / CPU seconds of the simulating
 process(es)): on a loaded machine the wall figure mostly measures the other
 load, the CPU one is what an idle core would give. The load average before and
 after is recorded. Missions: ``thesis_5quad`` as committed and the same with
-``formation.separation_horizon_s = 0`` ("full flight": the predicted-separation
-guard, which abandons the thesis start after ~11 s today, judged on the
-current distance only, so the formation converges, holds and lands as in the
-thesis).
+``formation.separation_horizon_s = 0`` ("full flight": the separation guard
+judges the current distance only; with the default 1 s prediction it holds
+the calm thesis start twice, vehicles 1 and 3 closing head-on, one hold short
+of abandoning it, which lengthens the mission from 40.5 to 43.5 s).
 
 Usage: ``python bench/simulate.py [--batch 100] [--jobs 2] [--seeds-cli 100] [--out FILE]``.
 Asserts nothing.
