@@ -193,8 +193,8 @@ def fly_batch(
     n = S * m
     batch = build_batch(mission, seeds)
     st = batch.state
-    dt_pos = batch.dt_s * batch._pos_div  # one position-controller period, s
-    steps_per_tick = batch._pos_div
+    steps_per_tick = batch.rates.divisors()[1]  # physics steps per position-controller step
+    dt_pos = batch.dt_s * steps_per_tick  # one position-controller period, s
 
     alt, fm, sp = mission.altitude, mission.formation, mission.setpoints
     period_s = 1.0 / sp.rate_hz
