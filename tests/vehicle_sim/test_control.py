@@ -186,7 +186,8 @@ def test_command_filter_tracks_a_ramp_with_the_designed_lag():
 
 
 def test_yaw_command_crossing_pi_turns_the_short_way():
-    bank = _bank(1, IBGains(), 0.004)
+    # A critically damped filter (not the default 0.7) so the turn is monotone and its peak rate known.
+    bank = _bank(1, IBGains(cmd_filter_omega_radps=40.0, cmd_filter_zeta=1.0), 0.004)
     x = np.zeros((1, 17))
     x[0, 6:10] = quat_from_euler_wxyz(0.0, 0.0, 3.1)
     bank.reset(np.array([0]), np.array([[0.0, 0.0, 3.1]]))
@@ -306,6 +307,8 @@ def test_ib_attitude_loop_converges_on_the_real_plant_with_motor_lag():
     errors = np.abs(np.array(errors))
     t = np.arange(len(errors)) * dt * att_div
     assert errors[0].max() == pytest.approx(0.5)
-    assert errors[t > 1.5].max() < 2e-3  # settled (yaw slower than roll/pitch)
+    # Settled (yaw slower than roll/pitch; the default command filter, damping 0.7, lets the
+    # 0.5 rad yaw step overshoot by a few per cent, so yaw is still 2.3e-3 rad out at 1.5 s).
+    assert errors[t > 1.5, :2].max() < 2e-4 and errors[t > 1.5, 2].max() < 3e-3
     assert errors[t > 2.5].max() < 2e-4  # and keeps converging: the error dynamics are stable
     assert np.abs(bank.ib_att_chi).max() <= ib.INTEGRAL_TORQUE_SHARE * 1e3  # finite, clamped
