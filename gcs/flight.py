@@ -49,11 +49,19 @@ import numpy as np
 from gcs.autopilots import AdapterTimeouts, AutopilotAdapter, EngageError, adapter_for
 from gcs.autopilots.base import wait_until
 from gcs.clock import Clock
-from gcs.coordinator import Coordinator, FormationMetrics, Stage, formation_metrics, is_converged, quintic_profile
+from gcs.coordinator import (
+    Coordinator,
+    FormationMetrics,
+    Stage,
+    coordinator_step,
+    formation_metrics,
+    is_converged,
+    quintic_profile,
+)
 from gcs.link import Link, Message
 from gcs.link.constants import MavLandedState
 from gcs.mission import Autopilot, Mission
-from gcs.safety import GuardAction, GuardConfig, SeparationGuard
+from gcs.safety import GuardAction, GuardConfig, SeparationGuard, predicted_min_separation_planned
 from gcs.session import SessionParams, VehicleSession, discover
 from gcs.vehicle import Vehicle
 from geoframes.frames import quat_from_euler_wxyz
@@ -64,6 +72,11 @@ log = logging.getLogger(__name__)
 
 # At most this many coordinator steps per setpoint tick when catching up after a stall.
 _MAX_CATCH_UP_STEPS = 25
+# Steps of the coordinator roll-out over the separation guard's horizon.
+_GUARD_PLAN_STEPS = 10
+# Time over which a velocity error is assumed to carry a vehicle off its reference before its
+# position loop corrects it, s (PX4's and our position loops have time constants of ~0.3 s).
+_GUARD_RECOVERY_S = 0.5
 # Converged also means settled: no measured horizontal speed above this, m/s.
 _SPEED_TOL_MPS = 0.1
 # Rounds of re-arming vehicles that disarmed themselves before the formation started.
@@ -519,8 +532,9 @@ class FlightRunner:
         if len(flying) + len(lost) < 2 or not flying or self.mission.formation.safety_distance_m <= 0.0:
             return self._guard.action
         vel = np.array([m.vehicle.state().vel_enu_mps for m in flying] + [np.zeros(3)] * len(lost)).reshape(-1, 3)
-        d = self._guard.update(self.clock.now_s(), self._measured(flying + lost), vel,
-                               labels=[m.sysid for m in flying + lost])
+        pos = self._measured(flying + lost)
+        d = self._guard.update(self.clock.now_s(), pos, vel, labels=[m.sysid for m in flying + lost],
+                               planned=self._planned_separation(flying, pos, vel))
         if d.changed:
             if d.action is not GuardAction.FLY:
                 for m in self._formation_members:
@@ -528,6 +542,36 @@ class FlightRunner:
                         m.hold_pos_enu_m = m.vehicle.state().pos_enu_m.copy()
             self._event(d.reason, warning=d.action is not GuardAction.FLY)
         return d.action
+
+    def _planned_separation(self, flying: list[_Member], pos: np.ndarray, vel: np.ndarray):
+        """Closest approach along the coordinator's plan over the guard horizon (see gcs/safety.py),
+        or None when there is no plan to follow (no coordinator yet, holding, a vehicle not in it)."""
+        c = self.coordinator
+        if c is None or self._formation_t0_s is None or self._guard.action is not GuardAction.FLY:
+            return None
+        index = {id(m): k for k, m in enumerate(self._formation_members)}
+        ks = [index.get(id(m), -1) for m in flying]
+        if any(k < 0 or not c.state.active[k] for k in ks):
+            return None
+        mission = self.mission
+        horizon_s = self._guard.config.horizon_s
+        t_s = self.clock.now_s() - self._formation_t0_s
+        moving = t_s >= (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
+        state = c.state.copy()
+        path = [state.pos_xy_m[ks]]
+        if moving and horizon_s > 0.0:
+            dt_s = horizon_s / _GUARD_PLAN_STEPS
+            target = mission.target_enu_m()[:2]
+            for _ in range(_GUARD_PLAN_STEPS):
+                state = coordinator_step(state, c.params, dt_s, target).state
+                path.append(state.pos_xy_m[ks])
+        n = len(flying)
+        ref_vel = c.state.vel_xy_mps[ks] if moving else np.zeros((n, 2))
+        # How far a vehicle may stray from its reference: where it is now, plus its velocity error
+        # for as long as its position loop takes to pull it back (_GUARD_RECOVERY_S).
+        margin = (np.linalg.norm(pos[:n, :2] - c.state.pos_xy_m[ks], axis=1)
+                  + np.linalg.norm(vel[:n, :2] - ref_vel, axis=1) * min(horizon_s, _GUARD_RECOVERY_S))
+        return predicted_min_separation_planned(np.array(path), margin, pos[n:, :2])
 
     def _check_losses(self) -> None:
         """Drop vehicles whose link fell silent; start a rejoin for lost ones whose link is back."""

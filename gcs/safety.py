@@ -3,6 +3,15 @@
 Pure: positions and velocities in, a decision out; no I/O, no clock (the
 caller passes mission time).
 
+Prediction along the plan (while the formation flies): the ground station
+rolls the coordinator forward over the horizon and asks how close the
+*references* come, less how far each vehicle may stray from its reference
+(:func:`predicted_min_separation_planned`). A straight-line extrapolation
+of two vehicles the coordinator is steering past each other predicts a
+collision that the plan avoids (the thesis's 5-vehicle start did that twice
+per flight), and holding them then is itself the hazard: references that
+stop dead. Otherwise (holding, or no plan):
+
 Prediction (constant velocity over a horizon ``h``): for vehicles ``i, j``
 with horizontal relative position ``dp = p_i - p_j`` and velocity
 ``dv = v_i - v_j`` the distance ``|dp + dv t|`` is smallest over
@@ -58,6 +67,34 @@ def predicted_min_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
     return float(d[i, j]), int(min(i, j)), int(max(i, j))
 
 
+def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_m: np.ndarray,
+                                     obstacles_xy_m: np.ndarray | None = None) -> tuple[float, int, int]:
+    """Smallest horizontal pair separation of vehicles that follow planned references, and the pair.
+
+    ``ref_path_xy_m``: (k, n, 2) world ENU reference positions of the n vehicles at k instants
+    over the horizon (the coordinator's plan, now first). ``tracking_margin_m``: (n,) how far
+    each vehicle may be from its reference over the horizon (its current position error plus
+    its velocity error times the horizon): a pair is then at least
+    ``|r_i(t) - r_j(t)| - m_i - m_j`` apart. ``obstacles_xy_m``: (m, 2) fixed points (lost
+    vehicles hovering), indices n..n+m-1, margin 0. ``(inf, -1, -1)`` for fewer than two.
+    """
+    path = np.asarray(ref_path_xy_m, dtype=float)[..., :2]
+    margin = np.asarray(tracking_margin_m, dtype=float).reshape(-1)
+    if obstacles_xy_m is not None and len(obstacles_xy_m):
+        obs = np.asarray(obstacles_xy_m, dtype=float).reshape(-1, np.asarray(obstacles_xy_m).shape[-1])[:, :2]
+        path = np.concatenate([path, np.broadcast_to(obs, (path.shape[0], *obs.shape))], axis=1)
+        margin = np.concatenate([margin, np.zeros(len(obs))])
+    n = path.shape[1]
+    if n < 2:
+        return float("inf"), -1, -1
+    diff = path[:, :, None, :] - path[:, None, :, :]  # (k, n, n, 2)
+    d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, None] - margin[None, :]
+    d[np.diag_indices(n)] = np.inf
+    d = np.where(np.isfinite(d), d, np.inf)
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return float(d[i, j]), int(min(i, j)), int(max(i, j))
+
+
 class GuardAction(enum.Enum):
     FLY = "fly"
     HOLD = "hold"
@@ -92,9 +129,13 @@ class SeparationGuard:
         self._clear_since_s: float | None = None
 
     def update(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
-               labels: list[int] | None = None) -> GuardDecision:
+               labels: list[int] | None = None,
+               planned: tuple[float, int, int] | None = None) -> GuardDecision:
+        """One decision. The prediction is constant velocity (:func:`predicted_min_separation`)
+        unless ``planned`` gives one already made along the coordinator's plan
+        (:func:`predicted_min_separation_planned`, same indices as ``labels``)."""
         c = self.config
-        sep, i, j = predicted_min_separation(pos_enu_m, vel_enu_mps, c.horizon_s)
+        sep, i, j = planned if planned is not None else predicted_min_separation(pos_enu_m, vel_enu_mps, c.horizon_s)
         name = (lambda k: str(labels[k]) if labels is not None else str(k))
         previous = self.action
         reason = ""

@@ -101,6 +101,10 @@ PARAM_VALUES_PER_TICK = 8
 STATUSTEXT_REPEAT_S = 1.0
 """The same refusal text is sent at most once per this many simulated seconds."""
 LANDED_CONFIRM_S = 0.5
+#: Off the ground for less than this long, and lower than LANDED_HOP_HEIGHT_M, is a hop, not a
+#: take-off: the landed timer keeps running (see ``_update_flight_state``), s.
+LANDED_HOP_S = 0.3
+LANDED_HOP_HEIGHT_M = 0.05
 TAKEOFF_MIN_ALT_M = 0.5
 MAX_TAKEOFF_ALT_M = 10_000.0
 """Take-off altitudes further than this from home are refused (corrupt or hostile COMMAND_LONG)."""
@@ -209,6 +213,7 @@ class VehicleNode:
         self._guided_takeoff = False
         self._rtl_phase = RtlPhase.CLIMB
         self._landed_since_t_s: float | None = None
+        self._last_landed_t_s: float | None = None
         self._armed_t_s = 0.0
         self._flown_since_arm = False
         self._last_text: dict[str, float] = {}
@@ -515,9 +520,17 @@ class VehicleNode:
             return
         t = self.t_s
         landed = self.landed
+        if landed:
+            self._last_landed_t_s = t
         if not landed:
             self._flown_since_arm = True
-            self._landed_since_t_s = None
+            # A land detector's hysteresis: in turbulence a landed vehicle hops off the ground for
+            # a few milliseconds now and then; only LANDED_HOP_S off it (or a real climb) counts as
+            # airborne, otherwise it could never stay landed long enough to disarm.
+            hop = (self._last_landed_t_s is not None and t - self._last_landed_t_s < LANDED_HOP_S
+                   and self.home_ned[2] - self.pos_ned()[2] < LANDED_HOP_HEIGHT_M)
+            if not hop:
+                self._landed_since_t_s = None
         elif self._landed_since_t_s is None:
             self._landed_since_t_s = t
         landed_for = 0.0 if self._landed_since_t_s is None else t - self._landed_since_t_s
@@ -607,8 +620,13 @@ class VehicleNode:
         alt = self.home_ned[2] - self.pos_ned()[2]
         speed = limits.down_mps if alt > 10.0 else limits.land_down_mps
         if self.landed:
+            # Touched down: keep asking for the descent, as PX4's land detector spools the motors
+            # down once it sees ground contact. Holding the ground height instead leaves the thrust
+            # near the weight, and in turbulence every downward gust lifts the vehicle off again,
+            # so it never stays landed long enough to disarm.
             p = self.pos_ned()
-            return SetpointTarget(p, np.zeros(3), np.zeros(3), math.nan, math.nan), (limits.cruise_mps, 0.0, speed)
+            return (SetpointTarget(np.array([p[0], p[1], math.nan]), np.array([0.0, 0.0, speed]), np.zeros(3),
+                                   math.nan, math.nan), (limits.cruise_mps, 0.0, speed))
         pos = np.array([xy_ned[0], xy_ned[1], math.nan])
         vel = np.array([0.0, 0.0, speed])
         return SetpointTarget(pos, vel, np.zeros(3), math.nan, math.nan), (limits.cruise_mps, limits.up_mps, speed)

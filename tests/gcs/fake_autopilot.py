@@ -3,7 +3,7 @@
 Speaks pymavlink over asyncio UDP to a ground-station ``udpin`` port. Its
 behaviour is a few knobs (which commands to ignore, when arming starts to
 succeed, whether OFFBOARD needs setpoints), enough to exercise sessions and
-adapters without a simulator. Positions are teleported: a position target is
+adapters without a simulator. Positions (and velocities) are teleported: a position target is
 where the fake is at the next telemetry tick.
 """
 
@@ -66,6 +66,7 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         self.armed = False
         self.custom_mode = 0
         self.pos_ned_m = list(config.start_pos_ned_m)
+        self.vel_ned_mps = [0.0, 0.0, 0.0]
         self._arm_refusals_left = config.arm_refusals
         self._ignore_left = config.ignore_first_commands
         self._transport = None
@@ -105,12 +106,14 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         t_ms = 0
         while True:
             x, y, z = self.pos_ned_m
-            self.send(mavlink.MAVLink_local_position_ned_message(t_ms, x, y, z, 0.0, 0.0, 0.0))
+            vx, vy, vz = self.vel_ned_mps
+            self.send(mavlink.MAVLink_local_position_ned_message(t_ms, x, y, z, vx, vy, vz))
             t_ms += int(self.cfg.telemetry_period_s * self.cfg.time_scale * 1000)
             await asyncio.sleep(self.cfg.telemetry_period_s)
 
     def _land(self) -> None:
         self.pos_ned_m[2] = 0.0
+        self.vel_ned_mps = [0.0, 0.0, 0.0]
         self.armed = False
 
     def _ack(self, command: int, result: int) -> None:
@@ -127,6 +130,7 @@ class FakeAutopilot(asyncio.DatagramProtocol):
                 self.log.setpoints.append(msg)
                 if self.armed:
                     self.pos_ned_m = [msg.x, msg.y, msg.z]
+                    self.vel_ned_mps = [msg.vx, msg.vy, msg.vz]
             elif kind == "COMMAND_LONG":
                 self._command(msg)
 

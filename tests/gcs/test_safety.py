@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from gcs.safety import GuardAction, GuardConfig, SeparationGuard, predicted_min_separation
+from gcs.safety import (
+    GuardAction,
+    GuardConfig,
+    SeparationGuard,
+    predicted_min_separation,
+    predicted_min_separation_planned,
+)
 
 
 def test_head_on_pair_meets_within_the_horizon_but_not_now():
@@ -81,3 +87,35 @@ def test_guard_sees_a_near_miss_coming_from_the_velocities():
     pos = np.array([[0.0, 0.0], [2.0, 0.0]])
     assert g.update(0.0, pos, np.array([[0.5, 0.0], [-0.5, 0.0]])).action is GuardAction.FLY  # 1 m in 1 s
     assert g.update(0.1, pos, np.array([[1.0, 0.0], [-1.0, 0.0]])).action is GuardAction.HOLD  # 0 m in 1 s
+
+
+def test_planned_prediction_follows_the_references_not_straight_lines():
+    # Two vehicles head-on at 2 m/s, 3 m apart: a straight line meets within 1 s ...
+    pos = np.array([[-1.5, 0.0], [1.5, 0.0]])
+    vel = np.array([[2.0, 0.0], [-2.0, 0.0]])
+    assert predicted_min_separation(pos, vel, 1.0)[0] < 0.01
+    # ... but the plan steers them apart sideways: closest at the t = 0.8 s sample, 0.6 m and 1.28 m apart.
+    t = np.linspace(0.0, 1.0, 11)[:, None]
+    path = np.stack([np.column_stack([-1.5 + 1.5 * t[:, 0], 0.8 * t[:, 0]]),
+                     np.column_stack([1.5 - 1.5 * t[:, 0], -0.8 * t[:, 0]])], axis=1)
+    sep, i, j = predicted_min_separation_planned(path, np.zeros(2))
+    assert sep == pytest.approx(math.hypot(0.6, 1.28)) and (i, j) == (0, 1)
+    # Each vehicle may stray from its reference by its margin: the separation shrinks by both.
+    assert predicted_min_separation_planned(path, np.array([0.2, 0.3]))[0] == pytest.approx(math.hypot(0.6, 1.28) - 0.5)
+
+
+def test_planned_prediction_counts_obstacles_and_fewer_than_two():
+    path = np.zeros((3, 1, 2)) + [[[0.0, 0.0]], [[0.5, 0.0]], [[1.0, 0.0]]]
+    sep, i, j = predicted_min_separation_planned(path, np.array([0.1]), obstacles_xy_m=np.array([[1.4, 0.0, 5.0]]))
+    assert sep == pytest.approx(0.3) and (i, j) == (0, 1)
+    assert predicted_min_separation_planned(path, np.array([0.1]))[0] == math.inf
+
+
+def test_guard_uses_a_planned_prediction_when_given():
+    guard = SeparationGuard(GuardConfig(safety_distance_m=0.5))
+    pos = np.array([[-1.5, 0.0], [1.5, 0.0]])
+    vel = np.array([[2.0, 0.0], [-2.0, 0.0]])
+    # The straight line says collision, the plan says 1.6 m: fly on.
+    assert guard.update(0.0, pos, vel, planned=(1.6, 0, 1)).action is GuardAction.FLY
+    d = guard.update(0.1, pos, vel, planned=(0.4, 0, 1))  # the plan itself comes too close: hold
+    assert d.action is GuardAction.HOLD and d.changed and "0.40 m" in d.reason

@@ -87,6 +87,21 @@ def test_takeoff_to_mis_takeoff_alt_then_loiter_then_land_and_auto_disarm():
     assert abs(h.pos_ned()[2]) < 0.05
 
 
+@pytest.mark.parametrize("turbulence", [2, 3])  # moderate, severe
+def test_land_in_turbulence_still_detects_the_landing_and_auto_disarms(turbulence):
+    """A landed vehicle hops off the ground for milliseconds in gusts; the land detector's
+    hysteresis must still let it count as landed and disarm (found by bench/thesis.py)."""
+    h = Harness()
+    h.node.ap.params.set("SIM_WIND_TURB", turbulence)
+    assert h.command(400, 1) == ACCEPTED
+    assert h.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    assert h.run_until(lambda: h.node.mode.name == "AUTO.LOITER", 15.0)
+    assert h.command(21) == ACCEPTED
+    assert h.run_until(lambda: not h.node.armed, 20.0)
+    assert any("Disarmed (landed)" in t for t in h.texts())
+    assert abs(h.pos_ned()[2]) < 0.05
+
+
 def test_takeoff_param7_is_amsl():
     h = Harness()
     h.takeoff_px4(alt_m=4.0)
