@@ -151,11 +151,11 @@ class IBGains:
     x: IBLoopGains = ib_gains_from_poles(POSITION_POLES_RADPS)
     y: IBLoopGains = ib_gains_from_poles(POSITION_POLES_RADPS)
     z: IBLoopGains = ib_gains_from_poles(POSITION_POLES_RADPS)
-    cmd_filter_omega_radps: float = 80.0
+    cmd_filter_omega_radps: float = 60.0
     """Natural frequency of the 2nd-order command filter that yields phi_d, phi_d_dot, phi_d_ddot
-    (docs/gains.md: 80 rad/s with damping 0.7 has a 17.5 ms lag instead of 50 ms at 40 / 1.0)."""
-    cmd_filter_zeta: float = 0.7
-    """Damping of that filter (1: critically damped, no overshoot; 0.7: 5 % overshoot)."""
+    (docs/gains.md: 60 rad/s critically damped lags 33 ms instead of 50 ms at 40 rad/s)."""
+    cmd_filter_zeta: float = 1.0
+    """Damping of that filter (1: critically damped, no overshoot)."""
     limits: ControlLimits = ControlLimits()
 
 
