@@ -37,6 +37,7 @@ continuously for ``formation.hold_time_s`` (a lapse restarts the hold).
 from __future__ import annotations
 
 import asyncio
+import collections
 import enum
 import logging
 import math
@@ -61,7 +62,14 @@ from gcs.coordinator import (
 from gcs.link import Link, Message
 from gcs.link.constants import MavLandedState
 from gcs.mission import Autopilot, Mission
-from gcs.safety import GuardAction, GuardConfig, SeparationGuard, predicted_min_separation_planned
+from gcs.safety import (
+    LAG_WINDOW_S,
+    PLAN_STEPS,
+    GuardAction,
+    GuardConfig,
+    SeparationGuard,
+    predicted_min_separation_planned,
+)
 from gcs.session import SessionParams, VehicleSession, discover
 from gcs.vehicle import Vehicle
 from geoframes.frames import quat_from_euler_wxyz
@@ -72,11 +80,6 @@ log = logging.getLogger(__name__)
 
 # At most this many coordinator steps per setpoint tick when catching up after a stall.
 _MAX_CATCH_UP_STEPS = 25
-# Steps of the coordinator roll-out over the separation guard's horizon.
-_GUARD_PLAN_STEPS = 10
-# Time over which a velocity error is assumed to carry a vehicle off its reference before its
-# position loop corrects it, s (PX4's and our position loops have time constants of ~0.3 s).
-_GUARD_RECOVERY_S = 0.5
 # Converged also means settled: no measured horizontal speed above this, m/s.
 _SPEED_TOL_MPS = 0.1
 # Rounds of re-arming vehicles that disarmed themselves before the formation started.
@@ -279,6 +282,9 @@ class FlightRunner:
         self.result = FlightResult({m.sysid: m.outcome for m in self.members})
         self._background: list[asyncio.Task] = []
         self._formation_members: list[_Member] = []
+        # Horizontal references sent over the last LAG_WINDOW_S (the separation guard's path).
+        self._ref_history: collections.deque = collections.deque(
+            maxlen=max(1, int(round(LAG_WINDOW_S * mission.setpoints.rate_hz))))
         self._start_alt_m = np.zeros(0)
         self._coordinator_t_s = 0.0
         # Separation guard (gcs.safety): HOLD freezes the coordinator and holds every vehicle in place.
@@ -558,19 +564,21 @@ class FlightRunner:
         t_s = self.clock.now_s() - self._formation_t0_s
         moving = t_s >= (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
         state = c.state.copy()
-        path = [state.pos_xy_m[ks]]
+        # The references sent over the last LAG_WINDOW_S, then the plan: a vehicle that lags its
+        # references (link latency, tracking lag) is still on this path, only behind.
+        past = [h[ks] for h in self._ref_history] or [state.pos_xy_m[ks]]
+        path = past + [state.pos_xy_m[ks]]
         if moving and horizon_s > 0.0:
-            dt_s = horizon_s / _GUARD_PLAN_STEPS
+            dt_s = horizon_s / PLAN_STEPS
             target = mission.target_enu_m()[:2]
-            for _ in range(_GUARD_PLAN_STEPS):
+            for _ in range(PLAN_STEPS):
                 state = coordinator_step(state, c.params, dt_s, target).state
                 path.append(state.pos_xy_m[ks])
         n = len(flying)
-        ref_vel = c.state.vel_xy_mps[ks] if moving else np.zeros((n, 2))
-        # How far a vehicle may stray from its reference: where it is now, plus its velocity error
-        # for as long as its position loop takes to pull it back (_GUARD_RECOVERY_S).
-        margin = (np.linalg.norm(pos[:n, :2] - c.state.pos_xy_m[ks], axis=1)
-                  + np.linalg.norm(vel[:n, :2] - ref_vel, axis=1) * min(horizon_s, _GUARD_RECOVERY_S))
+        # How far a vehicle is off that path (not behind along it): its distance to the nearest
+        # recent reference. A vehicle pushed off its track shows here, a late one does not.
+        recent = np.array(past + [c.state.pos_xy_m[ks]])  # (h, n, 2)
+        margin = np.min(np.linalg.norm(recent - pos[None, :n, :2], axis=2), axis=0)
         return predicted_min_separation_planned(np.array(path), margin, pos[n:, :2])
 
     def _check_losses(self) -> None:
@@ -721,6 +729,7 @@ class FlightRunner:
                 alt = quintic_profile(t_s, self._start_alt_m, mission.altitude.target_m,
                                       mission.altitude.climb_time_s)  # SPEC §5 quintic climb
                 ref = self.coordinator.reference(alt, yaw)
+                self._ref_history.append(self.coordinator.state.pos_xy_m.copy())
             elif self._guard.action is not GuardAction.FLY:
                 self._coordinator_t_s += period_s  # frozen while held: no catch-up burst on resume
             for k, m in enumerate(self._formation_members if ref is not None else self.members):

@@ -5,7 +5,8 @@ caller passes mission time).
 
 Prediction along the plan (while the formation flies): the ground station
 rolls the coordinator forward over the horizon and asks how close the
-*references* come, less how far each vehicle may stray from its reference
+*references* (the recent ones and the plan) come, less how far each vehicle
+is off that path
 (:func:`predicted_min_separation_planned`). A straight-line extrapolation
 of two vehicles the coordinator is steering past each other predicts a
 collision that the plan avoids (the thesis's 5-vehicle start did that twice
@@ -41,6 +42,21 @@ import numpy as np
 RESUME_MARGIN = 0.1
 """Hysteresis: resume only with 10 % more than the safety distance."""
 
+PLAN_STEPS = 10
+"""Steps of the coordinator roll-out over the horizon for the planned prediction."""
+
+RECOVERY_S = 0.5
+"""How long a vehicle's velocity error is assumed to carry it off its reference before its
+position loop pulls it back, s (PX4's and vehicle-sim's position loops: time constants ~0.3 s).
+Used where there is no latency to allow for (the in-process simulator): a vehicle's tracking
+margin is then its position error plus its velocity error times ``min(horizon, RECOVERY_S)``."""
+
+LAG_WINDOW_S = 0.5
+"""Over MAVLink a vehicle's reported position lags the reference just sent (link latency plus
+tracking lag: 200 ms of delay at 2 m/s is 0.4 m). The ground station keeps the references of
+the last LAG_WINDOW_S and takes a vehicle's margin as its distance to the nearest of them (off
+the path, not behind on it), and the path as those references followed by the plan."""
+
 
 def predicted_min_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
                              horizon_s: float) -> tuple[float, int, int]:
@@ -72,9 +88,9 @@ def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_
     """Smallest horizontal pair separation of vehicles that follow planned references, and the pair.
 
     ``ref_path_xy_m``: (k, n, 2) world ENU reference positions of the n vehicles at k instants
-    over the horizon (the coordinator's plan, now first). ``tracking_margin_m``: (n,) how far
-    each vehicle may be from its reference over the horizon (its current position error plus
-    its velocity error times the horizon): a pair is then at least
+    over the horizon (the coordinator's plan; the ground station puts the recent references
+    first). ``tracking_margin_m``: (n,) how far each vehicle may be off that path over the
+    horizon (see LAG_WINDOW_S and RECOVERY_S): a pair is then at least
     ``|r_i(t) - r_j(t)| - m_i - m_j`` apart. ``obstacles_xy_m``: (m, 2) fixed points (lost
     vehicles hovering), indices n..n+m-1, margin 0. ``(inf, -1, -1)`` for fewer than two.
     """
