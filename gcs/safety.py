@@ -11,7 +11,9 @@ is off that path
 of two vehicles the coordinator is steering past each other predicts a
 collision that the plan avoids (the thesis's 5-vehicle start did that twice
 per flight), and holding them then is itself the hazard: references that
-stop dead. Otherwise (holding, or no plan):
+stop dead. The guard holds only when both predictions fall below the safety
+distance (a stale or lagging position can make the planned one pessimistic
+too). Otherwise (holding, or no plan) the straight line alone decides:
 
 Prediction (constant velocity over a horizon ``h``): for vehicles ``i, j``
 with horizontal relative position ``dp = p_i - p_j`` and velocity
@@ -147,11 +149,15 @@ class SeparationGuard:
     def update(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
                labels: list[int] | None = None,
                planned: tuple[float, int, int] | None = None) -> GuardDecision:
-        """One decision. The prediction is constant velocity (:func:`predicted_min_separation`)
-        unless ``planned`` gives one already made along the coordinator's plan
-        (:func:`predicted_min_separation_planned`, same indices as ``labels``)."""
+        """One decision. The prediction is constant velocity (:func:`predicted_min_separation`);
+        with ``planned`` (one made along the coordinator's plan,
+        :func:`predicted_min_separation_planned`, same indices as ``labels``) the larger of the
+        two counts: a real conflict shows in both, while each alone is pessimistic in its own way
+        (straight lines where the plan curves; stale or lagging positions against the plan)."""
         c = self.config
-        sep, i, j = planned if planned is not None else predicted_min_separation(pos_enu_m, vel_enu_mps, c.horizon_s)
+        sep, i, j = predicted_min_separation(pos_enu_m, vel_enu_mps, c.horizon_s)
+        if planned is not None and planned[0] > sep:
+            sep, i, j = planned
         name = (lambda k: str(labels[k]) if labels is not None else str(k))
         previous = self.action
         reason = ""

@@ -115,7 +115,9 @@ def test_guard_uses_a_planned_prediction_when_given():
     guard = SeparationGuard(GuardConfig(safety_distance_m=0.5))
     pos = np.array([[-1.5, 0.0], [1.5, 0.0]])
     vel = np.array([[2.0, 0.0], [-2.0, 0.0]])
-    # The straight line says collision, the plan says 1.6 m: fly on.
+    # The straight line says collision, the plan says 1.6 m: fly on (both must agree).
     assert guard.update(0.0, pos, vel, planned=(1.6, 0, 1)).action is GuardAction.FLY
-    d = guard.update(0.1, pos, vel, planned=(0.4, 0, 1))  # the plan itself comes too close: hold
+    # The plan says 0.3 m but the vehicles are moving apart (straight line: clear): fly on.
+    assert guard.update(0.05, pos, -vel, planned=(0.3, 0, 1)).action is GuardAction.FLY
+    d = guard.update(0.1, pos, vel, planned=(0.4, 0, 1))  # both come too close: hold
     assert d.action is GuardAction.HOLD and d.changed and "0.40 m" in d.reason
