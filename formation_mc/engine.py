@@ -67,7 +67,7 @@ from gcs.errors import UserError
 from gcs.flight import TELEMETRY_RATES_HZ, FlightResult, FlightTimeouts, VehicleOutcome
 from gcs.mission import Autopilot, Mission
 from gcs.recording.report import VehicleTracking
-from gcs.safety import GuardAction, GuardConfig, SeparationGuard
+from gcs.safety import PLAN_STEPS, RECOVERY_S, GuardAction, GuardConfig, SeparationGuard
 from gcs.session import SessionParams
 
 # Mirrors of gcs.flight's private constants (values, not imports of private names).
@@ -269,6 +269,39 @@ def fly_batch(
         cmd_yaw[rows] = np.nan
         land_t0[rows] = t
 
+    def planned_separation(t: float, pos: np.ndarray, vel: np.ndarray):
+        """Per formation, the closest approach along the coordinator's plan less the tracking
+        margins, as gcs.flight.FlightRunner._planned_separation: ((S,) m, (S,) i, (S,) j), or None
+        before the coordinator starts."""
+        if coord is None:
+            return None
+        horizon = fm.separation_horizon_s
+        moving = (t - t0_formation) >= (0.0 if alt.overlap else alt.climb_time_s)
+        ref_vel = coord.vel_xy_mps if moving else np.zeros_like(coord.vel_xy_mps)
+        margin = (np.linalg.norm(pos[..., :2] - coord.pos_xy_m, axis=2)
+                  + np.linalg.norm(vel[..., :2] - ref_vel, axis=2) * min(horizon, RECOVERY_S))  # (S, m)
+        path = [coord.pos_xy_m.copy()]
+        if moving and horizon > 0.0:
+            # The references move at most v_max each over the horizon: formations whose bound
+            # already clears the safety distance need no roll-out (same decision, less work).
+            diff0 = coord.pos_xy_m[:, :, None, :] - coord.pos_xy_m[:, None, :, :]
+            d0 = np.hypot(diff0[..., 0], diff0[..., 1]) - margin[:, :, None] - margin[:, None, :]
+            d0[:, np.arange(m), np.arange(m)] = np.inf
+            bound = d0.reshape(S, -1).min(axis=1) - 2.0 * mission.coordinator.v_max_mps * horizon
+            need = guard_fly & (bound < fm.safety_distance_m)
+            g = GroupedState(coord.pos_xy_m.copy(), coord.vel_xy_mps.copy(), coord.acc_xy_mps2.copy())
+            for _ in range(PLAN_STEPS):
+                if need.any():
+                    g, _nb = grouped_step(g, mission.coordinator, horizon / PLAN_STEPS, target_xy, frozen=~need)
+                path.append(g.pos_xy_m.copy())
+        path = np.stack(path)  # (k, S, m, 2); formations not rolled out stay put (their bound holds)
+        diff = path[:, :, :, None, :] - path[:, :, None, :, :]
+        d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, :, None] - margin[:, None, :]
+        d[:, np.arange(m), np.arange(m)] = np.inf
+        flat = d.reshape(S, -1).argmin(axis=1)
+        i, j = np.divmod(flat, m)
+        return d.reshape(S, -1)[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
+
     def poll(t: float) -> None:
         t_s = t - t0_formation
         active = stage == Stage.FORMATION
@@ -278,11 +311,17 @@ def fly_batch(
         vel = st.vel_enu_mps.reshape(S, m, 3)
         if use_guard:
             sep = grouped_predicted_separation(pos, vel, fm.separation_horizon_s)
+            planned = planned_separation(t, pos, vel)  # gcs.flight: along the coordinator's plan
+            if planned is not None:
+                sep = np.where(guard_fly, planned[0], sep)
             for s in np.flatnonzero(active):
                 g = guards[s]
                 if g.action is GuardAction.FLY and not sep[s] < fm.safety_distance_m:
                     continue  # update() would change nothing (FLY and clear)
-                d = g.update(t, pos[s], vel[s], labels=list(mission.sysids))
+                plan = None
+                if planned is not None and g.action is GuardAction.FLY:
+                    plan = (float(planned[0][s]), int(planned[1][s]), int(planned[2][s]))
+                d = g.update(t, pos[s], vel[s], labels=list(mission.sysids), planned=plan)
                 guard_fly[s] = d.action is GuardAction.FLY
                 if d.changed and d.action is not GuardAction.FLY:
                     hold_pos[s * m:(s + 1) * m] = pos[s]
