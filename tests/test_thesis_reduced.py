@@ -7,11 +7,12 @@ the triangle of side ``d_near`` at 5 m and the issue's IB position targets (Tabl
 5.3). ``bench/thesis.py`` flies the full matrix.
 
 Attitude: the issue's targets (<= 0.0035 rad calm, <= 0.006 rad in wind) are NOT met and
-are not asserted. Measured (bench/thesis.py, 3 vehicles, IB): the worst roll/pitch RMS is
-0.011-0.013 rad against ATTITUDE_TARGET (the position controller's raw attitude setpoint),
-0.024-0.028 rad when the 2-core machine is loaded (load average ~10). Reason, measured in-process (no MAVLink): the error is a lag of the attitude
-loop behind its setpoint (~40-50 ms: the IB command filter's 2 zeta/omega = 50 ms, the
-20 ms motor lag the design ignores) times the setpoint's tilt rate, which the coordinator's
+are not asserted. Measured (bench/thesis.py, 3 vehicles, IB, idle machine): the worst
+roll/pitch RMS is 0.0095 rad against ATTITUDE_TARGET (the position controller's raw attitude
+setpoint), about 2.5 times that when the 2-core machine is loaded (load average ~10). Reason,
+measured in-process (no MAVLink): the error is a lag of the attitude loop behind its setpoint
+(~50 ms: the IB command filter's 2 zeta/omega = 33 ms at 60 rad/s, the 20 ms motor lag the
+design ignores) times the setpoint's tilt rate, which the coordinator's
 jerk limit (10 m/s^3, about 1 rad/s of tilt rate) allows; gentler references (a_max 1.5 m/s^2,
 jerk 2 m/s^3) stop the formation from converging in 120 s. What is asserted is the measured
 bound with margin, and that the comparison itself is exact (reference and actual at one
