@@ -19,6 +19,11 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link.messages import Message, MessageSpec
+from mavwire import WireFrame, encode_v2, layouts_of, split_v2
+
+#: Wire layouts of the dialect, by message id and by name (the unsigned fast path, :mod:`mavwire`).
+_LAYOUTS = layouts_of(mavlink)
+_LAYOUT_BY_NAME = {layout.name: layout for layout in _LAYOUTS.values()}
 
 # MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
 _SIGNING_EPOCH_UNIX_S = 1420070400
@@ -36,9 +41,9 @@ class _ByteSink:
 
 @dataclass(frozen=True)
 class Decoded:
-    """One received packet: the pymavlink object (for the recorder) and the domain view."""
+    """One received packet: the wire record (for the recorder) and the domain view."""
 
-    raw: Any  # pymavlink MAVLink_message
+    raw: Any  # mavwire.WireFrame (unsigned MAVLink 2) or pymavlink MAVLink_message (anything else)
     message: Message
 
 
@@ -79,7 +84,7 @@ def to_message(raw: Any) -> Message:
     for name in raw.get_fieldnames():
         value = getattr(raw, name)
         if isinstance(value, bytes):
-            value = value.decode("utf-8", errors="replace").rstrip("\x00")
+            value = value.split(b"\x00", 1)[0].decode("utf-8", errors="replace")  # as mavwire does
         fields[name] = value
     return Message(name=raw.get_type(), src_sysid=raw.get_srcSystem(), src_compid=raw.get_srcComponent(), fields=fields)
 
@@ -96,6 +101,7 @@ class MavCodec:
         self._mav = mavlink.MAVLink(self._sink, srcSystem=src_sysid, srcComponent=src_compid)
         self._mav.robust_parsing = True
         self.bad_packets = 0
+        self._signing_key = signing_key
         if signing_key is not None:
             if len(signing_key) != 32:
                 raise ValueError("MAVLink signing key must be 32 bytes")
@@ -118,13 +124,44 @@ class MavCodec:
         return cls(**kwargs)
 
     def encode(self, spec: MessageSpec) -> tuple[Any, bytes]:
-        """Build and pack ``spec``; returns (pymavlink message, packet bytes). Advances the sequence."""
+        """Build and pack ``spec``; returns (wire record for the recorder, packet bytes). Advances the sequence.
+
+        Unsigned links pack with :func:`mavwire.encode_v2` (byte-identical to pymavlink, a
+        fraction of its cost); signed ones through pymavlink's signing.
+        """
+        if self._signing_key is None:
+            layout = _LAYOUT_BY_NAME.get(spec.name)
+            if layout is None:
+                _message_class(spec.name)  # raises the unknown-message error
+            _, defaults, _ = _layout(spec.name)
+            unknown = spec.fields.keys() - defaults.keys()
+            if unknown:
+                raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
+            fields = dict(defaults)
+            fields.update(spec.fields)
+            mav = self._mav
+            seq = mav.seq
+            data = encode_v2(layout, fields, seq=seq, sysid=mav.srcSystem, compid=mav.srcComponent)
+            mav.seq = (seq + 1) % 256
+            return WireFrame(layout, mav.srcSystem, mav.srcComponent, seq, fields, data), data
         raw = self.build(spec)
         self._mav.send(raw)
         return raw, self._sink.data
 
     def decode(self, data: bytes) -> Iterator[Decoded]:
-        """Feed received bytes; yields every complete, valid packet in them."""
+        """Feed received bytes; yields every complete, valid packet in them.
+
+        A datagram of whole, valid, unsigned MAVLink 2 frames (the normal case) is split by
+        :func:`mavwire.split_v2`; anything else — a signed link, MAVLink 1, a partial or bad
+        frame, garbage — goes through pymavlink's parser, which counts and resynchronises.
+        """
+        if self._signing_key is None and not self._mav.buf_len():
+            frames = split_v2(data, _LAYOUTS)
+            if frames is not None:
+                for f in frames:
+                    yield Decoded(raw=f, message=Message(name=f.layout.name, src_sysid=f.sysid, src_compid=f.compid,
+                                                         fields=f.fields))
+                return
         try:
             packets = self._mav.parse_buffer(data) or []
         except mavlink.MAVError:

@@ -1,7 +1,7 @@
 """The flight recorder: one MCAP file per ground-station run (SPEC §8).
 
-This is an edge module: it owns a file and accepts pymavlink message
-objects. Everything is written as JSON (message encoding ``json``, schema
+This is an edge module: it owns a file and accepts MAVLink frames (``mavwire.WireFrame``,
+or pymavlink message objects). Everything is written as JSON (message encoding ``json``, schema
 encoding ``jsonschema``) into zstd-compressed, indexed chunks, and the file
 ends with a summary (schemas, channels, statistics, chunk indexes).
 
@@ -47,6 +47,7 @@ except ImportError:  # pragma: no cover - exercised only without orjson
     orjson = None
 
 from gcs.recording import foxglove as fx
+from mavwire import WireFrame
 from gcs.recording.mcap_writer import McapWriter
 from gcs.recording.schemas import (
     ATTITUDE_ERROR_SCHEMA,
@@ -213,6 +214,16 @@ def _raw_json(frame: bytes, direction: str, vehicle_sysid: int) -> bytes:
     ).encode()
 
 
+def _fields_json(fields: Mapping[str, Any]) -> bytes:
+    """A decoded fields dict as compact JSON, NaN/inf -> null."""
+    if orjson is None:
+        return _encode_json(fields, True)
+    try:
+        return orjson.dumps(fields)
+    except TypeError:  # bytes, numpy scalars, bad text: take the exact path
+        return orjson.dumps(_sanitize(fields, True))
+
+
 class _MavlinkEncoder:
     """Per message class: the decoded fields as compact JSON, NaN/inf -> null."""
 
@@ -224,13 +235,7 @@ class _MavlinkEncoder:
         self.getter = getter if len(self.names) > 1 else (lambda m: (getter(m),))
 
     def __call__(self, msg) -> bytes:
-        fields = dict(zip(self.names, self.getter(msg)))
-        if orjson is None:
-            return _encode_json(fields, True)
-        try:
-            return orjson.dumps(fields)
-        except TypeError:  # bytes, numpy scalars, bad text: take the exact path
-            return orjson.dumps(_sanitize(fields, True))
+        return _fields_json(dict(zip(self.names, self.getter(msg))))
 
 
 class FlightRecorder:
@@ -345,7 +350,7 @@ class FlightRecorder:
             self._last_flush_s = now
 
     def record_mavlink(self, direction: Direction, vehicle_sysid: int, msg, log_time_ns: int | None = None) -> None:
-        """Record one MAVLink message (a pymavlink ``MAVLink_message``) in or out.
+        """Record one MAVLink message in or out: a :class:`mavwire.WireFrame` or a pymavlink ``MAVLink_message``.
 
         ``vehicle_sysid``: the vehicle it came from (rx) or went to (tx).
         Writes the decoded fields on ``/mavlink/<sysid>/<rx|tx>/<MSGNAME>``
@@ -356,14 +361,22 @@ class FlightRecorder:
         t = self._time_ns() if log_time_ns is None else int(log_time_ns)
         sysid = int(vehicle_sysid)
         dv = direction._value_  # hot path: avoids Enum.__hash__
-        name = msg._type
-        decodable = name != "BAD_DATA" and not name.startswith("UNKNOWN_")
-        if decodable:
-            enc = self._encoders.get(type(msg))
-            if enc is None:
-                enc = self._encoders[type(msg)] = _MavlinkEncoder(type(msg))
-            data = enc(msg)
-        buf = msg.get_msgbuf()
+        if type(msg) is WireFrame:  # the fast path: fields already a dict, bytes at hand
+            name = msg.layout.name
+            fields = msg.fields
+            decodable = True
+            data = _fields_json(fields)
+            buf = msg.data
+        else:
+            fields = None
+            name = msg._type
+            decodable = name != "BAD_DATA" and not name.startswith("UNKNOWN_")
+            if decodable:
+                enc = self._encoders.get(type(msg))
+                if enc is None:
+                    enc = self._encoders[type(msg)] = _MavlinkEncoder(type(msg))
+                data = enc(msg)
+            buf = msg.get_msgbuf()
         raw = _raw_json(bytes(buf), dv, sysid) if buf else None
         n = self._n
         with self._lock:
@@ -388,39 +401,39 @@ class FlightRecorder:
                 n["raw_missing"] += 1
             self._maybe_flush()
         if self._track_errors and name in _TRACKED and dv == "rx":
-            self._track(sysid, name, msg, t)
+            self._track(sysid, name, fields if fields is not None else {f: getattr(msg, f) for f in msg.fieldnames}, t)
         if decodable and self._live is not None and self._live.mavlink:
             self._live.publish(mavlink_topic(sysid, direction, name), mavlink_schema_name(name),
                                mavlink_json_schema_bytes(name), data, t)
 
-    def _track(self, sysid: int, name: str, msg, t: int) -> None:
-        """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1)."""
+    def _track(self, sysid: int, name: str, msg: Mapping[str, Any], t: int) -> None:
+        """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1). ``msg``: the fields."""
         if name == "ATTITUDE_TARGET":
-            if not msg.type_mask & 128:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-                w, x, y, z = msg.q
+            if not msg["type_mask"] & 128:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+                w, x, y, z = msg["q"]
                 n = math.sqrt(w * w + x * x + y * y + z * z)
                 if n > 1e-6 and math.isfinite(n):
                     self._att_ref[sysid] = _euler_from_quat_wxyz(w / n, x / n, y / n, z / n)
         elif name == "POSITION_TARGET_LOCAL_NED":
-            if not msg.type_mask & 0b111:  # position not ignored
-                self._pos_ref[sysid] = (msg.x, msg.y, msg.z)
+            if not msg["type_mask"] & 0b111:  # position not ignored
+                self._pos_ref[sysid] = (msg["x"], msg["y"], msg["z"])
         elif name == "ATTITUDE":
             ref = self._att_ref.get(sysid)
             if ref is not None:
                 self._record_derived(tracking_error_topic(sysid, "attitude"), ATTITUDE_ERROR_SCHEMA_NAME,
-                                     ATTITUDE_ERROR_SCHEMA, sysid, t, msg.time_boot_ms, (
-                                         _wrap(ref[0] - msg.roll),      # roll_flu = roll_frd
-                                         -(ref[1] - msg.pitch),         # pitch_flu = -pitch_frd
-                                         _wrap(-(ref[2] - msg.yaw)),    # yaw_enu = pi/2 - yaw_ned
+                                     ATTITUDE_ERROR_SCHEMA, sysid, t, msg["time_boot_ms"], (
+                                         _wrap(ref[0] - msg["roll"]),      # roll_flu = roll_frd
+                                         -(ref[1] - msg["pitch"]),         # pitch_flu = -pitch_frd
+                                         _wrap(-(ref[2] - msg["yaw"])),    # yaw_enu = pi/2 - yaw_ned
                                      ), ("phi", "theta", "psi"))
         else:  # LOCAL_POSITION_NED
             ref = self._pos_ref.get(sysid)
             if ref is not None:
                 self._record_derived(tracking_error_topic(sysid, "position"), POSITION_ERROR_SCHEMA_NAME,
-                                     POSITION_ERROR_SCHEMA, sysid, t, msg.time_boot_ms, (
-                                         ref[1] - msg.y,       # east = y_ned
-                                         ref[0] - msg.x,       # north = x_ned
-                                         -(ref[2] - msg.z),    # up = -z_ned
+                                     POSITION_ERROR_SCHEMA, sysid, t, msg["time_boot_ms"], (
+                                         ref[1] - msg["y"],       # east = y_ned
+                                         ref[0] - msg["x"],       # north = x_ned
+                                         -(ref[2] - msg["z"]),    # up = -z_ned
                                      ), ("x", "y", "z"))
 
     def _record_derived(self, topic: str, schema_name: str, schema: Mapping[str, Any], sysid: int, t: int,

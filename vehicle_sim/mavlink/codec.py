@@ -34,6 +34,7 @@ from enum import Enum
 from types import ModuleType
 from typing import Any, Callable, Mapping
 
+from mavwire import encode_v2, layouts_of, split_v2
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
@@ -134,6 +135,10 @@ class Codec:
         }
         self._fieldnames: dict[str, frozenset[str]] = {n: frozenset(c.fieldnames) for n, c in self._classes.items()}
         self._ids: dict[str, int] = {name: cls.id for name, cls in self._classes.items()}
+        # Unsigned links pack and split plain MAVLink 2 frames with mavwire (same bytes, a fraction
+        # of pymavlink's cost); signed ones, and anything unusual received, go through pymavlink.
+        self._layouts = layouts_of(self._module)
+        self._layout_by_name = {layout.name: layout for layout in self._layouts.values()}
         self._wall_time = wall_time
         self._key = signing_key
         self._link_id = link_id
@@ -176,8 +181,14 @@ class Codec:
             value = values.get(name)
             if isinstance(value, str):
                 values[name] = value.encode("ascii", errors="replace")
-        msg = cls(**values)
         mav = self._encoder
+        if self._key is None:
+            seq = mav.seq
+            data = encode_v2(self._layout_by_name[spec.name], values, seq=seq, sysid=mav.srcSystem,
+                             compid=mav.srcComponent)
+            mav.seq = (seq + 1) % 256
+            return data
+        msg = cls(**values)
         if self._key is not None:
             mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now(self._wall_time()))
         data = msg.pack(mav)
@@ -208,6 +219,12 @@ class PeerDecoder:
         out: list[Inbound] = []
         if framed and mav.buf_len() > 0:
             self._reset()
+        if not self._codec.signing and not mav.buf_len():
+            frames = split_v2(data, self._codec._layouts)
+            if frames is not None:  # whole, valid, unsigned MAVLink 2 frames: the normal case
+                self.stats.frames_ok += len(frames)
+                return [Inbound(name=f.layout.name, msg_id=f.layout.msgid, fields=f.fields, src_system=f.sysid,
+                                src_component=f.compid, signed=False) for f in frames]
         try:
             msg = mav.parse_char(data)
             while msg is not None:

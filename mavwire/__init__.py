@@ -1,0 +1,8 @@
+"""MAVLink 2 wire format, fast path, shared by both codecs (``gcs.link.codec``, ``vehicle_sim.mavlink.codec``).
+
+Pure functions over bytes: no sockets, no clocks. See :mod:`mavwire.wire`.
+"""
+
+from mavwire.wire import WireLayout, WireFrame, encode_v2, layouts_of, split_v2
+
+__all__ = ["WireLayout", "WireFrame", "encode_v2", "layouts_of", "split_v2"]
