@@ -41,7 +41,7 @@ from typing import Callable
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned, wrap_pi, yaw_enu_to_ned
+from geoframes.frames import enu_to_ned
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
@@ -78,6 +78,7 @@ from vehicle_sim.mavlink.protocol import (
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
+from vehicle_sim.refsmooth import smooth_translation
 from vehicle_sim.sim import VehicleBatch
 from vehicle_sim.wind import TurbulenceIntensity, WindConfig
 
@@ -142,6 +143,12 @@ class _Snapshot:
     pitch_frd: float
     yaw_ned: float
     rates_frd: tuple[float, float, float]
+
+
+_ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
+                                     | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
+                                     | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
+_MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
 
 
 def _wrap(angle_rad: float) -> float:
@@ -281,9 +288,13 @@ class VehicleNode:
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
         om = st.omega_flu_radps[i]
+        pos_ned = np.array([pe[1] - sp[1], pe[0] - sp[0], sp[2] - pe[2]])
+        vel_ned = np.array([ve[1], ve[0], -ve[2]])
+        pos_ned.flags.writeable = False  # shared by view() and the smoother: read-only
+        vel_ned.flags.writeable = False
         snap = _Snapshot(
-            pos_ned=np.array([pe[1] - sp[1], pe[0] - sp[0], sp[2] - pe[2]]),
-            vel_ned=np.array([ve[1], ve[0], -ve[2]]),
+            pos_ned=pos_ned,
+            vel_ned=vel_ned,
             roll_frd=roll, pitch_frd=-pitch, yaw_ned=_wrap(math.pi / 2.0 - yaw_enu),
             rates_frd=(float(om[0]), -float(om[1]), -float(om[2])),
         )
@@ -305,14 +316,17 @@ class VehicleNode:
 
     @property
     def landed(self) -> bool:
-        return bool(self.batch.landed[self.index])
+        return self.batch.landed_of(self.index)
 
     def view(self) -> VehicleView:
+        """What the personality sees now (positions shared with the step's snapshot: read-only arrays)."""
+        snap = self._snap()
+        t = self.t_s
         return VehicleView(
-            t_s=self.t_s, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
-            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=self.pos_ned(),
-            vel_ned_mps=self.vel_ned(), yaw_ned_rad=self.yaw_ned(), home_alt_amsl_m=float(self.home_geo.alt_m),
-            setpoint_stream_alive=self.t_s - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
+            t_s=t, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
+            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=snap.pos_ned,
+            vel_ned_mps=snap.vel_ned, yaw_ned_rad=snap.yaw_ned, home_alt_amsl_m=float(self.home_geo.alt_m),
+            setpoint_stream_alive=t - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
         )
 
     @property
@@ -671,55 +685,21 @@ class VehicleNode:
         """
         h_max, up_max, down_max = limits
         ref = self._ref
-        actual_p = self.pos_ned()
-        actual_v = self.vel_ned()
-        pos_given = np.isfinite(cmd.pos_ned_m)
-        vel_given = np.isfinite(cmd.vel_ned_mps)
-        acc_given = np.isfinite(cmd.acc_ned_mps2)
-        ff_vel = np.where(vel_given, cmd.vel_ned_mps, 0.0)
-        ff_acc = np.where(acc_given, cmd.acc_ned_mps2, 0.0)
-        err = np.where(pos_given, cmd.pos_ned_m - ref.pos, 0.0)
-        acc_lim = np.array([ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2])
-        approach = np.sign(err) * np.minimum(SMOOTHER_GAIN_PER_S * np.abs(err), np.sqrt(acc_lim * np.abs(err)))
-        vel_only = ~pos_given & vel_given
-        acc_only = ~pos_given & ~vel_given & acc_given
-        v_des = np.where(pos_given, ff_vel + approach, np.where(vel_only, ff_vel, 0.0))
-        if self.landed or bool(self.batch.state.on_ground[self.index]):
-            v_des[:2] = 0.0
-            ref.pos[:2] = actual_p[:2]
-            ref.vel[:2] = 0.0
-        # Speed limits: horizontal norm, vertical (NED z down) in [-up, +down].
-        hn = float(np.hypot(v_des[0], v_des[1]))
-        if hn > h_max > 0.0:
-            v_des[:2] *= h_max / hn
-        v_des[2] = min(max(v_des[2], -up_max), down_max)
-        # Acceleration limit on the reference velocity.
-        dv = v_des - ref.vel
-        dvn = float(np.hypot(dv[0], dv[1]))
-        if dvn > ACCEL_LIMIT_XY_MPS2 * dt:
-            dv[:2] *= ACCEL_LIMIT_XY_MPS2 * dt / dvn
-        dv[2] = min(max(dv[2], -ACCEL_LIMIT_Z_MPS2 * dt), ACCEL_LIMIT_Z_MPS2 * dt)
-        vel = ref.vel + dv
-        new_pos = ref.pos + vel * dt
-        acc = np.where(acc_given, ff_acc, dv / dt)
-        for i in range(3):
-            if pos_given[i] and not vel_given[i]:
-                target = cmd.pos_ned_m[i]
-                if (target - ref.pos[i]) * (target - new_pos[i]) < 0.0:  # never step past the target
-                    new_pos[i] = target
-                    vel[i] = 0.0
-            if vel_only[i]:  # keep the integrated reference on a leash around the true position
-                new_pos[i] = min(max(new_pos[i], actual_p[i] - VELOCITY_LEASH_M), actual_p[i] + VELOCITY_LEASH_M)
-            if acc_only[i]:
-                new_pos[i] = actual_p[i]
-                vel[i] = actual_v[i]
+        snap = self._snap()
+        hold_xy = self.landed or bool(self.batch.state.on_ground[self.index])
+        new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
+        smooth_translation(ref.pos, ref.vel, np.asarray(cmd.pos_ned_m, dtype=np.float64),
+                           np.asarray(cmd.vel_ned_mps, dtype=np.float64), np.asarray(cmd.acc_ned_mps2, dtype=np.float64),
+                           snap.pos_ned, snap.vel_ned, hold_xy, float(h_max), float(up_max), float(down_max),
+                           ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, float(dt),
+                           new_pos, new_vel, new_acc)
         ref.pos = new_pos
-        ref.vel = vel
-        ref.acc = acc
+        ref.vel = new_vel
+        ref.acc = new_acc
         # Yaw.
         yaw_max = self.ap.motion_limits().yaw_rate_radps
         if math.isfinite(cmd.yaw_ned_rad):
-            e = float(wrap_pi(cmd.yaw_ned_rad - ref.yaw))
+            e = _wrap(float(cmd.yaw_ned_rad) - ref.yaw)
             rate = min(max(YAW_GAIN_PER_S * e, -yaw_max), yaw_max)
             if abs(rate * dt) > abs(e):
                 rate = e / dt
@@ -727,7 +707,7 @@ class VehicleNode:
             rate = min(max(cmd.yaw_rate_ned_radps, -yaw_max), yaw_max)
         else:
             rate = 0.0
-        ref.yaw = float(wrap_pi(ref.yaw + rate * dt))
+        ref.yaw = _wrap(float(ref.yaw + rate * dt))
         ref.yaw_rate = rate
 
     # ================================================================== commands
@@ -1147,15 +1127,13 @@ class VehicleNode:
             "rollspeed": s.rates_frd[0], "pitchspeed": s.rates_frd[1], "yawspeed": s.rates_frd[2]})
 
     def _msg_attitude_target(self) -> MessageSpec:
-        r, p, y = (float(v) for v in self.batch.attitude_setpoint_rad[self.index])
+        r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
         q_ned = _quat_from_euler(r, -p, _wrap(math.pi / 2.0 - y))  # SPEC §1 FLU/ENU -> FRD/NED
         af = self.batch.airframes[self.index]
         thrust_max = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
-        thrust = float(np.clip(self.batch.thrust_setpoint_n[self.index] / thrust_max, 0.0, 1.0))
-        mask = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
-                   | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
+        thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / thrust_max, 0.0), 1.0)
         return MessageSpec("ATTITUDE_TARGET", {
-            "time_boot_ms": self._time_boot_ms(), "type_mask": mask, "q": q_ned,
+            "time_boot_ms": self._time_boot_ms(), "type_mask": _ATTITUDE_TARGET_RATES_IGNORED, "q": q_ned,
             "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
 
     def _msg_local_position(self) -> MessageSpec | None:
@@ -1188,14 +1166,13 @@ class VehicleNode:
             return None
         ref = self.batch.reference
         i = self.index
-        p = enu_to_ned(ref.pos_enu_m[i] - self._spawn_enu)
-        v = enu_to_ned(ref.vel_enu_mps[i])
-        a = enu_to_ned(ref.acc_enu_mps2[i])
+        pe, pn, pu = (ref.pos_enu_m[i] - self._spawn_enu).tolist()  # SPEC §1: NED = (N, E, -U)
+        ve, vn, vu = ref.vel_enu_mps[i].tolist()
+        ae, an, au = ref.acc_enu_mps2[i].tolist()
         return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": 0,
-            "x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "vx": float(v[0]), "vy": float(v[1]),
-            "vz": float(v[2]), "afx": float(a[0]), "afy": float(a[1]), "afz": float(a[2]),
-            "yaw": float(yaw_enu_to_ned(ref.yaw_enu_rad[i])), "yaw_rate": float(-ref.yaw_rate_enu_radps[i])})
+            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
+            "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
+            "yaw": _wrap(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
 
     def _msg_extended_sys_state(self) -> MessageSpec:
         behaviour = self._effective_behaviour()

@@ -188,6 +188,11 @@ class VehicleBatch:
         climbing = self.armed & (self.thrust_setpoint_n > self._weight_n)
         return self.state.on_ground & ~climbing
 
+    def landed_of(self, i: int) -> bool:
+        """``landed[i]`` without building the whole array (called per vehicle per tick)."""
+        return bool(self.state.on_ground[i]) and not (
+            bool(self.armed[i]) and float(self.thrust_setpoint_n[i]) > float(self._weight_n[i]))
+
     @property
     def ib_gains(self) -> tuple[IBGains, ...]:
         """Per-vehicle IB gains in use."""
