@@ -63,7 +63,7 @@ from vehicle_sim.autopilots.base import (
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
-from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
+from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
 
 _FLAGS = int(MavModeFlag.STABILIZE_ENABLED | MavModeFlag.MANUAL_INPUT_ENABLED)
 _GUIDED_FLAGS = _FLAGS | int(MavModeFlag.GUIDED_ENABLED)

@@ -28,7 +28,7 @@ import numpy as np
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamStore
 from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavResult
-from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
+from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
 
 
 class Behaviour(Enum):

@@ -58,7 +58,7 @@ from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 from vehicle_sim.mavlink.protocol import (MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult,
                                           MavType)
-from vehicle_sim.mavlink.protocol import PositionTargetTypemask as TM
+from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
 
 FORCE_DISARM_MAGIC = 21196
 

@@ -78,6 +78,23 @@ class PositionTargetTypemask(IntFlag):
     YAW_RATE_IGNORE = 2048
 
 
+class PositionTargetTypemaskBits:
+    """The same bits as plain ints, for per-setpoint code (``int & IntFlag`` builds an enum member each time)."""
+
+    X_IGNORE = int(PositionTargetTypemask.X_IGNORE)
+    Y_IGNORE = int(PositionTargetTypemask.Y_IGNORE)
+    Z_IGNORE = int(PositionTargetTypemask.Z_IGNORE)
+    VX_IGNORE = int(PositionTargetTypemask.VX_IGNORE)
+    VY_IGNORE = int(PositionTargetTypemask.VY_IGNORE)
+    VZ_IGNORE = int(PositionTargetTypemask.VZ_IGNORE)
+    AX_IGNORE = int(PositionTargetTypemask.AX_IGNORE)
+    AY_IGNORE = int(PositionTargetTypemask.AY_IGNORE)
+    AZ_IGNORE = int(PositionTargetTypemask.AZ_IGNORE)
+    FORCE_SET = int(PositionTargetTypemask.FORCE_SET)
+    YAW_IGNORE = int(PositionTargetTypemask.YAW_IGNORE)
+    YAW_RATE_IGNORE = int(PositionTargetTypemask.YAW_RATE_IGNORE)
+
+
 class MavModeFlag(IntFlag):
     CUSTOM_MODE_ENABLED = 1
     TEST_ENABLED = 2
