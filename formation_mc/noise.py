@@ -33,7 +33,8 @@ class PerVehicleNormals:
 
     ``generators``: one per batch row (vehicle). Only :meth:`standard_normal`
     with a size ``(n, k)`` (n = number of rows) is supported: it is all the
-    Dryden model draws.
+    Dryden model draws; :meth:`standard_normal_steps` gives many such draws
+    at once (the fused batch step draws a whole stretch of steps).
     """
 
     def __init__(self, generators: Sequence[np.random.Generator], block: int = _BLOCK) -> None:
@@ -61,3 +62,14 @@ class PerVehicleNormals:
         values = self._buf[:, self._pos:self._pos + k].copy()
         self._pos += k
         return values
+
+    def standard_normal_steps(self, steps: int, k: int) -> np.ndarray:
+        """(steps, n, k): the values of ``steps`` successive ``standard_normal((n, k))`` calls, in one draw."""
+        steps, k = int(steps), int(k)
+        n = len(self._gens)
+        total = steps * k
+        if self._buf.shape[1] - self._pos < total:
+            self._refill(total)
+        block = self._buf[:, self._pos:self._pos + total]
+        self._pos += total
+        return np.ascontiguousarray(block.reshape(n, steps, k).transpose(1, 0, 2))

@@ -288,73 +288,85 @@ def _derivative_one(x, cmd, mass, ix, iy, iz, kf, arm, kd, jr, tau, cdx, cdy, cd
     out[16] = (cmd[3] - w4) / tau
 
 
-@njit(cache=True, fastmath=False)
-def _rk4_kernel(x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
-                wind, gust, dt, was_on_ground, x1, on_ground):
-    """RK4 step plus ground contact for every vehicle; writes ``x1`` and ``on_ground``."""
-    n = x0.shape[0]
-    cmd = np.empty(4)
-    k1 = np.empty(17)
-    k2 = np.empty(17)
-    k3 = np.empty(17)
-    k4 = np.empty(17)
-    xt = np.empty(17)
-    for i in range(n):
-        for j in range(4):
-            c = cmd_in[i, j]
-            if c < 0.0:
-                c = 0.0
-            elif c > wmax[i]:
-                c = wmax[i]
-            cmd[j] = c
-        xi = x0[i]
-        args = (mass[i], inertia[i, 0], inertia[i, 1], inertia[i, 2], kf[i], arm[i], kd[i], jr[i], tau[i],
-                cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
-                wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2])
-        _derivative_one(xi, cmd, *args, k1)
-        for j in range(17):
-            xt[j] = xi[j] + 0.5 * dt * k1[j]
-        _derivative_one(xt, cmd, *args, k2)
-        for j in range(17):
-            xt[j] = xi[j] + 0.5 * dt * k2[j]
-        _derivative_one(xt, cmd, *args, k3)
-        for j in range(17):
-            xt[j] = xi[j] + dt * k3[j]
-        _derivative_one(xt, cmd, *args, k4)
-        for j in range(17):
-            x1[i, j] = xi[j] + (dt / 6.0) * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
-        qn = np.sqrt(x1[i, 6] ** 2 + x1[i, 7] ** 2 + x1[i, 8] ** 2 + x1[i, 9] ** 2)
-        for j in range(6, 10):
-            x1[i, j] /= qn
+@njit(cache=True, inline="always", _nrt=False)
+def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
+            wind, gust, dt, was_on_ground, x1, on_ground, scratch):
+    """RK4 step plus ground contact for vehicle ``i``; writes ``x1[i]`` and ``on_ground[i]``.
 
-        # Ground contact (SPEC §2): rest on the plane unless thrust lifts the weight.
-        z_ground = ground_z[i]
-        below = x1[i, 2] <= z_ground
-        on_ground[i] = False
-        if below or was_on_ground[i]:
-            s = 0.0
-            for j in range(13, 17):
-                s += x1[i, j] * x1[i, j]
-            up = 1.0 - 2.0 * (x1[i, 7] ** 2 + x1[i, 8] ** 2)
-            lifts = kf[i] * s * up > mass[i] * g
-            if not lifts and (below or x1[i, 2] <= z_ground + 1e-9):
-                on_ground[i] = True
-                x1[i, 2] = z_ground
-                for j in range(3, 6):
-                    x1[i, j] = 0.0
-                for j in range(10, 13):
-                    x1[i, j] = 0.0
-                qw, qx, qy, qz = x1[i, 6], x1[i, 7], x1[i, 8], x1[i, 9]
-                yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                x1[i, 6] = np.cos(0.5 * yaw)
-                x1[i, 7] = 0.0
-                x1[i, 8] = 0.0
-                x1[i, 9] = np.sin(0.5 * yaw)
-            elif below:
-                # Lifting off from below the plane: on the plane, never moving down.
-                x1[i, 2] = z_ground
-                if x1[i, 5] < 0.0:
-                    x1[i, 5] = 0.0
+    ``scratch`` is a (6, 17) work array. ``x1`` may be ``x0`` and ``on_ground``
+    may be ``was_on_ground`` (in-place update, as the fused step does).
+    """
+    cmd = scratch[0, 0:4]
+    k1 = scratch[1]
+    k2 = scratch[2]
+    k3 = scratch[3]
+    k4 = scratch[4]
+    xt = scratch[5]
+    was = was_on_ground[i]
+    for j in range(4):
+        c = cmd_in[i, j]
+        if c < 0.0:
+            c = 0.0
+        elif c > wmax[i]:
+            c = wmax[i]
+        cmd[j] = c
+    xi = x0[i]
+    args = (mass[i], inertia[i, 0], inertia[i, 1], inertia[i, 2], kf[i], arm[i], kd[i], jr[i], tau[i],
+            cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
+            wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2])
+    _derivative_one(xi, cmd, *args, k1)
+    for j in range(17):
+        xt[j] = xi[j] + 0.5 * dt * k1[j]
+    _derivative_one(xt, cmd, *args, k2)
+    for j in range(17):
+        xt[j] = xi[j] + 0.5 * dt * k2[j]
+    _derivative_one(xt, cmd, *args, k3)
+    for j in range(17):
+        xt[j] = xi[j] + dt * k3[j]
+    _derivative_one(xt, cmd, *args, k4)
+    for j in range(17):  # element-wise: safe when x1 is x0
+        x1[i, j] = xi[j] + (dt / 6.0) * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
+    qn = np.sqrt(x1[i, 6] ** 2 + x1[i, 7] ** 2 + x1[i, 8] ** 2 + x1[i, 9] ** 2)
+    for j in range(6, 10):
+        x1[i, j] /= qn
+
+    # Ground contact (SPEC §2): rest on the plane unless thrust lifts the weight.
+    z_ground = ground_z[i]
+    below = x1[i, 2] <= z_ground
+    on_ground[i] = False
+    if below or was:
+        s = 0.0
+        for j in range(13, 17):
+            s += x1[i, j] * x1[i, j]
+        up = 1.0 - 2.0 * (x1[i, 7] ** 2 + x1[i, 8] ** 2)
+        lifts = kf[i] * s * up > mass[i] * g
+        if not lifts and (below or x1[i, 2] <= z_ground + 1e-9):
+            on_ground[i] = True
+            x1[i, 2] = z_ground
+            for j in range(3, 6):
+                x1[i, j] = 0.0
+            for j in range(10, 13):
+                x1[i, j] = 0.0
+            qw, qx, qy, qz = x1[i, 6], x1[i, 7], x1[i, 8], x1[i, 9]
+            yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            x1[i, 6] = np.cos(0.5 * yaw)
+            x1[i, 7] = 0.0
+            x1[i, 8] = 0.0
+            x1[i, 9] = np.sin(0.5 * yaw)
+        elif below:
+            # Lifting off from below the plane: on the plane, never moving down.
+            x1[i, 2] = z_ground
+            if x1[i, 5] < 0.0:
+                x1[i, 5] = 0.0
+
+
+@njit(cache=True, _nrt=False)
+def _rk4_kernel(x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
+                wind, gust, dt, was_on_ground, x1, on_ground, scratch):
+    """RK4 step plus ground contact for every vehicle; writes ``x1`` and ``on_ground``."""
+    for i in range(x0.shape[0]):
+        rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
+                wind, gust, dt, was_on_ground, x1, on_ground, scratch)
 
 
 def derivative(
@@ -416,9 +428,12 @@ def step_rk4(
         params.rotor_speed_max_radps, params.motor_time_constant_s,
         params.drag_coeff_body, params.rot_damping_nms, params.ground_z_m, params.gravity_mps2,
         np.ascontiguousarray(wind, dtype=float), np.ascontiguousarray(gust, dtype=float), float(dt_s),
-        state.on_ground, out.packed, out.on_ground,
+        state.on_ground, out.packed, out.on_ground, _SCRATCH,
     )
     return out
+
+
+_SCRATCH = np.empty((6, STATE_WIDTH))  # RK4 work array (the kernel is not re-entrant across threads)
 
 
 class _ZeroCache:

@@ -11,10 +11,14 @@
   run, the position controller runs first and the attitude controller uses
   its new setpoint.
 
-Everything is batched over the vehicle axis: the controllers are compiled
-per-vehicle kernels looped over all vehicles in one call
-(:mod:`vehicle_sim.control.kernels`), the plant likewise; the only Python
-loop in :meth:`step` is over time.
+Everything is batched over the vehicle axis and compiled: :meth:`step` runs
+all its physics steps, controllers, wind and RK4 for every vehicle, in one
+call of :func:`vehicle_sim.fused.fused_steps` (split only where the Dryden
+wind checks its tuning, every 0.05 s). ``fused=False`` selects the
+step-by-step path instead (one call of the batch kernels of
+:mod:`vehicle_sim.control.kernels`, the wind and :func:`dynamics.step_rk4`
+per step): the same per-vehicle functions, the same numbers to the bit,
+kept as the reference the fused path is tested against.
 
 Arming: a disarmed vehicle's rotors are commanded to 0 (``dynamics.step_rk4``
 clips commands to the airframe's idle speed), its integrators and command
@@ -42,6 +46,7 @@ from vehicle_sim.control.gains import IBGains, PIDGains, gains_to_params
 from vehicle_sim.control.gains import set_param as _set_param
 from vehicle_sim.control.kernels import ControllerBank, attitude_kernel, position_kernel
 from vehicle_sim.control.reference import Reference
+from vehicle_sim.fused import fused_steps
 from vehicle_sim.wind import DrydenWind, TurbulenceIntensity, WindConfig
 
 
@@ -86,11 +91,13 @@ class VehicleBatch:
     ``start_pos_enu_m`` (n, 3) defaults to the origin for every vehicle;
     each vehicle's ground plane is at its start height. Vehicles start at
     rest on the ground, disarmed, with a hold reference at the start point.
-    ``rng`` is the only source of randomness (the wind's).
+    ``rng`` is the only source of randomness (the wind's). ``fused=False``
+    steps one physics step at a time (the reference path, see the module
+    docstring; also taken by any wind model other than :class:`DrydenWind`).
 
     Read-only by convention, updated in place by :meth:`step` (one row per
     vehicle): ``state`` (true :class:`~vehicle_sim.dynamics.PlantState`; the
-    object is reused every other step, ``state.copy()`` to keep one),
+    same object throughout, updated in place, ``state.copy()`` to keep one),
     ``armed``, ``landed``, ``reference`` (what the position loop tracks),
     ``attitude_setpoint_rad`` (n, 3) and ``thrust_setpoint_n`` (n,) (what the
     position loop asks of the attitude loop, held between its runs),
@@ -111,6 +118,7 @@ class VehicleBatch:
         start_yaw_enu_rad: np.ndarray | float | None = None,
         ib_gains: IBGains | Sequence[IBGains] | None = None,
         pid_gains: PIDGains | Sequence[PIDGains] | None = None,
+        fused: bool = True,
     ) -> None:
         if int(n) != n or n < 1:
             raise ValueError(f"VehicleBatch: n must be a positive integer, got {n!r}")
@@ -159,6 +167,14 @@ class VehicleBatch:
         self._bank.reset(np.arange(n), self.attitude_rad)
         self._weight_n = self.params.mass_kg * self.params.gravity_mps2
         self._next_state = self.state.copy()
+
+        self._fused = bool(fused)
+        self._calm = np.zeros((n, 3))  # wind and gust of calm air (read only by the kernel)
+        self._uvw = np.empty((n, 3))  # gust on the gust axes (kernel scratch)
+        self._scratch = np.empty((n, 6, dynamics.STATE_WIDTH))  # RK4 work rows, one per vehicle
+        self._no_wind_state = np.zeros((n, 1))
+        self._no_noise = np.zeros((0, n, 4))
+        self._no_mean = np.zeros(3)
 
         self._rng = rng
         self._wind: DrydenWind | None = None
@@ -306,8 +322,62 @@ class VehicleBatch:
 
     # ------------------------------------------------------------------ stepping
     def step(self, n_steps: int = 1) -> None:
-        """Advance ``n_steps`` physics steps, running each controller at its own rate."""
-        for _ in range(int(n_steps)):
+        """Advance ``n_steps`` physics steps, running each controller at its own rate.
+
+        One compiled call runs them all (:mod:`vehicle_sim.fused`), split only
+        where the Dryden wind checks its tuning (every 0.05 s); the
+        step-by-step path (``fused=False``) gives the same numbers.
+        """
+        n_steps = int(n_steps)
+        wind = self._wind
+        if not self._fused or not (wind is None or type(wind) is DrydenWind):
+            self._step_stepwise(n_steps)
+            return
+        while n_steps > 0:
+            if wind is not None and wind.turbulent:
+                alt = airspeed = None
+                if wind.retune_due():
+                    st = self.state
+                    alt = np.maximum(st.pos_enu_m[:, 2] - self.params.ground_z_m, 0.0)
+                    airspeed = wind.airspeed_mps(st.vel_enu_mps)
+                k, noise = wind.begin_steps(n_steps, alt, airspeed)
+                w_state, coef, mean, cos_h, sin_h, heading = wind.kernel_arrays()
+                self._fused_call(k, True, w_state, noise, coef, mean, cos_h, sin_h, heading,
+                                 np.empty((self.n, 3)), np.empty((self.n, 3)))
+            else:
+                k = n_steps
+                if wind is None:
+                    w_vel, w_gust = self._calm, self._calm
+                else:  # mean wind only
+                    w_vel = np.ascontiguousarray(np.broadcast_to(wind.mean_wind_enu_mps, (self.n, 3)))
+                    w_gust = np.zeros((self.n, 3))
+                self._fused_call(k, False, self._no_wind_state, self._no_noise, self._no_wind_state,
+                                 self._no_mean, 1.0, 0.0, 0.0, w_vel, w_gust)
+            n_steps -= k
+
+    def _fused_call(self, k, dryden, w_state, noise, coef, mean, cos_h, sin_h, heading, w_vel, w_gust) -> None:
+        b, p, st, ref = self._bank, self.params, self.state, self.reference
+        fused_steps(
+            k, self._step_count, self._pos_div, self._att_div,
+            b.use_pid, self.armed, self.saturated, st.packed, st.on_ground,
+            ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
+            b.ib_pos, b.ib_pos_chi, b.pid_pos, b.pid_pos_chi, b.mass_kg, b.limits, b.gravity_mps2, b.position_dt_s,
+            b.ib_att, b.fcoef, b.filt, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
+            b.attitude_dt_s,
+            self.thrust_setpoint_n, self.attitude_setpoint_rad, self.torque_setpoint_nm, self.rotor_cmd_radps,
+            p.mass_kg, p.inertia_kgm2, p.thrust_coeff, p.arm_length_m, p.drag_coeff, p.rotor_inertia_kgm2,
+            p.rotor_speed_max_radps, p.motor_time_constant_s, p.drag_coeff_body, p.rot_damping_nms, p.ground_z_m,
+            p.gravity_mps2, self.dt_s,
+            dryden, w_state, noise, coef, mean, cos_h, sin_h, heading, w_vel, w_gust, self._uvw, self._scratch,
+        )
+        self._step_count += k
+        if self._wind is not None:
+            self.wind_enu_mps = w_vel
+            self.omega_gust_flu_radps = w_gust
+
+    def _step_stepwise(self, n_steps: int) -> None:
+        """The reference path: one compiled call per controller run, wind step and RK4 step."""
+        for _ in range(n_steps):
             k = self._step_count
             if k % self._pos_div == 0:
                 self._position_step()
@@ -320,11 +390,10 @@ class VehicleBatch:
                 sample = self._wind.step(alt, self._wind.airspeed_mps(st.vel_enu_mps), self.attitude_rad[:, 2])
                 self.wind_enu_mps = wind = sample.vel_enu_mps
                 self.omega_gust_flu_radps = gust = sample.omega_gust_flu_radps
-            # Double-buffered: the new state is written into the spare buffers.
             new = dynamics.step_rk4(self.state, self.rotor_cmd_radps, self.params, self.dt_s, wind, gust,
                                     out=self._next_state)
-            self._next_state = self.state
-            self.state = new
+            self.state.packed[:] = new.packed  # the state object is updated in place
+            self.state.on_ground[:] = new.on_ground
             self._step_count = k + 1
 
     def _position_step(self) -> None:

@@ -406,7 +406,61 @@ _P_GAIN_Q = 23  # q = gain_q (w - x6)
 _N_PACKED = 24
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
+def wind_step_one(i, state, noise, coef, mean_enu, cos_h, sin_h, rotate, heading_rad, yaw_i, vel, pqr, uvw):
+    """:func:`_step_kernel` for vehicle ``i`` only (``yaw_i`` its yaw); the fused step calls it per vehicle."""
+    sqrt3 = np.sqrt(3.0)
+    c = coef[i]
+    x0 = c[_P_U] * state[i, 0] + c[_P_U + 1] * noise[i, 0]
+    x7 = c[_P_P] * state[i, 7] + c[_P_P + 1] * noise[i, 3]
+    # v -> r chain (states 1..3, noise 1) and w -> q chain (states 4..6, noise 2).
+    a = state[i, 1]
+    b = state[i, 2]
+    d = state[i, 3]
+    nv = noise[i, 1]
+    x1 = c[_P_V] * a + c[_P_V + 6] * nv
+    x2 = c[_P_V + 1] * a + c[_P_V + 2] * b + c[_P_V + 7] * nv
+    x3 = c[_P_V + 3] * a + c[_P_V + 4] * b + c[_P_V + 5] * d + c[_P_V + 8] * nv
+    a = state[i, 4]
+    b = state[i, 5]
+    d = state[i, 6]
+    nw = noise[i, 2]
+    x4 = c[_P_W] * a + c[_P_W + 6] * nw
+    x5 = c[_P_W + 1] * a + c[_P_W + 2] * b + c[_P_W + 7] * nw
+    x6 = c[_P_W + 3] * a + c[_P_W + 4] * b + c[_P_W + 5] * d + c[_P_W + 8] * nw
+    state[i, 0] = x0
+    state[i, 1] = x1
+    state[i, 2] = x2
+    state[i, 3] = x3
+    state[i, 4] = x4
+    state[i, 5] = x5
+    state[i, 6] = x6
+    state[i, 7] = x7
+    u = x0
+    v = sqrt3 * x1 + (1.0 - sqrt3) * x2
+    w = sqrt3 * x4 + (1.0 - sqrt3) * x5
+    p = x7
+    q = c[_P_GAIN_Q] * (w - x6)
+    r = c[_P_GAIN_R] * (v - x3)
+    uvw[i, 0] = u
+    uvw[i, 1] = v
+    uvw[i, 2] = w
+    vel[i, 0] = mean_enu[0] + cos_h * u - sin_h * v
+    vel[i, 1] = mean_enu[1] + sin_h * u + cos_h * v
+    vel[i, 2] = mean_enu[2] + w
+    if rotate:
+        delta = heading_rad - yaw_i
+        cd = np.cos(delta)
+        sd = np.sin(delta)
+        pqr[i, 0] = cd * p - sd * q
+        pqr[i, 1] = sd * p + cd * q
+    else:
+        pqr[i, 0] = p
+        pqr[i, 1] = q
+    pqr[i, 2] = r
+
+
+@njit(cache=True, _nrt=False)
 def _step_kernel(state, noise, coef, mean_enu, cos_h, sin_h, rotate, heading_rad, yaw_rad, vel, pqr, uvw):
     """One exact filter step for every vehicle, in place on ``state`` (n, 8).
 
@@ -415,56 +469,8 @@ def _step_kernel(state, noise, coef, mean_enu, cos_h, sin_h, rotate, heading_rad
     ``pqr`` on the gust axes or, with ``rotate``, turned about the vertical by
     ``heading - yaw`` into the near-level body frame.
     """
-    sqrt3 = np.sqrt(3.0)
     for i in range(state.shape[0]):
-        c = coef[i]
-        x0 = c[_P_U] * state[i, 0] + c[_P_U + 1] * noise[i, 0]
-        x7 = c[_P_P] * state[i, 7] + c[_P_P + 1] * noise[i, 3]
-        # v -> r chain (states 1..3, noise 1) and w -> q chain (states 4..6, noise 2).
-        a = state[i, 1]
-        b = state[i, 2]
-        d = state[i, 3]
-        nv = noise[i, 1]
-        x1 = c[_P_V] * a + c[_P_V + 6] * nv
-        x2 = c[_P_V + 1] * a + c[_P_V + 2] * b + c[_P_V + 7] * nv
-        x3 = c[_P_V + 3] * a + c[_P_V + 4] * b + c[_P_V + 5] * d + c[_P_V + 8] * nv
-        a = state[i, 4]
-        b = state[i, 5]
-        d = state[i, 6]
-        nw = noise[i, 2]
-        x4 = c[_P_W] * a + c[_P_W + 6] * nw
-        x5 = c[_P_W + 1] * a + c[_P_W + 2] * b + c[_P_W + 7] * nw
-        x6 = c[_P_W + 3] * a + c[_P_W + 4] * b + c[_P_W + 5] * d + c[_P_W + 8] * nw
-        state[i, 0] = x0
-        state[i, 1] = x1
-        state[i, 2] = x2
-        state[i, 3] = x3
-        state[i, 4] = x4
-        state[i, 5] = x5
-        state[i, 6] = x6
-        state[i, 7] = x7
-        u = x0
-        v = sqrt3 * x1 + (1.0 - sqrt3) * x2
-        w = sqrt3 * x4 + (1.0 - sqrt3) * x5
-        p = x7
-        q = c[_P_GAIN_Q] * (w - x6)
-        r = c[_P_GAIN_R] * (v - x3)
-        uvw[i, 0] = u
-        uvw[i, 1] = v
-        uvw[i, 2] = w
-        vel[i, 0] = mean_enu[0] + cos_h * u - sin_h * v
-        vel[i, 1] = mean_enu[1] + sin_h * u + cos_h * v
-        vel[i, 2] = mean_enu[2] + w
-        if rotate:
-            delta = heading_rad - yaw_rad[i]
-            cd = np.cos(delta)
-            sd = np.sin(delta)
-            pqr[i, 0] = cd * p - sd * q
-            pqr[i, 1] = sd * p + cd * q
-        else:
-            pqr[i, 0] = p
-            pqr[i, 1] = q
-        pqr[i, 2] = r
+        wind_step_one(i, state, noise, coef, mean_enu, cos_h, sin_h, rotate, heading_rad, yaw_rad[i], vel, pqr, uvw)
 
 
 def _pack(ad: np.ndarray, bd: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -686,6 +692,57 @@ class DrydenWind:
             yaw_enu_rad is not None, self._gust_heading_rad, yaw, vel, pqr, uvw,
         )
         return WindSample(vel_enu_mps=vel, omega_gust_flu_radps=pqr, gust_uvw_mps=uvw)
+
+    # ------------------------------------------------------------------ fused stepping
+    @property
+    def turbulent(self) -> bool:
+        """True when the gust filters run (intensity not NONE); else the wind is the mean wind alone."""
+        return not self._off
+
+    def retune_due(self) -> bool:
+        """Whether the next step reads altitude and airspeed (a retune check, see :meth:`begin_steps`)."""
+        return not self._off and self._steps_to_check <= 1
+
+    def begin_steps(
+        self, max_steps: int, alt_m: np.ndarray | None = None, airspeed_mps: np.ndarray | None = None
+    ) -> tuple[int, np.ndarray]:
+        """Plan up to ``max_steps`` gust steps that an external kernel will take (turbulent only).
+
+        Equivalent to the first ``k`` calls of :meth:`step`: performs the retune
+        check if the first step is due one (``alt_m``, ``airspeed_mps`` as for
+        :meth:`step`, required then, see :meth:`retune_due`), and returns ``k``
+        (1 <= k <= max_steps; the next check falls on the step after them) and
+        the noise of those ``k`` steps, ``(k, n, 4)``, drawn as :meth:`step`
+        would. The caller then advances the filters with
+        :func:`wind_step_one` on :meth:`kernel_arrays`, ``noise[s]`` at step ``s``.
+        """
+        if self._off:
+            raise ValueError("DrydenWind.begin_steps: no turbulence to step (intensity NONE)")
+        if max_steps < 1:
+            raise ValueError(f"DrydenWind.begin_steps: max_steps must be >= 1, got {max_steps!r}")
+        c = self._steps_to_check - 1
+        if c <= 0:
+            if alt_m is None or airspeed_mps is None:
+                raise ValueError("DrydenWind.begin_steps: a retune check is due, alt_m and airspeed_mps needed")
+            c = self._check_every
+            self._check_retune(alt_m, airspeed_mps)
+        k = min(int(max_steps), c)
+        self._steps_to_check = c - (k - 1)
+        return k, self._draw_noise(k)
+
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]:
+        """``(state, coef, mean_enu, cos_h, sin_h, heading_rad)`` for :func:`wind_step_one` (live arrays)."""
+        return self._state, self._coef, self._mean_enu, self._cos_h, self._sin_h, self._gust_heading_rad
+
+    def _draw_noise(self, k: int) -> np.ndarray:
+        """(k, n, 4) noise, the same values as ``k`` successive ``rng.standard_normal((n, 4))``."""
+        rng = self._rng
+        if isinstance(rng, np.random.Generator):  # fills in C order: step by step
+            return rng.standard_normal((k, self._n, _N_NOISE))
+        steps = getattr(rng, "standard_normal_steps", None)
+        if steps is not None:
+            return steps(k, _N_NOISE)
+        return np.stack([rng.standard_normal((self._n, _N_NOISE)) for _ in range(k)])
 
     # ------------------------------------------------------------------ internals
     def _check_retune(self, alt_m: np.ndarray, airspeed_mps: np.ndarray) -> None:

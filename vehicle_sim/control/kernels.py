@@ -123,7 +123,36 @@ class ControllerBank:
         self.filt[index, :, 0] = euler_rad
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
+def position_one(i, use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
+                 ib_gains, ib_chi, pid_gains, pid_chi, mass, limits, g, dt, thrust_out, att_out):
+    """:func:`position_kernel` for vehicle ``i`` only (the fused step calls it per vehicle)."""
+    pos = x[i, 0:3]
+    vel = x[i, 3:6]
+    if use_pid[i]:
+        mu = pid.pid_position_one(pos, vel, ref_pos[i], ref_vel[i], ref_acc[i], pid_gains[i], pid_chi[i])
+    else:
+        mu = ib.ib_position_one(pos, vel, ref_pos[i], ref_vel[i], ref_acc[i], ib_gains[i], ib_chi[i])
+    thrust, roll, pitch, limited = invert_thrust_one(
+        mu[0], mu[1], mu[2], ref_yaw[i], mass[i], g, limits[i, 0], limits[i, 1], limits[i, 2]
+    )
+    if armed[i] and not on_ground[i] and not saturated[i] and not limited:
+        for a in range(3):
+            if use_pid[i]:
+                lim = pid_gains[i, a, pid.P_CHI_MAX]
+                c = pid_chi[i, a] + dt * (ref_pos[i, a] - pos[a])
+                pid_chi[i, a] = min(lim, max(-lim, c))
+            else:
+                lim = ib_gains[i, a, ib.G_CHI_MAX]
+                c = ib_chi[i, a] + dt * (ref_pos[i, a] - pos[a])
+                ib_chi[i, a] = min(lim, max(-lim, c))
+    thrust_out[i] = thrust if armed[i] else 0.0
+    att_out[i, 0] = roll
+    att_out[i, 1] = pitch
+    att_out[i, 2] = ref_yaw[i]
+
+
+@njit(cache=True, _nrt=False)
 def position_kernel(use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
                     ib_gains, ib_chi, pid_gains, pid_chi, mass, limits, g, dt, thrust_out, att_out):
     """One position-loop step for every vehicle (SPEC §3.2-3.3).
@@ -134,32 +163,39 @@ def position_kernel(use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, r
     integrates the position integrators in place.
     """
     for i in range(x.shape[0]):
-        pos = x[i, 0:3]
-        vel = x[i, 3:6]
-        if use_pid[i]:
-            mu = pid.pid_position_one(pos, vel, ref_pos[i], ref_vel[i], ref_acc[i], pid_gains[i], pid_chi[i])
-        else:
-            mu = ib.ib_position_one(pos, vel, ref_pos[i], ref_vel[i], ref_acc[i], ib_gains[i], ib_chi[i])
-        thrust, roll, pitch, limited = invert_thrust_one(
-            mu[0], mu[1], mu[2], ref_yaw[i], mass[i], g, limits[i, 0], limits[i, 1], limits[i, 2]
-        )
-        if armed[i] and not on_ground[i] and not saturated[i] and not limited:
-            for a in range(3):
-                if use_pid[i]:
-                    lim = pid_gains[i, a, pid.P_CHI_MAX]
-                    c = pid_chi[i, a] + dt * (ref_pos[i, a] - pos[a])
-                    pid_chi[i, a] = min(lim, max(-lim, c))
-                else:
-                    lim = ib_gains[i, a, ib.G_CHI_MAX]
-                    c = ib_chi[i, a] + dt * (ref_pos[i, a] - pos[a])
-                    ib_chi[i, a] = min(lim, max(-lim, c))
-        thrust_out[i] = thrust if armed[i] else 0.0
-        att_out[i, 0] = roll
-        att_out[i, 1] = pitch
-        att_out[i, 2] = ref_yaw[i]
+        position_one(i, use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
+                     ib_gains, ib_chi, pid_gains, pid_chi, mass, limits, g, dt, thrust_out, att_out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
+def attitude_one(i, use_pid, armed, on_ground, saturated, x, setpoint, thrust,
+                 ib_gains, fcoef, filt, ib_chi, pid_gains, pid_chi, inertia_jr, mixer, dt,
+                 torque_out, cmd_out):
+    """:func:`attitude_kernel` for vehicle ``i`` only (the fused step calls it per vehicle)."""
+    integrate = armed[i] and not on_ground[i] and not saturated[i]
+    euler = euler_from_quat_one(x[i, 6], x[i, 7], x[i, 8], x[i, 9])
+    omega = x[i, 10:13]
+    eta_dot = euler_rates_one(euler[0], euler[1], omega[0], omega[1], omega[2])
+    if use_pid[i]:
+        t = pid.pid_attitude_one(setpoint[i], euler, eta_dot, pid_gains[i], pid_chi[i], integrate, dt,
+                                 inertia_jr[i])
+    else:
+        w_r = -x[i, 13] + x[i, 14] - x[i, 15] + x[i, 16]  # SPEC §2 net rotor speed
+        t = ib.ib_attitude_one(setpoint[i], euler, eta_dot, omega, ib_gains[i], fcoef[i], filt[i],
+                               ib_chi[i], integrate, dt, inertia_jr[i], inertia_jr[i, 3] * w_r)
+    torque_out[i, 0] = t[0]
+    torque_out[i, 1] = t[1]
+    torque_out[i, 2] = t[2]
+    if armed[i]:
+        m = mixer[i]
+        saturated[i] = mix_one(thrust[i], t[0], t[1], t[2], m[0], m[1], m[2], m[3], m[4], cmd_out[i])
+    else:
+        saturated[i] = False
+        for j in range(4):
+            cmd_out[i, j] = 0.0
+
+
+@njit(cache=True, _nrt=False)
 def attitude_kernel(use_pid, armed, on_ground, saturated, x, setpoint, thrust,
                     ib_gains, fcoef, filt, ib_chi, pid_gains, pid_chi, inertia_jr, mixer, dt,
                     torque_out, cmd_out):
@@ -172,24 +208,6 @@ def attitude_kernel(use_pid, armed, on_ground, saturated, x, setpoint, thrust,
     integrators and command filters in place.
     """
     for i in range(x.shape[0]):
-        integrate = armed[i] and not on_ground[i] and not saturated[i]
-        euler = euler_from_quat_one(x[i, 6], x[i, 7], x[i, 8], x[i, 9])
-        omega = x[i, 10:13]
-        eta_dot = euler_rates_one(euler[0], euler[1], omega[0], omega[1], omega[2])
-        if use_pid[i]:
-            t = pid.pid_attitude_one(setpoint[i], euler, eta_dot, pid_gains[i], pid_chi[i], integrate, dt,
-                                     inertia_jr[i])
-        else:
-            w_r = -x[i, 13] + x[i, 14] - x[i, 15] + x[i, 16]  # SPEC §2 net rotor speed
-            t = ib.ib_attitude_one(setpoint[i], euler, eta_dot, omega, ib_gains[i], fcoef[i], filt[i],
-                                   ib_chi[i], integrate, dt, inertia_jr[i], inertia_jr[i, 3] * w_r)
-        torque_out[i, 0] = t[0]
-        torque_out[i, 1] = t[1]
-        torque_out[i, 2] = t[2]
-        if armed[i]:
-            m = mixer[i]
-            saturated[i] = mix_one(thrust[i], t[0], t[1], t[2], m[0], m[1], m[2], m[3], m[4], cmd_out[i])
-        else:
-            saturated[i] = False
-            for j in range(4):
-                cmd_out[i, j] = 0.0
+        attitude_one(i, use_pid, armed, on_ground, saturated, x, setpoint, thrust,
+                     ib_gains, fcoef, filt, ib_chi, pid_gains, pid_chi, inertia_jr, mixer, dt,
+                     torque_out, cmd_out)
