@@ -117,6 +117,7 @@ def vehicle_child(argv: list[str]) -> int:
         runner.close()
     out = {
         "sim_s": stats.sim_s, "wall_s": stats.wall_s, "ticks": stats.ticks, "rebases": runner.clock.rebases,
+        "cpu_s": time.process_time(),
         "vehicles": {str(node.sysid): {"sent": sum(s.stats().sent for s in node.sessions),
                                         "received": sum(s.stats().frames_ok for s in node.sessions),
                                         "applied": applied[node.sysid]} for node in runner.nodes},
@@ -225,6 +226,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     saved_clock = orch.SimulationClock
     orch.SimulationClock = TimedClock
     wall0 = time.monotonic()
+    cpu0 = time.process_time()
     try:
         if profile:
             import cProfile
@@ -247,6 +249,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         orch.SimulationClock = saved_clock
         os.environ.pop(_PROFILE_ENV, None)
     wall_s = time.monotonic() - wall0
+    gcs_cpu_s = time.process_time() - cpu0
 
     children = [json.loads(p.read_text()) for p in sorted(out_dir.glob("child-*.json"))]
     latencies_ms = []
@@ -277,6 +280,11 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         "sim_s_min": round(min((c["sim_s"] for c in children), default=0.0), 1),
         "real_time_factor": round(min(rtf), 4) if rtf else None,
         "clock_rebases": sum(c["rebases"] for c in children),
+        # CPU seconds per wall second over the whole run (1.0 = one core busy): the ground station
+        # (this process, report building included) and the busiest vehicle process.
+        "cpu_load": {"gcs": round(gcs_cpu_s / wall_s, 3),
+                     "vehicle_process_max": round(max((c["cpu_s"] / c["wall_s"] for c in children if c["wall_s"] > 0),
+                                                      default=0.0), 3)},
         "setpoint_latency_ms": {"p50": _pct(latencies_ms, 50), "p99": _pct(latencies_ms, 99),
                                 "max": _pct(latencies_ms, 100), "matched": round(applied_n / max(1, sum(map(len, sent.values()))), 4),
                                 "samples": applied_n},

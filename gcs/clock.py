@@ -77,7 +77,7 @@ class ScaledClock:
 _REBOOT_BACKSTEP_S = 5.0
 
 #: Wall seconds for which SimulationClock.now_s reuses its scan over the vehicles.
-_CACHE_WALL_S = 0.0005
+_CACHE_WALL_S = 0.001
 
 
 class SimulationClock(ScaledClock):
@@ -121,15 +121,14 @@ class SimulationClock(ScaledClock):
         self._sources: dict[object, list[float]] = {}
         self._last_s = 0.0
         # now_s() is called for every received message: its O(n) scan is reused for
-        # _CACHE_WALL_S of wall time unless the source that bounds it reports (see now_s).
+        # _CACHE_WALL_S of wall time (see now_s).
         self._cached_wall = -math.inf
-        self._bounding: object = None
 
     def observe(self, source: object, source_time_s: float) -> None:
         """Source ``source`` (a vehicle) reports that its simulated time is ``source_time_s``."""
         entry = self._sources.get(source)
-        if entry is None or source is self._bounding:
-            self._cached_wall = -math.inf  # it may move the clock: recompute on the next now_s
+        if entry is None:
+            self._cached_wall = -math.inf  # a new source may hold the clock back: recompute on the next now_s
         if entry is None or source_time_s < entry[1] - _REBOOT_BACKSTEP_S:  # new, or rebooted: align to now
             self._sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
         elif (time.monotonic() - entry[2] > self.stale_wall_s
@@ -144,16 +143,14 @@ class SimulationClock(ScaledClock):
     def now_s(self) -> float:
         """Mission seconds: the scaled wall clock, held back to the slowest live vehicle (monotonic).
 
-        The scan over the vehicles is reused for :data:`_CACHE_WALL_S` wall seconds unless the
-        vehicle that bounded it (or a new one) reports: any other source reporting can only lower
-        the minimum, and the result is clamped to be monotonic anyway, so a reused value is at most
-        that much wall time stale.
+        It is called for every received message, so the O(n) scan over the vehicles is reused
+        for :data:`_CACHE_WALL_S` wall seconds (unless a new vehicle reports): a reused value is at
+        most that much wall time stale, and the clock is monotonic either way.
         """
         wall = time.monotonic()
         if wall - self._cached_wall < _CACHE_WALL_S:
             return self._last_s
         self._cached_wall = wall
-        self._bounding = None
         t = (wall - self._wall_zero_s) * self.speedup
         if self._sources:
             newest_s = max(offset + source_s for offset, source_s, _ in self._sources.values())
@@ -161,14 +158,11 @@ class SimulationClock(ScaledClock):
             if wall - newest_wall > self.fallback_wall_s:
                 t = min(t, newest_s + (wall - newest_wall - self.fallback_wall_s) * self.speedup)
             else:
-                for source, (offset, source_s, seen_wall) in self._sources.items():
+                for offset, source_s, seen_wall in self._sources.values():
                     age_wall = wall - seen_wall
                     if age_wall > self.stale_wall_s and newest_s - (offset + source_s) > self.stale_s:
                         continue  # silent and left behind: a dead vehicle
-                    bound = offset + source_s + min(age_wall * self.speedup, self.lead_s)
-                    if bound < t:
-                        t = bound
-                        self._bounding = source
+                    t = min(t, offset + source_s + min(age_wall * self.speedup, self.lead_s))
         self._last_s = max(self._last_s, t)
         return self._last_s
 

@@ -70,6 +70,8 @@ class WireLayout:
     """Numeric array fields (length > 1) and their lengths."""
     to_fields: Callable[[tuple], dict[str, Any]]
     """Unpacked struct items -> fields dict in declared order (char arrays as ``str``, arrays as lists)."""
+    scalar_getter: Callable[[Mapping[str, Any]], tuple] | None
+    """For messages of scalars only: fields -> wire-order values in one call (KeyError if one is missing)."""
 
     @classmethod
     def from_class(cls, msg_cls: type) -> WireLayout:
@@ -95,7 +97,8 @@ class WireLayout:
         return cls(msgid=int(msg_cls.id), name=str(msg_cls.msgname), crc_extra=int(msg_cls.crc_extra),
                    size=int(unpacker.size), unpack=unpacker.unpack, pack=unpacker.pack, names=declared,
                    wire_names=ordered, required=required, char_fields=char_fields, array_lengths=arrays,
-                   to_fields=to_fields)
+                   to_fields=to_fields,
+                   scalar_getter=(_tuple_getter(ordered) if not arrays and not char_fields else None))
 
     def wire_values(self, fields: Mapping[str, Any]) -> list:
         """Struct items in wire order for ``fields`` (missing extensions zero; ``str`` chars as UTF-8).
@@ -123,6 +126,11 @@ class WireLayout:
             else:
                 out.append(0 if value is None else value)
         return out
+
+
+def _tuple_getter(names: tuple[str, ...]) -> Callable[[Mapping[str, Any]], tuple]:
+    getter = operator.itemgetter(*names)
+    return getter if len(names) > 1 else (lambda fields: (getter(fields),))
 
 
 def _field_builder(declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int],
@@ -167,7 +175,15 @@ def encode_v2(layout: WireLayout, fields: Mapping[str, Any], *, seq: int, sysid:
     Raises ``TypeError`` (missing field, wrong array length) or ``struct.error``
     (a value of the wrong type or out of range), as pymavlink would.
     """
-    payload = layout.pack(*layout.wire_values(fields)).rstrip(b"\x00") or b"\x00"
+    values = None
+    if layout.scalar_getter is not None:
+        try:
+            values = layout.scalar_getter(fields)  # the common case: every field given
+        except KeyError:
+            pass
+    if values is None:
+        values = layout.wire_values(fields)
+    payload = layout.pack(*values).rstrip(b"\x00") or b"\x00"
     msgid = layout.msgid
     head = bytes((len(payload), 0, 0, seq & 0xFF, sysid & 0xFF, compid & 0xFF,
                   msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))

@@ -415,7 +415,7 @@ class VehicleNode:
             self._smooth(cmd, limits, dt)
         ref = self._ref
         values = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, ref.yaw_rate)
-        if not all(math.isfinite(v) for v in values):  # cannot happen from validated inputs; never feed NaN
+        if not math.isfinite(sum(values)):  # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN
             log.error("vehicle %d: non-finite reference %s; holding", self.sysid, values)
             p = self.pos_ned()
             self._ref = ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)

@@ -175,12 +175,15 @@ class Codec:
         """Wire bytes of one message; raises KeyError for an unknown name, TypeError/struct.error for bad fields."""
         cls = self._classes[spec.name]
         known = self._fieldnames[spec.name]
-        # Extension fields this pymavlink version does not know are dropped (older dialect XML).
-        values = {k: v for k, v in spec.fields.items() if k in known}
-        for name in self._char_fields[spec.name]:
-            value = values.get(name)
-            if isinstance(value, str):
-                values[name] = value.encode("ascii", errors="replace")
+        values = spec.fields
+        chars = self._char_fields[spec.name]
+        if chars or not values.keys() <= known:
+            # Extension fields this pymavlink version does not know are dropped (older dialect XML).
+            values = {k: v for k, v in values.items() if k in known}
+            for name in chars:
+                value = values.get(name)
+                if isinstance(value, str):
+                    values[name] = value.encode("ascii", errors="replace")
         mav = self._encoder
         if self._key is None:
             seq = mav.seq
