@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -174,6 +175,22 @@ def _speed_safe1(vx, vy, ax, ay, v_max, j_brake, dt):
 
 
 @njit(cache=True)
+def _two_smallest(d):
+    """Indices of the two smallest values of ``d`` as ``argsort(d, kind="stable")[:2]`` gives them
+    (NaN sorts last; the second is -1 for a single value)."""
+    b0 = -1
+    b1 = -1
+    for j in range(d.shape[0]):
+        v = d[j]
+        if b0 < 0 or v < d[b0] or (d[b0] != d[b0] and v == v):
+            b1 = b0
+            b0 = j
+        elif b1 < 0 or v < d[b1] or (d[b1] != d[b1] and v == v):
+            b1 = j
+    return b0, b1
+
+
+@njit(cache=True)
 def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
     """Every formation's coordinator step in place (see :func:`grouped_step`); ``c`` the packed constants.
 
@@ -207,10 +224,11 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
                         dx = pos[s, j, 0] - pos[s, i, 0]
                         dy = pos[s, j, 1] - pos[s, i, 1]
                         d2[j] = dx * dx + dy * dy if j != i else np.inf
-                    order = np.argsort(d2, kind="mergesort")
-                    nbrs[s, i, 0] = order[0]
+                    # The first two of a stable sort (ties: lower index first), without sorting.
+                    b0, b1 = _two_smallest(d2)
+                    nbrs[s, i, 0] = b0
                     if m >= 3:
-                        nbrs[s, i, 1] = order[1]
+                        nbrs[s, i, 1] = b1
             else:
                 for i in range(m):
                     ang[i] = math.atan2(pos[s, i, 1] - ty, pos[s, i, 0] - tx)
@@ -360,6 +378,18 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
     """:func:`grouped_step` in one compiled call; returns the new state and the (S, m, 2)
     neighbours. Same results as gcs's step per formation (tests)."""
     S, m, _ = state.pos_xy_m.shape
+    consts, repel = _kernel_constants(p, float(dt_s), m)
+    new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
+    target = np.asarray(target_xy_m, float).reshape(2)
+    fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
+    nbrs = _step_kernel(new.pos_xy_m, new.vel_xy_mps, new.acc_xy_mps2, fz, float(target[0]), float(target[1]),
+                        p.neighbour_rule is NeighbourRule.NEAREST, p.damper is TargetDamper.FULL, consts, repel)
+    return new, nbrs
+
+
+@lru_cache(maxsize=64)
+def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The packed constants of :func:`_step_kernel` for ``p``, ``dt_s`` and ``m`` masses (read-only arrays)."""
     turn_reserve = p.a_max_mps2**2 / (2.0 * p.j_max_mps3) + 0.5 * p.a_max_mps2 * dt_s
     v_cruise = math.sqrt(max(p.v_max_mps**2 - turn_reserve**2, (0.5 * p.v_max_mps) ** 2))
     consts = np.array([
@@ -367,17 +397,14 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
         p.d_break_m, p.a_max_mps2, p.j_max_mps3, p.v_max_mps, dt_s, max(p.accel_time_constant_s, dt_s),
         gc.d_near_m(p.d_targ, m), v_cruise, 0.5 * p.j_max_mps3, max(0.25, 5.0 * dt_s), dt_s**2 / 2.0,
         dt_s**3 / 6.0, _EPS_DIST_M])
-    new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
-    target = np.asarray(target_xy_m, float).reshape(2)
-    fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
     d_repel = float(p.d_repel_m)
     repel = np.array([
         1.0 if d_repel > 0.0 else 0.0, 1.0 if d_repel > 0.0 and (p.k_repel > 0.0 or p.c_repel > 0.0) else 0.0,
         d_repel, p.k_repel, p.c_repel, gc.repulsion_watch_radius_m(p), p.a_max_mps2 / p.j_max_mps3,
         gc.REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2, gc.REPEL_STOP_FRACTION * d_repel])
-    nbrs = _step_kernel(new.pos_xy_m, new.vel_xy_mps, new.acc_xy_mps2, fz, float(target[0]), float(target[1]),
-                        p.neighbour_rule is NeighbourRule.NEAREST, p.damper is TargetDamper.FULL, consts, repel)
-    return new, nbrs
+    consts.setflags(write=False)
+    repel.setflags(write=False)
+    return consts, repel
 
 
 __all__ = ["GroupedState", "compiled_step", "grouped_metrics", "grouped_min_distance",

@@ -123,3 +123,17 @@ def test_grouped_metrics_and_separations_equal_gcs():
         assert sep[k] == pytest.approx(predicted_min_separation(pos[k], vel[k], 1.0)[0], abs=1e-12)
         d = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=2)
         assert dmin[k] == pytest.approx(d[np.triu_indices(4, 1)].min(), abs=1e-12)
+
+
+def test_two_smallest_is_the_head_of_a_stable_argsort():
+    from formation_mc.coordination import _two_smallest
+
+    rng = np.random.default_rng(0)
+    for _ in range(3000):
+        m = int(rng.integers(2, 9))
+        d = rng.integers(0, 4, m).astype(float)  # many ties
+        d[rng.random(m) < 0.2] = np.inf
+        if rng.random() < 0.1:
+            d[rng.integers(m)] = np.nan
+        order = np.argsort(d, kind="stable")
+        assert _two_smallest(d) == (order[0], order[1]), d

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -297,16 +298,20 @@ def command_filter_coeffs(omega_radps: float, zeta: float, dt_s: float) -> np.nd
     Filter ``x1' = x2``, ``x2' = w^2 (u - x1) - 2 zeta w x2`` (``x1`` the
     filtered command, ``x2`` its derivative, ``x2'`` its second derivative).
     Returns ``(a11, a12, a21, a22, b1, b2, w^2, 2 zeta w)`` with
-    ``x[k+1] = Ad x[k] + Bd u[k]``.
+    ``x[k+1] = Ad x[k] + Bd u[k]``. (Cached: a batch gives every vehicle the same filter.)
     """
-    w, z = float(omega_radps), float(zeta)
+    return np.array(_filter_coeffs(float(omega_radps), float(zeta), float(dt_s)))
+
+
+@lru_cache(maxsize=256)
+def _filter_coeffs(w: float, z: float, dt_s: float) -> tuple[float, ...]:
     big = np.zeros((3, 3))
     big[0, 1] = dt_s
     big[1, 0] = -w * w * dt_s
     big[1, 1] = -2.0 * z * w * dt_s
     big[1, 2] = w * w * dt_s
     ed = expm(big)
-    return np.array([ed[0, 0], ed[0, 1], ed[1, 0], ed[1, 1], ed[0, 2], ed[1, 2], w * w, 2.0 * z * w])
+    return tuple(float(v) for v in (ed[0, 0], ed[0, 1], ed[1, 0], ed[1, 1], ed[0, 2], ed[1, 2], w * w, 2.0 * z * w))
 
 
 @njit(cache=True)
