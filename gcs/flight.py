@@ -764,9 +764,9 @@ class FlightRunner:
         quat = np.array([q if (q := m.vehicle.attitude_quat_enu_wxyz()) is not None else [1.0, 0, 0, 0]
                          for m in members])
         self.recorder.record_vehicle_poses(t_ns, sysids, pos, quat)
-        for m, p in zip(members, pos):
-            lat, lon, alt = geodetic_from_enu(p, self.mission.origin.point())
-            self.recorder.record_location(t_ns, m.sysid, float(lat), float(lon), float(alt))
+        lats, lons, alts = geodetic_from_enu(pos, self.mission.origin.point())  # all vehicles at once
+        for m, lat, lon, alt in zip(members, lats.tolist(), lons.tolist(), alts.tolist()):
+            self.recorder.record_location(t_ns, m.sysid, lat, lon, alt)
         scene: dict = {"target_enu_m": self.mission.target_enu_m()}
         if ref is not None:
             index = {m.sysid: k for k, m in enumerate(self._formation_members)}

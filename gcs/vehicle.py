@@ -13,6 +13,7 @@ WGS-84 :class:`~geoframes.geodesy.LocalToWorld` map, and from then on:
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +22,7 @@ from gcs.autopilots.base import AutopilotAdapter
 from gcs.link import Message, MessageSpec
 from gcs.link.constants import MavCmd, MavLandedState
 from gcs.session import VehicleSession
-from geoframes.frames import euler_ned_to_enu, ned_to_enu, quat_from_euler_wxyz, wrap_pi, yaw_enu_to_ned
+from geoframes.frames import euler_ned_to_enu, ned_to_enu, quat_from_euler_wxyz, wrap_pi
 from geoframes.geodesy import GeodeticPoint, LocalToWorld, geodetic_from_enu, local_to_world
 
 
@@ -51,6 +52,11 @@ def origin_from_home_position(msg: Message) -> GeodeticPoint:
 def origin_is_valid(origin: GeodeticPoint) -> bool:
     """Autopilots report zeros before their estimator has an origin."""
     return not (origin.lat_deg == 0.0 and origin.lon_deg == 0.0)
+
+
+def _wrap(angle_rad: float) -> float:
+    """Wrap to (-pi, pi] (scalar twin of geoframes.frames.wrap_pi, per setpoint)."""
+    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
 
 
 class Vehicle:
@@ -116,8 +122,9 @@ class Vehicle:
             return None
         if self._state_cache is not None and self._state_cache[0] is msg:
             return self._state_cache[1]
-        pos_ned = np.array([msg["x"], msg["y"], msg["z"]], dtype=float)
-        vel_ned = np.array([msg["vx"], msg["vy"], msg["vz"]], dtype=float)
+        f = msg.fields
+        pos_ned = np.array((f["x"], f["y"], f["z"]))
+        vel_ned = np.array((f["vx"], f["vy"], f["vz"]))
         state = VehicleState(self.frame.pos_world_enu_from_local_ned(pos_ned),
                              self.frame.vec_world_enu_from_local_ned(vel_ned))
         self._state_cache = (msg, state)  # converted once per received message
@@ -157,10 +164,10 @@ class Vehicle:
         if self.frame is None:
             return False
         frame = self.frame
-        pos_ned = frame.pos_local_ned_from_world_enu(np.asarray(pos_enu_m, float))
-        vel_ned = frame.vec_local_ned_from_world_enu(np.asarray(vel_enu_mps, float))
-        acc_ned = frame.vec_local_ned_from_world_enu(np.asarray(acc_enu_mps2, float))
-        yaw_ned = float(yaw_enu_to_ned(yaw_enu_rad - self._yaw_offset_rad))
+        pos_ned = frame.pos_local_ned_from_world_enu(pos_enu_m)
+        vel_ned = frame.vec_local_ned_from_world_enu(vel_enu_mps)
+        acc_ned = frame.vec_local_ned_from_world_enu(acc_enu_mps2)
+        yaw_ned = _wrap(math.pi / 2.0 - (float(yaw_enu_rad) - self._yaw_offset_rad))  # SPEC §1 yaw ENU -> NED
         time_boot_ms = int(self.session.clock.now_s() * 1000.0)
         return self.session.send(self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned, vel_ned, acc_ned, yaw_ned))
 

@@ -32,10 +32,10 @@ All functions are pure numpy: no I/O, no state.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned, ned_to_enu
 
 # WGS-84 defining constants (NIMA TR8350.2) and derived values.
 WGS84_A_M = 6378137.0
@@ -182,6 +182,18 @@ def _apply_transpose(rot: np.ndarray, vec: np.ndarray) -> np.ndarray:
     return np.einsum("...ji,...j->...i", rot, vec)
 
 
+#: NED <-> ENU axis swap as a matrix (SPEC §1: E = y_ned, N = x_ned, U = -z_ned); its own inverse.
+_NED_ENU_SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def _apply_3x3(mat: np.ndarray, vec) -> np.ndarray:
+    """``mat @ vec`` for one (3, 3) map and one (3,) vector (the common case), batched otherwise."""
+    v = np.asarray(vec, dtype=float)
+    if mat.ndim == 2 and v.ndim == 1:
+        return mat @ v
+    return np.einsum("...ij,...j->...i", mat, v)
+
+
 def enu_from_ecef(ecef_m: np.ndarray, origin: Origin) -> np.ndarray:
     """``(..., 3)`` ECEF, m -> ``(..., 3)`` local ENU about ``origin``, m."""
     lat0, lon0, alt0 = _origin_parts(origin)
@@ -221,23 +233,32 @@ class LocalToWorld:
     offset_world_enu_m: np.ndarray
     """``(..., 3)`` the vehicle origin's position in world ENU, m."""
 
+    @cached_property
+    def _world_enu_from_local_ned(self) -> np.ndarray:
+        # rot @ P with P the NED <-> ENU axis swap (its own inverse): one matrix per direction, so a
+        # single-vehicle map at the setpoint rate is one 3x3 product (the map is applied per message).
+        return np.matmul(self.rot_world_from_local_enu, _NED_ENU_SWAP)
+
+    @cached_property
+    def _local_ned_from_world_enu(self) -> np.ndarray:
+        return np.swapaxes(self._world_enu_from_local_ned, -1, -2)  # orthonormal: inverse = transpose
+
     def pos_world_enu_from_local_ned(self, pos_local_ned_m: np.ndarray) -> np.ndarray:
         """``(..., 3)`` vehicle-local NED position, m -> world ENU position, m."""
-        local_enu = ned_to_enu(np.asarray(pos_local_ned_m, dtype=float))
-        return _apply(self.rot_world_from_local_enu, local_enu) + self.offset_world_enu_m
+        return _apply_3x3(self._world_enu_from_local_ned, pos_local_ned_m) + self.offset_world_enu_m
 
     def pos_local_ned_from_world_enu(self, pos_world_enu_m: np.ndarray) -> np.ndarray:
         """``(..., 3)`` world ENU position, m -> vehicle-local NED position (a setpoint), m."""
         delta = np.asarray(pos_world_enu_m, dtype=float) - self.offset_world_enu_m
-        return enu_to_ned(_apply_transpose(self.rot_world_from_local_enu, delta))
+        return _apply_3x3(self._local_ned_from_world_enu, delta)
 
     def vec_world_enu_from_local_ned(self, vec_local_ned: np.ndarray) -> np.ndarray:
         """Free vector (velocity, acceleration) local NED -> world ENU (rotation only)."""
-        return _apply(self.rot_world_from_local_enu, ned_to_enu(np.asarray(vec_local_ned, dtype=float)))
+        return _apply_3x3(self._world_enu_from_local_ned, vec_local_ned)
 
     def vec_local_ned_from_world_enu(self, vec_world_enu: np.ndarray) -> np.ndarray:
         """Free vector (velocity, acceleration) world ENU -> local NED (rotation only)."""
-        return enu_to_ned(_apply_transpose(self.rot_world_from_local_enu, np.asarray(vec_world_enu, dtype=float)))
+        return _apply_3x3(self._local_ned_from_world_enu, vec_world_enu)
 
     def yaw_rotation_rad(self) -> np.ndarray:
         """Angle (rad, ENU, counter-clockwise) of the local east axis seen in the world frame.

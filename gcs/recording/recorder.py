@@ -198,6 +198,22 @@ def _encode_json(obj: Any, nan_to_null: bool) -> bytes:
     return text.encode()
 
 
+def _encode_json_strict(obj: Any) -> bytes:
+    """Compact JSON that refuses NaN/inf (:class:`_NonFinite`); orjson first, the exact path if in doubt.
+
+    orjson writes NaN/inf as ``null``, so output holding ``null`` (a NaN, or a genuine None) is
+    re-encoded the exact way, which tells the two apart.
+    """
+    if orjson is not None:
+        try:
+            data = orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+        except TypeError:
+            data = None
+        if data is not None and b"null" not in data:
+            return data
+    return _encode_json(obj, False)
+
+
 def _raw_json(frame: bytes, direction: str, vehicle_sysid: int) -> bytes:
     """The ``/mavlink/raw`` record of one frame; header fields read from the frame itself."""
     if frame[0] == 0xFD and len(frame) >= 10:  # MAVLink 2
@@ -463,7 +479,7 @@ class FlightRecorder:
         """
         t = self._time_ns() if log_time_ns is None else int(log_time_ns)
         try:
-            data = _encode_json(payload, False)
+            data = _encode_json_strict(payload)
         except _NonFinite:
             with self._lock:
                 self._n["rejected"] += 1
