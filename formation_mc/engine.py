@@ -246,6 +246,7 @@ def fly_batch(
     home_z = st.pos_enu_m[:, 2].copy()
     coord: GroupedState | None = None
     start_alt = np.zeros((S, m))
+    climb_done: list[np.ndarray] = []  # the quintic profile's (constant) end values, once reached
 
     batch.set_armed(np.arange(n), True)
     tel = _Telemetry()
@@ -372,7 +373,12 @@ def fly_batch(
                     break
                 coord, _nbrs = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due)
                 coord_t[due] += period_s
-            z, zd, zdd = quintic_profile(t_s, start_alt, alt.target_m, alt.climb_time_s)  # SPEC §5 quintic climb
+            if t_s >= alt.climb_time_s and climb_done:  # past the climb the profile no longer changes
+                z, zd, zdd = climb_done
+            else:
+                z, zd, zdd = quintic_profile(t_s, start_alt, alt.target_m, alt.climb_time_s)  # SPEC §5 quintic climb
+                if t_s >= alt.climb_time_s:
+                    climb_done.extend((z, zd, zdd))
             if fly.all():
                 fly_s = slice(None)
             else:
@@ -394,17 +400,18 @@ def fly_batch(
 
     def write_references() -> None:
         """One position step of every vehicle's autopilot: command of its mode through the smoother."""
-        landing = seed_rows(stage == Stage.LAND) & ~disarmed
-        on_ground = batch.landed | st.on_ground
-        if landing.any():
+        landed = batch.landed
+        on_ground = landed | st.on_ground
+        landing_seeds = stage == Stage.LAND
+        if landing_seeds.any() and (landing := seed_rows(landing_seeds) & ~disarmed).any():
             true_pos = st.pos_enu_m
             speed = np.where(true_pos[:, 2] - home_z > _LAND_FAST_ABOVE_M, fast_speed, land_speed)
-            air = landing & ~batch.landed
+            air = landing & ~landed
             cmd_vel[air, 2] = -speed[air]
             cmd_limits[air, 0] = cruise[air]
             cmd_limits[air, 1] = up_speed[air]
             cmd_limits[air, 2] = speed[air]
-            down = landing & batch.landed  # landed in LAND: hold where it is, no climbing
+            down = landing & landed  # landed in LAND: hold where it is, no climbing
             cmd_pos[down] = true_pos[down]
             cmd_vel[down] = 0.0
             cmd_limits[down, 0] = cruise[down]
