@@ -279,15 +279,15 @@ class VehicleNode:
             return self._snapshot
         st = self.batch.state
         i = self.index
-        pe = st.pos_enu_m[i]
-        ve = st.vel_enu_mps[i]
+        pe = st.pos_enu_m[i].tolist()
+        ve = st.vel_enu_mps[i].tolist()
         sp = self._spawn_enu
-        w, x, y, z = (float(v) for v in st.quat_wxyz[i])
+        w, x, y, z = st.quat_wxyz[i].tolist()
         # ZYX Euler of the FLU body in ENU, then SPEC §1: roll kept, pitch negated, yaw_ned = pi/2 - yaw_enu.
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        om = st.omega_flu_radps[i]
+        om = st.omega_flu_radps[i].tolist()
         pos_ned = np.array([pe[1] - sp[1], pe[0] - sp[0], sp[2] - pe[2]])
         vel_ned = np.array([ve[1], ve[0], -ve[2]])
         pos_ned.flags.writeable = False  # shared by view() and the smoother: read-only
@@ -296,7 +296,7 @@ class VehicleNode:
             pos_ned=pos_ned,
             vel_ned=vel_ned,
             roll_frd=roll, pitch_frd=-pitch, yaw_ned=_wrap(math.pi / 2.0 - yaw_enu),
-            rates_frd=(float(om[0]), -float(om[1]), -float(om[2])),
+            rates_frd=(om[0], -om[1], -om[2]),
         )
         self._snapshot = snap
         self._snapshot_step = step

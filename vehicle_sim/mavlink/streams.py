@@ -29,10 +29,12 @@ class StreamSchedule:
     def __post_init__(self) -> None:
         for name, hz in self.defaults_hz.items():
             self._streams[name] = _Stream(1.0 / hz if hz > 0 else None)
+        self._earliest_due_s = self.next_due_s()
 
     def set_interval(self, name: str, interval_s: float | None, now_s: float) -> None:
         """``interval_s`` None disables; the first message follows at once."""
         self._streams[name] = _Stream(interval_s, now_s)
+        self._earliest_due_s = min(self._earliest_due_s, now_s) if interval_s is not None else self.next_due_s()
 
     def reset_default(self, name: str, now_s: float) -> None:
         hz = self.defaults_hz.get(name, 0.0)
@@ -44,6 +46,8 @@ class StreamSchedule:
 
     def due(self, now_s: float) -> list[str]:
         """Names due at ``now_s``; advances their next due time by whole intervals (no burst catch-up)."""
+        if now_s + 1e-9 < self._earliest_due_s:  # called every tick: most ticks nothing is due
+            return []
         out: list[str] = []
         for name, s in self._streams.items():
             if s.interval_s is None or now_s + 1e-9 < s.next_due_s:
@@ -53,6 +57,7 @@ class StreamSchedule:
             if nxt <= now_s:  # fell behind by more than one interval: re-phase instead of bursting
                 nxt = now_s + s.interval_s
             s.next_due_s = nxt
+        self._earliest_due_s = self.next_due_s()
         return out
 
     def next_due_s(self) -> float:
