@@ -225,9 +225,15 @@ def inputs_from_rotor_sq(w_sq: np.ndarray, params: PlantParams) -> np.ndarray:
 
 
 @njit(cache=True, fastmath=False)
-def _derivative_one(x, cmd, mass, ix, iy, iz, kf, arm, kd, jr, tau, cdx, cdy, cdz, cmx, cmy, cmz, g,
-                    wx_e, wy_e, wz_e, gp, gq, gr, out):
-    """Derivative of one vehicle's 17-state (SPEC §2), free flight; writes ``out``."""
+def _derivative_one(x, cmd, inv_mass, inv_ix, inv_iy, inv_iz, izy, ixz, iyx, kf, arm, kd, jr, inv_tau,
+                    cdx, cdy, cdz, cmx, cmy, cmz, g, wx_e, wy_e, wz_e, gp, gq, gr, out):
+    """Derivative of one vehicle's 17-state (SPEC §2), free flight; writes ``out``.
+
+    Takes the reciprocals of the mass, the inertias and the motor time constant
+    and the inertia differences ``izy = Izz - Iyy``, ``ixz = Ixx - Izz``,
+    ``iyx = Iyy - Ixx`` (computed once per step by :func:`rk4_one`): RK4 evaluates this four
+    times per step, multiplications instead of ten divisions each.
+    """
     vx, vy, vz = x[3], x[4], x[5]
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     p, q, r = x[10], x[11], x[12]
@@ -264,9 +270,9 @@ def _derivative_one(x, cmd, mass, ix, iy, iz, kf, arm, kd, jr, tau, cdx, cdy, cd
     out[1] = vy
     out[2] = vz
     # SPEC §2: m v_dot = R (0, 0, U1) + R F_aero_body - m g e3
-    out[3] = (r00 * fbx + r01 * fby + r02 * fbz) / mass
-    out[4] = (r10 * fbx + r11 * fby + r12 * fbz) / mass
-    out[5] = (r20 * fbx + r21 * fby + r22 * fbz) / mass - g
+    out[3] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_mass
+    out[4] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_mass
+    out[5] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_mass - g
 
     # q_dot = q ⊗ (0, omega) / 2
     out[6] = 0.5 * (-qx * p - qy * q - qz * r)
@@ -277,15 +283,15 @@ def _derivative_one(x, cmd, mass, ix, iy, iz, kf, arm, kd, jr, tau, cdx, cdy, cd
     # SPEC §2: I omega_dot = (U2, U3, U4) + M_gyro + M_aero - omega x (I omega),
     # M_gyro = (-J_r q W_r, +J_r p W_r, 0), M_aero = -C_M (omega - omega_gust).
     jw = jr * w_r
-    out[10] = (u2 - jw * q - cmx * (p - gp) - (iz - iy) * q * r) / ix
-    out[11] = (u3 + jw * p - cmy * (q - gq) - (ix - iz) * r * p) / iy
-    out[12] = (u4 - cmz * (r - gr) - (iy - ix) * p * q) / iz
+    out[10] = (u2 - jw * q - cmx * (p - gp) - izy * q * r) * inv_ix
+    out[11] = (u3 + jw * p - cmy * (q - gq) - ixz * r * p) * inv_iy
+    out[12] = (u4 - cmz * (r - gr) - iyx * p * q) * inv_iz
 
     # SPEC §2: first-order motor lag towards the (saturated) command.
-    out[13] = (cmd[0] - w1) / tau
-    out[14] = (cmd[1] - w2) / tau
-    out[15] = (cmd[2] - w3) / tau
-    out[16] = (cmd[3] - w4) / tau
+    out[13] = (cmd[0] - w1) * inv_tau
+    out[14] = (cmd[1] - w2) * inv_tau
+    out[15] = (cmd[2] - w3) * inv_tau
+    out[16] = (cmd[3] - w4) * inv_tau
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -311,8 +317,9 @@ def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, gr
             c = wmax[i]
         cmd[j] = c
     xi = x0[i]
-    args = (mass[i], inertia[i, 0], inertia[i, 1], inertia[i, 2], kf[i], arm[i], kd[i], jr[i], tau[i],
-            cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
+    ix, iy, iz = inertia[i, 0], inertia[i, 1], inertia[i, 2]
+    args = (1.0 / mass[i], 1.0 / ix, 1.0 / iy, 1.0 / iz, iz - iy, ix - iz, iy - ix, kf[i], arm[i], kd[i], jr[i],
+            1.0 / tau[i], cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
             wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2])
     _derivative_one(xi, cmd, *args, k1)
     for j in range(17):
@@ -386,11 +393,12 @@ def derivative(
     gust = np.zeros((n, 3)) if omega_gust_flu_radps is None else np.asarray(omega_gust_flu_radps, dtype=float)
     out = np.empty((n, STATE_WIDTH))
     for i in range(n):
+        ix, iy, iz = params.inertia_kgm2[i]
         _derivative_one(
             np.ascontiguousarray(x[i], dtype=float), np.asarray(rotor_cmd_radps[i], dtype=float),
-            params.mass_kg[i], params.inertia_kgm2[i, 0], params.inertia_kgm2[i, 1], params.inertia_kgm2[i, 2],
+            1.0 / params.mass_kg[i], 1.0 / ix, 1.0 / iy, 1.0 / iz, iz - iy, ix - iz, iy - ix,
             params.thrust_coeff[i], params.arm_length_m[i], params.drag_coeff[i], params.rotor_inertia_kgm2[i],
-            params.motor_time_constant_s[i], params.drag_coeff_body[i, 0], params.drag_coeff_body[i, 1],
+            1.0 / params.motor_time_constant_s[i], params.drag_coeff_body[i, 0], params.drag_coeff_body[i, 1],
             params.drag_coeff_body[i, 2], params.rot_damping_nms[i, 0], params.rot_damping_nms[i, 1],
             params.rot_damping_nms[i, 2], params.gravity_mps2,
             wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2], out[i],
