@@ -131,6 +131,52 @@ def grouped_predicted_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
     return d.min(axis=(1, 2))
 
 
+def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per formation, the closest approach of two masses along ``path_xy_m`` (k, S, m, 2) less both
+    masses' ``margin_m`` (S, m): ``((S,) m, (S,) i, (S,) j)``, ``i < j`` the pair.
+
+    Over the pairs ``(i, j)``, ``i != j``: ``min_k |p_k,i - p_k,j| - margin_i - margin_j``; the
+    first minimum in row-major ``(i, j)`` order, as numpy's ``argmin`` over the flattened
+    (m, m) matrix with an infinite diagonal gives it (inf, 0, 0 without a pair).
+    """
+    path = np.ascontiguousarray(path_xy_m, dtype=float)
+    margin = np.ascontiguousarray(margin_m, dtype=float)
+    S = path.shape[1]
+    d, i, j = np.empty(S), np.empty(S, np.int64), np.empty(S, np.int64)
+    _path_separation_kernel(path, margin, d, i, j)
+    return d, i, j
+
+
+@njit(cache=True)
+def _path_separation_kernel(path, margin, out_d, out_i, out_j):
+    n_k, n_s, m = path.shape[0], path.shape[1], path.shape[2]
+    for s in range(n_s):
+        best = np.inf
+        bi = 0
+        bj = 0
+        nan_seen = False
+        for i in range(m):
+            for j in range(m):
+                if i == j or nan_seen:
+                    continue
+                dm = np.inf
+                for k in range(n_k):
+                    h = math.hypot(path[k, s, i, 0] - path[k, s, j, 0], path[k, s, i, 1] - path[k, s, j, 1])
+                    if h < dm or h != h:  # a NaN propagates, as np.min
+                        dm = h
+                        if h != h:
+                            break
+                v = dm - margin[s, i] - margin[s, j]
+                if v != v:  # argmin: the first NaN
+                    best, bi, bj, nan_seen = v, i, j, True
+                elif v < best:
+                    best, bi, bj = v, i, j
+        out_d[s] = best
+        out_i[s] = min(bi, bj)
+        out_j[s] = max(bi, bj)
+
+
 def grouped_min_distance(pos_enu_m: np.ndarray) -> np.ndarray:
     """(S,) smallest 3-D distance between two vehicles of each formation (inf below two)."""
     p = np.ascontiguousarray(pos_enu_m, dtype=float)
@@ -407,5 +453,5 @@ def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.nda
     return consts, repel
 
 
-__all__ = ["GroupedState", "compiled_step", "grouped_metrics", "grouped_min_distance",
+__all__ = ["GroupedState", "compiled_step", "grouped_metrics", "grouped_min_distance", "grouped_path_separation",
            "grouped_predicted_separation", "grouped_step"]

@@ -57,6 +57,7 @@ from formation_mc.coordination import (
     GroupedState,
     grouped_metrics,
     grouped_min_distance,
+    grouped_path_separation,
     grouped_predicted_separation,
     grouped_step,
 )
@@ -281,7 +282,7 @@ def fly_batch(
         ref_vel = coord.vel_xy_mps if moving else np.zeros_like(coord.vel_xy_mps)
         margin = (np.linalg.norm(pos[..., :2] - coord.pos_xy_m, axis=2)
                   + np.linalg.norm(vel[..., :2] - ref_vel, axis=2) * min(horizon, RECOVERY_S))  # (S, m)
-        path = [coord.pos_xy_m.copy()]
+        path = [coord.pos_xy_m]
         if moving and horizon > 0.0:
             # The references move at most v_max each over the horizon: formations whose bound
             # already clears the safety distance need no roll-out (same decision, less work).
@@ -294,14 +295,9 @@ def fly_batch(
             for _ in range(PLAN_STEPS):
                 if need.any():
                     g, _nb = grouped_step(g, mission.coordinator, horizon / PLAN_STEPS, target_xy, frozen=~need)
-                path.append(g.pos_xy_m.copy())
-        path = np.stack(path)  # (k, S, m, 2); formations not rolled out stay put (their bound holds)
-        diff = path[:, :, :, None, :] - path[:, :, None, :, :]
-        d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, :, None] - margin[:, None, :]
-        d[:, np.arange(m), np.arange(m)] = np.inf
-        flat = d.reshape(S, -1).argmin(axis=1)
-        i, j = np.divmod(flat, m)
-        return d.reshape(S, -1)[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
+                path.append(g.pos_xy_m)  # grouped_step returns new arrays
+        # (k, S, m, 2); formations not rolled out stay put (their bound holds)
+        return grouped_path_separation(np.stack(path), margin)
 
     def poll(t: float) -> None:
         t_s = t - t0_formation

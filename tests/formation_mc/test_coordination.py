@@ -137,3 +137,28 @@ def test_two_smallest_is_the_head_of_a_stable_argsort():
             d[rng.integers(m)] = np.nan
         order = np.argsort(d, kind="stable")
         assert _two_smallest(d) == (order[0], order[1]), d
+
+
+def test_path_separation_equals_the_numpy_argmin_form():
+    from formation_mc.coordination import grouped_path_separation
+
+    def numpy_form(path, margin):  # what formation_mc.engine computed before the kernel
+        S, m = path.shape[1], path.shape[2]
+        diff = path[:, :, :, None, :] - path[:, :, None, :, :]
+        d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, :, None] - margin[:, None, :]
+        d[:, np.arange(m), np.arange(m)] = np.inf
+        flat = d.reshape(S, -1).argmin(axis=1)
+        i, j = np.divmod(flat, m)
+        return d.reshape(S, -1)[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
+
+    rng = np.random.default_rng(1)
+    for _ in range(800):
+        k, S, m = (int(x) for x in (rng.integers(1, 12), rng.integers(1, 6), rng.integers(2, 7)))
+        path = rng.normal(0.0, 3.0, (k, S, m, 2))
+        margin = np.abs(rng.normal(0.0, 0.3, (S, m)))
+        if rng.random() < 0.3:  # ties
+            path, margin = np.round(path), np.round(margin, 1)
+        if rng.random() < 0.05:
+            path[rng.integers(k), rng.integers(S), rng.integers(m), 0] = np.nan
+        for got, want in zip(grouped_path_separation(path, margin), numpy_form(path, margin)):
+            np.testing.assert_array_equal(got, want)
