@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -424,7 +423,13 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
     """:func:`grouped_step` in one compiled call; returns the new state and the (S, m, 2)
     neighbours. Same results as gcs's step per formation (tests)."""
     S, m, _ = state.pos_xy_m.shape
-    consts, repel = _kernel_constants(p, float(dt_s), m)
+    key = (id(p), float(dt_s), m)
+    hit = _CONSTANTS.get(key)
+    if hit is None or hit[0] is not p:  # keyed by identity (hashing the parameters costs more)
+        if len(_CONSTANTS) >= 64:
+            _CONSTANTS.clear()
+        hit = _CONSTANTS[key] = (p, *_kernel_constants(p, float(dt_s), m))
+    consts, repel = hit[1], hit[2]
     new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
     target = np.asarray(target_xy_m, float).reshape(2)
     fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
@@ -433,7 +438,9 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
     return new, nbrs
 
 
-@lru_cache(maxsize=64)
+_CONSTANTS: dict[tuple[int, float, int], tuple] = {}
+
+
 def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.ndarray, np.ndarray]:
     """The packed constants of :func:`_step_kernel` for ``p``, ``dt_s`` and ``m`` masses (read-only arrays)."""
     turn_reserve = p.a_max_mps2**2 / (2.0 * p.j_max_mps3) + 0.5 * p.a_max_mps2 * dt_s

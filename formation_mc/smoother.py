@@ -45,11 +45,12 @@ def _wrap1(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # no reference counting (nothing allocates): ~2x faster per vehicle
 def _smooth_kernel(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits, yaw_rate_max, actual_pos, actual_vel,
-                   on_ground, dt, acc_lim, gain, yaw_gain, leash, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate):
-    """Per-vehicle loop of :meth:`BatchSmoother.step` (arrays indexed by the row numbers in ``rows``)."""
-    v_des = np.empty(3)
+                   on_ground, dt, acc_lim, gain, yaw_gain, leash, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate,
+                   v_des):
+    """Per-vehicle loop of :meth:`BatchSmoother.step` (arrays indexed by the row numbers in ``rows``);
+    ``v_des`` (3,) scratch."""
     for r in rows:
         for ax in range(3):
             pg = math.isfinite(cmd_pos[r, ax])
@@ -141,6 +142,7 @@ class BatchSmoother:
             self.pos_enu_m, self.vel_enu_mps, self.acc_enu_mps2 = (
                 reference.pos_enu_m, reference.vel_enu_mps, reference.acc_enu_mps2)
             self.yaw_enu_rad, self.yaw_rate_enu_radps = reference.yaw_enu_rad, reference.yaw_rate_enu_radps
+        self._v_des = np.empty(3)
         self.reset(np.arange(n), np.asarray(pos_enu_m, float).reshape(n, 3), yaw_enu_rad)
 
     def reset(self, rows: np.ndarray, pos_enu_m: np.ndarray, yaw_enu_rad: np.ndarray) -> None:
@@ -164,7 +166,7 @@ class BatchSmoother:
         _smooth_kernel(np.asarray(rows, dtype=np.int64), cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits,
                        yaw_rate_max_radps, actual_pos, actual_vel, on_ground, float(dt_s), _ACC_LIM,
                        SMOOTHER_GAIN_PER_S, YAW_GAIN_PER_S, VELOCITY_LEASH_M, self.pos_enu_m, self.vel_enu_mps,
-                       self.acc_enu_mps2, self.yaw_enu_rad, self.yaw_rate_enu_radps)
+                       self.acc_enu_mps2, self.yaw_enu_rad, self.yaw_rate_enu_radps, self._v_des)
 
 
 __all__ = ["BatchSmoother"]
