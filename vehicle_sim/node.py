@@ -1058,12 +1058,15 @@ class VehicleNode:
             if not due:
                 continue
             heard = ls.session.heard_from_peer or not self.ap.streams_need_inbound
+            specs = []
             for name in due:
                 if name != "HEARTBEAT" and not heard:
                     continue
                 spec = self._msg_builders[name]()
                 if spec is not None:
-                    ls.session.send(spec)
+                    specs.append(spec)
+            if specs:
+                ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
 
     def _send_all(self, spec: MessageSpec | None) -> None:
         if spec is None:

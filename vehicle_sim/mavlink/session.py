@@ -17,6 +17,9 @@ from vehicle_sim.mavlink.transport import Peer, Transport
 
 log = logging.getLogger(__name__)
 
+#: Largest datagram :meth:`LinkSession.send_many` builds (below an Ethernet MTU's 1472-byte UDP payload).
+DATAGRAM_BUDGET_BYTES = 1200
+
 
 @dataclass
 class LinkStats:
@@ -83,6 +86,26 @@ class LinkSession:
         data = self.encode(spec)
         if data is not None:
             self.send_bytes(data, peer)
+
+    def send_many(self, specs: list[MessageSpec], peer: Peer | None = None) -> None:
+        """Send several messages packed into as few datagrams as fit :data:`DATAGRAM_BUDGET_BYTES`.
+
+        What PX4 does with the messages of one loop iteration (its UDP link collects them in one
+        buffer and sends it once): fewer datagrams for the same frames, and receivers split them.
+        """
+        frames = [data for spec in specs if (data := self.encode(spec)) is not None]
+        start = size = 0
+        for k, data in enumerate(frames):
+            if size + len(data) > DATAGRAM_BUDGET_BYTES and k > start:
+                self._send_joined(frames[start:k], peer)
+                start, size = k, 0
+            size += len(data)
+        if start < len(frames):
+            self._send_joined(frames[start:], peer)
+
+    def _send_joined(self, frames: list[bytes], peer: Peer | None) -> None:
+        self.send_bytes(b"".join(frames), peer)
+        self._sent += len(frames) - 1  # send_bytes counted one
 
     def send_bytes(self, data: bytes, peer: Peer | None = None) -> None:
         peers = self.transport.peers() if peer is None else (peer,)
