@@ -6,6 +6,8 @@ batch the aggregate counts every seed's mission seconds. Per case:
 * ``one_seed``: one seed alone (``fly_batch`` in this process, after a warm-up
   flight so numba's cached kernels are loaded);
 * ``batch``: ``--batch`` seeds in one batch (their vehicles stepped together);
+* ``physics`` (once): :meth:`VehicleBatch.step` alone, ns per vehicle and
+  physics step, fused and step by step, for one seed and for the batch;
 * ``cli_jobs``: the user-facing command, ``python -m formation_mc --seeds 1-N
   --jobs J`` (process start, imports, report writing included), wall time of
   the whole command.
@@ -15,9 +17,14 @@ process(es)): on a loaded machine the wall figure mostly measures the other
 load, the CPU one is what an idle core would give. The load average before and
 after is recorded. Missions: ``thesis_5quad`` as committed and the same with
 ``formation.separation_horizon_s = 0`` ("full flight": the separation guard
-judges the current distance only; with the default 1 s prediction it holds
-the calm thesis start twice, vehicles 1 and 3 closing head-on, one hold short
-of abandoning it, which lengthens the mission from 40.5 to 43.5 s).
+judges the current distance only, never along a predicted path; since the
+guard also predicts along the coordinator's plan, both fly the calm thesis
+mission in 40.5 s, the second without the roll-outs of the plan).
+
+What is timed is :func:`formation_mc.engine.fly_batch`, whose physics is
+:meth:`vehicle_sim.sim.VehicleBatch.step` in its fused form (one compiled
+call per position step for every vehicle; ``tests/vehicle_sim/test_fused.py``
+holds it to the step-by-step path).
 
 Usage: ``python bench/simulate.py [--batch 100] [--jobs 2] [--seeds-cli 100] [--out FILE]``.
 Asserts nothing.
@@ -67,6 +74,29 @@ def _fly(mission, seeds) -> dict:
     }
 
 
+def _physics(mission, seeds: int, ticks: int = 400) -> dict:
+    """``VehicleBatch.step`` alone on the mission's batch (armed, climbing): fused against step by step."""
+    import numpy as np
+
+    from formation_mc.engine import build_batch
+
+    out = {"vehicles": seeds * mission.n_vehicles}
+    for name, fused in (("fused", True), ("step_by_step", False)):
+        batch = build_batch(mission, list(range(1, seeds + 1)), fused=fused)
+        batch.set_armed(np.arange(batch.n), True)
+        batch.set_reference(np.arange(batch.n), batch.state.pos_enu_m + [0.0, 0.0, 3.0], [0.5, 0.0, 0.0], 0.0, 0.0)
+        per_tick = batch.rates.divisors()[1]
+        batch.step(200 * per_tick)  # off the ground
+        t0, c0 = time.monotonic(), time.process_time()
+        for _ in range(ticks):
+            batch.step(per_tick)
+        wall, cpu = time.monotonic() - t0, time.process_time() - c0
+        steps = ticks * per_tick * batch.n
+        out[name] = {"ns_per_vehicle_step_wall": round(wall / steps * 1e9, 1),
+                     "ns_per_vehicle_step_cpu": round(cpu / steps * 1e9, 1)}
+    return out
+
+
 def _cli(mission_path: Path, seeds: int, jobs: int, batch: int, extra_toml: str | None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = mission_path
@@ -104,6 +134,9 @@ def main() -> int:
     fly_batch(missions["thesis_5quad"], [0])  # warm-up: load the cached numba kernels
     text_full = (ROOT / "missions" / "thesis_5quad.toml").read_text("utf-8").replace(
         "safety_distance_m = 0.5", "safety_distance_m = 0.5\nseparation_horizon_s = 0.0")
+    out["physics"] = {"one_seed": _physics(missions["thesis_5quad"], 1, 2000),
+                      "batch": _physics(missions["thesis_5quad"], args.batch)}
+    print(f"physics: {json.dumps(out['physics'])}", file=sys.stderr, flush=True)
     for name, mission in missions.items():
         case = {"one_seed": _fly(mission, [1]), "batch": _fly(mission, list(range(1, args.batch + 1)))}
         if not args.skip_cli:

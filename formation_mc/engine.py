@@ -139,11 +139,12 @@ def check_supported(mission: Mission) -> None:
                             "models PX4 vehicles only (ArduPilot's take-off is not modelled)")
 
 
-def build_batch(mission: Mission, seeds: Sequence[int]):
+def build_batch(mission: Mission, seeds: Sequence[int], *, fused: bool = True):
     """One :class:`vehicle_sim.sim.VehicleBatch` with the mission's vehicles for every seed.
 
     Row ``k * m + i`` is mission vehicle ``i`` of ``seeds[k]``; its wind
     noise comes from :func:`formation_mc.noise.vehicle_generator` ``(seed, i)``.
+    ``fused=False`` gives the batch's step-by-step path (benches, tests).
     """
     from vehicle_sim.airframe import load_airframe
     from vehicle_sim.sim import ControllerKind, VehicleBatch
@@ -164,7 +165,8 @@ def build_batch(mission: Mission, seeds: Sequence[int]):
     start = np.tile(mission.start_pos_enu_m(), (len(seeds), 1))
     n = m * len(seeds)
     return VehicleBatch(airframes * len(seeds), n, rng=rng, controller=kinds * len(seeds), wind=wind,
-                        start_pos_enu_m=start, start_yaw_enu_rad=np.full(n, mission.setpoints.yaw_enu_rad))
+                        start_pos_enu_m=start, start_yaw_enu_rad=np.full(n, mission.setpoints.yaw_enu_rad),
+                        fused=fused)
 
 
 def _motion_limits(mission: Mission):
