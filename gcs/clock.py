@@ -76,8 +76,8 @@ class ScaledClock:
 #: message types stamped at slightly different instants).
 _REBOOT_BACKSTEP_S = 5.0
 
-#: Wall seconds for which SimulationClock.now_s reuses its scan over the vehicles.
-_CACHE_WALL_S = 0.001
+#: Wall seconds for which SimulationClock.now_s reuses its scan over the vehicles (its poll period).
+_CACHE_WALL_S = 0.002
 
 
 class SimulationClock(ScaledClock):

@@ -95,6 +95,8 @@ class Runner:
         os.set_blocking(self._wake_w, False)
         self.stats = RunStats()
         self._fds: list[int] | None = None
+        self._node_fds: list[frozenset[int] | None] = []
+        self._poller = None
         self._fds_refresh_s = 0.0
 
     def request_stop(self) -> None:
@@ -107,8 +109,10 @@ class Runner:
 
     def tick(self) -> None:
         """One position-controller period for every vehicle (usable without the clock, e.g. in tests)."""
-        for node in self.nodes:
-            node.handle_inbound()
+        pending = self._inbound_pending()
+        for node, has_input in zip(self.nodes, pending):
+            if has_input:
+                node.handle_inbound()
             node.before_step()
         self.batch.step(self.steps_per_tick)
         for node in self.nodes:
@@ -117,16 +121,41 @@ class Runner:
             obs.after_tick(self.batch)
         self.stats.ticks += 1
 
+    def _inbound_pending(self) -> list[bool]:
+        """Per node: may it have input? One poll() over every link instead of a failing read per vehicle.
+
+        A node with a link that has no descriptor to watch (e.g. a TCP client still connecting) is
+        always drained, as before.
+        """
+        self._filenos()
+        if self._poller is None:
+            return [True] * len(self.nodes)
+        ready = {fd for fd, _ in self._poller.poll(0)}
+        return [fds is None or not ready.isdisjoint(fds) for fds in self._node_fds]
+
     def _filenos(self) -> list[int]:
         """Descriptors to wait on; transports' housekeeping (reconnects) at most every 0.1 s wall."""
         now = time.monotonic()
         if self._fds is None or now >= self._fds_refresh_s:
             fds = [self._wake_r]
+            node_fds: list[frozenset[int] | None] = []
             for node in self.nodes:
+                mine: set[int] = set()
+                watchable = True
                 for session in node.sessions:
                     session.transport.poll()
-                    fds.extend(session.transport.filenos())
+                    link_fds = session.transport.filenos()
+                    watchable = watchable and bool(link_fds)
+                    mine.update(link_fds)
+                fds.extend(mine)
+                node_fds.append(frozenset(mine) if watchable and mine else None)
             self._fds = fds
+            self._node_fds = node_fds
+            poller = select.poll() if hasattr(select, "poll") else None
+            if poller is not None:
+                for fd in fds[1:]:
+                    poller.register(fd, select.POLLIN)
+            self._poller = poller
             self._fds_refresh_s = now + 0.1
         return self._fds
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -148,7 +147,7 @@ class MavCodec:
         self._mav.send(raw)
         return raw, self._sink.data
 
-    def decode(self, data: bytes) -> Iterator[Decoded]:
+    def decode(self, data: bytes) -> list[Decoded]:
         """Feed received bytes; yields every complete, valid packet in them.
 
         A datagram of whole, valid, unsigned MAVLink 2 frames (the normal case) is split by
@@ -158,17 +157,17 @@ class MavCodec:
         if self._signing_key is None and not self._mav.buf_len():
             frames = split_v2(data, _LAYOUTS)
             if frames is not None:
-                for f in frames:
-                    yield Decoded(raw=f, message=Message(name=f.layout.name, src_sysid=f.sysid, src_compid=f.compid,
-                                                         fields=f.fields))
-                return
+                return [Decoded(raw=f, message=Message(name=f.layout.name, src_sysid=f.sysid, src_compid=f.compid,
+                                                       fields=f.fields)) for f in frames]
         try:
             packets = self._mav.parse_buffer(data) or []
         except mavlink.MAVError:
             self.bad_packets += 1
-            return
+            return []
+        out = []
         for raw in packets:
             if raw.get_type() == "BAD_DATA":
                 self.bad_packets += 1
                 continue
-            yield Decoded(raw=raw, message=to_message(raw))
+            out.append(Decoded(raw=raw, message=to_message(raw)))
+        return out
