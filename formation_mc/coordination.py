@@ -423,13 +423,7 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
     """:func:`grouped_step` in one compiled call; returns the new state and the (S, m, 2)
     neighbours. Same results as gcs's step per formation (tests)."""
     S, m, _ = state.pos_xy_m.shape
-    key = (id(p), float(dt_s), m)
-    hit = _CONSTANTS.get(key)
-    if hit is None or hit[0] is not p:  # keyed by identity (hashing the parameters costs more)
-        if len(_CONSTANTS) >= 64:
-            _CONSTANTS.clear()
-        hit = _CONSTANTS[key] = (p, *_kernel_constants(p, float(dt_s), m))
-    consts, repel = hit[1], hit[2]
+    consts, repel = _constants(p, dt_s, m)
     new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy())
     target = np.asarray(target_xy_m, float).reshape(2)
     fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
@@ -438,7 +432,47 @@ def compiled_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target
     return new, nbrs
 
 
+def grouped_rollout(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m, steps: int,
+                    frozen: np.ndarray | None = None) -> np.ndarray:
+    """Positions along ``steps`` successive :func:`grouped_step` calls, in one compiled call.
+
+    Returns ``(steps + 1, S, m, 2)``: the positions of ``state`` (not modified)
+    and after each step, the same numbers as calling :func:`grouped_step`
+    ``steps`` times with the same ``frozen`` (frozen formations stay put).
+    """
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise ValueError(f"dt_s: must be a finite number > 0, got {dt_s!r}")
+    S, m, _ = state.pos_xy_m.shape
+    consts, repel = _constants(p, dt_s, m)
+    target = np.asarray(target_xy_m, float).reshape(2)
+    fz = np.zeros(S, np.bool_) if frozen is None else np.asarray(frozen, np.bool_)
+    path = np.empty((int(steps) + 1, S, m, 2))
+    _rollout_kernel(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy(), fz,
+                    float(target[0]), float(target[1]), p.neighbour_rule is NeighbourRule.NEAREST,
+                    p.damper is TargetDamper.FULL, consts, repel, path)
+    return path
+
+
+@njit(cache=True)
+def _rollout_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc, path):
+    path[0] = pos
+    for k in range(1, path.shape[0]):
+        _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc)
+        path[k] = pos
+
+
 _CONSTANTS: dict[tuple[int, float, int], tuple] = {}
+
+
+def _constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_kernel_constants`, cached by the parameters' identity (hashing them costs more)."""
+    key = (id(p), float(dt_s), m)
+    hit = _CONSTANTS.get(key)
+    if hit is None or hit[0] is not p:
+        if len(_CONSTANTS) >= 64:
+            _CONSTANTS.clear()
+        hit = _CONSTANTS[key] = (p, *_kernel_constants(p, float(dt_s), m))
+    return hit[1], hit[2]
 
 
 def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -461,4 +495,4 @@ def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.nda
 
 
 __all__ = ["GroupedState", "compiled_step", "grouped_metrics", "grouped_min_distance", "grouped_path_separation",
-           "grouped_predicted_separation", "grouped_step"]
+           "grouped_predicted_separation", "grouped_rollout", "grouped_step"]

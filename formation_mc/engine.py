@@ -59,6 +59,7 @@ from formation_mc.coordination import (
     grouped_min_distance,
     grouped_path_separation,
     grouped_predicted_separation,
+    grouped_rollout,
     grouped_step,
 )
 from formation_mc.noise import PerVehicleNormals, vehicle_generator
@@ -284,7 +285,7 @@ def fly_batch(
         ref_vel = coord.vel_xy_mps if moving else np.zeros_like(coord.vel_xy_mps)
         margin = (np.linalg.norm(pos[..., :2] - coord.pos_xy_m, axis=2)
                   + np.linalg.norm(vel[..., :2] - ref_vel, axis=2) * min(horizon, RECOVERY_S))  # (S, m)
-        path = [coord.pos_xy_m]
+        path = coord.pos_xy_m[None]
         if moving and horizon > 0.0:
             # The references move at most v_max each over the horizon: formations whose bound
             # already clears the safety distance need no roll-out (same decision, less work).
@@ -293,13 +294,13 @@ def fly_batch(
             d0[:, np.arange(m), np.arange(m)] = np.inf
             bound = d0.reshape(S, -1).min(axis=1) - 2.0 * mission.coordinator.v_max_mps * horizon
             need = guard_fly & (bound < fm.safety_distance_m)
-            g = GroupedState(coord.pos_xy_m.copy(), coord.vel_xy_mps.copy(), coord.acc_xy_mps2.copy())
-            for _ in range(PLAN_STEPS):
-                if need.any():
-                    g, _nb = grouped_step(g, mission.coordinator, horizon / PLAN_STEPS, target_xy, frozen=~need)
-                path.append(g.pos_xy_m)  # grouped_step returns new arrays
+            if need.any():
+                path = grouped_rollout(coord, mission.coordinator, horizon / PLAN_STEPS, target_xy, PLAN_STEPS,
+                                       frozen=~need)
+            else:
+                path = np.broadcast_to(coord.pos_xy_m, (PLAN_STEPS + 1, *coord.pos_xy_m.shape))
         # (k, S, m, 2); formations not rolled out stay put (their bound holds)
-        return grouped_path_separation(np.stack(path), margin)
+        return grouped_path_separation(path, margin)
 
     def poll(t: float) -> None:
         t_s = t - t0_formation

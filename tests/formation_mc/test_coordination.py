@@ -162,3 +162,23 @@ def test_path_separation_equals_the_numpy_argmin_form():
             path[rng.integers(k), rng.integers(S), rng.integers(m), 0] = np.nan
         for got, want in zip(grouped_path_separation(path, margin), numpy_form(path, margin)):
             np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("params", PARAMS)
+def test_rollout_equals_successive_grouped_steps(params):
+    from formation_mc.coordination import grouped_rollout
+
+    rng = np.random.default_rng(5)
+    pos, vel, acc = _random_states(rng, 4, 5)
+    state = GroupedState(pos, vel * 2.0, acc)
+    frozen = np.array([False, True, False, False])
+    path = grouped_rollout(state, params, 0.1, (0.4, -0.3), 10, frozen=frozen)
+    assert path.shape == (11, 4, 5, 2)
+    np.testing.assert_array_equal(path[0], pos)
+    np.testing.assert_array_equal(state.pos_xy_m, pos)  # the input is not modified
+    g = state
+    for k in range(1, 11):
+        g, _ = grouped_step(g, params, 0.1, (0.4, -0.3), frozen=frozen)
+        np.testing.assert_array_equal(path[k], g.pos_xy_m)
+    np.testing.assert_array_equal(path[-1, 1], pos[1])  # frozen: stayed
+    assert not np.allclose(path[-1, 0], pos[0])  # the others moved
