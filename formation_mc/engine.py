@@ -363,7 +363,9 @@ def fly_batch(
         fly = np.zeros(S, bool)
         if coord is not None:
             fly = streaming & guard_fly
-            coord_t[streaming & ~fly] += period_s  # frozen while held: no catch-up burst on resume
+            held = streaming & ~fly
+            if held.any():
+                coord_t[held] += period_s  # frozen while held: no catch-up burst on resume
             t_s = t - t0_formation
             horizontal_t = t_s - (0.0 if alt.overlap else alt.climb_time_s)
             for _ in range(_MAX_CATCH_UP_STEPS):
@@ -395,7 +397,10 @@ def fly_batch(
         running = stage != Stage.DONE
         if m >= 2 and running.any():
             d = grouped_min_distance(pos)
-            min_sep[running] = np.minimum(min_sep[running], d[running])
+            if running.all():
+                np.minimum(min_sep, d, out=min_sep)
+            else:
+                min_sep[running] = np.minimum(min_sep[running], d[running])
 
     def write_references() -> None:
         """One position step of every vehicle's autopilot: command of its mode through the smoother."""
