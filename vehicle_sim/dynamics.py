@@ -26,8 +26,9 @@ Integration is fixed-step classical RK4 with the rotor commands and the wind
 held over the step (zero-order hold), then the quaternion is renormalised
 and the ground contact applied.
 
-The state is packed in one ``(n, 17)`` array so that RK4 does a handful of
-large numpy operations per step; :class:`PlantState` exposes named views.
+The state is packed in one ``(n, 17)`` array, stepped by a compiled
+per-vehicle RK4 (:func:`rk4_one`, shared by :func:`step_rk4` and the fused
+batch step of :mod:`vehicle_sim.fused`); :class:`PlantState` exposes named views.
 """
 
 from __future__ import annotations

@@ -5,7 +5,12 @@ gains, integrators, command-filter state, limits, mixer constants) for a
 batch; :func:`position_kernel` and :func:`attitude_kernel` run one step of
 the position loop, or of the attitude loop plus mixer, for all vehicles in
 one compiled call. Each vehicle runs its own kind (IB or PID), so a mixed
-batch costs no more than a uniform one.
+batch costs no more than a uniform one. Their bodies are the per-vehicle
+functions :func:`position_one` and :func:`attitude_one`, which the fused
+step (:mod:`vehicle_sim.fused`) inlines too, so both paths compute the same
+numbers. All are compiled without numba's reference counting
+(``_nrt=False``, nothing allocates): with some twenty array arguments per
+vehicle the atomic increments and decrements cost more than the control law.
 
 Anti-windup (SPEC §3.2): integrators advance only for a vehicle that is
 armed, airborne and whose mixer was not saturated at the last attitude step;
