@@ -76,7 +76,7 @@ class ScaledClock:
 #: message types stamped at slightly different instants).
 _REBOOT_BACKSTEP_S = 5.0
 
-#: Wall seconds for which SimulationClock.now_s reuses its scan over the vehicles (its poll period).
+#: Mission seconds for which SimulationClock.now_s reuses its scan over the vehicles.
 _CACHE_WALL_S = 0.002
 
 
@@ -110,18 +110,20 @@ class SimulationClock(ScaledClock):
 
     def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 0.4,
                  stale_wall_s: float | None = None, fallback_wall_s: float = 20.0,
-                 poll_wall_s: float = 0.002) -> None:
+                 poll_wall_s: float | None = None) -> None:
         super().__init__(speedup)
         self.lead_s = lead_s
         self.stale_s = stale_s
         self.stale_wall_s = stale_s / self.speedup if stale_wall_s is None else stale_wall_s
         self.fallback_wall_s = fallback_wall_s
-        self.poll_wall_s = poll_wall_s
+        self.poll_wall_s = 0.002 if poll_wall_s is None else poll_wall_s
+        # In mission time: at 20x a 2 ms wall cache would be 40 mission ms stale.
+        self._cache_wall_s = _CACHE_WALL_S / max(1.0, self.speedup)
         # source -> [offset to mission time s, latest source time s, wall time of that sample s]
         self._sources: dict[object, list[float]] = {}
         self._last_s = 0.0
         # now_s() is called for every received message: its O(n) scan is reused for
-        # _CACHE_WALL_S of wall time (see now_s).
+        # _CACHE_WALL_S of mission time (see now_s).
         self._cached_wall = -math.inf
 
     def observe(self, source: object, source_time_s: float) -> None:
@@ -144,11 +146,11 @@ class SimulationClock(ScaledClock):
         """Mission seconds: the scaled wall clock, held back to the slowest live vehicle (monotonic).
 
         It is called for every received message, so the O(n) scan over the vehicles is reused
-        for :data:`_CACHE_WALL_S` wall seconds (unless a new vehicle reports): a reused value is at
-        most that much wall time stale, and the clock is monotonic either way.
+        for :data:`_CACHE_WALL_S` mission seconds (unless a new vehicle reports): a reused value is
+        at most that stale, and the clock is monotonic either way.
         """
         wall = time.monotonic()
-        if wall - self._cached_wall < _CACHE_WALL_S:
+        if wall - self._cached_wall < self._cache_wall_s:
             return self._last_s
         self._cached_wall = wall
         t = (wall - self._wall_zero_s) * self.speedup
@@ -170,5 +172,9 @@ class SimulationClock(ScaledClock):
         await self.sleep_until(self.now_s() + mission_s)
 
     async def sleep_until(self, mission_t_s: float) -> None:
+        # The first wait is exact (a 50 Hz setpoint loop at 20x sleeps 1 ms wall); only if the
+        # simulation lags and the time is not reached yet does it re-check every poll_wall_s.
+        wait_s = None
         while (remaining := mission_t_s - self.now_s()) > 0.0:
-            await asyncio.sleep(max(self.poll_wall_s, remaining / self.speedup))
+            wait_s = remaining / self.speedup if wait_s is None else max(self.poll_wall_s, remaining / self.speedup)
+            await asyncio.sleep(wait_s)

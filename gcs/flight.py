@@ -540,7 +540,7 @@ class FlightRunner:
         vel = np.array([m.vehicle.state().vel_enu_mps for m in flying] + [np.zeros(3)] * len(lost)).reshape(-1, 3)
         pos = self._measured(flying + lost)
         d = self._guard.update(self.clock.now_s(), pos, vel, labels=[m.sysid for m in flying + lost],
-                               planned=self._planned_separation(flying, pos, vel))
+                               planned=lambda: self._planned_separation(flying, pos, vel))
         if d.changed:
             if d.action is not GuardAction.FLY:
                 for m in self._formation_members:

@@ -37,6 +37,7 @@ Rule (documented in docs/mission-format.md, ``[formation]``):
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,14 +149,22 @@ class SeparationGuard:
 
     def update(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
                labels: list[int] | None = None,
-               planned: tuple[float, int, int] | None = None) -> GuardDecision:
+               planned: tuple[float, int, int] | Callable[[], tuple[float, int, int] | None] | None = None,
+               ) -> GuardDecision:
         """One decision. The prediction is constant velocity (:func:`predicted_min_separation`);
         with ``planned`` (one made along the coordinator's plan,
         :func:`predicted_min_separation_planned`, same indices as ``labels``) the larger of the
         two counts: a real conflict shows in both, while each alone is pessimistic in its own way
-        (straight lines where the plan curves; stale or lagging positions against the plan)."""
+        (straight lines where the plan curves; stale or lagging positions against the plan).
+
+        ``planned`` may be a function computing it: it is then called only when the decision
+        depends on it (flying, and the straight-line prediction below the safety distance), since
+        a roll-out of the plan costs several coordinator steps. ``separation_m`` is then the
+        straight-line figure whenever that alone already clears the safety distance."""
         c = self.config
         sep, i, j = predicted_min_separation(pos_enu_m, vel_enu_mps, c.horizon_s)
+        if callable(planned):
+            planned = planned() if self.action is GuardAction.FLY and sep < c.safety_distance_m else None
         if planned is not None and planned[0] > sep:
             sep, i, j = planned
         name = (lambda k: str(labels[k]) if labels is not None else str(k))

@@ -28,9 +28,13 @@ from vehicle_sim.sim import VehicleBatch
 
 
 _WAKE_PERIOD_S = 0.02
-"""The loop sleeps at most this long (wall) between batches of ticks: 50 wake-ups a second."""
+"""The loop sleeps at most this long between batches of ticks: 50 wake-ups a second at speed-up 1.
+
+It is simulated time: at speed-up S the loop wakes every ``_WAKE_PERIOD_S / S`` wall seconds, or a
+20x run would step 0.4 s of flight per wake-up and read the ground station's setpoints at 2.5 Hz."""
 _EARLY_S = 0.0005
-"""A tick may run this many wall seconds early (select() wakes with coarse timers)."""
+"""A tick may run this many wall seconds early (poll() wakes with coarse timers); at most a quarter
+tick of wall time at high speed-ups."""
 
 
 class PacedClock:
@@ -121,6 +125,16 @@ class Runner:
             obs.after_tick(self.batch)
         self.stats.ticks += 1
 
+    def _wait_readable(self, timeout_s: float) -> set[int]:
+        """Sleep up to ``timeout_s`` until a link (or the wake-up pipe) is readable; the readable fds."""
+        fds = self._filenos()
+        try:
+            if self._poller is not None:
+                return {fd for fd, _ in self._poller.poll(timeout_s * 1000.0)}
+            return set(select.select(fds, [], [], timeout_s)[0])
+        except InterruptedError:
+            return set()
+
     def _inbound_pending(self) -> list[bool]:
         """Per node: may it have input? One poll() over every link instead of a failing read per vehicle.
 
@@ -131,6 +145,7 @@ class Runner:
         if self._poller is None:
             return [True] * len(self.nodes)
         ready = {fd for fd, _ in self._poller.poll(0)}
+        ready.discard(self._wake_r)
         return [fds is None or not ready.isdisjoint(fds) for fds in self._node_fds]
 
     def _filenos(self) -> list[int]:
@@ -151,9 +166,9 @@ class Runner:
                 node_fds.append(frozenset(mine) if watchable and mine else None)
             self._fds = fds
             self._node_fds = node_fds
-            poller = select.poll() if hasattr(select, "poll") else None
+            poller = select.poll() if hasattr(select, "poll") else None  # no FD_SETSIZE limit
             if poller is not None:
-                for fd in fds[1:]:
+                for fd in fds:
                     poller.register(fd, select.POLLIN)
             self._poller = poller
             self._fds_refresh_s = now + 0.1
@@ -167,6 +182,9 @@ class Runner:
         wall0 = time.monotonic()
         last_wake = wall0
         sim0 = self.batch.t_s
+        speedup = max(1.0, self.clock.speedup)
+        wake_period_s = _WAKE_PERIOD_S / speedup
+        early_s = min(_EARLY_S, 0.25 * self.tick_s / speedup)
         try:
             while not self._stop:
                 if until_sim_s is not None and self.batch.t_s >= until_sim_s:
@@ -177,29 +195,27 @@ class Runner:
                 # run in a batch); never sleep while ticks are overdue. Input still wakes us at once.
                 next_sim = self.batch.t_s + self.tick_s
                 due_s = self.clock.wall_delay_s(next_sim)
-                delay = max(due_s, _WAKE_PERIOD_S - (time.monotonic() - last_wake)) if due_s > 0.0 else 0.0
-                if delay > _EARLY_S:
+                delay = max(due_s, wake_period_s - (time.monotonic() - last_wake)) if due_s > 0.0 else 0.0
+                if delay > early_s:
                     slept_from = time.monotonic()
-                    try:
-                        readable, _, _ = select.select(self._filenos(), [], [], delay)
-                    except InterruptedError:
-                        readable = []
+                    readable = self._wait_readable(delay)
                     if self._wake_r in readable:
                         try:
                             os.read(self._wake_r, 64)
                         except OSError:
                             pass
-                    if time.monotonic() - slept_from < delay - _EARLY_S:  # woke early: by input or a stop
+                    if time.monotonic() - slept_from < delay - early_s:  # woke early: by input or a stop
                         if readable:  # input before the tick is due: act on it now, tick later
-                            for node in self.nodes:
-                                node.handle_inbound()
+                            for node, fds in zip(self.nodes, self._node_fds):
+                                if fds is None or not readable.isdisjoint(fds):
+                                    node.handle_inbound()
                         continue
                 else:
                     self._filenos()
                 last_wake = time.monotonic()
                 n = 0
                 while (n < self._max_ticks and not self._stop
-                       and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= _EARLY_S):
+                       and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= early_s):
                     self.tick()
                     n += 1
                     if until_sim_s is not None and self.batch.t_s >= until_sim_s:

@@ -121,3 +121,22 @@ def test_guard_uses_a_planned_prediction_when_given():
     assert guard.update(0.05, pos, -vel, planned=(0.3, 0, 1)).action is GuardAction.FLY
     d = guard.update(0.1, pos, vel, planned=(0.4, 0, 1))  # both come too close: hold
     assert d.action is GuardAction.HOLD and d.changed and "0.40 m" in d.reason
+
+
+def test_a_lazy_planned_prediction_is_computed_only_when_the_decision_needs_it():
+    guard = SeparationGuard(GuardConfig(safety_distance_m=0.5))
+    pos = np.array([[-1.5, 0.0], [1.5, 0.0]])
+    vel = np.array([[2.0, 0.0], [-2.0, 0.0]])
+    calls = []
+
+    def plan(value):
+        return lambda: calls.append(value) or (value, 0, 1)
+
+    assert guard.update(0.0, pos, -vel, planned=plan(0.3)).action is GuardAction.FLY  # moving apart: not needed
+    assert calls == []
+    assert guard.update(0.05, pos, vel, planned=plan(1.6)).action is GuardAction.FLY  # closing: the plan decides
+    assert calls == [1.6]
+    d = guard.update(0.1, pos, vel, planned=plan(0.4))
+    assert d.action is GuardAction.HOLD and calls == [1.6, 0.4]
+    guard.update(0.15, pos, vel, planned=plan(9.0))  # holding: the plan is not consulted
+    assert calls == [1.6, 0.4]
