@@ -1,0 +1,116 @@
+"""Faster than real time over MAVLink (issue 8): the 5-vehicle thesis mission at speed-up 1 and at S.
+
+Target: ``gcs run missions/thesis_5quad.toml`` at >= 20x real time with RMS
+results within 10 % of the speed-up-1 run. Both runs are the real command
+(vehicle-sim processes on loopback, full MCAP logging, figures off), same
+seed; each prints its own ``report.json``. Printed per run (JSON, asserts
+nothing):
+
+* ``achieved_speedup``: simulated seconds of the whole mission (connect to
+  disarm) / its wall seconds, from report.json;
+* ``rms``: per vehicle and the mean over vehicles of the SPEC §6 tracking
+  RMS (phi, theta, psi rad; x, y, z m), and for the fast run each mean's
+  relative difference to the speed-up-1 run (``rms_rel_diff``, 0.10 = 10 %);
+* ``setpoint_gap_ms``: p50/p95/max of the mission-time gaps between
+  consecutive setpoints to vehicle 1 during the formation (50 Hz = 20 ms),
+  read from the log (``/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED``);
+* ``left_setpoint_control``: how often a vehicle fell out of OFFBOARD (PX4's
+  setpoint-loss failsafe, ``COM_OF_LOSS_T`` = 1 s of simulated time, i.e.
+  50 ms of wall time at 20x) and was asked back, from the ``/log`` channel.
+
+Usage: ``python bench/speedup.py [--speedup 20] [--vehicles-per-process 5] [--out DIR]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "missions" / "thesis_5quad.toml"
+AXES = ("phi", "theta", "psi", "x", "y", "z")
+
+
+def fly(speedup: float, per_process: int, out: Path, seed: int) -> dict:
+    cmd = [sys.executable, "-m", "gcs", "run", str(MISSION), "--speedup", f"{speedup:g}", "--seed", str(seed),
+           "--vehicles-per-process", str(per_process), "--base-port", "0", "--out", str(out), "--no-figures", "-q"]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    wall = time.monotonic() - t0
+    report = json.loads((out / "report.json").read_text())
+    rms = {str(k): v["rms"] for k, v in report["vehicles"].items()}
+    mean = {a: float(np.mean([r[a] for r in rms.values() if r.get(a) is not None])) for a in AXES}
+    return {
+        "speedup_requested": speedup,
+        "vehicles_per_process": per_process,
+        "exit_status": proc.returncode,
+        "converged": report["formation"]["converged"],
+        "sim_s": round(report["sim_time_s"], 2),
+        "wall_s": round(report["wall_time_s"], 2),
+        "command_wall_s": round(wall, 2),
+        "achieved_speedup": round(report["sim_time_s"] / report["wall_time_s"], 2),
+        "rms_mean": {a: round(v, 5) for a, v in mean.items()},
+        "rms": {k: {a: round(r[a], 5) for a in AXES if r.get(a) is not None} for k, r in rms.items()},
+        "setpoint_gap_ms": setpoint_gaps(out / "flight.mcap"),
+        "left_setpoint_control": count_log(out / "flight.mcap", "left setpoint control"),
+    }
+
+
+def setpoint_gaps(mcap_path: Path) -> dict:
+    from mcap.reader import make_reader
+
+    boot_ms = []
+    with open(mcap_path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"]):
+            boot_ms.append(json.loads(msg.data)["time_boot_ms"])
+    gaps = np.diff(np.array(boot_ms, dtype=float))
+    if gaps.size == 0:
+        return {"samples": 0}
+    return {"samples": int(gaps.size), "p50": float(np.percentile(gaps, 50)), "p95": float(np.percentile(gaps, 95)),
+            "max": float(gaps.max())}
+
+
+def count_log(mcap_path: Path, needle: str) -> int:
+    from mcap.reader import make_reader
+
+    n = 0
+    with open(mcap_path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/log"]):
+            n += needle in json.loads(msg.data).get("message", "")
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--vehicles-per-process", type=int, default=5,
+                    help="vehicles per vehicle-sim process in both runs (default 5: one process)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None, help="keep both runs' logs here")
+    opts = ap.parse_args()
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="speedup-") as tmp:
+        base = opts.out or Path(tmp)
+        runs = []
+        for s in (1.0, opts.speedup):
+            print(f"flying at speed-up {s:g} ...", file=sys.stderr, flush=True)
+            runs.append(fly(s, opts.vehicles_per_process, base / f"x{s:g}", opts.seed))
+            print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
+    slow, fast = runs
+    fast["rms_rel_diff"] = {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
+                            for a in AXES if slow["rms_mean"][a] > 0}
+    print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
+                      "loadavg_before": load_before, "loadavg_after": os.getloadavg(), "target": ">= 20x, RMS within 10 % of speed-up 1",
+                      "runs": runs}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
