@@ -306,7 +306,7 @@ def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "vehicle-child":
         sys.exit(vehicle_child(sys.argv[2:]))
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--n", type=int, nargs="+", default=[1, 10, 50, 100])
+    ap.add_argument("--n", type=int, nargs="+", default=[1, 10, 50, 100, 250])
     ap.add_argument("--seconds", type=float, default=60.0, help="formation time-out (simulated s) of each flight")
     ap.add_argument("--vehicles-per-process", type=int, default=250,
                     help="vehicles per vehicle-sim process (default 250: one process, the batch-first core)")
