@@ -274,10 +274,11 @@ def fly_batch(
         cmd_yaw[rows] = np.nan
         land_t0[rows] = t
 
-    def planned_separation(t: float, pos: np.ndarray, vel: np.ndarray):
+    def planned_separation(t: float, pos: np.ndarray, vel: np.ndarray, ask: np.ndarray):
         """Per formation, the closest approach along the coordinator's plan less the tracking
         margins, as gcs.flight.FlightRunner._planned_separation: ((S,) m, (S,) i, (S,) j), or None
-        before the coordinator starts."""
+        before the coordinator starts. Only formations in ``ask`` (S,) are rolled out along the
+        plan; the values of the others are not meaningful."""
         if coord is None:
             return None
         horizon = fm.separation_horizon_s
@@ -293,7 +294,7 @@ def fly_batch(
             d0 = np.hypot(diff0[..., 0], diff0[..., 1]) - margin[:, :, None] - margin[:, None, :]
             d0[:, np.arange(m), np.arange(m)] = np.inf
             bound = d0.reshape(S, -1).min(axis=1) - 2.0 * mission.coordinator.v_max_mps * horizon
-            need = guard_fly & (bound < fm.safety_distance_m)
+            need = ask & (bound < fm.safety_distance_m)
             if need.any():
                 path = grouped_rollout(coord, mission.coordinator, horizon / PLAN_STEPS, target_xy, PLAN_STEPS,
                                        frozen=~need)
@@ -311,15 +312,19 @@ def fly_batch(
         vel = st.vel_enu_mps.reshape(S, m, 3)
         if use_guard:
             sep = grouped_predicted_separation(pos, vel, fm.separation_horizon_s)
-            planned = planned_separation(t, pos, vel)  # gcs.flight: along the coordinator's plan
+            # gcs.safety.SeparationGuard.update asks for the prediction along the coordinator's plan
+            # only while flying with the straight-line one below the safety distance; it counts the
+            # larger of the two.
+            ask = guard_fly & (sep < fm.safety_distance_m)
+            planned = planned_separation(t, pos, vel, ask) if ask.any() else None
             if planned is not None:
-                sep = np.where(guard_fly, planned[0], sep)
+                sep = np.where(ask, np.maximum(sep, planned[0]), sep)
             for s in np.flatnonzero(active):
                 g = guards[s]
                 if g.action is GuardAction.FLY and not sep[s] < fm.safety_distance_m:
                     continue  # update() would change nothing (FLY and clear)
                 plan = None
-                if planned is not None and g.action is GuardAction.FLY:
+                if planned is not None and ask[s]:
                     plan = (float(planned[0][s]), int(planned[1][s]), int(planned[2][s]))
                 d = g.update(t, pos[s], vel[s], labels=list(mission.sysids), planned=plan)
                 guard_fly[s] = d.action is GuardAction.FLY
