@@ -18,7 +18,7 @@ nothing):
   setpoint-loss failsafe, ``COM_OF_LOSS_T`` = 1 s of simulated time, i.e.
   50 ms of wall time at 20x) and was asked back, from the ``/log`` channel.
 
-Usage: ``python bench/speedup.py [--speedup 20] [--vehicles-per-process 5] [--out DIR]``
+Usage: ``python bench/speedup.py [--speedup 10 20] [--vehicles-per-process 5] [--out DIR]``
 """
 
 from __future__ import annotations
@@ -90,7 +90,8 @@ def count_log(mcap_path: Path, needle: str) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--speedup", type=float, nargs="+", default=[20.0],
+                    help="speed-ups to compare with the speed-up-1 run (default 20)")
     ap.add_argument("--vehicles-per-process", type=int, default=5,
                     help="vehicles per vehicle-sim process in both runs (default 5: one process)")
     ap.add_argument("--seed", type=int, default=0)
@@ -100,13 +101,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="speedup-") as tmp:
         base = opts.out or Path(tmp)
         runs = []
-        for s in (1.0, opts.speedup):
+        for s in (1.0, *opts.speedup):
             print(f"flying at speed-up {s:g} ...", file=sys.stderr, flush=True)
             runs.append(fly(s, opts.vehicles_per_process, base / f"x{s:g}", opts.seed))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
-    slow, fast = runs
-    fast["rms_rel_diff"] = {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
-                            for a in AXES if slow["rms_mean"][a] > 0}
+    slow = runs[0]
+    for fast in runs[1:]:
+        fast["rms_rel_diff"] = {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
+                                for a in AXES if slow["rms_mean"][a] > 0}
+        fast["rms_within_10_percent"] = all(abs(v) <= 0.10 for v in fast["rms_rel_diff"].values())
     print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
                       "loadavg_before": load_before, "loadavg_after": os.getloadavg(), "target": ">= 20x, RMS within 10 % of speed-up 1",
                       "runs": runs}, indent=2))
