@@ -35,24 +35,23 @@ Figures, per n:
 * ``messages``: vehicle -> ground station sent vs received (``dropped`` the
   difference: UDP socket overflow), ground station -> vehicles likewise.
 
-Where the time goes (cProfile, n = 10, 50 Hz fast streams, this 2-core machine): the
-limit is per-message Python work on both sides of the MAVLink link, not physics.
+Also ``cpu_load``: CPU seconds per wall second of the ground station (this process, the report
+included) and of the busiest vehicle process; 1.0 is one core busy.
 
-* Ground station (one process, one core): ~90 % of its CPU is spent per
-  received message — pymavlink parsing (~42 %), ``FlightRecorder.record_mavlink``
-  (base64/JSON + MCAP, ~24 %), ``VehicleSession._on_message`` (~21 %, of which
-  ``SimulationClock.now_s`` ~16 %: it scans every vehicle on every message, so
-  it grows as n^2) and ``codec.to_message`` (~8 %). It saturates at roughly
-  1.5-2.5 k received messages/s, i.e. ~10 vehicles at 4 x 50 Hz streams; beyond
-  that the event loop starves the setpoint loop (its period p99 grows to
-  hundreds of ms and PX4 leaves OFFBOARD) and the socket buffers overflow.
-* Vehicle process: ~73 % in telemetry (``_send_due_telemetry``: pymavlink
-  packing ~25 %, message builders and frame conversions), ~14 % in the
-  per-tick reference (``before_step``), ~3 % in the batch physics (RK4).
+Where the time goes (cProfile and ``cpu_load``, this 2-core machine; README "Where the time goes at
+scale"): Python work per vehicle per tick and per MAVLink message on both sides, not physics. At
+n = 100 both processes are saturated (ground station 0.96 of a core, vehicle process 1.00):
+
+* Ground station: ~20 us per received message, half of it recording (decoded JSON, /mavlink/raw,
+  tracking-error channels), the rest frame splitting (``mavwire``), the session and the clock;
+  the 50 Hz loop ~7 ms at n = 100 (~40 us per setpoint, ~0.9 ms coordinator step).
+* Vehicle process: ~130 us per flying vehicle per 100 Hz tick, half of it telemetry (builders,
+  ``mavwire`` packing), the rest the node's state machine, smoother and setpoint handling; the
+  fused physics kernel < 5 %.
 
 Usage::
 
-    python bench/scale.py [--n 1 10 50 100] [--seconds 60] [--vehicles-per-process 50] [--profile]
+    python bench/scale.py [--n 1 10 50 100 250] [--seconds 60] [--vehicles-per-process 50] [--profile]
 
 ``--profile`` writes cProfile output of the ground station (``gcs.prof``) and
 of one vehicle process (``vehicle-<sysid>.prof``) into ``--out``.
