@@ -88,6 +88,17 @@ def to_message(raw: Any) -> Message:
     return Message(name=raw.get_type(), src_sysid=raw.get_srcSystem(), src_compid=raw.get_srcComponent(), fields=fields)
 
 
+def _all_fields(spec: MessageSpec) -> dict[str, Any]:
+    """Every field of ``spec``'s message: the given values, zero for the rest; ``ValueError`` for unknown ones."""
+    _, defaults, _ = _layout(spec.name)
+    unknown = spec.fields.keys() - defaults.keys()
+    if unknown:
+        raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
+    fields = dict(defaults)
+    fields.update(spec.fields)
+    return fields
+
+
 class MavCodec:
     """Encoder/decoder with per-peer MAVLink 2 state.
 
@@ -111,12 +122,8 @@ class MavCodec:
 
     def build(self, spec: MessageSpec) -> Any:
         """The pymavlink message for ``spec``; missing fields are zero."""
-        cls, defaults, char_fields = _layout(spec.name)
-        unknown = spec.fields.keys() - defaults.keys()
-        if unknown:
-            raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
-        kwargs = dict(defaults)
-        kwargs.update(spec.fields)
+        cls, _, char_fields = _layout(spec.name)
+        kwargs = _all_fields(spec)
         for name in char_fields:
             if isinstance(kwargs[name], str):
                 kwargs[name] = kwargs[name].encode("utf-8")
@@ -129,15 +136,8 @@ class MavCodec:
         fraction of its cost); signed ones through pymavlink's signing.
         """
         if self._signing_key is None:
-            layout = _LAYOUT_BY_NAME.get(spec.name)
-            if layout is None:
-                _message_class(spec.name)  # raises the unknown-message error
-            _, defaults, _ = _layout(spec.name)
-            unknown = spec.fields.keys() - defaults.keys()
-            if unknown:
-                raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
-            fields = dict(defaults)
-            fields.update(spec.fields)
+            fields = _all_fields(spec)  # ValueError for an unknown message or field
+            layout = _LAYOUT_BY_NAME[spec.name]
             mav = self._mav
             seq = mav.seq
             data = encode_v2(layout, fields, seq=seq, sysid=mav.srcSystem, compid=mav.srcComponent)
