@@ -149,6 +149,8 @@ _ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNOR
                                      | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
                                      | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
 _MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
 
 
 def _wrap(angle_rad: float) -> float:
@@ -202,6 +204,8 @@ class VehicleNode:
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
         self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
         self._snapshot_step = -1
+        self._view_key: tuple | None = None
+        self._view: VehicleView | None = None
         self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
                        for s in sessions]
         self._add_sim_params()
@@ -319,15 +323,25 @@ class VehicleNode:
         return self.batch.landed_of(self.index)
 
     def view(self) -> VehicleView:
-        """What the personality sees now (positions shared with the step's snapshot: read-only arrays)."""
+        """What the personality sees now (positions shared with the step's snapshot: read-only arrays).
+
+        Asked several times per tick (failsafe checks), so one view is reused until the physics
+        steps or a field it shows changes.
+        """
+        key = (self.batch.step_count, self.armed, self.mode, self.origin_set, self.estimator_ready,
+               self._last_setpoint_t_s, self._boot_t_s, id(self.home_geo))
+        if self._view_key == key:
+            return self._view
         snap = self._snap()
         t = self.t_s
-        return VehicleView(
+        self._view_key = key
+        self._view = view = VehicleView(
             t_s=t, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
             estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=snap.pos_ned,
             vel_ned_mps=snap.vel_ned, yaw_ned_rad=snap.yaw_ned, home_alt_amsl_m=float(self.home_geo.alt_m),
             setpoint_stream_alive=t - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
         )
+        return view
 
     @property
     def sessions(self) -> list[LinkSession]:
@@ -611,8 +625,7 @@ class VehicleNode:
         """(target in local NED with NaN = free, speed limits) for the current behaviour."""
         limits = self.ap.motion_limits()
         behaviour = self._effective_behaviour()
-        nan3 = np.full(3, math.nan)
-        zero3 = np.zeros(3)
+        zero3 = _ZERO3
         h, up, down = limits.horizontal_mps, limits.up_mps, limits.down_mps
         if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
             tgt = self._takeoff_target_ned
