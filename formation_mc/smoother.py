@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from vehicle_sim.node import (
+from vehicle_sim.refsmooth import (
     ACCEL_LIMIT_XY_MPS2,
     ACCEL_LIMIT_Z_MPS2,
     SMOOTHER_GAIN_PER_S,

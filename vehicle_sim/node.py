@@ -78,7 +78,14 @@ from vehicle_sim.mavlink.protocol import (
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
-from vehicle_sim.refsmooth import smooth_translation
+from vehicle_sim.refsmooth import (
+    ACCEL_LIMIT_XY_MPS2,
+    ACCEL_LIMIT_Z_MPS2,
+    SMOOTHER_GAIN_PER_S,
+    VELOCITY_LEASH_M,
+    YAW_GAIN_PER_S,
+    smooth_translation,
+)
 from vehicle_sim.sim import VehicleBatch
 from vehicle_sim.wind import TurbulenceIntensity, WindConfig
 
@@ -88,14 +95,6 @@ _TURBULENCE_BY_LEVEL = {level: intensity for intensity, level in _TURBULENCE_LEV
 
 log = logging.getLogger(__name__)
 
-SMOOTHER_GAIN_PER_S = 1.5
-"""K of the position smoother, 1/s."""
-YAW_GAIN_PER_S = 2.0
-ACCEL_LIMIT_XY_MPS2 = 3.0
-"""Largest horizontal acceleration of the reference, m/s^2 (keeps it flyable for every airframe)."""
-ACCEL_LIMIT_Z_MPS2 = 2.0
-VELOCITY_LEASH_M = 2.0
-"""Velocity-only axes: the integrated position reference stays within this of the true position."""
 SETPOINT_STREAM_MAX_GAP_S = 0.5
 """External setpoints count as a stream while the last one is at most this old (the >= 2 Hz rule)."""
 PARAM_VALUES_PER_TICK = 8

@@ -29,6 +29,17 @@ import math
 import numpy as np
 from numba import njit
 
+SMOOTHER_GAIN_PER_S = 1.5
+"""K of the position smoother, 1/s."""
+YAW_GAIN_PER_S = 2.0
+"""Yaw reference gain, 1/s."""
+ACCEL_LIMIT_XY_MPS2 = 3.0
+"""Largest horizontal acceleration of the reference, m/s^2 (keeps it flyable for every airframe)."""
+ACCEL_LIMIT_Z_MPS2 = 2.0
+"""Largest vertical acceleration of the reference, m/s^2."""
+VELOCITY_LEASH_M = 2.0
+"""Velocity-only axes: the integrated position reference stays within this of the true position."""
+
 
 @njit(cache=True)
 def smooth_translation(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, actual_vel, hold_xy,
