@@ -1154,11 +1154,11 @@ class VehicleNode:
     def _msg_local_position(self) -> MessageSpec | None:
         if not self.origin_set:
             return None
-        p = self.pos_ned()
-        v = self.vel_ned()
+        snap = self._snap()
+        x, y, z = snap.pos_ned.tolist()
+        vx, vy, vz = snap.vel_ned.tolist()
         return MessageSpec("LOCAL_POSITION_NED", {
-            "time_boot_ms": self._time_boot_ms(), "x": float(p[0]), "y": float(p[1]), "z": float(p[2]),
-            "vx": float(v[0]), "vy": float(v[1]), "vz": float(v[2])})
+            "time_boot_ms": self._time_boot_ms(), "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz})
 
     def _msg_global_position(self) -> MessageSpec:
         fields = {"time_boot_ms": self._time_boot_ms(), "lat": 0, "lon": 0, "alt": 0, "relative_alt": 0,
