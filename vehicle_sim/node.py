@@ -84,6 +84,7 @@ from vehicle_sim.refsmooth import (
     SMOOTHER_GAIN_PER_S,
     VELOCITY_LEASH_M,
     YAW_GAIN_PER_S,
+    ensure_compiled,
     smooth_translation,
 )
 from vehicle_sim.sim import VehicleBatch
@@ -152,6 +153,17 @@ _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
 
 
+_KERNELS_READY = False
+
+
+def _compile_kernels_once() -> None:
+    """Compile the node's own numba kernel before any loop runs (see refsmooth.ensure_compiled)."""
+    global _KERNELS_READY
+    if not _KERNELS_READY:
+        ensure_compiled()
+        _KERNELS_READY = True
+
+
 def _wrap(angle_rad: float) -> float:
     """Wrap to (-pi, pi]."""
     return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
@@ -190,6 +202,7 @@ class VehicleNode:
 
     def __init__(self, batch: VehicleBatch, index: int, autopilot: Autopilot, sessions: list[LinkSession],
                  config: NodeConfig) -> None:
+        _compile_kernels_once()
         self.batch = batch
         self.index = int(index)
         self.ap = autopilot

@@ -102,3 +102,15 @@ def smooth_translation(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, 
             vel = actual_vel[i]
         out_pos[i] = new_pos
         out_vel[i] = vel
+
+
+def ensure_compiled() -> None:
+    """Compile (or load from numba's cache) :func:`smooth_translation` now.
+
+    It first runs on a vehicle's first armed tick; compiling it there stalls the simulator for a
+    second or two (a fresh checkout has no cache), long enough for a ground station's take-off
+    command to time out. Vehicle nodes call this when they are built, before the loop starts.
+    """
+    z = np.zeros(3)
+    smooth_translation(z.copy(), z.copy(), z, z, z, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.01,
+                       np.empty(3), np.empty(3), np.empty(3))
