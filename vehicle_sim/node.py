@@ -713,9 +713,12 @@ class VehicleNode:
         snap = self._snap()
         hold_xy = self.landed or bool(self.batch.state.on_ground[self.index])
         new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
-        smooth_translation(ref.pos, ref.vel, np.asarray(cmd.pos_ned_m, dtype=np.float64),
-                           np.asarray(cmd.vel_ned_mps, dtype=np.float64), np.asarray(cmd.acc_ned_mps2, dtype=np.float64),
-                           snap.pos_ned, snap.vel_ned, hold_xy, float(h_max), float(up_max), float(down_max),
+        # Writable float64 copies: a read-only array (the snapshot's, a shared zero) is another numba
+        # type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
+        f64 = np.float64
+        smooth_translation(ref.pos, ref.vel, np.array(cmd.pos_ned_m, dtype=f64), np.array(cmd.vel_ned_mps, dtype=f64),
+                           np.array(cmd.acc_ned_mps2, dtype=f64), np.array(snap.pos_ned), np.array(snap.vel_ned),
+                           bool(hold_xy), float(h_max), float(up_max), float(down_max),
                            ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, float(dt),
                            new_pos, new_vel, new_acc)
         ref.pos = new_pos
