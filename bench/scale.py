@@ -42,12 +42,11 @@ Where the time goes (cProfile and ``cpu_load``, this 2-core machine; README "Whe
 scale"): Python work per vehicle per tick and per MAVLink message on both sides, not physics. At
 n = 100 both processes are saturated (ground station 0.96 of a core, vehicle process 1.00):
 
-* Ground station: ~20 us per received message, half of it recording (decoded JSON, /mavlink/raw,
+* Ground station: half of the per-message work is recording (decoded JSON, /mavlink/raw,
   tracking-error channels), the rest frame splitting (``mavwire``), the session and the clock;
-  the 50 Hz loop ~7 ms at n = 100 (~40 us per setpoint, ~0.9 ms coordinator step).
-* Vehicle process: ~130 us per flying vehicle per 100 Hz tick, half of it telemetry (builders,
-  ``mavwire`` packing), the rest the node's state machine, smoother and setpoint handling; the
-  fused physics kernel < 5 %.
+  the 50 Hz loop (``gcs_loop_ms``) is the per-vehicle setpoints and the coordinator step.
+* Vehicle process: half of it telemetry (builders, ``mavwire`` packing), the rest the node's
+  state machine, smoother and setpoint handling; the fused physics kernel < 5 %.
 
 Usage::
 
