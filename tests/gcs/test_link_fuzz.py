@@ -1,12 +1,15 @@
 """Fuzzing the ground station's links while it flies a formation (issue 7).
 
 Three scripted autopilots fly the thesis mission through real UDP links; once
-the formation phase starts, a rogue socket throws 100,000 datagrams of
+the formation phase starts, a rogue socket throws 25,000 datagrams of
 :mod:`tests.mavfuzz` (random bytes, bit flips, truncations, wrong lengths,
 bad CRCs, unknown ids, valid frames from a system id that is no vehicle of
 the mission, NaN/absurd values) at every link's port. The ground station
 must keep its sessions (no vehicle declared lost), converge, land and
 disarm; the bad frames are counted (``Link.bad_packets``).
+
+25,000 (earlier 100,000) keeps the suite's wall time down: the seeded stream still carries more than
+2,000 datagrams of every kind (asserted), spread over all three links.
 """
 
 from __future__ import annotations
@@ -25,14 +28,15 @@ from tests.gcs.test_flight import _fly
 from tests.mavfuzz import FrameFactory, Kind
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
-FRAMES = 100_000
+FRAMES = 25_000
+MIN_PER_KIND = 2_000  # about FRAMES / 9 of each kind
 CHUNK = 100
 ROGUE_SYSID = 77  # no vehicle of the mission; not the ground station's own 255 either
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_ground_station_keeps_flying_through_100k_hostile_frames():
+def test_ground_station_keeps_flying_through_hostile_frames():
     mission = load_mission(MISSIONS / "thesis_3quad.toml")
     seen: dict = {}
     # Generated before the flight: generation is slower than sending and would starve the event loop.
@@ -60,6 +64,7 @@ def test_ground_station_keeps_flying_through_100k_hostile_frames():
 
     result, phases, fakes, runner = asyncio.run(_fly(mission, [mavlink.MAV_AUTOPILOT_PX4] * 3, scenario=scenario))
     assert sum(seen["sent"].values()) == FRAMES
+    assert min(seen["sent"].values()) >= MIN_PER_KIND, seen["sent"]  # every kind, many times
     assert all(seen["alive"]), "a session died during fuzzing"
     assert not any(v.lost for v in result.vehicles.values())
     assert result.converged and result.completed, result

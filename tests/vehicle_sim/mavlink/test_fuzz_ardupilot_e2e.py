@@ -1,5 +1,5 @@
 """Fuzzing a real ``vehicle-sim run --profile ardupilot`` process (issue 7): 25,000 hostile datagrams while
-it holds a GUIDED position target (the PX4 run of 100,000 is tests/vehicle_sim/mavlink/test_fuzz_e2e.py).
+it holds a GUIDED position target (the PX4 run is tests/vehicle_sim/mavlink/test_fuzz_e2e.py).
 
 A pymavlink ground station (ardupilotmega dialect) speaks first (ArduPilot streams only after hearing
 a packet), switches to GUIDED, arms, takes off with MAV_CMD_NAV_TAKEOFF and sends a position target;
@@ -29,6 +29,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
 TARGET_NED = (2.0, -1.0, -3.0)
 FRAMES = 25_000
+MIN_PER_KIND = 2_000  # about FRAMES / 9 of each kind
 CHUNK = 100
 APM_GUIDED = 4
 POS_ONLY = 0b110111111000
@@ -80,6 +81,7 @@ def test_ardupilot_vehicle_survives_hostile_frames_while_holding_guided_target()
                 gcs.drain()
                 assert proc.poll() is None, "vehicle process died during fuzzing"
         print({k.value: v for k, v in sent.items()})
+        assert min(sent.values()) >= MIN_PER_KIND, sent  # every kind of hostile datagram, many times
         # Still alive, still answering, still where it was told to be, still armed in GUIDED.
         ack = gcs.command(1, 512, 148)
         assert ack is not None and ack.result == 0

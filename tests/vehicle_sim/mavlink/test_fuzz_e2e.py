@@ -1,4 +1,4 @@
-"""Fuzzing a real ``vehicle-sim run`` process (issue 7): 100,000 hostile datagrams while it holds an OFFBOARD target.
+"""Fuzzing a real ``vehicle-sim run`` process (issue 7): 25,000 hostile datagrams while it holds an OFFBOARD target.
 
 A pymavlink ground station arms the vehicle in OFFBOARD at a target and keeps
 streaming that target; a second socket (a rogue peer) throws the datagrams of
@@ -8,6 +8,9 @@ system ids, NaN/infinite/absurd values in valid frames. The vehicle must not
 crash or hang (it keeps answering and streaming), must still be at its last
 valid target, still armed in OFFBOARD, and its drop counters (logged at exit)
 must account for the bad frames.
+
+25,000 (earlier 100,000) keeps the suite's wall time down: the seeded stream still carries more than
+2,000 datagrams of every kind (asserted), so every parser and validation branch is hit many times.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from tests.vehicle_sim.mavlink.procs import REPO, Gcs
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
 TARGET_NED = (2.0, -1.0, -3.0)
-FRAMES = 100_000
+FRAMES = 25_000
+MIN_PER_KIND = 2_000  # about FRAMES / 9 of each kind
 CHUNK = 100
 PX4_OFFBOARD = 6
 
@@ -43,7 +47,7 @@ def _position(gcs: Gcs):
     return np.array([m.x, m.y, m.z])
 
 
-def test_vehicle_survives_100k_hostile_frames_while_holding_offboard_target():
+def test_vehicle_survives_hostile_frames_while_holding_offboard_target():
     gcs = Gcs()
     cmd = [sys.executable, "-m", "vehicle_sim", "-v", "run", "--mavlink", gcs.url(), "--speedup", "1",
            "--estimator-delay", "0"]
@@ -80,6 +84,7 @@ def test_vehicle_survives_100k_hostile_frames_while_holding_offboard_target():
                 gcs.drain()
                 assert proc.poll() is None, "vehicle process died during fuzzing"
         print({k.value: v for k, v in sent.items()})
+        assert min(sent.values()) >= MIN_PER_KIND, sent  # every kind of hostile datagram, many times
         # Still alive, still answering, still where it was told to be, still armed in OFFBOARD.
         ack = gcs.command(1, 512, 148)
         assert ack is not None and ack.result == 0
