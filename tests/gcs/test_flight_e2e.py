@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.gcs.real_run import mission_copy as _mission_copy
+
 ROOT = Path(__file__).resolve().parents[2]
 MISSIONS = ROOT / "missions"
 GCS = [sys.executable, "-m", "gcs"]
@@ -100,21 +102,6 @@ TOLERANCE_M = 0.05  # issue 4: radius and neighbour-spacing error per vehicle
 SAFETY_M = 0.5  # issue 4: minimum separation throughout
 
 
-def _mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02) -> Path:
-    """The shipped mission with a convergence tolerance tighter than the acceptance bound.
-
-    The mission's own tolerance decides when the hold starts; asking for 2 cm makes the
-    errors at the end of the hold comfortably below the 5 cm the issue demands.
-    """
-    text = (MISSIONS / name).read_text()
-    assert "\n[formation]\n" in text
-    text = text.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tolerance_m}\n"
-                                            f"spacing_tolerance_m = {tolerance_m}\n", 1)
-    path = tmp_path / name
-    path.write_text(text)
-    return path
-
-
 def _gcs_run(tmp_path: Path, mission: Path, *extra: str, timeout_s: float = 240.0):
     out = tmp_path / "out"
     proc = subprocess.run(GCS + ["run", str(mission), "--out", str(out), "--base-port", "0", "--no-figures", "-q",
@@ -145,15 +132,20 @@ def _assert_converged_circle(proc, report, n_vehicles: int, d_targ_m: float = 2.
 
 @pytest.mark.e2e
 @pytest.mark.slow
-def test_thesis_3quad_px4_converges_to_the_circle(tmp_path):
-    proc, report, out = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"), "--speedup", "4")
+def test_thesis_3quad_px4_converges_to_the_circle(real_run):
+    # The session's shared flight (tests/gcs/real_run.py: `gcs run` of the thesis_3quad mission with a
+    # 2 cm tolerance, speed-up 4, --live); the recording checks on the same flight are tests/gcs/recording/test_real_run.py.
+    from types import SimpleNamespace
+
+    proc = SimpleNamespace(returncode=real_run.returncode, stdout=real_run.output, stderr="")
+    report = real_run.report
     _assert_converged_circle(proc, report, 3)
     assert {v["autopilot"] for v in report["vehicles"].values()} == {"px4"}
     assert report["sim_time_s"] > 0 and report["wall_time_s"] > 0
     # every message in and out is in the log (the recorder's counts equal the links')
     assert report["messages"]["rx"] == report["messages"]["logged_rx"] > 0
     assert report["messages"]["tx"] == report["messages"]["logged_tx"] > 0
-    assert (out / "flight.mcap").stat().st_size > 0
+    assert real_run.log.stat().st_size > 0
 
 
 @pytest.mark.e2e

@@ -1,5 +1,6 @@
 """Issue 5 on a REAL flight: one ``gcs run thesis_3quad --live`` with real ``vehicle-sim`` processes,
-shared (module scope) by every check below.
+shared (session scope, tests/gcs/conftest.py and tests/gcs/real_run.py) by every check below and by
+tests/gcs/test_flight_e2e.py's convergence test.
 
 While it flies, a loopback Foxglove WebSocket client (:class:`tests.gcs.recording.wsclient.WsClient`)
 subscribes to ``/scene`` and the vehicles' poses. Afterwards: every JSON message validates against its
@@ -14,165 +15,23 @@ from __future__ import annotations
 import json
 import math
 import re
-import struct
 import subprocess
 import sys
 import threading
 import time
 from collections import Counter, defaultdict
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import jsonschema
 import pytest
 
-from tests.gcs.recording.wsclient import WsClient
-
-ROOT = Path(__file__).resolve().parents[3]
-GCS = [sys.executable, "-m", "gcs"]
-SYSIDS = (1, 2, 3)
-LIVE_TOPICS = ("/scene",) + tuple(f"/vehicle{i}/pose" for i in SYSIDS)
-LIVE_WANTED = 3  # messages per live topic
-RUN_TIMEOUT_S = 300.0
-
-
-@dataclass
-class LiveCapture:
-    advertised: dict[str, dict] = field(default_factory=dict)
-    messages: dict[str, list[tuple[float, int, dict]]] = field(default_factory=lambda: defaultdict(list))
-    """topic -> [(wall time received, log_time_ns, JSON)]"""
-    error: str | None = None
-    resubscribed: int = 0
-    """Subscriptions refused with "Unknown channel ID" and sent again (foxglove-sdk 0.30 advertises a
-    channel a moment before it accepts subscriptions to it)."""
-
-
-def _watch_live(port: int, capture: LiveCapture, stop: threading.Event) -> None:
-    """Subscribe to LIVE_TOPICS as they are advertised; collect LIVE_WANTED messages of each."""
-    try:
-        client = WsClient("127.0.0.1", port)
-    except OSError as exc:
-        capture.error = f"connect: {exc}"
-        return
-    try:
-        client.sock.settimeout(0.5)
-        sub_topic: dict[int, str] = {}
-        sub_of_channel: dict[int, int] = {}
-        deadline = time.monotonic() + RUN_TIMEOUT_S
-        while not stop.is_set() and time.monotonic() < deadline:
-            if all(len(capture.messages[t]) >= LIVE_WANTED for t in LIVE_TOPICS):
-                return
-            try:
-                op, payload = client.recv()
-            except TimeoutError:
-                continue
-            except (ConnectionError, OSError):
-                return
-            if op == 0x1:
-                msg = json.loads(payload)
-                unknown = re.fullmatch(r"Unknown channel ID: (\d+)", str(msg.get("message", "")))
-                if msg.get("op") == "status" and unknown and int(unknown.group(1)) in sub_of_channel \
-                        and capture.resubscribed < 20:
-                    channel_id = int(unknown.group(1))
-                    capture.resubscribed += 1
-                    time.sleep(0.05)
-                    client.send_json({"op": "subscribe",
-                                      "subscriptions": [{"id": sub_of_channel[channel_id], "channelId": channel_id}]})
-                elif msg.get("op") == "advertise":
-                    subs = []
-                    for ch in msg["channels"]:
-                        capture.advertised[ch["topic"]] = ch
-                        if ch["topic"] in LIVE_TOPICS:
-                            sub_id = len(sub_topic) + 1
-                            sub_topic[sub_id] = ch["topic"]
-                            sub_of_channel[ch["id"]] = sub_id
-                            subs.append({"id": sub_id, "channelId": ch["id"]})
-                    if subs:
-                        client.send_json({"op": "subscribe", "subscriptions": subs})
-            elif op == 0x2 and payload[:1] == b"\x01":  # messageData
-                sub_id, log_time = struct.unpack_from("<IQ", payload, 1)
-                topic = sub_topic.get(sub_id)
-                if topic is not None and len(capture.messages[topic]) < LIVE_WANTED:
-                    capture.messages[topic].append((time.monotonic(), log_time, json.loads(payload[13:])))
-    finally:
-        client.close()
-
-
-@dataclass
-class RealRun:
-    out: Path
-    returncode: int
-    output: str
-    report: dict
-    live: LiveCapture
-    ended_wall_s: float
-    channels: dict  # id -> mcap Channel
-    schemas: dict  # id -> mcap Schema
-    records: list  # (channel_id, log_time_ns, data bytes) in file order, read with CRC validation
-
-    @property
-    def log(self) -> Path:
-        return self.out / "flight.mcap"
-
-    def topic_counts(self) -> Counter:
-        return Counter(self.channels[cid].topic for cid, _, _ in self.records)
-
-
-@pytest.fixture(scope="module")
-def real_run(tmp_path_factory) -> RealRun:
-    from mcap.reader import make_reader
-
-    out = tmp_path_factory.mktemp("real_run") / "out"
-    proc = subprocess.Popen(GCS + ["run", str(ROOT / "missions" / "thesis_3quad.toml"), "--out", str(out),
-                                   "--speedup", "4", "--base-port", "0", "--live", "--live-port", "0", "-q"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list[str] = []
-    capture, stop = LiveCapture(), threading.Event()
-    watcher = None
-    try:
-        reader_done = threading.Event()
-        port_found: list[int] = []
-        port_event = threading.Event()
-
-        def read_output():
-            for line in proc.stdout:  # ends when the process closes its output
-                lines.append(line)
-                m = re.search(r"live view: ws://127\.0\.0\.1:(\d+)", line)
-                if m and not port_found:
-                    port_found.append(int(m.group(1)))
-                    port_event.set()
-            reader_done.set()
-
-        threading.Thread(target=read_output, daemon=True).start()
-        assert port_event.wait(60.0), "no live view URL printed:\n" + "".join(lines)
-        watcher = threading.Thread(target=_watch_live, args=(port_found[0], capture, stop), daemon=True)
-        watcher.start()
-        proc.wait(RUN_TIMEOUT_S)
-        ended = time.monotonic()
-        reader_done.wait(10.0)
-    finally:
-        stop.set()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        if watcher is not None:
-            watcher.join(10.0)
-    output = "".join(lines)
-    assert (out / "report.json").exists(), output
-    with open(out / "flight.mcap", "rb") as f:
-        reader = make_reader(f, validate_crcs=True)
-        summary = reader.get_summary()
-        records = [(ch.id, m.log_time, m.data) for _s, ch, m in reader.iter_messages(log_time_order=False)]
-    return RealRun(out, proc.returncode, output, json.loads((out / "report.json").read_text()), capture, ended,
-                   dict(summary.channels), dict(summary.schemas), records)
-
+from tests.gcs.real_run import GCS, LIVE_TOPICS, LIVE_WANTED, ROOT, RUN_TIMEOUT_S, SYSIDS, LiveCapture, watch_live
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(RUN_TIMEOUT_S + 120)]
 
 
 def test_the_run_flew_and_its_exit_status_agrees_with_the_report(real_run):
-    # Convergence itself is tests/gcs/test_flight_e2e.py's business; here the flight only has to happen
-    # (a heavily loaded machine can cost the formation its tolerance, never the recording its messages).
+    # Convergence itself is asserted on this same flight by tests/gcs/test_flight_e2e.py; here the flight
+    # only has to happen (the recording's checks do not depend on the formation's tolerance).
     report = real_run.report
     assert all(v["engaged"] for v in report["vehicles"].values()), real_run.output[-3000:]
     assert report["interrupted"] is False
@@ -461,7 +320,7 @@ def test_gcs_fly_live_serves_the_flight_without_a_log_file(tmp_path):
             lines.append(line)
             m = re.search(r"live view: ws://127\.0\.0\.1:(\d+)", line)
             if m:
-                watcher = threading.Thread(target=_watch_live, args=(int(m.group(1)), capture, stop), daemon=True)
+                watcher = threading.Thread(target=watch_live, args=(int(m.group(1)), capture, stop), daemon=True)
                 watcher.start()
                 break
             assert time.monotonic() < deadline, "".join(lines)
