@@ -4,7 +4,9 @@
 loopback) with the IB controller, calm and with light Dryden turbulence (the thesis's
 "wind": no intensity given, no mean wind), faster than real time. Asserts convergence to
 the triangle of side ``d_near`` at 5 m and the issue's IB position targets (Tables 5.2 /
-5.3). ``bench/thesis.py`` flies the full matrix.
+5.3). ``bench/thesis.py`` flies the full matrix. The calm run is the test session's shared flight
+(tests/gcs/real_run.py, the same options with a 2 cm convergence tolerance and the live view on),
+also checked by tests/gcs/recording/test_real_run.py and tests/gcs/test_flight_e2e.py.
 
 Attitude: the issue's targets (<= 0.0035 rad calm, <= 0.006 rad in wind) are NOT met and
 are not asserted. Measured (bench/thesis.py, 3 vehicles, IB, idle machine): the worst
@@ -55,10 +57,17 @@ def _fly(out: Path, wind: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    base = tmp_path_factory.mktemp("thesis")
-    # One after the other: two fleets at once starve 2 cores and the vehicles leave OFFBOARD.
-    return {wind: _fly(base / wind, wind) for wind in ("none", "light")}
+def runs(tmp_path_factory, real_run):
+    """The calm scenario is the session's shared flight (tests/gcs/real_run.py: this module's options and
+    speed-up, with a 2 cm convergence tolerance and the live view on); the windy one is flown here."""
+    from tests.gcs.real_run import REAL_RUN_SCENARIO, REAL_RUN_SPEEDUP
+
+    assert REAL_RUN_SCENARIO == ("--controller", "ib", "--wind", "none", "--seed", "1")
+    assert REAL_RUN_SPEEDUP == str(SPEEDUP)
+    calm = {"exit": real_run.returncode, "report": real_run.report, "log": real_run.log,
+            "stderr": real_run.output[-3000:]}
+    # One after the other (the shared flight is over): two fleets at once starve 2 cores.
+    return {"none": calm, "light": _fly(tmp_path_factory.mktemp("thesis") / "light", "light")}
 
 
 @pytest.mark.parametrize("wind", ["none", "light"])

@@ -1,10 +1,12 @@
 """The shared real flight of the e2e suite: one ``gcs run thesis_3quad --live`` with real ``vehicle-sim``
-processes, flown once per test session (the ``real_run`` fixture of tests/gcs/conftest.py) and checked by
-tests/gcs/recording/test_real_run.py (recording, live view, exports) and tests/gcs/test_flight_e2e.py
-(convergence to the circle). One flight asserted on several ways instead of several flights.
+processes, flown once per test session (the ``real_run`` fixture of tests/conftest.py) and checked by
+tests/gcs/recording/test_real_run.py (recording, live view, exports), tests/gcs/test_flight_e2e.py
+(convergence to the circle) and tests/test_thesis_reduced.py (the calm IB scenario's tracking). One
+flight asserted on several ways instead of several flights.
 
 The mission is the shipped one with a 2 cm convergence tolerance (:func:`mission_copy`), so the errors at
-the end of the hold are comfortably below the 5 cm issue 4 demands.
+the end of the hold are comfortably below the 5 cm issue 4 demands; the thesis scenario's options are
+given explicitly (IB controller, calm, seed 1) at the thesis test's speed-up 3.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from tests.gcs.recording.wsclient import WsClient
 ROOT = Path(__file__).resolve().parents[2]
 MISSIONS = ROOT / "missions"
 GCS = [sys.executable, "-m", "gcs"]
-REAL_RUN_SPEEDUP = "4"
+REAL_RUN_SPEEDUP = "3"
+REAL_RUN_SCENARIO = ("--controller", "ib", "--wind", "none", "--seed", "1")
 
 
 def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02) -> Path:
@@ -137,7 +140,7 @@ def fly_real_run(base: Path) -> RealRun:
     mission = mission_copy(base, "thesis_3quad.toml")
     out = base / "out"
     proc = subprocess.Popen(GCS + ["run", str(mission), "--out", str(out), "--speedup", REAL_RUN_SPEEDUP,
-                                   "--base-port", "0", "--live", "--live-port", "0", "-q"],
+                                   *REAL_RUN_SCENARIO, "--base-port", "0", "--live", "--live-port", "0", "-q"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     capture, stop = LiveCapture(), threading.Event()

@@ -134,7 +134,7 @@ def _assert_converged_circle(proc, report, n_vehicles: int, d_targ_m: float = 2.
 @pytest.mark.slow
 def test_thesis_3quad_px4_converges_to_the_circle(real_run):
     # The session's shared flight (tests/gcs/real_run.py: `gcs run` of the thesis_3quad mission with a
-    # 2 cm tolerance, speed-up 4, --live); the recording checks on the same flight are tests/gcs/recording/test_real_run.py.
+    # 2 cm tolerance, speed-up 3, --live); the recording checks on the same flight are tests/gcs/recording/test_real_run.py.
     from types import SimpleNamespace
 
     proc = SimpleNamespace(returncode=real_run.returncode, stdout=real_run.output, stderr="")

@@ -1,6 +1,6 @@
 """Issue 5 on a REAL flight: one ``gcs run thesis_3quad --live`` with real ``vehicle-sim`` processes,
-shared (session scope, tests/gcs/conftest.py and tests/gcs/real_run.py) by every check below and by
-tests/gcs/test_flight_e2e.py's convergence test.
+shared (session scope, tests/conftest.py and tests/gcs/real_run.py) by every check below, by
+tests/gcs/test_flight_e2e.py's convergence test and tests/test_thesis_reduced.py's calm scenario.
 
 While it flies, a loopback Foxglove WebSocket client (:class:`tests.gcs.recording.wsclient.WsClient`)
 subscribes to ``/scene`` and the vehicles' poses. Afterwards: every JSON message validates against its
