@@ -17,17 +17,21 @@ def subcommands(parser):
 
 @pytest.mark.parametrize("module,build", [("gcs", gcs_parser), ("vehicle_sim", sim_parser)])
 def test_help_for_every_subcommand(module, build):
-    top = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, timeout=60)
-    assert top.returncode == 0, top.stderr
-    assert "usage:" in top.stdout
+    from tests.parallel_cli import run_all
+
+    names = []
     for name, sub in subcommands(build()):
         assert sub.description or sub.format_help().strip(), name
         for action in sub._actions:
             if action.dest != "help" and action.option_strings:
                 assert action.help, f"{module} {name} {action.option_strings} has no help text"
-        out = subprocess.run(
-            [sys.executable, "-m", module, name, "--help"], capture_output=True, text=True, timeout=60
-        )
+        names.append(name)
+    # The top-level and every subcommand's --help, side by side (each is a Python start-up).
+    top, *subs = run_all([[sys.executable, "-m", module, "--help"]]
+                         + [[sys.executable, "-m", module, name, "--help"] for name in names], timeout_s=60)
+    assert top.returncode == 0, top.stderr
+    assert "usage:" in top.stdout
+    for name, out in zip(names, subs):
         assert out.returncode == 0, (name, out.stderr)
         assert name in out.stdout
 

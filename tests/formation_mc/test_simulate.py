@@ -115,19 +115,32 @@ def test_rms_agrees_with_a_gcs_run_of_the_same_mission():
         assert np.linalg.norm(np.subtract(final, theirs["final_position_enu_m"])) < 0.05
 
 
-@pytest.mark.e2e
-@pytest.mark.parametrize("args, message", [
+BAD_OPTIONS = [
     (["--seeds", "5-1"], "--seeds '5-1': '5-1': range end 1 is below its start 5"),
     (["--seeds", "x"], "--seeds 'x'"),
     (["--jobs", "0"], "--jobs must be in 1..64"),
-])
-def test_bad_options_give_one_line_errors(args, message, tmp_path):
-    proc = subprocess.run(GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--out", str(tmp_path)] + args,
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+]
+
+
+@pytest.fixture(scope="module")
+def bad_option_runs(tmp_path_factory):
+    """``gcs simulate`` with each of BAD_OPTIONS (its own --out directory), run side by side."""
+    from tests.parallel_cli import run_all
+
+    outs = [tmp_path_factory.mktemp("bad_option") for _ in BAD_OPTIONS]
+    procs = run_all([GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out)] + args
+                     for out, (args, _) in zip(outs, BAD_OPTIONS)], timeout_s=120, cwd=ROOT)
+    return {" ".join(args): (proc, out) for (args, _), proc, out in zip(BAD_OPTIONS, procs, outs)}
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("args, message", BAD_OPTIONS)
+def test_bad_options_give_one_line_errors(args, message, bad_option_runs):
+    proc, out = bad_option_runs[" ".join(args)]
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("gcs simulate: error:") and message in lines[0], proc.stderr
-    assert not list(tmp_path.iterdir())  # nothing written
+    assert not list(out.iterdir())  # nothing written
 
 
 @pytest.mark.e2e

@@ -307,7 +307,7 @@ def test_help_documents_the_composition_with_vehicle_and_gcs():
         assert text in proc.stdout
 
 
-@pytest.mark.parametrize("args, message", [
+BAD_ARGUMENTS = [
     (["--loss", "1.5"], "--loss must be a probability"),
     (["--duplicate", "-0.1"], "--duplicate must be a probability"),
     (["--delay-ms", "-5"], "--delay-ms must be >= 0"),
@@ -315,14 +315,29 @@ def test_help_documents_the_composition_with_vehicle_and_gcs():
     (["--speedup", "0"], "--speedup must be > 0"),
     (["--to", "tcp:127.0.0.1:5760"], "UDP only"),
     (["--listen", "udpin:127.0.0.1:99999"], "out of range"),
-])
-def test_bad_arguments_are_one_line_errors(args, message):
+]
+
+
+@pytest.fixture(scope="module")
+def bad_argument_runs() -> dict[str, subprocess.CompletedProcess]:
+    """``gcs relay`` with each of BAD_ARGUMENTS, the processes run side by side (one start-up's wall time)."""
+    from tests.parallel_cli import run_all
+
     base = {"--listen": "udpin:127.0.0.1:0", "--to": "udpout:127.0.0.1:9"}
-    argv = ["relay"]
-    for flag, value in base.items():
-        if flag not in args:
-            argv += [flag, value]
-    proc = _gcs(*argv, *args)
+    argvs = []
+    for args, _ in BAD_ARGUMENTS:
+        argv = ["relay"]
+        for flag, value in base.items():
+            if flag not in args:
+                argv += [flag, value]
+        argvs.append(GCS + argv + args)
+    procs = run_all(argvs, timeout_s=60.0, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    return {" ".join(args): proc for (args, _), proc in zip(BAD_ARGUMENTS, procs)}
+
+
+@pytest.mark.parametrize("args, message", BAD_ARGUMENTS)
+def test_bad_arguments_are_one_line_errors(args, message, bad_argument_runs):
+    proc = bad_argument_runs[" ".join(args)]
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("gcs relay: error:") and message in lines[0], proc.stderr
