@@ -46,15 +46,33 @@ def _one_line_error(proc: subprocess.CompletedProcess, command: str, option: str
     return lines[0]
 
 
-@pytest.mark.parametrize("case", ["parent is a file", "grandparent is a file", "under /proc", "in /proc",
-                                  "under /sys"])
-def test_fly_log_to_unwritable_path_is_refused_before_connecting(tmp_path, case):
-    path = _bad_paths(tmp_path)[case]
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
-        # the vehicle link's port is taken: had gcs fly tried to connect first, it would fail on the link
-        held.bind(("127.0.0.1", 0))
-        port = held.getsockname()[1]
-        proc = _cli("fly", MISSION, "--log", str(path), "--vehicle", f"udpin:127.0.0.1:{port}")
+CASES = ["parent is a file", "grandparent is a file", "under /proc", "in /proc", "under /sys"]
+
+
+@pytest.fixture(scope="module")
+def fly_log_runs(tmp_path_factory) -> dict[str, tuple[Path, subprocess.CompletedProcess]]:
+    """``gcs fly --log PATH`` for every case, side by side, each with its vehicle link's port taken."""
+    from tests.parallel_cli import run_all
+
+    paths = {case: _bad_paths(tmp_path_factory.mktemp("fly_log"))[case] for case in CASES}
+    held = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in CASES]
+    try:
+        argvs = []
+        for sock, case in zip(held, CASES):
+            # the vehicle link's port is taken: had gcs fly tried to connect first, it would fail on the link
+            sock.bind(("127.0.0.1", 0))
+            argvs.append(GCS + ["fly", MISSION, "--log", str(paths[case]), "--vehicle",
+                                f"udpin:127.0.0.1:{sock.getsockname()[1]}"])
+        procs = run_all(argvs, timeout_s=60, cwd=ROOT)
+    finally:
+        for sock in held:
+            sock.close()
+    return {case: (paths[case], proc) for case, proc in zip(CASES, procs)}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_fly_log_to_unwritable_path_is_refused_before_connecting(fly_log_runs, case):
+    path, proc = fly_log_runs[case]
     line = _one_line_error(proc, "gcs fly", "--log", path)
     assert "cannot" in line and "link" not in line
 
@@ -77,14 +95,26 @@ def test_fly_log_check_leaves_no_file_and_keeps_an_existing_one(tmp_path):
     assert proc.returncode != 0 and old.read_bytes() == b"previous flight"
 
 
-@pytest.mark.parametrize("case", ["parent is a file", "grandparent is a file", "under /proc", "in /proc",
-                                  "under /sys"])
-def test_run_out_to_unwritable_dir_is_refused_before_starting_simulators(tmp_path, case):
-    out = _bad_paths(tmp_path)[case].parent if case != "in /proc" else Path("/proc")
-    marker = tmp_path / "simulator_started"
+@pytest.fixture(scope="module")
+def run_out_runs(tmp_path_factory) -> dict[str, tuple[Path, Path, subprocess.CompletedProcess]]:
+    """``gcs run --out DIR`` for every case, side by side, with a "simulator" that only leaves a mark."""
+    from tests.parallel_cli import run_all
+
+    cases = {}
+    for case in CASES:
+        tmp_path = tmp_path_factory.mktemp("run_out")
+        out = _bad_paths(tmp_path)[case].parent if case != "in /proc" else Path("/proc")
+        cases[case] = (out, tmp_path / "simulator_started")
     # a "simulator" that only leaves a mark: it must never run
-    fake_sim = f"{sys.executable} -c \"open({str(marker)!r}, 'w')\""
-    proc = _cli("run", MISSION, "--out", str(out), "--base-port", "0", "--vehicle-sim", fake_sim)
+    procs = run_all([GCS + ["run", MISSION, "--out", str(out), "--base-port", "0", "--vehicle-sim",
+                            f"{sys.executable} -c \"open({str(marker)!r}, 'w')\""] for out, marker in cases.values()],
+                    timeout_s=60, cwd=ROOT)
+    return {case: (out, marker, proc) for (case, (out, marker)), proc in zip(cases.items(), procs)}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_run_out_to_unwritable_dir_is_refused_before_starting_simulators(run_out_runs, case):
+    out, marker, proc = run_out_runs[case]
     line = _one_line_error(proc, "gcs run", "--out", out)
     assert "cannot" in line
     assert not marker.exists()

@@ -16,10 +16,23 @@ def _gcs(*argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
                           timeout=timeout_s)
 
 
-@pytest.mark.parametrize("item", ["NAV_DLL_ACT", "=3", "NAV_DLL_ACT=x", "NAV_DLL_ACT=inf"])
-def test_malformed_vehicle_param_is_refused_before_anything_starts(item, tmp_path):
-    out = tmp_path / "out"
-    proc = _gcs("run", "missions/thesis_3quad.toml", "--out", str(out), "--vehicle-param", item, timeout_s=60)
+MALFORMED = ["NAV_DLL_ACT", "=3", "NAV_DLL_ACT=x", "NAV_DLL_ACT=inf"]
+
+
+@pytest.fixture(scope="module")
+def malformed_runs(tmp_path_factory) -> dict[str, tuple[Path, subprocess.CompletedProcess]]:
+    """``gcs run --vehicle-param ITEM`` for every malformed item, side by side (each its own --out)."""
+    from tests.parallel_cli import run_all
+
+    outs = [tmp_path_factory.mktemp("malformed") / "out" for _ in MALFORMED]
+    procs = run_all([[sys.executable, "-m", "gcs", "run", "missions/thesis_3quad.toml", "--out", str(out),
+                      "--vehicle-param", item] for out, item in zip(outs, MALFORMED)], timeout_s=60, cwd=ROOT)
+    return {item: (out, proc) for item, out, proc in zip(MALFORMED, outs, procs)}
+
+
+@pytest.mark.parametrize("item", MALFORMED)
+def test_malformed_vehicle_param_is_refused_before_anything_starts(item, malformed_runs):
+    out, proc = malformed_runs[item]
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--vehicle-param" in lines[0] and "NAME=VALUE" in lines[0]
