@@ -20,6 +20,8 @@ callers handle by retrying (commands) or re-checking the clock (phases).
 from __future__ import annotations
 
 import asyncio
+import bisect
+import contextlib
 import math
 import time
 from typing import Protocol
@@ -76,6 +78,10 @@ class ScaledClock:
 #: message types stamped at slightly different instants).
 _REBOOT_BACKSTEP_S = 5.0
 
+#: A time within this of the awaited one counts as reached (sums of setpoint periods and of
+#: millisecond stamps differ in the last bits; in lockstep both sides would wait for the other).
+_REACHED_EPS_S = 1e-6
+
 #: Mission seconds for which SimulationClock.now_s reuses its scan over the vehicles.
 _CACHE_WALL_S = 0.002
 
@@ -122,6 +128,8 @@ class SimulationClock(ScaledClock):
         # source -> [offset to mission time s, latest source time s, wall time of that sample s]
         self._sources: dict[object, list[float]] = {}
         self._last_s = 0.0
+        # sleep_until callers waiting for the vehicles to report a time: (mission time, future).
+        self._waiters: list[tuple[float, asyncio.Future]] = []
         # now_s() is called for every received message: its O(n) scan is reused for
         # _CACHE_WALL_S of mission time (see now_s).
         self._cached_wall = -math.inf
@@ -141,6 +149,23 @@ class SimulationClock(ScaledClock):
         else:  # stamps of different message types may be slightly out of order: keep the newest
             entry[1] = max(entry[1], source_time_s)
             entry[2] = time.monotonic()
+        if self._waiters:
+            entry = self._sources[source]
+            if entry[0] + entry[1] + self.lead_s + _REACHED_EPS_S >= self._waiters[0][0]:  # may have brought the clock there
+                self._wake_waiters()
+
+    def _wake_waiters(self) -> None:
+        """Resolve the sleepers whose time the vehicles' reports have now reached (fresh scan)."""
+        self._cached_wall = -math.inf
+        now = self.now_s()
+        keep = []
+        for target_s, fut in self._waiters:
+            if target_s <= now + _REACHED_EPS_S:
+                if not fut.done():
+                    fut.set_result(None)
+            else:
+                keep.append((target_s, fut))
+        self._waiters = keep  # kept sorted by target (sleep_until inserts in order)
 
     def now_s(self) -> float:
         """Mission seconds: the scaled wall clock, held back to the slowest live vehicle (monotonic).
@@ -160,11 +185,15 @@ class SimulationClock(ScaledClock):
             if wall - newest_wall > self.fallback_wall_s:
                 t = min(t, newest_s + (wall - newest_wall - self.fallback_wall_s) * self.speedup)
             else:
+                held = math.inf
                 for offset, source_s, seen_wall in self._sources.values():
                     age_wall = wall - seen_wall
                     if age_wall > self.stale_wall_s and newest_s - (offset + source_s) > self.stale_s:
                         continue  # silent and left behind: a dead vehicle
-                    t = min(t, offset + source_s + min(age_wall * self.speedup, self.lead_s))
+                    held = min(held, offset + source_s + min(age_wall * self.speedup, self.lead_s))
+                # Lockstep (lead 0): the vehicles' time alone; they pace themselves, and a wall-clock
+                # bound would make this loop tick at its own phase while they wait for it.
+                t = held if self.lead_s == 0.0 and held < math.inf else min(t, held)
         self._last_s = max(self._last_s, t)
         return self._last_s
 
@@ -172,9 +201,32 @@ class SimulationClock(ScaledClock):
         await self.sleep_until(self.now_s() + mission_s)
 
     async def sleep_until(self, mission_t_s: float) -> None:
-        # The first wait is exact (a 50 Hz setpoint loop at 20x sleeps 1 ms wall); only if the
-        # simulation lags and the time is not reached yet does it re-check every poll_wall_s.
-        wait_s = None
-        while (remaining := mission_t_s - self.now_s()) > 0.0:
-            wait_s = remaining / self.speedup if wait_s is None else max(self.poll_wall_s, remaining / self.speedup)
-            await asyncio.sleep(wait_s)
+        """Sleep until ``now_s() >= mission_t_s``.
+
+        The first wait is exact on the wall clock (a 50 Hz setpoint loop at 20x sleeps 1 ms). If the
+        vehicles lag and the time is not reached then, the sleeper is woken by the report that
+        brings the clock there (:meth:`observe`), re-checking at least every ``poll_wall_s``. With
+        ``lead_s == 0`` (lockstep: the vehicles wait for this ground station, and only their
+        reports move the clock) there is no wall-clock wait at all: polling would cost simulated
+        time on both sides.
+        """
+        remaining = mission_t_s - self.now_s()
+        if remaining <= _REACHED_EPS_S:
+            return
+        if self.lead_s > 0.0 or not self._sources:
+            await asyncio.sleep(remaining / self.speedup)
+        # else (lockstep: lead 0): only a vehicle's report can advance the clock; wait for it at once.
+        loop = asyncio.get_running_loop()
+        while True:
+            self._cached_wall = -math.inf  # a fresh scan: the last report may have been the one awaited
+            if (remaining := mission_t_s - self.now_s()) <= _REACHED_EPS_S:
+                return
+            entry = (mission_t_s, loop.create_future())
+            bisect.insort(self._waiters, entry, key=lambda w: w[0])
+            try:
+                await asyncio.wait((entry[1],), timeout=max(self.poll_wall_s, remaining / self.speedup))
+            finally:
+                if not entry[1].done():
+                    entry[1].cancel()
+                    with contextlib.suppress(ValueError):
+                        self._waiters.remove(entry)

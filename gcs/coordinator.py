@@ -793,27 +793,27 @@ class FormationReference:
     """(n,) yaw rate, rad/s (0: yaw is held constant, SPEC §5)."""
     active: np.ndarray
     """(n,) bool: vehicle is in the formation."""
-    s: np.ndarray
-    """(n,) sigmoid s_i (1 far, 0 near; NaN if inactive), for logging."""
-    k_coord: np.ndarray
-    """(n,) coordination spring coefficient, N/m, for logging."""
-    d_c_m: np.ndarray
-    """(n,) coordination rest length, m, for logging."""
-    stage: np.ndarray
-    """(n,) int8 :class:`Stage` values (0 inactive), for logging."""
-    neighbours: np.ndarray
-    """(n, 2) neighbour indices (-1 none), for drawing springs."""
+    s: np.ndarray | None
+    """(n,) sigmoid s_i (1 far, 0 near; NaN if inactive), for logging (None from :meth:`Coordinator.setpoints`)."""
+    k_coord: np.ndarray | None
+    """(n,) coordination spring coefficient, N/m, for logging (None: see ``s``)."""
+    d_c_m: np.ndarray | None
+    """(n,) coordination rest length, m, for logging (None: see ``s``)."""
+    stage: np.ndarray | None
+    """(n,) int8 :class:`Stage` values (0 inactive), for logging (None: see ``s``)."""
+    neighbours: np.ndarray | None
+    """(n, 2) neighbour indices (-1 none), for drawing springs (None: see ``s``)."""
 
 
 def formation_reference(
     state: CoordinatorState,
-    info: StageInfo,
+    info: StageInfo | None,
     altitude: tuple,
     yaw_enu_rad,
 ) -> FormationReference:
     """Combine the horizontal state with an altitude triple ``(z, zdot, zddot)``
     (each broadcastable to (n,), e.g. from :func:`quintic_profile`) and a yaw
-    (scalar or (n,), held constant)."""
+    (scalar or (n,), held constant). ``info`` None: the stage fields are None."""
     n = state.n
     z, zd, zdd = (np.broadcast_to(np.asarray(c, float), (n,)) for c in altitude)
     pos = np.column_stack([state.pos_xy_m, z])
@@ -827,16 +827,31 @@ def formation_reference(
         yaw_enu_rad=yaw,
         yaw_rate_enu_radps=np.zeros(n),
         active=state.active.copy(),
-        s=info.s,
-        k_coord=info.k_coord,
-        d_c_m=info.d_c_m,
-        stage=info.stage,
-        neighbours=info.neighbours,
+        s=None if info is None else info.s,
+        k_coord=None if info is None else info.k_coord,
+        d_c_m=None if info is None else info.d_c_m,
+        stage=None if info is None else info.stage,
+        neighbours=None if info is None else info.neighbours,
     )
 
 
 # ---------------------------------------------------------------------------
 # Stateful convenience wrapper
+
+
+def warm_up_compiled(params: CoordinatorParams) -> None:
+    """Compile (or load from numba's cache) the kernel :meth:`Coordinator.step` uses, now.
+
+    Seconds on a fresh checkout: a ground station calls it before it flies, so the first
+    formation step does not stall the setpoint stream.
+    """
+    c = Coordinator(params, np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]]))
+    c.step(0.02, (10.0, 10.0))
+
+
+COMPILED_MAX_N = 48
+"""Largest formation :meth:`Coordinator.step` steps compiled (the compiled kernel finds neighbours by
+brute force; above this the NumPy path's k-d tree is used, as before)."""
 
 
 class Coordinator:
@@ -846,14 +861,20 @@ class Coordinator:
     vehicles' measured positions ((n, 2) or (n, 3) ENU, z ignored).
     """
 
-    def __init__(self, params: CoordinatorParams, start_pos_enu_m, *, active=None, target_xy_m=(0.0, 0.0)) -> None:
-        """``target_xy_m`` only sets the stage info reported before the first step."""
+    def __init__(self, params: CoordinatorParams, start_pos_enu_m, *, active=None, target_xy_m=(0.0, 0.0),
+                 compiled: bool = True) -> None:
+        """``target_xy_m`` only sets the stage info reported before the first step.
+
+        ``compiled``: step with the compiled kernel when it applies (see :meth:`step`).
+        """
         if not isinstance(params, CoordinatorParams):
             raise TypeError("params: must be a CoordinatorParams")
         self.params = params
         self.state = CoordinatorState.at_rest(start_pos_enu_m, active)
+        self.compiled = bool(compiled)
         self._info = spring_law(self.state.pos_xy_m, self.state.vel_xy_mps, self.state.active, params, target_xy_m)[2]
         self._last_jerk = np.zeros((self.state.n, 2))
+        self._pending: tuple | None = None  # (state, dt, target, target vel) of a compiled step not yet explained
 
     @property
     def n(self) -> int:
@@ -871,15 +892,48 @@ class Coordinator:
     @property
     def info(self) -> StageInfo:
         """Stage info of the most recent step (evaluated at its start)."""
+        self._explain()
         return self._info
 
     @property
     def last_jerk_xy_mps3(self) -> np.ndarray:
+        self._explain()
         return self._last_jerk
 
+    def _explain(self) -> None:
+        """After a compiled step: the stage info and jerk, from the step's start state (exact)."""
+        if self._pending is not None:
+            state, dt_s, target, target_vel = self._pending
+            self._pending = None
+            r = coordinator_step(state, self.params, dt_s, target, target_vel)
+            self._info, self._last_jerk = r.info, r.jerk_xy_mps3
+
     def step(self, dt_s: float, target_xy_m, target_vel_xy_mps=(0.0, 0.0)) -> CoordinatorState:
-        """Advance by ``dt_s`` s towards the target (ENU x, y in m; velocity m/s). Returns the new state."""
-        r = coordinator_step(self.state, self.params, dt_s, target_xy_m, target_vel_xy_mps)
+        """Advance by ``dt_s`` s towards the target (ENU x, y in m; velocity m/s). Returns the new state.
+
+        With every mass active, at most :data:`COMPILED_MAX_N` of them and a target at rest, the
+        step is one compiled call (``formation_mc.coordination.compiled_step``, ~40 us instead of
+        ~0.3-1 ms of NumPy calls for five masses: at 20x real time a 50 Hz ground station has 1 ms
+        per setpoint tick). It restates :func:`coordinator_step` operation by operation and gives
+        the same numbers (``tests/formation_mc/test_coordination.py``, and
+        ``tests/gcs/test_coordinator.py`` against ``compiled=False``). :attr:`info` and
+        :attr:`last_jerk_xy_mps3` are then worked out from the step's start state when asked for.
+        """
+        st = self.state
+        tv = np.asarray(target_vel_xy_mps, float).reshape(2)
+        if (self.compiled and st.n <= COMPILED_MAX_N and not tv.any() and bool(st.active.all())
+                and isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+            # Imported here: formation_mc builds on this module (its kernel mirrors coordinator_step).
+            from formation_mc.coordination import GroupedState, compiled_step
+
+            new, _ = compiled_step(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
+                                   self.params, float(dt_s), target_xy_m)
+            self._pending = (st, float(dt_s), target_xy_m, tv)
+            self.state = CoordinatorState(pos_xy_m=new.pos_xy_m[0], vel_xy_mps=new.vel_xy_mps[0],
+                                          acc_xy_mps2=new.acc_xy_mps2[0], active=st.active.copy())
+            return self.state
+        r = coordinator_step(st, self.params, dt_s, target_xy_m, target_vel_xy_mps)
+        self._pending = None
         self.state, self._info, self._last_jerk = r.state, r.info, r.jerk_xy_mps3
         return self.state
 
@@ -912,7 +966,13 @@ class Coordinator:
 
     def reference(self, altitude: tuple, yaw_enu_rad) -> FormationReference:
         """Reference at the current state with the given altitude triple and yaw."""
-        return formation_reference(self.state, self._info, altitude, yaw_enu_rad)
+        return formation_reference(self.state, self.info, altitude, yaw_enu_rad)
+
+    def setpoints(self, altitude: tuple, yaw_enu_rad) -> FormationReference:
+        """:meth:`reference` without its stage info (``s``, ``k_coord``, ``d_c_m``, ``stage`` and
+        ``neighbours`` are None): what the setpoint stream needs, without re-evaluating the law."""
+        ref = formation_reference(self.state, None, altitude, yaw_enu_rad)
+        return ref
 
 
 # ---------------------------------------------------------------------------

@@ -58,6 +58,7 @@ from gcs.coordinator import (
     formation_metrics,
     is_converged,
     quintic_profile,
+    warm_up_compiled,
 )
 from gcs.link import Link, Message
 from gcs.link.constants import MavLandedState
@@ -328,6 +329,7 @@ class FlightRunner:
 
     async def run(self) -> FlightResult:
         """Fly the mission; returns the result (also on failure of some or all vehicles)."""
+        warm_up_compiled(self.mission.coordinator)  # before any vehicle depends on the setpoint stream
         try:
             async with asyncio.TaskGroup() as tg:
                 try:
@@ -717,7 +719,10 @@ class FlightRunner:
             ref = None
             if (self.coordinator is not None and self._formation_t0_s is not None
                     and self._guard.action is GuardAction.FLY):
-                t_s = now_s - self._formation_t0_s
+                # The tick's scheduled time, not the clock's: with the loop's wake-up jitter the
+                # coordinator took 0 or 2 steps in some ticks when the ticks fell near its step
+                # boundaries, and the references stuttered (issue 8: run-to-run RMS differences).
+                t_s = next_s - self._formation_t0_s
                 # Horizontal motion starts with the climb (overlap) or after it; the coordinator
                 # advances in fixed steps of the setpoint period and catches up if this loop lagged.
                 horizontal_t_s = t_s - (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
@@ -728,7 +733,7 @@ class FlightRunner:
                     self._coordinator_t_s += period_s
                 alt = quintic_profile(t_s, self._start_alt_m, mission.altitude.target_m,
                                       mission.altitude.climb_time_s)  # SPEC §5 quintic climb
-                ref = self.coordinator.reference(alt, yaw)
+                ref = self.coordinator.setpoints(alt, yaw)  # stage info only when recorded
                 self._ref_history.append(self.coordinator.state.pos_xy_m.copy())
             elif self._guard.action is not GuardAction.FLY:
                 self._coordinator_t_s += period_s  # frozen while held: no catch-up burst on resume
@@ -777,15 +782,16 @@ class FlightRunner:
                          circle_center_enu_m=self.mission.target_enu_m() + [0.0, 0.0, self.mission.altitude.target_m],
                          circle_radius_m=self.mission.coordinator.d_targ)
             pos_of = {k: j for j, k in enumerate(ks)}
+            info = self.coordinator.info  # of the step that made ref
             springs = sorted({tuple(sorted((pos_of[k], pos_of[int(nb)])))
-                              for k in ks for nb in ref.neighbours[k] if nb >= 0 and int(nb) in pos_of})
+                              for k in ks for nb in info.neighbours[k] if nb >= 0 and int(nb) in pos_of})
             scene["springs"] = springs
             stages = [Stage(int(s)).name.lower() if int(s) in Stage._value2member_map_ else str(int(s))
-                      for s in ref.stage[ks]]
-            k_active = ref.k_coord[ks][np.isfinite(ref.k_coord[ks])]
+                      for s in info.stage[ks]]
+            k_active = info.k_coord[ks][np.isfinite(info.k_coord[ks])]
             self.recorder.record_coordinator_state(
                 t_ns, ",".join(stages), float(k_active.max()) if k_active.size else None,
-                sysids, ref.d_c_m[ks])
+                sysids, info.d_c_m[ks])
         self.recorder.record_scene(t_ns, sysids, pos, quat, **scene)
 
     # -- landing ---------------------------------------------------------------------------

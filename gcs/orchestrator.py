@@ -96,6 +96,10 @@ class RunOptions:
     vehicle_params: tuple[str, ...] = ()
     """``NAME=VALUE`` parameters every simulator sets at boot (``gcs run --vehicle-param``, passed
     on as ``vehicle-sim run --param``; the simulator validates names and ranges)."""
+    lockstep: bool | None = None
+    """Run the simulators in lockstep with the ground station (``vehicle-sim run --lockstep``, the
+    window one setpoint period; the clock then never leads the vehicles). None: when the speed-up
+    is above 1 (see :func:`lockstep_window_ms`)."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,17 @@ def apply_overrides(mission: Mission, options: RunOptions) -> Mission:
     return replace(mission, simulation=sim, vehicles=vehicles)
 
 
+def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
+    """The simulators' lockstep window in ms (one setpoint period), or None for free-running ones.
+
+    Faster than real time, a free-running simulator flies on while a loaded ground station is late
+    with its setpoints: at 20x a 5 ms wall stall is 100 ms without setpoints, and the results
+    drift from the real-time run's (issue 8). In lockstep the vehicles wait instead.
+    """
+    on = mission.simulation.speedup > 1.0 if options.lockstep is None else options.lockstep
+    return 1000.0 / mission.setpoints.rate_hz if on else None
+
+
 def vehicle_sim_command(options: RunOptions) -> list[str]:
     """The simulator's command (as a user would type it)."""
     if options.vehicle_sim:
@@ -146,7 +161,7 @@ def vehicle_sim_command(options: RunOptions) -> list[str]:
 
 
 def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | None = None,
-                 signing_key_file: Path | None = None) -> list[str]:
+                 signing_key_file: Path | None = None, lockstep_window_ms: float | None = None) -> list[str]:
     """``vehicle-sim run`` arguments for mission vehicle ``index`` talking to ``127.0.0.1:gcs_port``.
 
     Home: the vehicle's start position (mission origin + start ENU, WGS-84),
@@ -177,6 +192,8 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
         args += ["--log", str(log_path)]
     if signing_key_file is not None:
         args += ["--signing-key", str(signing_key_file)]
+    if lockstep_window_ms is not None:
+        args += ["--lockstep", "--lockstep-window-ms", f"{lockstep_window_ms:g}"]
     return args
 
 
@@ -205,7 +222,7 @@ def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
 
 
 def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int],
-               signing_key_file: Path | None = None) -> list[str]:
+               signing_key_file: Path | None = None, lockstep_window_ms: float | None = None) -> list[str]:
     """``vehicle-sim run`` arguments for the mission vehicles ``indices`` (one :func:`process_groups` group).
 
     One vehicle: :func:`vehicle_args`. Several: ``--count`` with one
@@ -214,7 +231,8 @@ def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int
     ``--home``; the others' follow from their offsets). Their turbulence comes
     from one generator seeded with the first vehicle's seed.
     """
-    args = vehicle_args(mission, indices[0], gcs_ports[0], signing_key_file=signing_key_file)
+    args = vehicle_args(mission, indices[0], gcs_ports[0], signing_key_file=signing_key_file,
+                        lockstep_window_ms=lockstep_window_ms)
     if len(indices) == 1:
         return args
     start = mission.start_pos_enu_m()[list(indices)]
@@ -450,13 +468,16 @@ async def run_simulated_mission(
                                 f"{mission.vehicles[i].sysid}: {exc.strerror} (try --base-port 0)") from None
             links.append(link)
         groups = process_groups(mission, options.vehicles_per_process)
+        window_ms = lockstep_window_ms(mission, options)
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
-                                           signing_key_file=options.signing_key_file)
+                                           signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms)
                     + [arg for item in options.vehicle_params for arg in ("--param", item)] for g in groups]
         log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
                                 f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
                      for g in groups]
-        clock = SimulationClock(mission.simulation.speedup)
+        # In lockstep the vehicles wait for setpoints: the clock must not run ahead of them (lead 0),
+        # or setpoints computed on stale positions would arrive in bursts.
+        clock = SimulationClock(mission.simulation.speedup, lead_s=0.0 if window_ms is not None else 0.1)
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
@@ -494,6 +515,7 @@ async def run_simulated_mission(
             live.close()
     wall_time_s = time.monotonic() - started_wall_s
     report = build_report_json(mission, result, wall_time_s)
+    report["lockstep"] = lockstep_window_ms(mission, options) is not None
     report["interrupted"] = interrupted is not None
     report_path = out_dir / "report.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")

@@ -127,6 +127,10 @@ class NodeConfig:
     compid: int = int(MavComponent.AUTOPILOT1)
     wind: WindConfig | None = None
     """Wind the batch was built with (reported as read-only SIM_WIND_* parameters)."""
+    lockstep_window_s: float | None = None
+    """Lockstep with the ground station (``vehicle-sim run --lockstep``): while setpoints stream, the
+    vehicle is stepped at most this many simulated seconds past the latest one's arrival (see
+    :meth:`VehicleNode.lockstep_limit_s`); None: free-running."""
 
 
 class RtlPhase(Enum):
@@ -231,6 +235,9 @@ class VehicleNode:
         self.home_set = self.origin_set
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
+        self._lockstep_arrival_s: float | None = None
+        """Batch time at which the latest setpoint arrived while lockstep holds (None: not held)."""
+        self._last_telemetry_t_s = -math.inf
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
         self._guided_takeoff = False
@@ -466,6 +473,45 @@ class VehicleNode:
         self._update_estimator()
         self._update_flight_state()
         self._send_due_telemetry()
+
+    # ================================================================== lockstep
+    def lockstep_limit_s(self) -> float:
+        """Batch time (s) this vehicle may be stepped to in lockstep; ``inf`` when it is not held.
+
+        Lockstep (``NodeConfig.lockstep_window_s``) makes the simulator wait for the ground station
+        instead of flying on without it, so that a fast or loaded run sees the setpoints at the
+        same simulated instants as a real-time one: once setpoints stream, the vehicle runs at most
+        the window past the latest setpoint's arrival. Not held: lockstep off, no setpoint since
+        the last release (:meth:`lockstep_release`), or armed in a mode that flies by itself
+        (land, return, hold: the ground station need not stream then).
+        """
+        window_s = self.config.lockstep_window_s
+        arrival_s = self._lockstep_arrival_s
+        if window_s is None or arrival_s is None:
+            return math.inf
+        if self.armed and not self.ap.accepts_setpoints_in(self.mode):
+            return math.inf
+        return arrival_s + window_s
+
+    def lockstep_release(self) -> None:
+        """Stop holding this vehicle until the next setpoint (the ground station stopped streaming)."""
+        self._lockstep_arrival_s = None
+
+    def _note_setpoint_arrival(self) -> None:
+        if self.config.lockstep_window_s is not None:
+            self._lockstep_arrival_s = self.batch.t_s
+
+    def report_time(self) -> None:
+        """SYSTEM_TIME now, unless telemetry already went out at this instant.
+
+        Sent when lockstep holds the vehicle: the ground station's clock follows the vehicles'
+        time stamps, and it must learn how far simulated time got to send the next setpoint.
+        """
+        t = self.t_s
+        if self._last_telemetry_t_s >= t:
+            return
+        self._last_telemetry_t_s = t
+        self._send_all(MessageSpec("SYSTEM_TIME", {"time_unix_usec": 0, "time_boot_ms": self._time_boot_ms()}))
 
     # ================================================================== estimator
     def _update_estimator(self) -> None:
@@ -935,10 +981,12 @@ class VehicleNode:
 
     # ================================================================== setpoints
     def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        self._note_setpoint_arrival()
         sp = LocalSetpointFields.from_message(msg.fields)
         self._accept_setpoint(self.ap.interpret_local(sp, self.view()))
 
     def _on_set_position_target_global(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        self._note_setpoint_arrival()
         f = msg.fields
         frame = int(f["coordinate_frame"])
         alt_ref = self.ap.global_alt_frames().get(frame)
@@ -1095,6 +1143,10 @@ class VehicleNode:
                     specs.append(spec)
             if specs:
                 ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
+                self._last_telemetry_t_s = t
+        window_s = self.config.lockstep_window_s
+        if window_s is not None and self._lockstep_arrival_s is not None and t - self._last_telemetry_t_s >= 0.5 * window_s - 1e-9:
+            self.report_time()  # lockstep: the ground station's clock must see time pass to send the next setpoint
 
     def _send_all(self, spec: MessageSpec | None) -> None:
         if spec is None:
@@ -1118,7 +1170,10 @@ class VehicleNode:
                                                        "id": 0, "chunk_seq": 0}))
 
     def _time_boot_ms(self) -> int:
-        return int(self.t_s * 1000.0) & 0xFFFFFFFF
+        # Rounded, not truncated: simulated time is whole physics steps, and 16.06 s summed from
+        # 2 ms steps is 16.059999...; truncated, the stamp ran a millisecond behind (in lockstep the
+        # ground station then waited for a time the vehicle had reached).
+        return int(self.t_s * 1000.0 + 0.5) & 0xFFFFFFFF
 
     def _time_usec(self) -> int:
         return int(self.t_s * 1e6)

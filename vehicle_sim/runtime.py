@@ -13,10 +13,22 @@ due tick: every node drains its links, writes its reference, the batch
 steps once for all vehicles, every node runs its state machine and
 telemetry. :meth:`Runner.request_stop` is safe to call from a signal
 handler; the loop then returns within one tick.
+
+Lockstep (nodes built with ``NodeConfig.lockstep_window_s``): the batch is
+never stepped past the earliest :meth:`VehicleNode.lockstep_limit_s` of its
+nodes -- the latest setpoint's arrival plus the window. When it has to stop
+there, every node reports its time (SYSTEM_TIME, so the ground station's
+clock, which follows the vehicles', sees it) and the loop waits for input.
+A ground station that stops streaming is not waited for forever: after
+``lockstep_release_wall_s`` of wall time without the setpoint that would let
+it go on, the holding nodes are released (:meth:`VehicleNode.lockstep_release`)
+and the simulation runs on (the autopilot's own setpoint-loss failsafe then
+acts in simulated time) until setpoints arrive again.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import time
@@ -78,13 +90,20 @@ class RunStats:
     ticks: int = 0
     wall_s: float = 0.0
     sim_s: float = 0.0
+    lockstep_waits: int = 0
+    """Times the loop stopped at the lockstep limit to wait for the ground station."""
+    lockstep_wait_wall_s: float = 0.0
+    """Wall seconds spent waiting there."""
+    lockstep_releases: int = 0
+    """Times it gave up waiting (``lockstep_release_wall_s``) and released the holding nodes."""
 
 
 class Runner:
     """Drives one batch and its nodes in (scaled) real time."""
 
     def __init__(self, batch: VehicleBatch, nodes: list[VehicleNode], clock: PacedClock, *,
-                 observers: list[TickObserver] | None = None, max_ticks_per_wake: int = 200) -> None:
+                 observers: list[TickObserver] | None = None, max_ticks_per_wake: int = 200,
+                 lockstep_release_wall_s: float = 0.25) -> None:
         self.batch = batch
         self.nodes = nodes
         self.clock = clock
@@ -102,6 +121,10 @@ class Runner:
         self._node_fds: list[frozenset[int] | None] = []
         self._poller = None
         self._fds_refresh_s = 0.0
+        self._lockstep = any(getattr(node.config, "lockstep_window_s", None) is not None for node in nodes)
+        if not lockstep_release_wall_s > 0.0:
+            raise ValueError(f"lockstep_release_wall_s must be > 0, got {lockstep_release_wall_s}")
+        self.lockstep_release_wall_s = float(lockstep_release_wall_s)
 
     def request_stop(self) -> None:
         """Ask the loop to return (async-signal-safe)."""
@@ -124,6 +147,44 @@ class Runner:
         for obs in self.observers:
             obs.after_tick(self.batch)
         self.stats.ticks += 1
+
+    def lockstep_limit_s(self) -> float:
+        """Batch time the loop may step to (``inf`` unless lockstep holds a node)."""
+        if not self._lockstep:
+            return math.inf
+        return min(node.lockstep_limit_s() for node in self.nodes)
+
+    def _tick_allowed(self) -> bool:
+        return not self._lockstep or self.batch.t_s + self.tick_s <= self.lockstep_limit_s() + 1e-9
+
+    def _drain(self, readable: set[int]) -> None:
+        """Act on the input of the nodes whose links are in ``readable`` (and of unwatchable ones)."""
+        if self._wake_r in readable:
+            try:
+                os.read(self._wake_r, 64)
+            except OSError:
+                pass
+        for node, fds in zip(self.nodes, self._node_fds):
+            if fds is None or not readable.isdisjoint(fds):
+                node.handle_inbound()
+
+    def _wait_lockstep(self, blocked_wall_s: float) -> bool:
+        """Held at the lockstep limit since ``blocked_wall_s`` (monotonic): wait for input a while.
+
+        Returns True if the wait gave up (``lockstep_release_wall_s`` passed) and released the
+        holding nodes.
+        """
+        waited_s = time.monotonic() - blocked_wall_s
+        if waited_s >= self.lockstep_release_wall_s:
+            limit_s = self.lockstep_limit_s()
+            for node in self.nodes:
+                if node.lockstep_limit_s() <= limit_s + self.tick_s:
+                    node.lockstep_release()
+            self.stats.lockstep_releases += 1
+            return True
+        readable = self._wait_readable(min(self.lockstep_release_wall_s - waited_s, 0.05))
+        self._drain(readable)
+        return False
 
     def _wait_readable(self, timeout_s: float) -> set[int]:
         """Sleep up to ``timeout_s`` until a link (or the wake-up pipe) is readable; the readable fds."""
@@ -185,12 +246,27 @@ class Runner:
         speedup = max(1.0, self.clock.speedup)
         wake_period_s = _WAKE_PERIOD_S / speedup
         early_s = min(_EARLY_S, 0.25 * self.tick_s / speedup)
+        blocked_wall_s: float | None = None  # lockstep: held at the limit since (monotonic)
         try:
             while not self._stop:
                 if until_sim_s is not None and self.batch.t_s >= until_sim_s:
                     break
                 if max_wall_s is not None and time.monotonic() - wall0 >= max_wall_s:
                     break
+                if not self._tick_allowed():
+                    if blocked_wall_s is None:
+                        blocked_wall_s = time.monotonic()
+                        self.stats.lockstep_waits += 1
+                        self._filenos()
+                        for node in self.nodes:
+                            node.report_time()
+                    if self._wait_lockstep(blocked_wall_s):
+                        self.stats.lockstep_wait_wall_s += time.monotonic() - blocked_wall_s
+                        blocked_wall_s = None
+                    continue
+                if blocked_wall_s is not None:
+                    self.stats.lockstep_wait_wall_s += time.monotonic() - blocked_wall_s
+                    blocked_wall_s = None
                 # Sleep until the next tick is due, but wake at most every _WAKE_PERIOD_S (ticks then
                 # run in a batch); never sleep while ticks are overdue. Input still wakes us at once.
                 next_sim = self.batch.t_s + self.tick_s
@@ -199,23 +275,18 @@ class Runner:
                 if delay > early_s:
                     slept_from = time.monotonic()
                     readable = self._wait_readable(delay)
-                    if self._wake_r in readable:
-                        try:
-                            os.read(self._wake_r, 64)
-                        except OSError:
-                            pass
                     if time.monotonic() - slept_from < delay - early_s:  # woke early: by input or a stop
-                        if readable:  # input before the tick is due: act on it now, tick later
-                            for node, fds in zip(self.nodes, self._node_fds):
-                                if fds is None or not readable.isdisjoint(fds):
-                                    node.handle_inbound()
+                        self._drain(readable)  # input before the tick is due: act on it now, tick later
                         continue
+                    if self._wake_r in readable:
+                        self._drain({self._wake_r})
                 else:
                     self._filenos()
                 last_wake = time.monotonic()
                 n = 0
                 while (n < self._max_ticks and not self._stop
-                       and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= early_s):
+                       and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= early_s
+                       and self._tick_allowed()):
                     self.tick()
                     n += 1
                     if until_sim_s is not None and self.batch.t_s >= until_sim_s:

@@ -56,6 +56,10 @@ def register(subparsers) -> None:
     p.add_argument("--vehicle-param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
                         "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies")
+    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
+                   help="simulators wait for the ground station's setpoints instead of flying on without them "
+                        "(vehicle-sim run --lockstep), so a run faster than real time matches a real-time one; "
+                        "default: on when --speedup is above 1")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -99,6 +103,7 @@ def run(args) -> int:
         live_port=args.live_port if args.live else None,
         vehicles_per_process=args.vehicles_per_process,
         vehicle_params=tuple(args.vehicle_param),
+        lockstep=args.lockstep,
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:

@@ -7,6 +7,7 @@ import logging
 import math
 import signal
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,6 +80,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "PARAM_SET would (repeatable), e.g. --param NAV_DLL_ACT=3 (PX4: land on ground-station "
                         "loss) or --param FS_GCS_ENABLE=5 (ArduPilot); unknown names and out-of-range values "
                         "are refused")
+    p.add_argument("--lockstep", action="store_true",
+                   help="wait for the ground station: while setpoints stream, never run more than "
+                        "--lockstep-window-ms of simulated time past the latest one (faster-than-real-time "
+                        "runs then see setpoints at the same simulated instants as real-time ones); give the "
+                        "ground station's setpoint period as the window")
+    p.add_argument("--lockstep-window-ms", type=float, default=20.0, metavar="MS",
+                   help="with --lockstep: simulated ms a vehicle may run past the latest setpoint (default 20, "
+                        "a 50 Hz setpoint stream)")
+    p.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
+                   help="with --lockstep: wall seconds to wait for the next setpoint before running on without "
+                        "it (a ground station that stopped streaming; default 0.25)")
     p.set_defaults(func=run)
 
 
@@ -109,6 +121,10 @@ class RunOptions:
     """One link URL per vehicle (``--mavlink`` given ``count`` times); None: ``url`` with port + i."""
     params: tuple[tuple[str, float], ...] = ()
     """Parameters set at boot (``--param NAME=VALUE``), in the order given."""
+    lockstep_window_s: float | None = None
+    """``--lockstep``: simulated seconds a vehicle may run past the latest setpoint; None: free-running."""
+    lockstep_timeout_s: float = 0.25
+    """``--lockstep-timeout``: wall seconds to wait for a setpoint before running on."""
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -180,6 +196,12 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         if not math.isfinite(number):
             raise UserError(f"--param {item!r}: value must be finite")
         params.append((name, number))
+    window_ms = getattr(args, "lockstep_window_ms", 20.0)
+    timeout_s = getattr(args, "lockstep_timeout", 0.25)
+    if not (math.isfinite(window_ms) and 1.0 <= window_ms <= 1000.0):
+        raise UserError(f"--lockstep-window-ms {window_ms}: must be in [1, 1000] ms")
+    if not (math.isfinite(timeout_s) and 0.01 <= timeout_s <= 60.0):
+        raise UserError(f"--lockstep-timeout {timeout_s}: must be in [0.01, 60] s")
     from vehicle_sim.airframe import DEFAULT_AIRFRAME
 
     return RunOptions(
@@ -188,6 +210,8 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
         estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
         urls=urls, params=tuple(params),
+        lockstep_window_s=window_ms / 1000.0 if getattr(args, "lockstep", False) else None,
+        lockstep_timeout_s=timeout_s,
     )
 
 
@@ -249,7 +273,8 @@ def build(opts: RunOptions):
             transport = open_transport(urls[i], monotonic=time.monotonic)
             transports.append(transport)
             codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
-            config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind)
+            config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind,
+                                lockstep_window_s=opts.lockstep_window_s)
             node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config)
             _apply_params(node, opts)
             nodes.append(node)
@@ -266,7 +291,8 @@ def build(opts: RunOptions):
         truth = GroundTruthLog(Path(opts.log_path), batch, sysids=[nd.sysid for nd in nodes], spawn_enu_m=spawns,
                                homes=homes)
         observers.append(truth)
-    runner = Runner(batch, nodes, PacedClock(opts.speedup), observers=observers)
+    runner = Runner(batch, nodes, PacedClock(opts.speedup), observers=observers,
+                    lockstep_release_wall_s=opts.lockstep_timeout_s)
     return runner, truth
 
 
@@ -294,7 +320,9 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     for node, url in zip(runner.nodes, link_urls(opts)):
-        print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x",
+        lockstep = ("" if opts.lockstep_window_s is None else
+                    f", lockstep {opts.lockstep_window_s * 1000.0:g} ms past each setpoint")
+        print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
               file=sys.stderr, flush=True)
     try:
         stats = runner.run()
@@ -307,4 +335,8 @@ def run(args: argparse.Namespace) -> int:
     for node in runner.nodes:
         log.info("vehicle %d stopped after %.1f s simulated (%.1f s wall); link: %s", node.sysid, stats.sim_s,
                  stats.wall_s, node.link_stats()[0])
+    if opts.lockstep_window_s is not None:
+        log.info("lockstep: waited %d times for the ground station (%.2f s wall), ran on without it %d times; "
+                 "%.2f s CPU", stats.lockstep_waits, stats.lockstep_wait_wall_s, stats.lockstep_releases,
+                 time.process_time())
     return 0

@@ -1,0 +1,159 @@
+"""The ground station's side of lockstep (issue 8) and the compiled coordinator step.
+
+In lockstep the simulators wait for the setpoints; the ground station's clock then follows the
+vehicles' time alone (``lead_s = 0``) and its sleepers are woken by the report that brings the
+clock to their time, not by polling.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.clock import SimulationClock
+from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule
+from gcs.mission import load_mission
+from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSION = ROOT / "missions" / "thesis_5quad.toml"
+
+
+def test_lockstep_clock_follows_the_vehicles_not_the_wall():
+    clock = SimulationClock(1.0, lead_s=0.0)
+    clock.observe(1, 100.0)
+    clock.observe(2, 100.0)
+    t0 = clock.now_s()
+    time.sleep(0.05)  # the wall moves on; the vehicles do not
+    clock._cached_wall = -float("inf")
+    assert clock.now_s() == pytest.approx(t0, abs=1e-9)
+    clock.observe(1, 100.5)
+    clock.observe(2, 100.3)
+    clock._cached_wall = -float("inf")
+    assert clock.now_s() == pytest.approx(t0 + 0.3, abs=1e-9)  # the slowest vehicle's time
+
+
+def test_free_running_clock_keeps_its_wall_bound():
+    clock = SimulationClock(1.0, lead_s=0.1)
+    clock.observe(1, 100.0)
+    t0 = clock.now_s()
+    clock.observe(1, 160.0)  # a vehicle far ahead of the wall: the clock stays on the wall
+    clock._cached_wall = -float("inf")
+    assert clock.now_s() < t0 + 1.0
+
+
+def test_a_report_wakes_the_sleeper_at_once():
+    async def main() -> tuple[float, float]:
+        clock = SimulationClock(1.0, lead_s=0.0, poll_wall_s=5.0)  # polling alone would take 5 s
+        clock.observe(1, 10.0)
+        target = clock.now_s() + 0.2
+
+        async def report() -> None:
+            await asyncio.sleep(0.02)
+            clock.observe(1, 10.1)  # not there yet
+            await asyncio.sleep(0.02)
+            clock.observe(1, 10.2 - 1e-9)  # there, to within the millisecond stamps' rounding
+
+        wall0 = time.monotonic()
+        task = asyncio.create_task(report())
+        await asyncio.wait_for(clock.sleep_until(target), 3.0)
+        await task
+        return time.monotonic() - wall0, clock.now_s() - target
+
+    waited_s, late_s = asyncio.run(main())
+    assert waited_s < 2.0  # woken by the report, long before the 5 s poll (bound only against a hang)
+    assert late_s > -1e-6
+    # No sleeper is left behind.
+
+
+def test_cancelled_sleeper_leaves_no_waiter():
+    async def main() -> int:
+        clock = SimulationClock(1.0, lead_s=0.0, poll_wall_s=5.0)
+        clock.observe(1, 0.0)
+        task = asyncio.create_task(clock.sleep_until(clock.now_s() + 1.0))
+        await asyncio.sleep(0.01)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return len(clock._waiters)
+
+    assert asyncio.run(main()) == 0
+
+
+def test_lockstep_is_on_faster_than_real_time_by_default_and_can_be_chosen():
+    mission = load_mission(MISSION)
+    at = lambda s, lockstep=None: lockstep_window_ms(  # noqa: E731
+        apply_overrides(mission, RunOptions(out_dir=Path("x"), speedup=s)), RunOptions(out_dir=Path("x"), lockstep=lockstep))
+    assert at(1.0) is None and at(20.0) == pytest.approx(1000.0 / mission.setpoints.rate_hz)
+    assert at(20.0, False) is None and at(1.0, True) == pytest.approx(20.0)
+    args = vehicle_args(mission, 0, 15000, lockstep_window_ms=20.0)
+    assert args[args.index("--lockstep-window-ms") + 1] == "20" and "--lockstep" in args
+    assert "--lockstep" not in vehicle_args(mission, 0, 15000)
+    grouped = group_args(mission, [0, 1, 2], [15000, 15001, 15002], lockstep_window_ms=20.0)
+    assert grouped.count("--lockstep") == 1 and "--count" in grouped
+
+
+def test_gcs_run_has_a_lockstep_switch():
+    from gcs.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["run", str(MISSION)]).lockstep is None
+    assert parser.parse_args(["run", str(MISSION), "--lockstep"]).lockstep is True
+    assert parser.parse_args(["run", str(MISSION), "--no-lockstep"]).lockstep is False
+    assert isinstance(parser, argparse.ArgumentParser)
+
+
+def test_vehicle_sim_lockstep_options_are_validated():
+    from vehicle_sim.cli import build_parser
+    from vehicle_sim.commands.run import parse_options
+    from vehicle_sim.errors import UserError
+
+    p = build_parser()
+    opts = parse_options(p.parse_args(["run", "--lockstep", "--lockstep-window-ms", "40"]))
+    assert opts.lockstep_window_s == pytest.approx(0.04)
+    assert parse_options(p.parse_args(["run"])).lockstep_window_s is None
+    with pytest.raises(UserError, match="--lockstep-window-ms"):
+        parse_options(p.parse_args(["run", "--lockstep", "--lockstep-window-ms", "0"]))
+    with pytest.raises(UserError, match="--lockstep-timeout"):
+        parse_options(p.parse_args(["run", "--lockstep", "--lockstep-timeout", "-1"]))
+
+
+@pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
+def test_compiled_coordinator_step_matches_the_numpy_one(rule):
+    params = CoordinatorParams(neighbour_rule=rule, v_max_mps=2.0, a_max_mps2=3.0)
+    rng = np.random.default_rng(3)
+    start = rng.uniform(-8.0, 8.0, (6, 2))
+    fast = Coordinator(params, start)
+    slow = Coordinator(params, start, compiled=False)
+    for k in range(400):
+        a = fast.step(0.02, (1.0, -2.0))
+        b = slow.step(0.02, (1.0, -2.0))
+        np.testing.assert_allclose(a.pos_xy_m, b.pos_xy_m, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.vel_xy_mps, b.vel_xy_mps, rtol=0, atol=1e-12)
+        if k % 97 == 0:  # the stage info and jerk of a compiled step are worked out when asked for
+            np.testing.assert_array_equal(fast.info.neighbours, slow.info.neighbours)
+            np.testing.assert_allclose(fast.info.s, slow.info.s, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(fast.last_jerk_xy_mps3, slow.last_jerk_xy_mps3, rtol=0, atol=1e-9)
+    assert np.linalg.norm(fast.state.pos_xy_m - start) > 1.0  # it did move
+
+
+def test_coordinator_falls_back_to_numpy_with_a_lost_vehicle_or_a_moving_target():
+    params = CoordinatorParams()
+    c = Coordinator(params, np.array([[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]))
+    c.drop(1)
+    c.step(0.02, (0.0, 0.0))
+    assert c._pending is None  # the NumPy path (inactive masses)
+    c.add(1, [0.0, 5.0])
+    c.step(0.02, (0.0, 0.0), (0.5, 0.0))
+    assert c._pending is None  # the NumPy path (target moving)
+    c.step(0.02, (0.0, 0.0))
+    assert c._pending is not None  # compiled
+    ref = c.setpoints((5.0, 0.0, 0.0), 0.0)
+    assert ref.stage is None and ref.pos_enu_m.shape == (3, 3)
+    full = c.reference((5.0, 0.0, 0.0), 0.0)
+    assert full.stage is not None and np.array_equal(full.pos_enu_m, ref.pos_enu_m)

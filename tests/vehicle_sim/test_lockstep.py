@@ -1,0 +1,176 @@
+"""Lockstep (``vehicle-sim run --lockstep``): the simulator waits for the ground station's setpoints.
+
+Issue 8: faster than real time, a free-running simulator flew on while a loaded ground station was
+late, and the results drifted from the real-time run's. In lockstep one setpoint buys at most the
+window of simulated time; a ground station that stops streaming is waited for only
+``lockstep_release_wall_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common
+
+from tests.vehicle_sim.mavlink.harness import HOME, MemoryTransport
+from vehicle_sim.airframe import load_airframe
+from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.mavlink.codec import Codec
+from vehicle_sim.mavlink.session import LinkSession
+from vehicle_sim.mavlink.transport import open_transport, parse_link_url
+from vehicle_sim.node import NodeConfig, VehicleNode
+from vehicle_sim.runtime import PacedClock, Runner
+from vehicle_sim.sim import VehicleBatch
+
+WINDOW_S = 0.02
+POS_ONLY = 0b0000_1111_1111_1000  # position used; velocity, acceleration, yaw, yaw rate ignored
+
+
+def _node(transport, *, window_s: float | None = WINDOW_S, n: int = 1):
+    batch = VehicleBatch(load_airframe("os4"), n, rng=np.random.default_rng(0), start_yaw_enu_rad=math.pi / 2)
+    nodes = []
+    for i in range(n):
+        ap = make_autopilot("px4", 1 + i)
+        session = LinkSession(transport if i == 0 else MemoryTransport(), Codec(ap.dialect, sysid=1 + i, compid=1))
+        nodes.append(VehicleNode(batch, i, ap, [session], NodeConfig(sysid=1 + i, home=HOME, origin_delay_s=0.0,
+                                                                     ready_delay_s=0.0, lockstep_window_s=window_s)))
+    return batch, nodes
+
+
+def _setpoint(mav, target_system: int = 1) -> bytes:
+    msg = common.MAVLink_set_position_target_local_ned_message(0, target_system, 1, 1, POS_ONLY, 0.0, 0.0, -1.0,
+                                                               0, 0, 0, 0, 0, 0, 0, 0)
+    data = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return data
+
+
+def test_limit_follows_the_latest_setpoint_and_is_lifted_by_release_or_a_self_flying_mode():
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport)
+    assert node.lockstep_limit_s() == math.inf  # nothing streamed yet: free-running
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    for _ in range(3):
+        runner.tick()
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()  # drained at the start of this tick, at batch time 0.03
+    assert node.lockstep_limit_s() == pytest.approx(0.03 + WINDOW_S)
+    assert runner.lockstep_limit_s() == node.lockstep_limit_s()
+    node.lockstep_release()
+    assert node.lockstep_limit_s() == math.inf
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()
+    assert node.lockstep_limit_s() < math.inf
+    node.armed = True  # armed in a mode that flies by itself (PX4 boots in HOLD/LOITER): not held
+    assert not node.ap.accepts_setpoints_in(node.mode)
+    assert node.lockstep_limit_s() == math.inf
+
+
+def test_free_running_without_lockstep():
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, window_s=None)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner = Runner(batch, [node], PacedClock(200.0))
+    stats = runner.run(until_sim_s=0.5, max_wall_s=20.0)
+    assert batch.t_s >= 0.5 and stats.lockstep_waits == 0 and runner.lockstep_limit_s() == math.inf
+
+
+def test_stops_at_the_limit_reports_its_time_then_runs_on_after_the_release_timeout():
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    hb = common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    transport.inbox.append((bytes(hb.pack(mav)) + _setpoint(mav), ("127.0.0.1", 14550)))
+    runner = Runner(batch, [node], PacedClock(50.0), lockstep_release_wall_s=0.1)
+    stats = runner.run(until_sim_s=0.5, max_wall_s=20.0)
+    assert batch.t_s >= 0.5  # not stuck: released
+    assert stats.lockstep_waits == 1 and stats.lockstep_releases == 1
+    assert stats.lockstep_wait_wall_s >= 0.1
+    rx = common.MAVLink(None)
+    stamps = []
+    for data in transport.outbox:
+        for m in rx.parse_buffer(data) or []:
+            if hasattr(m, "time_boot_ms"):
+                stamps.append((m.get_type(), m.time_boot_ms))
+    # It stood at 20 ms (the setpoint arrived at 0) and said so; nothing stamped between that and
+    # the release except at the limit itself.
+    assert any(t == 20 for _, t in stamps)
+    assert ("SYSTEM_TIME", 20) in stamps or any(t == 20 and name != "SYSTEM_TIME" for name, t in stamps)
+    assert max(t for _, t in stamps) >= 490
+
+
+def test_every_vehicle_of_a_batch_holds_it():
+    transport = MemoryTransport()
+    batch, nodes = _node(transport, n=2)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    nodes[1].sessions[0].transport.inbox.append((_setpoint(mav, 2), ("127.0.0.1", 14550)))
+    runner = Runner(batch, nodes, PacedClock(1.0))
+    runner.tick()
+    for _ in range(3):
+        transport.inbox.append((_setpoint(mav, 1), ("127.0.0.1", 14550)))
+        runner.tick()
+    # Vehicle 1 got a setpoint every tick, vehicle 2 only at 0: the batch may not pass 0 + window.
+    assert runner.lockstep_limit_s() == pytest.approx(WINDOW_S)
+
+
+@pytest.mark.e2e
+def test_a_ground_station_that_answers_paces_the_simulation_over_udp():
+    """Real sockets: a thread plays a slow ground station that answers each new time stamp with a setpoint."""
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.05)
+    port = gcs.getsockname()[1]
+    transport = open_transport(parse_link_url(f"udpout:127.0.0.1:{port}"), monotonic=time.monotonic)
+    batch, (node,) = _node(transport)
+    runner = Runner(batch, [node], PacedClock(20.0), lockstep_release_wall_s=0.2)
+    answers = 40
+    seen: list[tuple[int, int]] = []  # (setpoints sent so far, time_boot_ms)
+    stop = threading.Event()
+
+    def ground_station() -> None:
+        mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+        rx = common.MAVLink(None)
+        sent = 0
+        newest = -1
+        deadline = time.monotonic() + 30.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                data, peer = gcs.recvfrom(65536)
+            except TimeoutError:
+                continue
+            for m in rx.parse_buffer(data) or []:
+                t = getattr(m, "time_boot_ms", None)
+                if t is None:
+                    continue
+                seen.append((sent, t))
+                if t > newest and sent < answers:
+                    newest = t
+                    time.sleep(0.01)  # a slow ground station: 10 ms wall is 200 ms simulated at 20x
+                    gcs.sendto(bytes(common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav)) + _setpoint(mav),
+                               peer)
+                    sent += 1
+
+    thread = threading.Thread(target=ground_station, daemon=True)
+    thread.start()
+    try:
+        stats = runner.run(until_sim_s=3.0, max_wall_s=30.0)
+    finally:
+        stop.set()
+        thread.join(5.0)
+        runner.close()
+        gcs.close()
+    assert batch.t_s >= 3.0  # ran on once the answers stopped
+    assert stats.lockstep_waits >= 10 and stats.lockstep_releases >= 1  # it waited; then the answers stopped
+    # While it answered, one setpoint bought at most WINDOW_S of simulated time.
+    during = [(k, t) for k, t in seen if 1 <= k < answers]
+    assert len(during) >= 10
+    k0, t0 = during[0]
+    k1, t1 = during[-1]
+    assert t1 - t0 <= 1000 * WINDOW_S * (k1 - k0 + 1) + 1
