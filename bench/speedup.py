@@ -1,10 +1,14 @@
 """Faster than real time over MAVLink (issue 8): the 5-vehicle thesis mission at speed-up 1 and at S.
 
 Target: ``gcs run missions/thesis_5quad.toml`` at >= 20x real time with RMS
-results within 10 % of the speed-up-1 run. Both runs are the real command
+results within 10 % of the speed-up-1 run. Every run is the real command
 (vehicle-sim processes on loopback, full MCAP logging, figures off), same
-seed; each prints its own ``report.json``. Printed per run (JSON, asserts
-nothing):
+seed; each prints its own ``report.json``. Two speed-up-1 runs are flown: the
+default free-running one (simulators paced by the wall clock) and one with
+``--lockstep``, the mode ``gcs run`` uses above 1x (simulators wait for the
+setpoints; see ``vehicle_sim.runtime``); the fast runs are compared with both
+(``rms_rel_diff`` against the free-running one, ``rms_rel_diff_lockstep``
+against the lockstep one). Printed per run (JSON, asserts nothing):
 
 * ``achieved_speedup``: simulated seconds of the whole mission (connect to
   disarm) / its wall seconds, from report.json;
@@ -19,6 +23,10 @@ nothing):
   50 ms of wall time at 20x) and was asked back, from the ``/log`` channel.
 
 Usage: ``python bench/speedup.py [--speedup 10 20] [--vehicles-per-process 5] [--out DIR]``
+
+A fast run's own speed is ``achieved_speedup`` (the whole mission, connect to disarm) and
+``formation_speedup`` (simulated over wall seconds of the setpoint stream, from the log: the
+phase lockstep paces).
 """
 
 from __future__ import annotations
@@ -39,9 +47,11 @@ MISSION = ROOT / "missions" / "thesis_5quad.toml"
 AXES = ("phi", "theta", "psi", "x", "y", "z")
 
 
-def fly(speedup: float, per_process: int, out: Path, seed: int) -> dict:
+def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool | None = None) -> dict:
     cmd = [sys.executable, "-m", "gcs", "run", str(MISSION), "--speedup", f"{speedup:g}", "--seed", str(seed),
            "--vehicles-per-process", str(per_process), "--base-port", "0", "--out", str(out), "--no-figures", "-q"]
+    if lockstep is not None:
+        cmd.append("--lockstep" if lockstep else "--no-lockstep")
     t0 = time.monotonic()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     wall = time.monotonic() - t0
@@ -50,6 +60,7 @@ def fly(speedup: float, per_process: int, out: Path, seed: int) -> dict:
     mean = {a: float(np.mean([r[a] for r in rms.values() if r.get(a) is not None])) for a in AXES}
     return {
         "speedup_requested": speedup,
+        "lockstep": report.get("lockstep", False),
         "vehicles_per_process": per_process,
         "exit_status": proc.returncode,
         "converged": report["formation"]["converged"],
@@ -60,6 +71,7 @@ def fly(speedup: float, per_process: int, out: Path, seed: int) -> dict:
         "rms_mean": {a: round(v, 5) for a, v in mean.items()},
         "rms": {k: {a: round(r[a], 5) for a in AXES if r.get(a) is not None} for k, r in rms.items()},
         "setpoint_gap_ms": setpoint_gaps(out / "flight.mcap"),
+        "formation_speedup": stream_speedup(out / "flight.mcap"),
         "left_setpoint_control": count_log(out / "flight.mcap", "left setpoint control"),
     }
 
@@ -76,6 +88,21 @@ def setpoint_gaps(mcap_path: Path) -> dict:
         return {"samples": 0}
     return {"samples": int(gaps.size), "p50": float(np.percentile(gaps, 50)), "p95": float(np.percentile(gaps, 95)),
             "max": float(gaps.max())}
+
+
+def stream_speedup(mcap_path: Path) -> float | None:
+    """Simulated over wall seconds while setpoints streamed to vehicle 1 (log time vs its stamps)."""
+    from mcap.reader import make_reader
+
+    first = last = None
+    with open(mcap_path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"]):
+            row = (msg.log_time * 1e-9, json.loads(msg.data)["time_boot_ms"] * 1e-3)
+            first = first or row
+            last = row
+    if first is None or last[0] <= first[0]:
+        return None
+    return round((last[1] - first[1]) / (last[0] - first[0]), 2)
 
 
 def count_log(mcap_path: Path, needle: str) -> int:
@@ -101,15 +128,23 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="speedup-") as tmp:
         base = opts.out or Path(tmp)
         runs = []
-        for s in (1.0, *opts.speedup):
-            print(f"flying at speed-up {s:g} ...", file=sys.stderr, flush=True)
-            runs.append(fly(s, opts.vehicles_per_process, base / f"x{s:g}", opts.seed))
+        for s, lockstep, name in ((1.0, False, "x1"), (1.0, True, "x1-lockstep"),
+                                  *((s, None, f"x{s:g}") for s in opts.speedup)):
+            print(f"flying at speed-up {s:g}{' (lockstep)' if lockstep else ''} ...", file=sys.stderr, flush=True)
+            runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
-    slow = runs[0]
-    for fast in runs[1:]:
-        fast["rms_rel_diff"] = {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
-                                for a in AXES if slow["rms_mean"][a] > 0}
+
+    def rel(fast: dict, slow: dict) -> dict:
+        return {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
+                for a in AXES if slow["rms_mean"][a] > 0}
+
+    free, locked = runs[0], runs[1]
+    for fast in runs[2:]:
+        fast["rms_rel_diff"] = rel(fast, free)
         fast["rms_within_10_percent"] = all(abs(v) <= 0.10 for v in fast["rms_rel_diff"].values())
+        fast["rms_rel_diff_lockstep"] = rel(fast, locked)
+        fast["rms_within_10_percent_of_lockstep"] = all(abs(v) <= 0.10 for v in fast["rms_rel_diff_lockstep"].values())
+        fast["target_met"] = bool(fast["achieved_speedup"] >= 20.0 and fast["rms_within_10_percent"])
     print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
                       "loadavg_before": load_before, "loadavg_after": os.getloadavg(), "target": ">= 20x, RMS within 10 % of speed-up 1",
                       "runs": runs}, indent=2))

@@ -1144,9 +1144,6 @@ class VehicleNode:
             if specs:
                 ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
                 self._last_telemetry_t_s = t
-        window_s = self.config.lockstep_window_s
-        if window_s is not None and self._lockstep_arrival_s is not None and t - self._last_telemetry_t_s >= 0.5 * window_s - 1e-9:
-            self.report_time()  # lockstep: the ground station's clock must see time pass to send the next setpoint
 
     def _send_all(self, spec: MessageSpec | None) -> None:
         if spec is None:
