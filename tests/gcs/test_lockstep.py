@@ -8,6 +8,7 @@ clock to their time, not by polling.
 from __future__ import annotations
 
 import argparse
+import json
 import asyncio
 import time
 from pathlib import Path
@@ -157,3 +158,18 @@ def test_coordinator_falls_back_to_numpy_with_a_lost_vehicle_or_a_moving_target(
     assert ref.stage is None and ref.pos_enu_m.shape == (3, 3)
     full = c.reference((5.0, 0.0, 0.0), 0.0)
     assert full.stage is not None and np.array_equal(full.pos_enu_m, ref.pos_enu_m)
+
+
+@pytest.mark.e2e
+def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
+    """``gcs run --speedup 3`` (the shared flight, tests/gcs/real_run.py) put its simulators in lockstep."""
+    assert real_run.report["lockstep"] is True
+    logs = "".join(p.read_text() for p in real_run.out.glob("vehicle*.log"))
+    assert logs.count("lockstep 20 ms past each setpoint") == 3
+    counts = real_run.topic_counts()
+    # Only a vehicle held at its limit sends SYSTEM_TIME: each of them stopped to wait many times.
+    assert all(counts[f"/mavlink/{i}/rx/SYSTEM_TIME"] >= 50 for i in (1, 2, 3)), counts
+    stamps = sorted(json.loads(data)["time_boot_ms"] for cid, _, data in real_run.records
+                    if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED")
+    gaps = np.diff(stamps)
+    assert len(gaps) > 500 and gaps.max() <= 100  # no setpoint gap anywhere near PX4's 1 s loss timeout
