@@ -225,13 +225,14 @@ class Runner:
                     mine.update(link_fds)
                 fds.extend(mine)
                 node_fds.append(frozenset(mine) if watchable and mine else None)
+            if fds != self._fds or self._poller is None:  # re-register only when the set changed
+                poller = select.poll() if hasattr(select, "poll") else None  # no FD_SETSIZE limit
+                if poller is not None:
+                    for fd in fds:
+                        poller.register(fd, select.POLLIN)
+                self._poller = poller
             self._fds = fds
             self._node_fds = node_fds
-            poller = select.poll() if hasattr(select, "poll") else None  # no FD_SETSIZE limit
-            if poller is not None:
-                for fd in fds:
-                    poller.register(fd, select.POLLIN)
-            self._poller = poller
             self._fds_refresh_s = now + 0.1
         return self._fds
 

@@ -78,5 +78,6 @@ def test_gcs_run_with_signing_flies_real_simulators_that_require_it(tmp_path):
     report = json.loads(report_path.read_text())
     # Every simulator obeyed the signed ground station (armed, flew, landed); convergence itself is
     # the business of tests/gcs/test_flight_e2e.py.
-    assert all(v["engaged"] for v in report["vehicles"].values()), proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert all(v["engaged"] and v["landed"] and v["disarmed"] for v in report["vehicles"].values()), \
+        proc.stdout[-2000:] + proc.stderr[-2000:]
     _assert_signed_and_secret(out, proc, key, rx_signed=True)
