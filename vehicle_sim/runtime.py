@@ -157,15 +157,18 @@ class Runner:
     def _tick_allowed(self) -> bool:
         return not self._lockstep or self.batch.t_s + self.tick_s <= self.lockstep_limit_s() + 1e-9
 
-    def _drain(self, readable: set[int]) -> None:
-        """Act on the input of the nodes whose links are in ``readable`` (and of unwatchable ones)."""
+    def _clear_wake(self, readable: set[int]) -> None:
         if self._wake_r in readable:
             try:
                 os.read(self._wake_r, 64)
             except OSError:
                 pass
+
+    def _drain(self, readable: set[int]) -> None:
+        """Act on the input of the nodes whose links are in ``readable`` (and of unwatchable ones)."""
+        self._clear_wake(readable)
         for node, fds in zip(self.nodes, self._node_fds):
-            if fds is None or not readable.isdisjoint(fds):
+            if self._has_input(fds, readable):
                 node.handle_inbound()
 
     def _wait_lockstep(self, blocked_wall_s: float) -> bool:
@@ -206,8 +209,12 @@ class Runner:
         if self._poller is None:
             return [True] * len(self.nodes)
         ready = {fd for fd, _ in self._poller.poll(0)}
-        ready.discard(self._wake_r)
-        return [fds is None or not ready.isdisjoint(fds) for fds in self._node_fds]
+        return [self._has_input(fds, ready) for fds in self._node_fds]
+
+    @staticmethod
+    def _has_input(node_fds: frozenset[int] | None, readable: set[int]) -> bool:
+        """A node may have input: an unwatchable link (always drained) or a readable descriptor."""
+        return node_fds is None or not readable.isdisjoint(node_fds)
 
     def _filenos(self) -> list[int]:
         """Descriptors to wait on; transports' housekeeping (reconnects) at most every 0.1 s wall."""
@@ -261,11 +268,9 @@ class Runner:
                         self._filenos()
                         for node in self.nodes:
                             node.report_time()
-                    if self._wait_lockstep(blocked_wall_s):
-                        self.stats.lockstep_wait_wall_s += time.monotonic() - blocked_wall_s
-                        blocked_wall_s = None
-                    continue
-                if blocked_wall_s is not None:
+                    if not self._wait_lockstep(blocked_wall_s):
+                        continue  # still held (or new input): look again
+                if blocked_wall_s is not None:  # went on: input let it, or the wait gave up
                     self.stats.lockstep_wait_wall_s += time.monotonic() - blocked_wall_s
                     blocked_wall_s = None
                 # Sleep until the next tick is due, but wake at most every _WAKE_PERIOD_S (ticks then
@@ -279,8 +284,7 @@ class Runner:
                     if time.monotonic() - slept_from < delay - early_s:  # woke early: by input or a stop
                         self._drain(readable)  # input before the tick is due: act on it now, tick later
                         continue
-                    if self._wake_r in readable:
-                        self._drain({self._wake_r})
+                    self._clear_wake(readable)
                 else:
                     self._filenos()
                 last_wake = time.monotonic()
