@@ -874,7 +874,7 @@ class Coordinator:
         self.compiled = bool(compiled)
         self._info = spring_law(self.state.pos_xy_m, self.state.vel_xy_mps, self.state.active, params, target_xy_m)[2]
         self._last_jerk = np.zeros((self.state.n, 2))
-        self._pending: tuple | None = None  # (state, dt, target, target vel) of a compiled step not yet explained
+        self._pending: tuple | None = None  # (start state, dt, target) of the last compiled step
 
     @property
     def n(self) -> int:
@@ -892,31 +892,28 @@ class Coordinator:
     @property
     def info(self) -> StageInfo:
         """Stage info of the most recent step (evaluated at its start)."""
-        self._explain()
+        if self._info is None:  # after a compiled step: the law at the step's start state
+            state, _, target = self._pending
+            self._info = spring_law(state.pos_xy_m, state.vel_xy_mps, state.active, self.params, target,
+                                    (0.0, 0.0), state.acc_xy_mps2)[2]
         return self._info
 
     @property
     def last_jerk_xy_mps3(self) -> np.ndarray:
-        self._explain()
+        if self._last_jerk is None:  # after a compiled step: the step again, in NumPy
+            state, dt_s, target = self._pending
+            self._last_jerk = coordinator_step(state, self.params, dt_s, target).jerk_xy_mps3
         return self._last_jerk
-
-    def _explain(self) -> None:
-        """After a compiled step: the stage info and jerk, from the step's start state (exact)."""
-        if self._pending is not None:
-            state, dt_s, target, target_vel = self._pending
-            self._pending = None
-            r = coordinator_step(state, self.params, dt_s, target, target_vel)
-            self._info, self._last_jerk = r.info, r.jerk_xy_mps3
 
     def step(self, dt_s: float, target_xy_m, target_vel_xy_mps=(0.0, 0.0)) -> CoordinatorState:
         """Advance by ``dt_s`` s towards the target (ENU x, y in m; velocity m/s). Returns the new state.
 
         With every mass active, at most :data:`COMPILED_MAX_N` of them and a target at rest, the
-        step is one compiled call (``formation_mc.coordination.compiled_step``, ~40 us instead of
-        ~0.3-1 ms of NumPy calls for five masses: at 20x real time a 50 Hz ground station has 1 ms
-        per setpoint tick). It restates :func:`coordinator_step` operation by operation and gives
-        the same numbers (``tests/formation_mc/test_coordination.py``, and
-        ``tests/gcs/test_coordinator.py`` against ``compiled=False``). :attr:`info` and
+        step is one compiled call (``formation_mc.coordination.compiled_step``; ``bench/coordinator.py``:
+        24 us a step at n = 5 instead of about 1 ms of NumPy calls, and at 20x real time a 50 Hz
+        ground station has 1 ms per setpoint tick). It restates :func:`coordinator_step` operation by
+        operation and gives the same numbers (``tests/formation_mc/test_coordination.py``, and
+        ``tests/gcs/test_lockstep.py`` against ``compiled=False``). :attr:`info` and
         :attr:`last_jerk_xy_mps3` are then worked out from the step's start state when asked for.
         """
         st = self.state
@@ -928,7 +925,8 @@ class Coordinator:
 
             new, _ = compiled_step(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
                                    self.params, float(dt_s), target_xy_m)
-            self._pending = (st, float(dt_s), target_xy_m, tv)
+            self._pending = (st, float(dt_s), target_xy_m)
+            self._info = self._last_jerk = None
             self.state = CoordinatorState(pos_xy_m=new.pos_xy_m[0], vel_xy_mps=new.vel_xy_mps[0],
                                           acc_xy_mps2=new.acc_xy_mps2[0], active=st.active.copy())
             return self.state
@@ -971,8 +969,7 @@ class Coordinator:
     def setpoints(self, altitude: tuple, yaw_enu_rad) -> FormationReference:
         """:meth:`reference` without its stage info (``s``, ``k_coord``, ``d_c_m``, ``stage`` and
         ``neighbours`` are None): what the setpoint stream needs, without re-evaluating the law."""
-        ref = formation_reference(self.state, None, altitude, yaw_enu_rad)
-        return ref
+        return formation_reference(self.state, None, altitude, yaw_enu_rad)
 
 
 # ---------------------------------------------------------------------------
