@@ -133,6 +133,17 @@ class RealRun:
         return Counter(self.channels[cid].topic for cid, _, _ in self.records)
 
 
+def stop_live_run(processes, stop: threading.Event, watcher: threading.Thread | None) -> None:
+    """End a live-view run: stop the watcher, kill whatever process still runs, join the watcher."""
+    stop.set()
+    for p in processes:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    if watcher is not None:
+        watcher.join(10.0)
+
+
 def fly_real_run(base: Path) -> RealRun:
     """Fly the shared run in ``base`` (the mission copy and ``base/out``) and read its log back."""
     from mcap.reader import make_reader
@@ -167,12 +178,7 @@ def fly_real_run(base: Path) -> RealRun:
         ended = time.monotonic()
         reader_done.wait(10.0)
     finally:
-        stop.set()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        if watcher is not None:
-            watcher.join(10.0)
+        stop_live_run([proc], stop, watcher)
     output = "".join(lines)
     assert (out / "report.json").exists(), output
     with open(out / "flight.mcap", "rb") as f:

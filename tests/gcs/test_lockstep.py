@@ -7,7 +7,6 @@ clock to their time, not by polling.
 
 from __future__ import annotations
 
-import argparse
 import json
 import asyncio
 import time
@@ -66,10 +65,9 @@ def test_a_report_wakes_the_sleeper_at_once():
         await task
         return time.monotonic() - wall0, clock.now_s() - target
 
-    waited_s, late_s = asyncio.run(main())
-    assert waited_s < 2.0  # woken by the report, long before the 5 s poll (bound only against a hang)
+    # wait_for's 3 s would end a sleeper that waited for its 5 s poll instead of the report.
+    _, late_s = asyncio.run(main())
     assert late_s > -1e-6
-    # No sleeper is left behind.
 
 
 def test_cancelled_sleeper_leaves_no_waiter():
@@ -106,7 +104,6 @@ def test_gcs_run_has_a_lockstep_switch():
     assert parser.parse_args(["run", str(MISSION)]).lockstep is None
     assert parser.parse_args(["run", str(MISSION), "--lockstep"]).lockstep is True
     assert parser.parse_args(["run", str(MISSION), "--no-lockstep"]).lockstep is False
-    assert isinstance(parser, argparse.ArgumentParser)
 
 
 def test_vehicle_sim_lockstep_options_are_validated():

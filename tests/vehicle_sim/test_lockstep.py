@@ -88,22 +88,19 @@ def test_stops_at_the_limit_reports_its_time_then_runs_on_after_the_release_time
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
     hb = common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
     transport.inbox.append((bytes(hb.pack(mav)) + _setpoint(mav), ("127.0.0.1", 14550)))
-    runner = Runner(batch, [node], PacedClock(50.0), lockstep_release_wall_s=0.1)
+    VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1)).step(5)  # compiled before the clock runs
+    runner = Runner(batch, [node], PacedClock(50.0), lockstep_release_wall_s=30.0)
+    stats = runner.run(until_sim_s=0.5, max_wall_s=0.3)  # ends by max_wall_s, still held
+    assert batch.t_s == pytest.approx(WINDOW_S)  # the setpoint arrived at 0: it stood at 20 ms
+    assert stats.lockstep_waits == 1 and stats.lockstep_releases == 0
+    rx = common.MAVLink(None)
+    stamps = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
+              if hasattr(m, "time_boot_ms")]
+    assert max(stamps) == 20  # and said how far it got (telemetry or SYSTEM_TIME at 20 ms)
+    runner.lockstep_release_wall_s = 0.1
     stats = runner.run(until_sim_s=0.5, max_wall_s=20.0)
     assert batch.t_s >= 0.5  # not stuck: released
-    assert stats.lockstep_waits == 1 and stats.lockstep_releases == 1
-    assert stats.lockstep_wait_wall_s >= 0.1
-    rx = common.MAVLink(None)
-    stamps = []
-    for data in transport.outbox:
-        for m in rx.parse_buffer(data) or []:
-            if hasattr(m, "time_boot_ms"):
-                stamps.append((m.get_type(), m.time_boot_ms))
-    # It stood at 20 ms (the setpoint arrived at 0) and said so; nothing stamped between that and
-    # the release except at the limit itself.
-    assert any(t == 20 for _, t in stamps)
-    assert ("SYSTEM_TIME", 20) in stamps or any(t == 20 and name != "SYSTEM_TIME" for name, t in stamps)
-    assert max(t for _, t in stamps) >= 490
+    assert stats.lockstep_releases == 1
 
 
 def test_every_vehicle_of_a_batch_holds_it():

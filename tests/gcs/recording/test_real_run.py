@@ -24,7 +24,8 @@ from collections import Counter, defaultdict
 import jsonschema
 import pytest
 
-from tests.gcs.real_run import GCS, LIVE_TOPICS, LIVE_WANTED, ROOT, RUN_TIMEOUT_S, SYSIDS, LiveCapture, watch_live
+from tests.gcs.real_run import (GCS, LIVE_TOPICS, LIVE_WANTED, ROOT, RUN_TIMEOUT_S, SYSIDS, LiveCapture, stop_live_run,
+                                watch_live)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(RUN_TIMEOUT_S + 120)]
 
@@ -328,13 +329,7 @@ def test_gcs_fly_live_serves_the_flight_without_a_log_file(tmp_path):
         lines.extend(gcs.stderr)  # until gcs fly exits
         gcs.wait(120)
     finally:
-        stop.set()
-        for p in [gcs, *vehicles]:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-        if watcher is not None:
-            watcher.join(10.0)
+        stop_live_run([gcs, *vehicles], stop, watcher)
     output = "".join(lines)
     assert capture.error is None, capture.error
     for topic in LIVE_TOPICS:
