@@ -24,6 +24,9 @@ against the lockstep one). Printed per run (JSON, asserts nothing):
 
 Usage: ``python bench/speedup.py [--speedup 10 20] [--vehicles-per-process 5] [--out DIR]``
 
+``cpu_ms_per_20ms_simulated``: CPU milliseconds of the ground station and of the simulator
+processes per 20 ms of simulated time while setpoints stream (Linux /proc, sampled every 0.1 s).
+
 A fast run's own speed is ``achieved_speedup`` (the whole mission, connect to disarm) and
 ``formation_speedup`` (simulated over wall seconds of the setpoint stream, from the log: the
 phase lockstep paces).
@@ -53,7 +56,9 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
     if lockstep is not None:
         cmd.append("--lockstep" if lockstep else "--no-lockstep")
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    with tempfile.TemporaryFile() as output:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=output, stderr=subprocess.STDOUT)
+        cpu_samples = sample_cpu(proc, timeout_s=900.0)
     wall = time.monotonic() - t0
     report = json.loads((out / "report.json").read_text())
     rms = {str(k): v["rms"] for k, v in report["vehicles"].items()}
@@ -73,6 +78,7 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
         "setpoint_gap_ms": setpoint_gaps(out / "flight.mcap"),
         "formation_speedup": stream_speedup(out / "flight.mcap"),
         "left_setpoint_control": count_log(out / "flight.mcap", "left setpoint control"),
+        "cpu_ms_per_20ms_simulated": stream_cpu(cpu_samples, out / "flight.mcap"),
     }
 
 
@@ -88,6 +94,74 @@ def setpoint_gaps(mcap_path: Path) -> dict:
         return {"samples": 0}
     return {"samples": int(gaps.size), "p50": float(np.percentile(gaps, 50)), "p95": float(np.percentile(gaps, 95)),
             "max": float(gaps.max())}
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (Linux /proc), None if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(entry.name))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def sample_cpu(proc: subprocess.Popen, timeout_s: float, period_s: float = 0.1) -> list[tuple[float, float, float]]:
+    """Until ``proc`` exits: ``(wall time s, its CPU s, its children's CPU s)`` every ``period_s``.
+
+    The children (the vehicle-sim processes) are read while they run; the last reading of one that
+    has exited is kept.
+    """
+    samples = []
+    last_child: dict[int, float] = {}
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        own = _cpu_s(proc.pid)
+        for child in _children(proc.pid):
+            c = _cpu_s(child)
+            if c is not None:
+                last_child[child] = c
+        if own is not None:
+            samples.append((time.time(), own, sum(last_child.values())))
+        time.sleep(period_s)
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+    return samples
+
+
+def stream_cpu(samples: list[tuple[float, float, float]], mcap_path: Path) -> dict | None:
+    """CPU milliseconds of the ground station and of the simulators per 20 ms of simulated time
+    while setpoints streamed to vehicle 1 (sample times against the log's wall-clock times)."""
+    from mcap.reader import make_reader
+
+    rows = []
+    with open(mcap_path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"]):
+            rows.append((msg.log_time * 1e-9, json.loads(msg.data)["time_boot_ms"] * 1e-3))
+    if len(rows) < 2 or len(samples) < 2:
+        return None
+    t = np.array([s[0] for s in samples])
+    inside = (t >= rows[0][0]) & (t <= rows[-1][0])
+    if inside.sum() < 2:
+        return None
+    a, b = np.flatnonzero(inside)[[0, -1]]
+    wall_s = samples[b][0] - samples[a][0]
+    sim_s = wall_s * (rows[-1][1] - rows[0][1]) / (rows[-1][0] - rows[0][0])  # at the stream's own speed
+    per = 0.020 / sim_s * 1000.0
+    return {"ground_station": round((samples[b][1] - samples[a][1]) * per, 2),
+            "simulators": round((samples[b][2] - samples[a][2]) * per, 2), "window_wall_s": round(wall_s, 2)}
 
 
 def stream_speedup(mcap_path: Path) -> float | None:
