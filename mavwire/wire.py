@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import inspect
 import operator
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import ModuleType
@@ -35,6 +36,9 @@ from typing import Any, Callable
 from fastcrc import crc16
 
 _mcrf4xx = crc16.mcrf4xx
+_HEAD_V2 = struct.Struct("<B2xBBBHB")  # MAVLink 2 header after the magic byte (incompat/compat flags 0)
+_CRC_LE = struct.Struct("<H")
+_BYTE = tuple(bytes((i,)) for i in range(256))
 MAGIC_V2 = 0xFD
 HEADER_LEN_V2 = 10
 CRC_LEN = 2
@@ -72,6 +76,9 @@ class WireLayout:
     """Unpacked struct items -> fields dict in declared order (char arrays as ``str``, arrays as lists)."""
     scalar_getter: Callable[[Mapping[str, Any]], tuple] | None
     """For messages of scalars only: fields -> wire-order values in one call (KeyError if one is missing)."""
+    flat_getter: Callable[[Mapping[str, Any]], tuple] | None = None
+    """For messages with numeric arrays and no chars: fields -> flattened wire-order values (KeyError if a
+    field is missing or None or an array has the wrong length: :meth:`wire_values` then decides)."""
 
     @classmethod
     def from_class(cls, msg_cls: type) -> WireLayout:
@@ -98,7 +105,8 @@ class WireLayout:
                    size=int(unpacker.size), unpack=unpacker.unpack, pack=unpacker.pack, names=declared,
                    wire_names=ordered, required=required, char_fields=char_fields, array_lengths=arrays,
                    to_fields=to_fields,
-                   scalar_getter=(_tuple_getter(ordered) if not arrays and not char_fields else None))
+                   scalar_getter=(_tuple_getter(ordered) if not arrays and not char_fields else None),
+                   flat_getter=(_flat_getter(ordered, arrays) if arrays and not char_fields else None))
 
     def wire_values(self, fields: Mapping[str, Any]) -> list:
         """Struct items in wire order for ``fields`` (missing extensions zero; ``str`` chars as UTF-8).
@@ -131,6 +139,23 @@ class WireLayout:
 def _tuple_getter(names: tuple[str, ...]) -> Callable[[Mapping[str, Any]], tuple]:
     getter = operator.itemgetter(*names)
     return getter if len(names) > 1 else (lambda fields: (getter(fields),))
+
+
+def _flat_getter(names: tuple[str, ...], arrays: Mapping[str, int]) -> Callable[[Mapping[str, Any]], tuple]:
+    """A compiled ``fields -> flattened wire values`` for one layout (generated once per message id).
+
+    Plain Python loops over the fields cost as much as packing the frame; the generated function
+    reads each field once and splices the arrays in.
+    """
+    reads = "; ".join(f"v{i} = fields[{n!r}]" for i, n in enumerate(names))
+    bad = " or ".join(f"v{i} is None" + (f" or len(v{i}) != {arrays[n]}" if n in arrays else "")
+                      for i, n in enumerate(names))
+    items = ", ".join(f"*v{i}" if n in arrays else f"v{i}" for i, n in enumerate(names))
+    source = (f"def flat(fields):\n    {reads}\n    if {bad}:\n        raise KeyError\n"
+              f"    return ({items},)\n")
+    namespace: dict[str, Any] = {}
+    exec(source, namespace)  # noqa: S102 - source built from the dialect's own field names only
+    return namespace["flat"]
 
 
 def _field_builder(declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int],
@@ -176,19 +201,21 @@ def encode_v2(layout: WireLayout, fields: Mapping[str, Any], *, seq: int, sysid:
     (a value of the wrong type or out of range), as pymavlink would.
     """
     values = None
-    if layout.scalar_getter is not None:
+    getter = layout.scalar_getter or layout.flat_getter
+    if getter is not None:
         try:
-            values = layout.scalar_getter(fields)  # the common case: every field given
+            values = getter(fields)  # the common case: every field given
         except KeyError:
             pass
     if values is None:
         values = layout.wire_values(fields)
     payload = layout.pack(*values).rstrip(b"\x00") or b"\x00"
     msgid = layout.msgid
-    head = bytes((len(payload), 0, 0, seq & 0xFF, sysid & 0xFF, compid & 0xFF,
-                  msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
-    crc = _mcrf4xx(bytes((layout.crc_extra,)), _mcrf4xx(payload, _mcrf4xx(head)))
-    return b"\xfd" + head + payload + bytes((crc & 0xFF, crc >> 8))
+    # Header after the magic byte (len, incompat 0, compat 0, seq, sysid, compid, msgid 24-bit LE) + payload:
+    # what the CRC covers, in one buffer.
+    body = _HEAD_V2.pack(len(payload), seq & 0xFF, sysid & 0xFF, compid & 0xFF, msgid & 0xFFFF, msgid >> 16) + payload
+    crc = _mcrf4xx(_BYTE[layout.crc_extra], _mcrf4xx(body))
+    return b"\xfd" + body + _CRC_LE.pack(crc)
 
 
 class WireFrame:

@@ -37,7 +37,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -139,9 +139,11 @@ class RtlPhase(Enum):
     LAND = "land"
 
 
-@dataclass(frozen=True)
-class _Snapshot:
+class _Snapshot(NamedTuple):
+    """True state of one vehicle at one physics step, MAVLink frames (a tuple: built per vehicle per step)."""
+
     pos_ned: np.ndarray
+    """(3,) local NED position, m; writable but never written (the smoother reads it as is)."""
     vel_ned: np.ndarray
     roll_frd: float
     pitch_frd: float
@@ -166,6 +168,16 @@ def _compile_kernels_once() -> None:
     if not _KERNELS_READY:
         ensure_compiled()
         _KERNELS_READY = True
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _kernel_vec(a) -> np.ndarray:
+    """``a`` as the smoother kernel was compiled for (writable C-contiguous float64), copied only if it is not."""
+    if type(a) is np.ndarray and a.dtype is _F64 and a.flags.writeable and a.flags.c_contiguous:
+        return a
+    return np.array(a, dtype=np.float64)
 
 
 def _wrap(angle_rad: float) -> float:
@@ -215,6 +227,8 @@ class VehicleNode:
         self.compid = config.compid
         self._boot_t_s = batch.t_s
         self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
+        self._spawn_list = self._spawn_enu.tolist()
+        self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         self._snapshot: _Snapshot | None = None
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
@@ -300,27 +314,17 @@ class VehicleNode:
         step = self.batch.step_count
         if self._snapshot is not None and self._snapshot_step == step:
             return self._snapshot
-        st = self.batch.state
-        i = self.index
-        pe = st.pos_enu_m[i].tolist()
-        ve = st.vel_enu_mps[i].tolist()
-        sp = self._spawn_enu
-        w, x, y, z = st.quat_wxyz[i].tolist()
+        # One tolist() of the whole state per step, shared by every node (VehicleBatch.state_rows).
+        # No snapshot yet (or dropped to re-read a state written in place): rebuild the rows too.
+        rows = self.batch.state_rows(refresh=self._snapshot is None)
+        pe0, pe1, pe2, ve0, ve1, ve2, w, x, y, z, om0, om1, om2 = rows[self.index][:13]
+        sp = self._spawn_list
         # ZYX Euler of the FLU body in ENU, then SPEC §1: roll kept, pitch negated, yaw_ned = pi/2 - yaw_enu.
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        om = st.omega_flu_radps[i].tolist()
-        pos_ned = np.array([pe[1] - sp[1], pe[0] - sp[0], sp[2] - pe[2]])
-        vel_ned = np.array([ve[1], ve[0], -ve[2]])
-        pos_ned.flags.writeable = False  # shared by view() and the smoother: read-only
-        vel_ned.flags.writeable = False
-        snap = _Snapshot(
-            pos_ned=pos_ned,
-            vel_ned=vel_ned,
-            roll_frd=roll, pitch_frd=-pitch, yaw_ned=_wrap(math.pi / 2.0 - yaw_enu),
-            rates_frd=(om[0], -om[1], -om[2]),
-        )
+        snap = _Snapshot(np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2]),
+                         roll, -pitch, _wrap(math.pi / 2.0 - yaw_enu), (om0, -om1, -om2))
         self._snapshot = snap
         self._snapshot_step = step
         return snap
@@ -353,11 +357,14 @@ class VehicleNode:
             return self._view
         snap = self._snap()
         t = self.t_s
+        pos, vel = snap.pos_ned.view(), snap.vel_ned.view()
+        pos.flags.writeable = False  # the snapshot's numbers, read-only for the personality
+        vel.flags.writeable = False
         self._view_key = key
         self._view = view = VehicleView(
             t_s=t, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
-            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=snap.pos_ned,
-            vel_ned_mps=snap.vel_ned, yaw_ned_rad=snap.yaw_ned, home_alt_amsl_m=float(self.home_geo.alt_m),
+            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=pos,
+            vel_ned_mps=vel, yaw_ned_rad=snap.yaw_ned, home_alt_amsl_m=float(self.home_geo.alt_m),
             setpoint_stream_alive=t - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
         )
         return view
@@ -438,7 +445,7 @@ class VehicleNode:
 
     def before_step(self) -> None:
         """Compute the command of the current behaviour and write the smoothed reference into the batch."""
-        dt = self.batch.dt_s * self._steps_per_position_update()
+        dt = self._dt_position_s
         if not self.armed:
             p = self.pos_ned()
             self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
@@ -447,20 +454,24 @@ class VehicleNode:
             cmd, limits = self._behaviour_command()
             self._smooth(cmd, limits, dt)
         ref = self._ref
-        values = (*ref.pos, *ref.vel, *ref.acc, ref.yaw, ref.yaw_rate)
-        if not math.isfinite(sum(values)):  # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN
-            log.error("vehicle %d: non-finite reference %s; holding", self.sysid, values)
-            p = self.pos_ned()
-            self._ref = ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+        p, v, a = ref.pos.tolist(), ref.vel.tolist(), ref.acc.tolist()
+        if not math.isfinite(sum(p) + sum(v) + sum(a) + ref.yaw + ref.yaw_rate):
+            # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN.
+            log.error("vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, ref.yaw, ref.yaw_rate))
+            pos = self.pos_ned()
+            self._ref = ref = _RefState(pos, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+            p, v, a = pos.tolist(), [0.0] * 3, [0.0] * 3
         # Written in place (the Reference rows are the batch's documented mutable state; the checks
         # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
         out = self.batch.reference
         i = self.index
-        sp = self._spawn_enu
-        p, v, a = ref.pos, ref.vel, ref.acc
-        out.pos_enu_m[i] = (p[1] + sp[0], p[0] + sp[1], sp[2] - p[2])
-        out.vel_enu_mps[i] = (v[1], v[0], -v[2])
-        out.acc_enu_mps2[i] = (a[1], a[0], -a[2])
+        sp = self._spawn_list
+        row = out.pos_enu_m[i]
+        row[0], row[1], row[2] = p[1] + sp[0], p[0] + sp[1], sp[2] - p[2]
+        row = out.vel_enu_mps[i]
+        row[0], row[1], row[2] = v[1], v[0], -v[2]
+        row = out.acc_enu_mps2[i]
+        row[0], row[1], row[2] = a[1], a[0], -a[2]
         out.yaw_enu_rad[i] = _wrap(math.pi / 2.0 - ref.yaw)
         out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
@@ -638,7 +649,7 @@ class VehicleNode:
                 self._statustext(MavSeverity.INFO, "Takeoff complete")
 
         if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
-            action = self.ap.setpoint_loss(self.target, self.view())
+            action = self.ap.setpoint_loss(self.target, t, self.view)
             if action is SetpointLossAction.STOP_MOTION:
                 self.target = SetpointTarget.hold_at(self.pos_ned(), self.yaw_ned(), t)
             elif action is not SetpointLossAction.NONE:
@@ -664,7 +675,7 @@ class VehicleNode:
         """Data-link loss failsafe (PX4 NAV_DLL_ACT, ArduPilot FS_GCS_ENABLE): armed, once per loss."""
         if self._gcs_heard_t_s is None or self._gcs_lost:
             return
-        action = self.ap.gcs_loss(t - self._gcs_heard_t_s, self.view())
+        action = self.ap.gcs_loss(t - self._gcs_heard_t_s, self.view)
         if action in (SetpointLossAction.NONE, SetpointLossAction.STOP_MOTION):
             return
         self._gcs_lost = True
@@ -759,11 +770,10 @@ class VehicleNode:
         snap = self._snap()
         hold_xy = self.landed or bool(self.batch.state.on_ground[self.index])
         new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
-        # Writable float64 copies: a read-only array (the snapshot's, a shared zero) is another numba
-        # type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
-        f64 = np.float64
-        smooth_translation(ref.pos, ref.vel, np.array(cmd.pos_ned_m, dtype=f64), np.array(cmd.vel_ned_mps, dtype=f64),
-                           np.array(cmd.acc_ned_mps2, dtype=f64), np.array(snap.pos_ned), np.array(snap.vel_ned),
+        # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
+        # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
+        smooth_translation(ref.pos, ref.vel, _kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
+                           _kernel_vec(cmd.acc_ned_mps2), snap.pos_ned, snap.vel_ned,
                            bool(hold_xy), float(h_max), float(up_max), float(down_max),
                            ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, float(dt),
                            new_pos, new_vel, new_acc)

@@ -132,6 +132,8 @@ class VehicleBatch:
         self._att_div, self._pos_div = rates.divisors()
         self.dt_s = 1.0 / rates.physics_hz
         self._step_count = 0
+        self._rows: list[list[float]] = []
+        self._rows_step = -1
 
         kinds = [controller] * n if isinstance(controller, ControllerKind) else list(controller)
         if len(kinds) != n or not all(isinstance(k, ControllerKind) for k in kinds):
@@ -191,6 +193,19 @@ class VehicleBatch:
     @property
     def step_count(self) -> int:
         return self._step_count
+
+    def state_rows(self, *, refresh: bool = False) -> list[list[float]]:
+        """``state.packed.tolist()``, built once per physics step (per-vehicle Python code reads its row).
+
+        One conversion for the whole batch instead of one per vehicle and field; the numbers are
+        the packed state's exactly. Do not modify the lists. Keyed on :attr:`step_count`, like every
+        per-step cache of the nodes; ``refresh`` rebuilds it (after the state was written other than
+        by :meth:`step`).
+        """
+        if refresh or self._rows_step != self._step_count:
+            self._rows = self.state.packed.tolist()
+            self._rows_step = self._step_count
+        return self._rows
 
     # ------------------------------------------------------------------ views
     @property

@@ -44,6 +44,7 @@ Rules reproduced:
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -64,6 +65,10 @@ from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
 from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
+
+# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
+_OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
+_BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
 
 _FLAGS = int(MavModeFlag.STABILIZE_ENABLED | MavModeFlag.MANUAL_INPUT_ENABLED)
 _GUIDED_FLAGS = _FLAGS | int(MavModeFlag.GUIDED_ENABLED)
@@ -237,10 +242,8 @@ class ArduPilot(Autopilot):
         pos_ignore = (tm & _POS) == _POS
         vel_ignore = (tm & _VEL) == _VEL
         acc_ignore = (tm & _ACC) == _ACC
-        resolved = self.resolve_frame(
-            sp, view, body_ned_is_offset=True,
-            offset_frames=frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED}),
-            body_frames=frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED}))
+        resolved = self.resolve_frame(sp, view, body_ned_is_offset=True, offset_frames=_OFFSET_FRAMES,
+                                      body_frames=_BODY_FRAMES)
         nan3 = np.full(3, math.nan)
         zero3 = np.zeros(3)
         yaw = math.nan if tm & TM.YAW_IGNORE else resolved.yaw
@@ -262,17 +265,18 @@ class ArduPilot(Autopilot):
         return {MavFrame.GLOBAL: "amsl", MavFrame.GLOBAL_INT: "amsl",
                 MavFrame.GLOBAL_RELATIVE_ALT: "relative", MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative"}
 
-    def setpoint_loss(self, target: SetpointTarget, view: VehicleView) -> SetpointLossAction:
+    def setpoint_loss(self, target: SetpointTarget, t_s: float,
+                      view: Callable[[], VehicleView]) -> SetpointLossAction:
         if target.has_position or not target.has_velocity_or_acceleration:
             return SetpointLossAction.NONE  # position targets persist
-        if view.t_s - target.received_t_s > self.params.get("GUID_TIMEOUT"):
+        if t_s - target.received_t_s > self.params.get("GUID_TIMEOUT"):
             return SetpointLossAction.STOP_MOTION
         return SetpointLossAction.NONE
 
     def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
         return src_system == int(self.params.get("SYSID_MYGCS"))  # any heartbeat from SYSID_MYGCS
 
-    def gcs_loss(self, silence_s: float, view: VehicleView) -> SetpointLossAction:
+    def gcs_loss(self, silence_s: float, view: Callable[[], VehicleView]) -> SetpointLossAction:
         action = int(self.params.get("FS_GCS_ENABLE"))
         if action == 0 or silence_s <= self.params.get("FS_GCS_TIMEOUT"):
             return SetpointLossAction.NONE

@@ -17,11 +17,12 @@ MAVLink messages carry them; the node converts to the simulator's ENU once.
 
 from __future__ import annotations
 
+import functools
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -109,11 +110,12 @@ class SetpointTarget:
     type_mask: int = 0
     frame: int = MavFrame.LOCAL_NED
 
-    @property
+    # Asked every tick (ArduPilot's setpoint loss): computed once per target (its arrays are never written).
+    @functools.cached_property
     def has_velocity_or_acceleration(self) -> bool:
         return bool(np.isfinite(self.vel_ned_mps).any() or np.isfinite(self.acc_ned_mps2).any())
 
-    @property
+    @functools.cached_property
     def has_position(self) -> bool:
         return bool(np.isfinite(self.pos_ned_m).any())
 
@@ -162,6 +164,9 @@ class FirmwareIdentity:
     git_hash: bytes = b"\x00" * 8
 
 
+_POS_BITS = (TM.X_IGNORE, TM.Y_IGNORE, TM.Z_IGNORE)
+_VEL_BITS = (TM.VX_IGNORE, TM.VY_IGNORE, TM.VZ_IGNORE)
+_ACC_BITS = (TM.AX_IGNORE, TM.AY_IGNORE, TM.AZ_IGNORE)
 _TYPEMASK_POS = TM.X_IGNORE | TM.Y_IGNORE | TM.Z_IGNORE
 _TYPEMASK_VEL = TM.VX_IGNORE | TM.VY_IGNORE | TM.VZ_IGNORE
 _TYPEMASK_ACC = TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE
@@ -208,16 +213,18 @@ def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | No
     NaN in an *ignored* field is fine (MAVSDK fills ignored fields with NaN).
     """
     tm = sp.type_mask
-    groups = (("position", sp.pos, (TM.X_IGNORE, TM.Y_IGNORE, TM.Z_IGNORE), MAX_POSITION_M),
-              ("velocity", sp.vel, (TM.VX_IGNORE, TM.VY_IGNORE, TM.VZ_IGNORE), MAX_SPEED_MPS),
-              ("acceleration", sp.acc, (TM.AX_IGNORE, TM.AY_IGNORE, TM.AZ_IGNORE), MAX_ACCEL_MPS2))
-    for label, vec, bits, limit in groups:
-        all_ignored = all(tm & b for b in bits)
-        for axis, bit in zip("xyz", bits):
+    groups = (("position", sp.pos, _POS_BITS, _TYPEMASK_POS, MAX_POSITION_M),
+              ("velocity", sp.vel, _VEL_BITS, _TYPEMASK_VEL, MAX_SPEED_MPS),
+              ("acceleration", sp.acc, _ACC_BITS, _TYPEMASK_ACC, MAX_ACCEL_MPS2))
+    for label, vec, bits, group_bits, limit in groups:
+        all_ignored = tm & group_bits == group_bits
+        if all_ignored and not per_axis:
+            continue
+        values = vec.tolist() if isinstance(vec, np.ndarray) else list(vec)
+        for axis, bit, v in zip("xyz", bits, values):
             used = not (tm & bit) if per_axis else not all_ignored
             if not used:
                 continue
-            v = vec["xyz".index(axis)]
             if not math.isfinite(v):
                 return f"{label} {axis} is not finite"
             if abs(v) > limit:
@@ -354,17 +361,24 @@ class Autopilot(ABC):
         """SET_POSITION_TARGET_GLOBAL_INT frames honoured -> altitude reference ("amsl" | "relative")."""
 
     @abstractmethod
-    def setpoint_loss(self, target: SetpointTarget, view: VehicleView) -> SetpointLossAction:
-        """What to do now given the last target (called every tick while external setpoints are in use)."""
+    def setpoint_loss(self, target: SetpointTarget, t_s: float,
+                      view: Callable[[], VehicleView]) -> SetpointLossAction:
+        """What to do at ``t_s`` (simulated s since boot) given the last target.
+
+        Called every tick while external setpoints are in use, so the state is passed lazily:
+        ``view()`` builds the :class:`VehicleView` (only if the decision needs more than the time).
+        """
 
     def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
         """True if this HEARTBEAT keeps the ground-station link alive (data-link loss failsafe)."""
         return False
 
-    def gcs_loss(self, silence_s: float, view: VehicleView) -> SetpointLossAction:
+    def gcs_loss(self, silence_s: float, view: Callable[[], VehicleView]) -> SetpointLossAction:
         """What to do after ``silence_s`` without a ground-station heartbeat (armed, once per loss).
 
-        HOLD, LAND or RTL engage the failsafe; NONE waits (or the failsafe is disabled)."""
+        Called every tick; ``view()`` builds the state if the decision needs it (lazily, see
+        :meth:`setpoint_loss`). HOLD, LAND or RTL engage the failsafe; NONE waits (or the failsafe
+        is disabled)."""
         return SetpointLossAction.NONE
 
     # ---------------------------------------------------------------- tunables
@@ -397,6 +411,8 @@ class Autopilot(ABC):
         current heading.
         """
         frame = sp.frame
+        if frame == MavFrame.LOCAL_NED:
+            return sp  # already absolute local NED (the usual case: nothing to resolve)
         pos, vel, acc, yaw = sp.pos, sp.vel, sp.acc, sp.yaw
         if frame in body_frames:
             pos = rotate_body_to_local(pos, view.yaw_ned_rad)

@@ -40,6 +40,7 @@ Rules reproduced:
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 from vehicle_sim.autopilots.base import (
     Autopilot,
@@ -59,6 +60,10 @@ from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 from vehicle_sim.mavlink.protocol import (MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult,
                                           MavType)
 from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
+
+# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
+_OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})
+_BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
 
 FORCE_DISARM_MAGIC = 21196
 
@@ -243,9 +248,8 @@ class Px4(Autopilot):
         problem = validate_used_fields(sp, per_axis=True)
         if problem:
             return Refusal(MavResult.DENIED, f"Setpoint rejected: {problem}")
-        resolved = self.resolve_frame(sp, view, body_ned_is_offset=False,
-                                      offset_frames=frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED}),
-                                      body_frames=frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED}))
+        resolved = self.resolve_frame(sp, view, body_ned_is_offset=False, offset_frames=_OFFSET_FRAMES,
+                                      body_frames=_BODY_FRAMES)
         pos, vel, acc = resolved.pos.copy(), resolved.vel.copy(), resolved.acc.copy()
         if frame in (MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
             # Rotation mixes x and y: an axis is used if either body axis is.
@@ -273,8 +277,9 @@ class Px4(Autopilot):
     def global_alt_frames(self) -> dict[int, str]:
         return {MavFrame.GLOBAL_INT: "amsl", MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative"}
 
-    def setpoint_loss(self, target: SetpointTarget, view: VehicleView) -> SetpointLossAction:
-        if view.t_s - target.received_t_s <= self.params.get("COM_OF_LOSS_T"):
+    def setpoint_loss(self, target: SetpointTarget, t_s: float,
+                      view: Callable[[], VehicleView]) -> SetpointLossAction:
+        if t_s - target.received_t_s <= self.params.get("COM_OF_LOSS_T"):
             return SetpointLossAction.NONE
         action = int(self.params.get("COM_OBL_RC_ACT"))
         return {3: SetpointLossAction.RTL, 4: SetpointLossAction.LAND}.get(action, SetpointLossAction.HOLD)
@@ -282,7 +287,7 @@ class Px4(Autopilot):
     def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
         return mav_type == MavType.GCS  # PX4 watches heartbeats of type MAV_TYPE_GCS
 
-    def gcs_loss(self, silence_s: float, view: VehicleView) -> SetpointLossAction:
+    def gcs_loss(self, silence_s: float, view: Callable[[], VehicleView]) -> SetpointLossAction:
         action = int(self.params.get("NAV_DLL_ACT"))
         if action == 0 or silence_s <= self.params.get("COM_DL_LOSS_T"):
             return SetpointLossAction.NONE

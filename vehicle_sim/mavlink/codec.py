@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass, field
 from enum import Enum
 from types import ModuleType
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 from mavwire import encode_v2, layouts_of, split_v2
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
@@ -80,17 +80,18 @@ def _verified_mavlink_class(module: ModuleType) -> type:
     return cls
 
 
-@dataclass(frozen=True)
-class MessageSpec:
-    """An outgoing message: MAVLink name and its fields (omitted extension fields default to 0)."""
+class MessageSpec(NamedTuple):
+    """An outgoing message: MAVLink name and its fields (omitted extension fields default to 0).
+
+    A named tuple (immutable, built per message at every telemetry tick: a frozen dataclass's
+    ``__init__`` cost more than packing the message)."""
 
     name: str
     fields: Mapping[str, Any]
 
 
-@dataclass(frozen=True)
-class Inbound:
-    """A decoded incoming message. ``fields`` holds every field by its MAVLink name."""
+class Inbound(NamedTuple):
+    """A decoded incoming message. ``fields`` holds every field by its MAVLink name (a named tuple, as MessageSpec)."""
 
     name: str
     msg_id: int
@@ -139,6 +140,10 @@ class Codec:
         # of pymavlink's cost); signed ones, and anything unusual received, go through pymavlink.
         self._layouts = layouts_of(self._module)
         self._layout_by_name = {layout.name: layout for layout in self._layouts.values()}
+        # Per name, what encode() needs: (layout, field names known, char fields), one lookup per message.
+        self._encode_plan: dict[str, tuple[Any, frozenset[str], tuple[str, ...]]] = {
+            name: (self._layout_by_name.get(name), self._fieldnames[name], self._char_fields[name])
+            for name in self._classes}
         self._wall_time = wall_time
         self._key = signing_key
         self._link_id = link_id
@@ -173,10 +178,8 @@ class Codec:
 
     def encode(self, spec: MessageSpec) -> bytes:
         """Wire bytes of one message; raises KeyError for an unknown name, TypeError/struct.error for bad fields."""
-        cls = self._classes[spec.name]
-        known = self._fieldnames[spec.name]
+        layout, known, chars = self._encode_plan[spec.name]
         values = spec.fields
-        chars = self._char_fields[spec.name]
         if chars or not values.keys() <= known:
             # Extension fields this pymavlink version does not know are dropped (older dialect XML).
             values = {k: v for k, v in values.items() if k in known}
@@ -187,11 +190,10 @@ class Codec:
         mav = self._encoder
         if self._key is None:
             seq = mav.seq
-            data = encode_v2(self._layout_by_name[spec.name], values, seq=seq, sysid=mav.srcSystem,
-                             compid=mav.srcComponent)
+            data = encode_v2(layout, values, seq=seq, sysid=mav.srcSystem, compid=mav.srcComponent)
             mav.seq = (seq + 1) % 256
             return data
-        msg = cls(**values)
+        msg = self._classes[spec.name](**values)
         if self._key is not None:
             mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now(self._wall_time()))
         data = msg.pack(mav)
