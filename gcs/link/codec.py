@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -38,9 +37,11 @@ class _ByteSink:
         self.data = bytes(buf)
 
 
-@dataclass(frozen=True)
-class Decoded:
-    """One received packet: the wire record (for the recorder) and the domain view."""
+class Decoded(NamedTuple):
+    """One received packet: the wire record (for the recorder) and the domain view.
+
+    A named tuple, not a dataclass: one is built per received message (hot path).
+    """
 
     raw: Any  # mavwire.WireFrame (unsigned MAVLink 2) or pymavlink MAVLink_message (anything else)
     message: Message
@@ -157,8 +158,7 @@ class MavCodec:
         if self._signing_key is None and not self._mav.buf_len():
             frames = split_v2(data, _LAYOUTS)
             if frames is not None:
-                return [Decoded(raw=f, message=Message(name=f.layout.name, src_sysid=f.sysid, src_compid=f.compid,
-                                                       fields=f.fields)) for f in frames]
+                return [Decoded(f, Message(f.layout.name, f.sysid, f.compid, f.fields)) for f in frames]
         try:
             packets = self._mav.parse_buffer(data) or []
         except mavlink.MAVError:

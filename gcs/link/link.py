@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 from gcs.link.codec import MavCodec, message_id
@@ -32,11 +32,17 @@ class MavlinkRecorder(Protocol):
     def record_mavlink(self, direction: Direction, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
         """Record one pymavlink message in (``Direction.RX``) or out (``Direction.TX``)."""
 
+    def record_mavlink_many(self, direction: Direction, items: Sequence[tuple[int, Any]], log_time_ns: int) -> None:
+        """Record ``(vehicle_sysid, message)`` pairs that share one time stamp (a datagram's frames)."""
+
 
 class NullRecorder:
     """Recorder that records nothing."""
 
     def record_mavlink(self, direction: Direction, vehicle_sysid: int, msg: Any, log_time_ns: int) -> None:
+        return None
+
+    def record_mavlink_many(self, direction: Direction, items: Sequence[tuple[int, Any]], log_time_ns: int) -> None:
         return None
 
 
@@ -123,14 +129,26 @@ class Link:
         return codec
 
     def _on_data(self, data: bytes, peer: Peer) -> None:
-        for decoded in self._codec(peer).decode(data):
-            msg = decoded.message
-            if msg.src_sysid == self.own_sysid:
-                continue  # our own echo on a shared bus
-            self._peer_of_sysid[msg.src_sysid] = peer
-            self.rx_count[msg.src_sysid] += 1
-            self._recorder.record_mavlink(Direction.RX, msg.src_sysid, decoded.raw, self._time_ns())
-            for handler in list(self._handlers):
+        codec = self._codecs.get(peer)
+        if codec is None:
+            codec = self._codec(peer)
+        decoded = codec.decode(data)
+        if not decoded:
+            return
+        own = self.own_sysid
+        if any(d.message.src_sysid == own for d in decoded):
+            decoded = [d for d in decoded if d.message.src_sysid != own]  # our own echo on a shared bus
+        # One stamp, one recorder call for the frames of a datagram: they arrived together.
+        self._recorder.record_mavlink_many(Direction.RX, [(d.message.src_sysid, d.raw) for d in decoded],
+                                           self._time_ns())
+        peers = self._peer_of_sysid
+        rx = self.rx_count
+        handlers = self._handlers
+        for d in decoded:
+            msg = d.message
+            peers[msg.src_sysid] = peer
+            rx[msg.src_sysid] += 1
+            for handler in tuple(handlers):
                 try:
                     handler(msg)
                 except Exception:  # one bad handler must not kill the receive path

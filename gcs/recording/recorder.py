@@ -230,6 +230,16 @@ def _raw_json(frame: bytes, direction: str, vehicle_sysid: int) -> bytes:
     ).encode()
 
 
+def _derived_json(t_ns: int, time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]) -> bytes:
+    """A tracking-error record: ``{timestamp, time_boot_ms, <keys>}``, non-finite values as null."""
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    payload = {"timestamp": {"sec": sec, "nsec": nsec}, "time_boot_ms": int(time_boot_ms)}
+    for k, v in zip(keys, values):
+        v = float(v)
+        payload[k] = v if math.isfinite(v) else None
+    return orjson.dumps(payload) if orjson is not None else _encode_json(payload, True)
+
+
 def _fields_json(fields: Mapping[str, Any]) -> bytes:
     """A decoded fields dict as compact JSON, NaN/inf -> null."""
     if orjson is None:
@@ -374,56 +384,101 @@ class FlightRecorder:
         received, or sent after packing). Frames pymavlink could not decode
         go to ``/mavlink/raw`` only. Non-blocking apart from the file write.
         """
+        self.record_mavlink_many(direction, ((vehicle_sysid, msg),), log_time_ns)
+
+    def record_mavlink_many(self, direction: Direction, items: Sequence[tuple[int, Any]],
+                            log_time_ns: int | None = None) -> None:
+        """:meth:`record_mavlink` for several messages at one time stamp (e.g. the frames of one datagram).
+
+        ``items``: ``(vehicle_sysid, message)`` pairs. One lock, one flush check and one
+        tracking-error pass for all of them; the records are the same as one call per message.
+        """
         t = self._time_ns() if log_time_ns is None else int(log_time_ns)
-        sysid = int(vehicle_sysid)
         dv = direction._value_  # hot path: avoids Enum.__hash__
-        if type(msg) is WireFrame:  # the fast path: fields already a dict, bytes at hand
-            name = msg.layout.name
-            fields = msg.fields
-            decodable = True
-            data = _fields_json(fields)
-            buf = msg.data
-        else:
-            fields = None
-            name = msg._type
-            decodable = name != "BAD_DATA" and not name.startswith("UNKNOWN_")
-            if decodable:
-                enc = self._encoders.get(type(msg))
-                if enc is None:
-                    enc = self._encoders[type(msg)] = _MavlinkEncoder(type(msg))
-                data = enc(msg)
-            buf = msg.get_msgbuf()
-        raw = _raw_json(bytes(buf), dv, sysid) if buf else None
+        prepared = []
+        for vehicle_sysid, msg in items:
+            sysid = int(vehicle_sysid)
+            if type(msg) is WireFrame:  # the fast path: fields already a dict, bytes at hand
+                name = msg.layout.name
+                fields = msg.fields
+                data = _fields_json(fields)
+                buf = msg.data
+            else:
+                fields = None
+                name = msg._type
+                data = None
+                if name != "BAD_DATA" and not name.startswith("UNKNOWN_"):
+                    enc = self._encoders.get(type(msg))
+                    if enc is None:
+                        enc = self._encoders[type(msg)] = _MavlinkEncoder(type(msg))
+                    data = enc(msg)
+                buf = msg.get_msgbuf()
+            prepared.append((sysid, name, data, _raw_json(bytes(buf), dv, sysid) if buf else None, fields, msg))
+        derived = []
+        if self._track_errors and dv == "rx":
+            for sysid, name, data, _, fields, msg in prepared:
+                if name in _TRACKED and data is not None:
+                    entry = self._track(sysid, name, fields if fields is not None
+                                        else {f: getattr(msg, f) for f in msg.fieldnames}, t)
+                    if entry is not None:
+                        derived.append(entry)
         n = self._n
+        per_vehicle = self._per_vehicle
+        channels = self._mav_channels
+        raw_cid = self._raw_channel
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"flight recorder {self.path} is closed")
-            add = self._writer.add_message
-            if decodable:
-                cid = self._mav_channels.get((sysid, dv, name))
+            records = []
+            seq = self._seq
+            n_raw = n_missing = 0
+            for sysid, name, data, raw, _, _ in prepared:
+                if data is not None:
+                    cid = channels.get((sysid, dv, name))
+                    if cid is None:
+                        cid = self._mav_channel(sysid, direction, name)
+                    seq = (seq + 1) & 0xFFFFFFFF
+                    records.append((cid, t, data, seq))
+                    per_vehicle[(sysid, dv)] += 1
+                if raw is not None:
+                    seq = (seq + 1) & 0xFFFFFFFF
+                    records.append((raw_cid, t, raw, seq))
+                    n_raw += 1
+                elif data is not None:
+                    n_missing += 1
+            n_decoded = len(records) - n_raw
+            n[dv] += n_decoded
+            if len(prepared) > n_decoded:
+                n["undecoded"] += len(prepared) - n_decoded
+            n["raw"] += n_raw
+            if n_missing:
+                n["raw_missing"] += n_missing
+            for topic, schema_name, schema, sysid, data in derived:
+                cid = self._topics.get(topic)
                 if cid is None:
-                    cid = self._mav_channel(sysid, direction, name)
-                self._seq = seq = (self._seq + 1) & 0xFFFFFFFF
-                add(cid, t, data, t, seq)
-                n[dv] += 1
-                self._per_vehicle[(sysid, dv)] += 1
-            else:
-                n["undecoded"] += 1
-            if raw is not None:
-                self._seq = seq = (self._seq + 1) & 0xFFFFFFFF
-                add(self._raw_channel, t, raw, t, seq)
-                n["raw"] += 1
-            elif decodable:
-                n["raw_missing"] += 1
+                    cid = self._channel(topic, schema_name, schema, {"sysid": str(sysid)})
+                seq = (seq + 1) & 0xFFFFFFFF
+                records.append((cid, t, data, seq))
+            n["other"] += len(derived)
+            self._seq = seq
+            self._writer.add_messages(records)
             self._maybe_flush()
-        if self._track_errors and name in _TRACKED and dv == "rx":
-            self._track(sysid, name, fields if fields is not None else {f: getattr(msg, f) for f in msg.fieldnames}, t)
-        if decodable and self._live is not None and self._live.mavlink:
-            self._live.publish(mavlink_topic(sysid, direction, name), mavlink_schema_name(name),
-                               mavlink_json_schema_bytes(name), data, t)
+        live = self._live
+        if live is not None:
+            if live.mavlink:
+                for sysid, name, data, _, _, _ in prepared:
+                    if data is not None:
+                        live.publish(mavlink_topic(sysid, direction, name), mavlink_schema_name(name),
+                                     mavlink_json_schema_bytes(name), data, t)
+            for topic, schema_name, _, sysid, data in derived:
+                live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
 
-    def _track(self, sysid: int, name: str, msg: Mapping[str, Any], t: int) -> None:
-        """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1). ``msg``: the fields."""
+    def _track(self, sysid: int, name: str, msg: Mapping[str, Any], t: int):
+        """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1). ``msg``: the fields.
+
+        Remembers the latest references; for ATTITUDE / LOCAL_POSITION_NED returns the derived
+        record ``(topic, schema name, schema, sysid, JSON)`` to write (None before a reference).
+        """
         if name == "ATTITUDE_TARGET":
             if not msg["type_mask"] & 128:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
                 w, x, y, z = msg["q"]
@@ -436,38 +491,22 @@ class FlightRecorder:
         elif name == "ATTITUDE":
             ref = self._att_ref.get(sysid)
             if ref is not None:
-                self._record_derived(tracking_error_topic(sysid, "attitude"), ATTITUDE_ERROR_SCHEMA_NAME,
-                                     ATTITUDE_ERROR_SCHEMA, sysid, t, msg["time_boot_ms"], (
-                                         _wrap(ref[0] - msg["roll"]),      # roll_flu = roll_frd
-                                         -(ref[1] - msg["pitch"]),         # pitch_flu = -pitch_frd
-                                         _wrap(-(ref[2] - msg["yaw"])),    # yaw_enu = pi/2 - yaw_ned
-                                     ), ("phi", "theta", "psi"))
+                return (tracking_error_topic(sysid, "attitude"), ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA,
+                        sysid, _derived_json(t, msg["time_boot_ms"], (
+                            _wrap(ref[0] - msg["roll"]),      # roll_flu = roll_frd
+                            -(ref[1] - msg["pitch"]),         # pitch_flu = -pitch_frd
+                            _wrap(-(ref[2] - msg["yaw"])),    # yaw_enu = pi/2 - yaw_ned
+                        ), ("phi", "theta", "psi")))
         else:  # LOCAL_POSITION_NED
             ref = self._pos_ref.get(sysid)
             if ref is not None:
-                self._record_derived(tracking_error_topic(sysid, "position"), POSITION_ERROR_SCHEMA_NAME,
-                                     POSITION_ERROR_SCHEMA, sysid, t, msg["time_boot_ms"], (
-                                         ref[1] - msg["y"],       # east = y_ned
-                                         ref[0] - msg["x"],       # north = x_ned
-                                         -(ref[2] - msg["z"]),    # up = -z_ned
-                                     ), ("x", "y", "z"))
-
-    def _record_derived(self, topic: str, schema_name: str, schema: Mapping[str, Any], sysid: int, t: int,
-                        time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]) -> None:
-        sec, nsec = divmod(t, 1_000_000_000)
-        payload = {"timestamp": {"sec": sec, "nsec": nsec}, "time_boot_ms": int(time_boot_ms)}
-        for k, v in zip(keys, values):
-            v = float(v)
-            payload[k] = v if math.isfinite(v) else None
-        data = orjson.dumps(payload) if orjson is not None else _encode_json(payload, True)
-        with self._lock:
-            cid = self._topics.get(topic)
-            if cid is None:
-                cid = self._channel(topic, schema_name, schema, {"sysid": str(sysid)})
-            self._add(cid, t, data)
-            self._n["other"] += 1
-        if self._live is not None:
-            self._live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
+                return (tracking_error_topic(sysid, "position"), POSITION_ERROR_SCHEMA_NAME, POSITION_ERROR_SCHEMA,
+                        sysid, _derived_json(t, msg["time_boot_ms"], (
+                            ref[1] - msg["y"],       # east = y_ned
+                            ref[0] - msg["x"],       # north = x_ned
+                            -(ref[2] - msg["z"]),    # up = -z_ned
+                        ), ("x", "y", "z")))
+        return None
 
     def record_json(self, topic: str, schema_name: str, schema: Mapping[str, Any], payload: Mapping[str, Any],
                     log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:

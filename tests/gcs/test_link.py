@@ -98,6 +98,10 @@ class CountingRecorder:
     def record_mavlink(self, direction, vehicle_sysid, msg, log_time_ns):
         self.rows.append((direction.value, vehicle_sysid, msg.get_type(), log_time_ns))
 
+    def record_mavlink_many(self, direction, items, log_time_ns):
+        for vehicle_sysid, msg in items:
+            self.record_mavlink(direction, vehicle_sysid, msg, log_time_ns)
+
 
 async def _wait(predicate, timeout_s=2.0):
     for _ in range(int(timeout_s / 0.01)):

@@ -220,3 +220,76 @@ def test_message_indexes_are_sorted_even_for_out_of_order_log_times(tmp_path):
     with open(tmp_path / "o.mcap", "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         assert [json.loads(m.data)["message"] for _, _, m in reader.iter_messages()] == ["1", "3", "5", "9"]
+
+
+def _datagram_frames(sysid, k):
+    """One vehicle datagram (the four fast streams) as the ground station's codec splits it."""
+    from gcs.link.codec import MavCodec
+
+    link = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    msgs = [
+        mav.MAVLink_attitude_target_message(k, 0, [math.cos(0.01 * k), math.sin(0.01 * k), 0.0, 0.0], 0, 0, 0, 0.5),
+        mav.MAVLink_position_target_local_ned_message(k, 1, 0, 1.0, 2.0, -5.0 - 0.1 * k, 0, 0, 0, 0, 0, 0, 0, 0),
+        mav.MAVLink_attitude_message(k, 0.02 * k, -0.01, 0.5, 0.0, 0.0, 0.0),
+        mav.MAVLink_local_position_ned_message(k, 1.1, 2.0, -5.0, 0.0, 0.0, 0.0),
+    ]
+    data = b"".join(bytes(m.pack(link)) for m in msgs)
+    return [d.raw for d in MavCodec(255, 190).decode(data)]
+
+
+def test_recording_a_datagram_at_once_writes_what_one_call_per_frame_writes(tmp_path):
+    """record_mavlink_many (the receive path's batch) = record_mavlink per frame: same records, counts, errors."""
+    batches = [(sysid, k, _datagram_frames(sysid, k)) for k in range(1, 40) for sysid in (1, 2)]
+    assert all(len(frames) == 4 for _, _, frames in batches)
+    for path, many in ((tmp_path / "one.mcap", False), (tmp_path / "many.mcap", True)):
+        with FlightRecorder(path, background_flush=False, chunk_size_bytes=4096) as rec:
+            for sysid, k, frames in batches:
+                t = 1_000_000_000 * k + sysid
+                if many:
+                    rec.record_mavlink_many(Direction.RX, [(sysid, f) for f in frames], t)
+                else:
+                    for f in frames:
+                        rec.record_mavlink(Direction.RX, sysid, f, t)
+            counts = rec.counts()
+        _, msgs = _read_all(path)
+        records = sorted((m.log_time, c.topic, bytes(m.data)) for _, c, m in msgs)
+        if many:
+            assert records == expected_records and counts == expected_counts
+        else:
+            expected_records, expected_counts = records, counts
+    topics = Counter(topic for _, topic, _ in expected_records)
+    assert topics["/mavlink/raw"] == 4 * len(batches)
+    assert topics["/vehicle2/tracking_error/attitude"] == 39 and topics["/vehicle1/tracking_error/position"] == 39
+    assert expected_counts.rx == 4 * len(batches) and expected_counts.raw == 4 * len(batches)
+
+
+def test_mcap_writer_add_messages_writes_what_add_message_writes():
+    """Same messages in the same order (a chunk closes after a batch, not inside it)."""
+    import io
+
+    from gcs.recording.mcap_writer import McapWriter
+
+    outputs = []
+    for batch in (False, True):
+        stream = io.BytesIO()
+        w = McapWriter(stream, chunk_size=2048)
+        w.start()
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        cids = [w.register_channel(f"/t{i}", "json", sid) for i in range(3)]
+        records = [(cids[k % 3], 10_000 + (k * 7) % 50, b'{"k":%d}' % k, k) for k in range(400)]
+        if batch:
+            for i in range(0, len(records), 9):
+                w.add_messages(records[i:i + 9])
+        else:
+            for cid, t, data, seq in records:
+                w.add_message(cid, t, data, t, seq)
+        w.finish()
+        stream.seek(0)
+        reader = make_reader(stream, validate_crcs=True)
+        outputs.append(([(c.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                         for _, c, m in reader.iter_messages(log_time_order=False)],
+                        len(reader.get_summary().chunk_indexes)))
+    assert outputs[0][0] == outputs[1][0] and len(outputs[0][0]) == 400
+    assert outputs[0][1] > 5 and outputs[1][1] > 5  # several chunks either way
+    with pytest.raises(KeyError):
+        McapWriter(io.BytesIO()).add_messages([(99, 0, b"{}", 0)])
