@@ -229,6 +229,9 @@ class VehicleNode:
         self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
         self._spawn_list = self._spawn_enu.tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
+        af = batch.airframes[self.index]
+        self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
+        """Full thrust of the four rotors (ATTITUDE_TARGET thrust is a fraction of it), N."""
         self._snapshot: _Snapshot | None = None
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
@@ -768,7 +771,7 @@ class VehicleNode:
         h_max, up_max, down_max = limits
         ref = self._ref
         snap = self._snap()
-        hold_xy = self.landed or bool(self.batch.state.on_ground[self.index])
+        hold_xy = bool(self.batch.state.on_ground[self.index])  # landed implies on the ground
         new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
         # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
         # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
@@ -993,7 +996,7 @@ class VehicleNode:
     def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         self._note_setpoint_arrival()
         sp = LocalSetpointFields.from_message(msg.fields)
-        self._accept_setpoint(self.ap.interpret_local(sp, self.view()))
+        self._accept_setpoint(self.ap.interpret_local(sp, self.t_s, self.view))
 
     def _on_set_position_target_global(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         self._note_setpoint_arrival()
@@ -1023,7 +1026,7 @@ class VehicleNode:
             "vx": f["vx"], "vy": f["vy"], "vz": f["vz"], "afx": f["afx"], "afy": f["afy"], "afz": f["afz"],
             "yaw": f["yaw"], "yaw_rate": f["yaw_rate"],
         }
-        self._accept_setpoint(self.ap.interpret_local(LocalSetpointFields.from_message(local), self.view()))
+        self._accept_setpoint(self.ap.interpret_local(LocalSetpointFields.from_message(local), self.t_s, self.view))
 
     def _accept_setpoint(self, result: SetpointTarget | Refusal | None) -> None:
         if result is None:
@@ -1222,9 +1225,7 @@ class VehicleNode:
     def _msg_attitude_target(self) -> MessageSpec:
         r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
         q_ned = _quat_from_euler(r, -p, _wrap(math.pi / 2.0 - y))  # SPEC §1 FLU/ENU -> FRD/NED
-        af = self.batch.airframes[self.index]
-        thrust_max = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
-        thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / thrust_max, 0.0), 1.0)
+        thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / self._thrust_max_n, 0.0), 1.0)
         return MessageSpec("ATTITUDE_TARGET", {
             "time_boot_ms": self._time_boot_ms(), "type_mask": _ATTITUDE_TARGET_RATES_IGNORED, "q": q_ned,
             "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
@@ -1259,7 +1260,9 @@ class VehicleNode:
             return None
         ref = self.batch.reference
         i = self.index
-        pe, pn, pu = (ref.pos_enu_m[i] - self._spawn_enu).tolist()  # SPEC §1: NED = (N, E, -U)
+        pe, pn, pu = ref.pos_enu_m[i].tolist()
+        sp = self._spawn_list
+        pe, pn, pu = pe - sp[0], pn - sp[1], pu - sp[2]  # about the spawn point; SPEC §1: NED = (N, E, -U)
         ve, vn, vu = ref.vel_enu_mps[i].tolist()
         ae, an, au = ref.acc_enu_mps2[i].tolist()
         return MessageSpec("POSITION_TARGET_LOCAL_NED", {

@@ -229,7 +229,8 @@ class ArduPilot(Autopilot):
     def estimator_texts(self) -> tuple[str, str]:
         return "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS"
 
-    def interpret_local(self, sp: LocalSetpointFields, view: VehicleView) -> SetpointTarget | Refusal | None:
+    def interpret_local(self, sp: LocalSetpointFields, t_s: float,
+                        view: Callable[[], VehicleView]) -> SetpointTarget | Refusal | None:
         if sp.frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED,
                             MavFrame.BODY_OFFSET_NED):
             return None  # ArduCopter ignores other frames silently
@@ -242,8 +243,8 @@ class ArduPilot(Autopilot):
         pos_ignore = (tm & _POS) == _POS
         vel_ignore = (tm & _VEL) == _VEL
         acc_ignore = (tm & _ACC) == _ACC
-        resolved = self.resolve_frame(sp, view, body_ned_is_offset=True, offset_frames=_OFFSET_FRAMES,
-                                      body_frames=_BODY_FRAMES)
+        resolved = sp if sp.frame == MavFrame.LOCAL_NED else self.resolve_frame(
+            sp, view(), body_ned_is_offset=True, offset_frames=_OFFSET_FRAMES, body_frames=_BODY_FRAMES)
         nan3 = np.full(3, math.nan)
         zero3 = np.zeros(3)
         yaw = math.nan if tm & TM.YAW_IGNORE else resolved.yaw
@@ -257,9 +258,10 @@ class ArduPilot(Autopilot):
         elif pos_ignore and vel_ignore and not acc_ignore:
             pos, vel, acc = nan3, nan3, resolved.acc
         else:  # invalid combination: stop where we are
-            return SetpointTarget.hold_at(view.pos_ned_m, view.yaw_ned_rad, view.t_s)
+            state = view()
+            return SetpointTarget.hold_at(state.pos_ned_m, state.yaw_ned_rad, state.t_s)
         return SetpointTarget(np.array(pos, dtype=float), np.array(vel, dtype=float), np.array(acc, dtype=float),
-                              yaw, yaw_rate, view.t_s, tm, sp.frame)
+                              yaw, yaw_rate, t_s, tm, sp.frame)
 
     def global_alt_frames(self) -> dict[int, str]:
         return {MavFrame.GLOBAL: "amsl", MavFrame.GLOBAL_INT: "amsl",

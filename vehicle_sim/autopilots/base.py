@@ -22,7 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Callable, Mapping
+from typing import Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -179,9 +179,10 @@ def rotate_body_to_local(vec_body_ned: np.ndarray, yaw_ned_rad: float) -> np.nda
     return np.array([c * x - s * y, s * x + c * y, z])
 
 
-@dataclass(frozen=True)
-class LocalSetpointFields:
-    """The fields of SET_POSITION_TARGET_LOCAL_NED (or a GLOBAL_INT one already mapped to local NED)."""
+class LocalSetpointFields(NamedTuple):
+    """The fields of SET_POSITION_TARGET_LOCAL_NED (or a GLOBAL_INT one already mapped to local NED).
+
+    A named tuple: one is built per setpoint received (50 Hz per vehicle)."""
 
     frame: int
     type_mask: int
@@ -213,27 +214,35 @@ def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | No
     NaN in an *ignored* field is fine (MAVSDK fills ignored fields with NaN).
     """
     tm = sp.type_mask
-    groups = (("position", sp.pos, _POS_BITS, _TYPEMASK_POS, MAX_POSITION_M),
-              ("velocity", sp.vel, _VEL_BITS, _TYPEMASK_VEL, MAX_SPEED_MPS),
-              ("acceleration", sp.acc, _ACC_BITS, _TYPEMASK_ACC, MAX_ACCEL_MPS2))
-    for label, vec, bits, group_bits, limit in groups:
-        all_ignored = tm & group_bits == group_bits
-        if all_ignored and not per_axis:
-            continue
-        values = vec.tolist() if isinstance(vec, np.ndarray) else list(vec)
-        for axis, bit, v in zip("xyz", bits, values):
-            used = not (tm & bit) if per_axis else not all_ignored
-            if not used:
+    values = _as_list(sp.pos) + _as_list(sp.vel) + _as_list(sp.acc)
+    for (label, axis, bit, group_bits, limit), v in zip(_CHECKS, values):
+        if per_axis:
+            if tm & bit:
                 continue
-            if not math.isfinite(v):
-                return f"{label} {axis} is not finite"
-            if abs(v) > limit:
-                return f"{label} {axis} {v:g} out of range"
+        elif tm & group_bits == group_bits:
+            continue
+        if not math.isfinite(v):
+            return f"{label} {axis} is not finite"
+        if abs(v) > limit:
+            return f"{label} {axis} {v:g} out of range"
     if not tm & TM.YAW_IGNORE and not (math.isfinite(sp.yaw) and abs(sp.yaw) <= 4 * math.pi):
         return "yaw not finite or out of range"
     if not tm & TM.YAW_RATE_IGNORE and not (math.isfinite(sp.yaw_rate) and abs(sp.yaw_rate) <= MAX_YAW_RATE_RADPS):
         return "yaw rate not finite or out of range"
     return None
+
+
+def _as_list(vec) -> list[float]:
+    return vec.tolist() if isinstance(vec, np.ndarray) else [float(v) for v in vec]
+
+
+# (label, axis, ignore bit, the group's ignore bits, limit) of the nine components, in field order.
+_CHECKS = tuple(
+    (label, axis, bit, group_bits, limit)
+    for label, bits, group_bits, limit in (("position", _POS_BITS, _TYPEMASK_POS, MAX_POSITION_M),
+                                           ("velocity", _VEL_BITS, _TYPEMASK_VEL, MAX_SPEED_MPS),
+                                           ("acceleration", _ACC_BITS, _TYPEMASK_ACC, MAX_ACCEL_MPS2))
+    for axis, bit in zip("xyz", bits))
 
 
 class Autopilot(ABC):
@@ -353,8 +362,14 @@ class Autopilot(ABC):
         """True if an external setpoint above the ground takes an armed, landed vehicle off (PX4 OFFBOARD)."""
 
     @abstractmethod
-    def interpret_local(self, sp: LocalSetpointFields, view: VehicleView) -> SetpointTarget | Refusal | None:
-        """Turn SET_POSITION_TARGET_LOCAL_NED into an absolute target, a refusal, or None (silently ignored)."""
+    def interpret_local(self, sp: LocalSetpointFields, t_s: float,
+                        view: Callable[[], VehicleView]) -> SetpointTarget | Refusal | None:
+        """Turn SET_POSITION_TARGET_LOCAL_NED into an absolute target, a refusal, or None (silently ignored).
+
+        ``t_s``: now (simulated s since boot, the target's ``received_t_s``); ``view()`` builds the
+        state, asked only when the frame must be resolved against it (offset and body frames). The
+        target may share the arrays of ``sp``.
+        """
 
     @abstractmethod
     def global_alt_frames(self) -> dict[int, str]:

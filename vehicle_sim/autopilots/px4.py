@@ -64,6 +64,7 @@ from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
 # Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})
 _BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
+_ANY_AXIS_IGNORED = 0x1FF  # the nine position/velocity/acceleration ignore bits
 
 FORCE_DISARM_MAGIC = 21196
 
@@ -235,7 +236,8 @@ class Px4(Autopilot):
     def estimator_texts(self) -> tuple[str, str]:
         return "[ekf2] origin set", "Ready for takeoff!"
 
-    def interpret_local(self, sp: LocalSetpointFields, view: VehicleView) -> SetpointTarget | Refusal | None:
+    def interpret_local(self, sp: LocalSetpointFields, t_s: float,
+                        view: Callable[[], VehicleView]) -> SetpointTarget | Refusal | None:
         frame = sp.frame
         if frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
             return Refusal(MavResult.UNSUPPORTED, f"Offboard: frame {frame} unsupported")
@@ -248,8 +250,14 @@ class Px4(Autopilot):
         problem = validate_used_fields(sp, per_axis=True)
         if problem:
             return Refusal(MavResult.DENIED, f"Setpoint rejected: {problem}")
-        resolved = self.resolve_frame(sp, view, body_ned_is_offset=False, offset_frames=_OFFSET_FRAMES,
-                                      body_frames=_BODY_FRAMES)
+        if frame == MavFrame.LOCAL_NED:
+            resolved = sp
+            if not tm & _ANY_AXIS_IGNORED:  # every axis used: the arrays are the target's as they are
+                return SetpointTarget(sp.pos, sp.vel, sp.acc, math.nan if tm & TM.YAW_IGNORE else sp.yaw,
+                                      math.nan if tm & TM.YAW_RATE_IGNORE else sp.yaw_rate, t_s, tm, frame)
+        else:
+            resolved = self.resolve_frame(sp, view(), body_ned_is_offset=False, offset_frames=_OFFSET_FRAMES,
+                                          body_frames=_BODY_FRAMES)
         pos, vel, acc = resolved.pos.copy(), resolved.vel.copy(), resolved.acc.copy()
         if frame in (MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
             # Rotation mixes x and y: an axis is used if either body axis is.
@@ -271,7 +279,7 @@ class Px4(Autopilot):
             pos, vel, acc,
             math.nan if tm & TM.YAW_IGNORE else resolved.yaw,
             math.nan if tm & TM.YAW_RATE_IGNORE else resolved.yaw_rate,
-            view.t_s, tm, frame,
+            t_s, tm, frame,
         )
 
     def global_alt_frames(self) -> dict[int, str]:

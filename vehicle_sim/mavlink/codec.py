@@ -180,6 +180,14 @@ class Codec:
         """Wire bytes of one message; raises KeyError for an unknown name, TypeError/struct.error for bad fields."""
         layout, known, chars = self._encode_plan[spec.name]
         values = spec.fields
+        mav = self._encoder
+        if self._key is None and not chars:
+            # The common case. Fields this dialect does not know need no filtering here: mavwire
+            # packs the layout's own fields only.
+            seq = mav.seq
+            data = encode_v2(layout, values, seq=seq, sysid=mav.srcSystem, compid=mav.srcComponent)
+            mav.seq = (seq + 1) % 256
+            return data
         if chars or not values.keys() <= known:
             # Extension fields this pymavlink version does not know are dropped (older dialect XML).
             values = {k: v for k, v in values.items() if k in known}
@@ -187,7 +195,6 @@ class Codec:
                 value = values.get(name)
                 if isinstance(value, str):
                     values[name] = value.encode("ascii", errors="replace")
-        mav = self._encoder
         if self._key is None:
             seq = mav.seq
             data = encode_v2(layout, values, seq=seq, sysid=mav.srcSystem, compid=mav.srcComponent)

@@ -49,15 +49,21 @@ class StreamSchedule:
         if now_s + 1e-9 < self._earliest_due_s:  # called every tick: most ticks nothing is due
             return []
         out: list[str] = []
+        earliest = math.inf  # next_due_s(), found in the same pass
         for name, s in self._streams.items():
-            if s.interval_s is None or now_s + 1e-9 < s.next_due_s:
+            interval = s.interval_s
+            if interval is None:
                 continue
-            out.append(name)
-            nxt = s.next_due_s + s.interval_s
-            if nxt <= now_s:  # fell behind by more than one interval: re-phase instead of bursting
-                nxt = now_s + s.interval_s
-            s.next_due_s = nxt
-        self._earliest_due_s = self.next_due_s()
+            nxt = s.next_due_s
+            if now_s + 1e-9 >= nxt:
+                out.append(name)
+                nxt += interval
+                if nxt <= now_s:  # fell behind by more than one interval: re-phase instead of bursting
+                    nxt = now_s + interval
+                s.next_due_s = nxt
+            if nxt < earliest:
+                earliest = nxt
+        self._earliest_due_s = earliest
         return out
 
     def next_due_s(self) -> float:
