@@ -19,8 +19,9 @@ Figures, per n:
   processes over their whole life (the worst process), and ``clock_rebases``:
   how often a process fell more than its allowed lag behind the wall clock.
 * ``setpoint_latency_ms`` p50/p99: ground station send -> vehicle applies. The
-  ground station's ``send_setpoint`` is stamped with ``time.time_ns()`` just
-  before the message is built; the vehicle stamps ``time.time_ns()`` when its
+  ground station's ``Vehicle.send_setpoint_local_ned`` (every setpoint goes through it,
+  after the tick's frame conversion for all vehicles) is stamped with ``time.time_ns()``
+  just before the message is built; the vehicle stamps ``time.time_ns()`` when its
   node has handled the message and made it its target (the node's
   SET_POSITION_TARGET_LOCAL_NED handler; the next physics tick uses it). The two are paired by (sysid, the message's
   ``time_boot_ms``) and, where several carry one ``time_boot_ms`` (the ground
@@ -186,9 +187,9 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     wakes: list[float] = []
 
     vehicle_cls = gcs.vehicle.Vehicle
-    original_send = vehicle_cls.send_setpoint
+    original_send = vehicle_cls.send_setpoint_local_ned
 
-    def send_setpoint(self, *args, **kwargs):
+    def send_setpoint_local_ned(self, *args, **kwargs):
         t_ns = time.time_ns()
         boot_ms = int(self.session.clock.now_s() * 1000.0)
         ok = original_send(self, *args, **kwargs)
@@ -218,7 +219,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     if profile:
         os.environ[_PROFILE_ENV] = "1"
     profiler = None
-    vehicle_cls.send_setpoint = send_setpoint
+    vehicle_cls.send_setpoint_local_ned = send_setpoint_local_ned
     saved_rates = gcs.flight.TELEMETRY_RATES_HZ
     gcs.flight.TELEMETRY_RATES_HZ = telemetry_rates(telemetry_hz)
     saved_clock = orch.SimulationClock
@@ -242,7 +243,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         if profiler is not None:
             profiler.disable()
             profiler.dump_stats(str(out_dir / "gcs.prof"))
-        vehicle_cls.send_setpoint = original_send
+        vehicle_cls.send_setpoint_local_ned = original_send
         gcs.flight.TELEMETRY_RATES_HZ = saved_rates
         orch.SimulationClock = saved_clock
         os.environ.pop(_PROFILE_ENV, None)

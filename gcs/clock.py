@@ -180,20 +180,32 @@ class SimulationClock(ScaledClock):
         self._cached_wall = wall
         t = (wall - self._wall_zero_s) * self.speedup
         if self._sources:
-            newest_s = max(offset + source_s for offset, source_s, _ in self._sources.values())
-            newest_wall = max(seen_wall for _, _, seen_wall in self._sources.values())
+            entries = list(self._sources.values())
+            newest_s = newest_wall = -math.inf
+            for offset, source_s, seen_wall in entries:  # one pass for both maxima (scanned at 500 Hz)
+                at = offset + source_s
+                if at > newest_s:
+                    newest_s = at
+                if seen_wall > newest_wall:
+                    newest_wall = seen_wall
             if wall - newest_wall > self.fallback_wall_s:
                 t = min(t, newest_s + (wall - newest_wall - self.fallback_wall_s) * self.speedup)
             else:
                 held = math.inf
-                for offset, source_s, seen_wall in self._sources.values():
+                speedup, lead_s = self.speedup, self.lead_s
+                stale_wall_s, stale_s = self.stale_wall_s, self.stale_s
+                for offset, source_s, seen_wall in entries:
                     age_wall = wall - seen_wall
-                    if age_wall > self.stale_wall_s and newest_s - (offset + source_s) > self.stale_s:
+                    at = offset + source_s
+                    if age_wall > stale_wall_s and newest_s - at > stale_s:
                         continue  # silent and left behind: a dead vehicle
-                    held = min(held, offset + source_s + min(age_wall * self.speedup, self.lead_s))
+                    lead = age_wall * speedup
+                    at += lead if lead < lead_s else lead_s
+                    if at < held:
+                        held = at
                 # Lockstep (lead 0): the vehicles' time alone; they pace themselves, and a wall-clock
                 # bound would make this loop tick at its own phase while they wait for it.
-                t = held if self.lead_s == 0.0 and held < math.inf else min(t, held)
+                t = held if lead_s == 0.0 and held < math.inf else min(t, held)
         self._last_s = max(self._last_s, t)
         return self._last_s
 

@@ -72,7 +72,7 @@ from gcs.safety import (
     predicted_min_separation_planned,
 )
 from gcs.session import SessionParams, VehicleSession, discover
-from gcs.vehicle import Vehicle
+from gcs.vehicle import SetpointBatch, Vehicle
 from geoframes.frames import quat_from_euler_wxyz
 from geoframes.geodesy import geodetic_from_enu
 
@@ -280,6 +280,7 @@ class FlightRunner:
         self._formation_t0_s: float | None = None
         self._last_progress_s = -math.inf
         self._last_record_s = -math.inf
+        self._setpoints = SetpointBatch()
         self.result = FlightResult({m.sysid: m.outcome for m in self.members})
         self._background: list[asyncio.Task] = []
         self._formation_members: list[_Member] = []
@@ -737,13 +738,21 @@ class FlightRunner:
                 self._ref_history.append(self.coordinator.state.pos_xy_m.copy())
             elif self._guard.action is not GuardAction.FLY:
                 self._coordinator_t_s += period_s  # frozen while held: no catch-up burst on resume
+            vehicles, pos, vel, acc = [], [], [], []
             for k, m in enumerate(self._formation_members if ref is not None else self.members):
                 if not m.streaming:
                     continue
+                vehicles.append(m.vehicle)
                 if ref is not None and ref.active[k]:
-                    m.vehicle.send_setpoint(ref.pos_enu_m[k], ref.vel_enu_mps[k], ref.acc_enu_mps2[k], yaw)
+                    pos.append(ref.pos_enu_m[k])
+                    vel.append(ref.vel_enu_mps[k])
+                    acc.append(ref.acc_enu_mps2[k])
                 else:
-                    m.vehicle.send_setpoint(m.hold_pos_enu_m, zero, zero, yaw)
+                    pos.append(m.hold_pos_enu_m)
+                    vel.append(zero)
+                    acc.append(zero)
+            if vehicles:  # one frame conversion for every vehicle of the tick
+                self._setpoints.send(vehicles, np.array(pos), np.array(vel), np.array(acc), yaw)
             self._track_separation()
             if self.recorder is not None and now_s - self._last_record_s >= self.record_period_s:
                 self._last_record_s = now_s

@@ -167,9 +167,58 @@ class Vehicle:
         pos_ned = frame.pos_local_ned_from_world_enu(pos_enu_m)
         vel_ned = frame.vec_local_ned_from_world_enu(vel_enu_mps)
         acc_ned = frame.vec_local_ned_from_world_enu(acc_enu_mps2)
+        return self.send_setpoint_local_ned(pos_ned.tolist(), vel_ned.tolist(), acc_ned.tolist(), yaw_enu_rad)
+
+    def send_setpoint_local_ned(self, pos_ned_m, vel_ned_mps, acc_ned_mps2, yaw_enu_rad: float) -> bool:
+        """:meth:`send_setpoint` with the vectors already in the vehicle's local NED frame (3 floats each).
+
+        The yaw stays world ENU (its frame offset is applied here). False if the vehicle has no
+        origin yet or the link cannot route it.
+        """
+        if self.frame is None:
+            return False
         yaw_ned = _wrap(math.pi / 2.0 - (float(yaw_enu_rad) - self._yaw_offset_rad))  # SPEC §1 yaw ENU -> NED
         time_boot_ms = int(self.session.clock.now_s() * 1000.0)
-        return self.session.send(self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned, vel_ned, acc_ned, yaw_ned))
+        return self.session.send(self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned_m, vel_ned_mps,
+                                                            acc_ned_mps2, yaw_ned))
+
+
+class SetpointBatch:
+    """Sends world-ENU references to many vehicles with one frame conversion for all of them.
+
+    The setpoint stream's per-tick work at scale (issue 8): three 3x3 products per vehicle
+    cost more than the rest of building the message. The vehicles' maps are stacked into
+    one batched :class:`~geoframes.geodesy.LocalToWorld` (kept while the vehicles and their
+    origins stay the same) and applied to the ``(n, 3)`` references at once; the result
+    is the same as :meth:`Vehicle.send_setpoint` per vehicle.
+    """
+
+    def __init__(self) -> None:
+        self._of: list[LocalToWorld] = []  # the maps stacked (held: compared by identity, never reused ids)
+        self._frames: LocalToWorld | None = None
+
+    def _stacked(self, vehicles: list[Vehicle]) -> LocalToWorld:
+        maps = [v.frame for v in vehicles]
+        if len(maps) != len(self._of) or any(a is not b for a, b in zip(maps, self._of)):
+            self._frames = LocalToWorld(rot_world_from_local_enu=np.stack([m.rot_world_from_local_enu for m in maps]),
+                                        offset_world_enu_m=np.stack([m.offset_world_enu_m for m in maps]))
+            self._of = maps
+        return self._frames
+
+    def send(self, vehicles: list[Vehicle], pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
+             acc_enu_mps2: np.ndarray, yaw_enu_rad: float) -> list[bool]:
+        """Send vehicle ``k`` the reference in row ``k`` of the ``(n, 3)`` arrays; per vehicle: sent?"""
+        sent = [False] * len(vehicles)
+        ready = [k for k, v in enumerate(vehicles) if v.frame is not None]
+        if not ready:
+            return sent
+        frames = self._stacked([vehicles[k] for k in ready])
+        pos = frames.pos_local_ned_from_world_enu(np.asarray(pos_enu_m, dtype=float)[ready]).tolist()
+        vel = frames.vec_local_ned_from_world_enu(np.asarray(vel_enu_mps, dtype=float)[ready]).tolist()
+        acc = frames.vec_local_ned_from_world_enu(np.asarray(acc_enu_mps2, dtype=float)[ready]).tolist()
+        for j, k in enumerate(ready):
+            sent[k] = vehicles[k].send_setpoint_local_ned(pos[j], vel[j], acc[j], yaw_enu_rad)
+        return sent
 
 
 def _request_spec(session: VehicleSession, name: str) -> MessageSpec:
@@ -180,4 +229,4 @@ def _request_spec(session: VehicleSession, name: str) -> MessageSpec:
     })
 
 
-__all__ = ["Vehicle", "VehicleState", "origin_from_gps_global_origin", "origin_from_home_position"]
+__all__ = ["SetpointBatch", "Vehicle", "VehicleState", "origin_from_gps_global_origin", "origin_from_home_position"]

@@ -92,11 +92,13 @@ def to_message(raw: Any) -> Message:
 def _all_fields(spec: MessageSpec) -> dict[str, Any]:
     """Every field of ``spec``'s message: the given values, zero for the rest; ``ValueError`` for unknown ones."""
     _, defaults, _ = _layout(spec.name)
-    unknown = spec.fields.keys() - defaults.keys()
-    if unknown:
-        raise ValueError(f"{spec.name} has no field(s) {sorted(unknown)}")
+    given = spec.fields
+    if not defaults.keys() >= given.keys():
+        raise ValueError(f"{spec.name} has no field(s) {sorted(given.keys() - defaults.keys())}")
+    if len(given) == len(defaults) and type(given) is dict:  # all given (the setpoint stream): no copy
+        return given
     fields = dict(defaults)
-    fields.update(spec.fields)
+    fields.update(given)
     return fields
 
 
@@ -124,7 +126,7 @@ class MavCodec:
     def build(self, spec: MessageSpec) -> Any:
         """The pymavlink message for ``spec``; missing fields are zero."""
         cls, _, char_fields = _layout(spec.name)
-        kwargs = _all_fields(spec)
+        kwargs = dict(_all_fields(spec))  # changed below: never the caller's dict
         for name in char_fields:
             if isinstance(kwargs[name], str):
                 kwargs[name] = kwargs[name].encode("utf-8")

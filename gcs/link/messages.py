@@ -26,12 +26,15 @@ class MessageSpec:
     fields: Mapping[str, Any] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Message:
     """A decoded message received from a peer.
 
     ``fields`` maps pymavlink field names to values (``char`` arrays as ``str``,
     other arrays as lists). ``msg["x"]`` is ``msg.fields["x"]``.
+
+    Treat as read-only. Not a frozen dataclass only because one is built per received
+    message: a frozen one costs about three times as much to construct.
     """
 
     name: str

@@ -110,3 +110,36 @@ def test_home_position_gives_the_local_origin_minus_home_offset():
     gpo = origin_from_gps_global_origin(Message("GPS_GLOBAL_ORIGIN", 1, 1, {
         "latitude": 473977420, "longitude": 85455940, "altitude": 488000}))
     assert (gpo.lat_deg, gpo.lon_deg, gpo.alt_m) == pytest.approx((47.397742, 8.545594, 488.0))
+
+
+def test_setpoint_batch_sends_what_each_vehicle_would_send_alone():
+    """SetpointBatch (one frame conversion for all vehicles of a tick) = Vehicle.send_setpoint per vehicle."""
+    from gcs.vehicle import SetpointBatch
+
+    starts = [[400.0, -300.0, 0.0], [5.0, -5.0, 0.0], [-700.0, 650.0, 0.0]]
+    rng = np.random.default_rng(3)
+    pos, vel, acc = (rng.normal(size=(3, 3)) * s for s in (20.0, 2.0, 1.0))
+    alone = [_vehicle_at(s) for s in starts]
+    for (v, _, _), p, u, a in zip(alone, pos, vel, acc):
+        assert v.send_setpoint(p, u, a, 0.4)
+    batched = [_vehicle_at(s) for s in starts]
+    no_origin = Vehicle(_Session(), Px4Adapter(), WORLD)  # not sendable yet: skipped, reported False
+    batch = SetpointBatch()
+    for _ in range(2):  # the second tick reuses the stacked frames
+        sent = batch.send([batched[0][0], no_origin, batched[1][0], batched[2][0]],
+                          np.stack([pos[0], pos[0], pos[1], pos[2]]), np.stack([vel[0], vel[0], vel[1], vel[2]]),
+                          np.stack([acc[0], acc[0], acc[1], acc[2]]), 0.4)
+        assert sent == [True, False, True, True]
+    for (_, s_alone, _), (_, s_batch, _) in zip(alone, batched):
+        assert len(s_batch.sent) == 2
+        for key, value in s_alone.sent[-1].fields.items():
+            assert s_batch.sent[-1].fields[key] == pytest.approx(value, abs=1e-9), key
+    # a new origin for one vehicle: the stack follows it
+    moved = GeodeticPoint(40.8907, 29.3797, 127.0)
+    batched[1][0].set_origin(moved)
+    assert batch.send([batched[0][0], batched[1][0]], pos[:2], vel[:2], acc[:2], 0.4) == [True, True]
+    reference, ref_session, _ = _vehicle_at([0.0, 0.0, 0.0])
+    reference.set_origin(moved)
+    assert reference.send_setpoint(pos[1], vel[1], acc[1], 0.4)
+    for key, value in ref_session.sent[-1].fields.items():
+        assert batched[1][1].sent[-1].fields[key] == pytest.approx(value, abs=1e-9), key
