@@ -228,6 +228,7 @@ class VehicleNode:
         self._boot_t_s = batch.t_s
         self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
         self._spawn_list = self._spawn_enu.tolist()
+        self._spawn_is_start = self._spawn_list == batch.start_pos_enu_m[self.index].tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         af = batch.airframes[self.index]
         self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
@@ -319,15 +320,21 @@ class VehicleNode:
             return self._snapshot
         # One tolist() of the whole state per step, shared by every node (VehicleBatch.state_rows).
         # No snapshot yet (or dropped to re-read a state written in place): rebuild the rows too.
-        rows = self.batch.state_rows(refresh=self._snapshot is None)
-        pe0, pe1, pe2, ve0, ve1, ve2, w, x, y, z, om0, om1, om2 = rows[self.index][:13]
-        sp = self._spawn_list
+        refresh = self._snapshot is None
+        rows = self.batch.state_rows(refresh=refresh)
+        w, x, y, z, om0, om1, om2 = rows[self.index][6:13]
         # ZYX Euler of the FLU body in ENU, then SPEC §1: roll kept, pitch negated, yaw_ned = pi/2 - yaw_enu.
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        snap = _Snapshot(np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2]),
-                         roll, -pitch, _wrap(math.pi / 2.0 - yaw_enu), (om0, -om1, -om2))
+        if self._spawn_is_start:  # the batch's local NED arrays are about this vehicle's spawn point
+            pos_all, vel_all = self.batch.local_ned_state(refresh=refresh)
+            pos, vel = pos_all[self.index], vel_all[self.index]
+        else:
+            pe0, pe1, pe2, ve0, ve1, ve2 = rows[self.index][:6]
+            sp = self._spawn_list
+            pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
+        snap = _Snapshot(pos, vel, roll, -pitch, _wrap(math.pi / 2.0 - yaw_enu), (om0, -om1, -om2))
         self._snapshot = snap
         self._snapshot_step = step
         return snap

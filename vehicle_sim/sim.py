@@ -134,6 +134,8 @@ class VehicleBatch:
         self._step_count = 0
         self._rows: list[list[float]] = []
         self._rows_step = -1
+        self._ned: tuple[np.ndarray, np.ndarray] = (np.empty((0, 3)), np.empty((0, 3)))
+        self._ned_step = -1
 
         kinds = [controller] * n if isinstance(controller, ControllerKind) else list(controller)
         if len(kinds) != n or not all(isinstance(k, ControllerKind) for k in kinds):
@@ -147,6 +149,7 @@ class VehicleBatch:
         ).copy()
         _require_finite("start_pos_enu_m", pos0)
         _require_finite("start_yaw_enu_rad", yaw0)
+        self._start_pos_enu_m = pos0.copy()
         self.params = dynamics.PlantParams.from_airframes(airframes, ground_z_m=pos0[:, 2])
         self.state = dynamics.PlantState.at_rest(pos0, yaw0)
         self.armed = np.zeros(n, dtype=bool)
@@ -206,6 +209,33 @@ class VehicleBatch:
             self._rows = self.state.packed.tolist()
             self._rows_step = self._step_count
         return self._rows
+
+    def local_ned_state(self, *, refresh: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(pos_ned_m, vel_ned_mps)``, each (n, 3): every vehicle's true position about its start point
+        and velocity in local NED (SPEC §1: N = y, E = x, D = -z of world ENU), once per physics step.
+
+        New arrays every step (a row handed out earlier keeps its step's numbers); keyed and
+        refreshed as :meth:`state_rows`. Rows are writable but must not be written.
+        """
+        if refresh or self._ned_step != self._step_count:
+            st, o = self.state, self._start_pos_enu_m
+            pe, ve = st.pos_enu_m, st.vel_enu_mps
+            pos = np.empty((self.n, 3))
+            np.subtract(pe[:, 1], o[:, 1], out=pos[:, 0])
+            np.subtract(pe[:, 0], o[:, 0], out=pos[:, 1])
+            np.subtract(o[:, 2], pe[:, 2], out=pos[:, 2])
+            vel = np.empty((self.n, 3))
+            vel[:, 0] = ve[:, 1]
+            vel[:, 1] = ve[:, 0]
+            np.negative(ve[:, 2], out=vel[:, 2])
+            self._ned = (pos, vel)
+            self._ned_step = self._step_count
+        return self._ned
+
+    @property
+    def start_pos_enu_m(self) -> np.ndarray:
+        """(n, 3) start points in world ENU, m (the origins of :meth:`local_ned_state`); a copy."""
+        return self._start_pos_enu_m.copy()
 
     # ------------------------------------------------------------------ views
     @property
