@@ -18,6 +18,7 @@ simulated seconds and prints JSON:
 * ``ticks_per_s`` and ``real_time_factor``: simulated seconds per wall second
   one core would sustain for these N vehicles (tick work only: no ground
   station, no socket waits);
+* ``breakdown_us_per_vehicle_tick`` (``--breakdown``): the same per phase of the tick;
 * ``telemetry``: messages received per simulated second by id, and the SHA-256
   of every datagram received during the timed phase, in order -- the run is
   deterministic (no wind, no signing, simulated time only), so an optimisation
@@ -118,7 +119,36 @@ def setpoint(gcs: Gcs, sysid: int, t_s: float, climbing: bool):
         int(t_s * 1000.0), sysid, 1, 1, TYPE_MASK_NO_YAW_RATE, *pos, *vel, *acc, yaw, 0.0)
 
 
-def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float) -> dict:
+def _instrumented_tick(runner, spans: dict[str, float]) -> None:
+    """:meth:`Runner.tick`'s body with each phase timed (``--breakdown``; same calls, same order)."""
+    clock = time.perf_counter
+    t0 = clock()
+    pending = runner._inbound_pending()
+    t1 = clock()
+    inbound = before = 0.0
+    for node, has_input in zip(runner.nodes, pending):
+        a = clock()
+        if has_input:
+            node.handle_inbound()
+        b = clock()
+        node.before_step()
+        inbound += b - a
+        before += clock() - b
+    t2 = clock()
+    runner.batch.step(runner.steps_per_tick)
+    t3 = clock()
+    for node in runner.nodes:
+        node.after_step()
+    t4 = clock()
+    for obs in runner.observers:
+        obs.after_tick(runner.batch)
+    runner.stats.ticks += 1
+    for key, dt in (("poll", t1 - t0), ("handle_inbound", inbound), ("before_step", before), ("physics", t3 - t2),
+                    ("after_step", t4 - t3)):
+        spans[key] = spans.get(key, 0.0) + dt
+
+
+def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False) -> dict:
     gcs = Gcs()
     runner = build_runner(n, gcs.port)
     try:
@@ -142,7 +172,10 @@ def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float) -> dict
             if timed:
                 c0 = time.process_time()
                 w0 = time.perf_counter()
-                runner.tick()
+                if breakdown:
+                    _instrumented_tick(runner, spans)
+                else:
+                    runner.tick()
                 samples.append(time.perf_counter() - w0)
                 cpu.append(time.process_time() - c0)
             else:
@@ -168,6 +201,7 @@ def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float) -> dict
             tick(True, False)
         for _ in range(int(round(1.0 / tick_s))):
             tick(False, False)
+        spans: dict[str, float] = {}
         flying = [nd.sysid for nd in nodes if nd.armed and nd.mode.name == "OFFBOARD" and not nd.landed]
         gcs.recording = True
         samples: list[float] = []
@@ -181,7 +215,10 @@ def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float) -> dict
         runner.close()
         gcs.sock.close()
     mean_s = statistics.fmean(samples)
-    return {
+    extra = {}
+    if breakdown:
+        extra["breakdown_us_per_vehicle_tick"] = {k: round(v / len(samples) / n * 1e6, 2) for k, v in spans.items()}
+    return {**extra,
         "n": n, "ticks": len(samples), "tick_s": tick_s, "sim_s": round(sim_s, 6),
         "flying_offboard": len(flying),
         "altitude_m": {"min": round(min(alts), 3), "max": round(max(alts), 3)},
@@ -202,8 +239,11 @@ def main() -> None:
     ap.add_argument("--telemetry-hz", type=float, default=50.0, help="rate of the four fast streams (default 50)")
     ap.add_argument("--setpoint-hz", type=float, default=50.0, help="setpoint rate per vehicle (default 50)")
     ap.add_argument("--repeat", type=int, default=1, help="fly this many times; the best run is reported first")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="time the tick's phases (poll, handle_inbound, before_step, physics, after_step) separately")
     opts = ap.parse_args()
-    runs = [fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz) for _ in range(max(1, opts.repeat))]
+    runs = [fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz, opts.breakdown)
+            for _ in range(max(1, opts.repeat))]
     runs.sort(key=lambda r: r["us_per_vehicle_tick"]["mean"])
     best = runs[0]
     print(json.dumps({**best, "all_runs_us_per_vehicle_tick_mean": [r["us_per_vehicle_tick"]["mean"] for r in runs]},

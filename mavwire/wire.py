@@ -272,7 +272,7 @@ def split_v2(data: bytes, table: Mapping[int, WireLayout]) -> list[WireFrame] | 
         if layout is None:
             return None
         body_end = end - CRC_LEN
-        crc = _mcrf4xx(bytes((layout.crc_extra,)), _mcrf4xx(data[i + 1:body_end]))
+        crc = _mcrf4xx(_BYTE[layout.crc_extra], _mcrf4xx(data[i + 1:body_end]))
         if crc != data[body_end] | (data[body_end + 1] << 8):
             return None
         payload = data[i + HEADER_LEN_V2:body_end]

@@ -234,6 +234,8 @@ class VehicleNode:
         self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
         """Full thrust of the four rotors (ATTITUDE_TARGET thrust is a fraction of it), N."""
         self._snapshot: _Snapshot | None = None
+        self._boot_ms_step = -1
+        self._boot_ms = 0
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
         self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
@@ -1189,8 +1191,13 @@ class VehicleNode:
     def _time_boot_ms(self) -> int:
         # Rounded, not truncated: simulated time is whole physics steps, and 16.06 s summed from
         # 2 ms steps is 16.059999...; truncated, the stamp ran a millisecond behind (in lockstep the
-        # ground station then waited for a time the vehicle had reached).
-        return int(self.t_s * 1000.0 + 0.5) & 0xFFFFFFFF
+        # ground station then waited for a time the vehicle had reached). Once per physics step (it
+        # stamps every message of a tick).
+        step = self.batch.step_count
+        if step != self._boot_ms_step:
+            self._boot_ms = int(self.t_s * 1000.0 + 0.5) & 0xFFFFFFFF
+            self._boot_ms_step = step
+        return self._boot_ms
 
     def _time_usec(self) -> int:
         return int(self.t_s * 1e6)

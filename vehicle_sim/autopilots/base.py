@@ -215,6 +215,28 @@ def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | No
     """
     tm = sp.type_mask
     values = _as_list(sp.pos) + _as_list(sp.vel) + _as_list(sp.acc)
+    # The usual setpoint uses every component and all are fine: one pass; otherwise the detailed loop.
+    if tm & _ALL_AXES or not _all_in_range(values):
+        problem = _first_bad_component(values, tm, per_axis)
+        if problem:
+            return problem
+    if not tm & TM.YAW_IGNORE and not (math.isfinite(sp.yaw) and abs(sp.yaw) <= 4 * math.pi):
+        return "yaw not finite or out of range"
+    if not tm & TM.YAW_RATE_IGNORE and not (math.isfinite(sp.yaw_rate) and abs(sp.yaw_rate) <= MAX_YAW_RATE_RADPS):
+        return "yaw rate not finite or out of range"
+    return None
+
+
+def _all_in_range(values: list[float]) -> bool:
+    """All nine components finite and in range (``abs(x) <= limit`` is False for NaN and inf too)."""
+    p0, p1, p2, v0, v1, v2, a0, a1, a2 = values
+    return (abs(p0) <= MAX_POSITION_M and abs(p1) <= MAX_POSITION_M and abs(p2) <= MAX_POSITION_M
+            and abs(v0) <= MAX_SPEED_MPS and abs(v1) <= MAX_SPEED_MPS and abs(v2) <= MAX_SPEED_MPS
+            and abs(a0) <= MAX_ACCEL_MPS2 and abs(a1) <= MAX_ACCEL_MPS2 and abs(a2) <= MAX_ACCEL_MPS2)
+
+
+def _first_bad_component(values: list[float], tm: int, per_axis: bool) -> str | None:
+    """The first used component that is not finite or out of range, as text (None if all are fine)."""
     for (label, axis, bit, group_bits, limit), v in zip(_CHECKS, values):
         if per_axis:
             if tm & bit:
@@ -225,10 +247,6 @@ def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | No
             return f"{label} {axis} is not finite"
         if abs(v) > limit:
             return f"{label} {axis} {v:g} out of range"
-    if not tm & TM.YAW_IGNORE and not (math.isfinite(sp.yaw) and abs(sp.yaw) <= 4 * math.pi):
-        return "yaw not finite or out of range"
-    if not tm & TM.YAW_RATE_IGNORE and not (math.isfinite(sp.yaw_rate) and abs(sp.yaw_rate) <= MAX_YAW_RATE_RADPS):
-        return "yaw rate not finite or out of range"
     return None
 
 
@@ -236,6 +254,7 @@ def _as_list(vec) -> list[float]:
     return vec.tolist() if isinstance(vec, np.ndarray) else [float(v) for v in vec]
 
 
+_ALL_AXES = _TYPEMASK_POS | _TYPEMASK_VEL | _TYPEMASK_ACC
 # (label, axis, ignore bit, the group's ignore bits, limit) of the nine components, in field order.
 _CHECKS = tuple(
     (label, axis, bit, group_bits, limit)

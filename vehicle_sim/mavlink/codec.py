@@ -221,17 +221,21 @@ class PeerDecoder:
     def __init__(self, codec: Codec, mav: Any) -> None:
         self._codec = codec
         self._mav = mav
+        self._signing = codec.signing  # fixed for the codec's life
         self.stats = DecodeStats()
 
     def feed(self, data: bytes, *, framed: bool) -> list[Inbound]:
         """Decode what ``data`` completes. Never raises on bad input (it is counted in :attr:`stats`)."""
         mav = self._mav
-        if self._codec.signing:
+        signing = self._signing
+        if signing:
             mav.signing.timestamp = max(mav.signing.timestamp, self._codec._now_timestamp())
         out: list[Inbound] = []
-        if framed and mav.buf_len() > 0:
+        pending = mav.buf_len() > 0
+        if framed and pending:
             self._reset()
-        if not self._codec.signing and not mav.buf_len():
+            pending = False
+        if not signing and not pending:
             frames = split_v2(data, self._codec._layouts)
             if frames is not None:  # whole, valid, unsigned MAVLink 2 frames: the normal case
                 self.stats.frames_ok += len(frames)

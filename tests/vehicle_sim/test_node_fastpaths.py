@@ -1,0 +1,159 @@
+"""The per-tick shortcuts of the vehicle node give what the general code gives (issue 8, bench/node_tick.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from geoframes.geodesy import GeodeticPoint
+from vehicle_sim.airframe import load_airframe
+from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.autopilots.base import (
+    MAX_ACCEL_MPS2,
+    MAX_POSITION_M,
+    MAX_SPEED_MPS,
+    LocalSetpointFields,
+    SetpointTarget,
+    validate_used_fields,
+)
+from vehicle_sim.mavlink.protocol import MavFrame
+from vehicle_sim.node import NodeConfig, VehicleNode
+from vehicle_sim.sim import VehicleBatch
+
+HOME = GeodeticPoint(47.397742, 8.545594, 488.0)
+STARTS = np.array([[0.0, 0.0, 0.0], [3.0, -1.5, 0.25], [-2.0, 4.0, 1.0]])
+
+
+def _batch() -> VehicleBatch:
+    return VehicleBatch(load_airframe("os4"), 3, rng=np.random.default_rng(1), start_pos_enu_m=STARTS,
+                        start_yaw_enu_rad=np.array([0.0, 1.0, -2.0]))
+
+
+def _fly(batch: VehicleBatch, steps: int) -> None:
+    batch.set_armed([0, 1, 2], True)
+    batch.set_reference([0, 1, 2], STARTS + [0.5, -0.3, 2.0], np.zeros(3), np.zeros(3), [0.3, 1.2, -1.8])
+    batch.step(steps)
+
+
+def test_state_rows_and_local_ned_state_are_the_state_exactly_once_per_step():
+    batch = _batch()
+    _fly(batch, 500)
+    st_ = batch.state
+    assert batch.state_rows() == st_.packed.tolist()
+    pos, vel = batch.local_ned_state()
+    pe, ve = st_.pos_enu_m, st_.vel_enu_mps
+    for i in range(3):
+        o = STARTS[i]
+        assert pos[i].tolist() == [pe[i, 1] - o[1], pe[i, 0] - o[0], o[2] - pe[i, 2]]
+        assert vel[i].tolist() == [ve[i, 1], ve[i, 0], -ve[i, 2]]
+    assert np.abs(vel).max() > 0.01  # flying: the check above compared moving numbers
+    assert batch.local_ned_state()[0] is pos  # cached within the step
+    old_row = pos[1].copy()
+    batch.step(5)
+    assert batch.local_ned_state()[0] is not pos and pos[1].tolist() == old_row.tolist()  # old rows kept
+    batch.state_rows()
+    st_.pos_enu_m[0] = (10.0, 20.0, 30.0)  # written in place: within the step, only a refresh sees it
+    assert batch.state_rows()[0][:3] != [10.0, 20.0, 30.0]
+    assert batch.state_rows(refresh=True)[0][:3] == [10.0, 20.0, 30.0]
+    assert batch.local_ned_state(refresh=True)[0][0].tolist() == [20.0, 10.0, -30.0]
+
+
+def _node(batch: VehicleBatch, index: int) -> VehicleNode:
+    return VehicleNode(batch, index, make_autopilot("px4", index + 1), [],
+                       NodeConfig(sysid=index + 1, home=HOME, origin_delay_s=0.0, ready_delay_s=0.0))
+
+
+def test_node_snapshot_is_the_same_with_and_without_the_batch_arrays():
+    batch = _batch()
+    nodes = [_node(batch, i) for i in range(3)]
+    assert all(nd._spawn_is_start for nd in nodes)
+    _fly(batch, 500)
+    for nd in nodes:
+        fast = nd._snap()
+        nd._spawn_is_start = False  # the per-node path
+        nd._snapshot = None
+        slow = nd._snap()
+        assert fast.pos_ned.tolist() == slow.pos_ned.tolist() and fast.vel_ned.tolist() == slow.vel_ned.tolist()
+        assert fast[2:] == slow[2:]
+    assert abs(nodes[2]._snap().pos_ned[2]) > 0.5  # it climbed: the comparisons were not of zeros
+
+
+def test_node_spawned_away_from_its_start_point_measures_from_its_spawn():
+    batch = _batch()
+    _fly(batch, 500)
+    node = _node(batch, 1)  # spawned in the air, after the batch started
+    assert not node._spawn_is_start
+    np.testing.assert_array_equal(node.pos_ned(), np.zeros(3))
+    spawn = batch.state.pos_enu_m[1].copy()
+    batch.step(20)
+    pe = batch.state.pos_enu_m[1]
+    assert node.pos_ned().tolist() == [pe[1] - spawn[1], pe[0] - spawn[0], spawn[2] - pe[2]]
+
+
+def _reference_validate(sp: LocalSetpointFields, per_axis: bool) -> str | None:
+    """validate_used_fields as it was written before its fast path (the oracle)."""
+    x, y, z, vx, vy, vz, ax, ay, az = (1 << k for k in range(9))
+    tm = sp.type_mask
+    groups = (("position", sp.pos, (x, y, z), MAX_POSITION_M), ("velocity", sp.vel, (vx, vy, vz), MAX_SPEED_MPS),
+              ("acceleration", sp.acc, (ax, ay, az), MAX_ACCEL_MPS2))
+    for label, vec, bits, limit in groups:
+        all_ignored = all(tm & b for b in bits)
+        for axis, bit in zip("xyz", bits):
+            used = not (tm & bit) if per_axis else not all_ignored
+            if not used:
+                continue
+            v = vec["xyz".index(axis)]
+            if not math.isfinite(v):
+                return f"{label} {axis} is not finite"
+            if abs(v) > limit:
+                return f"{label} {axis} {v:g} out of range"
+    if not tm & 1024 and not (math.isfinite(sp.yaw) and abs(sp.yaw) <= 4 * math.pi):
+        return "yaw not finite or out of range"
+    if not tm & 2048 and not (math.isfinite(sp.yaw_rate) and abs(sp.yaw_rate) <= 20.0):
+        return "yaw rate not finite or out of range"
+    return None
+
+
+_component = st.one_of(st.floats(-60.0, 60.0), st.sampled_from([math.nan, math.inf, -math.inf, 1e6, -2e5]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(mask=st.one_of(st.just(0), st.just(2048), st.just(3072), st.integers(0, 0xFFF)),
+       values=st.lists(_component, min_size=11, max_size=11), per_axis=st.booleans())
+def test_validate_used_fields_agrees_with_the_detailed_rules(mask, values, per_axis):
+    sp = LocalSetpointFields(1, mask, np.array(values[0:3]), np.array(values[3:6]), np.array(values[6:9]),
+                             values[9], values[10])
+    assert validate_used_fields(sp, per_axis=per_axis) == _reference_validate(sp, per_axis)
+
+
+def test_validate_used_fields_names_the_bad_component_of_a_full_setpoint():
+    good = dict(frame=1, type_mask=0, pos=np.array([1.0, 2.0, -3.0]), vel=np.zeros(3), acc=np.zeros(3), yaw=0.0,
+                yaw_rate=0.0)
+    assert validate_used_fields(LocalSetpointFields(**good), per_axis=True) is None
+    bad = {**good, "vel": np.array([0.0, math.nan, 0.0])}
+    assert validate_used_fields(LocalSetpointFields(**bad), per_axis=True) == "velocity y is not finite"
+    bad = {**good, "acc": np.array([0.0, 0.0, -51.0])}
+    assert validate_used_fields(LocalSetpointFields(**bad), per_axis=False) == "acceleration z -51 out of range"
+
+
+def _never() -> None:
+    raise AssertionError("the view was built")
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_local_ned_setpoints_and_loss_checks_need_no_view(profile):
+    ap = make_autopilot(profile, 1)
+    sp = LocalSetpointFields(int(MavFrame.LOCAL_NED), 2048, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.0, 0.0]),
+                             np.zeros(3), 0.5, 0.0)
+    target = ap.interpret_local(sp, 12.5, _never)
+    assert isinstance(target, SetpointTarget) and target.received_t_s == 12.5
+    assert target.pos_ned_m.tolist() == [1.0, 2.0, -3.0]
+    assert ap.setpoint_loss(target, 12.6, _never).value == "none"
+    assert ap.gcs_loss(0.1, _never).value == "none"
+    body = sp._replace(frame=int(MavFrame.BODY_OFFSET_NED))
+    with pytest.raises(AssertionError, match="view was built"):
+        ap.interpret_local(body, 12.5, _never)  # an offset frame is resolved against the state
