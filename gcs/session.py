@@ -158,13 +158,16 @@ class VehicleSession:
         return lambda: self._listeners.remove(listener) if listener in self._listeners else None
 
     def _on_message(self, msg: Message) -> None:
-        if msg.src_sysid != self.sysid:
+        sysid = self.sysid
+        if msg.src_sysid != sysid:
             return
+        clock = self.clock
         boot_ms = msg.fields.get("time_boot_ms")
         if boot_ms is not None:
-            self.clock.observe(self.sysid, boot_ms * 1e-3)
-        now_s = self.clock.now_s()
-        if msg.name == "HEARTBEAT":
+            clock.observe(sysid, boot_ms * 1e-3)
+        now_s = clock.now_s()
+        name = msg.name
+        if name == "HEARTBEAT":
             if not is_autopilot_heartbeat(msg) or msg.src_compid != self.params.target_compid:
                 return
             self._last_heartbeat_s = now_s
@@ -175,18 +178,18 @@ class VehicleSession:
             if self.lost.is_set():
                 log.info("vehicle %d: link back (%s)", self.sysid, msg.name)
                 self.lost.clear()
-        if msg.name == "COMMAND_ACK":
+        if name == "COMMAND_ACK":
             acks = self._pending_acks.get(msg["command"])
             if acks is not None:
                 acks.put_nowait(msg)
-        self._latest[msg.name] = msg
-        self._latest_t_s[msg.name] = now_s
+        self._latest[name] = msg
+        self._latest_t_s[name] = now_s
         if self._waiters:
             for entry in list(self._waiters):
-                name, predicate, fut = entry
-                if name == msg.name and not fut.done() and predicate(msg):
+                wanted, predicate, fut = entry
+                if wanted == name and not fut.done() and predicate(msg):
                     fut.set_result(msg)
-        for listener in list(self._listeners):
+        for listener in tuple(self._listeners):
             listener(msg)
 
     def latest(self, name: str) -> Message | None:

@@ -25,7 +25,9 @@ Not thread-safe: the caller serialises calls.
 from __future__ import annotations
 
 import struct
+import sys
 import zlib
+from array import array
 from collections.abc import Mapping
 from typing import BinaryIO
 
@@ -61,6 +63,18 @@ def _str(s: str) -> bytes:
 def _map_str_str(m: Mapping[str, str]) -> bytes:
     body = b"".join(_str(k) + _str(v) for k, v in m.items())
     return struct.pack("<I", len(body)) + body
+
+
+def _first(pair: tuple) -> int:
+    return pair[0]
+
+
+def _u64_le(values: list[int]) -> bytes:
+    """Little-endian uint64s (MCAP's byte order) in one C call."""
+    out = array("Q", values)
+    if sys.byteorder != "little":
+        out.byteswap()
+    return out.tobytes()
 
 
 def _record(opcode: int, body: bytes) -> bytes:
@@ -177,9 +191,21 @@ class McapWriter:
             return
         raw = bytes(self._buf)
         compressed = self._zstd.compress(raw)
-        # Chunk time range from the message indexes (times at even positions).
-        start = min((min(p[0::2]) for p in self._index.values()), default=0)
-        end = max((max(p[0::2]) for p in self._index.values()), default=0)
+        # Per channel: (offset, log time) pairs sorted by log time, and the chunk's time range.
+        indexes = []
+        start = end = None
+        for cid in sorted(self._index):
+            pairs = self._index[cid]
+            times = pairs[0::2]
+            ordered = sorted(times)  # linear for the usual, already ordered times
+            if ordered != times:  # out-of-order log times: the index is sorted (stable)
+                order = sorted(zip(times, pairs[1::2]), key=_first)
+                pairs = [v for pair in order for v in pair]
+            indexes.append((cid, pairs))
+            start = ordered[0] if start is None or ordered[0] < start else start
+            end = ordered[-1] if end is None or ordered[-1] > end else end
+        start = 0 if start is None else start
+        end = 0 if end is None else end
         body = (struct.pack("<QQQI", start, end, len(raw), zlib.crc32(raw)) + _str("zstd")
                 + struct.pack("<Q", len(compressed)))
         chunk_offset = self._offset
@@ -191,14 +217,9 @@ class McapWriter:
         index_start = self._offset
         parts = []
         pos = index_start
-        for cid in sorted(self._index):
-            pairs = self._index[cid]
-            times = pairs[0::2]
-            if any(b < a for a, b in zip(times, times[1:])):  # out-of-order log times: index sorted
-                order = sorted(zip(times, pairs[1::2]), key=lambda p: p[0])
-                pairs = [v for pair in order for v in pair]
+        for cid, pairs in indexes:
             n = len(pairs)
-            rec = _record(OP_MESSAGE_INDEX, struct.pack(f"<HI{n}Q", cid, 8 * n, *pairs))
+            rec = _record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, 8 * n) + _u64_le(pairs))
             index_offsets.append(struct.pack("<HQ", cid, pos))
             parts.append(rec)
             pos += len(rec)
