@@ -236,6 +236,8 @@ class VehicleNode:
         self._snapshot: _Snapshot | None = None
         self._boot_ms_step = -1
         self._boot_ms = 0
+        self._smooth_cmd: SetpointTarget | None = None
+        self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
         self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
@@ -781,12 +783,17 @@ class VehicleNode:
         ref = self._ref
         snap = self._snap()
         hold_xy = bool(self.batch.state.on_ground[self.index])  # landed implies on the ground
-        new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
+        new_pos, new_vel, new_acc = np.empty((3, 3))  # three rows, one allocation
         # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
         # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
-        smooth_translation(ref.pos, ref.vel, _kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
-                           _kernel_vec(cmd.acc_ned_mps2), snap.pos_ned, snap.vel_ned,
-                           bool(hold_xy), float(h_max), float(up_max), float(down_max),
+        # An external target stays the same object for several ticks: its arrays are checked once.
+        if cmd is not self._smooth_cmd:
+            self._smooth_cmd = cmd
+            self._smooth_cmd_arrays = (_kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
+                                       _kernel_vec(cmd.acc_ned_mps2))
+        cmd_pos, cmd_vel, cmd_acc = self._smooth_cmd_arrays
+        smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
+                           hold_xy, float(h_max), float(up_max), float(down_max),
                            ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, float(dt),
                            new_pos, new_vel, new_acc)
         ref.pos = new_pos

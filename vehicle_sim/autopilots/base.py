@@ -194,10 +194,9 @@ class LocalSetpointFields(NamedTuple):
 
     @classmethod
     def from_message(cls, f: Mapping[str, float]) -> LocalSetpointFields:
-        return cls(int(f["coordinate_frame"]), int(f["type_mask"]),
-                   np.array([f["x"], f["y"], f["z"]], dtype=float),
-                   np.array([f["vx"], f["vy"], f["vz"]], dtype=float),
-                   np.array([f["afx"], f["afy"], f["afz"]], dtype=float),
+        # One array for the nine components (built per setpoint); pos/vel/acc are its thirds.
+        v = np.array([f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"], f["afx"], f["afy"], f["afz"]], dtype=float)
+        return cls(int(f["coordinate_frame"]), int(f["type_mask"]), v[0:3], v[3:6], v[6:9],
                    float(f["yaw"]), float(f["yaw_rate"]))
 
 

@@ -239,8 +239,7 @@ class PeerDecoder:
             frames = split_v2(data, self._codec._layouts)
             if frames is not None:  # whole, valid, unsigned MAVLink 2 frames: the normal case
                 self.stats.frames_ok += len(frames)
-                return [Inbound(name=f.layout.name, msg_id=f.layout.msgid, fields=f.fields, src_system=f.sysid,
-                                src_component=f.compid, signed=False) for f in frames]
+                return [Inbound(f.layout.name, f.layout.msgid, f.fields, f.sysid, f.compid, False) for f in frames]
         try:
             msg = mav.parse_char(data)
             while msg is not None:
