@@ -93,18 +93,26 @@ class LinkSession:
         What PX4 does with the messages of one loop iteration (its UDP link collects them in one
         buffer and sends it once): fewer datagrams for the same frames, and receivers split them.
         """
-        frames = [data for spec in specs if (data := self.encode(spec)) is not None]
-        start = size = 0
-        for k, data in enumerate(frames):
-            if size + len(data) > DATAGRAM_BUDGET_BYTES and k > start:
-                self._send_joined(frames[start:k], peer)
-                start, size = k, 0
+        encode = self.codec.encode
+        batch: list[bytes] = []
+        size = 0
+        for spec in specs:
+            try:
+                data = encode(spec)
+            except Exception:  # noqa: BLE001 - as encode(): a bad field value must not take the vehicle down
+                self._encode_errors += 1
+                log.exception("cannot encode %s", spec.name)
+                continue
+            if size + len(data) > DATAGRAM_BUDGET_BYTES and batch:
+                self._send_joined(batch, peer)
+                batch, size = [], 0
+            batch.append(data)
             size += len(data)
-        if start < len(frames):
-            self._send_joined(frames[start:], peer)
+        if batch:
+            self._send_joined(batch, peer)
 
     def _send_joined(self, frames: list[bytes], peer: Peer | None) -> None:
-        self.send_bytes(b"".join(frames), peer)
+        self.send_bytes(frames[0] if len(frames) == 1 else b"".join(frames), peer)
         self._sent += len(frames) - 1  # send_bytes counted one
 
     def send_bytes(self, data: bytes, peer: Peer | None = None) -> None:
