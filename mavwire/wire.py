@@ -160,13 +160,11 @@ def _flat_getter(names: tuple[str, ...], arrays: Mapping[str, int]) -> Callable[
 
 def _field_builder(declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int],
                    char_fields: frozenset[str]) -> Callable[[tuple], dict[str, Any]]:
-    if not arrays and not char_fields:  # scalars only: one itemgetter in declared order
-        getter = operator.itemgetter(*(start[n] for n in declared))
-        if len(declared) == 1:
-            only = declared[0]
-            return lambda items: {only: items[0]}
-        names = declared
-        return lambda items: dict(zip(names, getter(items)))
+    if not arrays and not char_fields:  # scalars only: one generated dict display in declared order
+        entries = ", ".join(f"{n!r}: items[{start[n]}]" for n in declared)
+        namespace: dict[str, Any] = {}
+        exec(f"def build(items):\n    return {{{entries}}}\n", namespace)  # noqa: S102 - the dialect's own names
+        return namespace["build"]
     plan = tuple((n, start[n], arrays.get(n, 0), n in char_fields) for n in declared)
 
     def build(items: tuple) -> dict[str, Any]:

@@ -783,7 +783,7 @@ class VehicleNode:
         ref = self._ref
         snap = self._snap()
         hold_xy = bool(self.batch.state.on_ground[self.index])  # landed implies on the ground
-        new_pos, new_vel, new_acc = np.empty((3, 3))  # three rows, one allocation
+        new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
         # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
         # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
         # An external target stays the same object for several ticks: its arrays are checked once.
