@@ -634,13 +634,16 @@ class VehicleNode:
         if landed:
             self._last_landed_t_s = t
         if not landed:
-            self._flown_since_arm = True
             # A land detector's hysteresis: in turbulence a landed vehicle hops off the ground for
             # a few milliseconds now and then; only LANDED_HOP_S off it (or a real climb) counts as
-            # airborne, otherwise it could never stay landed long enough to disarm.
+            # airborne, otherwise it could never stay landed long enough to disarm. Nor has a hop
+            # "flown": a vehicle armed on the ground whose thrust wavers about its weight (holding
+            # a ground-level setpoint while the others arm) would be disarmed as "landed" after
+            # COM_DISARM_LAND instead of waiting for the pre-flight delay, as PX4 does.
             hop = (self._last_landed_t_s is not None and t - self._last_landed_t_s < LANDED_HOP_S
                    and self.home_ned[2] - self.pos_ned()[2] < LANDED_HOP_HEIGHT_M)
             if not hop:
+                self._flown_since_arm = True
                 self._landed_since_t_s = None
         elif self._landed_since_t_s is None:
             self._landed_since_t_s = t

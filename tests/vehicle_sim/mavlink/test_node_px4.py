@@ -135,6 +135,31 @@ def test_offboard_from_ground_takes_off_and_flies_to_position():
     np.testing.assert_allclose([tgt.x, tgt.y, tgt.z], [2.0, 1.0, -3.0], atol=0.02)
 
 
+def test_armed_on_the_ground_at_a_ground_level_setpoint_waits_for_the_preflight_delay_not_the_landing_one():
+    """Armed in OFFBOARD holding z = 0 and turning to the ground station's yaw (a ground station arming
+    the rest of a fleet): the thrust wavers about the weight, which is no flight; PX4 disarms after
+    COM_DISARM_PRFLT (10 s), not after COM_DISARM_LAND (2 s) as if the vehicle had landed. Then a
+    climb setpoint still takes it off."""
+    h = Harness()
+    ground = dict(type_mask=2048, pos=(0.0, 0.0, 0.0), vel=(0, 0, 0), acc=(0, 0, 0), yaw=math.pi / 2)
+    offboard(h, pos=(0.0, 0.0, 0.0), mask=2048, vel=(0, 0, 0), acc=(0, 0, 0), yaw=math.pi / 2)
+    assert h.command(400, 1) == ACCEPTED
+    stream(h, 5.0, **ground)
+    assert h.node.armed and h.node.landed, h.texts()
+    assert not any("Disarmed" in t for t in h.texts())
+    stream(h, 6.0, **{**ground, "pos": (0.0, 0.0, -2.0)})
+    assert h.node.armed and h.pos_ned()[2] < -1.5
+
+
+def test_armed_on_the_ground_without_a_take_off_is_disarmed_after_the_preflight_delay():
+    h = Harness()
+    offboard(h, pos=(0.0, 0.0, 0.0), mask=2048, vel=(0, 0, 0), acc=(0, 0, 0), yaw=math.pi / 2)
+    assert h.command(400, 1) == ACCEPTED
+    stream(h, 12.0, type_mask=2048, pos=(0.0, 0.0, 0.0), vel=(0, 0, 0), acc=(0, 0, 0), yaw=math.pi / 2)
+    assert not h.node.armed
+    assert any("preflight" in t.lower() for t in h.texts()), h.texts()
+
+
 @pytest.mark.parametrize("action,mode_after", [(0, "AUTO.LOITER"), (4, "AUTO.LAND"), (3, "AUTO.RTL")])
 def test_offboard_loss_failsafe_fires_after_com_of_loss_t(action, mode_after):
     h = Harness()
