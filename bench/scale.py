@@ -5,7 +5,8 @@ ground station's SPEC §7 telemetry requests — ``gcs.flight.TELEMETRY_RATES_HZ
 with its fast streams raised to ``--telemetry-hz``, default 50 Hz — 50 Hz setpoints, full MCAP logging) with the real
 orchestrator and ``FlightRunner`` in this process, at speed-up 1, vehicles
 ``--vehicles-per-process`` to a ``vehicle-sim run --count`` process, and a
-formation time-out of ``--seconds`` (so each flight is bounded). Prints JSON,
+formation time-out of ``--seconds`` (so each flight is bounded) and a hold of ``--hold``
+simulated seconds once converged (by default a flight lasts about 60 s). Prints JSON,
 asserts nothing.
 
 The simulator processes are the real ``vehicle-sim run`` code (this file
@@ -126,7 +127,7 @@ def vehicle_child(argv: list[str]) -> int:
 
 
 # ------------------------------------------------------------------------------ ground side
-def ring_mission(n: int, seconds: float) -> str:
+def ring_mission(n: int, seconds: float, hold_s: float = 2.0) -> str:
     d_targ = max(2.0, 0.3 * n)  # neighbour chord ~1.9 m for large n
     return f"""
 name = "scale{n}"
@@ -146,7 +147,7 @@ v_max_mps = 2.0
 a_max_mps2 = 3.0
 target_damper = "full"
 [formation]
-hold_time_s = 2.0
+hold_time_s = {hold_s}
 timeout_s = {seconds}
 safety_distance_m = 0.5
 [vehicles_generate]
@@ -171,7 +172,7 @@ def _pct(values, q) -> float | None:
 
 
 def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bool, telemetry_hz: float,
-            max_wall_s: float) -> dict:
+            max_wall_s: float, hold_s: float = 2.0) -> dict:
     import gcs.flight
     import gcs.orchestrator as orch
     import gcs.vehicle
@@ -181,7 +182,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     out_dir.mkdir(parents=True, exist_ok=True)
     for old in out_dir.glob("child-*.json"):
         old.unlink()
-    mission = parse_mission(ring_mission(n, seconds))
+    mission = parse_mission(ring_mission(n, seconds, hold_s))
     sent: dict[tuple[int, int], list[int]] = {}  # (sysid, time_boot_ms) -> send times, in order
     loop_s: list[float] = []
     wakes: list[float] = []
@@ -307,6 +308,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1, 10, 50, 100, 250])
     ap.add_argument("--seconds", type=float, default=60.0, help="formation time-out (simulated s) of each flight")
+    ap.add_argument("--hold", type=float, default=35.0,
+                    help="hold the converged ring this long (simulated s; the default makes a flight of about 60 s)")
     ap.add_argument("--vehicles-per-process", type=int, default=250,
                     help="vehicles per vehicle-sim process (default 250: one process, the batch-first core)")
     ap.add_argument("--out", type=Path, default=None, help="keep logs here (default: a temporary directory)")
@@ -321,7 +324,7 @@ def main() -> None:
         base = opts.out or Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="scale-")))
         for n in opts.n:
             results.append(measure(n, opts.seconds, opts.vehicles_per_process, base / f"n{n}", opts.profile,
-                                   opts.telemetry_hz, opts.max_wall))
+                                   opts.telemetry_hz, opts.max_wall, opts.hold))
             print(json.dumps(results[-1]), file=sys.stderr, flush=True)
     print(json.dumps({
         "physics_hz": 500, "setpoint_hz": 50, "telemetry_requested_hz": dict(telemetry_rates(opts.telemetry_hz)),
