@@ -90,9 +90,8 @@ class McapWriter:
     """
 
     def __init__(self, stream: BinaryIO, *, chunk_size: int = 1 << 20, compression_level: int = 1):
-        """``compression_level``: zstd level; 1 compresses a flight log's JSON chunks ~1.6x faster than
-        zstd's default 3 at the same ratio (measured on a thesis-mission log), and compression runs on
-        the ground station's receive path."""
+        """``compression_level``: zstd level; 1 compresses a flight log's JSON chunks faster than zstd's
+        default 3 at about the same ratio, and compression runs on the ground station's receive path."""
         self._stream = stream
         self._chunk_size = int(chunk_size)
         self._zstd = zstandard.ZstdCompressor(level=compression_level)
