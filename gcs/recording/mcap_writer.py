@@ -147,32 +147,24 @@ class McapWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         """Append one message to the chunk in progress (times: ns, unsigned)."""
-        buf = self._buf
-        idx = self._index.get(channel_id)
-        if idx is None:
-            if channel_id not in self._channels:
-                raise KeyError(f"MCAP channel {channel_id} is not registered")
-            idx = self._index[channel_id] = []
-        idx += (log_time, len(buf))
-        buf += _MESSAGE_HEAD.pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence,
-                                  log_time, publish_time)
-        buf += data
-        if len(buf) >= self._chunk_size:
-            self._finalize_chunk()
+        self.add_messages(((channel_id, log_time, publish_time, data, sequence),))
 
-    def add_messages(self, records: list[tuple[int, int, bytes, int]]) -> None:
-        """:meth:`add_message` for several ``(channel_id, log_time, data, sequence)`` (publish time = log time)."""
+    def add_messages(self, records) -> None:
+        """Append several ``(channel_id, log_time, publish_time, data, sequence)`` messages in order.
+
+        The chunk in progress is closed after the batch if it is full (one batch: a datagram's frames).
+        """
         buf = self._buf
         index = self._index
         pack = _MESSAGE_HEAD.pack
-        for channel_id, log_time, data, sequence in records:
+        for channel_id, log_time, publish_time, data, sequence in records:
             idx = index.get(channel_id)
             if idx is None:
                 if channel_id not in self._channels:
                     raise KeyError(f"MCAP channel {channel_id} is not registered")
                 idx = index[channel_id] = []
             idx += (log_time, len(buf))
-            buf += pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence, log_time, log_time)
+            buf += pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence, log_time, publish_time)
             buf += data
         if len(buf) >= self._chunk_size:
             self._finalize_chunk()

@@ -438,11 +438,11 @@ class FlightRecorder:
                     if cid is None:
                         cid = self._mav_channel(sysid, direction, name)
                     seq = (seq + 1) & 0xFFFFFFFF
-                    records.append((cid, t, data, seq))
+                    records.append((cid, t, t, data, seq))
                     per_vehicle[(sysid, dv)] += 1
                 if raw is not None:
                     seq = (seq + 1) & 0xFFFFFFFF
-                    records.append((raw_cid, t, raw, seq))
+                    records.append((raw_cid, t, t, raw, seq))
                     n_raw += 1
                 elif data is not None:
                     n_missing += 1
@@ -458,7 +458,7 @@ class FlightRecorder:
                 if cid is None:
                     cid = self._channel(topic, schema_name, schema, {"sysid": str(sysid)})
                 seq = (seq + 1) & 0xFFFFFFFF
-                records.append((cid, t, data, seq))
+                records.append((cid, t, t, data, seq))
             n["other"] += len(derived)
             self._seq = seq
             self._writer.add_messages(records)

@@ -276,13 +276,13 @@ def test_mcap_writer_add_messages_writes_what_add_message_writes():
         w.start()
         sid = w.register_schema("s", "jsonschema", b"{}")
         cids = [w.register_channel(f"/t{i}", "json", sid) for i in range(3)]
-        records = [(cids[k % 3], 10_000 + (k * 7) % 50, b'{"k":%d}' % k, k) for k in range(400)]
+        records = [(cids[k % 3], 10_000 + (k * 7) % 50, 20_000 + k, b'{"k":%d}' % k, k) for k in range(400)]
         if batch:
             for i in range(0, len(records), 9):
                 w.add_messages(records[i:i + 9])
         else:
-            for cid, t, data, seq in records:
-                w.add_message(cid, t, data, t, seq)
+            for cid, t, pub, data, seq in records:
+                w.add_message(cid, t, data, pub, seq)
         w.finish()
         stream.seek(0)
         reader = make_reader(stream, validate_crcs=True)
@@ -292,4 +292,4 @@ def test_mcap_writer_add_messages_writes_what_add_message_writes():
     assert outputs[0][0] == outputs[1][0] and len(outputs[0][0]) == 400
     assert outputs[0][1] > 5 and outputs[1][1] > 5  # several chunks either way
     with pytest.raises(KeyError):
-        McapWriter(io.BytesIO()).add_messages([(99, 0, b"{}", 0)])
+        McapWriter(io.BytesIO()).add_messages([(99, 0, 0, b"{}", 0)])
