@@ -138,6 +138,8 @@ class Link:
         own = self.own_sysid
         if any(d.message.src_sysid == own for d in decoded):
             decoded = [d for d in decoded if d.message.src_sysid != own]  # our own echo on a shared bus
+            if not decoded:
+                return
         # One stamp, one recorder call for the frames of a datagram: they arrived together.
         self._recorder.record_mavlink_many(Direction.RX, [(d.message.src_sysid, d.raw) for d in decoded],
                                            self._time_ns())
