@@ -259,7 +259,7 @@ class VehicleNode:
         self._last_setpoint_t_s = -math.inf
         self._lockstep_arrival_s: float | None = None
         """Batch time at which the latest setpoint arrived while lockstep holds (None: not held)."""
-        self._last_telemetry_t_s = -math.inf
+        self._last_stamped_t_s = -math.inf
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
         self._guided_takeoff = False
@@ -527,15 +527,15 @@ class VehicleNode:
             self._lockstep_arrival_s = self.batch.t_s
 
     def report_time(self) -> None:
-        """SYSTEM_TIME now, unless telemetry already went out at this instant.
+        """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.
 
         Sent when lockstep holds the vehicle: the ground station's clock follows the vehicles'
         time stamps, and it must learn how far simulated time got to send the next setpoint.
         """
         t = self.t_s
-        if self._last_telemetry_t_s >= t:
+        if self._last_stamped_t_s >= t:
             return
-        self._last_telemetry_t_s = t
+        self._last_stamped_t_s = t
         self._send_all(MessageSpec("SYSTEM_TIME", {"time_unix_usec": 0, "time_boot_ms": self._time_boot_ms()}))
 
     # ================================================================== estimator
@@ -1175,7 +1175,8 @@ class VehicleNode:
                     specs.append(spec)
             if specs:
                 ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
-                self._last_telemetry_t_s = t
+                if any("time_boot_ms" in spec.fields for spec in specs):  # tells the time (report_time)
+                    self._last_stamped_t_s = t
 
     def _send_all(self, spec: MessageSpec | None) -> None:
         if spec is None:

@@ -171,3 +171,34 @@ def test_a_ground_station_that_answers_paces_the_simulation_over_udp():
     k0, t0 = during[0]
     k1, t1 = during[-1]
     assert t1 - t0 <= 1000 * WINDOW_S * (k1 - k0 + 1) + 1
+
+
+def test_time_is_reported_when_the_tick_sent_only_messages_without_a_time_stamp():
+    """A held vehicle whose last tick sent only HEARTBEAT / SYS_STATUS / EXTENDED_SYS_STATE (no
+    ``time_boot_ms``) still sends SYSTEM_TIME: the ground station's clock learns the time only from stamps."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    msgs = [common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)]
+    for msgid in (30, 32, 33, 83, 85):  # every stream with time_boot_ms off (MAV_CMD_SET_MESSAGE_INTERVAL -1)
+        msgs.append(common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0))
+    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in msgs), ("127.0.0.1", 14550)))
+    runner = Runner(batch, [node], PacedClock(1.0))
+    rx = common.MAVLink(None)
+    sent_heartbeat = False
+    for _ in range(150):  # up to 1.5 s: the 1 Hz HEARTBEAT comes due
+        transport.outbox.clear()
+        runner.tick()
+        names = [m.get_type() for data in transport.outbox for m in rx.parse_buffer(data) or []]
+        assert not any(n in names for n in ("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET"))
+        if batch.t_s > 0.5 and "HEARTBEAT" in names:
+            sent_heartbeat = True
+            break
+    assert sent_heartbeat
+    transport.outbox.clear()
+    node.report_time()
+    times = [m for data in transport.outbox for m in rx.parse_buffer(data) or [] if m.get_type() == "SYSTEM_TIME"]
+    assert [m.time_boot_ms for m in times] == [round(node.t_s * 1000)]
+    transport.outbox.clear()
+    node.report_time()  # once per instant
+    assert not transport.outbox
