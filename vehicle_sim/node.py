@@ -666,7 +666,7 @@ class VehicleNode:
                 self._statustext(MavSeverity.INFO, "Takeoff complete")
 
         if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
-            action = self.ap.setpoint_loss(self.target, t, self.view)
+            action = self.ap.setpoint_loss(self.target, t)
             if action is SetpointLossAction.STOP_MOTION:
                 self.target = SetpointTarget.hold_at(self.pos_ned(), self.yaw_ned(), t)
             elif action is not SetpointLossAction.NONE:
@@ -692,7 +692,7 @@ class VehicleNode:
         """Data-link loss failsafe (PX4 NAV_DLL_ACT, ArduPilot FS_GCS_ENABLE): armed, once per loss."""
         if self._gcs_heard_t_s is None or self._gcs_lost:
             return
-        action = self.ap.gcs_loss(t - self._gcs_heard_t_s, self.view)
+        action = self.ap.gcs_loss(t - self._gcs_heard_t_s)
         if action in (SetpointLossAction.NONE, SetpointLossAction.STOP_MOTION):
             return
         self._gcs_lost = True

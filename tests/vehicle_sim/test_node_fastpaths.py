@@ -145,15 +145,15 @@ def _never() -> None:
 
 
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
-def test_local_ned_setpoints_and_loss_checks_need_no_view(profile):
+def test_local_ned_setpoints_need_no_view_and_loss_checks_decide_on_time(profile):
     ap = make_autopilot(profile, 1)
     sp = LocalSetpointFields(int(MavFrame.LOCAL_NED), 2048, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.0, 0.0]),
                              np.zeros(3), 0.5, 0.0)
     target = ap.interpret_local(sp, 12.5, _never)
     assert isinstance(target, SetpointTarget) and target.received_t_s == 12.5
     assert target.pos_ned_m.tolist() == [1.0, 2.0, -3.0]
-    assert ap.setpoint_loss(target, 12.6, _never).value == "none"
-    assert ap.gcs_loss(0.1, _never).value == "none"
+    assert ap.setpoint_loss(target, 12.6).value == "none"
+    assert ap.gcs_loss(0.1).value == "none"
     body = sp._replace(frame=int(MavFrame.BODY_OFFSET_NED))
     with pytest.raises(AssertionError, match="view was built"):
         ap.interpret_local(body, 12.5, _never)  # an offset frame is resolved against the state

@@ -68,7 +68,6 @@ from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
 
 # Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
-_BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
 
 _FLAGS = int(MavModeFlag.STABILIZE_ENABLED | MavModeFlag.MANUAL_INPUT_ENABLED)
 _GUIDED_FLAGS = _FLAGS | int(MavModeFlag.GUIDED_ENABLED)
@@ -243,8 +242,7 @@ class ArduPilot(Autopilot):
         pos_ignore = (tm & _POS) == _POS
         vel_ignore = (tm & _VEL) == _VEL
         acc_ignore = (tm & _ACC) == _ACC
-        resolved = sp if sp.frame == MavFrame.LOCAL_NED else self.resolve_frame(
-            sp, view(), body_ned_is_offset=True, offset_frames=_OFFSET_FRAMES, body_frames=_BODY_FRAMES)
+        resolved = self.resolve_frame(sp, view, body_ned_is_offset=True, offset_frames=_OFFSET_FRAMES)
         nan3 = np.full(3, math.nan)
         zero3 = np.zeros(3)
         yaw = math.nan if tm & TM.YAW_IGNORE else resolved.yaw
@@ -267,8 +265,7 @@ class ArduPilot(Autopilot):
         return {MavFrame.GLOBAL: "amsl", MavFrame.GLOBAL_INT: "amsl",
                 MavFrame.GLOBAL_RELATIVE_ALT: "relative", MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative"}
 
-    def setpoint_loss(self, target: SetpointTarget, t_s: float,
-                      view: Callable[[], VehicleView]) -> SetpointLossAction:
+    def setpoint_loss(self, target: SetpointTarget, t_s: float) -> SetpointLossAction:
         if target.has_position or not target.has_velocity_or_acceleration:
             return SetpointLossAction.NONE  # position targets persist
         if t_s - target.received_t_s > self.params.get("GUID_TIMEOUT"):
@@ -278,7 +275,7 @@ class ArduPilot(Autopilot):
     def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
         return src_system == int(self.params.get("SYSID_MYGCS"))  # any heartbeat from SYSID_MYGCS
 
-    def gcs_loss(self, silence_s: float, view: Callable[[], VehicleView]) -> SetpointLossAction:
+    def gcs_loss(self, silence_s: float) -> SetpointLossAction:
         action = int(self.params.get("FS_GCS_ENABLE"))
         if action == 0 or silence_s <= self.params.get("FS_GCS_TIMEOUT"):
             return SetpointLossAction.NONE

@@ -215,7 +215,7 @@ def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | No
     tm = sp.type_mask
     values = _as_list(sp.pos) + _as_list(sp.vel) + _as_list(sp.acc)
     # The usual setpoint uses every component and all are fine: one pass; otherwise the detailed loop.
-    if tm & _ALL_AXES or not _all_in_range(values):
+    if tm & ALL_AXES_IGNORED or not _all_in_range(values):
         problem = _first_bad_component(values, tm, per_axis)
         if problem:
             return problem
@@ -253,7 +253,10 @@ def _as_list(vec) -> list[float]:
     return vec.tolist() if isinstance(vec, np.ndarray) else [float(v) for v in vec]
 
 
-_ALL_AXES = _TYPEMASK_POS | _TYPEMASK_VEL | _TYPEMASK_ACC
+ALL_AXES_IGNORED = _TYPEMASK_POS | _TYPEMASK_VEL | _TYPEMASK_ACC
+"""The nine position/velocity/acceleration ignore bits of a type_mask."""
+BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
+"""Frames whose vectors are in the yaw-aligned body frame."""
 # (label, axis, ignore bit, the group's ignore bits, limit) of the nine components, in field order.
 _CHECKS = tuple(
     (label, axis, bit, group_bits, limit)
@@ -394,24 +397,19 @@ class Autopilot(ABC):
         """SET_POSITION_TARGET_GLOBAL_INT frames honoured -> altitude reference ("amsl" | "relative")."""
 
     @abstractmethod
-    def setpoint_loss(self, target: SetpointTarget, t_s: float,
-                      view: Callable[[], VehicleView]) -> SetpointLossAction:
-        """What to do at ``t_s`` (simulated s since boot) given the last target.
-
-        Called every tick while external setpoints are in use, so the state is passed lazily:
-        ``view()`` builds the :class:`VehicleView` (only if the decision needs more than the time).
-        """
+    def setpoint_loss(self, target: SetpointTarget, t_s: float) -> SetpointLossAction:
+        """What to do at ``t_s`` (simulated s since boot) given the last target (called every tick
+        while external setpoints are in use: the decision is on time and the target alone)."""
 
     def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
         """True if this HEARTBEAT keeps the ground-station link alive (data-link loss failsafe)."""
         return False
 
-    def gcs_loss(self, silence_s: float, view: Callable[[], VehicleView]) -> SetpointLossAction:
+    def gcs_loss(self, silence_s: float) -> SetpointLossAction:
         """What to do after ``silence_s`` without a ground-station heartbeat (armed, once per loss).
 
-        Called every tick; ``view()`` builds the state if the decision needs it (lazily, see
-        :meth:`setpoint_loss`). HOLD, LAND or RTL engage the failsafe; NONE waits (or the failsafe
-        is disabled)."""
+        Called every tick. HOLD, LAND or RTL engage the failsafe; NONE waits (or the failsafe is
+        disabled)."""
         return SetpointLossAction.NONE
 
     # ---------------------------------------------------------------- tunables
@@ -434,18 +432,21 @@ class Autopilot(ABC):
 
     # ---------------------------------------------------------------- shared helpers
     @staticmethod
-    def resolve_frame(sp: LocalSetpointFields, view: VehicleView, *, body_ned_is_offset: bool,
-                      offset_frames: frozenset[int], body_frames: frozenset[int]) -> LocalSetpointFields:
+    def resolve_frame(sp: LocalSetpointFields, view: Callable[[], VehicleView], *, body_ned_is_offset: bool,
+                      offset_frames: frozenset[int],
+                      body_frames: frozenset[int] = BODY_FRAMES) -> LocalSetpointFields:
         """Resolve offset and body frames into absolute local NED.
 
         ``body_frames``: vectors are in the yaw-aligned body frame (rotated by
         the current heading); ``offset_frames``: positions are offsets from
         the current position. Yaw in BODY_OFFSET_NED is relative to the
-        current heading.
+        current heading. ``view()`` builds the current state; a LOCAL_NED setpoint (the usual case)
+        is already absolute and returned as it is, without building it.
         """
         frame = sp.frame
         if frame == MavFrame.LOCAL_NED:
-            return sp  # already absolute local NED (the usual case: nothing to resolve)
+            return sp
+        view = view()
         pos, vel, acc, yaw = sp.pos, sp.vel, sp.acc, sp.yaw
         if frame in body_frames:
             pos = rotate_body_to_local(pos, view.yaw_ned_rad)

@@ -43,6 +43,8 @@ import math
 from typing import Callable
 
 from vehicle_sim.autopilots.base import (
+    ALL_AXES_IGNORED,
+    BODY_FRAMES,
     Autopilot,
     Behaviour,
     FirmwareIdentity,
@@ -63,8 +65,6 @@ from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
 
 # Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})
-_BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
-_ANY_AXIS_IGNORED = 0x1FF  # the nine position/velocity/acceleration ignore bits
 
 FORCE_DISARM_MAGIC = 21196
 
@@ -245,21 +245,18 @@ class Px4(Autopilot):
         uses_acc = not (tm & TM.AX_IGNORE and tm & TM.AY_IGNORE and tm & TM.AZ_IGNORE)
         if uses_acc and tm & TM.FORCE_SET:
             return Refusal(MavResult.UNSUPPORTED, "Offboard: force setpoint unsupported")
-        if (tm & 0x1FF) == 0x1FF and tm & TM.YAW_IGNORE and tm & TM.YAW_RATE_IGNORE:
+        if (tm & ALL_AXES_IGNORED) == ALL_AXES_IGNORED and tm & TM.YAW_IGNORE and tm & TM.YAW_RATE_IGNORE:
             return None  # nothing commanded: PX4 publishes no offboard setpoint
         problem = validate_used_fields(sp, per_axis=True)
         if problem:
             return Refusal(MavResult.DENIED, f"Setpoint rejected: {problem}")
-        if frame == MavFrame.LOCAL_NED:
-            resolved = sp
-            if not tm & _ANY_AXIS_IGNORED:  # every axis used: the arrays are the target's as they are
-                return SetpointTarget(sp.pos, sp.vel, sp.acc, math.nan if tm & TM.YAW_IGNORE else sp.yaw,
-                                      math.nan if tm & TM.YAW_RATE_IGNORE else sp.yaw_rate, t_s, tm, frame)
-        else:
-            resolved = self.resolve_frame(sp, view(), body_ned_is_offset=False, offset_frames=_OFFSET_FRAMES,
-                                          body_frames=_BODY_FRAMES)
+        if frame == MavFrame.LOCAL_NED and not tm & ALL_AXES_IGNORED:
+            # Every axis used: the arrays are the target's as they are.
+            return SetpointTarget(sp.pos, sp.vel, sp.acc, math.nan if tm & TM.YAW_IGNORE else sp.yaw,
+                                  math.nan if tm & TM.YAW_RATE_IGNORE else sp.yaw_rate, t_s, tm, frame)
+        resolved = self.resolve_frame(sp, view, body_ned_is_offset=False, offset_frames=_OFFSET_FRAMES)
         pos, vel, acc = resolved.pos.copy(), resolved.vel.copy(), resolved.acc.copy()
-        if frame in (MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
+        if frame in BODY_FRAMES:
             # Rotation mixes x and y: an axis is used if either body axis is.
             for vec, bx, by in ((pos, TM.X_IGNORE, TM.Y_IGNORE), (vel, TM.VX_IGNORE, TM.VY_IGNORE),
                                 (acc, TM.AX_IGNORE, TM.AY_IGNORE)):
@@ -285,8 +282,7 @@ class Px4(Autopilot):
     def global_alt_frames(self) -> dict[int, str]:
         return {MavFrame.GLOBAL_INT: "amsl", MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative"}
 
-    def setpoint_loss(self, target: SetpointTarget, t_s: float,
-                      view: Callable[[], VehicleView]) -> SetpointLossAction:
+    def setpoint_loss(self, target: SetpointTarget, t_s: float) -> SetpointLossAction:
         if t_s - target.received_t_s <= self.params.get("COM_OF_LOSS_T"):
             return SetpointLossAction.NONE
         action = int(self.params.get("COM_OBL_RC_ACT"))
@@ -295,7 +291,7 @@ class Px4(Autopilot):
     def is_gcs_heartbeat(self, src_system: int, mav_type: int) -> bool:
         return mav_type == MavType.GCS  # PX4 watches heartbeats of type MAV_TYPE_GCS
 
-    def gcs_loss(self, silence_s: float, view: Callable[[], VehicleView]) -> SetpointLossAction:
+    def gcs_loss(self, silence_s: float) -> SetpointLossAction:
         action = int(self.params.get("NAV_DLL_ACT"))
         if action == 0 or silence_s <= self.params.get("COM_DL_LOSS_T"):
             return SetpointLossAction.NONE
