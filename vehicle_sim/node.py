@@ -226,16 +226,13 @@ class VehicleNode:
         self.sysid = config.sysid
         self.compid = config.compid
         self._boot_t_s = batch.t_s
-        self._spawn_enu = batch.state.pos_enu_m[self.index].copy()
-        self._spawn_list = self._spawn_enu.tolist()
+        self._spawn_list = batch.state.pos_enu_m[self.index].tolist()
         self._spawn_is_start = self._spawn_list == batch.start_pos_enu_m[self.index].tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         af = batch.airframes[self.index]
         self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
         """Full thrust of the four rotors (ATTITUDE_TARGET thrust is a fraction of it), N."""
         self._snapshot: _Snapshot | None = None
-        self._boot_ms_step = -1
-        self._boot_ms = 0
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
         home = config.home
@@ -1202,13 +1199,8 @@ class VehicleNode:
     def _time_boot_ms(self) -> int:
         # Rounded, not truncated: simulated time is whole physics steps, and 16.06 s summed from
         # 2 ms steps is 16.059999...; truncated, the stamp ran a millisecond behind (in lockstep the
-        # ground station then waited for a time the vehicle had reached). Once per physics step (it
-        # stamps every message of a tick).
-        step = self.batch.step_count
-        if step != self._boot_ms_step:
-            self._boot_ms = int(self.t_s * 1000.0 + 0.5) & 0xFFFFFFFF
-            self._boot_ms_step = step
-        return self._boot_ms
+        # ground station then waited for a time the vehicle had reached).
+        return int(self.t_s * 1000.0 + 0.5) & 0xFFFFFFFF
 
     def _time_usec(self) -> int:
         return int(self.t_s * 1e6)

@@ -196,8 +196,8 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         if not math.isfinite(number):
             raise UserError(f"--param {item!r}: value must be finite")
         params.append((name, number))
-    window_ms = getattr(args, "lockstep_window_ms", 20.0)
-    timeout_s = getattr(args, "lockstep_timeout", 0.25)
+    window_ms = args.lockstep_window_ms
+    timeout_s = args.lockstep_timeout
     if not (math.isfinite(window_ms) and 1.0 <= window_ms <= 1000.0):
         raise UserError(f"--lockstep-window-ms {window_ms}: must be in [1, 1000] ms")
     if not (math.isfinite(timeout_s) and 0.01 <= timeout_s <= 60.0):
@@ -210,7 +210,7 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
         estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
         urls=urls, params=tuple(params),
-        lockstep_window_s=window_ms / 1000.0 if getattr(args, "lockstep", False) else None,
+        lockstep_window_s=window_ms / 1000.0 if args.lockstep else None,
         lockstep_timeout_s=timeout_s,
     )
 
@@ -229,8 +229,6 @@ def link_urls(opts: RunOptions) -> list[str]:
 
 def build(opts: RunOptions):
     """Build the batch, one personality + link + node per vehicle; returns ``(runner, ground_truth_or_None)``."""
-    import time
-
     from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
     from vehicle_sim.airframe import load_airframe
     from vehicle_sim.autopilots import make_autopilot
