@@ -41,14 +41,9 @@ import time
 
 from pymavlink.dialects.v20 import common
 
+from gcs.flight import TELEMETRY_RATES_HZ  # what the ground station asks for (the fast ones raised below)
 from mavwire import layouts_of, split_v2
 
-# What the ground station asks for (gcs.flight.TELEMETRY_RATES_HZ; scale.py raises the fast ones).
-TELEMETRY_RATES_HZ = (
-    ("LOCAL_POSITION_NED", 25.0), ("POSITION_TARGET_LOCAL_NED", 25.0), ("ATTITUDE", 25.0),
-    ("ATTITUDE_TARGET", 25.0), ("EXTENDED_SYS_STATE", 2.0), ("SYS_STATUS", 1.0),
-    ("GLOBAL_POSITION_INT", 2.0), ("HOME_POSITION", 0.5), ("GPS_GLOBAL_ORIGIN", 0.5),
-)
 MAV_TYPE_GCS = 6
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
