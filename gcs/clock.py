@@ -142,7 +142,7 @@ class SimulationClock(ScaledClock):
         if entry is None or source_time_s < entry[1] - _REBOOT_BACKSTEP_S:  # new, or rebooted: align to now
             self._sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
         elif (time.monotonic() - entry[2] > self.stale_wall_s
-              and entry[0] + source_time_s < self._last_s - self.stale_s):
+              and self._left_behind(entry[0] + source_time_s)):
             # Back after a silence during which the clock went on without it (a link that came
             # back): align it to now, or it would hold the clock still until it caught up (never).
             self._sources[source] = [self._last_s - source_time_s, source_time_s, time.monotonic()]
@@ -153,6 +153,23 @@ class SimulationClock(ScaledClock):
             entry = self._sources[source]
             if entry[0] + entry[1] + self.lead_s + _REACHED_EPS_S >= self._waiters[0][0]:  # may have brought the clock there
                 self._wake_waiters()
+
+    def _left_behind(self, at_s: float) -> bool:
+        """A silent source whose time is ``at_s`` (mission s) is one :meth:`now_s` goes on without.
+
+        The same test as there: more than ``stale_s`` behind the newest source (or behind the
+        clock). A source that was left out and reports again is re-aligned to the clock; had it
+        been re-aligned only when behind the clock, one that lagged the newest by more than
+        ``stale_s`` (sources first heard at different instants get offsets that differ by up to
+        a stream period) but not the clock held the clock still whenever it reported and let it
+        jump whenever it was silent for ``stale_wall_s``: in lockstep at 20x, where a 20 ms
+        ground-station stall silences every vehicle, the setpoints then stalled every few periods
+        (issue 8: some runs at 2x).
+        """
+        if at_s < self._last_s - self.stale_s:
+            return True
+        newest_s = max(offset + source_s for offset, source_s, _ in self._sources.values())
+        return newest_s - at_s > self.stale_s
 
     def _wake_waiters(self) -> None:
         """Resolve the sleepers whose time the vehicles' reports have now reached (fresh scan)."""

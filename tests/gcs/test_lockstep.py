@@ -38,6 +38,35 @@ def test_lockstep_clock_follows_the_vehicles_not_the_wall():
     assert clock.now_s() == pytest.approx(t0 + 0.3, abs=1e-9)  # the slowest vehicle's time
 
 
+def test_a_source_left_behind_the_newest_is_realigned_when_it_reports_again():
+    """Issue 8 (some 20x runs at 2x): sources first heard at different instants get offsets that
+    differ; one more than ``stale_s`` behind the newest is left out while every source is silent (a
+    ground-station stall in lockstep), and must not hold the clock back when it reports again."""
+    clock = SimulationClock(20.0, lead_s=0.0)  # stale_s 0.4 mission s, stale_wall_s 0.02 wall s
+
+    def now() -> float:
+        clock._cached_wall = -float("inf")
+        return clock.now_s()
+
+    clock.observe(1, 100.0)
+    m = now()
+    clock.observe(3, 100.2)  # first heard 0.2 s late: its mission time runs 0.2 s behind 1's
+    clock.observe(2, 100.5)  # and this one 0.5 s behind
+    for source in (1, 2, 3):
+        clock.observe(source, 101.0)  # one time base: all at 101 s
+    assert now() == pytest.approx(m + 0.5)  # held by the one furthest behind
+    time.sleep(0.03)  # every source silent for more than stale_wall_s
+    assert now() == pytest.approx(m + 0.8)  # 2 is left out (0.5 s behind the newest), 3 holds it
+    for source in (1, 3, 2):
+        clock.observe(source, 101.1)
+    assert now() == pytest.approx(m + 0.8)  # 2 is back, aligned to the clock
+    for source in (1, 3, 2):
+        clock.observe(source, 101.2)
+    # The clock follows all three again, instead of standing still until 2's own mission time
+    # caught up with it (0.1 s later here; in lockstep, never: the vehicles wait for setpoints).
+    assert now() == pytest.approx(m + 0.9)
+
+
 def test_free_running_clock_keeps_its_wall_bound():
     clock = SimulationClock(1.0, lead_s=0.1)
     clock.observe(1, 100.0)
