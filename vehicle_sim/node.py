@@ -32,6 +32,7 @@ through unchanged apart from a sub-centimetre lag.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import math
@@ -96,6 +97,11 @@ _TURBULENCE_BY_LEVEL = {level: intensity for intensity, level in _TURBULENCE_LEV
 
 log = logging.getLogger(__name__)
 
+_SETPOINT_MESSAGES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"})
+"""The setpoints lockstep counts (and, pipelined, applies at their window's start)."""
+_LOCKSTEP_EPS_S = 1e-9
+"""Batch times within this are the same instant (sums of window lengths differ in the last bits)."""
+
 SETPOINT_STREAM_MAX_GAP_S = 0.5
 """External setpoints count as a stream while the last one is at most this old (the >= 2 Hz rule)."""
 PARAM_VALUES_PER_TICK = 8
@@ -129,8 +135,15 @@ class NodeConfig:
     """Wind the batch was built with (reported as read-only SIM_WIND_* parameters)."""
     lockstep_window_s: float | None = None
     """Lockstep with the ground station (``vehicle-sim run --lockstep``): while setpoints stream, the
-    vehicle is stepped at most this many simulated seconds past the latest one's arrival (see
-    :meth:`VehicleNode.lockstep_limit_s`); None: free-running."""
+    vehicle expects one setpoint per window (the ground station's setpoint period) and is never
+    stepped past the instant it needs the next one (see :meth:`VehicleNode.lockstep_limit_s`);
+    None: free-running."""
+    lockstep_pipeline: int = 0
+    """Lockstep: windows by which each setpoint (after the first of a stream) is applied later than
+    the window it answers (``vehicle-sim run --lockstep-pipeline``). 0: the vehicle stops at every
+    window's end until the ground station answered it (the two sides take turns); 1: it simulates
+    the next window while the ground station computes the setpoint for the one after (the two run
+    at once, each setpoint one window late, always the same window: the run stays repeatable)."""
 
 
 class RtlPhase(Enum):
@@ -254,8 +267,14 @@ class VehicleNode:
         self.home_set = self.origin_set
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
-        self._lockstep_arrival_s: float | None = None
-        """Batch time at which the latest setpoint arrived while lockstep holds (None: not held)."""
+        self._lockstep_t0_s: float | None = None
+        """Lockstep: batch time of the first setpoint of the current stream (None: not held)."""
+        self._lockstep_count = 0
+        """Lockstep: setpoints received since ``_lockstep_t0_s`` (the first one included)."""
+        self._lockstep_report_s = math.inf
+        """Lockstep: batch time of the next window's end, when the vehicle says how far it got."""
+        self._lockstep_queue: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
+        """Lockstep: received setpoints not applied yet, as (batch time to apply at, handler call)."""
         self._last_stamped_t_s = -math.inf
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
@@ -439,10 +458,16 @@ class VehicleNode:
                     continue
                 if not self._addressed_to_us(msg):
                     continue
-                try:
-                    handler(msg, ls, peer)
-                except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
-                    log.exception("vehicle %d: error handling %s", self.sysid, msg.name)
+                if msg.name in _SETPOINT_MESSAGES and self.config.lockstep_window_s is not None:
+                    self._lockstep_setpoint(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                    continue
+                self._handle(handler, msg, ls, peer)
+
+    def _handle(self, handler, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+        try:
+            handler(msg, ls, peer)
+        except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
+            log.exception("vehicle %d: error handling %s", self.sysid, msg.name)
 
     def _addressed_to_us(self, msg: Inbound) -> bool:
         f = msg.fields
@@ -456,6 +481,9 @@ class VehicleNode:
 
     def before_step(self) -> None:
         """Compute the command of the current behaviour and write the smoothed reference into the batch."""
+        queue = self._lockstep_queue
+        while queue and queue[0][0] <= self.batch.t_s + _LOCKSTEP_EPS_S:  # lockstep: a setpoint's window began
+            queue.popleft()[1]()
         dt = self._dt_position_s
         if not self.armed:
             p = self.pos_ned()
@@ -495,33 +523,76 @@ class VehicleNode:
         self._update_estimator()
         self._update_flight_state()
         self._send_due_telemetry()
+        if self.batch.t_s + _LOCKSTEP_EPS_S >= self._lockstep_report_s:  # a lockstep window ended
+            self.report_time()
+            window_s = self.config.lockstep_window_s
+            while self._lockstep_report_s <= self.batch.t_s + _LOCKSTEP_EPS_S:
+                self._lockstep_report_s += window_s
 
     # ================================================================== lockstep
     def lockstep_limit_s(self) -> float:
         """Batch time (s) this vehicle may be stepped to in lockstep; ``inf`` when it is not held.
 
-        Lockstep (``NodeConfig.lockstep_window_s``) makes the simulator wait for the ground station
-        instead of flying on without it, so that a fast or loaded run sees the setpoints at the
-        same simulated instants as a real-time one: once setpoints stream, the vehicle runs at most
-        the window past the latest setpoint's arrival. Not held: lockstep off, no setpoint since
-        the last release (:meth:`lockstep_release`), or armed in a mode that flies by itself
-        (land, return, hold: the ground station need not stream then).
+        Lockstep (``NodeConfig.lockstep_window_s`` = W, ``lockstep_pipeline`` = P) makes the
+        simulator wait for the ground station instead of flying on without it, so that a fast or
+        loaded run sees the setpoints at the same simulated instants as a real-time one. The first
+        setpoint of a stream, arriving at ``t0``, is applied at once and starts windows
+        ``[t0 + jW, t0 + (j+1)W]``; at each window's end the vehicle reports its time, and the
+        ground station answers with the next setpoint. Setpoint ``k`` (``k >= 1``) answers window
+        ``k``'s start and is applied at the start of window ``k + P``. With ``r`` setpoints received
+        the vehicle may run to ``t0 + (r + P) W``, the start of the window that needs the next one.
+        Not held: lockstep off, no setpoint since the last release (:meth:`lockstep_release`), or
+        armed in a mode that flies by itself (land, return, hold: the ground station need not
+        stream then).
         """
-        window_s = self.config.lockstep_window_s
-        arrival_s = self._lockstep_arrival_s
-        if window_s is None or arrival_s is None:
+        if self._lockstep_t0_s is None:
             return math.inf
         if self.armed and not self.ap.accepts_setpoints_in(self.mode):
             return math.inf
-        return arrival_s + window_s
+        return self._lockstep_schedule_end_s()
+
+    def _lockstep_schedule_end_s(self) -> float:
+        return self._lockstep_t0_s + (self._lockstep_count + self.config.lockstep_pipeline) * self.config.lockstep_window_s
 
     def lockstep_release(self) -> None:
-        """Stop holding this vehicle until the next setpoint (the ground station stopped streaming)."""
-        self._lockstep_arrival_s = None
+        """Stop holding this vehicle until the next setpoint (the ground station stopped streaming).
 
-    def _note_setpoint_arrival(self) -> None:
-        if self.config.lockstep_window_s is not None:
-            self._lockstep_arrival_s = self.batch.t_s
+        Setpoints still queued are applied at their windows' starts as the vehicle runs on.
+        """
+        self._lockstep_t0_s = None
+        self._lockstep_report_s = math.inf
+
+    def _lockstep_setpoint(self, apply: Callable[[], None]) -> None:
+        """A setpoint arrived in lockstep: apply it now (a new stream) or queue it for its window.
+
+        Setpoint ``r`` (counted from the stream's first) answers window ``r``'s start. One that
+        arrives before the vehicle got there (the ground station's periods lead the windows: the
+        vehicle ran ahead of it before the stream began) answers the window the vehicle is in, and
+        replaces any later one queued: the count then follows the vehicle's windows again.
+        """
+        t = self.batch.t_s
+        window_s = self.config.lockstep_window_s
+        t0 = self._lockstep_t0_s
+        if t0 is None or t > self._lockstep_schedule_end_s() + _LOCKSTEP_EPS_S:
+            # The first setpoint of a stream (or one after the vehicle ran past the schedule, flying
+            # by itself in a mode that needs no setpoints): it starts the windows.
+            self._lockstep_t0_s = t
+            self._lockstep_count = 1
+            self._lockstep_report_s = t + window_s
+            apply()
+            return
+        k = self._lockstep_count
+        if t0 + k * window_s > t + _LOCKSTEP_EPS_S:
+            k = int((t - t0) / window_s + _LOCKSTEP_EPS_S)
+        self._lockstep_count = k + 1
+        at_s = t0 + (k + self.config.lockstep_pipeline) * window_s
+        queue = self._lockstep_queue
+        while queue and queue[-1][0] >= at_s - _LOCKSTEP_EPS_S:
+            queue.pop()
+        if at_s <= t + _LOCKSTEP_EPS_S:
+            apply()
+        else:
+            queue.append((at_s, apply))
 
     def report_time(self) -> None:
         """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.
@@ -1010,12 +1081,10 @@ class VehicleNode:
 
     # ================================================================== setpoints
     def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        self._note_setpoint_arrival()
         sp = LocalSetpointFields.from_message(msg.fields)
         self._accept_setpoint(self.ap.interpret_local(sp, self.t_s, self.view))
 
     def _on_set_position_target_global(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        self._note_setpoint_arrival()
         f = msg.fields
         frame = int(f["coordinate_frame"])
         alt_ref = self.ap.global_alt_frames().get(frame)

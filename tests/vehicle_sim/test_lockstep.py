@@ -1,9 +1,10 @@
 """Lockstep (``vehicle-sim run --lockstep``): the simulator waits for the ground station's setpoints.
 
 Issue 8: faster than real time, a free-running simulator flew on while a loaded ground station was
-late, and the results drifted from the real-time run's. In lockstep one setpoint buys at most the
-window of simulated time; a ground station that stops streaming is waited for only
-``lockstep_release_wall_s``.
+late, and the results drifted from the real-time run's. In lockstep one setpoint buys one window of
+simulated time; pipelined (``lockstep_pipeline`` P > 0) each is applied P windows after the window
+end it answers, so the vehicle simulates on while the ground station computes. A ground station
+that stops streaming is waited for only ``lockstep_release_wall_s``.
 """
 
 from __future__ import annotations
@@ -31,19 +32,20 @@ WINDOW_S = 0.02
 POS_ONLY = 0b0000_1111_1111_1000  # position used; velocity, acceleration, yaw, yaw rate ignored
 
 
-def _node(transport, *, window_s: float | None = WINDOW_S, n: int = 1):
+def _node(transport, *, window_s: float | None = WINDOW_S, n: int = 1, pipeline: int = 0):
     batch = VehicleBatch(load_airframe("os4"), n, rng=np.random.default_rng(0), start_yaw_enu_rad=math.pi / 2)
     nodes = []
     for i in range(n):
         ap = make_autopilot("px4", 1 + i)
         session = LinkSession(transport if i == 0 else MemoryTransport(), Codec(ap.dialect, sysid=1 + i, compid=1))
         nodes.append(VehicleNode(batch, i, ap, [session], NodeConfig(sysid=1 + i, home=HOME, origin_delay_s=0.0,
-                                                                     ready_delay_s=0.0, lockstep_window_s=window_s)))
+                                                                     ready_delay_s=0.0, lockstep_window_s=window_s,
+                                                                     lockstep_pipeline=pipeline)))
     return batch, nodes
 
 
-def _setpoint(mav, target_system: int = 1) -> bytes:
-    msg = common.MAVLink_set_position_target_local_ned_message(0, target_system, 1, 1, POS_ONLY, 0.0, 0.0, -1.0,
+def _setpoint(mav, target_system: int = 1, z_ned_m: float = -1.0) -> bytes:
+    msg = common.MAVLink_set_position_target_local_ned_message(0, target_system, 1, 1, POS_ONLY, 0.0, 0.0, z_ned_m,
                                                                0, 0, 0, 0, 0, 0, 0, 0)
     data = bytes(msg.pack(mav))
     mav.seq = (mav.seq + 1) % 256
@@ -72,6 +74,61 @@ def test_limit_follows_the_latest_setpoint_and_is_lifted_by_release_or_a_self_fl
     assert node.lockstep_limit_s() == math.inf
 
 
+@pytest.mark.parametrize("pipeline", [1, 2])
+def test_pipelined_setpoint_k_is_applied_at_the_start_of_window_k_plus_p(pipeline):
+    """The first setpoint (at t0) is applied at once; setpoint k, arriving inside window k, at t0 + (k + P) W."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=pipeline)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    for _ in range(2):
+        runner.tick()
+    t0 = batch.t_s
+    transport.inbox.append((_setpoint(mav, z_ned_m=-1.0), ("127.0.0.1", 14550)))
+    runner.tick()
+    assert node.target.pos_ned_m[2] == pytest.approx(-1.0)  # the stream's first: at once
+    assert node.lockstep_limit_s() == pytest.approx(t0 + (1 + pipeline) * WINDOW_S)
+    applied: dict[float, float] = {}  # batch time of the tick it went in at -> z
+    sent = 0
+    for _ in range(200):
+        t = batch.t_s
+        if t >= t0 + (4 + pipeline + 1) * WINDOW_S - 1e-9:
+            break
+        if sent < 4 and t >= t0 + (sent + 1) * WINDOW_S + 0.004 - 1e-9:  # inside window k = sent + 1
+            sent += 1
+            transport.inbox.append((_setpoint(mav, z_ned_m=-1.0 - sent), ("127.0.0.1", 14550)))
+        z = float(node.target.pos_ned_m[2])
+        runner.tick()
+        if float(node.target.pos_ned_m[2]) != z:
+            applied[round(t, 6)] = float(node.target.pos_ned_m[2])
+        if sent:
+            assert node.lockstep_limit_s() == pytest.approx(t0 + (sent + 1 + pipeline) * WINDOW_S)
+    # Setpoint k went in at the tick starting window k + P (drained in that tick, before its step).
+    assert applied == {round(t0 + (k + pipeline) * WINDOW_S, 6): pytest.approx(-1.0 - k) for k in range(1, 5)}
+
+
+def test_setpoints_ahead_of_the_windows_are_realigned_latest_first():
+    """A burst at the stream's start (the ground station's periods lead the vehicle's windows): the
+    count follows the vehicle's windows, the latest of the burst is the one applied."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=1)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    runner.tick()
+    t0 = batch.t_s
+    burst = b"".join(_setpoint(mav, z_ned_m=-1.0 - k) for k in range(4))
+    transport.inbox.append((burst, ("127.0.0.1", 14550)))
+    runner.tick()
+    assert node.target.pos_ned_m[2] == pytest.approx(-1.0)  # the first, at once
+    # The other three all answer window 0: one window of credit beyond it, not four.
+    assert node.lockstep_limit_s() == pytest.approx(t0 + 2 * WINDOW_S)
+    while batch.t_s < t0 + WINDOW_S - 1e-9:
+        assert node.target.pos_ned_m[2] == pytest.approx(-1.0)  # nothing else before window 1
+        runner.tick()
+    runner.tick()
+    assert node.target.pos_ned_m[2] == pytest.approx(-4.0)  # the burst's latest, at window 1
+
+
 def test_free_running_without_lockstep():
     transport = MemoryTransport()
     batch, (node,) = _node(transport, window_s=None)
@@ -82,21 +139,24 @@ def test_free_running_without_lockstep():
     assert batch.t_s >= 0.5 and stats.lockstep_waits == 0 and runner.lockstep_limit_s() == math.inf
 
 
-def test_stops_at_the_limit_reports_its_time_then_runs_on_after_the_release_timeout():
+@pytest.mark.parametrize("pipeline", [0, 1])
+def test_stops_at_the_limit_reports_its_time_then_runs_on_after_the_release_timeout(pipeline):
     transport = MemoryTransport()
-    batch, (node,) = _node(transport)
+    batch, (node,) = _node(transport, pipeline=pipeline)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
     hb = common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
     transport.inbox.append((bytes(hb.pack(mav)) + _setpoint(mav), ("127.0.0.1", 14550)))
     VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1)).step(5)  # compiled before the clock runs
     runner = Runner(batch, [node], PacedClock(50.0), lockstep_release_wall_s=30.0)
     stats = runner.run(until_sim_s=0.5, max_wall_s=0.3)  # ends by max_wall_s, still held
-    assert batch.t_s == pytest.approx(WINDOW_S)  # the setpoint arrived at 0: it stood at 20 ms
+    # The setpoint arrived at 0: it stood at the end of window P (20 ms; pipelined 40 ms).
+    assert batch.t_s == pytest.approx((1 + pipeline) * WINDOW_S)
     assert stats.lockstep_waits == 1 and stats.lockstep_releases == 0
     rx = common.MAVLink(None)
-    stamps = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
-              if hasattr(m, "time_boot_ms")]
-    assert max(stamps) == 20  # and said how far it got (telemetry or SYSTEM_TIME at 20 ms)
+    stamps = {m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
+              if hasattr(m, "time_boot_ms")}
+    # It said how far it got at every window's end (telemetry or SYSTEM_TIME): 20 (and 40) ms.
+    assert {20 * (j + 1) for j in range(1 + pipeline)} <= stamps and max(stamps) == 20 * (1 + pipeline)
     runner.lockstep_release_wall_s = 0.1
     stats = runner.run(until_sim_s=0.5, max_wall_s=20.0)
     assert batch.t_s >= 0.5  # not stuck: released
@@ -118,14 +178,15 @@ def test_every_vehicle_of_a_batch_holds_it():
 
 
 @pytest.mark.e2e
-def test_a_ground_station_that_answers_paces_the_simulation_over_udp():
+@pytest.mark.parametrize("pipeline", [0, 1])
+def test_a_ground_station_that_answers_paces_the_simulation_over_udp(pipeline):
     """Real sockets: a thread plays a slow ground station that answers each new time stamp with a setpoint."""
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(0.05)
     port = gcs.getsockname()[1]
     transport = open_transport(parse_link_url(f"udpout:127.0.0.1:{port}"), monotonic=time.monotonic)
-    batch, (node,) = _node(transport)
+    batch, (node,) = _node(transport, pipeline=pipeline)
     runner = Runner(batch, [node], PacedClock(20.0), lockstep_release_wall_s=0.2)
     answers = 40
     seen: list[tuple[int, int]] = []  # (setpoints sent so far, time_boot_ms)
@@ -165,12 +226,12 @@ def test_a_ground_station_that_answers_paces_the_simulation_over_udp():
         gcs.close()
     assert batch.t_s >= 3.0  # ran on once the answers stopped
     assert stats.lockstep_waits >= 10 and stats.lockstep_releases >= 1  # it waited; then the answers stopped
-    # While it answered, one setpoint bought at most WINDOW_S of simulated time.
+    # While it answered, one setpoint bought at most WINDOW_S of simulated time (P more in flight).
     during = [(k, t) for k, t in seen if 1 <= k < answers]
     assert len(during) >= 10
     k0, t0 = during[0]
     k1, t1 = during[-1]
-    assert t1 - t0 <= 1000 * WINDOW_S * (k1 - k0 + 1) + 1
+    assert t1 - t0 <= 1000 * WINDOW_S * (k1 - k0 + 1 + pipeline) + 1
 
 
 def test_time_is_reported_when_the_tick_sent_only_messages_without_a_time_stamp():

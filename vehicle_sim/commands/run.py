@@ -23,6 +23,11 @@ DEFAULT_HOMES = {
     "ardupilot": (-35.363261, 149.165230, 584.0, 353.0),
 }
 PX4_SITL_BASE_PORT = 14540
+LOCKSTEP_PIPELINE = 2
+"""``--lockstep-pipeline`` default: each setpoint is applied two windows after the window end it
+answers. Measured by bench/speedup.py on the 5-vehicle thesis mission at 20x: the ground station
+is the slower side, and two windows in flight let it take the vehicles' reports of two windows in one
+wake-up when it fell behind (0: 7.8x, 1: 10x, 2: 12.5x; 4 was no faster than 2)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -88,6 +93,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep-window-ms", type=float, default=20.0, metavar="MS",
                    help="with --lockstep: simulated ms a vehicle may run past the latest setpoint (default 20, "
                         "a 50 Hz setpoint stream)")
+    p.add_argument("--lockstep-pipeline", type=int, default=LOCKSTEP_PIPELINE, metavar="P",
+                   help="with --lockstep: windows by which each setpoint is applied after the window end it "
+                        f"answers (default {LOCKSTEP_PIPELINE}): the vehicle simulates on while the ground station "
+                        "computes, so both run at once, and every setpoint is P windows late, always the same "
+                        "(repeatable); 0: the vehicle waits at every window's end")
     p.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
                    help="with --lockstep: wall seconds to wait for the next setpoint before running on without "
                         "it (a ground station that stopped streaming; default 0.25)")
@@ -123,6 +133,8 @@ class RunOptions:
     """Parameters set at boot (``--param NAME=VALUE``), in the order given."""
     lockstep_window_s: float | None = None
     """``--lockstep``: simulated seconds a vehicle may run past the latest setpoint; None: free-running."""
+    lockstep_pipeline: int = LOCKSTEP_PIPELINE
+    """``--lockstep-pipeline``: windows each setpoint is applied late by (see NodeConfig)."""
     lockstep_timeout_s: float = 0.25
     """``--lockstep-timeout``: wall seconds to wait for a setpoint before running on."""
 
@@ -202,6 +214,8 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         raise UserError(f"--lockstep-window-ms {window_ms}: must be in [1, 1000] ms")
     if not (math.isfinite(timeout_s) and 0.01 <= timeout_s <= 60.0):
         raise UserError(f"--lockstep-timeout {timeout_s}: must be in [0.01, 60] s")
+    if not 0 <= args.lockstep_pipeline <= 4:
+        raise UserError(f"--lockstep-pipeline {args.lockstep_pipeline}: must be 0 to 4 windows")
     from vehicle_sim.airframe import DEFAULT_AIRFRAME
 
     return RunOptions(
@@ -211,7 +225,7 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
         urls=urls, params=tuple(params),
         lockstep_window_s=window_ms / 1000.0 if args.lockstep else None,
-        lockstep_timeout_s=timeout_s,
+        lockstep_timeout_s=timeout_s, lockstep_pipeline=args.lockstep_pipeline,
     )
 
 
@@ -272,7 +286,7 @@ def build(opts: RunOptions):
             transports.append(transport)
             codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
             config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind,
-                                lockstep_window_s=opts.lockstep_window_s)
+                                lockstep_window_s=opts.lockstep_window_s, lockstep_pipeline=opts.lockstep_pipeline)
             node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config)
             _apply_params(node, opts)
             nodes.append(node)
