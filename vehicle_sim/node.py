@@ -579,6 +579,8 @@ class VehicleNode:
             self._lockstep_t0_s = t
             self._lockstep_count = 1
             self._lockstep_report_s = t + window_s
+            for ls in self._links:  # telemetry at the windows' ends: there it doubles as the time report
+                ls.streams.align(t, window_s)
             apply()
             return
         k = self._lockstep_count

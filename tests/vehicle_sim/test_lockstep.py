@@ -129,6 +129,42 @@ def test_setpoints_ahead_of_the_windows_are_realigned_latest_first():
     assert node.target.pos_ned_m[2] == pytest.approx(-4.0)  # the burst's latest, at window 1
 
 
+def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report():
+    """Once setpoints stream, a stream whose interval is whole windows is moved to the windows' ends:
+    every end then carries either that telemetry or SYSTEM_TIME, never both."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=1)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    streams = [common.MAVLink_command_long_message(1, 1, 511, 0, 30, 40_000, 0, 0, 0, 0, 0)]  # ATTITUDE 25 Hz
+    for msgid in (32, 33, 83, 85, 1, 24):  # the other time-stamped streams off
+        streams.append(common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0))
+    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in streams), ("127.0.0.1", 14550)))
+    runner = Runner(batch, [node], PacedClock(1.0))
+    while batch.t_s < 0.05 - 1e-9:  # ATTITUDE due at 0, 40, 80 ms ...
+        runner.tick()
+    t0_ms = round(batch.t_s * 1000)
+    assert t0_ms % 40 != 0  # the stream starts off the ATTITUDE grid
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    transport.outbox.clear()
+    sent = 0
+    for _ in range(200):
+        if batch.t_s >= (t0_ms + 8 * 20) / 1000 - 1e-9:
+            break
+        if sent < 8 and batch.t_s >= (t0_ms + 20 * (sent + 1) + 4) / 1000 - 1e-9:
+            sent += 1
+            transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+        runner.tick()
+    rx = common.MAVLink(None)
+    got = [(m.get_type(), m.time_boot_ms) for data in transport.outbox for m in rx.parse_buffer(data) or []
+           if hasattr(m, "time_boot_ms")]
+    attitude = [t for name, t in got if name == "ATTITUDE"]
+    system_time = [t for name, t in got if name == "SYSTEM_TIME"]
+    assert len(attitude) >= 3 and all((t - t0_ms) % 20 == 0 for t in attitude)  # moved to window ends
+    ends = set(range(t0_ms + 20, t0_ms + 8 * 20 + 1, 20))
+    assert set(attitude) | set(system_time) == ends  # every end reported once, by one or the other
+    assert not set(attitude) & set(system_time)
+
+
 def test_free_running_without_lockstep():
     transport = MemoryTransport()
     batch, (node,) = _node(transport, window_s=None)

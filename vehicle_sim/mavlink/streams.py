@@ -66,6 +66,19 @@ class StreamSchedule:
         self._earliest_due_s = earliest
         return out
 
+    def align(self, origin_s: float, grid_s: float) -> None:
+        """Move every stream's next due time to the first ``origin_s + k * grid_s`` at or after it.
+
+        Lockstep: streams whose intervals are whole windows then go out at the windows' ends, where
+        the vehicle reports its time anyway (one message less per window). Each stream is delayed
+        once by less than ``grid_s``.
+        """
+        for s in self._streams.values():
+            if s.interval_s is not None:
+                k = math.ceil((s.next_due_s - origin_s) / grid_s - 1e-9)
+                s.next_due_s = origin_s + max(k, 0) * grid_s
+        self._earliest_due_s = self.next_due_s()
+
     def next_due_s(self) -> float:
         """Earliest due time of any enabled stream (inf if none)."""
         return min((s.next_due_s for s in self._streams.values() if s.interval_s is not None), default=math.inf)
