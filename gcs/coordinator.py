@@ -765,10 +765,12 @@ def quintic_profile(t_s, start_m, end_m, duration_s: float) -> tuple[np.ndarray,
     """
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s: must be a finite number > 0, got {duration_s!r}")
-    t = np.asarray(t_s, float)
     z0 = np.asarray(start_m, float)
     dz = np.asarray(end_m, float) - z0
-    u = np.clip(t / duration_s, 0.0, 1.0)
+    if type(t_s) is float:  # the setpoint loop's case (50 Hz): the polynomial on one float, not arrays
+        u = min(max(t_s / duration_s, 0.0), 1.0) if t_s == t_s else t_s
+    else:
+        u = np.clip(np.asarray(t_s, float) / duration_s, 0.0, 1.0)
     u2 = u * u
     u3 = u2 * u
     z = z0 + dz * (10.0 * u3 - 15.0 * u3 * u + 6.0 * u3 * u2)
@@ -815,11 +817,15 @@ def formation_reference(
     (each broadcastable to (n,), e.g. from :func:`quintic_profile`) and a yaw
     (scalar or (n,), held constant). ``info`` None: the stage fields are None."""
     n = state.n
-    z, zd, zdd = (np.broadcast_to(np.asarray(c, float), (n,)) for c in altitude)
-    pos = np.column_stack([state.pos_xy_m, z])
-    vel = np.column_stack([state.vel_xy_mps, zd])
-    acc = np.column_stack([state.acc_xy_mps2, zdd])
-    yaw = np.broadcast_to(np.asarray(yaw_enu_rad, float), (n,)).copy()
+    out = []
+    for xy, c in zip((state.pos_xy_m, state.vel_xy_mps, state.acc_xy_mps2), altitude):
+        a = np.empty((n, 3))  # filled in place: a third of the cost of column_stack at 50 Hz
+        a[:, :2] = xy
+        a[:, 2] = c  # broadcasts a scalar or (n,)
+        out.append(a)
+    pos, vel, acc = out
+    yaw = np.empty(n)
+    yaw[:] = yaw_enu_rad
     return FormationReference(
         pos_enu_m=pos,
         vel_enu_mps=vel,

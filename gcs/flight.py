@@ -112,6 +112,20 @@ TELEMETRY_RATES_HZ: tuple[tuple[str, float], ...] = (
 )
 
 
+def _min_distance_m(pos_m: np.ndarray) -> float:
+    """Smallest pairwise distance of the ``(k, 3)`` points, m (``k >= 2``).
+
+    A few points (the usual formation) as floats: NumPy's broadcasting or scipy's pdist cost tens of
+    microseconds in call overhead alone, and this runs at the setpoint rate; many at once in NumPy.
+    """
+    if len(pos_m) <= 10:
+        pts = pos_m.tolist()
+        return min(math.dist(a, b) for i, a in enumerate(pts) for b in pts[i + 1:])
+    d = np.linalg.norm(pos_m[:, None, :] - pos_m[None, :, :], axis=2)
+    d[np.diag_indices(len(pos_m))] = np.inf
+    return float(d.min())
+
+
 class Phase(enum.Enum):
     CONNECT = "connect"
     PREFLIGHT = "pre-flight checks"
@@ -292,6 +306,7 @@ class FlightRunner:
         # Separation guard (gcs.safety): HOLD freezes the coordinator and holds every vehicle in place.
         self._guard = SeparationGuard(GuardConfig(safety_distance_m=mission.formation.safety_distance_m,
                                                   horizon_s=mission.formation.separation_horizon_s))
+        self._separation_key: list = []  # the LOCAL_POSITION_NED messages min_separation_m last saw
 
     # -- reporting -------------------------------------------------------------------
 
@@ -761,12 +776,16 @@ class FlightRunner:
     def _track_separation(self) -> None:
         flying = [m for m in self.members if m.flying and m.vehicle.state() is not None]
         # Lost vehicles at their last known positions count too: they hover in their failsafe hold.
-        pos = np.concatenate([self._measured(flying), self.obstacles_enu_m()])
-        if len(pos) < 2:
+        members = flying + self._lost_airborne()
+        # Positions change with LOCAL_POSITION_NED (slower than this 50 Hz loop): the same
+        # messages give the same distances.
+        key = [m.vehicle.session.latest("LOCAL_POSITION_NED") for m in members]
+        if len(key) == len(self._separation_key) and all(a is b for a, b in zip(key, self._separation_key)):
             return
-        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-        d[np.diag_indices(len(pos))] = np.inf
-        self.result.min_separation_m = min(self.result.min_separation_m, float(d.min()))
+        self._separation_key = key
+        if len(members) < 2:
+            return
+        self.result.min_separation_m = min(self.result.min_separation_m, _min_distance_m(self._measured(members)))
 
     def _record(self, ref) -> None:
         members = [m for m in self.members if m.vehicle is not None and m.vehicle.state() is not None]

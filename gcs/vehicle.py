@@ -213,11 +213,11 @@ class SetpointBatch:
         if not ready:
             return sent
         frames = self._stacked([vehicles[k] for k in ready])
-        pos = frames.pos_local_ned_from_world_enu(np.asarray(pos_enu_m, dtype=float)[ready]).tolist()
-        vel = frames.vec_local_ned_from_world_enu(np.asarray(vel_enu_mps, dtype=float)[ready]).tolist()
-        acc = frames.vec_local_ned_from_world_enu(np.asarray(acc_enu_mps2, dtype=float)[ready]).tolist()
-        for j, k in enumerate(ready):
-            sent[k] = vehicles[k].send_setpoint_local_ned(pos[j], vel[j], acc[j], yaw_enu_rad)
+        every = len(ready) == len(vehicles)
+        rows = frames.rows_local_ned_from_world_enu(*(np.asarray(a, dtype=float) if every else np.asarray(a, dtype=float)[ready]
+                                                     for a in (pos_enu_m, vel_enu_mps, acc_enu_mps2))).tolist()
+        for (pos, vel, acc), k in zip(rows, ready):
+            sent[k] = vehicles[k].send_setpoint_local_ned(pos, vel, acc, yaw_enu_rad)
         return sent
 
 

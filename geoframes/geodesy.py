@@ -247,6 +247,17 @@ class LocalToWorld:
         """``(..., 3)`` vehicle-local NED position, m -> world ENU position, m."""
         return _apply_3x3(self._world_enu_from_local_ned, pos_local_ned_m) + self.offset_world_enu_m
 
+    def rows_local_ned_from_world_enu(self, pos_world_enu_m: np.ndarray, *vecs_world_enu: np.ndarray) -> np.ndarray:
+        """A position and free vectors at once (a setpoint's position, velocity, acceleration).
+
+        ``(..., 3)`` each -> ``(..., 1 + len(vecs), 3)``: row 0 is
+        :meth:`pos_local_ned_from_world_enu`, row ``j`` :meth:`vec_local_ned_from_world_enu` of
+        ``vecs[j - 1]``; one matrix product for all of them (``rows @ M^T``, ``M^T`` the inverse map).
+        """
+        delta = np.asarray(pos_world_enu_m, dtype=float) - self.offset_world_enu_m
+        rows = np.stack([delta, *(np.asarray(v, dtype=float) for v in vecs_world_enu)], axis=-2)
+        return np.matmul(rows, self._world_enu_from_local_ned)
+
     def pos_local_ned_from_world_enu(self, pos_world_enu_m: np.ndarray) -> np.ndarray:
         """``(..., 3)`` world ENU position, m -> vehicle-local NED position (a setpoint), m."""
         delta = np.asarray(pos_world_enu_m, dtype=float) - self.offset_world_enu_m

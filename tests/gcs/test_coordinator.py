@@ -531,6 +531,16 @@ def test_quintic_profile_endpoints_and_derivatives():
         quintic_profile(1.0, 0.0, 5.0, 0.0)
 
 
+def test_quintic_profile_of_one_float_is_the_array_result_bit_for_bit():
+    """The setpoint loop's scalar path (Python floats) gives exactly what the array path gives."""
+    z0 = np.array([0.0, 1.0, 7.0])
+    for t in (-1.0, 0.0, 0.37, 2.5, 7.999, 8.0, 11.0):
+        fast = quintic_profile(t, z0, 5.0, 8.0)
+        slow = quintic_profile(np.array(t), z0, 5.0, 8.0)
+        for a, b in zip(fast, slow):
+            assert np.array_equal(a, b)
+
+
 def test_formation_reference_combines_horizontal_state_altitude_and_yaw():
     p = CoordinatorParams()
     c = Coordinator(p, np.array([(5.0, 0.0, 0.1), (5.0, -5.0, 0.2), (-5.0, -5.0, 0.0)]))

@@ -81,3 +81,13 @@ def test_predicted_near_miss_holds_the_formation_logs_why_and_lands_after_the_ti
     assert not result.converged and any("did not converge" in t for t in texts)
     assert result.completed  # ...and then everyone landed and disarmed
     assert not any(f.armed for f in fakes)
+
+
+@pytest.mark.parametrize("n", [2, 5, 10, 11, 40])
+def test_min_distance_is_the_smallest_pairwise_distance(n):
+    """gcs.flight._min_distance_m (the minimum-separation metric, both of its paths) against brute force."""
+    from gcs.flight import _min_distance_m
+
+    pos = np.random.default_rng(n).normal(size=(n, 3)) * 10.0
+    brute = min(float(np.linalg.norm(pos[i] - pos[j])) for i in range(n) for j in range(i + 1, n))
+    assert _min_distance_m(pos) == pytest.approx(brute, rel=1e-12)

@@ -284,3 +284,21 @@ def test_batch_of_vehicles_with_their_own_origins():
     )
     # vehicle 0 sits 5 m east of T, so T is 5 m west of it: NED (0, -5, ~0)
     np.testing.assert_allclose(setpoints_ned[0], [0.0, -5.0, 0.0], atol=1e-5)
+
+
+def test_rows_convert_a_position_and_free_vectors_in_one_product():
+    """LocalToWorld.rows_local_ned_from_world_enu: row 0 the position map, the others the vector map."""
+    offsets_enu = np.array([[5.0, 0.0, 0.0], [5.0, -5.0, 0.0], [-300.0, 400.0, 2.0]])
+    lat, lon, alt = geodetic_from_enu(offsets_enu, SABANCI)
+    m = local_to_world(np.stack([lat, lon, alt], axis=-1), SABANCI)
+    rng = np.random.default_rng(3)
+    pos, vel, acc = rng.normal(size=(3, 3, 3)) * [[100.0], [5.0], [2.0]]
+    rows = m.rows_local_ned_from_world_enu(pos, vel, acc)
+    assert rows.shape == (3, 3, 3)
+    np.testing.assert_allclose(rows[:, 0], m.pos_local_ned_from_world_enu(pos), atol=1e-9)
+    np.testing.assert_allclose(rows[:, 1], m.vec_local_ned_from_world_enu(vel), atol=1e-12)
+    np.testing.assert_allclose(rows[:, 2], m.vec_local_ned_from_world_enu(acc), atol=1e-12)
+    one = local_to_world(SABANCI, SABANCI)  # a single map: (3,) rows in, (k, 3) out
+    np.testing.assert_allclose(one.rows_local_ned_from_world_enu(pos[0], vel[0]),
+                               [one.pos_local_ned_from_world_enu(pos[0]), one.vec_local_ned_from_world_enu(vel[0])],
+                               atol=1e-9)
