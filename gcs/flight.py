@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import enum
 import logging
 import math
@@ -72,7 +73,7 @@ from gcs.safety import (
     predicted_min_separation_planned,
 )
 from gcs.session import SessionParams, VehicleSession, discover
-from gcs.vehicle import SetpointBatch, Vehicle
+from gcs.vehicle import SetpointBatch, Vehicle, attitude_quats_enu_wxyz
 from geoframes.frames import quat_from_euler_wxyz
 from geoframes.geodesy import geodetic_from_enu
 
@@ -766,8 +767,9 @@ class FlightRunner:
                     pos.append(m.hold_pos_enu_m)
                     vel.append(zero)
                     acc.append(zero)
-            if vehicles:  # one frame conversion for every vehicle of the tick
-                self._setpoints.send(vehicles, np.array(pos), np.array(vel), np.array(acc), yaw)
+            if vehicles:  # one frame conversion and one recorder call for every vehicle of the tick
+                with self.recorder.batched() if self.recorder is not None else contextlib.nullcontext():
+                    self._setpoints.send(vehicles, np.array(pos), np.array(vel), np.array(acc), yaw)
             self._track_separation()
             if self.recorder is not None and now_s - self._last_record_s >= self.record_period_s:
                 self._last_record_s = now_s
@@ -794,8 +796,7 @@ class FlightRunner:
         t_ns = self._time_ns()
         sysids = [m.sysid for m in members]
         pos = self._measured(members)
-        quat = np.array([q if (q := m.vehicle.attitude_quat_enu_wxyz()) is not None else [1.0, 0, 0, 0]
-                         for m in members])
+        quat = attitude_quats_enu_wxyz([m.vehicle for m in members])
         self.recorder.record_vehicle_poses(t_ns, sysids, pos, quat)
         lats, lons, alts = geodetic_from_enu(pos, self.mission.origin.point())  # all vehicles at once
         for m, lat, lon, alt in zip(members, lats.tolist(), lons.tolist(), alts.tolist()):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,11 +133,9 @@ class Vehicle:
 
     def attitude_quat_enu_wxyz(self) -> np.ndarray | None:
         """(4,) body FLU -> world ENU attitude quaternion, scalar first (None before ATTITUDE)."""
-        msg = self.session.latest("ATTITUDE")
-        if msg is None:
+        if self.session.latest("ATTITUDE") is None:
             return None
-        roll, pitch, yaw_local = euler_ned_to_enu(msg["roll"], msg["pitch"], msg["yaw"])
-        return quat_from_euler_wxyz(roll, pitch, wrap_pi(yaw_local + self._yaw_offset_rad))
+        return attitude_quats_enu_wxyz([self])[0]
 
     @property
     def landed_state(self) -> MavLandedState:
@@ -181,6 +180,25 @@ class Vehicle:
         time_boot_ms = int(self.session.clock.now_s() * 1000.0)
         return self.session.send(self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned_m, vel_ned_mps,
                                                             acc_ned_mps2, yaw_ned))
+
+
+def attitude_quats_enu_wxyz(vehicles: Sequence[Vehicle]) -> np.ndarray:
+    """(n, 4) :meth:`Vehicle.attitude_quat_enu_wxyz` of every vehicle (identity before its ATTITUDE).
+
+    One conversion for all of them: the recorder's 10 Hz poses at 20x spent 40 us a vehicle on
+    NumPy calls over scalars.
+    """
+    att = np.zeros((len(vehicles), 4))  # roll, pitch, yaw (NED), yaw offset
+    have = np.zeros(len(vehicles), dtype=bool)
+    for k, v in enumerate(vehicles):
+        msg = v.session.latest("ATTITUDE")
+        if msg is not None:
+            att[k] = (msg["roll"], msg["pitch"], msg["yaw"], v._yaw_offset_rad)
+            have[k] = True
+    roll, pitch, yaw_local = euler_ned_to_enu(att[:, 0], att[:, 1], att[:, 2])
+    quat = quat_from_euler_wxyz(roll, pitch, wrap_pi(yaw_local + att[:, 3]))
+    quat[~have] = (1.0, 0.0, 0.0, 0.0)
+    return quat
 
 
 class SetpointBatch:
@@ -229,4 +247,4 @@ def _request_spec(session: VehicleSession, name: str) -> MessageSpec:
     })
 
 
-__all__ = ["SetpointBatch", "Vehicle", "VehicleState", "origin_from_gps_global_origin", "origin_from_home_position"]
+__all__ = ["SetpointBatch", "Vehicle", "attitude_quats_enu_wxyz", "VehicleState", "origin_from_gps_global_origin", "origin_from_home_position"]

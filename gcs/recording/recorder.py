@@ -26,6 +26,7 @@ are serialised by one lock.
 from __future__ import annotations
 
 import binascii
+import contextlib
 import json
 import logging
 import math
@@ -304,6 +305,8 @@ class FlightRecorder:
         self._writer = McapWriter(self._stream, chunk_size=chunk_size_bytes)
         self._writer.start(profile=PROFILE, library="formation-sitl gcs.recording")
         self._lock = threading.Lock()
+        self._batch: list | None = None  # record_mavlink calls deferred by batched() (on _batch_thread)
+        self._batch_thread: int | None = None
         self._closed = False
         self._schemas: dict[str, int] = {}
         self._schema_data: dict[str, bytes] = {}
@@ -384,7 +387,35 @@ class FlightRecorder:
         received, or sent after packing). Frames pymavlink could not decode
         go to ``/mavlink/raw`` only. Non-blocking apart from the file write.
         """
+        batch = self._batch
+        if batch is not None and threading.get_ident() == self._batch_thread:
+            batch.append((direction, vehicle_sysid, msg))
+            return
         self.record_mavlink_many(direction, ((vehicle_sysid, msg),), log_time_ns)
+
+    @contextlib.contextmanager
+    def batched(self, log_time_ns: int | None = None):
+        """Within the block, :meth:`record_mavlink` calls of this thread are recorded together at its end.
+
+        One :meth:`record_mavlink_many` per direction, stamped with the block's start (or
+        ``log_time_ns``): a setpoint tick's messages to every vehicle (each its own link) then cost
+        one lock, one flush check and one pass instead of one each (issue 8: at 20x the five
+        setpoints' records were 40 % of sending them). Nested blocks join the outer one.
+        """
+        if self._batch is not None:
+            yield
+            return
+        t = self._time_ns() if log_time_ns is None else int(log_time_ns)
+        batch: list = []
+        self._batch, self._batch_thread = batch, threading.get_ident()
+        try:
+            yield
+        finally:
+            self._batch = self._batch_thread = None
+            for direction in (Direction.TX, Direction.RX):
+                items = [(sysid, msg) for d, sysid, msg in batch if d is direction]
+                if items:
+                    self.record_mavlink_many(direction, items, t)
 
     def record_mavlink_many(self, direction: Direction, items: Sequence[tuple[int, Any]],
                             log_time_ns: int | None = None) -> None:

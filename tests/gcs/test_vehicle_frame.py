@@ -143,3 +143,24 @@ def test_setpoint_batch_sends_what_each_vehicle_would_send_alone():
     assert reference.send_setpoint(pos[1], vel[1], acc[1], 0.4)
     for key, value in ref_session.sent[-1].fields.items():
         assert batched[1][1].sent[-1].fields[key] == pytest.approx(value, abs=1e-9), key
+
+
+def test_attitudes_of_many_vehicles_at_once_are_each_vehicles_own():
+    """attitude_quats_enu_wxyz (the recorder's batch) = the per-vehicle conversion, from the formulas."""
+    from gcs.vehicle import attitude_quats_enu_wxyz
+    from geoframes.frames import euler_ned_to_enu, quat_from_euler_wxyz, wrap_pi
+
+    vehicles = [_vehicle_at(s)[0] for s in ([400.0, -300.0, 0.0], [5.0, -5.0, 0.0], [-700.0, 650.0, 0.0])]
+    rng = np.random.default_rng(5)
+    angles = rng.uniform(-3.0, 3.0, size=(3, 3)) * [[0.2, 0.2, 1.0]]
+    for v, (r, p, y) in zip(vehicles[:2], angles):  # the third has no ATTITUDE yet
+        v.session.put("ATTITUDE", roll=float(r), pitch=float(p), yaw=float(y), time_boot_ms=0,
+                      rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0)
+    quats = attitude_quats_enu_wxyz(vehicles)
+    for k, v in enumerate(vehicles[:2]):
+        roll, pitch, yaw_local = euler_ned_to_enu(*angles[k])
+        expected = quat_from_euler_wxyz(roll, pitch, wrap_pi(yaw_local + v._yaw_offset_rad))
+        np.testing.assert_allclose(quats[k], expected, atol=1e-12)
+        np.testing.assert_allclose(v.attitude_quat_enu_wxyz(), expected, atol=1e-12)
+    assert quats[2].tolist() == [1.0, 0.0, 0.0, 0.0] and vehicles[2].attitude_quat_enu_wxyz() is None
+    assert abs(vehicles[0]._yaw_offset_rad) > 1e-6  # far from the world origin: the offset is exercised

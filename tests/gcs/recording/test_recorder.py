@@ -263,6 +263,32 @@ def test_recording_a_datagram_at_once_writes_what_one_call_per_frame_writes(tmp_
     assert expected_counts.rx == 4 * len(batches) and expected_counts.raw == 4 * len(batches)
 
 
+def test_a_batched_block_records_its_messages_at_its_end_in_one_stamp(tmp_path):
+    """FlightRecorder.batched(): record_mavlink calls of the block (this thread) are written together,
+    stamped with the block's time; the same records otherwise, a nested block joins, other threads not."""
+    import threading
+
+    frames = {sysid: _datagram_frames(sysid, 3) for sysid in (1, 2, 3)}
+    path = tmp_path / "batched.mcap"
+    with FlightRecorder(path, background_flush=False) as rec:
+        with rec.batched(log_time_ns=5_000):
+            for sysid in (1, 2):
+                rec.record_mavlink(Direction.TX, sysid, frames[sysid][0], 7_000 + sysid)
+            with rec.batched(log_time_ns=9_999):  # nested: part of the outer block
+                rec.record_mavlink(Direction.TX, 3, frames[3][0], 8_000)
+            worker = threading.Thread(target=rec.record_mavlink, args=(Direction.RX, 3, frames[3][1], 6_000))
+            worker.start()
+            worker.join()
+            assert rec.counts().tx == 0 and rec.counts().rx == 1  # deferred; the other thread's went in
+        counts = rec.counts()
+    _, msgs = _read_all(path)
+    tx = sorted((c.topic, m.log_time) for _, c, m in msgs if "/tx/" in c.topic)
+    assert [topic for topic, _ in tx] == [f"/mavlink/{s}/tx/ATTITUDE_TARGET" for s in (1, 2, 3)]
+    assert {t for _, t in tx} == {5_000}
+    assert counts.tx == 3 and counts.rx == 1
+    assert sum(1 for _, c, m in msgs if c.topic == "/mavlink/raw" and m.log_time == 5_000) == 3
+
+
 def test_mcap_writer_add_messages_writes_what_add_message_writes():
     """Same messages in the same order (a chunk closes after a batch, not inside it)."""
     import io
