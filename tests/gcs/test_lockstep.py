@@ -191,9 +191,9 @@ def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
     """``gcs run --speedup 3`` (the shared flight, tests/gcs/real_run.py) put its simulators in lockstep."""
     assert real_run.report["lockstep"] is True
     logs = "".join(p.read_text() for p in real_run.out.glob("vehicle*.log"))
-    assert logs.count("lockstep 20 ms past each setpoint") == 3
+    assert logs.count("lockstep: 20 ms windows, setpoints applied 2 window(s) late") == 3
     counts = real_run.topic_counts()
-    # Only a vehicle held at its limit sends SYSTEM_TIME: each of them stopped to wait many times.
+    # A window's end without telemetry (moved onto the window grid) is reported by SYSTEM_TIME: many.
     assert all(counts[f"/mavlink/{i}/rx/SYSTEM_TIME"] >= 50 for i in (1, 2, 3)), counts
     stamps = sorted(json.loads(data)["time_boot_ms"] for cid, _, data in real_run.records
                     if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED")

@@ -86,13 +86,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "loss) or --param FS_GCS_ENABLE=5 (ArduPilot); unknown names and out-of-range values "
                         "are refused")
     p.add_argument("--lockstep", action="store_true",
-                   help="wait for the ground station: while setpoints stream, never run more than "
-                        "--lockstep-window-ms of simulated time past the latest one (faster-than-real-time "
-                        "runs then see setpoints at the same simulated instants as real-time ones); give the "
-                        "ground station's setpoint period as the window")
+                   help="wait for the ground station: while setpoints stream, simulated time is cut into windows "
+                        "of --lockstep-window-ms; each window's end is reported (telemetry or SYSTEM_TIME) and "
+                        "answered by one setpoint, and the vehicle never runs past the window that needs a "
+                        "setpoint it has not got (faster-than-real-time runs then see setpoints at the same "
+                        "simulated instants as real-time ones)")
     p.add_argument("--lockstep-window-ms", type=float, default=20.0, metavar="MS",
-                   help="with --lockstep: simulated ms a vehicle may run past the latest setpoint (default 20, "
-                        "a 50 Hz setpoint stream)")
+                   help="with --lockstep: the window, simulated ms; give the ground station's setpoint period "
+                        "(default 20, a 50 Hz setpoint stream)")
     p.add_argument("--lockstep-pipeline", type=int, default=LOCKSTEP_PIPELINE, metavar="P",
                    help="with --lockstep: windows by which each setpoint is applied after the window end it "
                         f"answers (default {LOCKSTEP_PIPELINE}): the vehicle simulates on while the ground station "
@@ -132,7 +133,7 @@ class RunOptions:
     params: tuple[tuple[str, float], ...] = ()
     """Parameters set at boot (``--param NAME=VALUE``), in the order given."""
     lockstep_window_s: float | None = None
-    """``--lockstep``: simulated seconds a vehicle may run past the latest setpoint; None: free-running."""
+    """``--lockstep``: the window, simulated seconds (one setpoint period); None: free-running."""
     lockstep_pipeline: int = LOCKSTEP_PIPELINE
     """``--lockstep-pipeline``: windows each setpoint is applied late by (see NodeConfig)."""
     lockstep_timeout_s: float = 0.25
@@ -333,7 +334,8 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     for node, url in zip(runner.nodes, link_urls(opts)):
         lockstep = ("" if opts.lockstep_window_s is None else
-                    f", lockstep {opts.lockstep_window_s * 1000.0:g} ms past each setpoint")
+                    f", lockstep: {opts.lockstep_window_s * 1000.0:g} ms windows, setpoints applied "
+                    f"{opts.lockstep_pipeline} window(s) late")
         print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
               file=sys.stderr, flush=True)
     try:
