@@ -671,11 +671,6 @@ class FlightRunner:
                 if m.outcome.lost and m.outcome.engaged and not m.outcome.landed_in_failsafe
                 and m.vehicle is not None and m.vehicle.state() is not None]
 
-    def obstacles_enu_m(self) -> np.ndarray:
-        """(k, 3) last known world-ENU positions of lost vehicles that may still be in the air:
-        obstacles for separation checks (the guard and the minimum-separation metric)."""
-        return self._measured(self._lost_airborne())
-
     def _check_control(self) -> None:
         """Take back vehicles that slipped out of control, at most once per ``_RESUME_PERIOD_S``:
         one that left the setpoint-following mode while armed (a failsafe, a pilot) is asked

@@ -141,9 +141,9 @@ class NodeConfig:
     lockstep_pipeline: int = 0
     """Lockstep: windows by which each setpoint (after the first of a stream) is applied later than
     the window it answers (``vehicle-sim run --lockstep-pipeline``). 0: the vehicle stops at every
-    window's end until the ground station answered it (the two sides take turns); 1: it simulates
-    the next window while the ground station computes the setpoint for the one after (the two run
-    at once, each setpoint one window late, always the same window: the run stays repeatable)."""
+    window's end until the ground station answered it (the two sides take turns); P > 0: it
+    simulates up to P windows on while the ground station computes (the two run at once; every
+    setpoint is P windows late, always the same windows: the run stays repeatable)."""
 
 
 class RtlPhase(Enum):
