@@ -100,6 +100,9 @@ class RunOptions:
     """Run the simulators in lockstep with the ground station (``vehicle-sim run --lockstep``, the
     window one setpoint period; the clock then never leads the vehicles). None: when the speed-up
     is above 1 (see :func:`lockstep_window_ms`)."""
+    lockstep_pipeline: int | None = None
+    """In lockstep, windows each setpoint is applied late by (``vehicle-sim run --lockstep-pipeline``,
+    0 to 4); None: the simulator's default."""
 
 
 @dataclass(frozen=True)
@@ -161,7 +164,8 @@ def vehicle_sim_command(options: RunOptions) -> list[str]:
 
 
 def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | None = None,
-                 signing_key_file: Path | None = None, lockstep_window_ms: float | None = None) -> list[str]:
+                 signing_key_file: Path | None = None, lockstep_window_ms: float | None = None,
+                 lockstep_pipeline: int | None = None) -> list[str]:
     """``vehicle-sim run`` arguments for mission vehicle ``index`` talking to ``127.0.0.1:gcs_port``.
 
     Home: the vehicle's start position (mission origin + start ENU, WGS-84),
@@ -194,6 +198,8 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
         args += ["--signing-key", str(signing_key_file)]
     if lockstep_window_ms is not None:
         args += ["--lockstep", "--lockstep-window-ms", f"{lockstep_window_ms:g}"]
+        if lockstep_pipeline is not None:
+            args += ["--lockstep-pipeline", str(int(lockstep_pipeline))]
     return args
 
 
@@ -222,7 +228,8 @@ def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
 
 
 def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int],
-               signing_key_file: Path | None = None, lockstep_window_ms: float | None = None) -> list[str]:
+               signing_key_file: Path | None = None, lockstep_window_ms: float | None = None,
+               lockstep_pipeline: int | None = None) -> list[str]:
     """``vehicle-sim run`` arguments for the mission vehicles ``indices`` (one :func:`process_groups` group).
 
     One vehicle: :func:`vehicle_args`. Several: ``--count`` with one
@@ -232,7 +239,7 @@ def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int
     from one generator seeded with the first vehicle's seed.
     """
     args = vehicle_args(mission, indices[0], gcs_ports[0], signing_key_file=signing_key_file,
-                        lockstep_window_ms=lockstep_window_ms)
+                        lockstep_window_ms=lockstep_window_ms, lockstep_pipeline=lockstep_pipeline)
     if len(indices) == 1:
         return args
     start = mission.start_pos_enu_m()[list(indices)]
@@ -470,7 +477,8 @@ async def run_simulated_mission(
         groups = process_groups(mission, options.vehicles_per_process)
         window_ms = lockstep_window_ms(mission, options)
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
-                                           signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms)
+                                           signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms,
+                                           lockstep_pipeline=options.lockstep_pipeline)
                     + [arg for item in options.vehicle_params for arg in ("--param", item)] for g in groups]
         log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
                                 f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
@@ -516,6 +524,7 @@ async def run_simulated_mission(
     wall_time_s = time.monotonic() - started_wall_s
     report = build_report_json(mission, result, wall_time_s)
     report["lockstep"] = lockstep_window_ms(mission, options) is not None
+    report["lockstep_pipeline"] = options.lockstep_pipeline if report["lockstep"] else None  # None: the simulator's default
     report["interrupted"] = interrupted is not None
     report_path = out_dir / "report.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")

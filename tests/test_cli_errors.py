@@ -147,6 +147,7 @@ def _cases(tmp: Path) -> list[tuple[str, str, list[str], str]]:
         ("g-speedup-range", "gcs", ["run", MISSION, "--speedup", "-2"], "--speedup must be > 0"),
         ("g-base-port", "gcs", ["run", MISSION, "--base-port", "70000"], "--base-port"),
         ("g-per-process", "gcs", ["run", MISSION, "--vehicles-per-process", "0"], "--vehicles-per-process"),
+        ("g-pipeline", "gcs", ["run", MISSION, "--lockstep-pipeline", "5"], "--lockstep-pipeline"),
         ("g-out", "gcs", ["run", MISSION, "--out", "/proc/no/such/dir"], "--out /proc/no/such/dir"),
         ("g-autopilot", "gcs", ["run", MISSION, "--autopilot", "inav"], "invalid choice: 'inav'"),
         ("g-fly-url", "gcs", ["fly", MISSION, "--vehicle", "carrier:1:2"], "link URL 'carrier:1:2'"),

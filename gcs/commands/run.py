@@ -60,6 +60,10 @@ def register(subparsers) -> None:
                    help="simulators wait for the ground station's setpoints instead of flying on without them "
                         "(vehicle-sim run --lockstep), so a run faster than real time matches a real-time one; "
                         "default: on when --speedup is above 1")
+    p.add_argument("--lockstep-pipeline", type=int, default=None, metavar="P",
+                   help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
+                        "simulators run on while the ground station computes (vehicle-sim run "
+                        "--lockstep-pipeline, 0 to 4; default: the simulator's, 2); 0: the two take turns")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -78,6 +82,8 @@ def run(args) -> int:
         raise UserError(f"--base-port must be 0 or in 1024..{65535 - mission.n_vehicles}, got {args.base_port}")
     if not 1 <= args.vehicles_per_process <= 250:
         raise UserError(f"--vehicles-per-process must be in 1..250, got {args.vehicles_per_process}")
+    if args.lockstep_pipeline is not None and not 0 <= args.lockstep_pipeline <= 4:
+        raise UserError(f"--lockstep-pipeline must be in 0..4 windows, got {args.lockstep_pipeline}")
     if args.live and not 0 <= args.live_port <= 65535:
         raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
     for item in args.vehicle_param:
@@ -104,6 +110,7 @@ def run(args) -> int:
         vehicles_per_process=args.vehicles_per_process,
         vehicle_params=tuple(args.vehicle_param),
         lockstep=args.lockstep,
+        lockstep_pipeline=args.lockstep_pipeline,
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:

@@ -123,7 +123,10 @@ def test_lockstep_is_on_faster_than_real_time_by_default_and_can_be_chosen():
     assert args[args.index("--lockstep-window-ms") + 1] == "20" and "--lockstep" in args
     assert "--lockstep" not in vehicle_args(mission, 0, 15000)
     grouped = group_args(mission, [0, 1, 2], [15000, 15001, 15002], lockstep_window_ms=20.0)
-    assert grouped.count("--lockstep") == 1 and "--count" in grouped
+    assert grouped.count("--lockstep") == 1 and "--count" in grouped and "--lockstep-pipeline" not in grouped
+    grouped = group_args(mission, [0, 1, 2], [15000, 15001, 15002], lockstep_window_ms=20.0, lockstep_pipeline=0)
+    assert grouped[grouped.index("--lockstep-pipeline") + 1] == "0"
+    assert "--lockstep-pipeline" not in vehicle_args(mission, 0, 15000, lockstep_pipeline=1)  # not in lockstep
 
 
 def test_gcs_run_has_a_lockstep_switch():
@@ -133,6 +136,8 @@ def test_gcs_run_has_a_lockstep_switch():
     assert parser.parse_args(["run", str(MISSION)]).lockstep is None
     assert parser.parse_args(["run", str(MISSION), "--lockstep"]).lockstep is True
     assert parser.parse_args(["run", str(MISSION), "--no-lockstep"]).lockstep is False
+    assert parser.parse_args(["run", str(MISSION)]).lockstep_pipeline is None
+    assert parser.parse_args(["run", str(MISSION), "--lockstep-pipeline", "0"]).lockstep_pipeline == 0
 
 
 def test_vehicle_sim_lockstep_options_are_validated():
@@ -148,6 +153,10 @@ def test_vehicle_sim_lockstep_options_are_validated():
         parse_options(p.parse_args(["run", "--lockstep", "--lockstep-window-ms", "0"]))
     with pytest.raises(UserError, match="--lockstep-timeout"):
         parse_options(p.parse_args(["run", "--lockstep", "--lockstep-timeout", "-1"]))
+    assert parse_options(p.parse_args(["run", "--lockstep"])).lockstep_pipeline == 2
+    assert parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "0"])).lockstep_pipeline == 0
+    with pytest.raises(UserError, match="--lockstep-pipeline"):
+        parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "5"]))
 
 
 @pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
