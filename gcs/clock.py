@@ -82,6 +82,19 @@ _REBOOT_BACKSTEP_S = 5.0
 #: millisecond stamps differ in the last bits; in lockstep both sides would wait for the other).
 _REACHED_EPS_S = 1e-6
 
+_TIMED_OUT = object()
+"""The result of a :meth:`SimulationClock.sleep_until` future its timer resolved (a report's is None)."""
+
+
+def _time_out(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(_TIMED_OUT)
+
+
+def _waiter_time(waiter: tuple) -> float:
+    return waiter[0]
+
+
 #: Mission seconds for which SimulationClock.now_s reuses its scan over the vehicles.
 _CACHE_WALL_S = 0.002
 
@@ -250,12 +263,16 @@ class SimulationClock(ScaledClock):
             self._cached_wall = -math.inf  # a fresh scan: the last report may have been the one awaited
             if (remaining := mission_t_s - self.now_s()) <= _REACHED_EPS_S:
                 return
-            entry = (mission_t_s, loop.create_future())
-            bisect.insort(self._waiters, entry, key=lambda w: w[0])
+            fut = loop.create_future()
+            entry = (mission_t_s, fut)
+            bisect.insort(self._waiters, entry, key=_waiter_time)
+            # A timer and the future itself rather than asyncio.wait(timeout=...), which wraps the
+            # future in more futures and callbacks: the setpoint loop sleeps here every period.
+            timer = loop.call_later(max(self.poll_wall_s, remaining / self.speedup), _time_out, fut)
             try:
-                await asyncio.wait((entry[1],), timeout=max(self.poll_wall_s, remaining / self.speedup))
+                await fut
             finally:
-                if not entry[1].done():
-                    entry[1].cancel()
+                timer.cancel()
+                if fut.cancelled() or fut.result() is _TIMED_OUT:  # not woken by a report: still listed
                     with contextlib.suppress(ValueError):
                         self._waiters.remove(entry)

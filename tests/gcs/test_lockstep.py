@@ -99,6 +99,35 @@ def test_a_report_wakes_the_sleeper_at_once():
     assert late_s > -1e-6
 
 
+def test_a_sleeper_that_timed_out_and_polled_again_leaves_no_waiter():
+    """sleep_until re-checks every poll_wall_s; each timed-out wait takes its entry off the list."""
+    async def main() -> tuple[int, int]:
+        clock = SimulationClock(20.0, lead_s=0.0, poll_wall_s=0.005)  # waits of 0.2 s / 20 = 10 ms wall
+        clock.observe(1, 0.0)
+        target = clock.now_s() + 0.2
+        polls = 0
+
+        class Waiters(list):
+            def remove(self, entry):
+                nonlocal polls
+                polls += 1
+                list.remove(self, entry)
+
+        clock._waiters = Waiters()
+
+        async def report() -> None:
+            await asyncio.sleep(0.05)  # about five timed-out waits
+            clock.observe(1, 0.2)
+
+        reporter = asyncio.create_task(report())
+        await asyncio.wait_for(clock.sleep_until(target), 5.0)
+        await reporter
+        return polls, len(clock._waiters)
+
+    polls, left = asyncio.run(main())
+    assert polls >= 3 and left == 0
+
+
 def test_cancelled_sleeper_leaves_no_waiter():
     async def main() -> int:
         clock = SimulationClock(1.0, lead_s=0.0, poll_wall_s=5.0)
