@@ -523,6 +523,12 @@ class VehicleNode:
         self._update_estimator()
         self._update_flight_state()
         self._send_due_telemetry()
+        if self._lockstep_t0_s is not None and self.armed and not self.ap.accepts_setpoints_in(self.mode):
+            # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
+            # windows end here and the next setpoint starts new ones. Kept, they were behind the
+            # vehicle when it took setpoints again, and it waited lockstep_release_wall_s (0.25 s
+            # wall) for a release.
+            self.lockstep_release()
         if self.batch.t_s + _LOCKSTEP_EPS_S >= self._lockstep_report_s:  # a lockstep window ended
             self.report_time()
             window_s = self.config.lockstep_window_s

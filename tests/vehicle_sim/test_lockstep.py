@@ -165,6 +165,31 @@ def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report(
     assert not set(attitude) & set(system_time)
 
 
+def test_a_vehicle_that_flew_past_its_windows_by_itself_is_not_held_by_them():
+    """Setpoints streamed, then armed in a mode that flies by itself (PX4 arms in HOLD before the
+    switch to OFFBOARD): it ran on; back in a setpoint mode it must not wait for the old windows
+    (it waited 0.25 s wall for a release) but for the next setpoint, which starts new ones."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=2)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    runner.tick()
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()
+    assert node.lockstep_limit_s() < math.inf
+    node.armed = True  # in the boot mode (HOLD): flies by itself, not held
+    assert node.lockstep_limit_s() == math.inf
+    for _ in range(20):
+        runner.tick()
+    offboard = next(m for m in node.ap.modes() if node.ap.accepts_setpoints_in(m))
+    node.mode = offboard
+    assert node.lockstep_limit_s() == math.inf  # the old windows ended: not held by them
+    t = batch.t_s
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()
+    assert node.lockstep_limit_s() == pytest.approx(t + (1 + 2) * WINDOW_S)  # new windows from here
+
+
 def test_free_running_without_lockstep():
     transport = MemoryTransport()
     batch, (node,) = _node(transport, window_s=None)

@@ -349,8 +349,9 @@ def run(args: argparse.Namespace) -> int:
     for node in runner.nodes:
         log.info("vehicle %d stopped after %.1f s simulated (%.1f s wall); link: %s", node.sysid, stats.sim_s,
                  stats.wall_s, node.link_stats()[0])
-    if opts.lockstep_window_s is not None:
-        log.info("lockstep: waited %d times for the ground station (%.2f s wall), ran on without it %d times; "
-                 "%.2f s CPU", stats.lockstep_waits, stats.lockstep_wait_wall_s, stats.lockstep_releases,
-                 time.process_time())
+    if opts.lockstep_window_s is not None:  # on stderr like the start line: the run's log shows how it went
+        print(f"vehicle-sim run: lockstep: waited {stats.lockstep_waits} times for the ground station "
+              f"({stats.lockstep_wait_wall_s:.2f} s wall of {stats.wall_s:.2f}), ran on without it "
+              f"{stats.lockstep_releases} times; {stats.sim_s:.1f} s simulated, {time.process_time():.2f} s CPU",
+              file=sys.stderr, flush=True)
     return 0
