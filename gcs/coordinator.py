@@ -768,7 +768,7 @@ def quintic_profile(t_s, start_m, end_m, duration_s: float) -> tuple[np.ndarray,
     z0 = np.asarray(start_m, float)
     dz = np.asarray(end_m, float) - z0
     if type(t_s) is float:  # the setpoint loop's case (50 Hz): the polynomial on one float, not arrays
-        u = min(max(t_s / duration_s, 0.0), 1.0) if t_s == t_s else t_s
+        u = min(max(t_s / duration_s, 0.0), 1.0)  # NaN stays NaN, as with np.clip
     else:
         u = np.clip(np.asarray(t_s, float) / duration_s, 0.0, 1.0)
     u2 = u * u

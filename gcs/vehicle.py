@@ -231,8 +231,8 @@ class SetpointBatch:
         if not ready:
             return sent
         frames = self._stacked([vehicles[k] for k in ready])
-        every = len(ready) == len(vehicles)
-        rows = frames.rows_local_ned_from_world_enu(*(np.asarray(a, dtype=float) if every else np.asarray(a, dtype=float)[ready]
+        rows_of = slice(None) if len(ready) == len(vehicles) else ready  # no copy when all can be sent
+        rows = frames.rows_local_ned_from_world_enu(*(np.asarray(a, dtype=float)[rows_of]
                                                      for a in (pos_enu_m, vel_enu_mps, acc_enu_mps2))).tolist()
         for (pos, vel, acc), k in zip(rows, ready):
             sent[k] = vehicles[k].send_setpoint_local_ned(pos, vel, acc, yaw_enu_rad)

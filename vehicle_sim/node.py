@@ -523,7 +523,7 @@ class VehicleNode:
         self._update_estimator()
         self._update_flight_state()
         self._send_due_telemetry()
-        if self._lockstep_t0_s is not None and self.armed and not self.ap.accepts_setpoints_in(self.mode):
+        if self._lockstep_t0_s is not None and self._flies_by_itself():
             # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
             # windows end here and the next setpoint starts new ones. Kept, they were behind the
             # vehicle when it took setpoints again, and it waited lockstep_release_wall_s (0.25 s
@@ -551,14 +551,13 @@ class VehicleNode:
         armed in a mode that flies by itself (land, return, hold: the ground station need not
         stream then).
         """
-        if self._lockstep_t0_s is None:
+        if self._lockstep_t0_s is None or self._flies_by_itself():
             return math.inf
-        if self.armed and not self.ap.accepts_setpoints_in(self.mode):
-            return math.inf
-        return self._lockstep_schedule_end_s()
-
-    def _lockstep_schedule_end_s(self) -> float:
         return self._lockstep_t0_s + (self._lockstep_count + self.config.lockstep_pipeline) * self.config.lockstep_window_s
+
+    def _flies_by_itself(self) -> bool:
+        """Armed in a mode that takes no setpoints (land, return, hold): lockstep does not hold it."""
+        return self.armed and not self.ap.accepts_setpoints_in(self.mode)
 
     def lockstep_release(self) -> None:
         """Stop holding this vehicle until the next setpoint (the ground station stopped streaming).
@@ -579,9 +578,7 @@ class VehicleNode:
         t = self.batch.t_s
         window_s = self.config.lockstep_window_s
         t0 = self._lockstep_t0_s
-        if t0 is None or t > self._lockstep_schedule_end_s() + _LOCKSTEP_EPS_S:
-            # The first setpoint of a stream (or one after the vehicle ran past the schedule, flying
-            # by itself in a mode that needs no setpoints): it starts the windows.
+        if t0 is None:  # the first setpoint of a stream (after_step ends one in a self-flying mode)
             self._lockstep_t0_s = t
             self._lockstep_count = 1
             self._lockstep_report_s = t + window_s
@@ -605,8 +602,9 @@ class VehicleNode:
     def report_time(self) -> None:
         """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.
 
-        Sent when lockstep holds the vehicle: the ground station's clock follows the vehicles'
-        time stamps, and it must learn how far simulated time got to send the next setpoint.
+        Sent at each lockstep window's end and when lockstep holds the vehicle: the ground station's
+        clock follows the vehicles' time stamps, and it must learn how far simulated time got to send
+        the next setpoint.
         """
         t = self.t_s
         if self._last_stamped_t_s >= t:

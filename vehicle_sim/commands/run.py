@@ -25,9 +25,10 @@ DEFAULT_HOMES = {
 PX4_SITL_BASE_PORT = 14540
 LOCKSTEP_PIPELINE = 2
 """``--lockstep-pipeline`` default: each setpoint is applied two windows after the window end it
-answers. Measured by bench/speedup.py on the 5-vehicle thesis mission at 20x: the ground station
-is the slower side, and two windows in flight let it take the vehicles' reports of two windows in one
-wake-up when it fell behind (0: 7.8x, 1: 10x, 2: 12.5x; 4 was no faster than 2)."""
+answers. On the 5-vehicle thesis mission at 20x (flights of bench/speedup.py, session 6) the ground
+station is the slower side, and two windows in flight let it take the vehicles' reports of two
+windows in one wake-up when it fell behind: two were faster than one and than none, four no faster
+than two."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
