@@ -29,6 +29,7 @@ import asyncio
 import contextlib
 import ctypes
 import enum
+import gc
 import json
 import logging
 import math
@@ -148,6 +149,26 @@ def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     """
     on = mission.simulation.speedup > 1.0 if options.lockstep is None else options.lockstep
     return 1000.0 / mission.setpoints.rate_hz if on else None
+
+
+@contextlib.contextmanager
+def quiet_garbage_collector():
+    """In flight: the set-up's objects out of the collector's reach, and collections rarer.
+
+    Python's collector walks every tracked object of a generation at each collection; the
+    set-up's (modules, mission, links) never become garbage. With them frozen and a young
+    generation of 20 000 objects instead of 700, collecting took 0.03 s instead of 0.13 s of a 20x
+    thesis flight (issue 8). Cycles made in flight are still collected. Restored on exit (this
+    may run inside another program, e.g. a test session).
+    """
+    thresholds = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 50)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*thresholds)
+        gc.unfreeze()
 
 
 def vehicle_sim_command(options: RunOptions) -> list[str]:
@@ -489,7 +510,7 @@ async def run_simulated_mission(
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
-        with SimulatedFleet(commands, log_paths) as fleet:
+        with SimulatedFleet(commands, log_paths) as fleet, quiet_garbage_collector():
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
             flight = asyncio.create_task(runner.run())
             labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else

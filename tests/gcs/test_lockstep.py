@@ -7,8 +7,9 @@ clock to their time, not by polling.
 
 from __future__ import annotations
 
-import json
 import asyncio
+import gc
+import json
 import time
 from pathlib import Path
 
@@ -18,7 +19,8 @@ import pytest
 from gcs.clock import SimulationClock
 from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule
 from gcs.mission import load_mission
-from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
+from gcs.orchestrator import (RunOptions, apply_overrides, group_args, lockstep_window_ms, quiet_garbage_collector,
+                              vehicle_args)
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "thesis_5quad.toml"
@@ -140,6 +142,19 @@ def test_cancelled_sleeper_leaves_no_waiter():
         return len(clock._waiters)
 
     assert asyncio.run(main()) == 0
+
+
+def test_the_flight_collector_is_quieter_and_restored_after():
+    before = gc.get_threshold()
+    with quiet_garbage_collector():
+        assert gc.get_threshold()[0] == 20_000
+        assert gc.get_freeze_count() > 0  # the set-up's objects frozen
+        in_flight = []
+        in_flight.append(in_flight)  # a cycle made in flight is still collected
+        del in_flight
+        assert gc.collect() >= 1
+    assert gc.get_threshold() == before
+    assert gc.get_freeze_count() == 0
 
 
 def test_lockstep_is_on_faster_than_real_time_by_default_and_can_be_chosen():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import math
 import signal
@@ -339,9 +340,17 @@ def run(args: argparse.Namespace) -> int:
                     f"{opts.lockstep_pipeline} window(s) late")
         print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
               file=sys.stderr, flush=True)
+    # The set-up's objects (modules, models, compiled kernels) out of the collector's reach, and a
+    # young generation of 20 000 objects instead of 700: collecting took 0.04 s instead of 0.08 s of
+    # a 20x thesis flight (issue 8). Cycles made in flight are still collected.
+    thresholds = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 50)
     try:
         stats = runner.run()
     finally:
+        gc.set_threshold(*thresholds)
+        gc.unfreeze()
         for s, h in old.items():
             signal.signal(s, h)
         runner.close()
