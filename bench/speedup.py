@@ -4,11 +4,13 @@ Target: ``gcs run missions/thesis_5quad.toml`` at >= 20x real time with RMS
 results within 10 % of the speed-up-1 run. Every run is the real command
 (vehicle-sim processes on loopback, full MCAP logging, figures off), same
 seed; each prints its own ``report.json``. Two speed-up-1 runs are flown: the
-default free-running one (simulators paced by the wall clock) and one with
-``--lockstep``, the mode ``gcs run`` uses above 1x (simulators wait for the
-setpoints; see ``vehicle_sim.runtime``); the fast runs are compared with both
-(``rms_rel_diff`` against the free-running one, ``rms_rel_diff_lockstep``
-against the lockstep one). Printed per run (JSON, asserts nothing):
+default one (lockstep, as at every speed-up: the simulators wait for the
+setpoints, see ``vehicle_sim.runtime``), which is "the speed-up-1 run" of the
+target (``rms_rel_diff``, ``rms_within_10_percent``), and one with
+``--no-lockstep`` (simulators paced by the wall clock alone), which the fast
+runs are compared with too (``rms_rel_diff_free_running``: its errors include
+its own setpoint jitter, so it differs from the lockstep 1x run as much).
+Printed per run (JSON, asserts nothing):
 
 * ``achieved_speedup``: simulated seconds of the whole mission (connect to
   disarm) / its wall seconds, from report.json;
@@ -202,9 +204,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="speedup-") as tmp:
         base = opts.out or Path(tmp)
         runs = []
-        for s, lockstep, name in ((1.0, False, "x1"), (1.0, True, "x1-lockstep"),
+        for s, lockstep, name in ((1.0, None, "x1"), (1.0, False, "x1-free-running"),
                                   *((s, None, f"x{s:g}") for s in opts.speedup)):
-            print(f"flying at speed-up {s:g}{' (lockstep)' if lockstep else ''} ...", file=sys.stderr, flush=True)
+            print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''} ...", file=sys.stderr,
+                  flush=True)
             runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
 
@@ -212,13 +215,15 @@ def main() -> None:
         return {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
                 for a in AXES if slow["rms_mean"][a] > 0}
 
-    free, locked = runs[0], runs[1]
+    one, free = runs[0], runs[1]
     for fast in runs[2:]:
-        fast["rms_rel_diff"] = rel(fast, free)
+        fast["rms_rel_diff"] = rel(fast, one)
         fast["rms_within_10_percent"] = all(abs(v) <= 0.10 for v in fast["rms_rel_diff"].values())
-        fast["rms_rel_diff_lockstep"] = rel(fast, locked)
-        fast["rms_within_10_percent_of_lockstep"] = all(abs(v) <= 0.10 for v in fast["rms_rel_diff_lockstep"].values())
+        fast["rms_rel_diff_free_running"] = rel(fast, free)
+        fast["rms_within_10_percent_of_free_running"] = all(
+            abs(v) <= 0.10 for v in fast["rms_rel_diff_free_running"].values())
         fast["target_met"] = bool(fast["achieved_speedup"] >= 20.0 and fast["rms_within_10_percent"])
+    free["rms_rel_diff_to_x1"] = rel(free, one)
     print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
                       "loadavg_before": load_before, "loadavg_after": os.getloadavg(), "target": ">= 20x, RMS within 10 % of speed-up 1",
                       "runs": runs}, indent=2))

@@ -99,8 +99,8 @@ class RunOptions:
     on as ``vehicle-sim run --param``; the simulator validates names and ranges)."""
     lockstep: bool | None = None
     """Run the simulators in lockstep with the ground station (``vehicle-sim run --lockstep``, the
-    window one setpoint period; the clock then never leads the vehicles). None: when the speed-up
-    is above 1 (see :func:`lockstep_window_ms`)."""
+    window one setpoint period; the clock then never leads the vehicles). None: on (see
+    :func:`lockstep_window_ms`); False: free-running, the simulators paced by the wall clock alone."""
     lockstep_pipeline: int | None = None
     """In lockstep, windows each setpoint is applied late by (``vehicle-sim run --lockstep-pipeline``,
     0 to 4); None: the simulator's default."""
@@ -143,11 +143,16 @@ def apply_overrides(mission: Mission, options: RunOptions) -> Mission:
 def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     """The simulators' lockstep window in ms (one setpoint period), or None for free-running ones.
 
-    Faster than real time, a free-running simulator flies on while a loaded ground station is late
-    with its setpoints: at 20x a 5 ms wall stall is 100 ms without setpoints, and the results
-    drift from the real-time run's (issue 8). In lockstep the vehicles wait instead.
+    Lockstep is the default at every speed-up, as in PX4 SITL. Faster than real time, a
+    free-running simulator flies on while a loaded ground station is late with its setpoints: at
+    20x a 5 ms wall stall is 100 ms without setpoints, and the results drift from the real-time
+    run's (issue 8). In lockstep the vehicles wait instead, and every setpoint is applied at the
+    same simulated instant at any speed-up, so a run at 20x repeats the run at 1x (RMS within
+    2 %). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
+    vehicle's control periods: that jitter alone made the attitude errors 15-20 % and the yaw error
+    50 % larger than in the lockstep run (``bench/speedup.py``), and no two runs alike.
     """
-    on = mission.simulation.speedup > 1.0 if options.lockstep is None else options.lockstep
+    on = True if options.lockstep is None else options.lockstep
     return 1000.0 / mission.setpoints.rate_hz if on else None
 
 

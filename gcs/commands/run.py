@@ -58,8 +58,8 @@ def register(subparsers) -> None:
                         "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies")
     p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
                    help="simulators wait for the ground station's setpoints instead of flying on without them "
-                        "(vehicle-sim run --lockstep), so a run faster than real time matches a real-time one; "
-                        "default: on when --speedup is above 1")
+                        "(vehicle-sim run --lockstep), so runs at any --speedup repeat each other; default: on; "
+                        "--no-lockstep: simulators paced by the wall clock alone")
     p.add_argument("--lockstep-pipeline", type=int, default=None, metavar="P",
                    help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
                         "simulators run on while the ground station computes (vehicle-sim run "

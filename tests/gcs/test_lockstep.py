@@ -157,12 +157,12 @@ def test_the_flight_collector_is_quieter_and_restored_after():
     assert gc.get_freeze_count() == 0
 
 
-def test_lockstep_is_on_faster_than_real_time_by_default_and_can_be_chosen():
+def test_lockstep_is_on_at_every_speedup_by_default_and_can_be_chosen():
     mission = load_mission(MISSION)
     at = lambda s, lockstep=None: lockstep_window_ms(  # noqa: E731
         apply_overrides(mission, RunOptions(out_dir=Path("x"), speedup=s)), RunOptions(out_dir=Path("x"), lockstep=lockstep))
-    assert at(1.0) is None and at(20.0) == pytest.approx(1000.0 / mission.setpoints.rate_hz)
-    assert at(20.0, False) is None and at(1.0, True) == pytest.approx(20.0)
+    assert at(1.0) == at(20.0) == pytest.approx(1000.0 / mission.setpoints.rate_hz)
+    assert at(20.0, False) is None and at(1.0, False) is None and at(1.0, True) == pytest.approx(20.0)
     args = vehicle_args(mission, 0, 15000, lockstep_window_ms=20.0)
     assert args[args.index("--lockstep-window-ms") + 1] == "20" and "--lockstep" in args
     assert "--lockstep" not in vehicle_args(mission, 0, 15000)
