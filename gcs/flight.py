@@ -794,8 +794,7 @@ class FlightRunner:
         quat = attitude_quats_enu_wxyz([m.vehicle for m in members])
         self.recorder.record_vehicle_poses(t_ns, sysids, pos, quat)
         lats, lons, alts = geodetic_from_enu(pos, self.mission.origin.point())  # all vehicles at once
-        for m, lat, lon, alt in zip(members, lats.tolist(), lons.tolist(), alts.tolist()):
-            self.recorder.record_location(t_ns, m.sysid, lat, lon, alt)
+        self.recorder.record_locations(t_ns, sysids, lats.tolist(), lons.tolist(), alts.tolist())
         scene: dict = {"target_enu_m": self.mission.target_enu_m()}
         if ref is not None:
             index = {m.sysid: k for k, m in enumerate(self._formation_members)}

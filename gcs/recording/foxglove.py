@@ -13,6 +13,7 @@ Frames: ``world`` (ENU, origin at the mission origin) and ``vehicle<sysid>``
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from enum import IntEnum
 from typing import Any
@@ -82,6 +83,13 @@ def _quat(q_wxyz) -> dict[str, float]:
 
 
 def _color(rgba) -> dict[str, float]:
+    if type(rgba) is tuple:  # the palette's constants: one shared dict each (never mutated)
+        return _color_of(rgba)
+    return {"r": float(rgba[0]), "g": float(rgba[1]), "b": float(rgba[2]), "a": float(rgba[3])}
+
+
+@functools.lru_cache(maxsize=64)
+def _color_of(rgba: tuple) -> dict[str, float]:
     return {"r": float(rgba[0]), "g": float(rgba[1]), "b": float(rgba[2]), "a": float(rgba[3])}
 
 
@@ -98,12 +106,13 @@ def frame_transforms(time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
     the vehicles (identity rotation), which the shipped layout follows.
     """
     stamp = time_dict(time_ns)
-    pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
-    quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
+    pos_arr = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
+    pos = pos_arr.tolist()  # rows of Python floats: indexing NumPy scalars costs more than the rest
+    quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4).tolist()
     extra = []
-    if formation_frame and len(pos):
+    if formation_frame and pos:
         extra.append({"timestamp": stamp, "parent_frame_id": WORLD_FRAME, "child_frame_id": FORMATION_FRAME,
-                      "translation": _vec3(pos.mean(axis=0)), "rotation": _IDENTITY})
+                      "translation": _vec3(pos_arr.mean(axis=0).tolist()), "rotation": _IDENTITY})
     return {
         "transforms": extra + [
             {
@@ -208,11 +217,20 @@ def _line(points_m: np.ndarray, line_type: LineType, thickness: float, rgba) -> 
         "pose": _pose((0.0, 0.0, 0.0)),
         "thickness": float(thickness),
         "scale_invariant": True,
-        "points": [_vec3(p) for p in np.asarray(points_m, dtype=float).reshape(-1, 3)],
+        "points": [{"x": x, "y": y, "z": z} for x, y, z in np.asarray(points_m, dtype=float).reshape(-1, 3).tolist()],
         "color": _color(rgba),
         "colors": [],
         "indices": [],
     }
+
+
+@functools.lru_cache(maxsize=16)
+def _circle_line(center: tuple[float, float, float], radius_m: float, segments: int) -> dict[str, Any]:
+    """The formation circle's line loop (the same every call of a flight: built once; never mutated)."""
+    a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    pts = np.stack([center[0] + radius_m * np.cos(a), center[1] + radius_m * np.sin(a),
+                    np.full_like(a, center[2])], axis=-1)
+    return _line(pts, LineType.LINE_LOOP, 2.0, CIRCLE_COLOR)
 
 
 def scene_update(
@@ -239,39 +257,40 @@ def scene_update(
     ``circle_center_enu_m`` (3,) and ``circle_radius_m``: the formation
     circle, a horizontal line loop.
     """
-    pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
-    quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
+    pos_arr = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
+    pos = pos_arr.tolist()  # rows of Python floats (indexing NumPy scalars costs more than the rest)
+    quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4).tolist()
+    size = float(vehicle_size_m)
+    cube_size = {"x": size, "y": size, "z": 0.1 * size}
     entities = []
     for i, sysid in enumerate(sysids):
         body = _pose(pos[i], quat[i])
+        x, y, z = pos[i]
         entities.append(_entity(
             time_ns, f"vehicle{int(sysid)}",
-            cubes=[{"pose": body, "size": {"x": vehicle_size_m, "y": vehicle_size_m, "z": 0.1 * vehicle_size_m},
-                    "color": _color(VEHICLE_COLOR)}],
-            arrows=[{"pose": body, "shaft_length": 0.5 * vehicle_size_m, "shaft_diameter": 0.05 * vehicle_size_m,
-                     "head_length": 0.2 * vehicle_size_m, "head_diameter": 0.12 * vehicle_size_m,
+            cubes=[{"pose": body, "size": cube_size, "color": _color(VEHICLE_COLOR)}],
+            arrows=[{"pose": body, "shaft_length": 0.5 * size, "shaft_diameter": 0.05 * size,
+                     "head_length": 0.2 * size, "head_diameter": 0.12 * size,
                      "color": _color(VEHICLE_COLOR)}],
-            texts=[_text(pos[i] + np.array([0.0, 0.0, 0.5 * vehicle_size_m]), f"{int(sysid)}")],
+            texts=[_text((x, y, z + 0.5 * size), f"{int(sysid)}")],
         ))
     if virtual_mass_enu_m is not None:
-        vm = np.asarray(virtual_mass_enu_m, dtype=float).reshape(-1, 3)
+        vm = np.asarray(virtual_mass_enu_m, dtype=float).reshape(-1, 3).tolist()
         entities.append(_entity(
             time_ns, "virtual_masses",
-            spheres=[_sphere(p, 0.3 * vehicle_size_m, VIRTUAL_MASS_COLOR) for p in vm],
+            spheres=[_sphere(p, 0.3 * size, VIRTUAL_MASS_COLOR) for p in vm],
         ))
     if springs:
-        seg = np.array([[pos[i], pos[j]] for i, j in springs], dtype=float).reshape(-1, 3)
+        seg = pos_arr[np.asarray(springs, dtype=int).reshape(-1)]  # (i, j) pairs -> 2 points each
         entities.append(_entity(time_ns, "springs", lines=[_line(seg, LineType.LINE_LIST, 2.0, SPRING_COLOR)]))
     if target_enu_m is not None:
-        entities.append(_entity(time_ns, "target", spheres=[_sphere(target_enu_m, 0.4, TARGET_COLOR)],
-                                texts=[_text(np.asarray(target_enu_m, dtype=float) + [0.0, 0.0, 0.4], "T")]))
+        tx, ty, tz = np.asarray(target_enu_m, dtype=float).reshape(3).tolist()
+        entities.append(_entity(time_ns, "target", spheres=[_sphere((tx, ty, tz), 0.4, TARGET_COLOR)],
+                                texts=[_text((tx, ty, tz + 0.4), "T")]))
     if circle_center_enu_m is not None and circle_radius_m is not None:
-        c = np.asarray(circle_center_enu_m, dtype=float)
-        a = np.linspace(0.0, 2.0 * np.pi, int(circle_segments), endpoint=False)
-        pts = np.stack([c[0] + circle_radius_m * np.cos(a), c[1] + circle_radius_m * np.sin(a),
-                        np.full_like(a, c[2])], axis=-1)
+        center = tuple(np.asarray(circle_center_enu_m, dtype=float).reshape(3).tolist())
         entities.append(_entity(time_ns, "formation_circle",
-                                lines=[_line(pts, LineType.LINE_LOOP, 2.0, CIRCLE_COLOR)]))
+                                lines=[_circle_line(center, float(circle_radius_m), int(circle_segments))]))
     return {"deletions": [], "entities": entities}
 
 

@@ -548,20 +548,44 @@ class FlightRecorder:
         if the payload holds NaN/inf (JSON has no such numbers).
         """
         t = self._time_ns() if log_time_ns is None else int(log_time_ns)
-        try:
-            data = _encode_json_strict(payload)
-        except _NonFinite:
-            with self._lock:
-                self._n["rejected"] += 1
-            _log.warning("not recording a message on %s: it holds NaN or inf", topic)
-            return False
+        return self._record_json_many(((topic, schema_name, schema, payload, metadata),), t) == 1
+
+    def _record_json_many(self, entries: Sequence[tuple], t: int) -> int:
+        """:meth:`record_json` for ``(topic, schema_name, schema, payload, metadata)`` entries at one time.
+
+        One lock, one flush check and one chunk append for all of them (the 10 Hz Foxglove records
+        of a formation are a dozen small messages: issue 8). Returns how many were written.
+        """
+        encoded = []
+        rejected = 0
+        for topic, schema_name, schema, payload, metadata in entries:
+            try:
+                encoded.append((topic, schema_name, schema, metadata, _encode_json_strict(payload)))
+            except _NonFinite:
+                rejected += 1
+                _log.warning("not recording a message on %s: it holds NaN or inf", topic)
         with self._lock:
-            self._add(self._channel(topic, schema_name, schema, metadata), t, data)
-            self._n["other"] += 1
+            if self._closed:
+                raise RuntimeError(f"flight recorder {self.path} is closed")
+            records = []
+            seq = self._seq
+            for topic, schema_name, schema, metadata, data in encoded:
+                cid = self._topics.get(topic)
+                if cid is None:
+                    cid = self._channel(topic, schema_name, schema, metadata)
+                seq = (seq + 1) & 0xFFFFFFFF
+                records.append((cid, t, t, data, seq))
+            self._seq = seq
+            if records:
+                self._writer.add_messages(records)
+            self._n["other"] += len(records)
+            if rejected:
+                self._n["rejected"] += rejected
             self._maybe_flush()
         if self._live is not None:
-            self._live.publish(topic, schema_name, self._schema_data[schema_name], data, t, metadata)
-        return True
+            for topic, schema_name, _, metadata, data in encoded:
+                self._live.publish(topic, schema_name, self._schema_data[schema_name], data, t, metadata)
+        return len(encoded)
 
     def record_foxglove(self, schema: FoxgloveSchema, topic: str, payload: Mapping[str, Any],
                         log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:
@@ -574,26 +598,38 @@ class FlightRecorder:
         """``/tf`` (world -> vehicle<sysid>) and ``/vehicle<sysid>/pose``; (n, 3) world ENU m, (n, 4) wxyz."""
         pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
         quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
-        self.record_foxglove(FoxgloveSchema.FRAME_TRANSFORMS, TF_TOPIC,
-                             fx.frame_transforms(log_time_ns, sysids, pos, quat), log_time_ns)
-        for i, s in enumerate(sysids):
-            self.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, fx.vehicle_topic(s, "pose"),
-                                 fx.pose_in_frame(log_time_ns, pos[i], quat[i]), log_time_ns, {"sysid": str(int(s))})
+        t = int(log_time_ns)
+        tf = FoxgloveSchema.FRAME_TRANSFORMS
+        entries = [(TF_TOPIC, tf.value, foxglove_json_schema(tf), fx.frame_transforms(t, sysids, pos, quat), None)]
+        entries += self._pose_entries(t, sysids, "pose", pos, quat)
+        self._record_json_many(entries, t)
+
+    def _pose_entries(self, t: int, sysids: Sequence[int], leaf: str, pos: np.ndarray, quat: np.ndarray) -> list:
+        pose = FoxgloveSchema.POSE_IN_FRAME
+        name, schema = pose.value, foxglove_json_schema(pose)
+        return [(fx.vehicle_topic(s, leaf), name, schema, fx.pose_in_frame(t, p, q), {"sysid": str(int(s))})
+                for s, p, q in zip(sysids, pos.tolist(), quat.tolist())]
 
     def record_references(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
                           quat_wxyz: np.ndarray) -> None:
         """``/vehicle<sysid>/reference``: what each vehicle is commanded to track (world ENU)."""
         pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
         quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
-        for i, s in enumerate(sysids):
-            self.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, fx.vehicle_topic(s, "reference"),
-                                 fx.pose_in_frame(log_time_ns, pos[i], quat[i]), log_time_ns, {"sysid": str(int(s))})
+        t = int(log_time_ns)
+        self._record_json_many(self._pose_entries(t, sysids, "reference", pos, quat), t)
 
     def record_location(self, log_time_ns: int, sysid: int, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """``/vehicle<sysid>/location`` (foxglove.LocationFix for the Map panel)."""
-        self.record_foxglove(FoxgloveSchema.LOCATION_FIX, fx.vehicle_topic(sysid, "location"),
-                             fx.location_fix(log_time_ns, lat_deg, lon_deg, alt_m, sysid), log_time_ns,
-                             {"sysid": str(int(sysid))})
+        self.record_locations(log_time_ns, (sysid,), (lat_deg,), (lon_deg,), (alt_m,))
+
+    def record_locations(self, log_time_ns: int, sysids: Sequence[int], lat_deg: Sequence[float],
+                         lon_deg: Sequence[float], alt_m: Sequence[float]) -> None:
+        """:meth:`record_location` for several vehicles at one time (one recorder pass)."""
+        t = int(log_time_ns)
+        fix = FoxgloveSchema.LOCATION_FIX
+        name, schema = fix.value, foxglove_json_schema(fix)
+        self._record_json_many([(fx.vehicle_topic(s, "location"), name, schema, fx.location_fix(t, la, lo, al, s),
+                                 {"sysid": str(int(s))}) for s, la, lo, al in zip(sysids, lat_deg, lon_deg, alt_m)], t)
 
     def record_scene(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray,
                      **scene: Any) -> None:

@@ -163,6 +163,40 @@ def test_non_finite_foxglove_payload_is_refused(tmp_path):
         assert not ok and rec.counts().rejected == 1
 
 
+def test_foxglove_helpers_for_many_vehicles_write_what_one_call_each_writes(tmp_path):
+    """record_locations / record_vehicle_poses / record_references (one recorder pass for every vehicle)
+    = one record_foxglove per vehicle; a vehicle with NaN in its payload is refused alone."""
+    sysids = [1, 2, 3]
+    pos = np.array([[1.0, 2.0, 3.0], [-1.0, 0.5, 2.0], [0.0, 0.0, 5.0]])
+    quat = np.array([[1.0, 0, 0, 0], [0.0, 1.0, 0, 0], [0.7071, 0, 0, 0.7071]])
+    lats, lons, alts = [40.1, 40.2, math.nan], [29.1, 29.2, 29.3], [100.0, 101.0, 102.0]
+    t = 10**18
+    results = {}
+    for path, many in ((tmp_path / "one.mcap", False), (tmp_path / "many.mcap", True)):
+        with FlightRecorder(path, background_flush=False) as rec:
+            if many:
+                rec.record_locations(t, sysids, lats, lons, alts)
+                rec.record_vehicle_poses(t, sysids, pos, quat)
+                rec.record_references(t, sysids, pos + 1.0, quat)
+            else:
+                for s, la, lo, al in zip(sysids, lats, lons, alts):
+                    rec.record_foxglove(FoxgloveSchema.LOCATION_FIX, fx.vehicle_topic(s, "location"),
+                                        fx.location_fix(t, la, lo, al, s), t, {"sysid": str(s)})
+                rec.record_foxglove(FoxgloveSchema.FRAME_TRANSFORMS, "/tf", fx.frame_transforms(t, sysids, pos, quat), t)
+                for leaf, p in (("pose", pos), ("reference", pos + 1.0)):
+                    for i, s in enumerate(sysids):
+                        rec.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, fx.vehicle_topic(s, leaf),
+                                            fx.pose_in_frame(t, p[i], quat[i]), t, {"sysid": str(s)})
+            counts = rec.counts()
+        _, msgs = _read_all(path)
+        results[many] = (sorted((c.topic, c.schema_id, tuple(sorted(c.metadata.items())), bytes(m.data))
+                                for _, c, m in msgs), counts.other, counts.rejected)
+    assert results[True] == results[False]
+    records, other, rejected = results[True]
+    assert (other, rejected) == (2 + 1 + 3 + 3, 1)  # vehicle 3's location (NaN latitude) refused
+    assert "/vehicle3/location" not in {topic for topic, *_ in records}
+
+
 def test_writing_after_close_is_an_error(tmp_path):
     rec = FlightRecorder(tmp_path / "c.mcap", background_flush=False)
     rec.close()
