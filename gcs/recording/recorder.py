@@ -364,13 +364,6 @@ class FlightRecorder:
         return cid
 
     # ------------------------------------------------------------------- writes
-    def _add(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
-        # Caller holds the lock.
-        if self._closed:
-            raise RuntimeError(f"flight recorder {self.path} is closed")
-        self._seq = (self._seq + 1) & 0xFFFFFFFF
-        self._writer.add_message(channel_id, log_time_ns, data, log_time_ns, self._seq)
-
     def _maybe_flush(self) -> None:
         # Caller holds the lock.
         now = self._monotonic_s()
