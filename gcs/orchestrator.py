@@ -149,8 +149,8 @@ def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     run's (issue 8). In lockstep the vehicles wait instead, and every setpoint is applied at the
     same simulated instant at any speed-up, so a run at 20x repeats the run at 1x (RMS within
     2 %). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
-    vehicle's control periods: that jitter alone made the attitude errors 15-20 % and the yaw error
-    50 % larger than in the lockstep run (``bench/speedup.py``), and no two runs alike.
+    vehicle's control periods: that jitter alone made the attitude errors 20-25 % and the yaw error
+    25-65 % larger than in the lockstep run (``bench/speedup.py``), and no two runs alike.
     """
     on = True if options.lockstep is None else options.lockstep
     return 1000.0 / mission.setpoints.rate_hz if on else None
@@ -163,7 +163,7 @@ def quiet_garbage_collector():
     Python's collector walks every tracked object of a generation at each collection; the
     set-up's (modules, mission, links) never become garbage. With them frozen and a young
     generation of 20 000 objects instead of 700, collecting took 0.03 s instead of 0.13 s of a 20x
-    thesis flight (issue 8). Cycles made in flight are still collected. Restored on exit (this
+    thesis flight (issue 8; timed with ``gc.callbacks`` in one flight each). Cycles made in flight are still collected. Restored on exit (this
     may run inside another program, e.g. a test session).
     """
     thresholds = gc.get_threshold()

@@ -342,7 +342,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
     # The set-up's objects (modules, models, compiled kernels) out of the collector's reach, and a
     # young generation of 20 000 objects instead of 700: collecting took 0.04 s instead of 0.08 s of
-    # a 20x thesis flight (issue 8). Cycles made in flight are still collected.
+    # a 20x thesis flight (issue 8; timed with gc.callbacks in one flight each). Cycles made in flight are still collected.
     thresholds = gc.get_threshold()
     gc.freeze()
     gc.set_threshold(20_000, 50, 50)
