@@ -167,13 +167,15 @@ def quiet_garbage_collector():
     may run inside another program, e.g. a test session).
     """
     thresholds = gc.get_threshold()
+    frozen_before = gc.get_freeze_count()
     gc.freeze()
     gc.set_threshold(20_000, 50, 50)
     try:
         yield
     finally:
         gc.set_threshold(*thresholds)
-        gc.unfreeze()
+        if not frozen_before:  # a caller's own frozen objects stay frozen (unfreeze cannot tell them apart)
+            gc.unfreeze()
 
 
 def vehicle_sim_command(options: RunOptions) -> list[str]:

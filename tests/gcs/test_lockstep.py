@@ -155,6 +155,13 @@ def test_the_flight_collector_is_quieter_and_restored_after():
         assert gc.collect() >= 1
     assert gc.get_threshold() == before
     assert gc.get_freeze_count() == 0
+    gc.freeze()  # a program that froze its own objects keeps them frozen
+    try:
+        with quiet_garbage_collector():
+            pass
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
 
 
 def test_lockstep_is_on_at_every_speedup_by_default_and_can_be_chosen():
