@@ -214,8 +214,10 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
                 wakes.append(self._woke)
 
     command = [sys.executable, str(Path(__file__).resolve()), "vehicle-child"]
+    # Free-running (not gcs run's default lockstep): real time means the simulators keep the wall clock's
+    # pace whatever the ground station does, and the latency is then send -> applied, not a pipeline delay.
     options = orch.RunOptions(out_dir=out_dir, speedup=1.0, base_port=0, vehicle_sim=command, figures=False,
-                              vehicles_per_process=per_process)
+                              vehicles_per_process=per_process, lockstep=False)
     os.environ[_OUT_ENV] = str(out_dir)
     if profile:
         os.environ[_PROFILE_ENV] = "1"
@@ -328,7 +330,8 @@ def main() -> None:
             print(json.dumps(results[-1]), file=sys.stderr, flush=True)
     print(json.dumps({
         "physics_hz": 500, "setpoint_hz": 50, "telemetry_requested_hz": dict(telemetry_rates(opts.telemetry_hz)),
-        "speedup": 1.0, "cpu_count": os.cpu_count(), "vehicles_per_process": opts.vehicles_per_process,
+        "speedup": 1.0, "lockstep": False, "cpu_count": os.cpu_count(),
+        "vehicles_per_process": opts.vehicles_per_process,
         "command": " ".join(shlex.quote(a) for a in sys.argv),
         "results": results,
     }, indent=2))

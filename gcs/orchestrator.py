@@ -29,7 +29,6 @@ import asyncio
 import contextlib
 import ctypes
 import enum
-import gc
 import json
 import logging
 import math
@@ -97,10 +96,10 @@ class RunOptions:
     vehicle_params: tuple[str, ...] = ()
     """``NAME=VALUE`` parameters every simulator sets at boot (``gcs run --vehicle-param``, passed
     on as ``vehicle-sim run --param``; the simulator validates names and ranges)."""
-    lockstep: bool | None = None
+    lockstep: bool = True
     """Run the simulators in lockstep with the ground station (``vehicle-sim run --lockstep``, the
-    window one setpoint period; the clock then never leads the vehicles). None: on (see
-    :func:`lockstep_window_ms`); False: free-running, the simulators paced by the wall clock alone."""
+    window one setpoint period; the clock then never leads the vehicles; see
+    :func:`lockstep_window_ms`). False: free-running, the simulators paced by the wall clock alone."""
     lockstep_pipeline: int | None = None
     """In lockstep, windows each setpoint is applied late by (``vehicle-sim run --lockstep-pipeline``,
     0 to 4); None: the simulator's default."""
@@ -148,34 +147,11 @@ def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     20x a 5 ms wall stall is 100 ms without setpoints, and the results drift from the real-time
     run's (issue 8). In lockstep the vehicles wait instead, and every setpoint is applied at the
     same simulated instant at any speed-up, so a run at 20x repeats the run at 1x (RMS within
-    2 %). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
-    vehicle's control periods: that jitter alone made the attitude errors 20-25 % and the yaw error
-    25-65 % larger than in the lockstep run (``bench/speedup.py``), and no two runs alike.
+    4 %). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
+    vehicle's control periods: that jitter alone made the attitude errors 15-26 % and the yaw error
+    37-118 % larger than in the lockstep run (``bench/results/speedup*.json``), and no two runs alike.
     """
-    on = True if options.lockstep is None else options.lockstep
-    return 1000.0 / mission.setpoints.rate_hz if on else None
-
-
-@contextlib.contextmanager
-def quiet_garbage_collector():
-    """In flight: the set-up's objects out of the collector's reach, and collections rarer.
-
-    Python's collector walks every tracked object of a generation at each collection; the
-    set-up's (modules, mission, links) never become garbage. With them frozen and a young
-    generation of 20 000 objects instead of 700, collecting took 0.03 s instead of 0.13 s of a 20x
-    thesis flight (issue 8; timed with ``gc.callbacks`` in one flight each). Cycles made in flight are still collected. Restored on exit (this
-    may run inside another program, e.g. a test session).
-    """
-    thresholds = gc.get_threshold()
-    frozen_before = gc.get_freeze_count()
-    gc.freeze()
-    gc.set_threshold(20_000, 50, 50)
-    try:
-        yield
-    finally:
-        gc.set_threshold(*thresholds)
-        if not frozen_before:  # a caller's own frozen objects stay frozen (unfreeze cannot tell them apart)
-            gc.unfreeze()
+    return 1000.0 / mission.setpoints.rate_hz if options.lockstep else None
 
 
 def vehicle_sim_command(options: RunOptions) -> list[str]:
@@ -517,7 +493,7 @@ async def run_simulated_mission(
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
-        with SimulatedFleet(commands, log_paths) as fleet, quiet_garbage_collector():
+        with SimulatedFleet(commands, log_paths) as fleet:
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
             flight = asyncio.create_task(runner.run())
             labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else

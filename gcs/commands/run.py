@@ -4,9 +4,35 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import gc
 import math
 import shlex
 from pathlib import Path
+
+
+@contextlib.contextmanager
+def quiet_garbage_collector():
+    """While the mission flies: the garbage collected first, the set-up's objects then out of the
+    collector's reach (``gc.freeze``), and collections of the young generation at 20 000 objects
+    instead of 700.
+
+    Python's collector walks every tracked object of a generation at each collection; the
+    set-up's (modules, mission) never become garbage. Collecting took 0.07 s instead of 0.13 s of
+    a 20x thesis ``gcs run`` (issue 8; timed with ``gc.callbacks`` in one run each). Cycles made in
+    flight are still collected. Restored on exit; a caller's own frozen objects stay frozen.
+    """
+    thresholds = gc.get_threshold()
+    frozen_before = gc.get_freeze_count()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 50)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*thresholds)
+        if not frozen_before:  # unfreeze cannot tell a caller's frozen objects from ours
+            gc.unfreeze()
 
 
 def register(subparsers) -> None:
@@ -56,9 +82,9 @@ def register(subparsers) -> None:
     p.add_argument("--vehicle-param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
                         "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies")
-    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
+    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
                    help="simulators wait for the ground station's setpoints instead of flying on without them "
-                        "(vehicle-sim run --lockstep), so runs at any --speedup repeat each other; default: on; "
+                        "(vehicle-sim run --lockstep), so runs at any --speedup repeat each other; "
                         "--no-lockstep: simulators paced by the wall clock alone")
     p.add_argument("--lockstep-pipeline", type=int, default=None, metavar="P",
                    help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
@@ -114,8 +140,9 @@ def run(args) -> int:
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:
-        outcome = run_blocking(lambda: run_simulated_mission(mission, options, progress=printer,
-                                                             notice=printer.notice))
+        with quiet_garbage_collector():
+            outcome = run_blocking(lambda: run_simulated_mission(mission, options, progress=printer,
+                                                                 notice=printer.notice))
     except asyncio.CancelledError:
         printer.notice("gcs run: terminated; vehicles stopped, log closed, report marked not completed")
         return 143

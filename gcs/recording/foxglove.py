@@ -9,6 +9,9 @@ become ``{sec, nsec}``.
 
 Frames: ``world`` (ENU, origin at the mission origin) and ``vehicle<sysid>``
 (FLU body of the vehicle with that MAVLink system id).
+
+The dicts returned share their constant parts between calls (the palette's colours, the
+formation circle): treat them as read-only (they are meant to be JSON-encoded).
 """
 
 from __future__ import annotations

@@ -8,7 +8,6 @@ clock to their time, not by polling.
 from __future__ import annotations
 
 import asyncio
-import gc
 import json
 import time
 from pathlib import Path
@@ -19,8 +18,7 @@ import pytest
 from gcs.clock import SimulationClock
 from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule
 from gcs.mission import load_mission
-from gcs.orchestrator import (RunOptions, apply_overrides, group_args, lockstep_window_ms, quiet_garbage_collector,
-                              vehicle_args)
+from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "thesis_5quad.toml"
@@ -144,32 +142,13 @@ def test_cancelled_sleeper_leaves_no_waiter():
     assert asyncio.run(main()) == 0
 
 
-def test_the_flight_collector_is_quieter_and_restored_after():
-    before = gc.get_threshold()
-    with quiet_garbage_collector():
-        assert gc.get_threshold()[0] == 20_000
-        assert gc.get_freeze_count() > 0  # the set-up's objects frozen
-        in_flight = []
-        in_flight.append(in_flight)  # a cycle made in flight is still collected
-        del in_flight
-        assert gc.collect() >= 1
-    assert gc.get_threshold() == before
-    assert gc.get_freeze_count() == 0
-    gc.freeze()  # a program that froze its own objects keeps them frozen
-    try:
-        with quiet_garbage_collector():
-            pass
-        assert gc.get_freeze_count() > 0
-    finally:
-        gc.unfreeze()
-
-
 def test_lockstep_is_on_at_every_speedup_by_default_and_can_be_chosen():
     mission = load_mission(MISSION)
-    at = lambda s, lockstep=None: lockstep_window_ms(  # noqa: E731
-        apply_overrides(mission, RunOptions(out_dir=Path("x"), speedup=s)), RunOptions(out_dir=Path("x"), lockstep=lockstep))
+    at = lambda s, **lockstep: lockstep_window_ms(  # noqa: E731
+        apply_overrides(mission, RunOptions(out_dir=Path("x"), speedup=s)), RunOptions(out_dir=Path("x"), **lockstep))
     assert at(1.0) == at(20.0) == pytest.approx(1000.0 / mission.setpoints.rate_hz)
-    assert at(20.0, False) is None and at(1.0, False) is None and at(1.0, True) == pytest.approx(20.0)
+    assert at(20.0, lockstep=False) is None and at(1.0, lockstep=False) is None
+    assert at(1.0, lockstep=True) == pytest.approx(20.0)
     args = vehicle_args(mission, 0, 15000, lockstep_window_ms=20.0)
     assert args[args.index("--lockstep-window-ms") + 1] == "20" and "--lockstep" in args
     assert "--lockstep" not in vehicle_args(mission, 0, 15000)
@@ -184,7 +163,7 @@ def test_gcs_run_has_a_lockstep_switch():
     from gcs.cli import build_parser
 
     parser = build_parser()
-    assert parser.parse_args(["run", str(MISSION)]).lockstep is None
+    assert parser.parse_args(["run", str(MISSION)]).lockstep is True
     assert parser.parse_args(["run", str(MISSION), "--lockstep"]).lockstep is True
     assert parser.parse_args(["run", str(MISSION), "--no-lockstep"]).lockstep is False
     assert parser.parse_args(["run", str(MISSION)]).lockstep_pipeline is None

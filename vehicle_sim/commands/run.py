@@ -340,17 +340,21 @@ def run(args: argparse.Namespace) -> int:
                     f"{opts.lockstep_pipeline} window(s) late")
         print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
               file=sys.stderr, flush=True)
-    # The set-up's objects (modules, models, compiled kernels) out of the collector's reach, and a
-    # young generation of 20 000 objects instead of 700: collecting took 0.04 s instead of 0.08 s of
-    # a 20x thesis flight (issue 8; timed with gc.callbacks in one flight each). Cycles made in flight are still collected.
+    # The set-up's garbage collected, its objects (modules, models, compiled kernels) then out of the
+    # collector's reach, and a young generation of 20 000 objects instead of 700: collecting took
+    # 0.04 s instead of 0.08 s of a 20x thesis flight (issue 8; timed with gc.callbacks in one
+    # flight each). Cycles made in flight are still collected. A caller's frozen objects stay frozen.
     thresholds = gc.get_threshold()
+    frozen_before = gc.get_freeze_count()
+    gc.collect()
     gc.freeze()
     gc.set_threshold(20_000, 50, 50)
     try:
         stats = runner.run()
     finally:
         gc.set_threshold(*thresholds)
-        gc.unfreeze()
+        if not frozen_before:
+            gc.unfreeze()
         for s, h in old.items():
             signal.signal(s, h)
         runner.close()
