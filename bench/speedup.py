@@ -19,7 +19,10 @@ Printed per run (JSON, asserts nothing):
   relative difference to the speed-up-1 run (``rms_rel_diff``, 0.10 = 10 %);
 * ``setpoint_gap_ms``: p50/p95/max of the mission-time gaps between
   consecutive setpoints to vehicle 1 during the formation (50 Hz = 20 ms),
-  read from the log (``/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED``);
+  read from the log (``/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED``), and
+  ``max_inside``, the largest without the stream's first and last ten (the
+  last setpoint can follow the stream's end by a few hundred ms: the land
+  transition, not a gap in the stream);
 * ``left_setpoint_control``: how often a vehicle fell out of OFFBOARD (PX4's
   setpoint-loss failsafe, ``COM_OF_LOSS_T`` = 1 s of simulated time, i.e.
   50 ms of wall time at 20x) and was asked back, from the ``/log`` channel.
@@ -28,6 +31,10 @@ Usage: ``python bench/speedup.py [--speedup 10 20] [--vehicles-per-process 5] [-
 
 ``cpu_ms_per_20ms_simulated``: CPU milliseconds of the ground station and of the simulator
 processes per 20 ms of simulated time while setpoints stream (Linux /proc, sampled every 0.1 s).
+
+``yardstick_ms`` (before and after the flights): CPU milliseconds of a fixed pure-Python workload
+(JSON encoding and dict churn, median of five). This VM's speed changes by a factor of up to two
+within minutes, and every figure above scales with it: compare runs by their yardsticks.
 
 A fast run's own speed is ``achieved_speedup`` (the whole mission, connect to disarm) and
 ``formation_speedup`` (simulated over wall seconds of the setpoint stream, from the log: the
@@ -38,7 +45,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -84,6 +93,22 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
     }
 
 
+def yardstick_ms() -> float:
+    """CPU ms of a fixed pure-Python workload, median of five (see the module docstring)."""
+    def work() -> int:
+        table: dict[int, str] = {}
+        for i in range(20_000):
+            table[i % 97] = json.dumps({"i": i, "x": math.sqrt(i), "name": f"v{i}"})
+        return len(table)
+
+    times = []
+    for _ in range(5):
+        t0 = time.thread_time()
+        work()
+        times.append(time.thread_time() - t0)
+    return round(statistics.median(times) * 1000.0, 2)
+
+
 def setpoint_gaps(mcap_path: Path) -> dict:
     from mcap.reader import make_reader
 
@@ -94,8 +119,9 @@ def setpoint_gaps(mcap_path: Path) -> dict:
     gaps = np.diff(np.array(boot_ms, dtype=float))
     if gaps.size == 0:
         return {"samples": 0}
+    inside = gaps[10:-10]  # without the stream's first and last setpoints (the engage and land transitions)
     return {"samples": int(gaps.size), "p50": float(np.percentile(gaps, 50)), "p95": float(np.percentile(gaps, 95)),
-            "max": float(gaps.max())}
+            "max": float(gaps.max()), "max_inside": float(inside.max()) if inside.size else None}
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -201,6 +227,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="keep both runs' logs here")
     opts = ap.parse_args()
     load_before = os.getloadavg()
+    yardstick_before = yardstick_ms()
     with tempfile.TemporaryDirectory(prefix="speedup-") as tmp:
         base = opts.out or Path(tmp)
         runs = []
@@ -225,7 +252,8 @@ def main() -> None:
         fast["target_met"] = bool(fast["achieved_speedup"] >= 20.0 and fast["rms_within_10_percent"])
     free["rms_rel_diff_to_x1"] = rel(free, one)
     print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
-                      "loadavg_before": load_before, "loadavg_after": os.getloadavg(), "target": ">= 20x, RMS within 10 % of speed-up 1",
+                      "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
+                      "yardstick_ms": {"before": yardstick_before, "after": yardstick_ms()}, "target": ">= 20x, RMS within 10 % of speed-up 1",
                       "runs": runs}, indent=2))
 
 

@@ -77,6 +77,10 @@ class ScaledClock:
 #: A source whose time steps back by more than this has rebooted (smaller steps are
 #: message types stamped at slightly different instants).
 _REBOOT_BACKSTEP_S = 5.0
+#: In lockstep, wall seconds a vehicle must be silent before the clock goes on without it: below the
+#: simulators' own wait for a setpoint (``vehicle-sim run --lockstep-timeout``, 0.25 s), so a dead
+#: vehicle is left out before the others give up waiting and fly on without setpoints.
+LOCKSTEP_STALE_WALL_S = 0.2
 
 #: A time within this of the awaited one counts as reached (sums of setpoint periods and of
 #: millisecond stamps differ in the last bits; in lockstep both sides would wait for the other).
@@ -125,6 +129,16 @@ class SimulationClock(ScaledClock):
     defaults to 0.4 mission s and ``stale_wall_s`` to the same in wall time
     (``stale_s / speedup``). With 2 s / 1 s wall the other vehicles of a
     formation went into their failsafe whenever one link dropped.
+
+    In lockstep (``lead_s == 0``) the other vehicles wait for their setpoints while the clock
+    waits, so the wait costs them wall time, not simulated time: ``stale_wall_s`` defaults to at
+    least :data:`LOCKSTEP_STALE_WALL_S` then. Sources first heard at different instants get
+    offsets up to about half a second apart, so a healthy vehicle can sit more than ``stale_s``
+    behind the newest; with ``stale_s / speedup`` (16 ms at 25x) any ground-station stall longer
+    than that silenced it long enough to be left out at the first report after the stall (its own
+    report still queued behind the others'): the clock jumped by the offset difference and a few
+    hundred simulated ms of setpoints were skipped (issue 8: gaps of 200-460 ms, the tracking
+    errors of such a 25x run doubled).
     """
 
     def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 0.4,
@@ -133,7 +147,11 @@ class SimulationClock(ScaledClock):
         super().__init__(speedup)
         self.lead_s = lead_s
         self.stale_s = stale_s
-        self.stale_wall_s = stale_s / self.speedup if stale_wall_s is None else stale_wall_s
+        if stale_wall_s is None:
+            stale_wall_s = stale_s / self.speedup
+            if lead_s == 0.0:
+                stale_wall_s = max(stale_wall_s, LOCKSTEP_STALE_WALL_S)
+        self.stale_wall_s = stale_wall_s
         self.fallback_wall_s = fallback_wall_s
         self.poll_wall_s = 0.002 if poll_wall_s is None else poll_wall_s
         # In mission time: at 20x a 2 ms wall cache would be 40 mission ms stale.

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.clock import SimulationClock
+from gcs.clock import LOCKSTEP_STALE_WALL_S, SimulationClock
 from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule
 from gcs.mission import load_mission
 from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
@@ -42,7 +42,7 @@ def test_a_source_left_behind_the_newest_is_realigned_when_it_reports_again():
     """Issue 8 (some 20x runs at 2x): sources first heard at different instants get offsets that
     differ; one more than ``stale_s`` behind the newest is left out while every source is silent (a
     ground-station stall in lockstep), and must not hold the clock back when it reports again."""
-    clock = SimulationClock(20.0, lead_s=0.0)  # stale_s 0.4 mission s, stale_wall_s 0.02 wall s
+    clock = SimulationClock(20.0, lead_s=0.0, stale_wall_s=0.02)  # stale_s 0.4 mission s
 
     def now() -> float:
         clock._cached_wall = -float("inf")
@@ -65,6 +65,36 @@ def test_a_source_left_behind_the_newest_is_realigned_when_it_reports_again():
     # The clock follows all three again, instead of standing still until 2's own mission time
     # caught up with it (0.1 s later here; in lockstep, never: the vehicles wait for setpoints).
     assert now() == pytest.approx(m + 0.9)
+
+
+def test_a_ground_station_stall_does_not_leave_a_healthy_vehicle_out_in_lockstep():
+    """Issue 8 (setpoint gaps of 200-460 ms at 20-25x): a vehicle whose offset puts it 0.5 s behind
+    the newest (first heard later) was left out at the first report after a 16 ms stall, before its
+    own queued report was read, and the clock jumped 0.5 s. In lockstep a vehicle is left out only
+    after LOCKSTEP_STALE_WALL_S of silence; a dead one still is."""
+    clock = SimulationClock(25.0, lead_s=0.0)
+    assert clock.stale_wall_s == LOCKSTEP_STALE_WALL_S < 0.25  # below vehicle-sim's --lockstep-timeout
+
+    def now() -> float:
+        clock._cached_wall = -float("inf")
+        return clock.now_s()
+
+    clock.observe(1, 100.0)
+    m = now()
+    clock.observe(2, 100.5)  # first heard later: its mission time runs 0.5 s behind 1's
+    for source in (1, 2):
+        clock.observe(source, 101.0)
+    assert now() == pytest.approx(m + 0.5)
+    time.sleep(0.03)  # a ground-station stall: both silent for 30 ms wall (0.75 s simulated at 25x)
+    clock.observe(1, 101.02)  # 1's report is read first, 2's is still queued
+    assert now() == pytest.approx(m + 0.5)  # 2 still holds the clock
+    clock.observe(2, 101.02)
+    assert now() == pytest.approx(m + 0.52)
+    time.sleep(LOCKSTEP_STALE_WALL_S + 0.02)  # now 2 dies: silent while 1 reports
+    clock.observe(1, 101.04)
+    assert now() == pytest.approx(m + 1.04)  # the clock goes on without it
+    free = SimulationClock(25.0, lead_s=0.1)
+    assert free.stale_wall_s == pytest.approx(0.4 / 25.0)  # free-running: stale_s in wall time, as before
 
 
 def test_free_running_clock_keeps_its_wall_bound():
