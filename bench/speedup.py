@@ -34,7 +34,9 @@ processes per 20 ms of simulated time while setpoints stream (Linux /proc, sampl
 
 ``yardstick_ms`` (before and after the flights): CPU milliseconds of a fixed pure-Python workload
 (JSON encoding and dict churn, median of five). This VM's speed changes by a factor of up to two
-within minutes, and every figure above scales with it: compare runs by their yardsticks.
+within minutes, and every figure above scales with it: compare runs by their yardsticks. It misses
+part of the slowness (system calls and wake-ups cost more in some stretches than others): the
+free-running 1x run's ``cpu_ms_per_20ms_simulated`` is the better yardstick of a run's own stretch.
 
 A fast run's own speed is ``achieved_speedup`` (the whole mission, connect to disarm) and
 ``formation_speedup`` (simulated over wall seconds of the setpoint stream, from the log: the

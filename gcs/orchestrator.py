@@ -148,8 +148,8 @@ def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     run's (issue 8). In lockstep the vehicles wait instead, and every setpoint is applied at the
     same simulated instant at any speed-up, so a run at 20x repeats the run at 1x (RMS within
     4 %). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
-    vehicle's control periods: that jitter alone made the attitude errors 15-26 % and the yaw error
-    37-118 % larger than in the lockstep run (``bench/results/speedup*.json``), and no two runs alike.
+    vehicle's control periods: that jitter alone made the attitude errors 15-27 % and the yaw error
+    37-124 % larger than in the lockstep run (``bench/results/speedup*.json``), and no two runs alike.
     """
     return 1000.0 / mission.setpoints.rate_hz if options.lockstep else None
 
