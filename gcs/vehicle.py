@@ -247,4 +247,5 @@ def _request_spec(session: VehicleSession, name: str) -> MessageSpec:
     })
 
 
-__all__ = ["SetpointBatch", "Vehicle", "attitude_quats_enu_wxyz", "VehicleState", "origin_from_gps_global_origin", "origin_from_home_position"]
+__all__ = ["SetpointBatch", "Vehicle", "VehicleState", "attitude_quats_enu_wxyz", "origin_from_gps_global_origin",
+           "origin_from_home_position"]
