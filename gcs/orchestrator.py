@@ -17,6 +17,13 @@ SIGKILL) in a ``finally`` on every exit path — normal end, failure, Ctrl-C,
 SIGTERM (turned into cancellation) — and on Linux each child also receives
 SIGTERM if the ground station dies outright (``PR_SET_PDEATHSIG``).
 
+CPUs: when the machine has a CPU for the ground station and one for every simulator process,
+each is pinned to its own (Linux ``sched_setaffinity``, :func:`plan_cpus`; ``gcs run
+--no-pin-cpus`` leaves them to the scheduler). In lockstep the two sides hand the simulation back
+and forth thousands of times per wall second; left free, the scheduler kept moving them between
+the CPUs, each move onto a CPU whose caches hold the other process's data (issue 8: the 5-vehicle
+thesis mission at 25x asked ran 23.9x pinned and 20.6x unpinned, medians of four interleaved runs).
+
 Time: with ``speedup = S`` the vehicles run S simulated seconds per wall
 second and so does the ground station's :class:`gcs.clock.ScaledClock`;
 both pace on the same monotonic wall clock, so setpoint rates and timeouts
@@ -38,7 +45,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -103,6 +110,9 @@ class RunOptions:
     lockstep_pipeline: int | None = None
     """In lockstep, windows each setpoint is applied late by (``vehicle-sim run --lockstep-pipeline``,
     0 to 4); None: the simulator's default."""
+    pin_cpus: bool = True
+    """Pin the ground station and each simulator process to a CPU of its own when there are enough
+    (:func:`plan_cpus`); False: leave them to the scheduler."""
 
 
 @dataclass(frozen=True)
@@ -231,6 +241,47 @@ def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
     return groups
 
 
+@dataclass(frozen=True)
+class CpuPlan:
+    """The CPU of the ground station and of each simulator process (:func:`plan_cpus`)."""
+
+    ground_station: int
+    vehicle_processes: tuple[int, ...]
+
+
+def plan_cpus(available: Collection[int], n_processes: int) -> CpuPlan | None:
+    """A CPU of its own for the ground station and for each of ``n_processes`` simulator processes.
+
+    None when ``available`` (the CPUs this process may run on) has fewer than ``n_processes + 1``:
+    pinning several busy processes to one CPU while another CPU idles would be slower than letting
+    the scheduler place them. The ground station takes the lowest-numbered CPU.
+    """
+    cpus = sorted(available)
+    if n_processes < 1 or len(cpus) < n_processes + 1:
+        return None
+    return CpuPlan(ground_station=cpus[0], vehicle_processes=tuple(cpus[1:n_processes + 1]))
+
+
+def _cpu_plan(options: RunOptions, n_processes: int) -> CpuPlan | None:
+    if not options.pin_cpus or not hasattr(os, "sched_setaffinity"):
+        return None
+    return plan_cpus(os.sched_getaffinity(0), n_processes)
+
+
+@contextlib.contextmanager
+def _pinned(cpu: int | None):
+    """This thread (and the threads it starts meanwhile) on ``cpu``; the old affinity restored after."""
+    if cpu is None:
+        yield
+        return
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
+
+
 def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int],
                signing_key_file: Path | None = None, lockstep_window_ms: float | None = None,
                lockstep_pipeline: int | None = None) -> list[str]:
@@ -260,23 +311,54 @@ def _set_parent_death_signal() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-class SimulatedFleet:
-    """Vehicle processes, one process group each. Use as a context manager."""
+def _child_setup(cpu: int | None) -> Callable[[], None] | None:
+    """The child-side (preexec) set-up on Linux: the death signal, and the CPU before any thread starts."""
+    if not sys.platform.startswith("linux"):
+        return None
+    if cpu is None:
+        return _set_parent_death_signal
 
-    def __init__(self, commands: Sequence[Sequence[str]], log_paths: Sequence[Path]) -> None:
+    def setup() -> None:
+        _set_parent_death_signal()
+        os.sched_setaffinity(0, {cpu})
+
+    return setup
+
+
+class SimulatedFleet:
+    """Vehicle processes, one process group each. Use as a context manager.
+
+    ``cpus``: one CPU per process to pin it to (set in the child before it runs the simulator, so
+    every thread it starts inherits it), or None.
+    """
+
+    def __init__(self, commands: Sequence[Sequence[str]], log_paths: Sequence[Path],
+                 cpus: Sequence[int] | None = None) -> None:
         self.commands = [list(c) for c in commands]
         self.log_paths = list(log_paths)
+        if cpus is not None and len(cpus) != len(self.commands):
+            raise ValueError(f"{len(cpus)} CPUs for {len(self.commands)} vehicle processes")
+        self.cpus = None if cpus is None else list(cpus)
         self.processes: list[subprocess.Popen] = []
 
     def start(self) -> None:
-        for command, log_path in zip(self.commands, self.log_paths):
+        for k, (command, log_path) in enumerate(zip(self.commands, self.log_paths)):
             with open(log_path, "wb") as out:
                 log.info("starting %s", " ".join(command))
                 self.processes.append(subprocess.Popen(
                     command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                    start_new_session=True,
-                    preexec_fn=_set_parent_death_signal if sys.platform.startswith("linux") else None,
+                    start_new_session=True, preexec_fn=_child_setup(None if self.cpus is None else self.cpus[k]),
                 ))
+
+    def affinities(self) -> list[list[int] | None]:
+        """The CPUs each process may run on, as the OS reports them (None: gone, or not Linux)."""
+        out: list[list[int] | None] = []
+        for p in self.processes:
+            try:
+                out.append(sorted(os.sched_getaffinity(p.pid)))
+            except (AttributeError, OSError):
+                out.append(None)
+        return out
 
     def exited(self) -> list[tuple[int, int]]:
         """(index, return code) of processes that have already exited."""
@@ -436,11 +518,21 @@ async def run_simulated_mission(
     timeouts: FlightTimeouts = FlightTimeouts(),
 ) -> RunOutcome:
     """Start the vehicles, fly, stop them, write the log and the report. See the module docstring."""
+    mission = apply_overrides(mission, options)
+    groups = process_groups(mission, options.vehicles_per_process)
+    plan = _cpu_plan(options, len(groups))
+    # Pinned before the recorder starts its writer thread, which inherits this thread's CPU.
+    with _pinned(None if plan is None else plan.ground_station):
+        return await _run_simulated(mission, options, groups, plan, progress=progress,
+                                    notice=notice or (lambda text: None), timeouts=timeouts)
+
+
+async def _run_simulated(mission: Mission, options: RunOptions, groups: list[list[int]], plan: CpuPlan | None, *,
+                         progress: Callable[[Progress], None] | None, notice: Callable[[str], None],
+                         timeouts: FlightTimeouts) -> RunOutcome:
     from gcs.recording.recorder import FlightRecorder, LinkCounts
     from gcs.recording.report import build_report
 
-    notice = notice or (lambda text: None)
-    mission = apply_overrides(mission, options)
     out_dir = Path(options.out_dir)
     check_output_dir(out_dir)  # before anything starts
     log_path = out_dir / "flight.mcap"
@@ -464,6 +556,7 @@ async def run_simulated_mission(
         "speedup": f"{mission.simulation.speedup:g}",
     })
     links: list[Link] = []
+    cpu_affinity: dict | None = None  # as the OS reports it once the simulators started; None: not pinned
     result: FlightResult | None = None
     runner: FlightRunner | None = None
     interrupted: asyncio.CancelledError | None = None
@@ -478,7 +571,6 @@ async def run_simulated_mission(
                 raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
                                 f"{mission.vehicles[i].sysid}: {exc.strerror} (try --base-port 0)") from None
             links.append(link)
-        groups = process_groups(mission, options.vehicles_per_process)
         window_ms = lockstep_window_ms(mission, options)
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
                                            signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms,
@@ -493,7 +585,10 @@ async def run_simulated_mission(
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
-        with SimulatedFleet(commands, log_paths) as fleet:
+        with SimulatedFleet(commands, log_paths, cpus=None if plan is None else plan.vehicle_processes) as fleet:
+            if plan is not None:
+                cpu_affinity = {"ground_station": sorted(os.sched_getaffinity(0)),
+                                "vehicle_processes": fleet.affinities()}
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
             flight = asyncio.create_task(runner.run())
             labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else
@@ -529,6 +624,7 @@ async def run_simulated_mission(
     report = build_report_json(mission, result, wall_time_s)
     report["lockstep"] = lockstep_window_ms(mission, options) is not None
     report["lockstep_pipeline"] = options.lockstep_pipeline if report["lockstep"] else None  # None: the simulator's default
+    report["cpu_affinity"] = cpu_affinity
     report["interrupted"] = interrupted is not None
     report_path = out_dir / "report.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")

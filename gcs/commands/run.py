@@ -90,6 +90,9 @@ def register(subparsers) -> None:
                    help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
                         "simulators run on while the ground station computes (vehicle-sim run "
                         "--lockstep-pipeline, 0 to 4; default: the simulator's, 2); 0: the two take turns")
+    p.add_argument("--pin-cpus", action=argparse.BooleanOptionalAction, default=True,
+                   help="when there are enough CPUs, pin the ground station and each vehicle-sim process to a "
+                        "CPU of its own (Linux; faster in lockstep); --no-pin-cpus: leave them to the scheduler")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -137,6 +140,7 @@ def run(args) -> int:
         vehicle_params=tuple(args.vehicle_param),
         lockstep=args.lockstep,
         lockstep_pipeline=args.lockstep_pipeline,
+        pin_cpus=args.pin_cpus,
     )
     printer = ProgressPrinter(quiet=args.quiet)
     try:

@@ -1,0 +1,133 @@
+"""``gcs run`` pins the ground station and each simulator process to a CPU of its own (issue 8).
+
+In lockstep the two sides hand the simulation back and forth thousands of times per wall second;
+left to the scheduler they kept moving between the CPUs. :func:`gcs.orchestrator.plan_cpus` is the
+pure rule, the rest is checked on real processes: a child the fleet starts, and a real ``gcs run``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gcs.orchestrator import CpuPlan, RunOptions, SimulatedFleet, _cpu_plan, _pinned, plan_cpus
+
+ROOT = Path(__file__).resolve().parents[2]
+
+linux_affinity = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"),
+                                    reason="CPU affinity needs Linux (os.sched_setaffinity)")
+
+PAIR_MISSION = """
+name = "pair"
+[origin]
+lat_deg = 40.8906
+lon_deg = 29.3797
+alt_m = 127.0
+[target]
+x_m = 0.0
+y_m = 0.0
+[altitude]
+target_m = 3.0
+climb_time_s = 3.0
+[coordinator]
+d_targ = 2.0
+v_max_mps = 2.0
+a_max_mps2 = 3.0
+[formation]
+hold_time_s = 1.0
+radius_tolerance_m = 0.1
+spacing_tolerance_m = 0.1
+safety_distance_m = 0.5
+[[vehicles]]
+sysid = 1
+x_m = 3.0
+y_m = 0.0
+[[vehicles]]
+sysid = 2
+x_m = -3.0
+y_m = 0.0
+[simulation]
+estimator_warmup_s = 1.0
+"""
+
+
+def test_a_cpu_each_when_there_are_enough():
+    assert plan_cpus({0, 1}, 1) == CpuPlan(ground_station=0, vehicle_processes=(1,))
+    assert plan_cpus({5, 2, 9, 7}, 3) == CpuPlan(ground_station=2, vehicle_processes=(5, 7, 9))
+    assert plan_cpus(range(8), 2) == CpuPlan(ground_station=0, vehicle_processes=(1, 2))
+
+
+def test_no_pinning_when_processes_would_share_a_cpu():
+    assert plan_cpus({0, 1}, 2) is None  # two simulators on one CPU while the scheduler could spread them
+    assert plan_cpus({3}, 1) is None
+    assert plan_cpus({0, 1}, 0) is None
+
+
+def test_no_pin_cpus_option_plans_nothing(tmp_path):
+    assert _cpu_plan(RunOptions(out_dir=tmp_path, pin_cpus=False), 1) is None
+
+
+def test_gcs_run_pins_by_default_and_no_pin_cpus_turns_it_off(tmp_path):
+    from gcs.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["run", "m.toml"]).pin_cpus is True
+    assert parser.parse_args(["run", "m.toml", "--no-pin-cpus"]).pin_cpus is False
+
+
+@linux_affinity
+def test_pinned_moves_this_thread_and_restores_it():
+    before = os.sched_getaffinity(0)
+    cpu = max(before)
+    with _pinned(cpu):
+        assert os.sched_getaffinity(0) == {cpu}
+    assert os.sched_getaffinity(0) == before
+
+
+@linux_affinity
+def test_the_fleet_starts_each_process_on_its_cpu(tmp_path):
+    cpu = max(os.sched_getaffinity(0))
+    child = [sys.executable, "-c", "import os, time; print(sorted(os.sched_getaffinity(0)), flush=True); time.sleep(30)"]
+    log = tmp_path / "child.log"
+    with SimulatedFleet([child], [log], cpus=[cpu]) as fleet:
+        assert fleet.affinities() == [[cpu]]
+        deadline = time.monotonic() + 20.0
+        while not log.read_text() and time.monotonic() < deadline and fleet.processes[0].poll() is None:
+            time.sleep(0.05)
+    assert fleet.processes[0].poll() is not None  # stopped by the context manager
+    assert log.read_text().strip() == f"[{cpu}]"  # what the child itself saw
+
+
+def test_the_fleet_refuses_a_cpu_list_of_the_wrong_length(tmp_path):
+    with pytest.raises(ValueError, match="2 CPUs for 1 vehicle processes"):
+        SimulatedFleet([["true"]], [tmp_path / "log"], cpus=[0, 1])
+
+
+@pytest.mark.e2e
+@linux_affinity
+def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
+    mission_path = tmp_path / "pair.toml"
+    mission_path.write_text(PAIR_MISSION)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "gcs", "run", str(mission_path), "--out", str(out),
+                           "--base-port", "0", "--speedup", "5", "--vehicles-per-process", "2",
+                           "--no-figures", "-q"],
+                          cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
+                          timeout=300)
+    report_path = out / "report.json"
+    assert report_path.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = json.loads(report_path.read_text())
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert report["formation"]["converged"]
+    plan = plan_cpus(os.sched_getaffinity(0), 1)
+    if plan is None:  # a one-CPU machine: nothing to pin
+        assert report["cpu_affinity"] is None
+    else:  # read back from the OS while the simulator ran
+        assert report["cpu_affinity"] == {"ground_station": [plan.ground_station],
+                                          "vehicle_processes": [[plan.vehicle_processes[0]]]}
