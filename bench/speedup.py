@@ -27,6 +27,10 @@ Printed per run (JSON, asserts nothing):
   setpoint-loss failsafe, ``COM_OF_LOSS_T`` = 1 s of simulated time, i.e.
   50 ms of wall time at 20x) and was asked back, from the ``/log`` channel.
 
+Every fast run is flown twice, one after the other: as ``gcs run`` does by default (the ground station
+and the simulator process pinned to a CPU each, ``cpu_affinity``) and with ``--no-pin-cpus``
+(``pin_cpus`` false), which shows what the pinning gives.
+
 Usage: ``python bench/speedup.py [--speedup 10 20] [--vehicles-per-process 5] [--out DIR]``
 
 ``cpu_ms_per_20ms_simulated``: CPU milliseconds of the ground station and of the simulator
@@ -63,11 +67,14 @@ MISSION = ROOT / "missions" / "thesis_5quad.toml"
 AXES = ("phi", "theta", "psi", "x", "y", "z")
 
 
-def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool | None = None) -> dict:
+def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool | None = None,
+        pin_cpus: bool = True) -> dict:
     cmd = [sys.executable, "-m", "gcs", "run", str(MISSION), "--speedup", f"{speedup:g}", "--seed", str(seed),
            "--vehicles-per-process", str(per_process), "--base-port", "0", "--out", str(out), "--no-figures", "-q"]
     if lockstep is not None:
         cmd.append("--lockstep" if lockstep else "--no-lockstep")
+    if not pin_cpus:
+        cmd.append("--no-pin-cpus")
     t0 = time.monotonic()
     with tempfile.TemporaryFile() as output:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=output, stderr=subprocess.STDOUT)
@@ -79,6 +86,8 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
     return {
         "speedup_requested": speedup,
         "lockstep": report.get("lockstep", False),
+        "pin_cpus": pin_cpus,
+        "cpu_affinity": report.get("cpu_affinity"),
         "vehicles_per_process": per_process,
         "exit_status": proc.returncode,
         "converged": report["formation"]["converged"],
@@ -233,11 +242,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="speedup-") as tmp:
         base = opts.out or Path(tmp)
         runs = []
-        for s, lockstep, name in ((1.0, None, "x1"), (1.0, False, "x1-free-running"),
-                                  *((s, None, f"x{s:g}") for s in opts.speedup)):
-            print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''} ...", file=sys.stderr,
-                  flush=True)
-            runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep))
+        plan = [(1.0, None, True, "x1"), (1.0, False, True, "x1-free-running")]
+        for s in opts.speedup:  # each pinned run next to an unpinned one: this VM's speed drifts within minutes
+            plan += [(s, None, True, f"x{s:g}"), (s, None, False, f"x{s:g}-unpinned")]
+        for s, lockstep, pin, name in plan:
+            print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''}"
+                  f"{'' if pin else ' (--no-pin-cpus)'} ...", file=sys.stderr, flush=True)
+            runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep, pin))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
 
     def rel(fast: dict, slow: dict) -> dict:
