@@ -107,9 +107,10 @@ class RunOptions:
     """Run the simulators in lockstep with the ground station (``vehicle-sim run --lockstep``, the
     window one setpoint period; the clock then never leads the vehicles; see
     :func:`lockstep_window_ms`). False: free-running, the simulators paced by the wall clock alone."""
-    lockstep_pipeline: int | None = None
+    lockstep_pipeline: int = 2
     """In lockstep, windows each setpoint is applied late by (``vehicle-sim run --lockstep-pipeline``,
-    0 to 4); None: the simulator's default."""
+    0 to 4; 2 is that command's own default too), passed to every simulator and written to
+    report.json."""
     pin_cpus: bool = True
     """Pin the ground station and each simulator process to a CPU of its own when there are enough
     (:func:`plan_cpus`); False: leave them to the scheduler."""
@@ -623,7 +624,7 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     wall_time_s = time.monotonic() - started_wall_s
     report = build_report_json(mission, result, wall_time_s)
     report["lockstep"] = lockstep_window_ms(mission, options) is not None
-    report["lockstep_pipeline"] = options.lockstep_pipeline if report["lockstep"] else None  # None: the simulator's default
+    report["lockstep_pipeline"] = options.lockstep_pipeline if report["lockstep"] else None
     report["cpu_affinity"] = cpu_affinity
     report["interrupted"] = interrupted is not None
     report_path = out_dir / "report.json"

@@ -86,10 +86,10 @@ def register(subparsers) -> None:
                    help="simulators wait for the ground station's setpoints instead of flying on without them "
                         "(vehicle-sim run --lockstep), so runs at any --speedup repeat each other; "
                         "--no-lockstep: simulators paced by the wall clock alone")
-    p.add_argument("--lockstep-pipeline", type=int, default=None, metavar="P",
+    p.add_argument("--lockstep-pipeline", type=int, default=2, metavar="P",
                    help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
                         "simulators run on while the ground station computes (vehicle-sim run "
-                        "--lockstep-pipeline, 0 to 4; default: the simulator's, 2); 0: the two take turns")
+                        "--lockstep-pipeline, 0 to 4); 0: the two take turns")
     p.add_argument("--pin-cpus", action=argparse.BooleanOptionalAction, default=True,
                    help="when there are enough CPUs, pin the ground station and each vehicle-sim process to a "
                         "CPU of its own (Linux; faster in lockstep); --no-pin-cpus: leave them to the scheduler")
@@ -111,7 +111,7 @@ def run(args) -> int:
         raise UserError(f"--base-port must be 0 or in 1024..{65535 - mission.n_vehicles}, got {args.base_port}")
     if not 1 <= args.vehicles_per_process <= 250:
         raise UserError(f"--vehicles-per-process must be in 1..250, got {args.vehicles_per_process}")
-    if args.lockstep_pipeline is not None and not 0 <= args.lockstep_pipeline <= 4:
+    if not 0 <= args.lockstep_pipeline <= 4:
         raise UserError(f"--lockstep-pipeline must be in 0..4 windows, got {args.lockstep_pipeline}")
     if args.live and not 0 <= args.live_port <= 65535:
         raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")

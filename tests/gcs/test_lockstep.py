@@ -196,7 +196,7 @@ def test_gcs_run_has_a_lockstep_switch():
     assert parser.parse_args(["run", str(MISSION)]).lockstep is True
     assert parser.parse_args(["run", str(MISSION), "--lockstep"]).lockstep is True
     assert parser.parse_args(["run", str(MISSION), "--no-lockstep"]).lockstep is False
-    assert parser.parse_args(["run", str(MISSION)]).lockstep_pipeline is None
+    assert parser.parse_args(["run", str(MISSION)]).lockstep_pipeline == 2  # vehicle-sim run's default too
     assert parser.parse_args(["run", str(MISSION), "--lockstep-pipeline", "0"]).lockstep_pipeline == 0
 
 
@@ -258,7 +258,7 @@ def test_coordinator_falls_back_to_numpy_with_a_lost_vehicle_or_a_moving_target(
 @pytest.mark.e2e
 def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
     """``gcs run --speedup 3`` (the shared flight, tests/gcs/real_run.py) put its simulators in lockstep."""
-    assert real_run.report["lockstep"] is True
+    assert real_run.report["lockstep"] is True and real_run.report["lockstep_pipeline"] == 2
     logs = "".join(p.read_text() for p in real_run.out.glob("vehicle*.log"))
     assert logs.count("lockstep: 20 ms windows, setpoints applied 2 window(s) late") == 3
     counts = real_run.topic_counts()
