@@ -17,8 +17,8 @@ SIGKILL) in a ``finally`` on every exit path — normal end, failure, Ctrl-C,
 SIGTERM (turned into cancellation) — and on Linux each child also receives
 SIGTERM if the ground station dies outright (``PR_SET_PDEATHSIG``).
 
-CPUs: when the machine has a CPU for the ground station and one for every simulator process,
-each is pinned to its own (Linux ``sched_setaffinity``, :func:`plan_cpus`; ``gcs run
+CPUs: in lockstep, when the machine has a CPU for the ground station and one for every simulator
+process, each is pinned to its own (Linux ``sched_setaffinity``, :func:`plan_cpus`; ``gcs run
 --no-pin-cpus`` leaves them to the scheduler). In lockstep the two sides hand the simulation back
 and forth thousands of times per wall second; left free, the scheduler kept moving them between
 the CPUs, each move onto a CPU whose caches hold the other process's data (issue 8: the 5-vehicle
@@ -112,8 +112,8 @@ class RunOptions:
     0 to 4; 2 is that command's own default too), passed to every simulator and written to
     report.json."""
     pin_cpus: bool = True
-    """Pin the ground station and each simulator process to a CPU of its own when there are enough
-    (:func:`plan_cpus`); False: leave them to the scheduler."""
+    """In lockstep, pin the ground station and each simulator process to a CPU of its own when there
+    are enough (:func:`plan_cpus`); False: leave them to the scheduler."""
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,9 @@ def plan_cpus(available: Collection[int], n_processes: int) -> CpuPlan | None:
 
 
 def _cpu_plan(options: RunOptions, n_processes: int) -> CpuPlan | None:
-    if not options.pin_cpus or not hasattr(os, "sched_setaffinity"):
+    """Lockstep runs only: free-running, a busy ground station gains from the scheduler's spreading
+    its bursts (and the recorder's writer thread) over the CPUs a simulator leaves idle."""
+    if not options.pin_cpus or not options.lockstep or not hasattr(os, "sched_setaffinity"):
         return None
     return plan_cpus(os.sched_getaffinity(0), n_processes)
 

@@ -91,8 +91,8 @@ def register(subparsers) -> None:
                         "simulators run on while the ground station computes (vehicle-sim run "
                         "--lockstep-pipeline, 0 to 4); 0: the two take turns")
     p.add_argument("--pin-cpus", action=argparse.BooleanOptionalAction, default=True,
-                   help="when there are enough CPUs, pin the ground station and each vehicle-sim process to a "
-                        "CPU of its own (Linux; faster in lockstep); --no-pin-cpus: leave them to the scheduler")
+                   help="in lockstep, when there are enough CPUs, pin the ground station and each vehicle-sim "
+                        "process to a CPU of its own (Linux); --no-pin-cpus: leave them to the scheduler")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)

@@ -69,8 +69,14 @@ def test_no_pinning_when_processes_would_share_a_cpu():
     assert plan_cpus({0, 1}, 0) is None
 
 
-def test_no_pin_cpus_option_plans_nothing(tmp_path):
+def test_no_pin_cpus_and_free_running_plan_nothing(tmp_path):
     assert _cpu_plan(RunOptions(out_dir=tmp_path, pin_cpus=False), 1) is None
+    assert _cpu_plan(RunOptions(out_dir=tmp_path, lockstep=False), 1) is None
+
+
+@linux_affinity
+def test_lockstep_plans_a_cpu_each_where_there_are_enough(tmp_path):
+    assert _cpu_plan(RunOptions(out_dir=tmp_path), 1) == plan_cpus(os.sched_getaffinity(0), 1)
 
 
 def test_gcs_run_pins_by_default_and_no_pin_cpus_turns_it_off(tmp_path):
