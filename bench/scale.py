@@ -84,7 +84,7 @@ _PROFILE_ENV = "SCALE_BENCH_PROFILE"
 def vehicle_child(argv: list[str]) -> int:
     """``vehicle-sim run ARGS`` with setpoint stamps and run statistics written to $SCALE_BENCH_OUT."""
     from vehicle_sim.cli import build_parser
-    from vehicle_sim.commands.run import build, parse_options
+    from vehicle_sim.commands.run import build, parse_options, quiet_garbage_collector
 
     opts = parse_options(build_parser().parse_args(argv))
     runner, truth = build(opts)
@@ -109,7 +109,8 @@ def vehicle_child(argv: list[str]) -> int:
         profiler = cProfile.Profile()
         profiler.enable()
     try:
-        stats = runner.run()
+        with quiet_garbage_collector():  # as vehicle-sim run
+            stats = runner.run()
     finally:
         if profiler is not None:
             profiler.disable()
@@ -176,6 +177,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     import gcs.flight
     import gcs.orchestrator as orch
     import gcs.vehicle
+    from gcs.commands.run import quiet_garbage_collector
     from gcs.mission import parse_mission
     from gcs.recording.logread import read_counters
 
@@ -241,7 +243,8 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
             except TimeoutError:
                 return None  # cancelled: vehicles stopped, log closed
 
-        outcome = orch.run_blocking(bounded)
+        with quiet_garbage_collector():  # as gcs run
+            outcome = orch.run_blocking(bounded)
     finally:
         if profiler is not None:
             profiler.disable()

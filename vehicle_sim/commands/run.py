@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import logging
 import math
@@ -326,6 +327,29 @@ def _apply_params(node, opts: RunOptions) -> None:
             raise UserError(f"--param {exc}") from None
 
 
+@contextlib.contextmanager
+def quiet_garbage_collector():
+    """While the simulators run: the set-up's garbage collected, its objects (modules, models, compiled
+    kernels) then out of the collector's reach (``gc.freeze``), and a young generation of 20 000
+    objects instead of 700.
+
+    Collecting took 0.04 s instead of 0.08 s of a 20x thesis flight (issue 8; timed with
+    ``gc.callbacks`` in one flight each). Cycles made in flight are still collected. Restored on
+    exit; a caller's own frozen objects stay frozen.
+    """
+    thresholds = gc.get_threshold()
+    frozen_before = gc.get_freeze_count()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 50)
+    try:
+        yield
+    finally:
+        gc.set_threshold(*thresholds)
+        if not frozen_before:  # unfreeze cannot tell a caller's frozen objects from ours
+            gc.unfreeze()
+
+
 def run(args: argparse.Namespace) -> int:
     opts = parse_options(args)
     runner, truth = build(opts)
@@ -340,21 +364,10 @@ def run(args: argparse.Namespace) -> int:
                     f"{opts.lockstep_pipeline} window(s) late")
         print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
               file=sys.stderr, flush=True)
-    # The set-up's garbage collected, its objects (modules, models, compiled kernels) then out of the
-    # collector's reach, and a young generation of 20 000 objects instead of 700: collecting took
-    # 0.04 s instead of 0.08 s of a 20x thesis flight (issue 8; timed with gc.callbacks in one
-    # flight each). Cycles made in flight are still collected. A caller's frozen objects stay frozen.
-    thresholds = gc.get_threshold()
-    frozen_before = gc.get_freeze_count()
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(20_000, 50, 50)
     try:
-        stats = runner.run()
+        with quiet_garbage_collector():
+            stats = runner.run()
     finally:
-        gc.set_threshold(*thresholds)
-        if not frozen_before:
-            gc.unfreeze()
         for s, h in old.items():
             signal.signal(s, h)
         runner.close()
