@@ -29,9 +29,11 @@ Printed per run (JSON, asserts nothing):
 
 Every fast run is flown twice, one after the other: as ``gcs run`` does by default (the ground station
 and the simulator process pinned to a CPU each, ``cpu_affinity``) and with ``--no-pin-cpus``
-(``pin_cpus`` false), which shows what the pinning gives.
+(``pin_cpus`` false), which shows what the pinning gives; ``--repeat N`` flies the pairs N times in
+alternating order, and ``summary`` gives the medians per speed-up and pinning, the largest RMS
+difference and how many of the runs met the target.
 
-Usage: ``python bench/speedup.py [--speedup 10 20] [--vehicles-per-process 5] [--out DIR]``
+Usage: ``python bench/speedup.py [--speedup 10 20] [--repeat N] [--vehicles-per-process 5] [--out DIR]``
 
 ``cpu_ms_per_20ms_simulated``: CPU milliseconds of the ground station and of the simulator
 processes per 20 ms of simulated time while setpoints stream (Linux /proc, sampled every 0.1 s).
@@ -234,6 +236,8 @@ def main() -> None:
                     help="speed-ups to compare with the speed-up-1 run (default 20)")
     ap.add_argument("--vehicles-per-process", type=int, default=5,
                     help="vehicles per vehicle-sim process in both runs (default 5: one process)")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="fly each fast pinned/unpinned pair N times, in alternating order (default 1)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="keep both runs' logs here")
     opts = ap.parse_args()
@@ -243,8 +247,10 @@ def main() -> None:
         base = opts.out or Path(tmp)
         runs = []
         plan = [(1.0, None, True, "x1"), (1.0, False, True, "x1-free-running")]
-        for s in opts.speedup:  # each pinned run next to an unpinned one: this VM's speed drifts within minutes
-            plan += [(s, None, True, f"x{s:g}"), (s, None, False, f"x{s:g}-unpinned")]
+        for k in range(max(1, opts.repeat)):
+            for s in opts.speedup:  # each pinned run next to an unpinned one: this VM's speed drifts within minutes
+                pair = [(s, None, True, f"x{s:g}-{k}"), (s, None, False, f"x{s:g}-unpinned-{k}")]
+                plan += pair if k % 2 == 0 else pair[::-1]
         for s, lockstep, pin, name in plan:
             print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''}"
                   f"{'' if pin else ' (--no-pin-cpus)'} ...", file=sys.stderr, flush=True)
@@ -264,10 +270,21 @@ def main() -> None:
             abs(v) <= 0.10 for v in fast["rms_rel_diff_free_running"].values())
         fast["target_met"] = bool(fast["achieved_speedup"] >= 20.0 and fast["rms_within_10_percent"])
     free["rms_rel_diff_to_x1"] = rel(free, one)
+    summary = []
+    for s in opts.speedup:
+        for pin in (True, False):
+            same = [r for r in runs[2:] if r["speedup_requested"] == s and r["pin_cpus"] is pin]
+            summary.append({
+                "speedup_requested": s, "pin_cpus": pin, "runs": len(same),
+                "formation_speedup_median": float(np.median([r["formation_speedup"] for r in same])),
+                "achieved_speedup_median": float(np.median([r["achieved_speedup"] for r in same])),
+                "rms_rel_diff_max": max(max(abs(v) for v in r["rms_rel_diff"].values()) for r in same),
+                "target_met": sum(r["target_met"] for r in same),
+            })
     print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
                       "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
                       "yardstick_ms": {"before": yardstick_before, "after": yardstick_ms()}, "target": ">= 20x, RMS within 10 % of speed-up 1",
-                      "runs": runs}, indent=2))
+                      "summary": summary, "runs": runs}, indent=2))
 
 
 if __name__ == "__main__":
