@@ -268,7 +268,8 @@ class VehicleNode:
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
         self._lockstep_t0_s: float | None = None
-        """Lockstep: batch time of the first setpoint of the current stream (None: not held)."""
+        """Lockstep: start of the current stream's first window, the multiple of the window length at or
+        before its first setpoint's batch time (None: not held)."""
         self._lockstep_count = 0
         """Lockstep: setpoints received since ``_lockstep_t0_s`` (the first one included)."""
         self._lockstep_report_s = math.inf
@@ -542,9 +543,10 @@ class VehicleNode:
         Lockstep (``NodeConfig.lockstep_window_s`` = W, ``lockstep_pipeline`` = P) makes the
         simulator wait for the ground station instead of flying on without it, so that a fast or
         loaded run sees the setpoints at the same simulated instants as a real-time one. The first
-        setpoint of a stream, arriving at ``t0``, is applied at once and starts windows
-        ``[t0 + jW, t0 + (j+1)W]``; at each window's end the vehicle reports its time, and the
-        ground station answers with the next setpoint. Setpoint ``k`` (``k >= 1``) answers window
+        setpoint of a stream is applied at once; the windows ``[t0 + jW, t0 + (j+1)W]`` lie on the
+        grid of whole windows (``t0`` a multiple of W), the first the one it arrived in; at each
+        window's end the vehicle reports its time, and the ground station answers with the next
+        setpoint. Setpoint ``k`` (``k >= 1``) answers window
         ``k``'s start and is applied at the start of window ``k + P``. With ``r`` setpoints received
         the vehicle may run to ``t0 + (r + P) W``, the start of the window that needs the next one.
         Not held: lockstep off, no setpoint since the last release (:meth:`lockstep_release`), or
@@ -579,11 +581,15 @@ class VehicleNode:
         window_s = self.config.lockstep_window_s
         t0 = self._lockstep_t0_s
         if t0 is None:  # the first setpoint of a stream (after_step ends one in a self-flying mode)
-            self._lockstep_t0_s = t
+            # Windows on the grid of whole windows in simulated time, the first the one the stream
+            # began in: the same phase against the control loops and the telemetry in every run (the
+            # instant the first setpoint arrives depends on the wall clock: up to 4 % RMS between runs).
+            t0 = window_s * math.floor(t / window_s + _LOCKSTEP_EPS_S)
+            self._lockstep_t0_s = t0
             self._lockstep_count = 1
-            self._lockstep_report_s = t + window_s
+            self._lockstep_report_s = t0 + window_s
             for ls in self._links:  # telemetry at the windows' ends: there it doubles as the time report
-                ls.streams.align(t, window_s)
+                ls.streams.align(0.0, window_s)
             apply()
             return
         k = self._lockstep_count

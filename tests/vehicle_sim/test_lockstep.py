@@ -61,8 +61,8 @@ def test_limit_follows_the_latest_setpoint_and_is_lifted_by_release_or_a_self_fl
     for _ in range(3):
         runner.tick()
     transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
-    runner.tick()  # drained at the start of this tick, at batch time 0.03
-    assert node.lockstep_limit_s() == pytest.approx(0.03 + WINDOW_S)
+    runner.tick()  # drained at the start of this tick, at batch time 0.03: inside the window [0.02, 0.04]
+    assert node.lockstep_limit_s() == pytest.approx(0.04)  # windows on the grid of whole windows
     assert runner.lockstep_limit_s() == node.lockstep_limit_s()
     node.lockstep_release()
     assert node.lockstep_limit_s() == math.inf
@@ -115,7 +115,7 @@ def test_setpoints_ahead_of_the_windows_are_realigned_latest_first():
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
     runner = Runner(batch, [node], PacedClock(1.0))
     runner.tick()
-    t0 = batch.t_s
+    t0 = WINDOW_S * math.floor(batch.t_s / WINDOW_S)  # the window the stream begins in (0.01 s: [0, 0.02])
     burst = b"".join(_setpoint(mav, z_ned_m=-1.0 - k) for k in range(4))
     transport.inbox.append((burst, ("127.0.0.1", 14550)))
     runner.tick()
@@ -130,8 +130,9 @@ def test_setpoints_ahead_of_the_windows_are_realigned_latest_first():
 
 
 def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report():
-    """Once setpoints stream, a stream whose interval is whole windows is moved to the windows' ends:
-    every end then carries either that telemetry or SYSTEM_TIME, never both."""
+    """Once setpoints stream, a stream whose interval is whole windows is moved to the windows' ends
+    (of the grid of whole windows, a 25 Hz stream onto its own 40 ms grid): every end then carries
+    either that telemetry or SYSTEM_TIME, never both."""
     transport = MemoryTransport()
     batch, (node,) = _node(transport, pipeline=1)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -142,8 +143,9 @@ def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report(
     runner = Runner(batch, [node], PacedClock(1.0))
     while batch.t_s < 0.05 - 1e-9:  # ATTITUDE due at 0, 40, 80 ms ...
         runner.tick()
-    t0_ms = round(batch.t_s * 1000)
-    assert t0_ms % 40 != 0  # the stream starts off the ATTITUDE grid
+    start_ms = round(batch.t_s * 1000)
+    assert start_ms % 20 != 0  # the stream starts inside a window: 50 ms, in [40, 60]
+    t0_ms = start_ms // 20 * 20
     transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
     transport.outbox.clear()
     sent = 0
@@ -159,7 +161,7 @@ def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report(
            if hasattr(m, "time_boot_ms")]
     attitude = [t for name, t in got if name == "ATTITUDE"]
     system_time = [t for name, t in got if name == "SYSTEM_TIME"]
-    assert len(attitude) >= 3 and all((t - t0_ms) % 20 == 0 for t in attitude)  # moved to window ends
+    assert len(attitude) >= 3 and all(t % 40 == 0 for t in attitude)  # moved to window ends, every other one
     ends = set(range(t0_ms + 20, t0_ms + 8 * 20 + 1, 20))
     assert set(attitude) | set(system_time) == ends  # every end reported once, by one or the other
     assert not set(attitude) & set(system_time)
@@ -324,3 +326,41 @@ def test_time_is_reported_when_the_tick_sent_only_messages_without_a_time_stamp(
     transport.outbox.clear()
     node.report_time()  # once per instant
     assert not transport.outbox
+
+
+@pytest.mark.parametrize("ticks_before", [4, 5])
+def test_the_windows_lie_on_the_grid_of_whole_windows_wherever_the_stream_begins(ticks_before):
+    """The first setpoint's arrival depends on the wall clock; the windows do not: a stream begun at
+    0.04 s or 0.05 s has the window [0.04, 0.06] first, so both runs see their setpoints applied, and
+    report their time, at the same simulated instants (issue 8: runs at 20x and 1x alike)."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    for _ in range(ticks_before):
+        runner.tick()
+    transport.outbox.clear()
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()
+    assert node.lockstep_limit_s() == pytest.approx(0.06)
+    while batch.t_s < 0.06 - 1e-9:
+        runner.tick()
+    assert batch.t_s == pytest.approx(0.06)
+    rx = common.MAVLink(None)
+    stamps = {m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
+              if hasattr(m, "time_boot_ms")}
+    assert max(stamps) == 60  # the window's end reported (telemetry or SYSTEM_TIME), on the grid
+
+
+def test_fast_streams_go_onto_their_own_grid_and_slow_ones_onto_the_windows():
+    from vehicle_sim.mavlink.streams import StreamSchedule
+
+    s = StreamSchedule({"FAST": 25.0, "WINDOW": 50.0, "ODD": 1.0 / 0.03, "SLOW": 1.0})
+    for name in ("FAST", "WINDOW", "ODD", "SLOW"):
+        s.set_interval(name, s.interval_s(name), 0.051)
+    s.align(0.0, 0.02)
+    due = {name: s._streams[name].next_due_s for name in ("FAST", "WINDOW", "ODD", "SLOW")}
+    assert due["FAST"] == pytest.approx(0.08)  # 25 Hz on multiples of 40 ms
+    assert due["WINDOW"] == pytest.approx(0.06)  # one window: the next window end
+    assert due["ODD"] == pytest.approx(0.06)  # not whole windows: the window grid
+    assert due["SLOW"] == pytest.approx(0.06)  # 50 windows: the window grid (delayed less than a window)

@@ -12,6 +12,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+_OWN_GRID_MAX = 5
+"""Streams of up to this many grid steps per message are aligned to a grid of their own interval."""
+
 
 @dataclass
 class _Stream:
@@ -67,16 +70,23 @@ class StreamSchedule:
         return out
 
     def align(self, origin_s: float, grid_s: float) -> None:
-        """Move every stream's next due time to the first ``origin_s + k * grid_s`` at or after it.
+        """Move every stream's next due time to the first ``origin_s + k * grid_s`` at or after it;
+        a stream whose interval is a whole number of grid steps, up to :data:`_OWN_GRID_MAX`, to the
+        first ``origin_s + k * interval``.
 
         Lockstep: streams whose intervals are whole windows then go out at the windows' ends, where
-        the vehicle reports its time anyway (one message less per window). Each stream is delayed
-        once by less than ``grid_s``.
+        the vehicle reports its time anyway (one message less per window), and a 25 Hz stream on
+        20 ms windows always on the same windows. Each stream is delayed once by less than its
+        grid step.
         """
         for s in self._streams.values():
             if s.interval_s is not None:
-                k = math.ceil((s.next_due_s - origin_s) / grid_s - 1e-9)
-                s.next_due_s = origin_s + max(k, 0) * grid_s
+                m = s.interval_s / grid_s
+                # A fast stream of a whole number of windows on its own grid: with origin_s on the same
+                # instants in every run (lockstep's window grid), so are its stamps.
+                step = s.interval_s if 1.0 <= round(m) <= _OWN_GRID_MAX and abs(m - round(m)) < 1e-9 else grid_s
+                k = math.ceil((s.next_due_s - origin_s) / step - 1e-9)
+                s.next_due_s = origin_s + max(k, 0) * step
         self._earliest_due_s = self.next_due_s()
 
     def next_due_s(self) -> float:
