@@ -159,7 +159,7 @@ def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     20x a 5 ms wall stall is 100 ms without setpoints, and the results drift from the real-time
     run's (issue 8). In lockstep the vehicles wait instead, and every setpoint is applied at the
     same simulated instant at any speed-up, so a run at 20x repeats the run at 1x (RMS within
-    5 % but in one of session 8's 28 fast flights, ``bench/speedup.py``). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
+    0.9 %, ``bench/results/speedup_1258utc.json``). Free-running at 1x, each setpoint lands wherever the wall clock puts it within the
     vehicle's control periods: that jitter alone made the attitude errors 15-27 % and the yaw error
     37-124 % larger than in the lockstep run (``bench/results/speedup*.json``), and no two runs alike.
     """
