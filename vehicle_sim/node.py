@@ -546,8 +546,8 @@ class VehicleNode:
         setpoint of a stream is applied at once; the windows ``[t0 + jW, t0 + (j+1)W]`` lie on the
         grid of whole windows (``t0`` a multiple of W), the first the one it arrived in; at each
         window's end the vehicle reports its time, and the ground station answers with the next
-        setpoint. Setpoint ``k`` (``k >= 1``) answers window
-        ``k``'s start and is applied at the start of window ``k + P``. With ``r`` setpoints received
+        setpoint. Setpoint ``k`` (``k >= 1``) answers window ``k``'s start and is applied at the
+        start of window ``k + P``. With ``r`` setpoints received
         the vehicle may run to ``t0 + (r + P) W``, the start of the window that needs the next one.
         Not held: lockstep off, no setpoint since the last release (:meth:`lockstep_release`), or
         armed in a mode that flies by itself (land, return, hold: the ground station need not
