@@ -137,3 +137,12 @@ def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
     else:  # read back from the OS while the simulator ran
         assert report["cpu_affinity"] == {"ground_station": [plan.ground_station],
                                           "vehicle_processes": [[plan.vehicle_processes[0]]]}
+
+
+@linux_affinity
+def test_a_cpu_that_is_not_there_leaves_the_child_unpinned(tmp_path):
+    mine = sorted(os.sched_getaffinity(0))
+    child = [sys.executable, "-c", "import time; time.sleep(30)"]
+    with SimulatedFleet([child], [tmp_path / "child.log"], cpus=[max(mine) + 1000]) as fleet:
+        assert fleet.processes[0].poll() is None  # started all the same
+        assert fleet.affinities() == [mine]
