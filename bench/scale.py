@@ -64,7 +64,6 @@ import argparse
 import asyncio
 import contextlib
 import json
-import math
 import os
 import shlex
 import signal

@@ -1,24 +1,20 @@
 """``gcs run`` pins the ground station and each simulator process to a CPU of its own (issue 8).
 
-In lockstep the two sides hand the simulation back and forth thousands of times per wall second;
-left to the scheduler they kept moving between the CPUs. :func:`gcs.orchestrator.plan_cpus` is the
-pure rule, the rest is checked on real processes: a child the fleet starts, and a real ``gcs run``.
+In lockstep the two sides hand the simulation back and forth thousands of times per wall second.
+:func:`gcs.orchestrator.plan_cpus` is the pure rule; the rest is checked on real processes: a child
+the fleet starts, and a real ``gcs run``.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from gcs.orchestrator import CpuPlan, RunOptions, SimulatedFleet, _cpu_plan, _pinned, plan_cpus
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.gcs.flights import fly_mission
 
 linux_affinity = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"),
                                     reason="CPU affinity needs Linux (os.sched_setaffinity)")
@@ -118,18 +114,8 @@ def test_the_fleet_refuses_a_cpu_list_of_the_wrong_length(tmp_path):
 @pytest.mark.e2e
 @linux_affinity
 def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
-    mission_path = tmp_path / "pair.toml"
-    mission_path.write_text(PAIR_MISSION)
-    out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "gcs", "run", str(mission_path), "--out", str(out),
-                           "--base-port", "0", "--speedup", "5", "--vehicles-per-process", "2",
-                           "--no-figures", "-q"],
-                          cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
-                          timeout=300)
-    report_path = out / "report.json"
-    assert report_path.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
-    report = json.loads(report_path.read_text())
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report, _ = fly_mission(tmp_path, "pair", PAIR_MISSION, "--speedup", "5", "--vehicles-per-process", "2",
+                            timeout_s=300.0)
     assert report["formation"]["converged"]
     plan = plan_cpus(os.sched_getaffinity(0), 1)
     if plan is None:  # a one-CPU machine: nothing to pin

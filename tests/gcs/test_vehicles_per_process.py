@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +10,7 @@ import pytest
 from gcs.errors import UserError
 from gcs.mission import parse_mission
 from gcs.orchestrator import FleetAutopilot, RunOptions, apply_overrides, group_args, process_groups
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.gcs.flights import fly_mission
 
 RING_MISSION = """
 name = "ring7"
@@ -94,18 +89,7 @@ def test_group_args_give_every_vehicle_its_port_and_its_mission_start_position()
 @pytest.mark.e2e
 @pytest.mark.slow
 def test_generated_ring_of_7_converges_with_3_vehicles_per_process(tmp_path):
-    mission_path = tmp_path / "ring7.toml"
-    mission_path.write_text(RING_MISSION)
-    out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "gcs", "run", str(mission_path), "--out", str(out),
-                           "--base-port", "0", "--speedup", "3", "--vehicles-per-process", "3",
-                           "--no-figures", "-q"],
-                          cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
-                          timeout=400)
-    report_path = out / "report.json"
-    assert report_path.exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
-    report = json.loads(report_path.read_text())
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report, out = fly_mission(tmp_path, "ring7", RING_MISSION, "--speedup", "3", "--vehicles-per-process", "3")
     assert sorted(p.name for p in out.glob("vehicle*.log")) == ["vehicle7.log", "vehicles1-3.log",
                                                                "vehicles4-6.log"]
     f = report["formation"]
