@@ -86,13 +86,12 @@ def _quat(q_wxyz) -> dict[str, float]:
 
 
 def _color(rgba) -> dict[str, float]:
-    if type(rgba) is tuple:  # the palette's constants: one shared dict each (never mutated)
-        return _color_of(rgba)
-    return {"r": float(rgba[0]), "g": float(rgba[1]), "b": float(rgba[2]), "a": float(rgba[3])}
+    # The palette's constants (tuples): one shared dict each (never mutated); anything else built anew.
+    return _color_of(rgba) if type(rgba) is tuple else _color_of.__wrapped__(rgba)
 
 
 @functools.lru_cache(maxsize=64)
-def _color_of(rgba: tuple) -> dict[str, float]:
+def _color_of(rgba) -> dict[str, float]:
     return {"r": float(rgba[0]), "g": float(rgba[1]), "b": float(rgba[2]), "a": float(rgba[3])}
 
 

@@ -563,11 +563,8 @@ class FlightRecorder:
             records = []
             seq = self._seq
             for topic, schema_name, schema, metadata, data in encoded:
-                cid = self._topics.get(topic)
-                if cid is None:
-                    cid = self._channel(topic, schema_name, schema, metadata)
                 seq = (seq + 1) & 0xFFFFFFFF
-                records.append((cid, t, t, data, seq))
+                records.append((self._channel(topic, schema_name, schema, metadata), t, t, data, seq))
             self._seq = seq
             if records:
                 self._writer.add_messages(records)

@@ -22,6 +22,10 @@ def test_the_collector_is_quieter_in_flight_and_restored_after(quiet):
     with quiet():
         assert gc.get_threshold() == (20_000, 50, 50)
         assert gc.get_freeze_count() > 0  # the set-up's objects frozen
+        in_flight = []
+        in_flight.append(in_flight)  # a cycle made in flight is still collected
+        del in_flight
+        assert gc.collect() >= 1
     assert gc.get_threshold() == before
     assert gc.get_freeze_count() == 0
 
