@@ -276,6 +276,8 @@ class VehicleNode:
         """Lockstep: batch time of the next window's end, when the vehicle says how far it got."""
         self._lockstep_queue: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
         """Lockstep: received setpoints not applied yet, as (batch time to apply at, handler call)."""
+        self._lockstep_commands: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
+        """Lockstep: other received messages not handled yet (:meth:`_lockstep_command`), in arrival order."""
         self._last_stamped_t_s = -math.inf
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
@@ -459,9 +461,13 @@ class VehicleNode:
                     continue
                 if not self._addressed_to_us(msg):
                     continue
-                if msg.name in _SETPOINT_MESSAGES and self.config.lockstep_window_s is not None:
-                    self._lockstep_setpoint(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
-                    continue
+                if self.config.lockstep_window_s is not None:
+                    if msg.name in _SETPOINT_MESSAGES:
+                        self._lockstep_setpoint(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                        continue
+                    if self._lockstep_t0_s is not None or self._lockstep_commands:  # held: see the method
+                        self._lockstep_command(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                        continue
                 self._handle(handler, msg, ls, peer)
 
     def _handle(self, handler, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
@@ -521,6 +527,8 @@ class VehicleNode:
 
     def after_step(self) -> None:
         """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry."""
+        if self._lockstep_commands:
+            self._apply_due_commands()
         self._update_estimator()
         self._update_flight_state()
         self._send_due_telemetry()
@@ -604,6 +612,35 @@ class VehicleNode:
             apply()
         else:
             queue.append((at_s, apply))
+
+    def _lockstep_command(self, apply: Callable[[], None]) -> None:
+        """A message other than a setpoint arrived while lockstep holds the vehicle: handle it at the limit.
+
+        The ground station sent it between two setpoints, and the next one, whose window the vehicle
+        may run to (:meth:`lockstep_limit_s`), is applied at that limit: so is this message, just
+        before it. Handled on arrival instead, a command (OFFBOARD, arm) took effect wherever the
+        vehicle had got to in its pipelined windows, an instant the wall clock chose: up to P windows
+        early, different in every run. The vehicle never waits for it: it is stepped to the limit
+        without another setpoint (and, released, runs on past it).
+        """
+        commands = self._lockstep_commands
+        limit_s = self.lockstep_limit_s()
+        at_s = limit_s if limit_s < math.inf else self.batch.t_s  # not held (any more): now
+        if commands:  # never before one that arrived earlier (a realigned stream can lower the limit)
+            at_s = max(at_s, commands[-1][0])
+        commands.append((at_s, apply))
+        self._apply_due_commands()
+
+    def _apply_due_commands(self) -> None:
+        """Handle the held messages whose instant has come (on arrival, or when a step reached it).
+
+        A command's instant is a window's start, where the setpoint that arrived after it is
+        applied (:meth:`before_step`, at the start of the tick from there): the command goes first.
+        """
+        commands = self._lockstep_commands
+        now_s = self.batch.t_s + _LOCKSTEP_EPS_S
+        while commands and commands[0][0] <= now_s:
+            commands.popleft()[1]()
 
     def report_time(self) -> None:
         """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.

@@ -364,3 +364,65 @@ def test_fast_streams_go_onto_their_own_grid_and_slow_ones_onto_the_windows():
     assert due["WINDOW"] == pytest.approx(0.06)  # one window: the next window end
     assert due["ODD"] == pytest.approx(0.06)  # not whole windows: the window grid
     assert due["SLOW"] == pytest.approx(0.06)  # 50 windows: the window grid (delayed less than a window)
+
+
+def _arm(mav) -> bytes:
+    msg = common.MAVLink_command_long_message(1, 1, common.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    data = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return data
+
+
+def _acks(transport) -> list[int]:
+    rx = common.MAVLink(None)
+    return [m.command for data in transport.outbox for m in rx.parse_buffer(data) or []
+            if m.get_type() == "COMMAND_ACK"]
+
+
+def test_a_command_to_a_held_vehicle_is_handled_at_its_limit_not_where_it_has_got_to():
+    """The ground station sent it between setpoints: it takes effect where the next one will, at the
+    window the vehicle may run to, whatever instant of its pipelined windows it arrived at."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=2)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()  # the stream's first setpoint, at 0: held, limit 0 + (1 + 2) W
+    limit_s = node.lockstep_limit_s()
+    assert limit_s == pytest.approx(3 * WINDOW_S)
+    transport.inbox.append((_arm(mav), ("127.0.0.1", 14550)))
+    armed_at = None
+    for _ in range(10):
+        runner.tick()
+        if node.armed and armed_at is None:
+            armed_at = batch.t_s
+            assert _acks(transport) == [common.MAV_CMD_COMPONENT_ARM_DISARM]  # answered when handled
+        elif armed_at is None:
+            assert _acks(transport) == []
+    assert armed_at == pytest.approx(limit_s)  # handled when a step reached the limit, not at 0.01
+
+
+def test_a_command_reaching_a_vehicle_waiting_at_its_limit_is_handled_at_once():
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=1)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1)).step(5)  # compiled before the clock runs
+    runner = Runner(batch, [node], PacedClock(50.0), lockstep_release_wall_s=30.0)
+    runner.run(until_sim_s=0.5, max_wall_s=0.2)  # ends by max_wall_s, held at its limit
+    assert batch.t_s == pytest.approx(2 * WINDOW_S) and not node.armed
+    transport.inbox.append((_arm(mav), ("127.0.0.1", 14550)))
+    stats = runner.run(until_sim_s=0.5, max_wall_s=0.2)
+    assert node.armed and _acks(transport) == [common.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert stats.lockstep_releases == 0  # it did not wait for a release to act on it
+
+
+def test_a_command_to_a_vehicle_not_held_is_handled_on_arrival():
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=2)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    runner.tick()
+    transport.inbox.append((_arm(mav), ("127.0.0.1", 14550)))
+    runner.tick()  # nothing streamed: lockstep does not hold it
+    assert node.armed and node.lockstep_limit_s() == math.inf
