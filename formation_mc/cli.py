@@ -125,6 +125,10 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     wind = None if args.wind is None else WindIntensity(args.wind)
     base = mission_for(mission, mission.simulation.seed, controller, wind)
     check_supported(base)
+    if mission.simulation.params:  # autopilot parameters: the in-process model has no parameter store
+        names = ", ".join(name for name, _ in mission.simulation.params)
+        stream.write(f"warning: {mission.source}: simulation.params ({names}) not applied: gcs simulate "
+                     f"models the vehicles without autopilot parameters (gcs run sets them)\n")
     out = args.out if args.out is not None else Path("runs") / f"{mission.name}_mc"
     try:
         out.mkdir(parents=True, exist_ok=True)

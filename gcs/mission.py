@@ -329,6 +329,11 @@ class Simulation:
     estimator_warmup_s: float | None = _spec(None, _range(0.0, 600.0))
     """Simulated time before the estimator has an origin and arming is allowed, s. Omitted:
     the personality's realistic default (SPEC §7, ArduPilot ~42 s); 0 for quick tests."""
+    params: tuple[tuple[str, float], ...] = _spec(())
+    """``[simulation.params]``: autopilot parameters every simulator sets at boot, as a ground
+    station's PARAM_SET would (``vehicle-sim run --param``; e.g. ``COM_OF_LOSS_T = 2.0``), in file
+    order. Names are checked here for their form only; the simulator refuses unknown names and
+    out-of-range values, naming them. ``gcs run --vehicle-param`` overrides a name given here."""
 
 
 @dataclass(frozen=True)
@@ -534,6 +539,8 @@ def _convert(tp: Any, value: Any, path: str, ctx: _Context) -> Any:
         if not isinstance(value, str):
             ctx.fail(path, f"expected a string, got {_describe(value)}")
         return value
+    if tp == tuple[tuple[str, float], ...]:  # a table of parameter names -> numbers
+        return _convert_params(value, path, ctx)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         choices = ", ".join(f'"{m.value}"' for m in tp)
         if not isinstance(value, str):
@@ -543,6 +550,23 @@ def _convert(tp: Any, value: Any, path: str, ctx: _Context) -> Any:
         except ValueError:
             ctx.fail(path, f'"{value}" is not one of {choices}')
     raise TypeError(f"mission schema: unsupported field type {tp!r} at {path}")  # programming error
+
+
+#: A MAVLink parameter id: at most 16 characters (PARAM_SET.param_id), letters, digits and underscores.
+_PARAM_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,15}")
+
+
+def _convert_params(value: Any, path: str, ctx: _Context) -> tuple[tuple[str, float], ...]:
+    if not isinstance(value, dict):
+        ctx.fail(path, f"expected a table of parameter names and numbers, e.g. [simulation.params] "
+                       f"COM_OF_LOSS_T = 2.0, got {_describe(value)}")
+    out = []
+    for name, number in value.items():
+        if not _PARAM_NAME.fullmatch(name):
+            ctx.fail(_join(path, name), "not a MAVLink parameter name (a letter, then up to 15 letters, "
+                                        "digits or underscores)")
+        out.append((name, _convert(float, number, _join(path, name), ctx)))
+    return tuple(out)
 
 
 def _toml_keys(cls: type) -> dict[str, str]:

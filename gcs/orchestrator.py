@@ -220,6 +220,17 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
     return args
 
 
+def param_args(mission: Mission, overrides: Sequence[str] = ()) -> list[str]:
+    """``vehicle-sim run --param`` arguments: the mission's ``[simulation.params]`` in file order,
+    each replaced by a ``NAME=VALUE`` of ``overrides`` (``gcs run --vehicle-param``) with its name;
+    the other overrides after them, in their order. One ``--param`` per name (pure)."""
+    values = {name: repr(value) for name, value in mission.simulation.params}
+    for item in overrides:
+        name, _, value = item.partition("=")
+        values[name.strip()] = value.strip()
+    return [arg for name, value in values.items() for arg in ("--param", f"{name}={value}")]
+
+
 def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
     """Vehicle indices per simulator process: runs of at most ``per_process`` mission vehicles.
 
@@ -581,7 +592,7 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
                                            signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms,
                                            lockstep_pipeline=options.lockstep_pipeline)
-                    + [arg for item in options.vehicle_params for arg in ("--param", item)] for g in groups]
+                    + param_args(mission, options.vehicle_params) for g in groups]
         log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
                                 f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
                      for g in groups]

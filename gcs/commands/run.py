@@ -81,7 +81,8 @@ def register(subparsers) -> None:
                         "missions; consecutive sysids with the same autopilot, airframe and controller share one")
     p.add_argument("--vehicle-param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
-                        "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies")
+                        "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies; "
+                        "overrides the same name in the mission's [simulation.params]")
     p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
                    help="simulators wait for the ground station's setpoints instead of flying on without them "
                         "(vehicle-sim run --lockstep), so runs at any --speedup repeat each other; "

@@ -228,3 +228,22 @@ def test_ardupilot_missions_are_refused_with_the_reason():
     with pytest.raises(UserError, match="vehicle 1 is simulated as ardupilot.*PX4 vehicles only"):
         check_supported(mission)
     check_supported(load_mission(MISSIONS / "thesis_3quad.toml"))  # PX4: accepted
+
+
+def test_simulation_params_are_reported_as_not_applied(tmp_path):
+    """The in-process model has no autopilot parameter store: a mission's [simulation.params] is
+    named in a warning (here the run then stops at its --out, which is a file, before flying)."""
+    import io
+
+    from formation_mc.cli import build_parser, run
+    from gcs.errors import UserError
+
+    mission = tmp_path / "params.toml"
+    mission.write_text((ROOT / "missions" / "thesis_3quad.toml").read_text()
+                       + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.0\nNAV_DLL_ACT = 3\n")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    stream = io.StringIO()
+    with pytest.raises(UserError, match="cannot create the output directory"):
+        run(build_parser().parse_args([str(mission), "--out", str(blocker / "out")]), stream)
+    assert "simulation.params (COM_OF_LOSS_T, NAV_DLL_ACT) not applied" in stream.getvalue()

@@ -441,3 +441,34 @@ def test_valid_values_round_trip_through_toml(lat, lon, rate, sysids, spacing, d
     assert m.altitude.overlap is overlap
     assert m.sysids == tuple(sysids)
     np.testing.assert_array_equal(m.start_pos_enu_m()[:, 0], [k * spacing for k in range(len(sysids))])
+
+
+# --- [simulation.params] ----------------------------------------------------------------------
+
+
+def test_simulation_params_keep_file_order_and_reach_vehicle_sim_once_per_name():
+    from gcs.orchestrator import param_args
+
+    m = parse_mission(MINIMAL + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.5\nNAV_DLL_ACT = 3\n")
+    assert m.simulation.params == (("COM_OF_LOSS_T", 2.5), ("NAV_DLL_ACT", 3.0))
+    assert param_args(m) == ["--param", "COM_OF_LOSS_T=2.5", "--param", "NAV_DLL_ACT=3.0"]
+    # gcs run --vehicle-param replaces the mission's value of the same name (in place) and adds others.
+    assert param_args(m, ["NAV_DLL_ACT=1", "MPC_XY_VEL_MAX=4"]) == [
+        "--param", "COM_OF_LOSS_T=2.5", "--param", "NAV_DLL_ACT=1", "--param", "MPC_XY_VEL_MAX=4"]
+    assert parse_mission(MINIMAL).simulation.params == ()
+    inline = parse_mission(MINIMAL + "\n[simulation]\nparams = { COM_OF_LOSS_T = 2.0 }\n")
+    assert inline.simulation.params == (("COM_OF_LOSS_T", 2.0),)
+
+
+@pytest.mark.parametrize(("tail", "field_path", "problem"), [
+    ("[simulation.params]\n\"1ST\" = 1\n", "simulation.params.1ST", "not a MAVLink parameter name"),
+    ("[simulation.params]\nA_NAME_LONGER_THAN_16 = 1\n", "simulation.params.A_NAME_LONGER_THAN_16",
+     "not a MAVLink parameter name"),
+    ("[simulation.params]\nCOM_OF_LOSS_T = \"2\"\n", "simulation.params.COM_OF_LOSS_T", "expected a number"),
+    ("[simulation.params]\nCOM_OF_LOSS_T = inf\n", "simulation.params.COM_OF_LOSS_T", "expected a finite number"),
+    ("[simulation]\nparams = 3\n", "simulation.params", "expected a table of parameter names"),
+])
+def test_bad_simulation_params_name_the_field(tail, field_path, problem):
+    with pytest.raises(UserError) as info:
+        parse_mission(MINIMAL + "\n" + tail, "m.toml")
+    assert str(info.value).startswith(f"m.toml: {field_path}: ") and problem in str(info.value)

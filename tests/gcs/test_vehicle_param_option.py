@@ -48,3 +48,17 @@ def test_out_of_range_vehicle_param_stops_the_run_with_the_simulators_reason(tmp
     for sysid in (1, 2, 3):  # every simulator got it and refused it
         assert "--param NAV_DLL_ACT: 9 outside" in (tmp_path / f"vehicle{sysid}.log").read_text()
 
+
+
+@pytest.mark.e2e
+def test_a_mission_files_simulation_params_reach_every_simulator(tmp_path):
+    """``[simulation.params]`` is passed on like --vehicle-param: an out-of-range one stops the run
+    with the simulators' own reason (a valid one would be set silently)."""
+    mission = tmp_path / "params.toml"
+    mission.write_text((ROOT / "missions" / "thesis_3quad.toml").read_text()
+                       + "\n[simulation.params]\nNAV_DLL_ACT = 9\n")
+    proc = _gcs("run", str(mission), "--out", str(tmp_path / "out"), "--no-figures", "-q")
+    assert proc.returncode != 0
+    assert "--param NAV_DLL_ACT: 9 outside [0, 3]" in proc.stderr
+    for sysid in (1, 2, 3):
+        assert "--param NAV_DLL_ACT: 9 outside" in (tmp_path / "out" / f"vehicle{sysid}.log").read_text()
