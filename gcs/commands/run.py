@@ -35,6 +35,28 @@ def quiet_garbage_collector():
             gc.unfreeze()
 
 
+def _fmt(value) -> str:
+    """A report figure for the summary line: 3 significant digits, ``n/a`` for none (not finite)."""
+    return "n/a" if value is None else f"{value:.3g}"
+
+
+def summary_lines(report: dict, completed: bool, convergence: str, errors: list[str]) -> list[str]:
+    """The lines ``gcs run`` ends with, from its report.json (pure): outcome and formation figures,
+    vehicles lost, errors, and the speed the run achieved against the one asked for."""
+    f = report["formation"]
+    lines = [f"mission {'completed' if completed else 'NOT completed'}, formation {convergence}: "
+             f"radius error {_fmt(f['radius_error_m'])} m, spacing error {_fmt(f['spacing_error_m'])} m, "
+             f"min separation {_fmt(f['min_separation_m'])} m, time to converge {_fmt(f['time_to_converge_s'])} s"]
+    if f["lost"]:
+        lines.append(f"  lost at the end: vehicle(s) {', '.join(map(str, f['lost']))}")
+    lines += [f"  {error}" for error in errors]
+    sim_s, wall_s = report.get("sim_time_s"), report.get("wall_time_s")
+    if sim_s and wall_s:
+        lines.append(f"simulated {sim_s:.1f} s in {wall_s:.1f} s of wall time: {sim_s / wall_s:.1f}x real time "
+                     f"(--speedup {report['speedup']:g} is the most the simulators run at)")
+    return lines
+
+
 def register(subparsers) -> None:
     from gcs.mission import Controller, WindIntensity
     from gcs.orchestrator import FleetAutopilot
@@ -151,15 +173,8 @@ def run(args) -> int:
     except asyncio.CancelledError:
         printer.notice("gcs run: terminated; vehicles stopped, log closed, report marked not completed")
         return 143
-    f = outcome.report["formation"]
-    printer.notice(
-        f"mission {'completed' if outcome.result.completed else 'NOT completed'}, formation "
-        f"{outcome.result.convergence_text()}: radius error {f['radius_error_m']} m, "
-        f"spacing error {f['spacing_error_m']} m, min separation {f['min_separation_m']} m, "
-        f"time to converge {f['time_to_converge_s']} s")
-    if f["lost"]:
-        printer.notice(f"  lost at the end: vehicle(s) {', '.join(map(str, f['lost']))}")
-    for error in outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]:
-        printer.notice(f"  {error}")
+    errors = outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]
+    for line in summary_lines(outcome.report, outcome.result.completed, outcome.result.convergence_text(), errors):
+        printer.notice(line)
     printer.notice(f"wrote {outcome.report_path} and {outcome.log_path}")
     return 0 if outcome.success else 1
