@@ -201,7 +201,13 @@ class FlightResult:
     min_separation_m: float = math.inf
     """Smallest 3-D distance between two flying vehicles, measured, over the whole flight, m."""
     mission_time_s: float = 0.0
-    """Mission (simulated) seconds from connect to the end."""
+    """Mission (simulated) seconds from the first vehicle heard to the end (from the start of the
+    connect phase if none was heard)."""
+    first_heard_wall_s: float | None = None
+    """Monotonic wall time at which the first vehicle was heard (None: none was)."""
+    wall_time_s: float | None = None
+    """Wall seconds from the first vehicle heard to the end (None: none was heard). Before it the
+    clock has no vehicle to follow and runs at the nominal speed-up while simulators start."""
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -276,6 +282,7 @@ class FlightRunner:
         adapter_timeouts: AdapterTimeouts | None = None,
         record_rate_hz: float = 10.0,
         time_ns: Callable[[], int] = time.time_ns,
+        monotonic_s: Callable[[], float] = time.monotonic,
     ) -> None:
         self.mission = mission
         self.links = list(links)
@@ -287,6 +294,7 @@ class FlightRunner:
         self.adapter_timeouts = adapter_timeouts or AdapterTimeouts(arm_timeout_s=timeouts.arm_s)
         self.record_period_s = 1.0 / record_rate_hz
         self._time_ns = time_ns
+        self._monotonic_s = monotonic_s
         self.members = [_Member(i, v.sysid) for i, v in enumerate(mission.vehicles)]
         self.phase = Phase.CONNECT
         self.coordinator: Coordinator | None = None
@@ -361,6 +369,8 @@ class FlightRunner:
                 if m.vehicle is not None:
                     m.vehicle.session.close()
             self.result.mission_time_s = self.clock.now_s() - self._t0_s
+            if self.result.first_heard_wall_s is not None:
+                self.result.wall_time_s = self._monotonic_s() - self.result.first_heard_wall_s
             self.phase = Phase.DONE
             self._report(force=True)
         return self.result
@@ -407,6 +417,11 @@ class FlightRunner:
         by_sysid = {m.sysid: m for m in self.members}
 
         def found(sysid: int, link: Link, heartbeat: Message) -> None:
+            if self.result.first_heard_wall_s is None:
+                # Mission time from here: before, the clock had no vehicle to follow and ran at the
+                # nominal speed-up while the simulators started (at 20x, 2 s of start-up were 40 s).
+                self.result.first_heard_wall_s = self._monotonic_s()
+                self._t0_s = self.clock.now_s()
             self._event(f"vehicle {sysid} found on {link.url.text} (autopilot {heartbeat['autopilot']})")
 
         found_map = await discover(self.links, self.clock, expected_sysids=by_sysid,

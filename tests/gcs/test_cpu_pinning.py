@@ -8,6 +8,7 @@ the fleet starts, and a real ``gcs run``.
 from __future__ import annotations
 
 import os
+import re
 import sys
 import time
 
@@ -114,9 +115,15 @@ def test_the_fleet_refuses_a_cpu_list_of_the_wrong_length(tmp_path):
 @pytest.mark.e2e
 @linux_affinity
 def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
-    report, _ = fly_mission(tmp_path, "pair", PAIR_MISSION, "--speedup", "5", "--vehicles-per-process", "2",
-                            timeout_s=300.0)
+    report, out = fly_mission(tmp_path, "pair", PAIR_MISSION, "--speedup", "5", "--vehicles-per-process", "2",
+                              timeout_s=300.0)
     assert report["formation"]["converged"]
+    # The mission's time runs from the first vehicle heard: no more than the simulator itself simulated
+    # (before the fix it also counted the simulators' start-up, 5x its wall seconds).
+    (log,) = out.glob("vehicles*.log")
+    simulated_s = float(re.search(r"; ([0-9.]+) s simulated", log.read_text()).group(1))
+    assert 0.0 < report["sim_time_s"] <= simulated_s + 0.2, (report["sim_time_s"], simulated_s)
+    assert report["startup_wall_s"] > 0.0 and report["wall_time_s"] > 0.0
     plan = plan_cpus(os.sched_getaffinity(0), 1)
     if plan is None:  # a one-CPU machine: nothing to pin
         assert report["cpu_affinity"] is None
