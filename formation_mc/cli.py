@@ -17,6 +17,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import TextIO
 
+from gcs.commands._help import DefaultsHelpFormatter
+
 PROG = "gcs simulate"
 
 DESCRIPTION = (
@@ -57,7 +59,7 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog=PROG, description=DESCRIPTION, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = _OneLineParser(prog=PROG, description=DESCRIPTION, formatter_class=DefaultsHelpFormatter)
     add_arguments(p)
     return p
 

@@ -6,6 +6,8 @@ import argparse
 import asyncio
 from pathlib import Path
 
+from gcs.commands._help import DefaultsHelpFormatter
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -20,7 +22,7 @@ def register(subparsers) -> None:
             "(a lost vehicle rejoins if its link returns while it is still airborne; one that landed "
             "in its failsafe stays out)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--vehicle", action="append", default=[], metavar="URL",

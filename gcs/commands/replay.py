@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gcs.commands._help import DefaultsHelpFormatter
+
 
 def _rate(text: str) -> float:
     try:
@@ -25,7 +27,7 @@ def register(subparsers) -> None:
             "recorded spacing, so QGroundControl or MAVProxy listening on the link shows the flight "
             "again. Example: gcs replay run/flight.mcap --to udpout:127.0.0.1:14550 --rate 2"
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("file", type=Path, help="flight log (.mcap)")
     p.add_argument("--to", required=True, metavar="URL",

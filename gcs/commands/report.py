@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gcs.commands._help import DefaultsHelpFormatter
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -19,7 +21,7 @@ def register(subparsers) -> None:
             "tracked as the vehicle reported it: ATTITUDE_TARGET vs ATTITUDE and POSITION_TARGET_LOCAL_NED "
             "vs LOCAL_POSITION_NED, from the first position setpoint to the landing start."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("file", type=Path, help="flight log (.mcap); run `gcs recover` first on an unfinished one")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: the log's directory)")

@@ -10,6 +10,8 @@ import math
 import shlex
 from pathlib import Path
 
+from gcs.commands._help import DefaultsHelpFormatter
+
 
 @contextlib.contextmanager
 def quiet_garbage_collector():
@@ -73,7 +75,7 @@ def register(subparsers) -> None:
             "(a lost vehicle rejoins if its link returns while it is still airborne; one that landed "
             "in its failsafe stays out)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<mission name>)")
@@ -107,7 +109,8 @@ def register(subparsers) -> None:
                         "overrides the same name in the mission's [simulation.params]")
     p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
                    help="simulators wait for the ground station's setpoints instead of flying on without them "
-                        "(vehicle-sim run --lockstep), so runs at any --speedup repeat each other; "
+                        "(vehicle-sim run --lockstep), so runs at any --speedup see their setpoints at the same "
+                        "simulated instants; "
                         "--no-lockstep: simulators paced by the wall clock alone")
     p.add_argument("--lockstep-pipeline", type=int, default=2, metavar="P",
                    help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "

@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from gcs.commands._help import DefaultsHelpFormatter
+
 #: The command that runs the in-process simulator.
 SIMULATOR_MODULE = "formation_mc"
 #: After Ctrl-C, give the simulator this long to stop before it is terminated, wall s.
@@ -37,7 +39,7 @@ def register(subparsers) -> None:
             "latency. Progress on stderr. Exit status 0 only if every seed "
             "converged, completed and lost no vehicle; 1 otherwise; 2 for bad input."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--seeds", default=None, metavar="SPEC",
