@@ -223,7 +223,7 @@ class Formation:
     spacing_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
     """... and every neighbour spacing within this of the circle's chord ``d_near``, m."""
     timeout_s: float = _spec(120.0, _range(0.0, 86400.0, lo_open=True))
-    """Give up (and hold position) if not converged this long after the formation started, s."""
+    """Give up (every vehicle lands) if not converged this long after the formation started, s."""
     safety_distance_m: float = _spec(0.5, _range(0.0, 100.0))
     """Minimum horizontal separation guard, m: start positions, the final circle's spacing and
     the coordinator's far-stage spacing must respect it; flight below it is reported."""
