@@ -9,7 +9,6 @@ exit status is returned, Ctrl-C is forwarded.
 
 from __future__ import annotations
 
-import argparse
 import signal
 import subprocess
 import sys
