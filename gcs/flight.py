@@ -62,7 +62,7 @@ from gcs.coordinator import (
     warm_up_compiled,
 )
 from gcs.link import Link, Message
-from gcs.link.constants import MavLandedState
+from gcs.link.constants import MavAutopilot, MavLandedState
 from gcs.mission import Autopilot, Mission
 from gcs.safety import (
     LAG_WINDOW_S,
@@ -111,6 +111,12 @@ TELEMETRY_RATES_HZ: tuple[tuple[str, float], ...] = (
     ("HOME_POSITION", 0.5),
     ("GPS_GLOBAL_ORIGIN", 0.5),
 )
+
+
+def _autopilot_name(autopilot: int) -> str:
+    """``PX4``, ``ArduPilot`` or ``autopilot <MAV_AUTOPILOT number>`` for a HEARTBEAT's field."""
+    names = {MavAutopilot.PX4: "PX4", MavAutopilot.ARDUPILOTMEGA: "ArduPilot"}
+    return names.get(autopilot, f"autopilot {autopilot}")
 
 
 def _min_distance_m(pos_m: np.ndarray) -> float:
@@ -315,6 +321,7 @@ class FlightRunner:
         # Separation guard (gcs.safety): HOLD freezes the coordinator and holds every vehicle in place.
         self._guard = SeparationGuard(GuardConfig(safety_distance_m=mission.formation.safety_distance_m,
                                                   horizon_s=mission.formation.separation_horizon_s))
+        self._heard: set[int] = set()  # sysids whose heartbeat the connect phase heard
         self._separation_key: list = []  # the LOCAL_POSITION_NED messages min_separation_m last saw
 
     # -- reporting -------------------------------------------------------------------
@@ -324,7 +331,10 @@ class FlightRunner:
         if not force and not message and now_s - self._last_progress_s < 1.0:
             return
         self._last_progress_s = now_s
-        connected = sum(1 for m in self.members if m.vehicle is not None and m.vehicle.session.alive)
+        if self.phase is Phase.CONNECT:  # no sessions yet: the vehicles heard so far
+            connected = len(self._heard)
+        else:
+            connected = sum(1 for m in self.members if m.vehicle is not None and m.vehicle.session.alive)
         self._progress_fn(Progress(self.phase, now_s - self._t0_s, connected, len(self.members),
                                    self._distance_m, message))
 
@@ -422,7 +432,8 @@ class FlightRunner:
                 # nominal speed-up while the simulators started (at 20x, 2 s of start-up were 40 s).
                 self.result.first_heard_wall_s = self._monotonic_s()
                 self._t0_s = self.clock.now_s()
-            self._event(f"vehicle {sysid} found on {link.url.text} (autopilot {heartbeat['autopilot']})")
+            self._heard.add(sysid)
+            self._event(f"vehicle {sysid} found on {link.url.text} ({_autopilot_name(heartbeat['autopilot'])})")
 
         found_map = await discover(self.links, self.clock, expected_sysids=by_sysid,
                                    timeout_s=self.timeouts.connect_s, on_found=found)

@@ -27,7 +27,8 @@ SPEEDUP = 10.0
 RATE_HZ = 20.0  # setpoints: 200 Hz of wall time at this speedup, easy on a loaded CI machine
 
 
-async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scenario=None, messages=None):
+async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scenario=None, messages=None,
+               progress_seen=None):
     mission = replace(mission, setpoints=replace(mission.setpoints, rate_hz=RATE_HZ))
     clock = ScaledClock(SPEEDUP)
     links = [Link("udpin:127.0.0.1:0") for _ in mission.vehicles]
@@ -42,6 +43,8 @@ async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scena
     phases = []
     def progress(p):
         phases.append(p.phase)
+        if progress_seen is not None:
+            progress_seen.append(p)
         if messages is not None and p.message:
             messages.append((p.message, runner.coordinator.n_active if runner.coordinator else None))
 
@@ -77,8 +80,13 @@ async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scena
 def test_mixed_fleet_converges_lands_and_disarms():
     mission = load_mission(MISSIONS / "thesis_3quad.toml")
     autopilots = [mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_AUTOPILOT_PX4]
-    result, phases, fakes, runner = asyncio.run(_fly(mission, autopilots))
+    seen = []
+    result, phases, fakes, runner = asyncio.run(_fly(mission, autopilots, progress_seen=seen))
     assert result.completed and result.converged, result
+    # While connecting, the count is of the vehicles heard so far; the autopilot is named.
+    found = [p for p in seen if p.phase is Phase.CONNECT and " found on " in p.message]
+    assert [p.vehicles_connected for p in found] == [1, 2, 3]
+    assert sorted(p.message.rsplit("(", 1)[1] for p in found) == ["ArduPilot)", "PX4)", "PX4)"]
     assert [p for p in dict.fromkeys(phases)] == [Phase.CONNECT, Phase.PREFLIGHT, Phase.ARM_CLIMB, Phase.FORMATION,
                                                   Phase.HOLD, Phase.LAND, Phase.DISARM, Phase.DONE]
     assert result.final_metrics.radius_error_m < mission.formation.radius_tolerance_m
