@@ -25,7 +25,8 @@ def register(subparsers) -> None:
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--vehicle", action="append", default=[], metavar="URL",
-                   help="pymavlink connection URL (udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:57600)")
+                   help="pymavlink connection URL (udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:57600); "
+                        "repeatable, one per link")
     p.add_argument("--log", type=Path, default=None, help="write an MCAP flight log here")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="sign every message with this MAVLink 2 key (32 raw bytes or 64 hex characters)")

@@ -26,10 +26,10 @@ def register(subparsers) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"airframe name ({', '.join(AIRFRAME_NAMES)}) or TOML path")
+    p.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"airframe name ({', '.join(AIRFRAME_NAMES)}) or TOML path (default {DEFAULT_AIRFRAME})")
     p.add_argument("--controller", choices=("ib", "pid"), default="ib", help="onboard controller (default ib)")
-    p.add_argument("--wind", choices=("none", "light", "moderate", "severe"), default="none", help="Dryden turbulence intensity")
-    p.add_argument("--wind-mean", default="0,0", metavar="SPEED_MPS,FROM_DEG", help="mean wind speed and the direction it blows from")
+    p.add_argument("--wind", choices=("none", "light", "moderate", "severe"), default="none", help="Dryden turbulence intensity (default none)")
+    p.add_argument("--wind-mean", default="0,0", metavar="SPEED_MPS,FROM_DEG", help="mean wind speed, m/s, and the direction it blows from, deg (default 0,0: calm)")
     p.add_argument("--seed", type=int, default=1, help="random seed of the wind (default 1)")
     p.add_argument("--out", type=Path, default=None, help="directory for report.json (default: print only)")
     p.set_defaults(func=run)

@@ -36,10 +36,11 @@ than two."""
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "run",
-        help="run one simulated quadrotor speaking MAVLink (PX4 or ArduPilot personality)",
+        help="run simulated quadrotors speaking MAVLink (PX4 or ArduPilot personality), one or --count N",
         description=(
-            "Simulate one quadrotor (6-DOF dynamics, motors, Dryden wind, onboard IB or PID control) "
-            "that speaks MAVLink 2 on the wire exactly like PX4 or ArduPilot SITL, until SIGINT/SIGTERM. "
+            "Simulate one quadrotor (or --count N of them, stepped together) with 6-DOF dynamics, motors, "
+            "Dryden wind and onboard IB or PID control, each speaking MAVLink 2 on the wire exactly like "
+            "PX4 or ArduPilot SITL on its own endpoint, until SIGINT/SIGTERM. "
             "Time stamps in messages are simulated time."
         ),
     )
@@ -60,7 +61,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--wind", choices=("none", "light", "moderate", "severe"), default="none",
                    help="Dryden turbulence intensity (default none)")
     p.add_argument("--wind-mean", metavar="SPEED_MPS,FROM_DEG", default=None,
-                   help="mean wind: speed in m/s and the direction it blows FROM, deg clockwise from north")
+                   help="mean wind: speed in m/s and the direction it blows FROM, deg clockwise from north "
+                        "(default: calm)")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the wind (default 0)")
     p.add_argument("--speedup", type=float, default=1.0, metavar="S",
                    help="simulated seconds per wall second (default 1); the CPU may cap it")
