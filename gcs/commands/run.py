@@ -42,6 +42,14 @@ def _fmt(value) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
 
+def written_line(out_dir: Path) -> str:
+    """``wrote DIR/: flight.mcap, report.json, ... and N figures (PNG)``: what the run left in ``out_dir``."""
+    names = sorted(p.name for p in out_dir.iterdir() if p.is_file())
+    figures = [n for n in names if n.endswith(".png")]
+    listed = ", ".join(n for n in names if not n.endswith(".png"))
+    return f"wrote {out_dir}/: {listed}" + (f" and {len(figures)} figures (PNG)" if figures else "")
+
+
 def summary_lines(report: dict, completed: bool, convergence: str, errors: list[str]) -> list[str]:
     """The lines ``gcs run`` ends with, from its report.json (pure): outcome and formation figures,
     vehicles lost, errors, and the speed the run achieved against the one asked for."""
@@ -179,5 +187,5 @@ def run(args) -> int:
     errors = outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]
     for line in summary_lines(outcome.report, outcome.result.completed, outcome.result.convergence_text(), errors):
         printer.notice(line)
-    printer.notice(f"wrote {outcome.report_path} and {outcome.log_path}")
+    printer.notice(written_line(outcome.report_path.parent))
     return 0 if outcome.success else 1

@@ -26,3 +26,12 @@ def test_missing_figures_lost_vehicles_and_errors_are_listed():
     assert lines == ["mission NOT completed, formation NOT converged: radius error 1.67e-07 m, spacing error "
                      "0.00646 m, min separation 1.36 m, time to converge n/a s",
                      "  lost at the end: vehicle(s) 3", "  vehicle 3: link lost"]
+
+
+def test_the_last_line_lists_what_the_run_wrote(tmp_path):
+    from gcs.commands.run import written_line
+
+    for name in ("flight.mcap", "report.json", "report.md", "vehicle1.log", "rms_1.png", "xy.png"):
+        (tmp_path / name).write_text("")
+    assert written_line(tmp_path) == (f"wrote {tmp_path}/: flight.mcap, report.json, report.md, vehicle1.log "
+                                      "and 2 figures (PNG)")
