@@ -12,8 +12,10 @@ runs are compared with too (``rms_rel_diff_free_running``: its errors include
 its own setpoint jitter, so it differs from the lockstep 1x run as much).
 Printed per run (JSON, asserts nothing):
 
-* ``achieved_speedup``: simulated seconds of the whole mission (connect to
-  disarm) / its wall seconds, from report.json;
+* ``achieved_speedup``: simulated seconds of the whole mission (first vehicle
+  heard to disarm) / its wall seconds, from report.json (``startup_wall_s``,
+  the simulators' start before that, is not counted; until session 9 it was,
+  at the nominal speed-up: the figure leaned towards the one asked for);
 * ``rms``: per vehicle and the mean over vehicles of the SPEC §6 tracking
   RMS (phi, theta, psi rad; x, y, z m), and for the fast run each mean's
   relative difference to the speed-up-1 run (``rms_rel_diff``, 0.10 = 10 %);
@@ -44,7 +46,7 @@ within minutes, and every figure above scales with it: compare runs by their yar
 part of the slowness (system calls and wake-ups cost more in some stretches than others): the
 free-running 1x run's ``cpu_ms_per_20ms_simulated`` is the better yardstick of a run's own stretch.
 
-A fast run's own speed is ``achieved_speedup`` (the whole mission, connect to disarm) and
+A fast run's own speed is ``achieved_speedup`` (the whole mission, first vehicle heard to disarm) and
 ``formation_speedup`` (simulated over wall seconds of the setpoint stream, from the log: the
 phase lockstep paces).
 """
@@ -95,6 +97,7 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
         "converged": report["formation"]["converged"],
         "sim_s": round(report["sim_time_s"], 2),
         "wall_s": round(report["wall_time_s"], 2),
+        "startup_wall_s": None if report.get("startup_wall_s") is None else round(report["startup_wall_s"], 2),
         "command_wall_s": round(wall, 2),
         "achieved_speedup": round(report["sim_time_s"] / report["wall_time_s"], 2),
         "rms_mean": {a: round(v, 5) for a, v in mean.items()},
