@@ -228,9 +228,9 @@ class Formation:
     """Minimum horizontal separation guard, m: start positions, the final circle's spacing and
     the coordinator's far-stage spacing must respect it; flight below it is reported."""
     separation_horizon_s: float = _spec(1.0, _range(0.0, 10.0))
-    """Separation guard look-ahead, s: hold the formation if two vehicles, flying on at their
-    measured velocities, would come closer than ``safety_distance_m`` within this time
-    (:mod:`gcs.safety`)."""
+    """Separation guard look-ahead, s: hold the formation if two vehicles would come closer than
+    ``safety_distance_m`` within this time both flying on at their measured velocities and, while
+    the formation flies, along the coordinator's plan (:mod:`gcs.safety`)."""
 
 
 @dataclass(frozen=True)
