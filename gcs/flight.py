@@ -1,10 +1,11 @@
 """The mission runner: fly one formation mission over already-open links.
 
 Phases (:class:`Phase`): connect (discover the mission's system ids),
-pre-flight checks (origin, local position, stream rates), arm and climb
-(each vehicle's adapter takes control; PX4 needs setpoints flowing first),
-formation (the virtual-structure coordinator of :mod:`gcs.coordinator`
-drives every vehicle; the altitude follows the quintic climb), hold (the
+pre-flight checks (origin, local position, stream rates), arm (each
+vehicle's adapter takes control; PX4 needs setpoints flowing first, ArduPilot
+takes off to 1 m), formation (the virtual-structure coordinator of
+:mod:`gcs.coordinator` drives every vehicle; the altitude follows the quintic
+climb, so the climb is part of this phase), hold (the
 converged formation is held for ``formation.hold_time_s``), land, disarm.
 
 Setpoints go out at ``setpoints.rate_hz`` (mission time, see
@@ -136,7 +137,7 @@ def _min_distance_m(pos_m: np.ndarray) -> float:
 class Phase(enum.Enum):
     CONNECT = "connect"
     PREFLIGHT = "pre-flight checks"
-    ARM_CLIMB = "arm and climb"
+    ARM = "arm"
     FORMATION = "formation"
     HOLD = "hold"
     LAND = "land"
@@ -392,7 +393,7 @@ class FlightRunner:
         if not ready:
             self.result.errors.append("no vehicle passed pre-flight checks")
             return
-        self._set_phase(Phase.ARM_CLIMB)
+        self._set_phase(Phase.ARM)
         self._background.append(tg.create_task(self._setpoint_loop()))
         await self._each(self._engage, ready)
         await self._rearm_idle_disarmed()

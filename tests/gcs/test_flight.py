@@ -87,7 +87,7 @@ def test_mixed_fleet_converges_lands_and_disarms():
     found = [p for p in seen if p.phase is Phase.CONNECT and " found on " in p.message]
     assert [p.vehicles_connected for p in found] == [1, 2, 3]
     assert sorted(p.message.rsplit("(", 1)[1] for p in found) == ["ArduPilot)", "PX4)", "PX4)"]
-    assert [p for p in dict.fromkeys(phases)] == [Phase.CONNECT, Phase.PREFLIGHT, Phase.ARM_CLIMB, Phase.FORMATION,
+    assert [p for p in dict.fromkeys(phases)] == [Phase.CONNECT, Phase.PREFLIGHT, Phase.ARM, Phase.FORMATION,
                                                   Phase.HOLD, Phase.LAND, Phase.DISARM, Phase.DONE]
     assert result.final_metrics.radius_error_m < mission.formation.radius_tolerance_m
     assert result.min_separation_m > mission.formation.safety_distance_m
