@@ -597,7 +597,9 @@ class VehicleNode:
             self._lockstep_count = 1
             self._lockstep_report_s = t0 + window_s
             for ls in self._links:  # telemetry at the windows' ends: there it doubles as the time report
-                ls.streams.align(0.0, window_s)
+                # From t0: a 25 Hz stream in the stream's even windows whichever window it began in
+                # (which depends on when the ground station started streaming, in wall time).
+                ls.streams.align(t0, window_s)
             apply()
             return
         k = self._lockstep_count

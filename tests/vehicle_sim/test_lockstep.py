@@ -426,3 +426,31 @@ def test_a_command_to_a_vehicle_not_held_is_handled_on_arrival():
     transport.inbox.append((_arm(mav), ("127.0.0.1", 14550)))
     runner.tick()  # nothing streamed: lockstep does not hold it
     assert node.armed and node.lockstep_limit_s() == math.inf
+
+
+@pytest.mark.parametrize("start_ms", [50, 70])
+def test_a_25_hz_stream_keeps_its_phase_to_the_first_window_whichever_window_that_is(start_ms):
+    """The stream's first window depends on when the ground station began streaming (wall time): a
+    25 Hz stream goes out every other window counted from that one, so the telemetry samples the
+    flight at the same instants of the stream in every run."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=1)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    streams = [common.MAVLink_command_long_message(1, 1, 511, 0, 30, 40_000, 0, 0, 0, 0, 0)]  # ATTITUDE 25 Hz
+    for msgid in (32, 33, 83, 85, 1, 24):  # the other time-stamped streams off
+        streams.append(common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0))
+    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in streams), ("127.0.0.1", 14550)))
+    runner = Runner(batch, [node], PacedClock(1.0))
+    while batch.t_s < start_ms / 1000 - 1e-9:
+        runner.tick()
+    t0_ms = start_ms // 20 * 20  # 40 or 60: an even or an odd window of the absolute grid
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    transport.outbox.clear()
+    for sent in range(1, 9):
+        while batch.t_s < (t0_ms + 20 * sent + 4) / 1000 - 1e-9:
+            runner.tick()
+        transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    rx = common.MAVLink(None)
+    attitude = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
+                if m.get_type() == "ATTITUDE"]
+    assert len(attitude) >= 3 and all((t - t0_ms) % 40 == 0 for t in attitude), (t0_ms, attitude)
