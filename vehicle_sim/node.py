@@ -596,6 +596,7 @@ class VehicleNode:
             self._lockstep_t0_s = t0
             self._lockstep_count = 1
             self._lockstep_report_s = t0 + window_s
+            self._commands_before(t)
             for ls in self._links:  # telemetry at the windows' ends: there it doubles as the time report
                 # From t0: a 25 Hz stream in the stream's even windows whichever window it began in
                 # (which depends on when the ground station started streaming, in wall time).
@@ -610,6 +611,7 @@ class VehicleNode:
         queue = self._lockstep_queue
         while queue and queue[-1][0] >= at_s - _LOCKSTEP_EPS_S:
             queue.pop()
+        self._commands_before(max(at_s, t))
         if at_s <= t + _LOCKSTEP_EPS_S:
             apply()
         else:
@@ -626,12 +628,26 @@ class VehicleNode:
         without another setpoint (and, released, runs on past it).
         """
         commands = self._lockstep_commands
+        t_s = self.batch.t_s
         limit_s = self.lockstep_limit_s()
-        at_s = limit_s if limit_s < math.inf else self.batch.t_s  # not held (any more): now
+        if limit_s < math.inf:  # the last tick at or before the limit: where the vehicle stops for it
+            tick_s = self._dt_position_s
+            at_s = t_s + math.floor((limit_s - t_s) / tick_s + 1e-6) * tick_s
+        else:  # not held (any more): now
+            at_s = t_s
         if commands:  # never before one that arrived earlier (a realigned stream can lower the limit)
             at_s = max(at_s, commands[-1][0])
         commands.append((at_s, apply))
         self._apply_due_commands()
+
+    def _commands_before(self, at_s: float) -> None:
+        """A setpoint goes in at ``at_s``: the held messages that arrived before it go no later (a
+        realigned stream can put it before them), those due now at once."""
+        commands = self._lockstep_commands
+        if commands and commands[-1][0] > at_s + _LOCKSTEP_EPS_S:
+            self._lockstep_commands = commands = collections.deque((min(c_s, at_s), apply) for c_s, apply in commands)
+        if commands:
+            self._apply_due_commands()
 
     def _apply_due_commands(self) -> None:
         """Handle the held messages whose instant has come (on arrival, or when a step reached it).
@@ -1106,6 +1122,8 @@ class VehicleNode:
         else:
             interval_s = max(interval_us * 1e-6, 1.0 / MAX_STREAM_RATE_HZ)
             ls.streams.set_interval(name, interval_s, _phase_aligned_s(self.t_s, interval_s))
+            if self._lockstep_t0_s is not None:  # held: on the stream's windows, as the others
+                ls.streams.align(self._lockstep_t0_s, self.config.lockstep_window_s)
         return MavResult.ACCEPTED, "", None
 
     def _cmd_get_message_interval(self, p, _frame, ls: _LinkState):

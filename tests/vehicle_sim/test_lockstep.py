@@ -454,3 +454,72 @@ def test_a_25_hz_stream_keeps_its_phase_to_the_first_window_whichever_window_tha
     attitude = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
                 if m.get_type() == "ATTITUDE"]
     assert len(attitude) >= 3 and all((t - t0_ms) % 40 == 0 for t in attitude), (t0_ms, attitude)
+
+
+def test_a_command_is_handled_where_the_vehicle_stops_when_the_window_is_not_whole_ticks():
+    """30 Hz setpoints: 33.3 ms windows on 10 ms ticks. The vehicle stops at the last tick before
+    its limit (60 ms for 66.7 ms), and a command reaching it there is handled at once."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, window_s=1.0 / 30.0, pipeline=1)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1)).step(5)  # compiled before the clock runs
+    runner = Runner(batch, [node], PacedClock(50.0), lockstep_release_wall_s=30.0)
+    runner.run(until_sim_s=0.5, max_wall_s=0.2)
+    assert batch.t_s == pytest.approx(0.06) and node.lockstep_limit_s() == pytest.approx(2.0 / 30.0)
+    transport.inbox.append((_arm(mav), ("127.0.0.1", 14550)))
+    stats = runner.run(until_sim_s=0.5, max_wall_s=0.2)
+    assert node.armed and _acks(transport) == [common.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert stats.lockstep_releases == 0
+
+
+def test_a_setpoint_realigned_before_a_command_that_arrived_earlier_does_not_overtake_it():
+    """A burst at the stream's start: the command, then a setpoint sent after it, which the
+    realignment puts at an earlier window than the command's limit: the command goes with it."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=2)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    runner = Runner(batch, [node], PacedClock(1.0))
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()  # the first setpoint at 0: limit 3 W
+    order = []
+    node._handlers = dict(node._handlers)
+    for name in ("COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"):
+        inner = node._handlers[name]
+        node._handlers[name] = lambda msg, ls, peer, inner=inner, name=name: (order.append((name, batch.t_s)),
+                                                                              inner(msg, ls, peer))
+    burst = _arm(mav) + _setpoint(mav, z_ned_m=-2.0)  # both inside window 0: the setpoint answers it
+    transport.inbox.append((burst, ("127.0.0.1", 14550)))
+    for _ in range(8):
+        runner.tick()
+    names = [name for name, _ in order]
+    assert names.index("COMMAND_LONG") < names.index("SET_POSITION_TARGET_LOCAL_NED"), order
+    assert node.armed
+
+
+def test_a_stream_set_while_held_goes_out_on_the_streams_windows():
+    """SET_MESSAGE_INTERVAL in the middle of a stream that began in an odd window (60 ms): the new
+    25 Hz stream joins the others on t0 + 40 k ms, not the boot clock's multiples of 40 ms."""
+    transport = MemoryTransport()
+    batch, (node,) = _node(transport, pipeline=1)
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    off = [common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0)
+           for msgid in (30, 32, 33, 83, 85, 1, 24)]  # every time-stamped stream off
+    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in off), ("127.0.0.1", 14550)))
+    runner = Runner(batch, [node], PacedClock(1.0))
+    while batch.t_s < 0.07 - 1e-9:
+        runner.tick()
+    t0_ms = 60
+    transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    runner.tick()
+    on = common.MAVLink_command_long_message(1, 1, 511, 0, 30, 40_000, 0, 0, 0, 0, 0)  # ATTITUDE 25 Hz
+    transport.inbox.append((bytes(on.pack(mav)) + _setpoint(mav), ("127.0.0.1", 14550)))
+    transport.outbox.clear()
+    for sent in range(2, 10):
+        while batch.t_s < (t0_ms + 20 * sent + 4) / 1000 - 1e-9:
+            runner.tick()
+        transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
+    rx = common.MAVLink(None)
+    attitude = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
+                if m.get_type() == "ATTITUDE"]
+    assert len(attitude) >= 3 and all((t - t0_ms) % 40 == 0 for t in attitude), attitude
