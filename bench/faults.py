@@ -271,8 +271,8 @@ async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int
         runner: FlightRunner | None = None
 
         def progress(p):
-            if p.message:
-                events.append((p.mission_time_s, p.phase.value, p.message))
+            if p.message:  # on the clock's own time base, as t[...] below (a Progress counts from the first vehicle heard)
+                events.append((clock.now_s(), p.phase.value, p.message))
 
         runner = FlightRunner(mission, links, clock, progress=progress,
                               timeouts=FlightTimeouts(connect_s=60, preflight_s=60, arm_s=60, land_s=60))
