@@ -125,6 +125,8 @@ class RunOutcome:
     report: dict
     report_path: Path
     log_path: Path
+    vehicle_logs: tuple[Path, ...] = ()
+    """The simulator processes' output files."""
 
     @property
     def success(self) -> bool:
@@ -573,6 +575,7 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
         "speedup": f"{mission.simulation.speedup:g}",
     })
     links: list[Link] = []
+    log_paths: list[Path] = []  # the simulators' output files
     cpu_affinity: dict | None = None  # as the OS reports it once the simulators started; None: not pinned
     result: FlightResult | None = None
     runner: FlightRunner | None = None
@@ -656,7 +659,7 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     if interrupted is not None:
         raise interrupted
     report = json.loads(report_path.read_text("utf-8"))
-    return RunOutcome(result, report, report_path, log_path)
+    return RunOutcome(result, report, report_path, log_path, tuple(log_paths))
 
 
 def run_blocking(coro_factory: Callable[[], object]):

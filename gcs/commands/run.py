@@ -42,12 +42,10 @@ def _fmt(value) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
 
-def written_line(out_dir: Path) -> str:
-    """``wrote DIR/: flight.mcap, report.json, ... and N figures (PNG)``: what the run left in ``out_dir``."""
-    names = sorted(p.name for p in out_dir.iterdir() if p.is_file())
-    figures = [n for n in names if n.endswith(".png")]
-    listed = ", ".join(n for n in names if not n.endswith(".png"))
-    return f"wrote {out_dir}/: {listed}" + (f" and {len(figures)} figures (PNG)" if figures else "")
+def written_line(out_dir: Path, files: list[str], figures: list[str]) -> str:
+    """``wrote DIR/: flight.mcap, report.json, ... and N figures (PNG)`` (pure): the files this run wrote
+    (not whatever an earlier run left in a reused directory)."""
+    return f"wrote {out_dir}/: {', '.join(files)}" + (f" and {len(figures)} figures (PNG)" if figures else "")
 
 
 def summary_lines(report: dict, completed: bool, convergence: str, errors: list[str]) -> list[str]:
@@ -187,5 +185,7 @@ def run(args) -> int:
     errors = outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]
     for line in summary_lines(outcome.report, outcome.result.completed, outcome.result.convergence_text(), errors):
         printer.notice(line)
-    printer.notice(written_line(outcome.report_path.parent))
+    out_dir = outcome.report_path.parent
+    written = [outcome.log_path, outcome.report_path, out_dir / "report.md", *outcome.vehicle_logs]
+    printer.notice(written_line(out_dir, [f.name for f in written if f.exists()], outcome.report.get("figures") or []))
     return 0 if outcome.success else 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from gcs.commands.run import summary_lines
 
 
@@ -28,10 +30,10 @@ def test_missing_figures_lost_vehicles_and_errors_are_listed():
                      "  lost at the end: vehicle(s) 3", "  vehicle 3: link lost"]
 
 
-def test_the_last_line_lists_what_the_run_wrote(tmp_path):
+def test_the_last_line_lists_what_the_run_wrote():
     from gcs.commands.run import written_line
 
-    for name in ("flight.mcap", "report.json", "report.md", "vehicle1.log", "rms_1.png", "xy.png"):
-        (tmp_path / name).write_text("")
-    assert written_line(tmp_path) == (f"wrote {tmp_path}/: flight.mcap, report.json, report.md, vehicle1.log "
-                                      "and 2 figures (PNG)")
+    line = written_line(Path("runs/m"), ["flight.mcap", "report.json", "report.md", "vehicles1-5.log"],
+                        ["trajectories_xy.png", "trajectories_3d.png"])
+    assert line == "wrote runs/m/: flight.mcap, report.json, report.md, vehicles1-5.log and 2 figures (PNG)"
+    assert written_line(Path("o"), ["flight.mcap"], []) == "wrote o/: flight.mcap"  # --no-figures: none named
