@@ -12,6 +12,8 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS) or not action.option_strings:
+        default = action.default
+        nothing = default is None or default is False or default == [] or default is argparse.SUPPRESS
+        if "default" in text.lower() or nothing or not action.option_strings:
             return text
         return super()._get_help_string(action)

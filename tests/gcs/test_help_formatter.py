@@ -24,11 +24,15 @@ def test_a_default_is_added_only_where_the_help_does_not_tell_it_and_there_is_on
     p.add_argument("--quiet", action="store_true", help="fewer lines")
     p.add_argument("--param", action="append", default=[], help="NAME=VALUE, repeatable")
     p.add_argument("--mode", default="rx", help="rx (the default) or tx")
+    p.add_argument("--loss", type=float, default=0.0, help="fraction of datagrams dropped")
+    p.add_argument("--gain", type=float, default=2.0, help="Default 2: the thesis's")
     text = _help(p)
     assert "setpoint rate, Hz (default: 50.0)" in text
     assert "random seed (default: mission's) --out" in text  # nothing appended
     assert "(default: None)" not in text and "(default: False)" not in text and "(default: [])" not in text
     assert "rx (the default) or tx -h" not in text and "(default: rx)" not in text
+    assert "fraction of datagrams dropped (default: 0.0)" in text  # a zero is a default worth telling
+    assert "(default: 2.0)" not in text  # told already, with a capital D
 
 
 @pytest.mark.parametrize("command", ["run", "fly", "report", "simulate", "replay"])
