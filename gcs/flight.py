@@ -424,6 +424,7 @@ class FlightRunner:
     # -- connect and pre-flight ----------------------------------------------------------
 
     async def _connect(self, tg: asyncio.TaskGroup) -> None:
+        self._t0_s = self.clock.now_s()  # after the kernels' warm-up; again when the first vehicle is heard
         self._set_phase(Phase.CONNECT)
         by_sysid = {m.sysid: m for m in self.members}
 
