@@ -52,6 +52,21 @@ def _setpoint(mav, target_system: int = 1, z_ned_m: float = -1.0) -> bytes:
     return data
 
 
+def _only_attitude(mav, attitude_interval_us: int) -> bytes:
+    """SET_MESSAGE_INTERVAL commands: ATTITUDE at ``attitude_interval_us`` (-1: off), the other
+    time-stamped streams off."""
+    msgs = [common.MAVLink_command_long_message(1, 1, 511, 0, 30, attitude_interval_us, 0, 0, 0, 0, 0)]
+    msgs += [common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0)
+             for msgid in (32, 33, 83, 85, 1, 24)]
+    return b"".join(bytes(m.pack(mav)) for m in msgs)
+
+
+def _stamps(transport, name: str) -> list[int]:
+    """``time_boot_ms`` of every ``name`` the vehicle sent."""
+    rx = common.MAVLink(None)
+    return [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or [] if m.get_type() == name]
+
+
 def test_limit_follows_the_latest_setpoint_and_is_lifted_by_release_or_a_self_flying_mode():
     transport = MemoryTransport()
     batch, (node,) = _node(transport)
@@ -136,10 +151,7 @@ def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report(
     transport = MemoryTransport()
     batch, (node,) = _node(transport, pipeline=1)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
-    streams = [common.MAVLink_command_long_message(1, 1, 511, 0, 30, 40_000, 0, 0, 0, 0, 0)]  # ATTITUDE 25 Hz
-    for msgid in (32, 33, 83, 85, 1, 24):  # the other time-stamped streams off
-        streams.append(common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0))
-    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in streams), ("127.0.0.1", 14550)))
+    transport.inbox.append((_only_attitude(mav, 40_000), ("127.0.0.1", 14550)))
     runner = Runner(batch, [node], PacedClock(1.0))
     while batch.t_s < 0.05 - 1e-9:  # ATTITUDE due at 0, 40, 80 ms ...
         runner.tick()
@@ -436,10 +448,7 @@ def test_a_25_hz_stream_keeps_its_phase_to_the_first_window_whichever_window_tha
     transport = MemoryTransport()
     batch, (node,) = _node(transport, pipeline=1)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
-    streams = [common.MAVLink_command_long_message(1, 1, 511, 0, 30, 40_000, 0, 0, 0, 0, 0)]  # ATTITUDE 25 Hz
-    for msgid in (32, 33, 83, 85, 1, 24):  # the other time-stamped streams off
-        streams.append(common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0))
-    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in streams), ("127.0.0.1", 14550)))
+    transport.inbox.append((_only_attitude(mav, 40_000), ("127.0.0.1", 14550)))
     runner = Runner(batch, [node], PacedClock(1.0))
     while batch.t_s < start_ms / 1000 - 1e-9:
         runner.tick()
@@ -450,9 +459,7 @@ def test_a_25_hz_stream_keeps_its_phase_to_the_first_window_whichever_window_tha
         while batch.t_s < (t0_ms + 20 * sent + 4) / 1000 - 1e-9:
             runner.tick()
         transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
-    rx = common.MAVLink(None)
-    attitude = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
-                if m.get_type() == "ATTITUDE"]
+    attitude = _stamps(transport, "ATTITUDE")
     assert len(attitude) >= 3 and all((t - t0_ms) % 40 == 0 for t in attitude), (t0_ms, attitude)
 
 
@@ -503,9 +510,7 @@ def test_a_stream_set_while_held_goes_out_on_the_streams_windows():
     transport = MemoryTransport()
     batch, (node,) = _node(transport, pipeline=1)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
-    off = [common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0)
-           for msgid in (30, 32, 33, 83, 85, 1, 24)]  # every time-stamped stream off
-    transport.inbox.append((b"".join(bytes(m.pack(mav)) for m in off), ("127.0.0.1", 14550)))
+    transport.inbox.append((_only_attitude(mav, -1), ("127.0.0.1", 14550)))  # every time-stamped stream off
     runner = Runner(batch, [node], PacedClock(1.0))
     while batch.t_s < 0.07 - 1e-9:
         runner.tick()
@@ -519,7 +524,5 @@ def test_a_stream_set_while_held_goes_out_on_the_streams_windows():
         while batch.t_s < (t0_ms + 20 * sent + 4) / 1000 - 1e-9:
             runner.tick()
         transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
-    rx = common.MAVLink(None)
-    attitude = [m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
-                if m.get_type() == "ATTITUDE"]
+    attitude = _stamps(transport, "ATTITUDE")
     assert len(attitude) >= 3 and all((t - t0_ms) % 40 == 0 for t in attitude), attitude
