@@ -334,8 +334,8 @@ class FlightRunner:
         self._last_progress_s = now_s
         if self.phase is Phase.CONNECT:  # no sessions yet: the vehicles heard so far
             connected = len(self._heard)
-        else:
-            connected = sum(1 for m in self.members if m.vehicle is not None and m.vehicle.session.alive)
+        else:  # linked and not lost (a new session counts before its own first heartbeat)
+            connected = sum(1 for m in self.members if m.vehicle is not None and not m.vehicle.session.lost.is_set())
         self._progress_fn(Progress(self.phase, now_s - self._t0_s, connected, len(self.members),
                                    self._distance_m, message))
 

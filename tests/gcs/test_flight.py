@@ -86,6 +86,8 @@ def test_mixed_fleet_converges_lands_and_disarms():
     # While connecting, the count is of the vehicles heard so far; the autopilot is named.
     found = [p for p in seen if p.phase is Phase.CONNECT and " found on " in p.message]
     assert [p.vehicles_connected for p in found] == [1, 2, 3]
+    preflight = next(p for p in seen if p.phase is Phase.PREFLIGHT)
+    assert preflight.vehicles_connected == 3  # the sessions just made count before their first heartbeat
     assert sorted(p.message.rsplit("(", 1)[1] for p in found) == ["ArduPilot)", "PX4)", "PX4)"]
     assert [p for p in dict.fromkeys(phases)] == [Phase.CONNECT, Phase.PREFLIGHT, Phase.ARM, Phase.FORMATION,
                                                   Phase.HOLD, Phase.LAND, Phase.DISARM, Phase.DONE]
