@@ -640,9 +640,8 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
                                   tx=sum(sum(link.tx_count.values()) for link in links)))
         if live is not None:
             live.close()
-    ended_wall_s = time.monotonic()
     first_heard = result.first_heard_wall_s
-    wall_time_s = result.wall_time_s if result.wall_time_s is not None else ended_wall_s - started_wall_s
+    wall_time_s = result.wall_time_s if result.wall_time_s is not None else time.monotonic() - started_wall_s
     report = build_report_json(mission, result, wall_time_s)
     # Starting the simulators (and the first run's compiling) until the first vehicle was heard.
     report["startup_wall_s"] = None if first_heard is None else first_heard - started_wall_s
