@@ -97,8 +97,9 @@ class RunOptions:
     """Let the report draw its PNG figures."""
     signing_key_file: Path | None = None
     """MAVLink 2 signing key file shared by the vehicles (``--signing-key``) and the ground station."""
-    vehicles_per_process: int = 1
-    """Up to this many vehicles per simulator process (``vehicle-sim run --count``), see :func:`process_groups`."""
+    vehicles_per_process: int | None = None
+    """Up to this many vehicles per simulator process (``vehicle-sim run --count``), see :func:`process_groups`;
+    None: :func:`default_vehicles_per_process`."""
     live_port: int | None = None
     """Serve the Foxglove channels live on ``ws://127.0.0.1:<live_port>`` (``--live``); None: no live view."""
     vehicle_params: tuple[str, ...] = ()
@@ -233,6 +234,27 @@ def param_args(mission: Mission, overrides: Sequence[str] = ()) -> list[str]:
     return [arg for name, value in values.items() for arg in ("--param", f"{name}={value}")]
 
 
+#: CPU seconds a simulator process of one vehicle takes per simulated second (``bench/vehicle.py``,
+#: speed-up 1, telemetry on; 0.019 flat out). Five vehicles in one batch take about 0.05 together
+#: (``bench/speedup.py``: 1 ms per 20 ms simulated).
+CPU_S_PER_VEHICLE_PROCESS_S = 0.039
+
+
+def default_vehicles_per_process(mission: Mission, cpus: int) -> int:
+    """Vehicles per simulator process when ``gcs run`` is not told (pure; ``cpus``: the CPUs it may use).
+
+    One (each vehicle its own process, as PX4 and ArduPilot SITL run) while the separate processes
+    would take at most half of the CPUs at the mission's speed-up (after overrides); else every
+    vehicle that can share a process (:func:`process_groups`). Five processes at 20x asked for
+    about four CPUs of a 2-CPU machine (seen, 2026-12-14: each ran at about 10x). They fell behind,
+    each at its own pace, in the phases before the setpoint stream, where nothing holds them
+    together, and the ground station, whose clock follows the vehicles, declared them lost again
+    and again: the pre-flight checks took minutes of simulated time.
+    """
+    need_cpus = mission.n_vehicles * mission.simulation.speedup * CPU_S_PER_VEHICLE_PROCESS_S
+    return 1 if need_cpus <= 0.5 * max(1, cpus) else max(1, mission.n_vehicles)
+
+
 def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
     """Vehicle indices per simulator process: runs of at most ``per_process`` mission vehicles.
 
@@ -278,12 +300,19 @@ def plan_cpus(available: Collection[int], n_processes: int) -> CpuPlan | None:
     return CpuPlan(ground_station=cpus[0], vehicle_processes=tuple(cpus[1:n_processes + 1]))
 
 
+def _usable_cpus() -> set[int]:
+    """The CPUs this process may run on (all of them where affinity is unknown)."""
+    if hasattr(os, "sched_getaffinity"):
+        return os.sched_getaffinity(0)
+    return set(range(os.cpu_count() or 1))
+
+
 def _cpu_plan(options: RunOptions, n_processes: int) -> CpuPlan | None:
     """Lockstep runs only: free-running, a busy ground station gains from the scheduler's spreading
     its bursts (and the recorder's writer thread) over the CPUs a simulator leaves idle."""
     if not options.pin_cpus or not options.lockstep or not hasattr(os, "sched_setaffinity"):
         return None
-    return plan_cpus(os.sched_getaffinity(0), n_processes)
+    return plan_cpus(_usable_cpus(), n_processes)
 
 
 @contextlib.contextmanager
@@ -538,7 +567,10 @@ async def run_simulated_mission(
 ) -> RunOutcome:
     """Start the vehicles, fly, stop them, write the log and the report. See the module docstring."""
     mission = apply_overrides(mission, options)
-    groups = process_groups(mission, options.vehicles_per_process)
+    per_process = options.vehicles_per_process
+    if per_process is None:
+        per_process = default_vehicles_per_process(mission, len(_usable_cpus()))
+    groups = process_groups(mission, per_process)
     plan = _cpu_plan(options, len(groups))
     # Pinned before the recorder starts its writer thread, which inherits this thread's CPU.
     with _pinned(None if plan is None else plan.ground_station):

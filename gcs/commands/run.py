@@ -73,7 +73,9 @@ def register(subparsers) -> None:
         "run",
         help="start one simulated vehicle per mission vehicle and fly the mission",
         description=(
-            "Start one `vehicle-sim run` process per mission vehicle (as a user would), fly the "
+            "Start the mission's simulated vehicles (`vehicle-sim run`, one process per vehicle as a user "
+            "would, or several vehicles per process when separate ones would load the CPUs: see "
+            "--vehicles-per-process), fly the "
             "formation, land, stop the simulators and write DIR/flight.mcap, DIR/report.json and the "
             "tracking report. Exit status 0 only if the mission completed, the formation converged and "
             "no vehicle is lost at the end; a formation "
@@ -106,9 +108,11 @@ def register(subparsers) -> None:
                    help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying")
     p.add_argument("--live-port", type=int, default=8765, metavar="N",
                    help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
-    p.add_argument("--vehicles-per-process", type=int, default=1, metavar="K",
+    p.add_argument("--vehicles-per-process", type=int, default=None, metavar="K",
                    help="simulate up to K vehicles per vehicle-sim process (vehicle-sim run --count), for big "
-                        "missions; consecutive sysids with the same autopilot, airframe and controller share one")
+                        "missions; consecutive sysids with the same autopilot, airframe and controller share one "
+                        "(default: 1 while those processes would take at most half of the CPUs at the mission's "
+                        "speed-up, else all that can share one, which costs 2-4x less CPU)")
     p.add_argument("--vehicle-param", action="append", default=[], metavar="NAME=VALUE",
                    help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
                         "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies; "
@@ -141,7 +145,7 @@ def run(args) -> int:
         raise UserError(f"--speedup must be > 0, got {args.speedup}")
     if args.base_port is not None and not (args.base_port == 0 or 1024 <= args.base_port <= 65535 - mission.n_vehicles):
         raise UserError(f"--base-port must be 0 or in 1024..{65535 - mission.n_vehicles}, got {args.base_port}")
-    if not 1 <= args.vehicles_per_process <= 250:
+    if args.vehicles_per_process is not None and not 1 <= args.vehicles_per_process <= 250:
         raise UserError(f"--vehicles-per-process must be in 1..250, got {args.vehicles_per_process}")
     if not 0 <= args.lockstep_pipeline <= 4:
         raise UserError(f"--lockstep-pipeline must be in 0..4 windows, got {args.lockstep_pipeline}")

@@ -9,7 +9,14 @@ import pytest
 
 from gcs.errors import UserError
 from gcs.mission import parse_mission
-from gcs.orchestrator import FleetAutopilot, RunOptions, apply_overrides, group_args, process_groups
+from gcs.orchestrator import (
+    FleetAutopilot,
+    RunOptions,
+    apply_overrides,
+    default_vehicles_per_process,
+    group_args,
+    process_groups,
+)
 from tests.gcs.flights import fly_mission
 
 RING_MISSION = """
@@ -56,6 +63,24 @@ def test_groups_are_runs_of_at_most_k_consecutive_vehicles():
 def test_groups_split_where_the_personality_changes():
     mission = apply_overrides(_ring(), RunOptions(out_dir=Path("."), autopilot=FleetAutopilot.MIXED))
     assert process_groups(mission, 4) == [[i] for i in range(7)]  # px4, ardupilot, px4, ... alternate
+
+
+def test_default_is_a_process_per_vehicle_unless_they_would_load_the_cpus():
+    def at(speedup: float):
+        return apply_overrides(_ring(), RunOptions(out_dir=Path("."), speedup=speedup))
+
+    # 7 vehicles x 0.039 CPU-s per vehicle-second: 0.27 CPUs at 1x, 0.82 at 3x, 1.09 at 4x, 5.5 at 20x.
+    assert default_vehicles_per_process(at(1.0), cpus=2) == 1
+    assert default_vehicles_per_process(at(3.0), cpus=2) == 1
+    assert default_vehicles_per_process(at(4.0), cpus=2) == 7
+    assert default_vehicles_per_process(at(4.0), cpus=4) == 1
+    assert default_vehicles_per_process(at(20.0), cpus=2) == 7
+    assert default_vehicles_per_process(at(20.0), cpus=8) == 7
+    assert default_vehicles_per_process(at(20.0), cpus=12) == 1
+    # The mission's own speed-up counts when the command line gives none.
+    fast = apply_overrides(parse_mission(RING_MISSION.replace("[simulation]\n", "[simulation]\nspeedup = 20.0\n")),
+                           RunOptions(out_dir=Path(".")))
+    assert fast.simulation.speedup == 20.0 and default_vehicles_per_process(fast, cpus=2) == 7
 
 
 def test_group_of_one_is_never_told_count():
