@@ -448,6 +448,46 @@ def _unit(vec: np.ndarray, dist: np.ndarray, fallback: np.ndarray) -> np.ndarray
     return out
 
 
+def _stage_geometry(pos: np.ndarray, target: np.ndarray, p: CoordinatorParams, d_near: float):
+    """Target geometry and stage of each mass: ``(to_t, d_t, s, k_coord, d_c)`` (SPEC §5).
+
+    ``to_t`` (n, 2) from each mass to T, ``d_t`` its length; stage switching on each vehicle's own
+    target distance, thesis eq. 4.5: ``s_i = 1 / (1 + exp(alpha (d_break - d_iT + gamma)))``, 1 far,
+    0 near; ``k_coord`` and ``d_c`` move between their near and far values with it.
+    """
+    to_t = target[None, :] - pos
+    d_t = np.hypot(to_t[:, 0], to_t[:, 1])
+    s = expit(-p.alpha * (p.d_break_m - d_t + p.gamma))
+    k_coord = p.k_near + (p.k_far - p.k_near) * s
+    d_c = d_near + (p.d_coord - d_near) * s
+    return to_t, d_t, s, k_coord, d_c
+
+
+def _stage_info(active: np.ndarray, s: np.ndarray, k_coord: np.ndarray, d_c: np.ndarray, d_t: np.ndarray,
+                nbrs: np.ndarray, d_near: float, acc_repel: np.ndarray) -> StageInfo:
+    """:class:`StageInfo` of the law's quantities: NaN (stage 0) for inactive masses."""
+    nan = np.where(active, 0.0, np.nan)
+    stage = np.where(active, np.where(s >= 0.5, int(Stage.FAR), int(Stage.NEAR)), 0).astype(np.int8)
+    return StageInfo(s=s + nan, k_coord=k_coord + nan, d_c_m=d_c + nan, stage=stage, d_target_m=d_t + nan,
+                     neighbours=nbrs, d_near_m=d_near, acc_repel_xy_mps2=np.where(active[:, None], acc_repel, 0.0))
+
+
+def stage_info(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, active: np.ndarray, params: CoordinatorParams,
+               target_xy_m, neighbours: np.ndarray, acc_xy_mps2: np.ndarray | None = None) -> StageInfo:
+    """The :class:`StageInfo` :func:`spring_law` gives for this state, given its ``neighbours``.
+
+    The same numbers without the forces (the compiled step finds the neighbours itself and returns
+    them): :meth:`Coordinator.info` after a compiled step, at 10 Hz in the log.
+    """
+    p = params
+    pos = np.asarray(pos_xy_m, float)
+    active = np.asarray(active, bool)
+    d_near = d_near_m(p.d_targ, int(active.sum()))
+    _, d_t, s, k_coord, d_c = _stage_geometry(pos, np.asarray(target_xy_m, float).reshape(2), p, d_near)
+    f_rep = repulsion_force(pos, vel_xy_mps, active, p, acc_xy_mps2)
+    return _stage_info(active, s, k_coord, d_c, d_t, np.asarray(neighbours), d_near, f_rep / p.m_v)
+
+
 def spring_law(
     pos_xy_m: np.ndarray,
     vel_xy_mps: np.ndarray,
@@ -478,18 +518,11 @@ def spring_law(
     n_active = int(active.sum())
     d_near = d_near_m(p.d_targ, n_active)
 
-    # Target geometry, n_iT from i to T.
-    to_t = target[None, :] - pos
-    d_t = np.hypot(to_t[:, 0], to_t[:, 1])
+    # Target geometry (n_iT from i to T) and stage: SPEC §5, thesis eq. 4.5.
+    to_t, d_t, s, k_coord, d_c = _stage_geometry(pos, target, p, d_near)
     ex = np.zeros((n, 2))
     ex[:, 0] = 1.0
     n_t = _unit(to_t, d_t, ex)
-
-    # Stage switching on each vehicle's own target distance. SPEC §5, thesis eq. 4.5:
-    # s_i = 1 / (1 + exp(alpha (d_break - d_iT + gamma))), 1 far, 0 near.
-    s = expit(-p.alpha * (p.d_break_m - d_t + p.gamma))
-    k_coord = p.k_near + (p.k_far - p.k_near) * s
-    d_c = d_near + (p.d_coord - d_near) * s
 
     # F_targ: SPEC §5. Spring k_targ (d_iT - d_targ) n_iT plus damper.
     f_t = (p.k_targ * (d_t - p.d_targ))[:, None] * n_t
@@ -522,19 +555,7 @@ def spring_law(
     acc_coord[~active] = 0.0
     acc_targ[~active] = 0.0
 
-    nan = np.where(active, 0.0, np.nan)
-    stage = np.where(active, np.where(s >= 0.5, int(Stage.FAR), int(Stage.NEAR)), 0).astype(np.int8)
-    info = StageInfo(
-        s=s + nan,
-        k_coord=k_coord + nan,
-        d_c_m=d_c + nan,
-        stage=stage,
-        d_target_m=d_t + nan,
-        neighbours=nbrs,
-        d_near_m=d_near,
-        acc_repel_xy_mps2=np.where(active[:, None], f_rep / p.m_v, 0.0),
-    )
-    return acc_coord, acc_targ, info
+    return acc_coord, acc_targ, _stage_info(active, s, k_coord, d_c, d_t, nbrs, d_near, f_rep / p.m_v)
 
 
 # ---------------------------------------------------------------------------
@@ -880,7 +901,7 @@ class Coordinator:
         self.compiled = bool(compiled)
         self._info = spring_law(self.state.pos_xy_m, self.state.vel_xy_mps, self.state.active, params, target_xy_m)[2]
         self._last_jerk = np.zeros((self.state.n, 2))
-        self._pending: tuple | None = None  # (start state, dt, target) of the last compiled step
+        self._pending: tuple | None = None  # (start state, dt, target, neighbours) of the last compiled step
 
     @property
     def n(self) -> int:
@@ -898,16 +919,16 @@ class Coordinator:
     @property
     def info(self) -> StageInfo:
         """Stage info of the most recent step (evaluated at its start)."""
-        if self._info is None:  # after a compiled step: the law at the step's start state
-            state, _, target = self._pending
-            self._info = spring_law(state.pos_xy_m, state.vel_xy_mps, state.active, self.params, target,
-                                    (0.0, 0.0), state.acc_xy_mps2)[2]
+        if self._info is None:  # after a compiled step: the law's stage at the step's start state
+            state, _, target, nbrs = self._pending
+            self._info = stage_info(state.pos_xy_m, state.vel_xy_mps, state.active, self.params, target, nbrs,
+                                    state.acc_xy_mps2)
         return self._info
 
     @property
     def last_jerk_xy_mps3(self) -> np.ndarray:
         if self._last_jerk is None:  # after a compiled step: the step again, in NumPy
-            state, dt_s, target = self._pending
+            state, dt_s, target, _ = self._pending
             self._last_jerk = coordinator_step(state, self.params, dt_s, target).jerk_xy_mps3
         return self._last_jerk
 
@@ -929,9 +950,9 @@ class Coordinator:
             # Imported here: formation_mc builds on this module (its kernel mirrors coordinator_step).
             from formation_mc.coordination import GroupedState, compiled_step
 
-            new, _ = compiled_step(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
-                                   self.params, float(dt_s), target_xy_m)
-            self._pending = (st, float(dt_s), target_xy_m)
+            new, nbrs = compiled_step(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
+                                      self.params, float(dt_s), target_xy_m)
+            self._pending = (st, float(dt_s), target_xy_m, nbrs[0])
             self._info = self._last_jerk = None
             self.state = CoordinatorState(pos_xy_m=new.pos_xy_m[0], vel_xy_mps=new.vel_xy_mps[0],
                                           acc_xy_mps2=new.acc_xy_mps2[0], active=st.active.copy())

@@ -629,3 +629,28 @@ def test_formation_metrics_and_converged_predicate():
     five = np.vstack([ring, [[40.0, 40.0]]])
     m3 = formation_metrics(five, (1.0, -1.0), 2.0, active=active)
     assert m3.n_active == 4 and m3.radius_error_m < 1e-12 and math.isnan(m3.max_speed_mps)
+
+
+@pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
+@pytest.mark.parametrize("repel", [False, True])
+def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
+    """After a compiled step, :attr:`Coordinator.info` comes from the kernel's neighbours and the
+    stage formulas alone (issue 8: the law again in NumPy cost 0.23 ms per 10 Hz record): the same
+    numbers as the NumPy step's, every step of a formation from far to near."""
+    extra = {"d_repel_m": 1.0, "k_repel": 20.0, "c_repel": 4.0} if repel else {}
+    params = CoordinatorParams(d_targ=2.0, neighbour_rule=rule, **extra)
+    start = np.array(THESIS_5) * 1.6 + np.array([[0.0, 0.0], [0.3, -0.2], [0.0, 0.0], [0.1, 0.4], [0.0, 0.0]])
+    fast = Coordinator(params, start)
+    slow = Coordinator(params, start, compiled=False)
+    stages = set()
+    for _ in range(400):
+        fast.step(DT_S, (1.0, -0.5))
+        slow.step(DT_S, (1.0, -0.5))
+        a, b = fast.info, slow.info
+        for name in ("s", "k_coord", "d_c_m", "d_target_m", "acc_repel_xy_mps2"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(a.stage, b.stage)
+        np.testing.assert_array_equal(a.neighbours, b.neighbours)
+        assert a.d_near_m == b.d_near_m
+        stages.update(int(v) for v in a.stage)
+    assert stages == {int(Stage.FAR), int(Stage.NEAR)}  # both stages were compared
