@@ -32,7 +32,7 @@ All functions are pure numpy: no I/O, no state.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -194,18 +194,38 @@ def _apply_3x3(mat: np.ndarray, vec) -> np.ndarray:
     return np.einsum("...ij,...j->...i", mat, v)
 
 
+def _enu_frame(origin: Origin) -> tuple[np.ndarray, np.ndarray]:
+    """``(ECEF of origin, ENU-from-ECEF rotation)``; remembered for a single (scalar) GeodeticPoint.
+
+    A mission's origin is converted about at every 10 Hz record (the vehicles' LocationFix): its two
+    terms cost more than the conversion of five points (issue 8).
+    """
+    if isinstance(origin, GeodeticPoint) and all(
+            isinstance(v, (int, float)) for v in (origin.lat_deg, origin.lon_deg, origin.alt_m)):
+        return _enu_frame_of(float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m))
+    lat0, lon0, alt0 = _origin_parts(origin)
+    return ecef_from_geodetic(lat0, lon0, alt0), enu_rotation_from_ecef(lat0, lon0)
+
+
+@lru_cache(maxsize=256)
+def _enu_frame_of(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[np.ndarray, np.ndarray]:
+    ecef0 = ecef_from_geodetic(lat_deg, lon_deg, alt_m)
+    rot = enu_rotation_from_ecef(lat_deg, lon_deg)
+    ecef0.setflags(write=False)  # shared by every later call
+    rot.setflags(write=False)
+    return ecef0, rot
+
+
 def enu_from_ecef(ecef_m: np.ndarray, origin: Origin) -> np.ndarray:
     """``(..., 3)`` ECEF, m -> ``(..., 3)`` local ENU about ``origin``, m."""
-    lat0, lon0, alt0 = _origin_parts(origin)
-    delta = np.asarray(ecef_m, dtype=float) - ecef_from_geodetic(lat0, lon0, alt0)
-    return _apply(enu_rotation_from_ecef(lat0, lon0), delta)
+    ecef0, rot = _enu_frame(origin)
+    return _apply(rot, np.asarray(ecef_m, dtype=float) - ecef0)
 
 
 def ecef_from_enu(enu_m: np.ndarray, origin: Origin) -> np.ndarray:
     """``(..., 3)`` local ENU about ``origin``, m -> ``(..., 3)`` ECEF, m."""
-    lat0, lon0, alt0 = _origin_parts(origin)
-    rot = enu_rotation_from_ecef(lat0, lon0)
-    return ecef_from_geodetic(lat0, lon0, alt0) + _apply_transpose(rot, np.asarray(enu_m, dtype=float))
+    ecef0, rot = _enu_frame(origin)
+    return ecef0 + _apply_transpose(rot, np.asarray(enu_m, dtype=float))
 
 
 def enu_from_geodetic(lat_deg, lon_deg, alt_m, origin: Origin) -> np.ndarray:

@@ -302,3 +302,17 @@ def test_rows_convert_a_position_and_free_vectors_in_one_product():
     np.testing.assert_allclose(one.rows_local_ned_from_world_enu(pos[0], vel[0]),
                                [one.pos_local_ned_from_world_enu(pos[0]), one.vec_local_ned_from_world_enu(vel[0])],
                                atol=1e-9)
+
+
+def test_a_remembered_origin_gives_the_numbers_of_an_array_origin_and_shares_nothing_writable():
+    """ENU <-> ECEF about a single GeodeticPoint reuses its frame (issue 8); the same numbers as the
+    same origin given as an array, and what a caller gets back is its own."""
+    point = GeodeticPoint(40.8906, 29.3797, 127.0)
+    as_array = np.array([40.8906, 29.3797, 127.0])
+    enu = np.array([[1.0, 2.0, 3.0], [-250.0, 40.0, 5.0]])
+    first = ecef_from_enu(enu, point)
+    np.testing.assert_array_equal(first, ecef_from_enu(enu, as_array))
+    np.testing.assert_array_equal(enu_from_ecef(first, point), enu_from_ecef(first, as_array))
+    first += 1000.0  # the caller's array: the remembered origin is not touched
+    np.testing.assert_array_equal(ecef_from_enu(enu, point), ecef_from_enu(enu, as_array))
+    np.testing.assert_allclose(enu_from_ecef(ecef_from_enu(enu, point), point), enu, atol=1e-6)
