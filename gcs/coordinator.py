@@ -867,13 +867,15 @@ def formation_reference(
 
 
 def warm_up_compiled(params: CoordinatorParams) -> None:
-    """Compile (or load from numba's cache) the kernel :meth:`Coordinator.step` uses, now.
+    """Compile (or load from numba's cache) the kernels :meth:`Coordinator.step` and
+    :meth:`Coordinator.rollout` use, now.
 
     Seconds on a fresh checkout: a ground station calls it before it flies, so the first
-    formation step does not stall the setpoint stream.
+    formation step (or separation check) does not stall the setpoint stream.
     """
     c = Coordinator(params, np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]]))
     c.step(0.02, (10.0, 10.0))
+    c.rollout(0.1, (10.0, 10.0), 2)
 
 
 COMPILED_MAX_N = 48
@@ -944,9 +946,7 @@ class Coordinator:
         :attr:`last_jerk_xy_mps3` are then worked out from the step's start state when asked for.
         """
         st = self.state
-        tv = np.asarray(target_vel_xy_mps, float).reshape(2)
-        if (self.compiled and st.n <= COMPILED_MAX_N and not tv.any() and bool(st.active.all())
-                and isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+        if self._compiled_applies(st, dt_s, target_vel_xy_mps):
             # Imported here: formation_mc builds on this module (its kernel mirrors coordinator_step).
             from formation_mc.coordination import GroupedState, compiled_step
 
@@ -961,6 +961,33 @@ class Coordinator:
         self._pending = None
         self.state, self._info, self._last_jerk = r.state, r.info, r.jerk_xy_mps3
         return self.state
+
+    def _compiled_applies(self, st: CoordinatorState, dt_s, target_vel_xy_mps=(0.0, 0.0)) -> bool:
+        """The compiled kernel steps ``st``: every mass active, at most :data:`COMPILED_MAX_N`, the
+        target at rest, a finite positive step."""
+        return (self.compiled and st.n <= COMPILED_MAX_N and not np.asarray(target_vel_xy_mps, float).any()
+                and bool(st.active.all()) and isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0)
+
+    def rollout(self, dt_s: float, target_xy_m, steps: int) -> np.ndarray:
+        """Positions of the masses over ``steps`` further steps of ``dt_s`` from the current state,
+        which stays as it is: ``(steps + 1, n, 2)`` ENU m, the current positions first.
+
+        One compiled call when :meth:`step` would use the kernel
+        (``formation_mc.coordination.grouped_rollout``, the same numbers as the kernel step by
+        step), else :func:`coordinator_step` in a loop. The separation guard rolls the plan out
+        several times a second (issue 8: ten NumPy steps took about 1 ms per check at 20x).
+        """
+        st = self.state
+        if self._compiled_applies(st, dt_s):
+            from formation_mc.coordination import GroupedState, grouped_rollout
+
+            return grouped_rollout(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
+                                   self.params, float(dt_s), target_xy_m, int(steps))[:, 0]
+        path = [st.pos_xy_m.copy()]
+        for _ in range(int(steps)):
+            st = coordinator_step(st, self.params, dt_s, target_xy_m).state
+            path.append(st.pos_xy_m)
+        return np.array(path)
 
     def _check_index(self, index: int) -> int:
         i = int(index)

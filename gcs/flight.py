@@ -56,7 +56,6 @@ from gcs.coordinator import (
     Coordinator,
     FormationMetrics,
     Stage,
-    coordinator_step,
     formation_metrics,
     is_converged,
     quintic_profile,
@@ -610,17 +609,14 @@ class FlightRunner:
         horizon_s = self._guard.config.horizon_s
         t_s = self.clock.now_s() - self._formation_t0_s
         moving = t_s >= (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
-        state = c.state.copy()
         # The references sent over the last LAG_WINDOW_S, then the plan: a vehicle that lags its
         # references (link latency, tracking lag) is still on this path, only behind.
-        past = [h[ks] for h in self._ref_history] or [state.pos_xy_m[ks]]
-        path = past + [state.pos_xy_m[ks]]
+        now_xy = c.state.pos_xy_m[ks]
+        past = [h[ks] for h in self._ref_history] or [now_xy]
+        path = past + [now_xy]
         if moving and horizon_s > 0.0:
-            dt_s = horizon_s / PLAN_STEPS
-            target = mission.target_enu_m()[:2]
-            for _ in range(PLAN_STEPS):
-                state = coordinator_step(state, c.params, dt_s, target).state
-                path.append(state.pos_xy_m[ks])
+            plan = c.rollout(horizon_s / PLAN_STEPS, mission.target_enu_m()[:2], PLAN_STEPS)
+            path += list(plan[1:, ks])
         n = len(flying)
         # How far a vehicle is off that path (not behind along it): its distance to the nearest
         # recent reference. A vehicle pushed off its track shows here, a late one does not.

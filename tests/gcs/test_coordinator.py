@@ -654,3 +654,27 @@ def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
         assert a.d_near_m == b.d_near_m
         stages.update(int(v) for v in a.stage)
     assert stages == {int(Stage.FAR), int(Stage.NEAR)}  # both stages were compared
+
+
+def test_rollout_is_the_step_by_step_plan_and_leaves_the_state_alone():
+    """:meth:`Coordinator.rollout` (the separation guard's plan, issue 8): one compiled call when every
+    mass is active, the NumPy steps otherwise; the same positions as stepping, the state untouched."""
+    params = CoordinatorParams(d_targ=2.0)
+    start = np.array(THESIS_5) * 1.6
+    c = Coordinator(params, start)
+    for _ in range(30):
+        c.step(DT_S, TARGET)
+    before = c.state.copy()
+    fast = c.rollout(0.1, TARGET, 10)
+    slow = Coordinator(params, start, compiled=False)
+    slow.state = before.copy()
+    stepped = [before.pos_xy_m] + [slow.step(0.1, TARGET).pos_xy_m.copy() for _ in range(10)]
+    assert fast.shape == (11, 5, 2)
+    np.testing.assert_allclose(fast, np.array(stepped), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(c.state.pos_xy_m, before.pos_xy_m)
+    np.testing.assert_array_equal(c.state.vel_xy_mps, before.vel_xy_mps)
+    # A lost (inactive) mass: the NumPy path, which holds it where it is.
+    c.drop(2)
+    partial = c.rollout(0.1, TARGET, 4)
+    np.testing.assert_array_equal(partial[:, 2], np.repeat(c.state.pos_xy_m[2][None], 5, axis=0))
+    assert not np.allclose(partial[-1, 0], partial[0, 0])
