@@ -251,8 +251,27 @@ def default_vehicles_per_process(mission: Mission, cpus: int) -> int:
     together, and the ground station, whose clock follows the vehicles, declared them lost again
     and again: the pre-flight checks took minutes of simulated time.
     """
-    need_cpus = mission.n_vehicles * mission.simulation.speedup * CPU_S_PER_VEHICLE_PROCESS_S
-    return 1 if need_cpus <= 0.5 * max(1, cpus) else max(1, mission.n_vehicles)
+    return 1 if _separate_processes_cpus(mission) <= 0.5 * max(1, cpus) else max(1, mission.n_vehicles)
+
+
+def _separate_processes_cpus(mission: Mission) -> float:
+    """CPUs a process per vehicle takes at the mission's speed-up (:data:`CPU_S_PER_VEHICLE_PROCESS_S`)."""
+    return mission.n_vehicles * mission.simulation.speedup * CPU_S_PER_VEHICLE_PROCESS_S
+
+
+def overload_notice(mission: Mission, per_process: int, cpus: int) -> str | None:
+    """What to tell a user who asked for a process per vehicle that the CPUs cannot carry (pure), or None.
+
+    The simulators then fall behind, each at its own pace, before the setpoint stream holds them
+    together (see :func:`default_vehicles_per_process`).
+    """
+    need = _separate_processes_cpus(mission)
+    if per_process != 1 or mission.n_vehicles < 2 or need <= cpus:
+        return None
+    return (f"{mission.n_vehicles} simulator processes at speed-up {mission.simulation.speedup:g} take about "
+            f"{need:.1f} CPUs ({CPU_S_PER_VEHICLE_PROCESS_S:g} CPU-s per vehicle and simulated second each) and "
+            f"this machine gives {cpus}: they will fall behind, each at its own pace; without "
+            "--vehicles-per-process 1 they would share one process")
 
 
 def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
@@ -568,8 +587,11 @@ async def run_simulated_mission(
     """Start the vehicles, fly, stop them, write the log and the report. See the module docstring."""
     mission = apply_overrides(mission, options)
     per_process = options.vehicles_per_process
+    cpus = len(_usable_cpus())
     if per_process is None:
-        per_process = default_vehicles_per_process(mission, len(_usable_cpus()))
+        per_process = default_vehicles_per_process(mission, cpus)
+    elif notice is not None and (text := overload_notice(mission, per_process, cpus)) is not None:
+        notice(text)
     groups = process_groups(mission, per_process)
     plan = _cpu_plan(options, len(groups))
     # Pinned before the recorder starts its writer thread, which inherits this thread's CPU.

@@ -15,6 +15,7 @@ from gcs.orchestrator import (
     apply_overrides,
     default_vehicles_per_process,
     group_args,
+    overload_notice,
     process_groups,
 )
 from tests.gcs.flights import fly_mission
@@ -81,6 +82,16 @@ def test_default_is_a_process_per_vehicle_unless_they_would_load_the_cpus():
     fast = apply_overrides(parse_mission(RING_MISSION.replace("[simulation]\n", "[simulation]\nspeedup = 20.0\n")),
                            RunOptions(out_dir=Path(".")))
     assert fast.simulation.speedup == 20.0 and default_vehicles_per_process(fast, cpus=2) == 7
+
+
+def test_a_process_per_vehicle_beyond_the_cpus_is_told():
+    fast = apply_overrides(_ring(), RunOptions(out_dir=Path("."), speedup=20.0))
+    text = overload_notice(fast, 1, cpus=2)
+    assert text is not None and "7 simulator processes at speed-up 20" in text and "5.5 CPUs" in text
+    assert "gives 2" in text
+    assert overload_notice(fast, 7, cpus=2) is None  # they share a process
+    assert overload_notice(fast, 1, cpus=8) is None  # 5.5 CPUs of 8
+    assert overload_notice(apply_overrides(_ring(), RunOptions(out_dir=Path("."), speedup=1.0)), 1, cpus=2) is None
 
 
 def test_group_of_one_is_never_told_count():
