@@ -58,6 +58,20 @@ def _vehicle_urls(mission, urls: list[str]) -> list[str]:
     return list(dict.fromkeys(urls))  # one link per distinct URL
 
 
+def simulation_params_notice(mission) -> str | None:
+    """What to tell a ``gcs fly`` user whose mission sets simulator parameters (pure), or None.
+
+    ``[simulation.params]`` are boot parameters ``gcs run`` gives the vehicles it starts; the
+    vehicles ``gcs fly`` connects to (real autopilots, or simulators started by hand) keep their own.
+    """
+    names = [name for name, _ in mission.simulation.params]
+    if not names:
+        return None
+    return (f"the mission's [simulation.params] ({', '.join(names)}) are for the simulators gcs run starts; "
+            "gcs fly does not set them: set them on each vehicle (QGroundControl's parameter editor, "
+            "MAVProxy 'param set', or vehicle-sim run --param)")
+
+
 async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
               signing_key: bytes | None = None, live_port: int | None = None) -> object:
     from gcs.clock import ScaledClock, SimulationClock
@@ -136,6 +150,8 @@ def run(args) -> int:
     if args.live and not 0 <= args.live_port <= 65535:
         raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
     printer = ProgressPrinter(quiet=args.quiet)
+    if (text := simulation_params_notice(mission)) is not None:
+        printer.notice(text)
     try:
         result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer, key,
                                           args.live_port if args.live else None))

@@ -460,6 +460,14 @@ def test_simulation_params_keep_file_order_and_reach_vehicle_sim_once_per_name()
     assert inline.simulation.params == (("COM_OF_LOSS_T", 2.0),)
 
 
+def test_gcs_fly_tells_that_it_does_not_set_the_simulation_params():
+    from gcs.commands.fly import simulation_params_notice
+
+    assert simulation_params_notice(parse_mission(MINIMAL)) is None
+    text = simulation_params_notice(parse_mission(MINIMAL + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.5\nNAV_DLL_ACT = 3\n"))
+    assert text is not None and "(COM_OF_LOSS_T, NAV_DLL_ACT)" in text and "does not set them" in text
+
+
 @pytest.mark.parametrize(("tail", "field_path", "problem"), [
     ("[simulation.params]\n\"1ST\" = 1\n", "simulation.params.1ST", "not a MAVLink parameter name"),
     ("[simulation.params]\nA_NAME_LONGER_THAN_16 = 1\n", "simulation.params.A_NAME_LONGER_THAN_16",
