@@ -82,6 +82,25 @@ log = logging.getLogger(__name__)
 
 # At most this many coordinator steps per setpoint tick when catching up after a stall.
 _MAX_CATCH_UP_STEPS = 25
+# A coordinator step counts as due this long before its instant (mission s): float sums of periods.
+_STEP_DUE_EPS_S = 1e-6
+
+
+def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_s: float,
+                          max_steps: int = _MAX_CATCH_UP_STEPS) -> int:
+    """How many coordinator steps of ``period_s`` bring it from ``coordinator_t_s`` up to
+    ``horizontal_t_s`` (mission s since the horizontal motion began; at most ``max_steps``; pure).
+
+    A step is due when it ends at most :data:`_STEP_DUE_EPS_S` after ``horizontal_t_s``. In lockstep
+    the formation starts at a vehicle time stamp, on the grid of the setpoint ticks, so every tick
+    falls on a step boundary: compared exactly, the two float sums of periods decided it, and in most
+    runs some tick took 0 steps and a later one 2 (issue 8: a 20x run's references skipped a step
+    1.6 s into the motion, and vehicle 1's yaw RMS rose 46 % over the 1x run's).
+    """
+    n = 0
+    while n < max_steps and coordinator_t_s + (n + 1) * period_s <= horizontal_t_s + _STEP_DUE_EPS_S:
+        n += 1
+    return n
 # Converged also means settled: no measured horizontal speed above this, m/s.
 _SPEED_TOL_MPS = 0.1
 # Rounds of re-arming vehicles that disarmed themselves before the formation started.
@@ -762,9 +781,7 @@ class FlightRunner:
                 # Horizontal motion starts with the climb (overlap) or after it; the coordinator
                 # advances in fixed steps of the setpoint period and catches up if this loop lagged.
                 horizontal_t_s = t_s - (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
-                for _ in range(_MAX_CATCH_UP_STEPS):
-                    if self._coordinator_t_s + period_s > horizontal_t_s:
-                        break
+                for _ in range(coordinator_steps_due(self._coordinator_t_s, horizontal_t_s, period_s)):
                     self.coordinator.step(period_s, mission.target_enu_m()[:2])
                     self._coordinator_t_s += period_s
                 alt = quintic_profile(t_s, self._start_alt_m, mission.altitude.target_m,
