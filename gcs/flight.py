@@ -84,6 +84,16 @@ log = logging.getLogger(__name__)
 _MAX_CATCH_UP_STEPS = 25
 # A coordinator step counts as due this long before its instant (mission s): float sums of periods.
 _STEP_DUE_EPS_S = 1e-6
+# Converged also means settled: no measured horizontal speed above this, m/s.
+_SPEED_TOL_MPS = 0.1
+# Rounds of re-arming vehicles that disarmed themselves before the formation started.
+_REARM_ROUNDS = 3
+# Ask a vehicle that left setpoint control back at most this often, mission s.
+_RESUME_PERIOD_S = 2.0
+# A rejoining vehicle's position and heartbeat must be at most this old, mission s.
+_REJOIN_FRESH_S = 1.0
+# Wait this long for a rejoining vehicle to enter setpoint control, mission s (then try again later).
+_REJOIN_TIMEOUT_S = 5.0
 
 
 def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_s: float,
@@ -101,16 +111,6 @@ def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_
     while n < max_steps and coordinator_t_s + (n + 1) * period_s <= horizontal_t_s + _STEP_DUE_EPS_S:
         n += 1
     return n
-# Converged also means settled: no measured horizontal speed above this, m/s.
-_SPEED_TOL_MPS = 0.1
-# Rounds of re-arming vehicles that disarmed themselves before the formation started.
-_REARM_ROUNDS = 3
-# Ask a vehicle that left setpoint control back at most this often, mission s.
-_RESUME_PERIOD_S = 2.0
-# A rejoining vehicle's position and heartbeat must be at most this old, mission s.
-_REJOIN_FRESH_S = 1.0
-# Wait this long for a rejoining vehicle to enter setpoint control, mission s (then try again later).
-_REJOIN_TIMEOUT_S = 5.0
 
 
 #: Telemetry the ground station asks each vehicle for (simulated Hz). Enough for the
