@@ -526,3 +526,32 @@ def test_a_stream_set_while_held_goes_out_on_the_streams_windows():
         transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
     attitude = _stamps(transport, "ATTITUDE")
     assert len(attitude) >= 3 and all((t - t0_ms) % 40 == 0 for t in attitude), attitude
+
+
+def test_a_command_to_one_vehicle_of_a_batch_held_by_another_is_answered_after_the_release():
+    """In a ``--count`` batch, vehicle 1 gets its setpoints and vehicle 2's stream has stopped: the
+    batch stands at vehicle 2's limit. A command to vehicle 1 waits for vehicle 1's own limit, which
+    the batch reaches only once the wait for vehicle 2 gives up (``lockstep_release_wall_s``): it is
+    answered then, once, and not lost (session 9's review: a ground station resends after 0.2 s, and
+    both copies are handled; harmless for arming and mode changes)."""
+    transport = MemoryTransport()
+    batch, nodes = _node(transport, n=2, pipeline=1)
+    other = nodes[1].sessions[0].transport
+    mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+    transport.inbox.append((_setpoint(mav, 1), ("127.0.0.1", 14550)))
+    other.inbox.append((_setpoint(mav, 2), ("127.0.0.1", 14550)))
+    VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1)).step(5)  # compiled before the clock runs
+    runner = Runner(batch, nodes, PacedClock(50.0), lockstep_release_wall_s=0.3)
+    runner.run(until_sim_s=1.0, max_wall_s=0.1)  # both held at 0 + (1 + 1) W
+    assert batch.t_s == pytest.approx(2 * WINDOW_S)
+    for _ in range(5):  # vehicle 1's stream goes on; its limit rises above the batch's
+        transport.inbox.append((_setpoint(mav, 1), ("127.0.0.1", 14550)))
+    transport.inbox.append((_arm(mav), ("127.0.0.1", 14550)))
+    started = time.monotonic()
+    stats = runner.run(until_sim_s=1.0, max_wall_s=0.2)  # shorter than the release wait: still held
+    assert not nodes[0].armed and _acks(transport) == [] and stats.lockstep_releases == 0
+    assert batch.t_s == pytest.approx(2 * WINDOW_S)
+    stats = runner.run(until_sim_s=1.0, max_wall_s=5.0)
+    assert stats.lockstep_releases >= 1 and time.monotonic() - started < 5.0
+    assert nodes[0].armed and _acks(transport) == [common.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert not nodes[1].armed
