@@ -40,7 +40,8 @@ Usage: ``python bench/speedup.py [--speedup 10 20] [--repeat N] [--vehicles-per-
 ``cpu_ms_per_20ms_simulated``: CPU milliseconds of the ground station and of the simulator
 processes per 20 ms of simulated time while setpoints stream (Linux /proc, sampled every 0.1 s).
 
-``yardstick_ms`` (before and after the flights): CPU milliseconds of a fixed pure-Python workload
+``yardstick_ms`` (before and after the flights; each run's ``yardstick_ms_before`` right before
+that flight): CPU milliseconds of a fixed pure-Python workload
 (JSON encoding and dict churn, median of five). This VM's speed changes by a factor of up to two
 within minutes, and every figure above scales with it: compare runs by their yardsticks. It misses
 part of the slowness (system calls and wake-ups cost more in some stretches than others): the
@@ -257,7 +258,9 @@ def main() -> None:
         for s, lockstep, pin, name in plan:
             print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''}"
                   f"{'' if pin else ' (--no-pin-cpus)'} ...", file=sys.stderr, flush=True)
+            before_ms = yardstick_ms()  # this VM's speed right before this flight: it drifts within minutes
             runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep, pin))
+            runs[-1]["yardstick_ms_before"] = before_ms
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
 
     def rel(fast: dict, slow: dict) -> dict:
