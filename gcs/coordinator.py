@@ -790,6 +790,8 @@ def quintic_profile(t_s, start_m, end_m, duration_s: float) -> tuple[np.ndarray,
     dz = np.asarray(end_m, float) - z0
     if type(t_s) is float:  # the setpoint loop's case (50 Hz): the polynomial on one float, not arrays
         u = min(max(t_s / duration_s, 0.0), 1.0)  # NaN stays NaN, as with np.clip
+        if u == 1.0:  # the climb is over (most of a flight): the polynomials at 1 are 1, 0 and 0
+            return z0 + dz, dz * 0.0, dz * 0.0
     else:
         u = np.clip(np.asarray(t_s, float) / duration_s, 0.0, 1.0)
     u2 = u * u

@@ -812,15 +812,19 @@ class FlightRunner:
                 self._record(ref)
 
     def _track_separation(self) -> None:
+        # Positions change with LOCAL_POSITION_NED (25 Hz, slower than this 50 Hz loop): while no
+        # vehicle's latest one is new there is nothing new to measure. Tested first, on every
+        # vehicle: sorting out which of them count costs more (issue 8). A vehicle that starts or
+        # stops counting is measured with its next position, at most one telemetry period later.
+        key = [m.vehicle.session.latest("LOCAL_POSITION_NED") if m.vehicle is not None else None
+               for m in self.members]
+        old = self._separation_key
+        if len(key) == len(old) and all(a is b for a, b in zip(key, old)):
+            return
+        self._separation_key = key
         flying = [m for m in self.members if m.flying and m.vehicle.state() is not None]
         # Lost vehicles at their last known positions count too: they hover in their failsafe hold.
         members = flying + self._lost_airborne()
-        # Positions change with LOCAL_POSITION_NED (slower than this 50 Hz loop): the same
-        # messages give the same distances.
-        key = [m.vehicle.session.latest("LOCAL_POSITION_NED") for m in members]
-        if len(key) == len(self._separation_key) and all(a is b for a, b in zip(key, self._separation_key)):
-            return
-        self._separation_key = key
         if len(members) < 2:
             return
         self.result.min_separation_m = min(self.result.min_separation_m, _min_distance_m(self._measured(members)))

@@ -503,6 +503,17 @@ def test_step_rejects_bad_dt_and_does_not_mutate_state():
 # Altitude and the full reference
 
 
+def test_quintic_profile_after_the_climb_is_the_polynomial_at_one_to_the_bit():
+    # The float path's shortcut once u = 1 must give what the polynomials give there (the
+    # array path evaluates them), signs of the zeros included: the setpoints are recorded.
+    z0 = np.array([0.0, 1.0, 7.0, -0.25])
+    for t_s in (8.0, 8.5, 1e6):
+        fast = quintic_profile(t_s, z0, 5.0, 8.0)
+        full = quintic_profile(np.array(t_s), z0, 5.0, 8.0)
+        for a, b in zip(fast, full):
+            assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+
+
 def test_quintic_profile_endpoints_and_derivatives():
     z0 = np.array([0.0, 1.0, 7.0])
     z1 = 5.0

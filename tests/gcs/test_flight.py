@@ -97,6 +97,10 @@ def test_mixed_fleet_converges_lands_and_disarms():
     radii = np.hypot(final[:, 0], final[:, 1])
     assert np.allclose(radii, mission.coordinator.d_targ, atol=mission.formation.radius_tolerance_m)
     assert np.allclose(final[:, 2], mission.altitude.target_m, atol=0.05)
+    # The minimum separation was measured along the flight: at most the final positions' (the
+    # last positions measured may be one telemetry period older than these).
+    final_min_m = min(np.linalg.norm(a - b) for i, a in enumerate(final) for b in final[i + 1:])
+    assert result.min_separation_m <= final_min_m + 0.05
     assert {v.autopilot for v in result.vehicles.values()} == {"px4", "ardupilot"}
     # Setpoints reach each fake in its own local frame: the last one is near its own spawn offset
     for fake, pos in zip(fakes, final):
