@@ -790,22 +790,29 @@ class FlightRunner:
                 self._ref_history.append(self.coordinator.state.pos_xy_m.copy())
             elif self._guard.action is not GuardAction.FLY:
                 self._coordinator_t_s += period_s  # frozen while held: no catch-up burst on resume
-            vehicles, pos, vel, acc = [], [], [], []
-            for k, m in enumerate(self._formation_members if ref is not None else self.members):
-                if not m.streaming:
-                    continue
-                vehicles.append(m.vehicle)
-                if ref is not None and ref.active[k]:
-                    pos.append(ref.pos_enu_m[k])
-                    vel.append(ref.vel_enu_mps[k])
-                    acc.append(ref.acc_enu_mps2[k])
-                else:
-                    pos.append(m.hold_pos_enu_m)
-                    vel.append(zero)
-                    acc.append(zero)
+            members = self._formation_members if ref is not None else self.members
+            if ref is not None and all(m.streaming for m in members) and ref.active.all():
+                # The formation's usual tick: every vehicle gets its row of the reference as it is.
+                vehicles = [m.vehicle for m in members]
+                pos, vel, acc = ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2
+            else:
+                vehicles, pos, vel, acc = [], [], [], []
+                for k, m in enumerate(members):
+                    if not m.streaming:
+                        continue
+                    vehicles.append(m.vehicle)
+                    if ref is not None and ref.active[k]:
+                        pos.append(ref.pos_enu_m[k])
+                        vel.append(ref.vel_enu_mps[k])
+                        acc.append(ref.acc_enu_mps2[k])
+                    else:
+                        pos.append(m.hold_pos_enu_m)
+                        vel.append(zero)
+                        acc.append(zero)
+                pos, vel, acc = np.array(pos), np.array(vel), np.array(acc)
             if vehicles:  # one frame conversion and one recorder call for every vehicle of the tick
                 with self.recorder.batched() if self.recorder is not None else contextlib.nullcontext():
-                    self._setpoints.send(vehicles, np.array(pos), np.array(vel), np.array(acc), yaw)
+                    self._setpoints.send(vehicles, pos, vel, acc, yaw)
             self._track_separation()
             if self.recorder is not None and now_s - self._last_record_s >= self.record_period_s:
                 self._last_record_s = now_s
