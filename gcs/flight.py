@@ -113,6 +113,22 @@ def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_
     return n
 
 
+
+def next_record_due_s(now_s: float, due_s: float, period_s: float) -> float | None:
+    """The 10 Hz Foxglove records: None if none is due at ``now_s`` (mission s), else the next
+    instant one is due (pure).
+
+    The instants lie on a grid of ``period_s`` from the first record, and one is due
+    :data:`_STEP_DUE_EPS_S` before its instant; a loop that fell more than a period behind starts a
+    new grid. Testing ``now - last record >= period`` instead missed the instant by rounding at
+    many records in lockstep, where the ticks fall on it, and took the next tick: a 25x flight of
+    945 simulated s wrote 8,237 ``/scene`` records, 8.7 Hz (issue 8).
+    """
+    if now_s < due_s - _STEP_DUE_EPS_S:
+        return None
+    following_s = due_s + period_s
+    return following_s if following_s > now_s else now_s + period_s
+
 #: Telemetry the ground station asks each vehicle for (simulated Hz). Enough for the
 #: formation (positions), the tracking report (targets against actuals) and the log;
 #: every message costs ground-station CPU, and a CPU-starved ground station stalls its
@@ -327,7 +343,7 @@ class FlightRunner:
         self._t0_s = clock.now_s()
         self._formation_t0_s: float | None = None
         self._last_progress_s = -math.inf
-        self._last_record_s = -math.inf
+        self._record_due_s = -math.inf  # the next 10 Hz record's instant, mission s
         self._setpoints = SetpointBatch()
         self.result = FlightResult({m.sysid: m.outcome for m in self.members})
         self._background: list[asyncio.Task] = []
@@ -814,8 +830,9 @@ class FlightRunner:
                 with self.recorder.batched() if self.recorder is not None else contextlib.nullcontext():
                     self._setpoints.send(vehicles, pos, vel, acc, yaw)
             self._track_separation()
-            if self.recorder is not None and now_s - self._last_record_s >= self.record_period_s:
-                self._last_record_s = now_s
+            if self.recorder is not None and (due_s := next_record_due_s(now_s, self._record_due_s,
+                                                                          self.record_period_s)) is not None:
+                self._record_due_s = due_s
                 self._record(ref)
 
     def _track_separation(self) -> None:

@@ -1,10 +1,12 @@
-"""The setpoint loop's coordinator stepping: exactly one step per tick once the motion began (issue 8)."""
+"""The setpoint loop's coordinator stepping: exactly one step per tick once the motion began; its 10 Hz
+records: every fifth tick (issue 8)."""
 
 from __future__ import annotations
 
+import math
 import random
 
-from gcs.flight import coordinator_steps_due
+from gcs.flight import coordinator_steps_due, next_record_due_s
 
 PERIOD_S = 1.0 / 50.0
 CLIMB_S = 5.0
@@ -54,3 +56,48 @@ def test_a_stalled_loop_catches_up_at_most_max_steps():
     assert coordinator_steps_due(0.0, 100 * PERIOD_S, PERIOD_S, max_steps=25) == 25
     assert coordinator_steps_due(0.0, 0.5 * PERIOD_S, PERIOD_S) == 0
     assert coordinator_steps_due(0.0, -1.0, PERIOD_S) == 0
+
+
+def _record_ticks(offset_s: float, boot0_ms: int, due, n: int = 1500) -> list[int]:
+    """Ticks at which the 10 Hz records fall, with the clock as lockstep gives it: a vehicle's
+    ``time_boot_ms`` (20 ms apart) in seconds plus the clock's offset for that vehicle."""
+    state, out = -math.inf, []
+    for k in range(n):
+        now_s = offset_s + (boot0_ms + 20 * k) * 1e-3
+        state, recorded = due(now_s, state)
+        if recorded:
+            out.append(k)
+    return out
+
+
+def _grid(now_s: float, due_s: float):
+    nxt = next_record_due_s(now_s, due_s, RECORD_PERIOD_S)
+    return (due_s, False) if nxt is None else (nxt, True)
+
+
+def _since_last(now_s: float, last_s: float):
+    """The test the loop made before: the time since the last record against the period."""
+    return (now_s, True) if now_s - last_s >= RECORD_PERIOD_S else (last_s, False)
+
+
+RECORD_PERIOD_S = 1.0 / 10.0
+
+
+def test_records_every_fifth_tick_whatever_the_clock_offset():
+    rng = random.Random(10)
+    cases = [(rng.uniform(-30.0, 30.0), rng.randint(0, 400_000)) for _ in range(200)]
+    late = 0
+    for offset_s, boot0_ms in cases:
+        ticks = _record_ticks(offset_s, boot0_ms, _grid)
+        assert len(ticks) == 300 and set(b - a for a, b in zip(ticks, ticks[1:])) == {5}, (offset_s, boot0_ms)
+        old = _record_ticks(offset_s, boot0_ms, _since_last)
+        late += any(b - a > 5 for a, b in zip(old, old[1:]))
+    assert late > 150  # the inputs are ones where the old test took a later tick (all 200 of them)
+
+
+def test_records_start_a_new_grid_after_a_stall():
+    due = next_record_due_s(0.0, -math.inf, 0.1)
+    assert due == 0.1
+    assert next_record_due_s(0.05, due, 0.1) is None
+    assert next_record_due_s(0.1 - 1e-9, due, 0.1) == 0.1 + 0.1  # due a rounding error early
+    assert next_record_due_s(0.75, due, 0.1) == 0.75 + 0.1  # fell behind: from now on
