@@ -113,7 +113,6 @@ def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_
     return n
 
 
-
 def next_record_due_s(now_s: float, due_s: float, period_s: float) -> float | None:
     """The 10 Hz Foxglove records: None if none is due at ``now_s`` (mission s), else the next
     instant one is due (pure).
@@ -128,6 +127,7 @@ def next_record_due_s(now_s: float, due_s: float, period_s: float) -> float | No
         return None
     following_s = due_s + period_s
     return following_s if following_s > now_s else now_s + period_s
+
 
 #: Telemetry the ground station asks each vehicle for (simulated Hz). Enough for the
 #: formation (positions), the tracking report (targets against actuals) and the log;
