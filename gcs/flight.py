@@ -82,7 +82,8 @@ log = logging.getLogger(__name__)
 
 # At most this many coordinator steps per setpoint tick when catching up after a stall.
 _MAX_CATCH_UP_STEPS = 25
-# A coordinator step counts as due this long before its instant (mission s): float sums of periods.
+# A coordinator step or a 10 Hz record counts as due this long before its instant (mission s): the
+# instants and the clock are float sums that land on the same grid by different roundings.
 _STEP_DUE_EPS_S = 1e-6
 # Converged also means settled: no measured horizontal speed above this, m/s.
 _SPEED_TOL_MPS = 0.1
