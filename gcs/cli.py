@@ -13,17 +13,11 @@ import importlib
 import logging
 import sys
 
+from clikit import OneLineErrorParser
 from gcs.errors import UserError
 
 # Modules that register subcommands, in the order `gcs --help` lists them.
 COMMAND_MODULES: tuple[str, ...] = ("gcs.commands.run", "gcs.commands.fly", "gcs.commands.report", "gcs.commands.recover", "gcs.commands.export_tlog", "gcs.commands.replay", "gcs.commands.relay", "gcs.commands.simulate")
-
-
-class OneLineErrorParser(argparse.ArgumentParser):
-    """Usage errors as one line on stderr (no usage block), exit status 2; subcommands inherit it."""
-
-    def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -37,6 +37,7 @@ import asyncio
 import contextlib
 import ctypes
 import enum
+import errno
 import json
 import logging
 import math
@@ -200,7 +201,9 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
         "run",
         "--sysid", str(vehicle.sysid),
         "--mavlink", f"udpout:127.0.0.1:{gcs_port}",
-        "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},{heading_deg:.3f}",
+        # One argument with '=': a value that starts with '-' (the southern or western hemisphere)
+        # is then never read as an option, whatever simulator the command starts.
+        f"--home={lat:.9f},{lon:.9f},{alt:.3f},{heading_deg:.3f}",
         "--profile", mission.simulated_autopilot(index).value,
         "--airframe", mission.airframe_for(index),
         "--controller", mission.controller_for(index).value,
@@ -635,16 +638,18 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     runner: FlightRunner | None = None
     interrupted: asyncio.CancelledError | None = None
     try:
+        taken: list[int] = []
         for i in range(mission.n_vehicles):
             port = 0 if base_port == 0 else base_port + i
-            link = Link(f"udpin:127.0.0.1:{port}", own_sysid=mission.mavlink.gcs_sysid,
-                        own_compid=mission.mavlink.gcs_compid, recorder=recorder, signing_key=signing_key)
-            try:
-                await link.open()
-            except OSError as exc:
-                raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
-                                f"{mission.vehicles[i].sysid}: {exc.strerror} (try --base-port 0)") from None
+            link = await _open_vehicle_link(port, mission, i, recorder, signing_key)
+            if link is None:  # taken (another ground station?): this run's vehicles get a free port
+                taken.append(port)
+                link = await _open_vehicle_link(0, mission, i, recorder, signing_key)
             links.append(link)
+        if taken:
+            notice(f"udp port(s) {', '.join(map(str, taken))} on 127.0.0.1 are in use by another program "
+                   "(a second ground station?): this run's vehicles use free ports instead "
+                   f"({', '.join(str(links[i].local_port) for i in range(len(links)))})")
         window_ms = lockstep_window_ms(mission, options)
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
                                            signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms,
@@ -713,6 +718,21 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
         raise interrupted
     report = json.loads(report_path.read_text("utf-8"))
     return RunOutcome(result, report, report_path, log_path, tuple(log_paths))
+
+
+async def _open_vehicle_link(port: int, mission: Mission, index: int, recorder, signing_key: bytes | None) -> Link | None:
+    """The ground station's ``udpin`` link for mission vehicle ``index`` on 127.0.0.1:``port`` (0: a
+    free port); None if ``port`` is taken; a one-line UserError for any other failure."""
+    link = Link(f"udpin:127.0.0.1:{port}", own_sysid=mission.mavlink.gcs_sysid,
+                own_compid=mission.mavlink.gcs_compid, recorder=recorder, signing_key=signing_key)
+    try:
+        await link.open()
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE and port != 0:
+            return None
+        raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
+                        f"{mission.vehicles[index].sysid}: {exc.strerror or exc}") from None
+    return link
 
 
 def run_blocking(coro_factory: Callable[[], object]):

@@ -11,16 +11,10 @@ import importlib
 import logging
 import sys
 
+from clikit import OneLineErrorParser
 from vehicle_sim.errors import UserError
 
 COMMAND_MODULES: tuple[str, ...] = ("vehicle_sim.commands.run", "vehicle_sim.commands.demo")
-
-
-class OneLineErrorParser(argparse.ArgumentParser):
-    """Usage errors as one line on stderr (no usage block), exit status 2; subcommands inherit it."""
-
-    def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -31,8 +31,10 @@ REAL_RUN_SPEEDUP = "3"
 REAL_RUN_SCENARIO = ("--controller", "ib", "--wind", "none", "--seed", "1")
 
 
-def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02) -> Path:
-    """The shipped mission with a convergence tolerance tighter than the acceptance bound.
+def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02,
+                 origin: tuple[float, float] | None = None) -> Path:
+    """The shipped mission with a convergence tolerance tighter than the acceptance bound, and
+    (``origin``: latitude and longitude, degrees) its world origin moved elsewhere on Earth.
 
     The mission's own tolerance decides when the hold starts; asking for 2 cm makes the
     errors at the end of the hold comfortably below the 5 cm the issue demands.
@@ -41,6 +43,11 @@ def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02) -> Path:
     assert "\n[formation]\n" in text
     text = text.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tolerance_m}\n"
                                             f"spacing_tolerance_m = {tolerance_m}\n", 1)
+    if origin is not None:
+        lat_deg, lon_deg = origin
+        text, n_lat = re.subn(r"(?m)^lat_deg = [-0-9.]+$", f"lat_deg = {lat_deg}", text, count=1)
+        text, n_lon = re.subn(r"(?m)^lon_deg = [-0-9.]+$", f"lon_deg = {lon_deg}", text, count=1)
+        assert n_lat == n_lon == 1, "the mission's [origin] gives lat_deg and lon_deg"
     path = tmp_path / name
     path.write_text(text)
     return path

@@ -137,7 +137,11 @@ def test_vehicle_processes_are_started_as_a_user_would_type_them(tmp_path):
                          seed=11, autopilot=FleetAutopilot.MIXED, estimator_warmup_s=4.0)
     mission = apply_overrides(mission, options)
     args = [vehicle_args(mission, i, 15000 + i) for i in range(mission.n_vehicles)]
-    flags = [dict(zip(a[1::2], a[2::2])) for a in args]
+    def pairs(argv: list[str]) -> dict[str, str]:  # "--opt value" and "--opt=value" alike
+        tokens = [t for arg in argv[1:] for t in (arg.split("=", 1) if arg.startswith("--") else [arg])]
+        return dict(zip(tokens[0::2], tokens[1::2]))
+
+    flags = [pairs(a) for a in args]
     assert all(a[0] == "run" for a in args)
     assert [f["--profile"] for f in flags] == ["px4", "ardupilot", "px4", "ardupilot", "px4"]
     assert [f["--seed"] for f in flags] == ["11", "12", "13", "14", "15"]

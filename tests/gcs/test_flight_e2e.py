@@ -94,6 +94,27 @@ def test_run_writes_the_report_with_the_fields_the_issue_lists(tmp_path):
     assert report["messages"]["tx"] == report["messages"]["logged_tx"]
 
 
+@pytest.mark.e2e
+def test_run_on_taken_ports_flies_on_free_ones_and_says_so(tmp_path):
+    import socket
+
+    out = tmp_path / "out"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:  # another ground station's port
+        holder.bind(("127.0.0.1", 0))
+        port = holder.getsockname()[1]
+        proc = subprocess.run(GCS + ["run", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out), "--speedup", "10",
+                                     "--base-port", str(port), "--vehicle-sim", FAKE_SIM, "--vehicles-per-process", "1",
+                                     "--no-figures"],
+                              cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
+                              timeout=120)
+        holder.settimeout(0.0)
+        with pytest.raises(BlockingIOError):
+            holder.recv(2048)  # nothing of this run reached the other program's port
+    assert f"udp port(s) {port} on 127.0.0.1 are in use by another program" in proc.stderr, proc.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    assert all(v["engaged"] for v in report["vehicles"].values()), proc.stderr[-3000:]
+
+
 # ---------------------------------------------------------------------------------------------
 # Real vehicle-sim processes. Speed-ups are chosen for 2 CPU cores: the ground station paces on
 # the vehicles' simulated time (gcs.clock.SimulationClock), so a slower machine only takes longer.
@@ -171,11 +192,18 @@ def test_ardupilot_fleet_waits_out_estimator_warm_up_and_converges(tmp_path):
 
 @pytest.mark.e2e
 @pytest.mark.slow
-def test_mixed_fleet_flies_one_formation(tmp_path):
-    proc, report, _ = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"),
-                               "--speedup", "4", "--autopilot", "mixed", "--estimator-warmup", "15")
+def test_mixed_fleet_flies_one_formation_south_and_west_of_greenwich_and_the_equator(tmp_path):
+    # Santiago de Chile: a negative latitude and longitude reach every vehicle-sim command line.
+    mission = _mission_copy(tmp_path, "thesis_3quad.toml", origin=(-33.4489, -70.6693))
+    proc, report, out = _gcs_run(tmp_path, mission, "--speedup", "4", "--autopilot", "mixed",
+                                 "--estimator-warmup", "15")
     _assert_converged_circle(proc, report, 3)
     assert [report["vehicles"][s]["autopilot"] for s in ("1", "2", "3")] == ["px4", "ardupilot", "px4"]
+    from gcs.recording.logread import iter_json
+
+    origins = [m for _, _, m in iter_json(out / "flight.mcap", ["/mavlink/1/rx/GPS_GLOBAL_ORIGIN"])]
+    assert origins and abs(origins[-1]["latitude"] / 1e7 - -33.4489) < 1e-3
+    assert abs(origins[-1]["longitude"] / 1e7 - -70.6693) < 1e-3
 
 
 def _free_udp_port() -> int:

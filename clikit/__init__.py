@@ -1,0 +1,5 @@
+"""Command-line pieces shared by the ``gcs`` and ``vehicle-sim`` programs (a leaf: imports neither)."""
+
+from clikit.parser import OneLineErrorParser
+
+__all__ = ["OneLineErrorParser"]
