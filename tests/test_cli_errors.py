@@ -95,8 +95,10 @@ def _cases(tmp: Path) -> list[tuple[str, str, list[str], str]]:
     taken_tcp.listen()
     _HELD.extend([taken_udp, taken_tcp])
     for label, link, want in (
-        ("udp-port-in-use", f"udpin:127.0.0.1:{taken_udp.getsockname()[1]}", "Address already in use"),
-        ("tcp-port-in-use", f"tcpin:127.0.0.1:{taken_tcp.getsockname()[1]}", "address already in use"),
+        ("udp-port-in-use", f"udpin:127.0.0.1:{taken_udp.getsockname()[1]}",
+         f"udp port {taken_udp.getsockname()[1]} on 127.0.0.1 is already in use"),
+        ("tcp-port-in-use", f"tcpin:127.0.0.1:{taken_tcp.getsockname()[1]}",
+         f"tcp port {taken_tcp.getsockname()[1]} on 127.0.0.1 is already in use"),
         ("no-serial-device", "/dev/ttyNOSUCH0:57600", "No such file or directory"),
         ("tcp-refused", "tcp:127.0.0.1:1", "cannot open link tcp:127.0.0.1:1"),
     ):

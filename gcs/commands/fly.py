@@ -106,7 +106,9 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
             try:
                 await link.open()
             except OSError as exc:
-                raise UserError(f"cannot open link {url}: {exc.strerror or exc}") from None
+                from gcs.link.transport import open_error_text
+
+                raise UserError(f"cannot open link {open_error_text(link.url, exc)}") from None
             links.append(link)
         # Faster than real time means simulators, which may fall behind their nominal speed-up:
         # follow their clocks. Real vehicles (speed-up 1) run on the wall clock.

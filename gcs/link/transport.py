@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import socket
 import threading
 from abc import ABC, abstractmethod
@@ -73,6 +74,15 @@ class LinkUrl:
             f"link URL {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
             "tcpin:HOST:PORT or a serial device such as /dev/ttyACM0:57600"
         )
+
+
+def open_error_text(url: LinkUrl, exc: OSError) -> str:
+    """One line saying why ``url`` could not be opened (pure): a taken port is named as such."""
+    if exc.errno == errno.EADDRINUSE:
+        proto = "tcp" if url.scheme in (LinkScheme.TCP_IN, LinkScheme.TCP_OUT) else "udp"
+        return (f"{url.text}: {proto} port {url.port} on {url.host} is already in use by another program "
+                "(a second ground station, MAVProxy?): stop it or choose another port")
+    return f"{url.text}: {exc.strerror or exc}"
 
 
 class Transport(ABC):
@@ -140,7 +150,8 @@ class UdpTransport(Transport):
             with contextlib.suppress(OSError):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
             if self.url.scheme is LinkScheme.UDP_IN:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                # No SO_REUSEADDR: a second ground station on the same port must fail here, not
+                # silently share the port and mix two fleets' traffic.
                 sock.bind(addr)
             else:
                 sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))

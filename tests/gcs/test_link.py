@@ -182,3 +182,42 @@ def test_signing_keys_load_from_raw_or_hex_files_and_sign_every_packet(tmp_path)
     _, packet = MavCodec(255, 190, signing_key=secret).encode(MessageSpec("HEARTBEAT"))
     assert packet[2] & 0x01  # MAVLINK_IFLAG_SIGNED
     assert len(packet) == 10 + packet[1] + 2 + 13  # header, (truncated) payload, CRC, 13-byte signature
+
+
+@pytest.mark.parametrize("scheme", ["udpin", "tcpin"])
+def test_a_taken_port_is_an_error_naming_it_never_a_shared_port(scheme):
+    from gcs.link.transport import open_error_text
+
+    async def scenario():
+        first = Link(f"{scheme}:127.0.0.1:0")
+        await first.open()
+        try:
+            port = first.local_port if scheme == "udpin" else first._transport._server.sockets[0].getsockname()[1]
+            second = Link(f"{scheme}:127.0.0.1:{port}")
+            with pytest.raises(OSError) as exc:
+                await second.open()
+            await second.close()
+            return port, open_error_text(second.url, exc.value)
+        finally:
+            await first.close()
+
+    port, text = asyncio.run(scenario())
+    assert f"port {port} on 127.0.0.1 is already in use" in text and "\n" not in text
+
+
+def test_gcs_fly_on_a_taken_port_exits_with_one_line_naming_it(tmp_path):
+    import socket
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
+        holder.bind(("127.0.0.1", 0))
+        port = holder.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "gcs", "fly", str(root / "missions" / "thesis_3quad.toml"),
+                               "--vehicle", f"udpin:127.0.0.1:{port}"], cwd=root, capture_output=True,
+                              text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"udp port {port} on 127.0.0.1 is already in use" in lines[0], proc.stderr
