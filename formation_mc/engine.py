@@ -15,9 +15,10 @@ vehicles, in mission time measured from arming:
 * every ``min(0.1, 5 / rate)`` s the runner's poll: the separation guard
   (:class:`gcs.safety.SeparationGuard`; HOLD pins every vehicle and freezes
   the coordinator, LAND abandons the formation), the measured formation
-  metrics and the convergence rule (radius, spacing, altitude within the
-  tolerances and every speed below 0.1 m/s, held ``formation.hold_time_s``;
-  timeout ``formation.timeout_s``);
+  metrics and the convergence rule of :mod:`gcs.convergence` (the references
+  sent at the last tick within the radius, spacing and altitude tolerances and
+  settled, every vehicle within the tracking tolerance of its reference, held
+  ``formation.hold_time_s``; timeout ``formation.timeout_s``);
 * **land**: the vehicle's LAND mode as vehicle-sim's PX4 personality flies it
   (horizontal hold where the mode started, descent at ``MPC_LAND_SPEED``,
   ``MPC_Z_VEL_MAX_DN`` above 10 m; landed: hold where it is); the ground
@@ -64,16 +65,17 @@ from formation_mc.coordination import (
 )
 from formation_mc.noise import PerVehicleNormals, vehicle_generator
 from formation_mc.smoother import BatchSmoother
+from gcs.convergence import CheckFigures, Tolerances, Verdict, check_record, config_record, converged_now, hold_step
 from gcs.coordinator import FormationMetrics, d_near_m, quintic_profile
 from gcs.errors import UserError
-from gcs.flight import TELEMETRY_RATES_HZ, FlightResult, FlightTimeouts, VehicleOutcome
+from gcs.flight import TELEMETRY_RATES_HZ, Ending, FlightResult, FlightTimeouts, VehicleOutcome
 from gcs.mission import Autopilot, Mission
+from gcs.recording.recorder import json_safe
 from gcs.recording.report import VehicleTracking
 from gcs.safety import PLAN_STEPS, RECOVERY_S, GuardAction, GuardConfig, SeparationGuard
 from gcs.session import SessionParams
 
 # Mirrors of gcs.flight's private constants (values, not imports of private names).
-_SPEED_TOL_MPS = 0.1
 _MAX_CATCH_UP_STEPS = 25
 # vehicle_sim.node: LAND descends at the fast speed above this height over home, m.
 _LAND_FAST_ABOVE_M = 10.0
@@ -223,6 +225,12 @@ def fly_batch(
     # Per seed.
     stage = np.full(S, Stage.FORMATION)
     converged_at = np.full(S, np.nan)
+    tolerances = Tolerances(fm.radius_tolerance_m, fm.spacing_tolerance_m, fm.tracking_tolerance_m)
+    config = config_record(mission.sysids, tolerances, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
+                           climb_time_s=alt.climb_time_s, d_targ_m=mission.coordinator.d_targ,
+                           altitude_m=alt.target_m, safety_distance_m=fm.safety_distance_m)
+    verdicts: list[Verdict | None] = [None] * S
+    hold_tracking_max = np.full(S, np.nan)  # largest tracking error over the current hold, m
     converged = np.zeros(S, bool)
     time_to_converge = np.full(S, np.nan)
     final_metrics: list[FormationMetrics | None] = [None] * S
@@ -335,9 +343,13 @@ def fly_batch(
                     start_landing(s, t)
             active = stage == Stage.FORMATION
         radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy, mission.coordinator.d_targ)
-        alt_err = np.max(np.abs(pos[..., 2] - alt.target_m), axis=1)
-        ok = ((t_s >= alt.climb_time_s) & (alt_err <= fm.radius_tolerance_m) & (radius <= fm.radius_tolerance_m)
-              & (spacing <= fm.spacing_tolerance_m) & (speed <= _SPEED_TOL_MPS))
+        # gcs.convergence: the references sent (the last tick's commands) and the tracking against them
+        ref = cmd_pos.reshape(S, m, 3)
+        ref_radius, ref_spacing, ref_speed = grouped_metrics(ref[..., :2], cmd_vel.reshape(S, m, 3)[..., :2],
+                                                             target_xy, mission.coordinator.d_targ)
+        ref_alt_err = np.max(np.abs(ref[..., 2] - alt.target_m), axis=1)
+        tracking = np.max(np.linalg.norm(pos - ref, axis=2), axis=1)
+        ok = converged_now(t_s >= alt.climb_time_s, ref_radius, ref_spacing, ref_alt_err, ref_speed, tracking, tolerances)
         for s in np.flatnonzero(active):
             def metrics_now() -> FormationMetrics:
                 p = pos[s]
@@ -345,17 +357,34 @@ def fly_batch(
                 sep3 = float(np.min(np.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]))) if m >= 2 else math.inf
                 return FormationMetrics(float(radius[s]), float(spacing[s]), sep3, float(speed[s]),
                                         d_near_m(mission.coordinator.d_targ, m), m)
-            if ok[s] and math.isnan(converged_at[s]):
-                converged_at[s] = t_s
-            elif not ok[s] and not math.isnan(converged_at[s]):
-                converged_at[s] = np.nan
-            if not math.isnan(converged_at[s]) and t_s - converged_at[s] >= fm.hold_time_s:
+            def verdict_now() -> Verdict:
+                measured = metrics_now()
+                figures = CheckFigures(bool(t_s >= alt.climb_time_s), float(ref_radius[s]), float(ref_spacing[s]),
+                                       float(ref_alt_err[s]), float(ref_speed[s]), float(tracking[s]))
+                alt_err_m = float(np.max(np.abs(pos[s, :, 2] - alt.target_m)))
+                return Verdict(tolerances, fm.hold_time_s, float(converged_at[s]), bool(converged[s]),
+                               None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
+                               json_safe(check_record(t_s, mission.sysids, figures,
+                                                      np.linalg.norm(pos[s] - ref[s], axis=1), measured, alt_err_m,
+                                                      math.inf, "formation")),
+                               None if np.isnan(hold_tracking_max[s]) else float(hold_tracking_max[s]))
+
+            was_holding = not math.isnan(converged_at[s])
+            converged_at[s], done = hold_step(converged_at[s], ok[s], t_s, fm.hold_time_s)
+            if math.isnan(converged_at[s]):
+                hold_tracking_max[s] = np.nan
+            else:
+                prev = hold_tracking_max[s] if was_holding else -np.inf
+                hold_tracking_max[s] = max(prev, float(tracking[s]))
+            if done:
                 final_metrics[s] = metrics_now()
                 converged[s] = True
                 time_to_converge[s] = converged_at[s]
+                verdicts[s] = verdict_now()
                 start_landing(s, t)
             elif math.isnan(converged_at[s]) and t_s >= fm.timeout_s:
                 final_metrics[s] = metrics_now()
+                verdicts[s] = verdict_now()
                 start_landing(s, t)
 
     def setpoint_tick(t: float) -> None:
@@ -450,8 +479,10 @@ def fly_batch(
                     batch.set_armed(int(r), False)
                     disarmed[r] = True
                     o.disarmed = True
+                    o.ending = Ending.LANDED_DISARMED
                 elif t - land_t0[r] > timeouts.land_s:
                     o.error = f"vehicle {o.sysid}: not landed after {timeouts.land_s:.0f} s"
+                    o.ending = Ending.LEFT_AIRBORNE
                     disarmed[r] = True  # given up on: out of the loop
             if disarmed[rows].all():
                 stage[s] = Stage.DONE
@@ -491,11 +522,11 @@ def fly_batch(
         errors[s].append(f"simulation stopped at {t:.1f} s before the mission ended")
         done_t[s] = t
     return _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep,
-                    errors, land_start, done_t)
+                    errors, land_start, done_t, config, verdicts)
 
 
 def _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep, errors,
-             land_start, done_t) -> list[SeedFlight]:
+             land_start, done_t, config, verdicts) -> list[SeedFlight]:
     """Per seed: the FlightResult and the tracking series of its vehicles."""
     m = mission.n_vehicles
     t = np.asarray(tel.t_s)
@@ -517,7 +548,8 @@ def _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_m
         result = FlightResult(vehicles, converged=bool(converged[s]), final_metrics=final_metrics[s],
                               time_to_converge_s=None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
                               min_separation_m=float(min_sep[s]), mission_time_s=float(done_t[s]),
-                              errors=list(errors[s]))
+                              errors=list(errors[s]), config=config, verdict=verdicts[s],
+                              tolerances=verdicts[s].tol if verdicts[s] is not None else None)
         flights.append(SeedFlight(seed, result, tracks, float(done_t[s]),
                                   None if np.isnan(land_start[s]) else float(land_start[s])))
     return flights

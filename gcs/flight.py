@@ -27,12 +27,22 @@ hover in their failsafe hold where the link dropped). One vehicle's failure
 (refused arming, lost link) is recorded in its :class:`VehicleOutcome`,
 never an exception that aborts the others.
 
-Convergence is judged on *measured* world-ENU positions: every active
-vehicle within ``formation.radius_tolerance_m`` of the circle, neighbour
-spacings within ``formation.spacing_tolerance_m`` of ``d_near``, at the
-target altitude within the radius tolerance and slower than 0.1 m/s — held
-continuously for ``formation.hold_time_s`` (a lapse restarts the hold).
-``time_to_converge_s`` is the start of the hold that succeeded.
+Convergence (:mod:`gcs.convergence`) is judged on what the ground station controls and what it
+can measure: the references it sends (the virtual structure within ``formation.radius_tolerance_m``
+of the circle and ``formation.spacing_tolerance_m`` of ``d_near``, at the target altitude, settled)
+and every vehicle's reported position within ``formation.tracking_tolerance_m`` of its reference,
+held continuously for ``formation.hold_time_s`` (a lapse restarts the hold).
+``time_to_converge_s`` is the start of the hold that succeeded. Every check is recorded
+(``/formation/check``, with the mission's tolerances on ``/formation/config``), so ``gcs report``
+recomputes the verdict from the log alone.
+
+Landing and disarming are goals, not commands: each vehicle is worked down until its own
+telemetry shows it landed and disarmed, retrying with backoff through every way its autopilot
+accepts (:meth:`~gcs.autopilots.base.AutopilotAdapter.land_requests`) for as long as it is heard;
+a lost acknowledgement is not a refusal when the vehicle's mode or landed state shows the
+request took effect. A vehicle no longer heard is left to its own failsafe. :meth:`request_stop`
+(the user's first Ctrl-C) ends the mission early and lands every vehicle the same way; each
+vehicle's :class:`Ending` says how it ended.
 """
 
 from __future__ import annotations
@@ -52,18 +62,27 @@ import numpy as np
 from gcs.autopilots import AdapterTimeouts, AutopilotAdapter, EngageError, adapter_for
 from gcs.autopilots.base import wait_until
 from gcs.clock import Clock
+from gcs.convergence import (
+    CheckFigures,
+    Tolerances,
+    Verdict,
+    check_figures,
+    check_record,
+    config_record,
+    formation_section,
+)
 from gcs.coordinator import (
     Coordinator,
     FormationMetrics,
     Stage,
     formation_metrics,
-    is_converged,
     quintic_profile,
     warm_up_compiled,
 )
 from gcs.link import Link, Message
-from gcs.link.constants import MavAutopilot, MavLandedState
+from gcs.link.constants import MavAutopilot, MavLandedState, MavResult
 from gcs.mission import Autopilot, Mission
+from gcs.recording.recorder import json_safe
 from gcs.safety import (
     LAG_WINDOW_S,
     PLAN_STEPS,
@@ -85,8 +104,9 @@ _MAX_CATCH_UP_STEPS = 25
 # A coordinator step or a 10 Hz record counts as due this long before its instant (mission s): the
 # instants and the clock are float sums that land on the same grid by different roundings.
 _STEP_DUE_EPS_S = 1e-6
-# Converged also means settled: no measured horizontal speed above this, m/s.
-_SPEED_TOL_MPS = 0.1
+# Landing: the first wait for a request to show in the vehicle's telemetry, and the longest, mission s.
+_LAND_BACKOFF_S = 1.0
+_LAND_BACKOFF_MAX_S = 8.0
 # Rounds of re-arming vehicles that disarmed themselves before the formation started.
 _REARM_ROUNDS = 3
 # Ask a vehicle that left setpoint control back at most this often, mission s.
@@ -189,8 +209,26 @@ class Progress:
     vehicles_connected: int
     vehicles_expected: int
     distance_to_formation_m: float | None
-    """Largest of the radius and spacing errors of the measured formation, m (None before it starts)."""
+    """Largest of the radius, spacing and altitude errors of the references, m (None before the
+    formation starts)."""
     message: str = ""
+    tracking_error_m: float | None = None
+    """Largest distance of a vehicle's reported position from its reference, m (None before the
+    formation starts)."""
+
+
+class Ending(enum.Enum):
+    """How a vehicle ended the mission."""
+
+    LANDED_DISARMED = "landed and disarmed"
+    LANDED_BY_FAILSAFE = "landed by its own failsafe"
+    """Its link was lost; it was heard again on the ground (or disarmed)."""
+    LOST_AIRBORNE = "lost while airborne, left to its own failsafe"
+    LEFT_AIRBORNE = "left airborne by the user"
+    LANDED_ARMED = "landed, still armed"
+    """The user stopped the ground station before the vehicle disarmed."""
+    NEVER_FLEW = "never flew"
+    """Not found, refused its pre-flight checks or arming, or the mission ended before it armed."""
 
 
 ProgressFn = Callable[[Progress], None]
@@ -206,7 +244,11 @@ class FlightTimeouts:
     arm_s: float = 120.0
     """Estimator warm-up: arming is retried this long (ArduPilot SITL ~42 s)."""
     land_s: float = 60.0
-    disarm_s: float = 15.0
+    """A vehicle still airborne this long after its landing began is reported and asked again
+    (the ground station never gives up on a vehicle it hears)."""
+    disarm_s: float = 3.0
+    """On the ground and still armed this long: the ground station asks it to disarm (autopilots
+    disarm by themselves after landing, PX4 ``COM_DISARM_LAND``, ArduPilot's LAND mode)."""
 
 
 @dataclass
@@ -229,6 +271,10 @@ class VehicleOutcome:
     disarmed: bool = False
     error: str | None = None
     final_position_enu_m: list[float] | None = None
+    ending: Ending = Ending.NEVER_FLEW
+    """How it ended (set when the mission ends)."""
+    land_requests: int = 0
+    """Land requests sent to it (each retried by the session when its acknowledgement is lost)."""
 
 
 @dataclass
@@ -245,6 +291,16 @@ class FlightResult:
     mission_time_s: float = 0.0
     """Mission (simulated) seconds from the first vehicle heard to the end (from the start of the
     connect phase if none was heard)."""
+    final_check: CheckFigures | None = None
+    """The convergence rule's figures at the last check (references and tracking)."""
+    tolerances: Tolerances | None = None
+    """The tolerances the formation was judged by."""
+    config: dict | None = None
+    """The ``/formation/config`` record (None: the formation never started)."""
+    verdict: Verdict | None = None
+    """The convergence rule's state at the end (its ``final`` check record holds the figures)."""
+    stopped_by_user: bool = False
+    """The user stopped the mission (first Ctrl-C): it ended early and every vehicle was landed."""
     first_heard_wall_s: float | None = None
     """Monotonic wall time at which the first vehicle was heard (None: none was)."""
     wall_time_s: float | None = None
@@ -254,9 +310,11 @@ class FlightResult:
 
     @property
     def completed(self) -> bool:
-        """Every vehicle flew and every vehicle still linked landed and disarmed."""
-        return not self.errors and all(
-            v.engaged and (v.lost or (v.landed and v.disarmed)) for v in self.vehicles.values())
+        """Every vehicle flew and every vehicle still linked landed and disarmed (a lost one may
+        have been left to its own failsafe)."""
+        return not self.errors and not self.stopped_by_user and all(
+            v.engaged and v.ending in (Ending.LANDED_DISARMED, Ending.LANDED_BY_FAILSAFE, Ending.LOST_AIRBORNE)
+            for v in self.vehicles.values())
 
     @property
     def lost_sysids(self) -> list[int]:
@@ -270,9 +328,26 @@ class FlightResult:
 
     @property
     def success(self) -> bool:
-        """Exit status 0: completed, converged, and no vehicle lost at the end (issue 7: a
-        formation that converged with k < n vehicles is reported, but is not success)."""
-        return self.completed and self.converged and not self.lost_sysids
+        """Exit status 0: completed, converged, no vehicle lost at the end (a formation that
+        converged with k < n vehicles is reported, but is not success) and every vehicle landed
+        and disarmed by the ground station."""
+        return (self.completed and self.converged and not self.lost_sysids
+                and all(v.ending is Ending.LANDED_DISARMED for v in self.vehicles.values()))
+
+    def airborne_sysids(self) -> list[int]:
+        """Vehicles whose ending says they may still be in the air."""
+        return sorted(s for s, v in self.vehicles.items() if v.ending in (Ending.LOST_AIRBORNE, Ending.LEFT_AIRBORNE))
+
+    def outcome_record(self) -> dict:
+        """``/flight/outcome`` (without the separation since the last check): how it ended."""
+        return {"completed": self.completed, "stopped_by_user": self.stopped_by_user, "errors": list(self.errors),
+                "vehicles": [{"sysid": sysid, "ending": o.ending.name.lower(), "ending_text": o.ending.value,
+                              "engaged": o.engaged, "lost": o.lost, "error": o.error}
+                             for sysid, o in self.vehicles.items()]}
+
+    def formation_section(self) -> dict:
+        """report.json ``formation``, as :func:`gcs.recording.report.formation_json` rebuilds it from the log."""
+        return formation_section(self.config, self.verdict, self.outcome_record(), self.min_separation_m)
 
     def convergence_text(self) -> str:
         """``converged``, ``converged with k of n`` (vehicles lost) or ``NOT converged``."""
@@ -359,8 +434,40 @@ class FlightRunner:
                                                   horizon_s=mission.formation.separation_horizon_s))
         self._heard: set[int] = set()  # sysids whose heartbeat the connect phase heard
         self._separation_key: list = []  # the LOCAL_POSITION_NED messages min_separation_m last saw
+        self._separation_since_check_m = math.inf  # smallest measured separation since the last check
+        fm = mission.formation
+        self.tolerances = Tolerances(fm.radius_tolerance_m, fm.spacing_tolerance_m, fm.tracking_tolerance_m)
+        # What the setpoint stream sent at its last tick: (members, (k, 3) positions, (k, 3) velocities),
+        # world ENU; the convergence checks hold the measured positions against it.
+        self._sent: tuple[list[_Member], np.ndarray, np.ndarray] | None = None
+        self._tracking_m: float | None = None
+        self._last_check: tuple[CheckFigures, FormationMetrics] | None = None
+        self._last_record: dict | None = None  # the last /formation/check record
+        self._stop = asyncio.Event()  # request_stop(): end the mission, land everything
+        self._landing = False  # every vehicle holds where it is while it is brought down
+        self._landing_set: set[_Member] = set()  # vehicles whose landing is being worked on
 
     # -- reporting -------------------------------------------------------------------
+
+    def request_stop(self) -> list[int]:
+        """End the mission now and land every vehicle (the user's first Ctrl-C). Returns the
+        sysids of the vehicles that may be airborne (armed and flying, or lost while flying).
+        Thread-unsafe: call on the event loop. A second call does nothing more."""
+        if not self._stop.is_set():
+            self._stop.set()
+            self._event("stop requested: landing every vehicle before the ground station exits", warning=True)
+        return self.airborne_now()
+
+    def airborne_now(self) -> list[int]:
+        """Sysids of the vehicles that are (or may be) airborne now, as their telemetry says."""
+        return sorted(m.sysid for m in self.members if m.vehicle is not None and self._may_be_airborne(m))
+
+    @staticmethod
+    def _may_be_airborne(m: _Member) -> bool:
+        if not m.outcome.engaged:
+            return False
+        v = m.vehicle
+        return v.armed and v.landed_state is not MavLandedState.ON_GROUND
 
     def _report(self, message: str = "", *, force: bool = False) -> None:
         now_s = self.clock.now_s()
@@ -372,7 +479,7 @@ class FlightRunner:
         else:  # linked and not lost (a new session counts before its own first heartbeat)
             connected = sum(1 for m in self.members if m.vehicle is not None and not m.vehicle.session.lost.is_set())
         self._progress_fn(Progress(self.phase, now_s - self._t0_s, connected, len(self.members),
-                                   self._distance_m, message))
+                                   self._distance_m, message, self._tracking_m))
 
     def _event(self, message: str, *, warning: bool = False) -> None:
         (log.warning if warning else log.info)("%s", message)
@@ -399,7 +506,10 @@ class FlightRunner:
     # -- main ------------------------------------------------------------------------
 
     async def run(self) -> FlightResult:
-        """Fly the mission; returns the result (also on failure of some or all vehicles)."""
+        """Fly the mission; returns the result (also on failure of some or all vehicles).
+
+        Cancelling it (the user's second Ctrl-C) leaves airborne vehicles where they are: their
+        endings say so."""
         warm_up_compiled(self.mission.coordinator)  # before any vehicle depends on the setpoint stream
         try:
             async with asyncio.TaskGroup() as tg:
@@ -411,6 +521,7 @@ class FlightRunner:
                     for task in self._background:  # sessions' heartbeat tasks and the setpoint loop
                         task.cancel()
         finally:
+            self._settle_endings()
             for m in self.members:
                 if m.vehicle is not None:
                     m.vehicle.session.close()
@@ -422,6 +533,30 @@ class FlightRunner:
         return self.result
 
     async def _fly(self, tg: asyncio.TaskGroup) -> None:
+        """The mission until it lands (or :meth:`request_stop` ends it), then every vehicle down."""
+        mission = asyncio.ensure_future(self._fly_mission(tg))
+        stop = asyncio.ensure_future(self._stop.wait())
+        try:
+            await asyncio.wait({mission, stop}, return_when=asyncio.FIRST_COMPLETED)
+        except BaseException:
+            mission.cancel()
+            raise
+        finally:
+            stop.cancel()
+        if not mission.done():
+            mission.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await mission
+            if self.result.final_metrics is None and self._formation_members:
+                self._measure_final()
+        else:
+            mission.result()  # its exceptions are ours
+        if self._stop.is_set():
+            self.result.stopped_by_user = True
+            self.result.errors.append("stopped by the user before the mission ended")
+        await self._bring_down_all()
+
+    async def _fly_mission(self, tg: asyncio.TaskGroup) -> None:
         self._set_phase(Phase.PREFLIGHT)
         await self._each(self._preflight, [m for m in self.members if m.vehicle is not None])
         ready = [m for m in self.members if m.vehicle is not None and m.outcome.error is None]
@@ -436,15 +571,6 @@ class FlightRunner:
             self.result.errors.append("no vehicle could be armed")
             return
         await self._formation()
-        self._set_phase(Phase.LAND)
-        # Lost vehicles whose link is back (not rejoined in time, or down in their failsafe) land too.
-        await self._each(self._land, [m for m in self.members if m.flying or self._back_and_armed(m)])
-        self._set_phase(Phase.DISARM)
-        await self._each(self._disarm, [m for m in self.members if m.flying or self._back_and_armed(m)])
-
-    @staticmethod
-    def _back_and_armed(m: _Member) -> bool:
-        return m.outcome.lost and m.outcome.engaged and m.vehicle.session.alive and m.vehicle.armed
 
     async def _each(self, step, members: Sequence[_Member]) -> None:
         """Run ``step(member)`` for every member concurrently; failures become outcomes."""
@@ -572,8 +698,15 @@ class FlightRunner:
         self._formation_t0_s = self.clock.now_s()
         self._set_phase(Phase.FORMATION)
         fm = mission.formation
-        climb_s = mission.altitude.climb_time_s
-        converged_at_s: float | None = None
+        tol = self.tolerances
+        self.result.tolerances = tol
+        self.result.config = config_record(
+            [m.sysid for m in self.members], tol, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
+            climb_time_s=mission.altitude.climb_time_s, d_targ_m=mission.coordinator.d_targ,
+            altitude_m=mission.altitude.target_m, safety_distance_m=fm.safety_distance_m)
+        if self.recorder is not None:
+            self.recorder.record_formation_config(self._time_ns(), self.result.config)
+        verdict = self.result.verdict = Verdict(tol, fm.hold_time_s)
         poll_s = min(0.1, 1.0 / mission.setpoints.rate_hz * 5)
         while True:
             await self.clock.sleep(poll_s)
@@ -582,36 +715,86 @@ class FlightRunner:
             self._check_control()
             if self._separation_guard() is GuardAction.LAND:
                 self.result.errors.append("separation guard: formation abandoned, landing")
+                self._measure_final()
                 break
-            metrics, alt_err_m = self._measure()
-            if metrics is None:
+            check = self._check(t_s)
+            if check is None:
                 self.result.errors.append("every vehicle was lost during the formation")
                 return
-            ok = (t_s >= climb_s and alt_err_m <= fm.radius_tolerance_m
-                  and is_converged(metrics, radius_tol_m=fm.radius_tolerance_m,
-                                   spacing_tol_m=fm.spacing_tolerance_m, speed_tol_mps=_SPEED_TOL_MPS))
-            if ok and converged_at_s is None:
-                converged_at_s = t_s
+            figures, metrics = check
+            was_holding = not math.isnan(verdict.held_since_s)
+            holding, done = verdict.add(self._last_record)
+            if holding and not was_holding:
                 self._set_phase(Phase.HOLD)
-                self._event(f"formation converged after {t_s:.1f} s (radius error {metrics.radius_error_m:.3f} m, "
-                            f"spacing error {metrics.spacing_error_m:.3f} m); holding {fm.hold_time_s:g} s")
-            elif not ok and converged_at_s is not None:
-                converged_at_s = None  # the hold must be continuous: start again
+                self._event(f"formation converged after {t_s:.1f} s (references: radius error "
+                            f"{figures.ref_radius_error_m:.3f} m, spacing error {figures.ref_spacing_error_m:.3f} m; "
+                            f"tracking {figures.tracking_error_m:.3f} m); holding {fm.hold_time_s:g} s")
+            elif was_holding and not holding:
                 self._set_phase(Phase.FORMATION)
                 self._event("formation left its tolerances during the hold", warning=True)
-            if converged_at_s is not None and t_s - converged_at_s >= fm.hold_time_s:
-                self.result.final_metrics = metrics
+            if done:
+                self.result.final_metrics, self.result.final_check = metrics, figures
                 self.result.converged = True
-                self.result.time_to_converge_s = converged_at_s
+                self.result.time_to_converge_s = verdict.time_to_converge_s
                 break
-            if converged_at_s is None and t_s >= fm.timeout_s:
-                self.result.final_metrics = metrics
+            if not holding and t_s >= fm.timeout_s:
+                self.result.final_metrics, self.result.final_check = metrics, figures
                 self._event(f"formation did not converge in {fm.timeout_s:.0f} s", warning=True)
                 break
             self._report()
         for m in self.members:
             if m.flying:
                 m.outcome.final_position_enu_m = [float(x) for x in m.vehicle.state().pos_enu_m]
+
+    def _measure_final(self) -> None:
+        """The figures at the end of a formation that ended without its rule's verdict: those of
+        its last recorded check (what ``gcs report`` finds in the log)."""
+        if self._last_check is not None:
+            self.result.final_check, self.result.final_metrics = self._last_check
+
+    def _check(self, t_s: float) -> tuple[CheckFigures, FormationMetrics] | None:
+        """One convergence check of the flying formation members (None: none is flying): the
+        rule's figures (references sent at the last setpoint tick against the measured positions)
+        and the measured formation's metrics; recorded on ``/formation/check``."""
+        mission = self.mission
+        flying = [m for m in self._formation_members if m.flying and m.vehicle.state() is not None]
+        if not flying:
+            return None
+        pos = self._measured(flying)
+        vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
+        ref_pos, ref_vel = self._sent_references(flying)
+        target_xy = mission.target_enu_m()[:2]
+        figures = check_figures(t_s, mission.altitude.climb_time_s, ref_pos, ref_vel, pos, target_xy,
+                                mission.coordinator.d_targ, mission.altitude.target_m)
+        metrics = formation_metrics(pos[:, :2], target_xy, mission.coordinator.d_targ, vel_xy_mps=vel[:, :2])
+        alt_err_m = float(np.max(np.abs(pos[:, 2] - mission.altitude.target_m)))
+        self._distance_m = max(figures.ref_radius_error_m, figures.ref_spacing_error_m, figures.ref_altitude_error_m)
+        self._tracking_m = figures.tracking_error_m
+        self._last_check = (figures, metrics)
+        record = check_record(t_s, [m.sysid for m in flying], figures, np.linalg.norm(pos - ref_pos, axis=1),
+                              metrics, alt_err_m, self._separation_since_check_m, self.phase.value)
+        # What the log will hold (NaN and inf become null there): the verdict and the report then
+        # see the same numbers.
+        self._last_record = record = json_safe(record)
+        if self.recorder is not None:
+            self.recorder.record_formation_check(self._time_ns(), record)
+        self._separation_since_check_m = math.inf
+        return figures, metrics
+
+    def _sent_references(self, members: Sequence[_Member]) -> tuple[np.ndarray, np.ndarray]:
+        """(k, 3) positions and velocities the setpoint stream last sent ``members``, world ENU (a
+        member it did not send to: its measured position, at rest)."""
+        sent = self._sent
+        rows = {} if sent is None else {id(m): j for j, m in enumerate(sent[0])}
+        pos = np.empty((len(members), 3))
+        vel = np.zeros((len(members), 3))
+        for i, m in enumerate(members):
+            j = rows.get(id(m))
+            if j is None or not np.isfinite(sent[1][j]).all():
+                pos[i] = m.vehicle.state().pos_enu_m
+            else:
+                pos[i], vel[i] = sent[1][j], sent[2][j]
+        return pos, vel
 
     def _separation_guard(self) -> GuardAction:
         """Feed the guard the flying vehicles' measured states; on HOLD pin every vehicle where it is."""
@@ -760,19 +943,6 @@ class FlightRunner:
         finally:
             member.recovering = False
 
-    def _measure(self) -> tuple[FormationMetrics | None, float]:
-        """Formation metrics of the measured positions of the flying vehicles, and the worst altitude error."""
-        flying = [m for m in self._formation_members if m.flying]
-        if not flying:
-            return None, math.inf
-        pos = self._measured(flying)
-        vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
-        metrics = formation_metrics(pos[:, :2], self.mission.target_enu_m()[:2], self.mission.coordinator.d_targ,
-                                    vel_xy_mps=vel[:, :2])
-        alt_err_m = float(np.max(np.abs(pos[:, 2] - self.mission.altitude.target_m)))
-        self._distance_m = max(metrics.radius_error_m, metrics.spacing_error_m, alt_err_m)
-        return metrics, alt_err_m
-
     # -- the setpoint stream ----------------------------------------------------------------
 
     async def _setpoint_loop(self) -> None:
@@ -790,7 +960,7 @@ class FlightRunner:
                 next_s = now_s
             ref = None
             if (self.coordinator is not None and self._formation_t0_s is not None
-                    and self._guard.action is GuardAction.FLY):
+                    and self._guard.action is GuardAction.FLY and not self._landing):
                 # The tick's scheduled time, not the clock's: with the loop's wake-up jitter the
                 # coordinator took 0 or 2 steps in some ticks when the ticks fell near its step
                 # boundaries, and the references stuttered (issue 8: run-to-run RMS differences).
@@ -812,12 +982,14 @@ class FlightRunner:
                 # The formation's usual tick: every vehicle gets its row of the reference as it is.
                 vehicles = [m.vehicle for m in members]
                 pos, vel, acc = ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2
+                sent_members = members
             else:
-                vehicles, pos, vel, acc = [], [], [], []
+                vehicles, pos, vel, acc, sent_members = [], [], [], [], []
                 for k, m in enumerate(members):
                     if not m.streaming:
                         continue
                     vehicles.append(m.vehicle)
+                    sent_members.append(m)
                     if ref is not None and ref.active[k]:
                         pos.append(ref.pos_enu_m[k])
                         vel.append(ref.vel_enu_mps[k])
@@ -830,6 +1002,7 @@ class FlightRunner:
             if vehicles:  # one frame conversion and one recorder call for every vehicle of the tick
                 with self.recorder.batched() if self.recorder is not None else contextlib.nullcontext():
                     self._setpoints.send(vehicles, pos, vel, acc, yaw)
+                self._sent = (sent_members, pos, vel)
             self._track_separation()
             if self.recorder is not None and (due_s := next_record_due_s(now_s, self._record_due_s,
                                                                           self.record_period_s)) is not None:
@@ -852,7 +1025,9 @@ class FlightRunner:
         members = flying + self._lost_airborne()
         if len(members) < 2:
             return
-        self.result.min_separation_m = min(self.result.min_separation_m, _min_distance_m(self._measured(members)))
+        d_m = _min_distance_m(self._measured(members))
+        self.result.min_separation_m = min(self.result.min_separation_m, d_m)
+        self._separation_since_check_m = min(self._separation_since_check_m, d_m)
 
     def _record(self, ref) -> None:
         members = [m for m in self.members if m.vehicle is not None and m.vehicle.state() is not None]
@@ -889,33 +1064,150 @@ class FlightRunner:
 
     # -- landing ---------------------------------------------------------------------------
 
-    async def _land(self, member: _Member) -> None:
-        vehicle = member.vehicle
-        result = await vehicle.adapter.land(vehicle.session)
-        if not result.accepted:
-            raise EngageError(f"vehicle {member.sysid}: land refused ({result.describe()})")
-        member.streaming = False
+    async def _bring_down_all(self) -> None:
+        """Land and disarm every vehicle that may have left the ground (see the module docstring)."""
+        targets = [m for m in self.members if m.vehicle is not None and (m.outcome.engaged or m.vehicle.armed)]
+        if not targets:
+            return
+        self._landing = True
+        for m in targets:  # hold where each was sent last until it is landing
+            if self._sent is not None and m in self._sent[0]:
+                j = self._sent[0].index(m)
+                if np.isfinite(self._sent[1][j]).all():
+                    m.hold_pos_enu_m = np.array(self._sent[1][j], dtype=float)
+        self._set_phase(Phase.LAND)
+        await asyncio.gather(*(self._land_goal(m) for m in targets))
+        self._set_phase(Phase.DISARM)
+        await asyncio.gather(*(self._disarm_goal(m) for m in targets))
 
-        def down() -> bool:
-            return vehicle.landed_state is MavLandedState.ON_GROUND or not vehicle.armed
+    async def _land_goal(self, member: _Member) -> None:
+        """Until ``member`` is on the ground (or disarmed), or no longer heard once every vehicle
+        that is heard is down: ask it to land, trying each of its autopilot's ways in turn."""
+        vehicle, session, clock = member.vehicle, member.vehicle.session, self.clock
+        requests = list(vehicle.adapter.land_requests())
+        if self.mission.formation.land_fallback_rtl:
+            requests.append(vehicle.adapter.return_request())
+        started_s = clock.now_s()
+        next_notice_s = started_s + self.timeouts.land_s
+        next_request_s = started_s
+        backoff_s = _LAND_BACKOFF_S
+        k = 0
+        announced_lost = False
+        was_lost = member.outcome.lost  # out of the formation: its failsafe may have brought it down
+        saw_landing = False
+        self._landing_set.add(member)
+        try:
+            while True:
+                if not session.alive:  # not heard: its own failsafe decides
+                    was_lost = True
+                    if not announced_lost:
+                        announced_lost = True
+                        self._event(f"vehicle {member.sysid}: not heard while landing; left to its own failsafe "
+                                    "unless it is heard again", warning=True)
+                    if not any(o.vehicle.session.alive for o in self._landing_set if o is not member):
+                        return  # every vehicle that is heard is down
+                    await clock.sleep(0.2)
+                    continue
+                announced_lost = False
+                if not vehicle.armed or vehicle.landed_state is MavLandedState.ON_GROUND:
+                    member.outcome.landed = True
+                    if was_lost and not saw_landing:
+                        member.outcome.landed_in_failsafe = True
+                    self._event(f"vehicle {member.sysid}: landed"
+                                + (" (by its own failsafe)" if member.outcome.landed_in_failsafe else ""))
+                    return
+                now_s = clock.now_s()
+                hb = session.heartbeat
+                landing = ((hb is not None and vehicle.adapter.is_landing_mode(hb))
+                           or vehicle.landed_state is MavLandedState.LANDING)
+                if landing:
+                    saw_landing = True
+                    member.streaming = False
+                    backoff_s = _LAND_BACKOFF_S
+                    next_request_s = max(next_request_s, now_s + backoff_s)
+                elif now_s >= next_request_s:
+                    request = requests[k % len(requests)]
+                    member.outcome.land_requests += 1
+                    result = await request.send(session)
+                    if result.result is not None and not result.accepted and result.result is not MavResult.IN_PROGRESS:
+                        k += 1  # refused: the next way next time
+                        self._event(f"vehicle {member.sysid}: {request.name} refused ({result.describe()}); "
+                                    f"trying {requests[k % len(requests)].name} in {backoff_s:.0f} s", warning=True)
+                    elif result.result is None:
+                        self._event(f"vehicle {member.sysid}: {request.name}: no acknowledgement; watching its "
+                                    f"mode, asking again in {backoff_s:.0f} s", warning=True)
+                    next_request_s = clock.now_s() + backoff_s
+                    backoff_s = min(2.0 * backoff_s, _LAND_BACKOFF_MAX_S)
+                if now_s >= next_notice_s:
+                    next_notice_s = now_s + self.timeouts.land_s
+                    next_request_s = min(next_request_s, now_s)  # and ask again, whatever its mode says
+                    self._event(f"vehicle {member.sysid} still airborne {now_s - started_s:.0f} s after its landing "
+                                f"began ({vehicle.adapter.mode_name(hb) if hb else 'no heartbeat'}); still landing it",
+                                warning=True)
+                await clock.sleep(0.1)
+        finally:
+            self._landing_set.discard(member)
 
-        if not await wait_until(down, vehicle.session, self.timeouts.land_s):
-            raise TimeoutError(f"vehicle {member.sysid}: not landed after {self.timeouts.land_s:.0f} s")
-        member.outcome.landed = True
-        self._event(f"vehicle {member.sysid}: landed")
+    async def _disarm_goal(self, member: _Member) -> None:
+        """Until ``member`` is disarmed, while it is heard (its autopilot disarms it after landing;
+        after ``timeouts.disarm_s`` on the ground the ground station asks, with backoff). Sets
+        its ending."""
+        vehicle, session, clock = member.vehicle, member.vehicle.session, self.clock
+        on_ground_s = clock.now_s()
+        next_request_s = on_ground_s + self.timeouts.disarm_s
+        backoff_s = _LAND_BACKOFF_S
+        while True:
+            if not session.alive:
+                member.outcome.ending = Ending.LOST_AIRBORNE if not member.outcome.landed else Ending.LANDED_ARMED
+                if not member.outcome.landed:
+                    self._event(f"vehicle {member.sysid}: lost while airborne; left to its own failsafe", warning=True)
+                return
+            if not vehicle.armed:
+                member.outcome.landed = member.outcome.disarmed = True
+                member.outcome.ending = (Ending.LANDED_BY_FAILSAFE if member.outcome.landed_in_failsafe
+                                         else Ending.LANDED_DISARMED)
+                pos = vehicle.state()
+                if pos is not None and member.outcome.final_position_enu_m is None:
+                    member.outcome.final_position_enu_m = [float(x) for x in pos.pos_enu_m]
+                self._event(f"vehicle {member.sysid}: disarmed")
+                return
+            now_s = clock.now_s()
+            if vehicle.landed_state is not MavLandedState.ON_GROUND and not member.outcome.landed:
+                await self._land_goal(member)  # heard again, airborne: land it first
+                continue
+            if now_s >= next_request_s:
+                result = await vehicle.adapter.disarm(session)
+                if not result.accepted and vehicle.armed:
+                    self._event(f"vehicle {member.sysid}: disarm: {result.describe()}; asking again in "
+                                f"{backoff_s:.0f} s", warning=True)
+                next_request_s = clock.now_s() + backoff_s
+                backoff_s = min(2.0 * backoff_s, _LAND_BACKOFF_MAX_S)
+            await clock.sleep(0.1)
 
-    async def _disarm(self, member: _Member) -> None:
-        vehicle = member.vehicle
-        if vehicle.armed:
-            result = await vehicle.adapter.disarm(vehicle.session)
-            if not result.accepted and vehicle.armed:
-                self._event(f"vehicle {member.sysid}: disarm: {result.describe()}", warning=True)
-        if not await wait_until(lambda: not vehicle.armed, vehicle.session, self.timeouts.disarm_s):
-            raise TimeoutError(f"vehicle {member.sysid}: still armed after {self.timeouts.disarm_s:.0f} s")
-        member.outcome.disarmed = True
-        pos = vehicle.state()
-        if pos is not None and member.outcome.final_position_enu_m is None:
-            member.outcome.final_position_enu_m = [float(x) for x in pos.pos_enu_m]
+    def _settle_endings(self) -> None:
+        """Endings of the vehicles whose landing did not decide one (the mission ended early, the
+        user insisted on leaving); recorded on ``/flight/outcome``."""
+        for m in self.members:
+            o = m.outcome
+            if o.ending is not Ending.NEVER_FLEW or m.vehicle is None:
+                continue
+            v = m.vehicle
+            if not (o.engaged or v.armed):
+                continue  # never armed: it never flew
+            heard = v.session.alive
+            if heard and not v.armed:
+                o.ending = Ending.LANDED_BY_FAILSAFE if o.landed_in_failsafe else Ending.LANDED_DISARMED
+            elif heard and v.landed_state is MavLandedState.ON_GROUND:
+                o.ending = Ending.LANDED_ARMED
+            elif heard:
+                o.ending = Ending.LEFT_AIRBORNE
+            else:
+                o.ending = Ending.LOST_AIRBORNE
+        if self.recorder is not None:
+            record = self.result.outcome_record()
+            record["min_separation_m"] = self._separation_since_check_m  # since the last check
+            with contextlib.suppress(RuntimeError):  # a recorder closed under us: the report says less
+                self.recorder.record_flight_outcome(self._time_ns(), record)
 
 
-__all__ = ["FlightResult", "FlightRunner", "FlightTimeouts", "Phase", "Progress", "VehicleOutcome"]
+__all__ = ["Ending", "FlightResult", "FlightRunner", "FlightTimeouts", "Phase", "Progress", "VehicleOutcome"]

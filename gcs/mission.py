@@ -219,14 +219,24 @@ class Formation:
     hold_time_s: float = _spec(5.0, _range(0.0, 3600.0))
     """Time the formation is held after it has converged before the mission ends, s."""
     radius_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
-    """Converged when every vehicle's distance to T is within this of ``coordinator.d_targ``, m."""
+    """Converged when every vehicle's reference (the virtual structure the ground station flies,
+    SPEC §5) is within this of ``coordinator.d_targ`` from T, and at the target altitude within
+    this, m (:mod:`gcs.convergence`)."""
     spacing_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
-    """... and every neighbour spacing within this of the circle's chord ``d_near``, m."""
+    """... and every neighbour spacing of the references within this of the circle's chord
+    ``d_near``, m."""
+    tracking_tolerance_m: float = _spec(0.1, _range(0.0, 10.0, lo_open=True))
+    """... and every vehicle's reported position within this of its reference (3-D distance), m.
+    Real autopilots' estimates wander by a few centimetres in a hover, so this is looser than the
+    reference tolerances; the report gives the tracking error reached."""
     timeout_s: float = _spec(120.0, _range(0.0, 86400.0, lo_open=True))
     """Give up (every vehicle lands) if not converged this long after the formation started, s."""
     safety_distance_m: float = _spec(0.5, _range(0.0, 100.0))
     """Minimum horizontal separation guard, m: start positions, the final circle's spacing and
     the coordinator's far-stage spacing must respect it; flight below it is reported."""
+    land_fallback_rtl: bool = _spec(False)
+    """Whether a vehicle that refuses every way of landing where it is is sent home to land
+    (return to launch) instead; off: the ground station keeps asking it to land where it is."""
     separation_horizon_s: float = _spec(1.0, _range(0.0, 10.0))
     """Separation guard look-ahead, s: hold the formation if two vehicles would come closer than
     ``safety_distance_m`` within this time both flying on at their measured velocities and, while

@@ -56,6 +56,7 @@ from gcs.errors import UserError
 from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
 from gcs.link import Link
 from gcs.mission import Autopilot, Controller, Mission, WindIntensity
+from gcs.stopping import StopSwitch
 
 log = logging.getLogger(__name__)
 
@@ -485,12 +486,9 @@ def _last_line(path: Path) -> str:
 
 
 def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float) -> dict:
-    """report.json content (the flight part; the recorder's report merges its tracking errors in)."""
-    metrics = result.final_metrics
-
-    def finite(x: float | None):
-        return None if x is None or not math.isfinite(x) else float(x)
-
+    """report.json content (the flight part). The report built from the log
+    (:func:`gcs.recording.report.build_report`) merges in the tracking errors and ``formation``
+    recomputed from the log's records, which equals this one (:func:`formation_differences`)."""
     return {
         "mission": mission.name,
         "mission_file": mission.source,
@@ -508,26 +506,20 @@ def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float
                 "final_position_enu_m": o.final_position_enu_m,
                 "engaged": o.engaged, "lost": o.lost, "landed": o.landed, "disarmed": o.disarmed,
                 "times_lost": o.times_lost, "rejoined": o.rejoined, "landed_in_failsafe": o.landed_in_failsafe,
+                "ending": o.ending.name.lower(), "land_requests": o.land_requests,
                 "error": o.error,
             }
             for sysid, o in result.vehicles.items()
         },
-        "formation": {
-            "converged": result.converged,
-            "convergence": result.convergence_text(),
-            "vehicles_in_formation": result.in_formation_sysids,
-            "lost": result.lost_sysids,
-            # Radius error of the measured formation (of one vehicle too); spacing is undefined below two.
-            "radius_error_m": finite(metrics.radius_error_m) if metrics and metrics.n_active else None,
-            "spacing_error_m": finite(metrics.spacing_error_m) if metrics and metrics.n_active >= 2 else None,
-            "min_separation_m": finite(result.min_separation_m),
-            "time_to_converge_s": finite(result.time_to_converge_s),
-            "d_targ_m": mission.coordinator.d_targ,
-            "d_near_m": finite(metrics.d_near_m) if metrics else None,
-            "altitude_m": mission.altitude.target_m,
-            "safety_distance_m": mission.formation.safety_distance_m,
-        },
+        "formation": result.formation_section(),
     }
+
+
+def formation_differences(flight: dict, logged: dict) -> list[str]:
+    """Where a report's ``formation`` rebuilt from the log differs from the flight's own (pure):
+    ``key: flight value != log value`` (empty: the same)."""
+    return [f"{key}: {flight.get(key)!r} != {logged.get(key)!r}" for key in sorted(set(flight) | set(logged))
+            if key != "checks" and flight.get(key) != logged.get(key)]
 
 
 def _first_existing(path: Path) -> Path:
@@ -586,8 +578,10 @@ async def run_simulated_mission(
     progress: Callable[[Progress], None] | None = None,
     notice: Callable[[str], None] | None = None,
     timeouts: FlightTimeouts = FlightTimeouts(),
+    stop: StopSwitch | None = None,
 ) -> RunOutcome:
-    """Start the vehicles, fly, stop them, write the log and the report. See the module docstring."""
+    """Start the vehicles, fly, stop them, write the log and the report. See the module docstring.
+    ``stop``: told which flight is flying, so Ctrl-C can land it first (:mod:`gcs.stopping`)."""
     mission = apply_overrides(mission, options)
     per_process = options.vehicles_per_process
     cpus = len(_usable_cpus())
@@ -600,12 +594,12 @@ async def run_simulated_mission(
     # Pinned before the recorder starts its writer thread, which inherits this thread's CPU.
     with _pinned(None if plan is None else plan.ground_station):
         return await _run_simulated(mission, options, groups, plan, progress=progress,
-                                    notice=notice or (lambda text: None), timeouts=timeouts)
+                                    notice=notice or (lambda text: None), timeouts=timeouts, stop=stop)
 
 
 async def _run_simulated(mission: Mission, options: RunOptions, groups: list[list[int]], plan: CpuPlan | None, *,
                          progress: Callable[[Progress], None] | None, notice: Callable[[str], None],
-                         timeouts: FlightTimeouts) -> RunOutcome:
+                         timeouts: FlightTimeouts, stop: StopSwitch | None = None) -> RunOutcome:
     from gcs.recording.recorder import FlightRecorder, LinkCounts
     from gcs.recording.report import build_report
 
@@ -669,6 +663,8 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
                 cpu_affinity = {"ground_station": sorted(os.sched_getaffinity(0)),
                                 "vehicle_processes": fleet.affinities()}
             runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
+            if stop is not None:
+                stop.runner = runner
             flight = asyncio.create_task(runner.run())
             labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else
                       f"vehicles {mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}" for g in groups]
@@ -707,13 +703,17 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     report["lockstep"] = lockstep_window_ms(mission, options) is not None
     report["lockstep_pipeline"] = options.lockstep_pipeline if report["lockstep"] else None
     report["cpu_affinity"] = cpu_affinity
-    report["interrupted"] = interrupted is not None
+    report["interrupted"] = interrupted is not None or result.stopped_by_user
     report_path = out_dir / "report.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")
     try:
         build_report(log_path, out_dir, figures=options.figures)
     except UserError as exc:
         notice(f"report: {exc}")
+    else:
+        logged = json.loads(report_path.read_text("utf-8")).get("formation", {})
+        if differences := formation_differences(report["formation"], logged):
+            notice(f"report: the log's formation figures differ from the flight's: {'; '.join(differences)}")
     if interrupted is not None:
         raise interrupted
     report = json.loads(report_path.read_text("utf-8"))
@@ -735,21 +735,28 @@ async def _open_vehicle_link(port: int, mission: Mission, index: int, recorder, 
     return link
 
 
-def run_blocking(coro_factory: Callable[[], object]):
-    """Run a coroutine with SIGTERM turned into cancellation (so every ``finally`` runs).
-
-    Ctrl-C (SIGINT) already cancels ``asyncio.run``'s main task and then
-    raises KeyboardInterrupt.
-    """
+def run_blocking(coro_factory: Callable[[], object], stop: StopSwitch | None = None):
+    """Run a coroutine with Ctrl-C (SIGINT) and SIGTERM handled by ``stop`` (see
+    :mod:`gcs.stopping`): landing first, or cancelling the coroutine (so every ``finally`` runs),
+    which then raises ``asyncio.CancelledError``. Without ``stop`` either signal cancels."""
     async def main():
         task = asyncio.current_task()
         loop = asyncio.get_running_loop()
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(signal.SIGTERM, task.cancel)
+
+        def on_signal(signum: int) -> None:
+            if stop is None or not stop.on_signal(signum):
+                task.cancel()
+
+        installed = []
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(signum, on_signal, signum)
+                installed.append(signum)
         try:
             return await coro_factory()
         finally:
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.remove_signal_handler(signal.SIGTERM)
+            for signum in installed:
+                with contextlib.suppress(NotImplementedError, RuntimeError):
+                    loop.remove_signal_handler(signum)
 
     return asyncio.run(main())

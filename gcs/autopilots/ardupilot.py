@@ -4,7 +4,7 @@ ArduCopter will not leave the ground on position targets alone: it must be
 armed in GUIDED and told to take off (NAV_TAKEOFF is accepted only armed,
 landed and in GUIDED). :meth:`engage` takes off to ``takeoff_alt_m`` and
 returns once the vehicle is near it; the flight then streams position
-targets, which take over. Mode numbers are Copter's. Landing: mode LAND.
+targets, which take over. Mode numbers are Copter's. Landing: mode LAND, else MAV_CMD_NAV_LAND.
 
 Setpoint mask: 3072 (position + velocity + acceleration; ignore yaw and yaw
 rate) as ArduPilot's GUIDED documentation lists it; the vehicle holds the
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import enum
 
-from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, EngageError, ProgressFn, wait_until
+from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, EngageError, LandRequest, ProgressFn, wait_until
 from gcs.link.constants import MavCmd, MavModeFlag
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 
@@ -75,8 +75,13 @@ class ArduPilotAdapter(AutopilotAdapter):
     async def resume(self, session: VehicleSession) -> CommandResult:
         return await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.GUIDED))
 
-    async def land(self, session: VehicleSession) -> CommandResult:
-        result = await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND))
-        if result.accepted:
-            return result
-        return await session.command_long(MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), 0.0, 0.0, 0.0))
+    def land_requests(self) -> tuple[LandRequest, ...]:
+        return (LandRequest("mode LAND", MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND)),
+                # Copter: latitude/longitude 0 = land where it is
+                LandRequest("NAV_LAND", MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), 0.0, 0.0, 0.0)))
+
+    def return_request(self) -> LandRequest:
+        return LandRequest("mode RTL", MavCmd.DO_SET_MODE, self._mode_params(CopterMode.RTL))
+
+    def is_landing_mode(self, heartbeat: HeartbeatInfo) -> bool:
+        return heartbeat.custom_mode in (CopterMode.LAND, CopterMode.RTL)

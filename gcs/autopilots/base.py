@@ -65,6 +65,20 @@ class AdapterTimeouts:
     """Wait for a commanded takeoff to reach its altitude this long."""
 
 
+@dataclass(frozen=True)
+class LandRequest:
+    """One way of asking a vehicle to land: a name for the user and the command that asks."""
+
+    name: str
+    """What the user is told is being tried ("NAV_LAND", "mode LAND")."""
+    command: MavCmd
+    params: tuple[float, ...]
+
+    async def send(self, session: VehicleSession) -> CommandResult:
+        """Send the request (the session retries a lost acknowledgement a few times)."""
+        return await session.command_long(self.command, self.params)
+
+
 class EngageError(RuntimeError):
     """The vehicle did not accept control (mode, arming or takeoff); the message says why."""
 
@@ -124,8 +138,18 @@ class AutopilotAdapter(ABC):
         """Ask an armed, flying vehicle back into the setpoint-following mode (one attempt)."""
 
     @abstractmethod
-    async def land(self, session: VehicleSession) -> CommandResult:
-        """Command a landing at the current position."""
+    def land_requests(self) -> tuple[LandRequest, ...]:
+        """The ways this autopilot accepts "land here", in the order to try them (the flight falls
+        back to the next one when a request is refused, and starts over)."""
+
+    @abstractmethod
+    def return_request(self) -> LandRequest:
+        """Return to launch and land there (only when the mission asks for it)."""
+
+    @abstractmethod
+    def is_landing_mode(self, heartbeat: HeartbeatInfo) -> bool:
+        """True when the HEARTBEAT's mode lands the vehicle (a land request took effect, even if
+        its acknowledgement was lost)."""
 
     async def disarm(self, session: VehicleSession) -> CommandResult:
         """MAV_CMD_COMPONENT_ARM_DISARM(0)."""
@@ -202,5 +226,5 @@ async def wait_until(predicate: Callable[[], bool], session: VehicleSession, tim
     return True
 
 
-__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "ProgressFn",
+__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "LandRequest", "ProgressFn",
            "adapter_for", "wait_until"]

@@ -3,14 +3,14 @@
 PX4 refuses OFFBOARD unless setpoints have been arriving (>= 2 Hz), so the
 flight starts streaming hold-position setpoints before :meth:`engage`.
 ``custom_mode = main << 16 | sub << 24``; MAV_CMD_DO_SET_MODE takes base mode
-(CUSTOM_MODE_ENABLED), main mode, sub mode. Landing: MAV_CMD_NAV_LAND (AUTO.LAND).
+(CUSTOM_MODE_ENABLED), main mode, sub mode. Landing: MAV_CMD_NAV_LAND, else mode AUTO.LAND.
 """
 
 from __future__ import annotations
 
 import enum
 
-from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, ProgressFn
+from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, ProgressFn
 from gcs.link.constants import MavCmd, MavModeFlag
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 
@@ -69,6 +69,17 @@ class Px4Adapter(AutopilotAdapter):
         return await session.command_long(MavCmd.DO_SET_MODE, (float(MavModeFlag.CUSTOM_MODE_ENABLED),
                                                                float(Px4MainMode.OFFBOARD), 0.0))
 
-    async def land(self, session: VehicleSession) -> CommandResult:
-        return await session.command_long(MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), float("nan"),
-                                                            float("nan"), float("nan")))
+    def land_requests(self) -> tuple[LandRequest, ...]:
+        nan = float("nan")  # PX4: NaN latitude/longitude/altitude = land where it is
+        return (LandRequest("NAV_LAND", MavCmd.NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan)),
+                LandRequest("mode AUTO.LAND", MavCmd.DO_SET_MODE,
+                            (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.AUTO),
+                             float(Px4AutoSubMode.LAND))))
+
+    def return_request(self) -> LandRequest:
+        return LandRequest("NAV_RETURN_TO_LAUNCH", MavCmd.NAV_RETURN_TO_LAUNCH, ())
+
+    def is_landing_mode(self, heartbeat: HeartbeatInfo) -> bool:
+        main = (heartbeat.custom_mode >> 16) & 0xFF
+        sub = (heartbeat.custom_mode >> 24) & 0xFF
+        return main == Px4MainMode.AUTO and sub in (Px4AutoSubMode.LAND, Px4AutoSubMode.RTL)

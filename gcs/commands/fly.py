@@ -37,6 +37,10 @@ def register(subparsers) -> None:
                    help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
     p.add_argument("--speedup", type=float, default=1.0,
                    help="the vehicles' simulated seconds per wall second (1 for real vehicles)")
+    p.add_argument("--no-land-on-stop", dest="land_on_stop", action="store_false",
+                   help="on Ctrl-C or SIGTERM exit at once, leaving airborne vehicles to their own failsafes "
+                        "(default: land every vehicle first and exit once they are down; a second Ctrl-C "
+                        "exits at once)")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
 
@@ -73,7 +77,7 @@ def simulation_params_notice(mission) -> str | None:
 
 
 async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
-              signing_key: bytes | None = None, live_port: int | None = None) -> object:
+              signing_key: bytes | None = None, live_port: int | None = None, stop=None) -> object:
     from gcs.clock import ScaledClock, SimulationClock
     from gcs.errors import UserError
     from gcs.flight import FlightRunner
@@ -113,7 +117,10 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
         # Faster than real time means simulators, which may fall behind their nominal speed-up:
         # follow their clocks. Real vehicles (speed-up 1) run on the wall clock.
         clock = SimulationClock(speedup) if speedup != 1.0 else ScaledClock(1.0)
-        return await FlightRunner(mission, links, clock, recorder=recorder, progress=printer).run()
+        runner = FlightRunner(mission, links, clock, recorder=recorder, progress=printer)
+        if stop is not None:
+            stop.runner = runner
+        return await runner.run()
     finally:
         for link in links:
             await link.close()
@@ -135,6 +142,7 @@ def run(args) -> int:
     from gcs.errors import UserError
     from gcs.mission import load_mission
     from gcs.orchestrator import run_blocking
+    from gcs.stopping import StopSwitch
 
     mission = load_mission(args.mission)
     if args.log is not None:
@@ -154,20 +162,23 @@ def run(args) -> int:
     printer = ProgressPrinter(quiet=args.quiet)
     if (text := simulation_params_notice(mission)) is not None:
         printer.notice(text)
+    stop = StopSwitch(printer.notice, land_on_stop=args.land_on_stop)
     try:
         result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer, key,
-                                          args.live_port if args.live else None))
+                                          args.live_port if args.live else None, stop), stop)
     except asyncio.CancelledError:
         printer.notice("gcs fly: terminated")
-        return 143
-    m = result.final_metrics
-    printer.notice(
-        f"mission {'completed' if result.completed else 'NOT completed'}, formation "
-        f"{result.convergence_text()}"
-        + (f": radius error {m.radius_error_m:.3f} m, spacing error {m.spacing_error_m:.3f} m" if m else "")
-        + f", min separation {result.min_separation_m:.2f} m")
+        return stop.exit_status or 143
+    from gcs.commands._progress import ending_lines, formation_figures_text, result_formation
+
+    printer.notice(f"mission {'completed' if result.completed else 'NOT completed'}, formation "
+                   f"{result.convergence_text()}: {formation_figures_text(result_formation(result))}")
     for error in result.errors + [o.error for o in result.vehicles.values() if o.error]:
         printer.notice(f"  {error}")
     if result.lost_sysids:
         printer.notice(f"  lost at the end: vehicle(s) {', '.join(map(str, result.lost_sysids))}")
+    for line in ending_lines(result):
+        printer.notice(line)
+    if result.stopped_by_user:
+        return stop.exit_status or 130
     return 0 if result.success else 1

@@ -18,7 +18,10 @@ def register(subparsers) -> None:
             "messages; merged into an existing report.json) and PNG figures (X-Y and 3-D trajectories, "
             "attitude and position tracking per vehicle). The reference is what each vehicle's controller "
             "tracked as the vehicle reported it: ATTITUDE_TARGET vs ATTITUDE and POSITION_TARGET_LOCAL_NED "
-            "vs LOCAL_POSITION_NED, from the first position setpoint to the landing start."
+            "vs LOCAL_POSITION_NED, from the first position setpoint to the landing start. The formation "
+            "section (converged or not, reference and tracking errors, minimum separation, time to converge, "
+            "how each vehicle ended) is recomputed from the flight's records in the log and equals what "
+            "gcs run / gcs fly concluded."
         ),
         formatter_class=DefaultsHelpFormatter,
     )
@@ -37,6 +40,12 @@ def run(args) -> int:
     print(header)
     for sysid in sorted(rep.rms):
         print(f"{sysid:>7} " + " ".join(f"{rep.rms[sysid][k]:9.4f}" for k in RMS_KEYS))
+    if rep.formation is not None:
+        from gcs.commands._progress import formation_figures_text
+
+        print(f"formation {rep.formation['convergence']}: {formation_figures_text(rep.formation)}")
+        for sysid, ending in sorted(rep.endings.items(), key=lambda kv: int(kv[0])):
+            print(f"vehicle {sysid}: {ending}")
     m = rep.messages
     print(f"messages: link rx {m['rx']} tx {m['tx']} ({m['source']}); logged {m['logged']} "
           f"(rx {m['logged_rx']}, tx {m['logged_tx']})")

@@ -37,11 +37,6 @@ def quiet_garbage_collector():
             gc.unfreeze()
 
 
-def _fmt(value) -> str:
-    """A report figure for the summary line: 3 significant digits, ``n/a`` for none (not finite)."""
-    return "n/a" if value is None else f"{value:.3g}"
-
-
 def written_line(out_dir: Path, files: list[str], figures: list[str]) -> str:
     """``wrote DIR/: flight.mcap, report.json, ... and N figures (PNG)`` (pure): the files this run wrote
     (not whatever an earlier run left in a reused directory)."""
@@ -51,13 +46,15 @@ def written_line(out_dir: Path, files: list[str], figures: list[str]) -> str:
 def summary_lines(report: dict, completed: bool, convergence: str, errors: list[str]) -> list[str]:
     """The lines ``gcs run`` ends with, from its report.json (pure): outcome and formation figures,
     vehicles lost, errors, and the speed the run achieved against the one asked for."""
+    from gcs.commands._progress import formation_figures_text, report_ending_lines
+
     f = report["formation"]
     lines = [f"mission {'completed' if completed else 'NOT completed'}, formation {convergence}: "
-             f"radius error {_fmt(f['radius_error_m'])} m, spacing error {_fmt(f['spacing_error_m'])} m, "
-             f"min separation {_fmt(f['min_separation_m'])} m, time to converge {_fmt(f['time_to_converge_s'])} s"]
-    if f["lost"]:
+             + formation_figures_text(f)]
+    if f.get("lost"):
         lines.append(f"  lost at the end: vehicle(s) {', '.join(map(str, f['lost']))}")
     lines += [f"  {error}" for error in errors]
+    lines += report_ending_lines(report)
     sim_s, wall_s = report.get("sim_time_s"), report.get("wall_time_s")
     if sim_s and wall_s:
         lines.append(f"simulated {sim_s:.1f} s in {wall_s:.1f} s of wall time: {sim_s / wall_s:.1f}x real time "
@@ -129,6 +126,10 @@ def register(subparsers) -> None:
     p.add_argument("--pin-cpus", action=argparse.BooleanOptionalAction, default=True,
                    help="in lockstep, when there are enough CPUs, pin the ground station and each vehicle-sim "
                         "process to a CPU of its own (Linux); --no-pin-cpus: leave them to the scheduler")
+    p.add_argument("--no-land-on-stop", dest="land_on_stop", action="store_false",
+                   help="on Ctrl-C or SIGTERM exit at once, leaving airborne vehicles to their own failsafes "
+                        "(default: land every vehicle first and exit once they are down; a second Ctrl-C "
+                        "exits at once)")
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
@@ -139,6 +140,7 @@ def run(args) -> int:
     from gcs.errors import UserError
     from gcs.mission import Controller, WindIntensity, load_mission
     from gcs.orchestrator import FleetAutopilot, RunOptions, run_blocking, run_simulated_mission
+    from gcs.stopping import StopSwitch
 
     mission = load_mission(args.mission)
     if args.speedup is not None and not args.speedup > 0:
@@ -179,17 +181,20 @@ def run(args) -> int:
         pin_cpus=args.pin_cpus,
     )
     printer = ProgressPrinter(quiet=args.quiet)
+    stop = StopSwitch(printer.notice, land_on_stop=args.land_on_stop)
     try:
         with quiet_garbage_collector():
             outcome = run_blocking(lambda: run_simulated_mission(mission, options, progress=printer,
-                                                                 notice=printer.notice))
+                                                                 notice=printer.notice, stop=stop), stop)
     except asyncio.CancelledError:
         printer.notice("gcs run: terminated; vehicles stopped, log closed, report marked not completed")
-        return 143
+        return stop.exit_status or 143
     errors = outcome.result.errors + [o.error for o in outcome.result.vehicles.values() if o.error]
     for line in summary_lines(outcome.report, outcome.result.completed, outcome.result.convergence_text(), errors):
         printer.notice(line)
     out_dir = outcome.report_path.parent
     written = [outcome.log_path, outcome.report_path, out_dir / "report.md", *outcome.vehicle_logs]
     printer.notice(written_line(out_dir, [f.name for f in written if f.exists()], outcome.report.get("figures") or []))
+    if outcome.result.stopped_by_user:
+        return stop.exit_status or 130
     return 0 if outcome.success else 1

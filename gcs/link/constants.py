@@ -11,6 +11,7 @@ from enum import IntEnum, IntFlag
 
 
 class MavCmd(IntEnum):
+    NAV_RETURN_TO_LAUNCH = 20
     NAV_LAND = 21
     NAV_TAKEOFF = 22
     DO_SET_MODE = 176

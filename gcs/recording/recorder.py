@@ -59,6 +59,12 @@ from gcs.recording.schemas import (
     COORDINATOR_STATE_SCHEMA_NAME,
     JSON_MESSAGE_ENCODING,
     JSON_SCHEMA_ENCODING,
+    FLIGHT_OUTCOME_SCHEMA,
+    FLIGHT_OUTCOME_SCHEMA_NAME,
+    FORMATION_CHECK_SCHEMA,
+    FORMATION_CHECK_SCHEMA_NAME,
+    FORMATION_CONFIG_SCHEMA,
+    FORMATION_CONFIG_SCHEMA_NAME,
     MAVLINK_RAW_SCHEMA,
     MAVLINK_RAW_SCHEMA_NAME,
     FoxgloveSchema,
@@ -77,6 +83,9 @@ TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
 LOG_TOPIC = "/log"
 COORDINATOR_TOPIC = "/coordinator/state"
+FORMATION_CONFIG_TOPIC = "/formation/config"
+FORMATION_CHECK_TOPIC = "/formation/check"
+FLIGHT_OUTCOME_TOPIC = "/flight/outcome"
 # Metadata record written at close with the counters (strings, as MCAP requires).
 COUNTERS_METADATA_NAME = "formation_sitl.counters"
 RUN_METADATA_NAME = "formation_sitl.run"
@@ -156,6 +165,9 @@ class _NonFinite(ValueError):
     pass
 
 
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
+
+
 def _sanitize(value: Any, nan_to_null: bool) -> Any:
     """JSON-safe copy: NaN/inf -> None (or raise), bytes -> text, numpy -> Python."""
     if isinstance(value, float):
@@ -183,7 +195,11 @@ def _sanitize(value: Any, nan_to_null: bool) -> Any:
     raise TypeError(f"cannot encode {type(value).__name__} as JSON")
 
 
-_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
+def json_safe(value: Any) -> Any:
+    """``value`` as a JSON channel of the log holds it: NaN and inf as null, NumPy values as Python ones."""
+    return _sanitize(value, True)
+
+
 
 
 def _encode_json(obj: Any, nan_to_null: bool) -> bytes:
@@ -637,6 +653,21 @@ class FlightRecorder:
         """``/coordinator/state`` (formation_sitl.CoordinatorState)."""
         self.record_json(COORDINATOR_TOPIC, COORDINATOR_STATE_SCHEMA_NAME, COORDINATOR_STATE_SCHEMA,
                          fx.coordinator_state(log_time_ns, stage, k_coord, sysids, d_c_m), log_time_ns)
+
+    def record_formation_config(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
+        """``/formation/config`` (formation_sitl.FormationConfig): what the formation is judged by."""
+        self.record_json(FORMATION_CONFIG_TOPIC, FORMATION_CONFIG_SCHEMA_NAME, FORMATION_CONFIG_SCHEMA,
+                         json_safe(payload), log_time_ns)
+
+    def record_formation_check(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
+        """``/formation/check`` (formation_sitl.FormationCheck): one convergence check (NaN/inf -> null)."""
+        self.record_json(FORMATION_CHECK_TOPIC, FORMATION_CHECK_SCHEMA_NAME, FORMATION_CHECK_SCHEMA,
+                         json_safe(payload), log_time_ns)
+
+    def record_flight_outcome(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
+        """``/flight/outcome`` (formation_sitl.FlightOutcome): how the mission and each vehicle ended."""
+        self.record_json(FLIGHT_OUTCOME_TOPIC, FLIGHT_OUTCOME_SCHEMA_NAME, FLIGHT_OUTCOME_SCHEMA,
+                         json_safe(payload), log_time_ns)
 
     # -------------------------------------------------------------- lifecycle
     def counts(self) -> RecorderCounts:

@@ -37,6 +37,7 @@ The numerical core (:func:`interp_at`, :func:`tracking_errors`,
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -381,6 +382,40 @@ def tracking_json(tracks: dict[int, VehicleTracking], t0_ns: int, t_end_ns: int)
     return out
 
 
+def formation_json(config: dict[str, Any] | None, checks: list[dict[str, Any]],
+                   outcome: dict[str, Any] | None) -> dict[str, Any]:
+    """report.json ``formation`` from the flight's records (pure): the convergence rule of
+    :mod:`gcs.convergence` replayed over the recorded checks with the recorded tolerances; the
+    flight judged by the same rule on the same numbers and builds its section the same way
+    (:func:`gcs.convergence.formation_section`), so this equals what ``gcs run`` / ``gcs fly``
+    concluded."""
+    from gcs.convergence import formation_section, replay
+
+    separations = [c.get("min_separation_m") for c in checks] + [(outcome or {}).get("min_separation_m")]
+    finite = [float(d) for d in separations if d is not None and math.isfinite(float(d))]
+    verdict = replay(config, checks) if config is not None else None
+    section = formation_section(config, verdict, outcome, min(finite) if finite else None)
+    section["checks"] = len(checks)
+    return section
+
+
+def read_formation(path: str | Path) -> tuple[dict | None, list[dict], dict | None]:
+    """The flight's formation records: ``/formation/config`` (the last), every ``/formation/check``
+    in log order, ``/flight/outcome`` (the last); None / [] where the log has none."""
+    from gcs.recording.logread import iter_json
+    from gcs.recording.recorder import FLIGHT_OUTCOME_TOPIC, FORMATION_CHECK_TOPIC, FORMATION_CONFIG_TOPIC
+
+    config, outcome, checks = None, None, []
+    for topic, _, m in iter_json(path, [FORMATION_CONFIG_TOPIC, FORMATION_CHECK_TOPIC, FLIGHT_OUTCOME_TOPIC]):
+        if topic == FORMATION_CHECK_TOPIC:
+            checks.append(m)
+        elif topic == FORMATION_CONFIG_TOPIC:
+            config = m
+        else:
+            outcome = m
+    return config, checks, outcome
+
+
 @dataclass(frozen=True)
 class Report:
     """Result of :func:`build_report`."""
@@ -390,6 +425,10 @@ class Report:
     markdown_path: Path
     json_path: Path
     figures: list[Path]
+    formation: dict[str, Any] | None = None
+    """The formation section recomputed from the log (None: the log has no flight records)."""
+    endings: dict[str, str] = field(default_factory=dict)
+    """How each vehicle ended (sysid -> the ending's text), from the log."""
 
 
 def build_report(log_path: str | Path, out_dir: str | Path, figures: bool = True) -> Report:
@@ -433,15 +472,25 @@ def build_report(log_path: str | Path, out_dir: str | Path, figures: bool = True
     md_path = out_dir / "report.md"
     md_path.write_text(_markdown(log_path, rows, messages, rel, samples), "utf-8")
     json_path = out_dir / "report.json"
+    config, checks, outcome = read_formation(log_path)
+    vehicles_json = tracking_json(tracks, t0, t_end)
+    for v in (outcome or {}).get("vehicles", []):
+        vehicles_json.setdefault(str(v["sysid"]), {})["ending"] = v["ending"]
     update = {
-        "vehicles": tracking_json(tracks, t0, t_end),
+        "vehicles": vehicles_json,
         "messages": messages,
         "log": str(log_path),
         "figures": rel,
     }
+    if config is not None or outcome is not None:  # a log without the flight's records keeps what report.json had
+        update["formation"] = formation_json(config, checks, outcome)
+    if outcome is not None:
+        update["completed"] = bool(outcome["completed"])
+        update["stopped_by_user"] = bool(outcome.get("stopped_by_user", False))
     data = _merge_json(json_path, update)
     json_path.write_text(json.dumps(data, indent=2, allow_nan=False, default=_json_default) + "\n", "utf-8")
-    return Report(rows, messages, md_path, json_path, fig_paths)
+    endings = {str(v["sysid"]): v.get("ending_text") or v["ending"] for v in (outcome or {}).get("vehicles", [])}
+    return Report(rows, messages, md_path, json_path, fig_paths, update.get("formation"), endings)
 
 
 def _json_default(v):

@@ -229,3 +229,93 @@ def _error_schema(title: str, axes: tuple[str, str, str], unit: str, what: str) 
 
 ATTITUDE_ERROR_SCHEMA = _error_schema(ATTITUDE_ERROR_SCHEMA_NAME, ("phi", "theta", "psi"), "rad", "attitude")
 POSITION_ERROR_SCHEMA = _error_schema(POSITION_ERROR_SCHEMA_NAME, ("x", "y", "z"), "m", "position")
+
+
+FORMATION_CONFIG_SCHEMA_NAME = "formation_sitl.FormationConfig"
+FORMATION_CHECK_SCHEMA_NAME = "formation_sitl.FormationCheck"
+FLIGHT_OUTCOME_SCHEMA_NAME = "formation_sitl.FlightOutcome"
+
+_NUMBER_OR_NULL = {"type": ["number", "null"]}
+
+
+def _numbers(description: str) -> dict[str, Any]:
+    return {**_NUMBER_OR_NULL, "description": description}
+
+
+FORMATION_CONFIG_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": FORMATION_CONFIG_SCHEMA_NAME,
+    "description": "What the formation is judged by (gcs.convergence), written when the formation starts",
+    "type": "object",
+    "properties": {
+        "sysids": {"type": "array", "items": {"type": "integer", "minimum": 1, "maximum": 255},
+                   "description": "every mission vehicle"},
+        "radius_tolerance_m": _numbers("references' radius (and altitude) tolerance, m"),
+        "spacing_tolerance_m": _numbers("references' neighbour-spacing tolerance, m"),
+        "tracking_tolerance_m": _numbers("reported position against reference, m"),
+        "speed_tolerance_mps": _numbers("references slower than this, m/s"),
+        "hold_time_s": _numbers("the rule must hold this long, s"),
+        "timeout_s": _numbers("give up this long after the formation began, s"),
+        "climb_time_s": _numbers("quintic climb duration, s"),
+        "d_targ_m": _numbers("circle radius, m"),
+        "altitude_m": _numbers("target altitude, m"),
+        "safety_distance_m": _numbers("minimum separation guard, m"),
+    },
+    "required": ["sysids", "radius_tolerance_m", "spacing_tolerance_m", "tracking_tolerance_m",
+                 "speed_tolerance_mps", "hold_time_s", "timeout_s", "climb_time_s", "d_targ_m", "altitude_m"],
+}
+
+FORMATION_CHECK_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": FORMATION_CHECK_SCHEMA_NAME,
+    "description": "One convergence check of the formation (gcs.convergence): references against the circle, "
+                   "reported positions against references; null where undefined",
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number", "description": "mission seconds since the formation began"},
+        "phase": {"type": "string"},
+        "sysids": {"type": "array", "items": {"type": "integer"}, "description": "vehicles flying in the formation"},
+        "after_climb": {"type": "boolean"},
+        "ref_radius_error_m": _numbers("references: max | |r_i - T| - d_targ |, m"),
+        "ref_spacing_error_m": _numbers("references: max | d_ij - d_near | over two nearest neighbours, m"),
+        "ref_altitude_error_m": _numbers("references: max | z - target altitude |, m"),
+        "ref_speed_mps": _numbers("references: largest horizontal speed, m/s"),
+        "tracking_error_m": _numbers("max |p_i - r_i|, reported position against reference, m"),
+        "tracking_m": {"type": "array", "items": _NUMBER_OR_NULL, "description": "|p_i - r_i| per vehicle, m"},
+        "radius_error_m": _numbers("reported positions: radius error, m"),
+        "spacing_error_m": _numbers("reported positions: spacing error, m"),
+        "altitude_error_m": _numbers("reported positions: altitude error, m"),
+        "speed_mps": _numbers("reported positions: largest horizontal speed, m/s"),
+        "d_near_m": _numbers("neighbour spacing of the circle for the vehicles flying, m"),
+        "min_separation_m": _numbers("smallest measured 3-D separation since the previous check, m"),
+    },
+    "required": ["t_s", "sysids", "after_climb", "ref_radius_error_m", "ref_spacing_error_m", "ref_altitude_error_m",
+                 "ref_speed_mps", "tracking_error_m", "tracking_m"],
+}
+
+FLIGHT_OUTCOME_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": FLIGHT_OUTCOME_SCHEMA_NAME,
+    "description": "How the mission and each vehicle ended (gcs.flight.Ending), written at the end",
+    "type": "object",
+    "properties": {
+        "completed": {"type": "boolean"},
+        "stopped_by_user": {"type": "boolean"},
+        "errors": {"type": "array", "items": {"type": "string"}},
+        "min_separation_m": _numbers("smallest measured 3-D separation since the last formation check, m"),
+        "vehicles": {"type": "array", "items": {
+            "type": "object",
+            "properties": {
+                "sysid": {"type": "integer"},
+                "ending": {"enum": ["landed_disarmed", "landed_by_failsafe", "lost_airborne", "left_airborne",
+                                    "landed_armed", "never_flew"]},
+                "ending_text": {"type": "string", "description": "the ending, in words"},
+                "engaged": {"type": "boolean"},
+                "lost": {"type": "boolean"},
+                "error": {"type": ["string", "null"]},
+            },
+            "required": ["sysid", "ending"],
+        }},
+    },
+    "required": ["completed", "vehicles"],
+}

@@ -64,7 +64,8 @@ def test_seeded_3quad_converges_with_gcs_run_report_fields(light_run):
         assert _keys(ref) <= _keys(rep), sorted(_keys(ref) - _keys(rep))
         assert sorted(rep["vehicles"]) == sorted(ref["vehicles"])
         for sysid, v in rep["vehicles"].items():
-            assert sorted(v) == sorted(ref["vehicles"][sysid])
+            assert set(ref["vehicles"][sysid]) <= set(v)  # every field of the committed gcs run report
+            assert v["ending"] == "landed_disarmed"
             assert sorted(v["rms"]) == sorted(RMS_KEYS)
             assert all(0.0 < v["rms"][k] < 0.1 for k in RMS_KEYS)
             assert v["landed"] and v["disarmed"] and v["samples"]["position"] > 500
