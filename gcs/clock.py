@@ -1,4 +1,4 @@
-"""Injected clocks for the ground station (STYLE: never ``time.time()`` for intervals).
+"""Injected clocks for the ground station (CONTRIBUTING.md, "Time": never ``time.time()`` for intervals).
 
 All ground-station timing — setpoint rate, heartbeat period, command
 timeouts, heartbeat-loss detection — is expressed in *mission seconds* and
@@ -127,18 +127,18 @@ class SimulationClock(ScaledClock):
     link) no setpoint goes to the others, so the wait must stay well below the
     autopilots' setpoint-loss timeouts (PX4 ``COM_OF_LOSS_T`` 1 s): ``stale_s``
     defaults to 0.4 mission s and ``stale_wall_s`` to the same in wall time
-    (``stale_s / speedup``). With 2 s / 1 s wall the other vehicles of a
-    formation went into their failsafe whenever one link dropped.
+    (``stale_s / speedup``). A wait of a second would put the other vehicles
+    of a formation into their failsafe whenever one link drops.
 
     In lockstep (``lead_s == 0``) the other vehicles wait for their setpoints while the clock
     waits, so the wait costs them wall time, not simulated time: ``stale_wall_s`` defaults to at
     least :data:`LOCKSTEP_STALE_WALL_S` then. Sources first heard at different instants get
     offsets up to about half a second apart, so a healthy vehicle can sit more than ``stale_s``
     behind the newest; with ``stale_s / speedup`` (16 ms at 25x) any ground-station stall longer
-    than that silenced it long enough to be left out at the first report after the stall (its own
-    report still queued behind the others'): the clock jumped by the offset difference and a few
-    hundred simulated ms of setpoints were skipped (issue 8: gaps of 200-460 ms, the tracking
-    errors of such a 25x run doubled).
+    than that would silence it long enough to be left out at the first report after the stall (its
+    own report still queued behind the others'): the clock would jump by the offset difference and
+    skip a few hundred simulated ms of setpoints, and the tracking errors would grow with the
+    gaps.
     """
 
     def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 0.4,
@@ -189,13 +189,13 @@ class SimulationClock(ScaledClock):
         """A silent source whose time is ``at_s`` (mission s) is one :meth:`now_s` goes on without.
 
         The same test as there: more than ``stale_s`` behind the newest source (or behind the
-        clock). A source that was left out and reports again is re-aligned to the clock; had it
-        been re-aligned only when behind the clock, one that lagged the newest by more than
-        ``stale_s`` (sources first heard at different instants get offsets that differ by up to
-        a stream period) but not the clock held the clock still whenever it reported and let it
-        jump whenever it was silent for ``stale_wall_s``: in lockstep at 20x, where a 20 ms
-        ground-station stall silences every vehicle, the setpoints then stalled every few periods
-        (issue 8: some runs at 2x).
+        clock). A source that was left out and reports again is re-aligned to the clock; re-aligned
+        only when behind the clock, one that lags the newest by more than ``stale_s`` (sources
+        first heard at different instants get offsets that differ by up to a stream period) but
+        not the clock would hold the clock still whenever it reports and let it jump whenever it
+        is silent for ``stale_wall_s``: in lockstep at 20x, where a 20 ms ground-station stall
+        silences every vehicle, the setpoints would stall every few periods and the run crawl at
+        a fraction of its speed-up.
         """
         if at_s < self._last_s - self.stale_s:
             return True

@@ -977,7 +977,7 @@ class Coordinator:
         One compiled call when :meth:`step` would use the kernel
         (``formation_mc.coordination.grouped_rollout``, the same numbers as the kernel step by
         step), else :func:`coordinator_step` in a loop. The separation guard rolls the plan out
-        several times a second (issue 8: ten NumPy steps took about 1 ms per check at 20x).
+        several times a second (ten NumPy steps take about 1 ms per check).
         """
         st = self.state
         if self._compiled_applies(st, dt_s):

@@ -104,9 +104,9 @@ def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_
 
     A step is due when it ends at most :data:`_STEP_DUE_EPS_S` after ``horizontal_t_s``. In lockstep
     the formation starts at a vehicle time stamp, on the grid of the setpoint ticks, so every tick
-    falls on a step boundary: compared exactly, the two float sums of periods decided it, and in most
-    runs some tick took 0 steps and a later one 2 (issue 8: a 20x run's references skipped a step
-    1.6 s into the motion, and vehicle 1's yaw RMS rose 46 % over the 1x run's).
+    falls on a step boundary: compared exactly, rounding in the two float sums of periods would decide
+    it, some tick would take 0 steps and a later one 2, and the references would skip a step (the
+    tracking errors then differ from the 1x run's, which rounds differently).
     """
     n = 0
     while n < max_steps and coordinator_t_s + (n + 1) * period_s <= horizontal_t_s + _STEP_DUE_EPS_S:
@@ -120,9 +120,9 @@ def next_record_due_s(now_s: float, due_s: float, period_s: float) -> float | No
 
     The instants lie on a grid of ``period_s`` from the first record, and one is due
     :data:`_STEP_DUE_EPS_S` before its instant; a loop that fell more than a period behind starts a
-    new grid. Testing ``now - last record >= period`` instead missed the instant by rounding at
-    many records in lockstep, where the ticks fall on it, and took the next tick: a 25x flight of
-    945 simulated s wrote 8,237 ``/scene`` records, 8.7 Hz (issue 8).
+    new grid. Testing ``now - last record >= period`` instead would miss the instant by rounding at
+    many records in lockstep, where the ticks fall on it, and take the next tick: the channels
+    would run below 10 Hz.
     """
     if now_s < due_s - _STEP_DUE_EPS_S:
         return None
@@ -270,8 +270,8 @@ class FlightResult:
 
     @property
     def success(self) -> bool:
-        """Exit status 0: completed, converged, and no vehicle lost at the end (issue 7: a
-        formation that converged with k < n vehicles is reported, but is not success)."""
+        """Exit status 0: completed, converged, and no vehicle lost at the end (a
+        formation that converged with k < n vehicles is reported, but is not a success)."""
         return self.completed and self.converged and not self.lost_sysids
 
     def convergence_text(self) -> str:
@@ -792,8 +792,8 @@ class FlightRunner:
             if (self.coordinator is not None and self._formation_t0_s is not None
                     and self._guard.action is GuardAction.FLY):
                 # The tick's scheduled time, not the clock's: with the loop's wake-up jitter the
-                # coordinator took 0 or 2 steps in some ticks when the ticks fell near its step
-                # boundaries, and the references stuttered (issue 8: run-to-run RMS differences).
+                # coordinator would take 0 or 2 steps in ticks near its step boundaries, and the
+                # references would stutter (the RMS would differ from run to run).
                 t_s = next_s - self._formation_t0_s
                 # Horizontal motion starts with the climb (overlap) or after it; the coordinator
                 # advances in fixed steps of the setpoint period and catches up if this loop lagged.
@@ -839,7 +839,7 @@ class FlightRunner:
     def _track_separation(self) -> None:
         # Positions change with LOCAL_POSITION_NED (25 Hz, slower than this 50 Hz loop): while no
         # vehicle's latest one is new there is nothing new to measure. Tested first, on every
-        # vehicle: sorting out which of them count costs more (issue 8). A vehicle that starts or
+        # vehicle: sorting out which of them count costs more. A vehicle that starts or
         # stops counting is measured with its next position, at most one telemetry period later.
         key = [m.vehicle.session.latest("LOCAL_POSITION_NED") if m.vehicle is not None else None
                for m in self.members]

@@ -1,4 +1,4 @@
-"""Mission files: TOML parsed into frozen dataclasses (STYLE "Configuration").
+"""Mission files: TOML parsed into frozen dataclasses (CONTRIBUTING.md "Configuration files").
 
 A mission says where the formation flies (the geodetic origin of the world
 ENU frame and the target T), how (coordinator parameters, altitude profile,

@@ -20,10 +20,10 @@ SIGTERM if the ground station dies outright (``PR_SET_PDEATHSIG``).
 CPUs: in lockstep, when the machine has a CPU for the ground station and one for every simulator
 process, each is pinned to its own (Linux ``sched_setaffinity``, :func:`plan_cpus`; ``gcs run
 --no-pin-cpus`` leaves them to the scheduler). In lockstep the two sides hand the simulation back
-and forth thousands of times per wall second, and pinned the ground station needed less CPU per
+and forth thousands of times per wall second, and pinned the ground station needs less CPU per
 simulated window in most of ``bench/speedup.py``'s pairs (presumably its caches stay warm).
-Issue 8: the 5-vehicle thesis mission at 25x asked ran faster pinned while this VM was fast or
-middling, and no slower while it was slow; ``bench/speedup.py`` flies every fast run both ways.
+``bench/speedup.py`` flies every fast run both ways, pinned and with ``--no-pin-cpus``, to show
+what pinning gives on the machine at hand.
 
 Time: with ``speedup = S`` the vehicles run S simulated seconds per wall
 second and so does the ground station's :class:`gcs.clock.ScaledClock`;
@@ -160,12 +160,12 @@ def lockstep_window_ms(mission: Mission, options: RunOptions) -> float | None:
     Lockstep is the default at every speed-up, as in PX4 SITL. Faster than real time, a
     free-running simulator flies on while a loaded ground station is late with its setpoints: at
     20x a 5 ms wall stall is 100 ms without setpoints, and the results drift from the real-time
-    run's (issue 8). In lockstep the vehicles wait instead, and every setpoint is applied at the
+    run's. In lockstep the vehicles wait instead, and every setpoint is applied at the
     same simulated instant at any speed-up, so a run at 20x repeats the run at 1x (RMS within
-    0.9 %, ``bench/results/speedup_1258utc.json``). Free-running at 1x, each setpoint lands wherever
-    the wall clock puts it within the vehicle's control periods: that jitter alone made the attitude
-    errors 15-27 % and the yaw error 37-124 % larger than in the lockstep run
-    (``bench/results/speedup*.json``), and no two runs alike.
+    0.7 %, ``bench/results/speedup.json``). Free-running at 1x, each setpoint lands wherever
+    the wall clock puts it within the vehicle's control periods: that jitter alone makes the attitude
+    errors 18 % and the yaw error 100 % larger than in the lockstep run (the same file), and no
+    two runs alike.
     """
     return 1000.0 / mission.setpoints.rate_hz if options.lockstep else None
 

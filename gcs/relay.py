@@ -1,4 +1,4 @@
-"""Fault-injecting UDP relay for MAVLink links (issue 7: link faults).
+"""Fault-injecting UDP relay for MAVLink links: loss, delay, jitter, duplicates, reordering, blackouts.
 
 Two layers, as everywhere in the ground station:
 

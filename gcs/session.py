@@ -44,7 +44,7 @@ class SessionParams:
     """Ground-station HEARTBEAT period."""
     heartbeat_timeout_s: float = 2.5
     """Nothing from the vehicle's autopilot (any message, not only HEARTBEAT) for this long:
-    the vehicle is lost. Issue 7 asks for "lost within 3 s of 100 % loss": 2.5 s of silence
+    the vehicle is lost. The target is "lost within 3 s of 100 % loss": 2.5 s of silence
     plus the watch period (``heartbeat_timeout_s / 25``) and the last message's age stays
     under 3 s. At 25 Hz telemetry and 30 % loss a 2.5 s gap has probability ~0.3**60."""
     command_timeout_s: float = 1.0

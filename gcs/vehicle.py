@@ -204,7 +204,7 @@ def attitude_quats_enu_wxyz(vehicles: Sequence[Vehicle]) -> np.ndarray:
 class SetpointBatch:
     """Sends world-ENU references to many vehicles with one frame conversion for all of them.
 
-    The setpoint stream's per-tick work at scale (issue 8): three 3x3 products per vehicle
+    The setpoint stream's per-tick work at scale: three 3x3 products per vehicle
     cost more than the rest of building the message. The vehicles' maps are stacked into
     one batched :class:`~geoframes.geodesy.LocalToWorld` (kept while the vehicles and their
     origins stay the same) and applied to the ``(n, 3)`` references at once; the result

@@ -198,7 +198,7 @@ def _enu_frame(origin: Origin) -> tuple[np.ndarray, np.ndarray]:
     """``(ECEF of origin, ENU-from-ECEF rotation)``; remembered for a single (scalar) GeodeticPoint.
 
     A mission's origin is converted about at every 10 Hz record (the vehicles' LocationFix): its two
-    terms cost more than the conversion of five points (issue 8).
+    terms cost more than the conversion of five points.
     """
     if isinstance(origin, GeodeticPoint) and all(
             isinstance(v, (int, float)) for v in (origin.lat_deg, origin.lon_deg, origin.alt_m)):

@@ -2,7 +2,7 @@
 
 pymavlink builds a Python object per message and parses byte by byte; at
 hundreds of vehicles x 50 Hz streams that is most of a core on each side of the
-link (issue 8, ``bench/scale.py``). This module packs and splits plain
+link (``bench/scale.py``). This module packs and splits plain
 (unsigned) MAVLink 2 frames with one precompiled :class:`struct.Struct` per
 message id and the C CRC of ``fastcrc`` (pymavlink's own dependency), reading
 every layout from pymavlink's generated dialect classes, so the two can never

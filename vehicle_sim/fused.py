@@ -1,6 +1,6 @@
 """Fused multi-rate stepping kernel: many physics steps of a batch in one compiled call.
 
-:meth:`vehicle_sim.sim.VehicleBatch.step` used to be a Python loop over
+The step-by-step path of :meth:`vehicle_sim.sim.VehicleBatch.step` is a loop over
 physics steps, each calling the position kernel (every ``pos_div`` steps), the
 attitude kernel and mixer (every ``att_div`` steps), the Dryden wind and RK4
 as separate compiled calls with numpy glue in between. :func:`fused_steps`

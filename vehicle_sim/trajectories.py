@@ -28,7 +28,7 @@ def quintic(t_s, t0_s: float, duration_s: float, start: float, end: float):
 
 @dataclass(frozen=True)
 class ClimbThenCircle:
-    """Issue 2's tracking demo: quintic climb, then a horizontal circle.
+    """The tracking demo's reference (``vehicle-sim demo``): quintic climb, then a horizontal circle.
 
     From rest at ``(cx + radius, cy, 0)`` the vehicle climbs to ``altitude_m``
     in ``climb_s``, then flies a circle of ``radius_m`` about ``(cx, cy)``

@@ -20,8 +20,8 @@ def quiet_garbage_collector():
     instead of 700.
 
     Python's collector walks every tracked object of a generation at each collection; the
-    set-up's (modules, mission) never become garbage. Collecting took 0.07 s instead of 0.13 s of
-    a 20x thesis ``gcs run`` (issue 8; timed with ``gc.callbacks`` in one run each). Cycles made in
+    set-up's (modules, mission) never become garbage. Collecting takes 0.07 s instead of 0.13 s of
+    a 20x thesis ``gcs run`` (timed with ``gc.callbacks``, one run each way). Cycles made in
     flight are still collected. Restored on exit; a caller's own frozen objects stay frozen.
     """
     thresholds = gc.get_threshold()

@@ -392,8 +392,8 @@ class FlightRecorder:
 
         One :meth:`record_mavlink_many` per direction, stamped with the block's start (or
         ``log_time_ns``): a setpoint tick's messages to every vehicle (each its own link) then cost
-        one lock, one flush check and one pass instead of one each (issue 8: at 20x the five
-        setpoints' records were 40 % of sending them). Nested blocks join the outer one.
+        one lock, one flush check and one pass instead of one each (recording a tick's five
+        setpoints one by one costs 40 % of sending them). Nested blocks join the outer one.
         """
         if self._batch is not None:
             yield
@@ -547,7 +547,7 @@ class FlightRecorder:
         """:meth:`record_json` for ``(topic, schema_name, schema, payload, metadata)`` entries at one time.
 
         One lock, one flush check and one chunk append for all of them (the 10 Hz Foxglove records
-        of a formation are a dozen small messages: issue 8). Returns how many were written.
+        of a formation are a dozen small messages). Returns how many were written.
         """
         encoded = []
         rejected = 0

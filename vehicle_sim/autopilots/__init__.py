@@ -1,4 +1,4 @@
-"""Autopilot personalities: every PX4 / ArduPilot difference lives here (STYLE "Autopilot quirks in one place")."""
+"""Autopilot personalities: every PX4 / ArduPilot difference lives here (CONTRIBUTING.md "Autopilot quirks in one place")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``vehicle-sim demo``: the physics issue's tracking demo, flown without MAVLink.
+"""``vehicle-sim demo``: the simulator's tracking demo, flown without MAVLink.
 
 A quintic climb 0 -> 5 m in 5 s, then a 2 m circle at 0.5 m/s for 20 s,
 on one airframe with the chosen controller and wind; prints and writes the

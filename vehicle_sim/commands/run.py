@@ -27,9 +27,9 @@ DEFAULT_HOMES = {
 PX4_SITL_BASE_PORT = 14540
 LOCKSTEP_PIPELINE = 2
 """``--lockstep-pipeline`` default: each setpoint is applied two windows after the window end it
-answers. On the 5-vehicle thesis mission at 20x (flights of bench/speedup.py, session 6) the ground
+answers. On the 5-vehicle thesis mission at 20x (flights of ``bench/speedup.py``) the ground
 station is the slower side, and two windows in flight let it take the vehicles' reports of two
-windows in one wake-up when it fell behind: two were faster than one and than none, four no faster
+windows in one wake-up when it falls behind: two are faster than one and than none, four no faster
 than two."""
 
 
@@ -335,8 +335,8 @@ def quiet_garbage_collector():
     kernels) then out of the collector's reach (``gc.freeze``), and a young generation of 20 000
     objects instead of 700.
 
-    Collecting took 0.04 s instead of 0.08 s of a 20x thesis flight (issue 8; timed with
-    ``gc.callbacks`` in one flight each). Cycles made in flight are still collected. Restored on
+    Collecting takes 0.04 s instead of 0.08 s of a 20x thesis flight (timed with
+    ``gc.callbacks``, one flight each way). Cycles made in flight are still collected. Restored on
     exit; a caller's own frozen objects stay frozen.
     """
     thresholds = gc.get_threshold()

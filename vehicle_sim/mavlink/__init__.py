@@ -1,1 +1,1 @@
-"""The simulator's MAVLink edge: transport -> codec -> session (STYLE "Layers that do not leak")."""
+"""The simulator's MAVLink edge: transport -> codec -> session (CONTRIBUTING.md "Layers that do not leak")."""

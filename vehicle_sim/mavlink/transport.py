@@ -1,7 +1,7 @@
 """Byte transports for the vehicle's MAVLink link: datagrams or streams plus a peer address.
 
 A link is named by a connection URL as every MAVLink tool takes it
-(SPEC §7, STYLE "Configuration"):
+(SPEC §7, CONTRIBUTING.md "Links are connection URLs"):
 
 * ``udpin:HOST:PORT`` (also ``udp:``) -- bind and listen; reply to whoever
   spoke (the vehicle knows no peer until it hears one, as a GCS-side
