@@ -1,4 +1,4 @@
-"""Command-line errors of both programs are one line naming the problem, never a traceback (issue 7).
+"""Command-line errors of both programs are one line naming the problem, never a traceback.
 
 Table-driven over ``gcs`` and ``vehicle-sim``: bad flag values, missing and
 unreadable files, bad URLs, bad key files, broken mission files (``gcs run

@@ -1,4 +1,4 @@
-"""Across machines: vehicles in two network namespaces, the ground station in a third (issue 8).
+"""Across machines: vehicles in two network namespaces, the ground station in a third.
 
 Three namespaces stand in for three hosts. The ground-station namespace ``G``
 is joined to each vehicle namespace (``A``, ``B``) by its own veth pair with

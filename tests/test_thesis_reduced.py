@@ -1,14 +1,14 @@
-"""Reduced thesis reproduction (issue 6): one calm and one windy IB scenario through the full loop.
+"""Reduced thesis reproduction: one calm and one windy IB scenario through the full loop.
 
 ``gcs run missions/thesis_3quad.toml`` (three real ``vehicle-sim`` processes, MAVLink over
 loopback) with the IB controller, calm and with light Dryden turbulence (the thesis's
 "wind": no intensity given, no mean wind), faster than real time. Asserts convergence to
-the triangle of side ``d_near`` at 5 m and the issue's IB position targets (Tables 5.2 /
+the triangle of side ``d_near`` at 5 m and the IB position targets (Tables 5.2 /
 5.3). ``bench/thesis.py`` flies the full matrix. The calm run is the test session's shared flight
 (tests/gcs/real_run.py, the same options with a 2 cm convergence tolerance and the live view on),
 also checked by tests/gcs/recording/test_real_run.py and tests/gcs/test_flight_e2e.py.
 
-Attitude: the issue's targets (<= 0.0035 rad calm, <= 0.006 rad in wind) are NOT met and
+Attitude: the targets (<= 0.0035 rad calm, <= 0.006 rad in wind) are NOT met and
 are not asserted. Measured (bench/thesis.py, 3 vehicles, IB, idle machine): the worst
 roll/pitch RMS is 0.0095 rad against ATTITUDE_TARGET (the position controller's raw attitude
 setpoint), about 2.5 times that when the 2-core machine is loaded (load average ~10). Reason,
@@ -38,9 +38,9 @@ ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
 SPEEDUP = 3
 RUN_TIMEOUT_S = 240
-# Issue 6 targets, IB, 3 vehicles: (e_X/e_Y m, e_Z m).
+# Thesis-reproduction targets, IB, 3 vehicles: (e_X/e_Y m, e_Z m).
 POSITION_TARGETS = {"none": (0.013, 0.02), "light": (0.013, 0.03)}
-# Not the issue's targets (see the module docstring): the measured figure with margin.
+# Not the attitude targets (see the module docstring): the measured figure with margin.
 ATTITUDE_BOUND_RAD = 0.04
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(2 * RUN_TIMEOUT_S + 60)]
@@ -97,7 +97,7 @@ def test_ib_position_tracking_meets_the_issue_targets(runs, wind):
 
 @pytest.mark.parametrize("wind", ["none", "light"])
 def test_ib_attitude_tracking_within_the_measured_bound(runs, wind):
-    """The issue's attitude targets are missed (module docstring); this is the measured bound."""
+    """The attitude targets are missed (module docstring); this is the measured bound."""
     for sysid, v in runs[wind]["report"]["vehicles"].items():
         r = v["rms"]
         att = max(r["phi"], r["theta"], r["psi"])

@@ -142,7 +142,7 @@ def test_two_smallest_is_the_head_of_a_stable_argsort():
 def test_path_separation_equals_the_numpy_argmin_form():
     from formation_mc.coordination import grouped_path_separation
 
-    def numpy_form(path, margin):  # what formation_mc.engine computed before the kernel
+    def numpy_form(path, margin):  # the same closest approach in NumPy (argmin over the plan)
         S, m = path.shape[1], path.shape[2]
         diff = path[:, :, :, None, :] - path[:, :, None, :, :]
         d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, :, None] - margin[:, None, :]

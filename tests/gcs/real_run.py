@@ -5,7 +5,7 @@ tests/gcs/recording/test_real_run.py (recording, live view, exports), tests/gcs/
 flight asserted on several ways instead of several flights.
 
 The mission is the shipped one with a 2 cm convergence tolerance (:func:`mission_copy`), so the errors at
-the end of the hold are comfortably below the 5 cm issue 4 demands; the thesis scenario's options are
+the end of the hold are comfortably below the 5 cm acceptance bound; the thesis scenario's options are
 given explicitly (IB controller, calm, seed 1) at the thesis test's speed-up 3.
 """
 
@@ -35,7 +35,7 @@ def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02) -> Path:
     """The shipped mission with a convergence tolerance tighter than the acceptance bound.
 
     The mission's own tolerance decides when the hold starts; asking for 2 cm makes the
-    errors at the end of the hold comfortably below the 5 cm the issue demands.
+    errors at the end of the hold comfortably below the 5 cm acceptance bound.
     """
     text = (MISSIONS / name).read_text()
     assert "\n[formation]\n" in text

@@ -1,4 +1,4 @@
-"""Issue 7, bad input: `gcs fly --log PATH` and `gcs run --out DIR` to a path that cannot be written are
+"""Bad input: `gcs fly --log PATH` and `gcs run --out DIR` to a path that cannot be written are
 refused at start, before any link opens or simulator starts, with one line naming the option and the
 path, and a non-zero exit.
 

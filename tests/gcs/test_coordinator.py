@@ -306,7 +306,7 @@ def test_random_starts_keep_separation(n):
 @pytest.mark.slow
 @pytest.mark.parametrize("n", range(3, 13))
 def test_random_starts_converge_and_keep_the_safety_distance_with_the_robust_rule(n):
-    """Issue 4: from random starts (>= 2 m apart, in a 20 m square around T) the
+    """From random starts (>= 2 m apart, in a 20 m square around T) the
     masses converge to the uniform circle (radius and spacing errors < 1 cm, at
     rest) and no two ever come closer than SAFETY_DISTANCE_ROBUST_M."""
     seeds = range(3) if n <= 8 else range(1)  # bench/coordinator_random_starts.py sweeps 20 per n
@@ -646,7 +646,7 @@ def test_formation_metrics_and_converged_predicate():
 @pytest.mark.parametrize("repel", [False, True])
 def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
     """After a compiled step, :attr:`Coordinator.info` comes from the kernel's neighbours and the
-    stage formulas alone (issue 8: the law again in NumPy cost 0.23 ms per 10 Hz record): the same
+    stage formulas alone (the law again in NumPy would cost 0.23 ms per 10 Hz record): the same
     numbers as the NumPy step's, every step of a formation from far to near."""
     extra = {"d_repel_m": 1.0, "k_repel": 20.0, "c_repel": 4.0} if repel else {}
     params = CoordinatorParams(d_targ=2.0, neighbour_rule=rule, **extra)
@@ -668,7 +668,7 @@ def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
 
 
 def test_rollout_is_the_step_by_step_plan_and_leaves_the_state_alone():
-    """:meth:`Coordinator.rollout` (the separation guard's plan, issue 8): one compiled call when every
+    """:meth:`Coordinator.rollout` (the separation guard's plan): one compiled call when every
     mass is active, the NumPy steps otherwise; the same positions as stepping, the state untouched."""
     params = CoordinatorParams(d_targ=2.0)
     start = np.array(THESIS_5) * 1.6

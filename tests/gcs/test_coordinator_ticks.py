@@ -1,5 +1,5 @@
 """The setpoint loop's coordinator stepping: exactly one step per tick once the motion began; its 10 Hz
-records: every fifth tick (issue 8)."""
+records: every fifth tick."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def _grid(now_s: float, due_s: float):
 
 
 def _since_last(now_s: float, last_s: float):
-    """The test the loop made before: the time since the last record against the period."""
+    """The naive test, for comparison: the time since the last record against the period."""
     return (now_s, True) if now_s - last_s >= RECORD_PERIOD_S else (last_s, False)
 
 
@@ -92,7 +92,7 @@ def test_records_every_fifth_tick_whatever_the_clock_offset():
         assert len(ticks) == 300 and set(b - a for a, b in zip(ticks, ticks[1:])) == {5}, (offset_s, boot0_ms)
         old = _record_ticks(offset_s, boot0_ms, _since_last)
         late += any(b - a > 5 for a, b in zip(old, old[1:]))
-    assert late > 150  # the inputs are ones where the old test took a later tick (all 200 of them)
+    assert late > 150  # the inputs are ones where testing the time since the last record takes a later tick
 
 
 def test_records_start_a_new_grid_after_a_stall():

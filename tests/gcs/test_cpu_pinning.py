@@ -1,4 +1,4 @@
-"""``gcs run`` pins the ground station and each simulator process to a CPU of its own (issue 8).
+"""``gcs run`` pins the ground station and each simulator process to a CPU of its own.
 
 In lockstep the two sides hand the simulation back and forth thousands of times per wall second.
 :func:`gcs.orchestrator.plan_cpus` is the pure rule; the rest is checked on real processes: a child
@@ -119,7 +119,7 @@ def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
                               timeout_s=300.0)
     assert report["formation"]["converged"]
     # The mission's time runs from the first vehicle heard: no more than the simulator itself simulated
-    # (before the fix it also counted the simulators' start-up, 5x its wall seconds).
+    # (the simulators' start-up, during which the clock has no vehicle to follow, is not counted).
     (log,) = out.glob("vehicles*.log")
     simulated_s = float(re.search(r"; ([0-9.]+) s simulated", log.read_text()).group(1))
     assert 0.0 < report["sim_time_s"] <= simulated_s + 0.2, (report["sim_time_s"], simulated_s)

@@ -98,8 +98,8 @@ def test_run_writes_the_report_with_the_fields_the_issue_lists(tmp_path):
 # Real vehicle-sim processes. Speed-ups are chosen for 2 CPU cores: the ground station paces on
 # the vehicles' simulated time (gcs.clock.SimulationClock), so a slower machine only takes longer.
 
-TOLERANCE_M = 0.05  # issue 4: radius and neighbour-spacing error per vehicle
-SAFETY_M = 0.5  # issue 4: minimum separation throughout
+TOLERANCE_M = 0.05  # acceptance bound: radius and neighbour-spacing error per vehicle
+SAFETY_M = 0.5  # acceptance bound: minimum separation throughout
 
 
 def _gcs_run(tmp_path: Path, mission: Path, *extra: str, timeout_s: float = 240.0):

@@ -1,4 +1,4 @@
-"""The separation guard in the mission runner (issue 7), with scripted autopilots.
+"""The separation guard in the mission runner, with scripted autopilots.
 
 Mid-formation one fake "drifts" (a gust, a bad estimate: it reports a
 position next to its neighbour whatever it is told). The ground station must

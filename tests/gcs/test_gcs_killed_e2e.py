@@ -1,4 +1,4 @@
-"""Issue 7, a ground station killed mid-flight: every vehicle holds, then lands per its parameters;
+"""A ground station killed mid-flight: every vehicle holds, then lands per its parameters;
 the log is recoverable.
 
 Three `vehicle-sim run` processes started here (sysids 1 and 3 PX4, 2 ArduPilot), each listening on

@@ -1,4 +1,4 @@
-"""Fuzzing the ground station's links while it flies a formation (issue 7).
+"""Fuzzing the ground station's links while it flies a formation.
 
 Three scripted autopilots fly the thesis mission through real UDP links; once
 the formation phase starts, a rogue socket throws 25,000 datagrams of

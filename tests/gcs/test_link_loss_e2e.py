@@ -1,4 +1,4 @@
-"""Issue 7, 100 % loss to one vehicle: three vehicle-sim processes, each behind a `gcs relay`
+"""100 % loss to one vehicle: three vehicle-sim processes, each behind a `gcs relay`
 process (bench/faults.py); vehicle 2's relay blacks out both ways mid-formation.
 
 Asserted: vehicle 2's setpoint-loss failsafe engages (its own log, and AUTO.LOITER when the link

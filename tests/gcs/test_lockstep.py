@@ -1,4 +1,4 @@
-"""The ground station's side of lockstep (issue 8) and the compiled coordinator step.
+"""The ground station's side of lockstep and the compiled coordinator step.
 
 In lockstep the simulators wait for the setpoints; the ground station's clock then follows the
 vehicles' time alone (``lead_s = 0``) and its sleepers are woken by the report that brings the
@@ -39,7 +39,7 @@ def test_lockstep_clock_follows_the_vehicles_not_the_wall():
 
 
 def test_a_source_left_behind_the_newest_is_realigned_when_it_reports_again():
-    """Issue 8 (some 20x runs at 2x): sources first heard at different instants get offsets that
+    """Sources first heard at different instants get offsets that
     differ; one more than ``stale_s`` behind the newest is left out while every source is silent (a
     ground-station stall in lockstep), and must not hold the clock back when it reports again."""
     clock = SimulationClock(20.0, lead_s=0.0, stale_wall_s=0.02)  # stale_s 0.4 mission s
@@ -68,9 +68,9 @@ def test_a_source_left_behind_the_newest_is_realigned_when_it_reports_again():
 
 
 def test_a_ground_station_stall_does_not_leave_a_healthy_vehicle_out_in_lockstep():
-    """Issue 8 (setpoint gaps of 200-460 ms at 20-25x): a vehicle whose offset puts it 0.5 s behind
-    the newest (first heard later) was left out at the first report after a 16 ms stall, before its
-    own queued report was read, and the clock jumped 0.5 s. In lockstep a vehicle is left out only
+    """A vehicle whose offset puts it 0.5 s behind the newest (first heard later) is not left out at
+    the first report after a 16 ms stall, before its own queued report is read (the clock would jump
+    0.5 s and skip that much of the setpoints). In lockstep a vehicle is left out only
     after LOCKSTEP_STALE_WALL_S of silence; a dead one still is."""
     clock = SimulationClock(25.0, lead_s=0.0)
     assert clock.stale_wall_s == LOCKSTEP_STALE_WALL_S < 0.25  # below vehicle-sim's --lockstep-timeout

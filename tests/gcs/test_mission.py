@@ -400,7 +400,7 @@ def test_bad_link_urls(url, problem):
 
 
 def test_every_field_has_a_docstring_in_the_source():
-    """STYLE: a docstring per field (attribute docstrings right after each field)."""
+    """CONTRIBUTING.md "Configuration files": a docstring per field (attribute docstrings right after each field)."""
     source = (ROOT / "gcs" / "mission.py").read_text()
     for cls in (*SECTIONS.values(), Simulation, Mission):
         block = source.split(f"class {cls.__name__}:", 1)[1].split("\n\n\n", 1)[0]

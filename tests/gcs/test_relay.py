@@ -387,7 +387,7 @@ def test_cli_relays_and_prints_statistics_on_exit():
 
 
 # ---------------------------------------------------------------------------------------------
-# End to end: the thesis mission through lossy, delayed links (issue 7)
+# End to end: the thesis mission through lossy, delayed links
 
 
 @pytest.mark.e2e

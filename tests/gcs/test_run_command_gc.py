@@ -1,4 +1,4 @@
-"""``gcs run``'s and ``vehicle-sim run``'s garbage-collector settings while they fly (issue 8).
+"""``gcs run``'s and ``vehicle-sim run``'s garbage-collector settings while they fly.
 
 The two commands keep their own copy (the packages never import each other); bench/scale.py uses both.
 """

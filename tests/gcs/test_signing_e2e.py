@@ -1,4 +1,4 @@
-"""``gcs run --signing-key FILE``: every frame the ground station sends is signed, the key is never logged (issue 7).
+"""``gcs run --signing-key FILE``: every frame the ground station sends is signed, the key is never logged.
 
 The frames are checked in the flight log's ``/mavlink/raw`` channel (MAVLink 2
 ``incompat_flags`` bit 0 = signed). The key's hex and raw bytes must appear

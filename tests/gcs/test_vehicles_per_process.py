@@ -1,4 +1,4 @@
-"""``gcs run --vehicles-per-process K``: several vehicles per ``vehicle-sim run --count`` process (issue 8)."""
+"""``gcs run --vehicles-per-process K``: several vehicles per ``vehicle-sim run --count`` process."""
 
 from __future__ import annotations
 

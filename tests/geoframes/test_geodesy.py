@@ -305,7 +305,7 @@ def test_rows_convert_a_position_and_free_vectors_in_one_product():
 
 
 def test_a_remembered_origin_gives_the_numbers_of_an_array_origin_and_shares_nothing_writable():
-    """ENU <-> ECEF about a single GeodeticPoint reuses its frame (issue 8); the same numbers as the
+    """ENU <-> ECEF about a single GeodeticPoint reuses its frame; the same numbers as the
     same origin given as an array, and what a caller gets back is its own."""
     point = GeodeticPoint(40.8906, 29.3797, 127.0)
     as_array = np.array([40.8906, 29.3797, 127.0])

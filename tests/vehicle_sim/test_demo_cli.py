@@ -1,4 +1,4 @@
-"""`vehicle-sim demo` flies the tracking demo and writes a report meeting issue 2's accuracy."""
+"""`vehicle-sim demo` flies the tracking demo and writes a report within the tracking test's limits."""
 
 import json
 import subprocess

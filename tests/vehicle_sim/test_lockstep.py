@@ -1,7 +1,7 @@
 """Lockstep (``vehicle-sim run --lockstep``): the simulator waits for the ground station's setpoints.
 
-Issue 8: faster than real time, a free-running simulator flew on while a loaded ground station was
-late, and the results drifted from the real-time run's. In lockstep one setpoint buys one window of
+Faster than real time, a free-running simulator flies on while a loaded ground station is late,
+and the results drift from the real-time run's. In lockstep one setpoint buys one window of
 simulated time; pipelined (``lockstep_pipeline`` P > 0) each is applied P windows after the window
 end it answers, so the vehicle simulates on while the ground station computes. A ground station
 that stops streaming is waited for only ``lockstep_release_wall_s``.
@@ -181,8 +181,8 @@ def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report(
 
 def test_a_vehicle_that_flew_past_its_windows_by_itself_is_not_held_by_them():
     """Setpoints streamed, then armed in a mode that flies by itself (PX4 arms in HOLD before the
-    switch to OFFBOARD): it ran on; back in a setpoint mode it must not wait for the old windows
-    (it waited 0.25 s wall for a release) but for the next setpoint, which starts new ones."""
+    switch to OFFBOARD): it runs on; back in a setpoint mode it must not wait for the earlier
+    stream's windows (0.25 s wall, until a release) but for the next setpoint, which starts new ones."""
     transport = MemoryTransport()
     batch, (node,) = _node(transport, pipeline=2)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -344,7 +344,7 @@ def test_time_is_reported_when_the_tick_sent_only_messages_without_a_time_stamp(
 def test_the_windows_lie_on_the_grid_of_whole_windows_wherever_the_stream_begins(ticks_before):
     """The first setpoint's arrival depends on the wall clock; the windows do not: a stream begun at
     0.04 s or 0.05 s has the window [0.04, 0.06] first, so both runs see their setpoints applied, and
-    report their time, at the same simulated instants (issue 8: runs at 20x and 1x alike)."""
+    report their time, at the same simulated instants (runs at 20x and 1x alike)."""
     transport = MemoryTransport()
     batch, (node,) = _node(transport)
     mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -532,7 +532,7 @@ def test_a_command_to_one_vehicle_of_a_batch_held_by_another_is_answered_after_t
     """In a ``--count`` batch, vehicle 1 gets its setpoints and vehicle 2's stream has stopped: the
     batch stands at vehicle 2's limit. A command to vehicle 1 waits for vehicle 1's own limit, which
     the batch reaches only once the wait for vehicle 2 gives up (``lockstep_release_wall_s``): it is
-    answered then, once, and not lost (session 9's review: a ground station resends after 0.2 s, and
+    answered then, once, and not lost (a ground station resends after 0.2 s, and
     both copies are handled; harmless for arming and mode changes)."""
     transport = MemoryTransport()
     batch, nodes = _node(transport, n=2, pipeline=1)

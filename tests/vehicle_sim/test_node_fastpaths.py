@@ -1,4 +1,4 @@
-"""The per-tick shortcuts of the vehicle node give what the general code gives (issue 8, bench/node_tick.py)."""
+"""The per-tick shortcuts of the vehicle node give what the general code gives (bench/node_tick.py)."""
 
 from __future__ import annotations
 

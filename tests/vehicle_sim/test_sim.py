@@ -1,4 +1,4 @@
-"""VehicleBatch: tracking (issue 2), IB vs PID in wind, determinism, arming, limits, anti-windup."""
+"""VehicleBatch: tracking, IB vs PID in wind, determinism, arming, limits, anti-windup."""
 
 from __future__ import annotations
 
@@ -62,11 +62,11 @@ def hovering_batch(n: int = 1, alt_m: float = 5.0, **kwargs) -> VehicleBatch:
     return vb
 
 
-# ---------------------------------------------------------------- issue 2 acceptance
+# ---------------------------------------------------------------- tracking acceptance
 
 
 def test_ib_tracks_quintic_climb_and_circle_to_millimetres_without_wind():
-    """Issue 2: os4, IB, no wind: 0 -> 5 m in 5 s, then a 2 m circle at 0.5 m/s for 20 s."""
+    """Tracking demo: os4, IB, no wind: 0 -> 5 m in 5 s, then a 2 m circle at 0.5 m/s for 20 s."""
     traj = ClimbThenCircle()
     assert traj.climb_s == 5.0 and traj.altitude_m == 5.0 and traj.radius_m == 2.0
     assert traj.speed_mps == 0.5 and traj.circle_s == 20.0

@@ -1,4 +1,4 @@
-"""Issue 5 on a REAL flight: one ``gcs run thesis_3quad --live`` with real ``vehicle-sim`` processes,
+"""Recording, live view and exports on a REAL flight: one ``gcs run thesis_3quad --live`` with real ``vehicle-sim`` processes,
 shared (session scope, tests/conftest.py and tests/gcs/real_run.py) by every check below, by
 tests/gcs/test_flight_e2e.py's convergence test and tests/test_thesis_reduced.py's calm scenario.
 

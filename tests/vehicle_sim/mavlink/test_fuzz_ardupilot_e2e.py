@@ -1,4 +1,4 @@
-"""Fuzzing a real ``vehicle-sim run --profile ardupilot`` process (issue 7): 25,000 hostile datagrams while
+"""Fuzzing a real ``vehicle-sim run --profile ardupilot`` process: 25,000 hostile datagrams while
 it holds a GUIDED position target (the PX4 run is tests/vehicle_sim/mavlink/test_fuzz_e2e.py).
 
 A pymavlink ground station (ardupilotmega dialect) speaks first (ArduPilot streams only after hearing

@@ -1,4 +1,4 @@
-"""Fuzzing a real ``vehicle-sim run`` process (issue 7): 25,000 hostile datagrams while it holds an OFFBOARD target.
+"""Fuzzing a real ``vehicle-sim run`` process: 25,000 hostile datagrams while it holds an OFFBOARD target.
 
 A pymavlink ground station arms the vehicle in OFFBOARD at a target and keeps
 streaming that target; a second socket (a rogue peer) throws the datagrams of

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing against a real ``vehicle-sim run --signing-key`` process (issue 7).
+"""MAVLink 2 signing against a real ``vehicle-sim run --signing-key`` process.
 
 A rogue sender on the link -- without the key, with a wrong key, or replaying
 signed frames it captured from the genuine ground station (from its own
