@@ -7,7 +7,7 @@ stretched, limits active), plus the share of the step spent in the neighbour
 search. The neighbour search is brute force up to ``KDTREE_MIN_N`` active
 masses and a scipy cKDTree above.
 
-Run: /tmp/venv/bin/python bench/coordinator.py
+Run: .venv/bin/python bench/coordinator.py
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Link-fault matrix (issue 7): the 3-quad thesis mission flown through fault-injecting relays.
+"""Link-fault matrix: the 3-quad thesis mission flown through fault-injecting relays.
 
 For each cell (loss in 0/10/30 %, delay in 0/50/200 ms, both directions of every vehicle's
 link) this starts three ``vehicle-sim run`` processes (px4 personality), one ``gcs relay``

@@ -1,4 +1,4 @@
-"""Per-vehicle Python cost of the simulator's tick (issue 8): N vehicles flying on external setpoints.
+"""Per-vehicle Python cost of the simulator's tick: N vehicles flying on external setpoints.
 
 Builds N vehicles in one process exactly as ``vehicle-sim run --count N`` does
 (:func:`vehicle_sim.commands.run.build`, PX4 personality, one ``udpout`` link per

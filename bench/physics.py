@@ -1,4 +1,4 @@
-"""Benchmark of the simulation core (issue 2): prints one JSON line per batch size; never asserts.
+"""Benchmark of the simulation core: prints one JSON line per batch size; never asserts.
 
 One vehicle-step is one physics step of one vehicle with its controllers:
 RK4 6-DOF dynamics at 500 Hz, IB attitude loop + mixer at 250 Hz and IB

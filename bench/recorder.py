@@ -1,4 +1,4 @@
-"""Benchmark of the flight recorder (issue 5): prints one JSON object.
+"""Benchmark of the flight recorder: prints one JSON object.
 
 * ``mavlink_msgs_per_s_cpu``: MAVLink messages recorded per second of CPU
   time of the recording thread (one core): decoded JSON channel + raw frame,

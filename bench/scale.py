@@ -1,4 +1,4 @@
-"""Scale benchmark (issue 8): n vehicles over MAVLink in real time, as ``gcs run`` flies them.
+"""Scale benchmark: n vehicles over MAVLink in real time, as ``gcs run`` flies them.
 
 For each n it flies a generated ring mission (n vehicles, 500 Hz physics, the
 ground station's SPEC §7 telemetry requests — ``gcs.flight.TELEMETRY_RATES_HZ``
@@ -40,9 +40,9 @@ Figures, per n:
 Also ``cpu_load``: CPU seconds per wall second of the ground station (this process, the report
 included) and of the busiest vehicle process; 1.0 is one core busy.
 
-Where the time goes (cProfile and ``cpu_load``, this 2-core machine; README "Where the time goes at
-scale"): Python work per vehicle per tick and per MAVLink message on both sides, not physics. At
-n = 100 both processes are saturated (ground station 0.96 of a core, vehicle process 1.00):
+Where the time goes (cProfile and ``cpu_load`` on two cores; docs/performance.md): Python work per
+vehicle per tick and per MAVLink message on both sides, not physics. The ground station is the
+busier of the two processes at every n (``cpu_load``):
 
 * Ground station: half of the per-message work is recording (decoded JSON, /mavlink/raw,
   tracking-error channels), the rest frame splitting (``mavwire``), the session and the clock;

@@ -1,4 +1,4 @@
-"""``gcs simulate`` speed (issue 8 target: >= 500x real time for the 5-vehicle mission). Prints JSON.
+"""``gcs simulate`` speed (target: >= 500x real time for the 5-vehicle mission). Prints JSON.
 
 Real-time factor (RTF) = simulated mission seconds / wall seconds; for a
 batch the aggregate counts every seed's mission seconds. Per case:
@@ -130,7 +130,7 @@ def main() -> int:
     missions = _missions()
     out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                              "loadavg_before": [round(x, 2) for x in os.getloadavg()]},
-                 "target": "gcs simulate >= 500x real time for the 5-vehicle mission (issue 8)", "cases": {}}
+                 "target": "gcs simulate >= 500x real time for the 5-vehicle mission", "cases": {}}
     fly_batch(missions["thesis_5quad"], [0])  # warm-up: load the cached numba kernels
     text_full = (ROOT / "missions" / "thesis_5quad.toml").read_text("utf-8").replace(
         "safety_distance_m = 0.5", "safety_distance_m = 0.5\nseparation_horizon_s = 0.0")

@@ -1,4 +1,4 @@
-"""Faster than real time over MAVLink (issue 8): the 5-vehicle thesis mission at speed-up 1 and at S.
+"""Faster than real time over MAVLink: the 5-vehicle thesis mission at speed-up 1 and at S.
 
 Target: ``gcs run missions/thesis_5quad.toml`` at >= 20x real time with RMS
 results within 10 % of the speed-up-1 run. Every run is the real command
@@ -14,8 +14,8 @@ Printed per run (JSON, asserts nothing):
 
 * ``achieved_speedup``: simulated seconds of the whole mission (first vehicle
   heard to disarm) / its wall seconds, from report.json (``startup_wall_s``,
-  the simulators' start before that, is not counted; until session 9 it was,
-  at the nominal speed-up: the figure leaned towards the one asked for);
+  the simulators' start before that, is not counted: the clock has no vehicle
+  to follow then and runs at the nominal speed-up, which would bias the figure);
 * ``rms``: per vehicle and the mean over vehicles of the SPEC §6 tracking
   RMS (phi, theta, psi rad; x, y, z m), and for the fast run each mean's
   relative difference to the speed-up-1 run (``rms_rel_diff``, 0.10 = 10 %);
@@ -42,7 +42,7 @@ processes per 20 ms of simulated time while setpoints stream (Linux /proc, sampl
 
 ``yardstick_ms`` (before and after the flights; each run's ``yardstick_ms_before`` right before
 that flight): CPU milliseconds of a fixed pure-Python workload
-(JSON encoding and dict churn, median of five). This VM's speed changes by a factor of up to two
+(JSON encoding and dict churn, median of five). A shared machine's speed can change by up to two
 within minutes, and every figure above scales with it: compare runs by their yardsticks. It misses
 part of the slowness (system calls and wake-ups cost more in some stretches than others): the
 free-running 1x run's ``cpu_ms_per_20ms_simulated`` is the better yardstick of a run's own stretch.
@@ -252,13 +252,13 @@ def main() -> None:
         runs = []
         plan = [(1.0, None, True, "x1"), (1.0, False, True, "x1-free-running")]
         for k in range(max(1, opts.repeat)):
-            for s in opts.speedup:  # each pinned run next to an unpinned one: this VM's speed drifts within minutes
+            for s in opts.speedup:  # each pinned run next to an unpinned one: the machine's speed drifts within minutes
                 pair = [(s, None, True, f"x{s:g}-{k}"), (s, None, False, f"x{s:g}-unpinned-{k}")]
                 plan += pair if k % 2 == 0 else pair[::-1]
         for s, lockstep, pin, name in plan:
             print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''}"
                   f"{'' if pin else ' (--no-pin-cpus)'} ...", file=sys.stderr, flush=True)
-            before_ms = yardstick_ms()  # this VM's speed right before this flight: it drifts within minutes
+            before_ms = yardstick_ms()  # the machine's speed right before this flight: it drifts within minutes
             runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep, pin))
             runs[-1]["yardstick_ms_before"] = before_ms
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)

@@ -1,6 +1,6 @@
 """Benchmark DrydenWind.step: prints microseconds per step; never asserts.
 
-Run: /tmp/venv/bin/python bench/wind.py
+Run: .venv/bin/python bench/wind.py
 """
 
 from __future__ import annotations
