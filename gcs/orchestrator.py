@@ -245,11 +245,11 @@ def default_vehicles_per_process(mission: Mission, cpus: int) -> int:
 
     One (each vehicle its own process, as PX4 and ArduPilot SITL run) while the separate processes
     would take at most half of the CPUs at the mission's speed-up (after overrides); else every
-    vehicle that can share a process (:func:`process_groups`). Five processes at 20x asked for
-    about four CPUs of a 2-CPU machine (seen, 2026-12-14: each ran at about 10x). They fell behind,
+    vehicle that can share a process (:func:`process_groups`). Five processes at 20x ask for
+    about four CPUs, and on a 2-CPU machine each then runs at about 10x. They fall behind,
     each at its own pace, in the phases before the setpoint stream, where nothing holds them
-    together, and the ground station, whose clock follows the vehicles, declared them lost again
-    and again: the pre-flight checks took minutes of simulated time.
+    together, and the ground station, whose clock follows the vehicles, declares them lost again
+    and again: the pre-flight checks take minutes of simulated time.
     """
     return 1 if _separate_processes_cpus(mission) <= 0.5 * max(1, cpus) else max(1, mission.n_vehicles)
 
