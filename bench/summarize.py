@@ -1,0 +1,326 @@
+"""The latest result of every benchmark as markdown tables, read from the files in bench/results/.
+
+Each bench has one result file (its latest run; ``bench/README.md`` says which command writes it).
+This script reads them and makes two tables: the full one for ``bench/README.md`` (the bench, its
+headline figures, its target, whether the target is met, the file) and a short one for the
+top-level ``README.md`` (one figure per bench). ``--write`` puts each into its file between the
+``<!-- summary:begin -->`` and ``<!-- summary:end -->`` markers; ``--check`` exits 1 if either
+differs from what the files give (``tests/bench/test_summarize.py`` checks the same). A bench
+without a result file gets a row saying so: no figure is written by hand.
+
+Usage::
+
+    python bench/summarize.py [--write | --check] [--results DIR]
+
+Without an option it prints the full table. Reads only, except ``--write``; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+BENCH_DIR = Path(__file__).resolve().parent
+RESULTS_DIR = BENCH_DIR / "results"
+README = BENCH_DIR / "README.md"
+TOP_README = BENCH_DIR.parent / "README.md"
+BEGIN = "<!-- summary:begin -->"
+END = "<!-- summary:end -->"
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of the table."""
+
+    bench: str
+    """The bench script, e.g. ``physics.py``."""
+    figure: str
+    """Its headline figures, as the result file holds them."""
+    short: str
+    """Its one headline figure, for the top-level README."""
+    target: str
+    """What the figure should reach (``-`` for a bench without a target)."""
+    met: str
+    """``yes``, ``no``, ``-`` (no target) or ``n/a`` (no result file)."""
+    file: str
+    """The result file, relative to ``bench/``."""
+
+
+def _load_json(path: Path):
+    return json.loads(path.read_text("utf-8"))
+
+
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "no"
+
+
+def _span(values, fmt: str = "{:.1f}", unit: str = "") -> str:
+    """``a-b`` (or ``a`` when all are equal) of the values, each formatted with ``fmt``."""
+    lo, hi = fmt.format(min(values)), fmt.format(max(values))
+    return (lo if lo == hi else f"{lo}-{hi}") + unit
+
+
+def _thousands(x: float) -> str:
+    return f"{x:,.0f}"
+
+
+def _pct(x: float) -> str:
+    return f"{100.0 * x:.1f} %"
+
+
+def _us(x: float) -> str:
+    """Microseconds: one decimal below 100, whole numbers (thousands separated) above."""
+    return f"{x:,.1f}" if x < 100 else f"{x:,.0f}"
+
+
+def _physics(path: Path) -> tuple[str, str, str, str]:
+    rates = {}
+    for line in path.read_text("utf-8").splitlines():
+        if line.strip():
+            rec = json.loads(line)
+            rates[rec["n"]] = rec["vehicle_steps_per_s"]
+    figure = "; ".join(f"n = {n:,}: {_thousands(r)}" for n, r in sorted(rates.items())) + " vehicle-steps/s"
+    short = f"{rates[1] / 1e6:.1f} M vehicle-steps/s at n = 1, {rates[100] / 1e6:.1f} M at n = 100"
+    met = rates.get(1, 0) >= 10_000 and rates.get(100, 0) >= 100_000
+    return figure, short, ">= 10,000 at n = 1, >= 100,000 at n = 100", _yes(met)
+
+
+def _vehicle(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    figure = (f"{d['cpu_s_per_vehicle_s_at_1x']:.3f} CPU-s per vehicle-s at 1x; {d['max_speedup']:.1f}x flat out "
+              f"({d['cpu_limited_speedup']:.1f}x CPU-limited)")
+    short = f"{d['cpu_s_per_vehicle_s_at_1x']:.3f} CPU-s per vehicle-s; {d['max_speedup']:.0f}x flat out"
+    t = d["targets"]
+    met = d["cpu_s_per_vehicle_s_at_1x"] <= t["cpu_s_per_vehicle_s_at_1x"] and d["max_speedup"] >= t["max_speedup"]
+    return figure, short, f"<= {t['cpu_s_per_vehicle_s_at_1x']} CPU-s, >= {t['max_speedup']}x", _yes(met)
+
+
+def _node_tick(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    b = d.get("breakdown_us_per_vehicle_tick", {})
+    parts = ", ".join(f"{k} {v:.0f}" for k, v in b.items() if k != "poll")
+    us = d["us_per_vehicle_tick"]["mean"]
+    figure = (f"n = {d['n']}: {us:.1f} us per vehicle-tick ({parts}); "
+              f"real-time factor {d['real_time_factor']:.2f} on one core")
+    return figure, f"{us:.0f} us per vehicle-tick at n = {d['n']}", "-", "-"
+
+
+def _recorder(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    rate = d["mavlink_msgs_per_s_cpu"]
+    figure = (f"{_thousands(rate)} msg/s per CPU-s; "
+              f"{d['bytes_per_vehicle_minute_mavlink'] / 1e6:.2f} MB per vehicle-minute "
+              f"({d['bytes_per_vehicle_minute_with_foxglove'] / 1e6:.2f} MB with the Foxglove channels)")
+    return figure, f"{_thousands(rate)} msg/s per CPU-s", ">= 50,000 msg/s", _yes(rate >= 50_000)
+
+
+def _coordinator(path: Path) -> tuple[str, str, str, str]:
+    res = _load_json(path)["results"]
+    figure = "; ".join(f"n = {r['n']:,}: {_us(r['us_per_step'])} us" for r in res) + " per step"
+    first = res[0]
+    return figure, f"{_us(first['us_per_step'])} us per step at n = {first['n']}", "-", "-"
+
+
+def _random_starts(path: Path) -> tuple[str, str, str, str]:
+    c = _load_json(path)["configs"]
+    robust, spec = c["robust"], c["spec"]
+    figure = (f"angular + repulsion: {robust['converged']} of {robust['runs']} converge, min separation "
+              f"{robust['min_separation_m']:.2f} m; the thesis's law: {spec['converged']} of {spec['runs']}, "
+              f"{spec['min_separation_m']:.2f} m")
+    short = f"{robust['converged']} of {robust['runs']} converge, min separation {robust['min_separation_m']:.2f} m"
+    met = robust["converged"] == robust["runs"] and robust["min_separation_m"] >= 0.5
+    return figure, short, "all converge, min separation >= 0.5 m", _yes(met)
+
+
+def _simulate(path: Path) -> tuple[str, str, str, str]:
+    case = _load_json(path)["cases"]["thesis_5quad"]
+    one, batch, cli = case["one_seed"], case["batch"], case.get("cli_jobs")
+    figure = f"one seed {one['rtf_aggregate']:,.0f}x; {batch['seeds']} seeds in a batch {batch['rtf_aggregate']:,.0f}x"
+    if cli:
+        figure += f"; `--jobs {cli['jobs']}` {cli['rtf_aggregate']:,.0f}x"
+    short = f"{batch['rtf_aggregate']:,.0f}x ({batch['seeds']}-seed batch), one seed {one['rtf_aggregate']:,.0f}x"
+    return figure + " real time", short, ">= 500x (Monte-Carlo batch)", _yes(batch["rtf_aggregate"] >= 500)
+
+
+_WIND_LINE = re.compile(r"n=\s*(\d+):\s*([0-9.]+) us/step")
+
+
+def _wind(path: Path) -> tuple[str, str, str, str]:
+    us = [float(m.group(2)) for m in map(_WIND_LINE.search, path.read_text("utf-8").splitlines())
+          if m and m.group(1) == "100"]
+    return f"{_span(us)} us per step for 100 vehicles ({len(us)} cases)", f"{_span(us, '{:.0f}')} us per step, n = 100", "-", "-"
+
+
+def _faults(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    cells = d["cells"]
+    converged = sum(c["outcome"].startswith("converged") for c in cells)
+    figure = f"{converged} of {len(cells)} loss/delay cells converge (loss up to {100 * max(c['loss'] for c in cells):.0f} %)"
+    short = f"{converged} of {len(cells)} cells converge"
+    b = d.get("one_vehicle_blackout")
+    lost_s = None
+    if b:
+        lost_s = b["gcs_declared_lost_after_cut_s"]
+        figure += (f"; blackout: failsafe hold {b['vehicle_failsafe_after_cut_s']:.1f} s, declared lost "
+                   f"{lost_s:.2f} s after the cut")
+        short += f"; lost {lost_s:.2f} s after a cut"
+    mild = [c for c in cells if c["loss"] == 0.1 and c["delay_ms"] == 50.0]
+    met = bool(mild) and all(c["outcome"].startswith("converged") for c in mild) and lost_s is not None and lost_s <= 3.0
+    return figure, short, "converge at 10 % / 50 ms; lost within 3 s", _yes(met)
+
+
+def _scale(path: Path) -> tuple[str, str, str, str]:
+    res = {r["n"]: r for r in _load_json(path)["results"]}
+    parts = []
+    for n, r in sorted(res.items()):
+        if n in (100, max(res)):
+            parts.append(f"n = {n}: real-time factor {r['real_time_factor']:.4f}, setpoint latency p99 "
+                         f"{r['setpoint_latency_ms']['p99']:.1f} ms, loop p99 {r['gcs_loop_ms']['p99']:.1f} ms")
+    r100 = res.get(100)
+    short = f"100 vehicles at real-time factor {r100['real_time_factor']:.4f}" if r100 else "n = 100 not flown"
+    met = r100 is not None and r100["real_time_factor"] >= 0.99
+    return "; ".join(parts), short, "real-time factor >= 0.99 at n = 100", _yes(met)
+
+
+def _fast_runs(path: Path) -> list[dict]:
+    return [r for r in _load_json(path)["runs"] if r["speedup_requested"] > 1.0]
+
+
+def _speedup(path: Path) -> tuple[str, str, str, str]:
+    runs = _fast_runs(path)
+    by_s: dict[float, list[float]] = {}
+    for r in runs:
+        by_s.setdefault(r["speedup_requested"], []).append(r["achieved_speedup"])
+    parts = [f"{_span(v)}x for {s:g}x asked" for s, v in sorted(by_s.items())]
+    rms = max(abs(x) for r in runs for x in r["rms_rel_diff"].values())
+    met = sum(r["target_met"] for r in runs)
+    figure = f"{met} of {len(runs)} flights met the target: " + ", ".join(parts) + f"; RMS within {_pct(rms)} of the 1x run"
+    short = f"{met} of {len(runs)} flights at 20x / 25x met it; RMS within {_pct(rms)}"
+    return figure, short, ">= 20x, RMS within 10 % of the 1x run", _yes(met == len(runs))
+
+
+def _speedup_ceiling(path: Path) -> tuple[str, str, str, str]:
+    by_s: dict[float, list[float]] = {}
+    for r in _fast_runs(path):
+        by_s.setdefault(r["speedup_requested"], []).append(r["formation_speedup"])
+    figure = "setpoint stream " + ", ".join(f"{_span(v)}x for {s:g}x asked" for s, v in sorted(by_s.items()))
+    top = max(max(v) for v in by_s.values())
+    return figure, f"setpoint stream up to {top:.1f}x", "-", "-"
+
+
+def _load_thesis_module():
+    spec = importlib.util.spec_from_file_location("bench_thesis", BENCH_DIR / "thesis.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _thesis(path: Path) -> tuple[str, str, str, str]:
+    thesis = _load_thesis_module()
+    scenarios = _load_json(path)["scenarios"]
+    converged = sum(bool((s.get("report") or {}).get("formation", {}).get("converged")) for s in scenarios.values())
+    position = attitude = 0
+    for (n, wind), (t_att, t_xy, t_z) in thesis.TARGETS.items():
+        vs = scenarios[thesis.scenario_name(n, "ib", wind)]["report"]["vehicles"].values()
+        attitude += max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs) <= t_att
+        position += (max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs) <= t_xy
+                     and max(v["rms"]["z"] for v in vs) <= t_z)
+    k = len(thesis.TARGETS)
+    figure = (f"{converged} of {len(scenarios)} scenarios converge; IB position targets met in {position} of {k}, "
+              f"attitude in {attitude} of {k}")
+    short = f"{converged} of {len(scenarios)} converge; IB position {position} of {k}, attitude {attitude} of {k}"
+    return figure, short, "the thesis's IB RMS (Tables 5.2-5.7)", _yes(position == attitude == k)
+
+
+#: (bench script, result file relative to bench/results/, reader) in the table's order.
+BENCHES = [
+    ("physics.py", "physics.jsonl", _physics),
+    ("vehicle.py", "vehicle.json", _vehicle),
+    ("node_tick.py", "node_tick.json", _node_tick),
+    ("recorder.py", "recorder.json", _recorder),
+    ("wind.py", "wind.txt", _wind),
+    ("coordinator.py", "coordinator.json", _coordinator),
+    ("coordinator_random_starts.py", "coordinator_random_starts.json", _random_starts),
+    ("simulate.py", "simulate.json", _simulate),
+    ("faults.py", "faults.json", _faults),
+    ("scale.py", "scale.json", _scale),
+    ("speedup.py", "speedup.json", _speedup),
+    ("speedup.py --speedup 30 40", "speedup_ceiling.json", _speedup_ceiling),
+    ("thesis.py", "thesis/thesis.json", _thesis),
+]
+
+
+def rows(results_dir: Path = RESULTS_DIR) -> list[Row]:
+    """One row per bench, from the files in ``results_dir``."""
+    out = []
+    for bench, name, read in BENCHES:
+        path = results_dir / name
+        if path.is_file():
+            figure, short, target, met = read(path)
+        else:
+            figure, short, target, met = "no committed result", "no committed result", "-", "n/a"
+        out.append(Row(bench, figure, short, target, met, f"results/{name}"))
+    return out
+
+
+def table(results_dir: Path = RESULTS_DIR) -> str:
+    """bench/README.md's table: every headline figure and the result file (ends with a newline)."""
+    lines = ["| bench | latest result | target | met | result file |", "| --- | --- | --- | --- | --- |"]
+    for r in rows(results_dir):
+        lines.append(f"| `{r.bench}` | {r.figure} | {r.target} | {r.met} | [`{r.file}`]({r.file}) |")
+    return "\n".join(lines) + "\n"
+
+
+def short_table(results_dir: Path = RESULTS_DIR) -> str:
+    """The top-level README's table: one figure per bench, linking to bench/README.md (ends with a newline)."""
+    lines = ["| bench | latest result | target | met |", "| --- | --- | --- | --- |"]
+    for r in rows(results_dir):
+        lines.append(f"| [`{r.bench}`](bench/README.md) | {r.short} | {r.target} | {r.met} |")
+    return "\n".join(lines) + "\n"
+
+
+#: The files whose marked region this script writes, and which table goes there.
+TARGETS = {README: table, TOP_README: short_table}
+
+
+def region(text: str) -> str:
+    """What lies between the markers in ``text`` (without the newline after the begin marker)."""
+    start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
+    return text[start:end].lstrip("\n")
+
+
+def with_table(text: str, new_table: str) -> str:
+    """``text`` with the region between the markers replaced by ``new_table``."""
+    start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
+    return text[:start] + "\n" + new_table + text[end:]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--write", action="store_true", help="rewrite the tables in bench/README.md and README.md")
+    mode.add_argument("--check", action="store_true", help="exit 1 if a table there differs from the files")
+    ap.add_argument("--results", type=Path, default=RESULTS_DIR, help="result directory (default bench/results)")
+    args = ap.parse_args(argv)
+    if not (args.write or args.check):
+        sys.stdout.write(table(args.results))
+        return 0
+    stale = []
+    for path, make in TARGETS.items():
+        new, text = make(args.results), path.read_text("utf-8")
+        if args.write:
+            path.write_text(with_table(text, new), "utf-8")
+            print(f"wrote the table into {path}")
+        elif region(text) != new:
+            stale.append(path)
+            print(f"{path}: the table differs from bench/results; run bench/summarize.py --write")
+    return 1 if stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

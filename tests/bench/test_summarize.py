@@ -1,0 +1,73 @@
+"""bench/summarize.py: the benchmark tables in bench/README.md and README.md are what the committed
+result files in bench/results/ give, so no figure in them can drift from its file."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _summarize():
+    spec = importlib.util.spec_from_file_location("bench_summarize", ROOT / "bench" / "summarize.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+summarize = _summarize()
+
+
+@pytest.mark.parametrize("path", [ROOT / "bench" / "README.md", ROOT / "README.md"], ids=["bench", "top"])
+def test_the_committed_tables_are_what_the_result_files_give(path):
+    make = summarize.TARGETS[path]
+    assert summarize.region(path.read_text("utf-8")) == make(), (
+        f"{path.relative_to(ROOT)} is stale: run `python bench/summarize.py --write`")
+
+
+def test_every_committed_result_file_has_a_row_and_every_row_a_bench_script():
+    rows = summarize.rows()
+    files = {r.file for r in rows}
+    committed = {f"results/{p.relative_to(ROOT / 'bench' / 'results')}"
+                 for p in (ROOT / "bench" / "results").glob("*") if p.is_file()}
+    assert committed <= files, committed - files
+    for r in rows:
+        script = r.bench.split()[0]
+        assert (ROOT / "bench" / script).is_file(), script
+        assert r.met in {"yes", "no", "-", "n/a"}, r
+
+
+def test_a_missing_result_file_gives_a_row_that_says_so(tmp_path):
+    rows = summarize.rows(tmp_path)
+    assert [r.bench for r in rows] == [b for b, _, _ in summarize.BENCHES]
+    assert all(r.figure == "no committed result" and r.met == "n/a" for r in rows)
+
+
+def test_the_speedup_row_counts_the_flights_in_the_file(tmp_path):
+    run = {"speedup_requested": 20.0, "achieved_speedup": 19.5, "rms_rel_diff": {"phi": 0.02}, "target_met": False}
+    one = {"speedup_requested": 1.0, "achieved_speedup": 1.0}
+    ok = dict(run, achieved_speedup=20.4, target_met=True, rms_rel_diff={"phi": -0.031})
+    (tmp_path / "speedup.json").write_text(json.dumps({"runs": [one, run, ok]}))
+    (row,) = [r for r in summarize.rows(tmp_path) if r.file == "results/speedup.json"]
+    assert row.figure.startswith("1 of 2 flights met the target: 19.5-20.4x for 20x asked")
+    assert "RMS within 3.1 %" in row.figure and row.met == "no"
+
+
+def test_write_replaces_only_the_marked_region():
+    text = "intro\n<!-- summary:begin -->\nold table\n<!-- summary:end -->\nafter\n"
+    new = summarize.with_table(text, "| a |\n")
+    assert new == "intro\n<!-- summary:begin -->\n| a |\n<!-- summary:end -->\nafter\n"
+    assert summarize.region(new) == "| a |\n"
+
+
+def test_the_readme_links_to_the_bench_details():
+    table = summarize.short_table()
+    assert re.search(r"\(bench/README\.md\)", table)
+    assert len(table.splitlines()) == len(summarize.BENCHES) + 2
