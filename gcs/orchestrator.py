@@ -235,8 +235,8 @@ def param_args(mission: Mission, overrides: Sequence[str] = ()) -> list[str]:
 
 
 #: CPU seconds a simulator process of one vehicle takes per simulated second (``bench/vehicle.py``,
-#: speed-up 1, telemetry on; 0.019 flat out). Five vehicles in one batch take about 0.05 together
-#: (``bench/speedup.py``: 1 ms per 20 ms simulated).
+#: speed-up 1, telemetry on: about 0.04). Five vehicles in one batch take about 0.05 together
+#: (``bench/speedup.py``: under 1 ms per 20 ms simulated).
 CPU_S_PER_VEHICLE_PROCESS_S = 0.039
 
 
