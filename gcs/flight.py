@@ -465,8 +465,8 @@ class FlightRunner:
 
         def found(sysid: int, link: Link, heartbeat: Message) -> None:
             if self.result.first_heard_wall_s is None:
-                # Mission time from here: before, the clock had no vehicle to follow and ran at the
-                # nominal speed-up while the simulators started (at 20x, 2 s of start-up were 40 s).
+                # Mission time from here: before it, the clock has no vehicle to follow and runs at the
+                # nominal speed-up while the simulators start (at 20x, 2 s of start-up are 40 s).
                 self.result.first_heard_wall_s = self._monotonic_s()
                 self._t0_s = self.clock.now_s()
             self._heard.add(sysid)

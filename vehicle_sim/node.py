@@ -534,8 +534,8 @@ class VehicleNode:
         self._send_due_telemetry()
         if self._lockstep_t0_s is not None and self._flies_by_itself():
             # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
-            # windows end here and the next setpoint starts new ones. Kept, they were behind the
-            # vehicle when it took setpoints again, and it waited lockstep_release_wall_s (0.25 s
+            # windows end here and the next setpoint starts new ones. Kept, they would be behind the
+            # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (0.25 s
             # wall) for a release.
             self.lockstep_release()
         if self.batch.t_s + _LOCKSTEP_EPS_S >= self._lockstep_report_s:  # a lockstep window ended
@@ -622,8 +622,8 @@ class VehicleNode:
 
         The ground station sent it between two setpoints, and the next one, whose window the vehicle
         may run to (:meth:`lockstep_limit_s`), is applied at that limit: so is this message, just
-        before it. Handled on arrival instead, a command (OFFBOARD, arm) took effect wherever the
-        vehicle had got to in its pipelined windows, an instant the wall clock chose: up to P windows
+        before it. Handled on arrival instead, a command (OFFBOARD, arm) would take effect wherever the
+        vehicle had got to in its pipelined windows, an instant the wall clock chooses: up to P windows
         early, different in every run. The vehicle never waits for it: it is stepped to the limit
         without another setpoint (and, released, runs on past it).
         """
