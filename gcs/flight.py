@@ -545,8 +545,11 @@ class FlightRunner:
             stop.cancel()
         if not mission.done():
             mission.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await mission
+            except asyncio.CancelledError:
+                if asyncio.current_task().cancelling():  # this task is being cancelled too: go
+                    raise
             if self.result.final_metrics is None and self._formation_members:
                 self._measure_final()
         else:

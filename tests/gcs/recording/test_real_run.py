@@ -250,7 +250,7 @@ def test_the_shipped_layout_names_topics_and_fields_this_run_recorded(real_run):
     assert config["RosOut!log"]["topicToRender"] == "/log" and "/log" in present
 
 
-def test_interrupted_real_run_leaves_a_readable_log_and_a_report_marked_not_completed(tmp_path):
+def test_ctrl_c_lands_every_vehicle_then_leaves_a_readable_log_and_a_report_marked_not_completed(tmp_path):
     import signal
 
     from gcs.recording.logread import read_counters
@@ -277,11 +277,16 @@ def test_interrupted_real_run_leaves_a_readable_log_and_a_report_marked_not_comp
             proc.wait()
     output = "".join(lines)
     assert proc.returncode == 130, output[-3000:]
+    # The ground station does not exit while a vehicle it hears is airborne: it says so, lands them all.
+    assert "Ctrl-C: landing vehicle(s) 1, 2, 3 before exiting" in output
+    assert output.index("Ctrl-C: landing") < output.index("phase: disarm")
     report = json.loads((out / "report.json").read_text())
-    assert report["completed"] is False and report["interrupted"] is True
-    assert any("interrupted" in e for e in report["errors"])
+    assert report["completed"] is False and report["interrupted"] is True and report["stopped_by_user"] is True
+    assert any("stopped by the user" in e for e in report["errors"])
     assert set(report["vehicles"]) == {"1", "2", "3"}
-    assert all(v["engaged"] and not v["landed"] for v in report["vehicles"].values())  # stopped mid-flight
+    assert all(v["engaged"] and v["landed"] and v["disarmed"] and v["ending"] == "landed_disarmed"
+               for v in report["vehicles"].values())
+    assert report["formation"]["converged"] is False  # stopped before it could
     messages = report["messages"]
     assert messages["source"] == "link" and messages["rx"] == messages["logged_rx"] > 0
     assert messages["tx"] == messages["logged_tx"] > 0
