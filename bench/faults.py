@@ -1,13 +1,15 @@
 """Link-fault matrix: the 3-quad thesis mission flown through fault-injecting relays.
 
-For each cell (loss in 0/10/30 %, delay in 0/50/200 ms, both directions of every vehicle's
-link) this starts three ``vehicle-sim run`` processes (px4 personality), one ``gcs relay``
-in front of each, and ``gcs fly MISSION --vehicle udpin:127.0.0.1:P_g ...`` (one link per
-vehicle), then prints one JSON document with, per cell: the outcome (``converged``,
-``converged with k of n`` when the ground station declared vehicles lost and re-spaced the
-rest, or ``not converged``), the vehicles declared lost, the ground station's notes, the final
-radius and spacing errors and minimum separation from the ground station's summary, the
-wall time, and per direction the relay's counts (messages in, lost, delivered).
+For each cell (loss in 0/10/30/50 %, delay in 0/50/200 ms, both directions of every vehicle's
+link; the 30 % and 50 % cells repeated with five relay seeds) this starts three ``vehicle-sim
+run`` processes (px4 personality), one ``gcs relay`` in front of each, and ``gcs fly MISSION
+--vehicle udpin:127.0.0.1:P_g ... --log`` (one link per vehicle), then prints one JSON document
+with, per cell: the outcome (``converged``, ``converged with k of n`` when the ground station
+declared vehicles lost and re-spaced the rest, or ``not converged``), how every vehicle ended
+(landed and disarmed, landed by its own failsafe, lost while airborne, ...), the vehicles declared
+lost, the ground station's notes, the formation figures and the minimum separation as the log's
+report gives them (``gcs report``), the land requests sent, the wall time, and per direction the
+relay's counts (messages in, lost, delivered).
 
 Before the matrix (unless ``--no-blackout``), the timed 100 % loss of one vehicle
 (``one_vehicle_blackout``): vehicle 2's relay blacks out both ways 8 s into the formation and
@@ -21,6 +23,7 @@ Delays are in the vehicles' simulated time (the relay gets the same ``--speedup`
 It is a benchmark, not a test: nothing is asserted, a cell may take minutes. Usage::
 
     python bench/faults.py [--quick] [--speedup 5] [--mission missions/thesis_3quad.toml] [--no-blackout]
+        [--out bench/results/faults.json]
 """
 
 from __future__ import annotations
@@ -37,12 +40,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
-LOSSES = (0.0, 0.1, 0.3)
+LOSSES = (0.0, 0.1, 0.3, 0.5)
 DELAYS_MS = (0.0, 50.0, 200.0)
+REPEATED_LOSSES = (0.3, 0.5)
+"""Cells at these losses are flown once per seed of ``SEEDS``; the others once."""
+SEEDS = (0, 1, 2, 3, 4)
 QUICK = ((0.0, 0.0), (0.1, 50.0), (0.3, 200.0))
-
-SUMMARY = re.compile(r"mission (completed|NOT completed), formation (converged|NOT converged)(?: with \d+ of \d+)?"
-                     r"(?:: radius error ([0-9.]+) m, spacing error ([0-9.]+) m)?, min separation ([0-9.inf]+) m")
 
 
 def free_udp_port() -> int:
@@ -97,14 +100,21 @@ def relay_stats(proc: subprocess.Popen) -> dict:
 def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, speedup: float = 5.0,
                        estimator_delay_s: float = 2.0, seed: int = 0, timeout_s: float = 600.0,
                        log_path: Path | None = None) -> dict:
-    """Fly ``mission_path`` with every vehicle behind a relay; the outcome as a dict (see the module)."""
+    """Fly ``mission_path`` with every vehicle behind a relay; the outcome as a dict (see the module).
+    The figures come from the flight's log (a temporary one unless ``log_path``)."""
+    import tempfile
+
     from gcs.mission import load_mission
 
     mission = load_mission(mission_path)
     relays: list[subprocess.Popen] = []
     vehicles: list[subprocess.Popen] = []
     gcs_ports = []
-    result: dict = {"loss": loss, "delay_ms": delay_ms}
+    result: dict = {"loss": loss, "delay_ms": delay_ms, "seed": seed}
+    scratch = None
+    if log_path is None:
+        scratch = tempfile.TemporaryDirectory(prefix="faults-")
+        log_path = Path(scratch.name) / "flight.mcap"
     try:
         for i, (lat, lon, alt) in enumerate(mission.start_geodetic()):
             gcs_port = free_udp_port()
@@ -119,8 +129,7 @@ def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, spee
         argv = GCS + ["fly", str(mission_path), "--speedup", str(speedup), "-q"]
         for port in gcs_ports:
             argv += ["--vehicle", f"udpin:127.0.0.1:{port}"]
-        if log_path is not None:
-            argv += ["--log", str(log_path)]
+        argv += ["--log", str(log_path)]
         t0 = time.monotonic()
         proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
         result["wall_s"] = round(time.monotonic() - t0, 1)
@@ -130,25 +139,34 @@ def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, spee
         _stop(relays)
     result["exit_status"] = proc.returncode
     result["output"] = proc.stderr
-    match = SUMMARY.search(proc.stderr)
-    result["completed"] = bool(match and match.group(1) == "completed")
-    result["converged"] = bool(match and match.group(2) == "converged")
-    if match and match.group(3):
-        result["radius_error_m"] = float(match.group(3))
-        result["spacing_error_m"] = float(match.group(4))
-    if match:
-        result["min_separation_m"] = float(match.group(5))
+    result.update(log_figures(log_path))
+    if scratch is not None:
+        scratch.cleanup()
     result["lost_vehicles"] = sorted({int(s) for s in re.findall(r"vehicle (\d+) lost", proc.stderr)})
-    lost = result["lost_vehicles"]
-    with_k = re.search(r"formation converged with (\d+) of (\d+)", proc.stderr)
-    if not result["converged"]:
-        result["outcome"] = "not converged"
-    else:  # lost vehicles are dropped, the rest converge (exit 1 unless every lost vehicle rejoined)
-        result["outcome"] = f"converged with {with_k.group(1)} of {with_k.group(2)}" if with_k else "converged"
     result["relay"] = stats
     result["messages_lost"] = sum(s.get(d, {}).get("dropped", 0) for s in stats for d in s)
     result["messages_in"] = sum(s.get(d, {}).get("in", 0) for s in stats for d in s)
     return result
+
+
+def log_figures(log_path: Path) -> dict:
+    """What a cell's log says, as ``gcs report`` recomputes it: converged, the formation figures,
+    the minimum separation, and how every vehicle ended (its ending and the land requests it was sent)."""
+    from gcs.recording.report import formation_json, read_formation
+
+    config, checks, outcome = read_formation(log_path)
+    f = formation_json(config, checks, outcome)
+    vehicles = (outcome or {}).get("vehicles", [])
+    return {
+        "completed": bool(outcome and outcome["completed"]),
+        "converged": f["converged"],
+        "outcome": f["convergence"] if f["converged"] else "not converged",
+        "radius_error_m": f["radius_error_m"], "spacing_error_m": f["spacing_error_m"],
+        "reference_radius_error_m": f["reference_radius_error_m"],
+        "reference_spacing_error_m": f["reference_spacing_error_m"], "tracking_error_m": f["tracking_error_m"],
+        "min_separation_m": f["min_separation_m"],
+        "endings": {str(v["sysid"]): v["ending"] for v in vehicles},
+    }
 
 
 class TelemetryObserver:
@@ -359,6 +377,7 @@ async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int
         "outcome": result.convergence_text(),
         "completed": result.completed,
         "success": result.success,
+        "endings": {str(sysid): o.ending.name.lower() for sysid, o in result.vehicles.items()},
         "times_lost": result.vehicles[lost_sysid].times_lost,
         "rejoined": result.vehicles[lost_sysid].rejoined,
         "min_separation_m": round(result.min_separation_m, 3),
@@ -382,6 +401,8 @@ def main() -> None:
     parser.add_argument("--no-blackout", action="store_true",
                         help="skip the timed 100 %% loss of one vehicle (failsafe timings)")
     parser.add_argument("--blackout-only", action="store_true", help="only the timed 100 %% loss of one vehicle")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="also write the JSON document here (e.g. bench/results/faults.json)")
     args = parser.parse_args()
     import os
 
@@ -390,6 +411,8 @@ def main() -> None:
         cells = [tuple(float(x) for x in c.split("/")) for c in args.cells.split(",")]
     else:
         cells = QUICK if args.quick else [(loss, d) for loss in LOSSES for d in DELAYS_MS]
+    runs = [(loss, d, seed) for loss, d in cells for seed in (SEEDS if loss in REPEATED_LOSSES and not args.quick
+                                                                else SEEDS[:1])]
     if args.blackout_only:
         cells = []
     out = []
@@ -400,11 +423,15 @@ def main() -> None:
         except Exception as exc:  # noqa: BLE001 - a benchmark reports what went wrong and goes on
             blackout = {"error": f"{type(exc).__name__}: {exc}"}
         print(json.dumps(blackout), file=sys.stderr, flush=True)
-    for loss, delay_ms in cells:
+    for k, (loss, delay_ms, seed) in enumerate(runs):
+        print(f"cell {k + 1}/{len(runs)}: loss {loss:.0%}, delay {delay_ms:.0f} ms, relay seed {seed}",
+              file=sys.stderr, flush=True)
         try:
-            cell = fly_through_relays(args.mission, loss, delay_ms, speedup=args.speedup, timeout_s=args.timeout)
+            cell = fly_through_relays(args.mission, loss, delay_ms, speedup=args.speedup, timeout_s=args.timeout,
+                                      seed=100 * seed)
         except subprocess.TimeoutExpired:
-            cell = {"loss": loss, "delay_ms": delay_ms, "outcome": f"timeout after {args.timeout:.0f} s"}
+            cell = {"loss": loss, "delay_ms": delay_ms, "seed": 100 * seed,
+                    "outcome": f"timeout after {args.timeout:.0f} s"}
         output = cell.pop("output", "")
         lines = output.splitlines()
         cell["gcs_notes"] = [ln.strip() for ln in lines
@@ -414,10 +441,28 @@ def main() -> None:
         cell["gcs_errors"] = [ln.strip() for ln in lines[summary_at + 1:] if ln.startswith("  ")][:10]
         out.append(cell)
         print(json.dumps(cell), file=sys.stderr, flush=True)  # progress: one line per cell
-    print(json.dumps({"mission": str(args.mission.name), "speedup": args.speedup,
-                      "load_average_1_5_15_start": load_start,
-                      "load_average_1_5_15_end": [round(x, 2) for x in os.getloadavg()],
-                      "cpus": os.cpu_count(), "one_vehicle_blackout": blackout, "cells": out}, indent=2))
+    document = json.dumps({"mission": str(args.mission.name), "speedup": args.speedup,
+                           "load_average_1_5_15_start": load_start,
+                           "load_average_1_5_15_end": [round(x, 2) for x in os.getloadavg()],
+                           "cpus": os.cpu_count(), "summary": summarise(out), "one_vehicle_blackout": blackout,
+                           "cells": out}, indent=2)
+    print(document)
+    if args.out is not None:
+        args.out.write_text(document + "\n")
+
+
+def summarise(cells: list[dict]) -> dict:
+    """Over all cells: how many flew, how every vehicle ended, the smallest separation (pure)."""
+    endings: dict[str, int] = {}
+    for cell in cells:
+        for ending in cell.get("endings", {}).values():
+            endings[ending] = endings.get(ending, 0) + 1
+    seps = [c["min_separation_m"] for c in cells if c.get("min_separation_m") is not None]
+    return {"cells": len(cells), "converged": sum(1 for c in cells if c.get("converged")),
+            "vehicle_endings": endings,
+            "every_vehicle_landed_and_disarmed": all(
+                c.get("endings") and all(e == "landed_disarmed" for e in c["endings"].values()) for c in cells),
+            "min_separation_m": min(seps) if seps else None}
 
 
 if __name__ == "__main__":

@@ -403,6 +403,7 @@ def test_thesis_3quad_converges_through_10_percent_loss_and_50_ms_delay_both_way
     assert cell["radius_error_m"] < 0.05 and cell["spacing_error_m"] < 0.05
     assert cell["min_separation_m"] >= 0.5  # the mission's safety distance
     assert cell["lost_vehicles"] == []
+    assert cell["endings"] == {"1": "landed_disarmed", "2": "landed_disarmed", "3": "landed_disarmed"}
     assert len(cell["relay"]) == 3
     for stats in cell["relay"]:  # every link really was lossy, both ways
         for direction in ("listen_to_target", "target_to_listen"):
