@@ -287,6 +287,48 @@ class VehicleSession:
         """Ask for one ``message_name`` now (MAV_CMD_REQUEST_MESSAGE)."""
         return await self.command_long(MavCmd.REQUEST_MESSAGE, (self.link.message_id(message_name),))
 
+    # -- parameters ---------------------------------------------------------------
+
+    async def read_param(self, name: str, *, timeout_s: float | None = None,
+                         retries: int | None = None) -> float | None:
+        """The value of the vehicle's parameter ``name`` (PARAM_REQUEST_READ, answered by PARAM_VALUE),
+        or None when no answer came in ``retries + 1`` attempts of ``timeout_s`` mission seconds (the
+        vehicle has no such parameter, or the answers were lost). Float parameters only: an integer
+        one may be byte-wise encoded in the float."""
+        timeout_s = self.params.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.params.command_retries if retries is None else retries
+        for _ in range(retries + 1):
+            waiting = asyncio.ensure_future(self.wait_message(
+                "PARAM_VALUE", lambda m: _param_name(m) == name, timeout_s=timeout_s))
+            await asyncio.sleep(0)  # the waiter is registered before the request goes out
+            self.send(MessageSpec("PARAM_REQUEST_READ", {
+                "target_system": self.sysid, "target_component": self.params.target_compid,
+                "param_id": name, "param_index": -1}))
+            try:
+                return float((await waiting)["param_value"])
+            except TimeoutError:
+                continue
+        return None
+
+    async def set_param(self, name: str, value: float, *, timeout_s: float | None = None,
+                        retries: int | None = None) -> float | None:
+        """Set the vehicle's float parameter ``name`` (PARAM_SET, confirmed by the PARAM_VALUE the
+        vehicle echoes); the value it now has, or None when no echo came (see :meth:`read_param`)."""
+        timeout_s = self.params.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.params.command_retries if retries is None else retries
+        for _ in range(retries + 1):
+            waiting = asyncio.ensure_future(self.wait_message(
+                "PARAM_VALUE", lambda m: _param_name(m) == name, timeout_s=timeout_s))
+            await asyncio.sleep(0)
+            self.send(MessageSpec("PARAM_SET", {
+                "target_system": self.sysid, "target_component": self.params.target_compid,
+                "param_id": name, "param_value": float(value), "param_type": _MAV_PARAM_TYPE_REAL32}))
+            try:
+                return float((await waiting)["param_value"])
+            except TimeoutError:
+                continue
+        return None
+
     # -- health -----------------------------------------------------------------
 
     def health(self) -> LinkHealth:
@@ -333,6 +375,16 @@ class VehicleSession:
                 self.lost_count += 1
                 self.lost.set()
             await self.clock.sleep(watch_s)
+
+
+_MAV_PARAM_TYPE_REAL32 = 9
+
+
+def _param_name(msg: Message) -> str:
+    value = msg["param_id"]
+    if isinstance(value, (bytes, bytearray)):
+        value = value.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+    return str(value).rstrip("\x00")
 
 
 def _result(value: int) -> MavResult | None:
