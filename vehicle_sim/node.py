@@ -19,6 +19,15 @@ at the spawn point (= home at boot, the EKF origin), converted once here
 (SPEC §1). Time: ``t_s`` is simulated seconds since boot; ``time_boot_ms``
 and ``time_usec`` in messages are simulated.
 
+State estimate (SPEC §7.1): with an :class:`~vehicle_sim.estimator.Estimator`, what the
+autopilot knows of its state is an estimate -- the true state plus the estimation error -- and
+everything it reports in its local frame (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE's
+heading) and decides on (holds, take-off points, home, the smoother's state) is that estimate.
+The controllers fly on it: they see only reference-minus-state errors, so the reference written
+into the batch is the autopilot's shifted by minus the estimation error (position, velocity,
+heading). Ground contact (the land detector) and the physics stay true. Without an estimator
+the estimate is the true state.
+
 Reference generation (what the controllers are given each position step):
 the commanded target is passed through a smoother -- per axis, position
 axes approach the target with ``v = v_ff + K (p_cmd - p_ref)`` saturated at
@@ -88,6 +97,7 @@ from vehicle_sim.refsmooth import (
     ensure_compiled,
     smooth_translation,
 )
+from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
 from vehicle_sim.wind import TurbulenceIntensity, WindConfig
 
@@ -117,6 +127,48 @@ MAX_TAKEOFF_ALT_M = 10_000.0
 """Take-off altitudes further than this from home are refused (corrupt or hostile COMMAND_LONG)."""
 RTL_HOME_RADIUS_M = 1.0
 MAX_STREAM_RATE_HZ = 200.0
+GPS_FIX_TYPE_3D = 3
+GPS_HDOP = 0.7
+GPS_VDOP = 1.1
+"""Dilutions of precision GPS_RAW_INT reports (eph/epv are DOP x 100): PX4's simulated GPS's."""
+GPS_SATELLITES = 10
+"""Satellites in view (PX4 SITL ``SIM_GPS_USED``, ArduPilot SITL ``SIM_GPS1_NUMSATS`` defaults)."""
+PERFECT_ACCURACY_MM = 1
+"""GPS_RAW_INT h_acc/v_acc/vel_acc of the perfect state: the fields' resolution (0 reads as unknown)."""
+ESTIMATOR_REPORTS = frozenset({"ESTIMATOR_STATUS", "EKF_STATUS_REPORT"})
+"""The estimator reports of PX4 and ArduPilot; a personality sends its own (Autopilot.estimator_report_message)."""
+_INNOVATION_GATE = 5.0
+# ESTIMATOR_STATUS_FLAGS (common) = EKF_STATUS_FLAGS (ardupilotmega), the bits used here.
+_EKF_ATTITUDE, _EKF_VELOCITY_HORIZ, _EKF_VELOCITY_VERT, _EKF_POS_HORIZ_REL = 1, 2, 4, 8
+_EKF_POS_HORIZ_ABS, _EKF_POS_VERT_ABS, _EKF_CONST_POS_MODE = 16, 32, 128
+_EKF_PRED_POS_HORIZ_REL, _EKF_PRED_POS_HORIZ_ABS = 256, 512
+
+
+class _Accuracy(NamedTuple):
+    """Accuracy figures the vehicle reports (GPS_RAW_INT, ESTIMATOR_STATUS), from the estimator's model."""
+
+    h_acc_mm: int
+    v_acc_mm: int
+    vel_acc_mmps: int
+    hdg_acc_degE5: int
+    pos_horiz_m: float
+    pos_vert_m: float
+
+    @classmethod
+    def of(cls, estimator: Estimator | None) -> _Accuracy:
+        """h_acc: the raw fix's horizontal 1-sigma radius; v_acc: the estimate's vertical 1-sigma (the
+        altitude sent is the estimate's); vel_acc: the estimate's horizontal speed 1-sigma;
+        ESTIMATOR_STATUS: the estimate's horizontal radius and vertical sigma (SPEC §7.1)."""
+        if estimator is None:
+            mm = PERFECT_ACCURACY_MM
+            return cls(mm, mm, mm, 0, mm / 1000.0, mm / 1000.0)
+        st = estimator.stats
+
+        def mm(value_m: float) -> int:
+            return max(PERFECT_ACCURACY_MM, int(round(value_m * 1000.0)))
+
+        return cls(mm(st.gps_horizontal_drms_m), mm(st.pos_sigma_ned_m[2]), mm(st.vel_horizontal_drms_mps),
+                   int(round(math.degrees(st.yaw_sigma_rad) * 1e5)), st.pos_horizontal_drms_m, st.pos_sigma_ned_m[2])
 
 
 @dataclass(frozen=True)
@@ -153,7 +205,8 @@ class RtlPhase(Enum):
 
 
 class _Snapshot(NamedTuple):
-    """True state of one vehicle at one physics step, MAVLink frames (a tuple: built per vehicle per step)."""
+    """State of one vehicle at one physics step as its autopilot estimates it (the true state plus the
+    estimation error, SPEC §7.1), MAVLink frames (a tuple: built per vehicle per step)."""
 
     pos_ned: np.ndarray
     """(3,) local NED position, m; writable but never written (the smoother reads it as is)."""
@@ -230,10 +283,20 @@ class VehicleNode:
     """One simulated autopilot (see module docstring). Not thread-safe; driven by the runtime loop."""
 
     def __init__(self, batch: VehicleBatch, index: int, autopilot: Autopilot, sessions: list[LinkSession],
-                 config: NodeConfig) -> None:
+                 config: NodeConfig, estimator: Estimator | None = None) -> None:
         _compile_kernels_once()
         self.batch = batch
         self.index = int(index)
+        self._est = estimator
+        """The batch's estimation errors (row ``index`` is this vehicle's; SPEC §7.1), None: the state
+        estimate is the true state."""
+        if estimator is not None and estimator.n != batch.n:
+            raise ValueError(f"VehicleNode: estimator of {estimator.n} vehicles for a batch of {batch.n}")
+        self._steps_per_tick = self._steps_per_position_update()
+        self._ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
+        """With an estimator: the reference of the last tick, local NED of the estimate, as written (shifted)."""
+        self._ref_yaw_offset_rad = 0.0
+        """With an estimator: the heading error the last tick's reference was shifted by."""
         self.ap = autopilot
         self.config = config
         self.sysid = config.sysid
@@ -264,7 +327,8 @@ class VehicleNode:
         self.estimator_ready = config.ready_delay_s <= 0.0 and self.origin_set
         self.home_geo = config.home
         self.home_ned = np.zeros(3)
-        self.home_set = self.origin_set
+        self.home_set = self.estimator_ready
+        """Home is set once the position estimate is valid (SPEC §7: never before arming is allowed)."""
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
         self._lockstep_t0_s: float | None = None
@@ -310,7 +374,13 @@ class VehicleNode:
             "HOME_POSITION": self._msg_home_position,
             "GPS_GLOBAL_ORIGIN": self._msg_gps_global_origin,
             "AUTOPILOT_VERSION": self._msg_autopilot_version,
+            "GPS_RAW_INT": self._msg_gps_raw_int,
+            "ESTIMATOR_STATUS": self._msg_estimator_status,
+            "EKF_STATUS_REPORT": self._msg_ekf_status_report,
         }
+        for name in ESTIMATOR_REPORTS - {autopilot.estimator_report_message()}:
+            del self._msg_builders[name]  # the other autopilot's estimator report (not in this dialect)
+        self._accuracy = _Accuracy.of(estimator)
         self._handlers: dict[str, Callable[[Inbound, _LinkState, Peer], None]] = {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
@@ -350,29 +420,53 @@ class VehicleNode:
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        yaw_ned = _wrap(math.pi / 2.0 - yaw_enu)
+        est = self._est
         if self._spawn_is_start:  # the batch's local NED arrays are about this vehicle's spawn point
             pos_all, vel_all = self.batch.local_ned_state(refresh=refresh)
+            if est is not None:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
+                est.advance_to(step // self._steps_per_tick)
+                pos_all, vel_all = est.apply(pos_all, vel_all)
             pos, vel = pos_all[self.index], vel_all[self.index]
         else:
             pe0, pe1, pe2, ve0, ve1, ve2 = rows[self.index][:6]
             sp = self._spawn_list
             pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
-        snap = _Snapshot(pos, vel, roll, -pitch, _wrap(math.pi / 2.0 - yaw_enu), (om0, -om1, -om2))
+            if est is not None:
+                est.advance_to(step // self._steps_per_tick)
+                pos += est.pos_err_ned_m[self.index]
+                vel += est.vel_err_ned_mps[self.index]
+        if est is not None:
+            yaw_ned = _wrap(yaw_ned + est.rows()[self.index][6])
+        snap = _Snapshot(pos, vel, roll, -pitch, yaw_ned, (om0, -om1, -om2))
         self._snapshot = snap
         self._snapshot_step = step
         return snap
 
     def pos_ned(self) -> np.ndarray:
-        """(3,) true local NED position, m (relative to the spawn point). A fresh copy."""
+        """(3,) estimated local NED position, m (relative to the spawn point; the true one with no
+        estimator). A fresh copy."""
         return self._snap().pos_ned.copy()
 
     def vel_ned(self) -> np.ndarray:
-        """(3,) true NED velocity, m/s."""
+        """(3,) estimated NED velocity, m/s."""
         return self._snap().vel_ned.copy()
 
     def yaw_ned(self) -> float:
-        """True heading, rad from north, clockwise, (-pi, pi]."""
+        """Estimated heading, rad from north, clockwise, (-pi, pi]."""
         return self._snap().yaw_ned
+
+    def _est_row(self) -> list[float] | None:
+        """This vehicle's estimation error now (:meth:`Estimator.rows`), None without an estimator."""
+        est = self._est
+        if est is None:
+            return None
+        est.advance_to(self.batch.step_count // self._steps_per_tick)
+        return est.rows()[self.index]
+
+    def _true_height_m(self) -> float:
+        """True height above the ground plane, m (what ground contact depends on)."""
+        return float(self.batch.state.pos_enu_m[self.index, 2] - self.batch.params.ground_z_m[self.index])
 
     @property
     def landed(self) -> bool:
@@ -512,13 +606,25 @@ class VehicleNode:
         out = self.batch.reference
         i = self.index
         sp = self._spawn_list
+        yaw = ref.yaw
+        e = self._est_row()
+        if e is not None:
+            # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
+            # state, so tracking the reference shifted by minus the estimation error from the true
+            # state is tracking the reference from the estimate. The acceleration (feed-forward) and
+            # the yaw rate are the same in both frames.
+            self._ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
+            self._ref_yaw_offset_rad = e[6]
+            p = [p[0] - e[0], p[1] - e[1], p[2] - e[2]]
+            v = [v[0] - e[3], v[1] - e[4], v[2] - e[5]]
+            yaw = ref.yaw - e[6]
         row = out.pos_enu_m[i]
         row[0], row[1], row[2] = p[1] + sp[0], p[0] + sp[1], sp[2] - p[2]
         row = out.vel_enu_mps[i]
         row[0], row[1], row[2] = v[1], v[0], -v[2]
         row = out.acc_enu_mps2[i]
         row[0], row[1], row[2] = a[1], a[0], -a[2]
-        out.yaw_enu_rad[i] = _wrap(math.pi / 2.0 - ref.yaw)
+        out.yaw_enu_rad[i] = _wrap(math.pi / 2.0 - yaw)
         out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
     def _steps_per_position_update(self) -> int:
@@ -675,17 +781,24 @@ class VehicleNode:
 
     # ================================================================== estimator
     def _update_estimator(self) -> None:
+        """Estimator start-up in the firmware's order (SPEC §7): origin set, then position valid and armable.
+
+        With the origin the local position exists (LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
+        GPS_GLOBAL_ORIGIN). Home (HOME_POSITION), the position health bits of SYS_STATUS and the
+        pre-arm checks follow together, when the position estimate becomes valid: a ground station
+        that waits for a good global position and a home (MAVSDK's health) can arm at once.
+        """
         t = self.t_s
         if not self.origin_set and t >= self.config.origin_delay_s:
             self.origin_set = True
+            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
+            self._send_all(self._msg_gps_global_origin())
+        if not self.estimator_ready and self.origin_set and t >= self.config.ready_delay_s:
+            self.estimator_ready = True
             self.home_set = True
             self.home_ned = self.pos_ned()
             self.home_geo = self._geodetic_of_ned(self.home_ned)
-            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
-            self._send_all(self._msg_gps_global_origin())
             self._send_all(self._msg_home_position())
-        if not self.estimator_ready and self.origin_set and t >= self.config.ready_delay_s:
-            self.estimator_ready = True
             self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
 
     def _geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
@@ -775,8 +888,10 @@ class VehicleNode:
             # "flown": a vehicle armed on the ground whose thrust wavers about its weight (holding
             # a ground-level setpoint while the others arm) would be disarmed as "landed" after
             # COM_DISARM_LAND instead of waiting for the pre-flight delay, as PX4 does.
+            # Ground contact is physical: the hop's height is the true one (an estimate drifting a few
+            # centimetres since arming must not turn a hop into a take-off).
             hop = (self._last_landed_t_s is not None and t - self._last_landed_t_s < LANDED_HOP_S
-                   and self.home_ned[2] - self.pos_ned()[2] < LANDED_HOP_HEIGHT_M)
+                   and self._true_height_m() < LANDED_HOP_HEIGHT_M)
             if not hop:
                 self._flown_since_arm = True
                 self._landed_since_t_s = None
@@ -1092,6 +1207,9 @@ class VehicleNode:
         return MavResult.ACCEPTED, "", None
 
     def _cmd_set_home(self, p, frame, _ls):
+        refusal = self.ap.set_home_refusal(self.view())
+        if refusal is not None:  # no valid position estimate yet: home comes with it (SPEC §7)
+            return refusal.result, refusal.text, None
         if p[0] == 1.0:
             pos = self.pos_ned()
             self.home_ned = pos.copy()
@@ -1361,10 +1479,10 @@ class VehicleNode:
                       | S.ATTITUDE_STABILIZATION | S.YAW_POSITION | S.Z_ALTITUDE_CONTROL | S.XY_POSITION_CONTROL
                       | S.MOTOR_OUTPUTS | S.AHRS | S.PREARM_CHECK)
         health = present
-        if not self.origin_set:
-            health &= ~int(S.GPS | S.XY_POSITION_CONTROL)
-        if not self.estimator_ready:
-            health &= ~int(S.PREARM_CHECK)
+        if not self.estimator_ready:  # no valid position estimate: no position control, no arming
+            health &= ~int(S.XY_POSITION_CONTROL | S.PREARM_CHECK)
+            if not self.ap.gps_health_from_receiver():  # the estimator's GPS checks have not passed
+                health &= ~int(S.GPS)
         return MessageSpec("SYS_STATUS", {
             "onboard_control_sensors_present": present, "onboard_control_sensors_enabled": present,
             "onboard_control_sensors_health": health, "load": 250, "voltage_battery": 16200,
@@ -1379,7 +1497,10 @@ class VehicleNode:
 
     def _msg_attitude_target(self) -> MessageSpec:
         r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
-        q_ned = _quat_from_euler(r, -p, _wrap(math.pi / 2.0 - y))  # SPEC §1 FLU/ENU -> FRD/NED
+        yaw_ned = _wrap(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
+        if self._est is not None:  # the controllers' heading is shifted by the heading error: as estimated
+            yaw_ned = _wrap(yaw_ned + self._ref_yaw_offset_rad)
+        q_ned = _quat_from_euler(r, -p, yaw_ned)
         thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / self._thrust_max_n, 0.0), 1.0)
         return MessageSpec("ATTITUDE_TARGET", {
             "time_boot_ms": self._time_boot_ms(), "type_mask": _ATTITUDE_TARGET_RATES_IGNORED, "q": q_ned,
@@ -1413,6 +1534,14 @@ class VehicleNode:
     def _msg_position_target(self) -> MessageSpec | None:
         if not self.origin_set:
             return None
+        written = self._ref_written
+        if self._est is not None and written is not None:
+            # The reference as the autopilot holds it, about its estimate (the batch's is shifted).
+            (pn, pe, pd), (vn, ve, vd), (an, ae, ad), yaw, yaw_rate = written
+            return MessageSpec("POSITION_TARGET_LOCAL_NED", {
+                "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
+                "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
+                "yaw": _wrap(yaw), "yaw_rate": yaw_rate})
         ref = self.batch.reference
         i = self.index
         pe, pn, pu = ref.pos_enu_m[i].tolist()
@@ -1456,6 +1585,75 @@ class VehicleNode:
         return MessageSpec("GPS_GLOBAL_ORIGIN", {
             "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
             "altitude": int(round(g.alt_m * 1000.0)), "time_usec": self._time_usec()})
+
+    def _msg_gps_raw_int(self) -> MessageSpec:
+        """GPS_RAW_INT: the receiver's last fix -- the true position plus the measurement's error
+        (horizontal; the altitude is the estimate's, SPEC §7.1) -- with the model's accuracy."""
+        snap = self._snap()
+        pn, pe, pd = snap.pos_ned.tolist()
+        vn, ve, _ = snap.vel_ned.tolist()
+        e = self._est_row()
+        if e is not None:
+            gn, ge, _ = self._est.gps_err_ned_m[self.index].tolist()
+            pn, pe = pn - e[0] + gn, pe - e[1] + ge
+        geo = self._geodetic_of_ned((pn, pe, pd))
+        acc = self._accuracy
+        alt_mm = int(round(geo.alt_m * 1000.0))
+        return MessageSpec("GPS_RAW_INT", {
+            "time_usec": self._time_usec(), "fix_type": GPS_FIX_TYPE_3D,
+            "lat": int(round(geo.lat_deg * 1e7)), "lon": int(round(geo.lon_deg * 1e7)), "alt": alt_mm,
+            "eph": int(round(GPS_HDOP * 100)), "epv": int(round(GPS_VDOP * 100)),
+            "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
+            "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,
+            "satellites_visible": GPS_SATELLITES, "alt_ellipsoid": alt_mm,
+            "h_acc": acc.h_acc_mm, "v_acc": acc.v_acc_mm, "vel_acc": acc.vel_acc_mmps, "hdg_acc": acc.hdg_acc_degE5,
+            "yaw": 0})
+
+    def _estimator_flags(self) -> int:
+        """ESTIMATOR_STATUS / EKF_STATUS_REPORT flags of the start-up phase (SPEC §7): a horizontal
+        position (relative) with the origin, the absolute one when the estimate is valid."""
+        flags = _EKF_ATTITUDE | _EKF_VELOCITY_VERT | _EKF_POS_VERT_ABS
+        if not self.origin_set:
+            return flags | _EKF_CONST_POS_MODE
+        flags |= _EKF_VELOCITY_HORIZ | _EKF_POS_HORIZ_REL | _EKF_PRED_POS_HORIZ_REL | _EKF_PRED_POS_HORIZ_ABS
+        return flags | _EKF_POS_HORIZ_ABS if self.estimator_ready else flags
+
+    def _innovation_test_ratios(self) -> tuple[float, float, float, float]:
+        """(velocity, horizontal position, vertical position, heading) innovation test ratios:
+        innovation^2 / (gate^2 x its variance), gate 5 sigma (EKF2_GPS_P_GATE), < 1 passes."""
+        e = self._est_row()
+        if e is None:
+            return 0.0, 0.0, 0.0, 0.0
+        est = self._est
+        i = self.index
+        g = est.gps_err_ned_m[i].tolist()
+        g_yaw = float(est.heading_meas_err_rad[i])
+        st = est.stats
+        gate2 = _INNOVATION_GATE ** 2
+
+        def ratio(sq: float, var: float) -> float:
+            return sq / (gate2 * var) if var > 0.0 else 0.0
+
+        return (ratio(e[3] ** 2 + e[4] ** 2, st.vel_horizontal_drms_mps ** 2),
+                ratio((g[0] - e[0]) ** 2 + (g[1] - e[1]) ** 2, st.gps_horizontal_drms_m ** 2),
+                ratio((g[2] - e[2]) ** 2, st.gps_sigma_ned_m[2] ** 2),
+                ratio((g_yaw - e[6]) ** 2, st.heading_meas_sigma_rad ** 2))
+
+    def _msg_estimator_status(self) -> MessageSpec:
+        vel, pos_h, pos_v, mag = self._innovation_test_ratios()
+        acc = self._accuracy
+        return MessageSpec("ESTIMATOR_STATUS", {
+            "time_usec": self._time_usec(), "flags": self._estimator_flags(), "vel_ratio": vel,
+            "pos_horiz_ratio": pos_h, "pos_vert_ratio": pos_v, "mag_ratio": mag, "hagl_ratio": 0.0,
+            "tas_ratio": 0.0, "pos_horiz_accuracy": acc.pos_horiz_m, "pos_vert_accuracy": acc.pos_vert_m})
+
+    def _msg_ekf_status_report(self) -> MessageSpec:
+        # ArduPilot's "variances" are the square roots of the innovation test ratios.
+        vel, pos_h, pos_v, mag = (math.sqrt(r) for r in self._innovation_test_ratios())
+        return MessageSpec("EKF_STATUS_REPORT", {
+            "flags": self._estimator_flags(), "velocity_variance": vel, "pos_horiz_variance": pos_h,
+            "pos_vert_variance": pos_v, "compass_variance": mag, "terrain_alt_variance": 0.0,
+            "airspeed_variance": 0.0})
 
     def _msg_autopilot_version(self) -> MessageSpec:
         ident = self.ap.identity()

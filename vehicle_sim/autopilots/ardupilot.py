@@ -8,10 +8,13 @@ ALT_HOLD hold position like LOITER. Boots in STABILIZE.
 
 Rules reproduced:
 
-* Estimator start-up as ArduCopter SITL: EKF origin after ~20 s, pre-arm
-  checks passing after ~42 s (tests shorten both). Until then arming fails
-  with MAV_RESULT_FAILED and "PreArm: Need Position Estimate", and
-  GUIDED/LOITER/RTL/AUTO/BRAKE are refused ("requires position").
+* Estimator start-up as ArduCopter SITL: EKF origin after ~20 s, position
+  estimate, home and pre-arm checks passing after ~42 s (tests shorten both).
+  Until then arming fails with MAV_RESULT_FAILED and "PreArm: Need Position
+  Estimate", and GUIDED/LOITER/RTL/AUTO/BRAKE are refused before the origin
+  ("requires position"). SYS_STATUS's GPS bit is the receiver's health (good
+  from boot, as ArduCopter's GCS_MAVLINK reports a connected GPS), so a ground
+  station that waits for a good global position and a home arms at once.
 * MAV_CMD_NAV_TAKEOFF only when armed, landed and in GUIDED
   (else MAV_RESULT_FAILED); param7 is the altitude above home. A GUIDED
   vehicle on the ground ignores position targets until it has taken off.
@@ -90,11 +93,11 @@ _ACC = TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE
 
 # MAV_DATA_STREAM ids (legacy REQUEST_DATA_STREAM) -> the messages of that SRx group we send.
 _STREAM_GROUPS: dict[int, tuple[str, ...]] = {
-    2: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED"),  # EXTENDED_STATUS
+    2: ("SYS_STATUS", "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED", "GPS_RAW_INT"),  # EXTENDED_STATUS
     6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),  # POSITION
     10: ("ATTITUDE",),  # EXTRA1
     11: (),  # EXTRA2 (VFR_HUD: not sent)
-    12: (),  # EXTRA3
+    12: ("EKF_STATUS_REPORT",),  # EXTRA3
 }
 
 
@@ -157,6 +160,8 @@ class ArduPilot(Autopilot):
             "ATTITUDE": 4.0,
             "GLOBAL_POSITION_INT": 3.0,
             "LOCAL_POSITION_NED": 3.0,
+            "GPS_RAW_INT": 2.0,  # SRx_EXT_STAT, with SYS_STATUS
+            "EKF_STATUS_REPORT": 1.0,  # SRx_EXTRA3
         }
 
     def request_data_stream_groups(self) -> dict[int, tuple[str, ...]]:
@@ -164,6 +169,17 @@ class ArduPilot(Autopilot):
 
     def estimator_delays_s(self) -> tuple[float, float]:
         return (20.0, 42.0)
+
+    def gps_health_from_receiver(self) -> bool:
+        return True  # GCS_MAVLINK: a healthy GPS of at least NO_FIX status (copter) is healthy
+
+    def estimator_report_message(self) -> str:
+        return "EKF_STATUS_REPORT"
+
+    def set_home_refusal(self, view: VehicleView) -> Refusal | None:
+        if not view.estimator_ready:
+            return Refusal(MavResult.FAILED, "")
+        return None
 
     def modes(self) -> tuple[Mode, ...]:
         return _MODES

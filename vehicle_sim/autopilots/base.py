@@ -302,7 +302,21 @@ class Autopilot(ABC):
 
     @abstractmethod
     def estimator_delays_s(self) -> tuple[float, float]:
-        """Default ``(origin_set_s, ready_to_arm_s)`` after boot, simulated seconds."""
+        """Default ``(origin_set_s, ready_to_arm_s)`` after boot, simulated seconds (the position
+        estimate becomes valid, home is set and arming allowed at ``ready_to_arm_s``)."""
+
+    @abstractmethod
+    def gps_health_from_receiver(self) -> bool:
+        """Where SYS_STATUS's GPS health bit comes from: True, the receiver's own health, good from boot
+        (ArduPilot); False, the estimator's GPS checks, good once the position estimate is valid (PX4)."""
+
+    @abstractmethod
+    def estimator_report_message(self) -> str:
+        """The estimator's status message this autopilot sends: ESTIMATOR_STATUS or EKF_STATUS_REPORT."""
+
+    @abstractmethod
+    def set_home_refusal(self, view: VehicleView) -> Refusal | None:
+        """Why MAV_CMD_DO_SET_HOME is refused now (no valid position estimate yet), or None."""
 
     # ---------------------------------------------------------------- modes
     @abstractmethod

@@ -10,7 +10,10 @@ Rules reproduced:
 
 * Arming is refused with MAV_RESULT_TEMPORARILY_REJECTED and a
   "Preflight Fail" STATUSTEXT until the estimator is ready; disarming in the
-  air needs the force magic (param2 = 21196).
+  air needs the force magic (param2 = 21196). The EKF origin comes first;
+  SYS_STATUS's GPS health (the estimator's GNSS checks), home and the pre-arm
+  checks come together, with a valid position estimate: a ground station that
+  waits for a good global position and a home arms at once, as on PX4 SITL.
 * NAV_TAKEOFF (armed or not) switches to AUTO.TAKEOFF (MAV_RESULT_FAILED
   without a position estimate); param7 is an AMSL
   altitude, NaN means ``MIS_TAKEOFF_ALT`` above home. Take-off completes
@@ -153,10 +156,23 @@ class Px4(Autopilot):
             "POSITION_TARGET_LOCAL_NED": 10.0,
             "HOME_POSITION": 0.5,
             "GPS_GLOBAL_ORIGIN": 1.0,
+            "GPS_RAW_INT": 5.0,  # "unlimited" on the onboard link: every fix, at the simulated GPS's 5 Hz
+            "ESTIMATOR_STATUS": 1.0,
         }
 
     def estimator_delays_s(self) -> tuple[float, float]:
         return (5.0, 8.0)
+
+    def gps_health_from_receiver(self) -> bool:
+        return False  # the GPS health component is set by the estimator's GNSS checks
+
+    def estimator_report_message(self) -> str:
+        return "ESTIMATOR_STATUS"
+
+    def set_home_refusal(self, view: VehicleView) -> Refusal | None:
+        if not view.estimator_ready:
+            return Refusal(MavResult.TEMPORARILY_REJECTED, "")
+        return None
 
     def modes(self) -> tuple[Mode, ...]:
         return _MODES

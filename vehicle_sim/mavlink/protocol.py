@@ -236,6 +236,8 @@ MESSAGE_IDS: dict[str, int] = {
     "EXTENDED_SYS_STATE": 245,
     "HOME_POSITION": 242,
     "MESSAGE_INTERVAL": 244,
+    "ESTIMATOR_STATUS": 230,
+    "EKF_STATUS_REPORT": 193,
 }
 MESSAGE_NAMES: dict[int, str] = {v: k for k, v in MESSAGE_IDS.items()}
 

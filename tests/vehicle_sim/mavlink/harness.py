@@ -63,6 +63,9 @@ class Harness:
     ready_delay_s: float = 0.0
     signing_key: bytes | None = None
     controller: str = "ib"
+    estimator: Any = None
+    """A :class:`vehicle_sim.estimator.Estimator` of one vehicle (or a stand-in with its interface);
+    None: the vehicle reports and flies on the true state."""
     node: VehicleNode = field(init=False)
     received: list[Any] = field(init=False, default_factory=list)
 
@@ -76,7 +79,7 @@ class Harness:
         self.session = LinkSession(self.transport, codec)
         self.node = VehicleNode(batch, 0, self.autopilot, [self.session],
                                 NodeConfig(sysid=1, home=HOME, origin_delay_s=self.origin_delay_s,
-                                           ready_delay_s=self.ready_delay_s))
+                                           ready_delay_s=self.ready_delay_s), estimator=self.estimator)
         self.runner = Runner(batch, [self.node], PacedClock(1.0))
         self.batch = batch
         self.gcs = self.dialect.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -9,6 +9,7 @@ import time
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common
 
 from vehicle_sim.errors import UserError
@@ -58,8 +59,9 @@ def test_enums_match_pymavlink():
             assert getattr(common, name) == member.value, name
     for member in protocol.PositionTargetTypemask:
         assert getattr(common, "POSITION_TARGET_TYPEMASK_" + member.name) == member.value
-    for name, msg_id in protocol.MESSAGE_IDS.items():
-        assert getattr(common, "MAVLINK_MSG_ID_" + name) == msg_id
+    for name, msg_id in protocol.MESSAGE_IDS.items():  # common's, or ArduPilot's dialect's (its superset)
+        assert getattr(apm, "MAVLINK_MSG_ID_" + name) == msg_id
+        assert getattr(common, "MAVLINK_MSG_ID_" + name, msg_id) == msg_id
 
 
 def test_round_trip_and_strings():
