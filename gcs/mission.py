@@ -50,6 +50,7 @@ __all__ = [
     "Origin",
     "Setpoints",
     "Simulation",
+    "StateEstimator",
     "Target",
     "TargetDamper",
     "Vehicle",
@@ -101,6 +102,16 @@ class WindIntensity(enum.Enum):
     LIGHT = "light"
     MODERATE = "moderate"
     SEVERE = "severe"
+
+
+class StateEstimator(enum.Enum):
+    """What the simulated autopilots report and fly on (``vehicle-sim run --estimator``)."""
+
+    REALISTIC = "realistic"
+    """The true state plus a modelled EKF error (GPS wander and noise, barometer drift, a small
+    heading error; about 2-3 cm horizontal, as PX4/ArduPilot SITL hover; vehicle-sim's SPEC §7.1)."""
+    PERFECT = "perfect"
+    """The true state (the thesis's perfect-state assumption)."""
 
 
 class GeneratorPattern(enum.Enum):
@@ -326,6 +337,11 @@ class Simulation:
     """Seed of the simulator's random generators (turbulence, sensor noise)."""
     speedup: float = _spec(1.0, _range(0.0, 1000.0, lo_open=True))
     """Simulated seconds per wall-clock second (1: real time)."""
+    estimator: StateEstimator = _spec(StateEstimator.REALISTIC)
+    """What the simulated autopilots report and their controllers fly on: ``"realistic"`` (the
+    true state plus a modelled estimator error of a few centimetres, as real autopilots hover) or
+    ``"perfect"`` (the true state, as the thesis assumes). ``gcs simulate`` always flies the
+    perfect state."""
     estimator_warmup_s: float | None = _spec(None, _range(0.0, 600.0))
     """Simulated time before the estimator has an origin and arming is allowed, s. Omitted:
     the personality's realistic default (SPEC §7, ArduPilot ~42 s); 0 for quick tests."""

@@ -207,6 +207,7 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
         "--wind", sim.wind.value,
         "--seed", str(sim.seed + index),
         "--speedup", f"{sim.speedup:g}",
+        "--estimator", sim.estimator.value,
     ]
     if sim.wind_mean_mps > 0.0:
         args += ["--wind-mean", f"{sim.wind_mean_mps:g},{sim.wind_from_deg:g}"]

@@ -10,7 +10,12 @@ station believed: per vehicle and per position-controller tick (decimated to
 * ``/truth/<sysid>/reference``: the reference the position controller is
   tracking (world ENU) and the attitude/thrust setpoints;
 * ``/truth/<sysid>/wind``: the wind velocity at the vehicle (world ENU) and
-  the rotational gust (FLU).
+  the rotational gust (FLU);
+* ``/truth/<sysid>/estimate`` (with an estimator): the estimation error --
+  what the autopilot reports minus the truth -- of position and velocity
+  (local NED) and heading (SPEC §7.1). The reference above is the one the
+  controllers track from the true state: the autopilot's own, shifted by
+  minus the estimation error.
 
 ``log_time`` is simulated time in nanoseconds (the run's own epoch, 0 at
 start). Chunks are zstd-compressed, the file is indexed with a summary.
@@ -26,6 +31,7 @@ import numpy as np
 from geoframes.frames import enu_to_ned
 from geoframes.geodesy import GeodeticPoint
 from vehicle_sim.errors import UserError
+from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
 
 _VEC3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
@@ -51,6 +57,11 @@ _SCHEMAS = {
         "type": "object", "title": "vehicle_sim.Wind",
         "properties": {"t_s": {"type": "number"}, "wind_enu_mps": _VEC3, "omega_gust_flu_radps": _VEC3},
     },
+    "estimate": {
+        "type": "object", "title": "vehicle_sim.EstimationError",
+        "properties": {"t_s": {"type": "number"}, "pos_err_ned_m": _VEC3, "vel_err_ned_mps": _VEC3,
+                       "yaw_err_rad": {"type": "number"}},
+    },
 }
 
 
@@ -58,7 +69,7 @@ class GroundTruthLog:
     """Writes the ground-truth channels of a batch; call :meth:`after_tick` every tick, then :meth:`close`."""
 
     def __init__(self, path: Path, batch: VehicleBatch, *, sysids: list[int], spawn_enu_m: np.ndarray,
-                 homes: list[GeodeticPoint], rate_hz: float = 50.0) -> None:
+                 homes: list[GeodeticPoint], rate_hz: float = 50.0, estimator: Estimator | None = None) -> None:
         from mcap.writer import CompressionType, Writer
 
         try:
@@ -70,6 +81,7 @@ class GroundTruthLog:
         self._writer.start(profile="", library="vehicle_sim.groundtruth")
         self._spawn = np.asarray(spawn_enu_m, dtype=float).reshape(-1, 3)
         self._sysids = list(sysids)
+        self._estimator = estimator
         self._period_s = 1.0 / rate_hz
         self._next_t_s = 0.0
         schema_ids = {
@@ -81,6 +93,8 @@ class GroundTruthLog:
         for i, sysid in enumerate(self._sysids):
             home = homes[i]
             for kind in _SCHEMAS:
+                if kind == "estimate" and estimator is None:
+                    continue
                 self._channels[(i, kind)] = self._writer.register_channel(
                     topic=f"/truth/{sysid}/{kind}", message_encoding="json", schema_id=schema_ids[kind],
                     metadata={"home_lat_deg": repr(home.lat_deg), "home_lon_deg": repr(home.lon_deg),
@@ -97,6 +111,9 @@ class GroundTruthLog:
         st = batch.state
         ref = batch.reference
         landed = batch.landed
+        est = self._estimator
+        if est is not None:  # the errors of this tick (the nodes advance it as they read it)
+            est.advance_to(batch.step_count // self._steps_per_tick(batch))
         log_ns = int(round(t * 1e9))
         for i in range(len(self._sysids)):
             records = {
@@ -117,9 +134,17 @@ class GroundTruthLog:
                 "wind": {"t_s": t, "wind_enu_mps": batch.wind_enu_mps[i].tolist(),
                          "omega_gust_flu_radps": batch.omega_gust_flu_radps[i].tolist()},
             }
+            if est is not None:
+                records["estimate"] = {"t_s": t, "pos_err_ned_m": est.pos_err_ned_m[i].tolist(),
+                                       "vel_err_ned_mps": est.vel_err_ned_mps[i].tolist(),
+                                       "yaw_err_rad": float(est.yaw_err_rad[i])}
             for kind, rec in records.items():
                 self._writer.add_message(channel_id=self._channels[(i, kind)], log_time=log_ns,
                                          publish_time=log_ns, data=json.dumps(rec).encode())
+
+    @staticmethod
+    def _steps_per_tick(batch: VehicleBatch) -> int:
+        return max(1, int(round(batch.rates.physics_hz / batch.rates.position_hz)))
 
     def close(self) -> None:
         if self._closed:

@@ -35,7 +35,8 @@ def register(subparsers) -> None:
             "report.json; times from arming, no MAVLink counts) and DIR/summary.json + DIR/summary.md "
             "(per-metric mean, std, min, p5, p50, p95, max across seeds and how many converged). Models "
             "PX4 vehicles (vehicle-sim's setpoint smoother and LAND mode) without link losses or MAVLink "
-            "latency. Progress on stderr. Exit status 0 only if every seed "
+            "latency, flying on their true state (the mission's [simulation] estimator is ignored: the "
+            "perfect state). Progress on stderr. Exit status 0 only if every seed "
             "converged, completed and lost no vehicle; 1 otherwise; 2 for bad input."
         ),
         formatter_class=DefaultsHelpFormatter,

@@ -176,6 +176,7 @@ BROKEN = [
     ("bad_shared_link", "mavlink.link", "expected tcp:HOST:PORT"),
     ("bad_enum_damper", "coordinator.target_damper", '"tangential" is not one of "full", "radial"'),
     ("bad_enum_wind", "simulation.wind", '"hurricane" is not one of'),
+    ("bad_enum_estimator", "simulation.estimator", '"kalman" is not one of "realistic", "perfect"'),
     ("bad_enum_autopilot", "vehicles[0].autopilot", '"inav" is not one of "px4", "ardupilot", "auto"'),
     ("simulation_autopilot_auto", "simulation.autopilot", '"px4" or "ardupilot"'),
     ("unknown_airframe", "vehicles[0].airframe", "unknown airframe 'f450'"),
@@ -441,6 +442,32 @@ def test_valid_values_round_trip_through_toml(lat, lon, rate, sysids, spacing, d
     assert m.altitude.overlap is overlap
     assert m.sysids == tuple(sysids)
     np.testing.assert_array_equal(m.start_pos_enu_m()[:, 0], [k * spacing for k in range(len(sysids))])
+
+
+# --- [simulation] estimator ----------------------------------------------------------------------
+
+
+def test_estimator_is_realistic_unless_the_mission_asks_for_the_perfect_state():
+    from gcs.mission import StateEstimator
+    from gcs.orchestrator import vehicle_args
+
+    assert parse_mission(MINIMAL).simulation.estimator is StateEstimator.REALISTIC
+    perfect = parse_mission(MINIMAL + '\n[simulation]\nestimator = "perfect"\n')
+    assert perfect.simulation.estimator is StateEstimator.PERFECT
+    for mission, value in ((parse_mission(MINIMAL), "realistic"), (perfect, "perfect")):
+        args = vehicle_args(mission, 0, 15000)
+        assert args[args.index("--estimator") + 1] == value
+
+
+def test_thesis_missions_fly_the_thesis_perfect_state():
+    from gcs.mission import StateEstimator
+
+    root = Path(__file__).resolve().parents[2]
+    paths = sorted(root.glob("missions/thesis*.toml")) + sorted(root.glob("bench/results/thesis/*.toml"))
+    assert len(paths) >= 4
+    for path in paths:
+        assert load_mission(path).simulation.estimator is StateEstimator.PERFECT, path
+    assert load_mission(root / "missions" / "example.toml").simulation.estimator is StateEstimator.REALISTIC
 
 
 # --- [simulation.params] ----------------------------------------------------------------------

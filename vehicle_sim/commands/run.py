@@ -63,7 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--wind-mean", metavar="SPEED_MPS,FROM_DEG", default=None,
                    help="mean wind: speed in m/s and the direction it blows FROM, deg clockwise from north "
                         "(default: calm)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the wind (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the wind and of the estimator's errors (with --count: "
+                        "vehicle i's errors from seed + i; default 0)")
     p.add_argument("--speedup", type=float, default=1.0, metavar="S",
                    help="simulated seconds per wall second (default 1); the CPU may cap it")
     p.add_argument("--signing-key", metavar="FILE", default=None,
@@ -77,6 +78,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
                    help="simulated seconds until the estimator is ready to arm (the origin is set at the "
                         "profile's share of it); default as real SITL: px4 8 s, ardupilot 42 s")
+    p.add_argument("--estimator", choices=("realistic", "perfect"), default="realistic",
+                   help="what the autopilot reports and flies on: 'realistic' (default), the true state plus a "
+                        "modelled EKF error -- GPS wander and noise, barometer drift, a small heading error, "
+                        "about 2.4 cm horizontal and 3.3 cm vertical 1-sigma, as PX4/ArduPilot SITL hover "
+                        "(SPEC §7.1); 'perfect', the true state (the thesis's assumption)")
+    p.add_argument("--gps-noise-m", type=float, default=None, metavar="M",
+                   help="realistic estimator: the horizontal 1-sigma radius of the position estimate's error, m "
+                        "(default 0.024; 0 turns the horizontal error off)")
+    p.add_argument("--baro-noise-m", type=float, default=None, metavar="M",
+                   help="realistic estimator: the vertical 1-sigma of the position estimate's error, m "
+                        "(default 0.033; 0 turns it off)")
     p.add_argument("--count", type=int, default=1, metavar="N",
                    help="simulate N vehicles in this process (one batch): sysids SYSID..SYSID+N-1, each on "
                         "its own link (the --mavlink port + i), spawned --spacing m apart along east")
@@ -143,6 +155,12 @@ class RunOptions:
     """``--lockstep-pipeline``: windows each setpoint is applied late by (see NodeConfig)."""
     lockstep_timeout_s: float = 0.25
     """``--lockstep-timeout``: wall seconds to wait for a setpoint before running on."""
+    estimator: str = "realistic"
+    """``--estimator``: "realistic" (the true state plus a modelled EKF error, SPEC §7.1) or "perfect"."""
+    gps_noise_m: float | None = None
+    """``--gps-noise-m``: horizontal 1-sigma radius of the estimate's error, m (None: the model's default)."""
+    baro_noise_m: float | None = None
+    """``--baro-noise-m``: vertical 1-sigma of the estimate's error, m (None: the model's default)."""
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -222,6 +240,13 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         raise UserError(f"--lockstep-timeout {timeout_s}: must be in [0.01, 60] s")
     if not 0 <= args.lockstep_pipeline <= 4:
         raise UserError(f"--lockstep-pipeline {args.lockstep_pipeline}: must be 0 to 4 windows")
+    for option, value in (("--gps-noise-m", args.gps_noise_m), ("--baro-noise-m", args.baro_noise_m)):
+        if value is None:
+            continue
+        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
+            raise UserError(f"{option} {value}: must be in [0, 100] m")
+        if args.estimator != "realistic":
+            raise UserError(f"{option} needs --estimator realistic (the perfect estimate has no error)")
     from vehicle_sim.airframe import DEFAULT_AIRFRAME
 
     return RunOptions(
@@ -232,6 +257,7 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         urls=urls, params=tuple(params),
         lockstep_window_s=window_ms / 1000.0 if args.lockstep else None,
         lockstep_timeout_s=timeout_s, lockstep_pipeline=args.lockstep_pipeline,
+        estimator=args.estimator, gps_noise_m=args.gps_noise_m, baro_noise_m=args.baro_noise_m,
     )
 
 
@@ -275,6 +301,7 @@ def build(opts: RunOptions):
         spawns = np.array([start + [i * opts.spacing_m, 0.0, 0.0] for i in range(n)])
     batch = VehicleBatch(airframe, n, rng=rng, controller=ControllerKind(opts.controller), wind=wind,
                          start_pos_enu_m=spawns, start_yaw_enu_rad=np.full(n, math.pi / 2.0 - yaw_ned))
+    estimator = make_estimator(opts, batch)
     home0 = GeodeticPoint(*opts.home[:3])
     nodes = []
     homes = []
@@ -293,7 +320,7 @@ def build(opts: RunOptions):
             codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
             config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind,
                                 lockstep_window_s=opts.lockstep_window_s, lockstep_pipeline=opts.lockstep_pipeline)
-            node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config)
+            node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config, estimator=estimator)
             _apply_params(node, opts)
             nodes.append(node)
             homes.append(home)
@@ -307,11 +334,29 @@ def build(opts: RunOptions):
         from vehicle_sim.groundtruth import GroundTruthLog
 
         truth = GroundTruthLog(Path(opts.log_path), batch, sysids=[nd.sysid for nd in nodes], spawn_enu_m=spawns,
-                               homes=homes)
+                               homes=homes, estimator=estimator)
         observers.append(truth)
     runner = Runner(batch, nodes, PacedClock(opts.speedup), observers=observers,
                     lockstep_release_wall_s=opts.lockstep_timeout_s)
     return runner, truth
+
+
+def make_estimator(opts: RunOptions, batch):
+    """The batch's state estimator (SPEC §7.1), None for ``--estimator perfect``.
+
+    Vehicle ``i`` of the process draws from the seed ``--seed + i``: the same numbers as the same
+    vehicle alone in a process started with that seed (``gcs run`` gives vehicle ``k`` the mission's
+    seed + ``k``, in whatever process it flies).
+    """
+    if opts.estimator == "perfect":
+        return None
+    from vehicle_sim.estimator import Estimator, EstimatorConfig
+
+    rates = batch.rates
+    tick_s = batch.dt_s * max(1, int(round(rates.physics_hz / rates.position_hz)))
+    config = EstimatorConfig().with_accuracy(tick_s, horizontal_drms_m=opts.gps_noise_m,
+                                             vertical_sigma_m=opts.baro_noise_m)
+    return Estimator.seeded(config, [opts.seed + i for i in range(batch.n)], tick_s)
 
 
 def _apply_params(node, opts: RunOptions) -> None:

@@ -177,7 +177,7 @@ def test_ground_truth_log(tmp_path):
                 import json
 
                 winds.append(json.loads(message.data)["wind_enu_mps"])
-    assert set(topics) == {"/truth/4/state", "/truth/4/reference", "/truth/4/wind"}
+    assert set(topics) == {"/truth/4/state", "/truth/4/reference", "/truth/4/wind", "/truth/4/estimate"}
     assert min(topics.values()) > 10
     # Wind FROM 270 deg (west) blows towards east: positive ENU x on average.
     assert sum(w[0] for w in winds) / len(winds) > 1.0
