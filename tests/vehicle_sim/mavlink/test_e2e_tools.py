@@ -80,6 +80,36 @@ def test_mavsdk_arms_takes_off_flies_offboard_lands_and_disarms():
         sdk.destroy()
 
 
+@pytest.mark.parametrize("profile, speedup", [("px4", "2"), ("ardupilot", "8")])
+def test_mavsdk_arms_at_once_when_health_says_global_and_home_position_ok(profile, speedup):
+    """MAVSDK's own take-off example: wait for ``health.is_global_position_ok and
+    is_home_position_ok``, then arm -- accepted at the first try, with the personality's default
+    estimator start-up (PX4 8 s, ArduPilot 42 s of simulated time)."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import Telemetry
+
+    port = free_udp_port()
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        with vehicle("--profile", profile, "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", speedup):
+            system = sdk.first_autopilot(30.0)
+            assert system is not None
+            telemetry, action = Telemetry(system), Action(system)
+            assert not telemetry.health().is_home_position_ok  # the estimator is still starting
+
+            def position_ok() -> bool:
+                health = telemetry.health()
+                return health.is_global_position_ok and health.is_home_position_ok
+
+            assert _poll(position_ok, 60.0, 0.02), "health never said global and home position ok"
+            action.arm()  # at once; a refusal (COMMAND_DENIED, TEMPORARILY_REJECTED) raises ActionError
+            assert _poll(telemetry.armed, 10.0), "armed never reported"
+    finally:
+        sdk.destroy()
+
+
 def _read_until(proc: subprocess.Popen, needle: str, timeout_s: float, sink: list[str]) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
