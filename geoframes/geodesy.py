@@ -31,6 +31,7 @@ All functions are pure numpy: no I/O, no state.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
@@ -154,6 +155,30 @@ def geodetic_from_ecef(ecef_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     alt = (k + e2 - 1.0) / k * dz
     lon = np.arctan2(y, x)
     return np.degrees(lat), np.degrees(lon), alt
+
+
+def geodetic_from_ecef_scalar(x_m: float, y_m: float, z_m: float) -> tuple[float, float, float]:
+    """:func:`geodetic_from_ecef` of one point in scalar maths (``math``, no arrays): the same
+    closed form (Vermeille 2002), for per-message code where numpy's overhead dominates."""
+    a2 = WGS84_A_M * WGS84_A_M
+    e2 = WGS84_E2
+    e4 = e2 * e2
+    rho2 = x_m * x_m + y_m * y_m
+    rho = math.sqrt(rho2)
+    p = rho2 / a2
+    q = (1.0 - e2) / a2 * z_m * z_m
+    r = (p + q - e4) / 6.0
+    s = e4 * p * q / (4.0 * r * r * r)
+    t = (1.0 + s + math.sqrt(s * (2.0 + s))) ** (1.0 / 3.0)
+    u = r * (1.0 + t + 1.0 / t)
+    v = math.sqrt(u * u + e4 * q)
+    w = e2 * (u + v - q) / (2.0 * v)
+    k = math.sqrt(u + v + w * w) - w
+    d = k * rho / (k + e2)
+    dz = math.sqrt(d * d + z_m * z_m)
+    lat = 2.0 * math.atan2(z_m, d + dz)
+    alt = (k + e2 - 1.0) / k * dz
+    return math.degrees(lat), math.degrees(math.atan2(y_m, x_m)), alt
 
 
 def enu_rotation_from_ecef(lat_deg, lon_deg) -> np.ndarray:

@@ -58,6 +58,7 @@ from geoframes.geodesy import (
     enu_from_geodetic,
     enu_rotation_from_ecef,
     geodetic_from_ecef,
+    geodetic_from_ecef_scalar,
 )
 from vehicle_sim.autopilots.base import (
     Autopilot,
@@ -314,6 +315,8 @@ class VehicleNode:
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
         self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
+        self._origin_ecef_list = self._origin_ecef.tolist()
+        self._rot_enu_from_ecef_rows = self._rot_enu_from_ecef.tolist()
         self._snapshot_step = -1
         self._view_key: tuple | None = None
         self._view: VehicleView | None = None
@@ -420,12 +423,16 @@ class VehicleNode:
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        yaw_ned = _wrap(math.pi / 2.0 - yaw_enu)
+        yaw_ned = math.pi / 2.0 - yaw_enu
         est = self._est
+        if est is not None:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
+            tick = step // self._steps_per_tick
+            if est.tick != tick:
+                est.advance_to(tick)
+            yaw_ned += est.rows()[self.index][6]
         if self._spawn_is_start:  # the batch's local NED arrays are about this vehicle's spawn point
             pos_all, vel_all = self.batch.local_ned_state(refresh=refresh)
-            if est is not None:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
-                est.advance_to(step // self._steps_per_tick)
+            if est is not None:
                 pos_all, vel_all = est.apply(pos_all, vel_all)
             pos, vel = pos_all[self.index], vel_all[self.index]
         else:
@@ -433,12 +440,10 @@ class VehicleNode:
             sp = self._spawn_list
             pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
             if est is not None:
-                est.advance_to(step // self._steps_per_tick)
                 pos += est.pos_err_ned_m[self.index]
                 vel += est.vel_err_ned_mps[self.index]
-        if est is not None:
-            yaw_ned = _wrap(yaw_ned + est.rows()[self.index][6])
-        snap = _Snapshot(pos, vel, roll, -pitch, yaw_ned, (om0, -om1, -om2))
+        snap = _Snapshot(pos, vel, roll, -pitch, math.pi - (math.pi - yaw_ned) % (2.0 * math.pi),
+                         (om0, -om1, -om2))
         self._snapshot = snap
         self._snapshot_step = step
         return snap
@@ -461,7 +466,9 @@ class VehicleNode:
         est = self._est
         if est is None:
             return None
-        est.advance_to(self.batch.step_count // self._steps_per_tick)
+        tick = self.batch.step_count // self._steps_per_tick
+        if est.tick != tick:
+            est.advance_to(tick)
         return est.rows()[self.index]
 
     def _true_height_m(self) -> float:
@@ -1596,12 +1603,17 @@ class VehicleNode:
         if e is not None:
             gn, ge, _ = self._est.gps_err_ned_m[self.index].tolist()
             pn, pe = pn - e[0] + gn, pe - e[1] + ge
-        geo = self._geodetic_of_ned((pn, pe, pd))
+        # NED -> ENU -> ECEF (origin + R^T enu) -> geodetic, in scalar maths (a message per fix).
+        r = self._rot_enu_from_ecef_rows
+        x0, y0, z0 = self._origin_ecef_list
+        lat, lon, alt = geodetic_from_ecef_scalar(x0 + r[0][0] * pe + r[1][0] * pn - r[2][0] * pd,
+                                                  y0 + r[0][1] * pe + r[1][1] * pn - r[2][1] * pd,
+                                                  z0 + r[0][2] * pe + r[1][2] * pn - r[2][2] * pd)
         acc = self._accuracy
-        alt_mm = int(round(geo.alt_m * 1000.0))
+        alt_mm = int(round(alt * 1000.0))
         return MessageSpec("GPS_RAW_INT", {
             "time_usec": self._time_usec(), "fix_type": GPS_FIX_TYPE_3D,
-            "lat": int(round(geo.lat_deg * 1e7)), "lon": int(round(geo.lon_deg * 1e7)), "alt": alt_mm,
+            "lat": int(round(lat * 1e7)), "lon": int(round(lon * 1e7)), "alt": alt_mm,
             "eph": int(round(GPS_HDOP * 100)), "epv": int(round(GPS_VDOP * 100)),
             "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
             "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,

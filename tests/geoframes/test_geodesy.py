@@ -19,6 +19,7 @@ from geoframes.geodesy import (
     enu_from_geodetic,
     enu_rotation_from_ecef,
     geodetic_from_ecef,
+    geodetic_from_ecef_scalar,
     geodetic_from_enu,
     local_to_world,
     vehicle_ned_from_world_enu,
@@ -143,6 +144,17 @@ def test_geodetic_ecef_round_trip(lat, lon, alt):
     assert abs(back_lat - lat) < 1e-9
     assert _lon_err_deg(back_lon, lon) < 1e-9
     assert abs(back_alt - alt) < 1e-3
+
+
+@settings(max_examples=300, deadline=None)
+@given(lat=lats, lon=lons, alt=alts)
+def test_geodetic_from_ecef_scalar_is_the_array_version(lat, lon, alt):
+    ecef = ecef_from_geodetic(lat, lon, alt)
+    want = geodetic_from_ecef(ecef)
+    got = geodetic_from_ecef_scalar(*ecef.tolist())
+    assert abs(got[0] - want[0]) < 1e-12 and _lon_err_deg(got[1], want[1]) < 1e-12
+    assert abs(got[2] - want[2]) < 1e-6
+    assert abs(got[0] - lat) < 1e-9  # and it inverts ecef_from_geodetic
 
 
 def test_geodetic_ecef_round_trip_batch_including_poles_and_orbit():
