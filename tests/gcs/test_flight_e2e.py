@@ -210,13 +210,14 @@ def test_gcs_fly_with_vehicles_started_by_hand_on_one_shared_link(tmp_path):
 
 
 def _start_vehicles(mission, port: int, speedup: str) -> list[subprocess.Popen]:
+    """``vehicle-sim run`` per mission vehicle, as ``gcs run`` starts them (its [simulation] estimator too)."""
     exe = Path(sys.executable).with_name("vehicle-sim")
     procs = []
     for i, (lat, lon, alt) in enumerate(mission.start_geodetic()):
         procs.append(subprocess.Popen(
             [str(exe) if exe.exists() else "vehicle-sim", "run", "--sysid", str(mission.vehicles[i].sysid),
              "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
-             "--speedup", speedup],
+             "--speedup", speedup, "--estimator", mission.simulation.estimator.value],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
     return procs
 
