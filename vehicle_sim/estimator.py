@@ -25,6 +25,14 @@ plus a small noise ``n`` (white ``sigma_v`` at the sample rate through one stage
 Horizontal axes share the horizontal channel's parameters; down has the barometer's (slow drift,
 larger white noise, slower fusion); heading the compass's.
 
+At rest on the ground -- in ground contact, or within :data:`REST_HEIGHT_M` of the ground and
+slower than :data:`REST_SPEED_MPS` vertically (a landed vehicle whose contact flickers for a
+step is still at rest) -- the estimators fuse zero velocity
+(PX4 EKF2's zero-velocity update, ArduPilot EKF3 on the ground): the reported error stops where
+it was when the vehicle came to rest, with no velocity error, so a landed vehicle's estimate does
+not wander and never spins its motors up. Off the ground again, the reported error returns to
+the model's with time constant ``rest_release_tau_s`` (no step).
+
 The stationary statistics follow exactly from the linear model (:func:`stationary_stats`, a
 discrete Lyapunov equation over one sample period, averaged over the ticks of the period); every
 vehicle starts from that stationary distribution, so the errors have their full spread from boot.
@@ -46,6 +54,9 @@ from scipy.linalg import solve_discrete_lyapunov
 SEED_STREAM = 0x45_53_54  # "EST"
 CHANNELS = 4
 """North, east, down, heading."""
+REST_HEIGHT_M = 0.05
+"""A vehicle this close to the ground (and slower than REST_SPEED_MPS vertically) is at rest, m."""
+REST_SPEED_MPS = 0.2
 _NOISE_BLOCK = 64
 """Samples of noise drawn per vehicle at a time (one Generator call per vehicle per block)."""
 _NOISE_PER_SAMPLE = 2 * CHANNELS + 3
@@ -88,6 +99,9 @@ class EstimatorConfig:
     """Smoothing of the velocity noise, s."""
     sample_rate_hz: float = 5.0
     """Measurement (GPS) rate, Hz (ArduPilot SITL ``SIM_GPS1_HZ`` 5; PX4's simulated GPS 8)."""
+    rest_release_tau_s: float = 2.0
+    """After leaving the ground, the reported error returns from its at-rest value to the model's
+    with this time constant, s."""
 
     def __post_init__(self) -> None:
         for name in ("horizontal", "vertical", "heading"):
@@ -106,6 +120,8 @@ class EstimatorConfig:
             raise ValueError(f"velocity_noise_tau_s = {self.velocity_noise_tau_s}: must be > 0")
         if not (math.isfinite(self.sample_rate_hz) and self.sample_rate_hz > 0.0):
             raise ValueError(f"sample_rate_hz = {self.sample_rate_hz}: must be > 0")
+        if not (math.isfinite(self.rest_release_tau_s) and self.rest_release_tau_s > 0.0):
+            raise ValueError(f"rest_release_tau_s = {self.rest_release_tau_s}: must be > 0")
 
     def channels(self) -> tuple[ChannelModel, ChannelModel, ChannelModel, ChannelModel]:
         """The models of north, east, down, heading."""
@@ -236,29 +252,52 @@ def _sqrt_psd(p: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, _nrt=False)
-def _filter_ticks(n_ticks, g, gv, s, e, vn, a, beta, inv_dt, out):
+def _filter_ticks(n_ticks, g, gv, s, e, vn, a, beta, inv_dt, live, x, ground_z, on_ground, resting, rest, offset,
+                  release, out):
     """Advance every vehicle's smoothing stages ``n_ticks`` ticks with the held inputs; write ``out``.
 
     ``g`` (n, 4) held measurement errors, ``gv`` (n, 3) held velocity-noise inputs; ``s``, ``e``
     (n, 4) the two stages, ``vn`` (n, 3) the velocity noise, all updated in place; ``a`` (4,) the
-    stages' coefficients. ``out`` (n, 7): position error (3), velocity error (3), heading error.
+    stages' coefficients. ``live`` (n, 7): the model's errors -- position (3), velocity (3),
+    heading. ``out`` (n, 7): the reported ones: ``live``, except for a vehicle at rest (module
+    docstring; from the packed plant state ``x`` (n, 17), ENU position 0:3 and velocity 3:6,
+    ``ground_z`` (n,) and ``on_ground`` (n,); empty ``x``: none rests) the value it had when it came
+    to rest (``resting``, ``rest``, no velocity error), and after it left the ground ``live`` plus
+    an ``offset`` decaying by ``release`` per tick.
     """
     n = g.shape[0]
     for i in range(n):
-        for _ in range(n_ticks):
-            for c in range(4):
-                ac = a[c]
-                s[i, c] = ac * s[i, c] + (1.0 - ac) * g[i, c]
-                e_new = ac * e[i, c] + (1.0 - ac) * s[i, c]
-                if c < 3:
-                    out[i, 3 + c] = (e_new - e[i, c]) * inv_dt
-                e[i, c] = e_new
+        if n_ticks > 0:
+            for _ in range(n_ticks):
+                for c in range(4):
+                    ac = a[c]
+                    s[i, c] = ac * s[i, c] + (1.0 - ac) * g[i, c]
+                    e_new = ac * e[i, c] + (1.0 - ac) * s[i, c]
+                    if c < 3:
+                        live[i, 3 + c] = (e_new - e[i, c]) * inv_dt
+                    e[i, c] = e_new
+                for c in range(3):
+                    vn[i, c] = beta * vn[i, c] + (1.0 - beta) * gv[i, c]
             for c in range(3):
-                vn[i, c] = beta * vn[i, c] + (1.0 - beta) * gv[i, c]
-        for c in range(3):
-            out[i, c] = e[i, c]
-            out[i, 3 + c] += vn[i, c]
-        out[i, 6] = e[i, 3]
+                live[i, c] = e[i, c]
+                live[i, 3 + c] += vn[i, c]
+            live[i, 6] = e[i, 3]
+        at_rest = x.shape[0] > 0 and (on_ground[i] or (x[i, 2] - ground_z[i] < REST_HEIGHT_M
+                                                       and abs(x[i, 5]) < REST_SPEED_MPS))
+        if at_rest:
+            if not resting[i]:  # came to rest: the estimate stops where it is
+                resting[i] = True
+                for c in range(7):
+                    rest[i, c] = 0.0 if 3 <= c < 6 else out[i, c]
+            for c in range(7):
+                out[i, c] = rest[i, c]
+                offset[i, c] = rest[i, c] - live[i, c]
+        else:
+            resting[i] = False
+            d = release ** n_ticks
+            for c in range(7):
+                offset[i, c] *= d
+                out[i, c] = live[i, c] + offset[i, c]
 
 
 class Estimator:
@@ -312,6 +351,12 @@ class Estimator:
         self._out[:, 0:3] = self._e[:, 0:3]
         self._out[:, 3:6] = self._vn
         self._out[:, 6] = self._e[:, 3]
+        self._live = self._out.copy()
+        self._resting = np.zeros(n, dtype=bool)
+        self._rest = np.zeros((n, 7))
+        self._offset = np.zeros((n, 7))
+        self._no_state = (np.zeros((0, 17)), np.zeros(0), np.zeros(0, dtype=bool))
+        self._release = math.exp(-self.tick_s / config.rest_release_tau_s)
         self.pos_err_ned_m = self._out[:, 0:3]
         self.vel_err_ned_mps = self._out[:, 3:6]
         self.yaw_err_rad = self._out[:, 6]
@@ -327,19 +372,38 @@ class Estimator:
         """One Generator per vehicle from its seed (``vehicle-sim run``: the run's seed + the vehicle's index)."""
         return cls(config, [np.random.default_rng([SEED_STREAM, int(s)]) for s in seeds], tick_s)
 
-    def advance_to(self, tick: int) -> None:
+    def advance_to(self, tick: int, state=None, ground_z_m: np.ndarray | None = None) -> None:
         """Advance to ``tick`` (a no-op if already there); a measurement is sampled on every
-        ``sample period / tick_s``-th tick, before that tick's smoothing."""
+        ``sample period / tick_s``-th tick, before that tick's smoothing.
+
+        ``state``: the vehicles' :class:`~vehicle_sim.dynamics.PlantState` now, and ``ground_z_m``
+        (n,) their ground heights (world ENU, m): who rests on the ground over these ticks (module
+        docstring); None: nobody.
+        """
         tick = int(tick)
+        if state is None:
+            x, gz, og = self._no_state
+        else:
+            x, gz, og = state.packed, ground_z_m, state.on_ground
         while self.tick < tick:
             phase = self.tick % self._m
             if phase == 0:
                 self._sample()
             k = min(tick - self.tick, self._m - phase)
             _filter_ticks(k, self._g, self._gv, self._s, self._e, self._vn, self._a, self._beta, self._inv_dt,
-                          self._out)
+                          self._live, x, gz, og, self._resting, self._rest, self._offset, self._release, self._out)
             self.tick += k
             self._rows = None
+
+    def settle(self, state, ground_z_m: np.ndarray) -> None:
+        """Apply the at-rest rule now, without advancing (``state``, ``ground_z_m`` as for
+        :meth:`advance_to`): a vehicle resting on the ground at boot reports no velocity error and a
+        still estimate from the first tick on."""
+        _filter_ticks(0, self._g, self._gv, self._s, self._e, self._vn, self._a, self._beta, self._inv_dt,
+                      self._live, state.packed, ground_z_m, state.on_ground, self._resting, self._rest, self._offset,
+                      self._release, self._out)
+        self._rows = None
+        self._applied = None
 
     def _sample(self) -> None:
         if self._noise_used == _NOISE_BLOCK:

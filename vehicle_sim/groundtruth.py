@@ -113,7 +113,7 @@ class GroundTruthLog:
         landed = batch.landed
         est = self._estimator
         if est is not None:  # the errors of this tick (the nodes advance it as they read it)
-            est.advance_to(batch.step_count // self._steps_per_tick(batch))
+            est.advance_to(batch.step_count // self._steps_per_tick(batch), batch.state, batch.params.ground_z_m)
         log_ns = int(round(t * 1e9))
         for i in range(len(self._sysids)):
             records = {

@@ -216,6 +216,10 @@ class _Snapshot(NamedTuple):
     pitch_frd: float
     yaw_ned: float
     rates_frd: tuple[float, float, float]
+    true_pos_ned: np.ndarray
+    """(3,) the true local NED position (the same array as ``pos_ned`` without an estimator)."""
+    true_vel_ned: np.ndarray
+    true_yaw_ned: float
 
 
 _ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
@@ -291,8 +295,10 @@ class VehicleNode:
         self._est = estimator
         """The batch's estimation errors (row ``index`` is this vehicle's; SPEC §7.1), None: the state
         estimate is the true state."""
-        if estimator is not None and estimator.n != batch.n:
-            raise ValueError(f"VehicleNode: estimator of {estimator.n} vehicles for a batch of {batch.n}")
+        if estimator is not None:
+            if estimator.n != batch.n:
+                raise ValueError(f"VehicleNode: estimator of {estimator.n} vehicles for a batch of {batch.n}")
+            estimator.settle(batch.state, batch.params.ground_z_m)  # at rest on the ground from boot
         self._steps_per_tick = self._steps_per_position_update()
         self._ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
         """With an estimator: the reference of the last tick, local NED of the estimate, as written (shifted)."""
@@ -423,27 +429,29 @@ class VehicleNode:
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
         yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        yaw_ned = math.pi / 2.0 - yaw_enu
-        est = self._est
-        if est is not None:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
-            tick = step // self._steps_per_tick
-            if est.tick != tick:
-                est.advance_to(tick)
-            yaw_ned += est.rows()[self.index][6]
+        true_yaw = math.pi - (math.pi - (math.pi / 2.0 - yaw_enu)) % (2.0 * math.pi)
         if self._spawn_is_start:  # the batch's local NED arrays are about this vehicle's spawn point
             pos_all, vel_all = self.batch.local_ned_state(refresh=refresh)
-            if est is not None:
-                pos_all, vel_all = est.apply(pos_all, vel_all)
             pos, vel = pos_all[self.index], vel_all[self.index]
         else:
             pe0, pe1, pe2, ve0, ve1, ve2 = rows[self.index][:6]
             sp = self._spawn_list
             pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
-            if est is not None:
-                pos += est.pos_err_ned_m[self.index]
-                vel += est.vel_err_ned_mps[self.index]
-        snap = _Snapshot(pos, vel, roll, -pitch, math.pi - (math.pi - yaw_ned) % (2.0 * math.pi),
-                         (om0, -om1, -om2))
+        est = self._est
+        if est is None:
+            snap = _Snapshot(pos, vel, roll, -pitch, true_yaw, (om0, -om1, -om2), pos, vel, true_yaw)
+        else:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
+            tick = step // self._steps_per_tick
+            if est.tick != tick:
+                est.advance_to(tick, self.batch.state, self.batch.params.ground_z_m)
+            yaw = true_yaw + est.rows()[self.index][6]
+            if self._spawn_is_start:
+                est_pos_all, est_vel_all = est.apply(pos_all, vel_all)
+                est_pos, est_vel = est_pos_all[self.index], est_vel_all[self.index]
+            else:
+                est_pos, est_vel = pos + est.pos_err_ned_m[self.index], vel + est.vel_err_ned_mps[self.index]
+            snap = _Snapshot(est_pos, est_vel, roll, -pitch, math.pi - (math.pi - yaw) % (2.0 * math.pi),
+                             (om0, -om1, -om2), pos, vel, true_yaw)
         self._snapshot = snap
         self._snapshot_step = step
         return snap
@@ -468,7 +476,7 @@ class VehicleNode:
             return None
         tick = self.batch.step_count // self._steps_per_tick
         if est.tick != tick:
-            est.advance_to(tick)
+            est.advance_to(tick, self.batch.state, self.batch.params.ground_z_m)
         return est.rows()[self.index]
 
     def _true_height_m(self) -> float:
@@ -614,17 +622,22 @@ class VehicleNode:
         i = self.index
         sp = self._spawn_list
         yaw = ref.yaw
-        e = self._est_row()
-        if e is not None:
+        if self._est is not None:
             # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
             # state, so tracking the reference shifted by minus the estimation error from the true
-            # state is tracking the reference from the estimate. The acceleration (feed-forward) and
-            # the yaw rate are the same in both frames.
+            # state is tracking the reference from the estimate. Written as truth + (reference -
+            # estimate): a reference on the estimate (a vehicle holding on the ground, where the
+            # estimate rests) is then the true state to the bit, as without an estimator. The
+            # acceleration (feed-forward) and the yaw rate are the same in both frames.
             self._ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
-            self._ref_yaw_offset_rad = e[6]
-            p = [p[0] - e[0], p[1] - e[1], p[2] - e[2]]
-            v = [v[0] - e[3], v[1] - e[4], v[2] - e[5]]
-            yaw = ref.yaw - e[6]
+            snap = self._snap()
+            tp, ep = snap.true_pos_ned.tolist(), snap.pos_ned.tolist()
+            tv, ev = snap.true_vel_ned.tolist(), snap.vel_ned.tolist()
+            p = [tp[0] + (p[0] - ep[0]), tp[1] + (p[1] - ep[1]), tp[2] + (p[2] - ep[2])]
+            v = [tv[0] + (v[0] - ev[0]), tv[1] + (v[1] - ev[1]), tv[2] + (v[2] - ev[2])]
+            offset = snap.yaw_ned - snap.true_yaw_ned
+            self._ref_yaw_offset_rad = offset
+            yaw = ref.yaw - offset
         row = out.pos_enu_m[i]
         row[0], row[1], row[2] = p[1] + sp[0], p[0] + sp[1], sp[2] - p[2]
         row = out.vel_enu_mps[i]

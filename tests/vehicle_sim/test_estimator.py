@@ -144,3 +144,45 @@ def test_config_refuses_meaningless_values():
         EstimatorConfig(horizontal=bad)
     with pytest.raises(ValueError, match="sample_rate_hz"):
         EstimatorConfig(sample_rate_hz=-5.0)
+
+
+class _State:
+    """The two fields of a PlantState the estimator reads: packed (n, 17) and on_ground (n,)."""
+
+    def __init__(self, up_m, on_ground, vz_mps=None) -> None:
+        n = len(up_m)
+        self.packed = np.zeros((n, 17))
+        self.packed[:, 2] = up_m
+        if vz_mps is not None:
+            self.packed[:, 5] = vz_mps
+        self.on_ground = np.array(on_ground, dtype=bool)
+
+
+def test_at_rest_the_estimate_stands_still_and_returns_to_the_model_in_the_air():
+    cfg = EstimatorConfig()
+    ground = np.zeros(3)
+    est = Estimator.seeded(cfg, [1, 2, 3], TICK_S)
+    free = Estimator.seeded(cfg, [1, 2, 3], TICK_S)  # the same errors, nobody ever at rest
+    # Vehicle 0 on the ground; 1 just off it but slow (a flickering contact: still at rest); 2 flying.
+    resting = _State([0.0, 0.01, 10.0], [True, False, False], vz_mps=[0.0, 0.05, 0.0])
+    est.settle(resting, ground)
+    at_boot = est.rows()
+    rows = []
+    for k in range(1, 501):
+        est.advance_to(k, resting, ground)
+        free.advance_to(k)
+        rows.append(est.rows())
+    for i in (0, 1):
+        assert all(r[i][0:3] == at_boot[i][0:3] and r[i][6] == at_boot[i][6] for r in rows)  # stands still
+        assert all(r[i][3:6] == [0.0, 0.0, 0.0] for r in rows)  # zero-velocity update
+    assert rows[-1][2] == free.rows()[2]  # the flying one is the model's
+    assert rows[-1][0] != free.rows()[0]
+    flying = _State([10.0, 10.0, 10.0], [False, False, False])
+    before = est.rows()[0]
+    est.advance_to(501, flying, ground)
+    free.advance_to(501)
+    assert np.abs(np.subtract(est.rows()[0][0:3], before[0:3])).max() < 1e-3  # no step on lift-off
+    for k in range(502, 502 + int(12 * cfg.rest_release_tau_s / TICK_S)):
+        est.advance_to(k, flying, ground)
+        free.advance_to(k)
+    np.testing.assert_allclose(est.rows()[0], free.rows()[0], atol=1e-6)  # back to the model's

@@ -78,7 +78,9 @@ def test_node_snapshot_is_the_same_with_and_without_the_batch_arrays():
         nd._snapshot = None
         slow = nd._snap()
         assert fast.pos_ned.tolist() == slow.pos_ned.tolist() and fast.vel_ned.tolist() == slow.vel_ned.tolist()
-        assert fast[2:] == slow[2:]
+        assert fast[2:6] == slow[2:6] and fast.true_yaw_ned == slow.true_yaw_ned
+        assert fast.true_pos_ned.tolist() == slow.true_pos_ned.tolist() == slow.pos_ned.tolist()
+        assert fast.true_vel_ned.tolist() == slow.true_vel_ned.tolist()
     assert abs(nodes[2]._snap().pos_ned[2]) > 0.5  # it climbed: the comparisons were not of zeros
 
 

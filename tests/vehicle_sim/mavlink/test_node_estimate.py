@@ -31,8 +31,11 @@ class ConstantError:
         self.gps_err_ned_m = np.array([gps_err_ned_m], dtype=float)
         self.heading_meas_err_rad = self.yaw_err_rad.copy()
 
-    def advance_to(self, tick: int) -> None:
+    def advance_to(self, tick: int, state=None, ground_z_m=None) -> None:
         self.tick = max(self.tick, int(tick))
+
+    def settle(self, state, ground_z_m) -> None:
+        pass
 
     def apply(self, pos_ned_m, vel_ned_mps):
         return pos_ned_m + self.pos_err_ned_m, vel_ned_mps + self.vel_err_ned_mps
