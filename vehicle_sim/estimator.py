@@ -353,6 +353,8 @@ class Estimator:
         self._out[:, 6] = self._e[:, 3]
         self._live = self._out.copy()
         self._resting = np.zeros(n, dtype=bool)
+        self.resting = self._resting
+        """(n,) bool: the vehicles at rest on the ground (their estimate stands still) at this tick."""
         self._rest = np.zeros((n, 7))
         self._offset = np.zeros((n, 7))
         self._no_state = (np.zeros((0, 17)), np.zeros(0), np.zeros(0, dtype=bool))

@@ -625,19 +625,23 @@ class VehicleNode:
         if self._est is not None:
             # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
             # state, so tracking the reference shifted by minus the estimation error from the true
-            # state is tracking the reference from the estimate. Written as truth + (reference -
-            # estimate): a reference on the estimate (a vehicle holding on the ground, where the
-            # estimate rests) is then the true state to the bit, as without an estimator. The
-            # acceleration (feed-forward) and the yaw rate are the same in both frames.
+            # state is tracking the reference from the estimate. The acceleration (feed-forward) and
+            # the yaw rate are the same in both frames.
             self._ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
-            snap = self._snap()
-            tp, ep = snap.true_pos_ned.tolist(), snap.pos_ned.tolist()
-            tv, ev = snap.true_vel_ned.tolist(), snap.vel_ned.tolist()
-            p = [tp[0] + (p[0] - ep[0]), tp[1] + (p[1] - ep[1]), tp[2] + (p[2] - ep[2])]
-            v = [tv[0] + (v[0] - ev[0]), tv[1] + (v[1] - ev[1]), tv[2] + (v[2] - ev[2])]
-            offset = snap.yaw_ned - snap.true_yaw_ned
-            self._ref_yaw_offset_rad = offset
-            yaw = ref.yaw - offset
+            e = self._est_row()
+            self._ref_yaw_offset_rad = e[6]
+            if self._est.resting[i]:
+                # At rest the estimate stands still (no velocity error): written as truth +
+                # (reference - estimate), a reference on the estimate (a vehicle holding on the
+                # ground) is the true state to the bit, as without an estimator, and cannot lift it.
+                snap = self._snap()
+                tp, ep = snap.true_pos_ned.tolist(), snap.pos_ned.tolist()
+                p = [tp[0] + (p[0] - ep[0]), tp[1] + (p[1] - ep[1]), tp[2] + (p[2] - ep[2])]
+                yaw = snap.true_yaw_ned + _wrap(ref.yaw - snap.yaw_ned)
+            else:
+                p = [p[0] - e[0], p[1] - e[1], p[2] - e[2]]
+                yaw = ref.yaw - e[6]
+            v = [v[0] - e[3], v[1] - e[4], v[2] - e[5]]
         row = out.pos_enu_m[i]
         row[0], row[1], row[2] = p[1] + sp[0], p[0] + sp[1], sp[2] - p[2]
         row = out.vel_enu_mps[i]

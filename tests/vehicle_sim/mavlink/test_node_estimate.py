@@ -30,6 +30,7 @@ class ConstantError:
         self.yaw_err_rad = np.array([yaw_err_rad])
         self.gps_err_ned_m = np.array([gps_err_ned_m], dtype=float)
         self.heading_meas_err_rad = self.yaw_err_rad.copy()
+        self.resting = np.zeros(1, dtype=bool)
 
     def advance_to(self, tick: int, state=None, ground_z_m=None) -> None:
         self.tick = max(self.tick, int(tick))
