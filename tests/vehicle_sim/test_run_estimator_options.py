@@ -26,11 +26,19 @@ def test_realistic_by_default_each_vehicle_seeded_as_if_it_flew_alone():
     runner, _ = build(opts)
     try:
         est = _estimator_of(runner)
-        assert est is not None and est.n == 3
+        assert est is not None and est.n == 3 and est.resting.all()  # on the ground at boot
         alone = Estimator.seeded(EstimatorConfig(), [9], est.tick_s)  # vehicle 2: seed 7 + 2
-        est.advance_to(300)
-        alone.advance_to(300)
+        state, ground = runner.batch.state.copy(), runner.batch.params.ground_z_m
+        one = type(state)(state.packed[2:3].copy(), state.on_ground[2:3].copy())
+        alone.settle(one, ground[2:3])
         assert est.rows()[2] == alone.rows()[0]
+        state.packed[:, 2] += 10.0  # in the air: the errors run on
+        state.on_ground[:] = False
+        one.packed[:, 2] += 10.0
+        one.on_ground[:] = False
+        est.advance_to(300, state, ground)
+        alone.advance_to(300, one, ground[2:3])
+        assert est.rows()[2] == alone.rows()[0] and est.rows()[2] != est.rows()[1]
         assert 0.02 <= est.stats.pos_horizontal_drms_m <= 0.03
     finally:
         runner.close()
