@@ -225,7 +225,7 @@ def formation_section(config: dict | None, verdict: Verdict | None, outcome: dic
     for key in ("radius_error_m", "spacing_error_m", "altitude_error_m", "reference_radius_error_m",
                 "reference_spacing_error_m", "reference_altitude_error_m", "tracking_error_m",
                 "tracking_max_in_hold_m", "tracking_m", "d_near_m", "d_targ_m", "altitude_m",
-                "safety_distance_m", "tolerances"):
+                "safety_distance_m", "tolerances", "reported_accuracy_m", "geometry_uncertainty_m"):
         out[key] = None
     vehicles = outcome.get("vehicles", []) if outcome else []
     in_formation = sorted(int(v["sysid"]) for v in vehicles if v.get("engaged") and not v.get("lost"))
@@ -259,6 +259,10 @@ def formation_section(config: dict | None, verdict: Verdict | None, outcome: dic
             d_near_m=_finite(final.get("d_near_m")),
         )
     out["tracking_max_in_hold_m"] = _finite(verdict.tracking_max_in_hold_m)
+    accuracy = config.get("reported_accuracy_m") or {}
+    out["reported_accuracy_m"] = dict(accuracy)
+    known = [float(a) for a in accuracy.values() if a is not None]
+    out["geometry_uncertainty_m"] = max(known) if known else None
     return out
 
 

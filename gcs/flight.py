@@ -166,7 +166,31 @@ TELEMETRY_RATES_HZ: tuple[tuple[str, float], ...] = (
     ("GLOBAL_POSITION_INT", 2.0),
     ("HOME_POSITION", 0.5),
     ("GPS_GLOBAL_ORIGIN", 0.5),
+    # The accuracy the vehicle claims for its position (h_acc, v_acc): what the report can promise.
+    ("GPS_RAW_INT", 1.0),
 )
+
+
+def reported_accuracy_m(msg: Message | None) -> float | None:
+    """The horizontal position accuracy a vehicle reports, m: GPS_RAW_INT ``h_acc`` (mm, MAVLink 2;
+    0 means unknown), or None (pure). eph is a dilution of precision, not a distance, and is not used."""
+    if msg is None:
+        return None
+    h_acc_mm = msg.fields.get("h_acc") or 0
+    return h_acc_mm * 1e-3 if h_acc_mm > 0 else None
+
+
+def accuracy_statement(accuracy_m: dict[int, float | None], tol: Tolerances) -> str:
+    """What the ground station can honestly judge, given the accuracy each vehicle reports (pure)."""
+    judged = (f"the formation is judged in the vehicles' own position estimates: references within "
+              f"{tol.radius_m:g} m (radius) and {tol.spacing_m:g} m (spacing), every vehicle within {tol.tracking_m:g} m "
+              "of its reference")
+    known = {s: a for s, a in accuracy_m.items() if a is not None}
+    if not known:
+        return judged + "; the vehicles report no position accuracy (GPS_RAW_INT h_acc)"
+    worst = max(known, key=known.get)
+    return (judged + f"; they report their positions to within {known[worst]:.2f} m (GPS_RAW_INT h_acc, vehicle "
+            f"{worst}), so the formation's true geometry is known to within that")
 
 
 def _autopilot_name(autopilot: int) -> str:
@@ -707,6 +731,10 @@ class FlightRunner:
             [m.sysid for m in self.members], tol, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
             climb_time_s=mission.altitude.climb_time_s, d_targ_m=mission.coordinator.d_targ,
             altitude_m=mission.altitude.target_m, safety_distance_m=fm.safety_distance_m)
+        accuracy = {m.sysid: reported_accuracy_m(m.vehicle.session.latest("GPS_RAW_INT"))
+                    for m in self._formation_members}
+        self.result.config["reported_accuracy_m"] = {str(k): v for k, v in accuracy.items()}
+        self._event(accuracy_statement(accuracy, tol))
         if self.recorder is not None:
             self.recorder.record_formation_config(self._time_ns(), self.result.config)
         verdict = self.result.verdict = Verdict(tol, fm.hold_time_s)

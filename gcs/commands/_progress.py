@@ -23,7 +23,9 @@ def formation_figures_text(f: dict) -> str:
             f"{_fmt(f.get('reference_spacing_error_m'))} m; {tracking}; measured: radius error "
             f"{_fmt(f.get('radius_error_m'))} m, spacing error {_fmt(f.get('spacing_error_m'))} m; "
             f"min separation {_fmt(f.get('min_separation_m'))} m, time to converge "
-            f"{_fmt(f.get('time_to_converge_s'))} s")
+            f"{_fmt(f.get('time_to_converge_s'))} s"
+            + (f"; positions reported to within {_fmt(f['geometry_uncertainty_m'])} m"
+               if f.get("geometry_uncertainty_m") is not None else ""))
 
 
 
@@ -43,6 +45,7 @@ def result_formation(result) -> dict:
         "spacing_error_m": finite(m.spacing_error_m) if m and m.n_active >= 2 else None,
         "min_separation_m": finite(result.min_separation_m),
         "time_to_converge_s": finite(result.time_to_converge_s),
+        "geometry_uncertainty_m": result.formation_section().get("geometry_uncertainty_m"),
     }
 
 

@@ -260,6 +260,9 @@ FORMATION_CONFIG_SCHEMA: dict[str, Any] = {
         "d_targ_m": _numbers("circle radius, m"),
         "altitude_m": _numbers("target altitude, m"),
         "safety_distance_m": _numbers("minimum separation guard, m"),
+        "reported_accuracy_m": {"type": "object", "additionalProperties": _NUMBER_OR_NULL,
+                                "description": "per sysid: the horizontal position accuracy it reports "
+                                               "(GPS_RAW_INT h_acc), m; null: none reported"},
     },
     "required": ["sysids", "radius_tolerance_m", "spacing_tolerance_m", "tracking_tolerance_m",
                  "speed_tolerance_mps", "hold_time_s", "timeout_s", "climb_time_s", "d_targ_m", "altitude_m"],

@@ -119,3 +119,20 @@ def test_a_formation_that_never_settles_is_not_converged_and_gives_its_last_figu
     section = formation_section(config, verdict, None, None)
     assert section["converged"] is False and section["time_to_converge_s"] is None
     assert section["reference_radius_error_m"] == pytest.approx(checks[-1]["ref_radius_error_m"])
+
+
+def test_the_reported_accuracy_is_stated_and_bounds_what_the_report_can_promise():
+    from gcs.flight import accuracy_statement, reported_accuracy_m
+    from gcs.link import Message
+
+    raw = Message("GPS_RAW_INT", 1, 1, {"h_acc": 900, "eph": 70})
+    assert reported_accuracy_m(raw) == pytest.approx(0.9)
+    assert reported_accuracy_m(Message("GPS_RAW_INT", 1, 1, {"h_acc": 0, "eph": 70})) is None  # 0: unknown
+    text = accuracy_statement({1: 0.03, 2: 0.9, 3: None}, TOL)
+    assert "within 0.90 m (GPS_RAW_INT h_acc, vehicle 2)" in text and "every vehicle within 0.1 m" in text
+    assert "report no position accuracy" in accuracy_statement({1: None}, TOL)
+    config = config_record((1, 2), TOL, hold_time_s=5.0, timeout_s=120.0, climb_time_s=5.0, d_targ_m=2.0,
+                           altitude_m=5.0, safety_distance_m=0.5)
+    config["reported_accuracy_m"] = {"1": 0.03, "2": 0.9}
+    section = formation_section(config, replay(config, []), None, None)
+    assert section["geometry_uncertainty_m"] == 0.9 and section["reported_accuracy_m"]["1"] == 0.03
