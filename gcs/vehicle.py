@@ -42,10 +42,15 @@ def origin_from_gps_global_origin(msg: Message) -> GeodeticPoint:
     return GeodeticPoint(msg["latitude"] * 1e-7, msg["longitude"] * 1e-7, msg["altitude"] * 1e-3)
 
 
-def origin_from_home_position(msg: Message) -> GeodeticPoint:
-    """HOME_POSITION -> the local frame's origin: home's geodetic position moved by minus its local NED offset."""
+def origin_from_home_position(msg: Message) -> GeodeticPoint | None:
+    """HOME_POSITION -> the local frame's origin: home's geodetic position moved by minus its local NED offset.
+
+    None while home carries no local offset: ArduPilot sends x, y, z as NaN until its EKF has an origin.
+    """
     home = GeodeticPoint(msg["latitude"] * 1e-7, msg["longitude"] * 1e-7, msg["altitude"] * 1e-3)
     home_local_ned_m = np.array([msg["x"], msg["y"], msg["z"]], dtype=float)
+    if not np.isfinite(home_local_ned_m).all():
+        return None
     lat, lon, alt = geodetic_from_enu(ned_to_enu(-home_local_ned_m), home)
     return GeodeticPoint(float(lat), float(lon), float(alt))
 
@@ -94,7 +99,7 @@ class Vehicle:
             return origin
         msg = self.session.latest("HOME_POSITION")
         if msg is not None and msg["latitude"] != 0:
-            return origin_from_home_position(msg)
+            return origin_from_home_position(msg)  # None while its local offset is unknown
         return None
 
     async def wait_origin(self, timeout_s: float, request_period_s: float = 1.0) -> GeodeticPoint:

@@ -112,6 +112,19 @@ def test_home_position_gives_the_local_origin_minus_home_offset():
     assert (gpo.lat_deg, gpo.lon_deg, gpo.alt_m) == pytest.approx((47.397742, 8.545594, 488.0))
 
 
+def test_home_position_without_a_local_offset_gives_no_origin():
+    """ArduPilot sends HOME_POSITION with x, y, z NaN until its EKF has an origin: no origin yet, not a NaN one."""
+    session = _Session()
+    session.put("HOME_POSITION", latitude=-353632610, longitude=1491652300, altitude=584000,
+                x=float("nan"), y=float("nan"), z=float("nan"))
+    vehicle = Vehicle(session, Px4Adapter(), WORLD)
+    assert origin_from_home_position(session.latest("HOME_POSITION")) is None
+    assert vehicle._origin_from_telemetry() is None
+    session.put("HOME_POSITION", latitude=-353632610, longitude=1491652300, altitude=584000, x=0.0, y=0.0, z=0.0)
+    origin = vehicle._origin_from_telemetry()
+    assert (origin.lat_deg, origin.lon_deg, origin.alt_m) == pytest.approx((-35.363261, 149.16523, 584.0))
+
+
 def test_setpoint_batch_sends_what_each_vehicle_would_send_alone():
     """SetpointBatch (one frame conversion for all vehicles of a tick) = Vehicle.send_setpoint per vehicle."""
     from gcs.vehicle import SetpointBatch
