@@ -1,0 +1,74 @@
+"""The interop helpers themselves, without any autopilot binary (these run everywhere)."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from gcs.mission import load_mission
+from tests.interop import autopilots as ap
+from tests.interop import flying
+
+
+def test_a_missing_binary_is_reported_with_the_variable_to_set(tmp_path, monkeypatch):
+    monkeypatch.setenv("PX4_SITL", str(tmp_path / "nowhere" / "px4"))
+    binary, why = ap.px4_binary()
+    assert binary is None and "PX4_SITL" in why and "nowhere" in why
+    exe = tmp_path / "px4"
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    monkeypatch.setenv("PX4_SITL", str(exe))
+    assert ap.px4_binary() == (exe, "")
+
+
+def test_ardupilot_defaults_are_found_beside_the_source_tree_or_through_the_variable(tmp_path, monkeypatch):
+    binary = tmp_path / "src" / "build" / "sitl" / "bin" / "arducopter"
+    binary.parent.mkdir(parents=True)
+    binary.write_text("")
+    monkeypatch.delenv("ARDUPILOT_SITL_DEFAULTS", raising=False)
+    path, why = ap.ardupilot_defaults(binary)
+    assert path is None and "ARDUPILOT_SITL_DEFAULTS" in why
+    parm = tmp_path / "src" / "Tools" / "autotest" / "default_params" / "copter.parm"
+    parm.parent.mkdir(parents=True)
+    parm.write_text("FRAME_CLASS 1\n")
+    assert ap.ardupilot_defaults(binary) == (parm.resolve(), "")
+    other = tmp_path / "mine.parm"
+    other.write_text("")
+    monkeypatch.setenv("ARDUPILOT_SITL_DEFAULTS", str(other))
+    assert ap.ardupilot_defaults(binary) == (other, "")
+
+
+@pytest.mark.parametrize("field", [ap.PX4_FIELD, ap.ARDUPILOT_FIELD])
+def test_the_field_mission_starts_each_vehicle_at_its_thesis_start_about_the_field(tmp_path, field):
+    path = flying.field_thesis(tmp_path, field, {"formation.radius_tolerance_m": "0.3"})
+    mission = load_mission(path)
+    assert (mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m) == pytest.approx(field)
+    assert mission.formation.radius_tolerance_m == pytest.approx(0.3)
+    shipped = load_mission(flying.THESIS)
+    assert mission.formation.spacing_tolerance_m == shipped.formation.spacing_tolerance_m
+    starts = np.array(ap.geodetic_starts(path))
+    # vehicle 1 starts 5 m east of the origin, on the ground: the same height as the field to < 1 mm
+    assert starts[0, 0] == pytest.approx(field[0], abs=1e-7)
+    assert (starts[0, 1] - field[1]) * np.cos(np.radians(field[0])) * 111_320 == pytest.approx(5.0, abs=0.05)
+    assert np.abs(starts[:, 2] - field[2]).max() < 1e-3
+
+
+def test_a_stopped_instance_leaves_no_process_of_its_group(tmp_path):
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(["sh", "-c", "sleep 60 & sleep 60"], start_new_session=True)
+    inst = ap.SitlInstance("sh", proc, "", 1, tmp_path, tmp_path / "log")
+    inst.stop(timeout_s=5)
+    assert proc.poll() is not None
+    time.sleep(0.2)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)
+
+
+def test_formation_figures_are_read_from_the_ground_stations_last_line():
+    text = "mission completed, formation converged: radius error 0.012 m, spacing error 0.020 m, min separation 3.41 m"
+    assert flying.formation_figures(text) == {"radius error": 0.012, "spacing error": 0.020, "min separation": 3.41}

@@ -1,0 +1,254 @@
+"""The ground station against real autopilots: PX4 SITL (SIH) and ArduCopter SITL, alone and mixed with
+vehicle-sim; a ground station killed mid-flight; vehicle-sim's personalities held to the real ones.
+
+Each test runs when its autopilot's SITL binary is found (``PX4_SITL``, ``ARDUPILOT_SITL`` or the default
+paths, tests/interop/autopilots.py) and is skipped with the reason otherwise. The vehicles are started at
+the thesis mission's start positions with the mission's origin at each autopilot's default field, on
+loopback, each in its own process group and working directory under ``tmp_path``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import pytest
+
+from tests.interop import autopilots as ap
+from tests.interop import flying
+from tests.interop.observe import compare, mode_name, observe
+
+pytestmark = [pytest.mark.slow, pytest.mark.e2e]
+
+PX4_BOOT_S = 6.0  # armable about 5 s after start
+FIELD_PX4 = ap.PX4_FIELD
+FIELD_ARDUPILOT = ap.ARDUPILOT_FIELD
+
+
+def _assert_mission_converged(result: flying.FlyResult) -> None:
+    assert result.returncode == 0, result.tail()
+    assert "mission completed, formation converged" in result.output, result.tail()
+
+
+def _assert_report_matches_log(result: flying.FlyResult, tmp_path, sysids=(1, 2, 3)) -> None:
+    """``gcs report`` on the flight's log gives per vehicle the position tracking the log itself shows."""
+    proc = flying.gcs_report(result.log, tmp_path / "report")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert sorted(report["vehicles"]) == [str(s) for s in sysids]
+    for sysid in sysids:
+        rms = report["vehicles"][str(sysid)]["rms"]
+        north, east, down = flying.position_rms_from_log(result.log, sysid)
+        # the report's thesis frame: x east, y north, z up
+        for reported, own in ((rms["x"], east), (rms["y"], north), (rms["z"], down)):
+            assert reported == pytest.approx(own, rel=0.25, abs=0.02), (sysid, rms, (north, east, down))
+    figures = flying.formation_figures(result.output)
+    assert figures.get("min separation", 0.0) >= 0.5, result.tail()
+
+
+# -- (1) three of a kind fly the thesis formation ---------------------------------------------------------------
+
+@pytest.mark.px4_sitl
+@pytest.mark.timeout(900)
+def test_three_px4_fly_the_thesis_formation_and_the_report_agrees(px4_sitl, tmp_path):
+    mission = flying.field_thesis(tmp_path, FIELD_PX4)
+    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, ap.geodetic_starts(mission), flying.PX4_TUNED)
+    with flying.running(fleet):
+        assert not flying.wait_alive(fleet, PX4_BOOT_S)
+        result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "px4.mcap")
+    _assert_mission_converged(result)
+    _assert_report_matches_log(result, tmp_path)
+
+
+@pytest.mark.ardupilot_sitl
+@pytest.mark.timeout(900)
+def test_three_arducopters_fly_the_thesis_formation_and_the_report_agrees(ardupilot_sitl, tmp_path):
+    binary, defaults = ardupilot_sitl
+    mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT)
+    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, ap.geodetic_starts(mission),
+                                         flying.ARDUPILOT_RAISED)
+    with flying.running(fleet):
+        assert not flying.wait_alive(fleet, 2.0)
+        result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "arducopter.mcap")
+    _assert_mission_converged(result)
+    _assert_report_matches_log(result, tmp_path)
+
+
+# -- (2) a real autopilot in a vehicle-sim fleet ---------------------------------------------------------------------
+
+@pytest.mark.px4_sitl
+@pytest.mark.timeout(900)
+def test_a_real_px4_and_two_vehicle_sims_fly_one_formation(px4_sitl, tmp_path):
+    mission = flying.field_thesis(tmp_path, FIELD_PX4)
+    starts = ap.geodetic_starts(mission)
+    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, starts[:1], flying.PX4_TUNED)
+    fleet += [flying.start_vehicle_sim(tmp_path, k + 1, "px4", starts[k]) for k in (1, 2)]
+    with flying.running(fleet):
+        assert not flying.wait_alive(fleet, PX4_BOOT_S)
+        result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
+    assert "vehicle 1 found" in result.output and "(PX4)" in result.output, result.tail()
+    _assert_mission_converged(result)
+
+
+@pytest.mark.ardupilot_sitl
+@pytest.mark.timeout(900)
+def test_a_real_arducopter_and_two_vehicle_sims_fly_one_formation(ardupilot_sitl, tmp_path):
+    binary, defaults = ardupilot_sitl
+    mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT)
+    starts = ap.geodetic_starts(mission)
+    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, starts[:1], flying.ARDUPILOT_RAISED)
+    fleet += [flying.start_vehicle_sim(tmp_path, k + 1, "ardupilot", starts[k]) for k in (1, 2)]
+    with flying.running(fleet):
+        assert not flying.wait_alive(fleet, 2.0)
+        result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
+    assert "vehicle 1 found" in result.output and "(ArduPilot)" in result.output, result.tail()
+    _assert_mission_converged(result)
+
+
+# -- (3) a ground station killed mid-flight -----------------------------------------------------------------------
+
+def _watch_modes(urls: dict[int, str], family: str, seconds: float, until=None) -> dict[int, list[tuple[str, bool]]]:
+    """Per sysid, the distinct (mode, armed) states its heartbeats showed, in order, for up to ``seconds``."""
+    from pymavlink import mavutil
+
+    os.environ.setdefault("MAVLINK20", "1")
+    seen: dict[int, list[tuple[str, bool]]] = {s: [] for s in urls}
+    conns = {}
+    deadline = time.monotonic() + seconds
+    try:
+        for sysid, url in urls.items():
+            while True:  # the killed ground station's port or TCP client slot frees at once, but retry
+                try:
+                    conns[sysid] = mavutil.mavlink_connection(url, source_system=250, source_component=191)
+                    break
+                except OSError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.5)
+        while time.monotonic() < deadline:
+            for sysid, conn in conns.items():
+                msg = conn.recv_match(type="HEARTBEAT", blocking=False)
+                while msg is not None:
+                    if msg.get_srcSystem() == sysid and msg.get_srcComponent() == 1:
+                        state = (mode_name(family, msg.custom_mode), bool(msg.base_mode & 128))
+                        if not seen[sysid] or seen[sysid][-1] != state:
+                            seen[sysid].append(state)
+                    msg = conn.recv_match(type="HEARTBEAT", blocking=False)
+            if until is not None and until(seen):
+                break
+            time.sleep(0.05)
+    finally:
+        for conn in conns.values():
+            conn.close()
+    return seen
+
+
+def _all_disarmed(seen) -> bool:
+    return all(states and not states[-1][1] for states in seen.values())
+
+
+@pytest.mark.px4_sitl
+@pytest.mark.timeout(900)
+def test_px4_fleet_falls_back_to_its_own_failsafe_when_the_ground_station_is_killed(px4_sitl, tmp_path):
+    """COM_OF_LOSS_T 1 s then COM_OBL_RC_ACT 5 (hold: AUTO.LOITER); with no ground station heartbeat
+    for COM_DL_LOSS_T 5 s, NAV_DLL_ACT 3 (land: AUTO.LAND), and PX4 disarms after landing."""
+    params = dict(flying.PX4_TUNED, COM_OF_LOSS_T=1.0, COM_OBL_RC_ACT=5, NAV_DLL_ACT=3, COM_DL_LOSS_T=5)
+    mission = flying.field_thesis(tmp_path, FIELD_PX4)
+    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, ap.geodetic_starts(mission), params)
+    with flying.running(fleet):
+        assert not flying.wait_alive(fleet, PX4_BOOT_S)
+        reached, output = flying.fly_until_formation_then_kill(mission, [i.url for i in fleet],
+                                                               tmp_path / "killed.mcap")
+        assert reached, output[-3000:]
+        # the killed ground station's ports are free again: listen where it listened
+        seen = _watch_modes({i.sysid: i.url for i in fleet}, "px4", 90.0, until=_all_disarmed)
+    for sysid, states in seen.items():
+        modes = [m for m, _ in states]
+        assert "AUTO.LOITER" in modes and "AUTO.LAND" in modes, (sysid, states)
+        assert modes.index("AUTO.LOITER") < modes.index("AUTO.LAND"), (sysid, states)
+        assert states[-1] == ("AUTO.LAND", False), (sysid, states)  # landed and disarmed itself
+
+
+@pytest.mark.ardupilot_sitl
+@pytest.mark.timeout(900)
+def test_arducopter_fleet_lands_in_its_gcs_failsafe_when_the_ground_station_is_killed(ardupilot_sitl, tmp_path):
+    """FS_GCS_ENABLE 5 (land) after FS_GCS_TIMEOUT 3 s without the ground station's heartbeat; GUIDED holds
+    the last target until then; ArduCopter disarms after landing."""
+    binary, defaults = ardupilot_sitl
+    params = dict(flying.ARDUPILOT_RAISED, FS_GCS_ENABLE=5, FS_GCS_TIMEOUT=3)
+    mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT)
+    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, ap.geodetic_starts(mission), params)
+    with flying.running(fleet):
+        assert not flying.wait_alive(fleet, 2.0)
+        reached, output = flying.fly_until_formation_then_kill(mission, [i.url for i in fleet],
+                                                               tmp_path / "killed.mcap")
+        assert reached, output[-3000:]
+        seen = _watch_modes({i.sysid: i.url for i in fleet}, "ardupilot", 90.0, until=_all_disarmed)
+    for sysid, states in seen.items():
+        modes = [m for m, _ in states]
+        assert "LAND" in modes, (sysid, states)
+        assert "GUIDED" not in modes[modes.index("LAND"):], (sysid, states)
+        assert states[-1] == ("LAND", False), (sysid, states)
+
+
+# -- (4) conformance: vehicle-sim's personalities against the real autopilots -----------------------------------------
+
+def _observe_vehicle_sim(tmp_path, profile: str, field) -> object:
+    from tests.vehicle_sim.mavlink.procs import free_udp_port
+
+    port = free_udp_port()
+    holder = {}
+
+    def start():
+        holder["sim"] = flying.start_vehicle_sim_at_port(tmp_path, 1, profile, field, port)
+
+    try:
+        return observe(f"udpin:127.0.0.1:{port}", profile, start=start)
+    finally:
+        if "sim" in holder:
+            holder["sim"].stop()
+
+
+def _report(name: str, real, sim, diffs: list[str]) -> None:
+    print(f"\n{name}: real {json.dumps(real.events)} acks {real.acks} modes {real.modes}"
+          f"\n{name}: vehicle-sim {json.dumps(sim.events)} acks {sim.acks} modes {sim.modes}"
+          f"\n{name}: differences:\n  " + "\n  ".join(diffs or ["none"]))
+
+
+@pytest.mark.px4_sitl
+@pytest.mark.timeout(900)
+def test_vehicle_sim_px4_answers_like_px4_sitl(px4_sitl, tmp_path):
+    instance = ap.free_px4_instances(1)[0]
+    holder = {}
+
+    def start():
+        holder["px4"] = ap.start_px4(px4_sitl, instance, tmp_path / "px4", FIELD_PX4)
+
+    try:
+        real = observe(f"udpin:0.0.0.0:{ap.PX4_OFFBOARD_REMOTE_BASE + instance}", "px4", start=start)
+    finally:
+        if "px4" in holder:
+            holder["px4"].stop()
+    sim = _observe_vehicle_sim(tmp_path, "px4", FIELD_PX4)
+    diffs = compare(real, sim)
+    _report("px4", real, sim, diffs)
+    assert real.when("armable") is not None, real.notes
+    assert diffs == []
+
+
+@pytest.mark.ardupilot_sitl
+@pytest.mark.timeout(900)
+def test_vehicle_sim_ardupilot_answers_like_arducopter_sitl(ardupilot_sitl, tmp_path):
+    binary, defaults = ardupilot_sitl
+    instance = ap.free_ardupilot_instances(1)[0]
+    real_proc = ap.start_ardupilot(binary, defaults, instance, tmp_path / "arducopter", FIELD_ARDUPILOT)
+    try:
+        real = observe(real_proc.url, "ardupilot")  # ArduCopter SITL boots once its SERIAL0 is connected
+    finally:
+        real_proc.stop()
+    sim = _observe_vehicle_sim(tmp_path, "ardupilot", FIELD_ARDUPILOT)
+    diffs = compare(real, sim)
+    _report("ardupilot", real, sim, diffs)
+    assert real.when("armable") is not None, real.notes
+    assert diffs == []
