@@ -148,14 +148,18 @@ class SitlInstance:
 
 
 def start_px4(binary: Path, instance: int, workdir: Path, home: Sequence[float],
-              params: dict[str, float] | None = None, model: str = "sihsim_quadx") -> SitlInstance:
+              params: dict[str, float] | None = None, model: str = "sihsim_quadx",
+              sysid: int | None = None) -> SitlInstance:
     """PX4 SITL instance ``instance`` with SIH physics at ``home`` (lat, lon, alt m; SIH takes the altitude
     as both AMSL and ellipsoid height), its parameters and logs kept in ``workdir``.
 
     ``params`` go in as PX4's startup overrides (``PX4_PARAM_<NAME>`` environment variables, read by its
     rcS after the airframe), so they are in force before the first MAVLink message. The ground station's
-    link is ``udpin:0.0.0.0:14540+N``.
+    link is ``udpin:0.0.0.0:14540+N``. Its system id is ``sysid`` (PX4's own choice is N+1: a mission's
+    sysids need not match the free instance numbers).
     """
+    sysid = instance + 1 if sysid is None else sysid
+    params = dict(params or {}, MAV_SYS_ID=sysid)
     workdir = workdir.resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     build = binary.resolve().parents[1]
@@ -168,7 +172,7 @@ def start_px4(binary: Path, instance: int, workdir: Path, home: Sequence[float],
                                 cwd=workdir, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)
     return SitlInstance(f"px4-{instance}", proc, f"udpin:0.0.0.0:{PX4_OFFBOARD_REMOTE_BASE + instance}",
-                        instance + 1, workdir, log_path, {"instance": instance, "params": dict(params or {})})
+                        sysid, workdir, log_path, {"instance": instance, "params": params})
 
 
 def start_ardupilot(binary: Path, defaults: Path, instance: int, workdir: Path, home: Sequence[float],

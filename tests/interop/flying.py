@@ -64,7 +64,8 @@ def field_thesis(tmp_path: Path, field: Sequence[float], replace: dict[str, str]
 def start_px4_fleet(binary: Path, tmp_path: Path, starts: Sequence[Sequence[float]],
                     params: dict | None = None) -> list[ap.SitlInstance]:
     instances = ap.free_px4_instances(len(starts))
-    return [ap.start_px4(binary, n, tmp_path / f"px4-{n}", start, params) for n, start in zip(instances, starts)]
+    return [ap.start_px4(binary, n, tmp_path / f"px4-{n}", start, params, sysid=k + 1)
+            for k, (n, start) in enumerate(zip(instances, starts))]
 
 
 def start_ardupilot_fleet(binary: Path, defaults: Path, tmp_path: Path, starts: Sequence[Sequence[float]],

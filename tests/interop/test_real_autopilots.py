@@ -223,7 +223,7 @@ def test_vehicle_sim_px4_answers_like_px4_sitl(px4_sitl, tmp_path):
     holder = {}
 
     def start():
-        holder["px4"] = ap.start_px4(px4_sitl, instance, tmp_path / "px4", FIELD_PX4)
+        holder["px4"] = ap.start_px4(px4_sitl, instance, tmp_path / "px4", FIELD_PX4, sysid=1)
 
     try:
         real = observe(f"udpin:0.0.0.0:{ap.PX4_OFFBOARD_REMOTE_BASE + instance}", "px4", start=start)
