@@ -15,8 +15,10 @@ Rules reproduced:
   without a position estimate); param7 is an AMSL
   altitude, NaN means ``MIS_TAKEOFF_ALT`` above home. Take-off completes
   within ``NAV_MC_ALT_RAD`` of the target, then AUTO.LOITER holds there.
-* OFFBOARD is refused (TEMPORARILY_REJECTED) unless setpoints have been
-  arriving at >= 2 Hz. In OFFBOARD, no setpoint for ``COM_OF_LOSS_T`` s
+* OFFBOARD is refused (TEMPORARILY_REJECTED) while armed unless setpoints
+  have been arriving at >= 2 Hz; disarmed, PX4 allows any mode change, and it
+  is arming in OFFBOARD without setpoints that is refused ("No offboard
+  signal"). In OFFBOARD, no setpoint for ``COM_OF_LOSS_T`` s
   triggers ``COM_OBL_RC_ACT`` (0 position, 1 altitude, 2 manual -- all hold
   without RC --, 3 return, 4 land, 5 hold).
 * Data link loss: once a MAV_TYPE_GCS heartbeat has been heard, an armed
@@ -189,7 +191,7 @@ class Px4(Autopilot):
                            "No manual control input")
         if mode.needs_position and not view.origin_set:
             return Refusal(MavResult.TEMPORARILY_REJECTED, "No valid local position estimate")
-        if mode is OFFBOARD and not view.setpoint_stream_alive:
+        if mode is OFFBOARD and not view.setpoint_stream_alive and view.armed:
             return Refusal(MavResult.TEMPORARILY_REJECTED, "Switching to Offboard is currently not available")
         if mode is AUTO_MISSION:
             return Refusal(MavResult.TEMPORARILY_REJECTED, "Mission rejected: no mission")
@@ -200,6 +202,8 @@ class Px4(Autopilot):
             return Refusal(MavResult.TEMPORARILY_REJECTED, self.prearm_text())
         if view.mode in (AUTO_LAND, AUTO_RTL):
             return Refusal(MavResult.TEMPORARILY_REJECTED, f"Arming denied: not allowed in {view.mode.name}")
+        if view.mode is OFFBOARD and not view.setpoint_stream_alive:
+            return Refusal(MavResult.TEMPORARILY_REJECTED, "Preflight Fail: No offboard signal")
         return None
 
     def disarm_refusal(self, view: VehicleView, forced: bool) -> Refusal | None:

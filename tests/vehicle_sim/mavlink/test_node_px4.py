@@ -114,6 +114,8 @@ def test_takeoff_param7_is_amsl():
 
 def test_offboard_refused_without_setpoint_stream():
     h = Harness()
+    h.takeoff_px4(alt_m=3.0)  # armed: the mode change itself needs the stream
+    assert h.node.armed
     assert h.set_mode_px4(6) == TEMP_REJECTED
     h.setpoint_local(POS_ONLY, pos=(0, 0, -2))
     h.run(1.0)  # one setpoint, then silence: no stream
@@ -123,6 +125,19 @@ def test_offboard_refused_without_setpoint_stream():
     assert h.node.mode.name == "OFFBOARD"
     h.run(1.0)
     assert h.last("HEARTBEAT").custom_mode == 6 << 16
+
+
+def test_disarmed_offboard_without_setpoints_is_accepted_and_arming_there_refused():
+    """PX4 allows every mode change while disarmed; arming in OFFBOARD needs the setpoint stream."""
+    h = Harness()
+    h.run_until(lambda: h.command(400, 1) == ACCEPTED and h.command(400, 0) == ACCEPTED, 30.0)
+    assert not h.node.armed
+    assert h.set_mode_px4(6) == ACCEPTED
+    assert h.node.mode.name == "OFFBOARD"
+    assert h.command(400, 1) == TEMP_REJECTED
+    assert any("No offboard signal" in t for t in h.texts())
+    stream(h, 1.5, type_mask=POS_ONLY, pos=(0.0, 0.0, 0.0))
+    assert h.command(400, 1) == ACCEPTED
 
 
 def test_offboard_from_ground_takes_off_and_flies_to_position():
