@@ -2,7 +2,8 @@
 
 The binaries are found through ``PX4_SITL`` / ``ARDUPILOT_SITL`` (paths to the ``px4`` and ``arducopter``
 executables) or at their documented default paths; :func:`px4_binary` and :func:`ardupilot_binary` give
-``None`` with the reason when they are absent, for ``pytest.skip``. Every instance runs in its own process
+``None`` with the reason when they are absent, or when the variable is set empty (a machine that has the
+binaries can switch the tests off), for ``pytest.skip``. Every instance runs in its own process
 group and working directory, and :meth:`SitlInstance.stop` kills the whole group (SIGTERM, then SIGKILL).
 Nothing here waits without a bound in time.
 
@@ -38,6 +39,8 @@ ARDUPILOT_TCP_BASE = 5760
 
 def _binary(env_name: str, default: Path) -> tuple[Path | None, str]:
     value = os.environ.get(env_name)
+    if value == "":
+        return None, f"{env_name} is set empty: these tests are switched off"
     path = Path(value) if value else default
     if path.is_file() and os.access(path, os.X_OK):
         return path, ""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import stat
 
 import numpy as np
@@ -22,6 +21,9 @@ def test_a_missing_binary_is_reported_with_the_variable_to_set(tmp_path, monkeyp
     exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
     monkeypatch.setenv("PX4_SITL", str(exe))
     assert ap.px4_binary() == (exe, "")
+    monkeypatch.setenv("PX4_SITL", "")
+    binary, why = ap.px4_binary()
+    assert binary is None and "set empty" in why
 
 
 def test_ardupilot_defaults_are_found_beside_the_source_tree_or_through_the_variable(tmp_path, monkeypatch):
@@ -62,13 +64,59 @@ def test_a_stopped_instance_leaves_no_process_of_its_group(tmp_path):
 
     proc = subprocess.Popen(["sh", "-c", "sleep 60 & sleep 60"], start_new_session=True)
     inst = ap.SitlInstance("sh", proc, "", 1, tmp_path, tmp_path / "log")
+    time.sleep(0.3)
+    assert _live_in_group(proc.pid) >= 2  # the shell and its background child
     inst.stop(timeout_s=5)
     assert proc.poll() is not None
-    time.sleep(0.2)
-    with pytest.raises(ProcessLookupError):
-        os.killpg(proc.pid, 0)
+    for _ in range(50):  # the orphaned child is killed at once; reaping it is init's business
+        if _live_in_group(proc.pid) == 0:
+            break
+        time.sleep(0.1)
+    assert _live_in_group(proc.pid) == 0
+
+
+def _live_in_group(pgid: int) -> int:
+    """Processes of process group ``pgid`` that are not zombies (Linux /proc)."""
+    from pathlib import Path
+
+    live = 0
+    for stat_file in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat_file.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            live += 1
+    return live
 
 
 def test_formation_figures_are_read_from_the_ground_stations_last_line():
     text = "mission completed, formation converged: radius error 0.012 m, spacing error 0.020 m, min separation 3.41 m"
     assert flying.formation_figures(text) == {"radius error": 0.012, "spacing error": 0.020, "min separation": 3.41}
+
+
+def test_observations_compare_milestone_order_acks_health_bits_and_modes_not_times():
+    from tests.interop.observe import Observation, compare
+
+    def obs(**kw):
+        o = Observation("px4", events=[("heartbeat", 0.0), ("origin", 0.0), ("home", 0.0), ("armable", 3.0),
+                                       ("airborne", 12.0), ("disarmed_after_land", 30.0)],
+                        acks={"arm_before_ready": "TEMPORARILY_REJECTED", "takeoff": "ACCEPTED"},
+                        health_armable={"prearm": (True, True, True)}, modes={"after_land": "AUTO.LAND"})
+        for k, v in kw.items():
+            setattr(o, k, v)
+        return o
+
+    real = obs()
+    later = obs(events=[("heartbeat", 0.0), ("origin", 4.6), ("home", 4.6), ("armable", 8.6),
+                        ("airborne", 16.8), ("disarmed_after_land", 28.6)])
+    assert compare(real, later) == []  # times differ, order and answers do not
+    assert real.known_when_armable() == ["origin", "home"]
+    differs = obs(events=[("heartbeat", 0.0), ("armable", 3.0), ("origin", 4.0), ("airborne", 12.0)],
+                  acks={"arm_before_ready": "ACCEPTED", "takeoff": "ACCEPTED"},
+                  health_armable={"prearm": (False, False, True)}, modes={"after_land": "AUTO.LOITER"})
+    diffs = compare(real, differs)
+    assert len(diffs) == 5, diffs
+    assert any(d.startswith("milestones") for d in diffs) and any("known when armable" in d for d in diffs)
+    assert any("arm_before_ready" in d for d in diffs) and any("prearm" in d for d in diffs)
+    assert any("after_land" in d for d in diffs)
