@@ -127,34 +127,32 @@ def fly_until_formation_then_kill(mission: Path, urls: Sequence[str], log: Path,
 
     Returns (whether the formation phase was reached, what the ground station printed).
     """
+    import threading
+
     cmd = GCS + ["fly", str(mission)] + [a for url in urls for a in ("--vehicle", url)] + ["--log", str(log)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
+    formation = threading.Event()
+
+    def read() -> None:
+        for line in proc.stdout:
+            lines.append(line)
+            if "phase: formation" in line:
+                formation.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     reached = False
-    deadline = time.monotonic() + timeout_s
     try:
-        os.set_blocking(proc.stdout.fileno(), False)
-        formation_at = None
-        while time.monotonic() < deadline and proc.poll() is None:
-            chunk = proc.stdout.read()
-            if chunk:
-                lines.append(chunk)
-                if formation_at is None and "phase: formation" in "".join(lines):
-                    formation_at = time.monotonic()
-            if formation_at is not None and time.monotonic() - formation_at >= after_s:
-                reached = True
-                break
-            time.sleep(0.2)
+        if formation.wait(timeout_s) and proc.poll() is None:
+            time.sleep(after_s)
+            reached = proc.poll() is None
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
-        with contextlib.suppress(Exception):
-            rest = proc.stdout.read()
-            if rest:
-                lines.append(rest)
-        proc.stdout.close()
+        reader.join(timeout=10)
     return reached, "".join(lines)
 
 
