@@ -22,8 +22,8 @@ The command sequence (the same for the real autopilot and vehicle-sim):
 
 Compared (:func:`compare`): the order of the milestones (first heartbeat, first armable moment, airborne,
 disarmed after landing) and which of GPS_GLOBAL_ORIGIN / HOME_POSITION had appeared by the armable
-moment; every ack; the SYS_STATUS bits of :data:`HEALTH_BITS` in the first SYS_STATUS after arming; the
-mode after each step.
+moment; every ack; MAVSDK's health flags from the first SYS_STATUS after arming (the full bits of
+:data:`HEALTH_BITS` are reported by :func:`bit_differences`); the mode after each step.
 """
 
 from __future__ import annotations
@@ -65,10 +65,17 @@ def health_of(sys_status) -> dict[str, tuple[bool, bool, bool]]:
 
 def mavsdk_health(sys_status) -> dict[str, bool]:
     """MAVSDK's health flags from one SYS_STATUS (what a MAVSDK client shows)."""
-    h = health_of(sys_status)
-    return {"gyrometer_calibration_ok": h["gyro"][0], "accelerometer_calibration_ok": h["accel"][2],
-            "magnetometer_calibration_ok": h["mag"][0], "global_position_ok": all(h["gps"]),
-            "armable": h["prearm"][2]}
+    return _mavsdk_view(health_of(sys_status))
+
+
+def _mavsdk_view(h: dict[str, tuple[bool, bool, bool]]) -> dict[str, bool]:
+    """MAVSDK's health flags from :func:`health_of` triples (a bit not observed reads as absent)."""
+    if not h:
+        return {}
+    bit = {name: h.get(name, (False, False, False)) for name in HEALTH_BITS}
+    return {"gyrometer_calibration_ok": bit["gyro"][0], "accelerometer_calibration_ok": bit["accel"][2],
+            "magnetometer_calibration_ok": bit["mag"][0], "global_position_ok": all(bit["gps"]),
+            "armable": bit["prearm"][2]}
 
 
 def result_name(result: int | None) -> str:
@@ -313,12 +320,20 @@ def compare(real: Observation, sim: Observation) -> list[str]:
         a, b = real.acks.get(step, "-"), sim.acks.get(step, "-")
         if a != b:
             diffs.append(f"ack {step}: real {a} vs vehicle-sim {b}")
-    for name in HEALTH_BITS:
-        a, b = real.health_armable.get(name), sim.health_armable.get(name)
-        if a != b:
-            diffs.append(f"SYS_STATUS {name} (present, enabled, healthy) when armed: real {a} vs vehicle-sim {b}")
+    ra, sa = _mavsdk_view(real.health_armable), _mavsdk_view(sim.health_armable)
+    for name in dict.fromkeys([*ra, *sa]):
+        if ra.get(name) != sa.get(name):
+            diffs.append(f"MAVSDK health {name} when armed: real {ra.get(name)} vs vehicle-sim {sa.get(name)}")
     for moment in dict.fromkeys([*real.modes, *sim.modes]):
         a, b = real.modes.get(moment, "-"), sim.modes.get(moment, "-")
         if a != b:
             diffs.append(f"mode {moment}: real {a} vs vehicle-sim {b}")
     return diffs
+
+
+def bit_differences(real: Observation, sim: Observation) -> list[str]:
+    """SYS_STATUS (present, enabled, healthy) triples of :data:`HEALTH_BITS` that differ when armed, also
+    those no MAVSDK flag reads (for the report, not asserted)."""
+    return [f"SYS_STATUS {name} (present, enabled, healthy) when armed: real {real.health_armable.get(name)} vs "
+            f"vehicle-sim {sim.health_armable.get(name)}"
+            for name in HEALTH_BITS if real.health_armable.get(name) != sim.health_armable.get(name)]

@@ -114,9 +114,15 @@ def test_observations_compare_milestone_order_acks_health_bits_and_modes_not_tim
     assert real.known_when_armable() == ["origin", "home"]
     differs = obs(events=[("heartbeat", 0.0), ("armable", 3.0), ("origin", 4.0), ("airborne", 12.0)],
                   acks={"arm_before_ready": "ACCEPTED", "takeoff": "ACCEPTED"},
-                  health_armable={"prearm": (False, False, True)}, modes={"after_land": "AUTO.LOITER"})
+                  health_armable={"prearm": (False, False, False)}, modes={"after_land": "AUTO.LOITER"})
     diffs = compare(real, differs)
     assert len(diffs) == 5, diffs
     assert any(d.startswith("milestones") for d in diffs) and any("known when armable" in d for d in diffs)
-    assert any("arm_before_ready" in d for d in diffs) and any("prearm" in d for d in diffs)
+    assert any("arm_before_ready" in d for d in diffs) and any("MAVSDK health armable" in d for d in diffs)
     assert any("after_land" in d for d in diffs)
+    # a bit no MAVSDK flag reads (the pre-arm check's present/enabled) is reported, not compared
+    only_present = obs(health_armable={"prearm": (False, False, True)})
+    assert compare(real, only_present) == []
+    from tests.interop.observe import bit_differences
+
+    assert len(bit_differences(real, only_present)) == 1

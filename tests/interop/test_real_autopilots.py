@@ -17,7 +17,7 @@ import pytest
 
 from tests.interop import autopilots as ap
 from tests.interop import flying
-from tests.interop.observe import compare, mode_name, observe
+from tests.interop.observe import bit_differences, compare, mode_name, observe
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
 
@@ -213,7 +213,8 @@ def _observe_vehicle_sim(tmp_path, profile: str, field) -> object:
 def _report(name: str, real, sim, diffs: list[str]) -> None:
     print(f"\n{name}: real {json.dumps(real.events)} acks {real.acks} modes {real.modes}"
           f"\n{name}: vehicle-sim {json.dumps(sim.events)} acks {sim.acks} modes {sim.modes}"
-          f"\n{name}: differences:\n  " + "\n  ".join(diffs or ["none"]))
+          f"\n{name}: differences:\n  " + "\n  ".join(diffs or ["none"])
+          + f"\n{name}: SYS_STATUS bits:\n  " + "\n  ".join(bit_differences(real, sim) or ["the same"]))
 
 
 @pytest.mark.px4_sitl
