@@ -27,9 +27,10 @@ GCS = [sys.executable, "-m", "gcs"]
 
 # PX4 SIH: EKF2's IMU noise set to what SIH simulates (its defaults trust the IMU more than SIH's noisy one
 # deserves, and the estimate wanders tens of cm while SIH's GPS is good to ~3 cm), stiffer horizontal
-# position and velocity loops.
+# position and velocity loops, and no take-off velocity ramp (its 3 s ramp lags the climbing reference by
+# up to 1-2 m).
 PX4_TUNED = {"EKF2_ACC_NOISE": 1.0, "EKF2_GYR_NOISE": 0.1, "MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 3.0,
-             "MPC_XY_VEL_I_ACC": 1.0}
+             "MPC_XY_VEL_I_ACC": 1.0, "MPC_TKO_RAMP_T": 0.1}
 # ArduCopter GUIDED shapes its target with WPNAV_ACCEL, WPNAV_ACCEL_Z, PSC_JERK_XY, PSC_JERK_Z and the
 # WPNAV speeds: raised to the coordinator's limits (3 m/s^2, 10 m/s^3) so that the shaping does not cut
 # into the references.
