@@ -22,6 +22,7 @@ from tests.interop.observe import bit_differences, compare, mode_name, observe
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
 
 PX4_BOOT_S = 6.0  # armable about 5 s after start
+MAV_AUTOPILOT_ARDUPILOT, MAV_AUTOPILOT_PX4 = 3, 12
 FIELD_PX4 = ap.PX4_FIELD
 FIELD_ARDUPILOT = ap.ARDUPILOT_FIELD
 
@@ -45,6 +46,18 @@ def _assert_report_matches_log(result: flying.FlyResult, tmp_path, sysids=(1, 2,
             assert reported == pytest.approx(own, rel=0.25, abs=0.02), (sysid, rms, (north, east, down))
     figures = flying.formation_figures(result.output)
     assert figures.get("min separation", 0.0) >= 0.5, result.tail()
+
+
+def _autopilots_in_log(log) -> dict[int, int]:
+    """sysid -> HEARTBEAT.autopilot of the vehicles whose heartbeats the flight's log holds."""
+    from gcs.recording.logread import iter_json
+
+    found = {}
+    for sysid in (1, 2, 3):
+        for _, _, msg in iter_json(log, [f"/mavlink/{sysid}/rx/HEARTBEAT"]):
+            found[sysid] = msg["autopilot"]
+            break
+    return found
 
 
 # -- (1) three of a kind fly the thesis formation ---------------------------------------------------------------
@@ -87,8 +100,8 @@ def test_a_real_px4_and_two_vehicle_sims_fly_one_formation(px4_sitl, tmp_path):
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, PX4_BOOT_S)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
-    assert "vehicle 1 found" in result.output and "(PX4)" in result.output, result.tail()
     _assert_mission_converged(result)
+    assert _autopilots_in_log(result.log) == {1: MAV_AUTOPILOT_PX4, 2: MAV_AUTOPILOT_PX4, 3: MAV_AUTOPILOT_PX4}
 
 
 @pytest.mark.ardupilot_sitl
@@ -102,8 +115,9 @@ def test_a_real_arducopter_and_two_vehicle_sims_fly_one_formation(ardupilot_sitl
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, 2.0)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
-    assert "vehicle 1 found" in result.output and "(ArduPilot)" in result.output, result.tail()
     _assert_mission_converged(result)
+    assert _autopilots_in_log(result.log) == {1: MAV_AUTOPILOT_ARDUPILOT, 2: MAV_AUTOPILOT_ARDUPILOT,
+                                              3: MAV_AUTOPILOT_ARDUPILOT}
 
 
 # -- (3) a ground station killed mid-flight -----------------------------------------------------------------------
