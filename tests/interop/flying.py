@@ -172,14 +172,21 @@ def formation_figures(text: str) -> dict[str, float]:
     return figures
 
 
-def position_rms_from_log(log: Path, sysid: int) -> np.ndarray:
+def log_start_ns(log: Path) -> int:
+    """Log time of the log's first message, ns (what ``gcs report`` counts its windows from)."""
+    from mcap.reader import make_reader
+
+    with open(log, "rb") as f:
+        return make_reader(f).get_summary().statistics.message_start_time
+
+
+def position_rms_from_log(log: Path, sysid: int, window_s: Sequence[float]) -> np.ndarray:
     """(3,) RMS of LOCAL_POSITION_NED minus the latest POSITION_TARGET_LOCAL_NED (north, east, down), m,
-    from the formation phase's start to the landing's, computed here from the log's raw messages."""
+    over ``window_s`` (s from the log's first message), computed here from the log's raw messages."""
     from gcs.recording.logread import iter_json
 
-    phases = [(t, d.get("message", "")) for _, t, d in iter_json(log, ["/log"])]
-    start = next(t for t, m in phases if m == "phase: formation")
-    end = next((t for t, m in phases if m == "phase: land"), phases[-1][0])
+    t0 = log_start_ns(log)
+    start, end = (t0 + int(w * 1e9) for w in window_s)
     targets = [(t, (d["x"], d["y"], d["z"])) for _, t, d in
                iter_json(log, [f"/mavlink/{sysid}/rx/POSITION_TARGET_LOCAL_NED"])]
     target_t = np.array([t for t, _ in targets])

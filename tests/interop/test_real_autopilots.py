@@ -40,7 +40,8 @@ def _assert_report_matches_log(result: flying.FlyResult, tmp_path, sysids=(1, 2,
     assert sorted(report["vehicles"]) == [str(s) for s in sysids]
     for sysid in sysids:
         rms = report["vehicles"][str(sysid)]["rms"]
-        north, east, down = flying.position_rms_from_log(result.log, sysid)
+        window_s = report["vehicles"][str(sysid)]["window_s"]
+        north, east, down = flying.position_rms_from_log(result.log, sysid, window_s)
         # the report's thesis frame: x east, y north, z up
         for reported, own in ((rms["x"], east), (rms["y"], north), (rms["z"], down)):
             assert reported == pytest.approx(own, rel=0.25, abs=0.02), (sysid, rms, (north, east, down))
