@@ -272,8 +272,11 @@ def observe(url: str, family: str, start=None, armable_timeout_s: float = 120.0,
         end = time.monotonic() + armable_timeout_s
         while time.monotonic() < end and ob.left_s() > 0:
             if family == "ardupilot":  # GUIDED is refused until the EKF has a position
-                ob.command("guided_until_ready", set_mode, *hold)
-            if ob.command("arm_until_ready", arm, 1.0) == "ACCEPTED":
+                result = ob.command("guided_until_ready", set_mode, *hold)
+                ob.obs.acks.setdefault("guided_first_try", result)
+            result = ob.command("arm_until_ready", arm, 1.0)
+            ob.obs.acks.setdefault("arm_first_try", result)
+            if result == "ACCEPTED":
                 ob.event("armable")
                 break
             ob.pump(1.0)
