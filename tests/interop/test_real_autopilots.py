@@ -160,7 +160,8 @@ def _watch_modes(urls: dict[int, str], family: str, seconds: float, until=None) 
 
 
 def _all_disarmed(seen) -> bool:
-    return all(states and not states[-1][1] for states in seen.values())
+    """Every vehicle has been seen armed and then disarmed."""
+    return all(len(states) >= 2 and states[0][1] and not states[-1][1] for states in seen.values())
 
 
 @pytest.mark.px4_sitl
@@ -182,7 +183,9 @@ def test_px4_fleet_falls_back_to_its_own_failsafe_when_the_ground_station_is_kil
         modes = [m for m, _ in states]
         assert "AUTO.LOITER" in modes and "AUTO.LAND" in modes, (sysid, states)
         assert modes.index("AUTO.LOITER") < modes.index("AUTO.LAND"), (sysid, states)
-        assert states[-1] == ("AUTO.LAND", False), (sysid, states)  # landed and disarmed itself
+        # it landed and disarmed itself in AUTO.LAND (disarmed, PX4 goes back to the mode the user chose)
+        disarmed_at = next(k for k, (_, armed) in enumerate(states) if not armed)
+        assert states[disarmed_at - 1] == ("AUTO.LAND", True), (sysid, states)
 
 
 @pytest.mark.ardupilot_sitl
