@@ -10,8 +10,10 @@ Rules reproduced:
 
 * Estimator start-up as ArduCopter SITL: EKF origin after ~20 s, pre-arm
   checks passing after ~42 s (tests shorten both). Until then arming fails
-  with MAV_RESULT_FAILED and "PreArm: Need Position Estimate", and
-  GUIDED/LOITER/RTL/AUTO/BRAKE are refused ("requires position").
+  with MAV_RESULT_FAILED and "PreArm: Need Position Estimate". Disarmed,
+  every mode change is allowed (ArduCopter leaves the checks to arming);
+  armed without a position, GUIDED/LOITER/RTL/AUTO/BRAKE are refused
+  ("requires position").
 * MAV_CMD_NAV_TAKEOFF only when armed, landed and in GUIDED
   (else MAV_RESULT_FAILED); param7 is the altitude above home. A GUIDED
   vehicle on the ground ignores position targets until it has taken off.
@@ -190,7 +192,7 @@ class ArduPilot(Autopilot):
         return Refusal(MavResult.FAILED, "Mode change failed: unknown mode")
 
     def mode_refusal(self, mode: Mode, view: VehicleView) -> Refusal | None:
-        if mode.needs_position and not view.origin_set:
+        if mode.needs_position and not view.origin_set and view.armed:
             return Refusal(MavResult.FAILED, f"Mode change to {mode.name} failed: requires position")
         if mode is AUTO:
             return Refusal(MavResult.FAILED, "Mode change to AUTO failed: no mission")

@@ -45,8 +45,10 @@ def test_prearm_refusal_and_position_modes_before_origin():
     hello(h)
     assert h.command(400, 1) == FAILED
     assert "PreArm: Need Position Estimate" in h.texts()
-    assert h.set_mode_apm(GUIDED) == FAILED
-    assert any("requires position" in t for t in h.texts())
+    # disarmed, ArduCopter allows every mode (the arming checks guard the take-off), position or not
+    assert h.set_mode_apm(GUIDED) == ACCEPTED
+    assert h.node.mode.name == "GUIDED"
+    assert not any("requires position" in t for t in h.texts())
     h.run(0.5)
     assert not h.of_type("LOCAL_POSITION_NED")
     assert h.last("GLOBAL_POSITION_INT").lat == 0
