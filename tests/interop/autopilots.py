@@ -13,7 +13,6 @@ Neither autopilot is part of the project: they are test peers, like MAVSDK or MA
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import signal
 import socket
@@ -206,23 +205,6 @@ def start_ardupilot(binary: Path, defaults: Path, instance: int, workdir: Path, 
                         sysid, workdir, log_path, {"instance": instance, "params": dict(params or {})})
 
 
-def wait_tcp(port: int, timeout_s: float, instance: SitlInstance | None = None) -> bool:
-    """True once 127.0.0.1:``port`` accepts a connection (polled, at most ``timeout_s``).
-
-    The probe connection is closed at once; ArduCopter SITL accepts its SERIAL0 client again after that.
-    """
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if instance is not None and not instance.alive():
-            return False
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.settimeout(1.0)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
-        time.sleep(0.5)
-    return False
-
-
 @contextlib.contextmanager
 def fleet(instances: list[SitlInstance]) -> Iterator[list[SitlInstance]]:
     """Yield ``instances``; stop every one of them on the way out, whatever happened."""
@@ -265,7 +247,3 @@ def field_mission(source: Path, dest: Path, origin: Sequence[float], replace: di
             text = text.replace(header, f"{header}{key} = {value}\n", 1)
     dest.write_text(text)
     return dest
-
-
-def distance_m(a: Sequence[float], b: Sequence[float]) -> float:
-    return math.dist(a, b)
