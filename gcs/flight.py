@@ -55,12 +55,12 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from gcs.autopilots import AdapterTimeouts, AutopilotAdapter, EngageError, adapter_for
-from gcs.autopilots.base import wait_until
+from gcs.autopilots.base import KinematicLimits, fleet_limits, wait_until
 from gcs.clock import Clock
 from gcs.convergence import (
     CheckFigures,
@@ -79,9 +79,10 @@ from gcs.coordinator import (
     quintic_profile,
     warm_up_compiled,
 )
+from gcs.limits import Plan, plan_needs, plan_within
 from gcs.link import Link, Message
 from gcs.link.constants import MavAutopilot, MavLandedState, MavResult
-from gcs.mission import Autopilot, Mission
+from gcs.mission import Autopilot, Mission, VehicleLimits
 from gcs.recording.recorder import json_safe
 from gcs.safety import (
     LAG_WINDOW_S,
@@ -180,16 +181,20 @@ def reported_accuracy_m(msg: Message | None) -> float | None:
     return h_acc_mm * 1e-3 if h_acc_mm > 0 else None
 
 
-def accuracy_statement(accuracy_m: dict[int, float | None], tol: Tolerances) -> str:
-    """What the ground station can honestly judge, given the accuracy each vehicle reports (pure)."""
+def accuracy_statement(accuracy_m: dict[int, float | None], tol: Tolerances,
+                       widened_from_m: float | None = None) -> str:
+    """What the ground station can honestly judge, given the accuracy each vehicle reports (pure);
+    ``widened_from_m``: the mission's tracking tolerance, when ``tol`` widened it to that accuracy."""
     judged = (f"the formation is judged in the vehicles' own position estimates: references within "
               f"{tol.radius_m:g} m (radius) and {tol.spacing_m:g} m (spacing), every vehicle within {tol.tracking_m:g} m "
-              "of its reference")
+              "of its reference"
+              + (f" (the mission's {widened_from_m:g} m widened to the accuracy the vehicles report)"
+                 if widened_from_m is not None else ""))
     known = {s: a for s, a in accuracy_m.items() if a is not None}
     if not known:
         return judged + "; the vehicles report no position accuracy (GPS_RAW_INT h_acc)"
     worst = max(known, key=known.get)
-    return (judged + f"; they report their positions to within {known[worst]:.2f} m (GPS_RAW_INT h_acc, vehicle "
+    return (judged + f"; they report their positions to within {known[worst]:.3g} m (GPS_RAW_INT h_acc, vehicle "
             f"{worst}), so the formation's true geometry is known to within that")
 
 
@@ -393,6 +398,7 @@ class _Member:
         self.last_resume_s = -math.inf
         self.recovering = False
         self.rejoining = False
+        self.limits: KinematicLimits | None = None  # read from its parameters before it flies
         self.outcome = VehicleOutcome(sysid)
 
     @property
@@ -468,6 +474,7 @@ class FlightRunner:
         self._last_check: tuple[CheckFigures, FormationMetrics] | None = None
         self._last_record: dict | None = None  # the last /formation/check record
         self._stop = asyncio.Event()  # request_stop(): end the mission, land everything
+        self._plan = Plan(mission.coordinator, mission.altitude.climb_time_s)  # within the vehicles' limits
         self._landing = False  # every vehicle holds where it is while it is brought down
         self._landing_set: set[_Member] = set()  # vehicles whose landing is being worked on
 
@@ -669,6 +676,14 @@ class FlightRunner:
         self._event(f"vehicle {member.sysid}: origin {origin.lat_deg:.7f}, {origin.lon_deg:.7f}, {origin.alt_m:.2f} m")
         if not await wait_until(lambda: vehicle.state() is not None, session, self.timeouts.preflight_s):
             raise TimeoutError(f"vehicle {member.sysid}: no LOCAL_POSITION_NED in {self.timeouts.preflight_s:.0f} s")
+        mission = self.mission
+        if mission.setpoints.vehicle_limits is VehicleLimits.RAISE:
+            start_alt_m = vehicle.state().pos_enu_m[2] if mission.altitude.start_m is None else mission.altitude.start_m
+            needs = plan_needs(mission.coordinator, mission.altitude.target_m - start_alt_m,
+                               mission.altitude.climb_time_s)
+            for change in await vehicle.adapter.raise_limits(session, needs):
+                self._event(f"vehicle {member.sysid}: raised {change} (the mission's setpoints.vehicle_limits)")
+        member.limits = await vehicle.adapter.read_limits(session)
 
     # -- arming -----------------------------------------------------------------------
 
@@ -719,22 +734,27 @@ class FlightRunner:
         self._formation_members = [m for m in self.members if m.vehicle is not None]
         start = self._measured(self._formation_members)
         active = np.array([m.flying for m in self._formation_members])
-        self.coordinator = Coordinator(mission.coordinator, start[:, :2], active=active)
         start_alt_m = start[:, 2] if mission.altitude.start_m is None else np.full(len(start), mission.altitude.start_m)
         self._start_alt_m = start_alt_m
+        self._plan_for_the_fleet(start_alt_m)
+        self.coordinator = Coordinator(self._plan.params, start[:, :2], active=active)
         self._formation_t0_s = self.clock.now_s()
         self._set_phase(Phase.FORMATION)
         fm = mission.formation
-        tol = self.tolerances
-        self.result.tolerances = tol
-        self.result.config = config_record(
-            [m.sysid for m in self.members], tol, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
-            climb_time_s=mission.altitude.climb_time_s, d_targ_m=mission.coordinator.d_targ,
-            altitude_m=mission.altitude.target_m, safety_distance_m=fm.safety_distance_m)
         accuracy = {m.sysid: reported_accuracy_m(m.vehicle.session.latest("GPS_RAW_INT"))
                     for m in self._formation_members}
+        known = [a for a in accuracy.values() if a is not None]
+        widened_from_m = None
+        if fm.tracking_tolerance_from_accuracy and known and max(known) > self.tolerances.tracking_m:
+            widened_from_m = self.tolerances.tracking_m
+            self.tolerances = replace(self.tolerances, tracking_m=max(known))
+        tol = self.result.tolerances = self.tolerances
+        self.result.config = config_record(
+            [m.sysid for m in self.members], tol, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
+            climb_time_s=self._plan.climb_time_s, d_targ_m=mission.coordinator.d_targ,
+            altitude_m=mission.altitude.target_m, safety_distance_m=fm.safety_distance_m)
         self.result.config["reported_accuracy_m"] = {str(k): v for k, v in accuracy.items()}
-        self._event(accuracy_statement(accuracy, tol))
+        self._event(accuracy_statement(accuracy, tol, widened_from_m))
         if self.recorder is not None:
             self.recorder.record_formation_config(self._time_ns(), self.result.config)
         verdict = self.result.verdict = Verdict(tol, fm.hold_time_s)
@@ -777,6 +797,17 @@ class FlightRunner:
             if m.flying:
                 m.outcome.final_position_enu_m = [float(x) for x in m.vehicle.state().pos_enu_m]
 
+    def _plan_for_the_fleet(self, start_alt_m: np.ndarray) -> None:
+        """The coordinator's parameters and the climb every flying vehicle can fly (gcs.limits)."""
+        mission = self.mission
+        flying = [m for m in self._formation_members if m.flying and m.limits is not None]
+        fleet, who = fleet_limits([(m.sysid, m.limits) for m in flying])
+        climbs = mission.altitude.target_m - np.asarray(start_alt_m, dtype=float)
+        climb_m = float(climbs[np.argmax(np.abs(climbs))]) if climbs.size else 0.0
+        self._plan = plan_within(mission.coordinator, climb_m, mission.altitude.climb_time_s, fleet, who)
+        for change in self._plan.changes:
+            self._event(f"planned within the vehicles' limits: {change}")
+
     def _measure_final(self) -> None:
         """The figures at the end of a formation that ended without its rule's verdict: those of
         its last recorded check (what ``gcs report`` finds in the log)."""
@@ -795,7 +826,7 @@ class FlightRunner:
         vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
         ref_pos, ref_vel = self._sent_references(flying)
         target_xy = mission.target_enu_m()[:2]
-        figures = check_figures(t_s, mission.altitude.climb_time_s, ref_pos, ref_vel, pos, target_xy,
+        figures = check_figures(t_s, self._plan.climb_time_s, ref_pos, ref_vel, pos, target_xy,
                                 mission.coordinator.d_targ, mission.altitude.target_m)
         metrics = formation_metrics(pos[:, :2], target_xy, mission.coordinator.d_targ, vel_xy_mps=vel[:, :2])
         alt_err_m = float(np.max(np.abs(pos[:, 2] - mission.altitude.target_m)))
@@ -858,7 +889,7 @@ class FlightRunner:
         mission = self.mission
         horizon_s = self._guard.config.horizon_s
         t_s = self.clock.now_s() - self._formation_t0_s
-        moving = t_s >= (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
+        moving = t_s >= (0.0 if mission.altitude.overlap else self._plan.climb_time_s)
         # The references sent over the last LAG_WINDOW_S, then the plan: a vehicle that lags its
         # references (link latency, tracking lag) is still on this path, only behind.
         now_xy = c.state.pos_xy_m[ks]
@@ -998,12 +1029,12 @@ class FlightRunner:
                 t_s = next_s - self._formation_t0_s
                 # Horizontal motion starts with the climb (overlap) or after it; the coordinator
                 # advances in fixed steps of the setpoint period and catches up if this loop lagged.
-                horizontal_t_s = t_s - (0.0 if mission.altitude.overlap else mission.altitude.climb_time_s)
+                horizontal_t_s = t_s - (0.0 if mission.altitude.overlap else self._plan.climb_time_s)
                 for _ in range(coordinator_steps_due(self._coordinator_t_s, horizontal_t_s, period_s)):
                     self.coordinator.step(period_s, mission.target_enu_m()[:2])
                     self._coordinator_t_s += period_s
                 alt = quintic_profile(t_s, self._start_alt_m, mission.altitude.target_m,
-                                      mission.altitude.climb_time_s)  # SPEC §5 quintic climb
+                                      self._plan.climb_time_s)  # SPEC §5 quintic climb
                 ref = self.coordinator.setpoints(alt, yaw)  # stage info only when recorded
                 self._ref_history.append(self.coordinator.state.pos_xy_m.copy())
             elif self._guard.action is not GuardAction.FLY:

@@ -54,6 +54,7 @@ __all__ = [
     "Target",
     "TargetDamper",
     "Vehicle",
+    "VehicleLimits",
     "VehiclesGenerate",
     "WindIntensity",
     "check_link_url",
@@ -84,6 +85,17 @@ class Autopilot(enum.Enum):
     ARDUPILOT = "ardupilot"
     AUTO = "auto"
     """Detect from the vehicle's HEARTBEAT (real vehicles); the simulator uses ``[simulation].autopilot``."""
+
+
+class VehicleLimits(enum.Enum):
+    """What the ground station does with the vehicles' own kinematic limits (their parameters)."""
+
+    RESPECT = "respect"
+    """Plan within the slowest vehicle's limits: the coordinator's speed, acceleration and jerk
+    limits and the climb are lowered to what every vehicle flies as planned."""
+    RAISE = "raise"
+    """Raise every vehicle's limiting parameters to what the mission's plan needs (PARAM_SET),
+    then fly the plan as the mission gives it."""
 
 
 class Controller(enum.Enum):
@@ -211,6 +223,11 @@ class Setpoints:
     yaw_deg: float = _spec(0.0, _range(-360.0, 360.0))
     """Constant yaw of every vehicle in the world ENU frame, degrees counter-clockwise from
     east (0 faces east, 90 north; compass heading = 90 - yaw_deg)."""
+    vehicle_limits: VehicleLimits = _spec(VehicleLimits.RESPECT)
+    """``"respect"``: the ground station reads each vehicle's speed, acceleration and jerk limits
+    (ArduPilot ``WPNAV_*``, ``PSC_JERK_*``; PX4 ``MPC_XY_VEL_MAX``, ``MPC_TILTMAX_AIR``, ...) and
+    plans within the slowest vehicle's; ``"raise"``: it sets those parameters up to what the
+    mission's plan needs instead (the user's consent to change the vehicles' parameters)."""
 
     @property
     def yaw_enu_rad(self) -> float:
@@ -240,6 +257,11 @@ class Formation:
     """... and every vehicle's reported position within this of its reference (3-D distance), m.
     Real autopilots' estimates wander by a few centimetres in a hover, so this is looser than the
     reference tolerances; the report gives the tracking error reached."""
+    tracking_tolerance_from_accuracy: bool = _spec(True)
+    """Whether the tracking tolerance is widened to the worst horizontal position accuracy the
+    vehicles report (GPS_RAW_INT ``h_acc``; PX4 SITL reports 0.9 m): a vehicle that knows its own
+    position only to that is not judged tighter. The ground station states the tolerance it uses
+    when the formation starts."""
     timeout_s: float = _spec(120.0, _range(0.0, 86400.0, lo_open=True))
     """Give up (every vehicle lands) if not converged this long after the formation started, s."""
     safety_distance_m: float = _spec(0.5, _range(0.0, 100.0))

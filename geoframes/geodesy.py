@@ -47,6 +47,8 @@ WGS84_B_M = WGS84_A_M * (1.0 - WGS84_F)
 """Semi-minor axis (polar radius), m (6356752.314245...)."""
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 """First eccentricity squared."""
+STANDARD_GRAVITY_MPS2 = 9.80665
+"""Standard gravity g_n (CGPM 1901; ISO 80000-3), m/s^2: one value for every side of the project."""
 
 __all__ = [
     "WGS84_A_M",

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from vehicle_sim.errors import UserError
 
 
@@ -94,11 +95,11 @@ class Airframe:
     @property
     def hover_rotor_speed_radps(self) -> float:
         """Rotor speed at which four rotors carry the weight: 4 k w^2 = m g."""
-        return math.sqrt(self.mass_kg * 9.80665 / (4.0 * self.thrust_coeff_n_s2))
+        return math.sqrt(self.mass_kg * STANDARD_GRAVITY_MPS2 / (4.0 * self.thrust_coeff_n_s2))
 
     @property
     def thrust_to_weight(self) -> float:
-        return 4.0 * self.thrust_coeff_n_s2 * self.rotor_speed_max_radps**2 / (self.mass_kg * 9.80665)
+        return 4.0 * self.thrust_coeff_n_s2 * self.rotor_speed_max_radps**2 / (self.mass_kg * STANDARD_GRAVITY_MPS2)
 
 
 def load_airframe(name_or_path: str | Path) -> Airframe:
@@ -156,7 +157,7 @@ def parse_airframe(text: str, origin: str) -> Airframe:
     ixx, iyy, izz = values["inertia_xx"], values["inertia_yy"], values["inertia_zz"]
     if ixx + iyy < izz or iyy + izz < ixx or izz + ixx < iyy:
         raise UserError(f"{origin}: fields 'inertia_xx/yy/zz' violate the triangle inequality of a rigid body")
-    thrust_to_weight = 4.0 * values["thrust_coeff"] * values["rotor_speed_max"] ** 2 / (values["mass"] * 9.80665)
+    thrust_to_weight = 4.0 * values["thrust_coeff"] * values["rotor_speed_max"] ** 2 / (values["mass"] * STANDARD_GRAVITY_MPS2)
     if thrust_to_weight <= 1.05:
         raise UserError(
             f"{origin}: fields 'thrust_coeff'/'rotor_speed_max' give thrust-to-weight "

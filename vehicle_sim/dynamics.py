@@ -39,9 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from vehicle_sim.airframe import Airframe
 
-GRAVITY_MPS2 = 9.80665
+GRAVITY_MPS2 = STANDARD_GRAVITY_MPS2
 
 # Layout of the packed state (columns of the (n, 17) array).
 POS = slice(0, 3)

@@ -9,13 +9,25 @@ targets, which take over. Mode numbers are Copter's. Landing: mode LAND, else MA
 Setpoint mask: 3072 (position + velocity + acceleration; ignore yaw and yaw
 rate) as ArduPilot's GUIDED documentation lists it; the vehicle holds the
 heading it took off with, which the mission sets at spawn.
+
+Limits: ArduCopter shapes a GUIDED position/velocity/acceleration target with its own speed,
+acceleration and jerk limits (``WPNAV_*``, ``PSC_JERK_*``), so a plan that asks more is flown late;
+:meth:`ArduPilotAdapter.limit_params` names them, and the flight plans within them.
 """
 
 from __future__ import annotations
 
 import enum
 
-from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, EngageError, LandRequest, ProgressFn, wait_until
+from gcs.autopilots.base import (
+    AutopilotAdapter,
+    AutopilotKind,
+    EngageError,
+    LandRequest,
+    LimitParam,
+    ProgressFn,
+    wait_until,
+)
 from gcs.link.constants import MavCmd, MavModeFlag
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 
@@ -74,6 +86,15 @@ class ArduPilotAdapter(AutopilotAdapter):
 
     async def resume(self, session: VehicleSession) -> CommandResult:
         return await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.GUIDED))
+
+    def limit_params(self) -> tuple[LimitParam, ...]:
+        # ArduCopter/mode_guided.cpp ModeGuided::pva_control_start; the jerk limits set in
+        # AC_PosControl::set_max_speed_accel_NE_m / _U_m (libraries/AC_AttitudeControl).
+        cm, m = (lambda v: v / 100.0, lambda v: v * 100.0), (lambda v: v, lambda v: v)
+        return (LimitParam("speed_xy_mps", "WPNAV_SPEED", *cm), LimitParam("accel_xy_mps2", "WPNAV_ACCEL", *cm),
+                LimitParam("jerk_xy_mps3", "PSC_JERK_XY", *m), LimitParam("speed_up_mps", "WPNAV_SPEED_UP", *cm),
+                LimitParam("speed_down_mps", "WPNAV_SPEED_DN", *cm),
+                LimitParam("accel_z_mps2", "WPNAV_ACCEL_Z", *cm), LimitParam("jerk_z_mps3", "PSC_JERK_Z", *m))
 
     def land_requests(self) -> tuple[LandRequest, ...]:
         return (LandRequest("mode LAND", MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND)),

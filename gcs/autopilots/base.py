@@ -15,9 +15,11 @@ progress callback.
 
 from __future__ import annotations
 
+import asyncio
 import enum
+import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +81,56 @@ class LandRequest:
         return await session.command_long(self.command, self.params)
 
 
+@dataclass(frozen=True)
+class LimitParam:
+    """One autopilot parameter that limits how its vehicle follows external setpoints."""
+
+    limit: str
+    """The :class:`KinematicLimits` field it sets."""
+    name: str
+    """The parameter's name (``WPNAV_ACCEL``)."""
+    to_si: Callable[[float], float]
+    """Its value in the field's SI unit (cm/s^2 -> m/s^2, a tilt in degrees -> m/s^2)."""
+    from_si: Callable[[float], float]
+    """The inverse: the parameter value that allows an SI limit."""
+
+
+@dataclass(frozen=True)
+class KinematicLimits:
+    """What a vehicle's autopilot lets its external setpoints do (None: not limited, or unknown)."""
+
+    speed_xy_mps: float | None = None
+    accel_xy_mps2: float | None = None
+    jerk_xy_mps3: float | None = None
+    speed_up_mps: float | None = None
+    speed_down_mps: float | None = None
+    accel_z_mps2: float | None = None
+    jerk_z_mps3: float | None = None
+    sources: tuple[tuple[str, str], ...] = ()
+    """(field, parameter name) of every limit read."""
+
+    def source(self, limit: str) -> str:
+        """The parameter that set ``limit`` ("" if none)."""
+        return dict(self.sources).get(limit, "")
+
+
+LIMIT_FIELDS = ("speed_xy_mps", "accel_xy_mps2", "jerk_xy_mps3", "speed_up_mps", "speed_down_mps",
+                "accel_z_mps2", "jerk_z_mps3")
+
+
+def fleet_limits(limits: Sequence[tuple[int, KinematicLimits]]) -> tuple[KinematicLimits, dict[str, int]]:
+    """The tightest of each limit over ``(sysid, limits)`` pairs (pure), and which vehicle sets it."""
+    values: dict[str, float] = {}
+    who: dict[str, int] = {}
+    sources: dict[str, str] = {}
+    for sysid, lim in limits:
+        for f in LIMIT_FIELDS:
+            v = getattr(lim, f)
+            if v is not None and (f not in values or v < values[f]):
+                values[f], who[f], sources[f] = v, sysid, lim.source(f)
+    return KinematicLimits(**values, sources=tuple(sources.items())), who
+
+
 class EngageError(RuntimeError):
     """The vehicle did not accept control (mode, arming or takeoff); the message says why."""
 
@@ -136,6 +188,39 @@ class AutopilotAdapter(ABC):
     @abstractmethod
     async def resume(self, session: VehicleSession) -> CommandResult:
         """Ask an armed, flying vehicle back into the setpoint-following mode (one attempt)."""
+
+    def limit_params(self) -> tuple[LimitParam, ...]:
+        """The parameters that limit how the vehicle follows external setpoints (none by default)."""
+        return ()
+
+    async def read_limits(self, session: VehicleSession) -> KinematicLimits:
+        """The vehicle's :class:`KinematicLimits`, read from its parameters (an unanswered read
+        leaves that limit unknown)."""
+        params = self.limit_params()
+        # All at once, each with one resend: a parameter the vehicle lacks is never answered.
+        raws = await asyncio.gather(*(session.read_param(p.name, retries=1) for p in params))
+        values: dict[str, float] = {}
+        sources = []
+        for p, raw in zip(params, raws):
+            if raw is not None and math.isfinite(raw) and raw > 0.0:
+                values[p.limit] = p.to_si(raw)
+                sources.append((p.limit, p.name))
+        return KinematicLimits(**values, sources=tuple(sources))
+
+    async def raise_limits(self, session: VehicleSession, wanted: KinematicLimits) -> list[str]:
+        """Set every limiting parameter whose limit is below ``wanted``'s up to it; the changes made,
+        as ``NAME old -> new`` (a parameter the vehicle would not set is left out)."""
+        have = await self.read_limits(session)
+        done = []
+        for p in self.limit_params():
+            want, now = getattr(wanted, p.limit), getattr(have, p.limit)
+            if want is None or now is None or now >= want:
+                continue
+            value = p.from_si(want)
+            got = await session.set_param(p.name, value)
+            if got is not None and math.isclose(got, value, rel_tol=1e-4):
+                done.append(f"{p.name} {p.from_si(now):g} -> {value:g}")
+        return done
 
     @abstractmethod
     def land_requests(self) -> tuple[LandRequest, ...]:
@@ -226,5 +311,5 @@ async def wait_until(predicate: Callable[[], bool], session: VehicleSession, tim
     return True
 
 
-__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "LandRequest", "ProgressFn",
-           "adapter_for", "wait_until"]
+__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "KinematicLimits", "LandRequest",
+           "LimitParam", "ProgressFn", "adapter_for", "fleet_limits", "wait_until"]

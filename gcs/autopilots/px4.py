@@ -9,9 +9,11 @@ flight starts streaming hold-position setpoints before :meth:`engage`.
 from __future__ import annotations
 
 import enum
+import math
 
-from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, ProgressFn
+from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, LimitParam, ProgressFn
 from gcs.link.constants import MavCmd, MavModeFlag
+from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 
 
@@ -68,6 +70,17 @@ class Px4Adapter(AutopilotAdapter):
     async def resume(self, session: VehicleSession) -> CommandResult:
         return await session.command_long(MavCmd.DO_SET_MODE, (float(MavModeFlag.CUSTOM_MODE_ENABLED),
                                                                float(Px4MainMode.OFFBOARD), 0.0))
+
+    def limit_params(self) -> tuple[LimitParam, ...]:
+        # Offboard setpoints are not shaped: MulticopterPositionControl::Run limits the velocity
+        # and the tilt (a horizontal acceleration of g tan(tilt)) only.
+        same = (lambda v: v, lambda v: v)
+        tilt = (lambda deg: STANDARD_GRAVITY_MPS2 * math.tan(math.radians(min(deg, 89.0))),
+                lambda a: math.degrees(math.atan(a / STANDARD_GRAVITY_MPS2)))
+        return (LimitParam("speed_xy_mps", "MPC_XY_VEL_MAX", *same),
+                LimitParam("accel_xy_mps2", "MPC_TILTMAX_AIR", *tilt),
+                LimitParam("speed_up_mps", "MPC_Z_VEL_MAX_UP", *same),
+                LimitParam("speed_down_mps", "MPC_Z_VEL_MAX_DN", *same))
 
     def land_requests(self) -> tuple[LandRequest, ...]:
         nan = float("nan")  # PX4: NaN latitude/longitude/altitude = land where it is

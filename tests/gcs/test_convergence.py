@@ -129,7 +129,7 @@ def test_the_reported_accuracy_is_stated_and_bounds_what_the_report_can_promise(
     assert reported_accuracy_m(raw) == pytest.approx(0.9)
     assert reported_accuracy_m(Message("GPS_RAW_INT", 1, 1, {"h_acc": 0, "eph": 70})) is None  # 0: unknown
     text = accuracy_statement({1: 0.03, 2: 0.9, 3: None}, TOL)
-    assert "within 0.90 m (GPS_RAW_INT h_acc, vehicle 2)" in text and "every vehicle within 0.1 m" in text
+    assert "within 0.9 m (GPS_RAW_INT h_acc, vehicle 2)" in text and "every vehicle within 0.1 m" in text
     assert "report no position accuracy" in accuracy_statement({1: None}, TOL)
     config = config_record((1, 2), TOL, hold_time_s=5.0, timeout_s=120.0, climb_time_s=5.0, d_targ_m=2.0,
                            altitude_m=5.0, safety_distance_m=0.5)
