@@ -81,7 +81,7 @@ from gcs.coordinator import (
 )
 from gcs.limits import Plan, plan_needs, plan_within
 from gcs.link import Link, Message
-from gcs.link.constants import MavAutopilot, MavLandedState, MavResult
+from mavwire.enums import MavAutopilot, MavLandedState, MavResult
 from gcs.mission import Autopilot, Mission, VehicleLimits
 from gcs.recording.recorder import json_safe
 from gcs.safety import (

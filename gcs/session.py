@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from gcs.clock import Clock
 from gcs.link import Link, Message, MessageSpec
-from gcs.link.constants import MavAutopilot, MavCmd, MavComponent, MavModeFlag, MavResult, MavType
+from mavwire.enums import MavAutopilot, MavCmd, MavComponent, MavModeFlag, MavResult, MavType
 
 log = logging.getLogger(__name__)
 

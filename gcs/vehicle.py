@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs.autopilots.base import AutopilotAdapter
 from gcs.link import Message, MessageSpec
-from gcs.link.constants import MavCmd, MavLandedState
+from mavwire.enums import MavCmd, MavLandedState
 from gcs.session import VehicleSession
 from geoframes.frames import euler_ned_to_enu, ned_to_enu, quat_from_euler_wxyz, wrap_pi
 from geoframes.geodesy import GeodeticPoint, LocalToWorld, geodetic_from_enu, local_to_world

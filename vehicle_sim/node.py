@@ -72,20 +72,8 @@ from vehicle_sim.autopilots.base import (
 )
 from vehicle_sim.mavlink.codec import Inbound, MessageSpec
 from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
-from vehicle_sim.mavlink.protocol import (
-    MESSAGE_NAMES,
-    AttitudeTargetTypemask,
-    MavCmd,
-    MavComponent,
-    MavFrame,
-    MavLandedState,
-    MavMissionResult,
-    MavResult,
-    MavSeverity,
-    MavState,
-    MavSysStatusSensor,
-    MavType,
-)
+from mavwire.enums import AttitudeTargetTypemask, MavCmd, MavComponent, MavFrame, MavLandedState, MavMissionResult, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType
+from vehicle_sim.mavlink.protocol import MESSAGE_NAMES
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer

@@ -28,7 +28,7 @@ from gcs.autopilots.base import (
     ProgressFn,
     wait_until,
 )
-from gcs.link.constants import MavCmd, MavModeFlag
+from mavwire.enums import MavCmd, MavModeFlag
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 
 

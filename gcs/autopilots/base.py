@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.link import Message, MessageSpec
-from gcs.link.constants import MavAutopilot, MavCmd, MavFrame, MavResult
+from mavwire.enums import MavAutopilot, MavCmd, MavFrame, MavResult
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 
 # Called with a one-line human-readable status while an adapter waits.

@@ -12,7 +12,7 @@ import enum
 import math
 
 from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, LimitParam, ProgressFn
-from gcs.link.constants import MavCmd, MavModeFlag
+from mavwire.enums import MavCmd, MavModeFlag
 from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
 

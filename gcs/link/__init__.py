@@ -1,7 +1,7 @@
 """Ground-station MAVLink link layer: transport -> codec -> link.
 
 Domain code uses :class:`Link`, :class:`MessageSpec`, :class:`Message` and the
-enums in :mod:`gcs.link.constants`; it never imports pymavlink.
+enums in :mod:`mavwire.enums`; it never imports pymavlink.
 """
 
 from gcs.link.link import Link, MavlinkRecorder, NullRecorder

@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import Link, LinkScheme, LinkUrl, MessageSpec
-from gcs.link import constants as c
 from gcs.link.codec import MavCodec, message_id
 
 
@@ -29,24 +28,6 @@ def test_url_schemes_parse_like_mavutil():
 def test_bad_urls_say_what_is_expected(bad):
     with pytest.raises(ValueError, match="link URL"):
         LinkUrl.parse(bad)
-
-
-def test_constants_match_pymavlink():
-    assert c.MavCmd.COMPONENT_ARM_DISARM == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-    assert c.MavCmd.DO_SET_MODE == mavlink.MAV_CMD_DO_SET_MODE
-    assert c.MavCmd.NAV_TAKEOFF == mavlink.MAV_CMD_NAV_TAKEOFF
-    assert c.MavCmd.NAV_LAND == mavlink.MAV_CMD_NAV_LAND
-    assert c.MavCmd.SET_MESSAGE_INTERVAL == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
-    assert c.MavCmd.REQUEST_MESSAGE == mavlink.MAV_CMD_REQUEST_MESSAGE
-    for r in set(c.MavResult) - {c.MavResult.CANCELLED}:
-        assert r == getattr(mavlink, f"MAV_RESULT_{r.name}")
-    assert c.MavAutopilot.PX4 == mavlink.MAV_AUTOPILOT_PX4
-    assert c.MavAutopilot.ARDUPILOTMEGA == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert c.MavType.GCS == mavlink.MAV_TYPE_GCS
-    assert c.MavModeFlag.SAFETY_ARMED == mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert c.MavFrame.LOCAL_NED == mavlink.MAV_FRAME_LOCAL_NED
-    for s in c.MavLandedState:
-        assert s == getattr(mavlink, f"MAV_LANDED_STATE_{s.name}")
 
 
 f32 = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, width=32)

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import ScaledClock
 from gcs.link import Link
-from gcs.link.constants import MavCmd, MavResult
+from mavwire.enums import MavCmd, MavResult
 from gcs.session import SessionParams, VehicleSession, discover
 from tests.gcs.fake_autopilot import FakeAutopilot, FakeConfig
 

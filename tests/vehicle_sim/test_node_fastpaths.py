@@ -20,7 +20,7 @@ from vehicle_sim.autopilots.base import (
     SetpointTarget,
     validate_used_fields,
 )
-from vehicle_sim.mavlink.protocol import MavFrame
+from mavwire.enums import MavFrame
 from vehicle_sim.node import NodeConfig, VehicleNode
 from vehicle_sim.sim import VehicleBatch
 

@@ -28,8 +28,8 @@ import numpy as np
 
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamStore
-from vehicle_sim.mavlink.protocol import MavAutopilot, MavFrame, MavResult
-from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
+from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavResult
+from mavwire.enums import PositionTargetTypemaskBits as TM
 
 
 class Behaviour(Enum):
@@ -357,8 +357,6 @@ class Autopilot(ABC):
         return Refusal(MavResult.UNSUPPORTED, "")
 
     def heartbeat_base_flags(self, mode: Mode, armed: bool) -> int:
-        from vehicle_sim.mavlink.protocol import MavModeFlag
-
         flags = int(MavModeFlag.CUSTOM_MODE_ENABLED) | mode.flags
         if armed:
             flags |= int(MavModeFlag.SAFETY_ARMED)

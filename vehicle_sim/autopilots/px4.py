@@ -64,9 +64,8 @@ from vehicle_sim.autopilots.base import (
 )
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
-from vehicle_sim.mavlink.protocol import (MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult,
-                                          MavType)
-from vehicle_sim.mavlink.protocol import PositionTargetTypemaskBits as TM
+from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult, MavType
+from mavwire.enums import PositionTargetTypemaskBits as TM
 
 # Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})

@@ -20,7 +20,7 @@ from enum import Enum
 from typing import Callable, Iterator
 
 from vehicle_sim.mavlink.codec import float_bits_as_int32, int32_bits_as_float
-from vehicle_sim.mavlink.protocol import MavParamType
+from mavwire.enums import MavParamType
 
 PARAM_ID_MAX_LEN = 16
 

@@ -43,22 +43,7 @@ def arm_msg():
     return common.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
 
 
-def test_enums_match_pymavlink():
-    for enum_cls, prefix in ((protocol.MavCmd, "MAV_CMD_"), (protocol.MavResult, "MAV_RESULT_"),
-                             (protocol.MavFrame, "MAV_FRAME_"), (protocol.MavModeFlag, "MAV_MODE_FLAG_"),
-                             (protocol.MavState, "MAV_STATE_"), (protocol.MavLandedState, "MAV_LANDED_STATE_"),
-                             (protocol.MavSeverity, "MAV_SEVERITY_"), (protocol.MavParamType, "MAV_PARAM_TYPE_"),
-                             (protocol.MavProtocolCapability, "MAV_PROTOCOL_CAPABILITY_"),
-                             (protocol.MavSysStatusSensor, "MAV_SYS_STATUS_"),
-                             (protocol.MavMissionResult, "MAV_MISSION_")):
-        for member in enum_cls:
-            name = prefix + member.name
-            if enum_cls is protocol.MavSysStatusSensor and member.name not in ("AHRS", "PREARM_CHECK"):
-                axis = {"GYRO_3D": "3D_GYRO", "ACCEL_3D": "3D_ACCEL", "MAG_3D": "3D_MAG"}
-                name = "MAV_SYS_STATUS_SENSOR_" + axis.get(member.name, member.name)
-            assert getattr(common, name) == member.value, name
-    for member in protocol.PositionTargetTypemask:
-        assert getattr(common, "POSITION_TARGET_TYPEMASK_" + member.name) == member.value
+def test_message_ids_match_pymavlink():
     for name, msg_id in protocol.MESSAGE_IDS.items():  # common's, or ArduPilot's dialect's (its superset)
         assert getattr(apm, "MAVLINK_MSG_ID_" + name) == msg_id
         assert getattr(common, "MAVLINK_MSG_ID_" + name, msg_id) == msg_id
