@@ -35,6 +35,7 @@ import numpy as np
 from gcs.coordinator import CoordinatorParams, TargetDamper, d_near_m
 from gcs.errors import UserError
 from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
+from mavwire.urls import LinkUrl, url_problem
 
 __all__ = [
     "BUILTIN_AIRFRAMES",
@@ -490,40 +491,15 @@ _SECTIONS: dict[str, type] = {
 }
 _TOP_LEVEL_KEYS = ("name", "description", *_SECTIONS, "vehicles", "vehicles_generate")
 
-_LINK_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
-_HOST_RE = re.compile(r"^(?:[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\])$")
-_SERIAL_RE = re.compile(r"^(?P<dev>/dev/[^\s:,]+|COM[0-9]+)(?:[:,](?P<baud>[^\s]*))?$")
 
 
 def check_link_url(url: str) -> str | None:
-    """The problem with a pymavlink connection URL, or None if it is well formed.
-
-    Accepted: ``udpin|udpout|udp|udpbcast|tcp|tcpin:HOST:PORT`` and serial devices
-    ``/dev/NAME[:BAUD]`` or ``COMn[:BAUD]`` (``,`` also separates the baud rate).
-    """
-    if not url or url != url.strip():
-        return f"{url!r} is empty or has surrounding spaces"
-    if "://" in url:
-        return (f"{url!r} is a MAVSDK-style URL; pymavlink wants SCHEME:HOST:PORT, "
-                f"e.g. udpin:0.0.0.0:14540")
-    serial = _SERIAL_RE.match(url)
-    if serial:
-        baud = serial.group("baud")
-        if baud is not None and not (baud.isdigit() and int(baud) > 0):
-            return f"{url!r}: baud rate {baud!r} is not a positive integer"
-        return None
-    scheme, sep, rest = url.partition(":")
-    if not sep or scheme not in _LINK_SCHEMES:
-        return (f"{url!r}: unknown scheme {scheme!r} (expected one of "
-                f"{', '.join(_LINK_SCHEMES)}, or a serial device like /dev/ttyACM0:57600)")
-    host, sep, port = rest.rpartition(":")
-    if not sep or not host:
-        return f"{url!r}: expected {scheme}:HOST:PORT"
-    if not _HOST_RE.match(host):
-        return f"{url!r}: {host!r} is not a host name or address"
-    if not port.isdigit() or not 1 <= int(port) <= 65535:
-        return f"{url!r}: port {port!r} is not an integer in 1..65535"
-    return None
+    """The problem with a pymavlink connection URL of a vehicle, or None if it is well formed
+    (:func:`mavwire.urls.url_problem`; a vehicle's link also names a real port, never 0)."""
+    problem = url_problem(url)
+    if problem is None and LinkUrl.parse(url).port == 0:
+        return f"{url!r}: port '0' is out of range 1..65535"
+    return problem
 
 
 class _Context:

@@ -42,7 +42,7 @@ from typing import Protocol
 
 import numpy as np
 
-from gcs.link.transport import LinkScheme, LinkUrl
+from mavwire.urls import LinkScheme, LinkUrl
 
 #: A datagram selected for reordering waits for the next datagram of its direction to overtake it,
 #: but no longer than this after its own due time (a quiet link must not keep it forever), s.

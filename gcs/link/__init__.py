@@ -7,6 +7,6 @@ enums in :mod:`mavwire.enums`; it never imports pymavlink.
 from gcs.link.link import Link, MavlinkRecorder, NullRecorder
 from gcs.link.messages import Message, MessageSpec
 from gcs.recording.recorder import Direction
-from gcs.link.transport import LinkScheme, LinkUrl
+from mavwire.urls import LinkScheme, LinkUrl
 
 __all__ = ["Direction", "Link", "LinkScheme", "LinkUrl", "MavlinkRecorder", "Message", "MessageSpec", "NullRecorder"]

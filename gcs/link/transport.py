@@ -1,11 +1,11 @@
-"""Byte transports from pymavlink-style connection strings.
+"""Byte transports from pymavlink-style connection strings (parsed by :mod:`mavwire.urls`).
 
 Supported URLs (as MAVProxy/mavutil take them):
 
 * ``udpin:HOST:PORT`` (also ``udp:``) — listen; peers are whoever sends to us,
   replies go back to each peer's address.
 * ``udpout:HOST:PORT`` — send to HOST:PORT from an ephemeral port; replies
-  come back to that port.
+  come back to that port. ``udpbcast:HOST:PORT`` the same, to a broadcast address.
 * ``tcp:HOST:PORT`` — connect to a TCP server (e.g. ArduPilot SITL on 5760).
 * ``tcpin:HOST:PORT`` — accept TCP clients.
 * ``DEVICE[:BAUD]`` or ``DEVICE,BAUD`` — a serial port (pyserial), e.g.
@@ -25,55 +25,11 @@ import socket
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
-from enum import Enum
+
+from mavwire.urls import LinkScheme, LinkUrl
 
 Peer = tuple  # transport-specific peer address (host, port) or ("serial", device)
 DataCallback = Callable[[bytes, Peer], None]
-
-
-class LinkScheme(Enum):
-    UDP_IN = "udpin"
-    UDP_OUT = "udpout"
-    TCP_OUT = "tcp"
-    TCP_IN = "tcpin"
-    SERIAL = "serial"
-
-
-@dataclass(frozen=True)
-class LinkUrl:
-    """A parsed connection string."""
-
-    scheme: LinkScheme
-    host: str  # host, or the serial device path
-    port: int  # UDP/TCP port, or the serial baud rate
-    text: str
-
-    @classmethod
-    def parse(cls, url: str) -> LinkUrl:
-        """Parse ``url``; ``ValueError`` naming the problem if malformed."""
-        text = url.strip()
-        scheme_text, sep, rest = text.partition(":")
-        schemes = {"udp": LinkScheme.UDP_IN, "udpin": LinkScheme.UDP_IN, "udpout": LinkScheme.UDP_OUT,
-                   "tcp": LinkScheme.TCP_OUT, "tcpin": LinkScheme.TCP_IN}
-        if sep and scheme_text.lower() in schemes:
-            host, sep2, port_text = rest.rpartition(":")
-            if not sep2 or not port_text.isdigit() or not host:
-                raise ValueError(f"link URL {url!r}: expected {scheme_text}:HOST:PORT")
-            port = int(port_text)
-            if not 0 <= port <= 65535:
-                raise ValueError(f"link URL {url!r}: port {port} out of range 0..65535")
-            return cls(schemes[scheme_text.lower()], host.strip("[]"), port, text)
-        if text.startswith("/") or text.upper().startswith("COM"):
-            for separator in (",", ":"):
-                device, sep3, baud = text.rpartition(separator)
-                if sep3 and baud.isdigit() and device:
-                    return cls(LinkScheme.SERIAL, device, int(baud), text)
-            return cls(LinkScheme.SERIAL, text, 57600, text)
-        raise ValueError(
-            f"link URL {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
-            "tcpin:HOST:PORT or a serial device such as /dev/ttyACM0:57600"
-        )
 
 
 def open_error_text(url: LinkUrl, exc: OSError) -> str:
@@ -137,7 +93,7 @@ class UdpTransport(Transport):
 
     @property
     def default_peer(self) -> Peer | None:
-        return (self.url.host, self.url.port) if self.url.scheme is LinkScheme.UDP_OUT else None
+        return (self.url.host, self.url.port) if self.url.scheme in (LinkScheme.UDP_OUT, LinkScheme.UDP_BCAST) else None
 
     async def open(self) -> None:
         self._loop = asyncio.get_running_loop()
@@ -154,6 +110,8 @@ class UdpTransport(Transport):
                 # silently share the port and mix two fleets' traffic.
                 sock.bind(addr)
             else:
+                if self.url.scheme is LinkScheme.UDP_BCAST:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
                 sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
         except BaseException:
             sock.close()
@@ -293,7 +251,7 @@ class SerialTransport(Transport):
 
 
 def make_transport(url: LinkUrl) -> Transport:
-    if url.scheme in (LinkScheme.UDP_IN, LinkScheme.UDP_OUT):
+    if url.scheme in (LinkScheme.UDP_IN, LinkScheme.UDP_OUT, LinkScheme.UDP_BCAST):
         return UdpTransport(url)
     if url.scheme in (LinkScheme.TCP_IN, LinkScheme.TCP_OUT):
         return TcpTransport(url)

@@ -23,10 +23,9 @@ from __future__ import annotations
 import errno
 import socket
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
-from enum import Enum
 from typing import Callable, Hashable
 
+from mavwire.urls import LinkScheme, LinkUrl
 from vehicle_sim.errors import UserError
 
 Peer = Hashable
@@ -36,53 +35,22 @@ _MAX_DATAGRAM = 65535
 _MAX_READS_PER_POLL = 256
 
 
-class LinkScheme(Enum):
-    UDP_IN = "udpin"
-    UDP_OUT = "udpout"
-    TCP_IN = "tcpin"
-    TCP_OUT = "tcp"
-
-
-_SCHEME_ALIASES = {"udp": LinkScheme.UDP_IN, "udpin": LinkScheme.UDP_IN, "udpout": LinkScheme.UDP_OUT,
-                   "tcpin": LinkScheme.TCP_IN, "tcp": LinkScheme.TCP_OUT}
-
-
-@dataclass(frozen=True)
-class LinkUrl:
-    """A parsed connection URL."""
-
-    scheme: LinkScheme
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"{self.scheme.value}:{self.host}:{self.port}"
+_SIMULATED = (LinkScheme.UDP_IN, LinkScheme.UDP_OUT, LinkScheme.TCP_IN, LinkScheme.TCP_OUT)
 
 
 def parse_link_url(url: str) -> LinkUrl:
-    """Parse ``scheme:host:port`` / ``scheme://host:port``; raise :class:`UserError` naming the problem."""
-    text = url.strip()
-    scheme_text, sep, rest = text.partition(":")
-    if not sep:
-        raise UserError(f"--mavlink {url!r}: expected SCHEME:HOST:PORT (udpin, udpout, tcpin, tcp)")
-    scheme = _SCHEME_ALIASES.get(scheme_text.lower())
-    if scheme is None:
-        if text.startswith("/dev/") or text.upper().startswith("COM"):
-            raise UserError(f"--mavlink {url!r}: serial links are not supported by the simulator; use udpin/udpout/tcpin/tcp")
-        raise UserError(f"--mavlink {url!r}: unknown scheme {scheme_text!r} (udpin, udpout, tcpin, tcp)")
-    if rest.startswith("//"):
-        rest = rest[2:]
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not host:
-        raise UserError(f"--mavlink {url!r}: expected {scheme.value}:HOST:PORT")
-    host = host.strip("[]")
+    """Parse ``scheme:host:port`` / ``scheme://host:port`` (:mod:`mavwire.urls`); raise
+    :class:`UserError` naming the problem, also for the links a simulator has none of."""
     try:
-        port = int(port_text)
-    except ValueError:
-        raise UserError(f"--mavlink {url!r}: port {port_text!r} is not an integer") from None
-    if not 0 <= port <= 65535 or (port == 0 and scheme in (LinkScheme.UDP_OUT, LinkScheme.TCP_OUT)):
-        raise UserError(f"--mavlink {url!r}: port {port} out of range")
-    return LinkUrl(scheme, host, port)
+        parsed = LinkUrl.parse(url, mavsdk_style=True)
+    except ValueError as exc:
+        raise UserError(f"--mavlink {str(exc).removeprefix('link URL ')}") from None
+    if parsed.scheme is LinkScheme.SERIAL:
+        raise UserError(f"--mavlink {url!r}: serial links are not supported by the simulator; use udpin/udpout/tcpin/tcp")
+    if parsed.scheme not in _SIMULATED:
+        raise UserError(f"--mavlink {url!r}: {parsed.scheme.value} is not supported by the simulator; "
+                        "use udpin/udpout/tcpin/tcp")
+    return parsed
 
 
 def _family(host: str) -> socket.AddressFamily:
