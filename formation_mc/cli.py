@@ -112,7 +112,7 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     from formation_mc.engine import check_supported
     from formation_mc.reports import mission_for, summarise, summary_markdown
     from formation_mc.seeds import parse_seeds
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.mission import Controller, WindIntensity, load_mission
 
     mission = load_mission(args.mission)
@@ -183,8 +183,8 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from gcs.errors import UserError as GcsUserError
-    from vehicle_sim.errors import UserError as SimUserError
+    from clikit.errors import UserError as GcsUserError
+    from clikit.errors import UserError as SimUserError
 
     args = build_parser().parse_args(argv)
     try:

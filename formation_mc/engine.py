@@ -67,7 +67,7 @@ from formation_mc.noise import PerVehicleNormals, vehicle_generator
 from formation_mc.smoother import BatchSmoother
 from gcs.convergence import CheckFigures, Tolerances, Verdict, check_record, config_record, converged_now, hold_step
 from gcs.coordinator import FormationMetrics, d_near_m, quintic_profile
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.flight import TELEMETRY_RATES_HZ, Ending, FlightResult, FlightTimeouts, VehicleOutcome
 from gcs.mission import Autopilot, Mission
 from gcs.recording.recorder import json_safe

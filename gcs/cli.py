@@ -3,7 +3,7 @@
 Each subcommand lives in its own module under :mod:`gcs.commands` exposing
 ``register(subparsers)``, which adds its parser and sets ``func`` (a callable
 taking the parsed namespace and returning the exit status). Errors the user
-can fix are raised as :class:`gcs.errors.UserError` and printed as one line.
+can fix are raised as :class:`clikit.errors.UserError` and printed as one line.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import logging
 import sys
 
 from clikit import OneLineErrorParser
-from gcs.errors import UserError
+from clikit.errors import UserError
 
 # Modules that register subcommands, in the order `gcs --help` lists them.
 COMMAND_MODULES: tuple[str, ...] = ("gcs.commands.run", "gcs.commands.fly", "gcs.commands.report", "gcs.commands.recover", "gcs.commands.export_tlog", "gcs.commands.replay", "gcs.commands.relay", "gcs.commands.simulate")

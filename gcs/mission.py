@@ -7,7 +7,7 @@ id, start position, link, autopilot) and, for ``gcs run``, how the simulator
 is set up. ``docs/mission-format.md`` is the field reference and
 ``missions/example.toml`` a commented example.
 
-Every bad input raises :class:`gcs.errors.UserError` with one line naming the
+Every bad input raises :class:`clikit.errors.UserError` with one line naming the
 file, the field path (``vehicles[2].sysid``, 0-based indices) and the
 problem. The first problem found is reported; nothing is printed.
 
@@ -33,7 +33,7 @@ from typing import Any, Callable
 import numpy as np
 
 from gcs.coordinator import CoordinatorParams, TargetDamper, d_near_m
-from gcs.errors import UserError
+from clikit.errors import UserError
 from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
 from mavwire.urls import LinkUrl, url_problem
 

@@ -52,7 +52,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from gcs.clock import SimulationClock
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
 from gcs.link import Link
 from gcs.mission import Autopilot, Controller, Mission, WindIntensity
@@ -611,9 +611,9 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     simulator = vehicle_sim_command(options)
     signing_key = None
     if options.signing_key_file is not None:
-        from gcs.link.keys import load_signing_key
+        from mavwire.keys import load_key_file
 
-        signing_key = load_signing_key(options.signing_key_file)
+        signing_key = load_key_file(options.signing_key_file)
     started_wall_s = time.monotonic()
     live = None
     if options.live_port is not None:

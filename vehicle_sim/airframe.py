@@ -9,7 +9,7 @@ parameter in :data:`FIELDS`, e.g.::
     source = "Bouabdallah & Siegwart, ICRA 2005, Table I"
 
 Loading rejects a missing, unknown, mistyped, wrongly-united or
-out-of-range field with a :class:`~vehicle_sim.errors.UserError` naming the
+out-of-range field with a :class:`~clikit.errors.UserError` naming the
 file and the field.
 """
 
@@ -22,7 +22,7 @@ from importlib import resources
 from pathlib import Path
 
 from geoframes.geodesy import STANDARD_GRAVITY_MPS2
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 
 @dataclass(frozen=True)

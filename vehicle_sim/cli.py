@@ -12,7 +12,7 @@ import logging
 import sys
 
 from clikit import OneLineErrorParser
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 COMMAND_MODULES: tuple[str, ...] = ("vehicle_sim.commands.run", "vehicle_sim.commands.demo")
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from geoframes.frames import enu_to_ned
 from geoframes.geodesy import GeodeticPoint
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
 

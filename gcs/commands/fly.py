@@ -46,7 +46,7 @@ def register(subparsers) -> None:
 
 
 def _vehicle_urls(mission, urls: list[str]) -> list[str]:
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.link import LinkUrl
 
     if not urls:
@@ -79,7 +79,7 @@ def simulation_params_notice(mission) -> str | None:
 async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
               signing_key: bytes | None = None, live_port: int | None = None, stop=None) -> object:
     from gcs.clock import ScaledClock, SimulationClock
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.flight import FlightRunner
     from gcs.link import Link
 
@@ -139,7 +139,7 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
 
 def run(args) -> int:
     from gcs.commands._progress import ProgressPrinter
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.mission import load_mission
     from gcs.orchestrator import run_blocking
     from gcs.stopping import StopSwitch
@@ -154,9 +154,9 @@ def run(args) -> int:
     urls = _vehicle_urls(mission, args.vehicle)
     key = None
     if args.signing_key is not None:
-        from gcs.link.keys import load_signing_key
+        from mavwire.keys import load_key_file
 
-        key = load_signing_key(args.signing_key)
+        key = load_key_file(args.signing_key)
     if args.live and not 0 <= args.live_port <= 65535:
         raise UserError(f"--live-port must be in 0..65535, got {args.live_port}")
     printer = ProgressPrinter(quiet=args.quiet)

@@ -63,7 +63,7 @@ def register(subparsers) -> None:
 
 
 def _config(args):
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.relay import FaultConfig
 
     for name in ("loss", "duplicate", "reorder"):
@@ -90,7 +90,7 @@ async def _serve(args, config) -> None:
     import signal
 
     from gcs.clock import ScaledClock
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.relay import UdpRelay
 
     try:

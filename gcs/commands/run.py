@@ -137,7 +137,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from gcs.commands._progress import ProgressPrinter
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.mission import Controller, WindIntensity, load_mission
     from gcs.orchestrator import FleetAutopilot, RunOptions, run_blocking, run_simulated_mission
     from gcs.stopping import StopSwitch

@@ -19,7 +19,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Mapping
 
-from gcs.errors import UserError
+from clikit.errors import UserError
 
 
 class LiveView:

@@ -11,7 +11,7 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.recording.recorder import COUNTERS_METADATA_NAME, RAW_TOPIC, Direction
 
 

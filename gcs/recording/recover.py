@@ -17,7 +17,7 @@ from pathlib import Path
 
 import zstandard
 
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.recording.mcap_writer import (
     MAGIC,
     OP_CHANNEL,
@@ -135,7 +135,7 @@ def _chunk_records(body: memoryview, decompressor: zstandard.ZstdDecompressor) -
 def recover_mcap(src: str | Path, dst: str | Path) -> RecoveryResult:
     """Rewrite ``src`` (possibly unfinished) as a complete, indexed MCAP file ``dst``.
 
-    Raises :class:`gcs.errors.UserError` if ``src`` is missing or not MCAP,
+    Raises :class:`clikit.errors.UserError` if ``src`` is missing or not MCAP,
     or if ``dst`` is the same file.
     """
     src, dst = Path(src), Path(dst)

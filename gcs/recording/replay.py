@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.recording.logread import RawFrame, iter_raw_frames
 from gcs.recording.recorder import Direction
 

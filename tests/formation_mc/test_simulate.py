@@ -220,7 +220,7 @@ def test_ctrl_c_to_gcs_simulate_stops_the_simulator(tmp_path):
 
 def test_ardupilot_missions_are_refused_with_the_reason():
     from formation_mc.engine import check_supported
-    from gcs.errors import UserError
+    from clikit.errors import UserError
     from gcs.mission import parse_mission
 
     text = (MISSIONS / "thesis_3quad.toml").read_text().replace('airframe = "os4"',
@@ -237,7 +237,7 @@ def test_simulation_params_are_reported_as_not_applied(tmp_path):
     import io
 
     from formation_mc.cli import build_parser, run
-    from gcs.errors import UserError
+    from clikit.errors import UserError
 
     mission = tmp_path / "params.toml"
     mission.write_text((ROOT / "missions" / "thesis_3quad.toml").read_text()

@@ -143,8 +143,8 @@ def test_send_without_any_peer_is_counted_not_raised():
 def test_signing_keys_load_from_raw_or_hex_files_and_sign_every_packet(tmp_path):
     import os
 
-    from gcs.errors import UserError
-    from gcs.link.keys import load_signing_key
+    from clikit.errors import UserError
+    from mavwire.keys import load_key_file
 
     secret = bytes(range(32))
     raw, hexed, loose, short = (tmp_path / n for n in ("raw", "hex", "loose", "short"))
@@ -155,11 +155,11 @@ def test_signing_keys_load_from_raw_or_hex_files_and_sign_every_packet(tmp_path)
     for p in (raw, hexed, short):
         os.chmod(p, 0o600)
     os.chmod(loose, 0o644)
-    assert load_signing_key(raw) == secret == load_signing_key(hexed)
+    assert load_key_file(raw) == secret == load_key_file(hexed)
     with pytest.raises(UserError, match="other users"):
-        load_signing_key(loose)
+        load_key_file(loose)
     with pytest.raises(UserError, match="32 raw bytes or 64 hex"):
-        load_signing_key(short)
+        load_key_file(short)
     _, packet = MavCodec(255, 190, signing_key=secret).encode(MessageSpec("HEARTBEAT"))
     assert packet[2] & 0x01  # MAVLINK_IFLAG_SIGNED
     assert len(packet) == 10 + packet[1] + 2 + 13  # header, (truncated) payload, CRC, 13-byte signature

@@ -203,7 +203,7 @@ def test_gcs_run_has_a_lockstep_switch():
 def test_vehicle_sim_lockstep_options_are_validated():
     from vehicle_sim.cli import build_parser
     from vehicle_sim.commands.run import parse_options
-    from vehicle_sim.errors import UserError
+    from clikit.errors import UserError
 
     p = build_parser()
     opts = parse_options(p.parse_args(["run", "--lockstep", "--lockstep-window-ms", "40"]))

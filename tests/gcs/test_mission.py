@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.coordinator import CoordinatorParams, TargetDamper
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.mission import (
     BUILTIN_AIRFRAMES,
     Altitude,

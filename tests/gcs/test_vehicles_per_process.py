@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.mission import parse_mission
 from gcs.orchestrator import (
     FleetAutopilot,

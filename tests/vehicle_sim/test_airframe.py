@@ -6,7 +6,7 @@ from importlib import resources
 import pytest
 
 from vehicle_sim.airframe import AIRFRAME_NAMES, FIELDS, load_airframe
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 
 @pytest.mark.parametrize("name", AIRFRAME_NAMES)

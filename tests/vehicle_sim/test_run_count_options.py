@@ -6,7 +6,7 @@ import pytest
 
 from vehicle_sim.cli import build_parser
 from vehicle_sim.commands.run import link_urls, parse_options
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 
 def _opts(*argv: str):

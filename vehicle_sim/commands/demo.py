@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from vehicle_sim.airframe import AIRFRAME_NAMES, DEFAULT_AIRFRAME, load_airframe
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 
 def register(subparsers) -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 log = logging.getLogger(__name__)
 
@@ -280,7 +280,7 @@ def build(opts: RunOptions):
     from vehicle_sim.autopilots import make_autopilot
     from vehicle_sim.mavlink.codec import Codec
     from vehicle_sim.mavlink.session import LinkSession
-    from vehicle_sim.mavlink.signing import load_key_file
+    from mavwire.keys import load_key_file
     from vehicle_sim.mavlink.transport import open_transport, parse_link_url
     from vehicle_sim.node import NodeConfig, VehicleNode
     from vehicle_sim.runtime import PacedClock, Runner

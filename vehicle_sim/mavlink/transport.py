@@ -26,7 +26,7 @@ from abc import ABC, abstractmethod
 from typing import Callable, Hashable
 
 from mavwire.urls import LinkScheme, LinkUrl
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 Peer = Hashable
 """Opaque peer address: ``(host, port)`` for UDP, a connection id for TCP."""

@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.recording.recover import recover_mcap
 from tests.gcs.recording.crash_writer import BATCH
 

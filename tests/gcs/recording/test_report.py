@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gcs.cli import main as gcs_main
-from gcs.errors import UserError
+from clikit.errors import UserError
 from gcs.recording.report import build_report, interp_at, rms, state_at, tracking_errors
 from tests.gcs.recording.synth import expected_rms, write_synthetic_log
 

@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common
 
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 from vehicle_sim.mavlink import protocol
 from vehicle_sim.mavlink.codec import Codec, Dialect, MessageSpec, signing_timestamp_now
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind, ParamSetError, ParamStore
-from vehicle_sim.mavlink.signing import load_key_file, parse_key
+from mavwire.keys import load_key_file, parse_key
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import LinkScheme, parse_link_url
 

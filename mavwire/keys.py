@@ -1,4 +1,4 @@
-"""MAVLink 2 signing keys: loading and validating the key file.
+"""MAVLink 2 signing keys: loading and validating the key file (both sides' command lines take it).
 
 Key file format (``--signing-key FILE``): either exactly 32 raw bytes, or 64
 hexadecimal characters (optionally surrounded by whitespace, e.g. a trailing
@@ -20,7 +20,7 @@ import stat
 import string
 from pathlib import Path
 
-from vehicle_sim.errors import UserError
+from clikit.errors import UserError
 
 KEY_LEN = 32
 
