@@ -23,7 +23,7 @@ from gcs.autopilots.base import AutopilotAdapter
 from gcs.link import Message, MessageSpec
 from mavwire.enums import MavCmd, MavLandedState
 from gcs.session import VehicleSession
-from geoframes.frames import euler_ned_to_enu, ned_to_enu, quat_from_euler_wxyz, wrap_pi
+from geoframes.frames import euler_ned_to_enu, ned_to_enu, quat_from_euler_wxyz, wrap_pi, wrap_pi_one
 from geoframes.geodesy import GeodeticPoint, LocalToWorld, geodetic_from_enu, local_to_world
 
 
@@ -58,11 +58,6 @@ def origin_from_home_position(msg: Message) -> GeodeticPoint | None:
 def origin_is_valid(origin: GeodeticPoint) -> bool:
     """Autopilots report zeros before their estimator has an origin."""
     return not (origin.lat_deg == 0.0 and origin.lon_deg == 0.0)
-
-
-def _wrap(angle_rad: float) -> float:
-    """Wrap to (-pi, pi] (scalar twin of geoframes.frames.wrap_pi, per setpoint)."""
-    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
 
 
 class Vehicle:
@@ -181,7 +176,7 @@ class Vehicle:
         """
         if self.frame is None:
             return False
-        yaw_ned = _wrap(math.pi / 2.0 - (float(yaw_enu_rad) - self._yaw_offset_rad))  # SPEC §1 yaw ENU -> NED
+        yaw_ned = wrap_pi_one(math.pi / 2.0 - (float(yaw_enu_rad) - self._yaw_offset_rad))  # SPEC §1 yaw ENU -> NED
         time_boot_ms = int(self.session.clock.now_s() * 1000.0)
         return self.session.send(self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned_m, vel_ned_mps,
                                                             acc_ned_mps2, yaw_ned))

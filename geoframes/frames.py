@@ -13,11 +13,20 @@ attitude has ``roll_frd = roll_flu``, ``pitch_frd = -pitch_flu`` and
 
 This package is imported by both ``gcs`` and ``vehicle_sim``; it holds only
 conventions, never protocol or simulation state.
+
+The angle wrap and the quaternion/Euler conversions have one definition each: a compiled scalar
+function (``*_one``, callable from the simulator's numba kernels and from Python alike), from which
+the array forms are made.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit, vectorize
+
+TWO_PI = 2.0 * math.pi
 
 # Rotation taking ENU world coordinates to NED (a symmetric involution).
 _ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -31,9 +40,22 @@ _Q_ENU_NED_WXYZ = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 _Q_FLU_FRD_WXYZ = np.array([0.0, 1.0, 0.0, 0.0])
 
 
+# Signatures given: compiled (or loaded from numba's cache) at import, so no caller pays for it later.
+@njit("float64(float64)", cache=True)
+def wrap_pi_one(angle_rad: float) -> float:
+    """Wrap an angle to (-pi, pi], rad (the project's one range)."""
+    t = math.pi - angle_rad
+    if not (0.0 <= t < TWO_PI):  # the modulo only when needed: the same result, cheaper in range
+        t = t % TWO_PI
+    return math.pi - t
+
+
+_wrap_pi_ufunc = vectorize(["float64(float64)"], cache=True)(wrap_pi_one.py_func)
+
+
 def wrap_pi(angle_rad: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to (-pi, pi]."""
-    wrapped = np.pi - np.mod(np.pi - np.asarray(angle_rad, dtype=float), 2.0 * np.pi)
+    """Wrap angles to (-pi, pi] (:func:`wrap_pi_one` on every element; a float for a scalar)."""
+    wrapped = _wrap_pi_ufunc(np.asarray(angle_rad, dtype=float))
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
 
 
@@ -134,36 +156,63 @@ def _canonical(q: np.ndarray) -> np.ndarray:
     return q * sign
 
 
+@njit("UniTuple(float64, 4)(float64, float64, float64)", cache=True)
+def quat_from_euler_one(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles -> scalar-first unit quaternion ``(w, x, y, z)`` (R = Rz Ry Rx)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
+            sy * cp * cr - cy * sp * sr)
+
+
+@njit("UniTuple(float64, 3)(float64, float64, float64, float64)", cache=True)
+def euler_from_quat_one(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
+    """Scalar-first unit quaternion -> ZYX Euler ``(roll, pitch, yaw)``, rad; pitch clipped to
+    [-pi/2, pi/2] at the gimbal-lock singularity."""
+    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    pitch = math.asin(min(1.0, max(-1.0, 2.0 * (qw * qy - qz * qx))))
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return roll, pitch, yaw
+
+
+@njit("float64[:, :](float64[:, :])", cache=True)
+def quat_from_euler_rows(euler_rad: np.ndarray) -> np.ndarray:
+    """(n, 3) ZYX (roll, pitch, yaw) -> (n, 4) scalar-first quaternions (:func:`quat_from_euler_one`)."""
+    out = np.empty((euler_rad.shape[0], 4))
+    for i in range(euler_rad.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = quat_from_euler_one(euler_rad[i, 0], euler_rad[i, 1],
+                                                                         euler_rad[i, 2])
+    return out
+
+
+@njit("float64[:, :](float64[:, :])", cache=True)
+def euler_from_quat_rows(quat_wxyz: np.ndarray) -> np.ndarray:
+    """(n, 4) scalar-first quaternions -> (n, 3) ZYX (roll, pitch, yaw), rad (:func:`euler_from_quat_one`)."""
+    out = np.empty((quat_wxyz.shape[0], 3))
+    for i in range(quat_wxyz.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = euler_from_quat_one(quat_wxyz[i, 0], quat_wxyz[i, 1], quat_wxyz[i, 2],
+                                                              quat_wxyz[i, 3])
+    return out
+
+
 def quat_from_euler_wxyz(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
-    """ZYX Euler angles -> (..., 4) scalar-first unit quaternion (R = Rz Ry Rx)."""
-    hr = 0.5 * np.asarray(roll_rad, dtype=float)
-    hp = 0.5 * np.asarray(pitch_rad, dtype=float)
-    hy = 0.5 * np.asarray(yaw_rad, dtype=float)
-    cr, sr = np.cos(hr), np.sin(hr)
-    cp, sp = np.cos(hp), np.sin(hp)
-    cy, sy = np.cos(hy), np.sin(hy)
-    return np.stack(
-        [
-            cy * cp * cr + sy * sp * sr,
-            cy * cp * sr - sy * sp * cr,
-            cy * sp * cr + sy * cp * sr,
-            sy * cp * cr - cy * sp * sr,
-        ],
-        axis=-1,
-    )
+    """ZYX Euler angles (broadcast together) -> (..., 4) scalar-first unit quaternion (R = Rz Ry Rx)."""
+    r, p, y = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (roll_rad, pitch_rad, yaw_rad)))
+    if r.ndim == 0:
+        return np.array(quat_from_euler_one(float(r), float(p), float(y)))
+    rows = np.ascontiguousarray(np.stack([r.ravel(), p.ravel(), y.ravel()], axis=-1))
+    return quat_from_euler_rows(rows).reshape(r.shape + (4,))
 
 
 def euler_from_quat_wxyz(quat_wxyz: np.ndarray):
-    """(..., 4) scalar-first quaternion -> ZYX Euler ``(roll, pitch, yaw)`` in rad.
-
-    Pitch is clipped to [-pi/2, pi/2] at the gimbal-lock singularity.
-    """
+    """(..., 4) scalar-first quaternion -> ZYX Euler ``(roll, pitch, yaw)`` in rad (arrays of the
+    leading shape; pitch clipped to [-pi/2, pi/2] at the gimbal-lock singularity)."""
     q = np.asarray(quat_wxyz, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    if q.ndim == 1:
+        return euler_from_quat_one(q[0], q[1], q[2], q[3])
+    e = euler_from_quat_rows(np.ascontiguousarray(q.reshape(-1, 4))).reshape(q.shape[:-1] + (3,))
+    return e[..., 0], e[..., 1], e[..., 2]
 
 
 def rotation_matrix_from_quat_wxyz(quat_wxyz: np.ndarray) -> np.ndarray:

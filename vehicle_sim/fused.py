@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from vehicle_sim.control.common import euler_from_quat_one
+from geoframes.frames import euler_from_quat_one
 from vehicle_sim.control.kernels import attitude_one, position_one
 from vehicle_sim.dynamics import rk4_one
 from vehicle_sim.wind import wind_step_one

@@ -51,7 +51,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned
+from geoframes.frames import enu_to_ned, quat_from_euler_one, wrap_pi_one
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
@@ -239,19 +239,10 @@ def _kernel_vec(a) -> np.ndarray:
     return np.array(a, dtype=np.float64)
 
 
-def _wrap(angle_rad: float) -> float:
-    """Wrap to (-pi, pi]."""
-    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
-
-
 def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), scalar maths."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = [cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
-         sy * cp * cr - cy * sp * sr]
-    return q if q[0] >= 0.0 else [-v for v in q]
+    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), its scalar part never negative."""
+    q = quat_from_euler_one(roll, pitch, yaw)
+    return list(q) if q[0] >= 0.0 else [-v for v in q]
 
 
 @dataclass
@@ -625,7 +616,7 @@ class VehicleNode:
                 snap = self._snap()
                 tp, ep = snap.true_pos_ned.tolist(), snap.pos_ned.tolist()
                 p = [tp[0] + (p[0] - ep[0]), tp[1] + (p[1] - ep[1]), tp[2] + (p[2] - ep[2])]
-                yaw = snap.true_yaw_ned + _wrap(ref.yaw - snap.yaw_ned)
+                yaw = snap.true_yaw_ned + wrap_pi_one(ref.yaw - snap.yaw_ned)
             else:
                 p = [p[0] - e[0], p[1] - e[1], p[2] - e[2]]
                 yaw = ref.yaw - e[6]
@@ -636,7 +627,7 @@ class VehicleNode:
         row[0], row[1], row[2] = v[1], v[0], -v[2]
         row = out.acc_enu_mps2[i]
         row[0], row[1], row[2] = a[1], a[0], -a[2]
-        out.yaw_enu_rad[i] = _wrap(math.pi / 2.0 - yaw)
+        out.yaw_enu_rad[i] = wrap_pi_one(math.pi / 2.0 - yaw)
         out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
     def _steps_per_position_update(self) -> int:
@@ -1067,7 +1058,7 @@ class VehicleNode:
         # Yaw.
         yaw_max = self.ap.motion_limits().yaw_rate_radps
         if math.isfinite(cmd.yaw_ned_rad):
-            e = _wrap(float(cmd.yaw_ned_rad) - ref.yaw)
+            e = wrap_pi_one(float(cmd.yaw_ned_rad) - ref.yaw)
             rate = min(max(YAW_GAIN_PER_S * e, -yaw_max), yaw_max)
             if abs(rate * dt) > abs(e):
                 rate = e / dt
@@ -1075,7 +1066,7 @@ class VehicleNode:
             rate = min(max(cmd.yaw_rate_ned_radps, -yaw_max), yaw_max)
         else:
             rate = 0.0
-        ref.yaw = _wrap(float(ref.yaw + rate * dt))
+        ref.yaw = wrap_pi_one(float(ref.yaw + rate * dt))
         ref.yaw_rate = rate
 
     # ================================================================== commands
@@ -1509,9 +1500,9 @@ class VehicleNode:
 
     def _msg_attitude_target(self) -> MessageSpec:
         r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
-        yaw_ned = _wrap(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
+        yaw_ned = wrap_pi_one(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
         if self._est is not None:  # the controllers' heading is shifted by the heading error: as estimated
-            yaw_ned = _wrap(yaw_ned + self._ref_yaw_offset_rad)
+            yaw_ned = wrap_pi_one(yaw_ned + self._ref_yaw_offset_rad)
         q_ned = _quat_from_euler(r, -p, yaw_ned)
         thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / self._thrust_max_n, 0.0), 1.0)
         return MessageSpec("ATTITUDE_TARGET", {
@@ -1553,7 +1544,7 @@ class VehicleNode:
             return MessageSpec("POSITION_TARGET_LOCAL_NED", {
                 "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
                 "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-                "yaw": _wrap(yaw), "yaw_rate": yaw_rate})
+                "yaw": wrap_pi_one(yaw), "yaw_rate": yaw_rate})
         ref = self.batch.reference
         i = self.index
         pe, pn, pu = ref.pos_enu_m[i].tolist()
@@ -1564,7 +1555,7 @@ class VehicleNode:
         return MessageSpec("POSITION_TARGET_LOCAL_NED", {
             "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
             "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
-            "yaw": _wrap(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
+            "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
 
     def _msg_extended_sys_state(self) -> MessageSpec:
         behaviour = self._effective_behaviour()

@@ -39,9 +39,9 @@ from enum import Enum
 
 import numpy as np
 
+from geoframes.frames import euler_from_quat_rows
 from vehicle_sim import dynamics
 from vehicle_sim.airframe import Airframe
-from vehicle_sim.control.common import euler_from_quat
 from vehicle_sim.control.gains import IBGains, PIDGains, gains_to_params
 from vehicle_sim.control.gains import set_param as _set_param
 from vehicle_sim.control.kernels import ControllerBank, attitude_kernel, position_kernel
@@ -241,7 +241,7 @@ class VehicleBatch:
     @property
     def attitude_rad(self) -> np.ndarray:
         """(n, 3) measured ZYX roll, pitch, yaw of the FLU body in ENU, rad."""
-        return euler_from_quat(self.state.quat_wxyz)
+        return euler_from_quat_rows(self.state.quat_wxyz)
 
     @property
     def landed(self) -> np.ndarray:
@@ -282,7 +282,7 @@ class VehicleBatch:
         """
         idx = self._indices(index)
         self.armed[idx] = bool(armed)
-        self._bank.reset(idx, euler_from_quat(np.ascontiguousarray(self.state.quat_wxyz[idx])))
+        self._bank.reset(idx, euler_from_quat_rows(np.ascontiguousarray(self.state.quat_wxyz[idx])))
         self.saturated[idx] = False
         if not armed:
             self.rotor_cmd_radps[idx] = 0.0

@@ -47,6 +47,7 @@ try:  # optional: ~5x faster JSON, and it writes NaN/inf as null (what MAVLink c
 except ImportError:  # pragma: no cover - exercised only without orjson
     orjson = None
 
+from geoframes.frames import euler_from_quat_one, wrap_pi_one
 from gcs.recording import foxglove as fx
 from mavwire import WireFrame
 from gcs.recording.mcap_writer import McapWriter
@@ -93,18 +94,6 @@ PROFILE = ""  # no ROS profile: plain JSON channels
 
 
 _TRACKED = frozenset({"ATTITUDE", "ATTITUDE_TARGET", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"})
-
-
-def _wrap(a: float) -> float:
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
-
-
-def _euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """ZYX Euler angles of a unit quaternion (scalar math twin of geoframes.frames.euler_from_quat_wxyz)."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def tracking_error_topic(sysid: int, kind: str) -> str:
@@ -524,7 +513,7 @@ class FlightRecorder:
                 w, x, y, z = msg["q"]
                 n = math.sqrt(w * w + x * x + y * y + z * z)
                 if n > 1e-6 and math.isfinite(n):
-                    self._att_ref[sysid] = _euler_from_quat_wxyz(w / n, x / n, y / n, z / n)
+                    self._att_ref[sysid] = euler_from_quat_one(w / n, x / n, y / n, z / n)
         elif name == "POSITION_TARGET_LOCAL_NED":
             if not msg["type_mask"] & 0b111:  # position not ignored
                 self._pos_ref[sysid] = (msg["x"], msg["y"], msg["z"])
@@ -533,9 +522,9 @@ class FlightRecorder:
             if ref is not None:
                 return (tracking_error_topic(sysid, "attitude"), ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA,
                         sysid, _derived_json(t, msg["time_boot_ms"], (
-                            _wrap(ref[0] - msg["roll"]),      # roll_flu = roll_frd
+                            wrap_pi_one(ref[0] - msg["roll"]),      # roll_flu = roll_frd
                             -(ref[1] - msg["pitch"]),         # pitch_flu = -pitch_frd
-                            _wrap(-(ref[2] - msg["yaw"])),    # yaw_enu = pi/2 - yaw_ned
+                            wrap_pi_one(-(ref[2] - msg["yaw"])),    # yaw_enu = pi/2 - yaw_ned
                         ), ("phi", "theta", "psi")))
         else:  # LOCAL_POSITION_NED
             ref = self._pos_ref.get(sysid)

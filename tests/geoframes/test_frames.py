@@ -85,3 +85,19 @@ def test_batch_shapes():
     q = quat_from_euler_wxyz(np.zeros(5), np.zeros(5), np.linspace(0, 1, 5))
     assert q.shape == (5, 4)
     assert quat_enu_flu_to_ned_frd(q).shape == (5, 4)
+
+
+def test_wrap_fast_path_equals_the_modulo_form():
+    from geoframes.frames import TWO_PI, wrap_pi, wrap_pi_one
+
+    rng = np.random.default_rng(0)
+    values = np.concatenate([rng.uniform(-4.0, 4.0, 2000), rng.uniform(-50.0, 50.0, 200),
+                             [-np.pi, np.pi, np.nextafter(np.pi, 0.0), np.nextafter(-np.pi, 0.0), 0.0, -0.0,
+                              1e-300, 3 * np.pi, -3 * np.pi, np.inf, np.nan]])
+    got = np.array([wrap_pi_one(v) for v in values])
+    with np.errstate(invalid="ignore"):  # inf % x is NaN, as in the kernel
+        want = np.pi - (np.pi - values) % TWO_PI
+    np.testing.assert_array_equal(got, want)
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(wrap_pi(values), want)  # the array form is the same function
+    assert wrap_pi(np.pi) == np.pi and wrap_pi(-np.pi) == np.pi  # one range: (-pi, pi]

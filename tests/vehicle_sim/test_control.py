@@ -11,9 +11,9 @@ from geoframes.frames import euler_from_quat_wxyz, quat_from_euler_wxyz, rotatio
 from vehicle_sim import dynamics
 from vehicle_sim.airframe import load_airframe
 from vehicle_sim.control import ib
+from geoframes.frames import euler_from_quat_rows as euler_from_quat
 from vehicle_sim.control.common import (
     command_filter_coeffs,
-    euler_from_quat,
     euler_rates,
     filter_step_one,
     invert_thrust,

@@ -167,16 +167,3 @@ def test_other_wind_models_take_the_step_by_step_path():
     ref.step(10)
     assert CountingWind.calls == 10
     _assert_same(_snapshot(vb), _snapshot(ref), "step 10")
-
-
-def test_wrap_fast_path_equals_the_modulo_form():
-    from vehicle_sim.control.common import TWO_PI, wrap_pi_one
-
-    rng = np.random.default_rng(0)
-    values = np.concatenate([rng.uniform(-4.0, 4.0, 2000), rng.uniform(-50.0, 50.0, 200),
-                             [-np.pi, np.pi, np.nextafter(np.pi, 0.0), np.nextafter(-np.pi, 0.0), 0.0, -0.0,
-                              1e-300, 3 * np.pi, -3 * np.pi, np.inf, np.nan]])
-    got = np.array([wrap_pi_one(v) for v in values])
-    with np.errstate(invalid="ignore"):  # inf % x is NaN, as in the kernel
-        want = (values + np.pi) % TWO_PI - np.pi
-    np.testing.assert_array_equal(got, want)

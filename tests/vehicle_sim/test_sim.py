@@ -9,7 +9,7 @@ import pytest
 
 from vehicle_sim import dynamics
 from vehicle_sim.airframe import load_airframe
-from vehicle_sim.control.common import wrap_pi
+from geoframes.frames import wrap_pi
 from vehicle_sim.control.gains import IBGains, PIDGains
 from vehicle_sim.sim import ControllerKind, Rates, VehicleBatch
 from vehicle_sim.trajectories import ClimbThenCircle

@@ -7,7 +7,7 @@
   piecewise-constant desired angles from the position loop into smooth
   ``eta_d, eta_d_dot, eta_d_ddot`` (SPEC §3.1); :func:`command_filter_coeffs`
   discretises it.
-* :func:`euler_from_quat_one`, :func:`euler_rates_one`, :func:`body_torque_one`
+* :func:`euler_rates_one`, :func:`body_torque_one`
   — the exact ZYX kinematics between the plant's body rates and the
   controllers' Euler-angle rates, and the rigid-body inversion from a desired
   Euler acceleration to body torques.
@@ -33,45 +33,6 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm
 
-TWO_PI = 2.0 * math.pi
-
-
-@njit(cache=True)
-def wrap_pi_one(angle_rad: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    t = angle_rad + math.pi
-    if not (0.0 <= t < TWO_PI):  # the modulo only when needed: same result, ~10 ns less per call
-        t = t % TWO_PI
-    return t - math.pi
-
-
-def wrap_pi(angle_rad: np.ndarray) -> np.ndarray:
-    """Wrap angles to [-pi, pi) (array in, array out)."""
-    return (np.asarray(angle_rad, dtype=float) + np.pi) % TWO_PI - np.pi
-
-
-@njit(cache=True)
-def euler_from_quat_one(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """Scalar-first body->world quaternion -> ZYX (roll, pitch, yaw), rad."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    s = 2.0 * (qw * qy - qz * qx)
-    s = min(1.0, max(-1.0, s))
-    pitch = math.asin(s)
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
-
-
-@njit(cache=True)
-def euler_from_quat(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(n, 4) scalar-first quaternions -> (n, 3) ZYX (roll, pitch, yaw), rad."""
-    n = quat_wxyz.shape[0]
-    out = np.empty((n, 3))
-    for i in range(n):
-        r, p, y = euler_from_quat_one(quat_wxyz[i, 0], quat_wxyz[i, 1], quat_wxyz[i, 2], quat_wxyz[i, 3])
-        out[i, 0] = r
-        out[i, 1] = p
-        out[i, 2] = y
-    return out
 
 
 @njit(cache=True)

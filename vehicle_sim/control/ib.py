@@ -47,7 +47,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from vehicle_sim.control.common import body_torque_one, filter_step_one, wrap_pi_one
+from geoframes.frames import wrap_pi_one
+from vehicle_sim.control.common import body_torque_one, filter_step_one
 from vehicle_sim.control.gains import IBGains
 
 INTEGRAL_TORQUE_SHARE = 0.3

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from geoframes.frames import euler_from_quat_one
 from vehicle_sim.control import ib, pid
 from vehicle_sim.control.common import (
     command_filter_coeffs,
-    euler_from_quat_one,
     euler_rates_one,
     invert_thrust_one,
     mix_one,

@@ -39,7 +39,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from vehicle_sim.control.common import wrap_pi_one
+from geoframes.frames import wrap_pi_one
 from vehicle_sim.control.gains import PIDGains
 from vehicle_sim.control.ib import INTEGRAL_ACC_MPS2, INTEGRAL_TORQUE_SHARE
 
