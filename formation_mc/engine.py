@@ -48,7 +48,6 @@ pre-flight checks (the mission clock starts at arming), ArduPilot's take-off
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -82,7 +81,7 @@ _LAND_FAST_ABOVE_M = 10.0
 _EPS_S = 1e-9
 
 
-class Stage:
+class SeedStage:
     """Per-seed stage (ints in a numpy array)."""
 
     FORMATION = 0
@@ -223,7 +222,7 @@ def fly_batch(
     guard_fly = np.ones(S, bool)  # guards[s].action is FLY
 
     # Per seed.
-    stage = np.full(S, Stage.FORMATION)
+    stage = np.full(S, SeedStage.FORMATION)
     converged_at = np.full(S, np.nan)
     tolerances = Tolerances(fm.radius_tolerance_m, fm.spacing_tolerance_m, fm.tracking_tolerance_m)
     config = config_record(mission.sysids, tolerances, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
@@ -268,7 +267,7 @@ def fly_batch(
         return np.repeat(mask_s, m)
 
     def start_landing(s: int, t: float) -> None:
-        stage[s] = Stage.LAND
+        stage[s] = SeedStage.LAND
         land_start[s] = t
         rows = slice(s * m, (s + 1) * m)
         for i, o in enumerate(outcomes[s]):
@@ -313,7 +312,7 @@ def fly_batch(
 
     def poll(t: float) -> None:
         t_s = t - t0_formation
-        active = stage == Stage.FORMATION
+        active = stage == SeedStage.FORMATION
         if not active.any():
             return
         pos = st.pos_enu_m.reshape(S, m, 3)
@@ -341,7 +340,7 @@ def fly_batch(
                 if d.action is GuardAction.LAND:
                     errors[s].append("separation guard: formation abandoned, landing")
                     start_landing(s, t)
-            active = stage == Stage.FORMATION
+            active = stage == SeedStage.FORMATION
         radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy, mission.coordinator.d_targ)
         # gcs.convergence: the references sent (the last tick's commands) and the tracking against them
         ref = cmd_pos.reshape(S, m, 3)
@@ -389,7 +388,7 @@ def fly_batch(
 
     def setpoint_tick(t: float) -> None:
         nonlocal coord
-        streaming = stage == Stage.FORMATION
+        streaming = stage == SeedStage.FORMATION
         pos = st.pos_enu_m.reshape(S, m, 3)
         if t >= t0_formation - _EPS_S and coord is None:
             coord = GroupedState.at_rest(pos[..., :2])
@@ -428,7 +427,7 @@ def fly_batch(
             cmd_pos[hold] = hold_pos[hold]
             cmd_vel[hold] = 0.0
             cmd_acc[hold] = 0.0
-        running = stage != Stage.DONE
+        running = stage != SeedStage.DONE
         if m >= 2 and running.any():
             d = grouped_min_distance(pos)
             if running.all():
@@ -440,7 +439,7 @@ def fly_batch(
         """One position step of every vehicle's autopilot: command of its mode through the smoother."""
         landed = batch.landed
         on_ground = landed | st.on_ground
-        landing_seeds = stage == Stage.LAND
+        landing_seeds = stage == SeedStage.LAND
         if landing_seeds.any() and (landing := seed_rows(landing_seeds) & ~disarmed).any():
             true_pos = st.pos_enu_m
             speed = np.where(true_pos[:, 2] - home_z > _LAND_FAST_ABOVE_M, fast_speed, land_speed)
@@ -468,7 +467,7 @@ def fly_batch(
 
     def landing_checks(t: float) -> None:
         """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""
-        for s in np.flatnonzero(stage == Stage.LAND):
+        for s in np.flatnonzero(stage == SeedStage.LAND):
             rows = np.arange(s * m, (s + 1) * m)
             for k, r in enumerate(rows):
                 o = outcomes[s][k]
@@ -485,7 +484,7 @@ def fly_batch(
                     o.ending = Ending.LEFT_AIRBORNE
                     disarmed[r] = True  # given up on: out of the loop
             if disarmed[rows].all():
-                stage[s] = Stage.DONE
+                stage[s] = SeedStage.DONE
                 done_t[s] = t
 
     t_limit = t0_formation + fm.timeout_s + fm.hold_time_s + timeouts.land_s + 10.0
@@ -494,7 +493,7 @@ def fly_batch(
     next_sp = 0.0
     next_poll = t0_formation + poll_s
     next_progress = 1.0
-    while (stage != Stage.DONE).any() and t < t_limit:
+    while (stage != SeedStage.DONE).any() and t < t_limit:
         if t >= next_sp - _EPS_S:
             setpoint_tick(t)
             next_sp += period_s
@@ -517,8 +516,8 @@ def fly_batch(
             tel.on_ground.append(landed_zoh.copy())
         if progress is not None and t >= next_progress:
             next_progress += 1.0
-            progress(BatchProgress(t, int((stage == Stage.DONE).sum()), S, int(converged.sum())))
-    for s in np.flatnonzero(stage != Stage.DONE):
+            progress(BatchProgress(t, int((stage == SeedStage.DONE).sum()), S, int(converged.sum())))
+    for s in np.flatnonzero(stage != SeedStage.DONE):
         errors[s].append(f"simulation stopped at {t:.1f} s before the mission ended")
         done_t[s] = t
     return _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep,
@@ -553,11 +552,6 @@ def _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_m
         flights.append(SeedFlight(seed, result, tracks, float(done_t[s]),
                                   None if np.isnan(land_start[s]) else float(land_start[s])))
     return flights
-
-
-def wall_clock() -> float:
-    """Monotonic wall seconds (the edge times batches with it)."""
-    return time.monotonic()
 
 
 __all__ = ["BatchProgress", "SeedFlight", "build_batch", "check_supported", "fly_batch"]

@@ -82,13 +82,9 @@ def frd_to_flu(vec_frd: np.ndarray) -> np.ndarray:
 
 
 def yaw_enu_to_ned(yaw_enu_rad):
-    """Heading from ENU (from east, counter-clockwise) to NED (from north, clockwise)."""
+    """Heading from ENU (from east, counter-clockwise) to NED (from north, clockwise); the map is its
+    own inverse, so it also takes a NED heading to ENU."""
     return wrap_pi(np.pi / 2.0 - np.asarray(yaw_enu_rad, dtype=float))
-
-
-def yaw_ned_to_enu(yaw_ned_rad):
-    """Heading from NED to ENU (the map is its own inverse)."""
-    return yaw_enu_to_ned(yaw_ned_rad)
 
 
 def euler_enu_to_ned(roll_rad, pitch_rad, yaw_rad):

@@ -1000,7 +1000,6 @@ class VehicleNode:
     def _rtl_command(self, limits):
         p = self.pos_ned()
         home = self.home_ned
-        rtl_z = min(p[2], home[2] - limits.rtl_alt_m)
         horiz_dist = float(np.hypot(*(p[:2] - home[:2])))
         zero3 = np.zeros(3)
         if self._rtl_phase is RtlPhase.CLIMB:
@@ -1019,7 +1018,6 @@ class VehicleNode:
                 tgt = np.array([home[0], home[1], self._rtl_climb_z(limits)])
                 return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
                                                                             limits.down_mps)
-        del rtl_z
         return self._land_command(home, limits)
 
     def _rtl_climb_z(self, limits) -> float:

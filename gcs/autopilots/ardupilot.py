@@ -26,6 +26,7 @@ from gcs.autopilots.base import (
     LandRequest,
     LimitParam,
     ProgressFn,
+    register_adapter,
     wait_until,
 )
 from mavwire.enums import MavCmd, MavModeFlag
@@ -44,6 +45,7 @@ class CopterMode(enum.IntEnum):
     BRAKE = 17
 
 
+@register_adapter
 class ArduPilotAdapter(AutopilotAdapter):
     kind = AutopilotKind.ARDUPILOT
     setpoint_type_mask = 3072

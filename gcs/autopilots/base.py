@@ -287,13 +287,22 @@ class _PreArmReason:
             self.text = str(msg["text"])
 
 
+_REGISTRY: dict[AutopilotKind, type[AutopilotAdapter]] = {}
+
+
+def register_adapter(cls: type[AutopilotAdapter]) -> type[AutopilotAdapter]:
+    """Class decorator: ``cls`` is the adapter of its ``kind`` (each personality's module registers
+    itself; :mod:`gcs.autopilots` imports them all)."""
+    _REGISTRY[cls.kind] = cls
+    return cls
+
+
 def adapter_for(autopilot: int, timeouts: AdapterTimeouts = AdapterTimeouts()) -> AutopilotAdapter:
     """The adapter for HEARTBEAT.autopilot ``autopilot`` (``ValueError`` if none)."""
-    from gcs.autopilots.ardupilot import ArduPilotAdapter
-    from gcs.autopilots.px4 import Px4Adapter
-
     kind = AutopilotKind.from_heartbeat_autopilot(autopilot)
-    return {AutopilotKind.PX4: Px4Adapter, AutopilotKind.ARDUPILOT: ArduPilotAdapter}[kind](timeouts)
+    if kind not in _REGISTRY:
+        raise ValueError(f"no adapter registered for {kind.value} (import gcs.autopilots)")
+    return _REGISTRY[kind](timeouts)
 
 
 async def wait_until(predicate: Callable[[], bool], session: VehicleSession, timeout_s: float,
@@ -311,5 +320,5 @@ async def wait_until(predicate: Callable[[], bool], session: VehicleSession, tim
     return True
 
 
-__all__ = ["AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "KinematicLimits", "LandRequest",
+__all__ = ["register_adapter", "AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "KinematicLimits", "LandRequest",
            "LimitParam", "ProgressFn", "adapter_for", "fleet_limits", "wait_until"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import enum
 import math
 
-from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, LimitParam, ProgressFn
+from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, LimitParam, ProgressFn, register_adapter
 from mavwire.enums import MavCmd, MavModeFlag
 from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
@@ -41,6 +41,7 @@ def px4_custom_mode(main: Px4MainMode, sub: int = 0) -> int:
     return (int(main) << 16) | (int(sub) << 24)
 
 
+@register_adapter
 class Px4Adapter(AutopilotAdapter):
     kind = AutopilotKind.PX4
     setpoint_type_mask = 2048  # position + velocity + acceleration + yaw; ignore yaw rate (SPEC §7)

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from gcs.recording.recorder import Direction
+    from gcs.link.messages import Direction
     from gcs.recording.tlog import export_tlog
 
     direction = None if args.direction == "both" else Direction(args.direction)

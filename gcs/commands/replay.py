@@ -39,7 +39,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from gcs.recording.recorder import Direction
+    from gcs.link.messages import Direction
     from gcs.recording.replay import replay_log
 
     direction = None if args.direction == "both" else Direction(args.direction)

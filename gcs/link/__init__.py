@@ -5,8 +5,7 @@ enums in :mod:`mavwire.enums`; it never imports pymavlink.
 """
 
 from gcs.link.link import Link, MavlinkRecorder, NullRecorder
-from gcs.link.messages import Message, MessageSpec
-from gcs.recording.recorder import Direction
+from gcs.link.messages import Direction, Message, MessageSpec
 from mavwire.urls import LinkScheme, LinkUrl
 
 __all__ = ["Direction", "Link", "LinkScheme", "LinkUrl", "MavlinkRecorder", "Message", "MessageSpec", "NullRecorder"]

@@ -19,7 +19,7 @@ from gcs.link.codec import MavCodec, message_id
 from gcs.link.constants import GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT
 from gcs.link.messages import Message, MessageSpec
 from gcs.link.transport import LinkUrl, Peer, Transport, make_transport
-from gcs.recording.recorder import Direction
+from gcs.link.messages import Direction
 
 log = logging.getLogger(__name__)
 

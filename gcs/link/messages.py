@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any
 
 
@@ -47,3 +48,10 @@ class Message:
 
     def get(self, key: str, default: Any = None) -> Any:
         return self.fields.get(key, default)
+
+
+class Direction(Enum):
+    """Direction of a MAVLink message as seen by the ground station."""
+
+    RX = "rx"  # received from a vehicle
+    TX = "tx"  # sent to a vehicle

@@ -5,6 +5,7 @@ pymavlink message objects; the report's numerical core
 (:mod:`gcs.recording.report`) works on plain numpy arrays.
 """
 
-from gcs.recording.recorder import Direction, FlightRecorder, LinkCounts, RecorderCounts
+from gcs.link.messages import Direction
+from gcs.recording.recorder import FlightRecorder, LinkCounts, RecorderCounts
 
 __all__ = ["Direction", "FlightRecorder", "LinkCounts", "RecorderCounts"]

@@ -12,7 +12,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from clikit.errors import UserError
-from gcs.recording.recorder import COUNTERS_METADATA_NAME, RAW_TOPIC, Direction
+from gcs.link.messages import Direction
+from gcs.recording.recorder import COUNTERS_METADATA_NAME, RAW_TOPIC
 
 
 @dataclass(frozen=True)

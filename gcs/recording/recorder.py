@@ -36,7 +36,6 @@ import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,6 +47,7 @@ except ImportError:  # pragma: no cover - exercised only without orjson
     orjson = None
 
 from geoframes.frames import euler_from_quat_one, wrap_pi_one
+from gcs.link.messages import Direction
 from gcs.recording import foxglove as fx
 from mavwire import WireFrame
 from gcs.recording.mcap_writer import McapWriter
@@ -99,13 +99,6 @@ _TRACKED = frozenset({"ATTITUDE", "ATTITUDE_TARGET", "LOCAL_POSITION_NED", "POSI
 def tracking_error_topic(sysid: int, kind: str) -> str:
     """``/vehicle<sysid>/tracking_error/<attitude|position>``."""
     return f"/vehicle{int(sysid)}/tracking_error/{kind}"
-
-
-class Direction(Enum):
-    """Direction of a MAVLink message as seen by the ground station."""
-
-    RX = "rx"  # received from a vehicle
-    TX = "tx"  # sent to a vehicle
 
 
 def mavlink_topic(vehicle_sysid: int, direction: Direction, msg_name: str) -> str:

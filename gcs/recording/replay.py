@@ -21,7 +21,7 @@ from pathlib import Path
 
 from clikit.errors import UserError
 from gcs.recording.logread import RawFrame, iter_raw_frames
-from gcs.recording.recorder import Direction
+from gcs.link.messages import Direction
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import struct
 from pathlib import Path
 
 from gcs.recording.logread import iter_raw_frames
-from gcs.recording.recorder import Direction
+from gcs.link.messages import Direction
 
 _STAMP = struct.Struct(">Q")
 
