@@ -46,8 +46,8 @@ try:  # optional: ~5x faster JSON, and it writes NaN/inf as null (what MAVLink c
 except ImportError:  # pragma: no cover - exercised only without orjson
     orjson = None
 
-from geoframes.frames import euler_from_quat_one, wrap_pi_one
 from gcs.link.messages import Direction
+from gcs.tracking import TRACKED_MESSAGES, LiveTrackingErrors
 from gcs.recording import foxglove as fx
 from mavwire import WireFrame
 from gcs.recording.mcap_writer import McapWriter
@@ -93,7 +93,6 @@ RUN_METADATA_NAME = "formation_sitl.run"
 PROFILE = ""  # no ROS profile: plain JSON channels
 
 
-_TRACKED = frozenset({"ATTITUDE", "ATTITUDE_TARGET", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"})
 
 
 def tracking_error_topic(sysid: int, kind: str) -> str:
@@ -317,8 +316,7 @@ class FlightRecorder:
         self._per_vehicle: Counter = Counter()
         self._last_flush_s = monotonic_s()
         self._track_errors = bool(tracking_error_channels)
-        self._att_ref: dict[int, tuple[float, float, float]] = {}
-        self._pos_ref: dict[int, tuple[float, float, float]] = {}
+        self._tracking = LiveTrackingErrors()
         self._raw_channel = self._channel(RAW_TOPIC, MAVLINK_RAW_SCHEMA_NAME, MAVLINK_RAW_SCHEMA)
         if metadata:
             self._writer.add_metadata(RUN_METADATA_NAME, {str(k): str(v) for k, v in metadata.items()})
@@ -439,7 +437,7 @@ class FlightRecorder:
         derived = []
         if self._track_errors and dv == "rx":
             for sysid, name, data, _, fields, msg in prepared:
-                if name in _TRACKED and data is not None:
+                if name in TRACKED_MESSAGES and data is not None:
                     entry = self._track(sysid, name, fields if fields is not None
                                         else {f: getattr(msg, f) for f in msg.fieldnames}, t)
                     if entry is not None:
@@ -496,39 +494,17 @@ class FlightRecorder:
                 live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
 
     def _track(self, sysid: int, name: str, msg: Mapping[str, Any], t: int):
-        """Live tracking errors (SPEC §6: reference minus actual; NED/FRD -> ENU/FLU per SPEC §1). ``msg``: the fields.
-
-        Remembers the latest references; for ATTITUDE / LOCAL_POSITION_NED returns the derived
-        record ``(topic, schema name, schema, sysid, JSON)`` to write (None before a reference).
-        """
-        if name == "ATTITUDE_TARGET":
-            if not msg["type_mask"] & 128:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-                w, x, y, z = msg["q"]
-                n = math.sqrt(w * w + x * x + y * y + z * z)
-                if n > 1e-6 and math.isfinite(n):
-                    self._att_ref[sysid] = euler_from_quat_one(w / n, x / n, y / n, z / n)
-        elif name == "POSITION_TARGET_LOCAL_NED":
-            if not msg["type_mask"] & 0b111:  # position not ignored
-                self._pos_ref[sysid] = (msg["x"], msg["y"], msg["z"])
-        elif name == "ATTITUDE":
-            ref = self._att_ref.get(sysid)
-            if ref is not None:
-                return (tracking_error_topic(sysid, "attitude"), ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA,
-                        sysid, _derived_json(t, msg["time_boot_ms"], (
-                            wrap_pi_one(ref[0] - msg["roll"]),      # roll_flu = roll_frd
-                            -(ref[1] - msg["pitch"]),         # pitch_flu = -pitch_frd
-                            wrap_pi_one(-(ref[2] - msg["yaw"])),    # yaw_enu = pi/2 - yaw_ned
-                        ), ("phi", "theta", "psi")))
-        else:  # LOCAL_POSITION_NED
-            ref = self._pos_ref.get(sysid)
-            if ref is not None:
-                return (tracking_error_topic(sysid, "position"), POSITION_ERROR_SCHEMA_NAME, POSITION_ERROR_SCHEMA,
-                        sysid, _derived_json(t, msg["time_boot_ms"], (
-                            ref[1] - msg["y"],       # east = y_ned
-                            ref[0] - msg["x"],       # north = x_ned
-                            -(ref[2] - msg["z"]),    # up = -z_ned
-                        ), ("x", "y", "z")))
-        return None
+        """The live tracking-error record of ``msg`` (:class:`gcs.tracking.LiveTrackingErrors`):
+        ``(topic, schema name, schema, sysid, JSON)`` to write, or None."""
+        error = self._tracking.update(sysid, name, msg)
+        if error is None:
+            return None
+        kind, boot_ms, values = error
+        if kind == "attitude":
+            return (tracking_error_topic(sysid, kind), ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA, sysid,
+                    _derived_json(t, boot_ms, values, ("phi", "theta", "psi")))
+        return (tracking_error_topic(sysid, kind), POSITION_ERROR_SCHEMA_NAME, POSITION_ERROR_SCHEMA, sysid,
+                _derived_json(t, boot_ms, values, ("x", "y", "z")))
 
     def record_json(self, topic: str, schema_name: str, schema: Mapping[str, Any], payload: Mapping[str, Any],
                     log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:

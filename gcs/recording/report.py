@@ -29,8 +29,7 @@ of the log. Within the window, samples while the vehicle reported ON_GROUND
 (1) are excluded. Take-off is therefore included, as in the thesis's runs,
 which start on the ground.
 
-The numerical core (:func:`interp_at`, :func:`tracking_errors`,
-:func:`rms`, :func:`tracking_json`, :func:`merge_report`) is pure; :func:`build_report` reads the file and writes
+The numerical core (:mod:`gcs.tracking`; :func:`tracking_json`, :func:`merge_report`) is pure; :func:`build_report` reads the file and writes
 ``report.md``, ``report.json`` and PNG figures.
 """
 
@@ -46,7 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu, wrap_pi
+from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu
+from gcs.tracking import interp_at, rms, tracking_errors
 from gcs.recording.logread import open_reader, read_counters, scan_messages
 from gcs.recording.recorder import COORDINATOR_TOPIC, RAW_TOPIC
 
@@ -65,44 +65,6 @@ except ImportError:  # pragma: no cover
 
 
 # ---------------------------------------------------------------- pure core
-def interp_at(t_query: np.ndarray, t: np.ndarray, values: np.ndarray, angular: bool = False) -> np.ndarray:
-    """Linear interpolation of ``values`` (k, d) sampled at ``t`` (k,) onto ``t_query`` (m,).
-
-    ``angular``: values are angles in rad; they are unwrapped along time
-    first and the result wrapped to (-pi, pi]. Queries outside ``[t[0],
-    t[-1]]`` give NaN. ``t`` must be non-decreasing.
-    """
-    t = np.asarray(t, dtype=float)
-    v = np.asarray(values, dtype=float).reshape(len(t), -1)
-    q = np.asarray(t_query, dtype=float)
-    out = np.full((len(q), v.shape[1]), np.nan)
-    if len(t) == 0:
-        return out
-    if angular:
-        v = np.unwrap(v, axis=0)
-    inside = (q >= t[0]) & (q <= t[-1])
-    for j in range(v.shape[1]):
-        out[inside, j] = np.interp(q[inside], t, v[:, j])
-    return wrap_pi(out) if angular else out
-
-
-def tracking_errors(reference: np.ndarray, actual: np.ndarray, angular: bool = False) -> np.ndarray:
-    """Reference minus actual (SPEC §6), (m, d); angular errors wrapped to (-pi, pi]."""
-    e = np.asarray(reference, dtype=float) - np.asarray(actual, dtype=float)
-    return wrap_pi(e) if angular else e
-
-
-def rms(errors: np.ndarray) -> np.ndarray:
-    """Root mean square over the sample axis (0), ignoring NaN rows; NaN if no samples."""
-    e = np.asarray(errors, dtype=float)
-    if e.ndim == 1:
-        e = e[:, None]
-    ok = ~np.isnan(e).any(axis=1)
-    if not ok.any():
-        return np.full(e.shape[1], np.nan)
-    return np.sqrt(np.mean(e[ok] ** 2, axis=0))
-
-
 def in_window(log_t_ns: np.ndarray, start_ns: int, end_ns: int) -> np.ndarray:
     """Boolean mask of samples with ``start_ns <= t < end_ns``."""
     t = np.asarray(log_t_ns)

@@ -5,7 +5,8 @@ import pytest
 
 from gcs.cli import main as gcs_main
 from clikit.errors import UserError
-from gcs.recording.report import build_report, interp_at, rms, state_at, tracking_errors
+from gcs.recording.report import build_report, state_at
+from gcs.tracking import interp_at, rms, tracking_errors
 from tests.gcs.recording.synth import expected_rms, write_synthetic_log
 
 
