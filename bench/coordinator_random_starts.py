@@ -21,7 +21,10 @@ import time
 
 import numpy as np
 
-from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule, formation_metrics, is_converged
+from gcs.formation.convergence import is_converged
+from gcs.formation.coordinator import Coordinator
+from gcs.formation.metrics import formation_metrics
+from gcs.formation.params import CoordinatorParams, NeighbourRule
 
 DT_S = 0.02
 

@@ -13,9 +13,9 @@ vehicles, in mission time measured from arming:
   ``altitude.overlap``) and sends position, velocity, acceleration and yaw,
   the altitude on the quintic climb from the measured start heights (SPEC §5);
 * every ``min(0.1, 5 / rate)`` s the runner's poll: the separation guard
-  (:class:`gcs.safety.SeparationGuard`; HOLD pins every vehicle and freezes
+  (:class:`gcs.formation.safety.SeparationGuard`; HOLD pins every vehicle and freezes
   the coordinator, LAND abandons the formation), the measured formation
-  metrics and the convergence rule of :mod:`gcs.convergence` (the references
+  metrics and the convergence rule of :mod:`gcs.formation.convergence` (the references
   sent at the last tick within the radius, spacing and altitude tolerances and
   settled, every vehicle within the tracking tolerance of its reference, held
   ``formation.hold_time_s``; timeout ``formation.timeout_s``);
@@ -53,25 +53,35 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from formation_mc.coordination import (
-    GroupedState,
-    grouped_metrics,
-    grouped_min_distance,
-    grouped_path_separation,
-    grouped_predicted_separation,
-    grouped_rollout,
-    grouped_step,
-)
 from formation_mc.noise import PerVehicleNormals, vehicle_generator
 from formation_mc.smoother import BatchSmoother
-from gcs.convergence import CheckFigures, Tolerances, Verdict, check_record, config_record, converged_now, hold_step
-from gcs.coordinator import FormationMetrics, d_near_m, quintic_profile
 from clikit.errors import UserError
 from gcs.flight import TELEMETRY_RATES_HZ, Ending, FlightResult, FlightTimeouts, VehicleOutcome
+from gcs.formation.convergence import (
+    CheckFigures,
+    Tolerances,
+    Verdict,
+    check_record,
+    config_record,
+    converged_now,
+    hold_step,
+)
+from gcs.formation.law import GroupedState, grouped_rollout, grouped_step
+from gcs.formation.metrics import FormationMetrics, grouped_metrics, grouped_min_distance
+from gcs.formation.params import d_near_m
+from gcs.formation.profile import quintic_profile
+from gcs.formation.safety import (
+    PLAN_STEPS,
+    RECOVERY_S,
+    GuardAction,
+    GuardConfig,
+    SeparationGuard,
+    grouped_path_separation,
+    grouped_predicted_separation,
+)
 from gcs.mission import Autopilot, Mission
 from gcs.recording.recorder import json_safe
 from gcs.recording.report import VehicleTracking
-from gcs.safety import PLAN_STEPS, RECOVERY_S, GuardAction, GuardConfig, SeparationGuard
 from gcs.session import SessionParams
 
 # Mirrors of gcs.flight's private constants (values, not imports of private names).
@@ -319,7 +329,7 @@ def fly_batch(
         vel = st.vel_enu_mps.reshape(S, m, 3)
         if use_guard:
             sep = grouped_predicted_separation(pos, vel, fm.separation_horizon_s)
-            # gcs.safety.SeparationGuard.update asks for the prediction along the coordinator's plan
+            # gcs.formation.safety.SeparationGuard.update asks for the prediction along the coordinator's plan
             # only while flying with the straight-line one below the safety distance; it counts the
             # larger of the two.
             ask = guard_fly & (sep < fm.safety_distance_m)
@@ -342,7 +352,7 @@ def fly_batch(
                     start_landing(s, t)
             active = stage == SeedStage.FORMATION
         radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy, mission.coordinator.d_targ)
-        # gcs.convergence: the references sent (the last tick's commands) and the tracking against them
+        # gcs.formation.convergence: the references sent (the last tick's commands) and the tracking against them
         ref = cmd_pos.reshape(S, m, 3)
         ref_radius, ref_spacing, ref_speed = grouped_metrics(ref[..., :2], cmd_vel.reshape(S, m, 3)[..., :2],
                                                              target_xy, mission.coordinator.d_targ)

@@ -62,7 +62,7 @@ import numpy as np
 from gcs.autopilots import AdapterTimeouts, AutopilotAdapter, EngageError, adapter_for
 from gcs.autopilots.base import KinematicLimits, fleet_limits, wait_until
 from gcs.clock import Clock
-from gcs.convergence import (
+from gcs.formation.convergence import (
     CheckFigures,
     Tolerances,
     Verdict,
@@ -71,20 +71,15 @@ from gcs.convergence import (
     config_record,
     formation_section,
 )
-from gcs.coordinator import (
-    Coordinator,
-    FormationMetrics,
-    Stage,
-    formation_metrics,
-    quintic_profile,
-    warm_up_compiled,
-)
+from gcs.formation.coordinator import Coordinator, Stage, warm_up_compiled
+from gcs.formation.metrics import FormationMetrics, formation_metrics
+from gcs.formation.profile import quintic_profile
 from gcs.limits import Plan, plan_needs, plan_within
 from gcs.link import Link, Message
 from mavwire.enums import MavAutopilot, MavLandedState, MavResult
 from gcs.mission import Autopilot, Mission, VehicleLimits
 from gcs.recording.recorder import json_safe
-from gcs.safety import (
+from gcs.formation.safety import (
     LAG_WINDOW_S,
     PLAN_STEPS,
     GuardAction,

@@ -20,11 +20,8 @@ import math
 from dataclasses import dataclass, replace
 
 from gcs.autopilots.base import KinematicLimits
-from gcs.coordinator import CoordinatorParams
-
-_QUINTIC_PEAK_SPEED = 15.0 / 8.0  # x h / T
-_QUINTIC_PEAK_ACCEL = 10.0 / math.sqrt(3.0)  # x h / T^2
-_QUINTIC_PEAK_JERK = 60.0  # x h / T^3
+from gcs.formation.params import CoordinatorParams
+from gcs.formation.profile import QUINTIC_PEAK_ACCEL, QUINTIC_PEAK_JERK, QUINTIC_PEAK_SPEED
 
 
 @dataclass(frozen=True)
@@ -42,11 +39,11 @@ def climb_time_for(climb_m: float, speed_mps: float | None, accel_mps2: float | 
     """The shortest quintic climb of ``climb_m`` (> 0) whose peaks respect the given limits, s."""
     t = 0.0
     if speed_mps:
-        t = max(t, _QUINTIC_PEAK_SPEED * climb_m / speed_mps)
+        t = max(t, QUINTIC_PEAK_SPEED * climb_m / speed_mps)
     if accel_mps2:
-        t = max(t, math.sqrt(_QUINTIC_PEAK_ACCEL * climb_m / accel_mps2))
+        t = max(t, math.sqrt(QUINTIC_PEAK_ACCEL * climb_m / accel_mps2))
     if jerk_mps3:
-        t = max(t, (_QUINTIC_PEAK_JERK * climb_m / jerk_mps3) ** (1.0 / 3.0))
+        t = max(t, (QUINTIC_PEAK_JERK * climb_m / jerk_mps3) ** (1.0 / 3.0))
     return t
 
 
@@ -86,8 +83,8 @@ def plan_needs(params: CoordinatorParams, climb_m: float, climb_time_s: float) -
     """What the mission's plan asks of a vehicle: the limits a vehicle must allow to fly it as planned."""
     h, t = abs(climb_m), climb_time_s
     vertical = ({} if h == 0.0 else
-                {"speed_up_mps" if climb_m > 0 else "speed_down_mps": _QUINTIC_PEAK_SPEED * h / t,
-                 "accel_z_mps2": _QUINTIC_PEAK_ACCEL * h / t**2, "jerk_z_mps3": _QUINTIC_PEAK_JERK * h / t**3})
+                {"speed_up_mps" if climb_m > 0 else "speed_down_mps": QUINTIC_PEAK_SPEED * h / t,
+                 "accel_z_mps2": QUINTIC_PEAK_ACCEL * h / t**2, "jerk_z_mps3": QUINTIC_PEAK_JERK * h / t**3})
     return KinematicLimits(speed_xy_mps=params.v_max_mps, accel_xy_mps2=params.a_max_mps2,
                            jerk_xy_mps3=params.j_max_mps3, **vertical)
 

@@ -12,7 +12,7 @@ file, the field path (``vehicles[2].sysid``, 0-based indices) and the
 problem. The first problem found is reported; nothing is printed.
 
 Defaults live in one place: the field defaults of the dataclasses below (and,
-for ``[coordinator]``, of :class:`gcs.coordinator.CoordinatorParams`, whose
+for ``[coordinator]``, of :class:`gcs.formation.params.CoordinatorParams`, whose
 fields the section maps one to one, ``target_damper`` -> ``damper`` and
 ``jerk_max_mps3`` -> ``j_max_mps3``).
 """
@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from gcs.coordinator import CoordinatorParams, TargetDamper, d_near_m
+from gcs.formation.params import CoordinatorParams, TargetDamper, d_near_m
 from clikit.errors import UserError
 from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
 from mavwire.urls import LinkUrl, url_problem
@@ -250,7 +250,7 @@ class Formation:
     radius_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
     """Converged when every vehicle's reference (the virtual structure the ground station flies,
     SPEC §5) is within this of ``coordinator.d_targ`` from T, and at the target altitude within
-    this, m (:mod:`gcs.convergence`)."""
+    this, m (:mod:`gcs.formation.convergence`)."""
     spacing_tolerance_m: float = _spec(0.02, _range(0.0, 10.0, lo_open=True))
     """... and every neighbour spacing of the references within this of the circle's chord
     ``d_near``, m."""
@@ -274,7 +274,7 @@ class Formation:
     separation_horizon_s: float = _spec(1.0, _range(0.0, 10.0))
     """Separation guard look-ahead, s: hold the formation if two vehicles would come closer than
     ``safety_distance_m`` within this time both flying on at their measured velocities and, while
-    the formation flies, along the coordinator's plan (:mod:`gcs.safety`)."""
+    the formation flies, along the coordinator's plan (:mod:`gcs.formation.safety`)."""
 
 
 @dataclass(frozen=True)

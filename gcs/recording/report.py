@@ -347,11 +347,11 @@ def tracking_json(tracks: dict[int, VehicleTracking], t0_ns: int, t_end_ns: int)
 def formation_json(config: dict[str, Any] | None, checks: list[dict[str, Any]],
                    outcome: dict[str, Any] | None) -> dict[str, Any]:
     """report.json ``formation`` from the flight's records (pure): the convergence rule of
-    :mod:`gcs.convergence` replayed over the recorded checks with the recorded tolerances; the
+    :mod:`gcs.formation.convergence` replayed over the recorded checks with the recorded tolerances; the
     flight judged by the same rule on the same numbers and builds its section the same way
-    (:func:`gcs.convergence.formation_section`), so this equals what ``gcs run`` / ``gcs fly``
+    (:func:`gcs.formation.convergence.formation_section`), so this equals what ``gcs run`` / ``gcs fly``
     concluded."""
-    from gcs.convergence import formation_section, replay
+    from gcs.formation.convergence import formation_section, replay
 
     separations = [c.get("min_separation_m") for c in checks] + [(outcome or {}).get("min_separation_m")]
     finite = [float(d) for d in separations if d is not None and math.isfinite(float(d))]

@@ -245,7 +245,7 @@ def _numbers(description: str) -> dict[str, Any]:
 FORMATION_CONFIG_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": FORMATION_CONFIG_SCHEMA_NAME,
-    "description": "What the formation is judged by (gcs.convergence), written when the formation starts",
+    "description": "What the formation is judged by (gcs.formation.convergence), written when the formation starts",
     "type": "object",
     "properties": {
         "sysids": {"type": "array", "items": {"type": "integer", "minimum": 1, "maximum": 255},
@@ -271,7 +271,7 @@ FORMATION_CONFIG_SCHEMA: dict[str, Any] = {
 FORMATION_CHECK_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": FORMATION_CHECK_SCHEMA_NAME,
-    "description": "One convergence check of the formation (gcs.convergence): references against the circle, "
+    "description": "One convergence check of the formation (gcs.formation.convergence): references against the circle, "
                    "reported positions against references; null where undefined",
     "type": "object",
     "properties": {

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.flight import Phase
 from gcs.mission import load_mission
-from gcs.safety import GuardAction
+from gcs.formation.safety import GuardAction
 from tests.gcs.test_flight import _fly
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

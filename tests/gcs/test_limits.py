@@ -10,7 +10,8 @@ import pytest
 from gcs.autopilots.ardupilot import ArduPilotAdapter
 from gcs.autopilots.base import KinematicLimits, fleet_limits
 from gcs.autopilots.px4 import Px4Adapter
-from gcs.coordinator import CoordinatorParams, quintic_profile
+from gcs.formation.params import CoordinatorParams
+from gcs.formation.profile import quintic_profile
 from gcs.limits import climb_time_for, plan_needs, plan_within
 
 ARDUCOPTER_DEFAULTS = KinematicLimits(speed_xy_mps=10.0, accel_xy_mps2=2.5, jerk_xy_mps3=5.0, speed_up_mps=2.5,

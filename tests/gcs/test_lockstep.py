@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from gcs.clock import LOCKSTEP_STALE_WALL_S, SimulationClock
-from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule
+from gcs.formation.coordinator import Coordinator
+from gcs.formation.params import CoordinatorParams, NeighbourRule
 from gcs.mission import load_mission
 from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
 

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.coordinator import CoordinatorParams, TargetDamper
+from gcs.formation.params import CoordinatorParams, TargetDamper
 from clikit.errors import UserError
 from gcs.mission import (
     BUILTIN_AIRFRAMES,

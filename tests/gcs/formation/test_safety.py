@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.safety import (
+from gcs.formation.safety import (
     GuardAction,
     GuardConfig,
     SeparationGuard,

@@ -1,27 +1,16 @@
-"""The grouped coordinator equals gcs's coordinator on every formation alone."""
+"""The compiled law (batch over formations) equals the NumPy step on every formation alone."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from formation_mc.coordination import (
-    GroupedState,
-    grouped_metrics,
-    grouped_min_distance,
-    grouped_predicted_separation,
-    grouped_step,
-)
-from gcs.coordinator import (
-    CoordinatorParams,
-    CoordinatorState,
-    NeighbourRule,
-    TargetDamper,
-    coordinator_step,
-    formation_metrics,
-)
+from gcs.formation.coordinator import CoordinatorState, coordinator_step
+from gcs.formation.law import GroupedState, grouped_step
+from gcs.formation.metrics import formation_metrics, grouped_metrics, grouped_min_distance
+from gcs.formation.params import CoordinatorParams, NeighbourRule, TargetDamper
+from gcs.formation.safety import grouped_predicted_separation, predicted_min_separation
 from gcs.mission import load_mission
-from gcs.safety import predicted_min_separation
 
 PARAMS = [
     CoordinatorParams(),
@@ -97,7 +86,7 @@ def test_repulsion_and_its_brake_equal_gcs_exactly(params):
 
 
 def test_scatter_mission_trajectory_follows_gcs():
-    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "scatter_8quad.toml")
+    mission = load_mission(Path(__file__).resolve().parents[3] / "missions" / "scatter_8quad.toml")
     start = mission.start_pos_enu_m()[:, :2]
     grouped = GroupedState.at_rest(start[None])
     single = CoordinatorState.at_rest(start)
@@ -126,7 +115,7 @@ def test_grouped_metrics_and_separations_equal_gcs():
 
 
 def test_two_smallest_is_the_head_of_a_stable_argsort():
-    from formation_mc.coordination import _two_smallest
+    from gcs.formation.law import _two_smallest
 
     rng = np.random.default_rng(0)
     for _ in range(3000):
@@ -140,7 +129,7 @@ def test_two_smallest_is_the_head_of_a_stable_argsort():
 
 
 def test_path_separation_equals_the_numpy_argmin_form():
-    from formation_mc.coordination import grouped_path_separation
+    from gcs.formation.safety import grouped_path_separation
 
     def numpy_form(path, margin):  # the same closest approach in NumPy (argmin over the plan)
         S, m = path.shape[1], path.shape[2]
@@ -166,7 +155,7 @@ def test_path_separation_equals_the_numpy_argmin_form():
 
 @pytest.mark.parametrize("params", PARAMS)
 def test_rollout_equals_successive_grouped_steps(params):
-    from formation_mc.coordination import grouped_rollout
+    from gcs.formation.law import grouped_rollout
 
     rng = np.random.default_rng(5)
     pos, vel, acc = _random_states(rng, 4, 5)

@@ -1,31 +1,20 @@
-"""The virtual-structure coordinator of :mod:`gcs.coordinator`, stepped for many formations at once.
+"""The virtual-structure law (SPEC §5), compiled, stepped for many formations at once.
 
 A Monte-Carlo batch flies ``S`` independent copies of one mission (one per
-seed), each with its own ``m`` virtual masses. :func:`gcs.coordinator.coordinator_step`
-couples every mass it is given (neighbours, ``d_near`` from the active
-count, one target) and costs ~1 ms of numpy calls per step even for five
-masses, so stepping ``S`` formations with it means ``S`` such calls per
-setpoint tick. :func:`grouped_step` advances arrays with a leading formation
-axis ``(S, m, ...)`` in one compiled call (:func:`_step_kernel`, ~40 us for
-one 5-vehicle formation): the same SPEC §5 spring law (thesis eqs. 4.1-4.5)
-with the optional short-range repulsion and its closing-speed brake (not in
-the thesis), limiter with the repulsion's priority and speed governor, jerk
-clip, speed safety filter and constant-jerk integration, restated operation
-by operation (sums in gcs's order) so the results are the same to the last
-bit. ``tests/formation_mc/test_coordination.py`` checks every
-formation's step against :func:`gcs.coordinator.coordinator_step` on it
-alone (neighbour rules, damper forms, sizes), so a change of the law in gcs
-that is not mirrored here fails a test.
+seed), each with its own ``m`` virtual masses; the ground station flies one.
+:func:`grouped_step` advances arrays with a leading formation axis
+``(S, m, ...)`` in one compiled call (:func:`_step_kernel`, ~40 us for one
+5-vehicle formation): the SPEC §5 spring law (thesis eqs. 4.1-4.5) with the
+optional short-range repulsion and its closing-speed brake (not in the
+thesis), limiter with the repulsion's priority and speed governor, jerk clip,
+speed safety filter and constant-jerk integration. It restates
+:func:`gcs.formation.coordinator.coordinator_step` operation by operation
+(sums in its order) so the results are the same to the last bit;
+``tests/gcs/formation/test_law.py`` checks every formation's step against it.
 
-Every formation has all its masses active (``gcs simulate`` has no link
-losses); neighbours and close pairs are found by brute force at any size
-(gcs switches to a k-d tree above 48 masses; only exact distance ties could
-differ).
-
-The grouped metrics below (:func:`grouped_metrics`,
-:func:`grouped_predicted_separation`, :func:`grouped_min_distance`) are the
-ground station's convergence and separation measures, vectorised over
-formations.
+Every formation has all its masses active; neighbours and close pairs are
+found by brute force at any size (the NumPy step switches to a k-d tree above
+48 masses; only exact distance ties could differ).
 """
 
 from __future__ import annotations
@@ -36,10 +25,18 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs import coordinator as gc
-from gcs.coordinator import CoordinatorParams, NeighbourRule, TargetDamper
+from gcs.formation.params import (
+    REPEL_BRAKE_DECEL_FRACTION,
+    REPEL_STOP_FRACTION,
+    CoordinatorParams,
+    NeighbourRule,
+    TargetDamper,
+    d_near_m,
+    repulsion_watch_radius_m,
+)
 
-_EPS_DIST_M = 1e-9  # as gcs.coordinator: coincident points
+#: Distances below this are treated as coincident points (unit vector undefined), m.
+EPS_DIST_M = 1e-9
 
 
 @dataclass
@@ -57,23 +54,9 @@ class GroupedState:
         return cls(pos.copy(), np.zeros_like(pos), np.zeros_like(pos))
 
 
-def _nearest_two(pos: np.ndarray) -> np.ndarray:
-    """(S, m, 2) indices (within each formation) of every mass's two nearest others, -1 for none."""
-    S, m, _ = pos.shape
-    out = np.full((S, m, 2), -1, dtype=np.intp)
-    kk = min(2, m - 1)
-    if kk <= 0:
-        return out
-    diff = pos[:, None, :, :] - pos[:, :, None, :]
-    d2 = np.einsum("sijk,sijk->sij", diff, diff)
-    d2[:, np.arange(m), np.arange(m)] = np.inf
-    out[:, :, :kk] = np.argsort(d2, axis=2, kind="stable")[:, :, :kk]
-    return out
-
-
 def grouped_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
                  frozen: np.ndarray | None = None) -> tuple[GroupedState, np.ndarray]:
-    """Advance every formation by ``dt_s`` as :func:`gcs.coordinator.coordinator_step` would alone.
+    """Advance every formation by ``dt_s`` as :func:`gcs.formation.coordinator.coordinator_step` would alone.
 
     ``frozen`` (S,) bool: formations that keep their state (separation guard
     holding, or no longer flying). Returns the new state and the (S, m, 2)
@@ -82,120 +65,6 @@ def grouped_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s: must be a finite number > 0, got {dt_s!r}")
     return compiled_step(state, p, dt_s, target_xy_m, frozen)
-
-
-def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per formation ``(radius_error_m, spacing_error_m, max_speed_mps)``, each (S,).
-
-    Group-wise :func:`gcs.coordinator.formation_metrics` (all vehicles active):
-    ``max_i |d_iT - d_targ|``, ``max |d_ij - d_near|`` over each vehicle's two
-    nearest neighbours, and the largest horizontal speed.
-    """
-    pos = np.asarray(pos_xy_m, float)[..., :2]
-    S, m, _ = pos.shape
-    target = np.asarray(target_xy_m, float).reshape(-1)[:2]
-    d_t = np.hypot(pos[..., 0] - target[0], pos[..., 1] - target[1])
-    radius = np.max(np.abs(d_t - d_targ_m), axis=1)
-    if m >= 2:
-        nb = _nearest_two(pos)
-        valid = nb >= 0
-        rows = np.arange(S)[:, None, None]
-        d_nb = np.linalg.norm(pos[rows, np.where(valid, nb, 0)] - pos[:, :, None, :], axis=3)
-        spacing = np.max(np.where(valid, np.abs(d_nb - gc.d_near_m(d_targ_m, m)), -np.inf), axis=(1, 2))
-    else:
-        spacing = np.zeros(S)
-    v = np.asarray(vel_xy_mps, float)[..., :2]
-    speed = np.max(np.hypot(v[..., 0], v[..., 1]), axis=1)
-    return radius, spacing, speed
-
-
-def grouped_predicted_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray, horizon_s: float) -> np.ndarray:
-    """(S,) smallest horizontal pair distance over ``[0, horizon_s]`` at constant velocity
-    (group-wise :func:`gcs.safety.predicted_min_separation`; inf below two vehicles)."""
-    p = np.asarray(pos_enu_m, float)[..., :2]
-    v = np.asarray(vel_enu_mps, float)[..., :2]
-    S, m, _ = p.shape
-    if m < 2:
-        return np.full(S, np.inf)
-    dp = p[:, :, None, :] - p[:, None, :, :]
-    dv = v[:, :, None, :] - v[:, None, :, :]
-    dv2 = np.einsum("sijk,sijk->sij", dv, dv)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dv2 > 0.0, -np.einsum("sijk,sijk->sij", dp, dv) / dv2, 0.0)
-    t = np.clip(t, 0.0, max(horizon_s, 0.0))
-    d = np.linalg.norm(dp + dv * t[..., None], axis=3)
-    d[:, np.arange(m), np.arange(m)] = np.inf
-    d = np.where(np.isfinite(d), d, np.inf)
-    return d.min(axis=(1, 2))
-
-
-def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray
-                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per formation, the closest approach of two masses along ``path_xy_m`` (k, S, m, 2) less both
-    masses' ``margin_m`` (S, m): ``((S,) m, (S,) i, (S,) j)``, ``i < j`` the pair.
-
-    Over the pairs ``(i, j)``, ``i != j``: ``min_k |p_k,i - p_k,j| - margin_i - margin_j``; the
-    first minimum in row-major ``(i, j)`` order, as numpy's ``argmin`` over the flattened
-    (m, m) matrix with an infinite diagonal gives it (inf, 0, 0 without a pair).
-    """
-    path = np.ascontiguousarray(path_xy_m, dtype=float)
-    margin = np.ascontiguousarray(margin_m, dtype=float)
-    S = path.shape[1]
-    d, i, j = np.empty(S), np.empty(S, np.int64), np.empty(S, np.int64)
-    _path_separation_kernel(path, margin, d, i, j)
-    return d, i, j
-
-
-@njit(cache=True)
-def _path_separation_kernel(path, margin, out_d, out_i, out_j):
-    n_k, n_s, m = path.shape[0], path.shape[1], path.shape[2]
-    for s in range(n_s):
-        best = np.inf
-        bi = 0
-        bj = 0
-        nan_seen = False
-        for i in range(m):
-            for j in range(m):
-                if i == j or nan_seen:
-                    continue
-                dm = np.inf
-                for k in range(n_k):
-                    h = math.hypot(path[k, s, i, 0] - path[k, s, j, 0], path[k, s, i, 1] - path[k, s, j, 1])
-                    if h < dm or h != h:  # a NaN propagates, as np.min
-                        dm = h
-                        if h != h:
-                            break
-                v = dm - margin[s, i] - margin[s, j]
-                if v != v:  # argmin: the first NaN
-                    best, bi, bj, nan_seen = v, i, j, True
-                elif v < best:
-                    best, bi, bj = v, i, j
-        out_d[s] = best
-        out_i[s] = min(bi, bj)
-        out_j[s] = max(bi, bj)
-
-
-def grouped_min_distance(pos_enu_m: np.ndarray) -> np.ndarray:
-    """(S,) smallest 3-D distance between two vehicles of each formation (inf below two)."""
-    p = np.ascontiguousarray(pos_enu_m, dtype=float)
-    out = np.empty(p.shape[0])
-    _min_distance_kernel(p, out)
-    return out
-
-
-@njit(cache=True)
-def _min_distance_kernel(p, out):
-    S, m = p.shape[0], p.shape[1]
-    for s in range(S):
-        best = np.inf
-        for i in range(m):
-            for j in range(i + 1, m):
-                d = math.sqrt((p[s, i, 0] - p[s, j, 0]) ** 2 + (p[s, i, 1] - p[s, j, 1]) ** 2
-                              + (p[s, i, 2] - p[s, j, 2]) ** 2)
-                if d < best:
-                    best = d
-        out[s] = best
 
 
 # ---------------------------------------------------------------------------
@@ -239,7 +108,7 @@ def _two_smallest(d):
 def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
     """Every formation's coordinator step in place (see :func:`grouped_step`); ``c`` the packed constants.
 
-    Mirrors gcs.coordinator.coordinator_step operation by operation (so the results agree to the
+    Mirrors gcs.formation.coordinator.coordinator_step operation by operation (so the results agree to the
     last bit in practice): spring law, limiter and governor, jerk clip, speed safety filter, exact
     constant-jerk integration. Returns the (S, m, 2) neighbour indices.
     """
@@ -247,7 +116,7 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
      v_max, dt, tau, d_near, v_cruise, j_gov, tau_v, dt2_2, dt3_6, eps) = (
         c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], c[14],
         c[15], c[16], c[17], c[18], c[19], c[20], c[21], c[22])
-    # Repulsion (gcs.coordinator.repulsion_force): on, forces on, d_repel, k, c, watch radius,
+    # Repulsion (gcs.formation.coordinator.repulsion_force): on, forces on, d_repel, k, c, watch radius,
     # a_max / j_max, braking deceleration, stop distance.
     use_repel, repel_force_on = rc[0] > 0.0, rc[1] > 0.0
     d_repel, k_repel, c_repel, d_watch, a_over_j, a_brake, stop_d = rc[2], rc[3], rc[4], rc[5], rc[6], rc[7], rc[8]
@@ -261,7 +130,7 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
     for s in range(S):
         if frozen[s]:
             continue
-        # Neighbours (gcs.coordinator.nearest_neighbours / angular_neighbours, all active).
+        # Neighbours (gcs.formation.coordinator.nearest_neighbours / angular_neighbours, all active).
         if m >= 2:
             if nearest:
                 for i in range(m):
@@ -353,7 +222,7 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
                 mag = k_c * (dist - d_c) + c_coord * rel_v if has else 0.0
                 fcx += mag * nx
                 fcy += mag * ny
-            # Limiter and governor (gcs.coordinator._limit_acceleration).
+            # Limiter and governor (gcs.formation.coordinator._limit_acceleration).
             fcx += frep[i, 0]
             fcy += frep[i, 1]
             if use_repel:  # repulsion first, the rest of the law in the room it leaves (_prioritised_sum)
@@ -388,7 +257,7 @@ def _step_kernel(pos, vel, acc, frozen, tx, ty, nearest, full_damper, c, rc):
             perp_room = math.sqrt(max(a_max * a_max - a_par * a_par, 0.0))
             sc = perp_room / (perp_norm if perp_norm > 0 else 1.0) if perp_norm > perp_room else 1.0
             cmx, cmy = a_par * hx + pex * sc, a_par * hy + pey * sc
-            # Tracking jerk, clipped, then the speed safety filter (gcs.coordinator._speed_safety_filter).
+            # Tracking jerk, clipped, then the speed safety filter (gcs.formation.coordinator._speed_safety_filter).
             ax, ay = acc[s, i, 0], acc[s, i, 1]
             jx, jy = _clip2((cmx - ax) / tau, (cmy - ay) / tau, j_max)
             ex_v = vx + ax * dt + jx * dt2_2
@@ -482,17 +351,16 @@ def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.nda
     consts = np.array([
         p.m_v, p.c_coord, p.d_coord, p.k_targ, p.c_targ, p.d_targ, p.k_far, p.k_near, p.alpha, p.gamma,
         p.d_break_m, p.a_max_mps2, p.j_max_mps3, p.v_max_mps, dt_s, max(p.accel_time_constant_s, dt_s),
-        gc.d_near_m(p.d_targ, m), v_cruise, 0.5 * p.j_max_mps3, max(0.25, 5.0 * dt_s), dt_s**2 / 2.0,
-        dt_s**3 / 6.0, _EPS_DIST_M])
+        d_near_m(p.d_targ, m), v_cruise, 0.5 * p.j_max_mps3, max(0.25, 5.0 * dt_s), dt_s**2 / 2.0,
+        dt_s**3 / 6.0, EPS_DIST_M])
     d_repel = float(p.d_repel_m)
     repel = np.array([
         1.0 if d_repel > 0.0 else 0.0, 1.0 if d_repel > 0.0 and (p.k_repel > 0.0 or p.c_repel > 0.0) else 0.0,
-        d_repel, p.k_repel, p.c_repel, gc.repulsion_watch_radius_m(p), p.a_max_mps2 / p.j_max_mps3,
-        gc.REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2, gc.REPEL_STOP_FRACTION * d_repel])
+        d_repel, p.k_repel, p.c_repel, repulsion_watch_radius_m(p), p.a_max_mps2 / p.j_max_mps3,
+        REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2, REPEL_STOP_FRACTION * d_repel])
     consts.setflags(write=False)
     repel.setflags(write=False)
     return consts, repel
 
 
-__all__ = ["GroupedState", "compiled_step", "grouped_metrics", "grouped_min_distance", "grouped_path_separation",
-           "grouped_predicted_separation", "grouped_rollout", "grouped_step"]
+__all__ = ["EPS_DIST_M", "GroupedState", "compiled_step", "grouped_rollout", "grouped_step"]

@@ -55,79 +55,38 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.special import expit
 
+from gcs.formation.law import EPS_DIST_M as _EPS_DIST_M
+from gcs.formation.law import GroupedState, compiled_step, grouped_rollout
+from gcs.formation.neighbours import angular_neighbours, close_pairs, nearest_neighbours
+from gcs.formation.params import (
+    REPEL_BRAKE_DECEL_FRACTION,
+    REPEL_STOP_FRACTION,
+    CoordinatorParams,
+    NeighbourRule,
+    TargetDamper,
+    d_near_m,
+    repulsion_watch_radius_m,
+)
+
 __all__ = [
-    "CoordinatorParams",
     "CoordinatorState",
     "Coordinator",
-    "FormationMetrics",
     "FormationReference",
-    "NeighbourRule",
     "Stage",
     "StageInfo",
     "StepResult",
-    "TargetDamper",
-    "angular_neighbours",
-    "close_pairs",
     "coordinator_step",
-    "d_near_m",
-    "formation_metrics",
     "formation_reference",
-    "is_converged",
-    "nearest_neighbours",
-    "quintic_profile",
     "repulsion_force",
     "spring_law",
-    "uniform_circle_xy_m",
+    "stage_info",
+    "warm_up_compiled",
 ]
-
-#: Above this many active masses the neighbour search uses a k-d tree
-#: (scipy.spatial.cKDTree); at or below it a vectorised brute force over the
-#: (n, n) distance matrix is faster.
-KDTREE_MIN_N = 48
-
-#: Relative deceleration a closing pair is assumed to have for braking, as a
-#: fraction of ``a_max_mps2`` (each mass can brake at a_max, 2 a_max together;
-#: the rest is margin for the jerk limit and for the springs' own demands).
-#: 1/3 and REPEL_STOP_FRACTION 0.75 were chosen on the random-start sweep of
-#: bench/coordinator_random_starts.py (1/2 and 0.5 came as close as 0.47 m).
-REPEL_BRAKE_DECEL_FRACTION = 1.0 / 3.0
-
-#: Where a closing pair's braking curve ends (its closing speed must be zero
-#: there), as a fraction of ``d_repel_m``.
-REPEL_STOP_FRACTION = 0.75
-
-#: Distances below this are treated as coincident points (unit vector undefined).
-_EPS_DIST_M = 1e-9
-
-
-class TargetDamper(enum.Enum):
-    """Form of the target damper in F_targ (SPEC §5)."""
-
-    FULL = "full"
-    """``-c_targ (Xdot_i - Xdot_T)``: opposes the whole relative velocity,
-    including rigid rotation about T. SPEC default; converges."""
-
-    RADIAL = "radial"
-    """``c_targ ((Xdot_T - Xdot_i) . n_iT) n_iT``: the thesis eq. 4.2 form with its
-    sign fixed; acts along ``n_iT`` only, so a rigid rotation of the formation
-    about T is undamped (kept to demonstrate SPEC's claim)."""
-
-
-class NeighbourRule(enum.Enum):
-    """Which two masses each mass is bonded to (SPEC §5)."""
-
-    NEAREST = "nearest"
-    """The two nearest other active masses, re-chosen every step (SPEC §5, thesis §4.1). Default."""
-    ANGULAR = "angular"
-    """The previous and next active masses in bearing about T (a ring). Not in
-    the thesis; offered because NEAREST has stable non-uniform equilibria for
-    n >= 5 (an arc with a gap, where the two end masses bond to the same side)."""
 
 
 class Stage(enum.IntEnum):
@@ -137,220 +96,6 @@ class Stage(enum.IntEnum):
     """Stage i, approaching T: ``s_i >= 0.5`` (coordination springs dominate)."""
     NEAR = 2
     """Stage ii, forming the circle: ``s_i < 0.5`` (target spring dominates)."""
-
-
-@dataclass(frozen=True)
-class CoordinatorParams:
-    """Coordinator parameters. Defaults are thesis Table 5.1 plus SPEC §5 limits.
-
-    Construction validates every field (see :meth:`validate`).
-    """
-
-    m_v: float = 1.0
-    """Virtual point mass ``m_v``, kg (> 0)."""
-    c_coord: float = 5.0
-    """Coordination damper coefficient ``c_coord``, N s/m (>= 0), thesis eq. 4.1."""
-    d_coord: float = 1.0
-    """Coordination spring rest length in stage i (far), ``d_coord``, m (> 0)."""
-    k_targ: float = 10.0
-    """Target spring coefficient ``k_targ``, N/m (> 0), thesis eq. 4.2."""
-    c_targ: float = 3.5
-    """Target damper coefficient ``c_targ``, N s/m (>= 0), SPEC §5."""
-    d_targ: float = 2.0
-    """Formation circle radius about T, ``d_targ``, m (> 0)."""
-    k_far: float = 10.0
-    """Coordination spring coefficient in stage i (far from T), N/m (>= 0), eq. 4.5."""
-    k_near: float = 2.0
-    """Coordination spring coefficient in stage ii (near T), N/m (>= 0), eq. 4.5."""
-    alpha: float = 10.0
-    """Sigmoid steepness ``alpha``, 1/m (> 0), thesis eq. 4.5."""
-    gamma: float = 0.5
-    """Sigmoid offset ``gamma``, m (>= 0), thesis eq. 4.5: the switch is centred at
-    ``d_iT = d_break + gamma``."""
-    d_break: float | None = None
-    """Stage-break distance from T, m (> 0). ``None`` means ``1.5 * d_targ``
-    (Table 5.1); read the resolved value from :attr:`d_break_m`."""
-    damper: TargetDamper = TargetDamper.FULL
-    """Target-damper form; FULL (SPEC default) or RADIAL (thesis form, sign fixed)."""
-    neighbour_rule: NeighbourRule = NeighbourRule.NEAREST
-    """How the two bonded neighbours are chosen; NEAREST (SPEC default) or ANGULAR."""
-    d_repel_m: float = 0.0
-    """Radius of the repulsion zone between any two active masses, m (>= 0; 0 turns
-    it off, the SPEC §5 law). Not in the thesis: inside the zone each pair is pushed
-    apart by ``k_repel (d_repel - d_ij)`` plus ``c_repel`` times its closing speed
-    (see :func:`spring_law`). Keep it ``<= d_near`` for the largest formation flown,
-    so the uniform circle stays an equilibrium (the mission file checks this)."""
-    k_repel: float = 40.0
-    """Repulsion spring coefficient, N/m (>= 0); only acts inside ``d_repel_m``."""
-    c_repel: float = 20.0
-    """Repulsion damper on the closing speed of a pair inside ``d_repel_m``, N s/m (>= 0);
-    a separating pair is not held back."""
-    v_max_mps: float = 2.0
-    """Speed limit of each virtual mass (horizontal norm), m/s (> 0). SPEC §5."""
-    a_max_mps2: float = 3.0
-    """Acceleration limit of each virtual mass (horizontal norm), m/s^2 (> 0). SPEC §5."""
-    j_max_mps3: float = 10.0
-    """Jerk limit of each virtual mass (horizontal norm), m/s^3 (> 0). Our choice:
-    for a quadrotor ``a ~ g tan(tilt)``, so 10 m/s^3 bounds the tilt-reference
-    rate derived from the acceleration near 10/9.81 ~ 1 rad/s (58 deg/s), and a
-    swing 0 -> a_max takes 0.3 s. Measured on the thesis 5-vehicle start (dt
-    0.02 s, v_max 2, a_max 3): 5 m/s^3 settles (1 cm) after 32 s with a closest
-    approach of 0.25 m, the jerk-limited response lagging the stiff springs;
-    7 m/s^3: 26 s, 1.00 m; 10 m/s^3: 25 s, 1.38 m (SPEC: above 1.3 m)."""
-    accel_time_constant_s: float = 0.0
-    """Time constant with which the mass acceleration tracks the (limited) law
-    acceleration, s (>= 0). The tracking jerk is ``(a_cmd - a) / max(tau, dt)``
-    clipped to ``j_max_mps3``; 0 means reach it in one step when the jerk limit
-    allows (deadbeat)."""
-    def __post_init__(self) -> None:
-        self.validate()
-
-    @property
-    def d_break_m(self) -> float:
-        """Resolved stage-break distance, m (``1.5 d_targ`` when ``d_break`` is None)."""
-        return 1.5 * self.d_targ if self.d_break is None else float(self.d_break)
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first field whose value is out of range."""
-        positive = ("m_v", "d_coord", "k_targ", "d_targ", "alpha", "v_max_mps", "a_max_mps2", "j_max_mps3")
-        non_negative = ("c_coord", "c_targ", "k_far", "k_near", "gamma", "accel_time_constant_s",
-                        "d_repel_m", "k_repel", "c_repel")
-        for f in fields(self):
-            name = f.name
-            value = getattr(self, name)
-            if name == "damper":
-                if not isinstance(value, TargetDamper):
-                    raise ValueError(f"damper: must be a TargetDamper (FULL or RADIAL), got {value!r}")
-                continue
-            if name == "neighbour_rule":
-                if not isinstance(value, NeighbourRule):
-                    raise ValueError(f"neighbour_rule: must be a NeighbourRule (NEAREST or ANGULAR), got {value!r}")
-                continue
-            if name == "d_break" and value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{name}: must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"{name}: must be finite, got {value!r}")
-            if name in positive and not value > 0:
-                raise ValueError(f"{name}: must be > 0, got {value!r}")
-            if name in non_negative and not value >= 0:
-                raise ValueError(f"{name}: must be >= 0, got {value!r}")
-            if name == "d_break" and not value > 0:
-                raise ValueError(f"d_break: must be > 0 (or None for 1.5 d_targ), got {value!r}")
-
-    def with_changes(self, **changes) -> CoordinatorParams:
-        """A validated copy with some fields replaced."""
-        return replace(self, **changes)
-
-
-def d_near_m(d_targ_m: float, n_active: int) -> float:
-    """Chord between neighbours of ``n_active`` masses uniform on a circle of radius
-    ``d_targ_m``, m. SPEC §5, thesis eq. 4.4. 0 for n <= 1, ``2 d_targ`` for n = 2."""
-    if n_active <= 1:
-        return 0.0
-    return d_targ_m * math.sqrt(2.0 * (1.0 - math.cos(2.0 * math.pi / n_active)))
-
-
-def uniform_circle_xy_m(n: int, d_targ_m: float, target_xy_m=(0.0, 0.0), phase_rad: float = 0.0) -> np.ndarray:
-    """(n, 2) world ENU positions uniform on the circle of radius ``d_targ_m`` about the target, m."""
-    angles = phase_rad + 2.0 * np.pi * np.arange(n) / max(n, 1)
-    return np.asarray(target_xy_m, float) + d_targ_m * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-
-
-# ---------------------------------------------------------------------------
-# Neighbours
-
-
-def nearest_neighbours(pos_xy_m: np.ndarray, active: np.ndarray, k: int = 2) -> np.ndarray:
-    """Indices of the ``k`` nearest other active masses of every mass, (n, k) int.
-
-    Slots without a neighbour (fewer than ``k + 1`` active masses, or an inactive
-    mass's row) hold -1. Ordered nearest first. Brute force up to
-    :data:`KDTREE_MIN_N` active masses, ``scipy.spatial.cKDTree`` above.
-    """
-    pos = np.asarray(pos_xy_m, float)
-    active = np.asarray(active, bool)
-    n = pos.shape[0]
-    out = np.full((n, k), -1, dtype=np.intp)
-    idx_active = np.flatnonzero(active)
-    m = idx_active.size
-    kk = min(k, m - 1)
-    if kk <= 0:
-        return out
-    p = pos[idx_active]
-    if m <= KDTREE_MIN_N:
-        diff = p[None, :, :] - p[:, None, :]
-        d2 = np.einsum("ijk,ijk->ij", diff, diff)
-        np.fill_diagonal(d2, np.inf)
-        local = np.argsort(d2, axis=1, kind="stable")[:, :kk]
-    else:
-        tree = cKDTree(p)
-        _, q = tree.query(p, k=kk + 1)
-        q = np.asarray(q).reshape(m, kk + 1)
-        not_self = q != np.arange(m)[:, None]
-        # Keep the first kk entries that are not the point itself (self is usually
-        # first, but coincident points can tie with it).
-        pick = np.argsort(~not_self, axis=1, kind="stable")[:, :kk]
-        local = np.take_along_axis(q, pick, axis=1)
-    out[idx_active, :kk] = idx_active[local]
-    return out
-
-
-def angular_neighbours(pos_xy_m: np.ndarray, active: np.ndarray, target_xy_m) -> np.ndarray:
-    """Previous and next active masses in bearing about the target, (n, 2) int, -1 for none.
-
-    One neighbour with two active masses, none with one. Ordered: the one
-    clockwise first (lower bearing), then counter-clockwise.
-    """
-    pos = np.asarray(pos_xy_m, float)
-    active = np.asarray(active, bool)
-    n = pos.shape[0]
-    out = np.full((n, 2), -1, dtype=np.intp)
-    idx_active = np.flatnonzero(active)
-    m = idx_active.size
-    if m <= 1:
-        return out
-    rel = pos[idx_active] - np.asarray(target_xy_m, float).reshape(1, 2)
-    order = idx_active[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]), kind="stable")]
-    if m == 2:
-        out[order[0], 0] = order[1]
-        out[order[1], 0] = order[0]
-        return out
-    out[order, 0] = np.roll(order, 1)
-    out[order, 1] = np.roll(order, -1)
-    return out
-
-
-def close_pairs(pos_xy_m: np.ndarray, active: np.ndarray, radius_m: float) -> np.ndarray:
-    """(m, 2) index pairs ``(i, j)``, ``i < j``, of active masses closer than ``radius_m``.
-
-    Brute force up to :data:`KDTREE_MIN_N` active masses, ``cKDTree.query_pairs`` above.
-    """
-    pos = np.asarray(pos_xy_m, float)
-    idx_active = np.flatnonzero(np.asarray(active, bool))
-    if idx_active.size < 2 or not radius_m > 0:
-        return np.empty((0, 2), dtype=np.intp)
-    p = pos[idx_active]
-    if idx_active.size <= KDTREE_MIN_N:
-        iu = np.triu_indices(idx_active.size, 1)
-        d = np.hypot(p[iu[1], 0] - p[iu[0], 0], p[iu[1], 1] - p[iu[0], 1])
-        keep = d < radius_m
-        local = np.column_stack([iu[0][keep], iu[1][keep]])
-    else:
-        local = cKDTree(p).query_pairs(radius_m, output_type="ndarray").reshape(-1, 2)
-        local = np.sort(local, axis=1)
-        d = np.hypot(*(p[local[:, 1]] - p[local[:, 0]]).T)
-        local = local[d < radius_m]
-    return idx_active[local].astype(np.intp).reshape(-1, 2)
-
-
-def repulsion_watch_radius_m(params: CoordinatorParams) -> float:
-    """Distance within which a pair's closing speed is governed, m: the zone plus the
-    distance two masses closing at ``2 v_max`` need to stop at ``2 a_max``."""
-    p = params
-    a_brake = REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2
-    return p.d_repel_m + (2.0 * p.v_max_mps) ** 2 / (2.0 * a_brake) if p.d_repel_m > 0 else 0.0
 
 
 def repulsion_force(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, active: np.ndarray,
@@ -771,36 +516,6 @@ def coordinator_step(
     return StepResult(state=new, jerk_xy_mps3=jerk, acc_law_xy_mps2=acc_law, info=info)
 
 
-# ---------------------------------------------------------------------------
-# Altitude and the full reference
-
-
-def quintic_profile(t_s, start_m, end_m, duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quintic rest-to-rest profile from ``start_m`` to ``end_m`` over ``duration_s``.
-
-    Thesis §4.1 / SPEC §5: zero velocity and acceleration at both ends.
-    ``z = z0 + (z1 - z0)(10 u^3 - 15 u^4 + 6 u^5)``, ``u = clip(t / T, 0, 1)``;
-    before 0 it holds ``start_m``, after ``duration_s`` it holds ``end_m``.
-    ``t_s`` is time since the start of the profile, s. Arrays broadcast (e.g.
-    start (n,) altitudes, scalar end). Returns (z m, zdot m/s, zddot m/s^2).
-    """
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ValueError(f"duration_s: must be a finite number > 0, got {duration_s!r}")
-    z0 = np.asarray(start_m, float)
-    dz = np.asarray(end_m, float) - z0
-    if type(t_s) is float:  # the setpoint loop's case (50 Hz): the polynomial on one float, not arrays
-        u = min(max(t_s / duration_s, 0.0), 1.0)  # NaN stays NaN, as with np.clip
-        if u == 1.0:  # the climb is over (most of a flight): the polynomials at 1 are 1, 0 and 0
-            return z0 + dz, dz * 0.0, dz * 0.0
-    else:
-        u = np.clip(np.asarray(t_s, float) / duration_s, 0.0, 1.0)
-    u2 = u * u
-    u3 = u2 * u
-    z = z0 + dz * (10.0 * u3 - 15.0 * u3 * u + 6.0 * u3 * u2)
-    zd = dz / duration_s * (30.0 * u2 - 60.0 * u3 + 30.0 * u2 * u2)
-    zdd = dz / duration_s**2 * (60.0 * u - 180.0 * u2 + 120.0 * u3)
-    return z, zd, zdd
-
 
 @dataclass(frozen=True)
 class FormationReference:
@@ -940,18 +655,15 @@ class Coordinator:
         """Advance by ``dt_s`` s towards the target (ENU x, y in m; velocity m/s). Returns the new state.
 
         With every mass active, at most :data:`COMPILED_MAX_N` of them and a target at rest, the
-        step is one compiled call (``formation_mc.coordination.compiled_step``; ``bench/coordinator.py``:
+        step is one compiled call (``gcs.formation.law.compiled_step``; ``bench/coordinator.py``:
         24 us a step at n = 5 instead of about 1 ms of NumPy calls, and at 20x real time a 50 Hz
         ground station has 1 ms per setpoint tick). It restates :func:`coordinator_step` operation by
-        operation and gives the same numbers (``tests/formation_mc/test_coordination.py``, and
-        ``tests/gcs/test_lockstep.py`` against ``compiled=False``). :attr:`info` and
+        operation and gives the same numbers (``tests/gcs/formation/test_law.py``, and
+        ``tests/gcs/formation/test_coordinator.py`` against ``compiled=False``). :attr:`info` and
         :attr:`last_jerk_xy_mps3` are then worked out from the step's start state when asked for.
         """
         st = self.state
         if self._compiled_applies(st, dt_s, target_vel_xy_mps):
-            # Imported here: formation_mc builds on this module (its kernel mirrors coordinator_step).
-            from formation_mc.coordination import GroupedState, compiled_step
-
             new, nbrs = compiled_step(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
                                       self.params, float(dt_s), target_xy_m)
             self._pending = (st, float(dt_s), target_xy_m, nbrs[0])
@@ -975,14 +687,12 @@ class Coordinator:
         which stays as it is: ``(steps + 1, n, 2)`` ENU m, the current positions first.
 
         One compiled call when :meth:`step` would use the kernel
-        (``formation_mc.coordination.grouped_rollout``, the same numbers as the kernel step by
+        (``gcs.formation.law.grouped_rollout``, the same numbers as the kernel step by
         step), else :func:`coordinator_step` in a loop. The separation guard rolls the plan out
         several times a second (ten NumPy steps take about 1 ms per check).
         """
         st = self.state
         if self._compiled_applies(st, dt_s):
-            from formation_mc.coordination import GroupedState, grouped_rollout
-
             return grouped_rollout(GroupedState(st.pos_xy_m[None], st.vel_xy_mps[None], st.acc_xy_mps2[None]),
                                    self.params, float(dt_s), target_xy_m, int(steps))[:, 0]
         path = [st.pos_xy_m.copy()]
@@ -1026,74 +736,3 @@ class Coordinator:
         """:meth:`reference` without its stage info (``s``, ``k_coord``, ``d_c_m``, ``stage`` and
         ``neighbours`` are None): what the setpoint stream needs, without re-evaluating the law."""
         return formation_reference(self.state, None, altitude, yaw_enu_rad)
-
-
-# ---------------------------------------------------------------------------
-# Metrics
-
-
-@dataclass(frozen=True)
-class FormationMetrics:
-    """How far active masses are from the uniform circle. Metres (and m/s)."""
-
-    radius_error_m: float
-    """max_i |d_iT - d_targ|."""
-    spacing_error_m: float
-    """max over i and its (up to) two nearest neighbours of |d_ij - d_near|."""
-    min_separation_m: float
-    """Minimum pairwise distance (inf with fewer than two active)."""
-    max_speed_mps: float
-    """Maximum speed (NaN if no velocities were given)."""
-    d_near_m: float
-    """d_near used for the spacing error (eq. 4.4 with the active count)."""
-    n_active: int
-
-
-def formation_metrics(
-    pos_xy_m,
-    target_xy_m,
-    d_targ_m: float,
-    *,
-    active=None,
-    vel_xy_mps=None,
-) -> FormationMetrics:
-    """Formation errors of (n, 2) ENU positions (only the active ones count)."""
-    pos = np.asarray(pos_xy_m, float)[:, :2]
-    n = pos.shape[0]
-    act = np.ones(n, bool) if active is None else np.asarray(active, bool)
-    p = pos[act]
-    m = p.shape[0]
-    dn = d_near_m(d_targ_m, m)
-    if m == 0:
-        return FormationMetrics(0.0, 0.0, math.inf, math.nan, dn, 0)
-    d_t = np.hypot(*(p - np.asarray(target_xy_m, float)[None, :2]).T)
-    radius_err = float(np.max(np.abs(d_t - d_targ_m)))
-    if m >= 2:
-        nb = nearest_neighbours(p, np.ones(m, bool), k=2)
-        valid = nb >= 0
-        d_nb = np.linalg.norm(p[np.where(valid, nb, 0)] - p[:, None, :], axis=2)
-        spacing_err = float(np.max(np.abs(d_nb[valid] - dn)))
-        min_sep = float(np.min(d_nb[:, 0]))
-    else:
-        spacing_err, min_sep = 0.0, math.inf
-    if vel_xy_mps is None:
-        max_speed = math.nan
-    else:
-        v = np.asarray(vel_xy_mps, float)[act][:, :2]
-        max_speed = float(np.max(np.hypot(v[:, 0], v[:, 1])))
-    return FormationMetrics(radius_err, spacing_err, min_sep, max_speed, dn, m)
-
-
-def is_converged(
-    metrics: FormationMetrics,
-    *,
-    radius_tol_m: float = 0.01,
-    spacing_tol_m: float = 0.01,
-    speed_tol_mps: float | None = 0.01,
-) -> bool:
-    """True when radius and spacing errors are within tolerance and (if velocities
-    were measured and ``speed_tol_mps`` is not None) every speed is below it."""
-    ok = metrics.radius_error_m <= radius_tol_m and metrics.spacing_error_m <= spacing_tol_m
-    if speed_tol_mps is not None and not math.isnan(metrics.max_speed_mps):
-        ok = ok and metrics.max_speed_mps <= speed_tol_mps
-    return bool(ok)

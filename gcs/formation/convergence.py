@@ -22,7 +22,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from gcs.formation.metrics import FormationMetrics
 
 #: Converged also means settled: no reference faster than this, m/s.
 REFERENCE_SPEED_TOL_MPS = 0.1
@@ -99,7 +104,7 @@ def check_figures(t_s: float, climb_time_s: float, ref_pos_enu_m: np.ndarray, re
                   target_alt_m: float) -> CheckFigures:
     """The figures of one formation (``k`` active vehicles): references ``(k, 3)`` world ENU, m and m/s,
     measured positions ``(k, 3)``, T ``(2,)``; ``t_s`` mission seconds since the formation began."""
-    from gcs.coordinator import formation_metrics
+    from gcs.formation.metrics import formation_metrics  # here: ``gcs report`` replays checks without numba
 
     ref = np.asarray(ref_pos_enu_m, float).reshape(-1, 3)
     meas = np.asarray(meas_pos_enu_m, float).reshape(-1, 3)
@@ -114,6 +119,21 @@ def check_figures(t_s: float, climb_time_s: float, ref_pos_enu_m: np.ndarray, re
         ref_spacing_error_m=m.spacing_error_m,
         ref_altitude_error_m=float(np.max(np.abs(ref[:, 2] - target_alt_m))),
         ref_speed_mps=m.max_speed_mps, tracking_error_m=tracking)
+
+
+def is_converged(
+    metrics: FormationMetrics,
+    *,
+    radius_tol_m: float = 0.01,
+    spacing_tol_m: float = 0.01,
+    speed_tol_mps: float | None = 0.01,
+) -> bool:
+    """True when radius and spacing errors are within tolerance and (if velocities
+    were measured and ``speed_tol_mps`` is not None) every speed is below it."""
+    ok = metrics.radius_error_m <= radius_tol_m and metrics.spacing_error_m <= spacing_tol_m
+    if speed_tol_mps is not None and not math.isnan(metrics.max_speed_mps):
+        ok = ok and metrics.max_speed_mps <= speed_tol_mps
+    return bool(ok)
 
 
 # ---------------------------------------------------------------- the records and the verdict
@@ -146,7 +166,7 @@ def tolerances_of(config: dict) -> Tolerances:
 def check_record(t_s: float, sysids, figures: CheckFigures, tracking_m, measured, measured_altitude_error_m: float,
                  min_separation_m: float, phase: str = "") -> dict:
     """``/formation/check``: one check. ``tracking_m`` (k,) per vehicle, ``measured`` the
-    :class:`gcs.coordinator.FormationMetrics` of the reported positions, ``min_separation_m`` the
+    :class:`gcs.formation.metrics.FormationMetrics` of the reported positions, ``min_separation_m`` the
     smallest measured separation since the previous check."""
     return {"t_s": float(t_s), "phase": phase, "sysids": [int(s) for s in sysids], "after_climb": figures.after_climb,
             "ref_radius_error_m": figures.ref_radius_error_m, "ref_spacing_error_m": figures.ref_spacing_error_m,
@@ -268,4 +288,4 @@ def formation_section(config: dict | None, verdict: Verdict | None, outcome: dic
 
 __all__ = ["CheckFigures", "REFERENCE_SPEED_TOL_MPS", "Tolerances", "Verdict", "check_figures", "check_ok",
            "check_record", "config_record", "converged_now", "figures_converged", "formation_section", "hold_step",
-           "replay", "tolerances_of"]
+           "is_converged", "replay", "tolerances_of"]

@@ -37,10 +37,12 @@ Rule (documented in docs/mission-format.md, ``[formation]``):
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 RESUME_MARGIN = 0.1
 """Hysteresis: resume only with 10 % more than the safety distance."""
@@ -112,6 +114,72 @@ def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_
     d = np.where(np.isfinite(d), d, np.inf)
     i, j = np.unravel_index(int(np.argmin(d)), d.shape)
     return float(d[i, j]), int(min(i, j)), int(max(i, j))
+
+
+def grouped_predicted_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray, horizon_s: float) -> np.ndarray:
+    """(S,) smallest horizontal pair distance over ``[0, horizon_s]`` at constant velocity
+    (group-wise :func:`predicted_min_separation`; inf below two vehicles)."""
+    p = np.asarray(pos_enu_m, float)[..., :2]
+    v = np.asarray(vel_enu_mps, float)[..., :2]
+    S, m, _ = p.shape
+    if m < 2:
+        return np.full(S, np.inf)
+    dp = p[:, :, None, :] - p[:, None, :, :]
+    dv = v[:, :, None, :] - v[:, None, :, :]
+    dv2 = np.einsum("sijk,sijk->sij", dv, dv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(dv2 > 0.0, -np.einsum("sijk,sijk->sij", dp, dv) / dv2, 0.0)
+    t = np.clip(t, 0.0, max(horizon_s, 0.0))
+    d = np.linalg.norm(dp + dv * t[..., None], axis=3)
+    d[:, np.arange(m), np.arange(m)] = np.inf
+    d = np.where(np.isfinite(d), d, np.inf)
+    return d.min(axis=(1, 2))
+
+
+def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per formation, the closest approach of two masses along ``path_xy_m`` (k, S, m, 2) less both
+    masses' ``margin_m`` (S, m): ``((S,) m, (S,) i, (S,) j)``, ``i < j`` the pair.
+
+    Over the pairs ``(i, j)``, ``i != j``: ``min_k |p_k,i - p_k,j| - margin_i - margin_j``; the
+    first minimum in row-major ``(i, j)`` order, as numpy's ``argmin`` over the flattened
+    (m, m) matrix with an infinite diagonal gives it (inf, 0, 0 without a pair).
+    """
+    path = np.ascontiguousarray(path_xy_m, dtype=float)
+    margin = np.ascontiguousarray(margin_m, dtype=float)
+    S = path.shape[1]
+    d, i, j = np.empty(S), np.empty(S, np.int64), np.empty(S, np.int64)
+    _path_separation_kernel(path, margin, d, i, j)
+    return d, i, j
+
+
+@njit(cache=True)
+def _path_separation_kernel(path, margin, out_d, out_i, out_j):
+    n_k, n_s, m = path.shape[0], path.shape[1], path.shape[2]
+    for s in range(n_s):
+        best = np.inf
+        bi = 0
+        bj = 0
+        nan_seen = False
+        for i in range(m):
+            for j in range(m):
+                if i == j or nan_seen:
+                    continue
+                dm = np.inf
+                for k in range(n_k):
+                    h = math.hypot(path[k, s, i, 0] - path[k, s, j, 0], path[k, s, i, 1] - path[k, s, j, 1])
+                    if h < dm or h != h:  # a NaN propagates, as np.min
+                        dm = h
+                        if h != h:
+                            break
+                v = dm - margin[s, i] - margin[s, j]
+                if v != v:  # argmin: the first NaN
+                    best, bi, bj, nan_seen = v, i, j, True
+                elif v < best:
+                    best, bi, bj = v, i, j
+        out_d[s] = best
+        out_i[s] = min(bi, bj)
+        out_j[s] = max(bi, bj)
 
 
 class GuardAction(enum.Enum):

@@ -1,4 +1,4 @@
-"""The convergence rule (gcs.convergence): references and tracking, the continuous hold, and the
+"""The convergence rule (gcs.formation.convergence): references and tracking, the continuous hold, and the
 report's replay of the recorded checks giving the flight's own verdict."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.convergence import (
+from gcs.formation.convergence import (
     Tolerances,
     Verdict,
     check_figures,
@@ -19,7 +19,8 @@ from gcs.convergence import (
     hold_step,
     replay,
 )
-from gcs.coordinator import d_near_m, formation_metrics
+from gcs.formation.metrics import formation_metrics
+from gcs.formation.params import d_near_m
 
 TOL = Tolerances(radius_m=0.02, spacing_m=0.02, tracking_m=0.1)
 

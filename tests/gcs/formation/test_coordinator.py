@@ -11,29 +11,28 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from gcs.coordinator import (
-    KDTREE_MIN_N,
-    REPEL_BRAKE_DECEL_FRACTION,
-    REPEL_STOP_FRACTION,
+from gcs.formation.convergence import is_converged
+from gcs.formation.coordinator import (
     Coordinator,
-    CoordinatorParams,
     CoordinatorState,
-    NeighbourRule,
     Stage,
-    TargetDamper,
-    angular_neighbours,
-    close_pairs,
     coordinator_step,
-    d_near_m,
-    formation_metrics,
     formation_reference,
-    is_converged,
-    nearest_neighbours,
-    quintic_profile,
     repulsion_force,
     spring_law,
+)
+from gcs.formation.metrics import formation_metrics
+from gcs.formation.neighbours import KDTREE_MIN_N, angular_neighbours, close_pairs, nearest_neighbours
+from gcs.formation.params import (
+    REPEL_BRAKE_DECEL_FRACTION,
+    REPEL_STOP_FRACTION,
+    CoordinatorParams,
+    NeighbourRule,
+    TargetDamper,
+    d_near_m,
     uniform_circle_xy_m,
 )
+from gcs.formation.profile import quintic_profile
 
 DT_S = 0.02
 METRICS_EVERY = 5  # convergence checked every 0.1 s

@@ -1,0 +1,136 @@
+"""How far a formation is from the uniform circle, and how close its vehicles come (pure).
+
+:func:`formation_metrics` measures one formation (its active members); :func:`grouped_metrics` and
+:func:`grouped_min_distance` measure ``S`` formations of ``m`` vehicles at once (all active), for
+``gcs simulate``. The circle is SPEC §5's: radius ``d_targ`` about T, neighbours ``d_near`` apart
+(thesis eq. 4.4).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from gcs.formation.neighbours import nearest_neighbours
+from gcs.formation.params import d_near_m
+
+__all__ = ["FormationMetrics", "formation_metrics", "grouped_metrics", "grouped_min_distance"]
+
+
+@dataclass(frozen=True)
+class FormationMetrics:
+    """How far active masses are from the uniform circle. Metres (and m/s)."""
+
+    radius_error_m: float
+    """max_i |d_iT - d_targ|."""
+    spacing_error_m: float
+    """max over i and its (up to) two nearest neighbours of |d_ij - d_near|."""
+    min_separation_m: float
+    """Minimum pairwise distance (inf with fewer than two active)."""
+    max_speed_mps: float
+    """Maximum speed (NaN if no velocities were given)."""
+    d_near_m: float
+    """d_near used for the spacing error (eq. 4.4 with the active count)."""
+    n_active: int
+
+
+def formation_metrics(
+    pos_xy_m,
+    target_xy_m,
+    d_targ_m: float,
+    *,
+    active=None,
+    vel_xy_mps=None,
+) -> FormationMetrics:
+    """Formation errors of (n, 2) ENU positions (only the active ones count)."""
+    pos = np.asarray(pos_xy_m, float)[:, :2]
+    n = pos.shape[0]
+    act = np.ones(n, bool) if active is None else np.asarray(active, bool)
+    p = pos[act]
+    m = p.shape[0]
+    dn = d_near_m(d_targ_m, m)
+    if m == 0:
+        return FormationMetrics(0.0, 0.0, math.inf, math.nan, dn, 0)
+    d_t = np.hypot(*(p - np.asarray(target_xy_m, float)[None, :2]).T)
+    radius_err = float(np.max(np.abs(d_t - d_targ_m)))
+    if m >= 2:
+        nb = nearest_neighbours(p, np.ones(m, bool), k=2)
+        valid = nb >= 0
+        d_nb = np.linalg.norm(p[np.where(valid, nb, 0)] - p[:, None, :], axis=2)
+        spacing_err = float(np.max(np.abs(d_nb[valid] - dn)))
+        min_sep = float(np.min(d_nb[:, 0]))
+    else:
+        spacing_err, min_sep = 0.0, math.inf
+    if vel_xy_mps is None:
+        max_speed = math.nan
+    else:
+        v = np.asarray(vel_xy_mps, float)[act][:, :2]
+        max_speed = float(np.max(np.hypot(v[:, 0], v[:, 1])))
+    return FormationMetrics(radius_err, spacing_err, min_sep, max_speed, dn, m)
+
+
+def _nearest_two(pos: np.ndarray) -> np.ndarray:
+    """(S, m, 2) indices (within each formation) of every mass's two nearest others, -1 for none."""
+    S, m, _ = pos.shape
+    out = np.full((S, m, 2), -1, dtype=np.intp)
+    kk = min(2, m - 1)
+    if kk <= 0:
+        return out
+    diff = pos[:, None, :, :] - pos[:, :, None, :]
+    d2 = np.einsum("sijk,sijk->sij", diff, diff)
+    d2[:, np.arange(m), np.arange(m)] = np.inf
+    out[:, :, :kk] = np.argsort(d2, axis=2, kind="stable")[:, :, :kk]
+    return out
+
+
+def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per formation ``(radius_error_m, spacing_error_m, max_speed_mps)``, each (S,).
+
+    Group-wise :func:`formation_metrics` (all vehicles active):
+    ``max_i |d_iT - d_targ|``, ``max |d_ij - d_near|`` over each vehicle's two
+    nearest neighbours, and the largest horizontal speed.
+    """
+    pos = np.asarray(pos_xy_m, float)[..., :2]
+    S, m, _ = pos.shape
+    target = np.asarray(target_xy_m, float).reshape(-1)[:2]
+    d_t = np.hypot(pos[..., 0] - target[0], pos[..., 1] - target[1])
+    radius = np.max(np.abs(d_t - d_targ_m), axis=1)
+    if m >= 2:
+        nb = _nearest_two(pos)
+        valid = nb >= 0
+        rows = np.arange(S)[:, None, None]
+        d_nb = np.linalg.norm(pos[rows, np.where(valid, nb, 0)] - pos[:, :, None, :], axis=3)
+        spacing = np.max(np.where(valid, np.abs(d_nb - d_near_m(d_targ_m, m)), -np.inf), axis=(1, 2))
+    else:
+        spacing = np.zeros(S)
+    v = np.asarray(vel_xy_mps, float)[..., :2]
+    speed = np.max(np.hypot(v[..., 0], v[..., 1]), axis=1)
+    return radius, spacing, speed
+
+
+def grouped_min_distance(pos_enu_m: np.ndarray) -> np.ndarray:
+    """(S,) smallest 3-D distance between two vehicles of each formation (inf below two)."""
+    p = np.ascontiguousarray(pos_enu_m, dtype=float)
+    out = np.empty(p.shape[0])
+    _min_distance_kernel(p, out)
+    return out
+
+
+@njit(cache=True)
+def _min_distance_kernel(p, out):
+    S, m = p.shape[0], p.shape[1]
+    for s in range(S):
+        best = np.inf
+        for i in range(m):
+            for j in range(i + 1, m):
+                d = math.sqrt((p[s, i, 0] - p[s, j, 0]) ** 2 + (p[s, i, 1] - p[s, j, 1]) ** 2
+                              + (p[s, i, 2] - p[s, j, 2]) ** 2)
+                if d < best:
+                    best = d
+        out[s] = best
+
+
