@@ -3,9 +3,9 @@
 Coordinator steps per second (one step advances every vehicle's virtual mass
 by dt, including the neighbour search) for n in {5, 100, 250, 1000}, starting
 from random positions spread so the formation is mid-manoeuvre (springs
-stretched, limits active), plus the share of the step spent in the neighbour
-search. The neighbour search is brute force up to ``KDTREE_MIN_N`` active
-masses and a scipy cKDTree above.
+stretched, limits active), plus the time of the neighbour search alone. The
+step is one compiled call (:mod:`gcs.formation.law`), whose neighbour search
+is a brute force over the active masses (:mod:`gcs.formation.neighbours`).
 
 Run: .venv/bin/python bench/coordinator.py
 """
@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from gcs.formation.coordinator import Coordinator
-from gcs.formation.neighbours import KDTREE_MIN_N, nearest_neighbours
+from gcs.formation.neighbours import nearest_neighbours
 from gcs.formation.params import CoordinatorParams
 
 
@@ -53,7 +53,7 @@ def _bench(n: int, min_time_s: float = 1.0, max_steps: int = 20000) -> dict:
         "steps_per_s": round(steps / elapsed, 1),
         "us_per_step": round(step_s * 1e6, 1),
         "vehicle_steps_per_s": round(n * steps / elapsed, 1),
-        "neighbour_search": "cKDTree" if n > KDTREE_MIN_N else "brute force",
+        "neighbour_search": "compiled brute force",
         "neighbour_search_us": round(nb_s * 1e6, 1),
         "realtime_factor_at_50_hz": round(steps / elapsed / 50.0, 1),
     }

@@ -415,7 +415,7 @@ def fly_batch(
                 due = fly & (coord_t + period_s <= horizontal_t + _EPS_S)
                 if not due.any():
                     break
-                coord, _nbrs = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due)
+                coord = grouped_step(coord, mission.coordinator, period_s, target_xy, frozen=~due).state
                 coord_t[due] += period_s
             if t_s >= alt.climb_time_s and climb_done:  # past the climb the profile no longer changes
                 z, zd, zdd = climb_done

@@ -71,7 +71,8 @@ from gcs.formation.convergence import (
     config_record,
     formation_section,
 )
-from gcs.formation.coordinator import Coordinator, Stage, warm_up_compiled
+from gcs.formation.coordinator import Coordinator, warm_up_compiled
+from gcs.formation.law import Stage
 from gcs.formation.metrics import FormationMetrics, formation_metrics
 from gcs.formation.profile import quintic_profile
 from gcs.limits import Plan, plan_needs, plan_within

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs.formation.neighbours import nearest_neighbours
+from gcs.formation.neighbours import grouped_nearest_neighbours, nearest_neighbours
 from gcs.formation.params import d_near_m
 
 __all__ = ["FormationMetrics", "formation_metrics", "grouped_metrics", "grouped_min_distance"]
@@ -57,7 +57,7 @@ def formation_metrics(
     d_t = np.hypot(*(p - np.asarray(target_xy_m, float)[None, :2]).T)
     radius_err = float(np.max(np.abs(d_t - d_targ_m)))
     if m >= 2:
-        nb = nearest_neighbours(p, np.ones(m, bool), k=2)
+        nb = nearest_neighbours(p)
         valid = nb >= 0
         d_nb = np.linalg.norm(p[np.where(valid, nb, 0)] - p[:, None, :], axis=2)
         spacing_err = float(np.max(np.abs(d_nb[valid] - dn)))
@@ -70,20 +70,6 @@ def formation_metrics(
         v = np.asarray(vel_xy_mps, float)[act][:, :2]
         max_speed = float(np.max(np.hypot(v[:, 0], v[:, 1])))
     return FormationMetrics(radius_err, spacing_err, min_sep, max_speed, dn, m)
-
-
-def _nearest_two(pos: np.ndarray) -> np.ndarray:
-    """(S, m, 2) indices (within each formation) of every mass's two nearest others, -1 for none."""
-    S, m, _ = pos.shape
-    out = np.full((S, m, 2), -1, dtype=np.intp)
-    kk = min(2, m - 1)
-    if kk <= 0:
-        return out
-    diff = pos[:, None, :, :] - pos[:, :, None, :]
-    d2 = np.einsum("sijk,sijk->sij", diff, diff)
-    d2[:, np.arange(m), np.arange(m)] = np.inf
-    out[:, :, :kk] = np.argsort(d2, axis=2, kind="stable")[:, :, :kk]
-    return out
 
 
 def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
@@ -100,7 +86,7 @@ def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d
     d_t = np.hypot(pos[..., 0] - target[0], pos[..., 1] - target[1])
     radius = np.max(np.abs(d_t - d_targ_m), axis=1)
     if m >= 2:
-        nb = _nearest_two(pos)
+        nb = grouped_nearest_neighbours(pos)
         valid = nb >= 0
         rows = np.arange(S)[:, None, None]
         d_nb = np.linalg.norm(pos[rows, np.where(valid, nb, 0)] - pos[:, :, None, :], axis=3)

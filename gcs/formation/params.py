@@ -101,7 +101,7 @@ class CoordinatorParams:
     """Radius of the repulsion zone between any two active masses, m (>= 0; 0 turns
     it off, the SPEC §5 law). Not in the thesis: inside the zone each pair is pushed
     apart by ``k_repel (d_repel - d_ij)`` plus ``c_repel`` times its closing speed
-    (see :func:`spring_law`). Keep it ``<= d_near`` for the largest formation flown,
+    (see :mod:`gcs.formation.law`). Keep it ``<= d_near`` for the largest formation flown,
     so the uniform circle stays an equilibrium (the mission file checks this)."""
     k_repel: float = 40.0
     """Repulsion spring coefficient, N/m (>= 0); only acts inside ``d_repel_m``."""

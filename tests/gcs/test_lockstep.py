@@ -1,4 +1,4 @@
-"""The ground station's side of lockstep and the compiled coordinator step.
+"""The ground station's side of lockstep.
 
 In lockstep the simulators wait for the setpoints; the ground station's clock then follows the
 vehicles' time alone (``lead_s = 0``) and its sleepers are woken by the report that brings the
@@ -16,8 +16,6 @@ import numpy as np
 import pytest
 
 from gcs.clock import LOCKSTEP_STALE_WALL_S, SimulationClock
-from gcs.formation.coordinator import Coordinator
-from gcs.formation.params import CoordinatorParams, NeighbourRule
 from gcs.mission import load_mission
 from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
 
@@ -218,42 +216,6 @@ def test_vehicle_sim_lockstep_options_are_validated():
     assert parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "0"])).lockstep_pipeline == 0
     with pytest.raises(UserError, match="--lockstep-pipeline"):
         parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "5"]))
-
-
-@pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
-def test_compiled_coordinator_step_matches_the_numpy_one(rule):
-    params = CoordinatorParams(neighbour_rule=rule, v_max_mps=2.0, a_max_mps2=3.0)
-    rng = np.random.default_rng(3)
-    start = rng.uniform(-8.0, 8.0, (6, 2))
-    fast = Coordinator(params, start)
-    slow = Coordinator(params, start, compiled=False)
-    for k in range(400):
-        a = fast.step(0.02, (1.0, -2.0))
-        b = slow.step(0.02, (1.0, -2.0))
-        np.testing.assert_allclose(a.pos_xy_m, b.pos_xy_m, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(a.vel_xy_mps, b.vel_xy_mps, rtol=0, atol=1e-12)
-        if k % 97 == 0:  # the stage info and jerk of a compiled step are worked out when asked for
-            np.testing.assert_array_equal(fast.info.neighbours, slow.info.neighbours)
-            np.testing.assert_allclose(fast.info.s, slow.info.s, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(fast.last_jerk_xy_mps3, slow.last_jerk_xy_mps3, rtol=0, atol=1e-9)
-    assert np.linalg.norm(fast.state.pos_xy_m - start) > 1.0  # it did move
-
-
-def test_coordinator_falls_back_to_numpy_with_a_lost_vehicle_or_a_moving_target():
-    params = CoordinatorParams()
-    c = Coordinator(params, np.array([[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]))
-    c.drop(1)
-    c.step(0.02, (0.0, 0.0))
-    assert c._pending is None  # the NumPy path (inactive masses)
-    c.add(1, [0.0, 5.0])
-    c.step(0.02, (0.0, 0.0), (0.5, 0.0))
-    assert c._pending is None  # the NumPy path (target moving)
-    c.step(0.02, (0.0, 0.0))
-    assert c._pending is not None  # compiled
-    ref = c.setpoints((5.0, 0.0, 0.0), 0.0)
-    assert ref.stage is None and ref.pos_enu_m.shape == (3, 3)
-    full = c.reference((5.0, 0.0, 0.0), 0.0)
-    assert full.stage is not None and np.array_equal(full.pos_enu_m, ref.pos_enu_m)
 
 
 @pytest.mark.e2e

@@ -12,17 +12,10 @@ import numpy as np
 import pytest
 
 from gcs.formation.convergence import is_converged
-from gcs.formation.coordinator import (
-    Coordinator,
-    CoordinatorState,
-    Stage,
-    coordinator_step,
-    formation_reference,
-    repulsion_force,
-    spring_law,
-)
+from gcs.formation.coordinator import Coordinator, CoordinatorState, formation_reference
+from gcs.formation.law import Stage
 from gcs.formation.metrics import formation_metrics
-from gcs.formation.neighbours import KDTREE_MIN_N, angular_neighbours, close_pairs, nearest_neighbours
+from gcs.formation.neighbours import angular_neighbours, nearest_neighbours
 from gcs.formation.params import (
     REPEL_BRAKE_DECEL_FRACTION,
     REPEL_STOP_FRACTION,
@@ -33,6 +26,8 @@ from gcs.formation.params import (
     uniform_circle_xy_m,
 )
 from gcs.formation.profile import quintic_profile
+from tests.gcs.formation import oracle
+from tests.gcs.formation.oracle import KDTREE_MIN_N, close_pairs, coordinator_step, repulsion_force, spring_law
 
 DT_S = 0.02
 METRICS_EVERY = 5  # convergence checked every 0.1 s
@@ -182,24 +177,28 @@ def test_d_near_is_the_chord_of_eq_4_4():
 # Neighbours
 
 
-def test_nearest_neighbours_small_cases():
+@pytest.mark.parametrize("nearest", [nearest_neighbours, oracle.nearest_neighbours], ids=["core", "oracle"])
+def test_nearest_neighbours_small_cases(nearest):
     pos = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0], [10.0, 0.0]])
-    nb = nearest_neighbours(pos, np.ones(4, bool))
+    nb = nearest(pos, np.ones(4, bool))
     assert nb.tolist() == [[1, 2], [0, 2], [1, 0], [2, 1]]
     # Two active: one neighbour each; one active: none; inactive rows: none.
     active = np.array([True, False, False, True])
-    nb = nearest_neighbours(pos, active)
+    nb = nearest(pos, active)
     assert nb.tolist() == [[3, -1], [-1, -1], [-1, -1], [0, -1]]
-    nb = nearest_neighbours(pos, np.array([False, True, False, False]))
+    nb = nearest(pos, np.array([False, True, False, False]))
     assert np.all(nb == -1)
 
 
-def test_kdtree_neighbours_match_brute_force():
+@pytest.mark.parametrize("nearest", [nearest_neighbours, oracle.nearest_neighbours], ids=["core", "oracle"])
+def test_kdtree_neighbours_match_brute_force(nearest):
+    """Above KDTREE_MIN_N masses the oracle searches a k-d tree and the core a compiled brute force:
+    both are the head of the sorted distances."""
     rng = np.random.default_rng(7)
     n = 4 * KDTREE_MIN_N
     pos = rng.uniform(-50.0, 50.0, (n, 2))
     active = rng.random(n) > 0.2
-    nb_tree = nearest_neighbours(pos, active)  # k-d tree path
+    nb_tree = nearest(pos, active)
     idx = np.flatnonzero(active)
     d = np.linalg.norm(pos[idx][:, None] - pos[idx][None], axis=2)
     np.fill_diagonal(d, np.inf)
@@ -209,14 +208,27 @@ def test_kdtree_neighbours_match_brute_force():
     assert n > KDTREE_MIN_N
 
 
-def test_angular_neighbours_form_a_ring():
+@pytest.mark.parametrize("angular", [angular_neighbours, oracle.angular_neighbours], ids=["core", "oracle"])
+def test_angular_neighbours_form_a_ring(angular):
     ring = uniform_circle_xy_m(6, 3.0, phase_rad=0.1)
     perm = np.array([3, 0, 5, 1, 4, 2])
-    nb = angular_neighbours(ring[perm], np.ones(6, bool), (0.0, 0.0))
+    nb = angular(ring[perm], np.ones(6, bool), (0.0, 0.0))
     inv = np.argsort(perm)  # position in perm of original index
     for row, orig in enumerate(perm):
         expected = {inv[(orig - 1) % 6], inv[(orig + 1) % 6]}
         assert set(nb[row].tolist()) == expected
+
+
+def test_the_core_neighbour_rules_are_the_oracle_s_with_lost_vehicles():
+    """Random formations with inactive masses and ties: the compiled rules give the oracle's indices."""
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        n = int(rng.integers(1, 10))
+        pos = np.round(rng.uniform(-3.0, 3.0, (n, 2)))  # integer grid: many distance and bearing ties
+        active = rng.random(n) > 0.3
+        target = (0.5, 0.25)
+        assert np.array_equal(nearest_neighbours(pos, active), oracle.nearest_neighbours(pos, active)), pos
+        assert np.array_equal(angular_neighbours(pos, active, target), oracle.angular_neighbours(pos, active, target))
 
 
 # ---------------------------------------------------------------------------
@@ -496,6 +508,14 @@ def test_step_rejects_bad_dt_and_does_not_mutate_state():
     r = coordinator_step(st, CoordinatorParams(), DT_S, TARGET)
     assert np.array_equal(st.pos_xy_m, before.pos_xy_m) and np.array_equal(st.acc_xy_mps2, before.acc_xy_mps2)
     assert not np.array_equal(r.state.acc_xy_mps2, before.acc_xy_mps2)
+    # The Coordinator (the compiled law) likewise.
+    c = Coordinator(CoordinatorParams(), THESIS_3)
+    for bad in (0.0, -0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="dt_s"):
+            c.step(bad, TARGET)
+    assert np.array_equal(c.state.pos_xy_m, before.pos_xy_m) and np.array_equal(c.state.acc_xy_mps2, before.acc_xy_mps2)
+    c.step(DT_S, TARGET)
+    np.testing.assert_allclose(c.state.acc_xy_mps2, r.state.acc_xy_mps2, rtol=0, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------
@@ -644,19 +664,23 @@ def test_formation_metrics_and_converged_predicate():
 @pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
 @pytest.mark.parametrize("repel", [False, True])
 def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
-    """After a compiled step, :attr:`Coordinator.info` comes from the kernel's neighbours and the
-    stage formulas alone (the law again in NumPy would cost 0.23 ms per 10 Hz record): the same
-    numbers as the NumPy step's, every step of a formation from far to near."""
+    """After a step, :attr:`Coordinator.info` comes from the kernel's stage quantities: the same
+    numbers as the oracle's (the NumPy law), every step of a formation from far to near."""
     extra = {"d_repel_m": 1.0, "k_repel": 20.0, "c_repel": 4.0} if repel else {}
     params = CoordinatorParams(d_targ=2.0, neighbour_rule=rule, **extra)
     start = np.array(THESIS_5) * 1.6 + np.array([[0.0, 0.0], [0.3, -0.2], [0.0, 0.0], [0.1, 0.4], [0.0, 0.0]])
     fast = Coordinator(params, start)
-    slow = Coordinator(params, start, compiled=False)
+    slow = CoordinatorState.at_rest(start)
+    # Before the first step: the law at the start state.
+    np.testing.assert_allclose(fast.info.s, spring_law(start, np.zeros((5, 2)), np.ones(5, bool), params,
+                                                        TARGET)[2].s, rtol=1e-12, atol=1e-12)
     stages = set()
     for _ in range(400):
         fast.step(DT_S, (1.0, -0.5))
-        slow.step(DT_S, (1.0, -0.5))
-        a, b = fast.info, slow.info
+        r = coordinator_step(slow, params, DT_S, (1.0, -0.5))
+        slow = r.state
+        a, b = fast.info, r.info
+        np.testing.assert_allclose(fast.state.pos_xy_m, slow.pos_xy_m, rtol=0, atol=1e-9)
         for name in ("s", "k_coord", "d_c_m", "d_target_m", "acc_repel_xy_mps2"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-12, err_msg=name)
         np.testing.assert_array_equal(a.stage, b.stage)
@@ -667,8 +691,8 @@ def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
 
 
 def test_rollout_is_the_step_by_step_plan_and_leaves_the_state_alone():
-    """:meth:`Coordinator.rollout` (the separation guard's plan): one compiled call when every
-    mass is active, the NumPy steps otherwise; the same positions as stepping, the state untouched."""
+    """:meth:`Coordinator.rollout` (the separation guard's plan): one compiled call, the same
+    positions as stepping (the oracle's steps), the state untouched, lost masses held where they are."""
     params = CoordinatorParams(d_targ=2.0)
     start = np.array(THESIS_5) * 1.6
     c = Coordinator(params, start)
@@ -676,15 +700,68 @@ def test_rollout_is_the_step_by_step_plan_and_leaves_the_state_alone():
         c.step(DT_S, TARGET)
     before = c.state.copy()
     fast = c.rollout(0.1, TARGET, 10)
-    slow = Coordinator(params, start, compiled=False)
-    slow.state = before.copy()
-    stepped = [before.pos_xy_m] + [slow.step(0.1, TARGET).pos_xy_m.copy() for _ in range(10)]
+
+    def oracle_path(state, steps):
+        path = [state.pos_xy_m.copy()]
+        for _ in range(steps):
+            state = coordinator_step(state, params, 0.1, TARGET).state
+            path.append(state.pos_xy_m)
+        return np.array(path)
+
     assert fast.shape == (11, 5, 2)
-    np.testing.assert_allclose(fast, np.array(stepped), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(fast, oracle_path(before.copy(), 10), rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(c.state.pos_xy_m, before.pos_xy_m)
     np.testing.assert_array_equal(c.state.vel_xy_mps, before.vel_xy_mps)
-    # A lost (inactive) mass: the NumPy path, which holds it where it is.
+    # A lost (inactive) mass is held where it is; the others follow the oracle's plan.
     c.drop(2)
     partial = c.rollout(0.1, TARGET, 4)
     np.testing.assert_array_equal(partial[:, 2], np.repeat(c.state.pos_xy_m[2][None], 5, axis=0))
     assert not np.allclose(partial[-1, 0], partial[0, 0])
+    np.testing.assert_allclose(partial, oracle_path(c.state.copy(), 4), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
+def test_compiled_coordinator_step_matches_the_numpy_one(rule):
+    """The Coordinator's steps (the compiled law) follow the oracle's for 400 steps; the stage info
+    and jerk of a step are the oracle's."""
+    params = CoordinatorParams(neighbour_rule=rule, v_max_mps=2.0, a_max_mps2=3.0)
+    rng = np.random.default_rng(3)
+    start = rng.uniform(-8.0, 8.0, (6, 2))
+    fast = Coordinator(params, start)
+    slow = CoordinatorState.at_rest(start)
+    for k in range(400):
+        a = fast.step(0.02, (1.0, -2.0))
+        r = coordinator_step(slow, params, 0.02, (1.0, -2.0))
+        b = slow = r.state
+        np.testing.assert_allclose(a.pos_xy_m, b.pos_xy_m, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.vel_xy_mps, b.vel_xy_mps, rtol=0, atol=1e-12)
+        if k % 97 == 0:  # the stage info and jerk of a step are worked out when asked for
+            np.testing.assert_array_equal(fast.info.neighbours, r.info.neighbours)
+            np.testing.assert_allclose(fast.info.s, r.info.s, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(fast.last_jerk_xy_mps3, r.jerk_xy_mps3, rtol=0, atol=1e-9)
+    assert np.linalg.norm(fast.state.pos_xy_m - start) > 1.0  # it did move
+
+
+def test_a_lost_vehicle_and_a_moving_target_step_as_the_oracle():
+    """The compiled law steps a formation with a lost (inactive) vehicle and one chasing a moving
+    target as the oracle does; the setpoints leave out the stage info, the reference has it."""
+    params = CoordinatorParams()
+    c = Coordinator(params, np.array([[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]))
+    c.drop(1)
+    before = c.state.copy()
+    c.step(0.02, (0.0, 0.0))
+    o = coordinator_step(before, params, 0.02, (0.0, 0.0))
+    np.testing.assert_allclose(c.state.pos_xy_m, o.state.pos_xy_m, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(c.state.pos_xy_m[1], before.pos_xy_m[1])  # the lost mass stays put
+    assert c.info.stage[1] == 0 and np.isnan(c.info.s[1])
+    c.add(1, [0.0, 5.0])
+    before = c.state.copy()
+    c.step(0.02, (0.0, 0.0), (0.5, 0.0))
+    o = coordinator_step(before, params, 0.02, (0.0, 0.0), (0.5, 0.0))
+    np.testing.assert_allclose(c.state.pos_xy_m, o.state.pos_xy_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.state.acc_xy_mps2, o.state.acc_xy_mps2, rtol=0, atol=1e-12)
+    c.step(0.02, (0.0, 0.0))
+    ref = c.setpoints((5.0, 0.0, 0.0), 0.0)
+    assert ref.stage is None and ref.pos_enu_m.shape == (3, 3)
+    full = c.reference((5.0, 0.0, 0.0), 0.0)
+    assert full.stage is not None and np.array_equal(full.pos_enu_m, ref.pos_enu_m)
