@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs.formation.neighbours import grouped_nearest_neighbours, nearest_neighbours
+from gcs.formation.neighbours import grouped_nearest_neighbours
 from gcs.formation.params import d_near_m
 
 __all__ = ["FormationMetrics", "formation_metrics", "grouped_metrics", "grouped_min_distance"]
@@ -45,7 +45,8 @@ def formation_metrics(
     active=None,
     vel_xy_mps=None,
 ) -> FormationMetrics:
-    """Formation errors of (n, 2) ENU positions (only the active ones count)."""
+    """Formation errors of (n, 2) ENU positions, m (only the active ones count; velocities (n, 2)
+    m/s, None: the speed is NaN): :func:`grouped_metrics` of the active vehicles as one formation."""
     pos = np.asarray(pos_xy_m, float)[:, :2]
     n = pos.shape[0]
     act = np.ones(n, bool) if active is None else np.asarray(active, bool)
@@ -54,32 +55,30 @@ def formation_metrics(
     dn = d_near_m(d_targ_m, m)
     if m == 0:
         return FormationMetrics(0.0, 0.0, math.inf, math.nan, dn, 0)
-    d_t = np.hypot(*(p - np.asarray(target_xy_m, float)[None, :2]).T)
-    radius_err = float(np.max(np.abs(d_t - d_targ_m)))
-    if m >= 2:
-        nb = nearest_neighbours(p)
-        valid = nb >= 0
-        d_nb = np.linalg.norm(p[np.where(valid, nb, 0)] - p[:, None, :], axis=2)
-        spacing_err = float(np.max(np.abs(d_nb[valid] - dn)))
-        min_sep = float(np.min(d_nb[:, 0]))
-    else:
-        spacing_err, min_sep = 0.0, math.inf
-    if vel_xy_mps is None:
-        max_speed = math.nan
-    else:
-        v = np.asarray(vel_xy_mps, float)[act][:, :2]
-        max_speed = float(np.max(np.hypot(v[:, 0], v[:, 1])))
-    return FormationMetrics(radius_err, spacing_err, min_sep, max_speed, dn, m)
+    v = None if vel_xy_mps is None else np.asarray(vel_xy_mps, float)[act][:, :2][None]
+    radius, spacing, min_sep, speed = _metrics(p[None], v, target_xy_m, d_targ_m)
+    return FormationMetrics(float(radius[0]), float(spacing[0]), float(min_sep[0]),
+                            math.nan if v is None else float(speed[0]), dn, m)
 
 
 def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per formation ``(radius_error_m, spacing_error_m, max_speed_mps)``, each (S,).
+    """Per formation ``(radius_error_m, spacing_error_m, max_speed_mps)``, each (S,), of ``S``
+    formations of ``m`` vehicles (all active): positions ``(S, m, 2)`` world ENU m, velocities
+    ``(S, m, 2)`` m/s, T ``(2,)``.
 
-    Group-wise :func:`formation_metrics` (all vehicles active):
-    ``max_i |d_iT - d_targ|``, ``max |d_ij - d_near|`` over each vehicle's two
-    nearest neighbours, and the largest horizontal speed.
+    ``max_i |d_iT - d_targ|``, ``max |d_ij - d_near|`` over each vehicle's two nearest neighbours
+    (:func:`gcs.formation.neighbours.grouped_nearest_neighbours`; 0 below two vehicles) and the
+    largest horizontal speed.
     """
+    radius, spacing, _, speed = _metrics(pos_xy_m, vel_xy_mps, target_xy_m, d_targ_m)
+    return radius, spacing, speed
+
+
+def _metrics(pos_xy_m, vel_xy_mps, target_xy_m, d_targ_m: float):
+    """``(radius_error_m, spacing_error_m, min_separation_m, max_speed_mps)``, each (S,), of (S, m, 2)
+    positions (``m >= 1``) and velocities (None: the speed is NaN); the minimum separation is the
+    smallest nearest-neighbour distance (inf below two)."""
     pos = np.asarray(pos_xy_m, float)[..., :2]
     S, m, _ = pos.shape
     target = np.asarray(target_xy_m, float).reshape(-1)[:2]
@@ -91,11 +90,15 @@ def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d
         rows = np.arange(S)[:, None, None]
         d_nb = np.linalg.norm(pos[rows, np.where(valid, nb, 0)] - pos[:, :, None, :], axis=3)
         spacing = np.max(np.where(valid, np.abs(d_nb - d_near_m(d_targ_m, m)), -np.inf), axis=(1, 2))
+        min_sep = np.min(d_nb[:, :, 0], axis=1)
     else:
-        spacing = np.zeros(S)
-    v = np.asarray(vel_xy_mps, float)[..., :2]
-    speed = np.max(np.hypot(v[..., 0], v[..., 1]), axis=1)
-    return radius, spacing, speed
+        spacing, min_sep = np.zeros(S), np.full(S, math.inf)
+    if vel_xy_mps is None:
+        speed = np.full(S, math.nan)
+    else:
+        v = np.asarray(vel_xy_mps, float)[..., :2]
+        speed = np.max(np.hypot(v[..., 0], v[..., 1]), axis=1)
+    return radius, spacing, min_sep, speed
 
 
 def grouped_min_distance(pos_enu_m: np.ndarray) -> np.ndarray:

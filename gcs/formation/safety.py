@@ -67,25 +67,47 @@ def predicted_min_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
                              horizon_s: float) -> tuple[float, int, int]:
     """Smallest horizontal pair distance over ``[0, horizon_s]`` at constant velocity, and the pair.
 
-    ``pos_enu_m``, ``vel_enu_mps``: (n, 2) or (n, 3) world ENU (only x, y are used).
-    Returns ``(inf, -1, -1)`` for fewer than two vehicles.
+    ``pos_enu_m``, ``vel_enu_mps``: (n, 2) or (n, 3) world ENU (only x, y are used); a vehicle
+    without a valid estimate (a non-finite distance) is not judged here. Returns
+    ``(inf, -1, -1)`` for fewer than two vehicles.
     """
     p = np.asarray(pos_enu_m, dtype=float)[:, :2]
-    v = np.asarray(vel_enu_mps, dtype=float)[:, :2]
-    n = len(p)
-    if n < 2:
+    if len(p) < 2:
         return float("inf"), -1, -1
-    dp = p[:, None, :] - p[None, :, :]  # (n, n, 2)
-    dv = v[:, None, :] - v[None, :, :]
-    dv2 = np.einsum("ijk,ijk->ij", dv, dv)
+    d, i, j = _predicted(p[None], np.asarray(vel_enu_mps, dtype=float)[:, :2][None], horizon_s)
+    return float(d[0]), int(i[0]), int(j[0])
+
+
+def grouped_predicted_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray, horizon_s: float) -> np.ndarray:
+    """(S,) :func:`predicted_min_separation` of ``S`` formations of ``m`` vehicles at once:
+    ``(S, m, 2)`` or ``(S, m, 3)`` world ENU positions and velocities (inf below two vehicles)."""
+    p = np.asarray(pos_enu_m, float)[..., :2]
+    S, m, _ = p.shape
+    if m < 2:
+        return np.full(S, np.inf)
+    return _predicted(p, np.asarray(vel_enu_mps, float)[..., :2], horizon_s)[0]
+
+
+def _predicted(p: np.ndarray, v: np.ndarray, horizon_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S,) closest approaches at constant velocity and their pairs ``i < j`` (the first minimum in
+    row-major order) of (S, m, 2) positions and velocities, ``m >= 2``.
+
+    For vehicles ``i, j`` with ``dp = p_i - p_j`` and ``dv = v_i - v_j`` the distance
+    ``|dp + dv t|`` is smallest over ``[0, h]`` at ``t* = clamp(-dp.dv / |dv|^2, 0, h)``.
+    """
+    S, m, _ = p.shape
+    dp = p[:, :, None, :] - p[:, None, :, :]  # (S, m, m, 2)
+    dv = v[:, :, None, :] - v[:, None, :, :]
+    dv2 = np.einsum("sijk,sijk->sij", dv, dv)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dv2 > 0.0, -np.einsum("ijk,ijk->ij", dp, dv) / dv2, 0.0)
+        t = np.where(dv2 > 0.0, -np.einsum("sijk,sijk->sij", dp, dv) / dv2, 0.0)
     t = np.clip(t, 0.0, max(horizon_s, 0.0))
-    d = np.linalg.norm(dp + dv * t[..., None], axis=2)
-    d[np.diag_indices(n)] = np.inf
-    d = np.where(np.isfinite(d), d, np.inf)  # a vehicle without a valid estimate is not judged here
-    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-    return float(d[i, j]), int(min(i, j)), int(max(i, j))
+    d = np.linalg.norm(dp + dv * t[..., None], axis=3)
+    d[:, np.arange(m), np.arange(m)] = np.inf
+    d = np.where(np.isfinite(d), d, np.inf).reshape(S, m * m)
+    flat = np.argmin(d, axis=1)
+    i, j = np.divmod(flat, m)
+    return d[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
 
 
 def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_m: np.ndarray,
@@ -97,7 +119,8 @@ def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_
     first). ``tracking_margin_m``: (n,) how far each vehicle may be off that path over the
     horizon (see LAG_WINDOW_S and RECOVERY_S): a pair is then at least
     ``|r_i(t) - r_j(t)| - m_i - m_j`` apart. ``obstacles_xy_m``: (m, 2) fixed points (lost
-    vehicles hovering), indices n..n+m-1, margin 0. ``(inf, -1, -1)`` for fewer than two.
+    vehicles hovering), indices n..n+m-1, margin 0. A pair whose separation is not finite is not
+    judged. ``(inf, -1, -1)`` for fewer than two. :func:`grouped_path_separation` of one formation.
     """
     path = np.asarray(ref_path_xy_m, dtype=float)[..., :2]
     margin = np.asarray(tracking_margin_m, dtype=float).reshape(-1)
@@ -105,35 +128,10 @@ def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_
         obs = np.asarray(obstacles_xy_m, dtype=float).reshape(-1, np.asarray(obstacles_xy_m).shape[-1])[:, :2]
         path = np.concatenate([path, np.broadcast_to(obs, (path.shape[0], *obs.shape))], axis=1)
         margin = np.concatenate([margin, np.zeros(len(obs))])
-    n = path.shape[1]
-    if n < 2:
+    if path.shape[1] < 2:
         return float("inf"), -1, -1
-    diff = path[:, :, None, :] - path[:, None, :, :]  # (k, n, n, 2)
-    d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, None] - margin[None, :]
-    d[np.diag_indices(n)] = np.inf
-    d = np.where(np.isfinite(d), d, np.inf)
-    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-    return float(d[i, j]), int(min(i, j)), int(max(i, j))
-
-
-def grouped_predicted_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray, horizon_s: float) -> np.ndarray:
-    """(S,) smallest horizontal pair distance over ``[0, horizon_s]`` at constant velocity
-    (group-wise :func:`predicted_min_separation`; inf below two vehicles)."""
-    p = np.asarray(pos_enu_m, float)[..., :2]
-    v = np.asarray(vel_enu_mps, float)[..., :2]
-    S, m, _ = p.shape
-    if m < 2:
-        return np.full(S, np.inf)
-    dp = p[:, :, None, :] - p[:, None, :, :]
-    dv = v[:, :, None, :] - v[:, None, :, :]
-    dv2 = np.einsum("sijk,sijk->sij", dv, dv)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dv2 > 0.0, -np.einsum("sijk,sijk->sij", dp, dv) / dv2, 0.0)
-    t = np.clip(t, 0.0, max(horizon_s, 0.0))
-    d = np.linalg.norm(dp + dv * t[..., None], axis=3)
-    d[:, np.arange(m), np.arange(m)] = np.inf
-    d = np.where(np.isfinite(d), d, np.inf)
-    return d.min(axis=(1, 2))
+    d, i, j = _path_separation(path[:, None], margin[None], True)
+    return float(d[0]), int(i[0]), int(j[0])
 
 
 def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray
@@ -143,18 +141,25 @@ def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray
 
     Over the pairs ``(i, j)``, ``i != j``: ``min_k |p_k,i - p_k,j| - margin_i - margin_j``; the
     first minimum in row-major ``(i, j)`` order, as numpy's ``argmin`` over the flattened
-    (m, m) matrix with an infinite diagonal gives it (inf, 0, 0 without a pair).
+    (m, m) matrix with an infinite diagonal gives it (inf, 0, 0 without a pair). A NaN
+    propagates (the formation's figure is NaN, its pair the first NaN's).
     """
+    return _path_separation(path_xy_m, margin_m, False)
+
+
+def _path_separation(path_xy_m, margin_m, finite_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     path = np.ascontiguousarray(path_xy_m, dtype=float)
     margin = np.ascontiguousarray(margin_m, dtype=float)
     S = path.shape[1]
     d, i, j = np.empty(S), np.empty(S, np.int64), np.empty(S, np.int64)
-    _path_separation_kernel(path, margin, d, i, j)
+    _path_separation_kernel(path, margin, finite_only, d, i, j)
     return d, i, j
 
 
 @njit(cache=True)
-def _path_separation_kernel(path, margin, out_d, out_i, out_j):
+def _path_separation_kernel(path, margin, finite_only, out_d, out_i, out_j):
+    """:func:`grouped_path_separation` into ``out_*``; with ``finite_only`` a pair whose figure is not
+    finite counts as infinitely far apart (:func:`predicted_min_separation_planned`)."""
     n_k, n_s, m = path.shape[0], path.shape[1], path.shape[2]
     for s in range(n_s):
         best = np.inf
@@ -173,6 +178,8 @@ def _path_separation_kernel(path, margin, out_d, out_i, out_j):
                         if h != h:
                             break
                 v = dm - margin[s, i] - margin[s, j]
+                if finite_only and not math.isfinite(v):
+                    v = np.inf
                 if v != v:  # argmin: the first NaN
                     best, bi, bj, nan_seen = v, i, j, True
                 elif v < best:

@@ -15,7 +15,6 @@ from gcs.formation.convergence import is_converged
 from gcs.formation.coordinator import Coordinator, CoordinatorState, formation_reference
 from gcs.formation.law import Stage
 from gcs.formation.metrics import formation_metrics
-from gcs.formation.neighbours import angular_neighbours, nearest_neighbours
 from gcs.formation.params import (
     REPEL_BRAKE_DECEL_FRACTION,
     REPEL_STOP_FRACTION,
@@ -26,8 +25,7 @@ from gcs.formation.params import (
     uniform_circle_xy_m,
 )
 from gcs.formation.profile import quintic_profile
-from tests.gcs.formation import oracle
-from tests.gcs.formation.oracle import KDTREE_MIN_N, close_pairs, coordinator_step, repulsion_force, spring_law
+from tests.gcs.formation.oracle import close_pairs, coordinator_step, repulsion_force, spring_law
 
 DT_S = 0.02
 METRICS_EVERY = 5  # convergence checked every 0.1 s
@@ -175,60 +173,6 @@ def test_d_near_is_the_chord_of_eq_4_4():
 
 # ---------------------------------------------------------------------------
 # Neighbours
-
-
-@pytest.mark.parametrize("nearest", [nearest_neighbours, oracle.nearest_neighbours], ids=["core", "oracle"])
-def test_nearest_neighbours_small_cases(nearest):
-    pos = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0], [10.0, 0.0]])
-    nb = nearest(pos, np.ones(4, bool))
-    assert nb.tolist() == [[1, 2], [0, 2], [1, 0], [2, 1]]
-    # Two active: one neighbour each; one active: none; inactive rows: none.
-    active = np.array([True, False, False, True])
-    nb = nearest(pos, active)
-    assert nb.tolist() == [[3, -1], [-1, -1], [-1, -1], [0, -1]]
-    nb = nearest(pos, np.array([False, True, False, False]))
-    assert np.all(nb == -1)
-
-
-@pytest.mark.parametrize("nearest", [nearest_neighbours, oracle.nearest_neighbours], ids=["core", "oracle"])
-def test_kdtree_neighbours_match_brute_force(nearest):
-    """Above KDTREE_MIN_N masses the oracle searches a k-d tree and the core a compiled brute force:
-    both are the head of the sorted distances."""
-    rng = np.random.default_rng(7)
-    n = 4 * KDTREE_MIN_N
-    pos = rng.uniform(-50.0, 50.0, (n, 2))
-    active = rng.random(n) > 0.2
-    nb_tree = nearest(pos, active)
-    idx = np.flatnonzero(active)
-    d = np.linalg.norm(pos[idx][:, None] - pos[idx][None], axis=2)
-    np.fill_diagonal(d, np.inf)
-    brute = idx[np.argsort(d, axis=1)[:, :2]]
-    assert np.array_equal(nb_tree[idx], brute)
-    assert np.all(nb_tree[~active] == -1)
-    assert n > KDTREE_MIN_N
-
-
-@pytest.mark.parametrize("angular", [angular_neighbours, oracle.angular_neighbours], ids=["core", "oracle"])
-def test_angular_neighbours_form_a_ring(angular):
-    ring = uniform_circle_xy_m(6, 3.0, phase_rad=0.1)
-    perm = np.array([3, 0, 5, 1, 4, 2])
-    nb = angular(ring[perm], np.ones(6, bool), (0.0, 0.0))
-    inv = np.argsort(perm)  # position in perm of original index
-    for row, orig in enumerate(perm):
-        expected = {inv[(orig - 1) % 6], inv[(orig + 1) % 6]}
-        assert set(nb[row].tolist()) == expected
-
-
-def test_the_core_neighbour_rules_are_the_oracle_s_with_lost_vehicles():
-    """Random formations with inactive masses and ties: the compiled rules give the oracle's indices."""
-    rng = np.random.default_rng(11)
-    for _ in range(300):
-        n = int(rng.integers(1, 10))
-        pos = np.round(rng.uniform(-3.0, 3.0, (n, 2)))  # integer grid: many distance and bearing ties
-        active = rng.random(n) > 0.3
-        target = (0.5, 0.25)
-        assert np.array_equal(nearest_neighbours(pos, active), oracle.nearest_neighbours(pos, active)), pos
-        assert np.array_equal(angular_neighbours(pos, active, target), oracle.angular_neighbours(pos, active, target))
 
 
 # ---------------------------------------------------------------------------

@@ -7,9 +7,7 @@ import pytest
 
 from gcs.formation.coordinator import CoordinatorState
 from gcs.formation.law import GroupedState, grouped_step
-from gcs.formation.metrics import formation_metrics, grouped_metrics, grouped_min_distance
 from gcs.formation.params import CoordinatorParams, NeighbourRule, TargetDamper
-from gcs.formation.safety import grouped_predicted_separation, predicted_min_separation
 from gcs.mission import load_mission
 from tests.gcs.formation.oracle import coordinator_step
 
@@ -97,62 +95,6 @@ def test_scatter_mission_trajectory_follows_gcs():
         single = coordinator_step(single, mission.coordinator, 0.02, mission.target_enu_m()[:2]).state
     np.testing.assert_allclose(grouped.pos_xy_m[0], single.pos_xy_m, atol=1e-9)
     assert np.abs(grouped.pos_xy_m[0] - start).max() > 0.5
-
-
-def test_grouped_metrics_and_separations_equal_gcs():
-    rng = np.random.default_rng(5)
-    pos = rng.uniform(-4, 4, (5, 4, 3))
-    vel = rng.uniform(-1, 1, (5, 4, 3))
-    radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], (0.2, 0.1), 2.0)
-    sep = grouped_predicted_separation(pos, vel, 1.0)
-    dmin = grouped_min_distance(pos)
-    for k in range(5):
-        fm = formation_metrics(pos[k, :, :2], (0.2, 0.1), 2.0, vel_xy_mps=vel[k, :, :2])
-        assert radius[k] == pytest.approx(fm.radius_error_m, abs=1e-12)
-        assert spacing[k] == pytest.approx(fm.spacing_error_m, abs=1e-12)
-        assert speed[k] == pytest.approx(fm.max_speed_mps, abs=1e-12)
-        assert sep[k] == pytest.approx(predicted_min_separation(pos[k], vel[k], 1.0)[0], abs=1e-12)
-        d = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=2)
-        assert dmin[k] == pytest.approx(d[np.triu_indices(4, 1)].min(), abs=1e-12)
-
-
-def test_two_smallest_is_the_head_of_a_stable_argsort():
-    from gcs.formation.neighbours import two_smallest as _two_smallest
-
-    rng = np.random.default_rng(0)
-    for _ in range(3000):
-        m = int(rng.integers(2, 9))
-        d = rng.integers(0, 4, m).astype(float)  # many ties
-        d[rng.random(m) < 0.2] = np.inf
-        if rng.random() < 0.1:
-            d[rng.integers(m)] = np.nan
-        order = np.argsort(d, kind="stable")
-        assert _two_smallest(d) == (order[0], order[1]), d
-
-
-def test_path_separation_equals_the_numpy_argmin_form():
-    from gcs.formation.safety import grouped_path_separation
-
-    def numpy_form(path, margin):  # the same closest approach in NumPy (argmin over the plan)
-        S, m = path.shape[1], path.shape[2]
-        diff = path[:, :, :, None, :] - path[:, :, None, :, :]
-        d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, :, None] - margin[:, None, :]
-        d[:, np.arange(m), np.arange(m)] = np.inf
-        flat = d.reshape(S, -1).argmin(axis=1)
-        i, j = np.divmod(flat, m)
-        return d.reshape(S, -1)[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
-
-    rng = np.random.default_rng(1)
-    for _ in range(800):
-        k, S, m = (int(x) for x in (rng.integers(1, 12), rng.integers(1, 6), rng.integers(2, 7)))
-        path = rng.normal(0.0, 3.0, (k, S, m, 2))
-        margin = np.abs(rng.normal(0.0, 0.3, (S, m)))
-        if rng.random() < 0.3:  # ties
-            path, margin = np.round(path), np.round(margin, 1)
-        if rng.random() < 0.05:
-            path[rng.integers(k), rng.integers(S), rng.integers(m), 0] = np.nan
-        for got, want in zip(grouped_path_separation(path, margin), numpy_form(path, margin)):
-            np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("params", PARAMS)

@@ -11,6 +11,7 @@ from gcs.formation.safety import (
     GuardAction,
     GuardConfig,
     SeparationGuard,
+    grouped_path_separation,
     predicted_min_separation,
     predicted_min_separation_planned,
 )
@@ -140,3 +141,60 @@ def test_a_lazy_planned_prediction_is_computed_only_when_the_decision_needs_it()
     assert d.action is GuardAction.HOLD and calls == [1.6, 0.4]
     guard.update(0.15, pos, vel, planned=plan(9.0))  # holding: the plan is not consulted
     assert calls == [1.6, 0.4]
+
+
+def test_path_separation_equals_the_numpy_argmin_form():
+    def numpy_form(path, margin):  # the same closest approach in NumPy (argmin over the plan)
+        S, m = path.shape[1], path.shape[2]
+        diff = path[:, :, :, None, :] - path[:, :, None, :, :]
+        d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, :, None] - margin[:, None, :]
+        d[:, np.arange(m), np.arange(m)] = np.inf
+        flat = d.reshape(S, -1).argmin(axis=1)
+        i, j = np.divmod(flat, m)
+        return d.reshape(S, -1)[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
+
+    rng = np.random.default_rng(1)
+    for _ in range(800):
+        k, S, m = (int(x) for x in (rng.integers(1, 12), rng.integers(1, 6), rng.integers(2, 7)))
+        path = rng.normal(0.0, 3.0, (k, S, m, 2))
+        margin = np.abs(rng.normal(0.0, 0.3, (S, m)))
+        if rng.random() < 0.3:  # ties
+            path, margin = np.round(path), np.round(margin, 1)
+        if rng.random() < 0.05:
+            path[rng.integers(k), rng.integers(S), rng.integers(m), 0] = np.nan
+        for got, want in zip(grouped_path_separation(path, margin), numpy_form(path, margin)):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_planned_separation_of_one_formation_is_the_numpy_argmin_form():
+    """The planned separation of one formation (the grouped kernel with one formation) is the NumPy
+    argmin form over the path with the obstacles appended, a non-finite figure not judged."""
+
+    def numpy_form(path, margin, obstacles):
+        if obstacles is not None and len(obstacles):
+            path = np.concatenate([path, np.broadcast_to(obstacles, (path.shape[0], *obstacles.shape))], axis=1)
+            margin = np.concatenate([margin, np.zeros(len(obstacles))])
+        n = path.shape[1]
+        if n < 2:
+            return math.inf, -1, -1
+        diff = path[:, :, None, :] - path[:, None, :, :]
+        d = np.min(np.hypot(diff[..., 0], diff[..., 1]), axis=0) - margin[:, None] - margin[None, :]
+        d[np.diag_indices(n)] = np.inf
+        d = np.where(np.isfinite(d), d, np.inf)
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        return float(d[i, j]), int(min(i, j)), int(max(i, j))
+
+    rng = np.random.default_rng(2)
+    nan_cases = 0
+    for _ in range(600):
+        k, n, o = (int(x) for x in (rng.integers(1, 12), rng.integers(0, 6), rng.integers(0, 3)))
+        path = rng.normal(0.0, 3.0, (k, n, 2))
+        margin = np.abs(rng.normal(0.0, 0.3, n))
+        obstacles = rng.normal(0.0, 3.0, (o, 2)) if o else None
+        if rng.random() < 0.3:  # ties
+            path, margin = np.round(path), np.round(margin, 1)
+        if n and rng.random() < 0.1:
+            path[rng.integers(k), rng.integers(n), 0] = np.nan
+            nan_cases += 1
+        assert predicted_min_separation_planned(path, margin, obstacles) == numpy_form(path, margin, obstacles)
+    assert nan_cases > 10
