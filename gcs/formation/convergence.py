@@ -22,12 +22,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-if TYPE_CHECKING:
-    from gcs.formation.metrics import FormationMetrics
+from gcs.formation.metrics import FormationMetrics, formation_metrics
 
 #: Converged also means settled: no reference faster than this, m/s.
 REFERENCE_SPEED_TOL_MPS = 0.1
@@ -104,8 +101,6 @@ def check_figures(t_s: float, climb_time_s: float, ref_pos_enu_m: np.ndarray, re
                   target_alt_m: float) -> CheckFigures:
     """The figures of one formation (``k`` active vehicles): references ``(k, 3)`` world ENU, m and m/s,
     measured positions ``(k, 3)``, T ``(2,)``; ``t_s`` mission seconds since the formation began."""
-    from gcs.formation.metrics import formation_metrics  # here: ``gcs report`` replays checks without numba
-
     ref = np.asarray(ref_pos_enu_m, float).reshape(-1, 3)
     meas = np.asarray(meas_pos_enu_m, float).reshape(-1, 3)
     vel = np.asarray(ref_vel_enu_mps, float).reshape(-1, 3)

@@ -18,7 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.formation.law import GroupedState, GroupedStep, StageInfo, clip_xy, grouped_law, grouped_rollout, grouped_step
+from gcs.formation.metrics import formation_metrics
 from gcs.formation.params import CoordinatorParams, d_near_m
+from gcs.formation.safety import predicted_min_separation_planned
 
 __all__ = [
     "Coordinator",
@@ -135,9 +137,6 @@ def warm_up_compiled(params: CoordinatorParams) -> None:
     Seconds on a fresh checkout: a ground station calls it before it flies, so the first
     formation step (or separation check) does not stall the setpoint stream.
     """
-    from gcs.formation.metrics import formation_metrics
-    from gcs.formation.safety import predicted_min_separation_planned
-
     start = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]])
     c = Coordinator(params, start)
     c.step(0.02, (10.0, 10.0))
