@@ -351,20 +351,18 @@ def fly_batch(
                     errors[s].append("separation guard: formation abandoned, landing")
                     start_landing(s, t)
             active = stage == SeedStage.FORMATION
-        radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy, mission.coordinator.d_targ)
+        radius, spacing, separation, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy,
+                                                             mission.coordinator.d_targ)
         # gcs.formation.convergence: the references sent (the last tick's commands) and the tracking against them
         ref = cmd_pos.reshape(S, m, 3)
-        ref_radius, ref_spacing, ref_speed = grouped_metrics(ref[..., :2], cmd_vel.reshape(S, m, 3)[..., :2],
+        ref_radius, ref_spacing, _, ref_speed = grouped_metrics(ref[..., :2], cmd_vel.reshape(S, m, 3)[..., :2],
                                                              target_xy, mission.coordinator.d_targ)
         ref_alt_err = np.max(np.abs(ref[..., 2] - alt.target_m), axis=1)
         tracking = np.max(np.linalg.norm(pos - ref, axis=2), axis=1)
         ok = converged_now(t_s >= alt.climb_time_s, ref_radius, ref_spacing, ref_alt_err, ref_speed, tracking, tolerances)
         for s in np.flatnonzero(active):
             def metrics_now() -> FormationMetrics:
-                p = pos[s]
-                i, j = np.triu_indices(m, 1)
-                sep3 = float(np.min(np.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]))) if m >= 2 else math.inf
-                return FormationMetrics(float(radius[s]), float(spacing[s]), sep3, float(speed[s]),
+                return FormationMetrics(float(radius[s]), float(spacing[s]), float(separation[s]), float(speed[s]),
                                         d_near_m(mission.coordinator.d_targ, m), m)
             def verdict_now() -> Verdict:
                 measured = metrics_now()

@@ -56,29 +56,21 @@ def formation_metrics(
     if m == 0:
         return FormationMetrics(0.0, 0.0, math.inf, math.nan, dn, 0)
     v = None if vel_xy_mps is None else np.asarray(vel_xy_mps, float)[act][:, :2][None]
-    radius, spacing, min_sep, speed = _metrics(p[None], v, target_xy_m, d_targ_m)
-    return FormationMetrics(float(radius[0]), float(spacing[0]), float(min_sep[0]),
-                            math.nan if v is None else float(speed[0]), dn, m)
+    radius, spacing, min_sep, speed = grouped_metrics(p[None], v, target_xy_m, d_targ_m)
+    return FormationMetrics(float(radius[0]), float(spacing[0]), float(min_sep[0]), float(speed[0]), dn, m)
 
 
-def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, target_xy_m, d_targ_m: float
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per formation ``(radius_error_m, spacing_error_m, max_speed_mps)``, each (S,), of ``S``
-    formations of ``m`` vehicles (all active): positions ``(S, m, 2)`` world ENU m, velocities
-    ``(S, m, 2)`` m/s, T ``(2,)``.
+def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray | None, target_xy_m, d_targ_m: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per formation ``(radius_error_m, spacing_error_m, min_separation_m, max_speed_mps)``, each
+    (S,), of ``S`` formations of ``m >= 1`` vehicles (all active): positions ``(S, m, 2)`` world ENU
+    m, velocities ``(S, m, 2)`` m/s (None: the speed is NaN), T ``(2,)``.
 
     ``max_i |d_iT - d_targ|``, ``max |d_ij - d_near|`` over each vehicle's two nearest neighbours
-    (:func:`gcs.formation.neighbours.grouped_nearest_neighbours`; 0 below two vehicles) and the
-    largest horizontal speed.
+    (:func:`gcs.formation.neighbours.grouped_nearest_neighbours`; 0 below two vehicles), the
+    smallest nearest-neighbour distance (the minimum separation; inf below two) and the largest
+    horizontal speed: the fields of :class:`FormationMetrics`.
     """
-    radius, spacing, _, speed = _metrics(pos_xy_m, vel_xy_mps, target_xy_m, d_targ_m)
-    return radius, spacing, speed
-
-
-def _metrics(pos_xy_m, vel_xy_mps, target_xy_m, d_targ_m: float):
-    """``(radius_error_m, spacing_error_m, min_separation_m, max_speed_mps)``, each (S,), of (S, m, 2)
-    positions (``m >= 1``) and velocities (None: the speed is NaN); the minimum separation is the
-    smallest nearest-neighbour distance (inf below two)."""
     pos = np.asarray(pos_xy_m, float)[..., :2]
     S, m, _ = pos.shape
     target = np.asarray(target_xy_m, float).reshape(-1)[:2]

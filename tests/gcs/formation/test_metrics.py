@@ -52,7 +52,7 @@ def test_grouped_metrics_and_separations_equal_gcs():
     rng = np.random.default_rng(5)
     pos = rng.uniform(-4, 4, (5, 4, 3))
     vel = rng.uniform(-1, 1, (5, 4, 3))
-    radius, spacing, speed = grouped_metrics(pos[..., :2], vel[..., :2], (0.2, 0.1), 2.0)
+    radius, spacing, separation, speed = grouped_metrics(pos[..., :2], vel[..., :2], (0.2, 0.1), 2.0)
     sep = grouped_predicted_separation(pos, vel, 1.0)
     dmin = grouped_min_distance(pos)
     for k in range(5):
@@ -60,6 +60,9 @@ def test_grouped_metrics_and_separations_equal_gcs():
         assert radius[k] == pytest.approx(fm.radius_error_m, abs=1e-12)
         assert spacing[k] == pytest.approx(fm.spacing_error_m, abs=1e-12)
         assert speed[k] == pytest.approx(fm.max_speed_mps, abs=1e-12)
+        assert separation[k] == pytest.approx(fm.min_separation_m, abs=1e-12)
+        assert separation[k] == pytest.approx(np.linalg.norm(pos[k][:, None, :2] - pos[k][None, :, :2], axis=2)[
+            np.triu_indices(4, 1)].min(), abs=1e-12)
         assert sep[k] == pytest.approx(predicted_min_separation(pos[k], vel[k], 1.0)[0], abs=1e-12)
         d = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=2)
         assert dmin[k] == pytest.approx(d[np.triu_indices(4, 1)].min(), abs=1e-12)
