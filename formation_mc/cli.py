@@ -17,6 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import TextIO
 
+from clikit import OneLineErrorParser
 from gcs.commands._help import DefaultsHelpFormatter
 
 PROG = "gcs simulate"
@@ -54,13 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog=PROG, description=DESCRIPTION, formatter_class=DefaultsHelpFormatter)
+    p = OneLineErrorParser(prog=PROG, description=DESCRIPTION, formatter_class=DefaultsHelpFormatter)
     add_arguments(p)
     return p
 
@@ -183,13 +179,12 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from clikit.errors import UserError as GcsUserError
-    from clikit.errors import UserError as SimUserError
+    from clikit.errors import UserError
 
     args = build_parser().parse_args(argv)
     try:
         return run(args)
-    except (GcsUserError, SimUserError) as exc:
+    except UserError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
