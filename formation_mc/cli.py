@@ -1,7 +1,7 @@
 """``python -m formation_mc MISSION`` (``gcs simulate``): Monte-Carlo runs of a mission, the edge.
 
-Parses the options, flies the seeds in batches (optionally in ``--jobs``
-worker processes), writes ``DIR/seed_<n>/report.json`` per seed and
+Parses the options, flies the seeds in batches (in this process, on a local Dask cluster of
+``--jobs`` worker processes, or on the Dask cluster at ``--cluster``), writes ``DIR/seed_<n>/report.json`` per seed and
 ``DIR/summary.json`` / ``DIR/summary.md``, and shows progress on stderr.
 Exit status: 0 only if every seed converged (and completed, no vehicle lost),
 1 otherwise, 2 for bad input (one line on stderr), 130 on Ctrl-C.
@@ -10,15 +10,18 @@ Exit status: 0 only if every seed converged (and completed, no vehicle lost),
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import TextIO
 
 from clikit import OneLineErrorParser
+from clikit.errors import UserError
 from gcs.commands._help import DefaultsHelpFormatter
+from gcs.commands.simulate import add_arguments
 
 PROG = "gcs simulate"
 
@@ -34,25 +37,6 @@ DESCRIPTION = (
     "ignored: the perfect state). Progress on stderr. Exit status 0 only if "
     "every seed converged, completed and lost no vehicle; 1 otherwise; 2 for bad input."
 )
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The options (shared by ``python -m formation_mc`` and ``gcs simulate``)."""
-    p.add_argument("mission", type=Path, help="mission file (TOML)")
-    p.add_argument("--seeds", default=None, metavar="SPEC",
-                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets "
-                        "turbulence from its own random stream (s, i) (default: the mission's seed)")
-    p.add_argument("--controller", choices=["ib", "pid"], default=None,
-                   help="onboard controller of every vehicle (default: mission's)")
-    p.add_argument("--wind", choices=["none", "light", "moderate", "severe"], default=None,
-                   help="Dryden turbulence intensity (default: mission's)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output directory (default: runs/<mission name>_mc)")
-    p.add_argument("--jobs", type=int, default=1, metavar="J",
-                   help="worker processes, each flying its own batches")
-    p.add_argument("--batch", type=int, default=100, metavar="B",
-                   help="seeds per batch: their vehicles are stepped together")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -104,11 +88,34 @@ class _Progress:
                   f"seeds {p.seeds_converged} converged, {p.seeds_done} landed; seeds {self.done}/{self.total} done")
 
 
+@contextlib.contextmanager
+def cluster_client(address: str | None, jobs: int, stream: TextIO, quiet: bool):
+    """A Dask client of the cluster at ``address``, or of a local cluster of ``jobs`` worker
+    processes on loopback (closed, with its workers, on leaving)."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UserError("--jobs/--cluster need Dask distributed: pip install 'dask[distributed]'") from None
+    if address is not None:
+        try:
+            client = Client(address, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise UserError(f"--cluster {address}: cannot reach the scheduler: {exc}") from None
+        with client:
+            if not quiet:
+                workers = len(client.scheduler_info().get("workers", {}))
+                print(f"cluster {address}: {workers} worker(s)", file=stream, flush=True)
+            yield client
+        return
+    with LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        yield client
+
+
 def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     from formation_mc.engine import check_supported
     from formation_mc.reports import mission_for, summarise, summary_markdown
     from formation_mc.seeds import parse_seeds
-    from clikit.errors import UserError
     from gcs.mission import Controller, WindIntensity, load_mission
 
     mission = load_mission(args.mission)
@@ -148,26 +155,31 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
             reports[rep["seed"]] = rep
         progress.seeds_done(len(batch_reports))
 
-    if args.jobs == 1:
+    if args.jobs == 1 and args.cluster is None:
         for k, c in enumerate(chunks):
             label = f"batch {k + 1}/{len(chunks)}"
             write(_fly_reports(mission, base, c, controller, wind,
                                progress=lambda p, label=label: progress.in_batch(label, p)))
     else:
-        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            pending = {pool.submit(_fly_reports, mission, base, c, controller, wind) for c in chunks}
+        with cluster_client(args.cluster, args.jobs, stream, args.quiet) as client:
+            from distributed import as_completed
+
+            # One task per batch, named by its seeds: the scheduler flies a batch again on another
+            # worker when the one flying it dies (the results are the same: each seed's flight
+            # depends on its seed alone).
+            futures = [client.submit(_fly_reports, mission, base, c, controller, wind, pure=False,
+                                     key=f"formation_mc-seeds-{c[0]}-{c[-1]}-{k}") for k, c in enumerate(chunks)]
             try:
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        write(fut.result())
+                for fut in as_completed(futures):
+                    write(fut.result())
             except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
+                client.cancel(futures)
                 raise
     wall_s = time.monotonic() - started
     ordered = [reports[s] for s in seeds]
     summary = summarise(ordered, wall_s)
     summary["jobs"] = args.jobs
+    summary["cluster"] = args.cluster
     summary["batch"] = chunk
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", "utf-8")
     (out / "summary.md").write_text(summary_markdown(summary), "utf-8")
@@ -179,8 +191,6 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from clikit.errors import UserError
-
     args = build_parser().parse_args(argv)
     try:
         return run(args)

@@ -41,6 +41,12 @@ def register(subparsers) -> None:
         ),
         formatter_class=DefaultsHelpFormatter,
     )
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p) -> None:
+    """The options of ``gcs simulate`` (``python -m formation_mc`` takes the same ones)."""
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--seeds", default=None, metavar="SPEC",
                    help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets "
@@ -52,11 +58,15 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory (default: runs/<mission name>_mc)")
     p.add_argument("--jobs", type=int, default=1, metavar="J",
-                   help="worker processes, each flying its own batches")
+                   help="worker processes of a local cluster on this machine, each flying its own batches "
+                        "(1: in this process)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="fly the batches on the Dask cluster whose scheduler is at ADDRESS (e.g. "
+                        "tcp://10.0.0.5:8786; its workers need this project installed) instead of on this machine; "
+                        "a batch whose worker dies is flown again by another")
     p.add_argument("--batch", type=int, default=100, metavar="B",
                    help="seeds per batch: their vehicles are stepped together")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
-    p.set_defaults(func=run)
 
 
 def simulator_argv(args) -> list[str]:
@@ -64,7 +74,7 @@ def simulator_argv(args) -> list[str]:
     argv = [sys.executable, "-m", SIMULATOR_MODULE, str(args.mission), "--jobs", str(args.jobs),
             "--batch", str(args.batch)]
     for flag, value in (("--seeds", args.seeds), ("--controller", args.controller), ("--wind", args.wind),
-                        ("--out", args.out)):
+                        ("--out", args.out), ("--cluster", args.cluster)):
         if value is not None:
             argv += [flag, str(value)]
     if args.quiet:
