@@ -34,6 +34,25 @@ Rules reproduced:
   Position targets persist; velocity and acceleration targets time out
   after ``GUID_TIMEOUT`` s (default 3) and the vehicle stops and holds.
   With yaw and yaw rate ignored the heading is held.
+* GUIDED shapes its target as ArduCopter does (SPEC §7.2):
+  ArduCopter/mode_guided.cpp ``ModeGuided::pva_control_start`` sets the
+  limits and ``ModeGuided::posvelaccel_control_run`` feeds the target to
+  ``AC_PosControl::input_pos_vel_accel_NE_m`` / ``_U_m``
+  (libraries/AC_AttitudeControl/AC_PosControl.cpp), which move it on by its
+  own velocity and acceleration and shape the position controller's
+  reference toward it with ``shape_pos_vel_accel_xy`` /
+  ``shape_pos_vel_accel`` (libraries/AP_Math/control.cpp): corrections
+  bounded by ``WPNAV_SPEED`` (cm/s, 1000), ``WPNAV_SPEED_UP`` (250),
+  ``WPNAV_SPEED_DN`` (150), ``WPNAV_ACCEL`` (cm/s/s, 250), ``WPNAV_ACCEL_Z``
+  (100), the whole acceleration's rate of change by ``PSC_JERK_XY`` and
+  ``PSC_JERK_Z`` (m/s/s/s, 5). A target within those limits is followed
+  without lag; one beyond them (the coordinator's 3 m/s^2 and 10 m/s^3)
+  trails, by up to a metre. Here: :func:`vehicle_sim.refsmooth.shape_translation`.
+  POSITION_TARGET_LOCAL_NED reports the target as received, moved on by
+  its velocity and acceleration (yaw ignored), not the shaped reference
+  (``GCS_MAVLINK_Copter::send_position_target_local_ned``), so a ground
+  station's tracking error includes the shaping's lag, as on the real
+  vehicle. Take-off, LOITER, LAND and RTL go through the reference smoother.
 * GCS failsafe: once a heartbeat from ``SYSID_MYGCS`` (255) has been
   heard, an armed vehicle that hears none for ``FS_GCS_TIMEOUT`` s (5)
   acts per ``FS_GCS_ENABLE`` (0 disabled, the default; 1, 2, 3, 6 RTL;
@@ -63,6 +82,7 @@ from vehicle_sim.autopilots.base import (
     Refusal,
     SetpointLossAction,
     SetpointTarget,
+    TargetShaping,
     VehicleView,
     validate_used_fields,
 )
@@ -143,9 +163,16 @@ class ArduPilot(Autopilot):
             ParamDef("FS_GCS_TIMEOUT", R, 5.0, 2.0, 120.0, "GCS failsafe timeout, s"),
             ParamDef("DISARM_DELAY", I, 10, 0, 127, "Auto-disarm delay when landed, s (0 off)"),
             ParamDef("ARMING_CHECK", I, 1, 0, 0x7FFFFFFF, "Pre-arm checks (bitmask, 1 = all)"),
-            ParamDef("WPNAV_SPEED", R, 1000.0, 20.0, 2000.0, "Horizontal speed of autonomous motion, cm/s"),
+            # libraries/AC_WPNav/AC_WPNav.cpp var_info (defaults, ranges); GUIDED shapes with them
+            # (ArduCopter/mode_guided.cpp ModeGuided::pva_control_start).
+            ParamDef("WPNAV_SPEED", R, 1000.0, 10.0, 2000.0, "Horizontal speed of autonomous motion, cm/s"),
             ParamDef("WPNAV_SPEED_UP", R, 250.0, 10.0, 1000.0, "Climb speed, cm/s"),
             ParamDef("WPNAV_SPEED_DN", R, 150.0, 10.0, 500.0, "Descent speed, cm/s"),
+            ParamDef("WPNAV_ACCEL", R, 250.0, 50.0, 500.0, "Horizontal acceleration (GUIDED target shaping), cm/s/s"),
+            ParamDef("WPNAV_ACCEL_Z", R, 100.0, 50.0, 500.0, "Vertical acceleration (GUIDED target shaping), cm/s/s"),
+            # libraries/AC_AttitudeControl/AC_PosControl.cpp var_info.
+            ParamDef("PSC_JERK_XY", R, 5.0, 1.0, 20.0, "Jerk limit of the horizontal target shaping, m/s/s/s"),
+            ParamDef("PSC_JERK_Z", R, 5.0, 5.0, 50.0, "Jerk limit of the vertical target shaping, m/s/s/s"),
             ParamDef("PILOT_SPEED_UP", R, 250.0, 50.0, 500.0, "Take-off climb speed, cm/s"),
             ParamDef("LAND_SPEED", R, 50.0, 30.0, 200.0, "Final landing descent speed, cm/s"),
             ParamDef("RTL_ALT", R, 1500.0, 200.0, 8000.0, "Return altitude above home, cm"),
@@ -308,7 +335,23 @@ class ArduPilot(Autopilot):
             takeoff_up_mps=p.get("PILOT_SPEED_UP") * cm, land_down_mps=p.get("LAND_SPEED") * cm,
             yaw_rate_radps=math.radians(p.get("ATC_RATE_Y_MAX")), rtl_alt_m=p.get("RTL_ALT") * cm,
             takeoff_acceptance_m=0.1,
+            # ModeGuided::pva_control_start: AC_PosControl::set_max_speed_accel_NE_m (WPNAV_SPEED,
+            # WPNAV_ACCEL; jerk PSC_JERK_XY) and set_max_speed_accel_U_m (WPNAV_SPEED_DN, WPNAV_SPEED_UP,
+            # WPNAV_ACCEL_Z; jerk PSC_JERK_Z). The caps those functions put on the jerk (the attitude
+            # controller's rate and angular-acceleration limits, the vertical acceleration filter) do
+            # not bind at ArduCopter's defaults and are not modelled.
+            target_shaping=TargetShaping(
+                speed_xy_mps=p.get("WPNAV_SPEED") * cm, speed_up_mps=p.get("WPNAV_SPEED_UP") * cm,
+                speed_down_mps=p.get("WPNAV_SPEED_DN") * cm, accel_xy_mps2=p.get("WPNAV_ACCEL") * cm,
+                accel_z_mps2=p.get("WPNAV_ACCEL_Z") * cm, jerk_xy_mps3=p.get("PSC_JERK_XY"),
+                jerk_z_mps3=p.get("PSC_JERK_Z"), target_timeout_s=p.get("GUID_TIMEOUT")),
         )
+
+    def reports_received_target(self) -> bool:
+        # ArduCopter/GCS_MAVLink_Copter.cpp GCS_MAVLINK_Copter::send_position_target_local_ned sends
+        # ModeGuided::get_target_pos/_vel/_accel: the GUIDED target, which
+        # AC_PosControl::input_pos_vel_accel_NE_m moves on by its own velocity and acceleration.
+        return True
 
     def prearm_text(self) -> str:
         return "PreArm: Need Position Estimate"

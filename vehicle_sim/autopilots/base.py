@@ -126,6 +126,16 @@ class SetpointTarget:
                    yaw_ned_rad, math.nan, t_s, int(TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE | TM.YAW_RATE_IGNORE))
 
 
+    @classmethod
+    def stop(cls, yaw_ned_rad: float, t_s: float) -> SetpointTarget:
+        """Come to rest and hold where the vehicle stops (nothing commanded: zero velocity; heading kept).
+
+        Unlike :meth:`hold_at` the reference does not turn back to where the stop began."""
+        nan3 = np.full(3, math.nan)
+        return cls(nan3, nan3.copy(), nan3.copy(), yaw_ned_rad, math.nan, t_s,
+                   int(ALL_AXES_IGNORED | TM.YAW_RATE_IGNORE))
+
+
 class SetpointLossAction(Enum):
     """What the vehicle does when its external setpoints stop."""
 
@@ -133,7 +143,35 @@ class SetpointLossAction(Enum):
     HOLD = "hold"
     LAND = "land"
     RTL = "rtl"
-    STOP_MOTION = "stop"  # ArduPilot: velocity/acceleration target expired -> hold position, stay in mode
+    STOP_MOTION = "stop"  # ArduPilot: velocity/acceleration target expired -> come to rest and hold, stay in mode
+
+
+@dataclass(frozen=True)
+class TargetShaping:
+    """Limits of the jerk-limited shaping of external targets (SPEC §7.2), SI units.
+
+    A personality whose autopilot shapes its external targets itself (ArduCopter GUIDED) gives
+    these; the node then feeds the target through :func:`vehicle_sim.refsmooth.shape_translation`
+    instead of the reference smoother.
+    """
+
+    speed_xy_mps: float
+    """Largest horizontal correction speed (norm), m/s."""
+    speed_up_mps: float
+    """Largest climbing correction speed, m/s."""
+    speed_down_mps: float
+    """Largest descending correction speed, m/s."""
+    accel_xy_mps2: float
+    """Largest horizontal correction acceleration (norm), m/s^2."""
+    accel_z_mps2: float
+    """Largest vertical correction acceleration, m/s^2."""
+    jerk_xy_mps3: float
+    """Largest rate of change of the horizontal acceleration (norm), feed-forward included, m/s^3."""
+    jerk_z_mps3: float
+    """Largest rate of change of the vertical acceleration, m/s^3."""
+    target_timeout_s: float
+    """The target moves on with its own velocity and acceleration for at most this long after it was
+    received; then both are dropped and it stays where they carried it, s."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +191,12 @@ class MotionLimits:
     """Return altitude above home, m."""
     takeoff_acceptance_m: float
     """Take-off is complete within this height of the target."""
+    tilt_max_rad: float = math.inf
+    """The autopilot's own limit on the tilt the position loop asks for (PX4 ``MPC_TILTMAX_AIR``); the
+    controllers fly with the smaller of it and their own ``CTL_TILT_MAX``, rad (inf: none)."""
+    target_shaping: TargetShaping | None = None
+    """How external targets are shaped (None: through the reference smoother, as PX4 passes its
+    offboard setpoints to the position controller unshaped)."""
 
 
 @dataclass(frozen=True)
@@ -409,6 +453,15 @@ class Autopilot(ABC):
     @abstractmethod
     def global_alt_frames(self) -> dict[int, str]:
         """SET_POSITION_TARGET_GLOBAL_INT frames honoured -> altitude reference ("amsl" | "relative")."""
+
+    def reports_received_target(self) -> bool:
+        """What POSITION_TARGET_LOCAL_NED carries while the vehicle follows an external target.
+
+        True: the target as received, moved on by its own velocity and acceleration
+        (:func:`vehicle_sim.refsmooth.propagate_target`), with yaw ignored (ArduCopter); False: the
+        reference the controllers track (PX4, whose offboard setpoints reach its controller unshaped).
+        """
+        return False
 
     @abstractmethod
     def setpoint_loss(self, target: SetpointTarget, t_s: float) -> SetpointLossAction:

@@ -37,6 +37,16 @@ Rules reproduced:
   acceleration in the heading frame); BODY_OFFSET_NED (all in the heading
   frame, position relative, yaw relative). Other frames, the force bit and a
   mask ignoring everything are rejected with a STATUSTEXT.
+* Offboard setpoints are not shaped (SPEC §7.2): PX4 passes the trajectory
+  setpoint straight to its position controller
+  (src/modules/mc_pos_control/MulticopterPositionControl.cpp
+  ``MulticopterPositionControl::Run``), which limits the velocity
+  (``MPC_XY_VEL_MAX`` 12 m/s, ``MPC_Z_VEL_MAX_UP`` 3, ``MPC_Z_VEL_MAX_DN``
+  1.5), the tilt (``MPC_TILTMAX_AIR`` 45 deg) and the thrust. Here they go
+  through the reference smoother under those speed limits (a consistent
+  trajectory passes with sub-centimetre lag), and the controllers fly with
+  the smaller of ``MPC_TILTMAX_AIR`` and their own ``CTL_TILT_MAX``.
+  POSITION_TARGET_LOCAL_NED reports the reference the controllers track.
 * SET_POSITION_TARGET_GLOBAL_INT: GLOBAL_INT (AMSL) and
   GLOBAL_RELATIVE_ALT_INT; terrain frames are rejected.
 * Integer parameters are sent bytewise (PARAM_ENCODE_BYTEWISE).
@@ -137,10 +147,13 @@ class Px4(Autopilot):
             ParamDef("NAV_MC_ALT_RAD", R, 0.8, 0.05, 10.0, "Altitude acceptance radius, m"),
             ParamDef("MPC_TKO_SPEED", R, 1.5, 0.5, 5.0, "Take-off climb rate, m/s"),
             ParamDef("MPC_LAND_SPEED", R, 0.7, 0.3, 3.0, "Landing descent rate, m/s"),
+            # src/modules/mc_pos_control/multicopter_position_control_limits_params.yaml (defaults, ranges;
+            # MPC_XY_VEL_MAX's minimum is 0 there, 0.5 here: 0 would stop all horizontal motion).
             ParamDef("MPC_XY_VEL_MAX", R, 12.0, 0.5, 20.0, "Maximum horizontal velocity, m/s"),
             ParamDef("MPC_XY_CRUISE", R, 5.0, 0.5, 20.0, "Horizontal cruise speed of autonomous modes, m/s"),
             ParamDef("MPC_Z_VEL_MAX_UP", R, 3.0, 0.5, 8.0, "Maximum ascent velocity, m/s"),
             ParamDef("MPC_Z_VEL_MAX_DN", R, 1.5, 0.5, 4.0, "Maximum descent velocity, m/s"),
+            ParamDef("MPC_TILTMAX_AIR", R, 45.0, 20.0, 89.0, "Maximum tilt angle in air, deg"),
             ParamDef("MPC_YAWRAUTO_MAX", R, 45.0, 5.0, 360.0, "Maximum yaw rate, deg/s"),
             ParamDef("RTL_RETURN_ALT", R, 30.0, 0.0, 150.0, "Return altitude above home, m"),
         ]
@@ -325,6 +338,9 @@ class Px4(Autopilot):
             takeoff_up_mps=p.get("MPC_TKO_SPEED"), land_down_mps=p.get("MPC_LAND_SPEED"),
             yaw_rate_radps=math.radians(p.get("MPC_YAWRAUTO_MAX")), rtl_alt_m=p.get("RTL_RETURN_ALT"),
             takeoff_acceptance_m=p.get("NAV_MC_ALT_RAD"),
+            # MulticopterPositionControl::Run limits the thrust vector's tilt to MPC_TILTMAX_AIR
+            # (PositionControl::setTiltLimit); offboard setpoints are not shaped (target_shaping None).
+            tilt_max_rad=math.radians(p.get("MPC_TILTMAX_AIR")),
         )
 
     def prearm_text(self) -> str:
