@@ -36,7 +36,13 @@ the personality's speed limits (PX4 ``MPC_XY_VEL_MAX`` ... / ArduPilot
 within a leash of the true position, acceleration-only axes track the true
 state with the acceleration as feed-forward, uncommanded axes hold. A smooth
 trajectory with consistent feed-forward (the formation coordinator's) passes
-through unchanged apart from a sub-centimetre lag.
+through unchanged apart from a sub-centimetre lag. A personality whose
+autopilot shapes its external targets itself (ArduPilot GUIDED: its motion
+limits carry a :class:`~vehicle_sim.autopilots.base.TargetShaping`) has them
+shaped by :func:`~vehicle_sim.refsmooth.shape_translation` under its limits
+instead (SPEC §7.2); what POSITION_TARGET_LOCAL_NED then reports, the target
+as received or the reference, the personality says
+(:meth:`~vehicle_sim.autopilots.base.Autopilot.reports_received_target`).
 """
 
 from __future__ import annotations
@@ -85,6 +91,7 @@ from vehicle_sim.mavlink.protocol import (
     MavState,
     MavSysStatusSensor,
     MavType,
+    PositionTargetTypemask,
 )
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
@@ -96,6 +103,8 @@ from vehicle_sim.refsmooth import (
     VELOCITY_LEASH_M,
     YAW_GAIN_PER_S,
     ensure_compiled,
+    propagate_target,
+    shape_translation,
     smooth_translation,
 )
 from vehicle_sim.estimator import Estimator
@@ -226,6 +235,12 @@ _ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNOR
                                      | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
                                      | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
 _MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
+_IGNORE_POSITION = int(PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE
+                       | PositionTargetTypemask.Z_IGNORE)
+_IGNORE_VELOCITY = int(PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE
+                       | PositionTargetTypemask.VZ_IGNORE)
+_IGNORE_ACCELERATION = int(PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE
+                           | PositionTargetTypemask.AZ_IGNORE)
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
 
@@ -318,6 +333,9 @@ class VehicleNode:
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
+        self._external_cmd: SetpointTarget | None = None
+        """The external target the reference followed at the last position step (None: the
+        behaviour's own command, or disarmed)."""
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
         self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
@@ -329,6 +347,7 @@ class VehicleNode:
         self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
                        for s in sessions]
         self._add_sim_params()
+        self._apply_tilt_limit()
 
         self.mode: Mode = autopilot.boot_mode()
         self.armed = False
@@ -535,6 +554,17 @@ class VehicleNode:
         except KeyError as exc:
             raise ValueError(f"unknown gain {name}") from exc
 
+    def _apply_tilt_limit(self) -> None:
+        """Fly with the smaller of the controllers' ``CTL_TILT_MAX`` and the autopilot's tilt limit.
+
+        The parameter store keeps ``CTL_TILT_MAX`` as set; the batch gets the limit in force. Called
+        at start-up and after every parameter write (either may have changed).
+        """
+        own_rad = self.ap.params.get("CTL_TILT_MAX")
+        in_force_rad = min(own_rad, self.ap.motion_limits().tilt_max_rad)
+        if self.batch.params_of(self.index)["CTL_TILT_MAX"] != in_force_rad:
+            self.batch.set_param(self.index, "CTL_TILT_MAX", in_force_rad)
+
     def _wind_param_defs(self, wind) -> list[ParamDef]:
         """SIM_WIND_SPD / SIM_WIND_DIR / SIM_WIND_TURB: the wind, settable live.
 
@@ -605,6 +635,7 @@ class VehicleNode:
             p = self.pos_ned()
             self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
             self._hold_ned = p.copy()
+            self._external_cmd = None
         else:
             cmd, limits = self._behaviour_command()
             self._smooth(cmd, limits, dt)
@@ -942,7 +973,7 @@ class VehicleNode:
         if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
             action = self.ap.setpoint_loss(self.target, t)
             if action is SetpointLossAction.STOP_MOTION:
-                self.target = SetpointTarget.hold_at(self.pos_ned(), self.yaw_ned(), t)
+                self.target = SetpointTarget.stop(self.yaw_ned(), t)
             elif action is not SetpointLossAction.NONE:
                 behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
                                   SetpointLossAction.RTL: Behaviour.RTL}[action]
@@ -1053,8 +1084,10 @@ class VehicleNode:
         Position axes: desired velocity ``v_ff + min(K |e|, sqrt(a |e|)) sign(e)`` (stops without
         overshoot under the acceleration limit); velocity axes: the commanded velocity; both
         saturated at the speed limits, and the reference velocity changes at most
-        ``ACCEL_LIMIT`` per second, so the reference is always flyable. While the vehicle is on
-        the ground the horizontal reference stays where it is (vertical lift-off first).
+        ``ACCEL_LIMIT`` per second, so the reference is always flyable. An external target of a
+        personality with a :class:`~vehicle_sim.autopilots.base.TargetShaping` is shaped instead
+        (SPEC §7.2), its age counted from its ``received_t_s``. While the vehicle is on the ground the
+        horizontal reference stays where it is (vertical lift-off first).
         """
         h_max, up_max, down_max = limits
         ref = self._ref
@@ -1069,10 +1102,20 @@ class VehicleNode:
             self._smooth_cmd_arrays = (_kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
                                        _kernel_vec(cmd.acc_ned_mps2))
         cmd_pos, cmd_vel, cmd_acc = self._smooth_cmd_arrays
-        smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
-                           hold_xy, float(h_max), float(up_max), float(down_max),
-                           ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, float(dt),
-                           new_pos, new_vel, new_acc)
+        external = cmd is self.target
+        self._external_cmd = cmd if external else None
+        shaping = self.ap.motion_limits().target_shaping if external else None
+        if shaping is None:
+            smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
+                               hold_xy, float(h_max), float(up_max), float(down_max),
+                               ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M,
+                               float(dt), new_pos, new_vel, new_acc)
+        else:  # the personality's own shaping of its external target (SPEC §7.2)
+            lim = shaping
+            shape_translation(ref.pos, ref.vel, ref.acc, cmd_pos, cmd_vel, cmd_acc, self.t_s - cmd.received_t_s,
+                              lim.target_timeout_s, snap.pos_ned, snap.vel_ned, hold_xy, lim.speed_xy_mps,
+                              lim.speed_up_mps, lim.speed_down_mps, lim.accel_xy_mps2, lim.accel_z_mps2,
+                              lim.jerk_xy_mps3, lim.jerk_z_mps3, VELOCITY_LEASH_M, float(dt), new_pos, new_vel, new_acc)
         ref.pos = new_pos
         ref.vel = new_vel
         ref.acc = new_acc
@@ -1372,6 +1415,7 @@ class VehicleNode:
             store.set(name, store.from_wire(name, float(f["param_value"]), int(f["param_type"])))
         except ParamSetError as exc:
             self._statustext(MavSeverity.WARNING, str(exc))
+        self._apply_tilt_limit()
         ls.session.send(self._param_value(name))
 
     def _drain_param_queues(self) -> None:
@@ -1558,6 +1602,9 @@ class VehicleNode:
     def _msg_position_target(self) -> MessageSpec | None:
         if not self.origin_set:
             return None
+        external = self._external_cmd
+        if external is not None and self.ap.reports_received_target():
+            return self._msg_received_target(external)
         written = self._ref_written
         if self._est is not None and written is not None:
             # The reference as the autopilot holds it, about its estimate (the batch's is shifted).
@@ -1577,6 +1624,33 @@ class VehicleNode:
             "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
             "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
             "yaw": _wrap(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
+
+    def _msg_received_target(self, target: SetpointTarget) -> MessageSpec:
+        """POSITION_TARGET_LOCAL_NED of the external target as received, moved on to now (SPEC §7.2).
+
+        Local NED of the autopilot's estimate (the frame the target was given in); groups not
+        commanded are zeros with their ignore bits set, and yaw is ignored (sent as 0), as ArduCopter
+        reports its GUIDED target.
+        """
+        shaping = self.ap.motion_limits().target_shaping
+        timeout_s = shaping.target_timeout_s if shaping is not None else math.inf
+        if target is self._smooth_cmd:
+            tgt_pos, tgt_vel, tgt_acc = self._smooth_cmd_arrays
+        else:
+            tgt_pos, tgt_vel, tgt_acc = (_kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps),
+                                         _kernel_vec(target.acc_ned_mps2))
+        pos, vel, acc = np.empty(3), np.empty(3), np.empty(3)
+        propagate_target(tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s), pos, vel, acc)
+        type_mask = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
+        for vec, ignore in ((pos, _IGNORE_POSITION), (vel, _IGNORE_VELOCITY), (acc, _IGNORE_ACCELERATION)):
+            if not np.isfinite(vec).all():
+                type_mask |= ignore
+                vec[:] = 0.0
+        (pn, pe, pd), (vn, ve, vd), (an, ae, ad) = pos.tolist(), vel.tolist(), acc.tolist()
+        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
+            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
+            "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
+            "yaw": 0.0, "yaw_rate": 0.0})
 
     def _msg_extended_sys_state(self) -> MessageSpec:
         behaviour = self._effective_behaviour()

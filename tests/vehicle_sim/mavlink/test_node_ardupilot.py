@@ -189,3 +189,89 @@ def test_params_c_cast_sysid_alias_and_data_streams():
     h.run(1.0)
     assert not h.of_type("ATTITUDE") and not h.of_type("GLOBAL_POSITION_INT")
     assert h.of_type("HEARTBEAT")
+
+
+# ---------------------------------------------------------------- GUIDED target shaping (SPEC §7.2)
+
+PVA_NO_YAW = 0b110000000000  # position + velocity + acceleration, yaw and yaw rate ignored (3072)
+YAW_IGNORED = 0b110000000000
+
+
+def read_param(h: Harness, name: str) -> float:
+    h.clear()
+    h.send(h.dialect.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+    h.run(0.05)
+    values = [v for v in h.of_type("PARAM_VALUE") if v.param_id == name]
+    assert len(values) == 1, values
+    return values[0].param_value
+
+
+def set_param(h: Harness, name: str, value: float) -> float:
+    h.clear()
+    h.send(h.dialect.MAVLink_param_set_message(1, 1, name.encode(), value, 9))  # MAV_PARAM_TYPE_REAL32
+    h.run(0.05)
+    return [v for v in h.of_type("PARAM_VALUE") if v.param_id == name][-1].param_value
+
+
+def reference_accel_during_step(h: Harness, north_m: float, seconds: float) -> np.ndarray:
+    """(k, 3) ENU accelerations of the reference the controllers track while GUIDED flies a position step."""
+    start = h.pos_ned().copy()
+    h.setpoint_local(POS_ONLY, pos=(start[0] + north_m, start[1], start[2]))
+    acc = []
+    for _ in range(int(round(seconds / 0.01))):
+        h.run(0.01)
+        acc.append(h.batch.reference.acc_enu_mps2[0].copy())
+    return np.array(acc)
+
+
+def test_shaping_parameters_read_with_arducopter_defaults():
+    """WPNAV_ACCEL, WPNAV_ACCEL_Z, PSC_JERK_XY and PSC_JERK_Z exist with ArduCopter's defaults and units."""
+    h = Harness("ardupilot")
+    hello(h)
+    assert read_param(h, "WPNAV_ACCEL") == 250.0  # cm/s/s
+    assert read_param(h, "WPNAV_ACCEL_Z") == 100.0  # cm/s/s
+    assert read_param(h, "PSC_JERK_XY") == 5.0  # m/s/s/s
+    assert read_param(h, "PSC_JERK_Z") == 5.0
+    assert read_param(h, "WPNAV_SPEED") == 1000.0 and read_param(h, "WPNAV_SPEED_DN") == 150.0
+    assert set_param(h, "PSC_JERK_Z", 2.0) == 5.0  # below PSC_JERK_Z's range (5-50): refused, unchanged
+
+
+def test_guided_position_steps_are_shaped_with_the_acceleration_and_jerk_set_by_param_set():
+    """A GUIDED position step's reference keeps WPNAV_ACCEL and PSC_JERK_XY, and follows a PARAM_SET of them live."""
+    h = Harness("ardupilot")
+    hello(h)
+    guided_takeoff(h, 3.0)
+    acc = reference_accel_during_step(h, 8.0, 8.0)
+    horiz = np.hypot(acc[:, 0], acc[:, 1])
+    assert 2.4 < horiz.max() <= 2.5 + 1e-6  # WPNAV_ACCEL 250 cm/s/s binds
+    assert np.abs(np.diff(acc[:, 1])).max() <= 5.0 * 0.01 + 1e-6  # PSC_JERK_XY 5 m/s^3 per 10 ms step
+    assert set_param(h, "WPNAV_ACCEL", 100.0) == 100.0
+    assert set_param(h, "PSC_JERK_XY", 2.0) == 2.0
+    acc = reference_accel_during_step(h, 8.0, 10.0)
+    horiz = np.hypot(acc[:, 0], acc[:, 1])
+    assert 0.9 < horiz.max() <= 1.0 + 1e-6
+    assert np.abs(np.diff(acc[:, 1])).max() <= 2.0 * 0.01 + 1e-6
+    h.run(8.0)
+    assert h.pos_ned()[0] == pytest.approx(16.0, abs=0.1)  # and the steps are reached
+
+
+def test_position_target_local_ned_reports_the_target_as_received_not_the_shaped_reference():
+    """POSITION_TARGET_LOCAL_NED carries the GUIDED target moved on by its velocity, yaw ignored, while the
+    shaped reference trails a target that jumps ahead (as ArduCopter reports its GUIDED target)."""
+    h = Harness("ardupilot")
+    hello(h)
+    guided_takeoff(h, 3.0)
+    assert h.command(511, 85, 20_000) == ACCEPTED  # POSITION_TARGET_LOCAL_NED at 50 Hz
+    t0 = h.node.t_s
+    h.setpoint_local(PVA_NO_YAW, pos=(3.0, 0.0, -3.0), vel=(1.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0))  # once
+    h.run(1.0)
+    reported = h.last("POSITION_TARGET_LOCAL_NED")
+    age_s = h.node.t_s - t0
+    assert reported.type_mask == YAW_IGNORED and reported.yaw == 0.0
+    assert reported.x == pytest.approx(3.0 + 1.0 * age_s, abs=0.03)  # moved on by its own velocity
+    assert reported.vx == pytest.approx(1.0) and reported.z == pytest.approx(-3.0)
+    ref_north_m = h.batch.reference.pos_enu_m[0][1] - h.batch.start_pos_enu_m[0][1]
+    assert reported.x - ref_north_m > 1.5  # the reference is still on its way there
+    h.run(4.0)  # past GUID_TIMEOUT (3 s) the target stops where its velocity carried it
+    assert h.last("POSITION_TARGET_LOCAL_NED").x == pytest.approx(3.0 + 3.0, abs=0.03)
+    assert h.last("POSITION_TARGET_LOCAL_NED").vx == 0.0

@@ -505,3 +505,53 @@ def test_attitude_message_matches_the_shared_frame_conventions():
         assert (snap.roll_frd, snap.pitch_frd, snap.yaw_ned) == pytest.approx((roll, pitch, yaw), abs=1e-9)
     att = h.last("ATTITUDE")
     assert abs(att.roll) + abs(att.pitch) > 0.05  # the comparison above was made while tilted
+
+
+def _param(h: Harness, name: str, set_to: float | None = None) -> float:
+    """PARAM_SET (if ``set_to``) or PARAM_REQUEST_READ of a REAL32 parameter; the PARAM_VALUE answered."""
+    h.clear()
+    if set_to is None:
+        h.send(h.dialect.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+    else:
+        h.send(h.dialect.MAVLink_param_set_message(1, 1, name.encode(), set_to, 9))
+    h.run(0.05)
+    return [v for v in h.of_type("PARAM_VALUE") if v.param_id == name][-1].param_value
+
+
+def test_velocity_and_tilt_limits_read_with_px4_defaults_and_the_tilt_limit_caps_the_controllers_live():
+    """MPC_XY_VEL_MAX 12, MPC_Z_VEL_MAX_UP 3, MPC_Z_VEL_MAX_DN 1.5, MPC_TILTMAX_AIR 45 (PX4's defaults); a
+    MPC_TILTMAX_AIR below CTL_TILT_MAX is the limit the controllers fly with, CTL_TILT_MAX itself unchanged."""
+    h = Harness()
+    assert _param(h, "MPC_XY_VEL_MAX") == 12.0
+    assert _param(h, "MPC_Z_VEL_MAX_UP") == 3.0
+    assert _param(h, "MPC_Z_VEL_MAX_DN") == 1.5
+    assert _param(h, "MPC_TILTMAX_AIR") == 45.0
+    own_rad = _param(h, "CTL_TILT_MAX")
+    assert own_rad < math.radians(45.0)
+    assert h.batch.params_of(0)["CTL_TILT_MAX"] == pytest.approx(own_rad)
+    assert _param(h, "MPC_TILTMAX_AIR", 20.0) == 20.0
+    assert h.batch.params_of(0)["CTL_TILT_MAX"] == pytest.approx(math.radians(20.0))
+    assert _param(h, "CTL_TILT_MAX") == pytest.approx(own_rad)
+    assert _param(h, "CTL_TILT_MAX", math.radians(15.0)) == pytest.approx(math.radians(15.0))
+    assert h.batch.params_of(0)["CTL_TILT_MAX"] == pytest.approx(math.radians(15.0))
+    assert _param(h, "MPC_TILTMAX_AIR", 45.0) == 45.0
+    assert h.batch.params_of(0)["CTL_TILT_MAX"] == pytest.approx(math.radians(15.0))
+    assert _param(h, "MPC_TILTMAX_AIR", 10.0) == 45.0  # below its range (20-89): refused
+
+
+def test_offboard_setpoints_fly_into_the_tilt_limit_set_by_mpc_tiltmax_air():
+    """A far position step asks (ATTITUDE_TARGET) no more tilt than MPC_TILTMAX_AIR once it is lowered below
+    CTL_TILT_MAX (the same step asks about 30 degrees at the default limits)."""
+    h = Harness()
+    assert _param(h, "MPC_TILTMAX_AIR", 20.0) == 20.0
+    assert h.command(511, 83, 20_000) == ACCEPTED  # ATTITUDE_TARGET at 50 Hz
+    offboard(h, pos=(0.0, 0.0, -3.0))
+    assert h.command(400, 1) == ACCEPTED
+    stream(h, 6.0, type_mask=POS_ONLY, pos=(0.0, 0.0, -3.0))
+    asked_deg = []
+    for _ in range(30):
+        h.setpoint_local(POS_ONLY, pos=(30.0, 0.0, -3.0))
+        h.run(0.1)
+        q = h.last("ATTITUDE_TARGET").q  # tilt of the body z axis: 2 asin(|(q1, q2)|)
+        asked_deg.append(math.degrees(2.0 * math.asin(min(1.0, math.hypot(q[1], q[2])))))
+    assert 19.5 < max(asked_deg) <= 20.0 + 1e-3
