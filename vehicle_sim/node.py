@@ -241,6 +241,7 @@ _IGNORE_VELOCITY = int(PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask
                        | PositionTargetTypemask.VZ_IGNORE)
 _IGNORE_ACCELERATION = int(PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE
                            | PositionTargetTypemask.AZ_IGNORE)
+_IGNORE_YAW = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
 
@@ -1639,14 +1640,21 @@ class VehicleNode:
         else:
             tgt_pos, tgt_vel, tgt_acc = (_kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps),
                                          _kernel_vec(target.acc_ned_mps2))
-        pos, vel, acc = np.empty(3), np.empty(3), np.empty(3)
-        propagate_target(tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s), pos, vel, acc)
-        type_mask = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
-        for vec, ignore in ((pos, _IGNORE_POSITION), (vel, _IGNORE_VELOCITY), (acc, _IGNORE_ACCELERATION)):
-            if not np.isfinite(vec).all():
-                type_mask |= ignore
-                vec[:] = 0.0
-        (pn, pe, pd), (vn, ve, vd), (an, ae, ad) = pos.tolist(), vel.tolist(), acc.tolist()
+        out = np.empty(9)
+        propagate_target(tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s),
+                         out[0:3], out[3:6], out[6:9])
+        pn, pe, pd, vn, ve, vd, an, ae, ad = values = out.tolist()
+        type_mask = _IGNORE_YAW
+        if not math.isfinite(sum(values)):  # some group not commanded: zeros and its ignore bits
+            if not math.isfinite(pn + pe + pd):
+                type_mask |= _IGNORE_POSITION
+                pn = pe = pd = 0.0
+            if not math.isfinite(vn + ve + vd):
+                type_mask |= _IGNORE_VELOCITY
+                vn = ve = vd = 0.0
+            if not math.isfinite(an + ae + ad):
+                type_mask |= _IGNORE_ACCELERATION
+                an = ae = ad = 0.0
         return MessageSpec("POSITION_TARGET_LOCAL_NED", {
             "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
             "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,

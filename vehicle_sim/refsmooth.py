@@ -270,14 +270,17 @@ def shape_translation(ref_pos, ref_vel, ref_acc, tgt_pos, tgt_vel, tgt_acc, tgt_
 
 
 def ensure_compiled() -> None:
-    """Compile (or load from numba's cache) :func:`smooth_translation` and :func:`shape_translation` now.
+    """Compile (or load from numba's cache) :func:`smooth_translation`, :func:`shape_translation` and
+    :func:`propagate_target` now.
 
-    It first runs on a vehicle's first armed tick; compiling it there stalls the simulator for a
-    second or two (a fresh checkout has no cache), long enough for a ground station's take-off
-    command to time out. Vehicle nodes call this when they are built, before the loop starts.
+    They first run on a vehicle's first armed tick (the propagation on its first report of a
+    target); compiling them there stalls the simulator for a second or two (a fresh checkout has
+    no cache), long enough for a ground station's take-off command to time out. Vehicle nodes call
+    this when they are built, before the loop starts.
     """
     z = np.zeros(3)
     smooth_translation(z.copy(), z.copy(), z, z, z, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.01,
                        np.empty(3), np.empty(3), np.empty(3))
     shape_translation(z.copy(), z.copy(), z.copy(), z, z, z, 0.0, 1.0, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0,
                       1.0, 1.0, 0.01, np.empty(3), np.empty(3), np.empty(3))
+    propagate_target(z, z, z, 0.0, 1.0, np.empty(3), np.empty(3), np.empty(3))
