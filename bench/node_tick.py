@@ -1,15 +1,16 @@
 """Per-vehicle Python cost of the simulator's tick: N vehicles flying on external setpoints.
 
 Builds N vehicles in one process exactly as ``vehicle-sim run --count N`` does
-(:func:`vehicle_sim.commands.run.build`, PX4 personality, one ``udpout`` link per
-vehicle) with every link pointed at one loopback UDP socket this bench owns and
-drains. Acting as the ground station does (``gcs.flight``): a GCS HEARTBEAT at
-1 Hz, the SPEC §7 telemetry requests with the fast streams (ATTITUDE,
-LOCAL_POSITION_NED, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) at
-``--telemetry-hz`` (default 50), setpoints streamed before OFFBOARD, arm, then
-SET_POSITION_TARGET_LOCAL_NED (position + velocity + acceleration + yaw, a
-circle about each spawn point) at ``--setpoint-hz`` (default 50). After a
-climb-out it times :meth:`vehicle_sim.runtime.Runner.tick` alone (the bench's
+(:func:`vehicle_sim.commands.run.build`, the ``--profile`` personality, PX4 by
+default, one ``udpout`` link per vehicle) with every link pointed at one
+loopback UDP socket this bench owns and drains. Acting as the ground station
+does (``gcs.flight``): a GCS HEARTBEAT at 1 Hz, the SPEC §7 telemetry requests
+with the fast streams (ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET,
+POSITION_TARGET_LOCAL_NED) at ``--telemetry-hz`` (default 50); PX4: setpoints
+streamed before OFFBOARD, arm; ArduPilot: GUIDED, arm, MAV_CMD_NAV_TAKEOFF;
+then SET_POSITION_TARGET_LOCAL_NED (position + velocity + acceleration + yaw,
+a circle about each spawn point, within ArduCopter's shaping limits) at
+``--setpoint-hz`` (default 50). After a climb-out it times :meth:`vehicle_sim.runtime.Runner.tick` alone (the bench's
 own sending and draining is outside the timed span) over ``--seconds``
 simulated seconds and prints JSON:
 
@@ -26,7 +27,7 @@ simulated seconds and prints JSON:
 
 Asserts nothing. Usage::
 
-    python bench/node_tick.py [--n 100] [--seconds 5] [--repeat 1]
+    python bench/node_tick.py [--n 100] [--seconds 5] [--repeat 1] [--profile px4|ardupilot]
 """
 
 from __future__ import annotations
@@ -39,16 +40,18 @@ import socket
 import statistics
 import time
 
-from pymavlink.dialects.v20 import common
+from pymavlink.dialects.v20 import ardupilotmega, common
 
 from gcs.flight import TELEMETRY_RATES_HZ  # what the ground station asks for (the fast ones raised below)
 from mavwire import layouts_of, split_v2
 
 MAV_TYPE_GCS = 6
+MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 PX4_MAIN_OFFBOARD = 6
+ARDUPILOT_GUIDED = 4
 TYPE_MASK_NO_YAW_RATE = 1 << 11  # position, velocity, acceleration and yaw used
 ALT_M = 2.5
 RADIUS_M = 2.0
@@ -58,15 +61,15 @@ OMEGA_RADPS = 0.4
 class Gcs:
     """The bench's ground-station end: one UDP socket, one pymavlink encoder."""
 
-    def __init__(self) -> None:
+    def __init__(self, dialect=common) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
-        self.mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.mav = dialect.MAVLink(None, srcSystem=255, srcComponent=190)
         self.addr: dict[int, tuple[str, int]] = {}  # sysid -> vehicle link address
-        self.layouts = layouts_of(common)
+        self.layouts = layouts_of(dialect)
         self.hash = hashlib.sha256()
         self.counts: dict[str, int] = {}
         self.recording = False
@@ -87,11 +90,11 @@ class Gcs:
                 self.counts[f.layout.name] = self.counts.get(f.layout.name, 0) + 1
 
 
-def build_runner(n: int, port: int):
+def build_runner(n: int, port: int, profile: str = "px4"):
     from vehicle_sim.cli import build_parser
     from vehicle_sim.commands.run import build, parse_options
 
-    argv = ["run", "--count", str(n), "--estimator-delay", "0"]
+    argv = ["run", "--count", str(n), "--estimator-delay", "0", "--profile", profile]
     for _ in range(n):
         argv += ["--mavlink", f"udpout:127.0.0.1:{port}"]
     runner, _ = build(parse_options(build_parser().parse_args(argv)))
@@ -143,9 +146,12 @@ def _instrumented_tick(runner, spans: dict[str, float]) -> None:
         spans[key] = spans.get(key, 0.0) + dt
 
 
-def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False) -> dict:
-    gcs = Gcs()
-    runner = build_runner(n, gcs.port)
+def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False,
+        profile: str = "px4") -> dict:
+    from vehicle_sim.autopilots.base import Behaviour
+
+    gcs = Gcs(common if profile == "px4" else ardupilotmega)
+    runner = build_runner(n, gcs.port, profile)
     try:
         nodes = runner.nodes
         for node in nodes:
@@ -188,16 +194,21 @@ def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdo
         for name, hz in TELEMETRY_RATES_HZ:
             rate = telemetry_hz if hz >= 10.0 else hz
             command(MAV_CMD_SET_MESSAGE_INTERVAL, float(common.__dict__[f"MAVLINK_MSG_ID_{name}"]), 1e6 / rate)
-        for _ in range(int(round(0.6 / tick_s))):  # the >= 2 Hz stream PX4 wants before OFFBOARD
-            tick(True, False)
-        command(MAV_CMD_DO_SET_MODE, 1.0, float(PX4_MAIN_OFFBOARD), 0.0)
-        command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        if profile == "px4":
+            for _ in range(int(round(0.6 / tick_s))):  # the >= 2 Hz stream PX4 wants before OFFBOARD
+                tick(True, False)
+            command(MAV_CMD_DO_SET_MODE, 1.0, float(PX4_MAIN_OFFBOARD), 0.0)
+            command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        else:  # ArduPilot: GUIDED, arm, take off (GUIDED on the ground ignores position targets)
+            command(MAV_CMD_DO_SET_MODE, 1.0, float(ARDUPILOT_GUIDED), 0.0)
+            command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            command(MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ALT_M)
         for _ in range(int(round(4.0 / tick_s))):  # climb-out, then onto the circle
             tick(True, False)
         for _ in range(int(round(1.0 / tick_s))):
             tick(False, False)
         spans: dict[str, float] = {}
-        flying = [nd.sysid for nd in nodes if nd.armed and nd.mode.name == "OFFBOARD" and not nd.landed]
+        flying = [nd.sysid for nd in nodes if nd.armed and nd.mode.behaviour is Behaviour.EXTERNAL and not nd.landed]
         gcs.recording = True
         samples: list[float] = []
         cpu: list[float] = []
@@ -214,7 +225,7 @@ def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdo
     if breakdown:
         extra["breakdown_us_per_vehicle_tick"] = {k: round(v / len(samples) / n * 1e6, 2) for k, v in spans.items()}
     return {**extra,
-        "n": n, "ticks": len(samples), "tick_s": tick_s, "sim_s": round(sim_s, 6),
+        "profile": profile, "n": n, "ticks": len(samples), "tick_s": tick_s, "sim_s": round(sim_s, 6),
         "flying_offboard": len(flying),
         "altitude_m": {"min": round(min(alts), 3), "max": round(max(alts), 3)},
         "us_per_vehicle_tick": {"mean": round(mean_s / n * 1e6, 2),
@@ -234,10 +245,12 @@ def main() -> None:
     ap.add_argument("--telemetry-hz", type=float, default=50.0, help="rate of the four fast streams (default 50)")
     ap.add_argument("--setpoint-hz", type=float, default=50.0, help="setpoint rate per vehicle (default 50)")
     ap.add_argument("--repeat", type=int, default=1, help="fly this many times; the best run is reported first")
+    ap.add_argument("--profile", choices=("px4", "ardupilot"), default="px4",
+                    help="autopilot personality of the vehicles (default px4)")
     ap.add_argument("--breakdown", action="store_true",
                     help="time the tick's phases (poll, handle_inbound, before_step, physics, after_step) separately")
     opts = ap.parse_args()
-    runs = [fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz, opts.breakdown)
+    runs = [fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz, opts.breakdown, opts.profile)
             for _ in range(max(1, opts.repeat))]
     runs.sort(key=lambda r: r["us_per_vehicle_tick"]["mean"])
     best = runs[0]
