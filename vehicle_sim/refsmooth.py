@@ -164,7 +164,7 @@ def shape_translation(ref_pos, ref_vel, ref_acc, tgt_pos, tgt_vel, tgt_acc, tgt_
                       actual_pos, actual_vel, hold_xy, speed_xy_mps, speed_up_mps, speed_down_mps,
                       accel_xy_mps2, accel_z_mps2, jerk_xy_mps3, jerk_z_mps3, leash_m, dt_s,
                       out_pos, out_vel, out_acc):
-    """Advance the shaped reference ``(ref_pos, ref_vel, ref_acc)`` one step toward the target (SPEC §7.2).
+    """Advance the shaped reference ``(ref_pos, ref_vel, ref_acc)`` one step toward the target (SPEC §7.2, S1-S5).
 
     All vectors (3,) local NED (z down), SI units; ``tgt_*`` the target as received, NaN = not
     commanded, ``tgt_age_s`` since it was received (it is moved on by :func:`propagate_target`
