@@ -271,3 +271,40 @@ def test_vehicle_sim_ardupilot_answers_like_arducopter_sitl(ardupilot_sitl, tmp_
     _report("ardupilot", real, sim, diffs)
     assert real.when("armable") is not None, real.notes
     assert diffs == []
+
+
+@pytest.mark.ardupilot_sitl
+@pytest.mark.timeout(900)
+def test_vehicle_sim_ardupilot_shapes_guided_targets_like_arducopter_sitl(ardupilot_sitl, tmp_path):
+    """At ArduCopter's default shaping limits, a GUIDED target asking 13 m/s^3 trails by about as much on
+    vehicle-sim as on ArduCopter SITL; a target left to expire is reported moving on at its velocity until
+    GUID_TIMEOUT and then still, and the vehicle follows it there, on both (SPEC §7.2)."""
+    from tests.interop.shaping import TYPE_MASK_PVA, probe
+    from tests.vehicle_sim.mavlink.procs import free_udp_port
+
+    binary, defaults = ardupilot_sitl
+    instance = ap.free_ardupilot_instances(1)[0]
+    real_proc = ap.start_ardupilot(binary, defaults, instance, tmp_path / "arducopter", FIELD_ARDUPILOT)
+    try:
+        real = probe(real_proc.url)
+    finally:
+        real_proc.stop()
+    port = free_udp_port()
+    sim_proc = flying.start_vehicle_sim_at_port(tmp_path, 1, "ardupilot", FIELD_ARDUPILOT, port)
+    try:
+        sim = probe(f"udpin:127.0.0.1:{port}")
+    finally:
+        sim_proc.stop()
+    print(f"\nreal ArduCopter: {real}\nvehicle-sim:     {sim}")
+    assert real.max_lag_m > 0.5 and sim.max_lag_m > 0.5  # the move is beyond both vehicles' limits
+    # The same shaping; the real vehicle adds its position controller's own error (about 0.07 m RMS in
+    # motion, docs/real-autopilots.md), which vehicle-sim's controllers do not have.
+    assert sim.max_lag_m == pytest.approx(real.max_lag_m, abs=0.3)
+    assert sim.rms_lag_move_m == pytest.approx(real.rms_lag_move_m, abs=0.1)
+    for s, seen in real.expire.items():
+        mine = sim.expire[s]
+        assert seen["type_mask"] == mine["type_mask"] == TYPE_MASK_PVA, (s, seen, mine)
+        assert mine["target_north_m"] == pytest.approx(seen["target_north_m"], abs=0.1), (s, seen, mine)
+        assert mine["target_vn_mps"] == pytest.approx(seen["target_vn_mps"], abs=0.05), (s, seen, mine)
+        assert mine["north_m"] == pytest.approx(seen["north_m"], abs=0.25), (s, seen, mine)
+    assert real.expire[2.0]["target_vn_mps"] == pytest.approx(1.0) and real.expire[4.0]["target_vn_mps"] == 0.0
