@@ -57,7 +57,9 @@ Rules reproduced:
   heard, an armed vehicle that hears none for ``FS_GCS_TIMEOUT`` s (5)
   acts per ``FS_GCS_ENABLE`` (0 disabled, the default; 1, 2, 3, 6 RTL;
   4, 5, 7 land -- no SmartRTL path or mission here). Until then a GUIDED
-  vehicle keeps its last position target, i.e. holds there.
+  vehicle keeps its last target: one with a velocity or acceleration moves
+  on with them for ``GUID_TIMEOUT`` s (as ArduCopter's does: its GUIDED
+  target is integrated every loop), then the vehicle holds where it stops.
 * SET_POSITION_TARGET_GLOBAL_INT: GLOBAL(_INT) AMSL and
   GLOBAL_RELATIVE_ALT(_INT); terrain frames fail (no terrain data).
 * Integer parameters are sent as float casts (PARAM_ENCODE_C_CAST). The
