@@ -194,7 +194,6 @@ def test_params_c_cast_sysid_alias_and_data_streams():
 # ---------------------------------------------------------------- GUIDED target shaping (SPEC §7.2)
 
 PVA_NO_YAW = 0b110000000000  # position + velocity + acceleration, yaw and yaw rate ignored (3072)
-YAW_IGNORED = 0b110000000000
 
 
 def read_param(h: Harness, name: str) -> float:
@@ -267,7 +266,7 @@ def test_position_target_local_ned_reports_the_target_as_received_not_the_shaped
     h.run(1.0)
     reported = h.last("POSITION_TARGET_LOCAL_NED")
     age_s = h.node.t_s - t0
-    assert reported.type_mask == YAW_IGNORED and reported.yaw == 0.0
+    assert reported.type_mask == PVA_NO_YAW and reported.yaw == 0.0
     assert reported.x == pytest.approx(3.0 + 1.0 * age_s, abs=0.03)  # moved on by its own velocity
     assert reported.vx == pytest.approx(1.0) and reported.z == pytest.approx(-3.0)
     ref_north_m = h.batch.reference.pos_enu_m[0][1] - h.batch.start_pos_enu_m[0][1]
