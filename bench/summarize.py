@@ -237,6 +237,20 @@ def _thesis(path: Path) -> tuple[str, str, str, str]:
     return figure, short, "the thesis's IB RMS (Tables 5.2-5.7)", _yes(position == attitude == k)
 
 
+def _cluster(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    parts = []
+    for name in ("dask", "ray"):
+        e = d.get(name, {})
+        if e.get("installed"):
+            parts.append(f"{name}: start {e['startup_s']:.1f} s, {e['rss_mb']:.0f} MB, {e['batches_s']:.2f} s for "
+                         f"{d['batches']} tasks ({d['ideal_batches_s']:.1f} s ideal), "
+                         f"{'re-ran' if e['recovered'] else 'lost'} a killed worker's")
+    dask = d["dask"]
+    short = f"Dask: {dask['startup_s']:.1f} s to start, {dask['rss_mb']:.0f} MB, a killed worker's batch re-run"
+    return "; ".join(parts), short, "the engine gcs simulate runs on (Dask)", _yes(bool(dask.get("recovered")))
+
+
 #: (bench script, result file relative to bench/results/, reader) in the table's order.
 BENCHES = [
     ("physics.py", "physics.jsonl", _physics),
@@ -247,6 +261,7 @@ BENCHES = [
     ("coordinator.py", "coordinator.json", _coordinator),
     ("coordinator_random_starts.py", "coordinator_random_starts.json", _random_starts),
     ("simulate.py", "simulate.json", _simulate),
+    ("cluster.py", "cluster.json", _cluster),
     ("faults.py", "faults.json", _faults),
     ("scale.py", "scale.json", _scale),
     ("speedup.py", "speedup.json", _speedup),
