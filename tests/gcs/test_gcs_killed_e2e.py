@@ -13,9 +13,10 @@ vehicles' ``time_boot_ms``), against the vehicle-sim personalities:
   offboard-loss failsafe engages within COM_OF_LOSS_T of the kill and switches to AUTO.LOITER, the
   vehicle holds its position, the data-link-loss failsafe switches to AUTO.LAND about COM_DL_LOSS_T
   after the kill, it lands where it held and disarms (COM_DISARM_LAND).
-* ArduPilot (FS_GCS_ENABLE 5 = land, FS_GCS_TIMEOUT 3 s): GUIDED keeps the last position target
-  (holds there), the GCS failsafe switches to LAND about FS_GCS_TIMEOUT after the kill, it lands
-  where it held and disarms.
+* ArduPilot (FS_GCS_ENABLE 5 = land, FS_GCS_TIMEOUT 6 s): as ArduCopter, GUIDED flies its last
+  target on (its velocity and acceleration) for GUID_TIMEOUT (3 s), then holds where that left it;
+  the GCS failsafe switches to LAND about FS_GCS_TIMEOUT after the kill, it lands where it held and
+  disarms.
 
 Then `gcs recover` turns the killed ground station's MCAP into a file the ``mcap`` reader opens,
 with the flight's setpoints and telemetry in it.
@@ -49,7 +50,8 @@ OBSERVER_SYSID = 250
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 COM_OF_LOSS_T_S = 1.0  # vehicle-sim's PX4 default
 COM_DL_LOSS_T_S = 5.0
-FS_GCS_TIMEOUT_S = 3.0
+FS_GCS_TIMEOUT_S = 6.0  # longer than GUID_TIMEOUT, so the vehicle holds a while before it lands
+GUID_TIMEOUT_S = 3.0  # vehicle-sim's ArduPilot default, as ArduCopter's
 PX4_LOITER = (4 << 16) | (3 << 24)
 PX4_LAND = (4 << 16) | (6 << 24)
 APM_GUIDED, APM_LAND = 4, 9
@@ -295,8 +297,8 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
             modes_held = [m.custom_mode for s, m in obs.of("HEARTBEAT", hold_s) if s < land_text]
             assert modes_held and all(mode == PX4_LOITER for mode in modes_held), diag
             timeout_s, land_mode = COM_DL_LOSS_T_S, PX4_LAND
-        else:  # ArduPilot: GUIDED holds the last position target until the GCS failsafe
-            hold_s = kill_s
+        else:  # ArduPilot: GUIDED flies its last target on for GUID_TIMEOUT, then holds until the GCS failsafe
+            hold_s = last_sp_s + GUID_TIMEOUT_S
             modes_held = [m.custom_mode for s, m in obs.of("HEARTBEAT", kill_s) if s < land_text]
             assert modes_held and all(mode == APM_GUIDED for mode in modes_held), diag
             timeout_s, land_mode = FS_GCS_TIMEOUT_S, APM_LAND
