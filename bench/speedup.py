@@ -105,6 +105,7 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
         "rms": {k: {a: round(r[a], 5) for a in AXES if r.get(a) is not None} for k, r in rms.items()},
         "setpoint_gap_ms": setpoint_gaps(out / "flight.mcap"),
         "formation_speedup": stream_speedup(out / "flight.mcap"),
+        "log_span_s": round(log_span_s(out / "flight.mcap"), 2),
         "left_setpoint_control": count_log(out / "flight.mcap", "left setpoint control"),
         "cpu_ms_per_20ms_simulated": stream_cpu(cpu_samples, out / "flight.mcap"),
     }
@@ -186,15 +187,47 @@ def sample_cpu(proc: subprocess.Popen, timeout_s: float, period_s: float = 0.1) 
     return samples
 
 
-def stream_cpu(samples: list[tuple[float, float, float]], mcap_path: Path) -> dict | None:
-    """CPU milliseconds of the ground station and of the simulators per 20 ms of simulated time
-    while setpoints streamed to vehicle 1 (sample times against the log's wall-clock times)."""
+def wall_of_log(mcap_path: Path):
+    """Map log times (s) to wall-clock times (s, the Unix epoch): a ``gcs run`` log is on the
+    simulated time line and samples the wall clock on ``/clock/wall`` about once a wall second
+    (linear in between). None if the log has fewer than two samples."""
     from mcap.reader import make_reader
 
+    log_t, wall_t = [], []
+    with open(mcap_path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/clock/wall"]):
+            log_t.append(msg.log_time * 1e-9)
+            wall_t.append(json.loads(msg.data)["wall_time_ns"] * 1e-9)
+    if len(log_t) < 2:
+        return None
+    return lambda t: np.interp(t, log_t, wall_t)
+
+
+def log_span_s(mcap_path: Path) -> float:
+    """The log's time span, s (first to last message)."""
+    from mcap.reader import make_reader
+
+    with open(mcap_path, "rb") as f:
+        stats = make_reader(f).get_summary().statistics
+    return (stats.message_end_time - stats.message_start_time) * 1e-9
+
+
+def _setpoint_rows(mcap_path: Path) -> list[tuple[float, float]]:
+    """(wall s, vehicle 1's simulated s) of every setpoint sent to vehicle 1."""
+    from mcap.reader import make_reader
+
+    to_wall = wall_of_log(mcap_path) or (lambda t: t)  # a log on the wall clock needs no mapping
     rows = []
     with open(mcap_path, "rb") as f:
         for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"]):
-            rows.append((msg.log_time * 1e-9, json.loads(msg.data)["time_boot_ms"] * 1e-3))
+            rows.append((float(to_wall(msg.log_time * 1e-9)), json.loads(msg.data)["time_boot_ms"] * 1e-3))
+    return rows
+
+
+def stream_cpu(samples: list[tuple[float, float, float]], mcap_path: Path) -> dict | None:
+    """CPU milliseconds of the ground station and of the simulators per 20 ms of simulated time
+    while setpoints streamed to vehicle 1 (sample times against the setpoints' wall-clock times)."""
+    rows = _setpoint_rows(mcap_path)
     if len(rows) < 2 or len(samples) < 2:
         return None
     t = np.array([s[0] for s in samples])
@@ -210,18 +243,11 @@ def stream_cpu(samples: list[tuple[float, float, float]], mcap_path: Path) -> di
 
 
 def stream_speedup(mcap_path: Path) -> float | None:
-    """Simulated over wall seconds while setpoints streamed to vehicle 1 (log time vs its stamps)."""
-    from mcap.reader import make_reader
-
-    first = last = None
-    with open(mcap_path, "rb") as f:
-        for _, _, msg in make_reader(f).iter_messages(topics=["/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"]):
-            row = (msg.log_time * 1e-9, json.loads(msg.data)["time_boot_ms"] * 1e-3)
-            first = first or row
-            last = row
-    if first is None or last[0] <= first[0]:
+    """Simulated over wall seconds while setpoints streamed to vehicle 1 (their wall times vs stamps)."""
+    rows = _setpoint_rows(mcap_path)
+    if len(rows) < 2 or rows[-1][0] <= rows[0][0]:
         return None
-    return round((last[1] - first[1]) / (last[0] - first[0]), 2)
+    return round((rows[-1][1] - rows[0][1]) / (rows[-1][0] - rows[0][0]), 2)
 
 
 def count_log(mcap_path: Path, needle: str) -> int:
@@ -275,6 +301,7 @@ def main() -> None:
         fast["rms_within_10_percent_of_free_running"] = all(
             abs(v) <= 0.10 for v in fast["rms_rel_diff_free_running"].values())
         fast["target_met"] = bool(fast["achieved_speedup"] >= 20.0 and fast["rms_within_10_percent"])
+        fast["log_span_rel_diff"] = round((fast["log_span_s"] - one["log_span_s"]) / one["log_span_s"], 4)
     free["rms_rel_diff_to_x1"] = rel(free, one)
     summary = []
     for s in opts.speedup:

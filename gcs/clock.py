@@ -103,6 +103,29 @@ def _waiter_time(waiter: tuple) -> float:
 _CACHE_WALL_S = 0.002
 
 
+class LogTimeNs:
+    """Log time stamps on the simulated time line, ns since the Unix epoch (call it for one).
+
+    Until ``clock`` follows a vehicle (the simulators are still starting) it is the wall clock;
+    from then on the wall instant of that moment plus the mission seconds since. A flight at 20x
+    therefore spans in its log the simulated seconds it flew, and plays in Foxglove at the speed it
+    flew (at 1x, the two agree). Monotonic as long as ``clock`` is.
+    """
+
+    def __init__(self, clock: SimulationClock, wall_ns=time.time_ns) -> None:
+        self.clock = clock
+        self._wall_ns = wall_ns
+        self._anchor: tuple[int, float] | None = None
+
+    def __call__(self) -> int:
+        anchor = self._anchor
+        if anchor is None:
+            if not self.clock.following:
+                return self._wall_ns()
+            anchor = self._anchor = (self._wall_ns(), self.clock.now_s())
+        return anchor[0] + int(round((self.clock.now_s() - anchor[1]) * 1e9))
+
+
 class SimulationClock(ScaledClock):
     """Mission time that follows the simulated vehicles' own time.
 
@@ -164,6 +187,11 @@ class SimulationClock(ScaledClock):
         # now_s() is called for every received message: its O(n) scan is reused for
         # _CACHE_WALL_S of mission time (see now_s).
         self._cached_wall = -math.inf
+
+    @property
+    def following(self) -> bool:
+        """Whether any vehicle has reported its time yet (before, the clock is the scaled wall clock)."""
+        return bool(self._sources)
 
     def observe(self, source: object, source_time_s: float) -> None:
         """Source ``source`` (a vehicle) reports that its simulated time is ``source_time_s``."""

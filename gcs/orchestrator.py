@@ -51,7 +51,7 @@ from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from gcs.clock import SimulationClock
+from gcs.clock import LogTimeNs, SimulationClock
 from clikit.errors import UserError
 from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
 from gcs.link import Link
@@ -478,6 +478,13 @@ async def _watch_fleet(fleet: SimulatedFleet, labels: Sequence[str], on_exit: Ca
         await asyncio.sleep(0.5)
 
 
+async def _record_wall_clock(recorder, period_wall_s: float = 1.0) -> None:
+    """Record the wall-clock instant of the log's time line every ``period_wall_s`` (until cancelled)."""
+    while True:
+        recorder.record_wall_clock(time.time_ns())
+        await asyncio.sleep(period_wall_s)
+
+
 def _last_line(path: Path) -> str:
     with contextlib.suppress(OSError):
         lines = path.read_text("utf-8", errors="replace").strip().splitlines()
@@ -621,7 +628,12 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
 
         live = LiveView(port=options.live_port)
         notice(f"live view: ws://127.0.0.1:{live.port} (Foxglove: Open connection, Foxglove WebSocket)")
-    recorder = FlightRecorder(log_path, live=live, metadata={
+    window_ms = lockstep_window_ms(mission, options)
+    # In lockstep the vehicles wait for setpoints: the clock must not run ahead of them (lead 0),
+    # or setpoints computed on stale positions would arrive in bursts.
+    clock = SimulationClock(mission.simulation.speedup, lead_s=0.0 if window_ms is not None else 0.1)
+    log_time_ns = LogTimeNs(clock)  # the log's time line is the simulated one, at any speed-up
+    recorder = FlightRecorder(log_path, live=live, time_ns=log_time_ns, metadata={
         "mission": mission.name, "mission_file": mission.source, "controller": mission.simulation.controller.value,
         "wind": mission.simulation.wind.value, "seed": str(mission.simulation.seed),
         "speedup": f"{mission.simulation.speedup:g}",
@@ -636,16 +648,15 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
         taken: list[int] = []
         for i in range(mission.n_vehicles):
             port = 0 if base_port == 0 else base_port + i
-            link = await _open_vehicle_link(port, mission, i, recorder, signing_key)
+            link = await _open_vehicle_link(port, mission, i, recorder, signing_key, log_time_ns)
             if link is None:  # taken (another ground station?): this run's vehicles get a free port
                 taken.append(port)
-                link = await _open_vehicle_link(0, mission, i, recorder, signing_key)
+                link = await _open_vehicle_link(0, mission, i, recorder, signing_key, log_time_ns)
             links.append(link)
         if taken:
             notice(f"udp port(s) {', '.join(map(str, taken))} on 127.0.0.1 are in use by another program "
                    "(a second ground station?): this run's vehicles use free ports instead "
                    f"({', '.join(str(links[i].local_port) for i in range(len(links)))})")
-        window_ms = lockstep_window_ms(mission, options)
         commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
                                            signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms,
                                            lockstep_pipeline=options.lockstep_pipeline)
@@ -653,9 +664,6 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
         log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
                                 f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
                      for g in groups]
-        # In lockstep the vehicles wait for setpoints: the clock must not run ahead of them (lead 0),
-        # or setpoints computed on stale positions would arrive in bursts.
-        clock = SimulationClock(mission.simulation.speedup, lead_s=0.0 if window_ms is not None else 0.1)
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
@@ -663,13 +671,15 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
             if plan is not None:
                 cpu_affinity = {"ground_station": sorted(os.sched_getaffinity(0)),
                                 "vehicle_processes": fleet.affinities()}
-            runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts)
+            runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts,
+                                  time_ns=log_time_ns)
             if stop is not None:
                 stop.runner = runner
             flight = asyncio.create_task(runner.run())
             labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else
                       f"vehicles {mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}" for g in groups]
             watcher = asyncio.create_task(_watch_fleet(fleet, labels, notice))
+            wall_clock = asyncio.create_task(_record_wall_clock(recorder))
             try:
                 await asyncio.wait({flight, watcher}, return_when=asyncio.FIRST_COMPLETED)
                 if not flight.done():  # every simulator died: nothing left to fly
@@ -680,9 +690,9 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
                                     f"{_last_line(fleet.log_paths[0])}")
                 result = flight.result()
             finally:
-                for task in (flight, watcher):
+                for task in (flight, watcher, wall_clock):
                     task.cancel()
-                for task in (flight, watcher):
+                for task in (flight, watcher, wall_clock):
                     with contextlib.suppress(asyncio.CancelledError):
                         await task
     except asyncio.CancelledError as exc:  # Ctrl-C / SIGTERM: still leave a report, marked not completed
@@ -721,11 +731,12 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     return RunOutcome(result, report, report_path, log_path, tuple(log_paths))
 
 
-async def _open_vehicle_link(port: int, mission: Mission, index: int, recorder, signing_key: bytes | None) -> Link | None:
+async def _open_vehicle_link(port: int, mission: Mission, index: int, recorder, signing_key: bytes | None,
+                             time_ns: Callable[[], int]) -> Link | None:
     """The ground station's ``udpin`` link for mission vehicle ``index`` on 127.0.0.1:``port`` (0: a
     free port); None if ``port`` is taken; a one-line UserError for any other failure."""
     link = Link(f"udpin:127.0.0.1:{port}", own_sysid=mission.mavlink.gcs_sysid,
-                own_compid=mission.mavlink.gcs_compid, recorder=recorder, signing_key=signing_key)
+                own_compid=mission.mavlink.gcs_compid, recorder=recorder, signing_key=signing_key, time_ns=time_ns)
     try:
         await link.open()
     except OSError as exc:

@@ -68,6 +68,8 @@ from gcs.recording.schemas import (
     FORMATION_CONFIG_SCHEMA_NAME,
     MAVLINK_RAW_SCHEMA,
     MAVLINK_RAW_SCHEMA_NAME,
+    WALL_CLOCK_SCHEMA,
+    WALL_CLOCK_SCHEMA_NAME,
     FoxgloveSchema,
     foxglove_json_schema,
     mavlink_json_schema_bytes,
@@ -87,6 +89,7 @@ COORDINATOR_TOPIC = "/coordinator/state"
 FORMATION_CONFIG_TOPIC = "/formation/config"
 FORMATION_CHECK_TOPIC = "/formation/check"
 FLIGHT_OUTCOME_TOPIC = "/flight/outcome"
+WALL_CLOCK_TOPIC = "/clock/wall"
 # Metadata record written at close with the counters (strings, as MCAP requires).
 COUNTERS_METADATA_NAME = "formation_sitl.counters"
 RUN_METADATA_NAME = "formation_sitl.run"
@@ -621,6 +624,10 @@ class FlightRecorder:
         """``/formation/check`` (formation_sitl.FormationCheck): one convergence check (NaN/inf -> null)."""
         self.record_json(FORMATION_CHECK_TOPIC, FORMATION_CHECK_SCHEMA_NAME, FORMATION_CHECK_SCHEMA,
                          json_safe(payload), log_time_ns)
+
+    def record_wall_clock(self, wall_time_ns: int) -> None:
+        """``/clock/wall`` (formation_sitl.WallClock): the wall-clock instant of the log's current time."""
+        self.record_json(WALL_CLOCK_TOPIC, WALL_CLOCK_SCHEMA_NAME, WALL_CLOCK_SCHEMA, {"wall_time_ns": int(wall_time_ns)})
 
     def record_flight_outcome(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
         """``/flight/outcome`` (formation_sitl.FlightOutcome): how the mission and each vehicle ended."""

@@ -231,6 +231,17 @@ ATTITUDE_ERROR_SCHEMA = _error_schema(ATTITUDE_ERROR_SCHEMA_NAME, ("phi", "theta
 POSITION_ERROR_SCHEMA = _error_schema(POSITION_ERROR_SCHEMA_NAME, ("x", "y", "z"), "m", "position")
 
 
+WALL_CLOCK_SCHEMA_NAME = "formation_sitl.WallClock"
+WALL_CLOCK_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": WALL_CLOCK_SCHEMA_NAME,
+    "description": "The wall-clock instant of a log time: a gcs run log is on the simulated time line, "
+                   "these samples (about one per wall second) say when it really was",
+    "type": "object",
+    "properties": {"wall_time_ns": {"type": "integer", "description": "ns since the Unix epoch, wall clock"}},
+    "required": ["wall_time_ns"],
+}
+
 FORMATION_CONFIG_SCHEMA_NAME = "formation_sitl.FormationConfig"
 FORMATION_CHECK_SCHEMA_NAME = "formation_sitl.FormationCheck"
 FLIGHT_OUTCOME_SCHEMA_NAME = "formation_sitl.FlightOutcome"

@@ -92,6 +92,14 @@ def test_run_writes_the_report_with_the_fields_the_issue_lists(tmp_path):
     assert (proc.returncode == 0) == (report["completed"] and formation["converged"] and not formation["lost"])
     assert report["messages"]["rx"] == report["messages"]["logged_rx"]
     assert report["messages"]["tx"] == report["messages"]["logged_tx"]
+    # The log's time line is the simulated one: at 10x it spans the simulated seconds, not the wall's.
+    from gcs.recording.logread import open_reader
+
+    stream, reader = open_reader(out / "flight.mcap")
+    with stream:
+        stats = reader.get_summary().statistics
+    span_s = (stats.message_end_time - stats.message_start_time) * 1e-9
+    assert span_s >= 0.9 * report["sim_time_s"] and span_s > 3.0 * report["wall_time_s"], (span_s, report["sim_time_s"])
 
 
 @pytest.mark.e2e

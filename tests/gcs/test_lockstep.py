@@ -268,3 +268,23 @@ def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
                     if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED")
     gaps = np.diff(stamps)
     assert len(gaps) > 500 and gaps.max() <= 100  # no setpoint gap anywhere near PX4's 1 s loss timeout
+
+
+def test_log_time_follows_the_wall_until_a_vehicle_reports_then_the_simulated_time():
+    from gcs.clock import LogTimeNs, SimulationClock
+
+    import time
+
+    wall = [1_000_000_000_000]
+    clock = SimulationClock(20.0, lead_s=0.0)  # lockstep: the vehicles' reports alone move it
+    stamps = LogTimeNs(clock, wall_ns=lambda: wall[0])
+    assert stamps() == wall[0]  # the simulators are still starting: wall time
+    clock.observe("v1", 0.0)
+    t0_mission, t0 = clock.now_s(), stamps()
+    assert t0 == wall[0]  # continuous at the switch
+    wall[0] += 5_000_000_000  # the wall clock moves on; only the simulated time counts now
+    clock.observe("v1", 3.0)
+    time.sleep(0.01)  # past the clock's few-millisecond reuse of its last scan
+    elapsed_s = clock.now_s() - t0_mission
+    assert elapsed_s == pytest.approx(3.0)
+    assert stamps() == t0 + int(round(elapsed_s * 1e9))
