@@ -12,7 +12,6 @@ import copy
 import numpy as np
 import pytest
 from scipy import integrate, signal
-from scipy.linalg import expm
 
 from vehicle_sim.wind import (
     DrydenWind,
@@ -20,7 +19,6 @@ from vehicle_sim.wind import (
     WindConfig,
     dryden_scales,
     dryden_state_space,
-    expm_batched,
     mean_wind_enu_mps,
     stationary_covariance,
     zoh_discretise,
@@ -200,11 +198,8 @@ def test_p_variance_matches_closed_form():
         assert ref_variance("p", alt, w20, v, b) == pytest.approx(closed, rel=1e-6)
 
 
-def test_expm_and_zoh_match_scipy():
-    rng = np.random.default_rng(3)
-    m = rng.standard_normal((4, 6, 6)) * np.array([0.01, 0.3, 2.0, 9.0])[:, None, None]
-    ref = np.stack([expm(x) for x in m])
-    assert np.allclose(expm_batched(m), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+def test_zoh_matches_scipy_cont2discrete():
+    """zoh_discretise (one augmented matrix exponential) equals scipy.signal's ZOH discretisation."""
     a, b, c = dryden_state_space(np.array([5.0, 80.0]), np.array([2.0, 15.0]), MODERATE, 0.4)
     ad, bd = zoh_discretise(a, b, 0.004)
     for i in range(2):
@@ -237,6 +232,27 @@ def test_step_is_the_exact_zoh_update_of_the_spec_filter():
     p_body = np.cos(delta) * y[:, 3] - np.sin(delta) * y[:, 4]
     q_body = np.sin(delta) * y[:, 3] + np.cos(delta) * y[:, 4]
     assert np.allclose(sample.omega_gust_flu_radps, np.column_stack([p_body, q_body, y[:, 5]]), atol=1e-12)
+
+
+def test_stationary_start_draws_each_vehicle_from_its_own_cell():
+    """White box: the first retune draws x0 = V sqrt(L) z per vehicle, (V, L) the eigen-decomposition of the
+    stationary covariance of that vehicle's grid cell (which solves P = Ad P Ad^T + Qd), with cells interleaved."""
+    n, dt = 6, 0.004
+    rng = np.random.default_rng(5)
+    wind = DrydenWind(WindConfig(MODERATE, 3.0, 45.0), n, dt, rng, np.array([0.3, 0.6, 0.3, 0.6, 0.3, 0.3]))
+    alt, spd = np.array([40.0, 3.0, 3.0, 40.0, 40.0, 3.0]), np.array([6.0, 2.0, 6.0, 6.0, 6.0, 6.0])
+    z = copy.deepcopy(rng).standard_normal((n, 8))
+    wind.begin_steps(1, alt, spd)  # retunes and draws the stationary start, steps nothing
+    keys = wind._keys.copy()
+    assert len(set(keys.tolist())) == 4 and not np.all(np.diff(keys) >= 0)  # several cells, not in order
+    for i in range(n):
+        ad, bd, _ = wind._dense_cells(keys[i : i + 1])
+        qd = bd[0] @ bd[0].T
+        cov = stationary_covariance(ad, qd[None])[0]
+        assert np.allclose(cov, ad[0] @ cov @ ad[0].T + qd, rtol=0.0, atol=1e-12 * np.abs(cov).max())
+        evals, evecs = np.linalg.eigh(cov)
+        expected = evecs @ (np.sqrt(np.clip(evals, 0.0, None)) * z[i])
+        assert np.allclose(wind._state[i], expected, rtol=1e-9, atol=1e-12 * np.abs(expected).max()), i
 
 
 # ---------------------------------------------------------------- Monte Carlo statistics

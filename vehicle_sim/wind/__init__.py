@@ -9,7 +9,7 @@ Pure numerical cores: no clock, no I/O. One model per module:
 * :mod:`~vehicle_sim.wind.filters`: the Dryden shaping filters as one
   continuous state-space model;
 * :mod:`~vehicle_sim.wind.discretise`: their exact zero-order-hold
-  discretisation and stationary covariance;
+  discretisation and stationary covariance (scipy);
 * :mod:`~vehicle_sim.wind.kernels`: the compiled per-step update of the
   discretised filters;
 * :mod:`~vehicle_sim.wind.dryden`: :class:`DrydenWind`, mean wind plus
@@ -41,7 +41,7 @@ as if the vehicle faced downwind).
 """
 
 from vehicle_sim.wind.config import KT_TO_MPS, TurbulenceIntensity, WindConfig, mean_wind_enu_mps, w20_mps
-from vehicle_sim.wind.discretise import expm_batched, stationary_covariance, zoh_discretise
+from vehicle_sim.wind.discretise import stationary_covariance, zoh_discretise
 from vehicle_sim.wind.dryden import (
     AIRSPEED_GRID_MAX_MPS,
     DEFAULT_GRID_STEP,
@@ -71,7 +71,6 @@ __all__ = [
     "auto_field_grid",
     "dryden_scales",
     "dryden_state_space",
-    "expm_batched",
     "mean_wind_enu_mps",
     "plane_spectra",
     "stationary_covariance",

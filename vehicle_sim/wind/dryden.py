@@ -422,11 +422,15 @@ class DrydenWind:
             self._needs_stationary_start = True
 
     def _stationary_start(self) -> None:
-        """Draw every vehicle's state from the stationary distribution of its current filter."""
-        ad, bd, _ = self._dense_cells(self._keys)
+        """Draw every vehicle's state from the stationary distribution of its current filter.
+
+        The covariance is solved once per grid cell in use (vehicles sharing a cell share it).
+        """
+        cells, vehicle_cell = np.unique(self._keys, return_inverse=True)
+        ad, bd, _ = self._dense_cells(cells)
         cov = stationary_covariance(ad, bd @ np.swapaxes(bd, -1, -2))
         evals, evecs = np.linalg.eigh(cov)
-        root = evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :]
+        root = (evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :])[vehicle_cell.reshape(-1)]
         z = self._rng.standard_normal((self._n, _N_STATES))
         self._state = np.ascontiguousarray(np.matmul(root, z[:, :, None])[:, :, 0])
         self._needs_stationary_start = False
