@@ -9,16 +9,36 @@ each step (zero-order hold), for which the discretisation is exact::
 both read off ``scipy.linalg.expm`` of the augmented matrix ``[[A, B], [0, 0]] dt``.
 The stationary covariance ``P = Ad P Ad^T + Qd`` of such a step is the discrete
 Lyapunov equation, solved by ``scipy.linalg.solve_discrete_lyapunov``.
+
+These run on one BLAS thread (:func:`_one_blas_thread`): OpenBLAS hands even the
+4 x 4 LU solve inside scipy's ``expm`` (``dgetrs``) to its thread pool, and
+waking the pool on a busy machine costs milliseconds, a hundred times the
+arithmetic, on every retune that meets a new grid cell.
 """
 
 from __future__ import annotations
 
+import functools
+from contextlib import AbstractContextManager
+
 import numpy as np
 from scipy.linalg import expm, solve_discrete_lyapunov
+from threadpoolctl import ThreadpoolController
 
 # Block layout of the filter: (states, noise input) of each independent sub-filter.
 _LAG_BLOCKS = ((0, 0), (7, 3))  # u and p: one first-order lag each
 _CHAIN_BLOCKS = (((1, 2, 3), 1), ((4, 5, 6), 2))  # v -> r and w -> q: three states each
+
+
+@functools.cache
+def _blas_pools() -> ThreadpoolController:
+    """The BLAS libraries loaded (scipy's and numpy's), found once, after scipy.linalg has loaded its own."""
+    return ThreadpoolController().select(user_api="blas")
+
+
+def _one_blas_thread() -> AbstractContextManager:
+    """Context in which the loaded BLAS libraries use one thread (process-wide while it lasts)."""
+    return _blas_pools().limit(limits=1)
 
 
 def zoh_discretise(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -32,7 +52,8 @@ def zoh_discretise(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarra
     aug = np.zeros((k, d + m_in, d + m_in))
     aug[:, :d, :d] = a * dt_s
     aug[:, :d, d:] = b * dt_s
-    e = expm(aug)
+    with _one_blas_thread():
+        e = expm(aug)
     return e[:, :d, :d], e[:, :d, d:]
 
 
@@ -50,7 +71,8 @@ def _zoh_dryden(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, 
         sl = slice(states[0], states[-1] + 1)
         aug[blk, :, :3, :3] = a[:, sl, sl] * dt_s
         aug[blk, :, :3, 3] = b[:, sl, j] * dt_s
-    e = expm(aug)
+    with _one_blas_thread():
+        e = expm(aug)
     for blk, (states, j) in enumerate(_CHAIN_BLOCKS):
         sl = slice(states[0], states[-1] + 1)
         ad[:, sl, sl] = e[blk, :, :3, :3]
@@ -66,6 +88,7 @@ def stationary_covariance(ad: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """
     p = np.empty_like(qd, dtype=float)
     # One matrix at a time: the older scipy releases the project accepts (>= 1.11) take no stacks here.
-    for i in range(ad.shape[0]):
-        p[i] = solve_discrete_lyapunov(ad[i], qd[i])
+    with _one_blas_thread():
+        for i in range(ad.shape[0]):
+            p[i] = solve_discrete_lyapunov(ad[i], qd[i])
     return 0.5 * (p + np.swapaxes(p, -1, -2))
