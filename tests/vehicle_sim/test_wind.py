@@ -235,8 +235,9 @@ def test_step_is_the_exact_zoh_update_of_the_spec_filter():
 
 
 def test_stationary_start_draws_each_vehicle_from_its_own_cell():
-    """White box: the first retune draws x0 = V sqrt(L) z per vehicle, (V, L) the eigen-decomposition of the
-    stationary covariance of that vehicle's grid cell (which solves P = Ad P Ad^T + Qd), with cells interleaved."""
+    """White box: the first retune draws x0 = V sqrt(L) z per vehicle, (V, L) the eigen-decomposition
+    of the stationary covariance of that vehicle's grid cell (which solves P = Ad P Ad^T + Qd), with
+    the cells interleaved across the vehicles."""
     n, dt = 6, 0.004
     rng = np.random.default_rng(5)
     wind = DrydenWind(WindConfig(MODERATE, 3.0, 45.0), n, dt, rng, np.array([0.3, 0.6, 0.3, 0.6, 0.3, 0.3]))

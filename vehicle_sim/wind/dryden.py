@@ -286,7 +286,7 @@ class DrydenWind:
         (1 <= k <= max_steps; the next check falls on the step after them) and
         the noise of those ``k`` steps, ``(k, n, 4)``, drawn as :meth:`step`
         would. The caller then advances the filters with
-        :func:`wind_step_one` on :meth:`kernel_arrays`, ``noise[s]`` at step ``s``.
+        :func:`~vehicle_sim.wind.kernels.wind_step_one` on :meth:`kernel_arrays`, ``noise[s]`` at step ``s``.
         """
         if self._off:
             raise ValueError("DrydenWind.begin_steps: no turbulence to step (intensity NONE)")
@@ -303,7 +303,8 @@ class DrydenWind:
         return k, self._draw_noise(k)
 
     def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]:
-        """``(state, coef, mean_enu, cos_h, sin_h, heading_rad)`` for :func:`wind_step_one` (live arrays)."""
+        """``(state, coef, mean_enu, cos_h, sin_h, heading_rad)`` for
+        :func:`~vehicle_sim.wind.kernels.wind_step_one` (live arrays)."""
         return self._state, self._coef, self._mean_enu, self._cos_h, self._sin_h, self._gust_heading_rad
 
     def _draw_noise(self, k: int) -> np.ndarray:

@@ -134,7 +134,7 @@ class FrozenDrydenField:
     have the exact Dryden spectra but are not correlated with the shared
     ``v``, ``w`` (on a 0.5 m grid the field's own gradients would lose a
     quarter to a third of the q, r variance).
-    Axes and signs as in :class:`DrydenWind`.
+    Axes and signs as in :mod:`vehicle_sim.wind`.
 
     Limits: positions must all be in one shared world ENU frame (not each
     vehicle's local origin); there is one plane, so vehicles stacked
