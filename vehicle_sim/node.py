@@ -1507,6 +1507,8 @@ class VehicleNode:
             health &= ~int(S.XY_POSITION_CONTROL | S.PREARM_CHECK)
             if not self.ap.gps_health_from_receiver():  # the estimator's GPS checks have not passed
                 health &= ~int(S.GPS)
+        if not self.ap.prearm_check_in_present_and_enabled():  # the pre-arm check's bit is in health only
+            present &= ~int(S.PREARM_CHECK)
         return MessageSpec("SYS_STATUS", {
             "onboard_control_sensors_present": present, "onboard_control_sensors_enabled": present,
             "onboard_control_sensors_health": health, "load": 250, "voltage_battery": 16200,

@@ -175,6 +175,9 @@ class ArduPilot(Autopilot):
     def gps_health_from_receiver(self) -> bool:
         return True  # GCS_MAVLINK: a healthy GPS of at least NO_FIX status (copter) is healthy
 
+    def prearm_check_in_present_and_enabled(self) -> bool:
+        return True  # GCS_MAVLINK: present always, enabled with any arming check, healthy while they pass
+
     def estimator_report_message(self) -> str:
         return "EKF_STATUS_REPORT"
 

@@ -311,6 +311,11 @@ class Autopilot(ABC):
         (ArduPilot); False, the estimator's GPS checks, good once the position estimate is valid (PX4)."""
 
     @abstractmethod
+    def prearm_check_in_present_and_enabled(self) -> bool:
+        """Where SYS_STATUS carries MAV_SYS_STATUS_PREARM_CHECK: True, in all three masks, healthy while the
+        checks pass (ArduPilot); False, in ``health`` only, set while the vehicle can arm (PX4)."""
+
+    @abstractmethod
     def estimator_report_message(self) -> str:
         """The estimator's status message this autopilot sends: ESTIMATOR_STATUS or EKF_STATUS_REPORT."""
 

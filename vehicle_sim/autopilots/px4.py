@@ -168,6 +168,9 @@ class Px4(Autopilot):
     def gps_health_from_receiver(self) -> bool:
         return False  # the GPS health component is set by the estimator's GNSS checks
 
+    def prearm_check_in_present_and_enabled(self) -> bool:
+        return False  # the mavlink SYS_STATUS stream sets the bit in health only, while the current mode can arm
+
     def estimator_report_message(self) -> str:
         return "ESTIMATOR_STATUS"
 

@@ -241,3 +241,22 @@ def test_estimator_report_follows_the_start_up(profile, report, other):
     else:
         assert 0.0 < last.pos_horiz_variance < 1.0
     assert h.command(511, other, 100_000) == UNSUPPORTED  # the other autopilot's report
+
+
+@pytest.mark.parametrize("profile, in_present_and_enabled", [("px4", False), ("ardupilot", True)])
+def test_the_pre_arm_check_bit_is_where_the_autopilot_puts_it(profile, in_present_and_enabled):
+    """PX4 sets MAV_SYS_STATUS_PREARM_CHECK in SYS_STATUS ``health`` only (while the vehicle can arm);
+    ArduPilot also in ``present`` and ``enabled`` from boot. Healthy once armable, in both."""
+    h = Harness(profile, origin_delay_s=1.0, ready_delay_s=2.0)
+    h.send(h.dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))  # ArduPilot streams after a packet
+    masks = []  # (present, enabled, healthy) of the pre-arm check bit, per SYS_STATUS
+    for _ in range(60):  # 3 s in 0.05 s steps
+        h.run(0.05)
+        masks += [(bool(m.onboard_control_sensors_present & PREARM_CHECK),
+                   bool(m.onboard_control_sensors_enabled & PREARM_CHECK),
+                   bool(m.onboard_control_sensors_health & PREARM_CHECK))
+                  for m in h.received if m.get_type() == "SYS_STATUS"]
+        h.clear()
+    assert len(masks) >= 2
+    assert masks[0] == (in_present_and_enabled, in_present_and_enabled, False)  # not armable at boot
+    assert masks[-1] == (in_present_and_enabled, in_present_and_enabled, True)  # armable after 2 s
