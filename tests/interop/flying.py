@@ -1,7 +1,8 @@
 """Fleets of real autopilots (and vehicle-sim) flown by a real ``gcs fly`` process, for the interop tests.
 
 Every process runs in its own process group and is killed when its fleet is left; every wait is bounded.
-The tuned parameter sets are those docs/real-autopilots.md gives the tracking figures for.
+The autopilots fly their default parameters; :data:`PX4_TUNED` and :data:`RAISE_LIMITS` are the tuned
+variants docs/real-autopilots.md also gives the tracking figures for.
 """
 
 from __future__ import annotations
@@ -25,17 +26,15 @@ ROOT = Path(__file__).resolve().parents[2]
 THESIS = ROOT / "missions" / "thesis_3quad.toml"
 GCS = [sys.executable, "-m", "gcs"]
 
-# PX4 SIH: EKF2's IMU noise set to what SIH simulates (its defaults trust the IMU more than SIH's noisy one
-# deserves, and the estimate wanders tens of cm while SIH's GPS is good to ~3 cm), stiffer horizontal
+# PX4 SIH tuned: EKF2's IMU noise set to what SIH simulates (its defaults trust the IMU more than SIH's noisy
+# one deserves, and the estimate wanders tens of cm while SIH's GPS is good to ~3 cm), stiffer horizontal
 # position and velocity loops, and no take-off velocity ramp (its 3 s ramp lags the climbing reference by
-# up to 1-2 m).
+# up to 1-2 m). The tests fly PX4's defaults; one variant flies these for the tuned figures.
 PX4_TUNED = {"EKF2_ACC_NOISE": 1.0, "EKF2_GYR_NOISE": 0.1, "MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 3.0,
              "MPC_XY_VEL_I_ACC": 1.0, "MPC_TKO_RAMP_T": 0.1}
-# ArduCopter GUIDED shapes its target with WPNAV_ACCEL, WPNAV_ACCEL_Z, PSC_JERK_XY, PSC_JERK_Z and the
-# WPNAV speeds: raised to the coordinator's limits (3 m/s^2, 10 m/s^3) so that the shaping does not cut
-# into the references.
-ARDUPILOT_RAISED = {"WPNAV_ACCEL": 300, "WPNAV_ACCEL_Z": 300, "PSC_JERK_XY": 10, "PSC_JERK_Z": 10,
-                    "WPNAV_SPEED_DN": 250}
+# The mission line that has the ground station raise ArduCopter's GUIDED shaping limits (WPNAV_*, PSC_JERK_*)
+# to its plan's needs instead of planning within them (the default, "respect").
+RAISE_LIMITS = {"setpoints.vehicle_limits": '"raise"'}
 # The heading ArduCopter holds in GUIDED without a yaw target: the mission's yaw (ENU 0 = east).
 ARDUPILOT_HEADING_DEG = 90.0
 
@@ -108,8 +107,9 @@ def running(instances: list[ap.SitlInstance]) -> Iterator[list[ap.SitlInstance]]
 
 
 def gcs_fly(mission: Path, urls: Sequence[str], log: Path, timeout_s: float = FLY_TIMEOUT_S) -> FlyResult:
-    """``gcs fly MISSION --vehicle URL ... --log LOG``, killed (its whole group) after ``timeout_s``."""
-    cmd = GCS + ["fly", str(mission)] + [a for url in urls for a in ("--vehicle", url)] + ["--log", str(log), "-q"]
+    """``gcs fly MISSION --vehicle URL ... --log LOG``, killed (its whole group) after ``timeout_s``; every
+    progress line is kept (the tolerance statement at the formation's start among them)."""
+    cmd = GCS + ["fly", str(mission)] + [a for url in urls for a in ("--vehicle", url)] + ["--log", str(log)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
@@ -170,6 +170,23 @@ def formation_figures(text: str) -> dict[str, float]:
         if m:
             figures[key] = float(m.group(1))
     return figures
+
+
+def stated_tracking_tolerance(text: str) -> float | None:
+    """The tracking tolerance the ground station states at the formation's start (``... every vehicle
+    within X m of its reference``), m, or None if it stated none."""
+    m = re.search(r"the formation is judged in the vehicles' own position estimates: .*?every vehicle within "
+                  r"([0-9.]+) m of its reference", text)
+    return float(m.group(1)) if m else None
+
+
+def formation_summary(text: str, prefix: str) -> str | None:
+    """The formation figures after ``prefix`` (``gcs fly``'s "mission completed, formation converged: ",
+    ``gcs report``'s "formation converged: ") on a line of ``text``, or None."""
+    for line in text.splitlines():
+        if line.startswith(prefix):
+            return line[len(prefix):].strip()
+    return None
 
 
 def log_start_ns(log: Path) -> int:

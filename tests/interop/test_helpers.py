@@ -126,3 +126,38 @@ def test_observations_compare_milestone_order_acks_health_bits_and_modes_not_tim
     from tests.interop.observe import bit_differences
 
     assert len(bit_differences(real, only_present)) == 1
+
+
+def test_tracking_splits_motion_from_the_hover_after_the_setpoint_stops():
+    from tests.interop.tracking import STILL_S, tracking
+
+    # the setpoint moves north at 1 m/s for 10 s, then stands still; the vehicle trails it by 0.2 m north
+    # in motion and sits 0.03 m east of it in the hover
+    t_sp = np.arange(0.0, 30.0, 0.02)
+    sp_pos = np.column_stack([np.minimum(t_sp, 10.0), np.zeros_like(t_sp), np.full_like(t_sp, -5.0)])
+    sp_vel = np.column_stack([(t_sp < 10.0).astype(float), np.zeros_like(t_sp), np.zeros_like(t_sp)])
+    t_pos = np.arange(0.01, 30.0, 0.1)
+    k = np.searchsorted(t_sp, t_pos, side="right") - 1
+    moving = t_sp[k] < 10.0
+    pos = sp_pos[k] + np.where(moving[:, None], [-0.2, 0.0, 0.0], [0.0, 0.03, 0.0])
+    fig = tracking(t_pos, pos, t_sp, sp_pos, sp_vel, (0.0, 25.0))
+    assert fig.motion_rms_ned_m == pytest.approx((0.2, 0.0, 0.0), abs=1e-9)
+    assert fig.motion_h_m == pytest.approx(0.2)
+    assert fig.hover_rms_ned_m == pytest.approx((0.0, 0.03, 0.0), abs=1e-9)
+    assert fig.hover_max_m == pytest.approx(0.03)
+    # hover only once still for STILL_S, and only within the window (up to 25 s)
+    assert fig.motion_samples == 100
+    assert fig.hover_samples == pytest.approx((25.0 - 10.0 - STILL_S) / 0.1, abs=1)
+
+
+def test_the_stated_tolerance_and_the_summaries_are_read_from_the_output():
+    from gcs.convergence import Tolerances
+    from gcs.flight import accuracy_statement
+
+    line = accuracy_statement({1: 0.3, 2: 0.3}, Tolerances(0.02, 0.02, 0.3), widened_from_m=0.1)
+    assert flying.stated_tracking_tolerance(f"[   12.0 s] formation  3/3 vehicles  {line}\n") == 0.3
+    assert flying.stated_tracking_tolerance("mission completed, formation converged: ...") is None
+    text = "x\nmission completed, formation converged: references: radius error 0.001 m\n  vehicle 1: lost\n"
+    assert flying.formation_summary(text, "mission completed, formation converged: ") == \
+        "references: radius error 0.001 m"
+    assert flying.formation_summary(text, "formation converged: ") is None

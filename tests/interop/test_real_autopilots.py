@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 
 import pytest
@@ -18,6 +19,7 @@ import pytest
 from tests.interop import autopilots as ap
 from tests.interop import flying
 from tests.interop.observe import bit_differences, compare, mode_name, observe
+from tests.interop.tracking import tracking_from_log
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
 
@@ -27,16 +29,51 @@ FIELD_PX4 = ap.PX4_FIELD
 FIELD_ARDUPILOT = ap.ARDUPILOT_FIELD
 
 
-def _assert_mission_converged(result: flying.FlyResult) -> None:
+MISSION_TRACKING_TOLERANCE_M = 0.1  # [formation] tracking_tolerance_m's default; the thesis mission sets none
+
+
+def _assert_mission_converged(result: flying.FlyResult, tmp_path, sysids=(1, 2, 3)) -> dict:
+    """Exit 0, "mission completed, formation converged", the tolerance stated at the formation's start,
+    every vehicle landed and disarmed, and ``gcs report`` on the log concluding what the flight did.
+    Returns the report.json ``gcs report`` wrote."""
+    proc = flying.gcs_report(result.log, tmp_path / "report")
+    assert proc.returncode == 0, result.tail() + proc.stdout[-2000:] + proc.stderr[-2000:]
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    formation = report["formation"]
+    _print_tracking(result, report)
     assert result.returncode == 0, result.tail()
     assert "mission completed, formation converged" in result.output, result.tail()
+    stated = flying.stated_tracking_tolerance(result.output)
+    assert stated is not None, result.tail()
+    assert formation["converged"] is True and formation["convergence"] == "converged", formation
+    assert formation["vehicles_in_formation"] == list(sysids), formation
+    # the stated tolerance is the mission's, widened to the worst accuracy the vehicles report
+    reported = [a for a in formation["reported_accuracy_m"].values() if a is not None]
+    assert stated == pytest.approx(max([MISSION_TRACKING_TOLERANCE_M, *reported]), abs=5e-4), (stated, formation)
+    assert formation["tolerances"]["tracking_m"] == pytest.approx(stated, abs=5e-4), formation
+    assert formation["tolerances"]["radius_m"] == formation["tolerances"]["spacing_m"] == 0.02, formation
+    for sysid in sysids:
+        assert report["vehicles"][str(sysid)]["ending"] == "landed_disarmed", (sysid, report["vehicles"])
+    # gcs fly writes no report.json: its summary line and gcs report's are built from one formation
+    # section's keys (gcs.commands._progress.formation_figures_text)
+    flown = flying.formation_summary(result.stderr, "mission completed, formation converged: ")
+    recomputed = flying.formation_summary(proc.stdout, "formation converged: ")
+    assert flown is not None and flown == recomputed, (flown, recomputed)
+    return report
 
 
-def _assert_report_matches_log(result: flying.FlyResult, tmp_path, sysids=(1, 2, 3)) -> None:
-    """``gcs report`` on the flight's log gives per vehicle the position tracking the log itself shows."""
-    proc = flying.gcs_report(result.log, tmp_path / "report")
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    report = json.loads((tmp_path / "report" / "report.json").read_text())
+def _print_tracking(result: flying.FlyResult, report: dict) -> None:
+    """The flight's tracking figures (tests/interop/tracking.py), for the record (``pytest -s``)."""
+    formation = report.get("formation") or {}
+    print(f"\n{result.log}: {formation.get('convergence')}, time to converge {formation.get('time_to_converge_s')} s, "
+          f"tracking tolerance {(formation.get('tolerances') or {}).get('tracking_m')} m")
+    for sysid, v in sorted(report["vehicles"].items(), key=lambda kv: int(kv[0])):
+        if v.get("window_s"):
+            print(f"  vehicle {sysid}: {tracking_from_log(result.log, int(sysid), v['window_s']).line()}")
+
+
+def _assert_report_matches_log(result: flying.FlyResult, report: dict, sysids=(1, 2, 3)) -> None:
+    """``gcs report``'s per-vehicle position tracking is the one the log's raw messages give."""
     assert sorted(report["vehicles"]) == [str(s) for s in sysids]
     for sysid in sysids:
         rms = report["vehicles"][str(sysid)]["rms"]
@@ -62,31 +99,42 @@ def _autopilots_in_log(log) -> dict[int, int]:
 
 
 # -- (1) three of a kind fly the thesis formation ---------------------------------------------------------------
+#
+# Each autopilot with its default parameters and the mission's defaults (vehicle_limits "respect": the
+# ground station plans within the vehicles' limits); one variant each flies the tuned set the docs give
+# figures for (PX4: EKF2 and MPC tuned; ArduCopter: the ground station raises its shaping limits).
 
 @pytest.mark.px4_sitl
 @pytest.mark.timeout(900)
-def test_three_px4_fly_the_thesis_formation_and_the_report_agrees(px4_sitl, tmp_path):
+@pytest.mark.parametrize("params", [None, flying.PX4_TUNED], ids=["defaults", "tuned"])
+def test_three_px4_fly_the_thesis_formation_and_the_report_agrees(px4_sitl, tmp_path, params):
     mission = flying.field_thesis(tmp_path, FIELD_PX4)
-    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, ap.geodetic_starts(mission), flying.PX4_TUNED)
+    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, ap.geodetic_starts(mission), params)
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, PX4_BOOT_S)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "px4.mcap")
-    _assert_mission_converged(result)
-    _assert_report_matches_log(result, tmp_path)
+    report = _assert_mission_converged(result, tmp_path)
+    _assert_report_matches_log(result, report)
 
 
 @pytest.mark.ardupilot_sitl
 @pytest.mark.timeout(900)
-def test_three_arducopters_fly_the_thesis_formation_and_the_report_agrees(ardupilot_sitl, tmp_path):
+@pytest.mark.parametrize("replace", [None, flying.RAISE_LIMITS], ids=["respect", "raise"])
+def test_three_arducopters_fly_the_thesis_formation_and_the_report_agrees(ardupilot_sitl, tmp_path, replace):
     binary, defaults = ardupilot_sitl
-    mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT)
-    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, ap.geodetic_starts(mission),
-                                         flying.ARDUPILOT_RAISED)
+    mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT, replace)
+    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, ap.geodetic_starts(mission))
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, 2.0)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "arducopter.mcap")
-    _assert_mission_converged(result)
-    _assert_report_matches_log(result, tmp_path)
+    report = _assert_mission_converged(result, tmp_path)
+    _assert_report_matches_log(result, report)
+    if replace is None:  # planned within ArduCopter's default WPNAV_ACCEL (2.5 m/s^2 < 3), said so
+        assert "planned within the vehicles' limits: acceleration" in result.output, result.tail()
+    else:  # raised to the plan's needs instead, said so
+        assert re.search(r"raised WPNAV_ACCEL \S+ -> \S+ \(the mission's setpoints.vehicle_limits\)",
+                         result.output), result.tail()
+        assert "planned within the vehicles' limits: acceleration" not in result.output, result.tail()
 
 
 # -- (2) a real autopilot in a vehicle-sim fleet ---------------------------------------------------------------------
@@ -96,12 +144,12 @@ def test_three_arducopters_fly_the_thesis_formation_and_the_report_agrees(ardupi
 def test_a_real_px4_and_two_vehicle_sims_fly_one_formation(px4_sitl, tmp_path):
     mission = flying.field_thesis(tmp_path, FIELD_PX4)
     starts = ap.geodetic_starts(mission)
-    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, starts[:1], flying.PX4_TUNED)
+    fleet = flying.start_px4_fleet(px4_sitl, tmp_path, starts[:1])
     fleet += [flying.start_vehicle_sim(tmp_path, k + 1, "px4", starts[k]) for k in (1, 2)]
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, PX4_BOOT_S)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
-    _assert_mission_converged(result)
+    _assert_mission_converged(result, tmp_path)
     assert _autopilots_in_log(result.log) == {1: MAV_AUTOPILOT_PX4, 2: MAV_AUTOPILOT_PX4, 3: MAV_AUTOPILOT_PX4}
 
 
@@ -111,12 +159,12 @@ def test_a_real_arducopter_and_two_vehicle_sims_fly_one_formation(ardupilot_sitl
     binary, defaults = ardupilot_sitl
     mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT)
     starts = ap.geodetic_starts(mission)
-    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, starts[:1], flying.ARDUPILOT_RAISED)
+    fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, starts[:1])
     fleet += [flying.start_vehicle_sim(tmp_path, k + 1, "ardupilot", starts[k]) for k in (1, 2)]
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, 2.0)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
-    _assert_mission_converged(result)
+    _assert_mission_converged(result, tmp_path)
     assert _autopilots_in_log(result.log) == {1: MAV_AUTOPILOT_ARDUPILOT, 2: MAV_AUTOPILOT_ARDUPILOT,
                                               3: MAV_AUTOPILOT_ARDUPILOT}
 
@@ -169,7 +217,7 @@ def _all_disarmed(seen) -> bool:
 def test_px4_fleet_falls_back_to_its_own_failsafe_when_the_ground_station_is_killed(px4_sitl, tmp_path):
     """COM_OF_LOSS_T 1 s then COM_OBL_RC_ACT 5 (hold: AUTO.LOITER); with no ground station heartbeat
     for COM_DL_LOSS_T 5 s, NAV_DLL_ACT 3 (land: AUTO.LAND), and PX4 disarms after landing."""
-    params = dict(flying.PX4_TUNED, COM_OF_LOSS_T=1.0, COM_OBL_RC_ACT=5, NAV_DLL_ACT=3, COM_DL_LOSS_T=5)
+    params = dict(COM_OF_LOSS_T=1.0, COM_OBL_RC_ACT=5, NAV_DLL_ACT=3, COM_DL_LOSS_T=5)
     mission = flying.field_thesis(tmp_path, FIELD_PX4)
     fleet = flying.start_px4_fleet(px4_sitl, tmp_path, ap.geodetic_starts(mission), params)
     with flying.running(fleet):
@@ -194,7 +242,7 @@ def test_arducopter_fleet_lands_in_its_gcs_failsafe_when_the_ground_station_is_k
     """FS_GCS_ENABLE 5 (land) after FS_GCS_TIMEOUT 3 s without the ground station's heartbeat; GUIDED holds
     the last target until then; ArduCopter disarms after landing."""
     binary, defaults = ardupilot_sitl
-    params = dict(flying.ARDUPILOT_RAISED, FS_GCS_ENABLE=5, FS_GCS_TIMEOUT=3)
+    params = dict(FS_GCS_ENABLE=5, FS_GCS_TIMEOUT=3)
     mission = flying.field_thesis(tmp_path, FIELD_ARDUPILOT)
     fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, ap.geodetic_starts(mission), params)
     with flying.running(fleet):
@@ -254,6 +302,9 @@ def test_vehicle_sim_px4_answers_like_px4_sitl(px4_sitl, tmp_path):
     _report("px4", real, sim, diffs)
     assert real.when("armable") is not None, real.notes
     assert diffs == []
+    # every bit of HEALTH_BITS in all three SYS_STATUS masks, also those MAVSDK does not read (the pre-arm
+    # check's present and enabled: PX4 sets it in health only, ArduPilot in all three)
+    assert bit_differences(real, sim) == []
 
 
 @pytest.mark.ardupilot_sitl
@@ -271,3 +322,6 @@ def test_vehicle_sim_ardupilot_answers_like_arducopter_sitl(ardupilot_sitl, tmp_
     _report("ardupilot", real, sim, diffs)
     assert real.when("armable") is not None, real.notes
     assert diffs == []
+    # every bit of HEALTH_BITS in all three SYS_STATUS masks, also those MAVSDK does not read (the pre-arm
+    # check's present and enabled: PX4 sets it in health only, ArduPilot in all three)
+    assert bit_differences(real, sim) == []
