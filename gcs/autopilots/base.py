@@ -276,15 +276,26 @@ class AutopilotAdapter(ABC):
 
 class _PreArmReason:
     """Remembers the latest warning-or-worse STATUSTEXT of a vehicle (the refusal reason:
-    "PreArm: ...", "Preflight Fail: ...") while alive."""
+    "PreArm: ...", "Preflight Fail: ...") while alive.
+
+    A text longer than one message comes in chunks (MAVLink 2 ``id``, ``chunk_seq`` 0, 1, ...; PX4 splits
+    "Arming denied: Resolve system health failures first" so): the next chunk of the same ``id`` is
+    appended, so that the reason is the whole text, not its last chunk."""
 
     def __init__(self, session: VehicleSession) -> None:
         self.text = ""
+        self._chunk: tuple[int, int] | None = None  # (id, chunk_seq) of the text's last chunk
         self.close = session.add_listener(self._on)
 
     def _on(self, msg: Message) -> None:
-        if msg.name == "STATUSTEXT" and msg["severity"] <= _MAV_SEVERITY_WARNING:
+        if msg.name != "STATUSTEXT" or msg["severity"] > _MAV_SEVERITY_WARNING:
+            return
+        text_id, seq = int(msg.get("id") or 0), int(msg.get("chunk_seq") or 0)
+        if seq > 0 and self._chunk == (text_id, seq - 1):
+            self.text += str(msg["text"])
+        else:
             self.text = str(msg["text"])
+        self._chunk = (text_id, seq)
 
 
 def adapter_for(autopilot: int, timeouts: AdapterTimeouts = AdapterTimeouts()) -> AutopilotAdapter:

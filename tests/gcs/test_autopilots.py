@@ -121,3 +121,36 @@ def test_ardupilot_guided_arm_takeoff_in_that_order():
     assert fake.log.setpoints == []  # position targets only after the takeoff
     assert adapter.mode_name(heartbeat) == "GUIDED" and heartbeat.armed
     assert adapter.setpoint_type_mask == 3072
+
+
+def test_a_refusal_reason_sent_in_chunks_is_the_whole_text():
+    """PX4 splits a STATUSTEXT longer than 50 characters into chunks of one ``id`` (``chunk_seq`` 0, 1):
+    the reason is their concatenation; a new text (another id, or chunk 0) replaces it."""
+    from gcs.autopilots.base import _PreArmReason
+    from gcs.link.messages import Message
+
+    class Listeners:
+        def __init__(self):
+            self.listeners = []
+
+        def add_listener(self, fn):
+            self.listeners.append(fn)
+            return lambda: self.listeners.remove(fn)
+
+    def text(t, id_, seq, severity=4):
+        return Message("STATUSTEXT", 1, 1, {"severity": severity, "text": t, "id": id_, "chunk_seq": seq})
+
+    session = Listeners()
+    reason = _PreArmReason(session)
+    for msg in (text("Arming denied: Resolve system health failures firs", 7, 0), text("t", 7, 1)):
+        session.listeners[0](msg)
+    assert reason.text == "Arming denied: Resolve system health failures first"
+    session.listeners[0](text("t", 8, 1))  # a chunk whose start was not seen: itself
+    assert reason.text == "t"
+    session.listeners[0](text("PreArm: Need Position Estimate", 0, 0))  # ArduPilot: unchunked, id 0
+    session.listeners[0](text("PreArm: Need Position Estimate", 0, 0))
+    assert reason.text == "PreArm: Need Position Estimate"
+    session.listeners[0](text("Takeoff detected", 9, 0, severity=6))  # below warning: not a reason
+    assert reason.text == "PreArm: Need Position Estimate"
+    reason.close()
+    assert session.listeners == []
