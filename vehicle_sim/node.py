@@ -36,7 +36,13 @@ the personality's speed limits (PX4 ``MPC_XY_VEL_MAX`` ... / ArduPilot
 within a leash of the true position, acceleration-only axes track the true
 state with the acceleration as feed-forward, uncommanded axes hold. A smooth
 trajectory with consistent feed-forward (the formation coordinator's) passes
-through unchanged apart from a sub-centimetre lag.
+through unchanged apart from a sub-centimetre lag. A personality whose
+autopilot shapes its external targets itself (ArduPilot GUIDED: its motion
+limits carry a :class:`~vehicle_sim.autopilots.base.TargetShaping`) has them
+shaped by :func:`~vehicle_sim.refsmooth.shape_translation` under its limits
+instead (SPEC §7.2); what POSITION_TARGET_LOCAL_NED then reports, the target
+as received or the reference, the personality says
+(:meth:`~vehicle_sim.autopilots.base.Autopilot.reports_received_target`).
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned
+from geoframes.frames import enu_to_ned, quat_from_euler_one, wrap_pi_one
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
@@ -72,8 +78,7 @@ from vehicle_sim.autopilots.base import (
 )
 from vehicle_sim.mavlink.codec import Inbound, MessageSpec
 from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
-from vehicle_sim.mavlink.protocol import (
-    MESSAGE_NAMES,
+from mavwire.enums import (
     AttitudeTargetTypemask,
     MavCmd,
     MavComponent,
@@ -85,7 +90,9 @@ from vehicle_sim.mavlink.protocol import (
     MavState,
     MavSysStatusSensor,
     MavType,
+    PositionTargetTypemask,
 )
+from vehicle_sim.mavlink.protocol import MESSAGE_NAMES
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
@@ -96,6 +103,8 @@ from vehicle_sim.refsmooth import (
     VELOCITY_LEASH_M,
     YAW_GAIN_PER_S,
     ensure_compiled,
+    propagate_target,
+    shape_translation,
     smooth_translation,
 )
 from vehicle_sim.estimator import Estimator
@@ -226,6 +235,13 @@ _ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNOR
                                      | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
                                      | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
 _MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
+_IGNORE_POSITION = int(PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE
+                       | PositionTargetTypemask.Z_IGNORE)
+_IGNORE_VELOCITY = int(PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE
+                       | PositionTargetTypemask.VZ_IGNORE)
+_IGNORE_ACCELERATION = int(PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE
+                           | PositionTargetTypemask.AZ_IGNORE)
+_IGNORE_YAW = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
 
@@ -251,19 +267,10 @@ def _kernel_vec(a) -> np.ndarray:
     return np.array(a, dtype=np.float64)
 
 
-def _wrap(angle_rad: float) -> float:
-    """Wrap to (-pi, pi]."""
-    return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
-
-
 def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), scalar maths."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = [cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
-         sy * cp * cr - cy * sp * sr]
-    return q if q[0] >= 0.0 else [-v for v in q]
+    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), its scalar part never negative."""
+    q = quat_from_euler_one(roll, pitch, yaw)
+    return list(q) if q[0] >= 0.0 else [-v for v in q]
 
 
 @dataclass
@@ -318,6 +325,9 @@ class VehicleNode:
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
+        self._external_cmd: SetpointTarget | None = None
+        """The external target the reference followed at the last position step (None: the
+        behaviour's own command, or disarmed)."""
         home = config.home
         self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
         self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
@@ -329,6 +339,7 @@ class VehicleNode:
         self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
                        for s in sessions]
         self._add_sim_params()
+        self._apply_tilt_limit()
 
         self.mode: Mode = autopilot.boot_mode()
         self.armed = False
@@ -535,6 +546,17 @@ class VehicleNode:
         except KeyError as exc:
             raise ValueError(f"unknown gain {name}") from exc
 
+    def _apply_tilt_limit(self) -> None:
+        """Fly with the smaller of the controllers' ``CTL_TILT_MAX`` and the autopilot's tilt limit.
+
+        The parameter store keeps ``CTL_TILT_MAX`` as set; the batch gets the limit in force. Called
+        at start-up and after every parameter write (either may have changed).
+        """
+        own_rad = self.ap.params.get("CTL_TILT_MAX")
+        in_force_rad = min(own_rad, self.ap.motion_limits().tilt_max_rad)
+        if self.batch.params_of(self.index)["CTL_TILT_MAX"] != in_force_rad:
+            self.batch.set_param(self.index, "CTL_TILT_MAX", in_force_rad)
+
     def _wind_param_defs(self, wind) -> list[ParamDef]:
         """SIM_WIND_SPD / SIM_WIND_DIR / SIM_WIND_TURB: the wind, settable live.
 
@@ -605,6 +627,7 @@ class VehicleNode:
             p = self.pos_ned()
             self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
             self._hold_ned = p.copy()
+            self._external_cmd = None
         else:
             cmd, limits = self._behaviour_command()
             self._smooth(cmd, limits, dt)
@@ -637,7 +660,7 @@ class VehicleNode:
                 snap = self._snap()
                 tp, ep = snap.true_pos_ned.tolist(), snap.pos_ned.tolist()
                 p = [tp[0] + (p[0] - ep[0]), tp[1] + (p[1] - ep[1]), tp[2] + (p[2] - ep[2])]
-                yaw = snap.true_yaw_ned + _wrap(ref.yaw - snap.yaw_ned)
+                yaw = snap.true_yaw_ned + wrap_pi_one(ref.yaw - snap.yaw_ned)
             else:
                 p = [p[0] - e[0], p[1] - e[1], p[2] - e[2]]
                 yaw = ref.yaw - e[6]
@@ -648,7 +671,7 @@ class VehicleNode:
         row[0], row[1], row[2] = v[1], v[0], -v[2]
         row = out.acc_enu_mps2[i]
         row[0], row[1], row[2] = a[1], a[0], -a[2]
-        out.yaw_enu_rad[i] = _wrap(math.pi / 2.0 - yaw)
+        out.yaw_enu_rad[i] = wrap_pi_one(math.pi / 2.0 - yaw)
         out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
     def _steps_per_position_update(self) -> int:
@@ -942,7 +965,7 @@ class VehicleNode:
         if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
             action = self.ap.setpoint_loss(self.target, t)
             if action is SetpointLossAction.STOP_MOTION:
-                self.target = SetpointTarget.hold_at(self.pos_ned(), self.yaw_ned(), t)
+                self.target = SetpointTarget.stop(self.yaw_ned(), t)
             elif action is not SetpointLossAction.NONE:
                 behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
                                   SetpointLossAction.RTL: Behaviour.RTL}[action]
@@ -1021,7 +1044,6 @@ class VehicleNode:
     def _rtl_command(self, limits):
         p = self.pos_ned()
         home = self.home_ned
-        rtl_z = min(p[2], home[2] - limits.rtl_alt_m)
         horiz_dist = float(np.hypot(*(p[:2] - home[:2])))
         zero3 = np.zeros(3)
         if self._rtl_phase is RtlPhase.CLIMB:
@@ -1040,7 +1062,6 @@ class VehicleNode:
                 tgt = np.array([home[0], home[1], self._rtl_climb_z(limits)])
                 return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
                                                                             limits.down_mps)
-        del rtl_z
         return self._land_command(home, limits)
 
     def _rtl_climb_z(self, limits) -> float:
@@ -1053,8 +1074,10 @@ class VehicleNode:
         Position axes: desired velocity ``v_ff + min(K |e|, sqrt(a |e|)) sign(e)`` (stops without
         overshoot under the acceleration limit); velocity axes: the commanded velocity; both
         saturated at the speed limits, and the reference velocity changes at most
-        ``ACCEL_LIMIT`` per second, so the reference is always flyable. While the vehicle is on
-        the ground the horizontal reference stays where it is (vertical lift-off first).
+        ``ACCEL_LIMIT`` per second, so the reference is always flyable. An external target of a
+        personality with a :class:`~vehicle_sim.autopilots.base.TargetShaping` is shaped instead
+        (SPEC §7.2), its age counted from its ``received_t_s``. While the vehicle is on the ground the
+        horizontal reference stays where it is (vertical lift-off first).
         """
         h_max, up_max, down_max = limits
         ref = self._ref
@@ -1069,17 +1092,27 @@ class VehicleNode:
             self._smooth_cmd_arrays = (_kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
                                        _kernel_vec(cmd.acc_ned_mps2))
         cmd_pos, cmd_vel, cmd_acc = self._smooth_cmd_arrays
-        smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
-                           hold_xy, float(h_max), float(up_max), float(down_max),
-                           ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, float(dt),
-                           new_pos, new_vel, new_acc)
+        external = cmd is self.target
+        self._external_cmd = cmd if external else None
+        shaping = self.ap.motion_limits().target_shaping if external else None
+        if shaping is None:
+            smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
+                               hold_xy, float(h_max), float(up_max), float(down_max),
+                               ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M,
+                               float(dt), new_pos, new_vel, new_acc)
+        else:  # the personality's own shaping of its external target (SPEC §7.2)
+            lim = shaping
+            shape_translation(ref.pos, ref.vel, ref.acc, cmd_pos, cmd_vel, cmd_acc, self.t_s - cmd.received_t_s,
+                              lim.target_timeout_s, snap.pos_ned, snap.vel_ned, hold_xy, lim.speed_xy_mps,
+                              lim.speed_up_mps, lim.speed_down_mps, lim.accel_xy_mps2, lim.accel_z_mps2,
+                              lim.jerk_xy_mps3, lim.jerk_z_mps3, VELOCITY_LEASH_M, float(dt), new_pos, new_vel, new_acc)
         ref.pos = new_pos
         ref.vel = new_vel
         ref.acc = new_acc
         # Yaw.
         yaw_max = self.ap.motion_limits().yaw_rate_radps
         if math.isfinite(cmd.yaw_ned_rad):
-            e = _wrap(float(cmd.yaw_ned_rad) - ref.yaw)
+            e = wrap_pi_one(float(cmd.yaw_ned_rad) - ref.yaw)
             rate = min(max(YAW_GAIN_PER_S * e, -yaw_max), yaw_max)
             if abs(rate * dt) > abs(e):
                 rate = e / dt
@@ -1087,7 +1120,7 @@ class VehicleNode:
             rate = min(max(cmd.yaw_rate_ned_radps, -yaw_max), yaw_max)
         else:
             rate = 0.0
-        ref.yaw = _wrap(float(ref.yaw + rate * dt))
+        ref.yaw = wrap_pi_one(float(ref.yaw + rate * dt))
         ref.yaw_rate = rate
 
     # ================================================================== commands
@@ -1372,6 +1405,7 @@ class VehicleNode:
             store.set(name, store.from_wire(name, float(f["param_value"]), int(f["param_type"])))
         except ParamSetError as exc:
             self._statustext(MavSeverity.WARNING, str(exc))
+        self._apply_tilt_limit()
         ls.session.send(self._param_value(name))
 
     def _drain_param_queues(self) -> None:
@@ -1523,9 +1557,9 @@ class VehicleNode:
 
     def _msg_attitude_target(self) -> MessageSpec:
         r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
-        yaw_ned = _wrap(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
+        yaw_ned = wrap_pi_one(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
         if self._est is not None:  # the controllers' heading is shifted by the heading error: as estimated
-            yaw_ned = _wrap(yaw_ned + self._ref_yaw_offset_rad)
+            yaw_ned = wrap_pi_one(yaw_ned + self._ref_yaw_offset_rad)
         q_ned = _quat_from_euler(r, -p, yaw_ned)
         thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / self._thrust_max_n, 0.0), 1.0)
         return MessageSpec("ATTITUDE_TARGET", {
@@ -1560,6 +1594,9 @@ class VehicleNode:
     def _msg_position_target(self) -> MessageSpec | None:
         if not self.origin_set:
             return None
+        external = self._external_cmd
+        if external is not None and self.ap.reports_received_target():
+            return self._msg_received_target(external)
         written = self._ref_written
         if self._est is not None and written is not None:
             # The reference as the autopilot holds it, about its estimate (the batch's is shifted).
@@ -1567,7 +1604,7 @@ class VehicleNode:
             return MessageSpec("POSITION_TARGET_LOCAL_NED", {
                 "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
                 "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-                "yaw": _wrap(yaw), "yaw_rate": yaw_rate})
+                "yaw": wrap_pi_one(yaw), "yaw_rate": yaw_rate})
         ref = self.batch.reference
         i = self.index
         pe, pn, pu = ref.pos_enu_m[i].tolist()
@@ -1578,7 +1615,41 @@ class VehicleNode:
         return MessageSpec("POSITION_TARGET_LOCAL_NED", {
             "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
             "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
-            "yaw": _wrap(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
+            "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
+
+    def _msg_received_target(self, target: SetpointTarget) -> MessageSpec:
+        """POSITION_TARGET_LOCAL_NED of the external target as received, moved on to now (SPEC §7.2).
+
+        Local NED of the autopilot's estimate (the frame the target was given in); groups not
+        commanded are zeros with their ignore bits set, and yaw is ignored (sent as 0), as ArduCopter
+        reports its GUIDED target.
+        """
+        shaping = self.ap.motion_limits().target_shaping
+        timeout_s = shaping.target_timeout_s if shaping is not None else math.inf
+        if target is self._smooth_cmd:
+            tgt_pos, tgt_vel, tgt_acc = self._smooth_cmd_arrays
+        else:
+            tgt_pos, tgt_vel, tgt_acc = (_kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps),
+                                         _kernel_vec(target.acc_ned_mps2))
+        out = np.empty(9)
+        propagate_target(tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s),
+                         out[0:3], out[3:6], out[6:9])
+        pn, pe, pd, vn, ve, vd, an, ae, ad = values = out.tolist()
+        type_mask = _IGNORE_YAW
+        if not math.isfinite(sum(values)):  # some group not commanded: zeros and its ignore bits
+            if not math.isfinite(pn + pe + pd):
+                type_mask |= _IGNORE_POSITION
+                pn = pe = pd = 0.0
+            if not math.isfinite(vn + ve + vd):
+                type_mask |= _IGNORE_VELOCITY
+                vn = ve = vd = 0.0
+            if not math.isfinite(an + ae + ad):
+                type_mask |= _IGNORE_ACCELERATION
+                an = ae = ad = 0.0
+        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
+            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
+            "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
+            "yaw": 0.0, "yaw_rate": 0.0})
 
     def _msg_extended_sys_state(self) -> MessageSpec:
         behaviour = self._effective_behaviour()

@@ -11,8 +11,9 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from gcs.errors import UserError
-from gcs.recording.recorder import COUNTERS_METADATA_NAME, RAW_TOPIC, Direction
+from clikit.errors import UserError
+from gcs.link.messages import Direction
+from gcs.recording.recorder import COUNTERS_METADATA_NAME, RAW_TOPIC
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import Link, LinkScheme, LinkUrl, MessageSpec
-from gcs.link import constants as c
 from gcs.link.codec import MavCodec, message_id
 
 
@@ -29,24 +28,6 @@ def test_url_schemes_parse_like_mavutil():
 def test_bad_urls_say_what_is_expected(bad):
     with pytest.raises(ValueError, match="link URL"):
         LinkUrl.parse(bad)
-
-
-def test_constants_match_pymavlink():
-    assert c.MavCmd.COMPONENT_ARM_DISARM == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-    assert c.MavCmd.DO_SET_MODE == mavlink.MAV_CMD_DO_SET_MODE
-    assert c.MavCmd.NAV_TAKEOFF == mavlink.MAV_CMD_NAV_TAKEOFF
-    assert c.MavCmd.NAV_LAND == mavlink.MAV_CMD_NAV_LAND
-    assert c.MavCmd.SET_MESSAGE_INTERVAL == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
-    assert c.MavCmd.REQUEST_MESSAGE == mavlink.MAV_CMD_REQUEST_MESSAGE
-    for r in set(c.MavResult) - {c.MavResult.CANCELLED}:
-        assert r == getattr(mavlink, f"MAV_RESULT_{r.name}")
-    assert c.MavAutopilot.PX4 == mavlink.MAV_AUTOPILOT_PX4
-    assert c.MavAutopilot.ARDUPILOTMEGA == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert c.MavType.GCS == mavlink.MAV_TYPE_GCS
-    assert c.MavModeFlag.SAFETY_ARMED == mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert c.MavFrame.LOCAL_NED == mavlink.MAV_FRAME_LOCAL_NED
-    for s in c.MavLandedState:
-        assert s == getattr(mavlink, f"MAV_LANDED_STATE_{s.name}")
 
 
 f32 = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, width=32)
@@ -162,8 +143,8 @@ def test_send_without_any_peer_is_counted_not_raised():
 def test_signing_keys_load_from_raw_or_hex_files_and_sign_every_packet(tmp_path):
     import os
 
-    from gcs.errors import UserError
-    from gcs.link.keys import load_signing_key
+    from clikit.errors import UserError
+    from mavwire.keys import load_key_file
 
     secret = bytes(range(32))
     raw, hexed, loose, short = (tmp_path / n for n in ("raw", "hex", "loose", "short"))
@@ -174,11 +155,11 @@ def test_signing_keys_load_from_raw_or_hex_files_and_sign_every_packet(tmp_path)
     for p in (raw, hexed, short):
         os.chmod(p, 0o600)
     os.chmod(loose, 0o644)
-    assert load_signing_key(raw) == secret == load_signing_key(hexed)
+    assert load_key_file(raw) == secret == load_key_file(hexed)
     with pytest.raises(UserError, match="other users"):
-        load_signing_key(loose)
+        load_key_file(loose)
     with pytest.raises(UserError, match="32 raw bytes or 64 hex"):
-        load_signing_key(short)
+        load_key_file(short)
     _, packet = MavCodec(255, 190, signing_key=secret).encode(MessageSpec("HEARTBEAT"))
     assert packet[2] & 0x01  # MAVLINK_IFLAG_SIGNED
     assert len(packet) == 10 + packet[1] + 2 + 13  # header, (truncated) payload, CRC, 13-byte signature
