@@ -173,7 +173,7 @@ def _pct(values, q) -> float | None:
 
 def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bool, telemetry_hz: float,
             max_wall_s: float, hold_s: float = 2.0) -> dict:
-    import gcs.flight
+    import gcs.flight.phases
     import gcs.orchestrator as orch
     import gcs.vehicle
     from gcs.commands.run import quiet_garbage_collector
@@ -206,7 +206,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
 
         async def sleep(self, mission_s: float) -> None:
             task = asyncio.current_task()
-            is_loop = task is not None and "_setpoint_loop" in getattr(task.get_coro(), "__qualname__", "")
+            is_loop = task is not None and getattr(task.get_coro(), "__qualname__", "") == "SetpointStream.run"
             if is_loop and self._woke is not None:
                 loop_s.append(time.perf_counter() - self._woke)
             await super().sleep(mission_s)
@@ -224,8 +224,8 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         os.environ[_PROFILE_ENV] = "1"
     profiler = None
     vehicle_cls.send_setpoint_local_ned = send_setpoint_local_ned
-    saved_rates = gcs.flight.TELEMETRY_RATES_HZ
-    gcs.flight.TELEMETRY_RATES_HZ = telemetry_rates(telemetry_hz)
+    saved_rates = gcs.flight.phases.TELEMETRY_RATES_HZ  # where the pre-flight phase reads it
+    gcs.flight.phases.TELEMETRY_RATES_HZ = telemetry_rates(telemetry_hz)
     saved_clock = orch.SimulationClock
     orch.SimulationClock = TimedClock
     wall0 = time.monotonic()
@@ -249,7 +249,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
             profiler.disable()
             profiler.dump_stats(str(out_dir / "gcs.prof"))
         vehicle_cls.send_setpoint_local_ned = original_send
-        gcs.flight.TELEMETRY_RATES_HZ = saved_rates
+        gcs.flight.phases.TELEMETRY_RATES_HZ = saved_rates
         orch.SimulationClock = saved_clock
         os.environ.pop(_PROFILE_ENV, None)
     wall_s = time.monotonic() - wall0

@@ -74,7 +74,7 @@ from gcs.recording.report import VehicleTracking
 from gcs.safety import PLAN_STEPS, RECOVERY_S, GuardAction, GuardConfig, SeparationGuard
 from gcs.session import SessionParams
 
-# Mirrors of gcs.flight's private constants (values, not imports of private names).
+# Mirrors of gcs.flight.stream's private constants (values, not imports of private names).
 _MAX_CATCH_UP_STEPS = 25
 # vehicle_sim.node: LAND descends at the fast speed above this height over home, m.
 _LAND_FAST_ABOVE_M = 10.0
@@ -283,7 +283,7 @@ def fly_batch(
 
     def planned_separation(t: float, pos: np.ndarray, vel: np.ndarray, ask: np.ndarray):
         """Per formation, the closest approach along the coordinator's plan less the tracking
-        margins, as gcs.flight.FlightRunner._planned_separation: ((S,) m, (S,) i, (S,) j), or None
+        margins, as gcs.flight.monitor.FlightMonitor.planned_separation: ((S,) m, (S,) i, (S,) j), or None
         before the coordinator starts. Only formations in ``ask`` (S,) are rolled out along the
         plan; the values of the others are not meaningful."""
         if coord is None:

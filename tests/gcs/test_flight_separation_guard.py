@@ -49,18 +49,18 @@ def test_predicted_near_miss_holds_the_formation_logs_why_and_lands_after_the_ti
 
         fake.datagram_received = drifting
         for _ in range(500):
-            if runner._guard.action is not GuardAction.FLY:
+            if runner.monitor.guard.action is not GuardAction.FLY:
                 break
             await asyncio.sleep(0.01)
         fake.datagram_received = original  # the drift ends; it now follows the ground station again
-        seen["action"] = runner._guard.action
+        seen["action"] = runner.monitor.guard.action
         await clock.sleep(1.0)
         counts = [len(f.log.setpoints) for f in fakes]
-        coord_t = runner._coordinator_t_s
+        coord_t = runner.stream.coordinator_t_s
         await clock.sleep(2.0)
         seen["setpoints"] = [f.log.setpoints[c:] for f, c in zip(fakes, counts)]
-        seen["coordinator_t_advanced"] = runner._coordinator_t_s > coord_t
-        seen["still_holding"] = runner._guard.action
+        seen["coordinator_t_advanced"] = runner.stream.coordinator_t_s > coord_t
+        seen["still_holding"] = runner.monitor.guard.action
 
     result, phases, fakes, runner = asyncio.run(_fly(mission, [mavlink.MAV_AUTOPILOT_PX4] * 3,
                                                      scenario=scenario, messages=messages))
@@ -85,9 +85,9 @@ def test_predicted_near_miss_holds_the_formation_logs_why_and_lands_after_the_ti
 
 @pytest.mark.parametrize("n", [2, 5, 10, 11, 40])
 def test_min_distance_is_the_smallest_pairwise_distance(n):
-    """gcs.flight._min_distance_m (the minimum-separation metric, both of its paths) against brute force."""
-    from gcs.flight import _min_distance_m
+    """gcs.flight.monitor.min_distance_m (the minimum-separation metric, both of its paths) against brute force."""
+    from gcs.flight.monitor import min_distance_m
 
     pos = np.random.default_rng(n).normal(size=(n, 3)) * 10.0
     brute = min(float(np.linalg.norm(pos[i] - pos[j])) for i in range(n) for j in range(i + 1, n))
-    assert _min_distance_m(pos) == pytest.approx(brute, rel=1e-12)
+    assert min_distance_m(pos) == pytest.approx(brute, rel=1e-12)
