@@ -151,7 +151,7 @@ def test_tracking_splits_motion_from_the_hover_after_the_setpoint_stops():
 
 
 def test_the_stated_tolerance_and_the_summaries_are_read_from_the_output():
-    from gcs.convergence import Tolerances
+    from gcs.formation.convergence import Tolerances
     from gcs.flight import accuracy_statement
 
     line = accuracy_statement({1: 0.3, 2: 0.3}, Tolerances(0.02, 0.02, 0.3), widened_from_m=0.1)
