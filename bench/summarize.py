@@ -156,12 +156,30 @@ def _wind(path: Path) -> tuple[str, str, str, str]:
     return f"{_span(us)} us per step for 100 vehicles ({len(us)} cases)", f"{_span(us, '{:.0f}')} us per step, n = 100", "-", "-"
 
 
+def _mission_safety_distance_m(mission: str) -> float:
+    """The guard's safety distance of the mission a bench flew (``formation.safety_distance_m``)."""
+    sys.path.insert(0, str(BENCH_DIR.parent))
+    from gcs.mission import load_mission
+
+    path = Path(mission)
+    return load_mission(path if path.is_absolute() else BENCH_DIR.parent / "missions" / path.name).formation.safety_distance_m
+
+
 def _faults(path: Path) -> tuple[str, str, str, str]:
     d = _load_json(path)
     cells = d["cells"]
     converged = sum(c["outcome"].startswith("converged") for c in cells)
-    figure = f"{converged} of {len(cells)} loss/delay cells converge (loss up to {100 * max(c['loss'] for c in cells):.0f} %)"
-    short = f"{converged} of {len(cells)} cells converge"
+    runs = cells + ([d["one_vehicle_blackout"]] if d.get("one_vehicle_blackout") else [])
+    endings = [e for c in runs for e in c.get("endings", {}).values()]
+    down = sum(e in ("landed_disarmed", "landed_by_failsafe") for e in endings)
+    safety_m = _mission_safety_distance_m(d["mission"])
+    min_sep = min((c["min_separation_m"] for c in runs if c.get("min_separation_m") is not None), default=None)
+    figure = (f"{converged} of {len(cells)} loss/delay cells converge (loss up to {100 * max(c['loss'] for c in cells):.0f} %, "
+              f"delay up to {max(c['delay_ms'] for c in cells):.0f} ms); {down} of {len(endings)} vehicle endings "
+              "landed and disarmed")
+    short = f"{converged} of {len(cells)} cells converge, {down} of {len(endings)} vehicles landed"
+    if min_sep is not None:
+        figure += f"; minimum separation {min_sep:.2f} m"
     b = d.get("one_vehicle_blackout")
     lost_s = None
     if b:
@@ -169,9 +187,10 @@ def _faults(path: Path) -> tuple[str, str, str, str]:
         figure += (f"; blackout: failsafe hold {b['vehicle_failsafe_after_cut_s']:.1f} s, declared lost "
                    f"{lost_s:.2f} s after the cut")
         short += f"; lost {lost_s:.2f} s after a cut"
-    mild = [c for c in cells if c["loss"] == 0.1 and c["delay_ms"] == 50.0]
-    met = bool(mild) and all(c["outcome"].startswith("converged") for c in mild) and lost_s is not None and lost_s <= 3.0
-    return figure, short, "converge at 10 % / 50 ms; lost within 3 s", _yes(met)
+    met = (bool(cells) and down == len(endings) > 0 and lost_s is not None and lost_s <= 3.0
+           and min_sep is not None and min_sep >= safety_m)
+    return figure, short, (f"every vehicle landed in every cell, separation >= {safety_m:g} m; "
+                           "lost within 3 s"), _yes(met)
 
 
 def _scale(path: Path) -> tuple[str, str, str, str]:
