@@ -256,6 +256,18 @@ def _thesis(path: Path) -> tuple[str, str, str, str]:
     return figure, short, "the thesis's IB RMS (Tables 5.2-5.7)", _yes(position == attitude == k)
 
 
+def _simulate_cluster(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    r, c = d["reports"], d["cluster"]
+    killed = c["worker_killed"] is not None
+    figure = (f"{r['identical']} of {d['seeds']} seeds' reports identical to one process on a two-worker cluster, "
+              f"{'one worker killed after ' + format(c['killed_after_s'], '.1f') + ' s' if killed else 'no worker killed'}; "
+              f"{c['wall_s']:.1f} s against {d['one_process']['wall_s']:.1f} s in one process")
+    short = f"{r['identical']} of {d['seeds']} seeds identical on 2 workers, one killed"
+    met = killed and c["exit_status"] == 0 and r["identical"] == d["seeds"] == r["cluster"] and not r["differing_seeds"]
+    return figure, short, "every seed identical, a killed worker's seeds re-run", _yes(met)
+
+
 def _cluster(path: Path) -> tuple[str, str, str, str]:
     d = _load_json(path)
     parts = []
@@ -281,6 +293,7 @@ BENCHES = [
     ("coordinator_random_starts.py", "coordinator_random_starts.json", _random_starts),
     ("simulate.py", "simulate.json", _simulate),
     ("cluster.py", "cluster.json", _cluster),
+    ("simulate_cluster.py", "simulate_cluster.json", _simulate_cluster),
     ("faults.py", "faults.json", _faults),
     ("scale.py", "scale.json", _scale),
     ("speedup.py", "speedup.json", _speedup),
