@@ -231,9 +231,32 @@ def _raw_json(frame: bytes, direction: str, vehicle_sysid: int) -> bytes:
     ).encode()
 
 
+def _raw_template(sysid: int, compid: int, msgid: int, direction: str, vehicle_sysid: int) -> tuple[bytes, bytes]:
+    """The ``/mavlink/raw`` record of a frame with these header ids, in two parts: the record is
+    ``head + seq + middle + base64 of the frame + '"}'`` (the bytes :func:`_raw_json` writes)."""
+    return (f'{{"sysid":{sysid},"compid":{compid},"msgid":{msgid},"seq":'.encode(),
+            f',"direction":"{direction}","vehicle":{vehicle_sysid},"data_base64":"'.encode())
+
+
+_SEQ_TEXT = tuple(str(i).encode() for i in range(256))
+"""A frame's sequence number as JSON text, by value."""
+
+_TRACKING_KEYS = {"attitude": ("phi", "theta", "psi"), "position": ("x", "y", "z")}
+_TRACKING_SCHEMAS = {"attitude": (ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA),
+                     "position": (POSITION_ERROR_SCHEMA_NAME, POSITION_ERROR_SCHEMA)}
+_DERIVED_TEMPLATES = {keys: ('{"timestamp":{"sec":%d,"nsec":%d},"time_boot_ms":%d,'
+                             + ",".join(f'"{k}":%b' for k in keys) + "}").encode()
+                      for keys in _TRACKING_KEYS.values()}
+
+
 def _derived_json(t_ns: int, time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]) -> bytes:
     """A tracking-error record: ``{timestamp, time_boot_ms, <keys>}``, non-finite values as null."""
     sec, nsec = divmod(t_ns, 1_000_000_000)
+    template = _DERIVED_TEMPLATES.get(keys)
+    if orjson is not None and template is not None:  # orjson writes a float alone as it does inside an object
+        dumps = orjson.dumps
+        a, b, c = values
+        return template % (sec, nsec, int(time_boot_ms), dumps(float(a)), dumps(float(b)), dumps(float(c)))
     payload = {"timestamp": {"sec": sec, "nsec": nsec}, "time_boot_ms": int(time_boot_ms)}
     for k, v in zip(keys, values):
         v = float(v)
@@ -314,6 +337,9 @@ class FlightRecorder:
         self._topics: dict[str, int] = {}
         self._mav_channels: dict[tuple[int, str, str], int] = {}  # (sysid, "rx"|"tx", MSGNAME)
         self._encoders: dict[type, _MavlinkEncoder] = {}
+        # Per direction and vehicle: frame header ids (sysid, compid, msgid bytes) -> _frame_entry's tuple.
+        self._frame_channels: dict[str, dict[int, dict[bytes, tuple]]] = {"rx": {}, "tx": {}}
+        self._tracking_channels: dict[tuple[int, str], tuple[str, str, int]] = {}
         self._seq = 0
         self._n = Counter()
         self._per_vehicle: Counter = Counter()
@@ -417,6 +443,105 @@ class FlightRecorder:
         tracking-error pass for all of them; the records are the same as one call per message.
         """
         t = self._time_ns() if log_time_ns is None else int(log_time_ns)
+        for _, msg in items:
+            if type(msg) is not WireFrame:
+                self._record_messages(direction, items, t)
+                return
+        self._record_frames(direction, items, t)
+
+    def _record_frames(self, direction: Direction, items: Sequence[tuple[int, WireFrame]], t: int) -> None:
+        """:meth:`record_mavlink_many` for frames only (every unsigned MAVLink 2 datagram): one pass.
+
+        Per frame: its decoded channel, the ``/mavlink/raw`` record from a template of its channel
+        (header fields and direction written once per channel, see :func:`_raw_template`), the
+        tracking error of the hot messages. The records, their order and their sequence numbers
+        are those of :meth:`_record_messages`.
+        """
+        dv = direction._value_  # hot path: avoids Enum.__hash__
+        tracking = self._tracking if self._track_errors and dv == "rx" else None
+        by_vehicle = self._frame_channels[dv]
+        b2a = binascii.b2a_base64
+        seq_text = _SEQ_TEXT
+        records = []
+        derived = []
+        n_frames = 0
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"flight recorder {self.path} is closed")
+            seq = self._seq
+            raw_cid = self._raw_channel
+            for vehicle_sysid, frame in items:
+                data = frame.data
+                per = by_vehicle.get(vehicle_sysid)
+                if per is None:
+                    per = by_vehicle[vehicle_sysid] = {}
+                header = data[5:10]  # sysid, compid, msgid: what the channel and the raw template depend on
+                entry = per.get(header)
+                if entry is None:
+                    entry = per[header] = self._frame_entry(int(vehicle_sysid), direction, frame)
+                cid, raw_head, raw_mid, name, tracked = entry
+                fields = frame.fields
+                seq = (seq + 1) & 0xFFFFFFFF
+                records.append((cid, t, t, _fields_json(fields), seq))
+                seq = (seq + 1) & 0xFFFFFFFF
+                records.append((raw_cid, t, t, b"".join((raw_head, seq_text[data[4]], raw_mid,
+                                                         b2a(data, newline=False), b'"}')), seq))
+                n_frames += 1
+                if tracked and tracking is not None:
+                    error = tracking.update(vehicle_sysid, name, fields)
+                    if error is not None:
+                        derived.append((vehicle_sysid, error))
+            n = self._n
+            n[dv] += n_frames
+            n["raw"] += n_frames
+            per_vehicle = self._per_vehicle
+            for vehicle_sysid, _ in items:
+                per_vehicle[(vehicle_sysid, dv)] += 1
+            written = []
+            for vehicle_sysid, (kind, boot_ms, values) in derived:
+                topic, schema_name, cid = self._tracking_channel(vehicle_sysid, kind)
+                data = _derived_json(t, boot_ms, values, _TRACKING_KEYS[kind])
+                seq = (seq + 1) & 0xFFFFFFFF
+                records.append((cid, t, t, data, seq))
+                written.append((topic, schema_name, vehicle_sysid, data))
+            n["other"] += len(derived)
+            self._seq = seq
+            self._writer.add_messages(records)
+            self._maybe_flush()
+        live = self._live
+        if live is not None:
+            if live.mavlink:
+                for vehicle_sysid, frame in items:
+                    name = frame.layout.name
+                    live.publish(mavlink_topic(vehicle_sysid, direction, name), mavlink_schema_name(name),
+                                 mavlink_json_schema_bytes(name), _fields_json(frame.fields), t)
+            for topic, schema_name, sysid, data in written:
+                live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
+
+    def _frame_entry(self, vehicle_sysid: int, direction: Direction, frame: WireFrame) -> tuple:
+        """``(decoded channel id, raw template head, raw template middle, message name, tracked?)`` of the
+        frames of ``vehicle_sysid`` in ``direction`` with ``frame``'s header ids. Caller holds the lock."""
+        name = frame.layout.name
+        data = frame.data
+        head, mid = _raw_template(data[5], data[6], data[7] | (data[8] << 8) | (data[9] << 16), direction._value_,
+                                  vehicle_sysid)
+        return (self._mav_channel(vehicle_sysid, direction, name), head, mid, name, name in TRACKED_MESSAGES)
+
+    def _tracking_channel(self, sysid: int, kind: str) -> tuple[str, str, int]:
+        """``(topic, schema name, channel id)`` of vehicle ``sysid``'s tracking errors of ``kind``. Caller holds
+        the lock."""
+        key = (sysid, kind)
+        entry = self._tracking_channels.get(key)
+        if entry is None:
+            topic = tracking_error_topic(sysid, kind)
+            schema_name, schema = _TRACKING_SCHEMAS[kind]
+            entry = self._tracking_channels[key] = (
+                topic, schema_name, self._channel(topic, schema_name, schema, {"sysid": str(int(sysid))}))
+        return entry
+
+    def _record_messages(self, direction: Direction, items: Sequence[tuple[int, Any]], t: int) -> None:
+        """:meth:`record_mavlink_many` for any mix of frames and pymavlink messages (signed links,
+        MAVLink 1, undecodable data)."""
         dv = direction._value_  # hot path: avoids Enum.__hash__
         prepared = []
         for vehicle_sysid, msg in items:
