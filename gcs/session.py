@@ -131,7 +131,9 @@ class VehicleSession:
         self._latest_t_s: dict[str, float] = {}
         self._waiters: list[tuple[str, Callable[[Message], bool], asyncio.Future]] = []
         self._pending_acks: dict[int, asyncio.Queue[Message]] = {}
-        self._listeners: list[Callable[[Message], None]] = []
+        self._listeners: list[tuple[Callable[[Message], None], frozenset[str] | None]] = []
+        self._listeners_all: tuple[Callable[[Message], None], ...] = ()
+        self._listeners_of: dict[str, tuple[Callable[[Message], None], ...]] = {}
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._last_heartbeat_s: float | None = None
         self._last_alive_s: float | None = None
@@ -140,7 +142,7 @@ class VehicleSession:
         self.heartbeat: HeartbeatInfo | None = None
         self.lost = asyncio.Event()
         self.found = asyncio.Event()
-        self._unsubscribe = link.subscribe(self._on_message)
+        self._unsubscribe = link.subscribe_datagrams(self._on_messages)
 
     def __repr__(self) -> str:
         return f"VehicleSession(sysid={self.sysid}, {self.link!r})"
@@ -152,45 +154,79 @@ class VehicleSession:
 
     # -- receive ----------------------------------------------------------------
 
-    def add_listener(self, listener: Callable[[Message], None]) -> Callable[[], None]:
-        """Call ``listener`` for every message from this vehicle; returns a remover."""
-        self._listeners.append(listener)
-        return lambda: self._listeners.remove(listener) if listener in self._listeners else None
+    def add_listener(self, listener: Callable[[Message], None], names: Iterable[str] | None = None
+                     ) -> Callable[[], None]:
+        """Call ``listener`` for every message from this vehicle, or only for those named in ``names``
+        (a listener of one kind then costs the other messages nothing); returns a remover."""
+        entry = (listener, None if names is None else frozenset(names))
+        self._listeners.append(entry)
+        self._index_listeners()
 
-    def _on_message(self, msg: Message) -> None:
+        def remove() -> None:
+            if entry in self._listeners:
+                self._listeners.remove(entry)
+                self._index_listeners()
+        return remove
+
+    def _index_listeners(self) -> None:
+        self._listeners_all = tuple(f for f, names in self._listeners if names is None)
+        by_name: dict[str, list] = {}
+        for f, names in self._listeners:
+            for name in names or ():
+                by_name.setdefault(name, []).append(f)
+        self._listeners_of = {name: tuple(fs) for name, fs in by_name.items()}
+
+    def _on_messages(self, msgs: list[Message]) -> None:
+        """A datagram's messages: those from this vehicle taken in order, with one time observation (the
+        datagram's newest ``time_boot_ms``: its frames were sent together) and one clock reading."""
         sysid = self.sysid
-        if msg.src_sysid != sysid:
+        mine = []
+        boot_ms = None
+        for msg in msgs:
+            if msg.src_sysid == sysid:
+                mine.append(msg)
+                t_ms = msg.fields.get("time_boot_ms")
+                if t_ms is not None and (boot_ms is None or t_ms > boot_ms):
+                    boot_ms = t_ms
+        if not mine:
             return
         clock = self.clock
-        boot_ms = msg.fields.get("time_boot_ms")
         if boot_ms is not None:
             clock.observe(sysid, boot_ms * 1e-3)
         now_s = clock.now_s()
-        name = msg.name
-        if name == "HEARTBEAT":
-            if not is_autopilot_heartbeat(msg) or msg.src_compid != self.params.target_compid:
-                return
-            self._last_heartbeat_s = now_s
-            self.heartbeat = HeartbeatInfo.from_message(msg)
-            self.found.set()
-        if msg.src_compid == self.params.target_compid and self.found.is_set():
-            self._last_alive_s = now_s  # any autopilot message is a sign of life
-            if self.lost.is_set():
-                log.info("vehicle %d: link back (%s)", self.sysid, msg.name)
-                self.lost.clear()
-        if name == "COMMAND_ACK":
-            acks = self._pending_acks.get(msg["command"])
-            if acks is not None:
-                acks.put_nowait(msg)
-        self._latest[name] = msg
-        self._latest_t_s[name] = now_s
-        if self._waiters:
-            for entry in list(self._waiters):
-                wanted, predicate, fut = entry
-                if wanted == name and not fut.done() and predicate(msg):
-                    fut.set_result(msg)
-        for listener in tuple(self._listeners):
-            listener(msg)
+        target_compid = self.params.target_compid
+        latest = self._latest
+        latest_t_s = self._latest_t_s
+        for msg in mine:
+            name = msg.name
+            if name == "HEARTBEAT":
+                if not is_autopilot_heartbeat(msg) or msg.src_compid != target_compid:
+                    continue
+                self._last_heartbeat_s = now_s
+                self.heartbeat = HeartbeatInfo.from_message(msg)
+                self.found.set()
+            if msg.src_compid == target_compid and self.found.is_set():
+                self._last_alive_s = now_s  # any autopilot message is a sign of life
+                if self.lost.is_set():
+                    log.info("vehicle %d: link back (%s)", sysid, name)
+                    self.lost.clear()
+            if name == "COMMAND_ACK":
+                acks = self._pending_acks.get(msg["command"])
+                if acks is not None:
+                    acks.put_nowait(msg)
+            latest[name] = msg
+            latest_t_s[name] = now_s
+            if self._waiters:
+                for entry in list(self._waiters):
+                    wanted, predicate, fut = entry
+                    if wanted == name and not fut.done() and predicate(msg):
+                        fut.set_result(msg)
+            for listener in self._listeners_all:
+                listener(msg)
+            named = self._listeners_of.get(name)
+            if named is not None:
+                for listener in named:
+                    listener(msg)
 
     def latest(self, name: str) -> Message | None:
         """The most recent message ``name`` from this vehicle, or None."""

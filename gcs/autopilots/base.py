@@ -285,7 +285,7 @@ class _PreArmReason:
     def __init__(self, session: VehicleSession) -> None:
         self.text = ""
         self._chunk: tuple[int, int] | None = None  # (id, chunk_seq) of the text's last chunk
-        self.close = session.add_listener(self._on)
+        self.close = session.add_listener(self._on, ("STATUSTEXT",))
 
     def _on(self, msg: Message) -> None:
         if msg.name != "STATUSTEXT" or msg["severity"] > _MAV_SEVERITY_WARNING:

@@ -312,7 +312,7 @@ class FlightRunner:
             member.vehicle = Vehicle(session, adapter, self.mission.origin.point())
             member.outcome.connected = True
             member.outcome.autopilot = adapter.kind.value
-            session.add_listener(self._statustext_listener(sysid))
+            session.add_listener(self._statustext_listener(sysid), ("STATUSTEXT",))
             self._background.append(tg.create_task(session.run()))
 
     def _statustext_listener(self, sysid: int):

@@ -24,6 +24,7 @@ from gcs.link.messages import Direction
 log = logging.getLogger(__name__)
 
 MessageHandler = Callable[[Message], None]
+DatagramHandler = Callable[[list[Message]], None]
 
 
 class MavlinkRecorder(Protocol):
@@ -77,6 +78,7 @@ class Link:
         self._codecs: dict[Peer, MavCodec] = {}
         self._peer_of_sysid: dict[int, Peer] = {}
         self._handlers: list[MessageHandler] = []
+        self._datagram_handlers: list[DatagramHandler] = []
         self.rx_count: Counter[int] = Counter()  # per source system id
         self.tx_count: Counter[int] = Counter()  # per target system id
         self.unroutable = 0
@@ -116,6 +118,13 @@ class Link:
         self._handlers.append(handler)
         return lambda: self._handlers.remove(handler) if handler in self._handlers else None
 
+    def subscribe_datagrams(self, handler: DatagramHandler) -> Callable[[], None]:
+        """Call ``handler`` once per received datagram with its messages, in order (never an empty list);
+        returns an unsubscribe function. The messages of a datagram arrived together: a handler can
+        take them in one pass (one clock reading, one time observation) instead of one call each."""
+        self._datagram_handlers.append(handler)
+        return lambda: self._datagram_handlers.remove(handler) if handler in self._datagram_handlers else None
+
     @staticmethod
     def message_id(name: str) -> int:
         """MAVLink id of message ``name`` (for SET_MESSAGE_INTERVAL)."""
@@ -145,16 +154,23 @@ class Link:
                                            self._time_ns())
         peers = self._peer_of_sysid
         rx = self.rx_count
-        handlers = self._handlers
-        for d in decoded:
-            msg = d.message
+        messages = [d.message for d in decoded]
+        for msg in messages:
             peers[msg.src_sysid] = peer
             rx[msg.src_sysid] += 1
-            for handler in tuple(handlers):
-                try:
-                    handler(msg)
-                except Exception:  # one bad handler must not kill the receive path
-                    log.exception("message handler failed on %s", msg.name)
+        for handler in tuple(self._datagram_handlers):
+            try:
+                handler(messages)
+            except Exception:  # one bad handler must not kill the receive path
+                log.exception("datagram handler failed on %s", ", ".join(m.name for m in messages))
+        handlers = self._handlers
+        if handlers:
+            for msg in messages:
+                for handler in tuple(handlers):
+                    try:
+                        handler(msg)
+                    except Exception:  # one bad handler must not kill the receive path
+                        log.exception("message handler failed on %s", msg.name)
 
     def send(self, spec: MessageSpec, target_sysid: int) -> bool:
         """Encode and send ``spec`` for vehicle ``target_sysid``; returns False if unroutable."""

@@ -133,7 +133,7 @@ def test_a_refusal_reason_sent_in_chunks_is_the_whole_text():
         def __init__(self):
             self.listeners = []
 
-        def add_listener(self, fn):
+        def add_listener(self, fn, names=None):
             self.listeners.append(fn)
             return lambda: self.listeners.remove(fn)
 

@@ -246,3 +246,47 @@ def test_simulation_clock_neither_stalls_for_a_silent_vehicle_nor_after_it_comes
         clock.observe(1, 7.0 + 0.04 * (step + 1))
         clock.observe(2, 5.5 + 0.04 * (step + 1))
     assert clock.now_s() > t_back + 1.5  # not stuck waiting for vehicle 2 to catch up 1.5 s
+
+
+def test_a_datagram_is_taken_in_one_pass_and_named_listeners_hear_only_their_messages():
+    """A datagram's messages reach the session in one call: one time observation (its newest
+    time_boot_ms), other vehicles' messages ignored, ``latest`` updated in order; a listener given
+    names hears only those messages, one without names every message of its vehicle."""
+    from gcs.link import Message
+
+    class Clock:
+        def __init__(self):
+            self.observed = []
+
+        def observe(self, source, t_s):
+            self.observed.append((source, t_s))
+
+        def now_s(self):
+            return 7.0
+
+    async def body():
+        link = Link("udpin:127.0.0.1:0")
+        clock = Clock()
+        session = VehicleSession(link, 3, clock)
+        every, texts = [], []
+        session.add_listener(every.append)
+        remove = session.add_listener(texts.append, ("STATUSTEXT",))
+        msgs = [Message("ATTITUDE", 3, 1, {"time_boot_ms": 1500, "roll": 0.1}),
+                Message("LOCAL_POSITION_NED", 3, 1, {"time_boot_ms": 1520, "x": 1.0}),
+                Message("ATTITUDE", 4, 1, {"time_boot_ms": 9000, "roll": 0.2}),
+                Message("STATUSTEXT", 3, 1, {"severity": 6, "text": "hello"})]
+        for handler in link._datagram_handlers:
+            handler(msgs)
+        remove()
+        for handler in link._datagram_handlers:
+            handler([Message("STATUSTEXT", 3, 1, {"severity": 6, "text": "again"})])
+        session.close()
+        return session, clock, every, texts
+
+    session, clock, every, texts = asyncio.run(body())
+    assert clock.observed == [(3, 1.52)]
+    assert session.latest("ATTITUDE")["roll"] == 0.1
+    assert session.latest("LOCAL_POSITION_NED")["x"] == 1.0
+    assert session.age_s("ATTITUDE") == 0.0
+    assert [m.name for m in every] == ["ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT", "STATUSTEXT"]
+    assert [m["text"] for m in texts] == ["hello"]
