@@ -151,7 +151,13 @@ class MavCodec:
         return raw, self._sink.data
 
     def decode(self, data: bytes) -> list[Decoded]:
-        """Feed received bytes; yields every complete, valid packet in them.
+        """Feed received bytes; yields every complete, valid packet in them (see :meth:`decode_split`)."""
+        raws, messages = self.decode_split(data)
+        return [Decoded(raw, message) for raw, message in zip(raws, messages)]
+
+    def decode_split(self, data: bytes) -> tuple[list[Any], list[Message]]:
+        """Feed received bytes: the wire records and the domain views of every complete, valid packet
+        in them, as two lists in the order received (one object per message and list, none per pair).
 
         A datagram of whole, valid, unsigned MAVLink 2 frames (the normal case) is split by
         :func:`mavwire.split_v2`; anything else — a signed link, MAVLink 1, a partial or bad
@@ -160,16 +166,17 @@ class MavCodec:
         if self._signing_key is None and not self._mav.buf_len():
             frames = split_v2(data, _LAYOUTS)
             if frames is not None:
-                return [Decoded(f, Message(f.layout.name, f.sysid, f.compid, f.fields)) for f in frames]
+                return frames, [Message(f.layout.name, f.sysid, f.compid, f.fields) for f in frames]
         try:
             packets = self._mav.parse_buffer(data) or []
         except mavlink.MAVError:
             self.bad_packets += 1
-            return []
-        out = []
+            return [], []
+        raws, messages = [], []
         for raw in packets:
             if raw.get_type() == "BAD_DATA":
                 self.bad_packets += 1
                 continue
-            out.append(Decoded(raw=raw, message=to_message(raw)))
-        return out
+            raws.append(raw)
+            messages.append(to_message(raw))
+        return raws, messages

@@ -141,20 +141,20 @@ class Link:
         codec = self._codecs.get(peer)
         if codec is None:
             codec = self._codec(peer)
-        decoded = codec.decode(data)
-        if not decoded:
+        raws, messages = codec.decode_split(data)
+        if not messages:
             return
         own = self.own_sysid
-        if any(d.message.src_sysid == own for d in decoded):
-            decoded = [d for d in decoded if d.message.src_sysid != own]  # our own echo on a shared bus
-            if not decoded:
+        if any(m.src_sysid == own for m in messages):  # our own echo on a shared bus
+            kept = [(r, m) for r, m in zip(raws, messages) if m.src_sysid != own]
+            if not kept:
                 return
+            raws, messages = [r for r, _ in kept], [m for _, m in kept]
         # One stamp, one recorder call for the frames of a datagram: they arrived together.
-        self._recorder.record_mavlink_many(Direction.RX, [(d.message.src_sysid, d.raw) for d in decoded],
+        self._recorder.record_mavlink_many(Direction.RX, [(m.src_sysid, r) for m, r in zip(messages, raws)],
                                            self._time_ns())
         peers = self._peer_of_sysid
         rx = self.rx_count
-        messages = [d.message for d in decoded]
         for msg in messages:
             peers[msg.src_sysid] = peer
             rx[msg.src_sysid] += 1

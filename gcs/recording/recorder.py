@@ -462,6 +462,7 @@ class FlightRecorder:
         by_vehicle = self._frame_channels[dv]
         b2a = binascii.b2a_base64
         seq_text = _SEQ_TEXT
+        dumps = orjson.dumps if orjson is not None else _fields_json
         records = []
         derived = []
         n_frames = 0
@@ -470,19 +471,26 @@ class FlightRecorder:
                 raise RuntimeError(f"flight recorder {self.path} is closed")
             seq = self._seq
             raw_cid = self._raw_channel
+            last_sysid = per = None
             for vehicle_sysid, frame in items:
                 data = frame.data
-                per = by_vehicle.get(vehicle_sysid)
-                if per is None:
-                    per = by_vehicle[vehicle_sysid] = {}
+                if vehicle_sysid != last_sysid:  # a datagram's frames are usually one vehicle's
+                    per = by_vehicle.get(vehicle_sysid)
+                    if per is None:
+                        per = by_vehicle[vehicle_sysid] = {}
+                    last_sysid = vehicle_sysid
                 header = data[5:10]  # sysid, compid, msgid: what the channel and the raw template depend on
                 entry = per.get(header)
                 if entry is None:
                     entry = per[header] = self._frame_entry(int(vehicle_sysid), direction, frame)
                 cid, raw_head, raw_mid, name, tracked = entry
                 fields = frame.fields
+                try:
+                    decoded = dumps(fields)
+                except TypeError:  # bytes, numpy scalars, bad text: take the exact path
+                    decoded = _fields_json(fields)
                 seq = (seq + 1) & 0xFFFFFFFF
-                records.append((cid, t, t, _fields_json(fields), seq))
+                records.append((cid, t, t, decoded, seq))
                 seq = (seq + 1) & 0xFFFFFFFF
                 records.append((raw_cid, t, t, b"".join((raw_head, seq_text[data[4]], raw_mid,
                                                          b2a(data, newline=False), b'"}')), seq))
