@@ -173,6 +173,29 @@ class McapWriter:
         if len(buf) >= self._chunk_size:
             self._finalize_chunk()
 
+    def add_messages_at(self, log_time: int, sequence: int, channel_ids, datas) -> int:
+        """Append messages that share one log and publish time (ns): ``datas[k]`` on channel
+        ``channel_ids[k]`` with sequence number ``sequence + 1 + k`` (mod 2**32). Returns the last
+        sequence number given. The same records as :meth:`add_messages`, without a tuple per message
+        (a datagram's frames are recorded this way).
+        """
+        buf = self._buf
+        index = self._index
+        pack = _MESSAGE_HEAD.pack
+        for channel_id, data in zip(channel_ids, datas):
+            sequence = (sequence + 1) & 0xFFFFFFFF
+            idx = index.get(channel_id)
+            if idx is None:
+                if channel_id not in self._channels:
+                    raise KeyError(f"MCAP channel {channel_id} is not registered")
+                idx = index[channel_id] = []
+            idx += (log_time, len(buf))
+            buf += pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence, log_time, log_time)
+            buf += data
+        if len(buf) >= self._chunk_size:
+            self._finalize_chunk()
+        return sequence
+
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a metadata record (outside chunks; the chunk in progress stays open)."""
         offset = self._offset

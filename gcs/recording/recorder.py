@@ -463,15 +463,16 @@ class FlightRecorder:
         b2a = binascii.b2a_base64
         seq_text = _SEQ_TEXT
         dumps = orjson.dumps if orjson is not None else _fields_json
-        records = []
+        cids: list[int] = []
+        datas: list[bytes] = []
         derived = []
         n_frames = 0
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"flight recorder {self.path} is closed")
-            seq = self._seq
             raw_cid = self._raw_channel
             last_sysid = per = None
+            vehicles = 0
             for vehicle_sysid, frame in items:
                 data = frame.data
                 if vehicle_sysid != last_sysid:  # a datagram's frames are usually one vehicle's
@@ -479,6 +480,7 @@ class FlightRecorder:
                     if per is None:
                         per = by_vehicle[vehicle_sysid] = {}
                     last_sysid = vehicle_sysid
+                    vehicles += 1
                 header = data[5:10]  # sysid, compid, msgid: what the channel and the raw template depend on
                 entry = per.get(header)
                 if entry is None:
@@ -489,11 +491,8 @@ class FlightRecorder:
                     decoded = dumps(fields)
                 except TypeError:  # bytes, numpy scalars, bad text: take the exact path
                     decoded = _fields_json(fields)
-                seq = (seq + 1) & 0xFFFFFFFF
-                records.append((cid, t, t, decoded, seq))
-                seq = (seq + 1) & 0xFFFFFFFF
-                records.append((raw_cid, t, t, b"".join((raw_head, seq_text[data[4]], raw_mid,
-                                                         b2a(data, newline=False), b'"}')), seq))
+                cids += (cid, raw_cid)
+                datas += (decoded, b"".join((raw_head, seq_text[data[4]], raw_mid, b2a(data, newline=False), b'"}')))
                 n_frames += 1
                 if tracked and tracking is not None:
                     error = tracking.update(vehicle_sysid, name, fields)
@@ -503,18 +502,20 @@ class FlightRecorder:
             n[dv] += n_frames
             n["raw"] += n_frames
             per_vehicle = self._per_vehicle
-            for vehicle_sysid, _ in items:
-                per_vehicle[(vehicle_sysid, dv)] += 1
+            if vehicles == 1:
+                per_vehicle[(last_sysid, dv)] += n_frames
+            else:
+                for vehicle_sysid, _ in items:
+                    per_vehicle[(vehicle_sysid, dv)] += 1
             written = []
             for vehicle_sysid, (kind, boot_ms, values) in derived:
                 topic, schema_name, cid = self._tracking_channel(vehicle_sysid, kind)
                 data = _derived_json(t, boot_ms, values, _TRACKING_KEYS[kind])
-                seq = (seq + 1) & 0xFFFFFFFF
-                records.append((cid, t, t, data, seq))
+                cids.append(cid)
+                datas.append(data)
                 written.append((topic, schema_name, vehicle_sysid, data))
             n["other"] += len(derived)
-            self._seq = seq
-            self._writer.add_messages(records)
+            self._seq = self._writer.add_messages_at(t, self._seq, cids, datas)
             self._maybe_flush()
         live = self._live
         if live is not None:
