@@ -353,3 +353,57 @@ def test_mcap_writer_add_messages_writes_what_add_message_writes():
     assert outputs[0][1] > 5 and outputs[1][1] > 5  # several chunks either way
     with pytest.raises(KeyError):
         McapWriter(io.BytesIO()).add_messages([(99, 0, 0, b"{}", 0)])
+
+
+def test_frames_are_recorded_as_the_same_messages_parsed_by_pymavlink_are(tmp_path):
+    """The datagram pass over mavwire frames (templates for /mavlink/raw and the tracking errors)
+    writes byte for byte what the general path writes for the same frames parsed by pymavlink:
+    every record, its channel, time and sequence number, and the counts."""
+    batches = [(sysid, k, _datagram_frames(sysid, k)) for k in range(1, 40) for sysid in (1, 2)]
+    outputs = []
+    for path, parsed in ((tmp_path / "frames.mcap", False), (tmp_path / "pymavlink.mcap", True)):
+        with FlightRecorder(path, background_flush=False, chunk_size_bytes=4096) as rec:
+            for sysid, k, frames in batches:
+                if parsed:
+                    parser = mav.MAVLink(None)
+                    frames = parser.parse_buffer(b"".join(f.data for f in frames))
+                    assert all(not isinstance(f, type(batches[0][2][0])) for f in frames)
+                rec.record_mavlink_many(Direction.RX, [(sysid, f) for f in frames], 1_000_000_000 * k + sysid)
+            counts = rec.counts()
+        _, msgs = _read_all(path)
+        outputs.append(([(c.topic, m.log_time, m.sequence, bytes(m.data)) for _, c, m in msgs], counts))
+    assert outputs[0] == outputs[1]
+    assert len(outputs[0][0]) == (2 * 4 + 2) * len(batches)  # decoded + raw per frame, two tracking errors
+
+
+def test_mcap_writer_add_messages_at_writes_what_add_messages_writes():
+    """Messages of one time stamp with consecutive sequence numbers (wrapping at 2**32): the same records."""
+    import io
+
+    from gcs.recording.mcap_writer import McapWriter
+
+    outputs = []
+    for flat in (False, True):
+        stream = io.BytesIO()
+        w = McapWriter(stream, chunk_size=2048)
+        w.start()
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        cids = [w.register_channel(f"/t{i}", "json", sid) for i in range(3)]
+        seq = 0xFFFFFFF0
+        for i in range(0, 400, 9):
+            datas = [b'{"k":%d}' % k for k in range(i, min(i + 9, 400))]
+            channels = [cids[k % 3] for k in range(i, min(i + 9, 400))]
+            t = 10_000 + i
+            if flat:
+                seq = w.add_messages_at(t, seq, channels, datas)
+            else:
+                records = [(c, t, t, d, (seq + 1 + j) & 0xFFFFFFFF) for j, (c, d) in enumerate(zip(channels, datas))]
+                w.add_messages(records)
+                seq = records[-1][4]
+        w.finish()
+        stream.seek(0)
+        reader = make_reader(stream, validate_crcs=True)
+        outputs.append([(c.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                        for _, c, m in reader.iter_messages(log_time_order=False)])
+    assert outputs[0] == outputs[1] and len(outputs[0]) == 400
+    assert min(m[3] for m in outputs[0]) == 0 and max(m[3] for m in outputs[0]) == 0xFFFFFFFF
