@@ -197,6 +197,7 @@ class VehicleSession:
         target_compid = self.params.target_compid
         latest = self._latest
         latest_t_s = self._latest_t_s
+        from_autopilot = None  # the datagram's first message from the autopilot component
         for msg in mine:
             name = msg.name
             if name == "HEARTBEAT":
@@ -205,11 +206,8 @@ class VehicleSession:
                 self._last_heartbeat_s = now_s
                 self.heartbeat = HeartbeatInfo.from_message(msg)
                 self.found.set()
-            if msg.src_compid == target_compid and self.found.is_set():
-                self._last_alive_s = now_s  # any autopilot message is a sign of life
-                if self.lost.is_set():
-                    log.info("vehicle %d: link back (%s)", sysid, name)
-                    self.lost.clear()
+            if from_autopilot is None and msg.src_compid == target_compid:
+                from_autopilot = msg
             if name == "COMMAND_ACK":
                 acks = self._pending_acks.get(msg["command"])
                 if acks is not None:
@@ -227,6 +225,11 @@ class VehicleSession:
             if named is not None:
                 for listener in named:
                     listener(msg)
+        if from_autopilot is not None and self.found.is_set():
+            self._last_alive_s = now_s  # any autopilot message is a sign of life
+            if self.lost.is_set():
+                log.info("vehicle %d: link back (%s)", sysid, from_autopilot.name)
+                self.lost.clear()
 
     def latest(self, name: str) -> Message | None:
         """The most recent message ``name`` from this vehicle, or None."""
