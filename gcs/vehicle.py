@@ -124,10 +124,8 @@ class Vehicle:
         if self._state_cache is not None and self._state_cache[0] is msg:
             return self._state_cache[1]
         f = msg.fields
-        pos_ned = np.array((f["x"], f["y"], f["z"]))
-        vel_ned = np.array((f["vx"], f["vy"], f["vz"]))
-        state = VehicleState(self.frame.pos_world_enu_from_local_ned(pos_ned),
-                             self.frame.vec_world_enu_from_local_ned(vel_ned))
+        state = VehicleState(*self.frame.state_world_enu_from_local_ned(f["x"], f["y"], f["z"], f["vx"], f["vy"],
+                                                                         f["vz"]))
         self._state_cache = (msg, state)  # converted once per received message
         return state
 

@@ -294,6 +294,15 @@ class LocalToWorld:
         """``(..., 3)`` vehicle-local NED position, m -> world ENU position, m."""
         return _apply_3x3(self._world_enu_from_local_ned, pos_local_ned_m) + self.offset_world_enu_m
 
+    def state_world_enu_from_local_ned(self, x_m: float, y_m: float, z_m: float, vx_mps: float, vy_mps: float,
+                                       vz_mps: float) -> tuple[np.ndarray, np.ndarray]:
+        """One vehicle's local NED position (m) and velocity (m/s), given as floats (a telemetry
+        message's fields) -> its ``(3,)`` world ENU position and velocity: the products of
+        :meth:`pos_world_enu_from_local_ned` and :meth:`vec_world_enu_from_local_ned`, bit for bit,
+        without their checks (a single-vehicle map; called per received position)."""
+        m = self._world_enu_from_local_ned
+        return m @ np.array((x_m, y_m, z_m)) + self.offset_world_enu_m, m @ np.array((vx_mps, vy_mps, vz_mps))
+
     def rows_local_ned_from_world_enu(self, pos_world_enu_m: np.ndarray, *vecs_world_enu: np.ndarray) -> np.ndarray:
         """A position and free vectors at once (a setpoint's position, velocity, acceleration).
 

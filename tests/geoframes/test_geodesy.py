@@ -328,3 +328,19 @@ def test_a_remembered_origin_gives_the_numbers_of_an_array_origin_and_shares_not
     first += 1000.0  # the caller's array: the remembered origin is not touched
     np.testing.assert_array_equal(ecef_from_enu(enu, point), ecef_from_enu(enu, as_array))
     np.testing.assert_allclose(enu_from_ecef(ecef_from_enu(enu, point), point), enu, atol=1e-6)
+
+
+def test_state_from_local_ned_is_the_position_and_vector_maps_bit_for_bit():
+    """LocalToWorld.state_world_enu_from_local_ned (floats in, the per-message path) gives exactly
+    what pos_world_enu_from_local_ned and vec_world_enu_from_local_ned give for the same values."""
+    from geoframes.geodesy import GeodeticPoint, local_to_world
+
+    rng = np.random.default_rng(7)
+    world = GeodeticPoint(40.89, 29.38, 127.0)
+    for _ in range(200):
+        frame = local_to_world(GeodeticPoint(40.89 + 1e-3 * rng.normal(), 29.38 + 1e-3 * rng.normal(),
+                                             127.0 + rng.normal()), world)
+        v = (rng.normal(size=6) * 40.0).tolist()
+        pos, vel = frame.state_world_enu_from_local_ned(*v)
+        assert np.array_equal(pos, frame.pos_world_enu_from_local_ned(np.array(v[:3])))
+        assert np.array_equal(vel, frame.vec_world_enu_from_local_ned(np.array(v[3:])))
