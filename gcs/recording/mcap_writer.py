@@ -122,6 +122,11 @@ class McapWriter:
     def _reset_chunk(self) -> None:
         self._buf = bytearray()
         self._index: dict[int, list[int]] = {}  # channel -> [log_time, offset, log_time, offset, ...]
+        # The chunk's first and latest log time, and whether its messages came in log-time order
+        # (then every channel's index is already sorted, and the chunk's time range is known).
+        self._first_time: int | None = None
+        self._last_time = 0
+        self._in_order = True
 
     # ------------------------------------------------------------------ API
     def start(self, profile: str = "", library: str = "formation-sitl") -> None:
@@ -161,15 +166,25 @@ class McapWriter:
         buf = self._buf
         index = self._index
         pack = _MESSAGE_HEAD.pack
+        last = self._last_time
+        in_order = self._in_order
         for channel_id, log_time, publish_time, data, sequence in records:
             idx = index.get(channel_id)
             if idx is None:
                 if channel_id not in self._channels:
                     raise KeyError(f"MCAP channel {channel_id} is not registered")
                 idx = index[channel_id] = []
+            if self._first_time is None:
+                self._first_time = last = log_time
+            elif log_time < last:
+                in_order = False
+            else:
+                last = log_time
             idx += (log_time, len(buf))
             buf += pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence, log_time, publish_time)
             buf += data
+        self._last_time = last
+        self._in_order = in_order
         if len(buf) >= self._chunk_size:
             self._finalize_chunk()
 
@@ -182,6 +197,12 @@ class McapWriter:
         buf = self._buf
         index = self._index
         pack = _MESSAGE_HEAD.pack
+        if self._first_time is None:
+            self._first_time = self._last_time = log_time
+        elif log_time < self._last_time:
+            self._in_order = False
+        else:
+            self._last_time = log_time
         for channel_id, data in zip(channel_ids, datas):
             sequence = (sequence + 1) & 0xFFFFFFFF
             idx = index.get(channel_id)
@@ -212,16 +233,22 @@ class McapWriter:
         # Per channel: (offset, log time) pairs sorted by log time, and the chunk's time range.
         indexes = []
         start = end = None
-        for cid in sorted(self._index):
-            pairs = self._index[cid]
-            times = pairs[0::2]
-            ordered = sorted(times)  # linear for the usual, already ordered times
-            if ordered != times:  # out-of-order log times: the index is sorted (stable)
-                order = sorted(zip(times, pairs[1::2]), key=_first)
-                pairs = [v for pair in order for v in pair]
-            indexes.append((cid, pairs))
-            start = ordered[0] if start is None or ordered[0] < start else start
-            end = ordered[-1] if end is None or ordered[-1] > end else end
+        if self._in_order:  # every channel's pairs are in log-time order already
+            index = self._index
+            indexes = [(cid, index[cid]) for cid in sorted(index)]
+            if indexes:
+                start, end = self._first_time, self._last_time
+        else:
+            for cid in sorted(self._index):
+                pairs = self._index[cid]
+                times = pairs[0::2]
+                ordered = sorted(times)
+                if ordered != times:  # out-of-order log times: the index is sorted (stable)
+                    order = sorted(zip(times, pairs[1::2]), key=_first)
+                    pairs = [v for pair in order for v in pair]
+                indexes.append((cid, pairs))
+                start = ordered[0] if start is None or ordered[0] < start else start
+                end = ordered[-1] if end is None or ordered[-1] > end else end
         start = 0 if start is None else start
         end = 0 if end is None else end
         body = (struct.pack("<QQQI", start, end, len(raw), _crc32(raw)) + _str("zstd")
