@@ -24,7 +24,9 @@ Prints JSON:
 * ``cpu_s_per_vehicle_s``: CPU seconds per vehicle per simulated second (1 / this = vehicles one
   core would carry in real time, receive path only);
 * ``vehicles_per_core``: that reciprocal;
-* ``messages``, ``datagrams``, ``log_bytes``, ``log_sha256``.
+* ``messages``, ``datagrams``, ``log_bytes``, ``log_sha256``;
+* ``loadavg_before`` / ``loadavg_after``: the machine's load average around the rounds (others' work
+  shares the CPUs).
 
 Asserts nothing. Usage::
 
@@ -39,6 +41,7 @@ import gc
 import hashlib
 import json
 import math
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -182,6 +185,7 @@ def main() -> None:
     ticks = int(round(opts.seconds / TICK_S))
     datagrams = [vehicle_datagrams(i + 1, ticks, opts.telemetry_hz) for i in range(opts.n)]
     rounds = []
+    load_before = [round(x, 2) for x in os.getloadavg()]
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "flight.mcap"
         for _ in range(opts.repeat):
@@ -204,6 +208,8 @@ def main() -> None:
         "datagrams": r["datagrams"],
         "log_bytes": len(data),
         "log_sha256": hashlib.sha256(data).hexdigest(),
+        "loadavg_before": load_before,
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
     }, indent=2))
 
 

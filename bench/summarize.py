@@ -110,6 +110,14 @@ def _node_tick(path: Path) -> tuple[str, str, str, str]:
     return figure, f"{us:.0f} us per vehicle-tick at n = {d['n']}", "-", "-"
 
 
+def _gcs_rx(path: Path) -> tuple[str, str, str, str]:
+    d = _load_json(path)
+    figure = (f"n = {d['n']}: {d['us_per_message']:.1f} us per message, {d['us_per_datagram']:.0f} us per datagram; "
+              f"{d['cpu_s_per_vehicle_s'] * 1e3:.2f} ms CPU per vehicle-second ({d['vehicles_per_core']:.0f} vehicles "
+              f"per core, receive path only)")
+    return figure, f"{d['us_per_message']:.1f} us per received message at n = {d['n']}", "-", "-"
+
+
 def _recorder(path: Path) -> tuple[str, str, str, str]:
     d = _load_json(path)
     rate = d["mavlink_msgs_per_s_cpu"]
@@ -288,6 +296,7 @@ BENCHES = [
     ("vehicle.py", "vehicle.json", _vehicle),
     ("node_tick.py", "node_tick.json", _node_tick),
     ("recorder.py", "recorder.json", _recorder),
+    ("gcs_rx.py", "gcs_rx.json", _gcs_rx),
     ("wind.py", "wind.txt", _wind),
     ("coordinator.py", "coordinator.json", _coordinator),
     ("coordinator_random_starts.py", "coordinator_random_starts.json", _random_starts),
