@@ -86,48 +86,158 @@ def vehicle_datagrams(sysid: int, ticks: int, fast_hz: float) -> list[bytes]:
         roll, pitch, yaw = 0.02 * math.sin(5 * a), -0.03 * math.cos(4 * a), (a + math.pi) % (2 * math.pi) - math.pi
         frames = []
         if k % 50 == 0:
-            frames.append(frame("HEARTBEAT", {"type": MAV_TYPE_QUADROTOR, "autopilot": MAV_AUTOPILOT_PX4,
-                                              "base_mode": 157, "custom_mode": 6 << 16, "system_status": 4,
-                                              "mavlink_version": 3}))
-            frames.append(frame("SYS_STATUS", {"onboard_control_sensors_present": 0x3FFF,
-                                               "onboard_control_sensors_enabled": 0x3FFF,
-                                               "onboard_control_sensors_health": 0x3FFF, "load": 300,
-                                               "voltage_battery": 16200, "current_battery": 1200,
-                                               "battery_remaining": 90, "drop_rate_comm": 0, "errors_comm": 0,
-                                               "errors_count1": 0, "errors_count2": 0, "errors_count3": 0,
-                                               "errors_count4": 0}))
-            frames.append(frame("GPS_RAW_INT", {"time_usec": boot_ms * 1000, "fix_type": 3, "lat": 473977420,
-                                                "lon": 85455940, "alt": 488000, "eph": 80, "epv": 120, "vel": 80,
-                                                "cog": 9000, "satellites_visible": 12, "h_acc": 500,
-                                                "v_acc": 800}))
+            frames.append(
+                frame(
+                    "HEARTBEAT",
+                    {
+                        "type": MAV_TYPE_QUADROTOR,
+                        "autopilot": MAV_AUTOPILOT_PX4,
+                        "base_mode": 157,
+                        "custom_mode": 6 << 16,
+                        "system_status": 4,
+                        "mavlink_version": 3,
+                    },
+                )
+            )
+            frames.append(
+                frame(
+                    "SYS_STATUS",
+                    {
+                        "onboard_control_sensors_present": 0x3FFF,
+                        "onboard_control_sensors_enabled": 0x3FFF,
+                        "onboard_control_sensors_health": 0x3FFF,
+                        "load": 300,
+                        "voltage_battery": 16200,
+                        "current_battery": 1200,
+                        "battery_remaining": 90,
+                        "drop_rate_comm": 0,
+                        "errors_comm": 0,
+                        "errors_count1": 0,
+                        "errors_count2": 0,
+                        "errors_count3": 0,
+                        "errors_count4": 0,
+                    },
+                )
+            )
+            frames.append(
+                frame(
+                    "GPS_RAW_INT",
+                    {
+                        "time_usec": boot_ms * 1000,
+                        "fix_type": 3,
+                        "lat": 473977420,
+                        "lon": 85455940,
+                        "alt": 488000,
+                        "eph": 80,
+                        "epv": 120,
+                        "vel": 80,
+                        "cog": 9000,
+                        "satellites_visible": 12,
+                        "h_acc": 500,
+                        "v_acc": 800,
+                    },
+                )
+            )
         if k % 25 == 0:
             frames.append(frame("EXTENDED_SYS_STATE", {"vtol_state": 0, "landed_state": 2}))
-            frames.append(frame("GLOBAL_POSITION_INT", {"time_boot_ms": boot_ms, "lat": 473977420 + int(y * 90),
-                                                        "lon": 85455940 + int(x * 130), "alt": 490500,
-                                                        "relative_alt": 2500, "vx": int(vx * 100),
-                                                        "vy": int(vy * 100), "vz": 0, "hdg": 9000}))
+            frames.append(
+                frame(
+                    "GLOBAL_POSITION_INT",
+                    {
+                        "time_boot_ms": boot_ms,
+                        "lat": 473977420 + int(y * 90),
+                        "lon": 85455940 + int(x * 130),
+                        "alt": 490500,
+                        "relative_alt": 2500,
+                        "vx": int(vx * 100),
+                        "vy": int(vy * 100),
+                        "vz": 0,
+                        "hdg": 9000,
+                    },
+                )
+            )
         if k % 100 == 0:
-            frames.append(frame("HOME_POSITION", {"latitude": 473977420, "longitude": 85455940, "altitude": 488000,
-                                                  "x": 0.0, "y": 0.0, "z": 0.0, "q": [1.0, 0.0, 0.0, 0.0],
-                                                  "approach_x": 0.0, "approach_y": 0.0, "approach_z": 0.0,
-                                                  "time_usec": boot_ms * 1000}))
-            frames.append(frame("GPS_GLOBAL_ORIGIN", {"latitude": 473977420, "longitude": 85455940,
-                                                      "altitude": 488000, "time_usec": boot_ms * 1000}))
+            frames.append(
+                frame(
+                    "HOME_POSITION",
+                    {
+                        "latitude": 473977420,
+                        "longitude": 85455940,
+                        "altitude": 488000,
+                        "x": 0.0,
+                        "y": 0.0,
+                        "z": 0.0,
+                        "q": [1.0, 0.0, 0.0, 0.0],
+                        "approach_x": 0.0,
+                        "approach_y": 0.0,
+                        "approach_z": 0.0,
+                        "time_usec": boot_ms * 1000,
+                    },
+                )
+            )
+            frames.append(
+                frame(
+                    "GPS_GLOBAL_ORIGIN",
+                    {"latitude": 473977420, "longitude": 85455940, "altitude": 488000, "time_usec": boot_ms * 1000},
+                )
+            )
         if k % fast_every == 0:
-            frames.append(frame("ATTITUDE", {"time_boot_ms": boot_ms, "roll": roll, "pitch": pitch, "yaw": yaw,
-                                             "rollspeed": 0.01, "pitchspeed": -0.02, "yawspeed": 0.4}))
-            frames.append(frame("LOCAL_POSITION_NED", {"time_boot_ms": boot_ms, "x": x, "y": y, "z": z,
-                                                       "vx": vx, "vy": vy, "vz": 0.0}))
+            frames.append(
+                frame(
+                    "ATTITUDE",
+                    {
+                        "time_boot_ms": boot_ms,
+                        "roll": roll,
+                        "pitch": pitch,
+                        "yaw": yaw,
+                        "rollspeed": 0.01,
+                        "pitchspeed": -0.02,
+                        "yawspeed": 0.4,
+                    },
+                )
+            )
+            frames.append(
+                frame(
+                    "LOCAL_POSITION_NED",
+                    {"time_boot_ms": boot_ms, "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": 0.0},
+                )
+            )
             half = 0.5 * (yaw + 0.01)
-            frames.append(frame("ATTITUDE_TARGET", {"time_boot_ms": boot_ms, "type_mask": 7,
-                                                    "q": [math.cos(half), 0.01, -0.01, math.sin(half)],
-                                                    "body_roll_rate": 0.0, "body_pitch_rate": 0.0,
-                                                    "body_yaw_rate": 0.0, "thrust": 0.55}))
-            frames.append(frame("POSITION_TARGET_LOCAL_NED", {"time_boot_ms": boot_ms, "coordinate_frame": 1,
-                                                              "type_mask": 2048, "x": x + 0.05, "y": y - 0.03,
-                                                              "z": z + 0.01, "vx": vx, "vy": vy, "vz": 0.0,
-                                                              "afx": 0.0, "afy": 0.0, "afz": 0.0, "yaw": yaw,
-                                                              "yaw_rate": 0.0}))
+            frames.append(
+                frame(
+                    "ATTITUDE_TARGET",
+                    {
+                        "time_boot_ms": boot_ms,
+                        "type_mask": 7,
+                        "q": [math.cos(half), 0.01, -0.01, math.sin(half)],
+                        "body_roll_rate": 0.0,
+                        "body_pitch_rate": 0.0,
+                        "body_yaw_rate": 0.0,
+                        "thrust": 0.55,
+                    },
+                )
+            )
+            frames.append(
+                frame(
+                    "POSITION_TARGET_LOCAL_NED",
+                    {
+                        "time_boot_ms": boot_ms,
+                        "coordinate_frame": 1,
+                        "type_mask": 2048,
+                        "x": x + 0.05,
+                        "y": y - 0.03,
+                        "z": z + 0.01,
+                        "vx": vx,
+                        "vy": vy,
+                        "vz": 0.0,
+                        "afx": 0.0,
+                        "afy": 0.0,
+                        "afz": 0.0,
+                        "yaw": yaw,
+                        "yaw_rate": 0.0,
+                    },
+                )
+            )
         out.append(b"".join(frames) if frames else b"")
     return out
 
@@ -136,8 +246,9 @@ def run_once(n: int, ticks: int, fast_hz: float, datagrams: list[list[bytes]], l
     async def main() -> dict:
         sim_ns = [1_800_000_000_000_000_000]
         mono_s = [0.0]
-        recorder = FlightRecorder(log_path, time_ns=lambda: sim_ns[0], monotonic_s=lambda: mono_s[0],
-                                  background_flush=False)
+        recorder = FlightRecorder(
+            log_path, time_ns=lambda: sim_ns[0], monotonic_s=lambda: mono_s[0], background_flush=False
+        )
         clock = SimulationClock(1.0)
         links, vehicles = [], []
         for i in range(n):
@@ -195,22 +306,27 @@ def main() -> None:
     r = rounds[0]
     sim_s = ticks * TICK_S
     per_vehicle_s = best / (opts.n * sim_s)
-    print(json.dumps({
-        "n": opts.n,
-        "sim_s": sim_s,
-        "telemetry_hz": opts.telemetry_hz,
-        "us_per_datagram": round(best / r["datagrams"] * 1e6, 2),
-        "us_per_message": round(best / r["messages"] * 1e6, 3),
-        "cpu_s_per_vehicle_s": round(per_vehicle_s, 5),
-        "vehicles_per_core": round(1.0 / per_vehicle_s, 1),
-        "rounds_cpu_s": [round(x["cpu_s"], 3) for x in rounds],
-        "messages": r["messages"],
-        "datagrams": r["datagrams"],
-        "log_bytes": len(data),
-        "log_sha256": hashlib.sha256(data).hexdigest(),
-        "loadavg_before": load_before,
-        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "n": opts.n,
+                "sim_s": sim_s,
+                "telemetry_hz": opts.telemetry_hz,
+                "us_per_datagram": round(best / r["datagrams"] * 1e6, 2),
+                "us_per_message": round(best / r["messages"] * 1e6, 3),
+                "cpu_s_per_vehicle_s": round(per_vehicle_s, 5),
+                "vehicles_per_core": round(1.0 / per_vehicle_s, 1),
+                "rounds_cpu_s": [round(x["cpu_s"], 3) for x in rounds],
+                "messages": r["messages"],
+                "datagrams": r["datagrams"],
+                "log_bytes": len(data),
+                "log_sha256": hashlib.sha256(data).hexdigest(),
+                "loadavg_before": load_before,
+                "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

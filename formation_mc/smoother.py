@@ -46,9 +46,29 @@ def _wrap1(a: float) -> float:
 
 
 @njit(cache=True, _nrt=False)  # no reference counting (nothing allocates): ~2x faster per vehicle
-def _smooth_kernel(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits, yaw_rate_max, actual_pos, actual_vel,
-                   on_ground, dt, acc_lim, gain, yaw_gain, leash, ref_pos, ref_vel, ref_acc, ref_yaw, ref_yaw_rate,
-                   v_des):
+def _smooth_kernel(
+    rows,
+    cmd_pos,
+    cmd_vel,
+    cmd_acc,
+    cmd_yaw,
+    limits,
+    yaw_rate_max,
+    actual_pos,
+    actual_vel,
+    on_ground,
+    dt,
+    acc_lim,
+    gain,
+    yaw_gain,
+    leash,
+    ref_pos,
+    ref_vel,
+    ref_acc,
+    ref_yaw,
+    ref_yaw_rate,
+    v_des,
+):
     """Per-vehicle loop of :meth:`BatchSmoother.step` (arrays indexed by the row numbers in ``rows``);
     ``v_des`` (3,) scratch."""
     for r in rows:
@@ -140,7 +160,10 @@ class BatchSmoother:
             self.yaw_rate_enu_radps = np.zeros(n)
         else:
             self.pos_enu_m, self.vel_enu_mps, self.acc_enu_mps2 = (
-                reference.pos_enu_m, reference.vel_enu_mps, reference.acc_enu_mps2)
+                reference.pos_enu_m,
+                reference.vel_enu_mps,
+                reference.acc_enu_mps2,
+            )
             self.yaw_enu_rad, self.yaw_rate_enu_radps = reference.yaw_enu_rad, reference.yaw_rate_enu_radps
         self._v_des = np.empty(3)
         self.reset(np.arange(n), np.asarray(pos_enu_m, float).reshape(n, 3), yaw_enu_rad)
@@ -153,9 +176,20 @@ class BatchSmoother:
         self.yaw_enu_rad[rows] = yaw_enu_rad
         self.yaw_rate_enu_radps[rows] = 0.0
 
-    def step(self, rows: np.ndarray, cmd_pos: np.ndarray, cmd_vel: np.ndarray, cmd_acc: np.ndarray,
-             cmd_yaw: np.ndarray, limits: np.ndarray, yaw_rate_max_radps: np.ndarray,
-             actual_pos: np.ndarray, actual_vel: np.ndarray, on_ground: np.ndarray, dt_s: float) -> None:
+    def step(
+        self,
+        rows: np.ndarray,
+        cmd_pos: np.ndarray,
+        cmd_vel: np.ndarray,
+        cmd_acc: np.ndarray,
+        cmd_yaw: np.ndarray,
+        limits: np.ndarray,
+        yaw_rate_max_radps: np.ndarray,
+        actual_pos: np.ndarray,
+        actual_vel: np.ndarray,
+        on_ground: np.ndarray,
+        dt_s: float,
+    ) -> None:
         """Advance the reference of vehicles ``rows`` (int array) by one position step.
 
         Every other argument is indexed by vehicle (n rows): ``cmd_*`` (n, 3),
@@ -163,10 +197,29 @@ class BatchSmoother:
         horizontal speed, up speed, down speed (m/s, >= 0); ``yaw_rate_max_radps``
         (n,); ``actual_*`` (n, 3) true state; ``on_ground`` (n,) bool.
         """
-        _smooth_kernel(np.asarray(rows, dtype=np.int64), cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits,
-                       yaw_rate_max_radps, actual_pos, actual_vel, on_ground, float(dt_s), _ACC_LIM,
-                       SMOOTHER_GAIN_PER_S, YAW_GAIN_PER_S, VELOCITY_LEASH_M, self.pos_enu_m, self.vel_enu_mps,
-                       self.acc_enu_mps2, self.yaw_enu_rad, self.yaw_rate_enu_radps, self._v_des)
+        _smooth_kernel(
+            np.asarray(rows, dtype=np.int64),
+            cmd_pos,
+            cmd_vel,
+            cmd_acc,
+            cmd_yaw,
+            limits,
+            yaw_rate_max_radps,
+            actual_pos,
+            actual_vel,
+            on_ground,
+            float(dt_s),
+            _ACC_LIM,
+            SMOOTHER_GAIN_PER_S,
+            YAW_GAIN_PER_S,
+            VELOCITY_LEASH_M,
+            self.pos_enu_m,
+            self.vel_enu_mps,
+            self.acc_enu_mps2,
+            self.yaw_enu_rad,
+            self.yaw_rate_enu_radps,
+            self._v_des,
+        )
 
 
 __all__ = ["BatchSmoother"]

@@ -66,18 +66,6 @@ from geoframes.geodesy import (
     geodetic_from_ecef,
     geodetic_from_ecef_scalar,
 )
-from vehicle_sim.autopilots.base import (
-    Autopilot,
-    Behaviour,
-    LocalSetpointFields,
-    Mode,
-    Refusal,
-    SetpointLossAction,
-    SetpointTarget,
-    VehicleView,
-)
-from vehicle_sim.mavlink.codec import Inbound, MessageSpec
-from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
 from mavwire.enums import (
     AttitudeTargetTypemask,
     MavCmd,
@@ -92,6 +80,19 @@ from mavwire.enums import (
     MavType,
     PositionTargetTypemask,
 )
+from vehicle_sim.autopilots.base import (
+    Autopilot,
+    Behaviour,
+    LocalSetpointFields,
+    Mode,
+    Refusal,
+    SetpointLossAction,
+    SetpointTarget,
+    VehicleView,
+)
+from vehicle_sim.estimator import Estimator
+from vehicle_sim.mavlink.codec import Inbound, MessageSpec
+from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
 from vehicle_sim.mavlink.protocol import MESSAGE_NAMES
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
@@ -107,12 +108,15 @@ from vehicle_sim.refsmooth import (
     shape_translation,
     smooth_translation,
 )
-from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
 from vehicle_sim.wind import TurbulenceIntensity, WindConfig
 
-_TURBULENCE_LEVEL = {TurbulenceIntensity.NONE: 0, TurbulenceIntensity.LIGHT: 1, TurbulenceIntensity.MODERATE: 2,
-                     TurbulenceIntensity.SEVERE: 3}
+_TURBULENCE_LEVEL = {
+    TurbulenceIntensity.NONE: 0,
+    TurbulenceIntensity.LIGHT: 1,
+    TurbulenceIntensity.MODERATE: 2,
+    TurbulenceIntensity.SEVERE: 3,
+}
 _TURBULENCE_BY_LEVEL = {level: intensity for intensity, level in _TURBULENCE_LEVEL.items()}
 
 log = logging.getLogger(__name__)
@@ -177,8 +181,14 @@ class _Accuracy(NamedTuple):
         def mm(value_m: float) -> int:
             return max(PERFECT_ACCURACY_MM, int(round(value_m * 1000.0)))
 
-        return cls(mm(st.gps_horizontal_drms_m), mm(st.pos_sigma_ned_m[2]), mm(st.vel_horizontal_drms_mps),
-                   int(round(math.degrees(st.yaw_sigma_rad) * 1e5)), st.pos_horizontal_drms_m, st.pos_sigma_ned_m[2])
+        return cls(
+            mm(st.gps_horizontal_drms_m),
+            mm(st.pos_sigma_ned_m[2]),
+            mm(st.vel_horizontal_drms_mps),
+            int(round(math.degrees(st.yaw_sigma_rad) * 1e5)),
+            st.pos_horizontal_drms_m,
+            st.pos_sigma_ned_m[2],
+        )
 
 
 @dataclass(frozen=True)
@@ -231,16 +241,21 @@ class _Snapshot(NamedTuple):
     true_yaw_ned: float
 
 
-_ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
-                                     | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
-                                     | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
+_ATTITUDE_TARGET_RATES_IGNORED = int(
+    AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
+    | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
+    | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE
+)
 _MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
-_IGNORE_POSITION = int(PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE
-                       | PositionTargetTypemask.Z_IGNORE)
-_IGNORE_VELOCITY = int(PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE
-                       | PositionTargetTypemask.VZ_IGNORE)
-_IGNORE_ACCELERATION = int(PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE
-                           | PositionTargetTypemask.AZ_IGNORE)
+_IGNORE_POSITION = int(
+    PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE | PositionTargetTypemask.Z_IGNORE
+)
+_IGNORE_VELOCITY = int(
+    PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE | PositionTargetTypemask.VZ_IGNORE
+)
+_IGNORE_ACCELERATION = int(
+    PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE | PositionTargetTypemask.AZ_IGNORE
+)
 _IGNORE_YAW = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
@@ -294,8 +309,15 @@ class _LinkState:
 class VehicleNode:
     """One simulated autopilot (see module docstring). Not thread-safe; driven by the runtime loop."""
 
-    def __init__(self, batch: VehicleBatch, index: int, autopilot: Autopilot, sessions: list[LinkSession],
-                 config: NodeConfig, estimator: Estimator | None = None) -> None:
+    def __init__(
+        self,
+        batch: VehicleBatch,
+        index: int,
+        autopilot: Autopilot,
+        sessions: list[LinkSession],
+        config: NodeConfig,
+        estimator: Estimator | None = None,
+    ) -> None:
         _compile_kernels_once()
         self.batch = batch
         self.index = int(index)
@@ -320,7 +342,7 @@ class VehicleNode:
         self._spawn_is_start = self._spawn_list == batch.start_pos_enu_m[self.index].tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         af = batch.airframes[self.index]
-        self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
+        self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps**2
         """Full thrust of the four rotors (ATTITUDE_TARGET thrust is a fraction of it), N."""
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
@@ -336,8 +358,9 @@ class VehicleNode:
         self._snapshot_step = -1
         self._view_key: tuple | None = None
         self._view: VehicleView | None = None
-        self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
-                       for s in sessions]
+        self._links = [
+            _LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz()))) for s in sessions
+        ]
         self._add_sim_params()
         self._apply_tilt_limit()
 
@@ -461,8 +484,17 @@ class VehicleNode:
                 est_pos, est_vel = est_pos_all[self.index], est_vel_all[self.index]
             else:
                 est_pos, est_vel = pos + est.pos_err_ned_m[self.index], vel + est.vel_err_ned_mps[self.index]
-            snap = _Snapshot(est_pos, est_vel, roll, -pitch, math.pi - (math.pi - yaw) % (2.0 * math.pi),
-                             (om0, -om1, -om2), pos, vel, true_yaw)
+            snap = _Snapshot(
+                est_pos,
+                est_vel,
+                roll,
+                -pitch,
+                math.pi - (math.pi - yaw) % (2.0 * math.pi),
+                (om0, -om1, -om2),
+                pos,
+                vel,
+                true_yaw,
+            )
         self._snapshot = snap
         self._snapshot_step = step
         return snap
@@ -504,8 +536,16 @@ class VehicleNode:
         Asked several times per tick (failsafe checks), so one view is reused until the physics
         steps or a field it shows changes.
         """
-        key = (self.batch.step_count, self.armed, self.mode, self.origin_set, self.estimator_ready,
-               self._last_setpoint_t_s, self._boot_t_s, id(self.home_geo))
+        key = (
+            self.batch.step_count,
+            self.armed,
+            self.mode,
+            self.origin_set,
+            self.estimator_ready,
+            self._last_setpoint_t_s,
+            self._boot_t_s,
+            id(self.home_geo),
+        )
         if self._view_key == key:
             return self._view
         snap = self._snap()
@@ -515,9 +555,16 @@ class VehicleNode:
         vel.flags.writeable = False
         self._view_key = key
         self._view = view = VehicleView(
-            t_s=t, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
-            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=pos,
-            vel_ned_mps=vel, yaw_ned_rad=snap.yaw_ned, home_alt_amsl_m=float(self.home_geo.alt_m),
+            t_s=t,
+            armed=self.armed,
+            landed=self.landed,
+            origin_set=self.origin_set,
+            estimator_ready=self.estimator_ready,
+            mode=self.mode,
+            pos_ned_m=pos,
+            vel_ned_mps=vel,
+            yaw_ned_rad=snap.yaw_ned,
+            home_alt_amsl_m=float(self.home_geo.alt_m),
             setpoint_stream_alive=t - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
         )
         return view
@@ -534,9 +581,16 @@ class VehicleNode:
     # ================================================================== parameters
     def _add_sim_params(self) -> None:
         """Append controller gains (from the batch) and wind (read-only) to the personality's parameters."""
-        defs = [ParamDef(name, ParamKind.REAL32, float(value), description="controller gain/limit",
-                         on_set=lambda v, n=name: self._set_gain(n, v))
-                for name, value in self.batch.params_of(self.index).items()]
+        defs = [
+            ParamDef(
+                name,
+                ParamKind.REAL32,
+                float(value),
+                description="controller gain/limit",
+                on_set=lambda v, n=name: self._set_gain(n, v),
+            )
+            for name, value in self.batch.params_of(self.index).items()
+        ]
         defs.extend(self._wind_param_defs(self.config.wind))
         self.ap.add_params(defs)
 
@@ -567,14 +621,33 @@ class VehicleNode:
         direction = wind.mean_from_deg if wind is not None else 0.0
         level = _TURBULENCE_LEVEL[wind.intensity] if wind is not None else 0
         return [
-            ParamDef("SIM_WIND_SPD", ParamKind.REAL32, speed, 0.0, 100.0, "Mean wind speed, m/s",
-                     on_set=lambda v: self._set_wind(mean_speed_mps=float(v))),
-            ParamDef("SIM_WIND_DIR", ParamKind.REAL32, direction, -360.0, 360.0,
-                     "Mean wind direction it blows FROM, deg from north",
-                     on_set=lambda v: self._set_wind(mean_from_deg=float(v))),
-            ParamDef("SIM_WIND_TURB", ParamKind.INT32, level, 0, 3,
-                     "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe",
-                     on_set=lambda v: self._set_wind(intensity=_TURBULENCE_BY_LEVEL[int(v)])),
+            ParamDef(
+                "SIM_WIND_SPD",
+                ParamKind.REAL32,
+                speed,
+                0.0,
+                100.0,
+                "Mean wind speed, m/s",
+                on_set=lambda v: self._set_wind(mean_speed_mps=float(v)),
+            ),
+            ParamDef(
+                "SIM_WIND_DIR",
+                ParamKind.REAL32,
+                direction,
+                -360.0,
+                360.0,
+                "Mean wind direction it blows FROM, deg from north",
+                on_set=lambda v: self._set_wind(mean_from_deg=float(v)),
+            ),
+            ParamDef(
+                "SIM_WIND_TURB",
+                ParamKind.INT32,
+                level,
+                0,
+                3,
+                "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe",
+                on_set=lambda v: self._set_wind(intensity=_TURBULENCE_BY_LEVEL[int(v)]),
+            ),
         ]
 
     def _set_wind(self, **change) -> None:
@@ -716,7 +789,9 @@ class VehicleNode:
         """
         if self._lockstep_t0_s is None or self._flies_by_itself():
             return math.inf
-        return self._lockstep_t0_s + (self._lockstep_count + self.config.lockstep_pipeline) * self.config.lockstep_window_s
+        return (
+            self._lockstep_t0_s + (self._lockstep_count + self.config.lockstep_pipeline) * self.config.lockstep_window_s
+        )
 
     def _flies_by_itself(self) -> bool:
         """Armed in a mode that takes no setpoints (land, return, hold): lockstep does not hold it."""
@@ -937,8 +1012,11 @@ class VehicleNode:
             # COM_DISARM_LAND instead of waiting for the pre-flight delay, as PX4 does.
             # Ground contact is physical: the hop's height is the true one (an estimate drifting a few
             # centimetres since arming must not turn a hop into a take-off).
-            hop = (self._last_landed_t_s is not None and t - self._last_landed_t_s < LANDED_HOP_S
-                   and self._true_height_m() < LANDED_HOP_HEIGHT_M)
+            hop = (
+                self._last_landed_t_s is not None
+                and t - self._last_landed_t_s < LANDED_HOP_S
+                and self._true_height_m() < LANDED_HOP_HEIGHT_M
+            )
             if not hop:
                 self._flown_since_arm = True
                 self._landed_since_t_s = None
@@ -967,12 +1045,14 @@ class VehicleNode:
             if action is SetpointLossAction.STOP_MOTION:
                 self.target = SetpointTarget.stop(self.yaw_ned(), t)
             elif action is not SetpointLossAction.NONE:
-                behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
-                                  SetpointLossAction.RTL: Behaviour.RTL}[action]
+                behaviour_next = {
+                    SetpointLossAction.HOLD: Behaviour.HOLD,
+                    SetpointLossAction.LAND: Behaviour.LAND,
+                    SetpointLossAction.RTL: Behaviour.RTL,
+                }[action]
                 self._set_mode(self.ap.mode_for(behaviour_next))
                 self._failsafe = True
-                self._statustext(MavSeverity.CRITICAL,
-                                 f"Failsafe: setpoints lost, {behaviour_next.value} activated")
+                self._statustext(MavSeverity.CRITICAL, f"Failsafe: setpoints lost, {behaviour_next.value} activated")
 
         self._check_gcs_loss(t)
 
@@ -981,8 +1061,12 @@ class VehicleNode:
             landing = behaviour in (Behaviour.LAND, Behaviour.RTL) or self._flown_since_arm
             if landing and after_landing_s > 0 and landed_for >= LANDED_CONFIRM_S + after_landing_s:
                 self._disarm("landed")
-            elif not self._flown_since_arm and preflight_s > 0 and landed_for >= preflight_s \
-                    and behaviour is not Behaviour.TAKEOFF:
+            elif (
+                not self._flown_since_arm
+                and preflight_s > 0
+                and landed_for >= preflight_s
+                and behaviour is not Behaviour.TAKEOFF
+            ):
                 self._disarm("auto preflight disarming")
 
     def _check_gcs_loss(self, t: float) -> None:
@@ -993,8 +1077,11 @@ class VehicleNode:
         if action in (SetpointLossAction.NONE, SetpointLossAction.STOP_MOTION):
             return
         self._gcs_lost = True
-        behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
-                          SetpointLossAction.RTL: Behaviour.RTL}[action]
+        behaviour_next = {
+            SetpointLossAction.HOLD: Behaviour.HOLD,
+            SetpointLossAction.LAND: Behaviour.LAND,
+            SetpointLossAction.RTL: Behaviour.RTL,
+        }[action]
         self._set_mode(self.ap.mode_for(behaviour_next))
         self._failsafe = True
         self._statustext(MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
@@ -1035,8 +1122,12 @@ class VehicleNode:
             # near the weight, and in turbulence every downward gust lifts the vehicle off again,
             # so it never stays landed long enough to disarm.
             p = self.pos_ned()
-            return (SetpointTarget(np.array([p[0], p[1], math.nan]), np.array([0.0, 0.0, speed]), np.zeros(3),
-                                   math.nan, math.nan), (limits.cruise_mps, 0.0, speed))
+            return (
+                SetpointTarget(
+                    np.array([p[0], p[1], math.nan]), np.array([0.0, 0.0, speed]), np.zeros(3), math.nan, math.nan
+                ),
+                (limits.cruise_mps, 0.0, speed),
+            )
         pos = np.array([xy_ned[0], xy_ned[1], math.nan])
         vel = np.array([0.0, 0.0, speed])
         return SetpointTarget(pos, vel, np.zeros(3), math.nan, math.nan), (limits.cruise_mps, limits.up_mps, speed)
@@ -1053,15 +1144,21 @@ class VehicleNode:
                 self._rtl_phase = RtlPhase.RETURN
             else:
                 tgt = np.array([self._hold_ned[0], self._hold_ned[1], self._rtl_climb_z(limits)])
-                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
-                                                                            limits.down_mps)
+                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (
+                    limits.cruise_mps,
+                    limits.up_mps,
+                    limits.down_mps,
+                )
         if self._rtl_phase is RtlPhase.RETURN:
             if horiz_dist < RTL_HOME_RADIUS_M * 0.3:
                 self._rtl_phase = RtlPhase.LAND
             else:
                 tgt = np.array([home[0], home[1], self._rtl_climb_z(limits)])
-                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
-                                                                            limits.down_mps)
+                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (
+                    limits.cruise_mps,
+                    limits.up_mps,
+                    limits.down_mps,
+                )
         return self._land_command(home, limits)
 
     def _rtl_climb_z(self, limits) -> float:
@@ -1089,23 +1186,64 @@ class VehicleNode:
         # An external target stays the same object for several ticks: its arrays are checked once.
         if cmd is not self._smooth_cmd:
             self._smooth_cmd = cmd
-            self._smooth_cmd_arrays = (_kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
-                                       _kernel_vec(cmd.acc_ned_mps2))
+            self._smooth_cmd_arrays = (
+                _kernel_vec(cmd.pos_ned_m),
+                _kernel_vec(cmd.vel_ned_mps),
+                _kernel_vec(cmd.acc_ned_mps2),
+            )
         cmd_pos, cmd_vel, cmd_acc = self._smooth_cmd_arrays
         external = cmd is self.target
         self._external_cmd = cmd if external else None
         shaping = self.ap.motion_limits().target_shaping if external else None
         if shaping is None:
-            smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
-                               hold_xy, float(h_max), float(up_max), float(down_max),
-                               ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M,
-                               float(dt), new_pos, new_vel, new_acc)
+            smooth_translation(
+                ref.pos,
+                ref.vel,
+                cmd_pos,
+                cmd_vel,
+                cmd_acc,
+                snap.pos_ned,
+                snap.vel_ned,
+                hold_xy,
+                float(h_max),
+                float(up_max),
+                float(down_max),
+                ACCEL_LIMIT_XY_MPS2,
+                ACCEL_LIMIT_Z_MPS2,
+                SMOOTHER_GAIN_PER_S,
+                VELOCITY_LEASH_M,
+                float(dt),
+                new_pos,
+                new_vel,
+                new_acc,
+            )
         else:  # the personality's own shaping of its external target (SPEC §7.2)
             lim = shaping
-            shape_translation(ref.pos, ref.vel, ref.acc, cmd_pos, cmd_vel, cmd_acc, self.t_s - cmd.received_t_s,
-                              lim.target_timeout_s, snap.pos_ned, snap.vel_ned, hold_xy, lim.speed_xy_mps,
-                              lim.speed_up_mps, lim.speed_down_mps, lim.accel_xy_mps2, lim.accel_z_mps2,
-                              lim.jerk_xy_mps3, lim.jerk_z_mps3, VELOCITY_LEASH_M, float(dt), new_pos, new_vel, new_acc)
+            shape_translation(
+                ref.pos,
+                ref.vel,
+                ref.acc,
+                cmd_pos,
+                cmd_vel,
+                cmd_acc,
+                self.t_s - cmd.received_t_s,
+                lim.target_timeout_s,
+                snap.pos_ned,
+                snap.vel_ned,
+                hold_xy,
+                lim.speed_xy_mps,
+                lim.speed_up_mps,
+                lim.speed_down_mps,
+                lim.accel_xy_mps2,
+                lim.accel_z_mps2,
+                lim.jerk_xy_mps3,
+                lim.jerk_z_mps3,
+                VELOCITY_LEASH_M,
+                float(dt),
+                new_pos,
+                new_vel,
+                new_acc,
+            )
         ref.pos = new_pos
         ref.vel = new_vel
         ref.acc = new_acc
@@ -1139,13 +1277,23 @@ class VehicleNode:
     def _ack(self, ls: _LinkState, msg: Inbound, command: int, result: MavResult, text: str = "") -> None:
         if text:
             self._statustext(MavSeverity.WARNING if result is not MavResult.ACCEPTED else MavSeverity.INFO, text)
-        ls.session.send(MessageSpec("COMMAND_ACK", {
-            "command": command, "result": int(result), "progress": 0, "result_param2": 0,
-            "target_system": msg.src_system, "target_component": msg.src_component,
-        }))
+        ls.session.send(
+            MessageSpec(
+                "COMMAND_ACK",
+                {
+                    "command": command,
+                    "result": int(result),
+                    "progress": 0,
+                    "result_param2": 0,
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                },
+            )
+        )
 
-    def _handle_command(self, command: int, p: list[float], int_frame: int | None, msg: Inbound,
-                        ls: _LinkState, peer: Peer) -> None:
+    def _handle_command(
+        self, command: int, p: list[float], int_frame: int | None, msg: Inbound, ls: _LinkState, peer: Peer
+    ) -> None:
         try:
             cmd = MavCmd(command)
         except ValueError:
@@ -1307,8 +1455,11 @@ class VehicleNode:
             return MavResult.UNSUPPORTED, "", None
         interval = ls.streams.interval_s(name) if ls.streams else None
         interval_us = -1 if interval is None else int(round(interval * 1e6))
-        return MavResult.ACCEPTED, "", MessageSpec("MESSAGE_INTERVAL", {"message_id": int(p[0]),
-                                                                        "interval_us": interval_us})
+        return (
+            MavResult.ACCEPTED,
+            "",
+            MessageSpec("MESSAGE_INTERVAL", {"message_id": int(p[0]), "interval_us": interval_us}),
+        )
 
     def _cmd_request_message(self, p, _frame, _ls):
         name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
@@ -1350,10 +1501,19 @@ class VehicleNode:
             alt_amsl = alt + float(self.home_geo.alt_m) if alt_ref == "relative" else alt
             pos = self._ned_of_geodetic(lat, lon, alt_amsl)
         local = {
-            "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": tm,
-            "x": pos[0], "y": pos[1], "z": pos[2],
-            "vx": f["vx"], "vy": f["vy"], "vz": f["vz"], "afx": f["afx"], "afy": f["afy"], "afz": f["afz"],
-            "yaw": f["yaw"], "yaw_rate": f["yaw_rate"],
+            "coordinate_frame": int(MavFrame.LOCAL_NED),
+            "type_mask": tm,
+            "x": pos[0],
+            "y": pos[1],
+            "z": pos[2],
+            "vx": f["vx"],
+            "vy": f["vy"],
+            "vz": f["vz"],
+            "afx": f["afx"],
+            "afy": f["afy"],
+            "afz": f["afz"],
+            "yaw": f["yaw"],
+            "yaw_rate": f["yaw_rate"],
         }
         self._accept_setpoint(self.ap.interpret_local(LocalSetpointFields.from_message(local), self.t_s, self.view))
 
@@ -1380,8 +1540,16 @@ class VehicleNode:
     def _param_value(self, name: str) -> MessageSpec:
         store = self.ap.params
         value, ptype = store.wire_value(name)
-        return MessageSpec("PARAM_VALUE", {"param_id": name, "param_value": value, "param_type": int(ptype),
-                                           "param_count": len(store), "param_index": store.index_of(name)})
+        return MessageSpec(
+            "PARAM_VALUE",
+            {
+                "param_id": name,
+                "param_value": value,
+                "param_type": int(ptype),
+                "param_count": len(store),
+                "param_index": store.index_of(name),
+            },
+        )
 
     def _on_param_request_list(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         ls.param_queue = list(range(len(self.ap.params)))
@@ -1421,9 +1589,18 @@ class VehicleNode:
 
     # ================================================================== missions (none), time sync, streams
     def _on_mission_request_list(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        ls.session.send(MessageSpec("MISSION_COUNT", {
-            "target_system": msg.src_system, "target_component": msg.src_component, "count": 0,
-            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
+        ls.session.send(
+            MessageSpec(
+                "MISSION_COUNT",
+                {
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                    "count": 0,
+                    "mission_type": int(msg.fields.get("mission_type", 0)),
+                    "opaque_id": 0,
+                },
+            )
+        )
 
     def _on_mission_count(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         result = MavMissionResult.ACCEPTED if int(msg.fields["count"]) == 0 else MavMissionResult.UNSUPPORTED
@@ -1436,16 +1613,33 @@ class VehicleNode:
         self._mission_ack(msg, ls, MavMissionResult.ERROR)
 
     def _mission_ack(self, msg: Inbound, ls: _LinkState, result: MavMissionResult) -> None:
-        ls.session.send(MessageSpec("MISSION_ACK", {
-            "target_system": msg.src_system, "target_component": msg.src_component, "type": int(result),
-            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
+        ls.session.send(
+            MessageSpec(
+                "MISSION_ACK",
+                {
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                    "type": int(result),
+                    "mission_type": int(msg.fields.get("mission_type", 0)),
+                    "opaque_id": 0,
+                },
+            )
+        )
 
     def _on_timesync(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         if int(msg.fields["tc1"]) != 0:
             return  # a reply to someone else's request
-        ls.session.send(MessageSpec("TIMESYNC", {"tc1": max(1, int(self.t_s * 1e9)), "ts1": int(msg.fields["ts1"]),
-                                                 "target_system": msg.src_system,
-                                                 "target_component": msg.src_component}))
+        ls.session.send(
+            MessageSpec(
+                "TIMESYNC",
+                {
+                    "tc1": max(1, int(self.t_s * 1e9)),
+                    "ts1": int(msg.fields["ts1"]),
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                },
+            )
+        )
 
     def _on_request_data_stream(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
         groups = self.ap.request_data_stream_groups()
@@ -1507,8 +1701,9 @@ class VehicleNode:
         del self.events[:-100]
         log.info("vehicle %d: %s", self.sysid, text)
         for ls in self._links:
-            ls.session.send(MessageSpec("STATUSTEXT", {"severity": int(severity), "text": text[:50],
-                                                       "id": 0, "chunk_seq": 0}))
+            ls.session.send(
+                MessageSpec("STATUSTEXT", {"severity": int(severity), "text": text[:50], "id": 0, "chunk_seq": 0})
+            )
 
     def _time_boot_ms(self) -> int:
         # Rounded, not truncated: simulated time is whole physics steps, and 16.06 s summed from
@@ -1526,16 +1721,35 @@ class VehicleNode:
             status = MavState.ACTIVE
         else:
             status = MavState.STANDBY
-        return MessageSpec("HEARTBEAT", {
-            "type": int(MavType.QUADROTOR), "autopilot": int(self.ap.mav_autopilot),
-            "base_mode": self.ap.heartbeat_base_flags(self.mode, self.armed),
-            "custom_mode": self.mode.custom_mode, "system_status": int(status), "mavlink_version": 3})
+        return MessageSpec(
+            "HEARTBEAT",
+            {
+                "type": int(MavType.QUADROTOR),
+                "autopilot": int(self.ap.mav_autopilot),
+                "base_mode": self.ap.heartbeat_base_flags(self.mode, self.armed),
+                "custom_mode": self.mode.custom_mode,
+                "system_status": int(status),
+                "mavlink_version": 3,
+            },
+        )
 
     def _msg_sys_status(self) -> MessageSpec:
         S = MavSysStatusSensor
-        present = int(S.GYRO_3D | S.ACCEL_3D | S.MAG_3D | S.ABSOLUTE_PRESSURE | S.GPS | S.ANGULAR_RATE_CONTROL
-                      | S.ATTITUDE_STABILIZATION | S.YAW_POSITION | S.Z_ALTITUDE_CONTROL | S.XY_POSITION_CONTROL
-                      | S.MOTOR_OUTPUTS | S.AHRS | S.PREARM_CHECK)
+        present = int(
+            S.GYRO_3D
+            | S.ACCEL_3D
+            | S.MAG_3D
+            | S.ABSOLUTE_PRESSURE
+            | S.GPS
+            | S.ANGULAR_RATE_CONTROL
+            | S.ATTITUDE_STABILIZATION
+            | S.YAW_POSITION
+            | S.Z_ALTITUDE_CONTROL
+            | S.XY_POSITION_CONTROL
+            | S.MOTOR_OUTPUTS
+            | S.AHRS
+            | S.PREARM_CHECK
+        )
         health = present
         if not self.estimator_ready:  # no valid position estimate: no position control, no arming
             health &= ~int(S.XY_POSITION_CONTROL | S.PREARM_CHECK)
@@ -1543,17 +1757,39 @@ class VehicleNode:
                 health &= ~int(S.GPS)
         if not self.ap.prearm_check_in_present_and_enabled():  # the pre-arm check's bit is in health only
             present &= ~int(S.PREARM_CHECK)
-        return MessageSpec("SYS_STATUS", {
-            "onboard_control_sensors_present": present, "onboard_control_sensors_enabled": present,
-            "onboard_control_sensors_health": health, "load": 250, "voltage_battery": 16200,
-            "current_battery": -1, "battery_remaining": 100, "drop_rate_comm": 0, "errors_comm": 0,
-            "errors_count1": 0, "errors_count2": 0, "errors_count3": 0, "errors_count4": 0})
+        return MessageSpec(
+            "SYS_STATUS",
+            {
+                "onboard_control_sensors_present": present,
+                "onboard_control_sensors_enabled": present,
+                "onboard_control_sensors_health": health,
+                "load": 250,
+                "voltage_battery": 16200,
+                "current_battery": -1,
+                "battery_remaining": 100,
+                "drop_rate_comm": 0,
+                "errors_comm": 0,
+                "errors_count1": 0,
+                "errors_count2": 0,
+                "errors_count3": 0,
+                "errors_count4": 0,
+            },
+        )
 
     def _msg_attitude(self) -> MessageSpec:
         s = self._snap()
-        return MessageSpec("ATTITUDE", {
-            "time_boot_ms": self._time_boot_ms(), "roll": s.roll_frd, "pitch": s.pitch_frd, "yaw": s.yaw_ned,
-            "rollspeed": s.rates_frd[0], "pitchspeed": s.rates_frd[1], "yawspeed": s.rates_frd[2]})
+        return MessageSpec(
+            "ATTITUDE",
+            {
+                "time_boot_ms": self._time_boot_ms(),
+                "roll": s.roll_frd,
+                "pitch": s.pitch_frd,
+                "yaw": s.yaw_ned,
+                "rollspeed": s.rates_frd[0],
+                "pitchspeed": s.rates_frd[1],
+                "yawspeed": s.rates_frd[2],
+            },
+        )
 
     def _msg_attitude_target(self) -> MessageSpec:
         r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
@@ -1562,9 +1798,18 @@ class VehicleNode:
             yaw_ned = wrap_pi_one(yaw_ned + self._ref_yaw_offset_rad)
         q_ned = _quat_from_euler(r, -p, yaw_ned)
         thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / self._thrust_max_n, 0.0), 1.0)
-        return MessageSpec("ATTITUDE_TARGET", {
-            "time_boot_ms": self._time_boot_ms(), "type_mask": _ATTITUDE_TARGET_RATES_IGNORED, "q": q_ned,
-            "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
+        return MessageSpec(
+            "ATTITUDE_TARGET",
+            {
+                "time_boot_ms": self._time_boot_ms(),
+                "type_mask": _ATTITUDE_TARGET_RATES_IGNORED,
+                "q": q_ned,
+                "body_roll_rate": 0.0,
+                "body_pitch_rate": 0.0,
+                "body_yaw_rate": 0.0,
+                "thrust": thrust,
+            },
+        )
 
     def _msg_local_position(self) -> MessageSpec | None:
         if not self.origin_set:
@@ -1572,23 +1817,40 @@ class VehicleNode:
         snap = self._snap()
         x, y, z = snap.pos_ned.tolist()
         vx, vy, vz = snap.vel_ned.tolist()
-        return MessageSpec("LOCAL_POSITION_NED", {
-            "time_boot_ms": self._time_boot_ms(), "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz})
+        return MessageSpec(
+            "LOCAL_POSITION_NED",
+            {"time_boot_ms": self._time_boot_ms(), "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz},
+        )
 
     def _msg_global_position(self) -> MessageSpec:
-        fields = {"time_boot_ms": self._time_boot_ms(), "lat": 0, "lon": 0, "alt": 0, "relative_alt": 0,
-                  "vx": 0, "vy": 0, "vz": 0, "hdg": 65535}
+        fields = {
+            "time_boot_ms": self._time_boot_ms(),
+            "lat": 0,
+            "lon": 0,
+            "alt": 0,
+            "relative_alt": 0,
+            "vx": 0,
+            "vy": 0,
+            "vz": 0,
+            "hdg": 65535,
+        }
         if self.origin_set:
             p = self.pos_ned()
             v = self.vel_ned()
             geo = self._geodetic_of_ned(p)
             hdg_deg = math.degrees(self.yaw_ned()) % 360.0
-            fields.update({
-                "lat": int(round(geo.lat_deg * 1e7)), "lon": int(round(geo.lon_deg * 1e7)),
-                "alt": int(round(geo.alt_m * 1000.0)),
-                "relative_alt": int(round((self.home_ned[2] - p[2]) * 1000.0)),
-                "vx": _clip_i16(v[0] * 100.0), "vy": _clip_i16(v[1] * 100.0), "vz": _clip_i16(v[2] * 100.0),
-                "hdg": int(round(hdg_deg * 100.0)) % 36000})
+            fields.update(
+                {
+                    "lat": int(round(geo.lat_deg * 1e7)),
+                    "lon": int(round(geo.lon_deg * 1e7)),
+                    "alt": int(round(geo.alt_m * 1000.0)),
+                    "relative_alt": int(round((self.home_ned[2] - p[2]) * 1000.0)),
+                    "vx": _clip_i16(v[0] * 100.0),
+                    "vy": _clip_i16(v[1] * 100.0),
+                    "vz": _clip_i16(v[2] * 100.0),
+                    "hdg": int(round(hdg_deg * 100.0)) % 36000,
+                }
+            )
         return MessageSpec("GLOBAL_POSITION_INT", fields)
 
     def _msg_position_target(self) -> MessageSpec | None:
@@ -1601,10 +1863,25 @@ class VehicleNode:
         if self._est is not None and written is not None:
             # The reference as the autopilot holds it, about its estimate (the batch's is shifted).
             (pn, pe, pd), (vn, ve, vd), (an, ae, ad), yaw, yaw_rate = written
-            return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-                "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
-                "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-                "yaw": wrap_pi_one(yaw), "yaw_rate": yaw_rate})
+            return MessageSpec(
+                "POSITION_TARGET_LOCAL_NED",
+                {
+                    "time_boot_ms": self._time_boot_ms(),
+                    "coordinate_frame": _MAV_FRAME_LOCAL_NED,
+                    "type_mask": 0,
+                    "x": pn,
+                    "y": pe,
+                    "z": pd,
+                    "vx": vn,
+                    "vy": ve,
+                    "vz": vd,
+                    "afx": an,
+                    "afy": ae,
+                    "afz": ad,
+                    "yaw": wrap_pi_one(yaw),
+                    "yaw_rate": yaw_rate,
+                },
+            )
         ref = self.batch.reference
         i = self.index
         pe, pn, pu = ref.pos_enu_m[i].tolist()
@@ -1612,10 +1889,25 @@ class VehicleNode:
         pe, pn, pu = pe - sp[0], pn - sp[1], pu - sp[2]  # about the spawn point; SPEC §1: NED = (N, E, -U)
         ve, vn, vu = ref.vel_enu_mps[i].tolist()
         ae, an, au = ref.acc_enu_mps2[i].tolist()
-        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
-            "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
-            "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
+        return MessageSpec(
+            "POSITION_TARGET_LOCAL_NED",
+            {
+                "time_boot_ms": self._time_boot_ms(),
+                "coordinate_frame": _MAV_FRAME_LOCAL_NED,
+                "type_mask": 0,
+                "x": pn,
+                "y": pe,
+                "z": -pu,
+                "vx": vn,
+                "vy": ve,
+                "vz": -vu,
+                "afx": an,
+                "afy": ae,
+                "afz": -au,
+                "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])),
+                "yaw_rate": -float(ref.yaw_rate_enu_radps[i]),
+            },
+        )
 
     def _msg_received_target(self, target: SetpointTarget) -> MessageSpec:
         """POSITION_TARGET_LOCAL_NED of the external target as received, moved on to now (SPEC §7.2).
@@ -1629,11 +1921,15 @@ class VehicleNode:
         if target is self._smooth_cmd:
             tgt_pos, tgt_vel, tgt_acc = self._smooth_cmd_arrays
         else:
-            tgt_pos, tgt_vel, tgt_acc = (_kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps),
-                                         _kernel_vec(target.acc_ned_mps2))
+            tgt_pos, tgt_vel, tgt_acc = (
+                _kernel_vec(target.pos_ned_m),
+                _kernel_vec(target.vel_ned_mps),
+                _kernel_vec(target.acc_ned_mps2),
+            )
         out = np.empty(9)
-        propagate_target(tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s),
-                         out[0:3], out[3:6], out[6:9])
+        propagate_target(
+            tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s), out[0:3], out[3:6], out[6:9]
+        )
         pn, pe, pd, vn, ve, vd, an, ae, ad = values = out.tolist()
         type_mask = _IGNORE_YAW
         if not math.isfinite(sum(values)):  # some group not commanded: zeros and its ignore bits
@@ -1646,10 +1942,25 @@ class VehicleNode:
             if not math.isfinite(an + ae + ad):
                 type_mask |= _IGNORE_ACCELERATION
                 an = ae = ad = 0.0
-        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
-            "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-            "yaw": 0.0, "yaw_rate": 0.0})
+        return MessageSpec(
+            "POSITION_TARGET_LOCAL_NED",
+            {
+                "time_boot_ms": self._time_boot_ms(),
+                "coordinate_frame": _MAV_FRAME_LOCAL_NED,
+                "type_mask": type_mask,
+                "x": pn,
+                "y": pe,
+                "z": pd,
+                "vx": vn,
+                "vy": ve,
+                "vz": vd,
+                "afx": an,
+                "afy": ae,
+                "afz": ad,
+                "yaw": 0.0,
+                "yaw_rate": 0.0,
+            },
+        )
 
     def _msg_extended_sys_state(self) -> MessageSpec:
         behaviour = self._effective_behaviour()
@@ -1657,8 +1968,9 @@ class VehicleNode:
             state = MavLandedState.ON_GROUND
         elif self.armed and behaviour is Behaviour.TAKEOFF:
             state = MavLandedState.TAKEOFF
-        elif self.armed and (behaviour is Behaviour.LAND
-                             or (behaviour is Behaviour.RTL and self._rtl_phase is RtlPhase.LAND)):
+        elif self.armed and (
+            behaviour is Behaviour.LAND or (behaviour is Behaviour.RTL and self._rtl_phase is RtlPhase.LAND)
+        ):
             state = MavLandedState.LANDING
         else:
             state = MavLandedState.IN_AIR
@@ -1669,19 +1981,36 @@ class VehicleNode:
             return None
         g = self.home_geo
         h = self.home_ned
-        return MessageSpec("HOME_POSITION", {
-            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
-            "altitude": int(round(g.alt_m * 1000.0)), "x": float(h[0]), "y": float(h[1]), "z": float(h[2]),
-            "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0, "approach_z": 0.0,
-            "time_usec": self._time_usec()})
+        return MessageSpec(
+            "HOME_POSITION",
+            {
+                "latitude": int(round(g.lat_deg * 1e7)),
+                "longitude": int(round(g.lon_deg * 1e7)),
+                "altitude": int(round(g.alt_m * 1000.0)),
+                "x": float(h[0]),
+                "y": float(h[1]),
+                "z": float(h[2]),
+                "q": [1.0, 0.0, 0.0, 0.0],
+                "approach_x": 0.0,
+                "approach_y": 0.0,
+                "approach_z": 0.0,
+                "time_usec": self._time_usec(),
+            },
+        )
 
     def _msg_gps_global_origin(self) -> MessageSpec | None:
         if not self.origin_set:
             return None
         g = self.config.home
-        return MessageSpec("GPS_GLOBAL_ORIGIN", {
-            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
-            "altitude": int(round(g.alt_m * 1000.0)), "time_usec": self._time_usec()})
+        return MessageSpec(
+            "GPS_GLOBAL_ORIGIN",
+            {
+                "latitude": int(round(g.lat_deg * 1e7)),
+                "longitude": int(round(g.lon_deg * 1e7)),
+                "altitude": int(round(g.alt_m * 1000.0)),
+                "time_usec": self._time_usec(),
+            },
+        )
 
     def _msg_gps_raw_int(self) -> MessageSpec:
         """GPS_RAW_INT: the receiver's last fix -- the true position plus the measurement's error
@@ -1696,20 +2025,34 @@ class VehicleNode:
         # NED -> ENU -> ECEF (origin + R^T enu) -> geodetic, in scalar maths (a message per fix).
         r = self._rot_enu_from_ecef_rows
         x0, y0, z0 = self._origin_ecef_list
-        lat, lon, alt = geodetic_from_ecef_scalar(x0 + r[0][0] * pe + r[1][0] * pn - r[2][0] * pd,
-                                                  y0 + r[0][1] * pe + r[1][1] * pn - r[2][1] * pd,
-                                                  z0 + r[0][2] * pe + r[1][2] * pn - r[2][2] * pd)
+        lat, lon, alt = geodetic_from_ecef_scalar(
+            x0 + r[0][0] * pe + r[1][0] * pn - r[2][0] * pd,
+            y0 + r[0][1] * pe + r[1][1] * pn - r[2][1] * pd,
+            z0 + r[0][2] * pe + r[1][2] * pn - r[2][2] * pd,
+        )
         acc = self._accuracy
         alt_mm = int(round(alt * 1000.0))
-        return MessageSpec("GPS_RAW_INT", {
-            "time_usec": self._time_usec(), "fix_type": GPS_FIX_TYPE_3D,
-            "lat": int(round(lat * 1e7)), "lon": int(round(lon * 1e7)), "alt": alt_mm,
-            "eph": int(round(GPS_HDOP * 100)), "epv": int(round(GPS_VDOP * 100)),
-            "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
-            "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,
-            "satellites_visible": GPS_SATELLITES, "alt_ellipsoid": alt_mm,
-            "h_acc": acc.h_acc_mm, "v_acc": acc.v_acc_mm, "vel_acc": acc.vel_acc_mmps, "hdg_acc": acc.hdg_acc_degE5,
-            "yaw": 0})
+        return MessageSpec(
+            "GPS_RAW_INT",
+            {
+                "time_usec": self._time_usec(),
+                "fix_type": GPS_FIX_TYPE_3D,
+                "lat": int(round(lat * 1e7)),
+                "lon": int(round(lon * 1e7)),
+                "alt": alt_mm,
+                "eph": int(round(GPS_HDOP * 100)),
+                "epv": int(round(GPS_VDOP * 100)),
+                "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
+                "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,
+                "satellites_visible": GPS_SATELLITES,
+                "alt_ellipsoid": alt_mm,
+                "h_acc": acc.h_acc_mm,
+                "v_acc": acc.v_acc_mm,
+                "vel_acc": acc.vel_acc_mmps,
+                "hdg_acc": acc.hdg_acc_degE5,
+                "yaw": 0,
+            },
+        )
 
     def _estimator_flags(self) -> int:
         """ESTIMATOR_STATUS / EKF_STATUS_REPORT flags of the start-up phase (SPEC §7): a horizontal
@@ -1731,40 +2074,72 @@ class VehicleNode:
         g = est.gps_err_ned_m[i].tolist()
         g_yaw = float(est.heading_meas_err_rad[i])
         st = est.stats
-        gate2 = _INNOVATION_GATE ** 2
+        gate2 = _INNOVATION_GATE**2
 
         def ratio(sq: float, var: float) -> float:
             return sq / (gate2 * var) if var > 0.0 else 0.0
 
-        return (ratio(e[3] ** 2 + e[4] ** 2, st.vel_horizontal_drms_mps ** 2),
-                ratio((g[0] - e[0]) ** 2 + (g[1] - e[1]) ** 2, st.gps_horizontal_drms_m ** 2),
-                ratio((g[2] - e[2]) ** 2, st.gps_sigma_ned_m[2] ** 2),
-                ratio((g_yaw - e[6]) ** 2, st.heading_meas_sigma_rad ** 2))
+        return (
+            ratio(e[3] ** 2 + e[4] ** 2, st.vel_horizontal_drms_mps**2),
+            ratio((g[0] - e[0]) ** 2 + (g[1] - e[1]) ** 2, st.gps_horizontal_drms_m**2),
+            ratio((g[2] - e[2]) ** 2, st.gps_sigma_ned_m[2] ** 2),
+            ratio((g_yaw - e[6]) ** 2, st.heading_meas_sigma_rad**2),
+        )
 
     def _msg_estimator_status(self) -> MessageSpec:
         vel, pos_h, pos_v, mag = self._innovation_test_ratios()
         acc = self._accuracy
-        return MessageSpec("ESTIMATOR_STATUS", {
-            "time_usec": self._time_usec(), "flags": self._estimator_flags(), "vel_ratio": vel,
-            "pos_horiz_ratio": pos_h, "pos_vert_ratio": pos_v, "mag_ratio": mag, "hagl_ratio": 0.0,
-            "tas_ratio": 0.0, "pos_horiz_accuracy": acc.pos_horiz_m, "pos_vert_accuracy": acc.pos_vert_m})
+        return MessageSpec(
+            "ESTIMATOR_STATUS",
+            {
+                "time_usec": self._time_usec(),
+                "flags": self._estimator_flags(),
+                "vel_ratio": vel,
+                "pos_horiz_ratio": pos_h,
+                "pos_vert_ratio": pos_v,
+                "mag_ratio": mag,
+                "hagl_ratio": 0.0,
+                "tas_ratio": 0.0,
+                "pos_horiz_accuracy": acc.pos_horiz_m,
+                "pos_vert_accuracy": acc.pos_vert_m,
+            },
+        )
 
     def _msg_ekf_status_report(self) -> MessageSpec:
         # ArduPilot's "variances" are the square roots of the innovation test ratios.
         vel, pos_h, pos_v, mag = (math.sqrt(r) for r in self._innovation_test_ratios())
-        return MessageSpec("EKF_STATUS_REPORT", {
-            "flags": self._estimator_flags(), "velocity_variance": vel, "pos_horiz_variance": pos_h,
-            "pos_vert_variance": pos_v, "compass_variance": mag, "terrain_alt_variance": 0.0,
-            "airspeed_variance": 0.0})
+        return MessageSpec(
+            "EKF_STATUS_REPORT",
+            {
+                "flags": self._estimator_flags(),
+                "velocity_variance": vel,
+                "pos_horiz_variance": pos_h,
+                "pos_vert_variance": pos_v,
+                "compass_variance": mag,
+                "terrain_alt_variance": 0.0,
+                "airspeed_variance": 0.0,
+            },
+        )
 
     def _msg_autopilot_version(self) -> MessageSpec:
         ident = self.ap.identity()
-        return MessageSpec("AUTOPILOT_VERSION", {
-            "capabilities": ident.capabilities, "flight_sw_version": ident.flight_sw_version,
-            "middleware_sw_version": 0, "os_sw_version": 0, "board_version": 0,
-            "flight_custom_version": list(ident.git_hash), "middleware_custom_version": [0] * 8,
-            "os_custom_version": [0] * 8, "vendor_id": ident.vendor_id, "product_id": ident.product_id,
-            "uid": 0x5349_4D00_0000_0000 | self.sysid, "uid2": [0] * 18})
+        return MessageSpec(
+            "AUTOPILOT_VERSION",
+            {
+                "capabilities": ident.capabilities,
+                "flight_sw_version": ident.flight_sw_version,
+                "middleware_sw_version": 0,
+                "os_sw_version": 0,
+                "board_version": 0,
+                "flight_custom_version": list(ident.git_hash),
+                "middleware_custom_version": [0] * 8,
+                "os_custom_version": [0] * 8,
+                "vendor_id": ident.vendor_id,
+                "product_id": ident.product_id,
+                "uid": 0x5349_4D00_0000_0000 | self.sysid,
+                "uid2": [0] * 18,
+            },
+        )
 
 
 def _phase_aligned_s(now_s: float, interval_s: float) -> float:

@@ -46,9 +46,27 @@ VELOCITY_LEASH_M = 2.0
 
 
 @njit(cache=True)
-def smooth_translation(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, actual_vel, hold_xy,
-                       h_max_mps, up_max_mps, down_max_mps, acc_xy_mps2, acc_z_mps2, gain_per_s, leash_m, dt_s,
-                       out_pos, out_vel, out_acc):
+def smooth_translation(
+    ref_pos,
+    ref_vel,
+    cmd_pos,
+    cmd_vel,
+    cmd_acc,
+    actual_pos,
+    actual_vel,
+    hold_xy,
+    h_max_mps,
+    up_max_mps,
+    down_max_mps,
+    acc_xy_mps2,
+    acc_z_mps2,
+    gain_per_s,
+    leash_m,
+    dt_s,
+    out_pos,
+    out_vel,
+    out_acc,
+):
     """Write the next reference position/velocity/acceleration (each (3,) NED) into ``out_*``.
 
     ``ref_pos``/``ref_vel`` are read only (except their horizontal part is
@@ -160,10 +178,31 @@ def propagate_target(tgt_pos, tgt_vel, tgt_acc, age_s, timeout_s, out_pos, out_v
 
 
 @njit(cache=True)
-def shape_translation(ref_pos, ref_vel, ref_acc, tgt_pos, tgt_vel, tgt_acc, tgt_age_s, tgt_timeout_s,
-                      actual_pos, actual_vel, hold_xy, speed_xy_mps, speed_up_mps, speed_down_mps,
-                      accel_xy_mps2, accel_z_mps2, jerk_xy_mps3, jerk_z_mps3, leash_m, dt_s,
-                      out_pos, out_vel, out_acc):
+def shape_translation(
+    ref_pos,
+    ref_vel,
+    ref_acc,
+    tgt_pos,
+    tgt_vel,
+    tgt_acc,
+    tgt_age_s,
+    tgt_timeout_s,
+    actual_pos,
+    actual_vel,
+    hold_xy,
+    speed_xy_mps,
+    speed_up_mps,
+    speed_down_mps,
+    accel_xy_mps2,
+    accel_z_mps2,
+    jerk_xy_mps3,
+    jerk_z_mps3,
+    leash_m,
+    dt_s,
+    out_pos,
+    out_vel,
+    out_acc,
+):
     """Advance the shaped reference ``(ref_pos, ref_vel, ref_acc)`` one step toward the target (SPEC §7.2, S1-S5).
 
     All vectors (3,) local NED (z down), SI units; ``tgt_*`` the target as received, NaN = not
@@ -255,8 +294,11 @@ def shape_translation(ref_pos, ref_vel, ref_acc, tgt_pos, tgt_vel, tgt_acc, tgt_
         out_vel[i] = ref_vel[i] + 0.5 * (a_old + a_new) * dt_s
         out_pos[i] = ref_pos[i] + (ref_vel[i] + (2.0 * a_old + a_new) * dt_s / 6.0) * dt_s
     # Groups without a position: a leash, or the true state.
-    for i, pos_given, vel_given, acc_given in ((0, pos_xy, vel_xy, acc_xy), (1, pos_xy, vel_xy, acc_xy),
-                                               (2, pos_z, vel_z, acc_z)):
+    for i, pos_given, vel_given, acc_given in (
+        (0, pos_xy, vel_xy, acc_xy),
+        (1, pos_xy, vel_xy, acc_xy),
+        (2, pos_z, vel_z, acc_z),
+    ):
         if not pos_given and vel_given:  # the integrated reference stays on a leash around the true position
             out_pos[i] = min(max(out_pos[i], actual_pos[i] - leash_m), actual_pos[i] + leash_m)
         elif not pos_given and not vel_given and acc_given:
@@ -279,8 +321,50 @@ def ensure_compiled() -> None:
     this when they are built, before the loop starts.
     """
     z = np.zeros(3)
-    smooth_translation(z.copy(), z.copy(), z, z, z, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.01,
-                       np.empty(3), np.empty(3), np.empty(3))
-    shape_translation(z.copy(), z.copy(), z.copy(), z, z, z, 0.0, 1.0, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0,
-                      1.0, 1.0, 0.01, np.empty(3), np.empty(3), np.empty(3))
+    smooth_translation(
+        z.copy(),
+        z.copy(),
+        z,
+        z,
+        z,
+        z,
+        z,
+        False,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        0.01,
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+    )
+    shape_translation(
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z,
+        z,
+        z,
+        0.0,
+        1.0,
+        z,
+        z,
+        False,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        0.01,
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+    )
     propagate_target(z, z, z, 0.0, 1.0, np.empty(3), np.empty(3), np.empty(3))

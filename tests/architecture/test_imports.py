@@ -93,8 +93,12 @@ def test_gcs_and_vehicle_sim_never_import_each_other_and_nothing_imports_the_mon
 
 
 def test_the_shared_leaves_import_no_other_package():
-    bad = [f"{m} -> {d}" for m, deps in _graph().items() for d in deps
-           if _package_of(m) in LEAVES and _package_of(d) not in LEAVES]
+    bad = [
+        f"{m} -> {d}"
+        for m, deps in _graph().items()
+        for d in deps
+        if _package_of(m) in LEAVES and _package_of(d) not in LEAVES
+    ]
     assert bad == []
 
 

@@ -20,9 +20,13 @@ def _enu_of_ned(v):
 
 def _node_in_air():
     batch = VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(0), start_pos_enu_m=np.zeros((1, 3)))
-    node = VehicleNode(batch, 0, make_autopilot("px4", 1), [],
-                       NodeConfig(sysid=1, home=GeodeticPoint(40.0, 29.0, 100.0), origin_delay_s=0.0,
-                                  ready_delay_s=0.0))
+    node = VehicleNode(
+        batch,
+        0,
+        make_autopilot("px4", 1),
+        [],
+        NodeConfig(sysid=1, home=GeodeticPoint(40.0, 29.0, 100.0), origin_delay_s=0.0, ready_delay_s=0.0),
+    )
     # Lift the true state off the ground (the smoother's ground rule only applies on the ground).
     batch.state.pos_enu_m[0] = (0.3, -0.2, 4.0)
     batch.state.vel_enu_mps[0] = (0.5, 0.1, 0.0)
@@ -51,10 +55,19 @@ def test_batch_smoother_matches_vehicle_node(case):
         else:
             pos, vel, acc, yaw = np.array([2.0, 1.0, -3.0]), np.full(3, np.nan), np.full(3, np.nan), -0.4
         node._smooth(SetpointTarget(pos, vel, acc, yaw), lim, dt)
-        sm.step(np.array([0]), _enu_of_ned(pos)[None], _enu_of_ned(vel)[None], _enu_of_ned(acc)[None],
-                np.array([math.pi / 2 - yaw if np.isfinite(yaw) else np.nan]),
-                np.array([[lim[0], lim[1], lim[2]]]), np.array([limits.yaw_rate_radps]),
-                batch.state.pos_enu_m.copy(), batch.state.vel_enu_mps.copy(), np.array([False]), dt)
+        sm.step(
+            np.array([0]),
+            _enu_of_ned(pos)[None],
+            _enu_of_ned(vel)[None],
+            _enu_of_ned(acc)[None],
+            np.array([math.pi / 2 - yaw if np.isfinite(yaw) else np.nan]),
+            np.array([[lim[0], lim[1], lim[2]]]),
+            np.array([limits.yaw_rate_radps]),
+            batch.state.pos_enu_m.copy(),
+            batch.state.vel_enu_mps.copy(),
+            np.array([False]),
+            dt,
+        )
         np.testing.assert_allclose(sm.pos_enu_m[0], _enu_of_ned(node._ref.pos), atol=1e-9)
         np.testing.assert_allclose(sm.vel_enu_mps[0], _enu_of_ned(node._ref.vel), atol=1e-9)
         np.testing.assert_allclose(sm.acc_enu_mps2[0], _enu_of_ned(node._ref.acc), atol=1e-9)

@@ -311,9 +311,11 @@ def test_rows_convert_a_position_and_free_vectors_in_one_product():
     np.testing.assert_allclose(rows[:, 1], m.vec_local_ned_from_world_enu(vel), atol=1e-12)
     np.testing.assert_allclose(rows[:, 2], m.vec_local_ned_from_world_enu(acc), atol=1e-12)
     one = local_to_world(SABANCI, SABANCI)  # a single map: (3,) rows in, (k, 3) out
-    np.testing.assert_allclose(one.rows_local_ned_from_world_enu(pos[0], vel[0]),
-                               [one.pos_local_ned_from_world_enu(pos[0]), one.vec_local_ned_from_world_enu(vel[0])],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        one.rows_local_ned_from_world_enu(pos[0], vel[0]),
+        [one.pos_local_ned_from_world_enu(pos[0]), one.vec_local_ned_from_world_enu(vel[0])],
+        atol=1e-9,
+    )
 
 
 def test_a_remembered_origin_gives_the_numbers_of_an_array_origin_and_shares_nothing_writable():
@@ -338,8 +340,9 @@ def test_state_from_local_ned_is_the_position_and_vector_maps_bit_for_bit():
     rng = np.random.default_rng(7)
     world = GeodeticPoint(40.89, 29.38, 127.0)
     for _ in range(200):
-        frame = local_to_world(GeodeticPoint(40.89 + 1e-3 * rng.normal(), 29.38 + 1e-3 * rng.normal(),
-                                             127.0 + rng.normal()), world)
+        frame = local_to_world(
+            GeodeticPoint(40.89 + 1e-3 * rng.normal(), 29.38 + 1e-3 * rng.normal(), 127.0 + rng.normal()), world
+        )
         v = (rng.normal(size=6) * 40.0).tolist()
         pos, vel = frame.state_world_enu_from_local_ned(*v)
         assert np.array_equal(pos, frame.pos_world_enu_from_local_ned(np.array(v[:3])))

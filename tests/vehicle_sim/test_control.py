@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from geoframes.frames import euler_from_quat_rows as euler_from_quat
 from geoframes.frames import euler_from_quat_wxyz, quat_from_euler_wxyz, rotation_matrix_from_quat_wxyz
 from vehicle_sim import dynamics
 from vehicle_sim.airframe import load_airframe
 from vehicle_sim.control import ib
-from geoframes.frames import euler_from_quat_rows as euler_from_quat
 from vehicle_sim.control.common import (
     command_filter_coeffs,
     euler_rates,
@@ -87,8 +87,13 @@ def test_bad_parameter_writes_are_refused():
     ib_g, pid_g = IBGains(), PIDGains()
     with pytest.raises(KeyError):
         set_param(ib_g, pid_g, "IB_ROLL_C9", 1.0)
-    for name, value in (("IB_ROLL_C1", -1.0), ("IB_ROLL_C1", float("nan")), ("PID_X_P", 0.0),
-                        ("CTL_TILT_MAX", 2.0), ("CTL_THR_MIN", 0.0)):
+    for name, value in (
+        ("IB_ROLL_C1", -1.0),
+        ("IB_ROLL_C1", float("nan")),
+        ("PID_X_P", 0.0),
+        ("CTL_TILT_MAX", 2.0),
+        ("CTL_THR_MIN", 0.0),
+    ):
         with pytest.raises(ValueError):
             set_param(ib_g, pid_g, name, value)
 
@@ -195,9 +200,26 @@ def test_yaw_command_crossing_pi_turns_the_short_way():
     torque, cmd, sat = np.zeros((1, 3)), np.zeros((1, 4)), np.zeros(1, bool)
     rates = []
     for _ in range(200):
-        attitude_kernel(bank.use_pid, np.ones(1, bool), np.zeros(1, bool), sat, x, setpoint,
-                        np.array([OS4.mass_kg * G]), bank.ib_att, bank.fcoef, bank.filt, bank.ib_att_chi,
-                        bank.pid_att, bank.pid_att_chi, bank.inertia_jr, bank.mixer, 0.004, torque, cmd)
+        attitude_kernel(
+            bank.use_pid,
+            np.ones(1, bool),
+            np.zeros(1, bool),
+            sat,
+            x,
+            setpoint,
+            np.array([OS4.mass_kg * G]),
+            bank.ib_att,
+            bank.fcoef,
+            bank.filt,
+            bank.ib_att_chi,
+            bank.pid_att,
+            bank.pid_att_chi,
+            bank.inertia_jr,
+            bank.mixer,
+            0.004,
+            torque,
+            cmd,
+        )
         rates.append(bank.filt[0, 2, 1])
     assert bank.filt[0, 2, 0] == pytest.approx(-3.1, abs=1e-6)
     # Monotone, peak rate of a critically damped step of 0.083 rad (0.083 omega / e), not of 6.2 rad.
@@ -210,8 +232,9 @@ def test_yaw_command_crossing_pi_turns_the_short_way():
 
 def _bank(n: int, ib_gains: IBGains, attitude_dt: float) -> ControllerBank:
     params = dynamics.PlantParams.from_airframes([OS4] * n)
-    return ControllerBank.create(params, np.zeros(n, bool), [ib_gains] * n, [PIDGains()] * n,
-                                 attitude_dt_s=attitude_dt, position_dt_s=0.01)
+    return ControllerBank.create(
+        params, np.zeros(n, bool), [ib_gains] * n, [PIDGains()] * n, attitude_dt_s=attitude_dt, position_dt_s=0.01
+    )
 
 
 def _rigid_body_derivative(quat, omega, torque, inertia, jr_wr):
@@ -220,8 +243,9 @@ def _rigid_body_derivative(quat, omega, torque, inertia, jr_wr):
     qw, qx, qy, qz = quat
     gyro = np.array([-jr_wr * q, jr_wr * p, 0.0])
     omega_dot = (torque + gyro - np.cross(omega, inertia * omega)) / inertia
-    quat_dot = 0.5 * np.array([-qx * p - qy * q - qz * r, qw * p + qy * r - qz * q,
-                               qw * q - qx * r + qz * p, qw * r + qx * q - qy * p])
+    quat_dot = 0.5 * np.array(
+        [-qx * p - qy * q - qz * r, qw * p + qy * r - qz * q, qw * q - qx * r + qz * p, qw * r + qx * q - qy * p]
+    )
     return quat_dot, omega_dot
 
 
@@ -264,9 +288,26 @@ def test_ib_attitude_error_follows_the_designed_linear_dynamics_far_from_hover()
         x[0, 6:10] = quat
         x[0, 10:13] = omega
         x[0, 13:17] = rotor
-        attitude_kernel(bank.use_pid, np.ones(1, bool), np.zeros(1, bool), sat, x, setpoint,
-                        np.array([OS4.mass_kg * G]), bank.ib_att, bank.fcoef, bank.filt, bank.ib_att_chi,
-                        bank.pid_att, bank.pid_att_chi, bank.inertia_jr, bank.mixer, dt, torque, cmd)
+        attitude_kernel(
+            bank.use_pid,
+            np.ones(1, bool),
+            np.zeros(1, bool),
+            sat,
+            x,
+            setpoint,
+            np.array([OS4.mass_kg * G]),
+            bank.ib_att,
+            bank.fcoef,
+            bank.filt,
+            bank.ib_att_chi,
+            bank.pid_att,
+            bank.pid_att_chi,
+            bank.inertia_jr,
+            bank.mixer,
+            dt,
+            torque,
+            cmd,
+        )
         sat[:] = False  # this test applies the torque directly, without rotors
         tq = torque[0]
         # RK4 of the rigid body with the torque held.
@@ -298,9 +339,26 @@ def test_ib_attitude_loop_converges_on_the_real_plant_with_motor_lag():
         if k % att_div == 0:
             e = euler_from_quat(np.ascontiguousarray(state.quat_wxyz))[0]
             thrust = OS4.mass_kg * G / (math.cos(e[0]) * math.cos(e[1]))
-            attitude_kernel(bank.use_pid, np.ones(1, bool), state.on_ground, sat, state.packed, setpoint,
-                            np.array([thrust]), bank.ib_att, bank.fcoef, bank.filt, bank.ib_att_chi,
-                            bank.pid_att, bank.pid_att_chi, bank.inertia_jr, bank.mixer, dt * att_div, torque, cmd)
+            attitude_kernel(
+                bank.use_pid,
+                np.ones(1, bool),
+                state.on_ground,
+                sat,
+                state.packed,
+                setpoint,
+                np.array([thrust]),
+                bank.ib_att,
+                bank.fcoef,
+                bank.filt,
+                bank.ib_att_chi,
+                bank.pid_att,
+                bank.pid_att_chi,
+                bank.inertia_jr,
+                bank.mixer,
+                dt * att_div,
+                torque,
+                cmd,
+            )
             errors.append(setpoint[0] - e)
         new = dynamics.step_rk4(state, cmd, params, dt, out=spare)
         spare, state = state, new
