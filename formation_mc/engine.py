@@ -247,6 +247,8 @@ def fly_batch(
     cmd_vel = np.zeros((n, 3))
     cmd_acc = np.zeros((n, 3))
     cmd_yaw = np.full(n, yaw)
+    cmd_t = np.zeros(n)  # when each vehicle's setpoint was sent (its age moves it on, as the node does)
+    cmd_age = np.full(n, np.nan)  # NaN: the vehicle flies its LAND mode, not an external target
     cmd_limits = external_limits.copy()
     hold_pos = st.pos_enu_m.copy()
     land_t0 = np.full(n, np.nan)
@@ -279,6 +281,7 @@ def fly_batch(
         cmd_vel[rows] = 0.0
         cmd_acc[rows] = 0.0
         cmd_yaw[rows] = np.nan
+        cmd_t[rows] = np.nan
         land_t0[rows] = t
 
     def planned_separation(t: float, pos: np.ndarray, vel: np.ndarray, ask: np.ndarray):
@@ -427,6 +430,7 @@ def fly_batch(
             cmd_pos[hold] = hold_pos[hold]
             cmd_vel[hold] = 0.0
             cmd_acc[hold] = 0.0
+        cmd_t[seed_rows(streaming)] = t
         running = stage != SeedStage.DONE
         if m >= 2 and running.any():
             d = grouped_min_distance(pos)
@@ -435,7 +439,7 @@ def fly_batch(
             else:
                 min_sep[running] = np.minimum(min_sep[running], d[running])
 
-    def write_references() -> None:
+    def write_references(t_now: float) -> None:
         """One position step of every vehicle's autopilot: command of its mode through the smoother."""
         landed = batch.landed
         on_ground = landed | st.on_ground
@@ -461,9 +465,10 @@ def fly_batch(
             rows = np.flatnonzero(armed)
             off = np.flatnonzero(~armed)
             smoother.reset(off, st.pos_enu_m[off], batch.attitude_rad[off, 2])
-        # Writes the batch's reference in place (the smoother's state is the batch's Reference arrays).
+        # Writes the batch's reference in place (the smoother writes into the batch's Reference arrays).
+        np.subtract(t_now, cmd_t, out=cmd_age)  # NaN for vehicles in LAND
         smoother.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, cmd_limits, yaw_rate_max,
-                      st.pos_enu_m, st.vel_enu_mps, on_ground, dt_pos)
+                      st.pos_enu_m, st.vel_enu_mps, on_ground, dt_pos, cmd_age)
 
     def landing_checks(t: float) -> None:
         """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""
@@ -500,7 +505,7 @@ def fly_batch(
         if t >= next_poll - _EPS_S:
             poll(t)
             next_poll += poll_s
-        write_references()
+        write_references(t)
         batch.step(steps_per_tick)
         tick += 1
         t = tick * dt_pos

@@ -67,7 +67,7 @@ __all__ = [
 
 #: Airframe names the simulator ships (``vehicle_sim.airframe.AIRFRAME_NAMES``; the
 #: ground station must not import the simulator, a test keeps the two equal).
-BUILTIN_AIRFRAMES: tuple[str, ...] = ("os4", "x500", "crazyflie")
+BUILTIN_AIRFRAMES: tuple[str, ...] = ("os4", "x500", "crazyflie", "os4_thesis")
 
 #: Host of the default per-vehicle links ``udpin:127.0.0.1:<base_port + i>`` (SPEC §7,
 #: PX4 SITL ports; loopback, so a default mission never listens on a network).

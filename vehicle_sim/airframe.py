@@ -48,7 +48,7 @@ FIELDS: dict[str, FieldSpec] = {
     "rotor_inertia": FieldSpec("kg m^2", 0.0, 1e-2, "J_r: rotor moment of inertia about its axis"),
     "rotor_speed_min": FieldSpec("rad/s", 0.0, 5000.0, "armed idle rotor speed"),
     "rotor_speed_max": FieldSpec("rad/s", 10.0, 10000.0, "saturation rotor speed"),
-    "motor_time_constant": FieldSpec("s", 1e-4, 1.0, "tau_m: first-order motor lag"),
+    "motor_time_constant": FieldSpec("s", 0.0, 1.0, "tau_m: first-order motor lag (0: ideal motor, no lag)"),
     "body_drag_x": FieldSpec("N s^2/m^2", 0.0, 10.0, "C_D along body x: F = -|v_a| C_D v_a"),
     "body_drag_y": FieldSpec("N s^2/m^2", 0.0, 10.0, "C_D along body y"),
     "body_drag_z": FieldSpec("N s^2/m^2", 0.0, 10.0, "C_D along body z"),
@@ -58,7 +58,7 @@ FIELDS: dict[str, FieldSpec] = {
     "rotor_span": FieldSpec("m", 0.02, 5.0, "b: rotor tip-to-tip span (Dryden rotational gusts)"),
 }
 
-AIRFRAME_NAMES: tuple[str, ...] = ("os4", "x500", "crazyflie")
+AIRFRAME_NAMES: tuple[str, ...] = ("os4", "x500", "crazyflie", "os4_thesis")
 DEFAULT_AIRFRAME = "os4"
 
 
@@ -103,7 +103,7 @@ class Airframe:
 
 
 def load_airframe(name_or_path: str | Path) -> Airframe:
-    """Load a shipped airframe by name (``os4``, ``x500``, ``crazyflie``) or a TOML file by path.
+    """Load a shipped airframe by name (``os4``, ``x500``, ``crazyflie``, ``os4_thesis``) or a TOML file by path.
 
     Raises :class:`UserError` naming the file and the field for any problem.
     """

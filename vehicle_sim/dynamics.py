@@ -17,7 +17,8 @@ The model, term by term (SPEC §2):
 * ``q_dot = q ⊗ (0, omega) / 2``;
 * motors: ``w_dot = (w_cmd - w) / tau_m``; armed commands are saturated to
   ``[w_min, w_max]`` by :func:`mix`, the plant clips to ``[0, w_max]``
-  (a disarmed motor stops);
+  (a disarmed motor stops); ``tau_m = 0`` is an ideal motor, whose speed is
+  its command from the start of each step (the thesis-conditions airframe);
 * ground: a plane at ``ground_z_m`` per vehicle. A vehicle at or below it
   whose net vertical force does not lift it rests there: position on the
   plane, zero velocity and body rates, roll and pitch levelled, yaw kept.
@@ -301,8 +302,10 @@ def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, gr
             wind, gust, dt, was_on_ground, x1, on_ground, scratch):
     """RK4 step plus ground contact for vehicle ``i``; writes ``x1[i]`` and ``on_ground[i]``.
 
-    ``scratch`` is a (6, 17) work array. ``x1`` may be ``x0`` and ``on_ground``
+    ``scratch`` is a (7, 17) work array. ``x1`` may be ``x0`` and ``on_ground``
     may be ``was_on_ground`` (in-place update, as the fused step does).
+    ``tau[i] == 0`` (ideal motors): the step starts with the rotor speeds at the
+    (clipped) command and holds them.
     """
     cmd = scratch[0, 0:4]
     k1 = scratch[1]
@@ -319,9 +322,19 @@ def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, gr
             c = wmax[i]
         cmd[j] = c
     xi = x0[i]
+    inv_tau = 0.0
+    if tau[i] > 0.0:
+        inv_tau = 1.0 / tau[i]
+    else:  # ideal motors: the rotor speeds are the command
+        xs = scratch[6]
+        for j in range(13):
+            xs[j] = xi[j]
+        for j in range(4):
+            xs[13 + j] = cmd[j]
+        xi = xs
     ix, iy, iz = inertia[i, 0], inertia[i, 1], inertia[i, 2]
     args = (1.0 / mass[i], 1.0 / ix, 1.0 / iy, 1.0 / iz, iz - iy, ix - iz, iy - ix, kf[i], arm[i], kd[i], jr[i],
-            1.0 / tau[i], cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
+            inv_tau, cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
             wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2])
     _derivative_one(xi, cmd, *args, k1)
     for j in range(17):
@@ -400,7 +413,7 @@ def derivative(
             np.ascontiguousarray(x[i], dtype=float), np.asarray(rotor_cmd_radps[i], dtype=float),
             1.0 / params.mass_kg[i], 1.0 / ix, 1.0 / iy, 1.0 / iz, iz - iy, ix - iz, iy - ix,
             params.thrust_coeff[i], params.arm_length_m[i], params.drag_coeff[i], params.rotor_inertia_kgm2[i],
-            1.0 / params.motor_time_constant_s[i], params.drag_coeff_body[i, 0], params.drag_coeff_body[i, 1],
+            _inverse_or_zero(params.motor_time_constant_s[i]), params.drag_coeff_body[i, 0], params.drag_coeff_body[i, 1],
             params.drag_coeff_body[i, 2], params.rot_damping_nms[i, 0], params.rot_damping_nms[i, 1],
             params.rot_damping_nms[i, 2], params.gravity_mps2,
             wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2], out[i],
@@ -443,7 +456,12 @@ def step_rk4(
     return out
 
 
-_SCRATCH = np.empty((6, STATE_WIDTH))  # RK4 work array (the kernel is not re-entrant across threads)
+_SCRATCH = np.empty((7, STATE_WIDTH))  # RK4 work array (the kernel is not re-entrant across threads)
+
+
+def _inverse_or_zero(tau_s: float) -> float:
+    """1 / tau, or 0 for an ideal motor (tau 0: no lag; :func:`derivative` then gives the rotors no rate)."""
+    return 1.0 / tau_s if tau_s > 0.0 else 0.0
 
 
 class _ZeroCache:

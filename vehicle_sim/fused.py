@@ -39,24 +39,27 @@ from vehicle_sim.wind import wind_step_one
 # incref/decref pair per argument per step, which costs more than the arithmetic.
 @njit(cache=True, _nrt=False)
 def fused_steps(n_steps, k0, pos_div, att_div,
-                use_pid, armed, saturated, x, on_ground,
-                ref_pos, ref_vel, ref_acc, ref_yaw,
+                use_pid, flat_ff, armed, saturated, x, on_ground,
+                ref_pos, ref_vel, ref_acc, ref_yaw, ref_jerk, ref_snap,
                 ib_pos, ib_pos_chi, pid_pos, pid_pos_chi, mass_b, limits, g_b, pos_dt,
-                ib_att, fcoef, filt, ib_att_chi, pid_att, pid_att_chi, inertia_jr, mixer, att_dt,
-                thrust_sp, att_sp, torque_sp, rotor_cmd,
+                ib_att, fcoef, filt, att_ref, ib_att_chi, pid_att, pid_att_chi, inertia_jr, mixer, motor_tau,
+                rotor_prev, att_dt,
+                thrust_sp, att_sp, fb, torque_sp, rotor_cmd,
                 mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g, dt,
                 dryden, wind_state, noise, coef, mean_enu, cos_h, sin_h, heading, wind, gust, uvw, scratch):
     """Advance every vehicle ``n_steps`` physics steps from step ``k0``, all arrays updated in place.
 
     Arguments in groups: rates; per-vehicle flags and the packed plant state
-    ``x`` (n, 17) with ``on_ground``; the reference (held); the position
-    controller's bank arrays (:class:`~vehicle_sim.control.kernels.ControllerBank`),
-    the attitude controller's; the held setpoints and rotor commands; the plant
+    ``x`` (n, 17) with ``on_ground``; the reference (held; the attitude steps
+    evaluate its acceleration ``tau = (k % pos_div) dt`` after the position step
+    from its jerk and snap, SPEC §3.4); the position controller's bank arrays
+    (:class:`~vehicle_sim.control.kernels.ControllerBank`), the attitude
+    controller's; the held setpoints, their feedback part and the rotor commands; the plant
     parameters (:class:`~vehicle_sim.dynamics.PlantParams`) and ``dt``; the wind
     (``dryden`` and the :meth:`~vehicle_sim.wind.DrydenWind.kernel_arrays`,
     ``noise`` (n_steps, n, 4), the (n, 3) ``wind``/``gust`` the plant sees,
     written each step when ``dryden``, and ``uvw`` scratch); ``scratch``
-    (n, 6, 17) RK4 work rows.
+    (n, 7, 17) RK4 work rows.
     """
     n = x.shape[0]
     for i in range(n):
@@ -66,11 +69,12 @@ def fused_steps(n_steps, k0, pos_div, att_div,
             if k % pos_div == 0:
                 position_one(i, use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
                              ib_pos, ib_pos_chi, pid_pos, pid_pos_chi, mass_b, limits, g_b, pos_dt,
-                             thrust_sp, att_sp)
+                             thrust_sp, att_sp, fb)
             if k % att_div == 0:
-                attitude_one(i, use_pid, armed, on_ground, saturated, x, att_sp, thrust_sp,
-                             ib_att, fcoef, filt, ib_att_chi, pid_att, pid_att_chi, inertia_jr, mixer, att_dt,
-                             torque_sp, rotor_cmd)
+                attitude_one(i, use_pid, flat_ff, armed, on_ground, saturated, x, att_sp, fb, ref_acc, ref_jerk,
+                             ref_snap, (k % pos_div) * dt, g_b, mass_b, ib_att, fcoef, filt, att_ref, ib_att_chi,
+                             pid_att, pid_att_chi, inertia_jr, mixer, motor_tau, rotor_prev, att_dt, torque_sp,
+                             rotor_cmd)
             if dryden:
                 yaw = euler_from_quat_one(x[i, 6], x[i, 7], x[i, 8], x[i, 9])[2]
                 wind_step_one(i, wind_state, noise[s], coef, mean_enu, cos_h, sin_h, True, heading, yaw,

@@ -97,15 +97,15 @@ from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
 from vehicle_sim.refsmooth import (
-    ACCEL_LIMIT_XY_MPS2,
-    ACCEL_LIMIT_Z_MPS2,
-    SMOOTHER_GAIN_PER_S,
+    FLAT_ORDER,
+    FLAT_SMOOTHER_OMEGA_RADPS,
+    SCRATCH_ROWS as SMOOTH_SCRATCH_ROWS,
     VELOCITY_LEASH_M,
-    YAW_GAIN_PER_S,
     ensure_compiled,
+    flat_smoother_gains,
     propagate_target,
     shape_translation,
-    smooth_translation,
+    smooth_rows,
 )
 from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
@@ -273,15 +273,50 @@ def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
     return list(q) if q[0] >= 0.0 else [-v for v in q]
 
 
-@dataclass
 class _RefState:
-    """Smoother state in local NED."""
+    """Smoother state in local NED, as one row of :func:`~vehicle_sim.refsmooth.smooth_rows`'s arrays: the
+    first stage (``pos``, ``vel``, ``acc``, ``yaw``, ``yaw_rate``), the jerk/snap stage (``flat``, SPEC
+    §3.4), which starts at rest on the first stage, and ``out`` (5, 3): the reference of this tick, rows
+    position to snap."""
 
-    pos: np.ndarray
-    vel: np.ndarray
-    acc: np.ndarray
-    yaw: float
-    yaw_rate: float
+    __slots__ = ("stage_pos", "stage_vel", "stage_acc", "yaw_row", "yaw_rate_row", "flat", "first_out",
+                 "out_rows")
+
+    def __init__(self, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
+        self.stage_pos = np.array(pos, dtype=float).reshape(1, 3)
+        self.stage_vel = np.array(vel, dtype=float).reshape(1, 3)
+        self.stage_acc = np.array(acc, dtype=float).reshape(1, 3)
+        self.yaw_row = np.array([float(yaw)])
+        self.yaw_rate_row = np.array([float(yaw_rate)])
+        self.flat = np.zeros((1, FLAT_ORDER, 3))
+        self.flat[0, 0], self.flat[0, 1], self.flat[0, 2] = self.stage_pos[0], self.stage_vel[0], self.stage_acc[0]
+        self.first_out = np.zeros((1, 3, 3))
+        self.out_rows = tuple(self.flat[:, k].copy() for k in range(FLAT_ORDER))  # (1, 3) each
+
+    @property
+    def pos(self) -> np.ndarray:
+        return self.stage_pos[0]
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self.stage_vel[0]
+
+    @property
+    def acc(self) -> np.ndarray:
+        return self.stage_acc[0]
+
+    @property
+    def yaw(self) -> float:
+        return float(self.yaw_row[0])
+
+    @property
+    def yaw_rate(self) -> float:
+        return float(self.yaw_rate_row[0])
+
+    @property
+    def out(self) -> np.ndarray:
+        """(5, 3) the reference of this tick: position, velocity, acceleration, jerk, snap (a new array)."""
+        return np.concatenate(self.out_rows)
 
 
 @dataclass
@@ -325,6 +360,19 @@ class VehicleNode:
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
+        self._flat_gains = flat_smoother_gains(FLAT_SMOOTHER_OMEGA_RADPS, self._dt_position_s)
+        # One row of smooth_rows's arrays (the command's, the limits', the scratch).
+        self._sm_cmd = np.full((3, 1, 3), np.nan)  # position, velocity, acceleration
+        self._sm_age = np.full(1, np.nan)
+        self._sm_yaw = np.full(2, np.nan)  # yaw, yaw rate
+        self._sm_limits = np.zeros((1, 3))
+        self._sm_yaw_max = np.zeros(1)
+        self._sm_actual = np.zeros((2, 1, 3))  # position, velocity
+        self._sm_hold = np.zeros(1, dtype=np.bool_)
+        self._sm_shaped = np.zeros(1, dtype=np.bool_)
+        self._sm_rows = np.zeros(1, dtype=np.int64)
+        self._sm_scratch = np.zeros((SMOOTH_SCRATCH_ROWS, 3))
+        self._sm_pin = np.zeros(3, dtype=np.bool_)
         self._external_cmd: SetpointTarget | None = None
         """The external target the reference followed at the last position step (None: the
         behaviour's own command, or disarmed)."""
@@ -632,13 +680,14 @@ class VehicleNode:
             cmd, limits = self._behaviour_command()
             self._smooth(cmd, limits, dt)
         ref = self._ref
-        p, v, a = ref.pos.tolist(), ref.vel.tolist(), ref.acc.tolist()
-        if not math.isfinite(sum(p) + sum(v) + sum(a) + ref.yaw + ref.yaw_rate):
+        p, v, a, j, s = ref.out.tolist()  # the jerk/snap stage's reference of this tick (SPEC §3.4)
+        if not math.isfinite(sum(p) + sum(v) + sum(a) + sum(j) + sum(s) + ref.yaw + ref.yaw_rate):
             # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN.
-            log.error("vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, ref.yaw, ref.yaw_rate))
+            log.error("vehicle %d: non-finite reference %s; holding", self.sysid,
+                      (*p, *v, *a, *j, *s, ref.yaw, ref.yaw_rate))
             pos = self.pos_ned()
             self._ref = ref = _RefState(pos, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
-            p, v, a = pos.tolist(), [0.0] * 3, [0.0] * 3
+            p, v, a, j, s = pos.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
         # Written in place (the Reference rows are the batch's documented mutable state; the checks
         # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
         out = self.batch.reference
@@ -648,8 +697,8 @@ class VehicleNode:
         if self._est is not None:
             # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
             # state, so tracking the reference shifted by minus the estimation error from the true
-            # state is tracking the reference from the estimate. The acceleration (feed-forward) and
-            # the yaw rate are the same in both frames.
+            # state is tracking the reference from the estimate. The acceleration, jerk and snap
+            # (feed-forward) and the yaw rate are the same in both frames.
             self._ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
             e = self._est_row()
             self._ref_yaw_offset_rad = e[6]
@@ -671,6 +720,10 @@ class VehicleNode:
         row[0], row[1], row[2] = v[1], v[0], -v[2]
         row = out.acc_enu_mps2[i]
         row[0], row[1], row[2] = a[1], a[0], -a[2]
+        row = out.jerk_enu_mps3[i]
+        row[0], row[1], row[2] = j[1], j[0], -j[2]
+        row = out.snap_enu_mps4[i]
+        row[0], row[1], row[2] = s[1], s[0], -s[2]
         out.yaw_enu_rad[i] = wrap_pi_one(math.pi / 2.0 - yaw)
         out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
@@ -1077,13 +1130,15 @@ class VehicleNode:
         ``ACCEL_LIMIT`` per second, so the reference is always flyable. An external target of a
         personality with a :class:`~vehicle_sim.autopilots.base.TargetShaping` is shaped instead
         (SPEC §7.2), its age counted from its ``received_t_s``. While the vehicle is on the ground the
-        horizontal reference stays where it is (vertical lift-off first).
+        horizontal reference stays where it is (vertical lift-off first). Then the jerk/snap stage
+        (:func:`~vehicle_sim.refsmooth.smooth_flat`, SPEC §3.4) gives the reference the controllers fly.
+        All of it is :func:`~vehicle_sim.refsmooth.smooth_rows` with one row (the batch smoother of
+        ``formation_mc`` calls the same kernel).
         """
         h_max, up_max, down_max = limits
         ref = self._ref
         snap = self._snap()
         hold_xy = bool(self.batch.state.on_ground[self.index])  # landed implies on the ground
-        new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
         # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
         # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
         # An external target stays the same object for several ticks: its arrays are checked once.
@@ -1095,33 +1150,33 @@ class VehicleNode:
         external = cmd is self.target
         self._external_cmd = cmd if external else None
         shaping = self.ap.motion_limits().target_shaping if external else None
-        if shaping is None:
-            smooth_translation(ref.pos, ref.vel, cmd_pos, cmd_vel, cmd_acc, snap.pos_ned, snap.vel_ned,
-                               hold_xy, float(h_max), float(up_max), float(down_max),
-                               ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2, SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M,
-                               float(dt), new_pos, new_vel, new_acc)
-        else:  # the personality's own shaping of its external target (SPEC §7.2)
+        # An external target without a shaping is moved on between its samples by its own velocity and
+        # acceleration (SPEC §3.4); the behaviour's own commands are not.
+        age = self.t_s - cmd.received_t_s if external and shaping is None else math.nan
+        if shaping is not None:  # the personality's own shaping of its external target (SPEC §7.2)
             lim = shaping
+            nxt = ref.first_out[0]
             shape_translation(ref.pos, ref.vel, ref.acc, cmd_pos, cmd_vel, cmd_acc, self.t_s - cmd.received_t_s,
                               lim.target_timeout_s, snap.pos_ned, snap.vel_ned, hold_xy, lim.speed_xy_mps,
                               lim.speed_up_mps, lim.speed_down_mps, lim.accel_xy_mps2, lim.accel_z_mps2,
-                              lim.jerk_xy_mps3, lim.jerk_z_mps3, VELOCITY_LEASH_M, float(dt), new_pos, new_vel, new_acc)
-        ref.pos = new_pos
-        ref.vel = new_vel
-        ref.acc = new_acc
-        # Yaw.
-        yaw_max = self.ap.motion_limits().yaw_rate_radps
-        if math.isfinite(cmd.yaw_ned_rad):
-            e = wrap_pi_one(float(cmd.yaw_ned_rad) - ref.yaw)
-            rate = min(max(YAW_GAIN_PER_S * e, -yaw_max), yaw_max)
-            if abs(rate * dt) > abs(e):
-                rate = e / dt
-        elif math.isfinite(cmd.yaw_rate_ned_radps):
-            rate = min(max(cmd.yaw_rate_ned_radps, -yaw_max), yaw_max)
-        else:
-            rate = 0.0
-        ref.yaw = wrap_pi_one(float(ref.yaw + rate * dt))
-        ref.yaw_rate = rate
+                              lim.jerk_xy_mps3, lim.jerk_z_mps3, VELOCITY_LEASH_M, float(dt), nxt[0], nxt[1], nxt[2])
+        cm = self._sm_cmd
+        cm[0, 0], cm[1, 0], cm[2, 0] = cmd_pos, cmd_vel, cmd_acc
+        self._sm_age[0] = age
+        self._sm_yaw[0] = cmd.yaw_ned_rad
+        self._sm_yaw[1] = cmd.yaw_rate_ned_radps
+        lim_row = self._sm_limits[0]
+        lim_row[0], lim_row[1], lim_row[2] = h_max, down_max, up_max  # NED: +z is down
+        self._sm_yaw_max[0] = self.ap.motion_limits().yaw_rate_radps
+        act = self._sm_actual
+        act[0, 0], act[1, 0] = snap.pos_ned, snap.vel_ned
+        self._sm_hold[0] = hold_xy
+        self._sm_shaped[0] = shaping is not None
+        o = ref.out_rows
+        smooth_rows(self._sm_rows, cm[0], cm[1], cm[2], self._sm_age, self._sm_yaw[0:1], self._sm_yaw[1:2],
+                    self._sm_limits, self._sm_yaw_max, act[0], act[1], self._sm_hold, self._sm_shaped, float(dt),
+                    self._flat_gains, ref.stage_pos, ref.stage_vel, ref.stage_acc, ref.first_out, ref.flat,
+                    ref.yaw_row, ref.yaw_rate_row, o[0], o[1], o[2], o[3], o[4], self._sm_scratch, self._sm_pin)
 
     # ================================================================== commands
     def _on_command_long(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:

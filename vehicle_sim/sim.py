@@ -100,7 +100,9 @@ class VehicleBatch:
     same object throughout, updated in place, ``state.copy()`` to keep one),
     ``armed``, ``landed``, ``reference`` (what the position loop tracks),
     ``attitude_setpoint_rad`` (n, 3) and ``thrust_setpoint_n`` (n,) (what the
-    position loop asks of the attitude loop, held between its runs),
+    position loop asks of the attitude loop, held between its runs; the
+    attitude loop rebuilds them at its own rate from the reference, SPEC §3.4,
+    :attr:`attitude_reference_rad`),
     ``torque_setpoint_nm`` (n, 3), ``rotor_cmd_radps`` (n, 4), ``saturated``
     (n,) (mixer), ``wind_enu_mps`` (n, 3), ``omega_gust_flu_radps`` (n, 3).
     """
@@ -176,7 +178,7 @@ class VehicleBatch:
         self._fused = bool(fused)
         self._calm = np.zeros((n, 3))  # wind and gust of calm air (read only by the kernel)
         self._uvw = np.empty((n, 3))  # gust on the gust axes (kernel scratch)
-        self._scratch = np.empty((n, 6, dynamics.STATE_WIDTH))  # RK4 work rows, one per vehicle
+        self._scratch = np.empty((n, 7, dynamics.STATE_WIDTH))  # RK4 work rows, one per vehicle
         self._no_wind_state = np.zeros((n, 1))
         self._no_noise = np.zeros((0, n, 4))
         self._no_mean = np.zeros(3)
@@ -244,6 +246,15 @@ class VehicleBatch:
         return euler_from_quat_rows(self.state.quat_wxyz)
 
     @property
+    def attitude_reference_rad(self) -> np.ndarray:
+        """(n, 3) what the attitude loop tracked at its last step: roll, pitch, yaw, rad (SPEC §3.4).
+
+        In flat mode the flat part of the reference at that step plus the filtered feedback part;
+        it equals :attr:`attitude_setpoint_rad` (the position loop's raw desired attitude, what
+        ATTITUDE_TARGET reports) up to the feedback part's filter lag. A copy."""
+        return self._bank.att_ref[:, :, 0].copy()
+
+    @property
     def landed(self) -> np.ndarray:
         """(n,) bool: resting on the ground and not commanding enough thrust to climb."""
         climbing = self.armed & (self.thrust_setpoint_n > self._weight_n)
@@ -297,11 +308,15 @@ class VehicleBatch:
         acc_enu_mps2,
         yaw_enu_rad,
         yaw_rate_enu_radps=0.0,
+        jerk_enu_mps3=0.0,
+        snap_enu_mps4=0.0,
     ) -> None:
         """Set what vehicles ``index`` track (world ENU; acceleration without gravity).
 
         ``index``: int or int array; each value broadcasts to the selected
-        vehicles ((3,) or (k, 3) vectors, scalar or (k,) yaw). Raises
+        vehicles ((3,) or (k, 3) vectors, scalar or (k,) yaw). The jerk and
+        snap (m/s^3, m/s^4) feed the flat attitude references (SPEC §3.4):
+        give them with the acceleration they are the derivatives of. Raises
         ValueError (and changes nothing) if any value is not finite.
         """
         idx = self._indices(index)
@@ -309,15 +324,20 @@ class VehicleBatch:
         pos = np.broadcast_to(np.asarray(pos_enu_m, dtype=float), (k, 3))
         vel = np.broadcast_to(np.asarray(vel_enu_mps, dtype=float), (k, 3))
         acc = np.broadcast_to(np.asarray(acc_enu_mps2, dtype=float), (k, 3))
+        jerk = np.broadcast_to(np.asarray(jerk_enu_mps3, dtype=float), (k, 3))
+        snap = np.broadcast_to(np.asarray(snap_enu_mps4, dtype=float), (k, 3))
         yaw = np.broadcast_to(np.asarray(yaw_enu_rad, dtype=float), (k,))
         yaw_rate = np.broadcast_to(np.asarray(yaw_rate_enu_radps, dtype=float), (k,))
         for name, value in (("pos_enu_m", pos), ("vel_enu_mps", vel), ("acc_enu_mps2", acc),
+                            ("jerk_enu_mps3", jerk), ("snap_enu_mps4", snap),
                             ("yaw_enu_rad", yaw), ("yaw_rate_enu_radps", yaw_rate)):
             _require_finite(name, value)
         ref = self.reference
         ref.pos_enu_m[idx] = pos
         ref.vel_enu_mps[idx] = vel
         ref.acc_enu_mps2[idx] = acc
+        ref.jerk_enu_mps3[idx] = jerk
+        ref.snap_enu_mps4[idx] = snap
         ref.yaw_enu_rad[idx] = yaw
         ref.yaw_rate_enu_radps[idx] = yaw_rate
 
@@ -404,12 +424,12 @@ class VehicleBatch:
         b, p, st, ref = self._bank, self.params, self.state, self.reference
         fused_steps(
             k, self._step_count, self._pos_div, self._att_div,
-            b.use_pid, self.armed, self.saturated, st.packed, st.on_ground,
-            ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
+            b.use_pid, b.flat_ff, self.armed, self.saturated, st.packed, st.on_ground,
+            ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad, ref.jerk_enu_mps3, ref.snap_enu_mps4,
             b.ib_pos, b.ib_pos_chi, b.pid_pos, b.pid_pos_chi, b.mass_kg, b.limits, b.gravity_mps2, b.position_dt_s,
-            b.ib_att, b.fcoef, b.filt, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
-            b.attitude_dt_s,
-            self.thrust_setpoint_n, self.attitude_setpoint_rad, self.torque_setpoint_nm, self.rotor_cmd_radps,
+            b.ib_att, b.fcoef, b.filt, b.att_ref, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
+            b.motor_tau_s, b.rotor_prev, b.attitude_dt_s,
+            self.thrust_setpoint_n, self.attitude_setpoint_rad, b.fb, self.torque_setpoint_nm, self.rotor_cmd_radps,
             p.mass_kg, p.inertia_kgm2, p.thrust_coeff, p.arm_length_m, p.drag_coeff, p.rotor_inertia_kgm2,
             p.rotor_speed_max_radps, p.motor_time_constant_s, p.drag_coeff_body, p.rot_damping_nms, p.ground_z_m,
             p.gravity_mps2, self.dt_s,
@@ -448,16 +468,18 @@ class VehicleBatch:
             b.use_pid, self.armed, self.state.on_ground, self.saturated, self.state.packed,
             ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
             b.ib_pos, b.ib_pos_chi, b.pid_pos, b.pid_pos_chi, b.mass_kg, b.limits, b.gravity_mps2,
-            b.position_dt_s, self.thrust_setpoint_n, self.attitude_setpoint_rad,
+            b.position_dt_s, self.thrust_setpoint_n, self.attitude_setpoint_rad, b.fb,
         )
 
     def _attitude_step(self) -> None:
         b = self._bank
+        ref = self.reference
         attitude_kernel(
-            b.use_pid, self.armed, self.state.on_ground, self.saturated, self.state.packed,
-            self.attitude_setpoint_rad, self.thrust_setpoint_n,
-            b.ib_att, b.fcoef, b.filt, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
-            b.attitude_dt_s, self.torque_setpoint_nm, self.rotor_cmd_radps,
+            b.use_pid, b.flat_ff, self.armed, self.state.on_ground, self.saturated, self.state.packed,
+            self.attitude_setpoint_rad, b.fb, ref.acc_enu_mps2, ref.jerk_enu_mps3, ref.snap_enu_mps4,
+            (self._step_count % self._pos_div) * self.dt_s, b.gravity_mps2, b.mass_kg,
+            b.ib_att, b.fcoef, b.filt, b.att_ref, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
+            b.motor_tau_s, b.rotor_prev, b.attitude_dt_s, self.torque_setpoint_nm, self.rotor_cmd_radps,
         )
 
 

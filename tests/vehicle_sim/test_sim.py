@@ -201,8 +201,8 @@ def test_tilt_limit_is_respected_and_position_integrators_hold_while_limited(kin
     assert max(sp_tilt) > tilt_max - 1e-6  # the limit was active
     # ... and the vehicle respects it, within the attitude loop's overshoot (PID has no feed-forward;
     # IB's command-filter feed-forward overshoots a saturated step by 0.065 rad at 60 rad/s, 0.023 at
-    # 40: docs/gains.md).
-    assert max(tilt) < tilt_max + (0.075 if kind is ControllerKind.IB else 0.08)
+    # 40, and 0.077 at 60 with the motor lag anticipated, CTL_MOT_FF: docs/gains.md).
+    assert max(tilt) < tilt_max + (0.085 if kind is ControllerKind.IB else 0.08)
     assert len(limited_chi) > 100
     assert np.all(np.array(limited_chi) == 0.0)  # no horizontal wind-up while limited
 

@@ -30,10 +30,13 @@ gains by name. IB names follow the thesis's own numbering of the gains
 pitch ``IB_PITCH_C3 / _C4 / _LAM2``, yaw ``IB_YAW_C5 / _C6 / _LAM3``,
 x ``IB_X_C7 / _C10 / _LAM4``, y ``IB_Y_C8 / _C11 / _LAM5``,
 z ``IB_Z_C9 / _C12 / _LAM6``; the command filter of the desired angles
-``IB_CMDF_OMEGA`` (rad/s) and ``IB_CMDF_ZETA``. PID names are
-``PID_<AXIS>_P / _I / _D`` with AXIS in ROLL, PITCH, YAW, X, Y, Z. Limits are
+``IB_CMDF_OMEGA`` (rad/s) and ``IB_CMDF_ZETA``; the flat attitude references
+(SPEC §3.4) ``IB_FLAT_FF`` (1 on, 0 off). PID names are
+``PID_<AXIS>_P / _I / _D`` with AXIS in ROLL, PITCH, YAW, X, Y, Z, and
+``PID_FLAT_FF`` (the same flat references for the PID, 0 by default). Limits are
 ``CTL_TILT_MAX`` (rad) and ``CTL_THR_MIN`` / ``CTL_THR_MAX`` (fractions of the
-weight and of the maximum rotor thrust).
+weight and of the maximum rotor thrust); ``CTL_MOT_FF`` (1 on, 0 off) has both
+controllers anticipate the first-order motor lag (SPEC §3.4).
 """
 
 from __future__ import annotations
@@ -133,6 +136,8 @@ class ControlLimits:
     """Least collective thrust commanded in flight, as a fraction of the weight."""
     thrust_max_frac: float = 0.9
     """Largest collective thrust, as a fraction of the rotors' maximum (the rest is torque headroom)."""
+    motor_lag_ff: bool = True
+    """Anticipate the airframe's first-order motor lag in the rotor commands (SPEC §3.4)."""
 
 
 # Default poles, rad/s (see docs/gains.md for the reasoning).
@@ -156,6 +161,10 @@ class IBGains:
     (docs/gains.md: 60 rad/s critically damped lags 33 ms instead of 50 ms at 40 rad/s)."""
     cmd_filter_zeta: float = 1.0
     """Damping of that filter (1: critically damped, no overshoot)."""
+    flat_ff: bool = True
+    """Flat attitude references (SPEC §3.4): roll and pitch and their derivatives from the
+    reference's acceleration, jerk and snap, the command filter on the position loop's feedback
+    part only. False: the whole desired attitude through the command filter (SPEC §3.1)."""
     limits: ControlLimits = ControlLimits()
 
 
@@ -176,6 +185,10 @@ class PIDGains:
     x: PIDLoopGains = _PID_POS
     y: PIDLoopGains = _PID_POS
     z: PIDLoopGains = _PID_POS
+    flat_ff: bool = False
+    """Give the attitude PID the same flat references as IB (SPEC §3.4): the error against them,
+    the derivative term on the error's rate and their second derivative as feed-forward. False
+    (the thesis's baseline): P and I on the raw desired angles, D on the measured rates."""
     limits: ControlLimits = ControlLimits()
 
 
@@ -185,7 +198,10 @@ _LIMIT_PARAMS: dict[str, str] = {
     "CTL_TILT_MAX": "tilt_max_rad",
     "CTL_THR_MIN": "thrust_min_frac",
     "CTL_THR_MAX": "thrust_max_frac",
+    "CTL_MOT_FF": "motor_lag_ff",
 }
+_SWITCHES = frozenset({"IB_FLAT_FF", "PID_FLAT_FF", "CTL_MOT_FF"})
+"""Parameters that are switches: 1 on, 0 off."""
 
 
 def _ib_param_map() -> dict[str, tuple[str, str]]:
@@ -197,6 +213,7 @@ def _ib_param_map() -> dict[str, tuple[str, str]]:
         out[f"IB_{axis}_LAM{il}"] = (loop, "lam")
     out["IB_CMDF_OMEGA"] = ("", "cmd_filter_omega_radps")
     out["IB_CMDF_ZETA"] = ("", "cmd_filter_zeta")
+    out["IB_FLAT_FF"] = ("", "flat_ff")
     return out
 
 
@@ -205,6 +222,7 @@ def _pid_param_map() -> dict[str, tuple[str, str]]:
     for axis in ATTITUDE_AXES + POSITION_AXES:
         for letter, attr in (("P", "kp"), ("I", "ki"), ("D", "kd")):
             out[f"PID_{axis}_{letter}"] = (axis.lower(), attr)
+    out["PID_FLAT_FF"] = ("", "flat_ff")
     return out
 
 
@@ -220,7 +238,7 @@ def gains_to_params(ib: IBGains, pid: PIDGains) -> dict[str, float]:
     for name, (loop, attr) in IB_PARAMS.items():
         out[name] = float(getattr(getattr(ib, loop) if loop else ib, attr))
     for name, (loop, attr) in PID_PARAMS.items():
-        out[name] = float(getattr(getattr(pid, loop), attr))
+        out[name] = float(getattr(getattr(pid, loop) if loop else pid, attr))
     for name, attr in _LIMIT_PARAMS.items():
         out[name] = float(getattr(ib.limits, attr))
     return out
@@ -231,12 +249,22 @@ def set_param(ib: IBGains, pid: PIDGains, name: str, value: float) -> tuple[IBGa
 
     Raises KeyError for an unknown name and ValueError for a value that is
     not finite or out of range (gains must be positive, ``ki`` and ``kd``
-    non-negative, the tilt limit in (0, 80 deg], thrust fractions in (0, 1]).
-    Limits are shared: they are written to both gain sets.
+    non-negative, the tilt limit in (0, 80 deg], thrust fractions in (0, 1],
+    switches 0 or 1). Limits are shared: they are written to both gain sets.
     """
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"parameter {name}: value {value} is not finite")
+    if name in _SWITCHES:
+        if value not in (0.0, 1.0):
+            raise ValueError(f"parameter {name}: {value} out of range (a switch: 0 or 1)")
+        on = value == 1.0
+        if name == "IB_FLAT_FF":
+            return replace(ib, flat_ff=on), pid
+        if name == "PID_FLAT_FF":
+            return ib, replace(pid, flat_ff=on)
+        limits = replace(ib.limits, motor_lag_ff=on)
+        return replace(ib, limits=limits), replace(pid, limits=limits)
     if name in IB_PARAMS:
         loop, attr = IB_PARAMS[name]
         if value <= 0.0 or (attr == "cmd_filter_zeta" and value > 5.0):

@@ -20,9 +20,13 @@ near hover. Here the law uses the **exact** ZYX kinematics instead:
 E_dot eta_dot``, rigid-body and gyroscopic terms of SPEC §2 cancelled with
 the plant's sign). The closed-loop error dynamics are then exactly those of
 SPEC §3.1 at any attitude, not only near hover. ``eta_d, eta_d_dot,
-eta_d_ddot`` come from a second-order command filter on the position loop's
-desired angles (SPEC §3.1 allows a filtered differentiator or a command
-filter; the filter also smooths the position loop's zero-order hold).
+eta_d_ddot`` are the flat attitude references of SPEC §3.4
+(:mod:`vehicle_sim.control.flatness`): roll and pitch and their derivatives in
+closed form from the reference's acceleration, jerk and snap, plus the
+position loop's feedback part through a second-order command filter; yaw from
+the command filter. With ``IB_FLAT_FF`` 0 the whole desired attitude goes
+through the filter (SPEC §3.1 allows a filtered differentiator or a command
+filter).
 
 Position (SPEC §3.2, thesis eqs. 3.35-3.42), per axis with gains c7..c9,
 c10..c12, lambda4..6::
@@ -48,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from geoframes.frames import wrap_pi_one
-from vehicle_sim.control.common import body_torque_one, filter_step_one
+from vehicle_sim.control.common import body_torque_one
 from vehicle_sim.control.gains import IBGains
 
 INTEGRAL_TORQUE_SHARE = 0.3
@@ -87,13 +91,11 @@ def position_gain_rows(gains: IBGains) -> np.ndarray:
 
 @njit(cache=True)
 def ib_attitude_one(
-    setpoint: np.ndarray,
+    ref: np.ndarray,
     euler: tuple[float, float, float],
     eta_dot: tuple[float, float, float],
     omega: np.ndarray,
     gains: np.ndarray,
-    fcoef: np.ndarray,
-    filt: np.ndarray,
     chi: np.ndarray,
     integrate: bool,
     dt: float,
@@ -102,33 +104,23 @@ def ib_attitude_one(
 ) -> tuple[float, float, float]:
     """IB attitude law for one vehicle; returns torques (U2, U3, U4), N m.
 
-    ``setpoint`` (3,) desired roll, pitch, yaw (rad); ``euler`` measured ZYX
-    angles, ``eta_dot`` their exact rates, ``omega`` (3,) body rates;
-    ``gains`` (3, 6) from :func:`attitude_gain_rows`; ``fcoef`` (8,) command
-    filter coefficients; ``filt`` (3, 3) filter state per axis (value, rate,
-    acc; updated in place); ``chi`` (3,) integrators (updated in place);
-    ``inertia_jr`` (4,) Ixx, Iyy, Izz, J_r; ``jr_wr`` = J_r W_r.
+    ``ref`` (3, 3) what the loop tracks: per axis (roll, pitch, yaw) the desired angle (rad), its
+    rate and its acceleration (:mod:`vehicle_sim.control.flatness`); ``euler`` measured ZYX
+    angles, ``eta_dot`` their exact rates, ``omega`` (3,) body rates; ``gains`` (3, 6) from
+    :func:`attitude_gain_rows`; ``chi`` (3,) integrators (updated in place); ``inertia_jr`` (4,)
+    Ixx, Iyy, Izz, J_r; ``jr_wr`` = J_r W_r.
     """
     v0 = 0.0
     v1 = 0.0
     v2 = 0.0
     for a in range(3):
-        u = setpoint[a]
-        if a == 2:
-            u = filt[2, 0] + wrap_pi_one(u - filt[2, 0])  # unwrap next to the filter state
-        x1, x2, x2d = filter_step_one(fcoef, filt[a, 0], filt[a, 1], u)
-        if a == 2:
-            x1 = wrap_pi_one(x1)
-        filt[a, 0] = x1
-        filt[a, 1] = x2
-        filt[a, 2] = x2d
-        e1 = x1 - euler[a]  # thesis eq. 3.21
+        e1 = ref[a, 0] - euler[a]  # thesis eq. 3.21
         if a == 2:
             e1 = wrap_pi_one(e1)
         c = chi[a]
         g = gains[a]
-        e2 = g[G_C1] * e1 + x2 + g[G_LAM] * c - eta_dot[a]  # thesis eqs. 3.22, 3.24
-        v = g[G_KE1] * e1 + g[G_KE2] * e2 + g[G_KCHI] * c + x2d  # thesis eq. 3.29
+        e2 = g[G_C1] * e1 + ref[a, 1] + g[G_LAM] * c - eta_dot[a]  # thesis eqs. 3.22, 3.24
+        v = g[G_KE1] * e1 + g[G_KE2] * e2 + g[G_KCHI] * c + ref[a, 2]  # thesis eq. 3.29
         if a == 0:
             v0 = v
         elif a == 1:

@@ -10,7 +10,9 @@ PID"):
 
 * the attitude loop acts on the raw desired angles with the derivative on
   the measured Euler rates: no ``eta_d_dot`` / ``eta_d_ddot`` feed-forward,
-  no cancellation of the rigid-body and gyroscopic coupling;
+  no cancellation of the rigid-body and gyroscopic coupling (``PID_FLAT_FF``
+  1 gives it IB's flat references and their feed-forward, SPEC §3.4, so the
+  two then differ only in the cancellation and the law's structure);
 * its default gains are not detuned: they give the same nominal closed-loop
   poles as IB's pole placement
   (:func:`~vehicle_sim.control.gains.pid_gains_from_ib`), so a comparison
@@ -24,6 +26,9 @@ only in the attitude loop. A fair baseline, not a handicapped one.
 Attitude, per axis::
 
     U = I (kp e + ki integral(e) - kd eta_dot),   e = eta_d - eta (yaw wrapped)
+
+or, with ``PID_FLAT_FF``, ``U = I (kp e + ki integral(e) + kd e_dot + eta_d_ddot)`` against
+the flat references.
 
 Position, per axis::
 
@@ -72,6 +77,8 @@ def position_gain_rows(gains: PIDGains) -> np.ndarray:
 @njit(cache=True)
 def pid_attitude_one(
     setpoint: np.ndarray,
+    ref: np.ndarray,
+    use_ref: bool,
     euler: tuple[float, float, float],
     eta_dot: tuple[float, float, float],
     gains: np.ndarray,
@@ -80,17 +87,28 @@ def pid_attitude_one(
     dt: float,
     inertia_jr: np.ndarray,
 ) -> tuple[float, float, float]:
-    """Attitude PID for one vehicle; returns torques (U2, U3, U4), N m (``chi`` updated in place)."""
+    """Attitude PID for one vehicle; returns torques (U2, U3, U4), N m (``chi`` updated in place).
+
+    ``setpoint`` (3,) the raw desired roll, pitch, yaw (rad). With ``use_ref`` (``PID_FLAT_FF``)
+    the loop tracks ``ref`` (3, 3) instead, the flat references of SPEC §3.4 (angle, rate,
+    acceleration per axis): ``U = I (kp e + ki integral(e) + kd e_dot + eta_d_ddot)``.
+    """
     t0 = 0.0
     t1 = 0.0
     t2 = 0.0
     for a in range(3):
-        e = setpoint[a] - euler[a]
+        if use_ref:
+            e = ref[a, 0] - euler[a]
+        else:
+            e = setpoint[a] - euler[a]
         if a == 2:
             e = wrap_pi_one(e)
         g = gains[a]
         c = chi[a]
-        t = inertia_jr[a] * (g[P_KP] * e + g[P_KI] * c - g[P_KD] * eta_dot[a])
+        if use_ref:
+            t = inertia_jr[a] * (g[P_KP] * e + g[P_KI] * c + g[P_KD] * (ref[a, 1] - eta_dot[a]) + ref[a, 2])
+        else:
+            t = inertia_jr[a] * (g[P_KP] * e + g[P_KI] * c - g[P_KD] * eta_dot[a])
         if a == 0:
             t0 = t
         elif a == 1:

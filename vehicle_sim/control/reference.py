@@ -1,11 +1,13 @@
 """What the position controller tracks.
 
 A :class:`Reference` is the full setpoint of n vehicles in world ENU:
-position, velocity, acceleration and yaw (SPEC §3: both controllers take
-position + velocity + acceleration + yaw; the MAVLink layer fills in what a
-``type_mask`` leaves out). Whoever fills it should keep it self-consistent
-(velocity and acceleration the derivatives of the position, SPEC §5);
-:mod:`vehicle_sim.trajectories` has such trajectories.
+position, velocity, acceleration, jerk, snap and yaw (SPEC §3: both controllers
+take position + velocity + acceleration + yaw; the MAVLink layer fills in what a
+``type_mask`` leaves out; the jerk and snap feed the flat attitude references of
+SPEC §3.4). Whoever fills it should keep it self-consistent (each the derivative
+of the one before, SPEC §5): the vehicle node's reference smoother does
+(:func:`vehicle_sim.refsmooth.smooth_flat`), and :mod:`vehicle_sim.trajectories`
+has such trajectories.
 """
 
 from __future__ import annotations
@@ -31,6 +33,17 @@ class Reference:
     """(n,) desired yaw rate, rad/s. Kept for telemetry (the target echo); the
     controllers take the yaw rate from their command filter on ``yaw_enu_rad``,
     so a yaw-rate setpoint must be integrated into ``yaw_enu_rad`` by the caller."""
+    jerk_enu_mps3: np.ndarray | None = None
+    """(n, 3) derivative of ``acc_enu_mps2``, m/s^3 (zeros if not given)."""
+    snap_enu_mps4: np.ndarray | None = None
+    """(n, 3) derivative of ``jerk_enu_mps3``, m/s^4 (zeros if not given)."""
+
+    def __post_init__(self) -> None:
+        n = self.pos_enu_m.shape[0]
+        if self.jerk_enu_mps3 is None:
+            self.jerk_enu_mps3 = np.zeros((n, 3))
+        if self.snap_enu_mps4 is None:
+            self.snap_enu_mps4 = np.zeros((n, 3))
 
     @classmethod
     def hold(cls, pos_enu_m: np.ndarray, yaw_enu_rad: np.ndarray | float = 0.0) -> Reference:
@@ -52,4 +65,6 @@ class Reference:
             self.acc_enu_mps2.copy(),
             self.yaw_enu_rad.copy(),
             self.yaw_rate_enu_radps.copy(),
+            self.jerk_enu_mps3.copy(),
+            self.snap_enu_mps4.copy(),
         )
