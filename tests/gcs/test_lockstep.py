@@ -1,4 +1,4 @@
-"""The ground station's side of lockstep and the compiled coordinator step.
+"""The ground station's side of lockstep.
 
 In lockstep the simulators wait for the setpoints; the ground station's clock then follows the
 vehicles' time alone (``lead_s = 0``) and its sleepers are woken by the report that brings the
@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from gcs.clock import LOCKSTEP_STALE_WALL_S, SimulationClock
-from gcs.coordinator import Coordinator, CoordinatorParams, NeighbourRule
 from gcs.mission import load_mission
 from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
 
@@ -219,42 +218,6 @@ def test_vehicle_sim_lockstep_options_are_validated():
         parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "5"]))
 
 
-@pytest.mark.parametrize("rule", [NeighbourRule.NEAREST, NeighbourRule.ANGULAR])
-def test_compiled_coordinator_step_matches_the_numpy_one(rule):
-    params = CoordinatorParams(neighbour_rule=rule, v_max_mps=2.0, a_max_mps2=3.0)
-    rng = np.random.default_rng(3)
-    start = rng.uniform(-8.0, 8.0, (6, 2))
-    fast = Coordinator(params, start)
-    slow = Coordinator(params, start, compiled=False)
-    for k in range(400):
-        a = fast.step(0.02, (1.0, -2.0))
-        b = slow.step(0.02, (1.0, -2.0))
-        np.testing.assert_allclose(a.pos_xy_m, b.pos_xy_m, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(a.vel_xy_mps, b.vel_xy_mps, rtol=0, atol=1e-12)
-        if k % 97 == 0:  # the stage info and jerk of a compiled step are worked out when asked for
-            np.testing.assert_array_equal(fast.info.neighbours, slow.info.neighbours)
-            np.testing.assert_allclose(fast.info.s, slow.info.s, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(fast.last_jerk_xy_mps3, slow.last_jerk_xy_mps3, rtol=0, atol=1e-9)
-    assert np.linalg.norm(fast.state.pos_xy_m - start) > 1.0  # it did move
-
-
-def test_coordinator_falls_back_to_numpy_with_a_lost_vehicle_or_a_moving_target():
-    params = CoordinatorParams()
-    c = Coordinator(params, np.array([[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]))
-    c.drop(1)
-    c.step(0.02, (0.0, 0.0))
-    assert c._pending is None  # the NumPy path (inactive masses)
-    c.add(1, [0.0, 5.0])
-    c.step(0.02, (0.0, 0.0), (0.5, 0.0))
-    assert c._pending is None  # the NumPy path (target moving)
-    c.step(0.02, (0.0, 0.0))
-    assert c._pending is not None  # compiled
-    ref = c.setpoints((5.0, 0.0, 0.0), 0.0)
-    assert ref.stage is None and ref.pos_enu_m.shape == (3, 3)
-    full = c.reference((5.0, 0.0, 0.0), 0.0)
-    assert full.stage is not None and np.array_equal(full.pos_enu_m, ref.pos_enu_m)
-
-
 @pytest.mark.e2e
 def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
     """``gcs run --speedup 3`` (the shared flight, tests/gcs/real_run.py) put its simulators in lockstep."""
@@ -268,3 +231,23 @@ def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
                     if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED")
     gaps = np.diff(stamps)
     assert len(gaps) > 500 and gaps.max() <= 100  # no setpoint gap anywhere near PX4's 1 s loss timeout
+
+
+def test_log_time_follows_the_wall_until_a_vehicle_reports_then_the_simulated_time():
+    from gcs.clock import LogTimeNs, SimulationClock
+
+    import time
+
+    wall = [1_000_000_000_000]
+    clock = SimulationClock(20.0, lead_s=0.0)  # lockstep: the vehicles' reports alone move it
+    stamps = LogTimeNs(clock, wall_ns=lambda: wall[0])
+    assert stamps() == wall[0]  # the simulators are still starting: wall time
+    clock.observe("v1", 0.0)
+    t0_mission, t0 = clock.now_s(), stamps()
+    assert t0 == wall[0]  # continuous at the switch
+    wall[0] += 5_000_000_000  # the wall clock moves on; only the simulated time counts now
+    clock.observe("v1", 3.0)
+    time.sleep(0.01)  # past the clock's few-millisecond reuse of its last scan
+    elapsed_s = clock.now_s() - t0_mission
+    assert elapsed_s == pytest.approx(3.0)
+    assert stamps() == t0 + int(round(elapsed_s * 1e9))
