@@ -12,9 +12,17 @@ intensity. Writes
   moderate-turbulence tables, the IB targets with pass/fail, and links to the figures
   (each scenario's PNGs in ``DIR/<scenario>/``).
 
+Columns: the default flies the realistic profile (the ``os4`` airframe, its 20 ms motor lag)
+on the true state (the thesis missions' ``estimator = "perfect"``) into ``DIR``;
+``--profile thesis`` flies the thesis-conditions profile (the ``os4_thesis`` airframe: ideal
+motors, SPEC §2) into ``DIR/thesis_conditions/``, ``--estimator realistic`` flies with the
+simulated estimator on (SPEC §7.1) into ``DIR/estimator_on/``. ``DIR/thesis.md`` shows every
+column flown beside the thesis's values (``--render`` rewrites it from the JSON files).
+
 It is a benchmark, not a test: nothing is asserted. Usage::
 
     python bench/thesis.py [--out DIR] [--speedup S] [--quick] [--seed N]
+                           [--profile realistic|thesis] [--estimator perfect|realistic]
 
 ``--quick`` flies only the 3-vehicle scenarios, calm and light.
 """
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import subprocess
 import sys
 import time
@@ -117,26 +126,59 @@ def scenarios(quick: bool) -> list[tuple[int, str, str]]:
 TOLERANCE_BY_WIND_M = {"moderate": 0.05}
 
 
-def mission_for(n: int, wind: str, out: Path) -> Path:
-    """The thesis mission, or for winds in TOLERANCE_BY_WIND_M a copy with wider tolerances."""
+#: Columns of the tables: key -> (label, airframe, estimator). The first is the default, written to
+#: DIR itself; the others to DIR/<key>/.
+COLUMNS: dict[str, tuple[str, str, str]] = {
+    "realistic": ("ours", "os4", "perfect"),
+    "thesis_conditions": ("ours, thesis conditions", "os4_thesis", "perfect"),
+    "estimator_on": ("ours, estimator on", "os4", "realistic"),
+}
+PROFILE_AIRFRAME = {"realistic": "os4", "thesis": "os4_thesis"}
+
+
+def column_for(profile: str, estimator: str) -> str:
+    """The COLUMNS key of a profile and an estimator (one of them non-default at a time)."""
+    airframe = PROFILE_AIRFRAME[profile]
+    for key, (_, af, est) in COLUMNS.items():
+        if (af, est) == (airframe, estimator):
+            return key
+    raise ValueError(f"no column for --profile {profile} --estimator {estimator} (change one of them at a time)")
+
+
+def column_dir(out: Path, key: str) -> Path:
+    return out if key == next(iter(COLUMNS)) else out / key
+
+
+def mission_for(n: int, wind: str, out: Path, column: str = "realistic") -> Path:
+    """The thesis mission, or a copy: wider tolerances for winds in TOLERANCE_BY_WIND_M, the
+    column's airframe and estimator where they differ from the mission's."""
     base = ROOT / "missions" / f"thesis_{n}quad.toml"
+    _, airframe, estimator = COLUMNS[column]
     tol = TOLERANCE_BY_WIND_M.get(wind)
-    if tol is None:
-        return base
     text = base.read_text("utf-8")
-    if "\n[formation]\n" not in text:
-        raise RuntimeError(f"{base}: no [formation] section to widen the tolerances in")
-    text = text.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tol}\nspacing_tolerance_m = {tol}\n", 1)
+    new = text
+    if tol is not None:
+        if "\n[formation]\n" not in new:
+            raise RuntimeError(f"{base}: no [formation] section to widen the tolerances in")
+        new = new.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tol}\nspacing_tolerance_m = {tol}\n",
+                          1)
+    for key, value in (("airframe", airframe), ("estimator", estimator)):
+        old = re.search(rf'^{key} = "([a-z0-9_]+)"', new, re.MULTILINE)
+        if old is None:
+            raise RuntimeError(f"{base}: no [simulation] {key} to set")
+        new = new[:old.start()] + f'{key} = "{value}"' + new[old.end():]
+    if new == text:
+        return base
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"thesis_{n}quad_{wind}.toml"
-    path.write_text(text, "utf-8")
+    path.write_text(new, "utf-8")
     return path
 
 
-def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int) -> dict:
+def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int, column: str = "realistic") -> dict:
     """One ``gcs run``; returns its record (report, exit code, wall time)."""
     name = scenario_name(n, controller, wind)
-    cmd = [*GCS, "run", str(mission_for(n, wind, out)), "--out", str(out / name),
+    cmd = [*GCS, "run", str(mission_for(n, wind, out, column)), "--out", str(out / name),
            "--controller", controller, "--wind", wind, "--seed", str(seed), "--speedup", f"{speedup:g}",
            "--base-port", "0", "-q"]
     t0 = time.monotonic()
@@ -163,59 +205,87 @@ def _f(v) -> str:
     return "n/a" if v is None else f"{v:.4f}"
 
 
-def table_md(results: dict, n: int, wind: str, columns: list[tuple[str, dict | None]]) -> list[str]:
-    """Rows: the six errors; columns: per vehicle and controller, ours | thesis."""
+SHORT = {"realistic": "ours", "thesis_conditions": "ours (thesis cond.)", "estimator_on": "ours (est. on)"}
+
+
+def table_md(flown: dict[str, dict], n: int, wind: str, columns: list[tuple[str, tuple | None]]) -> list[str]:
+    """Rows: the six errors; columns: per vehicle and controller, each flown column of ours, then the thesis's."""
+    keys = [k for k in COLUMNS if k in flown]
     head = ["Error"]
-    for label, _ in columns:
-        head += [f"{label} ours", f"{label} thesis"] if _ is not None else [f"{label} ours"]
+    for label, thesis in columns:
+        head += [f"{label} {SHORT[k]}" for k in keys] + ([f"{label} thesis"] if thesis is not None else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for k, axis in enumerate(AXES):
         cells = [AXIS_LABEL[axis]]
         for label, thesis in columns:
             sysid, controller = label.split(". ")
-            r = _rms(results, n, controller.lower(), wind, int(sysid))
-            cells.append(_f(r.get(axis) if r else None))
+            for key in keys:
+                r = _rms(flown[key], n, controller.lower(), wind, int(sysid))
+                cells.append(_f(r.get(axis) if r else None))
             if thesis is not None:
                 cells.append(_f(thesis[k]))
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
-def targets_md(results: dict) -> list[str]:
-    lines = ["| Scenario | Target (att rad / e_X,e_Y m / e_Z m) | Worst ours (att / e_XY / e_Z) | Met |",
-             "|---|---|---|---|"]
+def worst(rec: dict | None) -> tuple[float, float, float] | None:
+    """(worst attitude RMS, worst e_X/e_Y, worst e_Z) of one scenario's record, or None if not flown."""
+    if not rec or not rec["report"]:
+        return None
+    vs = rec["report"]["vehicles"].values()
+    return (max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs),
+            max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs), max(v["rms"]["z"] for v in vs))
+
+
+def targets_md(flown: dict[str, dict]) -> list[str]:
+    keys = [k for k in COLUMNS if k in flown]
+    head = ["Scenario", "Target (att rad / e_X,e_Y m / e_Z m)"]
+    for key in keys:
+        head += [f"Worst {SHORT[key]} (att / e_XY / e_Z)", "Met"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (n, wind), (t_att, t_xy, t_z) in TARGETS.items():
-        rec = results.get(scenario_name(n, "ib", wind))
-        if not rec or not rec["report"]:
-            lines.append(f"| {n} IB {wind} | {t_att} / {t_xy} / {t_z} | not flown | - |")
-            continue
-        vs = rec["report"]["vehicles"].values()
-        att = max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs)
-        xy = max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs)
-        z = max(v["rms"]["z"] for v in vs)
-        met = att <= t_att and xy <= t_xy and z <= t_z
-        lines.append(f"| {n} IB {wind} | {t_att} / {t_xy} / {t_z} | {att:.4f} / {xy:.4f} / {z:.4f} | "
-                     f"{'yes' if met else 'NO'} |")
+        cells = [f"{n} IB {wind}", f"{t_att} / {t_xy} / {t_z}"]
+        for key in keys:
+            w = worst(flown[key].get(scenario_name(n, "ib", wind)))
+            if w is None:
+                cells += ["not flown", "-"]
+                continue
+            att, xy, z = w
+            met = att <= t_att and xy <= t_xy and z <= t_z
+            cells += [f"{att:.4f} / {xy:.4f} / {z:.4f}", "yes" if met else "NO"]
+        lines.append("| " + " | ".join(cells) + " |")
     for n in (3, 5):
         for wind in ("light", "moderate"):
-            ib, pid = (results.get(scenario_name(n, c, wind)) for c in ("ib", "pid"))
-            if not (ib and pid and ib["report"] and pid["report"]):
-                continue
-            ok = []
-            for s, v in ib["report"]["vehicles"].items():
-                p = pid["report"]["vehicles"].get(s)
-                if p:
-                    ok.append(all(v["rms"][a] < p["rms"][a] for a in ("phi", "theta")))
-            lines.append(f"| {n}, {wind}: IB roll/pitch RMS below PID's for every vehicle | - | "
-                         f"{sum(ok)}/{len(ok)} vehicles | {'yes' if ok and all(ok) else 'NO'} |")
-    lines += ["", "| Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
-              "t converge s | wall s | left setpoint control |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, rec in results.items():
-        f = (rec["report"] or {}).get("formation", {})
-        lines.append(f"| {name} | {rec['exit_code']} | {f.get('converged')} | {f.get('radius_error_m')} | "
-                     f"{f.get('spacing_error_m')} | {f.get('d_near_m')} | {f.get('min_separation_m')} | "
-                     f"{f.get('time_to_converge_s')} | {rec['wall_s']} | {rec.get('setpoint_control_losses', '?')} |")
+            cells = [f"{n}, {wind}: IB roll/pitch RMS below PID's for every vehicle", "-"]
+            any_flown = False
+            for key in keys:
+                ib, pid = (flown[key].get(scenario_name(n, c, wind)) for c in ("ib", "pid"))
+                if not (ib and pid and ib["report"] and pid["report"]):
+                    cells += ["not flown", "-"]
+                    continue
+                any_flown = True
+                ok = []
+                for sid, v in ib["report"]["vehicles"].items():
+                    p = pid["report"]["vehicles"].get(sid)
+                    if p:
+                        ok.append(all(v["rms"][a] < p["rms"][a] for a in ("phi", "theta")))
+                cells += [f"{sum(ok)}/{len(ok)} vehicles", "yes" if ok and all(ok) else "NO"]
+            if any_flown:
+                lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "| Column | Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
+              "t converge s | wall s | left setpoint control |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key in keys:
+        for name, rec in flown[key].items():
+            f = (rec["report"] or {}).get("formation", {})
+            lines.append(f"| {COLUMNS[key][0]} | {name} | {rec['exit_code']} | {f.get('converged')} | "
+                         f"{_g(f.get('radius_error_m'))} | {_g(f.get('spacing_error_m'))} | {_g(f.get('d_near_m'))} | "
+                         f"{_g(f.get('min_separation_m'))} | {_g(f.get('time_to_converge_s'), 2)} | {rec['wall_s']} | "
+                         f"{rec.get('setpoint_control_losses', '?')} |")
     return lines
+
+
+def _g(v, digits: int = 4) -> str:
+    return "n/a" if v is None else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
 
 
 DIAGNOSIS = """\
@@ -235,7 +305,9 @@ gentler reference than a formation that converges within tens of seconds from it
 """
 
 
-def markdown(results: dict, speedup: float, seed: int) -> str:
+def markdown(flown: dict[str, dict], speedup: float, seed: int) -> str:
+    """DIR/thesis.md from the flown columns (COLUMNS key -> scenario name -> record)."""
+    results = flown[next(iter(COLUMNS))]
     lines = [
         "# Thesis chapter 5 through the full MAVLink loop",
         "",
@@ -248,6 +320,15 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
         "intensity. Our e_Z includes the take-off, as the thesis's does; the thesis's IB 0.131 m is",
         "its take-off transient.",
         "",
+        "Columns: **ours** is the realistic profile (the `os4` airframe with its 20 ms motor lag) on the",
+        "true state (the thesis missions' `estimator = \"perfect\"`); **ours (thesis cond.)** the",
+        "thesis-conditions profile (`os4_thesis`: the same airframe with ideal motors, the thesis's",
+        "model, SPEC §2; `bench/thesis.py --profile thesis`); **ours (est. on)** the realistic profile",
+        "flying on the simulated estimator (SPEC §7.1; `bench/thesis.py --estimator realistic`), whose",
+        "errors are measured, as the thesis's, against the vehicles' reported (estimated) state.",
+        "Columns not flown are left out: " + ", ".join(f"{COLUMNS[k][0]}: {'yes' if k in flown else 'not flown'}"
+                                                       for k in COLUMNS) + ".",
+        "",
     ]
     for table, (n, wind) in TABLE_SCENARIO.items():
         columns = []
@@ -255,13 +336,13 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
             for controller in ("ib", "pid"):
                 if controller in THESIS[table]:
                     columns.append((f"{sysid}. {controller.upper()}", THESIS[table][controller][sysid]))
-        lines += [f"## Table {table}: {TABLE_TITLE[table]}", ""] + table_md(results, n, wind, columns) + [""]
+        lines += [f"## Table {table}: {TABLE_TITLE[table]}", ""] + table_md(flown, n, wind, columns) + [""]
     for n in (3, 5):
         columns = [(f"{s}. {c.upper()}", None) for s in range(1, n + 1) for c in ("ib", "pid")]
         if any(scenario_name(n, c, "moderate") in results for c in ("ib", "pid")):
             lines += [f"## Beyond the thesis: moderate turbulence (W20 = 30 kt), {n} quadrotors", ""]
-            lines += table_md(results, n, "moderate", columns) + [""]
-    lines += ["## Targets and convergence", ""] + targets_md(results) + [""]
+            lines += table_md(flown, n, "moderate", columns) + [""]
+    lines += ["## Targets and convergence", ""] + targets_md(flown) + [""]
     lines += [DIAGNOSIS]
     lines += ["## Figures", "",
               "Thesis Fig. 5.8 (disturbance forces and moments) has no counterpart: the wind is not "
@@ -286,20 +367,49 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def load_flown(out: Path) -> tuple[dict[str, dict], dict | None]:
+    """Every column's scenarios found under ``out`` (COLUMNS key -> results) and the default column's document."""
+    flown: dict[str, dict] = {}
+    first = None
+    for key in COLUMNS:
+        path = column_dir(out, key) / "thesis.json"
+        if path.is_file():
+            doc = json.loads(path.read_text("utf-8"))
+            flown[key] = doc["scenarios"]
+            if key == next(iter(COLUMNS)):
+                first = doc
+    flown.setdefault(next(iter(COLUMNS)), {})
+    return flown, first
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "thesis")
     ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="only the 3-vehicle scenarios, calm and light")
-    ap.add_argument("--render", action="store_true", help="only rewrite DIR/thesis.md from DIR/thesis.json")
+    ap.add_argument("--render", action="store_true", help="only rewrite DIR/thesis.md from the columns' thesis.json")
     ap.add_argument("--only", nargs="+", metavar="SCENARIO",
-                    help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into DIR/thesis.json")
+                    help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into the column's thesis.json")
+    ap.add_argument("--profile", choices=sorted(PROFILE_AIRFRAME), default="realistic",
+                    help="realistic (default: os4, 20 ms motor lag) or thesis (os4_thesis: ideal motors), "
+                         "written to DIR/thesis_conditions/")
+    ap.add_argument("--estimator", choices=("perfect", "realistic"), default="perfect",
+                    help="what the vehicles fly on: perfect (default, the thesis missions' true state) or "
+                         "realistic (the simulated estimator on), written to DIR/estimator_on/")
     args = ap.parse_args(argv)
+    try:
+        column = column_for(args.profile, args.estimator)
+    except ValueError as exc:
+        ap.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
+    out = column_dir(args.out, column)
+    out.mkdir(parents=True, exist_ok=True)
+    flown, first = load_flown(args.out)
     if args.render:
-        doc = json.loads((args.out / "thesis.json").read_text("utf-8"))
-        (args.out / "thesis.md").write_text(markdown(doc["scenarios"], doc["speedup"], doc["seed"]), "utf-8")
+        if first is None:
+            ap.error(f"--render: no {args.out / 'thesis.json'}")
+        (args.out / "thesis.md").write_text(markdown(flown, first["speedup"], first["seed"]), "utf-8")
         print(f"wrote {args.out / 'thesis.md'}")
         return 0
     todo = scenarios(args.quick)
@@ -310,14 +420,13 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             ap.error(f"--only: unknown scenario(s) {', '.join(bad)}; known: {', '.join(known)}")
         todo = [known[o] for o in args.only]
-        prior = args.out / "thesis.json"
-        if prior.is_file():
-            results = json.loads(prior.read_text("utf-8"))["scenarios"]
+        results = dict(flown.get(column, {}))
+    flown[column] = results
     t_start = time.monotonic()
     for k, (n, controller, wind) in enumerate(todo, 1):
         name = scenario_name(n, controller, wind)
         print(f"[{k}/{len(todo)}] {name} ...", end=" ", flush=True)
-        rec = fly(n, controller, wind, args.out, args.speedup, args.seed)
+        rec = fly(n, controller, wind, out, args.speedup, args.seed, column)
         results[name] = rec
         rep = rec["report"] or {}
         vs = rep.get("vehicles", {}).values()
@@ -326,14 +435,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"exit {rec['exit_code']}, converged {conv}, worst attitude RMS {_f(att)} rad, "
               f"{rec['wall_s']:.0f} s (total {time.monotonic() - t_start:.0f} s)", flush=True)
         rec["speedup"] = args.speedup
-        doc = {"speedup": args.speedup, "seed": args.seed,
+        doc = {"speedup": args.speedup, "seed": args.seed, "column": column,
+               "airframe": COLUMNS[column][1], "estimator": COLUMNS[column][2],
                "wind_note": "thesis 'wind' = light Dryden (W20 15 kt), no mean wind; thesis gives no intensity",
                "thesis": {t: {c: {str(s): dict(zip(AXES, v)) for s, v in cols.items()} for c, cols in d.items()}
                           for t, d in THESIS.items()},
                "scenarios": results}
-        (args.out / "thesis.json").write_text(json.dumps(doc, indent=2) + "\n", "utf-8")
-        (args.out / "thesis.md").write_text(markdown(results, args.speedup, args.seed), "utf-8")
-    print(f"wrote {args.out / 'thesis.json'} and {args.out / 'thesis.md'}")
+        (out / "thesis.json").write_text(json.dumps(doc, indent=2) + "\n", "utf-8")
+        first_doc = doc if out == args.out else (first or doc)
+        (args.out / "thesis.md").write_text(markdown(flown, first_doc["speedup"], first_doc["seed"]), "utf-8")
+    print(f"wrote {out / 'thesis.json'} and {args.out / 'thesis.md'}")
     return 0
 
 
