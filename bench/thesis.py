@@ -160,8 +160,8 @@ def mission_for(n: int, wind: str, out: Path, column: str = "realistic") -> Path
     if tol is not None:
         if "\n[formation]\n" not in new:
             raise RuntimeError(f"{base}: no [formation] section to widen the tolerances in")
-        new = new.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tol}\nspacing_tolerance_m = {tol}\n",
-                          1)
+        widened = f"\n[formation]\nradius_tolerance_m = {tol}\nspacing_tolerance_m = {tol}\n"
+        new = new.replace("\n[formation]\n", widened, 1)
     for key, value in (("airframe", airframe), ("estimator", estimator)):
         old = re.search(rf'^{key} = "([a-z0-9_]+)"', new, re.MULTILINE)
         if old is None:

@@ -312,7 +312,7 @@ class Vehicle:
     """``"px4"``, ``"ardupilot"`` or ``"auto"`` (detect from HEARTBEAT). Omitted: auto for the
     ground station, ``[simulation].autopilot`` for the simulator."""
     airframe: str | None = _spec(None)
-    """Simulated airframe (``os4``, ``x500``, ``crazyflie`` or a path to an airframe TOML,
+    """Simulated airframe (``os4``, ``x500``, ``crazyflie``, ``os4_thesis`` or a path to an airframe TOML,
     relative to the mission file). Omitted: ``[simulation].airframe``."""
     controller: Controller | None = _spec(None)
     """Simulated onboard controller, ``"ib"`` or ``"pid"``. Omitted: ``[simulation].controller``."""
@@ -354,8 +354,8 @@ class Simulation:
     """``[simulation]``: how ``gcs run`` sets up the simulator (ignored for real vehicles)."""
 
     airframe: str = _spec("os4")
-    """Default airframe: ``os4`` (the thesis quadrotor), ``x500``, ``crazyflie`` or a path to an
-    airframe TOML relative to the mission file."""
+    """Default airframe: ``os4`` (the thesis quadrotor), ``x500``, ``crazyflie``, ``os4_thesis`` (ideal
+    motors) or a path to an airframe TOML relative to the mission file."""
     controller: Controller = _spec(Controller.IB)
     """Default onboard controller, ``"ib"`` or ``"pid"``."""
     autopilot: Autopilot = _spec(Autopilot.PX4)

@@ -390,8 +390,8 @@ def smooth_rows(rows, cmd_pos, cmd_vel, cmd_acc, cmd_age_s, cmd_yaw, cmd_yaw_rat
     bool: the caller advanced the first stage itself (a personality's shaping) and wrote its output
     (position, velocity, acceleration) into ``first_out`` (n, 3, 3), which is then the reference
     as it is (jerk from its acceleration's change, no snap: the shaping is jerk-limited already),
-    else this kernel advances the first stage (writing it there) and the jerk/snap stage. State, updated in place: the first stage ``stage_*`` (n, 3), the jerk/snap
-    stage ``flat`` (n, 5, 3) (:func:`smooth_flat`, gains ``flat_gains``), ``yaw``, ``yaw_rate``
+    else this kernel advances the first stage (writing it there) and the jerk/snap stage. State,
+    updated in place: the first stage ``stage_*`` (n, 3), the jerk/snap stage ``flat`` (n, 5, 3) (:func:`smooth_flat`, gains ``flat_gains``), ``yaw``, ``yaw_rate``
     (n,). Writes the reference of this step (the jerk/snap stage's output) into ``out_*`` (n, 3).
     ``scratch`` (``SCRATCH_ROWS``, 3) float and ``pin`` (3,) bool are work arrays.
     """

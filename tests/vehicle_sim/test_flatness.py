@@ -37,7 +37,9 @@ def _flat(t):
 
 
 def _rot_zyx(phi, theta, psi):
-    cx, sx, cy, sy, cz, sz = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    cx, sx = math.cos(phi), math.sin(phi)
+    cy, sy = math.cos(theta), math.sin(theta)
+    cz, sz = math.cos(psi), math.sin(psi)
     rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
     ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
@@ -89,8 +91,8 @@ def _circle(t, radius=1.5, w=1.2, alt=5.0):
 
 
 def _fly_circle(flat_ff: bool, duration_s=8.0):
-    """IB on the os4 airframe (motor lag included, body drag removed) flying the circle from the matching state; returns per
-    position step the time, the attitude, the raw desired attitude (what ATTITUDE_TARGET reports) and
+    """IB on the os4 airframe (motor lag included, body drag removed) flying the circle from the matching
+    state; returns per position step the time, the attitude, the raw desired attitude (what ATTITUDE_TARGET reports) and
     the flat attitude of the reference."""
     vb = VehicleBatch(OS4, 1, rng=np.random.default_rng(0), controller=ControllerKind.IB)
     vb.params.drag_coeff_body[:] = 0.0  # no body drag: the reference's own flat attitude is the one to fly
