@@ -90,11 +90,11 @@ def _circle(t, radius=1.5, w=1.2, alt=5.0):
     return pos, vel, acc, jerk, snap
 
 
-def _fly_circle(flat_ff: bool, duration_s=8.0):
+def _fly_circle(flat_ff: bool, duration_s=8.0, controller=ControllerKind.IB):
     """IB on the os4 airframe (motor lag included, body drag removed) flying the circle from the matching
     state; returns per position step the time, the attitude, the raw desired attitude (what ATTITUDE_TARGET reports) and
     the flat attitude of the reference."""
-    vb = VehicleBatch(OS4, 1, rng=np.random.default_rng(0), controller=ControllerKind.IB)
+    vb = VehicleBatch(OS4, 1, rng=np.random.default_rng(0), controller=controller)
     vb.params.drag_coeff_body[:] = 0.0  # no body drag: the reference's own flat attitude is the one to fly
     pos, vel, acc, _, _ = _circle(0.0)
     hover = dynamics.PlantState.hovering(pos[None], vb.params)
@@ -102,7 +102,7 @@ def _fly_circle(flat_ff: bool, duration_s=8.0):
     vb.state.vel_enu_mps[0] = vel
     vb.state.on_ground[:] = False
     vb.set_armed(0, True)
-    vb.set_param(0, "IB_FLAT_FF", 1.0 if flat_ff else 0.0)
+    vb.set_param(0, "PID_FLAT_FF" if controller is ControllerKind.PID else "IB_FLAT_FF", 1.0 if flat_ff else 0.0)
     pos_div = int(round(vb.rates.physics_hz / vb.rates.position_hz))
     dt_pos = pos_div * vb.dt_s
     out = []
@@ -135,3 +135,14 @@ def test_a_step_free_reference_is_tracked_without_steady_lag():
     assert err_flat < 5e-4, results  # and against the reference's own flat attitude
     assert err_pos < 5e-4, results
     assert results[False][0] > 10.0 * err_sp, results  # the command filter alone lags
+
+
+def test_pid_with_the_flat_references_tracks_the_same_circle_without_steady_lag():
+    """PID_FLAT_FF 1 gives the attitude PID the same references and feed-forward; 0 (the thesis's
+    baseline, on the raw setpoint with the derivative on the measured rates) lags."""
+    rms = {}
+    for flat_ff in (True, False):
+        rows = [r for r in _fly_circle(flat_ff, controller=ControllerKind.PID) if r[0] > 4.0]
+        err = np.array([r[2][:2] - r[1][:2] for r in rows])
+        rms[flat_ff] = np.sqrt(np.mean(err ** 2))
+    assert rms[True] < 2e-4 and rms[False] > 10.0 * rms[True], rms
