@@ -289,19 +289,30 @@ def _g(v, digits: int = 4) -> str:
 
 
 DIAGNOSIS = """\
-## Why the IB attitude (and 5-vehicle e_X/e_Y) targets are missed
+## What the attitude figures measure, and what is left in them
 
-The attitude RMS is taken against ATTITUDE_TARGET, the position controller's raw attitude
-setpoint (SPEC §6), and it is a transient of the first seconds of the formation, when that
-setpoint moves fastest. The attitude loop trails its raw setpoint by about 50 ms: the IB command
-filter's 2 zeta/omega (33 ms at its default 60 rad/s, critically damped) plus the airframe's 20 ms
-motor lag, which the design does not model. The coordinator's jerk limit (10 m/s^3, needed for
-convergence) lets the setpoint tilt at up to about 1 rad/s, and the error is that lag times that
-tilt rate. A faster command filter lowers the attitude error but raises e_Z past its target
-(docs/gains.md); a gentler coordinator (a_max 1.5 m/s^2, jerk 2 m/s^3) makes the jerk-limited
-virtual masses limit-cycle instead of converging. The thesis's sub-3.5 mrad figures imply a far
-gentler reference than a formation that converges within tens of seconds from its starts; the
-5-vehicle e_X/e_Y is the same lag seen in position.
+The attitude RMS is taken against ATTITUDE_TARGET, the position controller's raw desired
+attitude (SPEC §6), over the formation window; it is a transient of the first seconds of the
+formation, when that setpoint moves fastest (the coordinator's jerk limit lets it tilt at up to
+about 1 rad/s). The IB attitude loop tracks it with the flat references of SPEC §3.4: roll and
+pitch and their first and second derivatives in closed form from the reference's acceleration,
+jerk and snap at every attitude step, the command filter (33 ms) only on the position loop's
+feedback part, and the rotor commands anticipating the first-order motor lag (docs/gains.md).
+A filter on the whole setpoint and an unanticipated motor would leave the lag of both times the
+tilt rate. What is left is the feedback part's filter lag, the position loop's 100 Hz hold
+between its steps and, under wind, the gusts themselves. With ideal motors (the thesis-conditions
+column) the calm IB figures are the realistic ones to within 0.1 mrad in the committed run: the
+anticipation recovers the motor lag there; in moderate turbulence the ideal motors' faster torque
+lowers them by about a third; in light turbulence with 3 vehicles one vehicle's pitch (Q3) is
+higher than with the realistic motors, the others equal. The baseline
+PID acts on the raw setpoint with the derivative on the measured rates and no feed-forward
+(`PID_FLAT_FF` 0, the thesis's comparison), so it trails the setpoint by its own closed-loop
+lag; the jerk/snap stage that gives the reference its smooth jerk and snap also shapes its
+acceleration (docs/gains.md, "The reference's jerk and snap"), and the PID follows that shaped
+setpoint late. `PID_FLAT_FF` 1 gives it the same references as IB. The estimator column flies
+on the simulated EKF's estimate (SPEC §7.1): its errors are measured against the vehicles'
+reported, estimated state, as a real autopilot's are. The one IB position cell above its target
+is the 5-vehicle calm e_X/e_Y (target 0.003 m, the thesis's Table 5.4).
 """
 
 
@@ -327,7 +338,8 @@ def markdown(flown: dict[str, dict], speedup: float, seed: int) -> str:
         "flying on the simulated estimator (SPEC §7.1; `bench/thesis.py --estimator realistic`), whose",
         "errors are measured, as the thesis's, against the vehicles' reported (estimated) state.",
         "Columns not flown are left out: " + ", ".join(f"{COLUMNS[k][0]}: {'yes' if k in flown else 'not flown'}"
-                                                       for k in COLUMNS) + ".",
+                                                       for k in COLUMNS) + ". The figures are the default column's",
+        "(the other columns' figures are not committed: `.gitignore`).",
         "",
     ]
     for table, (n, wind) in TABLE_SCENARIO.items():
