@@ -310,7 +310,7 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         # it held its position (NED, m) from 1 s after the hold began until the land failsafe
         held = _positions(obs, hold_s + 1.0, land_text)
         assert len(held) >= 3, diag
-        assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, held
+        assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, (diag, held[::10])
         assert held[-1, 2] < -4.0  # still at the formation altitude (5 m)
         # it landed where it held and disarmed
         disarmed = _first_text(obs, "Disarmed (landed)", land_text)
