@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from tests.gcs.real_run import mission_copy as _mission_copy
+from tests.vehicle_sim.mavlink.procs import free_udp_port, stop_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSIONS = ROOT / "missions"
@@ -214,14 +215,6 @@ def test_mixed_fleet_flies_one_formation_south_and_west_of_greenwich_and_the_equ
     assert abs(origins[-1]["longitude"] / 1e7 - -70.6693) < 1e-3
 
 
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.e2e
 @pytest.mark.slow
 def test_gcs_fly_with_vehicles_started_by_hand_on_one_shared_link(tmp_path):
@@ -229,14 +222,14 @@ def test_gcs_fly_with_vehicles_started_by_hand_on_one_shared_link(tmp_path):
 
     mission_path = _mission_copy(tmp_path, "thesis_3quad.toml")
     mission = load_mission(mission_path)
-    port = _free_udp_port()
+    port = free_udp_port()
     vehicles = _start_vehicles(mission, port, "4")
     try:
         proc = subprocess.run(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}",
                                      "--speedup", "4", "--log", str(tmp_path / "fly.mcap"), "-q"],
                               cwd=ROOT, capture_output=True, text=True, timeout=240)
     finally:
-        _stop(vehicles)
+        stop_processes(vehicles)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "formation converged" in proc.stderr
     from gcs.recording.logread import read_counters
@@ -258,18 +251,6 @@ def _start_vehicles(mission, port: int, speedup: str) -> list[subprocess.Popen]:
     return procs
 
 
-def _stop(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
 @pytest.mark.e2e
 @pytest.mark.slow
 def test_a_vehicle_lost_mid_formation_is_dropped_and_the_rest_respace(tmp_path):
@@ -279,7 +260,7 @@ def test_a_vehicle_lost_mid_formation_is_dropped_and_the_rest_respace(tmp_path):
 
     mission_path = _mission_copy(tmp_path, "thesis_3quad.toml")
     mission = load_mission(mission_path)
-    port = _free_udp_port()
+    port = free_udp_port()
     vehicles = _start_vehicles(mission, port, "4")
     lines: list[str] = []
     gcs = subprocess.Popen(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}", "--speedup", "4"],
@@ -298,7 +279,7 @@ def test_a_vehicle_lost_mid_formation_is_dropped_and_the_rest_respace(tmp_path):
     finally:
         if gcs.poll() is None:
             gcs.kill()
-        _stop(vehicles)
+        stop_processes(vehicles)
     text = "".join(lines)
     assert "vehicle 3 lost" in text and "2 vehicles re-space to 4.00 m" in text, text[-3000:]
     # The two survivors converge, but a vehicle lost at the end is not a full success (exit 1).

@@ -40,7 +40,7 @@ from mcap.reader import make_reader
 from pymavlink import mavutil
 
 from gcs.mission import load_mission
-from tests.vehicle_sim.mavlink.procs import free_udp_port
+from tests.vehicle_sim.mavlink.procs import free_udp_port, stop_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "thesis_3quad.toml"
@@ -148,18 +148,6 @@ class Observer:
             conn.close()
 
 
-def _stop(procs) -> None:
-    for p in procs:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-    for p in procs:
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
-
-
 def _armed(observed: Observed) -> bool | None:
     beats = observed.of("HEARTBEAT")
     return None if not beats else bool(beats[-1][1].base_mode & ARMED_FLAG)
@@ -242,7 +230,7 @@ def _run(tmp_path: Path) -> dict:
         return out
     finally:
         observer.close()
-        _stop(procs)
+        stop_processes(procs)
 
 
 @pytest.mark.e2e

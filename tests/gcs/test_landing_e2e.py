@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from tests.gcs.real_run import mission_copy
+from tests.vehicle_sim.mavlink.procs import free_udp_port, stop_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 GCS = [sys.executable, "-m", "gcs"]
@@ -97,12 +98,6 @@ class CommandDroppingRelay:
         return True
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start_vehicle(sysid: int, geodetic, port: int, speedup: str) -> subprocess.Popen:
     lat, lon, alt = geodetic
     exe = Path(sys.executable).with_name("vehicle-sim")
@@ -112,18 +107,6 @@ def _start_vehicle(sysid: int, geodetic, port: int, speedup: str) -> subprocess.
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
 
-def _stop(procs) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
 @pytest.mark.e2e
 @pytest.mark.slow
 def test_commands_dropped_for_a_while_every_vehicle_still_lands_and_disarms(tmp_path):
@@ -131,7 +114,7 @@ def test_commands_dropped_for_a_while_every_vehicle_still_lands_and_disarms(tmp_
 
     mission_path = mission_copy(tmp_path, "thesis_3quad.toml")
     mission = load_mission(mission_path)
-    gcs_ports = [_free_udp_port() for _ in mission.vehicles]
+    gcs_ports = [free_udp_port() for _ in mission.vehicles]
     relays = [CommandDroppingRelay(p, drop_s=4.0) for p in gcs_ports]
     vehicles = []
     try:
@@ -144,7 +127,7 @@ def test_commands_dropped_for_a_while_every_vehicle_still_lands_and_disarms(tmp_
                                      "--speedup", "3", "--log", str(log)],
                               cwd=ROOT, capture_output=True, text=True, timeout=300)
     finally:
-        _stop(vehicles)
+        stop_processes(vehicles)
         for relay in relays:
             relay.__exit__(None, None, None)
     assert proc.returncode == 0, proc.stderr[-4000:]

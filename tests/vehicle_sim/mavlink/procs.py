@@ -23,6 +23,22 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def stop_processes(procs, grace_s: float = 10.0) -> None:
+    """Stop processes started with ``start_new_session=True``: SIGTERM to each one's process group,
+    then SIGKILL to those still running after ``grace_s``."""
+    for p in procs:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+
+
 def vehicle_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "vehicle_sim", "run", *args]
 
