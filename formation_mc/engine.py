@@ -183,9 +183,9 @@ def build_batch(mission: Mission, seeds: Sequence[int], *, fused: bool = True):
 
 def _motion_limits(mission: Mission):
     """vehicle-sim's PX4 personality's motion limits of each mission vehicle (defaults of its parameters)."""
-    from vehicle_sim.autopilots import make_autopilot
+    from vehicle_sim.autopilots import make_personality
 
-    return [make_autopilot("px4", v.sysid).motion_limits() for v in mission.vehicles]
+    return [make_personality("px4", v.sysid).motion_limits() for v in mission.vehicles]
 
 
 def fly_batch(

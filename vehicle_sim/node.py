@@ -11,7 +11,7 @@ and :meth:`VehicleNode.after_step` (state machine, telemetry) -- so N nodes
 can share one process and one batch, each with its own links.
 
 Every autopilot difference is asked of the personality
-(:class:`~vehicle_sim.autopilots.base.Autopilot`); this module has no
+(:class:`~vehicle_sim.autopilots.base.Personality`); this module has no
 ``if autopilot == ...``.
 
 Frames: the batch is world ENU; the vehicle's local NED frame has its origin
@@ -42,7 +42,7 @@ limits carry a :class:`~vehicle_sim.autopilots.base.TargetShaping`) has them
 shaped by :func:`~vehicle_sim.refsmooth.shape_translation` under its limits
 instead (SPEC §7.2); what POSITION_TARGET_LOCAL_NED then reports, the target
 as received or the reference, the personality says
-(:meth:`~vehicle_sim.autopilots.base.Autopilot.reports_received_target`).
+(:meth:`~vehicle_sim.autopilots.base.Personality.reports_received_target`).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ from geoframes.geodesy import (
     geodetic_from_ecef_scalar,
 )
 from vehicle_sim.autopilots.base import (
-    Autopilot,
+    Personality,
     Behaviour,
     LocalSetpointFields,
     Mode,
@@ -146,7 +146,7 @@ GPS_SATELLITES = 10
 PERFECT_ACCURACY_MM = 1
 """GPS_RAW_INT h_acc/v_acc/vel_acc of the perfect state: the fields' resolution (0 reads as unknown)."""
 ESTIMATOR_REPORTS = frozenset({"ESTIMATOR_STATUS", "EKF_STATUS_REPORT"})
-"""The estimator reports of PX4 and ArduPilot; a personality sends its own (Autopilot.estimator_report_message)."""
+"""The estimator reports of PX4 and ArduPilot; a personality sends its own (Personality.estimator_report_message)."""
 _INNOVATION_GATE = 5.0
 # ESTIMATOR_STATUS_FLAGS (common) = EKF_STATUS_FLAGS (ardupilotmega), the bits used here.
 _EKF_ATTITUDE, _EKF_VELOCITY_HORIZ, _EKF_VELOCITY_VERT, _EKF_POS_HORIZ_REL = 1, 2, 4, 8
@@ -294,7 +294,7 @@ class _LinkState:
 class VehicleNode:
     """One simulated autopilot (see module docstring). Not thread-safe; driven by the runtime loop."""
 
-    def __init__(self, batch: VehicleBatch, index: int, autopilot: Autopilot, sessions: list[LinkSession],
+    def __init__(self, batch: VehicleBatch, index: int, personality: Personality, sessions: list[LinkSession],
                  config: NodeConfig, estimator: Estimator | None = None) -> None:
         _compile_kernels_once()
         self.batch = batch
@@ -311,7 +311,7 @@ class VehicleNode:
         """With an estimator: the reference of the last tick, local NED of the estimate, as written (shifted)."""
         self._ref_yaw_offset_rad = 0.0
         """With an estimator: the heading error the last tick's reference was shifted by."""
-        self.ap = autopilot
+        self.ap = personality
         self.config = config
         self.sysid = config.sysid
         self.compid = config.compid
@@ -336,12 +336,12 @@ class VehicleNode:
         self._snapshot_step = -1
         self._view_key: tuple | None = None
         self._view: VehicleView | None = None
-        self._links = [_LinkState(s, streams=StreamSchedule(dict(autopilot.default_stream_rates_hz())))
+        self._links = [_LinkState(s, streams=StreamSchedule(dict(personality.default_stream_rates_hz())))
                        for s in sessions]
         self._add_sim_params()
         self._apply_tilt_limit()
 
-        self.mode: Mode = autopilot.boot_mode()
+        self.mode: Mode = personality.boot_mode()
         self.armed = False
         self.origin_set = config.origin_delay_s <= 0.0
         self.estimator_ready = config.ready_delay_s <= 0.0 and self.origin_set
@@ -398,7 +398,7 @@ class VehicleNode:
             "ESTIMATOR_STATUS": self._msg_estimator_status,
             "EKF_STATUS_REPORT": self._msg_ekf_status_report,
         }
-        for name in ESTIMATOR_REPORTS - {autopilot.estimator_report_message()}:
+        for name in ESTIMATOR_REPORTS - {personality.estimator_report_message()}:
             del self._msg_builders[name]  # the other autopilot's estimator report (not in this dialect)
         self._accuracy = _Accuracy.of(estimator)
         self._handlers: dict[str, Callable[[Inbound, _LinkState, Peer], None]] = {

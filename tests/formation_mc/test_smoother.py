@@ -8,7 +8,7 @@ import pytest
 from formation_mc.smoother import BatchSmoother
 from geoframes.geodesy import GeodeticPoint
 from vehicle_sim.airframe import load_airframe
-from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.autopilots import make_personality
 from vehicle_sim.autopilots.base import SetpointTarget
 from vehicle_sim.node import NodeConfig, VehicleNode
 from vehicle_sim.sim import VehicleBatch
@@ -20,7 +20,7 @@ def _enu_of_ned(v):
 
 def _node_in_air():
     batch = VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(0), start_pos_enu_m=np.zeros((1, 3)))
-    node = VehicleNode(batch, 0, make_autopilot("px4", 1), [],
+    node = VehicleNode(batch, 0, make_personality("px4", 1), [],
                        NodeConfig(sysid=1, home=GeodeticPoint(40.0, 29.0, 100.0), origin_delay_s=0.0,
                                   ready_delay_s=0.0))
     # Lift the true state off the ground (the smoother's ground rule only applies on the ground).

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common
 
 from tests.vehicle_sim.mavlink.harness import HOME, MemoryTransport
 from vehicle_sim.airframe import load_airframe
-from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.autopilots import make_personality
 from vehicle_sim.mavlink.codec import Codec
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.transport import open_transport, parse_link_url
@@ -36,7 +36,7 @@ def _node(transport, *, window_s: float | None = WINDOW_S, n: int = 1, pipeline:
     batch = VehicleBatch(load_airframe("os4"), n, rng=np.random.default_rng(0), start_yaw_enu_rad=math.pi / 2)
     nodes = []
     for i in range(n):
-        ap = make_autopilot("px4", 1 + i)
+        ap = make_personality("px4", 1 + i)
         session = LinkSession(transport if i == 0 else MemoryTransport(), Codec(ap.dialect, sysid=1 + i, compid=1))
         nodes.append(VehicleNode(batch, i, ap, [session], NodeConfig(sysid=1 + i, home=HOME, origin_delay_s=0.0,
                                                                      ready_delay_s=0.0, lockstep_window_s=window_s,

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from geoframes.geodesy import GeodeticPoint
 from vehicle_sim.airframe import load_airframe
-from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.autopilots import make_personality
 from vehicle_sim.autopilots.base import (
     MAX_ACCEL_MPS2,
     MAX_POSITION_M,
@@ -63,7 +63,7 @@ def test_state_rows_and_local_ned_state_are_the_state_exactly_once_per_step():
 
 
 def _node(batch: VehicleBatch, index: int) -> VehicleNode:
-    return VehicleNode(batch, index, make_autopilot("px4", index + 1), [],
+    return VehicleNode(batch, index, make_personality("px4", index + 1), [],
                        NodeConfig(sysid=index + 1, home=HOME, origin_delay_s=0.0, ready_delay_s=0.0))
 
 
@@ -148,7 +148,7 @@ def _never() -> None:
 
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
 def test_local_ned_setpoints_need_no_view_and_loss_checks_decide_on_time(profile):
-    ap = make_autopilot(profile, 1)
+    ap = make_personality(profile, 1)
     sp = LocalSetpointFields(int(MavFrame.LOCAL_NED), 2048, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.0, 0.0]),
                              np.zeros(3), 0.5, 0.0)
     target = ap.interpret_local(sp, 12.5, _never)

@@ -75,7 +75,7 @@ from typing import Callable
 import numpy as np
 
 from vehicle_sim.autopilots.base import (
-    Autopilot,
+    Personality,
     Behaviour,
     FirmwareIdentity,
     LocalSetpointFields,
@@ -93,7 +93,7 @@ from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
 from mavwire.enums import PositionTargetTypemaskBits as TM
 
-# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
+# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Personality.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
 
 _FLAGS = int(MavModeFlag.STABILIZE_ENABLED | MavModeFlag.MANUAL_INPUT_ENABLED)
@@ -125,7 +125,7 @@ _STREAM_GROUPS: dict[int, tuple[str, ...]] = {
 }
 
 
-class ArduPilot(Autopilot):
+class ArduPilotPersonality(Personality):
     """ArduCopter personality."""
 
     name = "ardupilot"

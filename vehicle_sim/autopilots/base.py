@@ -310,7 +310,7 @@ _CHECKS = tuple(
     for axis, bit in zip("xyz", bits))
 
 
-class Autopilot(ABC):
+class Personality(ABC):
     """An autopilot personality (one instance per vehicle; it owns that vehicle's parameter store)."""
 
     name: str

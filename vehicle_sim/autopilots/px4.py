@@ -60,7 +60,7 @@ from typing import Callable
 from vehicle_sim.autopilots.base import (
     ALL_AXES_IGNORED,
     BODY_FRAMES,
-    Autopilot,
+    Personality,
     Behaviour,
     FirmwareIdentity,
     LocalSetpointFields,
@@ -77,7 +77,7 @@ from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult, MavType
 from mavwire.enums import PositionTargetTypemaskBits as TM
 
-# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
+# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Personality.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})
 
 FORCE_DISARM_MAGIC = 21196
@@ -110,7 +110,7 @@ _BY_CUSTOM = {m.custom_mode: m for m in _MODES}
 _MANUAL_MODES = (MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED)
 
 
-class Px4(Autopilot):
+class Px4Personality(Personality):
     """PX4 multicopter personality."""
 
     name = "px4"

@@ -277,7 +277,7 @@ def build(opts: RunOptions):
     """Build the batch, one personality + link + node per vehicle; returns ``(runner, ground_truth_or_None)``."""
     from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
     from vehicle_sim.airframe import load_airframe
-    from vehicle_sim.autopilots import make_autopilot
+    from vehicle_sim.autopilots import make_personality
     from vehicle_sim.mavlink.codec import Codec
     from vehicle_sim.mavlink.session import LinkSession
     from mavwire.keys import load_key_file
@@ -311,16 +311,16 @@ def build(opts: RunOptions):
             sysid = opts.sysid + i
             lat, lon, alt = geodetic_from_enu(spawns[i] - spawns[0], home0)
             home = GeodeticPoint(float(lat), float(lon), float(alt)) if i else home0
-            autopilot = make_autopilot(opts.profile, sysid)
-            origin_default, ready_default = autopilot.estimator_delays_s()
+            personality = make_personality(opts.profile, sysid)
+            origin_default, ready_default = personality.estimator_delays_s()
             ready = ready_default if opts.estimator_delay_s is None else opts.estimator_delay_s
             origin = ready * (origin_default / ready_default)
             transport = open_transport(urls[i], monotonic=time.monotonic)
             transports.append(transport)
-            codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
+            codec = Codec(personality.dialect, sysid=sysid, compid=1, signing_key=key)
             config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind,
                                 lockstep_window_s=opts.lockstep_window_s, lockstep_pipeline=opts.lockstep_pipeline)
-            node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config, estimator=estimator)
+            node = VehicleNode(batch, i, personality, [LinkSession(transport, codec)], config, estimator=estimator)
             _apply_params(node, opts)
             nodes.append(node)
             homes.append(home)

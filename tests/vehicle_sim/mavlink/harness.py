@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common
 
 from geoframes.geodesy import GeodeticPoint
 from vehicle_sim.airframe import load_airframe
-from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.autopilots import make_personality
 from vehicle_sim.mavlink.codec import Codec
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.transport import Peer, Transport
@@ -73,7 +73,7 @@ class Harness:
         self.dialect = common if self.profile == "px4" else apm
         # Facing north at boot (NED yaw 0), as PX4/ArduPilot SITL.
         batch = VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(0), start_yaw_enu_rad=math.pi / 2)
-        self.autopilot = make_autopilot(self.profile, 1)
+        self.autopilot = make_personality(self.profile, 1)
         self.transport = MemoryTransport()
         codec = Codec(self.autopilot.dialect, sysid=1, compid=1, signing_key=self.signing_key)
         self.session = LinkSession(self.transport, codec)
