@@ -1,8 +1,12 @@
 """The vehicle node: one simulated autopilot driving one vehicle of a :class:`VehicleBatch`.
 
 A :class:`VehicleNode` owns the autopilot-side state of vehicle ``index``
-(mode, arming, estimator start-up, home, the external setpoint, failsafes,
-parameters, telemetry schedules) and talks MAVLink through one or more
+(mode, arming, estimator start-up, home, the external setpoint, failsafes)
+and wires it to the MAVLink services around it (:mod:`vehicle_sim.services`:
+commands, setpoints, parameters, missions, time sync, telemetry), to the
+lockstep gate (:mod:`vehicle_sim.lockstep`) and to the behaviours of its
+autonomous modes (:mod:`vehicle_sim.behaviours`); docs/architecture-node.md
+draws the whole. It talks MAVLink through one or more
 :class:`~vehicle_sim.mavlink.session.LinkSession`. It never steps the
 physics: the runtime (:mod:`vehicle_sim.runtime`) steps the shared batch and
 calls, for every node, :meth:`VehicleNode.handle_inbound` (drain links),
@@ -47,55 +51,52 @@ as received or the reference, the personality says
 
 from __future__ import annotations
 
-import collections
-import dataclasses
 import logging
 import math
-from dataclasses import dataclass, field
-from enum import Enum
-from typing import Callable, NamedTuple
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned, quat_from_euler_one, wrap_pi_one
+from geoframes.frames import enu_to_ned, wrap_pi_one
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
     enu_from_geodetic,
     enu_rotation_from_ecef,
     geodetic_from_ecef,
-    geodetic_from_ecef_scalar,
 )
 from vehicle_sim.autopilots.base import (
-    Personality,
     Behaviour,
-    LocalSetpointFields,
+    MotionLimits,
     Mode,
+    Personality,
     Refusal,
     SetpointLossAction,
     SetpointTarget,
     VehicleView,
 )
-from vehicle_sim.mavlink.codec import Inbound, MessageSpec
-from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
-from mavwire.enums import (
-    AttitudeTargetTypemask,
-    MavCmd,
-    MavComponent,
-    MavFrame,
-    MavLandedState,
-    MavMissionResult,
-    MavResult,
-    MavSeverity,
-    MavState,
-    MavSysStatusSensor,
-    MavType,
-    PositionTargetTypemask,
+from vehicle_sim.behaviours import (
+    LimitArrays,
+    RtlPhase,
+    hold_setpoint,
+    land_setpoint,
+    rtl_setpoint,
+    takeoff_setpoint,
 )
-from vehicle_sim.mavlink.protocol import MESSAGE_NAMES
+from vehicle_sim.lockstep import LockstepGate
+from vehicle_sim.mavlink.codec import Inbound
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
+from vehicle_sim.services import Handler, LinkState
+from vehicle_sim.services.commands import CommandService
+from vehicle_sim.services.mission import MissionService
+from vehicle_sim.services.params import ParamService
+from vehicle_sim.services.setpoints import SetpointService
+from vehicle_sim.services.telemetry import Telemetry
+from vehicle_sim.services.timesync import TimesyncService
+from mavwire.enums import MavComponent, MavSeverity
 from vehicle_sim.refsmooth import (
     ACCEL_LIMIT_XY_MPS2,
     ACCEL_LIMIT_Z_MPS2,
@@ -103,83 +104,26 @@ from vehicle_sim.refsmooth import (
     VELOCITY_LEASH_M,
     YAW_GAIN_PER_S,
     ensure_compiled,
-    propagate_target,
     shape_translation,
     smooth_translation,
 )
 from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
-from vehicle_sim.wind import TurbulenceIntensity, WindConfig
-
-_TURBULENCE_LEVEL = {TurbulenceIntensity.NONE: 0, TurbulenceIntensity.LIGHT: 1, TurbulenceIntensity.MODERATE: 2,
-                     TurbulenceIntensity.SEVERE: 3}
-_TURBULENCE_BY_LEVEL = {level: intensity for intensity, level in _TURBULENCE_LEVEL.items()}
+from vehicle_sim.wind import WindConfig
 
 log = logging.getLogger(__name__)
 
 _SETPOINT_MESSAGES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"})
 """The setpoints lockstep counts (and, pipelined, applies at their window's start)."""
-_LOCKSTEP_EPS_S = 1e-9
-"""Batch times within this are the same instant (sums of window lengths differ in the last bits)."""
 
 SETPOINT_STREAM_MAX_GAP_S = 0.5
 """External setpoints count as a stream while the last one is at most this old (the >= 2 Hz rule)."""
-PARAM_VALUES_PER_TICK = 8
-STATUSTEXT_REPEAT_S = 1.0
-"""The same refusal text is sent at most once per this many simulated seconds."""
 LANDED_CONFIRM_S = 0.5
 #: Off the ground for less than this long, and lower than LANDED_HOP_HEIGHT_M, is a hop, not a
 #: take-off: the landed timer keeps running (see ``_update_flight_state``), s.
 LANDED_HOP_S = 0.3
 LANDED_HOP_HEIGHT_M = 0.05
 TAKEOFF_MIN_ALT_M = 0.5
-MAX_TAKEOFF_ALT_M = 10_000.0
-"""Take-off altitudes further than this from home are refused (corrupt or hostile COMMAND_LONG)."""
-RTL_HOME_RADIUS_M = 1.0
-MAX_STREAM_RATE_HZ = 200.0
-GPS_FIX_TYPE_3D = 3
-GPS_HDOP = 0.7
-GPS_VDOP = 1.1
-"""Dilutions of precision GPS_RAW_INT reports (eph/epv are DOP x 100): PX4's simulated GPS's."""
-GPS_SATELLITES = 10
-"""Satellites in view (PX4 SITL ``SIM_GPS_USED``, ArduPilot SITL ``SIM_GPS1_NUMSATS`` defaults)."""
-PERFECT_ACCURACY_MM = 1
-"""GPS_RAW_INT h_acc/v_acc/vel_acc of the perfect state: the fields' resolution (0 reads as unknown)."""
-ESTIMATOR_REPORTS = frozenset({"ESTIMATOR_STATUS", "EKF_STATUS_REPORT"})
-"""The estimator reports of PX4 and ArduPilot; a personality sends its own (Personality.estimator_report_message)."""
-_INNOVATION_GATE = 5.0
-# ESTIMATOR_STATUS_FLAGS (common) = EKF_STATUS_FLAGS (ardupilotmega), the bits used here.
-_EKF_ATTITUDE, _EKF_VELOCITY_HORIZ, _EKF_VELOCITY_VERT, _EKF_POS_HORIZ_REL = 1, 2, 4, 8
-_EKF_POS_HORIZ_ABS, _EKF_POS_VERT_ABS, _EKF_CONST_POS_MODE = 16, 32, 128
-_EKF_PRED_POS_HORIZ_REL, _EKF_PRED_POS_HORIZ_ABS = 256, 512
-
-
-class _Accuracy(NamedTuple):
-    """Accuracy figures the vehicle reports (GPS_RAW_INT, ESTIMATOR_STATUS), from the estimator's model."""
-
-    h_acc_mm: int
-    v_acc_mm: int
-    vel_acc_mmps: int
-    hdg_acc_degE5: int
-    pos_horiz_m: float
-    pos_vert_m: float
-
-    @classmethod
-    def of(cls, estimator: Estimator | None) -> _Accuracy:
-        """h_acc: the raw fix's horizontal 1-sigma radius; v_acc: the estimate's vertical 1-sigma (the
-        altitude sent is the estimate's); vel_acc: the estimate's horizontal speed 1-sigma;
-        ESTIMATOR_STATUS: the estimate's horizontal radius and vertical sigma (SPEC §7.1)."""
-        if estimator is None:
-            mm = PERFECT_ACCURACY_MM
-            return cls(mm, mm, mm, 0, mm / 1000.0, mm / 1000.0)
-        st = estimator.stats
-
-        def mm(value_m: float) -> int:
-            return max(PERFECT_ACCURACY_MM, int(round(value_m * 1000.0)))
-
-        return cls(mm(st.gps_horizontal_drms_m), mm(st.pos_sigma_ned_m[2]), mm(st.vel_horizontal_drms_mps),
-                   int(round(math.degrees(st.yaw_sigma_rad) * 1e5)), st.pos_horizontal_drms_m, st.pos_sigma_ned_m[2])
-
 
 @dataclass(frozen=True)
 class NodeConfig:
@@ -208,11 +152,6 @@ class NodeConfig:
     setpoint is P windows late, always the same windows: the run stays repeatable)."""
 
 
-class RtlPhase(Enum):
-    CLIMB = "climb"
-    RETURN = "return"
-    LAND = "land"
-
 
 class _Snapshot(NamedTuple):
     """State of one vehicle at one physics step as its autopilot estimates it (the true state plus the
@@ -231,17 +170,7 @@ class _Snapshot(NamedTuple):
     true_yaw_ned: float
 
 
-_ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
-                                     | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
-                                     | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
-_MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
-_IGNORE_POSITION = int(PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE
-                       | PositionTargetTypemask.Z_IGNORE)
-_IGNORE_VELOCITY = int(PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE
-                       | PositionTargetTypemask.VZ_IGNORE)
-_IGNORE_ACCELERATION = int(PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE
-                           | PositionTargetTypemask.AZ_IGNORE)
-_IGNORE_YAW = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
+
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
 
@@ -267,10 +196,6 @@ def _kernel_vec(a) -> np.ndarray:
     return np.array(a, dtype=np.float64)
 
 
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), its scalar part never negative."""
-    q = quat_from_euler_one(roll, pitch, yaw)
-    return list(q) if q[0] >= 0.0 else [-v for v in q]
 
 
 @dataclass
@@ -284,12 +209,6 @@ class _RefState:
     yaw_rate: float
 
 
-@dataclass
-class _LinkState:
-    session: LinkSession
-    param_queue: list[int] = field(default_factory=list)
-    streams: StreamSchedule | None = None
-
 
 class VehicleNode:
     """One simulated autopilot (see module docstring). Not thread-safe; driven by the runtime loop."""
@@ -299,7 +218,7 @@ class VehicleNode:
         _compile_kernels_once()
         self.batch = batch
         self.index = int(index)
-        self._est = estimator
+        self.estimator = estimator
         """The batch's estimation errors (row ``index`` is this vehicle's; SPEC §7.1), None: the state
         estimate is the true state."""
         if estimator is not None:
@@ -307,39 +226,39 @@ class VehicleNode:
                 raise ValueError(f"VehicleNode: estimator of {estimator.n} vehicles for a batch of {batch.n}")
             estimator.settle(batch.state, batch.params.ground_z_m)  # at rest on the ground from boot
         self._steps_per_tick = self._steps_per_position_update()
-        self._ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
+        self.ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
         """With an estimator: the reference of the last tick, local NED of the estimate, as written (shifted)."""
-        self._ref_yaw_offset_rad = 0.0
+        self.ref_yaw_offset_rad = 0.0
         """With an estimator: the heading error the last tick's reference was shifted by."""
         self.ap = personality
         self.config = config
         self.sysid = config.sysid
         self.compid = config.compid
         self._boot_t_s = batch.t_s
-        self._spawn_list = batch.state.pos_enu_m[self.index].tolist()
-        self._spawn_is_start = self._spawn_list == batch.start_pos_enu_m[self.index].tolist()
+        self.spawn_enu_m = batch.state.pos_enu_m[self.index].tolist()
+        """The spawn point (origin of the local NED frame), world ENU, m (a list of three floats)."""
+        self._spawn_is_start = self.spawn_enu_m == batch.start_pos_enu_m[self.index].tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
-        af = batch.airframes[self.index]
-        self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
-        """Full thrust of the four rotors (ATTITUDE_TARGET thrust is a fraction of it), N."""
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
         self._external_cmd: SetpointTarget | None = None
         """The external target the reference followed at the last position step (None: the
         behaviour's own command, or disarmed)."""
+        self._limit_arrays: tuple[MotionLimits, LimitArrays] | None = None
+        """The personality's motion limits as the behaviours take them, for the limits they were made of."""
         home = config.home
-        self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
-        self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
-        self._origin_ecef_list = self._origin_ecef.tolist()
-        self._rot_enu_from_ecef_rows = self._rot_enu_from_ecef.tolist()
+        self.origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
+        """The EKF origin (the spawn point), ECEF, m."""
+        self.rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
+        """(3, 3) rotation from ECEF to the origin's ENU."""
         self._snapshot_step = -1
         self._view_key: tuple | None = None
         self._view: VehicleView | None = None
-        self._links = [_LinkState(s, streams=StreamSchedule(dict(personality.default_stream_rates_hz())))
-                       for s in sessions]
-        self._add_sim_params()
-        self._apply_tilt_limit()
+        self.links = [LinkState(s, streams=StreamSchedule(dict(personality.default_stream_rates_hz())))
+                      for s in sessions]
+        self._params = ParamService(self)
+        self._params.add_sim_params()
 
         self.mode: Mode = personality.boot_mode()
         self.armed = False
@@ -351,75 +270,35 @@ class VehicleNode:
         """Home is set once the position estimate is valid (SPEC §7: never before arming is allowed)."""
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
-        self._lockstep_t0_s: float | None = None
-        """Lockstep: start of the current stream's first window, the multiple of the window length at or
-        before its first setpoint's batch time (None: not held)."""
-        self._lockstep_count = 0
-        """Lockstep: setpoints received since ``_lockstep_t0_s`` (the first one included)."""
-        self._lockstep_report_s = math.inf
-        """Lockstep: batch time of the next window's end, when the vehicle says how far it got."""
-        self._lockstep_queue: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
-        """Lockstep: received setpoints not applied yet, as (batch time to apply at, handler call)."""
-        self._lockstep_commands: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
-        """Lockstep: other received messages not handled yet (:meth:`_lockstep_command`), in arrival order."""
-        self._last_stamped_t_s = -math.inf
+        self.lockstep: LockstepGate | None = (None if config.lockstep_window_s is None
+                                              else LockstepGate(config.lockstep_window_s, config.lockstep_pipeline))
+        """Lockstep with the ground station (None: free-running)."""
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
         self._guided_takeoff = False
-        self._rtl_phase = RtlPhase.CLIMB
+        self.rtl_phase = RtlPhase.CLIMB
         self._landed_since_t_s: float | None = None
         self._last_landed_t_s: float | None = None
         self._armed_t_s = 0.0
         self._flown_since_arm = False
-        self._last_text: dict[str, float] = {}
-        self._failsafe = False
+        self.failsafe = False
+        """A failsafe chose the current mode (HEARTBEAT reports the system CRITICAL)."""
         self._gcs_heard_t_s: float | None = None
         """Simulated time of the last ground-station heartbeat (None: never heard one)."""
         self._gcs_lost = False
-        self.events: list[str] = []
-        """STATUSTEXT lines sent (newest last, bounded) -- for logs and tests."""
         yaw = self.yaw_ned()
         p = self.pos_ned()
         self._ref = _RefState(p.copy(), np.zeros(3), np.zeros(3), yaw, 0.0)
         self._ref_yaw_cmd = yaw
-        self._msg_builders: dict[str, Callable[[], MessageSpec | None]] = {
-            "HEARTBEAT": self._msg_heartbeat,
-            "SYS_STATUS": self._msg_sys_status,
-            "ATTITUDE": self._msg_attitude,
-            "ATTITUDE_TARGET": self._msg_attitude_target,
-            "LOCAL_POSITION_NED": self._msg_local_position,
-            "GLOBAL_POSITION_INT": self._msg_global_position,
-            "POSITION_TARGET_LOCAL_NED": self._msg_position_target,
-            "EXTENDED_SYS_STATE": self._msg_extended_sys_state,
-            "HOME_POSITION": self._msg_home_position,
-            "GPS_GLOBAL_ORIGIN": self._msg_gps_global_origin,
-            "AUTOPILOT_VERSION": self._msg_autopilot_version,
-            "GPS_RAW_INT": self._msg_gps_raw_int,
-            "ESTIMATOR_STATUS": self._msg_estimator_status,
-            "EKF_STATUS_REPORT": self._msg_ekf_status_report,
-        }
-        for name in ESTIMATOR_REPORTS - {personality.estimator_report_message()}:
-            del self._msg_builders[name]  # the other autopilot's estimator report (not in this dialect)
-        self._accuracy = _Accuracy.of(estimator)
-        self._handlers: dict[str, Callable[[Inbound, _LinkState, Peer], None]] = {
-            "COMMAND_LONG": self._on_command_long,
-            "COMMAND_INT": self._on_command_int,
-            "SET_MODE": self._on_set_mode,
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local,
-            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "MISSION_REQUEST_INT": self._on_mission_request_item,
-            "MISSION_REQUEST": self._on_mission_request_item,
-            "TIMESYNC": self._on_timesync,
-            "REQUEST_DATA_STREAM": self._on_request_data_stream,
-            "HEARTBEAT": self._on_heartbeat,
-        }
 
+        self.telemetry = Telemetry(self)
+        services = (CommandService(self), SetpointService(self), self._params, MissionService(),
+                    TimesyncService(lambda: self.t_s), self.telemetry)
+        self._handlers: dict[str, Handler] = {"HEARTBEAT": self._on_heartbeat}
+        for service in services:
+            self._handlers.update(service.handlers())
+
+    # ================================================================== state views
     # ================================================================== state views
     @property
     def t_s(self) -> float:
@@ -446,9 +325,9 @@ class VehicleNode:
             pos, vel = pos_all[self.index], vel_all[self.index]
         else:
             pe0, pe1, pe2, ve0, ve1, ve2 = rows[self.index][:6]
-            sp = self._spawn_list
+            sp = self.spawn_enu_m
             pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
-        est = self._est
+        est = self.estimator
         if est is None:
             snap = _Snapshot(pos, vel, roll, -pitch, true_yaw, (om0, -om1, -om2), pos, vel, true_yaw)
         else:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
@@ -480,9 +359,13 @@ class VehicleNode:
         """Estimated heading, rad from north, clockwise, (-pi, pi]."""
         return self._snap().yaw_ned
 
-    def _est_row(self) -> list[float] | None:
+    def snapshot(self) -> _Snapshot:
+        """The state of this step as the autopilot estimates it (:class:`_Snapshot`; its arrays are not to be written)."""
+        return self._snap()
+
+    def est_row(self) -> list[float] | None:
         """This vehicle's estimation error now (:meth:`Estimator.rows`), None without an estimator."""
-        est = self._est
+        est = self.estimator
         if est is None:
             return None
         tick = self.batch.step_count // self._steps_per_tick
@@ -525,83 +408,49 @@ class VehicleNode:
     @property
     def sessions(self) -> list[LinkSession]:
         """The node's links."""
-        return [ls.session for ls in self._links]
+        return [ls.session for ls in self.links]
 
     def link_stats(self):
         """Per-link receive/drop counters (signature rejections, bad CRC, ...)."""
-        return [ls.session.stats() for ls in self._links]
+        return [ls.session.stats() for ls in self.links]
 
-    # ================================================================== parameters
-    def _add_sim_params(self) -> None:
-        """Append controller gains (from the batch) and wind (read-only) to the personality's parameters."""
-        defs = [ParamDef(name, ParamKind.REAL32, float(value), description="controller gain/limit",
-                         on_set=lambda v, n=name: self._set_gain(n, v))
-                for name, value in self.batch.params_of(self.index).items()]
-        defs.extend(self._wind_param_defs(self.config.wind))
-        self.ap.add_params(defs)
+    @property
+    def external_command(self) -> SetpointTarget | None:
+        """The external target the reference followed at the last position step (None: the
+        behaviour's own command, or disarmed)."""
+        return self._external_cmd
 
-    def _set_gain(self, name: str, value: float) -> None:
-        try:
-            self.batch.set_param(self.index, name, value)
-        except KeyError as exc:
-            raise ValueError(f"unknown gain {name}") from exc
+    def target_arrays(self, target: SetpointTarget) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``target``'s position, velocity and acceleration as the smoother kernel takes them (those
+        the last position step used when it is that step's command)."""
+        if target is self._smooth_cmd:
+            return self._smooth_cmd_arrays
+        return _kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps), _kernel_vec(target.acc_ned_mps2)
 
-    def _apply_tilt_limit(self) -> None:
-        """Fly with the smaller of the controllers' ``CTL_TILT_MAX`` and the autopilot's tilt limit.
-
-        The parameter store keeps ``CTL_TILT_MAX`` as set; the batch gets the limit in force. Called
-        at start-up and after every parameter write (either may have changed).
-        """
-        own_rad = self.ap.params.get("CTL_TILT_MAX")
-        in_force_rad = min(own_rad, self.ap.motion_limits().tilt_max_rad)
-        if self.batch.params_of(self.index)["CTL_TILT_MAX"] != in_force_rad:
-            self.batch.set_param(self.index, "CTL_TILT_MAX", in_force_rad)
-
-    def _wind_param_defs(self, wind) -> list[ParamDef]:
-        """SIM_WIND_SPD / SIM_WIND_DIR / SIM_WIND_TURB: the wind, settable live.
-
-        The wind belongs to the whole batch (every vehicle of a ``--count``
-        process shares it), so setting it on one vehicle changes it for all.
-        """
-        speed = wind.mean_speed_mps if wind is not None else 0.0
-        direction = wind.mean_from_deg if wind is not None else 0.0
-        level = _TURBULENCE_LEVEL[wind.intensity] if wind is not None else 0
-        return [
-            ParamDef("SIM_WIND_SPD", ParamKind.REAL32, speed, 0.0, 100.0, "Mean wind speed, m/s",
-                     on_set=lambda v: self._set_wind(mean_speed_mps=float(v))),
-            ParamDef("SIM_WIND_DIR", ParamKind.REAL32, direction, -360.0, 360.0,
-                     "Mean wind direction it blows FROM, deg from north",
-                     on_set=lambda v: self._set_wind(mean_from_deg=float(v))),
-            ParamDef("SIM_WIND_TURB", ParamKind.INT32, level, 0, 3,
-                     "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe",
-                     on_set=lambda v: self._set_wind(intensity=_TURBULENCE_BY_LEVEL[int(v)])),
-        ]
-
-    def _set_wind(self, **change) -> None:
-        """Replace fields of the batch's wind (SPEC §4) and apply it at once."""
-        current = self.batch.wind_config
-        self.batch.set_wind(dataclasses.replace(current, **change))
 
     # ================================================================== loop hooks
     def handle_inbound(self) -> None:
         """Drain every link and act on what arrived (never raises on bad input)."""
-        for ls in self._links:
+        gate = self.lockstep
+        for ls in self.links:
             for msg, peer in ls.session.receive():
                 handler = self._handlers.get(msg.name)
                 if handler is None:
                     continue
                 if not self._addressed_to_us(msg):
                     continue
-                if self.config.lockstep_window_s is not None:
+                if gate is not None:
                     if msg.name in _SETPOINT_MESSAGES:
-                        self._lockstep_setpoint(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                        gate.setpoint(self.batch.t_s, lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p),
+                                      self._align_streams)
                         continue
-                    if self._lockstep_t0_s is not None or self._lockstep_commands:  # held: see the method
-                        self._lockstep_command(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                    if gate.takes_commands():  # held: see LockstepGate.command
+                        gate.command(self.batch.t_s, self.lockstep_limit_s(), self._dt_position_s,
+                                     lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
                         continue
                 self._handle(handler, msg, ls, peer)
 
-    def _handle(self, handler, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+    def _handle(self, handler, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         try:
             handler(msg, ls, peer)
         except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
@@ -619,9 +468,8 @@ class VehicleNode:
 
     def before_step(self) -> None:
         """Compute the command of the current behaviour and write the smoothed reference into the batch."""
-        queue = self._lockstep_queue
-        while queue and queue[0][0] <= self.batch.t_s + _LOCKSTEP_EPS_S:  # lockstep: a setpoint's window began
-            queue.popleft()[1]()
+        if self.lockstep is not None:  # the setpoints whose window began
+            self.lockstep.apply_due_setpoints(self.batch.t_s)
         dt = self._dt_position_s
         if not self.armed:
             p = self.pos_ned()
@@ -643,17 +491,17 @@ class VehicleNode:
         # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
         out = self.batch.reference
         i = self.index
-        sp = self._spawn_list
+        sp = self.spawn_enu_m
         yaw = ref.yaw
-        if self._est is not None:
+        if self.estimator is not None:
             # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
             # state, so tracking the reference shifted by minus the estimation error from the true
             # state is tracking the reference from the estimate. The acceleration (feed-forward) and
             # the yaw rate are the same in both frames.
-            self._ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
-            e = self._est_row()
-            self._ref_yaw_offset_rad = e[6]
-            if self._est.resting[i]:
+            self.ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
+            e = self.est_row()
+            self.ref_yaw_offset_rad = e[6]
+            if self.estimator.resting[i]:
                 # At rest the estimate stands still (no velocity error): written as truth +
                 # (reference - estimate), a reference on the estimate (a vehicle holding on the
                 # ground) is the true state to the bit, as without an estimator, and cannot lift it.
@@ -678,45 +526,33 @@ class VehicleNode:
         rates = self.batch.rates
         return max(1, int(round(rates.physics_hz / rates.position_hz)))
 
+
     def after_step(self) -> None:
         """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry."""
-        if self._lockstep_commands:
-            self._apply_due_commands()
+        gate = self.lockstep
+        if gate is not None and gate.holds_commands:
+            gate.apply_due_commands(self.batch.t_s)
         self._update_estimator()
         self._update_flight_state()
-        self._send_due_telemetry()
-        if self._lockstep_t0_s is not None and self._flies_by_itself():
-            # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
-            # windows end here and the next setpoint starts new ones. Kept, they would be behind the
-            # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (0.25 s
-            # wall) for a release.
-            self.lockstep_release()
-        if self.batch.t_s + _LOCKSTEP_EPS_S >= self._lockstep_report_s:  # a lockstep window ended
-            self.report_time()
-            window_s = self.config.lockstep_window_s
-            while self._lockstep_report_s <= self.batch.t_s + _LOCKSTEP_EPS_S:
-                self._lockstep_report_s += window_s
+        self._params.send_queued()
+        self.telemetry.send_due()
+        if gate is not None:
+            if gate.t0_s is not None and self._flies_by_itself():
+                # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
+                # windows end here and the next setpoint starts new ones. Kept, they would be behind the
+                # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (0.25 s
+                # wall) for a release.
+                gate.release()
+            if gate.window_ended(self.batch.t_s):
+                self.telemetry.report_time()
 
     # ================================================================== lockstep
     def lockstep_limit_s(self) -> float:
-        """Batch time (s) this vehicle may be stepped to in lockstep; ``inf`` when it is not held.
-
-        Lockstep (``NodeConfig.lockstep_window_s`` = W, ``lockstep_pipeline`` = P) makes the
-        simulator wait for the ground station instead of flying on without it, so that a fast or
-        loaded run sees the setpoints at the same simulated instants as a real-time one. The first
-        setpoint of a stream is applied at once; the windows ``[t0 + jW, t0 + (j+1)W]`` lie on the
-        grid of whole windows (``t0`` a multiple of W), the first the one it arrived in; at each
-        window's end the vehicle reports its time, and the ground station answers with the next
-        setpoint. Setpoint ``k`` (``k >= 1``) answers window ``k``'s start and is applied at the
-        start of window ``k + P``. With ``r`` setpoints received
-        the vehicle may run to ``t0 + (r + P) W``, the start of the window that needs the next one.
-        Not held: lockstep off, no setpoint since the last release (:meth:`lockstep_release`), or
-        armed in a mode that flies by itself (land, return, hold: the ground station need not
-        stream then).
-        """
-        if self._lockstep_t0_s is None or self._flies_by_itself():
-            return math.inf
-        return self._lockstep_t0_s + (self._lockstep_count + self.config.lockstep_pipeline) * self.config.lockstep_window_s
+        """Batch time (s) this vehicle may be stepped to in lockstep; ``inf`` when it is not held
+        (:meth:`vehicle_sim.lockstep.LockstepGate.limit_s`: lockstep off, no setpoint since the last
+        release, or armed in a mode that flies by itself)."""
+        gate = self.lockstep
+        return math.inf if gate is None else gate.limit_s(self._flies_by_itself())
 
     def _flies_by_itself(self) -> bool:
         """Armed in a mode that takes no setpoints (land, return, hold): lockstep does not hold it."""
@@ -727,104 +563,20 @@ class VehicleNode:
 
         Setpoints still queued are applied at their windows' starts as the vehicle runs on.
         """
-        self._lockstep_t0_s = None
-        self._lockstep_report_s = math.inf
+        if self.lockstep is not None:
+            self.lockstep.release()
 
-    def _lockstep_setpoint(self, apply: Callable[[], None]) -> None:
-        """A setpoint arrived in lockstep: apply it now (a new stream) or queue it for its window.
-
-        Setpoint ``r`` (counted from the stream's first) answers window ``r``'s start. One that
-        arrives before the vehicle got there (the ground station's periods lead the windows: the
-        vehicle ran ahead of it before the stream began) answers the window the vehicle is in, and
-        replaces any later one queued: the count then follows the vehicle's windows again.
-        """
-        t = self.batch.t_s
-        window_s = self.config.lockstep_window_s
-        t0 = self._lockstep_t0_s
-        if t0 is None:  # the first setpoint of a stream (after_step ends one in a self-flying mode)
-            # Windows on the grid of whole windows in simulated time, the first the one the stream
-            # began in: the same phase against the control loops and the telemetry in every run (the
-            # instant the first setpoint arrives depends on the wall clock: up to 4 % RMS between runs).
-            t0 = window_s * math.floor(t / window_s + _LOCKSTEP_EPS_S)
-            self._lockstep_t0_s = t0
-            self._lockstep_count = 1
-            self._lockstep_report_s = t0 + window_s
-            self._commands_before(t)
-            for ls in self._links:  # telemetry at the windows' ends: there it doubles as the time report
-                # From t0: a 25 Hz stream in the stream's even windows whichever window it began in
-                # (which depends on when the ground station started streaming, in wall time).
-                ls.streams.align(t0, window_s)
-            apply()
-            return
-        k = self._lockstep_count
-        if t0 + k * window_s > t + _LOCKSTEP_EPS_S:
-            k = int((t - t0) / window_s + _LOCKSTEP_EPS_S)
-        self._lockstep_count = k + 1
-        at_s = t0 + (k + self.config.lockstep_pipeline) * window_s
-        queue = self._lockstep_queue
-        while queue and queue[-1][0] >= at_s - _LOCKSTEP_EPS_S:
-            queue.pop()
-        self._commands_before(max(at_s, t))
-        if at_s <= t + _LOCKSTEP_EPS_S:
-            apply()
-        else:
-            queue.append((at_s, apply))
-
-    def _lockstep_command(self, apply: Callable[[], None]) -> None:
-        """A message other than a setpoint arrived while lockstep holds the vehicle: handle it at the limit.
-
-        The ground station sent it between two setpoints, and the next one, whose window the vehicle
-        may run to (:meth:`lockstep_limit_s`), is applied at that limit: so is this message, just
-        before it. Handled on arrival instead, a command (OFFBOARD, arm) would take effect wherever the
-        vehicle had got to in its pipelined windows, an instant the wall clock chooses: up to P windows
-        early, different in every run. The vehicle never waits for it: it is stepped to the limit
-        without another setpoint (and, released, runs on past it).
-        """
-        commands = self._lockstep_commands
-        t_s = self.batch.t_s
-        limit_s = self.lockstep_limit_s()
-        if limit_s < math.inf:  # the last tick at or before the limit: where the vehicle stops for it
-            tick_s = self._dt_position_s
-            at_s = t_s + math.floor((limit_s - t_s) / tick_s + 1e-6) * tick_s
-        else:  # not held (any more): now
-            at_s = t_s
-        if commands:  # never before one that arrived earlier (a realigned stream can lower the limit)
-            at_s = max(at_s, commands[-1][0])
-        commands.append((at_s, apply))
-        self._apply_due_commands()
-
-    def _commands_before(self, at_s: float) -> None:
-        """A setpoint goes in at ``at_s``: the held messages that arrived before it go no later (a
-        realigned stream can put it before them), those due now at once."""
-        commands = self._lockstep_commands
-        if commands and commands[-1][0] > at_s + _LOCKSTEP_EPS_S:
-            self._lockstep_commands = commands = collections.deque((min(c_s, at_s), apply) for c_s, apply in commands)
-        if commands:
-            self._apply_due_commands()
-
-    def _apply_due_commands(self) -> None:
-        """Handle the held messages whose instant has come (on arrival, or when a step reached it).
-
-        A command's instant is a window's start, where the setpoint that arrived after it is
-        applied (:meth:`before_step`, at the start of the tick from there): the command goes first.
-        """
-        commands = self._lockstep_commands
-        now_s = self.batch.t_s + _LOCKSTEP_EPS_S
-        while commands and commands[0][0] <= now_s:
-            commands.popleft()[1]()
+    def _align_streams(self, t0_s: float, window_s: float) -> None:
+        """A lockstep stream began at ``t0_s``: telemetry at the windows' ends, where it doubles as the time report."""
+        for ls in self.links:
+            # From t0: a 25 Hz stream in the stream's even windows whichever window it began in
+            # (which depends on when the ground station started streaming, in wall time).
+            ls.streams.align(t0_s, window_s)
 
     def report_time(self) -> None:
-        """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.
-
-        Sent at each lockstep window's end and when lockstep holds the vehicle: the ground station's
-        clock follows the vehicles' time stamps, and it must learn how far simulated time got to send
-        the next setpoint.
-        """
-        t = self.t_s
-        if self._last_stamped_t_s >= t:
-            return
-        self._last_stamped_t_s = t
-        self._send_all(MessageSpec("SYSTEM_TIME", {"time_unix_usec": 0, "time_boot_ms": self._time_boot_ms()}))
+        """SYSTEM_TIME now, unless a time-stamped message already went out at this instant
+        (:meth:`vehicle_sim.services.telemetry.Telemetry.report_time`)."""
+        self.telemetry.report_time()
 
     # ================================================================== estimator
     def _update_estimator(self) -> None:
@@ -836,27 +588,29 @@ class VehicleNode:
         that waits for a good global position and a home (MAVSDK's health) can arm at once.
         """
         t = self.t_s
+        telemetry = self.telemetry
         if not self.origin_set and t >= self.config.origin_delay_s:
             self.origin_set = True
-            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
-            self._send_all(self._msg_gps_global_origin())
+            telemetry.statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
+            telemetry.send_all(telemetry.gps_global_origin())
         if not self.estimator_ready and self.origin_set and t >= self.config.ready_delay_s:
             self.estimator_ready = True
             self.home_set = True
             self.home_ned = self.pos_ned()
-            self.home_geo = self._geodetic_of_ned(self.home_ned)
-            self._send_all(self._msg_home_position())
-            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
+            self.home_geo = self.geodetic_of_ned(self.home_ned)
+            telemetry.send_all(telemetry.home_position())
+            telemetry.statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
 
-    def _geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
+    def geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
         """Local NED (about the origin) -> geodetic, through ECEF (WGS-84, geoframes.geodesy)."""
         enu = (float(pos_ned[1]), float(pos_ned[0]), -float(pos_ned[2]))
-        r = self._rot_enu_from_ecef  # ecef = origin + R^T enu
-        ecef = self._origin_ecef + r[0] * enu[0] + r[1] * enu[1] + r[2] * enu[2]
+        r = self.rot_enu_from_ecef  # ecef = origin + R^T enu
+        ecef = self.origin_ecef + r[0] * enu[0] + r[1] * enu[1] + r[2] * enu[2]
         lat, lon, alt = geodetic_from_ecef(ecef)
         return GeodeticPoint(float(lat), float(lon), float(alt))
 
-    def _ned_of_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+    def ned_of_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        """Geodetic (deg, deg, m AMSL) -> (3,) local NED about the origin, m."""
         return enu_to_ned(enu_from_geodetic(lat_deg, lon_deg, alt_amsl_m, self.config.home))
 
     # ================================================================== modes and arming
@@ -866,12 +620,12 @@ class VehicleNode:
         self.mode = mode
         self._hold_ned = self.pos_ned().copy()
         self._guided_takeoff = False
-        self._failsafe = False
+        self.failsafe = False
         self._takeoff_target_ned = None
         if not self.ap.remembers_setpoints_outside_mode():
             self.target = None  # ArduPilot: entering GUIDED starts from "hold here"
         if mode.behaviour is Behaviour.RTL:
-            self._rtl_phase = RtlPhase.CLIMB
+            self.rtl_phase = RtlPhase.CLIMB
         if mode.behaviour is Behaviour.TAKEOFF:
             _, alt, _ = self.ap.takeoff(self.view(), math.nan)
             self._takeoff_target_ned = self._takeoff_point(alt)
@@ -883,12 +637,14 @@ class VehicleNode:
         return np.array([p[0], p[1], self.home_ned[2] - max(alt_above_home_m, TAKEOFF_MIN_ALT_M)])
 
     def request_mode(self, mode: Mode) -> Refusal | None:
+        """Switch to ``mode`` unless the personality refuses it now (the refusal then)."""
         refusal = self.ap.mode_refusal(mode, self.view())
         if refusal is None:
             self._set_mode(mode)
         return refusal
 
-    def _arm(self) -> Refusal | None:
+    def arm(self) -> Refusal | None:
+        """Arm unless the personality refuses it now (the refusal then); home moves to where it arms."""
         if self.armed:
             return None
         refusal = self.ap.arm_refusal(self.view())
@@ -904,20 +660,66 @@ class VehicleNode:
         self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
         # Home moves to where the vehicle arms (both autopilots do this).
         self.home_ned = p.copy()
-        self.home_geo = self._geodetic_of_ned(p)
-        self._send_all(self._msg_home_position())
-        self._statustext(MavSeverity.INFO, "Armed")
+        self.home_geo = self.geodetic_of_ned(p)
+        self.telemetry.send_all(self.telemetry.home_position())
+        self.telemetry.statustext(MavSeverity.INFO, "Armed")
         return None
 
-    def _disarm(self, reason: str) -> None:
+    def disarm(self, reason: str) -> None:
+        """Disarm (``reason`` is told in the STATUSTEXT) and take the personality's mode after disarming."""
         if not self.armed:
             return
         self.armed = False
         self.batch.set_armed(self.index, False)
         self._takeoff_target_ned = None
         self._guided_takeoff = False
-        self._statustext(MavSeverity.INFO, f"Disarmed ({reason})")
+        self.telemetry.statustext(MavSeverity.INFO, f"Disarmed ({reason})")
         self._set_mode(self.ap.mode_after_disarm(self.mode))
+
+    # ================================================================== what the services ask for
+    def start_takeoff(self, alt_above_home_m: float, mode: Mode | None) -> None:
+        """Take off to ``alt_above_home_m`` (at least TAKEOFF_MIN_ALT_M) above where the vehicle is: in
+        ``mode``, or inside the current mode when the personality gives None (ArduPilot: a take-off
+        inside GUIDED, which owns the vehicle until it is airborne)."""
+        target = self._takeoff_point(alt_above_home_m)
+        if mode is None:
+            self._guided_takeoff = True
+            self.target = None
+        else:
+            self._set_mode(mode)
+        self._takeoff_target_ned = target
+
+    def hold_at(self, mode: Mode, pos_ned_m: np.ndarray) -> None:
+        """Switch to ``mode`` (a hold) and hold ``pos_ned_m`` ((3,) local NED, m) instead of where the vehicle is."""
+        self._set_mode(mode)
+        self._hold_ned = pos_ned_m
+
+    def set_home(self, home_ned_m: np.ndarray, home_geo: GeodeticPoint) -> None:
+        """Home is ``home_ned_m`` ((3,) local NED, m), ``home_geo`` the same point in geodetic coordinates."""
+        self.home_ned = home_ned_m
+        self.home_geo = home_geo
+        self.home_set = True
+
+    def take_setpoint(self, target: SetpointTarget) -> None:
+        """An external setpoint the personality accepted: the target to follow, where the mode takes one."""
+        self._last_setpoint_t_s = self.t_s
+        if not self.ap.accepts_setpoints_in(self.mode) and not self.ap.remembers_setpoints_outside_mode():
+            return
+        if self._guided_takeoff:
+            if self.landed:
+                return  # ArduPilot: the take-off owns the vehicle until it is airborne
+            self._guided_takeoff = False  # a target in the air replaces the take-off
+            self._takeoff_target_ned = None
+        self.target = target
+
+    def _on_heartbeat(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
+        """A ground station's HEARTBEAT (as the personality recognises one): the link is alive."""
+        if not self.ap.is_gcs_heartbeat(msg.src_system, int(msg.fields.get("type", -1))):
+            return
+        self._gcs_heard_t_s = self.t_s
+        if self._gcs_lost:
+            self._gcs_lost = False  # the failsafe's mode stays; the ground station takes over again
+            self.telemetry.statustext(MavSeverity.INFO, "GCS connection regained")
 
     # ================================================================== flight state machine
     def _update_flight_state(self) -> None:
@@ -946,7 +748,7 @@ class VehicleNode:
             self._landed_since_t_s = t
         landed_for = 0.0 if self._landed_since_t_s is None else t - self._landed_since_t_s
 
-        behaviour = self._effective_behaviour()
+        behaviour = self.effective_behaviour()
         limits = self.ap.motion_limits()
         if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
             err = abs(self.pos_ned()[2] - self._takeoff_target_ned[2])
@@ -960,9 +762,9 @@ class VehicleNode:
                 else:
                     self._set_mode(self.ap.mode_after_takeoff())
                 self._hold_ned = target
-                self._statustext(MavSeverity.INFO, "Takeoff complete")
+                self.telemetry.statustext(MavSeverity.INFO, "Takeoff complete")
 
-        if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
+        if behaviour is Behaviour.EXTERNAL and self.target is not None and not self.failsafe:
             action = self.ap.setpoint_loss(self.target, t)
             if action is SetpointLossAction.STOP_MOTION:
                 self.target = SetpointTarget.stop(self.yaw_ned(), t)
@@ -970,8 +772,8 @@ class VehicleNode:
                 behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
                                   SetpointLossAction.RTL: Behaviour.RTL}[action]
                 self._set_mode(self.ap.mode_for(behaviour_next))
-                self._failsafe = True
-                self._statustext(MavSeverity.CRITICAL,
+                self.failsafe = True
+                self.telemetry.statustext(MavSeverity.CRITICAL,
                                  f"Failsafe: setpoints lost, {behaviour_next.value} activated")
 
         self._check_gcs_loss(t)
@@ -980,10 +782,10 @@ class VehicleNode:
         if landed and landed_for >= LANDED_CONFIRM_S:
             landing = behaviour in (Behaviour.LAND, Behaviour.RTL) or self._flown_since_arm
             if landing and after_landing_s > 0 and landed_for >= LANDED_CONFIRM_S + after_landing_s:
-                self._disarm("landed")
+                self.disarm("landed")
             elif not self._flown_since_arm and preflight_s > 0 and landed_for >= preflight_s \
                     and behaviour is not Behaviour.TAKEOFF:
-                self._disarm("auto preflight disarming")
+                self.disarm("auto preflight disarming")
 
     def _check_gcs_loss(self, t: float) -> None:
         """Data-link loss failsafe (PX4 NAV_DLL_ACT, ArduPilot FS_GCS_ENABLE): armed, once per loss."""
@@ -996,76 +798,42 @@ class VehicleNode:
         behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
                           SetpointLossAction.RTL: Behaviour.RTL}[action]
         self._set_mode(self.ap.mode_for(behaviour_next))
-        self._failsafe = True
-        self._statustext(MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
+        self.failsafe = True
+        self.telemetry.statustext(MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
 
-    def _effective_behaviour(self) -> Behaviour:
+    def effective_behaviour(self) -> Behaviour:
+        """What the vehicle does now: its mode's behaviour, or a take-off inside it."""
         if self._guided_takeoff:
             return Behaviour.TAKEOFF
         return self.mode.behaviour
 
+
     def _behaviour_command(self):
         """(target in local NED with NaN = free, speed limits) for the current behaviour."""
         limits = self.ap.motion_limits()
-        behaviour = self._effective_behaviour()
-        zero3 = _ZERO3
-        h, up, down = limits.horizontal_mps, limits.up_mps, limits.down_mps
-        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
-            tgt = self._takeoff_target_ned
-            return SetpointTarget(tgt.copy(), zero3, zero3, math.nan, math.nan), (h, limits.takeoff_up_mps, down)
-        if behaviour is Behaviour.LAND:
-            return self._land_command(self._hold_ned, limits)
-        if behaviour is Behaviour.RTL:
-            return self._rtl_command(limits)
+        behaviour = self.effective_behaviour()
         if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
             on_ground_hold = self.landed and not self.ap.setpoints_lift_off()
             if not on_ground_hold:
-                return self.target, (h, up, down)
-        if self.landed:
-            p = self.pos_ned()
-            return SetpointTarget(p, zero3, zero3, math.nan, math.nan), (h, up, down)
-        return SetpointTarget(self._hold_ned.copy(), zero3, zero3, math.nan, math.nan), (limits.cruise_mps, up, down)
-
-    def _land_command(self, xy_ned: np.ndarray, limits):
-        alt = self.home_ned[2] - self.pos_ned()[2]
-        speed = limits.down_mps if alt > 10.0 else limits.land_down_mps
-        if self.landed:
-            # Touched down: keep asking for the descent, as PX4's land detector spools the motors
-            # down once it sees ground contact. Holding the ground height instead leaves the thrust
-            # near the weight, and in turbulence every downward gust lifts the vehicle off again,
-            # so it never stays landed long enough to disarm.
-            p = self.pos_ned()
-            return (SetpointTarget(np.array([p[0], p[1], math.nan]), np.array([0.0, 0.0, speed]), np.zeros(3),
-                                   math.nan, math.nan), (limits.cruise_mps, 0.0, speed))
-        pos = np.array([xy_ned[0], xy_ned[1], math.nan])
-        vel = np.array([0.0, 0.0, speed])
-        return SetpointTarget(pos, vel, np.zeros(3), math.nan, math.nan), (limits.cruise_mps, limits.up_mps, speed)
-
-    def _rtl_command(self, limits):
-        p = self.pos_ned()
-        home = self.home_ned
-        horiz_dist = float(np.hypot(*(p[:2] - home[:2])))
-        zero3 = np.zeros(3)
-        if self._rtl_phase is RtlPhase.CLIMB:
-            if horiz_dist < RTL_HOME_RADIUS_M or self.landed:
-                self._rtl_phase = RtlPhase.LAND
-            elif p[2] <= self._rtl_climb_z(limits) + 0.3:
-                self._rtl_phase = RtlPhase.RETURN
-            else:
-                tgt = np.array([self._hold_ned[0], self._hold_ned[1], self._rtl_climb_z(limits)])
-                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
-                                                                            limits.down_mps)
-        if self._rtl_phase is RtlPhase.RETURN:
-            if horiz_dist < RTL_HOME_RADIUS_M * 0.3:
-                self._rtl_phase = RtlPhase.LAND
-            else:
-                tgt = np.array([home[0], home[1], self._rtl_climb_z(limits)])
-                return SetpointTarget(tgt, zero3, zero3, math.nan, math.nan), (limits.cruise_mps, limits.up_mps,
-                                                                            limits.down_mps)
-        return self._land_command(home, limits)
-
-    def _rtl_climb_z(self, limits) -> float:
-        return min(self._hold_ned[2], self.home_ned[2] - limits.rtl_alt_m)
+                return self.target, (limits.horizontal_mps, limits.up_mps, limits.down_mps)
+        cached = self._limit_arrays
+        if cached is None or cached[0] is not limits:
+            cached = self._limit_arrays = (limits, LimitArrays.of([limits]))
+        lim = cached[1]
+        pos = self._snap().pos_ned[None]
+        landed = np.array([self.landed])
+        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
+            sp = takeoff_setpoint(self._takeoff_target_ned[None], lim)
+        elif behaviour is Behaviour.LAND:
+            sp = land_setpoint(self._hold_ned[None], pos, self.home_ned[None], landed, lim)
+        elif behaviour is Behaviour.RTL:
+            phase, sp = rtl_setpoint(np.array([self.rtl_phase]), pos, self._hold_ned[None], self.home_ned[None],
+                                     landed, lim)
+            self.rtl_phase = RtlPhase(int(phase[0]))
+        else:
+            sp = hold_setpoint(self._hold_ned[None], pos, landed, lim)
+        return (SetpointTarget(sp.pos_ned_m[0], sp.vel_ned_mps[0], sp.acc_ned_mps2[0], math.nan, math.nan),
+                tuple(sp.limits_mps[0].tolist()))
 
     # ================================================================== reference smoother
     def _smooth(self, cmd: SetpointTarget, limits: tuple[float, float, float], dt: float) -> None:
@@ -1123,660 +891,3 @@ class VehicleNode:
         ref.yaw = wrap_pi_one(float(ref.yaw + rate * dt))
         ref.yaw_rate = rate
 
-    # ================================================================== commands
-    def _on_command_long(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        f = msg.fields
-        params = [float(f[f"param{i}"]) for i in range(1, 8)]
-        self._handle_command(int(f["command"]), params, None, msg, ls, peer)
-
-    def _on_command_int(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        f = msg.fields
-        params = [float(f[f"param{i}"]) for i in range(1, 5)]
-        # x, y: lat/lon * 1e7 (global frames) or local x/y * 1e4.
-        params += [float(f["x"]), float(f["y"]), float(f["z"])]
-        self._handle_command(int(f["command"]), params, int(f["frame"]), msg, ls, peer)
-
-    def _ack(self, ls: _LinkState, msg: Inbound, command: int, result: MavResult, text: str = "") -> None:
-        if text:
-            self._statustext(MavSeverity.WARNING if result is not MavResult.ACCEPTED else MavSeverity.INFO, text)
-        ls.session.send(MessageSpec("COMMAND_ACK", {
-            "command": command, "result": int(result), "progress": 0, "result_param2": 0,
-            "target_system": msg.src_system, "target_component": msg.src_component,
-        }))
-
-    def _handle_command(self, command: int, p: list[float], int_frame: int | None, msg: Inbound,
-                        ls: _LinkState, peer: Peer) -> None:
-        try:
-            cmd = MavCmd(command)
-        except ValueError:
-            self._ack(ls, msg, command, MavResult.UNSUPPORTED)
-            return
-        handler = {
-            MavCmd.COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
-            MavCmd.DO_SET_MODE: self._cmd_set_mode,
-            MavCmd.NAV_TAKEOFF: self._cmd_takeoff,
-            MavCmd.NAV_LAND: self._cmd_land,
-            MavCmd.NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
-            MavCmd.NAV_LOITER_UNLIM: self._cmd_loiter,
-            MavCmd.DO_REPOSITION: self._cmd_reposition,
-            MavCmd.DO_SET_HOME: self._cmd_set_home,
-            MavCmd.SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            MavCmd.GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
-            MavCmd.REQUEST_MESSAGE: self._cmd_request_message,
-            MavCmd.REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
-        }.get(cmd)
-        if handler is None:
-            self._ack(ls, msg, command, MavResult.UNSUPPORTED)
-            return
-        result, text, after = handler(p, int_frame, ls)
-        self._ack(ls, msg, command, result, text)
-        if after is not None:
-            ls.session.send(after)
-
-    def _cmd_arm_disarm(self, p, _frame, _ls):
-        if p[0] == 1.0:
-            refusal = self._arm()
-        elif p[0] == 0.0:
-            forced = self.ap.force_disarm(p[1])
-            refusal = self.ap.disarm_refusal(self.view(), forced)
-            if refusal is None:
-                self._disarm("forced" if forced else "commanded")
-        else:
-            refusal = Refusal(MavResult.DENIED, "")
-        return (MavResult.ACCEPTED, "", None) if refusal is None else (refusal.result, refusal.text, None)
-
-    def _cmd_set_mode(self, p, _frame, _ls):
-        if not all(math.isfinite(v) for v in p[:3]):
-            return MavResult.DENIED, "", None
-        mode = self.ap.decode_mode(int(p[0]), int(p[1]), int(p[2]))
-        if mode is None:
-            r = self.ap.unknown_mode_refusal()
-            return r.result, r.text, None
-        r = self.request_mode(mode)
-        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
-
-    def _on_heartbeat(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        if not self.ap.is_gcs_heartbeat(msg.src_system, int(msg.fields.get("type", -1))):
-            return
-        self._gcs_heard_t_s = self.t_s
-        if self._gcs_lost:
-            self._gcs_lost = False  # the failsafe's mode stays; the ground station takes over again
-            self._statustext(MavSeverity.INFO, "GCS connection regained")
-
-    def _on_set_mode(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        mode = self.ap.decode_heartbeat_custom(int(msg.fields["custom_mode"]))
-        if mode is None:
-            r = self.ap.unknown_mode_refusal()
-            if r.text:
-                self._statustext(MavSeverity.WARNING, r.text)
-            return
-        r = self.request_mode(mode)
-        if r is not None and r.text:
-            self._statustext(MavSeverity.WARNING, r.text)
-
-    def _cmd_takeoff(self, p, _frame, _ls):
-        view = self.view()
-        if not math.isnan(p[6]) and not abs(p[6] - view.home_alt_amsl_m) <= MAX_TAKEOFF_ALT_M:
-            return MavResult.DENIED, "Takeoff: altitude out of range", None  # hostile or corrupt input
-        refusal, alt, mode = self.ap.takeoff(view, p[6])
-        if refusal is not None:
-            return refusal.result, refusal.text, None
-        target = self._takeoff_point(alt)
-        if mode is None:
-            self._guided_takeoff = True  # ArduPilot: a take-off inside GUIDED
-            self.target = None
-        else:
-            self._set_mode(mode)
-        self._takeoff_target_ned = target
-        return MavResult.ACCEPTED, "", None
-
-    def _cmd_land(self, p, _frame, _ls):
-        r = self.request_mode(self.ap.mode_for(Behaviour.LAND))
-        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
-
-    def _cmd_rtl(self, p, _frame, _ls):
-        r = self.request_mode(self.ap.mode_for(Behaviour.RTL))
-        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
-
-    def _cmd_loiter(self, p, _frame, _ls):
-        r = self.request_mode(self.ap.mode_for(Behaviour.HOLD))
-        return (MavResult.ACCEPTED, "", None) if r is None else (r.result, r.text, None)
-
-    def _cmd_reposition(self, p, frame, _ls):
-        lat, lon, alt = p[4], p[5], p[6]
-        if frame is not None:
-            lat, lon = lat / 1e7, lon / 1e7
-        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
-            return MavResult.DENIED, "Reposition: invalid position", None
-        hold = self.ap.mode_for(Behaviour.HOLD)
-        r = self.ap.mode_refusal(hold, self.view())
-        if r is not None:
-            return r.result, r.text, None
-        if not self.armed or self.landed:
-            return MavResult.TEMPORARILY_REJECTED, "Reposition: not flying", None
-        relative = frame in (MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT)
-        if not math.isfinite(alt):
-            alt_amsl = float(self.home_geo.alt_m) - float(self.pos_ned()[2] - self.home_ned[2])
-        else:
-            alt_amsl = alt + float(self.home_geo.alt_m) if relative else alt
-        self._set_mode(hold)
-        self._hold_ned = self._ned_of_geodetic(lat, lon, alt_amsl)
-        return MavResult.ACCEPTED, "", None
-
-    def _cmd_set_home(self, p, frame, _ls):
-        refusal = self.ap.set_home_refusal(self.view())
-        if refusal is not None:  # no valid position estimate yet: home comes with it (SPEC §7)
-            return refusal.result, refusal.text, None
-        if p[0] == 1.0:
-            pos = self.pos_ned()
-            self.home_ned = pos.copy()
-            self.home_geo = self._geodetic_of_ned(pos)
-        else:
-            lat, lon, alt = p[4], p[5], p[6]
-            if frame is not None:
-                lat, lon = lat / 1e7, lon / 1e7
-            if not all(math.isfinite(v) for v in (lat, lon, alt)) or abs(lat) > 90 or abs(lon) > 180:
-                return MavResult.DENIED, "", None
-            self.home_geo = GeodeticPoint(lat, lon, alt)
-            self.home_ned = self._ned_of_geodetic(lat, lon, alt)
-        self.home_set = True
-        return MavResult.ACCEPTED, "", self._msg_home_position()
-
-    def _cmd_set_message_interval(self, p, _frame, ls: _LinkState):
-        name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
-        if name is None or name not in self._msg_builders:
-            return MavResult.UNSUPPORTED, "", None
-        interval_us = p[1]
-        if not math.isfinite(interval_us):
-            return MavResult.DENIED, "", None
-        assert ls.streams is not None
-        if interval_us == 0:
-            ls.streams.reset_default(name, self.t_s)
-        elif interval_us < 0:
-            ls.streams.set_interval(name, None, self.t_s)
-        else:
-            interval_s = max(interval_us * 1e-6, 1.0 / MAX_STREAM_RATE_HZ)
-            ls.streams.set_interval(name, interval_s, _phase_aligned_s(self.t_s, interval_s))
-            if self._lockstep_t0_s is not None:  # held: on the stream's windows, as the others
-                ls.streams.align(self._lockstep_t0_s, self.config.lockstep_window_s)
-        return MavResult.ACCEPTED, "", None
-
-    def _cmd_get_message_interval(self, p, _frame, ls: _LinkState):
-        name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
-        if name is None or name not in self._msg_builders:
-            return MavResult.UNSUPPORTED, "", None
-        interval = ls.streams.interval_s(name) if ls.streams else None
-        interval_us = -1 if interval is None else int(round(interval * 1e6))
-        return MavResult.ACCEPTED, "", MessageSpec("MESSAGE_INTERVAL", {"message_id": int(p[0]),
-                                                                        "interval_us": interval_us})
-
-    def _cmd_request_message(self, p, _frame, _ls):
-        name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None
-        builder = self._msg_builders.get(name) if name else None
-        if builder is None:
-            return MavResult.UNSUPPORTED, "", None
-        spec = builder()
-        if spec is None:
-            return MavResult.TEMPORARILY_REJECTED, "", None
-        return MavResult.ACCEPTED, "", spec
-
-    def _cmd_request_capabilities(self, p, _frame, _ls):
-        return MavResult.ACCEPTED, "", self._msg_autopilot_version()
-
-    # ================================================================== setpoints
-    def _on_set_position_target_local(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        sp = LocalSetpointFields.from_message(msg.fields)
-        self._accept_setpoint(self.ap.interpret_local(sp, self.t_s, self.view))
-
-    def _on_set_position_target_global(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        f = msg.fields
-        frame = int(f["coordinate_frame"])
-        alt_ref = self.ap.global_alt_frames().get(frame)
-        if alt_ref is None:
-            self._refuse_setpoint(f"Setpoint: global frame {frame} unsupported")
-            return
-        if not self.origin_set:
-            self._refuse_setpoint("Setpoint rejected: no position estimate")
-            return
-        tm = int(f["type_mask"])
-        pos = np.full(3, math.nan)
-        uses_pos = (tm & 0x7) != 0x7
-        if uses_pos:
-            lat, lon, alt = f["lat_int"] / 1e7, f["lon_int"] / 1e7, float(f["alt"])
-            if not (abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(alt) and abs(alt) < 20_000):
-                self._refuse_setpoint("Setpoint rejected: position out of range")
-                return
-            # Relative altitudes are above home (which may differ from the origin after arming).
-            alt_amsl = alt + float(self.home_geo.alt_m) if alt_ref == "relative" else alt
-            pos = self._ned_of_geodetic(lat, lon, alt_amsl)
-        local = {
-            "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": tm,
-            "x": pos[0], "y": pos[1], "z": pos[2],
-            "vx": f["vx"], "vy": f["vy"], "vz": f["vz"], "afx": f["afx"], "afy": f["afy"], "afz": f["afz"],
-            "yaw": f["yaw"], "yaw_rate": f["yaw_rate"],
-        }
-        self._accept_setpoint(self.ap.interpret_local(LocalSetpointFields.from_message(local), self.t_s, self.view))
-
-    def _accept_setpoint(self, result: SetpointTarget | Refusal | None) -> None:
-        if result is None:
-            return
-        if isinstance(result, Refusal):
-            self._refuse_setpoint(result.text)
-            return
-        self._last_setpoint_t_s = self.t_s
-        if not self.ap.accepts_setpoints_in(self.mode) and not self.ap.remembers_setpoints_outside_mode():
-            return
-        if self._guided_takeoff:
-            if self.landed:
-                return  # ArduPilot: the take-off owns the vehicle until it is airborne
-            self._guided_takeoff = False  # a target in the air replaces the take-off
-            self._takeoff_target_ned = None
-        self.target = result
-
-    def _refuse_setpoint(self, text: str) -> None:
-        self._statustext(MavSeverity.WARNING, text)
-
-    # ================================================================== parameters protocol
-    def _param_value(self, name: str) -> MessageSpec:
-        store = self.ap.params
-        value, ptype = store.wire_value(name)
-        return MessageSpec("PARAM_VALUE", {"param_id": name, "param_value": value, "param_type": int(ptype),
-                                           "param_count": len(store), "param_index": store.index_of(name)})
-
-    def _on_param_request_list(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        ls.param_queue = list(range(len(self.ap.params)))
-
-    def _on_param_request_read(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        f = msg.fields
-        idx = int(f["param_index"])
-        store = self.ap.params
-        name = store.name_at(idx) if idx >= 0 else str(f["param_id"])
-        if name is None or name not in store:
-            return  # unknown parameter: no answer (as both autopilots)
-        ls.session.send(self._param_value(name))
-
-    def _on_param_set(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        f = msg.fields
-        name = str(f["param_id"])
-        store = self.ap.params
-        if name not in store:
-            return
-        try:
-            store.set(name, store.from_wire(name, float(f["param_value"]), int(f["param_type"])))
-        except ParamSetError as exc:
-            self._statustext(MavSeverity.WARNING, str(exc))
-        self._apply_tilt_limit()
-        ls.session.send(self._param_value(name))
-
-    def _drain_param_queues(self) -> None:
-        store = self.ap.params
-        for ls in self._links:
-            if not ls.param_queue:
-                continue
-            chunk, ls.param_queue = ls.param_queue[:PARAM_VALUES_PER_TICK], ls.param_queue[PARAM_VALUES_PER_TICK:]
-            for i in chunk:
-                name = store.name_at(i)
-                if name is not None:
-                    ls.session.send(self._param_value(name))
-
-    # ================================================================== missions (none), time sync, streams
-    def _on_mission_request_list(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        ls.session.send(MessageSpec("MISSION_COUNT", {
-            "target_system": msg.src_system, "target_component": msg.src_component, "count": 0,
-            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
-
-    def _on_mission_count(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        result = MavMissionResult.ACCEPTED if int(msg.fields["count"]) == 0 else MavMissionResult.UNSUPPORTED
-        self._mission_ack(msg, ls, result)
-
-    def _on_mission_clear_all(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        self._mission_ack(msg, ls, MavMissionResult.ACCEPTED)
-
-    def _on_mission_request_item(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        self._mission_ack(msg, ls, MavMissionResult.ERROR)
-
-    def _mission_ack(self, msg: Inbound, ls: _LinkState, result: MavMissionResult) -> None:
-        ls.session.send(MessageSpec("MISSION_ACK", {
-            "target_system": msg.src_system, "target_component": msg.src_component, "type": int(result),
-            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
-
-    def _on_timesync(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        if int(msg.fields["tc1"]) != 0:
-            return  # a reply to someone else's request
-        ls.session.send(MessageSpec("TIMESYNC", {"tc1": max(1, int(self.t_s * 1e9)), "ts1": int(msg.fields["ts1"]),
-                                                 "target_system": msg.src_system,
-                                                 "target_component": msg.src_component}))
-
-    def _on_request_data_stream(self, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
-        groups = self.ap.request_data_stream_groups()
-        if not groups or ls.streams is None:
-            return
-        f = msg.fields
-        stream_id = int(f["req_stream_id"])
-        rate_hz = float(f["req_message_rate"])
-        start = int(f["start_stop"]) != 0
-        names: tuple[str, ...] = ()
-        if stream_id == 0:
-            names = tuple(n for g in groups.values() for n in g)
-        else:
-            names = groups.get(stream_id, ())
-        for name in names:
-            if start and rate_hz > 0:
-                ls.streams.set_interval(name, 1.0 / min(rate_hz, MAX_STREAM_RATE_HZ), self.t_s)
-            else:
-                ls.streams.set_interval(name, None, self.t_s)
-
-    # ================================================================== telemetry
-    def _send_due_telemetry(self) -> None:
-        self._drain_param_queues()
-        t = self.t_s
-        for ls in self._links:
-            if ls.streams is None:
-                continue
-            due = ls.streams.due(t)
-            if not due:
-                continue
-            heard = ls.session.heard_from_peer or not self.ap.streams_need_inbound
-            specs = []
-            for name in due:
-                if name != "HEARTBEAT" and not heard:
-                    continue
-                spec = self._msg_builders[name]()
-                if spec is not None:
-                    specs.append(spec)
-            if specs:
-                ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
-                if any("time_boot_ms" in spec.fields for spec in specs):  # tells the time (report_time)
-                    self._last_stamped_t_s = t
-
-    def _send_all(self, spec: MessageSpec | None) -> None:
-        if spec is None:
-            return
-        for ls in self._links:
-            if ls.session.heard_from_peer or not self.ap.streams_need_inbound:
-                ls.session.send(spec)
-
-    def _statustext(self, severity: MavSeverity, text: str) -> None:
-        last = self._last_text.get(text)
-        if last is not None and self.t_s - last < STATUSTEXT_REPEAT_S:
-            return
-        self._last_text[text] = self.t_s
-        if len(self._last_text) > 256:
-            self._last_text.clear()
-        self.events.append(text)
-        del self.events[:-100]
-        log.info("vehicle %d: %s", self.sysid, text)
-        for ls in self._links:
-            ls.session.send(MessageSpec("STATUSTEXT", {"severity": int(severity), "text": text[:50],
-                                                       "id": 0, "chunk_seq": 0}))
-
-    def _time_boot_ms(self) -> int:
-        # Rounded, not truncated: simulated time is whole physics steps, and 16.06 s summed from
-        # 2 ms steps is 16.059999...; truncated, the stamp ran a millisecond behind (in lockstep the
-        # ground station then waited for a time the vehicle had reached).
-        return int(self.t_s * 1000.0 + 0.5) & 0xFFFFFFFF
-
-    def _time_usec(self) -> int:
-        return int(self.t_s * 1e6)
-
-    def _msg_heartbeat(self) -> MessageSpec:
-        if self._failsafe:
-            status = MavState.CRITICAL
-        elif self.armed:
-            status = MavState.ACTIVE
-        else:
-            status = MavState.STANDBY
-        return MessageSpec("HEARTBEAT", {
-            "type": int(MavType.QUADROTOR), "autopilot": int(self.ap.mav_autopilot),
-            "base_mode": self.ap.heartbeat_base_flags(self.mode, self.armed),
-            "custom_mode": self.mode.custom_mode, "system_status": int(status), "mavlink_version": 3})
-
-    def _msg_sys_status(self) -> MessageSpec:
-        S = MavSysStatusSensor
-        present = int(S.GYRO_3D | S.ACCEL_3D | S.MAG_3D | S.ABSOLUTE_PRESSURE | S.GPS | S.ANGULAR_RATE_CONTROL
-                      | S.ATTITUDE_STABILIZATION | S.YAW_POSITION | S.Z_ALTITUDE_CONTROL | S.XY_POSITION_CONTROL
-                      | S.MOTOR_OUTPUTS | S.AHRS | S.PREARM_CHECK)
-        health = present
-        if not self.estimator_ready:  # no valid position estimate: no position control, no arming
-            health &= ~int(S.XY_POSITION_CONTROL | S.PREARM_CHECK)
-            if not self.ap.gps_health_from_receiver():  # the estimator's GPS checks have not passed
-                health &= ~int(S.GPS)
-        if not self.ap.prearm_check_in_present_and_enabled():  # the pre-arm check's bit is in health only
-            present &= ~int(S.PREARM_CHECK)
-        return MessageSpec("SYS_STATUS", {
-            "onboard_control_sensors_present": present, "onboard_control_sensors_enabled": present,
-            "onboard_control_sensors_health": health, "load": 250, "voltage_battery": 16200,
-            "current_battery": -1, "battery_remaining": 100, "drop_rate_comm": 0, "errors_comm": 0,
-            "errors_count1": 0, "errors_count2": 0, "errors_count3": 0, "errors_count4": 0})
-
-    def _msg_attitude(self) -> MessageSpec:
-        s = self._snap()
-        return MessageSpec("ATTITUDE", {
-            "time_boot_ms": self._time_boot_ms(), "roll": s.roll_frd, "pitch": s.pitch_frd, "yaw": s.yaw_ned,
-            "rollspeed": s.rates_frd[0], "pitchspeed": s.rates_frd[1], "yawspeed": s.rates_frd[2]})
-
-    def _msg_attitude_target(self) -> MessageSpec:
-        r, p, y = self.batch.attitude_setpoint_rad[self.index].tolist()
-        yaw_ned = wrap_pi_one(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
-        if self._est is not None:  # the controllers' heading is shifted by the heading error: as estimated
-            yaw_ned = wrap_pi_one(yaw_ned + self._ref_yaw_offset_rad)
-        q_ned = _quat_from_euler(r, -p, yaw_ned)
-        thrust = min(max(float(self.batch.thrust_setpoint_n[self.index]) / self._thrust_max_n, 0.0), 1.0)
-        return MessageSpec("ATTITUDE_TARGET", {
-            "time_boot_ms": self._time_boot_ms(), "type_mask": _ATTITUDE_TARGET_RATES_IGNORED, "q": q_ned,
-            "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
-
-    def _msg_local_position(self) -> MessageSpec | None:
-        if not self.origin_set:
-            return None
-        snap = self._snap()
-        x, y, z = snap.pos_ned.tolist()
-        vx, vy, vz = snap.vel_ned.tolist()
-        return MessageSpec("LOCAL_POSITION_NED", {
-            "time_boot_ms": self._time_boot_ms(), "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz})
-
-    def _msg_global_position(self) -> MessageSpec:
-        fields = {"time_boot_ms": self._time_boot_ms(), "lat": 0, "lon": 0, "alt": 0, "relative_alt": 0,
-                  "vx": 0, "vy": 0, "vz": 0, "hdg": 65535}
-        if self.origin_set:
-            p = self.pos_ned()
-            v = self.vel_ned()
-            geo = self._geodetic_of_ned(p)
-            hdg_deg = math.degrees(self.yaw_ned()) % 360.0
-            fields.update({
-                "lat": int(round(geo.lat_deg * 1e7)), "lon": int(round(geo.lon_deg * 1e7)),
-                "alt": int(round(geo.alt_m * 1000.0)),
-                "relative_alt": int(round((self.home_ned[2] - p[2]) * 1000.0)),
-                "vx": _clip_i16(v[0] * 100.0), "vy": _clip_i16(v[1] * 100.0), "vz": _clip_i16(v[2] * 100.0),
-                "hdg": int(round(hdg_deg * 100.0)) % 36000})
-        return MessageSpec("GLOBAL_POSITION_INT", fields)
-
-    def _msg_position_target(self) -> MessageSpec | None:
-        if not self.origin_set:
-            return None
-        external = self._external_cmd
-        if external is not None and self.ap.reports_received_target():
-            return self._msg_received_target(external)
-        written = self._ref_written
-        if self._est is not None and written is not None:
-            # The reference as the autopilot holds it, about its estimate (the batch's is shifted).
-            (pn, pe, pd), (vn, ve, vd), (an, ae, ad), yaw, yaw_rate = written
-            return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-                "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
-                "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-                "yaw": wrap_pi_one(yaw), "yaw_rate": yaw_rate})
-        ref = self.batch.reference
-        i = self.index
-        pe, pn, pu = ref.pos_enu_m[i].tolist()
-        sp = self._spawn_list
-        pe, pn, pu = pe - sp[0], pn - sp[1], pu - sp[2]  # about the spawn point; SPEC §1: NED = (N, E, -U)
-        ve, vn, vu = ref.vel_enu_mps[i].tolist()
-        ae, an, au = ref.acc_enu_mps2[i].tolist()
-        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
-            "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
-            "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
-
-    def _msg_received_target(self, target: SetpointTarget) -> MessageSpec:
-        """POSITION_TARGET_LOCAL_NED of the external target as received, moved on to now (SPEC §7.2).
-
-        Local NED of the autopilot's estimate (the frame the target was given in); groups not
-        commanded are zeros with their ignore bits set, and yaw is ignored (sent as 0), as ArduCopter
-        reports its GUIDED target.
-        """
-        shaping = self.ap.motion_limits().target_shaping
-        timeout_s = shaping.target_timeout_s if shaping is not None else math.inf
-        if target is self._smooth_cmd:
-            tgt_pos, tgt_vel, tgt_acc = self._smooth_cmd_arrays
-        else:
-            tgt_pos, tgt_vel, tgt_acc = (_kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps),
-                                         _kernel_vec(target.acc_ned_mps2))
-        out = np.empty(9)
-        propagate_target(tgt_pos, tgt_vel, tgt_acc, self.t_s - target.received_t_s, float(timeout_s),
-                         out[0:3], out[3:6], out[6:9])
-        pn, pe, pd, vn, ve, vd, an, ae, ad = values = out.tolist()
-        type_mask = _IGNORE_YAW
-        if not math.isfinite(sum(values)):  # some group not commanded: zeros and its ignore bits
-            if not math.isfinite(pn + pe + pd):
-                type_mask |= _IGNORE_POSITION
-                pn = pe = pd = 0.0
-            if not math.isfinite(vn + ve + vd):
-                type_mask |= _IGNORE_VELOCITY
-                vn = ve = vd = 0.0
-            if not math.isfinite(an + ae + ad):
-                type_mask |= _IGNORE_ACCELERATION
-                an = ae = ad = 0.0
-        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self._time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
-            "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-            "yaw": 0.0, "yaw_rate": 0.0})
-
-    def _msg_extended_sys_state(self) -> MessageSpec:
-        behaviour = self._effective_behaviour()
-        if self.landed:
-            state = MavLandedState.ON_GROUND
-        elif self.armed and behaviour is Behaviour.TAKEOFF:
-            state = MavLandedState.TAKEOFF
-        elif self.armed and (behaviour is Behaviour.LAND
-                             or (behaviour is Behaviour.RTL and self._rtl_phase is RtlPhase.LAND)):
-            state = MavLandedState.LANDING
-        else:
-            state = MavLandedState.IN_AIR
-        return MessageSpec("EXTENDED_SYS_STATE", {"vtol_state": 0, "landed_state": int(state)})
-
-    def _msg_home_position(self) -> MessageSpec | None:
-        if not self.home_set:
-            return None
-        g = self.home_geo
-        h = self.home_ned
-        return MessageSpec("HOME_POSITION", {
-            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
-            "altitude": int(round(g.alt_m * 1000.0)), "x": float(h[0]), "y": float(h[1]), "z": float(h[2]),
-            "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0, "approach_z": 0.0,
-            "time_usec": self._time_usec()})
-
-    def _msg_gps_global_origin(self) -> MessageSpec | None:
-        if not self.origin_set:
-            return None
-        g = self.config.home
-        return MessageSpec("GPS_GLOBAL_ORIGIN", {
-            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
-            "altitude": int(round(g.alt_m * 1000.0)), "time_usec": self._time_usec()})
-
-    def _msg_gps_raw_int(self) -> MessageSpec:
-        """GPS_RAW_INT: the receiver's last fix -- the true position plus the measurement's error
-        (horizontal; the altitude is the estimate's, SPEC §7.1) -- with the model's accuracy."""
-        snap = self._snap()
-        pn, pe, pd = snap.pos_ned.tolist()
-        vn, ve, _ = snap.vel_ned.tolist()
-        e = self._est_row()
-        if e is not None:
-            gn, ge, _ = self._est.gps_err_ned_m[self.index].tolist()
-            pn, pe = pn - e[0] + gn, pe - e[1] + ge
-        # NED -> ENU -> ECEF (origin + R^T enu) -> geodetic, in scalar maths (a message per fix).
-        r = self._rot_enu_from_ecef_rows
-        x0, y0, z0 = self._origin_ecef_list
-        lat, lon, alt = geodetic_from_ecef_scalar(x0 + r[0][0] * pe + r[1][0] * pn - r[2][0] * pd,
-                                                  y0 + r[0][1] * pe + r[1][1] * pn - r[2][1] * pd,
-                                                  z0 + r[0][2] * pe + r[1][2] * pn - r[2][2] * pd)
-        acc = self._accuracy
-        alt_mm = int(round(alt * 1000.0))
-        return MessageSpec("GPS_RAW_INT", {
-            "time_usec": self._time_usec(), "fix_type": GPS_FIX_TYPE_3D,
-            "lat": int(round(lat * 1e7)), "lon": int(round(lon * 1e7)), "alt": alt_mm,
-            "eph": int(round(GPS_HDOP * 100)), "epv": int(round(GPS_VDOP * 100)),
-            "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
-            "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,
-            "satellites_visible": GPS_SATELLITES, "alt_ellipsoid": alt_mm,
-            "h_acc": acc.h_acc_mm, "v_acc": acc.v_acc_mm, "vel_acc": acc.vel_acc_mmps, "hdg_acc": acc.hdg_acc_degE5,
-            "yaw": 0})
-
-    def _estimator_flags(self) -> int:
-        """ESTIMATOR_STATUS / EKF_STATUS_REPORT flags of the start-up phase (SPEC §7): a horizontal
-        position (relative) with the origin, the absolute one when the estimate is valid."""
-        flags = _EKF_ATTITUDE | _EKF_VELOCITY_VERT | _EKF_POS_VERT_ABS
-        if not self.origin_set:
-            return flags | _EKF_CONST_POS_MODE
-        flags |= _EKF_VELOCITY_HORIZ | _EKF_POS_HORIZ_REL | _EKF_PRED_POS_HORIZ_REL | _EKF_PRED_POS_HORIZ_ABS
-        return flags | _EKF_POS_HORIZ_ABS if self.estimator_ready else flags
-
-    def _innovation_test_ratios(self) -> tuple[float, float, float, float]:
-        """(velocity, horizontal position, vertical position, heading) innovation test ratios:
-        innovation^2 / (gate^2 x its variance), gate 5 sigma (EKF2_GPS_P_GATE), < 1 passes."""
-        e = self._est_row()
-        if e is None:
-            return 0.0, 0.0, 0.0, 0.0
-        est = self._est
-        i = self.index
-        g = est.gps_err_ned_m[i].tolist()
-        g_yaw = float(est.heading_meas_err_rad[i])
-        st = est.stats
-        gate2 = _INNOVATION_GATE ** 2
-
-        def ratio(sq: float, var: float) -> float:
-            return sq / (gate2 * var) if var > 0.0 else 0.0
-
-        return (ratio(e[3] ** 2 + e[4] ** 2, st.vel_horizontal_drms_mps ** 2),
-                ratio((g[0] - e[0]) ** 2 + (g[1] - e[1]) ** 2, st.gps_horizontal_drms_m ** 2),
-                ratio((g[2] - e[2]) ** 2, st.gps_sigma_ned_m[2] ** 2),
-                ratio((g_yaw - e[6]) ** 2, st.heading_meas_sigma_rad ** 2))
-
-    def _msg_estimator_status(self) -> MessageSpec:
-        vel, pos_h, pos_v, mag = self._innovation_test_ratios()
-        acc = self._accuracy
-        return MessageSpec("ESTIMATOR_STATUS", {
-            "time_usec": self._time_usec(), "flags": self._estimator_flags(), "vel_ratio": vel,
-            "pos_horiz_ratio": pos_h, "pos_vert_ratio": pos_v, "mag_ratio": mag, "hagl_ratio": 0.0,
-            "tas_ratio": 0.0, "pos_horiz_accuracy": acc.pos_horiz_m, "pos_vert_accuracy": acc.pos_vert_m})
-
-    def _msg_ekf_status_report(self) -> MessageSpec:
-        # ArduPilot's "variances" are the square roots of the innovation test ratios.
-        vel, pos_h, pos_v, mag = (math.sqrt(r) for r in self._innovation_test_ratios())
-        return MessageSpec("EKF_STATUS_REPORT", {
-            "flags": self._estimator_flags(), "velocity_variance": vel, "pos_horiz_variance": pos_h,
-            "pos_vert_variance": pos_v, "compass_variance": mag, "terrain_alt_variance": 0.0,
-            "airspeed_variance": 0.0})
-
-    def _msg_autopilot_version(self) -> MessageSpec:
-        ident = self.ap.identity()
-        return MessageSpec("AUTOPILOT_VERSION", {
-            "capabilities": ident.capabilities, "flight_sw_version": ident.flight_sw_version,
-            "middleware_sw_version": 0, "os_sw_version": 0, "board_version": 0,
-            "flight_custom_version": list(ident.git_hash), "middleware_custom_version": [0] * 8,
-            "os_custom_version": [0] * 8, "vendor_id": ident.vendor_id, "product_id": ident.product_id,
-            "uid": 0x5349_4D00_0000_0000 | self.sysid, "uid2": [0] * 18})
-
-
-def _phase_aligned_s(now_s: float, interval_s: float) -> float:
-    """First due time of a stream of ``interval_s``: the next whole multiple of it on the boot clock.
-
-    Streams of the same rate are then sent on the same tick, so a target and its actual
-    (ATTITUDE_TARGET and ATTITUDE, POSITION_TARGET_LOCAL_NED and LOCAL_POSITION_NED) carry
-    the same ``time_boot_ms`` and are compared without interpolation (SPEC §6). A slower
-    stream whose interval is a multiple of a faster one's lands on a subset of its ticks.
-    """
-    return math.ceil(now_s / interval_s - 1e-6) * interval_s
-
-
-def _clip_i16(value: float) -> int:
-    return int(max(-32768, min(32767, round(value))))

@@ -15,7 +15,7 @@ def _opts(*argv: str):
 
 
 def _estimator_of(runner):
-    ests = {id(node._est): node._est for node in runner.nodes}
+    ests = {id(node.estimator): node.estimator for node in runner.nodes}
     assert len(ests) == 1  # one estimator for the batch, shared by its nodes
     return next(iter(ests.values()))
 
