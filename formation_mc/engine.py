@@ -19,9 +19,11 @@ vehicles, in mission time measured from arming:
   sent at the last tick within the radius, spacing and altitude tolerances and
   settled, every vehicle within the tracking tolerance of its reference, held
   ``formation.hold_time_s``; timeout ``formation.timeout_s``);
-* **land**: the vehicle's LAND mode as vehicle-sim's PX4 personality flies it
-  (horizontal hold where the mode started, descent at ``MPC_LAND_SPEED``,
-  ``MPC_Z_VEL_MAX_DN`` above 10 m; landed: hold where it is); the ground
+* **land**: the vehicle's LAND mode as vehicle-sim's PX4 personality flies it,
+  vehicle-sim's own :func:`vehicle_sim.behaviours.land_setpoint` for all the
+  landing vehicles at once (horizontal hold where the mode started, descent at
+  ``MPC_LAND_SPEED``, ``MPC_Z_VEL_MAX_DN`` above 10 m; landed: the descent
+  asked for where it is, no climb); the ground
   station disarms each vehicle when its landed state (2 Hz) reads ON_GROUND;
   a seed ends when all its vehicles are disarmed.
 
@@ -83,11 +85,11 @@ from gcs.mission import Autopilot, Mission
 from gcs.recording.recorder import json_safe
 from gcs.recording.report import VehicleTracking
 from gcs.session import SessionParams
+from geoframes.frames import enu_to_ned, ned_to_enu
+from vehicle_sim.behaviours import LimitArrays, land_setpoint
 
 # Mirrors of gcs.flight.stream's private constants (values, not imports of private names).
 _MAX_CATCH_UP_STEPS = 25
-# vehicle_sim.node: LAND descends at the fast speed above this height over home, m.
-_LAND_FAST_ABOVE_M = 10.0
 _EPS_S = 1e-9
 
 
@@ -220,11 +222,8 @@ def fly_batch(
     telemetry_every = max(1, int(round(1.0 / _rate_of("POSITION_TARGET_LOCAL_NED") / dt_pos)))
     landed_every = max(1, int(round(1.0 / _rate_of("EXTENDED_SYS_STATE") / dt_pos)))
     lim = _motion_limits(mission) * S
-    land_speed = np.array([x.land_down_mps for x in lim])
-    fast_speed = np.array([x.down_mps for x in lim])
-    cruise = np.array([x.cruise_mps for x in lim])
+    limit_arrays = LimitArrays.of(lim)
     external_limits = np.array([[x.horizontal_mps, x.up_mps, x.down_mps] for x in lim])
-    up_speed = external_limits[:, 1].copy()
     yaw_rate_max = np.array([x.yaw_rate_radps for x in lim])
     guards = [SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m,
                                           horizon_s=fm.separation_horizon_s)) for _ in range(S)]
@@ -259,12 +258,13 @@ def fly_batch(
     cmd_yaw = np.full(n, yaw)
     cmd_limits = external_limits.copy()
     hold_pos = st.pos_enu_m.copy()
+    land_hold_ned = enu_to_ned(st.pos_enu_m)  # LAND: where each vehicle's mode started, NED of the world frame
     land_t0 = np.full(n, np.nan)
     smoother = BatchSmoother(st.pos_enu_m, batch.attitude_rad[:, 2], reference=batch.reference)
     all_rows = np.arange(n)
     disarmed = np.zeros(n, bool)
     landed_zoh = np.ones(n, bool)
-    home_z = st.pos_enu_m[:, 2].copy()
+    home_ned = enu_to_ned(st.pos_enu_m)  # home: where each vehicle armed, at the start
     coord: GroupedState | None = None
     start_alt = np.zeros((S, m))
     climb_done: list[np.ndarray] = []  # the quintic profile's (constant) end values, once reached
@@ -283,11 +283,8 @@ def fly_batch(
         for i, o in enumerate(outcomes[s]):
             if o.final_position_enu_m is None:
                 o.final_position_enu_m = [float(x) for x in st.pos_enu_m[s * m + i]]
-        # vehicle-sim LAND: hold the horizontal position where the mode started, descend.
-        cmd_pos[rows, :2] = st.pos_enu_m[rows, :2]
-        cmd_pos[rows, 2] = np.nan
-        cmd_vel[rows] = 0.0
-        cmd_acc[rows] = 0.0
+        # vehicle-sim LAND (write_references): over the horizontal position where the mode started.
+        land_hold_ned[rows] = enu_to_ned(st.pos_enu_m[rows])
         cmd_yaw[rows] = np.nan
         land_t0[rows] = t
 
@@ -449,19 +446,13 @@ def fly_batch(
         on_ground = landed | st.on_ground
         landing_seeds = stage == SeedStage.LAND
         if landing_seeds.any() and (landing := seed_rows(landing_seeds) & ~disarmed).any():
-            true_pos = st.pos_enu_m
-            speed = np.where(true_pos[:, 2] - home_z > _LAND_FAST_ABOVE_M, fast_speed, land_speed)
-            air = landing & ~landed
-            cmd_vel[air, 2] = -speed[air]
-            cmd_limits[air, 0] = cruise[air]
-            cmd_limits[air, 1] = up_speed[air]
-            cmd_limits[air, 2] = speed[air]
-            down = landing & landed  # landed in LAND: hold where it is, no climbing
-            cmd_pos[down] = true_pos[down]
-            cmd_vel[down] = 0.0
-            cmd_limits[down, 0] = cruise[down]
-            cmd_limits[down, 1] = 0.0
-            cmd_limits[down, 2] = speed[down]
+            rows = np.flatnonzero(landing)
+            sp = land_setpoint(land_hold_ned[rows], enu_to_ned(st.pos_enu_m[rows]), home_ned[rows], landed[rows],
+                               limit_arrays.take(rows))
+            cmd_pos[rows] = ned_to_enu(sp.pos_ned_m)
+            cmd_vel[rows] = ned_to_enu(sp.vel_ned_mps)
+            cmd_acc[rows] = ned_to_enu(sp.acc_ned_mps2)
+            cmd_limits[rows] = sp.limits_mps
         armed = batch.armed
         if armed.all():
             rows = all_rows

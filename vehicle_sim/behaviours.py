@@ -58,6 +58,10 @@ class LimitArrays(NamedTuple):
         """The limits of each vehicle in ``limits`` (one per vehicle, in batch order)."""
         return cls(*(np.array([getattr(x, name) for x in limits], dtype=float) for name in cls._fields))
 
+    def take(self, rows: np.ndarray) -> LimitArrays:
+        """The limits of the vehicles ``rows`` (indices or a boolean mask), in that order."""
+        return LimitArrays(*(field[rows] for field in self))
+
 
 class BehaviourSetpoint(NamedTuple):
     """What the reference smoother of ``n`` vehicles follows (local NED; NaN: not commanded)."""

@@ -129,3 +129,42 @@ def test_rtl_climbs_returns_and_lands(limits):
     assert phase.tolist() == [RtlPhase.LAND]  # began within RTL_HOME_RADIUS_M of home
     phase, _ = rtl_setpoint([RtlPhase.CLIMB], np.array([[20.0, 0.0, 0.0]]), hold, home, np.array([True]), lim)
     assert phase.tolist() == [RtlPhase.LAND]  # on the ground
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_the_node_flies_its_autonomous_modes_through_the_behaviours(profile):
+    """A VehicleNode in LAND, RTL and HOLD commands what the batched behaviours give its one row
+    (formation_mc calls the same functions for its landing vehicles)."""
+    from geoframes.geodesy import GeodeticPoint
+    from vehicle_sim.airframe import load_airframe
+    from vehicle_sim.autopilots.base import Behaviour
+    from vehicle_sim.node import NodeConfig, VehicleNode
+    from vehicle_sim.sim import VehicleBatch
+
+    batch = VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1),
+                         start_pos_enu_m=np.array([[0.0, 0.0, 3.0]]))
+    node = VehicleNode(batch, 0, make_personality(profile, 1), [],
+                       NodeConfig(sysid=1, home=GeodeticPoint(47.397742, 8.545594, 488.0), origin_delay_s=0.0,
+                                  ready_delay_s=0.0))
+    assert node.arm() is None
+    lim = LimitArrays.of([node.ap.motion_limits()])
+    for behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.HOLD):
+        assert node.request_mode(node.ap.mode_for(behaviour)) is None
+        assert node.effective_behaviour() is behaviour
+        pos = node.pos_ned()[None]
+        hold = node._hold_ned[None]
+        home = node.home_ned[None]
+        landed = np.array([node.landed])
+        phase_before = node.rtl_phase
+        cmd, limits = node._behaviour_command()
+        if behaviour is Behaviour.LAND:
+            want = land_setpoint(hold, pos, home, landed, lim)
+        elif behaviour is Behaviour.RTL:
+            phase, want = rtl_setpoint([phase_before], pos, hold, home, landed, lim)
+            assert node.rtl_phase == phase[0]
+        else:
+            want = hold_setpoint(hold, pos, landed, lim)
+        np.testing.assert_array_equal(cmd.pos_ned_m, want.pos_ned_m[0])
+        np.testing.assert_array_equal(cmd.vel_ned_mps, want.vel_ned_mps[0])
+        assert list(limits) == want.limits_mps[0].tolist()
+        assert math.isnan(cmd.yaw_ned_rad) and math.isnan(cmd.yaw_rate_ned_radps)  # heading held
