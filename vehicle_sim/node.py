@@ -125,6 +125,7 @@ LANDED_HOP_S = 0.3
 LANDED_HOP_HEIGHT_M = 0.05
 TAKEOFF_MIN_ALT_M = 0.5
 
+
 @dataclass(frozen=True)
 class NodeConfig:
     """Static configuration of one vehicle node."""
@@ -152,7 +153,6 @@ class NodeConfig:
     setpoint is P windows late, always the same windows: the run stays repeatable)."""
 
 
-
 class _Snapshot(NamedTuple):
     """State of one vehicle at one physics step as its autopilot estimates it (the true state plus the
     estimation error, SPEC §7.1), MAVLink frames (a tuple: built per vehicle per step)."""
@@ -168,7 +168,6 @@ class _Snapshot(NamedTuple):
     """(3,) the true local NED position (the same array as ``pos_ned`` without an estimator)."""
     true_vel_ned: np.ndarray
     true_yaw_ned: float
-
 
 
 _ZERO3 = np.zeros(3)
@@ -196,8 +195,6 @@ def _kernel_vec(a) -> np.ndarray:
     return np.array(a, dtype=np.float64)
 
 
-
-
 @dataclass
 class _RefState:
     """Smoother state in local NED."""
@@ -207,7 +204,6 @@ class _RefState:
     acc: np.ndarray
     yaw: float
     yaw_rate: float
-
 
 
 class VehicleNode:
@@ -774,7 +770,7 @@ class VehicleNode:
                 self._set_mode(self.ap.mode_for(behaviour_next))
                 self.failsafe = True
                 self.telemetry.statustext(MavSeverity.CRITICAL,
-                                 f"Failsafe: setpoints lost, {behaviour_next.value} activated")
+                                          f"Failsafe: setpoints lost, {behaviour_next.value} activated")
 
         self._check_gcs_loss(t)
 
@@ -799,7 +795,8 @@ class VehicleNode:
                           SetpointLossAction.RTL: Behaviour.RTL}[action]
         self._set_mode(self.ap.mode_for(behaviour_next))
         self.failsafe = True
-        self.telemetry.statustext(MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
+        self.telemetry.statustext(MavSeverity.CRITICAL,
+                                  f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
 
     def effective_behaviour(self) -> Behaviour:
         """What the vehicle does now: its mode's behaviour, or a take-off inside it."""

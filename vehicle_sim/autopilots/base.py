@@ -7,8 +7,9 @@ which modes need a position estimate, arming and take-off rules and the
 result codes of refusals, how a ``type_mask`` combination is understood,
 which frames are honoured, what happens when setpoints stop, parameter names
 and encodings, default stream rates, estimator start-up times. The vehicle
-node (:mod:`vehicle_sim.node`) is written once against this interface and
-never asks which autopilot it is.
+node (:mod:`vehicle_sim.node`), its services (:mod:`vehicle_sim.services`) and
+the behaviours (:mod:`vehicle_sim.behaviours`) are written once against this
+interface and never ask which autopilot it is.
 
 All positions here are in the vehicle's **local NED frame** (metres from its
 EKF origin = spawn point), headings NED (from north, clockwise), as the

@@ -75,7 +75,8 @@ class CommandService:
 
     def _ack(self, ls: LinkState, msg: Inbound, command: int, result: MavResult, text: str = "") -> None:
         if text:
-            self.node.telemetry.statustext(MavSeverity.WARNING if result is not MavResult.ACCEPTED else MavSeverity.INFO, text)
+            severity = MavSeverity.WARNING if result is not MavResult.ACCEPTED else MavSeverity.INFO
+            self.node.telemetry.statustext(severity, text)
         ls.session.send(MessageSpec("COMMAND_ACK", {
             "command": command, "result": int(result), "progress": 0, "result_param2": 0,
             "target_system": msg.src_system, "target_component": msg.src_component,
