@@ -5,7 +5,7 @@ A :class:`VehicleNode` owns the autopilot-side state of vehicle ``index``
 and wires it to the MAVLink services around it (:mod:`vehicle_sim.services`:
 commands, setpoints, parameters, missions, time sync, telemetry), to the
 lockstep gate (:mod:`vehicle_sim.lockstep`) and to the behaviours of its
-autonomous modes (:mod:`vehicle_sim.behaviours`); docs/architecture-node.md
+autonomous modes (:mod:`vehicle_sim.behaviours`); docs/architecture.md
 draws the whole. It talks MAVLink through one or more
 :class:`~vehicle_sim.mavlink.session.LinkSession`. It never steps the
 physics: the runtime (:mod:`vehicle_sim.runtime`) steps the shared batch and

@@ -15,7 +15,7 @@ A service decodes and answers its protocol and changes the vehicle only through 
 methods (arm, set a mode, start a take-off, take a setpoint, move home); every PX4 / ArduPilot
 difference it meets is asked of the personality (:mod:`vehicle_sim.autopilots`). Each service
 gives its inbound handlers by message name (``handlers()``), each called as
-``handler(msg, link, peer)``. docs/architecture-node.md draws the whole picture.
+``handler(msg, link, peer)``. docs/architecture.md draws the whole picture.
 """
 
 from __future__ import annotations
