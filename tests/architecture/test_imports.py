@@ -1,5 +1,6 @@
 """The import graph the architecture promises (docs/architecture.md), read from the source: every
-``import`` statement, at the top of a module or inside a function, counts."""
+``import`` statement that runs, at the top of a module or inside a function, counts. Imports under
+``if TYPE_CHECKING:`` name a type for annotations only and never run; they are not counted."""
 
 from __future__ import annotations
 
@@ -21,8 +22,12 @@ def _imports(path: Path, modules: set[str] | None = None) -> set[str]:
     """Every project module ``path`` imports. ``from a.b import c`` is module ``a.b.c`` when that is
     one of ``modules`` (a submodule), else ``a.b`` (a name defined there)."""
     tree = ast.parse(path.read_text("utf-8"), str(path))
+    annotation_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If) and _is_type_checking(block.test)
+                       for stmt in block.body for n in ast.walk(stmt)}
     out = set()
     for node in ast.walk(tree):
+        if id(node) in annotation_only:
+            continue
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -30,6 +35,11 @@ def _imports(path: Path, modules: set[str] | None = None) -> set[str]:
                 sub = f"{node.module}.{a.name}"
                 out.add(sub if modules is not None and sub in modules else node.module)
     return {m for m in out if m.split(".")[0] in PACKAGES}
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
 def _graph() -> dict[str, set[str]]:
@@ -102,3 +112,10 @@ def test_the_reader_sees_imports_inside_functions_too(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text("def f():\n    from gcs.flight import FlightRunner\n    import vehicle_sim.node\n")
     assert _imports(probe, {"gcs.flight", "vehicle_sim.node"}) == {"gcs.flight", "vehicle_sim.node"}
+
+
+def test_the_reader_leaves_out_imports_for_annotations_only(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("from typing import TYPE_CHECKING\nimport typing\nif TYPE_CHECKING:\n    from gcs.flight import X\n"
+                     "if typing.TYPE_CHECKING:\n    import vehicle_sim.node\nelse:\n    import gcs.session\n")
+    assert _imports(probe, {"gcs.flight", "vehicle_sim.node", "gcs.session"}) == {"gcs.session"}
