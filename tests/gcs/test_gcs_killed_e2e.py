@@ -40,7 +40,7 @@ from mcap.reader import make_reader
 from pymavlink import mavutil
 
 from gcs.mission import load_mission
-from tests.vehicle_sim.mavlink.procs import free_udp_port
+from tests.vehicle_sim.mavlink.procs import free_udp_port, stop_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "thesis_3quad.toml"
@@ -148,18 +148,6 @@ class Observer:
             conn.close()
 
 
-def _stop(procs) -> None:
-    for p in procs:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-    for p in procs:
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
-
-
 def _armed(observed: Observed) -> bool | None:
     beats = observed.of("HEARTBEAT")
     return None if not beats else bool(beats[-1][1].base_mode & ARMED_FLAG)
@@ -242,7 +230,7 @@ def _run(tmp_path: Path) -> dict:
         return out
     finally:
         observer.close()
-        _stop(procs)
+        stop_processes(procs)
 
 
 @pytest.mark.e2e
@@ -310,7 +298,7 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         # it held its position (NED, m) from 1 s after the hold began until the land failsafe
         held = _positions(obs, hold_s + 1.0, land_text)
         assert len(held) >= 3, diag
-        assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, held
+        assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, (diag, held[::10])
         assert held[-1, 2] < -4.0  # still at the formation altitude (5 m)
         # it landed where it held and disarmed
         disarmed = _first_text(obs, "Disarmed (landed)", land_text)
