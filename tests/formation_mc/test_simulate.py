@@ -40,6 +40,13 @@ def light_run(tmp_path_factory):
     return proc, out
 
 
+#: Fields of a gcs run report that describe its processes and links, which gcs simulate has not: CPU
+#: pinning, lockstep, start-up wall time, a user's stop, the convergence checks as logged, the
+#: accuracies the vehicles reported over MAVLink.
+GCS_RUN_ONLY = frozenset({"cpu_affinity", "lockstep", "lockstep_pipeline", "startup_wall_s", "stopped_by_user",
+                          "formation.checks"})
+
+
 def _keys(d, prefix=""):
     out = set()
     for k, v in d.items():
@@ -61,7 +68,9 @@ def test_seeded_3quad_converges_with_gcs_run_report_fields(light_run):
         rep = json.loads((out / f"seed_{seed:04d}" / "report.json").read_text())
         assert rep["seed"] == seed and rep["wind"] == "light" and rep["controller"] == "ib"
         assert rep["formation"]["converged"] and rep["completed"] and not rep["formation"]["lost"]
-        assert _keys(ref) <= _keys(rep), sorted(_keys(ref) - _keys(rep))
+        missing = {k for k in _keys(ref) - _keys(rep)
+                   if k not in GCS_RUN_ONLY and not k.startswith("formation.reported_accuracy_m.")}
+        assert not missing, sorted(missing)
         assert sorted(rep["vehicles"]) == sorted(ref["vehicles"])
         for sysid, v in rep["vehicles"].items():
             assert set(ref["vehicles"][sysid]) <= set(v)  # every field of the committed gcs run report
