@@ -312,7 +312,11 @@ acceleration (docs/gains.md, "The reference's jerk and snap"), and the PID follo
 setpoint late. `PID_FLAT_FF` 1 gives it the same references as IB. The estimator column flies
 on the simulated EKF's estimate (SPEC §7.1): its errors are measured against the vehicles'
 reported, estimated state, as a real autopilot's are. The one IB position cell above its target
-is the 5-vehicle calm e_X/e_Y (target 0.003 m, the thesis's Table 5.4).
+is the 5-vehicle calm e_X/e_Y (target 0.003 m, the thesis's Table 5.4). The light-turbulence
+cells are transients of a few gusts: a second run of the default column with the same code
+(bench/results/thesis_repeat/, figures not kept) gives the calm and 3-vehicle cells to within
+0.1 mrad of these and the 5-vehicle light-wind cell at 0.0062 rad, just above its 0.006 target,
+where this run has 0.0059: that cell sits at its target within the runs' spread.
 """
 
 
