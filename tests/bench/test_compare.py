@@ -37,7 +37,9 @@ def test_json_lines_are_keyed_by_their_n(compare):
 
 @pytest.mark.parametrize("path, lower", [("results[n=5].us_per_step", True), ("a.vehicle_steps_per_s", False),
                                          ("batch.rtf_cpu", False), ("one_seed.wall_s", True),
-                                         ("real_time_factor", False), ("x.neighbour_search_us", True)])
+                                         ("real_time_factor", False), ("x.neighbour_search_us", True),
+                                         ("us_per_vehicle_tick.mean", True), ("all_runs_us_per_vehicle_tick_mean[0]", True),
+                                         ("cases.batch.rtf_cpu", False), ("n=100.vehicle_steps_per_s", False)])
 def test_times_are_better_low_and_rates_high(compare, path, lower):
     assert compare.lower_is_better(path) is lower
 
