@@ -53,7 +53,10 @@ class BatchSmoother:
             self.yaw_rate_enu_radps = np.zeros(n)
         else:
             self.pos_enu_m, self.vel_enu_mps, self.acc_enu_mps2 = (
-                reference.pos_enu_m, reference.vel_enu_mps, reference.acc_enu_mps2)
+                reference.pos_enu_m,
+                reference.vel_enu_mps,
+                reference.acc_enu_mps2,
+            )
             self.jerk_enu_mps3, self.snap_enu_mps4 = reference.jerk_enu_mps3, reference.snap_enu_mps4
             self.yaw_enu_rad, self.yaw_rate_enu_radps = reference.yaw_enu_rad, reference.yaw_rate_enu_radps
         self.stage1_pos_enu_m = np.zeros((n, 3))
@@ -73,18 +76,35 @@ class BatchSmoother:
         """Reference of ``rows`` at rest at ``pos_enu_m`` (what a disarmed vehicle-sim vehicle holds)."""
         for arr in (self.pos_enu_m, self.stage1_pos_enu_m):
             arr[rows] = pos_enu_m
-        for arr in (self.vel_enu_mps, self.acc_enu_mps2, self.jerk_enu_mps3, self.snap_enu_mps4,
-                    self.stage1_vel_enu_mps, self.stage1_acc_enu_mps2):
+        for arr in (
+            self.vel_enu_mps,
+            self.acc_enu_mps2,
+            self.jerk_enu_mps3,
+            self.snap_enu_mps4,
+            self.stage1_vel_enu_mps,
+            self.stage1_acc_enu_mps2,
+        ):
             arr[rows] = 0.0
         self._flat[rows] = 0.0
         self._flat[rows, 0] = pos_enu_m
         self.yaw_enu_rad[rows] = yaw_enu_rad
         self.yaw_rate_enu_radps[rows] = 0.0
 
-    def step(self, rows: np.ndarray, cmd_pos: np.ndarray, cmd_vel: np.ndarray, cmd_acc: np.ndarray,
-             cmd_yaw: np.ndarray, limits: np.ndarray, yaw_rate_max_radps: np.ndarray,
-             actual_pos: np.ndarray, actual_vel: np.ndarray, on_ground: np.ndarray, dt_s: float,
-             cmd_age_s: np.ndarray | None = None) -> None:
+    def step(
+        self,
+        rows: np.ndarray,
+        cmd_pos: np.ndarray,
+        cmd_vel: np.ndarray,
+        cmd_acc: np.ndarray,
+        cmd_yaw: np.ndarray,
+        limits: np.ndarray,
+        yaw_rate_max_radps: np.ndarray,
+        actual_pos: np.ndarray,
+        actual_vel: np.ndarray,
+        on_ground: np.ndarray,
+        dt_s: float,
+        cmd_age_s: np.ndarray | None = None,
+    ) -> None:
         """Advance the reference of vehicles ``rows`` (int array) by one position step.
 
         Every other argument is indexed by vehicle (n rows): ``cmd_*`` (n, 3),
@@ -98,12 +118,37 @@ class BatchSmoother:
         gains = self._flat_gains.get(dt_s)
         if gains is None:
             gains = self._flat_gains[dt_s] = flat_smoother_gains(FLAT_SMOOTHER_OMEGA_RADPS, dt_s)
-        smooth_rows(np.asarray(rows, dtype=np.int64), cmd_pos, cmd_vel, cmd_acc,
-                    self._no_age if cmd_age_s is None else cmd_age_s, cmd_yaw, self._no_rate, limits,
-                    yaw_rate_max_radps, actual_pos, actual_vel, on_ground, self._not_shaped, dt_s, gains,
-                    self.stage1_pos_enu_m, self.stage1_vel_enu_mps, self.stage1_acc_enu_mps2, self._first_out,
-                    self._flat, self.yaw_enu_rad, self.yaw_rate_enu_radps, self.pos_enu_m, self.vel_enu_mps,
-                    self.acc_enu_mps2, self.jerk_enu_mps3, self.snap_enu_mps4, self._scratch, self._pin)
+        smooth_rows(
+            np.asarray(rows, dtype=np.int64),
+            cmd_pos,
+            cmd_vel,
+            cmd_acc,
+            self._no_age if cmd_age_s is None else cmd_age_s,
+            cmd_yaw,
+            self._no_rate,
+            limits,
+            yaw_rate_max_radps,
+            actual_pos,
+            actual_vel,
+            on_ground,
+            self._not_shaped,
+            dt_s,
+            gains,
+            self.stage1_pos_enu_m,
+            self.stage1_vel_enu_mps,
+            self.stage1_acc_enu_mps2,
+            self._first_out,
+            self._flat,
+            self.yaw_enu_rad,
+            self.yaw_rate_enu_radps,
+            self.pos_enu_m,
+            self.vel_enu_mps,
+            self.acc_enu_mps2,
+            self.jerk_enu_mps3,
+            self.snap_enu_mps4,
+            self._scratch,
+            self._pin,
+        )
 
 
 __all__ = ["BatchSmoother"]

@@ -1,4 +1,4 @@
-"""The onboard reference smoother's translational step, compiled (pure; see ``vehicle_sim.node``, "Reference generation").
+"""The onboard reference smoother, compiled (pure; see ``vehicle_sim.node``, "Reference generation").
 
 One position-controller period (``dt_s``) of a vehicle's reference toward a
 setpoint, in local NED. It runs for every vehicle at the position rate
@@ -391,9 +391,10 @@ def smooth_rows(rows, cmd_pos, cmd_vel, cmd_acc, cmd_age_s, cmd_yaw, cmd_yaw_rat
     (position, velocity, acceleration) into ``first_out`` (n, 3, 3), which is then the reference
     as it is (jerk from its acceleration's change, no snap: the shaping is jerk-limited already),
     else this kernel advances the first stage (writing it there) and the jerk/snap stage. State,
-    updated in place: the first stage ``stage_*`` (n, 3), the jerk/snap stage ``flat`` (n, 5, 3) (:func:`smooth_flat`, gains ``flat_gains``), ``yaw``, ``yaw_rate``
-    (n,). Writes the reference of this step (the jerk/snap stage's output) into ``out_*`` (n, 3).
-    ``scratch`` (``SCRATCH_ROWS``, 3) float and ``pin`` (3,) bool are work arrays.
+    updated in place: the first stage ``stage_*`` (n, 3), the jerk/snap stage ``flat`` (n, 5, 3)
+    (:func:`smooth_flat`, gains ``flat_gains``), ``yaw``, ``yaw_rate`` (n,). Writes the reference of
+    this step (the jerk/snap stage's output) into ``out_*`` (n, 3). ``scratch`` (``SCRATCH_ROWS``,
+    3) float and ``pin`` (3,) bool are work arrays.
     """
     moved_pos = scratch[0]
     moved_vel = scratch[1]

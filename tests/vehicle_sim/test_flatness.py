@@ -73,9 +73,15 @@ def test_flat_attitude_rates_are_the_derivatives_of_the_angles(t):
 def test_flat_attitude_batch_form_is_the_scalar_one():
     ts = [0.0, 1.0, 2.5]
     rows = [_trajectory(t) for t in ts]
-    got = flat_attitude(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), np.array([r[2] for r in rows]),
-                        np.array([r[3] for r in rows]), np.array([r[4] for r in rows]), np.array([r[5] for r in rows]),
-                        G)
+    got = flat_attitude(
+        np.array([r[0] for r in rows]),
+        np.array([r[1] for r in rows]),
+        np.array([r[2] for r in rows]),
+        np.array([r[3] for r in rows]),
+        np.array([r[4] for r in rows]),
+        np.array([r[5] for r in rows]),
+        G,
+    )
     np.testing.assert_array_equal(got, np.array([_flat(t) for t in ts]))
 
 
@@ -84,9 +90,9 @@ def _circle(t, radius=1.5, w=1.2, alt=5.0):
     c, s = math.cos(w * t), math.sin(w * t)
     pos = np.array([radius * c, radius * s, alt])
     vel = radius * w * np.array([-s, c, 0.0])
-    acc = radius * w ** 2 * np.array([-c, -s, 0.0])
-    jerk = radius * w ** 3 * np.array([s, -c, 0.0])
-    snap = radius * w ** 4 * np.array([c, s, 0.0])
+    acc = radius * w**2 * np.array([-c, -s, 0.0])
+    jerk = radius * w**3 * np.array([s, -c, 0.0])
+    snap = radius * w**4 * np.array([c, s, 0.0])
     return pos, vel, acc, jerk, snap
 
 
@@ -128,8 +134,7 @@ def test_a_step_free_reference_is_tracked_without_steady_lag():
         setpoint = np.array([r[2][:2] for r in rows])
         flat = np.array([r[3] for r in rows])
         pos_err = np.array([r[4] for r in rows])
-        results[flat_ff] = (np.sqrt(np.mean((setpoint - att) ** 2)), np.abs(flat - att).max(),
-                            np.abs(pos_err).max())
+        results[flat_ff] = (np.sqrt(np.mean((setpoint - att) ** 2)), np.abs(flat - att).max(), np.abs(pos_err).max())
     err_sp, err_flat, err_pos = results[True]
     assert err_sp < 2e-4, results  # against what ATTITUDE_TARGET reports
     assert err_flat < 5e-4, results  # and against the reference's own flat attitude
@@ -144,5 +149,5 @@ def test_pid_with_the_flat_references_tracks_the_same_circle_without_steady_lag(
     for flat_ff in (True, False):
         rows = [r for r in _fly_circle(flat_ff, controller=ControllerKind.PID) if r[0] > 4.0]
         err = np.array([r[2][:2] - r[1][:2] for r in rows])
-        rms[flat_ff] = np.sqrt(np.mean(err ** 2))
+        rms[flat_ff] = np.sqrt(np.mean(err**2))
     assert rms[True] < 2e-4 and rms[False] > 10.0 * rms[True], rms

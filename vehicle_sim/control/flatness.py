@@ -111,10 +111,20 @@ def attitude_reference_one(setpoint, fb, fcoef, filt, acc, jerk, snap, tau, g, m
     filt[2, 2] = y2d
     h = 0.5 * tau * tau
     phi, phi_d, phi_dd, theta, theta_d, theta_dd, f = flat_attitude_one(
-        acc[0] + jerk[0] * tau + snap[0] * h, acc[1] + jerk[1] * tau + snap[1] * h,
+        acc[0] + jerk[0] * tau + snap[0] * h,
+        acc[1] + jerk[1] * tau + snap[1] * h,
         acc[2] + jerk[2] * tau + snap[2] * h,
-        jerk[0] + snap[0] * tau, jerk[1] + snap[1] * tau, jerk[2] + snap[2] * tau,
-        snap[0], snap[1], snap[2], y1, y2, y2d, g)
+        jerk[0] + snap[0] * tau,
+        jerk[1] + snap[1] * tau,
+        jerk[2] + snap[2] * tau,
+        snap[0],
+        snap[1],
+        snap[2],
+        y1,
+        y2,
+        y2d,
+        g,
+    )
     for a in range(2):
         x1, x2, x2d = filter_step_one(fcoef, filt[a, 0], filt[a, 1], fb[a])
         filt[a, 0] = x1
@@ -151,9 +161,15 @@ def filtered_reference_one(setpoint, fcoef, filt, out):
         out[a, 2] = x2d
 
 
-def flat_attitude(acc_enu_mps2: np.ndarray, jerk_enu_mps3: np.ndarray, snap_enu_mps4: np.ndarray,
-                  yaw_rad: np.ndarray, yaw_rate_radps: np.ndarray, yaw_acc_radps2: np.ndarray,
-                  gravity_mps2: float) -> np.ndarray:
+def flat_attitude(
+    acc_enu_mps2: np.ndarray,
+    jerk_enu_mps3: np.ndarray,
+    snap_enu_mps4: np.ndarray,
+    yaw_rad: np.ndarray,
+    yaw_rate_radps: np.ndarray,
+    yaw_acc_radps2: np.ndarray,
+    gravity_mps2: float,
+) -> np.ndarray:
     """Batch form of :func:`flat_attitude_one`: (n, 3) vectors and (n,) yaw in, (n, 7) out
     (phi, phi_dot, phi_ddot, theta, theta_dot, theta_ddot, specific thrust)."""
     a = np.asarray(acc_enu_mps2, float).reshape(-1, 3)
@@ -163,6 +179,19 @@ def flat_attitude(acc_enu_mps2: np.ndarray, jerk_enu_mps3: np.ndarray, snap_enu_
     psi, psid, psidd = (np.broadcast_to(np.asarray(v, float), (n,)) for v in (yaw_rad, yaw_rate_radps, yaw_acc_radps2))
     out = np.empty((n, 7))
     for i in range(n):
-        out[i] = flat_attitude_one(a[i, 0], a[i, 1], a[i, 2], j[i, 0], j[i, 1], j[i, 2], s[i, 0], s[i, 1], s[i, 2],
-                                   float(psi[i]), float(psid[i]), float(psidd[i]), float(gravity_mps2))
+        out[i] = flat_attitude_one(
+            a[i, 0],
+            a[i, 1],
+            a[i, 2],
+            j[i, 0],
+            j[i, 1],
+            j[i, 2],
+            s[i, 0],
+            s[i, 1],
+            s[i, 2],
+            float(psi[i]),
+            float(psid[i]),
+            float(psidd[i]),
+            float(gravity_mps2),
+        )
     return out
