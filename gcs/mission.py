@@ -67,7 +67,7 @@ __all__ = [
 
 #: Airframe names the simulator ships (``vehicle_sim.airframe.AIRFRAME_NAMES``; the
 #: ground station must not import the simulator, a test keeps the two equal).
-BUILTIN_AIRFRAMES: tuple[str, ...] = ("os4", "x500", "crazyflie")
+BUILTIN_AIRFRAMES: tuple[str, ...] = ("os4", "x500", "crazyflie", "os4_thesis")
 
 #: Host of the default per-vehicle links ``udpin:127.0.0.1:<base_port + i>`` (SPEC §7,
 #: PX4 SITL ports; loopback, so a default mission never listens on a network).
@@ -312,7 +312,7 @@ class Vehicle:
     """``"px4"``, ``"ardupilot"`` or ``"auto"`` (detect from HEARTBEAT). Omitted: auto for the
     ground station, ``[simulation].autopilot`` for the simulator."""
     airframe: str | None = _spec(None)
-    """Simulated airframe (``os4``, ``x500``, ``crazyflie`` or a path to an airframe TOML,
+    """Simulated airframe (``os4``, ``x500``, ``crazyflie``, ``os4_thesis`` or a path to an airframe TOML,
     relative to the mission file). Omitted: ``[simulation].airframe``."""
     controller: Controller | None = _spec(None)
     """Simulated onboard controller, ``"ib"`` or ``"pid"``. Omitted: ``[simulation].controller``."""
@@ -354,8 +354,8 @@ class Simulation:
     """``[simulation]``: how ``gcs run`` sets up the simulator (ignored for real vehicles)."""
 
     airframe: str = _spec("os4")
-    """Default airframe: ``os4`` (the thesis quadrotor), ``x500``, ``crazyflie`` or a path to an
-    airframe TOML relative to the mission file."""
+    """Default airframe: ``os4`` (the thesis quadrotor), ``x500``, ``crazyflie``, ``os4_thesis`` (ideal
+    motors) or a path to an airframe TOML relative to the mission file."""
     controller: Controller = _spec(Controller.IB)
     """Default onboard controller, ``"ib"`` or ``"pid"``."""
     autopilot: Autopilot = _spec(Autopilot.PX4)
