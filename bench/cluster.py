@@ -90,8 +90,12 @@ def bench_dask() -> dict:
     except ImportError:
         return {"installed": False}
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         client.submit(nothing, 0).result()
         out: dict = {"installed": True, "startup_s": round(time.perf_counter() - t0, 2)}
         t0 = time.perf_counter()
@@ -153,9 +157,16 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="also write the JSON document here")
     ap.add_argument("--with-ray", action="store_true", help="also measure Ray (if installed)")
     args = ap.parse_args()
-    doc = {"cpus": os.cpu_count(), "python": sys.version.split()[0], "tasks_small": N_TASKS_SMALL,
-           "batches": N_BATCHES, "batch_work_s": BATCH_WORK_S, "ideal_batches_s": N_BATCHES * BATCH_WORK_S / 2,
-           "dask": bench_dask(), "ray": bench_ray() if args.with_ray else {"measured": False}}
+    doc = {
+        "cpus": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "tasks_small": N_TASKS_SMALL,
+        "batches": N_BATCHES,
+        "batch_work_s": BATCH_WORK_S,
+        "ideal_batches_s": N_BATCHES * BATCH_WORK_S / 2,
+        "dask": bench_dask(),
+        "ray": bench_ray() if args.with_ray else {"measured": False},
+    }
     text = json.dumps(doc, indent=2)
     print(text)
     if args.out:

@@ -108,8 +108,9 @@ def compare(figures_by_rev: dict[str, list[dict[str, float]]], pattern: str) -> 
 def _checkout(rev: str, into: Path) -> Path:
     if rev == WORKTREE:
         return ROOT
-    sha = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=ROOT, capture_output=True,
-                         text=True)
+    sha = subprocess.run(
+        ["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=ROOT, capture_output=True, text=True
+    )
     if sha.returncode != 0:
         raise SystemExit(f"compare.py: --rev {rev}: not a commit of this repository ({sha.stderr.strip()})")
     path = into / sha.stdout.strip()[:12]
@@ -122,12 +123,16 @@ def main(argv: list[str] | None = None) -> int:
     bench_args: list[str] = []
     if "--" in argv:
         i = argv.index("--")
-        argv, bench_args = argv[:i], argv[i + 1:]
+        argv, bench_args = argv[:i], argv[i + 1 :]
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("bench", help="a benchmark file name in bench/, e.g. coordinator.py")
-    ap.add_argument("--rev", action="append", default=None,
-                    help=f"a git revision (twice: A then B); '{WORKTREE}' is the working tree as it is "
-                         f"(default: HEAD~1 and {WORKTREE})")
+    ap.add_argument(
+        "--rev",
+        action="append",
+        default=None,
+        help=f"a git revision (twice: A then B); '{WORKTREE}' is the working tree as it is "
+        f"(default: HEAD~1 and {WORKTREE})",
+    )
     ap.add_argument("--rounds", type=int, default=3, help="counted rounds per revision, after one warm-up (default 3)")
     ap.add_argument("--figures", default=DEFAULT_FIGURES, help="regular expression the figures' paths match")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per benchmark run, wall s")
@@ -154,12 +159,22 @@ def main(argv: list[str] | None = None) -> int:
                         raise SystemExit(f"compare.py: bench/{args.bench} does not exist at {rev}")
                     env = {**os.environ, "PYTHONPATH": str(tree)}
                     t0 = time.monotonic()
-                    proc = subprocess.run([sys.executable, str(script), *bench_args], cwd=tree, env=env,
-                                          capture_output=True, text=True, timeout=args.timeout)
+                    proc = subprocess.run(
+                        [sys.executable, str(script), *bench_args],
+                        cwd=tree,
+                        env=env,
+                        capture_output=True,
+                        text=True,
+                        timeout=args.timeout,
+                    )
                     done += 1
                     warm = args.rounds > 1 and round_i == 0
-                    print(f"[{done}/{total}] {rev}: bench/{args.bench} {'(warm-up) ' if warm else ''}"
-                          f"{time.monotonic() - t0:.0f} s, exit {proc.returncode}", file=sys.stderr, flush=True)
+                    print(
+                        f"[{done}/{total}] {rev}: bench/{args.bench} {'(warm-up) ' if warm else ''}"
+                        f"{time.monotonic() - t0:.0f} s, exit {proc.returncode}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     if proc.returncode != 0:
                         raise SystemExit(f"compare.py: bench/{args.bench} at {rev} failed:\n{proc.stderr[-2000:]}")
                     if not warm:
@@ -169,8 +184,12 @@ def main(argv: list[str] | None = None) -> int:
                 if tree != ROOT:
                     subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False)
     result = {
-        "bench": args.bench, "bench_args": bench_args, "revisions": revs, "rounds": args.rounds,
-        "loadavg_end": list(os.getloadavg()), "cpus": os.cpu_count(),
+        "bench": args.bench,
+        "bench_args": bench_args,
+        "revisions": revs,
+        "rounds": args.rounds,
+        "loadavg_end": list(os.getloadavg()),
+        "cpus": os.cpu_count(),
         "figures": compare(figures, args.figures),
     }
     text = json.dumps(result, indent=2)

@@ -61,7 +61,11 @@ def _bench(n: int, min_time_s: float = 1.0, max_steps: int = 20000) -> dict:
 
 def main() -> None:
     results = [_bench(n) for n in (5, 100, 250, 1000)]
-    print(json.dumps({"benchmark": "gcs.formation.coordinator.Coordinator.step", "dt_s": 0.02, "results": results}, indent=2))
+    print(
+        json.dumps(
+            {"benchmark": "gcs.formation.coordinator.Coordinator.step", "dt_s": 0.02, "results": results}, indent=2
+        )
+    )
 
 
 if __name__ == "__main__":

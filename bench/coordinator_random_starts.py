@@ -82,14 +82,23 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", default="3-12", help="formation sizes, e.g. 3-12 or 5 (default 3-12)")
     ap.add_argument("--seeds", type=int, default=20, help="random starts per size (default 20)")
-    ap.add_argument("--config", action="append", choices=sorted(CONFIGS),
-                    help="configuration(s) to sweep (default: all); robust = angular + repulsion")
+    ap.add_argument(
+        "--config",
+        action="append",
+        choices=sorted(CONFIGS),
+        help="configuration(s) to sweep (default: all); robust = angular + repulsion",
+    )
     ap.add_argument("--duration-s", type=float, default=80.0, help="give up after this long, s (default 80)")
     args = ap.parse_args(argv)
     sizes = _range(args.n)
     configs = args.config or list(CONFIGS)
-    out: dict = {"dt_s": DT_S, "seeds_per_n": args.seeds, "start": "uniform in a 20 m square, >= 2 m apart",
-                 "converged": "radius and spacing errors < 0.01 m and speeds < 0.01 m/s", "configs": {}}
+    out: dict = {
+        "dt_s": DT_S,
+        "seeds_per_n": args.seeds,
+        "start": "uniform in a 20 m square, >= 2 m apart",
+        "converged": "radius and spacing errors < 0.01 m and speeds < 0.01 m/s",
+        "configs": {},
+    }
     t0 = time.monotonic()
     total = len(configs) * len(sizes) * args.seeds
     done = 0
@@ -104,21 +113,24 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"\r{done}/{total} runs, {time.monotonic() - t0:.0f} s", end="", file=sys.stderr, flush=True)
             times = [r["converged_at_s"] for r in runs if r["converged_at_s"] is not None]
             seps = [r["min_separation_m"] for r in runs]
-            rows.append({
-                "n": n,
-                "converged": len(times),
-                "runs": len(runs),
-                "failed_seeds": [s for s, r in enumerate(runs) if r["converged_at_s"] is None],
-                "converge_time_s_max": round(max(times), 1) if times else None,
-                "converge_time_s_median": round(float(np.median(times)), 1) if times else None,
-                "min_separation_m": round(min(seps), 3),
-            })
-        out["configs"][name] = {"params": {k: (v.value if hasattr(v, "value") else v)
-                                           for k, v in vars(params).items()},
-                                "by_n": rows,
-                                "converged": sum(r["converged"] for r in rows),
-                                "runs": sum(r["runs"] for r in rows),
-                                "min_separation_m": min(r["min_separation_m"] for r in rows)}
+            rows.append(
+                {
+                    "n": n,
+                    "converged": len(times),
+                    "runs": len(runs),
+                    "failed_seeds": [s for s, r in enumerate(runs) if r["converged_at_s"] is None],
+                    "converge_time_s_max": round(max(times), 1) if times else None,
+                    "converge_time_s_median": round(float(np.median(times)), 1) if times else None,
+                    "min_separation_m": round(min(seps), 3),
+                }
+            )
+        out["configs"][name] = {
+            "params": {k: (v.value if hasattr(v, "value") else v) for k, v in vars(params).items()},
+            "by_n": rows,
+            "converged": sum(r["converged"] for r in rows),
+            "runs": sum(r["runs"] for r in rows),
+            "min_separation_m": min(r["min_separation_m"] for r in rows),
+        }
     print(file=sys.stderr)
     print(json.dumps(out, indent=2))
     return 0

@@ -71,15 +71,44 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.wait()
 
 
-def start_relay(gcs_port: int, loss: float, delay_ms: float, speedup: float, seed: int,
-                jitter_ms: float = 0.0, to_url: str | None = None) -> tuple[subprocess.Popen, int]:
+def start_relay(
+    gcs_port: int,
+    loss: float,
+    delay_ms: float,
+    speedup: float,
+    seed: int,
+    jitter_ms: float = 0.0,
+    to_url: str | None = None,
+) -> tuple[subprocess.Popen, int]:
     """A ``gcs relay`` listening on a free port towards ``udpin:127.0.0.1:gcs_port`` (or ``to_url``);
     (process, its listen port)."""
     to_url = to_url or f"udpout:127.0.0.1:{gcs_port}"
-    proc = subprocess.Popen(GCS + ["relay", "--listen", "udpin:127.0.0.1:0", "--to", to_url,
-                                   "--loss", str(loss), "--delay-ms", str(delay_ms), "--jitter-ms", str(jitter_ms),
-                                   "--seed", str(seed), "--speedup", str(speedup), "--stats-interval", "0"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        GCS
+        + [
+            "relay",
+            "--listen",
+            "udpin:127.0.0.1:0",
+            "--to",
+            to_url,
+            "--loss",
+            str(loss),
+            "--delay-ms",
+            str(delay_ms),
+            "--jitter-ms",
+            str(jitter_ms),
+            "--seed",
+            str(seed),
+            "--speedup",
+            str(speedup),
+            "--stats-interval",
+            "0",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     line = proc.stderr.readline()
     match = re.search(r"listening on [^:]+:(\d+)", line)
     if match is None:
@@ -97,9 +126,17 @@ def relay_stats(proc: subprocess.Popen) -> dict:
     return json.loads(lines[-1])["relay_stats"] if lines else {}
 
 
-def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, speedup: float = 5.0,
-                       estimator_delay_s: float = 2.0, seed: int = 0, timeout_s: float = 600.0,
-                       log_path: Path | None = None) -> dict:
+def fly_through_relays(
+    mission_path: Path,
+    loss: float,
+    delay_ms: float,
+    *,
+    speedup: float = 5.0,
+    estimator_delay_s: float = 2.0,
+    seed: int = 0,
+    timeout_s: float = 600.0,
+    log_path: Path | None = None,
+) -> dict:
     """Fly ``mission_path`` with every vehicle behind a relay; the outcome as a dict (see the module).
     The figures come from the flight's log (a temporary one unless ``log_path``)."""
     import tempfile
@@ -121,11 +158,29 @@ def fly_through_relays(mission_path: Path, loss: float, delay_ms: float, *, spee
             relay, relay_port = start_relay(gcs_port, loss, delay_ms, speedup, seed + i)
             relays.append(relay)
             gcs_ports.append(gcs_port)
-            vehicles.append(subprocess.Popen(
-                [_vehicle_sim(), "run", "--sysid", str(mission.vehicles[i].sysid), "--profile", "px4",
-                 "--mavlink", f"udpout:127.0.0.1:{relay_port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
-                 "--speedup", str(speedup), "--estimator-delay", str(estimator_delay_s)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+            vehicles.append(
+                subprocess.Popen(
+                    [
+                        _vehicle_sim(),
+                        "run",
+                        "--sysid",
+                        str(mission.vehicles[i].sysid),
+                        "--profile",
+                        "px4",
+                        "--mavlink",
+                        f"udpout:127.0.0.1:{relay_port}",
+                        "--home",
+                        f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+                        "--speedup",
+                        str(speedup),
+                        "--estimator-delay",
+                        str(estimator_delay_s),
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
         argv = GCS + ["fly", str(mission_path), "--speedup", str(speedup), "-q"]
         for port in gcs_ports:
             argv += ["--vehicle", f"udpin:127.0.0.1:{port}"]
@@ -161,9 +216,11 @@ def log_figures(log_path: Path) -> dict:
         "completed": bool(outcome and outcome["completed"]),
         "converged": f["converged"],
         "outcome": f["convergence"] if f["converged"] else "not converged",
-        "radius_error_m": f["radius_error_m"], "spacing_error_m": f["spacing_error_m"],
+        "radius_error_m": f["radius_error_m"],
+        "spacing_error_m": f["spacing_error_m"],
         "reference_radius_error_m": f["reference_radius_error_m"],
-        "reference_spacing_error_m": f["reference_spacing_error_m"], "tracking_error_m": f["tracking_error_m"],
+        "reference_spacing_error_m": f["reference_spacing_error_m"],
+        "tracking_error_m": f["tracking_error_m"],
         "min_separation_m": f["min_separation_m"],
         "endings": {str(v["sysid"]): v["ending"] for v in vehicles},
     }
@@ -226,8 +283,9 @@ class TelemetryObserver:
 PX4_LOITER_MODE = (4 << 16) | (3 << 24)
 
 
-def one_vehicle_blackout(mission_path: Path, *, speedup: float = 4.0, lost_sysid: int = 2, seed: int = 0,
-                         hold_time_s: float = 12.0) -> dict:
+def one_vehicle_blackout(
+    mission_path: Path, *, speedup: float = 4.0, lost_sysid: int = 2, seed: int = 0, hold_time_s: float = 12.0
+) -> dict:
     """100 % loss to one vehicle mid-formation, timed (see :func:`_blackout_scenario`)."""
     import asyncio
     from dataclasses import replace
@@ -258,8 +316,7 @@ async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int
     lost_port = free_udp_port()
     links, relays, procs = [], [], []
     observer: TelemetryObserver | None = None
-    out: dict = {"lost_sysid": lost_sysid, "speedup": speedup, "com_of_loss_t_s": 1.0,
-                 "gcs_silence_timeout_s": None}
+    out: dict = {"lost_sysid": lost_sysid, "speedup": speedup, "com_of_loss_t_s": 1.0, "gcs_silence_timeout_s": None}
     events: list[tuple[float, str, str]] = []  # (mission s, phase, message)
     try:
         for i, ((lat, lon, alt), v) in enumerate(zip(mission.start_geodetic(), mission.vehicles)):
@@ -274,10 +331,29 @@ async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int
                 vehicle_url = f"udpout:127.0.0.1:{relay_port}"
             relays.append(relay)
             links.append(link)
-            procs.append(subprocess.Popen(
-                [_vehicle_sim(), "run", "--sysid", str(v.sysid), "--profile", "px4", "--mavlink", vehicle_url,
-                 "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90", "--speedup", str(speedup), "--estimator-delay", "2"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        _vehicle_sim(),
+                        "run",
+                        "--sysid",
+                        str(v.sysid),
+                        "--profile",
+                        "px4",
+                        "--mavlink",
+                        vehicle_url,
+                        "--home",
+                        f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+                        "--speedup",
+                        str(speedup),
+                        "--estimator-delay",
+                        "2",
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
         await links[index].open()
         observer = TelemetryObserver(lost_port, lost_sysid)
         for _ in range(600):  # bounded: 60 s wall for the simulators to start
@@ -289,11 +365,18 @@ async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int
         runner: FlightRunner | None = None
 
         def progress(p):
-            if p.message:  # on the clock's own time base, as t[...] below (a Progress counts from the first vehicle heard)
+            if (
+                p.message
+            ):  # on the clock's own time base, as t[...] below (a Progress counts from the first vehicle heard)
                 events.append((clock.now_s(), p.phase.value, p.message))
 
-        runner = FlightRunner(mission, links, clock, progress=progress,
-                              timeouts=FlightTimeouts(connect_s=60, preflight_s=60, arm_s=60, land_s=60))
+        runner = FlightRunner(
+            mission,
+            links,
+            clock,
+            progress=progress,
+            timeouts=FlightTimeouts(connect_s=60, preflight_s=60, arm_s=60, land_s=60),
+        )
         out["gcs_silence_timeout_s"] = runner.session_params.heartbeat_timeout_s
         member = runner.members[index]
         t: dict = {}
@@ -361,48 +444,56 @@ async def _blackout_scenario(mission, speedup: float, lost_sysid: int, seed: int
     failsafe_v = observer.first("STATUSTEXT", cut_v - 0.5, lambda m: "Failsafe: setpoints lost" in m.text)
     hold_v = observer.first("HEARTBEAT", cut_v, lambda m: m.custom_mode == PX4_LOITER_MODE)
     restored_v = observer.sim_at_wall(t["restored_wall"])
-    rejoin_s = next((s for s, _, msg in events if f"vehicle {lost_sysid} rejoined" in msg and s >= t["restored"]),
-                    None)
-    out.update({
-        "vehicle_failsafe_after_cut_s": None if failsafe_v is None else round(failsafe_v - cut_v, 2),
-        "vehicle_failsafe_text": "Failsafe: setpoints lost, hold activated" if failsafe_v is not None else None,
-        "vehicle_hold_mode_seen_after_cut_s": None if hold_v is None else round(hold_v - cut_v, 2),
-        "vehicle_time_cut_to_restore_s": None if restored_v is None else round(restored_v - cut_v, 2),
-        "gcs_declared_lost_after_cut_s": since("cut", "gcs_lost"),
-        "dropped_from_formation_after_cut_s": since("cut", "dropped"),
-        "rest_respaced_and_converged_after_lost_s": since("gcs_lost", "n_minus_1_converged"),
-        "rest_respaced_and_converged_after_cut_s": since("cut", "n_minus_1_converged"),
-        "rejoined_after_restore_s": None if rejoin_s is None else round(rejoin_s - t["restored"], 2),
-        "all_converged_again_after_restore_s": since("restored", "n_converged_again"),
-        "outcome": result.convergence_text(),
-        "completed": result.completed,
-        "success": result.success,
-        "endings": {str(sysid): o.ending.name.lower() for sysid, o in result.vehicles.items()},
-        "times_lost": result.vehicles[lost_sysid].times_lost,
-        "rejoined": result.vehicles[lost_sysid].rejoined,
-        "min_separation_m": round(result.min_separation_m, 3),
-        "relay": stats,
-        "gcs_events": [f"{s:.2f} s {msg}" for s, _, msg in events if "lost" in msg or "rejoin" in msg
-                       or "setpoint control" in msg or msg.startswith("phase")][-20:],
-        "gcs_errors": list(result.errors),
-    })
+    rejoin_s = next((s for s, _, msg in events if f"vehicle {lost_sysid} rejoined" in msg and s >= t["restored"]), None)
+    out.update(
+        {
+            "vehicle_failsafe_after_cut_s": None if failsafe_v is None else round(failsafe_v - cut_v, 2),
+            "vehicle_failsafe_text": "Failsafe: setpoints lost, hold activated" if failsafe_v is not None else None,
+            "vehicle_hold_mode_seen_after_cut_s": None if hold_v is None else round(hold_v - cut_v, 2),
+            "vehicle_time_cut_to_restore_s": None if restored_v is None else round(restored_v - cut_v, 2),
+            "gcs_declared_lost_after_cut_s": since("cut", "gcs_lost"),
+            "dropped_from_formation_after_cut_s": since("cut", "dropped"),
+            "rest_respaced_and_converged_after_lost_s": since("gcs_lost", "n_minus_1_converged"),
+            "rest_respaced_and_converged_after_cut_s": since("cut", "n_minus_1_converged"),
+            "rejoined_after_restore_s": None if rejoin_s is None else round(rejoin_s - t["restored"], 2),
+            "all_converged_again_after_restore_s": since("restored", "n_converged_again"),
+            "outcome": result.convergence_text(),
+            "completed": result.completed,
+            "success": result.success,
+            "endings": {str(sysid): o.ending.name.lower() for sysid, o in result.vehicles.items()},
+            "times_lost": result.vehicles[lost_sysid].times_lost,
+            "rejoined": result.vehicles[lost_sysid].rejoined,
+            "min_separation_m": round(result.min_separation_m, 3),
+            "relay": stats,
+            "gcs_events": [
+                f"{s:.2f} s {msg}"
+                for s, _, msg in events
+                if "lost" in msg or "rejoin" in msg or "setpoint control" in msg or msg.startswith("phase")
+            ][-20:],
+            "gcs_errors": list(result.errors),
+        }
+    )
     return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="only the cells " + ", ".join(
-        f"{loss:.0%}/{d:.0f} ms" for loss, d in QUICK))
-    parser.add_argument("--cells", default=None, metavar="LOSS/DELAY_MS,...",
-                        help="explicit cells, e.g. 0.1/50,0.3/0")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="only the cells " + ", ".join(f"{loss:.0%}/{d:.0f} ms" for loss, d in QUICK),
+    )
+    parser.add_argument("--cells", default=None, metavar="LOSS/DELAY_MS,...", help="explicit cells, e.g. 0.1/50,0.3/0")
     parser.add_argument("--speedup", type=float, default=5.0)
     parser.add_argument("--mission", type=Path, default=ROOT / "missions" / "thesis_3quad.toml")
     parser.add_argument("--timeout", type=float, default=600.0, help="per cell, wall s")
-    parser.add_argument("--no-blackout", action="store_true",
-                        help="skip the timed 100 %% loss of one vehicle (failsafe timings)")
+    parser.add_argument(
+        "--no-blackout", action="store_true", help="skip the timed 100 %% loss of one vehicle (failsafe timings)"
+    )
     parser.add_argument("--blackout-only", action="store_true", help="only the timed 100 %% loss of one vehicle")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="also write the JSON document here (e.g. bench/results/faults.json)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="also write the JSON document here (e.g. bench/results/faults.json)"
+    )
     args = parser.parse_args()
     import os
 
@@ -411,8 +502,11 @@ def main() -> None:
         cells = [tuple(float(x) for x in c.split("/")) for c in args.cells.split(",")]
     else:
         cells = QUICK if args.quick else [(loss, d) for loss in LOSSES for d in DELAYS_MS]
-    runs = [(loss, d, seed) for loss, d in cells for seed in (SEEDS if loss in REPEATED_LOSSES and not args.quick
-                                                                else SEEDS[:1])]
+    runs = [
+        (loss, d, seed)
+        for loss, d in cells
+        for seed in (SEEDS if loss in REPEATED_LOSSES and not args.quick else SEEDS[:1])
+    ]
     if args.blackout_only:
         cells = []
     out = []
@@ -424,28 +518,45 @@ def main() -> None:
             blackout = {"error": f"{type(exc).__name__}: {exc}"}
         print(json.dumps(blackout), file=sys.stderr, flush=True)
     for k, (loss, delay_ms, seed) in enumerate(runs):
-        print(f"cell {k + 1}/{len(runs)}: loss {loss:.0%}, delay {delay_ms:.0f} ms, relay seed {seed}",
-              file=sys.stderr, flush=True)
+        print(
+            f"cell {k + 1}/{len(runs)}: loss {loss:.0%}, delay {delay_ms:.0f} ms, relay seed {seed}",
+            file=sys.stderr,
+            flush=True,
+        )
         try:
-            cell = fly_through_relays(args.mission, loss, delay_ms, speedup=args.speedup, timeout_s=args.timeout,
-                                      seed=100 * seed)
+            cell = fly_through_relays(
+                args.mission, loss, delay_ms, speedup=args.speedup, timeout_s=args.timeout, seed=100 * seed
+            )
         except subprocess.TimeoutExpired:
-            cell = {"loss": loss, "delay_ms": delay_ms, "seed": 100 * seed,
-                    "outcome": f"timeout after {args.timeout:.0f} s"}
+            cell = {
+                "loss": loss,
+                "delay_ms": delay_ms,
+                "seed": 100 * seed,
+                "outcome": f"timeout after {args.timeout:.0f} s",
+            }
         output = cell.pop("output", "")
         lines = output.splitlines()
-        cell["gcs_notes"] = [ln.strip() for ln in lines
-                             if "lost" in ln or "error" in ln.lower() or "hold" in ln.lower()][-10:]
+        cell["gcs_notes"] = [
+            ln.strip() for ln in lines if "lost" in ln or "error" in ln.lower() or "hold" in ln.lower()
+        ][-10:]
         # the summary's follow-up lines: why a mission did not complete, who was lost at the end
         summary_at = next((i for i, ln in enumerate(lines) if ln.startswith("mission ")), len(lines))
-        cell["gcs_errors"] = [ln.strip() for ln in lines[summary_at + 1:] if ln.startswith("  ")][:10]
+        cell["gcs_errors"] = [ln.strip() for ln in lines[summary_at + 1 :] if ln.startswith("  ")][:10]
         out.append(cell)
         print(json.dumps(cell), file=sys.stderr, flush=True)  # progress: one line per cell
-    document = json.dumps({"mission": str(args.mission.name), "speedup": args.speedup,
-                           "load_average_1_5_15_start": load_start,
-                           "load_average_1_5_15_end": [round(x, 2) for x in os.getloadavg()],
-                           "cpus": os.cpu_count(), "summary": summarise(out), "one_vehicle_blackout": blackout,
-                           "cells": out}, indent=2)
+    document = json.dumps(
+        {
+            "mission": str(args.mission.name),
+            "speedup": args.speedup,
+            "load_average_1_5_15_start": load_start,
+            "load_average_1_5_15_end": [round(x, 2) for x in os.getloadavg()],
+            "cpus": os.cpu_count(),
+            "summary": summarise(out),
+            "one_vehicle_blackout": blackout,
+            "cells": out,
+        },
+        indent=2,
+    )
     print(document)
     if args.out is not None:
         args.out.write_text(document + "\n")
@@ -458,11 +569,15 @@ def summarise(cells: list[dict]) -> dict:
         for ending in cell.get("endings", {}).values():
             endings[ending] = endings.get(ending, 0) + 1
     seps = [c["min_separation_m"] for c in cells if c.get("min_separation_m") is not None]
-    return {"cells": len(cells), "converged": sum(1 for c in cells if c.get("converged")),
-            "vehicle_endings": endings,
-            "every_vehicle_landed_and_disarmed": all(
-                c.get("endings") and all(e == "landed_disarmed" for e in c["endings"].values()) for c in cells),
-            "min_separation_m": min(seps) if seps else None}
+    return {
+        "cells": len(cells),
+        "converged": sum(1 for c in cells if c.get("converged")),
+        "vehicle_endings": endings,
+        "every_vehicle_landed_and_disarmed": all(
+            c.get("endings") and all(e == "landed_disarmed" for e in c["endings"].values()) for c in cells
+        ),
+        "min_separation_m": min(seps) if seps else None,
+    }
 
 
 if __name__ == "__main__":

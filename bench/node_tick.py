@@ -114,7 +114,8 @@ def setpoint(gcs: Gcs, sysid: int, t_s: float, climbing: bool):
         acc = (-RADIUS_M * w * w * c, -RADIUS_M * w * w * s, 0.0)
         yaw = math.atan2(vel[1], vel[0])
     return common.MAVLink_set_position_target_local_ned_message(
-        int(t_s * 1000.0), sysid, 1, 1, TYPE_MASK_NO_YAW_RATE, *pos, *vel, *acc, yaw, 0.0)
+        int(t_s * 1000.0), sysid, 1, 1, TYPE_MASK_NO_YAW_RATE, *pos, *vel, *acc, yaw, 0.0
+    )
 
 
 def _instrumented_tick(runner, spans: dict[str, float]) -> None:
@@ -141,13 +142,19 @@ def _instrumented_tick(runner, spans: dict[str, float]) -> None:
     for obs in runner.observers:
         obs.after_tick(runner.batch)
     runner.stats.ticks += 1
-    for key, dt in (("poll", t1 - t0), ("handle_inbound", inbound), ("before_step", before), ("physics", t3 - t2),
-                    ("after_step", t4 - t3)):
+    for key, dt in (
+        ("poll", t1 - t0),
+        ("handle_inbound", inbound),
+        ("before_step", before),
+        ("physics", t3 - t2),
+        ("after_step", t4 - t3),
+    ):
         spans[key] = spans.get(key, 0.0) + dt
 
 
-def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False,
-        profile: str = "px4") -> dict:
+def fly(
+    n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False, profile: str = "px4"
+) -> dict:
     from vehicle_sim.autopilots.base import Behaviour
 
     gcs = Gcs(common if profile == "px4" else ardupilotmega)
@@ -224,17 +231,26 @@ def fly(n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdo
     extra = {}
     if breakdown:
         extra["breakdown_us_per_vehicle_tick"] = {k: round(v / len(samples) / n * 1e6, 2) for k, v in spans.items()}
-    return {**extra,
-        "profile": profile, "n": n, "ticks": len(samples), "tick_s": tick_s, "sim_s": round(sim_s, 6),
+    return {
+        **extra,
+        "profile": profile,
+        "n": n,
+        "ticks": len(samples),
+        "tick_s": tick_s,
+        "sim_s": round(sim_s, 6),
         "flying_offboard": len(flying),
         "altitude_m": {"min": round(min(alts), 3), "max": round(max(alts), 3)},
-        "us_per_vehicle_tick": {"mean": round(mean_s / n * 1e6, 2),
-                                "median": round(statistics.median(samples) / n * 1e6, 2),
-                                "cpu_mean": round(statistics.fmean(cpu) / n * 1e6, 2)},
+        "us_per_vehicle_tick": {
+            "mean": round(mean_s / n * 1e6, 2),
+            "median": round(statistics.median(samples) / n * 1e6, 2),
+            "cpu_mean": round(statistics.fmean(cpu) / n * 1e6, 2),
+        },
         "ticks_per_s": round(1.0 / mean_s, 1),
         "real_time_factor": round(tick_s / mean_s, 3),
-        "telemetry": {"msgs_per_sim_s": {k: round(v / sim_s, 1) for k, v in sorted(gcs.counts.items())},
-                      "sha256": gcs.hash.hexdigest()},
+        "telemetry": {
+            "msgs_per_sim_s": {k: round(v / sim_s, 1) for k, v in sorted(gcs.counts.items())},
+            "sha256": gcs.hash.hexdigest(),
+        },
     }
 
 
@@ -245,17 +261,29 @@ def main() -> None:
     ap.add_argument("--telemetry-hz", type=float, default=50.0, help="rate of the four fast streams (default 50)")
     ap.add_argument("--setpoint-hz", type=float, default=50.0, help="setpoint rate per vehicle (default 50)")
     ap.add_argument("--repeat", type=int, default=1, help="fly this many times; the best run is reported first")
-    ap.add_argument("--profile", choices=("px4", "ardupilot"), default="px4",
-                    help="autopilot personality of the vehicles (default px4)")
-    ap.add_argument("--breakdown", action="store_true",
-                    help="time the tick's phases (poll, handle_inbound, before_step, physics, after_step) separately")
+    ap.add_argument(
+        "--profile",
+        choices=("px4", "ardupilot"),
+        default="px4",
+        help="autopilot personality of the vehicles (default px4)",
+    )
+    ap.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="time the tick's phases (poll, handle_inbound, before_step, physics, after_step) separately",
+    )
     opts = ap.parse_args()
-    runs = [fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz, opts.breakdown, opts.profile)
-            for _ in range(max(1, opts.repeat))]
+    runs = [
+        fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz, opts.breakdown, opts.profile)
+        for _ in range(max(1, opts.repeat))
+    ]
     runs.sort(key=lambda r: r["us_per_vehicle_tick"]["mean"])
     best = runs[0]
-    print(json.dumps({**best, "all_runs_us_per_vehicle_tick_mean": [r["us_per_vehicle_tick"]["mean"] for r in runs]},
-                     indent=2))
+    print(
+        json.dumps(
+            {**best, "all_runs_us_per_vehicle_tick_mean": [r["us_per_vehicle_tick"]["mean"] for r in runs]}, indent=2
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,7 @@ def measure(n: int, seconds: float) -> float:
     airframe = load_airframe("os4")
     starts = np.zeros((n, 3))
     starts[:, 0] = 3.0 * np.arange(n)
-    vb = VehicleBatch(airframe, n, rng=np.random.default_rng(0), controller=ControllerKind.IB,
-                      start_pos_enu_m=starts)
+    vb = VehicleBatch(airframe, n, rng=np.random.default_rng(0), controller=ControllerKind.IB, start_pos_enu_m=starts)
     everyone = np.arange(n)
     vb.set_armed(everyone, True)
     vb.set_reference(everyone, starts + [0.0, 0.0, 2.0], np.zeros(3), np.zeros(3), 0.0)

@@ -51,8 +51,11 @@ def _fast_msgs(link, gcs, k: int, sysid: int):
             mav.MAVLink_extended_sys_state_message(0, 2),
         ]
     out = [(Direction.RX, link.decode(bytearray(m.pack(link)))) for m in rx]
-    tx = [mav.MAVLink_set_position_target_local_ned_message(t, sysid, 1, 1, 2048, 5.0, -3.0, -5.0,
-                                                            0.1, 0, 0, 0, 0, 0, 0, 0)]
+    tx = [
+        mav.MAVLink_set_position_target_local_ned_message(
+            t, sysid, 1, 1, 2048, 5.0, -3.0, -5.0, 0.1, 0, 0, 0, 0, 0, 0, 0
+        )
+    ]
     if k % RATE_HZ == 0:
         tx.append(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
     for m in tx:
@@ -73,9 +76,12 @@ def throughput(n_messages: int, tmp: Path) -> dict:
         rec.record_mavlink(d, 1, m, t0_ns + i * 10_000)
     rec.close()
     cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
-    return {"messages": n_messages, "mavlink_msgs_per_s_cpu": round(n_messages / cpu),
-            "mavlink_msgs_per_s_wall": round(n_messages / wall),
-            "bytes_per_message": round((tmp / "throughput.mcap").stat().st_size / n_messages, 1)}
+    return {
+        "messages": n_messages,
+        "mavlink_msgs_per_s_cpu": round(n_messages / cpu),
+        "mavlink_msgs_per_s_wall": round(n_messages / wall),
+        "bytes_per_message": round((tmp / "throughput.mcap").stat().st_size / n_messages, 1),
+    }
 
 
 def size_per_vehicle_minute(n_vehicles: int, minutes: float, tmp: Path, foxglove: bool) -> dict:
@@ -100,13 +106,23 @@ def size_per_vehicle_minute(n_vehicles: int, minutes: float, tmp: Path, foxglove
                 rec.record_vehicle_poses(t_ns, sysids, pos, quat)
                 rec.record_references(t_ns, sysids, pos + 0.01, quat)
                 if k % 5 == 0:
-                    rec.record_scene(t_ns, sysids, pos, quat, virtual_mass_enu_m=pos,
-                                     springs=[(i, (i + 1) % n_vehicles) for i in range(n_vehicles)],
-                                     target_enu_m=(0, 0, 5), circle_center_enu_m=(0, 0, 5), circle_radius_m=5.0)
+                    rec.record_scene(
+                        t_ns,
+                        sysids,
+                        pos,
+                        quat,
+                        virtual_mass_enu_m=pos,
+                        springs=[(i, (i + 1) % n_vehicles) for i in range(n_vehicles)],
+                        target_enu_m=(0, 0, 5),
+                        circle_center_enu_m=(0, 0, 5),
+                        circle_radius_m=5.0,
+                    )
                     rec.record_coordinator_state(t_ns, "FORMATION", 0.8, sysids, np.full(n_vehicles, 0.1))
     size = path.stat().st_size
-    return {"bytes_per_vehicle_minute": round(size / n_vehicles / minutes),
-            "mavlink_msgs_per_vehicle_minute": round(n_mav / n_vehicles / minutes)}
+    return {
+        "bytes_per_vehicle_minute": round(size / n_vehicles / minutes),
+        "mavlink_msgs_per_vehicle_minute": round(n_mav / n_vehicles / minutes),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,8 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        out = {"json_encoder": "orjson" if recorder_module.orjson is not None else "json (stdlib)",
-               "python": sys.version.split()[0], "cpus": os.cpu_count()}
+        out = {
+            "json_encoder": "orjson" if recorder_module.orjson is not None else "json (stdlib)",
+            "python": sys.version.split()[0],
+            "cpus": os.cpu_count(),
+        }
         out.update(throughput(args.messages, tmp))
         mav_only = size_per_vehicle_minute(args.vehicles, args.minutes, tmp, foxglove=False)
         with_fox = size_per_vehicle_minute(args.vehicles, args.minutes, tmp, foxglove=True)

@@ -116,11 +116,19 @@ def vehicle_child(argv: list[str]) -> int:
             profiler.dump_stats(str(Path(os.environ[_OUT_ENV]) / f"vehicle-{opts.sysid}.prof"))
         runner.close()
     out = {
-        "sim_s": stats.sim_s, "wall_s": stats.wall_s, "ticks": stats.ticks, "rebases": runner.clock.rebases,
+        "sim_s": stats.sim_s,
+        "wall_s": stats.wall_s,
+        "ticks": stats.ticks,
+        "rebases": runner.clock.rebases,
         "cpu_s": time.process_time(),
-        "vehicles": {str(node.sysid): {"sent": sum(s.stats().sent for s in node.sessions),
-                                        "received": sum(s.stats().frames_ok for s in node.sessions),
-                                        "applied": applied[node.sysid]} for node in runner.nodes},
+        "vehicles": {
+            str(node.sysid): {
+                "sent": sum(s.stats().sent for s in node.sessions),
+                "received": sum(s.stats().frames_ok for s in node.sessions),
+                "applied": applied[node.sysid],
+            }
+            for node in runner.nodes
+        },
     }
     (Path(os.environ[_OUT_ENV]) / f"child-{opts.sysid}.json").write_text(json.dumps(out))
     return 0
@@ -171,8 +179,16 @@ def _pct(values, q) -> float | None:
     return None if len(values) == 0 else round(float(np.percentile(values, q)), 3)
 
 
-def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bool, telemetry_hz: float,
-            max_wall_s: float, hold_s: float = 2.0) -> dict:
+def measure(
+    n: int,
+    seconds: float,
+    per_process: int,
+    out_dir: Path,
+    profile: bool,
+    telemetry_hz: float,
+    max_wall_s: float,
+    hold_s: float = 2.0,
+) -> dict:
     import gcs.flight.phases
     import gcs.orchestrator as orch
     import gcs.vehicle
@@ -217,8 +233,15 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
     command = [sys.executable, str(Path(__file__).resolve()), "vehicle-child"]
     # Free-running (not gcs run's default lockstep): real time means the simulators keep the wall clock's
     # pace whatever the ground station does, and the latency is then send -> applied, not a pipeline delay.
-    options = orch.RunOptions(out_dir=out_dir, speedup=1.0, base_port=0, vehicle_sim=command, figures=False,
-                              vehicles_per_process=per_process, lockstep=False)
+    options = orch.RunOptions(
+        out_dir=out_dir,
+        speedup=1.0,
+        base_port=0,
+        vehicle_sim=command,
+        figures=False,
+        vehicles_per_process=per_process,
+        lockstep=False,
+    )
     os.environ[_OUT_ENV] = str(out_dir)
     if profile:
         os.environ[_PROFILE_ENV] = "1"
@@ -236,6 +259,7 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
 
             profiler = cProfile.Profile()
             profiler.enable()
+
         async def bounded():
             try:
                 return await asyncio.wait_for(orch.run_simulated_mission(mission, options), max_wall_s)
@@ -286,16 +310,28 @@ def measure(n: int, seconds: float, per_process: int, out_dir: Path, profile: bo
         "clock_rebases": sum(c["rebases"] for c in children),
         # CPU seconds per wall second over the whole run (1.0 = one core busy): the ground station
         # (this process, report building included) and the busiest vehicle process.
-        "cpu_load": {"gcs": round(gcs_cpu_s / wall_s, 3),
-                     "vehicle_process_max": round(max((c["cpu_s"] / c["wall_s"] for c in children if c["wall_s"] > 0),
-                                                      default=0.0), 3)},
-        "setpoint_latency_ms": {"p50": _pct(latencies_ms, 50), "p99": _pct(latencies_ms, 99),
-                                "max": _pct(latencies_ms, 100), "matched": round(applied_n / max(1, sum(map(len, sent.values()))), 4),
-                                "samples": applied_n},
-        "gcs_loop_ms": {"p50": _pct(loop_ms, 50), "p99": _pct(loop_ms, 99), "max": _pct(loop_ms, 100),
-                        "iterations": len(loop_s),
-                        "period_p50": _pct(np.diff(wakes) * 1e3, 50), "period_p99": _pct(np.diff(wakes) * 1e3, 99),
-                        "budget_ms": round(1e3 / mission.setpoints.rate_hz, 1)},
+        "cpu_load": {
+            "gcs": round(gcs_cpu_s / wall_s, 3),
+            "vehicle_process_max": round(
+                max((c["cpu_s"] / c["wall_s"] for c in children if c["wall_s"] > 0), default=0.0), 3
+            ),
+        },
+        "setpoint_latency_ms": {
+            "p50": _pct(latencies_ms, 50),
+            "p99": _pct(latencies_ms, 99),
+            "max": _pct(latencies_ms, 100),
+            "matched": round(applied_n / max(1, sum(map(len, sent.values()))), 4),
+            "samples": applied_n,
+        },
+        "gcs_loop_ms": {
+            "p50": _pct(loop_ms, 50),
+            "p99": _pct(loop_ms, 99),
+            "max": _pct(loop_ms, 100),
+            "iterations": len(loop_s),
+            "period_p50": _pct(np.diff(wakes) * 1e3, 50),
+            "period_p99": _pct(np.diff(wakes) * 1e3, 99),
+            "budget_ms": round(1e3 / mission.setpoints.rate_hz, 1),
+        },
         "messages": {
             "vehicle_to_gcs": {"sent": v_sent, "received": gcs_rx, "dropped": v_sent - gcs_rx},
             "gcs_to_vehicle": {"sent": gcs_tx, "received": v_recv, "dropped": gcs_tx - v_recv},
@@ -312,31 +348,66 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1, 10, 50, 100, 250])
     ap.add_argument("--seconds", type=float, default=60.0, help="formation time-out (simulated s) of each flight")
-    ap.add_argument("--hold", type=float, default=35.0,
-                    help="hold the converged ring this long (simulated s; the default makes a flight of about 60 s)")
-    ap.add_argument("--vehicles-per-process", type=int, default=250,
-                    help="vehicles per vehicle-sim process (default 250: one process, the batch-first core)")
+    ap.add_argument(
+        "--hold",
+        type=float,
+        default=35.0,
+        help="hold the converged ring this long (simulated s; the default makes a flight of about 60 s)",
+    )
+    ap.add_argument(
+        "--vehicles-per-process",
+        type=int,
+        default=250,
+        help="vehicles per vehicle-sim process (default 250: one process, the batch-first core)",
+    )
     ap.add_argument("--out", type=Path, default=None, help="keep logs here (default: a temporary directory)")
-    ap.add_argument("--telemetry-hz", type=float, default=50.0,
-                    help="rate of the fast SPEC §7 streams (the ground station asks for 25 Hz in flight)")
-    ap.add_argument("--max-wall", type=float, default=300.0,
-                    help="stop a flight after this many wall seconds (an overloaded machine may never finish)")
+    ap.add_argument(
+        "--telemetry-hz",
+        type=float,
+        default=50.0,
+        help="rate of the fast SPEC §7 streams (the ground station asks for 25 Hz in flight)",
+    )
+    ap.add_argument(
+        "--max-wall",
+        type=float,
+        default=300.0,
+        help="stop a flight after this many wall seconds (an overloaded machine may never finish)",
+    )
     ap.add_argument("--profile", action="store_true", help="cProfile the ground station and vehicle process 1")
     opts = ap.parse_args()
     results = []
     with contextlib.ExitStack() as stack:
         base = opts.out or Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="scale-")))
         for n in opts.n:
-            results.append(measure(n, opts.seconds, opts.vehicles_per_process, base / f"n{n}", opts.profile,
-                                   opts.telemetry_hz, opts.max_wall, opts.hold))
+            results.append(
+                measure(
+                    n,
+                    opts.seconds,
+                    opts.vehicles_per_process,
+                    base / f"n{n}",
+                    opts.profile,
+                    opts.telemetry_hz,
+                    opts.max_wall,
+                    opts.hold,
+                )
+            )
             print(json.dumps(results[-1]), file=sys.stderr, flush=True)
-    print(json.dumps({
-        "physics_hz": 500, "setpoint_hz": 50, "telemetry_requested_hz": dict(telemetry_rates(opts.telemetry_hz)),
-        "speedup": 1.0, "lockstep": False, "cpu_count": os.cpu_count(),
-        "vehicles_per_process": opts.vehicles_per_process,
-        "command": " ".join(shlex.quote(a) for a in sys.argv),
-        "results": results,
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "physics_hz": 500,
+                "setpoint_hz": 50,
+                "telemetry_requested_hz": dict(telemetry_rates(opts.telemetry_hz)),
+                "speedup": 1.0,
+                "lockstep": False,
+                "cpu_count": os.cpu_count(),
+                "vehicles_per_process": opts.vehicles_per_process,
+                "command": " ".join(shlex.quote(a) for a in sys.argv),
+                "results": results,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -55,8 +55,9 @@ def _missions():
     full = text.replace("safety_distance_m = 0.5", "safety_distance_m = 0.5\nseparation_horizon_s = 0.0")
     return {
         "thesis_5quad": load_mission(ROOT / "missions" / "thesis_5quad.toml"),
-        "thesis_5quad_full_flight": parse_mission(full, "thesis_5quad (separation_horizon_s = 0)",
-                                                  base_dir=ROOT / "missions"),
+        "thesis_5quad_full_flight": parse_mission(
+            full, "thesis_5quad (separation_horizon_s = 0)", base_dir=ROOT / "missions"
+        ),
     }
 
 
@@ -66,11 +67,15 @@ def _fly(mission, seeds) -> dict:
     wall, cpu = time.monotonic() - t0, time.process_time() - c0
     sim = sum(f.sim_time_s for f in flights)
     return {
-        "seeds": len(seeds), "vehicles": len(seeds) * mission.n_vehicles,
-        "mission_s_per_seed": flights[0].sim_time_s, "converged": sum(f.result.converged for f in flights),
-        "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+        "seeds": len(seeds),
+        "vehicles": len(seeds) * mission.n_vehicles,
+        "mission_s_per_seed": flights[0].sim_time_s,
+        "converged": sum(f.result.converged for f in flights),
+        "wall_s": round(wall, 3),
+        "cpu_s": round(cpu, 3),
         "rtf_per_mission": round(flights[0].sim_time_s / wall * len(seeds), 1) if len(seeds) == 1 else None,
-        "rtf_aggregate": round(sim / wall, 1), "rtf_cpu": round(sim / cpu, 1),
+        "rtf_aggregate": round(sim / wall, 1),
+        "rtf_cpu": round(sim / cpu, 1),
     }
 
 
@@ -92,8 +97,10 @@ def _physics(mission, seeds: int, ticks: int = 400) -> dict:
             batch.step(per_tick)
         wall, cpu = time.monotonic() - t0, time.process_time() - c0
         steps = ticks * per_tick * batch.n
-        out[name] = {"ns_per_vehicle_step_wall": round(wall / steps * 1e9, 1),
-                     "ns_per_vehicle_step_cpu": round(cpu / steps * 1e9, 1)}
+        out[name] = {
+            "ns_per_vehicle_step_wall": round(wall / steps * 1e9, 1),
+            "ns_per_vehicle_step_cpu": round(cpu / steps * 1e9, 1),
+        }
     return out
 
 
@@ -105,18 +112,43 @@ def _cli(mission_path: Path, seeds: int, jobs: int, batch: int, extra_toml: str 
             path.write_text(extra_toml, "utf-8")
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.monotonic()
-        proc = subprocess.run([sys.executable, "-m", "formation_mc", str(path), "--seeds", f"1-{seeds}",
-                               "--jobs", str(jobs), "--batch", str(batch), "--out", str(Path(tmp) / "out"), "-q"],
-                              capture_output=True, text=True, cwd=ROOT)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "formation_mc",
+                str(path),
+                "--seeds",
+                f"1-{seeds}",
+                "--jobs",
+                str(jobs),
+                "--batch",
+                str(batch),
+                "--out",
+                str(Path(tmp) / "out"),
+                "-q",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
         wall = time.monotonic() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         summary = json.loads((Path(tmp) / "out" / "summary.json").read_text()) if proc.returncode in (0, 1) else {}
     sim = summary.get("sim_time_s_total", float("nan"))
-    return {"seeds": seeds, "jobs": jobs, "batch": batch, "exit_code": proc.returncode,
-            "converged": summary.get("converged"), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
-            "rtf_aggregate": round(sim / wall, 1), "rtf_cpu": round(sim / cpu, 1),
-            "stderr_tail": proc.stderr.strip().splitlines()[-1:] if proc.returncode not in (0, 1) else []}
+    return {
+        "seeds": seeds,
+        "jobs": jobs,
+        "batch": batch,
+        "exit_code": proc.returncode,
+        "converged": summary.get("converged"),
+        "wall_s": round(wall, 2),
+        "cpu_s": round(cpu, 2),
+        "rtf_aggregate": round(sim / wall, 1),
+        "rtf_cpu": round(sim / cpu, 1),
+        "stderr_tail": proc.stderr.strip().splitlines()[-1:] if proc.returncode not in (0, 1) else [],
+    }
 
 
 def main() -> int:
@@ -128,21 +160,36 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = ap.parse_args()
     missions = _missions()
-    out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                             "loadavg_before": [round(x, 2) for x in os.getloadavg()]},
-                 "target": "gcs simulate >= 500x real time for the 5-vehicle mission", "cases": {}}
+    out: dict = {
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "loadavg_before": [round(x, 2) for x in os.getloadavg()],
+        },
+        "target": "gcs simulate >= 500x real time for the 5-vehicle mission",
+        "cases": {},
+    }
     fly_batch(missions["thesis_5quad"], [0])  # warm-up: load the cached numba kernels
-    text_full = (ROOT / "missions" / "thesis_5quad.toml").read_text("utf-8").replace(
-        "safety_distance_m = 0.5", "safety_distance_m = 0.5\nseparation_horizon_s = 0.0")
-    out["physics"] = {"one_seed": _physics(missions["thesis_5quad"], 1, 2000),
-                      "batch": _physics(missions["thesis_5quad"], args.batch)}
+    text_full = (
+        (ROOT / "missions" / "thesis_5quad.toml")
+        .read_text("utf-8")
+        .replace("safety_distance_m = 0.5", "safety_distance_m = 0.5\nseparation_horizon_s = 0.0")
+    )
+    out["physics"] = {
+        "one_seed": _physics(missions["thesis_5quad"], 1, 2000),
+        "batch": _physics(missions["thesis_5quad"], args.batch),
+    }
     print(f"physics: {json.dumps(out['physics'])}", file=sys.stderr, flush=True)
     for name, mission in missions.items():
         case = {"one_seed": _fly(mission, [1]), "batch": _fly(mission, list(range(1, args.batch + 1)))}
         if not args.skip_cli:
-            case["cli_jobs"] = _cli(ROOT / "missions" / "thesis_5quad.toml", args.seeds_cli, args.jobs,
-                                    max(1, -(-args.seeds_cli // args.jobs)),
-                                    None if name == "thesis_5quad" else text_full)
+            case["cli_jobs"] = _cli(
+                ROOT / "missions" / "thesis_5quad.toml",
+                args.seeds_cli,
+                args.jobs,
+                max(1, -(-args.seeds_cli // args.jobs)),
+                None if name == "thesis_5quad" else text_full,
+            )
         out["cases"][name] = case
         print(f"{name}: {json.dumps(case)}", file=sys.stderr, flush=True)
     out["machine"]["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]

@@ -31,17 +31,37 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _simulate(mission: Path, seeds: int, batch: int, out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gcs", "simulate", str(mission), "--seeds", f"1-{seeds}",
-                             "--batch", str(batch), "--out", str(out), "-q", *extra],
-                            cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "simulate",
+            str(mission),
+            "--seeds",
+            f"1-{seeds}",
+            "--batch",
+            str(batch),
+            "--out",
+            str(out),
+            "-q",
+            *extra,
+        ],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _reports(out: Path, seeds: int) -> dict[int, dict]:
     def flight(d: dict) -> dict:  # what depends on the seed alone, not on the wall clock or the batch
         return {k: v for k, v in d.items() if k not in ("wall_time_s", "simulator")}
 
-    return {s: flight(json.loads((out / f"seed_{s:04d}" / "report.json").read_text()))
-            for s in range(1, seeds + 1) if (out / f"seed_{s:04d}" / "report.json").is_file()}
+    return {
+        s: flight(json.loads((out / f"seed_{s:04d}" / "report.json").read_text()))
+        for s in range(1, seeds + 1)
+        if (out / f"seed_{s:04d}" / "report.json").is_file()
+    }
 
 
 def main() -> int:
@@ -54,22 +74,35 @@ def main() -> int:
     args = ap.parse_args()
     import distributed
 
-    result: dict = {"mission": args.mission.name, "seeds": args.seeds, "batch": args.batch, "cpus": os.cpu_count(),
-                    "loadavg_start": list(os.getloadavg())}
+    result: dict = {
+        "mission": args.mission.name,
+        "seeds": args.seeds,
+        "batch": args.batch,
+        "cpus": os.cpu_count(),
+        "loadavg_start": list(os.getloadavg()),
+    }
     with tempfile.TemporaryDirectory(prefix="simulate-cluster-") as tmp:
         tmp_path = Path(tmp)
         print(f"one process: {args.seeds} seeds ...", file=sys.stderr, flush=True)
         t0 = time.monotonic()
         one = _simulate(args.mission, args.seeds, args.batch, tmp_path / "one_process")
         _, err = one.communicate(timeout=args.timeout)
-        result["one_process"] = {"exit_status": one.returncode, "wall_s": round(time.monotonic() - t0, 2),
-                                 "last_line": err.strip().splitlines()[-1] if err.strip() else ""}
+        result["one_process"] = {
+            "exit_status": one.returncode,
+            "wall_s": round(time.monotonic() - t0, 2),
+            "last_line": err.strip().splitlines()[-1] if err.strip() else "",
+        }
         print(f"two-worker cluster: {args.seeds} seeds, one worker killed mid-batch ...", file=sys.stderr, flush=True)
-        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                      dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        with (
+            distributed.LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+            ) as cluster,
+            distributed.Client(cluster) as client,
+        ):
             t0 = time.monotonic()
-            run = _simulate(args.mission, args.seeds, args.batch, tmp_path / "cluster", "--cluster",
-                            cluster.scheduler_address)
+            run = _simulate(
+                args.mission, args.seeds, args.batch, tmp_path / "cluster", "--cluster", cluster.scheduler_address
+            )
             lines: list[str] = []
             reader = threading.Thread(target=lambda: lines.extend(run.stderr), daemon=True)
             reader.start()
@@ -86,13 +119,20 @@ def main() -> int:
                     time.sleep(0.05)
             run.wait(timeout=args.timeout)
             reader.join(10)
-            result["cluster"] = {"exit_status": run.returncode, "wall_s": round(time.monotonic() - t0, 2),
-                                 "worker_killed": killed, "killed_after_s": killed_at_s,
-                                 "last_line": lines[-1].strip() if lines else ""}
+            result["cluster"] = {
+                "exit_status": run.returncode,
+                "wall_s": round(time.monotonic() - t0, 2),
+                "worker_killed": killed,
+                "killed_after_s": killed_at_s,
+                "last_line": lines[-1].strip() if lines else "",
+            }
         a, b = _reports(tmp_path / "one_process", args.seeds), _reports(tmp_path / "cluster", args.seeds)
-        result["reports"] = {"one_process": len(a), "cluster": len(b),
-                             "identical": sum(1 for s in a if s in b and a[s] == b[s]),
-                             "differing_seeds": sorted(s for s in set(a) | set(b) if a.get(s) != b.get(s))}
+        result["reports"] = {
+            "one_process": len(a),
+            "cluster": len(b),
+            "identical": sum(1 for s in a if s in b and a[s] == b[s]),
+            "differing_seeds": sorted(s for s in set(a) | set(b) if a.get(s) != b.get(s)),
+        }
     result["loadavg_end"] = list(os.getloadavg())
     text = json.dumps(result, indent=2)
     print(text)

@@ -72,10 +72,28 @@ MISSION = ROOT / "missions" / "thesis_5quad.toml"
 AXES = ("phi", "theta", "psi", "x", "y", "z")
 
 
-def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool | None = None,
-        pin_cpus: bool = True) -> dict:
-    cmd = [sys.executable, "-m", "gcs", "run", str(MISSION), "--speedup", f"{speedup:g}", "--seed", str(seed),
-           "--vehicles-per-process", str(per_process), "--base-port", "0", "--out", str(out), "--no-figures", "-q"]
+def fly(
+    speedup: float, per_process: int, out: Path, seed: int, lockstep: bool | None = None, pin_cpus: bool = True
+) -> dict:
+    cmd = [
+        sys.executable,
+        "-m",
+        "gcs",
+        "run",
+        str(MISSION),
+        "--speedup",
+        f"{speedup:g}",
+        "--seed",
+        str(seed),
+        "--vehicles-per-process",
+        str(per_process),
+        "--base-port",
+        "0",
+        "--out",
+        str(out),
+        "--no-figures",
+        "-q",
+    ]
     if lockstep is not None:
         cmd.append("--lockstep" if lockstep else "--no-lockstep")
     if not pin_cpus:
@@ -113,6 +131,7 @@ def fly(speedup: float, per_process: int, out: Path, seed: int, lockstep: bool |
 
 def yardstick_ms() -> float:
     """CPU ms of a fixed pure-Python workload, median of five (see the module docstring)."""
+
     def work() -> int:
         table: dict[int, str] = {}
         for i in range(20_000):
@@ -138,8 +157,13 @@ def setpoint_gaps(mcap_path: Path) -> dict:
     if gaps.size == 0:
         return {"samples": 0}
     inside = gaps[10:-10]  # without the stream's first and last setpoints (the engage and land transitions)
-    return {"samples": int(gaps.size), "p50": float(np.percentile(gaps, 50)), "p95": float(np.percentile(gaps, 95)),
-            "max": float(gaps.max()), "max_inside": float(inside.max()) if inside.size else None}
+    return {
+        "samples": int(gaps.size),
+        "p50": float(np.percentile(gaps, 50)),
+        "p95": float(np.percentile(gaps, 95)),
+        "max": float(gaps.max()),
+        "max_inside": float(inside.max()) if inside.size else None,
+    }
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -238,8 +262,11 @@ def stream_cpu(samples: list[tuple[float, float, float]], mcap_path: Path) -> di
     wall_s = samples[b][0] - samples[a][0]
     sim_s = wall_s * (rows[-1][1] - rows[0][1]) / (rows[-1][0] - rows[0][0])  # at the stream's own speed
     per = 0.020 / sim_s * 1000.0
-    return {"ground_station": round((samples[b][1] - samples[a][1]) * per, 2),
-            "simulators": round((samples[b][2] - samples[a][2]) * per, 2), "window_wall_s": round(wall_s, 2)}
+    return {
+        "ground_station": round((samples[b][1] - samples[a][1]) * per, 2),
+        "simulators": round((samples[b][2] - samples[a][2]) * per, 2),
+        "window_wall_s": round(wall_s, 2),
+    }
 
 
 def stream_speedup(mcap_path: Path) -> float | None:
@@ -262,12 +289,26 @@ def count_log(mcap_path: Path, needle: str) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--speedup", type=float, nargs="+", default=[20.0],
-                    help="speed-ups to compare with the speed-up-1 run (default 20)")
-    ap.add_argument("--vehicles-per-process", type=int, default=5,
-                    help="vehicles per vehicle-sim process in both runs (default 5: one process)")
-    ap.add_argument("--repeat", type=int, default=1, metavar="N",
-                    help="fly each fast pinned/unpinned pair N times, in alternating order (default 1)")
+    ap.add_argument(
+        "--speedup",
+        type=float,
+        nargs="+",
+        default=[20.0],
+        help="speed-ups to compare with the speed-up-1 run (default 20)",
+    )
+    ap.add_argument(
+        "--vehicles-per-process",
+        type=int,
+        default=5,
+        help="vehicles per vehicle-sim process in both runs (default 5: one process)",
+    )
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="N",
+        help="fly each fast pinned/unpinned pair N times, in alternating order (default 1)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="keep both runs' logs here")
     opts = ap.parse_args()
@@ -282,16 +323,23 @@ def main() -> None:
                 pair = [(s, None, True, f"x{s:g}-{k}"), (s, None, False, f"x{s:g}-unpinned-{k}")]
                 plan += pair if k % 2 == 0 else pair[::-1]
         for s, lockstep, pin, name in plan:
-            print(f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''}"
-                  f"{'' if pin else ' (--no-pin-cpus)'} ...", file=sys.stderr, flush=True)
+            print(
+                f"flying at speed-up {s:g}{' (free-running)' if lockstep is False else ''}"
+                f"{'' if pin else ' (--no-pin-cpus)'} ...",
+                file=sys.stderr,
+                flush=True,
+            )
             before_ms = yardstick_ms()  # the machine's speed right before this flight: it drifts within minutes
             runs.append(fly(s, opts.vehicles_per_process, base / name, opts.seed, lockstep, pin))
             runs[-1]["yardstick_ms_before"] = before_ms
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
 
     def rel(fast: dict, slow: dict) -> dict:
-        return {a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
-                for a in AXES if slow["rms_mean"][a] > 0}
+        return {
+            a: round((fast["rms_mean"][a] - slow["rms_mean"][a]) / slow["rms_mean"][a], 3)
+            for a in AXES
+            if slow["rms_mean"][a] > 0
+        }
 
     one, free = runs[0], runs[1]
     for fast in runs[2:]:
@@ -299,7 +347,8 @@ def main() -> None:
         fast["rms_within_10_percent"] = all(abs(v) <= 0.10 for v in fast["rms_rel_diff"].values())
         fast["rms_rel_diff_free_running"] = rel(fast, free)
         fast["rms_within_10_percent_of_free_running"] = all(
-            abs(v) <= 0.10 for v in fast["rms_rel_diff_free_running"].values())
+            abs(v) <= 0.10 for v in fast["rms_rel_diff_free_running"].values()
+        )
         fast["target_met"] = bool(fast["achieved_speedup"] >= 20.0 and fast["rms_within_10_percent"])
         fast["log_span_rel_diff"] = round((fast["log_span_s"] - one["log_span_s"]) / one["log_span_s"], 4)
     free["rms_rel_diff_to_x1"] = rel(free, one)
@@ -307,17 +356,32 @@ def main() -> None:
     for s in opts.speedup:
         for pin in (True, False):
             same = [r for r in runs[2:] if r["speedup_requested"] == s and r["pin_cpus"] is pin]
-            summary.append({
-                "speedup_requested": s, "pin_cpus": pin, "runs": len(same),
-                "formation_speedup_median": float(np.median([r["formation_speedup"] for r in same])),
-                "achieved_speedup_median": float(np.median([r["achieved_speedup"] for r in same])),
-                "rms_rel_diff_max": max(max(abs(v) for v in r["rms_rel_diff"].values()) for r in same),
-                "target_met": sum(r["target_met"] for r in same),
-            })
-    print(json.dumps({"mission": str(MISSION.relative_to(ROOT)), "cpu_count": os.cpu_count(),
-                      "loadavg_before": load_before, "loadavg_after": os.getloadavg(),
-                      "yardstick_ms": {"before": yardstick_before, "after": yardstick_ms()}, "target": ">= 20x, RMS within 10 % of speed-up 1",
-                      "summary": summary, "runs": runs}, indent=2))
+            summary.append(
+                {
+                    "speedup_requested": s,
+                    "pin_cpus": pin,
+                    "runs": len(same),
+                    "formation_speedup_median": float(np.median([r["formation_speedup"] for r in same])),
+                    "achieved_speedup_median": float(np.median([r["achieved_speedup"] for r in same])),
+                    "rms_rel_diff_max": max(max(abs(v) for v in r["rms_rel_diff"].values()) for r in same),
+                    "target_met": sum(r["target_met"] for r in same),
+                }
+            )
+    print(
+        json.dumps(
+            {
+                "mission": str(MISSION.relative_to(ROOT)),
+                "cpu_count": os.cpu_count(),
+                "loadavg_before": load_before,
+                "loadavg_after": os.getloadavg(),
+                "yardstick_ms": {"before": yardstick_before, "after": yardstick_ms()},
+                "target": ">= 20x, RMS within 10 % of speed-up 1",
+                "summary": summary,
+                "runs": runs,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

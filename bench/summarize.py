@@ -92,8 +92,10 @@ def _physics(path: Path) -> tuple[str, str, str, str]:
 
 def _vehicle(path: Path) -> tuple[str, str, str, str]:
     d = _load_json(path)
-    figure = (f"{d['cpu_s_per_vehicle_s_at_1x']:.3f} CPU-s per vehicle-s at 1x; {d['max_speedup']:.1f}x flat out "
-              f"({d['cpu_limited_speedup']:.1f}x CPU-limited)")
+    figure = (
+        f"{d['cpu_s_per_vehicle_s_at_1x']:.3f} CPU-s per vehicle-s at 1x; {d['max_speedup']:.1f}x flat out "
+        f"({d['cpu_limited_speedup']:.1f}x CPU-limited)"
+    )
     short = f"{d['cpu_s_per_vehicle_s_at_1x']:.3f} CPU-s per vehicle-s; {d['max_speedup']:.0f}x flat out"
     t = d["targets"]
     met = d["cpu_s_per_vehicle_s_at_1x"] <= t["cpu_s_per_vehicle_s_at_1x"] and d["max_speedup"] >= t["max_speedup"]
@@ -105,17 +107,21 @@ def _node_tick(path: Path) -> tuple[str, str, str, str]:
     b = d.get("breakdown_us_per_vehicle_tick", {})
     parts = ", ".join(f"{k} {v:.0f}" for k, v in b.items() if k != "poll")
     us = d["us_per_vehicle_tick"]["mean"]
-    figure = (f"n = {d['n']}: {us:.1f} us per vehicle-tick ({parts}); "
-              f"real-time factor {d['real_time_factor']:.2f} on one core")
+    figure = (
+        f"n = {d['n']}: {us:.1f} us per vehicle-tick ({parts}); "
+        f"real-time factor {d['real_time_factor']:.2f} on one core"
+    )
     return figure, f"{us:.0f} us per vehicle-tick at n = {d['n']}", "-", "-"
 
 
 def _recorder(path: Path) -> tuple[str, str, str, str]:
     d = _load_json(path)
     rate = d["mavlink_msgs_per_s_cpu"]
-    figure = (f"{_thousands(rate)} msg/s per CPU-s; "
-              f"{d['bytes_per_vehicle_minute_mavlink'] / 1e6:.2f} MB per vehicle-minute "
-              f"({d['bytes_per_vehicle_minute_with_foxglove'] / 1e6:.2f} MB with the Foxglove channels)")
+    figure = (
+        f"{_thousands(rate)} msg/s per CPU-s; "
+        f"{d['bytes_per_vehicle_minute_mavlink'] / 1e6:.2f} MB per vehicle-minute "
+        f"({d['bytes_per_vehicle_minute_with_foxglove'] / 1e6:.2f} MB with the Foxglove channels)"
+    )
     return figure, f"{_thousands(rate)} msg/s per CPU-s", ">= 50,000 msg/s", _yes(rate >= 50_000)
 
 
@@ -129,9 +135,11 @@ def _coordinator(path: Path) -> tuple[str, str, str, str]:
 def _random_starts(path: Path) -> tuple[str, str, str, str]:
     c = _load_json(path)["configs"]
     robust, spec = c["robust"], c["spec"]
-    figure = (f"angular + repulsion: {robust['converged']} of {robust['runs']} converge, min separation "
-              f"{robust['min_separation_m']:.2f} m; the thesis's law: {spec['converged']} of {spec['runs']}, "
-              f"{spec['min_separation_m']:.2f} m")
+    figure = (
+        f"angular + repulsion: {robust['converged']} of {robust['runs']} converge, min separation "
+        f"{robust['min_separation_m']:.2f} m; the thesis's law: {spec['converged']} of {spec['runs']}, "
+        f"{spec['min_separation_m']:.2f} m"
+    )
     short = f"{robust['converged']} of {robust['runs']} converge, min separation {robust['min_separation_m']:.2f} m"
     met = robust["converged"] == robust["runs"] and robust["min_separation_m"] >= 0.5
     return figure, short, "all converge, min separation >= 0.5 m", _yes(met)
@@ -151,9 +159,17 @@ _WIND_LINE = re.compile(r"n=\s*(\d+):\s*([0-9.]+) us/step")
 
 
 def _wind(path: Path) -> tuple[str, str, str, str]:
-    us = [float(m.group(2)) for m in map(_WIND_LINE.search, path.read_text("utf-8").splitlines())
-          if m and m.group(1) == "100"]
-    return f"{_span(us)} us per step for 100 vehicles ({len(us)} cases)", f"{_span(us, '{:.0f}')} us per step, n = 100", "-", "-"
+    us = [
+        float(m.group(2))
+        for m in map(_WIND_LINE.search, path.read_text("utf-8").splitlines())
+        if m and m.group(1) == "100"
+    ]
+    return (
+        f"{_span(us)} us per step for 100 vehicles ({len(us)} cases)",
+        f"{_span(us, '{:.0f}')} us per step, n = 100",
+        "-",
+        "-",
+    )
 
 
 def _mission_safety_distance_m(mission: str) -> float:
@@ -162,7 +178,9 @@ def _mission_safety_distance_m(mission: str) -> float:
     from gcs.mission import load_mission
 
     path = Path(mission)
-    return load_mission(path if path.is_absolute() else BENCH_DIR.parent / "missions" / path.name).formation.safety_distance_m
+    return load_mission(
+        path if path.is_absolute() else BENCH_DIR.parent / "missions" / path.name
+    ).formation.safety_distance_m
 
 
 def _faults(path: Path) -> tuple[str, str, str, str]:
@@ -174,9 +192,12 @@ def _faults(path: Path) -> tuple[str, str, str, str]:
     down = sum(e in ("landed_disarmed", "landed_by_failsafe") for e in endings)
     safety_m = _mission_safety_distance_m(d["mission"])
     min_sep = min((c["min_separation_m"] for c in runs if c.get("min_separation_m") is not None), default=None)
-    figure = (f"{converged} of {len(cells)} loss/delay cells converge (loss up to {100 * max(c['loss'] for c in cells):.0f} %, "
-              f"delay up to {max(c['delay_ms'] for c in cells):.0f} ms); {down} of {len(endings)} vehicle endings "
-              "landed and disarmed")
+    figure = (
+        f"{converged} of {len(cells)} loss/delay cells converge "
+        f"(loss up to {100 * max(c['loss'] for c in cells):.0f} %, "
+        f"delay up to {max(c['delay_ms'] for c in cells):.0f} ms); {down} of {len(endings)} vehicle endings "
+        "landed and disarmed"
+    )
     short = f"{converged} of {len(cells)} cells converge, {down} of {len(endings)} vehicles landed"
     if min_sep is not None:
         figure += f"; minimum separation {min_sep:.2f} m"
@@ -184,13 +205,25 @@ def _faults(path: Path) -> tuple[str, str, str, str]:
     lost_s = None
     if b:
         lost_s = b["gcs_declared_lost_after_cut_s"]
-        figure += (f"; blackout: failsafe hold {b['vehicle_failsafe_after_cut_s']:.1f} s, declared lost "
-                   f"{lost_s:.2f} s after the cut")
+        figure += (
+            f"; blackout: failsafe hold {b['vehicle_failsafe_after_cut_s']:.1f} s, declared lost "
+            f"{lost_s:.2f} s after the cut"
+        )
         short += f"; lost {lost_s:.2f} s after a cut"
-    met = (bool(cells) and down == len(endings) > 0 and lost_s is not None and lost_s <= 3.0
-           and min_sep is not None and min_sep >= safety_m)
-    return figure, short, (f"every vehicle landed in every cell, separation >= {safety_m:g} m; "
-                           "lost within 3 s"), _yes(met)
+    met = (
+        bool(cells)
+        and down == len(endings) > 0
+        and lost_s is not None
+        and lost_s <= 3.0
+        and min_sep is not None
+        and min_sep >= safety_m
+    )
+    return (
+        figure,
+        short,
+        (f"every vehicle landed in every cell, separation >= {safety_m:g} m; lost within 3 s"),
+        _yes(met),
+    )
 
 
 def _scale(path: Path) -> tuple[str, str, str, str]:
@@ -198,8 +231,10 @@ def _scale(path: Path) -> tuple[str, str, str, str]:
     parts = []
     for n, r in sorted(res.items()):
         if n in (100, max(res)):
-            parts.append(f"n = {n}: real-time factor {r['real_time_factor']:.4f}, setpoint latency p99 "
-                         f"{r['setpoint_latency_ms']['p99']:.1f} ms, loop p99 {r['gcs_loop_ms']['p99']:.1f} ms")
+            parts.append(
+                f"n = {n}: real-time factor {r['real_time_factor']:.4f}, setpoint latency p99 "
+                f"{r['setpoint_latency_ms']['p99']:.1f} ms, loop p99 {r['gcs_loop_ms']['p99']:.1f} ms"
+            )
     r100 = res.get(100)
     short = f"100 vehicles at real-time factor {r100['real_time_factor']:.4f}" if r100 else "n = 100 not flown"
     met = r100 is not None and r100["real_time_factor"] >= 0.99
@@ -218,7 +253,9 @@ def _speedup(path: Path) -> tuple[str, str, str, str]:
     parts = [f"{_span(v)}x for {s:g}x asked" for s, v in sorted(by_s.items())]
     rms = max(abs(x) for r in runs for x in r["rms_rel_diff"].values())
     met = sum(r["target_met"] for r in runs)
-    figure = f"{met} of {len(runs)} flights met the target: " + ", ".join(parts) + f"; RMS within {_pct(rms)} of the 1x run"
+    figure = (
+        f"{met} of {len(runs)} flights met the target: " + ", ".join(parts) + f"; RMS within {_pct(rms)} of the 1x run"
+    )
     short = f"{met} of {len(runs)} flights at 20x / 25x met it; RMS within {_pct(rms)}"
     return figure, short, ">= 20x, RMS within 10 % of the 1x run", _yes(met == len(runs))
 
@@ -247,11 +284,12 @@ def _thesis(path: Path) -> tuple[str, str, str, str]:
     for (n, wind), (t_att, t_xy, t_z) in thesis.TARGETS.items():
         vs = scenarios[thesis.scenario_name(n, "ib", wind)]["report"]["vehicles"].values()
         attitude += max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs) <= t_att
-        position += (max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs) <= t_xy
-                     and max(v["rms"]["z"] for v in vs) <= t_z)
+        position += max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs) <= t_xy and max(v["rms"]["z"] for v in vs) <= t_z
     k = len(thesis.TARGETS)
-    figure = (f"{converged} of {len(scenarios)} scenarios converge; IB position targets met in {position} of {k}, "
-              f"attitude in {attitude} of {k}")
+    figure = (
+        f"{converged} of {len(scenarios)} scenarios converge; IB position targets met in {position} of {k}, "
+        f"attitude in {attitude} of {k}"
+    )
     short = f"{converged} of {len(scenarios)} converge; IB position {position} of {k}, attitude {attitude} of {k}"
     return figure, short, "the thesis's IB RMS (Tables 5.2-5.7)", _yes(position == attitude == k)
 
@@ -260,9 +298,11 @@ def _simulate_cluster(path: Path) -> tuple[str, str, str, str]:
     d = _load_json(path)
     r, c = d["reports"], d["cluster"]
     killed = c["worker_killed"] is not None
-    figure = (f"{r['identical']} of {d['seeds']} seeds' reports identical to one process on a two-worker cluster, "
-              f"{'one worker killed after ' + format(c['killed_after_s'], '.1f') + ' s' if killed else 'no worker killed'}; "
-              f"{c['wall_s']:.1f} s against {d['one_process']['wall_s']:.1f} s in one process")
+    figure = (
+        f"{r['identical']} of {d['seeds']} seeds' reports identical to one process on a two-worker cluster, "
+        f"{'one worker killed after ' + format(c['killed_after_s'], '.1f') + ' s' if killed else 'no worker killed'}; "
+        f"{c['wall_s']:.1f} s against {d['one_process']['wall_s']:.1f} s in one process"
+    )
     short = f"{r['identical']} of {d['seeds']} seeds identical on 2 workers, one killed"
     met = killed and c["exit_status"] == 0 and r["identical"] == d["seeds"] == r["cluster"] and not r["differing_seeds"]
     return figure, short, "every seed identical, a killed worker's seeds re-run", _yes(met)
@@ -274,9 +314,11 @@ def _cluster(path: Path) -> tuple[str, str, str, str]:
     for name in ("dask", "ray"):
         e = d.get(name, {})
         if e.get("installed"):
-            parts.append(f"{name}: start {e['startup_s']:.1f} s, {e['rss_mb']:.0f} MB, {e['batches_s']:.2f} s for "
-                         f"{d['batches']} tasks ({d['ideal_batches_s']:.1f} s ideal), "
-                         f"{'re-ran' if e['recovered'] else 'lost'} a killed worker's")
+            parts.append(
+                f"{name}: start {e['startup_s']:.1f} s, {e['rss_mb']:.0f} MB, {e['batches_s']:.2f} s for "
+                f"{d['batches']} tasks ({d['ideal_batches_s']:.1f} s ideal), "
+                f"{'re-ran' if e['recovered'] else 'lost'} a killed worker's"
+            )
     dask = d["dask"]
     short = f"Dask: {dask['startup_s']:.1f} s to start, {dask['rss_mb']:.0f} MB, a killed worker's batch re-run"
     return "; ".join(parts), short, "the engine gcs simulate runs on (Dask)", _yes(bool(dask.get("recovered")))

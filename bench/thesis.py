@@ -40,55 +40,87 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
 AXES = ("phi", "theta", "psi", "x", "y", "z")
-AXIS_LABEL = {"phi": "e_phi (rad)", "theta": "e_theta (rad)", "psi": "e_psi (rad)",
-              "x": "e_X (m)", "y": "e_Y (m)", "z": "e_Z (m)"}
+AXIS_LABEL = {
+    "phi": "e_phi (rad)",
+    "theta": "e_theta (rad)",
+    "psi": "e_psi (rad)",
+    "x": "e_X (m)",
+    "y": "e_Y (m)",
+    "z": "e_Z (m)",
+}
 
 # Thesis chapter 5, cell by cell: THESIS[table][controller][vehicle] = (phi, theta, psi, X, Y, Z).
 THESIS: dict[str, dict[str, dict[int, tuple[float, ...]]]] = {
     "5.2": {  # 3 quadrotors, no disturbance
-        "ib": {1: (0.0007, 0.0025, 0.0005, 0.0117, 0.0032, 0.1311),
-               2: (0.0026, 0.0029, 0.0003, 0.0128, 0.0118, 0.1310),
-               3: (0.0025, 0.0032, 0.0009, 0.0128, 0.0115, 0.1310)},
-        "pid": {1: (0.0031, 0.0099, 0.0003, 0.0173, 0.0067, 0.0004),
-                2: (0.0097, 0.0100, 0.0004, 0.0167, 0.0168, 0.0034),
-                3: (0.0104, 0.0114, 0.0002, 0.0166, 0.0187, 0.0040)},
+        "ib": {
+            1: (0.0007, 0.0025, 0.0005, 0.0117, 0.0032, 0.1311),
+            2: (0.0026, 0.0029, 0.0003, 0.0128, 0.0118, 0.1310),
+            3: (0.0025, 0.0032, 0.0009, 0.0128, 0.0115, 0.1310),
+        },
+        "pid": {
+            1: (0.0031, 0.0099, 0.0003, 0.0173, 0.0067, 0.0004),
+            2: (0.0097, 0.0100, 0.0004, 0.0167, 0.0168, 0.0034),
+            3: (0.0104, 0.0114, 0.0002, 0.0166, 0.0187, 0.0040),
+        },
     },
     "5.3": {  # 3 quadrotors, Dryden wind
-        "ib": {1: (0.0009, 0.0026, 0.0013, 0.0117, 0.0033, 0.1311),
-               2: (0.0027, 0.0030, 0.0010, 0.0128, 0.0118, 0.1310),
-               3: (0.0026, 0.0032, 0.0012, 0.0127, 0.0115, 0.1310)},
-        "pid": {1: (0.0166, 0.0161, 0.0016, 0.0156, 0.0065, 0.0020),
-                2: (0.0131, 0.0225, 0.0016, 0.0144, 0.0161, 0.0039),
-                3: (0.0217, 0.0199, 0.0017, 0.0179, 0.0183, 0.0049)},
+        "ib": {
+            1: (0.0009, 0.0026, 0.0013, 0.0117, 0.0033, 0.1311),
+            2: (0.0027, 0.0030, 0.0010, 0.0128, 0.0118, 0.1310),
+            3: (0.0026, 0.0032, 0.0012, 0.0127, 0.0115, 0.1310),
+        },
+        "pid": {
+            1: (0.0166, 0.0161, 0.0016, 0.0156, 0.0065, 0.0020),
+            2: (0.0131, 0.0225, 0.0016, 0.0144, 0.0161, 0.0039),
+            3: (0.0217, 0.0199, 0.0017, 0.0179, 0.0183, 0.0049),
+        },
     },
-    "5.4": {"ib": {  # 5 quadrotors, IB, no disturbance
-        1: (0.0009, 0.0012, 0.0001, 0.0015, 0.0019, 0.1311),
-        2: (0.0013, 0.0012, 0.0001, 0.0019, 0.0021, 0.1310),
-        3: (0.0010, 0.0003, 0.0001, 0.0007, 0.0014, 0.1311),
-        4: (0.0008, 0.0013, 0.0001, 0.0019, 0.0019, 0.1310),
-        5: (0.0050, 0.0004, 0.0001, 0.0007, 0.0028, 0.1311)}},
-    "5.5": {"pid": {  # 5 quadrotors, PID, no disturbance
-        1: (0.0009, 0.0025, 0.0005, 0.0117, 0.0031, 0.0022),
-        2: (0.0026, 0.0029, 0.0001, 0.0131, 0.0115, 0.0011),
-        3: (0.0024, 0.0002, 0.0005, 0.0007, 0.0115, 0.0014),
-        4: (0.0006, 0.0027, 0.0005, 0.0123, 0.0027, 0.0013),
-        5: (0.0055, 0.0004, 0.0008, 0.0012, 0.0029, 0.0028)}},
-    "5.6": {"ib": {  # 5 quadrotors, IB, Dryden wind
-        1: (0.0010, 0.0026, 0.0013, 0.0022, 0.0019, 0.1310),
-        2: (0.0026, 0.0030, 0.0012, 0.0027, 0.0023, 0.1310),
-        3: (0.0025, 0.0006, 0.0013, 0.0023, 0.0017, 0.1310),
-        4: (0.0008, 0.0027, 0.0014, 0.0045, 0.0019, 0.1311),
-        5: (0.0056, 0.0007, 0.0014, 0.0040, 0.0110, 0.1311)}},
-    "5.7": {"pid": {  # 5 quadrotors, PID, Dryden wind
-        1: (0.0069, 0.0074, 0.0008, 0.0117, 0.0030, 0.0022),
-        2: (0.0067, 0.0072, 0.0007, 0.0132, 0.0113, 0.0020),
-        3: (0.0063, 0.0062, 0.0007, 0.0010, 0.0116, 0.0022),
-        4: (0.0066, 0.0072, 0.0007, 0.0123, 0.0029, 0.0022),
-        5: (0.0099, 0.0084, 0.0008, 0.0018, 0.0292, 0.0031)}},
+    "5.4": {
+        "ib": {  # 5 quadrotors, IB, no disturbance
+            1: (0.0009, 0.0012, 0.0001, 0.0015, 0.0019, 0.1311),
+            2: (0.0013, 0.0012, 0.0001, 0.0019, 0.0021, 0.1310),
+            3: (0.0010, 0.0003, 0.0001, 0.0007, 0.0014, 0.1311),
+            4: (0.0008, 0.0013, 0.0001, 0.0019, 0.0019, 0.1310),
+            5: (0.0050, 0.0004, 0.0001, 0.0007, 0.0028, 0.1311),
+        }
+    },
+    "5.5": {
+        "pid": {  # 5 quadrotors, PID, no disturbance
+            1: (0.0009, 0.0025, 0.0005, 0.0117, 0.0031, 0.0022),
+            2: (0.0026, 0.0029, 0.0001, 0.0131, 0.0115, 0.0011),
+            3: (0.0024, 0.0002, 0.0005, 0.0007, 0.0115, 0.0014),
+            4: (0.0006, 0.0027, 0.0005, 0.0123, 0.0027, 0.0013),
+            5: (0.0055, 0.0004, 0.0008, 0.0012, 0.0029, 0.0028),
+        }
+    },
+    "5.6": {
+        "ib": {  # 5 quadrotors, IB, Dryden wind
+            1: (0.0010, 0.0026, 0.0013, 0.0022, 0.0019, 0.1310),
+            2: (0.0026, 0.0030, 0.0012, 0.0027, 0.0023, 0.1310),
+            3: (0.0025, 0.0006, 0.0013, 0.0023, 0.0017, 0.1310),
+            4: (0.0008, 0.0027, 0.0014, 0.0045, 0.0019, 0.1311),
+            5: (0.0056, 0.0007, 0.0014, 0.0040, 0.0110, 0.1311),
+        }
+    },
+    "5.7": {
+        "pid": {  # 5 quadrotors, PID, Dryden wind
+            1: (0.0069, 0.0074, 0.0008, 0.0117, 0.0030, 0.0022),
+            2: (0.0067, 0.0072, 0.0007, 0.0132, 0.0113, 0.0020),
+            3: (0.0063, 0.0062, 0.0007, 0.0010, 0.0116, 0.0022),
+            4: (0.0066, 0.0072, 0.0007, 0.0123, 0.0029, 0.0022),
+            5: (0.0099, 0.0084, 0.0008, 0.0018, 0.0292, 0.0031),
+        }
+    },
 }
 # Thesis table -> (vehicles, wind) of our scenario; the controllers are the table's keys.
-TABLE_SCENARIO = {"5.2": (3, "none"), "5.3": (3, "light"), "5.4": (5, "none"), "5.5": (5, "none"),
-                  "5.6": (5, "light"), "5.7": (5, "light")}
+TABLE_SCENARIO = {
+    "5.2": (3, "none"),
+    "5.3": (3, "light"),
+    "5.4": (5, "none"),
+    "5.5": (5, "none"),
+    "5.6": (5, "light"),
+    "5.7": (5, "light"),
+}
 TABLE_TITLE = {
     "5.2": "RMS errors for PID and IB, no external disturbance (3 quadrotors)",
     "5.3": "RMS errors for PID and IB, Dryden wind (3 quadrotors)",
@@ -98,8 +130,12 @@ TABLE_TITLE = {
     "5.7": "RMS errors for PID, Dryden wind (5 quadrotors)",
 }
 # Thesis-reproduction targets (IB): (vehicles, wind) -> (attitude rad, e_X/e_Y m, e_Z m).
-TARGETS = {(3, "none"): (0.0035, 0.013, 0.02), (5, "none"): (0.005, 0.003, 0.02),
-           (3, "light"): (0.006, 0.013, 0.03), (5, "light"): (0.006, 0.013, 0.03)}
+TARGETS = {
+    (3, "none"): (0.0035, 0.013, 0.02),
+    (5, "none"): (0.005, 0.003, 0.02),
+    (3, "light"): (0.006, 0.013, 0.03),
+    (5, "light"): (0.006, 0.013, 0.03),
+}
 # Figures: thesis figure numbers -> (vehicles, wind, what).
 FIGURES = [
     ("5.1 / 5.3", 3, "none", "trajectories_xy.png", "trajectories on the X-Y plane (PID / IB)"),
@@ -166,7 +202,7 @@ def mission_for(n: int, wind: str, out: Path, column: str = "realistic") -> Path
         old = re.search(rf'^{key} = "([a-z0-9_]+)"', new, re.MULTILINE)
         if old is None:
             raise RuntimeError(f"{base}: no [simulation] {key} to set")
-        new = new[:old.start()] + f'{key} = "{value}"' + new[old.end():]
+        new = new[: old.start()] + f'{key} = "{value}"' + new[old.end() :]
     if new == text:
         return base
     out.mkdir(parents=True, exist_ok=True)
@@ -178,9 +214,24 @@ def mission_for(n: int, wind: str, out: Path, column: str = "realistic") -> Path
 def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int, column: str = "realistic") -> dict:
     """One ``gcs run``; returns its record (report, exit code, wall time)."""
     name = scenario_name(n, controller, wind)
-    cmd = [*GCS, "run", str(mission_for(n, wind, out, column)), "--out", str(out / name),
-           "--controller", controller, "--wind", wind, "--seed", str(seed), "--speedup", f"{speedup:g}",
-           "--base-port", "0", "-q"]
+    cmd = [
+        *GCS,
+        "run",
+        str(mission_for(n, wind, out, column)),
+        "--out",
+        str(out / name),
+        "--controller",
+        controller,
+        "--wind",
+        wind,
+        "--seed",
+        str(seed),
+        "--speedup",
+        f"{speedup:g}",
+        "--base-port",
+        "0",
+        "-q",
+    ]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     wall = time.monotonic() - t0
@@ -189,8 +240,14 @@ def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int
     # A vehicle leaving setpoint control means the ground station's setpoint stream stalled
     # (a CPU-starved machine): the scenario's tracking figures are then not representative.
     left = proc.stderr.count("left setpoint control")
-    return {"command": cmd, "exit_code": proc.returncode, "wall_s": round(wall, 1), "report": report,
-            "setpoint_control_losses": left, "stderr_tail": proc.stderr[-2000:] if proc.returncode else ""}
+    return {
+        "command": cmd,
+        "exit_code": proc.returncode,
+        "wall_s": round(wall, 1),
+        "report": report,
+        "setpoint_control_losses": left,
+        "stderr_tail": proc.stderr[-2000:] if proc.returncode else "",
+    }
 
 
 def _rms(results: dict, n: int, controller: str, wind: str, sysid: int) -> dict | None:
@@ -233,8 +290,11 @@ def worst(rec: dict | None) -> tuple[float, float, float] | None:
     if not rec or not rec["report"]:
         return None
     vs = rec["report"]["vehicles"].values()
-    return (max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs),
-            max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs), max(v["rms"]["z"] for v in vs))
+    return (
+        max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs),
+        max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs),
+        max(v["rms"]["z"] for v in vs),
+    )
 
 
 def targets_md(flown: dict[str, dict]) -> list[str]:
@@ -272,15 +332,21 @@ def targets_md(flown: dict[str, dict]) -> list[str]:
                 cells += [f"{sum(ok)}/{len(ok)} vehicles", "yes" if ok and all(ok) else "NO"]
             if any_flown:
                 lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "| Column | Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
-              "t converge s | wall s | left setpoint control |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| Column | Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
+        "t converge s | wall s | left setpoint control |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for key in keys:
         for name, rec in flown[key].items():
             f = (rec["report"] or {}).get("formation", {})
-            lines.append(f"| {COLUMNS[key][0]} | {name} | {rec['exit_code']} | {f.get('converged')} | "
-                         f"{_g(f.get('radius_error_m'))} | {_g(f.get('spacing_error_m'))} | {_g(f.get('d_near_m'))} | "
-                         f"{_g(f.get('min_separation_m'))} | {_g(f.get('time_to_converge_s'), 2)} | {rec['wall_s']} | "
-                         f"{rec.get('setpoint_control_losses', '?')} |")
+            lines.append(
+                f"| {COLUMNS[key][0]} | {name} | {rec['exit_code']} | {f.get('converged')} | "
+                f"{_g(f.get('radius_error_m'))} | {_g(f.get('spacing_error_m'))} | {_g(f.get('d_near_m'))} | "
+                f"{_g(f.get('min_separation_m'))} | {_g(f.get('time_to_converge_s'), 2)} | {rec['wall_s']} | "
+                f"{rec.get('setpoint_control_losses', '?')} |"
+            )
     return lines
 
 
@@ -330,19 +396,20 @@ def markdown(flown: dict[str, dict], speedup: float, seed: int) -> str:
         f"processes, MAVLink over loopback UDP, speed-up {speedup:g}, seed {seed}). RMS of reference minus",
         "actual over the formation window (SPEC §6, `gcs/recording/report.py`), computed from the",
         "vehicles' ATTITUDE vs ATTITUDE_TARGET and LOCAL_POSITION_NED vs POSITION_TARGET_LOCAL_NED in",
-        "the MCAP log. \"Wind\" in the thesis's tables is flown as **light** Dryden turbulence",
+        'the MCAP log. "Wind" in the thesis\'s tables is flown as **light** Dryden turbulence',
         "(MIL-F-8785C, W20 = 15 kt) at the flight altitude with no mean wind: the thesis gives no",
         "intensity. Our e_Z includes the take-off, as the thesis's does; the thesis's IB 0.131 m is",
         "its take-off transient.",
         "",
         "Columns: **ours** is the realistic profile (the `os4` airframe with its 20 ms motor lag) on the",
-        "true state (the thesis missions' `estimator = \"perfect\"`); **ours (thesis cond.)** the",
+        'true state (the thesis missions\' `estimator = "perfect"`); **ours (thesis cond.)** the',
         "thesis-conditions profile (`os4_thesis`: the same airframe with ideal motors, the thesis's",
         "model, SPEC §2; `bench/thesis.py --profile thesis`); **ours (est. on)** the realistic profile",
         "flying on the simulated estimator (SPEC §7.1; `bench/thesis.py --estimator realistic`), whose",
         "errors are measured, as the thesis's, against the vehicles' reported (estimated) state.",
-        "Columns not flown are left out: " + ", ".join(f"{COLUMNS[k][0]}: {'yes' if k in flown else 'not flown'}"
-                                                       for k in COLUMNS) + ". The figures are the default column's",
+        "Columns not flown are left out: "
+        + ", ".join(f"{COLUMNS[k][0]}: {'yes' if k in flown else 'not flown'}" for k in COLUMNS)
+        + ". The figures are the default column's",
         "(the other columns' figures are not committed: `.gitignore`).",
         "",
     ]
@@ -360,12 +427,18 @@ def markdown(flown: dict[str, dict], speedup: float, seed: int) -> str:
             lines += table_md(flown, n, "moderate", columns) + [""]
     lines += ["## Targets and convergence", ""] + targets_md(flown) + [""]
     lines += [DIAGNOSIS]
-    lines += ["## Figures", "",
-              "Thesis Fig. 5.8 (disturbance forces and moments) has no counterpart: the wind is not "
-              "logged as forces.", ""]
+    lines += [
+        "## Figures",
+        "",
+        "Thesis Fig. 5.8 (disturbance forces and moments) has no counterpart: the wind is not logged as forces.",
+        "",
+    ]
     for fig, n, wind, png, what in FIGURES:
-        links = [f"[{c.upper()}]({scenario_name(n, c, wind)}/{png})" for c in ("pid", "ib")
-                 if scenario_name(n, c, wind) in results]
+        links = [
+            f"[{c.upper()}]({scenario_name(n, c, wind)}/{png})"
+            for c in ("pid", "ib")
+            if scenario_name(n, c, wind) in results
+        ]
         lines.append(f"- Fig. {fig}: {n} quadrotors, {what}: " + ", ".join(links))
     firsts = {(3, "none"): 5, (3, "light"): 9, (5, "none"): 16, (5, "light"): 21}
     for (n, wind), first in firsts.items():
@@ -377,9 +450,11 @@ def markdown(flown: dict[str, dict], speedup: float, seed: int) -> str:
                 figs = (rec or {}).get("report") or {}
                 for png in figs.get("figures", []):
                     if png.startswith(f"vehicle{sysid}_"):
-                        links.append(f"[{c.upper()} {png[len(f'vehicle{sysid}_'):-4]}]({name}/{png})")
-            lines.append(f"- Fig. 5.{first + sysid - 1}: Q{sysid}, {n} quadrotors, "
-                         f"{'no disturbance' if wind == 'none' else 'wind'}: " + ", ".join(links))
+                        links.append(f"[{c.upper()} {png[len(f'vehicle{sysid}_') : -4]}]({name}/{png})")
+            lines.append(
+                f"- Fig. 5.{first + sysid - 1}: Q{sysid}, {n} quadrotors, "
+                f"{'no disturbance' if wind == 'none' else 'wind'}: " + ", ".join(links)
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -405,14 +480,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="only the 3-vehicle scenarios, calm and light")
     ap.add_argument("--render", action="store_true", help="only rewrite DIR/thesis.md from the columns' thesis.json")
-    ap.add_argument("--only", nargs="+", metavar="SCENARIO",
-                    help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into the column's thesis.json")
-    ap.add_argument("--profile", choices=sorted(PROFILE_AIRFRAME), default="realistic",
-                    help="realistic (default: os4, 20 ms motor lag) or thesis (os4_thesis: ideal motors), "
-                         "written to DIR/thesis_conditions/")
-    ap.add_argument("--estimator", choices=("perfect", "realistic"), default="perfect",
-                    help="what the vehicles fly on: perfect (default, the thesis missions' true state) or "
-                         "realistic (the simulated estimator on), written to DIR/estimator_on/")
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        metavar="SCENARIO",
+        help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into the column's thesis.json",
+    )
+    ap.add_argument(
+        "--profile",
+        choices=sorted(PROFILE_AIRFRAME),
+        default="realistic",
+        help="realistic (default: os4, 20 ms motor lag) or thesis (os4_thesis: ideal motors), "
+        "written to DIR/thesis_conditions/",
+    )
+    ap.add_argument(
+        "--estimator",
+        choices=("perfect", "realistic"),
+        default="perfect",
+        help="what the vehicles fly on: perfect (default, the thesis missions' true state) or "
+        "realistic (the simulated estimator on), written to DIR/estimator_on/",
+    )
     args = ap.parse_args(argv)
     try:
         column = column_for(args.profile, args.estimator)
@@ -448,15 +535,25 @@ def main(argv: list[str] | None = None) -> int:
         vs = rep.get("vehicles", {}).values()
         att = max((max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs if v.get("rms")), default=None)
         conv = rep.get("formation", {}).get("converged")
-        print(f"exit {rec['exit_code']}, converged {conv}, worst attitude RMS {_f(att)} rad, "
-              f"{rec['wall_s']:.0f} s (total {time.monotonic() - t_start:.0f} s)", flush=True)
+        print(
+            f"exit {rec['exit_code']}, converged {conv}, worst attitude RMS {_f(att)} rad, "
+            f"{rec['wall_s']:.0f} s (total {time.monotonic() - t_start:.0f} s)",
+            flush=True,
+        )
         rec["speedup"] = args.speedup
-        doc = {"speedup": args.speedup, "seed": args.seed, "column": column,
-               "airframe": COLUMNS[column][1], "estimator": COLUMNS[column][2],
-               "wind_note": "thesis 'wind' = light Dryden (W20 15 kt), no mean wind; thesis gives no intensity",
-               "thesis": {t: {c: {str(s): dict(zip(AXES, v)) for s, v in cols.items()} for c, cols in d.items()}
-                          for t, d in THESIS.items()},
-               "scenarios": results}
+        doc = {
+            "speedup": args.speedup,
+            "seed": args.seed,
+            "column": column,
+            "airframe": COLUMNS[column][1],
+            "estimator": COLUMNS[column][2],
+            "wind_note": "thesis 'wind' = light Dryden (W20 15 kt), no mean wind; thesis gives no intensity",
+            "thesis": {
+                t: {c: {str(s): dict(zip(AXES, v)) for s, v in cols.items()} for c, cols in d.items()}
+                for t, d in THESIS.items()
+            },
+            "scenarios": results,
+        }
         (out / "thesis.json").write_text(json.dumps(doc, indent=2) + "\n", "utf-8")
         first_doc = doc if out == args.out else (first or doc)
         (args.out / "thesis.md").write_text(markdown(flown, first_doc["speedup"], first_doc["seed"]), "utf-8")

@@ -29,8 +29,19 @@ def _runner(profile: str, speedup: float, sink_port: int):
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
     register(sub)
-    args = parser.parse_args(["run", "--profile", profile, "--mavlink", f"udpout:127.0.0.1:{sink_port}",
-                              "--speedup", str(speedup), "--estimator-delay", "0"])
+    args = parser.parse_args(
+        [
+            "run",
+            "--profile",
+            profile,
+            "--mavlink",
+            f"udpout:127.0.0.1:{sink_port}",
+            "--speedup",
+            str(speedup),
+            "--estimator-delay",
+            "0",
+        ]
+    )
     runner, _ = build(parse_options(args))
     node = runner.nodes[0]
     node.sessions[0].heard_from_peer = True  # ArduPilot: as if a GCS had spoken (streams on)
@@ -49,8 +60,14 @@ def measure(profile: str, speedup: float, wall_s: float, sink_port: int) -> dict
         sent = runner.nodes[0].sessions[0].stats().sent - sent0
     finally:
         runner.close()
-    return {"cpu_s": cpu, "wall_s": wall, "sim_s": sim, "cpu_s_per_vehicle_s": cpu / sim,
-            "achieved_speedup": sim / wall, "telemetry_msgs_per_sim_s": sent / sim}
+    return {
+        "cpu_s": cpu,
+        "wall_s": wall,
+        "sim_s": sim,
+        "cpu_s_per_vehicle_s": cpu / sim,
+        "achieved_speedup": sim / wall,
+        "telemetry_msgs_per_sim_s": sent / sim,
+    }
 
 
 def main() -> None:
@@ -63,17 +80,22 @@ def main() -> None:
         port = sink.getsockname()[1]
         real_time = measure(opts.profile, 1.0, opts.seconds, port)
         fast = measure(opts.profile, 1000.0, opts.seconds, port)
-    print(json.dumps({
-        "profile": opts.profile,
-        "cpu_s_per_vehicle_s_at_1x": round(real_time["cpu_s_per_vehicle_s"], 4),
-        "max_speedup": round(fast["achieved_speedup"], 1),
-        "cpu_s_per_vehicle_s_at_max_speed": round(fast["cpu_s_per_vehicle_s"], 4),
-        # What one free core would sustain (max_speedup is lower when other processes share the CPU).
-        "cpu_limited_speedup": round(1.0 / fast["cpu_s_per_vehicle_s"], 1),
-        "telemetry_msgs_per_sim_s": round(real_time["telemetry_msgs_per_sim_s"], 1),
-        "targets": {"cpu_s_per_vehicle_s_at_1x": 0.05, "max_speedup": 20},
-        "runs": {"speedup_1": real_time, "as_fast_as_possible": fast},
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "profile": opts.profile,
+                "cpu_s_per_vehicle_s_at_1x": round(real_time["cpu_s_per_vehicle_s"], 4),
+                "max_speedup": round(fast["achieved_speedup"], 1),
+                "cpu_s_per_vehicle_s_at_max_speed": round(fast["cpu_s_per_vehicle_s"], 4),
+                # What one free core would sustain (max_speedup is lower when other processes share the CPU).
+                "cpu_limited_speedup": round(1.0 / fast["cpu_s_per_vehicle_s"], 1),
+                "telemetry_msgs_per_sim_s": round(real_time["telemetry_msgs_per_sim_s"], 1),
+                "targets": {"cpu_s_per_vehicle_s_at_1x": 0.05, "max_speedup": 20},
+                "runs": {"speedup_1": real_time, "as_fast_as_possible": fast},
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

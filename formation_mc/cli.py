@@ -54,8 +54,12 @@ def _fly_reports(mission, base, seeds, controller, wind, progress=None) -> list[
     t0 = time.monotonic()
     flights = fly_batch(base, seeds, progress=progress)
     wall_s = time.monotonic() - t0
-    sim = {"kind": "formation_mc", "batch_seeds": len(seeds), "batch_wall_time_s": wall_s,
-           "realtime_factor_batch": sum(f.sim_time_s for f in flights) / wall_s if wall_s > 0 else None}
+    sim = {
+        "kind": "formation_mc",
+        "batch_seeds": len(seeds),
+        "batch_wall_time_s": wall_s,
+        "realtime_factor_batch": sum(f.sim_time_s for f in flights) / wall_s if wall_s > 0 else None,
+    }
     share = wall_s / max(len(flights), 1)
     return [seed_report(mission_for(mission, f.seed, controller, wind), f, share, sim) for f in flights]
 
@@ -84,8 +88,10 @@ class _Progress:
 
     def in_batch(self, label: str, p) -> None:
         elapsed = time.monotonic() - self.t0
-        self.line(f"[{elapsed:7.1f} s] {label}: mission time {p.mission_time_s:5.1f} s, of its {p.seeds_total} "
-                  f"seeds {p.seeds_converged} converged, {p.seeds_done} landed; seeds {self.done}/{self.total} done")
+        self.line(
+            f"[{elapsed:7.1f} s] {label}: mission time {p.mission_time_s:5.1f} s, of its {p.seeds_total} "
+            f"seeds {p.seeds_converged} converged, {p.seeds_done} landed; seeds {self.done}/{self.total} done"
+        )
 
 
 @contextlib.contextmanager
@@ -107,8 +113,17 @@ def cluster_client(address: str | None, jobs: int, stream: TextIO, quiet: bool):
                 print(f"cluster {address}: {workers} worker(s)", file=stream, flush=True)
             yield client
         return
-    with LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=jobs,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         yield client
 
 
@@ -133,8 +148,10 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     check_supported(base)
     if mission.simulation.params:  # autopilot parameters: the in-process model has no parameter store
         names = ", ".join(name for name, _ in mission.simulation.params)
-        stream.write(f"warning: {mission.source}: simulation.params ({names}) not applied: gcs simulate "
-                     f"models the vehicles without autopilot parameters (gcs run sets them)\n")
+        stream.write(
+            f"warning: {mission.source}: simulation.params ({names}) not applied: gcs simulate "
+            f"models the vehicles without autopilot parameters (gcs run sets them)\n"
+        )
     out = args.out if args.out is not None else Path("runs") / f"{mission.name}_mc"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +159,7 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
         raise UserError(f"--out {out}: cannot create the output directory: {exc.strerror}") from None
 
     chunk = max(1, min(args.batch, -(-len(seeds) // args.jobs)))
-    chunks = [list(seeds[i:i + chunk]) for i in range(0, len(seeds), chunk)]
+    chunks = [list(seeds[i : i + chunk]) for i in range(0, len(seeds), chunk)]
     progress = _Progress(len(seeds), stream, args.quiet)
     reports: dict[int, dict] = {}
     started = time.monotonic()
@@ -158,8 +175,11 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     if args.jobs == 1 and args.cluster is None:
         for k, c in enumerate(chunks):
             label = f"batch {k + 1}/{len(chunks)}"
-            write(_fly_reports(mission, base, c, controller, wind,
-                               progress=lambda p, label=label: progress.in_batch(label, p)))
+            write(
+                _fly_reports(
+                    mission, base, c, controller, wind, progress=lambda p, label=label: progress.in_batch(label, p)
+                )
+            )
     else:
         with cluster_client(args.cluster, args.jobs, stream, args.quiet) as client:
             from distributed import as_completed
@@ -167,8 +187,19 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
             # One task per batch, named by its seeds: the scheduler flies a batch again on another
             # worker when the one flying it dies (the results are the same: each seed's flight
             # depends on its seed alone).
-            futures = [client.submit(_fly_reports, mission, base, c, controller, wind, pure=False,
-                                     key=f"formation_mc-seeds-{c[0]}-{c[-1]}-{k}") for k, c in enumerate(chunks)]
+            futures = [
+                client.submit(
+                    _fly_reports,
+                    mission,
+                    base,
+                    c,
+                    controller,
+                    wind,
+                    pure=False,
+                    key=f"formation_mc-seeds-{c[0]}-{c[-1]}-{k}",
+                )
+                for k, c in enumerate(chunks)
+            ]
             try:
                 for fut in as_completed(futures):
                     write(fut.result())
@@ -184,9 +215,13 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n", "utf-8")
     (out / "summary.md").write_text(summary_markdown(summary), "utf-8")
     rtf = summary["realtime_factor"]
-    print(f"{PROG}: {summary['converged']} of {summary['n_seeds']} seeds converged "
-          f"({summary['success']} fully successful); {summary['sim_time_s_total']:.0f} mission s in "
-          f"{wall_s:.1f} wall s ({rtf:.0f}x real time); wrote {out / 'summary.md'}", file=stream, flush=True)
+    print(
+        f"{PROG}: {summary['converged']} of {summary['n_seeds']} seeds converged "
+        f"({summary['success']} fully successful); {summary['sim_time_s_total']:.0f} mission s in "
+        f"{wall_s:.1f} wall s ({rtf:.0f}x real time); wrote {out / 'summary.md'}",
+        file=stream,
+        flush=True,
+    )
     return 0 if summary["success"] == summary["n_seeds"] else 1
 
 

@@ -55,9 +55,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from clikit.errors import UserError
 from formation_mc.noise import PerVehicleNormals, vehicle_generator
 from formation_mc.smoother import BatchSmoother
-from clikit.errors import UserError
 from gcs.flight import TELEMETRY_RATES_HZ, Ending, FlightResult, FlightTimeouts, VehicleOutcome
 from gcs.formation.convergence import (
     CheckFigures,
@@ -149,8 +149,10 @@ def check_supported(mission: Mission) -> None:
     for i, v in enumerate(mission.vehicles):
         ap = mission.simulated_autopilot(i)
         if ap is not Autopilot.PX4:
-            raise UserError(f"{mission.source}: vehicle {v.sysid} is simulated as {ap.value}; gcs simulate "
-                            "models PX4 vehicles only (ArduPilot's take-off is not modelled)")
+            raise UserError(
+                f"{mission.source}: vehicle {v.sysid} is simulated as {ap.value}; gcs simulate "
+                "models PX4 vehicles only (ArduPilot's take-off is not modelled)"
+            )
 
 
 def build_batch(mission: Mission, seeds: Sequence[int], *, fused: bool = True):
@@ -178,9 +180,16 @@ def build_batch(mission: Mission, seeds: Sequence[int], *, fused: bool = True):
     rng = PerVehicleNormals([vehicle_generator(s, i) for s in seeds for i in range(m)])
     start = np.tile(mission.start_pos_enu_m(), (len(seeds), 1))
     n = m * len(seeds)
-    return VehicleBatch(airframes * len(seeds), n, rng=rng, controller=kinds * len(seeds), wind=wind,
-                        start_pos_enu_m=start, start_yaw_enu_rad=np.full(n, mission.setpoints.yaw_enu_rad),
-                        fused=fused)
+    return VehicleBatch(
+        airframes * len(seeds),
+        n,
+        rng=rng,
+        controller=kinds * len(seeds),
+        wind=wind,
+        start_pos_enu_m=start,
+        start_yaw_enu_rad=np.full(n, mission.setpoints.yaw_enu_rad),
+        fused=fused,
+    )
 
 
 def _motion_limits(mission: Mission):
@@ -225,8 +234,10 @@ def fly_batch(
     limit_arrays = LimitArrays.of(lim)
     external_limits = np.array([[x.horizontal_mps, x.up_mps, x.down_mps] for x in lim])
     yaw_rate_max = np.array([x.yaw_rate_radps for x in lim])
-    guards = [SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m,
-                                          horizon_s=fm.separation_horizon_s)) for _ in range(S)]
+    guards = [
+        SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m, horizon_s=fm.separation_horizon_s))
+        for _ in range(S)
+    ]
     use_guard = fm.safety_distance_m > 0.0 and m >= 2
     guard_fly = np.ones(S, bool)  # guards[s].action is FLY
 
@@ -234,9 +245,16 @@ def fly_batch(
     stage = np.full(S, SeedStage.FORMATION)
     converged_at = np.full(S, np.nan)
     tolerances = Tolerances(fm.radius_tolerance_m, fm.spacing_tolerance_m, fm.tracking_tolerance_m)
-    config = config_record(mission.sysids, tolerances, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
-                           climb_time_s=alt.climb_time_s, d_targ_m=mission.coordinator.d_targ,
-                           altitude_m=alt.target_m, safety_distance_m=fm.safety_distance_m)
+    config = config_record(
+        mission.sysids,
+        tolerances,
+        hold_time_s=fm.hold_time_s,
+        timeout_s=fm.timeout_s,
+        climb_time_s=alt.climb_time_s,
+        d_targ_m=mission.coordinator.d_targ,
+        altitude_m=alt.target_m,
+        safety_distance_m=fm.safety_distance_m,
+    )
     verdicts: list[Verdict | None] = [None] * S
     hold_tracking_max = np.full(S, np.nan)  # largest tracking error over the current hold, m
     converged = np.zeros(S, bool)
@@ -248,8 +266,10 @@ def fly_batch(
     coord_t = np.zeros(S)
     errors: list[list[str]] = [[] for _ in range(S)]
     # Per vehicle.
-    outcomes = [[VehicleOutcome(v.sysid, autopilot=Autopilot.PX4.value, connected=True, engaged=True)
-                 for v in mission.vehicles] for _ in range(S)]
+    outcomes = [
+        [VehicleOutcome(v.sysid, autopilot=Autopilot.PX4.value, connected=True, engaged=True) for v in mission.vehicles]
+        for _ in range(S)
+    ]
     # What each vehicle's autopilot is commanded (world ENU, NaN = axis free): the last setpoint
     # received (hold at the start position), or its LAND mode's command.
     cmd_pos = st.pos_enu_m.copy()
@@ -301,8 +321,9 @@ def fly_batch(
         horizon = fm.separation_horizon_s
         moving = (t - t0_formation) >= (0.0 if alt.overlap else alt.climb_time_s)
         ref_vel = coord.vel_xy_mps if moving else np.zeros_like(coord.vel_xy_mps)
-        margin = (np.linalg.norm(pos[..., :2] - coord.pos_xy_m, axis=2)
-                  + np.linalg.norm(vel[..., :2] - ref_vel, axis=2) * min(horizon, RECOVERY_S))  # (S, m)
+        margin = np.linalg.norm(pos[..., :2] - coord.pos_xy_m, axis=2) + np.linalg.norm(
+            vel[..., :2] - ref_vel, axis=2
+        ) * min(horizon, RECOVERY_S)  # (S, m)
         path = coord.pos_xy_m[None]
         if moving and horizon > 0.0:
             # The references move at most v_max each over the horizon: formations whose bound
@@ -313,8 +334,9 @@ def fly_batch(
             bound = d0.reshape(S, -1).min(axis=1) - 2.0 * mission.coordinator.v_max_mps * horizon
             need = ask & (bound < fm.safety_distance_m)
             if need.any():
-                path = grouped_rollout(coord, mission.coordinator, horizon / PLAN_STEPS, target_xy, PLAN_STEPS,
-                                       frozen=~need)
+                path = grouped_rollout(
+                    coord, mission.coordinator, horizon / PLAN_STEPS, target_xy, PLAN_STEPS, frozen=~need
+                )
             else:
                 path = np.broadcast_to(coord.pos_xy_m, (PLAN_STEPS + 1, *coord.pos_xy_m.shape))
         # (k, S, m, 2); formations not rolled out stay put (their bound holds)
@@ -346,35 +368,67 @@ def fly_batch(
                 d = g.update(t, pos[s], vel[s], labels=list(mission.sysids), planned=plan)
                 guard_fly[s] = d.action is GuardAction.FLY
                 if d.changed and d.action is not GuardAction.FLY:
-                    hold_pos[s * m:(s + 1) * m] = pos[s]
+                    hold_pos[s * m : (s + 1) * m] = pos[s]
                 if d.action is GuardAction.LAND:
                     errors[s].append("separation guard: formation abandoned, landing")
                     start_landing(s, t)
             active = stage == SeedStage.FORMATION
-        radius, spacing, separation, speed = grouped_metrics(pos[..., :2], vel[..., :2], target_xy,
-                                                             mission.coordinator.d_targ)
+        radius, spacing, separation, speed = grouped_metrics(
+            pos[..., :2], vel[..., :2], target_xy, mission.coordinator.d_targ
+        )
         # gcs.formation.convergence: the references sent (the last tick's commands) and the tracking against them
         ref = cmd_pos.reshape(S, m, 3)
-        ref_radius, ref_spacing, _, ref_speed = grouped_metrics(ref[..., :2], cmd_vel.reshape(S, m, 3)[..., :2],
-                                                             target_xy, mission.coordinator.d_targ)
+        ref_radius, ref_spacing, _, ref_speed = grouped_metrics(
+            ref[..., :2], cmd_vel.reshape(S, m, 3)[..., :2], target_xy, mission.coordinator.d_targ
+        )
         ref_alt_err = np.max(np.abs(ref[..., 2] - alt.target_m), axis=1)
         tracking = np.max(np.linalg.norm(pos - ref, axis=2), axis=1)
-        ok = converged_now(t_s >= alt.climb_time_s, ref_radius, ref_spacing, ref_alt_err, ref_speed, tracking, tolerances)
+        ok = converged_now(
+            t_s >= alt.climb_time_s, ref_radius, ref_spacing, ref_alt_err, ref_speed, tracking, tolerances
+        )
         for s in np.flatnonzero(active):
+
             def metrics_now() -> FormationMetrics:
-                return FormationMetrics(float(radius[s]), float(spacing[s]), float(separation[s]), float(speed[s]),
-                                        d_near_m(mission.coordinator.d_targ, m), m)
+                return FormationMetrics(
+                    float(radius[s]),
+                    float(spacing[s]),
+                    float(separation[s]),
+                    float(speed[s]),
+                    d_near_m(mission.coordinator.d_targ, m),
+                    m,
+                )
+
             def verdict_now() -> Verdict:
                 measured = metrics_now()
-                figures = CheckFigures(bool(t_s >= alt.climb_time_s), float(ref_radius[s]), float(ref_spacing[s]),
-                                       float(ref_alt_err[s]), float(ref_speed[s]), float(tracking[s]))
+                figures = CheckFigures(
+                    bool(t_s >= alt.climb_time_s),
+                    float(ref_radius[s]),
+                    float(ref_spacing[s]),
+                    float(ref_alt_err[s]),
+                    float(ref_speed[s]),
+                    float(tracking[s]),
+                )
                 alt_err_m = float(np.max(np.abs(pos[s, :, 2] - alt.target_m)))
-                return Verdict(tolerances, fm.hold_time_s, float(converged_at[s]), bool(converged[s]),
-                               None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
-                               json_safe(check_record(t_s, mission.sysids, figures,
-                                                      np.linalg.norm(pos[s] - ref[s], axis=1), measured, alt_err_m,
-                                                      math.inf, "formation")),
-                               None if np.isnan(hold_tracking_max[s]) else float(hold_tracking_max[s]))
+                return Verdict(
+                    tolerances,
+                    fm.hold_time_s,
+                    float(converged_at[s]),
+                    bool(converged[s]),
+                    None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
+                    json_safe(
+                        check_record(
+                            t_s,
+                            mission.sysids,
+                            figures,
+                            np.linalg.norm(pos[s] - ref[s], axis=1),
+                            measured,
+                            alt_err_m,
+                            math.inf,
+                            "formation",
+                        )
+                    ),
+                    None if np.isnan(hold_tracking_max[s]) else float(hold_tracking_max[s]),
+                )
 
             was_holding = not math.isnan(converged_at[s])
             converged_at[s], done = hold_step(converged_at[s], ok[s], t_s, fm.hold_time_s)
@@ -425,8 +479,11 @@ def fly_batch(
                 fly_s = slice(None)
             else:
                 fly_s = np.flatnonzero(fly)
-            for cmd, xy, zz in ((cmd_pos, coord.pos_xy_m, z), (cmd_vel, coord.vel_xy_mps, zd),
-                                (cmd_acc, coord.acc_xy_mps2, zdd)):
+            for cmd, xy, zz in (
+                (cmd_pos, coord.pos_xy_m, z),
+                (cmd_vel, coord.vel_xy_mps, zd),
+                (cmd_acc, coord.acc_xy_mps2, zdd),
+            ):
                 grid = cmd.reshape(S, m, 3)
                 grid[fly_s, :, :2] = xy[fly_s]
                 grid[fly_s, :, 2] = zz[fly_s]
@@ -451,8 +508,13 @@ def fly_batch(
         landing_seeds = stage == SeedStage.LAND
         if landing_seeds.any() and (landing := seed_rows(landing_seeds) & ~disarmed).any():
             rows = np.flatnonzero(landing)
-            sp = land_setpoint(land_hold_ned[rows], enu_to_ned(st.pos_enu_m[rows]), home_ned[rows], landed[rows],
-                               limit_arrays.take(rows))
+            sp = land_setpoint(
+                land_hold_ned[rows],
+                enu_to_ned(st.pos_enu_m[rows]),
+                home_ned[rows],
+                landed[rows],
+                limit_arrays.take(rows),
+            )
             cmd_pos[rows] = ned_to_enu(sp.pos_ned_m)
             cmd_vel[rows] = ned_to_enu(sp.vel_ned_mps)
             cmd_acc[rows] = ned_to_enu(sp.acc_ned_mps2)
@@ -466,8 +528,20 @@ def fly_batch(
             smoother.reset(off, st.pos_enu_m[off], batch.attitude_rad[off, 2])
         # Writes the batch's reference in place (the smoother writes into the batch's Reference arrays).
         np.subtract(t_now, cmd_t, out=cmd_age)  # NaN for vehicles in LAND
-        smoother.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, cmd_limits, yaw_rate_max,
-                      st.pos_enu_m, st.vel_enu_mps, on_ground, dt_pos, cmd_age)
+        smoother.step(
+            rows,
+            cmd_pos,
+            cmd_vel,
+            cmd_acc,
+            cmd_yaw,
+            cmd_limits,
+            yaw_rate_max,
+            st.pos_enu_m,
+            st.vel_enu_mps,
+            on_ground,
+            dt_pos,
+            cmd_age,
+        )
 
     def landing_checks(t: float) -> None:
         """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""
@@ -524,12 +598,38 @@ def fly_batch(
     for s in np.flatnonzero(stage != SeedStage.DONE):
         errors[s].append(f"simulation stopped at {t:.1f} s before the mission ended")
         done_t[s] = t
-    return _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep,
-                    errors, land_start, done_t, config, verdicts)
+    return _collect(
+        mission,
+        seeds,
+        tel,
+        outcomes,
+        converged,
+        time_to_converge,
+        final_metrics,
+        min_sep,
+        errors,
+        land_start,
+        done_t,
+        config,
+        verdicts,
+    )
 
 
-def _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_metrics, min_sep, errors,
-             land_start, done_t, config, verdicts) -> list[SeedFlight]:
+def _collect(
+    mission,
+    seeds,
+    tel,
+    outcomes,
+    converged,
+    time_to_converge,
+    final_metrics,
+    min_sep,
+    errors,
+    land_start,
+    done_t,
+    config,
+    verdicts,
+) -> list[SeedFlight]:
     """Per seed: the FlightResult and the tracking series of its vehicles."""
     m = mission.n_vehicles
     t = np.asarray(tel.t_s)
@@ -545,16 +645,33 @@ def _collect(mission, seeds, tel, outcomes, converged, time_to_converge, final_m
             r = s * m + i
             keep = in_window & ~on_ground[r]
             tracks[v.sysid] = VehicleTracking(
-                v.sysid, (0, int(round(end_s * 1e9))), t[keep], att_ref[r, keep], att_act[r, keep],
-                t[keep], pos_ref[r, keep], pos_act[r, keep])
+                v.sysid,
+                (0, int(round(end_s * 1e9))),
+                t[keep],
+                att_ref[r, keep],
+                att_act[r, keep],
+                t[keep],
+                pos_ref[r, keep],
+                pos_act[r, keep],
+            )
         vehicles = {o.sysid: o for o in outcomes[s]}
-        result = FlightResult(vehicles, converged=bool(converged[s]), final_metrics=final_metrics[s],
-                              time_to_converge_s=None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
-                              min_separation_m=float(min_sep[s]), mission_time_s=float(done_t[s]),
-                              errors=list(errors[s]), config=config, verdict=verdicts[s],
-                              tolerances=verdicts[s].tol if verdicts[s] is not None else None)
-        flights.append(SeedFlight(seed, result, tracks, float(done_t[s]),
-                                  None if np.isnan(land_start[s]) else float(land_start[s])))
+        result = FlightResult(
+            vehicles,
+            converged=bool(converged[s]),
+            final_metrics=final_metrics[s],
+            time_to_converge_s=None if np.isnan(time_to_converge[s]) else float(time_to_converge[s]),
+            min_separation_m=float(min_sep[s]),
+            mission_time_s=float(done_t[s]),
+            errors=list(errors[s]),
+            config=config,
+            verdict=verdicts[s],
+            tolerances=verdicts[s].tol if verdicts[s] is not None else None,
+        )
+        flights.append(
+            SeedFlight(
+                seed, result, tracks, float(done_t[s]), None if np.isnan(land_start[s]) else float(land_start[s])
+            )
+        )
     return flights
 
 

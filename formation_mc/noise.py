@@ -45,7 +45,7 @@ class PerVehicleNormals:
 
     def _refill(self, need: int) -> None:
         size = max(self._block, need)
-        rest = self._buf[:, self._pos:]
+        rest = self._buf[:, self._pos :]
         fresh = np.stack([g.standard_normal(size) for g in self._gens])
         self._buf = np.concatenate((rest, fresh), axis=1)
         self._pos = 0
@@ -59,7 +59,7 @@ class PerVehicleNormals:
         k = shape[1]
         if self._buf.shape[1] - self._pos < k:
             self._refill(k)
-        values = self._buf[:, self._pos:self._pos + k].copy()
+        values = self._buf[:, self._pos : self._pos + k].copy()
         self._pos += k
         return values
 
@@ -70,6 +70,6 @@ class PerVehicleNormals:
         total = steps * k
         if self._buf.shape[1] - self._pos < total:
             self._refill(total)
-        block = self._buf[:, self._pos:self._pos + total]
+        block = self._buf[:, self._pos : self._pos + total]
         self._pos += total
         return np.ascontiguousarray(block.reshape(n, steps, k).transpose(1, 0, 2))

@@ -40,12 +40,15 @@ def seed_report(mission: Mission, flight: SeedFlight, wall_time_s: float, simula
     report = build_report_json(mission, flight.result, wall_time_s)
     report["interrupted"] = False
     end_ns = int(round(flight.sim_time_s * 1e9))
-    merge_report(report, {
-        "vehicles": tracking_json(flight.tracks, 0, end_ns),
-        "messages": {"rx": 0, "tx": 0, "logged": 0, "logged_rx": 0, "logged_tx": 0, "raw": 0, "source": "none"},
-        "log": None,
-        "figures": [],
-    })
+    merge_report(
+        report,
+        {
+            "vehicles": tracking_json(flight.tracks, 0, end_ns),
+            "messages": {"rx": 0, "tx": 0, "logged": 0, "logged_rx": 0, "logged_tx": 0, "raw": 0, "source": "none"},
+            "log": None,
+            "figures": [],
+        },
+    )
     report["simulator"] = dict(simulator)
     return report
 
@@ -70,8 +73,9 @@ def summarise(reports: Sequence[dict[str, Any]], wall_time_s: float) -> dict[str
     first = reports[0]
     seeds = [r["seed"] for r in reports]
     converged = [r["seed"] for r in reports if r["formation"]["converged"]]
-    success = [r["seed"] for r in reports if r["formation"]["converged"] and r["completed"]
-               and not r["formation"]["lost"]]
+    success = [
+        r["seed"] for r in reports if r["formation"]["converged"] and r["completed"] and not r["formation"]["lost"]
+    ]
     sysids = sorted({s for r in reports for s in r["vehicles"]}, key=int)
 
     def rms_of(r, sysid, key):
@@ -122,8 +126,10 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     ]
     rows = [(f"formation.{k}", v) for k, v in summary["formation"].items()]
     rows.append(("sim_time_s", summary["sim_time_s"]))
-    rows += [(f"rms e_{k} ({'rad' if k in ('phi', 'theta', 'psi') else 'm'}, all vehicles)", v)
-             for k, v in summary["rms"].items()]
+    rows += [
+        (f"rms e_{k} ({'rad' if k in ('phi', 'theta', 'psi') else 'm'}, all vehicles)", v)
+        for k, v in summary["rms"].items()
+    ]
     for name, st in rows:
         lines.append(f"| {name} | " + " | ".join(str(st[c]) if c == "count" else _cell(st[c]) for c in cols) + " |")
     if summary["not_converged_seeds"]:

@@ -27,7 +27,9 @@ def parse_seeds(spec: str) -> tuple[int, ...]:
             lo = int(lo_text)
             hi = int(hi_text) if sep else lo
         except ValueError:
-            raise ValueError(f"{part!r} is not a seed or a range a-b of seeds (expected e.g. 1-100 or 1-10,20)") from None
+            raise ValueError(
+                f"{part!r} is not a seed or a range a-b of seeds (expected e.g. 1-100 or 1-10,20)"
+            ) from None
         if not (lo_text.strip().isdigit() and (not sep or hi_text.strip().isdigit())):
             raise ValueError(f"{part!r}: seeds are non-negative integers")
         if hi < lo:

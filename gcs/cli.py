@@ -17,7 +17,16 @@ from clikit import OneLineErrorParser
 from clikit.errors import UserError
 
 # Modules that register subcommands, in the order `gcs --help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("gcs.commands.run", "gcs.commands.fly", "gcs.commands.report", "gcs.commands.recover", "gcs.commands.export_tlog", "gcs.commands.replay", "gcs.commands.relay", "gcs.commands.simulate")
+COMMAND_MODULES: tuple[str, ...] = (
+    "gcs.commands.run",
+    "gcs.commands.fly",
+    "gcs.commands.report",
+    "gcs.commands.recover",
+    "gcs.commands.export_tlog",
+    "gcs.commands.replay",
+    "gcs.commands.relay",
+    "gcs.commands.simulate",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -164,9 +164,16 @@ class SimulationClock(ScaledClock):
     gaps.
     """
 
-    def __init__(self, speedup: float = 1.0, *, lead_s: float = 0.1, stale_s: float = 0.4,
-                 stale_wall_s: float | None = None, fallback_wall_s: float = 20.0,
-                 poll_wall_s: float | None = None) -> None:
+    def __init__(
+        self,
+        speedup: float = 1.0,
+        *,
+        lead_s: float = 0.1,
+        stale_s: float = 0.4,
+        stale_wall_s: float | None = None,
+        fallback_wall_s: float = 20.0,
+        poll_wall_s: float | None = None,
+    ) -> None:
         super().__init__(speedup)
         self.lead_s = lead_s
         self.stale_s = stale_s
@@ -200,8 +207,7 @@ class SimulationClock(ScaledClock):
             self._cached_wall = -math.inf  # a new source may hold the clock back: recompute on the next now_s
         if entry is None or source_time_s < entry[1] - _REBOOT_BACKSTEP_S:  # new, or rebooted: align to now
             self._sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
-        elif (time.monotonic() - entry[2] > self.stale_wall_s
-              and self._left_behind(entry[0] + source_time_s)):
+        elif time.monotonic() - entry[2] > self.stale_wall_s and self._left_behind(entry[0] + source_time_s):
             # Back after a silence during which the clock went on without it (a link that came
             # back): align it to now, or it would hold the clock still until it caught up (never).
             self._sources[source] = [self._last_s - source_time_s, source_time_s, time.monotonic()]
@@ -210,7 +216,9 @@ class SimulationClock(ScaledClock):
             entry[2] = time.monotonic()
         if self._waiters:
             entry = self._sources[source]
-            if entry[0] + entry[1] + self.lead_s + _REACHED_EPS_S >= self._waiters[0][0]:  # may have brought the clock there
+            if (
+                entry[0] + entry[1] + self.lead_s + _REACHED_EPS_S >= self._waiters[0][0]
+            ):  # may have brought the clock there
                 self._wake_waiters()
 
     def _left_behind(self, at_s: float) -> bool:

@@ -34,8 +34,7 @@ class Plan:
     """What was lowered or lengthened, and by which vehicle's parameter, in words."""
 
 
-def climb_time_for(climb_m: float, speed_mps: float | None, accel_mps2: float | None,
-                   jerk_mps3: float | None) -> float:
+def climb_time_for(climb_m: float, speed_mps: float | None, accel_mps2: float | None, jerk_mps3: float | None) -> float:
     """The shortest quintic climb of ``climb_m`` (> 0) whose peaks respect the given limits, s."""
     t = 0.0
     if speed_mps:
@@ -47,8 +46,13 @@ def climb_time_for(climb_m: float, speed_mps: float | None, accel_mps2: float | 
     return t
 
 
-def plan_within(params: CoordinatorParams, climb_m: float, climb_time_s: float, limits: KinematicLimits,
-                who: dict[str, int] | None = None) -> Plan:
+def plan_within(
+    params: CoordinatorParams,
+    climb_m: float,
+    climb_time_s: float,
+    limits: KinematicLimits,
+    who: dict[str, int] | None = None,
+) -> Plan:
     """The mission's plan lowered to ``limits`` (the fleet's tightest, :func:`gcs.autopilots.base.fleet_limits`);
     ``climb_m`` is the climb's height (negative: a descent), ``who`` which vehicle set each limit."""
     who = who or {}
@@ -62,17 +66,22 @@ def plan_within(params: CoordinatorParams, climb_m: float, climb_time_s: float, 
         changes.append(f"{name} {mine:g} -> {theirs:g} {unit} ({by})")
         return theirs
 
-    new = replace(params,
-                  v_max_mps=tighter("speed", params.v_max_mps, "speed_xy_mps", "m/s"),
-                  a_max_mps2=tighter("acceleration", params.a_max_mps2, "accel_xy_mps2", "m/s^2"),
-                  j_max_mps3=tighter("jerk", params.j_max_mps3, "jerk_xy_mps3", "m/s^3"))
+    new = replace(
+        params,
+        v_max_mps=tighter("speed", params.v_max_mps, "speed_xy_mps", "m/s"),
+        a_max_mps2=tighter("acceleration", params.a_max_mps2, "accel_xy_mps2", "m/s^2"),
+        j_max_mps3=tighter("jerk", params.j_max_mps3, "jerk_xy_mps3", "m/s^3"),
+    )
     t = climb_time_s
     if climb_m != 0.0:
         speed = limits.speed_up_mps if climb_m > 0.0 else limits.speed_down_mps
         needed = climb_time_for(abs(climb_m), speed, limits.accel_z_mps2, limits.jerk_z_mps3)
         if needed > t:
-            binding = [f for f in ("speed_up_mps" if climb_m > 0 else "speed_down_mps", "accel_z_mps2", "jerk_z_mps3")
-                       if getattr(limits, f) is not None]
+            binding = [
+                f
+                for f in ("speed_up_mps" if climb_m > 0 else "speed_down_mps", "accel_z_mps2", "jerk_z_mps3")
+                if getattr(limits, f) is not None
+            ]
             names = ", ".join(limits.source(f) for f in binding if limits.source(f))
             changes.append(f"climb {t:g} -> {needed:.2f} s ({names})")
             t = needed
@@ -82,11 +91,18 @@ def plan_within(params: CoordinatorParams, climb_m: float, climb_time_s: float, 
 def plan_needs(params: CoordinatorParams, climb_m: float, climb_time_s: float) -> KinematicLimits:
     """What the mission's plan asks of a vehicle: the limits a vehicle must allow to fly it as planned."""
     h, t = abs(climb_m), climb_time_s
-    vertical = ({} if h == 0.0 else
-                {"speed_up_mps" if climb_m > 0 else "speed_down_mps": QUINTIC_PEAK_SPEED * h / t,
-                 "accel_z_mps2": QUINTIC_PEAK_ACCEL * h / t**2, "jerk_z_mps3": QUINTIC_PEAK_JERK * h / t**3})
-    return KinematicLimits(speed_xy_mps=params.v_max_mps, accel_xy_mps2=params.a_max_mps2,
-                           jerk_xy_mps3=params.j_max_mps3, **vertical)
+    vertical = (
+        {}
+        if h == 0.0
+        else {
+            "speed_up_mps" if climb_m > 0 else "speed_down_mps": QUINTIC_PEAK_SPEED * h / t,
+            "accel_z_mps2": QUINTIC_PEAK_ACCEL * h / t**2,
+            "jerk_z_mps3": QUINTIC_PEAK_JERK * h / t**3,
+        }
+    )
+    return KinematicLimits(
+        speed_xy_mps=params.v_max_mps, accel_xy_mps2=params.a_max_mps2, jerk_xy_mps3=params.j_max_mps3, **vertical
+    )
 
 
 __all__ = ["Plan", "climb_time_for", "plan_needs", "plan_within"]

@@ -32,8 +32,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from gcs.formation.params import CoordinatorParams, TargetDamper, d_near_m
 from clikit.errors import UserError
+from gcs.formation.params import CoordinatorParams, TargetDamper, d_near_m
 from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
 from mavwire.urls import LinkUrl, url_problem
 
@@ -492,7 +492,6 @@ _SECTIONS: dict[str, type] = {
 _TOP_LEVEL_KEYS = ("name", "description", *_SECTIONS, "vehicles", "vehicles_generate")
 
 
-
 def check_link_url(url: str) -> str | None:
     """The problem with a pymavlink connection URL of a vehicle, or None if it is well formed
     (:func:`mavwire.urls.url_problem`; a vehicle's link also names a real port, never 0)."""
@@ -582,13 +581,18 @@ _PARAM_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,15}")
 
 def _convert_params(value: Any, path: str, ctx: _Context) -> tuple[tuple[str, float], ...]:
     if not isinstance(value, dict):
-        ctx.fail(path, f"expected a table of parameter names and numbers, e.g. [simulation.params] "
-                       f"COM_OF_LOSS_T = 2.0, got {_describe(value)}")
+        ctx.fail(
+            path,
+            f"expected a table of parameter names and numbers, e.g. [simulation.params] "
+            f"COM_OF_LOSS_T = 2.0, got {_describe(value)}",
+        )
     out = []
     for name, number in value.items():
         if not _PARAM_NAME.fullmatch(name):
-            ctx.fail(_join(path, name), "not a MAVLink parameter name (a letter, then up to 15 letters, "
-                                        "digits or underscores)")
+            ctx.fail(
+                _join(path, name),
+                "not a MAVLink parameter name (a letter, then up to 15 letters, digits or underscores)",
+            )
         out.append((name, _convert(float, number, _join(path, name), ctx)))
     return tuple(out)
 
@@ -654,8 +658,10 @@ def _resolve_airframe(value: str, path: str, ctx: _Context) -> str:
         if not p.is_file():
             ctx.fail(path, f"airframe file {str(p)!r} does not exist")
         return str(p.resolve())
-    ctx.fail(path, f"unknown airframe {value!r} (expected one of {', '.join(BUILTIN_AIRFRAMES)} "
-                   f"or a path to an airframe .toml)")
+    ctx.fail(
+        path,
+        f"unknown airframe {value!r} (expected one of {', '.join(BUILTIN_AIRFRAMES)} or a path to an airframe .toml)",
+    )
 
 
 def generated_starts_enu_m(gen: VehiclesGenerate) -> np.ndarray:
@@ -690,8 +696,10 @@ def _parse_generator(raw: Any, ctx: _Context) -> VehiclesGenerate:
             ctx.fail(_join(path, key), f'not used by pattern "{gen.pattern.value}"')
     last = gen.first_sysid + gen.count - 1
     if last > MAX_VEHICLES:
-        ctx.fail(_join(path, "count"), f"{gen.count} vehicles from sysid {gen.first_sysid} "
-                                       f"run to sysid {last}, past {MAX_VEHICLES}")
+        ctx.fail(
+            _join(path, "count"),
+            f"{gen.count} vehicles from sysid {gen.first_sysid} run to sysid {last}, past {MAX_VEHICLES}",
+        )
     return gen
 
 
@@ -748,31 +756,41 @@ def _check_mission(m: Mission, labels: list[str], ctx: _Context) -> None:
             a, b = labels[i], labels[j]
             if a.startswith(gen_path) and b.startswith(gen_path):
                 size_key = "radius_m" if m.vehicles_generate.pattern is GeneratorPattern.RING else "spacing_m"
-                ctx.fail(_join(gen_path, size_key),
-                         f"generated start positions are {dist[j, i]:.3g} m apart, closer than "
-                         f"formation.safety_distance_m = {_fmt(safety)} m")
+                ctx.fail(
+                    _join(gen_path, size_key),
+                    f"generated start positions are {dist[j, i]:.3g} m apart, closer than "
+                    f"formation.safety_distance_m = {_fmt(safety)} m",
+                )
             where = b if not b.startswith(gen_path) else a
             other = a if where == b else b
-            ctx.fail(where, f"start ({xy[labels.index(where)][0]:g}, {xy[labels.index(where)][1]:g}) is "
-                            f"{dist[j, i]:.3g} m from {other}, closer than formation.safety_distance_m = "
-                            f"{_fmt(safety)} m")
+            ctx.fail(
+                where,
+                f"start ({xy[labels.index(where)][0]:g}, {xy[labels.index(where)][1]:g}) is "
+                f"{dist[j, i]:.3g} m from {other}, closer than formation.safety_distance_m = "
+                f"{_fmt(safety)} m",
+            )
 
     # Safety distance: the final circle and the far-stage spacing (SPEC §5).
     c = m.coordinator
     if n > 1 and m.d_near_m() < safety:
-        ctx.fail("coordinator.d_targ",
-                 f"{n} vehicles on a circle of radius d_targ = {_fmt(c.d_targ)} m end up "
-                 f"{m.d_near_m():.3g} m apart, closer than formation.safety_distance_m = {_fmt(safety)} m "
-                 f"(too many vehicles for this circle: increase d_targ, remove vehicles or lower the "
-                 f"safety distance)")
+        ctx.fail(
+            "coordinator.d_targ",
+            f"{n} vehicles on a circle of radius d_targ = {_fmt(c.d_targ)} m end up "
+            f"{m.d_near_m():.3g} m apart, closer than formation.safety_distance_m = {_fmt(safety)} m "
+            f"(too many vehicles for this circle: increase d_targ, remove vehicles or lower the "
+            f"safety distance)",
+        )
     if n > 1 and c.d_repel_m > m.d_near_m():
-        ctx.fail("coordinator.d_repel_m",
-                 f"{_fmt(c.d_repel_m)} m is wider than the {m.d_near_m():.3g} m that {n} vehicles end up apart on "
-                 f"the circle of radius d_targ = {_fmt(c.d_targ)} m, so the repulsion would keep them off the "
-                 f"uniform circle (lower d_repel_m or increase d_targ)")
+        ctx.fail(
+            "coordinator.d_repel_m",
+            f"{_fmt(c.d_repel_m)} m is wider than the {m.d_near_m():.3g} m that {n} vehicles end up apart on "
+            f"the circle of radius d_targ = {_fmt(c.d_targ)} m, so the repulsion would keep them off the "
+            f"uniform circle (lower d_repel_m or increase d_targ)",
+        )
     if n > 1 and c.d_coord < safety:
-        ctx.fail("coordinator.d_coord", f"{_fmt(c.d_coord)} m is closer than formation.safety_distance_m "
-                                        f"= {_fmt(safety)} m")
+        ctx.fail(
+            "coordinator.d_coord", f"{_fmt(c.d_coord)} m is closer than formation.safety_distance_m = {_fmt(safety)} m"
+        )
 
     # Altitude: the climb goes up.
     alt = m.altitude
@@ -830,8 +848,9 @@ def parse_mission(text: str, source: str | Path = "<string>", *, base_dir: Path 
             vehicles.append(Vehicle(sysid=gen.first_sysid + k, x_m=float(pos[0]), y_m=float(pos[1]), z_m=float(pos[2])))
             labels.append(f"vehicles_generate (vehicle {k}, sysid {gen.first_sysid + k})")
 
-    mission = Mission(source=source, name=name, description=description, vehicles=tuple(vehicles),
-                      vehicles_generate=gen, **sections)
+    mission = Mission(
+        source=source, name=name, description=description, vehicles=tuple(vehicles), vehicles_generate=gen, **sections
+    )
     _check_mission(mission, labels, ctx)
     return mission
 

@@ -40,7 +40,6 @@ import enum
 import errno
 import json
 import logging
-import math
 import os
 import shutil
 import signal
@@ -51,8 +50,8 @@ from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from gcs.clock import LogTimeNs, SimulationClock
 from clikit.errors import UserError
+from gcs.clock import LogTimeNs, SimulationClock
 from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
 from gcs.link import Link
 from gcs.mission import Autopilot, Controller, Mission, WindIntensity
@@ -185,9 +184,15 @@ def vehicle_sim_command(options: RunOptions) -> list[str]:
     return [found]
 
 
-def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | None = None,
-                 signing_key_file: Path | None = None, lockstep_window_ms: float | None = None,
-                 lockstep_pipeline: int | None = None) -> list[str]:
+def vehicle_args(
+    mission: Mission,
+    index: int,
+    gcs_port: int,
+    log_path: Path | None = None,
+    signing_key_file: Path | None = None,
+    lockstep_window_ms: float | None = None,
+    lockstep_pipeline: int | None = None,
+) -> list[str]:
     """``vehicle-sim run`` arguments for mission vehicle ``index`` talking to ``127.0.0.1:gcs_port``.
 
     Home: the vehicle's start position (mission origin + start ENU, WGS-84),
@@ -200,18 +205,27 @@ def vehicle_args(mission: Mission, index: int, gcs_port: int, log_path: Path | N
     heading_deg = (90.0 - mission.setpoints.yaw_deg) % 360.0
     args = [
         "run",
-        "--sysid", str(vehicle.sysid),
-        "--mavlink", f"udpout:127.0.0.1:{gcs_port}",
+        "--sysid",
+        str(vehicle.sysid),
+        "--mavlink",
+        f"udpout:127.0.0.1:{gcs_port}",
         # One argument with '=': a value that starts with '-' (the southern or western hemisphere)
         # is then never read as an option, whatever simulator the command starts.
         f"--home={lat:.9f},{lon:.9f},{alt:.3f},{heading_deg:.3f}",
-        "--profile", mission.simulated_autopilot(index).value,
-        "--airframe", mission.airframe_for(index),
-        "--controller", mission.controller_for(index).value,
-        "--wind", sim.wind.value,
-        "--seed", str(sim.seed + index),
-        "--speedup", f"{sim.speedup:g}",
-        "--estimator", sim.estimator.value,
+        "--profile",
+        mission.simulated_autopilot(index).value,
+        "--airframe",
+        mission.airframe_for(index),
+        "--controller",
+        mission.controller_for(index).value,
+        "--wind",
+        sim.wind.value,
+        "--seed",
+        str(sim.seed + index),
+        "--speedup",
+        f"{sim.speedup:g}",
+        "--estimator",
+        sim.estimator.value,
     ]
     if sim.wind_mean_mps > 0.0:
         args += ["--wind-mean", f"{sim.wind_mean_mps:g},{sim.wind_from_deg:g}"]
@@ -273,10 +287,12 @@ def overload_notice(mission: Mission, per_process: int, cpus: int) -> str | None
     need = _separate_processes_cpus(mission)
     if per_process != 1 or mission.n_vehicles < 2 or need <= cpus:
         return None
-    return (f"{mission.n_vehicles} simulator processes at speed-up {mission.simulation.speedup:g} take about "
-            f"{need:.1f} CPUs ({CPU_S_PER_VEHICLE_PROCESS_S:g} CPU-s per vehicle and simulated second each) and "
-            f"this machine gives {cpus}: they will fall behind, each at its own pace; without "
-            "--vehicles-per-process 1 they would share one process")
+    return (
+        f"{mission.n_vehicles} simulator processes at speed-up {mission.simulation.speedup:g} take about "
+        f"{need:.1f} CPUs ({CPU_S_PER_VEHICLE_PROCESS_S:g} CPU-s per vehicle and simulated second each) and "
+        f"this machine gives {cpus}: they will fall behind, each at its own pace; without "
+        "--vehicles-per-process 1 they would share one process"
+    )
 
 
 def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
@@ -295,8 +311,12 @@ def process_groups(mission: Mission, per_process: int) -> list[list[int]]:
     groups: list[list[int]] = []
     for i, vehicle in enumerate(mission.vehicles):
         g = groups[-1] if groups else None
-        if (g is not None and len(g) < per_process and key(g[-1]) == key(i)
-                and mission.vehicles[g[-1]].sysid + 1 == vehicle.sysid):
+        if (
+            g is not None
+            and len(g) < per_process
+            and key(g[-1]) == key(i)
+            and mission.vehicles[g[-1]].sysid + 1 == vehicle.sysid
+        ):
             g.append(i)
         else:
             groups.append([i])
@@ -321,7 +341,7 @@ def plan_cpus(available: Collection[int], n_processes: int) -> CpuPlan | None:
     cpus = sorted(available)
     if n_processes < 1 or len(cpus) < n_processes + 1:
         return None
-    return CpuPlan(ground_station=cpus[0], vehicle_processes=tuple(cpus[1:n_processes + 1]))
+    return CpuPlan(ground_station=cpus[0], vehicle_processes=tuple(cpus[1 : n_processes + 1]))
 
 
 def _usable_cpus() -> set[int]:
@@ -353,9 +373,14 @@ def _pinned(cpu: int | None):
         os.sched_setaffinity(0, before)
 
 
-def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int],
-               signing_key_file: Path | None = None, lockstep_window_ms: float | None = None,
-               lockstep_pipeline: int | None = None) -> list[str]:
+def group_args(
+    mission: Mission,
+    indices: Sequence[int],
+    gcs_ports: Sequence[int],
+    signing_key_file: Path | None = None,
+    lockstep_window_ms: float | None = None,
+    lockstep_pipeline: int | None = None,
+) -> list[str]:
     """``vehicle-sim run`` arguments for the mission vehicles ``indices`` (one :func:`process_groups` group).
 
     One vehicle: :func:`vehicle_args`. Several: ``--count`` with one
@@ -364,15 +389,24 @@ def group_args(mission: Mission, indices: Sequence[int], gcs_ports: Sequence[int
     ``--home``; the others' follow from their offsets). Their turbulence comes
     from one generator seeded with the first vehicle's seed.
     """
-    args = vehicle_args(mission, indices[0], gcs_ports[0], signing_key_file=signing_key_file,
-                        lockstep_window_ms=lockstep_window_ms, lockstep_pipeline=lockstep_pipeline)
+    args = vehicle_args(
+        mission,
+        indices[0],
+        gcs_ports[0],
+        signing_key_file=signing_key_file,
+        lockstep_window_ms=lockstep_window_ms,
+        lockstep_pipeline=lockstep_pipeline,
+    )
     if len(indices) == 1:
         return args
     start = mission.start_pos_enu_m()[list(indices)]
     offsets = start - start[0]
     args += [arg for port in gcs_ports[1:] for arg in ("--mavlink", f"udpout:127.0.0.1:{port}")]
-    args += ["--count", str(len(indices)),
-             "--start-enu-list=" + ";".join(",".join(f"{c:.6f}" for c in row) for row in offsets)]
+    args += [
+        "--count",
+        str(len(indices)),
+        "--start-enu-list=" + ";".join(",".join(f"{c:.6f}" for c in row) for row in offsets),
+    ]
     return args
 
 
@@ -404,8 +438,9 @@ class SimulatedFleet:
     every thread it starts inherits it), or None.
     """
 
-    def __init__(self, commands: Sequence[Sequence[str]], log_paths: Sequence[Path],
-                 cpus: Sequence[int] | None = None) -> None:
+    def __init__(
+        self, commands: Sequence[Sequence[str]], log_paths: Sequence[Path], cpus: Sequence[int] | None = None
+    ) -> None:
         self.commands = [list(c) for c in commands]
         self.log_paths = list(log_paths)
         if cpus is not None and len(cpus) != len(self.commands):
@@ -417,10 +452,16 @@ class SimulatedFleet:
         for k, (command, log_path) in enumerate(zip(self.commands, self.log_paths)):
             with open(log_path, "wb") as out:
                 log.info("starting %s", " ".join(command))
-                self.processes.append(subprocess.Popen(
-                    command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                    start_new_session=True, preexec_fn=_child_setup(None if self.cpus is None else self.cpus[k]),
-                ))
+                self.processes.append(
+                    subprocess.Popen(
+                        command,
+                        stdin=subprocess.DEVNULL,
+                        stdout=out,
+                        stderr=subprocess.STDOUT,
+                        start_new_session=True,
+                        preexec_fn=_child_setup(None if self.cpus is None else self.cpus[k]),
+                    )
+                )
 
     def affinities(self) -> list[list[int] | None]:
         """The CPUs each process may run on, as the OS reports them (None: gone, or not Linux)."""
@@ -473,8 +514,7 @@ async def _watch_fleet(fleet: SimulatedFleet, labels: Sequence[str], on_exit: Ca
         for i, rc in fleet.exited():
             if i not in reported:
                 reported.add(i)
-                on_exit(f"{labels[i]}: vehicle-sim exited with status {rc} "
-                        f"(see {fleet.log_paths[i]})")
+                on_exit(f"{labels[i]}: vehicle-sim exited with status {rc} (see {fleet.log_paths[i]})")
         await asyncio.sleep(0.5)
 
 
@@ -512,9 +552,15 @@ def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float
             str(sysid): {
                 "autopilot": o.autopilot or mission.simulated_autopilot(mission.sysids.index(sysid)).value,
                 "final_position_enu_m": o.final_position_enu_m,
-                "engaged": o.engaged, "lost": o.lost, "landed": o.landed, "disarmed": o.disarmed,
-                "times_lost": o.times_lost, "rejoined": o.rejoined, "landed_in_failsafe": o.landed_in_failsafe,
-                "ending": o.ending.name.lower(), "land_requests": o.land_requests,
+                "engaged": o.engaged,
+                "lost": o.lost,
+                "landed": o.landed,
+                "disarmed": o.disarmed,
+                "times_lost": o.times_lost,
+                "rejoined": o.rejoined,
+                "landed_in_failsafe": o.landed_in_failsafe,
+                "ending": o.ending.name.lower(),
+                "land_requests": o.land_requests,
                 "error": o.error,
             }
             for sysid, o in result.vehicles.items()
@@ -526,8 +572,11 @@ def build_report_json(mission: Mission, result: FlightResult, wall_time_s: float
 def formation_differences(flight: dict, logged: dict) -> list[str]:
     """Where a report's ``formation`` rebuilt from the log differs from the flight's own (pure):
     ``key: flight value != log value`` (empty: the same)."""
-    return [f"{key}: {flight.get(key)!r} != {logged.get(key)!r}" for key in sorted(set(flight) | set(logged))
-            if key != "checks" and flight.get(key) != logged.get(key)]
+    return [
+        f"{key}: {flight.get(key)!r} != {logged.get(key)!r}"
+        for key in sorted(set(flight) | set(logged))
+        if key != "checks" and flight.get(key) != logged.get(key)
+    ]
 
 
 def _first_existing(path: Path) -> Path:
@@ -601,13 +650,29 @@ async def run_simulated_mission(
     plan = _cpu_plan(options, len(groups))
     # Pinned before the recorder starts its writer thread, which inherits this thread's CPU.
     with _pinned(None if plan is None else plan.ground_station):
-        return await _run_simulated(mission, options, groups, plan, progress=progress,
-                                    notice=notice or (lambda text: None), timeouts=timeouts, stop=stop)
+        return await _run_simulated(
+            mission,
+            options,
+            groups,
+            plan,
+            progress=progress,
+            notice=notice or (lambda text: None),
+            timeouts=timeouts,
+            stop=stop,
+        )
 
 
-async def _run_simulated(mission: Mission, options: RunOptions, groups: list[list[int]], plan: CpuPlan | None, *,
-                         progress: Callable[[Progress], None] | None, notice: Callable[[str], None],
-                         timeouts: FlightTimeouts, stop: StopSwitch | None = None) -> RunOutcome:
+async def _run_simulated(
+    mission: Mission,
+    options: RunOptions,
+    groups: list[list[int]],
+    plan: CpuPlan | None,
+    *,
+    progress: Callable[[Progress], None] | None,
+    notice: Callable[[str], None],
+    timeouts: FlightTimeouts,
+    stop: StopSwitch | None = None,
+) -> RunOutcome:
     from gcs.recording.recorder import FlightRecorder, LinkCounts
     from gcs.recording.report import build_report
 
@@ -633,11 +698,19 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     # or setpoints computed on stale positions would arrive in bursts.
     clock = SimulationClock(mission.simulation.speedup, lead_s=0.0 if window_ms is not None else 0.1)
     log_time_ns = LogTimeNs(clock)  # the log's time line is the simulated one, at any speed-up
-    recorder = FlightRecorder(log_path, live=live, time_ns=log_time_ns, metadata={
-        "mission": mission.name, "mission_file": mission.source, "controller": mission.simulation.controller.value,
-        "wind": mission.simulation.wind.value, "seed": str(mission.simulation.seed),
-        "speedup": f"{mission.simulation.speedup:g}",
-    })
+    recorder = FlightRecorder(
+        log_path,
+        live=live,
+        time_ns=log_time_ns,
+        metadata={
+            "mission": mission.name,
+            "mission_file": mission.source,
+            "controller": mission.simulation.controller.value,
+            "wind": mission.simulation.wind.value,
+            "seed": str(mission.simulation.seed),
+            "speedup": f"{mission.simulation.speedup:g}",
+        },
+    )
     links: list[Link] = []
     log_paths: list[Path] = []  # the simulators' output files
     cpu_affinity: dict | None = None  # as the OS reports it once the simulators started; None: not pinned
@@ -654,30 +727,54 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
                 link = await _open_vehicle_link(0, mission, i, recorder, signing_key, log_time_ns)
             links.append(link)
         if taken:
-            notice(f"udp port(s) {', '.join(map(str, taken))} on 127.0.0.1 are in use by another program "
-                   "(a second ground station?): this run's vehicles use free ports instead "
-                   f"({', '.join(str(links[i].local_port) for i in range(len(links)))})")
-        commands = [simulator + group_args(mission, g, [links[i].local_port for i in g],
-                                           signing_key_file=options.signing_key_file, lockstep_window_ms=window_ms,
-                                           lockstep_pipeline=options.lockstep_pipeline)
-                    + param_args(mission, options.vehicle_params) for g in groups]
-        log_paths = [out_dir / (f"vehicle{mission.vehicles[g[0]].sysid}.log" if len(g) == 1 else
-                                f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log")
-                     for g in groups]
+            notice(
+                f"udp port(s) {', '.join(map(str, taken))} on 127.0.0.1 are in use by another program "
+                "(a second ground station?): this run's vehicles use free ports instead "
+                f"({', '.join(str(links[i].local_port) for i in range(len(links)))})"
+            )
+        commands = [
+            simulator
+            + group_args(
+                mission,
+                g,
+                [links[i].local_port for i in g],
+                signing_key_file=options.signing_key_file,
+                lockstep_window_ms=window_ms,
+                lockstep_pipeline=options.lockstep_pipeline,
+            )
+            + param_args(mission, options.vehicle_params)
+            for g in groups
+        ]
+        log_paths = [
+            out_dir
+            / (
+                f"vehicle{mission.vehicles[g[0]].sysid}.log"
+                if len(g) == 1
+                else f"vehicles{mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}.log"
+            )
+            for g in groups
+        ]
         # Until the vehicles speak the clock runs at the nominal speed-up; give slow starts
         # (first run compiles the simulator's kernels) at least CONNECT_WALL_S of wall time.
         timeouts = replace(timeouts, connect_s=max(timeouts.connect_s, CONNECT_WALL_S * mission.simulation.speedup))
         with SimulatedFleet(commands, log_paths, cpus=None if plan is None else plan.vehicle_processes) as fleet:
             if plan is not None:
-                cpu_affinity = {"ground_station": sorted(os.sched_getaffinity(0)),
-                                "vehicle_processes": fleet.affinities()}
-            runner = FlightRunner(mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts,
-                                  time_ns=log_time_ns)
+                cpu_affinity = {
+                    "ground_station": sorted(os.sched_getaffinity(0)),
+                    "vehicle_processes": fleet.affinities(),
+                }
+            runner = FlightRunner(
+                mission, links, clock, recorder=recorder, progress=progress, timeouts=timeouts, time_ns=log_time_ns
+            )
             if stop is not None:
                 stop.runner = runner
             flight = asyncio.create_task(runner.run())
-            labels = [f"vehicle {mission.vehicles[g[0]].sysid}" if len(g) == 1 else
-                      f"vehicles {mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}" for g in groups]
+            labels = [
+                f"vehicle {mission.vehicles[g[0]].sysid}"
+                if len(g) == 1
+                else f"vehicles {mission.vehicles[g[0]].sysid}-{mission.vehicles[g[-1]].sysid}"
+                for g in groups
+            ]
             watcher = asyncio.create_task(_watch_fleet(fleet, labels, notice))
             wall_clock = asyncio.create_task(_record_wall_clock(recorder))
             try:
@@ -686,8 +783,9 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
                     flight.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await flight
-                    raise UserError(f"every vehicle-sim process exited; {fleet.log_paths[0]}: "
-                                    f"{_last_line(fleet.log_paths[0])}")
+                    raise UserError(
+                        f"every vehicle-sim process exited; {fleet.log_paths[0]}: {_last_line(fleet.log_paths[0])}"
+                    )
                 result = flight.result()
             finally:
                 for task in (flight, watcher, wall_clock):
@@ -702,8 +800,12 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     finally:
         for link in links:
             await link.close()
-        recorder.close(LinkCounts(rx=sum(sum(link.rx_count.values()) for link in links),
-                                  tx=sum(sum(link.tx_count.values()) for link in links)))
+        recorder.close(
+            LinkCounts(
+                rx=sum(sum(link.rx_count.values()) for link in links),
+                tx=sum(sum(link.tx_count.values()) for link in links),
+            )
+        )
         if live is not None:
             live.close()
     first_heard = result.first_heard_wall_s
@@ -731,19 +833,27 @@ async def _run_simulated(mission: Mission, options: RunOptions, groups: list[lis
     return RunOutcome(result, report, report_path, log_path, tuple(log_paths))
 
 
-async def _open_vehicle_link(port: int, mission: Mission, index: int, recorder, signing_key: bytes | None,
-                             time_ns: Callable[[], int]) -> Link | None:
+async def _open_vehicle_link(
+    port: int, mission: Mission, index: int, recorder, signing_key: bytes | None, time_ns: Callable[[], int]
+) -> Link | None:
     """The ground station's ``udpin`` link for mission vehicle ``index`` on 127.0.0.1:``port`` (0: a
     free port); None if ``port`` is taken; a one-line UserError for any other failure."""
-    link = Link(f"udpin:127.0.0.1:{port}", own_sysid=mission.mavlink.gcs_sysid,
-                own_compid=mission.mavlink.gcs_compid, recorder=recorder, signing_key=signing_key, time_ns=time_ns)
+    link = Link(
+        f"udpin:127.0.0.1:{port}",
+        own_sysid=mission.mavlink.gcs_sysid,
+        own_compid=mission.mavlink.gcs_compid,
+        recorder=recorder,
+        signing_key=signing_key,
+        time_ns=time_ns,
+    )
     try:
         await link.open()
     except OSError as exc:
         if exc.errno == errno.EADDRINUSE and port != 0:
             return None
-        raise UserError(f"cannot listen on udp 127.0.0.1:{port} for vehicle "
-                        f"{mission.vehicles[index].sysid}: {exc.strerror or exc}") from None
+        raise UserError(
+            f"cannot listen on udp 127.0.0.1:{port} for vehicle {mission.vehicles[index].sysid}: {exc.strerror or exc}"
+        ) from None
     return link
 
 
@@ -751,6 +861,7 @@ def run_blocking(coro_factory: Callable[[], object], stop: StopSwitch | None = N
     """Run a coroutine with Ctrl-C (SIGINT) and SIGTERM handled by ``stop`` (see
     :mod:`gcs.stopping`): landing first, or cancelling the coroutine (so every ``finally`` runs),
     which then raises ``asyncio.CancelledError``. Without ``stop`` either signal cancels."""
+
     async def main():
         task = asyncio.current_task()
         loop = asyncio.get_running_loop()

@@ -104,9 +104,15 @@ class ChannelStats:
     """Datagrams held back to be overtaken."""
 
     def as_dict(self) -> dict[str, int]:
-        return {"in": self.packets_in, "out": self.packets_out, "dropped": self.dropped,
-                "dropped_blackout": self.dropped_blackout, "dropped_no_peer": self.dropped_no_peer,
-                "duplicated": self.duplicated, "reordered": self.reordered}
+        return {
+            "in": self.packets_in,
+            "out": self.packets_out,
+            "dropped": self.dropped,
+            "dropped_blackout": self.dropped_blackout,
+            "dropped_no_peer": self.dropped_no_peer,
+            "duplicated": self.duplicated,
+            "reordered": self.reordered,
+        }
 
 
 class FaultChannel:
@@ -183,8 +189,9 @@ class FaultChannel:
         self._seq += 1
 
 
-def fault_channels(config: FaultConfig | dict[Direction, FaultConfig], seed: int | None
-                   ) -> dict[Direction, FaultChannel]:
+def fault_channels(
+    config: FaultConfig | dict[Direction, FaultConfig], seed: int | None
+) -> dict[Direction, FaultChannel]:
     """One channel per direction with independent generators spawned from ``seed``.
 
     ``config`` is one model for both directions or one per direction.
@@ -259,8 +266,15 @@ class UdpRelay:
     and counted (``dropped_no_peer``). ``OSError`` from binding propagates from ``open``.
     """
 
-    def __init__(self, listen_url: str, to_url: str, config: FaultConfig | dict[Direction, FaultConfig],
-                 *, seed: int | None = None, clock: RelayClock | None = None) -> None:
+    def __init__(
+        self,
+        listen_url: str,
+        to_url: str,
+        config: FaultConfig | dict[Direction, FaultConfig],
+        *,
+        seed: int | None = None,
+        clock: RelayClock | None = None,
+    ) -> None:
         from gcs.clock import ScaledClock
 
         self._endpoints = (Endpoint.parse(listen_url), Endpoint.parse(to_url))
@@ -287,7 +301,7 @@ class UdpRelay:
 
     def set_blackout(self, direction: Direction | None, on: bool) -> None:
         """Switch 100 % loss on or off for one direction (None: both)."""
-        for d in (Direction if direction is None else (direction,)):
+        for d in Direction if direction is None else (direction,):
             self.channels[d].blackout = on
 
     def stats(self) -> dict[str, dict[str, int]]:
@@ -308,7 +322,8 @@ class UdpRelay:
                     sock.close()
                     raise
                 _, side = await loop.create_datagram_endpoint(
-                    lambda e=endpoint, d=direction_in: _Side(self, d, e.fixed_peer), sock=sock)
+                    lambda e=endpoint, d=direction_in: _Side(self, d, e.fixed_peer), sock=sock
+                )
                 self._sides.append(side)
         except BaseException:
             await self.close()

@@ -108,11 +108,7 @@ class LinkHealth:
 
 def is_autopilot_heartbeat(msg: Message) -> bool:
     """True for a HEARTBEAT from a vehicle's autopilot (not a GCS, not a peripheral)."""
-    return (
-        msg.name == "HEARTBEAT"
-        and msg["type"] != MavType.GCS
-        and msg["autopilot"] != MavAutopilot.INVALID
-    )
+    return msg.name == "HEARTBEAT" and msg["type"] != MavType.GCS and msg["autopilot"] != MavAutopilot.INVALID
 
 
 class VehicleSession:
@@ -223,10 +219,19 @@ class VehicleSession:
         return self.link.send(spec, self.sysid)
 
     def send_heartbeat(self) -> None:
-        self.send(MessageSpec("HEARTBEAT", {
-            "type": int(MavType.GCS), "autopilot": int(MavAutopilot.INVALID),
-            "base_mode": 0, "custom_mode": 0, "system_status": 4, "mavlink_version": 3,
-        }))
+        self.send(
+            MessageSpec(
+                "HEARTBEAT",
+                {
+                    "type": int(MavType.GCS),
+                    "autopilot": int(MavAutopilot.INVALID),
+                    "base_mode": 0,
+                    "custom_mode": 0,
+                    "system_status": 4,
+                    "mavlink_version": 3,
+                },
+            )
+        )
 
     async def command_long(
         self,
@@ -254,12 +259,24 @@ class VehicleSession:
             self._pending_acks[command] = acks
             try:
                 for attempt in range(1, retries + 2):
-                    self.send(MessageSpec("COMMAND_LONG", {
-                        "target_system": self.sysid, "target_component": self.params.target_compid,
-                        "command": command, "confirmation": min(attempt - 1, 255),
-                        "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3],
-                        "param5": p[4], "param6": p[5], "param7": p[6],
-                    }))
+                    self.send(
+                        MessageSpec(
+                            "COMMAND_LONG",
+                            {
+                                "target_system": self.sysid,
+                                "target_component": self.params.target_compid,
+                                "command": command,
+                                "confirmation": min(attempt - 1, 255),
+                                "param1": p[0],
+                                "param2": p[1],
+                                "param3": p[2],
+                                "param4": p[3],
+                                "param5": p[4],
+                                "param6": p[5],
+                                "param7": p[6],
+                            },
+                        )
+                    )
                     try:
                         ack = await self._await_final_ack(acks, timeout_s)
                     except TimeoutError:
@@ -289,8 +306,9 @@ class VehicleSession:
 
     # -- parameters ---------------------------------------------------------------
 
-    async def read_param(self, name: str, *, timeout_s: float | None = None,
-                         retries: int | None = None) -> float | None:
+    async def read_param(
+        self, name: str, *, timeout_s: float | None = None, retries: int | None = None
+    ) -> float | None:
         """The value of the vehicle's parameter ``name`` (PARAM_REQUEST_READ, answered by PARAM_VALUE),
         or None when no answer came in ``retries + 1`` attempts of ``timeout_s`` mission seconds (the
         vehicle has no such parameter, or the answers were lost). Float parameters only: an integer
@@ -298,31 +316,51 @@ class VehicleSession:
         timeout_s = self.params.command_timeout_s if timeout_s is None else timeout_s
         retries = self.params.command_retries if retries is None else retries
         for _ in range(retries + 1):
-            waiting = asyncio.ensure_future(self.wait_message(
-                "PARAM_VALUE", lambda m: _param_name(m) == name, timeout_s=timeout_s))
+            waiting = asyncio.ensure_future(
+                self.wait_message("PARAM_VALUE", lambda m: _param_name(m) == name, timeout_s=timeout_s)
+            )
             await asyncio.sleep(0)  # the waiter is registered before the request goes out
-            self.send(MessageSpec("PARAM_REQUEST_READ", {
-                "target_system": self.sysid, "target_component": self.params.target_compid,
-                "param_id": name, "param_index": -1}))
+            self.send(
+                MessageSpec(
+                    "PARAM_REQUEST_READ",
+                    {
+                        "target_system": self.sysid,
+                        "target_component": self.params.target_compid,
+                        "param_id": name,
+                        "param_index": -1,
+                    },
+                )
+            )
             try:
                 return float((await waiting)["param_value"])
             except TimeoutError:
                 continue
         return None
 
-    async def set_param(self, name: str, value: float, *, timeout_s: float | None = None,
-                        retries: int | None = None) -> float | None:
+    async def set_param(
+        self, name: str, value: float, *, timeout_s: float | None = None, retries: int | None = None
+    ) -> float | None:
         """Set the vehicle's float parameter ``name`` (PARAM_SET, confirmed by the PARAM_VALUE the
         vehicle echoes); the value it now has, or None when no echo came (see :meth:`read_param`)."""
         timeout_s = self.params.command_timeout_s if timeout_s is None else timeout_s
         retries = self.params.command_retries if retries is None else retries
         for _ in range(retries + 1):
-            waiting = asyncio.ensure_future(self.wait_message(
-                "PARAM_VALUE", lambda m: _param_name(m) == name, timeout_s=timeout_s))
+            waiting = asyncio.ensure_future(
+                self.wait_message("PARAM_VALUE", lambda m: _param_name(m) == name, timeout_s=timeout_s)
+            )
             await asyncio.sleep(0)
-            self.send(MessageSpec("PARAM_SET", {
-                "target_system": self.sysid, "target_component": self.params.target_compid,
-                "param_id": name, "param_value": float(value), "param_type": _MAV_PARAM_TYPE_REAL32}))
+            self.send(
+                MessageSpec(
+                    "PARAM_SET",
+                    {
+                        "target_system": self.sysid,
+                        "target_component": self.params.target_compid,
+                        "param_id": name,
+                        "param_value": float(value),
+                        "param_type": _MAV_PARAM_TYPE_REAL32,
+                    },
+                )
+            )
             try:
                 return float((await waiting)["param_value"])
             except TimeoutError:
@@ -335,8 +373,9 @@ class VehicleSession:
         now_s = self.clock.now_s()
         age = float("inf") if self._last_heartbeat_s is None else now_s - self._last_heartbeat_s
         silence = float("inf") if self._last_alive_s is None else now_s - self._last_alive_s
-        return LinkHealth(age, self.link.rx_count[self.sysid], self.link.tx_count[self.sysid], self.lost.is_set(),
-                          silence)
+        return LinkHealth(
+            age, self.link.rx_count[self.sysid], self.link.tx_count[self.sysid], self.lost.is_set(), silence
+        )
 
     @property
     def alive(self) -> bool:
@@ -427,18 +466,23 @@ async def discover(
                 on_found(msg.src_sysid, link, msg)
             if expected is not None and expected <= set(found) and not done.done():
                 done.set_result(None)
+
         return handle
 
     unsubscribes = [link.subscribe(handler_for(link)) for link in links]
-    hello = MessageSpec("HEARTBEAT", {"type": int(MavType.GCS), "autopilot": int(MavAutopilot.INVALID),
-                                      "system_status": 4, "mavlink_version": 3})
+    hello = MessageSpec(
+        "HEARTBEAT",
+        {"type": int(MavType.GCS), "autopilot": int(MavAutopilot.INVALID), "system_status": 4, "mavlink_version": 3},
+    )
     try:
         deadline_s = clock.now_s() + timeout_s
         while not done.done() and clock.now_s() < deadline_s:
             for link in links:
                 link.send(hello, 0)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.shield(done), clock.wall_s(min(hello_period_s, deadline_s - clock.now_s())))
+                await asyncio.wait_for(
+                    asyncio.shield(done), clock.wall_s(min(hello_period_s, deadline_s - clock.now_s()))
+                )
     finally:
         for unsubscribe in unsubscribes:
             unsubscribe()

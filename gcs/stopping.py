@@ -41,16 +41,19 @@ class StopSwitch:
         if len(self.signals) > 1:
             airborne = runner.airborne_now()
             if airborne:
-                self.notice(f"exiting now: vehicle(s) {', '.join(map(str, airborne))} left airborne, to their own "
-                            "failsafes")
+                self.notice(
+                    f"exiting now: vehicle(s) {', '.join(map(str, airborne))} left airborne, to their own failsafes"
+                )
             return False
         airborne = runner.airborne_now()
         if not airborne:
             return False
         runner.request_stop()
         name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
-        self.notice(f"{name}: landing vehicle(s) {', '.join(map(str, airborne))} before exiting; "
-                    "press Ctrl-C again to exit now and leave them to their own failsafes")
+        self.notice(
+            f"{name}: landing vehicle(s) {', '.join(map(str, airborne))} before exiting; "
+            "press Ctrl-C again to exit now and leave them to their own failsafes"
+        )
         return True
 
 

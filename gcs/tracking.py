@@ -51,17 +51,27 @@ class LiveTrackingErrors:
         elif name == "ATTITUDE":
             ref = self._att_ref.get(sysid)
             if ref is not None:
-                return "attitude", fields["time_boot_ms"], (
-                    wrap_pi_one(ref[0] - fields["roll"]),  # roll_flu = roll_frd
-                    -(ref[1] - fields["pitch"]),  # pitch_flu = -pitch_frd
-                    wrap_pi_one(-(ref[2] - fields["yaw"])))  # yaw_enu = pi/2 - yaw_ned
+                return (
+                    "attitude",
+                    fields["time_boot_ms"],
+                    (
+                        wrap_pi_one(ref[0] - fields["roll"]),  # roll_flu = roll_frd
+                        -(ref[1] - fields["pitch"]),  # pitch_flu = -pitch_frd
+                        wrap_pi_one(-(ref[2] - fields["yaw"])),
+                    ),
+                )  # yaw_enu = pi/2 - yaw_ned
         elif name == "LOCAL_POSITION_NED":
             ref = self._pos_ref.get(sysid)
             if ref is not None:
-                return "position", fields["time_boot_ms"], (
-                    ref[1] - fields["y"],  # east = y_ned
-                    ref[0] - fields["x"],  # north = x_ned
-                    -(ref[2] - fields["z"]))  # up = -z_ned
+                return (
+                    "position",
+                    fields["time_boot_ms"],
+                    (
+                        ref[1] - fields["y"],  # east = y_ned
+                        ref[0] - fields["x"],  # north = x_ned
+                        -(ref[2] - fields["z"]),
+                    ),
+                )  # up = -z_ned
         return None
 
 

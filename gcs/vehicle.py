@@ -21,10 +21,10 @@ import numpy as np
 
 from gcs.autopilots.base import AutopilotAdapter
 from gcs.link import Message, MessageSpec
-from mavwire.enums import MavCmd, MavLandedState
 from gcs.session import VehicleSession
 from geoframes.frames import euler_ned_to_enu, ned_to_enu, quat_from_euler_wxyz, wrap_pi, wrap_pi_one
 from geoframes.geodesy import GeodeticPoint, LocalToWorld, geodetic_from_enu, local_to_world
+from mavwire.enums import MavCmd, MavLandedState
 
 
 @dataclass(frozen=True)
@@ -126,8 +126,9 @@ class Vehicle:
         f = msg.fields
         pos_ned = np.array((f["x"], f["y"], f["z"]))
         vel_ned = np.array((f["vx"], f["vy"], f["vz"]))
-        state = VehicleState(self.frame.pos_world_enu_from_local_ned(pos_ned),
-                             self.frame.vec_world_enu_from_local_ned(vel_ned))
+        state = VehicleState(
+            self.frame.pos_world_enu_from_local_ned(pos_ned), self.frame.vec_world_enu_from_local_ned(vel_ned)
+        )
         self._state_cache = (msg, state)  # converted once per received message
         return state
 
@@ -178,8 +179,9 @@ class Vehicle:
             return False
         yaw_ned = wrap_pi_one(math.pi / 2.0 - (float(yaw_enu_rad) - self._yaw_offset_rad))  # SPEC §1 yaw ENU -> NED
         time_boot_ms = int(self.session.clock.now_s() * 1000.0)
-        return self.session.send(self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned_m, vel_ned_mps,
-                                                            acc_ned_mps2, yaw_ned))
+        return self.session.send(
+            self.adapter.setpoint_spec(self.sysid, time_boot_ms, pos_ned_m, vel_ned_mps, acc_ned_mps2, yaw_ned)
+        )
 
 
 def attitude_quats_enu_wxyz(vehicles: Sequence[Vehicle]) -> np.ndarray:
@@ -218,13 +220,21 @@ class SetpointBatch:
     def _stacked(self, vehicles: list[Vehicle]) -> LocalToWorld:
         maps = [v.frame for v in vehicles]
         if len(maps) != len(self._of) or any(a is not b for a, b in zip(maps, self._of)):
-            self._frames = LocalToWorld(rot_world_from_local_enu=np.stack([m.rot_world_from_local_enu for m in maps]),
-                                        offset_world_enu_m=np.stack([m.offset_world_enu_m for m in maps]))
+            self._frames = LocalToWorld(
+                rot_world_from_local_enu=np.stack([m.rot_world_from_local_enu for m in maps]),
+                offset_world_enu_m=np.stack([m.offset_world_enu_m for m in maps]),
+            )
             self._of = maps
         return self._frames
 
-    def send(self, vehicles: list[Vehicle], pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
-             acc_enu_mps2: np.ndarray, yaw_enu_rad: float) -> list[bool]:
+    def send(
+        self,
+        vehicles: list[Vehicle],
+        pos_enu_m: np.ndarray,
+        vel_enu_mps: np.ndarray,
+        acc_enu_mps2: np.ndarray,
+        yaw_enu_rad: float,
+    ) -> list[bool]:
         """Send vehicle ``k`` the reference in row ``k`` of the ``(n, 3)`` arrays; per vehicle: sent?"""
         sent = [False] * len(vehicles)
         ready = [k for k, v in enumerate(vehicles) if v.frame is not None]
@@ -232,8 +242,9 @@ class SetpointBatch:
             return sent
         frames = self._stacked([vehicles[k] for k in ready])
         rows_of = slice(None) if len(ready) == len(vehicles) else ready  # no copy when all can be sent
-        rows = frames.rows_local_ned_from_world_enu(*(np.asarray(a, dtype=float)[rows_of]
-                                                     for a in (pos_enu_m, vel_enu_mps, acc_enu_mps2))).tolist()
+        rows = frames.rows_local_ned_from_world_enu(
+            *(np.asarray(a, dtype=float)[rows_of] for a in (pos_enu_m, vel_enu_mps, acc_enu_mps2))
+        ).tolist()
         for (pos, vel, acc), k in zip(rows, ready):
             sent[k] = vehicles[k].send_setpoint_local_ned(pos, vel, acc, yaw_enu_rad)
         return sent
@@ -241,11 +252,22 @@ class SetpointBatch:
 
 def _request_spec(session: VehicleSession, name: str) -> MessageSpec:
     """COMMAND_LONG MAV_CMD_REQUEST_MESSAGE for ``name`` without waiting for the ack."""
-    return MessageSpec("COMMAND_LONG", {
-        "target_system": session.sysid, "target_component": session.params.target_compid,
-        "command": int(MavCmd.REQUEST_MESSAGE), "param1": float(session.link.message_id(name)),
-    })
+    return MessageSpec(
+        "COMMAND_LONG",
+        {
+            "target_system": session.sysid,
+            "target_component": session.params.target_compid,
+            "command": int(MavCmd.REQUEST_MESSAGE),
+            "param1": float(session.link.message_id(name)),
+        },
+    )
 
 
-__all__ = ["SetpointBatch", "Vehicle", "VehicleState", "attitude_quats_enu_wxyz", "origin_from_gps_global_origin",
-           "origin_from_home_position"]
+__all__ = [
+    "SetpointBatch",
+    "Vehicle",
+    "VehicleState",
+    "attitude_quats_enu_wxyz",
+    "origin_from_gps_global_origin",
+    "origin_from_home_position",
+]

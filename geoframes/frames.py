@@ -133,17 +133,13 @@ def quat_enu_flu_to_ned_frd(quat_wxyz: np.ndarray) -> np.ndarray:
     Both scalar first (``wxyz``), Hamilton. The result is normalised to a
     non-negative scalar part so round trips compare equal.
     """
-    q = quat_multiply_wxyz(
-        quat_multiply_wxyz(_Q_ENU_NED_WXYZ, quat_wxyz), quat_conjugate_wxyz(_Q_FLU_FRD_WXYZ)
-    )
+    q = quat_multiply_wxyz(quat_multiply_wxyz(_Q_ENU_NED_WXYZ, quat_wxyz), quat_conjugate_wxyz(_Q_FLU_FRD_WXYZ))
     return _canonical(q)
 
 
 def quat_ned_frd_to_enu_flu(quat_wxyz: np.ndarray) -> np.ndarray:
     """Inverse of :func:`quat_enu_flu_to_ned_frd` (scalar first)."""
-    q = quat_multiply_wxyz(
-        quat_multiply_wxyz(quat_conjugate_wxyz(_Q_ENU_NED_WXYZ), quat_wxyz), _Q_FLU_FRD_WXYZ
-    )
+    q = quat_multiply_wxyz(quat_multiply_wxyz(quat_conjugate_wxyz(_Q_ENU_NED_WXYZ), quat_wxyz), _Q_FLU_FRD_WXYZ)
     return _canonical(q)
 
 
@@ -158,8 +154,12 @@ def quat_from_euler_one(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tu
     cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
     cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
     cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return (cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
-            sy * cp * cr - cy * sp * sr)
+    return (
+        cy * cp * cr + sy * sp * sr,
+        cy * cp * sr - sy * sp * cr,
+        cy * sp * cr + sy * cp * sr,
+        sy * cp * cr - cy * sp * sr,
+    )
 
 
 @njit("UniTuple(float64, 3)(float64, float64, float64, float64)", cache=True)
@@ -177,8 +177,9 @@ def quat_from_euler_rows(euler_rad: np.ndarray) -> np.ndarray:
     """(n, 3) ZYX (roll, pitch, yaw) -> (n, 4) scalar-first quaternions (:func:`quat_from_euler_one`)."""
     out = np.empty((euler_rad.shape[0], 4))
     for i in range(euler_rad.shape[0]):
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = quat_from_euler_one(euler_rad[i, 0], euler_rad[i, 1],
-                                                                         euler_rad[i, 2])
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = quat_from_euler_one(
+            euler_rad[i, 0], euler_rad[i, 1], euler_rad[i, 2]
+        )
     return out
 
 
@@ -187,8 +188,9 @@ def euler_from_quat_rows(quat_wxyz: np.ndarray) -> np.ndarray:
     """(n, 4) scalar-first quaternions -> (n, 3) ZYX (roll, pitch, yaw), rad (:func:`euler_from_quat_one`)."""
     out = np.empty((quat_wxyz.shape[0], 3))
     for i in range(quat_wxyz.shape[0]):
-        out[i, 0], out[i, 1], out[i, 2] = euler_from_quat_one(quat_wxyz[i, 0], quat_wxyz[i, 1], quat_wxyz[i, 2],
-                                                              quat_wxyz[i, 3])
+        out[i, 0], out[i, 1], out[i, 2] = euler_from_quat_one(
+            quat_wxyz[i, 0], quat_wxyz[i, 1], quat_wxyz[i, 2], quat_wxyz[i, 3]
+        )
     return out
 
 

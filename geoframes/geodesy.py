@@ -37,7 +37,6 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-
 # WGS-84 defining constants (NIMA TR8350.2) and derived values.
 WGS84_A_M = 6378137.0
 """Semi-major axis (equatorial radius), m."""
@@ -83,11 +82,14 @@ class GeodeticPoint:
 
     def as_array(self) -> np.ndarray:
         """``(..., 3)`` array of ``[lat_deg, lon_deg, alt_m]``."""
-        return np.stack(np.broadcast_arrays(
-            np.asarray(self.lat_deg, dtype=float),
-            np.asarray(self.lon_deg, dtype=float),
-            np.asarray(self.alt_m, dtype=float),
-        ), axis=-1)
+        return np.stack(
+            np.broadcast_arrays(
+                np.asarray(self.lat_deg, dtype=float),
+                np.asarray(self.lon_deg, dtype=float),
+                np.asarray(self.alt_m, dtype=float),
+            ),
+            axis=-1,
+        )
 
 
 Origin = GeodeticPoint | np.ndarray
@@ -228,7 +230,8 @@ def _enu_frame(origin: Origin) -> tuple[np.ndarray, np.ndarray]:
     terms cost more than the conversion of five points.
     """
     if isinstance(origin, GeodeticPoint) and all(
-            isinstance(v, (int, float)) for v in (origin.lat_deg, origin.lon_deg, origin.alt_m)):
+        isinstance(v, (int, float)) for v in (origin.lat_deg, origin.lon_deg, origin.alt_m)
+    ):
         return _enu_frame_of(float(origin.lat_deg), float(origin.lon_deg), float(origin.alt_m))
     lat0, lon0, alt0 = _origin_parts(origin)
     return ecef_from_geodetic(lat0, lon0, alt0), enu_rotation_from_ecef(lat0, lon0)

@@ -51,8 +51,10 @@ def load_key_file(path: str | Path) -> bytes:
     if not stat.S_ISREG(st.st_mode):
         raise UserError(f"--signing-key {p}: not a regular file")
     if st.st_mode & (stat.S_IRGRP | stat.S_IWGRP | stat.S_IROTH | stat.S_IWOTH):
-        raise UserError(f"--signing-key {p}: file is accessible by group or other users "
-                        f"(mode {stat.S_IMODE(st.st_mode):o}); run chmod 600 {p}")
+        raise UserError(
+            f"--signing-key {p}: file is accessible by group or other users "
+            f"(mode {stat.S_IMODE(st.st_mode):o}); run chmod 600 {p}"
+        )
     try:
         with open(p, "rb") as fh:
             data = fh.read(4 * KEY_LEN + 1)

@@ -27,8 +27,14 @@ class LinkScheme(Enum):
     SERIAL = "serial"
 
 
-_SCHEMES = {"udpin": LinkScheme.UDP_IN, "udp": LinkScheme.UDP_IN, "udpout": LinkScheme.UDP_OUT,
-            "udpbcast": LinkScheme.UDP_BCAST, "tcp": LinkScheme.TCP_OUT, "tcpin": LinkScheme.TCP_IN}
+_SCHEMES = {
+    "udpin": LinkScheme.UDP_IN,
+    "udp": LinkScheme.UDP_IN,
+    "udpout": LinkScheme.UDP_OUT,
+    "udpbcast": LinkScheme.UDP_BCAST,
+    "tcp": LinkScheme.TCP_OUT,
+    "tcpin": LinkScheme.TCP_IN,
+}
 _LISTENERS = (LinkScheme.UDP_IN, LinkScheme.TCP_IN)
 _HOST_RE = re.compile(r"^(?:[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\])$")
 _SERIAL_RE = re.compile(r"^(?P<dev>/dev/[^\s:,]+|COM[0-9]+)(?:[:,](?P<baud>[^\s]*))?$")
@@ -77,8 +83,10 @@ def _parse(url: str, mavsdk_style: bool) -> LinkUrl | str:
     scheme_text, sep, rest = url.partition(":")
     scheme = _SCHEMES.get(scheme_text.lower()) if sep else None
     if scheme is None:
-        return (f"{url!r}: unknown scheme {scheme_text!r} (expected one of {', '.join(_SCHEMES)}, or a serial "
-                "device like /dev/ttyACM0:57600)")
+        return (
+            f"{url!r}: unknown scheme {scheme_text!r} (expected one of {', '.join(_SCHEMES)}, or a serial "
+            "device like /dev/ttyACM0:57600)"
+        )
     if rest.startswith("//"):
         if not mavsdk_style:
             return f"{url!r} is a MAVSDK-style URL; pymavlink wants SCHEME:HOST:PORT, e.g. udpin:0.0.0.0:14540"

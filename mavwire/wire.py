@@ -85,7 +85,6 @@ class WireLayout:
         ordered = tuple(msg_cls.ordered_fieldnames)
         declared = tuple(msg_cls.fieldnames)
         items_per_field = list(msg_cls.lengths)  # wire order; a char[n] is one struct item
-        array_len = list(msg_cls.array_lengths or [0] * len(ordered))  # wire order
         types = dict(zip(declared, msg_cls.fieldtypes))  # declared order
         char_fields = frozenset(f for f in declared if types[f] == "char")
         start = {}
@@ -101,12 +100,22 @@ class WireLayout:
         except (TypeError, ValueError):  # pragma: no cover - generated classes always have a signature
             required = frozenset(declared)
         unpacker = msg_cls.unpacker
-        return cls(msgid=int(msg_cls.id), name=str(msg_cls.msgname), crc_extra=int(msg_cls.crc_extra),
-                   size=int(unpacker.size), unpack=unpacker.unpack, pack=unpacker.pack, names=declared,
-                   wire_names=ordered, required=required, char_fields=char_fields, array_lengths=arrays,
-                   to_fields=to_fields,
-                   scalar_getter=(_tuple_getter(ordered) if not arrays and not char_fields else None),
-                   flat_getter=(_flat_getter(ordered, arrays) if arrays and not char_fields else None))
+        return cls(
+            msgid=int(msg_cls.id),
+            name=str(msg_cls.msgname),
+            crc_extra=int(msg_cls.crc_extra),
+            size=int(unpacker.size),
+            unpack=unpacker.unpack,
+            pack=unpacker.pack,
+            names=declared,
+            wire_names=ordered,
+            required=required,
+            char_fields=char_fields,
+            array_lengths=arrays,
+            to_fields=to_fields,
+            scalar_getter=(_tuple_getter(ordered) if not arrays and not char_fields else None),
+            flat_getter=(_flat_getter(ordered, arrays) if arrays and not char_fields else None),
+        )
 
     def wire_values(self, fields: Mapping[str, Any]) -> list:
         """Struct items in wire order for ``fields`` (missing extensions zero; ``str`` chars as UTF-8).
@@ -148,18 +157,19 @@ def _flat_getter(names: tuple[str, ...], arrays: Mapping[str, int]) -> Callable[
     reads each field once and splices the arrays in.
     """
     reads = "; ".join(f"v{i} = fields[{n!r}]" for i, n in enumerate(names))
-    bad = " or ".join(f"v{i} is None" + (f" or len(v{i}) != {arrays[n]}" if n in arrays else "")
-                      for i, n in enumerate(names))
+    bad = " or ".join(
+        f"v{i} is None" + (f" or len(v{i}) != {arrays[n]}" if n in arrays else "") for i, n in enumerate(names)
+    )
     items = ", ".join(f"*v{i}" if n in arrays else f"v{i}" for i, n in enumerate(names))
-    source = (f"def flat(fields):\n    {reads}\n    if {bad}:\n        raise KeyError\n"
-              f"    return ({items},)\n")
+    source = f"def flat(fields):\n    {reads}\n    if {bad}:\n        raise KeyError\n    return ({items},)\n"
     namespace: dict[str, Any] = {}
     exec(source, namespace)  # noqa: S102 - source built from the dialect's own field names only
     return namespace["flat"]
 
 
-def _field_builder(declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int],
-                   char_fields: frozenset[str]) -> Callable[[tuple], dict[str, Any]]:
+def _field_builder(
+    declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int], char_fields: frozenset[str]
+) -> Callable[[tuple], dict[str, Any]]:
     if not arrays and not char_fields:  # scalars only: one generated dict display in declared order
         entries = ", ".join(f"{n!r}: items[{start[n]}]" for n in declared)
         namespace: dict[str, Any] = {}
@@ -171,7 +181,7 @@ def _field_builder(declared: tuple[str, ...], start: Mapping[str, int], arrays: 
         out = {}
         for name, i, length, is_char in plan:
             if length:
-                out[name] = list(items[i:i + length])
+                out[name] = list(items[i : i + length])
             elif is_char:
                 out[name] = _text(items[i])
             else:
@@ -221,8 +231,9 @@ class WireFrame:
 
     __slots__ = ("layout", "sysid", "compid", "seq", "fields", "data")
 
-    def __init__(self, layout: WireLayout, sysid: int, compid: int, seq: int, fields: dict[str, Any],
-                 data: bytes) -> None:
+    def __init__(
+        self, layout: WireLayout, sysid: int, compid: int, seq: int, fields: dict[str, Any], data: bytes
+    ) -> None:
         self.layout = layout
         self.sysid = sysid
         self.compid = compid
@@ -270,16 +281,19 @@ def split_v2(data: bytes, table: Mapping[int, WireLayout]) -> list[WireFrame] | 
         if layout is None:
             return None
         body_end = end - CRC_LEN
-        crc = _mcrf4xx(_BYTE[layout.crc_extra], _mcrf4xx(data[i + 1:body_end]))
+        crc = _mcrf4xx(_BYTE[layout.crc_extra], _mcrf4xx(data[i + 1 : body_end]))
         if crc != data[body_end] | (data[body_end + 1] << 8):
             return None
-        payload = data[i + HEADER_LEN_V2:body_end]
+        payload = data[i + HEADER_LEN_V2 : body_end]
         size = layout.size
         if mlen < size:
             payload += bytes(size - mlen)
         elif mlen > size:  # a newer dialect's extensions we do not know: ignored, as pymavlink does
             payload = payload[:size]
-        frames.append(WireFrame(layout, data[i + 5], data[i + 6], data[i + 4], layout.to_fields(layout.unpack(payload)),
-                                data[i:end]))
+        frames.append(
+            WireFrame(
+                layout, data[i + 5], data[i + 6], data[i + 4], layout.to_fields(layout.unpack(payload)), data[i:end]
+            )
+        )
         i = end
     return frames

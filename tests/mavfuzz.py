@@ -69,8 +69,9 @@ def _x25(data: bytes, crc: int = 0xFFFF) -> int:
 class FrameFactory:
     """Valid MAVLink 2 frames from one sender, and the mutations above."""
 
-    def __init__(self, rng: np.random.Generator, *, target_sysid: int, src_sysid: int = 255,
-                 src_compid: int = 190) -> None:
+    def __init__(
+        self, rng: np.random.Generator, *, target_sysid: int, src_sysid: int = 255, src_compid: int = 190
+    ) -> None:
         self.rng = rng
         self.target = target_sysid
         self.mav = common.MAVLink(None, srcSystem=src_sysid, srcComponent=src_compid)
@@ -92,8 +93,11 @@ class FrameFactory:
             return self.pack(common.MAVLink_command_long_message(self.target, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
         if r == 2:
             return self.pack(common.MAVLink_param_request_read_message(self.target, 1, b"MPC_XY_VEL_MAX", -1))
-        return self.pack(common.MAVLink_set_position_target_local_ned_message(
-            0, self.target, 1, 1, 0b110111111000, *self._floats(3), 0, 0, 0, 0, 0, 0, 0, 0))
+        return self.pack(
+            common.MAVLink_set_position_target_local_ned_message(
+                0, self.target, 1, 1, 0b110111111000, *self._floats(3), 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     def harmful(self, sysid: int) -> bytes:
         """A well-formed frame that would change the state of vehicle ``sysid``."""
@@ -109,8 +113,11 @@ class FrameFactory:
         if r == 4:
             return self.pack(common.MAVLink_command_long_message(sysid, 1, 20, 0, 0, 0, 0, 0, 0, 0, 0))
         x, y, z = (self.rng.uniform(-20, 20, 3)).tolist()
-        return self.pack(common.MAVLink_set_position_target_local_ned_message(
-            0, sysid, 1, 1, 0b110111111000, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0))
+        return self.pack(
+            common.MAVLink_set_position_target_local_ned_message(
+                0, sysid, 1, 1, 0b110111111000, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     def _floats(self, n: int) -> list[float]:
         return self.rng.uniform(-5, 5, n).tolist()
@@ -125,12 +132,32 @@ class FrameFactory:
             pos = [self._bad(), self._bad(), self._bad()]
             keep = int(self.rng.integers(3))
             pos[keep] = float(self.rng.uniform(-3, 3)) if self.rng.random() < 0.5 else pos[keep]
-            return self.pack(common.MAVLink_set_position_target_local_ned_message(
-                0, self.target, 1, 1, 0b110111111000, *pos, 0, 0, 0, 0, 0, 0, 0, 0))
+            return self.pack(
+                common.MAVLink_set_position_target_local_ned_message(
+                    0, self.target, 1, 1, 0b110111111000, *pos, 0, 0, 0, 0, 0, 0, 0, 0
+                )
+            )
         if r == 2:  # global setpoint out of range
-            return self.pack(common.MAVLink_set_position_target_global_int_message(
-                0, self.target, 1, 6, 0b110111111000, int(self.rng.integers(-2**31, 2**31)),
-                int(self.rng.integers(-2**31, 2**31)), self._bad(), 0, 0, 0, 0, 0, 0, 0, 0))
+            return self.pack(
+                common.MAVLink_set_position_target_global_int_message(
+                    0,
+                    self.target,
+                    1,
+                    6,
+                    0b110111111000,
+                    int(self.rng.integers(-(2**31), 2**31)),
+                    int(self.rng.integers(-(2**31), 2**31)),
+                    self._bad(),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
         if r == 3:  # mode change with non-finite mode numbers
             return self.pack(common.MAVLink_command_long_message(self.target, 1, 176, 0, NAN, NAN, NAN, 0, 0, 0, 0))
         # take-off / reposition with non-finite or absurd parameters
@@ -179,8 +206,9 @@ class FrameFactory:
     def unknown_id(self) -> bytes:
         n = int(self.rng.integers(0, 256))
         msgid = UNKNOWN_IDS[int(self.rng.integers(len(UNKNOWN_IDS)))]
-        header = struct.pack("<BBBBBBBHB", 0xFD, n, 0, 0, int(self.rng.integers(256)), 255, 190,
-                             msgid & 0xFFFF, msgid >> 16)
+        header = struct.pack(
+            "<BBBBBBBHB", 0xFD, n, 0, 0, int(self.rng.integers(256)), 255, 190, msgid & 0xFFFF, msgid >> 16
+        )
         payload = self.rng.integers(0, 256, n, dtype=np.uint8).tobytes()
         crc = _x25(bytes([int(self.rng.integers(256))]), _x25(header[1:] + payload))
         return header + payload + struct.pack("<H", crc)
@@ -204,9 +232,14 @@ class FrameFactory:
 
     def one(self, kind: Kind) -> bytes:
         make = {
-            Kind.RANDOM: self.random_bytes, Kind.BIT_FLIP: self.bit_flip, Kind.TRUNCATED: self.truncated,
-            Kind.WRONG_LENGTH: self.wrong_length, Kind.BAD_CRC: self.bad_crc, Kind.UNKNOWN_ID: self.unknown_id,
-            Kind.WRONG_SYSID: self.wrong_sysid, Kind.BAD_VALUE: self.bad_value,
+            Kind.RANDOM: self.random_bytes,
+            Kind.BIT_FLIP: self.bit_flip,
+            Kind.TRUNCATED: self.truncated,
+            Kind.WRONG_LENGTH: self.wrong_length,
+            Kind.BAD_CRC: self.bad_crc,
+            Kind.UNKNOWN_ID: self.unknown_id,
+            Kind.WRONG_SYSID: self.wrong_sysid,
+            Kind.BAD_VALUE: self.bad_value,
         }[kind]
         data = make()
         if kind not in (Kind.WRONG_SYSID, Kind.BAD_VALUE) and self._accepted(data):

@@ -8,8 +8,9 @@ import subprocess
 from collections.abc import Sequence
 
 
-def run_all(argvs: Sequence[Sequence[str]], *, timeout_s: float = 120.0, max_parallel: int = 3,
-            **popen_kw) -> list[subprocess.CompletedProcess]:
+def run_all(
+    argvs: Sequence[Sequence[str]], *, timeout_s: float = 120.0, max_parallel: int = 3, **popen_kw
+) -> list[subprocess.CompletedProcess]:
     """``subprocess.run(argv, capture_output=True, text=True)`` for every argv, ``max_parallel`` at a time.
 
     Results in argv order. ``timeout_s`` bounds each process (from its start); one that overruns is
@@ -22,8 +23,15 @@ def run_all(argvs: Sequence[Sequence[str]], *, timeout_s: float = 120.0, max_par
         procs = []
         try:
             for i, argv in batch:
-                procs.append((i, argv, subprocess.Popen(list(argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                                        text=True, **popen_kw)))
+                procs.append(
+                    (
+                        i,
+                        argv,
+                        subprocess.Popen(
+                            list(argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen_kw
+                        ),
+                    )
+                )
             for i, argv, proc in procs:
                 out, err = proc.communicate(timeout=timeout_s)
                 results[i] = subprocess.CompletedProcess(list(argv), proc.returncode, out, err)

@@ -58,13 +58,22 @@ EXTRA_AIRFRAMES = [
     ("nan_value", lambda t: with_field(t, "mass", _field("mass", "nan", "kg")), "'mass.value' must be finite"),
     ("inf_value", lambda t: with_field(t, "mass", _field("mass", "inf", "kg")), "'mass.value' must be finite"),
     ("bool_value", lambda t: with_field(t, "mass", _field("mass", "true", "kg")), "'mass.value' must be a number"),
-    ("negative_inertia", lambda t: with_field(t, "inertia_xx", _field("inertia_xx", "-7.5e-3", "kg m^2")),
-     "'inertia_xx.value' = -0.0075 kg m^2 is out of range"),
-    ("unknown_subkey", lambda t: t.replace('unit = "kg"\n', 'unit = "kg"\ncolour = "red"\n', 1),
-     "unknown field 'mass.colour'"),
+    (
+        "negative_inertia",
+        lambda t: with_field(t, "inertia_xx", _field("inertia_xx", "-7.5e-3", "kg m^2")),
+        "'inertia_xx.value' = -0.0075 kg m^2 is out of range",
+    ),
+    (
+        "unknown_subkey",
+        lambda t: t.replace('unit = "kg"\n', 'unit = "kg"\ncolour = "red"\n', 1),
+        "unknown field 'mass.colour'",
+    ),
     ("empty_file", lambda t: "", "missing field 'name'"),
-    ("zero_arm", lambda t: with_field(t, "arm_length", _field("arm_length", "0.0", "m")),
-     "'arm_length.value' = 0.0 m is out of range"),
+    (
+        "zero_arm",
+        lambda t: with_field(t, "arm_length", _field("arm_length", "0.0", "m")),
+        "'arm_length.value' = 0.0 m is out of range",
+    ),
 ]
 
 
@@ -77,9 +86,14 @@ def _cases(tmp: Path) -> list[tuple[str, str, list[str], str]]:
         want = f"{path}: {field_path}: " if field_path else f"{path}: "
         cases.append((f"mission-{name}", "gcs", ["run", str(path)], want))
     horizon = tmp / "horizon.toml"
-    horizon.write_text(Path(MISSION).read_text().replace("safety_distance_m = 0.5",
-                                                         "safety_distance_m = 0.5\nseparation_horizon_s = 60"))
-    cases.append(("mission-horizon", "gcs", ["run", str(horizon)], "formation.separation_horizon_s: 60 is out of range"))
+    horizon.write_text(
+        Path(MISSION)
+        .read_text()
+        .replace("safety_distance_m = 0.5", "safety_distance_m = 0.5\nseparation_horizon_s = 60")
+    )
+    cases.append(
+        ("mission-horizon", "gcs", ["run", str(horizon)], "formation.separation_horizon_s: 60 is out of range")
+    )
     binary = tmp / "binary.toml"
     binary.write_bytes(b"\xff\xfe\x00\x81 not text")
     cases += [
@@ -95,10 +109,16 @@ def _cases(tmp: Path) -> list[tuple[str, str, list[str], str]]:
     taken_tcp.listen()
     _HELD.extend([taken_udp, taken_tcp])
     for label, link, want in (
-        ("udp-port-in-use", f"udpin:127.0.0.1:{taken_udp.getsockname()[1]}",
-         f"udp port {taken_udp.getsockname()[1]} on 127.0.0.1 is already in use"),
-        ("tcp-port-in-use", f"tcpin:127.0.0.1:{taken_tcp.getsockname()[1]}",
-         f"tcp port {taken_tcp.getsockname()[1]} on 127.0.0.1 is already in use"),
+        (
+            "udp-port-in-use",
+            f"udpin:127.0.0.1:{taken_udp.getsockname()[1]}",
+            f"udp port {taken_udp.getsockname()[1]} on 127.0.0.1 is already in use",
+        ),
+        (
+            "tcp-port-in-use",
+            f"tcpin:127.0.0.1:{taken_tcp.getsockname()[1]}",
+            f"tcp port {taken_tcp.getsockname()[1]} on 127.0.0.1 is already in use",
+        ),
         ("no-serial-device", "/dev/ttyNOSUCH0:57600", "No such file or directory"),
         ("tcp-refused", "tcp:127.0.0.1:1", "cannot open link tcp:127.0.0.1:1"),
     ):
@@ -119,14 +139,21 @@ def _cases(tmp: Path) -> list[tuple[str, str, list[str], str]]:
     ]
     # --- key files (both programs)
     keys = {}
-    for label, content, mode in (("loose", os.urandom(32).hex(), 0o644), ("group", os.urandom(32).hex(), 0o640),
-                                 ("short", "abcd", 0o600)):
+    for label, content, mode in (
+        ("loose", os.urandom(32).hex(), 0o644),
+        ("group", os.urandom(32).hex(), 0o640),
+        ("short", "abcd", 0o600),
+    ):
         keys[label] = tmp / f"{label}.key"
         keys[label].write_text(content)
         os.chmod(keys[label], mode)
     keys["missing"] = tmp / "missing.key"
-    for label, want in (("loose", "group or other users"), ("group", "group or other users"),
-                        ("short", "64 hex characters"), ("missing", "No such file")):
+    for label, want in (
+        ("loose", "group or other users"),
+        ("group", "group or other users"),
+        ("short", "64 hex characters"),
+        ("missing", "No such file"),
+    ):
         key = str(keys[label])
         cases += [
             (f"key-{label}-vehicle", "vehicle-sim", ["run", "--signing-key", key], want),
@@ -211,8 +238,14 @@ def test_every_bad_command_line_is_one_line_naming_the_problem(cases):
     assert not problems, "\n".join(problems)
 
 
-SAMPLE = ("mission-duplicate_sysid", "link-udp-port-in-use", "airframe-not-utf8", "key-loose-vehicle",
-          "g-speedup-type", "v-sysid-type")
+SAMPLE = (
+    "mission-duplicate_sysid",
+    "link-udp-port-in-use",
+    "airframe-not-utf8",
+    "key-loose-vehicle",
+    "g-speedup-type",
+    "v-sysid-type",
+)
 
 
 @pytest.mark.e2e
@@ -223,8 +256,9 @@ def test_real_processes_print_the_same_single_lines(cases):
 
     def run(case):
         case_id, program, argv, want = case
-        out = subprocess.run([sys.executable, "-m", MODULES[program], *argv], cwd=ROOT, capture_output=True,
-                             text=True, timeout=60)
+        out = subprocess.run(
+            [sys.executable, "-m", MODULES[program], *argv], cwd=ROOT, capture_output=True, text=True, timeout=60
+        )
         return _check(case_id, program, out.returncode, out.stderr, want)
 
     with ThreadPoolExecutor(max_workers=4) as pool:

@@ -27,8 +27,10 @@ def test_help_for_every_subcommand(module, build):
                 assert action.help, f"{module} {name} {action.option_strings} has no help text"
         names.append(name)
     # The top-level and every subcommand's --help, side by side (each is a Python start-up).
-    top, *subs = run_all([[sys.executable, "-m", module, "--help"]]
-                         + [[sys.executable, "-m", module, name, "--help"] for name in names], timeout_s=60)
+    top, *subs = run_all(
+        [[sys.executable, "-m", module, "--help"]] + [[sys.executable, "-m", module, name, "--help"] for name in names],
+        timeout_s=60,
+    )
     assert top.returncode == 0, top.stderr
     assert "usage:" in top.stdout
     for name, out in zip(names, subs):

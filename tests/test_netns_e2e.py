@@ -103,10 +103,13 @@ def _vehicle_command(mission, index: int, gcs_addr: str, count: int = 1) -> list
     args[args.index("--speedup") + 1] = f"{SPEEDUP:g}"
     args += ["--estimator-delay", "1"]
     if count > 1:
-        start = mission.start_pos_enu_m()[index:index + count]
+        start = mission.start_pos_enu_m()[index : index + count]
         offsets = start - start[0]
-        args += ["--count", str(count),
-                 "--start-enu-list=" + ";".join(",".join(f"{c:g}" for c in row) for row in offsets)]
+        args += [
+            "--count",
+            str(count),
+            "--start-enu-list=" + ";".join(",".join(f"{c:g}" for c in row) for row in offsets),
+        ]
     return [sys.executable, "-m", "vehicle_sim", *args]
 
 
@@ -123,13 +126,42 @@ def test_thesis_3quad_converges_with_vehicles_and_ground_station_in_separate_nam
         for ns, index, addr, count in ((namespaces["a"], 0, "10.77.1.1", 1), (namespaces["b"], 1, "10.77.2.1", 2)):
             log = open(tmp_path / f"vehicle-{ns}.log", "wb")
             logs.append(log)
-            procs.append(subprocess.Popen([IP, "netns", "exec", ns, *_vehicle_command(mission, index, addr, count)],
-                                          cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                                          stderr=subprocess.STDOUT, start_new_session=True))
+            procs.append(
+                subprocess.Popen(
+                    [IP, "netns", "exec", ns, *_vehicle_command(mission, index, addr, count)],
+                    cwd=ROOT,
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                )
+            )
         vehicles = [arg for i in range(3) for arg in ("--vehicle", f"udpin:0.0.0.0:{BASE_PORT + i}")]
-        fly = subprocess.run([IP, "netns", "exec", namespaces["g"], sys.executable, "-m", "gcs", "fly", str(MISSION),
-                              *vehicles, "--speedup", f"{SPEEDUP:g}", "--log", str(tmp_path / "flight.mcap"), "-q"],
-                             cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+        fly = subprocess.run(
+            [
+                IP,
+                "netns",
+                "exec",
+                namespaces["g"],
+                sys.executable,
+                "-m",
+                "gcs",
+                "fly",
+                str(MISSION),
+                *vehicles,
+                "--speedup",
+                f"{SPEEDUP:g}",
+                "--log",
+                str(tmp_path / "flight.mcap"),
+                "-q",
+            ],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=400,
+        )
         vehicle_alive = [p.poll() is None for p in procs]
     finally:
         for p in procs:
@@ -144,8 +176,9 @@ def test_thesis_3quad_converges_with_vehicles_and_ground_station_in_separate_nam
                 p.wait()
         for log in logs:
             log.close()
-    vehicle_logs = "\n".join((tmp_path / f"vehicle-{namespaces[k]}.log").read_text(errors="replace")[-2000:]
-                             for k in ("a", "b"))
+    vehicle_logs = "\n".join(
+        (tmp_path / f"vehicle-{namespaces[k]}.log").read_text(errors="replace")[-2000:] for k in ("a", "b")
+    )
     output = fly.stdout[-3000:] + fly.stderr[-3000:]
     assert all(vehicle_alive), vehicle_logs
     assert fly.returncode == 0, output + vehicle_logs

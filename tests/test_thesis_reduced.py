@@ -47,13 +47,33 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(2 * RUN_TIM
 
 
 def _fly(out: Path, wind: str) -> dict:
-    cmd = GCS + ["run", str(ROOT / "missions" / "thesis_3quad.toml"), "--out", str(out), "--controller", "ib",
-                 "--wind", wind, "--seed", "1", "--speedup", str(SPEEDUP), "--base-port", "0", "--no-figures", "-q"]
+    cmd = GCS + [
+        "run",
+        str(ROOT / "missions" / "thesis_3quad.toml"),
+        "--out",
+        str(out),
+        "--controller",
+        "ib",
+        "--wind",
+        wind,
+        "--seed",
+        "1",
+        "--speedup",
+        str(SPEEDUP),
+        "--base-port",
+        "0",
+        "--no-figures",
+        "-q",
+    ]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     report_path = out / "report.json"
     assert report_path.is_file(), f"no report from {' '.join(cmd)}: exit {proc.returncode}\n{proc.stderr[-3000:]}"
-    return {"exit": proc.returncode, "report": json.loads(report_path.read_text("utf-8")), "log": out / "flight.mcap",
-            "stderr": proc.stderr[-3000:]}
+    return {
+        "exit": proc.returncode,
+        "report": json.loads(report_path.read_text("utf-8")),
+        "log": out / "flight.mcap",
+        "stderr": proc.stderr[-3000:],
+    }
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +84,12 @@ def runs(tmp_path_factory, real_run):
 
     assert REAL_RUN_SCENARIO == ("--controller", "ib", "--wind", "none", "--seed", "1")
     assert REAL_RUN_SPEEDUP == str(SPEEDUP)
-    calm = {"exit": real_run.returncode, "report": real_run.report, "log": real_run.log,
-            "stderr": real_run.output[-3000:]}
+    calm = {
+        "exit": real_run.returncode,
+        "report": real_run.report,
+        "log": real_run.log,
+        "stderr": real_run.output[-3000:],
+    }
     # One after the other (the shared flight is over): two fleets at once starve 2 cores.
     return {"none": calm, "light": _fly(tmp_path_factory.mktemp("thesis") / "light", "light")}
 

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from clikit.errors import UserError
+from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 
 
 @dataclass(frozen=True)
@@ -114,8 +114,7 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
     path = Path(name_or_path)
     if not path.is_file():
         raise UserError(
-            f"airframe {text_name!r}: not a shipped airframe ({', '.join(AIRFRAME_NAMES)}) "
-            "and no such file"
+            f"airframe {text_name!r}: not a shipped airframe ({', '.join(AIRFRAME_NAMES)}) and no such file"
         )
     try:
         text = path.read_text(encoding="utf-8")
@@ -157,7 +156,9 @@ def parse_airframe(text: str, origin: str) -> Airframe:
     ixx, iyy, izz = values["inertia_xx"], values["inertia_yy"], values["inertia_zz"]
     if ixx + iyy < izz or iyy + izz < ixx or izz + ixx < iyy:
         raise UserError(f"{origin}: fields 'inertia_xx/yy/zz' violate the triangle inequality of a rigid body")
-    thrust_to_weight = 4.0 * values["thrust_coeff"] * values["rotor_speed_max"] ** 2 / (values["mass"] * STANDARD_GRAVITY_MPS2)
+    thrust_to_weight = (
+        4.0 * values["thrust_coeff"] * values["rotor_speed_max"] ** 2 / (values["mass"] * STANDARD_GRAVITY_MPS2)
+    )
     if thrust_to_weight <= 1.05:
         raise UserError(
             f"{origin}: fields 'thrust_coeff'/'rotor_speed_max' give thrust-to-weight "
@@ -190,7 +191,7 @@ def _read_number(data: dict, key: str, spec: FieldSpec, origin: str) -> float:
     if not isinstance(entry, dict):
         raise UserError(
             f"{origin}: field {key!r} must be a table with value, unit and source "
-            f"(e.g. [{key}] value = ..., unit = \"{spec.unit}\", source = \"...\")"
+            f'(e.g. [{key}] value = ..., unit = "{spec.unit}", source = "...")'
         )
     for sub in entry:
         if sub not in ("value", "unit", "source"):

@@ -87,8 +87,9 @@ def takeoff_setpoint(target_ned_m: np.ndarray, lim: LimitArrays) -> BehaviourSet
     return BehaviourSetpoint(target, zeros, zeros.copy(), _limits(lim.horizontal_mps, lim.takeoff_up_mps, lim.down_mps))
 
 
-def hold_setpoint(hold_ned_m: np.ndarray, pos_ned_m: np.ndarray, landed: np.ndarray,
-                  lim: LimitArrays) -> BehaviourSetpoint:
+def hold_setpoint(
+    hold_ned_m: np.ndarray, pos_ned_m: np.ndarray, landed: np.ndarray, lim: LimitArrays
+) -> BehaviourSetpoint:
     """Hold ``hold_ned_m`` ((n, 3), where the mode began) at cruise speed; a landed vehicle (``landed``
     (n,) bool) holds where it is (``pos_ned_m`` (n, 3)) instead."""
     landed = np.asarray(landed, dtype=bool)
@@ -98,8 +99,9 @@ def hold_setpoint(hold_ned_m: np.ndarray, pos_ned_m: np.ndarray, landed: np.ndar
     return BehaviourSetpoint(target, zeros, zeros.copy(), _limits(horizontal, lim.up_mps, lim.down_mps))
 
 
-def land_setpoint(xy_ned_m: np.ndarray, pos_ned_m: np.ndarray, home_ned_m: np.ndarray, landed: np.ndarray,
-                  lim: LimitArrays) -> BehaviourSetpoint:
+def land_setpoint(
+    xy_ned_m: np.ndarray, pos_ned_m: np.ndarray, home_ned_m: np.ndarray, landed: np.ndarray, lim: LimitArrays
+) -> BehaviourSetpoint:
     """Descend over ``xy_ned_m`` ((n, >=2): the horizontal position held, where the mode began or home).
 
     The descent speed is ``lim.down_mps`` more than :data:`LAND_FAST_ABOVE_M` over home
@@ -128,8 +130,14 @@ def rtl_climb_z_m(hold_ned_m: np.ndarray, home_ned_m: np.ndarray, lim: LimitArra
     return np.minimum(hold_ned_m[:, 2], home_ned_m[:, 2] - lim.rtl_alt_m)
 
 
-def rtl_setpoint(phase: np.ndarray, pos_ned_m: np.ndarray, hold_ned_m: np.ndarray, home_ned_m: np.ndarray,
-                 landed: np.ndarray, lim: LimitArrays) -> tuple[np.ndarray, BehaviourSetpoint]:
+def rtl_setpoint(
+    phase: np.ndarray,
+    pos_ned_m: np.ndarray,
+    hold_ned_m: np.ndarray,
+    home_ned_m: np.ndarray,
+    landed: np.ndarray,
+    lim: LimitArrays,
+) -> tuple[np.ndarray, BehaviourSetpoint]:
     """Return to home: climb over where the mode began (``hold_ned_m`` (n, 3)), fly home at the return
     altitude, land there (:func:`land_setpoint` over ``home_ned_m``).
 

@@ -112,9 +112,7 @@ class PlantState:
         return cls(packed, np.ones(n, dtype=bool))
 
     @classmethod
-    def hovering(
-        cls, pos_enu_m: np.ndarray, params: PlantParams, yaw_enu_rad: np.ndarray | float = 0.0
-    ) -> PlantState:
+    def hovering(cls, pos_enu_m: np.ndarray, params: PlantParams, yaw_enu_rad: np.ndarray | float = 0.0) -> PlantState:
         """n vehicles in the air at ``pos_enu_m``, level, rotors at hover speed."""
         state = cls.at_rest(pos_enu_m, yaw_enu_rad)
         state.packed[:, ROTOR] = hover_rotor_speed_radps(params)[:, None]
@@ -145,9 +143,7 @@ class PlantParams:
         return self.mass_kg.shape[0]
 
     @classmethod
-    def from_airframes(
-        cls, airframes: Sequence[Airframe], ground_z_m: np.ndarray | float = 0.0
-    ) -> PlantParams:
+    def from_airframes(cls, airframes: Sequence[Airframe], ground_z_m: np.ndarray | float = 0.0) -> PlantParams:
         """Stack the parameters of one airframe per vehicle."""
         n = len(airframes)
 
@@ -228,8 +224,36 @@ def inputs_from_rotor_sq(w_sq: np.ndarray, params: PlantParams) -> np.ndarray:
 
 
 @njit(cache=True, fastmath=False)
-def _derivative_one(x, cmd, inv_mass, inv_ix, inv_iy, inv_iz, izy, ixz, iyx, kf, arm, kd, jr, inv_tau,
-                    cdx, cdy, cdz, cmx, cmy, cmz, g, wx_e, wy_e, wz_e, gp, gq, gr, out):
+def _derivative_one(
+    x,
+    cmd,
+    inv_mass,
+    inv_ix,
+    inv_iy,
+    inv_iz,
+    izy,
+    ixz,
+    iyx,
+    kf,
+    arm,
+    kd,
+    jr,
+    inv_tau,
+    cdx,
+    cdy,
+    cdz,
+    cmx,
+    cmy,
+    cmz,
+    g,
+    wx_e,
+    wy_e,
+    wz_e,
+    gp,
+    gq,
+    gr,
+    out,
+):
     """Derivative of one vehicle's 17-state (SPEC §2), free flight; writes ``out``.
 
     Takes the reciprocals of the mass, the inertias and the motor time constant
@@ -298,8 +322,30 @@ def _derivative_one(x, cmd, inv_mass, inv_ix, inv_iy, inv_iz, izy, ixz, iyx, kf,
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
-            wind, gust, dt, was_on_ground, x1, on_ground, scratch):
+def rk4_one(
+    i,
+    x0,
+    cmd_in,
+    mass,
+    inertia,
+    kf,
+    arm,
+    kd,
+    jr,
+    wmax,
+    tau,
+    cd,
+    cm,
+    ground_z,
+    g,
+    wind,
+    gust,
+    dt,
+    was_on_ground,
+    x1,
+    on_ground,
+    scratch,
+):
     """RK4 step plus ground contact for vehicle ``i``; writes ``x1[i]`` and ``on_ground[i]``.
 
     ``scratch`` is a (7, 17) work array. ``x1`` may be ``x0`` and ``on_ground``
@@ -333,9 +379,33 @@ def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, gr
             xs[13 + j] = cmd[j]
         xi = xs
     ix, iy, iz = inertia[i, 0], inertia[i, 1], inertia[i, 2]
-    args = (1.0 / mass[i], 1.0 / ix, 1.0 / iy, 1.0 / iz, iz - iy, ix - iz, iy - ix, kf[i], arm[i], kd[i], jr[i],
-            inv_tau, cd[i, 0], cd[i, 1], cd[i, 2], cm[i, 0], cm[i, 1], cm[i, 2], g,
-            wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2])
+    args = (
+        1.0 / mass[i],
+        1.0 / ix,
+        1.0 / iy,
+        1.0 / iz,
+        iz - iy,
+        ix - iz,
+        iy - ix,
+        kf[i],
+        arm[i],
+        kd[i],
+        jr[i],
+        inv_tau,
+        cd[i, 0],
+        cd[i, 1],
+        cd[i, 2],
+        cm[i, 0],
+        cm[i, 1],
+        cm[i, 2],
+        g,
+        wind[i, 0],
+        wind[i, 1],
+        wind[i, 2],
+        gust[i, 0],
+        gust[i, 1],
+        gust[i, 2],
+    )
     _derivative_one(xi, cmd, *args, k1)
     for j in range(17):
         xt[j] = xi[j] + 0.5 * dt * k1[j]
@@ -383,12 +453,55 @@ def rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, gr
 
 
 @njit(cache=True, _nrt=False)
-def _rk4_kernel(x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
-                wind, gust, dt, was_on_ground, x1, on_ground, scratch):
+def _rk4_kernel(
+    x0,
+    cmd_in,
+    mass,
+    inertia,
+    kf,
+    arm,
+    kd,
+    jr,
+    wmax,
+    tau,
+    cd,
+    cm,
+    ground_z,
+    g,
+    wind,
+    gust,
+    dt,
+    was_on_ground,
+    x1,
+    on_ground,
+    scratch,
+):
     """RK4 step plus ground contact for every vehicle; writes ``x1`` and ``on_ground``."""
     for i in range(x0.shape[0]):
-        rk4_one(i, x0, cmd_in, mass, inertia, kf, arm, kd, jr, wmax, tau, cd, cm, ground_z, g,
-                wind, gust, dt, was_on_ground, x1, on_ground, scratch)
+        rk4_one(
+            i,
+            x0,
+            cmd_in,
+            mass,
+            inertia,
+            kf,
+            arm,
+            kd,
+            jr,
+            wmax,
+            tau,
+            cd,
+            cm,
+            ground_z,
+            g,
+            wind,
+            gust,
+            dt,
+            was_on_ground,
+            x1,
+            on_ground,
+            scratch,
+        )
 
 
 def derivative(
@@ -410,14 +523,34 @@ def derivative(
     for i in range(n):
         ix, iy, iz = params.inertia_kgm2[i]
         _derivative_one(
-            np.ascontiguousarray(x[i], dtype=float), np.asarray(rotor_cmd_radps[i], dtype=float),
-            1.0 / params.mass_kg[i], 1.0 / ix, 1.0 / iy, 1.0 / iz, iz - iy, ix - iz, iy - ix,
-            params.thrust_coeff[i], params.arm_length_m[i], params.drag_coeff[i], params.rotor_inertia_kgm2[i],
-            _inverse_or_zero(params.motor_time_constant_s[i]), params.drag_coeff_body[i, 0],
+            np.ascontiguousarray(x[i], dtype=float),
+            np.asarray(rotor_cmd_radps[i], dtype=float),
+            1.0 / params.mass_kg[i],
+            1.0 / ix,
+            1.0 / iy,
+            1.0 / iz,
+            iz - iy,
+            ix - iz,
+            iy - ix,
+            params.thrust_coeff[i],
+            params.arm_length_m[i],
+            params.drag_coeff[i],
+            params.rotor_inertia_kgm2[i],
+            _inverse_or_zero(params.motor_time_constant_s[i]),
+            params.drag_coeff_body[i, 0],
             params.drag_coeff_body[i, 1],
-            params.drag_coeff_body[i, 2], params.rot_damping_nms[i, 0], params.rot_damping_nms[i, 1],
-            params.rot_damping_nms[i, 2], params.gravity_mps2,
-            wind[i, 0], wind[i, 1], wind[i, 2], gust[i, 0], gust[i, 1], gust[i, 2], out[i],
+            params.drag_coeff_body[i, 2],
+            params.rot_damping_nms[i, 0],
+            params.rot_damping_nms[i, 1],
+            params.rot_damping_nms[i, 2],
+            params.gravity_mps2,
+            wind[i, 0],
+            wind[i, 1],
+            wind[i, 2],
+            gust[i, 0],
+            gust[i, 1],
+            gust[i, 2],
+            out[i],
         )
     return out
 
@@ -447,12 +580,27 @@ def step_rk4(
     wind = _ZEROS3.get(n) if wind_enu_mps is None else wind_enu_mps
     gust = _ZEROS3.get(n) if omega_gust_flu_radps is None else omega_gust_flu_radps
     _rk4_kernel(
-        state.packed, np.ascontiguousarray(rotor_cmd_radps, dtype=float), params.mass_kg, params.inertia_kgm2,
-        params.thrust_coeff, params.arm_length_m, params.drag_coeff, params.rotor_inertia_kgm2,
-        params.rotor_speed_max_radps, params.motor_time_constant_s,
-        params.drag_coeff_body, params.rot_damping_nms, params.ground_z_m, params.gravity_mps2,
-        np.ascontiguousarray(wind, dtype=float), np.ascontiguousarray(gust, dtype=float), float(dt_s),
-        state.on_ground, out.packed, out.on_ground, _SCRATCH,
+        state.packed,
+        np.ascontiguousarray(rotor_cmd_radps, dtype=float),
+        params.mass_kg,
+        params.inertia_kgm2,
+        params.thrust_coeff,
+        params.arm_length_m,
+        params.drag_coeff,
+        params.rotor_inertia_kgm2,
+        params.rotor_speed_max_radps,
+        params.motor_time_constant_s,
+        params.drag_coeff_body,
+        params.rot_damping_nms,
+        params.ground_z_m,
+        params.gravity_mps2,
+        np.ascontiguousarray(wind, dtype=float),
+        np.ascontiguousarray(gust, dtype=float),
+        float(dt_s),
+        state.on_ground,
+        out.packed,
+        out.on_ground,
+        _SCRATCH,
     )
     return out
 

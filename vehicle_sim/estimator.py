@@ -85,13 +85,13 @@ class ChannelModel:
 class EstimatorConfig:
     """Parameters of the error model (defaults: SPEC §7.1, chosen from PX4 and ArduPilot SITL)."""
 
-    horizontal: ChannelModel = ChannelModel(bias_sigma=0.017, bias_tau_s=30.0, noise_sigma=0.012,
-                                            filter_tau_s=0.5)
+    horizontal: ChannelModel = ChannelModel(bias_sigma=0.017, bias_tau_s=30.0, noise_sigma=0.012, filter_tau_s=0.5)
     """North and east: GPS wander (bias) and GPS noise, fused at ``sample_rate_hz``."""
     vertical: ChannelModel = ChannelModel(bias_sigma=0.03, bias_tau_s=60.0, noise_sigma=0.1, filter_tau_s=2.0)
     """Down: barometer drift (bias) and barometer noise (ArduPilot SITL ``SIM_BARO_RND`` 0.2 m)."""
-    heading: ChannelModel = ChannelModel(bias_sigma=math.radians(0.3), bias_tau_s=60.0,
-                                         noise_sigma=math.radians(0.1), filter_tau_s=1.0)
+    heading: ChannelModel = ChannelModel(
+        bias_sigma=math.radians(0.3), bias_tau_s=60.0, noise_sigma=math.radians(0.1), filter_tau_s=1.0
+    )
     """Heading: a small, slow compass/EKF yaw error, rad."""
     velocity_noise_sigma_mps: float = 0.02
     """White noise of the velocity measurement per sample, m/s (PX4's simulated GPS: ~0.024 m/s)."""
@@ -127,15 +127,18 @@ class EstimatorConfig:
         """The models of north, east, down, heading."""
         return self.horizontal, self.horizontal, self.vertical, self.heading
 
-    def with_accuracy(self, tick_s: float, *, horizontal_drms_m: float | None = None,
-                      vertical_sigma_m: float | None = None) -> EstimatorConfig:
+    def with_accuracy(
+        self, tick_s: float, *, horizontal_drms_m: float | None = None, vertical_sigma_m: float | None = None
+    ) -> EstimatorConfig:
         """This model with the horizontal and/or vertical amplitudes scaled so that the reported position's
         stationary error is ``horizontal_drms_m`` (horizontal 1-sigma radius, sqrt(sigma_n^2 + sigma_e^2))
         and ``vertical_sigma_m`` (1-sigma down). 0 turns a channel's error off."""
         out = self
         stats = stationary_stats(self, tick_s)
-        for target, name, now in ((horizontal_drms_m, "horizontal", stats.pos_horizontal_drms_m),
-                                  (vertical_sigma_m, "vertical", stats.pos_sigma_ned_m[2])):
+        for target, name, now in (
+            (horizontal_drms_m, "horizontal", stats.pos_horizontal_drms_m),
+            (vertical_sigma_m, "vertical", stats.pos_sigma_ned_m[2]),
+        ):
             if target is None:
                 continue
             if not (math.isfinite(target) and target >= 0.0):
@@ -252,8 +255,9 @@ def _sqrt_psd(p: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, _nrt=False)
-def _filter_ticks(n_ticks, g, gv, s, e, vn, a, beta, inv_dt, live, x, ground_z, on_ground, resting, rest, offset,
-                  release, out):
+def _filter_ticks(
+    n_ticks, g, gv, s, e, vn, a, beta, inv_dt, live, x, ground_z, on_ground, resting, rest, offset, release, out
+):
     """Advance every vehicle's smoothing stages ``n_ticks`` ticks with the held inputs; write ``out``.
 
     ``g`` (n, 4) held measurement errors, ``gv`` (n, 3) held velocity-noise inputs; ``s``, ``e``
@@ -282,8 +286,9 @@ def _filter_ticks(n_ticks, g, gv, s, e, vn, a, beta, inv_dt, live, x, ground_z, 
                 live[i, c] = e[i, c]
                 live[i, 3 + c] += vn[i, c]
             live[i, 6] = e[i, 3]
-        at_rest = x.shape[0] > 0 and (on_ground[i] or (x[i, 2] - ground_z[i] < REST_HEIGHT_M
-                                                       and abs(x[i, 5]) < REST_SPEED_MPS))
+        at_rest = x.shape[0] > 0 and (
+            on_ground[i] or (x[i, 2] - ground_z[i] < REST_HEIGHT_M and abs(x[i, 5]) < REST_SPEED_MPS)
+        )
         if at_rest:
             if not resting[i]:  # came to rest: the estimate stops where it is
                 resting[i] = True
@@ -294,7 +299,7 @@ def _filter_ticks(n_ticks, g, gv, s, e, vn, a, beta, inv_dt, live, x, ground_z, 
                 offset[i, c] = rest[i, c] - live[i, c]
         else:
             resting[i] = False
-            d = release ** n_ticks
+            d = release**n_ticks
             for c in range(7):
                 offset[i, c] *= d
                 out[i, c] = live[i, c] + offset[i, c]
@@ -341,10 +346,10 @@ class Estimator:
         for i, rng in enumerate(self._rngs):
             xi = rng.standard_normal(4 * CHANNELS + 2 * 3)
             for c in range(CHANNELS):
-                z = roots[c] @ xi[4 * c:4 * c + 4]
+                z = roots[c] @ xi[4 * c : 4 * c + 4]
                 self._bias[i, c], self._g[i, c], self._s[i, c], self._e[i, c] = z
             for c in range(3):
-                self._gv[i, c], self._vn[i, c] = v_root @ xi[4 * CHANNELS + 2 * c:4 * CHANNELS + 2 * c + 2]
+                self._gv[i, c], self._vn[i, c] = v_root @ xi[4 * CHANNELS + 2 * c : 4 * CHANNELS + 2 * c + 2]
         self._noise = np.empty((n, _NOISE_BLOCK, _NOISE_PER_SAMPLE))
         self._noise_used = _NOISE_BLOCK
         self._out = np.zeros((n, 7))
@@ -392,8 +397,26 @@ class Estimator:
             if phase == 0:
                 self._sample()
             k = min(tick - self.tick, self._m - phase)
-            _filter_ticks(k, self._g, self._gv, self._s, self._e, self._vn, self._a, self._beta, self._inv_dt,
-                          self._live, x, gz, og, self._resting, self._rest, self._offset, self._release, self._out)
+            _filter_ticks(
+                k,
+                self._g,
+                self._gv,
+                self._s,
+                self._e,
+                self._vn,
+                self._a,
+                self._beta,
+                self._inv_dt,
+                self._live,
+                x,
+                gz,
+                og,
+                self._resting,
+                self._rest,
+                self._offset,
+                self._release,
+                self._out,
+            )
             self.tick += k
             self._rows = None
 
@@ -401,9 +424,26 @@ class Estimator:
         """Apply the at-rest rule now, without advancing (``state``, ``ground_z_m`` as for
         :meth:`advance_to`): a vehicle resting on the ground at boot reports no velocity error and a
         still estimate from the first tick on."""
-        _filter_ticks(0, self._g, self._gv, self._s, self._e, self._vn, self._a, self._beta, self._inv_dt,
-                      self._live, state.packed, ground_z_m, state.on_ground, self._resting, self._rest, self._offset,
-                      self._release, self._out)
+        _filter_ticks(
+            0,
+            self._g,
+            self._gv,
+            self._s,
+            self._e,
+            self._vn,
+            self._a,
+            self._beta,
+            self._inv_dt,
+            self._live,
+            state.packed,
+            ground_z_m,
+            state.on_ground,
+            self._resting,
+            self._rest,
+            self._offset,
+            self._release,
+            self._out,
+        )
         self._rows = None
         self._applied = None
 
@@ -417,9 +457,9 @@ class Estimator:
         c = CHANNELS
         self._bias *= self._a_bias
         self._bias += self._q_bias * xi[:, 0:c]
-        np.multiply(self._sigma_w, xi[:, c:2 * c], out=self._g)
+        np.multiply(self._sigma_w, xi[:, c : 2 * c], out=self._g)
         self._g += self._bias
-        np.multiply(self._sigma_v, xi[:, 2 * c:2 * c + 3], out=self._gv)
+        np.multiply(self._sigma_v, xi[:, 2 * c : 2 * c + 3], out=self._gv)
 
     def apply(self, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The estimate of true (n, 3) local NED positions and velocities: truth plus the errors now.

@@ -73,8 +73,7 @@ class LockstepGate:
         self.t0_s = None
         self.report_s = math.inf
 
-    def setpoint(self, t_s: float, apply: Callable[[], None],
-                 on_stream_start: Callable[[float, float], None]) -> None:
+    def setpoint(self, t_s: float, apply: Callable[[], None], on_stream_start: Callable[[float, float], None]) -> None:
         """A setpoint arrived at batch time ``t_s``: ``apply`` it now (a new stream) or queue it for its window.
 
         Setpoint ``r`` (counted from the stream's first) answers window ``r``'s start. One that

@@ -66,10 +66,11 @@ from geoframes.geodesy import (
     enu_rotation_from_ecef,
     geodetic_from_ecef,
 )
+from mavwire.enums import MavComponent, MavSeverity
 from vehicle_sim.autopilots.base import (
     Behaviour,
-    MotionLimits,
     Mode,
+    MotionLimits,
     Personality,
     Refusal,
     SetpointLossAction,
@@ -84,11 +85,22 @@ from vehicle_sim.behaviours import (
     rtl_setpoint,
     takeoff_setpoint,
 )
+from vehicle_sim.estimator import Estimator
 from vehicle_sim.lockstep import LockstepGate
 from vehicle_sim.mavlink.codec import Inbound
 from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
+from vehicle_sim.refsmooth import (
+    FLAT_ORDER,
+    FLAT_SMOOTHER_OMEGA_RADPS,
+    VELOCITY_LEASH_M,
+    ensure_compiled,
+    flat_smoother_gains,
+    shape_translation,
+    smooth_rows,
+)
+from vehicle_sim.refsmooth import SCRATCH_ROWS as SMOOTH_SCRATCH_ROWS
 from vehicle_sim.services import Handler, LinkState
 from vehicle_sim.services.commands import CommandService
 from vehicle_sim.services.mission import MissionService
@@ -96,18 +108,6 @@ from vehicle_sim.services.params import ParamService
 from vehicle_sim.services.setpoints import SetpointService
 from vehicle_sim.services.telemetry import Telemetry
 from vehicle_sim.services.timesync import TimesyncService
-from mavwire.enums import MavComponent, MavSeverity
-from vehicle_sim.refsmooth import (
-    FLAT_ORDER,
-    FLAT_SMOOTHER_OMEGA_RADPS,
-    SCRATCH_ROWS as SMOOTH_SCRATCH_ROWS,
-    VELOCITY_LEASH_M,
-    ensure_compiled,
-    flat_smoother_gains,
-    shape_translation,
-    smooth_rows,
-)
-from vehicle_sim.estimator import Estimator
 from vehicle_sim.sim import VehicleBatch
 from vehicle_sim.wind import WindConfig
 
@@ -201,8 +201,7 @@ class _RefState:
     §3.4), which starts at rest on the first stage, and ``out`` (5, 3): the reference of this tick, rows
     position to snap."""
 
-    __slots__ = ("stage_pos", "stage_vel", "stage_acc", "yaw_row", "yaw_rate_row", "flat", "first_out",
-                 "out_rows")
+    __slots__ = ("stage_pos", "stage_vel", "stage_acc", "yaw_row", "yaw_rate_row", "flat", "first_out", "out_rows")
 
     def __init__(self, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
         self.stage_pos = np.array(pos, dtype=float).reshape(1, 3)
@@ -244,8 +243,15 @@ class _RefState:
 class VehicleNode:
     """One simulated autopilot (see module docstring). Not thread-safe; driven by the runtime loop."""
 
-    def __init__(self, batch: VehicleBatch, index: int, personality: Personality, sessions: list[LinkSession],
-                 config: NodeConfig, estimator: Estimator | None = None) -> None:
+    def __init__(
+        self,
+        batch: VehicleBatch,
+        index: int,
+        personality: Personality,
+        sessions: list[LinkSession],
+        config: NodeConfig,
+        estimator: Estimator | None = None,
+    ) -> None:
         _compile_kernels_once()
         self.batch = batch
         self.index = int(index)
@@ -299,8 +305,9 @@ class VehicleNode:
         self._snapshot_step = -1
         self._view_key: tuple | None = None
         self._view: VehicleView | None = None
-        self.links = [LinkState(s, streams=StreamSchedule(dict(personality.default_stream_rates_hz())))
-                      for s in sessions]
+        self.links = [
+            LinkState(s, streams=StreamSchedule(dict(personality.default_stream_rates_hz()))) for s in sessions
+        ]
         self._params = ParamService(self)
         self._params.add_sim_params()
 
@@ -314,8 +321,11 @@ class VehicleNode:
         """Home is set once the position estimate is valid (SPEC §7: never before arming is allowed)."""
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
-        self.lockstep: LockstepGate | None = (None if config.lockstep_window_s is None
-                                              else LockstepGate(config.lockstep_window_s, config.lockstep_pipeline))
+        self.lockstep: LockstepGate | None = (
+            None
+            if config.lockstep_window_s is None
+            else LockstepGate(config.lockstep_window_s, config.lockstep_pipeline)
+        )
         """Lockstep with the ground station (None: free-running)."""
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
@@ -336,8 +346,14 @@ class VehicleNode:
         self._ref_yaw_cmd = yaw
 
         self.telemetry = Telemetry(self)
-        services = (CommandService(self), SetpointService(self), self._params, MissionService(),
-                    TimesyncService(lambda: self.t_s), self.telemetry)
+        services = (
+            CommandService(self),
+            SetpointService(self),
+            self._params,
+            MissionService(),
+            TimesyncService(lambda: self.t_s),
+            self.telemetry,
+        )
         self._handlers: dict[str, Handler] = {"HEARTBEAT": self._on_heartbeat}
         for service in services:
             self._handlers.update(service.handlers())
@@ -384,8 +400,17 @@ class VehicleNode:
                 est_pos, est_vel = est_pos_all[self.index], est_vel_all[self.index]
             else:
                 est_pos, est_vel = pos + est.pos_err_ned_m[self.index], vel + est.vel_err_ned_mps[self.index]
-            snap = _Snapshot(est_pos, est_vel, roll, -pitch, math.pi - (math.pi - yaw) % (2.0 * math.pi),
-                             (om0, -om1, -om2), pos, vel, true_yaw)
+            snap = _Snapshot(
+                est_pos,
+                est_vel,
+                roll,
+                -pitch,
+                math.pi - (math.pi - yaw) % (2.0 * math.pi),
+                (om0, -om1, -om2),
+                pos,
+                vel,
+                true_yaw,
+            )
         self._snapshot = snap
         self._snapshot_step = step
         return snap
@@ -404,7 +429,8 @@ class VehicleNode:
         return self._snap().yaw_ned
 
     def snapshot(self) -> _Snapshot:
-        """The state of this step as the autopilot estimates it (:class:`_Snapshot`; its arrays are not to be written)."""
+        """The state of this step as the autopilot estimates it (:class:`_Snapshot`; its arrays are
+        not to be written)."""
         return self._snap()
 
     def est_row(self) -> list[float] | None:
@@ -431,8 +457,16 @@ class VehicleNode:
         Asked several times per tick (failsafe checks), so one view is reused until the physics
         steps or a field it shows changes.
         """
-        key = (self.batch.step_count, self.armed, self.mode, self.origin_set, self.estimator_ready,
-               self._last_setpoint_t_s, self._boot_t_s, id(self.home_geo))
+        key = (
+            self.batch.step_count,
+            self.armed,
+            self.mode,
+            self.origin_set,
+            self.estimator_ready,
+            self._last_setpoint_t_s,
+            self._boot_t_s,
+            id(self.home_geo),
+        )
         if self._view_key == key:
             return self._view
         snap = self._snap()
@@ -442,9 +476,16 @@ class VehicleNode:
         vel.flags.writeable = False
         self._view_key = key
         self._view = view = VehicleView(
-            t_s=t, armed=self.armed, landed=self.landed, origin_set=self.origin_set,
-            estimator_ready=self.estimator_ready, mode=self.mode, pos_ned_m=pos,
-            vel_ned_mps=vel, yaw_ned_rad=snap.yaw_ned, home_alt_amsl_m=float(self.home_geo.alt_m),
+            t_s=t,
+            armed=self.armed,
+            landed=self.landed,
+            origin_set=self.origin_set,
+            estimator_ready=self.estimator_ready,
+            mode=self.mode,
+            pos_ned_m=pos,
+            vel_ned_mps=vel,
+            yaw_ned_rad=snap.yaw_ned,
+            home_alt_amsl_m=float(self.home_geo.alt_m),
             setpoint_stream_alive=t - self._last_setpoint_t_s <= SETPOINT_STREAM_MAX_GAP_S,
         )
         return view
@@ -471,7 +512,6 @@ class VehicleNode:
             return self._smooth_cmd_arrays
         return _kernel_vec(target.pos_ned_m), _kernel_vec(target.vel_ned_mps), _kernel_vec(target.acc_ned_mps2)
 
-
     # ================================================================== loop hooks
     def handle_inbound(self) -> None:
         """Drain every link and act on what arrived (never raises on bad input)."""
@@ -485,12 +525,19 @@ class VehicleNode:
                     continue
                 if gate is not None:
                     if msg.name in _SETPOINT_MESSAGES:
-                        gate.setpoint(self.batch.t_s, lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p),
-                                      self._align_streams)
+                        gate.setpoint(
+                            self.batch.t_s,
+                            lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p),
+                            self._align_streams,
+                        )
                         continue
                     if gate.takes_commands():  # held: see LockstepGate.command
-                        gate.command(self.batch.t_s, self.lockstep_limit_s(), self._dt_position_s,
-                                     lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                        gate.command(
+                            self.batch.t_s,
+                            self.lockstep_limit_s(),
+                            self._dt_position_s,
+                            lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p),
+                        )
                         continue
                 self._handle(handler, msg, ls, peer)
 
@@ -527,8 +574,9 @@ class VehicleNode:
         p, v, a, j, s = ref.out.tolist()  # the jerk/snap stage's reference of this tick (SPEC §3.4)
         if not math.isfinite(sum(p) + sum(v) + sum(a) + sum(j) + sum(s) + ref.yaw + ref.yaw_rate):
             # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN.
-            log.error("vehicle %d: non-finite reference %s; holding", self.sysid,
-                      (*p, *v, *a, *j, *s, ref.yaw, ref.yaw_rate))
+            log.error(
+                "vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, *j, *s, ref.yaw, ref.yaw_rate)
+            )
             pos = self.pos_ned()
             self._ref = ref = _RefState(pos, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
             p, v, a, j, s = pos.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
@@ -574,7 +622,6 @@ class VehicleNode:
     def _steps_per_position_update(self) -> int:
         rates = self.batch.rates
         return max(1, int(round(rates.physics_hz / rates.position_hz)))
-
 
     def after_step(self) -> None:
         """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry."""
@@ -788,8 +835,11 @@ class VehicleNode:
             # COM_DISARM_LAND instead of waiting for the pre-flight delay, as PX4 does.
             # Ground contact is physical: the hop's height is the true one (an estimate drifting a few
             # centimetres since arming must not turn a hop into a take-off).
-            hop = (self._last_landed_t_s is not None and t - self._last_landed_t_s < LANDED_HOP_S
-                   and self._true_height_m() < LANDED_HOP_HEIGHT_M)
+            hop = (
+                self._last_landed_t_s is not None
+                and t - self._last_landed_t_s < LANDED_HOP_S
+                and self._true_height_m() < LANDED_HOP_HEIGHT_M
+            )
             if not hop:
                 self._flown_since_arm = True
                 self._landed_since_t_s = None
@@ -818,12 +868,16 @@ class VehicleNode:
             if action is SetpointLossAction.STOP_MOTION:
                 self.target = SetpointTarget.stop(self.yaw_ned(), t)
             elif action is not SetpointLossAction.NONE:
-                behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
-                                  SetpointLossAction.RTL: Behaviour.RTL}[action]
+                behaviour_next = {
+                    SetpointLossAction.HOLD: Behaviour.HOLD,
+                    SetpointLossAction.LAND: Behaviour.LAND,
+                    SetpointLossAction.RTL: Behaviour.RTL,
+                }[action]
                 self._set_mode(self.ap.mode_for(behaviour_next))
                 self.failsafe = True
-                self.telemetry.statustext(MavSeverity.CRITICAL,
-                                          f"Failsafe: setpoints lost, {behaviour_next.value} activated")
+                self.telemetry.statustext(
+                    MavSeverity.CRITICAL, f"Failsafe: setpoints lost, {behaviour_next.value} activated"
+                )
 
         self._check_gcs_loss(t)
 
@@ -832,8 +886,12 @@ class VehicleNode:
             landing = behaviour in (Behaviour.LAND, Behaviour.RTL) or self._flown_since_arm
             if landing and after_landing_s > 0 and landed_for >= LANDED_CONFIRM_S + after_landing_s:
                 self.disarm("landed")
-            elif not self._flown_since_arm and preflight_s > 0 and landed_for >= preflight_s \
-                    and behaviour is not Behaviour.TAKEOFF:
+            elif (
+                not self._flown_since_arm
+                and preflight_s > 0
+                and landed_for >= preflight_s
+                and behaviour is not Behaviour.TAKEOFF
+            ):
                 self.disarm("auto preflight disarming")
 
     def _check_gcs_loss(self, t: float) -> None:
@@ -844,19 +902,22 @@ class VehicleNode:
         if action in (SetpointLossAction.NONE, SetpointLossAction.STOP_MOTION):
             return
         self._gcs_lost = True
-        behaviour_next = {SetpointLossAction.HOLD: Behaviour.HOLD, SetpointLossAction.LAND: Behaviour.LAND,
-                          SetpointLossAction.RTL: Behaviour.RTL}[action]
+        behaviour_next = {
+            SetpointLossAction.HOLD: Behaviour.HOLD,
+            SetpointLossAction.LAND: Behaviour.LAND,
+            SetpointLossAction.RTL: Behaviour.RTL,
+        }[action]
         self._set_mode(self.ap.mode_for(behaviour_next))
         self.failsafe = True
-        self.telemetry.statustext(MavSeverity.CRITICAL,
-                                  f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
+        self.telemetry.statustext(
+            MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated"
+        )
 
     def effective_behaviour(self) -> Behaviour:
         """What the vehicle does now: its mode's behaviour, or a take-off inside it."""
         if self._guided_takeoff:
             return Behaviour.TAKEOFF
         return self.mode.behaviour
-
 
     def _behaviour_command(self):
         """(target in local NED with NaN = free, speed limits) for the current behaviour."""
@@ -877,13 +938,16 @@ class VehicleNode:
         elif behaviour is Behaviour.LAND:
             sp = land_setpoint(self._hold_ned[None], pos, self.home_ned[None], landed, lim)
         elif behaviour is Behaviour.RTL:
-            phase, sp = rtl_setpoint(np.array([self.rtl_phase]), pos, self._hold_ned[None], self.home_ned[None],
-                                     landed, lim)
+            phase, sp = rtl_setpoint(
+                np.array([self.rtl_phase]), pos, self._hold_ned[None], self.home_ned[None], landed, lim
+            )
             self.rtl_phase = RtlPhase(int(phase[0]))
         else:
             sp = hold_setpoint(self._hold_ned[None], pos, landed, lim)
-        return (SetpointTarget(sp.pos_ned_m[0], sp.vel_ned_mps[0], sp.acc_ned_mps2[0], math.nan, math.nan),
-                tuple(sp.limits_mps[0].tolist()))
+        return (
+            SetpointTarget(sp.pos_ned_m[0], sp.vel_ned_mps[0], sp.acc_ned_mps2[0], math.nan, math.nan),
+            tuple(sp.limits_mps[0].tolist()),
+        )
 
     # ================================================================== reference smoother
     def _smooth(self, cmd: SetpointTarget, limits: tuple[float, float, float], dt: float) -> None:
@@ -909,8 +973,11 @@ class VehicleNode:
         # An external target stays the same object for several ticks: its arrays are checked once.
         if cmd is not self._smooth_cmd:
             self._smooth_cmd = cmd
-            self._smooth_cmd_arrays = (_kernel_vec(cmd.pos_ned_m), _kernel_vec(cmd.vel_ned_mps),
-                                       _kernel_vec(cmd.acc_ned_mps2))
+            self._smooth_cmd_arrays = (
+                _kernel_vec(cmd.pos_ned_m),
+                _kernel_vec(cmd.vel_ned_mps),
+                _kernel_vec(cmd.acc_ned_mps2),
+            )
         cmd_pos, cmd_vel, cmd_acc = self._smooth_cmd_arrays
         external = cmd is self.target
         self._external_cmd = cmd if external else None
@@ -921,10 +988,31 @@ class VehicleNode:
         if shaping is not None:  # the personality's own shaping of its external target (SPEC §7.2)
             lim = shaping
             nxt = ref.first_out[0]
-            shape_translation(ref.pos, ref.vel, ref.acc, cmd_pos, cmd_vel, cmd_acc, self.t_s - cmd.received_t_s,
-                              lim.target_timeout_s, snap.pos_ned, snap.vel_ned, hold_xy, lim.speed_xy_mps,
-                              lim.speed_up_mps, lim.speed_down_mps, lim.accel_xy_mps2, lim.accel_z_mps2,
-                              lim.jerk_xy_mps3, lim.jerk_z_mps3, VELOCITY_LEASH_M, float(dt), nxt[0], nxt[1], nxt[2])
+            shape_translation(
+                ref.pos,
+                ref.vel,
+                ref.acc,
+                cmd_pos,
+                cmd_vel,
+                cmd_acc,
+                self.t_s - cmd.received_t_s,
+                lim.target_timeout_s,
+                snap.pos_ned,
+                snap.vel_ned,
+                hold_xy,
+                lim.speed_xy_mps,
+                lim.speed_up_mps,
+                lim.speed_down_mps,
+                lim.accel_xy_mps2,
+                lim.accel_z_mps2,
+                lim.jerk_xy_mps3,
+                lim.jerk_z_mps3,
+                VELOCITY_LEASH_M,
+                float(dt),
+                nxt[0],
+                nxt[1],
+                nxt[2],
+            )
         cm = self._sm_cmd
         cm[0, 0], cm[1, 0], cm[2, 0] = cmd_pos, cmd_vel, cmd_acc
         self._sm_age[0] = age
@@ -938,8 +1026,34 @@ class VehicleNode:
         self._sm_hold[0] = hold_xy
         self._sm_shaped[0] = shaping is not None
         o = ref.out_rows
-        smooth_rows(self._sm_rows, cm[0], cm[1], cm[2], self._sm_age, self._sm_yaw[0:1], self._sm_yaw[1:2],
-                    self._sm_limits, self._sm_yaw_max, act[0], act[1], self._sm_hold, self._sm_shaped, float(dt),
-                    self._flat_gains, ref.stage_pos, ref.stage_vel, ref.stage_acc, ref.first_out, ref.flat,
-                    ref.yaw_row, ref.yaw_rate_row, o[0], o[1], o[2], o[3], o[4], self._sm_scratch, self._sm_pin)
-
+        smooth_rows(
+            self._sm_rows,
+            cm[0],
+            cm[1],
+            cm[2],
+            self._sm_age,
+            self._sm_yaw[0:1],
+            self._sm_yaw[1:2],
+            self._sm_limits,
+            self._sm_yaw_max,
+            act[0],
+            act[1],
+            self._sm_hold,
+            self._sm_shaped,
+            float(dt),
+            self._flat_gains,
+            ref.stage_pos,
+            ref.stage_vel,
+            ref.stage_acc,
+            ref.first_out,
+            ref.flat,
+            ref.yaw_row,
+            ref.yaw_rate_row,
+            o[0],
+            o[1],
+            o[2],
+            o[3],
+            o[4],
+            self._sm_scratch,
+            self._sm_pin,
+        )

@@ -65,9 +65,28 @@ FLAT_ORDER = 5
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _first_stage(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, actual_vel, hold_xy,
-                 h_max_mps, plus_z_max_mps, minus_z_max_mps, acc_xy_mps2, acc_z_mps2, gain_per_s, leash_m, dt_s,
-                 out_pos, out_vel, out_acc, v_des):
+def _first_stage(
+    ref_pos,
+    ref_vel,
+    cmd_pos,
+    cmd_vel,
+    cmd_acc,
+    actual_pos,
+    actual_vel,
+    hold_xy,
+    h_max_mps,
+    plus_z_max_mps,
+    minus_z_max_mps,
+    acc_xy_mps2,
+    acc_z_mps2,
+    gain_per_s,
+    leash_m,
+    dt_s,
+    out_pos,
+    out_vel,
+    out_acc,
+    v_des,
+):
     """The first stage of one vehicle (module docstring), in any right-handed frame whose z axis is
     the vertical: the vertical speed is clipped to ``[-minus_z_max, +plus_z_max]`` (NED: down, up
     speeds; ENU: up, down). Each vector (3,); ``v_des`` (3,) scratch; nothing allocates."""
@@ -126,18 +145,55 @@ def _first_stage(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, actual
 
 
 @njit(cache=True)
-def smooth_translation(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, actual_vel, hold_xy,
-                       h_max_mps, up_max_mps, down_max_mps, acc_xy_mps2, acc_z_mps2, gain_per_s, leash_m, dt_s,
-                       out_pos, out_vel, out_acc):
+def smooth_translation(
+    ref_pos,
+    ref_vel,
+    cmd_pos,
+    cmd_vel,
+    cmd_acc,
+    actual_pos,
+    actual_vel,
+    hold_xy,
+    h_max_mps,
+    up_max_mps,
+    down_max_mps,
+    acc_xy_mps2,
+    acc_z_mps2,
+    gain_per_s,
+    leash_m,
+    dt_s,
+    out_pos,
+    out_vel,
+    out_acc,
+):
     """Write the next first-stage reference position/velocity/acceleration (each (3,) NED) into ``out_*``.
 
     ``ref_pos``/``ref_vel`` are read only (except their horizontal part is
     set to the true position / zero while ``hold_xy``, as the caller's state).
     The first stage of :func:`smooth_rows` for one vehicle, without the jerk/snap stage and yaw.
     """
-    _first_stage(ref_pos, ref_vel, cmd_pos, cmd_vel, cmd_acc, actual_pos, actual_vel, hold_xy, h_max_mps,
-                 down_max_mps, up_max_mps, acc_xy_mps2, acc_z_mps2, gain_per_s, leash_m, dt_s, out_pos, out_vel,
-                 out_acc, np.empty(3))
+    _first_stage(
+        ref_pos,
+        ref_vel,
+        cmd_pos,
+        cmd_vel,
+        cmd_acc,
+        actual_pos,
+        actual_vel,
+        hold_xy,
+        h_max_mps,
+        down_max_mps,
+        up_max_mps,
+        acc_xy_mps2,
+        acc_z_mps2,
+        gain_per_s,
+        leash_m,
+        dt_s,
+        out_pos,
+        out_vel,
+        out_acc,
+        np.empty(3),
+    )
 
 
 @njit(cache=True)
@@ -192,10 +248,31 @@ def propagate_target(tgt_pos, tgt_vel, tgt_acc, age_s, timeout_s, out_pos, out_v
 
 
 @njit(cache=True)
-def shape_translation(ref_pos, ref_vel, ref_acc, tgt_pos, tgt_vel, tgt_acc, tgt_age_s, tgt_timeout_s,
-                      actual_pos, actual_vel, hold_xy, speed_xy_mps, speed_up_mps, speed_down_mps,
-                      accel_xy_mps2, accel_z_mps2, jerk_xy_mps3, jerk_z_mps3, leash_m, dt_s,
-                      out_pos, out_vel, out_acc):
+def shape_translation(
+    ref_pos,
+    ref_vel,
+    ref_acc,
+    tgt_pos,
+    tgt_vel,
+    tgt_acc,
+    tgt_age_s,
+    tgt_timeout_s,
+    actual_pos,
+    actual_vel,
+    hold_xy,
+    speed_xy_mps,
+    speed_up_mps,
+    speed_down_mps,
+    accel_xy_mps2,
+    accel_z_mps2,
+    jerk_xy_mps3,
+    jerk_z_mps3,
+    leash_m,
+    dt_s,
+    out_pos,
+    out_vel,
+    out_acc,
+):
     """Advance the shaped reference ``(ref_pos, ref_vel, ref_acc)`` one step toward the target (SPEC §7.2, S1-S5).
 
     All vectors (3,) local NED (z down), SI units; ``tgt_*`` the target as received, NaN = not
@@ -287,8 +364,11 @@ def shape_translation(ref_pos, ref_vel, ref_acc, tgt_pos, tgt_vel, tgt_acc, tgt_
         out_vel[i] = ref_vel[i] + 0.5 * (a_old + a_new) * dt_s
         out_pos[i] = ref_pos[i] + (ref_vel[i] + (2.0 * a_old + a_new) * dt_s / 6.0) * dt_s
     # Groups without a position: a leash, or the true state.
-    for i, pos_given, vel_given, acc_given in ((0, pos_xy, vel_xy, acc_xy), (1, pos_xy, vel_xy, acc_xy),
-                                               (2, pos_z, vel_z, acc_z)):
+    for i, pos_given, vel_given, acc_given in (
+        (0, pos_xy, vel_xy, acc_xy),
+        (1, pos_xy, vel_xy, acc_xy),
+        (2, pos_z, vel_z, acc_z),
+    ):
         if not pos_given and vel_given:  # the integrated reference stays on a leash around the true position
             out_pos[i] = min(max(out_pos[i], actual_pos[i] - leash_m), actual_pos[i] + leash_m)
         elif not pos_given and not vel_given and acc_given:
@@ -360,8 +440,13 @@ def smooth_flat(state, tgt_pos, tgt_vel, tgt_acc, pin, gains, dt_s, out):
         out[2, i] = a
         out[3, i] = j
         out[4, i] = s
-        c = (gains[0] * (tgt_pos[i] - p) + gains[1] * (tgt_vel[i] - v) + gains[2] * (tgt_acc[i] - a)
-             - gains[3] * j - gains[4] * s)
+        c = (
+            gains[0] * (tgt_pos[i] - p)
+            + gains[1] * (tgt_vel[i] - v)
+            + gains[2] * (tgt_acc[i] - a)
+            - gains[3] * j
+            - gains[4] * s
+        )
         state[0, i] = p + v * h + a * h2 + j * h3 + s * h4 + c * h5
         state[1, i] = v + a * h + j * h2 + s * h3 + c * h4
         state[2, i] = a + j * h + s * h2 + c * h3
@@ -374,9 +459,37 @@ SCRATCH_ROWS = 10
 
 
 @njit(cache=True, _nrt=False)  # no reference counting (nothing allocates): ~2x faster per vehicle
-def smooth_rows(rows, cmd_pos, cmd_vel, cmd_acc, cmd_age_s, cmd_yaw, cmd_yaw_rate, limits, yaw_rate_max,
-                actual_pos, actual_vel, hold_xy, shaped, dt_s, flat_gains, stage_pos, stage_vel, stage_acc,
-                first_out, flat, yaw, yaw_rate, out_pos, out_vel, out_acc, out_jerk, out_snap, scratch, pin):
+def smooth_rows(
+    rows,
+    cmd_pos,
+    cmd_vel,
+    cmd_acc,
+    cmd_age_s,
+    cmd_yaw,
+    cmd_yaw_rate,
+    limits,
+    yaw_rate_max,
+    actual_pos,
+    actual_vel,
+    hold_xy,
+    shaped,
+    dt_s,
+    flat_gains,
+    stage_pos,
+    stage_vel,
+    stage_acc,
+    first_out,
+    flat,
+    yaw,
+    yaw_rate,
+    out_pos,
+    out_vel,
+    out_acc,
+    out_jerk,
+    out_snap,
+    scratch,
+    pin,
+):
     """The reference smoother, both stages and yaw, for the vehicles ``rows`` (one definition: the
     vehicle node calls it with one row, ``formation_mc``'s batch with many).
 
@@ -415,9 +528,28 @@ def smooth_rows(rows, cmd_pos, cmd_vel, cmd_acc, cmd_age_s, cmd_yaw, cmd_yaw_rat
                 age = min(max(cmd_age_s[r], 0.0), TARGET_MOVE_ON_MAX_S)
                 propagate_target(c_pos, c_vel, c_acc, age, TARGET_MOVE_ON_MAX_S, moved_pos, moved_vel, moved_acc)
                 c_pos, c_vel, c_acc = moved_pos, moved_vel, moved_acc
-            _first_stage(stage_pos[r], stage_vel[r], c_pos, c_vel, c_acc, actual_pos[r], actual_vel[r], hold_xy[r],
-                         limits[r, 0], limits[r, 1], limits[r, 2], ACCEL_LIMIT_XY_MPS2, ACCEL_LIMIT_Z_MPS2,
-                         SMOOTHER_GAIN_PER_S, VELOCITY_LEASH_M, dt_s, nxt[0], nxt[1], nxt[2], v_des)
+            _first_stage(
+                stage_pos[r],
+                stage_vel[r],
+                c_pos,
+                c_vel,
+                c_acc,
+                actual_pos[r],
+                actual_vel[r],
+                hold_xy[r],
+                limits[r, 0],
+                limits[r, 1],
+                limits[r, 2],
+                ACCEL_LIMIT_XY_MPS2,
+                ACCEL_LIMIT_Z_MPS2,
+                SMOOTHER_GAIN_PER_S,
+                VELOCITY_LEASH_M,
+                dt_s,
+                nxt[0],
+                nxt[1],
+                nxt[2],
+                v_des,
+            )
         if shaped[r]:
             # A personality's shaping is already jerk-limited (SPEC §7.2) and its limits are what the
             # vehicle reports: it is the reference as it is, its jerk the step's constant one, no snap
@@ -474,17 +606,94 @@ def ensure_compiled() -> None:
     this when they are built, before the loop starts.
     """
     z = np.zeros(3)
-    smooth_translation(z.copy(), z.copy(), z, z, z, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.01,
-                       np.empty(3), np.empty(3), np.empty(3))
-    shape_translation(z.copy(), z.copy(), z.copy(), z, z, z, 0.0, 1.0, z, z, False, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0,
-                      1.0, 1.0, 0.01, np.empty(3), np.empty(3), np.empty(3))
+    smooth_translation(
+        z.copy(),
+        z.copy(),
+        z,
+        z,
+        z,
+        z,
+        z,
+        False,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        0.01,
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+    )
+    shape_translation(
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z,
+        z,
+        z,
+        0.0,
+        1.0,
+        z,
+        z,
+        False,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        0.01,
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+    )
     propagate_target(z, z, z, 0.0, 1.0, np.empty(3), np.empty(3), np.empty(3))
-    smooth_flat(np.zeros((FLAT_ORDER, 3)), z, z, z, np.zeros(3, dtype=np.bool_), np.zeros(FLAT_ORDER), 0.01,
-                np.empty((FLAT_ORDER, 3)))
+    smooth_flat(
+        np.zeros((FLAT_ORDER, 3)),
+        z,
+        z,
+        z,
+        np.zeros(3, dtype=np.bool_),
+        np.zeros(FLAT_ORDER),
+        0.01,
+        np.empty((FLAT_ORDER, 3)),
+    )
     r3 = np.zeros((1, 3))
     r1 = np.zeros(1)
     b1 = np.zeros(1, dtype=np.bool_)
-    smooth_rows(np.zeros(1, dtype=np.int64), r3, r3, r3, r1, r1, r1, np.ones((1, 3)), r1, r3, r3, b1, b1, 0.01,
-                np.zeros(FLAT_ORDER), r3.copy(), r3.copy(), r3.copy(), np.zeros((1, 3, 3)),
-                np.zeros((1, FLAT_ORDER, 3)), r1.copy(), r1.copy(), r3.copy(), r3.copy(), r3.copy(), r3.copy(),
-                r3.copy(), np.zeros((SCRATCH_ROWS, 3)), np.zeros(3, dtype=np.bool_))
+    smooth_rows(
+        np.zeros(1, dtype=np.int64),
+        r3,
+        r3,
+        r3,
+        r1,
+        r1,
+        r1,
+        np.ones((1, 3)),
+        r1,
+        r3,
+        r3,
+        b1,
+        b1,
+        0.01,
+        np.zeros(FLAT_ORDER),
+        r3.copy(),
+        r3.copy(),
+        r3.copy(),
+        np.zeros((1, 3, 3)),
+        np.zeros((1, FLAT_ORDER, 3)),
+        r1.copy(),
+        r1.copy(),
+        r3.copy(),
+        r3.copy(),
+        r3.copy(),
+        r3.copy(),
+        r3.copy(),
+        np.zeros((SCRATCH_ROWS, 3)),
+        np.zeros(3, dtype=np.bool_),
+    )

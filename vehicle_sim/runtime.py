@@ -38,7 +38,6 @@ from typing import Callable, Protocol
 from vehicle_sim.node import VehicleNode
 from vehicle_sim.sim import VehicleBatch
 
-
 _WAKE_PERIOD_S = 0.02
 """The loop sleeps at most this long between batches of ticks: 50 wake-ups a second at speed-up 1.
 
@@ -52,8 +51,9 @@ tick of wall time at high speed-ups."""
 class PacedClock:
     """Simulated time paced against a monotonic clock (injected)."""
 
-    def __init__(self, speedup: float, *, monotonic: Callable[[], float] = time.monotonic,
-                 max_lag_s: float = 0.25) -> None:
+    def __init__(
+        self, speedup: float, *, monotonic: Callable[[], float] = time.monotonic, max_lag_s: float = 0.25
+    ) -> None:
         if not speedup > 0.0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.speedup = float(speedup)
@@ -101,9 +101,16 @@ class RunStats:
 class Runner:
     """Drives one batch and its nodes in (scaled) real time."""
 
-    def __init__(self, batch: VehicleBatch, nodes: list[VehicleNode], clock: PacedClock, *,
-                 observers: list[TickObserver] | None = None, max_ticks_per_wake: int = 200,
-                 lockstep_release_wall_s: float = 0.25) -> None:
+    def __init__(
+        self,
+        batch: VehicleBatch,
+        nodes: list[VehicleNode],
+        clock: PacedClock,
+        *,
+        observers: list[TickObserver] | None = None,
+        max_ticks_per_wake: int = 200,
+        lockstep_release_wall_s: float = 0.25,
+    ) -> None:
         self.batch = batch
         self.nodes = nodes
         self.clock = clock
@@ -289,9 +296,12 @@ class Runner:
                     self._filenos()
                 last_wake = time.monotonic()
                 n = 0
-                while (n < self._max_ticks and not self._stop
-                       and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= early_s
-                       and self._tick_allowed()):
+                while (
+                    n < self._max_ticks
+                    and not self._stop
+                    and self.clock.wall_delay_s(self.batch.t_s + self.tick_s) <= early_s
+                    and self._tick_allowed()
+                ):
                     self.tick()
                     n += 1
                     if until_sim_s is not None and self.batch.t_s >= until_sim_s:

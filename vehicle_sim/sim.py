@@ -146,9 +146,11 @@ class VehicleBatch:
         self._use_pid = np.array([k is ControllerKind.PID for k in kinds])
 
         pos0 = np.zeros((n, 3)) if start_pos_enu_m is None else np.array(start_pos_enu_m, dtype=float).reshape(n, 3)
-        yaw0 = np.zeros(n) if start_yaw_enu_rad is None else np.broadcast_to(
-            np.asarray(start_yaw_enu_rad, dtype=float), (n,)
-        ).copy()
+        yaw0 = (
+            np.zeros(n)
+            if start_yaw_enu_rad is None
+            else np.broadcast_to(np.asarray(start_yaw_enu_rad, dtype=float), (n,)).copy()
+        )
         _require_finite("start_pos_enu_m", pos0)
         _require_finite("start_yaw_enu_rad", yaw0)
         self._start_pos_enu_m = pos0.copy()
@@ -168,8 +170,12 @@ class VehicleBatch:
         self._ib_gains = _per_vehicle(ib_gains, IBGains, n, "ib_gains")
         self._pid_gains = _per_vehicle(pid_gains, PIDGains, n, "pid_gains")
         self._bank = ControllerBank.create(
-            self.params, self._use_pid, self._ib_gains, self._pid_gains,
-            attitude_dt_s=self._att_div * self.dt_s, position_dt_s=self._pos_div * self.dt_s,
+            self.params,
+            self._use_pid,
+            self._ib_gains,
+            self._pid_gains,
+            attitude_dt_s=self._att_div * self.dt_s,
+            position_dt_s=self._pos_div * self.dt_s,
         )
         self._bank.reset(np.arange(n), self.attitude_rad)
         self._weight_n = self.params.mass_kg * self.params.gravity_mps2
@@ -263,7 +269,8 @@ class VehicleBatch:
     def landed_of(self, i: int) -> bool:
         """``landed[i]`` without building the whole array (called per vehicle per tick)."""
         return bool(self.state.on_ground[i]) and not (
-            bool(self.armed[i]) and float(self.thrust_setpoint_n[i]) > float(self._weight_n[i]))
+            bool(self.armed[i]) and float(self.thrust_setpoint_n[i]) > float(self._weight_n[i])
+        )
 
     @property
     def ib_gains(self) -> tuple[IBGains, ...]:
@@ -328,9 +335,15 @@ class VehicleBatch:
         snap = np.broadcast_to(np.asarray(snap_enu_mps4, dtype=float), (k, 3))
         yaw = np.broadcast_to(np.asarray(yaw_enu_rad, dtype=float), (k,))
         yaw_rate = np.broadcast_to(np.asarray(yaw_rate_enu_radps, dtype=float), (k,))
-        for name, value in (("pos_enu_m", pos), ("vel_enu_mps", vel), ("acc_enu_mps2", acc),
-                            ("jerk_enu_mps3", jerk), ("snap_enu_mps4", snap),
-                            ("yaw_enu_rad", yaw), ("yaw_rate_enu_radps", yaw_rate)):
+        for name, value in (
+            ("pos_enu_m", pos),
+            ("vel_enu_mps", vel),
+            ("acc_enu_mps2", acc),
+            ("jerk_enu_mps3", jerk),
+            ("snap_enu_mps4", snap),
+            ("yaw_enu_rad", yaw),
+            ("yaw_rate_enu_radps", yaw_rate),
+        ):
             _require_finite(name, value)
         ref = self.reference
         ref.pos_enu_m[idx] = pos
@@ -407,8 +420,19 @@ class VehicleBatch:
                     airspeed = wind.airspeed_mps(st.vel_enu_mps)
                 k, noise = wind.begin_steps(n_steps, alt, airspeed)
                 w_state, coef, mean, cos_h, sin_h, heading = wind.kernel_arrays()
-                self._fused_call(k, True, w_state, noise, coef, mean, cos_h, sin_h, heading,
-                                 np.empty((self.n, 3)), np.empty((self.n, 3)))
+                self._fused_call(
+                    k,
+                    True,
+                    w_state,
+                    noise,
+                    coef,
+                    mean,
+                    cos_h,
+                    sin_h,
+                    heading,
+                    np.empty((self.n, 3)),
+                    np.empty((self.n, 3)),
+                )
             else:
                 k = n_steps
                 if wind is None:
@@ -416,24 +440,90 @@ class VehicleBatch:
                 else:  # mean wind only
                     w_vel = np.ascontiguousarray(np.broadcast_to(wind.mean_wind_enu_mps, (self.n, 3)))
                     w_gust = np.zeros((self.n, 3))
-                self._fused_call(k, False, self._no_wind_state, self._no_noise, self._no_wind_state,
-                                 self._no_mean, 1.0, 0.0, 0.0, w_vel, w_gust)
+                self._fused_call(
+                    k,
+                    False,
+                    self._no_wind_state,
+                    self._no_noise,
+                    self._no_wind_state,
+                    self._no_mean,
+                    1.0,
+                    0.0,
+                    0.0,
+                    w_vel,
+                    w_gust,
+                )
             n_steps -= k
 
     def _fused_call(self, k, dryden, w_state, noise, coef, mean, cos_h, sin_h, heading, w_vel, w_gust) -> None:
         b, p, st, ref = self._bank, self.params, self.state, self.reference
         fused_steps(
-            k, self._step_count, self._pos_div, self._att_div,
-            b.use_pid, b.flat_ff, self.armed, self.saturated, st.packed, st.on_ground,
-            ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad, ref.jerk_enu_mps3, ref.snap_enu_mps4,
-            b.ib_pos, b.ib_pos_chi, b.pid_pos, b.pid_pos_chi, b.mass_kg, b.limits, b.gravity_mps2, b.position_dt_s,
-            b.ib_att, b.fcoef, b.filt, b.att_ref, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
-            b.motor_tau_s, b.rotor_prev, b.attitude_dt_s,
-            self.thrust_setpoint_n, self.attitude_setpoint_rad, b.fb, self.torque_setpoint_nm, self.rotor_cmd_radps,
-            p.mass_kg, p.inertia_kgm2, p.thrust_coeff, p.arm_length_m, p.drag_coeff, p.rotor_inertia_kgm2,
-            p.rotor_speed_max_radps, p.motor_time_constant_s, p.drag_coeff_body, p.rot_damping_nms, p.ground_z_m,
-            p.gravity_mps2, self.dt_s,
-            dryden, w_state, noise, coef, mean, cos_h, sin_h, heading, w_vel, w_gust, self._uvw, self._scratch,
+            k,
+            self._step_count,
+            self._pos_div,
+            self._att_div,
+            b.use_pid,
+            b.flat_ff,
+            self.armed,
+            self.saturated,
+            st.packed,
+            st.on_ground,
+            ref.pos_enu_m,
+            ref.vel_enu_mps,
+            ref.acc_enu_mps2,
+            ref.yaw_enu_rad,
+            ref.jerk_enu_mps3,
+            ref.snap_enu_mps4,
+            b.ib_pos,
+            b.ib_pos_chi,
+            b.pid_pos,
+            b.pid_pos_chi,
+            b.mass_kg,
+            b.limits,
+            b.gravity_mps2,
+            b.position_dt_s,
+            b.ib_att,
+            b.fcoef,
+            b.filt,
+            b.att_ref,
+            b.ib_att_chi,
+            b.pid_att,
+            b.pid_att_chi,
+            b.inertia_jr,
+            b.mixer,
+            b.motor_tau_s,
+            b.rotor_prev,
+            b.attitude_dt_s,
+            self.thrust_setpoint_n,
+            self.attitude_setpoint_rad,
+            b.fb,
+            self.torque_setpoint_nm,
+            self.rotor_cmd_radps,
+            p.mass_kg,
+            p.inertia_kgm2,
+            p.thrust_coeff,
+            p.arm_length_m,
+            p.drag_coeff,
+            p.rotor_inertia_kgm2,
+            p.rotor_speed_max_radps,
+            p.motor_time_constant_s,
+            p.drag_coeff_body,
+            p.rot_damping_nms,
+            p.ground_z_m,
+            p.gravity_mps2,
+            self.dt_s,
+            dryden,
+            w_state,
+            noise,
+            coef,
+            mean,
+            cos_h,
+            sin_h,
+            heading,
+            w_vel,
+            w_gust,
+            self._uvw,
+            self._scratch,
         )
         self._step_count += k
         if self._wind is not None:
@@ -455,8 +545,9 @@ class VehicleBatch:
                 sample = self._wind.step(alt, self._wind.airspeed_mps(st.vel_enu_mps), self.attitude_rad[:, 2])
                 self.wind_enu_mps = wind = sample.vel_enu_mps
                 self.omega_gust_flu_radps = gust = sample.omega_gust_flu_radps
-            new = dynamics.step_rk4(self.state, self.rotor_cmd_radps, self.params, self.dt_s, wind, gust,
-                                    out=self._next_state)
+            new = dynamics.step_rk4(
+                self.state, self.rotor_cmd_radps, self.params, self.dt_s, wind, gust, out=self._next_state
+            )
             self.state.packed[:] = new.packed  # the state object is updated in place
             self.state.on_ground[:] = new.on_ground
             self._step_count = k + 1
@@ -465,21 +556,60 @@ class VehicleBatch:
         b = self._bank
         ref = self.reference
         position_kernel(
-            b.use_pid, self.armed, self.state.on_ground, self.saturated, self.state.packed,
-            ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.yaw_enu_rad,
-            b.ib_pos, b.ib_pos_chi, b.pid_pos, b.pid_pos_chi, b.mass_kg, b.limits, b.gravity_mps2,
-            b.position_dt_s, self.thrust_setpoint_n, self.attitude_setpoint_rad, b.fb,
+            b.use_pid,
+            self.armed,
+            self.state.on_ground,
+            self.saturated,
+            self.state.packed,
+            ref.pos_enu_m,
+            ref.vel_enu_mps,
+            ref.acc_enu_mps2,
+            ref.yaw_enu_rad,
+            b.ib_pos,
+            b.ib_pos_chi,
+            b.pid_pos,
+            b.pid_pos_chi,
+            b.mass_kg,
+            b.limits,
+            b.gravity_mps2,
+            b.position_dt_s,
+            self.thrust_setpoint_n,
+            self.attitude_setpoint_rad,
+            b.fb,
         )
 
     def _attitude_step(self) -> None:
         b = self._bank
         ref = self.reference
         attitude_kernel(
-            b.use_pid, b.flat_ff, self.armed, self.state.on_ground, self.saturated, self.state.packed,
-            self.attitude_setpoint_rad, b.fb, ref.acc_enu_mps2, ref.jerk_enu_mps3, ref.snap_enu_mps4,
-            (self._step_count % self._pos_div) * self.dt_s, b.gravity_mps2, b.mass_kg,
-            b.ib_att, b.fcoef, b.filt, b.att_ref, b.ib_att_chi, b.pid_att, b.pid_att_chi, b.inertia_jr, b.mixer,
-            b.motor_tau_s, b.rotor_prev, b.attitude_dt_s, self.torque_setpoint_nm, self.rotor_cmd_radps,
+            b.use_pid,
+            b.flat_ff,
+            self.armed,
+            self.state.on_ground,
+            self.saturated,
+            self.state.packed,
+            self.attitude_setpoint_rad,
+            b.fb,
+            ref.acc_enu_mps2,
+            ref.jerk_enu_mps3,
+            ref.snap_enu_mps4,
+            (self._step_count % self._pos_div) * self.dt_s,
+            b.gravity_mps2,
+            b.mass_kg,
+            b.ib_att,
+            b.fcoef,
+            b.filt,
+            b.att_ref,
+            b.ib_att_chi,
+            b.pid_att,
+            b.pid_att_chi,
+            b.inertia_jr,
+            b.mixer,
+            b.motor_tau_s,
+            b.rotor_prev,
+            b.attitude_dt_s,
+            self.torque_setpoint_nm,
+            self.rotor_cmd_radps,
         )
 
 

@@ -45,7 +45,9 @@ class TrackingErrors:
         return np.sqrt(np.mean(self.att_err_rad**2, axis=0))
 
 
-def fly(vb: VehicleBatch, traj: Trajectory, duration_s: float | None = None, yaw_enu_rad: float = 0.0) -> TrackingErrors:
+def fly(
+    vb: VehicleBatch, traj: Trajectory, duration_s: float | None = None, yaw_enu_rad: float = 0.0
+) -> TrackingErrors:
     """Fly ``traj`` on every vehicle of ``vb`` (offset by each vehicle's start point).
 
     The reference is updated at the position-loop rate, as a setpoint stream

@@ -29,8 +29,8 @@ from gcs.autopilots.base import (
     register_adapter,
     wait_until,
 )
-from mavwire.enums import MavCmd, MavModeFlag
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
+from mavwire.enums import MavCmd, MavModeFlag
 
 
 class CopterMode(enum.IntEnum):
@@ -73,8 +73,9 @@ class ArduPilotAdapter(AutopilotAdapter):
         start = session.latest("LOCAL_POSITION_NED")
         start_alt_m = -start["z"] if start is not None else 0.0
         progress(f"vehicle {session.sysid}: takeoff to {self.takeoff_alt_m:.1f} m")
-        result = await session.command_long(MavCmd.NAV_TAKEOFF, (0.0, 0.0, 0.0, float("nan"), float("nan"),
-                                                                 float("nan"), self.takeoff_alt_m))
+        result = await session.command_long(
+            MavCmd.NAV_TAKEOFF, (0.0, 0.0, 0.0, float("nan"), float("nan"), float("nan"), self.takeoff_alt_m)
+        )
         if not result.accepted:
             raise EngageError(f"vehicle {session.sysid}: takeoff refused ({result.describe()})")
 
@@ -83,8 +84,10 @@ class ArduPilotAdapter(AutopilotAdapter):
             return pos is not None and -pos["z"] - start_alt_m >= self.takeoff_reached_fraction * self.takeoff_alt_m
 
         if not await wait_until(climbed, session, self.timeouts.takeoff_timeout_s):
-            raise EngageError(f"vehicle {session.sysid}: takeoff did not reach {self.takeoff_alt_m:.1f} m "
-                              f"in {self.timeouts.takeoff_timeout_s:.0f} s")
+            raise EngageError(
+                f"vehicle {session.sysid}: takeoff did not reach {self.takeoff_alt_m:.1f} m "
+                f"in {self.timeouts.takeoff_timeout_s:.0f} s"
+            )
 
     async def resume(self, session: VehicleSession) -> CommandResult:
         return await session.command_long(MavCmd.DO_SET_MODE, self._mode_params(CopterMode.GUIDED))
@@ -93,15 +96,22 @@ class ArduPilotAdapter(AutopilotAdapter):
         # ArduCopter/mode_guided.cpp ModeGuided::pva_control_start; the jerk limits set in
         # AC_PosControl::set_max_speed_accel_NE_m / _U_m (libraries/AC_AttitudeControl).
         cm, m = (lambda v: v / 100.0, lambda v: v * 100.0), (lambda v: v, lambda v: v)
-        return (LimitParam("speed_xy_mps", "WPNAV_SPEED", *cm), LimitParam("accel_xy_mps2", "WPNAV_ACCEL", *cm),
-                LimitParam("jerk_xy_mps3", "PSC_JERK_XY", *m), LimitParam("speed_up_mps", "WPNAV_SPEED_UP", *cm),
-                LimitParam("speed_down_mps", "WPNAV_SPEED_DN", *cm),
-                LimitParam("accel_z_mps2", "WPNAV_ACCEL_Z", *cm), LimitParam("jerk_z_mps3", "PSC_JERK_Z", *m))
+        return (
+            LimitParam("speed_xy_mps", "WPNAV_SPEED", *cm),
+            LimitParam("accel_xy_mps2", "WPNAV_ACCEL", *cm),
+            LimitParam("jerk_xy_mps3", "PSC_JERK_XY", *m),
+            LimitParam("speed_up_mps", "WPNAV_SPEED_UP", *cm),
+            LimitParam("speed_down_mps", "WPNAV_SPEED_DN", *cm),
+            LimitParam("accel_z_mps2", "WPNAV_ACCEL_Z", *cm),
+            LimitParam("jerk_z_mps3", "PSC_JERK_Z", *m),
+        )
 
     def land_requests(self) -> tuple[LandRequest, ...]:
-        return (LandRequest("mode LAND", MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND)),
-                # Copter: latitude/longitude 0 = land where it is
-                LandRequest("NAV_LAND", MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), 0.0, 0.0, 0.0)))
+        return (
+            LandRequest("mode LAND", MavCmd.DO_SET_MODE, self._mode_params(CopterMode.LAND)),
+            # Copter: latitude/longitude 0 = land where it is
+            LandRequest("NAV_LAND", MavCmd.NAV_LAND, (0.0, 0.0, 0.0, float("nan"), 0.0, 0.0, 0.0)),
+        )
 
     def return_request(self) -> LandRequest:
         return LandRequest("mode RTL", MavCmd.DO_SET_MODE, self._mode_params(CopterMode.RTL))

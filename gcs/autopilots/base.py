@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs.link import Message, MessageSpec
-from mavwire.enums import MavAutopilot, MavCmd, MavFrame, MavResult
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
+from mavwire.enums import MavAutopilot, MavCmd, MavFrame, MavResult
 
 # Called with a one-line human-readable status while an adapter waits.
 ProgressFn = Callable[[str], None]
@@ -114,8 +114,15 @@ class KinematicLimits:
         return dict(self.sources).get(limit, "")
 
 
-LIMIT_FIELDS = ("speed_xy_mps", "accel_xy_mps2", "jerk_xy_mps3", "speed_up_mps", "speed_down_mps",
-                "accel_z_mps2", "jerk_z_mps3")
+LIMIT_FIELDS = (
+    "speed_xy_mps",
+    "accel_xy_mps2",
+    "jerk_xy_mps3",
+    "speed_up_mps",
+    "speed_down_mps",
+    "accel_z_mps2",
+    "jerk_z_mps3",
+)
 
 
 def fleet_limits(limits: Sequence[tuple[int, KinematicLimits]]) -> tuple[KinematicLimits, dict[str, int]]:
@@ -160,15 +167,27 @@ class AutopilotAdapter(ABC):
         compid: int = 1,
     ) -> MessageSpec:
         """SET_POSITION_TARGET_LOCAL_NED in the vehicle's own local NED frame (m, m/s, m/s^2, rad)."""
-        return MessageSpec("SET_POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": int(time_boot_ms) & 0xFFFFFFFF,
-            "target_system": sysid, "target_component": compid,
-            "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": self.setpoint_type_mask,
-            "x": float(pos_ned_m[0]), "y": float(pos_ned_m[1]), "z": float(pos_ned_m[2]),
-            "vx": float(vel_ned_mps[0]), "vy": float(vel_ned_mps[1]), "vz": float(vel_ned_mps[2]),
-            "afx": float(acc_ned_mps2[0]), "afy": float(acc_ned_mps2[1]), "afz": float(acc_ned_mps2[2]),
-            "yaw": float(yaw_ned_rad), "yaw_rate": 0.0,
-        })
+        return MessageSpec(
+            "SET_POSITION_TARGET_LOCAL_NED",
+            {
+                "time_boot_ms": int(time_boot_ms) & 0xFFFFFFFF,
+                "target_system": sysid,
+                "target_component": compid,
+                "coordinate_frame": int(MavFrame.LOCAL_NED),
+                "type_mask": self.setpoint_type_mask,
+                "x": float(pos_ned_m[0]),
+                "y": float(pos_ned_m[1]),
+                "z": float(pos_ned_m[2]),
+                "vx": float(vel_ned_mps[0]),
+                "vy": float(vel_ned_mps[1]),
+                "vz": float(vel_ned_mps[2]),
+                "afx": float(acc_ned_mps2[0]),
+                "afy": float(acc_ned_mps2[1]),
+                "afz": float(acc_ned_mps2[2]),
+                "yaw": float(yaw_ned_rad),
+                "yaw_rate": 0.0,
+            },
+        )
 
     # -- control sequence --------------------------------------------------------
 
@@ -242,19 +261,29 @@ class AutopilotAdapter(ABC):
 
     # -- shared steps ------------------------------------------------------------
 
-    async def set_mode(self, session: VehicleSession, params: tuple[float, ...], wanted: str,
-                       progress: ProgressFn) -> None:
+    async def set_mode(
+        self, session: VehicleSession, params: tuple[float, ...], wanted: str, progress: ProgressFn
+    ) -> None:
         """MAV_CMD_DO_SET_MODE with ``params``, retried while refused, until ``mode_timeout_s``."""
-        await self._retry_command(session, MavCmd.DO_SET_MODE, params, self.timeouts.mode_timeout_s,
-                                  f"mode {wanted}", progress)
+        await self._retry_command(
+            session, MavCmd.DO_SET_MODE, params, self.timeouts.mode_timeout_s, f"mode {wanted}", progress
+        )
 
     async def arm(self, session: VehicleSession, progress: ProgressFn) -> None:
         """Arm, retrying while the vehicle refuses (estimator warm-up), until ``arm_timeout_s``."""
-        await self._retry_command(session, MavCmd.COMPONENT_ARM_DISARM, (1.0,), self.timeouts.arm_timeout_s,
-                                  "arming", progress)
+        await self._retry_command(
+            session, MavCmd.COMPONENT_ARM_DISARM, (1.0,), self.timeouts.arm_timeout_s, "arming", progress
+        )
 
-    async def _retry_command(self, session: VehicleSession, command: MavCmd, params: tuple[float, ...],
-                             timeout_s: float, what: str, progress: ProgressFn) -> None:
+    async def _retry_command(
+        self,
+        session: VehicleSession,
+        command: MavCmd,
+        params: tuple[float, ...],
+        timeout_s: float,
+        what: str,
+        progress: ProgressFn,
+    ) -> None:
         reason = _PreArmReason(session)
         clock = session.clock
         start_s = clock.now_s()
@@ -265,10 +294,14 @@ class AutopilotAdapter(ABC):
                     return
                 waited_s = clock.now_s() - start_s
                 if result.result not in _RETRYABLE or waited_s >= timeout_s:
-                    raise EngageError(f"vehicle {session.sysid}: {what} refused ({result.describe()})"
-                                      + (f": {reason.text}" if reason.text else ""))
-                progress(f"vehicle {session.sysid}: waiting for {what} ({waited_s:.0f}/{timeout_s:.0f} s)"
-                         + (f": {reason.text}" if reason.text else f": {result.describe()}"))
+                    raise EngageError(
+                        f"vehicle {session.sysid}: {what} refused ({result.describe()})"
+                        + (f": {reason.text}" if reason.text else "")
+                    )
+                progress(
+                    f"vehicle {session.sysid}: waiting for {what} ({waited_s:.0f}/{timeout_s:.0f} s)"
+                    + (f": {reason.text}" if reason.text else f": {result.describe()}")
+                )
                 await clock.sleep(self.timeouts.retry_period_s)
         finally:
             reason.close()
@@ -316,8 +349,9 @@ def adapter_for(autopilot: int, timeouts: AdapterTimeouts = AdapterTimeouts()) -
     return _REGISTRY[kind](timeouts)
 
 
-async def wait_until(predicate: Callable[[], bool], session: VehicleSession, timeout_s: float,
-                     poll_s: float = 0.1) -> bool:
+async def wait_until(
+    predicate: Callable[[], bool], session: VehicleSession, timeout_s: float, poll_s: float = 0.1
+) -> bool:
     """Poll ``predicate`` on the session's clock until true or ``timeout_s`` passes; returns the last value.
 
     For state that telemetry updates continuously (altitude, landed state),
@@ -331,5 +365,17 @@ async def wait_until(predicate: Callable[[], bool], session: VehicleSession, tim
     return True
 
 
-__all__ = ["register_adapter", "AdapterTimeouts", "AutopilotAdapter", "AutopilotKind", "EngageError", "KinematicLimits", "LandRequest",
-           "LimitParam", "ProgressFn", "adapter_for", "fleet_limits", "wait_until"]
+__all__ = [
+    "register_adapter",
+    "AdapterTimeouts",
+    "AutopilotAdapter",
+    "AutopilotKind",
+    "EngageError",
+    "KinematicLimits",
+    "LandRequest",
+    "LimitParam",
+    "ProgressFn",
+    "adapter_for",
+    "fleet_limits",
+    "wait_until",
+]

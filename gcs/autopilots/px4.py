@@ -12,9 +12,9 @@ import enum
 import math
 
 from gcs.autopilots.base import AutopilotAdapter, AutopilotKind, LandRequest, LimitParam, ProgressFn, register_adapter
-from mavwire.enums import MavCmd, MavModeFlag
-from geoframes.geodesy import STANDARD_GRAVITY_MPS2
 from gcs.session import CommandResult, HeartbeatInfo, VehicleSession
+from geoframes.geodesy import STANDARD_GRAVITY_MPS2
+from mavwire.enums import MavCmd, MavModeFlag
 
 
 class Px4MainMode(enum.IntEnum):
@@ -63,32 +63,42 @@ class Px4Adapter(AutopilotAdapter):
     async def engage(self, session: VehicleSession, progress: ProgressFn) -> None:
         await session.clock.sleep(self.offboard_lead_s)
         progress(f"vehicle {session.sysid}: OFFBOARD")
-        await self.set_mode(session, (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.OFFBOARD), 0.0),
-                            "OFFBOARD", progress)
+        await self.set_mode(
+            session, (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.OFFBOARD), 0.0), "OFFBOARD", progress
+        )
         progress(f"vehicle {session.sysid}: arming")
         await self.arm(session, progress)
 
     async def resume(self, session: VehicleSession) -> CommandResult:
-        return await session.command_long(MavCmd.DO_SET_MODE, (float(MavModeFlag.CUSTOM_MODE_ENABLED),
-                                                               float(Px4MainMode.OFFBOARD), 0.0))
+        return await session.command_long(
+            MavCmd.DO_SET_MODE, (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.OFFBOARD), 0.0)
+        )
 
     def limit_params(self) -> tuple[LimitParam, ...]:
         # Offboard setpoints are not shaped: MulticopterPositionControl::Run limits the velocity
         # and the tilt (a horizontal acceleration of g tan(tilt)) only.
         same = (lambda v: v, lambda v: v)
-        tilt = (lambda deg: STANDARD_GRAVITY_MPS2 * math.tan(math.radians(min(deg, 89.0))),
-                lambda a: math.degrees(math.atan(a / STANDARD_GRAVITY_MPS2)))
-        return (LimitParam("speed_xy_mps", "MPC_XY_VEL_MAX", *same),
-                LimitParam("accel_xy_mps2", "MPC_TILTMAX_AIR", *tilt),
-                LimitParam("speed_up_mps", "MPC_Z_VEL_MAX_UP", *same),
-                LimitParam("speed_down_mps", "MPC_Z_VEL_MAX_DN", *same))
+        tilt = (
+            lambda deg: STANDARD_GRAVITY_MPS2 * math.tan(math.radians(min(deg, 89.0))),
+            lambda a: math.degrees(math.atan(a / STANDARD_GRAVITY_MPS2)),
+        )
+        return (
+            LimitParam("speed_xy_mps", "MPC_XY_VEL_MAX", *same),
+            LimitParam("accel_xy_mps2", "MPC_TILTMAX_AIR", *tilt),
+            LimitParam("speed_up_mps", "MPC_Z_VEL_MAX_UP", *same),
+            LimitParam("speed_down_mps", "MPC_Z_VEL_MAX_DN", *same),
+        )
 
     def land_requests(self) -> tuple[LandRequest, ...]:
         nan = float("nan")  # PX4: NaN latitude/longitude/altitude = land where it is
-        return (LandRequest("NAV_LAND", MavCmd.NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan)),
-                LandRequest("mode AUTO.LAND", MavCmd.DO_SET_MODE,
-                            (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.AUTO),
-                             float(Px4AutoSubMode.LAND))))
+        return (
+            LandRequest("NAV_LAND", MavCmd.NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan)),
+            LandRequest(
+                "mode AUTO.LAND",
+                MavCmd.DO_SET_MODE,
+                (float(MavModeFlag.CUSTOM_MODE_ENABLED), float(Px4MainMode.AUTO), float(Px4AutoSubMode.LAND)),
+            ),
+        )
 
     def return_request(self) -> LandRequest:
         return LandRequest("NAV_RETURN_TO_LAUNCH", MavCmd.NAV_RETURN_TO_LAUNCH, ())

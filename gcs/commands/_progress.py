@@ -19,14 +19,18 @@ def formation_figures_text(f: dict) -> str:
     tracking = f"tracking {_fmt(f.get('tracking_error_m'))} m"
     if tol.get("tracking_m") is not None:
         tracking += f" (tolerance {_fmt(tol['tracking_m'])} m)"
-    return (f"references: radius error {_fmt(f.get('reference_radius_error_m'))} m, spacing error "
-            f"{_fmt(f.get('reference_spacing_error_m'))} m; {tracking}; measured: radius error "
-            f"{_fmt(f.get('radius_error_m'))} m, spacing error {_fmt(f.get('spacing_error_m'))} m; "
-            f"min separation {_fmt(f.get('min_separation_m'))} m, time to converge "
-            f"{_fmt(f.get('time_to_converge_s'))} s"
-            + (f"; positions reported to within {_fmt(f['geometry_uncertainty_m'])} m"
-               if f.get("geometry_uncertainty_m") is not None else ""))
-
+    return (
+        f"references: radius error {_fmt(f.get('reference_radius_error_m'))} m, spacing error "
+        f"{_fmt(f.get('reference_spacing_error_m'))} m; {tracking}; measured: radius error "
+        f"{_fmt(f.get('radius_error_m'))} m, spacing error {_fmt(f.get('spacing_error_m'))} m; "
+        f"min separation {_fmt(f.get('min_separation_m'))} m, time to converge "
+        f"{_fmt(f.get('time_to_converge_s'))} s"
+        + (
+            f"; positions reported to within {_fmt(f['geometry_uncertainty_m'])} m"
+            if f.get("geometry_uncertainty_m") is not None
+            else ""
+        )
+    )
 
 
 def result_formation(result) -> dict:
@@ -54,8 +58,11 @@ def ending_lines(result) -> list[str]:
     disarmed, saying how it ended (pure)."""
     from gcs.flight import Ending
 
-    return [f"  vehicle {sysid}: {o.ending.value}" for sysid, o in sorted(result.vehicles.items())
-            if o.ending is not Ending.LANDED_DISARMED]
+    return [
+        f"  vehicle {sysid}: {o.ending.value}"
+        for sysid, o in sorted(result.vehicles.items())
+        if o.ending is not Ending.LANDED_DISARMED
+    ]
 
 
 def report_ending_lines(report: dict) -> list[str]:
@@ -80,11 +87,15 @@ class ProgressPrinter:
     def __call__(self, p: Progress) -> None:
         if self.quiet and not p.message.startswith("phase"):
             return
-        distance = "" if p.distance_to_formation_m is None else f"  distance to formation {p.distance_to_formation_m:6.3f} m"
+        distance = (
+            "" if p.distance_to_formation_m is None else f"  distance to formation {p.distance_to_formation_m:6.3f} m"
+        )
         if p.tracking_error_m is not None:
             distance += f", tracking {p.tracking_error_m:6.3f} m"
-        line = (f"[{p.mission_time_s:7.1f} s] {p.phase.value:<18} {p.vehicles_connected}/{p.vehicles_expected} "
-                f"vehicles{distance}")
+        line = (
+            f"[{p.mission_time_s:7.1f} s] {p.phase.value:<18} {p.vehicles_connected}/{p.vehicles_expected} "
+            f"vehicles{distance}"
+        )
         if p.message:
             line += f"  {p.message}"
         print(line, file=self.stream, flush=True)

@@ -18,8 +18,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("file", type=Path, help="flight log (.mcap)")
     p.add_argument("out", type=Path, help="telemetry log to write (.tlog)")
-    p.add_argument("--direction", choices=("rx", "tx", "both"), default="both",
-                   help="export only frames received from (rx) or sent to (tx) the vehicles")
+    p.add_argument(
+        "--direction",
+        choices=("rx", "tx", "both"),
+        default="both",
+        help="export only frames received from (rx) or sent to (tx) the vehicles",
+    )
     p.set_defaults(func=run)
 
 

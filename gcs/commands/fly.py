@@ -24,23 +24,49 @@ def register(subparsers) -> None:
         formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
-    p.add_argument("--vehicle", action="append", default=[], metavar="URL",
-                   help="pymavlink connection URL (udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:57600); "
-                        "repeatable, one per link")
+    p.add_argument(
+        "--vehicle",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="pymavlink connection URL (udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:57600); "
+        "repeatable, one per link",
+    )
     p.add_argument("--log", type=Path, default=None, help="write an MCAP flight log here")
-    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
-                   help="sign every message with this MAVLink 2 key (32 raw bytes or 64 hex characters)")
-    p.add_argument("--live", action="store_true",
-                   help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying "
-                        "(without --log the recording behind it is temporary)")
-    p.add_argument("--live-port", type=int, default=8765, metavar="N",
-                   help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
-    p.add_argument("--speedup", type=float, default=1.0,
-                   help="the vehicles' simulated seconds per wall second (1 for real vehicles)")
-    p.add_argument("--no-land-on-stop", dest="land_on_stop", action="store_false",
-                   help="on Ctrl-C or SIGTERM exit at once, leaving airborne vehicles to their own failsafes "
-                        "(default: land every vehicle first and exit once they are down; a second Ctrl-C "
-                        "exits at once)")
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="sign every message with this MAVLink 2 key (32 raw bytes or 64 hex characters)",
+    )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying "
+        "(without --log the recording behind it is temporary)",
+    )
+    p.add_argument(
+        "--live-port",
+        type=int,
+        default=8765,
+        metavar="N",
+        help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="the vehicles' simulated seconds per wall second (1 for real vehicles)",
+    )
+    p.add_argument(
+        "--no-land-on-stop",
+        dest="land_on_stop",
+        action="store_false",
+        help="on Ctrl-C or SIGTERM exit at once, leaving airborne vehicles to their own failsafes "
+        "(default: land every vehicle first and exit once they are down; a second Ctrl-C "
+        "exits at once)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
 
@@ -52,8 +78,9 @@ def _vehicle_urls(mission, urls: list[str]) -> list[str]:
     if not urls:
         urls = [mission.link_url(i) for i in range(mission.n_vehicles)]
     elif len(urls) not in (1, mission.n_vehicles):
-        raise UserError(f"--vehicle given {len(urls)} times: give one shared URL or one per mission vehicle "
-                        f"({mission.n_vehicles})")
+        raise UserError(
+            f"--vehicle given {len(urls)} times: give one shared URL or one per mission vehicle ({mission.n_vehicles})"
+        )
     for url in urls:
         try:
             LinkUrl.parse(url)
@@ -71,15 +98,25 @@ def simulation_params_notice(mission) -> str | None:
     names = [name for name, _ in mission.simulation.params]
     if not names:
         return None
-    return (f"the mission's [simulation.params] ({', '.join(names)}) are for the simulators gcs run starts; "
-            "gcs fly does not set them: set them on each vehicle (QGroundControl's parameter editor, "
-            "MAVProxy 'param set', or vehicle-sim run --param)")
+    return (
+        f"the mission's [simulation.params] ({', '.join(names)}) are for the simulators gcs run starts; "
+        "gcs fly does not set them: set them on each vehicle (QGroundControl's parameter editor, "
+        "MAVProxy 'param set', or vehicle-sim run --param)"
+    )
 
 
-async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, printer,
-              signing_key: bytes | None = None, live_port: int | None = None, stop=None) -> object:
-    from gcs.clock import ScaledClock, SimulationClock
+async def fly(
+    mission,
+    urls: list[str],
+    log_path: Path | None,
+    speedup: float,
+    printer,
+    signing_key: bytes | None = None,
+    live_port: int | None = None,
+    stop=None,
+) -> object:
     from clikit.errors import UserError
+    from gcs.clock import ScaledClock, SimulationClock
     from gcs.flight import FlightRunner
     from gcs.link import Link
 
@@ -100,13 +137,19 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
             scratch_dir = Path(tempfile.mkdtemp(prefix="gcs-fly-live-"))
             log_path = scratch_dir / "flight.mcap"
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        recorder = FlightRecorder(log_path, live=live,
-                                  metadata={"mission": mission.name, "mission_file": mission.source})
+        recorder = FlightRecorder(
+            log_path, live=live, metadata={"mission": mission.name, "mission_file": mission.source}
+        )
     links = []
     try:
         for url in urls:
-            link = Link(url, own_sysid=mission.mavlink.gcs_sysid, own_compid=mission.mavlink.gcs_compid,
-                        recorder=recorder, signing_key=signing_key)
+            link = Link(
+                url,
+                own_sysid=mission.mavlink.gcs_sysid,
+                own_compid=mission.mavlink.gcs_compid,
+                recorder=recorder,
+                signing_key=signing_key,
+            )
             try:
                 await link.open()
             except OSError as exc:
@@ -127,8 +170,12 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
         if recorder is not None:
             from gcs.recording.recorder import LinkCounts
 
-            recorder.close(LinkCounts(rx=sum(sum(link.rx_count.values()) for link in links),
-                                      tx=sum(sum(link.tx_count.values()) for link in links)))
+            recorder.close(
+                LinkCounts(
+                    rx=sum(sum(link.rx_count.values()) for link in links),
+                    tx=sum(sum(link.tx_count.values()) for link in links),
+                )
+            )
         if live is not None:
             live.close()
         if scratch_dir is not None:
@@ -138,8 +185,8 @@ async def fly(mission, urls: list[str], log_path: Path | None, speedup: float, p
 
 
 def run(args) -> int:
-    from gcs.commands._progress import ProgressPrinter
     from clikit.errors import UserError
+    from gcs.commands._progress import ProgressPrinter
     from gcs.mission import load_mission
     from gcs.orchestrator import run_blocking
     from gcs.stopping import StopSwitch
@@ -164,15 +211,21 @@ def run(args) -> int:
         printer.notice(text)
     stop = StopSwitch(printer.notice, land_on_stop=args.land_on_stop)
     try:
-        result = run_blocking(lambda: fly(mission, urls, args.log, args.speedup, printer, key,
-                                          args.live_port if args.live else None, stop), stop)
+        result = run_blocking(
+            lambda: fly(
+                mission, urls, args.log, args.speedup, printer, key, args.live_port if args.live else None, stop
+            ),
+            stop,
+        )
     except asyncio.CancelledError:
         printer.notice("gcs fly: terminated")
         return stop.exit_status or 143
     from gcs.commands._progress import ending_lines, formation_figures_text, result_formation
 
-    printer.notice(f"mission {'completed' if result.completed else 'NOT completed'}, formation "
-                   f"{result.convergence_text()}: {formation_figures_text(result_formation(result))}")
+    printer.notice(
+        f"mission {'completed' if result.completed else 'NOT completed'}, formation "
+        f"{result.convergence_text()}: {formation_figures_text(result_formation(result))}"
+    )
     for error in result.errors + [o.error for o in result.vehicles.values() if o.error]:
         printer.notice(f"  {error}")
     if result.lost_sysids:

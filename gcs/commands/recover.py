@@ -17,8 +17,12 @@ def register(subparsers) -> None:
         ),
     )
     p.add_argument("file", type=Path, help="the unfinished .mcap file")
-    p.add_argument("--out", type=Path, default=None,
-                   help="recovered file to write (default: FILE with '.recovered.mcap' in place of '.mcap')")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="recovered file to write (default: FILE with '.recovered.mcap' in place of '.mcap')",
+    )
     p.set_defaults(func=run)
 
 
@@ -28,8 +32,10 @@ def run(args) -> int:
     out = args.out if args.out is not None else args.file.with_name(args.file.stem + ".recovered.mcap")
     res = recover_mcap(args.file, out)
     state = "was already complete" if res.was_complete else f"was unfinished ({res.stop_reason})"
-    print(f"{args.file} {state}: kept {res.messages} messages in {res.chunks} chunks, "
-          f"{res.channels} channels, {res.schemas} schemas, {res.metadata} metadata records; "
-          f"dropped {res.bytes_dropped} trailing bytes")
+    print(
+        f"{args.file} {state}: kept {res.messages} messages in {res.chunks} chunks, "
+        f"{res.channels} channels, {res.schemas} schemas, {res.metadata} metadata records; "
+        f"dropped {res.bytes_dropped} trailing bytes"
+    )
     print(f"wrote {out}")
     return 0

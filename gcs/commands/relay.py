@@ -42,23 +42,56 @@ def register(subparsers) -> None:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--listen", required=True, metavar="URL",
-                   help="side one, usually where the vehicle sends: udpin:HOST:PORT (or udpout:HOST:PORT)")
-    p.add_argument("--to", required=True, metavar="URL",
-                   help="side two, usually the ground station: udpout:HOST:PORT (or udpin:HOST:PORT)")
+    p.add_argument(
+        "--listen",
+        required=True,
+        metavar="URL",
+        help="side one, usually where the vehicle sends: udpin:HOST:PORT (or udpout:HOST:PORT)",
+    )
+    p.add_argument(
+        "--to",
+        required=True,
+        metavar="URL",
+        help="side two, usually the ground station: udpout:HOST:PORT (or udpin:HOST:PORT)",
+    )
     p.add_argument("--loss", type=float, default=0.0, metavar="P", help="drop probability per datagram (default 0)")
     p.add_argument("--delay-ms", type=float, default=0.0, metavar="D", help="one-way delay, ms (default 0)")
-    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J",
-                   help="delay varies uniformly by +-J ms, order kept (default 0)")
-    p.add_argument("--duplicate", type=float, default=0.0, metavar="P",
-                   help="probability a datagram is delivered twice (default 0)")
-    p.add_argument("--reorder", type=float, default=0.0, metavar="P",
-                   help="probability a datagram is overtaken by the next one (default 0)")
+    p.add_argument(
+        "--jitter-ms",
+        type=float,
+        default=0.0,
+        metavar="J",
+        help="delay varies uniformly by +-J ms, order kept (default 0)",
+    )
+    p.add_argument(
+        "--duplicate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="probability a datagram is delivered twice (default 0)",
+    )
+    p.add_argument(
+        "--reorder",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="probability a datagram is overtaken by the next one (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
-    p.add_argument("--speedup", type=float, default=1.0, metavar="S",
-                   help="the vehicles' simulated seconds per wall second; delays are simulated time (default 1)")
-    p.add_argument("--stats-interval", type=float, default=5.0, metavar="S",
-                   help="print statistics every S wall seconds, 0 for only at exit (default 5)")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="the vehicles' simulated seconds per wall second; delays are simulated time (default 1)",
+    )
+    p.add_argument(
+        "--stats-interval",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="print statistics every S wall seconds, 0 for only at exit (default 5)",
+    )
     p.set_defaults(func=run)
 
 
@@ -78,8 +111,13 @@ def _config(args):
         raise UserError(f"--speedup must be > 0, got {args.speedup:g}")
     if not (math.isfinite(args.stats_interval) and args.stats_interval >= 0.0):
         raise UserError(f"--stats-interval must be >= 0 s, got {args.stats_interval:g}")
-    return FaultConfig(loss=args.loss, delay_s=args.delay_ms / 1000.0, jitter_s=args.jitter_ms / 1000.0,
-                       duplicate=args.duplicate, reorder=args.reorder)
+    return FaultConfig(
+        loss=args.loss,
+        delay_s=args.delay_ms / 1000.0,
+        jitter_s=args.jitter_ms / 1000.0,
+        duplicate=args.duplicate,
+        reorder=args.reorder,
+    )
 
 
 def _print_stats(relay) -> None:
@@ -89,8 +127,8 @@ def _print_stats(relay) -> None:
 async def _serve(args, config) -> None:
     import signal
 
-    from gcs.clock import ScaledClock
     from clikit.errors import UserError
+    from gcs.clock import ScaledClock
     from gcs.relay import UdpRelay
 
     try:
@@ -113,8 +151,11 @@ async def _serve(args, config) -> None:
 
     loop.add_signal_handler(signal.SIGUSR1, toggle_blackout)
     host, port = relay.listen_address
-    print(f"gcs relay: listening on {host}:{port}, to side on {relay.to_address[0]}:{relay.to_address[1]}",
-          file=sys.stderr, flush=True)
+    print(
+        f"gcs relay: listening on {host}:{port}, to side on {relay.to_address[0]}:{relay.to_address[1]}",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         interval = args.stats_interval if args.stats_interval > 0 else None
         while not stop.is_set():

@@ -30,11 +30,19 @@ def register(subparsers) -> None:
         formatter_class=DefaultsHelpFormatter,
     )
     p.add_argument("file", type=Path, help="flight log (.mcap)")
-    p.add_argument("--to", required=True, metavar="URL",
-                   help="pymavlink connection URL to send to (udpout:HOST:PORT, tcp:HOST:PORT, serial device)")
+    p.add_argument(
+        "--to",
+        required=True,
+        metavar="URL",
+        help="pymavlink connection URL to send to (udpout:HOST:PORT, tcp:HOST:PORT, serial device)",
+    )
     p.add_argument("--rate", type=_rate, default=1.0, help="playback speed factor; 0 = as fast as possible")
-    p.add_argument("--direction", choices=("rx", "tx", "both"), default="rx",
-                   help="rx: the vehicles' traffic (default); tx: the ground station's; both")
+    p.add_argument(
+        "--direction",
+        choices=("rx", "tx", "both"),
+        default="rx",
+        help="rx: the vehicles' traffic (default); tx: the ground station's; both",
+    )
     p.set_defaults(func=run)
 
 

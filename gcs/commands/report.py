@@ -47,7 +47,9 @@ def run(args) -> int:
         for sysid, ending in sorted(rep.endings.items(), key=lambda kv: int(kv[0])):
             print(f"vehicle {sysid}: {ending}")
     m = rep.messages
-    print(f"messages: link rx {m['rx']} tx {m['tx']} ({m['source']}); logged {m['logged']} "
-          f"(rx {m['logged_rx']}, tx {m['logged_tx']})")
+    print(
+        f"messages: link rx {m['rx']} tx {m['tx']} ({m['source']}); logged {m['logged']} "
+        f"(rx {m['logged_rx']}, tx {m['logged_tx']})"
+    )
     print(f"wrote {rep.markdown_path}, {rep.json_path} and {len(rep.figures)} figures")
     return 0

@@ -49,16 +49,20 @@ def summary_lines(report: dict, completed: bool, convergence: str, errors: list[
     from gcs.commands._progress import formation_figures_text, report_ending_lines
 
     f = report["formation"]
-    lines = [f"mission {'completed' if completed else 'NOT completed'}, formation {convergence}: "
-             + formation_figures_text(f)]
+    lines = [
+        f"mission {'completed' if completed else 'NOT completed'}, formation {convergence}: "
+        + formation_figures_text(f)
+    ]
     if f.get("lost"):
         lines.append(f"  lost at the end: vehicle(s) {', '.join(map(str, f['lost']))}")
     lines += [f"  {error}" for error in errors]
     lines += report_ending_lines(report)
     sim_s, wall_s = report.get("sim_time_s"), report.get("wall_time_s")
     if sim_s and wall_s:
-        lines.append(f"simulated {sim_s:.1f} s in {wall_s:.1f} s of wall time: {sim_s / wall_s:.1f}x real time "
-                     f"(--speedup {report['speedup']:g} is the most the simulators run at)")
+        lines.append(
+            f"simulated {sim_s:.1f} s in {wall_s:.1f} s of wall time: {sim_s / wall_s:.1f}x real time "
+            f"(--speedup {report['speedup']:g} is the most the simulators run at)"
+        )
     return lines
 
 
@@ -84,60 +88,129 @@ def register(subparsers) -> None:
     )
     p.add_argument("mission", type=Path, help="mission file (TOML)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<mission name>)")
-    p.add_argument("--speedup", type=float, default=None,
-                   help="simulated seconds per wall second, for vehicles and ground station (default: mission's)")
-    p.add_argument("--controller", choices=[c.value for c in Controller], default=None,
-                   help="onboard controller (default: mission's)")
-    p.add_argument("--wind", choices=[w.value for w in WindIntensity], default=None,
-                   help="Dryden turbulence intensity (default: mission's)")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=None,
+        help="simulated seconds per wall second, for vehicles and ground station (default: mission's)",
+    )
+    p.add_argument(
+        "--controller",
+        choices=[c.value for c in Controller],
+        default=None,
+        help="onboard controller (default: mission's)",
+    )
+    p.add_argument(
+        "--wind",
+        choices=[w.value for w in WindIntensity],
+        default=None,
+        help="Dryden turbulence intensity (default: mission's)",
+    )
     p.add_argument("--seed", type=int, default=None, help="random seed (default: mission's)")
-    p.add_argument("--autopilot", choices=[a.value for a in FleetAutopilot], default=None,
-                   help="personality of every simulated vehicle; mixed alternates px4/ardupilot (default: mission's)")
-    p.add_argument("--base-port", type=int, default=None,
-                   help="first UDP port, vehicle i on base+i (default: mission's, 14540); 0 picks free ports")
-    p.add_argument("--estimator-warmup", type=float, default=None, metavar="S",
-                   help="simulated estimator warm-up before arming is allowed, s (default: mission's, else realistic)")
-    p.add_argument("--vehicle-sim", default=None, metavar="COMMAND",
-                   help="command that starts a simulator, e.g. 'python -m vehicle_sim' (default: vehicle-sim)")
-    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
-                   help="MAVLink 2 signing key for the vehicles and the ground station")
-    p.add_argument("--live", action="store_true",
-                   help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying")
-    p.add_argument("--live-port", type=int, default=8765, metavar="N",
-                   help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)")
-    p.add_argument("--vehicles-per-process", type=int, default=None, metavar="K",
-                   help="simulate up to K vehicles per vehicle-sim process (vehicle-sim run --count), for big "
-                        "missions; consecutive sysids with the same autopilot, airframe and controller share one "
-                        "(default: 1 while those processes would take at most half of the CPUs at the mission's "
-                        "speed-up, else all that can share one, which costs 2-4x less CPU)")
-    p.add_argument("--vehicle-param", action="append", default=[], metavar="NAME=VALUE",
-                   help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
-                        "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies; "
-                        "overrides the same name in the mission's [simulation.params]")
-    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
-                   help="simulators wait for the ground station's setpoints instead of flying on without them "
-                        "(vehicle-sim run --lockstep), so runs at any --speedup see their setpoints at the same "
-                        "simulated instants; "
-                        "--no-lockstep: simulators paced by the wall clock alone")
-    p.add_argument("--lockstep-pipeline", type=int, default=2, metavar="P",
-                   help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
-                        "simulators run on while the ground station computes (vehicle-sim run "
-                        "--lockstep-pipeline, 0 to 4); 0: the two take turns")
-    p.add_argument("--pin-cpus", action=argparse.BooleanOptionalAction, default=True,
-                   help="in lockstep, when there are enough CPUs, pin the ground station and each vehicle-sim "
-                        "process to a CPU of its own (Linux); --no-pin-cpus: leave them to the scheduler")
-    p.add_argument("--no-land-on-stop", dest="land_on_stop", action="store_false",
-                   help="on Ctrl-C or SIGTERM exit at once, leaving airborne vehicles to their own failsafes "
-                        "(default: land every vehicle first and exit once they are down; a second Ctrl-C "
-                        "exits at once)")
+    p.add_argument(
+        "--autopilot",
+        choices=[a.value for a in FleetAutopilot],
+        default=None,
+        help="personality of every simulated vehicle; mixed alternates px4/ardupilot (default: mission's)",
+    )
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=None,
+        help="first UDP port, vehicle i on base+i (default: mission's, 14540); 0 picks free ports",
+    )
+    p.add_argument(
+        "--estimator-warmup",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated estimator warm-up before arming is allowed, s (default: mission's, else realistic)",
+    )
+    p.add_argument(
+        "--vehicle-sim",
+        default=None,
+        metavar="COMMAND",
+        help="command that starts a simulator, e.g. 'python -m vehicle_sim' (default: vehicle-sim)",
+    )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key for the vehicles and the ground station",
+    )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="also serve the Foxglove channels over the Foxglove WebSocket protocol while flying",
+    )
+    p.add_argument(
+        "--live-port",
+        type=int,
+        default=8765,
+        metavar="N",
+        help="TCP port of the live view on 127.0.0.1 (0: any free port, printed at start)",
+    )
+    p.add_argument(
+        "--vehicles-per-process",
+        type=int,
+        default=None,
+        metavar="K",
+        help="simulate up to K vehicles per vehicle-sim process (vehicle-sim run --count), for big "
+        "missions; consecutive sysids with the same autopilot, airframe and controller share one "
+        "(default: 1 while those processes would take at most half of the CPUs at the mission's "
+        "speed-up, else all that can share one, which costs 2-4x less CPU)",
+    )
+    p.add_argument(
+        "--vehicle-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="parameter every simulated vehicle sets at boot (repeatable; passed on as vehicle-sim "
+        "run --param), e.g. NAV_DLL_ACT=3 so PX4 vehicles land if the ground station dies; "
+        "overrides the same name in the mission's [simulation.params]",
+    )
+    p.add_argument(
+        "--lockstep",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="simulators wait for the ground station's setpoints instead of flying on without them "
+        "(vehicle-sim run --lockstep), so runs at any --speedup see their setpoints at the same "
+        "simulated instants; "
+        "--no-lockstep: simulators paced by the wall clock alone",
+    )
+    p.add_argument(
+        "--lockstep-pipeline",
+        type=int,
+        default=2,
+        metavar="P",
+        help="in lockstep: windows (setpoint periods) each setpoint is applied late by, so the "
+        "simulators run on while the ground station computes (vehicle-sim run "
+        "--lockstep-pipeline, 0 to 4); 0: the two take turns",
+    )
+    p.add_argument(
+        "--pin-cpus",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="in lockstep, when there are enough CPUs, pin the ground station and each vehicle-sim "
+        "process to a CPU of its own (Linux); --no-pin-cpus: leave them to the scheduler",
+    )
+    p.add_argument(
+        "--no-land-on-stop",
+        dest="land_on_stop",
+        action="store_false",
+        help="on Ctrl-C or SIGTERM exit at once, leaving airborne vehicles to their own failsafes "
+        "(default: land every vehicle first and exit once they are down; a second Ctrl-C "
+        "exits at once)",
+    )
     p.add_argument("--no-figures", action="store_true", help="skip the report's PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="show only phase changes")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from gcs.commands._progress import ProgressPrinter
     from clikit.errors import UserError
+    from gcs.commands._progress import ProgressPrinter
     from gcs.mission import Controller, WindIntensity, load_mission
     from gcs.orchestrator import FleetAutopilot, RunOptions, run_blocking, run_simulated_mission
     from gcs.stopping import StopSwitch
@@ -184,8 +257,10 @@ def run(args) -> int:
     stop = StopSwitch(printer.notice, land_on_stop=args.land_on_stop)
     try:
         with quiet_garbage_collector():
-            outcome = run_blocking(lambda: run_simulated_mission(mission, options, progress=printer,
-                                                                 notice=printer.notice, stop=stop), stop)
+            outcome = run_blocking(
+                lambda: run_simulated_mission(mission, options, progress=printer, notice=printer.notice, stop=stop),
+                stop,
+            )
     except asyncio.CancelledError:
         printer.notice("gcs run: terminated; vehicles stopped, log closed, report marked not completed")
         return stop.exit_status or 143

@@ -48,33 +48,68 @@ def register(subparsers) -> None:
 def add_arguments(p) -> None:
     """The options of ``gcs simulate`` (``python -m formation_mc`` takes the same ones)."""
     p.add_argument("mission", type=Path, help="mission file (TOML)")
-    p.add_argument("--seeds", default=None, metavar="SPEC",
-                   help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets "
-                        "turbulence from its own random stream (s, i) (default: the mission's seed)")
-    p.add_argument("--controller", choices=["ib", "pid"], default=None,
-                   help="onboard controller of every vehicle (default: mission's)")
-    p.add_argument("--wind", choices=["none", "light", "moderate", "severe"], default=None,
-                   help="Dryden turbulence intensity (default: mission's)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output directory (default: runs/<mission name>_mc)")
-    p.add_argument("--jobs", type=int, default=1, metavar="J",
-                   help="worker processes of a local cluster on this machine, each flying its own batches "
-                        "(1: in this process)")
-    p.add_argument("--cluster", default=None, metavar="ADDRESS",
-                   help="fly the batches on the Dask cluster whose scheduler is at ADDRESS (e.g. "
-                        "tcp://10.0.0.5:8786; its workers need this project installed) instead of on this machine; "
-                        "a batch whose worker dies is flown again by another")
-    p.add_argument("--batch", type=int, default=100, metavar="B",
-                   help="seeds per batch: their vehicles are stepped together")
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="SPEC",
+        help="seeds: integers and inclusive ranges, e.g. 1-100 or 1-10,20; vehicle i of seed s gets "
+        "turbulence from its own random stream (s, i) (default: the mission's seed)",
+    )
+    p.add_argument(
+        "--controller",
+        choices=["ib", "pid"],
+        default=None,
+        help="onboard controller of every vehicle (default: mission's)",
+    )
+    p.add_argument(
+        "--wind",
+        choices=["none", "light", "moderate", "severe"],
+        default=None,
+        help="Dryden turbulence intensity (default: mission's)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="output directory (default: runs/<mission name>_mc)"
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        metavar="J",
+        help="worker processes of a local cluster on this machine, each flying its own batches (1: in this process)",
+    )
+    p.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help="fly the batches on the Dask cluster whose scheduler is at ADDRESS (e.g. "
+        "tcp://10.0.0.5:8786; its workers need this project installed) instead of on this machine; "
+        "a batch whose worker dies is flown again by another",
+    )
+    p.add_argument(
+        "--batch", type=int, default=100, metavar="B", help="seeds per batch: their vehicles are stepped together"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
 
 
 def simulator_argv(args) -> list[str]:
     """The ``python -m formation_mc`` command line for the parsed ``gcs simulate`` options."""
-    argv = [sys.executable, "-m", SIMULATOR_MODULE, str(args.mission), "--jobs", str(args.jobs),
-            "--batch", str(args.batch)]
-    for flag, value in (("--seeds", args.seeds), ("--controller", args.controller), ("--wind", args.wind),
-                        ("--out", args.out), ("--cluster", args.cluster)):
+    argv = [
+        sys.executable,
+        "-m",
+        SIMULATOR_MODULE,
+        str(args.mission),
+        "--jobs",
+        str(args.jobs),
+        "--batch",
+        str(args.batch),
+    ]
+    for flag, value in (
+        ("--seeds", args.seeds),
+        ("--controller", args.controller),
+        ("--wind", args.wind),
+        ("--out", args.out),
+        ("--cluster", args.cluster),
+    ):
         if value is not None:
             argv += [flag, str(value)]
     if args.quiet:

@@ -19,6 +19,18 @@ from gcs.flight.phases import TELEMETRY_RATES_HZ, FlightRunner
 from gcs.flight.results import Ending, FlightResult, FlightTimeouts, Phase, Progress, ProgressFn, VehicleOutcome
 from gcs.flight.stream import coordinator_steps_due, next_record_due_s
 
-__all__ = ["TELEMETRY_RATES_HZ", "Ending", "FlightResult", "FlightRunner", "FlightTimeouts", "Phase", "Progress",
-           "ProgressFn", "VehicleOutcome", "accuracy_statement", "coordinator_steps_due", "next_record_due_s",
-           "reported_accuracy_m"]
+__all__ = [
+    "TELEMETRY_RATES_HZ",
+    "Ending",
+    "FlightResult",
+    "FlightRunner",
+    "FlightTimeouts",
+    "Phase",
+    "Progress",
+    "ProgressFn",
+    "VehicleOutcome",
+    "accuracy_statement",
+    "coordinator_steps_due",
+    "next_record_due_s",
+    "reported_accuracy_m",
+]

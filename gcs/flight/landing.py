@@ -99,8 +99,11 @@ class Landing:
                     was_lost = True
                     if not announced_lost:
                         announced_lost = True
-                        self._event(f"vehicle {member.sysid}: not heard while landing; left to its own failsafe "
-                                    "unless it is heard again", warning=True)
+                        self._event(
+                            f"vehicle {member.sysid}: not heard while landing; left to its own failsafe "
+                            "unless it is heard again",
+                            warning=True,
+                        )
                     if not any(o.vehicle.session.alive for o in self._landing_set if o is not member):
                         return  # every vehicle that is heard is down
                     await clock.sleep(0.2)
@@ -110,13 +113,16 @@ class Landing:
                     member.outcome.landed = True
                     if was_lost and not saw_landing:
                         member.outcome.landed_in_failsafe = True
-                    self._event(f"vehicle {member.sysid}: landed"
-                                + (" (by its own failsafe)" if member.outcome.landed_in_failsafe else ""))
+                    self._event(
+                        f"vehicle {member.sysid}: landed"
+                        + (" (by its own failsafe)" if member.outcome.landed_in_failsafe else "")
+                    )
                     return
                 now_s = clock.now_s()
                 hb = session.heartbeat
-                landing = ((hb is not None and vehicle.adapter.is_landing_mode(hb))
-                           or vehicle.landed_state is MavLandedState.LANDING)
+                landing = (
+                    hb is not None and vehicle.adapter.is_landing_mode(hb)
+                ) or vehicle.landed_state is MavLandedState.LANDING
                 if landing:
                     saw_landing = True
                     member.streaming = False
@@ -128,19 +134,27 @@ class Landing:
                     result = await request.send(session)
                     if result.result is not None and not result.accepted and result.result is not MavResult.IN_PROGRESS:
                         k += 1  # refused: the next way next time
-                        self._event(f"vehicle {member.sysid}: {request.name} refused ({result.describe()}); "
-                                    f"trying {requests[k % len(requests)].name} in {backoff_s:.0f} s", warning=True)
+                        self._event(
+                            f"vehicle {member.sysid}: {request.name} refused ({result.describe()}); "
+                            f"trying {requests[k % len(requests)].name} in {backoff_s:.0f} s",
+                            warning=True,
+                        )
                     elif result.result is None:
-                        self._event(f"vehicle {member.sysid}: {request.name}: no acknowledgement; watching its "
-                                    f"mode, asking again in {backoff_s:.0f} s", warning=True)
+                        self._event(
+                            f"vehicle {member.sysid}: {request.name}: no acknowledgement; watching its "
+                            f"mode, asking again in {backoff_s:.0f} s",
+                            warning=True,
+                        )
                     next_request_s = clock.now_s() + backoff_s
                     backoff_s = min(2.0 * backoff_s, _LAND_BACKOFF_MAX_S)
                 if now_s >= next_notice_s:
                     next_notice_s = now_s + self._timeouts.land_s
                     next_request_s = min(next_request_s, now_s)  # and ask again, whatever its mode says
-                    self._event(f"vehicle {member.sysid} still airborne {now_s - started_s:.0f} s after its landing "
-                                f"began ({vehicle.adapter.mode_name(hb) if hb else 'no heartbeat'}); still landing it",
-                                warning=True)
+                    self._event(
+                        f"vehicle {member.sysid} still airborne {now_s - started_s:.0f} s after its landing "
+                        f"began ({vehicle.adapter.mode_name(hb) if hb else 'no heartbeat'}); still landing it",
+                        warning=True,
+                    )
                 await clock.sleep(0.1)
         finally:
             self._landing_set.discard(member)
@@ -161,8 +175,9 @@ class Landing:
                 return
             if not vehicle.armed:
                 member.outcome.landed = member.outcome.disarmed = True
-                member.outcome.ending = (Ending.LANDED_BY_FAILSAFE if member.outcome.landed_in_failsafe
-                                         else Ending.LANDED_DISARMED)
+                member.outcome.ending = (
+                    Ending.LANDED_BY_FAILSAFE if member.outcome.landed_in_failsafe else Ending.LANDED_DISARMED
+                )
                 pos = vehicle.state()
                 if pos is not None and member.outcome.final_position_enu_m is None:
                     member.outcome.final_position_enu_m = [float(x) for x in pos.pos_enu_m]
@@ -175,8 +190,10 @@ class Landing:
             if now_s >= next_request_s:
                 result = await vehicle.adapter.disarm(session)
                 if not result.accepted and vehicle.armed:
-                    self._event(f"vehicle {member.sysid}: disarm: {result.describe()}; asking again in "
-                                f"{backoff_s:.0f} s", warning=True)
+                    self._event(
+                        f"vehicle {member.sysid}: disarm: {result.describe()}; asking again in {backoff_s:.0f} s",
+                        warning=True,
+                    )
                 next_request_s = clock.now_s() + backoff_s
                 backoff_s = min(2.0 * backoff_s, _LAND_BACKOFF_MAX_S)
             await clock.sleep(0.1)

@@ -24,15 +24,15 @@ from dataclasses import replace
 import numpy as np
 
 from gcs.clock import Clock
-from gcs.formation.convergence import CheckFigures, Tolerances, Verdict, check_figures, check_record, config_record
-from gcs.formation.metrics import FormationMetrics, formation_metrics
 from gcs.flight.results import EventFn, Phase
 from gcs.flight.roster import Member, Roster, measured
 from gcs.flight.stream import SetpointStream
+from gcs.formation.convergence import CheckFigures, Tolerances, Verdict, check_figures, check_record, config_record
+from gcs.formation.metrics import FormationMetrics, formation_metrics
+from gcs.formation.safety import PLAN_STEPS, GuardAction, SeparationGuard, predicted_min_separation_planned
 from gcs.link import Message
 from gcs.mission import Mission
 from gcs.recording.recorder import json_safe
-from gcs.formation.safety import PLAN_STEPS, GuardAction, SeparationGuard, predicted_min_separation_planned
 
 
 def reported_accuracy_m(msg: Message | None) -> float | None:
@@ -44,21 +44,29 @@ def reported_accuracy_m(msg: Message | None) -> float | None:
     return h_acc_mm * 1e-3 if h_acc_mm > 0 else None
 
 
-def accuracy_statement(accuracy_m: dict[int, float | None], tol: Tolerances,
-                       widened_from_m: float | None = None) -> str:
+def accuracy_statement(
+    accuracy_m: dict[int, float | None], tol: Tolerances, widened_from_m: float | None = None
+) -> str:
     """What the ground station can honestly judge, given the accuracy each vehicle reports (pure);
     ``widened_from_m``: the mission's tracking tolerance, when ``tol`` widened it to that accuracy."""
-    judged = (f"the formation is judged in the vehicles' own position estimates: references within "
-              f"{tol.radius_m:g} m (radius) and {tol.spacing_m:g} m (spacing), every vehicle within {tol.tracking_m:g} m "
-              "of its reference"
-              + (f" (the mission's {widened_from_m:g} m widened to the accuracy the vehicles report)"
-                 if widened_from_m is not None else ""))
+    judged = (
+        f"the formation is judged in the vehicles' own position estimates: references within "
+        f"{tol.radius_m:g} m (radius) and {tol.spacing_m:g} m (spacing), every vehicle within {tol.tracking_m:g} m "
+        "of its reference"
+        + (
+            f" (the mission's {widened_from_m:g} m widened to the accuracy the vehicles report)"
+            if widened_from_m is not None
+            else ""
+        )
+    )
     known = {s: a for s, a in accuracy_m.items() if a is not None}
     if not known:
         return judged + "; the vehicles report no position accuracy (GPS_RAW_INT h_acc)"
     worst = max(known, key=known.get)
-    return (judged + f"; they report their positions to within {known[worst]:.3g} m (GPS_RAW_INT h_acc, vehicle "
-            f"{worst}), so the formation's true geometry is known to within that")
+    return (
+        judged + f"; they report their positions to within {known[worst]:.3g} m (GPS_RAW_INT h_acc, vehicle "
+        f"{worst}), so the formation's true geometry is known to within that"
+    )
 
 
 def min_distance_m(pos_m: np.ndarray) -> float:
@@ -69,7 +77,7 @@ def min_distance_m(pos_m: np.ndarray) -> float:
     """
     if len(pos_m) <= 10:
         pts = pos_m.tolist()
-        return min(math.dist(a, b) for i, a in enumerate(pts) for b in pts[i + 1:])
+        return min(math.dist(a, b) for i, a in enumerate(pts) for b in pts[i + 1 :])
     d = np.linalg.norm(pos_m[:, None, :] - pos_m[None, :, :], axis=2)
     d[np.diag_indices(len(pos_m))] = np.inf
     return float(d.min())
@@ -92,8 +100,9 @@ class SeparationTracker:
         # vehicle: sorting out which of them count costs more. A vehicle that starts or
         # stops counting is measured with its next position, at most one telemetry period later.
         roster = self._roster
-        key = [m.vehicle.session.latest("LOCAL_POSITION_NED") if m.vehicle is not None else None
-               for m in roster.members]
+        key = [
+            m.vehicle.session.latest("LOCAL_POSITION_NED") if m.vehicle is not None else None for m in roster.members
+        ]
         old = self._key
         if len(key) == len(old) and all(a is b for a, b in zip(key, old)):
             return
@@ -122,9 +131,19 @@ class FlightMonitor:
     (or None) gets ``/formation/config`` and ``/formation/check``.
     """
 
-    def __init__(self, mission: Mission, clock: Clock, roster: Roster, stream: SetpointStream,
-                 guard: SeparationGuard, separation: SeparationTracker, *, event: EventFn,
-                 recorder=None, time_ns: Callable[[], int]) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        clock: Clock,
+        roster: Roster,
+        stream: SetpointStream,
+        guard: SeparationGuard,
+        separation: SeparationTracker,
+        *,
+        event: EventFn,
+        recorder=None,
+        time_ns: Callable[[], int],
+    ) -> None:
         self._mission = mission
         self._clock = clock
         self._roster = roster
@@ -151,8 +170,7 @@ class FlightMonitor:
         ``/formation/config``. Returns that record and the convergence rule to feed."""
         mission, fm = self._mission, self._mission.formation
         formation = self._roster.formation
-        accuracy = {m.sysid: reported_accuracy_m(m.vehicle.session.latest("GPS_RAW_INT"))
-                    for m in formation.members}
+        accuracy = {m.sysid: reported_accuracy_m(m.vehicle.session.latest("GPS_RAW_INT")) for m in formation.members}
         known = [a for a in accuracy.values() if a is not None]
         widened_from_m = None
         if fm.tracking_tolerance_from_accuracy and known and max(known) > self.tolerances.tracking_m:
@@ -160,9 +178,15 @@ class FlightMonitor:
             self.tolerances = replace(self.tolerances, tracking_m=max(known))
         tol = self.tolerances
         config = config_record(
-            [m.sysid for m in self._roster.members], tol, hold_time_s=fm.hold_time_s, timeout_s=fm.timeout_s,
-            climb_time_s=formation.plan.climb_time_s, d_targ_m=mission.coordinator.d_targ,
-            altitude_m=mission.altitude.target_m, safety_distance_m=fm.safety_distance_m)
+            [m.sysid for m in self._roster.members],
+            tol,
+            hold_time_s=fm.hold_time_s,
+            timeout_s=fm.timeout_s,
+            climb_time_s=formation.plan.climb_time_s,
+            d_targ_m=mission.coordinator.d_targ,
+            altitude_m=mission.altitude.target_m,
+            safety_distance_m=fm.safety_distance_m,
+        )
         config["reported_accuracy_m"] = {str(k): v for k, v in accuracy.items()}
         self._event(accuracy_statement(accuracy, tol, widened_from_m))
         if self._recorder is not None:
@@ -183,15 +207,31 @@ class FlightMonitor:
         vel = np.array([m.vehicle.state().vel_enu_mps for m in flying]).reshape(-1, 3)
         ref_pos, ref_vel = self._stream.references_sent(flying)
         target_xy = mission.target_enu_m()[:2]
-        figures = check_figures(t_s, formation.plan.climb_time_s, ref_pos, ref_vel, pos, target_xy,
-                                mission.coordinator.d_targ, mission.altitude.target_m)
+        figures = check_figures(
+            t_s,
+            formation.plan.climb_time_s,
+            ref_pos,
+            ref_vel,
+            pos,
+            target_xy,
+            mission.coordinator.d_targ,
+            mission.altitude.target_m,
+        )
         metrics = formation_metrics(pos[:, :2], target_xy, mission.coordinator.d_targ, vel_xy_mps=vel[:, :2])
         alt_err_m = float(np.max(np.abs(pos[:, 2] - mission.altitude.target_m)))
         self.distance_m = max(figures.ref_radius_error_m, figures.ref_spacing_error_m, figures.ref_altitude_error_m)
         self.tracking_m = figures.tracking_error_m
         self.last_check = (figures, metrics)
-        record = check_record(t_s, [m.sysid for m in flying], figures, np.linalg.norm(pos - ref_pos, axis=1),
-                              metrics, alt_err_m, self._separation.take_since_check(), phase.value)
+        record = check_record(
+            t_s,
+            [m.sysid for m in flying],
+            figures,
+            np.linalg.norm(pos - ref_pos, axis=1),
+            metrics,
+            alt_err_m,
+            self._separation.take_since_check(),
+            phase.value,
+        )
         # What the log will hold (NaN and inf become null there): the verdict and the report then
         # see the same numbers.
         record = json_safe(record)
@@ -208,8 +248,13 @@ class FlightMonitor:
             return self.guard.action
         vel = np.array([m.vehicle.state().vel_enu_mps for m in flying] + [np.zeros(3)] * len(lost)).reshape(-1, 3)
         pos = measured(flying + lost)
-        d = self.guard.update(self._clock.now_s(), pos, vel, labels=[m.sysid for m in flying + lost],
-                              planned=lambda: self.planned_separation(flying, pos, vel))
+        d = self.guard.update(
+            self._clock.now_s(),
+            pos,
+            vel,
+            labels=[m.sysid for m in flying + lost],
+            planned=lambda: self.planned_separation(flying, pos, vel),
+        )
         if d.changed:
             if d.action is not GuardAction.FLY:
                 for m in members:

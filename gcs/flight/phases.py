@@ -31,18 +31,18 @@ import numpy as np
 from gcs.autopilots import AdapterTimeouts, AutopilotAdapter, EngageError, adapter_for
 from gcs.autopilots.base import fleet_limits, wait_until
 from gcs.clock import Clock
-from gcs.formation.convergence import Tolerances
-from gcs.formation.coordinator import Coordinator, warm_up_compiled
 from gcs.flight.landing import Landing, settle_endings
 from gcs.flight.monitor import FlightMonitor, SeparationTracker
 from gcs.flight.results import FlightResult, FlightTimeouts, Phase, Progress, ProgressFn
 from gcs.flight.roster import Formation, Member, Roster, measured
 from gcs.flight.stream import SetpointStream
+from gcs.formation.convergence import Tolerances
+from gcs.formation.coordinator import Coordinator, warm_up_compiled
+from gcs.formation.safety import GuardAction, GuardConfig, SeparationGuard
 from gcs.limits import Plan, plan_needs, plan_within
 from gcs.link import Link, Message
 from gcs.mission import Autopilot, Mission, VehicleLimits
 from gcs.recording.scene import FlightScene
-from gcs.formation.safety import GuardAction, GuardConfig, SeparationGuard
 from gcs.session import SessionParams, VehicleSession, discover
 from gcs.vehicle import Vehicle
 from mavwire.enums import MavAutopilot
@@ -126,17 +126,34 @@ class FlightRunner:
         self._background: list[asyncio.Future] = []
         self._heard: set[int] = set()  # sysids whose heartbeat the connect phase heard
         fm = mission.formation
-        self.roster = Roster(self.members, clock, session_params, event=self._event, report=self._report,
-                             spawn=self._spawn)
+        self.roster = Roster(
+            self.members, clock, session_params, event=self._event, report=self._report, spawn=self._spawn
+        )
         self._scene = FlightScene(recorder, mission, time_ns) if recorder is not None else None
         # Separation guard (gcs.formation.safety): HOLD freezes the coordinator and holds every vehicle in place.
-        guard = SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m,
-                                            horizon_s=fm.separation_horizon_s))
+        guard = SeparationGuard(GuardConfig(safety_distance_m=fm.safety_distance_m, horizon_s=fm.separation_horizon_s))
         self._separation = SeparationTracker(self.roster)
-        self.stream = SetpointStream(mission, clock, self.roster, guard, on_tick=self._separation.track,
-                                     recorder=recorder, scene=self._scene, record_period_s=self.record_period_s)
-        self.monitor = FlightMonitor(mission, clock, self.roster, self.stream, guard, self._separation,
-                                     event=self._event, recorder=recorder, time_ns=time_ns)
+        self.stream = SetpointStream(
+            mission,
+            clock,
+            self.roster,
+            guard,
+            on_tick=self._separation.track,
+            recorder=recorder,
+            scene=self._scene,
+            record_period_s=self.record_period_s,
+        )
+        self.monitor = FlightMonitor(
+            mission,
+            clock,
+            self.roster,
+            self.stream,
+            guard,
+            self._separation,
+            event=self._event,
+            recorder=recorder,
+            time_ns=time_ns,
+        )
         self.landing = Landing(mission, clock, timeouts, event=self._event)
 
     @property
@@ -172,8 +189,17 @@ class FlightRunner:
             connected = len(self._heard)
         else:  # linked and not lost (a new session counts before its own first heartbeat)
             connected = sum(1 for m in self.members if m.vehicle is not None and not m.vehicle.session.lost.is_set())
-        self._progress_fn(Progress(self.phase, now_s - self._t0_s, connected, len(self.members),
-                                   self.monitor.distance_m, message, self.monitor.tracking_m))
+        self._progress_fn(
+            Progress(
+                self.phase,
+                now_s - self._t0_s,
+                connected,
+                len(self.members),
+                self.monitor.distance_m,
+                message,
+                self.monitor.tracking_m,
+            )
+        )
 
     def _event(self, message: str, *, warning: bool = False) -> None:
         (log.warning if warning else log.info)("%s", message)
@@ -267,6 +293,7 @@ class FlightRunner:
 
     async def _each(self, step, members: Sequence[Member]) -> None:
         """Run ``step(member)`` for every member concurrently; failures become outcomes."""
+
         async def guarded(member: Member) -> None:
             try:
                 await step(member)
@@ -291,8 +318,9 @@ class FlightRunner:
             self._heard.add(sysid)
             self._event(f"vehicle {sysid} found on {link.url.text} ({_autopilot_name(heartbeat['autopilot'])})")
 
-        found_map = await discover(self.links, self.clock, expected_sysids=by_sysid,
-                                   timeout_s=self.timeouts.connect_s, on_found=found)
+        found_map = await discover(
+            self.links, self.clock, expected_sysids=by_sysid, timeout_s=self.timeouts.connect_s, on_found=found
+        )
         for sysid, member in by_sysid.items():
             if sysid not in found_map:
                 self._fail(member, f"vehicle {sysid}: no heartbeat in {self.timeouts.connect_s:.0f} s")
@@ -305,8 +333,9 @@ class FlightRunner:
                 self._fail(member, f"vehicle {sysid}: {exc}")
                 continue
             if expected is not Autopilot.AUTO and expected.value != adapter.kind.value:
-                self._fail(member, f"vehicle {sysid}: mission expects {expected.value}, "
-                                   f"HEARTBEAT says {adapter.kind.value}")
+                self._fail(
+                    member, f"vehicle {sysid}: mission expects {expected.value}, HEARTBEAT says {adapter.kind.value}"
+                )
                 continue
             session = VehicleSession(link, sysid, self.clock, self.session_params)
             member.vehicle = Vehicle(session, adapter, self.mission.origin.point())
@@ -320,8 +349,13 @@ class FlightRunner:
             if msg.name == "STATUSTEXT" and self.recorder is not None:
                 from gcs.recording.foxglove import mav_severity_to_log_level
 
-                self.recorder.record_log(self._time_ns(), mav_severity_to_log_level(msg["severity"]),
-                                         str(msg["text"]), name=f"vehicle{sysid}")
+                self.recorder.record_log(
+                    self._time_ns(),
+                    mav_severity_to_log_level(msg["severity"]),
+                    str(msg["text"]),
+                    name=f"vehicle{sysid}",
+                )
+
         return on_message
 
     async def _preflight(self, member: Member) -> None:
@@ -338,8 +372,9 @@ class FlightRunner:
         mission = self.mission
         if mission.setpoints.vehicle_limits is VehicleLimits.RAISE:
             start_alt_m = vehicle.state().pos_enu_m[2] if mission.altitude.start_m is None else mission.altitude.start_m
-            needs = plan_needs(mission.coordinator, mission.altitude.target_m - start_alt_m,
-                               mission.altitude.climb_time_s)
+            needs = plan_needs(
+                mission.coordinator, mission.altitude.target_m - start_alt_m, mission.altitude.climb_time_s
+            )
             for change in await vehicle.adapter.raise_limits(session, needs):
                 self._event(f"vehicle {member.sysid}: raised {change} (the mission's setpoints.vehicle_limits)")
         member.limits = await vehicle.adapter.read_limits(session)
@@ -418,9 +453,11 @@ class FlightRunner:
             holding, done = verdict.add(record)
             if holding and not was_holding:
                 self._set_phase(Phase.HOLD)
-                self._event(f"formation converged after {t_s:.1f} s (references: radius error "
-                            f"{figures.ref_radius_error_m:.3f} m, spacing error {figures.ref_spacing_error_m:.3f} m; "
-                            f"tracking {figures.tracking_error_m:.3f} m); holding {fm.hold_time_s:g} s")
+                self._event(
+                    f"formation converged after {t_s:.1f} s (references: radius error "
+                    f"{figures.ref_radius_error_m:.3f} m, spacing error {figures.ref_spacing_error_m:.3f} m; "
+                    f"tracking {figures.tracking_error_m:.3f} m); holding {fm.hold_time_s:g} s"
+                )
             elif was_holding and not holding:
                 self._set_phase(Phase.FORMATION)
                 self._event("formation left its tolerances during the hold", warning=True)

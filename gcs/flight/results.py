@@ -146,9 +146,14 @@ class FlightResult:
     def completed(self) -> bool:
         """Every vehicle flew and every vehicle still linked landed and disarmed (a lost one may
         have been left to its own failsafe)."""
-        return not self.errors and not self.stopped_by_user and all(
-            v.engaged and v.ending in (Ending.LANDED_DISARMED, Ending.LANDED_BY_FAILSAFE, Ending.LOST_AIRBORNE)
-            for v in self.vehicles.values())
+        return (
+            not self.errors
+            and not self.stopped_by_user
+            and all(
+                v.engaged and v.ending in (Ending.LANDED_DISARMED, Ending.LANDED_BY_FAILSAFE, Ending.LOST_AIRBORNE)
+                for v in self.vehicles.values()
+            )
+        )
 
     @property
     def lost_sysids(self) -> list[int]:
@@ -165,8 +170,12 @@ class FlightResult:
         """Exit status 0: completed, converged, no vehicle lost at the end (a formation that
         converged with k < n vehicles is reported, but is not success) and every vehicle landed
         and disarmed by the ground station."""
-        return (self.completed and self.converged and not self.lost_sysids
-                and all(v.ending is Ending.LANDED_DISARMED for v in self.vehicles.values()))
+        return (
+            self.completed
+            and self.converged
+            and not self.lost_sysids
+            and all(v.ending is Ending.LANDED_DISARMED for v in self.vehicles.values())
+        )
 
     def airborne_sysids(self) -> list[int]:
         """Vehicles whose ending says they may still be in the air."""
@@ -174,10 +183,22 @@ class FlightResult:
 
     def outcome_record(self) -> dict:
         """``/flight/outcome`` (without the separation since the last check): how it ended."""
-        return {"completed": self.completed, "stopped_by_user": self.stopped_by_user, "errors": list(self.errors),
-                "vehicles": [{"sysid": sysid, "ending": o.ending.name.lower(), "ending_text": o.ending.value,
-                              "engaged": o.engaged, "lost": o.lost, "error": o.error}
-                             for sysid, o in self.vehicles.items()]}
+        return {
+            "completed": self.completed,
+            "stopped_by_user": self.stopped_by_user,
+            "errors": list(self.errors),
+            "vehicles": [
+                {
+                    "sysid": sysid,
+                    "ending": o.ending.name.lower(),
+                    "ending_text": o.ending.value,
+                    "engaged": o.engaged,
+                    "lost": o.lost,
+                    "error": o.error,
+                }
+                for sysid, o in self.vehicles.items()
+            ],
+        }
 
     def formation_section(self) -> dict:
         """report.json ``formation``, as :func:`gcs.recording.report.formation_json` rebuilds it from the log."""
@@ -191,5 +212,4 @@ class FlightResult:
         return "converged" if k == n else f"converged with {k} of {n}"
 
 
-__all__ = ["Ending", "EventFn", "FlightResult", "FlightTimeouts", "Phase", "Progress", "ProgressFn",
-           "VehicleOutcome"]
+__all__ = ["Ending", "EventFn", "FlightResult", "FlightTimeouts", "Phase", "Progress", "ProgressFn", "VehicleOutcome"]

@@ -29,8 +29,8 @@ import numpy as np
 from gcs.autopilots import EngageError
 from gcs.autopilots.base import KinematicLimits, wait_until
 from gcs.clock import Clock
-from gcs.formation.coordinator import Coordinator
 from gcs.flight.results import EventFn, VehicleOutcome
+from gcs.formation.coordinator import Coordinator
 from gcs.limits import Plan
 from gcs.session import SessionParams
 from gcs.vehicle import Vehicle
@@ -94,9 +94,16 @@ class Roster:
     ``spawn`` starts a task that the flight owns (cancelled when it ends).
     """
 
-    def __init__(self, members: list[Member], clock: Clock, session_params: SessionParams, *,
-                 event: EventFn, report: Callable[[str], None],
-                 spawn: Callable[[Coroutine], asyncio.Future]) -> None:
+    def __init__(
+        self,
+        members: list[Member],
+        clock: Clock,
+        session_params: SessionParams,
+        *,
+        event: EventFn,
+        report: Callable[[str], None],
+        spawn: Callable[[Coroutine], asyncio.Future],
+    ) -> None:
         self.members = members
         self.formation: Formation | None = None
         self._clock = clock
@@ -127,9 +134,15 @@ class Roster:
 
     def lost_airborne(self) -> list[Member]:
         """Lost vehicles that may still be in the air (hovering in their failsafe hold)."""
-        return [m for m in self.formation_members or self.members
-                if m.outcome.lost and m.outcome.engaged and not m.outcome.landed_in_failsafe
-                and m.vehicle is not None and m.vehicle.state() is not None]
+        return [
+            m
+            for m in self.formation_members or self.members
+            if m.outcome.lost
+            and m.outcome.engaged
+            and not m.outcome.landed_in_failsafe
+            and m.vehicle is not None
+            and m.vehicle.state() is not None
+        ]
 
     def check_losses(self) -> None:
         """Drop vehicles whose link fell silent; start a rejoin for lost ones whose link is back."""
@@ -141,11 +154,20 @@ class Roster:
                 m.outcome.times_lost += 1
                 m.streaming = False
                 coordinator.drop(k)
-                self._event(f"vehicle {m.sysid} lost (nothing heard for "
-                            f"{self._session_params.heartbeat_timeout_s:.1f} s): {coordinator.n_active} "
-                            f"vehicles re-space to {coordinator.d_near_m:.2f} m", warning=True)
-            elif (m.outcome.lost and m.outcome.engaged and not m.outcome.landed_in_failsafe
-                  and not m.rejoining and m.vehicle.session.alive and now_s - m.last_resume_s >= _RESUME_PERIOD_S):
+                self._event(
+                    f"vehicle {m.sysid} lost (nothing heard for "
+                    f"{self._session_params.heartbeat_timeout_s:.1f} s): {coordinator.n_active} "
+                    f"vehicles re-space to {coordinator.d_near_m:.2f} m",
+                    warning=True,
+                )
+            elif (
+                m.outcome.lost
+                and m.outcome.engaged
+                and not m.outcome.landed_in_failsafe
+                and not m.rejoining
+                and m.vehicle.session.alive
+                and now_s - m.last_resume_s >= _RESUME_PERIOD_S
+            ):
                 m.last_resume_s = now_s
                 self._spawn(self._rejoin(k, m))
 
@@ -162,15 +184,20 @@ class Roster:
                 if session.age_s("HEARTBEAT") > _REJOIN_FRESH_S:
                     await session.wait_message("HEARTBEAT", timeout_s=_REJOIN_TIMEOUT_S)
             except TimeoutError:
-                self._event(f"vehicle {member.sysid}: no fresh telemetry after its link came back; "
-                            "trying again later", warning=True)
+                self._event(
+                    f"vehicle {member.sysid}: no fresh telemetry after its link came back; trying again later",
+                    warning=True,
+                )
                 return
             hb = session.heartbeat
             if not hb.armed or vehicle.landed_state is MavLandedState.ON_GROUND:
                 member.outcome.landed_in_failsafe = True
-                self._event(f"vehicle {member.sysid}: back on the ground after its failsafe "
-                            f"({vehicle.adapter.mode_name(hb)}, {'armed' if hb.armed else 'disarmed'}); "
-                            "it stays out of the formation", warning=True)
+                self._event(
+                    f"vehicle {member.sysid}: back on the ground after its failsafe "
+                    f"({vehicle.adapter.mode_name(hb)}, {'armed' if hb.armed else 'disarmed'}); "
+                    "it stays out of the formation",
+                    warning=True,
+                )
                 return
             member.hold_pos_enu_m = vehicle.state().pos_enu_m.copy()
             member.streaming = True  # hold where it hovers; PX4 needs the stream before OFFBOARD
@@ -181,20 +208,27 @@ class Roster:
                     result = await vehicle.adapter.resume(session)
                     in_control = await wait_until(
                         lambda: session.heartbeat is not None and vehicle.adapter.in_control_mode(session.heartbeat),
-                        session, _REJOIN_TIMEOUT_S if result.accepted else 1.0)
+                        session,
+                        _REJOIN_TIMEOUT_S if result.accepted else 1.0,
+                    )
                     if in_control or session.lost.is_set():
                         break
                 if not in_control or session.lost.is_set():
                     member.streaming = False
-                    self._event(f"vehicle {member.sysid}: would not return to setpoint control "
-                                f"({result.describe()}); trying again later", warning=True)
+                    self._event(
+                        f"vehicle {member.sysid}: would not return to setpoint control "
+                        f"({result.describe()}); trying again later",
+                        warning=True,
+                    )
                     return
             state = vehicle.state()
             coordinator.add(k, state.pos_enu_m, state.vel_enu_mps)
             member.outcome.lost = False
             member.outcome.rejoined += 1
-            self._event(f"vehicle {member.sysid} rejoined at its measured position: {coordinator.n_active} "
-                        f"vehicles re-space to {coordinator.d_near_m:.2f} m")
+            self._event(
+                f"vehicle {member.sysid} rejoined at its measured position: {coordinator.n_active} "
+                f"vehicles re-space to {coordinator.d_near_m:.2f} m"
+            )
         finally:
             member.rejoining = False
 
@@ -211,8 +245,10 @@ class Roster:
                 continue
             m.last_resume_s = now_s
             if hb.armed:
-                self._event(f"vehicle {m.sysid} left setpoint control ({m.vehicle.adapter.mode_name(hb)}); "
-                            "asking it back", warning=True)
+                self._event(
+                    f"vehicle {m.sysid} left setpoint control ({m.vehicle.adapter.mode_name(hb)}); asking it back",
+                    warning=True,
+                )
                 self._spawn(m.vehicle.adapter.resume(m.vehicle.session))
             else:
                 self._event(f"vehicle {m.sysid} disarmed itself; engaging it again", warning=True)

@@ -23,10 +23,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from gcs.clock import Clock
-from gcs.formation.profile import quintic_profile
 from gcs.flight.roster import Member, Roster, measured
-from gcs.mission import Mission
+from gcs.formation.profile import quintic_profile
 from gcs.formation.safety import LAG_WINDOW_S, GuardAction, SeparationGuard
+from gcs.mission import Mission
 from gcs.vehicle import SetpointBatch
 
 # At most this many coordinator steps per setpoint tick when catching up after a stall.
@@ -36,8 +36,9 @@ _MAX_CATCH_UP_STEPS = 25
 _STEP_DUE_EPS_S = 1e-6
 
 
-def coordinator_steps_due(coordinator_t_s: float, horizontal_t_s: float, period_s: float,
-                          max_steps: int = _MAX_CATCH_UP_STEPS) -> int:
+def coordinator_steps_due(
+    coordinator_t_s: float, horizontal_t_s: float, period_s: float, max_steps: int = _MAX_CATCH_UP_STEPS
+) -> int:
     """How many coordinator steps of ``period_s`` bring it from ``coordinator_t_s`` up to
     ``horizontal_t_s`` (mission s since the horizontal motion began; at most ``max_steps``; pure).
 
@@ -79,8 +80,18 @@ class SetpointStream:
     MAVLink records.
     """
 
-    def __init__(self, mission: Mission, clock: Clock, roster: Roster, guard: SeparationGuard, *,
-                 on_tick: Callable[[], None], recorder=None, scene=None, record_period_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        clock: Clock,
+        roster: Roster,
+        guard: SeparationGuard,
+        *,
+        on_tick: Callable[[], None],
+        recorder=None,
+        scene=None,
+        record_period_s: float = 0.1,
+    ) -> None:
         self._mission = mission
         self._clock = clock
         self._roster = roster
@@ -96,7 +107,8 @@ class SetpointStream:
         """Mission seconds of horizontal motion the coordinator has stepped through (read-only outside)."""
         # Horizontal references sent over the last LAG_WINDOW_S (the separation guard's path).
         self._ref_history: collections.deque = collections.deque(
-            maxlen=max(1, int(round(LAG_WINDOW_S * mission.setpoints.rate_hz))))
+            maxlen=max(1, int(round(LAG_WINDOW_S * mission.setpoints.rate_hz)))
+        )
         # What the last tick sent: (members, (k, 3) positions, (k, 3) velocities), world ENU.
         self._sent: tuple[list[Member], np.ndarray, np.ndarray] | None = None
 
@@ -128,8 +140,9 @@ class SetpointStream:
                 for _ in range(coordinator_steps_due(self.coordinator_t_s, horizontal_t_s, period_s)):
                     coordinator.step(period_s, mission.target_enu_m()[:2])
                     self.coordinator_t_s += period_s
-                alt = quintic_profile(t_s, formation.start_alt_m, mission.altitude.target_m,
-                                      formation.plan.climb_time_s)  # SPEC §5 quintic climb
+                alt = quintic_profile(
+                    t_s, formation.start_alt_m, mission.altitude.target_m, formation.plan.climb_time_s
+                )  # SPEC §5 quintic climb
                 ref = coordinator.setpoints(alt, yaw)  # stage info only when recorded
                 self._ref_history.append(coordinator.state.pos_xy_m.copy())
             elif guard.action is not GuardAction.FLY:
@@ -161,8 +174,10 @@ class SetpointStream:
                     self._setpoints.send(vehicles, pos, vel, acc, yaw)
                 self._sent = (sent_members, pos, vel)
             self._on_tick()
-            if self._scene is not None and (due_s := next_record_due_s(now_s, self._record_due_s,
-                                                                        self._record_period_s)) is not None:
+            if (
+                self._scene is not None
+                and (due_s := next_record_due_s(now_s, self._record_due_s, self._record_period_s)) is not None
+            ):
                 self._record_due_s = due_s
                 self._record(ref)
 
@@ -172,9 +187,13 @@ class SetpointStream:
         if not members:
             return
         formation = self._roster.formation if ref is not None else None
-        self._scene.record(members, measured(members), ref,
-                           None if formation is None else formation.members,
-                           None if formation is None else formation.coordinator.info)
+        self._scene.record(
+            members,
+            measured(members),
+            ref,
+            None if formation is None else formation.members,
+            None if formation is None else formation.coordinator.info,
+        )
 
     def references_sent(self, members: Sequence[Member]) -> tuple[np.ndarray, np.ndarray]:
         """(k, 3) positions and velocities the last tick sent ``members``, world ENU (a member it did

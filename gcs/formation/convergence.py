@@ -62,21 +62,39 @@ class CheckFigures:
     """max_i |p_i - r_i| (3-D) over the active vehicles: measured against reference."""
 
 
-def converged_now(after_climb, ref_radius_error_m, ref_spacing_error_m, ref_altitude_error_m, ref_speed_mps,
-                  tracking_error_m, tol: Tolerances):
+def converged_now(
+    after_climb,
+    ref_radius_error_m,
+    ref_spacing_error_m,
+    ref_altitude_error_m,
+    ref_speed_mps,
+    tracking_error_m,
+    tol: Tolerances,
+):
     """True where the formation meets the rule at this check (elementwise; NaN never meets it)."""
-    return (np.asarray(after_climb, bool)
-            & (np.asarray(ref_radius_error_m) <= tol.radius_m)
-            & (np.asarray(ref_spacing_error_m) <= tol.spacing_m)
-            & (np.asarray(ref_altitude_error_m) <= tol.radius_m)
-            & (np.asarray(ref_speed_mps) <= tol.speed_mps)
-            & (np.asarray(tracking_error_m) <= tol.tracking_m))
+    return (
+        np.asarray(after_climb, bool)
+        & (np.asarray(ref_radius_error_m) <= tol.radius_m)
+        & (np.asarray(ref_spacing_error_m) <= tol.spacing_m)
+        & (np.asarray(ref_altitude_error_m) <= tol.radius_m)
+        & (np.asarray(ref_speed_mps) <= tol.speed_mps)
+        & (np.asarray(tracking_error_m) <= tol.tracking_m)
+    )
 
 
 def figures_converged(fig: CheckFigures, tol: Tolerances) -> bool:
     """:func:`converged_now` of one check."""
-    return bool(converged_now(fig.after_climb, fig.ref_radius_error_m, fig.ref_spacing_error_m,
-                              fig.ref_altitude_error_m, fig.ref_speed_mps, fig.tracking_error_m, tol))
+    return bool(
+        converged_now(
+            fig.after_climb,
+            fig.ref_radius_error_m,
+            fig.ref_spacing_error_m,
+            fig.ref_altitude_error_m,
+            fig.ref_speed_mps,
+            fig.tracking_error_m,
+            tol,
+        )
+    )
 
 
 def hold_step(held_since_s, ok, t_s, hold_s: float):
@@ -96,9 +114,16 @@ def hold_step(held_since_s, ok, t_s, hold_s: float):
     return held, done
 
 
-def check_figures(t_s: float, climb_time_s: float, ref_pos_enu_m: np.ndarray, ref_vel_enu_mps: np.ndarray,
-                  meas_pos_enu_m: np.ndarray, target_xy_m: np.ndarray, d_targ_m: float,
-                  target_alt_m: float) -> CheckFigures:
+def check_figures(
+    t_s: float,
+    climb_time_s: float,
+    ref_pos_enu_m: np.ndarray,
+    ref_vel_enu_mps: np.ndarray,
+    meas_pos_enu_m: np.ndarray,
+    target_xy_m: np.ndarray,
+    d_targ_m: float,
+    target_alt_m: float,
+) -> CheckFigures:
     """The figures of one formation (``k`` active vehicles): references ``(k, 3)`` world ENU, m and m/s,
     measured positions ``(k, 3)``, T ``(2,)``; ``t_s`` mission seconds since the formation began."""
     ref = np.asarray(ref_pos_enu_m, float).reshape(-1, 3)
@@ -110,10 +135,13 @@ def check_figures(t_s: float, climb_time_s: float, ref_pos_enu_m: np.ndarray, re
     m = formation_metrics(ref[:, :2], target_xy_m, d_targ_m, vel_xy_mps=vel[:, :2])
     tracking = float(np.max(np.linalg.norm(meas - ref, axis=1)))
     return CheckFigures(
-        after_climb=bool(t_s >= climb_time_s), ref_radius_error_m=m.radius_error_m,
+        after_climb=bool(t_s >= climb_time_s),
+        ref_radius_error_m=m.radius_error_m,
         ref_spacing_error_m=m.spacing_error_m,
         ref_altitude_error_m=float(np.max(np.abs(ref[:, 2] - target_alt_m))),
-        ref_speed_mps=m.max_speed_mps, tracking_error_m=tracking)
+        ref_speed_mps=m.max_speed_mps,
+        tracking_error_m=tracking,
+    )
 
 
 def is_converged(
@@ -138,38 +166,79 @@ def is_converged(
 # same records (formation_section), so the flight and the log give the same figures.
 
 
-def config_record(sysids, tol: Tolerances, *, hold_time_s: float, timeout_s: float, climb_time_s: float,
-                  d_targ_m: float, altitude_m: float, safety_distance_m: float) -> dict:
+def config_record(
+    sysids,
+    tol: Tolerances,
+    *,
+    hold_time_s: float,
+    timeout_s: float,
+    climb_time_s: float,
+    d_targ_m: float,
+    altitude_m: float,
+    safety_distance_m: float,
+) -> dict:
     """``/formation/config``: what the formation is judged by."""
-    return {"sysids": [int(s) for s in sysids], "radius_tolerance_m": tol.radius_m,
-            "spacing_tolerance_m": tol.spacing_m, "tracking_tolerance_m": tol.tracking_m,
-            "speed_tolerance_mps": tol.speed_mps, "hold_time_s": hold_time_s, "timeout_s": timeout_s,
-            "climb_time_s": climb_time_s, "d_targ_m": d_targ_m, "altitude_m": altitude_m,
-            "safety_distance_m": safety_distance_m}
+    return {
+        "sysids": [int(s) for s in sysids],
+        "radius_tolerance_m": tol.radius_m,
+        "spacing_tolerance_m": tol.spacing_m,
+        "tracking_tolerance_m": tol.tracking_m,
+        "speed_tolerance_mps": tol.speed_mps,
+        "hold_time_s": hold_time_s,
+        "timeout_s": timeout_s,
+        "climb_time_s": climb_time_s,
+        "d_targ_m": d_targ_m,
+        "altitude_m": altitude_m,
+        "safety_distance_m": safety_distance_m,
+    }
 
 
 def tolerances_of(config: dict) -> Tolerances:
     """The :class:`Tolerances` of a :func:`config_record`."""
+
     def value(key: str) -> float:
         v = config.get(key)
         return math.inf if v is None else float(v)
 
-    return Tolerances(value("radius_tolerance_m"), value("spacing_tolerance_m"), value("tracking_tolerance_m"),
-                      value("speed_tolerance_mps"))
+    return Tolerances(
+        value("radius_tolerance_m"),
+        value("spacing_tolerance_m"),
+        value("tracking_tolerance_m"),
+        value("speed_tolerance_mps"),
+    )
 
 
-def check_record(t_s: float, sysids, figures: CheckFigures, tracking_m, measured, measured_altitude_error_m: float,
-                 min_separation_m: float, phase: str = "") -> dict:
+def check_record(
+    t_s: float,
+    sysids,
+    figures: CheckFigures,
+    tracking_m,
+    measured,
+    measured_altitude_error_m: float,
+    min_separation_m: float,
+    phase: str = "",
+) -> dict:
     """``/formation/check``: one check. ``tracking_m`` (k,) per vehicle, ``measured`` the
     :class:`gcs.formation.metrics.FormationMetrics` of the reported positions, ``min_separation_m`` the
     smallest measured separation since the previous check."""
-    return {"t_s": float(t_s), "phase": phase, "sysids": [int(s) for s in sysids], "after_climb": figures.after_climb,
-            "ref_radius_error_m": figures.ref_radius_error_m, "ref_spacing_error_m": figures.ref_spacing_error_m,
-            "ref_altitude_error_m": figures.ref_altitude_error_m, "ref_speed_mps": figures.ref_speed_mps,
-            "tracking_error_m": figures.tracking_error_m, "tracking_m": [float(d) for d in tracking_m],
-            "radius_error_m": measured.radius_error_m, "spacing_error_m": measured.spacing_error_m,
-            "altitude_error_m": measured_altitude_error_m, "speed_mps": measured.max_speed_mps,
-            "d_near_m": measured.d_near_m, "min_separation_m": min_separation_m}
+    return {
+        "t_s": float(t_s),
+        "phase": phase,
+        "sysids": [int(s) for s in sysids],
+        "after_climb": figures.after_climb,
+        "ref_radius_error_m": figures.ref_radius_error_m,
+        "ref_spacing_error_m": figures.ref_spacing_error_m,
+        "ref_altitude_error_m": figures.ref_altitude_error_m,
+        "ref_speed_mps": figures.ref_speed_mps,
+        "tracking_error_m": figures.tracking_error_m,
+        "tracking_m": [float(d) for d in tracking_m],
+        "radius_error_m": measured.radius_error_m,
+        "spacing_error_m": measured.spacing_error_m,
+        "altitude_error_m": measured_altitude_error_m,
+        "speed_mps": measured.max_speed_mps,
+        "d_near_m": measured.d_near_m,
+        "min_separation_m": min_separation_m,
+    }
 
 
 def _value(x) -> float:
@@ -178,9 +247,17 @@ def _value(x) -> float:
 
 def check_ok(check: dict, tol: Tolerances) -> bool:
     """:func:`converged_now` of a :func:`check_record` (None fields: undefined, never met)."""
-    return bool(converged_now(bool(check["after_climb"]), _value(check["ref_radius_error_m"]),
-                              _value(check["ref_spacing_error_m"]), _value(check["ref_altitude_error_m"]),
-                              _value(check["ref_speed_mps"]), _value(check["tracking_error_m"]), tol))
+    return bool(
+        converged_now(
+            bool(check["after_climb"]),
+            _value(check["ref_radius_error_m"]),
+            _value(check["ref_spacing_error_m"]),
+            _value(check["ref_altitude_error_m"]),
+            _value(check["ref_speed_mps"]),
+            _value(check["tracking_error_m"]),
+            tol,
+        )
+    )
 
 
 @dataclass
@@ -231,16 +308,31 @@ def _finite(x) -> float | None:
     return None if x is None or not math.isfinite(float(x)) else float(x)
 
 
-def formation_section(config: dict | None, verdict: Verdict | None, outcome: dict | None,
-                      min_separation_m: float | None) -> dict:
+def formation_section(
+    config: dict | None, verdict: Verdict | None, outcome: dict | None, min_separation_m: float | None
+) -> dict:
     """report.json ``formation`` (pure): the verdict, the figures of its final check, which vehicles
     were in the formation at the end (``outcome``: a ``/flight/outcome`` record) and the smallest
     measured separation over the flight."""
     out: dict = {"converged": False, "convergence": "NOT converged", "time_to_converge_s": None}
-    for key in ("radius_error_m", "spacing_error_m", "altitude_error_m", "reference_radius_error_m",
-                "reference_spacing_error_m", "reference_altitude_error_m", "tracking_error_m",
-                "tracking_max_in_hold_m", "tracking_m", "d_near_m", "d_targ_m", "altitude_m",
-                "safety_distance_m", "tolerances", "reported_accuracy_m", "geometry_uncertainty_m"):
+    for key in (
+        "radius_error_m",
+        "spacing_error_m",
+        "altitude_error_m",
+        "reference_radius_error_m",
+        "reference_spacing_error_m",
+        "reference_altitude_error_m",
+        "tracking_error_m",
+        "tracking_max_in_hold_m",
+        "tracking_m",
+        "d_near_m",
+        "d_targ_m",
+        "altitude_m",
+        "safety_distance_m",
+        "tolerances",
+        "reported_accuracy_m",
+        "geometry_uncertainty_m",
+    ):
         out[key] = None
     vehicles = outcome.get("vehicles", []) if outcome else []
     in_formation = sorted(int(v["sysid"]) for v in vehicles if v.get("engaged") and not v.get("lost"))
@@ -250,10 +342,18 @@ def formation_section(config: dict | None, verdict: Verdict | None, outcome: dic
     if config is None or verdict is None:
         return out
     tol = verdict.tol
-    out["tolerances"] = {"radius_m": tol.radius_m, "spacing_m": tol.spacing_m, "tracking_m": tol.tracking_m,
-                         "speed_mps": tol.speed_mps, "hold_time_s": verdict.hold_s}
-    out.update(d_targ_m=config.get("d_targ_m"), altitude_m=config.get("altitude_m"),
-               safety_distance_m=config.get("safety_distance_m"))
+    out["tolerances"] = {
+        "radius_m": tol.radius_m,
+        "spacing_m": tol.spacing_m,
+        "tracking_m": tol.tracking_m,
+        "speed_mps": tol.speed_mps,
+        "hold_time_s": verdict.hold_s,
+    }
+    out.update(
+        d_targ_m=config.get("d_targ_m"),
+        altitude_m=config.get("altitude_m"),
+        safety_distance_m=config.get("safety_distance_m"),
+    )
     if verdict.converged:
         out["converged"] = True
         out["time_to_converge_s"] = verdict.time_to_converge_s
@@ -281,6 +381,20 @@ def formation_section(config: dict | None, verdict: Verdict | None, outcome: dic
     return out
 
 
-__all__ = ["CheckFigures", "REFERENCE_SPEED_TOL_MPS", "Tolerances", "Verdict", "check_figures", "check_ok",
-           "check_record", "config_record", "converged_now", "figures_converged", "formation_section", "hold_step",
-           "is_converged", "replay", "tolerances_of"]
+__all__ = [
+    "CheckFigures",
+    "REFERENCE_SPEED_TOL_MPS",
+    "Tolerances",
+    "Verdict",
+    "check_figures",
+    "check_ok",
+    "check_record",
+    "config_record",
+    "converged_now",
+    "figures_converged",
+    "formation_section",
+    "hold_step",
+    "is_converged",
+    "replay",
+    "tolerances_of",
+]

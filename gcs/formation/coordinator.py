@@ -61,7 +61,9 @@ class CoordinatorState:
         return self.pos_xy_m.shape[0]
 
     def copy(self) -> CoordinatorState:
-        return CoordinatorState(self.pos_xy_m.copy(), self.vel_xy_mps.copy(), self.acc_xy_mps2.copy(), self.active.copy())
+        return CoordinatorState(
+            self.pos_xy_m.copy(), self.vel_xy_mps.copy(), self.acc_xy_mps2.copy(), self.active.copy()
+        )
 
     def grouped(self) -> GroupedState:
         """This formation as a batch of one, ``(1, n, 2)`` views of its arrays."""
@@ -203,8 +205,12 @@ class Coordinator:
         r = grouped_step(st.grouped(), self.params, dt_s, target_xy_m, target_vel_xy_mps)
         self._last, self._info = r, None
         new = r.state
-        self.state = CoordinatorState(pos_xy_m=new.pos_xy_m[0], vel_xy_mps=new.vel_xy_mps[0],
-                                      acc_xy_mps2=new.acc_xy_mps2[0], active=st.active.copy())
+        self.state = CoordinatorState(
+            pos_xy_m=new.pos_xy_m[0],
+            vel_xy_mps=new.vel_xy_mps[0],
+            acc_xy_mps2=new.acc_xy_mps2[0],
+            active=st.active.copy(),
+        )
         return self.state
 
     def rollout(self, dt_s: float, target_xy_m, steps: int) -> np.ndarray:
@@ -251,4 +257,3 @@ class Coordinator:
         """:meth:`reference` without its stage info (``s``, ``k_coord``, ``d_c_m``, ``stage`` and
         ``neighbours`` are None): what the setpoint stream needs, without re-evaluating the law."""
         return formation_reference(self.state, None, altitude, yaw_enu_rad)
-

@@ -131,15 +131,31 @@ class StageInfo:
     """(n, 2) part of the coordination acceleration that is repulsion, m/s^2 (zeros when it is off)."""
 
     @classmethod
-    def of(cls, active: np.ndarray, s: np.ndarray, k_coord: np.ndarray, d_c: np.ndarray, d_t: np.ndarray,
-           neighbours: np.ndarray, d_near: float, acc_repel: np.ndarray) -> StageInfo:
+    def of(
+        cls,
+        active: np.ndarray,
+        s: np.ndarray,
+        k_coord: np.ndarray,
+        d_c: np.ndarray,
+        d_t: np.ndarray,
+        neighbours: np.ndarray,
+        d_near: float,
+        acc_repel: np.ndarray,
+    ) -> StageInfo:
         """The info of the law's per-mass quantities ``(n,)`` (``acc_repel`` ``(n, 2)``): NaN (stage 0)
         for inactive masses, the stage from ``s`` (FAR where ``s >= 0.5``)."""
         nan = np.where(active, 0.0, np.nan)
         stage = np.where(active, np.where(s >= 0.5, int(Stage.FAR), int(Stage.NEAR)), 0).astype(np.int8)
-        return cls(s=s + nan, k_coord=k_coord + nan, d_c_m=d_c + nan, stage=stage, d_target_m=d_t + nan,
-                   neighbours=neighbours, d_near_m=d_near,
-                   acc_repel_xy_mps2=np.where(active[:, None], acc_repel, 0.0))
+        return cls(
+            s=s + nan,
+            k_coord=k_coord + nan,
+            d_c_m=d_c + nan,
+            stage=stage,
+            d_target_m=d_t + nan,
+            neighbours=neighbours,
+            d_near_m=d_near,
+            acc_repel_xy_mps2=np.where(active[:, None], acc_repel, 0.0),
+        )
 
 
 @dataclass
@@ -156,8 +172,9 @@ class GroupedState:
     def at_rest(cls, pos_xy_m: np.ndarray, active: np.ndarray | None = None) -> GroupedState:
         """Masses at rest at ``pos_xy_m`` (S, m, 2) (or (S, m, 3), z ignored)."""
         pos = np.array(pos_xy_m, dtype=float)[..., :2]
-        return cls(pos.copy(), np.zeros_like(pos), np.zeros_like(pos),
-                   None if active is None else np.array(active, dtype=bool))
+        return cls(
+            pos.copy(), np.zeros_like(pos), np.zeros_like(pos), None if active is None else np.array(active, dtype=bool)
+        )
 
 
 class GroupedStep(NamedTuple):
@@ -177,16 +194,24 @@ class GroupedStep(NamedTuple):
 
     def stage_info(self, k: int = 0) -> StageInfo:
         """The :class:`StageInfo` of formation ``k`` at the step's start."""
-        act = (np.ones(self.law.shape[1], bool) if self.state.active is None
-               else np.asarray(self.state.active[k], bool))
+        act = np.ones(self.law.shape[1], bool) if self.state.active is None else np.asarray(self.state.active[k], bool)
         q = self.law[k]
         acc_repel = np.where(act[:, None], q[:, 4:6], 0.0)
-        return StageInfo.of(act, q[:, 0], q[:, 1], q[:, 2], q[:, 3], self.neighbours[k],
-                            d_near_m(self.d_targ_m, int(act.sum())), acc_repel)
+        return StageInfo.of(
+            act,
+            q[:, 0],
+            q[:, 1],
+            q[:, 2],
+            q[:, 3],
+            self.neighbours[k],
+            d_near_m(self.d_targ_m, int(act.sum())),
+            acc_repel,
+        )
 
 
 # ---------------------------------------------------------------------------
 # The kernel: numba, one formation after another.
+
 
 @njit(cache=True)
 def clip_xy(x, y, limit):
@@ -210,16 +235,58 @@ def _speed_safe1(vx, vy, ax, ay, v_max, j_brake, dt):
 
 
 @njit(cache=True)
-def _law_one(s, pos, vel, acc, active, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk, law,
-             idx, best, dist, frep):
+def _law_one(
+    s, pos, vel, acc, active, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk, law, idx, best, dist, frep
+):
     """The law of formation ``s`` at its state: its neighbours into ``nbrs[s]``, the jerk of its step
     into ``jerk[s]`` and its stage quantities into ``law[s]`` (see :class:`GroupedStep`). ``c`` and
     ``rc`` are the packed constants (:func:`_kernel_constants`), ``dn`` ``d_near`` by active count;
     ``idx`` (m,), ``best`` (2, m), ``dist`` (5, m) and ``frep`` (m, 2) scratch."""
-    (m_v, c_coord, d_coord, k_targ, c_targ, d_targ, k_far, k_near, alpha, gamma, d_break, a_max, j_max,
-     v_max, dt, tau, v_cruise, j_gov, tau_v, dt2_2, eps) = (
-        c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], c[14],
-        c[15], c[16], c[17], c[18], c[19], c[21])
+    (
+        m_v,
+        c_coord,
+        d_coord,
+        k_targ,
+        c_targ,
+        d_targ,
+        k_far,
+        k_near,
+        alpha,
+        gamma,
+        d_break,
+        a_max,
+        j_max,
+        v_max,
+        dt,
+        tau,
+        v_cruise,
+        j_gov,
+        tau_v,
+        dt2_2,
+        eps,
+    ) = (
+        c[0],
+        c[1],
+        c[2],
+        c[3],
+        c[4],
+        c[5],
+        c[6],
+        c[7],
+        c[8],
+        c[9],
+        c[10],
+        c[11],
+        c[12],
+        c[13],
+        c[14],
+        c[15],
+        c[16],
+        c[17],
+        c[18],
+        c[19],
+        c[21],
+    )
     # Repulsion: on, forces on, d_repel, k, c, watch radius, a_max / j_max, braking deceleration,
     # stop distance.
     use_repel, repel_force_on = rc[0] > 0.0, rc[1] > 0.0
@@ -367,8 +434,15 @@ def _law_one(s, pos, vel, acc, active, tx, ty, tvx, tvy, nearest, full_damper, c
                 mid = 0.5 * (lo + hi)
                 jmx = jbx + mid * (jx - jbx)
                 jmy = jby + mid * (jy - jby)
-                if _speed_safe1(vx + ax * dt + jmx * dt2_2, vy + ay * dt + jmy * dt2_2,
-                                ax + jmx * dt, ay + jmy * dt, v_max, j_max, dt):
+                if _speed_safe1(
+                    vx + ax * dt + jmx * dt2_2,
+                    vy + ay * dt + jmy * dt2_2,
+                    ax + jmx * dt,
+                    ay + jmy * dt,
+                    v_max,
+                    j_max,
+                    dt,
+                ):
                     lo = mid
                 else:
                     hi = mid
@@ -378,8 +452,9 @@ def _law_one(s, pos, vel, acc, active, tx, ty, tvx, tvy, nearest, full_damper, c
 
 
 @njit(cache=True)
-def _law_kernel(pos, vel, acc, active, frozen, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk,
-                law, advance):
+def _law_kernel(
+    pos, vel, acc, active, frozen, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk, law, advance
+):
     """The law of every formation not ``frozen`` (:func:`_law_one`); with ``advance``, then its step
     (4., the exact constant-jerk integration) in place."""
     S, m = pos.shape[0], pos.shape[1]
@@ -394,8 +469,29 @@ def _law_kernel(pos, vel, acc, active, frozen, tx, ty, tvx, tvy, nearest, full_d
             jerk[s] = 0.0
             law[s] = np.nan
             continue
-        _law_one(s, pos, vel, acc, active, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk, law,
-                 idx, best, dist, frep)
+        _law_one(
+            s,
+            pos,
+            vel,
+            acc,
+            active,
+            tx,
+            ty,
+            tvx,
+            tvy,
+            nearest,
+            full_damper,
+            c,
+            rc,
+            dn,
+            nbrs,
+            jerk,
+            law,
+            idx,
+            best,
+            dist,
+            frep,
+        )
         if advance:
             for i in range(m):
                 for k in range(2):
@@ -413,8 +509,9 @@ def _rollout_kernel(pos, vel, acc, active, frozen, tx, ty, tvx, tvy, nearest, fu
     law = np.empty((S, m, 6))
     path[0] = pos
     for k in range(1, path.shape[0]):
-        _law_kernel(pos, vel, acc, active, frozen, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk,
-                    law, True)
+        _law_kernel(
+            pos, vel, acc, active, frozen, tx, ty, tvx, tvy, nearest, full_damper, c, rc, dn, nbrs, jerk, law, True
+        )
         path[k] = pos
 
 
@@ -454,25 +551,51 @@ def _arguments(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy
         tv = np.asarray(target_vel_xy_mps, float).reshape(2)
         tvx, tvy = float(tv[0]), float(tv[1])
     consts, repel, dn = _constants(p, dt_s, m)
-    return (active, fz, tx, ty, tvx, tvy, p.neighbour_rule is NeighbourRule.NEAREST, p.damper is TargetDamper.FULL,
-            consts, repel, dn)
+    return (
+        active,
+        fz,
+        tx,
+        ty,
+        tvx,
+        tvy,
+        p.neighbour_rule is NeighbourRule.NEAREST,
+        p.damper is TargetDamper.FULL,
+        consts,
+        repel,
+        dn,
+    )
 
 
-def _evaluate(state: GroupedState, p: CoordinatorParams, dt_s, target_xy_m, target_vel_xy_mps, frozen,
-              advance: bool) -> GroupedStep:
+def _evaluate(
+    state: GroupedState, p: CoordinatorParams, dt_s, target_xy_m, target_vel_xy_mps, frozen, advance: bool
+) -> GroupedStep:
     dt = _check_dt(dt_s)
     S, m = state.pos_xy_m.shape[0], state.pos_xy_m.shape[1]
     new = GroupedState(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy(), state.active)
     nbrs = np.empty((S, m, 2), np.int64)
     jerk = np.empty((S, m, 2))
     law = np.empty((S, m, 6))
-    _law_kernel(new.pos_xy_m, new.vel_xy_mps, new.acc_xy_mps2,
-                *_arguments(state, p, dt, target_xy_m, target_vel_xy_mps, frozen), nbrs, jerk, law, advance)
+    _law_kernel(
+        new.pos_xy_m,
+        new.vel_xy_mps,
+        new.acc_xy_mps2,
+        *_arguments(state, p, dt, target_xy_m, target_vel_xy_mps, frozen),
+        nbrs,
+        jerk,
+        law,
+        advance,
+    )
     return GroupedStep(new if advance else state, nbrs, jerk, law, p.d_targ)
 
 
-def grouped_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
-                 target_vel_xy_mps=None, frozen: np.ndarray | None = None) -> GroupedStep:
+def grouped_step(
+    state: GroupedState,
+    p: CoordinatorParams,
+    dt_s: float,
+    target_xy_m,
+    target_vel_xy_mps=None,
+    frozen: np.ndarray | None = None,
+) -> GroupedStep:
     """Advance every formation by ``dt_s`` s towards the target ``target_xy_m`` (world ENU m; moving
     at ``target_vel_xy_mps`` m/s, None: at rest), in one compiled call. Does not block.
 
@@ -484,15 +607,17 @@ def grouped_step(state: GroupedState, p: CoordinatorParams, dt_s: float, target_
     return _evaluate(state, p, dt_s, target_xy_m, target_vel_xy_mps, frozen, True)
 
 
-def grouped_law(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m,
-                target_vel_xy_mps=None) -> GroupedStep:
+def grouped_law(
+    state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m, target_vel_xy_mps=None
+) -> GroupedStep:
     """The law at ``state`` without stepping it: what :func:`grouped_step` would use (its ``state``
     is ``state`` itself). The stage quantities and neighbours do not depend on ``dt_s``."""
     return _evaluate(state, p, dt_s, target_xy_m, target_vel_xy_mps, None, False)
 
 
-def grouped_rollout(state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m, steps: int,
-                    frozen: np.ndarray | None = None) -> np.ndarray:
+def grouped_rollout(
+    state: GroupedState, p: CoordinatorParams, dt_s: float, target_xy_m, steps: int, frozen: np.ndarray | None = None
+) -> np.ndarray:
     """Positions along ``steps`` successive :func:`grouped_step` calls (target at rest), in one
     compiled call.
 
@@ -503,8 +628,13 @@ def grouped_rollout(state: GroupedState, p: CoordinatorParams, dt_s: float, targ
     dt = _check_dt(dt_s)
     S, m = state.pos_xy_m.shape[0], state.pos_xy_m.shape[1]
     path = np.empty((int(steps) + 1, S, m, 2))
-    _rollout_kernel(state.pos_xy_m.copy(), state.vel_xy_mps.copy(), state.acc_xy_mps2.copy(),
-                    *_arguments(state, p, dt, target_xy_m, None, frozen), path)
+    _rollout_kernel(
+        state.pos_xy_m.copy(),
+        state.vel_xy_mps.copy(),
+        state.acc_xy_mps2.copy(),
+        *_arguments(state, p, dt, target_xy_m, None, frozen),
+        path,
+    )
     return path
 
 
@@ -527,15 +657,46 @@ def _kernel_constants(p: CoordinatorParams, dt_s: float, m: int) -> tuple[np.nda
     the law's, the repulsion's and ``d_near`` for 0..m active masses (eq. 4.4)."""
     turn_reserve = p.a_max_mps2**2 / (2.0 * p.j_max_mps3) + 0.5 * p.a_max_mps2 * dt_s
     v_cruise = math.sqrt(max(p.v_max_mps**2 - turn_reserve**2, (0.5 * p.v_max_mps) ** 2))
-    consts = np.array([
-        p.m_v, p.c_coord, p.d_coord, p.k_targ, p.c_targ, p.d_targ, p.k_far, p.k_near, p.alpha, p.gamma,
-        p.d_break_m, p.a_max_mps2, p.j_max_mps3, p.v_max_mps, dt_s, max(p.accel_time_constant_s, dt_s),
-        v_cruise, 0.5 * p.j_max_mps3, max(0.25, 5.0 * dt_s), dt_s**2 / 2.0, dt_s**3 / 6.0, EPS_DIST_M])
+    consts = np.array(
+        [
+            p.m_v,
+            p.c_coord,
+            p.d_coord,
+            p.k_targ,
+            p.c_targ,
+            p.d_targ,
+            p.k_far,
+            p.k_near,
+            p.alpha,
+            p.gamma,
+            p.d_break_m,
+            p.a_max_mps2,
+            p.j_max_mps3,
+            p.v_max_mps,
+            dt_s,
+            max(p.accel_time_constant_s, dt_s),
+            v_cruise,
+            0.5 * p.j_max_mps3,
+            max(0.25, 5.0 * dt_s),
+            dt_s**2 / 2.0,
+            dt_s**3 / 6.0,
+            EPS_DIST_M,
+        ]
+    )
     d_repel = float(p.d_repel_m)
-    repel = np.array([
-        1.0 if d_repel > 0.0 else 0.0, 1.0 if d_repel > 0.0 and (p.k_repel > 0.0 or p.c_repel > 0.0) else 0.0,
-        d_repel, p.k_repel, p.c_repel, repulsion_watch_radius_m(p), p.a_max_mps2 / p.j_max_mps3,
-        REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2, REPEL_STOP_FRACTION * d_repel])
+    repel = np.array(
+        [
+            1.0 if d_repel > 0.0 else 0.0,
+            1.0 if d_repel > 0.0 and (p.k_repel > 0.0 or p.c_repel > 0.0) else 0.0,
+            d_repel,
+            p.k_repel,
+            p.c_repel,
+            repulsion_watch_radius_m(p),
+            p.a_max_mps2 / p.j_max_mps3,
+            REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2,
+            REPEL_STOP_FRACTION * d_repel,
+        ]
+    )
     d_near = np.array([d_near_m(p.d_targ, n) for n in range(m + 1)])
     for a in (consts, repel, d_near):
         a.setflags(write=False)

@@ -60,8 +60,9 @@ def formation_metrics(
     return FormationMetrics(float(radius[0]), float(spacing[0]), float(min_sep[0]), float(speed[0]), dn, m)
 
 
-def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray | None, target_xy_m, d_targ_m: float
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def grouped_metrics(
+    pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray | None, target_xy_m, d_targ_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per formation ``(radius_error_m, spacing_error_m, min_separation_m, max_speed_mps)``, each
     (S,), of ``S`` formations of ``m >= 1`` vehicles (all active): positions ``(S, m, 2)`` world ENU
     m, velocities ``(S, m, 2)`` m/s (None: the speed is NaN), T ``(2,)``.
@@ -108,10 +109,9 @@ def _min_distance_kernel(p, out):
         best = np.inf
         for i in range(m):
             for j in range(i + 1, m):
-                d = math.sqrt((p[s, i, 0] - p[s, j, 0]) ** 2 + (p[s, i, 1] - p[s, j, 1]) ** 2
-                              + (p[s, i, 2] - p[s, j, 2]) ** 2)
+                d = math.sqrt(
+                    (p[s, i, 0] - p[s, j, 0]) ** 2 + (p[s, i, 1] - p[s, j, 1]) ** 2 + (p[s, i, 2] - p[s, j, 2]) ** 2
+                )
                 if d < best:
                     best = d
         out[s] = best
-
-

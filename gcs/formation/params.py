@@ -125,6 +125,7 @@ class CoordinatorParams:
     acceleration, s (>= 0). The tracking jerk is ``(a_cmd - a) / max(tau, dt)``
     clipped to ``j_max_mps3``; 0 means reach it in one step when the jerk limit
     allows (deadbeat)."""
+
     def __post_init__(self) -> None:
         self.validate()
 
@@ -136,8 +137,17 @@ class CoordinatorParams:
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first field whose value is out of range."""
         positive = ("m_v", "d_coord", "k_targ", "d_targ", "alpha", "v_max_mps", "a_max_mps2", "j_max_mps3")
-        non_negative = ("c_coord", "c_targ", "k_far", "k_near", "gamma", "accel_time_constant_s",
-                        "d_repel_m", "k_repel", "c_repel")
+        non_negative = (
+            "c_coord",
+            "c_targ",
+            "k_far",
+            "k_near",
+            "gamma",
+            "accel_time_constant_s",
+            "d_repel_m",
+            "k_repel",
+            "c_repel",
+        )
         for f in fields(self):
             name = f.name
             value = getattr(self, name)

@@ -63,8 +63,9 @@ the last LAG_WINDOW_S and takes a vehicle's margin as its distance to the neares
 the path, not behind on it), and the path as those references followed by the plan."""
 
 
-def predicted_min_separation(pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
-                             horizon_s: float) -> tuple[float, int, int]:
+def predicted_min_separation(
+    pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray, horizon_s: float
+) -> tuple[float, int, int]:
     """Smallest horizontal pair distance over ``[0, horizon_s]`` at constant velocity, and the pair.
 
     ``pos_enu_m``, ``vel_enu_mps``: (n, 2) or (n, 3) world ENU (only x, y are used); a vehicle
@@ -110,8 +111,9 @@ def _predicted(p: np.ndarray, v: np.ndarray, horizon_s: float) -> tuple[np.ndarr
     return d[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
 
 
-def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_m: np.ndarray,
-                                     obstacles_xy_m: np.ndarray | None = None) -> tuple[float, int, int]:
+def predicted_min_separation_planned(
+    ref_path_xy_m: np.ndarray, tracking_margin_m: np.ndarray, obstacles_xy_m: np.ndarray | None = None
+) -> tuple[float, int, int]:
     """Smallest horizontal pair separation of vehicles that follow planned references, and the pair.
 
     ``ref_path_xy_m``: (k, n, 2) world ENU reference positions of the n vehicles at k instants
@@ -134,8 +136,7 @@ def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_
     return float(d[0]), int(i[0]), int(j[0])
 
 
-def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray
-                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def grouped_path_separation(path_xy_m: np.ndarray, margin_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per formation, the closest approach of two masses along ``path_xy_m`` (k, S, m, 2) less both
     masses' ``margin_m`` (S, m): ``((S,) m, (S,) i, (S,) j)``, ``i < j`` the pair.
 
@@ -222,10 +223,14 @@ class SeparationGuard:
         self.holds = 0
         self._clear_since_s: float | None = None
 
-    def update(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_mps: np.ndarray,
-               labels: list[int] | None = None,
-               planned: tuple[float, int, int] | Callable[[], tuple[float, int, int] | None] | None = None,
-               ) -> GuardDecision:
+    def update(
+        self,
+        t_s: float,
+        pos_enu_m: np.ndarray,
+        vel_enu_mps: np.ndarray,
+        labels: list[int] | None = None,
+        planned: tuple[float, int, int] | Callable[[], tuple[float, int, int] | None] | None = None,
+    ) -> GuardDecision:
         """One decision. The prediction is constant velocity (:func:`predicted_min_separation`);
         with ``planned`` (one made along the coordinator's plan,
         :func:`predicted_min_separation_planned`, same indices as ``labels``) the larger of the
@@ -242,25 +247,35 @@ class SeparationGuard:
             planned = planned() if self.action is GuardAction.FLY and sep < c.safety_distance_m else None
         if planned is not None and planned[0] > sep:
             sep, i, j = planned
-        name = (lambda k: str(labels[k]) if labels is not None else str(k))
+
+        def name(k: int) -> str:
+            return str(labels[k]) if labels is not None else str(k)
+
         previous = self.action
         reason = ""
         if self.action is GuardAction.FLY and sep < c.safety_distance_m:
             self.holds += 1
             self.action = GuardAction.LAND if self.holds >= c.max_holds else GuardAction.HOLD
             self._clear_since_s = None
-            reason = (f"separation guard: vehicles {name(i)} and {name(j)} predicted {sep:.2f} m apart within "
-                      f"{c.horizon_s:g} s, below the safety distance {c.safety_distance_m:g} m; "
-                      + ("holding every vehicle at its position" if self.action is GuardAction.HOLD
-                         else f"hold {self.holds} of {c.max_holds}: landing the formation"))
+            reason = (
+                f"separation guard: vehicles {name(i)} and {name(j)} predicted {sep:.2f} m apart within "
+                f"{c.horizon_s:g} s, below the safety distance {c.safety_distance_m:g} m; "
+                + (
+                    "holding every vehicle at its position"
+                    if self.action is GuardAction.HOLD
+                    else f"hold {self.holds} of {c.max_holds}: landing the formation"
+                )
+            )
         elif self.action is GuardAction.HOLD:
             if sep >= c.safety_distance_m * (1.0 + RESUME_MARGIN):
                 if self._clear_since_s is None:
                     self._clear_since_s = t_s
                 if t_s - self._clear_since_s >= c.resume_after_s:
                     self.action = GuardAction.FLY
-                    reason = (f"separation guard: predicted separation {sep:.2f} m clear for "
-                              f"{c.resume_after_s:g} s; resuming the formation")
+                    reason = (
+                        f"separation guard: predicted separation {sep:.2f} m clear for "
+                        f"{c.resume_after_s:g} s; resuming the formation"
+                    )
             else:
                 self._clear_since_s = None
         pair = (i, j) if labels is None or i < 0 else (labels[i], labels[j])

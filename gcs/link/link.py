@@ -17,9 +17,8 @@ from typing import Any, Protocol
 
 from gcs.link.codec import MavCodec, message_id
 from gcs.link.constants import GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT
-from gcs.link.messages import Message, MessageSpec
+from gcs.link.messages import Direction, Message, MessageSpec
 from gcs.link.transport import LinkUrl, Peer, Transport, make_transport
-from gcs.link.messages import Direction
 
 log = logging.getLogger(__name__)
 
@@ -141,8 +140,9 @@ class Link:
             if not decoded:
                 return
         # One stamp, one recorder call for the frames of a datagram: they arrived together.
-        self._recorder.record_mavlink_many(Direction.RX, [(d.message.src_sysid, d.raw) for d in decoded],
-                                           self._time_ns())
+        self._recorder.record_mavlink_many(
+            Direction.RX, [(d.message.src_sysid, d.raw) for d in decoded], self._time_ns()
+        )
         peers = self._peer_of_sysid
         rx = self.rx_count
         handlers = self._handlers

@@ -36,8 +36,10 @@ def open_error_text(url: LinkUrl, exc: OSError) -> str:
     """One line saying why ``url`` could not be opened (pure): a taken port is named as such."""
     if exc.errno == errno.EADDRINUSE:
         proto = "tcp" if url.scheme in (LinkScheme.TCP_IN, LinkScheme.TCP_OUT) else "udp"
-        return (f"{url.text}: {proto} port {url.port} on {url.host} is already in use by another program "
-                "(a second ground station, MAVProxy?): stop it or choose another port")
+        return (
+            f"{url.text}: {proto} port {url.port} on {url.host} is already in use by another program "
+            "(a second ground station, MAVProxy?): stop it or choose another port"
+        )
     return f"{url.text}: {exc.strerror or exc}"
 
 
@@ -171,9 +173,11 @@ class TcpTransport(Transport):
             reader, writer = await asyncio.open_connection(self.url.host, self.url.port)
             self._adopt((self.url.host, self.url.port), reader, writer)
         else:
+
             async def accept(reader, writer):
                 addr = writer.get_extra_info("peername")
                 self._adopt((addr[0], addr[1]), reader, writer)
+
             self._server = await asyncio.start_server(accept, self.url.host, self.url.port)
 
     def _adopt(self, peer: Peer, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:

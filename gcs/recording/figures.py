@@ -40,7 +40,7 @@ def write_figures(out_dir: Path, vehicles: dict, tracks: dict, t0_ns: int) -> li
     for sysid in sorted(vehicles):
         act, ref, frame = _paths(vehicles[sysid])
         if len(act):
-            line, = ax_xy.plot(act[:, 0], act[:, 1], label=f"vehicle {sysid}")
+            (line,) = ax_xy.plot(act[:, 0], act[:, 1], label=f"vehicle {sysid}")
             ax_xy.plot(act[0, 0], act[0, 1], "o", color=line.get_color())
             ax_3d.plot(act[:, 0], act[:, 1], act[:, 2], color=line.get_color(), label=f"vehicle {sysid}")
             if len(ref):

@@ -99,8 +99,9 @@ def _pose(pos_m, quat_wxyz=None) -> dict[str, Any]:
     return {"position": _vec3(pos_m), "orientation": _IDENTITY if quat_wxyz is None else _quat(quat_wxyz)}
 
 
-def frame_transforms(time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
-                     quat_wxyz: np.ndarray, formation_frame: bool = True) -> dict[str, Any]:
+def frame_transforms(
+    time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray, formation_frame: bool = True
+) -> dict[str, Any]:
     """foxglove.FrameTransforms ``world -> vehicle<sysid>`` for every vehicle.
 
     ``pos_enu_m`` (n, 3) world ENU, m; ``quat_wxyz`` (n, 4) body FLU -> world ENU.
@@ -113,10 +114,18 @@ def frame_transforms(time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
     quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4).tolist()
     extra = []
     if formation_frame and pos:
-        extra.append({"timestamp": stamp, "parent_frame_id": WORLD_FRAME, "child_frame_id": FORMATION_FRAME,
-                      "translation": _vec3(pos_arr.mean(axis=0).tolist()), "rotation": _IDENTITY})
+        extra.append(
+            {
+                "timestamp": stamp,
+                "parent_frame_id": WORLD_FRAME,
+                "child_frame_id": FORMATION_FRAME,
+                "translation": _vec3(pos_arr.mean(axis=0).tolist()),
+                "rotation": _IDENTITY,
+            }
+        )
     return {
-        "transforms": extra + [
+        "transforms": extra
+        + [
             {
                 "timestamp": stamp,
                 "parent_frame_id": WORLD_FRAME,
@@ -134,9 +143,16 @@ def pose_in_frame(time_ns: int, pos_enu_m, quat_wxyz, frame_id: str = WORLD_FRAM
     return {"timestamp": time_dict(time_ns), "frame_id": frame_id, "pose": _pose(pos_enu_m, quat_wxyz)}
 
 
-def location_fix(time_ns: int, lat_deg: float, lon_deg: float, alt_m: float, sysid: int,
-                 horizontal_sigma_m: float | None = None, vertical_sigma_m: float | None = None,
-                 color_rgba=VEHICLE_COLOR) -> dict[str, Any]:
+def location_fix(
+    time_ns: int,
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    sysid: int,
+    horizontal_sigma_m: float | None = None,
+    vertical_sigma_m: float | None = None,
+    color_rgba=VEHICLE_COLOR,
+) -> dict[str, Any]:
     """foxglove.LocationFix for the Map panel (WGS-84 degrees, altitude m)."""
     if horizontal_sigma_m is None or vertical_sigma_m is None:
         covariance = [0.0] * 9
@@ -209,8 +225,14 @@ def _sphere(pos_m, diameter_m: float, rgba) -> dict[str, Any]:
 
 
 def _text(pos_m, text: str, rgba=(1.0, 1.0, 1.0, 1.0)) -> dict[str, Any]:
-    return {"pose": _pose(pos_m), "billboard": True, "font_size": 14.0, "scale_invariant": True,
-            "color": _color(rgba), "text": text}
+    return {
+        "pose": _pose(pos_m),
+        "billboard": True,
+        "font_size": 14.0,
+        "scale_invariant": True,
+        "color": _color(rgba),
+        "text": text,
+    }
 
 
 def _line(points_m: np.ndarray, line_type: LineType, thickness: float, rgba) -> dict[str, Any]:
@@ -230,8 +252,9 @@ def _line(points_m: np.ndarray, line_type: LineType, thickness: float, rgba) -> 
 def _circle_line(center: tuple[float, float, float], radius_m: float, segments: int) -> dict[str, Any]:
     """The formation circle's line loop (the same every call of a flight: built once; never mutated)."""
     a = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
-    pts = np.stack([center[0] + radius_m * np.cos(a), center[1] + radius_m * np.sin(a),
-                    np.full_like(a, center[2])], axis=-1)
+    pts = np.stack(
+        [center[0] + radius_m * np.cos(a), center[1] + radius_m * np.sin(a), np.full_like(a, center[2])], axis=-1
+    )
     return _line(pts, LineType.LINE_LOOP, 2.0, CIRCLE_COLOR)
 
 
@@ -268,36 +291,59 @@ def scene_update(
     for i, sysid in enumerate(sysids):
         body = _pose(pos[i], quat[i])
         x, y, z = pos[i]
-        entities.append(_entity(
-            time_ns, f"vehicle{int(sysid)}",
-            cubes=[{"pose": body, "size": cube_size, "color": _color(VEHICLE_COLOR)}],
-            arrows=[{"pose": body, "shaft_length": 0.5 * size, "shaft_diameter": 0.05 * size,
-                     "head_length": 0.2 * size, "head_diameter": 0.12 * size,
-                     "color": _color(VEHICLE_COLOR)}],
-            texts=[_text((x, y, z + 0.5 * size), f"{int(sysid)}")],
-        ))
+        entities.append(
+            _entity(
+                time_ns,
+                f"vehicle{int(sysid)}",
+                cubes=[{"pose": body, "size": cube_size, "color": _color(VEHICLE_COLOR)}],
+                arrows=[
+                    {
+                        "pose": body,
+                        "shaft_length": 0.5 * size,
+                        "shaft_diameter": 0.05 * size,
+                        "head_length": 0.2 * size,
+                        "head_diameter": 0.12 * size,
+                        "color": _color(VEHICLE_COLOR),
+                    }
+                ],
+                texts=[_text((x, y, z + 0.5 * size), f"{int(sysid)}")],
+            )
+        )
     if virtual_mass_enu_m is not None:
         vm = np.asarray(virtual_mass_enu_m, dtype=float).reshape(-1, 3).tolist()
-        entities.append(_entity(
-            time_ns, "virtual_masses",
-            spheres=[_sphere(p, 0.3 * size, VIRTUAL_MASS_COLOR) for p in vm],
-        ))
+        entities.append(
+            _entity(
+                time_ns,
+                "virtual_masses",
+                spheres=[_sphere(p, 0.3 * size, VIRTUAL_MASS_COLOR) for p in vm],
+            )
+        )
     if springs:
         seg = pos_arr[np.asarray(springs, dtype=int).reshape(-1)]  # (i, j) pairs -> 2 points each
         entities.append(_entity(time_ns, "springs", lines=[_line(seg, LineType.LINE_LIST, 2.0, SPRING_COLOR)]))
     if target_enu_m is not None:
         tx, ty, tz = np.asarray(target_enu_m, dtype=float).reshape(3).tolist()
-        entities.append(_entity(time_ns, "target", spheres=[_sphere((tx, ty, tz), 0.4, TARGET_COLOR)],
-                                texts=[_text((tx, ty, tz + 0.4), "T")]))
+        entities.append(
+            _entity(
+                time_ns,
+                "target",
+                spheres=[_sphere((tx, ty, tz), 0.4, TARGET_COLOR)],
+                texts=[_text((tx, ty, tz + 0.4), "T")],
+            )
+        )
     if circle_center_enu_m is not None and circle_radius_m is not None:
         center = tuple(np.asarray(circle_center_enu_m, dtype=float).reshape(3).tolist())
-        entities.append(_entity(time_ns, "formation_circle",
-                                lines=[_circle_line(center, float(circle_radius_m), int(circle_segments))]))
+        entities.append(
+            _entity(
+                time_ns, "formation_circle", lines=[_circle_line(center, float(circle_radius_m), int(circle_segments))]
+            )
+        )
     return {"deletions": [], "entities": entities}
 
 
-def coordinator_state(time_ns: int, stage: str, k_coord: float | None, sysids: Sequence[int],
-                      d_c_m: np.ndarray) -> dict[str, Any]:
+def coordinator_state(
+    time_ns: int, stage: str, k_coord: float | None, sysids: Sequence[int], d_c_m: np.ndarray
+) -> dict[str, Any]:
     """formation_sitl.CoordinatorState: stage, ``k_coord`` and ``d_c`` (n,) m per vehicle."""
     d = np.asarray(d_c_m, dtype=float).reshape(-1)
     finite = d[np.isfinite(d)]
@@ -305,7 +351,8 @@ def coordinator_state(time_ns: int, stage: str, k_coord: float | None, sysids: S
         "timestamp": time_dict(time_ns),
         "stage": str(stage),
         "k_coord": None if k_coord is None or not np.isfinite(k_coord) else float(k_coord),
-        "vehicles": [{"sysid": int(s), "d_c_m": float(d[i]) if np.isfinite(d[i]) else None}
-                     for i, s in enumerate(sysids)],
+        "vehicles": [
+            {"sysid": int(s), "d_c_m": float(d[i]) if np.isfinite(d[i]) else None} for i, s in enumerate(sysids)
+        ],
         "max_d_c_m": float(finite.max()) if finite.size else None,
     }

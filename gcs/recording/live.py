@@ -25,8 +25,7 @@ from clikit.errors import UserError
 class LiveView:
     """A Foxglove WebSocket server on ``host:port`` (``port=0``: any free port; see :attr:`port`)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "formation-sitl",
-                 mavlink: bool = False):
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "formation-sitl", mavlink: bool = False):
         try:
             import foxglove
         except ImportError as exc:
@@ -47,8 +46,15 @@ class LiveView:
         """The TCP port the server listens on."""
         return int(self._server.port)
 
-    def publish(self, topic: str, schema_name: str, schema_json: bytes, data: bytes, log_time_ns: int,
-                metadata: Mapping[str, str] | None = None) -> None:
+    def publish(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_json: bytes,
+        data: bytes,
+        log_time_ns: int,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
         """Publish one JSON message (already encoded) on ``topic``; the channel is advertised on first use."""
         with self._lock:
             if self._closed:
@@ -56,8 +62,9 @@ class LiveView:
             channel = self._channels.get(topic)
             if channel is None:
                 schema = self._fg.Schema(name=schema_name, encoding="jsonschema", data=bytes(schema_json))
-                channel = self._fg.Channel(topic, schema=schema, message_encoding="json", context=self._context,
-                                           metadata=dict(metadata or {}))
+                channel = self._fg.Channel(
+                    topic, schema=schema, message_encoding="json", context=self._context, metadata=dict(metadata or {})
+                )
                 self._channels[topic] = channel
         channel.log(data, log_time=int(log_time_ns))
 

@@ -38,8 +38,9 @@ def open_reader(path: str | Path):
             raise UserError(f"{path}: MCAP file has no summary (unfinished?); run `gcs recover {path}` first")
     except (McapError, ValueError) as exc:
         stream.close()
-        raise UserError(f"{path}: not a readable MCAP file ({exc}); if the recording was interrupted, "
-                        f"run `gcs recover {path}`") from exc
+        raise UserError(
+            f"{path}: not a readable MCAP file ({exc}); if the recording was interrupted, run `gcs recover {path}`"
+        ) from exc
     except UserError:
         stream.close()
         raise
@@ -112,5 +113,5 @@ def scan_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int
                 if op == OP_MESSAGE:
                     cid, _seq, log_time = unpack_msg(raw, pos + 9)
                     if cid in channel_ids:
-                        yield cid, log_time, bytes(raw[pos + 9 + 22:pos + 9 + n])
+                        yield cid, log_time, bytes(raw[pos + 9 + 22 : pos + 9 + n])
                 pos += 9 + n

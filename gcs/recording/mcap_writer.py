@@ -132,18 +132,22 @@ class McapWriter:
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Add a schema; returns its id (1, 2, ...)."""
         sid = len(self._schemas) + 1
-        rec = _record(OP_SCHEMA, struct.pack("<H", sid) + _str(name) + _str(encoding)
-                      + struct.pack("<I", len(data)) + bytes(data))
+        rec = _record(
+            OP_SCHEMA, struct.pack("<H", sid) + _str(name) + _str(encoding) + struct.pack("<I", len(data)) + bytes(data)
+        )
         self._schemas[sid] = rec
         self._buf += rec
         return sid
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
-                         metadata: Mapping[str, str] | None = None) -> int:
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str] | None = None
+    ) -> int:
         """Add a channel; returns its id (1, 2, ...)."""
         cid = len(self._channels) + 1
-        rec = _record(OP_CHANNEL, struct.pack("<HH", cid, schema_id) + _str(topic) + _str(message_encoding)
-                      + _map_str_str(metadata or {}))
+        rec = _record(
+            OP_CHANNEL,
+            struct.pack("<HH", cid, schema_id) + _str(topic) + _str(message_encoding) + _map_str_str(metadata or {}),
+        )
         self._channels[cid] = rec
         self._channel_counts[cid] = 0
         self._buf += rec
@@ -201,8 +205,9 @@ class McapWriter:
             end = ordered[-1] if end is None or ordered[-1] > end else end
         start = 0 if start is None else start
         end = 0 if end is None else end
-        body = (struct.pack("<QQQI", start, end, len(raw), _crc32(raw)) + _str("zstd")
-                + struct.pack("<Q", len(compressed)))
+        body = (
+            struct.pack("<QQQI", start, end, len(raw), _crc32(raw)) + _str("zstd") + struct.pack("<Q", len(compressed))
+        )
         chunk_offset = self._offset
         head = _RECORD_HEAD.pack(OP_CHUNK, len(body) + len(compressed))
         self._write(head + body)
@@ -223,13 +228,17 @@ class McapWriter:
         if parts:
             self._write(b"".join(parts))
         offsets_blob = b"".join(index_offsets)
-        self._chunk_indexes.append(_record(
-            OP_CHUNK_INDEX,
-            struct.pack("<QQQQ", start, end, chunk_offset, chunk_length)
-            + struct.pack("<I", len(offsets_blob)) + offsets_blob
-            + struct.pack("<Q", self._offset - index_start) + _str("zstd")
-            + struct.pack("<QQ", len(compressed), len(raw)),
-        ))
+        self._chunk_indexes.append(
+            _record(
+                OP_CHUNK_INDEX,
+                struct.pack("<QQQQ", start, end, chunk_offset, chunk_length)
+                + struct.pack("<I", len(offsets_blob))
+                + offsets_blob
+                + struct.pack("<Q", self._offset - index_start)
+                + _str("zstd")
+                + struct.pack("<QQ", len(compressed), len(raw)),
+            )
+        )
         if self._index:
             self._start_time = start if self._start_time is None else min(self._start_time, start)
             self._end_time = max(self._end_time, end)
@@ -258,10 +267,22 @@ class McapWriter:
                 groups.append(struct.pack("<BQQ", opcode, start, self._offset - start))
 
         counts = b"".join(struct.pack("<HQ", cid, n) for cid, n in sorted(self._channel_counts.items()))
-        stats = _record(OP_STATISTICS, struct.pack(
-            "<QHIIIIQQ", self._message_count, len(self._schemas), len(self._channels), 0,
-            len(self._metadata_indexes), self._chunk_count, self._start_time or 0, self._end_time,
-        ) + struct.pack("<I", len(counts)) + counts)
+        stats = _record(
+            OP_STATISTICS,
+            struct.pack(
+                "<QHIIIIQQ",
+                self._message_count,
+                len(self._schemas),
+                len(self._channels),
+                0,
+                len(self._metadata_indexes),
+                self._chunk_count,
+                self._start_time or 0,
+                self._end_time,
+            )
+            + struct.pack("<I", len(counts))
+            + counts,
+        )
         group(OP_SCHEMA, list(self._schemas.values()))
         group(OP_CHANNEL, list(self._channels.values()))
         group(OP_STATISTICS, [stats])

@@ -47,27 +47,25 @@ except ImportError:  # pragma: no cover - exercised only without orjson
     orjson = None
 
 from gcs.link.messages import Direction
-from gcs.tracking import TRACKED_MESSAGES, LiveTrackingErrors
 from gcs.recording import foxglove as fx
-from mavwire import WireFrame
 from gcs.recording.mcap_writer import McapWriter
 from gcs.recording.schemas import (
     ATTITUDE_ERROR_SCHEMA,
     ATTITUDE_ERROR_SCHEMA_NAME,
-    POSITION_ERROR_SCHEMA,
-    POSITION_ERROR_SCHEMA_NAME,
     COORDINATOR_STATE_SCHEMA,
     COORDINATOR_STATE_SCHEMA_NAME,
-    JSON_MESSAGE_ENCODING,
-    JSON_SCHEMA_ENCODING,
     FLIGHT_OUTCOME_SCHEMA,
     FLIGHT_OUTCOME_SCHEMA_NAME,
     FORMATION_CHECK_SCHEMA,
     FORMATION_CHECK_SCHEMA_NAME,
     FORMATION_CONFIG_SCHEMA,
     FORMATION_CONFIG_SCHEMA_NAME,
+    JSON_MESSAGE_ENCODING,
+    JSON_SCHEMA_ENCODING,
     MAVLINK_RAW_SCHEMA,
     MAVLINK_RAW_SCHEMA_NAME,
+    POSITION_ERROR_SCHEMA,
+    POSITION_ERROR_SCHEMA_NAME,
     WALL_CLOCK_SCHEMA,
     WALL_CLOCK_SCHEMA_NAME,
     FoxgloveSchema,
@@ -75,6 +73,8 @@ from gcs.recording.schemas import (
     mavlink_json_schema_bytes,
     mavlink_schema_name,
 )
+from gcs.tracking import TRACKED_MESSAGES, LiveTrackingErrors
+from mavwire import WireFrame
 
 if TYPE_CHECKING:
     from gcs.recording.live import LiveView
@@ -94,8 +94,6 @@ WALL_CLOCK_TOPIC = "/clock/wall"
 COUNTERS_METADATA_NAME = "formation_sitl.counters"
 RUN_METADATA_NAME = "formation_sitl.run"
 PROFILE = ""  # no ROS profile: plain JSON channels
-
-
 
 
 def tracking_error_topic(sysid: int, kind: str) -> str:
@@ -184,8 +182,6 @@ def json_safe(value: Any) -> Any:
     return _sanitize(value, True)
 
 
-
-
 def _encode_json(obj: Any, nan_to_null: bool) -> bytes:
     """Compact JSON; NaN/inf become null (``nan_to_null``) or raise :class:`_NonFinite`."""
     try:
@@ -231,7 +227,9 @@ def _raw_json(frame: bytes, direction: str, vehicle_sysid: int) -> bytes:
     ).encode()
 
 
-def _derived_json(t_ns: int, time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]) -> bytes:
+def _derived_json(
+    t_ns: int, time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]
+) -> bytes:
     """A tracking-error record: ``{timestamp, time_boot_ms, <keys>}``, non-finite values as null."""
     sec, nsec = divmod(t_ns, 1_000_000_000)
     payload = {"timestamp": {"sec": sec, "nsec": nsec}, "time_boot_ms": int(time_boot_ms)}
@@ -339,13 +337,16 @@ class FlightRecorder:
             self._schema_data[name] = data
         return sid
 
-    def _channel(self, topic: str, schema_name: str, schema: Mapping[str, Any] | bytes,
-                 metadata: Mapping[str, str] | None = None) -> int:
+    def _channel(
+        self, topic: str, schema_name: str, schema: Mapping[str, Any] | bytes, metadata: Mapping[str, str] | None = None
+    ) -> int:
         cid = self._topics.get(topic)
         if cid is None:
             cid = self._writer.register_channel(
-                topic=topic, message_encoding=JSON_MESSAGE_ENCODING,
-                schema_id=self._schema(schema_name, schema), metadata=dict(metadata or {}),
+                topic=topic,
+                message_encoding=JSON_MESSAGE_ENCODING,
+                schema_id=self._schema(schema_name, schema),
+                metadata=dict(metadata or {}),
             )
             self._topics[topic] = cid
         return cid
@@ -355,7 +356,8 @@ class FlightRecorder:
         cid = self._mav_channels.get(key)
         if cid is None:
             cid = self._channel(
-                mavlink_topic(vehicle_sysid, direction, msg_name), mavlink_schema_name(msg_name),
+                mavlink_topic(vehicle_sysid, direction, msg_name),
+                mavlink_schema_name(msg_name),
                 mavlink_json_schema_bytes(msg_name),
                 {"sysid": str(vehicle_sysid), "direction": direction.value, "msgname": msg_name},
             )
@@ -409,8 +411,9 @@ class FlightRecorder:
                 if items:
                     self.record_mavlink_many(direction, items, t)
 
-    def record_mavlink_many(self, direction: Direction, items: Sequence[tuple[int, Any]],
-                            log_time_ns: int | None = None) -> None:
+    def record_mavlink_many(
+        self, direction: Direction, items: Sequence[tuple[int, Any]], log_time_ns: int | None = None
+    ) -> None:
         """:meth:`record_mavlink` for several messages at one time stamp (e.g. the frames of one datagram).
 
         ``items``: ``(vehicle_sysid, message)`` pairs. One lock, one flush check and one
@@ -441,8 +444,9 @@ class FlightRecorder:
         if self._track_errors and dv == "rx":
             for sysid, name, data, _, fields, msg in prepared:
                 if name in TRACKED_MESSAGES and data is not None:
-                    entry = self._track(sysid, name, fields if fields is not None
-                                        else {f: getattr(msg, f) for f in msg.fieldnames}, t)
+                    entry = self._track(
+                        sysid, name, fields if fields is not None else {f: getattr(msg, f) for f in msg.fieldnames}, t
+                    )
                     if entry is not None:
                         derived.append(entry)
         n = self._n
@@ -491,8 +495,13 @@ class FlightRecorder:
             if live.mavlink:
                 for sysid, name, data, _, _, _ in prepared:
                     if data is not None:
-                        live.publish(mavlink_topic(sysid, direction, name), mavlink_schema_name(name),
-                                     mavlink_json_schema_bytes(name), data, t)
+                        live.publish(
+                            mavlink_topic(sysid, direction, name),
+                            mavlink_schema_name(name),
+                            mavlink_json_schema_bytes(name),
+                            data,
+                            t,
+                        )
             for topic, schema_name, _, sysid, data in derived:
                 live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
 
@@ -504,13 +513,30 @@ class FlightRecorder:
             return None
         kind, boot_ms, values = error
         if kind == "attitude":
-            return (tracking_error_topic(sysid, kind), ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA, sysid,
-                    _derived_json(t, boot_ms, values, ("phi", "theta", "psi")))
-        return (tracking_error_topic(sysid, kind), POSITION_ERROR_SCHEMA_NAME, POSITION_ERROR_SCHEMA, sysid,
-                _derived_json(t, boot_ms, values, ("x", "y", "z")))
+            return (
+                tracking_error_topic(sysid, kind),
+                ATTITUDE_ERROR_SCHEMA_NAME,
+                ATTITUDE_ERROR_SCHEMA,
+                sysid,
+                _derived_json(t, boot_ms, values, ("phi", "theta", "psi")),
+            )
+        return (
+            tracking_error_topic(sysid, kind),
+            POSITION_ERROR_SCHEMA_NAME,
+            POSITION_ERROR_SCHEMA,
+            sysid,
+            _derived_json(t, boot_ms, values, ("x", "y", "z")),
+        )
 
-    def record_json(self, topic: str, schema_name: str, schema: Mapping[str, Any], payload: Mapping[str, Any],
-                    log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:
+    def record_json(
+        self,
+        topic: str,
+        schema_name: str,
+        schema: Mapping[str, Any],
+        payload: Mapping[str, Any],
+        log_time_ns: int | None = None,
+        metadata: Mapping[str, str] | None = None,
+    ) -> bool:
         """Record ``payload`` on a JSON channel ``topic`` with a JSON ``schema`` named ``schema_name``.
 
         The channel and schema are created on first use (later schemas for
@@ -554,14 +580,21 @@ class FlightRecorder:
                 self._live.publish(topic, schema_name, self._schema_data[schema_name], data, t, metadata)
         return len(encoded)
 
-    def record_foxglove(self, schema: FoxgloveSchema, topic: str, payload: Mapping[str, Any],
-                        log_time_ns: int | None = None, metadata: Mapping[str, str] | None = None) -> bool:
+    def record_foxglove(
+        self,
+        schema: FoxgloveSchema,
+        topic: str,
+        payload: Mapping[str, Any],
+        log_time_ns: int | None = None,
+        metadata: Mapping[str, str] | None = None,
+    ) -> bool:
         """Record a message laid out per the official Foxglove ``schema`` on ``topic``."""
         return self.record_json(topic, schema.value, foxglove_json_schema(schema), payload, log_time_ns, metadata)
 
     # -------------------------------------------------------- Foxglove helpers
-    def record_vehicle_poses(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
-                             quat_wxyz: np.ndarray) -> None:
+    def record_vehicle_poses(
+        self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray
+    ) -> None:
         """``/tf`` (world -> vehicle<sysid>) and ``/vehicle<sysid>/pose``; (n, 3) world ENU m, (n, 4) wxyz."""
         pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
         quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
@@ -574,11 +607,14 @@ class FlightRecorder:
     def _pose_entries(self, t: int, sysids: Sequence[int], leaf: str, pos: np.ndarray, quat: np.ndarray) -> list:
         pose = FoxgloveSchema.POSE_IN_FRAME
         name, schema = pose.value, foxglove_json_schema(pose)
-        return [(fx.vehicle_topic(s, leaf), name, schema, fx.pose_in_frame(t, p, q), {"sysid": str(int(s))})
-                for s, p, q in zip(sysids, pos.tolist(), quat.tolist())]
+        return [
+            (fx.vehicle_topic(s, leaf), name, schema, fx.pose_in_frame(t, p, q), {"sysid": str(int(s))})
+            for s, p, q in zip(sysids, pos.tolist(), quat.tolist())
+        ]
 
-    def record_references(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray,
-                          quat_wxyz: np.ndarray) -> None:
+    def record_references(
+        self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray
+    ) -> None:
         """``/vehicle<sysid>/reference``: what each vehicle is commanded to track (world ENU)."""
         pos = np.asarray(pos_enu_m, dtype=float).reshape(-1, 3)
         quat = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
@@ -589,50 +625,88 @@ class FlightRecorder:
         """``/vehicle<sysid>/location`` (foxglove.LocationFix for the Map panel)."""
         self.record_locations(log_time_ns, (sysid,), (lat_deg,), (lon_deg,), (alt_m,))
 
-    def record_locations(self, log_time_ns: int, sysids: Sequence[int], lat_deg: Sequence[float],
-                         lon_deg: Sequence[float], alt_m: Sequence[float]) -> None:
+    def record_locations(
+        self,
+        log_time_ns: int,
+        sysids: Sequence[int],
+        lat_deg: Sequence[float],
+        lon_deg: Sequence[float],
+        alt_m: Sequence[float],
+    ) -> None:
         """:meth:`record_location` for several vehicles at one time (one recorder pass)."""
         t = int(log_time_ns)
         fix = FoxgloveSchema.LOCATION_FIX
         name, schema = fix.value, foxglove_json_schema(fix)
-        self._record_json_many([(fx.vehicle_topic(s, "location"), name, schema, fx.location_fix(t, la, lo, al, s),
-                                 {"sysid": str(int(s))}) for s, la, lo, al in zip(sysids, lat_deg, lon_deg, alt_m)], t)
+        self._record_json_many(
+            [
+                (
+                    fx.vehicle_topic(s, "location"),
+                    name,
+                    schema,
+                    fx.location_fix(t, la, lo, al, s),
+                    {"sysid": str(int(s))},
+                )
+                for s, la, lo, al in zip(sysids, lat_deg, lon_deg, alt_m)
+            ],
+            t,
+        )
 
-    def record_scene(self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray,
-                     **scene: Any) -> None:
+    def record_scene(
+        self, log_time_ns: int, sysids: Sequence[int], pos_enu_m: np.ndarray, quat_wxyz: np.ndarray, **scene: Any
+    ) -> None:
         """``/scene``; keyword arguments as :func:`gcs.recording.foxglove.scene_update`."""
-        self.record_foxglove(FoxgloveSchema.SCENE_UPDATE, SCENE_TOPIC,
-                             fx.scene_update(log_time_ns, sysids, pos_enu_m, quat_wxyz, **scene), log_time_ns)
+        self.record_foxglove(
+            FoxgloveSchema.SCENE_UPDATE,
+            SCENE_TOPIC,
+            fx.scene_update(log_time_ns, sysids, pos_enu_m, quat_wxyz, **scene),
+            log_time_ns,
+        )
 
     def record_log(self, log_time_ns: int, level: fx.LogLevel, message: str, name: str = "gcs") -> None:
         """``/log``: a ground-station event or a vehicle's STATUSTEXT (``name="vehicle<sysid>"``)."""
-        self.record_foxglove(FoxgloveSchema.LOG, LOG_TOPIC, fx.log_entry(log_time_ns, level, message, name),
-                             log_time_ns)
+        self.record_foxglove(
+            FoxgloveSchema.LOG, LOG_TOPIC, fx.log_entry(log_time_ns, level, message, name), log_time_ns
+        )
 
-    def record_coordinator_state(self, log_time_ns: int, stage: str, k_coord: float | None,
-                                 sysids: Sequence[int], d_c_m: np.ndarray) -> None:
+    def record_coordinator_state(
+        self, log_time_ns: int, stage: str, k_coord: float | None, sysids: Sequence[int], d_c_m: np.ndarray
+    ) -> None:
         """``/coordinator/state`` (formation_sitl.CoordinatorState)."""
-        self.record_json(COORDINATOR_TOPIC, COORDINATOR_STATE_SCHEMA_NAME, COORDINATOR_STATE_SCHEMA,
-                         fx.coordinator_state(log_time_ns, stage, k_coord, sysids, d_c_m), log_time_ns)
+        self.record_json(
+            COORDINATOR_TOPIC,
+            COORDINATOR_STATE_SCHEMA_NAME,
+            COORDINATOR_STATE_SCHEMA,
+            fx.coordinator_state(log_time_ns, stage, k_coord, sysids, d_c_m),
+            log_time_ns,
+        )
 
     def record_formation_config(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
         """``/formation/config`` (formation_sitl.FormationConfig): what the formation is judged by."""
-        self.record_json(FORMATION_CONFIG_TOPIC, FORMATION_CONFIG_SCHEMA_NAME, FORMATION_CONFIG_SCHEMA,
-                         json_safe(payload), log_time_ns)
+        self.record_json(
+            FORMATION_CONFIG_TOPIC,
+            FORMATION_CONFIG_SCHEMA_NAME,
+            FORMATION_CONFIG_SCHEMA,
+            json_safe(payload),
+            log_time_ns,
+        )
 
     def record_formation_check(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
         """``/formation/check`` (formation_sitl.FormationCheck): one convergence check (NaN/inf -> null)."""
-        self.record_json(FORMATION_CHECK_TOPIC, FORMATION_CHECK_SCHEMA_NAME, FORMATION_CHECK_SCHEMA,
-                         json_safe(payload), log_time_ns)
+        self.record_json(
+            FORMATION_CHECK_TOPIC, FORMATION_CHECK_SCHEMA_NAME, FORMATION_CHECK_SCHEMA, json_safe(payload), log_time_ns
+        )
 
     def record_wall_clock(self, wall_time_ns: int) -> None:
         """``/clock/wall`` (formation_sitl.WallClock): the wall-clock instant of the log's current time."""
-        self.record_json(WALL_CLOCK_TOPIC, WALL_CLOCK_SCHEMA_NAME, WALL_CLOCK_SCHEMA, {"wall_time_ns": int(wall_time_ns)})
+        self.record_json(
+            WALL_CLOCK_TOPIC, WALL_CLOCK_SCHEMA_NAME, WALL_CLOCK_SCHEMA, {"wall_time_ns": int(wall_time_ns)}
+        )
 
     def record_flight_outcome(self, log_time_ns: int, payload: Mapping[str, Any]) -> None:
         """``/flight/outcome`` (formation_sitl.FlightOutcome): how the mission and each vehicle ended."""
-        self.record_json(FLIGHT_OUTCOME_TOPIC, FLIGHT_OUTCOME_SCHEMA_NAME, FLIGHT_OUTCOME_SCHEMA,
-                         json_safe(payload), log_time_ns)
+        self.record_json(
+            FLIGHT_OUTCOME_TOPIC, FLIGHT_OUTCOME_SCHEMA_NAME, FLIGHT_OUTCOME_SCHEMA, json_safe(payload), log_time_ns
+        )
 
     # -------------------------------------------------------------- lifecycle
     def counts(self) -> RecorderCounts:
@@ -641,8 +715,13 @@ class FlightRecorder:
             n = dict(self._n)
             per = dict(self._per_vehicle)
         return RecorderCounts(
-            rx=n.get("rx", 0), tx=n.get("tx", 0), raw=n.get("raw", 0), raw_missing=n.get("raw_missing", 0),
-            undecoded=n.get("undecoded", 0), other=n.get("other", 0), rejected=n.get("rejected", 0),
+            rx=n.get("rx", 0),
+            tx=n.get("tx", 0),
+            raw=n.get("raw", 0),
+            raw_missing=n.get("raw_missing", 0),
+            undecoded=n.get("undecoded", 0),
+            other=n.get("other", 0),
+            rejected=n.get("rejected", 0),
             per_vehicle=per,
         )
 
@@ -674,9 +753,13 @@ class FlightRecorder:
             if self._closed:
                 return counts
             meta = {
-                "recorded_rx": str(counts.rx), "recorded_tx": str(counts.tx), "raw": str(counts.raw),
-                "raw_missing": str(counts.raw_missing), "undecoded": str(counts.undecoded),
-                "other": str(counts.other), "rejected": str(counts.rejected),
+                "recorded_rx": str(counts.rx),
+                "recorded_tx": str(counts.tx),
+                "raw": str(counts.raw),
+                "raw_missing": str(counts.raw_missing),
+                "undecoded": str(counts.undecoded),
+                "other": str(counts.other),
+                "rejected": str(counts.rejected),
             }
             if link_counts is not None:
                 meta.update(link_rx=str(int(link_counts.rx)), link_tx=str(int(link_counts.tx)))

@@ -50,14 +50,21 @@ class RecoveryResult:
     """Why the scan stopped (``"data end"``, ``"end of file"``, ``"truncated record"``, ...)."""
 
 
-def _u16(b, o): return struct.unpack_from("<H", b, o)[0]
-def _u32(b, o): return struct.unpack_from("<I", b, o)[0]
-def _u64(b, o): return struct.unpack_from("<Q", b, o)[0]
+def _u16(b, o):
+    return struct.unpack_from("<H", b, o)[0]
+
+
+def _u32(b, o):
+    return struct.unpack_from("<I", b, o)[0]
+
+
+def _u64(b, o):
+    return struct.unpack_from("<Q", b, o)[0]
 
 
 def _string(b, o):
     n = _u32(b, o)
-    return bytes(b[o + 4:o + 4 + n]).decode("utf-8"), o + 4 + n
+    return bytes(b[o + 4 : o + 4 + n]).decode("utf-8"), o + 4 + n
 
 
 def _map(b, o):
@@ -86,7 +93,7 @@ class _Rewriter:
             encoding, o = _string(body, o)
             n = _u32(body, o)
             if sid not in self.schema_ids:
-                self.schema_ids[sid] = self.w.register_schema(name, encoding, bytes(body[o + 4:o + 4 + n]))
+                self.schema_ids[sid] = self.w.register_schema(name, encoding, bytes(body[o + 4 : o + 4 + n]))
                 self.schemas += 1
         elif opcode == OP_CHANNEL:
             cid, sid = _u16(body, 0), _u16(body, 2)
@@ -116,7 +123,7 @@ def _chunk_records(body: memoryview, decompressor: zstandard.ZstdDecompressor) -
     crc = _u32(body, 24)
     compression, o = _string(body, 28)
     n = _u64(body, o)
-    data = bytes(body[o + 8:o + 8 + n])
+    data = bytes(body[o + 8 : o + 8 + n])
     if len(data) != n:
         raise ValueError("chunk shorter than its length")
     if compression == "zstd":
@@ -162,7 +169,7 @@ def recover_mcap(src: str | Path, dst: str | Path) -> RecoveryResult:
             if pos + 9 + length > len(data):
                 reason = "truncated record"
                 break
-            body = data[pos + 9:pos + 9 + length]
+            body = data[pos + 9 : pos + 9 + length]
             if opcode in (OP_DATA_END, OP_FOOTER):
                 complete, reason = True, "data end"
                 pos += 9 + length
@@ -176,7 +183,7 @@ def recover_mcap(src: str | Path, dst: str | Path) -> RecoveryResult:
                 inner = 0
                 while inner + 9 <= len(raw):
                     op, n = raw[inner], _u64(raw, inner + 1)
-                    rw.record(op, raw[inner + 9:inner + 9 + n])
+                    rw.record(op, raw[inner + 9 : inner + 9 + n])
                     inner += 9 + n
                 chunks += 1
             else:
@@ -189,6 +196,12 @@ def recover_mcap(src: str | Path, dst: str | Path) -> RecoveryResult:
         writer.finish()
     dropped = 0 if complete else len(data) - pos
     return RecoveryResult(
-        messages=rw.messages, chunks=chunks, schemas=rw.schemas, channels=rw.channels, metadata=rw.metadata,
-        was_complete=complete, bytes_dropped=dropped, stop_reason=reason,
+        messages=rw.messages,
+        chunks=chunks,
+        schemas=rw.schemas,
+        channels=rw.channels,
+        metadata=rw.metadata,
+        was_complete=complete,
+        bytes_dropped=dropped,
+        stop_reason=reason,
     )

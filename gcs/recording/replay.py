@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from clikit.errors import UserError
-from gcs.recording.logread import RawFrame, iter_raw_frames
 from gcs.link.messages import Direction
+from gcs.recording.logread import RawFrame, iter_raw_frames
 
 
 @dataclass(frozen=True)
@@ -77,8 +77,14 @@ def _span(t0_ns, last_ns) -> float:
     return 0.0 if t0_ns is None or last_ns is None else (last_ns - t0_ns) * 1e-9
 
 
-def replay_log(path: str | Path, url: str, *, rate: float = 1.0, direction: Direction | None = Direction.RX,
-               stop: threading.Event | None = None) -> ReplayResult:
+def replay_log(
+    path: str | Path,
+    url: str,
+    *,
+    rate: float = 1.0,
+    direction: Direction | None = Direction.RX,
+    stop: threading.Event | None = None,
+) -> ReplayResult:
     """Replay a flight log's frames to a pymavlink connection URL (``udpout:``, ``tcp:``, serial).
 
     Raises UserError if the URL cannot be opened. Set ``stop`` to end early.

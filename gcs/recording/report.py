@@ -29,7 +29,8 @@ of the log. Within the window, samples while the vehicle reported ON_GROUND
 (1) are excluded. Take-off is therefore included, as in the thesis's runs,
 which start on the ground.
 
-The numerical core (:mod:`gcs.tracking`; :func:`tracking_json`, :func:`merge_report`) is pure; :func:`build_report` reads the file and writes
+The numerical core (:mod:`gcs.tracking`; :func:`tracking_json`, :func:`merge_report`) is pure;
+:func:`build_report` reads the file and writes
 ``report.md``, ``report.json`` and PNG figures.
 """
 
@@ -45,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu
-from gcs.tracking import interp_at, rms, tracking_errors
 from gcs.recording.logread import open_reader, read_counters, scan_messages
 from gcs.recording.recorder import COORDINATOR_TOPIC, RAW_TOPIC
+from gcs.tracking import interp_at, rms, tracking_errors
+from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu
 
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_LANDING = 4
@@ -102,17 +103,19 @@ class VehicleLog:
     """Everything the report needs about one vehicle (lists filled while reading)."""
 
     sysid: int
-    attitude: _Series = field(default_factory=_Series)          # actual phi, theta, psi (FLU/ENU)
-    attitude_target: _Series = field(default_factory=_Series)   # reference phi, theta, psi
-    position: _Series = field(default_factory=_Series)          # actual X, Y, Z (ENU, local origin)
-    position_target: _Series = field(default_factory=_Series)   # reference X, Y, Z
-    landed: _Series = field(default_factory=_Series)            # landed_state
-    world_pose: _Series = field(default_factory=_Series)        # /vehicle<i>/pose position (world ENU)
-    world_reference: _Series = field(default_factory=_Series)   # /vehicle<i>/reference position
+    attitude: _Series = field(default_factory=_Series)  # actual phi, theta, psi (FLU/ENU)
+    attitude_target: _Series = field(default_factory=_Series)  # reference phi, theta, psi
+    position: _Series = field(default_factory=_Series)  # actual X, Y, Z (ENU, local origin)
+    position_target: _Series = field(default_factory=_Series)  # reference X, Y, Z
+    landed: _Series = field(default_factory=_Series)  # landed_state
+    world_pose: _Series = field(default_factory=_Series)  # /vehicle<i>/pose position (world ENU)
+    world_reference: _Series = field(default_factory=_Series)  # /vehicle<i>/reference position
 
 
-_MAV_TOPIC = re.compile(r"^/mavlink/(\d+)/rx/(ATTITUDE|ATTITUDE_TARGET|LOCAL_POSITION_NED|"
-                        r"POSITION_TARGET_LOCAL_NED|EXTENDED_SYS_STATE)$")
+_MAV_TOPIC = re.compile(
+    r"^/mavlink/(\d+)/rx/(ATTITUDE|ATTITUDE_TARGET|LOCAL_POSITION_NED|"
+    r"POSITION_TARGET_LOCAL_NED|EXTENDED_SYS_STATE)$"
+)
 _VEHICLE_TOPIC = re.compile(r"^/vehicle(\d+)/(pose|reference)$")
 
 
@@ -205,12 +208,12 @@ class VehicleTracking:
 
     sysid: int
     window_ns: tuple[int, int]
-    att_t_s: np.ndarray        # (m,)
-    att_ref_rad: np.ndarray    # (m, 3) phi, theta, psi
-    att_act_rad: np.ndarray    # (m, 3)
-    pos_t_s: np.ndarray        # (k,)
-    pos_ref_m: np.ndarray      # (k, 3) X east, Y north, Z up
-    pos_act_m: np.ndarray      # (k, 3)
+    att_t_s: np.ndarray  # (m,)
+    att_ref_rad: np.ndarray  # (m, 3) phi, theta, psi
+    att_act_rad: np.ndarray  # (m, 3)
+    pos_t_s: np.ndarray  # (k,)
+    pos_ref_m: np.ndarray  # (k, 3) X east, Y north, Z up
+    pos_act_m: np.ndarray  # (k, 3)
 
     def rms(self) -> dict[str, float]:
         """SPEC §6 RMS of reference minus actual: phi, theta, psi (rad), x, y, z (m)."""
@@ -244,8 +247,13 @@ def _align(ref: _Series, act: _Series, window, landed: _Series, angular: bool, t
     if len(lt):
         keep &= state_at(r_lt, lt, ls, default=0) != MAV_LANDED_STATE_ON_GROUND
     r_lt, r_boot, r_rows = r_lt[keep], r_boot[keep], r_rows[keep]
-    use_boot = (len(a_boot) > 1 and np.all(np.isfinite(a_boot)) and np.all(np.diff(a_boot) >= 0)
-                and np.all(np.isfinite(r_boot)) and (len(r_boot) < 2 or np.all(np.diff(r_boot) >= 0)))
+    use_boot = (
+        len(a_boot) > 1
+        and np.all(np.isfinite(a_boot))
+        and np.all(np.diff(a_boot) >= 0)
+        and np.all(np.isfinite(r_boot))
+        and (len(r_boot) < 2 or np.all(np.diff(r_boot) >= 0))
+    )
     if use_boot:
         act_at = interp_at(r_boot, a_boot, a_rows, angular)
     else:
@@ -269,8 +277,13 @@ def _fmt(v: float) -> str:
     return "n/a" if not np.isfinite(v) else f"{v:.4f}"
 
 
-def _markdown(log_path: Path, rows: dict[int, dict[str, float]], messages: dict, figures: list[str],
-              samples: dict[int, tuple[int, int]]) -> str:
+def _markdown(
+    log_path: Path,
+    rows: dict[int, dict[str, float]],
+    messages: dict,
+    figures: list[str],
+    samples: dict[int, tuple[int, int]],
+) -> str:
     lines = [
         f"# Flight report: `{log_path.name}`",
         "",
@@ -288,8 +301,9 @@ def _markdown(log_path: Path, rows: dict[int, dict[str, float]], messages: dict,
         "Window: from each vehicle's first echoed position setpoint to its landing start "
         "(EXTENDED_SYS_STATE LANDING or a LAND/RTL coordinator stage), excluding time on the ground.",
         "",
-        "Samples (attitude, position): " + ", ".join(
-            f"{s}: {a}, {p}" for s, (a, p) in sorted(samples.items())) if samples else "Samples: none",
+        "Samples (attitude, position): " + ", ".join(f"{s}: {a}, {p}" for s, (a, p) in sorted(samples.items()))
+        if samples
+        else "Samples: none",
         "",
         "## Messages",
         "",
@@ -344,8 +358,9 @@ def tracking_json(tracks: dict[int, VehicleTracking], t0_ns: int, t_end_ns: int)
     return out
 
 
-def formation_json(config: dict[str, Any] | None, checks: list[dict[str, Any]],
-                   outcome: dict[str, Any] | None) -> dict[str, Any]:
+def formation_json(
+    config: dict[str, Any] | None, checks: list[dict[str, Any]], outcome: dict[str, Any] | None
+) -> dict[str, Any]:
     """report.json ``formation`` from the flight's records (pure): the convergence rule of
     :mod:`gcs.formation.convergence` replayed over the recorded checks with the recorded tolerances; the
     flight judged by the same rule on the same numbers and builds its section the same way

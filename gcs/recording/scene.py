@@ -34,8 +34,14 @@ class FlightScene:
         self._mission = mission
         self._time_ns = time_ns
 
-    def record(self, members: Sequence[Member], pos_enu_m: np.ndarray, ref: FormationReference | None,
-               formation_members: Sequence[Member] | None, info: StageInfo | None) -> None:
+    def record(
+        self,
+        members: Sequence[Member],
+        pos_enu_m: np.ndarray,
+        ref: FormationReference | None,
+        formation_members: Sequence[Member] | None,
+        info: StageInfo | None,
+    ) -> None:
         """One scene of ``members`` (each with a state) at their measured ``pos_enu_m`` ((k, 3) world
         ENU m). With ``ref`` (the formation's references, whose row k is ``formation_members[k]``'s)
         and ``info`` (the coordinator's stage info of the step that made it), also the references,
@@ -54,26 +60,37 @@ class FlightScene:
             ks = [index[m.sysid] for m in members]
             yaw_q = quat_from_euler_wxyz(0.0, 0.0, mission.setpoints.yaw_enu_rad)
             recorder.record_references(t_ns, sysids, ref.pos_enu_m[ks], np.tile(yaw_q, (len(ks), 1)))
-            scene.update(virtual_mass_enu_m=ref.pos_enu_m[ks],
-                         circle_center_enu_m=mission.target_enu_m() + [0.0, 0.0, mission.altitude.target_m],
-                         circle_radius_m=mission.coordinator.d_targ)
+            scene.update(
+                virtual_mass_enu_m=ref.pos_enu_m[ks],
+                circle_center_enu_m=mission.target_enu_m() + [0.0, 0.0, mission.altitude.target_m],
+                circle_radius_m=mission.coordinator.d_targ,
+            )
             pos_of = {k: j for j, k in enumerate(ks)}
-            springs = sorted({tuple(sorted((pos_of[k], pos_of[int(nb)])))
-                              for k in ks for nb in info.neighbours[k] if nb >= 0 and int(nb) in pos_of})
+            springs = sorted(
+                {
+                    tuple(sorted((pos_of[k], pos_of[int(nb)])))
+                    for k in ks
+                    for nb in info.neighbours[k]
+                    if nb >= 0 and int(nb) in pos_of
+                }
+            )
             scene["springs"] = springs
-            stages = [Stage(int(s)).name.lower() if int(s) in Stage._value2member_map_ else str(int(s))
-                      for s in info.stage[ks]]
+            stages = [
+                Stage(int(s)).name.lower() if int(s) in Stage._value2member_map_ else str(int(s))
+                for s in info.stage[ks]
+            ]
             k_active = info.k_coord[ks][np.isfinite(info.k_coord[ks])]
             recorder.record_coordinator_state(
-                t_ns, ",".join(stages), float(k_active.max()) if k_active.size else None,
-                sysids, info.d_c_m[ks])
+                t_ns, ",".join(stages), float(k_active.max()) if k_active.size else None, sysids, info.d_c_m[ks]
+            )
         recorder.record_scene(t_ns, sysids, pos, quat, **scene)
 
     def mark_landing(self, sysids: Sequence[int]) -> None:
         """``/coordinator/state`` stage ``LAND`` for the formation's ``sysids``: the landing's start,
         where the tracking report's window ends."""
-        self._recorder.record_coordinator_state(self._time_ns(), "LAND", None, list(sysids),
-                                                np.full(len(sysids), np.nan))
+        self._recorder.record_coordinator_state(
+            self._time_ns(), "LAND", None, list(sysids), np.full(len(sysids), np.nan)
+        )
 
 
 __all__ = ["FlightScene"]

@@ -172,8 +172,12 @@ MAVLINK_RAW_SCHEMA: dict[str, Any] = {
         "msgid": {"type": "integer", "minimum": 0, "maximum": 2**24 - 1},
         "seq": {"type": "integer", "minimum": 0, "maximum": 255},
         "direction": {"enum": ["rx", "tx"], "description": "rx: received by the ground station; tx: sent"},
-        "vehicle": {"type": "integer", "minimum": 0, "maximum": 255,
-                    "description": "system id of the vehicle this frame came from (rx) or went to (tx)"},
+        "vehicle": {
+            "type": "integer",
+            "minimum": 0,
+            "maximum": 255,
+            "description": "system id of the vehicle this frame came from (rx) or went to (tx)",
+        },
         "data_base64": {"type": "string", "contentEncoding": "base64", "description": "the whole frame"},
     },
     "required": ["sysid", "compid", "msgid", "seq", "direction", "vehicle", "data_base64"],
@@ -195,8 +199,10 @@ COORDINATOR_STATE_SCHEMA: dict[str, Any] = {
                 "type": "object",
                 "properties": {
                     "sysid": {"type": "integer", "minimum": 0, "maximum": 255},
-                    "d_c_m": {"type": ["number", "null"],
-                              "description": "coordination spring rest length d_c in use (SPEC §5), m"},
+                    "d_c_m": {
+                        "type": ["number", "null"],
+                        "description": "coordination spring rest length d_c in use (SPEC §5), m",
+                    },
                 },
                 "required": ["sysid", "d_c_m"],
                 "additionalProperties": False,
@@ -213,9 +219,11 @@ def _error_schema(title: str, axes: tuple[str, str, str], unit: str, what: str) 
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": title,
-        "description": (f"Live {what} tracking error of one vehicle, reference minus actual (SPEC §6), "
-                        "thesis frames (FLU body / world ENU), latest reference held; for display. "
-                        "The report recomputes RMS values with time alignment."),
+        "description": (
+            f"Live {what} tracking error of one vehicle, reference minus actual (SPEC §6), "
+            "thesis frames (FLU body / world ENU), latest reference held; for display. "
+            "The report recomputes RMS values with time alignment."
+        ),
         "type": "object",
         "properties": {
             "timestamp": _TIME,
@@ -236,7 +244,7 @@ WALL_CLOCK_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": WALL_CLOCK_SCHEMA_NAME,
     "description": "The wall-clock instant of a log time: a gcs run log is on the simulated time line, "
-                   "these samples (about one per wall second) say when it really was",
+    "these samples (about one per wall second) say when it really was",
     "type": "object",
     "properties": {"wall_time_ns": {"type": "integer", "description": "ns since the Unix epoch, wall clock"}},
     "required": ["wall_time_ns"],
@@ -259,8 +267,11 @@ FORMATION_CONFIG_SCHEMA: dict[str, Any] = {
     "description": "What the formation is judged by (gcs.formation.convergence), written when the formation starts",
     "type": "object",
     "properties": {
-        "sysids": {"type": "array", "items": {"type": "integer", "minimum": 1, "maximum": 255},
-                   "description": "every mission vehicle"},
+        "sysids": {
+            "type": "array",
+            "items": {"type": "integer", "minimum": 1, "maximum": 255},
+            "description": "every mission vehicle",
+        },
         "radius_tolerance_m": _numbers("references' radius (and altitude) tolerance, m"),
         "spacing_tolerance_m": _numbers("references' neighbour-spacing tolerance, m"),
         "tracking_tolerance_m": _numbers("reported position against reference, m"),
@@ -271,19 +282,32 @@ FORMATION_CONFIG_SCHEMA: dict[str, Any] = {
         "d_targ_m": _numbers("circle radius, m"),
         "altitude_m": _numbers("target altitude, m"),
         "safety_distance_m": _numbers("minimum separation guard, m"),
-        "reported_accuracy_m": {"type": "object", "additionalProperties": _NUMBER_OR_NULL,
-                                "description": "per sysid: the horizontal position accuracy it reports "
-                                               "(GPS_RAW_INT h_acc), m; null: none reported"},
+        "reported_accuracy_m": {
+            "type": "object",
+            "additionalProperties": _NUMBER_OR_NULL,
+            "description": "per sysid: the horizontal position accuracy it reports "
+            "(GPS_RAW_INT h_acc), m; null: none reported",
+        },
     },
-    "required": ["sysids", "radius_tolerance_m", "spacing_tolerance_m", "tracking_tolerance_m",
-                 "speed_tolerance_mps", "hold_time_s", "timeout_s", "climb_time_s", "d_targ_m", "altitude_m"],
+    "required": [
+        "sysids",
+        "radius_tolerance_m",
+        "spacing_tolerance_m",
+        "tracking_tolerance_m",
+        "speed_tolerance_mps",
+        "hold_time_s",
+        "timeout_s",
+        "climb_time_s",
+        "d_targ_m",
+        "altitude_m",
+    ],
 }
 
 FORMATION_CHECK_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": FORMATION_CHECK_SCHEMA_NAME,
     "description": "One convergence check of the formation (gcs.formation.convergence): references against the circle, "
-                   "reported positions against references; null where undefined",
+    "reported positions against references; null where undefined",
     "type": "object",
     "properties": {
         "t_s": {"type": "number", "description": "mission seconds since the formation began"},
@@ -303,8 +327,17 @@ FORMATION_CHECK_SCHEMA: dict[str, Any] = {
         "d_near_m": _numbers("neighbour spacing of the circle for the vehicles flying, m"),
         "min_separation_m": _numbers("smallest measured 3-D separation since the previous check, m"),
     },
-    "required": ["t_s", "sysids", "after_climb", "ref_radius_error_m", "ref_spacing_error_m", "ref_altitude_error_m",
-                 "ref_speed_mps", "tracking_error_m", "tracking_m"],
+    "required": [
+        "t_s",
+        "sysids",
+        "after_climb",
+        "ref_radius_error_m",
+        "ref_spacing_error_m",
+        "ref_altitude_error_m",
+        "ref_speed_mps",
+        "tracking_error_m",
+        "tracking_m",
+    ],
 }
 
 FLIGHT_OUTCOME_SCHEMA: dict[str, Any] = {
@@ -317,19 +350,30 @@ FLIGHT_OUTCOME_SCHEMA: dict[str, Any] = {
         "stopped_by_user": {"type": "boolean"},
         "errors": {"type": "array", "items": {"type": "string"}},
         "min_separation_m": _numbers("smallest measured 3-D separation since the last formation check, m"),
-        "vehicles": {"type": "array", "items": {
-            "type": "object",
-            "properties": {
-                "sysid": {"type": "integer"},
-                "ending": {"enum": ["landed_disarmed", "landed_by_failsafe", "lost_airborne", "left_airborne",
-                                    "landed_armed", "never_flew"]},
-                "ending_text": {"type": "string", "description": "the ending, in words"},
-                "engaged": {"type": "boolean"},
-                "lost": {"type": "boolean"},
-                "error": {"type": ["string", "null"]},
+        "vehicles": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "sysid": {"type": "integer"},
+                    "ending": {
+                        "enum": [
+                            "landed_disarmed",
+                            "landed_by_failsafe",
+                            "lost_airborne",
+                            "left_airborne",
+                            "landed_armed",
+                            "never_flew",
+                        ]
+                    },
+                    "ending_text": {"type": "string", "description": "the ending, in words"},
+                    "engaged": {"type": "boolean"},
+                    "lost": {"type": "boolean"},
+                    "error": {"type": ["string", "null"]},
+                },
+                "required": ["sysid", "ending"],
             },
-            "required": ["sysid", "ending"],
-        }},
+        },
     },
     "required": ["completed", "vehicles"],
 }

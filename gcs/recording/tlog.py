@@ -11,8 +11,8 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
-from gcs.recording.logread import iter_raw_frames
 from gcs.link.messages import Direction
+from gcs.recording.logread import iter_raw_frames
 
 _STAMP = struct.Struct(">Q")
 

@@ -22,8 +22,13 @@ def _imports(path: Path, modules: set[str] | None = None) -> set[str]:
     """Every project module ``path`` imports. ``from a.b import c`` is module ``a.b.c`` when that is
     one of ``modules`` (a submodule), else ``a.b`` (a name defined there)."""
     tree = ast.parse(path.read_text("utf-8"), str(path))
-    annotation_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If) and _is_type_checking(block.test)
-                       for stmt in block.body for n in ast.walk(stmt)}
+    annotation_only = {
+        id(n)
+        for block in ast.walk(tree)
+        if isinstance(block, ast.If) and _is_type_checking(block.test)
+        for stmt in block.body
+        for n in ast.walk(stmt)
+    }
     out = set()
     for node in ast.walk(tree):
         if id(node) in annotation_only:
@@ -39,7 +44,8 @@ def _imports(path: Path, modules: set[str] | None = None) -> set[str]:
 
 def _is_type_checking(test: ast.expr) -> bool:
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def _graph() -> dict[str, set[str]]:
@@ -103,8 +109,12 @@ def test_gcs_and_vehicle_sim_never_import_each_other_and_nothing_imports_the_mon
 
 
 def test_the_shared_leaves_import_no_other_package():
-    bad = [f"{m} -> {d}" for m, deps in _graph().items() for d in deps
-           if _package_of(m) in LEAVES and _package_of(d) not in LEAVES]
+    bad = [
+        f"{m} -> {d}"
+        for m, deps in _graph().items()
+        for d in deps
+        if _package_of(m) in LEAVES and _package_of(d) not in LEAVES
+    ]
     assert bad == []
 
 
@@ -116,6 +126,8 @@ def test_the_reader_sees_imports_inside_functions_too(tmp_path):
 
 def test_the_reader_leaves_out_imports_for_annotations_only(tmp_path):
     probe = tmp_path / "probe.py"
-    probe.write_text("from typing import TYPE_CHECKING\nimport typing\nif TYPE_CHECKING:\n    from gcs.flight import X\n"
-                     "if typing.TYPE_CHECKING:\n    import vehicle_sim.node\nelse:\n    import gcs.session\n")
+    probe.write_text(
+        "from typing import TYPE_CHECKING\nimport typing\nif TYPE_CHECKING:\n    from gcs.flight import X\n"
+        "if typing.TYPE_CHECKING:\n    import vehicle_sim.node\nelse:\n    import gcs.session\n"
+    )
     assert _imports(probe, {"gcs.flight", "vehicle_sim.node", "gcs.session"}) == {"gcs.session"}

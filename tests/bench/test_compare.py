@@ -22,33 +22,62 @@ def compare():
 
 
 def test_a_json_document_is_read_with_records_keyed_by_their_n(compare):
-    doc = {"results": [{"n": 5, "us_per_step": 9.4, "neighbour_search": "brute"}, {"n": 100, "us_per_step": 40.0}],
-           "ok": True, "dt_s": 0.02}
+    doc = {
+        "results": [{"n": 5, "us_per_step": 9.4, "neighbour_search": "brute"}, {"n": 100, "us_per_step": 40.0}],
+        "ok": True,
+        "dt_s": 0.02,
+    }
     assert compare.parse_output(json.dumps(doc)) == {
-        "results[n=5].n": 5.0, "results[n=5].us_per_step": 9.4,
-        "results[n=100].n": 100.0, "results[n=100].us_per_step": 40.0, "dt_s": 0.02}
+        "results[n=5].n": 5.0,
+        "results[n=5].us_per_step": 9.4,
+        "results[n=100].n": 100.0,
+        "results[n=100].us_per_step": 40.0,
+        "dt_s": 0.02,
+    }
 
 
 def test_json_lines_are_keyed_by_their_n(compare):
     text = 'warming up\n{"n": 1, "vehicle_steps_per_s": 10}\n{"n": 100, "vehicle_steps_per_s": 30}\n'
-    assert compare.parse_output(text) == {"n=1.n": 1.0, "n=1.vehicle_steps_per_s": 10.0,
-                                          "n=100.n": 100.0, "n=100.vehicle_steps_per_s": 30.0}
+    assert compare.parse_output(text) == {
+        "n=1.n": 1.0,
+        "n=1.vehicle_steps_per_s": 10.0,
+        "n=100.n": 100.0,
+        "n=100.vehicle_steps_per_s": 30.0,
+    }
 
 
-@pytest.mark.parametrize("path, lower", [("results[n=5].us_per_step", True), ("a.vehicle_steps_per_s", False),
-                                         ("batch.rtf_cpu", False), ("one_seed.wall_s", True),
-                                         ("real_time_factor", False), ("x.neighbour_search_us", True),
-                                         ("us_per_vehicle_tick.mean", True), ("all_runs_us_per_vehicle_tick_mean[0]", True),
-                                         ("cases.batch.rtf_cpu", False), ("n=100.vehicle_steps_per_s", False)])
+@pytest.mark.parametrize(
+    "path, lower",
+    [
+        ("results[n=5].us_per_step", True),
+        ("a.vehicle_steps_per_s", False),
+        ("batch.rtf_cpu", False),
+        ("one_seed.wall_s", True),
+        ("real_time_factor", False),
+        ("x.neighbour_search_us", True),
+        ("us_per_vehicle_tick.mean", True),
+        ("all_runs_us_per_vehicle_tick_mean[0]", True),
+        ("cases.batch.rtf_cpu", False),
+        ("n=100.vehicle_steps_per_s", False),
+    ],
+)
 def test_times_are_better_low_and_rates_high(compare, path, lower):
     assert compare.lower_is_better(path) is lower
 
 
 def test_the_comparison_takes_medians_and_names_the_faster_revision(compare):
-    rounds = {"A": [{"x.us_per_step": 10.0, "x.steps_per_s": 100.0}, {"x.us_per_step": 12.0, "x.steps_per_s": 80.0},
-                    {"x.us_per_step": 30.0, "x.steps_per_s": 30.0}],
-              "B": [{"x.us_per_step": 8.0, "x.steps_per_s": 120.0}, {"x.us_per_step": 9.0, "x.steps_per_s": 110.0},
-                    {"x.us_per_step": 7.0, "x.steps_per_s": 150.0}]}
+    rounds = {
+        "A": [
+            {"x.us_per_step": 10.0, "x.steps_per_s": 100.0},
+            {"x.us_per_step": 12.0, "x.steps_per_s": 80.0},
+            {"x.us_per_step": 30.0, "x.steps_per_s": 30.0},
+        ],
+        "B": [
+            {"x.us_per_step": 8.0, "x.steps_per_s": 120.0},
+            {"x.us_per_step": 9.0, "x.steps_per_s": 110.0},
+            {"x.us_per_step": 7.0, "x.steps_per_s": 150.0},
+        ],
+    }
     rows = {r["figure"]: r for r in compare.compare(rounds, compare.DEFAULT_FIGURES)}
     assert rows["x.us_per_step"]["median"] == {"A": 12.0, "B": 8.0}
     assert rows["x.us_per_step"]["faster"] == "B by 50 %"

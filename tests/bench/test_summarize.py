@@ -29,14 +29,18 @@ summarize = _summarize()
 def test_the_committed_tables_are_what_the_result_files_give(path):
     make = summarize.TARGETS[path]
     assert summarize.region(path.read_text("utf-8")) == make(), (
-        f"{path.relative_to(ROOT)} is stale: run `python bench/summarize.py --write`")
+        f"{path.relative_to(ROOT)} is stale: run `python bench/summarize.py --write`"
+    )
 
 
 def test_every_committed_result_file_has_a_row_and_every_row_a_bench_script():
     rows = summarize.rows()
     files = {r.file for r in rows}
-    committed = {f"results/{p.relative_to(ROOT / 'bench' / 'results')}"
-                 for p in (ROOT / "bench" / "results").glob("*") if p.is_file()}
+    committed = {
+        f"results/{p.relative_to(ROOT / 'bench' / 'results')}"
+        for p in (ROOT / "bench" / "results").glob("*")
+        if p.is_file()
+    }
     assert committed <= files, committed - files
     for r in rows:
         script = r.bench.split()[0]

@@ -30,12 +30,16 @@ y_m = -4.0
 
 
 def test_a_negative_coordinate_list_is_the_options_value():
-    one = settings_from_args(sim_parser().parse_args(["run", "--home", "-33.8568,151.2153,10,90",
-                                                      "--start-enu", "-1,-2,0"]))
+    one = settings_from_args(
+        sim_parser().parse_args(["run", "--home", "-33.8568,151.2153,10,90", "--start-enu", "-1,-2,0"])
+    )
     assert one.home[:2] == (-33.8568, 151.2153)
     assert one.start_enu == (-1.0, -2.0, 0.0)
-    many = settings_from_args(sim_parser().parse_args(["run", "--home", "-0.5,-78.5,2800", "--count", "2",
-                                                       "--start-enu-list", "-5,0,0;5,-2.5,0"]))
+    many = settings_from_args(
+        sim_parser().parse_args(
+            ["run", "--home", "-0.5,-78.5,2800", "--count", "2", "--start-enu-list", "-5,0,0;5,-2.5,0"]
+        )
+    )
     assert many.home[:2] == (-0.5, -78.5)
     assert many.start_enu_list == ((-5.0, 0.0, 0.0), (5.0, -2.5, 0.0))
 
@@ -48,8 +52,9 @@ def test_an_unknown_option_is_still_an_error(capsys):
 
 
 def test_gcs_takes_negative_values_too():
-    args = gcs_parser().parse_args(["relay", "--listen", "udpin:127.0.0.1:1", "--to", "udpout:127.0.0.1:2",
-                                    "--seed", "-3"])
+    args = gcs_parser().parse_args(
+        ["relay", "--listen", "udpin:127.0.0.1:1", "--to", "udpout:127.0.0.1:2", "--seed", "-3"]
+    )
     assert args.seed == -3
 
 
@@ -58,8 +63,7 @@ def test_the_command_lines_gcs_run_builds_for_the_southern_hemisphere_parse(per_
     mission = parse_mission(SOUTH_WEST)
     groups = [[0], [1]] if per_process == 1 else [[0, 1]]
     for group in groups:
-        argv = (vehicle_args(mission, group[0], 14540) if len(group) == 1
-                else group_args(mission, group, [14540, 14541]))
+        argv = vehicle_args(mission, group[0], 14540) if len(group) == 1 else group_args(mission, group, [14540, 14541])
         settings = settings_from_args(sim_parser().parse_args(argv))
         lat, lon, _alt = mission.start_geodetic()[group[0]]
         assert settings.home[0] == pytest.approx(lat, abs=1e-9) and lat < 0

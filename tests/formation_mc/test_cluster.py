@@ -21,8 +21,25 @@ N_SEEDS = 24
 
 
 def _simulate(out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gcs", "simulate", str(MISSION), "--seeds", SEEDS, "--batch", "6",
-                             "--out", str(out), *extra], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "simulate",
+            str(MISSION),
+            "--seeds",
+            SEEDS,
+            "--batch",
+            "6",
+            "--out",
+            str(out),
+            *extra,
+        ],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _reports(out: Path) -> dict[int, dict]:
@@ -38,8 +55,12 @@ def test_a_two_worker_cluster_gives_the_same_reports_and_flies_a_killed_workers_
     distributed = pytest.importorskip("distributed")
     reference = _simulate(tmp_path / "one_process")
     assert reference.wait(timeout=300) == 0, reference.stderr.read()[-3000:]
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         run = _simulate(tmp_path / "cluster", "--cluster", cluster.scheduler_address)
         stderr: list[str] = []
         reader = threading.Thread(target=lambda: stderr.extend(run.stderr), daemon=True)
@@ -69,9 +90,25 @@ def test_an_unreachable_cluster_is_a_one_line_error(tmp_path):
     with socket.socket() as s:  # a port nobody serves
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = subprocess.run([sys.executable, "-m", "gcs", "simulate", str(MISSION), "--seeds", "1",
-                           "--cluster", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "x")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcs",
+            "simulate",
+            str(MISSION),
+            "--seeds",
+            "1",
+            "--cluster",
+            f"tcp://127.0.0.1:{port}",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"--cluster tcp://127.0.0.1:{port}: cannot reach the scheduler" in lines[0], proc.stderr

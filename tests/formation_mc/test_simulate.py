@@ -35,16 +35,22 @@ def _gcs_run_report(key: str) -> dict:
 def light_run(tmp_path_factory):
     """``gcs simulate`` of thesis_3quad, seeds 1-2, light turbulence (one batch)."""
     out = tmp_path_factory.mktemp("mc")
-    proc = subprocess.run(GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--seeds", "1-2", "--wind", "light",
-                                 "--out", str(out)], capture_output=True, text=True, timeout=240, cwd=ROOT)
+    proc = subprocess.run(
+        GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--seeds", "1-2", "--wind", "light", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=ROOT,
+    )
     return proc, out
 
 
 #: Fields of a gcs run report that describe its processes and links, which gcs simulate has not: CPU
 #: pinning, lockstep, start-up wall time, a user's stop, the convergence checks as logged, the
 #: accuracies the vehicles reported over MAVLink.
-GCS_RUN_ONLY = frozenset({"cpu_affinity", "lockstep", "lockstep_pipeline", "startup_wall_s", "stopped_by_user",
-                          "formation.checks"})
+GCS_RUN_ONLY = frozenset(
+    {"cpu_affinity", "lockstep", "lockstep_pipeline", "startup_wall_s", "stopped_by_user", "formation.checks"}
+)
 
 
 def _keys(d, prefix=""):
@@ -68,8 +74,11 @@ def test_seeded_3quad_converges_with_gcs_run_report_fields(light_run):
         rep = json.loads((out / f"seed_{seed:04d}" / "report.json").read_text())
         assert rep["seed"] == seed and rep["wind"] == "light" and rep["controller"] == "ib"
         assert rep["formation"]["converged"] and rep["completed"] and not rep["formation"]["lost"]
-        missing = {k for k in _keys(ref) - _keys(rep)
-                   if k not in GCS_RUN_ONLY and not k.startswith("formation.reported_accuracy_m.")}
+        missing = {
+            k
+            for k in _keys(ref) - _keys(rep)
+            if k not in GCS_RUN_ONLY and not k.startswith("formation.reported_accuracy_m.")
+        }
         assert not missing, sorted(missing)
         assert sorted(rep["vehicles"]) == sorted(ref["vehicles"])
         for sysid, v in rep["vehicles"].items():
@@ -138,8 +147,14 @@ def bad_option_runs(tmp_path_factory):
     from tests.parallel_cli import run_all
 
     outs = [tmp_path_factory.mktemp("bad_option") for _ in BAD_OPTIONS]
-    procs = run_all([GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out)] + args
-                     for out, (args, _) in zip(outs, BAD_OPTIONS)], timeout_s=120, cwd=ROOT)
+    procs = run_all(
+        [
+            GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out)] + args
+            for out, (args, _) in zip(outs, BAD_OPTIONS)
+        ],
+        timeout_s=120,
+        cwd=ROOT,
+    )
     return {" ".join(args): (proc, out) for (args, _), proc, out in zip(BAD_OPTIONS, procs, outs)}
 
 
@@ -157,13 +172,19 @@ def test_bad_options_give_one_line_errors(args, message, bad_option_runs):
 def test_bad_mission_gives_a_one_line_error(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text((MISSIONS / "thesis_3quad.toml").read_text().replace("rate_hz = 50.0", "rate_hz = -5.0"))
-    proc = subprocess.run(GCS + ["simulate", str(bad), "--out", str(tmp_path / "out")],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        GCS + ["simulate", str(bad), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "bad.toml" in lines[0] and "rate_hz" in lines[0], proc.stderr
-    missing = subprocess.run(GCS + ["simulate", str(tmp_path / "nope.toml")], capture_output=True, text=True,
-                             timeout=120, cwd=ROOT)
+    missing = subprocess.run(
+        GCS + ["simulate", str(tmp_path / "nope.toml")], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
     assert missing.returncode == 2 and len(missing.stderr.strip().splitlines()) == 1
     assert "nope.toml" in missing.stderr
 
@@ -173,14 +194,15 @@ def test_help_of_both_entry_points_lists_the_options():
     for cmd in (GCS + ["simulate", "--help"], [sys.executable, "-m", "formation_mc", "--help"]):
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
         assert proc.returncode == 0
-        for flag in ("--seeds", "--controller", "--wind", "--out", "--jobs", "--batch", "summary.json",
-                     "report.json"):
+        for flag in ("--seeds", "--controller", "--wind", "--out", "--jobs", "--batch", "summary.json", "report.json"):
             assert flag in proc.stdout, (cmd, flag)
 
 
 def test_gcs_does_not_import_formation_mc_or_vehicle_sim():
-    code = ("import sys, gcs.cli; gcs.cli.build_parser(); "
-            "print([m for m in sys.modules if m.split('.')[0] in ('formation_mc', 'vehicle_sim')])")
+    code = (
+        "import sys, gcs.cli; gcs.cli.build_parser(); "
+        "print([m for m in sys.modules if m.split('.')[0] in ('formation_mc', 'vehicle_sim')])"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
@@ -200,8 +222,12 @@ def _pids_with(marker: str) -> list[int]:
 @pytest.mark.e2e
 def test_ctrl_c_to_gcs_simulate_stops_the_simulator(tmp_path):
     out = tmp_path / "interrupted_run"
-    proc = subprocess.Popen(GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--seeds", "1-50",
-                                   "--out", str(out)], stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    proc = subprocess.Popen(
+        GCS + ["simulate", str(MISSIONS / "thesis_3quad.toml"), "--seeds", "1-50", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         deadline = time.monotonic() + 120.0
         started = False
@@ -228,12 +254,15 @@ def test_ctrl_c_to_gcs_simulate_stops_the_simulator(tmp_path):
 
 
 def test_ardupilot_missions_are_refused_with_the_reason():
-    from formation_mc.engine import check_supported
     from clikit.errors import UserError
+    from formation_mc.engine import check_supported
     from gcs.mission import parse_mission
 
-    text = (MISSIONS / "thesis_3quad.toml").read_text().replace('airframe = "os4"',
-                                                                 'airframe = "os4"\nautopilot = "ardupilot"')
+    text = (
+        (MISSIONS / "thesis_3quad.toml")
+        .read_text()
+        .replace('airframe = "os4"', 'airframe = "os4"\nautopilot = "ardupilot"')
+    )
     mission = parse_mission(text, "ap.toml", base_dir=MISSIONS)
     with pytest.raises(UserError, match="vehicle 1 is simulated as ardupilot.*PX4 vehicles only"):
         check_supported(mission)
@@ -245,12 +274,14 @@ def test_simulation_params_are_reported_as_not_applied(tmp_path):
     named in a warning (here the run then stops at its --out, which is a file, before flying)."""
     import io
 
-    from formation_mc.cli import build_parser, run
     from clikit.errors import UserError
+    from formation_mc.cli import build_parser, run
 
     mission = tmp_path / "params.toml"
-    mission.write_text((ROOT / "missions" / "thesis_3quad.toml").read_text()
-                       + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.0\nNAV_DLL_ACT = 3\n")
+    mission.write_text(
+        (ROOT / "missions" / "thesis_3quad.toml").read_text()
+        + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.0\nNAV_DLL_ACT = 3\n"
+    )
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     stream = io.StringIO()

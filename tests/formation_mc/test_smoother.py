@@ -21,9 +21,13 @@ def _enu_of_ned(v):
 
 def _node_in_air():
     batch = VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(0), start_pos_enu_m=np.zeros((1, 3)))
-    node = VehicleNode(batch, 0, make_personality("px4", 1), [],
-                       NodeConfig(sysid=1, home=GeodeticPoint(40.0, 29.0, 100.0), origin_delay_s=0.0,
-                                  ready_delay_s=0.0))
+    node = VehicleNode(
+        batch,
+        0,
+        make_personality("px4", 1),
+        [],
+        NodeConfig(sysid=1, home=GeodeticPoint(40.0, 29.0, 100.0), origin_delay_s=0.0, ready_delay_s=0.0),
+    )
     # Lift the true state off the ground (the smoother's ground rule only applies on the ground).
     batch.state.pos_enu_m[0] = (0.3, -0.2, 4.0)
     batch.state.vel_enu_mps[0] = (0.5, 0.1, 0.0)
@@ -51,13 +55,27 @@ def test_batch_smoother_matches_vehicle_node(case):
         else:
             pos, vel, acc, yaw = np.array([2.0, 1.0, -3.0]), np.full(3, np.nan), np.full(3, np.nan), -0.4
         node._smooth(SetpointTarget(pos, vel, acc, yaw), lim, dt)
-        sm.step(np.array([0]), _enu_of_ned(pos)[None], _enu_of_ned(vel)[None], _enu_of_ned(acc)[None],
-                np.array([math.pi / 2 - yaw if np.isfinite(yaw) else np.nan]),
-                np.array([[lim[0], lim[1], lim[2]]]), np.array([limits.yaw_rate_radps]),
-                batch.state.pos_enu_m.copy(), batch.state.vel_enu_mps.copy(), np.array([False]), dt)
+        sm.step(
+            np.array([0]),
+            _enu_of_ned(pos)[None],
+            _enu_of_ned(vel)[None],
+            _enu_of_ned(acc)[None],
+            np.array([math.pi / 2 - yaw if np.isfinite(yaw) else np.nan]),
+            np.array([[lim[0], lim[1], lim[2]]]),
+            np.array([limits.yaw_rate_radps]),
+            batch.state.pos_enu_m.copy(),
+            batch.state.vel_enu_mps.copy(),
+            np.array([False]),
+            dt,
+        )
         out = node._ref.out
-        for got, k in ((sm.pos_enu_m, 0), (sm.vel_enu_mps, 1), (sm.acc_enu_mps2, 2), (sm.jerk_enu_mps3, 3),
-                       (sm.snap_enu_mps4, 4)):
+        for got, k in (
+            (sm.pos_enu_m, 0),
+            (sm.vel_enu_mps, 1),
+            (sm.acc_enu_mps2, 2),
+            (sm.jerk_enu_mps3, 3),
+            (sm.snap_enu_mps4, 4),
+        ):
             np.testing.assert_allclose(got[0], _enu_of_ned(out[k]), atol=1e-9)
         np.testing.assert_allclose(sm.stage1_pos_enu_m[0], _enu_of_ned(node._ref.pos), atol=1e-9)
         np.testing.assert_allclose(sm.stage1_vel_enu_mps[0], _enu_of_ned(node._ref.vel), atol=1e-9)
@@ -73,7 +91,7 @@ def test_batch_rows_are_the_single_row_call():
     p0 = rng.uniform(-3.0, 3.0, (n, 3))
     yaw0 = rng.uniform(-3.0, 3.0, n)
     batch = BatchSmoother(p0, yaw0)
-    singles = [BatchSmoother(p0[i:i + 1], yaw0[i:i + 1]) for i in range(n)]
+    singles = [BatchSmoother(p0[i : i + 1], yaw0[i : i + 1]) for i in range(n)]
     limits = np.tile([2.0, 1.0, 0.7], (n, 1))
     yaw_max = np.full(n, 0.8)
     on_ground = np.array([False, False, True, False, False])
@@ -90,14 +108,37 @@ def test_batch_rows_are_the_single_row_call():
         actual_pos = p0 + 0.05 * t
         actual_vel = np.full((n, 3), 0.05)
         rows = np.arange(n) if k % 10 else np.array([0, 2, 3])  # some steps leave rows 1 and 4 alone
-        batch.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits, yaw_max, actual_pos, actual_vel, on_ground, dt,
-                   age)
+        batch.step(
+            rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, limits, yaw_max, actual_pos, actual_vel, on_ground, dt, age
+        )
         for i in rows:
             s = slice(i, i + 1)
-            singles[i].step(np.array([0]), cmd_pos[s], cmd_vel[s], cmd_acc[s], cmd_yaw[s], limits[s], yaw_max[s],
-                            actual_pos[s], actual_vel[s], on_ground[s], dt, age[s])
+            singles[i].step(
+                np.array([0]),
+                cmd_pos[s],
+                cmd_vel[s],
+                cmd_acc[s],
+                cmd_yaw[s],
+                limits[s],
+                yaw_max[s],
+                actual_pos[s],
+                actual_vel[s],
+                on_ground[s],
+                dt,
+                age[s],
+            )
     for i in range(n):
-        for name in ("pos_enu_m", "vel_enu_mps", "acc_enu_mps2", "jerk_enu_mps3", "snap_enu_mps4", "yaw_enu_rad",
-                     "yaw_rate_enu_radps", "stage1_pos_enu_m", "stage1_vel_enu_mps", "stage1_acc_enu_mps2"):
+        for name in (
+            "pos_enu_m",
+            "vel_enu_mps",
+            "acc_enu_mps2",
+            "jerk_enu_mps3",
+            "snap_enu_mps4",
+            "yaw_enu_rad",
+            "yaw_rate_enu_radps",
+            "stage1_pos_enu_m",
+            "stage1_vel_enu_mps",
+            "stage1_acc_enu_mps2",
+        ):
             assert np.array_equal(getattr(batch, name)[i], getattr(singles[i], name)[0]), (i, name)
     assert np.isfinite(batch.snap_enu_mps4).all() and np.abs(batch.jerk_enu_mps3).max() > 0.0

@@ -47,7 +47,7 @@ class FakeConfig:
 
 @dataclass
 class FakeLog:
-    commands: list = field(default_factory=list)   # (command, confirmation, params tuple)
+    commands: list = field(default_factory=list)  # (command, confirmation, params tuple)
     setpoints: list = field(default_factory=list)  # SET_POSITION_TARGET_LOCAL_NED messages
     gcs_heartbeats: int = 0
 
@@ -97,9 +97,19 @@ class FakeAutopilot(asyncio.DatagramProtocol):
     async def _heartbeats(self) -> None:
         while True:
             if self.heartbeats_on:
-                base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, self.cfg.autopilot, base,
-                                                            self.custom_mode, mavlink.MAV_STATE_STANDBY, 3))
+                base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+                )
+                self.send(
+                    mavlink.MAVLink_heartbeat_message(
+                        mavlink.MAV_TYPE_QUADROTOR,
+                        self.cfg.autopilot,
+                        base,
+                        self.custom_mode,
+                        mavlink.MAV_STATE_STANDBY,
+                        3,
+                    )
+                )
             await asyncio.sleep(self.cfg.heartbeat_period_s)
 
     async def _telemetry(self) -> None:
@@ -148,8 +158,11 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 == 1.0 and self._arm_refusals_left > 0:
                 self._arm_refusals_left -= 1
-                self.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL,
-                                                             b"PreArm: Need Position Estimate", 0, 0))
+                self.send(
+                    mavlink.MAVLink_statustext_message(
+                        mavlink.MAV_SEVERITY_CRITICAL, b"PreArm: Need Position Estimate", 0, 0
+                    )
+                )
                 self._ack(c, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
                 return
             self.armed = msg.param1 == 1.0
@@ -176,9 +189,14 @@ class FakeAutopilot(asyncio.DatagramProtocol):
             self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if int(msg.param1) == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-                self.send(mavlink.MAVLink_gps_global_origin_message(
-                    int(self.cfg.origin_lat_deg * 1e7), int(self.cfg.origin_lon_deg * 1e7),
-                    int(self.cfg.origin_alt_m * 1e3), 0))
+                self.send(
+                    mavlink.MAVLink_gps_global_origin_message(
+                        int(self.cfg.origin_lat_deg * 1e7),
+                        int(self.cfg.origin_lon_deg * 1e7),
+                        int(self.cfg.origin_alt_m * 1e3),
+                        0,
+                    )
+                )
             self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
         else:
             self._ack(c, mavlink.MAV_RESULT_ACCEPTED)

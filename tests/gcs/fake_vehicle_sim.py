@@ -35,8 +35,17 @@ async def main() -> None:
     pid_dir = os.environ.get("FAKE_SIM_PID_DIR")
     if pid_dir:
         Path(pid_dir, f"{args.sysid}.pid").write_text(str(os.getpid()))
-    fake = await FakeAutopilot(FakeConfig(sysid=args.sysid, autopilot=autopilot, origin_lat_deg=lat,
-                                          origin_lon_deg=lon, origin_alt_m=alt, time_scale=args.speedup), port).start()
+    fake = await FakeAutopilot(
+        FakeConfig(
+            sysid=args.sysid,
+            autopilot=autopilot,
+            origin_lat_deg=lat,
+            origin_lon_deg=lon,
+            origin_alt_m=alt,
+            time_scale=args.speedup,
+        ),
+        port,
+    ).start()
     stop = asyncio.Event()
     asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
     await stop.wait()

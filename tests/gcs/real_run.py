@@ -31,8 +31,9 @@ REAL_RUN_SPEEDUP = "3"
 REAL_RUN_SCENARIO = ("--controller", "ib", "--wind", "none", "--seed", "1")
 
 
-def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02,
-                 origin: tuple[float, float] | None = None) -> Path:
+def mission_copy(
+    tmp_path: Path, name: str, tolerance_m: float = 0.02, origin: tuple[float, float] | None = None
+) -> Path:
     """The shipped mission with a convergence tolerance tighter than the acceptance bound, and
     (``origin``: latitude and longitude, degrees) its world origin moved elsewhere on Earth.
 
@@ -41,8 +42,11 @@ def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02,
     """
     text = (MISSIONS / name).read_text()
     assert "\n[formation]\n" in text
-    text = text.replace("\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tolerance_m}\n"
-                                            f"spacing_tolerance_m = {tolerance_m}\n", 1)
+    text = text.replace(
+        "\n[formation]\n",
+        f"\n[formation]\nradius_tolerance_m = {tolerance_m}\nspacing_tolerance_m = {tolerance_m}\n",
+        1,
+    )
     if origin is not None:
         lat_deg, lon_deg = origin
         text, n_lat = re.subn(r"(?m)^lat_deg = [-0-9.]+$", f"lat_deg = {lat_deg}", text, count=1)
@@ -51,6 +55,7 @@ def mission_copy(tmp_path: Path, name: str, tolerance_m: float = 0.02,
     path = tmp_path / name
     path.write_text(text)
     return path
+
 
 SYSIDS = (1, 2, 3)
 LIVE_TOPICS = ("/scene",) + tuple(f"/vehicle{i}/pose" for i in SYSIDS)
@@ -93,13 +98,21 @@ def watch_live(port: int, capture: LiveCapture, stop: threading.Event) -> None:
             if op == 0x1:
                 msg = json.loads(payload)
                 unknown = re.fullmatch(r"Unknown channel ID: (\d+)", str(msg.get("message", "")))
-                if msg.get("op") == "status" and unknown and int(unknown.group(1)) in sub_of_channel \
-                        and capture.resubscribed < 20:
+                if (
+                    msg.get("op") == "status"
+                    and unknown
+                    and int(unknown.group(1)) in sub_of_channel
+                    and capture.resubscribed < 20
+                ):
                     channel_id = int(unknown.group(1))
                     capture.resubscribed += 1
                     time.sleep(0.05)
-                    client.send_json({"op": "subscribe",
-                                      "subscriptions": [{"id": sub_of_channel[channel_id], "channelId": channel_id}]})
+                    client.send_json(
+                        {
+                            "op": "subscribe",
+                            "subscriptions": [{"id": sub_of_channel[channel_id], "channelId": channel_id}],
+                        }
+                    )
                 elif msg.get("op") == "advertise":
                     subs = []
                     for ch in msg["channels"]:
@@ -157,9 +170,28 @@ def fly_real_run(base: Path) -> RealRun:
 
     mission = mission_copy(base, "thesis_3quad.toml")
     out = base / "out"
-    proc = subprocess.Popen(GCS + ["run", str(mission), "--out", str(out), "--speedup", REAL_RUN_SPEEDUP,
-                                   *REAL_RUN_SCENARIO, "--base-port", "0", "--live", "--live-port", "0", "-q"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        GCS
+        + [
+            "run",
+            str(mission),
+            "--out",
+            str(out),
+            "--speedup",
+            REAL_RUN_SPEEDUP,
+            *REAL_RUN_SCENARIO,
+            "--base-port",
+            "0",
+            "--live",
+            "--live-port",
+            "0",
+            "-q",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     capture, stop = LiveCapture(), threading.Event()
     watcher = None
@@ -192,5 +224,14 @@ def fly_real_run(base: Path) -> RealRun:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         records = [(ch.id, m.log_time, m.data) for _s, ch, m in reader.iter_messages(log_time_order=False)]
-    return RealRun(out, proc.returncode, output, json.loads((out / "report.json").read_text()), capture, ended,
-                   dict(summary.channels), dict(summary.schemas), records)
+    return RealRun(
+        out,
+        proc.returncode,
+        output,
+        json.loads((out / "report.json").read_text()),
+        capture,
+        ended,
+        dict(summary.channels),
+        dict(summary.schemas),
+        records,
+    )

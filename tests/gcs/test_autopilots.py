@@ -114,8 +114,11 @@ def test_ardupilot_guided_arm_takeoff_in_that_order():
     adapter, fake, progress, error, heartbeat = asyncio.run(_engage(config))
     assert error is None
     assert adapter.kind is AutopilotKind.ARDUPILOT
-    assert _command_ids(fake) == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                                  mavlink.MAV_CMD_NAV_TAKEOFF]
+    assert _command_ids(fake) == [
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_CMD_NAV_TAKEOFF,
+    ]
     takeoff = fake.log.commands[-1]
     assert takeoff[2][6] == pytest.approx(ArduPilotAdapter.takeoff_alt_m)
     assert fake.log.setpoints == []  # position targets only after the takeoff

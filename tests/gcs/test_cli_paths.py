@@ -61,8 +61,10 @@ def fly_log_runs(tmp_path_factory) -> dict[str, tuple[Path, subprocess.Completed
         for sock, case in zip(held, CASES):
             # the vehicle link's port is taken: had gcs fly tried to connect first, it would fail on the link
             sock.bind(("127.0.0.1", 0))
-            argvs.append(GCS + ["fly", MISSION, "--log", str(paths[case]), "--vehicle",
-                                f"udpin:127.0.0.1:{sock.getsockname()[1]}"])
+            argvs.append(
+                GCS
+                + ["fly", MISSION, "--log", str(paths[case]), "--vehicle", f"udpin:127.0.0.1:{sock.getsockname()[1]}"]
+            )
         procs = run_all(argvs, timeout_s=60, cwd=ROOT)
     finally:
         for sock in held:
@@ -106,9 +108,24 @@ def run_out_runs(tmp_path_factory) -> dict[str, tuple[Path, Path, subprocess.Com
         out = _bad_paths(tmp_path)[case].parent if case != "in /proc" else Path("/proc")
         cases[case] = (out, tmp_path / "simulator_started")
     # a "simulator" that only leaves a mark: it must never run
-    procs = run_all([GCS + ["run", MISSION, "--out", str(out), "--base-port", "0", "--vehicle-sim",
-                            f"{sys.executable} -c \"open({str(marker)!r}, 'w')\""] for out, marker in cases.values()],
-                    timeout_s=60, cwd=ROOT)
+    procs = run_all(
+        [
+            GCS
+            + [
+                "run",
+                MISSION,
+                "--out",
+                str(out),
+                "--base-port",
+                "0",
+                "--vehicle-sim",
+                f"{sys.executable} -c \"open({str(marker)!r}, 'w')\"",
+            ]
+            for out, marker in cases.values()
+        ],
+        timeout_s=60,
+        cwd=ROOT,
+    )
     return {case: (out, marker, proc) for (case, (out, marker)), proc in zip(cases.items(), procs)}
 
 

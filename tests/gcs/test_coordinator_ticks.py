@@ -43,11 +43,10 @@ def test_one_step_per_tick_whatever_the_clock_offset():
     climb_ticks = round(CLIMB_S / PERIOD_S)
     for start_s, t0_tick in cases:
         steps = _ticks(start_s, t0_tick, coordinator_steps_due)
-        assert set(steps[:climb_ticks - 1]) == {0}, (start_s, t0_tick)  # climbing: no horizontal motion
-        assert set(steps[climb_ticks + 1:]) == {1}, (start_s, t0_tick)  # then one step every tick
+        assert set(steps[: climb_ticks - 1]) == {0}, (start_s, t0_tick)  # climbing: no horizontal motion
+        assert set(steps[climb_ticks + 1 :]) == {1}, (start_s, t0_tick)  # then one step every tick
     # The same ticks compared exactly stutter (0 then 2 steps) in most of these runs.
-    stutters = sum(1 for start_s, t0_tick in cases
-                   if set(_ticks(start_s, t0_tick, _exact)[climb_ticks + 1:]) != {1})
+    stutters = sum(1 for start_s, t0_tick in cases if set(_ticks(start_s, t0_tick, _exact)[climb_ticks + 1 :]) != {1})
     assert stutters > 50
 
 

@@ -17,8 +17,9 @@ import pytest
 from gcs.orchestrator import CpuPlan, RunOptions, SimulatedFleet, _cpu_plan, _pinned, plan_cpus
 from tests.gcs.flights import fly_mission
 
-linux_affinity = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"),
-                                    reason="CPU affinity needs Linux (os.sched_setaffinity)")
+linux_affinity = pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity"), reason="CPU affinity needs Linux (os.sched_setaffinity)"
+)
 
 PAIR_MISSION = """
 name = "pair"
@@ -96,7 +97,11 @@ def test_pinned_moves_this_thread_and_restores_it():
 @linux_affinity
 def test_the_fleet_starts_each_process_on_its_cpu(tmp_path):
     cpu = max(os.sched_getaffinity(0))
-    child = [sys.executable, "-c", "import os, time; print(sorted(os.sched_getaffinity(0)), flush=True); time.sleep(30)"]
+    child = [
+        sys.executable,
+        "-c",
+        "import os, time; print(sorted(os.sched_getaffinity(0)), flush=True); time.sleep(30)",
+    ]
     log = tmp_path / "child.log"
     with SimulatedFleet([child], [log], cpus=[cpu]) as fleet:
         assert fleet.affinities() == [[cpu]]
@@ -115,8 +120,9 @@ def test_the_fleet_refuses_a_cpu_list_of_the_wrong_length(tmp_path):
 @pytest.mark.e2e
 @linux_affinity
 def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
-    report, out = fly_mission(tmp_path, "pair", PAIR_MISSION, "--speedup", "5", "--vehicles-per-process", "2",
-                              timeout_s=300.0)
+    report, out = fly_mission(
+        tmp_path, "pair", PAIR_MISSION, "--speedup", "5", "--vehicles-per-process", "2", timeout_s=300.0
+    )
     assert report["formation"]["converged"]
     # The mission's time runs from the first vehicle heard: no more than the simulator itself simulated
     # (the simulators' start-up, during which the clock has no vehicle to follow, is not counted).
@@ -128,8 +134,10 @@ def test_a_run_with_one_simulator_process_reports_the_cpus_it_pinned(tmp_path):
     if plan is None:  # a one-CPU machine: nothing to pin
         assert report["cpu_affinity"] is None
     else:  # read back from the OS while the simulator ran
-        assert report["cpu_affinity"] == {"ground_station": [plan.ground_station],
-                                          "vehicle_processes": [[plan.vehicle_processes[0]]]}
+        assert report["cpu_affinity"] == {
+            "ground_station": [plan.ground_station],
+            "vehicle_processes": [[plan.vehicle_processes[0]]],
+        }
 
 
 @linux_affinity

@@ -27,8 +27,9 @@ SPEEDUP = 10.0
 RATE_HZ = 20.0  # setpoints: 200 Hz of wall time at this speedup, easy on a loaded CI machine
 
 
-async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scenario=None, messages=None,
-               progress_seen=None):
+async def _fly(
+    mission, autopilots, *, drop_sysid=None, drop_after_s=None, scenario=None, messages=None, progress_seen=None
+):
     mission = replace(mission, setpoints=replace(mission.setpoints, rate_hz=RATE_HZ))
     clock = ScaledClock(SPEEDUP)
     links = [Link("udpin:127.0.0.1:0") for _ in mission.vehicles]
@@ -37,10 +38,17 @@ async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scena
     origins = mission.start_geodetic()
     fakes = []
     for i, (v, link) in enumerate(zip(mission.vehicles, links)):
-        cfg = FakeConfig(sysid=v.sysid, autopilot=autopilots[i], origin_lat_deg=origins[i, 0],
-                         origin_lon_deg=origins[i, 1], origin_alt_m=origins[i, 2], arm_refusals=2)
+        cfg = FakeConfig(
+            sysid=v.sysid,
+            autopilot=autopilots[i],
+            origin_lat_deg=origins[i, 0],
+            origin_lon_deg=origins[i, 1],
+            origin_alt_m=origins[i, 2],
+            arm_refusals=2,
+        )
         fakes.append(await FakeAutopilot(cfg, link.local_port).start())
     phases = []
+
     def progress(p):
         phases.append(p.phase)
         if progress_seen is not None:
@@ -48,10 +56,15 @@ async def _fly(mission, autopilots, *, drop_sysid=None, drop_after_s=None, scena
         if messages is not None and p.message:
             messages.append((p.message, runner.coordinator.n_active if runner.coordinator else None))
 
-    runner = FlightRunner(mission, links, clock, progress=progress,
-                          timeouts=FlightTimeouts(connect_s=20, preflight_s=20, arm_s=20, land_s=20),
-                          session_params=SessionParams(heartbeat_timeout_s=2.0),
-                          adapter_timeouts=AdapterTimeouts(arm_timeout_s=20, retry_period_s=0.5))
+    runner = FlightRunner(
+        mission,
+        links,
+        clock,
+        progress=progress,
+        timeouts=FlightTimeouts(connect_s=20, preflight_s=20, arm_s=20, land_s=20),
+        session_params=SessionParams(heartbeat_timeout_s=2.0),
+        adapter_timeouts=AdapterTimeouts(arm_timeout_s=20, retry_period_s=0.5),
+    )
 
     async def dropper():
         while runner.phase is not Phase.FORMATION:
@@ -89,8 +102,16 @@ def test_mixed_fleet_converges_lands_and_disarms():
     preflight = next(p for p in seen if p.phase is Phase.PREFLIGHT)
     assert preflight.vehicles_connected == 3  # the sessions just made count before their first heartbeat
     assert sorted(p.message.rsplit("(", 1)[1] for p in found) == ["ArduPilot)", "PX4)", "PX4)"]
-    assert [p for p in dict.fromkeys(phases)] == [Phase.CONNECT, Phase.PREFLIGHT, Phase.ARM, Phase.FORMATION,
-                                                  Phase.HOLD, Phase.LAND, Phase.DISARM, Phase.DONE]
+    assert [p for p in dict.fromkeys(phases)] == [
+        Phase.CONNECT,
+        Phase.PREFLIGHT,
+        Phase.ARM,
+        Phase.FORMATION,
+        Phase.HOLD,
+        Phase.LAND,
+        Phase.DISARM,
+        Phase.DONE,
+    ]
     assert result.final_metrics.radius_error_m < mission.formation.radius_tolerance_m
     assert result.min_separation_m > mission.formation.safety_distance_m
     final = np.array([result.vehicles[s].final_position_enu_m for s in mission.sysids])
@@ -99,7 +120,7 @@ def test_mixed_fleet_converges_lands_and_disarms():
     assert np.allclose(final[:, 2], mission.altitude.target_m, atol=0.05)
     # The minimum separation was measured along the flight: at most the final positions' (the
     # last positions measured may be one telemetry period older than these).
-    final_min_m = min(np.linalg.norm(a - b) for i, a in enumerate(final) for b in final[i + 1:])
+    final_min_m = min(np.linalg.norm(a - b) for i, a in enumerate(final) for b in final[i + 1 :])
     assert result.min_separation_m <= final_min_m + 0.05
     assert {v.autopilot for v in result.vehicles.values()} == {"px4", "ardupilot"}
     # Setpoints reach each fake in its own local frame: the last one is near its own spawn offset
@@ -126,17 +147,24 @@ def test_lost_vehicle_is_dropped_and_the_rest_respace():
     assert np.allclose(np.sort(d.min(axis=1)), 2.0 * np.sqrt(2.0), atol=2 * mission.formation.spacing_tolerance_m)
 
 
-
 def test_vehicle_processes_are_started_as_a_user_would_type_them(tmp_path):
     from gcs.mission import Controller, WindIntensity
     from gcs.orchestrator import FleetAutopilot, RunOptions, apply_overrides, vehicle_args
     from geoframes.geodesy import enu_from_geodetic
 
     mission = load_mission(MISSIONS / "thesis_5quad.toml")
-    options = RunOptions(out_dir=tmp_path, speedup=3.0, controller=Controller.PID, wind=WindIntensity.LIGHT,
-                         seed=11, autopilot=FleetAutopilot.MIXED, estimator_warmup_s=4.0)
+    options = RunOptions(
+        out_dir=tmp_path,
+        speedup=3.0,
+        controller=Controller.PID,
+        wind=WindIntensity.LIGHT,
+        seed=11,
+        autopilot=FleetAutopilot.MIXED,
+        estimator_warmup_s=4.0,
+    )
     mission = apply_overrides(mission, options)
     args = [vehicle_args(mission, i, 15000 + i) for i in range(mission.n_vehicles)]
+
     def pairs(argv: list[str]) -> dict[str, str]:  # "--opt value" and "--opt=value" alike
         tokens = [t for arg in argv[1:] for t in (arg.split("=", 1) if arg.startswith("--") else [arg])]
         return dict(zip(tokens[0::2], tokens[1::2]))
@@ -162,6 +190,7 @@ PX4_LOITER = (4 << 16) | (3 << 24)  # AUTO.LOITER: what a setpoint-loss failsafe
 def _blackout_scenario(sysid, *, land_in_failsafe, record):
     """Black out ``sysid``'s link 100 % after 2 s of formation; its failsafe holds (or lands) it;
     restore the link once the other two hold a converged n-1 formation."""
+
     async def scenario(runner, fakes, clock):
         while runner.phase is not Phase.FORMATION:
             await asyncio.sleep(0.01)
@@ -179,6 +208,7 @@ def _blackout_scenario(sysid, *, land_in_failsafe, record):
         record["n_minus_1_spacing_m"] = float(np.linalg.norm(others[0][:2] - others[1][:2]))
         record["lost_before_return"] = runner.result.vehicles[sysid].lost
         fake.link_down = False
+
     return scenario
 
 
@@ -187,9 +217,14 @@ def test_blacked_out_vehicle_is_lost_then_rejoins_and_the_three_converge():
     mission = load_mission(MISSIONS / "thesis_3quad.toml")
     mission = replace(mission, formation=replace(mission.formation, hold_time_s=10.0))
     record, messages = {}, []
-    result, phases, fakes, runner = asyncio.run(_fly(
-        mission, [mavlink.MAV_AUTOPILOT_PX4] * 3, messages=messages,
-        scenario=_blackout_scenario(2, land_in_failsafe=False, record=record)))
+    result, phases, fakes, runner = asyncio.run(
+        _fly(
+            mission,
+            [mavlink.MAV_AUTOPILOT_PX4] * 3,
+            messages=messages,
+            scenario=_blackout_scenario(2, land_in_failsafe=False, record=record),
+        )
+    )
     outcome = result.vehicles[2]
     assert record["lost_before_return"]
     # n - 1 = 2 on a circle of radius 2: diametrically opposite, d_near = 4 m
@@ -213,9 +248,14 @@ def test_vehicle_that_landed_in_its_failsafe_stays_out_and_the_run_is_not_a_full
     mission = load_mission(MISSIONS / "thesis_3quad.toml")
     mission = replace(mission, formation=replace(mission.formation, hold_time_s=10.0))
     record, messages = {}, []
-    result, phases, fakes, runner = asyncio.run(_fly(
-        mission, [mavlink.MAV_AUTOPILOT_PX4] * 3, messages=messages,
-        scenario=_blackout_scenario(2, land_in_failsafe=True, record=record)))
+    result, phases, fakes, runner = asyncio.run(
+        _fly(
+            mission,
+            [mavlink.MAV_AUTOPILOT_PX4] * 3,
+            messages=messages,
+            scenario=_blackout_scenario(2, land_in_failsafe=True, record=record),
+        )
+    )
     outcome = result.vehicles[2]
     assert outcome.lost and outcome.landed_in_failsafe and outcome.rejoined == 0
     assert any("stays out" in text for text, _ in messages)

@@ -53,9 +53,27 @@ def test_interrupted_run_leaves_no_vehicle_process_and_a_readable_log(tmp_path, 
     pid_dir.mkdir()
     out = tmp_path / "out"
     env = dict(os.environ, FAKE_SIM_PID_DIR=str(pid_dir), PYTHONPATH=str(ROOT))
-    gcs = subprocess.Popen(GCS + ["run", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out), "--speedup", "2",
-                                  "--base-port", "0", "--vehicle-sim", FAKE_SIM, "--no-figures", "-q"],
-                           cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    gcs = subprocess.Popen(
+        GCS
+        + [
+            "run",
+            str(MISSIONS / "thesis_3quad.toml"),
+            "--out",
+            str(out),
+            "--speedup",
+            "2",
+            "--base-port",
+            "0",
+            "--vehicle-sim",
+            FAKE_SIM,
+            "--no-figures",
+            "-q",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         assert _wait_for(lambda: len(list(pid_dir.glob("*.pid"))) == 3, 30.0), "vehicles did not start"
         pids = [int(p.read_text()) for p in pid_dir.glob("*.pid")]
@@ -77,18 +95,48 @@ def test_interrupted_run_leaves_no_vehicle_process_and_a_readable_log(tmp_path, 
 @pytest.mark.e2e
 def test_run_writes_the_report_with_the_fields_the_issue_lists(tmp_path):
     out = tmp_path / "out"
-    proc = subprocess.run(GCS + ["run", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out), "--speedup", "10",
-                                 "--base-port", "0", "--vehicle-sim", FAKE_SIM, "--autopilot", "mixed",
-                                 "--seed", "7", "--no-figures", "-q"],
-                          cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, timeout=120)
+    proc = subprocess.run(
+        GCS
+        + [
+            "run",
+            str(MISSIONS / "thesis_3quad.toml"),
+            "--out",
+            str(out),
+            "--speedup",
+            "10",
+            "--base-port",
+            "0",
+            "--vehicle-sim",
+            FAKE_SIM,
+            "--autopilot",
+            "mixed",
+            "--seed",
+            "7",
+            "--no-figures",
+            "-q",
+        ],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        timeout=120,
+    )
     report = json.loads((out / "report.json").read_text())
-    assert {"mission", "controller", "wind", "seed", "sim_time_s", "wall_time_s", "vehicles", "formation"} <= set(report)
+    assert {"mission", "controller", "wind", "seed", "sim_time_s", "wall_time_s", "vehicles", "formation"} <= set(
+        report
+    )
     assert report["mission"] == "thesis_3quad" and report["seed"] == 7
     assert [report["vehicles"][s]["autopilot"] for s in ("1", "2", "3")] == ["px4", "ardupilot", "px4"]
     assert all(len(v["final_position_enu_m"]) == 3 for v in report["vehicles"].values())
     formation = report["formation"]
-    assert {"converged", "radius_error_m", "spacing_error_m", "min_separation_m", "time_to_converge_s",
-            "vehicles_in_formation", "lost"} <= set(formation)
+    assert {
+        "converged",
+        "radius_error_m",
+        "spacing_error_m",
+        "min_separation_m",
+        "time_to_converge_s",
+        "vehicles_in_formation",
+        "lost",
+    } <= set(formation)
     assert report["sim_time_s"] > report["wall_time_s"] * 5  # the ground station ran 10x too
     assert (proc.returncode == 0) == (report["completed"] and formation["converged"] and not formation["lost"])
     assert report["messages"]["rx"] == report["messages"]["logged_rx"]
@@ -111,11 +159,29 @@ def test_run_on_taken_ports_flies_on_free_ones_and_says_so(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:  # another ground station's port
         holder.bind(("127.0.0.1", 0))
         port = holder.getsockname()[1]
-        proc = subprocess.run(GCS + ["run", str(MISSIONS / "thesis_3quad.toml"), "--out", str(out), "--speedup", "10",
-                                     "--base-port", str(port), "--vehicle-sim", FAKE_SIM, "--vehicles-per-process", "1",
-                                     "--no-figures"],
-                              cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
-                              timeout=120)
+        proc = subprocess.run(
+            GCS
+            + [
+                "run",
+                str(MISSIONS / "thesis_3quad.toml"),
+                "--out",
+                str(out),
+                "--speedup",
+                "10",
+                "--base-port",
+                str(port),
+                "--vehicle-sim",
+                FAKE_SIM,
+                "--vehicles-per-process",
+                "1",
+                "--no-figures",
+            ],
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         holder.settimeout(0.0)
         with pytest.raises(BlockingIOError):
             holder.recv(2048)  # nothing of this run reached the other program's port
@@ -134,8 +200,13 @@ SAFETY_M = 0.5  # acceptance bound: minimum separation throughout
 
 def _gcs_run(tmp_path: Path, mission: Path, *extra: str, timeout_s: float = 240.0):
     out = tmp_path / "out"
-    proc = subprocess.run(GCS + ["run", str(mission), "--out", str(out), "--base-port", "0", "--no-figures", "-q",
-                                 *extra], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+    proc = subprocess.run(
+        GCS + ["run", str(mission), "--out", str(out), "--base-port", "0", "--no-figures", "-q", *extra],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
     report_path = out / "report.json"
     assert report_path.exists(), proc.stdout + proc.stderr
     return proc, json.loads(report_path.read_text()), out
@@ -164,7 +235,8 @@ def _assert_converged_circle(proc, report, n_vehicles: int, d_targ_m: float = 2.
 @pytest.mark.slow
 def test_thesis_3quad_px4_converges_to_the_circle(real_run):
     # The session's shared flight (tests/gcs/real_run.py: `gcs run` of the thesis_3quad mission with a
-    # 2 cm tolerance, speed-up 3, --live); the recording checks on the same flight are tests/gcs/recording/test_real_run.py.
+    # 2 cm tolerance, speed-up 3, --live); the recording checks on the same flight are
+    # tests/gcs/recording/test_real_run.py.
     from types import SimpleNamespace
 
     proc = SimpleNamespace(returncode=real_run.returncode, stdout=real_run.output, stderr="")
@@ -189,8 +261,9 @@ def test_thesis_5quad_converges_to_the_circle(tmp_path):
 @pytest.mark.slow
 def test_ardupilot_fleet_waits_out_estimator_warm_up_and_converges(tmp_path):
     # Realistic ArduCopter SITL warm-up (~42 s simulated): arming is refused until then.
-    proc, report, out = _gcs_run(tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"),
-                                 "--speedup", "4", "--autopilot", "ardupilot")
+    proc, report, out = _gcs_run(
+        tmp_path, _mission_copy(tmp_path, "thesis_3quad.toml"), "--speedup", "4", "--autopilot", "ardupilot"
+    )
     _assert_converged_circle(proc, report, 3)
     assert {v["autopilot"] for v in report["vehicles"].values()} == {"ardupilot"}
     from gcs.recording.logread import iter_json
@@ -204,8 +277,9 @@ def test_ardupilot_fleet_waits_out_estimator_warm_up_and_converges(tmp_path):
 def test_mixed_fleet_flies_one_formation_south_and_west_of_greenwich_and_the_equator(tmp_path):
     # Santiago de Chile: a negative latitude and longitude reach every vehicle-sim command line.
     mission = _mission_copy(tmp_path, "thesis_3quad.toml", origin=(-33.4489, -70.6693))
-    proc, report, out = _gcs_run(tmp_path, mission, "--speedup", "4", "--autopilot", "mixed",
-                                 "--estimator-warmup", "15")
+    proc, report, out = _gcs_run(
+        tmp_path, mission, "--speedup", "4", "--autopilot", "mixed", "--estimator-warmup", "15"
+    )
     _assert_converged_circle(proc, report, 3)
     assert [report["vehicles"][s]["autopilot"] for s in ("1", "2", "3")] == ["px4", "ardupilot", "px4"]
     from gcs.recording.logread import iter_json
@@ -225,9 +299,24 @@ def test_gcs_fly_with_vehicles_started_by_hand_on_one_shared_link(tmp_path):
     port = free_udp_port()
     vehicles = _start_vehicles(mission, port, "4")
     try:
-        proc = subprocess.run(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}",
-                                     "--speedup", "4", "--log", str(tmp_path / "fly.mcap"), "-q"],
-                              cwd=ROOT, capture_output=True, text=True, timeout=240)
+        proc = subprocess.run(
+            GCS
+            + [
+                "fly",
+                str(mission_path),
+                "--vehicle",
+                f"udpin:127.0.0.1:{port}",
+                "--speedup",
+                "4",
+                "--log",
+                str(tmp_path / "fly.mcap"),
+                "-q",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
     finally:
         stop_processes(vehicles)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -243,11 +332,27 @@ def _start_vehicles(mission, port: int, speedup: str) -> list[subprocess.Popen]:
     exe = Path(sys.executable).with_name("vehicle-sim")
     procs = []
     for i, (lat, lon, alt) in enumerate(mission.start_geodetic()):
-        procs.append(subprocess.Popen(
-            [str(exe) if exe.exists() else "vehicle-sim", "run", "--sysid", str(mission.vehicles[i].sysid),
-             "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
-             "--speedup", speedup, "--estimator", mission.simulation.estimator.value],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+        procs.append(
+            subprocess.Popen(
+                [
+                    str(exe) if exe.exists() else "vehicle-sim",
+                    "run",
+                    "--sysid",
+                    str(mission.vehicles[i].sysid),
+                    "--mavlink",
+                    f"udpout:127.0.0.1:{port}",
+                    "--home",
+                    f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+                    "--speedup",
+                    speedup,
+                    "--estimator",
+                    mission.simulation.estimator.value,
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        )
     return procs
 
 
@@ -263,8 +368,13 @@ def test_a_vehicle_lost_mid_formation_is_dropped_and_the_rest_respace(tmp_path):
     port = free_udp_port()
     vehicles = _start_vehicles(mission, port, "4")
     lines: list[str] = []
-    gcs = subprocess.Popen(GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}", "--speedup", "4"],
-                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    gcs = subprocess.Popen(
+        GCS + ["fly", str(mission_path), "--vehicle", f"udpin:127.0.0.1:{port}", "--speedup", "4"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 180
         for line in gcs.stderr:  # progress lines; bounded by the deadline and the process's end

@@ -18,8 +18,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.flight import Phase
-from gcs.mission import load_mission
 from gcs.formation.safety import GuardAction
+from gcs.mission import load_mission
 from tests.gcs.test_flight import _fly
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
@@ -37,7 +37,7 @@ def test_predicted_near_miss_holds_the_formation_logs_why_and_lands_after_the_ti
         while runner.phase is not Phase.FORMATION:
             await asyncio.sleep(0.01)
         await clock.sleep(3.0)
-        leader, drifter = runner.members[0], runner.members[1]
+        leader = runner.members[0]
         fake = fakes[1]
         original = fake.datagram_received
 
@@ -62,8 +62,9 @@ def test_predicted_near_miss_holds_the_formation_logs_why_and_lands_after_the_ti
         seen["coordinator_t_advanced"] = runner.stream.coordinator_t_s > coord_t
         seen["still_holding"] = runner.monitor.guard.action
 
-    result, phases, fakes, runner = asyncio.run(_fly(mission, [mavlink.MAV_AUTOPILOT_PX4] * 3,
-                                                     scenario=scenario, messages=messages))
+    result, phases, fakes, runner = asyncio.run(
+        _fly(mission, [mavlink.MAV_AUTOPILOT_PX4] * 3, scenario=scenario, messages=messages)
+    )
     assert seen["action"] is GuardAction.HOLD
     texts = [m for m, _ in messages]
     guard = [t for t in texts if t.startswith("separation guard:")]

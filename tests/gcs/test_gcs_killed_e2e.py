@@ -90,9 +90,12 @@ class Observer:
     """pymavlink peers on the vehicles' links; a reader thread stamps every message with vehicle time."""
 
     def __init__(self, ports: dict[int, int]) -> None:
-        self.conns = {sysid: mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=OBSERVER_SYSID,
-                                                        source_component=191, dialect="ardupilotmega")
-                      for sysid, port in ports.items()}
+        self.conns = {
+            sysid: mavutil.mavlink_connection(
+                f"udpout:127.0.0.1:{port}", source_system=OBSERVER_SYSID, source_component=191, dialect="ardupilotmega"
+            )
+            for sysid, port in ports.items()
+        }
         self.seen = {sysid: Observed(sysid) for sysid in ports}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
@@ -171,13 +174,33 @@ def _run(tmp_path: Path) -> dict:
     out: dict = {"log_path": log_path}
     try:
         for (lat, lon, alt), v in zip(mission.start_geodetic(), mission.vehicles):
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "vehicle_sim", "-v", "run", "--sysid", str(v.sysid),
-                 "--profile", PROFILES[v.sysid], "--mavlink", f"udpin:127.0.0.1:{ports[v.sysid]}",
-                 "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90", "--speedup", str(SPEEDUP),
-                 "--estimator-delay", "2"],
-                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"vehicle{v.sysid}.err", "w"),
-                start_new_session=True))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "vehicle_sim",
+                        "-v",
+                        "run",
+                        "--sysid",
+                        str(v.sysid),
+                        "--profile",
+                        PROFILES[v.sysid],
+                        "--mavlink",
+                        f"udpin:127.0.0.1:{ports[v.sysid]}",
+                        "--home",
+                        f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+                        "--speedup",
+                        str(SPEEDUP),
+                        "--estimator-delay",
+                        "2",
+                    ],
+                    cwd=ROOT,
+                    stdout=subprocess.DEVNULL,
+                    stderr=open(tmp_path / f"vehicle{v.sysid}.err", "w"),
+                    start_new_session=True,
+                )
+            )
         observer.start()
         for _ in range(300):  # bounded: 60 s wall for the simulators to start on a loaded machine
             observer.hello()
@@ -220,8 +243,10 @@ def _run(tmp_path: Path) -> dict:
         out["flying_at_kill"] = flying
         out["kill_sim_s"] = {s: observer.seen[s].sim_at_wall(kill_wall) for s in ports}
         for _ in range(1200):  # bounded: 120 s wall for every vehicle to land and disarm
-            if all(_armed(observer.seen[s]) is False
-                   and observer.seen[s].of("HEARTBEAT", out["kill_sim_s"][s]) for s in ports):
+            if all(
+                _armed(observer.seen[s]) is False and observer.seen[s].of("HEARTBEAT", out["kill_sim_s"][s])
+                for s in ports
+            ):
                 break
             time.sleep(0.1)
         time.sleep(0.5)
@@ -242,8 +267,13 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
 
     # the killed ground station's log: recover it, open it with the mcap reader, the flight is in it
     recovered = tmp_path / "recovered.mcap"
-    proc = subprocess.run([sys.executable, "-m", "gcs", "recover", str(run["log_path"]), "--out", str(recovered)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs", "recover", str(run["log_path"]), "--out", str(recovered)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "was unfinished" in proc.stdout, proc.stdout
     last_tx_wall: dict[str, float] = {}
@@ -251,8 +281,9 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        topics = {ch.topic: summary.statistics.channel_message_counts.get(ch_id, 0)
-                  for ch_id, ch in summary.channels.items()}
+        topics = {
+            ch.topic: summary.statistics.channel_message_counts.get(ch_id, 0) for ch_id, ch in summary.channels.items()
+        }
         n_read = 0
         for _, channel, message in reader.iter_messages():
             n_read += 1
@@ -272,8 +303,10 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         # starved gcs may have gone quiet well before the kill).
         last_hb_s = obs.sim_at_wall(last_tx_wall[f"/mavlink/{sysid}/tx/HEARTBEAT"])
         last_sp_s = obs.sim_at_wall(last_tx_wall[f"/mavlink/{sysid}/tx/SET_POSITION_TARGET_LOCAL_NED"])
-        diag = (f"vehicle {sysid}: kill {kill_s:.2f}, last logged heartbeat {last_hb_s:.2f}, setpoint "
-                f"{last_sp_s:.2f}; " + "; ".join(f"{s:.2f} {m.text}" for s, m in obs.of("STATUSTEXT", kill_s - 5)))
+        diag = (
+            f"vehicle {sysid}: kill {kill_s:.2f}, last logged heartbeat {last_hb_s:.2f}, setpoint "
+            f"{last_sp_s:.2f}; " + "; ".join(f"{s:.2f} {m.text}" for s, m in obs.of("STATUSTEXT", kill_s - 5))
+        )
         land_text = _first_text(obs, "Failsafe: GCS connection lost, land activated", last_hb_s)
         assert land_text is not None, diag
         if profile == "px4":
@@ -308,7 +341,9 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         assert landed[-1, 2] > -0.3, diag
         states = [m.landed_state for s, m in obs.of("EXTENDED_SYS_STATE", disarmed - 2.0)]
         assert states and states[-1] == 1, diag  # MAV_LANDED_STATE_ON_GROUND
-        report.append(f"vehicle {sysid} ({profile}): hold {hold_s - kill_s:+.2f} s, land failsafe "
-                      f"{land_text - kill_s:+.2f} s ({land_text - last_hb_s:.2f} s after the last logged heartbeat), "
-                      f"disarmed {disarmed - kill_s:+.2f} s after the kill (simulated)")
+        report.append(
+            f"vehicle {sysid} ({profile}): hold {hold_s - kill_s:+.2f} s, land failsafe "
+            f"{land_text - kill_s:+.2f} s ({land_text - last_hb_s:.2f} s after the last logged heartbeat), "
+            f"disarmed {disarmed - kill_s:+.2f} s after the kill (simulated)"
+        )
     print("\n".join(report))

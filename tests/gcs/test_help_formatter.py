@@ -37,8 +37,9 @@ def test_a_default_is_added_only_where_the_help_does_not_tell_it_and_there_is_on
 
 @pytest.mark.parametrize("command", ["run", "fly", "report", "simulate", "replay"])
 def test_no_option_of_the_gcs_commands_tells_its_default_twice_or_says_none(command):
-    out = subprocess.run([sys.executable, "-m", "gcs", command, "--help"], capture_output=True, text=True,
-                         timeout=60, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs", command, "--help"], capture_output=True, text=True, timeout=60, check=True
+    ).stdout
     text = " ".join(out.split())
     assert "(default: None)" not in text and "(default: False)" not in text
     # An option's help block runs from one "--option" to the next; none has two "(default" in it.

@@ -36,7 +36,7 @@ def _msgid(frame: bytes) -> int | None:
 
 
 def _is_nav_land(frame: bytes) -> bool:
-    payload = frame[10:10 + frame[1]] + bytes(33)  # MAVLink 2 trims trailing zeros
+    payload = frame[10 : 10 + frame[1]] + bytes(33)  # MAVLink 2 trims trailing zeros
     return _msgid(frame) == 76 and struct.unpack_from("<H", payload, 28)[0] == _MAV_CMD_NAV_LAND
 
 
@@ -101,10 +101,23 @@ class CommandDroppingRelay:
 def _start_vehicle(sysid: int, geodetic, port: int, speedup: str) -> subprocess.Popen:
     lat, lon, alt = geodetic
     exe = Path(sys.executable).with_name("vehicle-sim")
-    return subprocess.Popen([str(exe) if exe.exists() else "vehicle-sim", "run", "--sysid", str(sysid),
-                             "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90",
-                             "--speedup", speedup],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    return subprocess.Popen(
+        [
+            str(exe) if exe.exists() else "vehicle-sim",
+            "run",
+            "--sysid",
+            str(sysid),
+            "--mavlink",
+            f"udpout:127.0.0.1:{port}",
+            "--home",
+            f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+            "--speedup",
+            speedup,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
 
 
 @pytest.mark.e2e
@@ -120,12 +133,27 @@ def test_commands_dropped_for_a_while_every_vehicle_still_lands_and_disarms(tmp_
     try:
         for relay in relays:
             relay.__enter__()
-        vehicles = [_start_vehicle(v.sysid, g, r.vehicle_port, "3")
-                    for v, g, r in zip(mission.vehicles, mission.start_geodetic(), relays)]
+        vehicles = [
+            _start_vehicle(v.sysid, g, r.vehicle_port, "3")
+            for v, g, r in zip(mission.vehicles, mission.start_geodetic(), relays)
+        ]
         log = tmp_path / "fly.mcap"
-        proc = subprocess.run(GCS + ["fly", str(mission_path), *[a for p in gcs_ports for a in ("--vehicle", f"udpin:127.0.0.1:{p}")],
-                                     "--speedup", "3", "--log", str(log)],
-                              cwd=ROOT, capture_output=True, text=True, timeout=300)
+        proc = subprocess.run(
+            GCS
+            + [
+                "fly",
+                str(mission_path),
+                *[a for p in gcs_ports for a in ("--vehicle", f"udpin:127.0.0.1:{p}")],
+                "--speedup",
+                "3",
+                "--log",
+                str(log),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         stop_processes(vehicles)
         for relay in relays:
@@ -133,19 +161,43 @@ def test_commands_dropped_for_a_while_every_vehicle_still_lands_and_disarms(tmp_
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert all(r.dropped >= 2 and r.passed_after >= 1 for r in relays), [(r.dropped, r.passed_after) for r in relays]
     assert "no acknowledgement" in proc.stderr  # it kept asking while the link dropped its commands
-    subprocess.run(GCS + ["report", str(log), "--out", str(tmp_path / "report"), "--no-figures"], cwd=ROOT,
-                   check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        GCS + ["report", str(log), "--out", str(tmp_path / "report"), "--no-figures"],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["completed"] and report["formation"]["converged"]
-    assert {s: v["ending"] for s, v in report["vehicles"].items()} == {"1": "landed_disarmed", "2": "landed_disarmed",
-                                                                        "3": "landed_disarmed"}
+    assert {s: v["ending"] for s, v in report["vehicles"].items()} == {
+        "1": "landed_disarmed",
+        "2": "landed_disarmed",
+        "3": "landed_disarmed",
+    }
 
 
 def _gcs_run_until(tmp_path: Path, phase_line: str, *extra: str):
     out = tmp_path / "out"
-    proc = subprocess.Popen(GCS + ["run", str(mission_copy(tmp_path, "thesis_3quad.toml")), "--out", str(out),
-                                   "--speedup", "4", "--base-port", "0", "--no-figures", *extra],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        GCS
+        + [
+            "run",
+            str(mission_copy(tmp_path, "thesis_3quad.toml")),
+            "--out",
+            str(out),
+            "--speedup",
+            "4",
+            "--base-port",
+            "0",
+            "--no-figures",
+            *extra,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     deadline = time.monotonic() + 180
     for line in proc.stdout:  # bounded by the deadline and the process's end

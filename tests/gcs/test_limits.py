@@ -14,10 +14,21 @@ from gcs.formation.params import CoordinatorParams
 from gcs.formation.profile import quintic_profile
 from gcs.limits import climb_time_for, plan_needs, plan_within
 
-ARDUCOPTER_DEFAULTS = KinematicLimits(speed_xy_mps=10.0, accel_xy_mps2=2.5, jerk_xy_mps3=5.0, speed_up_mps=2.5,
-                                      speed_down_mps=1.5, accel_z_mps2=1.0, jerk_z_mps3=5.0,
-                                      sources=(("speed_xy_mps", "WPNAV_SPEED"), ("accel_xy_mps2", "WPNAV_ACCEL"),
-                                               ("jerk_xy_mps3", "PSC_JERK_XY"), ("accel_z_mps2", "WPNAV_ACCEL_Z")))
+ARDUCOPTER_DEFAULTS = KinematicLimits(
+    speed_xy_mps=10.0,
+    accel_xy_mps2=2.5,
+    jerk_xy_mps3=5.0,
+    speed_up_mps=2.5,
+    speed_down_mps=1.5,
+    accel_z_mps2=1.0,
+    jerk_z_mps3=5.0,
+    sources=(
+        ("speed_xy_mps", "WPNAV_SPEED"),
+        ("accel_xy_mps2", "WPNAV_ACCEL"),
+        ("jerk_xy_mps3", "PSC_JERK_XY"),
+        ("accel_z_mps2", "WPNAV_ACCEL_Z"),
+    ),
+)
 
 
 def test_the_plan_is_lowered_to_the_slowest_vehicle_and_says_by_whom():

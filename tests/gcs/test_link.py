@@ -8,7 +8,6 @@ import math
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.link import Link, LinkScheme, LinkUrl, MessageSpec
 from gcs.link.codec import MavCodec, message_id
@@ -37,9 +36,19 @@ f32 = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, width=32)
 @given(x=f32, y=f32, z=f32, yaw=f32, mask=st.integers(0, 0xFFFF), split=st.integers(1, 60))
 def test_codec_round_trip_survives_any_packet_split(x, y, z, yaw, mask, split):
     tx, rx = MavCodec(255, 190), MavCodec(1, 1)
-    spec = MessageSpec("SET_POSITION_TARGET_LOCAL_NED",
-                       {"target_system": 1, "target_component": 1, "coordinate_frame": 1, "type_mask": mask,
-                        "x": x, "y": y, "z": z, "yaw": yaw})
+    spec = MessageSpec(
+        "SET_POSITION_TARGET_LOCAL_NED",
+        {
+            "target_system": 1,
+            "target_component": 1,
+            "coordinate_frame": 1,
+            "type_mask": mask,
+            "x": x,
+            "y": y,
+            "z": z,
+            "yaw": yaw,
+        },
+    )
     _, data = tx.encode(spec)
     got = list(rx.decode(data[:split])) + list(rx.decode(data[split:]))
     assert len(got) == 1
@@ -196,9 +205,21 @@ def test_gcs_fly_on_a_taken_port_exits_with_one_line_naming_it(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as holder:
         holder.bind(("127.0.0.1", 0))
         port = holder.getsockname()[1]
-        proc = subprocess.run([sys.executable, "-m", "gcs", "fly", str(root / "missions" / "thesis_3quad.toml"),
-                               "--vehicle", f"udpin:127.0.0.1:{port}"], cwd=root, capture_output=True,
-                              text=True, timeout=60)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "gcs",
+                "fly",
+                str(root / "missions" / "thesis_3quad.toml"),
+                "--vehicle",
+                f"udpin:127.0.0.1:{port}",
+            ],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"udp port {port} on 127.0.0.1 is already in use" in lines[0], proc.stderr

@@ -50,7 +50,7 @@ def test_ground_station_keeps_flying_through_hostile_frames():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rogue:
             rogue.setblocking(False)
             for c in range(FRAMES // CHUNK):
-                for d in datagrams[c * CHUNK:(c + 1) * CHUNK]:
+                for d in datagrams[c * CHUNK : (c + 1) * CHUNK]:
                     try:
                         rogue.sendto(d.data, ("127.0.0.1", ports[c % len(ports)]))
                     except BlockingIOError:

@@ -15,18 +15,18 @@ import signal
 import subprocess
 import sys
 import time
-from datetime import datetime
 from dataclasses import replace
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from bench.faults import relay_stats, start_relay
 from gcs.clock import SimulationClock
 from gcs.flight import FlightRunner, FlightTimeouts, Phase
 from gcs.link import Link
 from gcs.mission import load_mission
-from bench.faults import relay_stats, start_relay
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEEDUP = 3.0  # the ground station, three relays and three simulators on a loaded 2-core machine
@@ -52,13 +52,30 @@ async def _scenario(mission, tmp_path: Path, record: dict):
         for i, ((lat, lon, alt), v) in enumerate(zip(mission.start_geodetic(), mission.vehicles)):
             relay, relay_port = start_relay(links[i].local_port, 0.0, 0.0, SPEEDUP, seed=i)  # a `gcs relay` process
             relays.append(relay)
-            procs.append(subprocess.Popen(
-                [_vehicle_sim(), "-v", "run", "--sysid", str(v.sysid), "--profile", "px4",
-                 "--mavlink", f"udpout:127.0.0.1:{relay_port}",
-                 "--home", f"{lat:.9f},{lon:.9f},{alt:.3f},90", "--speedup", str(SPEEDUP),
-                 "--estimator-delay", "2"],
-                stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"vehicle{v.sysid}.err", "w"),
-                start_new_session=True))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        _vehicle_sim(),
+                        "-v",
+                        "run",
+                        "--sysid",
+                        str(v.sysid),
+                        "--profile",
+                        "px4",
+                        "--mavlink",
+                        f"udpout:127.0.0.1:{relay_port}",
+                        "--home",
+                        f"{lat:.9f},{lon:.9f},{alt:.3f},90",
+                        "--speedup",
+                        str(SPEEDUP),
+                        "--estimator-delay",
+                        "2",
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=open(tmp_path / f"vehicle{v.sysid}.err", "w"),
+                    start_new_session=True,
+                )
+            )
         for _ in range(1200):  # bounded: 120 s wall for the simulators to start (slow on a loaded machine)
             if all(sum(link.rx_count.values()) > 0 for link in links):
                 break
@@ -71,8 +88,13 @@ async def _scenario(mission, tmp_path: Path, record: dict):
             if p.message:
                 messages.append((p.message, runner.coordinator.n_active if runner.coordinator else None))
 
-        runner = FlightRunner(mission, links, clock, progress=progress,
-                              timeouts=FlightTimeouts(connect_s=60, preflight_s=60, arm_s=60, land_s=60))
+        runner = FlightRunner(
+            mission,
+            links,
+            clock,
+            progress=progress,
+            timeouts=FlightTimeouts(connect_s=60, preflight_s=60, arm_s=60, land_s=60),
+        )
         index = mission.sysids.index(LOST_SYSID)
         member = runner.members[index]
         boot_s = {"last": None}
@@ -158,14 +180,19 @@ def test_blacked_out_vehicle_fails_safe_is_lost_the_rest_respace_and_it_rejoins(
     # ...after the blackout and before the ground station's 2.5 s silence timeout ran out, i.e. within
     # COM_OF_LOSS_T (1 s) rather than at some later event (an ordering, not a timed assertion). The
     # vehicle's stderr stamps are wall clock; the simulated delay is printed (bench material).
-    failsafes_wall = [datetime.strptime(ln[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
-                      for ln in stderr.splitlines() if "Failsafe: setpoints lost" in ln]
+    failsafes_wall = [
+        datetime.strptime(ln[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        for ln in stderr.splitlines()
+        if "Failsafe: setpoints lost" in ln
+    ]
     after = [t for t in failsafes_wall if t >= record["blackout_wall"] - 0.01]  # not an earlier CPU-starved gap
     assert after, diagnostics
     failsafe_wall = after[0]
     assert failsafe_wall <= record["lost_wall"], diagnostics
-    print(f"failsafe ~{(failsafe_wall - record['blackout_wall']) * SPEEDUP:.2f} s simulated after the blackout "
-          f"(COM_OF_LOSS_T {COM_OF_LOSS_T_S:g} s); gcs declared it lost after {record['lost_after_s']:.2f} s (mission)")
+    print(
+        f"failsafe ~{(failsafe_wall - record['blackout_wall']) * SPEEDUP:.2f} s simulated after the blackout "
+        f"(COM_OF_LOSS_T {COM_OF_LOSS_T_S:g} s); gcs declared it lost after {record['lost_after_s']:.2f} s (mission)"
+    )
 
     # the ground station: lost within 3 s, the other two re-spaced diametrically (d_near = 4 m) and converged
     assert record["lost_after_s"] <= 3.0, diagnostics

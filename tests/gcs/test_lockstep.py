@@ -130,6 +130,7 @@ def test_a_report_wakes_the_sleeper_at_once():
 
 def test_a_sleeper_that_timed_out_and_polled_again_leaves_no_waiter():
     """sleep_until re-checks every poll_wall_s; each timed-out wait takes its entry off the list."""
+
     async def main() -> tuple[int, int]:
         clock = SimulationClock(20.0, lead_s=0.0, poll_wall_s=0.005)  # waits of 0.2 s / 20 = 10 ms wall
         clock.observe(1, 0.0)
@@ -174,7 +175,8 @@ def test_cancelled_sleeper_leaves_no_waiter():
 def test_lockstep_is_on_at_every_speedup_by_default_and_can_be_chosen():
     mission = load_mission(MISSION)
     at = lambda s, **lockstep: lockstep_window_ms(  # noqa: E731
-        apply_overrides(mission, RunOptions(out_dir=Path("x"), speedup=s)), RunOptions(out_dir=Path("x"), **lockstep))
+        apply_overrides(mission, RunOptions(out_dir=Path("x"), speedup=s)), RunOptions(out_dir=Path("x"), **lockstep)
+    )
     assert at(1.0) == at(20.0) == pytest.approx(1000.0 / mission.setpoints.rate_hz)
     assert at(20.0, lockstep=False) is None and at(1.0, lockstep=False) is None
     assert at(1.0, lockstep=True) == pytest.approx(20.0)
@@ -200,9 +202,9 @@ def test_gcs_run_has_a_lockstep_switch():
 
 
 def test_vehicle_sim_lockstep_options_are_validated():
+    from clikit.errors import UserError
     from vehicle_sim.cli import build_parser
     from vehicle_sim.commands.run import parse_options
-    from clikit.errors import UserError
 
     p = build_parser()
     opts = parse_options(p.parse_args(["run", "--lockstep", "--lockstep-window-ms", "40"]))
@@ -227,16 +229,19 @@ def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
     counts = real_run.topic_counts()
     # A window's end without telemetry (moved onto the window grid) is reported by SYSTEM_TIME: many.
     assert all(counts[f"/mavlink/{i}/rx/SYSTEM_TIME"] >= 50 for i in (1, 2, 3)), counts
-    stamps = sorted(json.loads(data)["time_boot_ms"] for cid, _, data in real_run.records
-                    if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED")
+    stamps = sorted(
+        json.loads(data)["time_boot_ms"]
+        for cid, _, data in real_run.records
+        if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"
+    )
     gaps = np.diff(stamps)
     assert len(gaps) > 500 and gaps.max() <= 100  # no setpoint gap anywhere near PX4's 1 s loss timeout
 
 
 def test_log_time_follows_the_wall_until_a_vehicle_reports_then_the_simulated_time():
-    from gcs.clock import LogTimeNs, SimulationClock
-
     import time
+
+    from gcs.clock import LogTimeNs, SimulationClock
 
     wall = [1_000_000_000_000]
     clock = SimulationClock(20.0, lead_s=0.0)  # lockstep: the vehicles' reports alone move it

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.formation.params import CoordinatorParams, TargetDamper
 from clikit.errors import UserError
+from gcs.formation.params import CoordinatorParams, TargetDamper
 from gcs.mission import (
     BUILTIN_AIRFRAMES,
     Altitude,
@@ -57,9 +57,25 @@ y_m = 0.0
 # Keys of [coordinator] the mission format promises (brief / SPEC §5); CoordinatorParams may
 # grow further tuning fields, which are accepted under their own names.
 COORDINATOR_KEYS = (
-    "m_v", "c_coord", "d_coord", "k_targ", "c_targ", "d_targ", "k_far", "k_near", "alpha", "gamma",
-    "d_break", "v_max_mps", "a_max_mps2", "jerk_max_mps3", "target_damper",
-    "neighbour_rule", "d_repel_m", "k_repel", "c_repel",
+    "m_v",
+    "c_coord",
+    "d_coord",
+    "k_targ",
+    "c_targ",
+    "d_targ",
+    "k_far",
+    "k_near",
+    "alpha",
+    "gamma",
+    "d_break",
+    "v_max_mps",
+    "a_max_mps2",
+    "jerk_max_mps3",
+    "target_damper",
+    "neighbour_rule",
+    "d_repel_m",
+    "k_repel",
+    "c_repel",
 )
 SECTIONS = {
     "origin": Origin,
@@ -110,8 +126,18 @@ def test_thesis_missions_are_spec_section_6(name, starts):
     assert m.altitude.target_m == 5.0
     assert m.altitude.overlap is False  # thesis: take off first, then move
     c = m.coordinator
-    table_5_1 = dict(m_v=1.0, c_coord=5.0, d_coord=1.0, k_targ=10.0, c_targ=3.5, d_targ=2.0,
-                     k_far=10.0, k_near=2.0, alpha=10.0, gamma=0.5)
+    table_5_1 = dict(
+        m_v=1.0,
+        c_coord=5.0,
+        d_coord=1.0,
+        k_targ=10.0,
+        c_targ=3.5,
+        d_targ=2.0,
+        k_far=10.0,
+        k_near=2.0,
+        alpha=10.0,
+        gamma=0.5,
+    )
     assert {k: getattr(c, k) for k in table_5_1} == table_5_1
     assert c.d_break_m == pytest.approx(3.0)  # 1.5 d_targ
     assert c.damper is TargetDamper.FULL
@@ -234,7 +260,12 @@ def test_defaults_applied_to_a_minimal_mission(tmp_path):
     assert m.name == "tiny_field" and m.description == ""
     assert m.origin == Origin(lat_deg=40.8906, lon_deg=29.3797, alt_m=0.0)
     assert (m.target, m.altitude, m.setpoints, m.formation, m.mavlink, m.simulation) == (
-        Target(), Altitude(), Setpoints(), Formation(), Mavlink(), Simulation()
+        Target(),
+        Altitude(),
+        Setpoints(),
+        Formation(),
+        Mavlink(),
+        Simulation(),
     )
     assert m.coordinator == CoordinatorParams()  # one place for coordinator defaults
     assert (m.target.x_m, m.target.y_m) == (0.0, 0.0)
@@ -248,7 +279,9 @@ def test_defaults_applied_to_a_minimal_mission(tmp_path):
 
 
 def test_vehicle_defaults_resolve_through_mavlink_and_simulation():
-    text = MINIMAL + """
+    text = (
+        MINIMAL
+        + """
 [[vehicles]]
 sysid = 7
 x_m = -5.0
@@ -268,6 +301,7 @@ autopilot = "auto"
 autopilot = "ardupilot"
 airframe = "crazyflie"
 """
+    )
     m = parse_mission(text)
     assert [m.link_url(i) for i in range(3)] == ["udpin:127.0.0.1:14540", "tcp:127.0.0.1:5760", "udpin:127.0.0.1:14542"]
     assert [m.expected_autopilot(i) for i in range(3)] == [Autopilot.AUTO, Autopilot.ARDUPILOT, Autopilot.AUTO]
@@ -275,18 +309,25 @@ airframe = "crazyflie"
     assert [m.airframe_for(i) for i in range(3)] == ["crazyflie", "x500", "crazyflie"]
     assert [m.controller_for(i) for i in range(3)] == [Controller.IB, Controller.PID, Controller.IB]
     shared = parse_mission(text + '\n[mavlink]\nlink = "udpin:0.0.0.0:14550"\nbase_port = 15000\n')
-    assert [shared.link_url(i) for i in range(3)] == ["udpin:0.0.0.0:14550", "tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550"]
+    assert [shared.link_url(i) for i in range(3)] == [
+        "udpin:0.0.0.0:14550",
+        "tcp:127.0.0.1:5760",
+        "udpin:0.0.0.0:14550",
+    ]
 
 
 def test_coordinator_section_maps_onto_coordinator_params():
-    m = parse_mission(MINIMAL + """
+    m = parse_mission(
+        MINIMAL
+        + """
 [coordinator]
 d_targ = 3.0
 d_break = 4.0
 target_damper = "radial"
 jerk_max_mps3 = 7
 v_max_mps = 1.5
-""")
+"""
+    )
     c = m.coordinator
     assert isinstance(c, CoordinatorParams)
     assert (c.d_targ, c.d_break_m, c.damper, c.j_max_mps3, c.v_max_mps) == (3.0, 4.0, TargetDamper.RADIAL, 7.0, 1.5)
@@ -301,7 +342,9 @@ def test_start_geodetic_is_the_exact_inverse_of_the_world_frame():
     enu = enu_from_geodetic(geo[:, 0], geo[:, 1], geo[:, 2], m.origin.point())
     np.testing.assert_allclose(enu, m.start_pos_enu_m(), atol=1e-6)
     # 5 m east of the origin is ~6.6e-5 deg of longitude at 40.9 N; the ground curves down ~2 um
-    assert geo[0, 1] - m.origin.lon_deg == pytest.approx(5.0 / (6387.6e3 * np.cos(np.radians(40.8906))) * 180 / np.pi, rel=1e-3)
+    assert geo[0, 1] - m.origin.lon_deg == pytest.approx(
+        5.0 / (6387.6e3 * np.cos(np.radians(40.8906))) * 180 / np.pi, rel=1e-3
+    )
     assert geo[0, 2] == pytest.approx(m.origin.alt_m, abs=1e-5)
 
 
@@ -309,7 +352,7 @@ def test_airframe_path_resolves_relative_to_the_mission_file(tmp_path):
     (tmp_path / "frames").mkdir()
     (tmp_path / "frames" / "mine.toml").write_text("name = 'mine'\n")
     path = tmp_path / "m.toml"
-    path.write_text(MINIMAL.replace("y_m = 0.0", "y_m = 0.0\nairframe = \"frames/mine.toml\""))
+    path.write_text(MINIMAL.replace("y_m = 0.0", 'y_m = 0.0\nairframe = "frames/mine.toml"'))
     m = load_mission(path)
     assert m.vehicles[0].airframe == str((tmp_path / "frames" / "mine.toml").resolve())
 
@@ -318,7 +361,9 @@ def test_airframe_path_resolves_relative_to_the_mission_file(tmp_path):
 
 
 def test_ring_generator_expands_into_vehicles_after_the_listed_ones():
-    m = parse_mission(MINIMAL.replace("x_m = 5.0", "x_m = 50.0") + """
+    m = parse_mission(
+        MINIMAL.replace("x_m = 5.0", "x_m = 50.0")
+        + """
 [vehicles_generate]
 pattern = "ring"
 count = 12
@@ -330,7 +375,8 @@ center_y_m = -2.0
 
 [coordinator]
 d_targ = 4.0
-""")
+"""
+    )
     assert m.n_vehicles == 13
     assert m.sysids == (1, *range(10, 22))
     assert m.vehicles_generate.pattern is GeneratorPattern.RING
@@ -344,11 +390,19 @@ d_targ = 4.0
 def test_grid_generator_is_centred_and_row_major():
     gen = VehiclesGenerate(pattern=GeneratorPattern.GRID, count=5, spacing_m=3.0)  # 3 columns, 2 rows
     starts = generated_starts_enu_m(gen)
-    np.testing.assert_allclose(starts, [
-        [-3.0, -1.5, 0.0], [0.0, -1.5, 0.0], [3.0, -1.5, 0.0],
-        [-3.0, 1.5, 0.0], [0.0, 1.5, 0.0],
-    ])
-    wide = generated_starts_enu_m(VehiclesGenerate(pattern=GeneratorPattern.GRID, count=4, spacing_m=2.0, columns=4, z_m=1.0))
+    np.testing.assert_allclose(
+        starts,
+        [
+            [-3.0, -1.5, 0.0],
+            [0.0, -1.5, 0.0],
+            [3.0, -1.5, 0.0],
+            [-3.0, 1.5, 0.0],
+            [0.0, 1.5, 0.0],
+        ],
+    )
+    wide = generated_starts_enu_m(
+        VehiclesGenerate(pattern=GeneratorPattern.GRID, count=4, spacing_m=2.0, columns=4, z_m=1.0)
+    )
     np.testing.assert_allclose(wide, [[-3.0, 0, 1], [-1.0, 0, 1], [1.0, 0, 1], [3.0, 0, 1]])
 
 
@@ -374,27 +428,40 @@ spacing_m = 3.0
 # --- links ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("url", [
-    "udpin:0.0.0.0:14540", "udpout:127.0.0.1:14550", "udp:localhost:14540", "tcp:127.0.0.1:5760",
-    "tcpin:0.0.0.0:5760", "udpbcast:192.168.1.255:14550", "/dev/ttyACM0", "/dev/ttyACM0:57600",
-    "/dev/serial/by-id/usb-Hex_ProfiCNC_CubeOrange-if00,921600", "COM3:115200",
-])
+@pytest.mark.parametrize(
+    "url",
+    [
+        "udpin:0.0.0.0:14540",
+        "udpout:127.0.0.1:14550",
+        "udp:localhost:14540",
+        "tcp:127.0.0.1:5760",
+        "tcpin:0.0.0.0:5760",
+        "udpbcast:192.168.1.255:14550",
+        "/dev/ttyACM0",
+        "/dev/ttyACM0:57600",
+        "/dev/serial/by-id/usb-Hex_ProfiCNC_CubeOrange-if00,921600",
+        "COM3:115200",
+    ],
+)
 def test_good_link_urls(url):
     assert check_link_url(url) is None
 
 
-@pytest.mark.parametrize(("url", "problem"), [
-    ("udp://:14540", "MAVSDK-style"),
-    ("serial:/dev/ttyUSB0", "unknown scheme 'serial'"),
-    ("127.0.0.1:14540", "unknown scheme '127.0.0.1'"),
-    ("udpin:14540", "expected udpin:HOST:PORT"),
-    ("udpin:0.0.0.0:0", "port '0'"),
-    ("udpin:0.0.0.0:port", "port 'port'"),
-    ("tcp:bad host:5760", "not a host name"),
-    ("/dev/ttyACM0:fast", "baud rate 'fast'"),
-    (" udpin:0.0.0.0:14540", "surrounding spaces"),
-    ("", "empty"),
-])
+@pytest.mark.parametrize(
+    ("url", "problem"),
+    [
+        ("udp://:14540", "MAVSDK-style"),
+        ("serial:/dev/ttyUSB0", "unknown scheme 'serial'"),
+        ("127.0.0.1:14540", "unknown scheme '127.0.0.1'"),
+        ("udpin:14540", "expected udpin:HOST:PORT"),
+        ("udpin:0.0.0.0:0", "port '0'"),
+        ("udpin:0.0.0.0:port", "port 'port'"),
+        ("tcp:bad host:5760", "not a host name"),
+        ("/dev/ttyACM0:fast", "baud rate 'fast'"),
+        (" udpin:0.0.0.0:14540", "surrounding spaces"),
+        ("", "empty"),
+    ],
+)
 def test_bad_link_urls(url, problem):
     result = check_link_url(url)
     assert result is not None and problem in result
@@ -481,7 +548,13 @@ def test_simulation_params_keep_file_order_and_reach_vehicle_sim_once_per_name()
     assert param_args(m) == ["--param", "COM_OF_LOSS_T=2.5", "--param", "NAV_DLL_ACT=3.0"]
     # gcs run --vehicle-param replaces the mission's value of the same name (in place) and adds others.
     assert param_args(m, ["NAV_DLL_ACT=1", "MPC_XY_VEL_MAX=4"]) == [
-        "--param", "COM_OF_LOSS_T=2.5", "--param", "NAV_DLL_ACT=1", "--param", "MPC_XY_VEL_MAX=4"]
+        "--param",
+        "COM_OF_LOSS_T=2.5",
+        "--param",
+        "NAV_DLL_ACT=1",
+        "--param",
+        "MPC_XY_VEL_MAX=4",
+    ]
     assert parse_mission(MINIMAL).simulation.params == ()
     inline = parse_mission(MINIMAL + "\n[simulation]\nparams = { COM_OF_LOSS_T = 2.0 }\n")
     assert inline.simulation.params == (("COM_OF_LOSS_T", 2.0),)
@@ -491,18 +564,26 @@ def test_gcs_fly_tells_that_it_does_not_set_the_simulation_params():
     from gcs.commands.fly import simulation_params_notice
 
     assert simulation_params_notice(parse_mission(MINIMAL)) is None
-    text = simulation_params_notice(parse_mission(MINIMAL + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.5\nNAV_DLL_ACT = 3\n"))
+    text = simulation_params_notice(
+        parse_mission(MINIMAL + "\n[simulation.params]\nCOM_OF_LOSS_T = 2.5\nNAV_DLL_ACT = 3\n")
+    )
     assert text is not None and "(COM_OF_LOSS_T, NAV_DLL_ACT)" in text and "does not set them" in text
 
 
-@pytest.mark.parametrize(("tail", "field_path", "problem"), [
-    ("[simulation.params]\n\"1ST\" = 1\n", "simulation.params.1ST", "not a MAVLink parameter name"),
-    ("[simulation.params]\nA_NAME_LONGER_THAN_16 = 1\n", "simulation.params.A_NAME_LONGER_THAN_16",
-     "not a MAVLink parameter name"),
-    ("[simulation.params]\nCOM_OF_LOSS_T = \"2\"\n", "simulation.params.COM_OF_LOSS_T", "expected a number"),
-    ("[simulation.params]\nCOM_OF_LOSS_T = inf\n", "simulation.params.COM_OF_LOSS_T", "expected a finite number"),
-    ("[simulation]\nparams = 3\n", "simulation.params", "expected a table of parameter names"),
-])
+@pytest.mark.parametrize(
+    ("tail", "field_path", "problem"),
+    [
+        ('[simulation.params]\n"1ST" = 1\n', "simulation.params.1ST", "not a MAVLink parameter name"),
+        (
+            "[simulation.params]\nA_NAME_LONGER_THAN_16 = 1\n",
+            "simulation.params.A_NAME_LONGER_THAN_16",
+            "not a MAVLink parameter name",
+        ),
+        ('[simulation.params]\nCOM_OF_LOSS_T = "2"\n', "simulation.params.COM_OF_LOSS_T", "expected a number"),
+        ("[simulation.params]\nCOM_OF_LOSS_T = inf\n", "simulation.params.COM_OF_LOSS_T", "expected a finite number"),
+        ("[simulation]\nparams = 3\n", "simulation.params", "expected a table of parameter names"),
+    ],
+)
 def test_bad_simulation_params_name_the_field(tail, field_path, problem):
     with pytest.raises(UserError) as info:
         parse_mission(MINIMAL + "\n" + tail, "m.toml")

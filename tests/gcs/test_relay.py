@@ -156,8 +156,9 @@ def test_directions_have_independent_random_streams():
     assert a != b and 50 < len(a) < 150 and 50 < len(b) < 150
 
 
-@pytest.mark.parametrize("kw", [{"loss": -0.1}, {"loss": 1.5}, {"duplicate": float("nan")}, {"delay_s": -1.0},
-                                {"jitter_s": float("inf")}])
+@pytest.mark.parametrize(
+    "kw", [{"loss": -0.1}, {"loss": 1.5}, {"duplicate": float("nan")}, {"delay_s": -1.0}, {"jitter_s": float("inf")}]
+)
 def test_bad_fault_config_is_refused(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         FaultConfig(**kw)
@@ -295,15 +296,30 @@ def test_non_udp_or_malformed_urls_are_refused(url):
 
 
 def _gcs(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run(GCS + list(args), cwd=ROOT, capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    return subprocess.run(
+        GCS + list(args),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
 
 
 def test_help_documents_the_composition_with_vehicle_and_gcs():
     proc = _gcs("relay", "--help")
     assert proc.returncode == 0
-    for text in ("--loss", "--delay-ms", "--jitter-ms", "--duplicate", "--reorder", "--seed", "--stats-interval",
-                 "--mavlink udpout:127.0.0.1:P_v", "--vehicle udpin:127.0.0.1:P_g"):
+    for text in (
+        "--loss",
+        "--delay-ms",
+        "--jitter-ms",
+        "--duplicate",
+        "--reorder",
+        "--seed",
+        "--stats-interval",
+        "--mavlink udpout:127.0.0.1:P_v",
+        "--vehicle udpin:127.0.0.1:P_g",
+    ):
         assert text in proc.stdout
 
 
@@ -346,9 +362,22 @@ def test_bad_arguments_are_one_line_errors(args, message, bad_argument_runs):
 def test_cli_relays_and_prints_statistics_on_exit():
     gcs = _udp()
     vehicle = _udp()
-    proc = subprocess.Popen(GCS + ["relay", "--listen", "udpin:127.0.0.1:0", "--to",
-                                   f"udpout:127.0.0.1:{gcs.getsockname()[1]}", "--stats-interval", "0.2"],
-                            cwd=ROOT, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    proc = subprocess.Popen(
+        GCS
+        + [
+            "relay",
+            "--listen",
+            "udpin:127.0.0.1:0",
+            "--to",
+            f"udpout:127.0.0.1:{gcs.getsockname()[1]}",
+            "--stats-interval",
+            "0.2",
+        ],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
     try:
         first = proc.stderr.readline()
         m = re.search(r"listening on 127\.0\.0\.1:(\d+)", first)
@@ -397,8 +426,15 @@ def test_thesis_3quad_converges_through_10_percent_loss_and_50_ms_delay_both_way
     # udpin link per vehicle); it stops every process it started, also on failure.
     from bench.faults import fly_through_relays
 
-    cell = fly_through_relays(ROOT / "missions" / "thesis_3quad.toml", loss=0.1, delay_ms=50.0, speedup=5.0,
-                              estimator_delay_s=2.0, seed=11, timeout_s=300.0)
+    cell = fly_through_relays(
+        ROOT / "missions" / "thesis_3quad.toml",
+        loss=0.1,
+        delay_ms=50.0,
+        speedup=5.0,
+        estimator_delay_s=2.0,
+        seed=11,
+        timeout_s=300.0,
+    )
     assert cell["exit_status"] == 0 and cell["completed"] and cell["converged"], cell["output"][-3000:]
     assert cell["radius_error_m"] < 0.05 and cell["spacing_error_m"] < 0.05
     assert cell["min_separation_m"] >= 0.5  # the mission's safety distance

@@ -5,13 +5,12 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gcs.clock import ScaledClock
 from gcs.link import Link
-from mavwire.enums import MavCmd, MavResult
 from gcs.session import SessionParams, VehicleSession, discover
+from mavwire.enums import MavCmd, MavResult
 from tests.gcs.fake_autopilot import FakeAutopilot, FakeConfig
 
 # Mission time runs 10x wall time: 1 mission-second timeouts take 0.1 s.
@@ -116,7 +115,8 @@ def test_link_loss_is_detected_within_the_timeout_and_cleared_when_the_link_retu
         return detected_after_s, lost_health, alive_again, session.lost_count, fake.log.gcs_heartbeats
 
     detected_after_s, lost_health, alive_again, lost_count, gcs_heartbeats = asyncio.run(
-        _with_fake(FakeConfig(), body, params))
+        _with_fake(FakeConfig(), body, params)
+    )
     assert lost_health.lost and lost_health.silence_s > 2.0
     assert 2.0 <= detected_after_s < 4.0  # not before the timeout; mission time, generous slack
     assert alive_again and lost_count == 1
@@ -128,12 +128,15 @@ def test_discovery_finds_expected_autopilots_on_a_shared_link_and_ignores_other_
         clock = ScaledClock(SPEEDUP)
         link = Link("udpin:127.0.0.1:0")
         await link.open()
-        fakes = [await FakeAutopilot(FakeConfig(sysid=s, autopilot=a), link.local_port).start()
-                 for s, a in ((3, mavlink.MAV_AUTOPILOT_PX4), (7, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))]
+        fakes = [
+            await FakeAutopilot(FakeConfig(sysid=s, autopilot=a), link.local_port).start()
+            for s, a in ((3, mavlink.MAV_AUTOPILOT_PX4), (7, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))
+        ]
         other_gcs = Link(f"udpout:127.0.0.1:{link.local_port}", own_sysid=254, own_compid=190)
         await other_gcs.open()
         try:
             from gcs.link import MessageSpec
+
             for _ in range(3):
                 other_gcs.send(MessageSpec("HEARTBEAT", {"type": 6, "autopilot": 8}), 0)
             found = await discover([link], clock, expected_sysids={3, 7}, timeout_s=10.0)

@@ -70,14 +70,32 @@ def test_gcs_run_with_signing_flies_real_simulators_that_require_it(tmp_path):
     """
     key_file, key = _key_file(tmp_path)
     out = tmp_path / "out"
-    proc = subprocess.run(GCS + ["run", str(_short_mission(tmp_path)), "--out", str(out), "--base-port", "0",
-                                 "--no-figures", "--speedup", "4", "--signing-key", str(key_file)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=400)
+    proc = subprocess.run(
+        GCS
+        + [
+            "run",
+            str(_short_mission(tmp_path)),
+            "--out",
+            str(out),
+            "--base-port",
+            "0",
+            "--no-figures",
+            "--speedup",
+            "4",
+            "--signing-key",
+            str(key_file),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     report_path = out / "report.json"
     assert report_path.exists(), proc.stdout[-2000:] + proc.stderr[-2000:]
     report = json.loads(report_path.read_text())
     # Every simulator obeyed the signed ground station (armed, flew, landed); convergence itself is
     # the business of tests/gcs/test_flight_e2e.py.
-    assert all(v["engaged"] and v["landed"] and v["disarmed"] for v in report["vehicles"].values()), \
+    assert all(v["engaged"] and v["landed"] and v["disarmed"] for v in report["vehicles"].values()), (
         proc.stdout[-2000:] + proc.stderr[-2000:]
+    )
     _assert_signed_and_secret(out, proc, key, rx_signed=True)

@@ -48,8 +48,13 @@ def _vehicle_at(start_enu_m, *, same_height: bool = False) -> tuple[Vehicle, _Se
     lat, lon, alt = geodetic_from_enu(np.asarray(start_enu_m, float), WORLD)
     origin = GeodeticPoint(float(lat), float(lon), WORLD.alt_m if same_height else float(alt))
     session = _Session()
-    session.put("GPS_GLOBAL_ORIGIN", latitude=round(origin.lat_deg * 1e7), longitude=round(origin.lon_deg * 1e7),
-                altitude=round(origin.alt_m * 1e3), time_usec=0)
+    session.put(
+        "GPS_GLOBAL_ORIGIN",
+        latitude=round(origin.lat_deg * 1e7),
+        longitude=round(origin.lon_deg * 1e7),
+        altitude=round(origin.alt_m * 1e3),
+        time_usec=0,
+    )
     vehicle = Vehicle(session, Px4Adapter(), WORLD)
     vehicle.set_origin(vehicle._origin_from_telemetry())
     return vehicle, session, origin
@@ -87,8 +92,7 @@ def test_setpoints_go_out_in_the_vehicle_local_ned_frame():
 
 
 @settings(max_examples=40, deadline=None)
-@given(e=st.floats(-800, 800), n=st.floats(-800, 800), x=st.floats(-50, 50), y=st.floats(-50, 50),
-       z=st.floats(-20, 0))
+@given(e=st.floats(-800, 800), n=st.floats(-800, 800), x=st.floats(-50, 50), y=st.floats(-50, 50), z=st.floats(-20, 0))
 def test_world_local_round_trip(e, n, x, y, z):
     vehicle, session, _ = _vehicle_at([e, n, 0.0])
     session.put("LOCAL_POSITION_NED", time_boot_ms=0, x=x, y=y, z=z, vx=0.0, vy=0.0, vz=0.0)
@@ -101,22 +105,40 @@ def test_world_local_round_trip(e, n, x, y, z):
 def test_home_position_gives_the_local_origin_minus_home_offset():
     home = GeodeticPoint(47.397742, 8.545594, 488.0)
     home_local_ned = np.array([3.0, -2.0, -1.0])  # home 3 m north, 2 m west, 1 m above the local origin
-    msg = Message("HOME_POSITION", 1, 1, {
-        "latitude": round(home.lat_deg * 1e7), "longitude": round(home.lon_deg * 1e7),
-        "altitude": round(home.alt_m * 1e3), "x": home_local_ned[0], "y": home_local_ned[1], "z": home_local_ned[2]})
+    msg = Message(
+        "HOME_POSITION",
+        1,
+        1,
+        {
+            "latitude": round(home.lat_deg * 1e7),
+            "longitude": round(home.lon_deg * 1e7),
+            "altitude": round(home.alt_m * 1e3),
+            "x": home_local_ned[0],
+            "y": home_local_ned[1],
+            "z": home_local_ned[2],
+        },
+    )
     origin = origin_from_home_position(msg)
     offset_enu = enu_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m, origin)
     assert offset_enu == pytest.approx([-2.0, 3.0, 1.0], abs=0.01)
-    gpo = origin_from_gps_global_origin(Message("GPS_GLOBAL_ORIGIN", 1, 1, {
-        "latitude": 473977420, "longitude": 85455940, "altitude": 488000}))
+    gpo = origin_from_gps_global_origin(
+        Message("GPS_GLOBAL_ORIGIN", 1, 1, {"latitude": 473977420, "longitude": 85455940, "altitude": 488000})
+    )
     assert (gpo.lat_deg, gpo.lon_deg, gpo.alt_m) == pytest.approx((47.397742, 8.545594, 488.0))
 
 
 def test_home_position_without_a_local_offset_gives_no_origin():
     """ArduPilot sends HOME_POSITION with x, y, z NaN until its EKF has an origin: no origin yet, not a NaN one."""
     session = _Session()
-    session.put("HOME_POSITION", latitude=-353632610, longitude=1491652300, altitude=584000,
-                x=float("nan"), y=float("nan"), z=float("nan"))
+    session.put(
+        "HOME_POSITION",
+        latitude=-353632610,
+        longitude=1491652300,
+        altitude=584000,
+        x=float("nan"),
+        y=float("nan"),
+        z=float("nan"),
+    )
     vehicle = Vehicle(session, Px4Adapter(), WORLD)
     assert origin_from_home_position(session.latest("HOME_POSITION")) is None
     assert vehicle._origin_from_telemetry() is None
@@ -139,9 +161,13 @@ def test_setpoint_batch_sends_what_each_vehicle_would_send_alone():
     no_origin = Vehicle(_Session(), Px4Adapter(), WORLD)  # not sendable yet: skipped, reported False
     batch = SetpointBatch()
     for _ in range(2):  # the second tick reuses the stacked frames
-        sent = batch.send([batched[0][0], no_origin, batched[1][0], batched[2][0]],
-                          np.stack([pos[0], pos[0], pos[1], pos[2]]), np.stack([vel[0], vel[0], vel[1], vel[2]]),
-                          np.stack([acc[0], acc[0], acc[1], acc[2]]), 0.4)
+        sent = batch.send(
+            [batched[0][0], no_origin, batched[1][0], batched[2][0]],
+            np.stack([pos[0], pos[0], pos[1], pos[2]]),
+            np.stack([vel[0], vel[0], vel[1], vel[2]]),
+            np.stack([acc[0], acc[0], acc[1], acc[2]]),
+            0.4,
+        )
         assert sent == [True, False, True, True]
     for (_, s_alone, _), (_, s_batch, _) in zip(alone, batched):
         assert len(s_batch.sent) == 2
@@ -167,8 +193,16 @@ def test_attitudes_of_many_vehicles_at_once_are_each_vehicles_own():
     rng = np.random.default_rng(5)
     angles = rng.uniform(-3.0, 3.0, size=(3, 3)) * [[0.2, 0.2, 1.0]]
     for v, (r, p, y) in zip(vehicles[:2], angles):  # the third has no ATTITUDE yet
-        v.session.put("ATTITUDE", roll=float(r), pitch=float(p), yaw=float(y), time_boot_ms=0,
-                      rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0)
+        v.session.put(
+            "ATTITUDE",
+            roll=float(r),
+            pitch=float(p),
+            yaw=float(y),
+            time_boot_ms=0,
+            rollspeed=0.0,
+            pitchspeed=0.0,
+            yawspeed=0.0,
+        )
     quats = attitude_quats_enu_wxyz(vehicles)
     for k, v in enumerate(vehicles[:2]):
         roll, pitch, yaw_local = euler_ned_to_enu(*angles[k])

@@ -12,8 +12,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _gcs(*argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcs", *argv], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout_s)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs", *argv], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s
+    )
 
 
 MALFORMED = ["NAV_DLL_ACT", "=3", "NAV_DLL_ACT=x", "NAV_DLL_ACT=inf"]
@@ -25,8 +26,24 @@ def malformed_runs(tmp_path_factory) -> dict[str, tuple[Path, subprocess.Complet
     from tests.parallel_cli import run_all
 
     outs = [tmp_path_factory.mktemp("malformed") / "out" for _ in MALFORMED]
-    procs = run_all([[sys.executable, "-m", "gcs", "run", "missions/thesis_3quad.toml", "--out", str(out),
-                      "--vehicle-param", item] for out, item in zip(outs, MALFORMED)], timeout_s=60, cwd=ROOT)
+    procs = run_all(
+        [
+            [
+                sys.executable,
+                "-m",
+                "gcs",
+                "run",
+                "missions/thesis_3quad.toml",
+                "--out",
+                str(out),
+                "--vehicle-param",
+                item,
+            ]
+            for out, item in zip(outs, MALFORMED)
+        ],
+        timeout_s=60,
+        cwd=ROOT,
+    )
     return {item: (out, proc) for item, out, proc in zip(MALFORMED, outs, procs)}
 
 
@@ -41,13 +58,20 @@ def test_malformed_vehicle_param_is_refused_before_anything_starts(item, malform
 
 @pytest.mark.e2e
 def test_out_of_range_vehicle_param_stops_the_run_with_the_simulators_reason(tmp_path):
-    proc = _gcs("run", "missions/thesis_3quad.toml", "--out", str(tmp_path), "--no-figures", "-q",
-                "--vehicle-param", "NAV_DLL_ACT=9")
+    proc = _gcs(
+        "run",
+        "missions/thesis_3quad.toml",
+        "--out",
+        str(tmp_path),
+        "--no-figures",
+        "-q",
+        "--vehicle-param",
+        "NAV_DLL_ACT=9",
+    )
     assert proc.returncode != 0
     assert "--param NAV_DLL_ACT: 9 outside [0, 3]" in proc.stderr
     for sysid in (1, 2, 3):  # every simulator got it and refused it
         assert "--param NAV_DLL_ACT: 9 outside" in (tmp_path / f"vehicle{sysid}.log").read_text()
-
 
 
 @pytest.mark.e2e
@@ -55,8 +79,9 @@ def test_a_mission_files_simulation_params_reach_every_simulator(tmp_path):
     """``[simulation.params]`` is passed on like --vehicle-param: an out-of-range one stops the run
     with the simulators' own reason (a valid one would be set silently)."""
     mission = tmp_path / "params.toml"
-    mission.write_text((ROOT / "missions" / "thesis_3quad.toml").read_text()
-                       + "\n[simulation.params]\nNAV_DLL_ACT = 9\n")
+    mission.write_text(
+        (ROOT / "missions" / "thesis_3quad.toml").read_text() + "\n[simulation.params]\nNAV_DLL_ACT = 9\n"
+    )
     proc = _gcs("run", str(mission), "--out", str(tmp_path / "out"), "--no-figures", "-q")
     assert proc.returncode != 0
     assert "--param NAV_DLL_ACT: 9 outside [0, 3]" in proc.stderr

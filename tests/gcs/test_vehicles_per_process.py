@@ -79,8 +79,10 @@ def test_default_is_a_process_per_vehicle_unless_they_would_load_the_cpus():
     assert default_vehicles_per_process(at(20.0), cpus=8) == 7
     assert default_vehicles_per_process(at(20.0), cpus=12) == 1
     # The mission's own speed-up counts when the command line gives none.
-    fast = apply_overrides(parse_mission(RING_MISSION.replace("[simulation]\n", "[simulation]\nspeedup = 20.0\n")),
-                           RunOptions(out_dir=Path(".")))
+    fast = apply_overrides(
+        parse_mission(RING_MISSION.replace("[simulation]\n", "[simulation]\nspeedup = 20.0\n")),
+        RunOptions(out_dir=Path(".")),
+    )
     assert fast.simulation.speedup == 20.0 and default_vehicles_per_process(fast, cpus=2) == 7
 
 
@@ -106,19 +108,24 @@ def test_group_args_give_every_vehicle_its_port_and_its_mission_start_position()
     args = group_args(mission, [3, 4, 5], [15003, 15004, 15005])
     assert args[args.index("--sysid") + 1] == "4" and args[args.index("--count") + 1] == "3"
     assert [args[i + 1] for i, a in enumerate(args) if a == "--mavlink"] == [
-        "udpout:127.0.0.1:15003", "udpout:127.0.0.1:15004", "udpout:127.0.0.1:15005"]
+        "udpout:127.0.0.1:15003",
+        "udpout:127.0.0.1:15004",
+        "udpout:127.0.0.1:15005",
+    ]
     listed = next(a for a in args if a.startswith("--start-enu-list="))
     offsets = np.array([[float(c) for c in row.split(",")] for row in listed.split("=", 1)[1].split(";")])
     start = mission.start_pos_enu_m()
     np.testing.assert_allclose(offsets, start[3:6] - start[3], atol=1e-6)
     # The simulator accepts exactly these arguments and spawns the vehicles where the mission says.
     from vehicle_sim.cli import build_parser
-
     from vehicle_sim.commands.run import link_urls, parse_options
 
     opts = parse_options(build_parser().parse_args(args))
-    assert opts.count == 3 and link_urls(opts) == ["udpout:127.0.0.1:15003", "udpout:127.0.0.1:15004",
-                                                    "udpout:127.0.0.1:15005"]
+    assert opts.count == 3 and link_urls(opts) == [
+        "udpout:127.0.0.1:15003",
+        "udpout:127.0.0.1:15004",
+        "udpout:127.0.0.1:15005",
+    ]
     np.testing.assert_allclose(np.array(opts.start_enu_list), start[3:6] - start[3], atol=1e-6)
 
 
@@ -126,8 +133,7 @@ def test_group_args_give_every_vehicle_its_port_and_its_mission_start_position()
 @pytest.mark.slow
 def test_generated_ring_of_7_converges_with_3_vehicles_per_process(tmp_path):
     report, out = fly_mission(tmp_path, "ring7", RING_MISSION, "--speedup", "3", "--vehicles-per-process", "3")
-    assert sorted(p.name for p in out.glob("vehicle*.log")) == ["vehicle7.log", "vehicles1-3.log",
-                                                               "vehicles4-6.log"]
+    assert sorted(p.name for p in out.glob("vehicle*.log")) == ["vehicle7.log", "vehicles1-3.log", "vehicles4-6.log"]
     f = report["formation"]
     assert report["completed"] and f["converged"] and f["min_separation_m"] >= 0.5
     final = np.array([report["vehicles"][str(s)]["final_position_enu_m"] for s in range(1, 8)])

@@ -91,9 +91,25 @@ def test_wrap_fast_path_equals_the_modulo_form():
     from geoframes.frames import TWO_PI, wrap_pi, wrap_pi_one
 
     rng = np.random.default_rng(0)
-    values = np.concatenate([rng.uniform(-4.0, 4.0, 2000), rng.uniform(-50.0, 50.0, 200),
-                             [-np.pi, np.pi, np.nextafter(np.pi, 0.0), np.nextafter(-np.pi, 0.0), 0.0, -0.0,
-                              1e-300, 3 * np.pi, -3 * np.pi, np.inf, np.nan]])
+    values = np.concatenate(
+        [
+            rng.uniform(-4.0, 4.0, 2000),
+            rng.uniform(-50.0, 50.0, 200),
+            [
+                -np.pi,
+                np.pi,
+                np.nextafter(np.pi, 0.0),
+                np.nextafter(-np.pi, 0.0),
+                0.0,
+                -0.0,
+                1e-300,
+                3 * np.pi,
+                -3 * np.pi,
+                np.inf,
+                np.nan,
+            ],
+        ]
+    )
     got = np.array([wrap_pi_one(v) for v in values])
     with np.errstate(invalid="ignore"):  # inf % x is NaN, as in the kernel
         want = np.pi - (np.pi - values) % TWO_PI

@@ -311,9 +311,11 @@ def test_rows_convert_a_position_and_free_vectors_in_one_product():
     np.testing.assert_allclose(rows[:, 1], m.vec_local_ned_from_world_enu(vel), atol=1e-12)
     np.testing.assert_allclose(rows[:, 2], m.vec_local_ned_from_world_enu(acc), atol=1e-12)
     one = local_to_world(SABANCI, SABANCI)  # a single map: (3,) rows in, (k, 3) out
-    np.testing.assert_allclose(one.rows_local_ned_from_world_enu(pos[0], vel[0]),
-                               [one.pos_local_ned_from_world_enu(pos[0]), one.vec_local_ned_from_world_enu(vel[0])],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        one.rows_local_ned_from_world_enu(pos[0], vel[0]),
+        [one.pos_local_ned_from_world_enu(pos[0]), one.vec_local_ned_from_world_enu(vel[0])],
+        atol=1e-9,
+    )
 
 
 def test_a_remembered_origin_gives_the_numbers_of_an_array_origin_and_shares_nothing_writable():

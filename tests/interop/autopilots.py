@@ -17,7 +17,6 @@ import os
 import signal
 import socket
 import subprocess
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -149,9 +148,15 @@ class SitlInstance:
             return ""
 
 
-def start_px4(binary: Path, instance: int, workdir: Path, home: Sequence[float],
-              params: dict[str, float] | None = None, model: str = "sihsim_quadx",
-              sysid: int | None = None) -> SitlInstance:
+def start_px4(
+    binary: Path,
+    instance: int,
+    workdir: Path,
+    home: Sequence[float],
+    params: dict[str, float] | None = None,
+    model: str = "sihsim_quadx",
+    sysid: int | None = None,
+) -> SitlInstance:
     """PX4 SITL instance ``instance`` with SIH physics at ``home`` (lat, lon, alt m; SIH takes the altitude
     as both AMSL and ellipsoid height), its parameters and logs kept in ``workdir``.
 
@@ -165,21 +170,47 @@ def start_px4(binary: Path, instance: int, workdir: Path, home: Sequence[float],
     workdir = workdir.resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     build = binary.resolve().parents[1]
-    env = dict(os.environ, PX4_SIM_MODEL=model, PX4_HOME_LAT=repr(float(home[0])),
-               PX4_HOME_LON=repr(float(home[1])), PX4_HOME_ALT=repr(float(home[2])))
+    env = dict(
+        os.environ,
+        PX4_SIM_MODEL=model,
+        PX4_HOME_LAT=repr(float(home[0])),
+        PX4_HOME_LON=repr(float(home[1])),
+        PX4_HOME_ALT=repr(float(home[2])),
+    )
     env.update({f"PX4_PARAM_{k}": str(v) for k, v in (params or {}).items()})
     log_path = workdir / "px4.log"
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen([str(binary), "-i", str(instance), "-d", "-w", str(workdir), str(build / "etc")],
-                                cwd=workdir, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    return SitlInstance(f"px4-{instance}", proc, f"udpin:0.0.0.0:{PX4_OFFBOARD_REMOTE_BASE + instance}",
-                        sysid, workdir, log_path, {"instance": instance, "params": params})
+        proc = subprocess.Popen(
+            [str(binary), "-i", str(instance), "-d", "-w", str(workdir), str(build / "etc")],
+            cwd=workdir,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    return SitlInstance(
+        f"px4-{instance}",
+        proc,
+        f"udpin:0.0.0.0:{PX4_OFFBOARD_REMOTE_BASE + instance}",
+        sysid,
+        workdir,
+        log_path,
+        {"instance": instance, "params": params},
+    )
 
 
-def start_ardupilot(binary: Path, defaults: Path, instance: int, workdir: Path, home: Sequence[float],
-                    sysid: int | None = None, heading_deg: float = 0.0,
-                    params: dict[str, float] | None = None, speedup: float = 1.0) -> SitlInstance:
+def start_ardupilot(
+    binary: Path,
+    defaults: Path,
+    instance: int,
+    workdir: Path,
+    home: Sequence[float],
+    sysid: int | None = None,
+    heading_deg: float = 0.0,
+    params: dict[str, float] | None = None,
+    speedup: float = 1.0,
+) -> SitlInstance:
     """ArduCopter SITL instance ``instance`` (its ``--home`` altitude is AMSL) in ``workdir``, wiped.
 
     ``params`` are appended as a second defaults file, in force from boot. The ground station's link is
@@ -196,13 +227,37 @@ def start_ardupilot(binary: Path, defaults: Path, instance: int, workdir: Path, 
     home_arg = ",".join(repr(float(x)) for x in (*home[:3], heading_deg))
     log_path = workdir / "arducopter.log"
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen([str(binary), "--model", "+", "--speedup", repr(float(speedup)), "--defaults",
-                                 defaults_arg, "-I", str(instance), "--sysid", str(sysid), f"--home={home_arg}",
-                                 "--wipe"],
-                                cwd=workdir, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    return SitlInstance(f"arducopter-{instance}", proc, f"tcp:127.0.0.1:{ARDUPILOT_TCP_BASE + 10 * instance}",
-                        sysid, workdir, log_path, {"instance": instance, "params": dict(params or {})})
+        proc = subprocess.Popen(
+            [
+                str(binary),
+                "--model",
+                "+",
+                "--speedup",
+                repr(float(speedup)),
+                "--defaults",
+                defaults_arg,
+                "-I",
+                str(instance),
+                "--sysid",
+                str(sysid),
+                f"--home={home_arg}",
+                "--wipe",
+            ],
+            cwd=workdir,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    return SitlInstance(
+        f"arducopter-{instance}",
+        proc,
+        f"tcp:127.0.0.1:{ARDUPILOT_TCP_BASE + 10 * instance}",
+        sysid,
+        workdir,
+        log_path,
+        {"instance": instance, "params": dict(params or {})},
+    )
 
 
 @contextlib.contextmanager

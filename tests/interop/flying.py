@@ -30,8 +30,14 @@ GCS = [sys.executable, "-m", "gcs"]
 # one deserves, and the estimate wanders tens of cm while SIH's GPS is good to ~3 cm), stiffer horizontal
 # position and velocity loops, and no take-off velocity ramp (its 3 s ramp lags the climbing reference by
 # up to 1-2 m). The tests fly PX4's defaults; one variant flies these for the tuned figures.
-PX4_TUNED = {"EKF2_ACC_NOISE": 1.0, "EKF2_GYR_NOISE": 0.1, "MPC_XY_P": 1.8, "MPC_XY_VEL_P_ACC": 3.0,
-             "MPC_XY_VEL_I_ACC": 1.0, "MPC_TKO_RAMP_T": 0.1}
+PX4_TUNED = {
+    "EKF2_ACC_NOISE": 1.0,
+    "EKF2_GYR_NOISE": 0.1,
+    "MPC_XY_P": 1.8,
+    "MPC_XY_VEL_P_ACC": 3.0,
+    "MPC_XY_VEL_I_ACC": 1.0,
+    "MPC_TKO_RAMP_T": 0.1,
+}
 # The mission line that has the ground station raise ArduCopter's GUIDED shaping limits (WPNAV_*, PSC_JERK_*)
 # to its plan's needs instead of planning within them (the default, "respect").
 RAISE_LIMITS = {"setpoints.vehicle_limits": '"raise"'}
@@ -61,20 +67,39 @@ def field_thesis(tmp_path: Path, field: Sequence[float], replace: dict[str, str]
     return ap.field_mission(THESIS, tmp_path / "thesis_3quad.toml", field, replace)
 
 
-def start_px4_fleet(binary: Path, tmp_path: Path, starts: Sequence[Sequence[float]],
-                    params: dict | None = None) -> list[ap.SitlInstance]:
+def start_px4_fleet(
+    binary: Path, tmp_path: Path, starts: Sequence[Sequence[float]], params: dict | None = None
+) -> list[ap.SitlInstance]:
     instances = ap.free_px4_instances(len(starts))
-    return [ap.start_px4(binary, n, tmp_path / f"px4-{n}", start, params, sysid=k + 1)
-            for k, (n, start) in enumerate(zip(instances, starts))]
+    return [
+        ap.start_px4(binary, n, tmp_path / f"px4-{n}", start, params, sysid=k + 1)
+        for k, (n, start) in enumerate(zip(instances, starts))
+    ]
 
 
-def start_ardupilot_fleet(binary: Path, defaults: Path, tmp_path: Path, starts: Sequence[Sequence[float]],
-                          params: dict | None = None, sysids: Sequence[int] | None = None) -> list[ap.SitlInstance]:
+def start_ardupilot_fleet(
+    binary: Path,
+    defaults: Path,
+    tmp_path: Path,
+    starts: Sequence[Sequence[float]],
+    params: dict | None = None,
+    sysids: Sequence[int] | None = None,
+) -> list[ap.SitlInstance]:
     instances = ap.free_ardupilot_instances(len(starts))
     sysids = list(sysids) if sysids is not None else [k + 1 for k in range(len(starts))]
-    return [ap.start_ardupilot(binary, defaults, n, tmp_path / f"arducopter-{n}", start, sysid=sysid,
-                               heading_deg=ARDUPILOT_HEADING_DEG, params=params)
-            for n, start, sysid in zip(instances, starts, sysids)]
+    return [
+        ap.start_ardupilot(
+            binary,
+            defaults,
+            n,
+            tmp_path / f"arducopter-{n}",
+            start,
+            sysid=sysid,
+            heading_deg=ARDUPILOT_HEADING_DEG,
+            params=params,
+        )
+        for n, start, sysid in zip(instances, starts, sysids)
+    ]
 
 
 def start_vehicle_sim(tmp_path: Path, sysid: int, profile: str, start: Sequence[float]) -> ap.SitlInstance:
@@ -84,8 +109,9 @@ def start_vehicle_sim(tmp_path: Path, sysid: int, profile: str, start: Sequence[
     return start_vehicle_sim_at_port(tmp_path, sysid, profile, start, free_udp_port())
 
 
-def start_vehicle_sim_at_port(tmp_path: Path, sysid: int, profile: str, start: Sequence[float],
-                              port: int) -> ap.SitlInstance:
+def start_vehicle_sim_at_port(
+    tmp_path: Path, sysid: int, profile: str, start: Sequence[float], port: int
+) -> ap.SitlInstance:
     """:func:`start_vehicle_sim` sending to 127.0.0.1:``port`` (where the ground station listens)."""
     exe = Path(sys.executable).with_name("vehicle-sim")
     workdir = (tmp_path / f"vehicle-sim-{sysid}").resolve()
@@ -93,10 +119,24 @@ def start_vehicle_sim_at_port(tmp_path: Path, sysid: int, profile: str, start: S
     log_path = workdir / "vehicle-sim.log"
     home = ",".join(f"{x:.9f}" for x in start[:2]) + f",{start[2]:.3f},{ARDUPILOT_HEADING_DEG:g}"
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen([str(exe) if exe.exists() else "vehicle-sim", "run", "--sysid", str(sysid),
-                                 "--profile", profile, "--mavlink", f"udpout:127.0.0.1:{port}", f"--home={home}"],
-                                cwd=workdir, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            [
+                str(exe) if exe.exists() else "vehicle-sim",
+                "run",
+                "--sysid",
+                str(sysid),
+                "--profile",
+                profile,
+                "--mavlink",
+                f"udpout:127.0.0.1:{port}",
+                f"--home={home}",
+            ],
+            cwd=workdir,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     return ap.SitlInstance(f"vehicle-sim-{sysid}", proc, f"udpin:127.0.0.1:{port}", sysid, workdir, log_path)
 
 
@@ -110,8 +150,15 @@ def gcs_fly(mission: Path, urls: Sequence[str], log: Path, timeout_s: float = FL
     """``gcs fly MISSION --vehicle URL ... --log LOG``, killed (its whole group) after ``timeout_s``; every
     progress line is kept (the tolerance statement at the formation's start among them)."""
     cmd = GCS + ["fly", str(mission)] + [a for url in urls for a in ("--vehicle", url)] + ["--log", str(log)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         out, err = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -122,8 +169,9 @@ def gcs_fly(mission: Path, urls: Sequence[str], log: Path, timeout_s: float = FL
     return FlyResult(proc.returncode, out, err, log)
 
 
-def fly_until_formation_then_kill(mission: Path, urls: Sequence[str], log: Path, after_s: float = 8.0,
-                                  timeout_s: float = 300.0) -> tuple[bool, str]:
+def fly_until_formation_then_kill(
+    mission: Path, urls: Sequence[str], log: Path, after_s: float = 8.0, timeout_s: float = 300.0
+) -> tuple[bool, str]:
     """Run ``gcs fly`` until its formation phase has run ``after_s`` wall seconds, then SIGKILL its group.
 
     Returns (whether the formation phase was reached, what the ground station printed).
@@ -131,8 +179,15 @@ def fly_until_formation_then_kill(mission: Path, urls: Sequence[str], log: Path,
     import threading
 
     cmd = GCS + ["fly", str(mission)] + [a for url in urls for a in ("--vehicle", url)] + ["--log", str(log)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     lines: list[str] = []
     formation = threading.Event()
 
@@ -158,8 +213,13 @@ def fly_until_formation_then_kill(mission: Path, urls: Sequence[str], log: Path,
 
 
 def gcs_report(log: Path, out: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(GCS + ["report", str(log), "--out", str(out), "--no-figures"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        GCS + ["report", str(log), "--out", str(out), "--no-figures"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def formation_figures(text: str) -> dict[str, float]:
@@ -175,8 +235,11 @@ def formation_figures(text: str) -> dict[str, float]:
 def stated_tracking_tolerance(text: str) -> float | None:
     """The tracking tolerance the ground station states at the formation's start (``... every vehicle
     within X m of its reference``), m, or None if it stated none."""
-    m = re.search(r"the formation is judged in the vehicles' own position estimates: .*?every vehicle within "
-                  r"([0-9.]+) m of its reference", text)
+    m = re.search(
+        r"the formation is judged in the vehicles' own position estimates: .*?every vehicle within "
+        r"([0-9.]+) m of its reference",
+        text,
+    )
     return float(m.group(1)) if m else None
 
 
@@ -185,7 +248,7 @@ def formation_summary(text: str, prefix: str) -> str | None:
     ``gcs report``'s "formation converged: ") on a line of ``text``, or None."""
     for line in text.splitlines():
         if line.startswith(prefix):
-            return line[len(prefix):].strip()
+            return line[len(prefix) :].strip()
     return None
 
 
@@ -204,8 +267,9 @@ def position_rms_from_log(log: Path, sysid: int, window_s: Sequence[float]) -> n
 
     t0 = log_start_ns(log)
     start, end = (t0 + int(w * 1e9) for w in window_s)
-    targets = [(t, (d["x"], d["y"], d["z"])) for _, t, d in
-               iter_json(log, [f"/mavlink/{sysid}/rx/POSITION_TARGET_LOCAL_NED"])]
+    targets = [
+        (t, (d["x"], d["y"], d["z"])) for _, t, d in iter_json(log, [f"/mavlink/{sysid}/rx/POSITION_TARGET_LOCAL_NED"])
+    ]
     target_t = np.array([t for t, _ in targets])
     target = np.array([p for _, p in targets], dtype=float)
     errors = []

@@ -58,8 +58,11 @@ OBSERVER_SYSID = 245
 
 def health_of(sys_status) -> dict[str, tuple[bool, bool, bool]]:
     """{name: (present, enabled, healthy)} of :data:`HEALTH_BITS` in one SYS_STATUS."""
-    p, e, h = (sys_status.onboard_control_sensors_present, sys_status.onboard_control_sensors_enabled,
-               sys_status.onboard_control_sensors_health)
+    p, e, h = (
+        sys_status.onboard_control_sensors_present,
+        sys_status.onboard_control_sensors_enabled,
+        sys_status.onboard_control_sensors_health,
+    )
     return {name: (bool(p & bit), bool(e & bit), bool(h & bit)) for name, bit in HEALTH_BITS.items()}
 
 
@@ -73,9 +76,13 @@ def _mavsdk_view(h: dict[str, tuple[bool, bool, bool]]) -> dict[str, bool]:
     if not h:
         return {}
     bit = {name: h.get(name, (False, False, False)) for name in HEALTH_BITS}
-    return {"gyrometer_calibration_ok": bit["gyro"][0], "accelerometer_calibration_ok": bit["accel"][2],
-            "magnetometer_calibration_ok": bit["mag"][0], "global_position_ok": all(bit["gps"]),
-            "armable": bit["prearm"][2]}
+    return {
+        "gyrometer_calibration_ok": bit["gyro"][0],
+        "accelerometer_calibration_ok": bit["accel"][2],
+        "magnetometer_calibration_ok": bit["mag"][0],
+        "global_position_ok": all(bit["gps"]),
+        "armable": bit["prearm"][2],
+    }
 
 
 def result_name(result: int | None) -> str:
@@ -147,8 +154,9 @@ class _Observer:
     def _connect(self, url: str):
         while True:  # a TCP autopilot may not listen yet
             try:
-                return mavutil.mavlink_connection(url, source_system=OBSERVER_SYSID, source_component=190,
-                                                  autoreconnect=True)
+                return mavutil.mavlink_connection(
+                    url, source_system=OBSERVER_SYSID, source_component=190, autoreconnect=True
+                )
             except OSError:
                 if time.monotonic() > self.deadline:
                     raise
@@ -172,8 +180,10 @@ class _Observer:
                 self.last_gcs_heartbeat = now
             if self.t0 is not None and now - self.last_request >= 1.0:
                 self.last_request = now
-                for msg_id, name in ((MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, "origin"),
-                                     (MAV.MAVLINK_MSG_ID_HOME_POSITION, "home")):
+                for msg_id, name in (
+                    (MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, "origin"),
+                    (MAV.MAVLINK_MSG_ID_HOME_POSITION, "home"),
+                ):
                     if name not in self.obs.order():
                         self._send_command(MAV.MAV_CMD_REQUEST_MESSAGE, msg_id)
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
@@ -237,8 +247,14 @@ class _Observer:
         return None if msg is None else -msg.z
 
 
-def observe(url: str, family: str, start=None, armable_timeout_s: float = 120.0, takeoff_alt_m: float = 2.5,
-            deadline_s: float = 300.0) -> Observation:
+def observe(
+    url: str,
+    family: str,
+    start=None,
+    armable_timeout_s: float = 120.0,
+    takeoff_alt_m: float = 2.5,
+    deadline_s: float = 300.0,
+) -> Observation:
     """Run the fixed command sequence (module docstring) against the vehicle at ``url``.
 
     ``start``: called once the link is open (a ``udpin`` link is then bound), to start the vehicle, so
@@ -263,8 +279,9 @@ def observe(url: str, family: str, start=None, armable_timeout_s: float = 120.0,
         hold = (custom, 4.0, 3.0) if family == "px4" else control  # PX4 AUTO.LOITER; ArduPilot arms in GUIDED
         # what a ground station asks for first (ArduPilot streams nothing else on an unconfigured link)
         ob.command("stream_sys_status", MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_SYS_STATUS, 1e6)
-        ob.command("stream_local_position", MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
-                   MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)
+        ob.command(
+            "stream_local_position", MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5
+        )
         ob.pump(0.5)
         ob.command("arm_before_ready", arm, 1.0)
         if ob.armed():  # accepted: undo it so that the sequence goes on from the ground, disarmed
@@ -295,8 +312,11 @@ def observe(url: str, family: str, start=None, armable_timeout_s: float = 120.0,
         ob.command("arm_for_takeoff", arm, 1.0)
         ob.pump(2.0, until=ob.armed)
         nan = math.nan
-        takeoff_params = ((0.0, 0.0, 0.0, nan, nan, nan, takeoff_alt_m) if family == "ardupilot"
-                          else (-1.0, 0.0, 0.0, nan, nan, nan, nan))  # PX4: its own MIS_TAKEOFF_ALT
+        takeoff_params = (
+            (0.0, 0.0, 0.0, nan, nan, nan, takeoff_alt_m)
+            if family == "ardupilot"
+            else (-1.0, 0.0, 0.0, nan, nan, nan, nan)
+        )  # PX4: its own MIS_TAKEOFF_ALT
         ob.command("takeoff", MAV.MAV_CMD_NAV_TAKEOFF, *takeoff_params)
         if ob.pump(40.0, until=lambda: (ob.altitude_m() or 0.0) > 0.9 * takeoff_alt_m):
             ob.event("airborne")
@@ -317,8 +337,7 @@ def compare(real: Observation, sim: Observation) -> list[str]:
     if real.milestones() != sim.milestones():
         diffs.append(f"milestones: real {real.milestones()} vs vehicle-sim {sim.milestones()}")
     if real.known_when_armable() != sim.known_when_armable():
-        diffs.append(f"known when armable: real {real.known_when_armable()} vs vehicle-sim "
-                     f"{sim.known_when_armable()}")
+        diffs.append(f"known when armable: real {real.known_when_armable()} vs vehicle-sim {sim.known_when_armable()}")
     for step in dict.fromkeys([*real.acks, *sim.acks]):
         a, b = real.acks.get(step, "-"), sim.acks.get(step, "-")
         if a != b:
@@ -337,6 +356,9 @@ def compare(real: Observation, sim: Observation) -> list[str]:
 def bit_differences(real: Observation, sim: Observation) -> list[str]:
     """SYS_STATUS (present, enabled, healthy) triples of :data:`HEALTH_BITS` that differ when armed, also
     those no MAVSDK flag reads (for the report, not asserted)."""
-    return [f"SYS_STATUS {name} (present, enabled, healthy) when armed: real {real.health_armable.get(name)} vs "
-            f"vehicle-sim {sim.health_armable.get(name)}"
-            for name in HEALTH_BITS if real.health_armable.get(name) != sim.health_armable.get(name)]
+    return [
+        f"SYS_STATUS {name} (present, enabled, healthy) when armed: real {real.health_armable.get(name)} vs "
+        f"vehicle-sim {sim.health_armable.get(name)}"
+        for name in HEALTH_BITS
+        if real.health_armable.get(name) != sim.health_armable.get(name)
+    ]

@@ -53,15 +53,16 @@ class ShapingProbe:
 def _quintic(t_s: float, duration_s: float) -> tuple[float, float, float]:
     tau = min(max(t_s / duration_s, 0.0), 1.0)
     inside = 0.0 < t_s < duration_s
-    return (MOVE_M * (10 * tau**3 - 15 * tau**4 + 6 * tau**5),
-            MOVE_M * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration_s if inside else 0.0,
-            MOVE_M * (60 * tau - 180 * tau**2 + 120 * tau**3) / duration_s**2 if inside else 0.0)
+    return (
+        MOVE_M * (10 * tau**3 - 15 * tau**4 + 6 * tau**5),
+        MOVE_M * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration_s if inside else 0.0,
+        MOVE_M * (60 * tau - 180 * tau**2 + 120 * tau**3) / duration_s**2 if inside else 0.0,
+    )
 
 
 class _Link:
     def __init__(self, url: str, deadline: float) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190,
-                                               dialect="ardupilotmega")
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="ardupilotmega")
         self.deadline = deadline
         self.local = None
         self.rows: list[tuple] = []  # ("lp", boot_ms, x) / ("pt", boot_ms, x, vx, type_mask)
@@ -111,8 +112,24 @@ class _Link:
             self.pump()
 
     def target(self, boot_ms: int, north_m: float, east_m: float, vn_mps: float, an_mps2: float) -> None:
-        self.conn.mav.set_position_target_local_ned_send(boot_ms, self.sysid, 1, 1, TYPE_MASK_PVA, north_m, east_m,
-                                                         -ALT_M, vn_mps, 0.0, 0.0, an_mps2, 0.0, 0.0, 0.0, 0.0)
+        self.conn.mav.set_position_target_local_ned_send(
+            boot_ms,
+            self.sysid,
+            1,
+            1,
+            TYPE_MASK_PVA,
+            north_m,
+            east_m,
+            -ALT_M,
+            vn_mps,
+            0.0,
+            0.0,
+            an_mps2,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
 
 
 def probe(url: str, deadline_s: float = 300.0) -> ShapingProbe:
@@ -163,11 +180,17 @@ def probe(url: str, deadline_s: float = 300.0) -> ShapingProbe:
         link.wait_sim(max(EXPIRE_SAMPLES_S) + 0.5)
         rows = link.rows[first_row:]
         for s in EXPIRE_SAMPLES_S:
+
             def near(kind: str):
                 return min((r for r in rows if r[0] == kind), key=lambda r: abs((r[1] - start.time_boot_ms) * 1e-3 - s))
+
             pt, lp = near("pt"), near("lp")
-            out.expire[s] = {"target_north_m": pt[2] - start.x, "target_vn_mps": pt[3], "type_mask": pt[4],
-                             "north_m": lp[2] - start.x}
+            out.expire[s] = {
+                "target_north_m": pt[2] - start.x,
+                "target_vn_mps": pt[3],
+                "type_mask": pt[4],
+                "north_m": lp[2] - start.x,
+            }
         return out
     finally:
         link.conn.close()

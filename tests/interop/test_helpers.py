@@ -99,22 +99,43 @@ def test_observations_compare_milestone_order_acks_health_bits_and_modes_not_tim
     from tests.interop.observe import Observation, compare
 
     def obs(**kw):
-        o = Observation("px4", events=[("heartbeat", 0.0), ("origin", 0.0), ("home", 0.0), ("armable", 3.0),
-                                       ("airborne", 12.0), ("disarmed_after_land", 30.0)],
-                        acks={"arm_before_ready": "TEMPORARILY_REJECTED", "takeoff": "ACCEPTED"},
-                        health_armable={"prearm": (True, True, True)}, modes={"after_land": "AUTO.LAND"})
+        o = Observation(
+            "px4",
+            events=[
+                ("heartbeat", 0.0),
+                ("origin", 0.0),
+                ("home", 0.0),
+                ("armable", 3.0),
+                ("airborne", 12.0),
+                ("disarmed_after_land", 30.0),
+            ],
+            acks={"arm_before_ready": "TEMPORARILY_REJECTED", "takeoff": "ACCEPTED"},
+            health_armable={"prearm": (True, True, True)},
+            modes={"after_land": "AUTO.LAND"},
+        )
         for k, v in kw.items():
             setattr(o, k, v)
         return o
 
     real = obs()
-    later = obs(events=[("heartbeat", 0.0), ("origin", 4.6), ("home", 4.6), ("armable", 8.6),
-                        ("airborne", 16.8), ("disarmed_after_land", 28.6)])
+    later = obs(
+        events=[
+            ("heartbeat", 0.0),
+            ("origin", 4.6),
+            ("home", 4.6),
+            ("armable", 8.6),
+            ("airborne", 16.8),
+            ("disarmed_after_land", 28.6),
+        ]
+    )
     assert compare(real, later) == []  # times differ, order and answers do not
     assert real.known_when_armable() == ["origin", "home"]
-    differs = obs(events=[("heartbeat", 0.0), ("armable", 3.0), ("origin", 4.0), ("airborne", 12.0)],
-                  acks={"arm_before_ready": "ACCEPTED", "takeoff": "ACCEPTED"},
-                  health_armable={"prearm": (False, False, False)}, modes={"after_land": "AUTO.LOITER"})
+    differs = obs(
+        events=[("heartbeat", 0.0), ("armable", 3.0), ("origin", 4.0), ("airborne", 12.0)],
+        acks={"arm_before_ready": "ACCEPTED", "takeoff": "ACCEPTED"},
+        health_armable={"prearm": (False, False, False)},
+        modes={"after_land": "AUTO.LOITER"},
+    )
     diffs = compare(real, differs)
     assert len(diffs) == 5, diffs
     assert any(d.startswith("milestones") for d in diffs) and any("known when armable" in d for d in diffs)
@@ -151,13 +172,14 @@ def test_tracking_splits_motion_from_the_hover_after_the_setpoint_stops():
 
 
 def test_the_stated_tolerance_and_the_summaries_are_read_from_the_output():
-    from gcs.formation.convergence import Tolerances
     from gcs.flight import accuracy_statement
+    from gcs.formation.convergence import Tolerances
 
     line = accuracy_statement({1: 0.3, 2: 0.3}, Tolerances(0.02, 0.02, 0.3), widened_from_m=0.1)
     assert flying.stated_tracking_tolerance(f"[   12.0 s] formation  3/3 vehicles  {line}\n") == 0.3
     assert flying.stated_tracking_tolerance("mission completed, formation converged: ...") is None
     text = "x\nmission completed, formation converged: references: radius error 0.001 m\n  vehicle 1: lost\n"
-    assert flying.formation_summary(text, "mission completed, formation converged: ") == \
-        "references: radius error 0.001 m"
+    assert (
+        flying.formation_summary(text, "mission completed, formation converged: ") == "references: radius error 0.001 m"
+    )
     assert flying.formation_summary(text, "formation converged: ") is None

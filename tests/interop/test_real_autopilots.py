@@ -65,8 +65,10 @@ def _assert_mission_converged(result: flying.FlyResult, tmp_path, sysids=(1, 2, 
 def _print_tracking(result: flying.FlyResult, report: dict) -> None:
     """The flight's tracking figures (tests/interop/tracking.py), for the record (``pytest -s``)."""
     formation = report.get("formation") or {}
-    print(f"\n{result.log}: {formation.get('convergence')}, time to converge {formation.get('time_to_converge_s')} s, "
-          f"tracking tolerance {(formation.get('tolerances') or {}).get('tracking_m')} m")
+    print(
+        f"\n{result.log}: {formation.get('convergence')}, time to converge {formation.get('time_to_converge_s')} s, "
+        f"tracking tolerance {(formation.get('tolerances') or {}).get('tracking_m')} m"
+    )
     for sysid, v in sorted(report["vehicles"].items(), key=lambda kv: int(kv[0])):
         if v.get("window_s"):
             print(f"  vehicle {sysid}: {tracking_from_log(result.log, int(sysid), v['window_s']).line()}")
@@ -104,6 +106,7 @@ def _autopilots_in_log(log) -> dict[int, int]:
 # ground station plans within the vehicles' limits); one variant each flies the tuned set the docs give
 # figures for (PX4: EKF2 and MPC tuned; ArduCopter: the ground station raises its shaping limits).
 
+
 @pytest.mark.px4_sitl
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("params", [None, flying.PX4_TUNED], ids=["defaults", "tuned"])
@@ -132,12 +135,14 @@ def test_three_arducopters_fly_the_thesis_formation_and_the_report_agrees(ardupi
     if replace is None:  # planned within ArduCopter's default WPNAV_ACCEL (2.5 m/s^2 < 3), said so
         assert "planned within the vehicles' limits: acceleration" in result.output, result.tail()
     else:  # raised to the plan's needs instead, said so
-        assert re.search(r"raised WPNAV_ACCEL \S+ -> \S+ \(the mission's setpoints.vehicle_limits\)",
-                         result.output), result.tail()
+        assert re.search(r"raised WPNAV_ACCEL \S+ -> \S+ \(the mission's setpoints.vehicle_limits\)", result.output), (
+            result.tail()
+        )
         assert "planned within the vehicles' limits: acceleration" not in result.output, result.tail()
 
 
 # -- (2) a real autopilot in a vehicle-sim fleet ---------------------------------------------------------------------
+
 
 @pytest.mark.px4_sitl
 @pytest.mark.timeout(900)
@@ -165,11 +170,15 @@ def test_a_real_arducopter_and_two_vehicle_sims_fly_one_formation(ardupilot_sitl
         assert not flying.wait_alive(fleet, 2.0)
         result = flying.gcs_fly(mission, [i.url for i in fleet], tmp_path / "mixed.mcap")
     _assert_mission_converged(result, tmp_path)
-    assert _autopilots_in_log(result.log) == {1: MAV_AUTOPILOT_ARDUPILOT, 2: MAV_AUTOPILOT_ARDUPILOT,
-                                              3: MAV_AUTOPILOT_ARDUPILOT}
+    assert _autopilots_in_log(result.log) == {
+        1: MAV_AUTOPILOT_ARDUPILOT,
+        2: MAV_AUTOPILOT_ARDUPILOT,
+        3: MAV_AUTOPILOT_ARDUPILOT,
+    }
 
 
 # -- (3) a ground station killed mid-flight -----------------------------------------------------------------------
+
 
 def _watch_modes(urls: dict[int, str], family: str, seconds: float, until=None) -> dict[int, list[tuple[str, bool]]]:
     """Per sysid, the distinct (mode, armed) states its heartbeats showed, in order, for up to ``seconds``."""
@@ -222,8 +231,9 @@ def test_px4_fleet_falls_back_to_its_own_failsafe_when_the_ground_station_is_kil
     fleet = flying.start_px4_fleet(px4_sitl, tmp_path, ap.geodetic_starts(mission), params)
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, PX4_BOOT_S)
-        reached, output = flying.fly_until_formation_then_kill(mission, [i.url for i in fleet],
-                                                               tmp_path / "killed.mcap")
+        reached, output = flying.fly_until_formation_then_kill(
+            mission, [i.url for i in fleet], tmp_path / "killed.mcap"
+        )
         assert reached, output[-3000:]
         # the killed ground station's ports are free again: listen where it listened
         seen = _watch_modes({i.sysid: i.url for i in fleet}, "px4", 90.0, until=_all_disarmed)
@@ -247,18 +257,20 @@ def test_arducopter_fleet_lands_in_its_gcs_failsafe_when_the_ground_station_is_k
     fleet = flying.start_ardupilot_fleet(binary, defaults, tmp_path, ap.geodetic_starts(mission), params)
     with flying.running(fleet):
         assert not flying.wait_alive(fleet, 2.0)
-        reached, output = flying.fly_until_formation_then_kill(mission, [i.url for i in fleet],
-                                                               tmp_path / "killed.mcap")
+        reached, output = flying.fly_until_formation_then_kill(
+            mission, [i.url for i in fleet], tmp_path / "killed.mcap"
+        )
         assert reached, output[-3000:]
         seen = _watch_modes({i.sysid: i.url for i in fleet}, "ardupilot", 90.0, until=_all_disarmed)
     for sysid, states in seen.items():
         modes = [m for m, _ in states]
         assert "LAND" in modes, (sysid, states)
-        assert "GUIDED" not in modes[modes.index("LAND"):], (sysid, states)
+        assert "GUIDED" not in modes[modes.index("LAND") :], (sysid, states)
         assert states[-1] == ("LAND", False), (sysid, states)
 
 
 # -- (4) conformance: vehicle-sim's personalities against the real autopilots -----------------------------------------
+
 
 def _observe_vehicle_sim(tmp_path, profile: str, field) -> object:
     from tests.vehicle_sim.mavlink.procs import free_udp_port
@@ -277,10 +289,14 @@ def _observe_vehicle_sim(tmp_path, profile: str, field) -> object:
 
 
 def _report(name: str, real, sim, diffs: list[str]) -> None:
-    print(f"\n{name}: real {json.dumps(real.events)} acks {real.acks} modes {real.modes}"
-          f"\n{name}: vehicle-sim {json.dumps(sim.events)} acks {sim.acks} modes {sim.modes}"
-          f"\n{name}: differences:\n  " + "\n  ".join(diffs or ["none"])
-          + f"\n{name}: SYS_STATUS bits:\n  " + "\n  ".join(bit_differences(real, sim) or ["the same"]))
+    print(
+        f"\n{name}: real {json.dumps(real.events)} acks {real.acks} modes {real.modes}"
+        f"\n{name}: vehicle-sim {json.dumps(sim.events)} acks {sim.acks} modes {sim.modes}"
+        f"\n{name}: differences:\n  "
+        + "\n  ".join(diffs or ["none"])
+        + f"\n{name}: SYS_STATUS bits:\n  "
+        + "\n  ".join(bit_differences(real, sim) or ["the same"])
+    )
 
 
 @pytest.mark.px4_sitl

@@ -40,17 +40,25 @@ class Tracking:
 
     def line(self) -> str:
         n, e, d = self.hover_rms_ned_m
-        return (f"motion h {self.motion_h_m:.3f} z {self.motion_rms_ned_m[2]:.3f}; hover n/e/d "
-                f"{n:.3f}/{e:.3f}/{d:.3f}, 3-D p95 {self.hover_p95_m:.3f} max {self.hover_max_m:.3f} "
-                f"({self.motion_samples} motion, {self.hover_samples} hover samples)")
+        return (
+            f"motion h {self.motion_h_m:.3f} z {self.motion_rms_ned_m[2]:.3f}; hover n/e/d "
+            f"{n:.3f}/{e:.3f}/{d:.3f}, 3-D p95 {self.hover_p95_m:.3f} max {self.hover_max_m:.3f} "
+            f"({self.motion_samples} motion, {self.hover_samples} hover samples)"
+        )
 
 
 def _rms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(x), axis=0)) if len(x) else np.full(x.shape[1:], np.nan)
 
 
-def tracking(t_pos: np.ndarray, pos_ned: np.ndarray, t_sp: np.ndarray, sp_pos_ned: np.ndarray,
-             sp_vel_ned: np.ndarray, window: tuple[float, float]) -> Tracking:
+def tracking(
+    t_pos: np.ndarray,
+    pos_ned: np.ndarray,
+    t_sp: np.ndarray,
+    sp_pos_ned: np.ndarray,
+    sp_vel_ned: np.ndarray,
+    window: tuple[float, float],
+) -> Tracking:
     """The figures of one vehicle (pure): positions ``(n, 3)`` at times ``t_pos`` (s), setpoints ``(m, 3)``
     position and velocity at ``t_sp`` (s, increasing), within ``window`` (s, s)."""
     t_pos, pos_ned = np.asarray(t_pos, float), np.asarray(pos_ned, float).reshape(-1, 3)
@@ -77,7 +85,9 @@ def tracking(t_pos: np.ndarray, pos_ned: np.ndarray, t_sp: np.ndarray, sp_pos_ne
         hover_rms_ned_m=tuple(float(v) for v in _rms(hover)),
         hover_p95_m=float(np.percentile(hover_3d, 95)) if len(hover) else np.nan,
         hover_max_m=float(hover_3d.max()) if len(hover) else np.nan,
-        motion_samples=int(len(motion)), hover_samples=int(len(hover)))
+        motion_samples=int(len(motion)),
+        hover_samples=int(len(hover)),
+    )
 
 
 def tracking_from_log(log: Path, sysid: int, window_s: tuple[float, float]) -> Tracking:
@@ -87,16 +97,24 @@ def tracking_from_log(log: Path, sysid: int, window_s: tuple[float, float]) -> T
     from tests.interop.flying import log_start_ns
 
     t0 = log_start_ns(log)
-    sp = [(t, (d["x"], d["y"], d["z"]), (d["vx"], d["vy"], d["vz"])) for _, t, d in
-          iter_json(log, [f"/mavlink/{sysid}/tx/SET_POSITION_TARGET_LOCAL_NED"])]
+    sp = [
+        (t, (d["x"], d["y"], d["z"]), (d["vx"], d["vy"], d["vz"]))
+        for _, t, d in iter_json(log, [f"/mavlink/{sysid}/tx/SET_POSITION_TARGET_LOCAL_NED"])
+    ]
     pos = [(t, (d["x"], d["y"], d["z"])) for _, t, d in iter_json(log, [f"/mavlink/{sysid}/rx/LOCAL_POSITION_NED"])]
     sp.sort(key=lambda row: row[0])
 
     def seconds(rows):
         return (np.array([r[0] for r in rows], dtype=np.int64) - t0) * 1e-9
 
-    return tracking(seconds(pos), np.array([r[1] for r in pos], float), seconds(sp), np.array([r[1] for r in sp], float),
-                    np.array([r[2] for r in sp], float), tuple(window_s))
+    return tracking(
+        seconds(pos),
+        np.array([r[1] for r in pos], float),
+        seconds(sp),
+        np.array([r[1] for r in sp], float),
+        np.array([r[2] for r in sp], float),
+        tuple(window_s),
+    )
 
 
 def main(argv: list[str]) -> int:
@@ -112,8 +130,10 @@ def main(argv: list[str]) -> int:
             report = json.loads((Path(out) / "report.json").read_text())
         formation = report.get("formation") or {}
         tol = (formation.get("tolerances") or {}).get("tracking_m")
-        print(f"{log}: {formation.get('convergence')}, time to converge {formation.get('time_to_converge_s')} s, "
-              f"tracking tolerance {tol} m")
+        print(
+            f"{log}: {formation.get('convergence')}, time to converge {formation.get('time_to_converge_s')} s, "
+            f"tracking tolerance {tol} m"
+        )
         for sysid, v in sorted(report["vehicles"].items(), key=lambda kv: int(kv[0])):
             print(f"  vehicle {sysid}: {tracking_from_log(log, int(sysid), v['window_s']).line()}")
     return 0

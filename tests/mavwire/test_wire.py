@@ -26,8 +26,11 @@ def _random_fields(layout, rng: random.Random) -> dict:
             out[name] = "".join(rng.choice("abcXYZ_09") for _ in range(rng.randint(0, n)))
             continue
         length = layout.array_lengths.get(name, 0)
-        draw = (lambda: rng.choice([0.0, rng.uniform(-1e3, 1e3)])) if t in ("float", "double") else \
-            (lambda c=fmt[name]: rng.choice([0, rng.randint(*_int_range(c))]))
+        draw = (
+            (lambda: rng.choice([0.0, rng.uniform(-1e3, 1e3)]))
+            if t in ("float", "double")
+            else (lambda c=fmt[name]: rng.choice([0, rng.randint(*_int_range(c))]))
+        )
         out[name] = [draw() for _ in range(length)] if length else draw()
     return out
 
@@ -99,8 +102,13 @@ def test_split_decodes_what_pymavlink_decodes(seed):
 
 
 def test_split_takes_several_frames_and_restores_truncated_payload_and_extensions():
-    hb = encode_v2(TABLE[0], {"type": 2, "autopilot": 12, "base_mode": 0, "custom_mode": 0, "system_status": 4,
-                              "mavlink_version": 3}, seq=1, sysid=3, compid=1)
+    hb = encode_v2(
+        TABLE[0],
+        {"type": 2, "autopilot": 12, "base_mode": 0, "custom_mode": 0, "system_status": 4, "mavlink_version": 3},
+        seq=1,
+        sysid=3,
+        compid=1,
+    )
     # An all-zero ATTITUDE is truncated to one payload byte on the wire.
     att = encode_v2(TABLE[30], dict.fromkeys(TABLE[30].names, 0), seq=2, sysid=3, compid=1)
     assert att[1] == 1

@@ -49,9 +49,11 @@ def test_land_descends_fast_high_slow_low_and_keeps_descending_once_landed(limit
     assert np.isnan(sp.pos_ned_m[:, 2]).all()
     assert sp.pos_ned_m[:2, :2].tolist() == [[5.0, 6.0], [5.0, 6.0]]
     assert sp.pos_ned_m[2, :2].tolist() == [0.4, -0.2]  # landed: where it is
-    assert sp.limits_mps.tolist() == [[limits.cruise_mps, limits.up_mps, limits.down_mps],
-                                      [limits.cruise_mps, limits.up_mps, limits.land_down_mps],
-                                      [limits.cruise_mps, 0.0, limits.land_down_mps]]
+    assert sp.limits_mps.tolist() == [
+        [limits.cruise_mps, limits.up_mps, limits.down_mps],
+        [limits.cruise_mps, limits.up_mps, limits.land_down_mps],
+        [limits.cruise_mps, 0.0, limits.land_down_mps],
+    ]
     assert (sp.acc_ned_mps2 == 0.0).all() and (sp.vel_ned_mps[:, :2] == 0.0).all()
 
 
@@ -141,11 +143,16 @@ def test_the_node_flies_its_autonomous_modes_through_the_behaviours(profile):
     from vehicle_sim.node import NodeConfig, VehicleNode
     from vehicle_sim.sim import VehicleBatch
 
-    batch = VehicleBatch(load_airframe("os4"), 1, rng=np.random.default_rng(1),
-                         start_pos_enu_m=np.array([[0.0, 0.0, 3.0]]))
-    node = VehicleNode(batch, 0, make_personality(profile, 1), [],
-                       NodeConfig(sysid=1, home=GeodeticPoint(47.397742, 8.545594, 488.0), origin_delay_s=0.0,
-                                  ready_delay_s=0.0))
+    batch = VehicleBatch(
+        load_airframe("os4"), 1, rng=np.random.default_rng(1), start_pos_enu_m=np.array([[0.0, 0.0, 3.0]])
+    )
+    node = VehicleNode(
+        batch,
+        0,
+        make_personality(profile, 1),
+        [],
+        NodeConfig(sysid=1, home=GeodeticPoint(47.397742, 8.545594, 488.0), origin_delay_s=0.0, ready_delay_s=0.0),
+    )
     assert node.arm() is None
     lim = LimitArrays.of([node.ap.motion_limits()])
     for behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.HOLD):

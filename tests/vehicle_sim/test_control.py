@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from geoframes.frames import euler_from_quat_rows as euler_from_quat
 from geoframes.frames import euler_from_quat_wxyz, quat_from_euler_wxyz, rotation_matrix_from_quat_wxyz
 from vehicle_sim import dynamics
 from vehicle_sim.airframe import load_airframe
 from vehicle_sim.control import ib
-from geoframes.frames import euler_from_quat_rows as euler_from_quat
 from vehicle_sim.control.common import (
     command_filter_coeffs,
     euler_rates,
@@ -87,8 +87,13 @@ def test_bad_parameter_writes_are_refused():
     ib_g, pid_g = IBGains(), PIDGains()
     with pytest.raises(KeyError):
         set_param(ib_g, pid_g, "IB_ROLL_C9", 1.0)
-    for name, value in (("IB_ROLL_C1", -1.0), ("IB_ROLL_C1", float("nan")), ("PID_X_P", 0.0),
-                        ("CTL_TILT_MAX", 2.0), ("CTL_THR_MIN", 0.0)):
+    for name, value in (
+        ("IB_ROLL_C1", -1.0),
+        ("IB_ROLL_C1", float("nan")),
+        ("PID_X_P", 0.0),
+        ("CTL_TILT_MAX", 2.0),
+        ("CTL_THR_MIN", 0.0),
+    ):
         with pytest.raises(ValueError):
             set_param(ib_g, pid_g, name, value)
 
@@ -208,8 +213,9 @@ def test_yaw_command_crossing_pi_turns_the_short_way():
 
 def _bank(n: int, ib_gains: IBGains, attitude_dt: float) -> ControllerBank:
     params = dynamics.PlantParams.from_airframes([OS4] * n)
-    return ControllerBank.create(params, np.zeros(n, bool), [ib_gains] * n, [PIDGains()] * n,
-                                 attitude_dt_s=attitude_dt, position_dt_s=0.01)
+    return ControllerBank.create(
+        params, np.zeros(n, bool), [ib_gains] * n, [PIDGains()] * n, attitude_dt_s=attitude_dt, position_dt_s=0.01
+    )
 
 
 def _attitude_step(bank, on_ground, sat, x, setpoint, thrust_n, dt, torque, cmd):
@@ -220,10 +226,36 @@ def _attitude_step(bank, on_ground, sat, x, setpoint, thrust_n, dt, torque, cmd)
     fb[:, :2] = setpoint[:, :2]
     fb[:, 2] = np.asarray(thrust_n) - bank.mass_kg * bank.gravity_mps2
     zero = np.zeros((n, 3))
-    attitude_kernel(bank.use_pid, bank.flat_ff, np.ones(n, bool), on_ground, sat, x, setpoint, fb, zero, zero, zero,
-                    0.0, bank.gravity_mps2, bank.mass_kg, bank.ib_att, bank.fcoef, bank.filt, bank.att_ref,
-                    bank.ib_att_chi, bank.pid_att, bank.pid_att_chi, bank.inertia_jr, bank.mixer, bank.motor_tau_s,
-                    bank.rotor_prev, dt, torque, cmd)
+    attitude_kernel(
+        bank.use_pid,
+        bank.flat_ff,
+        np.ones(n, bool),
+        on_ground,
+        sat,
+        x,
+        setpoint,
+        fb,
+        zero,
+        zero,
+        zero,
+        0.0,
+        bank.gravity_mps2,
+        bank.mass_kg,
+        bank.ib_att,
+        bank.fcoef,
+        bank.filt,
+        bank.att_ref,
+        bank.ib_att_chi,
+        bank.pid_att,
+        bank.pid_att_chi,
+        bank.inertia_jr,
+        bank.mixer,
+        bank.motor_tau_s,
+        bank.rotor_prev,
+        dt,
+        torque,
+        cmd,
+    )
 
 
 def _rigid_body_derivative(quat, omega, torque, inertia, jr_wr):
@@ -232,8 +264,9 @@ def _rigid_body_derivative(quat, omega, torque, inertia, jr_wr):
     qw, qx, qy, qz = quat
     gyro = np.array([-jr_wr * q, jr_wr * p, 0.0])
     omega_dot = (torque + gyro - np.cross(omega, inertia * omega)) / inertia
-    quat_dot = 0.5 * np.array([-qx * p - qy * q - qz * r, qw * p + qy * r - qz * q,
-                               qw * q - qx * r + qz * p, qw * r + qx * q - qy * p])
+    quat_dot = 0.5 * np.array(
+        [-qx * p - qy * q - qz * r, qw * p + qy * r - qz * q, qw * q - qx * r + qz * p, qw * r + qx * q - qy * p]
+    )
     return quat_dot, omega_dot
 
 
@@ -308,8 +341,9 @@ def test_ib_attitude_loop_converges_on_the_real_plant_with_motor_lag():
         if k % att_div == 0:
             e = euler_from_quat(np.ascontiguousarray(state.quat_wxyz))[0]
             thrust = OS4.mass_kg * G / (math.cos(e[0]) * math.cos(e[1]))
-            _attitude_step(bank, state.on_ground, sat, state.packed, setpoint, np.array([thrust]), dt * att_div,
-                           torque, cmd)
+            _attitude_step(
+                bank, state.on_ground, sat, state.packed, setpoint, np.array([thrust]), dt * att_div, torque, cmd
+            )
             errors.append(setpoint[0] - e)
         new = dynamics.step_rk4(state, cmd, params, dt, out=spare)
         spare, state = state, new

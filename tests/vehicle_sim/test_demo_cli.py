@@ -8,7 +8,9 @@ import sys
 def test_demo_writes_report_with_millimetre_tracking(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "vehicle_sim", "demo", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert out.returncode == 0, out.stderr
     report = json.loads((tmp_path / "report.json").read_text())
@@ -20,7 +22,10 @@ def test_demo_writes_report_with_millimetre_tracking(tmp_path):
 
 def test_demo_bad_wind_mean_is_one_line_error(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "vehicle_sim", "demo", "--wind-mean", "fast"], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "vehicle_sim", "demo", "--wind-mean", "fast"],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 2
     assert "Traceback" not in out.stderr

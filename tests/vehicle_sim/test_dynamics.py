@@ -117,7 +117,7 @@ def test_landing_does_not_sink_or_bounce():
         state = step_rk4(state, np.zeros((1, 4)), params, DT_S)
         heights.append(state.pos_enu_m[0, 2])
     assert min(heights) == 0.0  # never below the ground plane
-    after = np.array(heights[heights.index(0.0):])
+    after = np.array(heights[heights.index(0.0) :])
     assert np.all(after == 0.0)  # no bounce
     assert state.on_ground[0]
 

@@ -55,7 +55,7 @@ def test_the_bias_wanders_slowly_and_stays_within_its_sigma():
     cfg = EstimatorConfig()
     st = stationary_stats(cfg, TICK_S)
     tau_b = cfg.horizontal.bias_tau_s
-    share = cfg.horizontal.bias_sigma ** 2 / st.pos_sigma_ned_m[0] ** 2  # of the variance the bias carries
+    share = cfg.horizontal.bias_sigma**2 / st.pos_sigma_ned_m[0] ** 2  # of the variance the bias carries
     est = Estimator.seeded(cfg, range(1000), TICK_S)
     samples = _run(est, 9000, 100)[:, :, 0]  # north error, each second for 90 s
     e0 = samples[0]

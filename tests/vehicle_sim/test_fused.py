@@ -22,8 +22,15 @@ WINDS = {
 
 
 def _batch(fused: bool, wind: WindConfig | None, rng=None) -> VehicleBatch:
-    vb = VehicleBatch(load_airframe("os4"), len(START), rng=rng if rng is not None else np.random.default_rng(3),
-                      controller=KINDS, wind=wind, start_pos_enu_m=START, fused=fused)
+    vb = VehicleBatch(
+        load_airframe("os4"),
+        len(START),
+        rng=rng if rng is not None else np.random.default_rng(3),
+        controller=KINDS,
+        wind=wind,
+        start_pos_enu_m=START,
+        fused=fused,
+    )
     vb.set_armed([0, 1, 2, 4], True)  # vehicle 3 stays disarmed on the ground
     vb.set_reference([0, 1, 2, 3], vb.state.pos_enu_m[:4] + [0.5, -0.3, 3.0], [0.1, 0.0, 0.0], 0.0, 0.3)
     vb.set_reference(4, vb.state.pos_enu_m[4] + [8.0, 0.0, 6.0], np.zeros(3), np.zeros(3), -2.0)  # hard: limits
@@ -33,11 +40,17 @@ def _batch(fused: bool, wind: WindConfig | None, rng=None) -> VehicleBatch:
 def _snapshot(vb: VehicleBatch) -> dict[str, np.ndarray]:
     b = vb._bank
     return {
-        "packed": vb.state.packed.copy(), "on_ground": vb.state.on_ground.copy(),
-        "thrust": vb.thrust_setpoint_n.copy(), "att_sp": vb.attitude_setpoint_rad.copy(),
-        "torque": vb.torque_setpoint_nm.copy(), "rotor_cmd": vb.rotor_cmd_radps.copy(),
-        "saturated": vb.saturated.copy(), "wind": np.array(vb.wind_enu_mps), "gust": np.array(vb.omega_gust_flu_radps),
-        "filt": b.filt.copy(), "chi": np.concatenate([b.ib_att_chi, b.ib_pos_chi, b.pid_att_chi, b.pid_pos_chi]),
+        "packed": vb.state.packed.copy(),
+        "on_ground": vb.state.on_ground.copy(),
+        "thrust": vb.thrust_setpoint_n.copy(),
+        "att_sp": vb.attitude_setpoint_rad.copy(),
+        "torque": vb.torque_setpoint_nm.copy(),
+        "rotor_cmd": vb.rotor_cmd_radps.copy(),
+        "saturated": vb.saturated.copy(),
+        "wind": np.array(vb.wind_enu_mps),
+        "gust": np.array(vb.omega_gust_flu_radps),
+        "filt": b.filt.copy(),
+        "chi": np.concatenate([b.ib_att_chi, b.ib_pos_chi, b.pid_att_chi, b.pid_pos_chi]),
     }
 
 

@@ -38,15 +38,29 @@ def _node(transport, *, window_s: float | None = WINDOW_S, n: int = 1, pipeline:
     for i in range(n):
         ap = make_personality("px4", 1 + i)
         session = LinkSession(transport if i == 0 else MemoryTransport(), Codec(ap.dialect, sysid=1 + i, compid=1))
-        nodes.append(VehicleNode(batch, i, ap, [session], NodeConfig(sysid=1 + i, home=HOME, origin_delay_s=0.0,
-                                                                     ready_delay_s=0.0, lockstep_window_s=window_s,
-                                                                     lockstep_pipeline=pipeline)))
+        nodes.append(
+            VehicleNode(
+                batch,
+                i,
+                ap,
+                [session],
+                NodeConfig(
+                    sysid=1 + i,
+                    home=HOME,
+                    origin_delay_s=0.0,
+                    ready_delay_s=0.0,
+                    lockstep_window_s=window_s,
+                    lockstep_pipeline=pipeline,
+                ),
+            )
+        )
     return batch, nodes
 
 
 def _setpoint(mav, target_system: int = 1, z_ned_m: float = -1.0) -> bytes:
-    msg = common.MAVLink_set_position_target_local_ned_message(0, target_system, 1, 1, POS_ONLY, 0.0, 0.0, z_ned_m,
-                                                               0, 0, 0, 0, 0, 0, 0, 0)
+    msg = common.MAVLink_set_position_target_local_ned_message(
+        0, target_system, 1, 1, POS_ONLY, 0.0, 0.0, z_ned_m, 0, 0, 0, 0, 0, 0, 0, 0
+    )
     data = bytes(msg.pack(mav))
     mav.seq = (mav.seq + 1) % 256
     return data
@@ -56,8 +70,9 @@ def _only_attitude(mav, attitude_interval_us: int) -> bytes:
     """SET_MESSAGE_INTERVAL commands: ATTITUDE at ``attitude_interval_us`` (-1: off), the other
     time-stamped streams off."""
     msgs = [common.MAVLink_command_long_message(1, 1, 511, 0, 30, attitude_interval_us, 0, 0, 0, 0, 0)]
-    msgs += [common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0)
-             for msgid in (32, 33, 83, 85, 1, 24)]
+    msgs += [
+        common.MAVLink_command_long_message(1, 1, 511, 0, msgid, -1, 0, 0, 0, 0, 0) for msgid in (32, 33, 83, 85, 1, 24)
+    ]
     return b"".join(bytes(m.pack(mav)) for m in msgs)
 
 
@@ -169,8 +184,12 @@ def test_streams_go_out_at_the_window_ends_where_they_stand_for_the_time_report(
             transport.inbox.append((_setpoint(mav), ("127.0.0.1", 14550)))
         runner.tick()
     rx = common.MAVLink(None)
-    got = [(m.get_type(), m.time_boot_ms) for data in transport.outbox for m in rx.parse_buffer(data) or []
-           if hasattr(m, "time_boot_ms")]
+    got = [
+        (m.get_type(), m.time_boot_ms)
+        for data in transport.outbox
+        for m in rx.parse_buffer(data) or []
+        if hasattr(m, "time_boot_ms")
+    ]
     attitude = [t for name, t in got if name == "ATTITUDE"]
     system_time = [t for name, t in got if name == "SYSTEM_TIME"]
     assert len(attitude) >= 3 and all(t % 40 == 0 for t in attitude)  # moved to window ends, every other one
@@ -228,8 +247,9 @@ def test_stops_at_the_limit_reports_its_time_then_runs_on_after_the_release_time
     assert batch.t_s == pytest.approx((1 + pipeline) * WINDOW_S)
     assert stats.lockstep_waits == 1 and stats.lockstep_releases == 0
     rx = common.MAVLink(None)
-    stamps = {m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
-              if hasattr(m, "time_boot_ms")}
+    stamps = {
+        m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or [] if hasattr(m, "time_boot_ms")
+    }
     # It said how far it got at every window's end (telemetry or SYSTEM_TIME): 20 (and 40) ms.
     assert {20 * (j + 1) for j in range(1 + pipeline)} <= stamps and max(stamps) == 20 * (1 + pipeline)
     runner.lockstep_release_wall_s = 0.1
@@ -286,8 +306,9 @@ def test_a_ground_station_that_answers_paces_the_simulation_over_udp(pipeline):
                 if t > newest and sent < answers:
                     newest = t
                     time.sleep(0.01)  # a slow ground station: 10 ms wall is 200 ms simulated at 20x
-                    gcs.sendto(bytes(common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav)) + _setpoint(mav),
-                               peer)
+                    gcs.sendto(
+                        bytes(common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav)) + _setpoint(mav), peer
+                    )
                     sent += 1
 
     thread = threading.Thread(target=ground_station, daemon=True)
@@ -359,8 +380,9 @@ def test_the_windows_lie_on_the_grid_of_whole_windows_wherever_the_stream_begins
         runner.tick()
     assert batch.t_s == pytest.approx(0.06)
     rx = common.MAVLink(None)
-    stamps = {m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or []
-              if hasattr(m, "time_boot_ms")}
+    stamps = {
+        m.time_boot_ms for data in transport.outbox for m in rx.parse_buffer(data) or [] if hasattr(m, "time_boot_ms")
+    }
     assert max(stamps) == 60  # the window's end reported (telemetry or SYSTEM_TIME), on the grid
 
 
@@ -387,8 +409,9 @@ def _arm(mav) -> bytes:
 
 def _acks(transport) -> list[int]:
     rx = common.MAVLink(None)
-    return [m.command for data in transport.outbox for m in rx.parse_buffer(data) or []
-            if m.get_type() == "COMMAND_ACK"]
+    return [
+        m.command for data in transport.outbox for m in rx.parse_buffer(data) or [] if m.get_type() == "COMMAND_ACK"
+    ]
 
 
 def test_a_command_to_a_held_vehicle_is_handled_at_its_limit_not_where_it_has_got_to():
@@ -493,8 +516,10 @@ def test_a_setpoint_realigned_before_a_command_that_arrived_earlier_does_not_ove
     node._handlers = dict(node._handlers)
     for name in ("COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"):
         inner = node._handlers[name]
-        node._handlers[name] = lambda msg, ls, peer, inner=inner, name=name: (order.append((name, batch.t_s)),
-                                                                              inner(msg, ls, peer))
+        node._handlers[name] = lambda msg, ls, peer, inner=inner, name=name: (
+            order.append((name, batch.t_s)),
+            inner(msg, ls, peer),
+        )
     burst = _arm(mav) + _setpoint(mav, z_ned_m=-2.0)  # both inside window 0: the setpoint answers it
     transport.inbox.append((burst, ("127.0.0.1", 14550)))
     for _ in range(8):

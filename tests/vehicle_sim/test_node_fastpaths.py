@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geoframes.geodesy import GeodeticPoint
+from mavwire.enums import MavFrame
 from vehicle_sim.airframe import load_airframe
 from vehicle_sim.autopilots import make_personality
 from vehicle_sim.autopilots.base import (
@@ -20,7 +21,6 @@ from vehicle_sim.autopilots.base import (
     SetpointTarget,
     validate_used_fields,
 )
-from mavwire.enums import MavFrame
 from vehicle_sim.node import NodeConfig, VehicleNode
 from vehicle_sim.sim import VehicleBatch
 
@@ -29,8 +29,13 @@ STARTS = np.array([[0.0, 0.0, 0.0], [3.0, -1.5, 0.25], [-2.0, 4.0, 1.0]])
 
 
 def _batch() -> VehicleBatch:
-    return VehicleBatch(load_airframe("os4"), 3, rng=np.random.default_rng(1), start_pos_enu_m=STARTS,
-                        start_yaw_enu_rad=np.array([0.0, 1.0, -2.0]))
+    return VehicleBatch(
+        load_airframe("os4"),
+        3,
+        rng=np.random.default_rng(1),
+        start_pos_enu_m=STARTS,
+        start_yaw_enu_rad=np.array([0.0, 1.0, -2.0]),
+    )
 
 
 def _fly(batch: VehicleBatch, steps: int) -> None:
@@ -63,8 +68,13 @@ def test_state_rows_and_local_ned_state_are_the_state_exactly_once_per_step():
 
 
 def _node(batch: VehicleBatch, index: int) -> VehicleNode:
-    return VehicleNode(batch, index, make_personality("px4", index + 1), [],
-                       NodeConfig(sysid=index + 1, home=HOME, origin_delay_s=0.0, ready_delay_s=0.0))
+    return VehicleNode(
+        batch,
+        index,
+        make_personality("px4", index + 1),
+        [],
+        NodeConfig(sysid=index + 1, home=HOME, origin_delay_s=0.0, ready_delay_s=0.0),
+    )
 
 
 def test_node_snapshot_is_the_same_with_and_without_the_batch_arrays():
@@ -100,8 +110,11 @@ def _reference_validate(sp: LocalSetpointFields, per_axis: bool) -> str | None:
     """validate_used_fields as it was written before its fast path (the oracle)."""
     x, y, z, vx, vy, vz, ax, ay, az = (1 << k for k in range(9))
     tm = sp.type_mask
-    groups = (("position", sp.pos, (x, y, z), MAX_POSITION_M), ("velocity", sp.vel, (vx, vy, vz), MAX_SPEED_MPS),
-              ("acceleration", sp.acc, (ax, ay, az), MAX_ACCEL_MPS2))
+    groups = (
+        ("position", sp.pos, (x, y, z), MAX_POSITION_M),
+        ("velocity", sp.vel, (vx, vy, vz), MAX_SPEED_MPS),
+        ("acceleration", sp.acc, (ax, ay, az), MAX_ACCEL_MPS2),
+    )
     for label, vec, bits, limit in groups:
         all_ignored = all(tm & b for b in bits)
         for axis, bit in zip("xyz", bits):
@@ -124,17 +137,22 @@ _component = st.one_of(st.floats(-60.0, 60.0), st.sampled_from([math.nan, math.i
 
 
 @settings(max_examples=300, deadline=None)
-@given(mask=st.one_of(st.just(0), st.just(2048), st.just(3072), st.integers(0, 0xFFF)),
-       values=st.lists(_component, min_size=11, max_size=11), per_axis=st.booleans())
+@given(
+    mask=st.one_of(st.just(0), st.just(2048), st.just(3072), st.integers(0, 0xFFF)),
+    values=st.lists(_component, min_size=11, max_size=11),
+    per_axis=st.booleans(),
+)
 def test_validate_used_fields_agrees_with_the_detailed_rules(mask, values, per_axis):
-    sp = LocalSetpointFields(1, mask, np.array(values[0:3]), np.array(values[3:6]), np.array(values[6:9]),
-                             values[9], values[10])
+    sp = LocalSetpointFields(
+        1, mask, np.array(values[0:3]), np.array(values[3:6]), np.array(values[6:9]), values[9], values[10]
+    )
     assert validate_used_fields(sp, per_axis=per_axis) == _reference_validate(sp, per_axis)
 
 
 def test_validate_used_fields_names_the_bad_component_of_a_full_setpoint():
-    good = dict(frame=1, type_mask=0, pos=np.array([1.0, 2.0, -3.0]), vel=np.zeros(3), acc=np.zeros(3), yaw=0.0,
-                yaw_rate=0.0)
+    good = dict(
+        frame=1, type_mask=0, pos=np.array([1.0, 2.0, -3.0]), vel=np.zeros(3), acc=np.zeros(3), yaw=0.0, yaw_rate=0.0
+    )
     assert validate_used_fields(LocalSetpointFields(**good), per_axis=True) is None
     bad = {**good, "vel": np.array([0.0, math.nan, 0.0])}
     assert validate_used_fields(LocalSetpointFields(**bad), per_axis=True) == "velocity y is not finite"
@@ -149,8 +167,9 @@ def _never() -> None:
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
 def test_local_ned_setpoints_need_no_view_and_loss_checks_decide_on_time(profile):
     ap = make_personality(profile, 1)
-    sp = LocalSetpointFields(int(MavFrame.LOCAL_NED), 2048, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.0, 0.0]),
-                             np.zeros(3), 0.5, 0.0)
+    sp = LocalSetpointFields(
+        int(MavFrame.LOCAL_NED), 2048, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.0, 0.0]), np.zeros(3), 0.5, 0.0
+    )
     target = ap.interpret_local(sp, 12.5, _never)
     assert isinstance(target, SetpointTarget) and target.received_t_s == 12.5
     assert target.pos_ned_m.tolist() == [1.0, 2.0, -3.0]

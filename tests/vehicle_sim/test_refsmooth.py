@@ -22,8 +22,27 @@ def run(cmd_pos, cmd_vel=NAN3, cmd_acc=NAN3, steps=3000, actual=None, hold_xy=Fa
     for _ in range(steps):
         out_p, out_v, out_a = np.empty(3), np.empty(3), np.empty(3)
         act = pos.copy() if actual is None else actual
-        smooth_translation(pos, vel, np.asarray(cmd_pos, float), np.asarray(cmd_vel, float), np.asarray(cmd_acc, float),
-                           act, vel.copy(), hold_xy, H_MAX, UP, DOWN, ACC_XY, ACC_Z, GAIN, LEASH, DT, out_p, out_v, out_a)
+        smooth_translation(
+            pos,
+            vel,
+            np.asarray(cmd_pos, float),
+            np.asarray(cmd_vel, float),
+            np.asarray(cmd_acc, float),
+            act,
+            vel.copy(),
+            hold_xy,
+            H_MAX,
+            UP,
+            DOWN,
+            ACC_XY,
+            ACC_Z,
+            GAIN,
+            LEASH,
+            DT,
+            out_p,
+            out_v,
+            out_a,
+        )
         history.append((out_p.copy(), out_v.copy(), out_a.copy(), vel.copy()))
         pos, vel = out_p, out_v
     return pos, vel, history
@@ -49,9 +68,27 @@ def test_velocity_command_is_followed_and_the_reference_stays_on_a_leash_around_
 def test_acceleration_only_follows_the_true_state_and_passes_the_command_through():
     actual = np.array([1.0, 2.0, -3.0])
     out_p, out_v, out_a = np.empty(3), np.empty(3), np.empty(3)
-    smooth_translation(np.zeros(3), np.zeros(3), NAN3, NAN3, np.array([0.5, -0.5, 0.1]), actual,
-                       np.array([0.1, 0.2, 0.3]), False, H_MAX, UP, DOWN, ACC_XY, ACC_Z, GAIN, LEASH, DT,
-                       out_p, out_v, out_a)
+    smooth_translation(
+        np.zeros(3),
+        np.zeros(3),
+        NAN3,
+        NAN3,
+        np.array([0.5, -0.5, 0.1]),
+        actual,
+        np.array([0.1, 0.2, 0.3]),
+        False,
+        H_MAX,
+        UP,
+        DOWN,
+        ACC_XY,
+        ACC_Z,
+        GAIN,
+        LEASH,
+        DT,
+        out_p,
+        out_v,
+        out_a,
+    )
     assert np.allclose(out_p, actual) and np.allclose(out_v, [0.1, 0.2, 0.3]) and np.allclose(out_a, [0.5, -0.5, 0.1])
 
 
@@ -59,8 +96,27 @@ def test_on_the_ground_the_horizontal_reference_stays_at_the_true_position():
     actual = np.array([3.0, 4.0, 0.0])
     ref_pos, ref_vel = np.array([9.0, 9.0, 0.0]), np.array([1.0, 1.0, 0.0])
     out_p, out_v, out_a = np.empty(3), np.empty(3), np.empty(3)
-    smooth_translation(ref_pos, ref_vel, np.array([50.0, 50.0, -5.0]), NAN3, NAN3, actual, ZERO3, True,
-                       H_MAX, UP, DOWN, ACC_XY, ACC_Z, GAIN, LEASH, DT, out_p, out_v, out_a)
+    smooth_translation(
+        ref_pos,
+        ref_vel,
+        np.array([50.0, 50.0, -5.0]),
+        NAN3,
+        NAN3,
+        actual,
+        ZERO3,
+        True,
+        H_MAX,
+        UP,
+        DOWN,
+        ACC_XY,
+        ACC_Z,
+        GAIN,
+        LEASH,
+        DT,
+        out_p,
+        out_v,
+        out_a,
+    )
     assert np.allclose(out_p[:2], actual[:2]) and np.allclose(out_v[:2], 0.0)
     assert out_v[2] < 0.0  # lifting off vertically first
 
@@ -103,9 +159,29 @@ def shape(target_at, seconds, limits=SHAPING, start=None, dt=DT):
             tgt = tuple(np.asarray(x, dtype=float) for x in target_at(t))
             t_rx = t
         p, v, a = np.empty(3), np.empty(3), np.empty(3)
-        shape_translation(pos, vel, acc, *tgt, t - t_rx, TIMEOUT_S, pos, vel, False, limits["speed_xy"],
-                          limits["up"], limits["down"], limits["acc_xy"], limits["acc_z"], limits["jerk_xy"],
-                          limits["jerk_z"], LEASH, dt, p, v, a)
+        shape_translation(
+            pos,
+            vel,
+            acc,
+            *tgt,
+            t - t_rx,
+            TIMEOUT_S,
+            pos,
+            vel,
+            False,
+            limits["speed_xy"],
+            limits["up"],
+            limits["down"],
+            limits["acc_xy"],
+            limits["acc_z"],
+            limits["jerk_xy"],
+            limits["jerk_z"],
+            LEASH,
+            dt,
+            p,
+            v,
+            a,
+        )
         out.append((t, p, v, a))
         pos, vel, acc = p, v, a
     return out
@@ -154,8 +230,11 @@ def test_a_circle_within_the_limits_has_no_steady_lag():
     def circle(t):
         c, s = math.cos(rate_radps * t), math.sin(rate_radps * t)
         w = rate_radps
-        return (np.array([radius_m * c, radius_m * s, -5.0]), np.array([-radius_m * w * s, radius_m * w * c, 0.0]),
-                np.array([-radius_m * w * w * c, -radius_m * w * w * s, 0.0]))
+        return (
+            np.array([radius_m * c, radius_m * s, -5.0]),
+            np.array([-radius_m * w * s, radius_m * w * c, 0.0]),
+            np.array([-radius_m * w * w * c, -radius_m * w * w * s, 0.0]),
+        )
 
     p, v, a = circle(-DT)  # on the circle one step before the first target
     worst_m = 0.0
@@ -163,8 +242,23 @@ def test_a_circle_within_the_limits_has_no_steady_lag():
         t = k * DT
         received = k - k % SETPOINT_EVERY
         out_p, out_v, out_a = np.empty(3), np.empty(3), np.empty(3)
-        shape_translation(p, v, a, *circle(received * DT), (k - received) * DT, TIMEOUT_S, p, v, False,
-                          *SHAPING.values(), LEASH, DT, out_p, out_v, out_a)
+        shape_translation(
+            p,
+            v,
+            a,
+            *circle(received * DT),
+            (k - received) * DT,
+            TIMEOUT_S,
+            p,
+            v,
+            False,
+            *SHAPING.values(),
+            LEASH,
+            DT,
+            out_p,
+            out_v,
+            out_a,
+        )
         p, v, a = out_p, out_v, out_a
         worst_m = max(worst_m, float(np.linalg.norm(p - circle(t)[0])))
     assert worst_m < 0.003
@@ -212,8 +306,9 @@ def test_shaping_velocity_targets_keeps_the_reference_on_a_leash_and_stops_them_
     tgt = (NAN3, np.array([2.0, 0.0, 0.0]), NAN3)
     for k in range(1000):  # received once, at 0
         p, v, a = np.empty(3), np.empty(3), np.empty(3)
-        shape_translation(pos, vel, acc, *tgt, k * DT, TIMEOUT_S, actual, ZERO3, False, *SHAPING.values(), LEASH, DT,
-                          p, v, a)
+        shape_translation(
+            pos, vel, acc, *tgt, k * DT, TIMEOUT_S, actual, ZERO3, False, *SHAPING.values(), LEASH, DT, p, v, a
+        )
         if k == 250:
             assert v[0] == pytest.approx(2.0, abs=0.05) and p[0] == pytest.approx(LEASH)  # the true vehicle stayed at 0
         pos, vel, acc = p, v, a
@@ -224,9 +319,25 @@ def test_shaping_on_the_ground_keeps_the_horizontal_reference_at_the_true_positi
     """On the ground the shaped reference stays over the vehicle horizontally and climbs first."""
     actual = np.array([3.0, 4.0, 0.0])
     p, v, a = np.empty(3), np.empty(3), np.empty(3)
-    shape_translation(np.array([9.0, 9.0, 0.0]), np.array([1.0, 1.0, 0.0]), np.array([1.0, 1.0, 0.0]),
-                      np.array([50.0, 50.0, -5.0]), ZERO3, ZERO3, 0.0, TIMEOUT_S, actual, ZERO3, True,
-                      *SHAPING.values(), LEASH, DT, p, v, a)
+    shape_translation(
+        np.array([9.0, 9.0, 0.0]),
+        np.array([1.0, 1.0, 0.0]),
+        np.array([1.0, 1.0, 0.0]),
+        np.array([50.0, 50.0, -5.0]),
+        ZERO3,
+        ZERO3,
+        0.0,
+        TIMEOUT_S,
+        actual,
+        ZERO3,
+        True,
+        *SHAPING.values(),
+        LEASH,
+        DT,
+        p,
+        v,
+        a,
+    )
     np.testing.assert_allclose(p[:2], actual[:2])
     np.testing.assert_allclose(v[:2], 0.0)
     assert a[2] < 0.0  # lifting off vertically first

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from clikit.errors import UserError
 from vehicle_sim.cli import build_parser
 from vehicle_sim.commands.run import build, parse_options
-from clikit.errors import UserError
 from vehicle_sim.estimator import Estimator, EstimatorConfig
 
 
@@ -58,11 +58,14 @@ def test_noise_options_set_the_reported_accuracy_and_perfect_has_none():
         runner.close()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (("--estimator", "perfect", "--gps-noise-m", "0.1"), "--gps-noise-m needs --estimator realistic"),
-    (("--baro-noise-m", "-1"), "--baro-noise-m -1.0: must be in [0, 100] m"),
-    (("--gps-noise-m", "nan"), "--gps-noise-m nan: must be in [0, 100] m"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (("--estimator", "perfect", "--gps-noise-m", "0.1"), "--gps-noise-m needs --estimator realistic"),
+        (("--baro-noise-m", "-1"), "--baro-noise-m -1.0: must be in [0, 100] m"),
+        (("--gps-noise-m", "nan"), "--gps-noise-m nan: must be in [0, 100] m"),
+    ],
+)
 def test_bad_estimator_options_are_rejected_with_the_reason(argv, message):
     with pytest.raises(UserError, match=message.replace("[", r"\[").replace("]", r"\]")):
         _opts(*argv)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import pytest
 
+from mavwire.enums import MavMissionResult
 from vehicle_sim.mavlink.codec import Inbound
 from vehicle_sim.services import LinkState
 from vehicle_sim.services.mission import MissionService
 from vehicle_sim.services.timesync import TimesyncService
-from mavwire.enums import MavMissionResult
 
 
 class _Session:
@@ -48,14 +48,17 @@ def test_timesync_answers_requests_on_the_simulated_clock_and_ignores_answers():
     assert len(ls.session.sent) == 2
 
 
-@pytest.mark.parametrize(("name", "fields", "reply", "result"), [
-    ("MISSION_REQUEST_LIST", {"mission_type": 1}, "MISSION_COUNT", None),
-    ("MISSION_COUNT", {"count": 0, "mission_type": 0}, "MISSION_ACK", MavMissionResult.ACCEPTED),
-    ("MISSION_COUNT", {"count": 3, "mission_type": 0}, "MISSION_ACK", MavMissionResult.UNSUPPORTED),
-    ("MISSION_CLEAR_ALL", {"mission_type": 2}, "MISSION_ACK", MavMissionResult.ACCEPTED),
-    ("MISSION_REQUEST_INT", {"seq": 0, "mission_type": 0}, "MISSION_ACK", MavMissionResult.ERROR),
-    ("MISSION_REQUEST", {"seq": 0}, "MISSION_ACK", MavMissionResult.ERROR),
-])
+@pytest.mark.parametrize(
+    ("name", "fields", "reply", "result"),
+    [
+        ("MISSION_REQUEST_LIST", {"mission_type": 1}, "MISSION_COUNT", None),
+        ("MISSION_COUNT", {"count": 0, "mission_type": 0}, "MISSION_ACK", MavMissionResult.ACCEPTED),
+        ("MISSION_COUNT", {"count": 3, "mission_type": 0}, "MISSION_ACK", MavMissionResult.UNSUPPORTED),
+        ("MISSION_CLEAR_ALL", {"mission_type": 2}, "MISSION_ACK", MavMissionResult.ACCEPTED),
+        ("MISSION_REQUEST_INT", {"seq": 0, "mission_type": 0}, "MISSION_ACK", MavMissionResult.ERROR),
+        ("MISSION_REQUEST", {"seq": 0}, "MISSION_ACK", MavMissionResult.ERROR),
+    ],
+)
 def test_mission_protocol_of_a_vehicle_with_no_mission(name, fields, reply, result):
     """An empty plan to download, empty uploads and clears accepted, items refused; the mission type echoed."""
     ls = _link()

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from geoframes.frames import wrap_pi
 from vehicle_sim import dynamics
 from vehicle_sim.airframe import load_airframe
-from geoframes.frames import wrap_pi
 from vehicle_sim.control.gains import IBGains, PIDGains
 from vehicle_sim.sim import ControllerKind, Rates, VehicleBatch
 from vehicle_sim.trajectories import ClimbThenCircle
@@ -96,8 +96,14 @@ def test_ib_has_lower_attitude_error_than_pid_in_moderate_wind():
     traj = ClimbThenCircle(circle_s=10.0)
     results = {}
     for kind in (ControllerKind.IB, ControllerKind.PID):
-        vb = VehicleBatch(OS4, 1, rng=np.random.default_rng(42), controller=kind, wind=MODERATE,
-                          start_pos_enu_m=traj.start_enu_m[None])
+        vb = VehicleBatch(
+            OS4,
+            1,
+            rng=np.random.default_rng(42),
+            controller=kind,
+            wind=MODERATE,
+            start_pos_enu_m=traj.start_enu_m[None],
+        )
         vb.set_armed(0, True)
         pos_err, att_err = fly(vb, traj)
         results[kind] = (rms(pos_err)[0], rms(att_err)[0])
@@ -110,8 +116,9 @@ def test_ib_has_lower_attitude_error_than_pid_in_moderate_wind():
 
 
 def _flight_record(seed: int, steps: int = 1500) -> np.ndarray:
-    vb = VehicleBatch(OS4, 2, rng=np.random.default_rng(seed), wind=MODERATE,
-                      start_pos_enu_m=[[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    vb = VehicleBatch(
+        OS4, 2, rng=np.random.default_rng(seed), wind=MODERATE, start_pos_enu_m=[[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]
+    )
     vb.set_armed([0, 1], True)
     vb.set_reference([0, 1], vb.state.pos_enu_m + [0.0, 0.0, 2.0], np.zeros(3), np.zeros(3), 0.0)
     out = np.empty((steps, 2, 17))
@@ -243,8 +250,7 @@ def test_a_batch_flies_like_separate_vehicles_and_mixed_controllers_are_per_vehi
     vb.set_armed([0, 1, 2], True)
     fly(vb, traj)
     for i in range(3):
-        single = VehicleBatch(OS4, 1, rng=np.random.default_rng(0), controller=kinds[i],
-                              start_pos_enu_m=[starts[i]])
+        single = VehicleBatch(OS4, 1, rng=np.random.default_rng(0), controller=kinds[i], start_pos_enu_m=[starts[i]])
         single.set_armed(0, True)
         fly(single, traj)
         np.testing.assert_allclose(single.state.packed[0], vb.state.packed[i], rtol=0, atol=1e-12)

@@ -68,7 +68,9 @@ def ref_tf(name: str, s: complex, alt_m: float, w20_kt: float, v: float, b: floa
         return h_w()
     if name == "p":
         return (
-            k["sigma_w"] * np.sqrt(0.8 / v) * (np.pi / (4 * b)) ** (1 / 6)
+            k["sigma_w"]
+            * np.sqrt(0.8 / v)
+            * (np.pi / (4 * b)) ** (1 / 6)
             / (lw ** (1 / 3) * (1 + 4 * b / (np.pi * v) * s))
         )
     if name == "q":
@@ -363,7 +365,10 @@ def test_same_seed_same_sequence_and_different_seed_differs():
         wind = DrydenWind(cfg, 5, 0.002, np.random.default_rng(seed), 0.5)
         alt = np.linspace(2.0, 40.0, 5)
         return np.stack(
-            [np.hstack([(s := wind.step(alt, np.full(5, 4.0))).vel_enu_mps, s.omega_gust_flu_radps]) for _ in range(300)]
+            [
+                np.hstack([(s := wind.step(alt, np.full(5, 4.0))).vel_enu_mps, s.omega_gust_flu_radps])
+                for _ in range(300)
+            ]
         )
 
     a, b, c = series(7), series(7), series(8)
@@ -375,8 +380,13 @@ def test_same_seed_same_sequence_and_different_seed_differs():
 # ---------------------------------------------------------------- mean wind, axes, NONE
 @pytest.mark.parametrize(
     "from_deg, expected",
-    [(0.0, (0.0, -1.0)), (90.0, (-1.0, 0.0)), (180.0, (0.0, 1.0)), (270.0, (1.0, 0.0)),
-     (225.0, (np.sqrt(0.5), np.sqrt(0.5)))],
+    [
+        (0.0, (0.0, -1.0)),
+        (90.0, (-1.0, 0.0)),
+        (180.0, (0.0, 1.0)),
+        (270.0, (1.0, 0.0)),
+        (225.0, (np.sqrt(0.5), np.sqrt(0.5))),
+    ],
 )
 def test_no_turbulence_gives_zero_gust_and_correct_mean_wind(from_deg, expected):
     speed = 6.0
@@ -584,7 +594,9 @@ def test_frozen_field_cross_wind_correlation_follows_isotropic_dryden(hover_line
 
 def test_frozen_field_is_advected_downwind_and_shared_by_vehicles():
     u_mps, dt = 10.0, 0.01
-    field = FrozenDrydenField(WindConfig(LIGHT, u_mps, 0.0), 3, dt, np.random.default_rng(2), 0.6, grid_shape=(1024, 32))
+    field = FrozenDrydenField(
+        WindConfig(LIGHT, u_mps, 0.0), 3, dt, np.random.default_rng(2), 0.6, grid_shape=(1024, 32)
+    )
     # Wind from north: vehicle 1 is 20 m downwind (south) of vehicle 0, vehicle 2 at the same point.
     pos = np.array([[0.0, 0.0, 5.0], [0.0, -20.0, 5.0], [0.0, 0.0, 5.0]])
     series = run_frozen(field, pos, 600)
@@ -604,8 +616,12 @@ def test_frozen_field_seeding_none_and_mean_wind():
 
     def series(seed: int) -> np.ndarray:
         field = FrozenDrydenField(cfg, 2, 0.01, np.random.default_rng(seed), 0.5, grid_shape=(256, 16))
-        return np.stack([np.hstack([(s := field.step(pos[:, 2], pos_enu_m=pos)).vel_enu_mps, s.omega_gust_flu_radps])
-                         for _ in range(50)])
+        return np.stack(
+            [
+                np.hstack([(s := field.step(pos[:, 2], pos_enu_m=pos)).vel_enu_mps, s.omega_gust_flu_radps])
+                for _ in range(50)
+            ]
+        )
 
     assert np.array_equal(series(4), series(4))
     assert not np.allclose(series(4), series(5))
@@ -619,8 +635,16 @@ def test_frozen_field_seeding_none_and_mean_wind():
 
 
 def test_frozen_field_scales_sigma_with_vehicle_altitude():
-    field = FrozenDrydenField(WindConfig(MODERATE, 6.0, 45.0), 2, 0.01, np.random.default_rng(6), 0.5,
-                              field_alt_m=5.0, grid_shape=(256, 32), cell_m=(1.0, 1.0))
+    field = FrozenDrydenField(
+        WindConfig(MODERATE, 6.0, 45.0),
+        2,
+        0.01,
+        np.random.default_rng(6),
+        0.5,
+        field_alt_m=5.0,
+        grid_shape=(256, 32),
+        cell_m=(1.0, 1.0),
+    )
     pos = np.array([[3.0, 4.0, 5.0], [3.0, 4.0, 2.0]])  # same point; 5 m and 2 m (clipped to 10 ft)
     s = field.step(np.array([5.0, 2.0]), pos_enu_m=pos)
     uv_ratio = ref_scales(2.0, 30.0)["sigma_u"] / ref_scales(5.0, 30.0)["sigma_u"]  # 1.9630 / 1.9411

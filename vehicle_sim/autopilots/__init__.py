@@ -1,4 +1,5 @@
-"""The autopilot personalities: every PX4 / ArduPilot difference lives here (CONTRIBUTING.md "Autopilot quirks in one place")."""
+"""The autopilot personalities: every PX4 / ArduPilot difference lives here (CONTRIBUTING.md
+"Autopilot quirks in one place")."""
 
 from __future__ import annotations
 

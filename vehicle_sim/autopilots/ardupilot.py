@@ -74,13 +74,15 @@ from typing import Callable
 
 import numpy as np
 
+from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
+from mavwire.enums import PositionTargetTypemaskBits as TM
 from vehicle_sim.autopilots.base import (
-    Personality,
     Behaviour,
     FirmwareIdentity,
     LocalSetpointFields,
     Mode,
     MotionLimits,
+    Personality,
     Refusal,
     SetpointLossAction,
     SetpointTarget,
@@ -90,8 +92,6 @@ from vehicle_sim.autopilots.base import (
 )
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
-from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult
-from mavwire.enums import PositionTargetTypemaskBits as TM
 
 # Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Personality.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
@@ -135,11 +135,16 @@ class ArduPilotPersonality(Personality):
     streams_need_inbound = True
 
     def identity(self) -> FirmwareIdentity:
-        caps = (MavProtocolCapability.MISSION_FLOAT | MavProtocolCapability.PARAM_FLOAT
-                | MavProtocolCapability.MISSION_INT | MavProtocolCapability.COMMAND_INT
-                | MavProtocolCapability.PARAM_ENCODE_C_CAST
-                | MavProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
-                | MavProtocolCapability.SET_POSITION_TARGET_GLOBAL_INT | MavProtocolCapability.MAVLINK2)
+        caps = (
+            MavProtocolCapability.MISSION_FLOAT
+            | MavProtocolCapability.PARAM_FLOAT
+            | MavProtocolCapability.MISSION_INT
+            | MavProtocolCapability.COMMAND_INT
+            | MavProtocolCapability.PARAM_ENCODE_C_CAST
+            | MavProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
+            | MavProtocolCapability.SET_POSITION_TARGET_GLOBAL_INT
+            | MavProtocolCapability.MAVLINK2
+        )
         # Copter 4.5.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255)
         return FirmwareIdentity((4 << 24) | (5 << 16) | (0 << 8) | 255, 0, 0, int(caps))
 
@@ -150,18 +155,39 @@ class ArduPilotPersonality(Personality):
             def hook(value: float) -> None:
                 if self.params.get(other) != value:
                     self.params.set(other, value)
+
             return hook
 
         return [
-            ParamDef("SYSID_THISMAV", I, self.sysid, 1, 255, "MAVLink system id (after restart)",
-                     on_set=keep_alias("MAV_SYSID")),
-            ParamDef("MAV_SYSID", I, self.sysid, 1, 255, "MAVLink system id (4.7 name of SYSID_THISMAV)",
-                     on_set=keep_alias("SYSID_THISMAV")),
+            ParamDef(
+                "SYSID_THISMAV",
+                I,
+                self.sysid,
+                1,
+                255,
+                "MAVLink system id (after restart)",
+                on_set=keep_alias("MAV_SYSID"),
+            ),
+            ParamDef(
+                "MAV_SYSID",
+                I,
+                self.sysid,
+                1,
+                255,
+                "MAVLink system id (4.7 name of SYSID_THISMAV)",
+                on_set=keep_alias("SYSID_THISMAV"),
+            ),
             ParamDef("GUID_TIMEOUT", R, 3.0, 0.1, 5.0, "Guided velocity/acceleration target timeout, s"),
             ParamDef("SYSID_MYGCS", I, 255, 1, 255, "System id of the ground station whose heartbeat is watched"),
-            ParamDef("FS_GCS_ENABLE", I, 0, 0, 7,
-                     "GCS failsafe: 0 disabled, 1 RTL, 2 RTL (no mission to continue), 3 SmartRTL->RTL, "
-                     "4 SmartRTL->land, 5 land, 6 RTL, 7 brake->land"),
+            ParamDef(
+                "FS_GCS_ENABLE",
+                I,
+                0,
+                0,
+                7,
+                "GCS failsafe: 0 disabled, 1 RTL, 2 RTL (no mission to continue), 3 SmartRTL->RTL, "
+                "4 SmartRTL->land, 5 land, 6 RTL, 7 brake->land",
+            ),
             ParamDef("FS_GCS_TIMEOUT", R, 5.0, 2.0, 120.0, "GCS failsafe timeout, s"),
             ParamDef("DISARM_DELAY", I, 10, 0, 127, "Auto-disarm delay when landed, s (0 off)"),
             ParamDef("ARMING_CHECK", I, 1, 0, 0x7FFFFFFF, "Pre-arm checks (bitmask, 1 = all)"),
@@ -222,8 +248,13 @@ class ArduPilotPersonality(Personality):
         return STABILIZE
 
     def mode_for(self, behaviour: Behaviour) -> Mode:
-        return {Behaviour.HOLD: LOITER, Behaviour.TAKEOFF: GUIDED, Behaviour.LAND: LAND,
-                Behaviour.RTL: RTL, Behaviour.EXTERNAL: GUIDED}[behaviour]
+        return {
+            Behaviour.HOLD: LOITER,
+            Behaviour.TAKEOFF: GUIDED,
+            Behaviour.LAND: LAND,
+            Behaviour.RTL: RTL,
+            Behaviour.EXTERNAL: GUIDED,
+        }[behaviour]
 
     def mode_after_takeoff(self) -> Mode:
         return GUIDED
@@ -250,7 +281,7 @@ class ArduPilotPersonality(Personality):
         if not view.estimator_ready and self.params.get("ARMING_CHECK") != 0:
             return Refusal(MavResult.FAILED, self.prearm_text())
         if view.mode in (RTL, LAND, AUTO):
-            return Refusal(MavResult.FAILED, f"Arm: Mode not armable")
+            return Refusal(MavResult.FAILED, "Arm: Mode not armable")
         return None
 
     def disarm_refusal(self, view: VehicleView, forced: bool) -> Refusal | None:
@@ -278,10 +309,10 @@ class ArduPilotPersonality(Personality):
     def estimator_texts(self) -> tuple[str, str]:
         return "EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS"
 
-    def interpret_local(self, sp: LocalSetpointFields, t_s: float,
-                        view: Callable[[], VehicleView]) -> SetpointTarget | Refusal | None:
-        if sp.frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED,
-                            MavFrame.BODY_OFFSET_NED):
+    def interpret_local(
+        self, sp: LocalSetpointFields, t_s: float, view: Callable[[], VehicleView]
+    ) -> SetpointTarget | Refusal | None:
+        if sp.frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
             return None  # ArduCopter ignores other frames silently
         tm = sp.type_mask
         if tm & TM.FORCE_SET:
@@ -308,12 +339,24 @@ class ArduPilotPersonality(Personality):
         else:  # invalid combination: stop where we are
             state = view()
             return SetpointTarget.hold_at(state.pos_ned_m, state.yaw_ned_rad, state.t_s)
-        return SetpointTarget(np.array(pos, dtype=float), np.array(vel, dtype=float), np.array(acc, dtype=float),
-                              yaw, yaw_rate, t_s, tm, sp.frame)
+        return SetpointTarget(
+            np.array(pos, dtype=float),
+            np.array(vel, dtype=float),
+            np.array(acc, dtype=float),
+            yaw,
+            yaw_rate,
+            t_s,
+            tm,
+            sp.frame,
+        )
 
     def global_alt_frames(self) -> dict[int, str]:
-        return {MavFrame.GLOBAL: "amsl", MavFrame.GLOBAL_INT: "amsl",
-                MavFrame.GLOBAL_RELATIVE_ALT: "relative", MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative"}
+        return {
+            MavFrame.GLOBAL: "amsl",
+            MavFrame.GLOBAL_INT: "amsl",
+            MavFrame.GLOBAL_RELATIVE_ALT: "relative",
+            MavFrame.GLOBAL_RELATIVE_ALT_INT: "relative",
+        }
 
     def setpoint_loss(self, target: SetpointTarget, t_s: float) -> SetpointLossAction:
         if target.has_position or not target.has_velocity_or_acceleration:
@@ -335,10 +378,14 @@ class ArduPilotPersonality(Personality):
         p = self.params
         cm = 0.01
         return MotionLimits(
-            horizontal_mps=p.get("WPNAV_SPEED") * cm, cruise_mps=p.get("WPNAV_SPEED") * cm,
-            up_mps=p.get("WPNAV_SPEED_UP") * cm, down_mps=p.get("WPNAV_SPEED_DN") * cm,
-            takeoff_up_mps=p.get("PILOT_SPEED_UP") * cm, land_down_mps=p.get("LAND_SPEED") * cm,
-            yaw_rate_radps=math.radians(p.get("ATC_RATE_Y_MAX")), rtl_alt_m=p.get("RTL_ALT") * cm,
+            horizontal_mps=p.get("WPNAV_SPEED") * cm,
+            cruise_mps=p.get("WPNAV_SPEED") * cm,
+            up_mps=p.get("WPNAV_SPEED_UP") * cm,
+            down_mps=p.get("WPNAV_SPEED_DN") * cm,
+            takeoff_up_mps=p.get("PILOT_SPEED_UP") * cm,
+            land_down_mps=p.get("LAND_SPEED") * cm,
+            yaw_rate_radps=math.radians(p.get("ATC_RATE_Y_MAX")),
+            rtl_alt_m=p.get("RTL_ALT") * cm,
             takeoff_acceptance_m=0.1,
             # ModeGuided::pva_control_start: AC_PosControl::set_max_speed_accel_NE_m (WPNAV_SPEED,
             # WPNAV_ACCEL; jerk PSC_JERK_XY) and set_max_speed_accel_U_m (WPNAV_SPEED_DN, WPNAV_SPEED_UP,
@@ -346,10 +393,15 @@ class ArduPilotPersonality(Personality):
             # controller's rate and angular-acceleration limits, the vertical acceleration filter) do
             # not bind at ArduCopter's defaults and are not modelled.
             target_shaping=TargetShaping(
-                speed_xy_mps=p.get("WPNAV_SPEED") * cm, speed_up_mps=p.get("WPNAV_SPEED_UP") * cm,
-                speed_down_mps=p.get("WPNAV_SPEED_DN") * cm, accel_xy_mps2=p.get("WPNAV_ACCEL") * cm,
-                accel_z_mps2=p.get("WPNAV_ACCEL_Z") * cm, jerk_xy_mps3=p.get("PSC_JERK_XY"),
-                jerk_z_mps3=p.get("PSC_JERK_Z"), target_timeout_s=p.get("GUID_TIMEOUT")),
+                speed_xy_mps=p.get("WPNAV_SPEED") * cm,
+                speed_up_mps=p.get("WPNAV_SPEED_UP") * cm,
+                speed_down_mps=p.get("WPNAV_SPEED_DN") * cm,
+                accel_xy_mps2=p.get("WPNAV_ACCEL") * cm,
+                accel_z_mps2=p.get("WPNAV_ACCEL_Z") * cm,
+                jerk_xy_mps3=p.get("PSC_JERK_XY"),
+                jerk_z_mps3=p.get("PSC_JERK_Z"),
+                target_timeout_s=p.get("GUID_TIMEOUT"),
+            ),
         )
 
     def reports_received_target(self) -> bool:

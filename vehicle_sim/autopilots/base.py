@@ -21,16 +21,16 @@ from __future__ import annotations
 import functools
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Callable, Mapping, NamedTuple
 
 import numpy as np
 
-from vehicle_sim.mavlink.codec import Dialect
-from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamStore
 from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavResult
 from mavwire.enums import PositionTargetTypemaskBits as TM
+from vehicle_sim.mavlink.codec import Dialect
+from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamStore
 
 
 class Behaviour(Enum):
@@ -123,9 +123,15 @@ class SetpointTarget:
     @classmethod
     def hold_at(cls, pos_ned_m: np.ndarray, yaw_ned_rad: float, t_s: float) -> SetpointTarget:
         """Stop and hold ``pos_ned_m`` (zero velocity, heading kept)."""
-        return cls(np.array(pos_ned_m, dtype=float), np.zeros(3), np.full(3, math.nan),
-                   yaw_ned_rad, math.nan, t_s, int(TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE | TM.YAW_RATE_IGNORE))
-
+        return cls(
+            np.array(pos_ned_m, dtype=float),
+            np.zeros(3),
+            np.full(3, math.nan),
+            yaw_ned_rad,
+            math.nan,
+            t_s,
+            int(TM.AX_IGNORE | TM.AY_IGNORE | TM.AZ_IGNORE | TM.YAW_RATE_IGNORE),
+        )
 
     @classmethod
     def stop(cls, yaw_ned_rad: float, t_s: float) -> SetpointTarget:
@@ -133,8 +139,9 @@ class SetpointTarget:
 
         Unlike :meth:`hold_at` the reference does not turn back to where the stop began."""
         nan3 = np.full(3, math.nan)
-        return cls(nan3, nan3.copy(), nan3.copy(), yaw_ned_rad, math.nan, t_s,
-                   int(ALL_AXES_IGNORED | TM.YAW_RATE_IGNORE))
+        return cls(
+            nan3, nan3.copy(), nan3.copy(), yaw_ned_rad, math.nan, t_s, int(ALL_AXES_IGNORED | TM.YAW_RATE_IGNORE)
+        )
 
 
 class SetpointLossAction(Enum):
@@ -241,8 +248,15 @@ class LocalSetpointFields(NamedTuple):
     def from_message(cls, f: Mapping[str, float]) -> LocalSetpointFields:
         # One array for the nine components (built per setpoint); pos/vel/acc are its thirds.
         v = np.array([f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"], f["afx"], f["afy"], f["afz"]], dtype=float)
-        return cls(int(f["coordinate_frame"]), int(f["type_mask"]), v[0:3], v[3:6], v[6:9],
-                   float(f["yaw"]), float(f["yaw_rate"]))
+        return cls(
+            int(f["coordinate_frame"]),
+            int(f["type_mask"]),
+            v[0:3],
+            v[3:6],
+            v[6:9],
+            float(f["yaw"]),
+            float(f["yaw_rate"]),
+        )
 
 
 # Range checks on commanded values (beyond them the setpoint is refused as corrupt).
@@ -274,9 +288,17 @@ def validate_used_fields(sp: LocalSetpointFields, *, per_axis: bool) -> str | No
 def _all_in_range(values: list[float]) -> bool:
     """All nine components finite and in range (``abs(x) <= limit`` is False for NaN and inf too)."""
     p0, p1, p2, v0, v1, v2, a0, a1, a2 = values
-    return (abs(p0) <= MAX_POSITION_M and abs(p1) <= MAX_POSITION_M and abs(p2) <= MAX_POSITION_M
-            and abs(v0) <= MAX_SPEED_MPS and abs(v1) <= MAX_SPEED_MPS and abs(v2) <= MAX_SPEED_MPS
-            and abs(a0) <= MAX_ACCEL_MPS2 and abs(a1) <= MAX_ACCEL_MPS2 and abs(a2) <= MAX_ACCEL_MPS2)
+    return (
+        abs(p0) <= MAX_POSITION_M
+        and abs(p1) <= MAX_POSITION_M
+        and abs(p2) <= MAX_POSITION_M
+        and abs(v0) <= MAX_SPEED_MPS
+        and abs(v1) <= MAX_SPEED_MPS
+        and abs(v2) <= MAX_SPEED_MPS
+        and abs(a0) <= MAX_ACCEL_MPS2
+        and abs(a1) <= MAX_ACCEL_MPS2
+        and abs(a2) <= MAX_ACCEL_MPS2
+    )
 
 
 def _first_bad_component(values: list[float], tm: int, per_axis: bool) -> str | None:
@@ -305,10 +327,13 @@ BODY_FRAMES = frozenset({MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED})
 # (label, axis, ignore bit, the group's ignore bits, limit) of the nine components, in field order.
 _CHECKS = tuple(
     (label, axis, bit, group_bits, limit)
-    for label, bits, group_bits, limit in (("position", _POS_BITS, _TYPEMASK_POS, MAX_POSITION_M),
-                                           ("velocity", _VEL_BITS, _TYPEMASK_VEL, MAX_SPEED_MPS),
-                                           ("acceleration", _ACC_BITS, _TYPEMASK_ACC, MAX_ACCEL_MPS2))
-    for axis, bit in zip("xyz", bits))
+    for label, bits, group_bits, limit in (
+        ("position", _POS_BITS, _TYPEMASK_POS, MAX_POSITION_M),
+        ("velocity", _VEL_BITS, _TYPEMASK_VEL, MAX_SPEED_MPS),
+        ("acceleration", _ACC_BITS, _TYPEMASK_ACC, MAX_ACCEL_MPS2),
+    )
+    for axis, bit in zip("xyz", bits)
+)
 
 
 class Personality(ABC):
@@ -445,8 +470,9 @@ class Personality(ABC):
         """True if an external setpoint above the ground takes an armed, landed vehicle off (PX4 OFFBOARD)."""
 
     @abstractmethod
-    def interpret_local(self, sp: LocalSetpointFields, t_s: float,
-                        view: Callable[[], VehicleView]) -> SetpointTarget | Refusal | None:
+    def interpret_local(
+        self, sp: LocalSetpointFields, t_s: float, view: Callable[[], VehicleView]
+    ) -> SetpointTarget | Refusal | None:
         """Turn SET_POSITION_TARGET_LOCAL_NED into an absolute target, a refusal, or None (silently ignored).
 
         ``t_s``: now (simulated s since boot, the target's ``received_t_s``); ``view()`` builds the
@@ -503,9 +529,14 @@ class Personality(ABC):
 
     # ---------------------------------------------------------------- shared helpers
     @staticmethod
-    def resolve_frame(sp: LocalSetpointFields, view: Callable[[], VehicleView], *, body_ned_is_offset: bool,
-                      offset_frames: frozenset[int],
-                      body_frames: frozenset[int] = BODY_FRAMES) -> LocalSetpointFields:
+    def resolve_frame(
+        sp: LocalSetpointFields,
+        view: Callable[[], VehicleView],
+        *,
+        body_ned_is_offset: bool,
+        offset_frames: frozenset[int],
+        body_frames: frozenset[int] = BODY_FRAMES,
+    ) -> LocalSetpointFields:
         """Resolve offset and body frames into absolute local NED.
 
         ``body_frames``: vectors are in the yaw-aligned body frame (rotated by

@@ -57,15 +57,17 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult, MavType
+from mavwire.enums import PositionTargetTypemaskBits as TM
 from vehicle_sim.autopilots.base import (
     ALL_AXES_IGNORED,
     BODY_FRAMES,
-    Personality,
     Behaviour,
     FirmwareIdentity,
     LocalSetpointFields,
     Mode,
     MotionLimits,
+    Personality,
     Refusal,
     SetpointLossAction,
     SetpointTarget,
@@ -74,8 +76,6 @@ from vehicle_sim.autopilots.base import (
 )
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
-from mavwire.enums import MavAutopilot, MavFrame, MavModeFlag, MavProtocolCapability, MavResult, MavType
-from mavwire.enums import PositionTargetTypemaskBits as TM
 
 # Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Personality.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})
@@ -100,12 +100,25 @@ AUTO_MISSION = Mode("AUTO.MISSION", _custom(4, 4), Behaviour.HOLD, True, _AUTO)
 AUTO_RTL = Mode("AUTO.RTL", _custom(4, 5), Behaviour.RTL, True, _AUTO)
 AUTO_LAND = Mode("AUTO.LAND", _custom(4, 6), Behaviour.LAND, True, _AUTO)
 ACRO = Mode("ACRO", _custom(5), Behaviour.HOLD, False, int(MavModeFlag.MANUAL_INPUT_ENABLED))
-OFFBOARD = Mode("OFFBOARD", _custom(6), Behaviour.EXTERNAL, True,
-                int(MavModeFlag.GUIDED_ENABLED | MavModeFlag.STABILIZE_ENABLED))
+OFFBOARD = Mode(
+    "OFFBOARD", _custom(6), Behaviour.EXTERNAL, True, int(MavModeFlag.GUIDED_ENABLED | MavModeFlag.STABILIZE_ENABLED)
+)
 STABILIZED = Mode("STABILIZED", _custom(7), Behaviour.HOLD, False, _MANUAL)
 
-_MODES = (MANUAL, ALTCTL, POSCTL, AUTO_READY, AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_RTL, AUTO_LAND,
-          ACRO, OFFBOARD, STABILIZED)
+_MODES = (
+    MANUAL,
+    ALTCTL,
+    POSCTL,
+    AUTO_READY,
+    AUTO_TAKEOFF,
+    AUTO_LOITER,
+    AUTO_MISSION,
+    AUTO_RTL,
+    AUTO_LAND,
+    ACRO,
+    OFFBOARD,
+    STABILIZED,
+)
 _BY_CUSTOM = {m.custom_mode: m for m in _MODES}
 _MANUAL_MODES = (MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED)
 
@@ -120,11 +133,16 @@ class Px4Personality(Personality):
     streams_need_inbound = False
 
     def identity(self) -> FirmwareIdentity:
-        caps = (MavProtocolCapability.MISSION_FLOAT | MavProtocolCapability.PARAM_FLOAT
-                | MavProtocolCapability.MISSION_INT | MavProtocolCapability.COMMAND_INT
-                | MavProtocolCapability.PARAM_ENCODE_BYTEWISE
-                | MavProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
-                | MavProtocolCapability.SET_POSITION_TARGET_GLOBAL_INT | MavProtocolCapability.MAVLINK2)
+        caps = (
+            MavProtocolCapability.MISSION_FLOAT
+            | MavProtocolCapability.PARAM_FLOAT
+            | MavProtocolCapability.MISSION_INT
+            | MavProtocolCapability.COMMAND_INT
+            | MavProtocolCapability.PARAM_ENCODE_BYTEWISE
+            | MavProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
+            | MavProtocolCapability.SET_POSITION_TARGET_GLOBAL_INT
+            | MavProtocolCapability.MAVLINK2
+        )
         # v1.14.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255)
         return FirmwareIdentity((1 << 24) | (14 << 16) | (0 << 8) | 255, 0, 0, int(caps))
 
@@ -134,12 +152,17 @@ class Px4Personality(Personality):
             ParamDef("MAV_SYS_ID", I, self.sysid, 1, 250, "MAVLink system id (takes effect after restart)"),
             ParamDef("MAV_COMP_ID", I, 1, 1, 250, "MAVLink component id"),
             ParamDef("COM_OF_LOSS_T", R, 1.0, 0.0, 60.0, "Offboard setpoint loss timeout, s"),
-            ParamDef("COM_OBL_RC_ACT", I, 0, 0, 5,
-                     "Offboard loss action: 0 position, 1 altitude, 2 manual (0-2 hold without RC), "
-                     "3 return, 4 land, 5 hold"),
+            ParamDef(
+                "COM_OBL_RC_ACT",
+                I,
+                0,
+                0,
+                5,
+                "Offboard loss action: 0 position, 1 altitude, 2 manual (0-2 hold without RC), "
+                "3 return, 4 land, 5 hold",
+            ),
             ParamDef("COM_DL_LOSS_T", R, 10.0, 5.0, 300.0, "Data link (GCS heartbeat) loss timeout, s"),
-            ParamDef("NAV_DLL_ACT", I, 0, 0, 3,
-                     "Data link loss action: 0 disabled, 1 hold, 2 return, 3 land"),
+            ParamDef("NAV_DLL_ACT", I, 0, 0, 3, "Data link loss action: 0 disabled, 1 hold, 2 return, 3 land"),
             ParamDef("COM_DISARM_LAND", R, 2.0, -1.0, 20.0, "Auto-disarm after landing, s (<= 0 off)"),
             ParamDef("COM_DISARM_PRFLT", R, 10.0, -1.0, 20.0, "Auto-disarm if no take-off after arming, s"),
             ParamDef("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 80.0, "Default take-off altitude above home, m"),
@@ -198,8 +221,13 @@ class Px4Personality(Personality):
         return AUTO_LOITER
 
     def mode_for(self, behaviour: Behaviour) -> Mode:
-        return {Behaviour.HOLD: AUTO_LOITER, Behaviour.TAKEOFF: AUTO_TAKEOFF, Behaviour.LAND: AUTO_LAND,
-                Behaviour.RTL: AUTO_RTL, Behaviour.EXTERNAL: OFFBOARD}[behaviour]
+        return {
+            Behaviour.HOLD: AUTO_LOITER,
+            Behaviour.TAKEOFF: AUTO_TAKEOFF,
+            Behaviour.LAND: AUTO_LAND,
+            Behaviour.RTL: AUTO_RTL,
+            Behaviour.EXTERNAL: OFFBOARD,
+        }[behaviour]
 
     def decode_mode(self, base_mode: int, custom_mode: int, custom_sub_mode: int) -> Mode | None:
         if not base_mode & MavModeFlag.CUSTOM_MODE_ENABLED:
@@ -218,8 +246,10 @@ class Px4Personality(Personality):
 
     def mode_refusal(self, mode: Mode, view: VehicleView) -> Refusal | None:
         if mode in _MANUAL_MODES:
-            return Refusal(MavResult.TEMPORARILY_REJECTED, f"Switching to {mode.name} is currently not available: "
-                           "No manual control input")
+            return Refusal(
+                MavResult.TEMPORARILY_REJECTED,
+                f"Switching to {mode.name} is currently not available: No manual control input",
+            )
         if mode.needs_position and not view.origin_set:
             return Refusal(MavResult.TEMPORARILY_REJECTED, "No valid local position estimate")
         if mode is OFFBOARD and not view.setpoint_stream_alive and view.armed:
@@ -271,8 +301,9 @@ class Px4Personality(Personality):
     def estimator_texts(self) -> tuple[str, str]:
         return "[ekf2] origin set", "Ready for takeoff!"
 
-    def interpret_local(self, sp: LocalSetpointFields, t_s: float,
-                        view: Callable[[], VehicleView]) -> SetpointTarget | Refusal | None:
+    def interpret_local(
+        self, sp: LocalSetpointFields, t_s: float, view: Callable[[], VehicleView]
+    ) -> SetpointTarget | Refusal | None:
         frame = sp.frame
         if frame not in (MavFrame.LOCAL_NED, MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_NED, MavFrame.BODY_OFFSET_NED):
             return Refusal(MavResult.UNSUPPORTED, f"Offboard: frame {frame} unsupported")
@@ -287,20 +318,33 @@ class Px4Personality(Personality):
             return Refusal(MavResult.DENIED, f"Setpoint rejected: {problem}")
         if frame == MavFrame.LOCAL_NED and not tm & ALL_AXES_IGNORED:
             # Every axis used: the arrays are the target's as they are.
-            return SetpointTarget(sp.pos, sp.vel, sp.acc, math.nan if tm & TM.YAW_IGNORE else sp.yaw,
-                                  math.nan if tm & TM.YAW_RATE_IGNORE else sp.yaw_rate, t_s, tm, frame)
+            return SetpointTarget(
+                sp.pos,
+                sp.vel,
+                sp.acc,
+                math.nan if tm & TM.YAW_IGNORE else sp.yaw,
+                math.nan if tm & TM.YAW_RATE_IGNORE else sp.yaw_rate,
+                t_s,
+                tm,
+                frame,
+            )
         resolved = self.resolve_frame(sp, view, body_ned_is_offset=False, offset_frames=_OFFSET_FRAMES)
         pos, vel, acc = resolved.pos.copy(), resolved.vel.copy(), resolved.acc.copy()
         if frame in BODY_FRAMES:
             # Rotation mixes x and y: an axis is used if either body axis is.
-            for vec, bx, by in ((pos, TM.X_IGNORE, TM.Y_IGNORE), (vel, TM.VX_IGNORE, TM.VY_IGNORE),
-                                (acc, TM.AX_IGNORE, TM.AY_IGNORE)):
+            for vec, bx, by in (
+                (pos, TM.X_IGNORE, TM.Y_IGNORE),
+                (vel, TM.VX_IGNORE, TM.VY_IGNORE),
+                (acc, TM.AX_IGNORE, TM.AY_IGNORE),
+            ):
                 if tm & bx and tm & by:
                     vec[:2] = math.nan
         else:
-            for vec, bits in ((pos, (TM.X_IGNORE, TM.Y_IGNORE, TM.Z_IGNORE)),
-                              (vel, (TM.VX_IGNORE, TM.VY_IGNORE, TM.VZ_IGNORE)),
-                              (acc, (TM.AX_IGNORE, TM.AY_IGNORE, TM.AZ_IGNORE))):
+            for vec, bits in (
+                (pos, (TM.X_IGNORE, TM.Y_IGNORE, TM.Z_IGNORE)),
+                (vel, (TM.VX_IGNORE, TM.VY_IGNORE, TM.VZ_IGNORE)),
+                (acc, (TM.AX_IGNORE, TM.AY_IGNORE, TM.AZ_IGNORE)),
+            ):
                 for i, b in enumerate(bits):
                     if tm & b:
                         vec[i] = math.nan
@@ -308,10 +352,14 @@ class Px4Personality(Personality):
             if tm & bz:
                 vec[2] = math.nan
         return SetpointTarget(
-            pos, vel, acc,
+            pos,
+            vel,
+            acc,
             math.nan if tm & TM.YAW_IGNORE else resolved.yaw,
             math.nan if tm & TM.YAW_RATE_IGNORE else resolved.yaw_rate,
-            t_s, tm, frame,
+            t_s,
+            tm,
+            frame,
         )
 
     def global_alt_frames(self) -> dict[int, str]:
@@ -335,10 +383,14 @@ class Px4Personality(Personality):
     def _motion_limits(self) -> MotionLimits:
         p = self.params
         return MotionLimits(
-            horizontal_mps=p.get("MPC_XY_VEL_MAX"), cruise_mps=p.get("MPC_XY_CRUISE"),
-            up_mps=p.get("MPC_Z_VEL_MAX_UP"), down_mps=p.get("MPC_Z_VEL_MAX_DN"),
-            takeoff_up_mps=p.get("MPC_TKO_SPEED"), land_down_mps=p.get("MPC_LAND_SPEED"),
-            yaw_rate_radps=math.radians(p.get("MPC_YAWRAUTO_MAX")), rtl_alt_m=p.get("RTL_RETURN_ALT"),
+            horizontal_mps=p.get("MPC_XY_VEL_MAX"),
+            cruise_mps=p.get("MPC_XY_CRUISE"),
+            up_mps=p.get("MPC_Z_VEL_MAX_UP"),
+            down_mps=p.get("MPC_Z_VEL_MAX_DN"),
+            takeoff_up_mps=p.get("MPC_TKO_SPEED"),
+            land_down_mps=p.get("MPC_LAND_SPEED"),
+            yaw_rate_radps=math.radians(p.get("MPC_YAWRAUTO_MAX")),
+            rtl_alt_m=p.get("RTL_RETURN_ALT"),
             takeoff_acceptance_m=p.get("NAV_MC_ALT_RAD"),
             # MulticopterPositionControl::Run limits the thrust vector's tilt to MPC_TILTMAX_AIR
             # (PositionControl::setTiltLimit); offboard setpoints are not shaped (target_shaping None).

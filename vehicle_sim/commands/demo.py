@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vehicle_sim.airframe import AIRFRAME_NAMES, DEFAULT_AIRFRAME, load_airframe
 from clikit.errors import UserError
+from vehicle_sim.airframe import AIRFRAME_NAMES, DEFAULT_AIRFRAME, load_airframe
 
 
 def register(subparsers) -> None:
@@ -26,10 +26,24 @@ def register(subparsers) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--airframe", default=DEFAULT_AIRFRAME, help=f"airframe name ({', '.join(AIRFRAME_NAMES)}) or TOML path (default {DEFAULT_AIRFRAME})")
+    p.add_argument(
+        "--airframe",
+        default=DEFAULT_AIRFRAME,
+        help=f"airframe name ({', '.join(AIRFRAME_NAMES)}) or TOML path (default {DEFAULT_AIRFRAME})",
+    )
     p.add_argument("--controller", choices=("ib", "pid"), default="ib", help="onboard controller (default ib)")
-    p.add_argument("--wind", choices=("none", "light", "moderate", "severe"), default="none", help="Dryden turbulence intensity (default none)")
-    p.add_argument("--wind-mean", default="0,0", metavar="SPEED_MPS,FROM_DEG", help="mean wind speed, m/s, and the direction it blows from, deg (default 0,0: calm)")
+    p.add_argument(
+        "--wind",
+        choices=("none", "light", "moderate", "severe"),
+        default="none",
+        help="Dryden turbulence intensity (default none)",
+    )
+    p.add_argument(
+        "--wind-mean",
+        default="0,0",
+        metavar="SPEED_MPS,FROM_DEG",
+        help="mean wind speed, m/s, and the direction it blows from, deg (default 0,0: calm)",
+    )
     p.add_argument("--seed", type=int, default=1, help="random seed of the wind (default 1)")
     p.add_argument("--out", type=Path, default=None, help="directory for report.json (default: print only)")
     p.set_defaults(func=run)
@@ -49,7 +63,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--wind-mean {args.wind_mean!r}: expected SPEED_MPS,FROM_DEG ({exc})") from exc
     traj = ClimbThenCircle()
     vb = VehicleBatch(
-        airframe, 1, rng=np.random.default_rng(args.seed), controller=ControllerKind(args.controller), wind=wind,
+        airframe,
+        1,
+        rng=np.random.default_rng(args.seed),
+        controller=ControllerKind(args.controller),
+        wind=wind,
         start_pos_enu_m=traj.start_enu_m[None, :],
     )
     vb.set_armed(0, True)
@@ -67,8 +85,12 @@ def run(args: argparse.Namespace) -> int:
         "sim_time_s": vb.t_s,
         "wall_time_s": wall,
         "rms": {
-            "phi": rms_att[0], "theta": rms_att[1], "psi": rms_att[2],
-            "x": rms_pos[0], "y": rms_pos[1], "z": rms_pos[2],
+            "phi": rms_att[0],
+            "theta": rms_att[1],
+            "psi": rms_att[2],
+            "x": rms_pos[0],
+            "y": rms_pos[1],
+            "z": rms_pos[2],
         },
         "position_rms_m": float(np.sqrt(np.mean(np.sum(errors.pos_err_enu_m[:, 0] ** 2, axis=1)))),
         "attitude_rms_rad": float(np.sqrt(np.mean(np.sum(errors.att_err_rad[:, 0] ** 2, axis=1)))),

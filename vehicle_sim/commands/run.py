@@ -45,80 +45,182 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--sysid", type=int, default=1, metavar="N", help="MAVLink system id, 1-250 (default 1)")
-    p.add_argument("--mavlink", metavar="URL", default=None, action="append",
-                   help="link as a connection URL: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, "
-                        "tcp:HOST:PORT (default udpout:127.0.0.1:14540+sysid-1, as PX4 SITL); with --count N "
-                        "give it once (vehicle i on PORT+i) or N times (one URL per vehicle, in sysid order)")
-    p.add_argument("--home", metavar="LAT,LON,ALT[,YAW_DEG]", default=None,
-                   help="geodetic spawn point = home and EKF origin (deg, deg, m AMSL) and initial heading "
-                        "(deg from north); default: the profile's SITL home")
-    p.add_argument("--profile", choices=("px4", "ardupilot"), default="px4",
-                   help="autopilot personality (default px4)")
-    p.add_argument("--controller", choices=("ib", "pid"), default="ib",
-                   help="onboard controller: integral backstepping or PID (default ib)")
-    p.add_argument("--airframe", metavar="NAME|PATH", default=None,
-                   help="shipped airframe name (os4, x500, crazyflie) or a TOML file (default os4)")
-    p.add_argument("--wind", choices=("none", "light", "moderate", "severe"), default="none",
-                   help="Dryden turbulence intensity (default none)")
-    p.add_argument("--wind-mean", metavar="SPEED_MPS,FROM_DEG", default=None,
-                   help="mean wind: speed in m/s and the direction it blows FROM, deg clockwise from north "
-                        "(default: calm)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the wind and of the estimator's errors (with --count: "
-                        "vehicle i's errors from seed + i; default 0)")
-    p.add_argument("--speedup", type=float, default=1.0, metavar="S",
-                   help="simulated seconds per wall second (default 1); the CPU may cap it")
-    p.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="MAVLink 2 signing key file: 32 raw bytes or 64 hex characters, not accessible by "
-                        "other users; unsigned or wrongly signed messages are then dropped and counted")
-    p.add_argument("--log", metavar="PATH", default=None,
-                   help="write a ground-truth MCAP (true state, reference in use, wind) to PATH")
-    p.add_argument("--start-enu", metavar="X,Y,Z", default=None,
-                   help="spawn offset in the simulation's world ENU frame, m (the local origin is the spawn "
-                        "point anyway; default 0,0,0)")
-    p.add_argument("--estimator-delay", type=float, default=None, metavar="S",
-                   help="simulated seconds until the estimator is ready to arm (the origin is set at the "
-                        "profile's share of it); default as real SITL: px4 8 s, ardupilot 42 s")
-    p.add_argument("--estimator", choices=("realistic", "perfect"), default="realistic",
-                   help="what the autopilot reports and flies on: 'realistic' (default), the true state plus a "
-                        "modelled EKF error -- GPS wander and noise, barometer drift, a small heading error, "
-                        "about 2.4 cm horizontal and 3.3 cm vertical 1-sigma, as PX4/ArduPilot SITL hover "
-                        "(SPEC §7.1); 'perfect', the true state (the thesis's assumption)")
-    p.add_argument("--gps-noise-m", type=float, default=None, metavar="M",
-                   help="realistic estimator: the horizontal 1-sigma radius of the position estimate's error, m "
-                        "(default 0.024; 0 turns the horizontal error off)")
-    p.add_argument("--baro-noise-m", type=float, default=None, metavar="M",
-                   help="realistic estimator: the vertical 1-sigma of the position estimate's error, m "
-                        "(default 0.033; 0 turns it off)")
-    p.add_argument("--count", type=int, default=1, metavar="N",
-                   help="simulate N vehicles in this process (one batch): sysids SYSID..SYSID+N-1, each on "
-                        "its own link (the --mavlink port + i), spawned --spacing m apart along east")
-    p.add_argument("--spacing", type=float, default=3.0, metavar="M",
-                   help="distance between spawn points with --count, m (default 3)")
-    p.add_argument("--start-enu-list", metavar="X,Y,Z;X,Y,Z;...", default=None,
-                   help="with --count N: the N spawn points in the world ENU frame, m, semicolon-separated "
-                        "(instead of --spacing); vehicle i's home is --home moved by its offset from the first")
-    p.add_argument("--param", metavar="NAME=VALUE", action="append", default=[],
-                   help="set a parameter at boot on every vehicle of this process, as a ground station's "
-                        "PARAM_SET would (repeatable), e.g. --param NAV_DLL_ACT=3 (PX4: land on ground-station "
-                        "loss) or --param FS_GCS_ENABLE=5 (ArduPilot); unknown names and out-of-range values "
-                        "are refused")
-    p.add_argument("--lockstep", action="store_true",
-                   help="wait for the ground station: while setpoints stream, simulated time is cut into windows "
-                        "of --lockstep-window-ms; each window's end is reported (telemetry or SYSTEM_TIME) and "
-                        "answered by one setpoint, and the vehicle never runs past the window that needs a "
-                        "setpoint it has not got (faster-than-real-time runs then see setpoints at the same "
-                        "simulated instants as real-time ones)")
-    p.add_argument("--lockstep-window-ms", type=float, default=20.0, metavar="MS",
-                   help="with --lockstep: the window, simulated ms; give the ground station's setpoint period "
-                        "(default 20, a 50 Hz setpoint stream)")
-    p.add_argument("--lockstep-pipeline", type=int, default=LOCKSTEP_PIPELINE, metavar="P",
-                   help="with --lockstep: windows by which each setpoint is applied after the window end it "
-                        f"answers (default {LOCKSTEP_PIPELINE}): the vehicle simulates on while the ground station "
-                        "computes, so both run at once, and every setpoint is P windows late, always the same "
-                        "(repeatable); 0: the vehicle waits at every window's end")
-    p.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
-                   help="with --lockstep: wall seconds to wait for the next setpoint before running on without "
-                        "it (a ground station that stopped streaming; default 0.25)")
+    p.add_argument(
+        "--mavlink",
+        metavar="URL",
+        default=None,
+        action="append",
+        help="link as a connection URL: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, "
+        "tcp:HOST:PORT (default udpout:127.0.0.1:14540+sysid-1, as PX4 SITL); with --count N "
+        "give it once (vehicle i on PORT+i) or N times (one URL per vehicle, in sysid order)",
+    )
+    p.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT[,YAW_DEG]",
+        default=None,
+        help="geodetic spawn point = home and EKF origin (deg, deg, m AMSL) and initial heading "
+        "(deg from north); default: the profile's SITL home",
+    )
+    p.add_argument("--profile", choices=("px4", "ardupilot"), default="px4", help="autopilot personality (default px4)")
+    p.add_argument(
+        "--controller",
+        choices=("ib", "pid"),
+        default="ib",
+        help="onboard controller: integral backstepping or PID (default ib)",
+    )
+    p.add_argument(
+        "--airframe",
+        metavar="NAME|PATH",
+        default=None,
+        help="shipped airframe name (os4, x500, crazyflie) or a TOML file (default os4)",
+    )
+    p.add_argument(
+        "--wind",
+        choices=("none", "light", "moderate", "severe"),
+        default="none",
+        help="Dryden turbulence intensity (default none)",
+    )
+    p.add_argument(
+        "--wind-mean",
+        metavar="SPEED_MPS,FROM_DEG",
+        default=None,
+        help="mean wind: speed in m/s and the direction it blows FROM, deg clockwise from north (default: calm)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="random seed of the wind and of the estimator's errors (with --count: "
+        "vehicle i's errors from seed + i; default 0)",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="simulated seconds per wall second (default 1); the CPU may cap it",
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing key file: 32 raw bytes or 64 hex characters, not accessible by "
+        "other users; unsigned or wrongly signed messages are then dropped and counted",
+    )
+    p.add_argument(
+        "--log",
+        metavar="PATH",
+        default=None,
+        help="write a ground-truth MCAP (true state, reference in use, wind) to PATH",
+    )
+    p.add_argument(
+        "--start-enu",
+        metavar="X,Y,Z",
+        default=None,
+        help="spawn offset in the simulation's world ENU frame, m (the local origin is the spawn "
+        "point anyway; default 0,0,0)",
+    )
+    p.add_argument(
+        "--estimator-delay",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated seconds until the estimator is ready to arm (the origin is set at the "
+        "profile's share of it); default as real SITL: px4 8 s, ardupilot 42 s",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=("realistic", "perfect"),
+        default="realistic",
+        help="what the autopilot reports and flies on: 'realistic' (default), the true state plus a "
+        "modelled EKF error -- GPS wander and noise, barometer drift, a small heading error, "
+        "about 2.4 cm horizontal and 3.3 cm vertical 1-sigma, as PX4/ArduPilot SITL hover "
+        "(SPEC §7.1); 'perfect', the true state (the thesis's assumption)",
+    )
+    p.add_argument(
+        "--gps-noise-m",
+        type=float,
+        default=None,
+        metavar="M",
+        help="realistic estimator: the horizontal 1-sigma radius of the position estimate's error, m "
+        "(default 0.024; 0 turns the horizontal error off)",
+    )
+    p.add_argument(
+        "--baro-noise-m",
+        type=float,
+        default=None,
+        metavar="M",
+        help="realistic estimator: the vertical 1-sigma of the position estimate's error, m "
+        "(default 0.033; 0 turns it off)",
+    )
+    p.add_argument(
+        "--count",
+        type=int,
+        default=1,
+        metavar="N",
+        help="simulate N vehicles in this process (one batch): sysids SYSID..SYSID+N-1, each on "
+        "its own link (the --mavlink port + i), spawned --spacing m apart along east",
+    )
+    p.add_argument(
+        "--spacing",
+        type=float,
+        default=3.0,
+        metavar="M",
+        help="distance between spawn points with --count, m (default 3)",
+    )
+    p.add_argument(
+        "--start-enu-list",
+        metavar="X,Y,Z;X,Y,Z;...",
+        default=None,
+        help="with --count N: the N spawn points in the world ENU frame, m, semicolon-separated "
+        "(instead of --spacing); vehicle i's home is --home moved by its offset from the first",
+    )
+    p.add_argument(
+        "--param",
+        metavar="NAME=VALUE",
+        action="append",
+        default=[],
+        help="set a parameter at boot on every vehicle of this process, as a ground station's "
+        "PARAM_SET would (repeatable), e.g. --param NAV_DLL_ACT=3 (PX4: land on ground-station "
+        "loss) or --param FS_GCS_ENABLE=5 (ArduPilot); unknown names and out-of-range values "
+        "are refused",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="wait for the ground station: while setpoints stream, simulated time is cut into windows "
+        "of --lockstep-window-ms; each window's end is reported (telemetry or SYSTEM_TIME) and "
+        "answered by one setpoint, and the vehicle never runs past the window that needs a "
+        "setpoint it has not got (faster-than-real-time runs then see setpoints at the same "
+        "simulated instants as real-time ones)",
+    )
+    p.add_argument(
+        "--lockstep-window-ms",
+        type=float,
+        default=20.0,
+        metavar="MS",
+        help="with --lockstep: the window, simulated ms; give the ground station's setpoint period "
+        "(default 20, a 50 Hz setpoint stream)",
+    )
+    p.add_argument(
+        "--lockstep-pipeline",
+        type=int,
+        default=LOCKSTEP_PIPELINE,
+        metavar="P",
+        help="with --lockstep: windows by which each setpoint is applied after the window end it "
+        f"answers (default {LOCKSTEP_PIPELINE}): the vehicle simulates on while the ground station "
+        "computes, so both run at once, and every setpoint is P windows late, always the same "
+        "(repeatable); 0: the vehicle waits at every window's end",
+    )
+    p.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="with --lockstep: wall seconds to wait for the next setpoint before running on without "
+        "it (a ground station that stopped streaming; default 0.25)",
+    )
     p.set_defaults(func=run)
 
 
@@ -181,12 +283,16 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
     if not 1 <= args.sysid <= 250:
         raise UserError(f"--sysid {args.sysid}: must be 1-250")
     if not 1 <= args.count <= 250 or args.sysid + args.count - 1 > 250:
-        raise UserError(f"--count {args.count}: sysids {args.sysid}..{args.sysid + args.count - 1} must be within 1-250")
+        raise UserError(
+            f"--count {args.count}: sysids {args.sysid}..{args.sysid + args.count - 1} must be within 1-250"
+        )
     if not (math.isfinite(args.spacing) and 0.5 <= args.spacing <= 1000.0):
         raise UserError(f"--spacing {args.spacing}: must be in [0.5, 1000] m")
     given = list(args.mavlink or [])
     if len(given) not in (0, 1, args.count):
-        raise UserError(f"--mavlink given {len(given)} times for --count {args.count}: give it once or once per vehicle")
+        raise UserError(
+            f"--mavlink given {len(given)} times for --count {args.count}: give it once or once per vehicle"
+        )
     url = given[0] if given else f"udpout:127.0.0.1:{PX4_SITL_BASE_PORT + args.sysid - 1}"
     urls = tuple(given) if len(given) > 1 else None
     if args.home is None:
@@ -215,7 +321,9 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
     if args.start_enu_list is not None:
         rows = [r for r in args.start_enu_list.split(";") if r.strip()]
         if len(rows) != args.count:
-            raise UserError(f"--start-enu-list: {len(rows)} points for --count {args.count}; give one X,Y,Z per vehicle")
+            raise UserError(
+                f"--start-enu-list: {len(rows)} points for --count {args.count}; give one X,Y,Z per vehicle"
+            )
         start_list = tuple(_floats(r, "--start-enu-list", (3,)) for r in rows)
         if args.start_enu is not None:
             raise UserError("--start-enu and --start-enu-list: give one of them")
@@ -250,14 +358,31 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
     from vehicle_sim.airframe import DEFAULT_AIRFRAME
 
     return RunOptions(
-        sysid=args.sysid, url=url, home=home, profile=args.profile, controller=args.controller,
-        airframe=args.airframe or DEFAULT_AIRFRAME, wind=args.wind, wind_mean=wind_mean, seed=args.seed,
-        speedup=args.speedup, signing_key=args.signing_key, log_path=args.log, start_enu=start,  # type: ignore
-        estimator_delay_s=delay, count=args.count, spacing_m=args.spacing, start_enu_list=start_list,  # type: ignore
-        urls=urls, params=tuple(params),
+        sysid=args.sysid,
+        url=url,
+        home=home,
+        profile=args.profile,
+        controller=args.controller,
+        airframe=args.airframe or DEFAULT_AIRFRAME,
+        wind=args.wind,
+        wind_mean=wind_mean,
+        seed=args.seed,
+        speedup=args.speedup,
+        signing_key=args.signing_key,
+        log_path=args.log,
+        start_enu=start,  # type: ignore
+        estimator_delay_s=delay,
+        count=args.count,
+        spacing_m=args.spacing,
+        start_enu_list=start_list,  # type: ignore
+        urls=urls,
+        params=tuple(params),
         lockstep_window_s=window_ms / 1000.0 if args.lockstep else None,
-        lockstep_timeout_s=timeout_s, lockstep_pipeline=args.lockstep_pipeline,
-        estimator=args.estimator, gps_noise_m=args.gps_noise_m, baro_noise_m=args.baro_noise_m,
+        lockstep_timeout_s=timeout_s,
+        lockstep_pipeline=args.lockstep_pipeline,
+        estimator=args.estimator,
+        gps_noise_m=args.gps_noise_m,
+        baro_noise_m=args.baro_noise_m,
     )
 
 
@@ -276,11 +401,11 @@ def link_urls(opts: RunOptions) -> list[str]:
 def build(opts: RunOptions):
     """Build the batch, one personality + link + node per vehicle; returns ``(runner, ground_truth_or_None)``."""
     from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
+    from mavwire.keys import load_key_file
     from vehicle_sim.airframe import load_airframe
     from vehicle_sim.autopilots import make_personality
     from vehicle_sim.mavlink.codec import Codec
     from vehicle_sim.mavlink.session import LinkSession
-    from mavwire.keys import load_key_file
     from vehicle_sim.mavlink.transport import open_transport, parse_link_url
     from vehicle_sim.node import NodeConfig, VehicleNode
     from vehicle_sim.runtime import PacedClock, Runner
@@ -299,8 +424,15 @@ def build(opts: RunOptions):
         spawns = np.array(opts.start_enu_list, dtype=float).reshape(n, 3)
     else:
         spawns = np.array([start + [i * opts.spacing_m, 0.0, 0.0] for i in range(n)])
-    batch = VehicleBatch(airframe, n, rng=rng, controller=ControllerKind(opts.controller), wind=wind,
-                         start_pos_enu_m=spawns, start_yaw_enu_rad=np.full(n, math.pi / 2.0 - yaw_ned))
+    batch = VehicleBatch(
+        airframe,
+        n,
+        rng=rng,
+        controller=ControllerKind(opts.controller),
+        wind=wind,
+        start_pos_enu_m=spawns,
+        start_yaw_enu_rad=np.full(n, math.pi / 2.0 - yaw_ned),
+    )
     estimator = make_estimator(opts, batch)
     home0 = GeodeticPoint(*opts.home[:3])
     nodes = []
@@ -318,8 +450,15 @@ def build(opts: RunOptions):
             transport = open_transport(urls[i], monotonic=time.monotonic)
             transports.append(transport)
             codec = Codec(personality.dialect, sysid=sysid, compid=1, signing_key=key)
-            config = NodeConfig(sysid=sysid, home=home, origin_delay_s=origin, ready_delay_s=ready, wind=wind,
-                                lockstep_window_s=opts.lockstep_window_s, lockstep_pipeline=opts.lockstep_pipeline)
+            config = NodeConfig(
+                sysid=sysid,
+                home=home,
+                origin_delay_s=origin,
+                ready_delay_s=ready,
+                wind=wind,
+                lockstep_window_s=opts.lockstep_window_s,
+                lockstep_pipeline=opts.lockstep_pipeline,
+            )
             node = VehicleNode(batch, i, personality, [LinkSession(transport, codec)], config, estimator=estimator)
             _apply_params(node, opts)
             nodes.append(node)
@@ -333,11 +472,18 @@ def build(opts: RunOptions):
     if opts.log_path:
         from vehicle_sim.groundtruth import GroundTruthLog
 
-        truth = GroundTruthLog(Path(opts.log_path), batch, sysids=[nd.sysid for nd in nodes], spawn_enu_m=spawns,
-                               homes=homes, estimator=estimator)
+        truth = GroundTruthLog(
+            Path(opts.log_path),
+            batch,
+            sysids=[nd.sysid for nd in nodes],
+            spawn_enu_m=spawns,
+            homes=homes,
+            estimator=estimator,
+        )
         observers.append(truth)
-    runner = Runner(batch, nodes, PacedClock(opts.speedup), observers=observers,
-                    lockstep_release_wall_s=opts.lockstep_timeout_s)
+    runner = Runner(
+        batch, nodes, PacedClock(opts.speedup), observers=observers, lockstep_release_wall_s=opts.lockstep_timeout_s
+    )
     return runner, truth
 
 
@@ -354,8 +500,9 @@ def make_estimator(opts: RunOptions, batch):
 
     rates = batch.rates
     tick_s = batch.dt_s * max(1, int(round(rates.physics_hz / rates.position_hz)))
-    config = EstimatorConfig().with_accuracy(tick_s, horizontal_drms_m=opts.gps_noise_m,
-                                             vertical_sigma_m=opts.baro_noise_m)
+    config = EstimatorConfig().with_accuracy(
+        tick_s, horizontal_drms_m=opts.gps_noise_m, vertical_sigma_m=opts.baro_noise_m
+    )
     return Estimator.seeded(config, [opts.seed + i for i in range(batch.n)], tick_s)
 
 
@@ -366,8 +513,10 @@ def _apply_params(node, opts: RunOptions) -> None:
     store = node.ap.params
     for name, value in opts.params:
         if name not in store:
-            raise UserError(f"--param {name}: no such parameter on a {opts.profile} vehicle "
-                            f"(list them with a ground station's PARAM_REQUEST_LIST)")
+            raise UserError(
+                f"--param {name}: no such parameter on a {opts.profile} vehicle "
+                f"(list them with a ground station's PARAM_REQUEST_LIST)"
+            )
         try:
             store.set(name, value)
         except ParamSetError as exc:
@@ -406,11 +555,17 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     for node, url in zip(runner.nodes, link_urls(opts)):
-        lockstep = ("" if opts.lockstep_window_s is None else
-                    f", lockstep: {opts.lockstep_window_s * 1000.0:g} ms windows, setpoints applied "
-                    f"{opts.lockstep_pipeline} window(s) late")
-        print(f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
-              file=sys.stderr, flush=True)
+        lockstep = (
+            ""
+            if opts.lockstep_window_s is None
+            else f", lockstep: {opts.lockstep_window_s * 1000.0:g} ms windows, setpoints applied "
+            f"{opts.lockstep_pipeline} window(s) late"
+        )
+        print(
+            f"vehicle-sim run: sysid {node.sysid} ({opts.profile}) on {url}, speed-up {opts.speedup:g}x{lockstep}",
+            file=sys.stderr,
+            flush=True,
+        )
     try:
         with quiet_garbage_collector():
             stats = runner.run()
@@ -421,11 +576,19 @@ def run(args: argparse.Namespace) -> int:
         if truth is not None:
             truth.close()
     for node in runner.nodes:
-        log.info("vehicle %d stopped after %.1f s simulated (%.1f s wall); link: %s", node.sysid, stats.sim_s,
-                 stats.wall_s, node.link_stats()[0])
+        log.info(
+            "vehicle %d stopped after %.1f s simulated (%.1f s wall); link: %s",
+            node.sysid,
+            stats.sim_s,
+            stats.wall_s,
+            node.link_stats()[0],
+        )
     if opts.lockstep_window_s is not None:  # on stderr like the start line: the run's log shows how it went
-        print(f"vehicle-sim run: lockstep: waited {stats.lockstep_waits} times for the ground station "
-              f"({stats.lockstep_wait_wall_s:.2f} s wall of {stats.wall_s:.2f}), ran on without it "
-              f"{stats.lockstep_releases} times; {stats.sim_s:.1f} s simulated, {time.process_time():.2f} s CPU",
-              file=sys.stderr, flush=True)
+        print(
+            f"vehicle-sim run: lockstep: waited {stats.lockstep_waits} times for the ground station "
+            f"({stats.lockstep_wait_wall_s:.2f} s wall of {stats.wall_s:.2f}), ran on without it "
+            f"{stats.lockstep_releases} times; {stats.sim_s:.1f} s simulated, {time.process_time():.2f} s CPU",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0

@@ -34,7 +34,6 @@ from numba import njit
 from scipy.linalg import expm
 
 
-
 @njit(cache=True)
 def euler_rates_one(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
     """Exact ZYX Euler-angle rates from body rates: ``eta_dot = E(phi, theta)^-1 omega``.
@@ -69,11 +68,20 @@ def euler_rates(euler_rad: np.ndarray, omega_flu_radps: np.ndarray) -> np.ndarra
 
 @njit(cache=True)
 def body_torque_one(
-    phi: float, theta: float,
-    phid: float, thd: float, psid: float,
-    v0: float, v1: float, v2: float,
-    p: float, q: float, r: float,
-    ix: float, iy: float, iz: float,
+    phi: float,
+    theta: float,
+    phid: float,
+    thd: float,
+    psid: float,
+    v0: float,
+    v1: float,
+    v2: float,
+    p: float,
+    q: float,
+    r: float,
+    ix: float,
+    iy: float,
+    iz: float,
     jr_wr: float,
 ) -> tuple[float, float, float]:
     """Body torques (U2, U3, U4), N m, that give the Euler-angle acceleration ``v``.
@@ -100,8 +108,15 @@ def body_torque_one(
 
 @njit(cache=True)
 def invert_thrust_one(
-    ax: float, ay: float, az_nog: float, yaw: float,
-    mass: float, g: float, tilt_max: float, thrust_min: float, thrust_max: float,
+    ax: float,
+    ay: float,
+    az_nog: float,
+    yaw: float,
+    mass: float,
+    g: float,
+    tilt_max: float,
+    thrust_min: float,
+    thrust_max: float,
 ) -> tuple[float, float, float, bool]:
     """Exact inversion of ``m a = R (0, 0, U1) - m g e3``: ``(U1 N, phi_d, theta_d, limited)``.
 
@@ -166,8 +181,10 @@ def invert_thrust(
     n = acc.shape[0]
     out = np.empty((n, 3))
     limited = np.empty(n, dtype=bool)
-    b = [np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (yaw_rad, mass_kg, tilt_max_rad,
-                                                                   thrust_min_n, thrust_max_n)]
+    b = [
+        np.broadcast_to(np.asarray(a, dtype=float), (n,))
+        for a in (yaw_rad, mass_kg, tilt_max_rad, thrust_min_n, thrust_max_n)
+    ]
     _invert_batch(acc, b[0], b[1], float(gravity_mps2), b[2], b[3], b[4], out, limited)
     return InversionResult(out[:, 0].copy(), out[:, 1].copy(), out[:, 2].copy(), limited)
 
@@ -184,8 +201,15 @@ def _invert_batch(acc, yaw, mass, g, tilt, tmin, tmax, out, limited):
 
 @njit(cache=True)
 def mix_one(
-    u1: float, u2: float, u3: float, u4: float,
-    kf: float, arm: float, kd: float, w_min: float, w_max: float,
+    u1: float,
+    u2: float,
+    u3: float,
+    u4: float,
+    kf: float,
+    arm: float,
+    kd: float,
+    w_min: float,
+    w_max: float,
     cmd_out: np.ndarray,
 ) -> bool:
     """SPEC §2 mixer for one vehicle: writes the 4 rotor speed commands, returns ``saturated``.

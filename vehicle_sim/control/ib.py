@@ -132,8 +132,21 @@ def ib_attitude_one(
             lim = g[G_CHI_MAX]
             chi[a] = min(lim, max(-lim, c))
     return body_torque_one(
-        euler[0], euler[1], eta_dot[0], eta_dot[1], eta_dot[2], v0, v1, v2,
-        omega[0], omega[1], omega[2], inertia_jr[0], inertia_jr[1], inertia_jr[2], jr_wr,
+        euler[0],
+        euler[1],
+        eta_dot[0],
+        eta_dot[1],
+        eta_dot[2],
+        v0,
+        v1,
+        v2,
+        omega[0],
+        omega[1],
+        omega[2],
+        inertia_jr[0],
+        inertia_jr[1],
+        inertia_jr[2],
+        jr_wr,
     )
 
 

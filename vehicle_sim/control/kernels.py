@@ -85,15 +85,17 @@ class ControllerBank:
     position_dt_s: float
 
     @classmethod
-    def create(cls, params, use_pid: np.ndarray, ib_gains, pid_gains, attitude_dt_s: float,
-               position_dt_s: float) -> ControllerBank:
+    def create(
+        cls, params, use_pid: np.ndarray, ib_gains, pid_gains, attitude_dt_s: float, position_dt_s: float
+    ) -> ControllerBank:
         """Bank for the vehicles of ``params`` (a :class:`vehicle_sim.dynamics.PlantParams`)."""
         n = params.n
         w_max_sq = params.rotor_speed_max_radps**2
         w_min_sq = params.rotor_speed_min_radps**2
         kl = params.thrust_coeff * params.arm_length_m
-        torque_max = np.stack([kl * (w_max_sq - w_min_sq), kl * (w_max_sq - w_min_sq),
-                               params.drag_coeff * (w_max_sq - w_min_sq)], axis=1)
+        torque_max = np.stack(
+            [kl * (w_max_sq - w_min_sq), kl * (w_max_sq - w_min_sq), params.drag_coeff * (w_max_sq - w_min_sq)], axis=1
+        )
         bank = cls(
             use_pid=np.asarray(use_pid, dtype=bool).copy(),
             ib_att=np.zeros((n, 3, ib.GAIN_COLUMNS)),
@@ -114,8 +116,15 @@ class ControllerBank:
             limits=np.zeros((n, 3)),
             mass_kg=params.mass_kg.copy(),
             inertia_jr=np.column_stack([params.inertia_kgm2, params.rotor_inertia_kgm2]),
-            mixer=np.column_stack([params.thrust_coeff, params.arm_length_m, params.drag_coeff,
-                                   params.rotor_speed_min_radps, params.rotor_speed_max_radps]),
+            mixer=np.column_stack(
+                [
+                    params.thrust_coeff,
+                    params.arm_length_m,
+                    params.drag_coeff,
+                    params.rotor_speed_min_radps,
+                    params.rotor_speed_max_radps,
+                ]
+            ),
             torque_max_nm=torque_max,
             rotor_thrust_max_n=4.0 * params.thrust_coeff * w_max_sq,
             airframe_motor_tau_s=params.motor_time_constant_s.copy(),
@@ -132,8 +141,7 @@ class ControllerBank:
         """Install vehicle ``i``'s IB gains (and its limits if it flies IB)."""
         self.ib_att[i] = ib.attitude_gain_rows(gains, self.inertia_jr[i, :3], self.torque_max_nm[i])
         self.ib_pos[i] = ib.position_gain_rows(gains)
-        self.fcoef[i] = command_filter_coeffs(gains.cmd_filter_omega_radps, gains.cmd_filter_zeta,
-                                              self.attitude_dt_s)
+        self.fcoef[i] = command_filter_coeffs(gains.cmd_filter_omega_radps, gains.cmd_filter_zeta, self.attitude_dt_s)
         if not self.use_pid[i]:
             self.flat_ff[i] = gains.flat_ff
             self._set_limits(i, gains.limits)
@@ -168,8 +176,29 @@ class ControllerBank:
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def position_one(i, use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
-                 ib_gains, ib_chi, pid_gains, pid_chi, mass, limits, g, dt, thrust_out, att_out, fb_out):
+def position_one(
+    i,
+    use_pid,
+    armed,
+    on_ground,
+    saturated,
+    x,
+    ref_pos,
+    ref_vel,
+    ref_acc,
+    ref_yaw,
+    ib_gains,
+    ib_chi,
+    pid_gains,
+    pid_chi,
+    mass,
+    limits,
+    g,
+    dt,
+    thrust_out,
+    att_out,
+    fb_out,
+):
     """:func:`position_kernel` for vehicle ``i`` only (the fused step calls it per vehicle)."""
     pos = x[i, 0:3]
     vel = x[i, 3:6]
@@ -203,8 +232,28 @@ def position_one(i, use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, r
 
 
 @njit(cache=True, _nrt=False)
-def position_kernel(use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
-                    ib_gains, ib_chi, pid_gains, pid_chi, mass, limits, g, dt, thrust_out, att_out, fb_out):
+def position_kernel(
+    use_pid,
+    armed,
+    on_ground,
+    saturated,
+    x,
+    ref_pos,
+    ref_vel,
+    ref_acc,
+    ref_yaw,
+    ib_gains,
+    ib_chi,
+    pid_gains,
+    pid_chi,
+    mass,
+    limits,
+    g,
+    dt,
+    thrust_out,
+    att_out,
+    fb_out,
+):
     """One position-loop step for every vehicle (SPEC §3.2-3.3).
 
     ``x`` (n, 17) packed plant state (dynamics layout: pos 0:3, vel 3:6);
@@ -215,14 +264,63 @@ def position_kernel(use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, r
     integrates the position integrators in place.
     """
     for i in range(x.shape[0]):
-        position_one(i, use_pid, armed, on_ground, saturated, x, ref_pos, ref_vel, ref_acc, ref_yaw,
-                     ib_gains, ib_chi, pid_gains, pid_chi, mass, limits, g, dt, thrust_out, att_out, fb_out)
+        position_one(
+            i,
+            use_pid,
+            armed,
+            on_ground,
+            saturated,
+            x,
+            ref_pos,
+            ref_vel,
+            ref_acc,
+            ref_yaw,
+            ib_gains,
+            ib_chi,
+            pid_gains,
+            pid_chi,
+            mass,
+            limits,
+            g,
+            dt,
+            thrust_out,
+            att_out,
+            fb_out,
+        )
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def attitude_one(i, use_pid, flat_ff, armed, on_ground, saturated, x, setpoint, fb, ref_acc, ref_jerk, ref_snap,
-                 tau, g, mass, ib_gains, fcoef, filt, att_ref, ib_chi, pid_gains, pid_chi, inertia_jr, mixer,
-                 motor_tau, rotor_prev, dt, torque_out, cmd_out):
+def attitude_one(
+    i,
+    use_pid,
+    flat_ff,
+    armed,
+    on_ground,
+    saturated,
+    x,
+    setpoint,
+    fb,
+    ref_acc,
+    ref_jerk,
+    ref_snap,
+    tau,
+    g,
+    mass,
+    ib_gains,
+    fcoef,
+    filt,
+    att_ref,
+    ib_chi,
+    pid_gains,
+    pid_chi,
+    inertia_jr,
+    mixer,
+    motor_tau,
+    rotor_prev,
+    dt,
+    torque_out,
+    cmd_out,
+):
     """:func:`attitude_kernel` for vehicle ``i`` only (the fused step calls it per vehicle)."""
     integrate = armed[i] and not on_ground[i] and not saturated[i]
     euler = euler_from_quat_one(x[i, 6], x[i, 7], x[i, 8], x[i, 9])
@@ -230,8 +328,9 @@ def attitude_one(i, use_pid, flat_ff, armed, on_ground, saturated, x, setpoint, 
     eta_dot = euler_rates_one(euler[0], euler[1], omega[0], omega[1], omega[2])
     ref = att_ref[i]
     if flat_ff[i]:
-        u1 = attitude_reference_one(setpoint[i], fb[i], fcoef[i], filt[i], ref_acc[i], ref_jerk[i], ref_snap[i],
-                                    tau, g, mass[i], ref)
+        u1 = attitude_reference_one(
+            setpoint[i], fb[i], fcoef[i], filt[i], ref_acc[i], ref_jerk[i], ref_snap[i], tau, g, mass[i], ref
+        )
     else:
         if not use_pid[i]:
             filtered_reference_one(setpoint[i], fcoef[i], filt[i], ref)
@@ -242,12 +341,14 @@ def attitude_one(i, use_pid, flat_ff, armed, on_ground, saturated, x, setpoint, 
                 ref[a, 2] = 0.0
         u1 = mass[i] * _specific_thrust(ref_acc[i], ref_jerk[i], ref_snap[i], tau, g) + fb[i, 2]
     if use_pid[i]:
-        t = pid.pid_attitude_one(setpoint[i], ref, flat_ff[i], euler, eta_dot, pid_gains[i], pid_chi[i], integrate,
-                                 dt, inertia_jr[i])
+        t = pid.pid_attitude_one(
+            setpoint[i], ref, flat_ff[i], euler, eta_dot, pid_gains[i], pid_chi[i], integrate, dt, inertia_jr[i]
+        )
     else:
         w_r = -x[i, 13] + x[i, 14] - x[i, 15] + x[i, 16]  # SPEC §2 net rotor speed
-        t = ib.ib_attitude_one(ref, euler, eta_dot, omega, ib_gains[i], ib_chi[i], integrate, dt, inertia_jr[i],
-                               inertia_jr[i, 3] * w_r)
+        t = ib.ib_attitude_one(
+            ref, euler, eta_dot, omega, ib_gains[i], ib_chi[i], integrate, dt, inertia_jr[i], inertia_jr[i, 3] * w_r
+        )
     torque_out[i, 0] = t[0]
     torque_out[i, 1] = t[1]
     torque_out[i, 2] = t[2]
@@ -281,9 +382,36 @@ def _specific_thrust(acc, jerk, snap, tau, g):
 
 
 @njit(cache=True, _nrt=False)
-def attitude_kernel(use_pid, flat_ff, armed, on_ground, saturated, x, setpoint, fb, ref_acc, ref_jerk, ref_snap,
-                    tau, g, mass, ib_gains, fcoef, filt, att_ref, ib_chi, pid_gains, pid_chi, inertia_jr, mixer,
-                    motor_tau, rotor_prev, dt, torque_out, cmd_out):
+def attitude_kernel(
+    use_pid,
+    flat_ff,
+    armed,
+    on_ground,
+    saturated,
+    x,
+    setpoint,
+    fb,
+    ref_acc,
+    ref_jerk,
+    ref_snap,
+    tau,
+    g,
+    mass,
+    ib_gains,
+    fcoef,
+    filt,
+    att_ref,
+    ib_chi,
+    pid_gains,
+    pid_chi,
+    inertia_jr,
+    mixer,
+    motor_tau,
+    rotor_prev,
+    dt,
+    torque_out,
+    cmd_out,
+):
     """One attitude-loop step plus the SPEC §2 mixer for every vehicle.
 
     ``x`` (n, 17) packed plant state (quat 6:10, omega 10:13, rotors 13:17);
@@ -297,6 +425,34 @@ def attitude_kernel(use_pid, flat_ff, armed, on_ground, saturated, x, setpoint, 
     place.
     """
     for i in range(x.shape[0]):
-        attitude_one(i, use_pid, flat_ff, armed, on_ground, saturated, x, setpoint, fb, ref_acc, ref_jerk, ref_snap,
-                     tau, g, mass, ib_gains, fcoef, filt, att_ref, ib_chi, pid_gains, pid_chi, inertia_jr, mixer,
-                     motor_tau, rotor_prev, dt, torque_out, cmd_out)
+        attitude_one(
+            i,
+            use_pid,
+            flat_ff,
+            armed,
+            on_ground,
+            saturated,
+            x,
+            setpoint,
+            fb,
+            ref_acc,
+            ref_jerk,
+            ref_snap,
+            tau,
+            g,
+            mass,
+            ib_gains,
+            fcoef,
+            filt,
+            att_ref,
+            ib_chi,
+            pid_gains,
+            pid_chi,
+            inertia_jr,
+            mixer,
+            motor_tau,
+            rotor_prev,
+            dt,
+            torque_out,
+            cmd_out,
+        )

@@ -29,7 +29,7 @@ import hashlib
 import math
 import struct
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from types import ModuleType
 from typing import Any, Callable, Mapping, NamedTuple
@@ -126,8 +126,16 @@ class Codec:
     ``wall_time`` supplies Unix time for signing timestamps only.
     """
 
-    def __init__(self, dialect: Dialect, *, sysid: int, compid: int, signing_key: bytes | None = None,
-                 link_id: int = 0, wall_time: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self,
+        dialect: Dialect,
+        *,
+        sysid: int,
+        compid: int,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
+        wall_time: Callable[[], float] = time.time,
+    ) -> None:
         self._module = _load_dialect(dialect)
         self._classes: dict[str, type] = {cls.msgname: cls for cls in self._module.mavlink_map.values()}
         self._char_fields: dict[str, tuple[str, ...]] = {
@@ -143,7 +151,8 @@ class Codec:
         # Per name, what encode() needs: (layout, field names known, char fields), one lookup per message.
         self._encode_plan: dict[str, tuple[Any, frozenset[str], tuple[str, ...]]] = {
             name: (self._layout_by_name.get(name), self._fieldnames[name], self._char_fields[name])
-            for name in self._classes}
+            for name in self._classes
+        }
         self._wall_time = wall_time
         self._key = signing_key
         self._link_id = link_id
@@ -277,14 +286,16 @@ class PeerDecoder:
             return
         header = msg.get_header()
         self.stats.frames_ok += 1
-        out.append(Inbound(
-            name=name,
-            msg_id=msg.get_msgId(),
-            fields={f: getattr(msg, f) for f in msg.get_fieldnames()},
-            src_system=header.srcSystem,
-            src_component=header.srcComponent,
-            signed=bool(getattr(msg, "_signed", False)),
-        ))
+        out.append(
+            Inbound(
+                name=name,
+                msg_id=msg.get_msgId(),
+                fields={f: getattr(msg, f) for f in msg.get_fieldnames()},
+                src_system=header.srcSystem,
+                src_component=header.srcComponent,
+                signed=bool(getattr(msg, "_signed", False)),
+            )
+        )
 
 
 def finite(*values: float) -> bool:

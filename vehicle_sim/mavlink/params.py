@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Callable, Iterator
 
-from vehicle_sim.mavlink.codec import float_bits_as_int32, int32_bits_as_float
 from mavwire.enums import MavParamType
+from vehicle_sim.mavlink.codec import float_bits_as_int32, int32_bits_as_float
 
 PARAM_ID_MAX_LEN = 16
 
@@ -131,8 +131,18 @@ class ParamStore:
     def from_wire(self, name: str, param_value: float, param_type: int) -> float:
         """Interpret PARAM_SET's float for parameter ``name`` (sender's type tells bytewise ints apart)."""
         d = self._defs[name]
-        if (self.encoding is ParamEncoding.BYTEWISE and d.kind is ParamKind.INT32
-                and param_type in (MavParamType.INT32, MavParamType.UINT32, MavParamType.INT16,
-                                   MavParamType.UINT16, MavParamType.INT8, MavParamType.UINT8)):
+        if (
+            self.encoding is ParamEncoding.BYTEWISE
+            and d.kind is ParamKind.INT32
+            and param_type
+            in (
+                MavParamType.INT32,
+                MavParamType.UINT32,
+                MavParamType.INT16,
+                MavParamType.UINT16,
+                MavParamType.INT8,
+                MavParamType.UINT8,
+            )
+        ):
             return float(float_bits_as_int32(param_value))
         return float(param_value)

@@ -25,8 +25,8 @@ import socket
 from abc import ABC, abstractmethod
 from typing import Callable, Hashable
 
-from mavwire.urls import LinkScheme, LinkUrl
 from clikit.errors import UserError
+from mavwire.urls import LinkScheme, LinkUrl
 
 Peer = Hashable
 """Opaque peer address: ``(host, port)`` for UDP, a connection id for TCP."""
@@ -46,10 +46,13 @@ def parse_link_url(url: str) -> LinkUrl:
     except ValueError as exc:
         raise UserError(f"--mavlink {str(exc).removeprefix('link URL ')}") from None
     if parsed.scheme is LinkScheme.SERIAL:
-        raise UserError(f"--mavlink {url!r}: serial links are not supported by the simulator; use udpin/udpout/tcpin/tcp")
+        raise UserError(
+            f"--mavlink {url!r}: serial links are not supported by the simulator; use udpin/udpout/tcpin/tcp"
+        )
     if parsed.scheme not in _SIMULATED:
-        raise UserError(f"--mavlink {url!r}: {parsed.scheme.value} is not supported by the simulator; "
-                        "use udpin/udpout/tcpin/tcp")
+        raise UserError(
+            f"--mavlink {url!r}: {parsed.scheme.value} is not supported by the simulator; use udpin/udpout/tcpin/tcp"
+        )
     return parsed
 
 

@@ -15,12 +15,12 @@ import math
 from typing import TYPE_CHECKING, Callable
 
 from geoframes.geodesy import GeodeticPoint
+from mavwire.enums import MavCmd, MavFrame, MavResult, MavSeverity
 from vehicle_sim.autopilots.base import Behaviour, Refusal
 from vehicle_sim.mavlink.codec import Inbound, MessageSpec
 from vehicle_sim.mavlink.protocol import MESSAGE_NAMES
 from vehicle_sim.mavlink.transport import Peer
 from vehicle_sim.services import Handler, LinkState
-from mavwire.enums import MavCmd, MavFrame, MavResult, MavSeverity
 
 if TYPE_CHECKING:
     from vehicle_sim.node import VehicleNode
@@ -57,8 +57,11 @@ class CommandService:
         }
 
     def handlers(self) -> dict[str, Handler]:
-        return {"COMMAND_LONG": self._on_command_long, "COMMAND_INT": self._on_command_int,
-                "SET_MODE": self._on_set_mode}
+        return {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+        }
 
     # ================================================================== decoding and answering
     def _on_command_long(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
@@ -77,13 +80,21 @@ class CommandService:
         if text:
             severity = MavSeverity.WARNING if result is not MavResult.ACCEPTED else MavSeverity.INFO
             self.node.telemetry.statustext(severity, text)
-        ls.session.send(MessageSpec("COMMAND_ACK", {
-            "command": command, "result": int(result), "progress": 0, "result_param2": 0,
-            "target_system": msg.src_system, "target_component": msg.src_component,
-        }))
+        ls.session.send(
+            MessageSpec(
+                "COMMAND_ACK",
+                {
+                    "command": command,
+                    "result": int(result),
+                    "progress": 0,
+                    "result_param2": 0,
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                },
+            )
+        )
 
-    def _handle_command(self, command: int, p: list[float], int_frame: int | None, msg: Inbound,
-                        ls: LinkState) -> None:
+    def _handle_command(self, command: int, p: list[float], int_frame: int | None, msg: Inbound, ls: LinkState) -> None:
         try:
             cmd = MavCmd(command)
         except ValueError:
@@ -209,8 +220,11 @@ class CommandService:
             return MavResult.UNSUPPORTED, "", None
         interval = ls.streams.interval_s(name) if ls.streams else None
         interval_us = -1 if interval is None else int(round(interval * 1e6))
-        return MavResult.ACCEPTED, "", MessageSpec("MESSAGE_INTERVAL", {"message_id": int(p[0]),
-                                                                        "interval_us": interval_us})
+        return (
+            MavResult.ACCEPTED,
+            "",
+            MessageSpec("MESSAGE_INTERVAL", {"message_id": int(p[0]), "interval_us": interval_us}),
+        )
 
     def _cmd_request_message(self, p, _frame, _ls) -> CommandResult:
         name = MESSAGE_NAMES.get(int(p[0])) if math.isfinite(p[0]) else None

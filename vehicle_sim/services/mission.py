@@ -7,10 +7,10 @@ accepted, an upload of items is refused as unsupported, a request for an item is
 
 from __future__ import annotations
 
+from mavwire.enums import MavMissionResult
 from vehicle_sim.mavlink.codec import Inbound, MessageSpec
 from vehicle_sim.mavlink.transport import Peer
 from vehicle_sim.services import Handler, LinkState
-from mavwire.enums import MavMissionResult
 
 
 class MissionService:
@@ -26,9 +26,18 @@ class MissionService:
         }
 
     def _on_request_list(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
-        ls.session.send(MessageSpec("MISSION_COUNT", {
-            "target_system": msg.src_system, "target_component": msg.src_component, "count": 0,
-            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
+        ls.session.send(
+            MessageSpec(
+                "MISSION_COUNT",
+                {
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                    "count": 0,
+                    "mission_type": int(msg.fields.get("mission_type", 0)),
+                    "opaque_id": 0,
+                },
+            )
+        )
 
     def _on_count(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         result = MavMissionResult.ACCEPTED if int(msg.fields["count"]) == 0 else MavMissionResult.UNSUPPORTED
@@ -42,6 +51,15 @@ class MissionService:
 
     @staticmethod
     def _ack(msg: Inbound, ls: LinkState, result: MavMissionResult) -> None:
-        ls.session.send(MessageSpec("MISSION_ACK", {
-            "target_system": msg.src_system, "target_component": msg.src_component, "type": int(result),
-            "mission_type": int(msg.fields.get("mission_type", 0)), "opaque_id": 0}))
+        ls.session.send(
+            MessageSpec(
+                "MISSION_ACK",
+                {
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                    "type": int(result),
+                    "mission_type": int(msg.fields.get("mission_type", 0)),
+                    "opaque_id": 0,
+                },
+            )
+        )

@@ -13,20 +13,24 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING
 
+from mavwire.enums import MavSeverity
 from vehicle_sim.mavlink.codec import Inbound, MessageSpec
 from vehicle_sim.mavlink.params import ParamDef, ParamKind, ParamSetError
 from vehicle_sim.mavlink.transport import Peer
 from vehicle_sim.services import Handler, LinkState
 from vehicle_sim.wind import TurbulenceIntensity, WindConfig
-from mavwire.enums import MavSeverity
 
 if TYPE_CHECKING:
     from vehicle_sim.node import VehicleNode
 
 PARAM_VALUES_PER_TICK = 8
 """PARAM_VALUEs of a PARAM_REQUEST_LIST sent per link per tick."""
-_TURBULENCE_LEVEL = {TurbulenceIntensity.NONE: 0, TurbulenceIntensity.LIGHT: 1, TurbulenceIntensity.MODERATE: 2,
-                     TurbulenceIntensity.SEVERE: 3}
+_TURBULENCE_LEVEL = {
+    TurbulenceIntensity.NONE: 0,
+    TurbulenceIntensity.LIGHT: 1,
+    TurbulenceIntensity.MODERATE: 2,
+    TurbulenceIntensity.SEVERE: 3,
+}
 _TURBULENCE_BY_LEVEL = {level: intensity for intensity, level in _TURBULENCE_LEVEL.items()}
 
 
@@ -37,17 +41,27 @@ class ParamService:
         self.node = node
 
     def handlers(self) -> dict[str, Handler]:
-        return {"PARAM_REQUEST_LIST": self._on_request_list, "PARAM_REQUEST_READ": self._on_request_read,
-                "PARAM_SET": self._on_set}
+        return {
+            "PARAM_REQUEST_LIST": self._on_request_list,
+            "PARAM_REQUEST_READ": self._on_request_read,
+            "PARAM_SET": self._on_set,
+        }
 
     # ================================================================== the simulator's parameters
     def add_sim_params(self) -> None:
         """Append controller gains (from the batch) and wind to the personality's parameters, and
         fly with the tilt limit in force."""
         node = self.node
-        defs = [ParamDef(name, ParamKind.REAL32, float(value), description="controller gain/limit",
-                         on_set=lambda v, n=name: self._set_gain(n, v))
-                for name, value in node.batch.params_of(node.index).items()]
+        defs = [
+            ParamDef(
+                name,
+                ParamKind.REAL32,
+                float(value),
+                description="controller gain/limit",
+                on_set=lambda v, n=name: self._set_gain(n, v),
+            )
+            for name, value in node.batch.params_of(node.index).items()
+        ]
         defs.extend(self._wind_param_defs(node.config.wind))
         node.ap.add_params(defs)
         self.apply_tilt_limit()
@@ -81,14 +95,33 @@ class ParamService:
         direction = wind.mean_from_deg if wind is not None else 0.0
         level = _TURBULENCE_LEVEL[wind.intensity] if wind is not None else 0
         return [
-            ParamDef("SIM_WIND_SPD", ParamKind.REAL32, speed, 0.0, 100.0, "Mean wind speed, m/s",
-                     on_set=lambda v: self._set_wind(mean_speed_mps=float(v))),
-            ParamDef("SIM_WIND_DIR", ParamKind.REAL32, direction, -360.0, 360.0,
-                     "Mean wind direction it blows FROM, deg from north",
-                     on_set=lambda v: self._set_wind(mean_from_deg=float(v))),
-            ParamDef("SIM_WIND_TURB", ParamKind.INT32, level, 0, 3,
-                     "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe",
-                     on_set=lambda v: self._set_wind(intensity=_TURBULENCE_BY_LEVEL[int(v)])),
+            ParamDef(
+                "SIM_WIND_SPD",
+                ParamKind.REAL32,
+                speed,
+                0.0,
+                100.0,
+                "Mean wind speed, m/s",
+                on_set=lambda v: self._set_wind(mean_speed_mps=float(v)),
+            ),
+            ParamDef(
+                "SIM_WIND_DIR",
+                ParamKind.REAL32,
+                direction,
+                -360.0,
+                360.0,
+                "Mean wind direction it blows FROM, deg from north",
+                on_set=lambda v: self._set_wind(mean_from_deg=float(v)),
+            ),
+            ParamDef(
+                "SIM_WIND_TURB",
+                ParamKind.INT32,
+                level,
+                0,
+                3,
+                "Dryden turbulence: 0 none, 1 light, 2 moderate, 3 severe",
+                on_set=lambda v: self._set_wind(intensity=_TURBULENCE_BY_LEVEL[int(v)]),
+            ),
         ]
 
     def _set_wind(self, **change) -> None:
@@ -100,8 +133,16 @@ class ParamService:
     def _param_value(self, name: str) -> MessageSpec:
         store = self.node.ap.params
         value, ptype = store.wire_value(name)
-        return MessageSpec("PARAM_VALUE", {"param_id": name, "param_value": value, "param_type": int(ptype),
-                                           "param_count": len(store), "param_index": store.index_of(name)})
+        return MessageSpec(
+            "PARAM_VALUE",
+            {
+                "param_id": name,
+                "param_value": value,
+                "param_type": int(ptype),
+                "param_count": len(store),
+                "param_index": store.index_of(name),
+            },
+        )
 
     def _on_request_list(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         ls.param_queue = list(range(len(self.node.ap.params)))

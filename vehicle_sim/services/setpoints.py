@@ -14,11 +14,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mavwire.enums import MavFrame, MavSeverity
 from vehicle_sim.autopilots.base import LocalSetpointFields, Refusal, SetpointTarget
 from vehicle_sim.mavlink.codec import Inbound
 from vehicle_sim.mavlink.transport import Peer
 from vehicle_sim.services import Handler, LinkState
-from mavwire.enums import MavFrame, MavSeverity
 
 if TYPE_CHECKING:
     from vehicle_sim.node import VehicleNode
@@ -64,10 +64,19 @@ class SetpointService:
             alt_amsl = alt + float(node.home_geo.alt_m) if alt_ref == "relative" else alt
             pos = node.ned_of_geodetic(lat, lon, alt_amsl)
         local = {
-            "coordinate_frame": int(MavFrame.LOCAL_NED), "type_mask": tm,
-            "x": pos[0], "y": pos[1], "z": pos[2],
-            "vx": f["vx"], "vy": f["vy"], "vz": f["vz"], "afx": f["afx"], "afy": f["afy"], "afz": f["afz"],
-            "yaw": f["yaw"], "yaw_rate": f["yaw_rate"],
+            "coordinate_frame": int(MavFrame.LOCAL_NED),
+            "type_mask": tm,
+            "x": pos[0],
+            "y": pos[1],
+            "z": pos[2],
+            "vx": f["vx"],
+            "vy": f["vy"],
+            "vz": f["vz"],
+            "afx": f["afx"],
+            "afy": f["afy"],
+            "afz": f["afz"],
+            "yaw": f["yaw"],
+            "yaw_rate": f["yaw_rate"],
         }
         self._accept(node.ap.interpret_local(LocalSetpointFields.from_message(local), node.t_s, node.view))
 

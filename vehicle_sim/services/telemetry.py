@@ -21,13 +21,6 @@ import numpy as np
 
 from geoframes.frames import quat_from_euler_one, wrap_pi_one
 from geoframes.geodesy import geodetic_from_ecef_scalar
-from vehicle_sim.autopilots.base import Behaviour, SetpointTarget
-from vehicle_sim.behaviours import RtlPhase
-from vehicle_sim.estimator import Estimator
-from vehicle_sim.mavlink.codec import Inbound, MessageSpec
-from vehicle_sim.mavlink.transport import Peer
-from vehicle_sim.refsmooth import propagate_target
-from vehicle_sim.services import Handler, LinkState
 from mavwire.enums import (
     AttitudeTargetTypemask,
     MavFrame,
@@ -38,6 +31,13 @@ from mavwire.enums import (
     MavType,
     PositionTargetTypemask,
 )
+from vehicle_sim.autopilots.base import Behaviour, SetpointTarget
+from vehicle_sim.behaviours import RtlPhase
+from vehicle_sim.estimator import Estimator
+from vehicle_sim.mavlink.codec import Inbound, MessageSpec
+from vehicle_sim.mavlink.transport import Peer
+from vehicle_sim.refsmooth import propagate_target
+from vehicle_sim.services import Handler, LinkState
 
 if TYPE_CHECKING:
     from vehicle_sim.node import VehicleNode
@@ -61,16 +61,21 @@ _EKF_ATTITUDE, _EKF_VELOCITY_HORIZ, _EKF_VELOCITY_VERT, _EKF_POS_HORIZ_REL = 1, 
 _EKF_POS_HORIZ_ABS, _EKF_POS_VERT_ABS, _EKF_CONST_POS_MODE = 16, 32, 128
 _EKF_PRED_POS_HORIZ_REL, _EKF_PRED_POS_HORIZ_ABS = 256, 512
 
-_ATTITUDE_TARGET_RATES_IGNORED = int(AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
-                                     | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
-                                     | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE)
+_ATTITUDE_TARGET_RATES_IGNORED = int(
+    AttitudeTargetTypemask.BODY_ROLL_RATE_IGNORE
+    | AttitudeTargetTypemask.BODY_PITCH_RATE_IGNORE
+    | AttitudeTargetTypemask.BODY_YAW_RATE_IGNORE
+)
 _MAV_FRAME_LOCAL_NED = int(MavFrame.LOCAL_NED)
-_IGNORE_POSITION = int(PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE
-                       | PositionTargetTypemask.Z_IGNORE)
-_IGNORE_VELOCITY = int(PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE
-                       | PositionTargetTypemask.VZ_IGNORE)
-_IGNORE_ACCELERATION = int(PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE
-                           | PositionTargetTypemask.AZ_IGNORE)
+_IGNORE_POSITION = int(
+    PositionTargetTypemask.X_IGNORE | PositionTargetTypemask.Y_IGNORE | PositionTargetTypemask.Z_IGNORE
+)
+_IGNORE_VELOCITY = int(
+    PositionTargetTypemask.VX_IGNORE | PositionTargetTypemask.VY_IGNORE | PositionTargetTypemask.VZ_IGNORE
+)
+_IGNORE_ACCELERATION = int(
+    PositionTargetTypemask.AX_IGNORE | PositionTargetTypemask.AY_IGNORE | PositionTargetTypemask.AZ_IGNORE
+)
 _IGNORE_YAW = int(PositionTargetTypemask.YAW_IGNORE | PositionTargetTypemask.YAW_RATE_IGNORE)
 
 
@@ -97,8 +102,14 @@ class Accuracy(NamedTuple):
         def mm(value_m: float) -> int:
             return max(PERFECT_ACCURACY_MM, int(round(value_m * 1000.0)))
 
-        return cls(mm(st.gps_horizontal_drms_m), mm(st.pos_sigma_ned_m[2]), mm(st.vel_horizontal_drms_mps),
-                   int(round(math.degrees(st.yaw_sigma_rad) * 1e5)), st.pos_horizontal_drms_m, st.pos_sigma_ned_m[2])
+        return cls(
+            mm(st.gps_horizontal_drms_m),
+            mm(st.pos_sigma_ned_m[2]),
+            mm(st.vel_horizontal_drms_mps),
+            int(round(math.degrees(st.yaw_sigma_rad) * 1e5)),
+            st.pos_horizontal_drms_m,
+            st.pos_sigma_ned_m[2],
+        )
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
@@ -130,7 +141,7 @@ class Telemetry:
         ap = node.ap
         batch = node.batch
         af = batch.airframes[node.index]
-        self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps ** 2
+        self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps**2
         """Full thrust of the four rotors (ATTITUDE_TARGET thrust is a fraction of it), N."""
         self._origin_ecef_list = node.origin_ecef.tolist()
         self._rot_enu_from_ecef_rows = node.rot_enu_from_ecef.tolist()
@@ -211,8 +222,9 @@ class Telemetry:
         del self.events[:-100]
         log.info("vehicle %d: %s", node.sysid, text)
         for ls in node.links:
-            ls.session.send(MessageSpec("STATUSTEXT", {"severity": int(severity), "text": text[:50],
-                                                       "id": 0, "chunk_seq": 0}))
+            ls.session.send(
+                MessageSpec("STATUSTEXT", {"severity": int(severity), "text": text[:50], "id": 0, "chunk_seq": 0})
+            )
 
     def report_time(self) -> None:
         """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.
@@ -283,17 +295,36 @@ class Telemetry:
             status = MavState.ACTIVE
         else:
             status = MavState.STANDBY
-        return MessageSpec("HEARTBEAT", {
-            "type": int(MavType.QUADROTOR), "autopilot": int(node.ap.mav_autopilot),
-            "base_mode": node.ap.heartbeat_base_flags(node.mode, node.armed),
-            "custom_mode": node.mode.custom_mode, "system_status": int(status), "mavlink_version": 3})
+        return MessageSpec(
+            "HEARTBEAT",
+            {
+                "type": int(MavType.QUADROTOR),
+                "autopilot": int(node.ap.mav_autopilot),
+                "base_mode": node.ap.heartbeat_base_flags(node.mode, node.armed),
+                "custom_mode": node.mode.custom_mode,
+                "system_status": int(status),
+                "mavlink_version": 3,
+            },
+        )
 
     def sys_status(self) -> MessageSpec:
         node = self.node
         S = MavSysStatusSensor
-        present = int(S.GYRO_3D | S.ACCEL_3D | S.MAG_3D | S.ABSOLUTE_PRESSURE | S.GPS | S.ANGULAR_RATE_CONTROL
-                      | S.ATTITUDE_STABILIZATION | S.YAW_POSITION | S.Z_ALTITUDE_CONTROL | S.XY_POSITION_CONTROL
-                      | S.MOTOR_OUTPUTS | S.AHRS | S.PREARM_CHECK)
+        present = int(
+            S.GYRO_3D
+            | S.ACCEL_3D
+            | S.MAG_3D
+            | S.ABSOLUTE_PRESSURE
+            | S.GPS
+            | S.ANGULAR_RATE_CONTROL
+            | S.ATTITUDE_STABILIZATION
+            | S.YAW_POSITION
+            | S.Z_ALTITUDE_CONTROL
+            | S.XY_POSITION_CONTROL
+            | S.MOTOR_OUTPUTS
+            | S.AHRS
+            | S.PREARM_CHECK
+        )
         health = present
         if not node.estimator_ready:  # no valid position estimate: no position control, no arming
             health &= ~int(S.XY_POSITION_CONTROL | S.PREARM_CHECK)
@@ -301,17 +332,39 @@ class Telemetry:
                 health &= ~int(S.GPS)
         if not node.ap.prearm_check_in_present_and_enabled():  # the pre-arm check's bit is in health only
             present &= ~int(S.PREARM_CHECK)
-        return MessageSpec("SYS_STATUS", {
-            "onboard_control_sensors_present": present, "onboard_control_sensors_enabled": present,
-            "onboard_control_sensors_health": health, "load": 250, "voltage_battery": 16200,
-            "current_battery": -1, "battery_remaining": 100, "drop_rate_comm": 0, "errors_comm": 0,
-            "errors_count1": 0, "errors_count2": 0, "errors_count3": 0, "errors_count4": 0})
+        return MessageSpec(
+            "SYS_STATUS",
+            {
+                "onboard_control_sensors_present": present,
+                "onboard_control_sensors_enabled": present,
+                "onboard_control_sensors_health": health,
+                "load": 250,
+                "voltage_battery": 16200,
+                "current_battery": -1,
+                "battery_remaining": 100,
+                "drop_rate_comm": 0,
+                "errors_comm": 0,
+                "errors_count1": 0,
+                "errors_count2": 0,
+                "errors_count3": 0,
+                "errors_count4": 0,
+            },
+        )
 
     def attitude(self) -> MessageSpec:
         s = self.node.snapshot()
-        return MessageSpec("ATTITUDE", {
-            "time_boot_ms": self.time_boot_ms(), "roll": s.roll_frd, "pitch": s.pitch_frd, "yaw": s.yaw_ned,
-            "rollspeed": s.rates_frd[0], "pitchspeed": s.rates_frd[1], "yawspeed": s.rates_frd[2]})
+        return MessageSpec(
+            "ATTITUDE",
+            {
+                "time_boot_ms": self.time_boot_ms(),
+                "roll": s.roll_frd,
+                "pitch": s.pitch_frd,
+                "yaw": s.yaw_ned,
+                "rollspeed": s.rates_frd[0],
+                "pitchspeed": s.rates_frd[1],
+                "yawspeed": s.rates_frd[2],
+            },
+        )
 
     def attitude_target(self) -> MessageSpec:
         node = self.node
@@ -322,9 +375,18 @@ class Telemetry:
             yaw_ned = wrap_pi_one(yaw_ned + node.ref_yaw_offset_rad)
         q_ned = quat_from_euler(r, -p, yaw_ned)
         thrust = min(max(float(batch.thrust_setpoint_n[i]) / self._thrust_max_n, 0.0), 1.0)
-        return MessageSpec("ATTITUDE_TARGET", {
-            "time_boot_ms": self.time_boot_ms(), "type_mask": _ATTITUDE_TARGET_RATES_IGNORED, "q": q_ned,
-            "body_roll_rate": 0.0, "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": thrust})
+        return MessageSpec(
+            "ATTITUDE_TARGET",
+            {
+                "time_boot_ms": self.time_boot_ms(),
+                "type_mask": _ATTITUDE_TARGET_RATES_IGNORED,
+                "q": q_ned,
+                "body_roll_rate": 0.0,
+                "body_pitch_rate": 0.0,
+                "body_yaw_rate": 0.0,
+                "thrust": thrust,
+            },
+        )
 
     def local_position(self) -> MessageSpec | None:
         node = self.node
@@ -333,24 +395,41 @@ class Telemetry:
         snap = node.snapshot()
         x, y, z = snap.pos_ned.tolist()
         vx, vy, vz = snap.vel_ned.tolist()
-        return MessageSpec("LOCAL_POSITION_NED", {
-            "time_boot_ms": self.time_boot_ms(), "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz})
+        return MessageSpec(
+            "LOCAL_POSITION_NED",
+            {"time_boot_ms": self.time_boot_ms(), "x": x, "y": y, "z": z, "vx": vx, "vy": vy, "vz": vz},
+        )
 
     def global_position(self) -> MessageSpec:
         node = self.node
-        fields = {"time_boot_ms": self.time_boot_ms(), "lat": 0, "lon": 0, "alt": 0, "relative_alt": 0,
-                  "vx": 0, "vy": 0, "vz": 0, "hdg": 65535}
+        fields = {
+            "time_boot_ms": self.time_boot_ms(),
+            "lat": 0,
+            "lon": 0,
+            "alt": 0,
+            "relative_alt": 0,
+            "vx": 0,
+            "vy": 0,
+            "vz": 0,
+            "hdg": 65535,
+        }
         if node.origin_set:
             p = node.pos_ned()
             v = node.vel_ned()
             geo = node.geodetic_of_ned(p)
             hdg_deg = math.degrees(node.yaw_ned()) % 360.0
-            fields.update({
-                "lat": int(round(geo.lat_deg * 1e7)), "lon": int(round(geo.lon_deg * 1e7)),
-                "alt": int(round(geo.alt_m * 1000.0)),
-                "relative_alt": int(round((node.home_ned[2] - p[2]) * 1000.0)),
-                "vx": clip_i16(v[0] * 100.0), "vy": clip_i16(v[1] * 100.0), "vz": clip_i16(v[2] * 100.0),
-                "hdg": int(round(hdg_deg * 100.0)) % 36000})
+            fields.update(
+                {
+                    "lat": int(round(geo.lat_deg * 1e7)),
+                    "lon": int(round(geo.lon_deg * 1e7)),
+                    "alt": int(round(geo.alt_m * 1000.0)),
+                    "relative_alt": int(round((node.home_ned[2] - p[2]) * 1000.0)),
+                    "vx": clip_i16(v[0] * 100.0),
+                    "vy": clip_i16(v[1] * 100.0),
+                    "vz": clip_i16(v[2] * 100.0),
+                    "hdg": int(round(hdg_deg * 100.0)) % 36000,
+                }
+            )
         return MessageSpec("GLOBAL_POSITION_INT", fields)
 
     def position_target(self) -> MessageSpec | None:
@@ -364,10 +443,25 @@ class Telemetry:
         if node.estimator is not None and written is not None:
             # The reference as the autopilot holds it, about its estimate (the batch's is shifted).
             (pn, pe, pd), (vn, ve, vd), (an, ae, ad), yaw, yaw_rate = written
-            return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-                "time_boot_ms": self.time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
-                "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-                "yaw": wrap_pi_one(yaw), "yaw_rate": yaw_rate})
+            return MessageSpec(
+                "POSITION_TARGET_LOCAL_NED",
+                {
+                    "time_boot_ms": self.time_boot_ms(),
+                    "coordinate_frame": _MAV_FRAME_LOCAL_NED,
+                    "type_mask": 0,
+                    "x": pn,
+                    "y": pe,
+                    "z": pd,
+                    "vx": vn,
+                    "vy": ve,
+                    "vz": vd,
+                    "afx": an,
+                    "afy": ae,
+                    "afz": ad,
+                    "yaw": wrap_pi_one(yaw),
+                    "yaw_rate": yaw_rate,
+                },
+            )
         ref = node.batch.reference
         i = node.index
         pe, pn, pu = ref.pos_enu_m[i].tolist()
@@ -375,10 +469,25 @@ class Telemetry:
         pe, pn, pu = pe - sp[0], pn - sp[1], pu - sp[2]  # about the spawn point; SPEC §1: NED = (N, E, -U)
         ve, vn, vu = ref.vel_enu_mps[i].tolist()
         ae, an, au = ref.acc_enu_mps2[i].tolist()
-        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self.time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": 0,
-            "x": pn, "y": pe, "z": -pu, "vx": vn, "vy": ve, "vz": -vu, "afx": an, "afy": ae, "afz": -au,
-            "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])), "yaw_rate": -float(ref.yaw_rate_enu_radps[i])})
+        return MessageSpec(
+            "POSITION_TARGET_LOCAL_NED",
+            {
+                "time_boot_ms": self.time_boot_ms(),
+                "coordinate_frame": _MAV_FRAME_LOCAL_NED,
+                "type_mask": 0,
+                "x": pn,
+                "y": pe,
+                "z": -pu,
+                "vx": vn,
+                "vy": ve,
+                "vz": -vu,
+                "afx": an,
+                "afy": ae,
+                "afz": -au,
+                "yaw": wrap_pi_one(math.pi / 2.0 - float(ref.yaw_enu_rad[i])),
+                "yaw_rate": -float(ref.yaw_rate_enu_radps[i]),
+            },
+        )
 
     def received_target(self, target: SetpointTarget) -> MessageSpec:
         """POSITION_TARGET_LOCAL_NED of the external target as received, moved on to now (SPEC §7.2).
@@ -392,8 +501,9 @@ class Telemetry:
         timeout_s = shaping.target_timeout_s if shaping is not None else math.inf
         tgt_pos, tgt_vel, tgt_acc = node.target_arrays(target)
         out = np.empty(9)
-        propagate_target(tgt_pos, tgt_vel, tgt_acc, node.t_s - target.received_t_s, float(timeout_s),
-                         out[0:3], out[3:6], out[6:9])
+        propagate_target(
+            tgt_pos, tgt_vel, tgt_acc, node.t_s - target.received_t_s, float(timeout_s), out[0:3], out[3:6], out[6:9]
+        )
         pn, pe, pd, vn, ve, vd, an, ae, ad = values = out.tolist()
         type_mask = _IGNORE_YAW
         if not math.isfinite(sum(values)):  # some group not commanded: zeros and its ignore bits
@@ -406,10 +516,25 @@ class Telemetry:
             if not math.isfinite(an + ae + ad):
                 type_mask |= _IGNORE_ACCELERATION
                 an = ae = ad = 0.0
-        return MessageSpec("POSITION_TARGET_LOCAL_NED", {
-            "time_boot_ms": self.time_boot_ms(), "coordinate_frame": _MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
-            "x": pn, "y": pe, "z": pd, "vx": vn, "vy": ve, "vz": vd, "afx": an, "afy": ae, "afz": ad,
-            "yaw": 0.0, "yaw_rate": 0.0})
+        return MessageSpec(
+            "POSITION_TARGET_LOCAL_NED",
+            {
+                "time_boot_ms": self.time_boot_ms(),
+                "coordinate_frame": _MAV_FRAME_LOCAL_NED,
+                "type_mask": type_mask,
+                "x": pn,
+                "y": pe,
+                "z": pd,
+                "vx": vn,
+                "vy": ve,
+                "vz": vd,
+                "afx": an,
+                "afy": ae,
+                "afz": ad,
+                "yaw": 0.0,
+                "yaw_rate": 0.0,
+            },
+        )
 
     def extended_sys_state(self) -> MessageSpec:
         node = self.node
@@ -418,8 +543,9 @@ class Telemetry:
             state = MavLandedState.ON_GROUND
         elif node.armed and behaviour is Behaviour.TAKEOFF:
             state = MavLandedState.TAKEOFF
-        elif node.armed and (behaviour is Behaviour.LAND
-                             or (behaviour is Behaviour.RTL and node.rtl_phase is RtlPhase.LAND)):
+        elif node.armed and (
+            behaviour is Behaviour.LAND or (behaviour is Behaviour.RTL and node.rtl_phase is RtlPhase.LAND)
+        ):
             state = MavLandedState.LANDING
         else:
             state = MavLandedState.IN_AIR
@@ -431,20 +557,37 @@ class Telemetry:
             return None
         g = node.home_geo
         h = node.home_ned
-        return MessageSpec("HOME_POSITION", {
-            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
-            "altitude": int(round(g.alt_m * 1000.0)), "x": float(h[0]), "y": float(h[1]), "z": float(h[2]),
-            "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0, "approach_z": 0.0,
-            "time_usec": self.time_usec()})
+        return MessageSpec(
+            "HOME_POSITION",
+            {
+                "latitude": int(round(g.lat_deg * 1e7)),
+                "longitude": int(round(g.lon_deg * 1e7)),
+                "altitude": int(round(g.alt_m * 1000.0)),
+                "x": float(h[0]),
+                "y": float(h[1]),
+                "z": float(h[2]),
+                "q": [1.0, 0.0, 0.0, 0.0],
+                "approach_x": 0.0,
+                "approach_y": 0.0,
+                "approach_z": 0.0,
+                "time_usec": self.time_usec(),
+            },
+        )
 
     def gps_global_origin(self) -> MessageSpec | None:
         node = self.node
         if not node.origin_set:
             return None
         g = node.config.home
-        return MessageSpec("GPS_GLOBAL_ORIGIN", {
-            "latitude": int(round(g.lat_deg * 1e7)), "longitude": int(round(g.lon_deg * 1e7)),
-            "altitude": int(round(g.alt_m * 1000.0)), "time_usec": self.time_usec()})
+        return MessageSpec(
+            "GPS_GLOBAL_ORIGIN",
+            {
+                "latitude": int(round(g.lat_deg * 1e7)),
+                "longitude": int(round(g.lon_deg * 1e7)),
+                "altitude": int(round(g.alt_m * 1000.0)),
+                "time_usec": self.time_usec(),
+            },
+        )
 
     def gps_raw_int(self) -> MessageSpec:
         """GPS_RAW_INT: the receiver's last fix -- the true position plus the measurement's error
@@ -460,20 +603,34 @@ class Telemetry:
         # NED -> ENU -> ECEF (origin + R^T enu) -> geodetic, in scalar maths (a message per fix).
         r = self._rot_enu_from_ecef_rows
         x0, y0, z0 = self._origin_ecef_list
-        lat, lon, alt = geodetic_from_ecef_scalar(x0 + r[0][0] * pe + r[1][0] * pn - r[2][0] * pd,
-                                                  y0 + r[0][1] * pe + r[1][1] * pn - r[2][1] * pd,
-                                                  z0 + r[0][2] * pe + r[1][2] * pn - r[2][2] * pd)
+        lat, lon, alt = geodetic_from_ecef_scalar(
+            x0 + r[0][0] * pe + r[1][0] * pn - r[2][0] * pd,
+            y0 + r[0][1] * pe + r[1][1] * pn - r[2][1] * pd,
+            z0 + r[0][2] * pe + r[1][2] * pn - r[2][2] * pd,
+        )
         acc = self._accuracy
         alt_mm = int(round(alt * 1000.0))
-        return MessageSpec("GPS_RAW_INT", {
-            "time_usec": self.time_usec(), "fix_type": GPS_FIX_TYPE_3D,
-            "lat": int(round(lat * 1e7)), "lon": int(round(lon * 1e7)), "alt": alt_mm,
-            "eph": int(round(GPS_HDOP * 100)), "epv": int(round(GPS_VDOP * 100)),
-            "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
-            "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,
-            "satellites_visible": GPS_SATELLITES, "alt_ellipsoid": alt_mm,
-            "h_acc": acc.h_acc_mm, "v_acc": acc.v_acc_mm, "vel_acc": acc.vel_acc_mmps, "hdg_acc": acc.hdg_acc_degE5,
-            "yaw": 0})
+        return MessageSpec(
+            "GPS_RAW_INT",
+            {
+                "time_usec": self.time_usec(),
+                "fix_type": GPS_FIX_TYPE_3D,
+                "lat": int(round(lat * 1e7)),
+                "lon": int(round(lon * 1e7)),
+                "alt": alt_mm,
+                "eph": int(round(GPS_HDOP * 100)),
+                "epv": int(round(GPS_VDOP * 100)),
+                "vel": min(int(round(math.hypot(vn, ve) * 100.0)), 65534),
+                "cog": int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000,
+                "satellites_visible": GPS_SATELLITES,
+                "alt_ellipsoid": alt_mm,
+                "h_acc": acc.h_acc_mm,
+                "v_acc": acc.v_acc_mm,
+                "vel_acc": acc.vel_acc_mmps,
+                "hdg_acc": acc.hdg_acc_degE5,
+                "yaw": 0,
+            },
+        )
 
     def estimator_flags(self) -> int:
         """ESTIMATOR_STATUS / EKF_STATUS_REPORT flags of the start-up phase (SPEC §7): a horizontal
@@ -497,38 +654,70 @@ class Telemetry:
         g = est.gps_err_ned_m[i].tolist()
         g_yaw = float(est.heading_meas_err_rad[i])
         st = est.stats
-        gate2 = _INNOVATION_GATE ** 2
+        gate2 = _INNOVATION_GATE**2
 
         def ratio(sq: float, var: float) -> float:
             return sq / (gate2 * var) if var > 0.0 else 0.0
 
-        return (ratio(e[3] ** 2 + e[4] ** 2, st.vel_horizontal_drms_mps ** 2),
-                ratio((g[0] - e[0]) ** 2 + (g[1] - e[1]) ** 2, st.gps_horizontal_drms_m ** 2),
-                ratio((g[2] - e[2]) ** 2, st.gps_sigma_ned_m[2] ** 2),
-                ratio((g_yaw - e[6]) ** 2, st.heading_meas_sigma_rad ** 2))
+        return (
+            ratio(e[3] ** 2 + e[4] ** 2, st.vel_horizontal_drms_mps**2),
+            ratio((g[0] - e[0]) ** 2 + (g[1] - e[1]) ** 2, st.gps_horizontal_drms_m**2),
+            ratio((g[2] - e[2]) ** 2, st.gps_sigma_ned_m[2] ** 2),
+            ratio((g_yaw - e[6]) ** 2, st.heading_meas_sigma_rad**2),
+        )
 
     def estimator_status(self) -> MessageSpec:
         vel, pos_h, pos_v, mag = self.innovation_test_ratios()
         acc = self._accuracy
-        return MessageSpec("ESTIMATOR_STATUS", {
-            "time_usec": self.time_usec(), "flags": self.estimator_flags(), "vel_ratio": vel,
-            "pos_horiz_ratio": pos_h, "pos_vert_ratio": pos_v, "mag_ratio": mag, "hagl_ratio": 0.0,
-            "tas_ratio": 0.0, "pos_horiz_accuracy": acc.pos_horiz_m, "pos_vert_accuracy": acc.pos_vert_m})
+        return MessageSpec(
+            "ESTIMATOR_STATUS",
+            {
+                "time_usec": self.time_usec(),
+                "flags": self.estimator_flags(),
+                "vel_ratio": vel,
+                "pos_horiz_ratio": pos_h,
+                "pos_vert_ratio": pos_v,
+                "mag_ratio": mag,
+                "hagl_ratio": 0.0,
+                "tas_ratio": 0.0,
+                "pos_horiz_accuracy": acc.pos_horiz_m,
+                "pos_vert_accuracy": acc.pos_vert_m,
+            },
+        )
 
     def ekf_status_report(self) -> MessageSpec:
         # The "variances" of EKF_STATUS_REPORT are the square roots of the innovation test ratios.
         vel, pos_h, pos_v, mag = (math.sqrt(r) for r in self.innovation_test_ratios())
-        return MessageSpec("EKF_STATUS_REPORT", {
-            "flags": self.estimator_flags(), "velocity_variance": vel, "pos_horiz_variance": pos_h,
-            "pos_vert_variance": pos_v, "compass_variance": mag, "terrain_alt_variance": 0.0,
-            "airspeed_variance": 0.0})
+        return MessageSpec(
+            "EKF_STATUS_REPORT",
+            {
+                "flags": self.estimator_flags(),
+                "velocity_variance": vel,
+                "pos_horiz_variance": pos_h,
+                "pos_vert_variance": pos_v,
+                "compass_variance": mag,
+                "terrain_alt_variance": 0.0,
+                "airspeed_variance": 0.0,
+            },
+        )
 
     def autopilot_version(self) -> MessageSpec:
         node = self.node
         ident = node.ap.identity()
-        return MessageSpec("AUTOPILOT_VERSION", {
-            "capabilities": ident.capabilities, "flight_sw_version": ident.flight_sw_version,
-            "middleware_sw_version": 0, "os_sw_version": 0, "board_version": 0,
-            "flight_custom_version": list(ident.git_hash), "middleware_custom_version": [0] * 8,
-            "os_custom_version": [0] * 8, "vendor_id": ident.vendor_id, "product_id": ident.product_id,
-            "uid": 0x5349_4D00_0000_0000 | node.sysid, "uid2": [0] * 18})
+        return MessageSpec(
+            "AUTOPILOT_VERSION",
+            {
+                "capabilities": ident.capabilities,
+                "flight_sw_version": ident.flight_sw_version,
+                "middleware_sw_version": 0,
+                "os_sw_version": 0,
+                "board_version": 0,
+                "flight_custom_version": list(ident.git_hash),
+                "middleware_custom_version": [0] * 8,
+                "os_custom_version": [0] * 8,
+                "vendor_id": ident.vendor_id,
+                "product_id": ident.product_id,
+                "uid": 0x5349_4D00_0000_0000 | node.sysid,
+                "uid2": [0] * 18,
+            },
+        )

@@ -26,7 +26,14 @@ class TimesyncService:
     def _on_timesync(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         if int(msg.fields["tc1"]) != 0:
             return  # a reply to someone else's request
-        ls.session.send(MessageSpec("TIMESYNC", {"tc1": max(1, int(self._clock_s() * 1e9)),
-                                                 "ts1": int(msg.fields["ts1"]),
-                                                 "target_system": msg.src_system,
-                                                 "target_component": msg.src_component}))
+        ls.session.send(
+            MessageSpec(
+                "TIMESYNC",
+                {
+                    "tc1": max(1, int(self._clock_s() * 1e9)),
+                    "ts1": int(msg.fields["ts1"]),
+                    "target_system": msg.src_system,
+                    "target_component": msg.src_component,
+                },
+            )
+        )

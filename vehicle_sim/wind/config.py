@@ -55,20 +55,13 @@ class WindConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.intensity, TurbulenceIntensity):
-            raise ValueError(
-                f"WindConfig.intensity: expected a TurbulenceIntensity, got {self.intensity!r}"
-            )
+            raise ValueError(f"WindConfig.intensity: expected a TurbulenceIntensity, got {self.intensity!r}")
         if not np.isfinite(self.mean_speed_mps) or self.mean_speed_mps < 0.0:
-            raise ValueError(
-                f"WindConfig.mean_speed_mps: must be finite and >= 0, got {self.mean_speed_mps!r}"
-            )
+            raise ValueError(f"WindConfig.mean_speed_mps: must be finite and >= 0, got {self.mean_speed_mps!r}")
         if not np.isfinite(self.mean_from_deg):
             raise ValueError(f"WindConfig.mean_from_deg: must be finite, got {self.mean_from_deg!r}")
         if not np.isfinite(self.airspeed_floor_mps) or self.airspeed_floor_mps <= 0.0:
-            raise ValueError(
-                "WindConfig.airspeed_floor_mps: must be finite and > 0, "
-                f"got {self.airspeed_floor_mps!r}"
-            )
+            raise ValueError(f"WindConfig.airspeed_floor_mps: must be finite and > 0, got {self.airspeed_floor_mps!r}")
 
     @property
     def mean_wind_enu_mps(self) -> np.ndarray:

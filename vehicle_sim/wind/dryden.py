@@ -123,9 +123,7 @@ class DrydenWind:
         if not np.isfinite(grid_step) or not 0.001 <= grid_step <= 0.5:
             raise ValueError(f"DrydenWind: grid_step must be in [0.001, 0.5], got {grid_step!r}")
         if not np.isfinite(retune_period_s) or retune_period_s < 0.0:
-            raise ValueError(
-                f"DrydenWind: retune_period_s must be finite and >= 0, got {retune_period_s!r}"
-            )
+            raise ValueError(f"DrydenWind: retune_period_s must be finite and >= 0, got {retune_period_s!r}")
         self._n = int(n)
         self._dt_s = float(dt_s)
         self._rng = rng
@@ -252,16 +250,24 @@ class DrydenWind:
         if yaw_enu_rad is None:
             yaw = self._no_yaw
         elif (
-            isinstance(yaw_enu_rad, np.ndarray)
-            and yaw_enu_rad.shape == (self._n,)
-            and yaw_enu_rad.dtype == np.float64
+            isinstance(yaw_enu_rad, np.ndarray) and yaw_enu_rad.shape == (self._n,) and yaw_enu_rad.dtype == np.float64
         ):
             yaw = yaw_enu_rad
         else:
             yaw = np.broadcast_to(np.asarray(yaw_enu_rad, dtype=float), (self._n,))
         _step_kernel(
-            self._state, noise, self._coef, self._mean_enu, self._cos_h, self._sin_h,
-            yaw_enu_rad is not None, self._gust_heading_rad, yaw, vel, pqr, uvw,
+            self._state,
+            noise,
+            self._coef,
+            self._mean_enu,
+            self._cos_h,
+            self._sin_h,
+            yaw_enu_rad is not None,
+            self._gust_heading_rad,
+            yaw,
+            vel,
+            pqr,
+            uvw,
         )
         return WindSample(vel_enu_mps=vel, omega_gust_flu_radps=pqr, gust_uvw_mps=uvw)
 
@@ -373,8 +379,9 @@ class DrydenWind:
                 self._cache_slots = self._cache_slots[:0]
                 used = 0
             if used + missing.size > self._cache_store.shape[0]:
-                grown = np.empty((max(2 * self._cache_store.shape[0], used + missing.size),
-                                  *self._cache_store.shape[1:]))
+                grown = np.empty(
+                    (max(2 * self._cache_store.shape[0], used + missing.size), *self._cache_store.shape[1:])
+                )
                 grown[:used] = self._cache_store[:used]
                 self._cache_store = grown
             self._cache_store[used : used + missing.size] = g_new
@@ -408,9 +415,7 @@ class DrydenWind:
         # Gust axes in ENU: x_g = (ch, sh, 0) downwind, y_g = z x x_g = (-sh, ch, 0) left, z up.
         self._cos_h, self._sin_h = float(ch), float(sh)
         self._off = config.intensity is TurbulenceIntensity.NONE
-        self._n_speed = (
-            int(np.ceil(np.log(AIRSPEED_GRID_MAX_MPS / config.airspeed_floor_mps) / self._log_step)) + 1
-        )
+        self._n_speed = int(np.ceil(np.log(AIRSPEED_GRID_MAX_MPS / config.airspeed_floor_mps) / self._log_step)) + 1
         # The cached matrices depend on intensity, direction and floor: start afresh,
         # every vehicle picks its cell on the next step.
         self._cache_keys = self._cache_keys[:0]
@@ -435,4 +440,3 @@ class DrydenWind:
         z = self._rng.standard_normal((self._n, _N_STATES))
         self._state = np.ascontiguousarray(np.matmul(root, z[:, :, None])[:, :, 0])
         self._needs_stationary_start = False
-

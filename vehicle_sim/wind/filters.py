@@ -70,12 +70,7 @@ def _state_space_ft(
     k_u = sc.sigma_u_mps * np.sqrt(2.0 * sc.length_u_m / (np.pi * v_mps))
     k_v = sc.sigma_v_mps * np.sqrt(sc.length_v_m / (np.pi * v_mps))
     k_w = sc.sigma_w_mps * np.sqrt(sc.length_w_m / (np.pi * v_mps))
-    k_p = (
-        sc.sigma_w_mps
-        * np.sqrt(0.8 / v_mps)
-        * (np.pi / (4.0 * span_m)) ** (1.0 / 6.0)
-        / sc.length_w_m ** (1.0 / 3.0)
-    )
+    k_p = sc.sigma_w_mps * np.sqrt(0.8 / v_mps) * (np.pi / (4.0 * span_m)) ** (1.0 / 6.0) / sc.length_w_m ** (1.0 / 3.0)
 
     a = np.zeros((n, _N_STATES, _N_STATES))
     b = np.zeros((n, _N_STATES, _N_NOISE))

@@ -280,8 +280,17 @@ class FrozenDrydenField:
         vel = np.empty((self._n, 3))
         uvw = np.empty((self._n, 3))
         _frozen_sample_kernel(
-            self._field, self._cell_m, pos, alt, shift, self._cos_h, self._sin_h, self._mean_enu,
-            self._ref_base, vel, uvw,
+            self._field,
+            self._cell_m,
+            pos,
+            alt,
+            shift,
+            self._cos_h,
+            self._sin_h,
+            self._mean_enu,
+            self._ref_base,
+            vel,
+            uvw,
         )
         return WindSample(vel_enu_mps=vel, omega_gust_flu_radps=omega, gust_uvw_mps=uvw)
 

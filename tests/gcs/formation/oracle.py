@@ -125,8 +125,13 @@ def close_pairs(pos_xy_m: np.ndarray, active: np.ndarray, radius_m: float) -> np
 # Repulsion
 
 
-def repulsion_force(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, active: np.ndarray,
-                    params: CoordinatorParams, acc_xy_mps2: np.ndarray | None = None) -> np.ndarray:
+def repulsion_force(
+    pos_xy_m: np.ndarray,
+    vel_xy_mps: np.ndarray,
+    active: np.ndarray,
+    params: CoordinatorParams,
+    acc_xy_mps2: np.ndarray | None = None,
+) -> np.ndarray:
     """Short-range repulsion between every pair of active masses, (n, 2) N (not in the thesis).
 
     For a pair with ``n_ij`` from i to j, distance ``d_ij`` and closing speed
@@ -170,8 +175,9 @@ def repulsion_force(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray, active: np.nda
         # closing, so the brake never pushes a separating pair: it stays dissipative).
         acc = np.asarray(acc_xy_mps2, float)
         closing_acc = -np.einsum("ij,ij->i", acc[j] - acc[i], n_ij)
-        closing_mps = np.where(closing_mps > 0.0,
-                               closing_mps + np.maximum(closing_acc, 0.0) * (p.a_max_mps2 / p.j_max_mps3), 0.0)
+        closing_mps = np.where(
+            closing_mps > 0.0, closing_mps + np.maximum(closing_acc, 0.0) * (p.a_max_mps2 / p.j_max_mps3), 0.0
+        )
     # Braking curve: the closing speed from which the pair can still stop, with a
     # relative deceleration a_b, before REPEL_STOP_FRACTION of the zone.
     a_brake = REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2
@@ -311,7 +317,11 @@ def _prioritised_sum(first: np.ndarray, second: np.ndarray, limit: float) -> np.
 
 
 def _limit_acceleration(
-    acc_coord: np.ndarray, acc_targ: np.ndarray, vel: np.ndarray, params: CoordinatorParams, dt_s: float,
+    acc_coord: np.ndarray,
+    acc_targ: np.ndarray,
+    vel: np.ndarray,
+    params: CoordinatorParams,
+    dt_s: float,
     acc_repel: np.ndarray | None = None,
 ) -> np.ndarray:
     """Acceleration command: the law's acceleration scaled to norm ``<= a_max``,
@@ -443,8 +453,9 @@ def coordinator_step(
         state.pos_xy_m, state.vel_xy_mps, state.active, p, target_xy_m, target_vel_xy_mps, state.acc_xy_mps2
     )
     acc_law = acc_coord + acc_targ
-    a_cmd = _limit_acceleration(acc_coord, acc_targ, state.vel_xy_mps, p, dt_s,
-                                acc_repel=info.acc_repel_xy_mps2 if p.d_repel_m > 0 else None)
+    a_cmd = _limit_acceleration(
+        acc_coord, acc_targ, state.vel_xy_mps, p, dt_s, acc_repel=info.acc_repel_xy_mps2 if p.d_repel_m > 0 else None
+    )
     tau = max(p.accel_time_constant_s, dt_s)
     jerk = _clip_norm((a_cmd - state.acc_xy_mps2) / tau, p.j_max_mps3)
     jerk = _speed_safety_filter(state.vel_xy_mps, state.acc_xy_mps2, jerk, p, dt_s)

@@ -39,21 +39,41 @@ def test_references_on_the_circle_with_vehicles_wandering_a_few_centimetres_are_
     assert 0.03 < fig.tracking_error_m < TOL.tracking_m
     measured = formation_metrics(meas[:, :2], np.zeros(2), 2.0)
     assert measured.radius_error_m > TOL.radius_m  # the measured formation alone would never converge
-    assert converged_now(fig.after_climb, fig.ref_radius_error_m, fig.ref_spacing_error_m, fig.ref_altitude_error_m,
-                         fig.ref_speed_mps, fig.tracking_error_m, TOL)
+    assert converged_now(
+        fig.after_climb,
+        fig.ref_radius_error_m,
+        fig.ref_spacing_error_m,
+        fig.ref_altitude_error_m,
+        fig.ref_speed_mps,
+        fig.tracking_error_m,
+        TOL,
+    )
 
 
-@pytest.mark.parametrize("change, why", [
-    (lambda ref, meas, vel: (ref * [1.02, 1.02, 1.0], meas * [1.02, 1.02, 1.0], vel), "references off the circle"),
-    (lambda ref, meas, vel: (ref, meas + [0.0, 0.0, 0.15], vel), "a vehicle 15 cm off its reference"),
-    (lambda ref, meas, vel: (ref, meas, vel + [0.2, 0.0, 0.0]), "references still moving"),
-    (lambda ref, meas, vel: (ref - [0.0, 0.0, 0.05], meas - [0.0, 0.0, 0.05], vel), "references below the altitude"),
-])
+@pytest.mark.parametrize(
+    "change, why",
+    [
+        (lambda ref, meas, vel: (ref * [1.02, 1.02, 1.0], meas * [1.02, 1.02, 1.0], vel), "references off the circle"),
+        (lambda ref, meas, vel: (ref, meas + [0.0, 0.0, 0.15], vel), "a vehicle 15 cm off its reference"),
+        (lambda ref, meas, vel: (ref, meas, vel + [0.2, 0.0, 0.0]), "references still moving"),
+        (
+            lambda ref, meas, vel: (ref - [0.0, 0.0, 0.05], meas - [0.0, 0.0, 0.05], vel),
+            "references below the altitude",
+        ),
+    ],
+)
 def test_each_part_of_the_rule_can_fail_it(change, why):
     ref, meas, vel = change(_circle(4), _circle(4), np.zeros((4, 3)))
     fig = check_figures(30.0, 5.0, ref, vel, meas, np.zeros(2), 2.0, 5.0)
-    assert not converged_now(fig.after_climb, fig.ref_radius_error_m, fig.ref_spacing_error_m,
-                             fig.ref_altitude_error_m, fig.ref_speed_mps, fig.tracking_error_m, TOL), why
+    assert not converged_now(
+        fig.after_climb,
+        fig.ref_radius_error_m,
+        fig.ref_spacing_error_m,
+        fig.ref_altitude_error_m,
+        fig.ref_speed_mps,
+        fig.tracking_error_m,
+        TOL,
+    ), why
 
 
 def test_during_the_climb_nothing_is_converged():
@@ -84,14 +104,31 @@ def _records(n_checks: int, converge_at: int, wander_m: float = 0.03):
         meas = ref + rng.normal(0.0, wander_m, ref.shape)
         fig = check_figures(10.0 + 0.1 * k, 5.0, ref, np.zeros_like(ref), meas, np.zeros(2), 2.0, 5.0)
         measured = formation_metrics(meas[:, :2], np.zeros(2), 2.0)
-        checks.append(check_record(10.0 + 0.1 * k, (1, 2, 3), fig, np.linalg.norm(meas - ref, axis=1), measured,
-                                   float(np.max(np.abs(meas[:, 2] - 5.0))), 2.5 + k * 1e-3))
+        checks.append(
+            check_record(
+                10.0 + 0.1 * k,
+                (1, 2, 3),
+                fig,
+                np.linalg.norm(meas - ref, axis=1),
+                measured,
+                float(np.max(np.abs(meas[:, 2] - 5.0))),
+                2.5 + k * 1e-3,
+            )
+        )
     return checks
 
 
 def test_the_report_replays_the_recorded_checks_to_the_flights_verdict():
-    config = config_record((1, 2, 3), TOL, hold_time_s=5.0, timeout_s=120.0, climb_time_s=5.0, d_targ_m=2.0,
-                           altitude_m=5.0, safety_distance_m=0.5)
+    config = config_record(
+        (1, 2, 3),
+        TOL,
+        hold_time_s=5.0,
+        timeout_s=120.0,
+        climb_time_s=5.0,
+        d_targ_m=2.0,
+        altitude_m=5.0,
+        safety_distance_m=0.5,
+    )
     checks = _records(200, converge_at=40)
     live = Verdict(TOL, 5.0)
     for c in checks:
@@ -112,8 +149,16 @@ def test_the_report_replays_the_recorded_checks_to_the_flights_verdict():
 
 
 def test_a_formation_that_never_settles_is_not_converged_and_gives_its_last_figures():
-    config = config_record((1, 2, 3), TOL, hold_time_s=5.0, timeout_s=120.0, climb_time_s=5.0, d_targ_m=2.0,
-                           altitude_m=5.0, safety_distance_m=0.5)
+    config = config_record(
+        (1, 2, 3),
+        TOL,
+        hold_time_s=5.0,
+        timeout_s=120.0,
+        climb_time_s=5.0,
+        d_targ_m=2.0,
+        altitude_m=5.0,
+        safety_distance_m=0.5,
+    )
     checks = _records(100, converge_at=400)
     verdict = replay(config, checks)
     assert not verdict.converged and verdict.final is checks[-1]
@@ -132,8 +177,16 @@ def test_the_reported_accuracy_is_stated_and_bounds_what_the_report_can_promise(
     text = accuracy_statement({1: 0.03, 2: 0.9, 3: None}, TOL)
     assert "within 0.9 m (GPS_RAW_INT h_acc, vehicle 2)" in text and "every vehicle within 0.1 m" in text
     assert "report no position accuracy" in accuracy_statement({1: None}, TOL)
-    config = config_record((1, 2), TOL, hold_time_s=5.0, timeout_s=120.0, climb_time_s=5.0, d_targ_m=2.0,
-                           altitude_m=5.0, safety_distance_m=0.5)
+    config = config_record(
+        (1, 2),
+        TOL,
+        hold_time_s=5.0,
+        timeout_s=120.0,
+        climb_time_s=5.0,
+        d_targ_m=2.0,
+        altitude_m=5.0,
+        safety_distance_m=0.5,
+    )
     config["reported_accuracy_m"] = {"1": 0.03, "2": 0.9}
     section = formation_section(config, replay(config, []), None, None)
     assert section["geometry_uncertainty_m"] == 0.9 and section["reported_accuracy_m"]["1"] == 0.03

@@ -61,8 +61,15 @@ class RunLog:
     coordinator: Coordinator
 
 
-def simulate(start, params=CoordinatorParams(), duration_s=60.0, dt_s=DT_S, target=TARGET, coordinator=None,
-             stop_after_converged_s=None):
+def simulate(
+    start,
+    params=CoordinatorParams(),
+    duration_s=60.0,
+    dt_s=DT_S,
+    target=TARGET,
+    coordinator=None,
+    stop_after_converged_s=None,
+):
     """Step the coordinator for ``duration_s`` (or until it has stayed converged
     for ``stop_after_converged_s``); the arrays then end at the last step taken."""
     c = coordinator if coordinator is not None else Coordinator(params, np.asarray(start, float))
@@ -86,8 +93,11 @@ def simulate(start, params=CoordinatorParams(), duration_s=60.0, dt_s=DT_S, targ
                     conv_at = (k + 1) * dt_s
             else:
                 conv_at = None
-            if (stop_after_converged_s is not None and conv_at is not None
-                    and (k + 1) * dt_s - conv_at >= stop_after_converged_s):
+            if (
+                stop_after_converged_s is not None
+                and conv_at is not None
+                and (k + 1) * dt_s - conv_at >= stop_after_converged_s
+            ):
                 pos, vel, acc, jerk = pos[: k + 2], vel[: k + 2], acc[: k + 2], jerk[: k + 1]
                 break
     act = c.state.active
@@ -305,8 +315,9 @@ def test_repulsion_pushes_only_inside_its_zone_and_conserves_momentum():
     f_c = repulsion_force(pos, closing, np.ones(3, bool), p)
     # The brake acts on the closing speed above the braking curve (a_b = a_max / 3,
     # stopping at 0.75 d_repel): v_allow = sqrt(2 a_b (0.6 - 0.75 d_repel)) = 0 here.
-    v_allow = math.sqrt(2.0 * REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2
-                        * max(0.6 - REPEL_STOP_FRACTION * p.d_repel_m, 0.0))
+    v_allow = math.sqrt(
+        2.0 * REPEL_BRAKE_DECEL_FRACTION * p.a_max_mps2 * max(0.6 - REPEL_STOP_FRACTION * p.d_repel_m, 0.0)
+    )
     assert f_c[0, 0] == pytest.approx(-40.0 * 0.4 - 10.0 * (2.0 - v_allow))
     near = np.array([[0.0, 0.0], [0.95, 0.0], [50.0, 50.0]])
     slow = repulsion_force(near, 0.1 * closing, np.ones(3, bool), p)  # 0.2 m/s: below the curve
@@ -331,8 +342,12 @@ def test_repulsion_is_zero_on_the_uniform_circle_and_close_pairs_match_brute_for
     pts = rng.uniform(-3.0, 3.0, (n, 2))
     active = rng.random(n) > 0.1
     got = {tuple(r) for r in close_pairs(pts, active, 2.5).tolist()}
-    want = {(i, j) for i in range(n) for j in range(i + 1, n)
-            if active[i] and active[j] and np.linalg.norm(pts[i] - pts[j]) < 2.5}
+    want = {
+        (i, j)
+        for i in range(n)
+        for j in range(i + 1, n)
+        if active[i] and active[j] and np.linalg.norm(pts[i] - pts[j]) < 2.5
+    }
     assert got == want and len(want) > 0
 
 
@@ -616,8 +631,9 @@ def test_stage_info_after_a_compiled_step_is_the_laws(rule, repel):
     fast = Coordinator(params, start)
     slow = CoordinatorState.at_rest(start)
     # Before the first step: the law at the start state.
-    np.testing.assert_allclose(fast.info.s, spring_law(start, np.zeros((5, 2)), np.ones(5, bool), params,
-                                                        TARGET)[2].s, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        fast.info.s, spring_law(start, np.zeros((5, 2)), np.ones(5, bool), params, TARGET)[2].s, rtol=1e-12, atol=1e-12
+    )
     stages = set()
     for _ in range(400):
         fast.step(DT_S, (1.0, -0.5))

@@ -58,18 +58,22 @@ def test_grouped_trajectory_follows_gcs_for_many_steps():
 def test_frozen_formations_keep_their_state():
     rng = np.random.default_rng(3)
     pos, vel, acc = _random_states(rng, 3, 4)
-    new = grouped_step(GroupedState(pos, vel, acc), CoordinatorParams(), 0.02, (0, 0),
-                       frozen=np.array([False, True, False])).state
+    new = grouped_step(
+        GroupedState(pos, vel, acc), CoordinatorParams(), 0.02, (0, 0), frozen=np.array([False, True, False])
+    ).state
     np.testing.assert_array_equal(new.pos_xy_m[1], pos[1])
     np.testing.assert_array_equal(new.vel_xy_mps[1], vel[1])
     assert not np.array_equal(new.pos_xy_m[0], pos[0])
 
 
-@pytest.mark.parametrize("params", [
-    CoordinatorParams(d_repel_m=1.0),
-    CoordinatorParams(d_repel_m=1.0, neighbour_rule=NeighbourRule.ANGULAR, k_repel=40.0, c_repel=20.0),
-    CoordinatorParams(d_repel_m=1.5, k_repel=0.0),
-])
+@pytest.mark.parametrize(
+    "params",
+    [
+        CoordinatorParams(d_repel_m=1.0),
+        CoordinatorParams(d_repel_m=1.0, neighbour_rule=NeighbourRule.ANGULAR, k_repel=40.0, c_repel=20.0),
+        CoordinatorParams(d_repel_m=1.5, k_repel=0.0),
+    ],
+)
 def test_repulsion_and_its_brake_equal_gcs_exactly(params):
     rng = np.random.default_rng(4)
     pos, vel, acc = _random_states(rng, 8, 6)
@@ -147,8 +151,7 @@ def test_inactive_masses_and_a_moving_target_step_as_the_oracle_does(params, m):
         np.testing.assert_array_equal(r.neighbours[k], o.info.neighbours)
         info = r.stage_info(k)
         for name in ("s", "k_coord", "d_c_m", "d_target_m", "acc_repel_xy_mps2"):
-            np.testing.assert_allclose(getattr(info, name), getattr(o.info, name), rtol=1e-12, atol=1e-12,
-                                       err_msg=name)
+            np.testing.assert_allclose(getattr(info, name), getattr(o.info, name), rtol=1e-12, atol=1e-12, err_msg=name)
         np.testing.assert_array_equal(info.stage, o.info.stage)
         assert info.d_near_m == o.info.d_near_m
         np.testing.assert_array_equal(r.state.pos_xy_m[k][~active[k]], pos[k][~active[k]])

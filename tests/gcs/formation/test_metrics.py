@@ -20,7 +20,7 @@ def _numpy_metrics(p, target, d_targ, v):
     radius = np.max(np.abs(np.linalg.norm(p - np.asarray(target)[None], axis=1) - d_targ))
     d = np.linalg.norm(p[:, None] - p[None], axis=2)
     np.fill_diagonal(d, np.inf)
-    near = np.sort(d, axis=1)[:, :min(2, m - 1)]
+    near = np.sort(d, axis=1)[:, : min(2, m - 1)]
     spacing = np.max(np.abs(near - d_near_m(d_targ, m))) if m >= 2 else 0.0
     min_sep = d.min() if m >= 2 else math.inf
     speed = np.max(np.linalg.norm(v, axis=1))
@@ -61,8 +61,9 @@ def test_grouped_metrics_and_separations_equal_gcs():
         assert spacing[k] == pytest.approx(fm.spacing_error_m, abs=1e-12)
         assert speed[k] == pytest.approx(fm.max_speed_mps, abs=1e-12)
         assert separation[k] == pytest.approx(fm.min_separation_m, abs=1e-12)
-        assert separation[k] == pytest.approx(np.linalg.norm(pos[k][:, None, :2] - pos[k][None, :, :2], axis=2)[
-            np.triu_indices(4, 1)].min(), abs=1e-12)
+        assert separation[k] == pytest.approx(
+            np.linalg.norm(pos[k][:, None, :2] - pos[k][None, :, :2], axis=2)[np.triu_indices(4, 1)].min(), abs=1e-12
+        )
         assert sep[k] == pytest.approx(predicted_min_separation(pos[k], vel[k], 1.0)[0], abs=1e-12)
         d = np.linalg.norm(pos[k][:, None] - pos[k][None], axis=2)
         assert dmin[k] == pytest.approx(d[np.triu_indices(4, 1)].min(), abs=1e-12)

@@ -41,8 +41,13 @@ def test_closed_form_matches_dense_sampling_for_random_fleets():
         h = float(rng.uniform(0, 3))
         sep, i, j = predicted_min_separation(pos, vel, h)
         ts = np.linspace(0, h, 2001)
-        sampled = min(np.linalg.norm((pos[a, :2] - pos[b, :2])[None] + (vel[a, :2] - vel[b, :2])[None] * ts[:, None],
-                                     axis=1).min() for a in range(n) for b in range(a + 1, n))
+        sampled = min(
+            np.linalg.norm(
+                (pos[a, :2] - pos[b, :2])[None] + (vel[a, :2] - vel[b, :2])[None] * ts[:, None], axis=1
+            ).min()
+            for a in range(n)
+            for b in range(a + 1, n)
+        )
         assert sep <= sampled + 1e-12 and sep == pytest.approx(sampled, abs=1e-3)
         assert 0 <= i < j < n
 
@@ -97,8 +102,13 @@ def test_planned_prediction_follows_the_references_not_straight_lines():
     assert predicted_min_separation(pos, vel, 1.0)[0] < 0.01
     # ... but the plan steers them apart sideways: closest at the t = 0.8 s sample, 0.6 m and 1.28 m apart.
     t = np.linspace(0.0, 1.0, 11)[:, None]
-    path = np.stack([np.column_stack([-1.5 + 1.5 * t[:, 0], 0.8 * t[:, 0]]),
-                     np.column_stack([1.5 - 1.5 * t[:, 0], -0.8 * t[:, 0]])], axis=1)
+    path = np.stack(
+        [
+            np.column_stack([-1.5 + 1.5 * t[:, 0], 0.8 * t[:, 0]]),
+            np.column_stack([1.5 - 1.5 * t[:, 0], -0.8 * t[:, 0]]),
+        ],
+        axis=1,
+    )
     sep, i, j = predicted_min_separation_planned(path, np.zeros(2))
     assert sep == pytest.approx(math.hypot(0.6, 1.28)) and (i, j) == (0, 1)
     # Each vehicle may stray from its reference by its margin: the separation shrinks by both.

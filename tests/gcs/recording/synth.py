@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from geoframes.frames import quat_from_euler_wxyz
 from gcs.recording.foxglove import LogLevel
 from gcs.recording.recorder import Direction, FlightRecorder, LinkCounts
+from geoframes.frames import quat_from_euler_wxyz
 
 T0_NS = 1_760_000_000_000_000_000
 RATE_HZ = 25
@@ -19,10 +19,10 @@ LANDING_START_S = 16.0
 DURATION_S = 18.0
 
 # Known errors inside the window (reference minus actual, thesis frames).
-E_X_M = 0.01             # constant offset on X (east)
-E_Z_M = 0.02             # constant offset on Z (up)
+E_X_M = 0.01  # constant offset on X (east)
+E_Z_M = 0.02  # constant offset on Z (up)
 ROLL_AMPLITUDE_RAD = 0.004  # e_phi = A sin(2 pi 1Hz t): RMS A / sqrt(2) over whole periods
-E_YAW_RAD = 0.003        # constant yaw error (sign flips NED -> ENU, RMS does not)
+E_YAW_RAD = 0.003  # constant yaw error (sign flips NED -> ENU, RMS does not)
 
 
 @dataclass
@@ -30,13 +30,12 @@ class SynthLog:
     path: object
     recorded_rx: int
     recorded_tx: int
-    frames: list          # (direction value, bytes, log_time_ns) in recording order
+    frames: list  # (direction value, bytes, log_time_ns) in recording order
     sysids: tuple
 
 
 def expected_rms() -> dict[str, float]:
-    return {"phi": ROLL_AMPLITUDE_RAD / np.sqrt(2.0), "theta": 0.0, "psi": E_YAW_RAD,
-            "x": E_X_M, "y": 0.0, "z": E_Z_M}
+    return {"phi": ROLL_AMPLITUDE_RAD / np.sqrt(2.0), "theta": 0.0, "psi": E_YAW_RAD, "x": E_X_M, "y": 0.0, "z": E_Z_M}
 
 
 def _rx(link: mav.MAVLink, msg):
@@ -74,8 +73,11 @@ def write_synthetic_log(path, sysids=(1, 2), link_counts: bool = True, nan_field
                     mav.MAVLink_local_position_ned_message(boot_ms, *act_ned, 0.0, 0.1, 0.0),
                 ]
                 if t_s >= SETPOINT_START_S:
-                    msgs.append(mav.MAVLink_position_target_local_ned_message(
-                        boot_ms, 1, 2048, *ref_ned, 0, 0.1, 0, 0, 0, 0, 0, 0))
+                    msgs.append(
+                        mav.MAVLink_position_target_local_ned_message(
+                            boot_ms, 1, 2048, *ref_ned, 0, 0.1, 0, 0, 0, 0, 0, 0
+                        )
+                    )
                 if k % RATE_HZ == 0:
                     landed = 4 if t_s >= LANDING_START_S else 2
                     msgs.append(mav.MAVLink_extended_sys_state_message(0, landed))
@@ -89,7 +91,8 @@ def write_synthetic_log(path, sysids=(1, 2), link_counts: bool = True, nan_field
                     rx += 1
                 if k % 5 == 0:
                     sp = mav.MAVLink_set_position_target_local_ned_message(
-                        boot_ms, s, 1, 1, 2048, *ref_ned, 0, 0.1, 0, 0, 0, 0, 0, 0)
+                        boot_ms, s, 1, 1, 2048, *ref_ned, 0, 0.1, 0, 0, 0, 0, 0, 0
+                    )
                     sp.pack(gcs_link)
                     rec.record_mavlink(Direction.TX, s, sp, log_ns + 1000)
                     frames.append(("tx", bytes(sp.get_msgbuf()), log_ns + 1000))
@@ -103,10 +106,17 @@ def write_synthetic_log(path, sysids=(1, 2), link_counts: bool = True, nan_field
             if k % 10 == 0:
                 for i, s in enumerate(sysids):
                     rec.record_location(log_ns, s, 47.0 + 1e-6 * i, 8.0, 500.0)
-                rec.record_scene(log_ns, sysids, np.array(poses), quats,
-                                 virtual_mass_enu_m=np.array(refs), springs=[(0, 1)] if len(sysids) > 1 else [],
-                                 target_enu_m=(0.0, 0.0, 5.0), circle_center_enu_m=(0.0, 0.0, 5.0),
-                                 circle_radius_m=5.0)
+                rec.record_scene(
+                    log_ns,
+                    sysids,
+                    np.array(poses),
+                    quats,
+                    virtual_mass_enu_m=np.array(refs),
+                    springs=[(0, 1)] if len(sysids) > 1 else [],
+                    target_enu_m=(0.0, 0.0, 5.0),
+                    circle_center_enu_m=(0.0, 0.0, 5.0),
+                    circle_radius_m=5.0,
+                )
                 stage = "LAND" if t_s >= LANDING_START_S else "FORMATION"
                 rec.record_coordinator_state(log_ns, stage, 0.8, sysids, np.full(len(sysids), 0.1))
             if k == 10:

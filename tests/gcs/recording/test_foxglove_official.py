@@ -14,7 +14,6 @@ import pytest
 from gcs.recording.schemas import FoxgloveSchema, foxglove_json_schema
 
 
-
 def _varint(buf: bytes, i: int) -> tuple[int, int]:
     shift = value = 0
     for _ in range(10):
@@ -37,11 +36,11 @@ def _fields(buf: bytes) -> list[tuple[int, int | bytes]]:
             value, i = _varint(buf, i)
         elif wire == 2:
             n, i = _varint(buf, i)
-            value, i = buf[i:i + n], i + n
+            value, i = buf[i : i + n], i + n
         elif wire == 1:
-            value, i = buf[i:i + 8], i + 8
+            value, i = buf[i : i + 8], i + 8
         elif wire == 5:
-            value, i = buf[i:i + 4], i + 4
+            value, i = buf[i : i + 4], i + 4
         else:
             raise ValueError(f"wire type {wire}")
         out.append((number, value))

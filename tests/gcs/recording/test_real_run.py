@@ -1,4 +1,5 @@
-"""Recording, live view and exports on a REAL flight: one ``gcs run thesis_3quad --live`` with real ``vehicle-sim`` processes,
+"""Recording, live view and exports on a REAL flight: one ``gcs run thesis_3quad --live`` with real
+``vehicle-sim`` processes,
 shared (session scope, tests/conftest.py and tests/gcs/real_run.py) by every check below, by
 tests/gcs/test_flight_e2e.py's convergence test and tests/test_thesis_reduced.py's calm scenario.
 
@@ -24,8 +25,17 @@ from collections import Counter, defaultdict
 import jsonschema
 import pytest
 
-from tests.gcs.real_run import (GCS, LIVE_TOPICS, LIVE_WANTED, ROOT, RUN_TIMEOUT_S, SYSIDS, LiveCapture, stop_live_run,
-                                watch_live)
+from tests.gcs.real_run import (
+    GCS,
+    LIVE_TOPICS,
+    LIVE_WANTED,
+    ROOT,
+    RUN_TIMEOUT_S,
+    SYSIDS,
+    LiveCapture,
+    stop_live_run,
+    watch_live,
+)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(RUN_TIMEOUT_S + 120)]
 
@@ -90,8 +100,11 @@ def test_every_json_message_validates_against_its_channel_schema(real_run):
 def test_foxglove_channels_use_the_official_schemas_and_names(real_run):
     from gcs.recording.schemas import FoxgloveSchema, foxglove_json_schema
 
-    expected = {"/tf": FoxgloveSchema.FRAME_TRANSFORMS, "/scene": FoxgloveSchema.SCENE_UPDATE,
-                "/log": FoxgloveSchema.LOG}
+    expected = {
+        "/tf": FoxgloveSchema.FRAME_TRANSFORMS,
+        "/scene": FoxgloveSchema.SCENE_UPDATE,
+        "/log": FoxgloveSchema.LOG,
+    }
     for i in SYSIDS:
         expected[f"/vehicle{i}/pose"] = expected[f"/vehicle{i}/reference"] = FoxgloveSchema.POSE_IN_FRAME
         expected[f"/vehicle{i}/location"] = FoxgloveSchema.LOCATION_FIX
@@ -150,8 +163,9 @@ def test_exported_tlog_reads_back_with_pymavlink_in_the_raw_channel_order(real_r
     from pymavlink import mavutil
 
     tlog = tmp_path / "flight.tlog"
-    proc = subprocess.run(GCS + ["export-tlog", str(real_run.log), str(tlog)], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        GCS + ["export-tlog", str(real_run.log), str(tlog)], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     raw_id = next(cid for cid, ch in real_run.channels.items() if ch.topic == "/mavlink/raw")
     raw = sorted(((t, json.loads(d)) for cid, t, d in real_run.records if cid == raw_id), key=lambda x: x[0])
@@ -167,8 +181,9 @@ def test_exported_tlog_reads_back_with_pymavlink_in_the_raw_channel_order(real_r
         conn.close()
     assert f"wrote {len(raw)} frames" in proc.stdout
     assert [m.get_type() for m in read if m.get_type() == "BAD_DATA"] == []
-    assert [(m.get_srcSystem(), m.get_msgId(), m.get_seq()) for m in read] == \
-        [(r["sysid"], r["msgid"], r["seq"]) for _, r in raw]
+    assert [(m.get_srcSystem(), m.get_msgId(), m.get_seq()) for m in read] == [
+        (r["sysid"], r["msgid"], r["seq"]) for _, r in raw
+    ]
     assert [bytes(m.get_msgbuf()) for m in read] == [base64.b64decode(r["data_base64"]) for _, r in raw]
     assert [int(round(m._timestamp * 1e6)) for m in read] == [t // 1000 for t, _ in raw]
     # and the decoded channels hold the same messages: per (sysid, direction, name) counts agree
@@ -181,8 +196,13 @@ def test_exported_tlog_reads_back_with_pymavlink_in_the_raw_channel_order(real_r
 
 
 def test_gcs_report_on_the_file_reproduces_the_reports_rms_values(real_run, tmp_path):
-    proc = subprocess.run(GCS + ["report", str(real_run.log), "--out", str(tmp_path), "--no-figures"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        GCS + ["report", str(real_run.log), "--out", str(tmp_path), "--no-figures"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     again = json.loads((tmp_path / "report.json").read_text())
     for s in map(str, SYSIDS):
@@ -194,8 +214,9 @@ def test_gcs_report_on_the_file_reproduces_the_reports_rms_values(real_run, tmp_
     md = (real_run.out / "report.md").read_text()
     for s in map(str, SYSIDS):
         assert re.search(rf"^\|\s*{s}\s*\|", md, re.MULTILINE), md  # a table row per vehicle
-    for png in ["trajectories_xy.png", "trajectories_3d.png"] + [f"vehicle{i}_{k}.png" for i in SYSIDS
-                                                                 for k in ("attitude", "position")]:
+    for png in ["trajectories_xy.png", "trajectories_3d.png"] + [
+        f"vehicle{i}_{k}.png" for i in SYSIDS for k in ("attitude", "position")
+    ]:
         assert (real_run.out / png).stat().st_size > 10_000, png
 
 
@@ -256,9 +277,25 @@ def test_ctrl_c_lands_every_vehicle_then_leaves_a_readable_log_and_a_report_mark
     from gcs.recording.logread import read_counters
 
     out = tmp_path / "out"
-    proc = subprocess.Popen(GCS + ["run", str(ROOT / "missions" / "thesis_3quad.toml"), "--out", str(out),
-                                   "--speedup", "4", "--base-port", "0", "--no-figures", "-q"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        GCS
+        + [
+            "run",
+            str(ROOT / "missions" / "thesis_3quad.toml"),
+            "--out",
+            str(out),
+            "--speedup",
+            "4",
+            "--base-port",
+            "0",
+            "--no-figures",
+            "-q",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     try:
         deadline = time.monotonic() + 180
@@ -284,8 +321,10 @@ def test_ctrl_c_lands_every_vehicle_then_leaves_a_readable_log_and_a_report_mark
     assert report["completed"] is False and report["interrupted"] is True and report["stopped_by_user"] is True
     assert any("stopped by the user" in e for e in report["errors"])
     assert set(report["vehicles"]) == {"1", "2", "3"}
-    assert all(v["engaged"] and v["landed"] and v["disarmed"] and v["ending"] == "landed_disarmed"
-               for v in report["vehicles"].values())
+    assert all(
+        v["engaged"] and v["landed"] and v["disarmed"] and v["ending"] == "landed_disarmed"
+        for v in report["vehicles"].values()
+    )
     assert report["formation"]["converged"] is False  # stopped before it could
     messages = report["messages"]
     assert messages["source"] == "link" and messages["rx"] == messages["logged_rx"] > 0
@@ -309,14 +348,50 @@ def test_gcs_fly_live_serves_the_flight_without_a_log_file(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp_path))
-    vehicles = [subprocess.Popen([sys.executable, "-m", "tests.gcs.fake_vehicle_sim", "run", "--sysid", str(v.sysid),
-                                  "--mavlink", f"udpout:127.0.0.1:{port}", "--home", f"{lat:.9f},{lon:.9f},{alt:.3f}",
-                                  "--speedup", "10"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL, start_new_session=True)
-                for v, (lat, lon, alt) in zip(mission.vehicles, mission.start_geodetic())]
-    gcs = subprocess.Popen(GCS + ["fly", str(ROOT / "missions" / "thesis_3quad.toml"), "--vehicle",
-                                  f"udpin:127.0.0.1:{port}", "--speedup", "10", "--live", "--live-port", "0", "-q"],
-                           cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    vehicles = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tests.gcs.fake_vehicle_sim",
+                "run",
+                "--sysid",
+                str(v.sysid),
+                "--mavlink",
+                f"udpout:127.0.0.1:{port}",
+                "--home",
+                f"{lat:.9f},{lon:.9f},{alt:.3f}",
+                "--speedup",
+                "10",
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        for v, (lat, lon, alt) in zip(mission.vehicles, mission.start_geodetic())
+    ]
+    gcs = subprocess.Popen(
+        GCS
+        + [
+            "fly",
+            str(ROOT / "missions" / "thesis_3quad.toml"),
+            "--vehicle",
+            f"udpin:127.0.0.1:{port}",
+            "--speedup",
+            "10",
+            "--live",
+            "--live-port",
+            "0",
+            "-q",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     capture, stop = LiveCapture(), threading.Event()
     watcher = None
     lines: list[str] = []
@@ -369,8 +444,14 @@ def test_replay_of_the_real_log_delivers_the_vehicles_frames_in_order(real_run):
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
     try:
-        proc = subprocess.run(GCS + ["replay", str(real_run.log), "--to", f"udpout:127.0.0.1:{sock.getsockname()[1]}",
-                                     "--rate", f"{rate:g}"], cwd=ROOT, capture_output=True, text=True, timeout=180)
+        proc = subprocess.run(
+            GCS
+            + ["replay", str(real_run.log), "--to", f"udpout:127.0.0.1:{sock.getsockname()[1]}", "--rate", f"{rate:g}"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
         listener.join(timeout=70)
     finally:
         sock.close()

@@ -67,8 +67,10 @@ def test_foxglove_channels_use_official_names_and_field_layouts(synth_log):
         assert by_topic[topic].name == name
         official = foxglove_json_schema(FoxgloveSchema(name))
         assert json.loads(by_topic[topic].data) == official
-    strict = {name: jsonschema.Draft7Validator(_strict(foxglove_json_schema(FoxgloveSchema(name))))
-              for name in set(FOXGLOVE_TOPICS.values())}
+    strict = {
+        name: jsonschema.Draft7Validator(_strict(foxglove_json_schema(FoxgloveSchema(name))))
+        for name in set(FOXGLOVE_TOPICS.values())
+    }
     seen = Counter()
     for schema, channel, message in msgs:
         if schema.name.startswith("foxglove."):
@@ -158,8 +160,12 @@ def test_undecodable_and_unpacked_messages_are_counted(tmp_path):
 
 def test_non_finite_foxglove_payload_is_refused(tmp_path):
     with FlightRecorder(tmp_path / "n.mcap", background_flush=False) as rec:
-        ok = rec.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, "/vehicle1/pose",
-                                 fx.pose_in_frame(10**18, [np.nan, 0, 0], [1, 0, 0, 0]), 10**18)
+        ok = rec.record_foxglove(
+            FoxgloveSchema.POSE_IN_FRAME,
+            "/vehicle1/pose",
+            fx.pose_in_frame(10**18, [np.nan, 0, 0], [1, 0, 0, 0]),
+            10**18,
+        )
         assert not ok and rec.counts().rejected == 1
 
 
@@ -180,17 +186,32 @@ def test_foxglove_helpers_for_many_vehicles_write_what_one_call_each_writes(tmp_
                 rec.record_references(t, sysids, pos + 1.0, quat)
             else:
                 for s, la, lo, al in zip(sysids, lats, lons, alts):
-                    rec.record_foxglove(FoxgloveSchema.LOCATION_FIX, fx.vehicle_topic(s, "location"),
-                                        fx.location_fix(t, la, lo, al, s), t, {"sysid": str(s)})
-                rec.record_foxglove(FoxgloveSchema.FRAME_TRANSFORMS, "/tf", fx.frame_transforms(t, sysids, pos, quat), t)
+                    rec.record_foxglove(
+                        FoxgloveSchema.LOCATION_FIX,
+                        fx.vehicle_topic(s, "location"),
+                        fx.location_fix(t, la, lo, al, s),
+                        t,
+                        {"sysid": str(s)},
+                    )
+                rec.record_foxglove(
+                    FoxgloveSchema.FRAME_TRANSFORMS, "/tf", fx.frame_transforms(t, sysids, pos, quat), t
+                )
                 for leaf, p in (("pose", pos), ("reference", pos + 1.0)):
                     for i, s in enumerate(sysids):
-                        rec.record_foxglove(FoxgloveSchema.POSE_IN_FRAME, fx.vehicle_topic(s, leaf),
-                                            fx.pose_in_frame(t, p[i], quat[i]), t, {"sysid": str(s)})
+                        rec.record_foxglove(
+                            FoxgloveSchema.POSE_IN_FRAME,
+                            fx.vehicle_topic(s, leaf),
+                            fx.pose_in_frame(t, p[i], quat[i]),
+                            t,
+                            {"sysid": str(s)},
+                        )
             counts = rec.counts()
         _, msgs = _read_all(path)
-        results[many] = (sorted((c.topic, c.schema_id, tuple(sorted(c.metadata.items())), bytes(m.data))
-                                for _, c, m in msgs), counts.other, counts.rejected)
+        results[many] = (
+            sorted((c.topic, c.schema_id, tuple(sorted(c.metadata.items())), bytes(m.data)) for _, c, m in msgs),
+            counts.other,
+            counts.rejected,
+        )
     assert results[True] == results[False]
     records, other, rejected = results[True]
     assert (other, rejected) == (2 + 1 + 3 + 3, 1)  # vehicle 3's location (NaN latitude) refused
@@ -206,9 +227,11 @@ def test_writing_after_close_is_an_error(tmp_path):
 
 def test_live_tracking_error_channels(synth_log):
     from tests.gcs.recording.synth import E_Z_M, LANDING_START_S, SETPOINT_START_S, T0_NS
+
     _, msgs = _read_all(synth_log.path)
     pos = [(m.log_time, json.loads(m.data)) for _, c, m in msgs if c.topic == "/vehicle2/tracking_error/position"]
     att = [(m.log_time, json.loads(m.data)) for _, c, m in msgs if c.topic == "/vehicle2/tracking_error/attitude"]
+
     def window(series):
         return [d for t, d in series if SETPOINT_START_S + 0.1 < (t - T0_NS) * 1e-9 < LANDING_START_S]
 
@@ -243,7 +266,7 @@ def test_data_section_and_summary_crcs(synth_log):
     blob = open(synth_log.path, "rb").read()
     footer_at = len(blob) - 8 - 29
     assert blob[footer_at] == 0x02
-    assert zlib.crc32(blob[footer.summary_start:footer_at + 1 + 8 + 16]) == footer.summary_crc
+    assert zlib.crc32(blob[footer.summary_start : footer_at + 1 + 8 + 16]) == footer.summary_crc
     assert struct.unpack_from("<I", blob, footer_at + 25)[0] == footer.summary_crc
 
 
@@ -275,6 +298,8 @@ def test_recording_a_datagram_at_once_writes_what_one_call_per_frame_writes(tmp_
     """record_mavlink_many (the receive path's batch) = record_mavlink per frame: same records, counts, errors."""
     batches = [(sysid, k, _datagram_frames(sysid, k)) for k in range(1, 40) for sysid in (1, 2)]
     assert all(len(frames) == 4 for _, _, frames in batches)
+    expected_records: list = []
+    expected_counts: dict = {}
     for path, many in ((tmp_path / "one.mcap", False), (tmp_path / "many.mcap", True)):
         with FlightRecorder(path, background_flush=False, chunk_size_bytes=4096) as rec:
             for sysid, k, frames in batches:
@@ -339,16 +364,22 @@ def test_mcap_writer_add_messages_writes_what_add_message_writes():
         records = [(cids[k % 3], 10_000 + (k * 7) % 50, 20_000 + k, b'{"k":%d}' % k, k) for k in range(400)]
         if batch:
             for i in range(0, len(records), 9):
-                w.add_messages(records[i:i + 9])
+                w.add_messages(records[i : i + 9])
         else:
             for cid, t, pub, data, seq in records:
                 w.add_message(cid, t, data, pub, seq)
         w.finish()
         stream.seek(0)
         reader = make_reader(stream, validate_crcs=True)
-        outputs.append(([(c.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
-                         for _, c, m in reader.iter_messages(log_time_order=False)],
-                        len(reader.get_summary().chunk_indexes)))
+        outputs.append(
+            (
+                [
+                    (c.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                    for _, c, m in reader.iter_messages(log_time_order=False)
+                ],
+                len(reader.get_summary().chunk_indexes),
+            )
+        )
     assert outputs[0][0] == outputs[1][0] and len(outputs[0][0]) == 400
     assert outputs[0][1] > 5 and outputs[1][1] > 5  # several chunks either way
     with pytest.raises(KeyError):

@@ -69,7 +69,9 @@ def test_sigkilled_writer_loses_at_most_one_second(tmp_path):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "tests.gcs.recording.crash_writer", str(path), str(rate_hz), "30"],
-        cwd=REPO, stdout=subprocess.PIPE, text=True,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         deadline = time.monotonic() + 5.0
@@ -91,8 +93,10 @@ def test_sigkilled_writer_loses_at_most_one_second(tmp_path):
     res = recover_mcap(path, out)
     assert not res.was_complete
     with open(out, "rb") as f:
-        boots = [json.loads(m.data)["time_boot_ms"]
-                 for _s, _c, m in make_reader(f, validate_crcs=True).iter_messages(topics=["/mavlink/1/rx/ATTITUDE"])]
+        boots = [
+            json.loads(m.data)["time_boot_ms"]
+            for _s, _c, m in make_reader(f, validate_crcs=True).iter_messages(topics=["/mavlink/1/rx/ATTITUDE"])
+        ]
     # A prefix of what was written, missing at most one second of messages
     # (the writer may have recorded up to one more batch than it printed).
     assert boots == list(range(len(boots)))

@@ -29,8 +29,13 @@ def _frames(times_ns):
 
 def test_scheduler_keeps_recorded_spacing_divided_by_rate():
     clock, sent = FakeClock(), []
-    res = replay_frames(_frames([0, 1_000_000_000, 1_500_000_000, 3_500_000_000]), sent.append,
-                        rate=2.0, monotonic_s=clock.monotonic, wait=clock.wait)
+    res = replay_frames(
+        _frames([0, 1_000_000_000, 1_500_000_000, 3_500_000_000]),
+        sent.append,
+        rate=2.0,
+        monotonic_s=clock.monotonic,
+        wait=clock.wait,
+    )
     assert sent == [b"\x00", b"\x01", b"\x02", b"\x03"]
     assert clock.waits == [0.5, 0.25, 1.0]
     assert res.frames == 4 and not res.stopped and res.log_span_s == 3.5

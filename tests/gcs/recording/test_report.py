@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from gcs.cli import main as gcs_main
 from clikit.errors import UserError
+from gcs.cli import main as gcs_main
 from gcs.recording.report import build_report, state_at
 from gcs.tracking import interp_at, rms, tracking_errors
 from tests.gcs.recording.synth import expected_rms, write_synthetic_log
@@ -57,8 +57,9 @@ def test_rms_from_synthetic_log_with_known_errors(synth_log, tmp_path):
 
 
 def test_report_merges_into_existing_json(synth_log, tmp_path):
-    (tmp_path / "report.json").write_text(json.dumps({
-        "formation": {"converged": True}, "vehicles": {"1": {"final_error_m": 0.2}}}))
+    (tmp_path / "report.json").write_text(
+        json.dumps({"formation": {"converged": True}, "vehicles": {"1": {"final_error_m": 0.2}}})
+    )
     build_report(synth_log.path, tmp_path, figures=False)
     data = json.loads((tmp_path / "report.json").read_text())
     assert data["formation"] == {"converged": True}
@@ -77,8 +78,16 @@ def test_counts_fall_back_to_the_log_without_link_counters(tmp_path):
 def test_figures_are_written(synth_log, tmp_path):
     rep = build_report(synth_log.path, tmp_path, figures=True)
     names = sorted(p.name for p in rep.figures)
-    assert names == sorted(["trajectories_xy.png", "trajectories_3d.png", "vehicle1_attitude.png",
-                            "vehicle1_position.png", "vehicle2_attitude.png", "vehicle2_position.png"])
+    assert names == sorted(
+        [
+            "trajectories_xy.png",
+            "trajectories_3d.png",
+            "vehicle1_attitude.png",
+            "vehicle1_position.png",
+            "vehicle2_attitude.png",
+            "vehicle2_position.png",
+        ]
+    )
     for p in rep.figures:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -1,3 +1,5 @@
+import json
+
 import jsonschema
 import pytest
 from hypothesis import given, settings
@@ -11,7 +13,6 @@ from gcs.recording.schemas import (
     mavlink_json_schema,
     mavlink_message_class,
 )
-import json
 
 ALL_NAMES = sorted(cls.msgname for cls in mav.mavlink_map.values())
 
@@ -65,12 +66,19 @@ any_float = st.floats(width=32)
 
 
 @settings(max_examples=60, deadline=None)
-@given(roll=any_float, pitch=finite, q=st.lists(any_float, min_size=4, max_size=4),
-       boot=st.integers(0, 2**32 - 1), mask=st.integers(0, 255))
+@given(
+    roll=any_float,
+    pitch=finite,
+    q=st.lists(any_float, min_size=4, max_size=4),
+    boot=st.integers(0, 2**32 - 1),
+    mask=st.integers(0, 255),
+)
 def test_encoded_messages_round_trip_and_validate(roll, pitch, q, boot, mask):
     link = mav.MAVLink(None, srcSystem=3, srcComponent=1)
-    for msg in (mav.MAVLink_attitude_message(boot, roll, pitch, 0.0, 0.0, 0.0, 0.0),
-                mav.MAVLink_attitude_target_message(boot, mask, q, 0.0, 0.0, 0.0, 0.0)):
+    for msg in (
+        mav.MAVLink_attitude_message(boot, roll, pitch, 0.0, 0.0, 0.0, 0.0),
+        mav.MAVLink_attitude_target_message(boot, mask, q, 0.0, 0.0, 0.0, 0.0),
+    ):
         d = link.decode(bytearray(msg.pack(link)))
         doc = json.loads(_MavlinkEncoder(type(d))(d))
         jsonschema.validate(doc, mavlink_json_schema(d.get_type()))

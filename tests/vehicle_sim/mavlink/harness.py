@@ -77,9 +77,14 @@ class Harness:
         self.transport = MemoryTransport()
         codec = Codec(self.autopilot.dialect, sysid=1, compid=1, signing_key=self.signing_key)
         self.session = LinkSession(self.transport, codec)
-        self.node = VehicleNode(batch, 0, self.autopilot, [self.session],
-                                NodeConfig(sysid=1, home=HOME, origin_delay_s=self.origin_delay_s,
-                                           ready_delay_s=self.ready_delay_s), estimator=self.estimator)
+        self.node = VehicleNode(
+            batch,
+            0,
+            self.autopilot,
+            [self.session],
+            NodeConfig(sysid=1, home=HOME, origin_delay_s=self.origin_delay_s, ready_delay_s=self.ready_delay_s),
+            estimator=self.estimator,
+        )
         self.runner = Runner(batch, [self.node], PacedClock(1.0))
         self.batch = batch
         self.gcs = self.dialect.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -151,10 +156,21 @@ class Harness:
         assert len(acks) == 1
         return acks[0].result
 
-    def setpoint_local(self, type_mask: int, frame: int = 1, pos=(NAN, NAN, NAN), vel=(NAN, NAN, NAN),
-                       acc=(NAN, NAN, NAN), yaw: float = NAN, yaw_rate: float = NAN) -> None:
-        self.send(self.dialect.MAVLink_set_position_target_local_ned_message(
-            int(self.node.t_s * 1000), 1, 1, frame, type_mask, *pos, *vel, *acc, yaw, yaw_rate))
+    def setpoint_local(
+        self,
+        type_mask: int,
+        frame: int = 1,
+        pos=(NAN, NAN, NAN),
+        vel=(NAN, NAN, NAN),
+        acc=(NAN, NAN, NAN),
+        yaw: float = NAN,
+        yaw_rate: float = NAN,
+    ) -> None:
+        self.send(
+            self.dialect.MAVLink_set_position_target_local_ned_message(
+                int(self.node.t_s * 1000), 1, 1, frame, type_mask, *pos, *vel, *acc, yaw, yaw_rate
+            )
+        )
 
     def set_mode_px4(self, main: int, sub: int = 0) -> int:
         return self.command(176, 1, main, sub)

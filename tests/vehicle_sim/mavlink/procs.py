@@ -46,8 +46,9 @@ def vehicle_cmd(*args: str) -> list[str]:
 @contextlib.contextmanager
 def vehicle(*args: str, stderr=subprocess.DEVNULL) -> Iterator[subprocess.Popen]:
     """Run ``vehicle-sim run ARGS`` for the duration of the block; always stopped (SIGTERM, then SIGKILL)."""
-    proc = subprocess.Popen(vehicle_cmd(*args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        vehicle_cmd(*args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True
+    )
     try:
         yield proc
     finally:
@@ -65,8 +66,9 @@ class Gcs:
 
     def __init__(self, dialect: str = "common", **kw) -> None:
         self.port = free_udp_port()
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=255,
-                                               source_component=190, dialect=dialect, **kw)
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{self.port}", source_system=255, source_component=190, dialect=dialect, **kw
+        )
         self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
 
     @property
@@ -97,8 +99,9 @@ class Gcs:
         self.mav.command_long_send(sysid, 1, cmd, 0, *p)
         return self.wait("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd and m.get_srcSystem() == sysid)
 
-    def command_until_accepted(self, sysid: int, cmd: int, *params: float, attempts: int = 30,
-                               pause_s: float = 0.3) -> bool:
+    def command_until_accepted(
+        self, sysid: int, cmd: int, *params: float, attempts: int = 30, pause_s: float = 0.3
+    ) -> bool:
         for _ in range(attempts):
             ack = self.command(sysid, cmd, *params)
             if ack is not None and ack.result == 0:

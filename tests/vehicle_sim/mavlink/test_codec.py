@@ -13,10 +13,10 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common
 
 from clikit.errors import UserError
+from mavwire.keys import load_key_file, parse_key
 from vehicle_sim.mavlink import protocol
 from vehicle_sim.mavlink.codec import Codec, Dialect, MessageSpec, signing_timestamp_now
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind, ParamSetError, ParamStore
-from mavwire.keys import load_key_file, parse_key
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import LinkScheme, parse_link_url
 
@@ -115,8 +115,12 @@ def test_signing_accepts_signed_rejects_unsigned_wrong_replayed_and_stale():
     radio = common.MAVLink_radio_status_message(0, 0, 0, 0, 0, 0, 0)
     assert len(dec.feed(pack(gcs(), radio), framed=True)) == 1  # RADIO_STATUS may come unsigned
     # Outgoing frames are signed with the key.
-    out = vehicle.encode(MessageSpec("HEARTBEAT", {"type": 2, "autopilot": 12, "base_mode": 1, "custom_mode": 0,
-                                                   "system_status": 3, "mavlink_version": 3}))
+    out = vehicle.encode(
+        MessageSpec(
+            "HEARTBEAT",
+            {"type": 2, "autopilot": 12, "base_mode": 1, "custom_mode": 0, "system_status": 3, "mavlink_version": 3},
+        )
+    )
     rx = common.MAVLink(None)
     rx.signing.secret_key = KEY
     assert rx.parse_buffer(out)[0]._signed
@@ -143,8 +147,10 @@ def test_key_files(tmp_path):
 
 def test_param_store_types_ranges_and_encodings():
     seen = []
-    defs = [ParamDef("A_INT", ParamKind.INT32, 3, 0, 10), ParamDef("B_REAL", ParamKind.REAL32, 1.5, 0.0, 2.0,
-                                                                     on_set=seen.append)]
+    defs = [
+        ParamDef("A_INT", ParamKind.INT32, 3, 0, 10),
+        ParamDef("B_REAL", ParamKind.REAL32, 1.5, 0.0, 2.0, on_set=seen.append),
+    ]
     px4 = ParamStore(defs, ParamEncoding.BYTEWISE)
     apm = ParamStore(defs, ParamEncoding.C_CAST)
     value, ptype = px4.wire_value("A_INT")

@@ -47,9 +47,11 @@ def test_px4_process_rates_flight_and_clean_shutdown():
 def test_three_vehicles_side_by_side():
     gcss = [Gcs() for _ in range(3)]
     try:
-        with vehicle("--sysid", "1", "--mavlink", gcss[0].url(), "--speedup", "4", "--estimator-delay", "0"), \
-             vehicle("--sysid", "2", "--mavlink", gcss[1].url(), "--speedup", "4", "--estimator-delay", "0"), \
-             vehicle("--sysid", "3", "--mavlink", gcss[2].url(), "--speedup", "4", "--estimator-delay", "0"):
+        with (
+            vehicle("--sysid", "1", "--mavlink", gcss[0].url(), "--speedup", "4", "--estimator-delay", "0"),
+            vehicle("--sysid", "2", "--mavlink", gcss[1].url(), "--speedup", "4", "--estimator-delay", "0"),
+            vehicle("--sysid", "3", "--mavlink", gcss[2].url(), "--speedup", "4", "--estimator-delay", "0"),
+        ):
             for i, g in enumerate(gcss, start=1):
                 hb = g.wait("HEARTBEAT", 20)
                 assert hb is not None and hb.get_srcSystem() == i
@@ -75,20 +77,26 @@ def test_signing_over_the_wire(tmp_path):
     gcs = Gcs()
     try:
         gcs.mav.signing.secret_key = None
-        with vehicle("--mavlink", gcs.url(), "--speedup", "5", "--estimator-delay", "0",
-                     "--signing-key", str(key_file)):
+        with vehicle(
+            "--mavlink", gcs.url(), "--speedup", "5", "--estimator-delay", "0", "--signing-key", str(key_file)
+        ):
             assert gcs.wait("HEARTBEAT", 20) is not None
             ack = gcs.command(1, 512, 148, timeout_s=2)  # unsigned: dropped, no answer
             assert ack is None
-            gcs.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda *_: True,
-                                   initial_timestamp=signing_timestamp_now(time.time()))
+            gcs.conn.setup_signing(
+                key,
+                sign_outgoing=True,
+                allow_unsigned_callback=lambda *_: True,
+                initial_timestamp=signing_timestamp_now(time.time()),
+            )
             ack = gcs.command(1, 512, 148)
             assert ack is not None and ack.result == 0 and ack._signed
     finally:
         gcs.close()
     os.chmod(key_file, 0o644)
-    out = subprocess.run(vehicle_cmd("--signing-key", str(key_file)), cwd=REPO, capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        vehicle_cmd("--signing-key", str(key_file)), cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2
     assert "other users" in out.stderr and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
@@ -120,8 +128,7 @@ def test_garbage_datagrams_then_a_command():
 def test_ardupilot_process_guided_arm_takeoff_target():
     gcs = Gcs(dialect="ardupilotmega")
     try:
-        with vehicle("--profile", "ardupilot", "--mavlink", gcs.url(), "--speedup", "5",
-                     "--estimator-delay", "1"):
+        with vehicle("--profile", "ardupilot", "--mavlink", gcs.url(), "--speedup", "5", "--estimator-delay", "1"):
             hb = gcs.wait("HEARTBEAT", 20)
             assert hb is not None and hb.autopilot == 3
             assert gcs.wait("ATTITUDE", 2) is None  # nothing streamed before we speak
@@ -131,16 +138,21 @@ def test_ardupilot_process_guided_arm_takeoff_target():
             assert gcs.command_until_accepted(1, 400, 1)
             assert gcs.command(1, 22, 0, 0, 0, 0, 0, 0, 3.0).result == 0
             assert gcs.wait("GLOBAL_POSITION_INT", 20, cond=lambda m: m.relative_alt > 2900) is not None
-            gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0b110111111000, 3.0, 0, -3.0,
-                                                       0, 0, 0, 0, 0, 0, 0, 0)
+            gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0b110111111000, 3.0, 0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0)
             assert gcs.wait("LOCAL_POSITION_NED", 20, cond=lambda m: abs(m.x - 3.0) < 0.1) is not None
     finally:
         gcs.close()
 
 
 def test_bad_command_line_is_one_line():
-    for args in (["--sysid", "300"], ["--home", "91,0,0"], ["--mavlink", "carrier-pigeon:1:2"],
-                 ["--airframe", "/no/such.toml"], ["--wind-mean", "5"], ["--speedup", "-1"]):
+    for args in (
+        ["--sysid", "300"],
+        ["--home", "91,0,0"],
+        ["--mavlink", "carrier-pigeon:1:2"],
+        ["--airframe", "/no/such.toml"],
+        ["--wind-mean", "5"],
+        ["--speedup", "-1"],
+    ):
         out = subprocess.run(vehicle_cmd(*args), cwd=REPO, capture_output=True, text=True, timeout=60)
         assert out.returncode == 2, args
         assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
@@ -148,8 +160,13 @@ def test_bad_command_line_is_one_line():
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
-        out = subprocess.run(vehicle_cmd("--mavlink", f"udpin:127.0.0.1:{taken.getsockname()[1]}"), cwd=REPO,
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            vehicle_cmd("--mavlink", f"udpin:127.0.0.1:{taken.getsockname()[1]}"),
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert out.returncode == 2 and "cannot bind" in out.stderr and "Traceback" not in out.stderr
 
 
@@ -159,8 +176,22 @@ def test_ground_truth_log(tmp_path):
     path = tmp_path / "truth.mcap"
     gcs = Gcs()
     try:
-        with vehicle("--mavlink", gcs.url(), "--speedup", "5", "--estimator-delay", "0", "--log", str(path),
-                     "--wind", "light", "--wind-mean", "3,270", "--sysid", "4") as proc:
+        with vehicle(
+            "--mavlink",
+            gcs.url(),
+            "--speedup",
+            "5",
+            "--estimator-delay",
+            "0",
+            "--log",
+            str(path),
+            "--wind",
+            "light",
+            "--wind-mean",
+            "3,270",
+            "--sysid",
+            "4",
+        ) as proc:
             assert gcs.wait("HEARTBEAT", 20) is not None
             time.sleep(1.0)
             proc.send_signal(2)  # SIGINT
@@ -201,8 +232,20 @@ def test_count_runs_several_vehicles_in_one_process():
         except OSError:
             continue
     try:
-        with vehicle("--sysid", "5", "--count", "2", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "4",
-                     "--estimator-delay", "0", "--spacing", "4"):
+        with vehicle(
+            "--sysid",
+            "5",
+            "--count",
+            "2",
+            "--mavlink",
+            f"udpout:127.0.0.1:{port}",
+            "--speedup",
+            "4",
+            "--estimator-delay",
+            "0",
+            "--spacing",
+            "4",
+        ):
             origins = []
             for i, c in enumerate(conns):
                 hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=20)
@@ -211,8 +254,9 @@ def test_count_runs_several_vehicles_in_one_process():
                 origins.append(o)
             # The second vehicle's origin (its spawn point) is 4 m east of the first's.
             first = GeodeticPoint(origins[0].latitude * 1e-7, origins[0].longitude * 1e-7, origins[0].altitude * 1e-3)
-            east, north, _up = enu_from_geodetic(origins[1].latitude * 1e-7, origins[1].longitude * 1e-7,
-                                                 origins[1].altitude * 1e-3, first)
+            east, north, _up = enu_from_geodetic(
+                origins[1].latitude * 1e-7, origins[1].longitude * 1e-7, origins[1].altitude * 1e-3, first
+            )
             assert east == pytest.approx(4.0, abs=0.02) and abs(north) < 0.02
     finally:
         for c in conns:

@@ -127,13 +127,25 @@ def _read_until(proc: subprocess.Popen, needle: str, timeout_s: float, sink: lis
 def test_mavproxy_fetches_parameters_sets_one_and_changes_mode(tmp_path: Path):
     port = free_udp_port()
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
-    with vehicle("--profile", "ardupilot", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "3",
-                 "--estimator-delay", "0"):
+    with vehicle(
+        "--profile", "ardupilot", "--mavlink", f"udpout:127.0.0.1:{port}", "--speedup", "3", "--estimator-delay", "0"
+    ):
         proc = subprocess.Popen(
-            [sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{port}",
-             "--default-modules=cmdlong,mode,param,signing", "--state-basedir", str(tmp_path)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path, bufsize=0,
-            start_new_session=True)
+            [
+                sys.executable,
+                str(mavproxy),
+                f"--master=udpin:127.0.0.1:{port}",
+                "--default-modules=cmdlong,mode,param,signing",
+                "--state-basedir",
+                str(tmp_path),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            cwd=tmp_path,
+            bufsize=0,
+            start_new_session=True,
+        )
         out: list[str] = []
         try:
             assert _read_until(proc, "online system 1", 30.0, out), "".join(out)

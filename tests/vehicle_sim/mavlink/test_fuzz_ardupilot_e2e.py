@@ -47,10 +47,24 @@ def _position(gcs: Gcs):
 
 def test_ardupilot_vehicle_survives_hostile_frames_while_holding_guided_target():
     gcs = Gcs(dialect="ardupilotmega")
-    cmd = [sys.executable, "-m", "vehicle_sim", "-v", "run", "--profile", "ardupilot", "--mavlink", gcs.url(),
-           "--speedup", "1", "--estimator-delay", "0"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "vehicle_sim",
+        "-v",
+        "run",
+        "--profile",
+        "ardupilot",
+        "--mavlink",
+        gcs.url(),
+        "--speedup",
+        "1",
+        "--estimator-delay",
+        "0",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     try:
         assert gcs.wait("HEARTBEAT", 20) is not None
         gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # ArduPilot streams telemetry once it hears the link

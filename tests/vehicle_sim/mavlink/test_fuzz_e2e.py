@@ -49,10 +49,22 @@ def _position(gcs: Gcs):
 
 def test_vehicle_survives_hostile_frames_while_holding_offboard_target():
     gcs = Gcs()
-    cmd = [sys.executable, "-m", "vehicle_sim", "-v", "run", "--mavlink", gcs.url(), "--speedup", "1",
-           "--estimator-delay", "0"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "vehicle_sim",
+        "-v",
+        "run",
+        "--mavlink",
+        gcs.url(),
+        "--speedup",
+        "1",
+        "--estimator-delay",
+        "0",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     try:
         assert gcs.wait("HEARTBEAT", 20) is not None
         assert gcs.command(1, 511, 32, 50_000).result == 0  # LOCAL_POSITION_NED at 20 Hz

@@ -102,8 +102,11 @@ def test_ardupilot_gcs_failsafe_after_fs_gcs_timeout(enable, mode_after):
     gcs_heartbeat(h)
     set_int(h, "FS_GCS_ENABLE", enable)
     set_real(h, "FS_GCS_TIMEOUT", 3.0)
-    h.send(h.dialect.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, POS_ONLY, 2.0, 0, -3.0,
-                                                                   0, 0, 0, 0, 0, 0, 0, 0))
+    h.send(
+        h.dialect.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, POS_ONLY, 2.0, 0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     gcs_heartbeat(h)
     h.run(0.1)
     h.clear()

@@ -132,7 +132,7 @@ def test_start_up_order_and_health_never_contradict_arming(profile):
     h = Harness(profile, origin_delay_s=1.0, ready_delay_s=2.0, estimator=est)
     h.send(h.dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))  # ArduPilot streams after a packet
     seen: list[str] = []
-    gps_ok = home = False
+    gps_ok = home = ready_now = False
     gps_ok_at = origin_at = None
     results = []
     for step in range(60):  # 3 s in 0.05 s steps
@@ -165,8 +165,9 @@ def test_start_up_order_and_health_never_contradict_arming(profile):
     assert all(r != ACCEPTED for ok, r in results[:-1]) and all(not ok for ok, _ in results[:-1])
     assert len(results) > 10  # arming was tried (and refused) all along the start-up
     origin_text, ready_text = h.node.ap.estimator_texts()
-    assert seen.index(origin_text) < seen.index("GPS_GLOBAL_ORIGIN") < seen.index("HOME_POSITION") \
-        < seen.index(ready_text)
+    assert (
+        seen.index(origin_text) < seen.index("GPS_GLOBAL_ORIGIN") < seen.index("HOME_POSITION") < seen.index(ready_text)
+    )
     assert origin_at is not None and (origin_at + 1) * 0.05 == pytest.approx(1.0, abs=0.06)
     if profile == "px4":  # the estimator's GPS checks: healthy with the position estimate
         assert (gps_ok_at + 1) * 0.05 == pytest.approx(2.0, abs=0.3)
@@ -221,8 +222,9 @@ def test_gps_raw_int_of_the_perfect_state_claims_no_error():
     assert _ned_of(raw.lat, raw.lon, raw.alt) == pytest.approx(_true_ned(h), abs=2e-3)
 
 
-@pytest.mark.parametrize("profile, report, other", [("px4", "ESTIMATOR_STATUS", 193),
-                                                    ("ardupilot", "EKF_STATUS_REPORT", 230)])
+@pytest.mark.parametrize(
+    "profile, report, other", [("px4", "ESTIMATOR_STATUS", 193), ("ardupilot", "EKF_STATUS_REPORT", 230)]
+)
 def test_estimator_report_follows_the_start_up(profile, report, other):
     est = Estimator.seeded(EstimatorConfig(), [5], TICK_S)
     h = Harness(profile, origin_delay_s=1.0, ready_delay_s=2.0, estimator=est)
@@ -252,10 +254,15 @@ def test_the_pre_arm_check_bit_is_where_the_autopilot_puts_it(profile, in_presen
     masks = []  # (present, enabled, healthy) of the pre-arm check bit, per SYS_STATUS
     for _ in range(60):  # 3 s in 0.05 s steps
         h.run(0.05)
-        masks += [(bool(m.onboard_control_sensors_present & PREARM_CHECK),
-                   bool(m.onboard_control_sensors_enabled & PREARM_CHECK),
-                   bool(m.onboard_control_sensors_health & PREARM_CHECK))
-                  for m in h.received if m.get_type() == "SYS_STATUS"]
+        masks += [
+            (
+                bool(m.onboard_control_sensors_present & PREARM_CHECK),
+                bool(m.onboard_control_sensors_enabled & PREARM_CHECK),
+                bool(m.onboard_control_sensors_health & PREARM_CHECK),
+            )
+            for m in h.received
+            if m.get_type() == "SYS_STATUS"
+        ]
         h.clear()
     assert len(masks) >= 2
     assert masks[0] == (in_present_and_enabled, in_present_and_enabled, False)  # not armable at boot

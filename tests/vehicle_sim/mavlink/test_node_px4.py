@@ -308,8 +308,11 @@ def test_global_int_setpoints_and_terrain_rejected():
     lat_i, lon_i = int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7))
 
     def global_sp(frame, alt):
-        h.send(h.dialect.MAVLink_set_position_target_global_int_message(
-            0, 1, 1, frame, POS_ONLY, lat_i, lon_i, alt, 0, 0, 0, 0, 0, 0, 0, 0))
+        h.send(
+            h.dialect.MAVLink_set_position_target_global_int_message(
+                0, 1, 1, frame, POS_ONLY, lat_i, lon_i, alt, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     for _ in range(5):
         global_sp(6, 3.0)  # relative altitude

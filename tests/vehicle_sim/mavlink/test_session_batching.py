@@ -22,8 +22,18 @@ class _Recorder:
 
 
 def _attitude(t_ms: int) -> MessageSpec:
-    return MessageSpec("ATTITUDE", {"time_boot_ms": t_ms, "roll": 0.1, "pitch": 0.2, "yaw": 0.3,
-                                    "rollspeed": 0.01, "pitchspeed": 0.02, "yawspeed": 0.03})
+    return MessageSpec(
+        "ATTITUDE",
+        {
+            "time_boot_ms": t_ms,
+            "roll": 0.1,
+            "pitch": 0.2,
+            "yaw": 0.3,
+            "rollspeed": 0.01,
+            "pitchspeed": 0.02,
+            "yawspeed": 0.03,
+        },
+    )
 
 
 def test_messages_share_datagrams_up_to_the_budget_and_decode_one_by_one():

@@ -52,8 +52,12 @@ def _attacks(mav) -> list[bytes]:
     return [
         _pack(mav, common.MAVLink_command_long_message(1, 1, 400, 0, 1, 21196, 0, 0, 0, 0, 0)),
         _pack(mav, common.MAVLink_command_long_message(1, 1, 176, 0, 1, PX4_OFFBOARD, 0, 0, 0, 0, 0)),
-        _pack(mav, common.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, 1, 0b110111111000, 5.0, 5.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0)),
+        _pack(
+            mav,
+            common.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, 0b110111111000, 5.0, 5.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0
+            ),
+        ),
         _pack(mav, common.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 500.0)),
         _pack(mav, common.MAVLink_set_mode_message(1, 1, PX4_OFFBOARD << 16)),
     ]
@@ -80,10 +84,24 @@ def test_rogue_sender_without_key_with_wrong_key_or_replaying_cannot_arm_switch_
         gcs.conn.write(_pack(genuine, common.MAVLink_command_long_message(1, 1, cmd, 0, *p)))
         return gcs.wait("COMMAND_ACK", 5, cond=lambda m: m.command == cmd)
 
-    cmd = [sys.executable, "-m", "vehicle_sim", "-v", "run", "--mavlink", gcs.url(), "--speedup", "2",
-           "--estimator-delay", "0", "--signing-key", str(key_file)]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "vehicle_sim",
+        "-v",
+        "run",
+        "--mavlink",
+        gcs.url(),
+        "--speedup",
+        "2",
+        "--estimator-delay",
+        "0",
+        "--signing-key",
+        str(key_file),
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     rogue_frames = 0
     try:
         assert gcs.wait("HEARTBEAT", 20) is not None
