@@ -12,9 +12,17 @@ intensity. Writes
   moderate-turbulence tables, the IB targets with pass/fail, and links to the figures
   (each scenario's PNGs in ``DIR/<scenario>/``).
 
+Columns: the default flies the realistic profile (the ``os4`` airframe, its 20 ms motor lag)
+on the true state (the thesis missions' ``estimator = "perfect"``) into ``DIR``;
+``--profile thesis`` flies the thesis-conditions profile (the ``os4_thesis`` airframe: ideal
+motors, SPEC §2) into ``DIR/thesis_conditions/``, ``--estimator realistic`` flies with the
+simulated estimator on (SPEC §7.1) into ``DIR/estimator_on/``. ``DIR/thesis.md`` shows every
+column flown beside the thesis's values (``--render`` rewrites it from the JSON files).
+
 It is a benchmark, not a test: nothing is asserted. Usage::
 
     python bench/thesis.py [--out DIR] [--speedup S] [--quick] [--seed N]
+                           [--profile realistic|thesis] [--estimator perfect|realistic]
 
 ``--quick`` flies only the 3-vehicle scenarios, calm and light.
 """
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import subprocess
 import sys
 import time
@@ -153,12 +162,35 @@ def scenarios(quick: bool) -> list[tuple[int, str, str]]:
 TOLERANCE_BY_WIND_M = {"moderate": 0.05}
 
 
-def mission_for(n: int, wind: str, out: Path) -> Path:
-    """The thesis mission, or for winds in TOLERANCE_BY_WIND_M a copy with wider tolerances."""
+#: Columns of the tables: key -> (label, airframe, estimator). The first is the default, written to
+#: DIR itself; the others to DIR/<key>/.
+COLUMNS: dict[str, tuple[str, str, str]] = {
+    "realistic": ("ours", "os4", "perfect"),
+    "thesis_conditions": ("ours, thesis conditions", "os4_thesis", "perfect"),
+    "estimator_on": ("ours, estimator on", "os4", "realistic"),
+}
+PROFILE_AIRFRAME = {"realistic": "os4", "thesis": "os4_thesis"}
+
+
+def column_for(profile: str, estimator: str) -> str:
+    """The COLUMNS key of a profile and an estimator (one of them non-default at a time)."""
+    airframe = PROFILE_AIRFRAME[profile]
+    for key, (_, af, est) in COLUMNS.items():
+        if (af, est) == (airframe, estimator):
+            return key
+    raise ValueError(f"no column for --profile {profile} --estimator {estimator} (change one of them at a time)")
+
+
+def column_dir(out: Path, key: str) -> Path:
+    return out if key == next(iter(COLUMNS)) else out / key
+
+
+def mission_for(n: int, wind: str, out: Path, column: str = "realistic") -> Path:
+    """The thesis mission, or a copy: wider tolerances for winds in TOLERANCE_BY_WIND_M, the
+    column's airframe and estimator where they differ from the mission's."""
     base = ROOT / "missions" / f"thesis_{n}quad.toml"
+    _, airframe, estimator = COLUMNS[column]
     tol = TOLERANCE_BY_WIND_M.get(wind)
-    if tol is None:
-        return base
     text = base.read_text("utf-8")
     if "\n[formation]\n" not in text:
         raise RuntimeError(f"{base}: no [formation] section to widen the tolerances in")
@@ -167,11 +199,11 @@ def mission_for(n: int, wind: str, out: Path) -> Path:
     )
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"thesis_{n}quad_{wind}.toml"
-    path.write_text(text, "utf-8")
+    path.write_text(new, "utf-8")
     return path
 
 
-def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int) -> dict:
+def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int, column: str = "realistic") -> dict:
     """One ``gcs run``; returns its record (report, exit code, wall time)."""
     name = scenario_name(n, controller, wind)
     cmd = [
@@ -222,18 +254,23 @@ def _f(v) -> str:
     return "n/a" if v is None else f"{v:.4f}"
 
 
-def table_md(results: dict, n: int, wind: str, columns: list[tuple[str, dict | None]]) -> list[str]:
-    """Rows: the six errors; columns: per vehicle and controller, ours | thesis."""
+SHORT = {"realistic": "ours", "thesis_conditions": "ours (thesis cond.)", "estimator_on": "ours (est. on)"}
+
+
+def table_md(flown: dict[str, dict], n: int, wind: str, columns: list[tuple[str, tuple | None]]) -> list[str]:
+    """Rows: the six errors; columns: per vehicle and controller, each flown column of ours, then the thesis's."""
+    keys = [k for k in COLUMNS if k in flown]
     head = ["Error"]
-    for label, _ in columns:
-        head += [f"{label} ours", f"{label} thesis"] if _ is not None else [f"{label} ours"]
+    for label, thesis in columns:
+        head += [f"{label} {SHORT[k]}" for k in keys] + ([f"{label} thesis"] if thesis is not None else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for k, axis in enumerate(AXES):
         cells = [AXIS_LABEL[axis]]
         for label, thesis in columns:
             sysid, controller = label.split(". ")
-            r = _rms(results, n, controller.lower(), wind, int(sysid))
-            cells.append(_f(r.get(axis) if r else None))
+            for key in keys:
+                r = _rms(flown[key], n, controller.lower(), wind, int(sysid))
+                cells.append(_f(r.get(axis) if r else None))
             if thesis is not None:
                 cells.append(_f(thesis[k]))
         lines.append("| " + " | ".join(cells) + " |")
@@ -288,24 +325,45 @@ def targets_md(results: dict) -> list[str]:
     return lines
 
 
-DIAGNOSIS = """\
-## Why the IB attitude (and 5-vehicle e_X/e_Y) targets are missed
+def _g(v, digits: int = 4) -> str:
+    return "n/a" if v is None else (f"{v:.{digits}f}" if isinstance(v, float) else str(v))
 
-The attitude RMS is taken against ATTITUDE_TARGET, the position controller's raw attitude
-setpoint (SPEC §6), and it is a transient of the first seconds of the formation, when that
-setpoint moves fastest. The attitude loop trails its raw setpoint by about 50 ms: the IB command
-filter's 2 zeta/omega (33 ms at its default 60 rad/s, critically damped) plus the airframe's 20 ms
-motor lag, which the design does not model. The coordinator's jerk limit (10 m/s^3, needed for
-convergence) lets the setpoint tilt at up to about 1 rad/s, and the error is that lag times that
-tilt rate. A faster command filter lowers the attitude error but raises e_Z past its target
-(docs/gains.md); a gentler coordinator (a_max 1.5 m/s^2, jerk 2 m/s^3) makes the jerk-limited
-virtual masses limit-cycle instead of converging. The thesis's sub-3.5 mrad figures imply a far
-gentler reference than a formation that converges within tens of seconds from its starts; the
-5-vehicle e_X/e_Y is the same lag seen in position.
+
+DIAGNOSIS = """\
+## What the attitude figures measure, and what is left in them
+
+The attitude RMS is taken against ATTITUDE_TARGET, the position controller's raw desired
+attitude (SPEC §6), over the formation window; it is a transient of the first seconds of the
+formation, when that setpoint moves fastest (the coordinator's jerk limit lets it tilt at up to
+about 1 rad/s). The IB attitude loop tracks it with the flat references of SPEC §3.4: roll and
+pitch and their first and second derivatives in closed form from the reference's acceleration,
+jerk and snap at every attitude step, the command filter (33 ms) only on the position loop's
+feedback part, and the rotor commands anticipating the first-order motor lag (docs/gains.md).
+A filter on the whole setpoint and an unanticipated motor would leave the lag of both times the
+tilt rate. What is left is the feedback part's filter lag, the position loop's 100 Hz hold
+between its steps and, under wind, the gusts themselves. With ideal motors (the thesis-conditions
+column) the calm IB figures are the realistic ones to within 0.1 mrad in the committed run: the
+anticipation recovers the motor lag there; in moderate turbulence the ideal motors' faster torque
+lowers them by about a third; in light turbulence with 3 vehicles one vehicle's pitch (Q3) is
+higher than with the realistic motors, the others equal. The baseline
+PID acts on the raw setpoint with the derivative on the measured rates and no feed-forward
+(`PID_FLAT_FF` 0, the thesis's comparison), so it trails the setpoint by its own closed-loop
+lag; the jerk/snap stage that gives the reference its smooth jerk and snap also shapes its
+acceleration (docs/gains.md, "The reference's jerk and snap"), and the PID follows that shaped
+setpoint late. `PID_FLAT_FF` 1 gives it the same references as IB. The estimator column flies
+on the simulated EKF's estimate (SPEC §7.1): its errors are measured against the vehicles'
+reported, estimated state, as a real autopilot's are. The one IB position cell above its target
+is the 5-vehicle calm e_X/e_Y (target 0.003 m, the thesis's Table 5.4). The light-turbulence
+cells are transients of a few gusts: a second run of the default column with the same code
+(bench/results/thesis_repeat/, figures not kept) gives the calm and 3-vehicle cells to within
+0.1 mrad of these and the 5-vehicle light-wind cell at 0.0062 rad, just above its 0.006 target,
+where this run has 0.0059: that cell sits at its target within the runs' spread.
 """
 
 
-def markdown(results: dict, speedup: float, seed: int) -> str:
+def markdown(flown: dict[str, dict], speedup: float, seed: int) -> str:
+    """DIR/thesis.md from the flown columns (COLUMNS key -> scenario name -> record)."""
+    results = flown[next(iter(COLUMNS))]
     lines = [
         "# Thesis chapter 5 through the full MAVLink loop",
         "",
@@ -318,6 +376,17 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
         "intensity. Our e_Z includes the take-off, as the thesis's does; the thesis's IB 0.131 m is",
         "its take-off transient.",
         "",
+        "Columns: **ours** is the realistic profile (the `os4` airframe with its 20 ms motor lag) on the",
+        'true state (the thesis missions\' `estimator = "perfect"`); **ours (thesis cond.)** the',
+        "thesis-conditions profile (`os4_thesis`: the same airframe with ideal motors, the thesis's",
+        "model, SPEC §2; `bench/thesis.py --profile thesis`); **ours (est. on)** the realistic profile",
+        "flying on the simulated estimator (SPEC §7.1; `bench/thesis.py --estimator realistic`), whose",
+        "errors are measured, as the thesis's, against the vehicles' reported (estimated) state.",
+        "Columns not flown are left out: "
+        + ", ".join(f"{COLUMNS[k][0]}: {'yes' if k in flown else 'not flown'}" for k in COLUMNS)
+        + ". The figures are the default column's",
+        "(the other columns' figures are not committed: `.gitignore`).",
+        "",
     ]
     for table, (n, wind) in TABLE_SCENARIO.items():
         columns = []
@@ -325,13 +394,13 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
             for controller in ("ib", "pid"):
                 if controller in THESIS[table]:
                     columns.append((f"{sysid}. {controller.upper()}", THESIS[table][controller][sysid]))
-        lines += [f"## Table {table}: {TABLE_TITLE[table]}", ""] + table_md(results, n, wind, columns) + [""]
+        lines += [f"## Table {table}: {TABLE_TITLE[table]}", ""] + table_md(flown, n, wind, columns) + [""]
     for n in (3, 5):
         columns = [(f"{s}. {c.upper()}", None) for s in range(1, n + 1) for c in ("ib", "pid")]
         if any(scenario_name(n, c, "moderate") in results for c in ("ib", "pid")):
             lines += [f"## Beyond the thesis: moderate turbulence (W20 = 30 kt), {n} quadrotors", ""]
-            lines += table_md(results, n, "moderate", columns) + [""]
-    lines += ["## Targets and convergence", ""] + targets_md(results) + [""]
+            lines += table_md(flown, n, "moderate", columns) + [""]
+    lines += ["## Targets and convergence", ""] + targets_md(flown) + [""]
     lines += [DIAGNOSIS]
     lines += [
         "## Figures",
@@ -364,6 +433,21 @@ def markdown(results: dict, speedup: float, seed: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def load_flown(out: Path) -> tuple[dict[str, dict], dict | None]:
+    """Every column's scenarios found under ``out`` (COLUMNS key -> results) and the default column's document."""
+    flown: dict[str, dict] = {}
+    first = None
+    for key in COLUMNS:
+        path = column_dir(out, key) / "thesis.json"
+        if path.is_file():
+            doc = json.loads(path.read_text("utf-8"))
+            flown[key] = doc["scenarios"]
+            if key == next(iter(COLUMNS)):
+                first = doc
+    flown.setdefault(next(iter(COLUMNS)), {})
+    return flown, first
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "thesis")
@@ -378,10 +462,18 @@ def main(argv: list[str] | None = None) -> int:
         help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into DIR/thesis.json",
     )
     args = ap.parse_args(argv)
+    try:
+        column = column_for(args.profile, args.estimator)
+    except ValueError as exc:
+        ap.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
+    out = column_dir(args.out, column)
+    out.mkdir(parents=True, exist_ok=True)
+    flown, first = load_flown(args.out)
     if args.render:
-        doc = json.loads((args.out / "thesis.json").read_text("utf-8"))
-        (args.out / "thesis.md").write_text(markdown(doc["scenarios"], doc["speedup"], doc["seed"]), "utf-8")
+        if first is None:
+            ap.error(f"--render: no {args.out / 'thesis.json'}")
+        (args.out / "thesis.md").write_text(markdown(flown, first["speedup"], first["seed"]), "utf-8")
         print(f"wrote {args.out / 'thesis.md'}")
         return 0
     todo = scenarios(args.quick)
@@ -392,14 +484,13 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             ap.error(f"--only: unknown scenario(s) {', '.join(bad)}; known: {', '.join(known)}")
         todo = [known[o] for o in args.only]
-        prior = args.out / "thesis.json"
-        if prior.is_file():
-            results = json.loads(prior.read_text("utf-8"))["scenarios"]
+        results = dict(flown.get(column, {}))
+    flown[column] = results
     t_start = time.monotonic()
     for k, (n, controller, wind) in enumerate(todo, 1):
         name = scenario_name(n, controller, wind)
         print(f"[{k}/{len(todo)}] {name} ...", end=" ", flush=True)
-        rec = fly(n, controller, wind, args.out, args.speedup, args.seed)
+        rec = fly(n, controller, wind, out, args.speedup, args.seed, column)
         results[name] = rec
         rep = rec["report"] or {}
         vs = rep.get("vehicles", {}).values()

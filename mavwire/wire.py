@@ -85,7 +85,6 @@ class WireLayout:
         ordered = tuple(msg_cls.ordered_fieldnames)
         declared = tuple(msg_cls.fieldnames)
         items_per_field = list(msg_cls.lengths)  # wire order; a char[n] is one struct item
-        array_len = list(msg_cls.array_lengths or [0] * len(ordered))  # wire order
         types = dict(zip(declared, msg_cls.fieldtypes))  # declared order
         char_fields = frozenset(f for f in declared if types[f] == "char")
         start = {}

@@ -102,14 +102,16 @@ def fused_steps(
     """Advance every vehicle ``n_steps`` physics steps from step ``k0``, all arrays updated in place.
 
     Arguments in groups: rates; per-vehicle flags and the packed plant state
-    ``x`` (n, 17) with ``on_ground``; the reference (held); the position
-    controller's bank arrays (:class:`~vehicle_sim.control.kernels.ControllerBank`),
-    the attitude controller's; the held setpoints and rotor commands; the plant
+    ``x`` (n, 17) with ``on_ground``; the reference (held; the attitude steps
+    evaluate its acceleration ``tau = (k % pos_div) dt`` after the position step
+    from its jerk and snap, SPEC §3.4); the position controller's bank arrays
+    (:class:`~vehicle_sim.control.kernels.ControllerBank`), the attitude
+    controller's; the held setpoints, their feedback part and the rotor commands; the plant
     parameters (:class:`~vehicle_sim.dynamics.PlantParams`) and ``dt``; the wind
     (``dryden`` and the :meth:`~vehicle_sim.wind.DrydenWind.kernel_arrays`,
     ``noise`` (n_steps, n, 4), the (n, 3) ``wind``/``gust`` the plant sees,
     written each step when ``dryden``, and ``uvw`` scratch); ``scratch``
-    (n, 6, 17) RK4 work rows.
+    (n, 7, 17) RK4 work rows.
     """
     n = x.shape[0]
     for i in range(n):

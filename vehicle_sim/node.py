@@ -1,8 +1,12 @@
 """The vehicle node: one simulated autopilot driving one vehicle of a :class:`VehicleBatch`.
 
 A :class:`VehicleNode` owns the autopilot-side state of vehicle ``index``
-(mode, arming, estimator start-up, home, the external setpoint, failsafes,
-parameters, telemetry schedules) and talks MAVLink through one or more
+(mode, arming, estimator start-up, home, the external setpoint, failsafes)
+and wires it to the MAVLink services around it (:mod:`vehicle_sim.services`:
+commands, setpoints, parameters, missions, time sync, telemetry), to the
+lockstep gate (:mod:`vehicle_sim.lockstep`) and to the behaviours of its
+autonomous modes (:mod:`vehicle_sim.behaviours`); docs/architecture.md
+draws the whole. It talks MAVLink through one or more
 :class:`~vehicle_sim.mavlink.session.LinkSession`. It never steps the
 physics: the runtime (:mod:`vehicle_sim.runtime`) steps the shared batch and
 calls, for every node, :meth:`VehicleNode.handle_inbound` (drain links),
@@ -11,7 +15,7 @@ and :meth:`VehicleNode.after_step` (state machine, telemetry) -- so N nodes
 can share one process and one batch, each with its own links.
 
 Every autopilot difference is asked of the personality
-(:class:`~vehicle_sim.autopilots.base.Autopilot`); this module has no
+(:class:`~vehicle_sim.autopilots.base.Personality`); this module has no
 ``if autopilot == ...``.
 
 Frames: the batch is world ENU; the vehicle's local NED frame has its origin
@@ -42,29 +46,25 @@ limits carry a :class:`~vehicle_sim.autopilots.base.TargetShaping`) has them
 shaped by :func:`~vehicle_sim.refsmooth.shape_translation` under its limits
 instead (SPEC §7.2); what POSITION_TARGET_LOCAL_NED then reports, the target
 as received or the reference, the personality says
-(:meth:`~vehicle_sim.autopilots.base.Autopilot.reports_received_target`).
+(:meth:`~vehicle_sim.autopilots.base.Personality.reports_received_target`).
 """
 
 from __future__ import annotations
 
-import collections
-import dataclasses
 import logging
 import math
-from dataclasses import dataclass, field
-from enum import Enum
-from typing import Callable, NamedTuple
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned, quat_from_euler_one, wrap_pi_one
+from geoframes.frames import enu_to_ned, wrap_pi_one
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
     enu_from_geodetic,
     enu_rotation_from_ecef,
     geodetic_from_ecef,
-    geodetic_from_ecef_scalar,
 )
 from mavwire.enums import (
     AttitudeTargetTypemask,
@@ -98,15 +98,13 @@ from vehicle_sim.mavlink.session import LinkSession
 from vehicle_sim.mavlink.streams import StreamSchedule
 from vehicle_sim.mavlink.transport import Peer
 from vehicle_sim.refsmooth import (
-    ACCEL_LIMIT_XY_MPS2,
-    ACCEL_LIMIT_Z_MPS2,
-    SMOOTHER_GAIN_PER_S,
+    FLAT_ORDER,
+    FLAT_SMOOTHER_OMEGA_RADPS,
     VELOCITY_LEASH_M,
-    YAW_GAIN_PER_S,
     ensure_compiled,
-    propagate_target,
+    flat_smoother_gains,
     shape_translation,
-    smooth_translation,
+    smooth_rows,
 )
 from vehicle_sim.sim import VehicleBatch
 from vehicle_sim.wind import TurbulenceIntensity, WindConfig
@@ -123,14 +121,9 @@ log = logging.getLogger(__name__)
 
 _SETPOINT_MESSAGES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"})
 """The setpoints lockstep counts (and, pipelined, applies at their window's start)."""
-_LOCKSTEP_EPS_S = 1e-9
-"""Batch times within this are the same instant (sums of window lengths differ in the last bits)."""
 
 SETPOINT_STREAM_MAX_GAP_S = 0.5
 """External setpoints count as a stream while the last one is at most this old (the >= 2 Hz rule)."""
-PARAM_VALUES_PER_TICK = 8
-STATUSTEXT_REPEAT_S = 1.0
-"""The same refusal text is sent at most once per this many simulated seconds."""
 LANDED_CONFIRM_S = 0.5
 #: Off the ground for less than this long, and lower than LANDED_HOP_HEIGHT_M, is a hop, not a
 #: take-off: the landed timer keeps running (see ``_update_flight_state``), s.
@@ -218,12 +211,6 @@ class NodeConfig:
     setpoint is P windows late, always the same windows: the run stays repeatable)."""
 
 
-class RtlPhase(Enum):
-    CLIMB = "climb"
-    RETURN = "return"
-    LAND = "land"
-
-
 class _Snapshot(NamedTuple):
     """State of one vehicle at one physics step as its autopilot estimates it (the true state plus the
     estimation error, SPEC §7.1), MAVLink frames (a tuple: built per vehicle per step)."""
@@ -282,28 +269,49 @@ def _kernel_vec(a) -> np.ndarray:
     return np.array(a, dtype=np.float64)
 
 
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), its scalar part never negative."""
-    q = quat_from_euler_one(roll, pitch, yaw)
-    return list(q) if q[0] >= 0.0 else [-v for v in q]
-
-
-@dataclass
 class _RefState:
-    """Smoother state in local NED."""
+    """Smoother state in local NED, as one row of :func:`~vehicle_sim.refsmooth.smooth_rows`'s arrays: the
+    first stage (``pos``, ``vel``, ``acc``, ``yaw``, ``yaw_rate``), the jerk/snap stage (``flat``, SPEC
+    §3.4), which starts at rest on the first stage, and ``out`` (5, 3): the reference of this tick, rows
+    position to snap."""
 
-    pos: np.ndarray
-    vel: np.ndarray
-    acc: np.ndarray
-    yaw: float
-    yaw_rate: float
+    __slots__ = ("stage_pos", "stage_vel", "stage_acc", "yaw_row", "yaw_rate_row", "flat", "first_out", "out_rows")
 
+    def __init__(self, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
+        self.stage_pos = np.array(pos, dtype=float).reshape(1, 3)
+        self.stage_vel = np.array(vel, dtype=float).reshape(1, 3)
+        self.stage_acc = np.array(acc, dtype=float).reshape(1, 3)
+        self.yaw_row = np.array([float(yaw)])
+        self.yaw_rate_row = np.array([float(yaw_rate)])
+        self.flat = np.zeros((1, FLAT_ORDER, 3))
+        self.flat[0, 0], self.flat[0, 1], self.flat[0, 2] = self.stage_pos[0], self.stage_vel[0], self.stage_acc[0]
+        self.first_out = np.zeros((1, 3, 3))
+        self.out_rows = tuple(self.flat[:, k].copy() for k in range(FLAT_ORDER))  # (1, 3) each
 
-@dataclass
-class _LinkState:
-    session: LinkSession
-    param_queue: list[int] = field(default_factory=list)
-    streams: StreamSchedule | None = None
+    @property
+    def pos(self) -> np.ndarray:
+        return self.stage_pos[0]
+
+    @property
+    def vel(self) -> np.ndarray:
+        return self.stage_vel[0]
+
+    @property
+    def acc(self) -> np.ndarray:
+        return self.stage_acc[0]
+
+    @property
+    def yaw(self) -> float:
+        return float(self.yaw_row[0])
+
+    @property
+    def yaw_rate(self) -> float:
+        return float(self.yaw_rate_row[0])
+
+    @property
+    def out(self) -> np.ndarray:
+        """(5, 3) the reference of this tick: position, velocity, acceleration, jerk, snap (a new array)."""
+        return np.concatenate(self.out_rows)
 
 
 class VehicleNode:
@@ -321,7 +329,7 @@ class VehicleNode:
         _compile_kernels_once()
         self.batch = batch
         self.index = int(index)
-        self._est = estimator
+        self.estimator = estimator
         """The batch's estimation errors (row ``index`` is this vehicle's; SPEC §7.1), None: the state
         estimate is the true state."""
         if estimator is not None:
@@ -329,17 +337,18 @@ class VehicleNode:
                 raise ValueError(f"VehicleNode: estimator of {estimator.n} vehicles for a batch of {batch.n}")
             estimator.settle(batch.state, batch.params.ground_z_m)  # at rest on the ground from boot
         self._steps_per_tick = self._steps_per_position_update()
-        self._ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
+        self.ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
         """With an estimator: the reference of the last tick, local NED of the estimate, as written (shifted)."""
-        self._ref_yaw_offset_rad = 0.0
+        self.ref_yaw_offset_rad = 0.0
         """With an estimator: the heading error the last tick's reference was shifted by."""
-        self.ap = autopilot
+        self.ap = personality
         self.config = config
         self.sysid = config.sysid
         self.compid = config.compid
         self._boot_t_s = batch.t_s
-        self._spawn_list = batch.state.pos_enu_m[self.index].tolist()
-        self._spawn_is_start = self._spawn_list == batch.start_pos_enu_m[self.index].tolist()
+        self.spawn_enu_m = batch.state.pos_enu_m[self.index].tolist()
+        """The spawn point (origin of the local NED frame), world ENU, m (a list of three floats)."""
+        self._spawn_is_start = self.spawn_enu_m == batch.start_pos_enu_m[self.index].tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         af = batch.airframes[self.index]
         self._thrust_max_n = 4.0 * af.thrust_coeff_n_s2 * af.rotor_speed_max_radps**2
@@ -347,14 +356,29 @@ class VehicleNode:
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
+        self._flat_gains = flat_smoother_gains(FLAT_SMOOTHER_OMEGA_RADPS, self._dt_position_s)
+        # One row of smooth_rows's arrays (the command's, the limits', the scratch).
+        self._sm_cmd = np.full((3, 1, 3), np.nan)  # position, velocity, acceleration
+        self._sm_age = np.full(1, np.nan)
+        self._sm_yaw = np.full(2, np.nan)  # yaw, yaw rate
+        self._sm_limits = np.zeros((1, 3))
+        self._sm_yaw_max = np.zeros(1)
+        self._sm_actual = np.zeros((2, 1, 3))  # position, velocity
+        self._sm_hold = np.zeros(1, dtype=np.bool_)
+        self._sm_shaped = np.zeros(1, dtype=np.bool_)
+        self._sm_rows = np.zeros(1, dtype=np.int64)
+        self._sm_scratch = np.zeros((SMOOTH_SCRATCH_ROWS, 3))
+        self._sm_pin = np.zeros(3, dtype=np.bool_)
         self._external_cmd: SetpointTarget | None = None
         """The external target the reference followed at the last position step (None: the
         behaviour's own command, or disarmed)."""
+        self._limit_arrays: tuple[MotionLimits, LimitArrays] | None = None
+        """The personality's motion limits as the behaviours take them, for the limits they were made of."""
         home = config.home
-        self._origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
-        self._rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
-        self._origin_ecef_list = self._origin_ecef.tolist()
-        self._rot_enu_from_ecef_rows = self._rot_enu_from_ecef.tolist()
+        self.origin_ecef = ecef_from_geodetic(home.lat_deg, home.lon_deg, home.alt_m)
+        """The EKF origin (the spawn point), ECEF, m."""
+        self.rot_enu_from_ecef = enu_rotation_from_ecef(home.lat_deg, home.lon_deg)
+        """(3, 3) rotation from ECEF to the origin's ENU."""
         self._snapshot_step = -1
         self._view_key: tuple | None = None
         self._view: VehicleView | None = None
@@ -364,7 +388,7 @@ class VehicleNode:
         self._add_sim_params()
         self._apply_tilt_limit()
 
-        self.mode: Mode = autopilot.boot_mode()
+        self.mode: Mode = personality.boot_mode()
         self.armed = False
         self.origin_set = config.origin_delay_s <= 0.0
         self.estimator_ready = config.ready_delay_s <= 0.0 and self.origin_set
@@ -374,75 +398,44 @@ class VehicleNode:
         """Home is set once the position estimate is valid (SPEC §7: never before arming is allowed)."""
         self.target: SetpointTarget | None = None
         self._last_setpoint_t_s = -math.inf
-        self._lockstep_t0_s: float | None = None
-        """Lockstep: start of the current stream's first window, the multiple of the window length at or
-        before its first setpoint's batch time (None: not held)."""
-        self._lockstep_count = 0
-        """Lockstep: setpoints received since ``_lockstep_t0_s`` (the first one included)."""
-        self._lockstep_report_s = math.inf
-        """Lockstep: batch time of the next window's end, when the vehicle says how far it got."""
-        self._lockstep_queue: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
-        """Lockstep: received setpoints not applied yet, as (batch time to apply at, handler call)."""
-        self._lockstep_commands: collections.deque[tuple[float, Callable[[], None]]] = collections.deque()
-        """Lockstep: other received messages not handled yet (:meth:`_lockstep_command`), in arrival order."""
-        self._last_stamped_t_s = -math.inf
+        self.lockstep: LockstepGate | None = (
+            None
+            if config.lockstep_window_s is None
+            else LockstepGate(config.lockstep_window_s, config.lockstep_pipeline)
+        )
+        """Lockstep with the ground station (None: free-running)."""
         self._hold_ned = self.pos_ned().copy()
         self._takeoff_target_ned: np.ndarray | None = None
         self._guided_takeoff = False
-        self._rtl_phase = RtlPhase.CLIMB
+        self.rtl_phase = RtlPhase.CLIMB
         self._landed_since_t_s: float | None = None
         self._last_landed_t_s: float | None = None
         self._armed_t_s = 0.0
         self._flown_since_arm = False
-        self._last_text: dict[str, float] = {}
-        self._failsafe = False
+        self.failsafe = False
+        """A failsafe chose the current mode (HEARTBEAT reports the system CRITICAL)."""
         self._gcs_heard_t_s: float | None = None
         """Simulated time of the last ground-station heartbeat (None: never heard one)."""
         self._gcs_lost = False
-        self.events: list[str] = []
-        """STATUSTEXT lines sent (newest last, bounded) -- for logs and tests."""
         yaw = self.yaw_ned()
         p = self.pos_ned()
         self._ref = _RefState(p.copy(), np.zeros(3), np.zeros(3), yaw, 0.0)
         self._ref_yaw_cmd = yaw
-        self._msg_builders: dict[str, Callable[[], MessageSpec | None]] = {
-            "HEARTBEAT": self._msg_heartbeat,
-            "SYS_STATUS": self._msg_sys_status,
-            "ATTITUDE": self._msg_attitude,
-            "ATTITUDE_TARGET": self._msg_attitude_target,
-            "LOCAL_POSITION_NED": self._msg_local_position,
-            "GLOBAL_POSITION_INT": self._msg_global_position,
-            "POSITION_TARGET_LOCAL_NED": self._msg_position_target,
-            "EXTENDED_SYS_STATE": self._msg_extended_sys_state,
-            "HOME_POSITION": self._msg_home_position,
-            "GPS_GLOBAL_ORIGIN": self._msg_gps_global_origin,
-            "AUTOPILOT_VERSION": self._msg_autopilot_version,
-            "GPS_RAW_INT": self._msg_gps_raw_int,
-            "ESTIMATOR_STATUS": self._msg_estimator_status,
-            "EKF_STATUS_REPORT": self._msg_ekf_status_report,
-        }
-        for name in ESTIMATOR_REPORTS - {autopilot.estimator_report_message()}:
-            del self._msg_builders[name]  # the other autopilot's estimator report (not in this dialect)
-        self._accuracy = _Accuracy.of(estimator)
-        self._handlers: dict[str, Callable[[Inbound, _LinkState, Peer], None]] = {
-            "COMMAND_LONG": self._on_command_long,
-            "COMMAND_INT": self._on_command_int,
-            "SET_MODE": self._on_set_mode,
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local,
-            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "MISSION_REQUEST_INT": self._on_mission_request_item,
-            "MISSION_REQUEST": self._on_mission_request_item,
-            "TIMESYNC": self._on_timesync,
-            "REQUEST_DATA_STREAM": self._on_request_data_stream,
-            "HEARTBEAT": self._on_heartbeat,
-        }
 
+        self.telemetry = Telemetry(self)
+        services = (
+            CommandService(self),
+            SetpointService(self),
+            self._params,
+            MissionService(),
+            TimesyncService(lambda: self.t_s),
+            self.telemetry,
+        )
+        self._handlers: dict[str, Handler] = {"HEARTBEAT": self._on_heartbeat}
+        for service in services:
+            self._handlers.update(service.handlers())
+
+    # ================================================================== state views
     # ================================================================== state views
     @property
     def t_s(self) -> float:
@@ -469,9 +462,9 @@ class VehicleNode:
             pos, vel = pos_all[self.index], vel_all[self.index]
         else:
             pe0, pe1, pe2, ve0, ve1, ve2 = rows[self.index][:6]
-            sp = self._spawn_list
+            sp = self.spawn_enu_m
             pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
-        est = self._est
+        est = self.estimator
         if est is None:
             snap = _Snapshot(pos, vel, roll, -pitch, true_yaw, (om0, -om1, -om2), pos, vel, true_yaw)
         else:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
@@ -512,9 +505,14 @@ class VehicleNode:
         """Estimated heading, rad from north, clockwise, (-pi, pi]."""
         return self._snap().yaw_ned
 
-    def _est_row(self) -> list[float] | None:
+    def snapshot(self) -> _Snapshot:
+        """The state of this step as the autopilot estimates it (:class:`_Snapshot`; its arrays are
+        not to be written)."""
+        return self._snap()
+
+    def est_row(self) -> list[float] | None:
         """This vehicle's estimation error now (:meth:`Estimator.rows`), None without an estimator."""
-        est = self._est
+        est = self.estimator
         if est is None:
             return None
         tick = self.batch.step_count // self._steps_per_tick
@@ -572,11 +570,11 @@ class VehicleNode:
     @property
     def sessions(self) -> list[LinkSession]:
         """The node's links."""
-        return [ls.session for ls in self._links]
+        return [ls.session for ls in self.links]
 
     def link_stats(self):
         """Per-link receive/drop counters (signature rejections, bad CRC, ...)."""
-        return [ls.session.stats() for ls in self._links]
+        return [ls.session.stats() for ls in self.links]
 
     # ================================================================== parameters
     def _add_sim_params(self) -> None:
@@ -658,23 +656,33 @@ class VehicleNode:
     # ================================================================== loop hooks
     def handle_inbound(self) -> None:
         """Drain every link and act on what arrived (never raises on bad input)."""
-        for ls in self._links:
+        gate = self.lockstep
+        for ls in self.links:
             for msg, peer in ls.session.receive():
                 handler = self._handlers.get(msg.name)
                 if handler is None:
                     continue
                 if not self._addressed_to_us(msg):
                     continue
-                if self.config.lockstep_window_s is not None:
+                if gate is not None:
                     if msg.name in _SETPOINT_MESSAGES:
-                        self._lockstep_setpoint(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                        gate.setpoint(
+                            self.batch.t_s,
+                            lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p),
+                            self._align_streams,
+                        )
                         continue
-                    if self._lockstep_t0_s is not None or self._lockstep_commands:  # held: see the method
-                        self._lockstep_command(lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p))
+                    if gate.takes_commands():  # held: see LockstepGate.command
+                        gate.command(
+                            self.batch.t_s,
+                            self.lockstep_limit_s(),
+                            self._dt_position_s,
+                            lambda h=handler, m=msg, s=ls, p=peer: self._handle(h, m, s, p),
+                        )
                         continue
                 self._handle(handler, msg, ls, peer)
 
-    def _handle(self, handler, msg: Inbound, ls: _LinkState, peer: Peer) -> None:
+    def _handle(self, handler, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         try:
             handler(msg, ls, peer)
         except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
@@ -692,9 +700,8 @@ class VehicleNode:
 
     def before_step(self) -> None:
         """Compute the command of the current behaviour and write the smoothed reference into the batch."""
-        queue = self._lockstep_queue
-        while queue and queue[0][0] <= self.batch.t_s + _LOCKSTEP_EPS_S:  # lockstep: a setpoint's window began
-            queue.popleft()[1]()
+        if self.lockstep is not None:  # the setpoints whose window began
+            self.lockstep.apply_due_setpoints(self.batch.t_s)
         dt = self._dt_position_s
         if not self.armed:
             p = self.pos_ned()
@@ -705,28 +712,30 @@ class VehicleNode:
             cmd, limits = self._behaviour_command()
             self._smooth(cmd, limits, dt)
         ref = self._ref
-        p, v, a = ref.pos.tolist(), ref.vel.tolist(), ref.acc.tolist()
-        if not math.isfinite(sum(p) + sum(v) + sum(a) + ref.yaw + ref.yaw_rate):
+        p, v, a, j, s = ref.out.tolist()  # the jerk/snap stage's reference of this tick (SPEC §3.4)
+        if not math.isfinite(sum(p) + sum(v) + sum(a) + sum(j) + sum(s) + ref.yaw + ref.yaw_rate):
             # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN.
-            log.error("vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, ref.yaw, ref.yaw_rate))
+            log.error(
+                "vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, *j, *s, ref.yaw, ref.yaw_rate)
+            )
             pos = self.pos_ned()
             self._ref = ref = _RefState(pos, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
-            p, v, a = pos.tolist(), [0.0] * 3, [0.0] * 3
+            p, v, a, j, s = pos.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
         # Written in place (the Reference rows are the batch's documented mutable state; the checks
         # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
         out = self.batch.reference
         i = self.index
-        sp = self._spawn_list
+        sp = self.spawn_enu_m
         yaw = ref.yaw
-        if self._est is not None:
+        if self.estimator is not None:
             # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
             # state, so tracking the reference shifted by minus the estimation error from the true
-            # state is tracking the reference from the estimate. The acceleration (feed-forward) and
-            # the yaw rate are the same in both frames.
-            self._ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
-            e = self._est_row()
-            self._ref_yaw_offset_rad = e[6]
-            if self._est.resting[i]:
+            # state is tracking the reference from the estimate. The acceleration, jerk and snap
+            # (feed-forward) and the yaw rate are the same in both frames.
+            self.ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
+            e = self.est_row()
+            self.ref_yaw_offset_rad = e[6]
+            if self.estimator.resting[i]:
                 # At rest the estimate stands still (no velocity error): written as truth +
                 # (reference - estimate), a reference on the estimate (a vehicle holding on the
                 # ground) is the true state to the bit, as without an estimator, and cannot lift it.
@@ -744,6 +753,10 @@ class VehicleNode:
         row[0], row[1], row[2] = v[1], v[0], -v[2]
         row = out.acc_enu_mps2[i]
         row[0], row[1], row[2] = a[1], a[0], -a[2]
+        row = out.jerk_enu_mps3[i]
+        row[0], row[1], row[2] = j[1], j[0], -j[2]
+        row = out.snap_enu_mps4[i]
+        row[0], row[1], row[2] = s[1], s[0], -s[2]
         out.yaw_enu_rad[i] = wrap_pi_one(math.pi / 2.0 - yaw)
         out.yaw_rate_enu_radps[i] = -ref.yaw_rate
 
@@ -753,22 +766,22 @@ class VehicleNode:
 
     def after_step(self) -> None:
         """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry."""
-        if self._lockstep_commands:
-            self._apply_due_commands()
+        gate = self.lockstep
+        if gate is not None and gate.holds_commands:
+            gate.apply_due_commands(self.batch.t_s)
         self._update_estimator()
         self._update_flight_state()
-        self._send_due_telemetry()
-        if self._lockstep_t0_s is not None and self._flies_by_itself():
-            # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
-            # windows end here and the next setpoint starts new ones. Kept, they would be behind the
-            # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (0.25 s
-            # wall) for a release.
-            self.lockstep_release()
-        if self.batch.t_s + _LOCKSTEP_EPS_S >= self._lockstep_report_s:  # a lockstep window ended
-            self.report_time()
-            window_s = self.config.lockstep_window_s
-            while self._lockstep_report_s <= self.batch.t_s + _LOCKSTEP_EPS_S:
-                self._lockstep_report_s += window_s
+        self._params.send_queued()
+        self.telemetry.send_due()
+        if gate is not None:
+            if gate.t0_s is not None and self._flies_by_itself():
+                # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
+                # windows end here and the next setpoint starts new ones. Kept, they would be behind the
+                # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (0.25 s
+                # wall) for a release.
+                gate.release()
+            if gate.window_ended(self.batch.t_s):
+                self.telemetry.report_time()
 
     # ================================================================== lockstep
     def lockstep_limit_s(self) -> float:
@@ -802,104 +815,20 @@ class VehicleNode:
 
         Setpoints still queued are applied at their windows' starts as the vehicle runs on.
         """
-        self._lockstep_t0_s = None
-        self._lockstep_report_s = math.inf
+        if self.lockstep is not None:
+            self.lockstep.release()
 
-    def _lockstep_setpoint(self, apply: Callable[[], None]) -> None:
-        """A setpoint arrived in lockstep: apply it now (a new stream) or queue it for its window.
-
-        Setpoint ``r`` (counted from the stream's first) answers window ``r``'s start. One that
-        arrives before the vehicle got there (the ground station's periods lead the windows: the
-        vehicle ran ahead of it before the stream began) answers the window the vehicle is in, and
-        replaces any later one queued: the count then follows the vehicle's windows again.
-        """
-        t = self.batch.t_s
-        window_s = self.config.lockstep_window_s
-        t0 = self._lockstep_t0_s
-        if t0 is None:  # the first setpoint of a stream (after_step ends one in a self-flying mode)
-            # Windows on the grid of whole windows in simulated time, the first the one the stream
-            # began in: the same phase against the control loops and the telemetry in every run (the
-            # instant the first setpoint arrives depends on the wall clock: up to 4 % RMS between runs).
-            t0 = window_s * math.floor(t / window_s + _LOCKSTEP_EPS_S)
-            self._lockstep_t0_s = t0
-            self._lockstep_count = 1
-            self._lockstep_report_s = t0 + window_s
-            self._commands_before(t)
-            for ls in self._links:  # telemetry at the windows' ends: there it doubles as the time report
-                # From t0: a 25 Hz stream in the stream's even windows whichever window it began in
-                # (which depends on when the ground station started streaming, in wall time).
-                ls.streams.align(t0, window_s)
-            apply()
-            return
-        k = self._lockstep_count
-        if t0 + k * window_s > t + _LOCKSTEP_EPS_S:
-            k = int((t - t0) / window_s + _LOCKSTEP_EPS_S)
-        self._lockstep_count = k + 1
-        at_s = t0 + (k + self.config.lockstep_pipeline) * window_s
-        queue = self._lockstep_queue
-        while queue and queue[-1][0] >= at_s - _LOCKSTEP_EPS_S:
-            queue.pop()
-        self._commands_before(max(at_s, t))
-        if at_s <= t + _LOCKSTEP_EPS_S:
-            apply()
-        else:
-            queue.append((at_s, apply))
-
-    def _lockstep_command(self, apply: Callable[[], None]) -> None:
-        """A message other than a setpoint arrived while lockstep holds the vehicle: handle it at the limit.
-
-        The ground station sent it between two setpoints, and the next one, whose window the vehicle
-        may run to (:meth:`lockstep_limit_s`), is applied at that limit: so is this message, just
-        before it. Handled on arrival instead, a command (OFFBOARD, arm) would take effect wherever the
-        vehicle had got to in its pipelined windows, an instant the wall clock chooses: up to P windows
-        early, different in every run. The vehicle never waits for it: it is stepped to the limit
-        without another setpoint (and, released, runs on past it).
-        """
-        commands = self._lockstep_commands
-        t_s = self.batch.t_s
-        limit_s = self.lockstep_limit_s()
-        if limit_s < math.inf:  # the last tick at or before the limit: where the vehicle stops for it
-            tick_s = self._dt_position_s
-            at_s = t_s + math.floor((limit_s - t_s) / tick_s + 1e-6) * tick_s
-        else:  # not held (any more): now
-            at_s = t_s
-        if commands:  # never before one that arrived earlier (a realigned stream can lower the limit)
-            at_s = max(at_s, commands[-1][0])
-        commands.append((at_s, apply))
-        self._apply_due_commands()
-
-    def _commands_before(self, at_s: float) -> None:
-        """A setpoint goes in at ``at_s``: the held messages that arrived before it go no later (a
-        realigned stream can put it before them), those due now at once."""
-        commands = self._lockstep_commands
-        if commands and commands[-1][0] > at_s + _LOCKSTEP_EPS_S:
-            self._lockstep_commands = commands = collections.deque((min(c_s, at_s), apply) for c_s, apply in commands)
-        if commands:
-            self._apply_due_commands()
-
-    def _apply_due_commands(self) -> None:
-        """Handle the held messages whose instant has come (on arrival, or when a step reached it).
-
-        A command's instant is a window's start, where the setpoint that arrived after it is
-        applied (:meth:`before_step`, at the start of the tick from there): the command goes first.
-        """
-        commands = self._lockstep_commands
-        now_s = self.batch.t_s + _LOCKSTEP_EPS_S
-        while commands and commands[0][0] <= now_s:
-            commands.popleft()[1]()
+    def _align_streams(self, t0_s: float, window_s: float) -> None:
+        """A lockstep stream began at ``t0_s``: telemetry at the windows' ends, where it doubles as the time report."""
+        for ls in self.links:
+            # From t0: a 25 Hz stream in the stream's even windows whichever window it began in
+            # (which depends on when the ground station started streaming, in wall time).
+            ls.streams.align(t0_s, window_s)
 
     def report_time(self) -> None:
-        """SYSTEM_TIME now, unless a time-stamped message (``time_boot_ms``) already went out at this instant.
-
-        Sent at each lockstep window's end and when lockstep holds the vehicle: the ground station's
-        clock follows the vehicles' time stamps, and it must learn how far simulated time got to send
-        the next setpoint.
-        """
-        t = self.t_s
-        if self._last_stamped_t_s >= t:
-            return
-        self._last_stamped_t_s = t
-        self._send_all(MessageSpec("SYSTEM_TIME", {"time_unix_usec": 0, "time_boot_ms": self._time_boot_ms()}))
+        """SYSTEM_TIME now, unless a time-stamped message already went out at this instant
+        (:meth:`vehicle_sim.services.telemetry.Telemetry.report_time`)."""
+        self.telemetry.report_time()
 
     # ================================================================== estimator
     def _update_estimator(self) -> None:
@@ -911,27 +840,29 @@ class VehicleNode:
         that waits for a good global position and a home (MAVSDK's health) can arm at once.
         """
         t = self.t_s
+        telemetry = self.telemetry
         if not self.origin_set and t >= self.config.origin_delay_s:
             self.origin_set = True
-            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
-            self._send_all(self._msg_gps_global_origin())
+            telemetry.statustext(MavSeverity.INFO, self.ap.estimator_texts()[0])
+            telemetry.send_all(telemetry.gps_global_origin())
         if not self.estimator_ready and self.origin_set and t >= self.config.ready_delay_s:
             self.estimator_ready = True
             self.home_set = True
             self.home_ned = self.pos_ned()
-            self.home_geo = self._geodetic_of_ned(self.home_ned)
-            self._send_all(self._msg_home_position())
-            self._statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
+            self.home_geo = self.geodetic_of_ned(self.home_ned)
+            telemetry.send_all(telemetry.home_position())
+            telemetry.statustext(MavSeverity.INFO, self.ap.estimator_texts()[1])
 
-    def _geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
+    def geodetic_of_ned(self, pos_ned: np.ndarray) -> GeodeticPoint:
         """Local NED (about the origin) -> geodetic, through ECEF (WGS-84, geoframes.geodesy)."""
         enu = (float(pos_ned[1]), float(pos_ned[0]), -float(pos_ned[2]))
-        r = self._rot_enu_from_ecef  # ecef = origin + R^T enu
-        ecef = self._origin_ecef + r[0] * enu[0] + r[1] * enu[1] + r[2] * enu[2]
+        r = self.rot_enu_from_ecef  # ecef = origin + R^T enu
+        ecef = self.origin_ecef + r[0] * enu[0] + r[1] * enu[1] + r[2] * enu[2]
         lat, lon, alt = geodetic_from_ecef(ecef)
         return GeodeticPoint(float(lat), float(lon), float(alt))
 
-    def _ned_of_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+    def ned_of_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        """Geodetic (deg, deg, m AMSL) -> (3,) local NED about the origin, m."""
         return enu_to_ned(enu_from_geodetic(lat_deg, lon_deg, alt_amsl_m, self.config.home))
 
     # ================================================================== modes and arming
@@ -941,12 +872,12 @@ class VehicleNode:
         self.mode = mode
         self._hold_ned = self.pos_ned().copy()
         self._guided_takeoff = False
-        self._failsafe = False
+        self.failsafe = False
         self._takeoff_target_ned = None
         if not self.ap.remembers_setpoints_outside_mode():
             self.target = None  # ArduPilot: entering GUIDED starts from "hold here"
         if mode.behaviour is Behaviour.RTL:
-            self._rtl_phase = RtlPhase.CLIMB
+            self.rtl_phase = RtlPhase.CLIMB
         if mode.behaviour is Behaviour.TAKEOFF:
             _, alt, _ = self.ap.takeoff(self.view(), math.nan)
             self._takeoff_target_ned = self._takeoff_point(alt)
@@ -958,12 +889,14 @@ class VehicleNode:
         return np.array([p[0], p[1], self.home_ned[2] - max(alt_above_home_m, TAKEOFF_MIN_ALT_M)])
 
     def request_mode(self, mode: Mode) -> Refusal | None:
+        """Switch to ``mode`` unless the personality refuses it now (the refusal then)."""
         refusal = self.ap.mode_refusal(mode, self.view())
         if refusal is None:
             self._set_mode(mode)
         return refusal
 
-    def _arm(self) -> Refusal | None:
+    def arm(self) -> Refusal | None:
+        """Arm unless the personality refuses it now (the refusal then); home moves to where it arms."""
         if self.armed:
             return None
         refusal = self.ap.arm_refusal(self.view())
@@ -979,20 +912,66 @@ class VehicleNode:
         self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
         # Home moves to where the vehicle arms (both autopilots do this).
         self.home_ned = p.copy()
-        self.home_geo = self._geodetic_of_ned(p)
-        self._send_all(self._msg_home_position())
-        self._statustext(MavSeverity.INFO, "Armed")
+        self.home_geo = self.geodetic_of_ned(p)
+        self.telemetry.send_all(self.telemetry.home_position())
+        self.telemetry.statustext(MavSeverity.INFO, "Armed")
         return None
 
-    def _disarm(self, reason: str) -> None:
+    def disarm(self, reason: str) -> None:
+        """Disarm (``reason`` is told in the STATUSTEXT) and take the personality's mode after disarming."""
         if not self.armed:
             return
         self.armed = False
         self.batch.set_armed(self.index, False)
         self._takeoff_target_ned = None
         self._guided_takeoff = False
-        self._statustext(MavSeverity.INFO, f"Disarmed ({reason})")
+        self.telemetry.statustext(MavSeverity.INFO, f"Disarmed ({reason})")
         self._set_mode(self.ap.mode_after_disarm(self.mode))
+
+    # ================================================================== what the services ask for
+    def start_takeoff(self, alt_above_home_m: float, mode: Mode | None) -> None:
+        """Take off to ``alt_above_home_m`` (at least TAKEOFF_MIN_ALT_M) above where the vehicle is: in
+        ``mode``, or inside the current mode when the personality gives None (ArduPilot: a take-off
+        inside GUIDED, which owns the vehicle until it is airborne)."""
+        target = self._takeoff_point(alt_above_home_m)
+        if mode is None:
+            self._guided_takeoff = True
+            self.target = None
+        else:
+            self._set_mode(mode)
+        self._takeoff_target_ned = target
+
+    def hold_at(self, mode: Mode, pos_ned_m: np.ndarray) -> None:
+        """Switch to ``mode`` (a hold) and hold ``pos_ned_m`` ((3,) local NED, m) instead of where the vehicle is."""
+        self._set_mode(mode)
+        self._hold_ned = pos_ned_m
+
+    def set_home(self, home_ned_m: np.ndarray, home_geo: GeodeticPoint) -> None:
+        """Home is ``home_ned_m`` ((3,) local NED, m), ``home_geo`` the same point in geodetic coordinates."""
+        self.home_ned = home_ned_m
+        self.home_geo = home_geo
+        self.home_set = True
+
+    def take_setpoint(self, target: SetpointTarget) -> None:
+        """An external setpoint the personality accepted: the target to follow, where the mode takes one."""
+        self._last_setpoint_t_s = self.t_s
+        if not self.ap.accepts_setpoints_in(self.mode) and not self.ap.remembers_setpoints_outside_mode():
+            return
+        if self._guided_takeoff:
+            if self.landed:
+                return  # ArduPilot: the take-off owns the vehicle until it is airborne
+            self._guided_takeoff = False  # a target in the air replaces the take-off
+            self._takeoff_target_ned = None
+        self.target = target
+
+    def _on_heartbeat(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
+        """A ground station's HEARTBEAT (as the personality recognises one): the link is alive."""
+        if not self.ap.is_gcs_heartbeat(msg.src_system, int(msg.fields.get("type", -1))):
+            return
+        self._gcs_heard_t_s = self.t_s
+        if self._gcs_lost:
+            self._gcs_lost = False  # the failsafe's mode stays; the ground station takes over again
+            self.telemetry.statustext(MavSeverity.INFO, "GCS connection regained")
 
     # ================================================================== flight state machine
     def _update_flight_state(self) -> None:
@@ -1024,7 +1003,7 @@ class VehicleNode:
             self._landed_since_t_s = t
         landed_for = 0.0 if self._landed_since_t_s is None else t - self._landed_since_t_s
 
-        behaviour = self._effective_behaviour()
+        behaviour = self.effective_behaviour()
         limits = self.ap.motion_limits()
         if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
             err = abs(self.pos_ned()[2] - self._takeoff_target_ned[2])
@@ -1038,9 +1017,9 @@ class VehicleNode:
                 else:
                     self._set_mode(self.ap.mode_after_takeoff())
                 self._hold_ned = target
-                self._statustext(MavSeverity.INFO, "Takeoff complete")
+                self.telemetry.statustext(MavSeverity.INFO, "Takeoff complete")
 
-        if behaviour is Behaviour.EXTERNAL and self.target is not None and not self._failsafe:
+        if behaviour is Behaviour.EXTERNAL and self.target is not None and not self.failsafe:
             action = self.ap.setpoint_loss(self.target, t)
             if action is SetpointLossAction.STOP_MOTION:
                 self.target = SetpointTarget.stop(self.yaw_ned(), t)
@@ -1083,10 +1062,13 @@ class VehicleNode:
             SetpointLossAction.RTL: Behaviour.RTL,
         }[action]
         self._set_mode(self.ap.mode_for(behaviour_next))
-        self._failsafe = True
-        self._statustext(MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated")
+        self.failsafe = True
+        self.telemetry.statustext(
+            MavSeverity.CRITICAL, f"Failsafe: GCS connection lost, {behaviour_next.value} activated"
+        )
 
-    def _effective_behaviour(self) -> Behaviour:
+    def effective_behaviour(self) -> Behaviour:
+        """What the vehicle does now: its mode's behaviour, or a take-off inside it."""
         if self._guided_takeoff:
             return Behaviour.TAKEOFF
         return self.mode.behaviour
@@ -1094,16 +1076,7 @@ class VehicleNode:
     def _behaviour_command(self):
         """(target in local NED with NaN = free, speed limits) for the current behaviour."""
         limits = self.ap.motion_limits()
-        behaviour = self._effective_behaviour()
-        zero3 = _ZERO3
-        h, up, down = limits.horizontal_mps, limits.up_mps, limits.down_mps
-        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
-            tgt = self._takeoff_target_ned
-            return SetpointTarget(tgt.copy(), zero3, zero3, math.nan, math.nan), (h, limits.takeoff_up_mps, down)
-        if behaviour is Behaviour.LAND:
-            return self._land_command(self._hold_ned, limits)
-        if behaviour is Behaviour.RTL:
-            return self._rtl_command(limits)
+        behaviour = self.effective_behaviour()
         if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
             on_ground_hold = self.landed and not self.ap.setpoints_lift_off()
             if not on_ground_hold:
@@ -1174,13 +1147,15 @@ class VehicleNode:
         ``ACCEL_LIMIT`` per second, so the reference is always flyable. An external target of a
         personality with a :class:`~vehicle_sim.autopilots.base.TargetShaping` is shaped instead
         (SPEC §7.2), its age counted from its ``received_t_s``. While the vehicle is on the ground the
-        horizontal reference stays where it is (vertical lift-off first).
+        horizontal reference stays where it is (vertical lift-off first). Then the jerk/snap stage
+        (:func:`~vehicle_sim.refsmooth.smooth_flat`, SPEC §3.4) gives the reference the controllers fly.
+        All of it is :func:`~vehicle_sim.refsmooth.smooth_rows` with one row (the batch smoother of
+        ``formation_mc`` calls the same kernel).
         """
         h_max, up_max, down_max = limits
         ref = self._ref
         snap = self._snap()
         hold_xy = bool(self.batch.state.on_ground[self.index])  # landed implies on the ground
-        new_pos, new_vel, new_acc = np.empty(3), np.empty(3), np.empty(3)
         # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
         # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
         # An external target stays the same object for several ticks: its arrays are checked once.

@@ -29,7 +29,8 @@ of the log. Within the window, samples while the vehicle reported ON_GROUND
 (1) are excluded. Take-off is therefore included, as in the thesis's runs,
 which start on the ground.
 
-The numerical core (:mod:`gcs.tracking`; :func:`tracking_json`, :func:`merge_report`) is pure; :func:`build_report` reads the file and writes
+The numerical core (:mod:`gcs.tracking`; :func:`tracking_json`, :func:`merge_report`) is pure;
+:func:`build_report` reads the file and writes
 ``report.md``, ``report.json`` and PNG figures.
 """
 

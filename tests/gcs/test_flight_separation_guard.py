@@ -37,7 +37,7 @@ def test_predicted_near_miss_holds_the_formation_logs_why_and_lands_after_the_ti
         while runner.phase is not Phase.FORMATION:
             await asyncio.sleep(0.01)
         await clock.sleep(3.0)
-        leader, drifter = runner.members[0], runner.members[1]
+        leader = runner.members[0]
         fake = fakes[1]
         original = fake.datagram_received
 

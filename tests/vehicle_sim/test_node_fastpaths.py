@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from geoframes.geodesy import GeodeticPoint
 from mavwire.enums import MavFrame
 from vehicle_sim.airframe import load_airframe
-from vehicle_sim.autopilots import make_autopilot
+from vehicle_sim.autopilots import make_personality
 from vehicle_sim.autopilots.base import (
     MAX_ACCEL_MPS2,
     MAX_POSITION_M,

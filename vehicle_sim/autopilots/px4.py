@@ -62,12 +62,12 @@ from mavwire.enums import PositionTargetTypemaskBits as TM
 from vehicle_sim.autopilots.base import (
     ALL_AXES_IGNORED,
     BODY_FRAMES,
-    Autopilot,
     Behaviour,
     FirmwareIdentity,
     LocalSetpointFields,
     Mode,
     MotionLimits,
+    Personality,
     Refusal,
     SetpointLossAction,
     SetpointTarget,
@@ -77,7 +77,7 @@ from vehicle_sim.autopilots.base import (
 from vehicle_sim.mavlink.codec import Dialect
 from vehicle_sim.mavlink.params import ParamDef, ParamEncoding, ParamKind
 
-# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Autopilot.resolve_frame).
+# Frames of SET_POSITION_TARGET_LOCAL_NED resolved against the current state (Personality.resolve_frame).
 _OFFSET_FRAMES = frozenset({MavFrame.LOCAL_OFFSET_NED, MavFrame.BODY_OFFSET_NED})
 
 FORCE_DISARM_MAGIC = 21196
@@ -123,7 +123,7 @@ _BY_CUSTOM = {m.custom_mode: m for m in _MODES}
 _MANUAL_MODES = (MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED)
 
 
-class Px4(Autopilot):
+class Px4Personality(Personality):
     """PX4 multicopter personality."""
 
     name = "px4"

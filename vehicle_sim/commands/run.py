@@ -403,7 +403,7 @@ def build(opts: RunOptions):
     from geoframes.geodesy import GeodeticPoint, geodetic_from_enu
     from mavwire.keys import load_key_file
     from vehicle_sim.airframe import load_airframe
-    from vehicle_sim.autopilots import make_autopilot
+    from vehicle_sim.autopilots import make_personality
     from vehicle_sim.mavlink.codec import Codec
     from vehicle_sim.mavlink.session import LinkSession
     from vehicle_sim.mavlink.transport import open_transport, parse_link_url
@@ -443,8 +443,8 @@ def build(opts: RunOptions):
             sysid = opts.sysid + i
             lat, lon, alt = geodetic_from_enu(spawns[i] - spawns[0], home0)
             home = GeodeticPoint(float(lat), float(lon), float(alt)) if i else home0
-            autopilot = make_autopilot(opts.profile, sysid)
-            origin_default, ready_default = autopilot.estimator_delays_s()
+            personality = make_personality(opts.profile, sysid)
+            origin_default, ready_default = personality.estimator_delays_s()
             ready = ready_default if opts.estimator_delay_s is None else opts.estimator_delay_s
             origin = ready * (origin_default / ready_default)
             transport = open_transport(urls[i], monotonic=time.monotonic)

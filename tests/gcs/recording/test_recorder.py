@@ -298,6 +298,8 @@ def test_recording_a_datagram_at_once_writes_what_one_call_per_frame_writes(tmp_
     """record_mavlink_many (the receive path's batch) = record_mavlink per frame: same records, counts, errors."""
     batches = [(sysid, k, _datagram_frames(sysid, k)) for k in range(1, 40) for sysid in (1, 2)]
     assert all(len(frames) == 4 for _, _, frames in batches)
+    expected_records: list = []
+    expected_counts: dict = {}
     for path, many in ((tmp_path / "one.mcap", False), (tmp_path / "many.mcap", True)):
         with FlightRecorder(path, background_flush=False, chunk_size_bytes=4096) as rec:
             for sysid, k, frames in batches:

@@ -132,7 +132,7 @@ def test_start_up_order_and_health_never_contradict_arming(profile):
     h = Harness(profile, origin_delay_s=1.0, ready_delay_s=2.0, estimator=est)
     h.send(h.dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))  # ArduPilot streams after a packet
     seen: list[str] = []
-    gps_ok = home = False
+    gps_ok = home = ready_now = False
     gps_ok_at = origin_at = None
     results = []
     for step in range(60):  # 3 s in 0.05 s steps
