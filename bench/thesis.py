@@ -192,11 +192,19 @@ def mission_for(n: int, wind: str, out: Path, column: str = "realistic") -> Path
     _, airframe, estimator = COLUMNS[column]
     tol = TOLERANCE_BY_WIND_M.get(wind)
     text = base.read_text("utf-8")
-    if "\n[formation]\n" not in text:
-        raise RuntimeError(f"{base}: no [formation] section to widen the tolerances in")
-    text = text.replace(
-        "\n[formation]\n", f"\n[formation]\nradius_tolerance_m = {tol}\nspacing_tolerance_m = {tol}\n", 1
-    )
+    new = text
+    if tol is not None:
+        if "\n[formation]\n" not in new:
+            raise RuntimeError(f"{base}: no [formation] section to widen the tolerances in")
+        widened = f"\n[formation]\nradius_tolerance_m = {tol}\nspacing_tolerance_m = {tol}\n"
+        new = new.replace("\n[formation]\n", widened, 1)
+    for key, value in (("airframe", airframe), ("estimator", estimator)):
+        old = re.search(rf'^{key} = "([a-z0-9_]+)"', new, re.MULTILINE)
+        if old is None:
+            raise RuntimeError(f"{base}: no [simulation] {key} to set")
+        new = new[: old.start()] + f'{key} = "{value}"' + new[old.end() :]
+    if new == text:
+        return base
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"thesis_{n}quad_{wind}.toml"
     path.write_text(new, "utf-8")
@@ -209,7 +217,7 @@ def fly(n: int, controller: str, wind: str, out: Path, speedup: float, seed: int
     cmd = [
         *GCS,
         "run",
-        str(mission_for(n, wind, out)),
+        str(mission_for(n, wind, out, column)),
         "--out",
         str(out / name),
         "--controller",
@@ -277,51 +285,68 @@ def table_md(flown: dict[str, dict], n: int, wind: str, columns: list[tuple[str,
     return lines
 
 
-def targets_md(results: dict) -> list[str]:
-    lines = [
-        "| Scenario | Target (att rad / e_X,e_Y m / e_Z m) | Worst ours (att / e_XY / e_Z) | Met |",
-        "|---|---|---|---|",
-    ]
+def worst(rec: dict | None) -> tuple[float, float, float] | None:
+    """(worst attitude RMS, worst e_X/e_Y, worst e_Z) of one scenario's record, or None if not flown."""
+    if not rec or not rec["report"]:
+        return None
+    vs = rec["report"]["vehicles"].values()
+    return (
+        max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs),
+        max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs),
+        max(v["rms"]["z"] for v in vs),
+    )
+
+
+def targets_md(flown: dict[str, dict]) -> list[str]:
+    keys = [k for k in COLUMNS if k in flown]
+    head = ["Scenario", "Target (att rad / e_X,e_Y m / e_Z m)"]
+    for key in keys:
+        head += [f"Worst {SHORT[key]} (att / e_XY / e_Z)", "Met"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (n, wind), (t_att, t_xy, t_z) in TARGETS.items():
-        rec = results.get(scenario_name(n, "ib", wind))
-        if not rec or not rec["report"]:
-            lines.append(f"| {n} IB {wind} | {t_att} / {t_xy} / {t_z} | not flown | - |")
-            continue
-        vs = rec["report"]["vehicles"].values()
-        att = max(max(v["rms"][a] for a in ("phi", "theta", "psi")) for v in vs)
-        xy = max(max(v["rms"]["x"], v["rms"]["y"]) for v in vs)
-        z = max(v["rms"]["z"] for v in vs)
-        met = att <= t_att and xy <= t_xy and z <= t_z
-        lines.append(
-            f"| {n} IB {wind} | {t_att} / {t_xy} / {t_z} | {att:.4f} / {xy:.4f} / {z:.4f} | {'yes' if met else 'NO'} |"
-        )
+        cells = [f"{n} IB {wind}", f"{t_att} / {t_xy} / {t_z}"]
+        for key in keys:
+            w = worst(flown[key].get(scenario_name(n, "ib", wind)))
+            if w is None:
+                cells += ["not flown", "-"]
+                continue
+            att, xy, z = w
+            met = att <= t_att and xy <= t_xy and z <= t_z
+            cells += [f"{att:.4f} / {xy:.4f} / {z:.4f}", "yes" if met else "NO"]
+        lines.append("| " + " | ".join(cells) + " |")
     for n in (3, 5):
         for wind in ("light", "moderate"):
-            ib, pid = (results.get(scenario_name(n, c, wind)) for c in ("ib", "pid"))
-            if not (ib and pid and ib["report"] and pid["report"]):
-                continue
-            ok = []
-            for s, v in ib["report"]["vehicles"].items():
-                p = pid["report"]["vehicles"].get(s)
-                if p:
-                    ok.append(all(v["rms"][a] < p["rms"][a] for a in ("phi", "theta")))
-            lines.append(
-                f"| {n}, {wind}: IB roll/pitch RMS below PID's for every vehicle | - | "
-                f"{sum(ok)}/{len(ok)} vehicles | {'yes' if ok and all(ok) else 'NO'} |"
-            )
+            cells = [f"{n}, {wind}: IB roll/pitch RMS below PID's for every vehicle", "-"]
+            any_flown = False
+            for key in keys:
+                ib, pid = (flown[key].get(scenario_name(n, c, wind)) for c in ("ib", "pid"))
+                if not (ib and pid and ib["report"] and pid["report"]):
+                    cells += ["not flown", "-"]
+                    continue
+                any_flown = True
+                ok = []
+                for sid, v in ib["report"]["vehicles"].items():
+                    p = pid["report"]["vehicles"].get(sid)
+                    if p:
+                        ok.append(all(v["rms"][a] < p["rms"][a] for a in ("phi", "theta")))
+                cells += [f"{sum(ok)}/{len(ok)} vehicles", "yes" if ok and all(ok) else "NO"]
+            if any_flown:
+                lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
-        "| Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
+        "| Column | Scenario | exit | converged | radius err m | spacing err m | d_near m | min sep m | "
         "t converge s | wall s | left setpoint control |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, rec in results.items():
-        f = (rec["report"] or {}).get("formation", {})
-        lines.append(
-            f"| {name} | {rec['exit_code']} | {f.get('converged')} | {f.get('radius_error_m')} | "
-            f"{f.get('spacing_error_m')} | {f.get('d_near_m')} | {f.get('min_separation_m')} | "
-            f"{f.get('time_to_converge_s')} | {rec['wall_s']} | {rec.get('setpoint_control_losses', '?')} |"
-        )
+    for key in keys:
+        for name, rec in flown[key].items():
+            f = (rec["report"] or {}).get("formation", {})
+            lines.append(
+                f"| {COLUMNS[key][0]} | {name} | {rec['exit_code']} | {f.get('converged')} | "
+                f"{_g(f.get('radius_error_m'))} | {_g(f.get('spacing_error_m'))} | {_g(f.get('d_near_m'))} | "
+                f"{_g(f.get('min_separation_m'))} | {_g(f.get('time_to_converge_s'), 2)} | {rec['wall_s']} | "
+                f"{rec.get('setpoint_control_losses', '?')} |"
+            )
     return lines
 
 
@@ -454,12 +479,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="only the 3-vehicle scenarios, calm and light")
-    ap.add_argument("--render", action="store_true", help="only rewrite DIR/thesis.md from DIR/thesis.json")
+    ap.add_argument("--render", action="store_true", help="only rewrite DIR/thesis.md from the columns' thesis.json")
     ap.add_argument(
         "--only",
         nargs="+",
         metavar="SCENARIO",
-        help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into DIR/thesis.json",
+        help="fly only these scenarios (e.g. 5quad_ib_none) and merge them into the column's thesis.json",
+    )
+    ap.add_argument(
+        "--profile",
+        choices=sorted(PROFILE_AIRFRAME),
+        default="realistic",
+        help="realistic (default: os4, 20 ms motor lag) or thesis (os4_thesis: ideal motors), "
+        "written to DIR/thesis_conditions/",
+    )
+    ap.add_argument(
+        "--estimator",
+        choices=("perfect", "realistic"),
+        default="perfect",
+        help="what the vehicles fly on: perfect (default, the thesis missions' true state) or "
+        "realistic (the simulated estimator on), written to DIR/estimator_on/",
     )
     args = ap.parse_args(argv)
     try:
@@ -505,6 +544,9 @@ def main(argv: list[str] | None = None) -> int:
         doc = {
             "speedup": args.speedup,
             "seed": args.seed,
+            "column": column,
+            "airframe": COLUMNS[column][1],
+            "estimator": COLUMNS[column][2],
             "wind_note": "thesis 'wind' = light Dryden (W20 15 kt), no mean wind; thesis gives no intensity",
             "thesis": {
                 t: {c: {str(s): dict(zip(AXES, v)) for s, v in cols.items()} for c, cols in d.items()}
@@ -512,9 +554,10 @@ def main(argv: list[str] | None = None) -> int:
             },
             "scenarios": results,
         }
-        (args.out / "thesis.json").write_text(json.dumps(doc, indent=2) + "\n", "utf-8")
-        (args.out / "thesis.md").write_text(markdown(results, args.speedup, args.seed), "utf-8")
-    print(f"wrote {args.out / 'thesis.json'} and {args.out / 'thesis.md'}")
+        (out / "thesis.json").write_text(json.dumps(doc, indent=2) + "\n", "utf-8")
+        first_doc = doc if out == args.out else (first or doc)
+        (args.out / "thesis.md").write_text(markdown(flown, first_doc["speedup"], first_doc["seed"]), "utf-8")
+    print(f"wrote {out / 'thesis.json'} and {args.out / 'thesis.md'}")
     return 0
 
 

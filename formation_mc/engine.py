@@ -526,7 +526,8 @@ def fly_batch(
             rows = np.flatnonzero(armed)
             off = np.flatnonzero(~armed)
             smoother.reset(off, st.pos_enu_m[off], batch.attitude_rad[off, 2])
-        # Writes the batch's reference in place (the smoother's state is the batch's Reference arrays).
+        # Writes the batch's reference in place (the smoother writes into the batch's Reference arrays).
+        np.subtract(t_now, cmd_t, out=cmd_age)  # NaN for vehicles in LAND
         smoother.step(
             rows,
             cmd_pos,
@@ -539,6 +540,7 @@ def fly_batch(
             st.vel_enu_mps,
             on_ground,
             dt_pos,
+            cmd_age,
         )
 
     def landing_checks(t: float) -> None:

@@ -64,8 +64,8 @@ FLAT_ORDER = 5
 """States of the jerk/snap stage per axis: position, velocity, acceleration, jerk, snap."""
 
 
-@njit(cache=True)
-def smooth_translation(
+@njit(cache=True, inline="always", _nrt=False)
+def _first_stage(
     ref_pos,
     ref_vel,
     cmd_pos,
@@ -75,8 +75,8 @@ def smooth_translation(
     actual_vel,
     hold_xy,
     h_max_mps,
-    up_max_mps,
-    down_max_mps,
+    plus_z_max_mps,
+    minus_z_max_mps,
     acc_xy_mps2,
     acc_z_mps2,
     gain_per_s,
@@ -85,12 +85,11 @@ def smooth_translation(
     out_pos,
     out_vel,
     out_acc,
+    v_des,
 ):
-    """Write the next reference position/velocity/acceleration (each (3,) NED) into ``out_*``.
-
-    ``ref_pos``/``ref_vel`` are read only (except their horizontal part is
-    set to the true position / zero while ``hold_xy``, as the caller's state).
-    """
+    """The first stage of one vehicle (module docstring), in any right-handed frame whose z axis is
+    the vertical: the vertical speed is clipped to ``[-minus_z_max, +plus_z_max]`` (NED: down, up
+    speeds; ENU: up, down). Each vector (3,); ``v_des`` (3,) scratch; nothing allocates."""
     acc_lim = (acc_xy_mps2, acc_xy_mps2, acc_z_mps2)
     for i in range(3):
         pos_given = math.isfinite(cmd_pos[i])

@@ -247,7 +247,10 @@ class SeparationGuard:
             planned = planned() if self.action is GuardAction.FLY and sep < c.safety_distance_m else None
         if planned is not None and planned[0] > sep:
             sep, i, j = planned
-        name = lambda k: str(labels[k]) if labels is not None else str(k)
+
+        def name(k: int) -> str:
+            return str(labels[k]) if labels is not None else str(k)
+
         previous = self.action
         reason = ""
         if self.action is GuardAction.FLY and sep < c.safety_distance_m:

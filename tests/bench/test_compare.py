@@ -55,6 +55,10 @@ def test_json_lines_are_keyed_by_their_n(compare):
         ("one_seed.wall_s", True),
         ("real_time_factor", False),
         ("x.neighbour_search_us", True),
+        ("us_per_vehicle_tick.mean", True),
+        ("all_runs_us_per_vehicle_tick_mean[0]", True),
+        ("cases.batch.rtf_cpu", False),
+        ("n=100.vehicle_steps_per_s", False),
     ],
 )
 def test_times_are_better_low_and_rates_high(compare, path, lower):

@@ -24,7 +24,7 @@ def _node_in_air():
     node = VehicleNode(
         batch,
         0,
-        make_autopilot("px4", 1),
+        make_personality("px4", 1),
         [],
         NodeConfig(sysid=1, home=GeodeticPoint(40.0, 29.0, 100.0), origin_delay_s=0.0, ready_delay_s=0.0),
     )
@@ -68,9 +68,17 @@ def test_batch_smoother_matches_vehicle_node(case):
             np.array([False]),
             dt,
         )
-        np.testing.assert_allclose(sm.pos_enu_m[0], _enu_of_ned(node._ref.pos), atol=1e-9)
-        np.testing.assert_allclose(sm.vel_enu_mps[0], _enu_of_ned(node._ref.vel), atol=1e-9)
-        np.testing.assert_allclose(sm.acc_enu_mps2[0], _enu_of_ned(node._ref.acc), atol=1e-9)
+        out = node._ref.out
+        for got, k in (
+            (sm.pos_enu_m, 0),
+            (sm.vel_enu_mps, 1),
+            (sm.acc_enu_mps2, 2),
+            (sm.jerk_enu_mps3, 3),
+            (sm.snap_enu_mps4, 4),
+        ):
+            np.testing.assert_allclose(got[0], _enu_of_ned(out[k]), atol=1e-9)
+        np.testing.assert_allclose(sm.stage1_pos_enu_m[0], _enu_of_ned(node._ref.pos), atol=1e-9)
+        np.testing.assert_allclose(sm.stage1_vel_enu_mps[0], _enu_of_ned(node._ref.vel), atol=1e-9)
         yaw_enu = math.pi / 2 - node._ref.yaw
         assert math.remainder(sm.yaw_enu_rad[0] - yaw_enu, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     assert np.linalg.norm(sm.pos_enu_m[0] - _enu_of_ned(p0_ned)) > 0.05  # it moved

@@ -120,18 +120,6 @@ def _start_vehicle(sysid: int, geodetic, port: int, speedup: str) -> subprocess.
     )
 
 
-def _stop(procs) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
 @pytest.mark.e2e
 @pytest.mark.slow
 def test_commands_dropped_for_a_while_every_vehicle_still_lands_and_disarms(tmp_path):

@@ -200,26 +200,7 @@ def test_yaw_command_crossing_pi_turns_the_short_way():
     torque, cmd, sat = np.zeros((1, 3)), np.zeros((1, 4)), np.zeros(1, bool)
     rates = []
     for _ in range(200):
-        attitude_kernel(
-            bank.use_pid,
-            np.ones(1, bool),
-            np.zeros(1, bool),
-            sat,
-            x,
-            setpoint,
-            np.array([OS4.mass_kg * G]),
-            bank.ib_att,
-            bank.fcoef,
-            bank.filt,
-            bank.ib_att_chi,
-            bank.pid_att,
-            bank.pid_att_chi,
-            bank.inertia_jr,
-            bank.mixer,
-            0.004,
-            torque,
-            cmd,
-        )
+        _attitude_step(bank, np.zeros(1, bool), sat, x, setpoint, np.array([OS4.mass_kg * G]), 0.004, torque, cmd)
         rates.append(bank.filt[0, 2, 1])
     assert bank.filt[0, 2, 0] == pytest.approx(-3.1, abs=1e-6)
     # Monotone, peak rate of a critically damped step of 0.083 rad (0.083 omega / e), not of 6.2 rad.
@@ -234,6 +215,46 @@ def _bank(n: int, ib_gains: IBGains, attitude_dt: float) -> ControllerBank:
     params = dynamics.PlantParams.from_airframes([OS4] * n)
     return ControllerBank.create(
         params, np.zeros(n, bool), [ib_gains] * n, [PIDGains()] * n, attitude_dt_s=attitude_dt, position_dt_s=0.01
+    )
+
+
+def _attitude_step(bank, on_ground, sat, x, setpoint, thrust_n, dt, torque, cmd):
+    """One attitude step of ``bank`` toward a raw desired attitude and thrust, the reference at rest
+    (zero acceleration, jerk and snap: the flat part is level, so the feedback part is the setpoint)."""
+    n = x.shape[0]
+    fb = np.zeros((n, 3))
+    fb[:, :2] = setpoint[:, :2]
+    fb[:, 2] = np.asarray(thrust_n) - bank.mass_kg * bank.gravity_mps2
+    zero = np.zeros((n, 3))
+    attitude_kernel(
+        bank.use_pid,
+        bank.flat_ff,
+        np.ones(n, bool),
+        on_ground,
+        sat,
+        x,
+        setpoint,
+        fb,
+        zero,
+        zero,
+        zero,
+        0.0,
+        bank.gravity_mps2,
+        bank.mass_kg,
+        bank.ib_att,
+        bank.fcoef,
+        bank.filt,
+        bank.att_ref,
+        bank.ib_att_chi,
+        bank.pid_att,
+        bank.pid_att_chi,
+        bank.inertia_jr,
+        bank.mixer,
+        bank.motor_tau_s,
+        bank.rotor_prev,
+        dt,
+        torque,
+        cmd,
     )
 
 
@@ -288,26 +309,7 @@ def test_ib_attitude_error_follows_the_designed_linear_dynamics_far_from_hover()
         x[0, 6:10] = quat
         x[0, 10:13] = omega
         x[0, 13:17] = rotor
-        attitude_kernel(
-            bank.use_pid,
-            np.ones(1, bool),
-            np.zeros(1, bool),
-            sat,
-            x,
-            setpoint,
-            np.array([OS4.mass_kg * G]),
-            bank.ib_att,
-            bank.fcoef,
-            bank.filt,
-            bank.ib_att_chi,
-            bank.pid_att,
-            bank.pid_att_chi,
-            bank.inertia_jr,
-            bank.mixer,
-            dt,
-            torque,
-            cmd,
-        )
+        _attitude_step(bank, np.zeros(1, bool), sat, x, setpoint, np.array([OS4.mass_kg * G]), dt, torque, cmd)
         sat[:] = False  # this test applies the torque directly, without rotors
         tq = torque[0]
         # RK4 of the rigid body with the torque held.
@@ -339,25 +341,8 @@ def test_ib_attitude_loop_converges_on_the_real_plant_with_motor_lag():
         if k % att_div == 0:
             e = euler_from_quat(np.ascontiguousarray(state.quat_wxyz))[0]
             thrust = OS4.mass_kg * G / (math.cos(e[0]) * math.cos(e[1]))
-            attitude_kernel(
-                bank.use_pid,
-                np.ones(1, bool),
-                state.on_ground,
-                sat,
-                state.packed,
-                setpoint,
-                np.array([thrust]),
-                bank.ib_att,
-                bank.fcoef,
-                bank.filt,
-                bank.ib_att_chi,
-                bank.pid_att,
-                bank.pid_att_chi,
-                bank.inertia_jr,
-                bank.mixer,
-                dt * att_div,
-                torque,
-                cmd,
+            _attitude_step(
+                bank, state.on_ground, sat, state.packed, setpoint, np.array([thrust]), dt * att_div, torque, cmd
             )
             errors.append(setpoint[0] - e)
         new = dynamics.step_rk4(state, cmd, params, dt, out=spare)

@@ -71,7 +71,7 @@ def _node(batch: VehicleBatch, index: int) -> VehicleNode:
     return VehicleNode(
         batch,
         index,
-        make_autopilot("px4", index + 1),
+        make_personality("px4", index + 1),
         [],
         NodeConfig(sysid=index + 1, home=HOME, origin_delay_s=0.0, ready_delay_s=0.0),
     )
@@ -166,7 +166,7 @@ def _never() -> None:
 
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
 def test_local_ned_setpoints_need_no_view_and_loss_checks_decide_on_time(profile):
-    ap = make_autopilot(profile, 1)
+    ap = make_personality(profile, 1)
     sp = LocalSetpointFields(
         int(MavFrame.LOCAL_NED), 2048, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.0, 0.0]), np.zeros(3), 0.5, 0.0
     )

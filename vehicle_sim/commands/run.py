@@ -449,7 +449,7 @@ def build(opts: RunOptions):
             origin = ready * (origin_default / ready_default)
             transport = open_transport(urls[i], monotonic=time.monotonic)
             transports.append(transport)
-            codec = Codec(autopilot.dialect, sysid=sysid, compid=1, signing_key=key)
+            codec = Codec(personality.dialect, sysid=sysid, compid=1, signing_key=key)
             config = NodeConfig(
                 sysid=sysid,
                 home=home,
@@ -459,7 +459,7 @@ def build(opts: RunOptions):
                 lockstep_window_s=opts.lockstep_window_s,
                 lockstep_pipeline=opts.lockstep_pipeline,
             )
-            node = VehicleNode(batch, i, autopilot, [LinkSession(transport, codec)], config, estimator=estimator)
+            node = VehicleNode(batch, i, personality, [LinkSession(transport, codec)], config, estimator=estimator)
             _apply_params(node, opts)
             nodes.append(node)
             homes.append(home)

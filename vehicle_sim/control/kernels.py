@@ -197,6 +197,7 @@ def position_one(
     dt,
     thrust_out,
     att_out,
+    fb_out,
 ):
     """:func:`position_kernel` for vehicle ``i`` only (the fused step calls it per vehicle)."""
     pos = x[i, 0:3]
@@ -251,6 +252,7 @@ def position_kernel(
     dt,
     thrust_out,
     att_out,
+    fb_out,
 ):
     """One position-loop step for every vehicle (SPEC §3.2-3.3).
 
@@ -283,6 +285,7 @@ def position_kernel(
             dt,
             thrust_out,
             att_out,
+            fb_out,
         )
 
 
@@ -290,20 +293,30 @@ def position_kernel(
 def attitude_one(
     i,
     use_pid,
+    flat_ff,
     armed,
     on_ground,
     saturated,
     x,
     setpoint,
-    thrust,
+    fb,
+    ref_acc,
+    ref_jerk,
+    ref_snap,
+    tau,
+    g,
+    mass,
     ib_gains,
     fcoef,
     filt,
+    att_ref,
     ib_chi,
     pid_gains,
     pid_chi,
     inertia_jr,
     mixer,
+    motor_tau,
+    rotor_prev,
     dt,
     torque_out,
     cmd_out,
@@ -328,22 +341,13 @@ def attitude_one(
                 ref[a, 2] = 0.0
         u1 = mass[i] * _specific_thrust(ref_acc[i], ref_jerk[i], ref_snap[i], tau, g) + fb[i, 2]
     if use_pid[i]:
-        t = pid.pid_attitude_one(setpoint[i], euler, eta_dot, pid_gains[i], pid_chi[i], integrate, dt, inertia_jr[i])
+        t = pid.pid_attitude_one(
+            setpoint[i], ref, flat_ff[i], euler, eta_dot, pid_gains[i], pid_chi[i], integrate, dt, inertia_jr[i]
+        )
     else:
         w_r = -x[i, 13] + x[i, 14] - x[i, 15] + x[i, 16]  # SPEC §2 net rotor speed
         t = ib.ib_attitude_one(
-            setpoint[i],
-            euler,
-            eta_dot,
-            omega,
-            ib_gains[i],
-            fcoef[i],
-            filt[i],
-            ib_chi[i],
-            integrate,
-            dt,
-            inertia_jr[i],
-            inertia_jr[i, 3] * w_r,
+            ref, euler, eta_dot, omega, ib_gains[i], ib_chi[i], integrate, dt, inertia_jr[i], inertia_jr[i, 3] * w_r
         )
     torque_out[i, 0] = t[0]
     torque_out[i, 1] = t[1]
@@ -380,20 +384,30 @@ def _specific_thrust(acc, jerk, snap, tau, g):
 @njit(cache=True, _nrt=False)
 def attitude_kernel(
     use_pid,
+    flat_ff,
     armed,
     on_ground,
     saturated,
     x,
     setpoint,
-    thrust,
+    fb,
+    ref_acc,
+    ref_jerk,
+    ref_snap,
+    tau,
+    g,
+    mass,
     ib_gains,
     fcoef,
     filt,
+    att_ref,
     ib_chi,
     pid_gains,
     pid_chi,
     inertia_jr,
     mixer,
+    motor_tau,
+    rotor_prev,
     dt,
     torque_out,
     cmd_out,
@@ -414,20 +428,30 @@ def attitude_kernel(
         attitude_one(
             i,
             use_pid,
+            flat_ff,
             armed,
             on_ground,
             saturated,
             x,
             setpoint,
-            thrust,
+            fb,
+            ref_acc,
+            ref_jerk,
+            ref_snap,
+            tau,
+            g,
+            mass,
             ib_gains,
             fcoef,
             filt,
+            att_ref,
             ib_chi,
             pid_gains,
             pid_chi,
             inertia_jr,
             mixer,
+            motor_tau,
+            rotor_prev,
             dt,
             torque_out,
             cmd_out,
