@@ -203,7 +203,8 @@ def _faults(path: Path) -> tuple[str, str, str, str]:
     safety_m = _mission_safety_distance_m(d["mission"])
     min_sep = min((c["min_separation_m"] for c in runs if c.get("min_separation_m") is not None), default=None)
     figure = (
-        f"{converged} of {len(cells)} loss/delay cells converge (loss up to {100 * max(c['loss'] for c in cells):.0f} %, "
+        f"{converged} of {len(cells)} loss/delay cells converge "
+        f"(loss up to {100 * max(c['loss'] for c in cells):.0f} %, "
         f"delay up to {max(c['delay_ms'] for c in cells):.0f} ms); {down} of {len(endings)} vehicle endings "
         "landed and disarmed"
     )
