@@ -62,7 +62,11 @@ def wrap_pi(angle_rad: np.ndarray | float) -> np.ndarray | float:
 def enu_to_ned(vec_enu: np.ndarray) -> np.ndarray:
     """(..., 3) ENU vector (position, velocity, acceleration) -> NED."""
     v = np.asarray(vec_enu, dtype=float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    out = np.empty(v.shape)  # three assignments: half the cost of np.stack on the small arrays of a tick
+    out[..., 0] = v[..., 1]
+    out[..., 1] = v[..., 0]
+    out[..., 2] = -v[..., 2]
+    return out
 
 
 def ned_to_enu(vec_ned: np.ndarray) -> np.ndarray:
@@ -73,7 +77,11 @@ def ned_to_enu(vec_ned: np.ndarray) -> np.ndarray:
 def flu_to_frd(vec_flu: np.ndarray) -> np.ndarray:
     """(..., 3) body FLU vector (e.g. body rates) -> FRD."""
     v = np.asarray(vec_flu, dtype=float)
-    return np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)
+    out = np.empty(v.shape)
+    out[..., 0] = v[..., 0]
+    out[..., 1] = -v[..., 1]
+    out[..., 2] = -v[..., 2]
+    return out
 
 
 def frd_to_flu(vec_frd: np.ndarray) -> np.ndarray:

@@ -77,7 +77,10 @@ class BehaviourSetpoint(NamedTuple):
 
 
 def _limits(horizontal: np.ndarray, up: np.ndarray, down: np.ndarray) -> np.ndarray:
-    return np.stack(np.broadcast_arrays(horizontal, up, down), axis=-1).astype(float)
+    h, u, d = np.broadcast_arrays(horizontal, up, down)
+    out = np.empty(h.shape + (3,))
+    out[..., 0], out[..., 1], out[..., 2] = h, u, d
+    return out
 
 
 def takeoff_setpoint(target_ned_m: np.ndarray, lim: LimitArrays) -> BehaviourSetpoint:
