@@ -161,11 +161,14 @@ def _positions(observed: Observed, t0_s: float, t1_s: float) -> np.ndarray:
     return np.array([(m.x, m.y, m.z) for s, m in observed.of("LOCAL_POSITION_NED", t0_s) if s <= t1_s])
 
 
-def _stopped_after(observed: Observed, t_s: float, speed_mps: float = 0.2) -> float | None:
-    """Vehicle time of the first LOCAL_POSITION_NED at or after ``t_s`` whose speed is below ``speed_mps``."""
-    for s, m in observed.of("LOCAL_POSITION_NED", t_s):
-        if math.sqrt(m.vx**2 + m.vy**2 + m.vz**2) < speed_mps:
-            return s
+def _settled_after(observed: Observed, t_s: float, speed_mps: float = 0.15, for_s: float = 0.5) -> float | None:
+    """Vehicle time of the first LOCAL_POSITION_NED at or after ``t_s`` from which the speed stays below
+    ``speed_mps`` for ``for_s`` (the vehicle has come to rest at its hold point)."""
+    samples = [(s, math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)) for s, m in observed.of("LOCAL_POSITION_NED", t_s)]
+    for k, (s0, _) in enumerate(samples):
+        window = [v for s, v in samples[k:] if s <= s0 + for_s]
+        if samples[-1][0] >= s0 + for_s and all(v < speed_mps for v in window):
+            return s0
     return None
 
 
@@ -337,15 +340,14 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         assert land_text - last_hb_s >= timeout_s - STAMP_S, diag
         assert land_text > hold_s, diag  # the hold came first
         assert any(m.custom_mode == land_mode for s, m in obs.of("HEARTBEAT", land_text)), diag
-        # it held its position (NED, m) from 1 s after the hold began until the land failsafe. ArduPilot
-        # flies its last target on (velocity and acceleration included, as ArduCopter's GUIDED does) until
-        # GUID_TIMEOUT and then stops where that took it; the log's last setpoint may be a second early
-        # (SIGKILL loses the unwritten chunk), so its hold begins once the vehicle has stopped.
-        if profile != "px4":
-            stopped_s = _stopped_after(obs, hold_s)
-            assert stopped_s is not None and stopped_s - kill_s <= GUID_TIMEOUT_S + 3.0, (diag, stopped_s)
-            hold_s = stopped_s
-        held = _positions(obs, hold_s + 1.0, land_text)
+        # it held its position (NED, m) from when it came to rest after the hold began until the land
+        # failsafe. PX4 holds where the failsafe found it, still moving (the kill falls in the climb), so it
+        # settles first; ArduPilot flies its last target on (velocity and acceleration included, as
+        # ArduCopter's GUIDED does) until GUID_TIMEOUT and then stops where that took it, and the log's last
+        # setpoint may be a second early (SIGKILL loses the unwritten chunk).
+        settled_s = _settled_after(obs, hold_s)
+        assert settled_s is not None and settled_s - kill_s <= GUID_TIMEOUT_S + 3.0, (diag, settled_s)
+        held = _positions(obs, settled_s, land_text)
         assert len(held) >= 3, diag
         assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, (diag, held[::10])
         assert held[-1, 2] < -4.0  # still at the formation altitude (5 m)
