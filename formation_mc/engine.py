@@ -276,8 +276,36 @@ def fly_batch(
     def seed_rows(mask_s: np.ndarray) -> np.ndarray:
         return np.repeat(mask_s, m)
 
+    # What the seeds' stages and the vehicles' arming say, worked out once per change: the stages
+    # change only in start_landing and landing_checks (which also disarm), and each clears this.
+    masks: dict[str, object] = {}
+
+    def stage_masks() -> dict[str, object]:
+        if not masks:
+            streaming = stage == SeedStage.FORMATION
+            running = stage != SeedStage.DONE
+            land_rows = np.flatnonzero(seed_rows(stage == SeedStage.LAND) & ~disarmed)
+            armed = batch.armed
+            masks.update(
+                streaming=streaming,
+                all_streaming=bool(streaming.all()),
+                any_streaming=bool(streaming.any()),
+                streaming_rows=seed_rows(streaming),
+                running=running,
+                all_running=bool(running.all()),
+                any_running=bool(running.any()),
+                land_rows=land_rows,
+                land_home_ned=home_ned[land_rows],
+                land_limits=limit_arrays.take(land_rows),
+                all_armed=bool(armed.all()),
+                armed_rows=np.flatnonzero(armed),
+                disarmed_rows=np.flatnonzero(~armed),
+            )
+        return masks
+
     def start_landing(s: int, t: float) -> None:
         stage[s] = SeedStage.LAND
+        masks.clear()
         land_start[s] = t
         rows = slice(s * m, (s + 1) * m)
         for i, o in enumerate(outcomes[s]):
@@ -393,7 +421,8 @@ def fly_batch(
 
     def setpoint_tick(t: float) -> None:
         nonlocal coord
-        streaming = stage == SeedStage.FORMATION
+        sm = stage_masks()
+        streaming = sm["streaming"]
         pos = st.pos_enu_m.reshape(S, m, 3)
         if t >= t0_formation - _EPS_S and coord is None:
             coord = GroupedState.at_rest(pos[..., :2])
@@ -427,38 +456,41 @@ def fly_batch(
                 grid = cmd.reshape(S, m, 3)
                 grid[fly_s, :, :2] = xy[fly_s]
                 grid[fly_s, :, 2] = zz[fly_s]
-        if not (fly.all() or not streaming.any()):
+        if not (fly.all() or not sm["any_streaming"]):
             hold = seed_rows(streaming & ~fly)
             cmd_pos[hold] = hold_pos[hold]
             cmd_vel[hold] = 0.0
             cmd_acc[hold] = 0.0
-        running = stage != SeedStage.DONE
-        if m >= 2 and running.any():
+        if m >= 2 and sm["any_running"]:
             d = grouped_min_distance(pos)
-            if running.all():
+            if sm["all_running"]:
                 np.minimum(min_sep, d, out=min_sep)
             else:
+                running = sm["running"]
                 min_sep[running] = np.minimum(min_sep[running], d[running])
 
     def write_references() -> None:
         """One position step of every vehicle's autopilot: command of its mode through the smoother."""
         landed = batch.landed
         on_ground = landed | st.on_ground
-        landing_seeds = stage == SeedStage.LAND
-        if landing_seeds.any() and (landing := seed_rows(landing_seeds) & ~disarmed).any():
-            rows = np.flatnonzero(landing)
-            sp = land_setpoint(land_hold_ned[rows], enu_to_ned(st.pos_enu_m[rows]), home_ned[rows], landed[rows],
-                               limit_arrays.take(rows))
+        sm = stage_masks()
+        if (rows := sm["land_rows"]).size:
+            sp = land_setpoint(
+                land_hold_ned[rows],
+                enu_to_ned(st.pos_enu_m[rows]),
+                sm["land_home_ned"],
+                landed[rows],
+                sm["land_limits"],
+            )
             cmd_pos[rows] = ned_to_enu(sp.pos_ned_m)
             cmd_vel[rows] = ned_to_enu(sp.vel_ned_mps)
             cmd_acc[rows] = ned_to_enu(sp.acc_ned_mps2)
             cmd_limits[rows] = sp.limits_mps
-        armed = batch.armed
-        if armed.all():
+        if sm["all_armed"]:
             rows = all_rows
         else:
-            rows = np.flatnonzero(armed)
-            off = np.flatnonzero(~armed)
+            rows = sm["armed_rows"]
+            off = sm["disarmed_rows"]
             smoother.reset(off, st.pos_enu_m[off], batch.attitude_rad[off, 2])
         # Writes the batch's reference in place (the smoother's state is the batch's Reference arrays).
         smoother.step(rows, cmd_pos, cmd_vel, cmd_acc, cmd_yaw, cmd_limits, yaw_rate_max,
@@ -466,6 +498,7 @@ def fly_batch(
 
     def landing_checks(t: float) -> None:
         """At each landed-state sample: disarm landed vehicles, time out slow ones, end seeds."""
+        changed = False
         for s in np.flatnonzero(stage == SeedStage.LAND):
             rows = np.arange(s * m, (s + 1) * m)
             for k, r in enumerate(rows):
@@ -473,18 +506,22 @@ def fly_batch(
                 if disarmed[r]:
                     continue
                 if landed_zoh[r]:
+                    changed = True
                     o.landed = True
                     batch.set_armed(int(r), False)
                     disarmed[r] = True
                     o.disarmed = True
                     o.ending = Ending.LANDED_DISARMED
                 elif t - land_t0[r] > timeouts.land_s:
+                    changed = True
                     o.error = f"vehicle {o.sysid}: not landed after {timeouts.land_s:.0f} s"
                     o.ending = Ending.LEFT_AIRBORNE
                     disarmed[r] = True  # given up on: out of the loop
             if disarmed[rows].all():
                 stage[s] = SeedStage.DONE
                 done_t[s] = t
+        if changed:
+            masks.clear()  # vehicles disarmed, seeds done
 
     t_limit = t0_formation + fm.timeout_s + fm.hold_time_s + timeouts.land_s + 10.0
     tick = 0
@@ -492,7 +529,7 @@ def fly_batch(
     next_sp = 0.0
     next_poll = t0_formation + poll_s
     next_progress = 1.0
-    while (stage != SeedStage.DONE).any() and t < t_limit:
+    while stage_masks()["any_running"] and t < t_limit:
         if t >= next_sp - _EPS_S:
             setpoint_tick(t)
             next_sp += period_s

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from gcs.formation.neighbours import grouped_nearest_neighbours
+from gcs.formation.neighbours import nearest_into
 from gcs.formation.params import d_near_m
 
 __all__ = ["FormationMetrics", "formation_metrics", "grouped_metrics", "grouped_min_distance"]
@@ -67,30 +67,64 @@ def grouped_metrics(pos_xy_m: np.ndarray, vel_xy_mps: np.ndarray | None, target_
     m, velocities ``(S, m, 2)`` m/s (None: the speed is NaN), T ``(2,)``.
 
     ``max_i |d_iT - d_targ|``, ``max |d_ij - d_near|`` over each vehicle's two nearest neighbours
-    (:func:`gcs.formation.neighbours.grouped_nearest_neighbours`; 0 below two vehicles), the
+    (:func:`gcs.formation.neighbours.nearest_into`, the nearest rule; 0 below two vehicles), the
     smallest nearest-neighbour distance (the minimum separation; inf below two) and the largest
     horizontal speed: the fields of :class:`FormationMetrics`.
     """
-    pos = np.asarray(pos_xy_m, float)[..., :2]
+    pos = np.ascontiguousarray(np.asarray(pos_xy_m, float)[..., :2])
     S, m, _ = pos.shape
     target = np.asarray(target_xy_m, float).reshape(-1)[:2]
-    d_t = np.hypot(pos[..., 0] - target[0], pos[..., 1] - target[1])
-    radius = np.max(np.abs(d_t - d_targ_m), axis=1)
-    if m >= 2:
-        nb = grouped_nearest_neighbours(pos)
-        valid = nb >= 0
-        rows = np.arange(S)[:, None, None]
-        d_nb = np.linalg.norm(pos[rows, np.where(valid, nb, 0)] - pos[:, :, None, :], axis=3)
-        spacing = np.max(np.where(valid, np.abs(d_nb - d_near_m(d_targ_m, m)), -np.inf), axis=(1, 2))
-        min_sep = np.min(d_nb[:, :, 0], axis=1)
-    else:
-        spacing, min_sep = np.zeros(S), np.full(S, math.inf)
-    if vel_xy_mps is None:
-        speed = np.full(S, math.nan)
-    else:
-        v = np.asarray(vel_xy_mps, float)[..., :2]
-        speed = np.max(np.hypot(v[..., 0], v[..., 1]), axis=1)
-    return radius, spacing, min_sep, speed
+    out = np.empty((4, S))
+    vel = _NO_VEL if vel_xy_mps is None else np.ascontiguousarray(np.asarray(vel_xy_mps, float)[..., :2])
+    _metrics_kernel(
+        pos, vel, vel_xy_mps is not None, float(target[0]), float(target[1]), d_targ_m, d_near_m(d_targ_m, m), out
+    )
+    return out[0], out[1], out[2], out[3]
+
+
+_NO_VEL = np.zeros((0, 0, 2))
+
+
+@njit(cache=True)
+def _metrics_kernel(pos, vel, has_vel, tx, ty, d_targ, d_near, out):
+    """:func:`grouped_metrics` into ``out`` (4, S): radius, spacing, separation, speed rows. Each
+    formation's distances are the NumPy definitions' operations (``hypot`` to T and for speeds,
+    ``sqrt(dx^2 + dy^2)`` between neighbours), so the numbers do not depend on the batch."""
+    S, m = pos.shape[0], pos.shape[1]
+    idx = np.arange(m)
+    best = np.empty((2, m), np.int64)
+    dist = np.empty((5, m))
+    nb = np.empty((S, m, 2), np.int64)
+    for s in range(S):
+        radius = 0.0
+        for i in range(m):
+            e = abs(math.hypot(pos[s, i, 0] - tx, pos[s, i, 1] - ty) - d_targ)
+            if i == 0 or e > radius or e != e:
+                radius = e
+        spacing, min_sep = 0.0, np.inf
+        if m >= 2:
+            nearest_into(pos, s, idx, m, best, dist, nb)
+            spacing = -np.inf
+            for i in range(m):
+                for k in range(2):
+                    j = nb[s, i, k]
+                    if j < 0:
+                        continue
+                    dx = pos[s, j, 0] - pos[s, i, 0]
+                    dy = pos[s, j, 1] - pos[s, i, 1]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    e = abs(d - d_near)
+                    if e > spacing or e != e:
+                        spacing = e
+                    if k == 0 and (d < min_sep or d != d):
+                        min_sep = d
+        speed = np.nan
+        if has_vel:
+            for i in range(m):
+                v = math.hypot(vel[s, i, 0], vel[s, i, 1])
+                if i == 0 or v > speed or v != v:
+                    speed = v
+        out[0, s], out[1, s], out[2, s], out[3, s] = radius, spacing, min_sep, speed
 
 
 def grouped_min_distance(pos_enu_m: np.ndarray) -> np.ndarray:

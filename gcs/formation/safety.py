@@ -95,19 +95,32 @@ def _predicted(p: np.ndarray, v: np.ndarray, horizon_s: float) -> tuple[np.ndarr
     For vehicles ``i, j`` with ``dp = p_i - p_j`` and ``dv = v_i - v_j`` the distance
     ``|dp + dv t|`` is smallest over ``[0, h]`` at ``t* = clamp(-dp.dv / |dv|^2, 0, h)``.
     """
-    S, m, _ = p.shape
-    dp = p[:, :, None, :] - p[:, None, :, :]  # (S, m, m, 2)
-    dv = v[:, :, None, :] - v[:, None, :, :]
-    dv2 = np.einsum("sijk,sijk->sij", dv, dv)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dv2 > 0.0, -np.einsum("sijk,sijk->sij", dp, dv) / dv2, 0.0)
-    t = np.clip(t, 0.0, max(horizon_s, 0.0))
-    d = np.linalg.norm(dp + dv * t[..., None], axis=3)
-    d[:, np.arange(m), np.arange(m)] = np.inf
-    d = np.where(np.isfinite(d), d, np.inf).reshape(S, m * m)
-    flat = np.argmin(d, axis=1)
-    i, j = np.divmod(flat, m)
-    return d[np.arange(S), flat], np.minimum(i, j), np.maximum(i, j)
+    S = p.shape[0]
+    d = np.empty(S)
+    ij = np.empty((2, S), np.int64)
+    _predicted_kernel(np.ascontiguousarray(p, float), np.ascontiguousarray(v, float), max(float(horizon_s), 0.0), d, ij)
+    return d, ij[0], ij[1]
+
+
+@njit(cache=True)
+def _predicted_kernel(p, v, horizon_s, d_out, ij_out):
+    """:func:`_predicted` into ``d_out`` (S,) and ``ij_out`` (2, S): every pair ``i < j`` in
+    row-major order, a non-finite distance counted as infinite, ``(inf, 0, 0)`` when none is finite."""
+    S, m = p.shape[0], p.shape[1]
+    for s in range(S):
+        best, bi, bj = np.inf, 0, 0
+        for i in range(m):
+            for j in range(i + 1, m):
+                dpx, dpy = p[s, i, 0] - p[s, j, 0], p[s, i, 1] - p[s, j, 1]
+                dvx, dvy = v[s, i, 0] - v[s, j, 0], v[s, i, 1] - v[s, j, 1]
+                dv2 = dvx * dvx + dvy * dvy
+                t = -(dpx * dvx + dpy * dvy) / dv2 if dv2 > 0.0 else 0.0
+                t = min(max(t, 0.0), horizon_s) if t == t else t
+                x, y = dpx + dvx * t, dpy + dvy * t
+                d = math.sqrt(x * x + y * y)
+                if d < best:
+                    best, bi, bj = d, i, j
+        d_out[s], ij_out[0, s], ij_out[1, s] = best, bi, bj
 
 
 def predicted_min_separation_planned(ref_path_xy_m: np.ndarray, tracking_margin_m: np.ndarray,
