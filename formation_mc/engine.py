@@ -384,8 +384,22 @@ def fly_batch(
                                                              target_xy, mission.coordinator.d_targ)
         ref_alt_err = np.max(np.abs(ref[..., 2] - alt.target_m), axis=1)
         tracking = np.max(np.linalg.norm(pos - ref, axis=2), axis=1)
-        ok = converged_now(t_s >= alt.climb_time_s, ref_radius, ref_spacing, ref_alt_err, ref_speed, tracking, tolerances)
-        for s in np.flatnonzero(active):
+        ok = converged_now(
+            t_s >= alt.climb_time_s, ref_radius, ref_spacing, ref_alt_err, ref_speed, tracking, tolerances
+        )
+        # gcs.formation.convergence.hold_step for every active formation at once; Python only for
+        # the formations whose flight ends at this check.
+        was_holding = ~np.isnan(converged_at)
+        held, done = hold_step(converged_at, ok, t_s, fm.hold_time_s)
+        converged_at[active] = held[active]
+        holding = ~np.isnan(converged_at)
+        prev = np.where(was_holding, hold_tracking_max, -np.inf)
+        longest = np.where(tracking > prev, tracking, prev)  # Python's max(prev, tracking): prev unless larger
+        hold_tracking_max[active] = np.where(holding, longest, np.nan)[active]
+        done &= active
+        timed_out = active & ~done & ~holding & (t_s >= fm.timeout_s)
+        for s in np.flatnonzero(done | timed_out):
+
             def metrics_now() -> FormationMetrics:
                 return FormationMetrics(float(radius[s]), float(spacing[s]), float(separation[s]), float(speed[s]),
                                         d_near_m(mission.coordinator.d_targ, m), m)
@@ -401,23 +415,12 @@ def fly_batch(
                                                       math.inf, "formation")),
                                None if np.isnan(hold_tracking_max[s]) else float(hold_tracking_max[s]))
 
-            was_holding = not math.isnan(converged_at[s])
-            converged_at[s], done = hold_step(converged_at[s], ok[s], t_s, fm.hold_time_s)
-            if math.isnan(converged_at[s]):
-                hold_tracking_max[s] = np.nan
-            else:
-                prev = hold_tracking_max[s] if was_holding else -np.inf
-                hold_tracking_max[s] = max(prev, float(tracking[s]))
-            if done:
-                final_metrics[s] = metrics_now()
+            final_metrics[s] = metrics_now()
+            if done[s]:
                 converged[s] = True
                 time_to_converge[s] = converged_at[s]
-                verdicts[s] = verdict_now()
-                start_landing(s, t)
-            elif math.isnan(converged_at[s]) and t_s >= fm.timeout_s:
-                final_metrics[s] = metrics_now()
-                verdicts[s] = verdict_now()
-                start_landing(s, t)
+            verdicts[s] = verdict_now()
+            start_landing(s, t)
 
     def setpoint_tick(t: float) -> None:
         nonlocal coord
