@@ -255,6 +255,10 @@ def _fast_runs(path: Path) -> list[dict]:
     return [r for r in _load_json(path)["runs"] if r["speedup_requested"] > 1.0]
 
 
+SPEEDUP_SLOW_STRETCH_MS = 55.0
+"""A flight whose ``yardstick_ms_before`` reads at least this flew on an ordinary (not fast) stretch."""
+
+
 def _speedup(path: Path) -> tuple[str, str, str, str]:
     runs = _fast_runs(path)
     by_s: dict[float, list[float]] = {}
@@ -262,12 +266,30 @@ def _speedup(path: Path) -> tuple[str, str, str, str]:
         by_s.setdefault(r["speedup_requested"], []).append(r["achieved_speedup"])
     parts = [f"{_span(v)}x for {s:g}x asked" for s, v in sorted(by_s.items())]
     rms = max(abs(x) for r in runs for x in r["rms_rel_diff"].values())
+    spans = [abs(r["log_span_rel_diff"]) for r in runs if "log_span_rel_diff" in r]
+    slow = [r for r in runs if r.get("yardstick_ms_before", 0.0) >= SPEEDUP_SLOW_STRETCH_MS]
     met = sum(r["target_met"] for r in runs)
     figure = (
         f"{met} of {len(runs)} flights met the target: " + ", ".join(parts) + f"; RMS within {_pct(rms)} of the 1x run"
     )
-    short = f"{met} of {len(runs)} flights at 20x / 25x met it; RMS within {_pct(rms)}"
-    return figure, short, ">= 20x, RMS within 10 % of the 1x run", _yes(met == len(runs))
+    if spans:
+        figure += f"; log span within {_pct(max(spans))} of the 1x log's"
+    if slow:
+        figure += f"; {len(slow)} flights on a stretch with yardstick >= {SPEEDUP_SLOW_STRETCH_MS:g} ms: " + ", ".join(
+            f"{r['achieved_speedup']:.2f}x at {r['yardstick_ms_before']:.0f} ms" for r in slow
+        )
+    speeds = " / ".join(f"{s:g}x" for s in sorted(by_s))
+    short = f"{met} of {len(runs)} flights at {speeds} met it ({len(slow)} at yardstick >= 55 ms)"
+    short += f"; RMS within {_pct(rms)}"
+    ok = (
+        met == len(runs)
+        and rms <= 0.01
+        and bool(slow)
+        and all(r["achieved_speedup"] >= 20.0 for r in slow)
+        and (not spans or max(spans) <= 0.01)
+    )
+    target = ">= 20x on a stretch with yardstick >= 55 ms, RMS and log span within 1 % of the 1x run"
+    return figure, short, target, _yes(ok)
 
 
 def _speedup_ceiling(path: Path) -> tuple[str, str, str, str]:

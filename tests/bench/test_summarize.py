@@ -64,6 +64,31 @@ def test_the_speedup_row_counts_the_flights_in_the_file(tmp_path):
     assert "RMS within 3.1 %" in row.figure and row.met == "no"
 
 
+def test_the_speedup_row_needs_an_ordinary_stretch_and_the_log_span(tmp_path):
+    """Met only with a flight at yardstick >= 55 ms making 20x, RMS and log span within 1 %."""
+    one = {"speedup_requested": 1.0, "achieved_speedup": 1.0}
+    fast = {
+        "speedup_requested": 20.0,
+        "achieved_speedup": 20.3,
+        "rms_rel_diff": {"phi": 0.004},
+        "target_met": True,
+        "log_span_rel_diff": 0.004,
+        "yardstick_ms_before": 47.0,
+    }
+
+    def row(*runs):
+        (tmp_path / "speedup.json").write_text(json.dumps({"runs": [one, *runs]}))
+        (r,) = [r for r in summarize.rows(tmp_path) if r.file == "results/speedup.json"]
+        return r
+
+    assert row(fast).met == "no"  # only a fast stretch
+    slow = dict(fast, yardstick_ms_before=73.0)
+    r = row(fast, slow)
+    assert r.met == "yes" and "20.30x at 73 ms" in r.figure and "log span within 0.4 %" in r.figure
+    assert row(fast, dict(slow, log_span_rel_diff=-0.02)).met == "no"
+    assert row(fast, dict(slow, achieved_speedup=19.8)).met == "no"
+
+
 def test_write_replaces_only_the_marked_region():
     text = "intro\n<!-- summary:begin -->\nold table\n<!-- summary:end -->\nafter\n"
     new = summarize.with_table(text, "| a |\n")
