@@ -68,11 +68,16 @@ def read_counters(path: str | Path) -> dict[str, int]:
     """The recorder's ``formation_sitl.counters`` metadata (empty for a recovered crash log)."""
     stream, reader = open_reader(path)
     with stream:
-        out: dict[str, int] = {}
-        for meta in reader.iter_metadata():
-            if meta.name == COUNTERS_METADATA_NAME:
-                out.update({k: int(v) for k, v in meta.metadata.items()})
-        return out
+        return counters_of(reader)
+
+
+def counters_of(reader) -> dict[str, int]:
+    """:func:`read_counters` from a reader :func:`open_reader` gave."""
+    out: dict[str, int] = {}
+    for meta in reader.iter_metadata():
+        if meta.name == COUNTERS_METADATA_NAME:
+            out.update({k: int(v) for k, v in meta.metadata.items()})
+    return out
 
 
 def scan_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
@@ -83,6 +88,14 @@ def scan_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int
     and time ordering (about ten times faster). Callers that need log-time
     order sort what they collect. Raises UserError on a corrupt chunk.
     """
+    stream, reader = open_reader(path)
+    with stream:
+        yield from scan_open(stream, reader.get_summary(), channel_ids, path)
+
+
+def scan_open(stream, summary, channel_ids: set[int], path: str | Path) -> Iterator[tuple[int, int, bytes]]:
+    """:func:`scan_messages` over a log already open (``stream`` and its reader's ``summary``, from
+    :func:`open_reader`); ``path`` names it in errors."""
     import struct
 
     import zstandard
@@ -90,28 +103,25 @@ def scan_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int
     from gcs.recording.mcap_writer import OP_CHUNK, OP_MESSAGE
     from gcs.recording.recover import _chunk_records
 
-    stream, reader = open_reader(path)
-    with stream:
-        summary = reader.get_summary()
-        decompressor = zstandard.ZstdDecompressor()
-        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            if channel_ids.isdisjoint(ci.message_index_offsets):
-                continue
-            stream.seek(ci.chunk_start_offset)
-            record = stream.read(ci.chunk_length)
-            if len(record) != ci.chunk_length or record[0] != OP_CHUNK:
-                raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset} is missing or damaged")
-            try:
-                raw = memoryview(_chunk_records(memoryview(record)[9:], decompressor))
-            except (ValueError, zstandard.ZstdError) as exc:
-                raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset}: {exc}") from exc
-            pos, end = 0, len(raw)
-            unpack_head = struct.Struct("<BQ").unpack_from
-            unpack_msg = struct.Struct("<HIQ").unpack_from
-            while pos + 9 <= end:
-                op, n = unpack_head(raw, pos)
-                if op == OP_MESSAGE:
-                    cid, _seq, log_time = unpack_msg(raw, pos + 9)
-                    if cid in channel_ids:
-                        yield cid, log_time, bytes(raw[pos + 9 + 22 : pos + 9 + n])
-                pos += 9 + n
+    decompressor = zstandard.ZstdDecompressor()
+    unpack_head = struct.Struct("<BQ").unpack_from
+    unpack_msg = struct.Struct("<HIQ").unpack_from
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if channel_ids.isdisjoint(ci.message_index_offsets):
+            continue
+        stream.seek(ci.chunk_start_offset)
+        record = stream.read(ci.chunk_length)
+        if len(record) != ci.chunk_length or record[0] != OP_CHUNK:
+            raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset} is missing or damaged")
+        try:
+            raw = memoryview(_chunk_records(memoryview(record)[9:], decompressor))
+        except (ValueError, zstandard.ZstdError) as exc:
+            raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset}: {exc}") from exc
+        pos, end = 0, len(raw)
+        while pos + 9 <= end:
+            op, n = unpack_head(raw, pos)
+            if op == OP_MESSAGE:
+                cid, _seq, log_time = unpack_msg(raw, pos + 9)
+                if cid in channel_ids:
+                    yield cid, log_time, bytes(raw[pos + 9 + 22 : pos + 9 + n])
+            pos += 9 + n

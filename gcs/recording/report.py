@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.recording.logread import open_reader, read_counters, scan_messages
+from gcs.recording.logread import counters_of, open_reader, scan_open
 from gcs.recording.recorder import COORDINATOR_TOPIC, RAW_TOPIC
 from gcs.tracking import interp_at, rms, tracking_errors
 from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu
@@ -86,9 +86,9 @@ def state_at(query_ns: np.ndarray, state_t_ns: np.ndarray, state: np.ndarray, de
 # ------------------------------------------------------------ log extraction
 @dataclass
 class _Series:
-    log_t: list = field(default_factory=list)
-    boot_ms: list = field(default_factory=list)
-    rows: list = field(default_factory=list)
+    log_t: list | np.ndarray = field(default_factory=list)
+    boot_ms: list | np.ndarray = field(default_factory=list)
+    rows: list | np.ndarray = field(default_factory=list)
 
     def arrays(self, width: int):
         """``(log_t (k,) int ns, boot_ms (k,), rows (k, width))`` sorted by log time (stable)."""
@@ -144,62 +144,114 @@ def _add_mavlink(vl: VehicleLog, name: str, t: int, m: dict) -> None:
 
 
 def _to_thesis_frames(vl: VehicleLog) -> None:
-    """Convert the raw NED/FRD rows to ENU/FLU in place (SPEC §1), dropping unusable quaternions."""
+    """Convert the raw NED/FRD rows to ENU/FLU in place (SPEC §1), dropping unusable quaternions
+    (the converted series hold arrays, the others lists: :meth:`_Series.arrays` reads both)."""
     att = np.asarray(vl.attitude.rows, dtype=float).reshape(-1, 3)
-    vl.attitude.rows = np.stack(euler_ned_to_enu(att[:, 0], att[:, 1], att[:, 2]), axis=-1).tolist()
+    vl.attitude.rows = np.stack(euler_ned_to_enu(att[:, 0], att[:, 1], att[:, 2]), axis=-1)
     q = np.asarray(vl.attitude_target.rows, dtype=float).reshape(-1, 4)
     norm = np.linalg.norm(q, axis=-1)
     ok = np.isfinite(norm) & (norm > 1e-6)
     s = vl.attitude_target
-    s.log_t = [t for t, k in zip(s.log_t, ok) if k]
-    s.boot_ms = [b for b, k in zip(s.boot_ms, ok) if k]
+    s.log_t = np.asarray(s.log_t, dtype=np.int64)[ok]
+    s.boot_ms = np.asarray(s.boot_ms, dtype=float)[ok]
     qn = q[ok] / norm[ok, None]
-    s.rows = np.stack(euler_ned_to_enu(*euler_from_quat_wxyz(qn)), axis=-1).reshape(-1, 3).tolist()
+    s.rows = np.stack(euler_ned_to_enu(*euler_from_quat_wxyz(qn)), axis=-1).reshape(-1, 3)
     for series in (vl.position, vl.position_target):
-        series.rows = ned_to_enu(np.asarray(series.rows, dtype=float).reshape(-1, 3)).tolist()
+        series.rows = ned_to_enu(np.asarray(series.rows, dtype=float).reshape(-1, 3))
 
 
-def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tuple[int, str]], dict[str, Any]]:
-    """Per-vehicle series, coordinator stages ``[(log_time_ns, stage)]`` and message counts."""
+@dataclass
+class FlightLog:
+    """What the report reads from a log, in one pass over its chunks (:func:`read_flight_log`)."""
+
+    vehicles: dict[int, VehicleLog]
+    stages: list[tuple[int, str]]
+    """The coordinator's stages ``[(log_time_ns, stage)]`` in log-time order."""
+    messages: dict[str, Any]
+    """Message counts: ``logged_rx``, ``logged_tx``, ``raw``, ``log_start_ns``."""
+    counters: dict[str, int]
+    """The recorder's link counters (:func:`gcs.recording.logread.read_counters`)."""
+    start_ns: int
+    end_ns: int
+    """First and last message's log time (0, 0 without statistics)."""
+    formation_config: dict | None
+    """``/formation/config`` (the last), ``/formation/check`` (every one, in log-time order) and
+    ``/flight/outcome`` (the last); None / [] where the log has none."""
+    formation_checks: list[dict]
+    flight_outcome: dict | None
+
+
+def read_flight_log(path: str | Path, vehicles: bool = True) -> FlightLog:
+    """The log's vehicle series (with ``vehicles``; else none), coordinator stages, message counts,
+    counters and formation records, from one open of the file and one pass over its chunks."""
+    from gcs.recording.recorder import FLIGHT_OUTCOME_TOPIC, FORMATION_CHECK_TOPIC, FORMATION_CONFIG_TOPIC
+
+    formation_topics = (FORMATION_CONFIG_TOPIC, FORMATION_CHECK_TOPIC, FLIGHT_OUTCOME_TOPIC)
     stream, reader = open_reader(path)
-    vehicles: dict[int, VehicleLog] = {}
+    series: dict[int, VehicleLog] = {}
     stages: list[tuple[int, str]] = []
+    formation: list[tuple[int, str, dict]] = []
     with stream:
         summary = reader.get_summary()
-        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        counters = counters_of(reader)
+        stats = summary.statistics
+        counts = stats.channel_message_counts if stats else {}
         logged = defaultdict(int)
         kinds: dict[int, tuple] = {}
         for cid, ch in summary.channels.items():
             d = ch.metadata.get("direction")
             if ch.topic.startswith("/mavlink/") and ch.topic != RAW_TOPIC and d in ("rx", "tx"):
                 logged[d] += counts.get(cid, 0)
-            if (mm := _MAV_TOPIC.match(ch.topic)) is not None:
+            if ch.topic in formation_topics and ch.message_encoding == "json":
+                kinds[cid] = ("formation", 0, ch.topic)
+            elif not vehicles:
+                continue
+            elif (mm := _MAV_TOPIC.match(ch.topic)) is not None:
                 kinds[cid] = ("mav", int(ch.metadata.get("sysid", mm.group(1))), mm.group(2))
             elif (mv := _VEHICLE_TOPIC.match(ch.topic)) is not None:
                 kinds[cid] = ("vehicle", int(ch.metadata.get("sysid", mv.group(1))), mv.group(2))
             elif ch.topic == COORDINATOR_TOPIC:
                 kinds[cid] = ("coord", 0, "")
         raw = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if ch.topic == RAW_TOPIC)
-    for cid, log_time, data in scan_messages(path, set(kinds)):
-        kind, sysid, what = kinds[cid]
-        m = _loads(data)
-        if kind == "coord":
-            stages.append((log_time, str(m.get("stage", ""))))
-            continue
-        vl = vehicles.get(sysid) or vehicles.setdefault(sysid, VehicleLog(sysid))
-        if kind == "mav":
-            _add_mavlink(vl, what, log_time, m)
-        else:
-            p = m["pose"]["position"]
-            s = vl.world_pose if what == "pose" else vl.world_reference
-            s.log_t.append(log_time), s.boot_ms.append(np.nan)
-            s.rows.append((p["x"], p["y"], p["z"]))
+        for cid, log_time, data in scan_open(stream, summary, set(kinds), path):
+            kind, sysid, what = kinds[cid]
+            m = _loads(data)
+            if kind == "formation":
+                formation.append((log_time, what, m))
+                continue
+            if kind == "coord":
+                stages.append((log_time, str(m.get("stage", ""))))
+                continue
+            vl = series.get(sysid) or series.setdefault(sysid, VehicleLog(sysid))
+            if kind == "mav":
+                _add_mavlink(vl, what, log_time, m)
+            else:
+                p = m["pose"]["position"]
+                s = vl.world_pose if what == "pose" else vl.world_reference
+                s.log_t.append(log_time), s.boot_ms.append(np.nan)
+                s.rows.append((p["x"], p["y"], p["z"]))
     stages.sort(key=lambda st: st[0])
-    for vl in vehicles.values():
+    formation.sort(key=lambda rec: rec[0])  # stable: file order within one log time
+    config = outcome = None
+    checks = []
+    for _, topic, m in formation:
+        if topic == FORMATION_CHECK_TOPIC:
+            checks.append(m)
+        elif topic == FORMATION_CONFIG_TOPIC:
+            config = m
+        else:
+            outcome = m
+    for vl in series.values():
         _to_thesis_frames(vl)
-    start = summary.statistics.message_start_time if summary.statistics else 0
+    start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
     msg_counts = {"logged_rx": logged["rx"], "logged_tx": logged["tx"], "raw": raw, "log_start_ns": start}
-    return vehicles, stages, msg_counts
+    return FlightLog(series, stages, msg_counts, counters, start, end, config, checks, outcome)
+
+
+def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tuple[int, str]], dict[str, Any]]:
+    """Per-vehicle series, coordinator stages ``[(log_time_ns, stage)]`` and message counts."""
+    log = read_flight_log(path)
+    return log.vehicles, log.stages, log.messages
 
 
 @dataclass(frozen=True)
@@ -379,18 +431,8 @@ def formation_json(
 def read_formation(path: str | Path) -> tuple[dict | None, list[dict], dict | None]:
     """The flight's formation records: ``/formation/config`` (the last), every ``/formation/check``
     in log order, ``/flight/outcome`` (the last); None / [] where the log has none."""
-    from gcs.recording.logread import iter_json
-    from gcs.recording.recorder import FLIGHT_OUTCOME_TOPIC, FORMATION_CHECK_TOPIC, FORMATION_CONFIG_TOPIC
-
-    config, outcome, checks = None, None, []
-    for topic, _, m in iter_json(path, [FORMATION_CONFIG_TOPIC, FORMATION_CHECK_TOPIC, FLIGHT_OUTCOME_TOPIC]):
-        if topic == FORMATION_CHECK_TOPIC:
-            checks.append(m)
-        elif topic == FORMATION_CONFIG_TOPIC:
-            config = m
-        else:
-            outcome = m
-    return config, checks, outcome
+    log = read_flight_log(path, vehicles=False)
+    return log.formation_config, log.formation_checks, log.flight_outcome
 
 
 @dataclass(frozen=True)
@@ -417,12 +459,9 @@ def build_report(log_path: str | Path, out_dir: str | Path, figures: bool = True
     """
     log_path, out_dir = Path(log_path), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    vehicles, stages, msg = read_vehicle_logs(log_path)
-    counters = read_counters(log_path)
-    stream, reader = open_reader(log_path)
-    with stream:
-        stats = reader.get_summary().statistics
-        t0, t_end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+    log = read_flight_log(log_path)
+    vehicles, stages, msg, counters = log.vehicles, log.stages, log.messages, log.counters
+    t0, t_end = log.start_ns, log.end_ns
     tracks: dict[int, VehicleTracking] = {}
     for sysid, vl in vehicles.items():
         tr = vehicle_tracking(vl, stages, t_end, t0)
@@ -449,7 +488,7 @@ def build_report(log_path: str | Path, out_dir: str | Path, figures: bool = True
     md_path = out_dir / "report.md"
     md_path.write_text(_markdown(log_path, rows, messages, rel, samples), "utf-8")
     json_path = out_dir / "report.json"
-    config, checks, outcome = read_formation(log_path)
+    config, checks, outcome = log.formation_config, log.formation_checks, log.flight_outcome
     vehicles_json = tracking_json(tracks, t0, t_end)
     for v in (outcome or {}).get("vehicles", []):
         vehicles_json.setdefault(str(v["sysid"]), {})["ending"] = v["ending"]
