@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,19 +96,22 @@ def scan_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int
 
 def scan_open(stream, summary, channel_ids: set[int], path: str | Path) -> Iterator[tuple[int, int, bytes]]:
     """:func:`scan_messages` over a log already open (``stream`` and its reader's ``summary``, from
-    :func:`open_reader`); ``path`` names it in errors."""
-    import struct
+    :func:`open_reader`); ``path`` names it in errors.
 
+    A chunk whose message indexes are in the file is read through them: the wanted messages'
+    offsets, put in file order, and only those records (the others are never visited). A chunk
+    without them (a recovered log) or whose index does not match its records is walked record by
+    record. Both give the same messages in the same order.
+    """
     import zstandard
 
-    from gcs.recording.mcap_writer import OP_CHUNK, OP_MESSAGE
+    from gcs.recording.mcap_writer import OP_CHUNK
     from gcs.recording.recover import _chunk_records
 
     decompressor = zstandard.ZstdDecompressor()
-    unpack_head = struct.Struct("<BQ").unpack_from
-    unpack_msg = struct.Struct("<HIQ").unpack_from
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        if channel_ids.isdisjoint(ci.message_index_offsets):
+        wanted = [(cid, off) for cid, off in ci.message_index_offsets.items() if cid in channel_ids]
+        if not wanted:
             continue
         stream.seek(ci.chunk_start_offset)
         record = stream.read(ci.chunk_length)
@@ -117,11 +121,63 @@ def scan_open(stream, summary, channel_ids: set[int], path: str | Path) -> Itera
             raw = memoryview(_chunk_records(memoryview(record)[9:], decompressor))
         except (ValueError, zstandard.ZstdError) as exc:
             raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset}: {exc}") from exc
-        pos, end = 0, len(raw)
-        while pos + 9 <= end:
-            op, n = unpack_head(raw, pos)
-            if op == OP_MESSAGE:
-                cid, _seq, log_time = unpack_msg(raw, pos + 9)
-                if cid in channel_ids:
-                    yield cid, log_time, bytes(raw[pos + 9 + 22 : pos + 9 + n])
-            pos += 9 + n
+        found = _indexed(stream, ci, wanted, raw)
+        if found is None:
+            yield from _walk(raw, channel_ids)
+        else:
+            yield from found
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQ")  # opcode, record length, channel id, sequence, log time
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, byte length of the pairs
+
+
+def _walk(raw: memoryview, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    """Every wanted message of a chunk's records, visiting each record."""
+    from gcs.recording.mcap_writer import OP_MESSAGE
+
+    unpack_head = struct.Struct("<BQ").unpack_from
+    unpack_msg = struct.Struct("<HIQ").unpack_from
+    pos, end = 0, len(raw)
+    while pos + 9 <= end:
+        op, n = unpack_head(raw, pos)
+        if op == OP_MESSAGE:
+            cid, _seq, log_time = unpack_msg(raw, pos + 9)
+            if cid in channel_ids:
+                yield cid, log_time, bytes(raw[pos + 9 + 22 : pos + 9 + n])
+        pos += 9 + n
+
+
+def _indexed(stream, ci, wanted: list[tuple[int, int]], raw: memoryview) -> list[tuple[int, int, bytes]] | None:
+    """The wanted messages of a chunk through its message indexes, in file order; None when the
+    index is missing or does not match the records (the caller walks the chunk instead)."""
+    from gcs.recording.mcap_writer import OP_MESSAGE, OP_MESSAGE_INDEX
+
+    if ci.message_index_length <= 0:
+        return None
+    base = min(ci.message_index_offsets.values())
+    stream.seek(base)
+    block = stream.read(ci.message_index_length)
+    located: list[tuple[int, int]] = []  # (offset in the chunk's records, channel id)
+    try:
+        for cid, off in wanted:
+            op, _n, index_cid, nbytes = _INDEX_HEAD.unpack_from(block, off - base)
+            if op != OP_MESSAGE_INDEX or index_cid != cid:
+                return None
+            pairs = struct.unpack_from(f"<{nbytes // 8}Q", block, off - base + _INDEX_HEAD.size)  # (time, offset)...
+            located.extend((at, cid) for at in pairs[1::2])
+    except struct.error:
+        return None
+    located.sort()  # file order (one record per offset)
+    out = []
+    unpack = _MESSAGE_HEAD.unpack_from
+    end = len(raw)
+    try:
+        for pos, cid in located:
+            op, n, record_cid, _seq, log_time = unpack(raw, pos)
+            if op != OP_MESSAGE or record_cid != cid or pos + 9 + n > end:
+                return None
+            out.append((cid, log_time, bytes(raw[pos + 31 : pos + 9 + n])))
+    except struct.error:
+        return None
+    return out

@@ -107,3 +107,64 @@ def test_cli_report_recover_export(synth_log, tmp_path, capsys):
     assert gcs_main(["export-tlog", str(synth_log.path), str(tmp_path / "f.tlog")]) == 0
     assert f"wrote {len(synth_log.frames)} frames" in capsys.readouterr().out
     assert gcs_main(["report", str(tmp_path / "missing.mcap")]) == 2
+
+
+def _walked(path, channel_ids):
+    """Every wanted message, visiting every record of every chunk (the reference for the scan)."""
+    import zstandard
+
+    from gcs.recording.logread import _walk, open_reader
+    from gcs.recording.recover import _chunk_records
+
+    stream, reader = open_reader(path)
+    out = []
+    with stream:
+        for ci in sorted(reader.get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset):
+            stream.seek(ci.chunk_start_offset)
+            record = stream.read(ci.chunk_length)
+            raw = memoryview(_chunk_records(memoryview(record)[9:], zstandard.ZstdDecompressor()))
+            out.extend(_walk(raw, channel_ids))
+    return out
+
+
+def _channels(path, prefix):
+    from gcs.recording.logread import open_reader
+
+    stream, reader = open_reader(path)
+    with stream:
+        return {cid for cid, ch in reader.get_summary().channels.items() if ch.topic.startswith(prefix)}
+
+
+def test_the_scan_reads_through_the_message_indexes_what_a_walk_finds(synth_log):
+    """Same messages, same order, for some channels and for all; the chunks' indexes are used."""
+    from gcs.recording import logread
+
+    for prefix in ("/mavlink/1/rx/", "/"):
+        ids = _channels(synth_log.path, prefix)
+        walked = _walked(synth_log.path, ids)
+        assert len(walked) > 100
+        assert list(logread.scan_messages(synth_log.path, ids)) == walked
+
+
+def test_a_chunk_whose_index_does_not_match_its_records_is_walked(synth_log, tmp_path, monkeypatch):
+    """A message index pointing at the wrong record, or a chunk with no index: the walk's answer."""
+    from gcs.recording import logread
+
+    ids = _channels(synth_log.path, "/mavlink/")
+    walked = _walked(synth_log.path, ids)
+    calls = []
+    real = logread._indexed
+
+    def shifted(stream, ci, wanted, raw):
+        calls.append(1)
+        # Every offset one byte off: no record starts there, so the index is refused.
+        moved = type(ci)(**{**vars(ci), "message_index_offsets": dict(ci.message_index_offsets)})
+        got = real(stream, moved, [(cid, off) for cid, off in wanted], raw[1:])
+        assert got is None
+        return got
+
+    monkeypatch.setattr(logread, "_indexed", shifted)
+    assert list(logread.scan_messages(synth_log.path, ids)) == walked
+    assert calls
+    monkeypatch.setattr(logread, "_indexed", lambda *a: None)  # as without message indexes
+    assert list(logread.scan_messages(synth_log.path, ids)) == walked
