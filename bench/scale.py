@@ -41,8 +41,8 @@ Also ``cpu_load``: CPU seconds per wall second of the ground station (this proce
 included) and of the busiest vehicle process; 1.0 is one core busy.
 
 Where the time goes (cProfile and ``cpu_load`` on two cores; docs/performance.md): Python work per
-vehicle per tick and per MAVLink message on both sides, not physics. The ground station is the
-busier of the two processes at every n (``cpu_load``):
+vehicle per tick and per MAVLink message on both sides, not physics; the two processes cost about
+the same per vehicle (``cpu_load``):
 
 * Ground station: half of the per-message work is recording (decoded JSON, /mavlink/raw,
   tracking-error channels), the rest frame splitting (``mavwire``), the session and the clock;

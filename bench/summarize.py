@@ -241,14 +241,28 @@ def _scale(path: Path) -> tuple[str, str, str, str]:
     parts = []
     for n, r in sorted(res.items()):
         if n in (100, max(res)):
+            cpu = r["cpu_load"]
             parts.append(
                 f"n = {n}: real-time factor {r['real_time_factor']:.4f}, setpoint latency p99 "
-                f"{r['setpoint_latency_ms']['p99']:.1f} ms, loop p99 {r['gcs_loop_ms']['p99']:.1f} ms"
+                f"{r['setpoint_latency_ms']['p99']:.1f} ms, loop p99 {r['gcs_loop_ms']['p99']:.1f} ms, "
+                f"CPU {cpu['gcs']:.2f} / {cpu['vehicle_process_max']:.2f} core (ground station / vehicles)"
             )
-    r100 = res.get(100)
-    short = f"100 vehicles at real-time factor {r100['real_time_factor']:.4f}" if r100 else "n = 100 not flown"
-    met = r100 is not None and r100["real_time_factor"] >= 0.99
-    return "; ".join(parts), short, "real-time factor >= 0.99 at n = 100", _yes(met)
+    r100, r250 = res.get(100), res.get(250)
+    short = "; ".join(
+        f"n = {n} at real-time factor {r['real_time_factor']:.2f}" for n, r in ((100, r100), (250, r250)) if r
+    )
+    met = (
+        r100 is not None
+        and r250 is not None
+        and r100["real_time_factor"] >= 0.99
+        and max(r100["cpu_load"].values()) < 0.5
+        and r250["real_time_factor"] >= 0.99
+        and r250["setpoint_latency_ms"]["p99"] <= 20.0
+        and r250["messages"]["vehicle_to_gcs"]["dropped"] == 0
+        and r250["converged"]
+    )
+    target = "n = 250: real-time factor >= 0.99, p99 <= 20 ms, none dropped; n = 100: each process < 0.5 core"
+    return "; ".join(parts), short or "n = 100 and 250 not flown", target, _yes(met)
 
 
 def _fast_runs(path: Path) -> list[dict]:

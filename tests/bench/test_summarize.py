@@ -89,6 +89,32 @@ def test_the_speedup_row_needs_an_ordinary_stretch_and_the_log_span(tmp_path):
     assert row(fast, dict(slow, achieved_speedup=19.8)).met == "no"
 
 
+def test_the_scale_row_judges_250_vehicles_and_the_cpu_at_100(tmp_path):
+    def result(n, rtf, p99, gcs, veh, dropped=0):
+        return {
+            "n": n,
+            "real_time_factor": rtf,
+            "converged": True,
+            "cpu_load": {"gcs": gcs, "vehicle_process_max": veh},
+            "setpoint_latency_ms": {"p99": p99},
+            "gcs_loop_ms": {"p99": 5.0},
+            "messages": {"vehicle_to_gcs": {"dropped": dropped}},
+        }
+
+    def row(*results):
+        (tmp_path / "scale.json").write_text(json.dumps({"results": list(results)}))
+        (r,) = [r for r in summarize.rows(tmp_path) if r.file == "results/scale.json"]
+        return r
+
+    good100, good250 = result(100, 1.0, 8.0, 0.4, 0.3), result(250, 0.995, 18.0, 0.9, 0.8)
+    assert row(good100, good250).met == "yes"
+    assert "CPU 0.40 / 0.30 core" in row(good100, good250).figure
+    assert row(result(100, 1.0, 8.0, 0.6, 0.3), good250).met == "no"  # the ground station above half a core
+    assert row(good100, result(250, 0.995, 25.0, 0.9, 0.8)).met == "no"  # latency
+    assert row(good100, result(250, 0.995, 18.0, 0.9, 0.8, dropped=3)).met == "no"
+    assert row(good100).met == "no"  # 250 not flown
+
+
 def test_write_replaces_only_the_marked_region():
     text = "intro\n<!-- summary:begin -->\nold table\n<!-- summary:end -->\nafter\n"
     new = summarize.with_table(text, "| a |\n")
