@@ -130,9 +130,15 @@ def _instrumented_tick(runner, spans: dict[str, float]) -> None:
         if has_input:
             node.handle_inbound()
         b = clock()
-        node.before_step()
+        node.prepare_step()
         inbound += b - a
         before += clock() - b
+    b = clock()
+    if runner.smoothers is not None:
+        runner.smoothers.smooth()
+    for node in runner.nodes:
+        node.finish_step()
+    before += clock() - b
     t2 = clock()
     runner.batch.step(runner.steps_per_tick)
     t3 = clock()

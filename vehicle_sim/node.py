@@ -195,49 +195,136 @@ def _kernel_vec(a) -> np.ndarray:
     return np.array(a, dtype=np.float64)
 
 
+class SmootherBank:
+    """The reference smoothers of ``n`` vehicles as the arrays of :func:`~vehicle_sim.refsmooth.smooth_rows`
+    (local NED), one row per vehicle: each node's :class:`_RefState` and command rows are views of
+    its row, so the nodes of a process fill their rows one by one and :meth:`smooth` advances every
+    armed one in one compiled call (a node alone has a bank of one row).
+
+    All the rows of a bank take one position period (``dt_s``) and its jerk/snap gains."""
+
+    def __init__(self, n: int, dt_s: float) -> None:
+        self.n = int(n)
+        self.dt_s = float(dt_s)
+        self.flat_gains = flat_smoother_gains(FLAT_SMOOTHER_OMEGA_RADPS, self.dt_s)
+        self.cmd = np.full((3, n, 3), np.nan)  # position, velocity, acceleration
+        self.age = np.full(n, np.nan)
+        self.yaw = np.full(n, np.nan)
+        self.yaw_rate = np.full(n, np.nan)
+        self.limits = np.zeros((n, 3))
+        self.yaw_max = np.zeros(n)
+        self.actual = np.zeros((2, n, 3))  # position, velocity
+        self.hold = np.zeros(n, dtype=np.bool_)
+        self.shaped = np.zeros(n, dtype=np.bool_)
+        self.stage_pos = np.zeros((n, 3))
+        self.stage_vel = np.zeros((n, 3))
+        self.stage_acc = np.zeros((n, 3))
+        self.ref_yaw = np.zeros(n)
+        self.ref_yaw_rate = np.zeros(n)
+        self.flat = np.zeros((n, FLAT_ORDER, 3))
+        self.first_out = np.zeros((n, 3, 3))
+        self.out = np.zeros((FLAT_ORDER, n, 3))  # the reference of this tick, rows position to snap
+        self.scratch = np.zeros((SMOOTH_SCRATCH_ROWS, 3))
+        self.pin = np.zeros(3, dtype=np.bool_)
+        self._due: list[int] = []
+
+    def due(self, row: int) -> None:
+        """Row ``row``'s command is written: :meth:`smooth` advances it."""
+        self._due.append(row)
+
+    def smooth(self) -> None:
+        """Advance the rows made due since the last call by one position step (one compiled call)."""
+        if not self._due:
+            return
+        rows = np.array(self._due, dtype=np.int64)
+        self._due.clear()
+        o = self.out
+        smooth_rows(
+            rows,
+            self.cmd[0],
+            self.cmd[1],
+            self.cmd[2],
+            self.age,
+            self.yaw,
+            self.yaw_rate,
+            self.limits,
+            self.yaw_max,
+            self.actual[0],
+            self.actual[1],
+            self.hold,
+            self.shaped,
+            self.dt_s,
+            self.flat_gains,
+            self.stage_pos,
+            self.stage_vel,
+            self.stage_acc,
+            self.first_out,
+            self.flat,
+            self.ref_yaw,
+            self.ref_yaw_rate,
+            o[0],
+            o[1],
+            o[2],
+            o[3],
+            o[4],
+            self.scratch,
+            self.pin,
+        )
+
+
 class _RefState:
-    """Smoother state in local NED, as one row of :func:`~vehicle_sim.refsmooth.smooth_rows`'s arrays: the
-    first stage (``pos``, ``vel``, ``acc``, ``yaw``, ``yaw_rate``), the jerk/snap stage (``flat``, SPEC
-    §3.4), which starts at rest on the first stage, and ``out`` (5, 3): the reference of this tick, rows
-    position to snap."""
+    """Smoother state in local NED, row ``row`` of a :class:`SmootherBank`: the first stage (``pos``,
+    ``vel``, ``acc``, ``yaw``, ``yaw_rate``), the jerk/snap stage (``flat``, SPEC §3.4), which starts
+    at rest on the first stage, and ``out`` (5, 3): the reference of this tick, rows position to snap."""
 
-    __slots__ = ("stage_pos", "stage_vel", "stage_acc", "yaw_row", "yaw_rate_row", "flat", "first_out", "out_rows")
+    __slots__ = ("bank", "row")
 
-    def __init__(self, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
-        self.stage_pos = np.array(pos, dtype=float).reshape(1, 3)
-        self.stage_vel = np.array(vel, dtype=float).reshape(1, 3)
-        self.stage_acc = np.array(acc, dtype=float).reshape(1, 3)
-        self.yaw_row = np.array([float(yaw)])
-        self.yaw_rate_row = np.array([float(yaw_rate)])
-        self.flat = np.zeros((1, FLAT_ORDER, 3))
-        self.flat[0, 0], self.flat[0, 1], self.flat[0, 2] = self.stage_pos[0], self.stage_vel[0], self.stage_acc[0]
-        self.first_out = np.zeros((1, 3, 3))
-        self.out_rows = tuple(self.flat[:, k].copy() for k in range(FLAT_ORDER))  # (1, 3) each
+    def __init__(self, bank: SmootherBank, row: int, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
+        self.bank = bank
+        self.row = int(row)
+        self.reset(pos, vel, acc, yaw, yaw_rate)
+
+    def reset(self, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
+        """The smoother at ``pos``, ``vel``, ``acc`` (local NED) and ``yaw``, ``yaw_rate``, the jerk/snap
+        stage at rest on it."""
+        b, i = self.bank, self.row
+        b.stage_pos[i], b.stage_vel[i], b.stage_acc[i] = pos, vel, acc
+        b.ref_yaw[i] = float(yaw)
+        b.ref_yaw_rate[i] = float(yaw_rate)
+        b.flat[i] = 0.0
+        b.flat[i, 0], b.flat[i, 1], b.flat[i, 2] = b.stage_pos[i], b.stage_vel[i], b.stage_acc[i]
+        b.first_out[i] = 0.0
+        b.out[:, i] = b.flat[i, :FLAT_ORDER]
 
     @property
     def pos(self) -> np.ndarray:
-        return self.stage_pos[0]
+        return self.bank.stage_pos[self.row]
 
     @property
     def vel(self) -> np.ndarray:
-        return self.stage_vel[0]
+        return self.bank.stage_vel[self.row]
 
     @property
     def acc(self) -> np.ndarray:
-        return self.stage_acc[0]
+        return self.bank.stage_acc[self.row]
 
     @property
     def yaw(self) -> float:
-        return float(self.yaw_row[0])
+        return float(self.bank.ref_yaw[self.row])
 
     @property
     def yaw_rate(self) -> float:
-        return float(self.yaw_rate_row[0])
+        return float(self.bank.ref_yaw_rate[self.row])
+
+    @property
+    def first_out(self) -> np.ndarray:
+        """(3, 3) the first stage's output of this tick (position, velocity, acceleration)."""
+        return self.bank.first_out[self.row]
 
     @property
     def out(self) -> np.ndarray:
-        """(5, 3) the reference of this tick: position, velocity, acceleration, jerk, snap (a new array)."""
-        return np.concatenate(self.out_rows)
+        """(5, 3) the reference of this tick, rows position to snap (a copy)."""
+        return self.bank.out[:, self.row].copy()
 
 
 class VehicleNode:
@@ -279,19 +366,7 @@ class VehicleNode:
         self._snapshot: _Snapshot | None = None
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
-        self._flat_gains = flat_smoother_gains(FLAT_SMOOTHER_OMEGA_RADPS, self._dt_position_s)
-        # One row of smooth_rows's arrays (the command's, the limits', the scratch).
-        self._sm_cmd = np.full((3, 1, 3), np.nan)  # position, velocity, acceleration
-        self._sm_age = np.full(1, np.nan)
-        self._sm_yaw = np.full(2, np.nan)  # yaw, yaw rate
-        self._sm_limits = np.zeros((1, 3))
-        self._sm_yaw_max = np.zeros(1)
-        self._sm_actual = np.zeros((2, 1, 3))  # position, velocity
-        self._sm_hold = np.zeros(1, dtype=np.bool_)
-        self._sm_shaped = np.zeros(1, dtype=np.bool_)
-        self._sm_rows = np.zeros(1, dtype=np.int64)
-        self._sm_scratch = np.zeros((SMOOTH_SCRATCH_ROWS, 3))
-        self._sm_pin = np.zeros(3, dtype=np.bool_)
+        self._bank = SmootherBank(1, self._dt_position_s)  # its own until a runner shares one (use_bank)
         self._external_cmd: SetpointTarget | None = None
         """The external target the reference followed at the last position step (None: the
         behaviour's own command, or disarmed)."""
@@ -342,7 +417,7 @@ class VehicleNode:
         self._gcs_lost = False
         yaw = self.yaw_ned()
         p = self.pos_ned()
-        self._ref = _RefState(p.copy(), np.zeros(3), np.zeros(3), yaw, 0.0)
+        self._ref = _RefState(self._bank, 0, p.copy(), _ZERO3, _ZERO3, yaw, 0.0)
         self._ref_yaw_cmd = yaw
 
         self.telemetry = Telemetry(self)
@@ -558,18 +633,46 @@ class VehicleNode:
         return True
 
     def before_step(self) -> None:
-        """Compute the command of the current behaviour and write the smoothed reference into the batch."""
+        """Compute the command of the current behaviour and write the smoothed reference into the batch
+        (:meth:`prepare_step`, the smoother's step, :meth:`finish_step`)."""
+        self.prepare_step()
+        self._bank.smooth()
+        self.finish_step()
+
+    def use_bank(self, bank: SmootherBank, row: int) -> None:
+        """Keep the reference smoother in row ``row`` of ``bank`` (shared with the other nodes of a
+        runner, which steps them together: :meth:`prepare_step`, ``bank.smooth()``,
+        :meth:`finish_step`); the smoother's state moves there as it is."""
+        if bank.dt_s != self._dt_position_s:
+            raise ValueError(
+                f"vehicle {self.sysid}: smoother bank of {bank.dt_s} s steps, the node's are {self._dt_position_s} s"
+            )
+        old, i = self._ref, int(row)
+        ob, j = old.bank, old.row
+        for name in ("stage_pos", "stage_vel", "stage_acc", "ref_yaw", "ref_yaw_rate", "flat", "first_out"):
+            getattr(bank, name)[i] = getattr(ob, name)[j]
+        bank.out[:, i] = ob.out[:, j]
+        self._bank = bank
+        self._ref = _RefState.__new__(_RefState)
+        self._ref.bank, self._ref.row = bank, i
+
+    def prepare_step(self) -> None:
+        """The first half of :meth:`before_step`: the command of the current behaviour written into the
+        smoother's row (made due), or the smoother reset where the vehicle is (disarmed)."""
         if self.lockstep is not None:  # the setpoints whose window began
             self.lockstep.apply_due_setpoints(self.batch.t_s)
-        dt = self._dt_position_s
         if not self.armed:
             p = self.pos_ned()
-            self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+            self._ref.reset(p, _ZERO3, _ZERO3, self.yaw_ned(), 0.0)
             self._hold_ned = p.copy()
             self._external_cmd = None
         else:
             cmd, limits = self._behaviour_command()
-            self._smooth(cmd, limits, dt)
+            self._smooth(cmd, limits, self._dt_position_s)
+
+    def finish_step(self) -> None:
+        """The second half of :meth:`before_step`, after the smoother's step: its reference written
+        into the batch (shifted onto the estimate)."""
         ref = self._ref
         p, v, a, j, s = ref.out.tolist()  # the jerk/snap stage's reference of this tick (SPEC §3.4)
         if not math.isfinite(sum(p) + sum(v) + sum(a) + sum(j) + sum(s) + ref.yaw + ref.yaw_rate):
@@ -578,7 +681,8 @@ class VehicleNode:
                 "vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, *j, *s, ref.yaw, ref.yaw_rate)
             )
             pos = self.pos_ned()
-            self._ref = ref = _RefState(pos, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+            ref = self._ref
+            ref.reset(pos, _ZERO3, _ZERO3, self.yaw_ned(), 0.0)
             p, v, a, j, s = pos.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
         # Written in place (the Reference rows are the batch's documented mutable state; the checks
         # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
@@ -753,7 +857,7 @@ class VehicleNode:
         self._landed_since_t_s = None
         self._hold_ned = self.pos_ned().copy()
         p = self.pos_ned()
-        self._ref = _RefState(p, np.zeros(3), np.zeros(3), self.yaw_ned(), 0.0)
+        self._ref.reset(p, _ZERO3, _ZERO3, self.yaw_ned(), 0.0)
         # Home moves to where the vehicle arms (both autopilots do this).
         self.home_ned = p.copy()
         self.home_geo = self.geodetic_of_ned(p)
@@ -961,8 +1065,9 @@ class VehicleNode:
         (SPEC §7.2), its age counted from its ``received_t_s``. While the vehicle is on the ground the
         horizontal reference stays where it is (vertical lift-off first). Then the jerk/snap stage
         (:func:`~vehicle_sim.refsmooth.smooth_flat`, SPEC §3.4) gives the reference the controllers fly.
-        All of it is :func:`~vehicle_sim.refsmooth.smooth_rows` with one row (the batch smoother of
-        ``formation_mc`` calls the same kernel).
+        All of it is :func:`~vehicle_sim.refsmooth.smooth_rows`, for this vehicle's row of its
+        :class:`SmootherBank` (stepped with the bank's other rows; the batch smoother of
+        ``formation_mc`` calls the same kernel). This writes the row and makes it due.
         """
         h_max, up_max, down_max = limits
         ref = self._ref
@@ -987,7 +1092,7 @@ class VehicleNode:
         age = self.t_s - cmd.received_t_s if external and shaping is None else math.nan
         if shaping is not None:  # the personality's own shaping of its external target (SPEC §7.2)
             lim = shaping
-            nxt = ref.first_out[0]
+            nxt = ref.first_out
             shape_translation(
                 ref.pos,
                 ref.vel,
@@ -1013,47 +1118,17 @@ class VehicleNode:
                 nxt[1],
                 nxt[2],
             )
-        cm = self._sm_cmd
-        cm[0, 0], cm[1, 0], cm[2, 0] = cmd_pos, cmd_vel, cmd_acc
-        self._sm_age[0] = age
-        self._sm_yaw[0] = cmd.yaw_ned_rad
-        self._sm_yaw[1] = cmd.yaw_rate_ned_radps
-        lim_row = self._sm_limits[0]
+        bank, i = ref.bank, ref.row
+        cm = bank.cmd
+        cm[0, i], cm[1, i], cm[2, i] = cmd_pos, cmd_vel, cmd_acc
+        bank.age[i] = age
+        bank.yaw[i] = cmd.yaw_ned_rad
+        bank.yaw_rate[i] = cmd.yaw_rate_ned_radps
+        lim_row = bank.limits[i]
         lim_row[0], lim_row[1], lim_row[2] = h_max, down_max, up_max  # NED: +z is down
-        self._sm_yaw_max[0] = self.ap.motion_limits().yaw_rate_radps
-        act = self._sm_actual
-        act[0, 0], act[1, 0] = snap.pos_ned, snap.vel_ned
-        self._sm_hold[0] = hold_xy
-        self._sm_shaped[0] = shaping is not None
-        o = ref.out_rows
-        smooth_rows(
-            self._sm_rows,
-            cm[0],
-            cm[1],
-            cm[2],
-            self._sm_age,
-            self._sm_yaw[0:1],
-            self._sm_yaw[1:2],
-            self._sm_limits,
-            self._sm_yaw_max,
-            act[0],
-            act[1],
-            self._sm_hold,
-            self._sm_shaped,
-            float(dt),
-            self._flat_gains,
-            ref.stage_pos,
-            ref.stage_vel,
-            ref.stage_acc,
-            ref.first_out,
-            ref.flat,
-            ref.yaw_row,
-            ref.yaw_rate_row,
-            o[0],
-            o[1],
-            o[2],
-            o[3],
-            o[4],
-            self._sm_scratch,
-            self._sm_pin,
-        )
+        bank.yaw_max[i] = self.ap.motion_limits().yaw_rate_radps
+        act = bank.actual
+        act[0, i], act[1, i] = snap.pos_ned, snap.vel_ned
+        bank.hold[i] = hold_xy
+        bank.shaped[i] = shaping is not None
+        bank.due(i)  # advanced by SmootherBank.smooth with the other rows made due this tick

@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
-from vehicle_sim.node import VehicleNode
+from vehicle_sim.node import SmootherBank, VehicleNode
 from vehicle_sim.sim import VehicleBatch
 
 _WAKE_PERIOD_S = 0.02
@@ -132,6 +132,12 @@ class Runner:
         if not lockstep_release_wall_s > 0.0:
             raise ValueError(f"lockstep_release_wall_s must be > 0, got {lockstep_release_wall_s}")
         self.lockstep_release_wall_s = float(lockstep_release_wall_s)
+        # The nodes' reference smoothers in one bank, stepped in one compiled call per tick.
+        self.smoothers: SmootherBank | None = None
+        if nodes:
+            self.smoothers = SmootherBank(len(nodes), nodes[0]._dt_position_s)
+            for row, node in enumerate(nodes):
+                node.use_bank(self.smoothers, row)
 
     def request_stop(self) -> None:
         """Ask the loop to return (async-signal-safe)."""
@@ -147,7 +153,11 @@ class Runner:
         for node, has_input in zip(self.nodes, pending):
             if has_input:
                 node.handle_inbound()
-            node.before_step()
+            node.prepare_step()
+        if self.smoothers is not None:
+            self.smoothers.smooth()  # every armed node's reference, one position step
+        for node in self.nodes:
+            node.finish_step()
         self.batch.step(self.steps_per_tick)
         for node in self.nodes:
             node.after_step()

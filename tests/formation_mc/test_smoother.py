@@ -11,7 +11,7 @@ from geoframes.geodesy import GeodeticPoint
 from vehicle_sim.airframe import load_airframe
 from vehicle_sim.autopilots import make_personality
 from vehicle_sim.autopilots.base import SetpointTarget
-from vehicle_sim.node import NodeConfig, VehicleNode, _RefState
+from vehicle_sim.node import NodeConfig, VehicleNode
 from vehicle_sim.sim import VehicleBatch
 
 
@@ -43,7 +43,7 @@ def test_batch_smoother_matches_vehicle_node(case):
     lim = (limits.horizontal_mps, limits.up_mps, limits.down_mps)
     dt = 0.01
     p0_ned = node.pos_ned()
-    node._ref = _RefState(p0_ned.copy(), np.zeros(3), np.zeros(3), node._ref.yaw, 0.0)
+    node._ref.reset(p0_ned.copy(), np.zeros(3), np.zeros(3), node._ref.yaw, 0.0)
     sm = BatchSmoother(_enu_of_ned(p0_ned)[None, :], np.array([math.pi / 2 - node._ref.yaw]))
     for k in range(60):
         t = k * dt
