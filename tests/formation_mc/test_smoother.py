@@ -54,7 +54,8 @@ def test_batch_smoother_matches_vehicle_node(case):
             pos, vel, acc, yaw = np.array([0.2, 0.1, np.nan]), np.array([0.0, 0.0, 0.7]), np.zeros(3), np.nan
         else:
             pos, vel, acc, yaw = np.array([2.0, 1.0, -3.0]), np.full(3, np.nan), np.full(3, np.nan), -0.4
-        node._smooth(SetpointTarget(pos, vel, acc, yaw), lim, dt)
+        node._smooth(SetpointTarget(pos, vel, acc, yaw), lim, dt)  # the node's row, made due
+        node._bank.smooth()  # and stepped, as the runner steps its bank
         sm.step(
             np.array([0]),
             _enu_of_ned(pos)[None],
