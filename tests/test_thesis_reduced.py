@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.recording.report import read_vehicle_logs
+from gcs.recording.report import read_flight_log
 
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
@@ -131,7 +131,7 @@ def test_ib_attitude_tracking_within_the_measured_bound(runs, wind):
 
 def test_reference_and_actual_are_compared_at_the_same_vehicle_time(runs):
     """Same-rate streams are phase-aligned, so every target has its actual at its time_boot_ms."""
-    vehicles, _, _ = read_vehicle_logs(runs["none"]["log"])
+    vehicles = read_flight_log(runs["none"]["log"]).vehicles
     for sysid, vl in vehicles.items():
         for target, actual in ((vl.attitude_target, vl.attitude), (vl.position_target, vl.position)):
             t_boot = np.asarray(target.boot_ms, dtype=float)

@@ -130,14 +130,15 @@ def scan_open(stream, summary, channel_ids: set[int], path: str | Path) -> Itera
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQ")  # opcode, record length, channel id, sequence, log time
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, byte length of the pairs
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_FIELDS = struct.Struct("<HIQ")  # channel id, sequence, log time (after the record head)
 
 
 def _walk(raw: memoryview, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
     """Every wanted message of a chunk's records, visiting each record."""
     from gcs.recording.mcap_writer import OP_MESSAGE
 
-    unpack_head = struct.Struct("<BQ").unpack_from
-    unpack_msg = struct.Struct("<HIQ").unpack_from
+    unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
     pos, end = 0, len(raw)
     while pos + 9 <= end:
         op, n = unpack_head(raw, pos)

@@ -248,12 +248,6 @@ def read_flight_log(path: str | Path, vehicles: bool = True) -> FlightLog:
     return FlightLog(series, stages, msg_counts, counters, start, end, config, checks, outcome)
 
 
-def read_vehicle_logs(path: str | Path) -> tuple[dict[int, VehicleLog], list[tuple[int, str]], dict[str, Any]]:
-    """Per-vehicle series, coordinator stages ``[(log_time_ns, stage)]`` and message counts."""
-    log = read_flight_log(path)
-    return log.vehicles, log.stages, log.messages
-
-
 @dataclass(frozen=True)
 class VehicleTracking:
     """Aligned reference/actual series of one vehicle within its window (times in s since log start)."""
