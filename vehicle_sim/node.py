@@ -85,6 +85,7 @@ from vehicle_sim.behaviours import (
     rtl_setpoint,
     takeoff_setpoint,
 )
+from vehicle_sim.estimates import estimate_table
 from vehicle_sim.estimator import Estimator
 from vehicle_sim.lockstep import LockstepGate
 from vehicle_sim.mavlink.codec import Inbound
@@ -364,6 +365,7 @@ class VehicleNode:
         self._spawn_is_start = self.spawn_enu_m == batch.start_pos_enu_m[self.index].tolist()
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         self._snapshot: _Snapshot | None = None
+        self._table = estimate_table(batch, estimator)
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
         self._bank = SmootherBank(1, self._dt_position_s)  # its own until a runner shares one (use_bank)
@@ -441,51 +443,36 @@ class VehicleNode:
         return self.batch.t_s - self._boot_t_s
 
     def _snap(self) -> _Snapshot:
-        """True state of this vehicle in MAVLink frames, computed once per physics step (scalar maths)."""
+        """State of this vehicle in MAVLink frames, once per physics step: its row of the batch's
+        :class:`~vehicle_sim.estimates.EstimateTable` (every vehicle's, worked out in one pass)."""
         step = self.batch.step_count
         if self._snapshot is not None and self._snapshot_step == step:
             return self._snapshot
-        # One tolist() of the whole state per step, shared by every node (VehicleBatch.state_rows).
-        # No snapshot yet (or dropped to re-read a state written in place): rebuild the rows too.
-        refresh = self._snapshot is None
-        rows = self.batch.state_rows(refresh=refresh)
-        w, x, y, z, om0, om1, om2 = rows[self.index][6:13]
-        # ZYX Euler of the FLU body in ENU, then SPEC §1: roll kept, pitch negated, yaw_ned = pi/2 - yaw_enu.
-        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-        yaw_enu = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        true_yaw = math.pi - (math.pi - (math.pi / 2.0 - yaw_enu)) % (2.0 * math.pi)
-        if self._spawn_is_start:  # the batch's local NED arrays are about this vehicle's spawn point
-            pos_all, vel_all = self.batch.local_ned_state(refresh=refresh)
-            pos, vel = pos_all[self.index], vel_all[self.index]
-        else:
-            pe0, pe1, pe2, ve0, ve1, ve2 = rows[self.index][:6]
-            sp = self.spawn_enu_m
-            pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
-        est = self.estimator
-        if est is None:
-            snap = _Snapshot(pos, vel, roll, -pitch, true_yaw, (om0, -om1, -om2), pos, vel, true_yaw)
-        else:  # what the autopilot believes: truth plus the estimation error (SPEC §7.1)
-            tick = step // self._steps_per_tick
-            if est.tick != tick:
-                est.advance_to(tick, self.batch.state, self.batch.params.ground_z_m)
-            yaw = true_yaw + est.rows()[self.index][6]
-            if self._spawn_is_start:
-                est_pos_all, est_vel_all = est.apply(pos_all, vel_all)
-                est_pos, est_vel = est_pos_all[self.index], est_vel_all[self.index]
-            else:
-                est_pos, est_vel = pos + est.pos_err_ned_m[self.index], vel + est.vel_err_ned_mps[self.index]
+        # No snapshot yet (or dropped to re-read a state written in place): rebuild the table too.
+        table = self._table.at(step, refresh=self._snapshot is None)
+        i = self.index
+        roll, pitch, true_yaw, p, q, r, yaw = table.rows[i]
+        if self._spawn_is_start:  # the table's local NED arrays are about this vehicle's spawn point
             snap = _Snapshot(
-                est_pos,
-                est_vel,
+                table.pos_ned_m[i],
+                table.vel_ned_mps[i],
                 roll,
-                -pitch,
-                math.pi - (math.pi - yaw) % (2.0 * math.pi),
-                (om0, -om1, -om2),
-                pos,
-                vel,
+                pitch,
+                yaw,
+                (p, q, r),
+                table.true_pos_ned_m[i],
+                table.true_vel_ned_mps[i],
                 true_yaw,
             )
+        else:
+            pe0, pe1, pe2, ve0, ve1, ve2 = self.batch.state_rows(refresh=self._snapshot is None)[i][:6]
+            sp = self.spawn_enu_m
+            pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
+            est = self.estimator
+            est_pos, est_vel = (
+                (pos, vel) if est is None else (pos + est.pos_err_ned_m[i], vel + est.vel_err_ned_mps[i])
+            )
+            snap = _Snapshot(est_pos, est_vel, roll, pitch, yaw, (p, q, r), pos, vel, true_yaw)
         self._snapshot = snap
         self._snapshot_step = step
         return snap
