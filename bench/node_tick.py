@@ -118,46 +118,6 @@ def setpoint(gcs: Gcs, sysid: int, t_s: float, climbing: bool):
     )
 
 
-def _instrumented_tick(runner, spans: dict[str, float]) -> None:
-    """:meth:`Runner.tick`'s body with each phase timed (``--breakdown``; same calls, same order)."""
-    clock = time.perf_counter
-    t0 = clock()
-    pending = runner._inbound_pending()
-    t1 = clock()
-    inbound = before = 0.0
-    for node, has_input in zip(runner.nodes, pending):
-        a = clock()
-        if has_input:
-            node.handle_inbound()
-        b = clock()
-        node.prepare_step()
-        inbound += b - a
-        before += clock() - b
-    b = clock()
-    if runner.smoothers is not None:
-        runner.smoothers.smooth()
-    for node in runner.nodes:
-        node.finish_step()
-    before += clock() - b
-    t2 = clock()
-    runner.batch.step(runner.steps_per_tick)
-    t3 = clock()
-    for node in runner.nodes:
-        node.after_step()
-    t4 = clock()
-    for obs in runner.observers:
-        obs.after_tick(runner.batch)
-    runner.stats.ticks += 1
-    for key, dt in (
-        ("poll", t1 - t0),
-        ("handle_inbound", inbound),
-        ("before_step", before),
-        ("physics", t3 - t2),
-        ("after_step", t4 - t3),
-    ):
-        spans[key] = spans.get(key, 0.0) + dt
-
-
 def fly(
     n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False, profile: str = "px4"
 ) -> dict:
@@ -186,10 +146,7 @@ def fly(
             if timed:
                 c0 = time.process_time()
                 w0 = time.perf_counter()
-                if breakdown:
-                    _instrumented_tick(runner, spans)
-                else:
-                    runner.tick()
+                runner.tick(spans if breakdown else None)
                 samples.append(time.perf_counter() - w0)
                 cpu.append(time.process_time() - c0)
             else:

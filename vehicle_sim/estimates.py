@@ -102,3 +102,78 @@ def estimate_table(batch: VehicleBatch, estimator: Estimator | None) -> Estimate
     if table is None or table.estimator is not estimator:
         table = _TABLES[batch] = EstimateTable(batch, estimator)
     return table
+
+
+@njit(cache=True)
+def write_references_kernel(
+    rows,
+    index,
+    ref_ned,
+    ref_yaw_ned,
+    ref_yaw_rate_ned,
+    spawn_enu_m,
+    with_estimator,
+    pos_err_ned_m,
+    vel_err_ned_mps,
+    yaw_err_rad,
+    resting,
+    true_pos_ned_m,
+    est_pos_ned_m,
+    angles,
+    pos_enu_m,
+    vel_enu_mps,
+    acc_enu_mps2,
+    jerk_enu_mps3,
+    snap_enu_mps4,
+    yaw_enu_rad,
+    yaw_rate_enu_radps,
+    yaw_offset_rad,
+    written,
+    bad,
+) -> None:
+    """The smoothers' references (local NED of the estimate; ``ref_ned`` (5, rows, 3) position to snap,
+    ``ref_yaw_ned``, ``ref_yaw_rate_ned`` by smoother row) written into the batch's reference arrays
+    (world ENU, by batch index), for smoother rows ``rows`` of vehicles ``index``.
+
+    The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus state,
+    so tracking the reference shifted by minus the estimation error from the true state is
+    tracking the reference from the estimate; acceleration, jerk, snap and yaw rate are the same in
+    both frames. At rest the estimate stands still: the position is written as truth + (reference
+    - estimate), so a reference on the estimate (a vehicle holding on the ground) is the true
+    state to the bit and cannot lift it. ``yaw_offset_rad`` (by row) gets the heading error the
+    reference was shifted by and ``written`` (by row) is set. A row whose reference is not finite
+    anywhere is left unwritten and flagged in ``bad`` (its node holds instead).
+    """
+    for k in range(rows.shape[0]):
+        r, i = rows[k], index[k]
+        p0, p1, p2 = ref_ned[0, r, 0], ref_ned[0, r, 1], ref_ned[0, r, 2]
+        v0, v1, v2 = ref_ned[1, r, 0], ref_ned[1, r, 1], ref_ned[1, r, 2]
+        yaw, yaw_rate = ref_yaw_ned[r], ref_yaw_rate_ned[r]
+        # The same sum as the per-vehicle check (an overflow to inf counts as non-finite there too).
+        total = 0.0 + p0 + p1 + p2
+        total = total + (0.0 + v0 + v1 + v2)
+        for stage in range(2, 5):
+            total = total + (0.0 + ref_ned[stage, r, 0] + ref_ned[stage, r, 1] + ref_ned[stage, r, 2])
+        if not math.isfinite(total + yaw + yaw_rate):
+            bad[k] = True
+            continue
+        bad[k] = False
+        if with_estimator:
+            yaw_offset_rad[r] = yaw_err_rad[i]
+            written[r] = True
+            if resting[i]:
+                p0 = true_pos_ned_m[i, 0] + (p0 - est_pos_ned_m[i, 0])
+                p1 = true_pos_ned_m[i, 1] + (p1 - est_pos_ned_m[i, 1])
+                p2 = true_pos_ned_m[i, 2] + (p2 - est_pos_ned_m[i, 2])
+                yaw = angles[i, TRUE_YAW] + wrap_pi_one(yaw - angles[i, YAW])
+            else:
+                p0, p1, p2 = p0 - pos_err_ned_m[i, 0], p1 - pos_err_ned_m[i, 1], p2 - pos_err_ned_m[i, 2]
+                yaw = yaw - yaw_err_rad[i]
+            v0, v1, v2 = v0 - vel_err_ned_mps[i, 0], v1 - vel_err_ned_mps[i, 1], v2 - vel_err_ned_mps[i, 2]
+        sp = spawn_enu_m[k]
+        pos_enu_m[i, 0], pos_enu_m[i, 1], pos_enu_m[i, 2] = p1 + sp[0], p0 + sp[1], sp[2] - p2
+        vel_enu_mps[i, 0], vel_enu_mps[i, 1], vel_enu_mps[i, 2] = v1, v0, -v2
+        for dst, stage in ((acc_enu_mps2, 2), (jerk_enu_mps3, 3), (snap_enu_mps4, 4)):
+            dst[i, 0], dst[i, 1], dst[i, 2] = ref_ned[stage, r, 1], ref_ned[stage, r, 0], -ref_ned[stage, r, 2]
+        yaw_enu_rad[i] = wrap_pi_one(math.pi / 2.0 - yaw)
+        yaw_rate_enu_radps[i] = -yaw_rate

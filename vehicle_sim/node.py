@@ -85,7 +85,7 @@ from vehicle_sim.behaviours import (
     rtl_setpoint,
     takeoff_setpoint,
 )
-from vehicle_sim.estimates import estimate_table
+from vehicle_sim.estimates import estimate_table, write_references_kernel
 from vehicle_sim.estimator import Estimator
 from vehicle_sim.lockstep import LockstepGate
 from vehicle_sim.mavlink.codec import Inbound
@@ -225,6 +225,8 @@ class SmootherBank:
         self.flat = np.zeros((n, FLAT_ORDER, 3))
         self.first_out = np.zeros((n, 3, 3))
         self.out = np.zeros((FLAT_ORDER, n, 3))  # the reference of this tick, rows position to snap
+        self.written = np.zeros(n, dtype=np.bool_)  # with an estimator: a reference was written (shifted)
+        self.yaw_offset = np.zeros(n)  # with an estimator: the heading error it was shifted by, rad
         self.scratch = np.zeros((SMOOTH_SCRATCH_ROWS, 3))
         self.pin = np.zeros(3, dtype=np.bool_)
         self._due: list[int] = []
@@ -271,6 +273,80 @@ class SmootherBank:
             self.scratch,
             self.pin,
         )
+
+
+class ReferenceWriter:
+    """:meth:`VehicleNode.finish_step` of a runner's nodes in one compiled call per tick.
+
+    The nodes share a batch, its estimator and ``bank``; each one's reference (its bank row, local
+    NED of the estimate) is written into the batch's reference arrays by
+    :func:`~vehicle_sim.estimates.write_references_kernel`. A node the kernel does not cover (one
+    whose spawn point is not its start point and which has an estimator: its snapshot is its own)
+    and a row whose reference is not finite go through :meth:`VehicleNode.finish_step`.
+    """
+
+    def __init__(self, nodes: list[VehicleNode], bank: SmootherBank) -> None:
+        batch, est = nodes[0].batch, nodes[0].estimator
+        covered = [
+            node
+            for node in nodes
+            if node.batch is batch
+            and node.estimator is est
+            and node._ref.bank is bank
+            and (est is None or node._spawn_is_start)
+        ]
+        ids = {id(node) for node in covered}
+        self.batch, self.estimator, self.bank = batch, est, bank
+        self._covered = covered
+        self._others = [node for node in nodes if id(node) not in ids]
+        self._table = estimate_table(batch, est)
+        self._rows = np.array([node._ref.row for node in covered], dtype=np.int64)
+        self._index = np.array([node.index for node in covered], dtype=np.int64)
+        self._spawn_enu_m = np.array([node.spawn_enu_m for node in covered], dtype=np.float64).reshape(-1, 3)
+        self._bad = np.zeros(len(covered), dtype=np.bool_)
+        if est is None:
+            self._errors = (np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1), np.zeros(1, dtype=np.bool_))
+        else:
+            self._errors = (est.pos_err_ned_m, est.vel_err_ned_mps, est.yaw_err_rad, est.resting)
+
+    def finish_steps(self) -> None:
+        """Every node's reference of this tick written into the batch (after :meth:`SmootherBank.smooth`)."""
+        if self._covered:
+            batch, bank = self.batch, self.bank
+            table = self._table.at(batch.step_count)
+            ref = batch.reference
+            pos_err, vel_err, yaw_err, resting = self._errors
+            write_references_kernel(
+                self._rows,
+                self._index,
+                bank.out,
+                bank.ref_yaw,
+                bank.ref_yaw_rate,
+                self._spawn_enu_m,
+                self.estimator is not None,
+                pos_err,
+                vel_err,
+                yaw_err,
+                resting,
+                table.true_pos_ned_m,
+                table.pos_ned_m,
+                table.angles,
+                ref.pos_enu_m,
+                ref.vel_enu_mps,
+                ref.acc_enu_mps2,
+                ref.jerk_enu_mps3,
+                ref.snap_enu_mps4,
+                ref.yaw_enu_rad,
+                ref.yaw_rate_enu_radps,
+                bank.yaw_offset,
+                bank.written,
+                self._bad,
+            )
+            if self._bad.any():  # non-finite: the node logs it and holds (its own finish_step)
+                for k in np.flatnonzero(self._bad).tolist():
+                    self._covered[k].finish_step()
+        for node in self._others:
+            node.finish_step()
 
 
 class _RefState:
@@ -351,10 +427,6 @@ class VehicleNode:
                 raise ValueError(f"VehicleNode: estimator of {estimator.n} vehicles for a batch of {batch.n}")
             estimator.settle(batch.state, batch.params.ground_z_m)  # at rest on the ground from boot
         self._steps_per_tick = self._steps_per_position_update()
-        self.ref_written: tuple[list[float], list[float], list[float], float, float] | None = None
-        """With an estimator: the reference of the last tick, local NED of the estimate, as written (shifted)."""
-        self.ref_yaw_offset_rad = 0.0
-        """With an estimator: the heading error the last tick's reference was shifted by."""
         self.ap = personality
         self.config = config
         self.sysid = config.sysid
@@ -438,6 +510,22 @@ class VehicleNode:
     # ================================================================== state views
     # ================================================================== state views
     @property
+    def ref_written(self) -> tuple[list[float], list[float], list[float], float, float] | None:
+        """With an estimator: the reference of the last tick, local NED of the estimate, as written
+        (shifted): position, velocity, acceleration, yaw, yaw rate. None without an estimator or
+        before the first tick."""
+        bank, row = self._ref.bank, self._ref.row
+        if self.estimator is None or not bank.written[row]:
+            return None
+        o = bank.out[:3, row].tolist()
+        return o[0], o[1], o[2], float(bank.ref_yaw[row]), float(bank.ref_yaw_rate[row])
+
+    @property
+    def ref_yaw_offset_rad(self) -> float:
+        """With an estimator: the heading error the last tick's reference was shifted by (0 without)."""
+        return float(self._ref.bank.yaw_offset[self._ref.row])
+
+    @property
     def t_s(self) -> float:
         """Simulated seconds since this node booted."""
         return self.batch.t_s - self._boot_t_s
@@ -469,9 +557,7 @@ class VehicleNode:
             sp = self.spawn_enu_m
             pos, vel = np.array([pe1 - sp[1], pe0 - sp[0], sp[2] - pe2]), np.array([ve1, ve0, -ve2])
             est = self.estimator
-            est_pos, est_vel = (
-                (pos, vel) if est is None else (pos + est.pos_err_ned_m[i], vel + est.vel_err_ned_mps[i])
-            )
+            est_pos, est_vel = (pos, vel) if est is None else (pos + est.pos_err_ned_m[i], vel + est.vel_err_ned_mps[i])
             snap = _Snapshot(est_pos, est_vel, roll, pitch, yaw, (p, q, r), pos, vel, true_yaw)
         self._snapshot = snap
         self._snapshot_step = step
@@ -636,7 +722,17 @@ class VehicleNode:
             )
         old, i = self._ref, int(row)
         ob, j = old.bank, old.row
-        for name in ("stage_pos", "stage_vel", "stage_acc", "ref_yaw", "ref_yaw_rate", "flat", "first_out"):
+        for name in (
+            "stage_pos",
+            "stage_vel",
+            "stage_acc",
+            "ref_yaw",
+            "ref_yaw_rate",
+            "flat",
+            "first_out",
+            "written",
+            "yaw_offset",
+        ):
             getattr(bank, name)[i] = getattr(ob, name)[j]
         bank.out[:, i] = ob.out[:, j]
         self._bank = bank
@@ -682,9 +778,9 @@ class VehicleNode:
             # state, so tracking the reference shifted by minus the estimation error from the true
             # state is tracking the reference from the estimate. The acceleration, jerk and snap
             # (feed-forward) and the yaw rate are the same in both frames.
-            self.ref_written = (p, v, a, ref.yaw, ref.yaw_rate)
             e = self.est_row()
-            self.ref_yaw_offset_rad = e[6]
+            ref.bank.written[ref.row] = True
+            ref.bank.yaw_offset[ref.row] = e[6]
             if self.estimator.resting[i]:
                 # At rest the estimate stands still (no velocity error): written as truth +
                 # (reference - estimate), a reference on the estimate (a vehicle holding on the

@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
-from vehicle_sim.node import SmootherBank, VehicleNode
+from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode
 from vehicle_sim.sim import VehicleBatch
 
 _WAKE_PERIOD_S = 0.02
@@ -46,6 +46,11 @@ It is simulated time: at speed-up S the loop wakes every ``_WAKE_PERIOD_S / S`` 
 _EARLY_S = 0.0005
 """A tick may run this many wall seconds early (poll() wakes with coarse timers); at most a quarter
 tick of wall time at high speed-ups."""
+
+
+TICK_PHASES = ("poll", "handle_inbound", "before_step", "physics", "after_step")
+"""The phases of :meth:`Runner.tick`, in order: the links polled, the input handled, the references
+written (behaviours, smoothers), the physics stepped, the state machines run and telemetry sent."""
 
 
 class PacedClock:
@@ -134,10 +139,13 @@ class Runner:
         self.lockstep_release_wall_s = float(lockstep_release_wall_s)
         # The nodes' reference smoothers in one bank, stepped in one compiled call per tick.
         self.smoothers: SmootherBank | None = None
+        self._references: ReferenceWriter | None = None
         if nodes:
             self.smoothers = SmootherBank(len(nodes), nodes[0]._dt_position_s)
             for row, node in enumerate(nodes):
                 node.use_bank(self.smoothers, row)
+            # ... and their references written into the batch in one more.
+            self._references = ReferenceWriter(nodes, self.smoothers)
 
     def request_stop(self) -> None:
         """Ask the loop to return (async-signal-safe)."""
@@ -147,23 +155,37 @@ class Runner:
         except OSError:
             pass
 
-    def tick(self) -> None:
-        """One position-controller period for every vehicle (usable without the clock, e.g. in tests)."""
+    def tick(self, spans: dict[str, float] | None = None) -> None:
+        """One position-controller period for every vehicle (usable without the clock, e.g. in tests).
+
+        ``spans``: the wall seconds of each phase (:data:`TICK_PHASES`) are added to it (the
+        simulator's tick benchmark).
+        """
+        clock = time.perf_counter if spans is not None else None
+        t0 = clock() if clock else 0.0
         pending = self._inbound_pending()
+        t1 = clock() if clock else 0.0
         for node, has_input in zip(self.nodes, pending):
             if has_input:
                 node.handle_inbound()
-            node.prepare_step()
-        if self.smoothers is not None:
-            self.smoothers.smooth()  # every armed node's reference, one position step
+        t2 = clock() if clock else 0.0
         for node in self.nodes:
-            node.finish_step()
+            node.prepare_step()
+        if self._references is not None:
+            self.smoothers.smooth()  # every armed node's reference, one position step
+            self._references.finish_steps()
+        t3 = clock() if clock else 0.0
         self.batch.step(self.steps_per_tick)
+        t4 = clock() if clock else 0.0
         for node in self.nodes:
             node.after_step()
+        t5 = clock() if clock else 0.0
         for obs in self.observers:
             obs.after_tick(self.batch)
         self.stats.ticks += 1
+        if spans is not None:
+            for key, dt in zip(TICK_PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
+                spans[key] = spans.get(key, 0.0) + dt
 
     def lockstep_limit_s(self) -> float:
         """Batch time the loop may step to (``inf`` unless lockstep holds a node)."""
