@@ -811,14 +811,25 @@ class VehicleNode:
         return max(1, int(round(rates.physics_hz / rates.position_hz)))
 
     def after_step(self) -> None:
-        """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry."""
+        """Advance the state machine (estimator, take-off/landing, failsafes) and send due telemetry
+        (:meth:`advance_state`, the telemetry's ``send_due``, :meth:`finish_tick`)."""
+        self.advance_state()
+        self.telemetry.send_due()
+        self.finish_tick()
+
+    def advance_state(self) -> None:
+        """The first part of :meth:`after_step`: the state machine after the physics step (lockstep's
+        held commands, estimator start-up, take-off/landing, failsafes) and queued parameters sent."""
         gate = self.lockstep
         if gate is not None and gate.holds_commands:
             gate.apply_due_commands(self.batch.t_s)
         self._update_estimator()
         self._update_flight_state()
         self._params.send_queued()
-        self.telemetry.send_due()
+
+    def finish_tick(self) -> None:
+        """The last part of :meth:`after_step`, after the telemetry went out: lockstep's time report."""
+        gate = self.lockstep
         if gate is not None:
             if gate.t0_s is not None and self._flies_by_itself():
                 # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from typing import Callable, Protocol
 
 from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode
+from vehicle_sim.services.telemetry_batch import TelemetryBatch
 from vehicle_sim.sim import VehicleBatch
 
 _WAKE_PERIOD_S = 0.02
@@ -140,12 +141,14 @@ class Runner:
         # The nodes' reference smoothers in one bank, stepped in one compiled call per tick.
         self.smoothers: SmootherBank | None = None
         self._references: ReferenceWriter | None = None
+        self._telemetry: TelemetryBatch | None = None
         if nodes:
             self.smoothers = SmootherBank(len(nodes), nodes[0]._dt_position_s)
             for row, node in enumerate(nodes):
                 node.use_bank(self.smoothers, row)
             # ... and their references written into the batch in one more.
             self._references = ReferenceWriter(nodes, self.smoothers)
+            self._telemetry = TelemetryBatch(nodes, self.smoothers)
 
     def request_stop(self) -> None:
         """Ask the loop to return (async-signal-safe)."""
@@ -178,7 +181,12 @@ class Runner:
         self.batch.step(self.steps_per_tick)
         t4 = clock() if clock else 0.0
         for node in self.nodes:
-            node.after_step()
+            node.advance_state()
+        if self._telemetry is not None:
+            self._telemetry.send_due()  # every node's due streams, the fast ones packed together
+        if self._lockstep:
+            for node in self.nodes:
+                node.finish_tick()
         t5 = clock() if clock else 0.0
         for obs in self.observers:
             obs.after_tick(self.batch)

@@ -35,6 +35,7 @@ from types import ModuleType
 from typing import Any, Callable, Mapping, NamedTuple
 
 from mavwire import encode_v2, layouts_of, split_v2
+from vehicle_sim.mavlink.framepack import FrameKind
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
@@ -172,6 +173,33 @@ class Codec:
 
     def message_id(self, name: str) -> int | None:
         return self._ids.get(name)
+
+    @property
+    def dialect(self) -> ModuleType:
+        """The pymavlink dialect module the link speaks."""
+        return self._module
+
+    def frame_kind(self, name: str, columns: tuple[tuple[str, int], ...]) -> FrameKind:
+        """Message ``name`` as :func:`~vehicle_sim.mavlink.framepack.pack_frames_kernel` packs it in this
+        dialect, from value ``columns`` (``(field, element)`` each; KeyError for an unknown name)."""
+        cls = self._classes[name]
+        layout = self._layout_by_name[name]
+        return FrameKind.of(
+            name, layout.msgid, layout.crc_extra, cls.unpacker.format, tuple(cls.ordered_fieldnames), columns
+        )
+
+    def take_seq(self, count: int) -> int:
+        """The sequence number of the next frame, with ``count`` frames' worth taken (frames packed
+        elsewhere, :mod:`vehicle_sim.mavlink.framepack`, numbered from it modulo 256)."""
+        mav = self._encoder
+        seq = mav.seq
+        mav.seq = (seq + count) % 256
+        return seq
+
+    def ids(self) -> tuple[int, int]:
+        """(sysid, compid) the frames of this link carry."""
+        mav = self._encoder
+        return mav.srcSystem, mav.srcComponent
 
     def _new_mav(self, sysid: int, compid: int) -> Any:
         mav = _verified_mavlink_class(self._module)(None, srcSystem=sysid, srcComponent=compid)

@@ -94,15 +94,20 @@ class LinkSession:
         buffer and sends it once): fewer datagrams for the same frames, and receivers split them.
         """
         encode = self.codec.encode
-        batch: list[bytes] = []
-        size = 0
+        frames: list[bytes] = []
         for spec in specs:
             try:
-                data = encode(spec)
+                frames.append(encode(spec))
             except Exception:  # noqa: BLE001 - as encode(): a bad field value must not take the vehicle down
                 self._encode_errors += 1
                 log.exception("cannot encode %s", spec.name)
-                continue
+        self.send_frames(frames, peer)
+
+    def send_frames(self, frames: list[bytes], peer: Peer | None = None) -> None:
+        """Send encoded frames (in order) in as few datagrams as fit :data:`DATAGRAM_BUDGET_BYTES`."""
+        batch: list[bytes] = []
+        size = 0
+        for data in frames:
             if size + len(data) > DATAGRAM_BUDGET_BYTES and batch:
                 self._send_joined(batch, peer)
                 batch, size = [], 0
@@ -114,6 +119,12 @@ class LinkSession:
     def _send_joined(self, frames: list[bytes], peer: Peer | None) -> None:
         self.send_bytes(frames[0] if len(frames) == 1 else b"".join(frames), peer)
         self._sent += len(frames) - 1  # send_bytes counted one
+
+    def send_packed(self, data: bytes, frames: int) -> None:
+        """Send ``frames`` frames packed elsewhere (their sequence numbers taken from this link's codec,
+        :meth:`~vehicle_sim.mavlink.codec.Codec.take_seq`) as one datagram to every peer."""
+        self.send_bytes(data)
+        self._sent += frames - 1  # send_bytes counted one
 
     def send_bytes(self, data: bytes, peer: Peer | None = None) -> None:
         peers = self.transport.peers() if peer is None else (peer,)

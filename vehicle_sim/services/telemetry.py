@@ -178,26 +178,28 @@ class Telemetry:
         """Send each link's streams due now, one datagram per link."""
         node = self.node
         t = node.t_s
-        need_inbound = node.ap.streams_need_inbound
-        builders = self.builders
         for ls in node.links:
             if ls.streams is None:
                 continue
             due = ls.streams.due(t)
-            if not due:
+            if due:
+                self.send_names(ls, due, t)
+
+    def send_names(self, ls: LinkState, due: list[str], t: float) -> None:
+        """Send the messages ``due`` (taken from ``ls``'s streams at node time ``t``) on link ``ls``, one datagram."""
+        heard = ls.session.heard_from_peer or not self.node.ap.streams_need_inbound
+        builders = self.builders
+        specs = []
+        for name in due:
+            if name != "HEARTBEAT" and not heard:
                 continue
-            heard = ls.session.heard_from_peer or not need_inbound
-            specs = []
-            for name in due:
-                if name != "HEARTBEAT" and not heard:
-                    continue
-                spec = builders[name]()
-                if spec is not None:
-                    specs.append(spec)
-            if specs:
-                ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
-                if any("time_boot_ms" in spec.fields for spec in specs):  # tells the time (report_time)
-                    self.last_stamped_t_s = t
+            spec = builders[name]()
+            if spec is not None:
+                specs.append(spec)
+        if specs:
+            ls.session.send_many(specs)  # one datagram for the tick's telemetry, as PX4 sends it
+            if any("time_boot_ms" in spec.fields for spec in specs):  # tells the time (report_time)
+                self.last_stamped_t_s = t
 
     def send_all(self, spec: MessageSpec | None) -> None:
         """Send ``spec`` on every link that streams (None: nothing to send)."""
