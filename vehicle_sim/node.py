@@ -441,6 +441,11 @@ class VehicleNode:
         self._smooth_cmd: SetpointTarget | None = None
         self._smooth_cmd_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] = (_ZERO3, _ZERO3, _ZERO3)
         self._bank = SmootherBank(1, self._dt_position_s)  # its own until a runner shares one (use_bank)
+        self._row_cmd: SetpointTarget | None = None
+        """The command whose rows its bank row holds (with ``_row_limits``, ``_row_yaw_max``, ``_row_shaped``)."""
+        self._row_limits: tuple[float, float, float] | None = None
+        self._row_yaw_max = math.nan
+        self._row_shaped = False
         self._external_cmd: SetpointTarget | None = None
         """The external target the reference followed at the last position step (None: the
         behaviour's own command, or disarmed)."""
@@ -736,6 +741,7 @@ class VehicleNode:
             getattr(bank, name)[i] = getattr(ob, name)[j]
         bank.out[:, i] = ob.out[:, j]
         self._bank = bank
+        self._row_cmd = None  # the new row's command is written at the next step
         self._ref = _RefState.__new__(_RefState)
         self._ref.bank, self._ref.row = bank, i
 
@@ -1213,16 +1219,27 @@ class VehicleNode:
                 nxt[2],
             )
         bank, i = ref.bank, ref.row
-        cm = bank.cmd
-        cm[0, i], cm[1, i], cm[2, i] = cmd_pos, cmd_vel, cmd_acc
+        yaw_max = self.ap.motion_limits().yaw_rate_radps
+        shaped = shaping is not None
+        # The command's rows change only with the command (an external target stays for several
+        # ticks): written when it, its limits or its kind changed.
+        if not (
+            cmd is self._row_cmd
+            and limits == self._row_limits
+            and yaw_max == self._row_yaw_max
+            and shaped == self._row_shaped
+        ):
+            cm = bank.cmd
+            cm[0, i], cm[1, i], cm[2, i] = cmd_pos, cmd_vel, cmd_acc
+            bank.yaw[i] = cmd.yaw_ned_rad
+            bank.yaw_rate[i] = cmd.yaw_rate_ned_radps
+            lim_row = bank.limits[i]
+            lim_row[0], lim_row[1], lim_row[2] = h_max, down_max, up_max  # NED: +z is down
+            bank.yaw_max[i] = yaw_max
+            bank.shaped[i] = shaped
+            self._row_cmd, self._row_limits, self._row_yaw_max, self._row_shaped = cmd, limits, yaw_max, shaped
         bank.age[i] = age
-        bank.yaw[i] = cmd.yaw_ned_rad
-        bank.yaw_rate[i] = cmd.yaw_rate_ned_radps
-        lim_row = bank.limits[i]
-        lim_row[0], lim_row[1], lim_row[2] = h_max, down_max, up_max  # NED: +z is down
-        bank.yaw_max[i] = self.ap.motion_limits().yaw_rate_radps
         act = bank.actual
         act[0, i], act[1, i] = snap.pos_ned, snap.vel_ned
         bank.hold[i] = hold_xy
-        bank.shaped[i] = shaping is not None
         bank.due(i)  # advanced by SmootherBank.smooth with the other rows made due this tick
