@@ -27,7 +27,11 @@ simulated seconds and prints JSON:
 
 Asserts nothing. Usage::
 
-    python bench/node_tick.py [--n 100] [--seconds 5] [--repeat 1] [--profile px4|ardupilot]
+    python bench/node_tick.py [--n 100] [--seconds 5] [--repeat 1] [--profile px4|ardupilot] [--unbatched]
+
+``--unbatched`` runs the same flight with every node writing its own reference and sending its own
+telemetry (``Runner.batched`` off): the hash must be the same, the time says what the batched
+passes save.
 """
 
 from __future__ import annotations
@@ -119,12 +123,19 @@ def setpoint(gcs: Gcs, sysid: int, t_s: float, climbing: bool):
 
 
 def fly(
-    n: int, seconds: float, telemetry_hz: float, setpoint_hz: float, breakdown: bool = False, profile: str = "px4"
+    n: int,
+    seconds: float,
+    telemetry_hz: float,
+    setpoint_hz: float,
+    breakdown: bool = False,
+    profile: str = "px4",
+    batched: bool = True,
 ) -> dict:
     from vehicle_sim.autopilots.base import Behaviour
 
     gcs = Gcs(common if profile == "px4" else ardupilotmega)
     runner = build_runner(n, gcs.port, profile)
+    runner.batched = batched
     try:
         nodes = runner.nodes
         for node in nodes:
@@ -235,9 +246,23 @@ def main() -> None:
         action="store_true",
         help="time the tick's phases (poll, handle_inbound, before_step, physics, after_step) separately",
     )
+    ap.add_argument(
+        "--unbatched",
+        action="store_true",
+        help="every node writes its own reference and sends its own telemetry (Runner.batched off): "
+        "the same bytes, the per-node cost",
+    )
     opts = ap.parse_args()
     runs = [
-        fly(opts.n, opts.seconds, opts.telemetry_hz, opts.setpoint_hz, opts.breakdown, opts.profile)
+        fly(
+            opts.n,
+            opts.seconds,
+            opts.telemetry_hz,
+            opts.setpoint_hz,
+            opts.breakdown,
+            opts.profile,
+            batched=not opts.unbatched,
+        )
         for _ in range(max(1, opts.repeat))
     ]
     runs.sort(key=lambda r: r["us_per_vehicle_tick"]["mean"])

@@ -142,6 +142,11 @@ class Runner:
         self.smoothers: SmootherBank | None = None
         self._references: ReferenceWriter | None = None
         self._telemetry: TelemetryBatch | None = None
+        self.batched = True
+        """Write the references and send the fast telemetry of all nodes in one pass each per tick
+        (:class:`~vehicle_sim.node.ReferenceWriter`, :class:`~vehicle_sim.services.telemetry_batch.TelemetryBatch`);
+        False: every node on its own (:meth:`VehicleNode.finish_step`, :meth:`VehicleNode.after_step`),
+        the same bytes at a higher cost (what the batched passes are checked against)."""
         if nodes:
             self.smoothers = SmootherBank(len(nodes), nodes[0]._dt_position_s)
             for row, node in enumerate(nodes):
@@ -174,19 +179,27 @@ class Runner:
         t2 = clock() if clock else 0.0
         for node in self.nodes:
             node.prepare_step()
-        if self._references is not None:
+        batched = self.batched and self._references is not None
+        if self.smoothers is not None:
             self.smoothers.smooth()  # every armed node's reference, one position step
+        if batched:
             self._references.finish_steps()
+        else:
+            for node in self.nodes:
+                node.finish_step()
         t3 = clock() if clock else 0.0
         self.batch.step(self.steps_per_tick)
         t4 = clock() if clock else 0.0
-        for node in self.nodes:
-            node.advance_state()
-        if self._telemetry is not None:
-            self._telemetry.send_due()  # every node's due streams, the fast ones packed together
-        if self._lockstep:
+        if batched:
             for node in self.nodes:
-                node.finish_tick()
+                node.advance_state()
+            self._telemetry.send_due()  # every node's due streams, the fast ones packed together
+            if self._lockstep:
+                for node in self.nodes:
+                    node.finish_tick()
+        else:
+            for node in self.nodes:
+                node.after_step()
         t5 = clock() if clock else 0.0
         for obs in self.observers:
             obs.after_tick(self.batch)
