@@ -210,6 +210,7 @@ class SmootherBank:
         self.flat_gains = flat_smoother_gains(FLAT_SMOOTHER_OMEGA_RADPS, self.dt_s)
         self.cmd = np.full((3, n, 3), np.nan)  # position, velocity, acceleration
         self.age = np.full(n, np.nan)
+        self.received_t = np.full(n, np.nan)  # the command's receipt, node seconds (external targets)
         self.yaw = np.full(n, np.nan)
         self.yaw_rate = np.full(n, np.nan)
         self.limits = np.zeros((n, 3))
@@ -234,6 +235,17 @@ class SmootherBank:
     def due(self, row: int) -> None:
         """Row ``row``'s command is written: :meth:`smooth` advances it."""
         self._due.append(row)
+
+    def follow_external(self, rows: np.ndarray, boot_t_s: np.ndarray, t_s: float, pos_ned_m, vel_ned_mps, on_ground):
+        """The per-tick inputs of ``rows`` (int array), whose commands are their vehicles' external
+        targets (:meth:`VehicleNode.prepare_external`), at batch time ``t_s``, made due: each target's
+        age on its node's clock (booted at ``boot_t_s``, by row), the vehicles' positions and velocities
+        (local NED, (len(rows), 3)) and whether they are on the ground (their horizontal reference holds)."""
+        self.age[rows] = (t_s - boot_t_s) - self.received_t[rows]
+        self.actual[0][rows] = pos_ned_m
+        self.actual[1][rows] = vel_ned_mps
+        self.hold[rows] = on_ground
+        self._due.extend(rows.tolist())
 
     def smooth(self) -> None:
         """Advance the rows made due since the last call by one position step (one compiled call)."""
@@ -737,6 +749,7 @@ class VehicleNode:
             "first_out",
             "written",
             "yaw_offset",
+            "received_t",
         ):
             getattr(bank, name)[i] = getattr(ob, name)[j]
         bank.out[:, i] = ob.out[:, j]
@@ -1154,6 +1167,67 @@ class VehicleNode:
         )
 
     # ================================================================== reference smoother
+    def _command_arrays(self, cmd: SetpointTarget) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``cmd``'s position, velocity and acceleration as the smoother kernel takes them.
+
+        Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
+        numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this
+        one). An external target stays the same object for several ticks: its arrays are checked once.
+        """
+        if cmd is not self._smooth_cmd:
+            self._smooth_cmd = cmd
+            self._smooth_cmd_arrays = (
+                _kernel_vec(cmd.pos_ned_m),
+                _kernel_vec(cmd.vel_ned_mps),
+                _kernel_vec(cmd.acc_ned_mps2),
+            )
+        return self._smooth_cmd_arrays
+
+    def _write_command_row(self, cmd: SetpointTarget, limits: tuple[float, float, float], shaped: bool) -> None:
+        """``cmd`` and its speed ``limits`` (horizontal, up, down) into the smoother's row, unless the row
+        holds them already (an external target stays for several ticks)."""
+        yaw_max = self.ap.motion_limits().yaw_rate_radps
+        if (
+            cmd is self._row_cmd
+            and limits == self._row_limits
+            and yaw_max == self._row_yaw_max
+            and shaped == self._row_shaped
+        ):
+            return
+        bank, i = self._ref.bank, self._ref.row
+        cmd_pos, cmd_vel, cmd_acc = self._command_arrays(cmd)
+        cm = bank.cmd
+        cm[0, i], cm[1, i], cm[2, i] = cmd_pos, cmd_vel, cmd_acc
+        bank.yaw[i] = cmd.yaw_ned_rad
+        bank.yaw_rate[i] = cmd.yaw_rate_ned_radps
+        h_max, up_max, down_max = limits
+        lim_row = bank.limits[i]
+        lim_row[0], lim_row[1], lim_row[2] = h_max, down_max, up_max  # NED: +z is down
+        bank.yaw_max[i] = yaw_max
+        bank.shaped[i] = shaped
+        bank.received_t[i] = cmd.received_t_s
+        self._row_cmd, self._row_limits, self._row_yaw_max, self._row_shaped = cmd, limits, yaw_max, shaped
+
+    def prepare_external(self) -> bool:
+        """:meth:`prepare_step` for a vehicle following its external target without a shaping of its
+        personality (PX4 OFFBOARD), its snapshot its row of the batch's estimate table: the target
+        written into the smoother's row if it changed; True then, and the runner fills the row's
+        per-tick inputs for all such vehicles at once (:meth:`SmootherBank.follow_external`). False
+        (nothing done): any other case, for :meth:`prepare_step`."""
+        if self.lockstep is not None or not self.armed or self._guided_takeoff or not self._spawn_is_start:
+            return False
+        target = self.target
+        ap = self.ap
+        mode = self.mode
+        if target is None or mode.behaviour is not Behaviour.EXTERNAL or not ap.accepts_setpoints_in(mode):
+            return False
+        limits = ap.motion_limits()
+        if limits.target_shaping is not None or (not ap.setpoints_lift_off() and self.landed):
+            return False
+        self._write_command_row(target, (limits.horizontal_mps, limits.up_mps, limits.down_mps), False)
+        self._external_cmd = target
+        return True
+
     def _smooth(self, cmd: SetpointTarget, limits: tuple[float, float, float], dt: float) -> None:
         """Advance the reference one position step toward ``cmd`` (module docstring, "Reference generation").
 
@@ -1176,14 +1250,7 @@ class VehicleNode:
         # Writable float64 arrays only (the snapshot's are): a read-only array (a shared zero) is another
         # numba type, and each new type compiles the kernel again mid-flight (ensure_compiled covers this one).
         # An external target stays the same object for several ticks: its arrays are checked once.
-        if cmd is not self._smooth_cmd:
-            self._smooth_cmd = cmd
-            self._smooth_cmd_arrays = (
-                _kernel_vec(cmd.pos_ned_m),
-                _kernel_vec(cmd.vel_ned_mps),
-                _kernel_vec(cmd.acc_ned_mps2),
-            )
-        cmd_pos, cmd_vel, cmd_acc = self._smooth_cmd_arrays
+        cmd_pos, cmd_vel, cmd_acc = self._command_arrays(cmd)
         external = cmd is self.target
         self._external_cmd = cmd if external else None
         shaping = self.ap.motion_limits().target_shaping if external else None
@@ -1219,25 +1286,7 @@ class VehicleNode:
                 nxt[2],
             )
         bank, i = ref.bank, ref.row
-        yaw_max = self.ap.motion_limits().yaw_rate_radps
-        shaped = shaping is not None
-        # The command's rows change only with the command (an external target stays for several
-        # ticks): written when it, its limits or its kind changed.
-        if not (
-            cmd is self._row_cmd
-            and limits == self._row_limits
-            and yaw_max == self._row_yaw_max
-            and shaped == self._row_shaped
-        ):
-            cm = bank.cmd
-            cm[0, i], cm[1, i], cm[2, i] = cmd_pos, cmd_vel, cmd_acc
-            bank.yaw[i] = cmd.yaw_ned_rad
-            bank.yaw_rate[i] = cmd.yaw_rate_ned_radps
-            lim_row = bank.limits[i]
-            lim_row[0], lim_row[1], lim_row[2] = h_max, down_max, up_max  # NED: +z is down
-            bank.yaw_max[i] = yaw_max
-            bank.shaped[i] = shaped
-            self._row_cmd, self._row_limits, self._row_yaw_max, self._row_shaped = cmd, limits, yaw_max, shaped
+        self._write_command_row(cmd, limits, shaping is not None)
         bank.age[i] = age
         act = bank.actual
         act[0, i], act[1, i] = snap.pos_ned, snap.vel_ned

@@ -35,6 +35,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
+import numpy as np
+
+from vehicle_sim.estimates import estimate_table
 from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode
 from vehicle_sim.services.telemetry_batch import TelemetryBatch
 from vehicle_sim.sim import VehicleBatch
@@ -154,6 +157,10 @@ class Runner:
             # ... and their references written into the batch in one more.
             self._references = ReferenceWriter(nodes, self.smoothers)
             self._telemetry = TelemetryBatch(nodes, self.smoothers)
+            self._estimates = estimate_table(batch, nodes[0].estimator)
+            self._node_rows = np.array([node._ref.row for node in nodes], dtype=np.int64)
+            self._node_index = np.array([node.index for node in nodes], dtype=np.int64)
+            self._node_boot_t_s = np.array([node._boot_t_s for node in nodes], dtype=np.float64)
 
     def request_stop(self) -> None:
         """Ask the loop to return (async-signal-safe)."""
@@ -177,9 +184,19 @@ class Runner:
             if has_input:
                 node.handle_inbound()
         t2 = clock() if clock else 0.0
-        for node in self.nodes:
-            node.prepare_step()
         batched = self.batched and self._references is not None
+        if batched:
+            following: list[int] = []  # the nodes following external targets: their rows' inputs at once
+            for k, node in enumerate(self.nodes):
+                if node.prepare_external():
+                    following.append(k)
+                else:
+                    node.prepare_step()
+            if following:
+                self._follow_external(following)
+        else:
+            for node in self.nodes:
+                node.prepare_step()
         if self.smoothers is not None:
             self.smoothers.smooth()  # every armed node's reference, one position step
         if batched:
@@ -207,6 +224,22 @@ class Runner:
         if spans is not None:
             for key, dt in zip(TICK_PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
                 spans[key] = spans.get(key, 0.0) + dt
+
+    def _follow_external(self, following: list[int]) -> None:
+        """The smoother rows of the nodes ``following`` (positions in :attr:`nodes`) that follow their
+        external targets: their per-tick inputs for all of them at once (SmootherBank.follow_external)."""
+        ks = np.array(following, dtype=np.int64)
+        rows, index = self._node_rows[ks], self._node_index[ks]
+        batch = self.batch
+        table = self._estimates.at(batch.step_count)
+        self.smoothers.follow_external(
+            rows,
+            self._node_boot_t_s[ks],
+            batch.t_s,
+            table.pos_ned_m[index],
+            table.vel_ned_mps[index],
+            batch.state.on_ground[index],
+        )
 
     def lockstep_limit_s(self) -> float:
         """Batch time the loop may step to (``inf`` unless lockstep holds a node)."""

@@ -16,6 +16,7 @@ links, signing) goes through its own :meth:`~vehicle_sim.services.telemetry.Tele
 from __future__ import annotations
 
 import math
+from itertools import chain
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -51,6 +52,7 @@ COLUMNS: dict[str, tuple[tuple[str, int], ...]] = {
 }
 """The value columns :func:`fast_fields_kernel` fills per message (fields not listed are zero)."""
 WIDTH = max(len(c) for c in COLUMNS.values())
+_UNSEEN = object()
 
 
 @njit(cache=True)
@@ -202,6 +204,9 @@ class TelemetryBatch:
         self._tables = kind_tables(kinds) if kinds else None
         self._fast = frozenset(FAST_MESSAGES)
         self._message_of = {name: j for j, name in enumerate(FAST_MESSAGES)}
+        self._codes_of: dict[tuple[str, ...], tuple[int, ...] | None] = {}
+        """Per due list seen: its messages' codes if all are fast ones, else None."""
+        self._kind_base_arr = np.array(self._kind_base, np.int64)
         n = len(nodes)
         self._index = np.array([node.index for node in nodes], np.int64)
         self._row = np.array([node._ref.row for node in nodes], np.int64)
@@ -218,13 +223,10 @@ class TelemetryBatch:
         """Every node's streams due now, in the order its schedule lists them: the fast messages'
         frames packed together for all nodes, the others encoded by the node's codec."""
         t_batch = self.batch.t_s
-        fast, message_of = self._fast, self._message_of
-        messages: list[int] = []
-        kinds: list[int] = []
-        slots: list[int] = []
-        seqs: list[int] = []
-        sysids: list[int] = []
-        compids: list[int] = []
+        message_of, codes_of = self._message_of, self._codes_of
+        # Runs of a node's consecutive packed frames: node slot, first sequence number, messages, ids.
+        runs: list[tuple[int, int, tuple[int, ...], int, int]] = []
+        frames = 0
         # Per node with frames to send: (node, its frames in order -- an index into this tick's
         # packed frames, or bytes -- or None: its next ``count`` packed frames, count, its time,
         # whether a frame tells the time).
@@ -239,9 +241,13 @@ class TelemetryBatch:
             due = ls.streams.due(t)
             if not due:
                 continue
+            key = tuple(due)
+            codes = codes_of.get(key, _UNSEEN)
+            if codes is _UNSEEN:  # the fast messages only (their codes), or None
+                codes = codes_of[key] = tuple(message_of[n] for n in due) if self._fast.issuperset(due) else None
             session = ls.session
             heard = session.heard_from_peer or not node.ap.streams_need_inbound
-            plain = heard and node.origin_set and fast.issuperset(due)  # the common tick: fast messages only
+            plain = codes is not None and heard and node.origin_set  # the common tick
             if not plain and not heard and "HEARTBEAT" not in due:
                 continue  # only HEARTBEAT goes out before the link is heard
             t_arr[k] = t
@@ -255,18 +261,10 @@ class TelemetryBatch:
                 received[k] = False
             codec = session.codec
             sysid, compid = codec.ids()
-            base = self._kind_base[k]
             if plain:
-                seq0 = codec.take_seq(len(due))
-                for j, name in enumerate(due):
-                    m = message_of[name]
-                    messages.append(m)
-                    kinds.append(base + m)
-                    slots.append(k)
-                    seqs.append(seq0 + j)
-                    sysids.append(sysid)
-                    compids.append(compid)
-                senders.append((node, None, len(due), t, True))
+                runs.append((k, codec.take_seq(len(codes)), codes, sysid, compid))
+                frames += len(codes)
+                senders.append((node, None, len(codes), t, True))
                 continue
             # A slower stream due too, or no origin yet: what Telemetry.send_names sends, in order.
             parts: list = []
@@ -279,13 +277,9 @@ class TelemetryBatch:
                 if m is not None:
                     if not node.origin_set and m in (LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED):
                         continue  # no local position without an origin (the builders send none)
-                    parts.append(len(messages))
-                    messages.append(m)
-                    kinds.append(base + m)
-                    slots.append(k)
-                    seqs.append(codec.take_seq(1))
-                    sysids.append(sysid)
-                    compids.append(compid)
+                    runs.append((k, codec.take_seq(1), (m,), sysid, compid))
+                    parts.append(frames)
+                    frames += 1
                     stamped = True
                     continue
                 spec = builders[name]()
@@ -301,7 +295,7 @@ class TelemetryBatch:
                 node.telemetry.last_stamped_t_s = t
         if not senders:
             return
-        data, ends = self._pack(messages, kinds, slots, seqs, sysids, compids)
+        data, ends = self._pack(runs, frames)
         f = 0  # the next packed frame (each node's are contiguous, in node order)
         for node, parts, count, t, stamped in senders:
             session = node.links[0].session
@@ -310,29 +304,38 @@ class TelemetryBatch:
                 f += count
                 session.send_packed(data[start : ends[f - 1]], count)
             else:
-                frames = []
+                out = []
                 for part in parts:
                     if type(part) is int:
-                        frames.append(data[(ends[part - 1] if part else 0) : ends[part]])
+                        out.append(data[(ends[part - 1] if part else 0) : ends[part]])
                         f = part + 1
                     else:
-                        frames.append(part)
-                session.send_frames(frames)
+                        out.append(part)
+                session.send_frames(out)
             if stamped:
                 node.telemetry.last_stamped_t_s = t
 
-    def _pack(self, messages, kinds, slots, seqs, sysids, compids) -> tuple[bytes, list[int]]:
-        """This tick's fast frames (one per entry of the lists), packed: their bytes and each one's end."""
-        frames = len(messages)
+    def _pack(self, runs: list[tuple[int, int, tuple[int, ...], int, int]], frames: int) -> tuple[bytes, list[int]]:
+        """This tick's fast frames (``runs`` of consecutive frames of a node), packed: their bytes and
+        each one's end."""
         if not frames:
             return b"", []
+        slot_of_run, seq0, codes, sysid, compid = zip(*runs)
+        counts = np.fromiter((len(c) for c in codes), np.int64, len(runs))
+        messages = np.fromiter(chain.from_iterable(codes), np.int64, frames)
+        slots = np.repeat(np.array(slot_of_run, np.int64), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        seqs = np.repeat(np.array(seq0, np.int64), counts) + (np.arange(frames, dtype=np.int64) - first)
+        kinds = self._kind_base_arr[slots] + messages
+        sysids = np.repeat(np.array(sysid, np.int64), counts)
+        compids = np.repeat(np.array(compid, np.int64), counts)
         values = np.zeros((frames, WIDTH))
         batch, bank = self.batch, self.bank
         table = self._table.at(batch.step_count)
         ref = batch.reference
         fast_fields_kernel(
-            np.array(messages, np.int64),
-            np.array(slots, np.int64),
+            messages,
+            slots,
             self._t_s,
             self._index,
             self._row,
@@ -366,10 +369,10 @@ class TelemetryBatch:
         end = np.zeros(frames, np.int64)
         pack_frames_kernel(
             values,
-            np.array(kinds, np.int64),
-            np.array(seqs, np.int64),
-            np.array(sysids, np.int64),
-            np.array(compids, np.int64),
+            kinds,
+            seqs,
+            sysids,
+            compids,
             *self._tables,
             out,
             end,
