@@ -130,12 +130,16 @@ def fly(
     breakdown: bool = False,
     profile: str = "px4",
     batched: bool = True,
+    hash_all: bool = False,
 ) -> dict:
+    """One flight (module docstring); ``hash_all``: the telemetry hash and counts cover the whole
+    flight (boot, arming, climb-out), not only the timed phase."""
     from vehicle_sim.autopilots.base import Behaviour
 
     gcs = Gcs(common if profile == "px4" else ardupilotmega)
     runner = build_runner(n, gcs.port, profile)
     runner.batched = batched
+    gcs.recording = hash_all
     try:
         nodes = runner.nodes
         for node in nodes:

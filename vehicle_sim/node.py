@@ -236,6 +236,20 @@ class SmootherBank:
         """Row ``row``'s command is written: :meth:`smooth` advances it."""
         self._due.append(row)
 
+    def reset_rows(self, rows: np.ndarray, pos_ned_m: np.ndarray, yaw_ned_rad: np.ndarray) -> None:
+        """:meth:`_RefState.reset` of ``rows`` (int array) at rest at ``pos_ned_m`` ((len(rows), 3)) with
+        heading ``yaw_ned_rad``, all at once (disarmed vehicles: the reference is where they are)."""
+        self.stage_pos[rows] = pos_ned_m
+        self.stage_vel[rows] = 0.0
+        self.stage_acc[rows] = 0.0
+        self.ref_yaw[rows] = yaw_ned_rad
+        self.ref_yaw_rate[rows] = 0.0
+        self.flat[rows] = 0.0
+        self.flat[rows, 0] = pos_ned_m
+        self.first_out[rows] = 0.0
+        self.out[:, rows] = 0.0
+        self.out[0, rows] = pos_ned_m
+
     def follow_external(self, rows: np.ndarray, boot_t_s: np.ndarray, t_s: float, pos_ned_m, vel_ned_mps, on_ground):
         """The per-tick inputs of ``rows`` (int array), whose commands are their vehicles' external
         targets (:meth:`VehicleNode.prepare_external`), at batch time ``t_s``, made due: each target's
@@ -1207,6 +1221,16 @@ class VehicleNode:
         bank.shaped[i] = shaped
         bank.received_t[i] = cmd.received_t_s
         self._row_cmd, self._row_limits, self._row_yaw_max, self._row_shaped = cmd, limits, yaw_max, shaped
+
+    def prepare_disarmed(self) -> bool:
+        """:meth:`prepare_step` for a disarmed vehicle whose snapshot is its row of the batch's estimate
+        table, but for the smoother's reset: True then, and the runner resets the rows of all such
+        vehicles at once (:meth:`SmootherBank.reset_rows`). False (nothing done): any other case."""
+        if self.armed or self.lockstep is not None or not self._spawn_is_start:
+            return False
+        self._hold_ned = self._snap().pos_ned.copy()
+        self._external_cmd = None
+        return True
 
     def prepare_external(self) -> bool:
         """:meth:`prepare_step` for a vehicle following its external target without a shaping of its

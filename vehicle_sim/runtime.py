@@ -37,7 +37,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from vehicle_sim.estimates import estimate_table
+from vehicle_sim.estimates import YAW, estimate_table
 from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode
 from vehicle_sim.services.telemetry_batch import TelemetryBatch
 from vehicle_sim.sim import VehicleBatch
@@ -187,13 +187,21 @@ class Runner:
         batched = self.batched and self._references is not None
         if batched:
             following: list[int] = []  # the nodes following external targets: their rows' inputs at once
+            disarmed: list[int] = []  # the disarmed ones: their rows reset at once
             for k, node in enumerate(self.nodes):
                 if node.prepare_external():
                     following.append(k)
+                elif node.prepare_disarmed():
+                    disarmed.append(k)
                 else:
                     node.prepare_step()
             if following:
                 self._follow_external(following)
+            if disarmed:
+                ks = np.array(disarmed, dtype=np.int64)
+                index = self._node_index[ks]
+                table = self._estimates.at(self.batch.step_count)
+                self.smoothers.reset_rows(self._node_rows[ks], table.pos_ned_m[index], table.angles[index, YAW])
         else:
             for node in self.nodes:
                 node.prepare_step()

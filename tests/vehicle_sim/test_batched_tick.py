@@ -28,11 +28,13 @@ def _node_tick():
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
 def test_batched_tick_sends_the_bytes_the_nodes_send_on_their_own(profile):
     bench = _node_tick()
-    batched = bench.fly(6, 1.5, 50.0, 50.0, profile=profile, batched=True)
-    alone = bench.fly(6, 1.5, 50.0, 50.0, profile=profile, batched=False)
+    # The whole flight: on the ground disarmed, arming, the climb-out (ArduPilot: its take-off), then
+    # following external setpoints.
+    batched = bench.fly(6, 1.5, 50.0, 50.0, profile=profile, batched=True, hash_all=True)
+    alone = bench.fly(6, 1.5, 50.0, 50.0, profile=profile, batched=False, hash_all=True)
     assert batched["flying_offboard"] == 6  # the vehicles fly on external setpoints: every path is used
     rates = batched["telemetry"]["msgs_per_sim_s"]
-    assert rates["ATTITUDE"] == rates["POSITION_TARGET_LOCAL_NED"] == pytest.approx(300.0)  # 6 x 50 Hz
+    assert rates["ATTITUDE"] > 6 * 50 and rates["POSITION_TARGET_LOCAL_NED"] > 6 * 50  # counted over the timed phase
     assert rates.get("HEARTBEAT", 0) > 0  # ticks with a slower stream due too (mixed datagrams)
     assert batched["telemetry"]["sha256"] == alone["telemetry"]["sha256"]
 
