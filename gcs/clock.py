@@ -22,6 +22,8 @@ from __future__ import annotations
 import asyncio
 import bisect
 import contextlib
+import heapq
+import itertools
 import math
 import time
 from typing import Protocol
@@ -188,6 +190,16 @@ class SimulationClock(ScaledClock):
         self._cache_wall_s = _CACHE_WALL_S / max(1.0, self.speedup)
         # source -> [offset to mission time s, latest source time s, wall time of that sample s]
         self._sources: dict[object, list[float]] = {}
+        # What now_s needs of the sources without visiting each (see _held_s): the newest source's
+        # mission time, the newest sample's wall time, and two heaps of (key, tie-break, mission time,
+        # sample wall time, source), one entry per sample (an entry whose sample is no longer its
+        # source's is dropped when it reaches the top). By mission time: the sources whose bound has
+        # reached lead_s; by mission time minus sample wall time x speedup: those still extrapolated.
+        self._newest_s = -math.inf
+        self._newest_wall = -math.inf
+        self._by_time: list[tuple] = []
+        self._by_extrapolated: list[tuple] = []
+        self._tie = itertools.count()
         self._last_s = 0.0
         # sleep_until callers waiting for the vehicles to report a time: (mission time, future).
         self._waiters: list[tuple[float, asyncio.Future]] = []
@@ -202,24 +214,57 @@ class SimulationClock(ScaledClock):
 
     def observe(self, source: object, source_time_s: float) -> None:
         """Source ``source`` (a vehicle) reports that its simulated time is ``source_time_s``."""
-        entry = self._sources.get(source)
+        sources = self._sources
+        entry = sources.get(source)
+        old_at = -math.inf
         if entry is None:
             self._cached_wall = -math.inf  # a new source may hold the clock back: recompute on the next now_s
+        else:
+            old_at = entry[0] + entry[1]
         if entry is None or source_time_s < entry[1] - _REBOOT_BACKSTEP_S:  # new, or rebooted: align to now
-            self._sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
+            entry = sources[source] = [self.now_s() - source_time_s, source_time_s, time.monotonic()]
         elif time.monotonic() - entry[2] > self.stale_wall_s and self._left_behind(entry[0] + source_time_s):
             # Back after a silence during which the clock went on without it (a link that came
             # back): align it to now, or it would hold the clock still until it caught up (never).
-            self._sources[source] = [self._last_s - source_time_s, source_time_s, time.monotonic()]
+            entry = sources[source] = [self._last_s - source_time_s, source_time_s, time.monotonic()]
         else:  # stamps of different message types may be slightly out of order: keep the newest
-            entry[1] = max(entry[1], source_time_s)
+            if source_time_s > entry[1]:
+                entry[1] = source_time_s
             entry[2] = time.monotonic()
+        at = entry[0] + entry[1]
+        seen_wall = entry[2]
+        if seen_wall > self._newest_wall:
+            self._newest_wall = seen_wall
+        if at < old_at and old_at >= self._newest_s:  # the newest source moved back (re-aligned): find the next
+            self._rebuild()
+        else:
+            if at > self._newest_s:
+                self._newest_s = at
+            tie = next(self._tie)
+            heapq.heappush(self._by_time, (at, tie, at, seen_wall, source))
+            heapq.heappush(self._by_extrapolated, (at - seen_wall * self.speedup, tie, at, seen_wall, source))
+            if len(self._by_time) > 4 * len(sources) + 64:  # superseded samples: drop them all at once
+                self._rebuild()
         if self._waiters:
-            entry = self._sources[source]
-            if (
-                entry[0] + entry[1] + self.lead_s + _REACHED_EPS_S >= self._waiters[0][0]
-            ):  # may have brought the clock there
+            if at + self.lead_s + _REACHED_EPS_S >= self._waiters[0][0]:  # may have brought the clock there
                 self._wake_waiters()
+
+    def _rebuild(self) -> None:
+        """The newest source and both heaps from every source's latest sample (O(n); rare: see observe)."""
+        speedup = self.speedup
+        by_time, by_extrapolated = [], []
+        newest_s = newest_wall = -math.inf
+        for source, (offset, source_s, seen_wall) in self._sources.items():
+            at = offset + source_s
+            newest_s = max(newest_s, at)
+            newest_wall = max(newest_wall, seen_wall)
+            tie = next(self._tie)
+            by_time.append((at, tie, at, seen_wall, source))
+            by_extrapolated.append((at - seen_wall * speedup, tie, at, seen_wall, source))
+        heapq.heapify(by_time)
+        heapq.heapify(by_extrapolated)
+        self._by_time, self._by_extrapolated = by_time, by_extrapolated
+        self._newest_s, self._newest_wall = newest_s, newest_wall
 
     def _left_behind(self, at_s: float) -> bool:
         """A silent source whose time is ``at_s`` (mission s) is one :meth:`now_s` goes on without.
@@ -235,8 +280,7 @@ class SimulationClock(ScaledClock):
         """
         if at_s < self._last_s - self.stale_s:
             return True
-        newest_s = max(offset + source_s for offset, source_s, _ in self._sources.values())
-        return newest_s - at_s > self.stale_s
+        return self._newest_s - at_s > self.stale_s
 
     def _wake_waiters(self) -> None:
         """Resolve the sleepers whose time the vehicles' reports have now reached (fresh scan)."""
@@ -254,9 +298,12 @@ class SimulationClock(ScaledClock):
     def now_s(self) -> float:
         """Mission seconds: the scaled wall clock, held back to the slowest live vehicle (monotonic).
 
-        It is called for every received message, so the O(n) scan over the vehicles is reused
-        for :data:`_CACHE_WALL_S` mission seconds (unless a new vehicle reports): a reused value is
-        at most that stale, and the clock is monotonic either way.
+        The bound is the least, over the live sources, of ``mission time + min(age x speedup, lead_s)``
+        (a source is live unless silent for ``stale_wall_s`` and more than ``stale_s`` behind the
+        newest). Kept in two heaps (:meth:`_held_s`), it costs O(log n) per report instead of a
+        visit of every vehicle per reading. The value is still reused for :data:`_CACHE_WALL_S`
+        mission seconds (unless a new vehicle reports): a reused value is at most that stale, and
+        the clock is monotonic either way.
         """
         wall = time.monotonic()
         if wall - self._cached_wall < self._cache_wall_s:
@@ -264,34 +311,47 @@ class SimulationClock(ScaledClock):
         self._cached_wall = wall
         t = (wall - self._wall_zero_s) * self.speedup
         if self._sources:
-            entries = list(self._sources.values())
-            newest_s = newest_wall = -math.inf
-            for offset, source_s, seen_wall in entries:  # one pass for both maxima (scanned at 500 Hz)
-                at = offset + source_s
-                if at > newest_s:
-                    newest_s = at
-                if seen_wall > newest_wall:
-                    newest_wall = seen_wall
+            newest_s, newest_wall = self._newest_s, self._newest_wall
             if wall - newest_wall > self.fallback_wall_s:
                 t = min(t, newest_s + (wall - newest_wall - self.fallback_wall_s) * self.speedup)
             else:
-                held = math.inf
-                speedup, lead_s = self.speedup, self.lead_s
-                stale_wall_s, stale_s = self.stale_wall_s, self.stale_s
-                for offset, source_s, seen_wall in entries:
-                    age_wall = wall - seen_wall
-                    at = offset + source_s
-                    if age_wall > stale_wall_s and newest_s - at > stale_s:
-                        continue  # silent and left behind: a dead vehicle
-                    lead = age_wall * speedup
-                    at += lead if lead < lead_s else lead_s
-                    if at < held:
-                        held = at
+                held = self._held_s(wall, newest_s)
                 # Lockstep (lead 0): the vehicles' time alone; they pace themselves, and a wall-clock
                 # bound would make this loop tick at its own phase while they wait for it.
-                t = held if lead_s == 0.0 and held < math.inf else min(t, held)
+                t = held if self.lead_s == 0.0 and held < math.inf else min(t, held)
         self._last_s = max(self._last_s, t)
         return self._last_s
+
+    def _held_s(self, wall: float, newest_s: float) -> float:
+        """The least bound ``at + min((wall - seen) x speedup, lead_s)`` over the live sources (inf if none).
+
+        A source's bound is the smaller of ``at + lead_s`` and ``at - seen x speedup + wall x speedup``:
+        the least bound is the bound of the source with the least ``at`` or of the one with the least
+        ``at - seen x speedup``, the tops of the two heaps once superseded samples and sources left
+        out (silent and behind: they stay out until they report, as the wall time and the newest
+        source only move on) are dropped. Each is evaluated as a scan over the sources would.
+        """
+        sources = self._sources
+        speedup, lead_s = self.speedup, self.lead_s
+        stale_wall_s, stale_s = self.stale_wall_s, self.stale_s
+        held = math.inf
+        for heap in (self._by_time, self._by_extrapolated):
+            while heap:
+                _, _, at, seen_wall, source = heap[0]
+                entry = sources.get(source)
+                if entry is None or entry[2] != seen_wall or entry[0] + entry[1] != at:
+                    heapq.heappop(heap)  # superseded by a later sample of its source
+                    continue
+                age_wall = wall - seen_wall
+                if age_wall > stale_wall_s and newest_s - at > stale_s:
+                    heapq.heappop(heap)  # silent and left behind: a dead vehicle
+                    continue
+                lead = age_wall * speedup
+                at += lead if lead < lead_s else lead_s
+                if at < held:
+                    held = at
+                break
+        return held
 
     async def sleep(self, mission_s: float) -> None:
         await self.sleep_until(self.now_s() + mission_s)
