@@ -79,6 +79,9 @@ class WireLayout:
     flat_getter: Callable[[Mapping[str, Any]], tuple] | None = None
     """For messages with numeric arrays and no chars: fields -> flattened wire-order values (KeyError if a
     field is missing or None or an array has the wrong length: :meth:`wire_values` then decides)."""
+    decode_from: Callable[[bytes, int], dict[str, Any]] | None = None
+    """``(buffer, offset) -> fields dict`` of the full payload at ``offset`` (:attr:`unpack` and :attr:`to_fields`
+    in one generated call: the receive path's per-frame decode)."""
 
     @classmethod
     def from_class(cls, msg_cls: type) -> WireLayout:
@@ -94,6 +97,7 @@ class WireLayout:
             offset += k
         arrays = {name: k for name, k in zip(ordered, items_per_field) if k > 1}
         to_fields = _field_builder(declared, start, arrays, char_fields)
+        decode_from = _decoder(msg_cls.unpacker.unpack_from, _fields_display(declared, start, arrays, char_fields))
         try:
             params = inspect.signature(msg_cls.__init__).parameters
             required = frozenset(n for n in declared if n in params and params[n].default is inspect.Parameter.empty)
@@ -115,6 +119,7 @@ class WireLayout:
             to_fields=to_fields,
             scalar_getter=(_tuple_getter(ordered) if not arrays and not char_fields else None),
             flat_getter=(_flat_getter(ordered, arrays) if arrays and not char_fields else None),
+            decode_from=decode_from,
         )
 
     def wire_values(self, fields: Mapping[str, Any]) -> list:
@@ -170,25 +175,36 @@ def _flat_getter(names: tuple[str, ...], arrays: Mapping[str, int]) -> Callable[
 def _field_builder(
     declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int], char_fields: frozenset[str]
 ) -> Callable[[tuple], dict[str, Any]]:
-    if not arrays and not char_fields:  # scalars only: one generated dict display in declared order
-        entries = ", ".join(f"{n!r}: items[{start[n]}]" for n in declared)
-        namespace: dict[str, Any] = {}
-        exec(f"def build(items):\n    return {{{entries}}}\n", namespace)  # noqa: S102 - the dialect's own names
-        return namespace["build"]
-    plan = tuple((n, start[n], arrays.get(n, 0), n in char_fields) for n in declared)
+    """A compiled ``items -> fields dict`` for one layout: one dict display in declared order (arrays as
+    list displays, chars through :func:`_text`), generated once per message id."""
+    namespace: dict[str, Any] = {"_text": _text}
+    exec(f"def build(items):\n    return {_fields_display(declared, start, arrays, char_fields)}\n", namespace)  # noqa: S102 - the dialect's own names
+    return namespace["build"]
 
-    def build(items: tuple) -> dict[str, Any]:
-        out = {}
-        for name, i, length, is_char in plan:
-            if length:
-                out[name] = list(items[i : i + length])
-            elif is_char:
-                out[name] = _text(items[i])
-            else:
-                out[name] = items[i]
-        return out
 
-    return build
+def _decoder(unpack_from: Callable[[bytes, int], tuple], display: str) -> Callable[[bytes, int], dict[str, Any]]:
+    """A compiled ``(buffer, offset) -> fields dict``: ``unpack_from`` then the fields' dict ``display``."""
+    namespace: dict[str, Any] = {"_text": _text, "unpack_from": unpack_from}
+    source = f"def decode(buf, offset):\n    items = unpack_from(buf, offset)\n    return {display}\n"
+    exec(source, namespace)  # noqa: S102 - source built from the dialect's own field names only
+    return namespace["decode"]
+
+
+def _fields_display(
+    declared: tuple[str, ...], start: Mapping[str, int], arrays: Mapping[str, int], char_fields: frozenset[str]
+) -> str:
+    """Source of the dict display that builds a fields dict from the struct items ``items``."""
+    entries = []
+    for n in declared:
+        i = start[n]
+        if n in arrays:
+            value = "[" + ", ".join(f"items[{k}]" for k in range(i, i + arrays[n])) + "]"
+        elif n in char_fields:
+            value = f"_text(items[{i}])"
+        else:
+            value = f"items[{i}]"
+        entries.append(f"{n!r}: {value}")
+    return "{" + ", ".join(entries) + "}"
 
 
 _TABLES: dict[str, dict[int, WireLayout]] = {}
@@ -262,38 +278,68 @@ class WireFrame:
         return {"mavpackettype": self.layout.name, **self.fields}
 
 
+_HEAD_RX = struct.Struct("<7B3s")
+"""A received frame's header: magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes LE, the key)."""
+_ZEROS = tuple(bytes(k) for k in range(256))
+"""Zero bytes that restore a truncated payload (at most 255 are missing)."""
+_RX_TABLES: dict[int, tuple[Mapping[int, WireLayout], dict[bytes, tuple]]] = {}
+"""Per layout table (by ``id``, the table held so that its id stays its own): what :func:`split_v2` needs of
+each layout, keyed by the msgid's three wire bytes."""
+
+
+def _rx_table(table: Mapping[int, WireLayout]) -> dict[bytes, tuple]:
+    """``msgid bytes -> (layout, crc_extra byte, payload size, decode_from)`` for the layouts of ``table``."""
+    held = _RX_TABLES.get(id(table))
+    if held is not None and held[0] is table and len(held[1]) == len(table):
+        return held[1]
+    rx = {}
+    for msgid, layout in table.items():
+        decode = layout.decode_from
+        if decode is None:  # a layout built by hand, without the generated decoder
+            decode = _decoder_of(layout)
+        rx[int(msgid).to_bytes(3, "little")] = (layout, _BYTE[layout.crc_extra], layout.size, decode)
+    _RX_TABLES[id(table)] = (table, rx)
+    return rx
+
+
+def _decoder_of(layout: WireLayout) -> Callable[[bytes, int], dict[str, Any]]:
+    size = layout.size
+    unpack, to_fields = layout.unpack, layout.to_fields
+    return lambda buf, offset: to_fields(unpack(buf[offset : offset + size]))
+
+
 def split_v2(data: bytes, table: Mapping[int, WireLayout]) -> list[WireFrame] | None:
     """Every frame of ``data`` if it is nothing but whole, valid, unsigned MAVLink 2 frames of known ids.
 
-    ``None`` otherwise (the caller then parses ``data`` the slow, general way).
+    ``None`` otherwise (the caller then parses ``data`` the slow, general way). Per frame: one header
+    unpack, the CRC, one generated decode of the payload (read in place unless truncated).
     """
+    rx = _rx_table(table)
     frames: list[WireFrame] = []
+    append = frames.append
+    head = _HEAD_RX.unpack_from
     n = len(data)
     i = 0
     while i < n:
-        if n - i < HEADER_LEN_V2 + CRC_LEN or data[i] != MAGIC_V2 or data[i + 2]:
-            return None  # not MAVLink 2, too short, or signed / unknown incompatibility flags
-        mlen = data[i + 1]
-        end = i + HEADER_LEN_V2 + mlen + CRC_LEN
+        if n - i < HEADER_LEN_V2 + CRC_LEN:
+            return None  # too short
+        magic, mlen, incompat, _, seq, sysid, compid, msgid = head(data, i)
+        if magic != MAGIC_V2 or incompat:
+            return None  # not MAVLink 2, or signed / unknown incompatibility flags
+        body_end = i + HEADER_LEN_V2 + mlen
+        end = body_end + CRC_LEN
         if end > n:
             return None
-        layout = table.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
-        if layout is None:
+        entry = rx.get(msgid)
+        if entry is None:
             return None
-        body_end = end - CRC_LEN
-        crc = _mcrf4xx(_BYTE[layout.crc_extra], _mcrf4xx(data[i + 1 : body_end]))
-        if crc != data[body_end] | (data[body_end + 1] << 8):
+        layout, crc_extra, size, decode = entry
+        if _mcrf4xx(crc_extra, _mcrf4xx(data[i + 1 : body_end])) != data[body_end] | (data[body_end + 1] << 8):
             return None
-        payload = data[i + HEADER_LEN_V2 : body_end]
-        size = layout.size
-        if mlen < size:
-            payload += bytes(size - mlen)
-        elif mlen > size:  # a newer dialect's extensions we do not know: ignored, as pymavlink does
-            payload = payload[:size]
-        frames.append(
-            WireFrame(
-                layout, data[i + 5], data[i + 6], data[i + 4], layout.to_fields(layout.unpack(payload)), data[i:end]
-            )
-        )
+        if mlen < size:  # truncated trailing zeros restored
+            fields = decode(data[i + HEADER_LEN_V2 : body_end] + _ZEROS[size - mlen], 0)
+        else:  # a newer dialect's extensions we do not know (mlen > size) are ignored, as pymavlink does
+            fields = decode(data, i + HEADER_LEN_V2)
+        append(WireFrame(layout, sysid, compid, seq, fields, data[i:end]))
         i = end
     return frames
