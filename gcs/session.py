@@ -106,6 +106,10 @@ class LinkHealth:
     """Mission seconds since the last message of any kind from the autopilot (inf if none)."""
 
 
+_SPECIAL_NAMES = frozenset({"HEARTBEAT", "COMMAND_ACK"})
+"""Messages the session itself acts on beyond keeping the latest (autopilot heartbeats, command acks)."""
+
+
 def is_autopilot_heartbeat(msg: Message) -> bool:
     """True for a HEARTBEAT from a vehicle's autopilot (not a GCS, not a peripheral)."""
     return msg.name == "HEARTBEAT" and msg["type"] != MavType.GCS and msg["autopilot"] != MavAutopilot.INVALID
@@ -130,6 +134,8 @@ class VehicleSession:
         self._listeners: list[tuple[Callable[[Message], None], frozenset[str] | None]] = []
         self._listeners_all: tuple[Callable[[Message], None], ...] = ()
         self._listeners_of: dict[str, tuple[Callable[[Message], None], ...]] = {}
+        # Names whose messages need more than being kept as the latest (see _on_messages).
+        self._special_names: frozenset[str] = _SPECIAL_NAMES
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._last_heartbeat_s: float | None = None
         self._last_alive_s: float | None = None
@@ -173,19 +179,26 @@ class VehicleSession:
             for name in names or ():
                 by_name.setdefault(name, []).append(f)
         self._listeners_of = {name: tuple(fs) for name, fs in by_name.items()}
+        self._special_names = _SPECIAL_NAMES | self._listeners_of.keys()
 
     def _on_messages(self, msgs: list[Message]) -> None:
         """A datagram's messages: those from this vehicle taken in order, with one time observation (the
-        datagram's newest ``time_boot_ms``: its frames were sent together) and one clock reading."""
+        datagram's newest ``time_boot_ms``: its frames were sent together) and one clock reading.
+
+        A message that no waiter, listener or protocol rule (heartbeat, command ack) asks for is only
+        kept as the latest of its name: the telemetry streams, nearly every message.
+        """
         sysid = self.sysid
-        mine = []
+        mine = msgs
         boot_ms = None
         for msg in msgs:
-            if msg.src_sysid == sysid:
-                mine.append(msg)
-                t_ms = msg.fields.get("time_boot_ms")
-                if t_ms is not None and (boot_ms is None or t_ms > boot_ms):
-                    boot_ms = t_ms
+            if msg.src_sysid != sysid:  # another vehicle's on a shared link: keep only this one's
+                mine = [m for m in msgs if m.src_sysid == sysid]
+                boot_ms = max((t for m in mine if (t := m.fields.get("time_boot_ms")) is not None), default=None)
+                break
+            t_ms = msg.fields.get("time_boot_ms")
+            if t_ms is not None and (boot_ms is None or t_ms > boot_ms):
+                boot_ms = t_ms
         if not mine:
             return
         clock = self.clock
@@ -195,9 +208,16 @@ class VehicleSession:
         target_compid = self.params.target_compid
         latest = self._latest
         latest_t_s = self._latest_t_s
+        special = None if self._waiters or self._listeners_all else self._special_names
         from_autopilot = None  # the datagram's first message from the autopilot component
         for msg in mine:
             name = msg.name
+            if special is not None and name not in special:
+                if from_autopilot is None and msg.src_compid == target_compid:
+                    from_autopilot = msg
+                latest[name] = msg
+                latest_t_s[name] = now_s
+                continue
             if name == "HEARTBEAT":
                 if not is_autopilot_heartbeat(msg) or msg.src_compid != target_compid:
                     continue
@@ -223,6 +243,7 @@ class VehicleSession:
             if named is not None:
                 for listener in named:
                     listener(msg)
+            special = None if self._waiters or self._listeners_all else self._special_names  # a listener may add one
         if from_autopilot is not None and self.found.is_set():
             self._last_alive_s = now_s  # any autopilot message is a sign of life
             if self.lost.is_set():

@@ -144,20 +144,33 @@ class Link:
         if not messages:
             return
         own = self.own_sysid
-        if any(m.src_sysid == own for m in messages):  # our own echo on a shared bus
-            kept = [(r, m) for r, m in zip(raws, messages) if m.src_sysid != own]
-            if not kept:
-                return
-            raws, messages = [r for r, _ in kept], [m for _, m in kept]
-        # One stamp, one recorder call for the frames of a datagram: they arrived together.
-        self._recorder.record_mavlink_many(
-            Direction.RX, [(m.src_sysid, r) for m, r in zip(messages, raws)], self._time_ns()
-        )
-        peers = self._peer_of_sysid
-        rx = self.rx_count
+        sysid = messages[0].src_sysid
+        one_vehicle = True
         for msg in messages:
-            peers[msg.src_sysid] = peer
-            rx[msg.src_sysid] += 1
+            if msg.src_sysid != sysid:
+                one_vehicle = False
+                break
+        if one_vehicle:  # the normal case: one route, one count for the datagram's frames
+            if sysid == own:  # our own echo on a shared bus
+                return
+            # One stamp, one recorder call for the frames of a datagram: they arrived together.
+            self._recorder.record_mavlink_many(Direction.RX, [(sysid, r) for r in raws], self._time_ns())
+            self._peer_of_sysid[sysid] = peer
+            self.rx_count[sysid] += len(messages)
+        else:
+            if any(m.src_sysid == own for m in messages):  # our own echo on a shared bus
+                kept = [(r, m) for r, m in zip(raws, messages) if m.src_sysid != own]
+                if not kept:
+                    return
+                raws, messages = [r for r, _ in kept], [m for _, m in kept]
+            self._recorder.record_mavlink_many(
+                Direction.RX, [(m.src_sysid, r) for m, r in zip(messages, raws)], self._time_ns()
+            )
+            peers = self._peer_of_sysid
+            rx = self.rx_count
+            for msg in messages:
+                peers[msg.src_sysid] = peer
+                rx[msg.src_sysid] += 1
         for handler in tuple(self._datagram_handlers):
             try:
                 handler(messages)
