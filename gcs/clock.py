@@ -242,7 +242,8 @@ class SimulationClock(ScaledClock):
                 self._newest_s = at
             tie = next(self._tie)
             heapq.heappush(self._by_time, (at, tie, at, seen_wall, source))
-            heapq.heappush(self._by_extrapolated, (at - seen_wall * self.speedup, tie, at, seen_wall, source))
+            if self.lead_s > 0.0:  # in lockstep every bound is the source's mission time: one heap
+                heapq.heappush(self._by_extrapolated, (at - seen_wall * self.speedup, tie, at, seen_wall, source))
             if len(self._by_time) > 4 * len(sources) + 64:  # superseded samples: drop them all at once
                 self._rebuild()
         if self._waiters:
@@ -260,7 +261,8 @@ class SimulationClock(ScaledClock):
             newest_wall = max(newest_wall, seen_wall)
             tie = next(self._tie)
             by_time.append((at, tie, at, seen_wall, source))
-            by_extrapolated.append((at - seen_wall * speedup, tie, at, seen_wall, source))
+            if self.lead_s > 0.0:
+                by_extrapolated.append((at - seen_wall * speedup, tie, at, seen_wall, source))
         heapq.heapify(by_time)
         heapq.heapify(by_extrapolated)
         self._by_time, self._by_extrapolated = by_time, by_extrapolated
@@ -329,7 +331,8 @@ class SimulationClock(ScaledClock):
         the least bound is the bound of the source with the least ``at`` or of the one with the least
         ``at - seen x speedup``, the tops of the two heaps once superseded samples and sources left
         out (silent and behind: they stay out until they report, as the wall time and the newest
-        source only move on) are dropped. Each is evaluated as a scan over the sources would.
+        source only move on) are dropped. Each is evaluated as a scan over the sources would. In
+        lockstep (``lead_s == 0``) a bound is the mission time itself and the first heap is enough.
         """
         sources = self._sources
         speedup, lead_s = self.speedup, self.lead_s
