@@ -125,15 +125,18 @@ class UdpTransport(Transport):
         sock = self._sock
         if sock is None:
             return
+        recvfrom = sock.recvfrom
+        on_data = self.on_data
         for _ in range(UDP_READ_BATCH):
             try:
-                data, addr = sock.recvfrom(65535)
+                data, addr = recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # ICMP port unreachable before a peer is up: not an error for a link
                 self.send_errors += 1
                 return
-            self.on_data(data, (addr[0], addr[1]))
+            # The peer is (host, port): IPv4's address as it comes, IPv6's without flow and scope ids.
+            on_data(data, addr if len(addr) == 2 else (addr[0], addr[1]))
 
     @property
     def local_port(self) -> int | None:
