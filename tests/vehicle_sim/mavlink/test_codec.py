@@ -191,3 +191,85 @@ def test_link_urls():
     for bad in ("nonsense", "udp:127.0.0.1", "udpout:127.0.0.1:99999", "/dev/ttyACM0:57600", "bogus:1:2"):
         with pytest.raises(UserError):
             parse_link_url(bad)
+
+
+def _frames_as_inbound(data: bytes, dialect) -> list | None:
+    """What the general fast path (mavwire.split_v2) makes of ``data``, as the codec's Inbound records."""
+    from mavwire import layouts_of, split_v2
+    from vehicle_sim.mavlink.codec import Inbound
+
+    frames = split_v2(data, layouts_of(dialect))
+    if frames is None:
+        return None
+    return [Inbound(f.layout.name, f.layout.msgid, f.fields, f.sysid, f.compid, False) for f in frames]
+
+
+def _one_frame_samples() -> list[bytes]:
+    mav = gcs()
+    out = [
+        pack(mav, arm_msg()),
+        pack(mav, common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)),
+        pack(mav, common.MAVLink_set_position_target_local_ned_message(5, 1, 1, 1, 2048, *range(9), 0.5, 0.0)),
+        pack(mav, common.MAVLink_set_position_target_local_ned_message(0, 0, 0, 0, 0, *([0.0] * 11))),  # truncated
+        pack(mav, common.MAVLink_statustext_message(6, b"hi")),
+        pack(mav, common.MAVLink_param_set_message(1, 1, b"MPC_XY_VEL_MAX", 3.0, 9)),
+    ]
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    sample=st.integers(0, 5),
+    edits=st.lists(st.tuples(st.integers(0, 80), st.integers(0, 255)), max_size=2),
+    cut=st.integers(-3, 3),
+    twice=st.booleans(),
+)
+def test_one_frame_datagrams_decode_as_split_v2_decodes_them(sample, edits, cut, twice):
+    """A datagram of one frame takes the decoder's one-frame path, which gives what mavwire.split_v2
+    gives; anything else (two frames, a corrupted or cut frame) is left to the general paths."""
+    data = bytearray(_one_frame_samples()[sample])
+    for i, b in edits:
+        if i < len(data):
+            data[i] = b
+    if cut < 0:
+        data = data[:cut]
+    elif cut > 0:
+        data += bytes(cut)
+    data = bytes(data) * (2 if twice else 1)
+    dec = Codec(Dialect.COMMON, sysid=1, compid=1).decoder()
+    expected = _frames_as_inbound(data, common)
+    one = dec._one_frame(data)
+    if expected is not None and len(expected) == 1:
+        assert one == expected[0]
+    else:
+        assert one is None
+    got = dec.feed(data, framed=True)
+    if expected is not None:
+        assert got == expected
+    if not edits and cut == 0:
+        assert len(got) == (2 if twice else 1)  # the samples are valid: the edits are what breaks them
+
+
+def test_one_frame_path_restores_truncated_and_drops_unknown_extensions():
+    """Trailing zeros cut by MAVLink 2 truncation come back; payload bytes beyond the known layout (a
+    newer dialect's extensions) are ignored, as split_v2 and pymavlink do."""
+    from fastcrc import crc16
+
+    from mavwire import encode_v2, layouts_of
+
+    layout = layouts_of(common)[common.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED]
+    fields = dict(time_boot_ms=7, target_system=1, target_component=0, coordinate_frame=0, type_mask=0)
+    fields.update({k: 0.5 for k in ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")})
+    data = encode_v2(layout, fields, seq=0, sysid=255, compid=190)
+    assert len(data) == 12 + layout.size - 2  # the two zero ids last on the wire are cut
+    payload = layout.pack(*(fields[n] for n in layout.wire_names)) + b"\x05\x06"  # two bytes more
+    body = bytes((len(payload), 0, 0, 0, 255, 190, layout.msgid, 0, 0)) + payload
+    crc = crc16.mcrf4xx(bytes((layout.crc_extra,)), crc16.mcrf4xx(body))
+    longer = b"\xfd" + body + struct.pack("<H", crc)
+    for frame in (data, longer):
+        dec = Codec(Dialect.COMMON, sysid=1, compid=1).decoder()
+        assert dec._one_frame(frame) is not None
+        [msg] = dec.feed(frame, framed=True)
+        assert msg.fields == fields and msg.src_system == 255 and msg.src_component == 190
+        assert dec.stats.frames_ok == 1
+        assert [msg] == _frames_as_inbound(frame, common)
