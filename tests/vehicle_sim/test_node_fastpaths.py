@@ -178,3 +178,68 @@ def test_local_ned_setpoints_need_no_view_and_loss_checks_decide_on_time(profile
     body = sp._replace(frame=int(MavFrame.BODY_OFFSET_NED))
     with pytest.raises(AssertionError, match="view was built"):
         ap.interpret_local(body, 12.5, _never)  # an offset frame is resolved against the state
+
+
+def _target_fields(target: SetpointTarget) -> tuple:
+    """A target's fields, arrays as lists (NaN compared by its text: NaN is not equal to itself)."""
+    return tuple(
+        repr(v.tolist()) if isinstance(v, np.ndarray) else repr(v)
+        for v in (
+            target.pos_ned_m,
+            target.vel_ned_mps,
+            target.acc_ned_mps2,
+            target.yaw_ned_rad,
+            target.yaw_rate_ned_radps,
+            target.received_t_s,
+            target.type_mask,
+            target.frame,
+        )
+    )
+
+
+def test_setpoint_target_of_is_the_constructor():
+    """SetpointTarget.of builds the target the constructor builds, as frozen, its cached properties working."""
+    pos, vel, acc = np.array([1.0, 2.0, -3.0]), np.zeros(3), np.full(3, math.nan)
+    fast = SetpointTarget.of(pos, vel, acc, 0.5, math.nan, 2.5, 3072, 1)
+    assert _target_fields(fast) == _target_fields(SetpointTarget(pos, vel, acc, 0.5, math.nan, 2.5, 3072, 1))
+    assert fast.pos_ned_m is pos and fast.has_position and fast.has_velocity_or_acceleration
+    with pytest.raises(AttributeError):
+        fast.yaw_ned_rad = 1.0  # frozen as the constructor's
+
+
+_bad_value = st.one_of(st.floats(-60.0, 60.0), st.sampled_from([math.nan, math.inf, -math.inf, 1e6, -2e5, 12.6, -13.0]))
+
+
+@settings(max_examples=600, deadline=None)
+@given(
+    profile=st.sampled_from(["px4", "ardupilot"]),
+    frame=st.sampled_from([1, 1, 1, 7, 8, 9, 0]),
+    mask=st.one_of(st.sampled_from([0, 512, 1024, 2048, 3072, 0x1000, 2048 | 512]), st.integers(0, 0xFFFF)),
+    values=st.lists(st.floats(-12.0, 12.0), min_size=11, max_size=11),
+    bad=st.lists(st.tuples(st.integers(0, 10), _bad_value), max_size=2),
+)
+def test_plain_local_target_is_what_interpret_local_gives(profile, frame, mask, values, bad):
+    """The shortcut the setpoint service takes first gives interpret_local's target, and is taken for
+    every plain setpoint (local NED, every axis used, no force) that interpret_local accepts."""
+    ap = make_personality(profile, 1)
+    for i, v in bad:
+        values[i] = v
+    message = {"coordinate_frame": frame, "type_mask": mask}
+    message.update(zip(("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate"), values))
+    fast = ap.plain_local_target((frame, mask, *values), 3.25)
+    general = ap.interpret_local(LocalSetpointFields.from_message(message), 3.25, _some_view)
+    if fast is not None:
+        assert isinstance(general, SetpointTarget) and _target_fields(fast) == _target_fields(general)
+    plain = frame == int(MavFrame.LOCAL_NED) and not mask & 0x3FF
+    if plain and isinstance(general, SetpointTarget):
+        assert fast is not None
+
+
+_VIEW_NODE: list[VehicleNode] = []
+
+
+def _some_view():
+    """A vehicle's view, for the setpoints interpret_local resolves against the state."""
+    if not _VIEW_NODE:
+        _VIEW_NODE.append(_node(_batch(), 1))
+    return _VIEW_NODE[0].view()

@@ -121,6 +121,38 @@ class SetpointTarget:
         return bool(np.isfinite(self.pos_ned_m).any())
 
     @classmethod
+    def of(
+        cls,
+        pos_ned_m: np.ndarray,
+        vel_ned_mps: np.ndarray,
+        acc_ned_mps2: np.ndarray,
+        yaw_ned_rad: float,
+        yaw_rate_ned_radps: float,
+        received_t_s: float,
+        type_mask: int,
+        frame: int,
+    ) -> SetpointTarget:
+        """The same target as the constructor given every field, built at a third of its cost (one
+        target per setpoint received: the frozen dataclass's ``__init__`` sets its eight fields one
+        ``object.__setattr__`` at a time; this gives the instance its attribute dictionary whole)."""
+        target = _new_object(cls)
+        _set_attribute(
+            target,
+            "__dict__",
+            {
+                "pos_ned_m": pos_ned_m,
+                "vel_ned_mps": vel_ned_mps,
+                "acc_ned_mps2": acc_ned_mps2,
+                "yaw_ned_rad": yaw_ned_rad,
+                "yaw_rate_ned_radps": yaw_rate_ned_radps,
+                "received_t_s": received_t_s,
+                "type_mask": type_mask,
+                "frame": frame,
+            },
+        )
+        return target
+
+    @classmethod
     def hold_at(cls, pos_ned_m: np.ndarray, yaw_ned_rad: float, t_s: float) -> SetpointTarget:
         """Stop and hold ``pos_ned_m`` (zero velocity, heading kept)."""
         return cls(
@@ -142,6 +174,10 @@ class SetpointTarget:
         return cls(
             nan3, nan3.copy(), nan3.copy(), yaw_ned_rad, math.nan, t_s, int(ALL_AXES_IGNORED | TM.YAW_RATE_IGNORE)
         )
+
+
+_new_object = object.__new__
+_set_attribute = object.__setattr__
 
 
 class SetpointLossAction(Enum):
@@ -336,6 +372,13 @@ _CHECKS = tuple(
 )
 
 
+PLAIN_SETPOINT_EXCLUDED_BITS = ALL_AXES_IGNORED | TM.FORCE_SET
+"""A plain setpoint's type_mask has none of these bits: every axis used, no force."""
+_MAX_YAW_RAD = 4 * math.pi
+"""Largest yaw magnitude taken (as :func:`validate_used_fields` checks it), rad."""
+_LOCAL_NED = int(MavFrame.LOCAL_NED)
+
+
 class Personality(ABC):
     """An autopilot personality (one instance per vehicle; it owns that vehicle's parameter store)."""
 
@@ -479,6 +522,50 @@ class Personality(ABC):
         state, asked only when the frame must be resolved against it (offset and body frames). The
         target may share the arrays of ``sp``.
         """
+
+    def plain_local_target(self, values: tuple, t_s: float) -> SetpointTarget | None:
+        """:meth:`interpret_local`'s target for a plain SET_POSITION_TARGET_LOCAL_NED, at a fraction of its
+        cost (50 setpoints per second per vehicle); None for any other setpoint (ask :meth:`interpret_local`,
+        which also words the refusals).
+
+        ``values``: the message's ``(coordinate_frame, type_mask, x, y, z, vx, vy, vz, afx, afy, afz,
+        yaw, yaw_rate)``, MAVLink units (local NED, m, m/s, m/s^2, rad, rad/s). Plain: frame
+        LOCAL_NED, no bit of :data:`PLAIN_SETPOINT_EXCLUDED_BITS` in the type_mask (every axis used, no
+        force), the nine components finite and in range, yaw and yaw rate too where used. Both
+        autopilots take such a setpoint as it is -- PX4 and ArduPilot alike follow all nine components
+        and the yaw and yaw rate not ignored -- so the target is the nine values (position, velocity
+        and acceleration views of one array), yaw and yaw rate NaN where ignored, received at ``t_s``
+        (simulated s since boot). A personality that takes plain setpoints otherwise overrides this.
+        """
+        # The conversions of LocalSetpointFields.from_message, so that any input it takes is taken alike.
+        frame, tm = int(values[0]), int(values[1])
+        if frame != _LOCAL_NED or tm & PLAIN_SETPOINT_EXCLUDED_BITS:
+            return None
+        yaw, yaw_rate = float(values[11]), float(values[12])
+        v = np.array(values[2:11], dtype=float)
+        x, y, z, vx, vy, vz, afx, afy, afz = v.tolist()
+        # ``abs(v) <= limit`` is False for NaN and inf too: the checks of validate_used_fields in one pass.
+        if not (
+            abs(x) <= MAX_POSITION_M
+            and abs(y) <= MAX_POSITION_M
+            and abs(z) <= MAX_POSITION_M
+            and abs(vx) <= MAX_SPEED_MPS
+            and abs(vy) <= MAX_SPEED_MPS
+            and abs(vz) <= MAX_SPEED_MPS
+            and abs(afx) <= MAX_ACCEL_MPS2
+            and abs(afy) <= MAX_ACCEL_MPS2
+            and abs(afz) <= MAX_ACCEL_MPS2
+        ):
+            return None
+        if tm & TM.YAW_IGNORE:
+            yaw = math.nan
+        elif not abs(yaw) <= _MAX_YAW_RAD:
+            return None
+        if tm & TM.YAW_RATE_IGNORE:
+            yaw_rate = math.nan
+        elif not abs(yaw_rate) <= MAX_YAW_RATE_RADPS:
+            return None
+        return SetpointTarget.of(v[0:3], v[3:6], v[6:9], yaw, yaw_rate, t_s, tm, frame)
 
     @abstractmethod
     def global_alt_frames(self) -> dict[int, str]:

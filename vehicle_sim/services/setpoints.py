@@ -10,6 +10,7 @@ out as STATUSTEXT.
 from __future__ import annotations
 
 import math
+import operator
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,6 +23,12 @@ from vehicle_sim.services import Handler, LinkState
 
 if TYPE_CHECKING:
     from vehicle_sim.node import VehicleNode
+
+_LOCAL_VALUES = operator.itemgetter(
+    "coordinate_frame", "type_mask", "x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate"
+)
+"""A SET_POSITION_TARGET_LOCAL_NED's fields in the order
+:meth:`~vehicle_sim.autopilots.base.Personality.plain_local_target` takes them (one call)."""
 
 MAX_GLOBAL_SETPOINT_ALT_M = 20_000.0
 """SET_POSITION_TARGET_GLOBAL_INT altitudes at or beyond this magnitude are refused, m."""
@@ -38,8 +45,14 @@ class SetpointService:
 
     def _on_local(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         node = self.node
-        sp = LocalSetpointFields.from_message(msg.fields)
-        self._accept(node.ap.interpret_local(sp, node.t_s, node.view))
+        f = msg.fields
+        # The usual setpoint (plain: every axis used, local NED, valid) in one pass; any other, and
+        # every refusal, through the personality's interpret_local.
+        target = node.ap.plain_local_target(_LOCAL_VALUES(f), node.t_s)
+        if target is not None:
+            node.take_setpoint(target)
+            return
+        self._accept(node.ap.interpret_local(LocalSetpointFields.from_message(f), node.t_s, node.view))
 
     def _on_global(self, msg: Inbound, ls: LinkState, peer: Peer) -> None:
         node = self.node
