@@ -238,6 +238,9 @@ class PeerDecoder:
         self._codec = codec
         self._mav = mav
         self._signing = codec.signing  # fixed for the codec's life
+        self._pending = False
+        """The pymavlink parser holds a partial frame (only the general path feeds it, so only it and
+        :meth:`_reset` change this)."""
         self.stats = DecodeStats()
 
     def feed(self, data: bytes, *, framed: bool) -> list[Inbound]:
@@ -247,7 +250,7 @@ class PeerDecoder:
         if signing:
             mav.signing.timestamp = max(mav.signing.timestamp, self._codec._now_timestamp())
         out: list[Inbound] = []
-        pending = mav.buf_len() > 0
+        pending = self._pending
         if framed and pending:
             self._reset()
             pending = False
@@ -269,7 +272,8 @@ class PeerDecoder:
             self.stats.malformed += 1
             self._reset()
             return out
-        if framed and mav.buf_len() > 0:
+        self._pending = mav.buf_len() > 0
+        if framed and self._pending:
             self.stats.truncated += 1
             self._reset()
         return out
@@ -309,6 +313,7 @@ class PeerDecoder:
         mav.buf_index = 0
         mav.expected_length = 8  # HEADER_LEN_V1 + 2, the parser's idle state
         mav.have_prefix_error = False
+        self._pending = False
 
     def _account(self, msg: Any, out: list[Inbound]) -> None:
         name = msg.get_type()

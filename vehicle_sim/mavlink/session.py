@@ -45,6 +45,7 @@ class LinkSession:
         self._sent = 0
         self._encode_errors = 0
         self._next_rejected_report = 1
+        self._signing = codec.signing  # fixed for the codec's life
         self.heard_from_peer = False
         """True once a valid (accepted) MAVLink frame arrived on this link."""
 
@@ -52,20 +53,22 @@ class LinkSession:
         """Drain the transport and decode (never blocks, never raises on bad input)."""
         out: list[tuple[Inbound, Peer]] = []
         framed = self.transport.framed
+        decoders = self._decoders
         for data, peer in self.transport.receive():
-            dec = self._decoders.get(peer)
+            dec = decoders.get(peer)
             if dec is None:
-                dec = self._decoders[peer] = self.codec.decoder()
+                dec = decoders[peer] = self.codec.decoder()
             for msg in dec.feed(data, framed=framed):
                 out.append((msg, peer))
         if out:
             self.heard_from_peer = True
-        self._log_rejected_signatures()
+        if self._signing:
+            self._log_rejected_signatures()
         return out
 
     def _log_rejected_signatures(self) -> None:
         """Warn when the count of unsigned/forged/replayed frames reaches 1, 2, 4, 8, ... (bounded log volume)."""
-        if not self.codec.signing:
+        if not self._signing:
             return
         rejected = sum(dec.stats.signature_rejected for dec in self._decoders.values())
         if rejected >= self._next_rejected_report:
