@@ -21,6 +21,7 @@ wait on many links and the loop's wake-up pipe. Nothing here knows MAVLink.
 from __future__ import annotations
 
 import errno
+import select
 import socket
 from abc import ABC, abstractmethod
 from typing import Callable, Hashable
@@ -95,6 +96,10 @@ class Transport(ABC):
         raise NotImplementedError
 
 
+def _always_queued(_timeout_ms: int) -> bool:
+    return True
+
+
 class UdpTransport(Transport):
     """UDP in (bind, learn peers) or out (fixed peer, learn others that reply)."""
 
@@ -120,15 +125,29 @@ class UdpTransport(Transport):
             raise UserError(f"--mavlink {url}: cannot bind: {exc.strerror}") from None
         self._learned: list[Peer] = []
         self._max_peers = max_peers
+        self._queued: Callable[[int], object] = _always_queued
+        """``_queued(0)``: the socket's events now, without waiting (falsy: nothing to read); where
+        there is no ``poll()`` (Windows), always truthy: every read is tried."""
+        if hasattr(select, "poll"):
+            poller = select.poll()
+            poller.register(self._sock.fileno(), select.POLLIN)  # errors and hang-ups are always reported
+            self._queued = poller.poll
 
     def filenos(self) -> list[int]:
         return [self._sock.fileno()]
 
     def receive(self) -> list[tuple[bytes, Peer]]:
         out: list[tuple[bytes, Peer]] = []
-        for _ in range(_MAX_READS_PER_POLL):
+        recvfrom = self._sock.recvfrom
+        queued = self._queued
+        for i in range(_MAX_READS_PER_POLL):
+            # After the first read, ask whether another datagram (or a socket error) is queued before
+            # reading: a read of an empty socket raises, and raising costs four times this poll. Asked
+            # or not, the datagrams read are the same.
+            if i and not queued(0):
+                break
             try:
-                data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+                data, addr = recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # ICMP port unreachable reported on a later recv: ignore

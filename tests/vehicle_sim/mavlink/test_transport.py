@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 
+import pytest
+
+from vehicle_sim.mavlink import transport as transport_module
 from vehicle_sim.mavlink.transport import open_transport, parse_link_url
 
 
@@ -46,6 +50,45 @@ def test_udp_out_sends_to_its_fixed_peer_and_hears_replies():
             assert data == b"ping"
             gcs.sendto(b"pong", addr)
             assert _drain(t)[0][0] == b"pong"
+        finally:
+            t.close()
+
+
+def _wait_readable(transport, timeout_s: float = 2.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not select.select(transport.filenos(), [], [], 0.01)[0]:
+        pass
+
+
+@pytest.mark.parametrize("with_poll", [True, False])
+def test_udp_receive_reads_every_queued_datagram_at_once(with_poll):
+    """One receive() returns every datagram queued, in order (an empty one too), whether it asks the
+    socket if more is queued or (no poll()) reads until the read fails; a send to an unreachable port
+    in between changes nothing."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        t = open_transport(parse_link_url(f"udpout:127.0.0.1:{gcs.getsockname()[1]}"), monotonic=time.monotonic)
+        try:
+            if not with_poll:
+                t._queued = transport_module._always_queued
+            sent = [b"one", b"", b"three", bytes(range(200))]
+            for data in sent:
+                gcs.sendto(data, t.local_address)
+            _wait_readable(t)
+            time.sleep(0.05)  # loopback delivers at once; leave room for a loaded machine
+            got = t.receive()
+            assert [d for d, _ in got] == sent
+            assert {p for _, p in got} == {gcs.getsockname()}
+            assert t.receive() == []
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as closed:
+                closed.bind(("127.0.0.1", 0))
+                dead = closed.getsockname()
+            t.send(b"to nobody", dead)
+            time.sleep(0.05)
+            gcs.sendto(b"after", t.local_address)
+            _wait_readable(t)
+            time.sleep(0.05)
+            assert [d for d, _ in t.receive()] == [b"after"]
         finally:
             t.close()
 
