@@ -207,7 +207,10 @@ def test_setpoint_target_of_is_the_constructor():
         fast.yaw_ned_rad = 1.0  # frozen as the constructor's
 
 
-_bad_value = st.one_of(st.floats(-60.0, 60.0), st.sampled_from([math.nan, math.inf, -math.inf, 1e6, -2e5, 12.6, -13.0]))
+_edges = [50.0, -50.0, 50.000001, 1e5, -1e5, 4 * math.pi, -4 * math.pi, 20.0, -20.0, -0.0]
+_bad_value = st.one_of(
+    st.floats(-60.0, 60.0), st.sampled_from([math.nan, math.inf, -math.inf, 1e6, -2e5, 12.6, -13.0, *_edges])
+)
 
 
 @settings(max_examples=600, deadline=None)

@@ -544,26 +544,28 @@ class Personality(ABC):
         yaw, yaw_rate = float(values[11]), float(values[12])
         v = np.array(values[2:11], dtype=float)
         x, y, z, vx, vy, vz, afx, afy, afz = v.tolist()
-        # ``abs(v) <= limit`` is False for NaN and inf too: the checks of validate_used_fields in one pass.
+        # The checks of validate_used_fields in one pass, as comparisons (no call per component):
+        # ``-limit <= v <= limit`` is ``abs(v) <= limit``, False for NaN and inf too.
+        p, s, a = MAX_POSITION_M, MAX_SPEED_MPS, MAX_ACCEL_MPS2
         if not (
-            abs(x) <= MAX_POSITION_M
-            and abs(y) <= MAX_POSITION_M
-            and abs(z) <= MAX_POSITION_M
-            and abs(vx) <= MAX_SPEED_MPS
-            and abs(vy) <= MAX_SPEED_MPS
-            and abs(vz) <= MAX_SPEED_MPS
-            and abs(afx) <= MAX_ACCEL_MPS2
-            and abs(afy) <= MAX_ACCEL_MPS2
-            and abs(afz) <= MAX_ACCEL_MPS2
+            -p <= x <= p
+            and -p <= y <= p
+            and -p <= z <= p
+            and -s <= vx <= s
+            and -s <= vy <= s
+            and -s <= vz <= s
+            and -a <= afx <= a
+            and -a <= afy <= a
+            and -a <= afz <= a
         ):
             return None
         if tm & TM.YAW_IGNORE:
             yaw = math.nan
-        elif not abs(yaw) <= _MAX_YAW_RAD:
+        elif not -_MAX_YAW_RAD <= yaw <= _MAX_YAW_RAD:
             return None
         if tm & TM.YAW_RATE_IGNORE:
             yaw_rate = math.nan
-        elif not abs(yaw_rate) <= MAX_YAW_RATE_RADPS:
+        elif not -MAX_YAW_RATE_RADPS <= yaw_rate <= MAX_YAW_RATE_RADPS:
             return None
         return SetpointTarget.of(v[0:3], v[3:6], v[6:9], yaw, yaw_rate, t_s, tm, frame)
 
