@@ -34,11 +34,18 @@ from enum import Enum
 from types import ModuleType
 from typing import Any, Callable, Mapping, NamedTuple
 
+from fastcrc import crc16
+
 from mavwire import encode_v2, layouts_of, split_v2
+from mavwire.wire import CRC_LEN, HEADER_LEN_V2, MAGIC_V2
 from vehicle_sim.mavlink.framepack import FrameKind
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
+_mcrf4xx = crc16.mcrf4xx  # MAVLink's CRC-16/MCRF4XX, the C one mavwire uses
+_CRC_EXTRA_BYTE = tuple(bytes((i,)) for i in range(256))
+_FRAME_OVERHEAD_BYTES = HEADER_LEN_V2 + CRC_LEN
+"""An unsigned MAVLink 2 frame's bytes besides its payload."""
 
 
 class Dialect(Enum):
@@ -259,6 +266,9 @@ class PeerDecoder:
         self._codec = codec
         self._mav = mav
         self._signing = codec.signing  # fixed for the codec's life
+        self._pending = False
+        """The pymavlink parser holds a partial frame (only the general path feeds it, so only it and
+        :meth:`_reset` change this)."""
         self.stats = DecodeStats()
 
     def feed(self, data: bytes, *, framed: bool) -> list[Inbound]:
@@ -268,11 +278,15 @@ class PeerDecoder:
         if signing:
             mav.signing.timestamp = max(mav.signing.timestamp, self._codec._now_timestamp())
         out: list[Inbound] = []
-        pending = mav.buf_len() > 0
+        pending = self._pending
         if framed and pending:
             self._reset()
             pending = False
         if not signing and not pending:
+            one = self._one_frame(data)
+            if one is not None:  # a datagram of one message, the ground station's usual
+                self.stats.frames_ok += 1
+                return [one]
             frames = split_v2(data, self._codec._layouts)
             if frames is not None:  # whole, valid, unsigned MAVLink 2 frames: the normal case
                 self.stats.frames_ok += len(frames)
@@ -286,10 +300,40 @@ class PeerDecoder:
             self.stats.malformed += 1
             self._reset()
             return out
-        if framed and mav.buf_len() > 0:
+        self._pending = mav.buf_len() > 0
+        if framed and self._pending:
             self.stats.truncated += 1
             self._reset()
         return out
+
+    def _one_frame(self, data: bytes) -> Inbound | None:
+        """``data`` decoded if it is exactly one whole, valid, unsigned MAVLink 2 frame of a known id;
+        None otherwise.
+
+        The one-frame case of :func:`mavwire.split_v2`, with its checks (magic, no incompatibility
+        flags, length, known id, CRC) and its result, without the loop and the
+        :class:`~mavwire.WireFrame` it builds per frame (most datagrams from a ground station hold
+        one message).
+        """
+        n = len(data)
+        if n < _FRAME_OVERHEAD_BYTES or n != data[1] + _FRAME_OVERHEAD_BYTES or data[0] != MAGIC_V2 or data[2]:
+            return None
+        layout = self._codec._layouts.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if layout is None:
+            return None
+        body_end = n - CRC_LEN
+        if _mcrf4xx(_CRC_EXTRA_BYTE[layout.crc_extra], _mcrf4xx(data[1:body_end])) != data[body_end] | (
+            data[body_end + 1] << 8
+        ):
+            return None
+        payload = data[HEADER_LEN_V2:body_end]
+        size = layout.size
+        mlen = n - _FRAME_OVERHEAD_BYTES
+        if mlen < size:  # MAVLink 2 truncation of trailing zeros, or an older sender's lack of extensions
+            payload += bytes(size - mlen)
+        elif mlen > size:  # a newer dialect's extensions we do not know: ignored, as split_v2 does
+            payload = payload[:size]
+        return Inbound(layout.name, layout.msgid, layout.to_fields(layout.unpack(payload)), data[5], data[6], False)
 
     def _reset(self) -> None:
         mav = self._mav
@@ -297,6 +341,7 @@ class PeerDecoder:
         mav.buf_index = 0
         mav.expected_length = 8  # HEADER_LEN_V1 + 2, the parser's idle state
         mav.have_prefix_error = False
+        self._pending = False
 
     def _account(self, msg: Any, out: list[Inbound]) -> None:
         name = msg.get_type()
