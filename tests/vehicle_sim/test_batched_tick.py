@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega, common
 
 from mavwire import encode_v2, layouts_of
-from vehicle_sim.mavlink.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
+from mavwire.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
 
 ROOT = Path(__file__).resolve().parents[2]
 

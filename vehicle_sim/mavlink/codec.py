@@ -38,7 +38,7 @@ from fastcrc import crc16
 
 from mavwire import encode_v2, layouts_of, split_v2
 from mavwire.wire import CRC_LEN, HEADER_LEN_V2, MAGIC_V2
-from vehicle_sim.mavlink.framepack import FrameKind
+from mavwire.framepack import FrameKind
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
@@ -187,17 +187,13 @@ class Codec:
         return self._module
 
     def frame_kind(self, name: str, columns: tuple[tuple[str, int], ...]) -> FrameKind:
-        """Message ``name`` as :func:`~vehicle_sim.mavlink.framepack.pack_frames_kernel` packs it in this
-        dialect, from value ``columns`` (``(field, element)`` each; KeyError for an unknown name)."""
-        cls = self._classes[name]
-        layout = self._layout_by_name[name]
-        return FrameKind.of(
-            name, layout.msgid, layout.crc_extra, cls.unpacker.format, tuple(cls.ordered_fieldnames), columns
-        )
+        """Message ``name`` as :func:`~mavwire.framepack.pack_frames_kernel` packs it in this dialect,
+        from value ``columns`` (``(field, element)`` each; KeyError for an unknown name)."""
+        return FrameKind.from_class(self._classes[name], columns)
 
     def take_seq(self, count: int) -> int:
         """The sequence number of the next frame, with ``count`` frames' worth taken (frames packed
-        elsewhere, :mod:`vehicle_sim.mavlink.framepack`, numbered from it modulo 256)."""
+        elsewhere, :mod:`mavwire.framepack`, numbered from it modulo 256)."""
         mav = self._encoder
         seq = mav.seq
         mav.seq = (seq + count) % 256

@@ -6,7 +6,7 @@ POSITION_TARGET_LOCAL_NED are most of what a simulator sends. :class:`TelemetryB
 node's stream schedule says what is due, and on a tick where only these four are due the
 messages' fields come from the batch's arrays (:class:`~vehicle_sim.estimates.EstimateTable`, the
 controllers' setpoints, the smoothers' references) through :func:`fast_fields_kernel`, their
-frames from :func:`~vehicle_sim.mavlink.framepack.pack_frames_kernel`, and each node sends its
+frames from :func:`~mavwire.framepack.pack_frames_kernel`, and each node sends its
 tick's frames as one datagram, byte for byte what its own
 :class:`~vehicle_sim.services.telemetry.Telemetry` builders and codec send. Any other tick of a
 node (a slower stream due too, no origin yet) and any node the fast path does not cover (several
@@ -24,7 +24,7 @@ from numba import njit
 
 from geoframes.frames import quat_from_euler_one, wrap_pi_one
 from vehicle_sim.estimates import PITCH, RATE_P, RATE_Q, RATE_R, ROLL, YAW, estimate_table
-from vehicle_sim.mavlink.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
+from mavwire.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
 from vehicle_sim.refsmooth import propagate_target
 from vehicle_sim.services.telemetry import (
     _ATTITUDE_TARGET_RATES_IGNORED,

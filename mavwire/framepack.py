@@ -1,11 +1,12 @@
 """Many MAVLink 2 frames packed from arrays of numbers in one compiled pass.
 
-The simulator's fast telemetry streams are a handful of message types sent by every vehicle at
-tens of hertz; encoding them one by one from dicts (:meth:`vehicle_sim.mavlink.codec.Codec.encode`)
-is most of a simulator's per-vehicle work. :class:`FrameKind` describes one message type as the
-codec's dialect lays it out (wire order, item types, ``crc_extra``); :func:`pack_frames_kernel`
-writes any number of unsigned frames of such kinds from rows of float64 values into one buffer,
-byte for byte what the codec's encoder writes for the same numbers: payload in wire order
+A simulator's fast telemetry streams and a ground station's setpoint stream are a handful of
+message types sent for every vehicle at tens of hertz; encoding them one by one from field dicts
+(:func:`mavwire.wire.encode_v2`) is much of either side's per-vehicle work. :class:`FrameKind`
+describes one message type as a pymavlink dialect lays it out (wire order, item types,
+``crc_extra``); :func:`pack_frames_kernel` writes any number of unsigned frames of such kinds from
+rows of float64 values into one buffer, byte for byte what :func:`~mavwire.wire.encode_v2` writes
+for the same numbers: payload in wire order
 (floats as IEEE single or double, integers little-endian), trailing zero bytes dropped (MAVLink 2
 truncation, at least one kept), header ``0xFD len 0 0 seq sysid compid msgid[3]``, CRC-16/MCRF4XX
 over header and payload, then ``crc_extra``.
@@ -41,6 +42,18 @@ class FrameKind:
     """(items,) int64 per wire item: its size in bytes (integers) or -4 / -8 (floats)."""
     columns: np.ndarray
     """(items,) int64 per wire item: the value column it comes from, -1 for zero."""
+
+    @classmethod
+    def from_class(cls, msg_cls: type, columns: tuple[tuple[str, int], ...]) -> FrameKind:
+        """From a pymavlink dialect's generated message class."""
+        return cls.of(
+            str(msg_cls.msgname),
+            int(msg_cls.id),
+            int(msg_cls.crc_extra),
+            msg_cls.unpacker.format,
+            tuple(msg_cls.ordered_fieldnames),
+            columns,
+        )
 
     @classmethod
     def of(
