@@ -37,8 +37,8 @@ from typing import Any, Callable, Mapping, NamedTuple
 from fastcrc import crc16
 
 from mavwire import encode_v2, layouts_of, split_v2
-from mavwire.wire import CRC_LEN, HEADER_LEN_V2, MAGIC_V2
 from mavwire.framepack import FrameKind
+from mavwire.wire import CRC_LEN, HEADER_LEN_V2, MAGIC_V2
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z

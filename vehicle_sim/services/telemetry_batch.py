@@ -23,8 +23,8 @@ import numpy as np
 from numba import njit
 
 from geoframes.frames import quat_from_euler_one, wrap_pi_one
-from vehicle_sim.estimates import PITCH, RATE_P, RATE_Q, RATE_R, ROLL, YAW, estimate_table
 from mavwire.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
+from vehicle_sim.estimates import PITCH, RATE_P, RATE_Q, RATE_R, ROLL, YAW, estimate_table
 from vehicle_sim.refsmooth import propagate_target
 from vehicle_sim.services.telemetry import (
     _ATTITUDE_TARGET_RATES_IGNORED,
