@@ -212,7 +212,20 @@ class TelemetryBatch:
         self._row = np.array([node._ref.row for node in nodes], np.int64)
         self._thrust_max_n = np.array([node.telemetry._thrust_max_n for node in nodes], np.float64)
         self._spawn_enu_m = np.array([node.spawn_enu_m for node in nodes], np.float64).reshape(n, 3)
-        self._reports_received = [node.ap.reports_received_target() for node in nodes]
+        # Per node, what the tick reads of it: (node, its link's streams -- None: not covered --,
+        # session, codec, whether its personality streams only once the link is heard, whether it
+        # reports its external target as received).
+        self._entries = [
+            (
+                node,
+                node.links[0].streams if covered else None,
+                node.links[0].session if covered else None,
+                node.links[0].session.codec if covered else None,
+                node.ap.streams_need_inbound,
+                node.ap.reports_received_target(),
+            )
+            for node, covered in zip(nodes, self._covered)
+        ]
         self._t_s = np.zeros(n)
         self._received = np.zeros(n, np.bool_)
         self._age_s = np.zeros(n)
@@ -227,44 +240,41 @@ class TelemetryBatch:
         # Runs of a node's consecutive packed frames: node slot, first sequence number, messages, ids.
         runs: list[tuple[int, int, tuple[int, ...], int, int]] = []
         frames = 0
-        # Per node with frames to send: (node, its frames in order -- an index into this tick's
-        # packed frames, or bytes -- or None: its next ``count`` packed frames, count, its time,
-        # whether a frame tells the time).
-        senders: list[tuple[VehicleNode, list | None, int, float, bool]] = []
+        # Per node with frames to send: (node, its link's session, its frames in order -- an index
+        # into this tick's packed frames, or bytes -- or None: its next ``count`` packed frames,
+        # count, its time, whether a frame tells the time).
+        senders: list[tuple[VehicleNode, object, list | None, int, float, bool]] = []
         t_arr, received = self._t_s, self._received
-        for k, node in enumerate(self.nodes):
-            if not self._covered[k]:
+        for k, (node, streams, session, codec, need_inbound, reports_received) in enumerate(self._entries):
+            if streams is None:  # not covered
                 node.telemetry.send_due()
                 continue
-            ls = node.links[0]
             t = t_batch - node._boot_t_s
-            due = ls.streams.due(t)
+            due = streams.due(t)
             if not due:
                 continue
             key = tuple(due)
             codes = codes_of.get(key, _UNSEEN)
             if codes is _UNSEEN:  # the fast messages only (their codes), or None
                 codes = codes_of[key] = tuple(message_of[n] for n in due) if self._fast.issuperset(due) else None
-            session = ls.session
-            heard = session.heard_from_peer or not node.ap.streams_need_inbound
+            heard = session.heard_from_peer or not need_inbound
             plain = codes is not None and heard and node.origin_set  # the common tick
             if not plain and not heard and "HEARTBEAT" not in due:
                 continue  # only HEARTBEAT goes out before the link is heard
             t_arr[k] = t
             external = node._external_cmd
-            if external is not None and self._reports_received[k]:
+            if external is not None and reports_received:
                 shaping = node.ap.motion_limits().target_shaping
                 received[k] = True
                 self._age_s[k] = t - external.received_t_s
                 self._timeout_s[k] = shaping.target_timeout_s if shaping is not None else math.inf
             else:
                 received[k] = False
-            codec = session.codec
             sysid, compid = codec.ids()
             if plain:
                 runs.append((k, codec.take_seq(len(codes)), codes, sysid, compid))
                 frames += len(codes)
-                senders.append((node, None, len(codes), t, True))
+                senders.append((node, session, None, len(codes), t, True))
                 continue
             # A slower stream due too, or no origin yet: what Telemetry.send_names sends, in order.
             parts: list = []
@@ -290,15 +300,14 @@ class TelemetryBatch:
                 if data is not None:
                     parts.append(data)
             if parts:
-                senders.append((node, parts, 0, t, stamped))
+                senders.append((node, session, parts, 0, t, stamped))
             elif stamped:
                 node.telemetry.last_stamped_t_s = t
         if not senders:
             return
         data, ends = self._pack(runs, frames)
         f = 0  # the next packed frame (each node's are contiguous, in node order)
-        for node, parts, count, t, stamped in senders:
-            session = node.links[0].session
+        for node, session, parts, count, t, stamped in senders:
             if parts is None:  # a plain tick: the node's next ``count`` frames, one datagram
                 start = ends[f - 1] if f else 0
                 f += count
