@@ -1079,8 +1079,8 @@ class VehicleNode:
         landed_for = 0.0 if self._landed_since_t_s is None else t - self._landed_since_t_s
 
         behaviour = self.effective_behaviour()
-        limits = self.ap.motion_limits()
         if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
+            limits = self.ap.motion_limits()
             err = abs(self.pos_ned()[2] - self._takeoff_target_ned[2])
             ref_done = abs(self._ref.pos[2] - self._takeoff_target_ned[2]) < 1e-3
             if ref_done and err < limits.takeoff_acceptance_m:
@@ -1112,8 +1112,8 @@ class VehicleNode:
 
         self._check_gcs_loss(t)
 
-        after_landing_s, preflight_s = self.ap.auto_disarm_delays_s()
         if landed and landed_for >= LANDED_CONFIRM_S:
+            after_landing_s, preflight_s = self.ap.auto_disarm_delays_s()
             landing = behaviour in (Behaviour.LAND, Behaviour.RTL) or self._flown_since_arm
             if landing and after_landing_s > 0 and landed_for >= LANDED_CONFIRM_S + after_landing_s:
                 self.disarm("landed")
@@ -1197,10 +1197,11 @@ class VehicleNode:
             )
         return self._smooth_cmd_arrays
 
-    def _write_command_row(self, cmd: SetpointTarget, limits: tuple[float, float, float], shaped: bool) -> None:
-        """``cmd`` and its speed ``limits`` (horizontal, up, down) into the smoother's row, unless the row
-        holds them already (an external target stays for several ticks)."""
-        yaw_max = self.ap.motion_limits().yaw_rate_radps
+    def _write_command_row(
+        self, cmd: SetpointTarget, limits: tuple[float, float, float], shaped: bool, yaw_max: float
+    ) -> None:
+        """``cmd``, its speed ``limits`` (horizontal, up, down) and yaw-rate limit into the smoother's
+        row, unless the row holds them already (an external target stays for several ticks)."""
         if (
             cmd is self._row_cmd
             and limits == self._row_limits
@@ -1248,7 +1249,9 @@ class VehicleNode:
         limits = ap.motion_limits()
         if limits.target_shaping is not None or (not ap.setpoints_lift_off() and self.landed):
             return False
-        self._write_command_row(target, (limits.horizontal_mps, limits.up_mps, limits.down_mps), False)
+        self._write_command_row(
+            target, (limits.horizontal_mps, limits.up_mps, limits.down_mps), False, limits.yaw_rate_radps
+        )
         self._external_cmd = target
         return True
 
@@ -1310,7 +1313,7 @@ class VehicleNode:
                 nxt[2],
             )
         bank, i = ref.bank, ref.row
-        self._write_command_row(cmd, limits, shaping is not None)
+        self._write_command_row(cmd, limits, shaping is not None, self.ap.motion_limits().yaw_rate_radps)
         bank.age[i] = age
         act = bank.actual
         act[0, i], act[1, i] = snap.pos_ned, snap.vel_ned
