@@ -3,8 +3,10 @@
 Why not ``mcap.writer.Writer``: it builds a record object per message and
 writes it field by field, which caps a Python ground station at about
 25,000 messages/s with JSON encoding on top (see ``bench/recorder.py``).
-This writer packs a message in one ``struct.pack`` into the chunk buffer and
-builds message indexes and statistics per chunk, not per message. The file
+This writer appends a message as its packed record head and its data to the
+chunk's list of pieces (joined once, when the chunk closes) and keeps per
+message only its channel id and data length: a chunk's message indexes and
+statistics are built when it closes, with NumPy, not per message. The file
 it produces is an ordinary MCAP file: zstd-compressed chunks with CRCs,
 message indexes after each chunk, a data-end record with the data-section
 CRC, and a summary (schemas, channels, statistics, chunk indexes, metadata
@@ -25,11 +27,11 @@ Not thread-safe: the caller serialises calls.
 from __future__ import annotations
 
 import struct
-import sys
 from array import array
 from collections.abc import Mapping
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 from fastcrc import crc32 as _fastcrc32
 
@@ -56,7 +58,13 @@ OP_DATA_END = 0x0F
 # opcode u8, record length u64, channel_id u16, sequence u32, log_time u64, publish_time u64
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED_LEN = 2 + 4 + 8 + 8
+_MESSAGE_RECORD_LEN = 9 + _MESSAGE_FIXED_LEN  # a message record's bytes besides its data
 _RECORD_HEAD = struct.Struct("<BQ")
+# A message index record's head (opcode, record length, channel id, byte length of its (time, offset) pairs)
+# and a chunk index's (channel id, message index offset) entry, packed little-endian as NumPy records.
+_INDEX_HEAD_DTYPE = np.dtype([("op", "u1"), ("length", "<u8"), ("cid", "<u2"), ("nbytes", "<u4")])
+_INDEX_OFFSET_DTYPE = np.dtype([("cid", "<u2"), ("offset", "<u8")])
+_SEQ_MASK = 0xFFFFFFFF
 
 
 def _str(s: str) -> bytes:
@@ -69,16 +77,9 @@ def _map_str_str(m: Mapping[str, str]) -> bytes:
     return struct.pack("<I", len(body)) + body
 
 
-def _first(pair: tuple) -> int:
-    return pair[0]
-
-
-def _u64_le(values: list[int]) -> bytes:
-    """Little-endian uint64s (MCAP's byte order) in one C call."""
-    out = array("Q", values)
-    if sys.byteorder != "little":
-        out.byteswap()
-    return out.tobytes()
+def _int64s(values: list[int]) -> np.ndarray:
+    """A list of Python ints as an int64 array (through ``array``: a tenth of ``np.array``'s cost per item)."""
+    return np.frombuffer(array("q", values), dtype=np.int64)
 
 
 def _record(opcode: int, body: bytes) -> bytes:
@@ -120,10 +121,18 @@ class McapWriter:
         self._offset += len(data)
 
     def _reset_chunk(self) -> None:
-        self._buf = bytearray()
-        self._index: dict[int, list[int]] = {}  # channel -> [log_time, offset, log_time, offset, ...]
+        # The chunk's records as the pieces they were appended in (joined once, when it closes) and
+        # their total length in bytes.
+        self._parts: list[bytes] = []
+        self._size = 0
+        # Per message of the chunk, in file order: its channel id and its data's length; per run of
+        # messages appended together (one offset, one log time): [offset in the chunk, count, log time]
+        # flat. The message indexes are built from these when the chunk closes (_index_records).
+        self._cids: list[int] = []
+        self._lens: list[int] = []
+        self._runs: list[int] = []
         # The chunk's first and latest log time, and whether its messages came in log-time order
-        # (then every channel's index is already sorted, and the chunk's time range is known).
+        # (then the chunk's time range is known without looking at every message).
         self._first_time: int | None = None
         self._last_time = 0
         self._in_order = True
@@ -141,7 +150,8 @@ class McapWriter:
             OP_SCHEMA, struct.pack("<H", sid) + _str(name) + _str(encoding) + struct.pack("<I", len(data)) + bytes(data)
         )
         self._schemas[sid] = rec
-        self._buf += rec
+        self._parts.append(rec)
+        self._size += len(rec)
         return sid
 
     def register_channel(
@@ -155,7 +165,8 @@ class McapWriter:
         )
         self._channels[cid] = rec
         self._channel_counts[cid] = 0
-        self._buf += rec
+        self._parts.append(rec)
+        self._size += len(rec)
         return cid
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
@@ -166,58 +177,74 @@ class McapWriter:
         """Append several ``(channel_id, log_time, publish_time, data, sequence)`` messages in order.
 
         The chunk in progress is closed after the batch if it is full (one batch: a datagram's frames).
+        Raises KeyError, and appends nothing, if a channel is not registered.
         """
-        buf = self._buf
-        index = self._index
+        records = list(records)
+        for record in records:
+            if record[0] not in self._channels:
+                raise KeyError(f"MCAP channel {record[0]} is not registered")
         pack = _MESSAGE_HEAD.pack
         last = self._last_time
         in_order = self._in_order
+        runs = self._runs
+        lens = self._lens
+        parts = self._parts
+        offset = self._size
         for channel_id, log_time, publish_time, data, sequence in records:
-            idx = index.get(channel_id)
-            if idx is None:
-                if channel_id not in self._channels:
-                    raise KeyError(f"MCAP channel {channel_id} is not registered")
-                idx = index[channel_id] = []
             if self._first_time is None:
                 self._first_time = last = log_time
             elif log_time < last:
                 in_order = False
             else:
                 last = log_time
-            idx += (log_time, len(buf))
-            buf += pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence, log_time, publish_time)
-            buf += data
+            n = len(data)
+            runs += (offset, 1, log_time)
+            lens.append(n)
+            parts += (pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + n, channel_id, sequence, log_time, publish_time), data)
+            offset += _MESSAGE_RECORD_LEN + n
+        self._cids += [record[0] for record in records]
+        self._size = offset
         self._last_time = last
         self._in_order = in_order
-        if len(buf) >= self._chunk_size:
+        if offset >= self._chunk_size:
             self._finalize_chunk()
 
-    def add_messages_at(self, log_time: int, sequence: int, channel_ids, datas) -> int:
+    def add_messages_at(self, log_time: int, sequence: int, channel_ids: list[int], datas: list[bytes]) -> int:
         """Append messages that share one log and publish time (ns): ``datas[k]`` on channel
         ``channel_ids[k]`` with sequence number ``sequence + 1 + k`` (mod 2**32). Returns the last
         sequence number given. The same records as :meth:`add_messages`, without a tuple per message
-        (a datagram's frames are recorded this way).
+        (a datagram's frames are recorded this way). Raises KeyError, and appends nothing, if a
+        channel is not registered.
         """
-        buf = self._buf
-        index = self._index
-        pack = _MESSAGE_HEAD.pack
         if self._first_time is None:
             self._first_time = self._last_time = log_time
         elif log_time < self._last_time:
             self._in_order = False
         else:
             self._last_time = log_time
-        for channel_id, data in zip(channel_ids, datas):
-            sequence = (sequence + 1) & 0xFFFFFFFF
-            idx = index.get(channel_id)
-            if idx is None:
-                if channel_id not in self._channels:
-                    raise KeyError(f"MCAP channel {channel_id} is not registered")
-                idx = index[channel_id] = []
-            idx += (log_time, len(buf))
-            buf += pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + len(data), channel_id, sequence, log_time, log_time)
-            buf += data
-        if len(buf) >= self._chunk_size:
+        k = len(datas)
+        if k:
+            if len(channel_ids) != k:
+                raise ValueError(f"{len(channel_ids)} channel ids for {k} messages")
+            if not all(map(self._channels.__contains__, channel_ids)):
+                bad = next(c for c in channel_ids if c not in self._channels)
+                raise KeyError(f"MCAP channel {bad} is not registered")
+            pack = _MESSAGE_HEAD.pack
+            parts = self._parts
+            lens = list(map(len, datas))
+            if sequence + k <= _SEQ_MASK:
+                for channel_id, data, n in zip(channel_ids, datas, lens):
+                    sequence += 1
+                    parts += (pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + n, channel_id, sequence, log_time, log_time), data)
+            else:  # the sequence numbers wrap within this batch
+                for channel_id, data, n in zip(channel_ids, datas, lens):
+                    sequence = (sequence + 1) & _SEQ_MASK
+                    parts += (pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + n, channel_id, sequence, log_time, log_time), data)
+            self._runs += (self._size, k, log_time)
+            self._size += sum(lens) + _MESSAGE_RECORD_LEN * k
+            self._cids += channel_ids
+            self._lens += lens
+        if self._size >= self._chunk_size:
             self._finalize_chunk()
         return sequence
 
@@ -228,33 +255,68 @@ class McapWriter:
         self._write(rec)
         self._metadata_indexes.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", offset, len(rec)) + _str(name)))
 
+    def _index_records(self) -> tuple[bytes, np.ndarray, int, int]:
+        """The chunk in progress's message index records: one per channel, by channel id, each listing
+        its messages' (log time, offset in the chunk) sorted by log time, ties in file order, as the
+        bytes to write after the chunk; the chunk index's (channel id, offset) entries for them, the
+        offsets counted from the first record; the chunk's first and last log time. Counts the
+        messages into the statistics."""
+        cids = _int64s(self._cids)
+        m = len(cids)
+        sizes = _int64s(self._lens) + _MESSAGE_RECORD_LEN
+        runs = self._runs
+        run_offsets = _int64s(runs[0::3])
+        run_counts = _int64s(runs[1::3])
+        run_times = np.frombuffer(array("Q", runs[2::3]), dtype=np.uint64)
+        ends = np.cumsum(sizes)
+        starts_in_runs = ends - sizes  # each message's offset if the chunk held nothing but messages
+        run_first = np.cumsum(run_counts) - run_counts  # index of each run's first message
+        offsets = np.repeat(run_offsets - starts_in_runs[run_first], run_counts) + starts_in_runs
+        times = np.repeat(run_times, run_counts)
+        order = np.lexsort((times, cids))  # by channel, then log time; stable: ties keep file order
+        sorted_cids = cids[order]
+        first = np.flatnonzero(np.concatenate(([True], sorted_cids[1:] != sorted_cids[:-1])))
+        counts = np.diff(np.append(first, m))
+        channel_ids = sorted_cids[first]
+        head = np.empty(len(first), dtype=_INDEX_HEAD_DTYPE)
+        head["op"] = OP_MESSAGE_INDEX
+        head["length"] = 6 + 16 * counts
+        head["cid"] = channel_ids
+        head["nbytes"] = 16 * counts
+        pairs = np.empty((m, 2), dtype="<u8")
+        pairs[:, 0] = times[order]
+        pairs[:, 1] = offsets[order]
+        # Each channel's head goes before its first pair: its 15 bytes inserted at byte 16 * (first pair).
+        block = np.insert(
+            pairs.view(np.uint8).ravel(),
+            np.repeat(16 * first, _INDEX_HEAD_DTYPE.itemsize),
+            head.view(np.uint8).ravel(),
+        )
+        record_lengths = _INDEX_HEAD_DTYPE.itemsize + 16 * counts
+        located = np.empty(len(first), dtype=_INDEX_OFFSET_DTYPE)
+        located["cid"] = channel_ids
+        located["offset"] = np.cumsum(record_lengths) - record_lengths
+        channel_counts = self._channel_counts
+        for cid, n in zip(channel_ids.tolist(), counts.tolist()):
+            channel_counts[cid] += n
+        self._message_count += m
+        if self._in_order:
+            start, end = self._first_time, self._last_time
+        else:
+            start, end = int(times.min()), int(times.max())
+        return block.tobytes(), located, start, end
+
     def _finalize_chunk(self, even_without_messages: bool = False) -> None:
         # A chunk holding only schema/channel records waits for its first message.
-        if not self._buf or (not self._index and not even_without_messages):
+        has_messages = bool(self._cids)
+        if not self._parts or (not has_messages and not even_without_messages):
             return
-        raw = bytes(self._buf)
+        raw = b"".join(self._parts)
         compressed = self._zstd.compress(raw)
-        # Per channel: (offset, log time) pairs sorted by log time, and the chunk's time range.
-        indexes = []
-        start = end = None
-        if self._in_order:  # every channel's pairs are in log-time order already
-            index = self._index
-            indexes = [(cid, index[cid]) for cid in sorted(index)]
-            if indexes:
-                start, end = self._first_time, self._last_time
+        if has_messages:
+            index_block, located, start, end = self._index_records()
         else:
-            for cid in sorted(self._index):
-                pairs = self._index[cid]
-                times = pairs[0::2]
-                ordered = sorted(times)
-                if ordered != times:  # out-of-order log times: the index is sorted (stable)
-                    order = sorted(zip(times, pairs[1::2]), key=_first)
-                    pairs = [v for pair in order for v in pair]
-                indexes.append((cid, pairs))
-                start = ordered[0] if start is None or ordered[0] < start else start
-                end = ordered[-1] if end is None or ordered[-1] > end else end
-        start = 0 if start is None else start
-        end = 0 if end is None else end
+            index_block, located, start, end = b"", np.empty(0, dtype=_INDEX_OFFSET_DTYPE), 0, 0
         body = (
             struct.pack("<QQQI", start, end, len(raw), _crc32(raw)) + _str("zstd") + struct.pack("<Q", len(compressed))
         )
@@ -263,21 +325,11 @@ class McapWriter:
         self._write(head + body)
         self._write(compressed)
         chunk_length = self._offset - chunk_offset
-        index_offsets = []
         index_start = self._offset
-        parts = []
-        pos = index_start
-        for cid, pairs in indexes:
-            n = len(pairs)
-            rec = _record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, 8 * n) + _u64_le(pairs))
-            index_offsets.append(struct.pack("<HQ", cid, pos))
-            parts.append(rec)
-            pos += len(rec)
-            self._channel_counts[cid] += n // 2
-            self._message_count += n // 2
-        if parts:
-            self._write(b"".join(parts))
-        offsets_blob = b"".join(index_offsets)
+        if index_block:
+            self._write(index_block)
+        located["offset"] += index_start
+        offsets_blob = located.tobytes()
         self._chunk_indexes.append(
             _record(
                 OP_CHUNK_INDEX,
@@ -289,7 +341,7 @@ class McapWriter:
                 + struct.pack("<QQ", len(compressed), len(raw)),
             )
         )
-        if self._index:
+        if has_messages:
             self._start_time = start if self._start_time is None else min(self._start_time, start)
             self._end_time = max(self._end_time, end)
         self._chunk_count += 1
