@@ -244,27 +244,30 @@ _TRACKING_SCHEMAS = {
     "attitude": (ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA),
     "position": (POSITION_ERROR_SCHEMA_NAME, POSITION_ERROR_SCHEMA),
 }
-_DERIVED_TEMPLATES = {
-    keys: ('{"timestamp":{"sec":%d,"nsec":%d},"time_boot_ms":%d,' + ",".join(f'"{k}":%b' for k in keys) + "}").encode()
-    for keys in _TRACKING_KEYS.values()
-}
+
+
+def _log_timestamp(t_ns: int) -> dict[str, int]:
+    """The ``timestamp`` field of a record logged at ``t_ns`` (ns since the Unix epoch): ``{sec, nsec}``."""
+    sec, nsec = divmod(t_ns, 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
 
 
 def _derived_json(
-    t_ns: int, time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]
+    timestamp: Mapping[str, int], time_boot_ms: int, values: tuple[float, float, float], keys: tuple[str, str, str]
 ) -> bytes:
-    """A tracking-error record: ``{timestamp, time_boot_ms, <keys>}``, non-finite values as null."""
-    sec, nsec = divmod(t_ns, 1_000_000_000)
-    template = _DERIVED_TEMPLATES.get(keys)
-    if orjson is not None and template is not None:  # orjson writes a float alone as it does inside an object
-        dumps = orjson.dumps
-        a, b, c = values
-        return template % (sec, nsec, int(time_boot_ms), dumps(float(a)), dumps(float(b)), dumps(float(c)))
-    payload = {"timestamp": {"sec": sec, "nsec": nsec}, "time_boot_ms": int(time_boot_ms)}
-    for k, v in zip(keys, values):
-        v = float(v)
-        payload[k] = v if math.isfinite(v) else None
-    return orjson.dumps(payload) if orjson is not None else _encode_json(payload, True)
+    """A tracking-error record: ``{timestamp, time_boot_ms, <keys>}``, non-finite values as null.
+
+    ``timestamp``: :func:`_log_timestamp` of its log time (one dict for the records of a datagram).
+    """
+    a, b, c = values
+    k1, k2, k3 = keys
+    payload = {"timestamp": timestamp, "time_boot_ms": int(time_boot_ms), k1: float(a), k2: float(b), k3: float(c)}
+    if orjson is not None:  # writes NaN/inf as null
+        return orjson.dumps(payload)
+    for k in keys:
+        if not math.isfinite(payload[k]):
+            payload[k] = None
+    return _encode_json(payload, True)
 
 
 def _fields_json(fields: Mapping[str, Any]) -> bytes:
@@ -342,7 +345,8 @@ class FlightRecorder:
         self._encoders: dict[type, _MavlinkEncoder] = {}
         # Per direction and vehicle: frame header ids (sysid, compid, msgid bytes) -> _frame_entry's tuple.
         self._frame_channels: dict[str, dict[int, dict[bytes, tuple]]] = {"rx": {}, "tx": {}}
-        self._tracking_channels: dict[tuple[int, str], tuple[str, str, int]] = {}
+        # (sysid, "attitude"|"position") -> (topic, schema name, channel id, the record's error keys)
+        self._tracking_channels: dict[tuple[int, str], tuple[str, str, int, tuple[str, str, str]]] = {}
         self._seq = 0
         self._n = Counter()
         self._per_vehicle: Counter = Counter()
@@ -462,19 +466,20 @@ class FlightRecorder:
 
         Per frame: its decoded channel, the ``/mavlink/raw`` record from a template of its channel
         (header fields and direction written once per channel, see :func:`_raw_template`), the
-        tracking error of the hot messages. The records, their order and their sequence numbers
-        are those of :meth:`_record_messages`.
+        tracking error of the hot messages; then the datagram's records go to the writer in one
+        call (:meth:`McapWriter.add_messages_at`). The records, their order and their sequence
+        numbers are those of :meth:`_record_messages`.
         """
         dv = direction._value_  # hot path: avoids Enum.__hash__
         tracking = self._tracking if self._track_errors and dv == "rx" else None
         by_vehicle = self._frame_channels[dv]
         b2a = binascii.b2a_base64
+        join = b"".join
         seq_text = _SEQ_TEXT
         dumps = orjson.dumps if orjson is not None else _fields_json
         cids: list[int] = []
         datas: list[bytes] = []
-        derived = []
-        n_frames = 0
+        derived = None
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"flight recorder {self.path} is closed")
@@ -489,10 +494,10 @@ class FlightRecorder:
                         per = by_vehicle[vehicle_sysid] = {}
                     last_sysid = vehicle_sysid
                     vehicles += 1
-                header = data[5:10]  # sysid, compid, msgid: what the channel and the raw template depend on
-                entry = per.get(header)
+                # sysid, compid, msgid: what the channel and the raw template depend on
+                entry = per.get(data[5:10])
                 if entry is None:
-                    entry = per[header] = self._frame_entry(int(vehicle_sysid), direction, frame)
+                    entry = per[data[5:10]] = self._frame_entry(int(vehicle_sysid), direction, frame)
                 cid, raw_head, raw_mid, name, tracked = entry
                 fields = frame.fields
                 try:
@@ -500,12 +505,14 @@ class FlightRecorder:
                 except TypeError:  # bytes, numpy scalars, bad text: take the exact path
                     decoded = _fields_json(fields)
                 cids += (cid, raw_cid)
-                datas += (decoded, b"".join((raw_head, seq_text[data[4]], raw_mid, b2a(data, newline=False), b'"}')))
-                n_frames += 1
+                datas += (decoded, join((raw_head, seq_text[data[4]], raw_mid, b2a(data, newline=False), b'"}')))
                 if tracked and tracking is not None:
                     error = tracking.update(vehicle_sysid, name, fields)
                     if error is not None:
+                        if derived is None:
+                            derived = []
                         derived.append((vehicle_sysid, error))
+            n_frames = len(items)
             n = self._n
             n[dv] += n_frames
             n["raw"] += n_frames
@@ -515,14 +522,32 @@ class FlightRecorder:
             else:
                 for vehicle_sysid, _ in items:
                     per_vehicle[(vehicle_sysid, dv)] += 1
-            written = []
-            for vehicle_sysid, (kind, boot_ms, values) in derived:
-                topic, schema_name, cid = self._tracking_channel(vehicle_sysid, kind)
-                data = _derived_json(t, boot_ms, values, _TRACKING_KEYS[kind])
-                cids.append(cid)
-                datas.append(data)
-                written.append((topic, schema_name, vehicle_sysid, data))
-            n["other"] += len(derived)
+            written = None
+            if derived is not None:
+                timestamp = _log_timestamp(t)
+                tracking_channels = self._tracking_channels
+                written = []
+                for vehicle_sysid, (kind, boot_ms, (a, b, c)) in derived:
+                    channel = tracking_channels.get((vehicle_sysid, kind))
+                    if channel is None:
+                        channel = self._tracking_channel(vehicle_sysid, kind)
+                    topic, schema_name, cid, (k1, k2, k3) = channel
+                    if orjson is not None:  # _derived_json, inline
+                        data = orjson.dumps(
+                            {
+                                "timestamp": timestamp,
+                                "time_boot_ms": int(boot_ms),
+                                k1: float(a),
+                                k2: float(b),
+                                k3: float(c),
+                            }
+                        )
+                    else:
+                        data = _derived_json(timestamp, boot_ms, (a, b, c), (k1, k2, k3))
+                    cids.append(cid)
+                    datas.append(data)
+                    written.append((topic, schema_name, vehicle_sysid, data))
+                n["other"] += len(derived)
             self._seq = self._writer.add_messages_at(t, self._seq, cids, datas)
             self._maybe_flush()
         live = self._live
@@ -537,7 +562,7 @@ class FlightRecorder:
                         _fields_json(frame.fields),
                         t,
                     )
-            for topic, schema_name, sysid, data in written:
+            for topic, schema_name, sysid, data in written or ():
                 live.publish(topic, schema_name, self._schema_data[schema_name], data, t, {"sysid": str(sysid)})
 
     def _frame_entry(self, vehicle_sysid: int, direction: Direction, frame: WireFrame) -> tuple:
@@ -550,9 +575,9 @@ class FlightRecorder:
         )
         return (self._mav_channel(vehicle_sysid, direction, name), head, mid, name, name in TRACKED_MESSAGES)
 
-    def _tracking_channel(self, sysid: int, kind: str) -> tuple[str, str, int]:
-        """``(topic, schema name, channel id)`` of vehicle ``sysid``'s tracking errors of ``kind``. Caller holds
-        the lock."""
+    def _tracking_channel(self, sysid: int, kind: str) -> tuple[str, str, int, tuple[str, str, str]]:
+        """``(topic, schema name, channel id, error keys)`` of vehicle ``sysid``'s tracking errors of ``kind``.
+        Caller holds the lock."""
         key = (sysid, kind)
         entry = self._tracking_channels.get(key)
         if entry is None:
@@ -562,6 +587,7 @@ class FlightRecorder:
                 topic,
                 schema_name,
                 self._channel(topic, schema_name, schema, {"sysid": str(int(sysid))}),
+                _TRACKING_KEYS[kind],
             )
         return entry
 
@@ -660,20 +686,13 @@ class FlightRecorder:
         if error is None:
             return None
         kind, boot_ms, values = error
-        if kind == "attitude":
-            return (
-                tracking_error_topic(sysid, kind),
-                ATTITUDE_ERROR_SCHEMA_NAME,
-                ATTITUDE_ERROR_SCHEMA,
-                sysid,
-                _derived_json(t, boot_ms, values, ("phi", "theta", "psi")),
-            )
+        schema_name, schema = _TRACKING_SCHEMAS[kind]
         return (
             tracking_error_topic(sysid, kind),
-            POSITION_ERROR_SCHEMA_NAME,
-            POSITION_ERROR_SCHEMA,
+            schema_name,
+            schema,
             sysid,
-            _derived_json(t, boot_ms, values, ("x", "y", "z")),
+            _derived_json(_log_timestamp(t), boot_ms, values, _TRACKING_KEYS[kind]),
         )
 
     def record_json(
