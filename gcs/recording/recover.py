@@ -11,7 +11,6 @@ corrupt record, and writes all it kept into a new, complete, indexed file.
 from __future__ import annotations
 
 import struct
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from gcs.recording.mcap_writer import (
     OP_METADATA,
     OP_SCHEMA,
     McapWriter,
+    _crc32,
 )
 
 
@@ -134,7 +134,7 @@ def _chunk_records(body: memoryview, decompressor: zstandard.ZstdDecompressor) -
         raise ValueError(f"unsupported chunk compression {compression!r}")
     if len(raw) != uncompressed_size:
         raise ValueError("chunk size mismatch")
-    if crc != 0 and zlib.crc32(raw) != crc:
+    if crc != 0 and _crc32(raw) != crc:
         raise ValueError("chunk CRC mismatch")
     return raw
 
