@@ -5,10 +5,11 @@ from __future__ import annotations
 import base64
 import json
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
@@ -103,6 +104,47 @@ def scan_open(stream, summary, channel_ids: set[int], path: str | Path) -> Itera
     without them (a recovered log) or whose index does not match its records is walked record by
     record. Both give the same messages in the same order.
     """
+    for ci, wanted, raw in _wanted_chunks(stream, summary, channel_ids, path):
+        found = _indexed(stream, ci, wanted, raw)
+        if found is None:
+            yield from _walk(raw, channel_ids)
+        else:
+            yield from found
+
+
+def scan_batches(
+    stream, summary, ranks: Mapping[int, int], path: str | Path
+) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, list]]:
+    """The messages :func:`scan_open` gives for the channels in ``ranks``, a chunk at a time, grouped.
+
+    Per chunk (in file order) with a wanted message: ``(channel ids, log times ns, offsets, datas)``,
+    the messages ordered by their channel's rank (``ranks[channel id]``, smaller first), then by
+    file order. Channels of one rank are therefore interleaved in file order, as :func:`scan_open`
+    gives them; ``offsets`` (the message records' positions in the chunk) tell the file order
+    across ranks. The datas are bytes-like (slices or views of the chunk's records).
+
+    A chunk's message indexes and its records' heads are read and checked with NumPy, for all its
+    wanted messages at once; a chunk whose index is missing or does not match its records is
+    walked record by record, as :func:`scan_open` does. Both give the same batches.
+    """
+    if not ranks:
+        return
+    rank_of = np.zeros(max(ranks) + 1, dtype=np.int64)  # by channel id
+    rank_of[list(ranks)] = list(ranks.values())
+    for ci, wanted, raw in _wanted_chunks(stream, summary, set(ranks), path):
+        found = _indexed_batch(stream, ci, wanted, raw)
+        if found is None:
+            found = _walked_batch(raw, ranks.keys())
+        cids, times, offsets, datas = found
+        if not len(cids):
+            continue
+        order = np.lexsort((offsets, rank_of[cids]))
+        yield cids[order], times[order], offsets[order], [datas[i] for i in order.tolist()]
+
+
+def _wanted_chunks(stream, summary, channel_ids: set[int], path: str | Path):
+    """``(chunk index, [(channel id, message index offset)], the chunk's records)`` of every chunk with a
+    wanted channel, in file order; UserError on a corrupt chunk."""
     import zstandard
 
     from gcs.recording.mcap_writer import OP_CHUNK
@@ -121,11 +163,7 @@ def scan_open(stream, summary, channel_ids: set[int], path: str | Path) -> Itera
             raw = memoryview(_chunk_records(memoryview(record)[9:], decompressor))
         except (ValueError, zstandard.ZstdError) as exc:
             raise UserError(f"{path}: chunk at offset {ci.chunk_start_offset}: {exc}") from exc
-        found = _indexed(stream, ci, wanted, raw)
-        if found is None:
-            yield from _walk(raw, channel_ids)
-        else:
-            yield from found
+        yield ci, wanted, raw
 
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQ")  # opcode, record length, channel id, sequence, log time
@@ -182,3 +220,84 @@ def _indexed(stream, ci, wanted: list[tuple[int, int]], raw: memoryview) -> list
     except struct.error:
         return None
     return out
+
+
+# A message record's head as NumPy reads it (what _MESSAGE_HEAD unpacks): opcode, record length, channel
+# id, sequence, log time; the message's data starts after it and the publish time.
+_MESSAGE_HEAD_DTYPE = np.dtype([("op", "u1"), ("length", "<u8"), ("cid", "<u2"), ("seq", "<u4"), ("log_time", "<u8")])
+_MESSAGE_DATA_AT = 31
+_INDEX_HEAD_DTYPE = np.dtype([("op", "u1"), ("length", "<u8"), ("cid", "<u2"), ("nbytes", "<u4")])  # _INDEX_HEAD
+
+
+def _indexed_batch(stream, ci, wanted: list[tuple[int, int]], raw: memoryview):
+    """The wanted messages of a chunk through its message indexes, in one NumPy pass for all of them:
+    ``(channel ids, log times, offsets, datas)``; None when the index is missing or does not match the
+    records (what :func:`_indexed` refuses)."""
+    from gcs.recording.mcap_writer import OP_MESSAGE, OP_MESSAGE_INDEX
+
+    if ci.message_index_length <= 0:
+        return None
+    base = min(ci.message_index_offsets.values())
+    stream.seek(base)
+    block = np.frombuffer(stream.read(ci.message_index_length), dtype=np.uint8)
+    at = np.array([off - base for _, off in wanted], dtype=np.int64)
+    if len(block) < _INDEX_HEAD.size or np.any(at < 0) or np.any(at > len(block) - _INDEX_HEAD.size):
+        return None
+    heads = block[at[:, None] + np.arange(_INDEX_HEAD.size)].view(_INDEX_HEAD_DTYPE).ravel()
+    n_values = (heads["nbytes"] // 8).astype(np.int64)  # the (time, offset) values each index lists
+    if (
+        np.any(heads["op"] != OP_MESSAGE_INDEX)
+        or np.any(heads["cid"] != np.array([cid for cid, _ in wanted]))
+        or np.any(at + _INDEX_HEAD.size + 8 * n_values > len(block))
+    ):
+        return None
+    counts = n_values // 2
+    total = int(counts.sum())
+    # Byte position of every listed message's offset: index head + 16 per pair + 8 (after its time).
+    first = np.cumsum(counts) - counts
+    where = np.repeat(at + _INDEX_HEAD.size + 8 - 16 * first, counts) + 16 * np.arange(total)
+    offsets = block[where[:, None] + np.arange(8)].view("<u8").ravel()
+    cids = np.repeat(heads["cid"].astype(np.int64), counts)
+    end = len(raw)
+    if total and int(offsets.max()) + _MESSAGE_HEAD_DTYPE.itemsize > end:
+        return None
+    offsets = offsets.astype(np.int64)
+    records = np.frombuffer(raw, dtype=np.uint8)
+    msg = records[offsets[:, None] + np.arange(_MESSAGE_HEAD_DTYPE.itemsize)].view(_MESSAGE_HEAD_DTYPE).ravel()
+    lengths = msg["length"]
+    if (
+        np.any(msg["op"] != OP_MESSAGE)
+        or np.any(msg["cid"] != cids)
+        or np.any(lengths > (end - 9 - offsets).astype(np.uint64))
+    ):
+        return None
+    stops = (offsets + 9 + lengths.astype(np.int64)).tolist()
+    # Slices of bytes cost half of a memoryview's: the records themselves when the view is all of them.
+    chunk = raw.obj if type(raw.obj) is bytes and raw.nbytes == len(raw.obj) else bytes(raw)
+    datas = [chunk[a + _MESSAGE_DATA_AT : b] for a, b in zip(offsets.tolist(), stops)]
+    return cids, msg["log_time"], offsets, datas
+
+
+def _walked_batch(raw: memoryview, channel_ids):
+    """:func:`_indexed_batch`'s answer from a walk over every record (a chunk without usable indexes)."""
+    from gcs.recording.mcap_writer import OP_MESSAGE
+
+    unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
+    cids, times, offsets, datas = [], [], [], []
+    pos, end = 0, len(raw)
+    while pos + 9 <= end:
+        op, n = unpack_head(raw, pos)
+        if op == OP_MESSAGE:
+            cid, _seq, log_time = unpack_msg(raw, pos + 9)
+            if cid in channel_ids:
+                cids.append(cid)
+                times.append(log_time)
+                offsets.append(pos)
+                datas.append(raw[pos + _MESSAGE_DATA_AT : pos + 9 + n])
+        pos += 9 + n
+    return (
+        np.array(cids, dtype=np.int64),
+        np.array(times, dtype=np.uint64),
+        np.array(offsets, dtype=np.int64),
+        datas,
+    )

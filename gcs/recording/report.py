@@ -36,8 +36,10 @@ The numerical core (:mod:`gcs.tracking`; :func:`tracking_json`, :func:`merge_rep
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import operator
 import re
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -46,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.recording.logread import counters_of, open_reader, scan_open
+from gcs.recording.logread import counters_of, open_reader, scan_batches
 from gcs.recording.recorder import COORDINATOR_TOPIC, RAW_TOPIC
 from gcs.tracking import interp_at, rms, tracking_errors
 from geoframes.frames import euler_from_quat_wxyz, euler_ned_to_enu, ned_to_enu
@@ -119,28 +121,113 @@ _MAV_TOPIC = re.compile(
 _VEHICLE_TOPIC = re.compile(r"^/vehicle(\d+)/(pose|reference)$")
 
 
-def _nan(v) -> float:
-    return np.nan if v is None else float(v)
+# What read_flight_log reads, one batch per kind and chunk (gcs.recording.logread.scan_batches ranks the
+# channels by these): the vehicles' kinds (MAVLink messages, then the ground station's own channels),
+# the coordinator's state, the formation records.
+_MAV_KINDS = ("ATTITUDE", "ATTITUDE_TARGET", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "EXTENDED_SYS_STATE")
+_VEHICLE_KINDS = (*_MAV_KINDS, "pose", "reference")
+_COORD_RANK = len(_VEHICLE_KINDS)
+_FORMATION_RANK = _COORD_RANK + 1
+_SERIES_OF_KIND = {
+    "ATTITUDE": "attitude",
+    "ATTITUDE_TARGET": "attitude_target",
+    "LOCAL_POSITION_NED": "position",
+    "POSITION_TARGET_LOCAL_NED": "position_target",
+    "EXTENDED_SYS_STATE": "landed",
+    "pose": "world_pose",
+    "reference": "world_reference",
+}
+_XYZ = operator.itemgetter("x", "y", "z")
 
 
-def _add_mavlink(vl: VehicleLog, name: str, t: int, m: dict) -> None:
-    """Append one decoded message, raw (MAVLink frames); :func:`_to_thesis_frames` converts in batch."""
-    boot = m.get("time_boot_ms", np.nan)
-    if name == "ATTITUDE":
-        s = vl.attitude
-        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append((_nan(m["roll"]), _nan(m["pitch"]), _nan(m["yaw"])))
-    elif name == "ATTITUDE_TARGET":
-        if int(m["type_mask"]) & ATTITUDE_TARGET_IGNORE_ATTITUDE:
-            return
-        s = vl.attitude_target
-        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append(tuple(_nan(c) for c in m["q"]))
-    elif name in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"):
-        if name == "POSITION_TARGET_LOCAL_NED" and int(m["type_mask"]) & POSITION_TARGET_IGNORE_POSITION:
-            return
-        s = vl.position if name == "LOCAL_POSITION_NED" else vl.position_target
-        s.log_t.append(t), s.boot_ms.append(boot), s.rows.append((_nan(m["x"]), _nan(m["y"]), _nan(m["z"])))
-    elif name == "EXTENDED_SYS_STATE":
-        vl.landed.log_t.append(t), vl.landed.boot_ms.append(np.nan), vl.landed.rows.append(int(m["landed_state"]))
+def _loads_many(datas: list) -> list:
+    """The JSON records ``datas`` decoded, in one parse of them as one array; a batch whose parse does not
+    give one value per record is decoded record by record (which raises where a record is bad)."""
+    if not datas:
+        return []
+    try:
+        out = _loads(b"[" + b",".join(datas) + b"]")
+    except ValueError:  # orjson's and json's decode errors
+        out = None
+    if type(out) is not list or len(out) != len(datas):
+        out = [_loads(bytes(d)) for d in datas]
+    return out
+
+
+# A kind's row values: the fields of its records, or the landed state and the poses (see _Column.add).
+_ROW_FIELDS = {
+    "ATTITUDE": ("roll", "pitch", "yaw"),
+    "LOCAL_POSITION_NED": ("x", "y", "z"),
+    "POSITION_TARGET_LOCAL_NED": ("x", "y", "z"),
+}
+
+
+@dataclass
+class _Column:
+    """One kind's samples of every vehicle in file order: the vehicle (an index), log time, boot time and
+    row values, gathered a batch at a time (plain lists of numbers: no object per sample)."""
+
+    vehicle: list = field(default_factory=list)  # (k,) int arrays, one per batch
+    log_t: list = field(default_factory=list)  # (k,) uint64 arrays
+    boot_ms: list = field(default_factory=list)  # time_boot_ms values (NaN where absent)
+    values: tuple[list, ...] = field(default_factory=lambda: ([], [], [], []))  # up to four per row, raw
+    rows: list = field(default_factory=list)  # the landed states and the poses' (x, y, z), raw
+
+    def add(self, kind: str, vehicle: np.ndarray, log_t: np.ndarray, ms: list) -> None:
+        """Append one batch of decoded records of ``kind`` (raw MAVLink frames: :func:`_to_thesis_frames`
+        converts); setpoints that ignore what the report compares are skipped."""
+        if kind == "ATTITUDE_TARGET" or kind == "POSITION_TARGET_LOCAL_NED":
+            ignore = ATTITUDE_TARGET_IGNORE_ATTITUDE if kind == "ATTITUDE_TARGET" else POSITION_TARGET_IGNORE_POSITION
+            keep = [not int(m["type_mask"]) & ignore for m in ms]
+            if not all(keep):
+                mask = np.array(keep, dtype=bool)
+                vehicle, log_t, ms = vehicle[mask], log_t[mask], list(itertools.compress(ms, keep))
+        self.vehicle.append(vehicle)
+        self.log_t.append(log_t)
+        if kind == "EXTENDED_SYS_STATE":
+            self.boot_ms += [np.nan] * len(ms)
+            self.rows += [int(m["landed_state"]) for m in ms]
+        elif kind == "pose" or kind == "reference":
+            self.boot_ms += [np.nan] * len(ms)
+            self.rows += [_XYZ(m["pose"]["position"]) for m in ms]
+        else:
+            self.boot_ms += [m.get("time_boot_ms", np.nan) for m in ms]
+            values = self.values
+            if kind == "ATTITUDE_TARGET":
+                qs = [m["q"] for m in ms]
+                for i in range(4):
+                    values[i].extend([q[i] for q in qs])
+            else:
+                for i, name in enumerate(_ROW_FIELDS[kind]):
+                    values[i].extend([m[name] for m in ms])
+
+    def split(self, kind: str, n_vehicles: int):
+        """Per vehicle index: ``(log_t (k,) int64, boot_ms (k,), rows)`` in file order, or None without
+        samples; rows a float array ((k, 3), or (k, 4) for ATTITUDE_TARGET's quaternions) or, for the landed
+        state and the ground station's poses, the list of raw values (the poses' truth value is what the
+        figures test)."""
+        out: list = [None] * n_vehicles
+        if not self.vehicle:
+            return out
+        vehicle = np.concatenate(self.vehicle)
+        order = np.argsort(vehicle, kind="stable")
+        counts = np.bincount(vehicle, minlength=n_vehicles)
+        log_t = np.concatenate(self.log_t).astype(np.int64)[order]
+        boot = np.asarray(self.boot_ms, dtype=float)[order]
+        if kind == "pose" or kind == "reference" or kind == "EXTENDED_SYS_STATE":
+            rows: Any = [self.rows[i] for i in order.tolist()]
+        else:
+            width = 4 if kind == "ATTITUDE_TARGET" else 3
+            rows = np.empty((len(vehicle), width))
+            for i in range(width):
+                rows[:, i] = np.asarray(self.values[i], dtype=float)
+            rows = rows[order]
+        at = 0
+        for v, k in enumerate(counts.tolist()):
+            if k:
+                out[v] = (log_t[at : at + k], boot[at : at + k], rows[at : at + k])
+            at += k
+        return out
 
 
 def _to_thesis_frames(vl: VehicleLog) -> None:
@@ -183,53 +270,86 @@ class FlightLog:
 
 def read_flight_log(path: str | Path, vehicles: bool = True) -> FlightLog:
     """The log's vehicle series (with ``vehicles``; else none), coordinator stages, message counts,
-    counters and formation records, from one open of the file and one pass over its chunks."""
+    counters and formation records, from one open of the file and one pass over its chunks.
+
+    Per chunk, the records the report reads are decoded a kind at a time (every vehicle's ATTITUDE in
+    one JSON parse, and so on: :func:`gcs.recording.logread.scan_batches`) and their fields gathered
+    per kind; each vehicle's series are split from them at the end, in file order, as record by record.
+    The vehicles come in the order of their first record in the file."""
     from gcs.recording.recorder import FLIGHT_OUTCOME_TOPIC, FORMATION_CHECK_TOPIC, FORMATION_CONFIG_TOPIC
 
     formation_topics = (FORMATION_CONFIG_TOPIC, FORMATION_CHECK_TOPIC, FLIGHT_OUTCOME_TOPIC)
     stream, reader = open_reader(path)
-    series: dict[int, VehicleLog] = {}
     stages: list[tuple[int, str]] = []
     formation: list[tuple[int, str, dict]] = []
+    sysids: list[int] = []  # vehicle index -> sysid
+    index_of: dict[int, int] = {}
+    columns = {kind: _Column() for kind in _VEHICLE_KINDS}
     with stream:
         summary = reader.get_summary()
         counters = counters_of(reader)
         stats = summary.statistics
         counts = stats.channel_message_counts if stats else {}
         logged = defaultdict(int)
-        kinds: dict[int, tuple] = {}
+        ranks: dict[int, int] = {}
+        vehicle_of: dict[int, int] = {}  # channel id -> vehicle index
+        topic_of: dict[int, str] = {}
         for cid, ch in summary.channels.items():
             d = ch.metadata.get("direction")
             if ch.topic.startswith("/mavlink/") and ch.topic != RAW_TOPIC and d in ("rx", "tx"):
                 logged[d] += counts.get(cid, 0)
+            sysid = None
             if ch.topic in formation_topics and ch.message_encoding == "json":
-                kinds[cid] = ("formation", 0, ch.topic)
+                ranks[cid] = _FORMATION_RANK
+                topic_of[cid] = ch.topic
             elif not vehicles:
                 continue
             elif (mm := _MAV_TOPIC.match(ch.topic)) is not None:
-                kinds[cid] = ("mav", int(ch.metadata.get("sysid", mm.group(1))), mm.group(2))
+                ranks[cid] = _VEHICLE_KINDS.index(mm.group(2))
+                sysid = int(ch.metadata.get("sysid", mm.group(1)))
             elif (mv := _VEHICLE_TOPIC.match(ch.topic)) is not None:
-                kinds[cid] = ("vehicle", int(ch.metadata.get("sysid", mv.group(1))), mv.group(2))
+                ranks[cid] = _VEHICLE_KINDS.index(mv.group(2))
+                sysid = int(ch.metadata.get("sysid", mv.group(1)))
             elif ch.topic == COORDINATOR_TOPIC:
-                kinds[cid] = ("coord", 0, "")
+                ranks[cid] = _COORD_RANK
+            if sysid is not None:
+                vehicle_of[cid] = index_of.setdefault(sysid, len(index_of))
+        sysids = list(index_of)
         raw = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if ch.topic == RAW_TOPIC)
-        for cid, log_time, data in scan_open(stream, summary, set(kinds), path):
-            kind, sysid, what = kinds[cid]
-            m = _loads(data)
-            if kind == "formation":
-                formation.append((log_time, what, m))
-                continue
-            if kind == "coord":
-                stages.append((log_time, str(m.get("stage", ""))))
-                continue
-            vl = series.get(sysid) or series.setdefault(sysid, VehicleLog(sysid))
-            if kind == "mav":
-                _add_mavlink(vl, what, log_time, m)
-            else:
-                p = m["pose"]["position"]
-                s = vl.world_pose if what == "pose" else vl.world_reference
-                s.log_t.append(log_time), s.boot_ms.append(np.nan)
-                s.rows.append((p["x"], p["y"], p["z"]))
+        vehicle_lookup = np.full(max(ranks, default=0) + 1, -1, dtype=np.int64)  # by channel id; -1: none
+        vehicle_lookup[list(vehicle_of)] = list(vehicle_of.values())
+        rank_lookup = np.zeros(len(vehicle_lookup), dtype=np.int64)
+        rank_lookup[list(ranks)] = list(ranks.values())
+        seen = np.zeros(len(sysids), dtype=bool)
+        first_seen: list[int] = []  # vehicle indexes in the order of their first record
+        for cids, times, offsets, datas in scan_batches(stream, summary, ranks, path):
+            vehicle = vehicle_lookup[cids]
+            new = vehicle >= 0
+            new[new] = ~seen[vehicle[new]]
+            if new.any():  # vehicles whose first record is in this chunk, in file order
+                at = np.flatnonzero(new)
+                arrivals = vehicle[at[np.argsort(offsets[at], kind="stable")]]
+                _, first = np.unique(arrivals, return_index=True)
+                first_seen += arrivals[np.sort(first)].tolist()
+                seen[arrivals] = True
+            rank = rank_lookup[cids]
+            bounds = [0, *(np.flatnonzero(rank[1:] != rank[:-1]) + 1).tolist(), len(cids)]
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                r = int(rank[a])
+                ms = _loads_many(datas[a:b])
+                if r == _FORMATION_RANK:
+                    formation += zip(times[a:b].tolist(), [topic_of[c] for c in cids[a:b].tolist()], ms)
+                elif r == _COORD_RANK:
+                    stages += [(t, str(m.get("stage", ""))) for t, m in zip(times[a:b].tolist(), ms)]
+                else:
+                    kind = _VEHICLE_KINDS[r]
+                    columns[kind].add(kind, vehicle[a:b], times[a:b], ms)
+    series = {sysids[v]: VehicleLog(sysids[v]) for v in first_seen}
+    for kind, column in columns.items():
+        for v, found in enumerate(column.split(kind, len(sysids))):
+            if found is not None:
+                s = getattr(series[sysids[v]], _SERIES_OF_KIND[kind])
+                s.log_t, s.boot_ms, s.rows = found
     stages.sort(key=lambda st: st[0])
     formation.sort(key=lambda rec: rec[0])  # stable: file order within one log time
     config = outcome = None

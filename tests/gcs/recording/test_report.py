@@ -168,3 +168,52 @@ def test_a_chunk_whose_index_does_not_match_its_records_is_walked(synth_log, tmp
     assert calls
     monkeypatch.setattr(logread, "_indexed", lambda *a: None)  # as without message indexes
     assert list(logread.scan_messages(synth_log.path, ids)) == walked
+
+
+def _batches(path, ranks):
+    from gcs.recording import logread
+
+    stream, reader = logread.open_reader(path)
+    with stream:
+        summary = reader.get_summary()
+        return [
+            (cids.tolist(), times.tolist(), offsets.tolist(), [bytes(d) for d in datas])
+            for cids, times, offsets, datas in logread.scan_batches(stream, summary, ranks, path)
+        ]
+
+
+def test_the_batches_hold_the_scans_messages_grouped_by_rank(synth_log, monkeypatch):
+    """scan_batches: per chunk, the messages scan_messages gives, ordered by their channel's rank and
+    then in file order; a chunk walked record by record (no usable index) gives the same batches."""
+    from gcs.recording import logread
+
+    ids = sorted(_channels(synth_log.path, "/"))
+    ranks = {cid: (cid * 7) % 3 for cid in ids}  # ranks that interleave the channels
+    batches = _batches(synth_log.path, ranks)
+    assert len(batches) > 1
+    for cids, _, offsets, _ in batches:
+        keys = [(ranks[c], o) for c, o in zip(cids, offsets)]
+        assert keys == sorted(keys)
+    in_file_order = [
+        (c, t, d) for _, _, c, t, d in sorted((k, o, c, t, d) for k, b in enumerate(batches) for c, t, o, d in zip(*b))
+    ]
+    assert in_file_order == list(logread.scan_messages(synth_log.path, set(ids)))
+    monkeypatch.setattr(logread, "_indexed_batch", lambda *a: None)  # as without message indexes
+    assert _batches(synth_log.path, ranks) == batches
+
+
+def test_a_batch_whose_index_does_not_match_its_records_is_refused(synth_log):
+    """_indexed_batch: records one byte off from where the index says are refused (the chunk is walked)."""
+    import zstandard
+
+    from gcs.recording import logread
+    from gcs.recording.recover import _chunk_records
+
+    stream, reader = logread.open_reader(synth_log.path)
+    with stream:
+        ci = sorted(reader.get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[0]
+        stream.seek(ci.chunk_start_offset)
+        raw = memoryview(_chunk_records(memoryview(stream.read(ci.chunk_length))[9:], zstandard.ZstdDecompressor()))
+        wanted = list(ci.message_index_offsets.items())
+        assert logread._indexed_batch(stream, ci, wanted, raw) is not None
+        assert logread._indexed_batch(stream, ci, wanted, raw[1:]) is None
