@@ -41,6 +41,7 @@ import json
 import math
 import operator
 import re
+from array import array
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -154,6 +155,15 @@ def _loads_many(datas: list) -> list:
     return out
 
 
+def _floats(values: list) -> np.ndarray:
+    """``np.asarray(values, dtype=float)`` (None as NaN), through ``array`` when every value is a number
+    (a sixth of NumPy's cost per item)."""
+    try:
+        return np.frombuffer(array("d", values), dtype=float)
+    except TypeError:  # None (a NaN the recorder wrote as null) or another type: NumPy converts
+        return np.asarray(values, dtype=float)
+
+
 # A kind's row values: the fields of its records, or the landed state and the poses (see _Column.add).
 _ROW_FIELDS = {
     "ATTITUDE": ("roll", "pitch", "yaw"),
@@ -213,14 +223,14 @@ class _Column:
         order = np.argsort(vehicle, kind="stable")
         counts = np.bincount(vehicle, minlength=n_vehicles)
         log_t = np.concatenate(self.log_t).astype(np.int64)[order]
-        boot = np.asarray(self.boot_ms, dtype=float)[order]
+        boot = _floats(self.boot_ms)[order]
         if kind == "pose" or kind == "reference" or kind == "EXTENDED_SYS_STATE":
             rows: Any = [self.rows[i] for i in order.tolist()]
         else:
             width = 4 if kind == "ATTITUDE_TARGET" else 3
             rows = np.empty((len(vehicle), width))
             for i in range(width):
-                rows[:, i] = np.asarray(self.values[i], dtype=float)
+                rows[:, i] = _floats(self.values[i])
             rows = rows[order]
         at = 0
         for v, k in enumerate(counts.tolist()):
