@@ -3,6 +3,6 @@
 Pure functions over bytes: no sockets, no clocks. See :mod:`mavwire.wire`.
 """
 
-from mavwire.wire import WireFrame, WireLayout, encode_v2, layouts_of, split_v2
+from mavwire.wire import WireFrame, WireLayout, decode_one_v2, encode_v2, layouts_of, split_v2
 
-__all__ = ["WireLayout", "WireFrame", "encode_v2", "layouts_of", "split_v2"]
+__all__ = ["WireLayout", "WireFrame", "decode_one_v2", "encode_v2", "layouts_of", "split_v2"]

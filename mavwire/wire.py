@@ -308,38 +308,60 @@ def _decoder_of(layout: WireLayout) -> Callable[[bytes, int], dict[str, Any]]:
     return lambda buf, offset: to_fields(unpack(buf[offset : offset + size]))
 
 
+def _frame_at(data: bytes, i: int, n: int, rx: dict[bytes, tuple]) -> tuple | None:
+    """The frame starting at ``data[i]`` (``n = len(data)``) if it is whole, valid, unsigned MAVLink 2
+    of a known id (``rx``: :func:`_rx_table`): ``(end, layout, seq, sysid, compid, fields)``; else None.
+
+    One header unpack, the CRC, one generated decode of the payload (read in place unless truncated).
+    """
+    if n - i < HEADER_LEN_V2 + CRC_LEN:
+        return None  # too short
+    magic, mlen, incompat, _, seq, sysid, compid, msgid = _HEAD_RX.unpack_from(data, i)
+    if magic != MAGIC_V2 or incompat:
+        return None  # not MAVLink 2, or signed / unknown incompatibility flags
+    body_end = i + HEADER_LEN_V2 + mlen
+    end = body_end + CRC_LEN
+    if end > n:
+        return None
+    entry = rx.get(msgid)
+    if entry is None:
+        return None
+    layout, crc_extra, size, decode = entry
+    if _mcrf4xx(crc_extra, _mcrf4xx(data[i + 1 : body_end])) != data[body_end] | (data[body_end + 1] << 8):
+        return None
+    if mlen < size:  # truncated trailing zeros restored
+        fields = decode(data[i + HEADER_LEN_V2 : body_end] + _ZEROS[size - mlen], 0)
+    else:  # a newer dialect's extensions we do not know (mlen > size) are ignored, as pymavlink does
+        fields = decode(data, i + HEADER_LEN_V2)
+    return end, layout, seq, sysid, compid, fields
+
+
 def split_v2(data: bytes, table: Mapping[int, WireLayout]) -> list[WireFrame] | None:
     """Every frame of ``data`` if it is nothing but whole, valid, unsigned MAVLink 2 frames of known ids.
 
-    ``None`` otherwise (the caller then parses ``data`` the slow, general way). Per frame: one header
-    unpack, the CRC, one generated decode of the payload (read in place unless truncated).
+    ``None`` otherwise (the caller then parses ``data`` the slow, general way).
     """
     rx = _rx_table(table)
     frames: list[WireFrame] = []
     append = frames.append
-    head = _HEAD_RX.unpack_from
     n = len(data)
     i = 0
     while i < n:
-        if n - i < HEADER_LEN_V2 + CRC_LEN:
-            return None  # too short
-        magic, mlen, incompat, _, seq, sysid, compid, msgid = head(data, i)
-        if magic != MAGIC_V2 or incompat:
-            return None  # not MAVLink 2, or signed / unknown incompatibility flags
-        body_end = i + HEADER_LEN_V2 + mlen
-        end = body_end + CRC_LEN
-        if end > n:
+        got = _frame_at(data, i, n, rx)
+        if got is None:
             return None
-        entry = rx.get(msgid)
-        if entry is None:
-            return None
-        layout, crc_extra, size, decode = entry
-        if _mcrf4xx(crc_extra, _mcrf4xx(data[i + 1 : body_end])) != data[body_end] | (data[body_end + 1] << 8):
-            return None
-        if mlen < size:  # truncated trailing zeros restored
-            fields = decode(data[i + HEADER_LEN_V2 : body_end] + _ZEROS[size - mlen], 0)
-        else:  # a newer dialect's extensions we do not know (mlen > size) are ignored, as pymavlink does
-            fields = decode(data, i + HEADER_LEN_V2)
+        end, layout, seq, sysid, compid, fields = got
         append(WireFrame(layout, sysid, compid, seq, fields, data[i:end]))
         i = end
     return frames
+
+
+def decode_one_v2(data: bytes, table: Mapping[int, WireLayout]) -> tuple[WireLayout, int, int, int, dict] | None:
+    """``(layout, seq, sysid, compid, fields)`` of ``data`` if it is exactly one frame :func:`split_v2`
+    would take; None otherwise (most datagrams from a ground station hold one message: no list, no
+    :class:`WireFrame`)."""
+    n = len(data)
+    got = _frame_at(data, 0, n, _rx_table(table))
+    if got is None or got[0] != n:
+        return None
+    return got[1:]

@@ -34,17 +34,11 @@ from enum import Enum
 from types import ModuleType
 from typing import Any, Callable, Mapping, NamedTuple
 
-from fastcrc import crc16
-
-from mavwire import encode_v2, layouts_of, split_v2
+from mavwire import decode_one_v2, encode_v2, layouts_of, split_v2
 from mavwire.framepack import FrameKind
-from mavwire.wire import CRC_LEN, HEADER_LEN_V2, MAGIC_V2
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
-_mcrf4xx = crc16.mcrf4xx  # MAVLink's CRC-16/MCRF4XX, the C one mavwire uses
-_CRC_EXTRA_BYTE = tuple(bytes((i,)) for i in range(256))
-_FRAME_OVERHEAD_BYTES = HEADER_LEN_V2 + CRC_LEN
 """An unsigned MAVLink 2 frame's bytes besides its payload."""
 
 
@@ -303,33 +297,13 @@ class PeerDecoder:
         return out
 
     def _one_frame(self, data: bytes) -> Inbound | None:
-        """``data`` decoded if it is exactly one whole, valid, unsigned MAVLink 2 frame of a known id;
-        None otherwise.
-
-        The one-frame case of :func:`mavwire.split_v2`, with its checks (magic, no incompatibility
-        flags, length, known id, CRC) and its result, without the loop and the
-        :class:`~mavwire.WireFrame` it builds per frame (most datagrams from a ground station hold
-        one message).
-        """
-        n = len(data)
-        if n < _FRAME_OVERHEAD_BYTES or n != data[1] + _FRAME_OVERHEAD_BYTES or data[0] != MAGIC_V2 or data[2]:
+        """``data`` decoded if it is exactly one whole, valid, unsigned MAVLink 2 frame of a known id
+        (:func:`mavwire.decode_one_v2`); None otherwise."""
+        got = decode_one_v2(data, self._codec._layouts)
+        if got is None:
             return None
-        layout = self._codec._layouts.get(data[7] | (data[8] << 8) | (data[9] << 16))
-        if layout is None:
-            return None
-        body_end = n - CRC_LEN
-        if _mcrf4xx(_CRC_EXTRA_BYTE[layout.crc_extra], _mcrf4xx(data[1:body_end])) != data[body_end] | (
-            data[body_end + 1] << 8
-        ):
-            return None
-        payload = data[HEADER_LEN_V2:body_end]
-        size = layout.size
-        mlen = n - _FRAME_OVERHEAD_BYTES
-        if mlen < size:  # MAVLink 2 truncation of trailing zeros, or an older sender's lack of extensions
-            payload += bytes(size - mlen)
-        elif mlen > size:  # a newer dialect's extensions we do not know: ignored, as split_v2 does
-            payload = payload[:size]
-        return Inbound(layout.name, layout.msgid, layout.to_fields(layout.unpack(payload)), data[5], data[6], False)
+        layout, _seq, sysid, compid, fields = got
+        return Inbound(layout.name, layout.msgid, fields, sysid, compid, False)
 
     def _reset(self) -> None:
         mav = self._mav
