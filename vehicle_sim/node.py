@@ -78,6 +78,7 @@ from vehicle_sim.autopilots.base import (
     VehicleView,
 )
 from vehicle_sim.behaviours import (
+    BehaviourSetpoint,
     LimitArrays,
     RtlPhase,
     hold_setpoint,
@@ -194,6 +195,14 @@ def _kernel_vec(a) -> np.ndarray:
     if type(a) is np.ndarray and a.dtype is _F64 and a.flags.writeable and a.flags.c_contiguous:
         return a
     return np.array(a, dtype=np.float64)
+
+
+def _behaviour_target(sp: BehaviourSetpoint, row: int) -> tuple[SetpointTarget, tuple[float, float, float]]:
+    """Row ``row`` of a behaviour's setpoint as the smoother's command and its speed limits."""
+    return (
+        SetpointTarget(sp.pos_ned_m[row], sp.vel_ned_mps[row], sp.acc_ned_mps2[row], math.nan, math.nan),
+        tuple(sp.limits_mps[row].tolist()),
+    )
 
 
 class SmootherBank:
@@ -1150,35 +1159,60 @@ class VehicleNode:
             return Behaviour.TAKEOFF
         return self.mode.behaviour
 
+    def _command_kind(self) -> Behaviour:
+        """Where this tick's command comes from: EXTERNAL (the external target), TAKEOFF, LAND, RTL or
+        HOLD (the behaviour's own setpoint; also an external mode without a target, or a landed
+        vehicle whose personality does not take off on setpoints)."""
+        behaviour = self.effective_behaviour()
+        if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
+            if not (self.landed and not self.ap.setpoints_lift_off()):
+                return Behaviour.EXTERNAL
+        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
+            return Behaviour.TAKEOFF
+        if behaviour is Behaviour.LAND or behaviour is Behaviour.RTL:
+            return behaviour
+        return Behaviour.HOLD
+
     def _behaviour_command(self):
         """(target in local NED with NaN = free, speed limits) for the current behaviour."""
         limits = self.ap.motion_limits()
-        behaviour = self.effective_behaviour()
-        if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
-            on_ground_hold = self.landed and not self.ap.setpoints_lift_off()
-            if not on_ground_hold:
-                return self.target, (limits.horizontal_mps, limits.up_mps, limits.down_mps)
+        kind = self._command_kind()
+        if kind is Behaviour.EXTERNAL:
+            return self.target, (limits.horizontal_mps, limits.up_mps, limits.down_mps)
         cached = self._limit_arrays
         if cached is None or cached[0] is not limits:
             cached = self._limit_arrays = (limits, LimitArrays.of([limits]))
         lim = cached[1]
         pos = self._snap().pos_ned[None]
         landed = np.array([self.landed])
-        if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
+        if kind is Behaviour.TAKEOFF:
             sp = takeoff_setpoint(self._takeoff_target_ned[None], lim)
-        elif behaviour is Behaviour.LAND:
+        elif kind is Behaviour.LAND:
             sp = land_setpoint(self._hold_ned[None], pos, self.home_ned[None], landed, lim)
-        elif behaviour is Behaviour.RTL:
+        elif kind is Behaviour.RTL:
             phase, sp = rtl_setpoint(
                 np.array([self.rtl_phase]), pos, self._hold_ned[None], self.home_ned[None], landed, lim
             )
             self.rtl_phase = RtlPhase(int(phase[0]))
         else:
             sp = hold_setpoint(self._hold_ned[None], pos, landed, lim)
-        return (
-            SetpointTarget(sp.pos_ned_m[0], sp.vel_ned_mps[0], sp.acc_ned_mps2[0], math.nan, math.nan),
-            tuple(sp.limits_mps[0].tolist()),
-        )
+        return _behaviour_target(sp, 0)
+
+    def batched_behaviour(self) -> Behaviour | None:
+        """The autonomous behaviour (TAKEOFF, LAND or HOLD) this tick's command comes from, when the
+        runner may work out the setpoints of all such vehicles at once (:meth:`follow_behaviour`);
+        None: :meth:`prepare_step`'s own path (disarmed, lockstep, an external target, RTL, a vehicle
+        spawned away from its start point)."""
+        if self.lockstep is not None or not self.armed or not self._spawn_is_start:
+            return None
+        kind = self._command_kind()
+        return None if kind is Behaviour.EXTERNAL or kind is Behaviour.RTL else kind
+
+    def follow_behaviour(self, sp: BehaviourSetpoint, row: int) -> None:
+        """:meth:`prepare_step` with its behaviour's setpoint in row ``row`` of ``sp`` (worked out by the
+        runner for all the vehicles of the behaviour, :meth:`batched_behaviour`)."""
+        cmd, limits = _behaviour_target(sp, row)
+        self._smooth(cmd, limits, self._dt_position_s)
 
     # ================================================================== reference smoother
     def _command_arrays(self, cmd: SetpointTarget) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1239,15 +1273,13 @@ class VehicleNode:
         written into the smoother's row if it changed; True then, and the runner fills the row's
         per-tick inputs for all such vehicles at once (:meth:`SmootherBank.follow_external`). False
         (nothing done): any other case, for :meth:`prepare_step`."""
-        if self.lockstep is not None or not self.armed or self._guided_takeoff or not self._spawn_is_start:
+        if self.lockstep is not None or not self.armed or not self._spawn_is_start:
+            return False
+        if self._command_kind() is not Behaviour.EXTERNAL:
             return False
         target = self.target
-        ap = self.ap
-        mode = self.mode
-        if target is None or mode.behaviour is not Behaviour.EXTERNAL or not ap.accepts_setpoints_in(mode):
-            return False
-        limits = ap.motion_limits()
-        if limits.target_shaping is not None or (not ap.setpoints_lift_off() and self.landed):
+        limits = self.ap.motion_limits()
+        if limits.target_shaping is not None:
             return False
         self._write_command_row(
             target, (limits.horizontal_mps, limits.up_mps, limits.down_mps), False, limits.yaw_rate_radps

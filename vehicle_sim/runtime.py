@@ -37,6 +37,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from vehicle_sim.autopilots.base import Behaviour
+from vehicle_sim.behaviours import LimitArrays, hold_setpoint, land_setpoint, takeoff_setpoint
 from vehicle_sim.estimates import YAW, estimate_table
 from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode
 from vehicle_sim.services.telemetry_batch import TelemetryBatch
@@ -188,15 +190,20 @@ class Runner:
         if batched:
             following: list[int] = []  # the nodes following external targets: their rows' inputs at once
             disarmed: list[int] = []  # the disarmed ones: their rows reset at once
+            behaving: dict[Behaviour, list[int]] = {}  # take-off, land, hold: each one's setpoints at once
             for k, node in enumerate(self.nodes):
                 if node.prepare_external():
                     following.append(k)
                 elif node.prepare_disarmed():
                     disarmed.append(k)
+                elif (kind := node.batched_behaviour()) is not None:
+                    behaving.setdefault(kind, []).append(k)
                 else:
                     node.prepare_step()
             if following:
                 self._follow_external(following)
+            for kind, ks in behaving.items():
+                self._follow_behaviour(kind, ks)
             if disarmed:
                 ks = np.array(disarmed, dtype=np.int64)
                 index = self._node_index[ks]
@@ -232,6 +239,26 @@ class Runner:
         if spans is not None:
             for key, dt in zip(TICK_PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
                 spans[key] = spans.get(key, 0.0) + dt
+
+    def _follow_behaviour(self, kind: Behaviour, ks: list[int]) -> None:
+        """The nodes ``ks`` (positions in :attr:`nodes`) flying behaviour ``kind`` (TAKEOFF, LAND or
+        HOLD): its setpoints for all of them in one call of :mod:`vehicle_sim.behaviours`, then each
+        node's smoother row (VehicleNode.follow_behaviour)."""
+        nodes = [self.nodes[k] for k in ks]
+        lim = LimitArrays.of([node.ap.motion_limits() for node in nodes])
+        if kind is Behaviour.TAKEOFF:
+            sp = takeoff_setpoint(np.array([node._takeoff_target_ned for node in nodes]), lim)
+        else:
+            table = self._estimates.at(self.batch.step_count)
+            pos = table.pos_ned_m[self._node_index[np.array(ks, dtype=np.int64)]]
+            landed = np.array([node.landed for node in nodes])
+            hold = np.array([node._hold_ned for node in nodes])
+            if kind is Behaviour.LAND:
+                sp = land_setpoint(hold, pos, np.array([node.home_ned for node in nodes]), landed, lim)
+            else:
+                sp = hold_setpoint(hold, pos, landed, lim)
+        for row, node in enumerate(nodes):
+            node.follow_behaviour(sp, row)
 
     def _follow_external(self, following: list[int]) -> None:
         """The smoother rows of the nodes ``following`` (positions in :attr:`nodes`) that follow their

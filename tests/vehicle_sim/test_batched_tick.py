@@ -107,3 +107,76 @@ def test_frame_kind_rejects_what_it_cannot_pack():
         FrameKind.of(
             "ATTITUDE", cls.id, cls.crc_extra, cls.unpacker.format, tuple(cls.ordered_fieldnames), (("nope", 0),)
         )
+
+
+MAV_CMD_NAV_LAND = 21
+
+
+def _take_off_hold_and_land(profile: str, batched: bool):
+    """Four vehicles armed, taken off, holding, landed and disarmed through MAVLink commands: every
+    datagram each sent (by sysid, in order), their heights after the climb and at the end, and their
+    armed states."""
+    bench = _node_tick()
+    dialect = common if profile == "px4" else ardupilotmega
+    gcs = bench.Gcs(dialect)
+    runner = bench.build_runner(4, gcs.port, profile)
+    runner.batched = batched
+    try:
+        for node in runner.nodes:
+            gcs.addr[node.sysid] = node.sessions[0].transport.local_address
+        # Each vehicle's datagrams in order (the order of datagrams across vehicles within a tick may
+        # differ: a node's STATUSTEXT goes out with its state machine, its telemetry after every node's).
+        sent: dict[int, list[bytes]] = {}
+
+        def drain() -> None:
+            while True:
+                try:
+                    data, _ = gcs.sock.recvfrom(65535)
+                except BlockingIOError:
+                    return
+                sent.setdefault(data[5], []).append(data)  # the first frame's sysid
+
+        per_s = int(round(1.0 / runner.tick_s))
+
+        def run(seconds: float) -> None:
+            for k in range(int(round(seconds * per_s))):
+                if k % per_s == 0:
+                    for sysid in gcs.addr:
+                        gcs.send(sysid, common.MAVLink_heartbeat_message(bench.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
+                runner.tick()
+                drain()
+
+        def command(cmd: int, *params: float) -> None:
+            p = list(params) + [0.0] * (7 - len(params))
+            for sysid in gcs.addr:
+                gcs.send(sysid, common.MAVLink_command_long_message(sysid, 1, cmd, 0, *p))
+            run(0.05)
+
+        run(0.5)
+        for name, hz in bench.TELEMETRY_RATES_HZ:  # the ground station's stream requests, fast ones at 50 Hz
+            msgid = float(common.__dict__[f"MAVLINK_MSG_ID_{name}"])
+            command(bench.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / (50.0 if hz >= 10.0 else hz))
+        if profile == "ardupilot":
+            command(bench.MAV_CMD_DO_SET_MODE, 1.0, float(bench.ARDUPILOT_GUIDED))
+        command(bench.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        command(bench.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0)
+        run(8.0)  # the climb, then holding
+        climbed = [-float(node.pos_ned()[2]) for node in runner.nodes]
+        command(MAV_CMD_NAV_LAND)
+        run(10.0)  # down, landed, disarmed
+        heights = [-float(node.pos_ned()[2]) for node in runner.nodes]
+        return sent, climbed, heights, [node.armed for node in runner.nodes]
+    finally:
+        runner.close()
+        gcs.sock.close()
+
+
+@pytest.mark.parametrize("profile", ["px4", "ardupilot"])
+def test_batched_behaviours_send_the_bytes_the_nodes_send_on_their_own(profile):
+    batched = _take_off_hold_and_land(profile, batched=True)
+    alone = _take_off_hold_and_land(profile, batched=False)
+    assert batched == alone
+    sent, climbed, heights, armed = batched
+    assert sorted(sent) == [1, 2, 3, 4] and min(len(d) for d in sent.values()) > 500
+    assert min(climbed) > 0.8  # every vehicle took off and held ...
+    assert max(heights) < 0.3 and not any(armed)  # ... then landed and disarmed
