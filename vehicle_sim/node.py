@@ -1159,14 +1159,26 @@ class VehicleNode:
             return Behaviour.TAKEOFF
         return self.mode.behaviour
 
+    def _follows_target(self) -> bool:
+        """This tick's command is the external target: the mode takes setpoints, a target is set, and
+        the vehicle is in the air or its personality takes off on setpoints (checked in the order
+        cheapest first: every tick of every vehicle asks)."""
+        ap, mode = self.ap, self.mode
+        return (
+            self.target is not None
+            and not self._guided_takeoff
+            and mode.behaviour is Behaviour.EXTERNAL
+            and ap.accepts_setpoints_in(mode)
+            and (ap.setpoints_lift_off() or not self.landed)
+        )
+
     def _command_kind(self) -> Behaviour:
         """Where this tick's command comes from: EXTERNAL (the external target), TAKEOFF, LAND, RTL or
         HOLD (the behaviour's own setpoint; also an external mode without a target, or a landed
         vehicle whose personality does not take off on setpoints)."""
+        if self._follows_target():
+            return Behaviour.EXTERNAL
         behaviour = self.effective_behaviour()
-        if behaviour is Behaviour.EXTERNAL and self.target is not None and self.ap.accepts_setpoints_in(self.mode):
-            if not (self.landed and not self.ap.setpoints_lift_off()):
-                return Behaviour.EXTERNAL
         if behaviour is Behaviour.TAKEOFF and self._takeoff_target_ned is not None:
             return Behaviour.TAKEOFF
         if behaviour is Behaviour.LAND or behaviour is Behaviour.RTL:
@@ -1275,7 +1287,7 @@ class VehicleNode:
         (nothing done): any other case, for :meth:`prepare_step`."""
         if self.lockstep is not None or not self.armed or not self._spawn_is_start:
             return False
-        if self._command_kind() is not Behaviour.EXTERNAL:
+        if not self._follows_target():
             return False
         target = self.target
         limits = self.ap.motion_limits()
