@@ -172,8 +172,9 @@ _RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
 _MESSAGE_FIELDS = struct.Struct("<HIQ")  # channel id, sequence, log time (after the record head)
 
 
-def _walk(raw: memoryview, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
-    """Every wanted message of a chunk's records, visiting each record."""
+def _message_records(raw: memoryview, channel_ids) -> Iterator[tuple[int, int, int, int]]:
+    """``(channel id, log time, record offset, record length)`` of every wanted message record of a
+    chunk's records, visiting each record."""
     from gcs.recording.mcap_writer import OP_MESSAGE
 
     unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
@@ -183,8 +184,14 @@ def _walk(raw: memoryview, channel_ids: set[int]) -> Iterator[tuple[int, int, by
         if op == OP_MESSAGE:
             cid, _seq, log_time = unpack_msg(raw, pos + 9)
             if cid in channel_ids:
-                yield cid, log_time, bytes(raw[pos + 9 + 22 : pos + 9 + n])
+                yield cid, log_time, pos, n
         pos += 9 + n
+
+
+def _walk(raw: memoryview, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    """Every wanted message of a chunk's records, visiting each record."""
+    for cid, log_time, pos, n in _message_records(raw, channel_ids):
+        yield cid, log_time, bytes(raw[pos + _MESSAGE_DATA_AT : pos + 9 + n])
 
 
 def _indexed(stream, ci, wanted: list[tuple[int, int]], raw: memoryview) -> list[tuple[int, int, bytes]] | None:
@@ -280,21 +287,12 @@ def _indexed_batch(stream, ci, wanted: list[tuple[int, int]], raw: memoryview):
 
 def _walked_batch(raw: memoryview, channel_ids):
     """:func:`_indexed_batch`'s answer from a walk over every record (a chunk without usable indexes)."""
-    from gcs.recording.mcap_writer import OP_MESSAGE
-
-    unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
     cids, times, offsets, datas = [], [], [], []
-    pos, end = 0, len(raw)
-    while pos + 9 <= end:
-        op, n = unpack_head(raw, pos)
-        if op == OP_MESSAGE:
-            cid, _seq, log_time = unpack_msg(raw, pos + 9)
-            if cid in channel_ids:
-                cids.append(cid)
-                times.append(log_time)
-                offsets.append(pos)
-                datas.append(raw[pos + _MESSAGE_DATA_AT : pos + 9 + n])
-        pos += 9 + n
+    for cid, log_time, pos, n in _message_records(raw, channel_ids):
+        cids.append(cid)
+        times.append(log_time)
+        offsets.append(pos)
+        datas.append(raw[pos + _MESSAGE_DATA_AT : pos + 9 + n])
     return (
         np.array(cids, dtype=np.int64),
         np.array(times, dtype=np.uint64),

@@ -3,26 +3,18 @@ result files in bench/results/ give, so no figure in them can drift from its fil
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.benchmodules import load_bench
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _summarize():
-    spec = importlib.util.spec_from_file_location("bench_summarize", ROOT / "bench" / "summarize.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-summarize = _summarize()
+summarize = load_bench("summarize.py")
 
 
 @pytest.mark.parametrize("path", [ROOT / "bench" / "README.md", ROOT / "README.md"], ids=["bench", "top"])

@@ -3,26 +3,17 @@ nodes send on their own, to the byte, over the real MAVLink stack."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega, common
 
 from mavwire import encode_v2, layouts_of
 from mavwire.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.benchmodules import load_bench
 
 
 def _node_tick():
-    spec = importlib.util.spec_from_file_location("node_tick_bench", ROOT / "bench" / "node_tick.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("node_tick.py")
 
 
 @pytest.mark.parametrize("profile", ["px4", "ardupilot"])
