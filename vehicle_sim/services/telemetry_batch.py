@@ -179,8 +179,8 @@ class TelemetryBatch:
         self._table = estimate_table(batch, est)
         kinds: list[FrameKind] = []
         base_of: dict[int, int] = {}
-        self._covered: list[bool] = []
-        self._kind_base: list[int] = []
+        covered_of: list[bool] = []
+        kind_base: list[int] = []
         for node in nodes:
             codec = node.links[0].session.codec if len(node.links) == 1 else None
             covered = (
@@ -199,14 +199,14 @@ class TelemetryBatch:
                     base_of[key] = len(kinds)
                     kinds.extend(codec.frame_kind(name, COLUMNS[name]) for name in FAST_MESSAGES)
                 base = base_of[key]
-            self._covered.append(covered)
-            self._kind_base.append(base)
+            covered_of.append(covered)
+            kind_base.append(base)
         self._tables = kind_tables(kinds) if kinds else None
         self._fast = frozenset(FAST_MESSAGES)
         self._message_of = {name: j for j, name in enumerate(FAST_MESSAGES)}
         self._codes_of: dict[tuple[str, ...], tuple[int, ...] | None] = {}
         """Per due list seen: its messages' codes if all are fast ones, else None."""
-        self._kind_base_arr = np.array(self._kind_base, np.int64)
+        self._kind_base_arr = np.array(kind_base, np.int64)
         n = len(nodes)
         self._index = np.array([node.index for node in nodes], np.int64)
         self._row = np.array([node._ref.row for node in nodes], np.int64)
@@ -224,7 +224,7 @@ class TelemetryBatch:
                 node.ap.streams_need_inbound,
                 node.ap.reports_received_target(),
             )
-            for node, covered in zip(nodes, self._covered)
+            for node, covered in zip(nodes, covered_of)
         ]
         self._t_s = np.zeros(n)
         self._received = np.zeros(n, np.bool_)
