@@ -79,10 +79,16 @@ class ScaledClock:
 #: A source whose time steps back by more than this has rebooted (smaller steps are
 #: message types stamped at slightly different instants).
 _REBOOT_BACKSTEP_S = 5.0
-#: In lockstep, wall seconds a vehicle must be silent before the clock goes on without it: below the
-#: simulators' own wait for a setpoint (``vehicle-sim run --lockstep-timeout``, 0.25 s), so a dead
-#: vehicle is left out before the others give up waiting and fly on without setpoints.
-LOCKSTEP_STALE_WALL_S = 0.2
+#: In lockstep, the wall seconds the simulators ``gcs run`` starts wait for a setpoint before they fly
+#: on without it (``vehicle-sim run --lockstep-timeout``). Waiting costs wall time only (the simulation
+#: is held meanwhile), so it is long enough that a loaded machine's stall of the ground station (a few
+#: tenths of a second were seen) does not let the vehicles run on and change the flight; a ground
+#: station that died is still given up on within seconds.
+LOCKSTEP_RELEASE_WALL_S = 2.0
+#: In lockstep, wall seconds a vehicle must be silent before the clock goes on without it: below
+#: :data:`LOCKSTEP_RELEASE_WALL_S`, so a dead vehicle is left out before the others give up waiting
+#: and fly on without setpoints, and above a stall of a loaded machine, so a live one is not.
+LOCKSTEP_STALE_WALL_S = 1.5
 
 #: A time within this of the awaited one counts as reached (sums of setpoint periods and of
 #: millisecond stamps differ in the last bits; in lockstep both sides would wait for the other).

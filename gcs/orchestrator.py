@@ -51,7 +51,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from clikit.errors import UserError
-from gcs.clock import LogTimeNs, SimulationClock
+from gcs.clock import LOCKSTEP_RELEASE_WALL_S, LogTimeNs, SimulationClock
 from gcs.flight import FlightResult, FlightRunner, FlightTimeouts, Progress
 from gcs.link import Link
 from gcs.mission import Autopilot, Controller, Mission, WindIntensity
@@ -237,6 +237,7 @@ def vehicle_args(
         args += ["--signing-key", str(signing_key_file)]
     if lockstep_window_ms is not None:
         args += ["--lockstep", "--lockstep-window-ms", f"{lockstep_window_ms:g}"]
+        args += ["--lockstep-timeout", f"{LOCKSTEP_RELEASE_WALL_S:g}"]
         if lockstep_pipeline is not None:
             args += ["--lockstep-pipeline", str(int(lockstep_pipeline))]
     return args

@@ -4,8 +4,11 @@
 loopback) with the IB controller, calm and with light Dryden turbulence (the thesis's
 "wind": no intensity given, no mean wind), faster than real time. Asserts convergence to
 the triangle of side ``d_near`` at 5 m and the IB position targets (Tables 5.2 /
-5.3). ``bench/thesis.py`` flies the full matrix. The calm run is the test session's shared flight
-(tests/gcs/real_run.py, the same options with a 2 cm convergence tolerance and the live view on),
+5.3). ``bench/thesis.py`` flies the full matrix. The windy flight's ground station is
+stopped (SIGSTOP) for 0.5 s of wall time three times mid-flight, as a loaded machine stalls it:
+in lockstep the vehicles wait for it (their logs say they never flew on without it) and the
+flight is the same. The calm run is the test session's shared flight (tests/gcs/real_run.py,
+the same options with a 2 cm convergence tolerance and the live view on),
 also checked by tests/gcs/recording/test_real_run.py and tests/gcs/test_flight_e2e.py.
 
 Attitude: the targets (<= 0.0035 rad calm, <= 0.006 rad in wind) are NOT met and
@@ -25,8 +28,11 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-m", "gcs"]
 SPEEDUP = 3
 RUN_TIMEOUT_S = 240
+# Ground-station stalls of the windy flight: (wall s after the start, wall s stopped).
+STALLS_WALL_S = ((6.0, 0.5), (9.0, 0.5), (12.0, 0.5))
 # Thesis-reproduction targets, IB, 3 vehicles: (e_X/e_Y m, e_Z m).
 POSITION_TARGETS = {"none": (0.013, 0.02), "light": (0.013, 0.03)}
 # Not the attitude targets (see the module docstring): the measured figure with margin.
@@ -46,7 +54,9 @@ ATTITUDE_BOUND_RAD = 0.04
 pytestmark = [pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(2 * RUN_TIMEOUT_S + 60)]
 
 
-def _fly(out: Path, wind: str) -> dict:
+def _fly(out: Path, wind: str, stalls_wall_s=()) -> dict:
+    """``gcs run`` of the reduced scenario; the ground-station process is stopped for each
+    ``(after_s, for_s)`` of ``stalls_wall_s`` (wall seconds after the start)."""
     cmd = GCS + [
         "run",
         str(ROOT / "missions" / "thesis_3quad.toml"),
@@ -65,15 +75,41 @@ def _fly(out: Path, wind: str) -> dict:
         "--no-figures",
         "-q",
     ]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        start = time.monotonic()
+        for after_s, for_s in stalls_wall_s:
+            time.sleep(max(0.0, start + after_s - time.monotonic()))
+            if proc.poll() is not None:
+                break
+            proc.send_signal(signal.SIGSTOP)
+            time.sleep(for_s)
+            proc.send_signal(signal.SIGCONT)
+        _, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)
+            proc.kill()
+            proc.communicate()
     report_path = out / "report.json"
-    assert report_path.is_file(), f"no report from {' '.join(cmd)}: exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    assert report_path.is_file(), f"no report from {' '.join(cmd)}: exit {proc.returncode}\n{stderr[-3000:]}"
     return {
         "exit": proc.returncode,
         "report": json.loads(report_path.read_text("utf-8")),
         "log": out / "flight.mcap",
-        "stderr": proc.stderr[-3000:],
+        "stderr": stderr[-3000:],
+        "run_ons": _lockstep_run_ons(out),
     }
+
+
+def _lockstep_run_ons(out: Path) -> dict[str, int]:
+    """Per vehicle log, the times the simulator flew on without the ground station's setpoint."""
+    counts = {}
+    for path in sorted(out.glob("vehicle*.log")):
+        found = re.findall(r"ran on without it (\d+) times", path.read_text("utf-8", errors="replace"))
+        assert found, f"{path}: no lockstep summary line"
+        counts[path.name] = int(found[-1])
+    return counts
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +127,13 @@ def runs(tmp_path_factory, real_run):
         "stderr": real_run.output[-3000:],
     }
     # One after the other (the shared flight is over): two fleets at once starve 2 cores.
-    return {"none": calm, "light": _fly(tmp_path_factory.mktemp("thesis") / "light", "light")}
+    return {"none": calm, "light": _fly(tmp_path_factory.mktemp("thesis") / "light", "light", STALLS_WALL_S)}
+
+
+def test_a_stalled_ground_station_is_waited_for(runs):
+    """The windy flight's three 0.5 s stops of the ground station: no simulator flew on without it."""
+    run_ons = runs["light"]["run_ons"]
+    assert len(run_ons) == 3 and set(run_ons.values()) == {0}, run_ons
 
 
 @pytest.mark.parametrize("wind", ["none", "light"])

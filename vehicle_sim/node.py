@@ -876,8 +876,8 @@ class VehicleNode:
             if gate.t0_s is not None and self._flies_by_itself():
                 # Flying by itself (e.g. PX4 armed in HOLD before the switch to OFFBOARD): the stream's
                 # windows end here and the next setpoint starts new ones. Kept, they would be behind the
-                # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (0.25 s
-                # wall) for a release.
+                # vehicle when it takes setpoints again, and it would wait lockstep_release_wall_s (seconds of
+                # wall time) for a release.
                 gate.release()
             if gate.window_ended(self.batch.t_s):
                 self.telemetry.report_time()

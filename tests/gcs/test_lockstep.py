@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.clock import LOCKSTEP_STALE_WALL_S, SimulationClock
+from gcs.clock import LOCKSTEP_RELEASE_WALL_S, LOCKSTEP_STALE_WALL_S, SimulationClock
 from gcs.mission import load_mission
 from gcs.orchestrator import RunOptions, apply_overrides, group_args, lockstep_window_ms, vehicle_args
 
@@ -68,11 +68,12 @@ def test_a_source_left_behind_the_newest_is_realigned_when_it_reports_again():
 
 def test_a_ground_station_stall_does_not_leave_a_healthy_vehicle_out_in_lockstep():
     """A vehicle whose offset puts it 0.5 s behind the newest (first heard later) is not left out at
-    the first report after a 16 ms stall, before its own queued report is read (the clock would jump
-    0.5 s and skip that much of the setpoints). In lockstep a vehicle is left out only
-    after LOCKSTEP_STALE_WALL_S of silence; a dead one still is."""
+    the first report after a stall of the ground station (0.6 s, as seen on a loaded machine), before
+    its own queued report is read (the clock would jump 0.5 s and skip that much of the setpoints).
+    In lockstep a vehicle is left out only after LOCKSTEP_STALE_WALL_S of silence; a dead one still is."""
     clock = SimulationClock(25.0, lead_s=0.0)
-    assert clock.stale_wall_s == LOCKSTEP_STALE_WALL_S < 0.25  # below vehicle-sim's --lockstep-timeout
+    # Below the simulators' wait (gcs run passes it as --lockstep-timeout), above a loaded machine's stall.
+    assert 0.5 <= clock.stale_wall_s == LOCKSTEP_STALE_WALL_S < LOCKSTEP_RELEASE_WALL_S
 
     def now() -> float:
         clock._cached_wall = -float("inf")
@@ -84,7 +85,7 @@ def test_a_ground_station_stall_does_not_leave_a_healthy_vehicle_out_in_lockstep
     for source in (1, 2):
         clock.observe(source, 101.0)
     assert now() == pytest.approx(m + 0.5)
-    time.sleep(0.03)  # a ground-station stall: both silent for 30 ms wall (0.75 s simulated at 25x)
+    time.sleep(0.6)  # a loaded machine's ground-station stall: both silent for 0.6 s wall (15 s simulated at 25x)
     clock.observe(1, 101.02)  # 1's report is read first, 2's is still queued
     assert now() == pytest.approx(m + 0.5)  # 2 still holds the clock
     clock.observe(2, 101.02)
@@ -182,7 +183,9 @@ def test_lockstep_is_on_at_every_speedup_by_default_and_can_be_chosen():
     assert at(1.0, lockstep=True) == pytest.approx(20.0)
     args = vehicle_args(mission, 0, 15000, lockstep_window_ms=20.0)
     assert args[args.index("--lockstep-window-ms") + 1] == "20" and "--lockstep" in args
+    assert float(args[args.index("--lockstep-timeout") + 1]) == LOCKSTEP_RELEASE_WALL_S
     assert "--lockstep" not in vehicle_args(mission, 0, 15000)
+    assert "--lockstep-timeout" not in vehicle_args(mission, 0, 15000)
     grouped = group_args(mission, [0, 1, 2], [15000, 15001, 15002], lockstep_window_ms=20.0)
     assert grouped.count("--lockstep") == 1 and "--count" in grouped and "--lockstep-pipeline" not in grouped
     grouped = group_args(mission, [0, 1, 2], [15000, 15001, 15002], lockstep_window_ms=20.0, lockstep_pipeline=0)
@@ -215,6 +218,7 @@ def test_vehicle_sim_lockstep_options_are_validated():
     with pytest.raises(UserError, match="--lockstep-timeout"):
         parse_options(p.parse_args(["run", "--lockstep", "--lockstep-timeout", "-1"]))
     assert parse_options(p.parse_args(["run", "--lockstep"])).lockstep_pipeline == 2
+    assert parse_options(p.parse_args(["run", "--lockstep"])).lockstep_timeout_s == LOCKSTEP_RELEASE_WALL_S
     assert parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "0"])).lockstep_pipeline == 0
     with pytest.raises(UserError, match="--lockstep-pipeline"):
         parse_options(p.parse_args(["run", "--lockstep", "--lockstep-pipeline", "5"]))

@@ -25,6 +25,10 @@ DEFAULT_HOMES = {
     "ardupilot": (-35.363261, 149.165230, 584.0, 353.0),
 }
 PX4_SITL_BASE_PORT = 14540
+LOCKSTEP_RELEASE_WALL_S = 2.0
+"""``--lockstep-timeout`` default, wall s. The simulation is held while it waits, so the wait costs wall
+time only: long enough that a stall of the ground station on a loaded machine (a few tenths of a
+second) does not let the vehicles fly on without their setpoints and change the flight."""
 LOCKSTEP_PIPELINE = 2
 """``--lockstep-pipeline`` default: each setpoint is applied two windows after the window end it
 answers. On the 5-vehicle thesis mission at 20x (flights of ``bench/speedup.py``) the ground
@@ -216,10 +220,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--lockstep-timeout",
         type=float,
-        default=0.25,
+        default=LOCKSTEP_RELEASE_WALL_S,
         metavar="S",
         help="with --lockstep: wall seconds to wait for the next setpoint before running on without "
-        "it (a ground station that stopped streaming; default 0.25)",
+        f"it (a ground station that stopped streaming; default {LOCKSTEP_RELEASE_WALL_S:g}: the "
+        "simulation is held meanwhile, so a longer wait costs wall time, not a different flight)",
     )
     p.set_defaults(func=run)
 
@@ -255,7 +260,7 @@ class RunOptions:
     """``--lockstep``: the window, simulated seconds (one setpoint period); None: free-running."""
     lockstep_pipeline: int = LOCKSTEP_PIPELINE
     """``--lockstep-pipeline``: windows each setpoint is applied late by (see NodeConfig)."""
-    lockstep_timeout_s: float = 0.25
+    lockstep_timeout_s: float = LOCKSTEP_RELEASE_WALL_S
     """``--lockstep-timeout``: wall seconds to wait for a setpoint before running on."""
     estimator: str = "realistic"
     """``--estimator``: "realistic" (the true state plus a modelled EKF error, SPEC §7.1) or "perfect"."""
