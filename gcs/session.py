@@ -449,18 +449,22 @@ class VehicleSession:
         Loss: no message at all from the autopilot component for
         ``heartbeat_timeout_s`` after its first HEARTBEAT — sets :attr:`lost`
         (cleared by the next message from the autopilot). A ground-station
-        stall is not a link loss: when this loop wakes up late, datagrams that
-        arrived meanwhile may still wait in the socket, so the check waits one
-        more watch period (unless the silence is already twice the timeout).
+        stall is not a link loss, however long: when this loop wakes up late,
+        datagrams that arrived meanwhile may still wait in the socket (and, at a
+        speed-up, a stall of a few tenths of a wall second is seconds of mission
+        time), so the check waits one more watch period. It waits so at most
+        :data:`_LATE_CHECKS_DEFERRED` times in a row, so that a loop that always
+        wakes late still detects a loss.
         """
         period = self.params.heartbeat_period_s
         timeout_s = self.params.heartbeat_timeout_s
         watch_s = min(period, timeout_s / 25.0)
         next_heartbeat_s = self.clock.now_s()
         prev_s = next_heartbeat_s
+        late_in_a_row = 0
         while True:
             now_s = self.clock.now_s()
-            woke_late = now_s - prev_s > 3.0 * watch_s
+            late_in_a_row = late_in_a_row + 1 if now_s - prev_s > 3.0 * watch_s else 0
             prev_s = now_s
             if now_s >= next_heartbeat_s:
                 self.send_heartbeat()
@@ -470,13 +474,16 @@ class VehicleSession:
                 self._last_alive_s is not None
                 and not self.lost.is_set()
                 and silence_s > timeout_s
-                and not (woke_late and silence_s < 2.0 * timeout_s)
+                and not 0 < late_in_a_row <= _LATE_CHECKS_DEFERRED
             ):
                 log.warning("vehicle %d: nothing heard for %.1f s, lost", self.sysid, now_s - self._last_alive_s)
                 self.lost_count += 1
                 self.lost.set()
             await self.clock.sleep(watch_s)
 
+
+#: Link-loss checks in a row that :meth:`VehicleSession.run` defers because its loop woke up late.
+_LATE_CHECKS_DEFERRED = 3
 
 _MAV_PARAM_TYPE_REAL32 = 9
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -93,6 +94,24 @@ def test_telemetry_without_heartbeats_keeps_the_vehicle_alive():
     lost, health = asyncio.run(_with_fake(FakeConfig(), body, params))
     assert not lost
     assert health.heartbeat_age_s > 2.0 and health.silence_s < 1.0
+
+
+def test_a_stall_of_the_ground_station_is_not_a_link_loss():
+    """The whole process stops for three timeouts (a loaded machine; at 10x, 0.3 s of wall time):
+    the vehicle's datagrams are read after it before the session judges the link."""
+    params = SessionParams(heartbeat_timeout_s=1.0)
+
+    async def body(session, fake, clock):
+        await clock.sleep(0.5)
+        time.sleep(clock.wall_s(3.0))  # blocks the event loop: the session, the link and the fake
+        await clock.sleep(1.0)
+        stalled = session.lost_count
+        fake.link_down = True  # a real loss after it is still detected
+        await asyncio.wait_for(session.lost.wait(), 2.0)
+        return stalled, session.lost_count
+
+    stalled, lost_count = asyncio.run(_with_fake(FakeConfig(), body, params))
+    assert stalled == 0 and lost_count == 1
 
 
 def test_link_loss_is_detected_within_the_timeout_and_cleared_when_the_link_returns():
