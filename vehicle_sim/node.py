@@ -245,19 +245,24 @@ class SmootherBank:
         """Row ``row``'s command is written: :meth:`smooth` advances it."""
         self._due.append(row)
 
-    def reset_rows(self, rows: np.ndarray, pos_ned_m: np.ndarray, yaw_ned_rad: np.ndarray) -> None:
-        """:meth:`_RefState.reset` of ``rows`` (int array) at rest at ``pos_ned_m`` ((len(rows), 3)) with
-        heading ``yaw_ned_rad``, all at once (disarmed vehicles: the reference is where they are)."""
+    def reset_rows(
+        self, rows, pos_ned_m, yaw_ned_rad, vel_ned_mps=0.0, acc_ned_mps2=0.0, yaw_rate_ned_radps=0.0
+    ) -> None:
+        """The smoothers of ``rows`` (a row, or an int array of them: all at once, e.g. the disarmed
+        vehicles, whose reference is where they are) at ``pos_ned_m``, ``vel_ned_mps``, ``acc_ned_mps2``
+        (local NED; (3,), or (len(rows), 3)) with heading ``yaw_ned_rad`` and its rate, the jerk/snap
+        stage at rest on them."""
         self.stage_pos[rows] = pos_ned_m
-        self.stage_vel[rows] = 0.0
-        self.stage_acc[rows] = 0.0
+        self.stage_vel[rows] = vel_ned_mps
+        self.stage_acc[rows] = acc_ned_mps2
         self.ref_yaw[rows] = yaw_ned_rad
-        self.ref_yaw_rate[rows] = 0.0
-        self.flat[rows] = 0.0
-        self.flat[rows, 0] = pos_ned_m
+        self.ref_yaw_rate[rows] = yaw_rate_ned_radps
+        flat, out = self.flat, self.out
+        flat[rows] = 0.0
+        out[:, rows] = 0.0
+        for order, stage in enumerate((self.stage_pos, self.stage_vel, self.stage_acc)):
+            flat[rows, order] = out[order, rows] = stage[rows]
         self.first_out[rows] = 0.0
-        self.out[:, rows] = 0.0
-        self.out[0, rows] = pos_ned_m
 
     def follow_external(self, rows: np.ndarray, boot_t_s: np.ndarray, t_s: float, pos_ned_m, vel_ned_mps, on_ground):
         """The per-tick inputs of ``rows`` (int array), whose commands are their vehicles' external
@@ -398,15 +403,8 @@ class _RefState:
 
     def reset(self, pos, vel, acc, yaw: float, yaw_rate: float) -> None:
         """The smoother at ``pos``, ``vel``, ``acc`` (local NED) and ``yaw``, ``yaw_rate``, the jerk/snap
-        stage at rest on it."""
-        b, i = self.bank, self.row
-        b.stage_pos[i], b.stage_vel[i], b.stage_acc[i] = pos, vel, acc
-        b.ref_yaw[i] = float(yaw)
-        b.ref_yaw_rate[i] = float(yaw_rate)
-        b.flat[i] = 0.0
-        b.flat[i, 0], b.flat[i, 1], b.flat[i, 2] = b.stage_pos[i], b.stage_vel[i], b.stage_acc[i]
-        b.first_out[i] = 0.0
-        b.out[:, i] = b.flat[i, :FLAT_ORDER]
+        stage at rest on it (:meth:`SmootherBank.reset_rows` of its row)."""
+        self.bank.reset_rows(self.row, pos, float(yaw), vel, acc, float(yaw_rate))
 
     @property
     def pos(self) -> np.ndarray:
