@@ -108,6 +108,7 @@ def estimate_table(batch: VehicleBatch, estimator: Estimator | None) -> Estimate
 def write_references_kernel(
     rows,
     index,
+    state_index,
     ref_ned,
     ref_yaw_ned,
     ref_yaw_rate_ned,
@@ -133,7 +134,9 @@ def write_references_kernel(
 ) -> None:
     """The smoothers' references (local NED of the estimate; ``ref_ned`` (5, rows, 3) position to snap,
     ``ref_yaw_ned``, ``ref_yaw_rate_ned`` by smoother row) written into the batch's reference arrays
-    (world ENU, by batch index), for smoother rows ``rows`` of vehicles ``index``.
+    (world ENU, by batch index), for smoother rows ``rows`` of vehicles ``index``; each vehicle's
+    estimation errors, rest flag and state (``pos_err_ned_m`` to ``angles``) are row ``state_index`` of
+    theirs (the batch index, or a vehicle's own one-row arrays: :meth:`VehicleNode.finish_step`).
 
     The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus state,
     so tracking the reference shifted by minus the estimation error from the true state is
@@ -145,7 +148,7 @@ def write_references_kernel(
     anywhere is left unwritten and flagged in ``bad`` (its node holds instead).
     """
     for k in range(rows.shape[0]):
-        r, i = rows[k], index[k]
+        r, i, e = rows[k], index[k], state_index[k]
         p0, p1, p2 = ref_ned[0, r, 0], ref_ned[0, r, 1], ref_ned[0, r, 2]
         v0, v1, v2 = ref_ned[1, r, 0], ref_ned[1, r, 1], ref_ned[1, r, 2]
         yaw, yaw_rate = ref_yaw_ned[r], ref_yaw_rate_ned[r]
@@ -159,17 +162,17 @@ def write_references_kernel(
             continue
         bad[k] = False
         if with_estimator:
-            yaw_offset_rad[r] = yaw_err_rad[i]
+            yaw_offset_rad[r] = yaw_err_rad[e]
             written[r] = True
-            if resting[i]:
-                p0 = true_pos_ned_m[i, 0] + (p0 - est_pos_ned_m[i, 0])
-                p1 = true_pos_ned_m[i, 1] + (p1 - est_pos_ned_m[i, 1])
-                p2 = true_pos_ned_m[i, 2] + (p2 - est_pos_ned_m[i, 2])
-                yaw = angles[i, TRUE_YAW] + wrap_pi_one(yaw - angles[i, YAW])
+            if resting[e]:
+                p0 = true_pos_ned_m[e, 0] + (p0 - est_pos_ned_m[e, 0])
+                p1 = true_pos_ned_m[e, 1] + (p1 - est_pos_ned_m[e, 1])
+                p2 = true_pos_ned_m[e, 2] + (p2 - est_pos_ned_m[e, 2])
+                yaw = angles[e, TRUE_YAW] + wrap_pi_one(yaw - angles[e, YAW])
             else:
-                p0, p1, p2 = p0 - pos_err_ned_m[i, 0], p1 - pos_err_ned_m[i, 1], p2 - pos_err_ned_m[i, 2]
-                yaw = yaw - yaw_err_rad[i]
-            v0, v1, v2 = v0 - vel_err_ned_mps[i, 0], v1 - vel_err_ned_mps[i, 1], v2 - vel_err_ned_mps[i, 2]
+                p0, p1, p2 = p0 - pos_err_ned_m[e, 0], p1 - pos_err_ned_m[e, 1], p2 - pos_err_ned_m[e, 2]
+                yaw = yaw - yaw_err_rad[e]
+            v0, v1, v2 = v0 - vel_err_ned_mps[e, 0], v1 - vel_err_ned_mps[e, 1], v2 - vel_err_ned_mps[e, 2]
         sp = spawn_enu_m[k]
         pos_enu_m[i, 0], pos_enu_m[i, 1], pos_enu_m[i, 2] = p1 + sp[0], p0 + sp[1], sp[2] - p2
         vel_enu_mps[i, 0], vel_enu_mps[i, 1], vel_enu_mps[i, 2] = v1, v0, -v2

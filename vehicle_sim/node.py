@@ -58,7 +58,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from geoframes.frames import enu_to_ned, wrap_pi_one
+from geoframes.frames import enu_to_ned
 from geoframes.geodesy import (
     GeodeticPoint,
     ecef_from_geodetic,
@@ -174,6 +174,18 @@ class _Snapshot(NamedTuple):
 
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False  # shared by the per-tick commands: read-only
+_STATE_ROW = np.zeros(1, dtype=np.int64)
+"""VehicleNode.finish_step's state index into its own one-row arrays."""
+_NO_STATE = (
+    np.zeros((1, 3)),
+    np.zeros((1, 3)),
+    np.zeros(1),
+    np.zeros(1, dtype=np.bool_),
+    np.zeros((1, 3)),
+    np.zeros((1, 3)),
+    np.zeros((1, 7)),
+)
+"""VehicleNode.finish_step's state arrays without an estimator (not read)."""
 
 
 _KERNELS_READY = False
@@ -359,6 +371,7 @@ class ReferenceWriter:
             write_references_kernel(
                 self._rows,
                 self._index,
+                self._index,
                 bank.out,
                 bank.ref_yaw,
                 bank.ref_yaw_rate,
@@ -468,6 +481,10 @@ class VehicleNode:
         self.spawn_enu_m = batch.state.pos_enu_m[self.index].tolist()
         """The spawn point (origin of the local NED frame), world ENU, m (a list of three floats)."""
         self._spawn_is_start = self.spawn_enu_m == batch.start_pos_enu_m[self.index].tolist()
+        # finish_step's one row of write_references_kernel: batch index, spawn point, non-finite flag
+        self._write_index = np.array([self.index], dtype=np.int64)
+        self._write_spawn = np.array([self.spawn_enu_m], dtype=np.float64)
+        self._write_bad = np.zeros(1, dtype=np.bool_)
         self._dt_position_s = batch.dt_s * self._steps_per_position_update()
         self._snapshot: _Snapshot | None = None
         self._table = estimate_table(batch, estimator)
@@ -795,56 +812,59 @@ class VehicleNode:
 
     def finish_step(self) -> None:
         """The second half of :meth:`before_step`, after the smoother's step: its reference written
-        into the batch (shifted onto the estimate)."""
+        into the batch (shifted onto the estimate): one row of
+        :func:`~vehicle_sim.estimates.write_references_kernel`, this vehicle's own state its input."""
         ref = self._ref
-        p, v, a, j, s = ref.out.tolist()  # the jerk/snap stage's reference of this tick (SPEC §3.4)
-        if not math.isfinite(sum(p) + sum(v) + sum(a) + sum(j) + sum(s) + ref.yaw + ref.yaw_rate):
-            # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN.
-            log.error(
-                "vehicle %d: non-finite reference %s; holding", self.sysid, (*p, *v, *a, *j, *s, ref.yaw, ref.yaw_rate)
-            )
-            pos = self.pos_ned()
-            ref = self._ref
-            ref.reset(pos, _ZERO3, _ZERO3, self.yaw_ned(), 0.0)
-            p, v, a, j, s = pos.tolist(), [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
-        # Written in place (the Reference rows are the batch's documented mutable state; the checks
-        # VehicleBatch.set_reference does are done above, at a fraction of the cost per tick).
-        out = self.batch.reference
-        i = self.index
-        sp = self.spawn_enu_m
-        yaw = ref.yaw
-        if self.estimator is not None:
-            # The controllers fly on the estimate (SPEC §7.1): they see only errors, reference minus
-            # state, so tracking the reference shifted by minus the estimation error from the true
-            # state is tracking the reference from the estimate. The acceleration, jerk and snap
-            # (feed-forward) and the yaw rate are the same in both frames.
+        bank = ref.bank
+        est = self.estimator
+        if est is None:
+            state = _NO_STATE
+        else:
+            # The controllers fly on the estimate (SPEC §7.1): the kernel shifts the reference by minus
+            # the estimation error, or at rest writes it as truth + (reference - estimate).
             e = self.est_row()
-            ref.bank.written[ref.row] = True
-            ref.bank.yaw_offset[ref.row] = e[6]
-            if self.estimator.resting[i]:
-                # At rest the estimate stands still (no velocity error): written as truth +
-                # (reference - estimate), a reference on the estimate (a vehicle holding on the
-                # ground) is the true state to the bit, as without an estimator, and cannot lift it.
-                snap = self._snap()
-                tp, ep = snap.true_pos_ned.tolist(), snap.pos_ned.tolist()
-                p = [tp[0] + (p[0] - ep[0]), tp[1] + (p[1] - ep[1]), tp[2] + (p[2] - ep[2])]
-                yaw = snap.true_yaw_ned + wrap_pi_one(ref.yaw - snap.yaw_ned)
-            else:
-                p = [p[0] - e[0], p[1] - e[1], p[2] - e[2]]
-                yaw = ref.yaw - e[6]
-            v = [v[0] - e[3], v[1] - e[4], v[2] - e[5]]
-        row = out.pos_enu_m[i]
-        row[0], row[1], row[2] = p[1] + sp[0], p[0] + sp[1], sp[2] - p[2]
-        row = out.vel_enu_mps[i]
-        row[0], row[1], row[2] = v[1], v[0], -v[2]
-        row = out.acc_enu_mps2[i]
-        row[0], row[1], row[2] = a[1], a[0], -a[2]
-        row = out.jerk_enu_mps3[i]
-        row[0], row[1], row[2] = j[1], j[0], -j[2]
-        row = out.snap_enu_mps4[i]
-        row[0], row[1], row[2] = s[1], s[0], -s[2]
-        out.yaw_enu_rad[i] = wrap_pi_one(math.pi / 2.0 - yaw)
-        out.yaw_rate_enu_radps[i] = -ref.yaw_rate
+            snap = self._snap()
+            state = (
+                np.array([e[0:3]]),
+                np.array([e[3:6]]),
+                np.array([e[6]]),
+                est.resting[self.index : self.index + 1],
+                snap.true_pos_ned.reshape(1, 3),
+                snap.pos_ned.reshape(1, 3),
+                np.array([[snap.roll_frd, snap.pitch_frd, snap.true_yaw_ned, *snap.rates_frd, snap.yaw_ned]]),
+            )
+        rows = np.array([ref.row], dtype=np.int64)
+        index, spawn, bad = self._write_index, self._write_spawn, self._write_bad
+        out = self.batch.reference
+        for _ in range(2):
+            write_references_kernel(
+                rows,
+                index,
+                _STATE_ROW,
+                bank.out,
+                bank.ref_yaw,
+                bank.ref_yaw_rate,
+                spawn,
+                est is not None,
+                *state,
+                out.pos_enu_m,
+                out.vel_enu_mps,
+                out.acc_enu_mps2,
+                out.jerk_enu_mps3,
+                out.snap_enu_mps4,
+                out.yaw_enu_rad,
+                out.yaw_rate_enu_radps,
+                bank.yaw_offset,
+                bank.written,
+                bad,
+            )
+            if not bad[0]:
+                return
+            # NaN/inf anywhere; cannot happen from validated inputs; never feed NaN: hold here.
+            log.error(
+                "vehicle %d: non-finite reference %s; holding", self.sysid, (*ref.out.ravel(), ref.yaw, ref.yaw_rate)
+            )
+            ref.reset(self.pos_ned(), _ZERO3, _ZERO3, self.yaw_ned(), 0.0)
 
     def _steps_per_position_update(self) -> int:
         rates = self.batch.rates

@@ -246,3 +246,47 @@ def _some_view():
     if not _VIEW_NODE:
         _VIEW_NODE.append(_node(_batch(), 1))
     return _VIEW_NODE[0].view()
+
+
+@pytest.mark.parametrize("with_estimator", [False, True])
+def test_a_non_finite_reference_is_never_written_the_vehicle_holds_where_it_is(caplog, with_estimator):
+    """A smoother output with a NaN (cannot come from validated inputs) is logged, and the batch gets the
+    vehicle's own position at rest instead, alone (VehicleNode.finish_step) and batched (ReferenceWriter)."""
+    from vehicle_sim.estimator import Estimator, EstimatorConfig
+    from vehicle_sim.node import ReferenceWriter, SmootherBank
+
+    batch = _batch()
+    tick_s = batch.dt_s * max(1, int(round(batch.rates.physics_hz / batch.rates.position_hz)))
+    est = Estimator.seeded(EstimatorConfig(), [2, 3, 4], tick_s) if with_estimator else None
+    nodes = [
+        VehicleNode(
+            batch,
+            i,
+            make_personality("px4", i + 1),
+            [],
+            NodeConfig(sysid=i + 1, home=HOME, origin_delay_s=0.0, ready_delay_s=0.0),
+            estimator=est,
+        )
+        for i in range(3)
+    ]
+    _fly(batch, 200)
+    bank = SmootherBank(3, nodes[0]._dt_position_s)  # one bank, as the runner has them
+    for row, node in enumerate(nodes):
+        node.use_bank(bank, row)
+    writer = ReferenceWriter(nodes, bank)
+    for bad, write in ((0, nodes[0].finish_step), (2, writer.finish_steps)):
+        for node in nodes:
+            node.prepare_step()
+        bank.smooth()
+        bank.out[3, nodes[bad]._ref.row, 1] = np.nan  # the jerk, say
+        caplog.clear()
+        write()
+        assert f"vehicle {bad + 1}: non-finite reference" in caplog.text
+        ref = batch.reference
+        for arr in (ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2, ref.jerk_enu_mps3, ref.snap_enu_mps4):
+            assert np.isfinite(arr).all()
+        assert np.isfinite(ref.yaw_enu_rad).all() and np.isfinite(ref.yaw_rate_enu_radps).all()
+        assert np.allclose(ref.pos_enu_m[bad], batch.state.pos_enu_m[bad], atol=1.0)
+        # At rest (with an estimator, shifted by minus its velocity error, a few cm/s, unless resting).
+        assert np.allclose(ref.vel_enu_mps[bad], 0.0, atol=0.1)
+        assert not ref.acc_enu_mps2[bad].any() and not ref.jerk_enu_mps3[bad].any()
