@@ -18,6 +18,7 @@ import math
 from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from geoframes.frames import quat_from_euler_one, wrap_pi_one
 from geoframes.geodesy import geodetic_from_ecef_scalar
@@ -112,10 +113,40 @@ class Accuracy(NamedTuple):
         )
 
 
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    """ZYX Euler -> scalar-first quaternion (R = Rz Ry Rx), its scalar part never negative."""
-    q = quat_from_euler_one(roll, pitch, yaw)
-    return list(q) if q[0] >= 0.0 else [-v for v in q]
+@njit(cache=True)
+def attitude_target_values(roll_rad, pitch_rad, yaw_enu_rad, with_yaw_offset, yaw_offset_rad, thrust_n, thrust_max_n):
+    """ATTITUDE_TARGET's attitude and thrust from the position controller's attitude setpoint (FLU/ENU
+    Euler angles) and thrust: ``(q_w, q_x, q_y, q_z, thrust)``, the quaternion FRD/NED (SPEC §1) with
+    its scalar part never negative, its heading shifted by ``yaw_offset_rad`` when ``with_yaw_offset``
+    (with an estimator the controllers' heading is shifted by the heading error: sent as estimated),
+    the thrust as a share of ``thrust_max_n`` in [0, 1]. One home for :meth:`Telemetry.attitude_target`
+    and the batched fast path."""
+    yaw = wrap_pi_one(math.pi / 2.0 - yaw_enu_rad)  # SPEC §1 FLU/ENU -> FRD/NED
+    if with_yaw_offset:
+        yaw = wrap_pi_one(yaw + yaw_offset_rad)
+    q0, q1, q2, q3 = quat_from_euler_one(roll_rad, -pitch_rad, yaw)
+    sign = 1.0 if q0 >= 0.0 else -1.0
+    return sign * q0, sign * q1, sign * q2, sign * q3, min(max(thrust_n / thrust_max_n, 0.0), 1.0)
+
+
+@njit(cache=True)
+def received_target_values(pos_ned, vel_ned, acc_ned, age_s, timeout_s, out):
+    """POSITION_TARGET_LOCAL_NED of an external target as received, moved on by ``age_s`` (SPEC §7.2,
+    :func:`~vehicle_sim.refsmooth.propagate_target`): position, velocity, acceleration into ``out``
+    (9,), a group not commanded as zeros; returns the type mask (that group's ignore bits, and yaw's:
+    it is sent as 0, as ArduCopter reports its GUIDED target). One home for
+    :meth:`Telemetry.received_target` and the batched fast path."""
+    propagate_target(pos_ned, vel_ned, acc_ned, age_s, timeout_s, out[0:3], out[3:6], out[6:9])
+    total = 0.0
+    for a in range(9):
+        total = total + out[a]
+    mask = _IGNORE_YAW
+    if not math.isfinite(total):  # some group not commanded: zeros and its ignore bits
+        for group, bit in ((0, _IGNORE_POSITION), (3, _IGNORE_VELOCITY), (6, _IGNORE_ACCELERATION)):
+            if not math.isfinite(out[group] + out[group + 1] + out[group + 2]):
+                mask |= bit
+                out[group] = out[group + 1] = out[group + 2] = 0.0
+    return mask
 
 
 def phase_aligned_s(now_s: float, interval_s: float) -> float:
@@ -372,11 +403,16 @@ class Telemetry:
         node = self.node
         batch, i = node.batch, node.index
         r, p, y = batch.attitude_setpoint_rad[i].tolist()
-        yaw_ned = wrap_pi_one(math.pi / 2.0 - y)  # SPEC §1 FLU/ENU -> FRD/NED
-        if node.estimator is not None:  # the controllers' heading is shifted by the heading error: as estimated
-            yaw_ned = wrap_pi_one(yaw_ned + node.ref_yaw_offset_rad)
-        q_ned = quat_from_euler(r, -p, yaw_ned)
-        thrust = min(max(float(batch.thrust_setpoint_n[i]) / self._thrust_max_n, 0.0), 1.0)
+        with_offset = node.estimator is not None
+        *q_ned, thrust = attitude_target_values(
+            r,
+            p,
+            y,
+            with_offset,
+            node.ref_yaw_offset_rad if with_offset else 0.0,
+            float(batch.thrust_setpoint_n[i]),
+            self._thrust_max_n,
+        )
         return MessageSpec(
             "ATTITUDE_TARGET",
             {
@@ -503,21 +539,10 @@ class Telemetry:
         timeout_s = shaping.target_timeout_s if shaping is not None else math.inf
         tgt_pos, tgt_vel, tgt_acc = node.target_arrays(target)
         out = np.empty(9)
-        propagate_target(
-            tgt_pos, tgt_vel, tgt_acc, node.t_s - target.received_t_s, float(timeout_s), out[0:3], out[3:6], out[6:9]
+        type_mask = received_target_values(
+            tgt_pos, tgt_vel, tgt_acc, node.t_s - target.received_t_s, float(timeout_s), out
         )
-        pn, pe, pd, vn, ve, vd, an, ae, ad = values = out.tolist()
-        type_mask = _IGNORE_YAW
-        if not math.isfinite(sum(values)):  # some group not commanded: zeros and its ignore bits
-            if not math.isfinite(pn + pe + pd):
-                type_mask |= _IGNORE_POSITION
-                pn = pe = pd = 0.0
-            if not math.isfinite(vn + ve + vd):
-                type_mask |= _IGNORE_VELOCITY
-                vn = ve = vd = 0.0
-            if not math.isfinite(an + ae + ad):
-                type_mask |= _IGNORE_ACCELERATION
-                an = ae = ad = 0.0
+        pn, pe, pd, vn, ve, vd, an, ae, ad = out.tolist()
         return MessageSpec(
             "POSITION_TARGET_LOCAL_NED",
             {

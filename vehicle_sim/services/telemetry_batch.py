@@ -22,17 +22,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from geoframes.frames import quat_from_euler_one, wrap_pi_one
+from geoframes.frames import wrap_pi_one
 from mavwire.framepack import MAX_FRAME_BYTES, FrameKind, kind_tables, pack_frames_kernel
 from vehicle_sim.estimates import PITCH, RATE_P, RATE_Q, RATE_R, ROLL, YAW, estimate_table
-from vehicle_sim.refsmooth import propagate_target
 from vehicle_sim.services.telemetry import (
     _ATTITUDE_TARGET_RATES_IGNORED,
-    _IGNORE_ACCELERATION,
-    _IGNORE_POSITION,
-    _IGNORE_VELOCITY,
-    _IGNORE_YAW,
     _MAV_FRAME_LOCAL_NED,
+    attitude_target_values,
+    received_target_values,
 )
 
 if TYPE_CHECKING:
@@ -112,37 +109,22 @@ def fast_fields_kernel(
                 out[1 + a] = pos_ned_m[i, a]
                 out[4 + a] = vel_ned_mps[i, a]
         elif m == ATTITUDE_TARGET:
-            yaw = wrap_pi_one(math.pi / 2.0 - attitude_setpoint_rad[i, 2])  # SPEC §1 FLU/ENU -> FRD/NED
-            if with_estimator:
-                yaw = wrap_pi_one(yaw + yaw_offset_rad[r])
-            q0, q1, q2, q3 = quat_from_euler_one(attitude_setpoint_rad[i, 0], -attitude_setpoint_rad[i, 1], yaw)
-            sign = 1.0 if q0 >= 0.0 else -1.0
             out[1] = _ATTITUDE_TARGET_RATES_IGNORED
-            out[2], out[3], out[4], out[5] = sign * q0, sign * q1, sign * q2, sign * q3
-            out[6] = min(max(thrust_setpoint_n[i] / thrust_max_n[k], 0.0), 1.0)
+            out[2], out[3], out[4], out[5], out[6] = attitude_target_values(
+                attitude_setpoint_rad[i, 0],
+                attitude_setpoint_rad[i, 1],
+                attitude_setpoint_rad[i, 2],
+                with_estimator,
+                yaw_offset_rad[r],
+                thrust_setpoint_n[i],
+                thrust_max_n[k],
+            )
         else:  # POSITION_TARGET_LOCAL_NED
             out[1] = _MAV_FRAME_LOCAL_NED
             if received[k]:  # the external target as received, moved on to now
-                propagate_target(
-                    cmd_ned[0, r],
-                    cmd_ned[1, r],
-                    cmd_ned[2, r],
-                    target_age_s[k],
-                    target_timeout_s[k],
-                    tmp[0:3],
-                    tmp[3:6],
-                    tmp[6:9],
+                out[2] = received_target_values(
+                    cmd_ned[0, r], cmd_ned[1, r], cmd_ned[2, r], target_age_s[k], target_timeout_s[k], tmp
                 )
-                total = 0.0
-                for a in range(9):
-                    total = total + tmp[a]
-                mask = _IGNORE_YAW
-                if not math.isfinite(total):  # some group not commanded: zeros and its ignore bits
-                    for group, bit in ((0, _IGNORE_POSITION), (3, _IGNORE_VELOCITY), (6, _IGNORE_ACCELERATION)):
-                        if not math.isfinite(tmp[group] + tmp[group + 1] + tmp[group + 2]):
-                            mask |= bit
-                            tmp[group] = tmp[group + 1] = tmp[group + 2] = 0.0
-                out[2] = mask
                 for a in range(9):
                     out[3 + a] = tmp[a]
                 out[12] = 0.0
