@@ -45,6 +45,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
@@ -526,6 +527,18 @@ async def _record_wall_clock(recorder, period_wall_s: float = 1.0) -> None:
         await asyncio.sleep(period_wall_s)
 
 
+def simulator_stats(paths: Sequence[Path]) -> list[dict | None]:
+    """Each simulator process's ``vehicle-sim run --stats-json`` document, in process order (None for a
+    process that wrote none: killed, or it never started)."""
+    out: list[dict | None] = []
+    for path in paths:
+        try:
+            out.append(json.loads(path.read_text("utf-8")))
+        except (OSError, ValueError):
+            out.append(None)
+    return out
+
+
 def _last_line(path: Path) -> str:
     with contextlib.suppress(OSError):
         lines = path.read_text("utf-8", errors="replace").strip().splitlines()
@@ -714,6 +727,8 @@ async def _run_simulated(
     )
     links: list[Link] = []
     log_paths: list[Path] = []  # the simulators' output files
+    stats_dir = tempfile.TemporaryDirectory(prefix="gcs-run-stats-")  # their --stats-json files
+    stats_paths: list[Path] = []
     cpu_affinity: dict | None = None  # as the OS reports it once the simulators started; None: not pinned
     result: FlightResult | None = None
     runner: FlightRunner | None = None
@@ -744,8 +759,10 @@ async def _run_simulated(
                 lockstep_pipeline=options.lockstep_pipeline,
             )
             + param_args(mission, options.vehicle_params)
-            for g in groups
+            + ["--stats-json", str(Path(stats_dir.name) / f"process{k}.json")]
+            for k, g in enumerate(groups)
         ]
+        stats_paths = [Path(stats_dir.name) / f"process{k}.json" for k in range(len(groups))]
         log_paths = [
             out_dir
             / (
@@ -817,6 +834,15 @@ async def _run_simulated(
     report["lockstep"] = lockstep_window_ms(mission, options) is not None
     report["lockstep_pipeline"] = options.lockstep_pipeline if report["lockstep"] else None
     report["cpu_affinity"] = cpu_affinity
+    report["simulators"] = simulator_stats(stats_paths)
+    stats_dir.cleanup()
+    run_ons = sum((s.get("lockstep") or {}).get("run_ons", 0) for s in report["simulators"] if s is not None)
+    report["lockstep_run_ons"] = run_ons if report["lockstep"] else None
+    if report["lockstep"] and run_ons:
+        notice(
+            f"lockstep: the simulators flew on without the ground station's setpoints {run_ons} time(s) (it was "
+            f"silent for {LOCKSTEP_RELEASE_WALL_S:g} s of wall time or more): this flight is not the repeatable one"
+        )
     report["interrupted"] = interrupted is not None or result.stopped_by_user
     report_path = out_dir / "report.json"
     report_path.write_text(json.dumps(report, indent=2) + "\n", "utf-8")

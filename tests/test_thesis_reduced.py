@@ -6,7 +6,7 @@ loopback) with the IB controller, calm and with light Dryden turbulence (the the
 the triangle of side ``d_near`` at 5 m and the IB position targets (Tables 5.2 /
 5.3). ``bench/thesis.py`` flies the full matrix. The windy flight's ground station is
 stopped (SIGSTOP) for 0.5 s of wall time three times mid-flight, as a loaded machine stalls it:
-in lockstep the vehicles wait for it (their logs say they never flew on without it) and the
+in lockstep the vehicles wait for it (the report says none flew on without it) and the
 flight is the same. The calm run is the test session's shared flight (tests/gcs/real_run.py,
 the same options with a 2 cm convergence tolerance and the live view on),
 also checked by tests/gcs/recording/test_real_run.py and tests/gcs/test_flight_e2e.py.
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import signal
 import subprocess
 import sys
@@ -98,18 +97,7 @@ def _fly(out: Path, wind: str, stalls_wall_s=()) -> dict:
         "report": json.loads(report_path.read_text("utf-8")),
         "log": out / "flight.mcap",
         "stderr": stderr[-3000:],
-        "run_ons": _lockstep_run_ons(out),
     }
-
-
-def _lockstep_run_ons(out: Path) -> dict[str, int]:
-    """Per vehicle log, the times the simulator flew on without the ground station's setpoint."""
-    counts = {}
-    for path in sorted(out.glob("vehicle*.log")):
-        found = re.findall(r"ran on without it (\d+) times", path.read_text("utf-8", errors="replace"))
-        assert found, f"{path}: no lockstep summary line"
-        counts[path.name] = int(found[-1])
-    return counts
 
 
 @pytest.fixture(scope="module")
@@ -131,9 +119,14 @@ def runs(tmp_path_factory, real_run):
 
 
 def test_a_stalled_ground_station_is_waited_for(runs):
-    """The windy flight's three 0.5 s stops of the ground station: no simulator flew on without it."""
-    run_ons = runs["light"]["run_ons"]
-    assert len(run_ons) == 3 and set(run_ons.values()) == {0}, run_ons
+    """The windy flight's three 0.5 s stops of the ground station: no simulator flew on without it
+    (each simulator process's statistics, in the report)."""
+    report = runs["light"]["report"]
+    sims = report["simulators"]
+    assert report["lockstep"] is True and len(sims) == 3, sims
+    assert all(s["lockstep"]["run_ons"] == 0 and s["lockstep"]["waits"] > 0 for s in sims), sims
+    assert report["lockstep_run_ons"] == 0
+    assert sorted(sysid for s in sims for sysid in s["sysids"]) == [1, 2, 3]
 
 
 @pytest.mark.parametrize("wind", ["none", "light"])

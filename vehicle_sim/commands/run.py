@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import json
 import logging
 import math
 import signal
@@ -117,6 +118,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PATH",
         default=None,
         help="write a ground-truth MCAP (true state, reference in use, wind) to PATH",
+    )
+    p.add_argument(
+        "--stats-json",
+        metavar="PATH",
+        default=None,
+        help="at exit, write the run's statistics to PATH as JSON: the vehicles' sysids, simulated and "
+        "wall seconds, ticks, CPU seconds, and with --lockstep how often and how long it waited for "
+        "the ground station and how often it ran on without it",
     )
     p.add_argument(
         "--start-enu",
@@ -268,6 +277,8 @@ class RunOptions:
     """``--gps-noise-m``: horizontal 1-sigma radius of the estimate's error, m (None: the model's default)."""
     baro_noise_m: float | None = None
     """``--baro-noise-m``: vertical 1-sigma of the estimate's error, m (None: the model's default)."""
+    stats_path: str | None = None
+    """``--stats-json``: where to write :func:`run_stats_json` at exit (None: nowhere)."""
 
 
 def _floats(text: str, option: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -375,6 +386,7 @@ def parse_options(args: argparse.Namespace) -> RunOptions:
         speedup=args.speedup,
         signing_key=args.signing_key,
         log_path=args.log,
+        stats_path=args.stats_json,
         start_enu=start,  # type: ignore
         estimator_delay_s=delay,
         count=args.count,
@@ -492,6 +504,26 @@ def build(opts: RunOptions):
     return runner, truth
 
 
+def run_stats_json(stats, sysids: list[int], lockstep: bool) -> dict:
+    """``--stats-json``'s document: a run's :class:`~vehicle_sim.runtime.RunStats` and this process's CPU
+    seconds; ``lockstep`` None without ``--lockstep``, else its waits and run-ons (``run_ons``: times the
+    simulation went on without the ground station's setpoint, ``--lockstep-timeout``)."""
+    return {
+        "sysids": list(sysids),
+        "sim_s": stats.sim_s,
+        "wall_s": stats.wall_s,
+        "ticks": stats.ticks,
+        "cpu_s": time.process_time(),
+        "lockstep": {
+            "waits": stats.lockstep_waits,
+            "wait_wall_s": stats.lockstep_wait_wall_s,
+            "run_ons": stats.lockstep_releases,
+        }
+        if lockstep
+        else None,
+    }
+
+
 def make_estimator(opts: RunOptions, batch):
     """The batch's state estimator (SPEC §7.1), None for ``--estimator perfect``.
 
@@ -587,6 +619,12 @@ def run(args: argparse.Namespace) -> int:
             stats.sim_s,
             stats.wall_s,
             node.link_stats()[0],
+        )
+    if opts.stats_path is not None:
+        Path(opts.stats_path).write_text(
+            json.dumps(run_stats_json(stats, [nd.sysid for nd in runner.nodes], opts.lockstep_window_s is not None))
+            + "\n",
+            "utf-8",
         )
     if opts.lockstep_window_s is not None:  # on stderr like the start line: the run's log shows how it went
         print(

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import subprocess
 import time
 
@@ -261,3 +263,43 @@ def test_count_runs_several_vehicles_in_one_process():
     finally:
         for c in conns:
             c.close()
+
+
+POS_ONLY = 0b110111111000
+
+
+def test_run_statistics_count_the_waits_and_run_ons_of_lockstep(tmp_path):
+    """``--stats-json`` at exit: a lockstep vehicle holds for its setpoint stream and, each time the
+    stream stops for longer than ``--lockstep-timeout``, runs on without it (counted); without
+    ``--lockstep`` there is nothing of lockstep to count."""
+    gcs = Gcs()
+    stats = tmp_path / "stats.json"
+    plain = tmp_path / "plain.json"
+    try:
+        args = ("--mavlink", gcs.url(), "--speedup", "2", "--estimator-delay", "0")
+        with vehicle(*args, "--lockstep", "--lockstep-timeout", "0.3", "--stats-json", str(stats)) as proc:
+            assert gcs.wait("HEARTBEAT", 20) is not None
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+            assert gcs.wait("LOCAL_POSITION_NED", 10) is not None
+            for _ in range(2):  # two streams, each followed by a silence longer than the timeout
+                for _ in range(10):
+                    gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, POS_ONLY, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0)
+                    time.sleep(0.01)
+                time.sleep(1.0)
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(10) == 0
+    finally:
+        gcs.close()
+    gcs = Gcs()  # a new socket: nothing of the first vehicle's left in it
+    try:
+        with vehicle("--mavlink", gcs.url(), "--speedup", "2", "--stats-json", str(plain)) as proc:
+            assert gcs.wait("HEARTBEAT", 20) is not None
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(10) == 0
+    finally:
+        gcs.close()
+    doc = json.loads(stats.read_text("utf-8"))
+    assert doc["sysids"] == [1] and doc["sim_s"] > 1.0 and doc["ticks"] > 0 and doc["cpu_s"] > 0.0
+    assert doc["lockstep"]["run_ons"] == 2 and doc["lockstep"]["waits"] >= 2, doc
+    assert doc["lockstep"]["wait_wall_s"] >= 2 * 0.3
+    assert json.loads(plain.read_text("utf-8"))["lockstep"] is None
