@@ -83,7 +83,7 @@ _PROFILE_ENV = "SCALE_BENCH_PROFILE"
 def vehicle_child(argv: list[str]) -> int:
     """``vehicle-sim run ARGS`` with setpoint stamps and run statistics written to $SCALE_BENCH_OUT."""
     from vehicle_sim.cli import build_parser
-    from vehicle_sim.commands.run import build, parse_options, quiet_garbage_collector
+    from vehicle_sim.commands.run import build, parse_options, quiet_garbage_collector, run_stats_json
 
     opts = parse_options(build_parser().parse_args(argv))
     runner, truth = build(opts)
@@ -115,12 +115,11 @@ def vehicle_child(argv: list[str]) -> int:
             profiler.disable()
             profiler.dump_stats(str(Path(os.environ[_OUT_ENV]) / f"vehicle-{opts.sysid}.prof"))
         runner.close()
-    out = {
-        "sim_s": stats.sim_s,
-        "wall_s": stats.wall_s,
-        "ticks": stats.ticks,
+    out = run_stats_json(stats, [node.sysid for node in runner.nodes], opts.lockstep_window_s is not None)
+    if opts.stats_path is not None:  # as vehicle-sim run (gcs run asks for it)
+        Path(opts.stats_path).write_text(json.dumps(out) + "\n", "utf-8")
+    out |= {
         "rebases": runner.clock.rebases,
-        "cpu_s": time.process_time(),
         "vehicles": {
             str(node.sysid): {
                 "sent": sum(s.stats().sent for s in node.sessions),
