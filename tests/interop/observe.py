@@ -50,6 +50,9 @@ HEALTH_BITS = {
     "prearm": MAV.MAV_SYS_STATUS_PREARM_CHECK,
 }
 
+ARMED_WINDOW_S = 6.0
+"""Seconds of SYS_STATUS read after the first accepted arming, on the ground (both autopilots disarm by
+themselves only later: PX4 COM_DISARM_PRFLT 10 s, ArduCopter DISARM_DELAY 10 s)."""
 MILESTONES = ("heartbeat", "armable", "airborne", "disarmed_after_land")
 PX4_OFFBOARD = 6
 COPTER_GUIDED = 4
@@ -102,7 +105,9 @@ class Observation:
     acks: dict[str, str] = field(default_factory=dict)
     """step -> MAV_RESULT name (NO_ACK if none came)."""
     health_armable: dict[str, tuple[bool, bool, bool]] = field(default_factory=dict)
-    """:func:`health_of` the first SYS_STATUS after the first accepted arming."""
+    """:func:`health_of` the last SYS_STATUS of :data:`ARMED_WINDOW_S` after the first accepted arming."""
+    prearm_while_armed: list = field(default_factory=list)
+    """(s after the first heartbeat, prearm (present, enabled, healthy)) of every SYS_STATUS of that window."""
     modes: dict[str, str] = field(default_factory=dict)
     """moment -> mode name the heartbeat reported then."""
     statustext: list[str] = field(default_factory=list)
@@ -145,6 +150,7 @@ class _Observer:
         self.conn = self._connect(url)
         self.t0: float | None = None
         self.sys_status = None
+        self.armed_series: list | None = None  # while collected: (s, prearm triple) of every SYS_STATUS
         self.heartbeat = None
         self.sysid = 1
         self.last_gcs_heartbeat = 0.0
@@ -205,6 +211,8 @@ class _Observer:
                 self.heartbeats += 1
             elif mtype == "SYS_STATUS":
                 self.sys_status = msg
+                if self.armed_series is not None:
+                    self.armed_series.append((round(time.monotonic() - self.t0, 2), health_of(msg)["prearm"]))
                 if health_of(msg)["prearm"][2]:
                     self.event("prearm_healthy")
             elif mtype == "GPS_GLOBAL_ORIGIN" and (msg.latitude or msg.longitude):
@@ -300,10 +308,15 @@ def observe(
         if ob.obs.when("armable") is None:
             ob.obs.notes.append(f"not armable in {armable_timeout_s:.0f} s")
             return ob.obs
-        seen = ob.sys_status
-        ob.pump(3.0, until=lambda: ob.sys_status is not seen)
-        ob.obs.health_armable = health_of(ob.sys_status) if ob.sys_status is not None else {}
+        # The bits while armed: the last SYS_STATUS of ARMED_WINDOW_S. PX4's SYS_STATUS takes its prearm
+        # bit from a health report that can lag the arming checks by seconds (seen: arming accepted at
+        # 3.6 s, the bit set at 6.2 s), so the first ones after arming may still say "cannot arm".
+        ob.armed_series = []
+        ob.pump(ARMED_WINDOW_S)
+        ob.obs.health_armable = health_of(ob.sys_status) if ob.armed_series else {}
         ob.obs.modes["armed"] = ob.mode()
+        ob.obs.prearm_while_armed = ob.armed_series
+        ob.armed_series = None
         ob.command("disarm_on_ground", disarm, 0.0)
         ob.pump(3.0, until=lambda: not ob.armed())
         ob.command("control_mode_without_setpoints", set_mode, *control)

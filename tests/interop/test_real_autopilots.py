@@ -296,6 +296,7 @@ def _report(name: str, real, sim, diffs: list[str]) -> None:
         + "\n  ".join(diffs or ["none"])
         + f"\n{name}: SYS_STATUS bits:\n  "
         + "\n  ".join(bit_differences(real, sim) or ["the same"])
+        + f"\n{name}: prearm bit after arming: real {real.prearm_while_armed} vs vehicle-sim {sim.prearm_while_armed}"
     )
 
 
