@@ -350,7 +350,10 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         held = _positions(obs, settled_s, land_text)
         assert len(held) >= 3, diag
         assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, (diag, held[::10])
-        assert held[-1, 2] < -4.0  # still at the formation altitude (5 m)
+        # still up where the climb had taken it: the kill comes 3 s (simulated) after the formation phase
+        # began or later, and the mission climbs first, 5 m in 5 s on the quintic (SPEC §5), so it is at
+        # 3.4 m or higher (higher the later a loaded machine lets the kill come)
+        assert held[-1, 2] < -3.0, (diag, held[-1])
         # it landed where it held and disarmed
         disarmed = _first_text(obs, "Disarmed (landed)", land_text)
         assert disarmed is not None and _armed(obs) is False, diag
