@@ -748,6 +748,7 @@ async def _run_simulated(
                 "(a second ground station?): this run's vehicles use free ports instead "
                 f"({', '.join(str(links[i].local_port) for i in range(len(links)))})"
             )
+        stats_paths = [Path(stats_dir.name) / f"process{k}.json" for k in range(len(groups))]
         commands = [
             simulator
             + group_args(
@@ -759,10 +760,9 @@ async def _run_simulated(
                 lockstep_pipeline=options.lockstep_pipeline,
             )
             + param_args(mission, options.vehicle_params)
-            + ["--stats-json", str(Path(stats_dir.name) / f"process{k}.json")]
-            for k, g in enumerate(groups)
+            + ["--stats-json", str(stats_path)]
+            for g, stats_path in zip(groups, stats_paths)
         ]
-        stats_paths = [Path(stats_dir.name) / f"process{k}.json" for k in range(len(groups))]
         log_paths = [
             out_dir
             / (

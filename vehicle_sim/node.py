@@ -217,6 +217,20 @@ def _behaviour_target(sp: BehaviourSetpoint, row: int) -> tuple[SetpointTarget, 
     )
 
 
+def behaviour_setpoints(kind: Behaviour, nodes, pos_ned_m, lim: LimitArrays) -> BehaviourSetpoint:
+    """The TAKEOFF, LAND or HOLD setpoints of ``nodes`` (all flying ``kind``) in one call of
+    :mod:`vehicle_sim.behaviours`: their estimated positions ``pos_ned_m`` ((len(nodes), 3) local NED;
+    not read for TAKEOFF) and speed limits ``lim``. For one node (:meth:`VehicleNode._behaviour_command`)
+    and for the runner's batch of them alike."""
+    if kind is Behaviour.TAKEOFF:
+        return takeoff_setpoint(np.array([node._takeoff_target_ned for node in nodes]), lim)
+    landed = np.array([node.landed for node in nodes])
+    hold = np.array([node._hold_ned for node in nodes])
+    if kind is Behaviour.LAND:
+        return land_setpoint(hold, pos_ned_m, np.array([node.home_ned for node in nodes]), landed, lim)
+    return hold_setpoint(hold, pos_ned_m, landed, lim)
+
+
 class SmootherBank:
     """The reference smoothers of ``n`` vehicles as the arrays of :func:`~vehicle_sim.refsmooth.smooth_rows`
     (local NED), one row per vehicle: each node's :class:`_RefState` and command rows are views of
@@ -1214,18 +1228,13 @@ class VehicleNode:
             cached = self._limit_arrays = (limits, LimitArrays.of([limits]))
         lim = cached[1]
         pos = self._snap().pos_ned[None]
-        landed = np.array([self.landed])
-        if kind is Behaviour.TAKEOFF:
-            sp = takeoff_setpoint(self._takeoff_target_ned[None], lim)
-        elif kind is Behaviour.LAND:
-            sp = land_setpoint(self._hold_ned[None], pos, self.home_ned[None], landed, lim)
-        elif kind is Behaviour.RTL:
+        if kind is Behaviour.RTL:
             phase, sp = rtl_setpoint(
-                np.array([self.rtl_phase]), pos, self._hold_ned[None], self.home_ned[None], landed, lim
+                np.array([self.rtl_phase]), pos, self._hold_ned[None], self.home_ned[None], np.array([self.landed]), lim
             )
             self.rtl_phase = RtlPhase(int(phase[0]))
         else:
-            sp = hold_setpoint(self._hold_ned[None], pos, landed, lim)
+            sp = behaviour_setpoints(kind, [self], pos, lim)
         return _behaviour_target(sp, 0)
 
     def batched_behaviour(self) -> Behaviour | None:

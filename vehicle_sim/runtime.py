@@ -38,9 +38,9 @@ from typing import Callable, Protocol
 import numpy as np
 
 from vehicle_sim.autopilots.base import Behaviour
-from vehicle_sim.behaviours import LimitArrays, hold_setpoint, land_setpoint, takeoff_setpoint
+from vehicle_sim.behaviours import LimitArrays
 from vehicle_sim.estimates import YAW, estimate_table
-from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode
+from vehicle_sim.node import ReferenceWriter, SmootherBank, VehicleNode, behaviour_setpoints
 from vehicle_sim.services.telemetry_batch import TelemetryBatch
 from vehicle_sim.sim import VehicleBatch
 
@@ -246,17 +246,10 @@ class Runner:
         node's smoother row (VehicleNode.follow_behaviour)."""
         nodes = [self.nodes[k] for k in ks]
         lim = LimitArrays.of([node.ap.motion_limits() for node in nodes])
-        if kind is Behaviour.TAKEOFF:
-            sp = takeoff_setpoint(np.array([node._takeoff_target_ned for node in nodes]), lim)
-        else:
-            table = self._estimates.at(self.batch.step_count)
-            pos = table.pos_ned_m[self._node_index[np.array(ks, dtype=np.int64)]]
-            landed = np.array([node.landed for node in nodes])
-            hold = np.array([node._hold_ned for node in nodes])
-            if kind is Behaviour.LAND:
-                sp = land_setpoint(hold, pos, np.array([node.home_ned for node in nodes]), landed, lim)
-            else:
-                sp = hold_setpoint(hold, pos, landed, lim)
+        pos = None
+        if kind is not Behaviour.TAKEOFF:
+            pos = self._estimates.at(self.batch.step_count).pos_ned_m[self._node_index[np.array(ks, dtype=np.int64)]]
+        sp = behaviour_setpoints(kind, nodes, pos, lim)
         for row, node in enumerate(nodes):
             node.follow_behaviour(sp, row)
 

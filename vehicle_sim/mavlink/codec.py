@@ -39,7 +39,6 @@ from mavwire.framepack import FrameKind
 from vehicle_sim.mavlink.protocol import UNSIGNED_ALLOWED
 
 _SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
-"""An unsigned MAVLink 2 frame's bytes besides its payload."""
 
 
 class Dialect(Enum):
