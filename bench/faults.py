@@ -32,13 +32,16 @@ import argparse
 import json
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.vehicle_sim.mavlink.procs import free_udp_port  # noqa: E402
+
 GCS = [sys.executable, "-m", "gcs"]
 LOSSES = (0.0, 0.1, 0.3, 0.5)
 DELAYS_MS = (0.0, 50.0, 200.0)
@@ -46,12 +49,6 @@ REPEATED_LOSSES = (0.3, 0.5)
 """Cells at these losses are flown once per seed of ``SEEDS``; the others once."""
 SEEDS = (0, 1, 2, 3, 4)
 QUICK = ((0.0, 0.0), (0.1, 50.0), (0.3, 200.0))
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _vehicle_sim() -> str:
@@ -481,7 +478,7 @@ def main() -> None:
     parser.add_argument(
         "--quick",
         action="store_true",
-        help="only the cells " + ", ".join(f"{loss:.0%}/{d:.0f} ms" for loss, d in QUICK),
+        help="only the cells " + ", ".join(f"{loss * 100:.0f} %% loss / {d:.0f} ms" for loss, d in QUICK),
     )
     parser.add_argument("--cells", default=None, metavar="LOSS/DELAY_MS,...", help="explicit cells, e.g. 0.1/50,0.3/0")
     parser.add_argument("--speedup", type=float, default=5.0)

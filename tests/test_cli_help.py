@@ -44,3 +44,18 @@ def test_unknown_subcommand_is_a_usage_error_not_a_traceback(module):
     assert out.returncode == 2
     assert "Traceback" not in out.stderr
     assert "invalid choice" in out.stderr
+
+
+def test_every_bench_script_has_help():
+    """Each ``bench/*.py`` that takes options answers ``--help`` (exit 0, a usage line), side by side."""
+    from pathlib import Path
+
+    from tests.parallel_cli import run_all
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    scripts = sorted(p for p in bench.glob("*.py") if "argparse" in p.read_text("utf-8"))
+    assert len(scripts) >= 10, scripts
+    outs = run_all([[sys.executable, str(p), "--help"] for p in scripts], timeout_s=120)
+    for script, out in zip(scripts, outs):
+        assert out.returncode == 0, (script.name, out.stderr[-2000:])
+        assert "usage:" in out.stdout, script.name

@@ -339,14 +339,12 @@ def test_ctrl_c_lands_every_vehicle_then_leaves_a_readable_log_and_a_report_mark
 def test_gcs_fly_live_serves_the_flight_without_a_log_file(tmp_path):
     """``gcs fly --live`` (no --log) with stand-in simulators started by hand on one shared link."""
     import os
-    import socket
 
     from gcs.mission import load_mission
+    from tests.vehicle_sim.mavlink.procs import free_udp_port
 
     mission = load_mission(ROOT / "missions" / "thesis_3quad.toml")
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(tmp_path))
     vehicles = [
         subprocess.Popen(

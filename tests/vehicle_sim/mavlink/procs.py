@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -17,10 +18,40 @@ from pymavlink import mavutil
 REPO = Path(__file__).resolve().parents[3]
 
 
+#: Where the kernel picks the ports of sockets bound to port 0 (net.ipv4.ip_local_port_range).
+EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+#: How many ports below the ephemeral range :func:`free_udp_port` draws from.
+PORT_POOL_SIZE = 12000
+_ports = random.Random()
+
+
+def _pool() -> range:
+    try:
+        low = int(EPHEMERAL_RANGE_FILE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768
+    return range(max(1024, low - PORT_POOL_SIZE), low)
+
+
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A loopback UDP port nobody holds, for a process that is about to bind it.
+
+    Drawn at random from just below the kernel's ephemeral range, never from it: a port the
+    kernel handed out for ``bind(0)`` and we released could be handed straight to another
+    program's next ``udpout`` socket (which binds 0.0.0.0:ephemeral) before the process it was
+    meant for binds it, and that program would then hold it. Below the range the kernel hands out
+    nothing by itself.
+    """
+    pool = _pool()
+    for _ in range(200):
+        port = _ports.choice(pool)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free UDP port in {pool.start}-{pool.stop - 1} after 200 tries")
 
 
 def stop_processes(procs, grace_s: float = 10.0) -> None:
