@@ -95,16 +95,16 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def cluster_client(address: str | None, jobs: int, stream: TextIO, quiet: bool):
-    """A Dask client of the cluster at ``address``, or of a local cluster of ``jobs`` worker
-    processes on loopback (closed, with its workers, on leaving)."""
+def cluster_client(address: str | None, jobs: int, stream: TextIO, quiet: bool, timeout_s: float = 30.0):
+    """A Dask client of the cluster at ``address`` (tried for ``timeout_s`` of wall time), or of a
+    local cluster of ``jobs`` worker processes on loopback (closed, with its workers, on leaving)."""
     try:
         from distributed import Client, LocalCluster
     except ImportError:
         raise UserError("--jobs/--cluster need Dask distributed: pip install 'dask[distributed]'") from None
     if address is not None:
         try:
-            client = Client(address, timeout=30)
+            client = Client(address, timeout=timeout_s)
         except (OSError, TimeoutError) as exc:
             raise UserError(f"--cluster {address}: cannot reach the scheduler: {exc}") from None
         with client:
@@ -142,6 +142,8 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
         raise UserError(f"--jobs must be in 1..64, got {args.jobs}")
     if not 1 <= args.batch <= 10_000:
         raise UserError(f"--batch must be in 1..10000, got {args.batch}")
+    if not 0.1 <= args.cluster_timeout <= 3600:
+        raise UserError(f"--cluster-timeout must be in 0.1..3600 s, got {args.cluster_timeout:g}")
     controller = None if args.controller is None else Controller(args.controller)
     wind = None if args.wind is None else WindIntensity(args.wind)
     base = mission_for(mission, mission.simulation.seed, controller, wind)
@@ -181,7 +183,7 @@ def run(args: argparse.Namespace, stream: TextIO = sys.stderr) -> int:
                 )
             )
     else:
-        with cluster_client(args.cluster, args.jobs, stream, args.quiet) as client:
+        with cluster_client(args.cluster, args.jobs, stream, args.quiet, args.cluster_timeout) as client:
             from distributed import as_completed
 
             # One task per batch, named by its seeds: the scheduler flies a batch again on another

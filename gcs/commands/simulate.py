@@ -18,6 +18,8 @@ from gcs.commands._help import DefaultsHelpFormatter
 
 #: The command that runs the in-process simulator.
 SIMULATOR_MODULE = "formation_mc"
+#: How long ``--cluster`` keeps trying to reach its scheduler by default, wall s (Dask's own default).
+CLUSTER_CONNECT_TIMEOUT_S = 30.0
 #: After Ctrl-C, give the simulator this long to stop before it is terminated, wall s.
 _STOP_GRACE_S = 10.0
 
@@ -86,6 +88,13 @@ def add_arguments(p) -> None:
         "a batch whose worker dies is flown again by another",
     )
     p.add_argument(
+        "--cluster-timeout",
+        type=float,
+        default=CLUSTER_CONNECT_TIMEOUT_S,
+        metavar="S",
+        help="with --cluster: how long to keep trying to reach the scheduler before giving up, wall s",
+    )
+    p.add_argument(
         "--batch", type=int, default=100, metavar="B", help="seeds per batch: their vehicles are stepped together"
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the final summary line")
@@ -112,6 +121,8 @@ def simulator_argv(args) -> list[str]:
     ):
         if value is not None:
             argv += [flag, str(value)]
+    if args.cluster is not None:
+        argv += ["--cluster-timeout", f"{args.cluster_timeout:g}"]
     if args.quiet:
         argv.append("-q")
     return argv

@@ -101,6 +101,8 @@ def test_an_unreachable_cluster_is_a_one_line_error(tmp_path):
             "1",
             "--cluster",
             f"tcp://127.0.0.1:{port}",
+            "--cluster-timeout",
+            "2",
             "--out",
             str(tmp_path / "x"),
         ],
