@@ -13,7 +13,8 @@ frames are packed beforehand (:func:`mavwire.encode_v2`), so only the receive si
 50 Hz tick the readers of the setpoint stream run too: every vehicle's world-ENU state, and every
 fifth tick every attitude quaternion (the 10 Hz Foxglove poses).
 
-The recorder's clocks are injected (log time: simulated time; no background flush), so the MCAP
+The rounds run with the garbage collector set as ``gcs run`` sets it for a flight. The recorder's
+clocks are injected (log time: simulated time; no background flush), so the MCAP
 file is the same whatever the machine: ``log_sha256`` is its hash, and a change that keeps every
 recorded byte keeps it.
 
@@ -50,6 +51,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 
 from gcs.autopilots import adapter_for
 from gcs.clock import SimulationClock
+from gcs.commands.run import quiet_garbage_collector
 from gcs.link import Link
 from gcs.recording import FlightRecorder
 from gcs.session import VehicleSession
@@ -300,7 +302,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "flight.mcap"
         for _ in range(opts.repeat):
-            rounds.append(run_once(opts.n, ticks, opts.telemetry_hz, datagrams, log_path))
+            with quiet_garbage_collector():  # as gcs run flies
+                rounds.append(run_once(opts.n, ticks, opts.telemetry_hz, datagrams, log_path))
         data = log_path.read_bytes()
     best = min(r["cpu_s"] for r in rounds)
     r = rounds[0]
