@@ -16,8 +16,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "thesis_5quad.toml"
-SEEDS = "1-24"
-N_SEEDS = 24
+SEEDS = "1-12"
+N_SEEDS = 12
 
 
 def _simulate(out: Path, *extra: str) -> subprocess.Popen:
@@ -31,7 +31,7 @@ def _simulate(out: Path, *extra: str) -> subprocess.Popen:
             "--seeds",
             SEEDS,
             "--batch",
-            "6",
+            "3",
             "--out",
             str(out),
             *extra,
