@@ -23,6 +23,7 @@ EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
 #: How many ports below the ephemeral range :func:`free_udp_port` draws from.
 PORT_POOL_SIZE = 12000
 _ports = random.Random()
+_given: set[int] = set()  # handed out by this process: never twice (two draws for one test's processes)
 
 
 def _pool() -> range:
@@ -45,12 +46,15 @@ def free_udp_port() -> int:
     pool = _pool()
     for _ in range(200):
         port = _ports.choice(pool)
+        if port in _given:
+            continue
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
                 s.bind(("127.0.0.1", port))
             except OSError:
                 continue
-            return port
+        _given.add(port)
+        return port
     raise RuntimeError(f"no free UDP port in {pool.start}-{pool.stop - 1} after 200 tries")
 
 

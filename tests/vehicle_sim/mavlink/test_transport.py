@@ -120,14 +120,16 @@ def test_tcp_server_and_client():
 
 
 def test_free_udp_ports_for_test_processes_lie_below_the_ephemeral_range():
-    """The ports tests hand to the processes they start are never ones the kernel gives out by itself."""
+    """The ports tests hand to the processes they start are never ones the kernel gives out by itself,
+    and never one handed out before."""
     from tests.vehicle_sim.mavlink.procs import EPHEMERAL_RANGE_FILE, _pool, free_udp_port
 
     pool = _pool()
     low = int(EPHEMERAL_RANGE_FILE.read_text().split()[0])
     assert pool.stop == low
-    ports = {free_udp_port() for _ in range(20)}
+    drawn = [free_udp_port() for _ in range(20)]
+    ports = set(drawn)
     assert all(pool.start <= p < low for p in ports), ports
-    assert len(ports) > 1  # drawn at random, not one fixed port
+    assert len(ports) == len(drawn)  # never the same port twice in one process
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", ports.pop()))  # and free
