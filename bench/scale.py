@@ -38,7 +38,8 @@ Figures, per n:
   difference: UDP socket overflow), ground station -> vehicles likewise.
 
 Also ``cpu_load``: CPU seconds per wall second of the ground station (this process, the report
-included) and of the busiest vehicle process; 1.0 is one core busy.
+included: ``gcs``; the flight alone, without the report after it and its wall time: ``gcs_flight``)
+and of the busiest vehicle process; 1.0 is one core busy. ``report_cpu_s``: the report's CPU seconds.
 
 Where the time goes (cProfile and ``cpu_load`` on two cores; docs/performance.md): Python work per
 vehicle per tick and per MAVLink message on both sides, not physics; the two processes cost about
@@ -190,6 +191,7 @@ def measure(
 ) -> dict:
     import gcs.flight.phases
     import gcs.orchestrator as orch
+    import gcs.recording.report
     import gcs.vehicle
     from gcs.commands.run import quiet_garbage_collector
     from gcs.mission import parse_mission
@@ -205,6 +207,16 @@ def measure(
 
     vehicle_cls = gcs.vehicle.Vehicle
     original_send = vehicle_cls.send_setpoint_local_ned
+    original_report = gcs.recording.report.build_report  # the orchestrator imports it when it reports
+    report_spent = {"cpu_s": 0.0, "wall_s": 0.0}
+
+    def build_report(*args, **kwargs):
+        cpu, wall = time.process_time(), time.monotonic()
+        try:
+            return original_report(*args, **kwargs)
+        finally:
+            report_spent["cpu_s"] += time.process_time() - cpu
+            report_spent["wall_s"] += time.monotonic() - wall
 
     def send_setpoint_local_ned(self, *args, **kwargs):
         t_ns = time.time_ns()
@@ -246,6 +258,7 @@ def measure(
         os.environ[_PROFILE_ENV] = "1"
     profiler = None
     vehicle_cls.send_setpoint_local_ned = send_setpoint_local_ned
+    gcs.recording.report.build_report = build_report
     saved_rates = gcs.flight.phases.TELEMETRY_RATES_HZ  # where the pre-flight phase reads it
     gcs.flight.phases.TELEMETRY_RATES_HZ = telemetry_rates(telemetry_hz)
     saved_clock = orch.SimulationClock
@@ -272,6 +285,7 @@ def measure(
             profiler.disable()
             profiler.dump_stats(str(out_dir / "gcs.prof"))
         vehicle_cls.send_setpoint_local_ned = original_send
+        gcs.recording.report.build_report = original_report
         gcs.flight.phases.TELEMETRY_RATES_HZ = saved_rates
         orch.SimulationClock = saved_clock
         os.environ.pop(_PROFILE_ENV, None)
@@ -307,10 +321,13 @@ def measure(
         "sim_s_min": round(min((c["sim_s"] for c in children), default=0.0), 1),
         "real_time_factor": round(min(rtf), 4) if rtf else None,
         "clock_rebases": sum(c["rebases"] for c in children),
+        "report_cpu_s": round(report_spent["cpu_s"], 2),
         # CPU seconds per wall second over the whole run (1.0 = one core busy): the ground station
-        # (this process, report building included) and the busiest vehicle process.
+        # (this process, report building included; and the flight without the report) and the
+        # busiest vehicle process.
         "cpu_load": {
             "gcs": round(gcs_cpu_s / wall_s, 3),
+            "gcs_flight": round((gcs_cpu_s - report_spent["cpu_s"]) / max(wall_s - report_spent["wall_s"], 1e-9), 3),
             "vehicle_process_max": round(
                 max((c["cpu_s"] / c["wall_s"] for c in children if c["wall_s"] > 0), default=0.0), 3
             ),
