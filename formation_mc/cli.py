@@ -21,7 +21,7 @@ from typing import TextIO
 from clikit import OneLineErrorParser
 from clikit.errors import UserError
 from gcs.commands._help import DefaultsHelpFormatter
-from gcs.commands.simulate import add_arguments
+from gcs.commands.simulate import CLUSTER_CONNECT_TIMEOUT_S, add_arguments
 
 PROG = "gcs simulate"
 
@@ -95,7 +95,9 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def cluster_client(address: str | None, jobs: int, stream: TextIO, quiet: bool, timeout_s: float = 30.0):
+def cluster_client(
+    address: str | None, jobs: int, stream: TextIO, quiet: bool, timeout_s: float = CLUSTER_CONNECT_TIMEOUT_S
+):
     """A Dask client of the cluster at ``address`` (tried for ``timeout_s`` of wall time), or of a
     local cluster of ``jobs`` worker processes on loopback (closed, with its workers, on leaving)."""
     try:
