@@ -7,6 +7,7 @@ Each subcommand lives in its own module under :mod:`gcs.commands` exposing
 from __future__ import annotations
 
 import argparse
+import sys
 
 from clikit.program import build_program_parser, run_program
 
@@ -35,3 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     return run_program(build_parser(), argv, say_interrupted=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

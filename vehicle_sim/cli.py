@@ -7,6 +7,7 @@ Subcommands live in modules exposing ``register(subparsers)`` (see
 from __future__ import annotations
 
 import argparse
+import sys
 
 from clikit.program import build_program_parser, run_program
 
@@ -24,3 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     return run_program(build_parser(), argv, say_interrupted=False)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

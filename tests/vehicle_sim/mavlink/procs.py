@@ -16,6 +16,8 @@ from typing import Iterator
 from pymavlink import mavutil
 
 REPO = Path(__file__).resolve().parents[3]
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: position used; velocity, acceleration and yaw ignored (3576).
+POS_ONLY = 0b110111111000
 
 
 #: Where the kernel picks the ports of sockets bound to port 0 (net.ipv4.ip_local_port_range).

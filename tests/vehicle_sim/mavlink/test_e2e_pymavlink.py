@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from tests.vehicle_sim.mavlink.procs import REPO, Gcs, vehicle, vehicle_cmd
+from tests.vehicle_sim.mavlink.procs import POS_ONLY, REPO, Gcs, vehicle, vehicle_cmd
 from vehicle_sim.mavlink.codec import signing_timestamp_now
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
@@ -263,9 +263,6 @@ def test_count_runs_several_vehicles_in_one_process():
     finally:
         for c in conns:
             c.close()
-
-
-POS_ONLY = 0b110111111000
 
 
 def test_run_statistics_count_the_waits_and_run_ons_of_lockstep(tmp_path):

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from tests.mavfuzz import FrameFactory, Kind
-from tests.vehicle_sim.mavlink.procs import REPO, Gcs
+from tests.vehicle_sim.mavlink.procs import POS_ONLY, REPO, Gcs
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
@@ -32,7 +32,6 @@ FRAMES = 25_000
 MIN_PER_KIND = 2_000  # about FRAMES / 9 of each kind
 CHUNK = 100
 APM_GUIDED = 4
-POS_ONLY = 0b110111111000
 
 
 def _setpoint(gcs: Gcs) -> None:

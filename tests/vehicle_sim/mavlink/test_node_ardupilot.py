@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from tests.vehicle_sim.mavlink.harness import Harness
+from tests.vehicle_sim.mavlink.procs import POS_ONLY
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9
-POS_ONLY = 0b110111111000
 VEL_ONLY = 0b110111000111
 
 

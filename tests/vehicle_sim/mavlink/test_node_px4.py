@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from tests.vehicle_sim.mavlink.harness import HOME, NAN, Harness
+from tests.vehicle_sim.mavlink.procs import POS_ONLY
 from vehicle_sim.mavlink.codec import int32_bits_as_float
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-POS_ONLY = 0b110111111000  # 3576: position, no yaw
 VEL_ONLY = 0b110111000111  # 3527
 ACC_ONLY = 0b110000111111  # 3135
 POS_VEL_ACC = 0b110000000000  # 3072 (yaw and yaw rate ignored)
