@@ -9,11 +9,11 @@ sets the failsafe parameters before the flight and watches the vehicles' own tel
 The gcs is SIGKILLed during the formation phase. Asserted per vehicle, in simulated time (the
 vehicles' ``time_boot_ms``), against the vehicle-sim personalities:
 
-* PX4 (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 0 = hold; NAV_DLL_ACT 3 = land, COM_DL_LOSS_T 5 s): the
+* PX4 (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 0 = hold; NAV_DLL_ACT 3 = land, COM_DL_LOSS_T 7 s): the
   offboard-loss failsafe engages within COM_OF_LOSS_T of the kill and switches to AUTO.LOITER, the
   vehicle holds its position, the data-link-loss failsafe switches to AUTO.LAND about COM_DL_LOSS_T
   after the kill, it lands where it held and disarms (COM_DISARM_LAND).
-* ArduPilot (FS_GCS_ENABLE 5 = land, FS_GCS_TIMEOUT 6 s): as ArduCopter, GUIDED flies its last
+* ArduPilot (FS_GCS_ENABLE 5 = land, FS_GCS_TIMEOUT 9 s): as ArduCopter, GUIDED flies its last
   target on (its velocity and acceleration) for GUID_TIMEOUT (3 s), then holds where that left it;
   the GCS failsafe switches to LAND about FS_GCS_TIMEOUT after the kill, it lands where it held and
   disarms.
@@ -50,8 +50,11 @@ PROFILES = {1: "px4", 2: "ardupilot", 3: "px4"}
 OBSERVER_SYSID = 250
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 COM_OF_LOSS_T_S = 1.0  # vehicle-sim's PX4 default
-COM_DL_LOSS_T_S = 5.0
-FS_GCS_TIMEOUT_S = 6.0  # longer than GUID_TIMEOUT, so the vehicle holds a while before it lands
+COM_DL_LOSS_T_S = 7.0  # as FS_GCS_TIMEOUT below: time to settle at the hold point before the land
+# Longer than GUID_TIMEOUT by enough for the vehicle to stop and settle at its hold point before it lands:
+# the stop from the climb overshoots and takes about 2 s to settle, the ground station's last 1 Hz heartbeat
+# may precede its last setpoint by up to a second, and a loaded machine reads the kill instant late.
+FS_GCS_TIMEOUT_S = 9.0
 GUID_TIMEOUT_S = 3.0  # vehicle-sim's ArduPilot default, as ArduCopter's
 PX4_LOITER = (4 << 16) | (3 << 24)
 PX4_LAND = (4 << 16) | (6 << 24)
@@ -161,13 +164,16 @@ def _positions(observed: Observed, t0_s: float, t1_s: float) -> np.ndarray:
     return np.array([(m.x, m.y, m.z) for s, m in observed.of("LOCAL_POSITION_NED", t0_s) if s <= t1_s])
 
 
-def _settled_after(observed: Observed, t_s: float, speed_mps: float = 0.15, for_s: float = 0.5) -> float | None:
+def _settled_after(
+    observed: Observed, t_s: float, until_s: float, speed_mps: float = 0.15, for_s: float = 0.5
+) -> float | None:
     """Vehicle time of the first LOCAL_POSITION_NED at or after ``t_s`` from which the speed stays below
-    ``speed_mps`` for ``for_s`` (the vehicle has come to rest at its hold point)."""
+    ``speed_mps`` until ``until_s``, at least ``for_s`` later (the vehicle has come to rest at its hold
+    point and stays there; a turning point of the stop's overshoot is not rest)."""
     samples = [(s, math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)) for s, m in observed.of("LOCAL_POSITION_NED", t_s)]
+    samples = [(s, v) for s, v in samples if s <= until_s]
     for k, (s0, _) in enumerate(samples):
-        window = [v for s, v in samples[k:] if s <= s0 + for_s]
-        if samples[-1][0] >= s0 + for_s and all(v < speed_mps for v in window):
+        if samples[-1][0] >= s0 + for_s and all(v < speed_mps for _, v in samples[k:]):
             return s0
     return None
 
@@ -345,15 +351,17 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         # settles first; ArduPilot flies its last target on (velocity and acceleration included, as
         # ArduCopter's GUIDED does) until GUID_TIMEOUT and then stops where that took it, and the log's last
         # setpoint may be a second early (SIGKILL loses the unwritten chunk).
-        settled_s = _settled_after(obs, hold_s)
-        assert settled_s is not None and settled_s - kill_s <= GUID_TIMEOUT_S + 3.0, (diag, settled_s)
+        settled_s = _settled_after(obs, hold_s, land_text)
+        assert settled_s is not None and settled_s - kill_s <= GUID_TIMEOUT_S + 4.0, (diag, settled_s)
         held = _positions(obs, settled_s, land_text)
         assert len(held) >= 3, diag
         assert np.ptp(held[:, 0]) < 0.3 and np.ptp(held[:, 1]) < 0.3 and np.ptp(held[:, 2]) < 0.3, (diag, held[::10])
-        # still up where the climb had taken it: the kill comes 3 s (simulated) after the formation phase
-        # began or later, and the mission climbs first, 5 m in 5 s on the quintic (SPEC §5), so it is at
-        # 3.4 m or higher (higher the later a loaded machine lets the kill come)
-        assert held[-1, 2] < -3.0, (diag, held[-1])
+        # still up where the climb had taken it: no lower than at the kill (both hold where the failsafe found
+        # them, or further up the climb), and well clear of the ground (the kill comes 3 s, simulated, or more
+        # after the formation phase began, and the mission climbs first, 5 m in 5 s on the quintic, SPEC §5)
+        at_kill = _positions(obs, kill_s - 0.5, kill_s)
+        assert len(at_kill), diag
+        assert held[-1, 2] < at_kill[-1, 2] + 0.3 and held[-1, 2] < -2.0, (diag, at_kill[-1], held[-1])
         # it landed where it held and disarmed
         disarmed = _first_text(obs, "Disarmed (landed)", land_text)
         assert disarmed is not None and _armed(obs) is False, diag
@@ -363,8 +371,9 @@ def test_killed_ground_station_vehicles_hold_then_land_and_the_log_is_recoverabl
         states = [m.landed_state for s, m in obs.of("EXTENDED_SYS_STATE", disarmed - 2.0)]
         assert states and states[-1] == 1, diag  # MAV_LANDED_STATE_ON_GROUND
         report.append(
-            f"vehicle {sysid} ({profile}): hold {hold_s - kill_s:+.2f} s, land failsafe "
-            f"{land_text - kill_s:+.2f} s ({land_text - last_hb_s:.2f} s after the last logged heartbeat), "
+            f"vehicle {sysid} ({profile}): hold {hold_s - kill_s:+.2f} s, at rest {settled_s - kill_s:+.2f} s, "
+            f"land failsafe {land_text - kill_s:+.2f} s "
+            f"({land_text - last_hb_s:.2f} s after the last logged heartbeat), "
             f"disarmed {disarmed - kill_s:+.2f} s after the kill (simulated)"
         )
     print("\n".join(report))
