@@ -815,6 +815,9 @@ async def _run_simulated(
         interrupted = exc
         result = runner.result if runner is not None else FlightResult(vehicles={})
         result.errors.append("interrupted: the ground station was stopped before the mission ended")
+    except BaseException:  # the run fails: no report reads the simulators' statistics
+        stats_dir.cleanup()
+        raise
     finally:
         for link in links:
             await link.close()

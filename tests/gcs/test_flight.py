@@ -184,6 +184,24 @@ def test_vehicle_processes_are_started_as_a_user_would_type_them(tmp_path):
         assert f["--sysid"] == str(v.sysid)
 
 
+def test_a_run_whose_simulators_all_exit_fails_clearly_and_leaves_no_temporary_files(tmp_path, monkeypatch):
+    import sys
+    import tempfile
+
+    from clikit.errors import UserError
+    from gcs.orchestrator import RunOptions, run_simulated_mission
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    mission = load_mission(MISSIONS / "thesis_3quad.toml")
+    options = RunOptions(out_dir=tmp_path / "out", vehicle_sim=[sys.executable, "-c", "import sys; sys.exit(3)"])
+    (tmp_path / "out").mkdir()
+    with pytest.raises(UserError, match="every vehicle-sim process exited"):
+        asyncio.run(run_simulated_mission(mission, options))
+    assert list(scratch.iterdir()) == []  # the simulators' statistics directory went with the run
+
+
 PX4_LOITER = (4 << 16) | (3 << 24)  # AUTO.LOITER: what a setpoint-loss failsafe hold looks like
 
 
