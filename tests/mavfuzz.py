@@ -32,6 +32,8 @@ from enum import Enum
 import numpy as np
 from pymavlink.dialects.v20 import common
 
+from tests.vehicle_sim.mavlink.procs import POS_ONLY
+
 NAN = float("nan")
 INF = float("inf")
 BAD_FLOATS = (NAN, INF, -INF, 1e30, -1e30, 3.0e38, 1e7)
@@ -95,7 +97,7 @@ class FrameFactory:
             return self.pack(common.MAVLink_param_request_read_message(self.target, 1, b"MPC_XY_VEL_MAX", -1))
         return self.pack(
             common.MAVLink_set_position_target_local_ned_message(
-                0, self.target, 1, 1, 0b110111111000, *self._floats(3), 0, 0, 0, 0, 0, 0, 0, 0
+                0, self.target, 1, 1, POS_ONLY, *self._floats(3), 0, 0, 0, 0, 0, 0, 0, 0
             )
         )
 
@@ -115,7 +117,7 @@ class FrameFactory:
         x, y, z = (self.rng.uniform(-20, 20, 3)).tolist()
         return self.pack(
             common.MAVLink_set_position_target_local_ned_message(
-                0, sysid, 1, 1, 0b110111111000, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0
+                0, sysid, 1, 1, POS_ONLY, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0
             )
         )
 
@@ -134,7 +136,7 @@ class FrameFactory:
             pos[keep] = float(self.rng.uniform(-3, 3)) if self.rng.random() < 0.5 else pos[keep]
             return self.pack(
                 common.MAVLink_set_position_target_local_ned_message(
-                    0, self.target, 1, 1, 0b110111111000, *pos, 0, 0, 0, 0, 0, 0, 0, 0
+                    0, self.target, 1, 1, POS_ONLY, *pos, 0, 0, 0, 0, 0, 0, 0, 0
                 )
             )
         if r == 2:  # global setpoint out of range
@@ -144,7 +146,7 @@ class FrameFactory:
                     self.target,
                     1,
                     6,
-                    0b110111111000,
+                    POS_ONLY,
                     int(self.rng.integers(-(2**31), 2**31)),
                     int(self.rng.integers(-(2**31), 2**31)),
                     self._bad(),

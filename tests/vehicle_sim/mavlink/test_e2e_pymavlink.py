@@ -140,7 +140,7 @@ def test_ardupilot_process_guided_arm_takeoff_target():
             assert gcs.command_until_accepted(1, 400, 1)
             assert gcs.command(1, 22, 0, 0, 0, 0, 0, 0, 3.0).result == 0
             assert gcs.wait("GLOBAL_POSITION_INT", 20, cond=lambda m: m.relative_alt > 2900) is not None
-            gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0b110111111000, 3.0, 0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0)
+            gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, POS_ONLY, 3.0, 0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0)
             assert gcs.wait("LOCAL_POSITION_NED", 20, cond=lambda m: abs(m.x - 3.0) < 0.1) is not None
     finally:
         gcs.close()

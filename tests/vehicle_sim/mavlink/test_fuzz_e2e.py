@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from tests.mavfuzz import FrameFactory, Kind
-from tests.vehicle_sim.mavlink.procs import REPO, Gcs
+from tests.vehicle_sim.mavlink.procs import POS_ONLY, REPO, Gcs
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
@@ -38,7 +38,7 @@ PX4_OFFBOARD = 6
 
 
 def _setpoint(gcs: Gcs) -> None:
-    gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0b110111111000, *TARGET_NED, 0, 0, 0, 0, 0, 0, 0, 0)
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, POS_ONLY, *TARGET_NED, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 def _position(gcs: Gcs):

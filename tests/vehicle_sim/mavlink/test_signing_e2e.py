@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common
 
-from tests.vehicle_sim.mavlink.procs import REPO, Gcs
+from tests.vehicle_sim.mavlink.procs import POS_ONLY, REPO, Gcs
 from vehicle_sim.mavlink.codec import signing_timestamp_now
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
@@ -55,7 +55,7 @@ def _attacks(mav) -> list[bytes]:
         _pack(
             mav,
             common.MAVLink_set_position_target_local_ned_message(
-                0, 1, 1, 1, 0b110111111000, 5.0, 5.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0
+                0, 1, 1, 1, POS_ONLY, 5.0, 5.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0
             ),
         ),
         _pack(mav, common.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 500.0)),
