@@ -1,13 +1,14 @@
-"""Fuzzing a real ``vehicle-sim run`` process: 25,000 hostile datagrams while it holds an OFFBOARD target.
+"""Fuzzing a real ``vehicle-sim run`` process, PX4 and ArduPilot: 25,000 hostile datagrams while it
+holds a position target.
 
-A pymavlink ground station arms the vehicle in OFFBOARD at a target and keeps
-streaming that target; a second socket (a rogue peer) throws the datagrams of
-:mod:`tests.mavfuzz` at the vehicle's port: random bytes, bit flips,
-truncations, wrong lengths, bad CRCs, unknown ids, harmful commands for other
-system ids, NaN/infinite/absurd values in valid frames. The vehicle must not
-crash or hang (it keeps answering and streaming), must still be at its last
-valid target, still armed in OFFBOARD, and its drop counters (logged at exit)
-must account for the bad frames.
+A pymavlink ground station engages the vehicle as its autopilot expects -- PX4: setpoints first,
+then OFFBOARD and arm; ArduPilot (ardupilotmega dialect): it speaks first (ArduPilot streams only
+after hearing a packet), switches to GUIDED, arms and takes off with MAV_CMD_NAV_TAKEOFF -- and keeps
+sending its target; a second socket (a rogue peer) throws the datagrams of :mod:`tests.mavfuzz` at
+the vehicle's port: random bytes, bit flips, truncations, wrong lengths, bad CRCs, unknown ids,
+harmful commands for other system ids, NaN/infinite/absurd values in valid frames. The vehicle must
+not crash or hang (it keeps answering and streaming), must still be at its last valid target, still
+armed in its mode, and its drop counters (logged at exit) must account for the bad frames.
 
 25,000 (earlier 100,000) keeps the suite's wall time down: the seeded stream still carries more than
 2,000 datagrams of every kind (asserted), so every parser and validation branch is hit many times.
@@ -35,6 +36,7 @@ FRAMES = 25_000
 MIN_PER_KIND = 2_000  # about FRAMES / 9 of each kind
 CHUNK = 100
 PX4_OFFBOARD = 6
+APM_GUIDED = 4
 
 
 def _setpoint(gcs: Gcs) -> None:
@@ -47,14 +49,42 @@ def _position(gcs: Gcs):
     return np.array([m.x, m.y, m.z])
 
 
-def test_vehicle_survives_hostile_frames_while_holding_offboard_target():
-    gcs = Gcs()
+def _engage_px4(gcs: Gcs) -> None:
+    assert gcs.command(1, 511, 32, 50_000).result == 0  # LOCAL_POSITION_NED at 20 Hz
+    for _ in range(10):
+        _setpoint(gcs)
+        time.sleep(0.05)
+    assert gcs.command_until_accepted(1, 176, 1, PX4_OFFBOARD, 0)
+    assert gcs.command_until_accepted(1, 400, 1)
+
+
+def _engage_ardupilot(gcs: Gcs) -> None:
+    gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # ArduPilot streams telemetry once it hears the link
+    assert gcs.command_until_accepted(1, 511, 32, 50_000)  # LOCAL_POSITION_NED at 20 Hz
+    assert gcs.command_until_accepted(1, 176, 1, APM_GUIDED)
+    assert gcs.command_until_accepted(1, 400, 1)
+    assert gcs.command_until_accepted(1, 22, 0, 0, 0, 0, 0, 0, -TARGET_NED[2])
+
+
+# profile: (ground station dialect, engage, seed of the hostile stream, armed in the right mode?)
+PROFILES = {
+    "px4": ("common", _engage_px4, 20261213, lambda hb: (hb.custom_mode >> 16) & 0xFF == PX4_OFFBOARD),
+    "ardupilot": ("ardupilotmega", _engage_ardupilot, 20261214, lambda hb: hb.custom_mode == APM_GUIDED),
+}
+
+
+@pytest.mark.parametrize("profile", sorted(PROFILES))
+def test_vehicle_survives_hostile_frames_while_holding_its_target(profile):
+    dialect, engage, seed, in_mode = PROFILES[profile]
+    gcs = Gcs(dialect=dialect)
     cmd = [
         sys.executable,
         "-m",
         "vehicle_sim",
         "-v",
         "run",
+        "--profile",
+        profile,
         "--mavlink",
         gcs.url(),
         "--speedup",
@@ -67,20 +97,15 @@ def test_vehicle_survives_hostile_frames_while_holding_offboard_target():
     )
     try:
         assert gcs.wait("HEARTBEAT", 20) is not None
-        assert gcs.command(1, 511, 32, 50_000).result == 0  # LOCAL_POSITION_NED at 20 Hz
-        for _ in range(10):
-            _setpoint(gcs)
-            time.sleep(0.05)
-        assert gcs.command_until_accepted(1, 176, 1, PX4_OFFBOARD, 0)
-        assert gcs.command_until_accepted(1, 400, 1)
-        deadline = time.monotonic() + 25
-        while time.monotonic() < deadline:
+        engage(gcs)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # bounded: 30 s wall to climb and reach the target
             _setpoint(gcs)
             if np.linalg.norm(_position(gcs) - TARGET_NED) < 0.1:
                 break
         assert np.linalg.norm(_position(gcs) - TARGET_NED) < 0.15, "never reached the target"
 
-        factory = FrameFactory(np.random.default_rng(20261213), target_sysid=1)
+        factory = FrameFactory(np.random.default_rng(seed), target_sysid=1)
         vehicle_addr = next(iter(gcs.conn.clients))
         sent = {k: 0 for k in Kind}
         positions = []
@@ -97,11 +122,11 @@ def test_vehicle_survives_hostile_frames_while_holding_offboard_target():
                 assert proc.poll() is None, "vehicle process died during fuzzing"
         print({k.value: v for k, v in sent.items()})
         assert min(sent.values()) >= MIN_PER_KIND, sent  # every kind of hostile datagram, many times
-        # Still alive, still answering, still where it was told to be, still armed in OFFBOARD.
+        # Still alive, still answering, still where it was told to be, still armed in its mode.
         ack = gcs.command(1, 512, 148)
         assert ack is not None and ack.result == 0
         hb = gcs.wait("HEARTBEAT", 3)
-        assert hb is not None and hb.base_mode & 128 and (hb.custom_mode >> 16) & 0xFF == PX4_OFFBOARD
+        assert hb is not None and hb.base_mode & 128 and in_mode(hb), hb
         for _ in range(10):
             _setpoint(gcs)
             time.sleep(0.05)
