@@ -10,13 +10,15 @@ POSITION_TARGET_LOCAL_NED), checks that both give the same bytes, and prints per
 
 * ``decode_to_dicts_us``: splitting the datagrams and decoding every frame into its fields dict
   (what the receive path does now, for every message);
-* ``dicts_to_json_us``: orjson over those dicts (the recorder's JSON now);
+* ``dicts_to_json_us``: orjson over those dicts (the recorder's JSON now): a pass that decodes and
+  writes, datagram by datagram as the receive path does, less the decoding alone;
 * ``payloads_to_arrays_us``: the same frames' payloads into one structured NumPy array per message
   type (frame boundaries taken as known: the cheapest the array path could be);
 * ``arrays_to_json_us``: orjson over those arrays and the splice into the keyed template;
 * ``loadavg_before`` / ``loadavg_after``.
 
-The rounds alternate the two paths; each figure is the median of ``--rounds``. Asserts that both
+The rounds run with the garbage collector set as ``gcs run`` sets it for a flight and alternate the
+two paths; each figure is the median of ``--rounds``. Asserts that both
 paths write the same JSON, nothing about speed. Usage::
 
     python bench/json_paths.py [--n 100] [--ticks 50] [--rounds 15] [--out FILE]
