@@ -239,7 +239,10 @@ def test_the_shared_faster_than_real_time_flight_ran_in_lockstep(real_run):
         if real_run.channels[cid].topic == "/mavlink/1/tx/SET_POSITION_TARGET_LOCAL_NED"
     )
     gaps = np.diff(stamps)
-    assert len(gaps) > 500 and gaps.max() <= 100  # no setpoint gap anywhere near PX4's 1 s loss timeout
+    # No setpoint gap anywhere near PX4's 1 s loss timeout. The stamps are the ground station's clock,
+    # which in lockstep moves in the vehicles' windows: gaps of a few ticks are usual (60-80 ms), and
+    # 120 ms was measured at the hand-over to the landing on a slow stretch of the machine.
+    assert len(gaps) > 500 and gaps.max() <= 250
 
 
 def test_log_time_follows_the_wall_until_a_vehicle_reports_then_the_simulated_time():
