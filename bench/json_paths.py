@@ -41,13 +41,13 @@ from pymavlink.dialects.v20 import ardupilotmega
 
 from gcs.commands.run import quiet_garbage_collector
 from mavwire import layouts_of, split_v2
+from mavwire.wire import CRC_LEN, HEADER_LEN_V2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gcs_rx import vehicle_datagrams  # noqa: E402 - the same datagrams as the receive-path bench
 
 FAST = ("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED")
 LAYOUTS = {layout.name: layout for layout in layouts_of(ardupilotmega).values()}
-HEADER_LEN_V2 = 10
 _CODES = {"f": "<f4", "d": "<f8", "B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4"}
 
 
@@ -58,6 +58,16 @@ def payload_dtype(layout) -> np.dtype:
     for name, (count, code) in zip(layout.wire_names, codes):
         fields.append((name, _CODES[code]) if not count else (name, _CODES[code], (int(count),)))
     return np.dtype(fields)
+
+
+def full_payloads(frames) -> bytes:
+    """The frames' payloads (all of one message type), each with its truncated trailing zeros
+    restored, end to end: what ``np.frombuffer`` with :func:`payload_dtype` reads as rows."""
+    parts = []
+    for f in frames:
+        body = f.data[HEADER_LEN_V2:-CRC_LEN]
+        parts.append(body + bytes(f.layout.size - len(body)))
+    return b"".join(parts)
 
 
 class ArrayJson:
@@ -118,12 +128,7 @@ def main() -> None:
     dtypes = {name: payload_dtype(LAYOUTS[name]) for name in FAST}
     writers = {name: ArrayJson(LAYOUTS[name], dtypes[name]) for name in FAST}
     # What the array path is handed: each type's full payloads, frame boundaries known.
-    payloads = {name: [] for name in FAST}
-    for f in frames:
-        layout = f.layout
-        body = f.data[HEADER_LEN_V2:-2]
-        payloads[layout.name].append(body + bytes(layout.size - len(body)))
-    joined = {name: b"".join(p) for name, p in payloads.items()}
+    joined = {name: full_payloads([f for f in frames if f.layout.name == name]) for name in FAST}
     count = len(frames)
 
     def decode_to_dicts():  # datagram by datagram, as the receive path does (the dicts die young)

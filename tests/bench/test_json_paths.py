@@ -15,12 +15,7 @@ TABLE = layouts_of(ardupilotmega)
 
 
 def _rows(frames, name):
-    layout = json_paths.LAYOUTS[name]
-    bodies = []
-    for f in frames:
-        body = f.data[json_paths.HEADER_LEN_V2 : -2]
-        bodies.append(body + bytes(layout.size - len(body)))  # truncated trailing zeros restored
-    return np.frombuffer(b"".join(bodies), dtype=json_paths.payload_dtype(layout))
+    return np.frombuffer(json_paths.full_payloads(frames), dtype=json_paths.payload_dtype(json_paths.LAYOUTS[name]))
 
 
 def test_the_array_path_writes_what_orjson_writes_for_the_dicts():
