@@ -4,7 +4,8 @@ This machine's speed drifts by up to 2x over minutes, so a figure measured today
 with one measured yesterday. This script checks out each revision given into a temporary git
 worktree and runs the same benchmark from each in turn, round after round (A, B, A, B, ...), with
 the current environment's Python (``PYTHONPATH`` points at the worktree, so the revision's own
-packages are imported; the compiled kernels' caches are the worktree's own, and the first round
+packages are imported; its C extensions, those its ``pyproject.toml`` declares, are compiled into
+it first; the compiled kernels' caches are the worktree's own, and the first round
 of each revision is a warm-up that is not counted unless ``--rounds`` is 1). It prints, per
 figure the benchmark reports, the median of each revision's rounds, their ratio, and every round's
 value, as one JSON document.
@@ -33,8 +34,10 @@ import re
 import statistics
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -115,7 +118,21 @@ def _checkout(rev: str, into: Path) -> Path:
         raise SystemExit(f"compare.py: --rev {rev}: not a commit of this repository ({sha.stderr.strip()})")
     path = into / sha.stdout.strip()[:12]
     subprocess.run(["git", "worktree", "add", "--detach", "-q", str(path), sha.stdout.strip()], cwd=ROOT, check=True)
+    _build_extensions(path)
     return path
+
+
+def _build_extensions(tree: Path) -> None:
+    """Compile the C extensions that ``tree``'s pyproject.toml declares, in place (what the editable
+    install does for the working tree), so that the revision runs with them."""
+    config = tomllib.loads((tree / "pyproject.toml").read_text())
+    include = sysconfig.get_paths()["include"]
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    for ext in config.get("tool", {}).get("setuptools", {}).get("ext-modules", []):
+        target = tree / (ext["name"].replace(".", "/") + suffix)
+        sources = [str(tree / src) for src in ext["sources"]]
+        flags = ext.get("extra-compile-args", [])
+        subprocess.run(["cc", "-shared", "-fPIC", *flags, f"-I{include}", *sources, "-o", str(target)], check=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import struct
 from array import array
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import BinaryIO
 
 import numpy as np
@@ -84,6 +84,49 @@ def _int64s(values: list[int]) -> np.ndarray:
 
 def _record(opcode: int, body: bytes) -> bytes:
     return _RECORD_HEAD.pack(opcode, len(body)) + body
+
+
+def append_messages_py(
+    parts: list[bytes],
+    cids: list[int],
+    lens: list[int],
+    channels: Mapping[int, object],
+    channel_ids: Sequence[int],
+    datas: Sequence[bytes],
+    log_time: int,
+    sequence: int,
+) -> tuple[int, int]:
+    """Append one Message record per ``datas[k]`` to a chunk's ``parts`` (channel ``channel_ids[k]``,
+    sequence number ``sequence + 1 + k`` mod 2**32, log and publish time ``log_time`` ns), the
+    channel ids to ``cids`` and the data lengths to ``lens``. Returns ``(last sequence number,
+    bytes of data appended)``. Raises ValueError if the two sequences differ in length, KeyError
+    (appending nothing) if a channel id is not in ``channels``.
+
+    The reference of :func:`append_messages`, which is this function compiled
+    (``_framerecords.c``) unless the package was installed without its C extension.
+    """
+    k = len(datas)
+    if len(channel_ids) != k:
+        raise ValueError(f"{len(channel_ids)} channel ids for {k} messages")
+    for channel_id in channel_ids:
+        if channel_id not in channels:
+            raise KeyError(f"MCAP channel {channel_id} is not registered")
+    pack = _MESSAGE_HEAD.pack
+    total = 0
+    for channel_id, data in zip(channel_ids, datas):
+        sequence = (sequence + 1) & _SEQ_MASK
+        n = len(data)
+        parts.append(pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + n, channel_id, sequence, log_time, log_time) + data)
+        total += n
+    cids += channel_ids
+    lens += map(len, datas)
+    return sequence, total
+
+
+try:
+    from gcs.recording._framerecords import append_messages
+except ImportError:  # pragma: no cover - installed without the C extension
+    append_messages = append_messages_py
 
 
 class McapWriter:
@@ -224,26 +267,12 @@ class McapWriter:
             self._last_time = log_time
         k = len(datas)
         if k:
-            if len(channel_ids) != k:
-                raise ValueError(f"{len(channel_ids)} channel ids for {k} messages")
-            if not all(map(self._channels.__contains__, channel_ids)):
-                bad = next(c for c in channel_ids if c not in self._channels)
-                raise KeyError(f"MCAP channel {bad} is not registered")
-            pack = _MESSAGE_HEAD.pack
-            parts = self._parts
-            lens = list(map(len, datas))
-            if sequence + k <= _SEQ_MASK:
-                for channel_id, data, n in zip(channel_ids, datas, lens):
-                    sequence += 1
-                    parts += (pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + n, channel_id, sequence, log_time, log_time), data)
-            else:  # the sequence numbers wrap within this batch
-                for channel_id, data, n in zip(channel_ids, datas, lens):
-                    sequence = (sequence + 1) & _SEQ_MASK
-                    parts += (pack(OP_MESSAGE, _MESSAGE_FIXED_LEN + n, channel_id, sequence, log_time, log_time), data)
-            self._runs += (self._size, k, log_time)
-            self._size += sum(lens) + _MESSAGE_RECORD_LEN * k
-            self._cids += channel_ids
-            self._lens += lens
+            start = self._size
+            sequence, n_bytes = append_messages(
+                self._parts, self._cids, self._lens, self._channels, channel_ids, datas, log_time, sequence
+            )
+            self._runs += (start, k, log_time)
+            self._size = start + n_bytes + _MESSAGE_RECORD_LEN * k
         if self._size >= self._chunk_size:
             self._finalize_chunk()
         return sequence

@@ -239,6 +239,70 @@ def _raw_template(sysid: int, compid: int, msgid: int, direction: str, vehicle_s
 _SEQ_TEXT = tuple(str(i).encode() for i in range(256))
 """A frame's sequence number as JSON text, by value."""
 
+
+def frame_datas_py(
+    items: Sequence[tuple[int, Any]],
+    by_vehicle: Mapping[int, Mapping[bytes, tuple]],
+    raw_cid: int,
+    dumps: Callable[[Any], bytes],
+    fallback: Callable[[Any], bytes],
+) -> tuple[list[int], list[bytes], list, bool] | None:
+    """The records of a datagram's frames (:meth:`FlightRecorder._record_frames`), or None if a
+    channel entry is missing.
+
+    ``items``: ``(vehicle_sysid, frame)`` pairs, each frame with ``.data`` (its bytes) and
+    ``.fields`` (its decoded fields). ``by_vehicle[vehicle_sysid][frame.data[5:10]]`` (keyed by
+    the header's sysid, compid and msgid) is the frame's channel entry: ``(decoded channel id, raw
+    record head, raw record middle, message name, tracked?)``. On a missing entry nothing changes
+    and None is returned: the caller adds the entries and calls again.
+
+    Returns ``(channel ids, datas, tracked, single)``: per frame its decoded JSON (``dumps(fields)``,
+    or ``fallback(fields)`` when ``dumps`` raises TypeError) on its channel, then its
+    ``/mavlink/raw`` record (head + seq + middle + base64 of the frame + ``"}``, see
+    :func:`_raw_template`) on ``raw_cid``; ``tracked`` is the flat list ``[sysid, name, fields, ...]``
+    of the frames whose entry is tracked; ``single`` whether the frames are all one vehicle's.
+
+    The reference of :func:`frame_datas`, which is this function compiled (``_framerecords.c``)
+    unless the package was installed without its C extension.
+    """
+    b2a = binascii.b2a_base64
+    join = b"".join
+    seq_text = _SEQ_TEXT
+    cids: list[int] = []
+    datas: list[bytes] = []
+    tracked: list = []
+    last_sysid = per = None
+    vehicles = 0
+    for vehicle_sysid, frame in items:
+        if vehicle_sysid != last_sysid:  # a datagram's frames are usually one vehicle's
+            per = by_vehicle.get(vehicle_sysid)
+            if per is None:
+                return None
+            last_sysid = vehicle_sysid
+            vehicles += 1
+        data = frame.data
+        entry = per.get(data[5:10])
+        if entry is None:
+            return None
+        cid, raw_head, raw_mid, name, is_tracked = entry
+        fields = frame.fields
+        try:
+            decoded = dumps(fields)
+        except TypeError:  # bytes, numpy scalars, bad text: take the exact path
+            decoded = fallback(fields)
+        cids += (cid, raw_cid)
+        datas += (decoded, join((raw_head, seq_text[data[4]], raw_mid, b2a(data, newline=False), b'"}')))
+        if is_tracked:
+            tracked += (vehicle_sysid, name, fields)
+    return cids, datas, tracked, vehicles <= 1
+
+
+try:
+    from gcs.recording._framerecords import frame_datas
+except ImportError:  # pragma: no cover - installed without the C extension
+    frame_datas = frame_datas_py
+
+
 _TRACKING_KEYS = {"attitude": ("phi", "theta", "psi"), "position": ("x", "y", "z")}
 _TRACKING_SCHEMAS = {
     "attitude": (ATTITUDE_ERROR_SCHEMA_NAME, ATTITUDE_ERROR_SCHEMA),
@@ -473,52 +537,38 @@ class FlightRecorder:
         dv = direction._value_  # hot path: avoids Enum.__hash__
         tracking = self._tracking if self._track_errors and dv == "rx" else None
         by_vehicle = self._frame_channels[dv]
-        b2a = binascii.b2a_base64
-        join = b"".join
-        seq_text = _SEQ_TEXT
         dumps = orjson.dumps if orjson is not None else _fields_json
-        cids: list[int] = []
-        datas: list[bytes] = []
         derived = None
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"flight recorder {self.path} is closed")
             raw_cid = self._raw_channel
-            last_sysid = per = None
-            vehicles = 0
-            for vehicle_sysid, frame in items:
-                data = frame.data
-                if vehicle_sysid != last_sysid:  # a datagram's frames are usually one vehicle's
+            built = frame_datas(items, by_vehicle, raw_cid, dumps, _fields_json)
+            if built is None:  # a channel's first frame: add its entry, then the same call again
+                for vehicle_sysid, frame in items:
                     per = by_vehicle.get(vehicle_sysid)
                     if per is None:
                         per = by_vehicle[vehicle_sysid] = {}
-                    last_sysid = vehicle_sysid
-                    vehicles += 1
-                # sysid, compid, msgid: what the channel and the raw template depend on
-                entry = per.get(data[5:10])
-                if entry is None:
-                    entry = per[data[5:10]] = self._frame_entry(int(vehicle_sysid), direction, frame)
-                cid, raw_head, raw_mid, name, tracked = entry
-                fields = frame.fields
-                try:
-                    decoded = dumps(fields)
-                except TypeError:  # bytes, numpy scalars, bad text: take the exact path
-                    decoded = _fields_json(fields)
-                cids += (cid, raw_cid)
-                datas += (decoded, join((raw_head, seq_text[data[4]], raw_mid, b2a(data, newline=False), b'"}')))
-                if tracked and tracking is not None:
-                    error = tracking.update(vehicle_sysid, name, fields)
+                    key = frame.data[5:10]  # sysid, compid, msgid: what the channel and the raw template depend on
+                    if key not in per:
+                        per[key] = self._frame_entry(int(vehicle_sysid), direction, frame)
+                built = frame_datas(items, by_vehicle, raw_cid, dumps, _fields_json)
+            cids, datas, tracked, single = built
+            if tracking is not None:
+                update = tracking.update
+                for i in range(0, len(tracked), 3):
+                    error = update(tracked[i], tracked[i + 1], tracked[i + 2])
                     if error is not None:
                         if derived is None:
                             derived = []
-                        derived.append((vehicle_sysid, error))
+                        derived.append((tracked[i], error))
             n_frames = len(items)
             n = self._n
             n[dv] += n_frames
             n["raw"] += n_frames
             per_vehicle = self._per_vehicle
-            if vehicles == 1:
-                per_vehicle[(last_sysid, dv)] += n_frames
+            if single and n_frames:
+                per_vehicle[(items[0][0], dv)] += n_frames
             else:
                 for vehicle_sysid, _ in items:
                     per_vehicle[(vehicle_sysid, dv)] += 1
