@@ -78,13 +78,13 @@ def parse_output(text: str) -> dict[str, float]:
 
 
 def lower_is_better(path: str) -> bool:
-    """Times per unit of work are better low; rates and real-time factors better high. The leaf
-    decides if it names either (``us_per_step``, ``steps_per_s``); else the path's nearest segment
-    that does (``us_per_vehicle_tick.mean``)."""
+    """Times per unit of work and CPU loads are better low; rates and real-time factors better high.
+    The leaf decides if it names either (``us_per_step``, ``steps_per_s``); else the path's nearest
+    segment that does (``us_per_vehicle_tick.mean``, ``cpu_load.gcs``)."""
     for segment in reversed(re.split(r"[.\[\]]", path)):
         if re.search(r"(per_s$|rtf|real_time_factor|factor)", segment):
             return False
-        if re.search(r"(us_per|_us$|_ms$|^ms_|wall_s$|cpu_s|_s_per_)", segment):
+        if re.search(r"(us_per|_us$|_ms$|^ms_|wall_s$|cpu_s|_s_per_|^cpu_load$)", segment):
             return True
     return False
 

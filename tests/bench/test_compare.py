@@ -52,6 +52,8 @@ def test_json_lines_are_keyed_by_their_n(compare):
         ("all_runs_us_per_vehicle_tick_mean[0]", True),
         ("cases.batch.rtf_cpu", False),
         ("n=100.vehicle_steps_per_s", False),
+        ("results[n=100].cpu_load.gcs", True),
+        ("results[n=100].cpu_load.vehicle_process_max", True),
     ],
 )
 def test_times_are_better_low_and_rates_high(compare, path, lower):
