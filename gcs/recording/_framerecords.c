@@ -1,8 +1,9 @@
 /*
  * The recorder's two hottest loops, compiled: a datagram's frames made into their records, and
- * records appended to the MCAP chunk in progress. gcs/recording/framerecords.py holds the same two
- * functions in Python (the reference, and the fallback where this module was not built);
- * tests/gcs/recording/test_framerecords.py checks that both give the same objects, byte for byte.
+ * records appended to the MCAP chunk in progress. Their Python references, which are also the
+ * fallback where this module was not built, are frame_datas_py (gcs/recording/recorder.py) and
+ * append_messages_py (gcs/recording/mcap_writer.py); tests/gcs/recording/test_framerecords.py
+ * checks that both give the same objects, byte for byte. SPEC §8 fixes what the records hold.
  *
  * frame_datas(items, by_vehicle, raw_cid, dumps, fallback)
  *     items: a list or tuple of (vehicle_sysid, frame) tuples, each frame with .data (its bytes) and
@@ -117,7 +118,8 @@ static PyObject *frame_datas(PyObject *self, PyObject *const *args, Py_ssize_t n
                 if (ne < 0) goto done;
                 if (ne) single = 0;
             }
-            per = PyDict_GetItemWithError(by_vehicle, sysid);
+            Py_CLEAR(per);
+            per = Py_XNewRef(PyDict_GetItemWithError(by_vehicle, sysid));  /* held: dumps runs Python */
             if (per == NULL) {
                 if (!PyErr_Occurred()) result = Py_NewRef(Py_None);
                 goto done;
@@ -141,7 +143,7 @@ static PyObject *frame_datas(PyObject *self, PyObject *const *args, Py_ssize_t n
             Py_DECREF(data);
             goto done;
         }
-        PyObject *entry = PyDict_GetItemWithError(per, key);
+        PyObject *entry = Py_XNewRef(PyDict_GetItemWithError(per, key));
         Py_DECREF(key);
         if (entry == NULL) {
             Py_DECREF(data);
@@ -151,12 +153,14 @@ static PyObject *frame_datas(PyObject *self, PyObject *const *args, Py_ssize_t n
         if (!PyTuple_Check(entry) || PyTuple_GET_SIZE(entry) != 5 || !PyBytes_Check(PyTuple_GET_ITEM(entry, 1)) ||
             !PyBytes_Check(PyTuple_GET_ITEM(entry, 2))) {
             Py_DECREF(data);
+            Py_DECREF(entry);
             PyErr_SetString(PyExc_TypeError, "a channel entry must be (cid, raw head, raw middle, name, tracked)");
             goto done;
         }
         PyObject *fields = PyObject_GetAttr(frame, str_fields);
         if (fields == NULL) {
             Py_DECREF(data);
+            Py_DECREF(entry);
             goto done;
         }
         PyObject *decoded = PyObject_CallOneArg(dumps, fields);
@@ -167,6 +171,7 @@ static PyObject *frame_datas(PyObject *self, PyObject *const *args, Py_ssize_t n
         if (decoded == NULL) {
             Py_DECREF(data);
             Py_DECREF(fields);
+            Py_DECREF(entry);
             goto done;
         }
         PyObject *raw = raw_record(PyTuple_GET_ITEM(entry, 1), PyTuple_GET_ITEM(entry, 2), buf, PyBytes_GET_SIZE(data));
@@ -174,6 +179,7 @@ static PyObject *frame_datas(PyObject *self, PyObject *const *args, Py_ssize_t n
         if (raw == NULL) {
             Py_DECREF(decoded);
             Py_DECREF(fields);
+            Py_DECREF(entry);
             goto done;
         }
         PyList_SET_ITEM(cids, 2 * i, Py_NewRef(PyTuple_GET_ITEM(entry, 0)));
@@ -185,12 +191,15 @@ static PyObject *frame_datas(PyObject *self, PyObject *const *args, Py_ssize_t n
                                               PyList_Append(tracked, PyTuple_GET_ITEM(entry, 3)) < 0 ||
                                               PyList_Append(tracked, fields) < 0))) {
             Py_DECREF(fields);
+            Py_DECREF(entry);
             goto done;
         }
         Py_DECREF(fields);
+        Py_DECREF(entry);
     }
     result = Py_BuildValue("(OOOO)", cids, datas, tracked, single ? Py_True : Py_False);
 done:
+    Py_XDECREF(per);
     Py_XDECREF(cids);
     Py_XDECREF(datas);
     Py_XDECREF(tracked);
@@ -235,6 +244,11 @@ static PyObject *append_messages(PyObject *self, PyObject *const *args, Py_ssize
     Py_ssize_t k = PySequence_Fast_GET_SIZE(ds);
     PyObject **id_items = PySequence_Fast_ITEMS(ids), **d_items = PySequence_Fast_ITEMS(ds);
     unsigned long long total = 0;
+    uint16_t *cid_values = PyMem_Malloc((size_t)(k > 0 ? k : 1) * sizeof(uint16_t));
+    if (cid_values == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
     if (PySequence_Fast_GET_SIZE(ids) != k) {
         PyErr_Format(PyExc_ValueError, "%zd channel ids for %zd messages", PySequence_Fast_GET_SIZE(ids), k);
         goto done;
@@ -254,14 +268,16 @@ static PyObject *append_messages(PyObject *self, PyObject *const *args, Py_ssize
             PyErr_SetString(PyExc_TypeError, "a message's data must be bytes");
             goto done;
         }
-    }
-    for (Py_ssize_t i = 0; i < k; i++) {
         unsigned long cid = PyLong_AsUnsignedLong(id_items[i]);
         if (cid == (unsigned long)-1 && PyErr_Occurred()) goto done;
         if (cid > 0xFFFF) {
             PyErr_Format(PyExc_OverflowError, "MCAP channel id %lu does not fit 16 bits", cid);
             goto done;
         }
+        cid_values[i] = (uint16_t)cid;
+    }
+    for (Py_ssize_t i = 0; i < k; i++) {
+        uint16_t cid = cid_values[i];
         Py_ssize_t n = PyBytes_GET_SIZE(d_items[i]);
         sequence = (sequence + 1) & 0xFFFFFFFFULL;
         PyObject *rec = PyBytes_FromStringAndSize(NULL, MESSAGE_RECORD_LEN + n);
@@ -288,6 +304,7 @@ static PyObject *append_messages(PyObject *self, PyObject *const *args, Py_ssize
     }
     result = Py_BuildValue("(KK)", sequence, total);
 done:
+    PyMem_Free(cid_values);
     Py_DECREF(ids);
     Py_DECREF(ds);
     return result;
@@ -303,8 +320,9 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "gcs.recording._framerecords",
-    "The recorder's frame records and MCAP message appends, compiled (see gcs.recording.framerecords).", -1,
-    methods,
+    "The recorder's frame records and MCAP message appends, compiled (references: frame_datas_py in "
+    "gcs.recording.recorder, append_messages_py in gcs.recording.mcap_writer).",
+    -1, methods, NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__framerecords(void)
