@@ -84,3 +84,30 @@ def test_the_comparison_takes_medians_and_names_the_faster_revision(compare):
 def test_a_figure_missing_from_one_round_is_left_out(compare):
     rounds = {"A": [{"p.us_per_step": 1.0, "q.us_per_step": 2.0}], "B": [{"p.us_per_step": 1.0}]}
     assert [r["figure"] for r in compare.compare(rounds, compare.DEFAULT_FIGURES)] == ["p.us_per_step"]
+
+
+def test_a_checked_out_revision_gets_the_c_extensions_its_pyproject_declares(compare, tmp_path):
+    """What the editable install does for the working tree, done for a revision's worktree: the
+    extension is compiled in place and imports from there."""
+    import subprocess
+    import sys
+    import sysconfig
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    tree = tmp_path / "rev"
+    (tree / "gcs" / "recording").mkdir(parents=True)
+    (tree / "pyproject.toml").write_text((root / "pyproject.toml").read_text())
+    source = "_framerecords.c"
+    (tree / "gcs" / "recording" / source).write_bytes((root / "gcs" / "recording" / source).read_bytes())
+    for package in ("gcs", "gcs/recording"):  # empty packages: the extension alone is imported
+        (tree / package / "__init__.py").write_text("")
+    compare._build_extensions(tree)
+    built = tree / "gcs" / "recording" / ("_framerecords" + sysconfig.get_config_var("EXT_SUFFIX"))
+    assert built.is_file()
+    probe = "import gcs.recording._framerecords as m; print(m.__file__)"
+    out = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tree, env={"PYTHONPATH": str(tree)}, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert Path(out.stdout.strip()) == built
