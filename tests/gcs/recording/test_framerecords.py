@@ -118,3 +118,62 @@ def test_appending_to_an_unknown_channel_appends_nothing(fn):
     with pytest.raises(ValueError, match="1 channel ids for 2 messages"):
         fn(parts, cids, lens, {1: b""}, [1], [b"a", b"b"], 1, 0)
     assert parts == cids == lens == []
+
+
+def test_the_compiled_loops_keep_no_reference_they_do_not_return():
+    """Reference counts of the inputs are where they were once the results are dropped: the C code
+    neither leaks nor frees what it borrowed, on the normal path, the fallback and a missing entry."""
+    import gc
+    import sys
+
+    items = [(1, f) for f in _frames(1, 42)]
+    by_vehicle = _entries(items)
+    odd = SimpleNamespace(data=items[0][1].data, fields={"blob": b"\x00", "x": 1.5})
+    watched = [*(f.fields for _, f in items), *(f.data for _, f in items), odd.fields, *by_vehicle[1].values()]
+    gc.collect()
+    before = [sys.getrefcount(o) for o in watched]
+    for _ in range(200):
+        recorder.frame_datas(items, by_vehicle, 1, orjson.dumps, _fields_json)
+        recorder.frame_datas([(1, odd)], by_vehicle, 1, orjson.dumps, _fields_json)
+        recorder.frame_datas(items, {1: {}}, 1, orjson.dumps, _fields_json)
+        parts, cids, lens = [], [], []
+        mcap_writer.append_messages(parts, cids, lens, {1: b""}, [1, 1], [b"a", b"bc"], 5, 7)
+    gc.collect()
+    assert [sys.getrefcount(o) for o in watched] == before
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_frames_give_the_references_records(seed):
+    """Random frame bytes, sequence numbers, field values and vehicle mixes: compiled = reference."""
+    import random
+
+    rng = random.Random(seed)
+    by_vehicle: dict = {}
+    items = []
+    for i in range(60):
+        sysid = rng.choice((1, 2, 250))
+        data = bytes([0xFD, rng.randrange(256), 0, 0, rng.randrange(256), sysid, 1]) + rng.randbytes(
+            rng.randrange(3, 280)
+        )
+        values = [rng.random(), rng.randrange(-(2**40), 2**40), "t" * rng.randrange(5), [rng.random()] * 3]
+        if rng.random() < 0.2:
+            values.append(rng.randbytes(3))  # orjson refuses bytes: the fallback
+        fields = {f"f{k}": v for k, v in enumerate(values)}
+        head, mid = _raw_template(data[5], data[6], data[7] | (data[8] << 8) | (data[9] << 16), "tx", sysid)
+        by_vehicle.setdefault(sysid, {})[data[5:10]] = (100 + i, head, mid, f"M{i}", rng.random() < 0.5)
+        items.append((sysid, SimpleNamespace(data=data, fields=fields)))
+    for start in range(0, 60, 7):
+        batch = items[start : start + rng.randrange(1, 9)]
+        compiled, reference = _both(batch, by_vehicle, raw_cid=3)
+        assert compiled == reference
+    channels = {c: b"" for c in range(1, 40)}
+    for _ in range(20):
+        k = rng.randrange(0, 12)
+        ids = [rng.randrange(1, 40) for _ in range(k)]
+        datas = [rng.randbytes(rng.randrange(0, 500)) for _ in range(k)]
+        t, seq = rng.randrange(2**63), rng.randrange(2**32)
+        outs = []
+        for fn in (mcap_writer.append_messages, mcap_writer.append_messages_py):
+            parts, cids, lens = [], [], []
+            outs.append((fn(parts, cids, lens, channels, ids, datas, t, seq), b"".join(parts), cids, lens))
+        assert outs[0] == outs[1]
